@@ -1,0 +1,101 @@
+"""The coefficients a vehicle applies, and the SPEC §11 document that carries them.
+
+A vehicle applies them as ``H = (raw − bias) / scale`` per axis (eq. 18) — or, for the
+``full`` model, ``H = W · (raw − bias)`` — then the tilt-compensated heading ψ_mag (eq. 7-8)
+and the swing correction (eq. 31). A document whose ``model`` is unknown is refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from calibration.errors import CalibrationError
+from calibration.frames import heading_mag_rad
+from calibration.swing import SWING_TERMS, corrected_heading_rad
+
+AXIS_ALIGNED = "axis-aligned"
+FULL = "full"
+MODELS = (AXIS_ALIGNED, FULL)
+
+
+class UnknownModelError(CalibrationError):
+    """The coefficient document's ``model`` is not one this code can apply."""
+
+
+@dataclass(frozen=True)
+class CoefficientSet:
+    """Calibration coefficients.
+
+    bias : (3,) [sensor units]; scale : (3,) [sensor units nT⁻¹]; swing_rad : A..E [rad];
+    soft_iron : 3×3 W [nT per sensor unit] for the ``full`` model, else None;
+    gps_delay_s : the delay used for the swing reference [s].
+    """
+
+    bias: tuple[float, float, float]
+    scale: tuple[float, float, float]
+    swing_rad: dict = field(default_factory=lambda: {k: 0.0 for k in SWING_TERMS})
+    model: str = AXIS_ALIGNED
+    soft_iron: tuple | None = None
+    gps_delay_s: float = 2.0
+
+    def __post_init__(self):
+        if self.model not in MODELS:
+            raise UnknownModelError(f"model {self.model!r} is not one of {', '.join(MODELS)}")
+        if self.model == FULL and self.soft_iron is None:
+            raise CalibrationError("the full model needs a 3×3 soft_iron matrix")
+
+    def field_nT(self, raw) -> np.ndarray:
+        """Calibrated body-frame field from raw readings (eq. 18 or ``W·(raw − b)``) [nT].
+
+        raw : (n, 3) or (3,) [sensor units]
+        """
+        d = np.asarray(raw, dtype=float) - np.asarray(self.bias, dtype=float)
+        if self.model == FULL:
+            return d @ np.asarray(self.soft_iron, dtype=float).T
+        return d / np.asarray(self.scale, dtype=float)  # (eq. 18)
+
+    def heading_mag_deg(self, raw, roll_deg, pitch_deg) -> np.ndarray:
+        """Tilt-compensated magnetic heading in [0, 360) (eq. 7-8) [deg]."""
+        return np.degrees(heading_mag_rad(self.field_nT(raw), np.radians(roll_deg), np.radians(pitch_deg)))
+
+    def heading_deg(self, raw, roll_deg, pitch_deg) -> np.ndarray:
+        """Swing-corrected true heading in [0, 360) (eq. 31) [deg]."""
+        psi_mag = heading_mag_rad(self.field_nT(raw), np.radians(roll_deg), np.radians(pitch_deg))
+        return np.mod(np.degrees(corrected_heading_rad(psi_mag, self.swing_rad)), 360.0)
+
+    def with_swing(self, swing_rad: dict, gps_delay_s: float) -> "CoefficientSet":
+        return CoefficientSet(self.bias, self.scale, dict(swing_rad), self.model, self.soft_iron, gps_delay_s)
+
+    def to_document_fields(self) -> dict:
+        """The coefficient fields of the SPEC §11 document."""
+        doc = {
+            "model": self.model,
+            "bias": [float(v) for v in self.bias],
+            "scale": [float(v) for v in self.scale],
+            "swing_rad": {k: float(self.swing_rad.get(k, 0.0)) for k in SWING_TERMS},
+            "gps_delay_s": float(self.gps_delay_s),
+        }
+        if self.model == FULL:
+            doc["soft_iron"] = [[float(v) for v in row] for row in self.soft_iron]
+        return doc
+
+    @classmethod
+    def from_document(cls, doc: dict) -> "CoefficientSet":
+        """Read the coefficient fields of a SPEC §11 document; refuse an unknown model."""
+        model = doc.get("model", AXIS_ALIGNED)
+        if model not in MODELS:
+            raise UnknownModelError(f"coefficient document model {model!r} is not one of {', '.join(MODELS)}; "
+                                    "refusing to apply it")
+        try:
+            bias = tuple(float(v) for v in doc["bias"])
+            scale = tuple(float(v) for v in doc["scale"])
+            swing = {k: float(doc.get("swing_rad", {}).get(k, 0.0)) for k in SWING_TERMS}
+            soft = doc.get("soft_iron")
+            soft = tuple(tuple(float(v) for v in row) for row in soft) if soft is not None else None
+        except (KeyError, TypeError, ValueError) as e:
+            raise CalibrationError(f"coefficient document is malformed: {e}") from e
+        if len(bias) != 3 or len(scale) != 3:
+            raise CalibrationError("coefficient document needs three bias and three scale values")
+        return cls(bias, scale, swing, model, soft, float(doc.get("gps_delay_s", 2.0)))

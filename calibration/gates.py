@@ -1,0 +1,109 @@
+"""Quality gates: named pass/fail checks with reasons, deciding whether a calibration is served.
+
+A calibration that fails any gate is stored as rejected with the failed gates' reasons and is
+never served to the vehicle (SPEC §8).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, asdict
+
+import numpy as np
+
+from calibration.errors import check_positive
+
+
+@dataclass(frozen=True)
+class GateSettings:
+    """Thresholds of the quality gates.
+
+    max_sphere_residual_nT : RMS of |H| − H0 on the spin test after the sphere fit [nT]
+    max_swing_residual_deg : RMS heading residual after the swing fit [deg]
+    max_heading_rms_deg, max_heading_error_deg : validation heading against GPS course [deg]
+    max_total_rms_nT : validation |H| against IGRF, RMS [nT]
+    max_validation_step_nT : out-and-back step on the validation trial, where it has legs [nT]
+    require_validation_trial : refuse to publish without a separate validation trial
+    """
+
+    max_sphere_residual_nT: float = 400.0
+    max_swing_residual_deg: float = 2.0
+    max_heading_rms_deg: float = 2.0
+    max_heading_error_deg: float = 8.0
+    max_total_rms_nT: float = 400.0
+    max_validation_step_nT: float = 100.0
+    require_validation_trial: bool = False
+
+    def __post_init__(self):
+        for name in ("max_sphere_residual_nT", "max_swing_residual_deg", "max_heading_rms_deg",
+                     "max_heading_error_deg", "max_total_rms_nT", "max_validation_step_nT"):
+            check_positive(name, getattr(self, name))
+
+
+@dataclass(frozen=True)
+class GateResult:
+    """One gate: its name, whether it passed, the measured value and the threshold."""
+
+    name: str
+    passed: bool
+    value: float | None
+    threshold: float | None
+    reason: str
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        if isinstance(d["value"], float) and not np.isfinite(d["value"]):
+            d["value"] = None
+        return d
+
+
+def _at_most(name, value, threshold, what, unit) -> GateResult:
+    if value is None or not np.isfinite(value):
+        return GateResult(name, False, None, threshold, f"{what} could not be measured")
+    ok = value <= threshold
+    verb = "within" if ok else "exceeds"
+    return GateResult(name, bool(ok), float(value), float(threshold),
+                      f"{what} {value:.3g} {unit} {verb} the limit {threshold:g} {unit}")
+
+
+def evaluate_gates(*, sphere, backstep, swing, validation, validation_is_separate: bool,
+                   settings: GateSettings | None = None) -> list[GateResult]:
+    """All gates for one calibration, in a fixed order.
+
+    Parameters are the step results (``SphereFit``, ``BackstepResult``, ``SwingFit``,
+    ``ValidationMetrics`` or None).
+    """
+    g = settings or GateSettings()
+    gates = [_at_most("sphere_residual", sphere.residual_rms_nT, g.max_sphere_residual_nT,
+                      "spin-test |H| residual after the sphere fit", "nT")]
+    gates.append(GateResult(
+        "backstep_converged", bool(backstep.converged), float(abs(backstep.final_step_nT)), backstep.tolerance_nT,
+        f"return-leg step {backstep.final_step_nT:.1f} nT after {len(backstep.passes) - 1} pass(es)"
+        + ("" if backstep.converged else "; " + "; ".join(r for r in backstep.reasons if "converge" in r))))
+    implausible = [r for r in backstep.reasons if "converge" not in r]
+    gates.append(GateResult("backstep_plausible", bool(backstep.plausible), None, None,
+                            "coefficient changes are plausible" if backstep.plausible else "; ".join(implausible)))
+    gates.append(_at_most("swing_residual", swing.residual_rms_deg, g.max_swing_residual_deg,
+                          "heading residual after the swing fit", "deg"))
+    if validation is None:
+        gates.append(GateResult("validation_trial", not g.require_validation_trial, None, None,
+                                "no validation trial was given" + (" and one is required" if g.require_validation_trial
+                                                                   else "; not required")))
+        return gates
+    gates.append(GateResult(
+        "validation_trial", validation_is_separate or not g.require_validation_trial, None, None,
+        f"validated on trial {validation.trial_id or '(unnamed)'}"
+        + ("" if validation_is_separate else " (the calibration run itself: no separate validation trial)")))
+    if validation.n_heading_samples:
+        gates.append(_at_most("validation_heading_rms", validation.heading_rms_deg, g.max_heading_rms_deg,
+                              "validation heading RMS against GPS course", "deg"))
+        gates.append(_at_most("validation_heading_max", validation.heading_max_deg, g.max_heading_error_deg,
+                              "validation largest heading error against GPS course", "deg"))
+    else:
+        gates.append(GateResult("validation_heading_rms", False, None, g.max_heading_rms_deg,
+                                "the validation trial has no straight surface running with GPS course"))
+    gates.append(_at_most("validation_total_rms", validation.total_rms_error_nT, g.max_total_rms_nT,
+                          "validation |H| RMS against IGRF", "nT"))
+    if np.isfinite(validation.step_nT):
+        gates.append(_at_most("validation_step", abs(validation.step_nT), g.max_validation_step_nT,
+                              "validation out-and-back step", "nT"))
+    return gates

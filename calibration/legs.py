@@ -1,0 +1,160 @@
+"""Finding the outbound and return legs of an out-and-back run (SPEC §6).
+
+The run is a straight submerged leg and its reciprocal, with periodic surfacing. The legs are
+found from the data alone: the two dominant steady submerged headings about 180° apart, each
+cut into its steady parts with the transients after a turn, a dive or a surfacing trimmed off.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibration.errors import LegDetectionError, check_positive
+from calibration.frames import wrap_pi
+
+#: Depth below which the vehicle counts as submerged when depth is logged [m].
+SUBMERGED_DEPTH_M = 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class Legs:
+    """The steady parts of the two legs, as boolean masks over the trial's samples.
+
+    outbound_heading_deg / return_heading_deg : the legs' mean headings [deg], in the
+    frame of the heading used to find them (magnetic or AHRS).
+    segments : tuple of (leg, t_start_s, t_end_s) for every steady run kept.
+    """
+
+    outbound: np.ndarray
+    return_: np.ndarray
+    outbound_heading_deg: float
+    return_heading_deg: float
+    segments: tuple
+
+    def to_dict(self) -> dict:
+        return {
+            "outbound_heading_deg": self.outbound_heading_deg,
+            "return_heading_deg": self.return_heading_deg,
+            "outbound_samples": int(self.outbound.sum()),
+            "return_samples": int(self.return_.sum()),
+            "segments": [list(s) for s in self.segments],
+        }
+
+
+def submerged_mask(trial, *, min_depth_m: float = SUBMERGED_DEPTH_M) -> np.ndarray:
+    """Samples taken under water: depth > ``min_depth_m`` where logged, else no GNSS fix."""
+    depth = trial.depth_m
+    if np.isfinite(depth).any():
+        return np.nan_to_num(depth, nan=-np.inf) > min_depth_m
+    if trial.gps_valid.any():
+        return ~trial.gps_valid
+    return np.ones(trial.n_samples, dtype=bool)
+
+
+def _moving_mean(values: np.ndarray, half_width: int) -> np.ndarray:
+    """Centred moving mean over 2·half_width+1 samples (shorter at the ends), by cumulative sums."""
+    c = np.concatenate([[0.0], np.cumsum(values)])
+    n = values.shape[0]
+    i = np.arange(n)
+    lo = np.clip(i - half_width, 0, n)
+    hi = np.clip(i + half_width + 1, 0, n)
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
+def smoothed_heading_rad(time_s, heading_rad, *, window_s: float = 10.0) -> np.ndarray:
+    """Circular moving average of a heading over ``window_s`` [rad]."""
+    dt = float(np.median(np.diff(time_s))) if len(time_s) > 1 else 1.0
+    half = max(1, int(round(0.5 * window_s / max(dt, 1e-9))))
+    return np.arctan2(_moving_mean(np.sin(heading_rad), half), _moving_mean(np.cos(heading_rad), half))
+
+
+def turn_rate_deg_s(time_s, heading_rad, *, window_s: float = 10.0) -> np.ndarray:
+    """Rate of change of the smoothed heading [deg s⁻¹]."""
+    smooth = np.unwrap(smoothed_heading_rad(time_s, heading_rad, window_s=window_s))
+    return np.degrees(np.gradient(smooth, time_s))
+
+
+def contiguous_runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Half-open index ranges [start, stop) of the runs of True in a boolean mask."""
+    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
+    d = np.diff(m.astype(np.int8))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+
+
+def find_legs(trial, heading_rad, *, leg_tolerance_deg: float = 15.0, max_turn_rate_deg_s: float = 0.5,
+              trim_s: float = 20.0, min_run_s: float = 30.0, min_leg_s: float = 60.0,
+              reciprocal_tolerance_deg: float = 30.0, min_depth_m: float = SUBMERGED_DEPTH_M) -> Legs:
+    """Find the outbound and return legs of an out-and-back run, and their steady parts.
+
+    Parameters
+    ----------
+    trial : TrialData — the out-and-back run
+    heading_rad : (n,) — a heading per sample [rad]: the AHRS yaw or the magnetic heading
+        with the current coefficients (only its steadiness and its two directions matter)
+    leg_tolerance_deg : samples within this of a leg's heading belong to it [deg]
+    max_turn_rate_deg_s : steady running turns slower than this [deg s⁻¹]
+    trim_s : cut from both ends of each steady run (dive and turn transients) [s]
+    min_run_s, min_leg_s : shortest steady run kept, shortest leg accepted [s]
+    reciprocal_tolerance_deg : the legs' headings must differ by 180° ± this [deg]
+
+    Raises
+    ------
+    LegDetectionError — no two reciprocal steady submerged headings with enough data.
+    """
+    check_positive("leg_tolerance_deg", leg_tolerance_deg)
+    t = trial.time_s
+    heading = np.asarray(heading_rad, dtype=float)
+    rate = turn_rate_deg_s(t, heading)
+    smooth = smoothed_heading_rad(t, heading)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    candidates = submerged_mask(trial, min_depth_m=min_depth_m) & (np.abs(rate) < max_turn_rate_deg_s)
+    candidates &= np.isfinite(smooth)
+    if candidates.sum() * dt < 2 * min_leg_s:
+        raise LegDetectionError(
+            f"trial {trial.trial_id or '(unnamed)'} has only {candidates.sum() * dt:.0f} s of steady submerged "
+            f"running; an out-and-back run needs two straight legs of at least {min_leg_s:g} s each")
+
+    bins = np.arange(0.0, 361.0, 5.0)
+    deg = np.mod(np.degrees(smooth[candidates]), 360.0)
+    counts, _ = np.histogram(deg, bins=bins)
+    # Circular smoothing over ±10° so that a leg near a bin edge is one peak.
+    kernel = np.ones(5)
+    padded = np.concatenate([counts[-2:], counts, counts[:2]])
+    counts_s = np.convolve(padded, kernel, mode="valid")
+    centres = 0.5 * (bins[:-1] + bins[1:])
+    first = int(np.argmax(counts_s))
+    opposite = np.abs(wrap_pi(np.radians(centres - centres[first] - 180.0))) <= np.radians(reciprocal_tolerance_deg)
+    if not opposite.any() or counts_s[opposite].max() == 0:
+        raise LegDetectionError(
+            f"trial {trial.trial_id or '(unnamed)'} has steady submerged running near {centres[first]:.0f}° "
+            "but none on the reciprocal heading: an out-and-back run needs a return leg")
+    second = int(np.flatnonzero(opposite)[np.argmax(counts_s[opposite])])
+
+    masks, headings = [], []
+    for peak in (first, second):
+        near = np.abs(wrap_pi(smooth - np.radians(centres[peak]))) <= np.radians(leg_tolerance_deg)
+        mean_dir = np.arctan2(np.sin(smooth[candidates & near]).mean(), np.cos(smooth[candidates & near]).mean())
+        near = np.abs(wrap_pi(smooth - mean_dir)) <= np.radians(leg_tolerance_deg)
+        mask = np.zeros(t.size, dtype=bool)
+        segments = []
+        for start, stop in contiguous_runs(candidates & near):
+            t0, t1 = t[start] + trim_s, t[stop - 1] - trim_s
+            if t1 - t0 < min_run_s:
+                continue
+            lo, hi = np.searchsorted(t, [t0, t1], side="left")
+            mask[lo:hi] = True
+            segments.append((float(t[lo]), float(t[hi - 1])))
+        masks.append((mask, segments))
+        headings.append(float(np.mod(np.degrees(mean_dir), 360.0)))
+
+    for (mask, _), h in zip(masks, headings):
+        if mask.sum() * dt < min_leg_s:
+            raise LegDetectionError(
+                f"the leg at heading {h:.0f}° has only {mask.sum() * dt:.0f} s of steady submerged running "
+                f"after trimming {trim_s:g} s transients; at least {min_leg_s:g} s are needed")
+    order = np.argsort([np.median(t[m]) for m, _ in masks])
+    (out_mask, out_seg), (ret_mask, ret_seg) = masks[order[0]], masks[order[1]]
+    segs = tuple([("outbound", a, b) for a, b in out_seg] + [("return", a, b) for a, b in ret_seg])
+    return Legs(out_mask, ret_mask, headings[order[0]], headings[order[1]], segs)

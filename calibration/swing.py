@@ -1,0 +1,236 @@
+"""Step 3 — the swinging fit of the remaining heading error against GPS course (SPEC §7).
+
+``δψ = ψ_ref − ψ_mag = A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ`` (eq. 19), fitted by least
+squares over the samples that have a reference heading (eq. 20); the corrected heading is
+``ψ = ψ_mag + A + B sin ψ_mag + C cos ψ_mag + D sin 2ψ_mag + E cos 2ψ_mag`` (eq. 31).
+
+The reference is GPS course over ground on straight, steady surface running only, advanced by
+the GPS delay (course lags the motion). Only the terms the reference headings determine are
+fitted: headings on one course fix A alone; two reciprocal courses cannot separate B from C
+nor D, E from A. Angles are radians inside, as in the coefficient document's ``swing_rad``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibration.errors import SwingReferenceError, check_range
+from calibration.frames import TWO_PI, wrap_2pi, wrap_pi
+from calibration.legs import turn_rate_deg_s
+
+SWING_TERMS = ("A", "B", "C", "D", "E")
+#: Term groups, added in this order while the reference headings determine them.
+_TERM_GROUPS = (("A",), ("A", "B", "C"), ("A", "B", "C", "D", "E"))
+
+
+def swing_design(heading_mag_rad) -> np.ndarray:
+    """Columns ``[1, sin ψ, cos ψ, sin 2ψ, cos 2ψ]`` of eq. 19-20, shape (n, 5)."""
+    psi = np.asarray(heading_mag_rad, dtype=float)
+    return np.column_stack([np.ones_like(psi), np.sin(psi), np.cos(psi), np.sin(2 * psi), np.cos(2 * psi)])
+
+
+def swing_correction_rad(heading_mag_rad, terms: dict) -> np.ndarray:
+    """The heading correction ``A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ`` (eq. 19) [rad]."""
+    coef = np.array([float(terms.get(k, 0.0)) for k in SWING_TERMS])
+    return swing_design(heading_mag_rad) @ coef
+
+
+def corrected_heading_rad(heading_mag_rad, terms: dict) -> np.ndarray:
+    """True heading from the magnetic heading and the swing terms, in [0, 2π) (eq. 31) [rad]."""
+    return wrap_2pi(np.asarray(heading_mag_rad, dtype=float) + swing_correction_rad(heading_mag_rad, terms))
+
+
+def _circular_interp(t_new, t, angle_rad):
+    """Interpolate an angle in time through its sine and cosine [rad]."""
+    return np.arctan2(np.interp(t_new, t, np.sin(angle_rad)), np.interp(t_new, t, np.cos(angle_rad)))
+
+
+def surface_running_mask(trial, *, min_speed_mps: float = 0.5, max_turn_rate_deg_s: float = 1.0,
+                         max_depth_m: float = 1.0, trim_s: float = 5.0) -> np.ndarray:
+    """Samples of straight, steady surface running with a valid GPS course.
+
+    GPS fix valid, course and speed present, speed ≥ ``min_speed_mps`` [m s⁻¹], depth (where
+    logged) below ``max_depth_m`` [m], course turning slower than ``max_turn_rate_deg_s``
+    [deg s⁻¹]; ``trim_s`` [s] is cut from both ends of every such run (surfacing transients).
+    """
+    t = trial.time_s
+    ok = trial.gps_valid & np.isfinite(trial.gps_course_deg) & np.isfinite(trial.gps_speed_mps)
+    ok &= np.nan_to_num(trial.gps_speed_mps, nan=0.0) >= min_speed_mps
+    if np.isfinite(trial.depth_m).any():
+        ok &= ~(np.nan_to_num(trial.depth_m, nan=0.0) > max_depth_m)
+    if ok.sum() < 3:
+        return ok
+    rate = np.zeros(t.size)
+    idx = np.flatnonzero(ok)
+    rate[idx] = turn_rate_deg_s(t[idx], np.radians(trial.gps_course_deg[idx]))
+    ok &= np.abs(rate) < max_turn_rate_deg_s
+    if trim_s > 0:
+        from calibration.legs import contiguous_runs
+        trimmed = np.zeros_like(ok)
+        for start, stop in contiguous_runs(ok):
+            lo, hi = np.searchsorted(t, [t[start] + trim_s, t[stop - 1] - trim_s])
+            trimmed[lo:hi] = hi > lo
+        ok = trimmed
+    return ok
+
+
+def reference_heading_rad(trial, gps_delay_s: float) -> np.ndarray:
+    """GPS course advanced by the GPS delay: the true heading at each sample [rad].
+
+    The course logged at ``t + delay`` describes the motion at ``t``; samples without a course
+    are NaN. Course equals heading only where there is no current and no sideslip.
+    """
+    t = trial.time_s
+    valid = np.isfinite(trial.gps_course_deg) & trial.gps_valid
+    out = np.full(t.size, np.nan)
+    if valid.sum() < 2:
+        return out
+    tv = t[valid]
+    ref = _circular_interp(t + gps_delay_s, tv, np.radians(trial.gps_course_deg[valid]))
+    # Only where t + delay falls inside a run of valid course samples (no interpolation across gaps).
+    gap_ok = np.interp(t + gps_delay_s, t, valid.astype(float)) > 0.999
+    out[gap_ok] = ref[gap_ok]
+    return out
+
+
+@dataclass(frozen=True)
+class SwingFit:
+    """Result of the swinging fit (eq. 19-20).
+
+    terms : dict A..E [rad] (undetermined terms are 0); fitted_terms / undetermined_terms say
+    which the reference headings determined; a_alone_rad : A fitted alone (the paper's
+    cross-check, 0.1309 vs A = 0.14199); residual_rms_deg : after the fit [deg];
+    heading_sectors : number of 30° sectors with reference data; gps_delay_s [s].
+    """
+
+    terms: dict
+    fitted_terms: tuple[str, ...]
+    undetermined_terms: tuple[str, ...]
+    a_alone_rad: float
+    residual_rms_deg: float
+    n_samples: int
+    heading_sectors: int
+    gps_delay_s: float
+    delay_estimated: bool
+    condition_number: float
+
+    def to_dict(self) -> dict:
+        return {
+            "terms": dict(self.terms), "fitted_terms": list(self.fitted_terms),
+            "undetermined_terms": list(self.undetermined_terms), "a_alone_rad": self.a_alone_rad,
+            "residual_rms_deg": self.residual_rms_deg, "n_samples": self.n_samples,
+            "heading_sectors": self.heading_sectors, "gps_delay_s": self.gps_delay_s,
+            "delay_estimated": self.delay_estimated, "condition_number": self.condition_number,
+        }
+
+
+def _condition(design: np.ndarray) -> float:
+    norm = np.linalg.norm(design, axis=0)
+    if np.any(norm == 0):
+        return float("inf")
+    sv = np.linalg.svd(design / norm, compute_uv=False)
+    return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+
+
+def swing_fit(heading_mag_rad, reference_rad, *, max_condition: float = 30.0, gps_delay_s: float = 0.0,
+              delay_estimated: bool = False, outlier_sigma: float = 4.0) -> SwingFit:
+    """Fit the swing terms A..E to the heading error ``δψ = ψ_ref − ψ_mag`` (eq. 19-20).
+
+    Parameters
+    ----------
+    heading_mag_rad : (n,) — calibrated magnetic heading ψ_mag [rad]
+    reference_rad : (n,) — reference (true) heading, NaN where none [rad]
+    max_condition : the largest condition number of the column-scaled design accepted for a
+        group of terms [-]; beyond it those terms are not determined by the headings
+    outlier_sigma : samples whose residual exceeds this many robust standard deviations are
+        dropped and the fit repeated once [-]
+    """
+    psi = np.asarray(heading_mag_rad, dtype=float)
+    ref = np.asarray(reference_rad, dtype=float)
+    ok = np.isfinite(psi) & np.isfinite(ref)
+    if ok.sum() < 10:
+        raise SwingReferenceError(
+            f"only {int(ok.sum())} samples have a reference heading; the swinging fit needs at least 10 samples "
+            "of straight, steady surface running with a valid GPS course")
+    psi, err = psi[ok], wrap_pi(ref[ok] - psi[ok])
+    # Unwrap the error about its circular mean so that an A near ±π does not split in two.
+    centre = float(np.arctan2(np.sin(err).mean(), np.cos(err).mean()))
+    err = centre + wrap_pi(err - centre)
+    a_alone = centre
+    design_all = swing_design(psi)
+    chosen, condition = _TERM_GROUPS[0], 1.0
+    for group in _TERM_GROUPS[1:]:
+        cols = [SWING_TERMS.index(k) for k in group]
+        c = _condition(design_all[:, cols])
+        if c <= max_condition:
+            chosen, condition = group, c
+    cols = [SWING_TERMS.index(k) for k in chosen]
+    design = design_all[:, cols]
+    keep = np.ones(err.size, dtype=bool)
+    for _ in range(2):
+        coef, *_ = np.linalg.lstsq(design[keep], err[keep], rcond=None)  # (eq. 20)
+        resid = err - design @ coef
+        robust_sd = 1.4826 * np.median(np.abs(resid - np.median(resid)))
+        new_keep = np.abs(resid) <= max(outlier_sigma * robust_sd, np.radians(0.05))
+        if new_keep.all() or new_keep.sum() < 10 or np.array_equal(new_keep, keep):
+            break
+        keep = new_keep
+    terms = {k: 0.0 for k in SWING_TERMS}
+    for k, v in zip(chosen, coef):
+        terms[k] = float(v)
+    sectors = np.unique(np.floor(np.mod(psi, TWO_PI) / np.radians(30.0)).astype(int)).size
+    return SwingFit(
+        terms=terms, fitted_terms=tuple(chosen),
+        undetermined_terms=tuple(k for k in SWING_TERMS if k not in chosen),
+        a_alone_rad=float(a_alone), residual_rms_deg=float(np.degrees(np.sqrt(np.mean(resid[keep] ** 2)))),
+        n_samples=int(keep.sum()), heading_sectors=int(sectors), gps_delay_s=float(gps_delay_s),
+        delay_estimated=delay_estimated, condition_number=float(condition))
+
+
+def estimate_gps_delay_s(trial, heading_mag_rad, *, max_delay_s: float = 6.0, step_s: float = 0.1,
+                         min_speed_mps: float = 0.5, max_turn_rate_deg_s: float = 20.0) -> float:
+    """The GPS delay that best aligns the course with the magnetic heading [s].
+
+    The delay shows only where the heading changes, so surface running including turns (up to
+    ``max_turn_rate_deg_s``) is used; the delay minimising the swing-fit residual over a grid
+    of ``step_s`` from 0 to ``max_delay_s`` is returned.
+    """
+    check_range("max_delay_s", max_delay_s, 0.0, 60.0)
+    mask = surface_running_mask(trial, min_speed_mps=min_speed_mps, max_turn_rate_deg_s=max_turn_rate_deg_s,
+                                trim_s=0.0)
+    rate = np.zeros(trial.n_samples)
+    if mask.sum() > 3:
+        rate[mask] = turn_rate_deg_s(trial.time_s[mask], np.radians(trial.gps_course_deg[mask]))
+    if mask.sum() < 10 or not (np.abs(rate[mask]) > 1.0).any():
+        raise SwingReferenceError("the GPS delay cannot be estimated: the surface running has no turns "
+                                  "(the delay only shows where the heading changes); give gps_delay_s instead")
+    delays = np.arange(0.0, max_delay_s + 1e-9, step_s)
+    costs = []
+    for d in delays:
+        ref = reference_heading_rad(trial, d)
+        ref[~mask] = np.nan
+        try:
+            costs.append(swing_fit(heading_mag_rad, ref, outlier_sigma=1e9).residual_rms_deg)
+        except SwingReferenceError:
+            costs.append(np.inf)
+    return float(delays[int(np.argmin(costs))])
+
+
+def swing_fit_trial(trial, heading_mag_rad, *, gps_delay_s: float | None = 2.0, estimate_delay: bool = False,
+                    max_condition: float = 30.0, min_speed_mps: float = 0.5,
+                    max_turn_rate_deg_s: float = 1.0) -> SwingFit:
+    """Swinging fit on a trial's straight, steady surface running (SPEC §7).
+
+    gps_delay_s : the GPS course delay [s] (default 2 s, the paper's); with
+    ``estimate_delay=True`` it is estimated from the data (:func:`estimate_gps_delay_s`).
+    """
+    estimated = False
+    if estimate_delay:
+        gps_delay_s = estimate_gps_delay_s(trial, heading_mag_rad, min_speed_mps=min_speed_mps)
+        estimated = True
+    delay = check_range("gps_delay_s", 2.0 if gps_delay_s is None else gps_delay_s, 0.0, 60.0)
+    ref = reference_heading_rad(trial, delay)
+    ref[~surface_running_mask(trial, min_speed_mps=min_speed_mps, max_turn_rate_deg_s=max_turn_rate_deg_s)] = np.nan
+    return swing_fit(heading_mag_rad, ref, max_condition=max_condition, gps_delay_s=delay, delay_estimated=estimated)

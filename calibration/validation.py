@@ -1,0 +1,100 @@
+"""Step 4 — validation of final coefficients on a separate trial (SPEC §8).
+
+Reports |H| against H0, Hh and Hz against the reference, the out-and-back step where the trial
+has legs, and heading against GPS course on straight surface running (RMS, max, by sector).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, asdict
+
+import numpy as np
+
+from calibration.errors import CalibrationError
+from calibration.frames import heading_mag_rad, level_field, wrap_pi
+from calibration.legs import find_legs
+from calibration.reference import reference_along_track
+from calibration.swing import corrected_heading_rad, reference_heading_rad, surface_running_mask
+
+SECTOR_WIDTH_DEG = 45.0
+
+
+@dataclass(frozen=True)
+class ValidationMetrics:
+    """Validation figures [nT, deg]; NaN where the trial cannot show them."""
+
+    trial_id: str
+    n_samples: int
+    total_mean_error_nT: float
+    total_rms_error_nT: float
+    horizontal_mean_error_nT: float
+    vertical_mean_error_nT: float
+    step_nT: float
+    heading_rms_deg: float
+    heading_max_deg: float
+    heading_mean_deg: float
+    n_heading_samples: int
+    heading_by_sector: tuple  # ((sector_start_deg, rms_deg, max_deg, n), ...)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["heading_by_sector"] = [
+            {"sector_start_deg": s, "rms_deg": r, "max_deg": m, "n_samples": n} for s, r, m, n in self.heading_by_sector
+        ]
+        return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()}
+
+
+def heading_errors_deg(trial, coefficients) -> tuple[np.ndarray, np.ndarray]:
+    """Corrected heading minus reference heading on straight surface running [deg].
+
+    Returns (errors, corrected headings) over the samples that have a reference.
+    """
+    psi_mag = heading_mag_rad(coefficients.field_nT(trial.mag), np.radians(trial.roll_deg),
+                              np.radians(trial.pitch_deg))
+    psi = corrected_heading_rad(psi_mag, coefficients.swing_rad)
+    ref = reference_heading_rad(trial, coefficients.gps_delay_s)
+    mask = surface_running_mask(trial) & np.isfinite(ref)
+    return np.degrees(wrap_pi(psi[mask] - ref[mask])), np.degrees(psi[mask])
+
+
+def validate(trial, coefficients, track_reference=None) -> ValidationMetrics:
+    """Apply final coefficients to a separate trial and measure what they get right (SPEC §8).
+
+    Parameters
+    ----------
+    trial : TrialData
+    coefficients : CoefficientSet
+    track_reference : TrackReference, optional — computed from the trial's track when absent
+    """
+    if trial.n_samples == 0:
+        raise CalibrationError("the validation trial has no samples")
+    ref = track_reference or reference_along_track(trial.time_s, trial.lat_deg, trial.lon_deg)
+    h_b = coefficients.field_nT(trial.mag)
+    roll, pitch = np.radians(trial.roll_deg), np.radians(trial.pitch_deg)
+    lev = level_field(h_b, roll, pitch)
+    total = np.linalg.norm(h_b, axis=1)
+    d_total = total - ref.total_nT
+    step = float("nan")
+    try:
+        legs = find_legs(trial, heading_mag_rad(h_b, roll, pitch))
+        step = float(d_total[legs.return_].mean() - d_total[legs.outbound].mean())
+    except CalibrationError:
+        pass
+    err, psi = heading_errors_deg(trial, coefficients)
+    sectors = []
+    if err.size:
+        which = np.floor(np.mod(psi, 360.0) / SECTOR_WIDTH_DEG).astype(int)
+        for k in range(int(round(360 / SECTOR_WIDTH_DEG))):
+            e = err[which == k]
+            if e.size:
+                sectors.append((k * SECTOR_WIDTH_DEG, float(np.sqrt(np.mean(e**2))), float(np.abs(e).max()), int(e.size)))
+    nan = float("nan")
+    return ValidationMetrics(
+        trial_id=trial.trial_id, n_samples=trial.n_samples,
+        total_mean_error_nT=float(d_total.mean()), total_rms_error_nT=float(np.sqrt(np.mean(d_total**2))),
+        horizontal_mean_error_nT=float(np.mean(np.hypot(lev[:, 0], lev[:, 1]) - ref.horizontal_nT)),
+        vertical_mean_error_nT=float(np.mean(lev[:, 2] - ref.down_nT)), step_nT=step,
+        heading_rms_deg=float(np.sqrt(np.mean(err**2))) if err.size else nan,
+        heading_max_deg=float(np.abs(err).max()) if err.size else nan,
+        heading_mean_deg=float(err.mean()) if err.size else nan,
+        n_heading_samples=int(err.size), heading_by_sector=tuple(sectors))
