@@ -58,12 +58,19 @@ class SphereStep:
     fit: SphereFit
     windows: tuple[WindowFit, ...]
 
+    def to_dict(self) -> dict:
+        return {"reference": self.reference.to_dict(), "fit": self.fit.to_dict(),
+                "windows": [w.to_dict() for w in self.windows]}
+
 
 @dataclass(frozen=True)
 class BackstepStep:
     reference: ReferenceField  # at the run's mid-point
     legs: Legs
     result: BackstepResult
+
+    def to_dict(self) -> dict:
+        return {"reference": self.reference.to_dict(), "legs": self.legs.to_dict(), "result": self.result.to_dict()}
 
 
 @dataclass(frozen=True)
@@ -85,6 +92,17 @@ class CalibrationResult:
     @property
     def failed_reasons(self) -> list[str]:
         return [f"{g.name}: {g.reason}" for g in self.gates if not g.passed]
+
+    def to_record(self) -> dict:
+        """Every step's outputs as JSON-ready dicts, keyed by the step names the pipeline records."""
+        return {
+            "sphere_fit": self.sphere.to_dict(),
+            "backstep": self.backstep.to_dict(),
+            "swing_fit": self.swing.to_dict(),
+            "validation": None if self.validation is None else self.validation.to_dict(),
+            "gates": [g.to_dict() for g in self.gates],
+            "coefficients": self.coefficients.to_document_fields(),
+        }
 
     def quality(self) -> dict:
         return quality_section(self.sphere, self.backstep, self.swing, self.validation, self.gates)

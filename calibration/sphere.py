@@ -240,7 +240,7 @@ class WindowFit:
 
 def detect_spin_phases(time_s, roll_deg, pitch_deg, yaw_deg=None, *, window_s: float = 20.0,
                        roll_active_deg: float = 10.0, pitch_active_deg: float = 3.0,
-                       yaw_active_deg: float = 30.0) -> list[tuple[str, float, float]]:
+                       yaw_active_deg: float = 10.0) -> list[tuple[str, float, float]]:
     """Split a spin test into phases by which rotations are active, like the paper's Table 2.
 
     Each ``window_s`` window is labelled by the angles whose range exceeds the thresholds
