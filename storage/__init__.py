@@ -1,0 +1,21 @@
+"""Storage of trial logs, the calibration catalog and coefficient versions (issue 3).
+
+Trial logs (SPEC §10) are checked and stored as zstd Parquet, partitioned by vehicle and trial;
+everything else lives in one DuckDB catalog file; the published coefficient document of each
+vehicle (SPEC §11) is also kept as a plain JSON file for the vehicles' hot path. Start with
+:meth:`Store.open`. See ``storage/README.md`` for the layout, the concurrency and crash-safety
+design and how to query a store with DuckDB.
+
+May import: calibration (types and constants only), pyarrow, duckdb, numpy, the standard library.
+"""
+
+from storage.errors import (ConflictError, IngestError, InvalidDocumentError, InvalidIdentifierError,
+                            NotFoundError, StoreError)
+from storage.paths import check_vehicle_id, resolve_home, safe_source_name
+from storage.schema import TRIAL_SCHEMA
+from storage.store import Store, TrialRecord, hash_secret
+
+__all__ = [
+    "Store", "TrialRecord", "TRIAL_SCHEMA", "resolve_home", "check_vehicle_id", "safe_source_name", "hash_secret",
+    "StoreError", "IngestError", "NotFoundError", "ConflictError", "InvalidIdentifierError", "InvalidDocumentError",
+]

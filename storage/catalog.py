@@ -1,0 +1,169 @@
+"""The DuckDB catalog file and the one way to reach it: short connections under a file lock.
+
+DuckDB lets one process hold a database file open for writing, and while it does, other
+processes cannot open it at all, not even read-only. The API server, the pipeline worker and
+the CLI share one store, so no process keeps the catalog open: every access opens a connection,
+does its work and closes it, under an ``fcntl.flock`` on ``<home>/catalog.lock``:
+
+- writes take the lock exclusively and a read-write connection, inside one transaction;
+- reads take it shared and a ``read_only=True`` connection, so readers run side by side.
+
+``flock`` waits, so a caller never sees DuckDB's "Could not set lock" error; opening is also
+retried on ``duckdb.IOException`` for a few seconds in case a program that does not take the
+lock (a DuckDB CLI left open on the file) holds it, and then fails with a hint.
+A connection costs ~25 ms to open; the lock serialises writers, which are short.
+
+Schema migrations are numbered SQL files in ``storage/migrations``; :func:`migrate` applies the
+ones a file has not seen, each in its own transaction, and records them in ``schema_version``.
+Larger queries are SQL files in ``storage/queries`` loaded by :func:`load_sql`.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import re
+import time
+from contextlib import contextmanager
+from datetime import datetime, timezone
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+
+import duckdb
+
+from storage.errors import ConflictError, StoreError
+
+CATALOG_FILE = "catalog.duckdb"
+LOCK_FILE = "catalog.lock"
+CONNECT_RETRIES = 8
+CONFIG = {"autoinstall_known_extensions": False}
+
+
+@lru_cache(maxsize=None)
+def load_sql(name: str) -> str:
+    """The text of ``storage/queries/<name>.sql``."""
+    return resources.files("storage").joinpath("queries", f"{name}.sql").read_text()
+
+
+def migrations() -> list[tuple[int, str, str]]:
+    """(number, name, sql) of every migration file, in order."""
+    found = []
+    for entry in resources.files("storage").joinpath("migrations").iterdir():
+        m = re.fullmatch(r"(\d{3})_(\w+)\.sql", entry.name)
+        if m:
+            found.append((int(m.group(1)), m.group(2), entry.read_text()))
+    return sorted(found)
+
+
+def quote_identifier(name: str) -> str:
+    return '"' + name.replace('"', '""') + '"'
+
+
+class Catalog:
+    """Access to ``<home>/catalog.duckdb``; see the module docstring for the locking rules."""
+
+    def __init__(self, home: Path):
+        self.home = home
+        self.path = home / CATALOG_FILE
+        self.lock_path = home / LOCK_FILE
+
+    @contextmanager
+    def _flock(self, mode: int):
+        fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, mode)
+            yield
+        finally:
+            os.close(fd)  # closing the descriptor releases the lock (also when the process dies)
+
+    def _connect(self, read_only: bool) -> duckdb.DuckDBPyConnection:
+        delay = 0.02
+        for attempt in range(CONNECT_RETRIES):
+            try:
+                return duckdb.connect(str(self.path), read_only=read_only, config=CONFIG)
+            except duckdb.IOException as e:
+                last = e
+                time.sleep(delay)
+                delay = min(delay * 2, 1.0)
+        raise StoreError(
+            f"catalog {self.path} cannot be opened: {str(last).splitlines()[0]} — another program (a DuckDB "
+            "CLI or notebook?) holds the file open; close it, or query a copy made with Store.snapshot_catalog()"
+        ) from last
+
+    @contextmanager
+    def exclusive(self):
+        """A read-write connection while holding the exclusive lock (commit yourself, see
+        :func:`transaction`); files written after the commit are still under the lock."""
+        with self._flock(fcntl.LOCK_EX):
+            con = self._connect(read_only=False)
+            try:
+                with _driver_errors(self.path):
+                    yield con
+            finally:
+                con.close()
+
+    @contextmanager
+    def shared(self):
+        """A read-only connection while holding the shared lock."""
+        with self._flock(fcntl.LOCK_SH):
+            con = self._connect(read_only=True)
+            try:
+                with _driver_errors(self.path):
+                    yield con
+            finally:
+                con.close()
+
+    @contextmanager
+    def shared_lock(self):
+        """The shared lock alone (to copy the file, for example)."""
+        with self._flock(fcntl.LOCK_SH):
+            yield
+
+
+@contextmanager
+def transaction(con: duckdb.DuckDBPyConnection):
+    con.execute("BEGIN TRANSACTION")
+    try:
+        yield con
+    except BaseException:
+        try:
+            con.execute("ROLLBACK")
+        except duckdb.Error:
+            pass
+        raise
+    con.execute("COMMIT")
+
+
+@contextmanager
+def _driver_errors(path: Path):
+    try:
+        yield
+    except StoreError:
+        raise
+    except duckdb.ConstraintException as e:
+        raise ConflictError(f"the catalog refused the change: {str(e).splitlines()[0]}") from e
+    except duckdb.Error as e:
+        raise StoreError(f"catalog {path}: {type(e).__name__}: {str(e).splitlines()[0]} — if the file is "
+                         "damaged, restore it from a backup; trial data in trials/ is untouched") from e
+
+
+def schema_version(con) -> int:
+    con.execute("CREATE TABLE IF NOT EXISTS schema_version (version INTEGER PRIMARY KEY, name VARCHAR NOT NULL, "
+                "applied_at TIMESTAMP NOT NULL)")
+    return con.execute("SELECT coalesce(max(version), 0) FROM schema_version").fetchone()[0]
+
+
+def migrate(con, upto: int | None = None) -> list[int]:
+    """Apply the migrations newer than the file's schema version (up to ``upto``); return them."""
+    current = schema_version(con)
+    applied = []
+    for number, name, sql in migrations():
+        if number <= current or (upto is not None and number > upto):
+            continue
+        with transaction(con):
+            con.execute(sql)
+            con.execute("INSERT INTO schema_version VALUES (?, ?, ?)",
+                        [number, name, datetime.now(timezone.utc).replace(tzinfo=None)])
+        applied.append(number)
+    return applied

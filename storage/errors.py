@@ -1,0 +1,61 @@
+"""Exceptions of the store: one base type, a few specific ones, each message one line to act on.
+
+Driver errors (DuckDB, pyarrow, the file system) are re-raised as these with a hint; callers
+(API, CLI, flows) catch :class:`StoreError` or one of its subclasses and show ``str(e)``.
+"""
+
+from __future__ import annotations
+
+
+class StoreError(Exception):
+    """Something in the store went wrong; the message says what and what to do about it."""
+
+
+class IngestError(StoreError, ValueError):
+    """A trial log breaks the SPEC §10 contract and was refused; nothing was stored.
+
+    Attributes
+    ----------
+    file : str — the file (or source name) that was refused
+    column : str or None — the offending column, where one applies
+    row : int or None — the first offending data row, 1-based (row 1 is the first row after
+        the CSV header, or the first row of a Parquet file)
+    value : object or None — the offending value as read
+    problem : str — what is wrong, in words
+    """
+
+    def __init__(self, problem: str, *, file: str, column: str | None = None,
+                 row: int | None = None, value=None, hint: str | None = None):
+        self.file = file
+        self.column = column
+        self.row = row
+        self.value = value
+        self.problem = problem
+        where = [f"{file}:"]
+        if column is not None:
+            where.append(f"column {column!r}")
+        if row is not None:
+            where.append(f"data row {row}")
+        if value is not None:
+            where.append(f"value {value!r}")
+        text = " ".join(where[:1]) + (" " + ", ".join(where[1:]) + ":" if len(where) > 1 else "")
+        message = f"{text} {problem}"
+        if hint:
+            message += f" ({hint})"
+        super().__init__(message)
+
+
+class NotFoundError(StoreError, LookupError):
+    """The vehicle, trial, run, version or token asked for does not exist."""
+
+
+class ConflictError(StoreError):
+    """The request contradicts what the store holds (for example publishing a published version)."""
+
+
+class InvalidIdentifierError(StoreError, ValueError):
+    """A vehicle id, trial id or file name is not acceptable (it could escape the store's folder)."""
+
+
+class InvalidDocumentError(StoreError, ValueError):
+    """A coefficient document lacks a field a vehicle needs, or holds an impossible value."""

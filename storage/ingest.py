@@ -1,0 +1,644 @@
+"""Reading, checking and staging trial logs (SPEC §10) — streamed, vectorised, nothing left on refusal.
+
+A file is read in chunks (CSV: byte ranges cut at line ends, each parsed by pyarrow's
+multi-threaded reader; Parquet: record batches), every chunk is converted to the canonical
+schema of :mod:`storage.schema` and checked with numpy (the last time of the previous chunk
+carries the "strictly increasing" check across chunks), and written to a staging Parquet file
+by a background thread while the next chunk is parsed. The file's bytes are hashed as they
+are read. The result is a :class:`StagedTrial` in a private staging folder; the store moves it
+into the dataset and catalogues it (:mod:`storage.store`). On any refusal the staging folder is
+removed and :class:`storage.errors.IngestError` names the file, column, data row and value.
+
+May import: calibration (constants), pyarrow, numpy, the standard library.
+"""
+
+from __future__ import annotations
+
+import csv
+import difflib
+import hashlib
+import io
+import os
+import re
+import shutil
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pcsv
+import pyarrow.parquet as pq
+
+from storage import _faults
+from storage.errors import IngestError
+from storage.schema import (COMPRESSION, COMPRESSION_LEVEL, FALSE_VALUES, FLOAT_COLUMNS, NULL_VALUES,
+                            RANGE_LIMITS, REQUIRED_COLUMNS, TIME_TYPE, TRIAL_COLUMNS, TRIAL_SCHEMA,
+                            TRUE_VALUES)
+
+#: Bytes of CSV parsed at a time; memory stays a small multiple of this [bytes].
+CSV_CHUNK_BYTES = 32 << 20
+#: Rows per record batch read from Parquet.
+PARQUET_BATCH_ROWS = 262_144
+#: Float epoch seconds must fall in 1970-01-01 .. 2100-01-01 (catches milliseconds by mistake) [s].
+EPOCH_S_RANGE = (0.0, 4_102_444_800.0)
+
+PARQUET_MAGIC = b"PAR1"
+#: The canonical schema before the checks (time may still hold nulls, which the checker reports).
+_CONFORMED_SCHEMA = TRIAL_SCHEMA.set(0, TRIAL_SCHEMA.field("time").with_nullable(True))
+DATA_FILE = "part-0.parquet"
+
+
+@dataclass(frozen=True)
+class StagedTrial:
+    """A checked trial log written to a staging folder, not yet visible in the store."""
+
+    staging_dir: Path
+    content_sha256: str
+    n_rows: int
+    start_us: int
+    end_us: int
+    site_lat_deg: float | None
+    site_lon_deg: float | None
+    columns_present: tuple[str, ...]
+
+    @property
+    def data_file(self) -> Path:
+        return self.staging_dir / DATA_FILE
+
+
+# --------------------------------------------------------------------------------------------
+# Column names
+
+
+def check_column_names(names: list[str], label: str) -> None:
+    """Refuse duplicate, unknown (likely misspelled) and missing columns, naming them."""
+    seen = set()
+    for name in names:
+        if name in seen:
+            raise IngestError("the column appears twice in the header", file=label, column=name)
+        seen.add(name)
+    for name in names:
+        if name not in TRIAL_COLUMNS:
+            close = difflib.get_close_matches(name, TRIAL_COLUMNS, n=1, cutoff=0.6)
+            hint = f"did you mean {close[0]!r}?" if close else f"the contract's columns are {', '.join(TRIAL_COLUMNS)}"
+            raise IngestError("is not a column of the trial-log contract (SPEC §10)", file=label,
+                              column=name, hint=hint)
+    for name in REQUIRED_COLUMNS:
+        if name not in seen:
+            hint = "the header has " + (", ".join(repr(n) for n in names) if names else "no columns")
+            if len(names) == 1 and (";" in names[0] or "\t" in names[0]):
+                hint = "the header looks separated by ';' or tabs; use commas"
+            raise IngestError("required column is missing", file=label, column=name, hint=hint)
+
+
+# --------------------------------------------------------------------------------------------
+# Conversion of any batch to the canonical schema
+
+
+def _casts(arr: pa.Array, typ: pa.DataType) -> bool:
+    try:
+        pc.cast(arr, typ)
+        return True
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        return False
+
+
+def _first_failure(arr: pa.Array, typ: pa.DataType) -> int | None:
+    """Index of the first element that does not convert to ``typ`` (bisection, O(n) casts)."""
+    if _casts(arr, typ):
+        return None
+    lo, hi = 0, len(arr)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if _casts(arr.slice(lo, mid - lo), typ):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def _py(value):
+    return value.as_py() if isinstance(value, pa.Scalar) else value
+
+
+def _cast_column(arr: pa.Array, name: str, typ: pa.DataType, label: str, row_offset: int) -> pa.Array:
+    try:
+        return pc.cast(arr, typ)
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as e:
+        index = _first_failure(arr, typ)
+        kind = "a number" if pa.types.is_floating(typ) else "a boolean" if pa.types.is_boolean(typ) else str(typ)
+        if index is None:
+            raise IngestError(f"type {arr.type} cannot be read as {kind}: {e}", file=label, column=name) from e
+        raise IngestError(f"is not {kind}", file=label, column=name, row=row_offset + index + 1,
+                          value=_py(arr[index])) from e
+
+
+def _time_column(arr: pa.Array, label: str, row_offset: int) -> pa.Array:
+    """``time`` as timestamp[us, UTC] from a timestamp (naive means UTC), float seconds or text."""
+    typ = arr.type
+    if pa.types.is_timestamp(typ):
+        if typ.unit != "us":
+            arr = pc.cast(arr, pa.timestamp("us", tz=typ.tz), safe=False)
+        return pc.cast(arr, TIME_TYPE)  # a naive timestamp is taken as UTC
+    if pa.types.is_integer(typ) or pa.types.is_floating(typ) or pa.types.is_decimal(typ):
+        seconds = pc.cast(arr, pa.float64()).to_numpy(zero_copy_only=False)
+        bad = ~(np.isfinite(seconds) & (seconds >= EPOCH_S_RANGE[0]) & (seconds < EPOCH_S_RANGE[1]))
+        bad &= ~np.isnan(seconds)  # missing times are reported by the checker
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise IngestError("is not a time in seconds since the Unix epoch between 1970 and 2100",
+                              file=label, column="time", row=row_offset + i + 1, value=float(seconds[i]),
+                              hint="milliseconds or a relative clock are not accepted")
+        micros = np.rint(seconds * 1e6)
+        mask = np.isnan(micros)
+        return pa.array(np.where(mask, 0, micros).astype(np.int64), type=pa.int64(),
+                        mask=mask if mask.any() else None).cast(TIME_TYPE)
+    if pa.types.is_string(typ) or pa.types.is_large_string(typ):
+        return _cast_column(arr, "time", TIME_TYPE, label, row_offset)
+    if pa.types.is_null(typ):
+        return pa.nulls(len(arr), TIME_TYPE)
+    raise IngestError(f"has type {typ}; expected a timestamp or float seconds since the Unix epoch",
+                      file=label, column="time")
+
+
+def _bool_column(arr: pa.Array, label: str, row_offset: int) -> pa.Array:
+    typ = arr.type
+    if pa.types.is_boolean(typ):
+        return arr
+    if pa.types.is_integer(typ) or pa.types.is_floating(typ):
+        as_float = pc.cast(arr, pa.float64()).to_numpy(zero_copy_only=False)
+        missing = np.isnan(as_float)
+        return pa.array(np.nan_to_num(as_float) != 0, mask=missing if missing.any() else None)
+    return _cast_column(arr, "gps_valid", pa.bool_(), label, row_offset)
+
+
+def conform_batch(batch: pa.RecordBatch | pa.Table, label: str, row_offset: int) -> pa.RecordBatch:
+    """A batch with any column types, converted to :data:`storage.schema.TRIAL_SCHEMA`.
+
+    Absent optional float columns become null; an absent ``gps_valid`` becomes "a GNSS course
+    is present". NaN becomes null. Conversion failures name the column and first data row.
+    """
+    names = batch.schema.names
+    n = batch.num_rows
+
+    def column(name):
+        col = batch.column(names.index(name))
+        return col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+
+    arrays = [_time_column(column("time"), label, row_offset)]
+    floats = {}
+    for name in FLOAT_COLUMNS:
+        if name in names:
+            arr = column(name)
+            if arr.type != pa.float64():
+                arr = _cast_column(arr, name, pa.float64(), label, row_offset)
+            values = arr.to_numpy(zero_copy_only=False)
+            if arr.null_count != int(np.isnan(values).sum()):  # NaN present, not only nulls
+                arr = pa.array(values, type=pa.float64(), from_pandas=True)
+            floats[name] = (arr, values)
+        else:
+            floats[name] = (pa.nulls(n, pa.float64()), None)
+    if "gps_valid" in names:
+        valid = _bool_column(column("gps_valid"), label, row_offset)
+    else:
+        valid = pc.is_valid(floats["gps_course_deg"][0])
+    for name in TRIAL_COLUMNS[1:]:
+        arrays.append(valid if name == "gps_valid" else floats[name][0])
+    return pa.RecordBatch.from_arrays(arrays, schema=_CONFORMED_SCHEMA)
+
+
+# --------------------------------------------------------------------------------------------
+# Checks across batches
+
+
+class TrialChecker:
+    """Checks canonical batches in order and accumulates the trial's summary figures."""
+
+    def __init__(self, label: str):
+        self.label = label
+        self.n_rows = 0
+        self.start_us: int | None = None
+        self.end_us: int | None = None
+        self._lat_sum = self._lon_sum = 0.0
+        self._pos_count = 0
+
+    def check(self, batch: pa.RecordBatch) -> pa.RecordBatch:
+        """Check one canonical batch; return it with ``time`` marked non-nullable."""
+        offset = self.n_rows
+        n = batch.num_rows
+        time = batch.column(0)
+        if time.null_count:
+            i = int(np.flatnonzero(time.is_null().to_numpy(zero_copy_only=False))[0])
+            raise IngestError("time is missing", file=self.label, column="time", row=offset + i + 1)
+        t = time.cast(pa.int64()).to_numpy()
+        if n:
+            steps = np.diff(t, prepend=self.end_us if self.end_us is not None else t[0] - 1)
+            if (steps <= 0).any():
+                i = int(np.flatnonzero(steps <= 0)[0])
+                previous = t[i - 1] if i > 0 else self.end_us
+                raise IngestError(
+                    f"time is not strictly increasing (the row before has {_iso(previous)})",
+                    file=self.label, column="time", row=offset + i + 1, value=_iso(t[i]))
+        for name, (low, high) in RANGE_LIMITS.items():
+            values = batch.column(TRIAL_SCHEMA.get_field_index(name)).to_numpy(zero_copy_only=False)
+            bad = (values < low) | (values > high)  # NaN compares False: missing is allowed
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise IngestError(f"is outside [{low:g}, {high:g}] degrees", file=self.label, column=name,
+                                  row=offset + i + 1, value=float(values[i]))
+        lat = batch.column(TRIAL_SCHEMA.get_field_index("lat_deg")).to_numpy(zero_copy_only=False)
+        lon = batch.column(TRIAL_SCHEMA.get_field_index("lon_deg")).to_numpy(zero_copy_only=False)
+        ok = np.isfinite(lat) & np.isfinite(lon)
+        self._lat_sum += float(lat[ok].sum())
+        self._lon_sum += float(lon[ok].sum())
+        self._pos_count += int(ok.sum())
+        if n:
+            if self.start_us is None:
+                self.start_us = int(t[0])
+            self.end_us = int(t[-1])
+        self.n_rows += n
+        return pa.RecordBatch.from_arrays(batch.columns, schema=TRIAL_SCHEMA)
+
+    def finish(self) -> None:
+        if self.n_rows == 0:
+            raise IngestError("the file has no data rows", file=self.label)
+
+    @property
+    def site(self) -> tuple[float | None, float | None]:
+        if self._pos_count == 0:
+            return None, None
+        return self._lat_sum / self._pos_count, self._lon_sum / self._pos_count
+
+
+def _iso(micros) -> str:
+    return str(np.datetime64(int(micros), "us")) + "Z"
+
+
+# --------------------------------------------------------------------------------------------
+# Staging
+
+
+class _StagingWriter:
+    """Writes canonical batches to ``<staging>/part-0.parquet`` on a background thread."""
+
+    def __init__(self, staging_dir: Path):
+        self.path = staging_dir / DATA_FILE
+        self._writer = pq.ParquetWriter(self.path, TRIAL_SCHEMA, compression=COMPRESSION,
+                                        compression_level=COMPRESSION_LEVEL)
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="magcal-parquet")
+        self._pending = None
+
+    def write(self, batch: pa.RecordBatch) -> None:
+        if self._pending is not None:
+            self._pending.result()  # at most one batch in flight: memory stays bounded
+        self._pending = self._pool.submit(self._writer.write_batch, batch)
+
+    def close(self) -> None:
+        try:
+            if self._pending is not None:
+                self._pending.result()
+        finally:
+            self._pool.shutdown(wait=True)
+            self._writer.close()
+        _fsync_file(self.path)
+
+    def abort(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        try:
+            self._writer.close()
+        except Exception:  # the staging folder is removed anyway
+            pass
+
+
+def _fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def stage_batches(batches, label: str, staging_dir: Path, *, content_sha256=None) -> StagedTrial:
+    """Conform, check and write an iterable of batches; ``content_sha256`` may be a callable
+    evaluated after the batches are exhausted (the CSV reader hashes as it reads)."""
+    checker = TrialChecker(label)
+    writer = _StagingWriter(staging_dir)
+    present: tuple[str, ...] = ()
+    try:
+        for raw in batches:
+            if not present:
+                present = tuple(c for c in TRIAL_COLUMNS if c in raw.schema.names)
+            writer.write(checker.check(conform_batch(raw, label, checker.n_rows)))
+            _faults.hook("ingest_mid_write", staging_dir.parent.parent)
+        checker.finish()
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    digest = content_sha256() if callable(content_sha256) else content_sha256
+    lat, lon = checker.site
+    return StagedTrial(staging_dir, digest, checker.n_rows, checker.start_us, checker.end_us, lat, lon, present)
+
+
+def _check_only(batches, label: str) -> TrialChecker:
+    checker = TrialChecker(label)
+    for raw in batches:
+        checker.check(conform_batch(raw, label, checker.n_rows))
+    checker.finish()
+    return checker
+
+
+# --------------------------------------------------------------------------------------------
+# CSV
+
+
+_COLUMN_ERROR = re.compile(r"In CSV column #(\d+): .*?CSV conversion error to ([^:]+): invalid value '(.*)'", re.S)
+_FIELDS_ERROR = re.compile(r"Expected (\d+) columns, got (\d+)")
+
+
+class _CsvReader:
+    """Yields record batches of a CSV file, chunk by chunk, hashing every byte read."""
+
+    def __init__(self, path: Path, label: str, chunk_bytes: int = CSV_CHUNK_BYTES):
+        self.path = path
+        self.label = label
+        self.chunk_bytes = chunk_bytes
+        self.hasher = hashlib.sha256()
+
+    def _fail_not_csv(self, why: str):
+        raise IngestError(f"is not a CSV text file ({why})", file=self.label,
+                          hint="a trial log is comma-separated UTF-8 text with a header row, or Parquet")
+
+    def _header(self, head: bytes) -> tuple[list[str], int]:
+        if not head:
+            raise IngestError("the file is empty", file=self.label)
+        if head.startswith(PARQUET_MAGIC):
+            self._fail_not_csv("it starts with the Parquet magic bytes; name it .parquet")
+        if b"\x00" in head[:65536]:
+            self._fail_not_csv("it holds binary NUL bytes")
+        nl = head.find(b"\n")
+        line = head if nl < 0 else head[:nl]
+        try:
+            text = line.decode("utf-8-sig").rstrip("\r")
+        except UnicodeDecodeError:
+            self._fail_not_csv("its first line is not UTF-8 text")
+        if not text.strip():
+            raise IngestError("the first line (the header) is empty", file=self.label)
+        names = [n.strip() for n in next(csv.reader([text]))]
+        check_column_names(names, self.label)
+        return names, (len(head) if nl < 0 else nl + 1)
+
+    def _time_type(self, first_line: bytes) -> pa.DataType:
+        fields = next(csv.reader([first_line.decode("utf-8", "replace").rstrip("\r")]), [])
+        value = fields[self.names.index("time")].strip() if len(fields) > self.names.index("time") else ""
+        try:
+            float(value)
+            return pa.float64()
+        except ValueError:
+            pass
+        if re.search(r"(Z|[+-]\d\d:?\d\d)$", value):
+            return TIME_TYPE
+        return pa.timestamp("us")  # an ISO time without zone is taken as UTC
+
+    def _options(self, types: dict) -> tuple:
+        read = pcsv.ReadOptions(column_names=self.names, use_threads=True, block_size=4 << 20)
+        convert = pcsv.ConvertOptions(column_types=types, null_values=NULL_VALUES, true_values=TRUE_VALUES,
+                                      false_values=FALSE_VALUES, strings_can_be_null=True,
+                                      quoted_strings_can_be_null=True)
+        return read, convert
+
+    def _parse(self, chunk: bytes, row_offset: int) -> pa.Table:
+        read, convert = self._options(self.types)
+        try:
+            return pcsv.read_csv(pa.BufferReader(chunk), read_options=read, convert_options=convert)
+        except pa.ArrowInvalid as e:
+            self._explain(chunk, row_offset, e)
+
+    def _explain(self, chunk: bytes, row_offset: int, error: Exception):
+        text = str(error)
+        m = _COLUMN_ERROR.search(text)
+        if m:
+            name = self.names[int(m.group(1))]
+            as_text = {n: pa.string() for n in self.names}
+            read, convert = self._options(as_text)
+            convert.include_columns = [name]
+            try:
+                strings = pcsv.read_csv(pa.BufferReader(chunk), read_options=read,
+                                        convert_options=convert).column(0).combine_chunks()
+            except pa.ArrowInvalid:
+                strings = None
+            index = None if strings is None else _first_failure(strings, self.types[name])
+            if index is None and strings is not None:
+                found = pc.index(strings, m.group(3)).as_py()
+                index = found if found >= 0 else None
+            what = "a number" if name in FLOAT_COLUMNS else "a boolean" if name == "gps_valid" else "a time"
+            raise IngestError(f"is not {what}", file=self.label, column=name,
+                              row=None if index is None else row_offset + index + 1,
+                              value=m.group(3)) from error
+        m = _FIELDS_ERROR.search(text)
+        if m:
+            row, line = self._find_ragged_row(chunk, len(self.names))
+            raise IngestError(f"has {m.group(2)} fields, the header has {m.group(1)} (a truncated or "
+                              "damaged line?)", file=self.label,
+                              row=None if row is None else row_offset + row,
+                              value=None if line is None else line[:80]) from error
+        if "UTF8" in text or "utf8" in text.lower():
+            self._fail_not_csv("it is not UTF-8 text")
+        raise IngestError(f"cannot be read as CSV: {text}", file=self.label) from error
+
+    @staticmethod
+    def _find_ragged_row(chunk: bytes, n_fields: int):
+        """First non-empty line (1-based among non-empty lines) whose field count differs."""
+        row = 0
+        for raw in io.TextIOWrapper(io.BytesIO(chunk), encoding="utf-8", errors="replace", newline=""):
+            line = raw.rstrip("\r\n")
+            if not line:
+                continue
+            row += 1
+            if len(next(csv.reader([line]))) != n_fields:
+                return row, line
+        return None, None
+
+    def batches(self):
+        with open(self.path, "rb") as f:
+            head = f.read(self.chunk_bytes)
+            self.hasher.update(head)
+            self.names, start = self._header(head)
+            pending = head[start:]
+            first_nl = pending.find(b"\n")
+            self.types = {n: (pa.bool_() if n == "gps_valid" else pa.float64()) for n in self.names}
+            self.types["time"] = self._time_type(pending if first_nl < 0 else pending[:first_nl])
+            rows = 0
+            eof = False
+            while True:
+                if not eof:
+                    more = f.read(self.chunk_bytes)
+                    self.hasher.update(more)
+                    eof = not more
+                    buf = pending + more if more else pending
+                else:
+                    buf = pending
+                if not eof:
+                    cut = buf.rfind(b"\n") + 1
+                    if cut == 0:
+                        if len(buf) > 4 * self.chunk_bytes:
+                            self._fail_not_csv(f"no line break in {len(buf)} bytes")
+                        pending = buf
+                        continue
+                    chunk, pending = buf[:cut], buf[cut:]
+                else:
+                    chunk, pending = buf, b""
+                if chunk.strip():
+                    if b"\x00" in chunk:
+                        self._fail_not_csv(f"binary NUL bytes after data row {rows}")
+                    table = self._parse(chunk, rows)
+                    for batch in table.to_batches(max_chunksize=None):
+                        rows += batch.num_rows
+                        yield batch
+                if eof:
+                    break
+
+
+def stage_csv(path: Path, label: str, staging_dir: Path) -> StagedTrial:
+    reader = _CsvReader(path, label)
+    return stage_batches(reader.batches(), label, staging_dir, content_sha256=lambda: reader.hasher.hexdigest())
+
+
+# --------------------------------------------------------------------------------------------
+# Parquet
+
+
+def _open_parquet(path: Path, label: str) -> pq.ParquetFile:
+    size = path.stat().st_size
+    if size == 0:
+        raise IngestError("the file is empty", file=label)
+    with open(path, "rb") as f:
+        head = f.read(4)
+        f.seek(max(0, size - 4))
+        tail = f.read(4)
+    if head != PARQUET_MAGIC:
+        raise IngestError("is not a Parquet file (it does not start with the PAR1 magic bytes)", file=label,
+                          hint="CSV logs must be named .csv")
+    if tail != PARQUET_MAGIC or size < 12:
+        raise IngestError("is a truncated Parquet file (the footer is missing); copy it again", file=label)
+    try:
+        pf = pq.ParquetFile(path)
+    except (pa.ArrowException, OSError) as e:
+        raise IngestError(f"is a corrupt Parquet file ({e}); copy it again", file=label) from e
+    check_column_names(pf.schema_arrow.names, label)
+    return pf
+
+
+def _parquet_batches(pf: pq.ParquetFile, label: str):
+    rows = 0
+    try:
+        for batch in pf.iter_batches(batch_size=PARQUET_BATCH_ROWS, use_threads=True):
+            rows += batch.num_rows
+            yield batch
+    except (pa.ArrowException, OSError) as e:
+        raise IngestError(f"is a corrupt Parquet file: reading failed after data row {rows} ({e}); "
+                          "copy it again", file=label) from e
+
+
+def _is_canonical(pf: pq.ParquetFile) -> bool:
+    if not pf.schema_arrow.equals(TRIAL_SCHEMA, check_metadata=False):
+        return False
+    meta = pf.metadata
+    return all(meta.row_group(g).column(c).compression == "ZSTD"
+               for g in range(meta.num_row_groups) for c in range(meta.num_columns))
+
+
+def _has_nan(batch: pa.RecordBatch) -> bool:
+    for name in FLOAT_COLUMNS:
+        col = batch.column(batch.schema.get_field_index(name))
+        if int(np.isnan(col.to_numpy(zero_copy_only=False)).sum()) != col.null_count:
+            return True
+    return False
+
+
+def _sha256_file(path: Path, copy_to: Path | None = None) -> str:
+    hasher = hashlib.sha256()
+    with open(path, "rb") as src:
+        dst = open(copy_to, "wb") if copy_to is not None else None
+        try:
+            while block := src.read(8 << 20):
+                hasher.update(block)
+                if dst is not None:
+                    dst.write(block)
+            if dst is not None:
+                dst.flush()
+                os.fsync(dst.fileno())
+        finally:
+            if dst is not None:
+                dst.close()
+    return hasher.hexdigest()
+
+
+def stage_parquet(path: Path, label: str, staging_dir: Path) -> StagedTrial:
+    pf = _open_parquet(path, label)
+    if _is_canonical(pf):
+        # Already in the stored form: keep the bytes as they are (and the hash with them), after
+        # checking every row. A file that holds NaN is rewritten, so the store only has nulls.
+        target = staging_dir / DATA_FILE
+        digest = _sha256_file(path, copy_to=target)
+        staged_pf = pq.ParquetFile(target)
+        has_nan = False
+        checker = TrialChecker(label)
+        for raw in _parquet_batches(staged_pf, label):
+            has_nan = has_nan or _has_nan(raw)
+            checker.check(conform_batch(raw, label, checker.n_rows))
+        checker.finish()
+        staged_pf.close()
+        if not has_nan:
+            lat, lon = checker.site
+            return StagedTrial(staging_dir, digest, checker.n_rows, checker.start_us, checker.end_us,
+                               lat, lon, tuple(TRIAL_COLUMNS))
+        target.unlink()
+        return stage_batches(_parquet_batches(pf, label), label, staging_dir, content_sha256=digest)
+    digest = _sha256_file(path)
+    return stage_batches(_parquet_batches(pf, label), label, staging_dir, content_sha256=digest)
+
+
+def stage_file(path: Path, label: str, staging_dir: Path) -> StagedTrial:
+    """Stage a CSV or Parquet trial log; the format is told by the first bytes, not the name."""
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(4)
+    except FileNotFoundError as e:
+        raise IngestError("the file does not exist", file=label) from e
+    except IsADirectoryError as e:
+        raise IngestError("is a folder, not a file", file=label) from e
+    suffix = path.suffix.lower()
+    if magic == PARQUET_MAGIC or suffix in (".parquet", ".pq"):
+        return stage_parquet(path, label, staging_dir)
+    return stage_csv(path, label, staging_dir)
+
+
+def table_sha256(table: pa.Table) -> str:
+    """A content hash of a table (its Arrow IPC stream), for tables that come from no file."""
+    sink = pa.BufferOutputStream()
+    with pa.ipc.new_stream(sink, table.schema) as writer:
+        writer.write_table(table)
+    return hashlib.sha256(sink.getvalue()).hexdigest()
+
+
+def stage_table(table, label: str, staging_dir: Path, content_sha256: str | None) -> StagedTrial:
+    """Stage an in-memory table (or a RecordBatchReader) with any column types."""
+    if isinstance(table, pa.RecordBatchReader):
+        if content_sha256 is None:
+            raise IngestError("a content hash is required when ingesting a stream", file=label)
+        names = table.schema.names
+        batches = table
+    else:
+        names = table.schema.names
+        if content_sha256 is None:
+            content_sha256 = table_sha256(table)
+        batches = table.to_batches(max_chunksize=PARQUET_BATCH_ROWS)
+    check_column_names(names, label)
+    return stage_batches(batches, label, staging_dir, content_sha256=content_sha256)
+
+
+def remove_tree(path: Path) -> None:
+    shutil.rmtree(path, ignore_errors=True)

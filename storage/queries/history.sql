@@ -1,0 +1,22 @@
+-- A vehicle's calibration history as one time-ordered list of events.
+SELECT * FROM (
+    SELECT ingested_at AS "at", 'trial_ingested' AS event, NULL::INTEGER AS version, NULL AS run_id,
+           trial_id, NULL AS actor, kind AS status, source_name AS detail
+    FROM trials WHERE vehicle_id = $vehicle_id
+    UNION ALL
+    SELECT created_at, 'run', version, run_id, NULL, NULL, status, error
+    FROM calibration_runs WHERE vehicle_id = $vehicle_id
+    UNION ALL
+    SELECT created_at, 'version_created', version, run_id, NULL, NULL, status, CAST(reasons AS VARCHAR)
+    FROM coefficient_versions WHERE vehicle_id = $vehicle_id
+    UNION ALL
+    SELECT acted_at, action, version, NULL, NULL, actor,
+           CASE WHEN previous_version IS NULL THEN NULL ELSE 'from version ' || previous_version END, reason
+    FROM audit_log WHERE vehicle_id = $vehicle_id
+    UNION ALL
+    SELECT checked_at, 'drift_check', version, NULL, trial_id, NULL,
+           CASE WHEN flagged THEN 'flagged' ELSE 'ok' END, CAST(reasons AS VARCHAR)
+    FROM drift_checks WHERE vehicle_id = $vehicle_id
+)
+WHERE ($since IS NULL OR "at" >= $since) AND ($until IS NULL OR "at" <= $until)
+ORDER BY "at", event

@@ -1,0 +1,969 @@
+"""The store: trial logs as Parquet, the DuckDB catalog, coefficient versions, tokens.
+
+One directory (its *home*) holds everything::
+
+    <home>/catalog.duckdb            the catalog (see storage.catalog for the locking rules)
+    <home>/catalog.lock              the flock file every catalog access takes
+    <home>/trials/vehicle=<id>/trial=<trial id>/part-0.parquet   trial data, written once
+    <home>/published/<id>.json       the published SPEC §11 document of each vehicle
+    <home>/auth/tokens.json          hashes and roles of the active API tokens
+    <home>/tmp/                      staging of ingests in progress (same file system)
+
+Crash safety: a trial is parsed, checked and written in ``tmp/`` with no lock held; then, under
+the exclusive catalog lock, its folder is renamed into ``trials/`` and its catalog row committed.
+A trial exists when its row exists; :meth:`Store.open` (under the same lock) removes any folder
+in ``trials/`` without a row and any staging folder of a dead process. A coefficient version is
+one transaction (number, insert, superseding); the published document file is written after the
+commit, atomically (temporary file, fsync, rename), and rewritten on open if a crash left it
+behind the catalog. The vehicles' hot path reads only that file.
+
+May import: calibration (types and constants), pyarrow, duckdb, numpy, the standard library.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import hashlib
+import json
+import math
+import os
+import secrets
+import shutil
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from calibration.trial import TRIAL_KINDS, TrialData
+from storage import _faults
+from storage.catalog import Catalog, load_sql, migrate, transaction
+from storage.errors import (ConflictError, InvalidDocumentError, InvalidIdentifierError, NotFoundError,
+                            StoreError)
+from storage.ingest import DATA_FILE, StagedTrial, remove_tree, stage_file, stage_table
+from storage.paths import (check_run_id, check_trial_id, check_vehicle_id, inside, resolve_home,
+                           safe_source_name)
+from storage.schema import TRIAL_SCHEMA
+
+DEFAULT_UNITS = "sensor units"
+VERSION_STATUSES = ("published", "rejected", "superseded")
+RUN_STATUSES = ("running", "succeeded", "rejected", "failed")
+FINAL_RUN_STATUSES = ("succeeded", "rejected", "failed")
+TOKEN_ROLES = ("admin", "engineer", "vehicle")
+TOKEN_PREFIX = "mc_"
+
+
+# --------------------------------------------------------------------------------------------
+# Small helpers
+
+
+def _now() -> _dt.datetime:
+    """The current time, UTC, as the naive datetime the catalog stores."""
+    return _dt.datetime.now(_dt.timezone.utc).replace(tzinfo=None)
+
+
+def _iso(value) -> str | None:
+    """A catalog time as ISO-8601 UTC text with a ``Z``."""
+    if value is None:
+        return None
+    if value.tzinfo is not None:
+        value = value.astimezone(_dt.timezone.utc).replace(tzinfo=None)
+    return value.isoformat(timespec="milliseconds") + "Z"
+
+
+def _as_utc(value, name: str) -> _dt.datetime | None:
+    """A time bound from a caller: datetime (naive means UTC), date or ISO text; None stays None."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        try:
+            value = _dt.datetime.fromisoformat(value.replace("Z", "+00:00"))
+        except ValueError as e:
+            raise StoreError(f"{name} must be an ISO-8601 time such as 2026-01-31T12:00:00Z, got {value!r}") from e
+    elif isinstance(value, _dt.date) and not isinstance(value, _dt.datetime):
+        value = _dt.datetime(value.year, value.month, value.day)
+    if not isinstance(value, _dt.datetime):
+        raise StoreError(f"{name} must be a datetime, date or ISO-8601 text, got {type(value).__name__}")
+    if value.tzinfo is not None:
+        value = value.astimezone(_dt.timezone.utc).replace(tzinfo=None)
+    return value
+
+
+def _plain(value):
+    """JSON-ready copy: numpy scalars and arrays, dataclasses, paths, times; NaN/inf become null."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return _plain(value.item())
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return _plain(dataclasses.asdict(value))
+    if isinstance(value, (_dt.datetime, _dt.date)):
+        return _iso(value) if isinstance(value, _dt.datetime) else value.isoformat()
+    if isinstance(value, Path):
+        return str(value)
+    if value is None or isinstance(value, (str, int, bool)):
+        return value
+    raise StoreError(f"value of type {type(value).__name__} cannot be stored as JSON; convert it first")
+
+
+def _dumps(value) -> str | None:
+    return None if value is None else json.dumps(_plain(value), sort_keys=True)
+
+
+def _loads(text):
+    return None if text is None else json.loads(text)
+
+
+def _rows(cursor) -> list[dict]:
+    names = [d[0] for d in cursor.description]
+    return [dict(zip(names, row)) for row in cursor.fetchall()]
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so a reader sees the old file or the new one, never half."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".tmp-{os.getpid()}-{secrets.token_hex(4)}-{path.name}")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def hash_secret(secret: str) -> str:
+    """The SHA-256 (hex) under which a token secret is stored and looked up."""
+    return hashlib.sha256(secret.encode("utf-8")).hexdigest()
+
+
+def check_document(document: dict, *, strict: bool) -> None:
+    """Refuse a coefficient document a vehicle could not apply (SPEC §11).
+
+    ``strict`` (for published versions) requires ``bias`` and ``scale`` as three finite numbers
+    each, every scale > 0.
+    """
+    if not isinstance(document, dict):
+        raise InvalidDocumentError(f"a coefficient document must be a dict, got {type(document).__name__}")
+    if not strict:
+        return
+    for name in ("bias", "scale"):
+        values = document.get(name)
+        if (not isinstance(values, (list, tuple)) or len(values) != 3
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                           for v in values)):
+            raise InvalidDocumentError(f"document field {name!r} must be 3 finite numbers, got {values!r}")
+    if not all(v > 0 for v in document["scale"]):
+        raise InvalidDocumentError(f"document field 'scale' must be > 0 on every axis, got {document['scale']!r}")
+
+
+# --------------------------------------------------------------------------------------------
+# Records
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    """A catalogued trial. ``created`` is False when an ingest found the same file already stored."""
+
+    trial_id: str
+    vehicle_id: str
+    kind: str
+    start_time: str
+    end_time: str
+    n_rows: int
+    site_lat_deg: float | None
+    site_lon_deg: float | None
+    units: str
+    content_sha256: str
+    source_name: str
+    ingested_at: str
+    data_path: str
+    columns_present: tuple[str, ...]
+    metadata: dict
+    created: bool = False
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_row(cls, row: dict, created: bool = False) -> "TrialRecord":
+        return cls(trial_id=row["trial_id"], vehicle_id=row["vehicle_id"], kind=row["kind"],
+                   start_time=_iso(row["start_time"]), end_time=_iso(row["end_time"]),
+                   n_rows=int(row["n_rows"]), site_lat_deg=row["site_lat_deg"], site_lon_deg=row["site_lon_deg"],
+                   units=row["units"], content_sha256=row["content_sha256"], source_name=row["source_name"],
+                   ingested_at=_iso(row["ingested_at"]), data_path=row["data_path"],
+                   columns_present=tuple(row["columns_present"] or ()), metadata=_loads(row["metadata"]) or {},
+                   created=created)
+
+
+_TRIAL_COLUMNS_SQL = ("trial_id, vehicle_id, kind, start_time, end_time, n_rows, site_lat_deg, site_lon_deg, units, "
+                      "content_sha256, source_name, ingested_at, data_path, columns_present, metadata")
+
+
+def _micros_to_dt(micros: int) -> _dt.datetime:
+    return _dt.datetime(1970, 1, 1) + _dt.timedelta(microseconds=int(micros))
+
+
+# --------------------------------------------------------------------------------------------
+# The store
+
+
+class Store:
+    """A magcal store rooted at one directory. Create with :meth:`Store.open`.
+
+    Safe to use from several processes and threads at once: it holds no open connection.
+    """
+
+    def __init__(self, home: Path):
+        self.home = home
+        self._catalog = Catalog(home)
+
+    # ---- opening, layout, recovery ---------------------------------------------------------
+
+    @classmethod
+    def open(cls, home: str | os.PathLike | None = None) -> "Store":
+        """Open (creating or upgrading) the store at ``home`` (see :func:`resolve_home`) and tidy
+        up after any crashed process: unreferenced trial folders, dead staging folders, published
+        documents and the token snapshot behind the catalog."""
+        root = resolve_home(home)
+        for sub in ("", "trials", "published", "auth", "tmp"):
+            try:
+                (root / sub).mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise StoreError(f"cannot create the store folder {root / sub}: {e.strerror}; "
+                                 "choose another --home or MAGCAL_HOME") from e
+        store = cls(root)
+        with store._catalog.exclusive() as con:
+            migrate(con)
+            store._recover(con)
+        return store
+
+    @property
+    def catalog_path(self) -> Path:
+        return self._catalog.path
+
+    def _recover(self, con) -> None:
+        # Staging folders of processes that died mid-ingest.
+        for entry in (self.home / "tmp").iterdir():
+            parts = entry.name.split("-")
+            pid = int(parts[1]) if len(parts) > 2 and parts[1].isdigit() else None
+            if pid is None or not _pid_alive(pid):
+                remove_tree(entry) if entry.is_dir() else entry.unlink(missing_ok=True)
+        # Trial folders without a catalog row: renamed in, then the process died before COMMIT.
+        known = {row[0] for row in con.execute("SELECT data_path FROM trials").fetchall()}
+        for vehicle_dir in (self.home / "trials").glob("vehicle=*"):
+            for trial_dir in vehicle_dir.glob("trial=*"):
+                if trial_dir.relative_to(self.home).as_posix() not in known:
+                    remove_tree(trial_dir)
+        for folder in ("published", "auth"):
+            for stray in (self.home / folder).glob(".tmp-*"):
+                stray.unlink(missing_ok=True)
+        # Published documents and token snapshot behind the catalog.
+        published = {row[0] for row in con.execute(
+            "SELECT vehicle_id FROM coefficient_versions WHERE status = 'published'").fetchall()}
+        for vehicle_id in published:
+            self._materialise_published(con, vehicle_id, only_if_stale=True)
+        for path in (self.home / "published").glob("*.json"):
+            if path.stem not in published:
+                path.unlink(missing_ok=True)
+        self._write_token_snapshot(con, only_if_stale=True)
+
+    def _staging_dir(self) -> Path:
+        path = self.home / "tmp" / f"ingest-{os.getpid()}-{secrets.token_hex(6)}"
+        path.mkdir(parents=True)
+        return path
+
+    def _ensure_vehicle(self, con, vehicle_id: str) -> None:
+        con.execute("INSERT INTO vehicles VALUES (?, ?) ON CONFLICT DO NOTHING", [vehicle_id, _now()])
+
+    # ---- ingest ----------------------------------------------------------------------------
+
+    def ingest_file(self, path: str | os.PathLike, *, vehicle_id: str, kind: str, units: str | None = None,
+                    source_name: str | None = None, metadata: dict | None = None) -> TrialRecord:
+        """Check and store a CSV or Parquet trial log (SPEC §10); the format is told by content.
+
+        Parameters
+        ----------
+        path : the file to read (a server's upload temporary, a CLI argument)
+        vehicle_id : the vehicle the log belongs to (see :func:`storage.paths.check_vehicle_id`)
+        kind : one of ``calibration.trial.TRIAL_KINDS``
+        units : the sensor units of mag_x/y/z, recorded with the trial [default "sensor units"]
+        source_name : the name the user knows the file by (messages and catalog; never a path)
+        metadata : extra JSON-able facts about the trial (for example onboard compass offsets)
+
+        Returns the :class:`TrialRecord`; ``created`` is False when the same bytes were already
+        stored for this vehicle and kind (nothing new is stored). Raises :class:`IngestError`.
+        """
+        path = Path(path)
+        label = source_name if source_name else str(path)
+        args = self._ingest_args(vehicle_id, kind, units, metadata)
+        staging = self._staging_dir()
+        try:
+            staged = stage_file(path, label, staging)
+            return self._commit_trial(staged, source_name=safe_source_name(source_name or path.name), **args)
+        finally:
+            remove_tree(staging)
+
+    def ingest_table(self, table: pa.Table | pa.RecordBatchReader, *, vehicle_id: str, kind: str,
+                     units: str | None = None, source_name: str | None = None, content_hash: str | None = None,
+                     metadata: dict | None = None) -> TrialRecord:
+        """Check and store a trial given as an Arrow table with SPEC §10 column names.
+
+        The entry point for importers of other formats (a MAVLink log converted to a table):
+        ``content_hash`` should be the SHA-256 (hex) of the original file, so importing it again
+        is recognised; without it the table's Arrow IPC bytes are hashed.
+        """
+        args = self._ingest_args(vehicle_id, kind, units, metadata)
+        label = source_name or "(table)"
+        if content_hash is not None and not (isinstance(content_hash, str) and len(content_hash) >= 16
+                                             and all(c in "0123456789abcdef" for c in content_hash)):
+            raise StoreError(f"content_hash must be a lower-case hex digest, got {content_hash!r}")
+        staging = self._staging_dir()
+        try:
+            staged = stage_table(table, label, staging, content_hash)
+            return self._commit_trial(staged, source_name=safe_source_name(label), **args)
+        finally:
+            remove_tree(staging)
+
+    @staticmethod
+    def _ingest_args(vehicle_id, kind, units, metadata) -> dict:
+        check_vehicle_id(vehicle_id)
+        if kind not in TRIAL_KINDS:
+            raise StoreError(f"trial kind must be one of {', '.join(TRIAL_KINDS)}, got {kind!r}")
+        units = DEFAULT_UNITS if units is None else units
+        if not isinstance(units, str) or not units.strip() or len(units) > 32 or not units.isprintable():
+            raise StoreError(f"units must be a short printable text such as 'mG' or 'counts', got {units!r}")
+        if metadata is not None and not isinstance(metadata, dict):
+            raise StoreError(f"metadata must be a dict, got {type(metadata).__name__}")
+        return {"vehicle_id": vehicle_id, "kind": kind, "units": units.strip(),
+                "metadata_json": _dumps(metadata or {})}
+
+    def _commit_trial(self, staged: StagedTrial, *, vehicle_id: str, kind: str, units: str, source_name: str,
+                      metadata_json: str) -> TrialRecord:
+        trial_id = "t_" + staged.content_sha256[:16]
+        rel = f"trials/vehicle={vehicle_id}/trial={trial_id}"
+        final = inside(self.home, "trials", f"vehicle={vehicle_id}", f"trial={trial_id}")
+        with self._catalog.exclusive() as con:
+            row = con.execute(f"SELECT {_TRIAL_COLUMNS_SQL} FROM trials WHERE content_sha256 = ? OR trial_id = ?",
+                              [staged.content_sha256, trial_id])
+            existing = _rows(row)
+            if existing:
+                record = TrialRecord.from_row(existing[0])
+                if record.vehicle_id != vehicle_id:
+                    raise ConflictError(
+                        f"{source_name}: the same file is already stored as trial {record.trial_id} of vehicle "
+                        f"{record.vehicle_id}; a log belongs to one vehicle — check the vehicle id")
+                if record.kind != kind:
+                    raise ConflictError(
+                        f"{source_name}: the same file is already stored as trial {record.trial_id} of kind "
+                        f"{record.kind!r}, not {kind!r}")
+                return record
+            final.parent.mkdir(parents=True, exist_ok=True)
+            if final.exists():  # left by a process killed between rename and commit
+                remove_tree(final)
+            os.rename(staged.staging_dir, final)
+            _fsync_dir(final.parent)
+            now = _now()
+            try:
+                _faults.hook("ingest_before_commit", self.home)
+                with transaction(con):
+                    self._ensure_vehicle(con, vehicle_id)
+                    con.execute(
+                        f"INSERT INTO trials ({_TRIAL_COLUMNS_SQL}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                        [trial_id, vehicle_id, kind, _micros_to_dt(staged.start_us), _micros_to_dt(staged.end_us),
+                         staged.n_rows, staged.site_lat_deg, staged.site_lon_deg, units, staged.content_sha256,
+                         source_name, now, rel, list(staged.columns_present), metadata_json])
+            except BaseException:
+                remove_tree(final)
+                raise
+            return self._get_trial(con, trial_id, created=True)
+
+    # ---- trials ----------------------------------------------------------------------------
+
+    def _get_trial(self, con, trial_id: str, created: bool = False) -> TrialRecord:
+        rows = _rows(con.execute(f"SELECT {_TRIAL_COLUMNS_SQL} FROM trials WHERE trial_id = ?", [trial_id]))
+        if not rows:
+            raise NotFoundError(f"no trial {trial_id} in the store at {self.home}")
+        return TrialRecord.from_row(rows[0], created=created)
+
+    def get_trial(self, trial_id: str) -> TrialRecord:
+        check_trial_id(trial_id)
+        with self._catalog.shared() as con:
+            return self._get_trial(con, trial_id)
+
+    def list_trials(self, vehicle_id: str | None = None, kind: str | None = None, since=None, until=None,
+                    limit: int = 50, offset: int = 0) -> tuple[list[TrialRecord], int]:
+        """Trials, newest first, filtered by vehicle, kind and start time; returns (page, total)."""
+        where, params = ["1=1"], []
+        if vehicle_id is not None:
+            where.append("vehicle_id = ?")
+            params.append(check_vehicle_id(vehicle_id))
+        if kind is not None:
+            where.append("kind = ?")
+            params.append(kind)
+        if since is not None:
+            where.append("start_time >= ?")
+            params.append(_as_utc(since, "since"))
+        if until is not None:
+            where.append("start_time <= ?")
+            params.append(_as_utc(until, "until"))
+        clause = " AND ".join(where)
+        with self._catalog.shared() as con:
+            total = con.execute(f"SELECT count(*) FROM trials WHERE {clause}", params).fetchone()[0]
+            rows = _rows(con.execute(f"SELECT {_TRIAL_COLUMNS_SQL} FROM trials WHERE {clause} "
+                                     "ORDER BY start_time DESC, trial_id LIMIT ? OFFSET ?",
+                                     params + [int(limit), int(offset)]))
+        return [TrialRecord.from_row(r) for r in rows], int(total)
+
+    def trial_path(self, trial_id: str) -> Path:
+        """The Parquet file of a catalogued trial."""
+        return self.home / self.get_trial(trial_id).data_path / DATA_FILE
+
+    def trial_table(self, trial_id: str) -> pa.Table:
+        """A trial's samples in the canonical schema (:data:`storage.schema.TRIAL_SCHEMA`)."""
+        path = self.trial_path(trial_id)
+        try:
+            return pq.read_table(path, schema=TRIAL_SCHEMA)
+        except (OSError, pa.ArrowException) as e:
+            raise StoreError(f"trial {trial_id}: its data file {path} cannot be read ({e}); "
+                             "restore the trials/ folder from a backup") from e
+
+    def load_trial(self, trial_id: str) -> TrialData:
+        """A trial as :class:`calibration.trial.TrialData` (nulls become NaN, or False for gps_valid)."""
+        record = self.get_trial(trial_id)
+        table = self.trial_table(trial_id)
+        columns = {}
+        for name in TRIAL_SCHEMA.names:
+            col = table.column(name)
+            if name == "time":
+                columns[name] = col.cast(pa.int64()).to_numpy() / 1e6
+            elif name == "gps_valid":
+                columns[name] = col.fill_null(False).to_numpy()
+            else:
+                columns[name] = col.to_numpy()
+        trial = TrialData.from_columns(columns, units=record.units, kind=record.kind, trial_id=trial_id)
+        return dataclasses.replace(trial, extra=dict(record.metadata))
+
+    def latest_trial_set(self, vehicle_id: str) -> dict[str, str]:
+        """The newest trial of each kind for a vehicle: calibration and out_and_back, and
+        validation when there is one. Raises NotFoundError when calibration or out_and_back is missing."""
+        check_vehicle_id(vehicle_id)
+        with self._catalog.shared() as con:
+            rows = con.execute(
+                "SELECT kind, arg_max(trial_id, start_time) FROM trials WHERE vehicle_id = ? "
+                "AND kind IN ('calibration', 'out_and_back', 'validation') GROUP BY kind", [vehicle_id]).fetchall()
+        found = dict(rows)
+        missing = [k for k in ("calibration", "out_and_back") if k not in found]
+        if missing:
+            raise NotFoundError(f"vehicle {vehicle_id} has no {' and no '.join(missing)} trial; "
+                                "ingest one before calibrating")
+        return found
+
+    def list_vehicles(self) -> list[dict]:
+        with self._catalog.shared() as con:
+            rows = _rows(con.execute("SELECT vehicle_id, created_at FROM vehicles ORDER BY vehicle_id"))
+        return [{"vehicle_id": r["vehicle_id"], "created_at": _iso(r["created_at"])} for r in rows]
+
+    # ---- calibration runs ------------------------------------------------------------------
+
+    def create_run(self, vehicle_id: str, inputs: dict, parameters: dict) -> str:
+        """Record a calibration run as 'running'; return its id."""
+        check_vehicle_id(vehicle_id)
+        run_id = "run_" + uuid.uuid4().hex[:16]
+        with self._catalog.exclusive() as con, transaction(con):
+            self._ensure_vehicle(con, vehicle_id)
+            con.execute("INSERT INTO calibration_runs (run_id, vehicle_id, status, inputs, parameters, created_at) "
+                        "VALUES (?, ?, 'running', ?, ?, ?)",
+                        [run_id, vehicle_id, _dumps(inputs or {}), _dumps(parameters or {}), _now()])
+        return run_id
+
+    def _check_run_exists(self, con, run_id: str) -> str:
+        row = con.execute("SELECT status FROM calibration_runs WHERE run_id = ?", [run_id]).fetchone()
+        if row is None:
+            raise NotFoundError(f"no calibration run {run_id}")
+        return row[0]
+
+    def record_run_step(self, run_id: str, step: str, inputs: dict, outputs: dict, duration_s: float) -> None:
+        """Append one step (its inputs, outputs and duration [s]) to a run."""
+        check_run_id(run_id)
+        with self._catalog.exclusive() as con, transaction(con):
+            self._check_run_exists(con, run_id)
+            con.execute("INSERT INTO run_steps SELECT ?, coalesce(max(seq), 0) + 1, ?, ?, ?, ?, ? "
+                        "FROM run_steps WHERE run_id = ?",
+                        [run_id, str(step), _dumps(inputs or {}), _dumps(outputs or {}), float(duration_s), _now(),
+                         run_id])
+
+    def record_backstep_passes(self, run_id: str, passes: list[dict]) -> None:
+        """Store every back-stepping pass of a run (replacing any recorded before), in order."""
+        check_run_id(run_id)
+        with self._catalog.exclusive() as con, transaction(con):
+            self._check_run_exists(con, run_id)
+            con.execute("DELETE FROM backstep_passes WHERE run_id = ?", [run_id])
+            for i, p in enumerate(passes, start=1):
+                con.execute("INSERT INTO backstep_passes VALUES (?, ?, ?)", [run_id, i, _dumps(p)])
+
+    def finish_run(self, run_id: str, status: str, metrics: dict, gates: list[dict], error: str | None = None,
+                   version: int | None = None) -> None:
+        """Close a running run with its outcome, metrics and gate results (each a dict with
+        ``name`` and ``passed``, anything else kept as data)."""
+        check_run_id(run_id)
+        if status not in FINAL_RUN_STATUSES:
+            raise StoreError(f"run status must be one of {', '.join(FINAL_RUN_STATUSES)}, got {status!r}")
+        with self._catalog.exclusive() as con, transaction(con):
+            current = self._check_run_exists(con, run_id)
+            if current != "running":
+                raise ConflictError(f"run {run_id} is already finished ({current})")
+            con.execute("UPDATE calibration_runs SET status = ?, metrics = ?, error = ?, version = ?, finished_at = ? "
+                        "WHERE run_id = ?",
+                        [status, _dumps(metrics or {}), error, version, _now(), run_id])
+            con.execute("DELETE FROM gate_results WHERE run_id = ?", [run_id])
+            for i, gate in enumerate(gates or [], start=1):
+                gate = _plain(gate)
+                con.execute("INSERT INTO gate_results VALUES (?, ?, ?, ?, ?)",
+                            [run_id, i, str(gate.get("name", f"gate {i}")), gate.get("passed"), _dumps(gate)])
+
+    def get_run(self, run_id: str) -> dict:
+        """A run with its steps, back-stepping passes and gate results."""
+        check_run_id(run_id)
+        with self._catalog.shared() as con:
+            rows = _rows(con.execute("SELECT * FROM calibration_runs WHERE run_id = ?", [run_id]))
+            if not rows:
+                raise NotFoundError(f"no calibration run {run_id}")
+            steps = _rows(con.execute("SELECT seq, step, inputs, outputs, duration_s, recorded_at FROM run_steps "
+                                      "WHERE run_id = ? ORDER BY seq", [run_id]))
+            passes = con.execute("SELECT data FROM backstep_passes WHERE run_id = ? ORDER BY pass_index",
+                                 [run_id]).fetchall()
+            gates = con.execute("SELECT data FROM gate_results WHERE run_id = ? ORDER BY seq", [run_id]).fetchall()
+        run = self._run_dict(rows[0])
+        run["steps"] = [{"seq": s["seq"], "step": s["step"], "inputs": _loads(s["inputs"]),
+                         "outputs": _loads(s["outputs"]), "duration_s": s["duration_s"],
+                         "recorded_at": _iso(s["recorded_at"])} for s in steps]
+        run["passes"] = [_loads(p[0]) for p in passes]
+        run["gates"] = [_loads(g[0]) for g in gates]
+        return run
+
+    @staticmethod
+    def _run_dict(row: dict) -> dict:
+        return {"run_id": row["run_id"], "vehicle_id": row["vehicle_id"], "status": row["status"],
+                "inputs": _loads(row["inputs"]), "parameters": _loads(row["parameters"]),
+                "metrics": _loads(row["metrics"]), "error": row["error"], "version": row["version"],
+                "created_at": _iso(row["created_at"]), "finished_at": _iso(row["finished_at"])}
+
+    def list_runs(self, vehicle_id: str | None = None, since=None, until=None, status: str | None = None,
+                  limit: int = 50, offset: int = 0) -> tuple[list[dict], int]:
+        """Runs, newest first; returns (page, total)."""
+        where, params = ["1=1"], []
+        if vehicle_id is not None:
+            where.append("vehicle_id = ?")
+            params.append(check_vehicle_id(vehicle_id))
+        if status is not None:
+            if status not in RUN_STATUSES:
+                raise StoreError(f"run status must be one of {', '.join(RUN_STATUSES)}, got {status!r}")
+            where.append("status = ?")
+            params.append(status)
+        if since is not None:
+            where.append("created_at >= ?")
+            params.append(_as_utc(since, "since"))
+        if until is not None:
+            where.append("created_at <= ?")
+            params.append(_as_utc(until, "until"))
+        clause = " AND ".join(where)
+        with self._catalog.shared() as con:
+            total = con.execute(f"SELECT count(*) FROM calibration_runs WHERE {clause}", params).fetchone()[0]
+            rows = _rows(con.execute(f"SELECT * FROM calibration_runs WHERE {clause} "
+                                     "ORDER BY created_at DESC, run_id LIMIT ? OFFSET ?",
+                                     params + [int(limit), int(offset)]))
+        return [self._run_dict(r) for r in rows], int(total)
+
+    # ---- coefficient versions --------------------------------------------------------------
+
+    @staticmethod
+    def _served(row) -> dict:
+        """The stored (immutable) document with the version's current status."""
+        document = json.loads(row["document"])
+        document["status"] = row["status"]
+        return document
+
+    def add_version(self, vehicle_id: str, document: dict, *, status: str, run_id: str | None = None,
+                    input_key: str | None = None, reasons: list[str] | None = None,
+                    actor: str = "pipeline") -> dict:
+        """Store a new coefficient version (numbered max + 1 for the vehicle) and return it.
+
+        ``vehicle_id``, ``version``, ``status`` and ``created_at`` are filled into the document.
+        A published version supersedes the previously published one (audited as ``publish``
+        by ``actor``). If a version with the same ``input_key`` exists, it is returned and
+        nothing is added (re-runs on identical inputs are idempotent).
+        """
+        check_vehicle_id(vehicle_id)
+        if status not in ("published", "rejected"):
+            raise StoreError(f"a new version's status must be 'published' or 'rejected', got {status!r}")
+        check_document(document, strict=status == "published")
+        plain = _plain(document)
+        with self._catalog.exclusive() as con:
+            with transaction(con):
+                if input_key is not None:
+                    rows = _rows(con.execute("SELECT document, status FROM coefficient_versions "
+                                             "WHERE vehicle_id = ? AND input_key = ?", [vehicle_id, input_key]))
+                    if rows:
+                        return self._served(rows[0])
+                self._ensure_vehicle(con, vehicle_id)
+                version = con.execute("SELECT coalesce(max(version), 0) + 1 FROM coefficient_versions "
+                                      "WHERE vehicle_id = ?", [vehicle_id]).fetchone()[0]
+                now = _now()
+                stored = dict(plain, vehicle_id=vehicle_id, version=int(version), status=status, created_at=_iso(now))
+                previous = None
+                if status == "published":
+                    previous = self._current_version(con, vehicle_id)
+                    con.execute("UPDATE coefficient_versions SET status = 'superseded', status_changed_at = ? "
+                                "WHERE vehicle_id = ? AND status = 'published'", [now, vehicle_id])
+                con.execute("INSERT INTO coefficient_versions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                            [vehicle_id, version, status, json.dumps(stored, sort_keys=True), run_id, input_key,
+                             _dumps(list(reasons or [])), now, now])
+                if status == "published":
+                    self._audit(con, now, actor, "publish", vehicle_id, version, previous,
+                                f"new version from run {run_id}" if run_id else "new version")
+                _faults.hook("publish_before_commit", self.home)
+            _faults.hook("publish_after_commit", self.home)
+            if status == "published":
+                self._materialise_published(con, vehicle_id)
+        return stored
+
+    @staticmethod
+    def _current_version(con, vehicle_id: str) -> int | None:
+        row = con.execute("SELECT version FROM coefficient_versions WHERE vehicle_id = ? AND status = 'published'",
+                          [vehicle_id]).fetchone()
+        return None if row is None else row[0]
+
+    @staticmethod
+    def _audit(con, at, actor, action, vehicle_id, version, previous, reason) -> None:
+        con.execute("INSERT INTO audit_log (acted_at, actor, action, vehicle_id, version, previous_version, reason) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?)", [at, actor, action, vehicle_id, version, previous, reason])
+
+    def _version_row(self, con, vehicle_id: str, version: int) -> dict:
+        rows = _rows(con.execute("SELECT * FROM coefficient_versions WHERE vehicle_id = ? AND version = ?",
+                                 [vehicle_id, int(version)]))
+        if not rows:
+            raise NotFoundError(f"vehicle {vehicle_id} has no coefficient version {version}")
+        return rows[0]
+
+    def _make_current(self, vehicle_id: str, version: int, actor: str, reason: str, *, action: str,
+                      allowed: tuple[str, ...]) -> dict:
+        check_vehicle_id(vehicle_id)
+        if not isinstance(actor, str) or not actor.strip():
+            raise StoreError(f"{action} needs the actor (who does it), got {actor!r}")
+        if not isinstance(reason, str) or not reason.strip():
+            raise StoreError(f"{action} needs a reason (why), got {reason!r}")
+        with self._catalog.exclusive() as con:
+            with transaction(con):
+                row = self._version_row(con, vehicle_id, version)
+                if row["status"] == "published":
+                    raise ConflictError(f"version {version} of vehicle {vehicle_id} is already the published one")
+                if row["status"] not in allowed:
+                    hint = ("use rollback to return to a version that was published before" if row["status"] ==
+                            "superseded" else "use publish_version for a reviewed rejected version")
+                    raise ConflictError(f"version {version} of vehicle {vehicle_id} is {row['status']}; {hint}")
+                check_document(json.loads(row["document"]), strict=True)
+                previous = self._current_version(con, vehicle_id)
+                now = _now()
+                con.execute("UPDATE coefficient_versions SET status = 'superseded', status_changed_at = ? "
+                            "WHERE vehicle_id = ? AND status = 'published'", [now, vehicle_id])
+                con.execute("UPDATE coefficient_versions SET status = 'published', status_changed_at = ? "
+                            "WHERE vehicle_id = ? AND version = ?", [now, vehicle_id, int(version)])
+                self._audit(con, now, actor.strip(), action, vehicle_id, int(version), previous, reason.strip())
+                _faults.hook("publish_before_commit", self.home)
+            _faults.hook("publish_after_commit", self.home)
+            self._materialise_published(con, vehicle_id)
+            return self._served(self._version_row(con, vehicle_id, version))
+
+    def publish_version(self, vehicle_id: str, version: int, actor: str, reason: str) -> dict:
+        """Publish a reviewed, rejected version; the published one becomes superseded. Audited."""
+        return self._make_current(vehicle_id, version, actor, reason, action="publish_reviewed",
+                                  allowed=("rejected",))
+
+    def rollback(self, vehicle_id: str, to_version: int, actor: str, reason: str) -> dict:
+        """Make an earlier, once-published (now superseded) version the published one again.
+
+        The version that was published becomes ``superseded``; documents do not change, only
+        their status. Audited as ``rollback`` with the version rolled back from.
+        """
+        return self._make_current(vehicle_id, to_version, actor, reason, action="rollback",
+                                  allowed=("superseded",))
+
+    def latest_published(self, vehicle_id: str) -> dict | None:
+        """The published document of a vehicle from the catalog, or None."""
+        check_vehicle_id(vehicle_id)
+        with self._catalog.shared() as con:
+            rows = _rows(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
+                                     "AND status = 'published'", [vehicle_id]))
+        return self._served(rows[0]) if rows else None
+
+    def get_version(self, vehicle_id: str, version: int) -> dict:
+        check_vehicle_id(vehicle_id)
+        with self._catalog.shared() as con:
+            return self._served(self._version_row(con, vehicle_id, version))
+
+    def find_version_by_input_key(self, vehicle_id: str, input_key: str) -> dict | None:
+        """The version made from these inputs before, if any (see :meth:`add_version`)."""
+        check_vehicle_id(vehicle_id)
+        with self._catalog.shared() as con:
+            rows = _rows(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
+                                     "AND input_key = ? ORDER BY version LIMIT 1", [vehicle_id, input_key]))
+        return self._served(rows[0]) if rows else None
+
+    def list_versions(self, vehicle_id: str, since=None, until=None) -> list[dict]:
+        """A vehicle's versions, oldest first, created in [since, until]."""
+        check_vehicle_id(vehicle_id)
+        with self._catalog.shared() as con:
+            rows = _rows(con.execute(
+                "SELECT * FROM coefficient_versions WHERE vehicle_id = ? AND (? IS NULL OR created_at >= ?) "
+                "AND (? IS NULL OR created_at <= ?) ORDER BY version",
+                [vehicle_id, *[_as_utc(since, "since")] * 2, *[_as_utc(until, "until")] * 2]))
+        return [{"vehicle_id": r["vehicle_id"], "version": r["version"], "status": r["status"],
+                 "created_at": _iso(r["created_at"]), "status_changed_at": _iso(r["status_changed_at"]),
+                 "run_id": r["run_id"], "input_key": r["input_key"], "reasons": _loads(r["reasons"]),
+                 "document": self._served(r)} for r in rows]
+
+    def audit_log(self, vehicle_id: str | None = None) -> list[dict]:
+        """Publish and roll-back actions, oldest first."""
+        if vehicle_id is not None:
+            check_vehicle_id(vehicle_id)
+        with self._catalog.shared() as con:
+            rows = _rows(con.execute("SELECT * FROM audit_log WHERE ? IS NULL OR vehicle_id = ? ORDER BY id",
+                                     [vehicle_id, vehicle_id]))
+        return [dict(r, acted_at=_iso(r["acted_at"])) for r in rows]
+
+    # ---- the published document (the vehicles' hot path) -----------------------------------
+
+    def published_document_path(self, vehicle_id: str) -> Path:
+        return self.home / "published" / f"{check_vehicle_id(vehicle_id)}.json"
+
+    def read_published_document(self, vehicle_id: str) -> dict | None:
+        """The vehicle's published SPEC §11 document from its file (no catalog access), or None."""
+        try:
+            return json.loads(self.published_document_path(vehicle_id).read_bytes())
+        except FileNotFoundError:
+            return None
+
+    def _materialise_published(self, con, vehicle_id: str, only_if_stale: bool = False) -> None:
+        """Write (or remove) ``published/<id>.json`` from the catalog; call under the exclusive lock."""
+        path = self.published_document_path(vehicle_id)
+        rows = _rows(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
+                                 "AND status = 'published'", [vehicle_id]))
+        if not rows:
+            path.unlink(missing_ok=True)
+            return
+        data = json.dumps(self._served(rows[0]), sort_keys=True, indent=1).encode()
+        if only_if_stale and path.exists() and path.read_bytes() == data:
+            return
+        atomic_write_bytes(path, data)
+
+    # ---- drift checks ----------------------------------------------------------------------
+
+    def record_drift_check(self, vehicle_id: str, trial_id: str, version: int | None, metrics: dict,
+                           flagged: bool, reasons: list[str]) -> int:
+        check_vehicle_id(vehicle_id)
+        check_trial_id(trial_id)
+        with self._catalog.exclusive() as con, transaction(con):
+            self._ensure_vehicle(con, vehicle_id)
+            return con.execute(
+                "INSERT INTO drift_checks (vehicle_id, trial_id, version, metrics, flagged, reasons, checked_at) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?) RETURNING id",
+                [vehicle_id, trial_id, version, _dumps(metrics or {}), bool(flagged), _dumps(list(reasons or [])),
+                 _now()]).fetchone()[0]
+
+    def list_drift_checks(self, vehicle_id: str | None = None, limit: int = 50,
+                          offset: int = 0) -> tuple[list[dict], int]:
+        """Drift checks, newest first; returns (page, total)."""
+        if vehicle_id is not None:
+            check_vehicle_id(vehicle_id)
+        with self._catalog.shared() as con:
+            total = con.execute("SELECT count(*) FROM drift_checks WHERE ? IS NULL OR vehicle_id = ?",
+                                [vehicle_id, vehicle_id]).fetchone()[0]
+            rows = _rows(con.execute("SELECT * FROM drift_checks WHERE ? IS NULL OR vehicle_id = ? "
+                                     "ORDER BY checked_at DESC, id DESC LIMIT ? OFFSET ?",
+                                     [vehicle_id, vehicle_id, int(limit), int(offset)]))
+        return [dict(r, metrics=_loads(r["metrics"]), reasons=_loads(r["reasons"]), checked_at=_iso(r["checked_at"]))
+                for r in rows], int(total)
+
+    # ---- queries ---------------------------------------------------------------------------
+
+    def history(self, vehicle_id: str, since=None, until=None) -> list[dict]:
+        """A vehicle's calibration history in [since, until] as time-ordered events: trials
+        ingested, runs, versions created, publish / roll-back actions, drift checks."""
+        check_vehicle_id(vehicle_id)
+        params = {"vehicle_id": vehicle_id, "since": _as_utc(since, "since"), "until": _as_utc(until, "until")}
+        with self._catalog.shared() as con:
+            rows = _rows(con.execute(load_sql("history"), params))
+        return [dict(r, at=_iso(r["at"])) for r in rows]
+
+    def fleet_summary(self) -> list[dict]:
+        """Per vehicle: current published version, its age, quality figures, the last drift check."""
+        with self._catalog.shared() as con:
+            rows = _rows(con.execute(load_sql("fleet_summary")))
+        now = _now()
+        out = []
+        for r in rows:
+            document = _loads(r.pop("current_document"))
+            quality = (document or {}).get("quality") or {}
+            created = r["current_created_at"]
+            out.append({
+                "vehicle_id": r["vehicle_id"],
+                "current_version": r["current_version"],
+                "current_created_at": _iso(created),
+                "current_since": _iso(r["current_since"]),
+                "age_days": None if created is None else (now - created).total_seconds() / 86400.0,
+                "latest_version": r["latest_version"],
+                "n_versions": r["n_versions"],
+                "n_trials": r["n_trials"],
+                "last_trial_end": _iso(r["last_trial_end"]),
+                "validation_heading_rms_deg": _find_quality(quality, "heading_rms_deg"),
+                "quality": quality,
+                "last_drift_at": _iso(r["last_drift_at"]),
+                "last_drift_flagged": r["last_drift_flagged"],
+                "last_drift_reasons": _loads(r["last_drift_reasons"]),
+            })
+        return out
+
+    def sql(self, query: str, params=None) -> pa.Table:
+        """Run read-only SQL over the catalog and a view ``samples`` of every catalogued trial's
+        rows (the contract's columns plus ``vehicle_id`` and ``trial_id``); returns an Arrow table."""
+        with self._catalog.shared() as con:
+            paths = [r[0] for r in con.execute("SELECT data_path FROM trials ORDER BY trial_id").fetchall()]
+            con.execute(self._samples_view_sql(paths))
+            try:
+                return con.sql(query, params=params).to_arrow_table()
+            except Exception as e:
+                import duckdb  # the driver's error types, to say "your query" rather than "the store"
+                if isinstance(e, duckdb.Error):
+                    raise StoreError(f"query failed: {str(e).splitlines()[0]}") from e
+                raise
+
+    def _samples_view_sql(self, data_paths: list[str]) -> str:
+        columns = ", ".join(f'"{n}"' for n in TRIAL_SCHEMA.names)
+        if not data_paths:
+            typed = ", ".join(f"CAST(NULL AS {'TIMESTAMPTZ' if n == 'time' else 'BOOLEAN' if n == 'gps_valid' else 'DOUBLE'}) AS \"{n}\""
+                              for n in TRIAL_SCHEMA.names)
+            return (f"CREATE OR REPLACE TEMP VIEW samples AS SELECT CAST(NULL AS VARCHAR) AS vehicle_id, "
+                    f"CAST(NULL AS VARCHAR) AS trial_id, {typed} WHERE false")
+        files = ", ".join("'" + str(self.home / p / DATA_FILE).replace("'", "''") + "'" for p in data_paths)
+        return (f"CREATE OR REPLACE TEMP VIEW samples AS SELECT vehicle AS vehicle_id, trial AS trial_id, {columns} "
+                f"FROM read_parquet([{files}], hive_partitioning = true, "
+                "hive_types = {'vehicle': VARCHAR, 'trial': VARCHAR})")
+
+    def snapshot_catalog(self, dest: str | os.PathLike) -> Path:
+        """Copy the catalog to ``dest`` (under the shared lock) for long ad-hoc sessions that must
+        not block the store's writers."""
+        dest = Path(dest)
+        with self._catalog.shared_lock():
+            shutil.copyfile(self.catalog_path, dest)
+            wal = self.catalog_path.with_name(self.catalog_path.name + ".wal")
+            if wal.exists():
+                shutil.copyfile(wal, dest.with_name(dest.name + ".wal"))
+        return dest
+
+    # ---- tokens ----------------------------------------------------------------------------
+
+    def create_token(self, role: str, vehicle_id: str | None = None, label: str | None = None) -> tuple[str, str]:
+        """Create an API token; return (token_id, secret). Only the secret's SHA-256 is stored:
+        the secret cannot be shown again."""
+        if role not in TOKEN_ROLES:
+            raise StoreError(f"token role must be one of {', '.join(TOKEN_ROLES)}, got {role!r}")
+        if (role == "vehicle") != (vehicle_id is not None):
+            raise StoreError("a vehicle token needs a vehicle_id, and only a vehicle token may have one")
+        if vehicle_id is not None:
+            check_vehicle_id(vehicle_id)
+        token_id = "tok_" + secrets.token_hex(6)
+        secret = TOKEN_PREFIX + secrets.token_urlsafe(32)
+        with self._catalog.exclusive() as con:
+            with transaction(con):
+                con.execute("INSERT INTO tokens VALUES (?, ?, ?, ?, ?, NULL, ?)",
+                            [token_id, role, vehicle_id, hash_secret(secret), _now(), label])
+            self._write_token_snapshot(con)
+        return token_id, secret
+
+    def revoke_token(self, token_id: str) -> None:
+        with self._catalog.exclusive() as con:
+            with transaction(con):
+                row = con.execute("SELECT revoked_at FROM tokens WHERE token_id = ?", [token_id]).fetchone()
+                if row is None:
+                    raise NotFoundError(f"no token {token_id!r}")
+                if row[0] is None:
+                    con.execute("UPDATE tokens SET revoked_at = ? WHERE token_id = ?", [_now(), token_id])
+            self._write_token_snapshot(con)
+
+    def list_tokens(self) -> list[dict]:
+        """Every token (no secrets, no hashes), newest first."""
+        with self._catalog.shared() as con:
+            rows = _rows(con.execute("SELECT token_id, role, vehicle_id, label, created_at, revoked_at FROM tokens "
+                                     "ORDER BY created_at DESC, token_id"))
+        return [dict(r, created_at=_iso(r["created_at"]), revoked_at=_iso(r["revoked_at"]),
+                     active=r["revoked_at"] is None) for r in rows]
+
+    @property
+    def token_snapshot_path(self) -> Path:
+        return self.home / "auth" / "tokens.json"
+
+    def read_token_snapshot(self) -> dict:
+        """``{"tokens": {sha256: {"token_id", "role", "vehicle_id"}}}`` of the active tokens, from
+        the snapshot file (no catalog access); empty when there are none."""
+        try:
+            return json.loads(self.token_snapshot_path.read_bytes())
+        except FileNotFoundError:
+            return {"tokens": {}}
+
+    def _write_token_snapshot(self, con, only_if_stale: bool = False) -> None:
+        rows = con.execute("SELECT secret_sha256, token_id, role, vehicle_id FROM tokens WHERE revoked_at IS NULL "
+                           "ORDER BY token_id").fetchall()
+        data = json.dumps({"tokens": {h: {"token_id": t, "role": r, "vehicle_id": v} for h, t, r, v in rows}},
+                          sort_keys=True, indent=1).encode()
+        path = self.token_snapshot_path
+        if only_if_stale and path.exists() and path.read_bytes() == data:
+            return
+        atomic_write_bytes(path, data)
+
+
+def _find_quality(quality, key: str):
+    """A figure in the document's quality section, at the top or one level down (e.g. validation.*)."""
+    if not isinstance(quality, dict):
+        return None
+    for name in (f"validation_{key}", key):
+        if isinstance(quality.get(name), (int, float)):
+            return quality[name]
+    validation = quality.get("validation")
+    if isinstance(validation, dict) and isinstance(validation.get(key), (int, float)):
+        return validation[key]
+    return None
+
+
+__all__ = ["Store", "TrialRecord", "hash_secret", "check_document", "atomic_write_bytes", "resolve_home",
+           "InvalidIdentifierError"]
