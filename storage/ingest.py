@@ -38,9 +38,9 @@ from storage.schema import (COMPRESSION, COMPRESSION_LEVEL, FALSE_VALUES, FLOAT_
                             TRUE_VALUES)
 
 #: Bytes of CSV parsed at a time; memory stays a small multiple of this [bytes].
-CSV_CHUNK_BYTES = 32 << 20
+CSV_CHUNK_BYTES = 16 << 20
 #: Rows per record batch read from Parquet.
-PARQUET_BATCH_ROWS = 262_144
+PARQUET_BATCH_ROWS = 524_288
 #: Float epoch seconds must fall in 1970-01-01 .. 2100-01-01 (catches milliseconds by mistake) [s].
 EPOCH_S_RANGE = (0.0, 4_102_444_800.0)
 
@@ -79,17 +79,23 @@ def check_column_names(names: list[str], label: str) -> None:
         if name in seen:
             raise IngestError("the column appears twice in the header", file=label, column=name)
         seen.add(name)
+    if len(names) == 1 and (";" in names[0] or "\t" in names[0]):
+        raise IngestError("the header looks separated by ';' or tabs; a trial log is comma-separated",
+                          file=label, value=names[0][:80])
+    if names and not seen & set(TRIAL_COLUMNS):
+        raise IngestError("does not look like a trial log: its first line has none of the contract's columns "
+                          f"({', '.join(REQUIRED_COLUMNS)})", file=label, value=",".join(names)[:80])
+    absent = [c for c in TRIAL_COLUMNS if c not in seen]
     for name in names:
         if name not in TRIAL_COLUMNS:
-            close = difflib.get_close_matches(name, TRIAL_COLUMNS, n=1, cutoff=0.6)
+            close = [c for c in absent if c.lower() == name.strip().lower()]
+            close = close or difflib.get_close_matches(name, absent, n=1, cutoff=0.6)
             hint = f"did you mean {close[0]!r}?" if close else f"the contract's columns are {', '.join(TRIAL_COLUMNS)}"
             raise IngestError("is not a column of the trial-log contract (SPEC §10)", file=label,
                               column=name, hint=hint)
     for name in REQUIRED_COLUMNS:
         if name not in seen:
             hint = "the header has " + (", ".join(repr(n) for n in names) if names else "no columns")
-            if len(names) == 1 and (";" in names[0] or "\t" in names[0]):
-                hint = "the header looks separated by ';' or tabs; use commas"
             raise IngestError("required column is missing", file=label, column=name, hint=hint)
 
 
@@ -182,6 +188,8 @@ def conform_batch(batch: pa.RecordBatch | pa.Table, label: str, row_offset: int)
     """
     names = batch.schema.names
     n = batch.num_rows
+    if n == 0:
+        return pa.RecordBatch.from_pylist([], schema=_CONFORMED_SCHEMA)
 
     def column(name):
         col = batch.column(names.index(name))
@@ -285,8 +293,10 @@ class _StagingWriter:
 
     def __init__(self, staging_dir: Path):
         self.path = staging_dir / DATA_FILE
+        # Floats gain nothing from dictionaries; statistics on time let DuckDB skip row groups.
         self._writer = pq.ParquetWriter(self.path, TRIAL_SCHEMA, compression=COMPRESSION,
-                                        compression_level=COMPRESSION_LEVEL)
+                                        compression_level=COMPRESSION_LEVEL, use_dictionary=False,
+                                        write_statistics=["time"])
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="magcal-parquet")
         self._pending = None
 
@@ -412,7 +422,7 @@ class _CsvReader:
     def _parse(self, chunk: bytes, row_offset: int) -> pa.Table:
         read, convert = self._options(self.types)
         try:
-            return pcsv.read_csv(pa.BufferReader(chunk), read_options=read, convert_options=convert)
+            return pcsv.read_csv(pa.BufferReader(pa.py_buffer(chunk)), read_options=read, convert_options=convert)
         except pa.ArrowInvalid as e:
             self._explain(chunk, row_offset, e)
 
@@ -425,7 +435,7 @@ class _CsvReader:
             read, convert = self._options(as_text)
             convert.include_columns = [name]
             try:
-                strings = pcsv.read_csv(pa.BufferReader(chunk), read_options=read,
+                strings = pcsv.read_csv(pa.BufferReader(pa.py_buffer(chunk)), read_options=read,
                                         convert_options=convert).column(0).combine_chunks()
             except pa.ArrowInvalid:
                 strings = None
@@ -452,7 +462,7 @@ class _CsvReader:
     def _find_ragged_row(chunk: bytes, n_fields: int):
         """First non-empty line (1-based among non-empty lines) whose field count differs."""
         row = 0
-        for raw in io.TextIOWrapper(io.BytesIO(chunk), encoding="utf-8", errors="replace", newline=""):
+        for raw in io.TextIOWrapper(io.BytesIO(bytes(chunk)), encoding="utf-8", errors="replace", newline=""):
             line = raw.rstrip("\r\n")
             if not line:
                 continue
@@ -477,7 +487,7 @@ class _CsvReader:
                     more = f.read(self.chunk_bytes)
                     self.hasher.update(more)
                     eof = not more
-                    buf = pending + more if more else pending
+                    buf = pending + more if pending and more else (more or pending)
                 else:
                     buf = pending
                 if not eof:
@@ -487,18 +497,23 @@ class _CsvReader:
                             self._fail_not_csv(f"no line break in {len(buf)} bytes")
                         pending = buf
                         continue
-                    chunk, pending = buf[:cut], buf[cut:]
+                    view = memoryview(buf)
+                    chunk, pending = view[:cut], bytes(view[cut:])
                 else:
-                    chunk, pending = buf, b""
-                if chunk.strip():
-                    if b"\x00" in chunk:
+                    chunk, pending = memoryview(buf), b""
+                if _has_text(chunk):
+                    if buf.find(b"\x00", 0, len(chunk)) >= 0:
                         self._fail_not_csv(f"binary NUL bytes after data row {rows}")
                     table = self._parse(chunk, rows)
-                    for batch in table.to_batches(max_chunksize=None):
-                        rows += batch.num_rows
-                        yield batch
+                    rows += table.num_rows
+                    yield table  # one piece per chunk: its write overlaps the next chunk's parse
                 if eof:
                     break
+
+
+def _has_text(view: memoryview) -> bool:
+    """Whether a chunk holds anything but white space (without copying it in the usual case)."""
+    return bool(bytes(view[:4096]).strip()) or (len(view) > 4096 and bool(bytes(view).strip()))
 
 
 def stage_csv(path: Path, label: str, staging_dir: Path) -> StagedTrial:
