@@ -22,7 +22,7 @@ import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
 from calibration.errors import CalibrationError, check_positive, check_range
-from calibration.frames import level_field
+from calibration.frames import level_field_trig
 
 #: At most this many leg samples are used while iterating; the final leg means use all of
 #: them. Leg means of 2·10⁵ samples differ from those of 3.6·10⁶ by far less than 1 nT.
@@ -154,8 +154,10 @@ class _LegSamples:
 
     raw: np.ndarray  # (m, 3)
     is_return: np.ndarray  # (m,) bool
-    roll_rad: np.ndarray
-    pitch_rad: np.ndarray
+    cos_roll: np.ndarray
+    sin_roll: np.ndarray
+    cos_pitch: np.ndarray
+    sin_pitch: np.ndarray
     ref_h: np.ndarray
     ref_z: np.ndarray
     ref_total: np.ndarray
@@ -166,12 +168,13 @@ class _LegSamples:
             return self
         # One stride over both legs keeps each leg's share of the samples.
         keep = slice(None, None, int(np.ceil(n / max_samples)))
-        return _LegSamples(self.raw[keep], self.is_return[keep], self.roll_rad[keep], self.pitch_rad[keep],
-                           self.ref_h[keep], self.ref_z[keep], self.ref_total[keep])
+        return _LegSamples(self.raw[keep], self.is_return[keep], self.cos_roll[keep], self.sin_roll[keep],
+                           self.cos_pitch[keep], self.sin_pitch[keep], self.ref_h[keep], self.ref_z[keep],
+                           self.ref_total[keep])
 
     def leg_means(self, bias, scale) -> tuple[LegMeans, LegMeans]:
         h_b = (self.raw - np.asarray(bias)) / np.asarray(scale)  # (eq. 18)
-        lev = level_field(h_b, self.roll_rad, self.pitch_rad)  # (eq. 23)
+        lev = level_field_trig(h_b, self.cos_roll, self.sin_roll, self.cos_pitch, self.sin_pitch)  # (eq. 23)
         hh = np.hypot(lev[:, 0], lev[:, 1])  # (eq. 24)
         total = np.sqrt(np.einsum("ij,ij->i", h_b, h_b))
         out = []
@@ -261,9 +264,10 @@ def _solve_vertical_bias(legs: _LegSamples, bias, scale) -> float:
 def prepare_leg_samples(trial, legs, track_reference) -> _LegSamples:
     """Gather the legs' samples and their reference once (used by :func:`backstep_corrections`)."""
     sel = legs.outbound | legs.return_
+    roll, pitch = np.radians(trial.roll_deg[sel]), np.radians(trial.pitch_deg[sel])
     return _LegSamples(
         raw=np.ascontiguousarray(trial.mag[sel]), is_return=legs.return_[sel],
-        roll_rad=np.radians(trial.roll_deg[sel]), pitch_rad=np.radians(trial.pitch_deg[sel]),
+        cos_roll=np.cos(roll), sin_roll=np.sin(roll), cos_pitch=np.cos(pitch), sin_pitch=np.sin(pitch),
         ref_h=track_reference.horizontal_nT[sel], ref_z=track_reference.down_nT[sel],
         ref_total=track_reference.total_nT[sel])
 
@@ -293,7 +297,7 @@ def backstep_corrections(trial, legs, track_reference, bias, scale, settings: Ba
     work = full.thin(max_iteration_samples)
     b0, s0 = np.array(bias, dtype=float), np.array(scale, dtype=float)
     b, s = b0.copy(), s0.copy()
-    passes = [_make_pass(0, full, b, s, ("spherical fit",))]
+    passes = [_make_pass(0, work, b, s, ("spherical fit",))]
     converged = _is_converged(passes[-1], settings)
     reasons: list[str] = []
     for index in range(1, settings.max_passes + 1):
@@ -314,7 +318,12 @@ def backstep_corrections(trial, legs, track_reference, bias, scale, settings: Ba
         bz = _solve_vertical_bias(work, b, s)  # correction 3
         notes.append(f"bz {b[2]:.6g} → {bz:.6g}")
         b[2] = bz
-        passes.append(_make_pass(index, full, b, s, notes))
+        passes.append(_make_pass(index, work, b, s, notes))
+        converged = _is_converged(passes[-1], settings)
+    if work is not full:
+        # Earlier passes are measured on the thinned samples; the last one on them all.
+        last = passes[-1]
+        passes[-1] = _make_pass(last.index, full, b, s, last.notes)
         converged = _is_converged(passes[-1], settings)
     if not converged:
         last = passes[-1]

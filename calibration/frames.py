@@ -64,11 +64,19 @@ def level_field(field_b, roll_rad, pitch_rad) -> np.ndarray:
     array of shape (n, 3) — the field in the levelled frame (x towards the vehicle's heading in
     the horizontal plane, z down). Its z component is the vertical field ``Hz^n``.
     """
-    h = np.asarray(field_b, dtype=float)
     phi = np.asarray(roll_rad, dtype=float)
     theta = np.asarray(pitch_rad, dtype=float)
-    cph, sph = np.cos(phi), np.sin(phi)
-    cth, sth = np.cos(theta), np.sin(theta)
+    return level_field_trig(field_b, np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta))
+
+
+def level_field_trig(field_b, cos_roll, sin_roll, cos_pitch, sin_pitch) -> np.ndarray:
+    """:func:`level_field` with the attitude's cosines and sines given (eq. 23).
+
+    For callers that level the same samples many times (the back-stepping iterations), so
+    that the trigonometry is computed once.
+    """
+    h = np.asarray(field_b, dtype=float)
+    cph, sph, cth, sth = cos_roll, sin_roll, cos_pitch, sin_pitch
     hx, hy, hz = h[..., 0], h[..., 1], h[..., 2]
     y_r = cph * hy - sph * hz  # C3ᵀ, second row
     z_r = sph * hy + cph * hz  # C3ᵀ, third row

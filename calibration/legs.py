@@ -33,6 +33,17 @@ class Legs:
     return_heading_deg: float
     segments: tuple
 
+    def expand_to(self, time_s) -> "Legs":
+        """The same legs as masks over another time base (for example the full-rate samples)."""
+        t = np.asarray(time_s, dtype=float)
+        masks = {"outbound": np.zeros(t.size, dtype=bool), "return": np.zeros(t.size, dtype=bool)}
+        for leg, t0, t1 in self.segments:
+            lo, hi = np.searchsorted(t, [t0, t1], side="left")
+            hi = np.searchsorted(t, t1, side="right")
+            masks[leg][lo:hi] = True
+        return Legs(masks["outbound"], masks["return"], self.outbound_heading_deg, self.return_heading_deg,
+                    self.segments)
+
     def to_dict(self) -> dict:
         return {
             "outbound_heading_deg": self.outbound_heading_deg,
@@ -158,3 +169,21 @@ def find_legs(trial, heading_rad, *, leg_tolerance_deg: float = 15.0, max_turn_r
     (out_mask, out_seg), (ret_mask, ret_seg) = masks[order[0]], masks[order[1]]
     segs = tuple([("outbound", a, b) for a, b in out_seg] + [("return", a, b) for a, b in ret_seg])
     return Legs(out_mask, ret_mask, headings[order[0]], headings[order[1]], segs)
+
+
+#: Legs are found on samples at most this often [Hz]: steadiness is judged over tens of
+#: seconds, so a 100 Hz log gains nothing from being smoothed at full rate.
+LEG_SEARCH_RATE_HZ = 1.0
+
+
+def find_legs_decimated(trial, heading_of, *, rate_hz: float = LEG_SEARCH_RATE_HZ, **settings) -> Legs:
+    """:func:`find_legs` on a decimated copy of the trial, returned as full-rate masks.
+
+    heading_of : callable taking a TrialData and returning its heading per sample [rad]
+        (called on the decimated trial only, so a costly heading is computed on few samples).
+    """
+    dt = float(np.median(np.diff(trial.time_s))) if trial.n_samples > 1 else 1.0
+    stride = max(1, int(round(1.0 / (rate_hz * max(dt, 1e-9)))))
+    small = trial.select(slice(None, None, stride)) if stride > 1 else trial
+    legs = find_legs(small, heading_of(small), **settings)
+    return legs.expand_to(trial.time_s) if stride > 1 else legs

@@ -15,8 +15,8 @@ from calibration.coefficients import AXIS_ALIGNED, CoefficientSet
 from calibration.errors import CalibrationError, check_range
 from calibration.frames import heading_mag_rad
 from calibration.gates import GateResult, GateSettings, evaluate_gates
-from calibration.legs import Legs, find_legs
-from calibration.reference import ReferenceField, reference_along_track, reference_field, reference_for_trial
+from calibration.legs import Legs, find_legs_decimated
+from calibration.reference import ReferenceField, TrackReference, reference_along_track, reference_field, reference_for_trial
 from calibration.sphere import MIN_EXCITATION, SphereFit, WindowFit, calibrated_field, sphere_fit, sphere_fit_windows
 from calibration.swing import SwingFit, swing_fit_trial
 from calibration.validation import ValidationMetrics, validate
@@ -68,6 +68,7 @@ class BackstepStep:
     reference: ReferenceField  # at the run's mid-point
     legs: Legs
     result: BackstepResult
+    track: TrackReference | None = None  # the reference at every sample of the run
 
     def to_dict(self) -> dict:
         return {"reference": self.reference.to_dict(), "legs": self.legs.to_dict(), "result": self.result.to_dict()}
@@ -159,23 +160,25 @@ def run_backstep_step(out_and_back, bias, scale, settings: CalibrationSettings |
     """Step 2: find the legs and iterate the back-stepping corrections."""
     settings = settings or CalibrationSettings()
     track = reference_along_track(out_and_back.time_s, out_and_back.lat_deg, out_and_back.lon_deg)
-    h_b = calibrated_field(out_and_back.mag, bias, scale)
-    legs = find_legs(out_and_back, heading_mag_rad(h_b, np.radians(out_and_back.roll_deg),
-                                                   np.radians(out_and_back.pitch_deg)))
+    legs = find_legs_decimated(out_and_back, lambda t: heading_mag_rad(
+        calibrated_field(t.mag, bias, scale), np.radians(t.roll_deg), np.radians(t.pitch_deg)))
     result = backstep_corrections(out_and_back, legs, track, bias, scale, settings.backstep_settings())
     sel = legs.outbound | legs.return_
     mid = np.flatnonzero(sel)[sel.sum() // 2]
     lat, lon = out_and_back.lat_deg[sel], out_and_back.lon_deg[sel]
     ok = np.isfinite(lat) & np.isfinite(lon)
     ref = reference_field(float(np.mean(lat[ok])), float(np.mean(lon[ok])), float(out_and_back.time_s[mid]))
-    return BackstepStep(ref, legs, result)
+    return BackstepStep(ref, legs, result, track)
 
 
 def run_swing_step(trial, bias, scale, settings: CalibrationSettings | None = None) -> SwingFit:
     """Step 3: the swinging fit on a trial's straight surface running."""
     settings = settings or CalibrationSettings()
-    h_b = calibrated_field(trial.mag, bias, scale)
-    psi = heading_mag_rad(h_b, np.radians(trial.roll_deg), np.radians(trial.pitch_deg))
+    # The heading is needed only where there is a GPS course to compare it with.
+    has_course = trial.gps_valid & np.isfinite(trial.gps_course_deg)
+    psi = np.full(trial.n_samples, np.nan)
+    psi[has_course] = heading_mag_rad(calibrated_field(trial.mag[has_course], bias, scale),
+                                      np.radians(trial.roll_deg[has_course]), np.radians(trial.pitch_deg[has_course]))
     return swing_fit_trial(trial, psi, gps_delay_s=settings.gps_delay_s, estimate_delay=settings.estimate_gps_delay,
                            max_condition=settings.swing_max_condition)
 
@@ -202,7 +205,7 @@ def calibrate(spin, out_and_back, validation_trial=None, settings: CalibrationSe
     swing = run_swing_step(out_and_back, bias, scale, settings)
     coefficients = CoefficientSet(bias, scale, swing.terms, AXIS_ALIGNED, None, swing.gps_delay_s)
     target = validation_trial if validation_trial is not None else out_and_back
-    metrics = validate(target, coefficients)
+    metrics = validate(target, coefficients, back.track if validation_trial is None else None)
     gates = tuple(evaluate_gates(sphere=sphere.fit, backstep=back.result, swing=swing, validation=metrics,
                                  validation_is_separate=validation_trial is not None, settings=settings.gates))
     return CalibrationResult(sphere, back, swing, coefficients, metrics, validation_trial is not None, gates)

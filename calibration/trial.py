@@ -139,8 +139,8 @@ class TrialData:
         }
 
     def select(self, mask_or_index) -> "TrialData":
-        """A trial holding only the samples picked by a boolean mask or index array."""
-        pick = np.asarray(mask_or_index)
+        """A trial holding only the samples picked by a boolean mask, an index array or a slice."""
+        pick = mask_or_index if isinstance(mask_or_index, slice) else np.asarray(mask_or_index)
         return TrialData(
             time_s=self.time_s[pick], mag=self.mag[pick], roll_deg=self.roll_deg[pick],
             pitch_deg=self.pitch_deg[pick], lat_deg=self.lat_deg[pick], lon_deg=self.lon_deg[pick],

@@ -12,7 +12,7 @@ import numpy as np
 
 from calibration.errors import CalibrationError
 from calibration.frames import heading_mag_rad, level_field, wrap_pi
-from calibration.legs import find_legs
+from calibration.legs import find_legs_decimated
 from calibration.reference import reference_along_track
 from calibration.swing import corrected_heading_rad, reference_heading_rad, surface_running_mask
 
@@ -49,12 +49,12 @@ def heading_errors_deg(trial, coefficients) -> tuple[np.ndarray, np.ndarray]:
 
     Returns (errors, corrected headings) over the samples that have a reference.
     """
-    psi_mag = heading_mag_rad(coefficients.field_nT(trial.mag), np.radians(trial.roll_deg),
-                              np.radians(trial.pitch_deg))
-    psi = corrected_heading_rad(psi_mag, coefficients.swing_rad)
     ref = reference_heading_rad(trial, coefficients.gps_delay_s)
     mask = surface_running_mask(trial) & np.isfinite(ref)
-    return np.degrees(wrap_pi(psi[mask] - ref[mask])), np.degrees(psi[mask])
+    psi_mag = heading_mag_rad(coefficients.field_nT(trial.mag[mask]), np.radians(trial.roll_deg[mask]),
+                              np.radians(trial.pitch_deg[mask]))
+    psi = corrected_heading_rad(psi_mag, coefficients.swing_rad)
+    return np.degrees(wrap_pi(psi - ref[mask])), np.degrees(psi)
 
 
 def validate(trial, coefficients, track_reference=None) -> ValidationMetrics:
@@ -76,7 +76,8 @@ def validate(trial, coefficients, track_reference=None) -> ValidationMetrics:
     d_total = total - ref.total_nT
     step = float("nan")
     try:
-        legs = find_legs(trial, heading_mag_rad(h_b, roll, pitch))
+        legs = find_legs_decimated(trial, lambda t: heading_mag_rad(
+            coefficients.field_nT(t.mag), np.radians(t.roll_deg), np.radians(t.pitch_deg)))
         step = float(d_total[legs.return_].mean() - d_total[legs.outbound].mean())
     except CalibrationError:
         pass
