@@ -371,10 +371,10 @@ _FIELDS_ERROR = re.compile(r"Expected (\d+) columns, got (\d+)")
 class _CsvReader:
     """Yields record batches of a CSV file, chunk by chunk, hashing every byte read."""
 
-    def __init__(self, path: Path, label: str, chunk_bytes: int = CSV_CHUNK_BYTES):
+    def __init__(self, path: Path, label: str, chunk_bytes: int | None = None):
         self.path = path
         self.label = label
-        self.chunk_bytes = chunk_bytes
+        self.chunk_bytes = CSV_CHUNK_BYTES if chunk_bytes is None else chunk_bytes
         self.hasher = hashlib.sha256()
 
     def _fail_not_csv(self, why: str):

@@ -1,0 +1,139 @@
+"""Ingest that succeeds: CSV and Parquet, missing values, dedup, layout, loading back."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from conftest import trial_columns, write_csv, write_lines
+from storage import TRIAL_SCHEMA, ConflictError, Store
+from storage import ingest as ingest_module
+
+
+def test_csv_round_trip(store, tmp_path):
+    cols = trial_columns(300)
+    rec = store.ingest_file(write_csv(tmp_path / "spin.csv", cols), vehicle_id="AUV-01", kind="calibration",
+                            units="mG")
+    assert rec.created and rec.n_rows == 300 and rec.units == "mG" and rec.kind == "calibration"
+    assert rec.trial_id.startswith("t_") and rec.trial_id[2:] == rec.content_sha256[:16]
+    assert rec.start_time == "2021-06-01T10:00:00.000Z" and rec.end_time == "2021-06-01T10:00:29.900Z"
+    assert rec.site_lat_deg == pytest.approx(np.mean(cols["lat_deg"]))
+    trial = store.load_trial(rec.trial_id)
+    assert trial.n_samples == 300 and trial.units == "mG" and trial.trial_id == rec.trial_id
+    np.testing.assert_allclose(trial.time_s, cols["time"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(trial.mag[:, 1], cols["mag_y"])
+    # gps_valid was absent: derived as "a course is present", like TrialData.from_columns.
+    np.testing.assert_array_equal(trial.gps_valid, np.isfinite(cols["gps_course_deg"]))
+    assert np.isnan(trial.depth_m).all()
+
+
+def test_empty_fields_and_nan_are_both_missing(store, tmp_path):
+    header = "time,mag_x,mag_y,mag_z,roll_deg,pitch_deg,lat_deg,lon_deg,gps_valid"
+    lines = [header, "1622541600,1,2,3,0,0,36.5,49.7,true", "1622541601,NaN,2,3,0,0,,,", "1622541602,,2,3,0,0,nan,49.7,0"]
+    rec = store.ingest_file(write_lines(tmp_path / "gaps.csv", lines), vehicle_id="AUV-01", kind="mission")
+    table = store.trial_table(rec.trial_id)
+    assert table.schema.equals(TRIAL_SCHEMA)
+    assert table.column("mag_x").to_pylist() == [1.0, None, None]
+    assert table.column("lat_deg").null_count == 2
+    assert table.column("gps_valid").to_pylist() == [True, None, False]
+    assert store.load_trial(rec.trial_id).gps_valid.tolist() == [True, False, False]
+
+
+def test_iso_times(store, tmp_path):
+    header = "time,mag_x,mag_y,mag_z,roll_deg,pitch_deg,lat_deg,lon_deg"
+    lines = [header] + [f"2021-06-01T10:00:0{i}.250Z,1,2,3,0,0,36.5,49.7" for i in range(5)]
+    rec = store.ingest_file(write_lines(tmp_path / "iso.csv", lines), vehicle_id="AUV-01", kind="validation")
+    assert rec.start_time == "2021-06-01T10:00:00.250Z"
+    assert store.load_trial(rec.trial_id).time_s[0] == pytest.approx(1622541600.25)
+
+
+def test_parquet_with_nan_and_other_types(store, tmp_path):
+    cols = trial_columns(100)
+    cols["mag_x"][5] = np.nan
+    table = pa.table(cols).set_column(0, "time", pa.array((cols["time"] * 1e9).astype("int64"), pa.timestamp("ns")))
+    table = table.set_column(1, "mag_x", table.column("mag_x").cast(pa.float32()))
+    path = tmp_path / "log.parquet"
+    pq.write_table(table, path, compression="snappy")
+    rec = store.ingest_file(path, vehicle_id="AUV-02", kind="out_and_back")
+    stored = store.trial_table(rec.trial_id)
+    assert stored.column("mag_x").null_count == 1 and stored.num_rows == 100
+
+
+def test_canonical_parquet_is_kept_byte_for_byte(store, tmp_path):
+    batch = ingest_module.conform_batch(pa.table(trial_columns(100)), "x", 0)
+    table = pa.Table.from_batches([batch]).cast(TRIAL_SCHEMA)
+    path = tmp_path / "canonical.parquet"
+    pq.write_table(table, path, compression="zstd")
+    rec = store.ingest_file(path, vehicle_id="AUV-02", kind="calibration")
+    assert store.trial_path(rec.trial_id).read_bytes() == path.read_bytes()
+
+
+def test_same_file_twice_is_one_trial(store, tmp_path):
+    path = write_csv(tmp_path / "a.csv", trial_columns(50))
+    first = store.ingest_file(path, vehicle_id="AUV-01", kind="calibration")
+    copy = tmp_path / "renamed.csv"
+    copy.write_bytes(path.read_bytes())
+    again = store.ingest_file(copy, vehicle_id="AUV-01", kind="calibration")
+    assert first.created and not again.created and again.trial_id == first.trial_id
+    assert store.list_trials()[1] == 1
+    assert len(list((store.home / "trials").rglob("*.parquet"))) == 1
+    assert list((store.home / "tmp").iterdir()) == []
+
+
+def test_same_file_for_another_vehicle_is_refused(store, tmp_path):
+    path = write_csv(tmp_path / "a.csv", trial_columns(50))
+    store.ingest_file(path, vehicle_id="AUV-01", kind="calibration")
+    with pytest.raises(ConflictError, match="already stored as trial t_.* of vehicle AUV-01"):
+        store.ingest_file(path, vehicle_id="AUV-02", kind="calibration")
+    with pytest.raises(ConflictError, match="of kind 'calibration', not 'mission'"):
+        store.ingest_file(path, vehicle_id="AUV-01", kind="mission")
+
+
+def test_layout_is_partitioned_by_vehicle_and_trial(store, tmp_path):
+    rec = store.ingest_file(write_csv(tmp_path / "a.csv", trial_columns(50)), vehicle_id="AUV-01",
+                            kind="calibration")
+    path = store.home / "trials" / "vehicle=AUV-01" / f"trial={rec.trial_id}" / "part-0.parquet"
+    assert path.is_file() and rec.data_path == f"trials/vehicle=AUV-01/trial={rec.trial_id}"
+    meta = pq.ParquetFile(path).metadata
+    assert meta.row_group(0).column(0).compression == "ZSTD"
+    dataset = pq.ParquetDataset(store.home / "trials", partitioning="hive")
+    assert dataset.read().column("trial").to_pylist()[0] == rec.trial_id
+
+
+def test_multi_chunk_csv_matches_single_chunk(tmp_path, monkeypatch):
+    cols = trial_columns(2000)
+    path = write_csv(tmp_path / "long.csv", cols)
+    one = Store.open(tmp_path / "one").ingest_file(path, vehicle_id="V1", kind="mission")
+    monkeypatch.setattr(ingest_module, "CSV_CHUNK_BYTES", 4096)
+    many_store = Store.open(tmp_path / "many")
+    many = many_store.ingest_file(path, vehicle_id="V1", kind="mission")
+    assert one.content_sha256 == many.content_sha256 and many.n_rows == 2000
+    assert len(pq.ParquetFile(many_store.trial_path(many.trial_id)).metadata.to_dict()["row_groups"]) > 1
+    assert Store.open(tmp_path / "one").trial_table(one.trial_id).equals(many_store.trial_table(many.trial_id))
+
+
+def test_ingest_table_with_metadata_and_hash(store):
+    cols = trial_columns(40)
+    table = pa.table(cols)
+    rec = store.ingest_table(table, vehicle_id="AUV-03", kind="mission", source_name="../../flight 7.BIN",
+                             content_hash="ab" * 32, metadata={"compass_offsets": [1, 2, 3], "gain": np.float64(1.5)})
+    assert rec.trial_id == "t_" + "ab" * 8 and rec.source_name == "flight 7.BIN"
+    assert rec.metadata == {"compass_offsets": [1, 2, 3], "gain": 1.5}
+    assert store.load_trial(rec.trial_id).extra == rec.metadata
+    again = store.ingest_table(table, vehicle_id="AUV-03", kind="mission", content_hash="ab" * 32)
+    assert not again.created
+    no_hash = store.ingest_table(table.slice(0, 30), vehicle_id="AUV-03", kind="mission")
+    assert no_hash.created and no_hash.n_rows == 30
+
+
+def test_units_default_and_refusal(store, tmp_path):
+    path = write_csv(tmp_path / "a.csv", trial_columns(20))
+    assert store.ingest_file(path, vehicle_id="AUV-01", kind="calibration").units == "sensor units"
+    with pytest.raises(Exception, match="units must be"):
+        store.ingest_file(path, vehicle_id="AUV-01", kind="calibration", units="")
+    with pytest.raises(Exception, match="trial kind must be one of"):
+        store.ingest_file(path, vehicle_id="AUV-01", kind="spin")
