@@ -149,14 +149,23 @@ def _driver_errors(path: Path):
 
 
 def schema_version(con) -> int:
-    con.execute("CREATE TABLE IF NOT EXISTS schema_version (version INTEGER PRIMARY KEY, name VARCHAR NOT NULL, "
-                "applied_at TIMESTAMP NOT NULL)")
+    """The newest migration applied to the catalog (0 for a new file); works read-only."""
+    exists = con.execute("SELECT count(*) FROM information_schema.tables WHERE table_name = 'schema_version'"
+                         ).fetchone()[0]
+    if not exists:
+        return 0
     return con.execute("SELECT coalesce(max(version), 0) FROM schema_version").fetchone()[0]
 
 
 def migrate(con, upto: int | None = None) -> list[int]:
     """Apply the migrations newer than the file's schema version (up to ``upto``); return them."""
+    con.execute("CREATE TABLE IF NOT EXISTS schema_version (version INTEGER PRIMARY KEY, name VARCHAR NOT NULL, "
+                "applied_at TIMESTAMP NOT NULL)")
     current = schema_version(con)
+    newest = max((n for n, _, _ in migrations()), default=0)
+    if current > newest:
+        raise StoreError(f"the catalog has schema version {current}, newer than this magcal knows "
+                         f"({newest}); upgrade magcal")
     applied = []
     for number, name, sql in migrations():
         if number <= current or (upto is not None and number > upto):

@@ -34,6 +34,7 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
+import duckdb
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -862,11 +863,8 @@ class Store:
             con.execute(self._samples_view_sql(paths))
             try:
                 return con.sql(query, params=params).to_arrow_table()
-            except Exception as e:
-                import duckdb  # the driver's error types, to say "your query" rather than "the store"
-                if isinstance(e, duckdb.Error):
-                    raise StoreError(f"query failed: {str(e).splitlines()[0]}") from e
-                raise
+            except duckdb.Error as e:  # the caller's query, not the store, is at fault
+                raise StoreError(f"query failed: {str(e).splitlines()[0]}") from e
 
     def _samples_view_sql(self, data_paths: list[str]) -> str:
         columns = ", ".join(f'"{n}"' for n in TRIAL_SCHEMA.names)

@@ -48,3 +48,20 @@ def test_processes_ingest_and_publish_at_once(tmp_path, subprocess_env):
     assert len(list((home / "trials").rglob("*.parquet"))) == total
     assert list((home / "tmp").iterdir()) == []
     assert store.sql("SELECT count(*) AS n FROM samples").column("n")[0].as_py() == 300 * n_workers * n_ingest + 500
+
+
+def test_threads_of_one_process_share_a_store(store):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from conftest import document
+
+    def work(i):
+        doc = store.add_version("T-1", document(bias=(i, 0, 0)), status="published")
+        store.latest_published("T-1")
+        store.fleet_summary()
+        return doc["version"]
+
+    with ThreadPoolExecutor(max_workers=6) as pool:
+        numbers = sorted(pool.map(work, range(24)))
+    assert numbers == list(range(1, 25))
+    assert store.read_published_document("T-1")["version"] == store.latest_published("T-1")["version"]

@@ -1,0 +1,37 @@
+"""A store made by an older schema upgrades in place when opened."""
+
+from __future__ import annotations
+
+import datetime as dt
+
+from storage import Store
+from storage.catalog import Catalog, migrate, migrations, schema_version
+
+
+def test_old_store_upgrades_in_place(tmp_path):
+    home = tmp_path / "home"
+    home.mkdir()
+    catalog = Catalog(home)
+    with catalog.exclusive() as con:
+        assert migrate(con, upto=1) == [1]
+        now = dt.datetime(2026, 1, 1)
+        con.execute("INSERT INTO vehicles VALUES ('AUV-01', ?)", [now])
+        con.execute("INSERT INTO coefficient_versions VALUES ('AUV-01', 1, 'published', "
+                    "'{\"bias\": [0, 0, 0], \"scale\": [1, 1, 1], \"version\": 1}', NULL, NULL, '[]', ?, ?)", [now, now])
+        assert con.execute("SELECT count(*) FROM information_schema.tables WHERE table_name = 'tokens'").fetchone()[0] == 0
+    store = Store.open(home)
+    with catalog.shared() as con:
+        assert schema_version(con) == max(n for n, _, _ in migrations()) == 2
+        assert [r[0] for r in con.execute("SELECT version FROM schema_version ORDER BY version").fetchall()] == [1, 2]
+    assert store.latest_published("AUV-01")["version"] == 1
+    assert store.read_published_document("AUV-01")["version"] == 1  # materialised on open
+    token_id, _ = store.create_token("admin")
+    assert store.list_tokens()[0]["token_id"] == token_id
+    Store.open(home)  # opening again applies nothing and changes nothing
+    with catalog.shared() as con:
+        assert con.execute("SELECT count(*) FROM schema_version").fetchone()[0] == 2
+
+
+def test_migration_files_are_numbered_without_gaps():
+    numbers = [n for n, _, _ in migrations()]
+    assert numbers == list(range(1, len(numbers) + 1))

@@ -1,0 +1,150 @@
+"""Coefficient versions, publish and roll-back, the published file, runs, drift checks, tokens."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import document, trial_columns, write_csv
+from storage import ConflictError, InvalidDocumentError, NotFoundError, StoreError, hash_secret
+
+
+def test_versions_are_numbered_per_vehicle(store):
+    a1 = store.add_version("A", document(), status="published", run_id="run_" + "0" * 16)
+    a2 = store.add_version("A", document(), status="rejected", reasons=["swing residual too large"])
+    b1 = store.add_version("B", document(), status="published")
+    assert (a1["version"], a2["version"], b1["version"]) == (1, 2, 1)
+    assert a1["vehicle_id"] == "A" and a1["status"] == "published" and a1["created_at"].endswith("Z")
+    assert store.latest_published("A")["version"] == 1  # a rejected version is not served
+    assert store.list_versions("A")[1]["reasons"] == ["swing residual too large"]
+
+
+def test_publishing_supersedes_and_writes_the_file(store):
+    store.add_version("A", document(), status="published")
+    store.add_version("A", document(bias=(1, 2, 3)), status="published")
+    assert [v["status"] for v in store.list_versions("A")] == ["superseded", "published"]
+    served = store.read_published_document("A")
+    assert served["version"] == 2 and served["bias"] == [1, 2, 3] and served["status"] == "published"
+    assert json.loads(store.published_document_path("A").read_text()) == served
+    assert store.get_version("A", 1)["status"] == "superseded"  # the current status is served
+
+
+def test_publish_reviewed_and_rollback(store):
+    store.add_version("A", document(), status="published")
+    store.add_version("A", document(bias=(5, 5, 5)), status="rejected", reasons=["gate"])
+    doc = store.publish_version("A", 2, actor="alice", reason="reviewed: the gate was too strict")
+    assert doc["status"] == "published" and store.read_published_document("A")["version"] == 2
+    back = store.rollback("A", 1, actor="bob", reason="heading error on the mission")
+    assert back["version"] == 1 and back["status"] == "published"
+    assert [v["status"] for v in store.list_versions("A")] == ["published", "superseded"]
+    assert store.read_published_document("A")["version"] == 1
+    log = store.audit_log("A")
+    assert [(e["action"], e["actor"], e["version"], e["previous_version"]) for e in log] == [
+        ("publish", "pipeline", 1, None), ("publish_reviewed", "alice", 2, 1), ("rollback", "bob", 1, 2)]
+    assert log[-1]["reason"] == "heading error on the mission" and log[-1]["acted_at"].endswith("Z")
+    # The stored documents are immutable: version 2 still has its own bias.
+    assert store.get_version("A", 2)["bias"] == [5, 5, 5]
+
+
+def test_publish_and_rollback_refusals(store):
+    store.add_version("A", document(), status="published")
+    store.add_version("A", document(), status="rejected")
+    with pytest.raises(ConflictError, match="already the published one"):
+        store.rollback("A", 1, "bob", "why")
+    with pytest.raises(ConflictError, match="use publish_version"):
+        store.rollback("A", 2, "bob", "why")
+    with pytest.raises(NotFoundError, match="no coefficient version 9"):
+        store.publish_version("A", 9, "bob", "why")
+    with pytest.raises(StoreError, match="needs a reason"):
+        store.publish_version("A", 2, "bob", " ")
+    with pytest.raises(StoreError, match="needs the actor"):
+        store.publish_version("A", 2, "", "why")
+    store.publish_version("A", 2, "bob", "ok")
+    with pytest.raises(ConflictError, match="use rollback"):
+        store.publish_version("A", 1, "bob", "why")
+
+
+def test_invalid_documents(store):
+    with pytest.raises(InvalidDocumentError, match="'scale' must be > 0"):
+        store.add_version("A", document(scale=(1, 0, 1)), status="published")
+    with pytest.raises(InvalidDocumentError, match="'bias' must be 3 finite numbers"):
+        store.add_version("A", document(bias=(1, float("nan"), 1)), status="published")
+    bad = store.add_version("A", {"error": "no fit"}, status="rejected")
+    with pytest.raises(InvalidDocumentError):
+        store.publish_version("A", bad["version"], "bob", "try")
+    assert store.read_published_document("A") is None and store.latest_published("A") is None
+
+
+def test_input_key_makes_reruns_idempotent(store):
+    first = store.add_version("A", document(), status="published", input_key="k1")
+    again = store.add_version("A", document(bias=(0, 0, 0)), status="published", input_key="k1")
+    assert again == first and len(store.list_versions("A")) == 1
+    assert store.find_version_by_input_key("A", "k1")["version"] == 1
+    assert store.find_version_by_input_key("A", "k2") is None
+
+
+def test_runs(store):
+    run_id = store.create_run("A", {"trials": ["t_0123456789abcdef"]}, {"tolerance_nT": 20.0})
+    assert store.get_run(run_id)["status"] == "running"
+    store.record_run_step(run_id, "sphere_fit", {"n": 100}, {"bias": np.array([1.0, 2.0, 3.0])}, 0.25)
+    store.record_run_step(run_id, "backstep", {}, {"passes": 3}, 0.5)
+    store.record_backstep_passes(run_id, [{"pass": 1, "step_nT": 600.0}, {"pass": 2, "step_nT": 15.0}])
+    store.finish_run(run_id, "succeeded", {"heading_rms_deg": np.float32(0.5), "bad": float("nan")},
+                     [{"name": "step", "passed": True, "value": 15.0}], version=1)
+    run = store.get_run(run_id)
+    assert [s["step"] for s in run["steps"]] == ["sphere_fit", "backstep"]
+    assert run["steps"][0]["outputs"] == {"bias": [1.0, 2.0, 3.0]}
+    assert [p["step_nT"] for p in run["passes"]] == [600.0, 15.0]
+    assert run["gates"] == [{"name": "step", "passed": True, "value": 15.0}]
+    assert run["metrics"] == {"heading_rms_deg": 0.5, "bad": None} and run["version"] == 1
+    with pytest.raises(ConflictError, match="already finished"):
+        store.finish_run(run_id, "failed", {}, [])
+    other = store.create_run("B", {}, {})
+    store.finish_run(other, "failed", {}, [], error="no out-and-back legs")
+    runs, total = store.list_runs(status="failed")
+    assert total == 1 and runs[0]["error"] == "no out-and-back legs"
+    assert store.list_runs(vehicle_id="A")[1] == 1
+    assert store.list_runs(since="2100-01-01")[1] == 0
+    assert store.list_runs(limit=1, offset=1)[0][0]["run_id"] in (run_id, other)
+    with pytest.raises(NotFoundError):
+        store.get_run("run_" + "f" * 16)
+
+
+def test_drift_checks(store):
+    first = store.record_drift_check("A", "t_0123456789abcdef", 1, {"field_rms_nT": 120.0}, False, [])
+    second = store.record_drift_check("A", "t_0123456789abcdef", 1, {"field_rms_nT": 900.0}, True, ["drift"])
+    assert second > first
+    checks, total = store.list_drift_checks("A")
+    assert total == 2 and checks[0]["flagged"] and checks[0]["reasons"] == ["drift"]
+
+
+def test_tokens(store):
+    token_id, secret = store.create_token("vehicle", "AUV-01", label="sub 1")
+    admin_id, admin_secret = store.create_token("admin")
+    assert secret.startswith("mc_") and len(secret) > 40
+    snapshot = store.read_token_snapshot()["tokens"]
+    assert snapshot[hash_secret(secret)] == {"token_id": token_id, "role": "vehicle", "vehicle_id": "AUV-01"}
+    assert secret not in store.token_snapshot_path.read_text()
+    store.revoke_token(token_id)
+    assert hash_secret(secret) not in store.read_token_snapshot()["tokens"]
+    assert hash_secret(admin_secret) in store.read_token_snapshot()["tokens"]
+    tokens = {t["token_id"]: t for t in store.list_tokens()}
+    assert not tokens[token_id]["active"] and tokens[admin_id]["active"] and tokens[token_id]["label"] == "sub 1"
+    with pytest.raises(StoreError, match="needs a vehicle_id"):
+        store.create_token("vehicle")
+    with pytest.raises(StoreError, match="role must be one of"):
+        store.create_token("root")
+    with pytest.raises(NotFoundError):
+        store.revoke_token("tok_000000000000")
+
+
+def test_published_file_is_rematerialised_on_open(store):
+    store.add_version("A", document(), status="published")
+    store.published_document_path("A").unlink()
+    store.token_snapshot_path.unlink()
+    from storage import Store
+    reopened = Store.open(store.home)
+    assert reopened.read_published_document("A")["version"] == 1
+    assert reopened.read_token_snapshot() == {"tokens": {}}
