@@ -42,8 +42,7 @@ import pyarrow.parquet as pq
 from calibration.trial import TRIAL_KINDS, TrialData
 from storage import _faults
 from storage.catalog import Catalog, load_sql, migrate, transaction
-from storage.errors import (ConflictError, InvalidDocumentError, InvalidIdentifierError, NotFoundError,
-                            StoreError)
+from storage.errors import ConflictError, InvalidDocumentError, NotFoundError, StoreError
 from storage.ingest import DATA_FILE, StagedTrial, remove_tree, stage_file, stage_table
 from storage.paths import (check_run_id, check_trial_id, check_vehicle_id, inside, resolve_home,
                            safe_source_name)
@@ -963,5 +962,4 @@ def _find_quality(quality, key: str):
     return None
 
 
-__all__ = ["Store", "TrialRecord", "hash_secret", "check_document", "atomic_write_bytes", "resolve_home",
-           "InvalidIdentifierError"]
+__all__ = ["Store", "TrialRecord", "hash_secret", "check_document", "atomic_write_bytes", "resolve_home"]

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from conftest import assert_nothing_stored, trial_columns, write_csv, write_lines
+from conftest import assert_nothing_stored, trial_columns, write_lines
 from storage import IngestError
 from storage import ingest as ingest_module
 

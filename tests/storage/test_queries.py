@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import datetime as dt
+import subprocess
+import sys
 
 import duckdb
 import pytest
@@ -90,7 +92,6 @@ def test_read_only_duckdb_and_snapshot(store, filled, tmp_path):
 
 
 def test_a_foreign_reader_holding_the_catalog_gives_a_clear_error(store, monkeypatch):
-    import subprocess, sys, time
     import storage.catalog as catalog
     monkeypatch.setattr(catalog, "CONNECT_RETRIES", 2)
     holder = subprocess.Popen([sys.executable, "-c", "import duckdb, sys, time; "
