@@ -1,0 +1,116 @@
+"""Automatic processing after each log lands: ingest → calibrate or drift-check, no person.
+
+``process_trial(home, trial_id)`` decides what a newly ingested trial calls for:
+
+- a calibration, out_and_back or validation trial: when the vehicle now has a complete set
+  (spin test and out-and-back, a validation trial if it has one) that was never calibrated
+  with these settings, ``calibrate_vehicle`` on it;
+- a mission: when the vehicle has published coefficients, ``drift_check`` on it.
+
+``on_trial_ingested(home, trial_id)`` is what an uploader (the API, the CLI) calls; it returns
+at once and processing happens elsewhere:
+
+- PREFECT_API_URL set and the deployment of this home served (``magcal worker``,
+  :mod:`pipelines.deploy`): a Prefect event ``trial.ingested`` (payload {home, trial_id}); the
+  deployment's DeploymentEventTrigger starts ``process_trial`` on the worker, ~3 s later;
+- otherwise: a detached subprocess ``python -m pipelines.process --home H --trial T`` runs
+  ``process_trial`` on Prefect's ephemeral backend (10-16 s of Prefect start-up, then the
+  flow), logging to ``<home>/logs/``.
+
+May import: calibration, storage, pipelines, prefect (lazily in on_trial_ingested), stdlib.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+EVENT_NAME = "trial.ingested"
+CALIBRATION_KINDS = ("calibration", "out_and_back", "validation")
+FLOW_NAME = "process_trial"
+
+
+def deployment_name(home) -> str:
+    """The deployment of ``process_trial`` for one store: one worker serves one home."""
+    from storage.paths import resolve_home
+    return "magcal-" + hashlib.sha256(str(resolve_home(home)).encode()).hexdigest()[:10]
+
+
+def __getattr__(name):
+    # ``pipelines.automation.process_trial`` is imported on first use, so importing this
+    # module (the API does, for on_trial_ingested) does not import Prefect.
+    if name == "process_trial":
+        from pipelines.processing import process_trial
+        return process_trial
+    raise AttributeError(name)
+
+
+def _deployment_served(home) -> bool:
+    """True when PREFECT_API_URL is set and this home's process_trial deployment exists there."""
+    if not os.environ.get("PREFECT_API_URL"):
+        return False
+    try:
+        from pipelines import _env  # noqa: F401
+        from prefect.client.orchestration import get_client
+        with get_client(sync_client=True) as client:
+            client.read_deployment_by_name(f"{FLOW_NAME}/{deployment_name(home)}")
+        return True
+    except Exception:  # no server, no deployment: fall back to the local subprocess
+        return False
+
+
+def emit_ingested(home, trial_id: str) -> None:
+    from pipelines import _env  # noqa: F401
+    from prefect.events import emit_event
+    from storage.paths import resolve_home
+
+    home = str(resolve_home(home))
+    emit_event(event=EVENT_NAME, resource={"prefect.resource.id": f"magcal.trial.{trial_id}",
+                                           "magcal.home": deployment_name(home)},
+               payload={"home": home, "trial_id": trial_id})
+    try:  # a short-lived caller (the CLI) must not exit before the event is sent
+        from prefect.events.worker import EventsWorker
+        EventsWorker.drain_all(timeout=5)
+    except Exception:
+        pass
+
+
+def start_background_process(home, trial_id: str) -> subprocess.Popen:
+    """``python -m pipelines.process`` detached, its output in ``<home>/logs/process-<trial>.log``."""
+    from storage.paths import resolve_home
+    home = resolve_home(home)
+    logs = home / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    log = open(logs / f"process-{trial_id}-{int(time.time())}.log", "ab")
+    env = dict(os.environ)
+    from pipelines._env import DEFAULTS
+    for k, v in DEFAULTS.items():
+        env.setdefault(k, v)
+    root = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    try:
+        return subprocess.Popen([sys.executable, "-m", "pipelines.process", "--home", str(home), "--trial", trial_id],
+                                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                start_new_session=True, cwd=str(home))
+    finally:
+        log.close()
+
+
+def on_trial_ingested(home: Path, trial_id: str) -> str:
+    """Start the automatic processing of a newly ingested trial and return at once.
+
+    Returns how: ``"event"`` (a served deployment will pick it up) or ``"subprocess"``.
+    """
+    if _deployment_served(home):
+        emit_ingested(home, trial_id)
+        return "event"
+    start_background_process(home, trial_id)
+    return "subprocess"
+
+
+__all__ = ["on_trial_ingested", "process_trial", "deployment_name", "EVENT_NAME", "emit_ingested",
+           "start_background_process"]

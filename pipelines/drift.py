@@ -1,0 +1,72 @@
+"""Drift check: the vehicle's current published coefficients on a mission's surface segments.
+
+Heading against GPS course on straight surface running and |H| against IGRF along the track
+(:func:`calibration.validation.validate`), flagged against the MAGCAL_DRIFT_* thresholds and
+stored with ``Store.record_drift_check``.
+
+May import: calibration, storage, pipelines, prefect, the standard library.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pipelines import _env  # noqa: F401
+
+from prefect import flow, get_run_logger, task
+
+from calibration.coefficients import CoefficientSet
+from calibration.validation import validate
+from pipelines.artifacts import artifact_key, drift_markdown
+from pipelines.settings import MagcalSettings, get_settings
+from pipelines.tasks import TASK_OPTIONS, home_str, load_trial, timed_step
+from storage.store import Store
+
+
+def drift_verdict(metrics: dict, settings: MagcalSettings) -> tuple[bool, list[str]]:
+    """(flagged, reasons) of a mission's validation metrics against the drift thresholds."""
+    reasons = []
+    rms = metrics.get("heading_rms_deg")
+    if rms is None or not math.isfinite(rms):
+        reasons.append("the mission has no straight surface running with GPS course: heading not checked")
+    elif rms > settings.drift_max_heading_rms_deg:
+        reasons.append(f"heading RMS against GPS course {rms:.2f} deg exceeds {settings.drift_max_heading_rms_deg:g} deg")
+    total = metrics.get("total_rms_error_nT")
+    if total is not None and math.isfinite(total) and total > settings.drift_max_total_rms_nt:
+        reasons.append(f"|H| RMS against IGRF {total:.0f} nT exceeds {settings.drift_max_total_rms_nt:g} nT")
+    flagged = any("exceeds" in r for r in reasons)
+    return flagged, reasons
+
+
+@task(name="drift_metrics", **TASK_OPTIONS)
+def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
+    store = Store.open(home)
+    document = store.latest_published(vehicle_id)
+    if document is None:
+        return {"vehicle_id": vehicle_id, "trial_id": trial_id, "version": None, "skipped": True,
+                "reason": f"vehicle {vehicle_id} has no published coefficients to check"}
+    with timed_step("drift_check", f"version {document['version']} on mission {trial_id}"):
+        coefficients = CoefficientSet.from_document(document)
+        metrics = validate(load_trial(home, trial_id), coefficients).to_dict()
+        flagged, reasons = drift_verdict(metrics, get_settings())
+        check_id = store.record_drift_check(vehicle_id, trial_id, document["version"], metrics, flagged, reasons)
+    logger = get_run_logger()
+    (logger.warning if flagged else logger.info)("drift check %s of %s: %s", check_id, vehicle_id,
+                                                 "; ".join(reasons) if flagged else "within the thresholds")
+    return {"check_id": check_id, "vehicle_id": vehicle_id, "trial_id": trial_id, "version": document["version"],
+            "metrics": metrics, "flagged": flagged, "reasons": reasons, "skipped": False}
+
+
+@flow(name="drift_check", flow_run_name="drift-{vehicle_id}", persist_result=False)
+def drift_check(vehicle_id: str, trial_id: str, home: str | None = None) -> dict:
+    """Check the vehicle's published coefficients on a mission trial; store and flag the result."""
+    from prefect.artifacts import create_markdown_artifact
+    from pipelines.tasks import trial_scope
+
+    home = home_str(home)
+    with trial_scope():
+        check = drift_task(home, vehicle_id, trial_id)
+    if not check.get("skipped"):
+        create_markdown_artifact(key=artifact_key("drift", vehicle_id), markdown=drift_markdown(check),
+                                 description=f"Drift check of {vehicle_id}")
+    return check

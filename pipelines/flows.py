@@ -1,0 +1,167 @@
+"""The flows: calibrate a vehicle end to end, ingest a trial log.
+
+``calibrate_vehicle`` orchestrates the tasks of :mod:`pipelines.tasks` — sphere fit → back-
+stepping → swing fit → validation → gates → a new coefficient version — and records the run in
+the store; ``ingest_trial`` wraps the storage ingest. Flow parameters are references (vehicle
+and trial ids, the store's home), never arrays.
+
+Re-running on the same inputs (trial ids and settings: the *input key*) returns the version made
+before and adds nothing. A refused step (the spin test too poor, no legs found…) ends the run
+as rejected with the reason; a vehicle keeps getting its last published version either way.
+
+May import: calibration, storage, pipelines, prefect, the standard library.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+
+from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
+
+from prefect import flow, get_run_logger, task
+
+from calibration.errors import CalibrationError
+from calibration.method import CalibrationSettings
+from pipelines.artifacts import publish_run_artifacts
+from pipelines.settings import get_settings
+from pipelines.tasks import (TASK_OPTIONS, backstep_task, coefficients_of, create_run_task, gates_task, home_str,
+                             resolve_trials_task, sphere_fit_task, store_refusal_task, store_version_task,
+                             swing_task, trial_scope, validate_task)
+from storage.store import Store
+
+STEP_ORDER = ("sphere_fit", "backstep", "swing_fit", "validation", "gates", "coefficients")
+
+
+def input_key(trials: dict, settings: CalibrationSettings) -> str:
+    """SHA-256 of the trial ids and every setting: equal keys mean the same calibration."""
+    text = json.dumps({"trials": {k: trials[k] for k in sorted(trials)}, "settings": settings.to_dict()},
+                      sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def calibration_settings(tolerance_nt: float | None = None) -> CalibrationSettings:
+    return get_settings().calibration_settings(tolerance_nT=tolerance_nt)
+
+
+@task(name="find_previous_version", **TASK_OPTIONS)
+def find_previous_version_task(home: str, vehicle_id: str, key: str) -> dict | None:
+    return Store.open(home).find_version_by_input_key(vehicle_id, key)
+
+
+def _reused(found: dict) -> dict:
+    gates = (found.get("quality") or {}).get("gates") or []
+    reasons = [f"{g.get('name')}: {g.get('reason')}" for g in gates if isinstance(g, dict) and not g.get("passed")]
+    return {"vehicle_id": found["vehicle_id"], "run_id": found.get("run_id"), "version": found["version"],
+            "status": found["status"], "reasons": reasons, "document": found, "reused": True}
+
+
+@flow(name="calibrate_vehicle", flow_run_name="calibrate-{vehicle_id}", persist_result=False, log_prints=False)
+def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out_and_back_trial: str | None = None,
+                      validation_trial: str | None = None, tolerance_nt: float | None = None,
+                      home: str | None = None) -> dict:
+    """Calibrate one vehicle: sphere fit → back-stepping → swing fit → validation → gates → a
+    new coefficient version (published if every gate passes, else rejected with its reasons).
+
+    Parameters
+    ----------
+    vehicle_id : the vehicle
+    calibration_trial, out_and_back_trial, validation_trial : trial ids; by default the
+        vehicle's latest complete set (a validation trial only if it has one)
+    tolerance_nt : back-stepping tolerance on the return-leg step [nT]; default MAGCAL_TOLERANCE_NT
+    home : the store's folder; default MAGCAL_HOME
+
+    Returns ``{vehicle_id, run_id, version, status, reasons, document, reused}``: ``status`` is
+    the version's ('published' or 'rejected'), ``reused`` True when the same inputs had been
+    calibrated before and that version is returned.
+    """
+    logger = get_run_logger()
+    home = home_str(home)
+    started = time.perf_counter()
+    settings = calibration_settings(tolerance_nt)
+    trials = resolve_trials_task(home, vehicle_id, calibration_trial, out_and_back_trial, validation_trial)
+    key = input_key(trials, settings)
+    found = find_previous_version_task(home, vehicle_id, key)
+    if found is not None:
+        logger.info("these inputs were calibrated before: version %s (%s); nothing new is stored",
+                    found["version"], found["status"])
+        return _reused(found)
+    run_id = create_run_task(home, vehicle_id, trials, {"settings": settings.to_dict(), "input_key": key})
+    step = "sphere_fit"
+    with trial_scope():
+        try:
+            sphere = sphere_fit_task(home, run_id, trials["calibration"], settings)
+            step = "backstep"
+            back = backstep_task(home, run_id, trials["out_and_back"], sphere.fit.bias, sphere.fit.scale, settings)
+            step = "swing_fit"
+            swing = swing_task(home, run_id, trials["out_and_back"], back.result.bias, back.result.scale, settings)
+            step = "validation"
+            target = trials.get("validation", trials["out_and_back"])
+            metrics = validate_task(home, run_id, target, trials["out_and_back"], coefficients_of(back, swing))
+            step = "gates"
+            gates = gates_task(home, run_id, sphere, back, swing, metrics, "validation" in trials, settings)
+            step = "coefficients"
+            outcome = store_version_task(home, run_id, vehicle_id, trials, key, sphere, back, swing, metrics, gates)
+        except CalibrationError as e:
+            outcome = store_refusal_task(home, run_id, vehicle_id, trials, key, step, str(e))
+        except BaseException as e:
+            _fail_run(home, run_id, step, e)
+            raise
+    publish_run_artifacts(home, outcome)
+    logger.info("calibrate_vehicle %s: version %s %s in %.2f s", vehicle_id, outcome["version"], outcome["status"],
+                time.perf_counter() - started)
+    return outcome
+
+
+def _fail_run(home: str, run_id: str, step: str, error: BaseException) -> None:
+    """An unexpected error (not the data's fault): the run is 'failed', nothing is stored."""
+    try:
+        Store.open(home).finish_run(run_id, "failed", metrics={"failed_step": step}, gates=[],
+                                    error=f"{step}: {type(error).__name__}: {error}")
+    except Exception:  # the original error matters more than the bookkeeping
+        pass
+
+
+@task(name="ingest", **TASK_OPTIONS)
+def ingest_task(home: str, path: str, vehicle_id: str, kind: str, units: str | None = None,
+                compass: int | None = None, source_name: str | None = None) -> dict:
+    """Check and store one trial log; returns the TrialRecord as a dict."""
+    logger = get_run_logger()
+    t0 = time.perf_counter()
+    record = ingest_path(home, path, vehicle_id=vehicle_id, kind=kind, units=units, compass=compass,
+                         source_name=source_name)
+    logger.info("ingest: %s → trial %s (%d rows, %s) in %.2f s", source_name or path, record["trial_id"],
+                record["n_rows"], "new" if record["created"] else "already stored", time.perf_counter() - t0)
+    return record
+
+
+def ingest_path(home, path, *, vehicle_id: str, kind: str, units: str | None = None, compass: int | None = None,
+                source_name: str | None = None) -> dict:
+    """The storage ingest (no Prefect): ArduPilot logs through ``storage.formats`` when it is
+    there, CSV and Parquet through ``Store.ingest_file``. Returns the TrialRecord as a dict."""
+    store = Store.open(home)
+    try:
+        from storage.formats import ingest_path as ingest_any
+    except ImportError:
+        ingest_any = None
+    if ingest_any is not None:
+        record = ingest_any(store, path, vehicle_id=vehicle_id, kind=kind, units=units, compass=compass)
+    else:
+        if str(path).lower().endswith((".bin", ".tlog")):
+            raise ValueError(f"{path}: ArduPilot logs need storage.formats, which this installation lacks")
+        record = store.ingest_file(path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name)
+    return record.to_dict()
+
+
+@flow(name="ingest_trial", flow_run_name="ingest-{vehicle_id}-{kind}", persist_result=False)
+def ingest_trial(path: str, vehicle_id: str, kind: str, units: str | None = None, compass: int | None = None,
+                 home: str | None = None, source_name: str | None = None) -> dict:
+    """Ingest one trial log into the store (SPEC §10 checks; nothing half-stored on refusal).
+
+    Returns the trial record as a dict (``created`` False when the same file was stored before).
+    """
+    return ingest_task(home_str(home), str(path), vehicle_id, kind, units, compass, source_name)
+
+
+__all__ = ["calibrate_vehicle", "ingest_trial", "input_key", "ingest_path", "STEP_ORDER"]

@@ -1,0 +1,51 @@
+"""The ``process_trial`` flow (see :mod:`pipelines.automation` for when it runs).
+
+A module of its own, at top level, so a served deployment can load it by its entrypoint
+``pipelines.processing:process_trial``.
+May import: calibration, storage, pipelines, prefect, the standard library.
+"""
+
+from __future__ import annotations
+
+from pipelines import _env  # noqa: F401
+
+from prefect import flow, get_run_logger
+
+from pipelines.drift import drift_check
+from pipelines.flows import calibrate_vehicle, calibration_settings, input_key
+from pipelines.tasks import home_str
+from storage.errors import NotFoundError
+from storage.store import Store
+
+
+@flow(name="process_trial", flow_run_name="process-{trial_id}", persist_result=False)
+def process_trial(trial_id: str, home: str | None = None) -> dict:
+    """What a newly ingested trial calls for: a calibration, a drift check, or nothing yet.
+
+    Returns ``{trial_id, vehicle_id, kind, action, ...}`` with action ``calibrated``,
+    ``drift_checked``, ``already_calibrated`` or ``waiting`` (with the reason).
+    """
+    logger = get_run_logger()
+    home = home_str(home)
+    store = Store.open(home)
+    record = store.get_trial(trial_id)
+    out = {"trial_id": trial_id, "vehicle_id": record.vehicle_id, "kind": record.kind}
+    if record.kind == "mission":
+        if store.latest_published(record.vehicle_id) is None:
+            logger.info("mission %s: %s has no published coefficients yet; no drift check", trial_id, record.vehicle_id)
+            return dict(out, action="waiting", reason="no published coefficients to check")
+        return dict(out, action="drift_checked", drift=drift_check(record.vehicle_id, trial_id, home=home))
+    try:
+        trials = store.latest_trial_set(record.vehicle_id)
+    except NotFoundError as e:
+        logger.info("%s", e)
+        return dict(out, action="waiting", reason=str(e))
+    found = store.find_version_by_input_key(record.vehicle_id, input_key(trials, calibration_settings()))
+    if found is not None:
+        logger.info("%s: its latest trial set was calibrated before (version %s, %s)", record.vehicle_id,
+                    found["version"], found["status"])
+        return dict(out, action="already_calibrated", version=found["version"], status=found["status"])
+    result = calibrate_vehicle(record.vehicle_id, trials["calibration"], trials["out_and_back"],
+                               trials.get("validation"), home=home)
+    return dict(out, action="calibrated",
+                calibration={k: result[k] for k in ("run_id", "version", "status", "reasons", "reused")})
