@@ -28,8 +28,11 @@ import hashlib
 import json
 import math
 import os
+import re
 import secrets
 import shutil
+import socket
+import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,6 +57,9 @@ RUN_STATUSES = ("running", "succeeded", "rejected", "failed")
 FINAL_RUN_STATUSES = ("succeeded", "rejected", "failed")
 TOKEN_ROLES = ("admin", "engineer", "vehicle")
 TOKEN_PREFIX = "mc_"
+#: Age after which a staging folder of another host counts as abandoned [s].
+STALE_STAGING_S = 6 * 3600
+_HOST = re.sub(r"[^A-Za-z0-9.-]", "_", socket.gethostname())[:64] or "host"
 
 
 # --------------------------------------------------------------------------------------------
@@ -274,10 +280,17 @@ class Store:
 
     def _recover(self, con) -> None:
         # Staging folders of processes that died mid-ingest.
+        # A process id means something only on its own host (or container): staging folders of
+        # other hosts are left for STALE_STAGING_S, longer than any ingest takes.
         for entry in (self.home / "tmp").iterdir():
-            parts = entry.name.split("-")
+            name, _, host = entry.name.partition("@")
+            parts = name.split("-")
             pid = int(parts[1]) if len(parts) > 2 and parts[1].isdigit() else None
-            if pid is None or not _pid_alive(pid):
+            if host == _HOST and pid is not None:
+                stale = not _pid_alive(pid)
+            else:
+                stale = time.time() - entry.stat().st_mtime > STALE_STAGING_S
+            if stale:
                 remove_tree(entry) if entry.is_dir() else entry.unlink(missing_ok=True)
         # Trial folders without a catalog row: renamed in, then the process died before COMMIT.
         known = {row[0] for row in con.execute("SELECT data_path FROM trials").fetchall()}
@@ -299,7 +312,7 @@ class Store:
         self._write_token_snapshot(con, only_if_stale=True)
 
     def _staging_dir(self) -> Path:
-        path = self.home / "tmp" / f"ingest-{os.getpid()}-{secrets.token_hex(6)}"
+        path = self.home / "tmp" / f"ingest-{os.getpid()}-{secrets.token_hex(6)}@{_HOST}"
         path.mkdir(parents=True)
         return path
 
@@ -325,7 +338,7 @@ class Store:
         stored for this vehicle and kind (nothing new is stored). Raises :class:`IngestError`.
         """
         path = Path(path)
-        label = source_name if source_name else str(path)
+        label = safe_source_name(source_name) if source_name else str(path)
         args = self._ingest_args(vehicle_id, kind, units, metadata)
         staging = self._staging_dir()
         try:
@@ -654,8 +667,8 @@ class Store:
                                 f"new version from run {run_id}" if run_id else "new version")
                 _faults.hook("publish_before_commit", self.home)
             _faults.hook("publish_after_commit", self.home)
-            if status == "published":
-                self._materialise_published(con, vehicle_id)
+            # Also repairs a file a crashed process left behind the catalog.
+            self._materialise_published(con, vehicle_id, only_if_stale=status != "published")
         return stored
 
     @staticmethod
