@@ -1,0 +1,77 @@
+"""Calibration runs: list, detail (every step, back-stepping pass and gate), start one."""
+
+from __future__ import annotations
+
+import logging
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request
+from fastapi.concurrency import run_in_threadpool
+
+from services.api._common import AUTH, problems
+from services.deps import Engineer, Limit, Offset, RunId, Since, Store, Until, VehicleId
+from services.errors import Problem
+from services.schemas import (VEHICLE_ID_PATTERN, CalibrationAccepted, CalibrationCreate, Page, RunDetailPublic,
+                              RunPublic, RunStatus)
+
+log = logging.getLogger("magcal.api")
+router = APIRouter(tags=["calibrations"])
+
+StatusFilter = Annotated[RunStatus | None, Query(description="Only runs with this status")]
+
+
+def _list(store, vehicle_id, status, since, until, limit, offset) -> dict:
+    runs, total = store.list_runs(vehicle_id=vehicle_id, status=status, since=since, until=until,
+                                  limit=limit, offset=offset)
+    return {"data": runs, "count": total}
+
+
+@router.get("/calibrations", response_model=Page[RunPublic], responses=problems(*AUTH, 422),
+            summary="List calibration runs")
+def list_runs(_e: Engineer, store: Store,
+              vehicle_id: Annotated[str | None, Query(pattern=VEHICLE_ID_PATTERN)] = None,
+              status: StatusFilter = None, since: Since = None, until: Until = None,
+              limit: Limit = 50, offset: Offset = 0):
+    """Runs, newest first, created in [since, until]."""
+    return _list(store, vehicle_id, status, since, until, limit, offset)
+
+
+@router.get("/vehicles/{vehicle_id}/calibrations", response_model=Page[RunPublic],
+            responses=problems(*AUTH, 422), summary="List a vehicle's calibration runs")
+def list_vehicle_runs(vehicle_id: VehicleId, _e: Engineer, store: Store, status: StatusFilter = None,
+                      since: Since = None, until: Until = None, limit: Limit = 50, offset: Offset = 0):
+    return _list(store, vehicle_id, status, since, until, limit, offset)
+
+
+@router.get("/calibrations/{run_id}", response_model=RunDetailPublic, responses=problems(*AUTH, 404, 422),
+            summary="A calibration run in full")
+def get_run(run_id: RunId, _e: Engineer, store: Store):
+    """The run with its steps, every back-stepping pass and every gate."""
+    return store.get_run(run_id)
+
+
+@router.post("/vehicles/{vehicle_id}/calibrations", response_model=CalibrationAccepted, status_code=202,
+             responses=problems(*AUTH, 404, 409, 422, 503), summary="Start a calibration")
+async def start_calibration(request: Request, vehicle_id: VehicleId, _e: Engineer, store: Store,
+                            body: CalibrationCreate | None = None):
+    """Start calibrating the vehicle on the given trials (default: its newest of each kind);
+    answers at once with the run to follow at GET /v1/calibrations/{run_id}."""
+    body = body or CalibrationCreate()
+    try:
+        from pipelines.automation import start_calibration as start
+    except ImportError as e:
+        log.warning("start calibration: pipelines.automation.start_calibration is not available (%s)", e)
+        raise Problem(503, "starting calibrations is not available on this server (the pipelines "
+                           "component is not installed)") from None
+    if body.trials is None:
+        await run_in_threadpool(store.latest_trial_set, vehicle_id)  # 404 naming the missing kind
+    else:
+        for kind, trial_id in body.trials.items():
+            record = await run_in_threadpool(store.get_trial, trial_id)
+            if record.vehicle_id != vehicle_id or record.kind != kind:
+                raise Problem(422, f"trial {trial_id} is a {record.kind} trial of vehicle {record.vehicle_id}, "
+                                   f"not a {kind} trial of {vehicle_id}",
+                              errors=[{"field": f"body.trials.{kind}", "message": "trial does not match",
+                                       "type": "value_error"}])
+    run_id = await run_in_threadpool(start, store.home, vehicle_id, body.trials, body.tolerance_nT)
+    return {"vehicle_id": vehicle_id, "run_id": str(run_id), "status": "accepted"}

@@ -1,0 +1,90 @@
+"""Coefficient documents: the vehicles' hot path, given versions, publish and roll-back."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Header, Path, Request, Response
+from fastapi.concurrency import run_in_threadpool
+
+from services.api._common import AUTH, actor_of, etag_matches, page, problems
+from services.cache import served_document
+from services.deps import Documents, Engineer, Limit, Offset, Since, Store, Until, VehicleId, VehicleReader
+from services.errors import Problem
+from services.schemas import CoefficientDocument, Page, PublishRequest, RollbackRequest, VersionPublic
+
+router = APIRouter(tags=["coefficients"])
+
+CACHE_CONTROL = "private, no-cache"
+_304 = {304: {"description": "Not modified: the If-None-Match tag matches the current document"}}
+_DOC_HEADERS = {"ETag": {"description": "Strong tag of the exact bytes", "schema": {"type": "string"}}}
+
+
+def _answer(served, if_none_match: str | None) -> Response:
+    headers = {"ETag": served.etag, "Cache-Control": CACHE_CONTROL}
+    if served.version is not None:
+        headers["X-Coefficient-Version"] = str(served.version)
+    if etag_matches(if_none_match, served.etag):
+        return Response(status_code=304, headers=headers)
+    return Response(served.body, media_type="application/json", headers=headers)
+
+
+@router.get("/vehicles/{vehicle_id}/coefficients/latest", response_model=CoefficientDocument,
+            responses={**_304, **problems(*AUTH, 404, 422)}, summary="The published coefficients (vehicles poll this)")
+async def latest_coefficients(vehicle_id: VehicleId, _reader: VehicleReader, documents: Documents,
+                              if_none_match: Annotated[str | None, Header(max_length=4096)] = None) -> Response:
+    """The vehicle's published SPEC §11 document, signed, with a strong ETag; ``If-None-Match``
+    with that tag (or ``*``) answers 304 with no body. Served from memory: no catalog access."""
+    served = documents.get(vehicle_id)
+    if served is None:
+        raise Problem(404, f"vehicle {vehicle_id} has never had a published coefficient version "
+                           "(or has none published now)", type_="/problems/no-published-version",
+                      title="No published coefficients")
+    return _answer(served, if_none_match)
+
+
+@router.get("/vehicles/{vehicle_id}/coefficients/{version}", response_model=CoefficientDocument,
+            responses={**_304, **problems(*AUTH, 404, 422)}, summary="A given coefficient version")
+async def coefficient_version(request: Request, vehicle_id: VehicleId,
+                              version: Annotated[int, Path(ge=1, le=2_147_483_647)],
+                              reader: VehicleReader, store: Store,
+                              if_none_match: Annotated[str | None, Header(max_length=4096)] = None) -> Response:
+    """One version with its current status, signed. A vehicle token gets published and
+    superseded (once-published) versions of its own vehicle only; rejected ones are 404 to it."""
+    document = await run_in_threadpool(store.get_version, vehicle_id, version)
+    if not reader.is_engineer and document.get("status") == "rejected":
+        raise Problem(404, f"vehicle {vehicle_id} has no coefficient version {version} it may apply")
+    served = await run_in_threadpool(served_document, document, request.app.state.signing_key)
+    return _answer(served, if_none_match)
+
+
+@router.get("/vehicles/{vehicle_id}/versions", response_model=Page[VersionPublic],
+            responses=problems(*AUTH, 422), summary="A vehicle's coefficient versions")
+def list_versions(vehicle_id: VehicleId, _e: Engineer, store: Store, since: Since = None, until: Until = None,
+                  limit: Limit = 50, offset: Offset = 0):
+    """Every version, oldest first, created in [since, until]."""
+    return page(store.list_versions(vehicle_id, since=since, until=until), limit, offset)
+
+
+def _signed(request: Request, document: dict) -> Response:
+    served = served_document(document, request.app.state.signing_key)
+    return Response(served.body, media_type="application/json", headers={"ETag": served.etag})
+
+
+@router.post("/vehicles/{vehicle_id}/coefficients/{version}/publish", response_model=CoefficientDocument,
+             responses=problems(*AUTH, 404, 409, 422), summary="Publish a reviewed, rejected version")
+def publish_version(request: Request, vehicle_id: VehicleId, version: Annotated[int, Path(ge=1, le=2_147_483_647)],
+                    body: PublishRequest, engineer: Engineer, store: Store) -> Response:
+    """Publish a version that failed its gates, after review; the published one becomes
+    superseded. Audited with the token as actor and the reason."""
+    document = store.publish_version(vehicle_id, version, actor=actor_of(store, engineer), reason=body.reason)
+    return _signed(request, document)
+
+
+@router.post("/vehicles/{vehicle_id}/coefficients/rollback", response_model=CoefficientDocument,
+             responses=problems(*AUTH, 404, 409, 422), summary="Roll back to an earlier published version")
+def rollback(request: Request, vehicle_id: VehicleId, body: RollbackRequest, engineer: Engineer,
+             store: Store) -> Response:
+    """Make a superseded (once-published) version the published one again. Audited."""
+    document = store.rollback(vehicle_id, body.to_version, actor=actor_of(store, engineer), reason=body.reason)
+    return _signed(request, document)

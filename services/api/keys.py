@@ -1,0 +1,18 @@
+"""The public half of the document-signing key."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+
+from services.schemas import SigningKeyPublic
+from services.signing import ALG, key_id, public_key_pem
+
+router = APIRouter(tags=["keys"])
+
+
+@router.get("/keys/signing", response_model=SigningKeyPublic, summary="The public signing key")
+async def signing_key(request: Request):
+    """No token needed: a public key is public. Vehicles should still pin the key they are
+    provisioned with (`magcal keys public`) rather than trust one fetched over the network."""
+    key = request.app.state.signing_key
+    return {"alg": ALG, "key_id": key_id(key), "public_key_pem": public_key_pem(key)}

@@ -1,0 +1,134 @@
+"""HTML reports and their PNG figures (engineer role): a run, a vehicle's history, the fleet.
+
+Rendering (matplotlib) is slow and CPU-bound, so handlers are plain ``def`` (the threadpool),
+and a run's figures are kept in a small in-process cache once the run is finished.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import re
+import threading
+from collections import OrderedDict
+from typing import Annotated
+
+from fastapi import APIRouter, Path
+from fastapi.responses import HTMLResponse, Response
+
+from services.api._common import AUTH, problems
+from services.deps import Engineer, RunId, Store, VehicleId
+from services.errors import Problem
+
+log = logging.getLogger("magcal.api")
+router = APIRouter(tags=["reports"])
+
+FigureName = Annotated[str, Path(pattern=r"^[a-z][a-z0-9_]{0,63}$", description="Figure name, e.g. convergence")]
+_HTML = {200: {"content": {"text/html": {"schema": {"type": "string"}}}, "description": "The report page"}}
+_PNG = {200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
+              "description": "The figure"}}
+_TRIAL_ID = re.compile(r"^t_[0-9a-f]{16}$")
+
+
+def _reports(module: str, name: str):
+    try:
+        return getattr(importlib.import_module(f"reports.{module}"), name)
+    except (ImportError, AttributeError) as e:
+        log.warning("reports.%s.%s is not available: %s", module, name, e)
+        raise Problem(503, "this report is not available on this server (the reports component is not "
+                           "installed)") from None
+
+
+def _run_trials(store, run: dict) -> dict:
+    """kind → TrialData of the trials a run used (as recorded in its inputs)."""
+    inputs = run.get("inputs") or {}
+    mapping = inputs.get("trials") if isinstance(inputs.get("trials"), dict) else inputs
+    trials = {}
+    for kind, trial_id in mapping.items():
+        if isinstance(trial_id, str) and _TRIAL_ID.match(trial_id):
+            try:
+                trials[kind] = store.load_trial(trial_id)
+            except Exception as e:  # a report of what exists beats no report
+                log.warning("run %s: trial %s cannot be loaded for the report: %s", run.get("run_id"), trial_id, e)
+    return trials
+
+
+def _run_document(store, run: dict):
+    if run.get("version") is None:
+        return None
+    try:
+        return store.get_version(run["vehicle_id"], run["version"])
+    except Exception:
+        return None
+
+
+_figure_cache: OrderedDict = OrderedDict()
+_figure_lock = threading.Lock()
+
+
+def _run_figures(store, run_id: str) -> dict[str, bytes]:
+    run = store.get_run(run_id)
+    key = (run_id, run.get("finished_at"))
+    with _figure_lock:
+        if key in _figure_cache:
+            _figure_cache.move_to_end(key)
+            return _figure_cache[key]
+    figures = _reports("run_report", "run_figures")(run, _run_trials(store, run))
+    if run.get("status") != "running":
+        with _figure_lock:
+            _figure_cache[key] = figures
+            while len(_figure_cache) > 8:
+                _figure_cache.popitem(last=False)
+    return figures
+
+
+def _png(figures: dict, name: str, what: str) -> Response:
+    if name not in figures:
+        names = ", ".join(sorted(figures)) or "none"
+        raise Problem(404, f"{what} has no figure {name!r} (it has: {names})")
+    return Response(figures[name], media_type="image/png", headers={"Cache-Control": "private, max-age=60"})
+
+
+@router.get("/calibrations/{run_id}/report", response_class=HTMLResponse, responses={**_HTML,
+            **problems(*AUTH, 404, 422, 503)}, summary="The run report (HTML)")
+def run_report(run_id: RunId, _e: Engineer, store: Store):
+    run = store.get_run(run_id)
+    html = _reports("run_report", "run_report_html")(run, _run_trials(store, run), document=_run_document(store, run))
+    return HTMLResponse(html)
+
+
+@router.get("/calibrations/{run_id}/report/figures/{name}.png", response_class=Response,
+            responses={**_PNG, **problems(*AUTH, 404, 422, 503)}, summary="One figure of the run report")
+def run_report_figure(run_id: RunId, name: FigureName, _e: Engineer, store: Store):
+    return _png(_run_figures(store, run_id), name, f"run {run_id}")
+
+
+def _history_args(store, vehicle_id: str):
+    versions = store.list_versions(vehicle_id)
+    drift, _ = store.list_drift_checks(vehicle_id, limit=10_000)
+    return vehicle_id, versions, drift, store.audit_log(vehicle_id)
+
+
+@router.get("/vehicles/{vehicle_id}/history/report", response_class=HTMLResponse,
+            responses={**_HTML, **problems(*AUTH, 422, 503)}, summary="A vehicle's history report (HTML)")
+def history_report(vehicle_id: VehicleId, _e: Engineer, store: Store):
+    return HTMLResponse(_reports("history", "history_report_html")(*_history_args(store, vehicle_id)))
+
+
+@router.get("/vehicles/{vehicle_id}/history/report/figures/{name}.png", response_class=Response,
+            responses={**_PNG, **problems(*AUTH, 404, 422, 503)}, summary="One figure of the history report")
+def history_report_figure(vehicle_id: VehicleId, name: FigureName, _e: Engineer, store: Store):
+    figures = _reports("history", "history_figures")(*_history_args(store, vehicle_id))
+    return _png(figures, name, f"the history of {vehicle_id}")
+
+
+@router.get("/fleet/report", response_class=HTMLResponse, responses={**_HTML, **problems(*AUTH, 503)},
+            summary="The fleet report (HTML)")
+def fleet_report(_e: Engineer, store: Store):
+    return HTMLResponse(_reports("fleet", "fleet_report_html")(store.fleet_summary()))
+
+
+@router.get("/fleet/report/figures/{name}.png", response_class=Response,
+            responses={**_PNG, **problems(*AUTH, 404, 422, 503)}, summary="One figure of the fleet report")
+def fleet_report_figure(name: FigureName, _e: Engineer, store: Store):
+    return _png(_reports("fleet", "fleet_figures")(store.fleet_summary()), name, "the fleet report")

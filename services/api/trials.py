@@ -1,0 +1,192 @@
+"""Trial logs: upload (raw body or multipart, streamed to disk with a size limit), list, detail."""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+import shutil
+from pathlib import Path
+from typing import Annotated
+
+from fastapi import APIRouter, Query, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse
+from starlette.formparsers import MultiPartException, MultiPartParser
+
+from services.api._common import AUTH, problems
+from services.deps import Engineer, Limit, Offset, Since, Store, TrialId, Until, VehicleId
+from services.errors import Problem
+from services.schemas import VEHICLE_ID_PATTERN, Page, TrialKind, TrialPublic
+from storage import safe_source_name
+
+log = logging.getLogger("magcal.api")
+router = APIRouter(tags=["trials"])
+
+RAW_TYPES = {
+    "text/csv": "csv",
+    "application/vnd.apache.parquet": "parquet",
+    "application/octet-stream": "bin",   # ArduPilot .BIN / .tlog, told by content
+}
+MULTIPART = "multipart/form-data"
+_BINARY = {"schema": {"type": "string", "format": "binary"}}
+UPLOAD_BODY = {
+    "requestBody": {
+        "required": True,
+        "description": "The trial log as the raw body (CSV, Parquet, or an ArduPilot log as octet-stream), "
+                       "or a multipart form with the file in the field `file`.",
+        "content": {
+            "text/csv": _BINARY,
+            "application/vnd.apache.parquet": _BINARY,
+            "application/octet-stream": _BINARY,
+            MULTIPART: {"schema": {"type": "object", "required": ["file"],
+                                   "properties": {"file": {"type": "string", "format": "binary"}}}},
+        },
+    }
+}
+
+
+class _TooLarge(Exception):
+    pass
+
+
+def _too_large(limit: int) -> Problem:
+    return Problem(413, f"the upload is larger than the limit of {limit / 2**20:g} MiB (MAGCAL_MAX_UPLOAD_MB)")
+
+
+async def _limited(request: Request, limit: int):
+    total = 0
+    async for chunk in request.stream():
+        total += len(chunk)
+        if total > limit:
+            raise _TooLarge()
+        yield chunk
+
+
+def _upload_path(home: Path) -> Path:
+    # tmp/<word>-<pid>-<random>: the store's recovery keeps it while this process lives and
+    # removes it after a crash (see Store._recover).
+    folder = home / "tmp"
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder / f"upload-{os.getpid()}-{secrets.token_hex(8)}"
+
+
+def _ingest(store, path: Path, *, vehicle_id: str, kind: str, units: str | None, source_name: str):
+    try:
+        from storage.formats import ingest_path
+    except ImportError:
+        return store.ingest_file(path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name)
+    return ingest_path(store, path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name)
+
+
+def _trigger(home: Path, trial_id: str) -> None:
+    try:
+        from pipelines.automation import on_trial_ingested
+    except ImportError:
+        log.warning("pipelines.automation is not installed: trial %s stored, no automatic processing", trial_id)
+        return
+    try:
+        on_trial_ingested(home, trial_id)
+    except Exception:  # the trial is stored; a failed trigger must not turn the upload into an error
+        log.exception("automatic processing of trial %s could not be started", trial_id)
+
+
+def _public(record) -> dict:
+    return {k: v for k, v in record.to_dict().items() if k != "data_path"}
+
+
+@router.post("/vehicles/{vehicle_id}/trials", response_model=TrialPublic, status_code=201,
+             openapi_extra=UPLOAD_BODY,
+             responses={200: {"model": TrialPublic, "description": "The same file was already stored (created=false)"},
+                        **problems(400, *AUTH, 409, 413, 415, 422)},
+             summary="Upload a trial log")
+async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, store: Store,
+                       kind: Annotated[TrialKind, Query(description="The trial's kind")],
+                       units: Annotated[str | None, Query(min_length=1, max_length=64,
+                                                          description="Sensor units of mag_x/y/z")] = None,
+                       source_name: Annotated[str | None, Query(min_length=1, max_length=255,
+                                                                description="The file's name, for messages")] = None):
+    """Stream the log to a temporary file (refused with 413 past MAGCAL_MAX_UPLOAD_MB), check and
+    store it (SPEC §10), then start the automatic processing. 201 with the trial; 200 with
+    ``created: false`` when the same file is already stored; a refused log is 422 with the
+    ingest's message, and nothing is stored."""
+    settings = request.app.state.settings
+    limit = int(settings.max_upload_mb * 2**20)
+    content_type = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
+    if content_type not in RAW_TYPES and content_type != MULTIPART:
+        raise Problem(415, f"upload content type {content_type or '(none)'!r} is not accepted; send text/csv, "
+                           "application/vnd.apache.parquet, application/octet-stream (ArduPilot logs) "
+                           "or multipart/form-data with the file in the field 'file'")
+    length = request.headers.get("content-length")
+    if length is not None and length.isdigit() and int(length) > limit + (64 * 1024 if content_type == MULTIPART else 0):
+        raise _too_large(limit)
+    path = _upload_path(store.home)
+    name = source_name
+    try:
+        try:
+            if content_type == MULTIPART:
+                parser = MultiPartParser(request.headers, _limited(request, limit + 64 * 1024),
+                                         max_files=1, max_fields=10)
+                try:
+                    form = await parser.parse()
+                except MultiPartException as e:
+                    raise Problem(400, f"malformed multipart form: {e.message}") from e
+                try:
+                    upload = form.get("file")
+                    if upload is None or isinstance(upload, str):
+                        raise Problem(422, "the multipart form needs the trial log as a file in the field 'file'",
+                                      errors=[{"field": "body.file", "message": "Field required", "type": "missing"}])
+                    name = name or upload.filename
+                    with open(path, "wb") as out:
+                        await run_in_threadpool(shutil.copyfileobj, upload.file, out, 1 << 20)
+                    if path.stat().st_size > limit:
+                        raise _TooLarge()
+                finally:
+                    await form.close()
+            else:
+                with open(path, "wb") as out:
+                    async for chunk in _limited(request, limit):
+                        out.write(chunk)
+        except _TooLarge:
+            raise _too_large(limit) from None
+        label = safe_source_name(name) if name else f"upload.{RAW_TYPES.get(content_type, 'bin')}"
+        record = await run_in_threadpool(_ingest, store, path, vehicle_id=vehicle_id, kind=kind, units=units,
+                                         source_name=label)
+    finally:
+        path.unlink(missing_ok=True)
+    if record.created:
+        await run_in_threadpool(_trigger, store.home, record.trial_id)
+    body = TrialPublic.model_validate(_public(record)).model_dump(mode="json")
+    return JSONResponse(body, status_code=201 if record.created else 200,
+                        headers={"Location": f"/v1/trials/{record.trial_id}"})
+
+
+def _list(store, vehicle_id, kind, since, until, limit, offset) -> dict:
+    records, total = store.list_trials(vehicle_id=vehicle_id, kind=kind, since=since, until=until,
+                                       limit=limit, offset=offset)
+    return {"data": [_public(r) for r in records], "count": total}
+
+
+VehicleFilter = Annotated[str | None, Query(pattern=VEHICLE_ID_PATTERN, description="Only this vehicle")]
+KindFilter = Annotated[TrialKind | None, Query(description="Only this kind")]
+
+
+@router.get("/trials", response_model=Page[TrialPublic], responses=problems(*AUTH, 422),
+            summary="List trials")
+def list_trials(_e: Engineer, store: Store, vehicle_id: VehicleFilter = None, kind: KindFilter = None,
+                since: Since = None, until: Until = None, limit: Limit = 50, offset: Offset = 0):
+    """Trials, newest first, filtered by vehicle, kind and start time in [since, until]."""
+    return _list(store, vehicle_id, kind, since, until, limit, offset)
+
+
+@router.get("/vehicles/{vehicle_id}/trials", response_model=Page[TrialPublic], responses=problems(*AUTH, 422),
+            summary="List a vehicle's trials")
+def list_vehicle_trials(vehicle_id: VehicleId, _e: Engineer, store: Store, kind: KindFilter = None,
+                        since: Since = None, until: Until = None, limit: Limit = 50, offset: Offset = 0):
+    return _list(store, vehicle_id, kind, since, until, limit, offset)
+
+
+@router.get("/trials/{trial_id}", response_model=TrialPublic, responses=problems(*AUTH, 404, 422),
+            summary="A trial")
+def get_trial(trial_id: TrialId, _e: Engineer, store: Store):
+    return _public(store.get_trial(trial_id))

@@ -1,0 +1,98 @@
+"""The magcal REST API (issue 5): the FastAPI application.
+
+``create_app()`` builds it from :func:`pipelines.settings.get_settings` (``MAGCAL_HOME`` …); the
+store is opened once per process at start-up, the signing key loaded (created on first start),
+and the hot-path caches set up. ``uvicorn --factory services.app:create_app`` serves it;
+``services.server.serve`` is what ``magcal serve`` calls.
+
+May import: services.*, storage, pipelines.settings, fastapi; pipelines and reports only lazily.
+"""
+
+from __future__ import annotations
+
+import logging
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI
+
+from services.api import api_router, health_router
+from services.cache import PublishedDocumentCache, TokenSnapshotCache
+from services.errors import PROBLEM_JSON, install_error_handlers
+from services.signing import load_or_create_key
+
+log = logging.getLogger("magcal.api")
+
+API_VERSION = "1.0.0"
+DESCRIPTION = """Calibration coefficients for a fleet of underwater vehicles' magnetometers.
+
+**Vehicles** poll `GET /v1/vehicles/{vehicle_id}/coefficients/latest` with their own token and
+`If-None-Match`; documents are Ed25519-signed (`signature` field; public key at
+`GET /v1/keys/signing`). **Engineers** upload trial logs, follow calibration runs, publish or
+roll back versions and read the reports. **Admins** manage tokens. Every error is an RFC 9457
+problem (`application/problem+json`).
+"""
+
+
+def signing_key_path(settings, home: Path) -> Path:
+    return Path(settings.signing_key_file).expanduser() if settings.signing_key_file else home / "keys" / "signing.pem"
+
+
+def create_app(settings=None, *, home: Path | str | None = None) -> FastAPI:
+    """The application. ``settings`` default to :func:`pipelines.settings.get_settings`;
+    ``home`` overrides ``settings.home``."""
+    if settings is None:
+        from pipelines.settings import get_settings
+        settings = get_settings()
+    root = Path(home).expanduser().absolute() if home is not None else settings.resolved_home()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        from storage import Store  # opening upgrades and tidies the store: once per process
+        store = Store.open(root)
+        key = load_or_create_key(signing_key_path(settings, store.home))
+        app.state.settings = settings
+        app.state.store = store
+        app.state.home = store.home
+        app.state.signing_key = key
+        app.state.documents = PublishedDocumentCache(store.home / "published", key)
+        app.state.tokens = TokenSnapshotCache(store.token_snapshot_path)
+        log.info("magcal API serving the store at %s", store.home)
+        yield
+
+    app = FastAPI(title="magcal", version=API_VERSION, description=DESCRIPTION, lifespan=lifespan,
+                  openapi_url="/openapi.json", docs_url="/docs", redoc_url=None)
+    install_error_handlers(app)
+    app.include_router(health_router)
+    app.include_router(api_router)
+    _problem_openapi(app)
+    return app
+
+
+def _problem_openapi(app: FastAPI) -> None:
+    """Error answers are ``application/problem+json`` in the schema too, validation ones included."""
+    base = app.openapi
+
+    def openapi():
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        schema = base()
+        components = schema.setdefault("components", {}).setdefault("schemas", {})
+        for methods in schema.get("paths", {}).values():
+            for op in methods.values():
+                for code, response in op.get("responses", {}).items():
+                    if not code.isdigit() or int(code) < 400:
+                        continue
+                    content = response.get("content", {})
+                    if code == "422":
+                        content = {"application/json": {"schema": {"$ref": "#/components/schemas/ProblemDetails"}}}
+                        response["description"] = "Invalid request (each field named in `errors`) or refused upload"
+                    if "application/json" in content:
+                        content = {PROBLEM_JSON: content["application/json"]}
+                    response["content"] = content
+        components.pop("HTTPValidationError", None)
+        components.pop("ValidationError", None)
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi

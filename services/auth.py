@@ -1,0 +1,76 @@
+"""Bearer-token authentication and the three roles.
+
+Roles: ``vehicle`` (reads its own vehicle's coefficients and nothing else), ``engineer``
+(every engineering endpoint), ``admin`` (everything an engineer may, plus creating, listing
+and revoking tokens).
+
+A presented secret is hashed (SHA-256, as the store keeps it), looked up in the in-memory copy
+of the store's token snapshot (``auth/tokens.json``, reloaded when the file changes, so a
+revocation takes effect at the next request), and the stored hash is then compared with
+:func:`hmac.compare_digest`. Secrets are never logged and never kept beyond the request.
+
+May import: storage (hash_secret), services.cache, services.errors, the standard library.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+from dataclasses import dataclass
+
+from services.cache import TokenSnapshotCache
+from services.errors import Problem, forbidden, unauthorized
+
+ROLES = ("vehicle", "engineer", "admin")
+ENGINEER_ROLES = frozenset({"engineer", "admin"})
+
+
+@dataclass(frozen=True)
+class Principal:
+    """Who is calling: the token's id, role and (for a vehicle token) its vehicle."""
+
+    token_id: str
+    role: str
+    vehicle_id: str | None = None
+
+    @property
+    def is_engineer(self) -> bool:
+        return self.role in ENGINEER_ROLES
+
+    def can_read_vehicle(self, vehicle_id: str) -> bool:
+        return self.is_engineer or (self.role == "vehicle" and self.vehicle_id == vehicle_id)
+
+
+def authenticate(secret: str | None, snapshot: TokenSnapshotCache) -> Principal:
+    """The principal a bearer secret stands for; a 401 :class:`Problem` if none or unknown."""
+    if not secret:
+        raise unauthorized("this endpoint needs a bearer token: send 'Authorization: Bearer <token>'")
+    digest = hashlib.sha256(secret.encode("utf-8", "surrogateescape")).hexdigest()
+    tokens = snapshot.tokens()
+    entry = tokens.get(digest)
+    # The dict lookup is on a hash of the secret; compare the stored hash in constant time anyway.
+    if entry is None or not hmac.compare_digest(entry["sha256"], digest):
+        raise unauthorized("the bearer token is not valid (unknown or revoked)", invalid=True)
+    return Principal(token_id=entry["token_id"], role=entry["role"], vehicle_id=entry.get("vehicle_id"))
+
+
+def require_engineer(principal: Principal) -> Principal:
+    if not principal.is_engineer:
+        raise forbidden(f"a {principal.role} token may not use this endpoint; it needs an engineer token")
+    return principal
+
+
+def require_admin(principal: Principal) -> Principal:
+    if principal.role != "admin":
+        raise forbidden(f"a {principal.role} token may not manage tokens; it needs an admin token")
+    return principal
+
+
+def require_vehicle_reader(principal: Principal, vehicle_id: str) -> Principal:
+    if not principal.can_read_vehicle(vehicle_id):
+        raise forbidden("this token may read only its own vehicle's coefficients")
+    return principal
+
+
+__all__ = ["ROLES", "Principal", "Problem", "authenticate", "require_engineer", "require_admin",
+           "require_vehicle_reader"]

@@ -1,0 +1,79 @@
+"""The dependencies a handler names in its signature (``Annotated`` aliases).
+
+- ``Store`` — the process' one :class:`storage.Store` (it holds no connection; every call opens
+  a short DuckDB connection under the store's file lock, so one object serves every request).
+- ``CurrentPrincipal`` — any valid bearer token (401 otherwise).
+- ``Engineer`` / ``Admin`` — a token of that role (403 for the others; admin ⊇ engineer).
+- ``VehicleReader`` — may read the coefficients of the ``{vehicle_id}`` in the path: that
+  vehicle's own token, or an engineer/admin (403 otherwise). The ownership check lives here,
+  not in the handlers.
+- ``VehicleId`` and friends — validated path parameters.
+
+All are ``async def`` so the hot path never waits for the threadpool.
+
+May import: services.*, storage, fastapi.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, Path, Query, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from services import auth
+from services.auth import Principal
+from services.cache import PublishedDocumentCache, TokenSnapshotCache
+from services.schemas import RUN_ID_PATTERN, TOKEN_ID_PATTERN, TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, UtcDatetime
+from storage import Store as _Store
+
+bearer_scheme = HTTPBearer(auto_error=False, description="A magcal API token (`magcal token create`)")
+
+
+async def get_store(request: Request) -> _Store:
+    return request.app.state.store
+
+
+async def get_documents(request: Request) -> PublishedDocumentCache:
+    return request.app.state.documents
+
+
+async def get_principal(request: Request,
+                        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)]
+                        ) -> Principal:
+    snapshot: TokenSnapshotCache = request.app.state.tokens
+    return auth.authenticate(credentials.credentials if credentials is not None else None, snapshot)
+
+
+CurrentPrincipal = Annotated[Principal, Depends(get_principal)]
+
+
+async def get_engineer(principal: CurrentPrincipal) -> Principal:
+    return auth.require_engineer(principal)
+
+
+async def get_admin(principal: CurrentPrincipal) -> Principal:
+    return auth.require_admin(principal)
+
+
+VehicleId = Annotated[str, Path(pattern=VEHICLE_ID_PATTERN, description="Vehicle id", examples=["AUV-01"])]
+TrialId = Annotated[str, Path(pattern=TRIAL_ID_PATTERN, description="Trial id")]
+RunId = Annotated[str, Path(pattern=RUN_ID_PATTERN, description="Calibration run id")]
+TokenId = Annotated[str, Path(pattern=TOKEN_ID_PATTERN, description="Token id")]
+
+
+async def get_vehicle_reader(vehicle_id: VehicleId, principal: CurrentPrincipal) -> Principal:
+    return auth.require_vehicle_reader(principal, vehicle_id)
+
+
+Store = Annotated[_Store, Depends(get_store)]
+Documents = Annotated[PublishedDocumentCache, Depends(get_documents)]
+Engineer = Annotated[Principal, Depends(get_engineer)]
+Admin = Annotated[Principal, Depends(get_admin)]
+VehicleReader = Annotated[Principal, Depends(get_vehicle_reader)]
+
+MAX_PAGE = 500
+Limit = Annotated[int, Query(ge=1, le=MAX_PAGE, description=f"Page size (1–{MAX_PAGE})")]
+Offset = Annotated[int, Query(ge=0, le=10_000_000, description="Items to skip")]
+Since = Annotated[UtcDatetime | None, Query(description="Only from this time on (ISO-8601; no zone means UTC)")]
+Until = Annotated[UtcDatetime | None, Query(description="Only up to this time (ISO-8601; no zone means UTC)")]

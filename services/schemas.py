@@ -1,0 +1,290 @@
+"""The API's schemas, split by direction: ``…Create`` / ``…Request`` come in, ``…Public`` go out.
+
+Every route declares its ``response_model`` from here, so nothing internal (a data path, a
+token hash) can leak; lists come in one envelope, :class:`Page` ``{data, count}`` where
+``count`` is the total number of matches (not the length of the page).
+
+May import: pydantic, calibration.trial (constants), the standard library.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from typing import Annotated, Any, Generic, Literal, TypeVar
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints
+
+from calibration.trial import TRIAL_KINDS
+
+T = TypeVar("T")
+
+VEHICLE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
+TRIAL_ID_PATTERN = r"^t_[0-9a-f]{16}$"
+RUN_ID_PATTERN = r"^run_[0-9a-f]{16}$"
+TOKEN_ID_PATTERN = r"^tok_[0-9a-f]{12}$"
+
+VehicleIdStr = Annotated[str, StringConstraints(pattern=VEHICLE_ID_PATTERN)]
+TrialKind = Literal[TRIAL_KINDS]  # type: ignore[valid-type]
+RunStatus = Literal["running", "succeeded", "rejected", "failed"]
+VersionStatus = Literal["published", "rejected", "superseded"]
+Role = Literal["vehicle", "engineer", "admin"]
+
+
+def _utc(value: _dt.datetime) -> _dt.datetime:
+    """A naive time is UTC; an aware one is converted (refusing ones that overflow in UTC)."""
+    if value.tzinfo is None:
+        return value.replace(tzinfo=_dt.timezone.utc)
+    try:
+        return value.astimezone(_dt.timezone.utc)
+    except OverflowError as e:
+        raise ValueError("time is out of range once converted to UTC") from e
+
+
+UtcDatetime = Annotated[_dt.datetime, AfterValidator(_utc)]
+
+
+class _Out(BaseModel):
+    model_config = ConfigDict(extra="ignore")
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Page(BaseModel, Generic[T]):
+    """One page of a list, and the total number of matches."""
+
+    data: list[T]
+    count: int = Field(description="Total number of matches (all pages)")
+
+
+# ---- problems ------------------------------------------------------------------------------
+
+class FieldError(BaseModel):
+    field: str = Field(description="Where: the location joined with dots, e.g. 'query.limit'")
+    message: str
+    type: str
+
+
+class ProblemDetails(BaseModel):
+    """RFC 9457 problem details (``application/problem+json``)."""
+
+    model_config = ConfigDict(extra="allow")
+    type: str
+    title: str
+    status: int
+    detail: str
+    instance: str | None = None
+    errors: list[FieldError] | None = Field(default=None, description="Validation errors, one per field")
+
+
+# ---- coefficients --------------------------------------------------------------------------
+
+class Signature(BaseModel):
+    alg: Literal["Ed25519"]
+    key_id: str = Field(description="First 16 hex digits of SHA-256 of the raw 32-byte public key")
+    value: str = Field(description="Base64 of the 64-byte Ed25519 signature over the canonical bytes")
+
+
+class CoefficientDocument(BaseModel):
+    """The SPEC §11 document a vehicle applies, signed (see services/signing.py). Richer models
+    may add fields (e.g. ``soft_iron`` for ``model: full``)."""
+
+    model_config = ConfigDict(extra="allow")
+    vehicle_id: str
+    version: int
+    status: VersionStatus
+    created_at: str
+    model: str
+    bias: list[float]
+    scale: list[float]
+    swing_rad: dict[str, float] | None = None
+    gps_delay_s: float | None = None
+    reference_field: dict[str, Any] | None = None
+    quality: dict[str, Any] | None = None
+    trials: dict[str, Any] | None = None
+    signature: Signature
+
+
+class SigningKeyPublic(BaseModel):
+    alg: Literal["Ed25519"]
+    key_id: str
+    public_key_pem: str
+
+
+class VersionPublic(_Out):
+    vehicle_id: str
+    version: int
+    status: VersionStatus
+    created_at: str | None
+    status_changed_at: str | None = None
+    run_id: str | None = None
+    reasons: list[str] | None = None
+
+
+class PublishRequest(_In):
+    reason: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=2000)] = Field(
+        description="Why this reviewed version may be published despite its gates (audited)")
+
+
+class RollbackRequest(_In):
+    to_version: int = Field(ge=1, le=2_147_483_647, description="A version that was published before")
+    reason: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=2000)] = Field(
+        description="Why (audited)")
+
+
+class AuditEntryPublic(_Out):
+    id: int
+    acted_at: str
+    actor: str
+    action: str
+    vehicle_id: str
+    version: int
+    previous_version: int | None = None
+    reason: str | None = None
+
+
+# ---- vehicles, trials ----------------------------------------------------------------------
+
+class VehiclePublic(_Out):
+    vehicle_id: str
+    created_at: str | None
+
+
+class TrialPublic(_Out):
+    trial_id: str
+    vehicle_id: str
+    kind: str
+    start_time: str | None
+    end_time: str | None
+    n_rows: int
+    site_lat_deg: float | None = None
+    site_lon_deg: float | None = None
+    units: str
+    content_sha256: str
+    source_name: str
+    ingested_at: str | None
+    columns_present: list[str]
+    metadata: dict[str, Any]
+    created: bool = Field(default=False, description="False when the same file was already stored (nothing new)")
+
+
+# ---- calibration runs ----------------------------------------------------------------------
+
+class RunPublic(_Out):
+    run_id: str
+    vehicle_id: str
+    status: RunStatus
+    inputs: dict[str, Any] | None = None
+    parameters: dict[str, Any] | None = None
+    metrics: dict[str, Any] | None = None
+    error: str | None = None
+    version: int | None = None
+    created_at: str | None = None
+    finished_at: str | None = None
+
+
+class RunStepPublic(_Out):
+    seq: int
+    step: str
+    inputs: Any = None
+    outputs: Any = None
+    duration_s: float | None = None
+    recorded_at: str | None = None
+
+
+class RunDetailPublic(RunPublic):
+    steps: list[RunStepPublic] = Field(description="Every step of the run, in order")
+    passes: list[dict[str, Any]] = Field(description="Every back-stepping pass, in order")
+    gates: list[dict[str, Any]] = Field(description="Every quality gate with its outcome")
+
+
+class CalibrationCreate(_In):
+    trials: dict[Literal["calibration", "out_and_back", "validation"],
+                 Annotated[str, StringConstraints(pattern=TRIAL_ID_PATTERN)]] | None = Field(
+        default=None, description="Trial id per kind; default: the vehicle's newest trial of each kind")
+    tolerance_nT: float | None = Field(default=None, gt=0, le=1e6, description="Back-stepping tolerance [nT]")
+
+
+class CalibrationAccepted(BaseModel):
+    vehicle_id: str
+    run_id: str = Field(description="The calibration run (or the orchestrator's run) started")
+    status: Literal["accepted"] = "accepted"
+
+
+# ---- fleet, history, drift -----------------------------------------------------------------
+
+class FleetEntryPublic(_Out):
+    vehicle_id: str
+    current_version: int | None = None
+    current_created_at: str | None = None
+    current_since: str | None = None
+    age_days: float | None = None
+    latest_version: int | None = None
+    n_versions: int | None = None
+    n_trials: int | None = None
+    last_trial_end: str | None = None
+    validation_heading_rms_deg: float | None = None
+    quality: dict[str, Any] | None = None
+    last_drift_at: str | None = None
+    last_drift_flagged: bool | None = None
+    last_drift_reasons: list[str] | None = None
+
+
+class HistoryEventPublic(_Out):
+    at: str | None
+    event: str
+    version: int | None = None
+    run_id: str | None = None
+    trial_id: str | None = None
+    actor: str | None = None
+    status: str | None = None
+    detail: str | None = None
+
+
+class DriftCheckPublic(_Out):
+    id: int
+    vehicle_id: str
+    trial_id: str
+    version: int | None = None
+    metrics: dict[str, Any] | None = None
+    flagged: bool
+    reasons: list[str] | None = None
+    checked_at: str | None
+
+
+# ---- tokens --------------------------------------------------------------------------------
+
+class TokenCreate(_In):
+    role: Role
+    vehicle_id: VehicleIdStr | None = Field(default=None, description="Required for, and only for, role 'vehicle'")
+    label: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=200)] | None = None
+
+
+class TokenPublic(_Out):
+    token_id: str
+    role: Role
+    vehicle_id: str | None = None
+    label: str | None = None
+    created_at: str | None = None
+    revoked_at: str | None = None
+    active: bool
+
+
+class TokenCreated(BaseModel):
+    token_id: str
+    role: Role
+    vehicle_id: str | None = None
+    label: str | None = None
+    secret: str = Field(description="The bearer secret; shown this once, only its hash is stored")
+
+
+# ---- health --------------------------------------------------------------------------------
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+
+
+class Ready(BaseModel):
+    status: Literal["ready"] = "ready"
+    checks: dict[str, str]
