@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -86,6 +87,7 @@ def _child(mode: str, path: str, home: str) -> dict:
     before = _status_kb("VmRSS")
     with open("/proc/self/clear_refs", "w") as f:
         f.write("5")  # reset VmHWM to the current resident set
+    cpu0 = _cpu_s()
     t0 = time.perf_counter()
     if mode == "read_csv":
         rows = pcsv.read_csv(path).num_rows
@@ -94,8 +96,15 @@ def _child(mode: str, path: str, home: str) -> dict:
     else:
         rows = store.ingest_file(path, vehicle_id="BENCH-01", kind="calibration", units="counts").n_rows
     seconds = time.perf_counter() - t0
+    cpu = _cpu_s() - cpu0
     peak = _status_kb("VmHWM")
-    return {"mode": mode, "rows": rows, "seconds": seconds, "peak_rss_mb": peak / 1024, "before_rss_mb": before / 1024}
+    return {"mode": mode, "rows": rows, "seconds": seconds, "cpu_s": cpu, "peak_rss_mb": peak / 1024,
+            "before_rss_mb": before / 1024}
+
+
+def _cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 def _measure(mode: str, path: Path, home: Path) -> dict:
@@ -136,17 +145,20 @@ def main(argv=None) -> dict:
             figures["cases"][name] = {
                 "floor_s": floor["seconds"], "ingest_s": ingest["seconds"],
                 "ratio": ingest["seconds"] / floor["seconds"],
+                "floor_cpu_s": floor["cpu_s"], "ingest_cpu_s": ingest["cpu_s"],
+                "cpu_ratio": ingest["cpu_s"] / floor["cpu_s"],
                 "floor_rows_per_s": args.rows / floor["seconds"], "ingest_rows_per_s": args.rows / ingest["seconds"],
                 "floor_peak_rss_mb": floor["peak_rss_mb"], "ingest_peak_rss_mb": ingest["peak_rss_mb"],
                 "floor_added_mb": floor["peak_rss_mb"] - floor["before_rss_mb"],
                 "ingest_added_mb": ingest["peak_rss_mb"] - ingest["before_rss_mb"],
             }
-        print(f"\n{'input':<22}{'pyarrow read':>14}{'ingest':>10}{'ratio':>7}{'ingest rows/s':>15}"
+        print(f"\n{'input':<22}{'pyarrow read':>14}{'ingest':>10}{'ratio':>7}{'cpu ratio':>10}{'ingest rows/s':>15}"
               f"{'read peak MB':>14}{'ingest peak MB':>16}")
         for name, c in figures["cases"].items():
-            print(f"{name:<22}{c['floor_s']:>12.2f} s{c['ingest_s']:>8.2f} s{c['ratio']:>7.2f}"
+            print(f"{name:<22}{c['floor_s']:>12.2f} s{c['ingest_s']:>8.2f} s{c['ratio']:>7.2f}{c['cpu_ratio']:>10.2f}"
                   f"{c['ingest_rows_per_s']:>15,.0f}{c['floor_peak_rss_mb']:>8.0f} (+{c['floor_added_mb']:.0f})"
                   f"{c['ingest_peak_rss_mb']:>9.0f} (+{c['ingest_added_mb']:.0f})")
+        print("ratio: wall-clock time of the ingest / of the bare read; cpu ratio: the same for user+sys CPU time")
         print("peak MB: resident set high-water mark during the call (VmHWM); (+n): above the resident set before it")
     return figures
 

@@ -135,3 +135,30 @@ def test_units_default_and_refusal(store, tmp_path):
         store.ingest_file(path, vehicle_id="AUV-01", kind="calibration", units="")
     with pytest.raises(Exception, match="trial kind must be one of"):
         store.ingest_file(path, vehicle_id="AUV-01", kind="spin")
+
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+finite = st.floats(-1e6, 1e6, allow_nan=False, width=64)
+maybe_missing = st.one_of(finite, st.just(float("nan")))
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(n=st.integers(1, 40), data=st.data())
+def test_csv_round_trip_property(tmp_path_factory, n, data):
+    """Whatever finite values (and NaN) a valid log holds, CSV ingest gives them back exactly."""
+    store = Store.open(tmp_path_factory.mktemp("home"))
+    steps = data.draw(arrays(np.float64, n, elements=st.floats(0.001, 100.0)))
+    cols = {"time": 1_600_000_000.0 + np.round(np.cumsum(steps), 3)}
+    for name in ("mag_x", "mag_y", "mag_z", "depth_m"):
+        cols[name] = data.draw(arrays(np.float64, n, elements=maybe_missing))
+    for name, limit in (("roll_deg", 90.0), ("pitch_deg", 90.0), ("lat_deg", 90.0), ("lon_deg", 180.0)):
+        cols[name] = data.draw(arrays(np.float64, n, elements=st.floats(-limit, limit)))
+    path = write_csv(tmp_path_factory.mktemp("in") / "p.csv", cols)
+    trial = store.load_trial(store.ingest_file(path, vehicle_id="P", kind="mission").trial_id)
+    np.testing.assert_array_equal(trial.mag[:, 0], cols["mag_x"])  # NaN stays missing (NaN)
+    np.testing.assert_array_equal(trial.depth_m, cols["depth_m"])
+    np.testing.assert_allclose(trial.time_s, cols["time"], rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(trial.lon_deg, cols["lon_deg"])

@@ -1,0 +1,130 @@
+"""One entry point for every trial-log format: CSV, Parquet, ArduPilot DataFlash, MAVLink telemetry.
+
+The CLI (``magcal ingest FILE --compass N``) and the upload endpoint call :func:`ingest_path`;
+CSV and Parquet go to :meth:`storage.Store.ingest_file` unchanged, ArduPilot logs are read by
+:mod:`storage.mavlink` and stored with :meth:`storage.Store.ingest_table`, the trial id coming
+from the SHA-256 of the original file so the same log ingested twice is one trial.
+
+The format is told by the first bytes (DataFlash starts with ``A3 95``; a telemetry log has a
+MAVLink start byte ``FD`` or ``FE`` after its first 8-byte timestamp), then by the extension
+(``.bin``, ``.log`` → DataFlash; ``.tlog`` → telemetry), so an upload saved under a temporary
+name is recognised too.
+
+May import: storage, calibration (constants), pyarrow, numpy, the standard library.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import pyarrow as pa
+
+from calibration.trial import TRIAL_KINDS
+from storage.errors import IngestError, StoreError
+from storage.mavlink import read_log, sniff
+from storage.paths import check_vehicle_id
+
+#: Units of the magnetometer in every ArduPilot log [mG].
+ARDUPILOT_UNITS = "mG"
+
+DATAFLASH_SUFFIXES = (".bin", ".log")
+TLOG_SUFFIXES = (".tlog",)
+
+
+def detect_format(path, name: str | None = None) -> str:
+    """'dataflash', 'tlog' or 'table' (CSV/Parquet, left to the store) for a file.
+
+    path : the file; name : the name the user knows it by (an upload's filename), for the extension.
+    """
+    path = Path(path)
+    try:
+        kind = sniff(path)
+    except FileNotFoundError as e:
+        raise IngestError("the file does not exist", file=name or str(path)) from e
+    except IsADirectoryError as e:
+        raise IngestError("is a folder, not a file", file=name or str(path)) from e
+    if kind is not None:
+        return kind
+    suffix = Path(name or path.name).suffix.lower()
+    if suffix in DATAFLASH_SUFFIXES:
+        return "dataflash"
+    if suffix in TLOG_SUFFIXES:
+        return "tlog"
+    return "table"
+
+
+def read_log_table(path, *, compass: int | None = None, source_name: str | None = None,
+                   start_time=None) -> tuple[pa.Table, dict]:
+    """A DataFlash or telemetry log as a SPEC §10 table (canonical schema) and its metadata.
+
+    compass : instance, 0-based (default the first); start_time : UTC of the first magnetometer
+    sample for a log without GPS time (datetime or Unix seconds). Raises :class:`IngestError`.
+    """
+    path = Path(path)
+    label = source_name or str(path)
+    kind = detect_format(path, source_name)
+    if kind == "table":
+        raise IngestError("is neither an ArduPilot DataFlash (.BIN) nor a MAVLink telemetry (.tlog) log",
+                          file=label)
+    return read_log(path, fmt=kind, compass=compass, label=label, start_time_s=_epoch_s(start_time))
+
+
+def _epoch_s(value) -> float | None:
+    if value is None:
+        return None
+    if hasattr(value, "timestamp"):
+        return float(value.timestamp())
+    return float(value)
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def ingest_path(store, path, *, vehicle_id: str, kind: str, units: str | None = None, compass: int | None = None,
+                source_name: str | None = None, start_time=None):
+    """Ingest a trial log of any supported format; returns the store's :class:`TrialRecord`.
+
+    Parameters
+    ----------
+    store : storage.Store
+    path : the file (a CLI argument or an upload's temporary file)
+    vehicle_id : the vehicle the log belongs to
+    kind : one of ``calibration.trial.TRIAL_KINDS``
+    units : sensor units of a CSV/Parquet log; for an ArduPilot log only ``None`` or ``"mG"``
+    compass : compass instance of an ArduPilot log, 0-based (``--compass N``; default the first)
+    source_name : the name the user knows the file by (an upload's filename); also used for the
+        extension when the content does not tell the format
+    start_time : UTC of the first magnetometer sample, for a DataFlash log without GPS time
+        (datetime or Unix seconds); otherwise the file's modification time is taken as the log's end
+
+    Raises :class:`IngestError` (nothing stored) or :class:`StoreError`.
+    """
+    path = Path(path)
+    label = source_name or str(path)
+    check_vehicle_id(vehicle_id)
+    if kind not in TRIAL_KINDS:
+        raise StoreError(f"trial kind must be one of {', '.join(TRIAL_KINDS)}, got {kind!r}")
+    fmt = detect_format(path, source_name)
+    if fmt == "table":
+        if compass is not None:
+            raise IngestError("--compass applies only to ArduPilot .BIN and .tlog logs, not to a CSV or Parquet "
+                              "trial log", file=label)
+        return store.ingest_file(path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name)
+    if units is not None and units != ARDUPILOT_UNITS:
+        raise IngestError(f"an ArduPilot log's magnetometer is in {ARDUPILOT_UNITS}, not {units!r}", file=label,
+                          hint="leave out --units")
+    table, metadata = read_log(path, fmt=fmt, compass=compass, label=label, start_time_s=_epoch_s(start_time))
+    metadata["source_file_sha256"] = content_hash = _sha256(path)
+    metadata["source_bytes"] = os.path.getsize(path)
+    return store.ingest_table(table, vehicle_id=vehicle_id, kind=kind, units=ARDUPILOT_UNITS,
+                              source_name=source_name or path.name, content_hash=content_hash, metadata=metadata)
+
+
+__all__ = ["ingest_path", "read_log_table", "detect_format", "ARDUPILOT_UNITS"]
