@@ -1,0 +1,104 @@
+"""Apply a coefficient document to a trial log: the calibrated field and headings as new columns.
+
+Adds ``field_x_nT``, ``field_y_nT``, ``field_z_nT``, ``field_total_nT`` [nT], ``heading_mag_deg``
+(tilt-compensated magnetic heading) and ``heading_deg`` (swing-corrected true heading) [deg,
+in [0, 360)] to every row, keeping the log's own columns. Reads CSV or Parquet (by content),
+writes CSV or Parquet by the output's extension, in batches (a 10-hour 100 Hz log never sits in
+memory whole). No Prefect here: ``magcal apply`` is a quick command.
+
+May import: calibration, pyarrow, numpy, the standard library.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from calibration.coefficients import CoefficientSet
+
+ADDED_COLUMNS = ("field_x_nT", "field_y_nT", "field_z_nT", "field_total_nT", "heading_mag_deg", "heading_deg")
+NEEDED = ("mag_x", "mag_y", "mag_z", "roll_deg", "pitch_deg")
+BATCH_ROWS = 262_144
+
+
+def _is_parquet(path: Path) -> bool:
+    with open(path, "rb") as f:
+        return f.read(4) == b"PAR1"
+
+
+def _batches(path: Path):
+    if _is_parquet(path):
+        import pyarrow.parquet as pq
+        yield from pq.ParquetFile(path).iter_batches(batch_size=BATCH_ROWS)
+        return
+    import pyarrow.csv as pcsv
+    reader = pcsv.open_csv(path, read_options=pcsv.ReadOptions(block_size=1 << 24),
+                           convert_options=pcsv.ConvertOptions(
+                               column_types={c: pa.float64() for c in NEEDED},
+                               strings_can_be_null=True))
+    yield from reader
+
+
+def _column(batch: pa.RecordBatch, name: str, path: Path) -> np.ndarray:
+    idx = batch.schema.get_field_index(name)
+    if idx < 0:
+        raise ValueError(f"{path}: column {name!r} is missing (needed: {', '.join(NEEDED)})")
+    return batch.column(idx).cast(pa.float64()).to_numpy(zero_copy_only=False)
+
+
+def added_columns(batch: pa.RecordBatch, coefficients: CoefficientSet, path: Path) -> pa.RecordBatch:
+    raw = np.column_stack([_column(batch, c, path) for c in ("mag_x", "mag_y", "mag_z")])
+    roll, pitch = _column(batch, "roll_deg", path), _column(batch, "pitch_deg", path)
+    field = coefficients.field_nT(raw)
+    values = [field[:, 0], field[:, 1], field[:, 2], np.linalg.norm(field, axis=1),
+              coefficients.heading_mag_deg(raw, roll, pitch), coefficients.heading_deg(raw, roll, pitch)]
+    arrays = list(batch.columns) + [pa.array(v, type=pa.float64()) for v in values]
+    names = list(batch.schema.names) + list(ADDED_COLUMNS)
+    return pa.RecordBatch.from_arrays(arrays, names=names)
+
+
+def apply_to_file(document: dict, source, dest) -> int:
+    """Write ``dest`` (.csv or .parquet) = ``source`` plus the six columns; return the rows.
+
+    Raises UnknownModelError for a document whose model this code cannot apply, ValueError
+    for a log without the needed columns, FileNotFoundError for a missing source.
+    """
+    source, dest = Path(source), Path(dest)
+    if not source.is_file():
+        raise FileNotFoundError(f"no such file: {source}")
+    out_kind = dest.suffix.lower()
+    if out_kind not in (".csv", ".parquet"):
+        raise ValueError(f"output {dest} must end in .csv or .parquet")
+    if dest.resolve() == source.resolve():
+        raise ValueError("the output must be another file than the input")
+    coefficients = CoefficientSet.from_document(document)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_name(f".{dest.name}.part")
+    writer, rows = None, 0
+    try:
+        for batch in _batches(source):
+            out = added_columns(batch, coefficients, source)
+            if writer is None:
+                if out_kind == ".csv":
+                    import pyarrow.csv as pcsv
+                    writer = pcsv.CSVWriter(str(tmp), out.schema)
+                else:
+                    import pyarrow.parquet as pq
+                    writer = pq.ParquetWriter(str(tmp), out.schema, compression="zstd")
+            writer.write_batch(out) if out_kind == ".csv" else writer.write_batch(out)
+            rows += out.num_rows
+        if writer is None:
+            raise ValueError(f"{source}: the log has no rows")
+        writer.close()
+        writer = None
+        tmp.replace(dest)
+    except pa.ArrowInvalid as e:
+        raise ValueError(f"{source}: cannot be read as a trial log: {str(e).splitlines()[0]}") from e
+    finally:
+        if writer is not None:
+            writer.close()
+        if tmp.exists():
+            tmp.unlink()
+    return rows

@@ -1,0 +1,1 @@
+"""The magcal services: the command line (cli) and the HTTP API (app, server)."""
