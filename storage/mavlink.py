@@ -39,7 +39,7 @@ Time alignment
   else the caller's ``start_time`` (UTC of the first MAG sample); else the file's modification
   time taken as the end of the log (a warning says so). Telemetry — SYSTEM_TIME.time_unix_usec
   when the vehicle knows the time; else the ground station's 8-byte receive timestamps, taking the
-  lower envelope (the minimum of receive time − boot time) since link latency is never negative.
+  lower envelope (1st percentile of receive time − boot time) since link latency is never negative.
 - Attitude, GPS and depth are interpolated linearly onto the magnetometer times (angles after
   unwrapping). There is no extrapolation beyond a stream's first or last message and no
   interpolation across a gap longer than :data:`MAX_GAP_S` for that stream: those rows are NaN.
@@ -450,7 +450,9 @@ def read_tlog(path: Path, label: str, *, compass: int | None = None) -> Streams:
         t_mag = np.array([m.time_boot_ms for m in mags], dtype=np.float64) / 1e3
     logged = np.array([(m.xmag, m.ymag, m.zmag) for m in mags], dtype=np.float64)
     recv = np.array([m._timestamp for m in mags], dtype=np.float64)
-    boot_to_recv = float(np.min(recv - t_mag))  # link latency is >= 0: the lower envelope is the clock offset
+    # Link latency is >= 0, so the lower envelope of receive - boot time is the clock offset; the 1st
+    # percentile rather than the minimum, so a few damaged timestamps cannot move it.
+    boot_to_recv = float(np.percentile(recv - t_mag, 1.0))
     info.update(compass_instance=chosen, available_instances=available, mag_message=msg_name, system_id=sysid)
 
     att = of("ATTITUDE")

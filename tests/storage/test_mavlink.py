@@ -229,7 +229,7 @@ def test_bin_ingests_to_the_contract_columns_units_and_rows(store, tmp_path, spi
     assert "before ArduPilot's onboard offsets" in md["mag_meaning"]
     assert md["time_source"] == "gps_week_ms" and md["field_check"]["status"] == "plausible"
     assert md["depth_source"].startswith("CTUN.Alt") and md["firmware"].startswith("ArduSub")
-    assert md["missing"] == [] and md["content_sha256"] if "content_sha256" in md else True
+    assert md["missing"] == [] and md["warnings"] == []
     assert rec.content_sha256 == md["source_file_sha256"]
 
 
@@ -416,7 +416,7 @@ def test_truncated_and_corrupt_tlogs_are_refused(store, tmp_path, spin):
     refuse(store, path, r"is truncated")
     bad = tmp_path / "bad.tlog"
     flipped = bytearray(data)
-    flipped[len(data) // 2] ^= 0xFF
+    flipped[data.find(b"\xfd", len(data) // 2) + 12] ^= 0xFF  # inside a packet: its CRC fails
     bad.write_bytes(bytes(flipped))
     refuse(store, bad, r"is corrupt")
 
