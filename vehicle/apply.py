@@ -1,0 +1,188 @@
+"""Applying a coefficient document to raw magnetometer readings on the vehicle (SPEC §11).
+
+Pure Python (``math`` only), one sample at a time, so it runs on any companion computer:
+
+- field ``H = (raw − bias) / scale`` per axis (eq. 18, model ``axis-aligned``) or
+  ``H = W · (raw − bias)`` (model ``full``, ``W = soft_iron``) [nT];
+- tilt-compensated magnetic heading ψ_mag (eq. 7-8) [deg, 0-360);
+- swing-corrected true heading ψ = ψ_mag + A + B sin ψ_mag + C cos ψ_mag + D sin 2ψ_mag
+  + E cos 2ψ_mag (eq. 31) [deg, 0-360).
+
+It reproduces ``calibration.coefficients.CoefficientSet`` (the project's numerics) to ~1e-15;
+``vehicle/test_vectors.json`` holds the shared expected values. Degrees at the edges, radians
+inside. A document whose ``model`` is not one of :data:`MODELS` raises
+:class:`UnknownModelError`; a missing or malformed field raises :class:`DocumentError`.
+
+May import: the standard library only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+AXIS_ALIGNED = "axis-aligned"
+FULL = "full"
+MODELS = (AXIS_ALIGNED, FULL)
+SWING_TERMS = ("A", "B", "C", "D", "E")
+TWO_PI = 2.0 * math.pi
+
+
+class DocumentError(ValueError):
+    """A coefficient document is missing a field the vehicle needs, or holds an invalid value."""
+
+
+class UnknownModelError(DocumentError):
+    """The document's ``model`` is not one this code can apply: refuse it, never guess."""
+
+
+@dataclass(frozen=True)
+class Coefficients:
+    """The numbers a vehicle needs from a SPEC §11 document, checked.
+
+    model : "axis-aligned" or "full"; bias : (3,) [sensor units]; scale : (3,) [sensor units nT⁻¹];
+    soft_iron : 3×3 W [nT per sensor unit] or None; swing_rad : A..E [rad];
+    vehicle_id, version : from the document (None where absent).
+    """
+
+    model: str
+    bias: tuple
+    scale: tuple
+    soft_iron: tuple | None
+    swing_rad: tuple
+    vehicle_id: str | None = None
+    version: int | None = None
+
+
+@dataclass(frozen=True)
+class Output:
+    """One sample's result: field_nT (3,) [nT], total_nT [nT], heading_mag_deg and heading_deg [deg, 0-360)."""
+
+    field_nT: tuple
+    total_nT: float
+    heading_mag_deg: float
+    heading_deg: float
+
+
+def _number(value, where: str) -> float:
+    # bool is an int in Python, but true is not a coefficient.
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise DocumentError(f"coefficient document field {where} must be a number, got {value!r}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise DocumentError(f"coefficient document field {where} must be finite, got {value!r}")
+    return x
+
+
+def _vector3(doc: dict, name: str) -> tuple:
+    if name not in doc:
+        raise DocumentError(f"coefficient document has no {name!r} field")
+    values = doc[name]
+    if not isinstance(values, (list, tuple)) or len(values) != 3:
+        raise DocumentError(f"coefficient document field {name!r} must be 3 numbers, got {values!r}")
+    return tuple(_number(v, f"{name}[{i}]") for i, v in enumerate(values))
+
+
+def coefficients_of(doc) -> Coefficients:
+    """The checked :class:`Coefficients` of a SPEC §11 document (a dict; a Coefficients is returned as is).
+
+    Rules (the same in ``c/magcal_apply.h``): ``model`` absent means ``axis-aligned`` (documents
+    older than the ``full`` model); any other unknown value is refused. ``bias`` and ``scale``
+    are required, 3 finite numbers each, every scale > 0. ``soft_iron`` is required for
+    ``full`` and, wherever present, must be 3 rows of 3 finite numbers. ``swing_rad`` terms
+    that are absent are 0 (the swing fit leaves undetermined terms at 0).
+    """
+    if isinstance(doc, Coefficients):
+        return doc
+    if not isinstance(doc, dict):
+        raise DocumentError(f"a coefficient document must be a JSON object, got {type(doc).__name__}")
+    model = doc.get("model", AXIS_ALIGNED)
+    if model not in MODELS:
+        raise UnknownModelError(f"coefficient document model {model!r} is not one of {', '.join(MODELS)}; "
+                                "refusing to apply it")
+    bias = _vector3(doc, "bias")
+    scale = _vector3(doc, "scale")
+    if not all(s > 0 for s in scale):
+        raise DocumentError(f"coefficient document field 'scale' must be > 0 on every axis, got {list(scale)!r}")
+    soft = doc.get("soft_iron")
+    if soft is not None:
+        if not isinstance(soft, (list, tuple)) or len(soft) != 3 or not all(
+                isinstance(row, (list, tuple)) and len(row) == 3 for row in soft):
+            raise DocumentError(f"coefficient document field 'soft_iron' must be 3 rows of 3 numbers, got {soft!r}")
+        soft = tuple(tuple(_number(v, f"soft_iron[{i}][{j}]") for j, v in enumerate(row))
+                     for i, row in enumerate(soft))
+    elif model == FULL:
+        raise DocumentError("coefficient document of model 'full' has no 'soft_iron' matrix")
+    swing = doc.get("swing_rad", {})
+    if not isinstance(swing, dict):
+        raise DocumentError(f"coefficient document field 'swing_rad' must be an object, got {swing!r}")
+    terms = tuple(_number(swing.get(k, 0.0), f"swing_rad.{k}") for k in SWING_TERMS)
+    version = doc.get("version")
+    vehicle_id = doc.get("vehicle_id")
+    return Coefficients(model, bias, scale, soft, terms,
+                        vehicle_id if isinstance(vehicle_id, str) else None,
+                        version if isinstance(version, int) and not isinstance(version, bool) else None)
+
+
+def _raw3(raw) -> tuple:
+    if len(raw) != 3:
+        raise ValueError(f"raw must be 3 values (x, y, z) [sensor units], got {len(raw)}")
+    return float(raw[0]), float(raw[1]), float(raw[2])
+
+
+def field_nT(doc, raw) -> tuple:
+    """Calibrated body-frame field (eq. 18, or ``W·(raw − bias)`` for ``full``) [nT].
+
+    doc : a SPEC §11 document (dict) or :class:`Coefficients`; raw : (3,) [sensor units].
+    """
+    c = coefficients_of(doc)
+    r = _raw3(raw)
+    d = (r[0] - c.bias[0], r[1] - c.bias[1], r[2] - c.bias[2])
+    if c.model == FULL:
+        w = c.soft_iron
+        return tuple(w[i][0] * d[0] + w[i][1] * d[1] + w[i][2] * d[2] for i in range(3))
+    return (d[0] / c.scale[0], d[1] / c.scale[1], d[2] / c.scale[2])  # (eq. 18)
+
+
+def _heading_mag_rad(h, roll_deg: float, pitch_deg: float) -> float:
+    phi, theta = math.radians(float(roll_deg)), math.radians(float(pitch_deg))
+    cph, sph, cth, sth = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
+    m2 = cph * h[1] - sph * h[2]  # (eq. 8, M2)
+    m1 = cth * h[0] + sth * (sph * h[1] + cph * h[2])  # (eq. 7, M1)
+    # |M| does not change the angle, so the field is not normalised.
+    return math.atan2(-m2, m1) % TWO_PI  # (eq. 8)
+
+
+def _corrected_rad(psi_mag: float, swing: tuple) -> float:
+    a, b, c, d, e = swing
+    return (psi_mag + a + b * math.sin(psi_mag) + c * math.cos(psi_mag)
+            + d * math.sin(2 * psi_mag) + e * math.cos(2 * psi_mag)) % TWO_PI  # (eq. 31)
+
+
+def heading_mag_deg(doc, raw, roll_deg: float, pitch_deg: float) -> float:
+    """Tilt-compensated magnetic heading ψ_mag (eq. 7-8) [deg, 0-360).
+
+    raw : (3,) [sensor units]; roll_deg φ, pitch_deg θ : AHRS attitude [deg].
+    """
+    return math.degrees(_heading_mag_rad(field_nT(doc, raw), roll_deg, pitch_deg))
+
+
+def heading_deg(doc, raw, roll_deg: float, pitch_deg: float) -> float:
+    """Swing-corrected true heading ψ (eq. 31) [deg, 0-360)."""
+    c = coefficients_of(doc)
+    psi_mag = _heading_mag_rad(field_nT(c, raw), roll_deg, pitch_deg)
+    return math.degrees(_corrected_rad(psi_mag, c.swing_rad)) % 360.0
+
+
+def apply(doc, raw, roll_deg: float, pitch_deg: float) -> Output:
+    """Everything for one sample: field [nT], |H| [nT], ψ_mag and ψ [deg]. Parse the document once
+    with :func:`coefficients_of` and pass the result when applying it to many samples."""
+    c = coefficients_of(doc)
+    h = field_nT(c, raw)
+    psi_mag = _heading_mag_rad(h, roll_deg, pitch_deg)
+    return Output(h, math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]), math.degrees(psi_mag),
+                  math.degrees(_corrected_rad(psi_mag, c.swing_rad)) % 360.0)
+
+
+__all__ = ["AXIS_ALIGNED", "FULL", "MODELS", "SWING_TERMS", "Coefficients", "DocumentError", "Output",
+           "UnknownModelError", "apply", "coefficients_of", "field_nT", "heading_deg", "heading_mag_deg"]

@@ -1,0 +1,575 @@
+"""The vehicle's coefficient client: poll, verify, cache atomically, and fall back safely.
+
+A vehicle polls ``GET {url}/v1/vehicles/{id}/coefficients/latest`` with its Bearer token and
+``If-None-Match``; it must never steer by a half-downloaded or forged document. So a fetched
+document is used only once it passes :func:`verify_document`, it replaces the cache only by an
+atomic rename, and on *any* failure (no link, timeout, HTTP error, oversized or undecodable
+body, bad signature, another vehicle's document, unknown model) the verified cached document
+stays in use and :class:`SyncResult` says why.
+
+Runnable on a companion computer: ``python -m vehicle.client --url … --vehicle … --token-file …
+--public-key key.pem --cache DIR [--interval N]`` (``magcal vehicle-sync`` calls :func:`main`).
+
+May import: the standard library, ``cryptography`` and ``vehicle.apply`` — never services or
+storage (the canonical-JSON and signature rules of ``services/signing.py`` are re-implemented
+here on purpose: this module ships to vehicles alone).
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import random
+import re
+import secrets
+import signal
+import ssl
+import sys
+import threading
+import time
+import urllib.error
+import urllib.parse
+import urllib.request
+from dataclasses import dataclass
+from pathlib import Path
+
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
+
+from vehicle.apply import Coefficients, DocumentError, coefficients_of
+
+log = logging.getLogger("magcal.vehicle")
+
+ALG = "Ed25519"
+SIGNATURE_FIELD = "signature"
+#: Largest response body accepted [bytes]; a SPEC §11 document is a few kB.
+MAX_DOCUMENT_BYTES = 256 * 1024
+USER_AGENT = "magcal-vehicle/1"
+#: As storage/paths.py: also what makes the id safe as a cache file name.
+VEHICLE_ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+STATUSES = ("updated", "not_modified", "cached", "no_document")
+
+
+class VerificationError(Exception):
+    """A document (fetched or cached) is not one this vehicle may use; the message says why."""
+
+
+# ---- canonical bytes and signature (same rules as services/signing.py) ---------------------
+
+def canonical_bytes(doc: dict) -> bytes:
+    """The signed bytes: ``doc`` without its top-level ``signature``, as JSON with sorted keys,
+    separators ``(",", ":")``, non-ASCII as UTF-8, no NaN/Infinity."""
+    body = {k: v for k, v in doc.items() if k != SIGNATURE_FIELD}
+    return json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
+                      allow_nan=False).encode("utf-8")
+
+
+def key_id(public_key: Ed25519PublicKey) -> str:
+    """First 16 hex digits of the SHA-256 of the raw 32-byte public key."""
+    raw = public_key.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
+    return hashlib.sha256(raw).hexdigest()[:16]
+
+
+_PEM_BLOCK = re.compile(rb"-----BEGIN PUBLIC KEY-----.+?-----END PUBLIC KEY-----", re.S)
+
+
+def load_public_keys(pem) -> dict[str, Ed25519PublicKey]:
+    """The Ed25519 public keys in PEM text (one or several ``PUBLIC KEY`` blocks — several allow a
+    key roll-over: provision the new key before the server signs with it), by key id."""
+    data = pem.encode("ascii") if isinstance(pem, str) else bytes(pem)
+    keys = {}
+    for block in _PEM_BLOCK.findall(data):
+        key = serialization.load_pem_public_key(block)
+        if not isinstance(key, Ed25519PublicKey):
+            raise ValueError("a public key in the PEM text is not an Ed25519 key")
+        keys[key_id(key)] = key
+    if not keys:
+        raise ValueError("no PEM 'PUBLIC KEY' block found (expected the output of `magcal keys public`)")
+    return keys
+
+
+def _no_constants(name: str):
+    raise ValueError(f"JSON constant {name} is not allowed in a coefficient document")
+
+
+def _no_duplicates(pairs):
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"duplicate JSON key {k!r}")
+        out[k] = v
+    return out
+
+
+def parse_document(body: bytes) -> dict:
+    """Strict JSON parse of a document's bytes: UTF-8, one object, no duplicate keys, no NaN."""
+    try:
+        doc = json.loads(body.decode("utf-8"), parse_constant=_no_constants, object_pairs_hook=_no_duplicates)
+    except (UnicodeDecodeError, ValueError, RecursionError) as e:
+        raise VerificationError(f"the document is not valid JSON: {e}") from None
+    if not isinstance(doc, dict):
+        raise VerificationError(f"the document is not a JSON object but a {type(doc).__name__}")
+    return doc
+
+
+def verify_document(body: bytes, public_keys: dict[str, Ed25519PublicKey], vehicle_id: str) -> tuple[dict, Coefficients]:
+    """The document in ``body`` and its coefficients, if this vehicle may apply it; else
+    :class:`VerificationError` with the reason.
+
+    Checks, in order: size ≤ :data:`MAX_DOCUMENT_BYTES`; strict JSON object; a ``signature``
+    with ``alg`` Ed25519, a ``key_id`` among ``public_keys`` and a valid 64-byte signature over
+    :func:`canonical_bytes`; ``vehicle_id`` is ours; ``status`` is ``published``; ``version``
+    an integer ≥ 1; ``model`` known and the coefficients complete and finite
+    (:func:`vehicle.apply.coefficients_of`).
+    """
+    if len(body) > MAX_DOCUMENT_BYTES:
+        raise VerificationError(f"the document is {len(body)} bytes, over the {MAX_DOCUMENT_BYTES}-byte limit")
+    doc = parse_document(body)
+    sig = doc.get(SIGNATURE_FIELD)
+    if not isinstance(sig, dict):
+        raise VerificationError("the document is not signed (no 'signature' object)")
+    if sig.get("alg") != ALG:
+        raise VerificationError(f"signature algorithm {sig.get('alg')!r} is not {ALG}")
+    key = public_keys.get(sig.get("key_id"))
+    if key is None:
+        raise VerificationError(f"signature key_id {sig.get('key_id')!r} is not a provisioned key "
+                                f"({', '.join(sorted(public_keys))})")
+    try:
+        value = base64.b64decode(sig.get("value"), validate=True)
+        if len(value) != 64:
+            raise ValueError("not 64 bytes")
+        key.verify(value, canonical_bytes(doc))
+    except (InvalidSignature, ValueError, TypeError):
+        raise VerificationError("bad signature: the document was altered or not signed by the provisioned key") \
+            from None
+    if doc.get("vehicle_id") != vehicle_id:
+        raise VerificationError(f"the document is for vehicle {doc.get('vehicle_id')!r}, not {vehicle_id!r}")
+    if doc.get("status") != "published":
+        raise VerificationError(f"the document's status is {doc.get('status')!r}, not 'published'")
+    version = doc.get("version")
+    if isinstance(version, bool) or not isinstance(version, int) or version < 1:
+        raise VerificationError(f"the document's version {version!r} is not an integer ≥ 1")
+    try:
+        coeffs = coefficients_of(doc)
+    except DocumentError as e:
+        raise VerificationError(str(e)) from None
+    return doc, coeffs
+
+
+# ---- the cache -----------------------------------------------------------------------------
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return  # e.g. Windows: directories cannot be opened; the rename is still atomic
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that a reader (or a reboot) sees the old file or the new one,
+    never a part: temporary file in the same folder, fsync, rename, fsync of the folder."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+@dataclass(frozen=True)
+class CachedDocument:
+    """A verified cached document: its exact bytes, parsed form, coefficients and ETag (or None)."""
+
+    body: bytes
+    document: dict
+    coefficients: Coefficients
+    etag: str | None
+
+
+class DocumentCache:
+    """``<dir>/<vehicle>.json`` — the exact verified bytes as served — and ``<vehicle>.meta.json``
+    beside it: ``{"etag", "sha256", "fetched_at"}``. The ETag is used only while ``sha256``
+    matches the document (two files cannot be replaced together; a crash between the two
+    renames must not make a stale tag claim a document we do not hold). Every load verifies
+    the document again, so a corrupted or edited cache file is not used."""
+
+    def __init__(self, cache_dir, vehicle_id: str, public_keys: dict[str, Ed25519PublicKey]):
+        self.dir = Path(cache_dir)
+        self.vehicle_id = vehicle_id
+        self.public_keys = public_keys
+        self.document_path = self.dir / f"{vehicle_id}.json"
+        self.meta_path = self.dir / f"{vehicle_id}.meta.json"
+
+    def load(self) -> tuple[CachedDocument | None, str | None]:
+        """(the verified cached document, None) or (None, why there is none usable)."""
+        try:
+            body = self.document_path.read_bytes()
+        except FileNotFoundError:
+            return None, "no cached document"
+        except OSError as e:
+            return None, f"cached document unreadable: {e}"
+        try:
+            doc, coeffs = verify_document(body, self.public_keys, self.vehicle_id)
+        except VerificationError as e:
+            return None, f"cached document {self.document_path} refused: {e}"
+        etag = None
+        try:
+            meta = json.loads(self.meta_path.read_bytes())
+            if isinstance(meta, dict) and meta.get("sha256") == hashlib.sha256(body).hexdigest():
+                etag = meta.get("etag") if isinstance(meta.get("etag"), str) else None
+        except (OSError, ValueError):
+            pass
+        return CachedDocument(body, doc, coeffs, etag), None
+
+    def store(self, body: bytes, etag: str | None) -> None:
+        """Replace the cached document (bytes already verified) and its ETag."""
+        self.dir.mkdir(parents=True, exist_ok=True, mode=0o700)
+        atomic_write(self.document_path, body)
+        self.store_etag(body, etag)
+
+    def store_etag(self, body: bytes, etag: str | None) -> None:
+        meta = {"etag": etag, "sha256": hashlib.sha256(body).hexdigest(),
+                "fetched_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        atomic_write(self.meta_path, json.dumps(meta, sort_keys=True).encode())
+
+
+# ---- the client ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SyncResult:
+    """What one poll did.
+
+    status : "updated" (a new verified document is cached and in use), "not_modified" (the
+    cached one is current: 304, or the same bytes again), "cached" (the poll failed; the
+    verified cached document stays in use — ``reason`` says why), "no_document" (the poll
+    failed and there is no usable cached document: do not steer by magnetometer heading).
+    version : of the document in use (None without one); document : the document in use;
+    reason : why the poll did not give a current document (None when it did);
+    http_status : the HTTP status seen (None without an answer); previous_version : the
+    version in use before an update (a lower number than ``version``... or higher: a roll-back).
+    """
+
+    status: str
+    version: int | None
+    reason: str | None
+    document: dict | None = dataclasses.field(default=None, repr=False, compare=False)
+    http_status: int | None = None
+    previous_version: int | None = None
+
+    @property
+    def usable(self) -> bool:
+        return self.document is not None
+
+    @property
+    def coefficients(self) -> Coefficients | None:
+        return coefficients_of(self.document) if self.document is not None else None
+
+
+class _NoRedirect(urllib.request.HTTPRedirectHandler):
+    """Redirects are refused: urllib would resend the Bearer token to wherever they point."""
+
+    def redirect_request(self, req, fp, code, msg, headers, newurl):
+        raise urllib.error.HTTPError(req.full_url, code, f"redirect to {newurl} refused", headers, fp)
+
+
+class _FetchError(Exception):
+    def __init__(self, reason: str, http_status: int | None = None):
+        super().__init__(reason)
+        self.http_status = http_status
+
+
+class VehicleClient:
+    """Fetch, verify and cache one vehicle's published coefficient document.
+
+    base_url : the API root, e.g. ``https://magcal.example`` (``/v1/...`` is appended);
+    vehicle_id : ours; token : the vehicle's Bearer token; public_key_pem : the pinned signing
+    key(s), PEM text (``magcal keys public``); cache_dir : folder for the cache; timeout_s :
+    bound on a whole request, connect to last byte [s]; ca_file : a CA bundle to trust for
+    https instead of the system's; max_bytes : largest body accepted [bytes].
+    """
+
+    def __init__(self, base_url: str, vehicle_id: str, token: str, public_key_pem, cache_dir,
+                 timeout_s: float = 5.0, *, ca_file: str | None = None, max_bytes: int = MAX_DOCUMENT_BYTES):
+        if not isinstance(vehicle_id, str) or not VEHICLE_ID_PATTERN.fullmatch(vehicle_id):
+            raise ValueError(f"vehicle_id must be 1-64 letters, digits, '.', '_' or '-', got {vehicle_id!r}")
+        if not (timeout_s > 0):
+            raise ValueError(f"timeout_s must be > 0, got {timeout_s!r}")
+        if not isinstance(token, str) or not token.strip():
+            raise ValueError("token must be the vehicle's non-empty API token")
+        parsed = urllib.parse.urlsplit(base_url)
+        if parsed.scheme not in ("http", "https") or not parsed.netloc:
+            raise ValueError(f"base_url must be an http(s) URL, got {base_url!r}")
+        self.base_url = base_url.rstrip("/")
+        self.vehicle_id = vehicle_id
+        self._token = token.strip()
+        self.public_keys = load_public_keys(public_key_pem)
+        self.cache = DocumentCache(cache_dir, vehicle_id, self.public_keys)
+        self.timeout_s = float(timeout_s)
+        self.max_bytes = min(int(max_bytes), MAX_DOCUMENT_BYTES)
+        self.url = f"{self.base_url}/v1/vehicles/{urllib.parse.quote(vehicle_id)}/coefficients/latest"
+        handlers = [_NoRedirect()]
+        if ca_file is not None:
+            handlers.append(urllib.request.HTTPSHandler(context=ssl.create_default_context(cafile=ca_file)))
+        self._opener = urllib.request.build_opener(*handlers)
+
+    def __repr__(self) -> str:  # never the token
+        return f"VehicleClient({self.base_url!r}, {self.vehicle_id!r}, cache_dir={str(self.cache.dir)!r})"
+
+    def current(self) -> dict | None:
+        """The verified cached document, or None (for processes that only read the cache)."""
+        cached, _ = self.cache.load()
+        return cached.document if cached else None
+
+    def _fetch(self, etag: str | None) -> tuple[int, bytes, str | None]:
+        headers = {"Authorization": f"Bearer {self._token}", "Accept": "application/json",
+                   "User-Agent": USER_AGENT}
+        if etag:
+            headers["If-None-Match"] = etag
+        request = urllib.request.Request(self.url, headers=headers, method="GET")
+        deadline = time.monotonic() + self.timeout_s
+        try:
+            with self._opener.open(request, timeout=self.timeout_s) as resp:
+                length = resp.headers.get("Content-Length")
+                if length is not None and length.isdigit() and int(length) > self.max_bytes:
+                    raise _FetchError(f"response of {length} bytes is over the {self.max_bytes}-byte limit",
+                                      resp.status)
+                chunks, size = [], 0
+                while True:
+                    if time.monotonic() > deadline:
+                        raise _FetchError(f"timed out after {self.timeout_s:g} s reading the document", resp.status)
+                    chunk = resp.read(16384)
+                    if not chunk:
+                        break
+                    size += len(chunk)
+                    if size > self.max_bytes:
+                        raise _FetchError(f"response is over the {self.max_bytes}-byte limit", resp.status)
+                    chunks.append(chunk)
+                body = b"".join(chunks)
+                if length is not None and length.isdigit() and int(length) != len(body):
+                    raise _FetchError(f"truncated response: {len(body)} of {length} bytes", resp.status)
+                return resp.status, body, resp.headers.get("ETag")
+        except urllib.error.HTTPError as e:
+            if e.code == 304:
+                return 304, b"", e.headers.get("ETag") if e.headers else None
+            raise _FetchError(_http_reason(e), e.code) from None
+        except _FetchError:
+            raise
+        except (TimeoutError, OSError, urllib.error.URLError, ValueError, ssl.SSLError) as e:
+            # http.client.HTTPException subclasses are not OSError: caught below.
+            raise _FetchError(f"cannot reach the server ({self.base_url}): connection failed: "
+                              f"{getattr(e, 'reason', e)}") from None
+        except Exception as e:  # http.client.IncompleteRead, RemoteDisconnected, BadStatusLine …
+            raise _FetchError(f"connection to the server ({self.base_url}) broke: {type(e).__name__}: {e}") from None
+
+    def sync(self) -> SyncResult:
+        """Poll once; never raises for a network or document problem (see :class:`SyncResult`)."""
+        cached, cache_problem = self.cache.load()
+        have = cached.coefficients.version if cached else None
+
+        def fallback(reason: str, http_status: int | None = None) -> SyncResult:
+            if cached is None:
+                return SyncResult("no_document", None, f"{reason}; {cache_problem}", None, http_status)
+            return SyncResult("cached", have, f"{reason}; using cached version {have}", cached.document, http_status)
+
+        try:
+            status, body, etag = self._fetch(cached.etag if cached else None)
+        except _FetchError as e:
+            return fallback(str(e), e.http_status)
+        if status == 304:
+            if cached is None:  # we send If-None-Match only with a usable cache
+                return fallback("304 Not Modified without a cached document", 304)
+            return SyncResult("not_modified", have, None, cached.document, 304)
+        if status != 200:
+            return fallback(f"unexpected HTTP status {status}", status)
+        try:
+            doc, coeffs = verify_document(body, self.public_keys, self.vehicle_id)
+        except VerificationError as e:
+            return fallback(f"fetched document refused: {e}", status)
+        if cached is not None and body == cached.body:
+            if etag != cached.etag:
+                self._try(lambda: self.cache.store_etag(body, etag))
+            return SyncResult("not_modified", have, None, cached.document, status)
+        try:
+            self.cache.store(body, etag)
+        except OSError as e:
+            # The document is verified, but without a cache it would be lost at reboot; still
+            # use it now (better than the older one) and say so.
+            return SyncResult("updated", coeffs.version, f"verified, but the cache write failed: {e}", doc,
+                              status, have)
+        return SyncResult("updated", coeffs.version, None, doc, status, have)
+
+    @staticmethod
+    def _try(fn) -> None:
+        try:
+            fn()
+        except OSError as e:
+            log.warning("cache meta write failed: %s", e)
+
+    def run(self, interval_s: float, stop: threading.Event | None = None, *, max_backoff_s: float | None = None,
+            on_result=None) -> SyncResult | None:
+        """Poll every ``interval_s`` [s] until ``stop`` is set; after a failed poll, retry sooner
+        with exponential backoff (1, 2, 4 … s, capped at ``max_backoff_s``, default the
+        interval), ±20 % jitter so a fleet does not poll in step. One log line per poll.
+        Returns the last result."""
+        stop = stop or threading.Event()
+        cap = float(max_backoff_s) if max_backoff_s is not None else float(interval_s)
+        failures, result = 0, None
+        while not stop.is_set():
+            result = self.sync()
+            log_result(self.vehicle_id, result)
+            if on_result is not None:
+                on_result(result)
+            failures = 0 if result.status in ("updated", "not_modified") else failures + 1
+            delay = float(interval_s) if failures == 0 else min(cap, 2.0 ** (failures - 1))
+            stop.wait(max(0.05, delay * random.uniform(0.8, 1.2)))
+        return result
+
+
+def log_result(vehicle_id: str, result: SyncResult) -> None:
+    """The one log line per poll."""
+    if result.status == "updated":
+        older = (result.previous_version is not None and result.version is not None
+                 and result.version < result.previous_version)
+        note = (f" (roll-back from version {result.previous_version})" if older
+                else f" (was version {result.previous_version})" if result.previous_version else "")
+        extra = f"; {result.reason}" if result.reason else ""
+        log.info("%s: updated to version %s%s%s", vehicle_id, result.version, note, extra)
+    elif result.status == "not_modified":
+        log.info("%s: version %s is current (HTTP %s)", vehicle_id, result.version, result.http_status)
+    elif result.status == "cached":
+        log.warning("%s: using cached version %s: %s", vehicle_id, result.version, result.reason)
+    else:
+        log.error("%s: NO usable coefficient document: %s", vehicle_id, result.reason)
+
+
+def _http_reason(e: urllib.error.HTTPError) -> str:
+    detail = ""
+    try:
+        problem = json.loads(e.read(4096) or b"{}")
+        if isinstance(problem, dict) and isinstance(problem.get("detail"), str):
+            detail = f": {problem['detail'][:200]}"
+    except (ValueError, OSError, TypeError):
+        pass
+    if e.code in (401, 403):
+        return f"token refused (HTTP {e.code}){detail}"
+    if e.code == 404:
+        return f"no published document for this vehicle (HTTP 404){detail}"
+    if e.code >= 500:
+        return f"server error (HTTP {e.code}){detail}"
+    if 300 <= e.code < 400:
+        return f"redirect refused (HTTP {e.code})"
+    return f"HTTP {e.code}{detail}"
+
+
+# ---- command line --------------------------------------------------------------------------
+
+EXIT_CURRENT, EXIT_CACHED, EXIT_NO_DOCUMENT = 0, 1, 3
+
+
+def _parser(prog: str | None) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog or "magcal vehicle-sync",
+                                description="Fetch, verify and cache this vehicle's coefficient document.")
+    p.add_argument("--url", required=True, help="API root, e.g. https://magcal.example")
+    p.add_argument("--vehicle", required=True, help="this vehicle's id")
+    tok = p.add_mutually_exclusive_group()
+    tok.add_argument("--token", help="the vehicle token (prefer --token-file: argv is visible to other users)")
+    tok.add_argument("--token-file", type=Path, help="file holding the vehicle token")
+    p.add_argument("--public-key", type=Path, required=True,
+                   help="PEM file of the pinned signing key(s) (`magcal keys public`)")
+    p.add_argument("--cache", type=Path, required=True, help="cache folder")
+    p.add_argument("--interval", type=float, default=0.0, help="poll every N seconds; 0 = once (default)")
+    p.add_argument("--timeout", type=float, default=5.0, help="per-request time limit [s] (default 5)")
+    p.add_argument("--ca-file", help="CA bundle for https (default: the system's)")
+    p.add_argument("--json", action="store_true", help="print the (last) result as one JSON line on stdout")
+    p.add_argument("--quiet", action="store_true", help="log warnings and errors only")
+    return p
+
+
+def main(argv: list[str] | None = None, prog: str | None = None) -> int:
+    """``magcal vehicle-sync``. Exit status (of the last poll): 0 the document is current,
+    1 the poll failed and the verified cached document is in use, 3 no usable document,
+    2 usage error. In loop mode Ctrl-C or SIGTERM stops cleanly."""
+    p = _parser(prog)
+    a = p.parse_args(argv)
+    if a.interval < 0:
+        p.error(f"--interval must be >= 0, got {a.interval}")
+    if not (a.timeout > 0):
+        p.error(f"--timeout must be > 0, got {a.timeout}")
+    if a.token_file is not None:
+        try:
+            token = a.token_file.read_text().strip()
+        except OSError as e:
+            p.error(f"cannot read --token-file: {e}")
+    else:
+        token = a.token or os.environ.get("MAGCAL_VEHICLE_TOKEN", "")
+    if not token:
+        p.error("give the vehicle token with --token-file (or --token, or $MAGCAL_VEHICLE_TOKEN)")
+    try:
+        pem = a.public_key.read_bytes()
+        client = VehicleClient(a.url, a.vehicle, token, pem, a.cache, a.timeout, ca_file=a.ca_file)
+    except (OSError, ValueError) as e:
+        p.error(str(e))
+    if not logging.getLogger().handlers and not log.handlers:
+        logging.basicConfig(level=logging.WARNING if a.quiet else logging.INFO, stream=sys.stderr,
+                            format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    elif a.quiet:
+        log.setLevel(logging.WARNING)
+
+    if a.interval == 0:
+        result = client.sync()
+        log_result(a.vehicle, result)
+    else:
+        stop = threading.Event()
+        previous = None
+        if threading.current_thread() is threading.main_thread():
+            previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        try:
+            result = client.run(a.interval, stop)
+        except KeyboardInterrupt:
+            stop.set()
+            result = None
+            log.info("%s: stopped", a.vehicle)
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
+        if result is None:
+            result = SyncResult(*_cached_result(client))
+    if a.json:
+        print(json.dumps({"status": result.status, "version": result.version, "reason": result.reason,
+                          "http_status": result.http_status, "previous_version": result.previous_version}))
+    if result.status in ("updated", "not_modified"):
+        return EXIT_CURRENT
+    return EXIT_CACHED if result.status == "cached" else EXIT_NO_DOCUMENT
+
+
+def _cached_result(client: VehicleClient) -> tuple:
+    cached, why = client.cache.load()
+    if cached is None:
+        return ("no_document", None, f"stopped; {why}", None)
+    return ("cached", cached.coefficients.version, "stopped", cached.document)
+
+
+__all__ = ["ALG", "MAX_DOCUMENT_BYTES", "CachedDocument", "DocumentCache", "SyncResult", "VehicleClient",
+           "VerificationError", "atomic_write", "canonical_bytes", "key_id", "load_public_keys", "main",
+           "parse_document", "verify_document"]
+
+if __name__ == "__main__":
+    sys.exit(main(prog="python -m vehicle.client"))
