@@ -1,8 +1,8 @@
 """ArduPilot / ArduSub logs as trial logs: DataFlash (.BIN) and MAVLink telemetry (.tlog) (issue 9).
 
 Reads a log with pymavlink (``DFReader_binary`` indexes a DataFlash file and parses its FMT /
-FMTU / MULT / UNIT messages; ``mavutil.mavlogfile`` parses a telemetry log and checks every
-packet's CRC) and maps it to the SPEC §10 columns on the magnetometer's time base. The result is
+FMTU / MULT / UNIT messages, whose records are then unpacked with numpy in one go per type;
+pymavlink's ``MAVLink.decode`` decodes and CRC-checks the telemetry packets the trial needs) and maps it to the SPEC §10 columns on the magnetometer's time base. The result is
 a :class:`pyarrow.Table` plus a JSON-able metadata dict that says exactly what the columns mean,
 what the log lacks and what the vehicle's own compass calibration was; ``storage.formats`` hands
 both to :meth:`storage.Store.ingest_table`. ``docs/ardupilot-logs.md`` is the user-facing version.
@@ -53,9 +53,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import io
 import os
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -386,43 +384,58 @@ def read_dataflash(path: Path, label: str, *, compass: int | None = None) -> Str
 
 
 _TLOG_TYPES = {"RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "ATTITUDE", "GPS_RAW_INT",
-               "GLOBAL_POSITION_INT", "SYSTEM_TIME", "SENSOR_OFFSETS", "PARAM_VALUE", "HEARTBEAT", "STATUSTEXT",
-               "BAD_DATA"}
+               "GLOBAL_POSITION_INT", "SYSTEM_TIME", "SENSOR_OFFSETS", "PARAM_VALUE", "HEARTBEAT", "STATUSTEXT"}
+
+
+def _tlog_messages(path: Path, label: str, wanted: set[str]) -> dict[str, list]:
+    """Messages of the ``wanted`` types, each with ``_timestamp`` = the ground station's receive time [s].
+
+    The framing ([8-byte big-endian µs][MAVLink 1 or 2 packet]…) is walked here so that only the
+    wanted messages are decoded, by pymavlink's own ``MAVLink.decode`` (which checks the CRC); a
+    byte that is not a MAVLink start byte where a packet must begin, a failed CRC or a file that
+    ends inside a packet refuses the log with the byte offset.
+    """
+    from pymavlink.dialects.v20 import ardupilotmega as dialect
+
+    mav = dialect.MAVLink(None)
+    ids = {getattr(dialect, f"MAVLINK_MSG_ID_{name}") for name in wanted}
+    data = path.read_bytes()
+    n, pos = len(data), 0
+    rows: dict[str, list] = {name: [] for name in wanted}
+    hint = "save the .tlog from the ground station again"
+    while pos < n:
+        if pos + 10 > n:
+            raise IngestError(f"is truncated: it ends inside the record at byte {pos}", file=label, hint=hint)
+        magic = data[pos + 8]
+        length = data[pos + 9]
+        if magic == 0xFD:
+            size = 12 + length + (13 if data[pos + 10] & 1 else 0)
+            msgid = data[pos + 15] | (data[pos + 16] << 8) | (data[pos + 17] << 16) if pos + 18 <= n else -1
+        elif magic == 0xFE:
+            size = 8 + length
+            msgid = data[pos + 13] if pos + 14 <= n else -1
+        else:
+            raise IngestError(f"is corrupt: byte {pos + 8} should start a MAVLink packet (0xFD or 0xFE) but is "
+                              f"0x{magic:02X}", file=label, hint=hint)
+        end = pos + 8 + size
+        if end > n:
+            raise IngestError(f"is truncated: the MAVLink packet at byte {pos + 8} needs {size} bytes, the file has "
+                              f"{n - pos - 8}", file=label, hint=hint)
+        if msgid in ids:
+            try:
+                m = mav.decode(bytearray(data[pos + 8:end]))
+            except Exception as e:  # pymavlink's MAVError: bad CRC, bad length
+                raise IngestError(f"is corrupt: the MAVLink packet at byte {pos + 8} does not decode ({e})",
+                                  file=label, hint=hint) from e
+            m._timestamp = int.from_bytes(data[pos:pos + 8], "big") / 1e6
+            rows[m.get_type()].append(m)
+        pos = end
+    return rows
 
 
 def read_tlog(path: Path, label: str, *, compass: int | None = None) -> Streams:
     """Extract the streams of a MAVLink telemetry log ([8-byte big-endian µs UTC][packet]…)."""
-    from pymavlink import mavutil
-
-    rows: dict[str, list] = {t: [] for t in _TLOG_TYPES}
-    bad = 0
-    with open(os.devnull, "w") as null, contextlib.redirect_stderr(null), contextlib.redirect_stdout(null):
-        try:
-            conn = mavutil.mavlogfile(str(path), robust_parsing=True)
-        except OSError as e:
-            raise IngestError(f"cannot be read ({e.strerror})", file=label) from e
-        try:
-            while True:
-                m = conn.recv_msg()
-                if m is None:
-                    break
-                kind = m.get_type()
-                if kind == "BAD_DATA":
-                    bad += 1
-                elif kind in rows:
-                    rows[kind].append(m)
-            leftover = conn.mav.buf_len() if hasattr(conn.mav, "buf_len") else 0
-        except Exception as e:
-            raise IngestError(f"is not a readable MAVLink telemetry log ({type(e).__name__}: {e})", file=label,
-                              hint="save the .tlog from the ground station again") from e
-        finally:
-            conn.close()
-    if bad:
-        raise IngestError(f"is corrupt: {bad} stretch(es) of bytes are not valid MAVLink packets (bad CRC or "
-                          "framing)", file=label, hint="save the .tlog from the ground station again")
-    if leftover:
-        raise IngestError(f"is truncated: it ends inside a MAVLink packet ({leftover} bytes left over)", file=label,
-                          hint="the log was not copied completely; copy it again")
+    rows = _tlog_messages(path, label, _TLOG_TYPES)
     warnings: list = []
     info: dict = {"message_types": sorted(t for t, r in rows.items() if r)}
 
