@@ -99,7 +99,12 @@ class FullFitSettings:
     """Settings of :func:`full_fit`, validated once.
 
     max_samples_per_block : samples kept per block by stride decimation [-]
-    loss : ``"soft_l1"`` or ``"huber"`` (scipy.optimize.least_squares)
+    loss : the final stage's loss (scipy.optimize.least_squares): ``"cauchy"`` by default, whose
+        influence falls off for gross errors, so that a magnetic transient at every surfacing
+        (a pump starting, 8 % of the samples in the test) does not shift bz as ``soft_l1`` lets it
+        (tens of sensor units); the first stage always uses the convex ``soft_l1`` to get there
+    outlier_sigma : samples of the run whose |H| or vertical residual exceeds this many block
+        sigmas are left out of the swing fit that follows (magnetic transients) [-]
     f_scale_sigma : the loss's soft threshold, in each block's own noise sigmas [-]
     gps_delay_s : initial GPS course delay [s]; max_gps_delay_s : its upper bound [s]
     estimate_gps_delay, estimate_current : fit τ and the current (else hold τ and zero current)
@@ -117,7 +122,8 @@ class FullFitSettings:
     """
 
     max_samples_per_block: int = 8_000
-    loss: str = "soft_l1"
+    loss: str = "cauchy"
+    outlier_sigma: float = 5.0
     f_scale_sigma: float = 3.0
     gps_delay_s: float = 2.0
     max_gps_delay_s: float = 10.0
@@ -138,6 +144,7 @@ class FullFitSettings:
         if self.loss not in ("soft_l1", "huber", "cauchy", "linear"):
             raise ParameterError(f"loss must be one of soft_l1, huber, cauchy, linear, got {self.loss!r}")
         check_positive("f_scale_sigma", self.f_scale_sigma)
+        check_positive("outlier_sigma", self.outlier_sigma)
         check_range("max_gps_delay_s", self.max_gps_delay_s, 0.0, 60.0)
         check_range("gps_delay_s", self.gps_delay_s, 0.0, self.max_gps_delay_s)
         check_positive("heading_max_turn_rate_deg_s", self.heading_max_turn_rate_deg_s)
@@ -572,9 +579,10 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
 
     Notes
     -----
-    Two stages: the block sigmas are first taken from the residuals at the initial values,
-    the problem solved, the sigmas re-estimated (1.4826·MAD) from its residuals and the
-    problem solved again from there. The covariance is ``s² (Jᵀ R J)⁻¹`` with R the robust
+    Stages: the block sigmas are first taken from the residuals at the initial values, the
+    problem solved with the convex ``soft_l1`` loss on a quarter of the samples, the sigmas
+    re-estimated (1.4826·MAD) from its residuals and the problem solved again from there on
+    all of them with ``settings.loss``; once more if the sigmas then still move by > 10 %. The covariance is ``s² (Jᵀ R J)⁻¹`` with R the robust
     loss' weights, s² the weighted residual variance, and every block's rows scaled by
     ``(1 − ρ)/(1 + ρ)`` (ρ its lag-1 residual correlation: correlated samples carry less
     information than their number says).
@@ -608,13 +616,18 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
     upper = np.full(len(PARAMETERS), np.inf)
     lower[_TAU], upper[_TAU] = 0.0, s.max_gps_delay_s
     lower[[_CN, _CE]], upper[[_CN, _CE]] = -3.0, 3.0
-    for stage_data in (coarse, data):
+    stages = [(coarse, "soft_l1" if s.loss != "linear" else "linear"), (data, s.loss), (data, s.loss)]
+    for k, (stage_data, loss) in enumerate(stages):
         probe = _Problem(stage_data, np.ones(5), s)
         res, _ = probe.raw_residuals(p)
-        sigmas = np.array([_robust_sigma(res[sl], f) for sl, f in zip(probe.slices, floors)])
+        new_sigmas = np.array([_robust_sigma(res[sl], f) for sl, f in zip(probe.slices, floors)])
+        # The third stage only if the sigmas moved (a poor first stage inflates them).
+        if k == 2 and np.all(np.abs(new_sigmas / sigmas - 1.0) < 0.1):
+            break
+        sigmas = new_sigmas
         problem = _Problem(stage_data, sigmas, s)
         x0 = np.clip(p[problem.free], lower[problem.free] + 1e-9, upper[problem.free] - 1e-9)
-        result = least_squares(problem.fun, x0, jac=problem.jac, args=(p,), loss=s.loss, f_scale=s.f_scale_sigma,
+        result = least_squares(problem.fun, x0, jac=problem.jac, args=(p,), loss=loss, f_scale=s.f_scale_sigma,
                                x_scale="jac", bounds=(lower[problem.free], upper[problem.free]),
                                method="trf", max_nfev=int(s.max_nfev), xtol=1e-10, ftol=1e-10, gtol=1e-10)
         p = problem.expand(result.x, p)
@@ -634,7 +647,8 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
     sig_sector, noise_sector = heading_sigma_by_sector(
         w, p[_BU], cov[np.ix_(_vehicle_idx(), _vehicle_idx())], ref_ned,
         field_noise_nT=blocks[2].sigma, attitude_sigma_deg=att_sigma, sector_width_deg=s.sector_width_deg)
-    swing = _swing_after(out_and_back, w, p[_BU], float(p[_TAU]), float(p[_CN]), float(p[_CE]), s)
+    swing = _swing_after(out_and_back, track, w, p[_BU], float(p[_TAU]), float(p[_CN]), float(p[_CE]),
+                         blocks[2].sigma, blocks[3].sigma, np.radians(blocks[4].sigma), s)
     return FullFit(
         W=tuple(tuple(float(v) for v in row) for row in w), bias=tuple(float(v) for v in p[_BS]),
         underway_bias=tuple(float(v) for v in p[_BU]), gps_delay_s=float(p[_TAU]),
@@ -791,13 +805,33 @@ def current_corrected_course(trial, current_north_mps: float, current_east_mps: 
     return replace(trial, gps_course_deg=course)
 
 
-def _swing_after(trial, w, b, delay, cn, ce, s: FullFitSettings) -> SwingFit:
+def _swing_after(trial, track, w, b, delay, cn, ce, sigma_total, sigma_vertical, sigma_heading,
+                 s: FullFitSettings) -> SwingFit:
+    """The swing fit (eq. 19-20) with the full coefficients, against the current-corrected course.
+
+    What the full model flags is kept out of it: samples whose calibrated |H| or vertical is
+    off the IGRF by more than ``outlier_sigma`` block sigmas are magnetic transients (their
+    heading is NaN), and GPS fixes whose corrected course is off the model's heading (at
+    ``t − τ``) by more than ``outlier_sigma`` heading sigmas are dropped from the trial — left
+    in, a single bad fix breaks the swing module's straight-running runs and its 5 s trims.
+    """
     corrected = current_corrected_course(trial, cn, ce)
-    has = corrected.gps_valid & np.isfinite(corrected.gps_course_deg)
-    psi = np.full(trial.n_samples, np.nan)
-    h = (trial.mag[has] - b) @ w.T
-    psi[has] = heading_mag_rad(h, np.radians(trial.roll_deg[has]), np.radians(trial.pitch_deg[has]))
-    return swing_fit_trial(corrected, psi, gps_delay_s=min(delay, 60.0), estimate_delay=False,
+    ok = np.all(np.isfinite(trial.mag), axis=1) & np.isfinite(trial.roll_deg) & np.isfinite(trial.pitch_deg)
+    h = (np.where(ok[:, None], trial.mag, 0.0) - b) @ w.T
+    lev = level_field(h, np.radians(np.nan_to_num(trial.roll_deg)), np.radians(np.nan_to_num(trial.pitch_deg)))
+    quiet = ok & ((np.abs(np.linalg.norm(h, axis=1) - track.total_nT) <= s.outlier_sigma * sigma_total)
+                  & (np.abs(lev[:, 2] - track.down_nT) <= s.outlier_sigma * sigma_vertical))
+    psi_mag = np.mod(np.arctan2(-lev[:, 1], lev[:, 0]), TWO_PI)  # (eq. 8)
+    psi = np.where(quiet, psi_mag, np.nan)
+    # The heading the model predicts for the course logged at t: the heading at t − τ.
+    true_psi = psi_mag + track.declination_rad
+    t = trial.time_s
+    at = t - delay
+    pred = np.arctan2(np.interp(at, t[quiet], np.sin(true_psi[quiet])), np.interp(at, t[quiet], np.cos(true_psi[quiet])))
+    course = np.radians(corrected.gps_course_deg)
+    bad = np.isfinite(course) & (np.abs(wrap_pi(course - pred)) > s.outlier_sigma * sigma_heading)
+    keep = ~bad
+    return swing_fit_trial(corrected.select(keep), psi[keep], gps_delay_s=min(delay, 60.0), estimate_delay=False,
                            max_condition=s.swing_max_condition)
 
 
