@@ -66,20 +66,25 @@ _figure_cache: OrderedDict = OrderedDict()
 _figure_lock = threading.Lock()
 
 
-def _run_figures(store, run_id: str) -> dict[str, bytes]:
-    run = store.get_run(run_id)
-    key = (run_id, run.get("finished_at"))
+def _cached(key, finished: bool, make):
+    """A rendering from the small LRU, or made (and kept once the run is finished)."""
     with _figure_lock:
         if key in _figure_cache:
             _figure_cache.move_to_end(key)
             return _figure_cache[key]
-    figures = _reports("run_report", "run_figures")(run, _run_trials(store, run))
-    if run.get("status") != "running":
+    value = make()
+    if finished:
         with _figure_lock:
-            _figure_cache[key] = figures
-            while len(_figure_cache) > 8:
+            _figure_cache[key] = value
+            while len(_figure_cache) > 16:
                 _figure_cache.popitem(last=False)
-    return figures
+    return value
+
+
+def _run_figures(store, run_id: str) -> dict[str, bytes]:
+    run = store.get_run(run_id)
+    return _cached(("figures", run_id, run.get("finished_at")), run.get("status") != "running",
+                   lambda: _reports("run_report", "run_figures")(run, _run_trials(store, run)))
 
 
 def _png(figures: dict, name: str, what: str) -> Response:
@@ -93,7 +98,11 @@ def _png(figures: dict, name: str, what: str) -> Response:
             **problems(*AUTH, 404, 422, 503)}, summary="The run report (HTML)")
 def run_report(run_id: RunId, _e: Engineer, store: Store):
     run = store.get_run(run_id)
-    html = _reports("run_report", "run_report_html")(run, _run_trials(store, run), document=_run_document(store, run))
+    document = _run_document(store, run)
+    render = _reports("run_report", "run_report_html")
+    html = _cached(("html", run_id, run.get("finished_at"), (document or {}).get("status")),
+                   run.get("status") != "running",
+                   lambda: render(run, _run_trials(store, run), document=document))
     return HTMLResponse(html)
 
 

@@ -8,7 +8,9 @@ and tokens of every role (plus a revoked one). No Prefect: versions are stored d
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -96,16 +98,27 @@ def seed_store(home: Path, trial_files: dict) -> Seed:
     return seed
 
 
+@pytest.fixture(scope="session")
+def template(tmp_path_factory, trial_files) -> Seed:
+    """One seeded store, copied for each user (seeding costs seconds, a copy milliseconds)."""
+    return seed_store(tmp_path_factory.mktemp("template") / "home", trial_files)
+
+
+def copy_seed(template: Seed, dest: Path) -> Seed:
+    shutil.copytree(template.home, dest)
+    return dataclasses.replace(template, home=Store.open(dest).home)
+
+
 @pytest.fixture(scope="module")
-def seeded(tmp_path_factory, trial_files) -> Seed:
+def seeded(tmp_path_factory, template) -> Seed:
     """A seeded store shared by a module's read-only tests."""
-    return seed_store(tmp_path_factory.mktemp("home"), trial_files)
+    return copy_seed(template, tmp_path_factory.mktemp("seeded") / "home")
 
 
 @pytest.fixture
-def fresh(tmp_path, trial_files) -> Seed:
+def fresh(tmp_path, template) -> Seed:
     """A seeded store of one test's own (for tests that change it)."""
-    return seed_store(tmp_path / "home", trial_files)
+    return copy_seed(template, tmp_path / "home")
 
 
 def make_client(seed: Seed, **settings):
@@ -176,9 +189,9 @@ class LiveServer:
 
 
 @pytest.fixture(scope="module")
-def live(tmp_path_factory, trial_files):
+def live(tmp_path_factory, template):
     """A seeded store served by a real uvicorn process on a free loopback port."""
-    seed = seed_store(tmp_path_factory.mktemp("live"), trial_files)
+    seed = copy_seed(template, tmp_path_factory.mktemp("live") / "home")
     server = LiveServer(seed.home)
     try:
         yield seed, server
