@@ -7,8 +7,10 @@ computer and may import only the standard library and ``cryptography`` — never
 magcal (``make_vectors`` is the one exception: it is run on a workstation).
 """
 
-from vehicle.apply import (MODELS, Coefficients, DocumentError, Output, UnknownModelError, apply,
-                           coefficients_of, field_nT, heading_deg, heading_mag_deg)
+# ``vehicle.apply`` the module is not shadowed by its function of the same name: import that
+# as ``from vehicle.apply import apply``.
+from vehicle.apply import (MODELS, Coefficients, DocumentError, Output, UnknownModelError, coefficients_of,
+                           field_nT, heading_deg, heading_mag_deg)
 
-__all__ = ["MODELS", "Coefficients", "DocumentError", "Output", "UnknownModelError", "apply", "coefficients_of",
+__all__ = ["MODELS", "Coefficients", "DocumentError", "Output", "UnknownModelError", "coefficients_of",
            "field_nT", "heading_deg", "heading_mag_deg"]

@@ -12,7 +12,7 @@
  *   magcal_output out;
  *   magcal_apply(&c, raw, roll_deg, pitch_deg, &out); // field_nT[3], total_nT, headings
  *
- * Define MAGCAL_APPLY_STATIC as well to make every function static to that file.
+ * Define MAGCAL_APPLY_STATIC as well to make every function static (inline) to that file.
  *
  * What it computes (the same as vehicle/apply.py and calibration/coefficients.py):
  *   model "axis-aligned": H = (raw - bias) / scale per axis (eq. 18)     [nT]
@@ -40,7 +40,7 @@
 #include <stddef.h>
 
 #ifdef MAGCAL_APPLY_STATIC
-#define MAGCAL_DEF static
+#define MAGCAL_DEF static inline /* inline: no unused-function warnings */
 #else
 #define MAGCAL_DEF extern
 #endif

@@ -1,0 +1,204 @@
+"""Generate ``vehicle/test_vectors.json``: shared test vectors for every vehicle-side implementation.
+
+``python -m vehicle.make_vectors [--out PATH] [--check]``. Run on a workstation with magcal
+installed: the expected outputs come from the project's own numerics
+(``calibration.coefficients.CoefficientSet``, ``calibration.frames``), not from the code under
+test. ``vehicle/apply.py`` must reproduce them to 1e-9 relative and ``c/magcal_apply.h`` to
+1e-6 (headings compared modulo 360°).
+
+The file holds:
+
+- ``cases``: signed coefficient documents (the paper's Table 6/7 axis-aligned numbers; one
+  without ``model`` and ``swing_rad``, which default to axis-aligned and 0; two ``full`` ones
+  with a soft-iron matrix) with ~50 samples each — raw reading [sensor units], roll and pitch
+  [deg] (edges ±60° and ±15° included, headings on both sides of the 0/360° wrap) and the
+  expected field_nT [nT], total_nT [nT], heading_mag_deg and heading_deg [deg];
+- ``refusals``: documents every implementation must refuse (``error``: ``model`` for an
+  unknown model, ``invalid`` for a missing or invalid field);
+- ``public_key_pem``: the key the documents are signed with — a TEST key derived from a fixed
+  seed so the file is reproducible; never provision it on a vehicle.
+
+Samples are deterministic (no random generator), so a regeneration gives the same file;
+the test compares the committed file with a fresh one, floats to 1e-12 (libm may differ in
+the last bit between machines).
+
+May import: calibration, numpy, cryptography, vehicle.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import copy
+import hashlib
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+from calibration.coefficients import CoefficientSet
+from calibration.frames import nav_to_body
+from calibration.swing import swing_correction_rad
+
+FORMAT = "magcal-vehicle-test-vectors/1"
+DEFAULT_PATH = Path(__file__).with_name("test_vectors.json")
+N_SAMPLES = 50
+#: SPEC §11 reference field (north, east, down) [nT]; declination 5.23°.
+FIELD_NED_NT = (27338.0, 2502.0, 40289.0)
+TEST_KEY_SEED = hashlib.sha256(b"magcal vehicle test vectors: NOT A REAL KEY").digest()
+
+_REFERENCE_FIELD = {"model": "IGRF-14", "lat_deg": 36.61, "lon_deg": 49.79, "date": "2021-06-01",
+                    "north_nT": 27338, "east_nT": 2502, "down_nT": 40289, "horizontal_nT": 27452,
+                    "total_nT": 48752, "declination_deg": 5.23, "inclination_deg": 55.73}
+
+
+def test_key() -> Ed25519PrivateKey:
+    return Ed25519PrivateKey.from_private_bytes(TEST_KEY_SEED)
+
+
+def _sign(doc: dict, key: Ed25519PrivateKey) -> dict:
+    from vehicle.client import canonical_bytes, key_id
+    body = {k: v for k, v in doc.items() if k != "signature"}
+    body["signature"] = {"alg": "Ed25519", "key_id": key_id(key.public_key()),
+                         "value": base64.b64encode(key.sign(canonical_bytes(body))).decode("ascii")}
+    return body
+
+
+def _documents() -> list[tuple[str, dict]]:
+    common = {"status": "published", "created_at": "2026-12-14T10:00:00Z", "gps_delay_s": 2.0,
+              "reference_field": _REFERENCE_FIELD,
+              "quality": {"gates": [{"name": "sphere_residual", "passed": True, "value": 41.2}],
+                          "note": "nested \"text\" with escapes \\ and ünïcode", "skipped": None},
+              "trials": {"calibration": "trl_0001", "out_and_back": "trl_0002", "validation": "trl_0003"}}
+    paper = dict(common, vehicle_id="AUV-01", version=7, model="axis-aligned",
+                 bias=[-1865.0, 1385.0, -5171.0], scale=[0.19947, 0.09181, 0.26142],  # Table 6
+                 swing_rad={"A": 0.14199, "B": -0.01101, "C": 0.01071, "D": 0.0061, "E": 0.05528})  # Table 7
+    legacy = dict(common, vehicle_id="AUV-02", version=1, bias=[120.5, -87.25, 33.0], scale=[1.02, 0.97, 1.005])
+    w = [[0.98, 0.031, -0.012], [0.027, 1.043, 0.018], [-0.009, 0.022, 0.955]]
+    scale = [float(v) for v in np.diag(np.linalg.inv(w)).round(6)]
+    full = dict(common, vehicle_id="AUV-03", version=12, model="full", bias=[412.0, -233.5, 1290.25],
+                scale=scale, soft_iron=w,
+                swing_rad={"A": -0.0421, "B": 0.0083, "C": -0.0157, "D": 0.0042, "E": -0.0119})
+    big = dict(common, vehicle_id="AUV-04", version=3, model="full", bias=[-50.0, 75.0, -12.5],
+               scale=[0.5, 0.5, 0.5], soft_iron=[[2.0, 0.1, 0.0], [-0.05, 1.9, 0.08], [0.02, -0.03, 2.1]],
+               swing_rad={"A": -0.31, "B": 0.05, "C": 0.04, "D": -0.02, "E": 0.03})
+    return [("paper-table6-7-axis-aligned", paper), ("no-model-no-swing", legacy),
+            ("full-soft-iron", full), ("full-large-swing", big)]
+
+
+def _wrap_targets(cs: CoefficientSet) -> list[float]:
+    """Magnetic headings [deg] at which the corrected heading crosses 0/360 (fixed point of eq. 31)."""
+    psi = 0.0
+    for _ in range(100):
+        psi = float(np.mod(-swing_correction_rad(np.array([psi]), cs.swing_rad)[0], 2 * np.pi))
+    centre = math.degrees(psi)
+    return [centre - 1e-4, centre + 1e-4, centre - 1e-7, centre + 1e-7]
+
+
+def _attitudes(cs: CoefficientSet) -> list[tuple[float, float, float]]:
+    """(ψ_mag target, roll, pitch) [deg]: edges first, then a deterministic spread."""
+    edges = [(0.0, 0.0, 0.0), (1e-6, 60.0, 15.0), (359.999999, -60.0, -15.0), (0.05, 60.0, -15.0),
+             (359.95, -60.0, 15.0), (90.0, 30.0, 5.0), (180.0, -45.0, -10.0), (270.0, 55.0, 10.0)]
+    edges += [(t, r, p) for t, (r, p) in zip(_wrap_targets(cs), [(0.0, 0.0), (60.0, -15.0), (-60.0, 15.0),
+                                                               (10.0, 2.0)])]
+    out = list(edges)
+    k = 0
+    while len(out) < N_SAMPLES:
+        out.append(((k * 37.7 + 3.1) % 360.0, 60.0 * math.sin(0.7 * k + 0.3), 15.0 * math.cos(1.3 * k)))
+        k += 1
+    return out
+
+
+def _raw_of(cs: CoefficientSet, field_b: np.ndarray) -> np.ndarray:
+    """Invert the model: raw = H·scale + bias, or W⁻¹·H + bias [sensor units]."""
+    if cs.model == "full":
+        return np.linalg.solve(np.asarray(cs.soft_iron), field_b) + np.asarray(cs.bias)
+    return field_b * np.asarray(cs.scale) + np.asarray(cs.bias)
+
+
+def _samples(cs: CoefficientSet) -> list[dict]:
+    decl = math.degrees(math.atan2(FIELD_NED_NT[1], FIELD_NED_NT[0]))
+    samples = []
+    for k, (target, roll, pitch) in enumerate(_attitudes(cs)):
+        # A small deterministic disturbance (not noise: no generator) so readings are not ideal.
+        wobble = 1.0 + 0.01 * math.sin(2.3 * k)
+        h_b = nav_to_body(np.asarray(FIELD_NED_NT) * wobble, np.radians(target + decl), np.radians(pitch),
+                          np.radians(roll))
+        raw = [float(v) for v in _raw_of(cs, h_b)]
+        field = cs.field_nT(np.asarray(raw))
+        samples.append({
+            "raw": raw, "roll_deg": float(roll), "pitch_deg": float(pitch),
+            "field_nT": [float(v) for v in field], "total_nT": float(np.linalg.norm(field)),
+            "heading_mag_deg": float(cs.heading_mag_deg(np.asarray([raw]), np.array([roll]), np.array([pitch]))[0]),
+            "heading_deg": float(cs.heading_deg(np.asarray([raw]), np.array([roll]), np.array([pitch]))[0]),
+        })
+    return samples
+
+
+def _refusals(base: dict) -> list[tuple[str, dict, str]]:
+    def variant(**changes):
+        doc = copy.deepcopy(base)
+        for k, v in changes.items():
+            if v is None:
+                doc.pop(k, None)
+            else:
+                doc[k] = v
+        return doc
+    return [
+        ("unknown-model", variant(model="ellipsoid-v2"), "model"),
+        ("missing-bias", variant(bias=None), "invalid"),
+        ("missing-scale", variant(scale=None), "invalid"),
+        ("two-bias-values", variant(bias=[1.0, 2.0]), "invalid"),
+        ("four-scale-values", variant(scale=[1.0, 1.0, 1.0, 1.0]), "invalid"),
+        ("zero-scale", variant(scale=[0.19947, 0.0, 0.26142]), "invalid"),
+        ("negative-scale", variant(scale=[0.19947, -0.09181, 0.26142]), "invalid"),
+        ("text-bias", variant(bias=["-1865", 1385.0, -5171.0]), "invalid"),
+        ("full-without-soft-iron", variant(model="full"), "invalid"),
+        ("soft-iron-2x3", variant(model="full", soft_iron=[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), "invalid"),
+        ("swing-term-text", variant(swing_rad={"A": "0.1"}), "invalid"),
+    ]
+
+
+def generate() -> dict:
+    key = test_key()
+    cases = []
+    for name, doc in _documents():
+        cs = CoefficientSet.from_document(doc)
+        cases.append({"name": name, "document": _sign(doc, key), "samples": _samples(cs)})
+    refusals = [{"name": n, "document": _sign(d, key), "error": e} for n, d, e in _refusals(_documents()[0][1])]
+    pem = key.public_key().public_bytes(serialization.Encoding.PEM,
+                                        serialization.PublicFormat.SubjectPublicKeyInfo).decode("ascii")
+    return {
+        "format": FORMAT,
+        "generated_by": "python -m vehicle.make_vectors (expected values from calibration.coefficients)",
+        "units": {"raw": "sensor units", "roll_deg": "deg", "pitch_deg": "deg", "field_nT": "nT",
+                  "total_nT": "nT", "heading_mag_deg": "deg, [0, 360)", "heading_deg": "deg, [0, 360)"},
+        "tolerance": {"python_relative": 1e-9, "c_relative": 1e-6,
+                      "headings": "compare modulo 360 with an absolute tolerance in deg"},
+        "public_key_pem": pem,
+        "public_key_note": "TEST key from a fixed seed, for these vectors only: never provision it",
+        "cases": cases,
+        "refusals": refusals,
+    }
+
+
+def dumps(vectors: dict) -> str:
+    return json.dumps(vectors, indent=1, ensure_ascii=False, allow_nan=False) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m vehicle.make_vectors", description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, default=DEFAULT_PATH)
+    a = p.parse_args(argv)
+    text = dumps(generate())
+    a.out.write_text(text, encoding="utf-8")
+    print(f"wrote {a.out} ({len(text.encode()):,} bytes)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
