@@ -146,7 +146,9 @@ def ingest_path(home, path, *, vehicle_id: str, kind: str, units: str | None = N
     except ImportError:
         ingest_any = None
     if ingest_any is not None:
-        record = ingest_any(store, path, vehicle_id=vehicle_id, kind=kind, units=units, compass=compass)
+        import inspect
+        extra = {"source_name": source_name} if "source_name" in inspect.signature(ingest_any).parameters else {}
+        record = ingest_any(store, path, vehicle_id=vehicle_id, kind=kind, units=units, compass=compass, **extra)
     else:
         if str(path).lower().endswith((".bin", ".tlog")):
             raise ValueError(f"{path}: ArduPilot logs need storage.formats, which this installation lacks")

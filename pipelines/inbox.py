@@ -52,7 +52,7 @@ def _signature(path: Path):
     return (st.st_size, st.st_mtime_ns)
 
 
-def _move_aside(path: Path, folder: str, outcome: dict) -> Path:
+def _move_aside(path: Path, folder: str, outcome: dict) -> dict:
     target_dir = path.parent / folder
     target_dir.mkdir(exist_ok=True)
     target = target_dir / path.name
@@ -65,7 +65,7 @@ def _move_aside(path: Path, folder: str, outcome: dict) -> Path:
     tmp = sidecar.with_name("." + sidecar.name + ".tmp")
     tmp.write_text(json.dumps(outcome, indent=1, default=str))
     os.replace(tmp, sidecar)
-    return target
+    return outcome
 
 
 class InboxWatcher:
@@ -116,7 +116,7 @@ class InboxWatcher:
                 record = ingest(str(path), vehicle_id, kind, home=self.home, source_name=path.name)
             except Exception as e:  # the file's fault (or the store's): record it and go on
                 outcome = dict(base, status="failed", error=_one_line(e), error_type=type(e).__name__)
-                _move_aside(path, "failed", outcome)
+                outcome = _move_aside(path, "failed", outcome)
                 self.echo(f"failed     {base['source']}: {outcome['error']}")
                 results.append(outcome)
                 continue
@@ -129,7 +129,7 @@ class InboxWatcher:
                 outcome["processing"] = process(outcome["trial_id"], home=self.home)
             except Exception as e:  # the trial is stored; its processing failed and says why
                 outcome["processing_error"] = _one_line(e)
-            _move_aside(path, "processed", outcome)
+            outcome = _move_aside(path, "processed", outcome)
             self.echo(f"processed  {outcome['source']} → {outcome['trial_id']}: {_summary(outcome)}")
             results.append(outcome)
         return results

@@ -1,0 +1,164 @@
+"""calibrate_vehicle, ingest_trial, process_trial and drift_check through Prefect's real runtime."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from calibration.simulate import (TrialSettings, axis_aligned_truth, simulate_mission, simulate_spin_test,
+                                  vary_truth, write_trial_csv)
+from pipelines.flows import STEP_ORDER, calibrate_vehicle, ingest_trial
+from pipelines.processing import process_trial
+from storage.store import Store
+
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory, axis_aligned_set):
+    """AUV-01 ingested through ingest_trial and calibrated once."""
+    sims, files = axis_aligned_set
+    home = str(tmp_path_factory.mktemp("home-e2e"))
+    trials = {kind: ingest_trial(str(path), "AUV-01", kind, home=home) for kind, path in files.items()}
+    outcome = calibrate_vehicle("AUV-01", home=home)
+    return home, sims, trials, outcome
+
+
+def test_simulated_logs_in_published_version_out(calibrated, heading_rms_against_truth):
+    home, sims, trials, outcome = calibrated
+    assert outcome["status"] == "published", outcome["reasons"]
+    assert outcome["version"] == 1 and not outcome["reused"]
+    store = Store.open(home)
+    served = store.read_published_document("AUV-01")
+    assert served["version"] == 1 and served["status"] == "published"
+    assert served["trials"] == {k: t["trial_id"] for k, t in trials.items()}
+    # The swing-corrected heading against the simulator's true heading on the separate validation trial.
+    assert heading_rms_against_truth(served, sims.validation) < 0.3
+
+
+def test_run_records_every_step_and_every_pass(calibrated):
+    home, _, trials, outcome = calibrated
+    run = Store.open(home).get_run(outcome["run_id"])
+    assert run["status"] == "succeeded" and run["version"] == 1
+    assert [s["step"] for s in run["steps"]] == list(STEP_ORDER)
+    steps = {s["step"]: s for s in run["steps"]}
+    assert steps["sphere_fit"]["inputs"]["trial_id"] == trials["calibration"]["trial_id"]
+    assert steps["sphere_fit"]["outputs"]["fit"]["bias"]
+    backstep = steps["backstep"]["outputs"]["result"]
+    assert len(run["passes"]) == len(backstep["passes"]) >= 1
+    assert run["passes"][-1]["step_nT"] == pytest.approx(backstep["final_step_nT"])
+    assert abs(backstep["final_step_nT"]) <= 20.0
+    assert steps["validation"]["inputs"]["separate"] is True
+    assert steps["validation"]["outputs"]["trial_id"] == trials["validation"]["trial_id"]
+    assert all(g["passed"] for g in steps["gates"]["outputs"])
+    assert steps["coefficients"]["outputs"]["bias"] == run["passes"][-1]["bias"]
+    assert all(s["duration_s"] >= 0 for s in run["steps"])
+
+
+def test_rerun_on_same_inputs_adds_no_version(calibrated):
+    home, _, _, first = calibrated
+    again = calibrate_vehicle("AUV-01", home=home)
+    assert again["reused"] and again["version"] == first["version"] and again["run_id"] == first["run_id"]
+    store = Store.open(home)
+    assert len(store.list_versions("AUV-01")) == 1
+    assert store.list_runs("AUV-01")[1] == 1
+    # The automatic path agrees: the set was calibrated, nothing to do.
+    out = process_trial(first["document"]["trials"]["calibration"], home=home)
+    assert out["action"] == "already_calibrated" and out["version"] == 1
+
+
+def test_artifacts_have_stable_keys(calibrated):
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import ArtifactFilter, ArtifactFilterKey
+
+    with get_client(sync_client=True) as client:
+        found = client.read_artifacts(artifact_filter=ArtifactFilter(key=ArtifactFilterKey(any_=[
+            "calibration-auv-01", "backstep-auv-01"])))
+    keys = {a.key for a in found}
+    assert keys == {"calibration-auv-01", "backstep-auv-01"}
+    markdown = next(a for a in found if a.key == "calibration-auv-01").data
+    assert "| x |" in markdown and "published" in markdown
+
+
+def test_yaw_only_spin_is_rejected_and_not_served(calibrated, tmp_path):
+    home, sims, _, first = calibrated
+    truth = axis_aligned_truth(vehicle_id="AUV-01")
+    spin = simulate_spin_test(truth, TrialSettings(seed=8), yaw_only=True,
+                              t0_s=float(sims.validation.trial.time_s[-1]) + 86400)
+    path = tmp_path / "yaw-only.csv"
+    write_trial_csv(path, spin.trial)
+    record = ingest_trial(str(path), "AUV-01", "calibration", home=home)
+    out = process_trial(record["trial_id"], home=home)
+    assert out["action"] == "calibrated"
+    assert out["calibration"]["status"] == "rejected"
+    assert "z axis" in out["calibration"]["reasons"][0] and out["calibration"]["reasons"][0].startswith("sphere_fit")
+    store = Store.open(home)
+    run = store.get_run(out["calibration"]["run_id"])
+    assert run["status"] == "rejected" and "sphere_fit" in run["error"]
+    assert [s["step"] for s in run["steps"]] == ["sphere_fit"] and "error" in run["steps"][0]["outputs"]
+    # The vehicle keeps its last published version, in the catalog and in the served file.
+    assert store.latest_published("AUV-01")["version"] == first["version"]
+    assert store.read_published_document("AUV-01")["version"] == first["version"]
+    rejected = store.get_version("AUV-01", out["calibration"]["version"])
+    assert rejected["status"] == "rejected" and "bias" not in rejected
+    # It stays rejected: the same inputs again give the same rejected version.
+    again = calibrate_vehicle("AUV-01", calibration_trial=record["trial_id"], home=home)
+    assert again["reused"] and again["status"] == "rejected" and again["version"] == rejected["version"]
+
+
+def test_vehicle_with_only_a_rejected_run_is_served_nothing(tmp_path, axis_aligned_set):
+    sims, files = axis_aligned_set
+    home = str(tmp_path)
+    spin = simulate_spin_test(axis_aligned_truth(vehicle_id="AUV-09"), TrialSettings(seed=9), yaw_only=True,
+                              t0_s=float(sims.calibration.trial.time_s[0]))
+    write_trial_csv(tmp_path / "spin.csv", spin.trial)
+    ingest_trial(str(tmp_path / "spin.csv"), "AUV-09", "calibration", home=home)
+    waiting = process_trial(Store.open(home).list_trials("AUV-09")[0][0].trial_id, home=home)
+    assert waiting["action"] == "waiting" and "out_and_back" in waiting["reason"]
+    ingest_trial(str(files["out_and_back"]), "AUV-09", "out_and_back", home=home)
+    outcome = calibrate_vehicle("AUV-09", home=home)
+    assert outcome["status"] == "rejected"
+    assert Store.open(home).latest_published("AUV-09") is None
+    assert Store.open(home).read_published_document("AUV-09") is None
+
+
+def test_drift_check_flags_changed_sensor(calibrated, tmp_path):
+    home, sims, _, first = calibrated
+    t0 = float(sims.validation.trial.time_s[-1]) + 2 * 86400
+    same = simulate_mission(axis_aligned_truth(vehicle_id="AUV-01"), TrialSettings(seed=31), n_lanes=2,
+                            lane_length_m=600.0, dive_s=200.0, surface_s=60.0, t0_s=t0)
+    changed = simulate_mission(vary_truth(axis_aligned_truth(vehicle_id="AUV-01"), 3, bias_sd=600.0),
+                               TrialSettings(seed=32), n_lanes=2, lane_length_m=600.0, dive_s=200.0, surface_s=60.0,
+                               t0_s=t0 + 86400)
+    results = {}
+    for name, sim in (("same", same), ("changed", changed)):
+        write_trial_csv(tmp_path / f"{name}.csv", sim.trial)
+        record = ingest_trial(str(tmp_path / f"{name}.csv"), "AUV-01", "mission", home=home)
+        out = process_trial(record["trial_id"], home=home)
+        assert out["action"] == "drift_checked"
+        results[name] = out["drift"]
+    assert not results["same"]["flagged"], results["same"]["reasons"]
+    assert results["same"]["metrics"]["heading_rms_deg"] < 1.0
+    assert results["changed"]["flagged"] and any("exceeds" in r for r in results["changed"]["reasons"])
+    checks, total = Store.open(home).list_drift_checks("AUV-01")
+    assert total == 2 and {c["flagged"] for c in checks} == {True, False}
+    assert all(c["version"] == first["version"] for c in checks)
+
+
+def test_ingest_trial_refuses_bad_file_without_retrying(tmp_path):
+    from storage.errors import IngestError
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,mag_x,mag_y,mag_z,roll_deg,pitch_deg,lat_deg,lon_deg\n1.0,abc,2,3,0,0,36.5,49.7\n")
+    with pytest.raises(IngestError, match="mag_x"):
+        ingest_trial(str(bad), "AUV-05", "calibration", home=str(tmp_path / "home"))
+    assert Store.open(tmp_path / "home").list_trials()[1] == 0
+
+
+def test_unknown_vehicle_is_a_clear_error(tmp_path):
+    from storage.errors import NotFoundError
+    with pytest.raises(NotFoundError, match="no calibration"):
+        calibrate_vehicle("AUV-77", home=str(tmp_path))
+
+
+def test_outcome_is_json_ready(calibrated):
+    json.dumps(calibrated[3])
