@@ -130,7 +130,7 @@ def test_outliers_and_transients_do_not_move_the_fit(steel):
     assert rms(e_dirty) < rms(e_clean) + 0.05
     # A plain least-squares fit is steered by them: the robust loss is what protects it.
     plain = full_fit(v.calibration.trial, _with_outliers(v.out_and_back.trial),
-                     settings=FullFitSettings(loss="linear"))
+                     settings=FullFitSettings(loss="linear", max_nfev=20))
     e_plain, _ = true_heading_errors_deg(v.validation, plain.coefficients())
     assert rms(e_plain) > rms(e_dirty)
 

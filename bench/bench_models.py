@@ -1,0 +1,221 @@
+"""Benchmark: the paper's method, the full model and magyc's calibrators on the same trials (issue 8).
+
+Two simulated vehicles (calibration.simulate.simulate_fleet_vehicle, 10 Hz): ``axis_aligned``
+(the paper's own model holds) and ``steel_hull`` (soft-iron cross-coupling, mounting
+misalignment, an under-way field, AHRS bias, a 0.08 m/s current, a pier anomaly). Rows:
+
+- paper: calibration.method.calibrate (sphere fit → back-stepping → swing);
+- full: calibration.full.full_fit, then its swing (current-corrected course, estimated delay);
+- magyc TWOSTEP / sphere / ellipsoid: MBARI/CoMPAS ``magyc`` on the spin test, each followed
+  by the paper's swing step (calibration.swing.swing_fit_trial on the out-and-back's GPS
+  course, delay 2 s — what calibration.method does after its own fit).
+
+Columns, on the separate validation trial's under-way samples, against the simulator's truth:
+heading RMS and max error vs the TRUE heading [deg], and the RMS of |H_cal − H_true| [nT].
+
+magyc pins numpy < 2, so it runs in its own virtual environment under bench/out/ (ignored by
+git), created on first use with ``python -m venv`` and ``pip install magyc``; the spin test is
+exported to .npz and bench/magyc_runner.py runs there. If it cannot be installed, those rows
+print the reason instead of numbers.
+
+    python -m bench models
+    python -m bench.bench_models [--quick] [--no-magyc]
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+OUT = pathlib.Path(__file__).parent / "out"
+VENV = OUT / "magyc-venv"
+RUNNER = pathlib.Path(__file__).parent / "magyc_runner.py"
+CASES = ("axis_aligned", "steel_hull")
+ROWS = ("paper", "full", "magyc TWOSTEP", "magyc sphere", "magyc ellipsoid")
+#: The magyc methods need a gyroscope for these; the trial logs have none.
+MAGYC_NOT_RUN = {"magyc_bfg / magyc_ifg / magyc_ls / magyc_nls": "need the gyroscope angular rate and its time "
+                 "base (SPEC §10 logs carry none); TWOSTEP, sphere and ellipsoid fits need only the magnetometer"}
+
+
+def _venv_python() -> pathlib.Path:
+    return VENV / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
+
+
+def ensure_magyc() -> tuple[pathlib.Path | None, str]:
+    """magyc's venv python, creating it when missing; (None, reason) when it cannot be had."""
+    py = _venv_python()
+    if py.exists():
+        ok = subprocess.run([str(py), "-c", "import magyc"], capture_output=True, text=True)
+        if ok.returncode == 0:
+            return py, "ok"
+    OUT.mkdir(parents=True, exist_ok=True)
+    # magyc 1.0.0 needs Python < 4 and numpy < 2, scipy, jax < 0.5, gtsam 4.2, navlib: its own venv.
+    base = sys.executable if sys.prefix == sys.base_prefix else os.path.join(sys.base_prefix, "bin", "python3")
+    steps = ([base, "-m", "venv", str(VENV)], [str(py), "-m", "pip", "install", "-q", "magyc"])
+    for cmd in steps:
+        try:
+            r = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+        except (OSError, subprocess.TimeoutExpired) as e:
+            return None, f"{' '.join(cmd[:3])} failed: {e}"
+        if r.returncode != 0:
+            tail = (r.stderr or r.stdout).strip().splitlines()[-1:] or ["no output"]
+            return None, f"{' '.join(cmd[:3])} failed: {tail[0]}"
+    return py, "ok"
+
+
+def _scaled_spin(spin_trial, ref_total_nT: float):
+    """The spin readings scaled by one scalar to ~1 G, and that scalar [G per sensor unit]."""
+    raw = spin_trial.mag
+    radius = float(np.median(np.linalg.norm(raw - raw.mean(axis=0), axis=1)))
+    k = (ref_total_nT / 1e5) / radius
+    return raw * k, k
+
+
+def run_magyc(py, spin_trial, reference, noise_nT: float) -> dict:
+    """Run the runner in magyc's venv; return its JSON (per-method results or errors)."""
+    scaled, k = _scaled_spin(spin_trial, reference.total_nT)
+    with tempfile.TemporaryDirectory(dir=OUT) as tmp:
+        src, dst = pathlib.Path(tmp) / "spin.npz", pathlib.Path(tmp) / "out.json"
+        np.savez(src, mag=scaled, reference_G=reference.ned_nT / 1e5, noise_G=np.float64(noise_nT / 1e5))
+        r = subprocess.run([str(py), str(RUNNER), str(src), str(dst)], capture_output=True, text=True, timeout=900)
+        if r.returncode != 0:
+            reason = (r.stderr.strip().splitlines() or ["no output"])[-1]
+            return {m: {"error": f"runner failed: {reason}"} for m in ("twostep", "sphere", "ellipsoid")}
+        out = json.loads(dst.read_text())
+    out["scale_G_per_unit"] = k
+    return out
+
+
+def magyc_coefficients(result: dict, k: float, spin_trial, ref_total_nT: float, *, method: str):
+    """(W, b) in the project's convention ``H = W (raw − b)`` [nT per sensor unit, sensor units].
+
+    magyc documents calibrated = inv(S) (k·raw − h) in the scaled units, and so it is for
+    TWOSTEP. Its ``ellipsoid_fit`` however returns as S the transformation that maps the
+    ellipsoid *onto* the sphere (evecs · diag(r/radii) · evecsᵀ): applied through inv(S) the
+    axis-aligned spin test comes out 22 % out of round, applied directly 0.007 %. So the
+    ellipsoid's S is applied directly, which is the reading that favours magyc. The sphere and
+    ellipsoid fits normalise the radius, not to the field, so every W is scaled to make the
+    median |H| of the spin test equal the IGRF at the site (the only reference they have).
+    """
+    h = np.asarray(result["hard_iron"], dtype=float)
+    s = np.eye(3) if result["soft_iron"] is None else np.asarray(result["soft_iron"], dtype=float)
+    w = (s if method == "ellipsoid" else np.linalg.inv(s)) * k
+    b = h / k
+    cal = (spin_trial.mag - b) @ w.T
+    w = w * (ref_total_nT / float(np.median(np.linalg.norm(cal, axis=1))))
+    return w, b
+
+
+def _swing_like_paper(out_and_back, coefficients):
+    """The paper's swing step (calibration.method.run_swing_step) for any coefficients."""
+    from calibration.frames import heading_mag_rad
+    from calibration.method import CalibrationSettings
+    from calibration.swing import swing_fit_trial
+
+    st = CalibrationSettings()
+    has = out_and_back.gps_valid & np.isfinite(out_and_back.gps_course_deg)
+    psi = np.full(out_and_back.n_samples, np.nan)
+    psi[has] = heading_mag_rad(coefficients.field_nT(out_and_back.mag[has]), np.radians(out_and_back.roll_deg[has]),
+                               np.radians(out_and_back.pitch_deg[has]))
+    fit = swing_fit_trial(out_and_back, psi, gps_delay_s=st.gps_delay_s, estimate_delay=st.estimate_gps_delay,
+                          max_condition=st.swing_max_condition)
+    return coefficients.with_swing(fit.terms, fit.gps_delay_s)
+
+
+def score(validation_sim, coefficients) -> dict:
+    """Heading RMS / max vs the true heading [deg] and field-vector RMS [nT], under way."""
+    uw = validation_sim.underway
+    t = validation_sim.trial
+    psi = coefficients.heading_deg(t.mag[uw], t.roll_deg[uw], t.pitch_deg[uw])
+    e = (psi - validation_sim.true_heading_deg[uw] + 180.0) % 360.0 - 180.0
+    d = coefficients.field_nT(t.mag[uw]) - validation_sim.true_field_b_nT[uw]
+    return {"heading_rms_deg": float(np.sqrt(np.mean(e ** 2))), "heading_max_deg": float(np.abs(e).max()),
+            "field_rms_nT": float(np.sqrt(np.mean(np.sum(d ** 2, axis=1))))}
+
+
+def run_case(case: str, *, seed: int, magyc_py, magyc_reason: str) -> dict:
+    from calibration.coefficients import FULL, CoefficientSet
+    from calibration.full import full_fit
+    from calibration.method import calibrate
+    from calibration.reference import reference_for_trial
+    from calibration.simulate import simulate_fleet_vehicle
+
+    v = simulate_fleet_vehicle(f"BENCH-{case}", preset=case, seed=seed)
+    spin, oab, val = v.calibration.trial, v.out_and_back.trial, v.validation.trial
+    rows = {}
+    t = time.perf_counter()
+    paper = calibrate(spin, oab, val)
+    rows["paper"] = {**score(v.validation, paper.coefficients), "fit_s": time.perf_counter() - t}
+    t = time.perf_counter()
+    fit = full_fit(spin, oab)
+    rows["full"] = {**score(v.validation, fit.coefficients()), "fit_s": time.perf_counter() - t,
+                    "gps_delay_s": fit.gps_delay_s, "current_mps": [fit.current_north_mps, fit.current_east_mps]}
+    ref = reference_for_trial(spin)
+    if magyc_py is None:
+        for name in ROWS[2:]:
+            rows[name] = {"error": magyc_reason}
+        return rows
+    noise_nT = next(b.sigma for b in fit.blocks if b.name == "spin_total")
+    res = run_magyc(magyc_py, spin, ref, noise_nT)
+    for name, key in zip(ROWS[2:], ("twostep", "sphere", "ellipsoid")):
+        r = res.get(key, {"error": "not run"})
+        if "error" in r:
+            rows[name] = {"error": r["error"]}
+            continue
+        w, b = magyc_coefficients(r, res["scale_G_per_unit"], spin, ref.total_nT, method=key)
+        co = CoefficientSet(tuple(b), tuple(np.diag(np.linalg.inv(w))), model=FULL,
+                            soft_iron=tuple(map(tuple, w)))
+        try:
+            co = _swing_like_paper(oab, co)
+        except Exception as e:  # the swing may refuse what the fit gives; say so
+            rows[name] = {"error": f"swing fit failed: {type(e).__name__}: {e}"}
+            continue
+        rows[name] = {**score(v.validation, co), "fit_s": r["seconds"]}
+    return rows
+
+
+def format_table(results: dict) -> str:
+    lines = [f"{'case':<13} {'method':<16} {'hdg RMS [deg]':>13} {'hdg max [deg]':>13} {'|ΔH| RMS [nT]':>14}"]
+    lines.append("-" * len(lines[0]))
+    for case, rows in results.items():
+        for name in ROWS:
+            r = rows.get(name, {"error": "not run"})
+            if "error" in r:
+                lines.append(f"{case:<13} {name:<16} {'— ' + r['error']}")
+            else:
+                lines.append(f"{case:<13} {name:<16} {r['heading_rms_deg']:>13.4f} {r['heading_max_deg']:>13.3f} "
+                             f"{r['field_rms_nT']:>14.1f}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> dict:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    seed = 0
+    if "--no-magyc" in argv:
+        py, reason = None, "skipped (--no-magyc)"
+    else:
+        py, reason = ensure_magyc()
+    results = {case: run_case(case, seed=seed, magyc_py=py, magyc_reason=reason) for case in CASES}
+    print(format_table(results))
+    verdict = {}
+    for case, rows in results.items():
+        others = [r["heading_rms_deg"] for k, r in rows.items() if k != "full" and "heading_rms_deg" in r]
+        full = rows["full"]["heading_rms_deg"]
+        verdict[case] = {"full_beats_all": bool(all(full < o for o in others)),
+                         "factor_vs_paper": rows["paper"]["heading_rms_deg"] / full}
+    print("full beats every other row on heading RMS: "
+          + ", ".join(f"{c}: {v['full_beats_all']} (×{v['factor_vs_paper']:.1f} vs paper)" for c, v in verdict.items()))
+    for k, why in MAGYC_NOT_RUN.items():
+        print(f"not run: {k} — {why}")
+    return {"results": results, "verdict": verdict, "magyc": reason, "not_run": MAGYC_NOT_RUN}
+
+
+if __name__ == "__main__":
+    main()
