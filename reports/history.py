@@ -1,0 +1,466 @@
+"""The vehicle history report: every coefficient and quality figure across versions, and the
+drift checks, as one self-contained HTML page.
+
+An engineer reads it to see whether a vehicle's calibration is stable (the bias and scale of a
+healthy vehicle move little between versions), why versions were rejected, when a version was
+rolled back, and whether the drift checks on later missions are creeping towards the gates.
+
+Inputs are the store's rows as plain dicts (missing keys tolerated):
+
+- versions : ``{"version", "status", "created_at", "document", "reasons", "run_id"}`` — the
+  document is the SPEC §11 dict (``bias``, ``scale``, ``swing_rad``, ``quality``);
+- drift checks : ``{"checked_at", "trial_id", "version", "metrics": {"heading_rms_deg",
+  "total_rms_nT", ...}, "flagged", "reasons"}``;
+- audit : ``{"at" | "acted_at", "action" ('publish' | 'rollback' …), "actor", "reason",
+  "version", "from_version" | "previous_version"}``.
+
+A version is marked *rolled back* when its status says so or an audit ``rollback`` moved the
+vehicle away from it (its ``from_version``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from reports import plotting as P
+from reports._html import (badge, esc, figure_html, finite, fmt, fmt_sig, fmt_time, kv_table, page, parse_time,
+                           status_kind, table, utc_now)
+
+SWING_TERMS = ("A", "B", "C", "D", "E")
+AXES = ("x", "y", "z")
+
+#: Quality figures plotted across versions: (key in the document's ``quality``, label, unit, gate name).
+QUALITY_FIGURES = (
+    ("sphere_residual_nT", "sphere-fit |H| residual", "nT", "sphere_residual"),
+    ("backstep_final_step_nT", "final return-leg step", "nT", "backstep_converged"),
+    ("backstep_passes", "back-stepping passes", "-", None),
+    ("swing_residual_deg", "swing-fit heading residual", "deg", "swing_residual"),
+    ("validation_heading_rms_deg", "validation heading RMS", "deg", "validation_heading_rms"),
+    ("validation_total_rms_nT", "validation |H| RMS", "nT", "validation_total_rms"),
+)
+
+#: Drift-check metrics plotted over time: (key in ``metrics``, label, unit).
+DRIFT_FIGURES = (("heading_rms_deg", "heading RMS against GPS course", "deg"),
+                 ("total_rms_nT", "|H| RMS against IGRF", "nT"))
+
+_MARKERS = {"published": ("o", P.COLORS["published"]), "superseded": ("o", P.COLORS["superseded"]),
+            "rejected": ("x", P.COLORS["rejected"]), "rolled_back": ("v", P.COLORS["rolled_back"])}
+
+
+def _d(v) -> dict:
+    return v if isinstance(v, dict) else {}
+
+
+def _num(v):
+    return float(v) if finite(v) else None
+
+
+def _audit_time(row):
+    return parse_time(row.get("at") or row.get("acted_at") or row.get("created_at"))
+
+
+def _from_version(row):
+    for k in ("from_version", "previous_version"):
+        if row.get(k) is not None:
+            return row.get(k)
+    return None
+
+
+def version_rows(versions, audit=None) -> list[dict]:
+    """Versions normalised and sorted by version number, each with ``mark``: 'published',
+    'superseded', 'rejected' or 'rolled_back' (also 'restored' flag for a rollback target)."""
+    rolled_from, restored = set(), set()
+    for a in audit or []:
+        if isinstance(a, dict) and "rollback" in str(a.get("action", "")).lower():
+            if _from_version(a) is not None:
+                rolled_from.add(str(_from_version(a)))
+            if a.get("version") is not None:
+                restored.add(str(a.get("version")))
+    out = []
+    for k, v in enumerate(versions or []):
+        if not isinstance(v, dict):
+            continue
+        doc = _d(v.get("document"))
+        status = str(v.get("status") or doc.get("status") or "unknown").lower().replace(" ", "_").replace("-", "_")
+        version = v.get("version", doc.get("version"))
+        mark = status
+        if status in ("rolled_back", "rolledback") or (str(version) in rolled_from and status != "published"):
+            mark = "rolled_back"
+        elif status not in _MARKERS:
+            mark = "superseded" if status not in ("rejected", "failed") else "rejected"
+        out.append({
+            "version": version, "status": status, "mark": mark, "restored": str(version) in restored,
+            "created_at": parse_time(v.get("created_at") or doc.get("created_at")),
+            "run_id": v.get("run_id"), "reasons": v.get("reasons") or [], "document": doc,
+            "quality": _d(doc.get("quality")), "_order": k,
+        })
+    out.sort(key=lambda r: (r["version"] if isinstance(r["version"], (int, float)) else math.inf, r["_order"]))
+    return out
+
+
+def coefficient_series(rows) -> dict:
+    """Per version (with a time): bias, scale (n, 3) [sensor units (nT⁻¹)], swing A..E [deg],
+    times and marks — the data of the coefficient figures."""
+    rows = [r for r in rows if r["created_at"] is not None]
+    bias = np.full((len(rows), 3), np.nan)
+    scale = np.full((len(rows), 3), np.nan)
+    swing = np.full((len(rows), 5), np.nan)
+    for i, r in enumerate(rows):
+        d = r["document"]
+        for arr, key in ((bias, "bias"), (scale, "scale")):
+            v = d.get(key)
+            if isinstance(v, (list, tuple)) and len(v) == 3:
+                arr[i] = [float(x) if finite(x) else np.nan for x in v]
+        sw = _d(d.get("swing_rad"))
+        swing[i] = [math.degrees(sw[k]) if finite(sw.get(k)) else np.nan for k in SWING_TERMS]
+    return {"time": [r["created_at"] for r in rows], "version": [r["version"] for r in rows],
+            "mark": [r["mark"] for r in rows], "bias": bias, "scale": scale, "swing_deg": swing}
+
+
+def quality_series(rows, key: str) -> tuple[list, np.ndarray, list]:
+    """(times, values, marks) of one quality figure across the versions that have a time."""
+    rows = [r for r in rows if r["created_at"] is not None]
+    vals = np.array([_num(r["quality"].get(key)) if _num(r["quality"].get(key)) is not None else np.nan
+                     for r in rows], dtype=float)
+    return [r["created_at"] for r in rows], vals, [r["mark"] for r in rows]
+
+
+def drift_rows(drift_checks) -> list[dict]:
+    """Drift checks normalised and sorted by time (oldest first)."""
+    out = []
+    for k, c in enumerate(drift_checks or []):
+        if not isinstance(c, dict):
+            continue
+        out.append({"checked_at": parse_time(c.get("checked_at") or c.get("at")), "trial_id": c.get("trial_id"),
+                    "version": c.get("version"), "metrics": _d(c.get("metrics")), "flagged": bool(c.get("flagged")),
+                    "reasons": c.get("reasons") or [], "_order": k})
+    far = parse_time("9999-01-01T00:00:00Z")
+    out.sort(key=lambda r: (r["checked_at"] or far, r["_order"]))
+    return out
+
+
+def audit_rows(audit) -> list[dict]:
+    out = []
+    for k, a in enumerate(audit or []):
+        if not isinstance(a, dict):
+            continue
+        out.append({"at": _audit_time(a), "action": a.get("action"), "actor": a.get("actor"),
+                    "reason": a.get("reason"), "version": a.get("version"), "from_version": _from_version(a),
+                    "_order": k})
+    far = parse_time("9999-01-01T00:00:00Z")
+    out.sort(key=lambda r: (r["at"] or far, r["_order"]))
+    return out
+
+
+def _gate_thresholds(rows) -> dict:
+    """Gate thresholds by name, from the newest version's quality.gates that states them."""
+    for r in reversed(rows):
+        gates = r["quality"].get("gates")
+        if isinstance(gates, list) and gates:
+            return {g.get("name"): g.get("threshold") for g in gates if isinstance(g, dict)}
+    return {}
+
+
+def _naive(ts):
+    # matplotlib's date axis: plot UTC datetimes without tzinfo (all times here are UTC).
+    return [t.replace(tzinfo=None) for t in ts]
+
+
+def _scatter_marks(ax, times, values, marks, *, connect=True):
+    times = _naive(times)
+    values = np.asarray(values, dtype=float)
+    if connect:
+        keep = [i for i, m in enumerate(marks) if m != "rejected" and np.isfinite(values[i])]
+        if len(keep) > 1:
+            ax.plot([times[i] for i in keep], values[keep], "-", color="#9aa5b1", lw=1.0, zorder=1)
+    for mark, (marker, color) in _MARKERS.items():
+        idx = [i for i, m in enumerate(marks) if m == mark and np.isfinite(values[i])]
+        if idx:
+            ax.plot([times[i] for i in idx], values[idx], marker, color=color, ms=7 if marker != "x" else 8,
+                    mew=2 if marker == "x" else 1, ls="none", label=mark.replace("_", " "), zorder=3)
+
+
+def _rollback_lines(ax, audits):
+    first = True
+    for a in audits:
+        if a["at"] is not None and "rollback" in str(a["action"] or "").lower():
+            ax.axvline(a["at"].replace(tzinfo=None), color=P.COLORS["rolled_back"], ls="--", lw=1,
+                       label="rollback" if first else None, zorder=0)
+            first = False
+
+
+def _date_axis(ax):
+    import matplotlib.dates as mdates
+    loc = mdates.AutoDateLocator(minticks=3, maxticks=6)
+    ax.xaxis.set_major_locator(loc)
+    ax.xaxis.set_major_formatter(mdates.ConciseDateFormatter(loc))
+
+
+def _legend_dedup(fig, axes_list):
+    seen = {}
+    for ax in axes_list:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(lab, h)
+    if seen:
+        fig.legend(list(seen.values()), list(seen.keys()), loc="upper center", ncol=len(seen), frameon=False,
+                   fontsize=8.5)
+
+
+@P.style
+def fig_coefficients(vehicle_id, rows, audits) -> bytes:
+    s = coefficient_series(rows)
+    fig, axes = P.new_figure(2, 3, height_in=5.8, top=0.75, wgap=1.0, left=0.95)
+    for j, ax_name in enumerate(AXES):
+        for r, (key, label, unit) in enumerate((("bias", "bias b", "sensor units"), ("scale", "scale s",
+                                                                                     "sensor units/nT"))):
+            ax = axes[r, j]
+            _scatter_marks(ax, s["time"], s[key][:, j], s["mark"])
+            _rollback_lines(ax, audits)
+            ax.set_ylabel(f"{label}{ax_name} [{unit}]")
+            ax.set_title(f"{vehicle_id}: {label}{ax_name} per version")
+            _date_axis(ax)
+    _legend_dedup(fig, axes.flat)
+    return P.figure_png(fig)
+
+
+@P.style
+def fig_swing(vehicle_id, rows, audits) -> bytes:
+    s = coefficient_series(rows)
+    fig, axes = P.new_figure(1, 1, height_in=3.6, right=P.LEGEND_MARGIN_IN)
+    ax = axes[0, 0]
+    colors = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e")
+    times = _naive(s["time"])
+    for k, term in enumerate(SWING_TERMS):
+        y = s["swing_deg"][:, k]
+        ok = [i for i, m in enumerate(s["mark"]) if m != "rejected" and np.isfinite(y[i])]
+        if ok:
+            ax.plot([times[i] for i in ok], y[ok], "o-", color=colors[k], ms=5, label=term)
+        rej = [i for i, m in enumerate(s["mark"]) if m == "rejected" and np.isfinite(y[i])]
+        if rej:
+            ax.plot([times[i] for i in rej], y[rej], "x", color=colors[k], ms=7, mew=2,
+                    label="× rejected version" if k == 0 else None)
+    _rollback_lines(ax, audits)
+    ax.axhline(0, color="#333", lw=0.6)
+    ax.set_ylabel("swing term [deg]")
+    ax.set_title(f"{vehicle_id}: swing terms A..E per version (heading correction, eq. 31)")
+    _date_axis(ax)
+    P.legend_outside(ax, markerscale=1)
+    return P.figure_png(fig)
+
+
+@P.style
+def fig_quality(vehicle_id, rows, audits) -> bytes:
+    thresholds = _gate_thresholds(rows)
+    fig, axes = P.new_figure(2, 3, height_in=5.8, top=0.75, wgap=1.0)
+    for ax, (key, label, unit, gate) in zip(axes.flat, QUALITY_FIGURES):
+        times, vals, marks = quality_series(rows, key)
+        if key == "backstep_final_step_nT":
+            vals = np.abs(vals)
+            label = "|final return-leg step|"
+        _scatter_marks(ax, times, vals, marks)
+        _rollback_lines(ax, audits)
+        thr = thresholds.get(gate) if gate else None
+        if finite(thr):
+            ax.axhline(float(thr), color=P.COLORS["fail"], ls=":", lw=1.2, label="gate limit")
+        ax.set_ylabel(f"{label} [{unit}]")
+        ax.set_title(f"{label} per version")
+        ax.set_ylim(bottom=0)
+        _date_axis(ax)
+    _legend_dedup(fig, axes.flat)
+    return P.figure_png(fig)
+
+
+@P.style
+def fig_drift(vehicle_id, drifts, rows, audits) -> bytes:
+    fig, axes = P.new_figure(1, 2, height_in=3.8, top=0.75, wgap=1.0)
+    thresholds = _gate_thresholds(rows)
+    gate_of = {"heading_rms_deg": "validation_heading_rms", "total_rms_nT": "validation_total_rms"}
+    timed = [d for d in drifts if d["checked_at"] is not None]
+    for ax, (key, label, unit) in zip(axes[0], DRIFT_FIGURES):
+        t = _naive([d["checked_at"] for d in timed])
+        v = np.array([_num(d["metrics"].get(key)) if _num(d["metrics"].get(key)) is not None else np.nan
+                      for d in timed])
+        ok = [i for i, d in enumerate(timed) if not d["flagged"] and np.isfinite(v[i])]
+        bad = [i for i, d in enumerate(timed) if d["flagged"] and np.isfinite(v[i])]
+        if len(t):
+            ax.plot(t, v, "-", color="#9aa5b1", lw=1, zorder=1)
+        if ok:
+            ax.plot([t[i] for i in ok], v[ok], "o", color=P.COLORS["pass"], label="drift check ok", zorder=3)
+        if bad:
+            ax.plot([t[i] for i in bad], v[bad], "X", color=P.COLORS["fail"], ms=9, label="drift check flagged",
+                    zorder=3)
+        first = True
+        for r in rows:
+            if r["mark"] in ("published", "superseded", "rolled_back") and r["created_at"] is not None:
+                ax.axvline(r["created_at"].replace(tzinfo=None), color="#2166ac", lw=0.8, alpha=0.5,
+                           label="new version" if first else None, zorder=0)
+                first = False
+        _rollback_lines(ax, audits)
+        thr = thresholds.get(gate_of[key])
+        if finite(thr):
+            ax.axhline(float(thr), color=P.COLORS["fail"], ls=":", lw=1.2, label="gate limit")
+        ax.set_ylabel(f"{label} [{unit}]")
+        ax.set_title(f"{vehicle_id}: drift checks — {label}")
+        ax.set_ylim(bottom=0)
+        _date_axis(ax)
+    _legend_dedup(fig, axes.flat)
+    return P.figure_png(fig)
+
+
+def _figure_set(vehicle_id, versions, drift_checks, audit):
+    rows = version_rows(versions, audit)
+    drifts = drift_rows(drift_checks)
+    audits = audit_rows(audit)
+    out = []
+    timed = [r for r in rows if r["created_at"] is not None]
+
+    def add(name, title, caption, fn, *args):
+        try:
+            png = fn(*args)
+        except Exception as e:  # one figure failing must not cost the page
+            png = P.message_figure(title, f"figure could not be drawn: {type(e).__name__}: {e}")
+            caption = f"<b>Figure could not be drawn</b> ({esc(type(e).__name__)}: {esc(e)}). " + caption
+        out.append((name, title, png, caption))
+
+    if timed:
+        add("coefficients", "Bias and scale per version",
+            "Each axis' bias and scale against the version's creation time. Green: the published version; grey: "
+            "superseded; orange ▼: rolled back; red ×: rejected (never served). Dashed orange lines mark "
+            "rollbacks. The grey line joins the accepted versions.", fig_coefficients, vehicle_id, rows, audits)
+        add("swing", "Swing terms per version",
+            "The heading-correction terms A..E in degrees; A carries declination and mounting misalignment.",
+            fig_swing, vehicle_id, rows, audits)
+        add("quality", "Quality figures per version",
+            "The figures the gates judge, per version, with the gate limits (dotted red) where the documents "
+            "state them.", fig_quality, vehicle_id, rows, audits)
+    if any(d["checked_at"] is not None for d in drifts):
+        add("drift", "Drift checks",
+            "Each drift check applies the version in service to a later trial (a mission) and compares heading "
+            "with GPS course and |H| with IGRF; flagged checks (red ×) call for a new calibration. Blue lines "
+            "mark new versions.", fig_drift, vehicle_id, drifts, rows, audits)
+    return rows, drifts, audits, out
+
+
+def history_figures(vehicle_id: str, versions: list[dict], drift_checks: list[dict], audit: list[dict]) -> dict:
+    """Every figure of the history report as PNG bytes, by name ("coefficients", "swing",
+    "quality", "drift"); figures without data are left out."""
+    return {name: png for name, _, png, _ in _figure_set(vehicle_id, versions, drift_checks, audit)[3]}
+
+
+def _mark_badge(r) -> str:
+    label = {"rolled_back": "rolled back"}.get(r["mark"], r["mark"])
+    html = badge(label, status_kind(r["mark"]) if r["mark"] != "superseded" else "")
+    if r["restored"]:
+        html += " " + badge("restored by rollback", "warn")
+    return html
+
+
+def _versions_table(rows) -> str:
+    if not rows:
+        return '<p class="note">No coefficient versions.</p>'
+    out, classes = [], []
+    for r in reversed(rows):  # newest first
+        d, q = r["document"], r["quality"]
+        b, s = d.get("bias") or [None] * 3, d.get("scale") or [None] * 3
+        sw = _d(d.get("swing_rad"))
+        gates = q.get("gates") if isinstance(q.get("gates"), list) else []
+        failed = [g.get("name") for g in gates if isinstance(g, dict) and not g.get("passed")]
+        reasons = r["reasons"] if isinstance(r["reasons"], list) else [r["reasons"]]
+        out.append([esc(r["version"]), _mark_badge(r), esc(fmt_time(r["created_at"])), f'<span class="mono">{esc(r["run_id"])}</span>',
+                    esc(", ".join(fmt(v, 1) for v in b)), esc(", ".join(fmt_sig(v, 5) for v in s)),
+                    esc(", ".join(f"{k} {fmt(math.degrees(sw[k]), 2)}" for k in SWING_TERMS if finite(sw.get(k)))),
+                    esc(fmt(q.get("validation_heading_rms_deg"), 2)), esc(fmt(q.get("sphere_residual_nT"), 1)),
+                    esc(fmt(q.get("backstep_final_step_nT"), 1)),
+                    esc("; ".join(str(x) for x in reasons if x) or ("failed: " + ", ".join(failed) if failed else "")),
+                    ])
+        classes.append({"rejected": "fail", "rolled_back": "warn", "published": "best"}.get(r["mark"], ""))
+    return table(["version", "status", "created", "run", "bias x, y, z", "scale x, y, z", "swing [deg]",
+                  "val. heading RMS [deg]", "sphere residual [nT]", "final step [nT]", "reasons"], out,
+                 numeric=(0, 7, 8, 9), row_classes=classes)
+
+
+def _drift_table(drifts) -> str:
+    if not drifts:
+        return '<p class="note">No drift checks yet.</p>'
+    rows, classes = [], []
+    for d in reversed(drifts):  # newest first
+        m = d["metrics"]
+        rows.append([esc(fmt_time(d["checked_at"])), f'<span class="mono">{esc(d["trial_id"])}</span>', esc(d["version"]),
+                     esc(fmt(m.get("heading_rms_deg"), 2)), esc(fmt(m.get("heading_max_deg"), 2)),
+                     esc(fmt(m.get("total_rms_nT"), 1)),
+                     badge("flagged", "bad") if d["flagged"] else badge("ok", "ok"),
+                     esc("; ".join(str(x) for x in (d["reasons"] if isinstance(d["reasons"], list) else [d["reasons"]]))),
+                     ])
+        classes.append("fail" if d["flagged"] else "")
+    return table(["checked", "trial", "version", "heading RMS [deg]", "heading max [deg]", "|H| RMS [nT]", "result",
+                  "reasons"], rows, numeric=(2, 3, 4, 5), row_classes=classes)
+
+
+def _audit_table(audits) -> str:
+    if not audits:
+        return '<p class="note">No publish or rollback actions recorded.</p>'
+    rows = [[esc(fmt_time(a["at"])), esc(a["action"]), esc(a["actor"]), esc(a["version"]),
+             esc("" if a["from_version"] is None else a["from_version"]), esc(a["reason"])] for a in reversed(audits)]
+    classes = ["warn" if "rollback" in str(a["action"] or "").lower() else "" for a in reversed(audits)]
+    return table(["when", "action", "actor", "version", "from version", "reason"], rows, numeric=(3, 4),
+                 row_classes=classes)
+
+
+def history_report_html(vehicle_id: str, versions: list[dict], drift_checks: list[dict], audit: list[dict], *,
+                        now=None) -> str:
+    """The vehicle history report as one self-contained HTML page.
+
+    Parameters
+    ----------
+    vehicle_id : str
+    versions : list of version rows (see the module docstring), any order
+    drift_checks : list of drift-check rows, any order
+    audit : list of publish / rollback rows, any order
+    now : datetime or ISO string, optional — "now" for the age of the version in service
+    """
+    rows, drifts, audits, figs = _figure_set(vehicle_id, versions, drift_checks, audit)
+    now = parse_time(now) or utc_now()
+    current = [r for r in rows if r["status"] == "published"]
+    cur = current[-1] if current else None
+    last_drift = drifts[-1] if drifts else None
+    n_rej = sum(r["mark"] == "rejected" for r in rows)
+    n_rb = sum(1 for a in audits if "rollback" in str(a["action"] or "").lower())
+    if cur is not None:
+        since = cur["created_at"]
+        for a in audits:  # in service since its latest publish / rollback to it
+            if a["at"] is not None and str(a["version"]) == str(cur["version"]):
+                since = a["at"]
+        age = (now - since).total_seconds() / 86400.0 if since is not None else None
+        head = (f'<div class="verdict ok"><h2>Version {esc(cur["version"])} in service</h2><p>Published '
+                f'{esc(fmt_time(since))} ({esc(fmt(age, 0))} days ago); validation heading RMS '
+                f'{esc(fmt(cur["quality"].get("validation_heading_rms_deg"), 2))}°.</p></div>')
+    else:
+        head = ('<div class="verdict bad"><h2>No published version</h2><p>The vehicle has no coefficients in '
+                "service.</p></div>")
+    if last_drift is not None and last_drift["flagged"]:
+        head += (f'<div class="verdict bad"><h2>Last drift check flagged</h2><p>{esc(fmt_time(last_drift["checked_at"]))}, '
+                 f'trial {esc(last_drift["trial_id"])}: '
+                 f'{esc("; ".join(str(x) for x in last_drift["reasons"]) if isinstance(last_drift["reasons"], list) else last_drift["reasons"])}'
+                 "</p></div>")
+    summary = kv_table([("vehicle", vehicle_id), ("versions", f"{len(rows)} ({n_rej} rejected)"),
+                        ("rollbacks", n_rb), ("drift checks", f"{len(drifts)} ({sum(d['flagged'] for d in drifts)} flagged)"),
+                        ("last drift check", fmt_time(last_drift["checked_at"]) if last_drift else "—")])
+    fig_by = {name: (title, png, cap) for name, title, png, cap in figs}
+
+    def fig(name):
+        if name not in fig_by:
+            return ""
+        title, png, cap = fig_by[name]
+        return figure_html(name, png, cap, title)
+
+    body = (f"<h1>Calibration history — vehicle {esc(vehicle_id)}</h1>"
+            f'<p class="sub">Every coefficient version, its quality figures and status, the drift checks on later '
+            f"trials, and the publish / rollback log.</p>{head}{summary}"
+            f'<section id="coefficients"><h2>Coefficients across versions</h2>{fig("coefficients")}{fig("swing")}</section>'
+            f'<section id="quality"><h2>Quality across versions</h2>{fig("quality")}</section>'
+            f'<section id="versions"><h2>Versions (newest first)</h2>{_versions_table(rows)}</section>'
+            f'<section id="drift"><h2>Drift checks</h2>{fig("drift")}{_drift_table(drifts)}</section>'
+            f'<section id="audit"><h2>Publish and rollback log</h2>{_audit_table(audits)}</section>')
+    return page(f"Calibration history — {vehicle_id}", body, generated_at=now)

@@ -1,0 +1,1245 @@
+"""The run report: the paper's figures and tables for one calibration run, as one HTML page.
+
+What an engineer accepts a calibration by: the field magnitude flat across the out-and-back
+turn (no step between the legs), Hh and Hz on their reference values, and the heading on the
+GPS course. The page shows, in order: the verdict (gates, or the refusal of a step), the key
+figures, |H| before and after on the spin test and the out-and-back run (paper Figs. 7-12) with
+the back-stepping convergence (Tables 3-6), Hh and Hz in the navigation frame, the heading
+against GPS course (Fig. 13) and the heading error against heading with the fitted A..E curve,
+the raw and calibrated point clouds, the spin test's sub-window table (Table 2), the
+coefficients, every gate, and the validation metrics.
+
+Inputs are plain data: ``run`` is the calibration-run record as the store returns it (its
+``steps`` hold exactly :meth:`calibration.method.CalibrationResult.to_record`'s values) and
+``trials`` maps trial kind to :class:`calibration.TrialData`. A rejected run may lack later
+steps; the report draws what exists and puts the refusal at the top.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from reports import plotting as P
+from reports._html import (badge, esc, figure_html, finite, fmt, fmt_sig, fmt_time, kv_table, page, status_kind,
+                           table, utc_now)
+
+STEP_NAMES = ("sphere_fit", "backstep", "swing_fit", "validation", "gates", "coefficients")
+TRIAL_KINDS = ("calibration", "out_and_back", "validation")
+SWING_TERMS = ("A", "B", "C", "D", "E")
+AXES = ("x", "y", "z")
+
+#: The paper's spin-test attitude envelope (SPEC §4, §9) [deg]: drawn for comparison.
+PAPER_ROLL_DEG = 55.0
+PAPER_PITCH_DEG = 10.0
+
+#: Figure names, in page order (also the names of ``GET .../report/figures/{name}.png``).
+FIGURE_NAMES = ("spin_magnitude", "spin_attitude", "out_and_back_magnitude", "convergence",
+                "navigation_components", "heading_time", "heading_error", "field_clouds", "validation")
+
+
+# ---------------------------------------------------------------------------------------------
+# The run record, read tolerantly
+# ---------------------------------------------------------------------------------------------
+
+def _unwrap(entry, name):
+    """Step outputs from a step entry: ``{"outputs": x}`` or ``x``; ``{name: [...]}`` unwrapped."""
+    out = entry.get("outputs", entry) if isinstance(entry, dict) and "outputs" in entry else entry
+    if isinstance(out, dict) and len(out) == 1 and name in out:
+        out = out[name]
+    return out
+
+
+def run_steps(run: dict) -> dict:
+    """The run's step outputs by step name, from ``run["steps"]`` as a dict or as a list of
+    ``{"step", "outputs"}`` (a step recorded twice: the last one counts)."""
+    steps = (run or {}).get("steps") or {}
+    out = {}
+    if isinstance(steps, dict):
+        for name, entry in steps.items():
+            out[str(name)] = _unwrap(entry, name)
+    elif isinstance(steps, (list, tuple)):
+        for entry in steps:
+            if not isinstance(entry, dict):
+                continue
+            name = entry.get("step") or entry.get("name")
+            if name:
+                out[str(name)] = _unwrap(entry, name)
+    return out
+
+
+def _d(v) -> dict:
+    return v if isinstance(v, dict) else {}
+
+
+def _vec(v, n=3):
+    try:
+        arr = [float(x) for x in v]
+    except (TypeError, ValueError):
+        return None
+    return arr if len(arr) == n and all(math.isfinite(x) for x in arr) else None
+
+
+@dataclass
+class RunView:
+    """What the report needs from a run record, resolved once."""
+
+    run: dict
+    document: dict | None = None
+    steps: dict = field(init=False)
+
+    def __post_init__(self):
+        self.run = dict(self.run or {})
+        self.steps = run_steps(self.run)
+
+    # -- identity ---------------------------------------------------------------------------
+    @property
+    def run_id(self) -> str:
+        return str(self.run.get("run_id") or "(no run id)")
+
+    @property
+    def vehicle_id(self) -> str:
+        return str(self.run.get("vehicle_id") or _d(self.document).get("vehicle_id") or "(unknown vehicle)")
+
+    @property
+    def status(self) -> str:
+        return str(self.run.get("status") or "unknown")
+
+    # -- steps ------------------------------------------------------------------------------
+    @property
+    def sphere(self) -> dict | None:
+        s = self.steps.get("sphere_fit")
+        return s if isinstance(s, dict) and s.get("fit") else None
+
+    @property
+    def backstep(self) -> dict | None:
+        s = self.steps.get("backstep")
+        return s if isinstance(s, dict) and s.get("result") else None
+
+    @property
+    def swing(self) -> dict | None:
+        s = self.steps.get("swing_fit")
+        return s if isinstance(s, dict) and s.get("terms") is not None else None
+
+    @property
+    def validation(self) -> dict | None:
+        s = self.steps.get("validation")
+        return s if isinstance(s, dict) and s else None
+
+    @property
+    def gates(self) -> list[dict]:
+        g = self.run.get("gates")
+        if not g:
+            g = self.steps.get("gates")
+        if not g:
+            g = _d(_d(self.document).get("quality")).get("gates")
+        return [x for x in (g or []) if isinstance(x, dict)]
+
+    @property
+    def passes(self) -> list[dict]:
+        p = _d(_d(self.backstep).get("result")).get("passes") or self.run.get("passes") or []
+        return [x for x in p if isinstance(x, dict)]
+
+    @property
+    def errors(self) -> list[str]:
+        """The refusal messages: the run's ``error`` and any step's top-level ``error``."""
+        out = []
+        if self.run.get("error"):
+            out.append(str(self.run["error"]))
+        for name, s in self.steps.items():
+            if isinstance(s, dict) and s.get("error") and str(s["error"]) not in out:
+                out.append(f"{name}: {s['error']}")
+        return out
+
+    # -- coefficients by stage --------------------------------------------------------------
+    @property
+    def sphere_coefficients(self):
+        fit = _d(_d(self.sphere).get("fit"))
+        b, s = _vec(fit.get("bias")), _vec(fit.get("scale"))
+        return (b, s) if b and s and min(s) > 0 else None
+
+    @property
+    def final_coefficients(self):
+        for src in (self.steps.get("coefficients"), _d(self.backstep).get("result"), self.document):
+            src = _d(src)
+            b, s = _vec(src.get("bias")), _vec(src.get("scale"))
+            if b and s and min(s) > 0:
+                return b, s
+        return None
+
+    @property
+    def swing_terms(self) -> dict | None:
+        for src in (_d(self.steps.get("coefficients")).get("swing_rad"), _d(self.swing).get("terms"),
+                    _d(self.document).get("swing_rad")):
+            if isinstance(src, dict) and src:
+                return {k: float(src.get(k) or 0.0) for k in SWING_TERMS}
+        return None
+
+    @property
+    def gps_delay_s(self) -> float:
+        for v in (_d(self.steps.get("coefficients")).get("gps_delay_s"), _d(self.swing).get("gps_delay_s"),
+                  _d(self.document).get("gps_delay_s")):
+            if finite(v):
+                return float(v)
+        return 2.0
+
+    @property
+    def spin_reference(self) -> dict | None:
+        r = _d(self.sphere).get("reference")
+        return r if isinstance(r, dict) and finite(r.get("total_nT")) else None
+
+    @property
+    def min_excitation(self) -> float:
+        v = _d(self.run.get("parameters")).get("min_excitation")
+        return float(v) if finite(v) else 0.15
+
+    @property
+    def tolerance_nT(self) -> float:
+        v = _d(_d(self.backstep).get("result")).get("tolerance_nT")
+        if not finite(v):
+            v = _d(self.run.get("parameters")).get("tolerance_nT")
+        return float(v) if finite(v) else 20.0
+
+    @property
+    def segments(self) -> list:
+        return list(_d(_d(self.backstep).get("legs")).get("segments") or [])
+
+
+# ---------------------------------------------------------------------------------------------
+# Figure data (pure functions; the unit tests check these)
+# ---------------------------------------------------------------------------------------------
+
+def convergence_series(backstep: dict | None) -> dict:
+    """The back-stepping convergence: per pass (0 = the sphere fit) the return-leg step and
+    the leg-mean errors against the reference [nT], and sz, bz [sensor units (nT⁻¹)].
+
+    backstep : the ``backstep`` step outputs (``{"result": {"passes": [...]}}``) or the
+    result itself.
+    """
+    res = _d(backstep).get("result", backstep)
+    passes = [p for p in (_d(res).get("passes") or []) if isinstance(p, dict)]
+
+    def col(key, i=None):
+        vals = []
+        for p in passes:
+            v = p.get(key)
+            if i is not None:
+                v = v[i] if isinstance(v, (list, tuple)) and len(v) > i else None
+            vals.append(float(v) if finite(v) else np.nan)
+        return np.array(vals, dtype=float)
+
+    return {
+        "index": np.array([int(p.get("index", k)) for k, p in enumerate(passes)], dtype=int),
+        "step_nT": col("step_nT"),
+        "horizontal_error_nT": col("horizontal_error_nT"),
+        "vertical_error_nT": col("vertical_error_nT"),
+        "total_error_nT": col("total_error_nT"),
+        "sz": col("scale", 2),
+        "bz": col("bias", 2),
+        "tolerance_nT": float(_d(res).get("tolerance_nT")) if finite(_d(res).get("tolerance_nT")) else 20.0,
+    }
+
+
+def swing_curve_deg(terms: dict, heading_deg) -> np.ndarray:
+    """The fitted heading error ``A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ`` (eq. 19) [deg].
+
+    terms : A..E [rad]; heading_deg : ψ_mag [deg].
+    """
+    psi = np.radians(np.asarray(heading_deg, dtype=float))
+    c = [float(terms.get(k) or 0.0) for k in SWING_TERMS]
+    return np.degrees(c[0] + c[1] * np.sin(psi) + c[2] * np.cos(psi) + c[3] * np.sin(2 * psi)
+                      + c[4] * np.cos(2 * psi))  # (eq. 19)
+
+
+def table2_rows(windows, reference: dict | None) -> tuple[list[str], list[list]]:
+    """The paper's Table 2: one column per spin-test sub-window, one row per quantity.
+
+    windows : the sphere step's ``windows`` (WindowFit dicts); reference : its ``reference``.
+    Returns (column labels, rows), each row ``[quantity, value per window…, reference]`` with
+    plain values (floats, str, None).
+    """
+    windows = [w for w in (windows or []) if isinstance(w, dict)]
+    ref = _d(reference)
+    labels = [str(w.get("label", "?")) for w in windows]
+
+    def fitv(w, key, i):
+        v = _d(w.get("fit")).get(key)
+        if isinstance(v, dict):
+            v = v.get(AXES[i])
+        elif isinstance(v, (list, tuple)):
+            v = v[i] if len(v) > i else None
+        return v
+
+    rows = []
+    for i, ax in enumerate(AXES):
+        rows.append([f"b{ax} [sensor units]", *[fitv(w, "bias", i) for w in windows], None])
+    for i, ax in enumerate(AXES):
+        rows.append([f"s{ax} [sensor units/nT]", *[fitv(w, "scale", i) for w in windows], None])
+    rows.append(["mean Hz^n [nT]", *[w.get("mean_vertical_nT") for w in windows], ref.get("down_nT")])
+    rows.append(["mean Hh^n [nT]", *[w.get("mean_horizontal_nT") for w in windows], ref.get("horizontal_nT")])
+    rows.append(["mean |H| [nT]", *[w.get("mean_total_nT") for w in windows], ref.get("total_nT")])
+    rows.append(["score: RMS vs reference [nT]", *[w.get("score_nT") for w in windows], None])
+    rows.append(["|H| residual of the fit [nT]", *[_d(w.get("fit")).get("residual_rms_nT") for w in windows], None])
+    for i, ax in enumerate(AXES):
+        rows.append([f"excitation {ax} [-]", *[fitv(w, "excitation", i) for w in windows], None])
+    rows.append(["samples", *[w.get("n_samples") for w in windows], None])
+    rows.append(["duration [s]", *[(w.get("t_end_s") - w.get("t_start_s"))
+                                   if finite(w.get("t_end_s")) and finite(w.get("t_start_s")) else None
+                                   for w in windows], None])
+    rows.append(["refusal", *[w.get("error") for w in windows], None])
+    return labels, rows
+
+
+def attitude_span_deg(values, lo=2.0, hi=98.0) -> tuple[float, float]:
+    """The 2nd-98th percentile span of an angle series [deg] (NaN ignored)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return float("nan"), float("nan")
+    a, b = np.percentile(v, [lo, hi])
+    return float(a), float(b)
+
+
+def _wrap180(a):
+    return (np.asarray(a) + 180.0) % 360.0 - 180.0
+
+
+class TrialSeries:
+    """Per-trial quantities computed once at full rate and kept only as what is plotted.
+
+    stages : {label: (bias, scale)} — e.g. "sphere fit" and "final".
+    """
+
+    def __init__(self, trial, stages: dict, *, terms: dict | None = None, gps_delay_s: float = 2.0,
+                 reference_nT: dict | None = None):
+        self.trial = trial
+        self.stages = {k: v for k, v in stages.items() if v is not None}
+        self.terms = terms
+        self.gps_delay_s = gps_delay_s
+        self.reference_nT = reference_nT  # a constant reference (spin test) or None (along track)
+        self.t, self.unit, self.t0 = P.time_axis(trial.time_s)
+
+    @cached_property
+    def track_reference(self):
+        """(total, horizontal, down) along the track [nT] at every sample, or constants."""
+        n = self.trial.n_samples
+        if self.reference_nT is not None:
+            r = self.reference_nT
+            return (np.full(n, float(r["total_nT"])), np.full(n, float(r["horizontal_nT"])),
+                    np.full(n, float(r["down_nT"])))
+        from calibration.reference import reference_along_track
+        tr = reference_along_track(self.trial.time_s, self.trial.lat_deg, self.trial.lon_deg)
+        return tr.total_nT, tr.horizontal_nT, tr.down_nT
+
+    @cached_property
+    def _reference_lines(self) -> dict:
+        total, hh, hz = self.track_reference
+        return {k: P.decimate_minmax(self.t, v) for k, v in (("total", total), ("horizontal", hh), ("down", hz))}
+
+    def reference_lines(self) -> dict:
+        """Decimated reference H0, Hh, Hz over time [nT]."""
+        return self._reference_lines
+
+    @cached_property
+    def raw_magnitude(self):
+        m = self.trial.mag
+        return P.decimate_minmax(self.t, np.sqrt(np.einsum("ij,ij->i", m, m)))
+
+    @cached_property
+    def _trig(self):
+        roll, pitch = np.radians(self.trial.roll_deg), np.radians(self.trial.pitch_deg)
+        return np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+
+    @cached_property
+    def calibrated(self) -> dict:
+        """Per stage: decimated |H|, Hh^n, Hz^n over time, and the full-rate |H| for the step."""
+        from calibration.frames import level_field_trig
+        out = {}
+        for label, (b, s) in self.stages.items():
+            h_b = (self.trial.mag - np.asarray(b)) / np.asarray(s)  # (eq. 18)
+            total = np.sqrt(np.einsum("ij,ij->i", h_b, h_b))
+            lev = level_field_trig(h_b, *self._trig)  # (eq. 23), trigonometry computed once per trial
+            del h_b
+            hh = np.hypot(lev[:, 0], lev[:, 1])  # (eq. 24)
+            hz = lev[:, 2].copy()
+            del lev
+            out[label] = {"total": P.decimate_minmax(self.t, total), "horizontal": P.decimate_minmax(self.t, hh),
+                          "down": P.decimate_minmax(self.t, hz), "_total_full": total}
+        return out
+
+    def leg_means(self, segments) -> dict:
+        """Per stage and leg: mean of |H| − H0 over the legs' steady parts [nT], and the step."""
+        if not segments:
+            return {}
+        total_ref = self.track_reference[0]
+        ts = self.trial.time_s
+        masks = {"outbound": np.zeros(ts.size, bool), "return": np.zeros(ts.size, bool)}
+        for seg in segments:
+            try:
+                leg, a, b = str(seg[0]), float(seg[1]), float(seg[2])
+            except (TypeError, ValueError, IndexError):
+                continue
+            key = "return" if leg.startswith("ret") else "outbound"
+            lo, hi = np.searchsorted(ts, [a, b], side="left")
+            masks[key][lo:hi + 1] = True
+        if not masks["outbound"].any() or not masks["return"].any():
+            return {}
+        out = {}
+        for label, c in self.calibrated.items():
+            d = c["_total_full"] - total_ref
+            o, r = float(d[masks["outbound"]].mean()), float(d[masks["return"]].mean())
+            out[label] = {"outbound": o, "return": r, "step": r - o}
+        return out
+
+    @cached_property
+    def heading(self) -> dict:
+        """ψ_mag before the swing fit, ψ after it and the GPS reference [deg]: on stride-decimated
+        samples for the time plot, and on every sample of straight surface running for the errors.
+
+        Headings are computed only on those samples; the GPS reference and the surface-running
+        mask (which need the whole series) at full rate.
+        """
+        from calibration.frames import heading_mag_rad
+        from calibration.swing import reference_heading_rad, surface_running_mask
+        final = self.stages.get("final")
+        if final is None:
+            return {}
+        b, s = final
+        tr = self.trial
+        ref = np.mod(np.degrees(reference_heading_rad(tr, self.gps_delay_s)), 360.0)
+        used = surface_running_mask(tr) & np.isfinite(ref)
+        idx = P.stride_indices(tr.n_samples, P.MAX_SCATTER_POINTS)
+        has_ref = np.flatnonzero(np.isfinite(ref))
+        ridx = has_ref[P.stride_indices(has_ref.size, P.MAX_SCATTER_POINTS)]
+        uall = np.flatnonzero(used)
+
+        def headings(sel):
+            h_b = (tr.mag[sel] - np.asarray(b)) / np.asarray(s)
+            psi_mag = np.degrees(heading_mag_rad(h_b, np.radians(tr.roll_deg[sel]), np.radians(tr.pitch_deg[sel])))
+            psi = np.mod(psi_mag + (swing_curve_deg(self.terms, psi_mag) if self.terms else 0.0), 360.0)  # (eq. 31)
+            return psi_mag, psi
+
+        psi_mag_t, psi_t = headings(idx)
+        psi_mag_u, psi_u = headings(uall)
+        e_before = _wrap180(psi_mag_u - ref[uall])
+        e_after = _wrap180(psi_u - ref[uall])
+        k = P.stride_indices(uall.size, P.MAX_SCATTER_POINTS)
+        return {
+            "t": self.t[idx], "psi_mag": psi_mag_t, "psi": psi_t,
+            "t_ref": self.t[ridx], "ref": ref[ridx],
+            "t_used": self.t[uall[k]], "psi_mag_used": psi_mag_u[k], "psi_used": psi_u[k],
+            "err_before": -e_before[k],  # δψ = ψ_ref − ψ_mag (eq. 19)
+            "err_after": e_after[k],
+            "n_used": int(uall.size),
+            "rms_before": float(np.sqrt(np.mean(e_before ** 2))) if uall.size else np.nan,
+            "rms_after": float(np.sqrt(np.mean(e_after ** 2))) if uall.size else np.nan,
+        }
+
+    def cloud(self, stage: str | None):
+        """Stride-decimated field samples: raw [sensor units] (stage None) or calibrated [nT]."""
+        idx = P.stride_indices(self.trial.n_samples, P.MAX_SCATTER_POINTS)
+        raw = self.trial.mag[idx]
+        if stage is None:
+            return raw
+        b, s = self.stages[stage]
+        return (raw - np.asarray(b)) / np.asarray(s)
+
+
+# ---------------------------------------------------------------------------------------------
+# Figures
+# ---------------------------------------------------------------------------------------------
+
+_STAGE_STYLE = {"sphere fit": dict(color=P.COLORS["before"], lw=0.8, alpha=0.9),
+                "final": dict(color=P.COLORS["after"], lw=0.8, alpha=0.95)}
+_STAGE_LABEL = {"sphere fit": "sphere fit only (step 1)", "final": "final (after back-stepping)"}
+_STAGE_SHORT = {"sphere fit": "sphere fit only", "final": "final coefficients"}
+
+
+def _units(trial) -> str:
+    return getattr(trial, "units", None) or "sensor units"
+
+
+def _title_time(ts: TrialSeries) -> str:
+    return fmt_time(ts.t0)
+
+
+def _shade_phases(ax, windows, ts: TrialSeries):
+    scale = P.time_scale(ts.unit)
+    for k, w in enumerate(windows or []):
+        if not isinstance(w, dict) or w.get("label") == "whole":
+            continue
+        a, b = w.get("t_start_s"), w.get("t_end_s")
+        if not (finite(a) and finite(b)):
+            continue
+        ax.axvspan((a - ts.t0) / scale, (b - ts.t0) / scale, color="#eef2f7" if k % 2 else "#f7f3ea", lw=0, zorder=0)
+        ax.text(((a + b) / 2 - ts.t0) / scale, 0.98, str(w.get("label", "")).replace("_", "+"), ha="center",
+                va="top", fontsize=7.5, color="#555", transform=ax.get_xaxis_transform())
+
+
+@P.style
+def fig_spin_magnitude(view: RunView, ts: TrialSeries) -> bytes:
+    if not ts.stages:  # the sphere fit was refused: only the raw output exists
+        fig, axes = P.new_figure(1, 1, height_in=3.2, right=P.LEGEND_MARGIN_IN)
+        ax0, ax1 = axes[0, 0], None
+    else:
+        fig, axes = P.new_figure(2, 1, height_in=5.6, sharex=True, right=P.LEGEND_MARGIN_IN)
+        ax0, ax1 = axes[:, 0]
+    x, y = ts.raw_magnitude
+    ax0.plot(x, y, color=P.COLORS["raw"], lw=0.7, label="raw |Ĥ| (uncalibrated)")
+    ax0.set_ylabel(f"raw |Ĥ| [{_units(ts.trial)}]")
+    ax0.set_title(f"Spin test: field magnitude before calibration (raw sensor output) — {_title_time(ts)}")
+    _shade_phases(ax0, _d(view.sphere).get("windows"), ts)
+    P.legend_outside(ax0)
+    if ax1 is None:
+        ax0.set_xlabel(f"time since start of spin test [{ts.unit}]")
+        return P.figure_png(fig)
+    for label, c in ts.calibrated.items():
+        ax1.plot(*c["total"], label=f"|H|, {_STAGE_SHORT[label]}", **_STAGE_STYLE[label])
+    ref = ts.reference_lines()["total"]
+    ax1.plot(*ref, color=P.COLORS["reference"], ls="--", lw=1.2, label="reference H0 (IGRF)")
+    _shade_phases(ax1, _d(view.sphere).get("windows"), ts)
+    ax1.set_ylabel("|H| [nT]")
+    ax1.set_xlabel(f"time since start of spin test [{ts.unit}]")
+    ax1.set_title("Spin test: calibrated |H| against the reference intensity H0")
+    P.legend_outside(ax1)
+    return P.figure_png(fig)
+
+
+@P.style
+def fig_spin_attitude(view: RunView, ts: TrialSeries) -> bytes:
+    from matplotlib.patches import Rectangle
+    tr = ts.trial
+    fig, axes = P.new_figure(1, 2, height_in=3.6, width_ratios=[3, 1], right=0.3, wgap=2.6)
+    ax, axp = axes[0]
+    idx = P.stride_indices(tr.n_samples, P.MAX_LINE_POINTS)
+    ax.plot(*P.decimate_minmax(ts.t, tr.roll_deg), color="#6a3d9a", lw=0.8, label="roll φ")
+    ax.plot(*P.decimate_minmax(ts.t, tr.pitch_deg), color="#b15928", lw=0.8, label="pitch θ")
+    for v in (PAPER_ROLL_DEG, -PAPER_ROLL_DEG):
+        ax.axhline(v, color="#6a3d9a", ls=":", lw=0.8)
+    for v in (PAPER_PITCH_DEG, -PAPER_PITCH_DEG):
+        ax.axhline(v, color="#b15928", ls=":", lw=0.8)
+    if np.isfinite(tr.yaw_deg).any():
+        ax2 = ax.twinx()
+        ax2.plot(ts.t[idx], tr.yaw_deg[idx], ".", ms=1, color="#1f78b4", label="yaw ψ (AHRS)")
+        ax2.set_ylabel("yaw ψ [deg]")
+        ax2.set_ylim(0, 360)
+        ax2.grid(False)
+        ax2.legend(loc="upper left", bbox_to_anchor=(1.12, 0.62), frameon=False, fontsize=8, markerscale=5)
+    ax.set_ylabel("roll, pitch [deg]")
+    ax.set_xlabel(f"time since start of spin test [{ts.unit}]")
+    ax.set_title("Spin test attitude (dotted: the paper's ±55° roll, ±10° pitch)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.12, 1.0), frameon=False, fontsize=8)
+    _shade_phases(ax, _d(view.sphere).get("windows"), ts)
+    axp.plot(tr.roll_deg[idx], tr.pitch_deg[idx], ".", ms=1.5, color="#444")
+    axp.add_patch(Rectangle(
+        (-PAPER_ROLL_DEG, -PAPER_PITCH_DEG), 2 * PAPER_ROLL_DEG, 2 * PAPER_PITCH_DEG, fill=False, ls=":",
+        color="#c62828", label="paper's envelope"))
+    axp.set_xlabel("roll φ [deg]")
+    axp.set_ylabel("pitch θ [deg]")
+    axp.set_title("Attitude coverage (dotted: paper's)")
+    axp.set_ylim(min(-PAPER_PITCH_DEG, axp.get_ylim()[0]) - 2, max(PAPER_PITCH_DEG, axp.get_ylim()[1]) + 2)
+    return P.figure_png(fig)
+
+
+@P.style
+def fig_out_and_back_magnitude(view: RunView, ts: TrialSeries) -> bytes:
+    fig, axes = P.new_figure(2, 1, height_in=6.0, sharex=True, height_ratios=[1, 2], right=P.LEGEND_MARGIN_IN)
+    ax0, ax1 = axes[:, 0]
+    scale = P.time_scale(ts.unit)
+    ax0.plot(*ts.raw_magnitude, color=P.COLORS["raw"], lw=0.7, label="raw |Ĥ| (uncalibrated)")
+    ax0.set_ylabel(f"raw |Ĥ| [{_units(ts.trial)}]")
+    ax0.set_title(f"Out-and-back run: field magnitude before calibration — {_title_time(ts)}")
+    P.legend_outside(ax0)
+    P.shade_segments(ax1, view.segments, scale, ts.t0)
+    for label, c in ts.calibrated.items():
+        ax1.plot(*c["total"], label=f"|H|, {_STAGE_SHORT[label]}", **_STAGE_STYLE[label])
+    ax1.plot(*ts.reference_lines()["total"], color=P.COLORS["reference"], ls="--", lw=1.2,
+             label="reference H0 (IGRF, along track)")
+    means = ts.leg_means(view.segments)
+    if means:
+        text = "\n".join(f"{_STAGE_LABEL[k]}: return − outbound step {fmt(v['step'])} nT" for k, v in means.items())
+        ax1.text(0.01, 0.02, text, transform=ax1.transAxes, fontsize=8.5, va="bottom",
+                 bbox=dict(boxstyle="round", fc="white", ec="#999", alpha=0.9))
+    # Zoom on the calibrated band: the reference ± a margin covering the stages' leg means.
+    total_ref = ts.reference_lines()["total"][1]
+    if np.isfinite(total_ref).any():
+        centre = float(np.nanmedian(total_ref))
+        spread = max([abs(v["outbound"]) for v in means.values()] + [abs(v["return"]) for v in means.values()]
+                     + [200.0]) if means else 1500.0
+        lo = min(float(np.nanmin(total_ref)), centre - 4 * spread)
+        hi = max(float(np.nanmax(total_ref)), centre + 4 * spread)
+        ax1.set_ylim(lo, hi)
+    ax1.set_ylabel("|H| [nT]")
+    ax1.set_xlabel(f"time since start of run [{ts.unit}]")
+    ax1.set_title("Out-and-back run: |H| before and after back-stepping against H0 (flat across the turn)")
+    P.legend_outside(ax1)
+    return P.figure_png(fig)
+
+
+@P.style
+def fig_convergence(view: RunView) -> bytes:
+    c = convergence_series(view.backstep)
+    fig, axes = P.new_figure(1, 3, height_in=3.6, right=0.85, wgap=0.85)
+    ax0, ax1, ax2 = axes[0]
+    i, tol = c["index"], c["tolerance_nT"]
+    ax0.axhspan(-tol, tol, color="#e3f1e3", label=f"tolerance ±{tol:g} nT")
+    ax0.plot(i, c["step_nT"], "o-", color=P.COLORS["after"], label="return − outbound step")
+    ax0.axhline(0, color="#333", lw=0.6)
+    for k, v in zip(i, c["step_nT"]):
+        if np.isfinite(v):
+            ax0.annotate(f"{v:.0f}", (k, v), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax0.set_xlabel("back-stepping pass (0 = sphere fit)")
+    ax0.set_ylabel("|H| step between the legs [nT]")
+    ax0.set_title("Convergence: return-leg step per pass")
+    ax0.legend(loc="upper right")
+    for key, lab, col in (("horizontal_error_nT", "Hh − Hh_ref", "#1b9e77"), ("vertical_error_nT", "Hz − Hz_ref", "#d95f02"),
+                          ("total_error_nT", "|H| − H0", "#7570b3")):
+        ax1.plot(i, c[key], "o-", color=col, label=lab)
+    ax1.axhline(0, color="#333", lw=0.6)
+    ax1.set_xlabel("back-stepping pass")
+    ax1.set_ylabel("leg-mean error [nT]")
+    ax1.set_title("Leg means against the reference")
+    ax1.legend(loc="upper right")
+    ax2.plot(i, c["sz"], "s-", color="#b15928", label="sz")
+    ax2.set_xlabel("back-stepping pass")
+    ax2.set_ylabel("sz [sensor units/nT]", color="#b15928")
+    ax3 = ax2.twinx()
+    ax3.plot(i, c["bz"], "^-", color="#6a3d9a", label="bz")
+    ax3.set_ylabel("bz [sensor units]", color="#6a3d9a")
+    ax3.grid(False)
+    ax2.set_title("Vertical coefficients per pass")
+    h1, l1 = ax2.get_legend_handles_labels()
+    h2, l2 = ax3.get_legend_handles_labels()
+    ax2.legend(h1 + h2, l1 + l2, loc="center right")
+    for ax in (ax0, ax1, ax2):
+        ax.set_xticks(i)
+    return P.figure_png(fig)
+
+
+@P.style
+def fig_navigation_components(view: RunView, spin: TrialSeries | None, oab: TrialSeries | None) -> bytes:
+    cols = [(n, ts) for n, ts in (("spin test", spin), ("out-and-back run", oab)) if ts is not None]
+    fig, axes = P.new_figure(2, len(cols), height_in=6.3, hgap=0.75, top=0.75)
+    for j, (name, ts) in enumerate(cols):
+        refs = ts.reference_lines()
+        for r, (key, sym) in enumerate((("horizontal", "Hh^n"), ("down", "Hz^n"))):
+            ax = axes[r, j]
+            if name.startswith("out"):
+                P.shade_segments(ax, view.segments, P.time_scale(ts.unit), ts.t0)
+            for label, c in ts.calibrated.items():
+                ax.plot(*c[key], label=f"{sym}, {_STAGE_LABEL[label]}", **_STAGE_STYLE[label])
+            ax.plot(*refs[key], color=P.COLORS["reference"], ls="--", lw=1.2,
+                    label=f"reference {'Hh' if key == 'horizontal' else 'Hz'} (IGRF)")
+            rv = refs[key][1]
+            if np.isfinite(rv).any():
+                c0 = float(np.nanmedian(rv))
+                ax.set_ylim(c0 - 2500, c0 + 2500)
+            ax.set_ylabel(f"{sym} [nT]")
+            ax.set_title(f"{name}: {'horizontal' if key == 'horizontal' else 'vertical'} field {sym} vs reference")
+            if r == 1:
+                ax.set_xlabel(f"time since start [{ts.unit}]")
+    handles, labels = axes[0, len(cols) - 1].get_legend_handles_labels()
+    labels = [lab.replace("Hh^n, ", "") for lab in labels]
+    labels = [lab.replace("reference Hh (IGRF)", "reference (IGRF)") for lab in labels]
+    fig.legend(handles, labels, loc="upper center", ncol=len(labels), frameon=False, fontsize=8.5)
+    return P.figure_png(fig)
+
+
+@P.style
+def fig_heading_time(view: RunView, ts: TrialSeries) -> bytes:
+    h = ts.heading
+    fig, axes = P.new_figure(2, 1, height_in=6.2, sharex=True, height_ratios=[3, 2], right=P.LEGEND_MARGIN_IN)
+    ax0, ax1 = axes[:, 0]
+    ax0.plot(h["t"], h["psi_mag"], ".", ms=1.2, color=P.COLORS["before"], label="ψ_mag, before the swing fit")
+    ax0.plot(h["t"], h["psi"], ".", ms=1.2, color=P.COLORS["after"], label="ψ, after the swing fit (eq. 31)")
+    ax0.plot(h["t_ref"], h["ref"], ".", ms=2.0, color=P.COLORS["gps"],
+             label=f"GPS course, advanced by the {ts.gps_delay_s:g} s delay")
+    ax0.set_ylim(0, 360)
+    ax0.set_yticks(range(0, 361, 45))
+    ax0.set_ylabel("heading [deg from north]")
+    ax0.set_title(f"Heading before and after the swinging fit vs GPS course (Fig. 13) — {_title_time(ts)}")
+    P.legend_outside(ax0)
+    ax1.axhline(0, color="#333", lw=0.6)
+    ax1.plot(h["t_used"], -h["err_before"], ".", ms=1.5, color=P.COLORS["before"],
+             label=f"ψ_mag − GPS (RMS {fmt(h['rms_before'], 2)}°)")
+    ax1.plot(h["t_used"], h["err_after"], ".", ms=1.5, color=P.COLORS["after"],
+             label=f"ψ − GPS (RMS {fmt(h['rms_after'], 2)}°)")
+    ax1.set_ylabel("heading − GPS course [deg]")
+    ax1.set_xlabel(f"time since start of run [{ts.unit}]")
+    ax1.set_title(f"Heading error on straight surface running ({h['n_used']} samples)")
+    P.legend_outside(ax1)
+    return P.figure_png(fig)
+
+
+@P.style
+def fig_heading_error(view: RunView, ts: TrialSeries, val: TrialSeries | None) -> bytes:
+    h = ts.heading
+    terms = view.swing_terms or {}
+    n = 3 if val is not None and val.heading else 2
+    fig, axes = P.new_figure(1, n, height_in=3.9, wgap=0.75)
+    ax0, ax1 = axes[0, 0], axes[0, 1]
+    grid = np.linspace(0, 360, 361)
+    ax0.plot(h["psi_mag_used"], h["err_before"], ".", ms=1.5, color="#999", label="δψ = ψ_GPS − ψ_mag")
+    fitted = _d(view.swing).get("fitted_terms") or list(SWING_TERMS)
+    ax0.plot(grid, swing_curve_deg(terms, grid), color=P.COLORS["fail"], lw=1.8,
+             label=f"fitted curve, eq. 19 ({', '.join(fitted)})")
+    a_alone = _d(view.swing).get("a_alone_rad")
+    if finite(a_alone):
+        ax0.axhline(math.degrees(a_alone), color="#555", ls=":", label=f"A fitted alone {math.degrees(a_alone):.2f}°")
+    ax0.set_xlim(0, 360)
+    ax0.set_xticks(range(0, 361, 45))
+    ax0.set_xlabel("magnetic heading ψ_mag [deg]")
+    ax0.set_ylabel("heading error δψ [deg]")
+    ax0.set_title("Swinging fit: heading error against heading (eq. 19)")
+    ax0.legend(loc="lower left", fontsize=7.5, markerscale=5, framealpha=0.85)
+    ax1.axhline(0, color="#333", lw=0.6)
+    ax1.plot(h["psi_used"], h["err_after"], ".", ms=1.5, color=P.COLORS["after"], label="ψ − ψ_GPS")
+    ax1.set_xlim(0, 360)
+    ax1.set_xticks(range(0, 361, 45))
+    ax1.set_xlabel("corrected heading ψ [deg]")
+    ax1.set_ylabel("residual heading error [deg]")
+    ax1.set_title(f"Residual after the fit (RMS {fmt(h['rms_after'], 2)}°)")
+    ax1.legend(loc="lower left", markerscale=5, framealpha=0.85)
+    if n == 3:
+        v = val.heading
+        ax2 = axes[0, 2]
+        ax2.axhline(0, color="#333", lw=0.6)
+        ax2.plot(v["psi_used"], v["err_after"], ".", ms=1.5, color="#1b9e3a", label="ψ − ψ_GPS, validation trial")
+        ax2.set_xlim(0, 360)
+        ax2.set_xticks(range(0, 361, 45))
+        ax2.set_xlabel("corrected heading ψ [deg]")
+        ax2.set_ylabel("heading error [deg]")
+        ax2.set_title(f"Validation trial: heading − GPS (RMS {fmt(v['rms_after'], 2)}°)")
+        ax2.legend(loc="lower left", markerscale=5, framealpha=0.85)
+    return P.figure_png(fig)
+
+
+@P.style
+def fig_field_clouds(view: RunView, spin: TrialSeries | None, oab: TrialSeries | None) -> bytes:
+    import matplotlib.patches as mpatches
+    stage = "final" if any("final" in t.stages for t in (spin, oab) if t is not None) else (
+        "sphere fit" if any("sphere fit" in t.stages for t in (spin, oab) if t is not None) else None)
+    rows = 2 if stage else 1
+    fig, axes = P.new_figure(rows, 3, height_in=3.9 * rows + 0.3, left=0.95, wgap=1.0, hgap=0.75, top=0.75)
+    planes = ((0, 1), (0, 2), (1, 2))
+    h0 = float(_d(view.spin_reference).get("total_nT") or np.nan)
+    coeff = view.final_coefficients or view.sphere_coefficients
+    for j, (a, b) in enumerate(planes):
+        for r in range(rows):
+            ax = axes[r, j]
+            st = None if r == 0 else stage
+            for name, ts, col in (("out-and-back run", oab, "#9ecae1"), ("spin test", spin, "#e6550d")):
+                if ts is None or (st is not None and st not in ts.stages):
+                    continue
+                pts = ts.cloud(st)
+                ax.plot(pts[:, a], pts[:, b], ".", ms=1.4, color=col, alpha=0.7, label=name)
+            if r == 0:
+                units = _units((spin or oab).trial)
+                if coeff is not None and np.isfinite(h0):
+                    bias, scale = coeff
+                    ax.add_patch(mpatches.Ellipse((bias[a], bias[b]), 2 * scale[a] * h0, 2 * scale[b] * h0, fill=False,
+                                                  ls="--", color="#111", lw=1, label="fitted ellipsoid section"))
+                ax.set_xlabel(f"raw {AXES[a]} [{units}]")
+                ax.set_ylabel(f"raw {AXES[b]} [{units}]")
+                ax.set_title(f"raw field, {AXES[a]}-{AXES[b]} plane")
+            else:
+                if np.isfinite(h0):
+                    ax.add_patch(mpatches.Circle((0, 0), h0, fill=False, ls="--", color="#111", lw=1,
+                                                 label=f"sphere |H| = H0 ({h0:,.0f} nT)"))
+                ax.set_xlabel(f"H{AXES[a]} [nT]")
+                ax.set_ylabel(f"H{AXES[b]} [nT]")
+                ax.set_title(f"calibrated field ({stage}), {AXES[a]}-{AXES[b]} plane")
+            ax.set_aspect("equal", adjustable="datalim")
+            P.fewer_ticks(ax, 5)
+    seen = {}
+    for ax in axes.flat:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(lab, h)
+    fig.legend(list(seen.values()), list(seen.keys()), loc="upper center", ncol=len(seen), frameon=False,
+               fontsize=8.5, markerscale=5)
+    return P.figure_png(fig)
+
+
+@P.style
+def fig_validation(view: RunView, ts: TrialSeries) -> bytes:
+    fig, axes = P.new_figure(2, 1, height_in=5.4, sharex=True, right=P.LEGEND_MARGIN_IN)
+    ax0, ax1 = axes[:, 0]
+    for label, c in ts.calibrated.items():
+        ax0.plot(*c["total"], label=f"|H|, {_STAGE_SHORT[label]}", **_STAGE_STYLE[label])
+    ax0.plot(*ts.reference_lines()["total"], color=P.COLORS["reference"], ls="--", lw=1.2, label="reference H0 (IGRF)")
+    ref = ts.reference_lines()["total"][1]
+    if np.isfinite(ref).any():
+        c0 = float(np.nanmedian(ref))
+        ax0.set_ylim(c0 - 2500, c0 + 2500)
+    ax0.set_ylabel("|H| [nT]")
+    ax0.set_title(f"Validation trial {ts.trial.trial_id or ''}: |H| against H0 — {_title_time(ts)}")
+    P.legend_outside(ax0)
+    h = ts.heading
+    ax1.axhline(0, color="#333", lw=0.6)
+    if h:
+        ax1.plot(h["t_used"], h["err_after"], ".", ms=1.5, color=P.COLORS["after"],
+                 label=f"ψ − GPS course (RMS {fmt(h['rms_after'], 2)}°)")
+        ax1.plot(h["t_used"], -h["err_before"], ".", ms=1.0, color=P.COLORS["before"], alpha=0.6,
+                 label=f"ψ_mag − GPS course, no swing correction (RMS {fmt(h['rms_before'], 2)}°)")
+    ax1.set_ylabel("heading − GPS course [deg]")
+    ax1.set_xlabel(f"time since start of validation trial [{ts.unit}]")
+    ax1.set_title("Validation trial: heading error on straight surface running")
+    P.legend_outside(ax1)
+    return P.figure_png(fig)
+
+
+# ---------------------------------------------------------------------------------------------
+# Building the figure set
+# ---------------------------------------------------------------------------------------------
+
+def _trial(trials, kind):
+    trials = trials or {}
+    t = trials.get(kind)
+    if t is None and kind == "calibration":
+        t = trials.get("spin")
+    if t is not None and hasattr(t, "trial") and not hasattr(t, "mag"):
+        t = t.trial  # a SimulatedTrial
+    return t if t is not None and getattr(t, "n_samples", 0) > 1 else None
+
+
+def _figure_set(view: RunView, trials) -> list[tuple[str, str, bytes | None, str]]:
+    """(name, title, PNG or None, caption HTML) for every figure the data allow, in page order."""
+    stages = {"sphere fit": view.sphere_coefficients, "final": view.final_coefficients}
+    spin_t, oab_t, val_t = (_trial(trials, k) for k in TRIAL_KINDS)
+    terms, delay = view.swing_terms, view.gps_delay_s
+    spin = oab = val = None
+    if spin_t is not None:
+        spin = TrialSeries(spin_t, stages, terms=terms, gps_delay_s=delay, reference_nT=view.spin_reference)
+        if view.spin_reference is None:
+            spin.stages = {}
+    if oab_t is not None:
+        oab = TrialSeries(oab_t, stages, terms=terms, gps_delay_s=delay)
+    if val_t is not None:
+        val = TrialSeries(val_t, {"final": view.final_coefficients}, terms=terms, gps_delay_s=delay)
+    out = []
+
+    def add(name, title, caption, fn, *args, need=True):
+        if not need:
+            return
+        try:
+            png = fn(*args)
+        except Exception as e:  # one figure failing must not cost the engineer the page
+            png = P.message_figure(title, f"figure could not be drawn: {type(e).__name__}: {e}")
+            caption = f"<b>Figure could not be drawn</b> ({esc(type(e).__name__)}: {esc(e)}). " + caption
+        out.append((name, title, png, caption))
+
+    has_final = view.final_coefficients is not None
+    if spin is not None:
+        add("spin_magnitude", "Spin test |H| before and after calibration",
+            "Top: the raw magnitude in sensor units. Bottom: |H| with the sphere-fit and the final coefficients "
+            "against the reference intensity H0 at the spin site (paper Figs. 7-9); shaded bands are the spin "
+            "phases of the sub-window table. A flat line on H0 means the spin test is explained by the coefficients.",
+            fig_spin_magnitude, view, spin)
+        if not spin.stages:
+            out[-1] = (out[-1][0], "Spin test raw |Ĥ| (no coefficients)", out[-1][2],
+                       "The raw magnitude in sensor units; no calibrated |H| because the sphere fit was refused.")
+        add("spin_attitude", "Spin test attitude and its coverage",
+            "Roll and pitch of the spin test against the paper's ±55° / ±10° envelope. Too little roll and pitch "
+            "leaves the vertical axis unobservable — the sphere fit then refuses (excitation in the sphere-fit "
+            "table).", fig_spin_attitude, view, spin)
+    if oab is not None and oab.stages:
+        add("out_and_back_magnitude", "Out-and-back |H| before and after back-stepping",
+            "|H| with the sphere-fit coefficients (orange) shows a step between the outbound and return legs when "
+            "the vertical channel is mis-scaled; after back-stepping (blue) it should lie on H0 across the turn "
+            "(paper Figs. 10-12). Shading marks the legs' steady parts used for the leg means.",
+            fig_out_and_back_magnitude, view, oab)
+    if view.passes:
+        add("convergence", "Back-stepping convergence",
+            "Left: the return-leg step after each pass (pass 0 = sphere fit), against the tolerance band. "
+            "Middle: the leg-mean Hh, Hz and |H| errors against the reference. Right: sz and bz per pass "
+            "(paper Tables 3-6).", fig_convergence, view)
+    if (spin is not None and spin.stages) or (oab is not None and oab.stages):
+        add("navigation_components", "Hh and Hz in the navigation frame against the reference",
+            "The calibrated field levelled with the AHRS roll and pitch (eq. 23-24): horizontal Hh^n and vertical "
+            "Hz^n against the IGRF reference, for the spin test and the out-and-back run. The y range is "
+            "the reference ± 2500 nT.",
+            fig_navigation_components, view, spin if spin is not None and spin.stages else None,
+            oab if oab is not None and oab.stages else None)
+    if oab is not None and has_final and terms is not None:
+        add("heading_time", "Heading against GPS course over time (Fig. 13)",
+            "Top: tilt-compensated magnetic heading before the swinging fit (orange), the corrected heading after it "
+            "(blue) and GPS course over ground advanced by the GPS delay (green, surface only). Bottom: heading "
+            "minus GPS course on the straight, steady surface running the swing fit uses.",
+            fig_heading_time, view, oab)
+        add("heading_error", "Heading error against heading with the fitted A..E curve",
+            "Left: δψ = ψ_GPS − ψ_mag on straight surface running and the fitted curve "
+            "A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ (eq. 19). Middle: what is left after the correction. "
+            "Right (when a validation trial is given): the corrected heading's error on the validation trial.",
+            fig_heading_error, view, oab, val if has_final else None)
+    if spin is not None or oab is not None:
+        add("field_clouds", "Raw and calibrated field point clouds",
+            "The field samples in the three coordinate planes: raw (top, sensor units, with the fitted ellipsoid's "
+            "central section) and calibrated (bottom, nT, with the sphere |H| = H0). The spin test (orange) covers "
+            "only a band of the sphere — the limited excitation the back-stepping compensates.",
+            fig_field_clouds, view, spin, oab)
+    if val is not None and has_final:
+        add("validation", "Validation trial: |H| and heading against the references",
+            "The final coefficients applied to the separate validation trial: |H| against H0 and the corrected "
+            "heading against GPS course on straight surface running.", fig_validation, view, val)
+    return out
+
+
+def run_figures(run: dict, trials: dict) -> dict[str, bytes]:
+    """Every figure of the run report as PNG bytes, by name (see :data:`FIGURE_NAMES`).
+
+    run : the calibration-run record (as :func:`run_report_html`); trials : kind → TrialData.
+    A figure whose data are absent (a refused step, a trial not given) is left out.
+    """
+    return {name: png for name, _, png, _ in _figure_set(RunView(run), trials)}
+
+
+# ---------------------------------------------------------------------------------------------
+# Tables and the page
+# ---------------------------------------------------------------------------------------------
+
+def _verdict(view: RunView) -> str:
+    errors = view.errors
+    gates = view.gates
+    failed = [g for g in gates if not g.get("passed")]
+    if errors:
+        items = "".join(f"<li>{esc(e)}</li>" for e in errors)
+        return (f'<div class="verdict bad" id="refusal"><h2>Calibration refused — status {esc(view.status)}</h2>'
+                f"<p>A step could not be computed from the data, so no coefficients were produced from it. "
+                f"What the data lack and what to do:</p><ul>{items}</ul></div>")
+    if failed:
+        items = "".join(f"<li><b>{esc(g.get('name'))}</b>: {esc(g.get('reason'))}</li>" for g in failed)
+        return (f'<div class="verdict bad" id="refusal"><h2>Rejected: {len(failed)} of {len(gates)} gates failed '
+                f"— status {esc(view.status)}</h2><p>This calibration is stored with its reasons and is not "
+                f"served to the vehicle.</p><ul>{items}</ul></div>")
+    if gates:
+        version = view.run.get("version") or _d(view.document).get("version")
+        v = f" — version {esc(version)}" if version is not None else ""
+        return (f'<div class="verdict ok"><h2>Accepted: all {len(gates)} gates passed{v}</h2>'
+                f"<p>Status {esc(view.status)}. Check the figures: |H| flat across the out-and-back turn and the "
+                f"heading on the GPS course.</p></div>")
+    return (f'<div class="verdict warn"><h2>Incomplete run — status {esc(view.status)}</h2>'
+            "<p>No gate results were recorded; the report shows the steps that exist.</p></div>")
+
+
+def _cards(view: RunView) -> str:
+    gates = {g.get("name"): g for g in view.gates}
+    fit = _d(_d(view.sphere).get("fit"))
+    res = _d(_d(view.backstep).get("result"))
+    val = _d(view.validation)
+    items = [
+        ("sphere fit |H| residual", fit.get("residual_rms_nT"), "nT", 1, "sphere_residual"),
+        ("back-stepping passes", res.get("n_passes"), "", 0, None),
+        ("final return-leg step", res.get("final_step_nT"), "nT", 1, "backstep_converged"),
+        ("swing residual", _d(view.swing).get("residual_rms_deg"), "°", 2, "swing_residual"),
+        ("validation heading RMS", val.get("heading_rms_deg"), "°", 2, "validation_heading_rms"),
+        ("validation |H| RMS", val.get("total_rms_error_nT"), "nT", 1, "validation_total_rms"),
+    ]
+    out = ['<div class="cards">']
+    for k, v, unit, digits, gate in items:
+        if v is None and gate not in gates:
+            continue
+        kind = ""
+        if gate in gates:
+            kind = "ok" if gates[gate].get("passed") else "bad"
+        out.append(f'<div class="card {kind}"><div class="k">{esc(k)}</div><div class="v">{esc(fmt(v, digits, unit))}'
+                   "</div></div>")
+    out.append("</div>")
+    return "".join(out)
+
+
+def _header(view: RunView, trials) -> str:
+    r = view.run
+    doc = _d(view.document)
+    version = r.get("version") if r.get("version") is not None else doc.get("version")
+    pairs = [("run", view.run_id), ("vehicle", view.vehicle_id), ("status", view.status),
+             ("created", fmt_time(r.get("created_at"))), ("finished", fmt_time(r.get("finished_at"))),
+             ("coefficient version", "—" if version is None else f"{version} ({doc.get('status', '') or '—'})")]
+    inputs = _d(r.get("inputs")) or _d(doc.get("trials"))
+    for kind in TRIAL_KINDS:
+        t = _trial(trials, kind)
+        tid = inputs.get(kind) or (t.trial_id if t is not None else None)
+        if tid or t is not None:
+            extra = f" — {t.n_samples:,} samples, {t.duration_s / 60:.1f} min" if t is not None else " — not loaded"
+            pairs.append((f"{kind} trial", f"{tid or '(unnamed)'}{extra}"))
+    return kv_table(pairs)
+
+
+def _sphere_section(view: RunView, trials) -> str:
+    out = []
+    fit = _d(_d(view.sphere).get("fit"))
+    spin_t = _trial(trials, "calibration")
+    rows = []
+    if fit:
+        exc = _d(fit.get("excitation"))
+        for i, ax in enumerate(AXES):
+            e = exc.get(ax)
+            ok = finite(e) and e >= view.min_excitation
+            rows.append([esc(ax), esc(fmt((fit.get("bias") or [None] * 3)[i], 1)),
+                         esc(fmt_sig((fit.get("scale") or [None] * 3)[i], 5)),
+                         esc(fmt(e, 3)) + ("" if ok else " " + badge("below minimum", "bad"))])
+        out.append(table(["axis", "bias b [sensor units]", "scale s [sensor units/nT]",
+                          f"excitation [-] (min {view.min_excitation:g})"], rows, numeric=(1, 2, 3)))
+        ref = _d(_d(view.sphere).get("reference"))
+        out.append(kv_table([
+            ("|H| residual after the fit", fmt(fit.get("residual_rms_nT"), 1, "nT")),
+            ("condition number (column-scaled regressor)", fmt(fit.get("condition_number"), 1)),
+            ("samples", fmt(fit.get("n_samples"), 0)),
+            ("reference at the spin site (IGRF)",
+             f"H0 {fmt(ref.get('total_nT'), 0)} nT, Hh {fmt(ref.get('horizontal_nT'), 0)} nT, "
+             f"Hz {fmt(ref.get('down_nT'), 0)} nT, declination {fmt(ref.get('declination_deg'), 2)}°, "
+             f"at {fmt(ref.get('lat_deg'), 4)}° N {fmt(ref.get('lon_deg'), 4)}° E on {ref.get('date', '—')}"),
+        ]))
+    if spin_t is not None:
+        r0, r1 = attitude_span_deg(spin_t.roll_deg)
+        p0, p1 = attitude_span_deg(spin_t.pitch_deg)
+        out.append('<p class="note">Spin test attitude (2nd-98th percentile): roll '
+                   f"{esc(fmt(r0))}° … {esc(fmt(r1))}°, pitch {esc(fmt(p0))}° … {esc(fmt(p1))}° "
+                   f"(the paper's spin: roll ±{PAPER_ROLL_DEG:g}°, pitch ±{PAPER_PITCH_DEG:g}°).</p>")
+    if not fit:
+        out.append('<p class="note">No sphere fit was recorded for this run.</p>')
+    return "".join(out)
+
+
+def _table2_section(view: RunView) -> str:
+    windows = _d(view.sphere).get("windows")
+    if not windows:
+        return '<p class="note">No sub-window fits were recorded.</p>'
+    labels, rows = table2_rows(windows, _d(view.sphere).get("reference"))
+    scores = [w.get("score_nT") if finite(w.get("score_nT")) else np.inf for w in windows]
+    best = int(np.argmin(scores)) if scores and np.isfinite(min(scores)) else None
+    heads = ["quantity"] + [esc(lab.replace("_", " + ")) + (" ★" if k == best else "")
+                            + (" (used)" if lab == "whole" else "") for k, lab in enumerate(labels)] + ["reference"]
+    html_rows = []
+    for row in rows:
+        name, vals, ref = row[0], row[1:-1], row[-1]
+        cells = [esc(name)]
+        for v in vals + [ref]:
+            if name.startswith("s") and "[sensor units/nT]" in name:
+                cells.append(esc(fmt_sig(v, 5)))
+            elif name.startswith("excitation"):
+                cells.append(esc(fmt(v, 3)))
+            elif name == "refusal":
+                cells.append(f'<span class="muted">{esc(v)}</span>' if v else "")
+            elif name == "samples":
+                cells.append(esc(fmt(v, 0)))
+            else:
+                cells.append(esc(fmt(v, 1)))
+        html_rows.append(cells)
+    return (table(heads, html_rows, numeric=tuple(range(1, len(heads)))) +
+            '<p class="note">Each column is a sphere fit on one phase of the spin test (paper Table 2); its '
+            "coefficients are applied to the whole spin test and the levelled-field means compared with the "
+            "reference. ★ marks the best score; the calibration uses the whole test.</p>")
+
+
+def _backstep_section(view: RunView) -> str:
+    res = _d(_d(view.backstep).get("result"))
+    if not res:
+        return '<p class="note">The back-stepping did not run for this run.</p>'
+    rows = []
+    for p in view.passes:
+        o, r = _d(p.get("outbound")), _d(p.get("return") or p.get("return_"))
+        s, b = p.get("scale") or [None] * 3, p.get("bias") or [None] * 3
+        rows.append([esc(p.get("index")), *[esc(fmt_sig(v, 5)) for v in s], esc(fmt(b[2], 1)),
+                     esc(fmt(o.get("horizontal_nT"), 0)), esc(fmt(o.get("vertical_nT"), 0)), esc(fmt(o.get("total_nT"), 0)),
+                     esc(fmt(r.get("horizontal_nT"), 0)), esc(fmt(r.get("vertical_nT"), 0)), esc(fmt(r.get("total_nT"), 0)),
+                     esc(fmt(p.get("step_nT"), 1)), esc("; ".join(p.get("notes") or []))])
+    legs = _d(_d(view.backstep).get("legs"))
+    ref = _d(_d(view.backstep).get("reference"))
+    verdict = (badge("converged", "ok") if res.get("converged") else badge("not converged", "bad")) + " " + (
+        badge("plausible", "ok") if res.get("plausible") else badge("implausible", "bad"))
+    reasons = "".join(f"<li>{esc(x)}</li>" for x in res.get("reasons") or [])
+    return (f"<p>{verdict} after {esc(res.get('n_passes'))} pass(es); final step "
+            f"{esc(fmt(res.get('final_step_nT'), 1, 'nT'))} (tolerance {esc(fmt(res.get('tolerance_nT'), 0, 'nT'))}).</p>"
+            + (f"<ul>{reasons}</ul>" if reasons else "")
+            + table(["pass", "sx", "sy", "sz", "bz", "out Hh", "out Hz", "out |H|", "ret Hh", "ret Hz", "ret |H|",
+                     "step [nT]", "corrections"], rows, numeric=tuple(range(0, 12)))
+            + '<p class="note">Leg means over the legs\' steady parts [nT]; the step is (return |H| − H0) − '
+            "(outbound |H| − H0). "
+            f"Legs: outbound {esc(fmt(legs.get('outbound_heading_deg'), 1))}° ({esc(fmt(legs.get('outbound_samples'), 0))} "
+            f"samples), return {esc(fmt(legs.get('return_heading_deg'), 1))}° ({esc(fmt(legs.get('return_samples'), 0))} "
+            f"samples). Reference at the run's mid-point: H0 {esc(fmt(ref.get('total_nT'), 0))} nT, Hh "
+            f"{esc(fmt(ref.get('horizontal_nT'), 0))} nT, Hz {esc(fmt(ref.get('down_nT'), 0))} nT.</p>")
+
+
+def _swing_section(view: RunView) -> str:
+    sw = _d(view.swing)
+    if not sw:
+        return '<p class="note">The swinging fit did not run for this run.</p>'
+    terms = view.swing_terms or {}
+    fitted = set(sw.get("fitted_terms") or SWING_TERMS)
+    rows = [[esc(k), esc(fmt(terms.get(k), 5)), esc(fmt(math.degrees(terms.get(k) or 0.0), 3)),
+             badge("fitted", "ok") if k in fitted else badge("not determined", "warn")] for k in SWING_TERMS]
+    a_alone = sw.get("a_alone_rad")
+    return (table(["term", "value [rad]", "value [deg]", ""], rows, numeric=(1, 2)) + kv_table([
+        ("residual after the fit", fmt(sw.get("residual_rms_deg"), 2, "deg")),
+        ("A fitted alone (cross-check)", f"{fmt(a_alone, 5)} rad ({fmt(math.degrees(a_alone), 2) if finite(a_alone) else '—'}°)"),
+        ("samples (straight surface running)", fmt(sw.get("n_samples"), 0)),
+        ("30° heading sectors with reference data", fmt(sw.get("heading_sectors"), 0)),
+        ("GPS delay", f"{fmt(sw.get('gps_delay_s'), 2)} s" + (" (estimated)" if sw.get("delay_estimated") else "")),
+        ("condition number", fmt(sw.get("condition_number"), 2)),
+        ("undetermined terms", ", ".join(sw.get("undetermined_terms") or []) or "none"),
+    ]))
+
+
+def _coefficient_section(view: RunView) -> str:
+    final = view.final_coefficients
+    sphere = view.sphere_coefficients
+    if final is None and sphere is None:
+        return '<p class="note">No coefficients were produced.</p>'
+    rows = []
+    for i, ax in enumerate(AXES):
+        row = [esc(ax)]
+        for c in (sphere, final):
+            row += [esc(fmt(c[0][i], 1)), esc(fmt_sig(c[1][i], 5))] if c else ["—", "—"]
+        rows.append(row)
+    coef = _d(view.steps.get("coefficients")) or _d(view.document)
+    terms = view.swing_terms
+    extra = [("model", coef.get("model", "axis-aligned")), ("GPS delay", f"{fmt(view.gps_delay_s, 2)} s")]
+    if terms:
+        extra.append(("swing A..E [rad]", ", ".join(f"{k} = {fmt(terms[k], 5)}" for k in SWING_TERMS)))
+    doc_ref = _d(_d(view.document).get("reference_field"))
+    if doc_ref:
+        extra.append(("reference field in the document", f"{doc_ref.get('model', '')} H0 {fmt(doc_ref.get('total_nT'), 0)} nT, "
+                      f"declination {fmt(doc_ref.get('declination_deg'), 2)}°"))
+    return (table(["axis", "sphere-fit bias [sensor units]", "sphere-fit scale [sensor units/nT]", "final bias [sensor units]",
+                   "final scale [sensor units/nT]"], rows, numeric=(1, 2, 3, 4)) + kv_table(extra)
+            + '<p class="note">A vehicle applies H = (raw − bias) / scale per axis, the tilt-compensated heading '
+            "ψ_mag, then ψ = ψ_mag + A + B sin ψ_mag + C cos ψ_mag + D sin 2ψ_mag + E cos 2ψ_mag.</p>")
+
+
+def _gates_section(view: RunView) -> str:
+    gates = view.gates
+    if not gates:
+        return '<p class="note">No gates were evaluated' + (" — the run was refused before them." if view.errors else ".") + "</p>"
+    rows, classes = [], []
+    for g in gates:
+        ok = bool(g.get("passed"))
+        rows.append([esc(g.get("name")), badge("pass", "ok") if ok else badge("FAIL", "bad"),
+                     esc(fmt(g.get("value"), 3)), esc(fmt(g.get("threshold"), 3)), esc(g.get("reason"))])
+        classes.append("" if ok else "fail")
+    return table(["gate", "result", "value", "threshold", "reason"], rows, numeric=(2, 3), row_classes=classes)
+
+
+def _validation_section(view: RunView) -> str:
+    v = _d(view.validation)
+    if not v:
+        return '<p class="note">No validation was recorded.</p>'
+    pairs = [("trial", v.get("trial_id") or "(the calibration run itself)"), ("samples", fmt(v.get("n_samples"), 0)),
+             ("|H| − H0 mean / RMS", f"{fmt(v.get('total_mean_error_nT'), 1)} / {fmt(v.get('total_rms_error_nT'), 1)} nT"),
+             ("Hh − Hh_ref mean", fmt(v.get("horizontal_mean_error_nT"), 1, "nT")),
+             ("Hz − Hz_ref mean", fmt(v.get("vertical_mean_error_nT"), 1, "nT")),
+             ("out-and-back step", fmt(v.get("step_nT"), 1, "nT")),
+             ("heading − GPS course RMS / max / mean",
+              f"{fmt(v.get('heading_rms_deg'), 2)} / {fmt(v.get('heading_max_deg'), 2)} / {fmt(v.get('heading_mean_deg'), 2)} deg"),
+             ("heading samples", fmt(v.get("n_heading_samples"), 0))]
+    out = kv_table(pairs)
+    sectors = [s for s in v.get("heading_by_sector") or [] if isinstance(s, dict)]
+    if sectors:
+        width = 45.0
+        rows = [[esc(f"{fmt(s.get('sector_start_deg'), 0)}°–{fmt((s.get('sector_start_deg') or 0) + width, 0)}°"),
+                 esc(fmt(s.get("rms_deg"), 2)), esc(fmt(s.get("max_deg"), 2)), esc(fmt(s.get("n_samples"), 0))]
+                for s in sectors]
+        out += "<h3>Heading error by sector</h3>" + table(["heading sector", "RMS [deg]", "max [deg]", "samples"], rows,
+                                                          numeric=(1, 2, 3))
+    return out
+
+
+def _json_block(d) -> str:
+    try:
+        text = json.dumps(d, indent=1, sort_keys=True, default=str)
+    except (TypeError, ValueError):
+        text = str(d)
+    return f'<pre class="mono">{esc(text)}</pre>'
+
+
+def run_report_html(run: dict, trials: dict, *, document: dict | None = None) -> str:
+    """The run report as one self-contained HTML page.
+
+    Parameters
+    ----------
+    run : dict — the calibration-run record as the store returns it: ``run_id``,
+        ``vehicle_id``, ``status``, ``created_at``, ``parameters``, ``inputs``, ``steps``
+        (a dict step name → ``{"outputs": ...}`` or a list of ``{"step", "outputs"}``, with
+        the outputs of :meth:`CalibrationResult.to_record`), ``metrics``, ``gates``,
+        ``version``, ``error``. Missing steps are tolerated; ``error`` is shown as the refusal.
+    trials : dict — trial kind ("calibration", "out_and_back", "validation") → TrialData,
+        for the time-series figures; a kind left out leaves its figures out.
+    document : dict, optional — the SPEC §11 coefficient document of the version this run made.
+    """
+    view = RunView(run, document)
+    figs = _figure_set(view, trials)
+    fig_by = {name: (title, png, cap) for name, title, png, cap in figs}
+
+    def fig(name):
+        if name not in fig_by:
+            return ""
+        title, png, cap = fig_by[name]
+        return figure_html(name, png, cap, title)
+
+    sections = [
+        ("verdict", None, _verdict(view) + _cards(view)),
+        ("run", "Run", _header(view, trials)),
+        ("magnitude", "Field magnitude |H| — spin test and out-and-back run",
+         fig("spin_magnitude") + fig("out_and_back_magnitude") + fig("convergence")
+         + "<h3>Back-stepping passes (paper Tables 3-6)</h3>" + _backstep_section(view)),
+        ("navigation", "Hh and Hz in the navigation frame", fig("navigation_components") or
+         '<p class="note">Not available: no coefficients were produced, or no spin or out-and-back trial was '
+         "given.</p>"),
+        ("heading", "Heading against GPS course", fig("heading_time") + fig("heading_error")
+         + "<h3>Swinging fit (paper Table 7)</h3>" + _swing_section(view)),
+        ("clouds", "Field point clouds and spin-test coverage", fig("field_clouds") + fig("spin_attitude")
+         + "<h3>Sphere fit (step 1)</h3>" + _sphere_section(view, trials)),
+        ("table2", "Spin-test sub-windows (paper Table 2)", _table2_section(view)),
+        ("coefficients", "Coefficients", _coefficient_section(view)),
+        ("gates", "Quality gates", _gates_section(view)),
+        ("validation", "Validation", fig("validation") + _validation_section(view)),
+    ]
+    params = _d(view.run.get("parameters"))
+    metrics = _d(view.run.get("metrics"))
+    if params or metrics:
+        sections.append(("parameters", "Run parameters and metrics",
+                         ("<h3>Parameters</h3>" + _json_block(params) if params else "")
+                         + ("<h3>Metrics</h3>" + _json_block({k: v for k, v in metrics.items() if k != "gates"})
+                            if metrics else "")))
+    toc = " ".join(f'<a href="#{esc(k)}">{esc(t)}</a>' for k, t, _ in sections if t)
+    body = [f"<h1>Calibration run {esc(view.run_id)} — vehicle {esc(view.vehicle_id)} "
+            f"{badge(view.status, status_kind(view.status))}</h1>",
+            f'<p class="sub">Magnetometer calibration by sphere fit, back-stepping and swinging fit '
+            f"(Nourmohammadi &amp; Sabet 2022). Created {esc(fmt_time(view.run.get('created_at')))}.</p>",
+            f'<nav class="toc">{toc}</nav>']
+    for key, title, content in sections:
+        body.append(f'<section id="{esc(key)}">' + (f"<h2>{esc(title)}</h2>" if title else "") + content + "</section>")
+    body.append('<p class="note">Plotted series are decimated for drawing: magnitudes and components by a min/max '
+                f"envelope (at most {P.MAX_LINE_POINTS} points per line, extremes kept), headings and point clouds "
+                f"by an even stride (at most {P.MAX_SCATTER_POINTS} points). All statistics use every sample.</p>")
+    return page(f"Calibration run {view.run_id} — {view.vehicle_id}", "".join(body))
+
+
+def run_record_from_result(result, trials: dict | None = None, *, vehicle_id: str, run_id: str = "local") -> dict:
+    """A run record, shaped as the store returns it, from a :class:`CalibrationResult`."""
+    trials = trials or {}
+    record = result.to_record()
+    passed = all(g.passed for g in result.gates)
+    inputs = {}
+    for kind in TRIAL_KINDS:
+        t = _trial(trials, kind)
+        if t is not None:
+            inputs[kind] = t.trial_id
+    return {
+        "run_id": run_id, "vehicle_id": vehicle_id, "status": "succeeded" if passed else "rejected",
+        "created_at": utc_now().isoformat(), "parameters": {}, "inputs": inputs,
+        "steps": [{"step": name, "outputs": record[name]} for name in STEP_NAMES],
+        "metrics": result.quality(), "gates": record["gates"], "version": None, "error": None,
+    }
+
+
+def run_report_from_result(result, trials: dict, *, vehicle_id: str, run_id: str = "local") -> str:
+    """The run report of a :class:`CalibrationResult` computed in this process (tests, demo)."""
+    run = run_record_from_result(result, trials, vehicle_id=vehicle_id, run_id=run_id)
+    document = result.document(vehicle_id=vehicle_id, trials=run["inputs"])
+    document["status"] = "not stored"
+    return run_report_html(run, trials, document=document)

@@ -1,0 +1,153 @@
+"""The run report: figure data equal the step outputs, every section renders, refusals show."""
+
+import base64
+from html import escape as html_escape
+import re
+import struct
+
+import numpy as np
+import pytest
+
+from reports import run_report as R
+
+SECTIONS = ("verdict", "run", "magnitude", "navigation", "heading", "clouds", "table2", "coefficients", "gates",
+            "validation")
+
+
+def png_images(html):
+    """Decoded PNGs of every <img> (data URIs only: anything else fails the test)."""
+    srcs = re.findall(r'<img [^>]*src="([^"]*)"', html)
+    out = []
+    for src in srcs:
+        assert src.startswith("data:image/png;base64,"), src[:60]
+        data = base64.b64decode(src.split(",", 1)[1], validate=True)
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR"
+        width, height = struct.unpack(">II", data[16:24])
+        assert width > 200 and height > 100
+        out.append(data)
+    return out
+
+
+def test_convergence_series_equals_the_passes(steel_hull):
+    result, _ = steel_hull
+    outputs = result.to_record()["backstep"]
+    series = R.convergence_series(outputs)
+    passes = result.backstep.result.passes
+    assert len(passes) > 1, "the steel-hull preset should need back-stepping passes"
+    np.testing.assert_array_equal(series["index"], [p.index for p in passes])
+    np.testing.assert_allclose(series["step_nT"], [p.step_nT for p in passes])
+    np.testing.assert_allclose(series["sz"], [p.scale[2] for p in passes])
+    np.testing.assert_allclose(series["bz"], [p.bias[2] for p in passes])
+    assert series["tolerance_nT"] == result.backstep.result.tolerance_nT
+
+
+def test_swing_curve_is_eq19():
+    terms = {"A": 0.14199, "B": -0.01101, "C": 0.01071, "D": 0.0061, "E": 0.05528}  # paper Table 7
+    psi = np.linspace(0, 360, 73)
+    r = np.radians(psi)
+    expected = np.degrees(terms["A"] + terms["B"] * np.sin(r) + terms["C"] * np.cos(r)
+                          + terms["D"] * np.sin(2 * r) + terms["E"] * np.cos(2 * r))
+    np.testing.assert_allclose(R.swing_curve_deg(terms, psi), expected)
+    np.testing.assert_allclose(R.swing_curve_deg({"A": 0.1}, psi), np.degrees(0.1))
+
+
+def test_table2_rows_equal_the_windows(steel_hull):
+    result, _ = steel_hull
+    sphere = result.to_record()["sphere_fit"]
+    labels, rows = R.table2_rows(sphere["windows"], sphere["reference"])
+    assert labels == [w.label for w in result.sphere.windows] and labels[-1] == "whole"
+    by_name = {r[0]: r[1:] for r in rows}
+    for k, w in enumerate(result.sphere.windows):
+        if w.fit is not None:
+            assert by_name["bz [sensor units]"][k] == w.fit.bias[2]
+            assert by_name["sy [sensor units/nT]"][k] == w.fit.scale[1]
+            assert by_name["excitation z [-]"][k] == w.fit.excitation[2]
+        assert by_name["score: RMS vs reference [nT]"][k] == w.score_nT
+        assert by_name["mean Hz^n [nT]"][k] == w.mean_vertical_nT or np.isnan(w.mean_vertical_nT)
+        assert by_name["refusal"][k] == w.error
+    assert by_name["mean |H| [nT]"][-1] == sphere["reference"]["total_nT"]
+
+
+def test_steps_as_dict_or_list(steel_run):
+    run, _, _ = steel_run
+    as_list = R.run_steps(run)
+    as_dict = R.run_steps(dict(run, steps={s["step"]: {"outputs": s["outputs"]} for s in run["steps"]}))
+    bare = R.run_steps(dict(run, steps={s["step"]: s["outputs"] for s in run["steps"]}))
+    assert set(as_list) == set(R.STEP_NAMES) == set(as_dict) == set(bare)
+    assert as_list["backstep"] == as_dict["backstep"] == bare["backstep"]
+    wrapped = R.run_steps({"steps": [{"step": "gates", "outputs": {"gates": [{"name": "g", "passed": True}]}}]})
+    assert wrapped["gates"] == [{"name": "g", "passed": True}]
+
+
+def test_report_has_every_section_and_valid_figures(steel_run):
+    run, trials, html = steel_run
+    assert html.startswith("<!DOCTYPE html>")
+    for sec in SECTIONS:
+        assert f'id="{sec}"' in html, sec
+    images = png_images(html)
+    assert len(images) == len(R.FIGURE_NAMES)
+    assert set(re.findall(r'data-figure="([a-z_]+)"', html)) == set(R.FIGURE_NAMES)
+    assert "could not be drawn" not in html
+    # Self-contained: nothing fetched.
+    assert not re.search(r'(src|href)="(https?:)?//', html)
+    assert "@media print" in html
+    # The run's gates, each with its reason, and the rejection at the top.
+    for g in run["gates"]:
+        assert g["reason"].replace("'", "&#x27;") in html
+    assert html.index("Rejected:") < html.index('id="magnitude"')
+    # The back-stepping table has one row per pass (the paper's Tables 3-6).
+    n_passes = len(run["steps"][1]["outputs"]["result"]["passes"])
+    assert html.count("<tr") >= n_passes
+    assert "version 7" in html.lower() or "7 (rejected)" in html
+
+
+def test_run_figures_are_pngs_and_no_figure_leaks(steel_run):
+    import matplotlib.pyplot as plt
+
+    run, trials, _ = steel_run
+    before = plt.get_fignums()
+    figs = R.run_figures(run, trials)
+    assert list(figs) == list(R.FIGURE_NAMES)
+    assert all(png[:8] == b"\x89PNG\r\n\x1a\n" for png in figs.values())
+    assert plt.get_fignums() == before
+
+
+def test_refused_run_shows_the_refusal(refused_run):
+    run, trials, html, message = refused_run
+    assert 'id="refusal"' in html and "Calibration refused" in html
+    assert html.index("Calibration refused") < html.index('id="run"')
+    assert "z axis" in message and html_escape(message) in html
+    assert "No gates were evaluated" in html
+    names = set(re.findall(r'data-figure="([a-z_]+)"', html))
+    assert {"spin_magnitude", "spin_attitude", "field_clouds"} <= names
+    assert "out_and_back_magnitude" not in names and "convergence" not in names
+    assert len(png_images(html)) == len(names)
+    assert "could not be drawn" not in html
+    assert set(R.run_figures(run, trials)) == names
+
+
+def test_partial_and_hostile_records_render_escaped():
+    html = R.run_report_html({"run_id": "<script>alert(1)</script>", "vehicle_id": "AUV\"&<b>",
+                              "status": "failed", "error": "bad <input> & worse",
+                              "steps": {"sphere_fit": {"outputs": {"error": "<img src=x>"}}}}, {})
+    assert "<script>alert(1)</script>" not in html and "&lt;script&gt;" in html
+    assert "<img src=x>" not in html and "bad &lt;input&gt; &amp; worse" in html
+    assert "<img " not in html  # no trials, no figures
+    assert R.run_report_html({}, {}).startswith("<!DOCTYPE html>")
+
+
+def test_run_report_from_result(steel_hull):
+    result, trials = steel_hull
+    html = R.run_report_from_result(result, {"out_and_back": trials["out_and_back"]}, vehicle_id="AUV-02")
+    names = set(re.findall(r'data-figure="([a-z_]+)"', html))
+    assert "out_and_back_magnitude" in names and "spin_magnitude" not in names and "validation" not in names
+    assert "Calibration run local" in html
+
+
+def test_write_report_is_atomic(tmp_path):
+    from reports import write_report
+
+    path = write_report("<html>one</html>", tmp_path / "sub" / "r.html")
+    write_report("<html>two</html>", path)
+    assert path.read_text() == "<html>two</html>"
+    assert [p.name for p in path.parent.iterdir()] == ["r.html"]
