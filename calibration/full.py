@@ -378,18 +378,23 @@ def _heading_mask(trial, s: FullFitSettings) -> np.ndarray:
     return out
 
 
-def _prepare(spin, run, track: TrackReference | None, s: FullFitSettings) -> _Data:
-    limit = int(s.max_samples_per_block)
+def _block_masks(spin, run, s: FullFitSettings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The samples of the spin, under-way and heading blocks, before decimation."""
     spin_ok = np.all(np.isfinite(spin.mag), axis=1) & np.isfinite(spin.roll_deg) & np.isfinite(spin.pitch_deg)
+    run_ok = np.all(np.isfinite(run.mag), axis=1) & np.isfinite(run.roll_deg) & np.isfinite(run.pitch_deg)
+    return spin_ok, _underway_mask(run, s.underway_min_speed_mps) & run_ok, _heading_mask(run, s) & run_ok
+
+
+def _prepare(spin, run, track: TrackReference, masks, limit: int) -> _Data:
+    spin_ok, uw_ok, hd_ok = masks
     i_s = _stride(spin_ok, limit)
     if i_s.size < 50:
         raise CalibrationError(f"the spin test has only {i_s.size} usable samples; the full fit needs at least 50")
-    if track is None:
-        track = reference_along_track(run.time_s, run.lat_deg, run.lon_deg)
-    run_ok = np.all(np.isfinite(run.mag), axis=1) & np.isfinite(run.roll_deg) & np.isfinite(run.pitch_deg)
-    i_u = _stride(_underway_mask(run, s.underway_min_speed_mps) & run_ok, limit)
-    hd_mask = _heading_mask(run, s) & run_ok
-    i_h = _stride(hd_mask, limit)
+    i_u = _stride(uw_ok, limit)
+    if i_u.size < 50:
+        raise CalibrationError(f"the out-and-back run has only {i_u.size} usable samples under way; "
+                               "the full fit needs at least 50")
+    i_h = _stride(hd_ok, limit)
     if i_h.size < 50:
         raise CalibrationError(
             f"the out-and-back run has only {i_h.size} samples of steady surface running with a GPS course; "
@@ -594,9 +599,10 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
     s = settings or FullFitSettings()
     if track is None:
         track = reference_along_track(out_and_back.time_s, out_and_back.lat_deg, out_and_back.lon_deg)
-    data = _prepare(spin, out_and_back, track, s)
+    masks = _block_masks(spin, out_and_back, s)
+    data = _prepare(spin, out_and_back, track, masks, int(s.max_samples_per_block))
     # The first stage only has to get near the solution and the block sigmas: a quarter of the data.
-    coarse = _prepare(spin, out_and_back, track, replace(s, max_samples_per_block=max(s.max_samples_per_block // 4, 500)))
+    coarse = _prepare(spin, out_and_back, track, masks, max(int(s.max_samples_per_block) // 4, 500))
     w0, bs0, bu0 = _initial(spin, initial)
     if initial_spin_bias is not None:
         bs0 = np.asarray(initial_spin_bias, dtype=float)
@@ -816,20 +822,29 @@ def _swing_after(trial, track, w, b, delay, cn, ce, sigma_total, sigma_vertical,
     in, a single bad fix breaks the swing module's straight-running runs and its 5 s trims.
     """
     corrected = current_corrected_course(trial, cn, ce)
-    ok = np.all(np.isfinite(trial.mag), axis=1) & np.isfinite(trial.roll_deg) & np.isfinite(trial.pitch_deg)
-    h = (np.where(ok[:, None], trial.mag, 0.0) - b) @ w.T
-    lev = level_field(h, np.radians(np.nan_to_num(trial.roll_deg)), np.radians(np.nan_to_num(trial.pitch_deg)))
-    quiet = ok & ((np.abs(np.linalg.norm(h, axis=1) - track.total_nT) <= s.outlier_sigma * sigma_total)
-                  & (np.abs(lev[:, 2] - track.down_nT) <= s.outlier_sigma * sigma_vertical))
-    psi_mag = np.mod(np.arctan2(-lev[:, 1], lev[:, 0]), TWO_PI)  # (eq. 8)
-    psi = np.where(quiet, psi_mag, np.nan)
-    # The heading the model predicts for the course logged at t: the heading at t − τ.
-    true_psi = psi_mag + track.declination_rad
     t = trial.time_s
-    at = t - delay
-    pred = np.arctan2(np.interp(at, t[quiet], np.sin(true_psi[quiet])), np.interp(at, t[quiet], np.cos(true_psi[quiet])))
     course = np.radians(corrected.gps_course_deg)
-    bad = np.isfinite(course) & (np.abs(wrap_pi(course - pred)) > s.outlier_sigma * sigma_heading)
+    has = np.flatnonzero(corrected.gps_valid & np.isfinite(course))
+    # The heading is needed where there is a course, and at t − τ of every course sample.
+    back = np.searchsorted(t, t[has] - delay)
+    need = np.unique(np.concatenate([has, np.clip(back - 1, 0, t.size - 1), np.clip(back, 0, t.size - 1)]))
+    ok = np.all(np.isfinite(trial.mag[need]), axis=1) & np.isfinite(trial.roll_deg[need]) & np.isfinite(
+        trial.pitch_deg[need])
+    need = need[ok]
+    h = (trial.mag[need] - b) @ w.T
+    lev = level_field(h, np.radians(trial.roll_deg[need]), np.radians(trial.pitch_deg[need]))
+    quiet = ((np.abs(np.linalg.norm(h, axis=1) - track.total_nT[need]) <= s.outlier_sigma * sigma_total)
+             & (np.abs(lev[:, 2] - track.down_nT[need]) <= s.outlier_sigma * sigma_vertical))
+    psi_mag = np.mod(np.arctan2(-lev[:, 1], lev[:, 0]), TWO_PI)  # (eq. 8)
+    psi = np.full(t.size, np.nan)
+    psi[need[quiet]] = psi_mag[quiet]
+    # The heading the model predicts for the course logged at t: the heading at t − τ.
+    tq = t[need[quiet]]
+    true_psi = psi_mag[quiet] + track.declination_rad[need[quiet]]
+    at = t[has] - delay
+    pred = np.arctan2(np.interp(at, tq, np.sin(true_psi)), np.interp(at, tq, np.cos(true_psi)))
+    bad = np.zeros(t.size, dtype=bool)
+    bad[has] = np.abs(wrap_pi(course[has] - pred)) > s.outlier_sigma * sigma_heading
     keep = ~bad
     return swing_fit_trial(corrected.select(keep), psi[keep], gps_delay_s=min(delay, 60.0), estimate_delay=False,
                            max_condition=s.swing_max_condition)
