@@ -64,9 +64,9 @@ def main(argv=None) -> dict:
     run = run_record_from_result(result, trials, vehicle_id="AUV-BENCH", run_id="bench")
     document = result.document(vehicle_id="AUV-BENCH", trials=run["inputs"])
     rss_before = _max_rss_mb()
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     html = run_report_html(run, trials, document=document)
-    report_s = time.perf_counter() - t
+    report_s, report_cpu_s = time.perf_counter() - t, time.process_time() - c
 
     t = time.perf_counter()
     pngs = run_figures(run, trials)
@@ -81,6 +81,7 @@ def main(argv=None) -> dict:
         "simulate_s": round(simulate_s, 2),
         "calibrate_s": round(calibrate_s, 2),
         "report_s": round(report_s, 2),
+        "report_cpu_s": round(report_cpu_s, 2),  # this process' CPU time: robust on a shared machine
         "report_budget_s": BUDGET_S,
         "report_within_budget": report_s < BUDGET_S,
         "png_figures_s": round(figures_s, 2),
