@@ -14,8 +14,10 @@ _DESCRIPTIONS = {
 
 
 def problems(*codes: int) -> dict:
-    """``responses=`` for a route: each code answered as problem details."""
-    return {code: {"model": ProblemDetails, "description": _DESCRIPTIONS.get(code, "Error")} for code in codes}
+    """``responses=`` for a route: each code answered as problem details (503 always: the store
+    may be unreachable)."""
+    return {code: {"model": ProblemDetails, "description": _DESCRIPTIONS.get(code, "Error")}
+            for code in sorted({*codes, 503})}
 
 
 AUTH = (401, 403)

@@ -51,7 +51,7 @@ def get_run(run_id: RunId, _e: Engineer, store: Store):
 
 
 @router.post("/vehicles/{vehicle_id}/calibrations", response_model=CalibrationAccepted, status_code=202,
-             responses=problems(*AUTH, 404, 409, 422, 503), summary="Start a calibration")
+             responses=problems(400, *AUTH, 404, 409, 422, 503), summary="Start a calibration")
 async def start_calibration(request: Request, vehicle_id: VehicleId, _e: Engineer, store: Store,
                             body: CalibrationCreate | None = None):
     """Start calibrating the vehicle on the given trials (default: its newest of each kind);

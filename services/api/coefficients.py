@@ -72,7 +72,7 @@ def _signed(request: Request, document: dict) -> Response:
 
 
 @router.post("/vehicles/{vehicle_id}/coefficients/{version}/publish", response_model=CoefficientDocument,
-             responses=problems(*AUTH, 404, 409, 422), summary="Publish a reviewed, rejected version")
+             responses=problems(400, *AUTH, 404, 409, 422), summary="Publish a reviewed, rejected version")
 def publish_version(request: Request, vehicle_id: VehicleId, version: Annotated[int, Path(ge=1, le=2_147_483_647)],
                     body: PublishRequest, engineer: Engineer, store: Store) -> Response:
     """Publish a version that failed its gates, after review; the published one becomes
@@ -82,7 +82,7 @@ def publish_version(request: Request, vehicle_id: VehicleId, version: Annotated[
 
 
 @router.post("/vehicles/{vehicle_id}/coefficients/rollback", response_model=CoefficientDocument,
-             responses=problems(*AUTH, 404, 409, 422), summary="Roll back to an earlier published version")
+             responses=problems(400, *AUTH, 404, 409, 422), summary="Roll back to an earlier published version")
 def rollback(request: Request, vehicle_id: VehicleId, body: RollbackRequest, engineer: Engineer,
              store: Store) -> Response:
     """Make a superseded (once-published) version the published one again. Audited."""

@@ -12,7 +12,7 @@ from services.schemas import Page, TokenCreate, TokenCreated, TokenPublic
 router = APIRouter(tags=["tokens"])
 
 
-@router.post("/tokens", response_model=TokenCreated, status_code=201, responses=problems(*AUTH, 422),
+@router.post("/tokens", response_model=TokenCreated, status_code=201, responses=problems(400, *AUTH, 422),
              summary="Create a token")
 def create_token(body: TokenCreate, _a: Admin, store: Store):
     if (body.role == "vehicle") != (body.vehicle_id is not None):

@@ -29,6 +29,8 @@ RAW_TYPES = {
     "application/octet-stream": "bin",   # ArduPilot .BIN / .tlog, told by content
 }
 MULTIPART = "multipart/form-data"
+_UNIT_CHARS = " -~\u00b0\u00b5\u03bc"
+UNITS_PATTERN = f"^[{_UNIT_CHARS}]*[!-~\u00b0\u00b5\u03bc][{_UNIT_CHARS}]*$"  # the store's rule: printable, not blank
 _BINARY = {"schema": {"type": "string", "format": "binary"}}
 UPLOAD_BODY = {
     "requestBody": {
@@ -102,8 +104,8 @@ def _public(record) -> dict:
              summary="Upload a trial log")
 async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, store: Store,
                        kind: Annotated[TrialKind, Query(description="The trial's kind")],
-                       units: Annotated[str | None, Query(min_length=1, max_length=64,
-                                                          description="Sensor units of mag_x/y/z")] = None,
+                       units: Annotated[str | None, Query(max_length=32, pattern=UNITS_PATTERN,
+                                                          description="Sensor units of mag_x/y/z, e.g. mG")] = None,
                        source_name: Annotated[str | None, Query(min_length=1, max_length=255,
                                                                 description="The file's name, for messages")] = None):
     """Stream the log to a temporary file (refused with 413 past MAGCAL_MAX_UPLOAD_MB), check and

@@ -188,9 +188,10 @@ class LiveServer:
         self.log.close()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def live(tmp_path_factory, template):
-    """A seeded store served by a real uvicorn process on a free loopback port."""
+    """A seeded store served by a real uvicorn process on a free loopback port (one per session:
+    test_live.py runs before test_schemathesis.py, whose fuzzing may change the store)."""
     seed = copy_seed(template, tmp_path_factory.mktemp("live") / "home")
     server = LiveServer(seed.home)
     try:
