@@ -364,8 +364,11 @@ def _underway_mask(trial, min_speed: float) -> np.ndarray:
 
 def _heading_mask(trial, s: FullFitSettings) -> np.ndarray:
     t = trial.time_s
+    # Course outliers stay in (the robust loss weighs them down): dropping them would split the
+    # runs that are trimmed below.
     ok = surface_running_mask(trial, min_speed_mps=s.min_speed_mps,
-                              max_turn_rate_deg_s=s.heading_max_turn_rate_deg_s, trim_s=0.0)
+                              max_turn_rate_deg_s=s.heading_max_turn_rate_deg_s, trim_s=0.0,
+                              max_course_outlier_deg=np.inf)
     # Trim the ends of every run by the transient allowance plus the largest delay, so that
     # course at t + τ is always inside the run.
     trim = s.heading_trim_s + s.max_gps_delay_s

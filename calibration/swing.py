@@ -47,14 +47,24 @@ def _circular_interp(t_new, t, angle_rad):
     return np.arctan2(np.interp(t_new, t, np.sin(angle_rad)), np.interp(t_new, t, np.cos(angle_rad)))
 
 
+#: Course turning slower than this is straight running, where single bad fixes are screened [deg s⁻¹].
+STRAIGHT_TURN_RATE_DEG_S = 1.0
+
+
 def surface_running_mask(trial, *, min_speed_mps: float = 0.5, max_turn_rate_deg_s: float = 1.0,
-                         max_depth_m: float = 1.0, trim_s: float = 5.0) -> np.ndarray:
+                         max_depth_m: float = 1.0, trim_s: float = 5.0, max_hole_s: float = 2.0,
+                         max_course_outlier_deg: float = 10.0) -> np.ndarray:
     """Samples of straight, steady surface running with a valid GPS course.
 
     GPS fix valid, course and speed present, speed ≥ ``min_speed_mps`` [m s⁻¹], depth (where
     logged) below ``max_depth_m`` [m], course turning slower than ``max_turn_rate_deg_s``
     [deg s⁻¹]; ``trim_s`` [s] is cut from both ends of every such run (surfacing transients).
+    A single bad fix does not end a run: samples whose course is more than
+    ``max_course_outlier_deg`` [deg] from the smoothed course are dropped alone, and holes up
+    to ``max_hole_s`` [s] inside a run do not split it for the trimming.
     """
+    from calibration.legs import contiguous_runs, smoothed_heading_rad
+
     t = trial.time_s
     ok = trial.gps_valid & np.isfinite(trial.gps_course_deg) & np.isfinite(trial.gps_speed_mps)
     ok &= np.nan_to_num(trial.gps_speed_mps, nan=0.0) >= min_speed_mps
@@ -62,18 +72,27 @@ def surface_running_mask(trial, *, min_speed_mps: float = 0.5, max_turn_rate_deg
         ok &= ~(np.nan_to_num(trial.depth_m, nan=0.0) > max_depth_m)
     if ok.sum() < 3:
         return ok
-    rate = np.zeros(t.size)
     idx = np.flatnonzero(ok)
-    rate[idx] = turn_rate_deg_s(t[idx], np.radians(trial.gps_course_deg[idx]))
-    ok &= np.abs(rate) < max_turn_rate_deg_s
-    if trim_s > 0:
-        from calibration.legs import contiguous_runs
-        trimmed = np.zeros_like(ok)
-        for start, stop in contiguous_runs(ok):
-            lo, hi = np.searchsorted(t, [t[start] + trim_s, t[stop - 1] - trim_s])
-            trimmed[lo:hi] = hi > lo
-        ok = trimmed
-    return ok
+    course = np.radians(trial.gps_course_deg[idx])
+    smooth = smoothed_heading_rad(t[idx], course)
+    rate = np.zeros(t.size)
+    rate[idx] = np.degrees(np.gradient(np.unwrap(smooth), t[idx]))
+    outlier = np.zeros(t.size, dtype=bool)
+    # Screened on straight running only: in a turn the smoothed course lags the course itself.
+    outlier[idx] = np.abs(wrap_pi(course - smooth)) > np.radians(max_course_outlier_deg)
+    outlier &= np.abs(rate) < STRAIGHT_TURN_RATE_DEG_S
+    steady = ok & (np.abs(rate) < max_turn_rate_deg_s)
+    # Bridge short holes so that one bad fix does not cost two trims of good running.
+    bridged = steady.copy()
+    runs = contiguous_runs(steady)
+    for (_, stop), (start, _) in zip(runs[:-1], runs[1:]):
+        if t[start] - t[stop - 1] <= max_hole_s:
+            bridged[stop:start] = True
+    keep = np.zeros_like(steady)
+    for start, stop in contiguous_runs(bridged):
+        lo, hi = np.searchsorted(t, [t[start] + trim_s, t[stop - 1] - trim_s]) if trim_s > 0 else (start, stop)
+        keep[lo:hi] = hi > lo
+    return keep & steady & ~outlier
 
 
 def reference_heading_rad(trial, gps_delay_s: float) -> np.ndarray:

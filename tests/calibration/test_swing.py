@@ -82,3 +82,21 @@ def test_gps_delay_is_compensated_and_can_be_estimated():
     psi_true_mag = np.radians(sim.true_heading_deg) - np.radians(sim.declination_deg)
     delay = estimate_gps_delay_s(trial, psi_true_mag)
     assert delay == pytest.approx(2.0, abs=0.3)
+
+
+def test_single_bad_fixes_do_not_erase_straight_running():
+    sim = simulate_out_and_back(axis_aligned_truth(), TrialSettings(seed=9), leg_length_m=1500, dive_s=300,
+                                surface_s=40, swing_headings=8)
+    from calibration.swing import surface_running_mask
+
+    clean = surface_running_mask(sim.trial)
+    course = sim.trial.gps_course_deg.copy()
+    has = np.flatnonzero(np.isfinite(course))
+    bad = has[::50]  # one fix in fifty: 40° off, or missing
+    course[bad[::2]] = np.mod(course[bad[::2]] + 40.0, 360.0)
+    course[bad[1::2]] = np.nan
+    import dataclasses
+
+    dirty = surface_running_mask(dataclasses.replace(sim.trial, gps_course_deg=course))
+    assert not dirty[bad].any()  # the bad fixes themselves are out
+    assert dirty.sum() > 0.9 * clean.sum()  # but the runs around them stay
