@@ -23,6 +23,8 @@ PY=${PYTHON:-python3}
 
 export PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS=${PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS:-90}
 export PREFECT_SERVER_ANALYTICS_ENABLED=false DO_NOT_TRACK=1
+# Two cores shared by test subprocesses: one BLAS thread each avoids oversubscription.
+export OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1}
 export PREFECT_HOME=${PREFECT_HOME:-$(mktemp -d)/prefect}
 
 set +e
