@@ -77,7 +77,9 @@ def publish_run_artifacts(home: str, outcome: dict) -> None:
     run_id = outcome.get("run_id")
     if not run_id or outcome.get("reused"):
         return
-    passes = Store.open(home).get_run(run_id).get("passes") or []
+    passes = outcome.get("passes")
+    if passes is None:
+        passes = Store.open(home).get_run(run_id).get("passes") or []
     if passes:
         create_table_artifact(key=artifact_key("backstep", vehicle_id), table=passes_table(passes),
                               description=f"Back-stepping passes of run {run_id}")

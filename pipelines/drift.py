@@ -19,7 +19,7 @@ from calibration.coefficients import CoefficientSet
 from calibration.validation import validate
 from pipelines.artifacts import artifact_key, drift_markdown
 from pipelines.settings import MagcalSettings, get_settings
-from pipelines.tasks import TASK_OPTIONS, home_str, load_trial, timed_step
+from pipelines.tasks import TASK_OPTIONS, home_str, load_trial, open_store, timed_step
 from storage.store import Store
 
 
@@ -40,7 +40,7 @@ def drift_verdict(metrics: dict, settings: MagcalSettings) -> tuple[bool, list[s
 
 @task(name="drift_metrics", **TASK_OPTIONS)
 def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
-    store = Store.open(home)
+    store = open_store(home)
     document = store.latest_published(vehicle_id)
     if document is None:
         return {"vehicle_id": vehicle_id, "trial_id": trial_id, "version": None, "skipped": True,

@@ -26,8 +26,8 @@ from calibration.errors import CalibrationError
 from calibration.method import CalibrationSettings
 from pipelines.artifacts import publish_run_artifacts
 from pipelines.settings import get_settings
-from pipelines.tasks import (TASK_OPTIONS, backstep_task, coefficients_of, create_run_task, gates_task, home_str,
-                             resolve_trials_task, sphere_fit_task, store_refusal_task, store_version_task,
+from pipelines.tasks import (TASK_OPTIONS, backstep_task, coefficients_of, gates_task, home_str, open_store,
+                             resolve_trials_task, start_run_task, sphere_fit_task, store_refusal_task, store_version_task,
                              swing_task, trial_scope, validate_task)
 from storage.store import Store
 
@@ -43,11 +43,6 @@ def input_key(trials: dict, settings: CalibrationSettings) -> str:
 
 def calibration_settings(tolerance_nt: float | None = None) -> CalibrationSettings:
     return get_settings().calibration_settings(tolerance_nT=tolerance_nt)
-
-
-@task(name="find_previous_version", **TASK_OPTIONS)
-def find_previous_version_task(home: str, vehicle_id: str, key: str) -> dict | None:
-    return Store.open(home).find_version_by_input_key(vehicle_id, key)
 
 
 def _reused(found: dict) -> dict:
@@ -82,12 +77,13 @@ def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out
     settings = calibration_settings(tolerance_nt)
     trials = resolve_trials_task(home, vehicle_id, calibration_trial, out_and_back_trial, validation_trial)
     key = input_key(trials, settings)
-    found = find_previous_version_task(home, vehicle_id, key)
-    if found is not None:
+    started_run = start_run_task(home, vehicle_id, trials, key, {"settings": settings.to_dict()})
+    if "previous" in started_run:
+        found = started_run["previous"]
         logger.info("these inputs were calibrated before: version %s (%s); nothing new is stored",
                     found["version"], found["status"])
         return _reused(found)
-    run_id = create_run_task(home, vehicle_id, trials, {"settings": settings.to_dict(), "input_key": key})
+    run_id = started_run["run_id"]
     step = "sphere_fit"
     with trial_scope():
         try:
@@ -117,7 +113,7 @@ def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out
 def _fail_run(home: str, run_id: str, step: str, error: BaseException) -> None:
     """An unexpected error (not the data's fault): the run is 'failed', nothing is stored."""
     try:
-        Store.open(home).finish_run(run_id, "failed", metrics={"failed_step": step}, gates=[],
+        open_store(home).finish_run(run_id, "failed", metrics={"failed_step": step}, gates=[],
                                     error=f"{step}: {type(error).__name__}: {error}")
     except Exception:  # the original error matters more than the bookkeeping
         pass
@@ -140,7 +136,7 @@ def ingest_path(home, path, *, vehicle_id: str, kind: str, units: str | None = N
                 source_name: str | None = None) -> dict:
     """The storage ingest (no Prefect): ArduPilot logs through ``storage.formats`` when it is
     there, CSV and Parquet through ``Store.ingest_file``. Returns the TrialRecord as a dict."""
-    store = Store.open(home)
+    store = open_store(home)
     try:
         from storage.formats import ingest_path as ingest_any
     except ImportError:

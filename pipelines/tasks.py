@@ -23,7 +23,6 @@ import contextlib
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
 
@@ -47,6 +46,21 @@ from storage.store import Store
 #: Keyword arguments of every task.
 TASK_OPTIONS = dict(retries=len(RETRY_DELAYS_S), retry_delay_seconds=RETRY_DELAYS_S, retry_condition_fn=retry_condition,
                     persist_result=False, cache_policy=NONE)
+
+
+# --------------------------------------------------------------------------------------------
+# The store, opened (and tidied after crashes) once per process and home
+
+_STORES: dict[str, Store] = {}
+
+
+def open_store(home: str) -> Store:
+    """``Store.open(home)`` once per process: the recovery scan on open costs ~40 ms, and a
+    Store holds no connection, so one object serves every task of every run."""
+    store = _STORES.get(str(home))
+    if store is None:
+        store = _STORES[str(home)] = Store.open(home)
+    return store
 
 
 # --------------------------------------------------------------------------------------------
@@ -75,7 +89,7 @@ def load_trial(home: str, trial_id: str) -> TrialData:
     with _TRIALS_LOCK:
         found = _TRIALS.get(key)
     if found is None:
-        found = Store.open(home).load_trial(trial_id)
+        found = open_store(home).load_trial(trial_id)
         with _TRIALS_LOCK:
             _TRIALS[key] = found
     return found
@@ -127,7 +141,7 @@ def _elapsed(clock) -> float:
 
 
 def record_refusal(home: str, run_id: str, step: str, inputs: dict, error: BaseException, duration_s: float) -> None:
-    Store.open(home).record_run_step(run_id, step, inputs, {"error": str(error), "error_type": type(error).__name__},
+    open_store(home).record_run_step(run_id, step, inputs, {"error": str(error), "error_type": type(error).__name__},
                                      duration_s)
 
 
@@ -152,7 +166,7 @@ def resolve_trials_task(home: str, vehicle_id: str, calibration: str | None = No
                         validation: str | None = None) -> dict[str, str]:
     """The trials to use: those given, the rest from the vehicle's latest complete set; each
     checked to exist, belong to the vehicle and be of its kind."""
-    store = Store.open(home)
+    store = open_store(home)
     given = {"calibration": calibration, "out_and_back": out_and_back, "validation": validation}
     chosen = {k: v for k, v in given.items() if v is not None}
     if "calibration" not in chosen or "out_and_back" not in chosen:
@@ -171,11 +185,17 @@ def resolve_trials_task(home: str, vehicle_id: str, calibration: str | None = No
     return chosen
 
 
-@task(name="create_run", **TASK_OPTIONS)
-def create_run_task(home: str, vehicle_id: str, trials: dict, parameters: dict) -> str:
-    run_id = Store.open(home).create_run(vehicle_id, inputs={"trials": trials}, parameters=parameters)
+@task(name="start_run", **TASK_OPTIONS)
+def start_run_task(home: str, vehicle_id: str, trials: dict, key: str, parameters: dict) -> dict:
+    """The version these inputs made before (``{"previous": document}``), else a new run
+    (``{"run_id": ...}``): re-running on the same inputs adds nothing."""
+    store = open_store(home)
+    found = store.find_version_by_input_key(vehicle_id, key)
+    if found is not None:
+        return {"previous": found}
+    run_id = store.create_run(vehicle_id, inputs={"trials": trials}, parameters=dict(parameters, input_key=key))
     get_run_logger().info("calibration run %s for %s", run_id, vehicle_id)
-    return run_id
+    return {"run_id": run_id}
 
 
 @task(name="sphere_fit", **TASK_OPTIONS)
@@ -189,7 +209,7 @@ def sphere_fit_task(home: str, run_id: str, trial_id: str, settings: Calibration
         except CalibrationError as e:
             record_refusal(home, run_id, "sphere_fit", inputs, e, _elapsed(clock))
             raise
-        Store.open(home).record_run_step(run_id, "sphere_fit", dict(inputs, n_samples=spin.n_samples),
+        open_store(home).record_run_step(run_id, "sphere_fit", dict(inputs, n_samples=spin.n_samples),
                                          step.to_dict(), _elapsed(clock))
     return step
 
@@ -209,7 +229,7 @@ def backstep_task(home: str, run_id: str, trial_id: str, bias: tuple, scale: tup
             record_refusal(home, run_id, "backstep", inputs, e, _elapsed(clock))
             raise
         _remember(home, ("track", trial_id), step.track)
-        store = Store.open(home)
+        store = open_store(home)
         record = step.to_dict()
         store.record_backstep_passes(run_id, record["result"]["passes"])
         store.record_run_step(run_id, "backstep", dict(inputs, n_samples=run.n_samples), record, _elapsed(clock))
@@ -232,7 +252,7 @@ def swing_task(home: str, run_id: str, trial_id: str, bias: tuple, scale: tuple,
         except CalibrationError as e:
             record_refusal(home, run_id, "swing_fit", inputs, e, _elapsed(clock))
             raise
-        Store.open(home).record_run_step(run_id, "swing_fit", inputs, swing.to_dict(), _elapsed(clock))
+        open_store(home).record_run_step(run_id, "swing_fit", inputs, swing.to_dict(), _elapsed(clock))
     return swing
 
 
@@ -256,7 +276,7 @@ def validate_task(home: str, run_id: str, trial_id: str, out_and_back_id: str, c
         except CalibrationError as e:
             record_refusal(home, run_id, "validation", inputs, e, _elapsed(clock))
             raise
-        Store.open(home).record_run_step(run_id, "validation", inputs, metrics.to_dict(), _elapsed(clock))
+        open_store(home).record_run_step(run_id, "validation", inputs, metrics.to_dict(), _elapsed(clock))
     return metrics
 
 
@@ -268,7 +288,7 @@ def gates_task(home: str, run_id: str, sphere: SphereStep, backstep: BackstepSum
     with timed_step("gates") as clock:
         gates = tuple(evaluate_gates(sphere=sphere.fit, backstep=backstep.result, swing=swing, validation=validation,
                                      validation_is_separate=validation_is_separate, settings=settings.gates))
-        Store.open(home).record_run_step(run_id, "gates", {"settings": _settings_dict(settings)["gates"]},
+        open_store(home).record_run_step(run_id, "gates", {"settings": _settings_dict(settings)["gates"]},
                                          [g.to_dict() for g in gates], _elapsed(clock))
     failed = [g for g in gates if not g.passed]
     logger = get_run_logger()
@@ -293,7 +313,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
         document["run_id"] = run_id
         passed = all(g.passed for g in gates)
         reasons = [f"{g.name}: {g.reason}" for g in gates if not g.passed]
-        store = Store.open(home)
+        store = open_store(home)
         store.record_run_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(),
                               _elapsed(clock))
         stored = store.add_version(vehicle_id, document, status="published" if passed else "rejected",
@@ -302,7 +322,8 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                          gates=[g.to_dict() for g in gates], version=stored["version"])
     get_run_logger().info("version %s of %s stored as %s", stored["version"], vehicle_id, stored["status"])
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": stored["status"],
-            "reasons": reasons, "document": stored, "reused": False}
+            "reasons": reasons, "document": stored, "reused": False,
+            "passes": [p.to_dict() for p in backstep.result.passes]}
 
 
 @task(name="store_refusal", **TASK_OPTIONS)
@@ -316,7 +337,7 @@ def store_refusal_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                 "quality": {"gates_passed": False, "failed_step": step, "error": error,
                             "gates": [{"name": step, "passed": False, "value": None, "threshold": None,
                                        "reason": error}]}}
-    store = Store.open(home)
+    store = open_store(home)
     stored = store.add_version(vehicle_id, document, status="rejected", run_id=run_id, input_key=input_key,
                                reasons=[reason])
     store.finish_run(run_id, "rejected", metrics={"failed_step": step}, gates=document["quality"]["gates"],
@@ -331,6 +352,6 @@ def home_str(home) -> str:
     return str(resolve_home(home))
 
 
-__all__ = ["TASK_OPTIONS", "load_trial", "trial_scope", "resolve_trials_task", "create_run_task", "sphere_fit_task",
+__all__ = ["TASK_OPTIONS", "load_trial", "trial_scope", "resolve_trials_task", "sphere_fit_task",
            "backstep_task", "swing_task", "validate_task", "gates_task", "store_version_task", "store_refusal_task",
-           "BackstepSummary", "coefficients_of", "home_str", "Path"]
+           "BackstepSummary", "coefficients_of", "home_str", "open_store", "start_run_task"]

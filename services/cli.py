@@ -103,7 +103,7 @@ def cmd_ingest(args, out: Out) -> int:
     if args.process:
         _prepare_prefect(out)
         from pipelines.processing import process_trial
-        result["processing"] = process_trial(record["trial_id"], home=args.home_path)
+        result["processing"] = process_trial(record["trial_id"], home=args.home)
     text = (f"trial {record['trial_id']} ({record['kind']}, {record['n_rows']} rows, "
             f"{record['start_time']} – {record['end_time']}) " + ("stored" if record["created"] else "was already stored"))
     if "processing" in result:
@@ -126,7 +126,7 @@ def cmd_calibrate(args, out: Out) -> int:
     from pipelines.flows import calibrate_vehicle
     started = time.perf_counter()
     outcome = calibrate_vehicle(args.vehicle, args.calibration_trial, args.out_and_back_trial, args.validation_trial,
-                                tolerance_nt=args.tolerance_nt, home=args.home_path)
+                                tolerance_nt=args.tolerance_nt, home=args.home)
     out.progress(f"calibration finished in {time.perf_counter() - started:.1f} s")
     doc = dict(outcome["document"], run_id=outcome.get("run_id"))
     if args.json:
