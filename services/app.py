@@ -16,7 +16,7 @@ from pathlib import Path
 
 from fastapi import FastAPI
 
-from services.api import api_router, health_router
+from services.api import api_router, health_router, hot_router
 from services.cache import PublishedDocumentCache, TokenSnapshotCache
 from services.errors import PROBLEM_JSON, install_error_handlers
 from services.signing import load_or_create_key
@@ -24,6 +24,7 @@ from services.signing import load_or_create_key
 log = logging.getLogger("magcal.api")
 
 API_VERSION = "1.0.0"
+PUBLIC_PATHS = {"/healthz", "/readyz", "/v1/keys/signing"}
 DESCRIPTION = """Calibration coefficients for a fleet of underwater vehicles' magnetometers.
 
 **Vehicles** poll `GET /v1/vehicles/{vehicle_id}/coefficients/latest` with their own token and
@@ -63,6 +64,7 @@ def create_app(settings=None, *, home: Path | str | None = None) -> FastAPI:
     app = FastAPI(title="magcal", version=API_VERSION, description=DESCRIPTION, lifespan=lifespan,
                   openapi_url="/openapi.json", docs_url="/docs", redoc_url=None)
     install_error_handlers(app)
+    app.include_router(hot_router)
     app.include_router(health_router)
     app.include_router(api_router)
     _problem_openapi(app)
@@ -90,6 +92,13 @@ def _problem_openapi(app: FastAPI) -> None:
                     if "application/json" in content:
                         content = {PROBLEM_JSON: content["application/json"]}
                     response["content"] = content
+        schema["components"].setdefault("securitySchemes", {})["bearer"] = {
+            "type": "http", "scheme": "bearer", "description": "A magcal API token (`magcal token create`)"}
+        for path, methods in schema.get("paths", {}).items():
+            if path in PUBLIC_PATHS:
+                continue
+            for op in methods.values():
+                op["security"] = [{"bearer": []}]
         components.pop("HTTPValidationError", None)
         components.pop("ValidationError", None)
         app.openapi_schema = schema

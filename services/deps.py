@@ -19,7 +19,6 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import Depends, Path, Query, Request
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from services import auth
 from services.auth import Principal
@@ -27,7 +26,6 @@ from services.cache import PublishedDocumentCache, TokenSnapshotCache
 from services.schemas import RUN_ID_PATTERN, TOKEN_ID_PATTERN, TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, UtcDatetime
 from storage import Store as _Store
 
-bearer_scheme = HTTPBearer(auto_error=False, description="A magcal API token (`magcal token create`)")
 
 
 async def get_store(request: Request) -> _Store:
@@ -38,22 +36,33 @@ async def get_documents(request: Request) -> PublishedDocumentCache:
     return request.app.state.documents
 
 
-async def get_principal(request: Request,
-                        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer_scheme)]
-                        ) -> Principal:
+def _principal(request: Request) -> Principal:
+    header = request.headers.get("authorization")
+    secret = None
+    if header:
+        scheme, _, value = header.partition(" ")
+        if scheme.lower() == "bearer":
+            secret = value.strip()
     snapshot: TokenSnapshotCache = request.app.state.tokens
-    return auth.authenticate(credentials.credentials if credentials is not None else None, snapshot)
+    return auth.authenticate(secret, snapshot)
+
+
+# Dependencies take only the request (no sub-dependencies): FastAPI's dependency solving is the
+# largest cost of the hot path, so each route resolves exactly one. The bearer scheme is
+# declared in the OpenAPI document by services.app.
+async def get_principal(request: Request) -> Principal:
+    return _principal(request)
 
 
 CurrentPrincipal = Annotated[Principal, Depends(get_principal)]
 
 
-async def get_engineer(principal: CurrentPrincipal) -> Principal:
-    return auth.require_engineer(principal)
+async def get_engineer(request: Request) -> Principal:
+    return auth.require_engineer(_principal(request))
 
 
-async def get_admin(principal: CurrentPrincipal) -> Principal:
-    return auth.require_admin(principal)
+async def get_admin(request: Request) -> Principal:
+    return auth.require_admin(_principal(request))
 
 
 VehicleId = Annotated[str, Path(pattern=VEHICLE_ID_PATTERN, description="Vehicle id", examples=["AUV-01"])]
@@ -62,8 +71,9 @@ RunId = Annotated[str, Path(pattern=RUN_ID_PATTERN, description="Calibration run
 TokenId = Annotated[str, Path(pattern=TOKEN_ID_PATTERN, description="Token id")]
 
 
-async def get_vehicle_reader(vehicle_id: VehicleId, principal: CurrentPrincipal) -> Principal:
-    return auth.require_vehicle_reader(principal, vehicle_id)
+async def get_vehicle_reader(request: Request) -> Principal:
+    # The raw path value is only compared with the token's vehicle; the route validates it.
+    return auth.require_vehicle_reader(_principal(request), request.path_params.get("vehicle_id"))
 
 
 Store = Annotated[_Store, Depends(get_store)]

@@ -12,5 +12,6 @@ for module in (coefficients, trials, calibrations, vehicles, fleet, reports, tok
     api_router.include_router(module.router)
 
 health_router = health.router
+hot_router = coefficients.hot_router
 
-__all__ = ["api_router", "health_router"]
+__all__ = ["api_router", "health_router", "hot_router"]

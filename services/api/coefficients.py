@@ -9,14 +9,19 @@ from fastapi.concurrency import run_in_threadpool
 
 from services.api._common import AUTH, actor_of, etag_matches, page, problems
 from services.cache import served_document
-from services.deps import Documents, Engineer, Limit, Offset, Since, Store, Until, VehicleId, VehicleReader
+from services.deps import Engineer, Limit, Offset, Since, Store, Until, VehicleId, VehicleReader
 from services.errors import Problem
 from services.schemas import CoefficientDocument, Page, PublishRequest, RollbackRequest, VersionPublic
 
 router = APIRouter(tags=["coefficients"])
+# The vehicles' hot path on a router of its own, mounted first: route matching is linear.
+hot_router = APIRouter(prefix="/v1", tags=["coefficients"])
 
 CACHE_CONTROL = "private, no-cache"
 _304 = {304: {"description": "Not modified: the If-None-Match tag matches the current document"}}
+IF_NONE_MATCH = {"name": "If-None-Match", "in": "header", "required": False,
+                 "description": "ETag(s) the vehicle holds: a match answers 304 with no body",
+                 "schema": {"type": "string", "maxLength": 4096}}
 _DOC_HEADERS = {"ETag": {"description": "Strong tag of the exact bytes", "schema": {"type": "string"}}}
 
 
@@ -29,18 +34,20 @@ def _answer(served, if_none_match: str | None) -> Response:
     return Response(served.body, media_type="application/json", headers=headers)
 
 
-@router.get("/vehicles/{vehicle_id}/coefficients/latest", response_model=CoefficientDocument,
-            responses={**_304, **problems(*AUTH, 404, 422)}, summary="The published coefficients (vehicles poll this)")
-async def latest_coefficients(vehicle_id: VehicleId, _reader: VehicleReader, documents: Documents,
-                              if_none_match: Annotated[str | None, Header(max_length=4096)] = None) -> Response:
+@hot_router.get("/vehicles/{vehicle_id}/coefficients/latest", response_model=CoefficientDocument,
+            responses={**_304, **problems(*AUTH, 404, 422)}, summary="The published coefficients (vehicles poll this)",
+            openapi_extra={"parameters": [IF_NONE_MATCH]})
+async def latest_coefficients(request: Request, vehicle_id: VehicleId, _reader: VehicleReader) -> Response:
     """The vehicle's published SPEC §11 document, signed, with a strong ETag; ``If-None-Match``
     with that tag (or ``*``) answers 304 with no body. Served from memory: no catalog access."""
-    served = documents.get(vehicle_id)
+    served = request.app.state.documents.get(vehicle_id)
     if served is None:
         raise Problem(404, f"vehicle {vehicle_id} has never had a published coefficient version "
                            "(or has none published now)", type_="/problems/no-published-version",
                       title="No published coefficients")
-    return _answer(served, if_none_match)
+    # If-None-Match is read from the headers directly (documented via openapi_extra): one
+    # parameter fewer for FastAPI to solve on every poll.
+    return _answer(served, request.headers.get("if-none-match"))
 
 
 @router.get("/vehicles/{vehicle_id}/coefficients/{version}", response_model=CoefficientDocument,
