@@ -162,3 +162,24 @@ def test_unknown_vehicle_is_a_clear_error(tmp_path):
 
 def test_outcome_is_json_ready(calibrated):
     json.dumps(calibrated[3])
+
+
+@pytest.mark.slow
+def test_on_trial_ingested_without_a_server_processes_in_the_background(tmp_path, axis_aligned_set, monkeypatch):
+    import time
+
+    from pipelines.automation import on_trial_ingested
+    from pipelines.flows import ingest_path
+
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    _, files = axis_aligned_set
+    ids = [ingest_path(tmp_path, files[k], vehicle_id="AUV-13", kind=k)["trial_id"] for k in ("calibration", "out_and_back")]
+    t0 = time.monotonic()
+    assert on_trial_ingested(tmp_path, ids[-1]) == "subprocess"
+    assert time.monotonic() - t0 < 2.0  # returns at once
+    deadline = time.monotonic() + 150
+    while Store.open(tmp_path).latest_published("AUV-13") is None:
+        logs = sorted((tmp_path / "logs").glob("process-*.log"))
+        assert time.monotonic() < deadline, logs and logs[-1].read_text()[-3000:]
+        time.sleep(1)
+    assert '"action": "calibrated"' in sorted((tmp_path / "logs").glob("process-*.log"))[-1].read_text()
