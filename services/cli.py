@@ -300,6 +300,25 @@ def cmd_report(args, out: Out) -> int:
     return EXIT_OK
 
 
+def cmd_keys(args, out: Out) -> int:
+    """Print the public half of the signing key, or create a key file for a deployment."""
+    from services.signing import key_id, load_or_create_key, public_key_pem
+    if args.keys_command == "create":
+        path = Path(args.path)
+        if path.exists():
+            raise FileExistsError(f"{path} exists already; refusing to overwrite a signing key")
+        key = load_or_create_key(path)
+        out.result({"path": str(path), "key_id": key_id(key)}, f"created {path} (key id {key_id(key)})")
+        return EXIT_OK
+    from pipelines.settings import get_settings
+    from services.app import signing_key_path
+    path = Path(args.key_file) if args.key_file else signing_key_path(get_settings(), args.home_path)
+    key = load_or_create_key(path)
+    pem = public_key_pem(key)
+    out.result({"key_id": key_id(key), "public_key_pem": pem}, pem.rstrip("\n"))
+    return EXIT_OK
+
+
 def cmd_config(args, out: Out) -> int:
     from pipelines.settings import get_settings, settings_table
     current = get_settings(fresh=True)
@@ -395,6 +414,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fleet", action="store_true")
     p.add_argument("-o", "--output", required=True)
 
+    p = add("keys", cmd_keys, "the Ed25519 key that signs published coefficient documents")
+    ksub = p.add_subparsers(dest="keys_command", required=True, metavar="ACTION")
+    k = ksub.add_parser("public", parents=[common], help="print the public key (PEM) to give to vehicles")
+    k.add_argument("--key-file", help="private key file (default: MAGCAL_SIGNING_KEY_FILE or <home>/keys/signing.pem)")
+    k = ksub.add_parser("create", parents=[common], help="create a new private key file (0600) for a deployment")
+    k.add_argument("path")
+
+    p = sub.add_parser("vehicle-sync", add_help=False, help="on a vehicle: fetch, verify and cache the latest "
+                       "coefficients, once or every N seconds (--help for its options)")
+    p.add_argument("client_args", nargs=argparse.REMAINDER)  # handled in main()
+
     add("config", cmd_config, "every setting, its value and its environment variable")
     return parser
 
@@ -418,6 +448,11 @@ def _handled_errors() -> tuple:
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["vehicle-sync"]:
+        # The vehicle client parses its own options (argparse's REMAINDER drops a leading --help).
+        from vehicle.client import main as vehicle_main
+        return vehicle_main(argv[1:], prog="magcal vehicle-sync")
     parser = build_parser()
     args = parser.parse_args(argv)
     out = Out(getattr(args, "json", False))
