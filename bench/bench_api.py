@@ -7,7 +7,10 @@ is served by ``services.server`` (the real app, uvloop + httptools, as ``magcal 
 bare FastAPI app returning a constant runs in a second uvicorn process with the same flags
 (the floor). The load is ``wrk`` on loopback (``apt-get install wrk``) with a Lua script that
 rotates the N vehicles' paths and tokens over N concurrent connections — for the 200 path, and
-for the 304 path (each request sends its vehicle's current ETag) — time-bounded per case; if
+for the 304 path (each request sends its vehicle's current ETag) — time-bounded per case, twice:
+*saturated* (every connection sends its next request at once: the throughput, with latency set
+by the queue, ~N / rate) and *paced* (each vehicle polls again --poll-ms after its answer, as
+vehicles in the field do: the latency a vehicle sees at a load below capacity); if
 wrk is missing, an asyncio httpx client (bounded in count and time) stands in. Reported: req/s,
 p50 and p99 latency, and the ratios to the floor. Access logs are off in both servers (same
 flags); both share the 2 cores with the load generator.
@@ -155,6 +158,7 @@ request = function()
   if #etags > 0 then h["If-None-Match"] = etags[offset] end
   return wrk.format("GET", paths[offset], h)
 end
+%(delay)s
 """
 
 
@@ -168,9 +172,11 @@ def _ms(text: str) -> float:
     return value / 1000 if unit == "us" else value * 1000 if unit == "s" else value
 
 
-def run_wrk(port: int, vehicles: list[dict], *, etags: bool, duration: float, connections: int, tmp: Path) -> dict:
+def run_wrk(port: int, vehicles: list[dict], *, etags: bool, duration: float, connections: int, tmp: Path,
+            poll_ms: float | None = None) -> dict:
     script = tmp / ("etag.lua" if etags else "plain.lua")
     script.write_text(LUA % {
+        "delay": "" if poll_ms is None else f"delay = function() return {poll_ms:g} end",
         "paths": _lua_list(f"/v1/vehicles/{v['vehicle_id']}/coefficients/latest" for v in vehicles),
         "tokens": _lua_list(v["token"] for v in vehicles),
         "etags": _lua_list(v["etag"] for v in vehicles) if etags else ""})
@@ -214,9 +220,12 @@ async def _httpx_load(port, vehicles, etags, duration, connections, max_requests
             "statuses": statuses, "tool": "httpx"}
 
 
-def measure(port, vehicles, *, etags, duration, connections, tmp) -> dict:
+def measure(port, vehicles, *, etags, duration, connections, tmp, poll_ms=None) -> dict:
     if shutil.which("wrk"):
-        return run_wrk(port, vehicles, etags=etags, duration=duration, connections=connections, tmp=tmp)
+        return run_wrk(port, vehicles, etags=etags, duration=duration, connections=connections, tmp=tmp,
+                       poll_ms=poll_ms)
+    if poll_ms is not None:
+        return {"skipped": "paced polling needs wrk"}
     return asyncio.run(_httpx_load(port, vehicles, etags, duration, connections, max_requests=50_000))
 
 
@@ -225,6 +234,8 @@ def main(argv=None) -> dict:
     p.add_argument("--vehicles", type=int, default=200)
     p.add_argument("--duration", type=float, default=10.0, help="seconds per case (≤ 30)")
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--poll-ms", type=float, default=250.0,
+                   help="paced cases: each vehicle polls every this many ms after its answer [default 250]")
     p.add_argument("--quick", action="store_true", help="small smoke run")
     args = p.parse_args(argv)
     if args.quick:
@@ -241,10 +252,12 @@ def main(argv=None) -> dict:
         print(f"seeded {args.vehicles} vehicles in {result['seed_s']:.1f} s", flush=True)
         for workers in args.workers:
             case = {}
+            pace = dict(duration=duration, connections=args.vehicles, tmp=tmp, poll_ms=args.poll_ms)
             proc, port = start_bare(home, workers)
             try:
                 case["bare"] = measure(port, vehicles, etags=False, duration=duration, connections=args.vehicles,
                                        tmp=tmp)
+                case["bare_paced"] = measure(port, vehicles, etags=False, **pace)
             finally:
                 stop(proc)
             proc, port = start_real(home, workers)
@@ -254,6 +267,8 @@ def main(argv=None) -> dict:
                                              connections=args.vehicles, tmp=tmp)
                 case["latest_304"] = measure(port, vehicles, etags=True, duration=duration,
                                              connections=args.vehicles, tmp=tmp)
+                case["latest_200_paced"] = measure(port, vehicles, etags=False, **pace)
+                case["latest_304_paced"] = measure(port, vehicles, etags=True, **pace)
             finally:
                 stop(proc)
             bare = case["bare"]["rps"]
@@ -261,9 +276,11 @@ def main(argv=None) -> dict:
             case["floor_over_304"] = bare / case["latest_304"]["rps"]
             case["document_bytes"] = vehicles[0]["bytes"]
             result["cases"][f"{workers}_worker" + ("s" if workers > 1 else "")] = case
-            for name in ("bare", "latest_200", "latest_304"):
+            for name in ("bare", "latest_200", "latest_304", "bare_paced", "latest_200_paced", "latest_304_paced"):
                 c = case[name]
-                print(f"{workers} worker(s) {name:11s} {c['rps']:8.0f} req/s  p50 {c['p50_ms']:6.2f} ms  "
+                if "rps" not in c:
+                    continue
+                print(f"{workers} worker(s) {name:16s} {c['rps']:8.0f} req/s  p50 {c['p50_ms']:6.2f} ms  "
                       f"p99 {c['p99_ms']:6.2f} ms  ({c['requests']} requests, non-2xx/3xx {c.get('non_2xx_3xx', 0)})",
                       flush=True)
             print(f"{workers} worker(s) floor/200 = {case['floor_over_200']:.2f}x, floor/304 = "

@@ -23,6 +23,10 @@ class GateSettings:
     max_total_rms_nT : validation |H| against IGRF, RMS [nT]
     max_validation_step_nT : out-and-back step on the validation trial, where it has legs [nT]
     require_validation_trial : refuse to publish without a separate validation trial
+    max_predicted_heading_sigma_deg : the ``full`` model's predicted heading standard deviation
+        from its own parameter uncertainty, worst heading sector [deg]
+    max_full_outlier_fraction : share of one block's residuals the ``full`` fit's robust loss
+        down-weights as outliers [-]
     """
 
     max_sphere_residual_nT: float = 400.0
@@ -32,10 +36,13 @@ class GateSettings:
     max_total_rms_nT: float = 400.0
     max_validation_step_nT: float = 100.0
     require_validation_trial: bool = False
+    max_predicted_heading_sigma_deg: float = 1.0
+    max_full_outlier_fraction: float = 0.25
 
     def __post_init__(self):
         for name in ("max_sphere_residual_nT", "max_swing_residual_deg", "max_heading_rms_deg",
-                     "max_heading_error_deg", "max_total_rms_nT", "max_validation_step_nT"):
+                     "max_heading_error_deg", "max_total_rms_nT", "max_validation_step_nT",
+                     "max_predicted_heading_sigma_deg", "max_full_outlier_fraction"):
             check_positive(name, getattr(self, name))
 
 
@@ -84,6 +91,12 @@ def evaluate_gates(*, sphere, backstep, swing, validation, validation_is_separat
                             "coefficient changes are plausible" if backstep.plausible else "; ".join(implausible)))
     gates.append(_at_most("swing_residual", swing.residual_rms_deg, g.max_swing_residual_deg,
                           "heading residual after the swing fit", "deg"))
+    return gates + _validation_gates(validation, validation_is_separate, g)
+
+
+def _validation_gates(validation, validation_is_separate: bool, g: GateSettings) -> list[GateResult]:
+    """The gates on the validation trial, common to every model."""
+    gates = []
     if validation is None:
         gates.append(GateResult("validation_trial", not g.require_validation_trial, None, None,
                                 "no validation trial was given" + (" and one is required" if g.require_validation_trial
@@ -107,3 +120,35 @@ def evaluate_gates(*, sphere, backstep, swing, validation, validation_is_separat
         gates.append(_at_most("validation_step", abs(validation.step_nT), g.max_validation_step_nT,
                               "validation out-and-back step", "nT"))
     return gates
+
+
+def evaluate_full_gates(fit, validation, validation_is_separate: bool,
+                        settings: GateSettings | None = None) -> list[GateResult]:
+    """All gates of the ``full`` model (calibration/full.py), in a fixed order.
+
+    The fit's own checks — converged, every block's outlier share, the predicted heading
+    sigma in its worst sector, the swing residual after it — then the same validation gates as
+    the paper's model.
+
+    Parameters
+    ----------
+    fit : FullFit
+    validation : ValidationMetrics or None — the full coefficients on the validation trial
+    validation_is_separate : the validation trial is not the out-and-back run itself
+    settings : GateSettings
+    """
+    g = settings or GateSettings()
+    gates = [GateResult("full_fit_converged", bool(fit.converged), float(fit.nfev), None,
+                        f"least squares {'converged' if fit.converged else 'did NOT converge'} after {fit.nfev} "
+                        f"evaluations (status {fit.status}: {fit.message})")]
+    for b in fit.blocks:
+        gates.append(_at_most(f"full_outliers_{b.name}", b.outlier_fraction, g.max_full_outlier_fraction,
+                              f"share of {b.name} residuals down-weighted as outliers", ""))
+    sigmas = [s for _, s in fit.heading_sigma_by_sector_deg]
+    worst = max(sigmas) if sigmas else float("nan")
+    gates.append(_at_most("full_predicted_heading_sigma", worst, g.max_predicted_heading_sigma_deg,
+                          "predicted heading sigma from the fit's uncertainty (worst sector)", "deg"))
+    if fit.swing is not None:
+        gates.append(_at_most("swing_residual", fit.swing.residual_rms_deg, g.max_swing_residual_deg,
+                              "heading residual after the swing fit on the full model", "deg"))
+    return gates + _validation_gates(validation, validation_is_separate, g)

@@ -209,3 +209,267 @@ def calibrate(spin, out_and_back, validation_trial=None, settings: CalibrationSe
     gates = tuple(evaluate_gates(sphere=sphere.fit, backstep=back.result, swing=swing, validation=metrics,
                                  validation_is_separate=validation_trial is not None, settings=settings.gates))
     return CalibrationResult(sphere, back, swing, coefficients, metrics, validation_trial is not None, gates)
+
+
+# --------------------------------------------------------------------------------------------
+# Both models: the paper's and the ``full`` one (issue 8), and the choice between them
+# --------------------------------------------------------------------------------------------
+
+FULL_MODEL = "full"
+
+#: Values of the ``models`` setting: fit both and publish the better, or one model only.
+MODEL_CHOICES = ("both", AXIS_ALIGNED, "full")
+
+
+def check_models(models: str) -> str:
+    if models not in MODEL_CHOICES:
+        from calibration.errors import ParameterError
+        raise ParameterError(f"models must be one of {', '.join(MODEL_CHOICES)}, got {models!r}")
+    return models
+
+
+@dataclass(frozen=True)
+class FullStep:
+    """The ``full`` model's fit, its coefficients, its validation and its gates.
+
+    validation is measured against the GPS course corrected for the water current the fit
+    estimated on the out-and-back run (``current_corrected``): the full model's swing terms
+    are fitted against that course, so the raw course would charge the current to the model.
+    The current is assumed the same on the validation trial (same water, same day).
+    """
+
+    fit: object  # calibration.full.FullFit
+    coefficients: CoefficientSet
+    validation: ValidationMetrics | None
+    validation_is_separate: bool
+    gates: tuple[GateResult, ...]
+    current_corrected: bool = True
+
+    @property
+    def passed(self) -> bool:
+        return all(g.passed for g in self.gates)
+
+    def to_dict(self) -> dict:
+        """The ``full_fit`` step's outputs: the fit, its validation and gates, the coefficients."""
+        return {"fit": self.fit.to_dict(), "coefficients": self.coefficients.to_document_fields(),
+                "validation": None if self.validation is None else self.validation.to_dict(),
+                "validation_is_separate": self.validation_is_separate,
+                "validation_course_corrected_for_current": self.current_corrected,
+                "gates": [g.to_dict() for g in self.gates]}
+
+    def quality(self) -> dict:
+        return full_quality_section(self)
+
+
+def full_quality_section(full: FullStep) -> dict:
+    """The document's ``quality`` object for the ``full`` model."""
+    fit = full.fit
+    v = None if full.validation is None else full.validation.to_dict()
+    sigmas = [s for _, s in fit.heading_sigma_by_sector_deg]
+    return {
+        "model": "full",
+        "full_fit_converged": bool(fit.converged),
+        "full_fit_nfev": int(fit.nfev),
+        "bias_at_rest": [float(x) for x in fit.bias],
+        "site_total_nT": fit.site_total_nT,
+        "site_vertical_nT": fit.site_vertical_nT,
+        "current_north_mps": fit.current_north_mps,
+        "current_east_mps": fit.current_east_mps,
+        "gps_delay_s": fit.gps_delay_s,
+        "blocks": {b.name: {"sigma": b.sigma, "rms": b.rms, "outlier_fraction": b.outlier_fraction, "unit": b.unit}
+                   for b in fit.blocks},
+        "predicted_heading_sigma_max_deg": max(sigmas) if sigmas else None,
+        "predicted_heading_sigma_by_sector_deg": [{"sector_start_deg": s, "sigma_deg": x}
+                                                  for s, x in fit.heading_sigma_by_sector_deg],
+        "swing_residual_deg": None if fit.swing is None else fit.swing.residual_rms_deg,
+        "validation_course_corrected_for_current": full.current_corrected,
+        "validation_heading_rms_deg": None if v is None else v["heading_rms_deg"],
+        "validation_heading_max_deg": None if v is None else v["heading_max_deg"],
+        "validation_total_rms_nT": None if v is None else v["total_rms_error_nT"],
+        "gates_passed": full.passed,
+        "gates": [g.to_dict() for g in full.gates],
+    }
+
+
+def validation_reference(trial, fit):
+    """The trial whose GPS course the models are validated against: with the ``full`` fit,
+    corrected for the water current it estimated (the heading, not the course over ground)."""
+    if fit is None:
+        return trial
+    from calibration.full import current_corrected_course
+    return current_corrected_course(trial, fit.current_north_mps, fit.current_east_mps)
+
+
+def run_full_step(spin, out_and_back, validation_trial=None, *, track=None, fit_settings=None,
+                  settings: CalibrationSettings | None = None) -> FullStep:
+    """The ``full`` model: fit (calibration/full.py), validation and its gates.
+
+    track : TrackReference of the out-and-back run (the back-stepping's, to reuse it)
+
+    Raises CalibrationError when the trials cannot support the fit.
+    """
+    from calibration.full import full_fit
+    from calibration.gates import evaluate_full_gates
+    settings = settings or CalibrationSettings()
+    fit = full_fit(spin, out_and_back, settings=fit_settings, track=track)
+    coefficients = fit.coefficients()
+    separate = validation_trial is not None
+    target = validation_reference(validation_trial if separate else out_and_back, fit)
+    metrics = validate(target, coefficients, None if separate else track)
+    gates = tuple(evaluate_full_gates(fit, metrics, separate, settings.gates))
+    return FullStep(fit, coefficients, metrics, separate, gates, True)
+
+
+@dataclass(frozen=True)
+class ModelChoice:
+    """Which model is published and why.
+
+    metrics : model name → ValidationMetrics on the common reference (the GPS course corrected
+    for the full fit's current when there is a full fit); gates_passed : model → bool.
+    """
+
+    chosen: str
+    reason: str
+    metrics: dict
+    gates_passed: dict
+    full_error: str | None = None
+    models: str = "both"
+
+    def to_dict(self) -> dict:
+        """The ``choose_model`` step's outputs."""
+        out = {"chosen": self.chosen, "reason": self.reason, "models": self.models, "full_error": self.full_error}
+        for name in (AXIS_ALIGNED, "full"):
+            m = self.metrics.get(name)
+            if m is None:
+                out[name] = None if name not in self.gates_passed else {"gates_passed": self.gates_passed[name]}
+                continue
+            d = m.to_dict()
+            out[name] = {"heading_rms_deg": d["heading_rms_deg"], "heading_max_deg": d["heading_max_deg"],
+                         "total_rms_error_nT": d["total_rms_error_nT"], "n_heading_samples": d["n_heading_samples"],
+                         "heading_by_sector": d["heading_by_sector"],
+                         "gates_passed": self.gates_passed.get(name)}
+        return out
+
+
+def _fmt_deg(v) -> str:
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.2f}°"
+
+
+def choose_model(*, paper_coefficients: CoefficientSet, paper_validation: ValidationMetrics | None,
+                 paper_gates, full: FullStep | None, full_error: str | None = None, validation_target=None,
+                 track=None, models: str = "both") -> ModelChoice:
+    """Choose the model to publish.
+
+    Rule: a model whose gates all pass beats one whose gates fail; between models alike in
+    that, the one that validates better (:func:`calibration.full.compare_models`: lower
+    validation heading RMS, then |H| RMS, ties to the axis-aligned). Both are measured on the
+    same reference: the validation trial (``validation_target``; the out-and-back run with its
+    ``track`` when there is none) with its GPS course corrected for the full fit's current.
+    Without a full fit (refused, or ``models="axis-aligned"``) the paper's model is chosen; with
+    ``models="full"`` the full model is chosen whenever its fit succeeded.
+    """
+    from calibration.full import compare_models
+    check_models(models)
+    paper_ok = all(g.passed for g in paper_gates)
+    if full is None:
+        why = (f"the full fit was refused ({full_error}); the paper's model is used alone" if full_error
+               else f"models={models!r}: only the paper's model was fitted")
+        metrics = {} if paper_validation is None else {AXIS_ALIGNED: paper_validation}
+        return ModelChoice(AXIS_ALIGNED, why, metrics, {AXIS_ALIGNED: paper_ok}, full_error, models)
+    paper_metrics = paper_validation
+    if validation_target is not None:
+        paper_metrics = validate(validation_reference(validation_target, full.fit), paper_coefficients, track)
+    metrics = {AXIS_ALIGNED: paper_metrics, "full": full.validation}
+    passed = {AXIS_ALIGNED: paper_ok, "full": full.passed}
+    figures = (f"validation heading RMS {_fmt_deg(paper_metrics.heading_rms_deg)} (axis-aligned) against "
+               f"{_fmt_deg(full.validation.heading_rms_deg)} (full), GPS course corrected for the "
+               f"{np.hypot(full.fit.current_north_mps, full.fit.current_east_mps):.2f} m/s current; |H| RMS "
+               f"{paper_metrics.total_rms_error_nT:.1f} against {full.validation.total_rms_error_nT:.1f} nT")
+    if models == "full":
+        return ModelChoice("full", f"models='full': the full model is published; {figures}", metrics, passed,
+                           None, models)
+    candidates = [k for k in metrics if passed[k]] or list(metrics)
+    chosen = compare_models({k: metrics[k] for k in candidates})
+    if len(candidates) == 1:
+        other = AXIS_ALIGNED if chosen == "full" else "full"
+        why = f"{chosen}: the only model whose gates pass ({other} fails them); {figures}"
+    else:
+        verdict = "every gate passes for both" if paper_ok else "both fail gates"
+        why = f"{chosen} validates better ({verdict}): {figures}"
+    return ModelChoice(chosen, why, metrics, passed, None, models)
+
+
+@dataclass(frozen=True)
+class BothResult:
+    """The paper's calibration, the full model's (or why it was refused) and the choice."""
+
+    paper: CalibrationResult
+    full: FullStep | None
+    full_error: str | None
+    choice: ModelChoice
+
+    @property
+    def chosen(self) -> str:
+        return self.choice.chosen
+
+    @property
+    def coefficients(self) -> CoefficientSet:
+        return self.full.coefficients if self.chosen == "full" else self.paper.coefficients
+
+    @property
+    def gates(self) -> tuple[GateResult, ...]:
+        return self.full.gates if self.chosen == "full" else self.paper.gates
+
+    @property
+    def passed(self) -> bool:
+        return all(g.passed for g in self.gates)
+
+    def quality(self) -> dict:
+        q = self.full.quality() if self.chosen == "full" else self.paper.quality()
+        q["model_choice"] = self.choice.to_dict()
+        return q
+
+    def to_record(self) -> dict:
+        """The paper's step outputs plus ``full_fit`` and ``choose_model``."""
+        record = self.paper.to_record()
+        record["full_fit"] = {"error": self.full_error} if self.full is None else self.full.to_dict()
+        record["choose_model"] = self.choice.to_dict()
+        record["coefficients"] = self.coefficients.to_document_fields()
+        return record
+
+    def document(self, *, vehicle_id: str, trials: dict) -> dict:
+        """The chosen model's SPEC §11 document (without version, status, created_at)."""
+        return coefficient_document(vehicle_id=vehicle_id, coefficients=self.coefficients,
+                                    reference=self.paper.backstep.reference, quality=self.quality(), trials=trials)
+
+
+def calibrate_both(spin, out_and_back, validation_trial=None, settings: CalibrationSettings | None = None, *,
+                   models: str = "both", fit_settings=None) -> BothResult:
+    """Both models end to end, and the one to publish (issue 8).
+
+    The paper's method (:func:`calibrate`), then the ``full`` model (:func:`run_full_step`,
+    reusing the back-stepping's IGRF track), then :func:`choose_model`. A full fit the data
+    cannot support (CalibrationError) leaves the paper's model alone, with the reason recorded.
+
+    models : "both" (default), "axis-aligned" (the full fit is skipped) or "full" (published
+        whenever its fit succeeds)
+    fit_settings : FullFitSettings
+
+    Raises CalibrationError when the paper's method cannot be computed from the data.
+    """
+    check_models(models)
+    settings = settings or CalibrationSettings()
+    paper = calibrate(spin, out_and_back, validation_trial, settings)
+    full, error = None, None
+    if models != AXIS_ALIGNED:
+        try:
+            full = run_full_step(spin, out_and_back, validation_trial, track=paper.backstep.track,
+                                 fit_settings=fit_settings, settings=settings)
+        except CalibrationError as e:
+            error = f"{type(e).__name__}: {e}"
+    separate = validation_trial is not None
+    choice = choose_model(paper_coefficients=paper.coefficients, paper_validation=paper.validation,
+                          paper_gates=paper.gates, full=full, full_error=error,
+                          validation_target=validation_trial if separate else out_and_back,
+                          track=None if separate else paper.backstep.track, models=models)
+    return BothResult(paper, full, error, choice)
