@@ -38,6 +38,13 @@ def calibration_markdown(outcome: dict) -> str:
                                                             if outcome.get("reused") else ""), ""]
     if outcome.get("reasons"):
         lines += ["Reasons:", ""] + [f"- {r}" for r in outcome["reasons"]] + [""]
+    if doc.get("model"):
+        choice = quality.get("model_choice") or {}
+        lines += [f"Model **{doc['model']}**" + (f" — {choice['reason']}" if choice.get("reason") else ""), ""]
+    if doc.get("soft_iron") is not None:
+        lines += ["| W [nT / sensor unit] | x | y | z |", "|---|---|---|---|"]
+        lines += [f"| {a} | " + " | ".join(_fmt(v, 6) for v in row) + " |" for a, row in zip("xyz", doc["soft_iron"])]
+        lines += [""]
     if doc.get("bias") is not None:
         lines += ["| axis | bias [sensor units] | scale [sensor units / nT] |", "|---|---|---|"]
         lines += [f"| {a} | {_fmt(b, 6)} | {_fmt(s, 6)} |" for a, b, s in zip("xyz", doc["bias"], doc["scale"])]

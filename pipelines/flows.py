@@ -26,18 +26,21 @@ from calibration.errors import CalibrationError
 from calibration.method import CalibrationSettings
 from pipelines.artifacts import publish_run_artifacts
 from pipelines.settings import get_settings
-from pipelines.tasks import (TASK_OPTIONS, backstep_task, coefficients_of, gates_task, home_str, open_store,
-                             resolve_trials_task, start_run_task, sphere_fit_task, store_refusal_task, store_version_task,
-                             swing_task, trial_scope, validate_task)
+from pipelines.tasks import (TASK_OPTIONS, backstep_task, choose_model_task, coefficients_of, full_fit_task, gates_task,
+                             home_str, open_store, resolve_trials_task, start_run_task, sphere_fit_task,
+                             store_refusal_task, store_version_task, swing_task, trial_scope, validate_task)
 from storage.store import Store
 
-STEP_ORDER = ("sphere_fit", "backstep", "swing_fit", "validation", "gates", "coefficients")
+#: The steps of a run with both models (MAGCAL_MODELS=both or full); with axis-aligned only,
+#: ``full_fit`` is left out.
+STEP_ORDER = ("sphere_fit", "backstep", "swing_fit", "validation", "gates", "full_fit", "choose_model", "coefficients")
 
 
-def input_key(trials: dict, settings: CalibrationSettings) -> str:
-    """SHA-256 of the trial ids and every setting: equal keys mean the same calibration."""
-    text = json.dumps({"trials": {k: trials[k] for k in sorted(trials)}, "settings": settings.to_dict()},
-                      sort_keys=True, default=str)
+def input_key(trials: dict, settings: CalibrationSettings, models: str = "both") -> str:
+    """SHA-256 of the trial ids, every setting and the models fitted: equal keys mean the same
+    calibration."""
+    text = json.dumps({"trials": {k: trials[k] for k in sorted(trials)}, "settings": settings.to_dict(),
+                       "models": models}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -56,8 +59,10 @@ def _reused(found: dict) -> dict:
 def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out_and_back_trial: str | None = None,
                       validation_trial: str | None = None, tolerance_nt: float | None = None,
                       home: str | None = None) -> dict:
-    """Calibrate one vehicle: sphere fit → back-stepping → swing fit → validation → gates → a
-    new coefficient version (published if every gate passes, else rejected with its reasons).
+    """Calibrate one vehicle: sphere fit → back-stepping → swing fit → validation → gates, then
+    the full model (issue 8; MAGCAL_MODELS) and the choice between them → a new coefficient
+    version of the chosen model (published if every one of its gates passes, else rejected with
+    its reasons). A full fit the data cannot support leaves the paper's model alone.
 
     Parameters
     ----------
@@ -75,9 +80,10 @@ def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out
     home = home_str(home)
     started = time.perf_counter()
     settings = calibration_settings(tolerance_nt)
+    models = get_settings().models
     trials = resolve_trials_task(home, vehicle_id, calibration_trial, out_and_back_trial, validation_trial)
-    key = input_key(trials, settings)
-    started_run = start_run_task(home, vehicle_id, trials, key, {"settings": settings.to_dict()})
+    key = input_key(trials, settings, models)
+    started_run = start_run_task(home, vehicle_id, trials, key, {"settings": settings.to_dict(), "models": models})
     if "previous" in started_run:
         found = started_run["previous"]
         logger.info("these inputs were calibrated before: version %s (%s); nothing new is stored",
@@ -94,11 +100,23 @@ def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out
             swing = swing_task(home, run_id, trials["out_and_back"], back.result.bias, back.result.scale, settings)
             step = "validation"
             target = trials.get("validation", trials["out_and_back"])
-            metrics = validate_task(home, run_id, target, trials["out_and_back"], coefficients_of(back, swing))
+            paper = coefficients_of(back, swing)
+            metrics = validate_task(home, run_id, target, trials["out_and_back"], paper)
             step = "gates"
             gates = gates_task(home, run_id, sphere, back, swing, metrics, "validation" in trials, settings)
+            full, full_error = None, None
+            if models != "axis-aligned":
+                step = "full_fit"
+                try:
+                    full = full_fit_task(home, run_id, trials["calibration"], trials["out_and_back"], target, settings)
+                except CalibrationError as e:  # the paper's model alone, with the reason recorded
+                    full_error = f"{type(e).__name__}: {e}"
+            step = "choose_model"
+            choice = choose_model_task(home, run_id, target, trials["out_and_back"], paper, metrics, gates, full,
+                                       full_error, models)
             step = "coefficients"
-            outcome = store_version_task(home, run_id, vehicle_id, trials, key, sphere, back, swing, metrics, gates)
+            outcome = store_version_task(home, run_id, vehicle_id, trials, key, sphere, back, swing, metrics, gates,
+                                         full, choice)
         except CalibrationError as e:
             outcome = store_refusal_task(home, run_id, vehicle_id, trials, key, step, str(e))
         except BaseException as e:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 from functools import lru_cache
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -43,6 +44,7 @@ class MagcalSettings(BaseSettings):
     gps_delay_s: float = Field(default=2.0, ge=0, le=60, description="GPS course delay [s]")
     estimate_gps_delay: bool = Field(default=False, description="Estimate the GPS delay from the data instead")
     min_excitation: float = Field(default=0.15, ge=0, le=2, description="Smallest per-axis excitation of the spin test [-]")
+    models: Literal["both", "axis-aligned", "full"] = Field(default="both", description="Models to fit: both (publish the one that validates better), axis-aligned (the paper's only) or full")
 
     # The quality gates
     gate_max_sphere_residual_nt: float = Field(default=400.0, gt=0, description="Spin-test |H| residual after the sphere fit [nT]")
@@ -52,6 +54,8 @@ class MagcalSettings(BaseSettings):
     gate_max_total_rms_nt: float = Field(default=400.0, gt=0, description="Validation |H| RMS against IGRF [nT]")
     gate_max_validation_step_nt: float = Field(default=100.0, gt=0, description="Validation out-and-back step [nT]")
     gate_require_validation_trial: bool = Field(default=False, description="Refuse to publish without a separate validation trial")
+    gate_max_predicted_heading_sigma_deg: float = Field(default=1.0, gt=0, description="Full model: predicted heading sigma from its own uncertainty, worst sector [deg]")
+    gate_max_full_outlier_fraction: float = Field(default=0.25, gt=0, description="Full model: share of a block's residuals down-weighted as outliers [-]")
 
     # Drift checks of published coefficients on mission logs
     drift_max_heading_rms_deg: float = Field(default=3.0, gt=0, description="Mission heading RMS against GPS course that flags drift [deg]")
@@ -69,6 +73,8 @@ class MagcalSettings(BaseSettings):
             max_total_rms_nT=self.gate_max_total_rms_nt,
             max_validation_step_nT=self.gate_max_validation_step_nt,
             require_validation_trial=self.gate_require_validation_trial,
+            max_predicted_heading_sigma_deg=self.gate_max_predicted_heading_sigma_deg,
+            max_full_outlier_fraction=self.gate_max_full_outlier_fraction,
         )
 
     def calibration_settings(self, **overrides) -> CalibrationSettings:

@@ -7,7 +7,9 @@ the validation do not re-read the 3.6 M-sample out-and-back run the back-steppin
 
 Each step records its inputs and outputs in the calibration run (``Store.record_run_step``)
 under the names and values of :meth:`calibration.method.CalibrationResult.to_record`:
-``sphere_fit``, ``backstep``, ``swing_fit``, ``validation``, ``gates``, ``coefficients``.
+``sphere_fit``, ``backstep``, ``swing_fit``, ``validation``, ``gates``, ``coefficients`` — and,
+with the full model (issue 8), of :meth:`calibration.method.BothResult.to_record`: ``full_fit``
+and ``choose_model``.
 A step the data cannot support records ``{"error": ...}`` and raises its CalibrationError.
 
 Prefect settings common to every task: no result persistence and no input hashing
@@ -34,8 +36,9 @@ from calibration.backstep import BackstepResult
 from calibration.coefficients import AXIS_ALIGNED, CoefficientSet
 from calibration.errors import CalibrationError
 from calibration.gates import GateResult, evaluate_gates
-from calibration.method import (CalibrationSettings, SphereStep, coefficient_document, quality_section,
-                                run_backstep_step, run_sphere_step, run_swing_step)
+from calibration.method import (FULL_MODEL, CalibrationSettings, FullStep, ModelChoice, SphereStep, choose_model,
+                                coefficient_document, full_quality_section, quality_section, run_backstep_step,
+                                run_full_step, run_sphere_step, run_swing_step)
 from calibration.reference import ReferenceField
 from calibration.swing import SwingFit
 from calibration.trial import TrialData
@@ -299,15 +302,68 @@ def gates_task(home: str, run_id: str, sphere: SphereStep, backstep: BackstepSum
     return gates
 
 
+@task(name="full_fit", **TASK_OPTIONS)
+def full_fit_task(home: str, run_id: str, calibration_id: str, out_and_back_id: str, target_id: str,
+                  settings: CalibrationSettings) -> FullStep:
+    """The ``full`` model (issue 8): the joint fit of W and the biases on the spin test and the
+    out-and-back run, its validation and its gates. The fit decimates the trials itself and
+    reuses the back-stepping's IGRF track; a refusal is recorded and raised."""
+    separate = target_id != out_and_back_id
+    inputs = {"calibration": calibration_id, "out_and_back": out_and_back_id, "validation": target_id,
+              "separate": separate}
+    with timed_step("full_fit", f"spin test {calibration_id} and out-and-back {out_and_back_id}") as clock:
+        spin = load_trial(home, calibration_id)
+        run = load_trial(home, out_and_back_id)
+        validation = load_trial(home, target_id) if separate else None
+        try:
+            step = run_full_step(spin, run, validation, track=_recall(home, ("track", out_and_back_id)),
+                                 settings=settings)
+        except CalibrationError as e:
+            record_refusal(home, run_id, "full_fit", inputs, e, _elapsed(clock))
+            raise
+        open_store(home).record_run_step(run_id, "full_fit", inputs, step.to_dict(), _elapsed(clock))
+        failed = [g.name for g in step.gates if not g.passed]
+        get_run_logger().info("full_fit: %s after %d evaluations, validation heading RMS %.2f deg, gates %s",
+                              "converged" if step.fit.converged else "NOT converged", step.fit.nfev,
+                              step.validation.heading_rms_deg, "all passed" if not failed else "failed: " + ", ".join(failed))
+    return step
+
+
+@task(name="choose_model", **TASK_OPTIONS)
+def choose_model_task(home: str, run_id: str, target_id: str, out_and_back_id: str, paper_coefficients: CoefficientSet,
+                      paper_validation: ValidationMetrics | None, paper_gates: tuple[GateResult, ...],
+                      full: FullStep | None, full_error: str | None, models: str) -> ModelChoice:
+    """The model to publish (:func:`calibration.method.choose_model`), recorded with its reason."""
+    separate = target_id != out_and_back_id
+    inputs = {"models": models, "validation": target_id, "separate": separate}
+    with timed_step("choose_model") as clock:
+        target = load_trial(home, target_id) if full is not None else None
+        track = None if separate else _recall(home, ("track", target_id))
+        choice = choose_model(paper_coefficients=paper_coefficients, paper_validation=paper_validation,
+                              paper_gates=paper_gates, full=full, full_error=full_error, validation_target=target,
+                              track=track, models=models)
+        open_store(home).record_run_step(run_id, "choose_model", inputs, choice.to_dict(), _elapsed(clock))
+    get_run_logger().info("choose_model: %s — %s", choice.chosen, choice.reason)
+    return choice
+
+
 @task(name="store_version", **TASK_OPTIONS)
 def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, input_key: str,
                        sphere: SphereStep, backstep: BackstepSummary, swing: SwingFit,
-                       validation: ValidationMetrics | None, gates: tuple[GateResult, ...]) -> dict:
-    """A new coefficient version: published if every gate passed, else rejected with the
-    failed gates' reasons; the run is finished with its outcome."""
+                       validation: ValidationMetrics | None, gates: tuple[GateResult, ...],
+                       full: FullStep | None = None, choice: ModelChoice | None = None) -> dict:
+    """A new coefficient version of the chosen model (the paper's without a ``choice``):
+    published if every one of that model's gates passed, else rejected with the failed gates'
+    reasons; the run is finished with its outcome."""
     with timed_step("coefficients") as clock:
-        coefficients = coefficients_of(backstep, swing)
-        quality = quality_section(sphere, backstep, swing, validation, gates)
+        if choice is not None and choice.chosen == FULL_MODEL:
+            coefficients, gates = full.coefficients, full.gates
+            quality = full_quality_section(full)
+        else:
+            coefficients = coefficients_of(backstep, swing)
+            quality = quality_section(sphere, backstep, swing, validation, gates)
+        if choice is not None:
+            quality["model_choice"] = choice.to_dict()
         document = coefficient_document(vehicle_id=vehicle_id, coefficients=coefficients, reference=backstep.reference,
                                         quality=quality, trials=trials)
         document["run_id"] = run_id
@@ -322,7 +378,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                          gates=[g.to_dict() for g in gates], version=stored["version"])
     get_run_logger().info("version %s of %s stored as %s", stored["version"], vehicle_id, stored["status"])
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": stored["status"],
-            "reasons": reasons, "document": stored, "reused": False,
+            "reasons": reasons, "document": stored, "reused": False, "model": coefficients.model,
             "passes": [p.to_dict() for p in backstep.result.passes]}
 
 
@@ -353,5 +409,5 @@ def home_str(home) -> str:
 
 
 __all__ = ["TASK_OPTIONS", "load_trial", "trial_scope", "resolve_trials_task", "sphere_fit_task",
-           "backstep_task", "swing_task", "validate_task", "gates_task", "store_version_task", "store_refusal_task",
+           "backstep_task", "swing_task", "validate_task", "gates_task", "full_fit_task", "choose_model_task", "store_version_task", "store_refusal_task",
            "BackstepSummary", "coefficients_of", "home_str", "open_store", "start_run_task"]

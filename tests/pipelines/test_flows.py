@@ -51,8 +51,65 @@ def test_run_records_every_step_and_every_pass(calibrated):
     assert steps["validation"]["inputs"]["separate"] is True
     assert steps["validation"]["outputs"]["trial_id"] == trials["validation"]["trial_id"]
     assert all(g["passed"] for g in steps["gates"]["outputs"])
-    assert steps["coefficients"]["outputs"]["bias"] == run["passes"][-1]["bias"]
+    chosen = steps["choose_model"]["outputs"]["chosen"]
+    if chosen == "axis-aligned":
+        assert steps["coefficients"]["outputs"]["bias"] == run["passes"][-1]["bias"]
+    else:
+        assert steps["coefficients"]["outputs"]["bias"] == steps["full_fit"]["outputs"]["fit"]["bias_underway"]
     assert all(s["duration_s"] >= 0 for s in run["steps"])
+
+
+def test_run_records_both_models_and_publishes_the_chosen_one(calibrated):
+    home, _, trials, outcome = calibrated
+    store = Store.open(home)
+    run = store.get_run(outcome["run_id"])
+    steps = {s["step"]: s for s in run["steps"]}
+    full = steps["full_fit"]["outputs"]
+    assert len(full["fit"]["W"]) == 3 and full["fit"]["converged"]
+    assert full["validation"]["trial_id"] == trials["validation"]["trial_id"]
+    assert full["gates"] and all(g["passed"] for g in full["gates"])
+    assert "covariance" in full["fit"] and full["fit"]["heading_sigma_by_sector_deg"]
+    choice = steps["choose_model"]["outputs"]
+    assert choice["chosen"] in ("axis-aligned", "full") and choice["reason"]
+    for name in ("axis-aligned", "full"):
+        assert choice[name]["heading_rms_deg"] < 1.0 and choice[name]["gates_passed"] is True
+    served = store.read_published_document("AUV-01")
+    assert served["model"] == choice["chosen"] == outcome["model"]
+    assert served["quality"]["model_choice"]["chosen"] == choice["chosen"]
+    if choice["chosen"] == "full":
+        assert len(served["soft_iron"]) == 3 and served["quality"]["model"] == "full"
+        assert served["bias"] == full["fit"]["bias_underway"]
+    assert run["parameters"]["models"] == "both"
+
+
+def test_input_key_includes_the_models():
+    from calibration.method import CalibrationSettings
+    from pipelines.flows import input_key
+    trials = {"calibration": "a", "out_and_back": "b"}
+    keys = {input_key(trials, CalibrationSettings(), m) for m in ("both", "axis-aligned", "full")}
+    assert len(keys) == 3
+
+
+def test_a_refused_full_fit_publishes_the_papers_model(tmp_path, axis_aligned_set, monkeypatch):
+    import calibration.full
+    from calibration.errors import CalibrationError
+
+    def refuse(*args, **kwargs):
+        raise CalibrationError("the full fit gave a singular W; the trials do not determine the model")
+
+    monkeypatch.setattr(calibration.full, "full_fit", refuse)
+    _, files = axis_aligned_set
+    home = str(tmp_path)
+    for kind in ("calibration", "out_and_back"):
+        ingest_trial(str(files[kind]), "AUV-21", kind, home=home)
+    outcome = calibrate_vehicle("AUV-21", home=home)
+    assert outcome["status"] == "published" and outcome["model"] == "axis-aligned"
+    run = Store.open(home).get_run(outcome["run_id"])
+    steps = {s["step"]: s["outputs"] for s in run["steps"]}
+    assert [s["step"] for s in run["steps"]] == list(STEP_ORDER)
+    assert "singular W" in steps["full_fit"]["error"]
+    assert steps["choose_model"]["chosen"] == "axis-aligned" and "refused" in steps["choose_model"]["reason"]
+    assert Store.open(home).read_published_document("AUV-21")["model"] == "axis-aligned"
 
 
 def test_rerun_on_same_inputs_adds_no_version(calibrated):
