@@ -40,6 +40,9 @@ PAPER_PITCH_DEG = 10.0
 #: Figure names, in page order (also the names of ``GET .../report/figures/{name}.png``).
 FIGURE_NAMES = ("spin_magnitude", "spin_attitude", "out_and_back_magnitude", "convergence",
                 "navigation_components", "heading_time", "heading_error", "field_clouds", "validation")
+#: Figures of a run that also fitted the ``full`` model (a ``full_fit`` step, issue 8).
+MODEL_FIGURE_NAMES = ("model_comparison",)
+MODEL_NAMES = ("axis-aligned", "full")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -151,9 +154,28 @@ class RunView:
         if self.run.get("error"):
             out.append(str(self.run["error"]))
         for name, s in self.steps.items():
+            if name == "full_fit":  # a refused full fit leaves the paper's model; it does not refuse the run
+                continue
             if isinstance(s, dict) and s.get("error") and str(s["error"]) not in out:
                 out.append(f"{name}: {s['error']}")
         return out
+
+    @property
+    def full_fit(self) -> dict | None:
+        """The ``full_fit`` step's outputs (``{"fit", "validation", "gates", ...}`` or ``{"error"}``)."""
+        s = self.steps.get("full_fit")
+        return s if isinstance(s, dict) and (s.get("fit") or s.get("error")) else None
+
+    @property
+    def model_choice(self) -> dict | None:
+        s = self.steps.get("choose_model")
+        return s if isinstance(s, dict) and s.get("chosen") else None
+
+    @property
+    def _paper_coefficient_step(self) -> dict:
+        """The ``coefficients`` step when it holds the paper's model (not the full model's)."""
+        c = _d(self.steps.get("coefficients"))
+        return {} if c.get("model") == "full" else c
 
     # -- coefficients by stage --------------------------------------------------------------
     @property
@@ -164,7 +186,8 @@ class RunView:
 
     @property
     def final_coefficients(self):
-        for src in (self.steps.get("coefficients"), _d(self.backstep).get("result"), self.document):
+        doc = self.document if _d(self.document).get("model") != "full" else None
+        for src in (self._paper_coefficient_step, _d(self.backstep).get("result"), doc):
             src = _d(src)
             b, s = _vec(src.get("bias")), _vec(src.get("scale"))
             if b and s and min(s) > 0:
@@ -173,16 +196,18 @@ class RunView:
 
     @property
     def swing_terms(self) -> dict | None:
-        for src in (_d(self.steps.get("coefficients")).get("swing_rad"), _d(self.swing).get("terms"),
-                    _d(self.document).get("swing_rad")):
+        doc = self.document if _d(self.document).get("model") != "full" else None
+        for src in (self._paper_coefficient_step.get("swing_rad"), _d(self.swing).get("terms"),
+                    _d(doc).get("swing_rad")):
             if isinstance(src, dict) and src:
                 return {k: float(src.get(k) or 0.0) for k in SWING_TERMS}
         return None
 
     @property
     def gps_delay_s(self) -> float:
-        for v in (_d(self.steps.get("coefficients")).get("gps_delay_s"), _d(self.swing).get("gps_delay_s"),
-                  _d(self.document).get("gps_delay_s")):
+        doc = self.document if _d(self.document).get("model") != "full" else None
+        for v in (self._paper_coefficient_step.get("gps_delay_s"), _d(self.swing).get("gps_delay_s"),
+                  _d(doc).get("gps_delay_s")):
             if finite(v):
                 return float(v)
         return 2.0
@@ -792,6 +817,64 @@ def fig_validation(view: RunView, ts: TrialSeries) -> bytes:
     return P.figure_png(fig)
 
 
+def model_coefficients(view: RunView) -> dict:
+    """Model name → CoefficientSet of both models, from the run's steps (what exists)."""
+    from calibration.coefficients import CoefficientSet
+    out = {}
+    final, terms = view.final_coefficients, view.swing_terms
+    if final is not None and terms is not None:
+        out["axis-aligned"] = CoefficientSet(tuple(final[0]), tuple(final[1]), dict(terms), "axis-aligned", None,
+                                             view.gps_delay_s)
+    coef = _d(_d(view.full_fit).get("coefficients"))
+    if coef.get("soft_iron"):
+        out["full"] = CoefficientSet.from_document(coef)
+    return out
+
+
+def model_heading_errors(view: RunView, trial) -> dict:
+    """Model name → (corrected heading [deg], heading − reference course [deg]) on ``trial``'s
+    straight surface running; the course corrected for the full fit's current when the run's
+    validation of the models was (so both models are drawn against the reference they were
+    chosen on)."""
+    from calibration.full import current_corrected_course
+    from calibration.validation import heading_errors_deg
+    full = _d(view.full_fit)
+    fit = _d(full.get("fit"))
+    if full.get("validation_course_corrected_for_current") and finite(fit.get("current_north_mps")):
+        trial = current_corrected_course(trial, float(fit["current_north_mps"]), float(fit.get("current_east_mps") or 0.0))
+    out = {}
+    for name, c in model_coefficients(view).items():
+        err, psi = heading_errors_deg(trial, c)
+        out[name] = (np.mod(psi, 360.0), err)
+    return out
+
+
+_MODEL_COLOR = {"axis-aligned": "#e08214", "full": "#2166ac"}
+
+
+@P.style
+def fig_model_comparison(view: RunView, trial) -> bytes:
+    series = model_heading_errors(view, trial)
+    fig, axes = P.new_figure(1, 1, height_in=4.2, right=P.LEGEND_MARGIN_IN)
+    ax = axes[0, 0]
+    ax.axhline(0, color="#333", lw=0.6)
+    chosen = _d(view.model_choice).get("chosen")
+    for name, (psi, err) in series.items():
+        if not err.size:
+            continue
+        i = P.stride_indices(err.size)
+        rms = float(np.sqrt(np.mean(err ** 2)))
+        ax.plot(psi[i], err[i], ".", ms=1.6, color=_MODEL_COLOR.get(name), alpha=0.7,
+                label=f"{name}{' (chosen)' if name == chosen else ''}: RMS {rms:.2f}°")
+    ax.set_xlim(0, 360)
+    ax.set_xticks(range(0, 361, 45))
+    ax.set_xlabel("corrected heading ψ [deg]")
+    ax.set_ylabel("heading − reference course [deg]")
+    ax.set_title(f"Both models on trial {trial.trial_id or ''}: heading error against heading")
+    P.legend_outside(ax, markerscale=5)
+    return P.figure_png(fig)
+
+
 # ---------------------------------------------------------------------------------------------
 # Building the figure set
 # ---------------------------------------------------------------------------------------------
@@ -881,6 +964,17 @@ def _figure_set(view: RunView, trials) -> list[tuple[str, str, bytes | None, str
             "central section) and calibrated (bottom, nT, with the sphere |H| = H0). The spin test (orange) covers "
             "only a band of the sphere — the limited excitation the back-stepping compensates.",
             fig_field_clouds, view, spin, oab)
+    full = _d(view.full_fit)
+    model_trial = val_t if full.get("validation_is_separate") else oab_t
+    if full.get("fit") and model_trial is not None:
+        add("model_comparison", "Both models: heading error against heading",
+            "The heading error of the paper's axis-aligned model (orange) and the full model (blue) on "
+            + ("the validation trial" if full.get("validation_is_separate") else "the out-and-back run")
+            + "'s straight surface running, against GPS course"
+            + (" corrected for the water current the full fit estimated (the reference the models were chosen on)"
+               if full.get("validation_course_corrected_for_current") else "")
+            + ". A heading-dependent pattern left in one model is what it cannot describe.",
+            fig_model_comparison, view, model_trial)
     if val is not None and has_final:
         add("validation", "Validation trial: |H| and heading against the references",
             "The final coefficients applied to the separate validation trial: |H| against H0 and the corrected "
@@ -1098,7 +1192,10 @@ def _coefficient_section(view: RunView) -> str:
         rows.append(row)
     coef = _d(view.steps.get("coefficients")) or _d(view.document)
     terms = view.swing_terms
-    extra = [("model", coef.get("model", "axis-aligned")), ("GPS delay", f"{fmt(view.gps_delay_s, 2)} s")]
+    model = coef.get("model", "axis-aligned")
+    if model == "full":  # the table is the paper's model; the published full model is in its own section
+        model = "axis-aligned (the published model is the full one: see the models section)"
+    extra = [("model", model), ("GPS delay", f"{fmt(view.gps_delay_s, 2)} s")]
     if terms:
         extra.append(("swing A..E [rad]", ", ".join(f"{k} = {fmt(terms[k], 5)}" for k in SWING_TERMS)))
     doc_ref = _d(_d(view.document).get("reference_field"))
@@ -1109,6 +1206,93 @@ def _coefficient_section(view: RunView) -> str:
                    "final scale [sensor units/nT]"], rows, numeric=(1, 2, 3, 4)) + kv_table(extra)
             + '<p class="note">A vehicle applies H = (raw − bias) / scale per axis, the tilt-compensated heading '
             "ψ_mag, then ψ = ψ_mag + A + B sin ψ_mag + C cos ψ_mag + D sin 2ψ_mag + E cos 2ψ_mag.</p>")
+
+
+def _model_validation(view: RunView, name: str) -> dict:
+    """A model's validation figures as the choice compared them, else its own step's."""
+    c = _d(_d(view.model_choice).get(name))
+    if c.get("heading_rms_deg") is not None or c.get("total_rms_error_nT") is not None:
+        return c
+    return _d(view.validation) if name == "axis-aligned" else _d(_d(view.full_fit).get("validation"))
+
+
+def _models_section(view: RunView) -> str:
+    """Both models side by side (runs with a ``full_fit`` step)."""
+    full = _d(view.full_fit)
+    choice = _d(view.model_choice)
+    chosen = choice.get("chosen")
+    out = []
+    if choice:
+        out.append(f"<p>Published model: {badge(chosen, 'ok')} — {esc(choice.get('reason'))}</p>")
+    if full.get("error"):
+        out.append(f'<p class="note">The full fit was refused: {esc(full["error"])}. The paper\'s model is used '
+                   "alone.</p>")
+    gates = {"axis-aligned": [g for g in (view.steps.get("gates") or []) if isinstance(g, dict)],
+             "full": [g for g in full.get("gates") or [] if isinstance(g, dict)]}
+    fit = _d(full.get("fit"))
+    sectors = {"full": {s.get("sector_start_deg"): s.get("sigma_deg") for s in fit.get("heading_sigma_by_sector_deg") or []
+                        if isinstance(s, dict)}}
+    names = [n for n in MODEL_NAMES if n == "axis-aligned" or fit]
+    heads = ["", *[esc(n) + (" ★ chosen" if n == chosen else "") for n in names]]
+    rows = []
+
+    def row(label, values):
+        rows.append([esc(label), *values])
+
+    vals = {n: _model_validation(view, n) for n in names}
+    row("validation heading RMS [deg]", [esc(fmt(vals[n].get("heading_rms_deg"), 2)) for n in names])
+    row("validation heading max [deg]", [esc(fmt(vals[n].get("heading_max_deg"), 2)) for n in names])
+    row("validation |H| RMS [nT]", [esc(fmt(vals[n].get("total_rms_error_nT"), 1)) for n in names])
+    starts = sorted(sectors["full"]) if fit else []
+    for s0 in starts:
+        row(f"predicted heading σ {fmt(s0, 0)}°–{fmt((s0 or 0) + 45, 0)}° [deg]",
+            ["—" if n == "axis-aligned" else esc(fmt(sectors[n].get(s0), 3)) for n in names])
+    row("gates", [(badge("pass", "ok") if gates[n] and all(g.get("passed") for g in gates[n]) else badge("FAIL", "bad"))
+                  + " " + esc(", ".join(g.get("name") for g in gates[n] if not g.get("passed"))) for n in names])
+    out.append(table(heads, rows, numeric=tuple(range(1, len(heads)))))
+    if choice:
+        out.append('<p class="note">Both models validated on the same reference'
+                   + (": GPS course corrected for the current the full fit estimated" if full.get(
+                       "validation_course_corrected_for_current") else "")
+                   + ". The rule: a model whose gates pass beats one whose gates fail, then the lower heading RMS, "
+                   "then the lower |H| RMS, ties to the axis-aligned model.</p>")
+    if fit:
+        w = fit.get("W") or []
+        out.append("<h3>Full model coefficients: H = W (raw − b)</h3>")
+        out.append(table(["W [nT / sensor unit]", "x", "y", "z"],
+                         [[esc(a), *[esc(fmt_sig(v, 6)) for v in (r or [])]] for a, r in zip(AXES, w)],
+                         numeric=(1, 2, 3)))
+        br, bu = _vec(fit.get("bias_at_rest")) or [None] * 3, _vec(fit.get("bias_underway")) or [None] * 3
+        out.append(table(["axis", "bias at rest (spin test) [sensor units]", "bias under way (published) [sensor units]"],
+                         [[esc(a), esc(fmt(br[i], 1)), esc(fmt(bu[i], 1))] for i, a in enumerate(AXES)],
+                         numeric=(1, 2)))
+        sd = _d(fit.get("parameter_sd"))
+        cn, ce = fit.get("current_north_mps"), fit.get("current_east_mps")
+        speed = math.hypot(cn, ce) if finite(cn) and finite(ce) else None
+        toward = math.degrees(math.atan2(ce, cn)) % 360 if speed else None
+        terms = _d(_d(full.get("coefficients")).get("swing_rad"))
+        out.append(kv_table([
+            ("GPS delay", f"{fmt(fit.get('gps_delay_s'), 2)} ± {fmt(sd.get('gps_delay_s'), 2)} s"),
+            ("water current", f"{fmt(speed, 3)} m/s towards {fmt(toward, 0)}° (north {fmt(cn, 3)}, east {fmt(ce, 3)} m/s)"),
+            ("spin site field |H| / down", f"{fmt(fit.get('site_total_nT'), 0)} / {fmt(fit.get('site_vertical_nT'), 0)} nT"),
+            ("swing A..E after the full model [rad]", ", ".join(f"{k} = {fmt(terms.get(k), 5)}" for k in SWING_TERMS)
+             if terms else "—"),
+            ("least squares", f"{'converged' if fit.get('converged') else 'NOT converged'}, {fmt(fit.get('nfev'), 0)} "
+                              f"evaluations"),
+        ]))
+        blocks = [b for b in fit.get("blocks") or [] if isinstance(b, dict)]
+        if blocks:
+            out.append(table(["block", "samples", "sigma", "RMS", "outliers", "unit"],
+                             [[esc(b.get("name")), esc(fmt(b.get("n_samples"), 0)), esc(fmt(b.get("sigma"), 3)),
+                               esc(fmt(b.get("rms"), 3)), esc(fmt(100 * (b.get("outlier_fraction") or 0.0), 1)) + " %",
+                               esc(b.get("unit"))] for b in blocks], numeric=(1, 2, 3, 4)))
+        if gates["full"]:
+            out.append("<h3>Full model gates</h3>" + table(
+                ["gate", "result", "value", "threshold", "reason"],
+                [[esc(g.get("name")), badge("pass", "ok") if g.get("passed") else badge("FAIL", "bad"),
+                  esc(fmt(g.get("value"), 3)), esc(fmt(g.get("threshold"), 3)), esc(g.get("reason"))]
+                 for g in gates["full"]], numeric=(2, 3)))
+    return "".join(out)
 
 
 def _gates_section(view: RunView) -> str:
@@ -1198,6 +1382,9 @@ def run_report_html(run: dict, trials: dict, *, document: dict | None = None) ->
         ("gates", "Quality gates", _gates_section(view)),
         ("validation", "Validation", fig("validation") + _validation_section(view)),
     ]
+    if view.full_fit is not None or view.model_choice is not None:
+        sections.insert(2, ("models", "Models side by side: axis-aligned (paper) and full",
+                            _models_section(view) + fig("model_comparison")))
     params = _d(view.run.get("parameters"))
     metrics = _d(view.run.get("metrics"))
     if params or metrics:
@@ -1220,7 +1407,8 @@ def run_report_html(run: dict, trials: dict, *, document: dict | None = None) ->
 
 
 def run_record_from_result(result, trials: dict | None = None, *, vehicle_id: str, run_id: str = "local") -> dict:
-    """A run record, shaped as the store returns it, from a :class:`CalibrationResult`."""
+    """A run record, shaped as the store returns it, from a :class:`CalibrationResult` (or a
+    :class:`calibration.method.BothResult`, whose ``full_fit`` and ``choose_model`` come along)."""
     trials = trials or {}
     record = result.to_record()
     passed = all(g.passed for g in result.gates)
@@ -1232,7 +1420,8 @@ def run_record_from_result(result, trials: dict | None = None, *, vehicle_id: st
     return {
         "run_id": run_id, "vehicle_id": vehicle_id, "status": "succeeded" if passed else "rejected",
         "created_at": utc_now().isoformat(), "parameters": {}, "inputs": inputs,
-        "steps": [{"step": name, "outputs": record[name]} for name in STEP_NAMES],
+        "steps": [{"step": name, "outputs": record[name]} for name in STEP_NAMES + ("full_fit", "choose_model")
+                  if name in record],
         "metrics": result.quality(), "gates": record["gates"], "version": None, "error": None,
     }
 

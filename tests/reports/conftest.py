@@ -47,3 +47,17 @@ def refused_run():
            "inputs": {"calibration": spin.trial_id}, "steps": [], "metrics": {}, "gates": [],
            "error": f"InsufficientExcitationError: {info.value}", "version": None}
     return run, {"calibration": spin}, run_report_html(run, {"calibration": spin}), str(info.value)
+
+
+@pytest.fixture(scope="session")
+def both_run(steel_hull):
+    """The steel-hull vehicle calibrated with both models, its run record and report HTML."""
+    from calibration.method import calibrate_both
+    from reports.run_report import run_record_from_result, run_report_html
+
+    _, trials = steel_hull
+    both = calibrate_both(trials["calibration"], trials["out_and_back"], trials["validation"])
+    run = run_record_from_result(both, trials, vehicle_id="AUV-02", run_id="run_both")
+    document = both.document(vehicle_id="AUV-02", trials=run["inputs"])
+    document.update(version=8, status="published")
+    return both, run, trials, run_report_html(run, trials, document=document)
