@@ -10,7 +10,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from conftest import document, trial_columns, write_csv  # noqa: E402
+from storage_helpers import document, trial_columns, write_csv  # noqa: E402
 from storage import Store  # noqa: E402
 
 

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from conftest import trial_columns, write_csv
+from storage_helpers import trial_columns, write_csv
 from storage import Store
 
 WORKER = str(Path(__file__).with_name("_worker.py"))
@@ -53,7 +53,7 @@ def test_processes_ingest_and_publish_at_once(tmp_path, subprocess_env):
 def test_threads_of_one_process_share_a_store(store):
     from concurrent.futures import ThreadPoolExecutor
 
-    from conftest import document
+    from storage_helpers import document
 
     def work(i):
         doc = store.add_version("T-1", document(bias=(i, 0, 0)), status="published")

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import document, trial_columns, write_csv
+from storage_helpers import document, trial_columns, write_csv
 from storage import Store
 
 WORKER = str(Path(__file__).with_name("_worker.py"))

@@ -7,7 +7,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from conftest import trial_columns, write_csv, write_lines
+from storage_helpers import trial_columns, write_csv, write_lines
 from storage import TRIAL_SCHEMA, ConflictError, Store
 from storage import ingest as ingest_module
 

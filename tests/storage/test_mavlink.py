@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import assert_nothing_stored, trial_columns, write_csv
+from storage_helpers import assert_nothing_stored, trial_columns, write_csv
 from calibration.errors import InsufficientExcitationError
 from calibration.reference import reference_for_trial
 from calibration.simulate import TrialSettings, VehicleTruth, simulate_spin_test

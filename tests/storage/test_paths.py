@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from conftest import trial_columns, write_csv
+from storage_helpers import trial_columns, write_csv
 from storage import InvalidIdentifierError, resolve_home, safe_source_name
 from storage.paths import check_vehicle_id
 

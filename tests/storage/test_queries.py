@@ -9,7 +9,7 @@ import sys
 import duckdb
 import pytest
 
-from conftest import document, trial_columns, write_csv
+from storage_helpers import document, trial_columns, write_csv
 from storage import NotFoundError, StoreError
 
 

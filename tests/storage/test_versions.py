@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import document
+from storage_helpers import document
 from storage import ConflictError, InvalidDocumentError, NotFoundError, StoreError, hash_secret
 
 
