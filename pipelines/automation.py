@@ -23,6 +23,7 @@ May import: calibration, storage, pipelines, prefect (lazily in on_trial_ingeste
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import subprocess
 import sys
@@ -49,15 +50,15 @@ def __getattr__(name):
     raise AttributeError(name)
 
 
-def _deployment_served(home) -> bool:
-    """True when PREFECT_API_URL is set and this home's process_trial deployment exists there."""
+def _deployment_served(home, flow_name: str = FLOW_NAME) -> bool:
+    """True when PREFECT_API_URL is set and this home's deployment of ``flow_name`` exists there."""
     if not os.environ.get("PREFECT_API_URL"):
         return False
     try:
         from pipelines import _env  # noqa: F401
         from prefect.client.orchestration import get_client
         with get_client(sync_client=True) as client:
-            client.read_deployment_by_name(f"{FLOW_NAME}/{deployment_name(home)}")
+            client.read_deployment_by_name(f"{flow_name}/{deployment_name(home)}")
         return True
     except Exception:  # no server, no deployment: fall back to the local subprocess
         return False
@@ -79,13 +80,16 @@ def emit_ingested(home, trial_id: str) -> None:
         pass
 
 
-def start_background_process(home, trial_id: str) -> subprocess.Popen:
-    """``python -m pipelines.process`` detached, its output in ``<home>/logs/process-<trial>.log``."""
+def start_background_process(home, trial_id: str | None = None, *, calibrate: dict | None = None) -> subprocess.Popen:
+    """``python -m pipelines.process`` detached, its output in ``<home>/logs/``: process a trial,
+    or (``calibrate``: the flow's parameters as a dict) run ``calibrate_vehicle``."""
     from storage.paths import resolve_home
     home = resolve_home(home)
     logs = home / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    log = open(logs / f"process-{trial_id}-{int(time.time())}.log", "ab")
+    what = trial_id if calibrate is None else f"calibrate-{calibrate['vehicle_id']}"
+    log = open(logs / f"process-{what}-{int(time.time())}.log", "ab")
+    args = ["--trial", trial_id] if calibrate is None else ["--calibrate", json.dumps(calibrate)]
     env = dict(os.environ)
     from pipelines._env import DEFAULTS
     for k, v in DEFAULTS.items():
@@ -93,7 +97,7 @@ def start_background_process(home, trial_id: str) -> subprocess.Popen:
     root = str(Path(__file__).resolve().parent.parent)
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     try:
-        return subprocess.Popen([sys.executable, "-m", "pipelines.process", "--home", str(home), "--trial", trial_id],
+        return subprocess.Popen([sys.executable, "-m", "pipelines.process", "--home", str(home), *args],
                                 stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env,
                                 start_new_session=True, cwd=str(home))
     finally:
@@ -112,5 +116,43 @@ def on_trial_ingested(home: Path, trial_id: str) -> str:
     return "subprocess"
 
 
-__all__ = ["on_trial_ingested", "process_trial", "deployment_name", "EVENT_NAME", "emit_ingested",
+def start_calibration(home, vehicle_id: str, trials: dict | None = None, tolerance_nT: float | None = None) -> str:
+    """Start calibrating a vehicle and return at once with the id of the run to follow.
+
+    The trials (default: the vehicle's latest complete set) are checked here, so a bad request
+    fails now rather than in the background. When these inputs were calibrated before, that
+    run's id is returned and nothing new starts (the flow's idempotency, decided the same way
+    by :func:`pipelines.runs.input_key`). Otherwise a run is created and ``calibrate_vehicle``
+    records into it: on the served deployment when a worker serves this home, else in a
+    detached background process on the ephemeral backend.
+    """
+    from pipelines.runs import calibration_settings, input_key, resolve_trials, run_parameters
+    from pipelines.settings import get_settings
+    from storage.paths import resolve_home
+    from storage.store import Store
+
+    home = str(resolve_home(home))
+    store = Store.open(home)
+    trials = trials or {}
+    chosen = resolve_trials(store, vehicle_id, trials.get("calibration"), trials.get("out_and_back"),
+                            trials.get("validation"))
+    settings = calibration_settings(tolerance_nT)
+    models = get_settings().models
+    key = input_key(chosen, settings, models)
+    found = store.find_version_by_input_key(vehicle_id, key)
+    if found is not None and found.get("run_id"):
+        return str(found["run_id"])
+    run_id = store.create_run(vehicle_id, inputs={"trials": chosen}, parameters=run_parameters(settings, models, key))
+    parameters = {"vehicle_id": vehicle_id, "calibration_trial": chosen["calibration"],
+                  "out_and_back_trial": chosen["out_and_back"], "validation_trial": chosen.get("validation"),
+                  "tolerance_nt": tolerance_nT, "home": home, "run_id": run_id}
+    if _deployment_served(home, "calibrate_vehicle"):
+        from prefect.deployments import run_deployment
+        run_deployment(f"calibrate_vehicle/{deployment_name(home)}", parameters=parameters, timeout=0)
+    else:
+        start_background_process(home, calibrate=parameters)
+    return run_id
+
+
+__all__ = ["on_trial_ingested", "start_calibration", "process_trial", "deployment_name", "EVENT_NAME", "emit_ingested",
            "start_background_process"]

@@ -14,8 +14,6 @@ May import: calibration, storage, pipelines, prefect, the standard library.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import time
 
 from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
@@ -23,8 +21,8 @@ from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
 from prefect import flow, get_run_logger, task
 
 from calibration.errors import CalibrationError
-from calibration.method import CalibrationSettings
 from pipelines.artifacts import publish_run_artifacts
+from pipelines.runs import calibration_settings, input_key, run_parameters
 from pipelines.settings import get_settings
 from pipelines.tasks import (TASK_OPTIONS, backstep_task, choose_model_task, coefficients_of, full_fit_task, gates_task,
                              home_str, open_store, resolve_trials_task, start_run_task, sphere_fit_task,
@@ -34,18 +32,6 @@ from storage.store import Store
 #: The steps of a run with both models (MAGCAL_MODELS=both or full); with axis-aligned only,
 #: ``full_fit`` is left out.
 STEP_ORDER = ("sphere_fit", "backstep", "swing_fit", "validation", "gates", "full_fit", "choose_model", "coefficients")
-
-
-def input_key(trials: dict, settings: CalibrationSettings, models: str = "both") -> str:
-    """SHA-256 of the trial ids, every setting and the models fitted: equal keys mean the same
-    calibration."""
-    text = json.dumps({"trials": {k: trials[k] for k in sorted(trials)}, "settings": settings.to_dict(),
-                       "models": models}, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def calibration_settings(tolerance_nt: float | None = None) -> CalibrationSettings:
-    return get_settings().calibration_settings(tolerance_nT=tolerance_nt)
 
 
 def _reused(found: dict) -> dict:
@@ -58,7 +44,7 @@ def _reused(found: dict) -> dict:
 @flow(name="calibrate_vehicle", flow_run_name="calibrate-{vehicle_id}", persist_result=False, log_prints=False)
 def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out_and_back_trial: str | None = None,
                       validation_trial: str | None = None, tolerance_nt: float | None = None,
-                      home: str | None = None) -> dict:
+                      home: str | None = None, run_id: str | None = None) -> dict:
     """Calibrate one vehicle: sphere fit → back-stepping → swing fit → validation → gates, then
     the full model (issue 8; MAGCAL_MODELS) and the choice between them → a new coefficient
     version of the chosen model (published if every one of its gates passes, else rejected with
@@ -71,6 +57,8 @@ def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out
         vehicle's latest complete set (a validation trial only if it has one)
     tolerance_nt : back-stepping tolerance on the return-leg step [nT]; default MAGCAL_TOLERANCE_NT
     home : the store's folder; default MAGCAL_HOME
+    run_id : a run already created for this calibration (by the API's "start a calibration",
+        so that it can answer with the run's id at once); by default a new run
 
     Returns ``{vehicle_id, run_id, version, status, reasons, document, reused}``: ``status`` is
     the version's ('published' or 'rejected'), ``reused`` True when the same inputs had been
@@ -83,7 +71,7 @@ def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out
     models = get_settings().models
     trials = resolve_trials_task(home, vehicle_id, calibration_trial, out_and_back_trial, validation_trial)
     key = input_key(trials, settings, models)
-    started_run = start_run_task(home, vehicle_id, trials, key, {"settings": settings.to_dict(), "models": models})
+    started_run = start_run_task(home, vehicle_id, trials, key, run_parameters(settings, models, key), run_id)
     if "previous" in started_run:
         found = started_run["previous"]
         logger.info("these inputs were calibrated before: version %s (%s); nothing new is stored",

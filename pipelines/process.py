@@ -1,5 +1,7 @@
 """``python -m pipelines.process --home H --trial T``: run process_trial once (the background
-path of :func:`pipelines.automation.on_trial_ingested`). Exit 0 on success, 2 on error."""
+path of :func:`pipelines.automation.on_trial_ingested`); ``--calibrate JSON``: run
+calibrate_vehicle with those parameters (the background path of
+:func:`pipelines.automation.start_calibration`). Exit 0 on success, 2 on error."""
 
 from __future__ import annotations
 
@@ -11,17 +13,36 @@ import sys
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pipelines.process")
     parser.add_argument("--home", required=True)
-    parser.add_argument("--trial", required=True)
+    what = parser.add_mutually_exclusive_group(required=True)
+    what.add_argument("--trial")
+    what.add_argument("--calibrate", help="calibrate_vehicle's parameters as JSON")
     args = parser.parse_args(argv)
     from pipelines import _env  # noqa: F401
-    from pipelines.automation import process_trial
     try:
-        out = process_trial(args.trial, home=args.home)
+        if args.calibrate is not None:
+            from pipelines.flows import calibrate_vehicle
+            out = calibrate_vehicle(**dict(json.loads(args.calibrate), home=args.home))
+        else:
+            from pipelines.automation import process_trial
+            out = process_trial(args.trial, home=args.home)
     except Exception as e:
-        print(f"process_trial failed: {type(e).__name__}: {e}", file=sys.stderr)
+        what = "calibrate_vehicle" if args.calibrate is not None else "process_trial"
+        print(f"{what} failed: {type(e).__name__}: {e}", file=sys.stderr)
+        if args.calibrate is not None:
+            _fail_prepared_run(args.home, json.loads(args.calibrate).get("run_id"), e)
         return 2
     print(json.dumps(out, default=str))
     return 0
+
+
+def _fail_prepared_run(home: str, run_id: str | None, error: Exception) -> None:
+    """A run created by start_calibration whose flow never got going is marked failed, not left running."""
+    if not run_id:
+        return
+    from storage.store import Store
+    store = Store.open(home)
+    if store.get_run(run_id).get("status") == "running":
+        store.finish_run(run_id, "failed", metrics={}, gates=[], error=f"{type(error).__name__}: {error}")
 
 
 if __name__ == "__main__":

@@ -44,6 +44,7 @@ from calibration.swing import SwingFit
 from calibration.trial import TrialData
 from calibration.validation import ValidationMetrics, validate
 from pipelines.retry import RETRY_DELAYS_S, retry_condition
+from pipelines.runs import resolve_trials
 from storage.store import Store
 
 #: Keyword arguments of every task.
@@ -167,36 +168,27 @@ class BackstepSummary:
 @task(name="resolve_trials", **TASK_OPTIONS)
 def resolve_trials_task(home: str, vehicle_id: str, calibration: str | None = None, out_and_back: str | None = None,
                         validation: str | None = None) -> dict[str, str]:
-    """The trials to use: those given, the rest from the vehicle's latest complete set; each
-    checked to exist, belong to the vehicle and be of its kind."""
-    store = open_store(home)
-    given = {"calibration": calibration, "out_and_back": out_and_back, "validation": validation}
-    chosen = {k: v for k, v in given.items() if v is not None}
-    if "calibration" not in chosen or "out_and_back" not in chosen:
-        latest = store.latest_trial_set(vehicle_id)
-        for kind in ("calibration", "out_and_back"):
-            chosen.setdefault(kind, latest[kind])
-        if validation is None and "validation" in latest:
-            chosen["validation"] = latest["validation"]
-    for kind, trial_id in chosen.items():
-        record = store.get_trial(trial_id)
-        if record.vehicle_id != vehicle_id:
-            raise ValueError(f"trial {trial_id} belongs to vehicle {record.vehicle_id}, not {vehicle_id}")
-        if record.kind != kind:
-            raise ValueError(f"trial {trial_id} is a {record.kind} trial, not a {kind} trial")
+    """The trials to use (:func:`pipelines.runs.resolve_trials`)."""
+    chosen = resolve_trials(open_store(home), vehicle_id, calibration, out_and_back, validation)
     get_run_logger().info("trials: %s", ", ".join(f"{k}={v}" for k, v in chosen.items()))
     return chosen
 
 
 @task(name="start_run", **TASK_OPTIONS)
-def start_run_task(home: str, vehicle_id: str, trials: dict, key: str, parameters: dict) -> dict:
-    """The version these inputs made before (``{"previous": document}``), else a new run
-    (``{"run_id": ...}``): re-running on the same inputs adds nothing."""
+def start_run_task(home: str, vehicle_id: str, trials: dict, key: str, parameters: dict,
+                   run_id: str | None = None) -> dict:
+    """The version these inputs made before (``{"previous": document}``), else the run to record
+    into (``{"run_id": ...}``): the one given, or a new one. Re-running on the same inputs adds
+    nothing."""
     store = open_store(home)
     found = store.find_version_by_input_key(vehicle_id, key)
     if found is not None:
+        if run_id is not None:  # a run created for a request that turned out to be a repeat
+            store.finish_run(run_id, "succeeded", metrics={"reused_version": found["version"]}, gates=[],
+                             version=found["version"])
         return {"previous": found}
-    run_id = store.create_run(vehicle_id, inputs={"trials": trials}, parameters=dict(parameters, input_key=key))
+    if run_id is None:
+        run_id = store.create_run(vehicle_id, inputs={"trials": trials}, parameters=parameters)
     get_run_logger().info("calibration run %s for %s", run_id, vehicle_id)
     return {"run_id": run_id}
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 import types
 
 import pytest
@@ -187,13 +188,27 @@ def test_start_calibration(fresh_client, fresh, monkeypatch):
     assert r.status_code == 422 and r.json()["errors"][0]["field"] == "body.trials.calibration"
 
 
-def test_start_calibration_real_pipeline_if_present(fresh_client, fresh):
-    try:
-        from pipelines.automation import start_calibration  # noqa: F401
-    except ImportError:
-        pytest.skip("pipelines.automation.start_calibration is not there yet (pipelines issue)")
-    r = fresh_client.post("/v1/vehicles/AUV-01/calibrations", json={}, headers=fresh.auth("engineer"))
-    assert r.status_code == 202 and r.json()["run_id"]
+def test_start_calibration_runs_the_real_pipeline(fresh_client, fresh):
+    """No Prefect server here: the run is created at once and calibrate_vehicle records into it
+    from a background process on the ephemeral backend."""
+    eng = fresh.auth("engineer")
+    r = fresh_client.post("/v1/vehicles/AUV-01/calibrations", json={}, headers=eng)
+    assert r.status_code == 202
+    run_id = r.json()["run_id"]
+    detail = fresh_client.get(f"/v1/calibrations/{run_id}", headers=eng)
+    assert detail.status_code == 200 and detail.json()["vehicle_id"] == "AUV-01"
+    deadline = time.monotonic() + 180
+    while detail.json()["status"] == "running":
+        assert time.monotonic() < deadline, "the background calibration did not finish in 180 s"
+        time.sleep(2)
+        detail = fresh_client.get(f"/v1/calibrations/{run_id}", headers=eng)
+    assert detail.json()["status"] in ("succeeded", "rejected"), detail.json()
+    steps = detail.json()["steps"]
+    names = set(steps) if isinstance(steps, dict) else {s["step"] for s in steps}
+    assert {"sphere_fit", "backstep", "swing_fit", "validation", "gates"} <= names
+    # The same request again: these inputs were calibrated, so the same run comes back.
+    again = fresh_client.post("/v1/vehicles/AUV-01/calibrations", json={}, headers=eng)
+    assert again.status_code == 202 and again.json()["run_id"] == run_id
 
 
 # ---- reports -----------------------------------------------------------------------------------

@@ -37,12 +37,9 @@ def test_schemathesis_finds_no_server_error_and_no_schema_mismatch(live, role, t
         "--exclude-path-regex", "report", "--suppress-health-check", "all", "--phases", "examples,coverage,fuzzing",
         "--no-color",
     ]
-    try:
-        from pipelines.automation import start_calibration  # noqa: F401
-    except ImportError:
-        # Without the pipelines component the endpoint answers 503 by design; fuzz it once it exists.
-        print("pipelines.automation.start_calibration missing: POST .../calibrations not fuzzed")
-        cmd += ["--exclude-name", "POST /v1/vehicles/{vehicle_id}/calibrations"]
+    # Every valid request to this one starts a real calibration process in the background:
+    # fuzzing it would start dozens. tests/services/test_api.py covers it with real runs.
+    cmd += ["--exclude-name", "POST /v1/vehicles/{vehicle_id}/calibrations"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=150, cwd=tmp_path)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-6000:]
