@@ -134,11 +134,12 @@ def summarise(store, inbox: Path, handled: list[dict], reports: list[str]) -> di
             "drift_checks": [{k: d[k] for k in ("vehicle_id", "trial_id", "version", "flagged", "reasons")} for d in drift],
             "published_documents": sorted(str(p) for p in (store.home / "published").glob("*.json")),
             "reports": reports,
-            "next": [f"magcal --help", f"magcal fleet --home {store.home}",
+            "next": ["magcal --help", f"magcal fleet --home {store.home}",
                      f"magcal history --vehicle AUV-03 --home {store.home}",
                      f"magcal serve --home {store.home}",
                      f"magcal token create --role vehicle --vehicle AUV-01 --home {store.home}",
-                     "curl -H 'Authorization: Bearer <secret>' http://127.0.0.1:8000/api/v1/vehicles/AUV-01/coefficients"]}
+                     "curl -H 'Authorization: Bearer <secret>' "
+                     "http://127.0.0.1:8000/v1/vehicles/AUV-01/coefficients/latest"]}
 
 
 def summary_text(s: dict) -> str:

@@ -140,21 +140,12 @@ def ingest_task(home: str, path: str, vehicle_id: str, kind: str, units: str | N
 
 def ingest_path(home, path, *, vehicle_id: str, kind: str, units: str | None = None, compass: int | None = None,
                 source_name: str | None = None) -> dict:
-    """The storage ingest (no Prefect): ArduPilot logs through ``storage.formats`` when it is
-    there, CSV and Parquet through ``Store.ingest_file``. Returns the TrialRecord as a dict."""
-    store = open_store(home)
-    try:
-        from storage.formats import ingest_path as ingest_any
-    except ImportError:
-        ingest_any = None
-    if ingest_any is not None:
-        import inspect
-        extra = {"source_name": source_name} if "source_name" in inspect.signature(ingest_any).parameters else {}
-        record = ingest_any(store, path, vehicle_id=vehicle_id, kind=kind, units=units, compass=compass, **extra)
-    else:
-        if str(path).lower().endswith((".bin", ".tlog")):
-            raise ValueError(f"{path}: ArduPilot logs need storage.formats, which this installation lacks")
-        record = store.ingest_file(path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name)
+    """The storage ingest (no Prefect): CSV, Parquet and ArduPilot logs through
+    ``storage.formats.ingest_path``. Returns the TrialRecord as a dict."""
+    from storage.formats import ingest_path as ingest_any
+
+    record = ingest_any(open_store(home), path, vehicle_id=vehicle_id, kind=kind, units=units, compass=compass,
+                        source_name=source_name)
     return record.to_dict()
 
 

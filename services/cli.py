@@ -92,13 +92,13 @@ def _prepare_prefect(out: Out) -> None:
 
 
 def cmd_ingest(args, out: Out) -> int:
-    from pipelines.flows import ingest_path
+    from storage.formats import ingest_path
     path = Path(args.file)
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
     out.progress(f"ingesting {path} as {args.kind} of {args.vehicle}")
-    record = ingest_path(args.home_path, path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
-                         compass=args.compass, source_name=path.name)
+    record = ingest_path(_store(args), path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
+                         compass=args.compass, source_name=path.name).to_dict()
     result = {"trial": record}
     if args.process:
         _prepare_prefect(out)

@@ -74,10 +74,8 @@ def _upload_path(home: Path) -> Path:
 
 
 def _ingest(store, path: Path, *, vehicle_id: str, kind: str, units: str | None, source_name: str):
-    try:
-        from storage.formats import ingest_path
-    except ImportError:
-        return store.ingest_file(path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name)
+    from storage.formats import ingest_path
+
     return ingest_path(store, path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name)
 
 

@@ -82,9 +82,13 @@ def test_coefficients_json(cli_store):
     assert doc["trials"]["validation"] == cli_store["trials"]["validation"]["trial_id"]
 
 
-def test_quick_commands_do_not_import_prefect(cli_store):
-    code = ("import sys; from services.cli import main; rc = main(['coefficients', '--vehicle', 'AUV-01', '--home', "
-            f"{str(cli_store['home'])!r}]); assert 'prefect' not in sys.modules, 'prefect imported'; print('rc', rc)")
+@pytest.mark.parametrize("command", [
+    ["coefficients", "--vehicle", "AUV-01"], ["history", "--vehicle", "AUV-01"], ["fleet"],
+    ["ingest", "{validation}", "--vehicle", "AUV-01", "--kind", "validation"], ["token", "list"], ["config"]])
+def test_quick_commands_do_not_import_prefect(cli_store, command):
+    args = [a.format(validation=cli_store["files"]["validation"]) for a in command] + ["--home", str(cli_store["home"])]
+    code = (f"import sys; from services.cli import main; rc = main({args!r}); "
+            "assert 'prefect' not in sys.modules, 'prefect imported'; print('rc', rc)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert proc.returncode == 0 and "rc 0" in proc.stdout, proc.stderr
 
