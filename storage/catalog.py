@@ -95,19 +95,19 @@ class Catalog:
     def exclusive(self):
         """A read-write connection while holding the exclusive lock (commit yourself, see
         :func:`transaction`); files written after the commit are still under the lock."""
-        with self._flock(fcntl.LOCK_EX):
-            con = self._connect(read_only=False)
-            try:
-                with _driver_errors(self.path):
-                    yield con
-            finally:
-                con.close()
+        with self._locked_connection(fcntl.LOCK_EX, read_only=False) as con:
+            yield con
 
     @contextmanager
     def shared(self):
         """A read-only connection while holding the shared lock."""
-        with self._flock(fcntl.LOCK_SH):
-            con = self._connect(read_only=True)
+        with self._locked_connection(fcntl.LOCK_SH, read_only=True) as con:
+            yield con
+
+    @contextmanager
+    def _locked_connection(self, lock: int, *, read_only: bool):
+        with self._flock(lock):
+            con = self._connect(read_only=read_only)
             try:
                 with _driver_errors(self.path):
                     yield con
