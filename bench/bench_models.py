@@ -1,8 +1,9 @@
 """Benchmark: the paper's method, the full model and magyc's calibrators on the same trials (issue 8).
 
-Two simulated vehicles (calibration.simulate.simulate_fleet_vehicle, 10 Hz): ``axis_aligned``
-(the paper's own model holds) and ``steel_hull`` (soft-iron cross-coupling, mounting
-misalignment, an under-way field, AHRS bias, a 0.08 m/s current, a pier anomaly). Rows:
+Simulated vehicles (calibration.simulate.simulate_fleet_vehicle, 10 Hz): ``axis_aligned``
+(the paper's own model holds, still water), ``axis_aligned_current`` (the same with a
+0.05 m/s current) and ``steel_hull`` (soft-iron cross-coupling, mounting misalignment, an
+under-way field, AHRS bias, a 0.08 m/s current, a pier anomaly). Rows:
 
 - paper: calibration.method.calibrate (sphere fit → back-stepping → swing);
 - full: calibration.full.full_fit, then its swing (current-corrected course, estimated delay);
@@ -37,7 +38,11 @@ import numpy as np
 OUT = pathlib.Path(__file__).parent / "out"
 VENV = OUT / "magyc-venv"
 RUNNER = pathlib.Path(__file__).parent / "magyc_runner.py"
-CASES = ("axis_aligned", "steel_hull")
+CASES = ("axis_aligned", "axis_aligned_current", "steel_hull")
+#: The environment of each case: the axis-aligned truth once in still water and once with the
+#: issue's 0.05 m/s current (a current biases course against heading, which the paper's swing
+#: terms learn as a false deviation); the steel hull with its harsher preset environment.
+CURRENT_CASE = {"current_speed_mps": 0.05, "current_direction_deg": 30.0}
 ROWS = ("paper", "full", "magyc TWOSTEP", "magyc sphere", "magyc ellipsoid")
 #: The magyc methods need a gyroscope for these; the trial logs have none.
 MAGYC_NOT_RUN = {"magyc_bfg / magyc_ifg / magyc_ls / magyc_nls": "need the gyroscope angular rate and its time "
@@ -147,7 +152,12 @@ def run_case(case: str, *, seed: int, magyc_py, magyc_reason: str) -> dict:
     from calibration.reference import reference_for_trial
     from calibration.simulate import simulate_fleet_vehicle
 
-    v = simulate_fleet_vehicle(f"BENCH-{case}", preset=case, seed=seed)
+    if case == "axis_aligned_current":
+        from calibration.simulate import TrialSettings
+        v = simulate_fleet_vehicle(f"BENCH-{case}", preset="axis_aligned", settings=TrialSettings(**CURRENT_CASE),
+                                   seed=seed)
+    else:
+        v = simulate_fleet_vehicle(f"BENCH-{case}", preset=case, seed=seed)
     spin, oab, val = v.calibration.trial, v.out_and_back.trial, v.validation.trial
     rows = {}
     t = time.perf_counter()
@@ -182,15 +192,15 @@ def run_case(case: str, *, seed: int, magyc_py, magyc_reason: str) -> dict:
 
 
 def format_table(results: dict) -> str:
-    lines = [f"{'case':<13} {'method':<16} {'hdg RMS [deg]':>13} {'hdg max [deg]':>13} {'|ΔH| RMS [nT]':>14}"]
+    lines = [f"{'case':<21} {'method':<16} {'hdg RMS [deg]':>13} {'hdg max [deg]':>13} {'|ΔH| RMS [nT]':>14}"]
     lines.append("-" * len(lines[0]))
     for case, rows in results.items():
         for name in ROWS:
             r = rows.get(name, {"error": "not run"})
             if "error" in r:
-                lines.append(f"{case:<13} {name:<16} {'— ' + r['error']}")
+                lines.append(f"{case:<21} {name:<16} {'— ' + r['error']}")
             else:
-                lines.append(f"{case:<13} {name:<16} {r['heading_rms_deg']:>13.4f} {r['heading_max_deg']:>13.3f} "
+                lines.append(f"{case:<21} {name:<16} {r['heading_rms_deg']:>13.4f} {r['heading_max_deg']:>13.3f} "
                              f"{r['field_rms_nT']:>14.1f}")
     return "\n".join(lines)
 
@@ -208,10 +218,15 @@ def main(argv=None) -> dict:
     for case, rows in results.items():
         others = [r["heading_rms_deg"] for k, r in rows.items() if k != "full" and "heading_rms_deg" in r]
         full = rows["full"]["heading_rms_deg"]
-        verdict[case] = {"full_beats_all": bool(all(full < o for o in others)),
-                         "factor_vs_paper": rows["paper"]["heading_rms_deg"] / full}
-    print("full beats every other row on heading RMS: "
-          + ", ".join(f"{c}: {v['full_beats_all']} (×{v['factor_vs_paper']:.1f} vs paper)" for c, v in verdict.items()))
+        best_other = min(others) if others else float("inf")
+        # Within 1 % of the best other row is a tie (the seeds' noise), not a win.
+        outcome = "beats" if full < 0.99 * best_other else ("ties" if full <= 1.01 * best_other else "loses")
+        verdict[case] = {"full_vs_best_other": outcome, "full_beats_all": outcome == "beats",
+                         "factor_vs_paper": rows["paper"]["heading_rms_deg"] / full,
+                         "factor_vs_best_other": best_other / full}
+    print("full against the best other row on heading RMS: "
+          + ", ".join(f"{c}: {v['full_vs_best_other']} (×{v['factor_vs_best_other']:.2f}; ×{v['factor_vs_paper']:.1f} "
+                      "vs paper)" for c, v in verdict.items()))
     for k, why in MAGYC_NOT_RUN.items():
         print(f"not run: {k} — {why}")
     return {"results": results, "verdict": verdict, "magyc": reason, "not_run": MAGYC_NOT_RUN}
