@@ -434,28 +434,34 @@ class Store:
         with self._catalog.shared() as con:
             return self._get_trial(con, trial_id)
 
-    def list_trials(self, vehicle_id: str | None = None, kind: str | None = None, since=None, until=None,
-                    limit: int = 50, offset: int = 0) -> tuple[list[TrialRecord], int]:
-        """Trials, newest first, filtered by vehicle, kind and start time; returns (page, total)."""
+    def _page(self, table: str, columns: str, equal: dict, time_column: str, since, until, order: str,
+              limit: int, offset: int) -> tuple[list[dict], int]:
+        """One page of ``table`` and the total: columns equal to the non-None values of ``equal``,
+        ``time_column`` within [since, until]; values bound, names from this module only."""
         where, params = ["1=1"], []
-        if vehicle_id is not None:
-            where.append("vehicle_id = ?")
-            params.append(check_vehicle_id(vehicle_id))
-        if kind is not None:
-            where.append("kind = ?")
-            params.append(kind)
+        for column, value in equal.items():
+            if value is not None:
+                where.append(f"{column} = ?")
+                params.append(value)
         if since is not None:
-            where.append("start_time >= ?")
+            where.append(f"{time_column} >= ?")
             params.append(_as_utc(since, "since"))
         if until is not None:
-            where.append("start_time <= ?")
+            where.append(f"{time_column} <= ?")
             params.append(_as_utc(until, "until"))
         clause = " AND ".join(where)
         with self._catalog.shared() as con:
-            total = con.execute(f"SELECT count(*) FROM trials WHERE {clause}", params).fetchone()[0]
-            rows = _rows(con.execute(f"SELECT {_TRIAL_COLUMNS_SQL} FROM trials WHERE {clause} "
-                                     "ORDER BY start_time DESC, trial_id LIMIT ? OFFSET ?",
+            total = con.execute(f"SELECT count(*) FROM {table} WHERE {clause}", params).fetchone()[0]
+            rows = _rows(con.execute(f"SELECT {columns} FROM {table} WHERE {clause} ORDER BY {order} LIMIT ? OFFSET ?",
                                      params + [int(limit), int(offset)]))
+        return rows, int(total)
+
+    def list_trials(self, vehicle_id: str | None = None, kind: str | None = None, since=None, until=None,
+                    limit: int = 50, offset: int = 0) -> tuple[list[TrialRecord], int]:
+        """Trials, newest first, filtered by vehicle, kind and start time; returns (page, total)."""
+        equal = {"vehicle_id": None if vehicle_id is None else check_vehicle_id(vehicle_id), "kind": kind}
+        rows, total = self._page("trials", _TRIAL_COLUMNS_SQL, equal, "start_time", since, until,
+                                 "start_time DESC, trial_id", limit, offset)
         return [TrialRecord.from_row(r) for r in rows], int(total)
 
     def trial_path(self, trial_id: str) -> Path:
@@ -595,27 +601,11 @@ class Store:
     def list_runs(self, vehicle_id: str | None = None, since=None, until=None, status: str | None = None,
                   limit: int = 50, offset: int = 0) -> tuple[list[dict], int]:
         """Runs, newest first; returns (page, total)."""
-        where, params = ["1=1"], []
-        if vehicle_id is not None:
-            where.append("vehicle_id = ?")
-            params.append(check_vehicle_id(vehicle_id))
-        if status is not None:
-            if status not in RUN_STATUSES:
-                raise StoreError(f"run status must be one of {', '.join(RUN_STATUSES)}, got {status!r}")
-            where.append("status = ?")
-            params.append(status)
-        if since is not None:
-            where.append("created_at >= ?")
-            params.append(_as_utc(since, "since"))
-        if until is not None:
-            where.append("created_at <= ?")
-            params.append(_as_utc(until, "until"))
-        clause = " AND ".join(where)
-        with self._catalog.shared() as con:
-            total = con.execute(f"SELECT count(*) FROM calibration_runs WHERE {clause}", params).fetchone()[0]
-            rows = _rows(con.execute(f"SELECT * FROM calibration_runs WHERE {clause} "
-                                     "ORDER BY created_at DESC, run_id LIMIT ? OFFSET ?",
-                                     params + [int(limit), int(offset)]))
+        if status is not None and status not in RUN_STATUSES:
+            raise StoreError(f"run status must be one of {', '.join(RUN_STATUSES)}, got {status!r}")
+        equal = {"vehicle_id": None if vehicle_id is None else check_vehicle_id(vehicle_id), "status": status}
+        rows, total = self._page("calibration_runs", "*", equal, "created_at", since, until,
+                                 "created_at DESC, run_id", limit, offset)
         return [self._run_dict(r) for r in rows], int(total)
 
     # ---- coefficient versions --------------------------------------------------------------
