@@ -4,8 +4,10 @@ A 1-hour 100 Hz spin test and a 10-hour 100 Hz out-and-back run (3.6 M samples),
 a temporary store as Parquet (``Store.ingest_table``). Timed in the same process, each twice,
 the best of the two reported:
 
-- direct: ``Store.load_trial`` of both trials + ``calibration.method.calibrate`` (the
-  validation on the out-and-back run itself, as in the flow without a validation trial);
+- direct: ``Store.load_trial`` of both trials + ``calibration.method.calibrate_both`` with the
+  same MAGCAL_MODELS as the flow (the paper's method, the full model, the choice; the
+  validation on the out-and-back run itself, as in the flow without a validation trial) — the
+  very numerics the flow's tasks run;
 - flow: ``pipelines.flows.calibrate_vehicle`` through Prefect (each task reads its trial from
   the store once per run, records its step, the version is stored, the artifacts made).
 
@@ -42,7 +44,7 @@ def main(argv=None) -> dict:
     from pipelines import _env  # noqa: F401
     os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
 
-    from calibration.method import calibrate
+    from calibration.method import calibrate_both
     from calibration.simulate import TrialSettings, axis_aligned_truth, simulate_out_and_back, simulate_spin_test
     from pipelines.settings import get_settings
     from storage.store import Store
@@ -62,10 +64,12 @@ def main(argv=None) -> dict:
     del spin, run
 
     calibration_settings = get_settings().calibration_settings()
+    models = get_settings().models
     direct = []
     for _ in range(2):
         t = time.perf_counter()
-        result = calibrate(store.load_trial(cal_id), store.load_trial(oab_id), None, calibration_settings)
+        result = calibrate_both(store.load_trial(cal_id), store.load_trial(oab_id), None, calibration_settings,
+                                models=models)
         direct.append(time.perf_counter() - t)
     direct_s = min(direct)
 
@@ -95,9 +99,11 @@ def main(argv=None) -> dict:
         "direct_s": round(direct_s, 3), "direct_runs_s": [round(x, 3) for x in direct],
         "flow_s": round(flow_s, 3), "flow_runs_s": [round(x, 3) for x in flow_times],
         "overhead_ratio": round(ratio, 3), "overhead_pct": round(100 * (ratio - 1), 1),
-        "target_overhead_pct": 20.0, "status": outcome["status"], "direct_gates_passed": result.passed,
+        "target_overhead_pct": 20.0, "status": outcome["status"], "models": models,
+        "direct_chosen_model": result.chosen,
     }
-    print(f"{figures['out_and_back_samples']} + {figures['spin_samples']} samples: direct (load + calibrate) "
+    print(f"{figures['out_and_back_samples']} + {figures['spin_samples']} samples, models={models}: direct "
+          f"(load + calibrate_both) "
           f"{direct_s:.2f} s, calibrate_vehicle through Prefect {flow_s:.2f} s → ratio {ratio:.3f} "
           f"(overhead {100 * (ratio - 1):.1f} %, target < 20 %); Prefect start-up {startup_s:.1f} s excluded")
     import shutil
