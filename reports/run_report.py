@@ -1232,6 +1232,10 @@ def _models_section(view: RunView) -> str:
     fit = _d(full.get("fit"))
     sectors = {"full": {s.get("sector_start_deg"): s.get("sigma_deg") for s in fit.get("heading_sigma_by_sector_deg") or []
                         if isinstance(s, dict)}}
+    # The calibration's own uncertainty, and with the per-sample noise (AHRS, magnetometer) added:
+    # the second is what one heading sample should scatter by.
+    totals = {s.get("sector_start_deg"): s.get("sigma_deg") for s in fit.get("heading_total_sigma_by_sector_deg") or []
+              if isinstance(s, dict)}
     names = [n for n in MODEL_NAMES if n == "axis-aligned" or fit]
     heads = ["", *[esc(n) + (" ★ chosen" if n == chosen else "") for n in names]]
     rows = []
@@ -1245,8 +1249,9 @@ def _models_section(view: RunView) -> str:
     row("validation |H| RMS [nT]", [esc(fmt(vals[n].get("total_rms_error_nT"), 1)) for n in names])
     starts = sorted(sectors["full"]) if fit else []
     for s0 in starts:
-        row(f"predicted heading σ {fmt(s0, 0)}°–{fmt((s0 or 0) + 45, 0)}° [deg]",
-            ["—" if n == "axis-aligned" else esc(fmt(sectors[n].get(s0), 3)) for n in names])
+        row(f"predicted heading σ {fmt(s0, 0)}°–{fmt((s0 or 0) + 45, 0)}°: calibration / per sample [deg]",
+            ["—" if n == "axis-aligned" else esc(f"{fmt(sectors[n].get(s0), 3)} / {fmt(totals.get(s0), 2)}")
+             for n in names])
     row("gates", [(badge("pass", "ok") if gates[n] and all(g.get("passed") for g in gates[n]) else badge("FAIL", "bad"))
                   + " " + esc(", ".join(g.get("name") for g in gates[n] if not g.get("passed"))) for n in names])
     out.append(table(heads, rows, numeric=tuple(range(1, len(heads)))))
