@@ -16,7 +16,7 @@ calibration error.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, asdict
+from dataclasses import dataclass, asdict
 
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar

@@ -71,8 +71,7 @@ from scipy.optimize import least_squares
 
 from calibration.coefficients import FULL, CoefficientSet
 from calibration.errors import CalibrationError, ParameterError, check_positive, check_range
-from calibration.frames import TWO_PI, heading_mag_rad, level_field, wrap_pi
-from calibration.legs import turn_rate_deg_s
+from calibration.frames import TWO_PI, level_field, wrap_pi
 from calibration.reference import TrackReference, reference_along_track, reference_for_trial
 from calibration.swing import SwingFit, surface_running_mask, swing_fit_trial
 from calibration.validation import ValidationMetrics

@@ -20,7 +20,6 @@ from calibration.validation import validate
 from pipelines.artifacts import artifact_key, drift_markdown
 from pipelines.settings import MagcalSettings, get_settings
 from pipelines.tasks import TASK_OPTIONS, home_str, load_trial, open_store, timed_step
-from storage.store import Store
 
 
 def drift_verdict(metrics: dict, settings: MagcalSettings) -> tuple[bool, list[str]]:

@@ -27,7 +27,6 @@ from pipelines.settings import get_settings
 from pipelines.tasks import (TASK_OPTIONS, backstep_task, choose_model_task, coefficients_of, full_fit_task, gates_task,
                              home_str, open_store, resolve_trials_task, start_run_task, sphere_fit_task,
                              store_refusal_task, store_version_task, swing_task, trial_scope, validate_task)
-from storage.store import Store
 
 #: The steps of a run with both models (MAGCAL_MODELS=both or full); with axis-aligned only,
 #: ``full_fit`` is left out.
