@@ -830,7 +830,8 @@ class Store:
         return [dict(r, at=_iso(r["at"])) for r in rows]
 
     def fleet_summary(self) -> list[dict]:
-        """Per vehicle: current published version, its age, quality figures, the last drift check."""
+        """Per vehicle: current published version, its age, quality figures, the last drift check
+        (when, flagged, reasons, the version checked and its metrics)."""
         with self._catalog.shared() as con:
             rows = _rows(con.execute(load_sql("fleet_summary")))
         now = _now()
@@ -854,6 +855,8 @@ class Store:
                 "last_drift_at": _iso(r["last_drift_at"]),
                 "last_drift_flagged": r["last_drift_flagged"],
                 "last_drift_reasons": _loads(r["last_drift_reasons"]),
+                "last_drift_version": r["last_drift_version"],
+                "last_drift_metrics": _loads(r["last_drift_metrics"]),
             })
         return out
 

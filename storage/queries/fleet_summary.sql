@@ -5,7 +5,7 @@ WITH current_version AS (
     WHERE status = 'published'
 ),
 last_drift AS (
-    SELECT vehicle_id, checked_at, flagged, reasons, version
+    SELECT vehicle_id, checked_at, flagged, reasons, version, metrics
     FROM (
         SELECT *, row_number() OVER (PARTITION BY vehicle_id ORDER BY checked_at DESC, id DESC) AS rn
         FROM drift_checks
@@ -33,7 +33,8 @@ SELECT
     d.checked_at         AS last_drift_at,
     d.flagged            AS last_drift_flagged,
     d.reasons            AS last_drift_reasons,
-    d.version            AS last_drift_version
+    d.version            AS last_drift_version,
+    d.metrics            AS last_drift_metrics
 FROM vehicles v
 LEFT JOIN current_version c USING (vehicle_id)
 LEFT JOIN version_counts vc USING (vehicle_id)
