@@ -191,8 +191,17 @@ def _rollback_lines(ax, audits):
             first = False
 
 
+#: Half-width of the time axis when every point has one time (a single version) [days].
+SINGLE_TIME_HALF_SPAN_DAYS = 1.0
+
+
 def _date_axis(ax):
+    """Date ticks; called after plotting. Points that all share one time (one version) get a
+    ±1 day axis instead of matplotlib's default of several years around them."""
     import matplotlib.dates as mdates
+    x0, x1 = ax.dataLim.intervalx
+    if np.isfinite(x0) and np.isfinite(x1) and x1 - x0 < 1e-6:
+        ax.set_xlim(x0 - SINGLE_TIME_HALF_SPAN_DAYS, x1 + SINGLE_TIME_HALF_SPAN_DAYS)
     loc = mdates.AutoDateLocator(minticks=3, maxticks=6)
     ax.xaxis.set_major_locator(loc)
     ax.xaxis.set_major_formatter(mdates.ConciseDateFormatter(loc))

@@ -84,3 +84,20 @@ def test_fleet_worst_first_and_aliases():
     assert order == sorted(order)
     assert html.count("<img ") == 1 and "drift flagged" in html and "no published version" in html
     assert fleet_report_html([]).count("<img") == 0
+
+
+def test_a_single_version_gets_a_two_day_time_axis():
+    import datetime as dt
+
+    import matplotlib.dates as mdates
+    from matplotlib.figure import Figure
+
+    from reports.history import SINGLE_TIME_HALF_SPAN_DAYS, _date_axis
+
+    ax = Figure().subplots()
+    when = dt.datetime(2026, 12, 14, 18, 12)
+    ax.plot([when], [1.0], "o")
+    _date_axis(ax)
+    x0, x1 = ax.get_xlim()
+    assert x1 - x0 == 2 * SINGLE_TIME_HALF_SPAN_DAYS
+    assert x0 < mdates.date2num(when) < x1
