@@ -235,8 +235,15 @@ def test_on_trial_ingested_without_a_server_processes_in_the_background(tmp_path
     assert on_trial_ingested(tmp_path, ids[-1]) == "subprocess"
     assert time.monotonic() - t0 < 2.0  # returns at once
     deadline = time.monotonic() + 150
-    while Store.open(tmp_path).latest_published("AUV-13") is None:
+
+    def finished_log() -> str | None:
+        # The process prints its outcome as its last line, after the version is stored.
+        logs = sorted((tmp_path / "logs").glob("process-*.log"))
+        text = logs[-1].read_text() if logs else ""
+        return text if '"action"' in text else None
+
+    while Store.open(tmp_path).latest_published("AUV-13") is None or finished_log() is None:
         logs = sorted((tmp_path / "logs").glob("process-*.log"))
         assert time.monotonic() < deadline, logs and logs[-1].read_text()[-3000:]
         time.sleep(1)
-    assert '"action": "calibrated"' in sorted((tmp_path / "logs").glob("process-*.log"))[-1].read_text()
+    assert '"action": "calibrated"' in finished_log()
