@@ -85,16 +85,14 @@ def test_calibrate_runs_against_the_server(prefect_server, axis_aligned_set, tmp
     for kind, path in files.items():
         subprocess.run([str(MAGCAL), "ingest", str(path), "--vehicle", "AUV-11", "--kind", kind], env=env,
                        check=True, capture_output=True, timeout=60)
-    t0 = time.monotonic()
     proc = subprocess.run([str(MAGCAL), "calibrate", "--vehicle", "AUV-11", "--json"], env=env, capture_output=True,
                           text=True, timeout=180)
-    elapsed = time.monotonic() - t0
     assert proc.returncode == 0, proc.stderr[-3000:]
     doc = json.loads(proc.stdout)
     assert doc["status"] == "published" and doc["version"] == 1 and doc["run_id"].startswith("run_")
     runs = [r for r in _flow_runs(prefect_server["url"], "calibrate_vehicle") if r["name"] == "calibrate-AUV-11"]
+    # The run is on that server, not on a temporary one the command started for itself.
     assert len(runs) == 1 and runs[0]["state_type"] == "COMPLETED"
-    assert elapsed < 60  # no temporary server to start
 
 
 def test_served_deployment_processes_an_ingested_trial(prefect_server, axis_aligned_set, tmp_path):

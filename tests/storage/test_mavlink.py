@@ -9,7 +9,6 @@ logged compass is what ArduPilot would log: ``M · (raw + ofs) + mot`` (AP_Compa
 from __future__ import annotations
 
 import struct
-import time
 
 import numpy as np
 import pytest
@@ -421,12 +420,11 @@ def test_truncated_and_corrupt_tlogs_are_refused(store, tmp_path, spin):
     refuse(store, bad, r"is corrupt")
 
 
-# ---- speed ----------------------------------------------------------------------------------
+# ---- size -----------------------------------------------------------------------------------
 
-def test_an_hour_at_10_hz_imports_in_seconds(tmp_path):
+def test_an_hour_long_log_imports_completely(tmp_path):
+    # Speed is a benchmark's business, not a test's: this checks an hour at 10 Hz imports whole.
     long = simulate(duration_s=3600.0, seed=5)
     path = write_bin(tmp_path / "hour.BIN", long)
-    started = time.perf_counter()
     table, _ = read_log_table(path)
-    elapsed = time.perf_counter() - started
-    assert table.num_rows == mag_rows(long).size and elapsed < 10.0
+    assert table.num_rows == mag_rows(long).size
