@@ -205,6 +205,20 @@ def figure_html(name: str, png: bytes, caption: str, title: str) -> str:
             f'data-figure="{esc(name)}"><figcaption><b>{esc(title)}.</b> {caption}</figcaption></figure>')
 
 
+def figure_renderer(figs):
+    """A function name → <figure> HTML ("" for a figure that was not made), over a list of
+    ``(name, title, png, caption)``."""
+    by_name = {name: (title, png, cap) for name, title, png, cap in figs}
+
+    def render(name: str) -> str:
+        if name not in by_name:
+            return ""
+        title, png, cap = by_name[name]
+        return figure_html(name, png, cap, title)
+
+    return render
+
+
 def page(title: str, body: str, *, generated_at=None) -> str:
     """The whole self-contained page."""
     gen = fmt_time(generated_at or utc_now())

@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from reports import plotting as P
-from reports._html import (badge, esc, figure_html, finite, fmt, fmt_sig, fmt_time, kv_table, page, parse_time,
+from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fmt_time, kv_table, page, parse_time,
                            status_kind, table, utc_now)
 
 SWING_TERMS = ("A", "B", "C", "D", "E")
@@ -456,13 +456,7 @@ def history_report_html(vehicle_id: str, versions: list[dict], drift_checks: lis
     summary = kv_table([("vehicle", vehicle_id), ("versions", f"{len(rows)} ({n_rej} rejected)"),
                         ("rollbacks", n_rb), ("drift checks", f"{len(drifts)} ({sum(d['flagged'] for d in drifts)} flagged)"),
                         ("last drift check", fmt_time(last_drift["checked_at"]) if last_drift else "—")])
-    fig_by = {name: (title, png, cap) for name, title, png, cap in figs}
-
-    def fig(name):
-        if name not in fig_by:
-            return ""
-        title, png, cap = fig_by[name]
-        return figure_html(name, png, cap, title)
+    fig = figure_renderer(figs)
 
     body = (f"<h1>Calibration history — vehicle {esc(vehicle_id)}</h1>"
             f'<p class="sub">Every coefficient version, its quality figures and status, the drift checks on later '

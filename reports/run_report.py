@@ -25,7 +25,7 @@ from functools import cached_property
 import numpy as np
 
 from reports import plotting as P
-from reports._html import (badge, esc, figure_html, finite, fmt, fmt_sig, fmt_time, kv_table, page, status_kind,
+from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fmt_time, kv_table, page, status_kind,
                            table, utc_now)
 
 STEP_NAMES = ("sphere_fit", "backstep", "swing_fit", "validation", "gates", "coefficients")
@@ -1361,13 +1361,7 @@ def run_report_html(run: dict, trials: dict, *, document: dict | None = None) ->
     """
     view = RunView(run, document)
     figs = _figure_set(view, trials)
-    fig_by = {name: (title, png, cap) for name, title, png, cap in figs}
-
-    def fig(name):
-        if name not in fig_by:
-            return ""
-        title, png, cap = fig_by[name]
-        return figure_html(name, png, cap, title)
+    fig = figure_renderer(figs)
 
     sections = [
         ("verdict", None, _verdict(view) + _cards(view)),
