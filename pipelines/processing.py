@@ -12,7 +12,8 @@ from pipelines import _env  # noqa: F401
 from prefect import flow, get_run_logger
 
 from pipelines.drift import drift_check
-from pipelines.flows import calibrate_vehicle, calibration_settings, input_key
+from pipelines.flows import calibrate_vehicle
+from pipelines.runs import calibration_settings, input_key
 from pipelines.tasks import home_str
 from storage.errors import NotFoundError
 from storage.store import Store
