@@ -36,6 +36,8 @@ class MagcalSettings(BaseSettings):
     api_port: int = Field(default=8000, ge=1, le=65535, description="Port `magcal serve` listens on")
     api_workers: int = Field(default=1, ge=1, le=32, description="uvicorn worker processes")
     max_upload_mb: float = Field(default=1024.0, gt=0, description="Largest trial-log upload accepted [MiB]")
+    max_header_kb: int = Field(default=64, ge=1, le=1024, description="Largest request line + headers accepted; past it 431 [KiB]")
+    max_json_kb: int = Field(default=64, ge=1, le=65536, description="Largest JSON request body accepted; past it 413 [KiB]")
     signing_key_file: Path | None = Field(default=None, description="Ed25519 private key (PEM) that signs published documents; default <home>/keys/signing.pem")
 
     # The calibration

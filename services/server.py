@@ -53,8 +53,13 @@ def serve(home: Path, host: str, port: int, workers: int, *, access_log: bool = 
     os.environ["MAGCAL_HOME"] = str(Path(home).expanduser().absolute())
     resolved = prepare(Path(os.environ["MAGCAL_HOME"]))
     os.environ["MAGCAL_HOME"] = str(resolved)
+    from pipelines.settings import get_settings
+
+    # httptools has no cap on a request's headers: services.limits' protocol adds one (431).
+    max_head = get_settings(fresh=True).max_header_kb * 1024
     uvicorn.run("services.app:create_app", factory=True, host=host, port=int(port), workers=int(workers),
-                loop="uvloop", http="httptools", log_config=LOG_CONFIG, access_log=access_log,
+                loop="uvloop", http="services.limits:BoundedHttpToolsProtocol", h11_max_incomplete_event_size=max_head,
+                log_config=LOG_CONFIG, access_log=access_log,
                 proxy_headers=False, server_header=False, date_header=True)
 
 

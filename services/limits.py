@@ -1,0 +1,222 @@
+"""Bounds on what an unauthenticated client can make the server hold (issue 13 item 6).
+
+Two guards, one per layer:
+
+- :class:`BoundedHttpToolsProtocol` — uvicorn's httptools protocol with a cap on the request
+  head (request line and headers, ``MAGCAL_MAX_HEADER_KB``). httptools itself has none: it
+  gathers a header of any size in memory, so a 50 MB header was answered 200 and ten unfinished
+  ones grew the server by 570 MB. Past the cap the connection is answered 431 and closed before
+  more is buffered. (uvicorn's h11 protocol has its own cap, ``h11_max_incomplete_event_size``,
+  which :func:`services.server.serve` sets to the same value.)
+- :class:`RequestBodyGuard` — ASGI middleware that, for a request carrying a body,
+  authenticates the bearer token *before* any byte of the body is read (401, connection closed)
+  and caps JSON bodies at ``MAGCAL_MAX_JSON_KB`` (413: by ``Content-Length`` at once, or while
+  reading a chunked body). Trial uploads keep their own streamed limit (``MAGCAL_MAX_UPLOAD_MB``)
+  and are authenticated by their route before the stream is read.
+
+May import: services.auth, services.errors, pipelines.settings, uvicorn, the standard library.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+
+from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+from services.auth import authenticate
+from services.errors import PROBLEM_JSON, SLUGS, TITLES, TYPE_BASE, Problem
+
+log = logging.getLogger("magcal.api")
+
+DEFAULT_MAX_HEADER_KB = 64
+DEFAULT_MAX_JSON_KB = 64
+# The upload route streams its body to disk under its own limit and authenticates first.
+UPLOAD_PATH = re.compile(r"^/v1/vehicles/[^/]+/trials/?$")
+
+
+def _setting_kb(name: str, default: int) -> int:
+    try:
+        from pipelines.settings import get_settings
+        return int(getattr(get_settings(), name))
+    except Exception:  # settings unreadable: the guard still holds with its default
+        return default
+
+
+def problem_bytes(status: int, detail: str, instance: str | None = None, *, slug: str | None = None,
+                  title: str | None = None) -> bytes:
+    """An RFC 9457 problem document as bytes (for answers written below the application)."""
+    body = {"type": TYPE_BASE + (slug or SLUGS.get(status, str(status))),
+            "title": title or TITLES.get(status, "Error"), "status": status, "detail": detail, "instance": instance}
+    return json.dumps(body, separators=(",", ":")).encode()
+
+
+class BoundedHttpToolsProtocol(HttpToolsProtocol):
+    """httptools with a cap on each request's head [bytes]: past it, 431 and the connection closed.
+
+    The head's bytes are counted as they are fed to the parser, from the start of a request up
+    to the end of its headers, so the parser never sees more than the cap of one head."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.max_head_bytes = _setting_kb("max_header_kb", DEFAULT_MAX_HEADER_KB) * 1024
+        self._in_head = True
+        self._head_bytes = 0
+
+    def on_message_begin(self) -> None:
+        super().on_message_begin()
+        self._in_head = True
+        self._head_bytes = 0
+
+    def on_headers_complete(self) -> None:
+        self._in_head = False
+        super().on_headers_complete()
+
+    def on_message_complete(self) -> None:
+        super().on_message_complete()
+        self._in_head = True
+        self._head_bytes = 0
+
+    def data_received(self, data: bytes) -> None:
+        while data:
+            if self._in_head:
+                budget = self.max_head_bytes - self._head_bytes
+                if budget <= 0:
+                    self._refuse_head()
+                    return
+                piece, data = data[:budget], data[budget:]
+                self._head_bytes += len(piece)
+            else:
+                piece, data = data, b""
+            super().data_received(piece)
+            if self.parser is None or self.transport.is_closing():
+                return
+
+    def _refuse_head(self) -> None:
+        kb = self.max_head_bytes // 1024
+        log.warning("refused a request whose headers exceed %d KiB from %s (431)", kb,
+                    self.client[0] if self.client else "?")
+        body = problem_bytes(431, f"the request's headers exceed the limit of {kb} KiB (MAGCAL_MAX_HEADER_KB)",
+                             slug="header-fields-too-large", title="Request header fields too large")
+        head = (b"HTTP/1.1 431 Request Header Fields Too Large\r\n"
+                b"content-type: " + PROBLEM_JSON.encode() + b"\r\n"
+                b"content-length: " + str(len(body)).encode() + b"\r\n"
+                b"connection: close\r\n\r\n")
+        self.transport.write(head + body)
+        self.transport.close()
+        self._in_head = False
+
+
+class RequestBodyGuard:
+    """ASGI middleware: authenticate before any body byte is read; cap JSON bodies (413).
+
+    ``public_paths`` need no token (their bodies are still capped). The token is checked against
+    the application's token snapshot (``app.state.tokens``) exactly as the route's dependency
+    checks it later; the role is left to the route."""
+
+    def __init__(self, app, *, public_paths=(), max_json_kb: int | None = None):
+        self.app = app
+        self.public_paths = frozenset(public_paths)
+        self.max_json_kb = max_json_kb
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http" or not _carries_body(scope):
+            await self.app(scope, receive, send)
+            return
+        path = scope.get("path", "")
+        if path not in self.public_paths:
+            try:
+                self._authenticate(scope)
+            except Problem as p:
+                await _send_problem(send, p.status, p.detail, path, headers=p.headers)
+                return
+        if scope["method"] == "POST" and UPLOAD_PATH.match(path):
+            await self.app(scope, receive, send)
+            return
+        limit = self._limit_bytes()
+        length = _content_length(scope)
+        if length is not None and length > limit:
+            await self._too_large(send, path, limit)
+            return
+        chunks, total = [], 0
+        while True:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return
+            chunk = message.get("body", b"")
+            total += len(chunk)
+            if total > limit:
+                await self._too_large(send, path, limit)
+                return
+            chunks.append(chunk)
+            if not message.get("more_body", False):
+                break
+        body = b"".join(chunks)
+        replayed = False
+
+        async def replay():
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
+
+    def _limit_bytes(self) -> int:
+        kb = self.max_json_kb if self.max_json_kb is not None else _setting_kb("max_json_kb", DEFAULT_MAX_JSON_KB)
+        return int(kb * 1024)
+
+    async def _too_large(self, send, path: str, limit: int) -> None:
+        await _send_problem(send, 413, f"the request body is larger than the limit of {limit // 1024} KiB "
+                                       "(MAGCAL_MAX_JSON_KB); trial logs go to POST /v1/vehicles/{id}/trials",
+                            path)
+
+    @staticmethod
+    def _authenticate(scope) -> None:
+        header = None
+        for name, value in scope.get("headers", ()):
+            if name == b"authorization":
+                header = value.decode("latin-1")
+                break
+        secret = None
+        if header:
+            scheme, _, value = header.partition(" ")
+            if scheme.lower() == "bearer":
+                secret = value.strip()
+        authenticate(secret, scope["app"].state.tokens)
+
+
+def _content_length(scope) -> int | None:
+    for name, value in scope.get("headers", ()):
+        if name == b"content-length":
+            try:
+                return int(value)
+            except ValueError:
+                return None
+    return None
+
+
+def _carries_body(scope) -> bool:
+    """Whether the request announces a body (a non-zero Content-Length, or Transfer-Encoding)."""
+    for name, value in scope.get("headers", ()):
+        if name == b"transfer-encoding":
+            return True
+        if name == b"content-length":
+            return value.strip() not in (b"0", b"")
+    return False
+
+
+async def _send_problem(send, status: int, detail: str, path: str, *, headers: dict | None = None) -> None:
+    """Answer a problem and close the connection: the unread body is not worth reading."""
+    body = problem_bytes(status, detail, path)
+    raw = [(b"content-type", PROBLEM_JSON.encode()), (b"content-length", str(len(body)).encode()),
+           (b"connection", b"close")]
+    raw += [(k.lower().encode(), v.encode()) for k, v in (headers or {}).items()]
+    await send({"type": "http.response.start", "status": status, "headers": raw})
+    await send({"type": "http.response.body", "body": body, "more_body": False})
+
+
+__all__ = ["BoundedHttpToolsProtocol", "RequestBodyGuard", "DEFAULT_MAX_HEADER_KB", "DEFAULT_MAX_JSON_KB",
+           "problem_bytes"]
