@@ -93,6 +93,7 @@ class RunView:
 
     run: dict
     document: dict | None = None
+    unreadable: dict = field(default_factory=dict)   # trial kind → why its data file cannot be read
     steps: dict = field(init=False)
 
     def __post_init__(self):
@@ -999,6 +1000,21 @@ def _verdict(view: RunView) -> str:
     errors = view.errors
     gates = view.gates
     failed = [g for g in gates if not g.get("passed")]
+    if view.unreadable:
+        # Not the data's content: a stored file is damaged. Name it first, then the run's own error.
+        items = "".join(f"<li><b>{esc(kind)} trial</b>: {esc(why)}</li>" for kind, why in view.unreadable.items())
+        items += "".join(f"<li>{esc(e)}</li>" for e in errors)
+        n = len(view.unreadable)
+        return (f'<div class="verdict bad" id="refusal"><h2>Damaged trial file{"s" if n > 1 else ""} — status '
+                f"{esc(view.status)}</h2><p>{'These stored trial files cannot' if n > 1 else 'A stored trial file cannot'} "
+                "be read, so the run could not use "
+                f"{'them' if n > 1 else 'it'}. Restore the file from a backup (or ingest the original log again), "
+                f"then calibrate again:</p><ul>{items}</ul></div>")
+    if errors and view.status == "failed":
+        items = "".join(f"<li>{esc(e)}</li>" for e in errors)
+        return (f'<div class="verdict bad" id="refusal"><h2>Calibration failed — status {esc(view.status)}</h2>'
+                "<p>The run stopped on an error, not on the data's quality; nothing was stored from it. "
+                f"The error:</p><ul>{items}</ul></div>")
     if errors:
         items = "".join(f"<li>{esc(e)}</li>" for e in errors)
         return (f'<div class="verdict bad" id="refusal"><h2>Calibration refused — status {esc(view.status)}</h2>'
@@ -1052,12 +1068,14 @@ def _header(view: RunView, trials) -> str:
     pairs = [("run", view.run_id), ("vehicle", view.vehicle_id), ("status", view.status),
              ("created", fmt_time(r.get("created_at"))), ("finished", fmt_time(r.get("finished_at"))),
              ("coefficient version", "—" if version is None else f"{version} ({doc.get('status', '') or '—'})")]
-    inputs = _d(r.get("inputs")) or _d(doc.get("trials"))
+    inputs = _d(_d(r.get("inputs")).get("trials")) or _d(r.get("inputs")) or _d(doc.get("trials"))
     for kind in TRIAL_KINDS:
         t = _trial(trials, kind)
         tid = inputs.get(kind) or (t.trial_id if t is not None else None)
         if tid or t is not None:
             extra = f" — {t.n_samples:,} samples, {t.duration_s / 60:.1f} min" if t is not None else " — not loaded"
+            if t is None and kind in view.unreadable:
+                extra = " — its data file is damaged (see above)"
             pairs.append((f"{kind} trial", f"{tid or '(unnamed)'}{extra}"))
     return kv_table(pairs)
 
@@ -1345,7 +1363,8 @@ def _json_block(d) -> str:
     return f'<pre class="mono">{esc(text)}</pre>'
 
 
-def run_report_html(run: dict, trials: dict, *, document: dict | None = None) -> str:
+def run_report_html(run: dict, trials: dict, *, document: dict | None = None,
+                    unreadable: dict | None = None) -> str:
     """The run report as one self-contained HTML page.
 
     Parameters
@@ -1358,8 +1377,10 @@ def run_report_html(run: dict, trials: dict, *, document: dict | None = None) ->
     trials : dict — trial kind ("calibration", "out_and_back", "validation") → TrialData,
         for the time-series figures; a kind left out leaves its figures out.
     document : dict, optional — the SPEC §11 coefficient document of the version this run made.
+    unreadable : dict, optional — trial kind → why that trial's stored file cannot be read; the
+        verdict names each damaged file.
     """
-    view = RunView(run, document)
+    view = RunView(run, document, dict(unreadable or {}))
     figs = _figure_set(view, trials)
     fig = figure_renderer(figs)
 

@@ -283,12 +283,13 @@ def report_html(store, args) -> str:
 
 def run_report_for(store, run_id: str) -> str:
     from reports.run_report import run_report_html
+    from services.report_inputs import load_run_trials
     run = store.get_run(run_id)
-    trials = {kind: store.load_trial(trial_id) for kind, trial_id in ((run.get("inputs") or {}).get("trials") or {}).items()}
+    trials, unreadable = load_run_trials(store, run)  # a damaged trial file is named in the report
     document = None
     if run.get("version") is not None:
         document = store.get_version(run["vehicle_id"], run["version"])
-    return run_report_html(run, trials, document=document)
+    return run_report_html(run, trials, document=document, unreadable=unreadable)
 
 
 def cmd_report(args, out: Out) -> int:

@@ -20,6 +20,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 
 from storage.errors import (ConflictError, IngestError, InvalidDocumentError, InvalidIdentifierError,
                             NotFoundError, StoreError)
@@ -138,6 +139,13 @@ async def _store(request: Request, exc: StoreError):
     return problem_response(request, status, scrub(str(exc), request))
 
 
+async def _client_gone(request: Request, exc: ClientDisconnect):
+    # The client hung up mid-request (a vehicle losing its link mid-upload): routine, one line.
+    log.warning("client closed the connection during %s %s before the request was complete; nothing was stored",
+                request.method, request.url.path)
+    return problem_response(request, 400, "the client closed the connection before the request was complete")
+
+
 async def _unhandled(request: Request, exc: Exception):
     log.exception("unhandled error on %s %s", request.method, request.url.path)
     return problem_response(request, 500, "an internal error occurred; it has been logged")
@@ -148,6 +156,7 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(StarletteHTTPException, _http)
     app.add_exception_handler(RequestValidationError, _validation)
     app.add_exception_handler(StoreError, _store)
+    app.add_exception_handler(ClientDisconnect, _client_gone)
     app.add_exception_handler(Exception, _unhandled)
 
 

@@ -49,6 +49,7 @@ from storage.errors import ConflictError, InvalidDocumentError, NotFoundError, S
 from storage.ingest import DATA_FILE, StagedTrial, remove_tree, stage_file, stage_table
 from storage.paths import (check_run_id, check_trial_id, check_vehicle_id, inside, resolve_home,
                            safe_source_name)
+from storage.redact import home_relative
 from storage.schema import TRIAL_SCHEMA
 
 DEFAULT_UNITS = "sensor units"
@@ -558,6 +559,7 @@ class Store:
         check_run_id(run_id)
         if status not in FINAL_RUN_STATUSES:
             raise StoreError(f"run status must be one of {', '.join(FINAL_RUN_STATUSES)}, got {status!r}")
+        error = home_relative(error, self.home)  # never the server's absolute paths (issue 13 item 8)
         with self._catalog.exclusive() as con, transaction(con):
             current = self._check_run_exists(con, run_id)
             if current != "running":

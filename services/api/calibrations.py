@@ -13,6 +13,7 @@ from services.deps import Engineer, Limit, Offset, RunId, Since, Store, Until, V
 from services.errors import Problem
 from services.schemas import (VEHICLE_ID_PATTERN, CalibrationAccepted, CalibrationCreate, Page, RunDetailPublic,
                               RunPublic, RunStatus)
+from storage.redact import home_relative
 
 log = logging.getLogger("magcal.api")
 router = APIRouter(tags=["calibrations"])
@@ -20,10 +21,18 @@ router = APIRouter(tags=["calibrations"])
 StatusFilter = Annotated[RunStatus | None, Query(description="Only runs with this status")]
 
 
+def _public(store, run: dict) -> dict:
+    """A run as the API shows it: its ``error`` without the server's absolute paths (runs
+    recorded before the store made them home-relative too)."""
+    if run.get("error"):
+        run = dict(run, error=home_relative(run["error"], store.home))
+    return run
+
+
 def _list(store, vehicle_id, status, since, until, limit, offset) -> dict:
     runs, total = store.list_runs(vehicle_id=vehicle_id, status=status, since=since, until=until,
                                   limit=limit, offset=offset)
-    return {"data": runs, "count": total}
+    return {"data": [_public(store, r) for r in runs], "count": total}
 
 
 @router.get("/calibrations", response_model=Page[RunPublic], responses=problems(*AUTH, 422),
@@ -47,7 +56,7 @@ def list_vehicle_runs(vehicle_id: VehicleId, _e: Engineer, store: Store, status:
             summary="A calibration run in full")
 def get_run(run_id: RunId, _e: Engineer, store: Store):
     """The run with its steps, every back-stepping pass and every gate."""
-    return store.get_run(run_id)
+    return _public(store, store.get_run(run_id))
 
 
 @router.post("/vehicles/{vehicle_id}/calibrations", response_model=CalibrationAccepted, status_code=202,

@@ -6,6 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Header, Path, Request, Response
 from fastapi.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from services.api._common import AUTH, actor_of, etag_matches, page, problems
 from services.cache import served_document
@@ -48,6 +49,31 @@ async def latest_coefficients(request: Request, vehicle_id: VehicleId, _reader: 
     # If-None-Match is read from the headers directly (documented via openapi_extra): one
     # parameter fewer for FastAPI to solve on every poll.
     return _answer(served, request.headers.get("if-none-match"))
+
+
+@hot_router.head("/vehicles/{vehicle_id}/coefficients/latest", response_class=Response,
+                 responses={200: {"description": "As GET, without the body: ETag and X-Coefficient-Version",
+                                  "headers": _DOC_HEADERS},
+                            **_304, **problems(*AUTH, 404, 422)},
+                 summary="Check the published coefficients' ETag (no body)",
+                 openapi_extra={"parameters": [IF_NONE_MATCH]})
+async def latest_coefficients_head(request: Request, vehicle_id: VehicleId, _reader: VehicleReader) -> Response:
+    """What GET answers, headers only: a vehicle checks its ETag cheaply (200 or 304)."""
+    response = await latest_coefficients(request, vehicle_id, _reader)
+    if response.status_code == 200:
+        # The length of the body GET would send (RFC 9110 §9.3.2), with no body.
+        length = response.headers["content-length"]
+        response = Response(status_code=200, headers={**{k: v for k, v in response.headers.items()
+                                                          if k.lower() != "content-length"},
+                                                       "content-length": length})
+    return response
+
+
+@router.api_route("/vehicles/{vehicle_id}/coefficients/rollback", methods=["GET", "HEAD", "PUT", "PATCH", "DELETE"],
+                  include_in_schema=False)
+async def rollback_is_post_only(request: Request) -> Response:
+    """``rollback`` is not a version: anything but POST is 405 (not a 422 about the version number)."""
+    raise StarletteHTTPException(405, headers={"Allow": "POST"})
 
 
 @router.get("/vehicles/{vehicle_id}/coefficients/{version}", response_model=CoefficientDocument,

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import importlib
 import logging
-import re
 import threading
 from collections import OrderedDict
 from typing import Annotated
@@ -19,6 +18,8 @@ from fastapi.responses import HTMLResponse, Response
 from services.api._common import AUTH, problems
 from services.deps import Engineer, RunId, Store, VehicleId
 from services.errors import Problem
+from services.report_inputs import load_run_trials
+from storage.redact import home_relative
 
 log = logging.getLogger("magcal.api")
 router = APIRouter(tags=["reports"])
@@ -27,7 +28,6 @@ FigureName = Annotated[str, Path(pattern=r"^[a-z][a-z0-9_]{0,63}$", description=
 _HTML = {200: {"content": {"text/html": {"schema": {"type": "string"}}}, "description": "The report page"}}
 _PNG = {200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
               "description": "The figure"}}
-_TRIAL_ID = re.compile(r"^t_[0-9a-f]{16}$")
 
 
 def _reports(module: str, name: str):
@@ -41,16 +41,15 @@ def _reports(module: str, name: str):
 
 def _run_trials(store, run: dict) -> dict:
     """kind → TrialData of the trials a run used (as recorded in its inputs)."""
-    inputs = run.get("inputs") or {}
-    mapping = inputs.get("trials") if isinstance(inputs.get("trials"), dict) else inputs
-    trials = {}
-    for kind, trial_id in mapping.items():
-        if isinstance(trial_id, str) and _TRIAL_ID.match(trial_id):
-            try:
-                trials[kind] = store.load_trial(trial_id)
-            except Exception as e:  # a report of what exists beats no report
-                log.warning("run %s: trial %s cannot be loaded for the report: %s", run.get("run_id"), trial_id, e)
-    return trials
+    return load_run_trials(store, run)[0]
+
+
+def _render_run(render, store, run: dict, document) -> str:
+    """The run report, naming any trial whose data file cannot be read."""
+    trials, unreadable = load_run_trials(store, run)
+    if run.get("error"):  # runs recorded before the store made paths home-relative
+        run = dict(run, error=home_relative(run["error"], store.home))
+    return render(run, trials, document=document, unreadable=unreadable)
 
 
 def _run_document(store, run: dict):
@@ -102,7 +101,7 @@ def run_report(run_id: RunId, _e: Engineer, store: Store):
     render = _reports("run_report", "run_report_html")
     html = _cached(("html", run_id, run.get("finished_at"), (document or {}).get("status")),
                    run.get("status") != "running",
-                   lambda: render(run, _run_trials(store, run), document=document))
+                   lambda: _render_run(render, store, run, document))
     return HTMLResponse(html)
 
 
