@@ -18,6 +18,7 @@ from fastapi import FastAPI
 
 from services.api import api_router, health_router, hot_router
 from services.cache import PublishedDocumentCache, TokenSnapshotCache
+from services.docs import install_offline_docs
 from services.errors import PROBLEM_JSON, install_error_handlers
 from services.limits import RequestBodyGuard
 from services.signing import load_or_create_key
@@ -63,7 +64,8 @@ def create_app(settings=None, *, home: Path | str | None = None) -> FastAPI:
         yield
 
     app = FastAPI(title="magcal", version=API_VERSION, description=DESCRIPTION, lifespan=lifespan,
-                  openapi_url="/openapi.json", docs_url="/docs", redoc_url=None)
+                  openapi_url="/openapi.json", docs_url=None, redoc_url=None)
+    install_offline_docs(app)  # /docs and /redoc with their assets from this server, not a CDN
     install_error_handlers(app)
     app.add_middleware(RequestBodyGuard, public_paths=PUBLIC_PATHS, max_json_kb=settings.max_json_kb)
     app.include_router(hot_router)
