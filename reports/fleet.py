@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 
+from calibration.headline import headline_from_quality
 from reports import plotting as P
 from reports._html import badge, esc, figure_html, finite, fmt, fmt_time, page, parse_time, table, utc_now
 
@@ -67,9 +68,20 @@ def fleet_rows(summary, *, now=None) -> list[dict]:
             "last_drift_flagged": bool(row.get("last_drift_flagged")),
             "last_drift_reasons": reasons if isinstance(reasons, list) else ([reasons] if reasons else []),
             "worst_heading_rms_deg": max(known) if known else None,
+            "headline": headline_from_quality(row.get("quality")),
         })
     out.sort(key=worst_first_key)
     return out
+
+
+def _heading_cell(row: dict) -> str:
+    """The version in service's validation heading RMS [deg], with its model and the other
+    model's figure beside it when both were fitted."""
+    h = row.get("headline")
+    if h is None or h.other is None:
+        return fmt(row["validation_heading_rms_deg"], 2)
+    return (f"{fmt(h.published.heading_rms_deg, 2)} ({h.published.model}; {h.other.model} "
+            f"{fmt(h.other.heading_rms_deg, 2)})")
 
 
 def worst_first_key(row: dict) -> tuple:
@@ -148,7 +160,7 @@ def fleet_report_html(summary: list[dict], *, now=None) -> str:
         html_rows.append([
             esc(r["vehicle_id"]), esc("—" if r["version"] is None else r["version"]), " ".join(state),
             esc(fmt_time(r["published_at"])), esc(fmt(r["age_days"], 1)),
-            esc(fmt(r["validation_heading_rms_deg"], 2)), esc(fmt_time(r["last_drift_check_at"])),
+            esc(_heading_cell(r)), esc(fmt_time(r["last_drift_check_at"])),
             esc(fmt(r["last_drift_heading_rms_deg"], 2)),
             esc("; ".join(str(x) for x in r["last_drift_reasons"])),
         ])

@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 
+from calibration.headline import headline_from_quality
 from reports import plotting as P
 from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fmt_time, kv_table, page, parse_time,
                            status_kind, table, utc_now)
@@ -380,7 +381,7 @@ def _versions_table(rows) -> str:
         out.append([esc(r["version"]), _mark_badge(r), esc(fmt_time(r["created_at"])), f'<span class="mono">{esc(r["run_id"])}</span>',
                     esc(", ".join(fmt(v, 1) for v in b)), esc(", ".join(fmt_sig(v, 5) for v in s)),
                     esc(", ".join(f"{k} {fmt(math.degrees(sw[k]), 2)}" for k in SWING_TERMS if finite(sw.get(k)))),
-                    esc(fmt(q.get("validation_heading_rms_deg"), 2)), esc(fmt(q.get("sphere_residual_nT"), 1)),
+                    esc(_heading_cell(q)), esc(fmt(q.get("sphere_residual_nT"), 1)),
                     esc(fmt(q.get("backstep_final_step_nT"), 1)),
                     esc("; ".join(str(x) for x in reasons if x) or ("failed: " + ", ".join(failed) if failed else "")),
                     ])
@@ -388,6 +389,14 @@ def _versions_table(rows) -> str:
     return table(["version", "status", "created", "run", "bias x, y, z", "scale x, y, z", "swing [deg]",
                   "val. heading RMS [deg]", "sphere residual [nT]", "final step [nT]", "reasons"], out,
                  numeric=(0, 7, 8, 9), row_classes=classes)
+
+
+def _heading_cell(quality: dict) -> str:
+    """The version's validation heading RMS [deg]: its published model's, the other model's beside it."""
+    h = headline_from_quality(quality)
+    if h is None or h.other is None:
+        return fmt(quality.get("validation_heading_rms_deg"), 2)
+    return f"{fmt(h.published.heading_rms_deg, 2)} ({h.published.model}; {h.other.model} {fmt(h.other.heading_rms_deg, 2)})"
 
 
 def _drift_table(drifts) -> str:
@@ -442,9 +451,12 @@ def history_report_html(vehicle_id: str, versions: list[dict], drift_checks: lis
             if a["at"] is not None and str(a["version"]) == str(cur["version"]):
                 since = a["at"]
         age = (now - since).total_seconds() / 86400.0 if since is not None else None
+        headline = headline_from_quality(cur["quality"])
+        heading = (headline.heading_text() if headline is not None
+                   else f'{fmt(cur["quality"].get("validation_heading_rms_deg"), 2)}°')
         head = (f'<div class="verdict ok"><h2>Version {esc(cur["version"])} in service</h2><p>Published '
                 f'{esc(fmt_time(since))} ({esc(fmt(age, 0))} days ago); validation heading RMS '
-                f'{esc(fmt(cur["quality"].get("validation_heading_rms_deg"), 2))}°.</p></div>')
+                f'{esc(heading)}.</p></div>')
     else:
         head = ('<div class="verdict bad"><h2>No published version</h2><p>The vehicle has no coefficients in '
                 "service.</p></div>")

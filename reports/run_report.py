@@ -24,6 +24,7 @@ from functools import cached_property
 
 import numpy as np
 
+from calibration.headline import headline_from_quality
 from reports import plotting as P
 from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fmt_time, kv_table, page, status_kind,
                            table, utc_now)
@@ -171,6 +172,33 @@ class RunView:
     def model_choice(self) -> dict | None:
         s = self.steps.get("choose_model")
         return s if isinstance(s, dict) and s.get("chosen") else None
+
+    @property
+    def headline(self):
+        """The published (chosen) model's validation figures, the other model's beside them
+        (:class:`calibration.headline.Headline`), or None before any validation."""
+        q = dict(_d(_d(self.document).get("quality")) or _d(self.run.get("metrics")))
+        if not isinstance(q.get("model_choice"), dict) and self.model_choice:
+            q["model_choice"] = self.model_choice
+        val = _d(self.validation)
+        if q.get("validation_heading_rms_deg") is None and val and _d(q.get("model_choice")).get("chosen") != "full":
+            q.update(validation_heading_rms_deg=val.get("heading_rms_deg"),
+                     validation_heading_max_deg=val.get("heading_max_deg"),
+                     validation_total_rms_nT=val.get("total_rms_error_nT"))
+        return headline_from_quality(q)
+
+    @property
+    def published_model(self) -> str | None:
+        """The model this run published (or would have): the choice's, else the document's."""
+        return _d(self.model_choice).get("chosen") or _d(self.document).get("model")
+
+    @property
+    def headline_gates(self) -> list[dict]:
+        """The gates of the published model: the full model's when it was chosen."""
+        full_gates = [g for g in _d(self.full_fit).get("gates") or [] if isinstance(g, dict)]
+        if self.published_model == "full" and full_gates:
+            return full_gates
+        return self.gates
 
     @property
     def _paper_coefficient_step(self) -> dict:
@@ -998,8 +1026,9 @@ def run_figures(run: dict, trials: dict) -> dict[str, bytes]:
 
 def _verdict(view: RunView) -> str:
     errors = view.errors
-    gates = view.gates
+    gates = view.headline_gates  # the published model's, not the paper's by default
     failed = [g for g in gates if not g.get("passed")]
+    of = f" of the {esc(view.published_model)} model" if view.model_choice else ""
     if view.unreadable:
         # Not the data's content: a stored file is damaged. Name it first, then the run's own error.
         items = "".join(f"<li><b>{esc(kind)} trial</b>: {esc(why)}</li>" for kind, why in view.unreadable.items())
@@ -1022,41 +1051,57 @@ def _verdict(view: RunView) -> str:
                 f"What the data lack and what to do:</p><ul>{items}</ul></div>")
     if failed:
         items = "".join(f"<li><b>{esc(g.get('name'))}</b>: {esc(g.get('reason'))}</li>" for g in failed)
-        return (f'<div class="verdict bad" id="refusal"><h2>Rejected: {len(failed)} of {len(gates)} gates failed '
+        return (f'<div class="verdict bad" id="refusal"><h2>Rejected: {len(failed)} of {len(gates)} gates{of} failed '
                 f"— status {esc(view.status)}</h2><p>This calibration is stored with its reasons and is not "
                 f"served to the vehicle.</p><ul>{items}</ul></div>")
     if gates:
         version = view.run.get("version") or _d(view.document).get("version")
         v = f" — version {esc(version)}" if version is not None else ""
-        return (f'<div class="verdict ok"><h2>Accepted: all {len(gates)} gates passed{v}</h2>'
-                f"<p>Status {esc(view.status)}. Check the figures: |H| flat across the out-and-back turn and the "
+        model = f" Published model: {esc(view.published_model)}." if view.model_choice else ""
+        return (f'<div class="verdict ok"><h2>Accepted: all {len(gates)} gates{of} passed{v}</h2>'
+                f"<p>Status {esc(view.status)}.{model} Check the figures: |H| flat across the out-and-back turn and the "
                 f"heading on the GPS course.</p></div>")
     return (f'<div class="verdict warn"><h2>Incomplete run — status {esc(view.status)}</h2>'
             "<p>No gate results were recorded; the report shows the steps that exist.</p></div>")
 
 
 def _cards(view: RunView) -> str:
-    gates = {g.get("name"): g for g in view.gates}
+    gates = {g.get("name"): g for g in view.headline_gates}
     fit = _d(_d(view.sphere).get("fit"))
     res = _d(_d(view.backstep).get("result"))
     val = _d(view.validation)
+    head = view.headline
+    pub, other = (head.published, head.other) if head is not None else (None, None)
+    swing = _d(view.swing).get("residual_rms_deg")
+    if view.published_model == "full" and finite(_d(gates.get("swing_residual")).get("value")):
+        swing = gates["swing_residual"]["value"]  # the swing fit on the full model
+    # The paper's steps (sphere fit, back-stepping) belong to the axis-aligned model; the
+    # validation figures are the published model's, with the other model's beside them.
     items = [
-        ("sphere fit |H| residual", fit.get("residual_rms_nT"), "nT", 1, "sphere_residual"),
-        ("back-stepping passes", res.get("n_passes"), "", 0, None),
-        ("final return-leg step", res.get("final_step_nT"), "nT", 1, "backstep_converged"),
-        ("swing residual", _d(view.swing).get("residual_rms_deg"), "°", 2, "swing_residual"),
-        ("validation heading RMS", val.get("heading_rms_deg"), "°", 2, "validation_heading_rms"),
-        ("validation |H| RMS", val.get("total_rms_error_nT"), "nT", 1, "validation_total_rms"),
+        ("sphere fit |H| residual", fit.get("residual_rms_nT"), "nT", 1, "sphere_residual", None),
+        ("back-stepping passes", res.get("n_passes"), "", 0, None, None),
+        ("final return-leg step", res.get("final_step_nT"), "nT", 1, "backstep_converged", None),
+        ("swing residual", swing, "°", 2, "swing_residual", None),
+        ("validation heading RMS", pub.heading_rms_deg if pub else val.get("heading_rms_deg"), "°", 2,
+         "validation_heading_rms", other and (other.model, other.heading_rms_deg)),
+        ("validation |H| RMS", pub.total_rms_nT if pub else val.get("total_rms_error_nT"), "nT", 1,
+         "validation_total_rms", other and (other.model, other.total_rms_nT)),
     ]
     out = ['<div class="cards">']
-    for k, v, unit, digits, gate in items:
+    if other is not None:
+        out.append(f'<div class="card ok" data-headline-model="{esc(pub.model)}"><div class="k">published model</div>'
+                   f'<div class="v">{esc(pub.model)}</div><div class="k">other: {esc(other.model)}</div></div>')
+    for k, v, unit, digits, gate, beside in items:
         if v is None and gate not in gates:
             continue
         kind = ""
         if gate in gates:
             kind = "ok" if gates[gate].get("passed") else "bad"
-        out.append(f'<div class="card {kind}"><div class="k">{esc(k)}</div><div class="v">{esc(fmt(v, digits, unit))}'
-                   "</div></div>")
+        label = f"{k} — {pub.model}" if beside and pub else k
+        extra = (f'<div class="k other">{esc(beside[0])}: {esc(fmt(beside[1], digits, unit))}</div>'
+                 if beside else "")
+        out.append(f'<div class="card {kind}"><div class="k">{esc(label)}</div><div class="v">{esc(fmt(v, digits, unit))}'
+                   f"</div>{extra}</div>")
     out.append("</div>")
     return "".join(out)
 

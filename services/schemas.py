@@ -171,6 +171,20 @@ class TrialPublic(_Out):
 
 # ---- calibration runs ----------------------------------------------------------------------
 
+class ModelFiguresPublic(_Out):
+    model: str = Field(description="axis-aligned (the paper's) or full")
+    heading_rms_deg: float | None = Field(None, description="Validation heading RMS against GPS course [deg]")
+    heading_max_deg: float | None = Field(None, description="Validation largest heading error [deg]")
+    total_rms_nT: float | None = Field(None, description="Validation |H| RMS against IGRF [nT]")
+    gates_passed: bool | None = None
+
+
+class RunHeadlinePublic(ModelFiguresPublic):
+    """The published (chosen) model's validation figures, the other model's beside them."""
+
+    other: ModelFiguresPublic | None = Field(None, description="The model that was not published (runs that fit both)")
+
+
 class RunPublic(_Out):
     run_id: str
     vehicle_id: str
@@ -178,6 +192,8 @@ class RunPublic(_Out):
     inputs: dict[str, Any] | None = None
     parameters: dict[str, Any] | None = None
     metrics: dict[str, Any] | None = None
+    headline: RunHeadlinePublic | None = Field(None, description="The published model's validation figures "
+                                                                 "first, the other model's beside them")
     error: str | None = None
     version: int | None = None
     created_at: str | None = None

@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
 
+from calibration.headline import headline_from_quality
 from services.api._common import AUTH, problems
 from services.deps import Engineer, Limit, Offset, RunId, Since, Store, Until, VehicleId
 from services.errors import Problem
@@ -23,10 +24,12 @@ StatusFilter = Annotated[RunStatus | None, Query(description="Only runs with thi
 
 def _public(store, run: dict) -> dict:
     """A run as the API shows it: its ``error`` without the server's absolute paths (runs
-    recorded before the store made them home-relative too)."""
+    recorded before the store made them home-relative too), and its ``headline``: the
+    published model's validation figures with the other model's beside them."""
     if run.get("error"):
         run = dict(run, error=home_relative(run["error"], store.home))
-    return run
+    headline = headline_from_quality(run.get("metrics"))
+    return dict(run, headline=None if headline is None else headline.to_dict())
 
 
 def _list(store, vehicle_id, status, since, until, limit, offset) -> dict:
