@@ -67,7 +67,7 @@ def test_swagger_ui_renders_offline_in_chromium(server, tmp_path):
     assert "opblock" in dom and "/v1/vehicles/{vehicle_id}/coefficients/latest" in dom
     assert "The published coefficients (vehicles poll this)" in dom
     assert len(re.findall(r'class="opblock opblock-', dom)) >= 30
-    log = (server.log.name and Path(server.log.name).read_text(errors="replace"))
+    log = Path(server.log.name).read_text(errors="replace")
     assert re.search(r'"GET /docs/assets/swagger-ui-bundle\.js HTTP/1\.1" 200', log), log[-2000:]
 
 
