@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from calibration.frames import dcm_nav_to_body, heading_mag_rad, horizontal_vertical, level_field, nav_to_body
-from calibration.reference import ReferenceDateError, reference_along_track, reference_field
+from calibration.reference import ReferenceDateError, ReferenceField, reference_along_track, reference_field
 
 H_N = np.array([27337.7, 2503.5, 40288.6])  # IGRF at the paper's site [nT]
 
@@ -83,10 +83,25 @@ def test_reference_refuses_dates_outside_igrf(date):
         reference_field(36.6, 49.8, date)
 
 
-def test_reference_declination_uses_atan2_when_north_negative():
-    # Near the north magnetic pole, north component can be negative; atan2 gives |decl| > 90.
-    ref = reference_field(85.0, -130.0, "2025-01-01")
-    assert ref.declination_deg == pytest.approx(np.degrees(np.arctan2(ref.east_nT, ref.north_nT)))
+def test_reference_declination_where_the_north_component_is_negative():
+    # Between the north dip pole (~86° N, 140° E in 2025) and the geographic pole the horizontal
+    # field points back south: north < 0, and atan(east/north) would be 180° off (−24° for 156°).
+    ref = reference_field(88.0, 140.0, "2025-01-01")
+    assert ref.north_nT < -500 and ref.east_nT > 0
+    assert 150.0 < ref.declination_deg < 160.0
+    # The angle's own meaning, not its formula: true north turned by the declination (clockwise,
+    # towards east) is the direction of the horizontal field.
+    gamma = np.radians(ref.declination_deg)
+    assert ref.horizontal_nT * np.cos(gamma) == pytest.approx(ref.north_nT, abs=1e-6)
+    assert ref.horizontal_nT * np.sin(gamma) == pytest.approx(ref.east_nT, abs=1e-6)
+    # Each quadrant, from components set by hand.
+    for north, east, expected in ((-100.0, 100.0, 135.0), (-100.0, -100.0, -135.0), (100.0, -100.0, -45.0),
+                                  (0.0, 100.0, 90.0), (-100.0, 0.0, 180.0)):
+        made = ReferenceField(0.0, 0.0, "2025-01-01", north_nT=north, east_nT=east, down_nT=0.0)
+        assert made.declination_deg == pytest.approx(expected)
+    # The track reference gives the same declination at that site.
+    track = reference_along_track(1.7357e9 + np.arange(3.0), np.full(3, 88.0), np.full(3, 140.0))
+    assert np.degrees(track.declination_rad) == pytest.approx([ref.declination_deg] * 3, abs=0.1)
 
 
 def test_track_reference_interpolates_decimated_points():

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from calibration.backstep import horizontal_scale_correction, vertical_bias_level
+from calibration.errors import CalibrationError
 from calibration.reference import reference_field
 
 
@@ -22,7 +23,7 @@ def test_correction_3_reproduces_eq_30_bias():
 
 
 def test_correction_3_refuses_impossible_reference():
-    with pytest.raises(Exception, match="exceed"):
+    with pytest.raises(CalibrationError, match="exceed"):
         vertical_bias_level(5362.0, 0.2, 50000.0, 48752.0)
 
 
@@ -38,9 +39,10 @@ def test_reference_matches_spec_document_site():
 
 
 def test_reference_at_spin_site_close_to_eq_25():
-    # eq. 25: Hh = 27473, Hz = 40247, H0 = 48730 nT near 36.57 N, 49.74 E in 2021 — IGRF-14
-    # differs from the paper's model by tens of nT, so within 100 nT.
+    # eq. 25: Hh = 27473, Hz = 40247, H0 = 48730 nT near 36.57 N, 49.74 E in 2021. IGRF-14 gives
+    # 27474.1, 40246.2 and 48729.7 nT there: the paper's field to about 1 nT (its figures are
+    # rounded to 1 nT), so 2 nT is the tolerance — a wrong site, date or component is tens off.
     ref = reference_field(36.57, 49.74, "2021-06-01")
-    assert ref.horizontal_nT == pytest.approx(27473, abs=100)
-    assert ref.down_nT == pytest.approx(40247, abs=100)
-    assert ref.total_nT == pytest.approx(48730, abs=100)
+    assert ref.horizontal_nT == pytest.approx(27473, abs=2)
+    assert ref.down_nT == pytest.approx(40247, abs=2)
+    assert ref.total_nT == pytest.approx(48730, abs=2)

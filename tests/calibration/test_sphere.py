@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from calibration.errors import InsufficientExcitationError, NonRealFitError
+from calibration.errors import CalibrationError, InsufficientExcitationError, NonRealFitError
 from calibration.frames import nav_to_body
 from calibration.sphere import SphereFitter, axis_excitation, detect_spin_phases, sphere_fit
 
@@ -40,12 +40,25 @@ def test_close_with_sensor_noise_and_reports_excitation():
     assert ex["y"] > 1.8 and ex["x"] > 1.2 and 0.5 < ex["z"] < 1.5
 
 
-def test_estimator_matches_function():
+def test_estimator_recovers_the_simulated_sensor():
     raw = spin(noise=1.0)
-    est = SphereFitter().fit(raw, H0)
-    fit = sphere_fit(raw, H0)
-    assert np.allclose(est.bias_, fit.bias) and np.allclose(est.scale_, fit.scale)
-    assert est.residual_rms_nT_ == fit.residual_rms_nT
+    est = SphereFitter()
+    assert est.fit(raw, H0) is est
+    # Against the simulated truth, not against the function the estimator wraps.
+    assert np.allclose(est.bias_, BIAS, atol=2) and np.allclose(est.scale_, SCALE, rtol=5e-4)
+    # The residual it reports is the RMS of |H| − H0 of its own coefficients, recomputed here.
+    magnitude = np.linalg.norm((raw - est.bias_) / est.scale_, axis=1)
+    assert est.residual_rms_nT_ == pytest.approx(np.sqrt(np.mean((magnitude - H0) ** 2)), rel=1e-9)
+    assert 2 < est.residual_rms_nT_ < 15  # 1 sensor unit of noise ≈ 4-11 nT per axis
+    assert est.excitation_.shape == (3,) and est.excitation_.min() > 0.5
+
+
+def test_estimator_uses_its_own_excitation_setting():
+    raw = spin(roll_deg=20.0, pitch_deg=5.0, noise=0.5)
+    z = SphereFitter().fit(raw, H0).excitation_[2]
+    with pytest.raises(InsufficientExcitationError) as info:
+        SphereFitter(min_excitation=z + 0.05).fit(raw, H0)
+    assert info.value.axis == "z" and info.value.excitation == pytest.approx(z)
 
 
 def test_yaw_only_spin_is_refused_naming_z():
@@ -56,22 +69,43 @@ def test_yaw_only_spin_is_refused_naming_z():
 
 
 def test_excitation_threshold_is_configurable():
-    raw = spin(roll_deg=8.0, pitch_deg=2.0, noise=0.5)
-    with pytest.raises((InsufficientExcitationError, NonRealFitError)):
-        sphere_fit(raw, H0, min_excitation=0.5)
+    # A modest spin (±20° roll, ±5° pitch): z is excited, but less than x and y.
+    raw = spin(roll_deg=20.0, pitch_deg=5.0, noise=0.5)
+    fit = sphere_fit(raw, H0)  # accepted at the default threshold
+    z = fit.excitation[2]
+    assert 0.15 < z < 0.6 and z == min(fit.excitation)
+    assert sphere_fit(raw, H0, min_excitation=z - 0.01).excitation == fit.excitation
+    # The same data refused once the threshold is set above what they show.
+    with pytest.raises(InsufficientExcitationError) as info:
+        sphere_fit(raw, H0, min_excitation=z + 0.01)
+    assert info.value.axis == "z" and info.value.excitation == pytest.approx(z)
+    assert f"< {z + 0.01:g}" in str(info.value)
 
 
 def test_too_few_samples():
-    with pytest.raises(Exception, match="at least 20"):
+    with pytest.raises(CalibrationError, match="at least 20") as info:
         sphere_fit(spin()[:5], H0)
+    # The data refusal, not an excitation or fit verdict on five samples.
+    assert not isinstance(info.value, (InsufficientExcitationError, NonRealFitError))
+
+
+def _flat_cloud():
+    # A flat cloud: x and y vary, z does not and the quadratic terms are fitted to noise.
+    rng = np.random.default_rng(3)
+    return np.column_stack([rng.normal(0, 1000, 500), rng.normal(0, 1000, 500), rng.normal(0, 0.1, 500)])
 
 
 def test_non_real_fit_is_refused():
-    # A flat cloud: x and y vary, z does not and the quadratic terms are fitted to noise.
-    rng = np.random.default_rng(3)
-    raw = np.column_stack([rng.normal(0, 1000, 500), rng.normal(0, 1000, 500), rng.normal(0, 0.1, 500)])
-    with pytest.raises((NonRealFitError, InsufficientExcitationError)):
-        sphere_fit(raw, H0)
+    # With the excitation check off, the fit itself must find its coefficients non-real.
+    with pytest.raises(NonRealFitError, match="non-real"):
+        sphere_fit(_flat_cloud(), H0, min_excitation=0.0)
+
+
+def test_flat_cloud_is_refused_first_for_its_unexcited_axis():
+    # At the default threshold the excitation check speaks first and names the flat axis.
+    with pytest.raises(InsufficientExcitationError) as info:
+        sphere_fit(_flat_cloud(), H0)
+    assert info.value.axis == "z" and info.value.excitation < 0.01
 
 
 def test_axis_excitation_full_turn_is_about_two():

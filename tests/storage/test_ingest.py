@@ -10,6 +10,7 @@ import pytest
 from storage_helpers import trial_columns, write_csv, write_lines
 from storage import TRIAL_SCHEMA, ConflictError, Store
 from storage import ingest as ingest_module
+from storage.errors import StoreError
 
 
 def test_csv_round_trip(store, tmp_path):
@@ -131,10 +132,11 @@ def test_ingest_table_with_metadata_and_hash(store):
 def test_units_default_and_refusal(store, tmp_path):
     path = write_csv(tmp_path / "a.csv", trial_columns(20))
     assert store.ingest_file(path, vehicle_id="AUV-01", kind="calibration").units == "sensor units"
-    with pytest.raises(Exception, match="units must be"):
+    with pytest.raises(StoreError, match="units must be"):
         store.ingest_file(path, vehicle_id="AUV-01", kind="calibration", units="")
-    with pytest.raises(Exception, match="trial kind must be one of"):
+    with pytest.raises(StoreError, match="trial kind must be one of"):
         store.ingest_file(path, vehicle_id="AUV-01", kind="spin")
+    assert store.list_trials()[1] == 1  # only the first, accepted ingest was stored
 
 
 from hypothesis import HealthCheck, given, settings
