@@ -48,10 +48,15 @@ def test_minmax_ignores_nan_within_a_bucket_and_short_series_pass_through():
 @pytest.mark.parametrize("n", [0, 1, 2, 4999, 5000, 5001, 3_600_000])
 def test_stride_bounded_with_both_ends(n):
     idx = P.stride_indices(n, 5000)
-    assert len(idx) <= 5000 and len(idx) == min(n, 5000) or (n > 5000 and len(idx) <= 5000)
+    # Every sample up to the bound; beyond it exactly the bound, evenly spaced (the spacing
+    # (n − 1)/4999 rounded down or up), so nothing is thinned more than it has to be.
+    assert len(idx) == min(n, 5000)
     if n:
         assert idx[0] == 0 and idx[-1] == n - 1
         assert np.all(np.diff(idx) > 0)
+    if n > 5000:
+        spacing = (n - 1) / 4999
+        assert np.floor(spacing) <= np.diff(idx).min() and np.diff(idx).max() <= np.ceil(spacing)
 
 
 def test_time_axis_units():

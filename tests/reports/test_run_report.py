@@ -95,9 +95,14 @@ def test_report_has_every_section_and_valid_figures(steel_run):
     for g in run["gates"]:
         assert g["reason"].replace("'", "&#x27;") in html
     assert html.index("Rejected:") < html.index('id="magnitude"')
-    # The back-stepping table has one row per pass (the paper's Tables 3-6).
-    n_passes = len(run["steps"][1]["outputs"]["result"]["passes"])
-    assert html.count("<tr") >= n_passes
+    # The back-stepping table has one row per pass (the paper's Tables 3-6), in pass order.
+    passes = run["steps"][1]["outputs"]["result"]["passes"]
+    section = html[html.index("<h3>Back-stepping passes"):]
+    table = section[section.index("<table"):section.index("</table>")]
+    body = table[table.index("<tbody>"):]
+    assert body.count("<tr") == len(passes) > 1
+    first_cells = re.findall(r'<tr[^>]*><td[^>]*>([^<]*)</td>', body)
+    assert first_cells == [str(p["index"]) for p in passes]
     assert "version 7" in html.lower() or "7 (rejected)" in html
 
 
