@@ -77,14 +77,22 @@ def test_full_document_and_record(steel):
 
 
 def test_axis_aligned_vehicle_records_the_reason_of_the_choice(aligned):
-    _, both = aligned
-    assert both.chosen in (AXIS_ALIGNED, FULL)
+    v, both = aligned
     assert both.full is not None and set(both.choice.metrics) == {AXIS_ALIGNED, FULL}
     assert both.choice.reason and "heading RMS" in both.choice.reason
     # Both models describe this vehicle; neither is much worse than the other.
     rms = {k: m.heading_rms_deg for k, m in both.choice.metrics.items()}
     assert abs(rms[AXIS_ALIGNED] - rms[FULL]) < 0.5
+    # What the data give on the choice's reference (the validation trial's GPS course): about
+    # 0.36° for the full model against 0.51° for the paper's, apart by far more than the 0.01°
+    # tie — so the full model is the expected choice, by its heading RMS, not by a tie-break.
+    assert rms[FULL] < rms[AXIS_ALIGNED] - 0.1
+    assert both.chosen == FULL and both.coefficients == both.full.coefficients
     assert both.passed
+    # Against the simulator's truth both sit at the AHRS-noise floor: the margin above is the
+    # reference's (the course), and the choice costs nothing.
+    assert truth_rms_deg(v.validation, both.full.coefficients) < 0.1
+    assert truth_rms_deg(v.validation, both.paper.coefficients) < 0.1
 
 
 def test_full_fit_error_leaves_the_papers_model_alone(monkeypatch):
