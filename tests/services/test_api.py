@@ -202,10 +202,16 @@ def test_start_calibration_runs_the_real_pipeline(fresh_client, fresh):
         assert time.monotonic() < deadline, "the background calibration did not finish in 180 s"
         time.sleep(2)
         detail = fresh_client.get(f"/v1/calibrations/{run_id}", headers=eng)
-    assert detail.json()["status"] in ("succeeded", "rejected"), detail.json()
-    steps = detail.json()["steps"]
+    # The fixture's trials are the ones its published v2 was calibrated from: they pass every
+    # gate, so the run succeeds and publishes the next version (after v1-v3).
+    run = detail.json()
+    assert run["status"] == "succeeded", run
+    assert run["version"] == 4 and run["gates"] and all(g["passed"] for g in run["gates"])
+    steps = run["steps"]
     names = set(steps) if isinstance(steps, dict) else {s["step"] for s in steps}
     assert {"sphere_fit", "backstep", "swing_fit", "validation", "gates"} <= names
+    served = fresh_client.get(LATEST, headers=fresh.auth("vehicle1"))
+    assert served.status_code == 200 and served.json()["version"] == 4 and served.json()["status"] == "published"
     # The same request again: these inputs were calibrated, so the same run comes back.
     again = fresh_client.post("/v1/vehicles/AUV-01/calibrations", json={}, headers=eng)
     assert again.status_code == 202 and again.json()["run_id"] == run_id
@@ -214,7 +220,6 @@ def test_start_calibration_runs_the_real_pipeline(fresh_client, fresh):
 # ---- reports -----------------------------------------------------------------------------------
 
 def test_run_report_and_figure(client, seeded):
-    pytest.importorskip("reports.run_report")
     eng = seeded.auth("engineer")
     r = client.get(f"/v1/calibrations/{seeded.run_id}/report", headers=eng)
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/html") and "<html" in r.text.lower()
@@ -226,15 +231,9 @@ def test_run_report_and_figure(client, seeded):
 
 @pytest.mark.parametrize("path", ["/v1/vehicles/AUV-01/history/report", "/v1/fleet/report"])
 def test_history_and_fleet_reports(client, seeded, path):
-    module = "reports.history" if "history" in path else "reports.fleet"
-    try:
-        __import__(module)
-    except ImportError:
-        r = client.get(path, headers=seeded.auth("engineer"))
-        assert r.status_code == 503 and r.headers["content-type"] == "application/problem+json"
-        pytest.skip(f"{module} is not there yet (reports issue): the endpoint answers 503")
     r = client.get(path, headers=seeded.auth("engineer"))
-    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html"), r.text[:500]
+    assert "AUV-01" in r.text
 
 
 # ---- the error model ---------------------------------------------------------------------------

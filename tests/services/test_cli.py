@@ -178,7 +178,6 @@ def test_config_lists_settings(cli_store):
 
 
 def test_reports(cli_store, tmp_path):
-    pytest.importorskip("reports.fleet")
     out = tmp_path / "fleet.html"
     magcal("report", "--fleet", "-o", out, home=cli_store["home"], check=0)
     assert out.read_text().lstrip().lower().startswith("<!doctype html")

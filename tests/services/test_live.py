@@ -131,10 +131,28 @@ def test_revocation_takes_effect_at_the_next_request(server):
 def test_etag_304_and_new_document_after_rollback_over_http(server):
     seed, _, http = server
     v = {"Authorization": f"Bearer {seed.tokens['vehicle2']}"}
-    first = http.get("/v1/vehicles/AUV-02/coefficients/latest", headers=v)
-    assert first.status_code == 200
-    again = http.get("/v1/vehicles/AUV-02/coefficients/latest", headers={**v, "If-None-Match": first.headers["etag"]})
+    latest = "/v1/vehicles/AUV-02/coefficients/latest"
+    # AUV-02 gets a second published version (the pipeline's way: the store, another process).
+    store = Store.open(seed.home)
+    v1 = store.get_version("AUV-02", 1)
+    document = {k: val for k, val in v1.items() if k not in ("version", "status", "created_at", "signature")}
+    v2 = store.add_version("AUV-02", dict(document, bias=[b + 2.0 for b in document["bias"]]), status="published")
+    assert v2["version"] == 2
+    first = http.get(latest, headers=v)
+    assert first.status_code == 200 and first.json()["version"] == 2
+    again = http.get(latest, headers={**v, "If-None-Match": first.headers["etag"]})
     assert again.status_code == 304 and again.content == b""
+    # The engineer rolls back to version 1 over HTTP: the vehicle's old ETag now gets version 1's document.
+    r = http.post("/v1/vehicles/AUV-02/coefficients/rollback", json={"to_version": 1, "reason": "v2 drifts"},
+                  headers=_eng(seed))
+    assert r.status_code == 200, r.text
+    after = http.get(latest, headers={**v, "If-None-Match": first.headers["etag"]})
+    assert after.status_code == 200 and after.headers["etag"] != first.headers["etag"]
+    doc = after.json()
+    assert doc["version"] == 1 and doc["status"] == "published" and doc["bias"] == v1["bias"]
+    assert after.headers["x-coefficient-version"] == "1"
+    # And the new ETag is the one that gives 304 now.
+    assert http.get(latest, headers={**v, "If-None-Match": after.headers["etag"]}).status_code == 304
 
 
 # ---- uploads -----------------------------------------------------------------------------------
