@@ -5,15 +5,53 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
-    need=()
-    command -v chromium >/dev/null 2>&1 || need+=(chromium)
-    { command -v pg_ctl >/dev/null 2>&1 || ls /usr/lib/postgresql/*/bin/pg_ctl >/dev/null 2>&1; } || need+=(postgresql)
-    command -v cc >/dev/null 2>&1 || need+=(gcc)
-    if [ ${#need[@]} -gt 0 ]; then
-        echo "installing Debian packages: ${need[*]}"
-        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
+# The real components some tests drive (tests/real_components.py): under CI=true a missing one
+# fails those tests instead of skipping them, and this script stops before pytest when it cannot
+# install them, saying which and why.
+have_chromium() { command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1; }
+have_postgresql() { command -v initdb >/dev/null 2>&1 || ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1; }
+have_cc() { command -v cc >/dev/null 2>&1 || command -v gcc >/dev/null 2>&1 || command -v clang >/dev/null 2>&1; }
+missing_components() {
+    local m=()
+    have_chromium || m+=(chromium)
+    have_postgresql || m+=(postgresql)
+    have_cc || m+=(gcc)
+    echo "${m[@]}"
+}
+# apt-get with retries: a mirror that fails once must not leave the machine without the packages.
+apt_retry() {
+    local attempt
+    for attempt in 1 2 3; do
+        if "$@"; then return 0; fi
+        echo "scripts/test.sh: '$*' failed (attempt $attempt of 3)" >&2
+        [ $attempt = 3 ] || sleep $((attempt * 10))
+    done
+    return 1
+}
+
+need=$(missing_components)
+if [ -n "$need" ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "installing Debian packages: $need"
+    # shellcheck disable=SC2086  # $need is a list of package names
+    if apt_retry apt-get update -qq \
+        && apt_retry env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $need >/dev/null; then
+        :
+    else
+        echo "scripts/test.sh: could not install the Debian packages: $need" >&2
     fi
+    need=$(missing_components)
+fi
+if [ -n "$need" ]; then
+    case "${CI:-}" in
+        1|true|TRUE|True|yes|on)
+            echo "scripts/test.sh: CI=true and these real components are missing: $need." >&2
+            echo "  The Chromium, PostgreSQL and C-compiler tests would not run; install them (as root this" >&2
+            echo "  script runs apt-get install $need) or check the package mirror." >&2
+            exit 1 ;;
+        *)
+            echo "scripts/test.sh: not installed: $need — the tests that need them will be skipped" \
+                 "(run as root to install them; under CI=true they fail)" >&2 ;;
+    esac
 fi
 
 PY=${PYTHON:-python3}

@@ -19,8 +19,11 @@ import pytest
 
 from tests.deploy.processes import (free_port, pg_bin, postgres_server, start_logged, stop, venv_script,
                                     wait_http)
+from tests.real_components import require_component
 
-pytestmark = pytest.mark.slow
+# Its waits (PostgreSQL, the Prefect server, the deployment, the calibration) add up to ~10 min
+# on a loaded machine: more than the suite's 300 s per test (pyproject.toml).
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 VEHICLE = "AUV-STACK"
 
@@ -48,8 +51,8 @@ def _magcal_json(env, *args) -> dict:
 
 
 def test_stack_calibrates_an_uploaded_vehicle_end_to_end(tmp_path, simulated_logs):
-    if not pg_bin("initdb"):
-        pytest.skip("PostgreSQL is not installed here (scripts/test.sh installs it when run as root)")
+    require_component("PostgreSQL's server (initdb, pg_ctl)", pg_bin("initdb") and pg_bin("pg_ctl"),
+                      "apt-get install postgresql (scripts/test.sh does so as root)")
     sims, files = simulated_logs
     base_env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
     base_env.update(PREFECT_SERVER_ANALYTICS_ENABLED="false", DO_NOT_TRACK="1")

@@ -24,7 +24,8 @@ REPO = Path(__file__).resolve().parents[2]
 PREFECT = REPO / ".venv" / "bin" / "prefect"
 MAGCAL = REPO / ".venv" / "bin" / "magcal"
 
-pytestmark = pytest.mark.slow
+# A Prefect server, a worker and flow runs: its waits add up to more than the suite's 300 s per test.
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
 
 def _free_port() -> int:

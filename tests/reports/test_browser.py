@@ -1,7 +1,7 @@
 """The run report in a real headless Chromium: it renders, and every figure loads.
 
 Uses Debian's ``chromium`` (scripts/test.sh installs it when run as root); where it is absent the
-test is skipped with a message. Chromium runs without network, GPU, sandbox or profile, with a
+test is skipped with a message (under CI=true it fails: tests/real_components.py). Chromium runs without network, GPU, sandbox or profile, with a
 temporary user-data folder. The page's inline script marks ``<body data-images-ok>`` after
 checking every image's ``complete && naturalWidth > 0``; ``--dump-dom`` shows that mark.
 """
@@ -17,6 +17,7 @@ import pytest
 
 from reports import write_report
 from reports.run_report import FIGURE_NAMES
+from tests.real_components import require_component
 
 
 def _chromium() -> str:
@@ -24,9 +25,8 @@ def _chromium() -> str:
         path = shutil.which(name)
         if path:
             return path
-    if os.path.exists("/usr/bin/chromium"):
-        return "/usr/bin/chromium"
-    pytest.skip("chromium not installed: install Debian's `chromium` package (scripts/test.sh does so as root)")
+    found = "/usr/bin/chromium" if os.path.exists("/usr/bin/chromium") else None
+    return require_component("Chromium", found, "apt-get install chromium (scripts/test.sh does so as root)")
 
 
 def _run(args, tmp_path, timeout=120) -> subprocess.CompletedProcess:

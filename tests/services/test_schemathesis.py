@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.real_components import require_component
+
 CHECKS = "not_a_server_error,status_code_conformance,content_type_conformance,response_schema_conformance"
 
 
@@ -22,9 +24,8 @@ def _schemathesis() -> list[str]:
     exe = Path(sys.executable).with_name("schemathesis")
     if exe.exists():
         return [str(exe)]
-    if shutil.which("schemathesis"):
-        return ["schemathesis"]
-    pytest.skip("schemathesis is not installed")
+    return require_component("the schemathesis command", ["schemathesis"] if shutil.which("schemathesis") else None,
+                             "pip install -c constraints.txt -e '.[test]' (scripts/test.sh does so)")
 
 
 @pytest.mark.parametrize("role", ["engineer", "vehicle1"])

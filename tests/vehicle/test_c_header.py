@@ -3,7 +3,7 @@
 The test writes the documents (as served: compact, sorted keys; and re-formatted: indented,
 keys in reverse order) and the samples to a plain text file; a small C program parses each
 document with magcal_parse, applies it with magcal_apply and prints the results, which are
-compared here. Skipped when there is no C compiler.
+compared here. Skipped when there is no C compiler (a failure under CI=true).
 """
 
 from __future__ import annotations
@@ -14,11 +14,11 @@ import subprocess
 
 import pytest
 
+from tests.real_components import require_component
 from tests.vehicle.conftest import ROOT
 
 HEADER_DIR = ROOT / "vehicle" / "c"
 CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
-pytestmark = pytest.mark.skipif(CC is None, reason="no C compiler (cc) on this machine: C header not tested")
 
 PROGRAM = r"""
 #define MAGCAL_APPLY_IMPLEMENTATION
@@ -76,6 +76,7 @@ def _texts(doc: dict) -> list[bytes]:
 
 @pytest.fixture(scope="module")
 def program(tmp_path_factory):
+    require_component("a C compiler (cc, gcc or clang)", CC, "apt-get install gcc (scripts/test.sh does so as root)")
     d = tmp_path_factory.mktemp("c")
     (d / "t.c").write_text(PROGRAM)
     exe = d / "t"
