@@ -26,6 +26,8 @@ def main(argv=None) -> int:
     out_dir = pathlib.Path(__file__).parent / "out"
     out_dir.mkdir(exist_ok=True)
     failures = 0
+    started_all = time.perf_counter()
+    walls = {}
     for name in names:
         try:
             module = importlib.import_module(f"bench.bench_{name}")
@@ -37,13 +39,17 @@ def main(argv=None) -> int:
         started = time.perf_counter()
         try:
             figures = module.main(["--quick"] if quick else [])
-        except Exception as e:  # a failing benchmark must not hide the others' figures
+        # A failing benchmark must not hide the others' figures — nor one whose argparse refuses
+        # its arguments (SystemExit, which is no Exception).
+        except (Exception, SystemExit) as e:
             print(f"   {name} failed: {type(e).__name__}: {e}")
             failures += 1
             continue
         figures = dict(figures or {})
-        figures["bench_wall_s"] = round(time.perf_counter() - started, 2)
+        figures["bench_wall_s"] = walls[name] = round(time.perf_counter() - started, 2)
         (out_dir / f"{name}.json").write_text(json.dumps(figures, indent=2, default=str))
+    print(f"== {len(names) - failures} of {len(names)} benchmarks ran{' (--quick)' if quick else ''} in "
+          f"{time.perf_counter() - started_all:.1f} s: " + ", ".join(f"{k} {v:.1f} s" for k, v in walls.items()))
     return 1 if failures else 0
 
 

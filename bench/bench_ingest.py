@@ -16,7 +16,7 @@ reset just before the call (``echo 5 > /proc/self/clear_refs``) and read after i
 part inherited from the parent across fork). It is shown with the resident set just before the
 call (interpreter, pyarrow, duckdb), so the difference is what the call added.
 
-Run ``python bench/bench_ingest.py`` (``--rows 200000`` for a quick run).
+Run ``python bench/bench_ingest.py`` (``--quick`` for a smoke run of 100 000 rows, or ``--rows N``).
 """
 
 from __future__ import annotations
@@ -32,6 +32,8 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+#: Rows of the measured trial: the issue's 1 h spin + 10 h run at 100 Hz, and the smoke size.
+FULL_ROWS, QUICK_ROWS = 3_600_000, 100_000
 
 
 def write_trial(path_csv: Path, path_parquet: Path, path_parquet_other: Path, rows: int, seed: int = 0) -> None:
@@ -118,7 +120,8 @@ def _measure(mode: str, path: Path, home: Path) -> dict:
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rows", type=int, default=3_600_000, help="samples in the trial [default 3.6 M]")
+    parser.add_argument("--rows", type=int, default=None, help="samples in the trial [default 3.6 M]")
+    parser.add_argument("--quick", action="store_true", help=f"a smoke run of {QUICK_ROWS:,} rows")
     parser.add_argument("--dir", default=None, help="working folder [default: a temporary one]")
     parser.add_argument("--child", nargs=3, metavar=("MODE", "PATH", "HOME"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -126,6 +129,8 @@ def main(argv=None) -> dict:
         result = _child(*args.child)
         print(json.dumps(result))
         return result
+    if args.rows is None:
+        args.rows = QUICK_ROWS if args.quick else FULL_ROWS
 
     sys.path.insert(0, str(REPO))
     with tempfile.TemporaryDirectory(dir=args.dir, prefix="magcal-bench-") as tmp:

@@ -11,8 +11,20 @@ under-way field, AHRS bias, a 0.08 m/s current, a pier anomaly). Rows:
   by the paper's swing step (calibration.swing.swing_fit_trial on the out-and-back's GPS
   course, delay 2 s — what calibration.method does after its own fit).
 
+Two views of the same fits, because the swing step's reference decides the current case:
+
+- ``same reference``: every calibrator's swing fitted against the one course — the
+  out-and-back's GPS course corrected for the water current the full fit estimated
+  (calibration.full.current_corrected_course), the reference the full model's swing uses. The
+  rows then differ by their calibration only.
+- ``as a user gets it``: what each system does on its own — the paper's method and the magyc
+  rows swing against the raw GPS course (a current then shows as a false deviation), the full
+  model against its corrected course.
+
 Columns, on the separate validation trial's under-way samples, against the simulator's truth:
 heading RMS and max error vs the TRUE heading [deg], and the RMS of |H_cal − H_true| [nT].
+"Beats all" compares the full model with every other row; when magyc's rows could not be run
+it is not determined (compared with the paper's row alone it would claim more than was measured).
 
 magyc pins numpy < 2, so it runs in its own virtual environment under bench/out/ (ignored by
 git), created on first use with ``python -m venv`` and ``pip install magyc``; the spin test is
@@ -21,6 +33,9 @@ print the reason instead of numbers.
 
     python -m bench models
     python -m bench.bench_models [--quick] [--no-magyc]
+
+``--quick`` (the smoke run) uses magyc only when its virtual environment is already there (it
+never installs it: that takes minutes).
 """
 
 from __future__ import annotations
@@ -44,6 +59,9 @@ CASES = ("axis_aligned", "axis_aligned_current", "steel_hull")
 #: terms learn as a false deviation); the steel hull with its harsher preset environment.
 CURRENT_CASE = {"current_speed_mps": 0.05, "current_direction_deg": 30.0}
 ROWS = ("paper", "full", "magyc TWOSTEP", "magyc sphere", "magyc ellipsoid")
+#: The two views of every case (see the module docstring).
+SAME_REFERENCE, AS_USER_GETS_IT = "same reference", "as a user gets it"
+VIEWS = (SAME_REFERENCE, AS_USER_GETS_IT)
 #: The magyc methods need a gyroscope for these; the trial logs have none.
 MAGYC_NOT_RUN = {"magyc_bfg / magyc_ifg / magyc_ls / magyc_nls": "need the gyroscope angular rate and its time "
                  "base (SPEC §10 logs carry none); TWOSTEP, sphere and ellipsoid fits need only the magnetometer"}
@@ -53,13 +71,16 @@ def _venv_python() -> pathlib.Path:
     return VENV / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
 
 
-def ensure_magyc() -> tuple[pathlib.Path | None, str]:
-    """magyc's venv python, creating it when missing; (None, reason) when it cannot be had."""
+def ensure_magyc(*, install: bool = True) -> tuple[pathlib.Path | None, str]:
+    """magyc's venv python, creating it when missing (unless ``install`` is False); (None, reason)
+    when it cannot be had."""
     py = _venv_python()
     if py.exists():
         ok = subprocess.run([str(py), "-c", "import magyc"], capture_output=True, text=True)
         if ok.returncode == 0:
             return py, "ok"
+    if not install:
+        return None, f"not installed in {VENV} (--quick does not install it; run the full benchmark once)"
     OUT.mkdir(parents=True, exist_ok=True)
     # magyc 1.0.0 needs Python < 4 and numpy < 2, scipy, jax < 0.5, gtsam 4.2, navlib: its own venv.
     base = sys.executable if sys.prefix == sys.base_prefix else os.path.join(sys.base_prefix, "bin", "python3")
@@ -146,9 +167,10 @@ def score(validation_sim, coefficients) -> dict:
 
 
 def run_case(case: str, *, seed: int, magyc_py, magyc_reason: str) -> dict:
+    """One case: ``{view: {row: metrics or {"error": why}}}`` for both views (module docstring)."""
     from calibration.coefficients import FULL, CoefficientSet
-    from calibration.full import full_fit
-    from calibration.method import calibrate
+    from calibration.full import current_corrected_course, full_fit
+    from calibration.method import calibrate, run_swing_step
     from calibration.reference import reference_for_trial
     from calibration.simulate import simulate_fleet_vehicle
 
@@ -159,42 +181,69 @@ def run_case(case: str, *, seed: int, magyc_py, magyc_reason: str) -> dict:
     else:
         v = simulate_fleet_vehicle(f"BENCH-{case}", preset=case, seed=seed)
     spin, oab, val = v.calibration.trial, v.out_and_back.trial, v.validation.trial
-    rows = {}
-    t = time.perf_counter()
-    paper = calibrate(spin, oab, val)
-    rows["paper"] = {**score(v.validation, paper.coefficients), "fit_s": time.perf_counter() - t}
+    same, user = {}, {}
     t = time.perf_counter()
     fit = full_fit(spin, oab)
-    rows["full"] = {**score(v.validation, fit.coefficients()), "fit_s": time.perf_counter() - t,
-                    "gps_delay_s": fit.gps_delay_s, "current_mps": [fit.current_north_mps, fit.current_east_mps]}
+    full_row = {**score(v.validation, fit.coefficients()), "fit_s": time.perf_counter() - t,
+                "gps_delay_s": fit.gps_delay_s, "current_mps": [fit.current_north_mps, fit.current_east_mps]}
+    same["full"] = user["full"] = full_row
+    # The one reference of the "same reference" view: the course corrected for the full fit's current.
+    corrected = current_corrected_course(oab, fit.current_north_mps, fit.current_east_mps)
+    t = time.perf_counter()
+    paper = calibrate(spin, oab, val)
+    user["paper"] = {**score(v.validation, paper.coefficients), "fit_s": time.perf_counter() - t}
+    bias, scale = paper.backstep.result.bias, paper.backstep.result.scale
+    swing = run_swing_step(corrected, bias, scale)
+    same["paper"] = {**score(v.validation, paper.coefficients.with_swing(swing.terms, swing.gps_delay_s)),
+                     "fit_s": user["paper"]["fit_s"]}
     ref = reference_for_trial(spin)
     if magyc_py is None:
         for name in ROWS[2:]:
-            rows[name] = {"error": magyc_reason}
-        return rows
+            same[name] = user[name] = {"error": magyc_reason}
+        return {SAME_REFERENCE: same, AS_USER_GETS_IT: user}
     noise_nT = next(b.sigma for b in fit.blocks if b.name == "spin_total")
     res = run_magyc(magyc_py, spin, ref, noise_nT)
     for name, key in zip(ROWS[2:], ("twostep", "sphere", "ellipsoid")):
         r = res.get(key, {"error": "not run"})
         if "error" in r:
-            rows[name] = {"error": r["error"]}
+            same[name] = user[name] = {"error": r["error"]}
             continue
         w, b = magyc_coefficients(r, res["scale_G_per_unit"], spin, ref.total_nT, method=key)
         co = CoefficientSet(tuple(b), tuple(np.diag(np.linalg.inv(w))), model=FULL,
                             soft_iron=tuple(map(tuple, w)))
-        try:
-            co = _swing_like_paper(oab, co)
-        except Exception as e:  # the swing may refuse what the fit gives; say so
-            rows[name] = {"error": f"swing fit failed: {type(e).__name__}: {e}"}
-            continue
-        rows[name] = {**score(v.validation, co), "fit_s": r["seconds"]}
-    return rows
+        for rows, course in ((user, oab), (same, corrected)):
+            try:
+                swung = _swing_like_paper(course, co)
+            except Exception as e:  # the swing may refuse what the fit gives; say so
+                rows[name] = {"error": f"swing fit failed: {type(e).__name__}: {e}"}
+                continue
+            rows[name] = {**score(v.validation, swung), "fit_s": r["seconds"]}
+    return {SAME_REFERENCE: same, AS_USER_GETS_IT: user}
 
 
-def format_table(results: dict) -> str:
+def verdict_of(rows: dict) -> dict:
+    """The full model against the other rows of one view, on heading RMS.
+
+    ``full_beats_all`` is True/False only when every other row has a number; when a row is
+    missing (magyc not run) it is None and the outcome is against the rows that ran, named.
+    Within 1 % of the best other row is a tie (the seeds' noise), not a win.
+    """
+    full = rows["full"]["heading_rms_deg"]
+    ran = {k: r["heading_rms_deg"] for k, r in rows.items() if k != "full" and "heading_rms_deg" in r}
+    missing = sorted(k for k, r in rows.items() if k != "full" and "heading_rms_deg" not in r)
+    best_name = min(ran, key=ran.get)
+    best_other = ran[best_name]
+    outcome = "beats" if full < 0.99 * best_other else ("ties" if full <= 1.01 * best_other else "loses")
+    return {"full_vs_best_other": outcome, "best_other": best_name, "compared_with": sorted(ran),
+            "missing": missing, "full_beats_all": (outcome == "beats") if not missing else None,
+            "factor_vs_paper": rows["paper"]["heading_rms_deg"] / full, "factor_vs_best_other": best_other / full}
+
+
+def format_table(results: dict, view: str) -> str:
     lines = [f"{'case':<21} {'method':<16} {'hdg RMS [deg]':>13} {'hdg max [deg]':>13} {'|ΔH| RMS [nT]':>14}"]
     lines.append("-" * len(lines[0]))
-    for case, rows in results.items():
+    for case, views in results.items():
+        rows = views[view]
         for name in ROWS:
             r = rows.get(name, {"error": "not run"})
             if "error" in r:
@@ -205,31 +254,36 @@ def format_table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def format_verdict(verdict: dict) -> str:
+    parts = []
+    for case, v in verdict.items():
+        text = (f"{case}: {v['full_vs_best_other']} {v['best_other']} (×{v['factor_vs_best_other']:.2f}; "
+                f"×{v['factor_vs_paper']:.1f} vs paper)")
+        if v["missing"]:
+            text += f", beats all: not determined ({', '.join(v['missing'])} not run)"
+        parts.append(text)
+    return "; ".join(parts)
+
+
 def main(argv=None) -> dict:
     argv = list(sys.argv[1:] if argv is None else argv)
     seed = 0
     if "--no-magyc" in argv:
         py, reason = None, "skipped (--no-magyc)"
     else:
-        py, reason = ensure_magyc()
+        py, reason = ensure_magyc(install="--quick" not in argv)
     results = {case: run_case(case, seed=seed, magyc_py=py, magyc_reason=reason) for case in CASES}
-    print(format_table(results))
-    verdict = {}
-    for case, rows in results.items():
-        others = [r["heading_rms_deg"] for k, r in rows.items() if k != "full" and "heading_rms_deg" in r]
-        full = rows["full"]["heading_rms_deg"]
-        best_other = min(others) if others else float("inf")
-        # Within 1 % of the best other row is a tie (the seeds' noise), not a win.
-        outcome = "beats" if full < 0.99 * best_other else ("ties" if full <= 1.01 * best_other else "loses")
-        verdict[case] = {"full_vs_best_other": outcome, "full_beats_all": outcome == "beats",
-                         "factor_vs_paper": rows["paper"]["heading_rms_deg"] / full,
-                         "factor_vs_best_other": best_other / full}
-    print("full against the best other row on heading RMS: "
-          + ", ".join(f"{c}: {v['full_vs_best_other']} (×{v['factor_vs_best_other']:.2f}; ×{v['factor_vs_paper']:.1f} "
-                      "vs paper)" for c, v in verdict.items()))
+    verdicts = {}
+    for view in VIEWS:
+        print(f"\n-- {view}: " + ("every swing against the GPS course corrected for the full fit's current"
+                                  if view == SAME_REFERENCE else
+                                  "paper and magyc swing against the raw GPS course, full against its corrected one"))
+        print(format_table(results, view))
+        verdicts[view] = {case: verdict_of(views[view]) for case, views in results.items()}
+        print(f"full against the best other row on heading RMS ({view}): {format_verdict(verdicts[view])}")
     for k, why in MAGYC_NOT_RUN.items():
         print(f"not run: {k} — {why}")
-    return {"results": results, "verdict": verdict, "magyc": reason, "not_run": MAGYC_NOT_RUN}
+    return {"results": results, "verdict": verdicts, "magyc": reason, "not_run": MAGYC_NOT_RUN}
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ reported apart); a second flow run on the same inputs would be a no-op, so each 
 a fresh tolerance (20 nT and 20.0001 nT: new input keys, identical numerics).
 
     python -m bench pipeline
-    python -m bench.bench_pipeline --quick      # 0.1 h spin + 1 h out-and-back
+    python -m bench.bench_pipeline --quick      # smoke: 10 min spin + 25 min out-and-back at 10 Hz, once each
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ def _table(trial):
 def main(argv=None) -> dict:
     argv = list(sys.argv[1:] if argv is None else argv)
     quick = "--quick" in argv
-    spin_h, run_h = (0.1, 1.0) if quick else (1.0, 10.0)
+    # The smoke size: the shortest out-and-back the simulator makes (> 1222 s), 10 Hz, one run each.
+    spin_h, run_h, rate_hz, repeats = (600 / 3600, 1500 / 3600, 10.0, 1) if quick else (1.0, 10.0, RATE_HZ, 2)
     from pipelines import _env  # noqa: F401
     os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
 
@@ -49,7 +50,7 @@ def main(argv=None) -> dict:
     from pipelines.settings import get_settings
     from storage.store import Store
 
-    settings = TrialSettings(seed=11, rate_hz=RATE_HZ, site_anomaly_ned_nT=(150.0, -100.0, 300.0))
+    settings = TrialSettings(seed=11, rate_hz=rate_hz, site_anomaly_ned_nT=(150.0, -100.0, 300.0))
     truth = axis_aligned_truth()
     t = time.perf_counter()
     spin = simulate_spin_test(truth, settings, duration_s=spin_h * 3600.0)
@@ -66,7 +67,7 @@ def main(argv=None) -> dict:
     calibration_settings = get_settings().calibration_settings()
     models = get_settings().models
     direct = []
-    for _ in range(2):
+    for _ in range(repeats):
         t = time.perf_counter()
         result = calibrate_both(store.load_trial(cal_id), store.load_trial(oab_id), None, calibration_settings,
                                 models=models)
@@ -85,7 +86,7 @@ def main(argv=None) -> dict:
 
     from pipelines.flows import calibrate_vehicle
     flow_times, outcome = [], None
-    for tolerance in (20.0, 20.0001):
+    for tolerance in (20.0, 20.0001)[:repeats]:
         t = time.perf_counter()
         outcome = calibrate_vehicle("AUV-B", cal_id, oab_id, None, tolerance_nt=tolerance, home=home)
         flow_times.append(time.perf_counter() - t)

@@ -73,4 +73,16 @@ if [ $rc = 5 ]; then
     echo "pytest collected no tests: that is a failure" >&2
     exit 1
 fi
+# The whole suite (no arguments) also runs every benchmark at its smoke size: a benchmark that
+# no longer runs fails CI here, not at the next measurement (about a minute on two cores).
+if [ $# = 0 ]; then
+    set +e
+    .venv/bin/python -m bench --quick
+    bench_rc=$?
+    set -e
+    if [ $bench_rc != 0 ]; then
+        echo "scripts/test.sh: python -m bench --quick failed (exit $bench_rc)" >&2
+        [ $rc != 0 ] || rc=$bench_rc
+    fi
+fi
 exit $rc
