@@ -16,6 +16,15 @@ block                     residual (one per sample)                             
 ``heading``               ``wrap(ψ_tw − ψ_mag − γ)``                                  [rad]
 ========================  =========================================================  ==========
 
+With current channels (issue 16) every ``raw`` above is first compensated,
+``raw − Σₖ cₖ (Iₖ − I₀ₖ)`` (calibration/current.py), and the cₖ [sensor units A⁻¹] are
+parameters of the same fit: the spin test's thruster steps at several headings and the speed
+changes under way show them (|H| and the vertical see cₖ along different directions at
+different attitudes). I₀ₖ, the channel's median current under way, is fixed, so the
+document's bias is the bias at cruise current. A channel whose current does not vary enough
+beyond the per-block constants (which the two biases absorb) is left out with a note
+(:func:`calibration.current.select_current_channels`).
+
 with ``L = C2ᵀ(θ) C3ᵀ(φ)`` the levelling of eq. 23, ``ψ_mag`` the tilt-compensated heading of
 eq. 7-8 from ``W (raw − b_uw)``, γ the IGRF declination, and ``ψ_tw`` the direction of the
 velocity through the water: the GPS velocity over ground (course and speed logged at
@@ -70,6 +79,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from calibration.coefficients import FULL, CoefficientSet
+from calibration.current import (MIN_CURRENT_EXCITATION_A, ChannelSelection, CurrentChannel, nominal_currents_a,
+                                 select_current_channels)
 from calibration.errors import CalibrationError, ParameterError, check_positive, check_range
 from calibration.frames import TWO_PI, level_field, wrap_pi
 from calibration.reference import TrackReference, reference_along_track, reference_for_trial
@@ -118,6 +129,10 @@ class FullFitSettings:
     sector_width_deg : heading sector of the predicted heading sigma [deg]
     max_nfev : function evaluations per stage [-]
     swing_max_condition : as :func:`calibration.swing.swing_fit` [-]
+    estimate_currents : estimate the current compensation of every current channel the
+        out-and-back run logs (issue 16); False ignores the currents
+    min_current_excitation_a : a channel is estimated only if its current varies by at least
+        this beyond the per-block constants [A]
     """
 
     max_samples_per_block: int = 8_000
@@ -136,8 +151,11 @@ class FullFitSettings:
     sector_width_deg: float = 45.0
     max_nfev: int = 100
     swing_max_condition: float = 30.0
+    estimate_currents: bool = True
+    min_current_excitation_a: float = MIN_CURRENT_EXCITATION_A
 
     def __post_init__(self):
+        check_positive("min_current_excitation_a", self.min_current_excitation_a)
         if int(self.max_samples_per_block) < 100:
             raise ParameterError(f"max_samples_per_block must be >= 100, got {self.max_samples_per_block!r}")
         if self.loss not in ("soft_l1", "huber", "cauchy", "linear"):
@@ -230,6 +248,9 @@ class FullFit:
     reference_ned_nT: tuple = (float("nan"),) * 3
     attitude_sigma_deg: float = float("nan")
     parameters: tuple = field(default=(), repr=False)
+    current_comp: tuple = ()
+    current_selection: ChannelSelection | None = None
+    parameter_names: tuple = PARAMETERS
 
     @property
     def W_matrix(self) -> np.ndarray:
@@ -238,7 +259,7 @@ class FullFit:
     @property
     def parameter_sd(self) -> dict:
         """One-sigma uncertainty of every parameter, by name [parameter units]."""
-        return dict(zip(PARAMETERS, np.sqrt(np.clip(np.diag(self.covariance), 0.0, None)).tolist()))
+        return dict(zip(self.parameter_names, np.sqrt(np.clip(np.diag(self.covariance), 0.0, None)).tolist()))
 
     def coefficients(self) -> CoefficientSet:
         """The ``full`` coefficients a vehicle applies under way (SPEC §11 with ``soft_iron``).
@@ -256,6 +277,7 @@ class FullFit:
             model=FULL,
             soft_iron=tuple(tuple(float(v) for v in row) for row in w),
             gps_delay_s=float(self.gps_delay_s),
+            current_comp=tuple(self.current_comp),
         )
 
     def to_dict(self) -> dict:
@@ -272,7 +294,9 @@ class FullFit:
             "site_total_nT": self.site_total_nT,
             "site_vertical_nT": self.site_vertical_nT,
             "blocks": [b.to_dict() for b in self.blocks],
-            "parameter_names": list(PARAMETERS),
+            "parameter_names": list(self.parameter_names),
+            "current_comp": [c.to_dict() for c in self.current_comp],
+            "current_channels": None if self.current_selection is None else self.current_selection.to_dict(),
             "parameter_sd": sd,
             "covariance": np.asarray(self.covariance).tolist(),
             "heading_sigma_by_sector_deg": [{"sector_start_deg": s, "sigma_deg": v}
@@ -341,6 +365,10 @@ class _Data:
     gps_ve: np.ndarray
     gps_valid_t: np.ndarray  # 1.0 where the course is valid, on the trial's time base
     run_t: np.ndarray
+    # Currents minus their nominal values, (n, K) per block [A] (issue 16); K = 0 without channels.
+    spin_cur: np.ndarray = None
+    uw_cur: np.ndarray = None
+    hd_cur: np.ndarray = None
 
 
 def _underway_mask(trial, min_speed: float) -> np.ndarray:
@@ -380,14 +408,28 @@ def _heading_mask(trial, s: FullFitSettings) -> np.ndarray:
     return out
 
 
-def _block_masks(spin, run, s: FullFitSettings) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _block_masks(spin, run, s: FullFitSettings, channels=()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The samples of the spin, under-way and heading blocks, before decimation."""
     spin_ok = np.all(np.isfinite(spin.mag), axis=1) & np.isfinite(spin.roll_deg) & np.isfinite(spin.pitch_deg)
     run_ok = np.all(np.isfinite(run.mag), axis=1) & np.isfinite(run.roll_deg) & np.isfinite(run.pitch_deg)
+    for name in channels:
+        run_ok &= np.isfinite(run.currents[name])
+        if name in spin.currents:
+            spin_ok &= np.isfinite(spin.currents[name])
     return spin_ok, _underway_mask(run, s.underway_min_speed_mps) & run_ok, _heading_mask(run, s) & run_ok
 
 
-def _prepare(spin, run, track: TrackReference, masks, limit: int) -> _Data:
+def _currents_matrix(trial, idx, channels, nominal: dict) -> np.ndarray:
+    """(len(idx), K) currents minus nominal [A]; a channel the trial does not log is constant
+    there (0 after the subtraction: that block's own bias absorbs it)."""
+    out = np.zeros((idx.size, len(channels)))
+    for k, name in enumerate(channels):
+        if name in trial.currents:
+            out[:, k] = np.asarray(trial.currents[name], dtype=float)[idx] - nominal[name]
+    return out
+
+
+def _prepare(spin, run, track: TrackReference, masks, limit: int, channels=(), nominal=None) -> _Data:
     spin_ok, uw_ok, hd_ok = masks
     i_s = _stride(spin_ok, limit)
     if i_s.size < 50:
@@ -413,6 +455,9 @@ def _prepare(spin, run, track: TrackReference, masks, limit: int) -> _Data:
         hd_decl=track.declination_rad[i_h],
         gps_t=run.time_s[valid], gps_vn=sog * np.cos(cog), gps_ve=sog * np.sin(cog),
         gps_valid_t=valid.astype(float), run_t=run.time_s,
+        spin_cur=_currents_matrix(spin, i_s, channels, nominal or {}),
+        uw_cur=_currents_matrix(run, i_u, channels, nominal or {}),
+        hd_cur=_currents_matrix(run, i_h, channels, nominal or {}),
     )
 
 
@@ -469,7 +514,9 @@ class _Problem:
         edges = np.concatenate([[0], np.cumsum(sizes)])
         self.slices = tuple(slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]))
         self.m = int(edges[-1])
-        self.free = np.ones(len(PARAMETERS), dtype=bool)
+        self.n_cur = int(data.spin_cur.shape[1]) if data.spin_cur is not None else 0
+        self.n_par = len(PARAMETERS) + 3 * self.n_cur
+        self.free = np.ones(self.n_par, dtype=bool)
         if not settings.estimate_gps_delay:
             self.free[_TAU] = False
         if not settings.estimate_current:
@@ -480,19 +527,36 @@ class _Problem:
         d = self.data
         w = p[_W].reshape(3, 3)
         res = np.empty(self.m)
-        jac = np.zeros((self.m, len(PARAMETERS)))
+        jac = np.zeros((self.m, self.n_par))
         sl = self.slices
-        tot, ver, jtw, jtb, jvw, jvb = _field_rows(d.spin_raw, d.spin_att, w, p[_BS])
+        k = self.n_cur
+        c = p[len(PARAMETERS):].reshape(k, 3)
+        cs = slice(len(PARAMETERS), self.n_par)
+
+        def comp(raw, cur):
+            return raw - cur @ c if k else raw  # (comp. 1)
+
+        def dcur(jb, cur):
+            # d = raw − b − Σ cₖ Iₖ: ∂/∂c_kj = I_k · ∂/∂b_j
+            return (cur[:, :, None] * jb[:, None, :]).reshape(-1, 3 * k)
+
+        tot, ver, jtw, jtb, jvw, jvb = _field_rows(comp(d.spin_raw, d.spin_cur), d.spin_att, w, p[_BS])
         res[sl[0]] = tot - p[_HS]
         jac[sl[0], _W], jac[sl[0], _BS], jac[sl[0], _HS] = jtw, jtb, -1.0
         res[sl[1]] = ver - p[_ZS]
         jac[sl[1], _W], jac[sl[1], _BS], jac[sl[1], _ZS] = jvw, jvb, -1.0
-        tot, ver, jtw, jtb, jvw, jvb = _field_rows(d.uw_raw, d.uw_att, w, p[_BU])
+        if k:
+            jac[sl[0], cs], jac[sl[1], cs] = dcur(jtb, d.spin_cur), dcur(jvb, d.spin_cur)
+        tot, ver, jtw, jtb, jvw, jvb = _field_rows(comp(d.uw_raw, d.uw_cur), d.uw_att, w, p[_BU])
         res[sl[2]] = tot - d.uw_total
         jac[sl[2], _W], jac[sl[2], _BU] = jtw, jtb
         res[sl[3]] = ver - d.uw_down
         jac[sl[3], _W], jac[sl[3], _BU] = jvw, jvb
-        psi, jpw, jpb = _heading_rows(d.hd_raw, d.hd_att, w, p[_BU])
+        if k:
+            jac[sl[2], cs], jac[sl[3], cs] = dcur(jtb, d.uw_cur), dcur(jvb, d.uw_cur)
+        psi, jpw, jpb = _heading_rows(comp(d.hd_raw, d.hd_cur), d.hd_att, w, p[_BU])
+        if k:
+            jac[sl[4], cs] = -dcur(jpb, d.hd_cur)
         vn, ve, dvn, dve = _gps_at(d, d.hd_t + p[_TAU])
         n_tw, e_tw = vn - p[_CN], ve - p[_CE]  # through-water velocity = over ground − current
         q2 = n_tw * n_tw + e_tw * e_tw
@@ -601,15 +665,18 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
     s = settings or FullFitSettings()
     if track is None:
         track = reference_along_track(out_and_back.time_s, out_and_back.lat_deg, out_and_back.lon_deg)
-    masks = _block_masks(spin, out_and_back, s)
-    data = _prepare(spin, out_and_back, track, masks, int(s.max_samples_per_block))
+    selection, channels, nominal = _current_channels(spin, out_and_back, s)
+    masks = _block_masks(spin, out_and_back, s, channels)
+    data = _prepare(spin, out_and_back, track, masks, int(s.max_samples_per_block), channels, nominal)
     # The first stage only has to get near the solution and the block sigmas: a quarter of the data.
-    coarse = _prepare(spin, out_and_back, track, masks, max(int(s.max_samples_per_block) // 4, 500))
+    coarse = _prepare(spin, out_and_back, track, masks, max(int(s.max_samples_per_block) // 4, 500), channels,
+                      nominal)
     w0, bs0, bu0 = _initial(spin, initial)
     if initial_spin_bias is not None:
         bs0 = np.asarray(initial_spin_bias, dtype=float)
     ref_spin = reference_for_trial(spin)
-    p = np.zeros(len(PARAMETERS))
+    names = PARAMETERS + tuple(f"c_{n}_{axis}" for n in channels for axis in "xyz")
+    p = np.zeros(len(names))
     p[_W], p[_BS], p[_BU] = w0.ravel(), bs0, bu0
     p[_HS], p[_ZS] = ref_spin.total_nT, ref_spin.down_nT
     p[_TAU] = s.gps_delay_s
@@ -620,8 +687,8 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
     floors = np.array([_FIELD_SIGMA_FLOOR_NT] * 4 + [_HEADING_SIGMA_FLOOR_RAD])
     sigmas = None
     result = None
-    lower = np.full(len(PARAMETERS), -np.inf)
-    upper = np.full(len(PARAMETERS), np.inf)
+    lower = np.full(len(names), -np.inf)
+    upper = np.full(len(names), np.inf)
     lower[_TAU], upper[_TAU] = 0.0, s.max_gps_delay_s
     lower[[_CN, _CE]], upper[[_CN, _CE]] = -3.0, 3.0
     stages = [(coarse, "soft_l1" if s.loss != "linear" else "linear"), (data, s.loss), (data, s.loss)]
@@ -655,8 +722,14 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
     sig_sector, noise_sector = heading_sigma_by_sector(
         w, p[_BU], cov[np.ix_(_vehicle_idx(), _vehicle_idx())], ref_ned,
         field_noise_nT=blocks[2].sigma, attitude_sigma_deg=att_sigma, sector_width_deg=s.sector_width_deg)
-    swing = _swing_after(out_and_back, track, w, p[_BU], float(p[_TAU]), float(p[_CN]), float(p[_CE]),
-                         blocks[2].sigma, blocks[3].sigma, np.radians(blocks[4].sigma), s)
+    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    n0 = len(PARAMETERS)
+    comp = tuple(CurrentChannel(name, tuple(float(v) for v in p[n0 + 3 * k: n0 + 3 * k + 3]), float(nominal[name]),
+                                tuple(float(v) for v in sd[n0 + 3 * k: n0 + 3 * k + 3]))
+                 for k, name in enumerate(channels))
+    from calibration.current import compensated_trial
+    swing = _swing_after(compensated_trial(out_and_back, comp), track, w, p[_BU], float(p[_TAU]), float(p[_CN]),
+                         float(p[_CE]), blocks[2].sigma, blocks[3].sigma, np.radians(blocks[4].sigma), s)
     return FullFit(
         W=tuple(tuple(float(v) for v in row) for row in w), bias=tuple(float(v) for v in p[_BS]),
         underway_bias=tuple(float(v) for v in p[_BU]), gps_delay_s=float(p[_TAU]),
@@ -665,7 +738,27 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
         heading_sigma_by_sector_deg=sig_sector, heading_noise_by_sector_deg=noise_sector, swing=swing,
         converged=bool(result.status > 0), status=int(result.status), message=str(result.message),
         nfev=int(result.nfev), cost=float(result.cost), reference_ned_nT=tuple(float(v) for v in ref_ned),
-        attitude_sigma_deg=float(att_sigma), parameters=tuple(float(v) for v in p))
+        attitude_sigma_deg=float(att_sigma), parameters=tuple(float(v) for v in p), current_comp=comp,
+        current_selection=selection, parameter_names=names)
+
+
+def _current_channels(spin, run, s: FullFitSettings):
+    """The channels to estimate, the selection record and their nominal currents (issue 16).
+
+    Candidates are the run's current channels. The excitation is measured over the spin test
+    and the run under way with one constant per trial regressed out (the at-rest and the
+    under-way bias absorb those); a channel the spin test does not log counts as constant there.
+    """
+    if not s.estimate_currents or not run.currents:
+        return None, (), {}
+    uw = _underway_mask(run, s.underway_min_speed_mps)
+    pooled, groups = {}, np.concatenate([np.zeros(spin.n_samples), np.ones(int(uw.sum()))])
+    for name in run.currents:
+        at_rest = np.asarray(spin.currents[name], dtype=float) if name in spin.currents else np.zeros(spin.n_samples)
+        pooled[name] = np.concatenate([at_rest, np.asarray(run.currents[name], dtype=float)[uw]])
+    selection = select_current_channels(pooled, min_excitation_a=s.min_current_excitation_a, groups=groups)
+    channels = selection.estimated
+    return selection, channels, nominal_currents_a(run, channels, uw)
 
 
 def _run_reference(track: TrackReference, i: int) -> np.ndarray:
@@ -679,7 +772,6 @@ def _vehicle_idx() -> list[int]:
 
 def _stats_and_covariance(problem: _Problem, res, z, jac_raw, s: FullFitSettings):
     """Per-block residual statistics and the robust, correlation-inflated covariance."""
-    n_par = len(PARAMETERS)
     zz = (z / s.f_scale_sigma) ** 2
     if s.loss == "soft_l1":
         weight = 1.0 / np.sqrt(1.0 + zz)
@@ -710,7 +802,7 @@ def _stats_and_covariance(problem: _Problem, res, z, jac_raw, s: FullFitSettings
     col[col == 0] = 1.0
     jn = j / col
     cov_free = np.linalg.pinv(jn.T @ jn, rcond=1e-12, hermitian=True) / np.outer(col, col) * s2
-    cov = np.zeros((n_par, n_par))
+    cov = np.zeros((problem.n_par, problem.n_par))
     cov[np.ix_(free, free)] = 0.5 * (cov_free + cov_free.T)
     return blocks, cov
 

@@ -29,6 +29,11 @@ class CalibrationSettings:
     tolerance_nT : back-stepping stops when the return-leg step is within this [nT]
     gps_delay_s : GPS course delay [s]; estimate_gps_delay : estimate it from the data instead
     min_excitation : the smallest accepted per-axis excitation of the spin test [-]
+    estimate_currents : the paper's model with the thruster-current term (issue 16): the sphere
+        fit estimates cₖ jointly with b and s on the spin test's thruster steps
+        (:func:`calibration.current.sphere_current_fit`), and back-stepping and the swing run on
+        the compensated readings, so the return-leg step is measured after compensation
+    min_current_excitation_a : a channel is estimated only if its current varies this much [A]
     """
 
     tolerance_nT: float = 20.0
@@ -38,6 +43,8 @@ class CalibrationSettings:
     min_excitation: float = MIN_EXCITATION
     swing_max_condition: float = 30.0
     gates: GateSettings = field(default_factory=GateSettings)
+    estimate_currents: bool = False
+    min_current_excitation_a: float = 0.5
 
     def __post_init__(self):
         check_range("gps_delay_s", self.gps_delay_s, 0.0, 60.0)
@@ -85,6 +92,7 @@ class CalibrationResult:
     validation: ValidationMetrics | None
     validation_is_separate: bool
     gates: tuple[GateResult, ...]
+    current: dict | None = None  # the current-compensation record (issue 16), None when not asked
 
     @property
     def passed(self) -> bool:
@@ -103,10 +111,15 @@ class CalibrationResult:
             "validation": None if self.validation is None else self.validation.to_dict(),
             "gates": [g.to_dict() for g in self.gates],
             "coefficients": self.coefficients.to_document_fields(),
+            **({} if self.current is None else {"current_comp": self.current}),
         }
 
     def quality(self) -> dict:
-        return quality_section(self.sphere, self.backstep, self.swing, self.validation, self.gates)
+        q = quality_section(self.sphere, self.backstep, self.swing, self.validation, self.gates)
+        if self.current is not None:
+            q["current_channels_estimated"] = list(self.current["estimated"])
+            q["current_notes"] = list(self.current["notes"])
+        return q
 
     def document(self, *, vehicle_id: str, trials: dict) -> dict:
         """The SPEC §11 document, without ``version``, ``status`` and ``created_at`` (the store's)."""
@@ -200,15 +213,56 @@ def calibrate(spin, out_and_back, validation_trial=None, settings: CalibrationSe
     """
     settings = settings or CalibrationSettings()
     sphere = run_sphere_step(spin, settings)
+    comp, current = (), None
+    if settings.estimate_currents:
+        comp, current = _paper_current_comp(spin, out_and_back, sphere, settings)
+        if comp:
+            from calibration.current import compensated_trial
+            spin, out_and_back = compensated_trial(spin, comp), compensated_trial(out_and_back, comp)
+            sphere = run_sphere_step(spin, settings)
     back = run_backstep_step(out_and_back, sphere.fit.bias, sphere.fit.scale, settings)
     bias, scale = back.result.bias, back.result.scale
     swing = run_swing_step(out_and_back, bias, scale, settings)
-    coefficients = CoefficientSet(bias, scale, swing.terms, AXIS_ALIGNED, None, swing.gps_delay_s)
-    target = validation_trial if validation_trial is not None else out_and_back
-    metrics = validate(target, coefficients, back.track if validation_trial is None else None)
+    coefficients = CoefficientSet(bias, scale, swing.terms, AXIS_ALIGNED, None, swing.gps_delay_s, comp)
+    if validation_trial is not None:
+        metrics = validate(validation_trial, coefficients)
+    else:  # the run is compensated already
+        metrics = validate(out_and_back, coefficients.without_current_comp(), back.track)
     gates = tuple(evaluate_gates(sphere=sphere.fit, backstep=back.result, swing=swing, validation=metrics,
                                  validation_is_separate=validation_trial is not None, settings=settings.gates))
-    return CalibrationResult(sphere, back, swing, coefficients, metrics, validation_trial is not None, gates)
+    return CalibrationResult(sphere, back, swing, coefficients, metrics, validation_trial is not None, gates, current)
+
+
+def _paper_current_comp(spin, out_and_back, sphere: SphereStep, settings: CalibrationSettings):
+    """The current channels for the paper's model: (CurrentChannel tuple, JSON record).
+
+    The axis-aligned option estimates cₖ on the spin test only (thruster steps at several
+    headings), so a channel the spin test does not log, or whose current does not vary there,
+    is left out with a note.
+    """
+    from calibration.current import nominal_currents_a, select_current_channels, sphere_current_fit, with_nominal
+    present = [n for n in out_and_back.currents if n in spin.currents]
+    notes = [f"current channel {n} not estimated by the axis-aligned model: the spin test does not log it "
+             "(its option estimates the compensation from the spin test's thruster steps)"
+             for n in out_and_back.currents if n not in spin.currents]
+    selection = select_current_channels({n: spin.currents[n] for n in present},
+                                        min_excitation_a=settings.min_current_excitation_a)
+    notes += selection.notes
+    record = {"model": AXIS_ALIGNED, "estimated": list(selection.estimated), "notes": notes,
+              "selection": selection.to_dict(), "channels": []}
+    if not selection.estimated:
+        return (), record
+    fit = sphere_current_fit(spin.mag, spin.currents, sphere.reference.total_nT, bias=sphere.fit.bias,
+                             scale=sphere.fit.scale, channel_names=selection.estimated)
+    from calibration.full import _underway_mask
+    try:
+        uw = _underway_mask(out_and_back, 0.5)
+    except CalibrationError:
+        uw = None
+    comp = with_nominal(fit.channels, nominal_currents_a(out_and_back, selection.estimated, uw))
+    record["channels"] = [c.to_dict() for c in comp]
+    record["sphere_residual_nT"] = fit.residual_rms_nT
+    return comp, record
 
 
 # --------------------------------------------------------------------------------------------

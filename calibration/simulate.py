@@ -7,14 +7,16 @@ against the truth. It imports numpy and the calibration package only (no pyarrow
 
 Measurement model (SPEC §3, generalised)::
 
-    raw = K · (H^b + h_uw · underway(t)) + b + w,     K = diag(s) · R_mis · (I + X)
+    raw = K · (H^b + h_uw · underway(t) + Σₖ mₖ Iₖ(t)) + b + w,     K = diag(s) · R_mis · (I + X)
     H^b = C_n^b(ψ, θ, φ) · (H^n_IGRF(position) + anomaly_n)          (eq. 2-3, 10-11)
 
 with s the per-axis scale [sensor units nT⁻¹], R_mis a small mounting-misalignment rotation
 (body to sensor axes), X a symmetric soft-iron cross-coupling matrix [-], b the hard-iron bias
 [sensor units], h_uw a body-fixed field of motors and batteries present only while under way
-(speed through water above :attr:`TrialSettings.underway_speed_mps`) [nT], and w white noise
-[sensor units]. The anomaly is a NED vector at the spin-test site (a pier or the hull of the
+(speed through water above :attr:`TrialSettings.underway_speed_mps`) [nT], mₖ the body-fixed
+field per ampere of current channel k (:class:`ThrusterChannel`, issue 16) [nT A⁻¹] with its
+current Iₖ = idle + gain·v² under way (v the speed through water) and stepped during the spin
+test's thruster phase, and w white noise [sensor units]. The anomaly is a NED vector at the spin-test site (a pier or the hull of the
 support boat) and applies to the spin test only.
 
 Conventions and choices
@@ -46,7 +48,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -54,7 +56,7 @@ import numpy as np
 from calibration.errors import ParameterError, check_positive, check_range
 from calibration.frames import nav_to_body
 from calibration.reference import EARTH_RADIUS_M, igrf_ned_nT, reference_along_track
-from calibration.trial import TRIAL_COLUMNS, TrialData
+from calibration.trial import TRIAL_COLUMNS, TrialData, is_current_column
 
 #: The paper's reservoir trial site [deg] (SPEC §9) and the trial date.
 SITE_LAT_DEG = 36.57
@@ -98,6 +100,36 @@ def _rotation_small_angles(angles_deg) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class ThrusterChannel:
+    """One current channel's body-fixed field and how its current follows the speed (issue 16).
+
+    name : the trial column, ``current_a`` or ``current_<name>_a``
+    field_nT_per_A : 3 floats — mₖ, body axes [nT A⁻¹]
+    idle_a : current under way at zero speed (electronics, pumps) [A]
+    gain_a_s2_m2 : Iₖ = idle_a + gain·v² under way, v the speed through water [A s² m⁻²]
+    noise_a : white noise of the logged current, standard deviation [A]
+    """
+
+    name: str = "current_a"
+    field_nT_per_A: tuple = (0.0, 0.0, 0.0)
+    idle_a: float = 1.0
+    gain_a_s2_m2: float = 2.0
+    noise_a: float = 0.05
+
+    def __post_init__(self):
+        if not is_current_column(self.name):
+            raise ParameterError(f"ThrusterChannel name must be current_a or current_<name>_a, got {self.name!r}")
+        object.__setattr__(self, "field_nT_per_A", _vec3("field_nT_per_A", self.field_nT_per_A))
+        for name in ("idle_a", "gain_a_s2_m2", "noise_a"):
+            check_range(name, getattr(self, name), 0.0, 1000.0)
+
+    def current_a(self, speed_mps, underway) -> np.ndarray:
+        """True current under way [A]: ``idle + gain·v²`` while under way, ``gain·v²`` otherwise."""
+        v = np.asarray(speed_mps, dtype=float)
+        return np.where(underway, self.idle_a, 0.0) + self.gain_a_s2_m2 * v * v
+
+
+@dataclass(frozen=True)
 class VehicleTruth:
     """The true magnetometer errors of one vehicle (SPEC §3 eq. 10-11, generalised).
 
@@ -115,6 +147,8 @@ class VehicleTruth:
         [sensor units]
     units : str — the label of the sensor units written to the trial
     vehicle_id : str — written to ``trial.extra["vehicle_id"]``
+    thrusters : ThrusterChannel sequence — current channels and their fields (issue 16);
+        () logs no current and leaves every other draw of the generator as it was
     """
 
     bias: tuple = (0.0, 0.0, 0.0)
@@ -125,6 +159,7 @@ class VehicleTruth:
     noise_sensor_units: tuple | float = 0.0
     units: str = "counts"
     vehicle_id: str = "AUV-SIM"
+    thrusters: tuple = ()
 
     def __post_init__(self):
         object.__setattr__(self, "bias", _vec3("bias", self.bias))
@@ -151,9 +186,21 @@ class VehicleTruth:
         for axis, w in zip("xyz", noise):
             check_range(f"noise_sensor_units {axis}", w, 0.0, np.inf)
         object.__setattr__(self, "noise_sensor_units", noise)
+        thrusters = tuple(self.thrusters)
+        if not all(isinstance(t, ThrusterChannel) for t in thrusters):
+            raise ParameterError(f"thrusters must be ThrusterChannel values, got {self.thrusters!r}")
+        names = [t.name for t in thrusters]
+        if len(set(names)) != len(names):
+            raise ParameterError(f"thrusters must have distinct names, got {names!r}")
+        object.__setattr__(self, "thrusters", thrusters)
         if abs(np.linalg.det(self.sensor_matrix())) < 1e-12 * np.prod(scale):
             raise ParameterError("the sensor matrix K = diag(s)·R_mis·(I + X) is singular; "
                                  "soft_iron is too large")
+
+    def current_comp_raw_per_A(self) -> dict:
+        """The true compensation cₖ = K·mₖ of every channel [sensor units A⁻¹] (issue 16)."""
+        k = self.sensor_matrix()
+        return {t.name: k @ np.asarray(t.field_nT_per_A) for t in self.thrusters}
 
     def soft_iron_matrix(self) -> np.ndarray:
         """I + X, the soft-iron matrix C_si of eq. 10 [-], shape (3, 3)."""
@@ -331,6 +378,20 @@ def vary_truth(truth: VehicleTruth, seed: int, *, bias_sd: float = 300.0, scale_
                    vehicle_id=truth.vehicle_id if vehicle_id is None else vehicle_id)
 
 
+def thruster_truth(*, vehicle_id: str = "AUV-03") -> VehicleTruth:
+    """The paper's axis-aligned vehicle with a thruster-current field (issue 16).
+
+    :func:`axis_aligned_truth` plus one channel ``current_a`` of (55, −40, 120) nT A⁻¹ whose
+    current follows the speed, I = 1 + 2 v² A (9 A at 2 m s⁻¹), logged with 0.05 A noise.
+    """
+    return replace(axis_aligned_truth(vehicle_id=vehicle_id),
+                   thrusters=(ThrusterChannel("current_a", (55.0, -40.0, 120.0), 1.0, 2.0, 0.05),))
+
+
+#: The spin test's thruster steps of the thruster scenario (a compassmot-like ramp) [A].
+THRUSTER_STEPS_A = (0.0, 3.0, 6.0, 9.0, 12.0, 6.0, 0.0)
+
+
 # --------------------------------------------------------------------------------------------
 # Result
 # --------------------------------------------------------------------------------------------
@@ -352,6 +413,7 @@ class SimulatedTrial:
     anomaly_ned_nT : (3,) — the site anomaly included in ``true_field_b_nT`` (spin test) [nT]
     underway : (n,) bool — speed through water above the threshold (under-way field on)
     true_course_deg : (n,) — true course over ground, undelayed, NaN at rest [deg]
+    true_currents_a : channel name → (n,) true current, without the logging noise [A]
     """
 
     trial: TrialData
@@ -365,6 +427,7 @@ class SimulatedTrial:
     anomaly_ned_nT: np.ndarray
     underway: np.ndarray
     true_course_deg: np.ndarray
+    true_currents_a: dict = field(default_factory=dict)
 
     @property
     def true_field_ned_nT(self) -> np.ndarray:
@@ -427,7 +490,7 @@ def _n_samples(duration_s: float, rate_hz: float) -> int:
 def _assemble(*, kind: str, truth: VehicleTruth, settings: TrialSettings, rng: np.random.Generator,
               time_s, heading_deg, roll_deg, pitch_deg, lat_true, lon_true, lat_log, lon_log, depth_m,
               gps_valid, gps_course_deg, gps_speed_mps, underway, true_course_deg, anomaly, extra,
-              reference=None) -> SimulatedTrial:
+              reference=None, currents_a=None) -> SimulatedTrial:
     """Field, raw readings and logged attitude from the true motion (eq. 2-3, 10)."""
     n = time_s.shape[0]
     if reference is None:
@@ -441,27 +504,40 @@ def _assemble(*, kind: str, truth: VehicleTruth, settings: TrialSettings, rng: n
     bias = np.asarray(truth.bias)
     h_uw = np.asarray(truth.underway_field_nT)
     noise_sd = np.asarray(truth.noise_sensor_units)
+    currents_a = {} if currents_a is None else currents_a
+    # Σₖ mₖ Iₖ [nT]; computed only for a vehicle with thrusters, so other trials stay bit-for-bit.
+    current_field = None
+    if truth.thrusters:
+        current_field = np.zeros((n, 3))
+        for t in truth.thrusters:
+            current_field += np.asarray(currents_a[t.name])[:, None] * np.asarray(t.field_nT_per_A)[None, :]
     field_b = np.empty((n, 3))
     raw = np.empty((n, 3))
     for a in range(0, n, _BLOCK):
         s = slice(a, min(a + _BLOCK, n))
         field_b[s] = nav_to_body(ref_ned[s] + anomaly, np.radians(heading_deg[s]), np.radians(pitch_deg[s]),
                                  np.radians(roll_deg[s]))  # (eq. 2-3)
-        raw[s] = (field_b[s] + underway[s, None] * h_uw) @ k_t + bias  # (eq. 10)
+        if current_field is None:
+            raw[s] = (field_b[s] + underway[s, None] * h_uw) @ k_t + bias  # (eq. 10)
+        else:
+            raw[s] = (field_b[s] + underway[s, None] * h_uw + current_field[s]) @ k_t + bias  # (eq. 10)
         raw[s] += rng.standard_normal((raw[s].shape[0], 3)) * noise_sd
     roll_log = roll_deg + settings.ahrs_roll_bias_deg + settings.ahrs_roll_noise_deg * rng.standard_normal(n)
     pitch_log = pitch_deg + settings.ahrs_pitch_bias_deg + settings.ahrs_pitch_noise_deg * rng.standard_normal(n)
     yaw_log = np.mod(heading_deg + settings.ahrs_yaw_noise_deg * rng.standard_normal(n), 360.0)
+    logged_currents = {t.name: np.maximum(np.asarray(currents_a[t.name], dtype=float)
+                                          + t.noise_a * rng.standard_normal(n), 0.0) for t in truth.thrusters}
     seed_label = "none" if settings.seed is None else str(settings.seed)
     extra = {"vehicle_id": truth.vehicle_id, "simulated": True, "seed": settings.seed, **extra}
     trial = TrialData(time_s=time_s, mag=raw, roll_deg=roll_log, pitch_deg=pitch_log, lat_deg=lat_log,
                       lon_deg=lon_log, depth_m=depth_m, gps_valid=gps_valid, gps_course_deg=gps_course_deg,
                       gps_speed_mps=gps_speed_mps, yaw_deg=yaw_log, units=truth.units, kind=kind,
-                      trial_id=f"{truth.vehicle_id}-{kind}-seed{seed_label}", extra=extra)
+                      trial_id=f"{truth.vehicle_id}-{kind}-seed{seed_label}", extra=extra, currents=logged_currents)
     return SimulatedTrial(trial=trial, truth=truth, settings=settings, true_heading_deg=np.mod(heading_deg, 360.0),
                           true_roll_deg=roll_deg, true_pitch_deg=pitch_deg, true_field_b_nT=field_b,
                           reference_ned_nT=ref_ned, anomaly_ned_nT=anomaly, underway=underway,
-                          true_course_deg=true_course_deg)
+                          true_course_deg=true_course_deg,
+                          true_currents_a={k: np.asarray(v, dtype=float) for k, v in currents_a.items()})
 
 
 # --------------------------------------------------------------------------------------------
@@ -475,7 +551,8 @@ def simulate_spin_test(truth: VehicleTruth, settings: TrialSettings | None = Non
                        duration_s: float = 600.0, rate_hz: float | None = None, max_roll_deg: float = 55.0,
                        max_pitch_deg: float = 10.0, phases=("roll", "roll_pitch", "roll_pitch_yaw"),
                        yaw_only: bool = False, yaw_revolutions: float = 2.0, initial_heading_deg: float = 30.0,
-                       depth_m: float = 0.5, t0_s: float | None = None) -> SimulatedTrial:
+                       depth_m: float = 0.5, t0_s: float | None = None, thruster_steps_a=None,
+                       thruster_step_s: float = 10.0, thruster_headings: int = 4) -> SimulatedTrial:
     """A calibration spin test at the site, the vehicle at rest, turned by a diver (SPEC §4, §9).
 
     The phases share ``duration_s`` equally, each turning the axes its label names (tokens
@@ -499,11 +576,20 @@ def simulate_spin_test(truth: VehicleTruth, settings: TrialSettings | None = Non
     initial_heading_deg : heading at the start [deg]
     depth_m : depth of the magnetometer [m]
     t0_s : time of the first sample [s since the epoch]; default midnight of ``start_date``
+    thruster_steps_a : current levels [A] of a thruster phase after the turning (issue 16): the
+        diver holds the vehicle still at ``thruster_headings`` headings 360°/k apart and each
+        channel of ``truth.thrusters`` in turn steps through the levels, ``thruster_step_s``
+        each, the other channels off — a compassmot-like test at the pier. None (default): no
+        phase, and the trial is what it was before currents existed. The phase lasts
+        ``thruster_headings · (channels · levels · thruster_step_s + 30 s)`` beyond ``duration_s``.
+    thruster_step_s : duration of one current level [s]
+    thruster_headings : number of headings of the thruster phase [-]
 
     Returns
     -------
     SimulatedTrial with ``kind="calibration"`` and ``trial.extra["phases"]`` a list of
-    ``(label, t_start_s, t_end_s)`` in the clock of ``time_s`` [s].
+    ``(label, t_start_s, t_end_s)`` in the clock of ``time_s`` [s]; with a thruster phase its
+    still periods are ``trial.extra["thruster_still"]``, ``(t_start_s, t_end_s, heading_deg)``.
     """
     settings = TrialSettings() if settings is None else settings
     rate = settings.rate_hz if rate_hz is None else check_positive("rate_hz", rate_hz)
@@ -547,6 +633,24 @@ def simulate_spin_test(truth: VehicleTruth, settings: TrialSettings | None = Non
     north, east, down = igrf_ned_nT([settings.site_lat_deg], [settings.site_lon_deg], float(time_s[n // 2]))
     phase_list = [(label, float(t0 + edges[i]), float(t0 + min(edges[i + 1], t_rel[-1])))
                   for i, label in enumerate(phases)]
+    extra = {"phases": phase_list, "yaw_only": bool(yaw_only)}
+    currents = {t.name: np.zeros(n) for t in truth.thrusters}
+    if thruster_steps_a is not None and truth.thrusters:
+        tail = _thruster_phase(truth, rng, rate, float(t_rel[-1]) + 1.0 / rate, float(heading[-1]),
+                               tuple(float(v) for v in thruster_steps_a), check_positive("thruster_step_s",
+                                                                                        thruster_step_s),
+                               int(thruster_headings))
+        t_tail, h_tail, r_tail, p_tail, c_tail, still = tail
+        time_s = np.concatenate([time_s, t0 + t_tail])
+        heading = np.concatenate([heading, h_tail])
+        roll = np.concatenate([roll, r_tail])
+        pitch = np.concatenate([pitch, p_tail])
+        currents = {k: np.concatenate([currents[k], c_tail[k]]) for k in currents}
+        extra["phases"] = phase_list + [("thruster", float(t0 + t_tail[0]), float(t0 + t_tail[-1]))]
+        extra["thruster_still"] = [(float(t0 + a), float(t0 + b), float(h)) for a, b, h in still]
+        n = time_s.shape[0]
+        lat = np.full(n, float(settings.site_lat_deg))
+        lon = np.full(n, float(settings.site_lon_deg))
     nan = np.full(n, np.nan)
     return _assemble(kind="calibration", truth=truth, settings=settings, rng=rng, time_s=time_s,
                      heading_deg=heading, roll_deg=roll, pitch_deg=pitch, lat_true=lat, lon_true=lon,
@@ -554,7 +658,49 @@ def simulate_spin_test(truth: VehicleTruth, settings: TrialSettings | None = Non
                      gps_valid=np.ones(n, dtype=bool), gps_course_deg=nan, gps_speed_mps=nan.copy(),
                      underway=np.zeros(n, dtype=bool), true_course_deg=nan.copy(),
                      anomaly=settings.site_anomaly_ned_nT, reference=(north[0], east[0], down[0]),
-                     extra={"phases": phase_list, "yaw_only": bool(yaw_only)})
+                     extra=extra, currents_a=currents)
+
+
+def _thruster_phase(truth: VehicleTruth, rng: np.random.Generator, rate: float, t_start: float, heading0: float,
+                    levels: tuple, step_s: float, n_headings: int):
+    """The spin test's thruster phase: still at each heading, every channel stepped in turn.
+
+    Returns relative time [s], heading, roll, pitch [deg], currents (name → (m,) [A]) and the
+    still periods ``(t_start_s, t_end_s, heading_deg)`` relative to the trial start.
+    """
+    if n_headings < 1 or not levels:
+        raise ParameterError(f"the thruster phase needs >= 1 heading and >= 1 level, got {n_headings}, {levels!r}")
+    turn_s = 30.0
+    names = [t.name for t in truth.thrusters]
+    per_station = len(names) * len(levels) * step_s
+    m_turn, m_still = int(round(turn_s * rate)), int(round(per_station * rate))
+    heads, cur = [], {k: [] for k in names}
+    still = []
+    h = heading0
+    t = t_start
+    for j in range(n_headings):
+        target = heading0 + 360.0 * j / n_headings
+        if j:
+            u = (np.arange(m_turn) + 1) / m_turn
+            heads.append(h + (target - h) * _smoothstep(u))
+            for k in names:
+                cur[k].append(np.zeros(m_turn))
+            t += m_turn / rate
+        h = target
+        heads.append(np.full(m_still, h))
+        k_rel = np.arange(m_still) / rate
+        step = np.minimum((k_rel // step_s).astype(int), len(names) * len(levels) - 1)
+        for ci, k in enumerate(names):
+            on = (step // len(levels)) == ci
+            cur[k].append(np.where(on, np.asarray(levels)[step % len(levels)], 0.0))
+        still.append((t, t + (m_still - 1) / rate, h % 360.0))
+        t += m_still / rate
+    heading = np.concatenate(heads)
+    m = heading.shape[0]
+    t_rel = t_start + np.arange(m) / rate
+    roll = 0.3 * _waves(t_rel, rng, (11.0, 3.7), (0.5, 0.5))
+    pitch = 0.3 * _waves(t_rel, rng, (13.0, 4.3), (0.5, 0.5))
+    return t_rel, heading, roll, pitch, {k: np.concatenate(v) for k, v in cur.items()}, still
 
 
 # --------------------------------------------------------------------------------------------
@@ -703,13 +849,14 @@ def _underway_run(*, kind: str, truth: VehicleTruth, settings: TrialSettings, pl
     gps_speed = np.where(gps_valid, gps_speed, np.nan)
     del sog
     underway = speed > settings.underway_speed_mps
+    currents = {t.name: t.current_a(speed, underway) for t in truth.thrusters}
     del speed
     time_s = _t0(settings, t0_s) + t_rel
     return _assemble(kind=kind, truth=truth, settings=settings, rng=rng, time_s=time_s, heading_deg=heading,
                      roll_deg=roll, pitch_deg=pitch, lat_true=lat_true, lon_true=lon_true, lat_log=lat_log,
                      lon_log=lon_log, depth_m=depth, gps_valid=gps_valid, gps_course_deg=gps_course,
                      gps_speed_mps=gps_speed, underway=underway, true_course_deg=true_course,
-                     anomaly=(0.0, 0.0, 0.0), extra=extra)
+                     anomaly=(0.0, 0.0, 0.0), extra=extra, currents_a=currents)
 
 
 def _window(t0: float, start_s: float, end_s: float) -> tuple[float, float]:
@@ -728,7 +875,8 @@ def simulate_out_and_back(truth: VehicleTruth, settings: TrialSettings | None = 
                           surface_pitch_trim_deg: float = 2.0, dive_depth_m: float = 10.0,
                           surface_depth_m: float = 0.2, turn_rate_deg_s: float = 3.0,
                           depth_ramp_s: float = DEPTH_RAMP_S,
-                          t0_s: float | None = None) -> SimulatedTrial:
+                          t0_s: float | None = None, return_speed_mps: float | None = None,
+                          swing_speeds_mps=None) -> SimulatedTrial:
     """The paper's out-and-back run (SPEC §6), with an optional surface swing first (§7).
 
     Swing: straight surface runs on ``swing_headings`` headings spread evenly over 360°
@@ -758,6 +906,11 @@ def simulate_out_and_back(truth: VehicleTruth, settings: TrialSettings | None = 
     turn_rate_deg_s : peak turn rate [deg s⁻¹]
     depth_ramp_s : time to dive or surface [s]
     t0_s : time of the first sample [s since the epoch]; default midnight of ``start_date``
+    return_speed_mps : speed through water of the return leg [m s⁻¹]; default ``speed_mps``
+        (a speed change at the turn makes a thruster-current step in |H|, issue 16); the
+        return leg keeps the outbound leg's length
+    swing_speeds_mps : speeds of the successive swing runs, cycled [m s⁻¹]; default all
+        ``speed_mps``
 
     Returns
     -------
@@ -782,8 +935,11 @@ def simulate_out_and_back(truth: VehicleTruth, settings: TrialSettings | None = 
             raise ParameterError(f"swing_run_s must be (min, max) with max >= min, got {swing_run_s!r}")
         for k in range(int(swing_headings)):
             h = heading_deg + 360.0 * k / int(swing_headings)
+            if swing_speeds_mps is not None:
+                plan.speed = check_positive("swing_speeds_mps", list(swing_speeds_mps)[k % len(swing_speeds_mps)])
             plan.turn_to(h, "surface", direction=1.0)
             runs.append(("swing", *plan.run("swing", rng.uniform(lo, hi), "surface"), float(h % 360.0)))
+        plan.speed = float(speed_mps)
         plan.turn_to(heading_deg, "surface", direction=1.0)
     # Leg time: from leg_length_m, or what duration_s leaves after everything else.
     u_turn_s = 1.5 * 180.0 / plan.turn_rate
@@ -799,7 +955,11 @@ def simulate_out_and_back(truth: VehicleTruth, settings: TrialSettings | None = 
     cycle_origin = plan.elapsed
     out = plan.run("outbound", leg_s, "cycle")
     plan.turn_to(heading_deg + 180.0, "cycle", direction=1.0)
-    back = plan.run("return", leg_s, "cycle")
+    back_s = leg_s
+    if return_speed_mps is not None:
+        plan.speed = check_positive("return_speed_mps", return_speed_mps)
+        back_s = leg_s * float(speed_mps) / plan.speed
+    back = plan.run("return", back_s, "cycle")
     plan.run("recovery", max(surface_s, 1.0), "surface")
     t0 = _t0(settings, t0_s)
     extra = {
@@ -825,7 +985,8 @@ def simulate_validation_survey(truth: VehicleTruth, settings: TrialSettings | No
                                pair_leg_s: float = 400.0, rate_hz: float | None = None, pitch_trim_deg: float = 3.0,
                                surface_pitch_trim_deg: float = 2.0, dive_depth_m: float = 8.0,
                                surface_depth_m: float = 0.2, turn_rate_deg_s: float = 3.0,
-                               depth_ramp_s: float = DEPTH_RAMP_S, t0_s: float | None = None) -> SimulatedTrial:
+                               depth_ramp_s: float = DEPTH_RAMP_S, t0_s: float | None = None,
+                               speeds_mps=None) -> SimulatedTrial:
     """A validation trial (SPEC §8): straight runs on many headings and a short out-and-back.
 
     Runs of ``leg_s`` on each heading, at the surface except every ``submerged_every``-th run
@@ -844,6 +1005,8 @@ def simulate_validation_survey(truth: VehicleTruth, settings: TrialSettings | No
     pair_leg_s : duration of each leg of the pair [s]; 0 leaves the pair out
     rate_hz, pitch_trim_deg, surface_pitch_trim_deg, dive_depth_m, surface_depth_m,
     turn_rate_deg_s, depth_ramp_s, t0_s : as :func:`simulate_out_and_back` [Hz, deg, m, s]
+    speeds_mps : speeds of the successive heading runs and then of the pair's two legs,
+        cycled [m s⁻¹]; default all ``speed_mps`` (a survey at several speeds, issue 16)
 
     Returns
     -------
@@ -865,7 +1028,10 @@ def simulate_validation_survey(truth: VehicleTruth, settings: TrialSettings | No
     rng = _rng(settings, 3)
     plan = _Plan(headings[0], speed_mps, turn_rate_deg_s)
     runs = []
+    speeds = None if speeds_mps is None else [check_positive("speeds_mps", v) for v in speeds_mps]
     for k, h in enumerate(headings):
+        if speeds is not None:
+            plan.speed = speeds[k % len(speeds)]
         plan.turn_to(h, "surface")
         sub = submerged_every > 0 and (k + 1) % int(submerged_every) == 0
         label = "submerged" if sub else "surface"
@@ -873,8 +1039,12 @@ def simulate_validation_survey(truth: VehicleTruth, settings: TrialSettings | No
         runs.append((label, *plan.run(label, leg_s + (2.0 * depth_ramp_s if sub else 0.0), label), h % 360.0))
     legs = []
     if pair_leg_s > 0:
+        if speeds is not None:
+            plan.speed = speeds[len(headings) % len(speeds)]
         plan.turn_to(pair_heading_deg, "surface")
         legs.append(("outbound", *plan.run("outbound", pair_leg_s, "submerged"), pair_heading_deg % 360.0))
+        if speeds is not None:
+            plan.speed = speeds[(len(headings) + 1) % len(speeds)]
         plan.turn_to(pair_heading_deg + 180.0, "submerged", direction=1.0)
         legs.append(("return", *plan.run("return", pair_leg_s, "submerged"), (pair_heading_deg + 180.0) % 360.0))
     plan.run("recovery", 60.0, "surface")
@@ -975,7 +1145,8 @@ class VehicleTrials(NamedTuple):
 
 
 _PRESETS = {"axis_aligned": (axis_aligned_truth, lambda seed, rate: TrialSettings(seed=seed, rate_hz=rate)),
-            "steel_hull": (steel_hull_truth, lambda seed, rate: steel_hull_environment(seed=seed, rate_hz=rate))}
+            "steel_hull": (steel_hull_truth, lambda seed, rate: steel_hull_environment(seed=seed, rate_hz=rate)),
+            "thruster": (thruster_truth, lambda seed, rate: TrialSettings(seed=seed, rate_hz=rate))}
 
 
 def simulate_fleet_vehicle(vehicle_id: str = "AUV-01", *, preset: str = "axis_aligned",
@@ -991,8 +1162,12 @@ def simulate_fleet_vehicle(vehicle_id: str = "AUV-01", *, preset: str = "axis_al
     Parameters
     ----------
     vehicle_id : written into the truth and the trials
-    preset : ``"axis_aligned"`` (:func:`axis_aligned_truth`, default settings) or
-        ``"steel_hull"`` (:func:`steel_hull_truth`, :func:`steel_hull_environment`)
+    preset : ``"axis_aligned"`` (:func:`axis_aligned_truth`, default settings),
+        ``"steel_hull"`` (:func:`steel_hull_truth`, :func:`steel_hull_environment`) or
+        ``"thruster"`` (:func:`thruster_truth`, default settings; issue 16): the spin test ends
+        with the :data:`THRUSTER_STEPS_A` thruster phase, the out-and-back's swing runs alternate
+        1.0/1.5/2.0 m s⁻¹ and its return leg runs at 1.2 m s⁻¹, the validation survey cycles
+        0.8/1.6/2.5 m s⁻¹
     truth, settings : override the preset's
     seed : seed of every random draw (overrides ``settings.seed``); None is not reproducible
     rate_hz : sample rate [Hz] (overrides ``settings.rate_hz``)
@@ -1005,12 +1180,18 @@ def simulate_fleet_vehicle(vehicle_id: str = "AUV-01", *, preset: str = "axis_al
     truth = replace(truth, vehicle_id=vehicle_id)
     settings = make_settings(seed, rate_hz) if settings is None else replace(settings, seed=seed, rate_hz=rate_hz)
     t0 = settings.start_epoch_s + 7 * 3600.0 if t0_s is None else float(t0_s)
-    spin = simulate_spin_test(truth, settings, duration_s=600.0, t0_s=t0)
+    speeds = {}
+    if preset == "thruster":
+        speeds = {"spin": {"thruster_steps_a": THRUSTER_STEPS_A},
+                  "oab": {"swing_speeds_mps": (1.0, 1.5, 2.0), "return_speed_mps": 1.2},
+                  "val": {"speeds_mps": (0.8, 1.6, 2.5)}}
+    spin = simulate_spin_test(truth, settings, duration_s=600.0, t0_s=t0, **speeds.get("spin", {}))
     t1 = float(spin.trial.time_s[-1]) + 3600.0
     oab = simulate_out_and_back(truth, settings, leg_length_m=3000.0, speed_mps=2.0, dive_s=400.0, surface_s=40.0,
-                                swing_headings=8, swing_run_s=(60.0, 90.0), t0_s=t1)
+                                swing_headings=8, swing_run_s=(60.0, 90.0), t0_s=t1, **speeds.get("oab", {}))
     t2 = float(oab.trial.time_s[-1]) + 3600.0
-    val = simulate_validation_survey(truth, settings, n_headings=12, leg_s=60.0, pair_leg_s=300.0, t0_s=t2)
+    val = simulate_validation_survey(truth, settings, n_headings=12, leg_s=60.0, pair_leg_s=300.0, t0_s=t2,
+                                     **speeds.get("val", {}))
     return VehicleTrials(spin, oab, val)
 
 
@@ -1034,16 +1215,17 @@ def iter_trial_csv(trial: TrialData, *, chunk_rows: int = 100_000, header: bool 
     """
     if int(chunk_rows) < 1:
         raise ParameterError(f"chunk_rows must be >= 1, got {chunk_rows!r}")
+    columns = TRIAL_COLUMNS + tuple(trial.currents)  # the current channels last (issue 16)
     if header:
-        yield ",".join(TRIAL_COLUMNS) + "\n"
-    template = ",".join(_CSV_FORMATS[c] for c in TRIAL_COLUMNS)
+        yield ",".join(columns) + "\n"
+    template = ",".join(_CSV_FORMATS.get(c, "%.4f") for c in columns)
     cols = trial.to_columns()
     valid_col = TRIAL_COLUMNS.index("gps_valid")
     words = np.array(["false", "true"])
     n = trial.n_samples
     for a in range(0, n, int(chunk_rows)):
         b = min(a + int(chunk_rows), n)
-        lists = [np.asarray(cols[c][a:b], dtype=float).tolist() for c in TRIAL_COLUMNS]
+        lists = [np.asarray(cols[c][a:b], dtype=float).tolist() for c in columns]
         lists[valid_col] = words[np.asarray(cols["gps_valid"][a:b], dtype=bool).astype(np.int8)].tolist()
         text = "\n".join(map(template.__mod__, zip(*lists))) + "\n"
         # Python prints NaN as "nan" and nothing else here contains those letters.
@@ -1064,7 +1246,8 @@ def write_trial_csv(path, trial: TrialData, *, chunk_rows: int = 100_000) -> int
 
 __all__ = [
     "VehicleTruth", "TrialSettings", "SimulationConfig", "SimulatedTrial", "VehicleTrials",
-    "axis_aligned_truth", "steel_hull_truth", "steel_hull_environment", "vary_truth",
+    "axis_aligned_truth", "steel_hull_truth", "steel_hull_environment", "vary_truth", "ThrusterChannel",
+    "thruster_truth", "THRUSTER_STEPS_A",
     "simulate_spin_test", "simulate_out_and_back", "simulate_validation_survey", "simulate_mission",
     "simulate_fleet_vehicle", "iter_trial_csv", "write_trial_csv",
 ]

@@ -6,6 +6,7 @@ one. Column names here are the contract's names, the one glossary used everywher
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,6 +24,21 @@ OPTIONAL_COLUMNS = ("depth_m", "gps_valid", "gps_course_deg", "gps_speed_mps", "
 
 #: Every column of the contract, in order.
 TRIAL_COLUMNS = REQUIRED_COLUMNS + OPTIONAL_COLUMNS
+
+#: Current channels (issue 16): ``current_a`` (the thruster or battery current) and any number
+#: of ``current_<name>_a`` (per thruster or per bus), [A]. Lower-case letters, digits and
+#: underscores in ``<name>``.
+CURRENT_COLUMN_PATTERN = re.compile(r"^current(_[a-z0-9][a-z0-9_]*)?_a$")
+
+
+def is_current_column(name: str) -> bool:
+    """True for a current channel's column name (``current_a``, ``current_<name>_a``)."""
+    return isinstance(name, str) and CURRENT_COLUMN_PATTERN.match(name) is not None
+
+
+def current_columns(names) -> tuple[str, ...]:
+    """The current channels among ``names``, sorted (``current_a`` first)."""
+    return tuple(sorted((n for n in names if is_current_column(n)), key=lambda n: (n != "current_a", n)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,6 +59,8 @@ class TrialData:
     units : str — the sensor units of ``mag`` (for example ``"counts"`` or ``"mG"``)
     kind : str — one of :data:`TRIAL_KINDS`
     trial_id : str — the store's identifier, or a free label
+    currents : dict — current channel name (``current_a``, ``current_<name>_a``) → (n,) float,
+        NaN where not logged [A] (issue 16); empty when the log has none
     """
 
     time_s: np.ndarray
@@ -60,6 +78,7 @@ class TrialData:
     kind: str = "calibration"
     trial_id: str = ""
     extra: dict = field(default_factory=dict)
+    currents: dict = field(default_factory=dict)
 
     @property
     def n_samples(self) -> int:
@@ -118,10 +137,12 @@ class TrialData:
             units=units,
             kind=kind,
             trial_id=trial_id,
+            currents={name: floats(name) for name in current_columns(columns)},
         )
 
     def to_columns(self) -> dict:
-        """The SPEC §10 columns as a dict of 1-D arrays (``time`` as float seconds)."""
+        """The SPEC §10 columns as a dict of 1-D arrays (``time`` as float seconds), then the
+        current channels the trial has (issue 16)."""
         return {
             "time": self.time_s,
             "mag_x": self.mag[:, 0],
@@ -136,6 +157,7 @@ class TrialData:
             "gps_course_deg": self.gps_course_deg,
             "gps_speed_mps": self.gps_speed_mps,
             "yaw_deg": self.yaw_deg,
+            **self.currents,
         }
 
     def select(self, mask_or_index) -> "TrialData":
@@ -147,7 +169,7 @@ class TrialData:
             depth_m=self.depth_m[pick], gps_valid=self.gps_valid[pick],
             gps_course_deg=self.gps_course_deg[pick], gps_speed_mps=self.gps_speed_mps[pick],
             yaw_deg=self.yaw_deg[pick], units=self.units, kind=self.kind, trial_id=self.trial_id,
-            extra=dict(self.extra),
+            extra=dict(self.extra), currents={k: v[pick] for k, v in self.currents.items()},
         )
 
     def mean_position_deg(self) -> tuple[float, float]:

@@ -6,7 +6,7 @@ has legs, and heading against GPS course on straight surface running (RMS, max, 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, asdict
+from dataclasses import dataclass, asdict, replace
 
 import numpy as np
 
@@ -49,6 +49,9 @@ def heading_errors_deg(trial, coefficients) -> tuple[np.ndarray, np.ndarray]:
 
     Returns (errors, corrected headings) over the samples that have a reference.
     """
+    if coefficients.current_comp:
+        trial = replace(trial, mag=coefficients.compensated_raw(trial.mag, trial.currents))
+        coefficients = coefficients.without_current_comp()
     ref = reference_heading_rad(trial, coefficients.gps_delay_s)
     mask = surface_running_mask(trial) & np.isfinite(ref)
     psi_mag = heading_mag_rad(coefficients.field_nT(trial.mag[mask]), np.radians(trial.roll_deg[mask]),
@@ -68,6 +71,9 @@ def validate(trial, coefficients, track_reference=None) -> ValidationMetrics:
     """
     if trial.n_samples == 0:
         raise CalibrationError("the validation trial has no samples")
+    if coefficients.current_comp:  # compensate once (issue 16): the readings, then plain coefficients
+        trial = replace(trial, mag=coefficients.compensated_raw(trial.mag, trial.currents))
+        coefficients = coefficients.without_current_comp()
     ref = track_reference or reference_along_track(trial.time_s, trial.lat_deg, trial.lon_deg)
     h_b = coefficients.field_nT(trial.mag)
     roll, pitch = np.radians(trial.roll_deg), np.radians(trial.pitch_deg)
