@@ -2,6 +2,10 @@
 
 Pure Python (``math`` only), one sample at a time, so it runs on any companion computer:
 
+- thruster-current compensation when the document has ``current_comp`` (issue 16):
+  ``raw_c = raw − Σₖ cₖ (Iₖ − I₀ₖ)`` with cₖ = ``current_comp[name].raw_per_A`` [sensor units
+  A⁻¹], I₀ₖ = ``nominal_a`` [A] and Iₖ the live current of channel ``name`` [A]; applying such
+  a document without a current it names raises :class:`MissingCurrentError`;
 - field ``H = (raw − bias) / scale`` per axis (eq. 18, model ``axis-aligned``) or
   ``H = W · (raw − bias)`` (model ``full``, ``W = soft_iron``) [nT];
 - tilt-compensated magnetic heading ψ_mag (eq. 7-8) [deg, 0-360);
@@ -36,13 +40,18 @@ class UnknownModelError(DocumentError):
     """The document's ``model`` is not one this code can apply: refuse it, never guess."""
 
 
+class MissingCurrentError(ValueError):
+    """The document compensates a current channel the caller did not give a value for."""
+
+
 @dataclass(frozen=True)
 class Coefficients:
     """The numbers a vehicle needs from a SPEC §11 document, checked.
 
     model : "axis-aligned" or "full"; bias : (3,) [sensor units]; scale : (3,) [sensor units nT⁻¹];
     soft_iron : 3×3 W [nT per sensor unit] or None; swing_rad : A..E [rad];
-    vehicle_id, version : from the document (None where absent).
+    vehicle_id, version : from the document (None where absent);
+    current_comp : ((name, (cx, cy, cz), nominal_a), ...) — per channel [sensor units A⁻¹], [A].
     """
 
     model: str
@@ -52,6 +61,7 @@ class Coefficients:
     swing_rad: tuple
     vehicle_id: str | None = None
     version: int | None = None
+    current_comp: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -121,7 +131,60 @@ def coefficients_of(doc) -> Coefficients:
     vehicle_id = doc.get("vehicle_id")
     return Coefficients(model, bias, scale, soft, terms,
                         vehicle_id if isinstance(vehicle_id, str) else None,
-                        version if isinstance(version, int) and not isinstance(version, bool) else None)
+                        version if isinstance(version, int) and not isinstance(version, bool) else None,
+                        _current_comp(doc.get("current_comp")))
+
+
+#: At most this many current channels in a document (the C header's MAGCAL_MAX_CURRENTS).
+MAX_CURRENTS = 8
+
+
+def _current_comp(value) -> tuple:
+    """``current_comp``: absent or null is none; else an object of channel → {raw_per_A, nominal_a}."""
+    if value is None:
+        return ()
+    if not isinstance(value, dict):
+        raise DocumentError(f"coefficient document field 'current_comp' must be an object, got {value!r}")
+    if len(value) > MAX_CURRENTS:
+        raise DocumentError(f"coefficient document field 'current_comp' has {len(value)} channels, at most "
+                            f"{MAX_CURRENTS} are supported")
+    out = []
+    for name in sorted(value):
+        entry = value[name]
+        where = f"current_comp.{name}"
+        if not name or len(name) > 63:
+            raise DocumentError(f"coefficient document field 'current_comp' has an invalid channel name {name!r}")
+        if not isinstance(entry, dict):
+            raise DocumentError(f"coefficient document field {where} must be an object, got {entry!r}")
+        vec = entry.get("raw_per_A")
+        if not isinstance(vec, (list, tuple)) or len(vec) != 3:
+            raise DocumentError(f"coefficient document field {where}.raw_per_A must be 3 numbers, got {vec!r}")
+        c = tuple(_number(v, f"{where}.raw_per_A[{i}]") for i, v in enumerate(vec))
+        out.append((name, c, _number(entry.get("nominal_a", 0.0), f"{where}.nominal_a")))
+    return tuple(out)
+
+
+def compensated_raw(doc, raw, currents=None) -> tuple:
+    """``raw − Σₖ cₖ (Iₖ − I₀ₖ)`` [sensor units]; raw itself when the document has no ``current_comp``.
+
+    currents : mapping channel name → live current [A]
+    """
+    c = coefficients_of(doc)
+    r = _raw3(raw)
+    if not c.current_comp:
+        return r
+    currents = {} if currents is None else currents
+    missing = [name for name, _, _ in c.current_comp if name not in currents]
+    if missing:
+        raise MissingCurrentError(f"the coefficient document compensates current channel(s) {', '.join(missing)}; "
+                                  f"give their live current [A] (have: {', '.join(sorted(currents)) or 'none'})")
+    x, y, z = r
+    for name, k, nominal in c.current_comp:
+        i = float(currents[name])
+        if not math.isfinite(i):
+            raise MissingCurrentError(f"current {name} must be finite, got {currents[name]!r}")
+        x, y, z = x - k[0] * (i - nominal), y - k[1] * (i - nominal), z - k[2] * (i - nominal)
+    return (x, y, z)
 
 
 def _raw3(raw) -> tuple:
@@ -130,13 +193,14 @@ def _raw3(raw) -> tuple:
     return float(raw[0]), float(raw[1]), float(raw[2])
 
 
-def field_nT(doc, raw) -> tuple:
+def field_nT(doc, raw, currents=None) -> tuple:
     """Calibrated body-frame field (eq. 18, or ``W·(raw − bias)`` for ``full``) [nT].
 
-    doc : a SPEC §11 document (dict) or :class:`Coefficients`; raw : (3,) [sensor units].
+    doc : a SPEC §11 document (dict) or :class:`Coefficients`; raw : (3,) [sensor units];
+    currents : channel name → live current [A], needed when the document has ``current_comp``.
     """
     c = coefficients_of(doc)
-    r = _raw3(raw)
+    r = compensated_raw(c, raw, currents)
     d = (r[0] - c.bias[0], r[1] - c.bias[1], r[2] - c.bias[2])
     if c.model == FULL:
         w = c.soft_iron
@@ -159,30 +223,32 @@ def _corrected_rad(psi_mag: float, swing: tuple) -> float:
             + d * math.sin(2 * psi_mag) + e * math.cos(2 * psi_mag)) % TWO_PI  # (eq. 31)
 
 
-def heading_mag_deg(doc, raw, roll_deg: float, pitch_deg: float) -> float:
+def heading_mag_deg(doc, raw, roll_deg: float, pitch_deg: float, currents=None) -> float:
     """Tilt-compensated magnetic heading ψ_mag (eq. 7-8) [deg, 0-360).
 
-    raw : (3,) [sensor units]; roll_deg φ, pitch_deg θ : AHRS attitude [deg].
+    raw : (3,) [sensor units]; roll_deg φ, pitch_deg θ : AHRS attitude [deg]; currents [A].
     """
-    return math.degrees(_heading_mag_rad(field_nT(doc, raw), roll_deg, pitch_deg))
+    return math.degrees(_heading_mag_rad(field_nT(doc, raw, currents), roll_deg, pitch_deg))
 
 
-def heading_deg(doc, raw, roll_deg: float, pitch_deg: float) -> float:
+def heading_deg(doc, raw, roll_deg: float, pitch_deg: float, currents=None) -> float:
     """Swing-corrected true heading ψ (eq. 31) [deg, 0-360)."""
     c = coefficients_of(doc)
-    psi_mag = _heading_mag_rad(field_nT(c, raw), roll_deg, pitch_deg)
+    psi_mag = _heading_mag_rad(field_nT(c, raw, currents), roll_deg, pitch_deg)
     return math.degrees(_corrected_rad(psi_mag, c.swing_rad)) % 360.0
 
 
-def apply(doc, raw, roll_deg: float, pitch_deg: float) -> Output:
+def apply(doc, raw, roll_deg: float, pitch_deg: float, currents=None) -> Output:
     """Everything for one sample: field [nT], |H| [nT], ψ_mag and ψ [deg]. Parse the document once
-    with :func:`coefficients_of` and pass the result when applying it to many samples."""
+    with :func:`coefficients_of` and pass the result when applying it to many samples.
+    currents : channel name → live current [A] (documents with ``current_comp``)."""
     c = coefficients_of(doc)
-    h = field_nT(c, raw)
+    h = field_nT(c, raw, currents)
     psi_mag = _heading_mag_rad(h, roll_deg, pitch_deg)
     return Output(h, math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]), math.degrees(psi_mag),
                   math.degrees(_corrected_rad(psi_mag, c.swing_rad)) % 360.0)
 
 
-__all__ = ["AXIS_ALIGNED", "FULL", "MODELS", "SWING_TERMS", "Coefficients", "DocumentError", "Output",
-           "UnknownModelError", "apply", "coefficients_of", "field_nT", "heading_deg", "heading_mag_deg"]
+__all__ = ["AXIS_ALIGNED", "FULL", "MODELS", "SWING_TERMS", "MAX_CURRENTS", "Coefficients", "DocumentError",
+           "MissingCurrentError", "Output", "UnknownModelError", "apply", "coefficients_of", "compensated_raw",
+           "field_nT", "heading_deg", "heading_mag_deg"]

@@ -13,6 +13,11 @@ The file holds:
   with a soft-iron matrix) with ~50 samples each — raw reading [sensor units], roll and pitch
   [deg] (edges ±60° and ±15° included, headings on both sides of the 0/360° wrap) and the
   expected field_nT [nT], total_nT [nT], heading_mag_deg and heading_deg [deg];
+- ``current_cases`` (issue 16): documents with ``current_comp`` (thruster-current
+  compensation, one channel on an axis-aligned document, two on a full one), whose samples
+  also carry ``currents`` (channel name → live current [A]); an implementation applies them
+  with the currents (``vehicle.apply.apply(..., currents=...)``, ``magcal_apply_currents``) and
+  refuses to apply them without;
 - ``refusals``: documents every implementation must refuse (``error``: ``model`` for an
   unknown model, ``invalid`` for a missing or invalid field);
 - ``public_key_pem``: the key the documents are signed with — a TEST key derived from a fixed
@@ -90,6 +95,22 @@ def _documents() -> list[tuple[str, dict]]:
             ("full-soft-iron", full), ("full-large-swing", big)]
 
 
+def _current_documents() -> list[tuple[str, dict]]:
+    docs = dict(_documents())
+    paper = dict(docs["paper-table6-7-axis-aligned"], vehicle_id="AUV-05", version=2,
+                 current_comp={"current_a": {"raw_per_A": [10.97085, -3.6724, 31.3704], "nominal_a": 3.9}})
+    full = dict(docs["full-soft-iron"], vehicle_id="AUV-06", version=4,
+                current_comp={"current_port_a": {"raw_per_A": [12.5, -4.25, 20.0], "nominal_a": 4.5},
+                              "current_stbd_a": {"raw_per_A": [-6.0, 8.5, 15.75], "nominal_a": 0.0}})
+    return [("axis-aligned-one-current", paper), ("full-two-currents", full)]
+
+
+def _currents_at(cs: CoefficientSet, k: int) -> dict:
+    """Deterministic live currents [A] for sample k: 0 A to 20 A, at and away from nominal."""
+    return {c.name: (c.nominal_a if k % 7 == 0 else 10.0 + 10.0 * math.sin(0.9 * k + j))
+            for j, c in enumerate(cs.current_comp)}
+
+
 def _wrap_targets(cs: CoefficientSet) -> list[float]:
     """Magnetic headings [deg] at which the corrected heading crosses 0/360 (fixed point of eq. 31)."""
     psi = 0.0
@@ -128,14 +149,22 @@ def _samples(cs: CoefficientSet) -> list[dict]:
         wobble = 1.0 + 0.01 * math.sin(2.3 * k)
         h_b = nav_to_body(np.asarray(FIELD_NED_NT) * wobble, np.radians(target + decl), np.radians(pitch),
                           np.radians(roll))
-        raw = [float(v) for v in _raw_of(cs, h_b)]
-        field = cs.field_nT(np.asarray(raw))
-        samples.append({
+        raw = _raw_of(cs, h_b)
+        cur = _currents_at(cs, k) if cs.current_comp else None
+        for c in cs.current_comp:  # the thrusters' field, as the sensor sees it
+            raw = raw + np.asarray(c.raw_per_A) * (cur[c.name] - c.nominal_a)
+        raw = [float(v) for v in raw]
+        field = cs.field_nT(np.asarray(raw), cur)
+        sample = {
             "raw": raw, "roll_deg": float(roll), "pitch_deg": float(pitch),
             "field_nT": [float(v) for v in field], "total_nT": float(np.linalg.norm(field)),
-            "heading_mag_deg": float(cs.heading_mag_deg(np.asarray([raw]), np.array([roll]), np.array([pitch]))[0]),
-            "heading_deg": float(cs.heading_deg(np.asarray([raw]), np.array([roll]), np.array([pitch]))[0]),
-        })
+            "heading_mag_deg": float(cs.heading_mag_deg(np.asarray([raw]), np.array([roll]), np.array([pitch]),
+                                                        cur)[0]),
+            "heading_deg": float(cs.heading_deg(np.asarray([raw]), np.array([roll]), np.array([pitch]), cur)[0]),
+        }
+        if cur is not None:
+            sample["currents"] = {k2: float(v) for k2, v in cur.items()}
+        samples.append(sample)
     return samples
 
 
@@ -160,6 +189,10 @@ def _refusals(base: dict) -> list[tuple[str, dict, str]]:
         ("full-without-soft-iron", variant(model="full"), "invalid"),
         ("soft-iron-2x3", variant(model="full", soft_iron=[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), "invalid"),
         ("swing-term-text", variant(swing_rad={"A": "0.1"}), "invalid"),
+        ("current-comp-two-values", variant(current_comp={"current_a": {"raw_per_A": [1.0, 2.0]}}), "invalid"),
+        ("current-comp-text", variant(current_comp={"current_a": {"raw_per_A": [1.0, "2", 3.0]}}), "invalid"),
+        ("current-comp-no-vector", variant(current_comp={"current_a": {"nominal_a": 3.0}}), "invalid"),
+        ("current-comp-list", variant(current_comp=[[1.0, 2.0, 3.0]]), "invalid"),
     ]
 
 
@@ -169,6 +202,10 @@ def generate() -> dict:
     for name, doc in _documents():
         cs = CoefficientSet.from_document(doc)
         cases.append({"name": name, "document": _sign(doc, key), "samples": _samples(cs)})
+    current_cases = []
+    for name, doc in _current_documents():
+        cs = CoefficientSet.from_document(doc)
+        current_cases.append({"name": name, "document": _sign(doc, key), "samples": _samples(cs)})
     refusals = [{"name": n, "document": _sign(d, key), "error": e} for n, d, e in _refusals(_documents()[0][1])]
     pem = key.public_key().public_bytes(serialization.Encoding.PEM,
                                         serialization.PublicFormat.SubjectPublicKeyInfo).decode("ascii")
@@ -182,6 +219,7 @@ def generate() -> dict:
         "public_key_pem": pem,
         "public_key_note": "TEST key from a fixed seed, for these vectors only: never provision it",
         "cases": cases,
+        "current_cases": current_cases,
         "refusals": refusals,
     }
 

@@ -12,9 +12,17 @@
  *   magcal_output out;
  *   magcal_apply(&c, raw, roll_deg, pitch_deg, &out); // field_nT[3], total_nT, headings
  *
+ *   // A document with "current_comp" (thruster-current compensation, issue 16) needs the live
+ *   // currents [A], one per c.n_currents channel in the order of c.current_name[]:
+ *   int k = magcal_current_index(&c, "current_a");    // -1 if the document has no such channel
+ *   magcal_apply_currents(&c, raw, currents, c.n_currents, roll_deg, pitch_deg, &out);
+ *
  * Define MAGCAL_APPLY_STATIC as well to make every function static (inline) to that file.
  *
  * What it computes (the same as vehicle/apply.py and calibration/coefficients.py):
+ *   with current_comp: raw <- raw - sum_k c_k (I_k - I0_k), c_k = raw_per_A [sensor units/A],
+ *             I0_k = nominal_a [A], I_k the live current [A]; magcal_apply() refuses such a
+ *             document with MAGCAL_ERR_CURRENTS (the currents are needed)
  *   model "axis-aligned": H = (raw - bias) / scale per axis (eq. 18)     [nT]
  *   model "full":         H = W (raw - bias), W = soft_iron (3x3)        [nT]
  *   psi_mag = atan2(-M2, M1) in [0, 360) with M1 = Hx cθ + Hy sφ sθ + Hz cφ sθ,
@@ -56,12 +64,15 @@ enum {
     MAGCAL_ERR_INVALID = -3,  /* a field has the wrong type, shape or value (non-finite, scale <= 0, ...) */
     MAGCAL_ERR_MODEL = -4,    /* the model is not "axis-aligned" or "full": refuse, never guess */
     MAGCAL_ERR_DUPLICATE = -5,/* a key appears twice */
-    MAGCAL_ERR_ARG = -6       /* a NULL pointer argument */
+    MAGCAL_ERR_ARG = -6,      /* a NULL pointer argument */
+    MAGCAL_ERR_CURRENTS = -7  /* the document compensates currents: call magcal_apply_currents with all of them */
 };
 
 enum { MAGCAL_MODEL_AXIS_ALIGNED = 1, MAGCAL_MODEL_FULL = 2 };
 
 #define MAGCAL_VEHICLE_ID_MAX 64
+#define MAGCAL_MAX_CURRENTS 8
+#define MAGCAL_CURRENT_NAME_MAX 63
 
 typedef struct {
     int model;                    /* MAGCAL_MODEL_* */
@@ -72,6 +83,10 @@ typedef struct {
     double swing_rad[5];          /* A, B, C, D, E [rad] */
     char vehicle_id[MAGCAL_VEHICLE_ID_MAX + 1]; /* "" if absent */
     long version;                 /* 0 if absent */
+    int n_currents;               /* channels of "current_comp", 0 if absent */
+    char current_name[MAGCAL_MAX_CURRENTS][MAGCAL_CURRENT_NAME_MAX + 1]; /* e.g. "current_a" */
+    double current_raw_per_A[MAGCAL_MAX_CURRENTS][3]; /* c_k [sensor units per A] */
+    double current_nominal_a[MAGCAL_MAX_CURRENTS];    /* I0_k [A] */
 } magcal_coeffs;
 
 typedef struct {
@@ -88,6 +103,14 @@ MAGCAL_DEF int magcal_parse(const char *json, size_t len, magcal_coeffs *out);
 /* Apply the coefficients to one raw reading [sensor units] at roll, pitch [deg]. */
 MAGCAL_DEF int magcal_apply(const magcal_coeffs *c, const double raw[3], double roll_deg, double pitch_deg,
                             magcal_output *out);
+
+/* The same with the live currents [A]: currents[k] belongs to c->current_name[k], n_currents must equal
+ * c->n_currents (MAGCAL_ERR_CURRENTS otherwise; a non-finite current is MAGCAL_ERR_INVALID). */
+MAGCAL_DEF int magcal_apply_currents(const magcal_coeffs *c, const double raw[3], const double *currents,
+                                     int n_currents, double roll_deg, double pitch_deg, magcal_output *out);
+
+/* Index of a current channel in c->current_name[], or -1. */
+MAGCAL_DEF int magcal_current_index(const magcal_coeffs *c, const char *name);
 
 /* A constant English message for a return code. */
 MAGCAL_DEF const char *magcal_strerror(int code);
@@ -325,9 +348,68 @@ static int magcal_swing_(magcal_scan_ *s, double terms[5])
     }
 }
 
+/* "current_comp": {"<name>": {"raw_per_A": [3 numbers], "nominal_a": number}, ...}; null is as absent. */
+static int magcal_currents_(magcal_scan_ *s, magcal_coeffs *c)
+{
+    int rc, ch, k, seen;
+    const char *key, *name;
+    size_t n, name_len;
+    if (magcal_peek_(s) == 'n') return magcal_literal_(s, "null");
+    if (magcal_peek_(s) != '{') return MAGCAL_ERR_INVALID;
+    s->p++;
+    if (magcal_peek_(s) == '}') { s->p++; return MAGCAL_OK; }
+    for (;;) {
+        if ((rc = magcal_string_(s, &name, &name_len)) != MAGCAL_OK) return rc;
+        if ((rc = magcal_expect_(s, ':')) != MAGCAL_OK) return rc;
+        if (name_len == 0 || name_len > MAGCAL_CURRENT_NAME_MAX || memchr(name, '\\', name_len) != NULL)
+            return MAGCAL_ERR_INVALID;
+        if (c->n_currents >= MAGCAL_MAX_CURRENTS) return MAGCAL_ERR_INVALID;
+        for (k = 0; k < c->n_currents; k++)
+            if (magcal_key_is_(name, name_len, c->current_name[k])) return MAGCAL_ERR_DUPLICATE;
+        k = c->n_currents++;
+        memcpy(c->current_name[k], name, name_len);
+        c->current_name[k][name_len] = '\0';
+        c->current_nominal_a[k] = 0.0;
+        if (magcal_peek_(s) != '{') return MAGCAL_ERR_INVALID;
+        s->p++;
+        seen = 0;
+        if (magcal_peek_(s) != '}') {
+            for (;;) {
+                if ((rc = magcal_string_(s, &key, &n)) != MAGCAL_OK) return rc;
+                if ((rc = magcal_expect_(s, ':')) != MAGCAL_OK) return rc;
+                if (magcal_key_is_(key, n, "raw_per_A")) {
+                    if (seen & 1) return MAGCAL_ERR_DUPLICATE;
+                    seen |= 1;
+                    rc = magcal_array_(s, c->current_raw_per_A[k], 3);
+                } else if (magcal_key_is_(key, n, "nominal_a")) {
+                    if (seen & 2) return MAGCAL_ERR_DUPLICATE;
+                    seen |= 2;
+                    rc = magcal_number_(s, &c->current_nominal_a[k]);
+                    if (rc != MAGCAL_OK) rc = MAGCAL_ERR_INVALID;
+                } else {
+                    rc = magcal_skip_(s);
+                }
+                if (rc != MAGCAL_OK) return rc;
+                ch = magcal_peek_(s);
+                s->p++;
+                if (ch == '}') break;
+                if (ch != ',') return MAGCAL_ERR_SYNTAX;
+            }
+        } else {
+            s->p++;
+        }
+        if (!(seen & 1)) return MAGCAL_ERR_INVALID;
+        ch = magcal_peek_(s);
+        s->p++;
+        if (ch == '}') return MAGCAL_OK;
+        if (ch != ',') return MAGCAL_ERR_SYNTAX;
+    }
+}
+
 MAGCAL_DEF int magcal_parse(const char *json, size_t len, magcal_coeffs *out)
 {
-    enum { F_MODEL = 1, F_BIAS = 2, F_SCALE = 4, F_SOFT = 8, F_SWING = 16, F_ID = 32, F_VERSION = 64 };
+    enum { F_MODEL = 1, F_BIAS = 2, F_SCALE = 4, F_SOFT = 8, F_SWING = 16, F_ID = 32, F_VERSION = 64,
+           F_CURRENTS = 128 };
     magcal_scan_ s;
     magcal_coeffs c;
     unsigned seen = 0, bit;
@@ -352,7 +434,8 @@ MAGCAL_DEF int magcal_parse(const char *json, size_t len, magcal_coeffs *out)
             bit = magcal_key_is_(key, n, "model") ? F_MODEL : magcal_key_is_(key, n, "bias") ? F_BIAS
                 : magcal_key_is_(key, n, "scale") ? F_SCALE : magcal_key_is_(key, n, "soft_iron") ? F_SOFT
                 : magcal_key_is_(key, n, "swing_rad") ? F_SWING : magcal_key_is_(key, n, "vehicle_id") ? F_ID
-                : magcal_key_is_(key, n, "version") ? F_VERSION : 0u;
+                : magcal_key_is_(key, n, "version") ? F_VERSION
+                : magcal_key_is_(key, n, "current_comp") ? F_CURRENTS : 0u;
             if (bit & seen) return MAGCAL_ERR_DUPLICATE;
             seen |= bit;
             switch (bit) {
@@ -374,6 +457,7 @@ MAGCAL_DEF int magcal_parse(const char *json, size_t len, magcal_coeffs *out)
                 }
                 break;
             case F_SWING: rc = magcal_swing_(&s, c.swing_rad); break;
+            case F_CURRENTS: rc = magcal_currents_(&s, &c); break;
             case F_ID:
                 if (magcal_peek_(&s) != '"') return MAGCAL_ERR_INVALID;
                 if ((rc = magcal_string_(&s, &str, &slen)) != MAGCAL_OK) return rc;
@@ -416,15 +500,39 @@ static double magcal_wrap_2pi_(double a)
     return a;
 }
 
+MAGCAL_DEF int magcal_current_index(const magcal_coeffs *c, const char *name)
+{
+    int k;
+    if (c == NULL || name == NULL) return -1;
+    for (k = 0; k < c->n_currents; k++)
+        if (strcmp(c->current_name[k], name) == 0) return k;
+    return -1;
+}
+
 MAGCAL_DEF int magcal_apply(const magcal_coeffs *c, const double raw[3], double roll_deg, double pitch_deg,
                             magcal_output *out)
 {
-    double d[3], h[3], phi, theta, cph, sph, cth, sth, m1, m2, psi_mag, psi, deg;
-    const double *w;
-    int i;
     if (c == NULL || raw == NULL || out == NULL) return MAGCAL_ERR_ARG;
+    if (c->n_currents != 0) return MAGCAL_ERR_CURRENTS;
+    return magcal_apply_currents(c, raw, NULL, 0, roll_deg, pitch_deg, out);
+}
+
+MAGCAL_DEF int magcal_apply_currents(const magcal_coeffs *c, const double raw[3], const double *currents,
+                                     int n_currents, double roll_deg, double pitch_deg, magcal_output *out)
+{
+    double d[3], h[3], r[3], phi, theta, cph, sph, cth, sth, m1, m2, psi_mag, psi, deg, di;
+    const double *w;
+    int i, k;
+    if (c == NULL || raw == NULL || out == NULL || (n_currents > 0 && currents == NULL)) return MAGCAL_ERR_ARG;
     if (c->model != MAGCAL_MODEL_AXIS_ALIGNED && c->model != MAGCAL_MODEL_FULL) return MAGCAL_ERR_MODEL;
-    for (i = 0; i < 3; i++) d[i] = raw[i] - c->bias[i];
+    if (n_currents != c->n_currents) return MAGCAL_ERR_CURRENTS;
+    for (i = 0; i < 3; i++) r[i] = raw[i];
+    for (k = 0; k < c->n_currents; k++) {
+        if (!isfinite(currents[k])) return MAGCAL_ERR_INVALID;
+        di = currents[k] - c->current_nominal_a[k];
+        for (i = 0; i < 3; i++) r[i] -= c->current_raw_per_A[k][i] * di; /* thruster-current compensation */
+    }
+    for (i = 0; i < 3; i++) d[i] = r[i] - c->bias[i];
     if (c->model == MAGCAL_MODEL_FULL) {
         for (i = 0; i < 3; i++) {
             w = c->soft_iron[i];
@@ -462,6 +570,8 @@ MAGCAL_DEF const char *magcal_strerror(int code)
     case MAGCAL_ERR_MODEL: return "unknown model: refusing to apply it";
     case MAGCAL_ERR_DUPLICATE: return "a key appears twice in the document";
     case MAGCAL_ERR_ARG: return "a NULL argument";
+    case MAGCAL_ERR_CURRENTS: return "the document compensates thruster currents: give every channel's current "
+                                     "(magcal_apply_currents)";
     default: return "unknown magcal error code";
     }
 }
