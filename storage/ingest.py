@@ -32,6 +32,8 @@ import pyarrow.csv as pcsv
 import pyarrow.parquet as pq
 
 from storage import _faults
+from calibration.trial import is_current_column
+from storage.currents import check_current_columns
 from storage.errors import IngestError
 from storage.schema import (COMPRESSION, COMPRESSION_LEVEL, FALSE_VALUES, FLOAT_COLUMNS, NULL_VALUES,
                             RANGE_LIMITS, REQUIRED_COLUMNS, TIME_TYPE, TRIAL_COLUMNS, TRIAL_SCHEMA,
@@ -87,7 +89,7 @@ def check_column_names(names: list[str], label: str) -> None:
                           f"({', '.join(REQUIRED_COLUMNS)})", file=label, value=",".join(names)[:80])
     absent = [c for c in TRIAL_COLUMNS if c not in seen]
     for name in names:
-        if name not in TRIAL_COLUMNS:
+        if name not in TRIAL_COLUMNS and not is_current_column(name):  # current channels: issue 16
             close = [c for c in absent if c.lower() == name.strip().lower()]
             close = close or difflib.get_close_matches(name, absent, n=1, cutoff=0.6)
             hint = f"did you mean {close[0]!r}?" if close else f"the contract's columns are {', '.join(TRIAL_COLUMNS)}"
@@ -340,6 +342,7 @@ def stage_batches(batches, label: str, staging_dir: Path, *, content_sha256=None
         for raw in batches:
             if not present:
                 present = tuple(c for c in TRIAL_COLUMNS if c in raw.schema.names)
+            check_current_columns(raw, label, checker.n_rows)
             writer.write(checker.check(conform_batch(raw, label, checker.n_rows)))
             _faults.hook("ingest_mid_write", staging_dir.parent.parent)
         checker.finish()
@@ -443,7 +446,7 @@ class _CsvReader:
             if index is None and strings is not None:
                 found = pc.index(strings, m.group(3)).as_py()
                 index = found if found >= 0 else None
-            what = "a number" if name in FLOAT_COLUMNS else "a boolean" if name == "gps_valid" else "a time"
+            what = "a number" if name in FLOAT_COLUMNS or is_current_column(name) else "a boolean" if name == "gps_valid" else "a time"
             raise IngestError(f"is not {what}", file=self.label, column=name,
                               row=None if index is None else row_offset + index + 1,
                               value=m.group(3)) from error

@@ -45,6 +45,14 @@ Time alignment
   interpolation across a gap longer than :data:`MAX_GAP_S` for that stream: those rows are NaN.
 - GPS: a row has ``gps_valid`` only when both bracketing GPS messages have fix type ≥ 3 (3-D)
   and are at most ``MAX_GAP_S["gps"]`` apart; position, course and speed are NaN elsewhere.
+- Current (issue 16): the battery current of the first battery monitor becomes ``current_a``
+  [A] — DataFlash ``BAT.Curr`` (``CURR.Curr`` on older firmware), telemetry
+  ``BATTERY_STATUS.current_battery`` (``SYS_STATUS.current_battery`` when the log has no
+  BATTERY_STATUS; both cA, −1 unknown) — interpolated onto the magnetometer times like the other
+  streams, the edge values held for up to ``MAX_GAP_S["current"]``. A current that still leaves
+  magnetometer rows without a value (a gap) is left out with a warning: ingest refuses a current
+  channel with holes (storage/currents.py). Telemetry messages carry no boot time, so their
+  ground-station receive time (moved to the boot clock) is used, as for GPS_RAW_INT.
 
 May import: calibration (types and constants), pymavlink, pyarrow, numpy, the standard library.
 """
@@ -64,7 +72,7 @@ from storage.errors import IngestError
 from storage.schema import TIME_TYPE, TRIAL_SCHEMA
 
 #: Largest gap a stream is interpolated across [s]; beyond it the rows are NaN.
-MAX_GAP_S = {"attitude": 1.0, "gps": 2.0, "depth": 2.0}
+MAX_GAP_S = {"attitude": 1.0, "gps": 2.0, "depth": 2.0, "current": 2.0}
 
 #: Minimum GPS fix type counted as a fix (3 = 3-D, in both DataFlash GPS.Status and GPS_RAW_INT).
 GPS_FIX_3D = 3
@@ -130,6 +138,8 @@ class Streams:
     time_source: str
     info: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
+    current_t: np.ndarray = field(default_factory=lambda: np.empty(0))  # battery current, boot clock [s]
+    current: np.ndarray = field(default_factory=lambda: np.empty(0))    # [A]
 
 
 def _warn(warnings: list, code: str, message: str) -> None:
@@ -368,6 +378,7 @@ def read_dataflash(path: Path, label: str, *, compass: int | None = None) -> Str
                                                             "APM:"))), None)
         if firmware:
             info["firmware"] = firmware
+    current_t, current = _current_dataflash(dfl, names, info)
     relevant = [n for n in changed if n.startswith("COMPASS_")]
     if relevant:
         _warn(warnings, "onboard_params_changed",
@@ -376,7 +387,34 @@ def read_dataflash(path: Path, label: str, *, compass: int | None = None) -> Str
     return Streams(mag_t=t_mag, mag_logged=logged, mag_ofs=ofs, mag_mot=mot, att_t=att_t, roll=roll, pitch=pitch,
                    yaw=yaw, gps_t=gps_t, gps_fix=gps_fix, gps_lat=gps_lat, gps_lon=gps_lon, gps_speed=gps_speed,
                    gps_course=gps_course, depth_t=depth_t, depth=depth, params=params, utc_offset_s=utc_offset,
-                   time_source=time_source, info=info, warnings=warnings)
+                   time_source=time_source, info=info, warnings=warnings, current_t=current_t, current=current)
+
+
+def _current_dataflash(dfl: _DataFlash, names: set, info: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The first battery monitor's current: BAT.Curr, else CURR.Curr [A] on the boot clock [s]."""
+    for msg in ("BAT", "CURR"):
+        if msg not in names:
+            continue
+        rec = dfl.records(msg)
+        if rec is None or len(rec) == 0 or "Curr" not in rec.dtype.names:
+            continue
+        if "I" in rec.dtype.names:  # several battery monitors: the first
+            rec = rec[rec["I"] == rec["I"].min()]
+        info["current_source"] = f"{msg}.Curr (first battery monitor) -> current_a [A]"
+        return _time_us(dfl, rec, msg), dfl.column(rec, msg, "Curr").astype(float)
+    return np.empty(0), np.empty(0)
+
+
+def _current_on(t_src, values, t, max_gap_s: float) -> np.ndarray:
+    """The current interpolated onto ``t``; the first and last values held up to ``max_gap_s``."""
+    out = interpolate(t_src, values, t, max_gap_s)
+    ok = np.isfinite(values) & np.isfinite(t_src)
+    if ok.any():
+        ts, vs = np.asarray(t_src)[ok], np.asarray(values)[ok]
+        head = np.isnan(out) & (t < ts[0]) & (t >= ts[0] - max_gap_s)
+        tail = np.isnan(out) & (t > ts[-1]) & (t <= ts[-1] + max_gap_s)
+        out[head], out[tail] = vs[0], vs[-1]
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -384,6 +422,7 @@ def read_dataflash(path: Path, label: str, *, compass: int | None = None) -> Str
 
 
 _TLOG_TYPES = {"RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "ATTITUDE", "GPS_RAW_INT",
+               "BATTERY_STATUS", "SYS_STATUS",
                "GLOBAL_POSITION_INT", "SYSTEM_TIME", "SENSOR_OFFSETS", "PARAM_VALUE", "HEARTBEAT", "STATUSTEXT"}
 
 
@@ -531,11 +570,24 @@ def read_tlog(path: Path, label: str, *, compass: int | None = None) -> Streams:
     firmware = next((t for t in texts if t.startswith(("ArduSub", "ArduCopter", "ArduRover", "ArduPlane"))), None)
     if firmware:
         info["firmware"] = firmware
+    current_t, current = np.empty(0), np.empty(0)
+    bat = [m for m in of("BATTERY_STATUS") if getattr(m, "id", 0) == min(getattr(b, "id", 0)
+                                                                            for b in of("BATTERY_STATUS"))]
+    source = "BATTERY_STATUS.current_battery"
+    if not bat:
+        bat, source = of("SYS_STATUS"), "SYS_STATUS.current_battery"
+    if bat:
+        # No boot time in these messages: the receive time on the boot clock, as for GPS_RAW_INT.
+        current_t = np.array([m._timestamp for m in bat], dtype=np.float64) - boot_to_recv
+        ca = np.array([m.current_battery for m in bat], dtype=np.float64)
+        current = np.where(ca < 0, np.nan, ca / 100.0)  # cA, -1 = unknown
+        info["current_source"] = f"{source} (cA, -1 unknown) -> current_a [A]"
     # Telemetry carries no per-row motor compensation: it stays in the field if the vehicle applied it.
     return Streams(mag_t=t_mag, mag_logged=logged, mag_ofs=ofs_rows, mag_mot=None, att_t=att_t, roll=roll,
                    pitch=pitch, yaw=yaw, gps_t=gps_t, gps_fix=gps_fix, gps_lat=gps_lat, gps_lon=gps_lon,
                    gps_speed=gps_speed, gps_course=gps_course, depth_t=depth_t, depth=depth, params=params,
-                   utc_offset_s=utc_offset, time_source=time_source, info=info, warnings=warnings)
+                   utc_offset_s=utc_offset, time_source=time_source, info=info, warnings=warnings,
+                   current_t=current_t, current=current)
 
 
 # --------------------------------------------------------------------------------------------
@@ -678,6 +730,15 @@ def build_table(streams: Streams, label: str, *, start_time_s: float | None = No
     for arr in (lat, lon, speed, course):
         arr[~valid] = np.nan
     depth = interpolate(streams.depth_t, streams.depth, t, gap["depth"])
+    current = None
+    if streams.current_t.size:
+        current = _current_on(streams.current_t, streams.current, t, gap["current"])
+        holes = int(np.isnan(current).sum())
+        if holes:
+            _warn(warnings, "current_gaps", f"the battery current ({streams.info.get('current_source', '?')}) has "
+                  f"no value within {gap['current']:g} s on {holes} magnetometer sample(s): current_a is left out "
+                  "(the thruster-current compensation needs it on every row)")
+            current = None
 
     missing = []
     if streams.gps_t.size == 0:
@@ -705,6 +766,7 @@ def build_table(streams: Streams, label: str, *, start_time_s: float | None = No
         ok = np.concatenate([[True], np.diff(time_us) > 0])
         time_us, mag, roll, pitch, yaw = time_us[ok], mag[ok], roll[ok], pitch[ok], yaw[ok]
         lat, lon, depth, valid, course, speed = lat[ok], lon[ok], depth[ok], valid[ok], course[ok], speed[ok]
+        current = None if current is None else current[ok]
         dropped += int((~ok).sum())
 
     yaw_span = yaw_span_deg(yaw)
@@ -726,6 +788,8 @@ def build_table(streams: Streams, label: str, *, start_time_s: float | None = No
     table = pa.Table.from_arrays([pa.array(table.column(f.name).combine_chunks().to_numpy(zero_copy_only=False),
                                            type=f.type, from_pandas=True) if f.type == pa.float64()
                                   else table.column(f.name) for f in TRIAL_SCHEMA], schema=TRIAL_SCHEMA)
+    if current is not None:
+        table = table.append_column("current_a", pa.array(current, type=pa.float64()))
     ofs0 = None if streams.mag_ofs is None else [float(v) for v in streams.mag_ofs[0]]
     ofs_changed = bool(streams.mag_ofs is not None and np.ptp(streams.mag_ofs, axis=0).max() > 0)
     if ofs_changed:
