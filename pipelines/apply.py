@@ -6,6 +6,10 @@ in [0, 360)] to every row, keeping the log's own columns. Reads CSV or Parquet (
 writes CSV or Parquet by the output's extension, in batches (a 10-hour 100 Hz log never sits in
 memory whole). No Prefect here: ``magcal apply`` is a quick command.
 
+A document with ``current_comp`` (thruster-current compensation, issue 16) is applied with the
+log's current columns (``current_a``, ``current_<name>_a``); a log without a channel the
+document names is refused before anything is written, naming the channel.
+
 May import: calibration, pyarrow, numpy, the standard library.
 """
 
@@ -28,7 +32,7 @@ def _is_parquet(path: Path) -> bool:
         return f.read(4) == b"PAR1"
 
 
-def _batches(path: Path):
+def _batches(path: Path, current_names=()):
     if _is_parquet(path):
         import pyarrow.parquet as pq
         yield from pq.ParquetFile(path).iter_batches(batch_size=BATCH_ROWS)
@@ -36,7 +40,7 @@ def _batches(path: Path):
     import pyarrow.csv as pcsv
     reader = pcsv.open_csv(path, read_options=pcsv.ReadOptions(block_size=1 << 24),
                            convert_options=pcsv.ConvertOptions(
-                               column_types={c: pa.float64() for c in NEEDED},
+                               column_types={c: pa.float64() for c in NEEDED + tuple(current_names)},
                                strings_can_be_null=True))
     yield from reader
 
@@ -48,9 +52,21 @@ def _column(batch: pa.RecordBatch, name: str, path: Path) -> np.ndarray:
     return batch.column(idx).cast(pa.float64()).to_numpy(zero_copy_only=False)
 
 
+def check_current_channels(names, coefficients: CoefficientSet, path: Path) -> None:
+    """Refuse a log that lacks a current channel the coefficients compensate (issue 16)."""
+    missing = [c for c in coefficients.current_channels if c not in names]
+    if missing:
+        raise ValueError(f"{path}: the coefficients compensate the thruster current of {', '.join(missing)} "
+                         f"but the log has no such column; log it, or apply a version without current_comp")
+
+
 def added_columns(batch: pa.RecordBatch, coefficients: CoefficientSet, path: Path) -> pa.RecordBatch:
     raw = np.column_stack([_column(batch, c, path) for c in ("mag_x", "mag_y", "mag_z")])
     roll, pitch = _column(batch, "roll_deg", path), _column(batch, "pitch_deg", path)
+    check_current_channels(batch.schema.names, coefficients, path)
+    currents = {c: _column(batch, c, path) for c in coefficients.current_channels}
+    raw = coefficients.compensated_raw(raw, currents)  # compensate once, then the plain model
+    coefficients = coefficients.without_current_comp()
     field = coefficients.field_nT(raw)
     values = [field[:, 0], field[:, 1], field[:, 2], np.linalg.norm(field, axis=1),
               coefficients.heading_mag_deg(raw, roll, pitch), coefficients.heading_deg(raw, roll, pitch)]
@@ -78,7 +94,7 @@ def apply_to_file(document: dict, source, dest) -> int:
     tmp = dest.with_name(f".{dest.name}.part")
     writer, rows = None, 0
     try:
-        for batch in _batches(source):
+        for batch in _batches(source, coefficients.current_channels):
             out = added_columns(batch, coefficients, source)
             if writer is None:
                 if out_kind == ".csv":

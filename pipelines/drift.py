@@ -46,7 +46,13 @@ def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
                 "reason": f"vehicle {vehicle_id} has no published coefficients to check"}
     with timed_step("drift_check", f"version {document['version']} on mission {trial_id}"):
         coefficients = CoefficientSet.from_document(document)
-        metrics = validate(load_trial(home, trial_id), coefficients).to_dict()
+        trial = load_trial(home, trial_id)
+        missing = [c for c in coefficients.current_channels if c not in trial.currents]
+        if missing:  # issue 16: the compensation needs the mission's currents
+            return {"vehicle_id": vehicle_id, "trial_id": trial_id, "version": document["version"], "skipped": True,
+                    "reason": f"version {document['version']} compensates the thruster current of "
+                              f"{', '.join(missing)}, which mission {trial_id} does not log"}
+        metrics = validate(trial, coefficients).to_dict()
         flagged, reasons = drift_verdict(metrics, get_settings())
         check_id = store.record_drift_check(vehicle_id, trial_id, document["version"], metrics, flagged, reasons)
     logger = get_run_logger()
