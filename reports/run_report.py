@@ -975,6 +975,8 @@ def _figure_set(view: RunView, trials) -> list[tuple[str, str, bytes | None, str
                if full.get("validation_course_corrected_for_current") else "")
             + ". A heading-dependent pattern left in one model is what it cannot describe.",
             fig_model_comparison, view, model_trial)
+    from reports.current_comp import add_current_figure
+    add_current_figure(add, view, trials)  # issue 16: only when the run compensated a current
     if val is not None and has_final:
         add("validation", "Validation trial: |H| and heading against the references",
             "The final coefficients applied to the separate validation trial: |H| against H0 and the corrected "
@@ -1384,6 +1386,11 @@ def run_report_html(run: dict, trials: dict, *, document: dict | None = None) ->
     if view.full_fit is not None or view.model_choice is not None:
         sections.insert(2, ("models", "Models side by side: axis-aligned (paper) and full",
                             _models_section(view) + fig("model_comparison")))
+    from reports.current_comp import current_section
+    current = current_section(view, fig)
+    if current is not None:
+        sections.insert(3 if view.full_fit is not None or view.model_choice is not None else 2,
+                        ("currents", "Thruster-current compensation", current))
     params = _d(view.run.get("parameters"))
     metrics = _d(view.run.get("metrics"))
     if params or metrics:
