@@ -11,6 +11,8 @@ under-way field, AHRS bias, a 0.08 m/s current, a pier anomaly). Rows:
   by the paper's swing step (calibration.swing.swing_fit_trial on the out-and-back's GPS
   course, delay 2 s — what calibration.method does after its own fit).
 
+Then the thruster-current scenario of issue 16, with its own rows (bench/models_thruster.py).
+
 Columns, on the separate validation trial's under-way samples, against the simulator's truth:
 heading RMS and max error vs the TRUE heading [deg], and the RMS of |H_cal − H_true| [nT].
 
@@ -229,7 +231,9 @@ def main(argv=None) -> dict:
                       "vs paper)" for c, v in verdict.items()))
     for k, why in MAGYC_NOT_RUN.items():
         print(f"not run: {k} — {why}")
-    return {"results": results, "verdict": verdict, "magyc": reason, "not_run": MAGYC_NOT_RUN}
+    from bench import models_thruster  # issue 16: the thruster-current scenario, its own rows
+    thruster = models_thruster.main(["--quick"] if "--quick" in argv else [])
+    return {"results": results, "verdict": verdict, "magyc": reason, "not_run": MAGYC_NOT_RUN, "thruster": thruster}
 
 
 if __name__ == "__main__":

@@ -381,15 +381,16 @@ def vary_truth(truth: VehicleTruth, seed: int, *, bias_sd: float = 300.0, scale_
 def thruster_truth(*, vehicle_id: str = "AUV-03") -> VehicleTruth:
     """The paper's axis-aligned vehicle with a thruster-current field (issue 16).
 
-    :func:`axis_aligned_truth` plus one channel ``current_a`` of (55, −40, 120) nT A⁻¹ whose
-    current follows the speed, I = 1 + 2 v² A (9 A at 2 m s⁻¹), logged with 0.05 A noise.
+    :func:`axis_aligned_truth` plus one channel ``current_a`` of (55, −40, 120) nT A⁻¹ (the
+    issue's figures) whose current follows the speed, I = 1 + 3 v² A (13 A at 2 m s⁻¹, 28 A at
+    3 m s⁻¹), logged with 0.05 A noise.
     """
     return replace(axis_aligned_truth(vehicle_id=vehicle_id),
-                   thrusters=(ThrusterChannel("current_a", (55.0, -40.0, 120.0), 1.0, 2.0, 0.05),))
+                   thrusters=(ThrusterChannel("current_a", (55.0, -40.0, 120.0), 1.0, 3.0, 0.05),))
 
 
 #: The spin test's thruster steps of the thruster scenario (a compassmot-like ramp) [A].
-THRUSTER_STEPS_A = (0.0, 3.0, 6.0, 9.0, 12.0, 6.0, 0.0)
+THRUSTER_STEPS_A = (0.0, 5.0, 10.0, 15.0, 20.0, 10.0, 0.0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1167,7 +1168,7 @@ def simulate_fleet_vehicle(vehicle_id: str = "AUV-01", *, preset: str = "axis_al
         ``"thruster"`` (:func:`thruster_truth`, default settings; issue 16): the spin test ends
         with the :data:`THRUSTER_STEPS_A` thruster phase, the out-and-back's swing runs alternate
         1.0/1.5/2.0 m s⁻¹ and its return leg runs at 1.2 m s⁻¹, the validation survey cycles
-        0.8/1.6/2.5 m s⁻¹
+        0.6/1.8/3.0 m s⁻¹
     truth, settings : override the preset's
     seed : seed of every random draw (overrides ``settings.seed``); None is not reproducible
     rate_hz : sample rate [Hz] (overrides ``settings.rate_hz``)
@@ -1184,7 +1185,7 @@ def simulate_fleet_vehicle(vehicle_id: str = "AUV-01", *, preset: str = "axis_al
     if preset == "thruster":
         speeds = {"spin": {"thruster_steps_a": THRUSTER_STEPS_A},
                   "oab": {"swing_speeds_mps": (1.0, 1.5, 2.0), "return_speed_mps": 1.2},
-                  "val": {"speeds_mps": (0.8, 1.6, 2.5)}}
+                  "val": {"speeds_mps": (0.6, 1.8, 3.0)}}
     spin = simulate_spin_test(truth, settings, duration_s=600.0, t0_s=t0, **speeds.get("spin", {}))
     t1 = float(spin.trial.time_s[-1]) + 3600.0
     oab = simulate_out_and_back(truth, settings, leg_length_m=3000.0, speed_mps=2.0, dive_s=400.0, surface_s=40.0,

@@ -46,13 +46,13 @@ def test_simulator_logs_the_current_and_adds_its_field(vehicle):
     assert set(levels) == set(THRUSTER_STEPS_A)
     assert [p[0] for p in spin.trial.extra["phases"]][-1] == "thruster"
     assert len(spin.trial.extra["thruster_still"]) == 4
-    # Under way I = 1 + 2 v²: the 2 m/s outbound leg and the 1.2 m/s return leg.
+    # Under way I = 1 + 3 v²: the 2 m/s outbound leg and the 1.2 m/s return leg.
     (_, a0, a1, _), (_, b0, b1, _) = oab.trial.extra["legs"]
     t = oab.trial.time_s
     out = (t > a0 + 100) & (t < a1 - 100)
     back = (t > b0 + 100) & (t < b1 - 100)
-    assert np.median(oab.true_currents_a["current_a"][out]) == pytest.approx(1 + 2 * 2.0 ** 2, abs=1e-6)
-    assert np.median(oab.true_currents_a["current_a"][back]) == pytest.approx(1 + 2 * 1.2 ** 2, abs=1e-6)
+    assert np.median(oab.true_currents_a["current_a"][out]) == pytest.approx(1 + 3 * 2.0 ** 2, abs=1e-6)
+    assert np.median(oab.true_currents_a["current_a"][back]) == pytest.approx(1 + 3 * 1.2 ** 2, abs=1e-6)
     # The raw reading is K (H + Σ m I) + b: removing K m I and the model leaves only the noise.
     k = truth.sensor_matrix()
     m = np.asarray(truth.thrusters[0].field_nT_per_A)
@@ -111,7 +111,7 @@ def test_compensation_is_what_fixes_the_heading_and_the_field(vehicle, full_step
     rms_with = _true_heading_rms_deg(val, with_term.coefficients)
     rms_without = _true_heading_rms_deg(val, without.coefficients)
     assert rms_with < 0.2
-    assert rms_without > 2.0 * rms_with
+    assert rms_without > max(2.0 * rms_with, 0.8)
     assert with_term.validation.total_rms_error_nT < 30.0 < 200.0 < without.validation.total_rms_error_nT
 
 
