@@ -45,7 +45,6 @@ class MagcalSettings(BaseSettings):
     estimate_gps_delay: bool = Field(default=False, description="Estimate the GPS delay from the data instead")
     min_excitation: float = Field(default=0.15, ge=0, le=2, description="Smallest per-axis excitation of the spin test [-]")
     models: Literal["both", "axis-aligned", "full"] = Field(default="both", description="Models to fit: both (publish the one that validates better), axis-aligned (the paper's only) or full")
-    estimate_currents: bool = Field(default=False, description="The paper's model also estimates the thruster-current compensation from the spin test's thruster steps (issue 16; the full model always estimates it when the trials log currents)")
 
     # The quality gates
     gate_max_sphere_residual_nt: float = Field(default=400.0, gt=0, description="Spin-test |H| residual after the sphere fit [nT]")
@@ -82,7 +81,7 @@ class MagcalSettings(BaseSettings):
         """The numerics' settings, with per-run overrides (for example ``tolerance_nT=15``)."""
         values = dict(tolerance_nT=self.tolerance_nt, max_passes=self.max_passes, gps_delay_s=self.gps_delay_s,
                       estimate_gps_delay=self.estimate_gps_delay, min_excitation=self.min_excitation,
-                      gates=self.gate_settings(), estimate_currents=self.estimate_currents)
+                      gates=self.gate_settings())
         values.update({k: v for k, v in overrides.items() if v is not None})
         return CalibrationSettings(**values)
 
