@@ -82,4 +82,15 @@ def check_current_columns(batch, label: str, row_offset: int) -> tuple[str, ...]
     return channels
 
 
-__all__ = ["check_current_columns", "NEGATIVE_TOLERANCE_A"]
+def current_arrays(table) -> dict:
+    """The current channels of a stored trial table as float arrays, nulls as NaN [A]
+    (:meth:`storage.Store.load_trial` hands them to :class:`calibration.trial.TrialData`)."""
+    out = {}
+    for name in current_columns(table.schema.names):
+        col = table.column(name)
+        col = col.combine_chunks() if isinstance(col, pa.ChunkedArray) else col
+        out[name] = pc.cast(col, pa.float64()).to_numpy(zero_copy_only=False)
+    return out
+
+
+__all__ = ["check_current_columns", "current_arrays", "NEGATIVE_TOLERANCE_A"]

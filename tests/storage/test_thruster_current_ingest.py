@@ -143,3 +143,25 @@ def test_tlog_battery_status_becomes_current_a(tmp_path, spin):
     # The receive-time clock is off by the link latency (±20 ms) and the cA rounding.
     np.testing.assert_allclose(got, want, atol=0.05)
     assert md["current_source"].startswith("BATTERY_STATUS.current_battery")
+
+
+def test_stored_current_reaches_the_numerics(store, tmp_path):
+    """Ingest → Parquet → load_trial → TrialData.currents. Runs where ingest keeps columns beyond
+    the contract (the extra-columns change of the ingest work); skipped where it drops them."""
+    cols = _columns()
+    cols["current_a"] = np.linspace(0.0, 12.0, 300)
+    rec = store.ingest_file(write_csv(tmp_path / "t.csv", cols), vehicle_id="AUV-01", kind="calibration")
+    if "current_a" not in store.trial_table(rec.trial_id).schema.names:
+        pytest.skip("this ingest stores only the contract's columns: current_a is checked, not kept")
+    trial = store.load_trial(rec.trial_id)
+    np.testing.assert_allclose(trial.currents["current_a"], cols["current_a"])
+
+
+def test_current_arrays_of_a_table_turn_nulls_into_nan():
+    import pyarrow as pa
+    from storage.currents import current_arrays
+    table = pa.table({"time": [1.0, 2.0], "current_a": pa.array([3, None], type=pa.int64()),
+                      "current_port_a": [1.5, 2.5], "mag_x": [0.0, 0.0]})
+    out = current_arrays(table)
+    assert set(out) == {"current_a", "current_port_a"}
+    assert out["current_a"][0] == 3.0 and np.isnan(out["current_a"][1])
