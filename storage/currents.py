@@ -82,9 +82,20 @@ def check_current_columns(batch, label: str, row_offset: int) -> tuple[str, ...]
     return channels
 
 
-def current_arrays(table) -> dict:
-    """The current channels of a stored trial table as float arrays, nulls as NaN [A]
-    (:meth:`storage.Store.load_trial` hands them to :class:`calibration.trial.TrialData`)."""
+def current_arrays(source) -> dict:
+    """The current channels of a stored trial as float arrays, nulls as NaN [A]
+    (:meth:`storage.Store.load_trial` hands them to :class:`calibration.trial.TrialData`).
+
+    source : a pyarrow Table, or the path of a trial's Parquet file (only the current columns
+    are read; the store's canonical reads leave columns beyond the contract out)
+    """
+    if not isinstance(source, (pa.Table, pa.RecordBatch)):
+        import pyarrow.parquet as pq
+        names = current_columns(pq.read_schema(source).names)
+        if not names:
+            return {}
+        source = pq.read_table(source, columns=list(names))
+    table = source
     out = {}
     for name in current_columns(table.schema.names):
         col = table.column(name)

@@ -491,7 +491,7 @@ class Store:
             else:
                 columns[name] = col.to_numpy()
         from storage.currents import current_arrays
-        columns.update(current_arrays(table))  # current_a, current_<name>_a when stored (issue 16)
+        columns.update(current_arrays(self.trial_path(trial_id)))  # current_*_a when stored (issue 16)
         trial = TrialData.from_columns(columns, units=record.units, kind=record.kind, trial_id=trial_id)
         return dataclasses.replace(trial, extra=dict(record.metadata))
 

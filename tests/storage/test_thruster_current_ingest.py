@@ -151,7 +151,8 @@ def test_stored_current_reaches_the_numerics(store, tmp_path):
     cols = _columns()
     cols["current_a"] = np.linspace(0.0, 12.0, 300)
     rec = store.ingest_file(write_csv(tmp_path / "t.csv", cols), vehicle_id="AUV-01", kind="calibration")
-    if "current_a" not in store.trial_table(rec.trial_id).schema.names:
+    import pyarrow.parquet as pq
+    if "current_a" not in pq.read_schema(store.trial_path(rec.trial_id)).names:
         pytest.skip("this ingest stores only the contract's columns: current_a is checked, not kept")
     trial = store.load_trial(rec.trial_id)
     np.testing.assert_allclose(trial.currents["current_a"], cols["current_a"])
