@@ -337,6 +337,8 @@ def full_quality_section(full: FullStep) -> dict:
                                                   for s, x in fit.heading_sigma_by_sector_deg],
         "swing_residual_deg": None if fit.swing is None else fit.swing.residual_rms_deg,
         "validation_course_corrected_for_current": full.current_corrected,
+        "current_channels_estimated": [c.name for c in getattr(fit, "current_comp", ())],
+        "current_notes": [] if getattr(fit, "current_selection", None) is None else fit.current_selection.notes,
         "validation_heading_rms_deg": None if v is None else v["heading_rms_deg"],
         "validation_heading_max_deg": None if v is None else v["heading_max_deg"],
         "validation_total_rms_nT": None if v is None else v["total_rms_error_nT"],

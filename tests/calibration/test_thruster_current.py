@@ -172,3 +172,9 @@ def test_compassmot_style_estimate_recovers_the_still_steps(vehicle):
     (c,) = compassmot_fit(spin.trial.mag, spin.trial.currents, groups, ["current_a"])
     truth = spin.truth.current_comp_raw_per_A()["current_a"]
     np.testing.assert_allclose(c.raw_per_A, truth, atol=0.05 * np.abs(truth).max())
+
+
+def test_document_quality_lists_the_channels(full_steps):
+    q = full_steps[True].quality()
+    assert q["current_channels_estimated"] == ["current_a"] and q["current_notes"] == []
+    assert full_steps[False].quality()["current_channels_estimated"] == []
