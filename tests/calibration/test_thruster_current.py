@@ -178,3 +178,29 @@ def test_document_quality_lists_the_channels(full_steps):
     q = full_steps[True].quality()
     assert q["current_channels_estimated"] == ["current_a"] and q["current_notes"] == []
     assert full_steps[False].quality()["current_channels_estimated"] == []
+
+
+def test_current_columns_of_the_jacobian_match_finite_differences():
+    from calibration.full import PARAMETERS, _Attitude, _Data, _Problem
+    rng = np.random.default_rng(3)
+    n = 40
+    att = _Attitude.from_deg(rng.uniform(-40, 40, n), rng.uniform(-10, 10, n))
+    t = np.arange(n) * 1.0
+    gps_t = np.arange(-20.0, n + 20.0, 0.5)
+    cur = rng.uniform(-5, 10, (n, 2))  # two channels, currents minus nominal [A]
+    data = _Data(spin_raw=rng.normal(0, 3000, (n, 3)), spin_att=att, spin_t=t, uw_raw=rng.normal(0, 3000, (n, 3)),
+                 uw_att=att, uw_t=t, uw_total=np.full(n, 48000.0), uw_down=np.full(n, 40000.0),
+                 hd_raw=rng.normal(0, 3000, (n, 3)), hd_att=att, hd_t=t, hd_decl=np.full(n, 0.09), gps_t=gps_t,
+                 gps_vn=2 * np.cos(0.1 * gps_t), gps_ve=2 * np.sin(0.1 * gps_t), gps_valid_t=np.ones(n), run_t=t,
+                 spin_cur=cur, uw_cur=cur[::-1].copy(), hd_cur=cur * 0.5)
+    prob = _Problem(data, np.ones(5), FullFitSettings())
+    assert prob.n_par == len(PARAMETERS) + 6
+    p = np.concatenate([np.diag([5.0, 11.0, 4.0]).ravel() + rng.normal(0, 0.1, 9), rng.normal(0, 100, 6),
+                        [48000.0, 40000.0, 2.3, 0.05, -0.04], rng.normal(0, 20, 6)])
+    _, jac = prob.raw_residuals(p)
+    for i in range(len(PARAMETERS) - 5, prob.n_par):
+        h = 1e-6 * max(abs(p[i]), 1.0)
+        dp = np.zeros_like(p)
+        dp[i] = h
+        num = (prob.raw_residuals(p + dp)[0] - prob.raw_residuals(p - dp)[0]) / (2 * h)
+        np.testing.assert_allclose(jac[:, i], num, rtol=1e-4, atol=1e-6 * np.abs(num).max() + 1e-12, err_msg=str(i))
