@@ -749,14 +749,20 @@ def _current_channels(spin, run, s: FullFitSettings):
     and the run under way with one constant per trial regressed out (the at-rest and the
     under-way bias absorb those); a channel the spin test does not log counts as constant there.
     """
-    if not s.estimate_currents or not run.currents:
+    only_spin = tuple((n, "logged on the spin test only: the out-and-back run does not log it, so the under-way "
+                          "field cannot be compensated") for n in spin.currents if n not in run.currents)
+    if not s.estimate_currents or not (run.currents or only_spin):
         return None, (), {}
+    if not run.currents:
+        return ChannelSelection((), only_spin, {}, {}), (), {}
     uw = _underway_mask(run, s.underway_min_speed_mps)
     pooled, groups = {}, np.concatenate([np.zeros(spin.n_samples), np.ones(int(uw.sum()))])
     for name in run.currents:
         at_rest = np.asarray(spin.currents[name], dtype=float) if name in spin.currents else np.zeros(spin.n_samples)
         pooled[name] = np.concatenate([at_rest, np.asarray(run.currents[name], dtype=float)[uw]])
     selection = select_current_channels(pooled, min_excitation_a=s.min_current_excitation_a, groups=groups)
+    if only_spin:
+        selection = replace(selection, left_out=selection.left_out + only_spin)
     channels = selection.estimated
     return selection, channels, nominal_currents_a(run, channels, uw)
 

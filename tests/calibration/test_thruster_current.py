@@ -204,3 +204,11 @@ def test_current_columns_of_the_jacobian_match_finite_differences():
         dp[i] = h
         num = (prob.raw_residuals(p + dp)[0] - prob.raw_residuals(p - dp)[0]) / (2 * h)
         np.testing.assert_allclose(jac[:, i], num, rtol=1e-4, atol=1e-6 * np.abs(num).max() + 1e-12, err_msg=str(i))
+
+
+def test_a_channel_only_the_spin_test_logs_is_noted(vehicle):
+    spin, oab, val = (v.trial for v in vehicle)
+    step = run_full_step(spin, replace(oab, currents={}), replace(val, currents={}))
+    assert step.fit.current_comp == ()
+    (name, why), = step.fit.current_selection.left_out
+    assert name == "current_a" and "spin test only" in why
