@@ -206,3 +206,25 @@ def test_c_header_refuses_malformed_current_comp(program, tmp_path):
     assert all(line[1] in ("-1", "-3") for line in lines[:4]), lines
     assert lines[4][1] == "-5"
     assert lines[5][1:] == ["0", "0"]
+
+
+def test_example_program_takes_currents_and_refuses_without(tmp_path, vectors):
+    if CC is None:
+        pytest.skip("no C compiler (cc) on this machine: C header not tested")
+    exe = tmp_path / "example"
+    out = subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-I{HEADER_DIR}",
+                          str(HEADER_DIR / "example.c"), "-o", str(exe), "-lm"], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    case = next(c for c in vectors["current_cases"] if len(c["document"]["current_comp"]) == 2)
+    doc = tmp_path / "doc.json"
+    doc.write_text(json.dumps(case["document"]))
+    s = case["samples"][5]
+    args = [str(exe), str(doc), *map(repr, s["raw"]), repr(s["roll_deg"]), repr(s["pitch_deg"])]
+    ok = subprocess.run(args + [f"{k}={v!r}" for k, v in s["currents"].items()], capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    heading = float(ok.stdout.split("heading ")[-1].split()[0])
+    assert _heading_diff(heading, s["heading_deg"]) < 1e-3
+    short = subprocess.run(args + [f"current_port_a={s['currents']['current_port_a']!r}"], capture_output=True,
+                           text=True)
+    assert short.returncode == 1 and "refused" in short.stderr and "currents" in short.stderr
