@@ -21,6 +21,8 @@ Two views of the same fits, because the swing step's reference decides the curre
   rows swing against the raw GPS course (a current then shows as a false deviation), the full
   model against its corrected course.
 
+Then the thruster-current scenario of issue 16, with its own rows (bench/models_thruster.py).
+
 Columns, on the separate validation trial's under-way samples, against the simulator's truth:
 heading RMS and max error vs the TRUE heading [deg], and the RMS of |H_cal − H_true| [nT].
 "Beats all" compares the full model with every other row; when magyc's rows could not be run
@@ -283,7 +285,10 @@ def main(argv=None) -> dict:
         print(f"full against the best other row on heading RMS ({view}): {format_verdict(verdicts[view])}")
     for k, why in MAGYC_NOT_RUN.items():
         print(f"not run: {k} — {why}")
-    return {"results": results, "verdict": verdicts, "magyc": reason, "not_run": MAGYC_NOT_RUN}
+    from bench import models_thruster  # issue 16: the thruster-current scenario, its own rows
+    thruster = models_thruster.main(["--quick"] if "--quick" in argv else [])
+    return {"results": results, "verdict": verdicts, "magyc": reason, "not_run": MAGYC_NOT_RUN,
+            "thruster": thruster}
 
 
 if __name__ == "__main__":
