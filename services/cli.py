@@ -199,27 +199,42 @@ def cmd_apply(args, out: Out) -> int:
 
 
 def cmd_watch(args, out: Out) -> int:
+    import signal
     inbox = Path(args.dir)
     if not inbox.is_dir():
         raise FileNotFoundError(f"inbox folder {inbox} does not exist")
     _prepare_prefect(out)
-    from pipelines.inbox import InboxWatcher
+    from pipelines.inbox import InboxWatcher, summary_counts
     from storage.store import Store
     Store.open(args.home_path)
-    watcher = InboxWatcher(inbox, args.home_path, interval_s=args.interval,
+    watcher = InboxWatcher(inbox, args.home_path, interval_s=args.interval, settle_s=args.settle,
                            echo=(lambda m: None) if args.json else out.note)
+
+    def on_sigterm(signum, frame):  # stop after the file in hand; atexit then stops Prefect's server
+        if watcher.stopping:
+            raise KeyboardInterrupt
+        out.note("SIGTERM: stopping after the file in hand")
+        watcher.stop()
+
+    signal.signal(signal.SIGTERM, on_sigterm)
     if args.once:
-        results = watcher.run_once(settle_s=args.settle)
-        out.result(results, f"{len(results)} file(s) handled, "
-                            f"{sum(r['status'] == 'failed' for r in results)} failed")
-        return EXIT_OK
-    out.note(f"watching {inbox.absolute()} every {args.interval:g} s (Ctrl-C to stop); drop files at "
-             "<vehicle_id>/<kind>/<name>.csv|.parquet")
+        results = watcher.run_once()
+        counts = summary_counts(results)
+        text = f"{counts['handled']} file(s) handled: {counts['processed']} processed, {counts['failed']} failed"
+        if counts["deferred"]:
+            text += f"; {counts['deferred']} still being written, left for the next run"
+        out.result(results, text)
+        return 1 if counts["failed"] else EXIT_OK  # 1: a file failed (see failed/ and its result)
+    out.note(f"watching {inbox.absolute()} every {args.interval:g} s, taking files unchanged for "
+             f"{watcher.settle_s:g} s (Ctrl-C or SIGTERM to stop); drop files at "
+             "<vehicle_id>/<kind>/<name>.csv|.parquet|.BIN|.tlog")
     try:
         handled = watcher.run(max_polls=args.max_polls)
     except KeyboardInterrupt:
         out.note("stopped")
         return EXIT_OK
+    if watcher.stopping:
+        out.note("stopped")
     out.result({"handled": handled}, f"{handled} file(s) handled")
     return EXIT_OK
 
@@ -383,9 +398,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("watch", cmd_watch, "process logs dropped at DIR/<vehicle_id>/<kind>/<name>")
     p.add_argument("dir")
-    p.add_argument("--once", action="store_true", help="process what is there and exit")
+    p.add_argument("--once", action="store_true",
+                   help="process what is there and exit: 0 when every file was processed, 1 when any failed")
     p.add_argument("--interval", type=float, default=2.0, help="seconds between polls (2)")
-    p.add_argument("--settle", type=float, default=None, help="with --once: seconds a file must stay unchanged")
+    p.add_argument("--settle", type=float, default=None,
+                   help="seconds a file's size and time must stay unchanged before it is taken "
+                        "(default MAGCAL_INBOX_SETTLE_S, 10); names .*, *.part, *.tmp are never taken")
     p.add_argument("--max-polls", type=int, help="stop after this many polls")
 
     p = add("serve", cmd_serve, "run the HTTP API")

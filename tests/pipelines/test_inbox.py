@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import time
 
 from calibration.simulate import TrialSettings, axis_aligned_truth, simulate_mission, write_trial_csv
 from pipelines.inbox import InboxWatcher
@@ -46,6 +47,8 @@ def test_watcher_processes_dropped_files_and_survives_a_bad_one(tmp_path, axis_a
                                lane_length_m=600.0, dive_s=200.0, surface_s=60.0, t0_s=1.7e9)
     write_trial_csv(mission_dir / "survey.csv", mission.trial)
     assert watcher.poll() == []  # first sight: not yet known to be complete
+    assert watcher.poll() == []  # unchanged, but not yet for settle_s (0.2 s, from run_once)
+    time.sleep(0.25)
     later = watcher.poll()
     assert [r["file"] for r in later] == ["survey.csv"] and later[0]["processing"]["action"] == "drift_checked"
     assert watcher.poll() == []
