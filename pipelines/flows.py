@@ -22,11 +22,13 @@ from prefect import flow, get_run_logger, task
 
 from calibration.errors import CalibrationError
 from pipelines.artifacts import publish_run_artifacts
+from pipelines.messages import sanitised_ingest_error
 from pipelines.runs import calibration_settings, input_key, run_parameters
 from pipelines.settings import get_settings
 from pipelines.tasks import (TASK_OPTIONS, backstep_task, choose_model_task, coefficients_of, full_fit_task, gates_task,
                              home_str, open_store, resolve_trials_task, start_run_task, sphere_fit_task,
                              store_refusal_task, store_version_task, swing_task, trial_scope, validate_task)
+from storage.errors import IngestError
 
 #: The steps of a run with both models (MAGCAL_MODELS=both or full); with axis-aligned only,
 #: ``full_fit`` is left out.
@@ -130,8 +132,11 @@ def ingest_task(home: str, path: str, vehicle_id: str, kind: str, units: str | N
     """Check and store one trial log; returns the TrialRecord as a dict."""
     logger = get_run_logger()
     t0 = time.perf_counter()
-    record = ingest_path(home, path, vehicle_id=vehicle_id, kind=kind, units=units, compass=compass,
-                         source_name=source_name)
+    try:
+        record = ingest_path(home, path, vehicle_id=vehicle_id, kind=kind, units=units, compass=compass,
+                             source_name=source_name)
+    except IngestError as e:  # Prefect logs and stores the error: what it quotes of the file, as excerpts
+        raise sanitised_ingest_error(e) from None
     logger.info("ingest: %s → trial %s (%d rows, %s) in %.2f s", source_name or path, record["trial_id"],
                 record["n_rows"], "new" if record["created"] else "already stored", time.perf_counter() - t0)
     return record

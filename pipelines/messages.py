@@ -83,4 +83,18 @@ def safe_error_text(error: BaseException) -> str:
     return one_line(excerpt_quoted(str(error))) or type(error).__name__
 
 
-__all__ = ["content_excerpt", "excerpt_quoted", "one_line", "safe_error_text", "EXCERPT_CHARS"]
+def sanitised_ingest_error(error):
+    """A copy of an :class:`storage.errors.IngestError` whose message and ``value`` /
+    ``column`` are excerpts (:func:`safe_error_text`): what may be logged and stored."""
+    from storage.errors import IngestError
+
+    value = error.value if error.value is None or isinstance(error.value, (int, float)) else content_excerpt(error.value)
+    copy = IngestError(error.problem, file=error.file,
+                       column=None if error.column is None else content_excerpt(error.column), row=error.row,
+                       value=value)
+    copy.args = (safe_error_text(error),)
+    return copy
+
+
+__all__ = ["content_excerpt", "excerpt_quoted", "one_line", "safe_error_text", "sanitised_ingest_error",
+           "EXCERPT_CHARS"]

@@ -128,7 +128,7 @@ def test_a_file_that_grows_during_its_ingest_is_taken_back_and_retried(tmp_path,
     assert len(list((stored.home / "trials" / "vehicle=AUV-12").iterdir())) == 1
 
 
-def test_symlinks_are_refused_and_never_followed(tmp_path, axis_aligned_set):
+def test_symlinks_are_refused_and_never_followed(tmp_path, axis_aligned_set, caplog, capfd):
     _, files = axis_aligned_set
     inbox, home, outside = tmp_path / "inbox", tmp_path / "home", tmp_path / "outside"
     outside.mkdir()
@@ -165,8 +165,9 @@ def test_symlinks_are_refused_and_never_followed(tmp_path, axis_aligned_set):
     # The regular file inside the inbox: a short, sanitised excerpt only.
     env_result = by_source["AUV-13/mission/env.csv"]
     assert env_result["status"] == "failed" and "'POSTGRES_PASSWORD=…'" in env_result["error"]
-    written = [p.read_text() for p in inbox.rglob("*.result.json")] + lines
-    assert len(written) >= 10
+    logged = caplog.text + "".join(capfd.readouterr())
+    written = [p.read_text() for p in inbox.rglob("*.result.json")] + lines + [logged]
+    assert len(written) >= 11 and "env.csv" in logged  # Prefect logged the refused ingest
     for text in written:
         assert SECRET not in text and "root:x:0:0" not in text and "/bin/bash" not in text, text
 
