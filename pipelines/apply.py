@@ -11,6 +11,7 @@ May import: calibration, pyarrow, numpy, the standard library.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -59,6 +60,20 @@ def added_columns(batch: pa.RecordBatch, coefficients: CoefficientSet, path: Pat
     return pa.RecordBatch.from_arrays(arrays, names=names)
 
 
+def _unreadable_reason(driver_text: str) -> str:
+    """Why pyarrow could not read a log, in words that quote nothing of its content."""
+    fields = re.search(r"Expected (\d+) columns, got (\d+)", driver_text)
+    if fields:
+        return f"a line has {fields.group(2)} fields where the header has {fields.group(1)}"
+    column = re.search(r"In CSV column #(\d+): CSV conversion error to (\w+)", driver_text)
+    if column:
+        what = "number" if column.group(2) in ("double", "float") else column.group(2)
+        return f"CSV column {int(column.group(1)) + 1} holds a value that is not a {what}"
+    if "parquet" in driver_text.lower():
+        return "it is not a readable Parquet file"
+    return "it is neither a comma-separated CSV with a header row nor a Parquet file"
+
+
 def apply_to_file(document: dict, source, dest) -> int:
     """Write ``dest`` (.csv or .parquet) = ``source`` plus the six columns; return the rows.
 
@@ -94,8 +109,8 @@ def apply_to_file(document: dict, source, dest) -> int:
         writer.close()
         writer = None
         tmp.replace(dest)
-    except pa.ArrowInvalid as e:
-        raise ValueError(f"{source}: cannot be read as a trial log: {str(e).splitlines()[0]}") from e
+    except pa.ArrowInvalid as e:  # pyarrow's message quotes the line it read (a .env's password): not shown
+        raise ValueError(f"{source}: cannot be read as a trial log: {_unreadable_reason(str(e))}") from None
     finally:
         if writer is not None:
             writer.close()

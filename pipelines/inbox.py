@@ -8,7 +8,7 @@ watcher's own polls. Names that writers use while writing — starting with ``.`
 processed was not complete: the trial just stored from it is taken back (while nothing uses
 it), the file stays where it is and is taken again once it has settled.
 
-**What happens to it.** Each landed file is ingested (the ``ingest_trial`` flow), then
+**What happens to it.** Each landed file is ingested (the ``inbox_ingest`` flow), then
 ``process_trial`` runs for the new trials — after the whole batch is ingested, so a spin test,
 out-and-back and validation dropped together make one calibration — and the file is moved to
 ``processed/`` or ``failed/`` beside it with ``<name>.result.json`` holding the outcome or the
@@ -75,6 +75,16 @@ class InboxRefusal(InboxError, ValueError):
     def __init__(self, code: str, message: str):
         super().__init__(message)
         self.code = code
+
+
+class IngestRefused(InboxError, ValueError):
+    """The ingest refused the file (the trial-log contract, another vehicle's file, a bad vehicle id)."""
+
+    code = "refused"
+
+    def __init__(self, message: str, error_type: str | None = None):
+        super().__init__(message)
+        self.error_type = error_type or "IngestError"
 
 
 @dataclass(frozen=True)
@@ -245,9 +255,9 @@ class InboxWatcher:
 
     def _flows(self):
         if self._ingest is None or self._process is None:
-            from pipelines.flows import ingest_trial
+            from pipelines.inbox_flow import inbox_ingest
             from pipelines.processing import process_trial
-            self._ingest = self._ingest or ingest_trial
+            self._ingest = self._ingest or inbox_ingest
             self._process = self._process or process_trial
         return self._ingest, self._process
 
@@ -542,6 +552,8 @@ class InboxWatcher:
                 return None
             source = f"/proc/self/fd/{fd}" if os.path.isdir("/proc/self/fd") else str(self.inbox.joinpath(*found.parts))
             record = ingest(source, vehicle_id, kind, home=self.home, source_name=found.parts[-1])
+            if "refused" in record:  # the inbox flow returns a refusal (no failed run, no traceback)
+                raise IngestRefused(record["refused"], record.get("error_type"))
         except Exception as e:  # the file's fault (or the store's): record it and go on
             os.close(fd)
             return self._fail(found, base, e, results)
@@ -557,7 +569,8 @@ class InboxWatcher:
         return found, fd, outcome, record
 
     def _fail(self, found: Found, base: dict, error: Exception, results: list[dict]) -> None:
-        outcome = dict(base, status="failed", error=safe_error_text(error), error_type=type(error).__name__,
+        outcome = dict(base, status="failed", error=safe_error_text(error),
+                       error_type=getattr(error, "error_type", type(error).__name__),
                        error_code=getattr(error, "code", None) or "refused")
         if getattr(error, "code", None) == "vanished":
             outcome = self._leave_result(found.parts, "failed", outcome, results)

@@ -1,0 +1,44 @@
+"""The inbox's ingest flow: ``ingest_trial``'s work, with a refused file as an outcome.
+
+A file that breaks the trial-log contract (or belongs to another vehicle, or sits in a folder
+whose name is no vehicle id) is the file's fault: the watcher records it in ``failed/`` and
+goes on. Returned rather than raised, it makes no failed flow run and no traceback in
+Prefect's log — only the watcher's one line. The refusal's text quotes the file's content
+as short excerpts only (:func:`pipelines.messages.safe_error_text`).
+
+May import: storage, pipelines, prefect, the standard library.
+"""
+
+from __future__ import annotations
+
+from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
+
+from prefect import flow, get_run_logger, task
+
+from pipelines.flows import ingest_path
+from pipelines.messages import safe_error_text
+from pipelines.tasks import TASK_OPTIONS, home_str
+from storage.errors import ConflictError, IngestError, InvalidIdentifierError
+
+#: Errors that are the file's (or its folder's) fault: refusals, never retried.
+REFUSALS = (IngestError, ConflictError, InvalidIdentifierError)
+
+
+@task(name="ingest", **TASK_OPTIONS)
+def ingest_or_refuse_task(home: str, path: str, vehicle_id: str, kind: str, source_name: str | None = None) -> dict:
+    """The trial record as a dict, or ``{refused: message, error_type}`` for a refused file."""
+    try:
+        return ingest_path(home, path, vehicle_id=vehicle_id, kind=kind, source_name=source_name)
+    except REFUSALS as e:
+        message = safe_error_text(e)
+        get_run_logger().info("refused: %s", message)
+        return {"refused": message, "error_type": type(e).__name__}
+
+
+@flow(name="inbox_ingest", flow_run_name="inbox-ingest-{vehicle_id}-{kind}", persist_result=False)
+def inbox_ingest(path: str, vehicle_id: str, kind: str, home: str | None = None, source_name: str | None = None) -> dict:
+    """Ingest one file landed in the inbox; a refusal is returned (see the module's docstring)."""
+    return ingest_or_refuse_task(home_str(home), str(path), vehicle_id, kind, source_name)
+
+
+__all__ = ["inbox_ingest", "REFUSALS"]
