@@ -43,7 +43,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from calibration.trial import TRIAL_KINDS
-from pipelines.messages import one_line, safe_error_text
+from pipelines.messages import safe_error_text
 
 SUFFIXES = (".csv", ".parquet", ".bin", ".tlog")
 DONE_FOLDERS = ("processed", "failed")
@@ -625,7 +625,14 @@ class InboxWatcher:
             self._stop.wait(min(0.5, max(0.0, deadline - time.monotonic())))
         if self.stopping:
             return []
-        results = self.poll()
+        try:
+            results = self.poll()
+        except (Exception, KeyboardInterrupt):
+            raise
+        except BaseException:  # a stop signal inside a flow (see run)
+            if not self.stopping:
+                raise
+            return []
         handled = {r["source"] for r in results}
         for parts in self._seen:
             if printable("/".join(parts)) not in handled:
@@ -660,10 +667,6 @@ class InboxWatcher:
             if not self.stopping:
                 raise
         return handled
-
-
-def _one_line(e: BaseException) -> str:
-    return one_line(str(e)) or type(e).__name__
 
 
 def _summary(outcome: dict) -> str:

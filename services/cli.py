@@ -224,6 +224,9 @@ def cmd_watch(args, out: Out) -> int:
         if counts["deferred"]:
             text += f"; {counts['deferred']} still being written, left for the next run"
         out.result(results, text)
+        if watcher.stopping:
+            out.note("stopped by SIGTERM before every file was handled")
+            return 1
         return 1 if counts["failed"] else EXIT_OK  # 1: a file failed (see failed/ and its result)
     out.note(f"watching {inbox.absolute()} every {args.interval:g} s, taking files unchanged for "
              f"{watcher.settle_s:g} s (Ctrl-C or SIGTERM to stop); drop files at "
