@@ -154,3 +154,42 @@ def test_apply_of_a_file_that_is_no_trial_log_does_not_quote_it(seeded, tmp_path
     assert proc.returncode == 2 and len(lines) == 1 and lines[0].startswith("magcal: error: "), proc.stderr
     assert name in lines[0] and SECRET not in proc.stderr + proc.stdout and "POSTGRES_PASSWORD" not in lines[0]
     assert not (tmp_path / "out.csv").exists()
+
+
+def test_sigterm_in_the_middle_of_an_ingest_leaves_the_file_for_the_next_start(tmp_path, trial_files):
+    """The ingest is held inside its flow (the store's fault hook) when SIGTERM arrives: Prefect's
+    own SIGTERM bridge ends the flow, the watcher stops quietly, the file stays where it was."""
+    inbox, home = tmp_path / "inbox", tmp_path / "home"
+    target = _drop(inbox, "AUV-33", "mission", "survey.csv", trial_files["files"]["validation"].read_bytes())
+    env = dict(_env(tmp_path), MAGCAL_TEST_HOOK="ingest_mid_write", MAGCAL_TEST_HOOK_SLEEP="120")
+    log = open(tmp_path / "watch.err", "w")
+    proc = subprocess.Popen(_command() + ["watch", str(inbox), "--home", str(home), "--interval", "0.5",
+                                          "--settle", "0.5"], stdout=subprocess.PIPE, stderr=log, text=True,
+                            env=env, cwd=REPO)
+    survivors = []
+    try:
+        deadline = time.monotonic() + 240
+        while not (home / ".hook-ingest_mid_write").exists():
+            assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "watch.err").read_text()
+            time.sleep(0.25)
+        children = _descendants(proc.pid)
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=90)
+        deadline = time.monotonic() + 15
+        while any(_alive(pid) for pid in children) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        survivors = [(pid, _cmdline(pid)) for pid in children if _alive(pid)]
+        assert survivors == []
+        err = (tmp_path / "watch.err").read_text()
+        assert code == 0 and "stopped" in err and "Traceback" not in err, err
+        assert target.exists() and not (target.parent / "processed").exists()
+        assert not (target.parent / "failed").exists()
+        from storage.store import Store
+        assert Store.open(home).list_trials("AUV-33")[1] == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for pid, _ in survivors:
+            os.kill(pid, signal.SIGKILL)
+        log.close()
