@@ -62,7 +62,7 @@ class MagcalSettings(BaseSettings):
     drift_max_total_rms_nt: float = Field(default=600.0, gt=0, description="Mission |H| RMS against IGRF that flags drift [nT]")
 
     # The inbox watcher
-    inbox_settle_s: float = Field(default=10.0, ge=0, le=3600, description="An inbox file is taken once its size and modification time have not changed for this long [s]")
+    inbox_settle_s: float = Field(default=10.0, ge=0, le=3600, description="Inbox files are taken once unchanged (size, mtime) this long [s]")
 
     def resolved_home(self) -> Path:
         return Path(self.home).expanduser().absolute()

@@ -400,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output .csv or .parquet")
 
     p = add("watch", cmd_watch, "process logs dropped at DIR/<vehicle_id>/<kind>/<name>")
-    p.add_argument("dir")
+    p.add_argument("dir", help="the inbox folder (logs go in DIR/<vehicle_id>/<kind>/)")
     p.add_argument("--once", action="store_true",
                    help="process what is there and exit: 0 when every file was processed, 1 when any failed")
     p.add_argument("--interval", type=float, default=2.0, help="seconds between polls (2)")
