@@ -1,8 +1,10 @@
 """``magcal``: one command line for fleet engineers and for scripts.
 
-Every command takes ``--home DIR`` (default ``$MAGCAL_HOME``, else ``./magcal-data``) and
-``--json`` (machine output on stdout). Errors are one line on stderr — ``magcal: error: …`` —
-and exit 2; a rejected calibration exits 1. Progress goes to stderr, on a terminal only.
+Every command takes ``--home DIR`` (default ``$MAGCAL_HOME``, else ``./magcal-data``),
+``--json`` (machine output on stdout) and ``-v`` (Prefect's own log lines and every traceback).
+Errors are one line on stderr — ``magcal: error: …`` — and exit 2; a rejected calibration exits 1
+(see :mod:`services.cli_common` for the exit codes, the store and vehicle rules and the
+progress lines). Commands that only read refuse a home without a store and create nothing.
 
 The quick commands (coefficients, history, fleet, apply, report, token, config, ingest) call the
 store directly and never import Prefect. The flow commands (calibrate, ingest --process, watch,
@@ -22,7 +24,10 @@ import sys
 import time
 from pathlib import Path
 
-EXIT_OK, EXIT_REJECTED, EXIT_ERROR = 0, 1, 2
+from services import cli_common as common
+from services.cli_common import EXIT_OK, EXIT_REJECTED, EXIT_USAGE
+
+EXIT_ERROR = EXIT_USAGE
 
 
 # --------------------------------------------------------------------------------------------
@@ -30,10 +35,12 @@ EXIT_OK, EXIT_REJECTED, EXIT_ERROR = 0, 1, 2
 
 
 class Out:
-    """Where a command writes: JSON or text on stdout, progress on stderr (terminal only)."""
+    """Where a command writes: JSON or text on stdout; progress and notes on stderr (always),
+    status lines of quick commands on a terminal only."""
 
-    def __init__(self, as_json: bool):
+    def __init__(self, as_json: bool, verbose: bool = False):
         self.as_json = as_json
+        self.verbose = verbose
         self.tty = sys.stderr.isatty()
 
     def result(self, data, text: str | None = None) -> None:
@@ -44,9 +51,14 @@ class Out:
         sys.stdout.flush()
 
     def progress(self, message: str) -> None:
+        """A step of a long command (flows, demo): on stderr with or without a terminal."""
+        sys.stderr.write(f"magcal: {message}\n")
+        sys.stderr.flush()
+
+    def status(self, message: str) -> None:
+        """What a quick command is doing, for a person watching: on a terminal only."""
         if self.tty:
-            sys.stderr.write(f"magcal: {message}\n")
-            sys.stderr.flush()
+            self.progress(message)
 
     def note(self, message: str) -> None:
         """Always shown (stderr): something the user should know, never mixed with --json output."""
@@ -55,36 +67,47 @@ class Out:
 
 
 def _store(args):
-    from storage.store import Store
-    return Store.open(args.home)
+    """The existing store of a command that reads (no store: a one-line refusal, nothing created)."""
+    return common.open_existing_store(args.home_path)
 
 
-def _table(rows: list[dict], columns: list[str]) -> str:
+def _writable_store(args, out: Out):
+    """The store of a command that writes, created (and said so) when missing."""
+    return common.open_store_for_writing(args.home_path, note=out.note)
+
+
+def _table(rows: list[dict], columns: list[str], *, cut: bool = True) -> str:
     if not rows:
         return "(none)"
-    cells = [[("" if r.get(c) is None else _short(r.get(c))) for c in columns] for r in rows]
+    text = _short if cut else _cell
+    cells = [[("" if r.get(c) is None else text(r.get(c))) for c in columns] for r in rows]
     widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(columns)]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths))]
-    lines += ["  ".join(v.ljust(w) for v, w in zip(row, widths)) for row in cells]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths)).rstrip()]
+    lines += ["  ".join(v.ljust(w) for v, w in zip(row, widths)).rstrip() for row in cells]
     return "\n".join(lines)
 
 
-def _short(value) -> str:
+def _cell(value) -> str:
     if isinstance(value, float):
         return f"{value:.4g}"
-    text = value if isinstance(value, str) else json.dumps(value, default=str)
+    if isinstance(value, (list, tuple)):
+        return "; ".join(_cell(v) for v in value)
+    return value if isinstance(value, str) else json.dumps(value, default=str)
+
+
+def _short(value) -> str:
+    text = _cell(value)
     return text if len(text) <= 70 else text[:67] + "..."
 
 
 def _prepare_prefect(out: Out) -> None:
-    """Before a flow command imports Prefect: quiet logs off a terminal, tell the cost."""
-    from pipelines import _env
-    _env.prefect_defaults()
-    if not out.tty:
-        os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
-    if not os.environ.get("PREFECT_API_URL"):
-        out.progress("starting Prefect's temporary local server (10-16 s); set PREFECT_API_URL to a running "
-                     "`prefect server start` to make this ~2 s and keep the runs")
+    """Before a flow command imports Prefect: this machine's defaults, tell the cost."""
+    common.prepare_prefect(out.verbose, note=out.progress)
+
+
+def _flows_imported(out: Out) -> None:
+    """After a flow command imported its flows: Prefect's lines hidden unless -v, ours shown."""
+    common.quiet_prefect(out.verbose)
 
 
 # --------------------------------------------------------------------------------------------
@@ -93,16 +116,21 @@ def _prepare_prefect(out: Out) -> None:
 
 def cmd_ingest(args, out: Out) -> int:
     from storage.formats import ingest_path
+    from storage.paths import check_vehicle_id
     path = Path(args.file)
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
-    out.progress(f"ingesting {path} as {args.kind} of {args.vehicle}")
-    record = ingest_path(_store(args), path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
+    check_vehicle_id(args.vehicle)
+    store = _writable_store(args, out)
+    out.status(f"ingesting {path} as {args.kind} of {args.vehicle}")
+    record = ingest_path(store, path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
                          compass=args.compass, source_name=path.name).to_dict()
     result = {"trial": record}
     if args.process:
+        _processing_preconditions(store, record)
         _prepare_prefect(out)
         from pipelines.processing import process_trial
+        _flows_imported(out)
         result["processing"] = process_trial(record["trial_id"], home=args.home)
     text = (f"trial {record['trial_id']} ({record['kind']}, {record['n_rows']} rows, "
             f"{record['start_time']} – {record['end_time']}) " + ("stored" if record["created"] else "was already stored"))
@@ -112,18 +140,27 @@ def cmd_ingest(args, out: Out) -> int:
     return EXIT_OK
 
 
-def _version_text(outcome: dict) -> str:
-    doc = outcome["document"]
-    lines = [f"{doc['vehicle_id']} version {doc['version']}: {doc['status']} (run {outcome.get('run_id')})"
-             + (" — these inputs were calibrated before; nothing new stored" if outcome.get("reused") else "")]
-    lines += [f"  reason: {r}" for r in outcome.get("reasons") or []]
-    lines.append(json.dumps(doc, indent=1))
-    return "\n".join(lines)
+def _processing_preconditions(store, record: dict) -> None:
+    """What ``ingest --process`` can refuse before Prefect starts: a calibration set the new
+    trial completes must pass the calibration's preconditions."""
+    if record["kind"] == "mission":
+        return
+    from storage.errors import NotFoundError
+    try:
+        trials = store.latest_trial_set(record["vehicle_id"])
+    except NotFoundError:  # not complete yet: processing will say it waits
+        return
+    common.check_trial_units(store, trials)
 
 
 def cmd_calibrate(args, out: Out) -> int:
+    from services.cli_text import calibration_summary_text
+    store = _store(args)
+    common.calibration_preconditions(store, args.vehicle, args.calibration_trial, args.out_and_back_trial,
+                                     args.validation_trial)
     _prepare_prefect(out)
     from pipelines.flows import calibrate_vehicle
+    _flows_imported(out)
     started = time.perf_counter()
     outcome = calibrate_vehicle(args.vehicle, args.calibration_trial, args.out_and_back_trial, args.validation_trial,
                                 tolerance_nt=args.tolerance_nt, home=args.home)
@@ -132,24 +169,17 @@ def cmd_calibrate(args, out: Out) -> int:
     if args.json:
         out.result(dict(doc, reasons=outcome["reasons"], reused=outcome["reused"]))
     else:
-        out.result(None, _version_text(outcome))
-    if outcome["status"] != "published":
-        out.note(f"calibration of {args.vehicle} rejected: " + "; ".join(outcome["reasons"] or ["see the run"]))
-        return EXIT_REJECTED
-    return EXIT_OK
+        out.result(None, calibration_summary_text(outcome, home=args.home))
+    return EXIT_OK if outcome["status"] == "published" else EXIT_REJECTED
 
 
 def _document(store, vehicle_id: str, version: int | None) -> dict:
     from storage.errors import NotFoundError
-    from storage.paths import check_vehicle_id
-    check_vehicle_id(vehicle_id)
+    common.known_vehicle(store, vehicle_id)
     if version is not None:
         return store.get_version(vehicle_id, version)
     doc = store.latest_published(vehicle_id)
     if doc is None:
-        known = {v["vehicle_id"] for v in store.list_vehicles()}
-        if vehicle_id not in known:
-            raise NotFoundError(f"no vehicle {vehicle_id} in the store at {store.home}")
         raise NotFoundError(f"vehicle {vehicle_id} has no published coefficients (see `magcal history --vehicle "
                             f"{vehicle_id}`)")
     return doc
@@ -163,8 +193,7 @@ def cmd_coefficients(args, out: Out) -> int:
 
 def cmd_history(args, out: Out) -> int:
     store = _store(args)
-    from storage.paths import check_vehicle_id
-    check_vehicle_id(args.vehicle)
+    common.known_vehicle(store, args.vehicle)
     events = store.history(args.vehicle, since=args.since, until=args.until)
     versions = store.list_versions(args.vehicle)
     if args.json:
@@ -172,16 +201,17 @@ def cmd_history(args, out: Out) -> int:
                     "versions": [{k: v[k] for k in ("version", "status", "created_at", "run_id", "reasons")}
                                  for v in versions]})
         return EXIT_OK
-    text = [f"History of {args.vehicle}:", _table(events, ["at", "event", "version", "status", "run_id", "trial_id",
-                                                           "detail"])]
+    from services.cli_text import history_rows
+    text = [f"History of {args.vehicle}:", _table(history_rows(events), ["at", "event", "version", "status", "run_id",
+                                                                        "trial_id", "detail"], cut=False)]
     out.result(None, "\n".join(text))
     return EXIT_OK
 
 
 def cmd_fleet(args, out: Out) -> int:
+    from services.cli_text import FLEET_COLUMNS, fleet_rows
     summary = _store(args).fleet_summary()
-    out.result(summary, _table(summary, ["vehicle_id", "current_version", "age_days", "latest_version", "n_versions",
-                                         "n_trials", "validation_heading_rms_deg", "last_drift_flagged"]))
+    out.result(summary, _table(fleet_rows(summary), list(FLEET_COLUMNS.values()), cut=False))
     return EXIT_OK
 
 
@@ -190,7 +220,7 @@ def cmd_apply(args, out: Out) -> int:
     doc = _document(_store(args), args.vehicle, args.version)
     if args.version is not None and doc.get("status") != "published":
         out.note(f"version {doc['version']} is {doc['status']}, not the published one")
-    out.progress(f"applying version {doc['version']} of {args.vehicle} to {args.file}")
+    out.status(f"applying version {doc['version']} of {args.vehicle} to {args.file}")
     rows = apply_to_file(doc, args.file, args.output)
     out.result({"output": str(Path(args.output).absolute()), "rows": rows, "version": doc["version"],
                 "columns_added": list(ADDED_COLUMNS)},
@@ -202,10 +232,11 @@ def cmd_watch(args, out: Out) -> int:
     inbox = Path(args.dir)
     if not inbox.is_dir():
         raise FileNotFoundError(f"inbox folder {inbox} does not exist")
+    _writable_store(args, out)
     _prepare_prefect(out)
+    from pipelines.flows import ingest_trial  # noqa: F401  (Prefect set up before its logging is quietened)
     from pipelines.inbox import InboxWatcher
-    from storage.store import Store
-    Store.open(args.home_path)
+    _flows_imported(out)
     watcher = InboxWatcher(inbox, args.home_path, interval_s=args.interval,
                            echo=(lambda m: None) if args.json else out.note)
     if args.once:
@@ -231,6 +262,7 @@ def cmd_serve(args, out: Out) -> int:
 
 
 def cmd_worker(args, out: Out) -> int:
+    _writable_store(args, out)
     _prepare_prefect(out)
     from pipelines.deploy import serve_deployments
     serve_deployments(str(args.home_path))
@@ -240,22 +272,18 @@ def cmd_worker(args, out: Out) -> int:
 def cmd_demo(args, out: Out) -> int:
     _prepare_prefect(out)
     from pipelines.demo import run_demo, summary_text
-    summary = run_demo(args.home_path, progress=out.progress if not args.json else (lambda m: None),
-                       rate_hz=args.rate_hz)
+    _flows_imported(out)
+    summary = run_demo(args.home_path, progress=out.progress, rate_hz=args.rate_hz)
     out.result(summary, summary_text(summary))
     return EXIT_OK
 
 
 def cmd_token(args, out: Out) -> int:
-    store = _store(args)
     if args.token_command == "create":
-        if args.role == "vehicle" and not args.vehicle:
-            raise ValueError("a vehicle token needs --vehicle ID")
-        token_id, secret = store.create_token(args.role, vehicle_id=args.vehicle, label=args.label)
-        out.result({"token_id": token_id, "secret": secret, "role": args.role, "vehicle_id": args.vehicle},
-                   f"token {token_id} ({args.role}{' ' + args.vehicle if args.vehicle else ''})\n{secret}\n"
-                   "the secret is shown only now: keep it")
-    elif args.token_command == "revoke":
+        from services.cli_tokens import create_token
+        return create_token(args, out, _writable_store)
+    store = _store(args)
+    if args.token_command == "revoke":
         store.revoke_token(args.token_id)
         out.result({"token_id": args.token_id, "revoked": True}, f"token {args.token_id} revoked")
     else:
@@ -271,8 +299,7 @@ def report_html(store, args) -> str:
         return fleet_report_html(store.fleet_summary())
     if args.vehicle:
         from reports.history import history_report_html
-        from storage.paths import check_vehicle_id
-        check_vehicle_id(args.vehicle)
+        common.known_vehicle(store, args.vehicle)
         drift, _ = store.list_drift_checks(args.vehicle, limit=1000)
         return history_report_html(args.vehicle, store.list_versions(args.vehicle), drift,
                                    store.audit_log(args.vehicle))
@@ -294,8 +321,11 @@ def run_report_for(store, run_id: str) -> str:
 def cmd_report(args, out: Out) -> int:
     from reports import write_report
     store = _store(args)
-    out.progress("rendering the report")
-    path = write_report(report_html(store, args), args.output)
+    if args.vehicle and not args.fleet:
+        common.known_vehicle(store, args.vehicle)
+    html = report_html(store, args)
+    out.status("writing the report")
+    path = write_report(html, args.output)
     out.result({"report": str(Path(path).absolute())}, f"wrote {path}")
     return EXIT_OK
 
@@ -313,6 +343,10 @@ def cmd_keys(args, out: Out) -> int:
     from pipelines.settings import get_settings
     from services.app import signing_key_path
     path = Path(args.key_file) if args.key_file else signing_key_path(get_settings(), args.home_path)
+    if not path.exists() and not common.store_exists(args.home_path):
+        # A mistyped home would otherwise get a new key no server signs with.
+        raise common.NoStoreError(f"no store at {args.home_path} (set MAGCAL_HOME or --home), and no signing key "
+                                  f"at {path}")
     key = load_or_create_key(path)
     pem = public_key_pem(key)
     out.result({"key_id": key_id(key), "public_key_pem": pem}, pem.rstrip("\n"))
@@ -326,7 +360,7 @@ def cmd_config(args, out: Out) -> int:
              "description": desc} for var, default, desc in settings_table()]
     prefect = {"PREFECT_API_URL": os.environ.get("PREFECT_API_URL") or "(unset: ephemeral local backend)"}
     out.result({"settings": rows, "prefect": prefect},
-               _table(rows, ["variable", "value", "description"]) + f"\nPREFECT_API_URL  {prefect['PREFECT_API_URL']}")
+               _table(rows, ["variable", "value", "description"], cut=False) + f"\nPREFECT_API_URL  {prefect['PREFECT_API_URL']}")
     return EXIT_OK
 
 
@@ -338,9 +372,16 @@ def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--home", help="store folder (default $MAGCAL_HOME or ./magcal-data)")
     common.add_argument("--json", action="store_true", help="machine-readable JSON on stdout")
+    common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                        help="show Prefect's own log lines and every traceback (also MAGCAL_LOG_LEVEL=DEBUG)")
 
     parser = argparse.ArgumentParser(prog="magcal", description="Fleet magnetometer calibration (sphere fit, "
-                                     "back-stepping, swinging) — store, flows, reports, API.")
+                                     "back-stepping, swinging) — store, flows, reports, API.",
+                                     epilog="Exit codes: 0 done (a calibration published); 1 a calibration was "
+                                     "rejected; 2 usage error or refused precondition (nothing changed); "
+                                     "130 interrupted.")
+    parser.add_argument("-v", "--verbose", action="store_true", default=False,
+                        help="show Prefect's own log lines and every traceback (also MAGCAL_LOG_LEVEL=DEBUG)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def add(name, func, help_text):
@@ -400,10 +441,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("token", cmd_token, "API tokens")
     tsub = p.add_subparsers(dest="token_command", required=True, metavar="ACTION")
-    t = tsub.add_parser("create", parents=[common], help="create a token (the secret is printed once)")
+    t = tsub.add_parser("create", parents=[common], help="create a token (the secret is printed once, or written "
+                        "alone to --output FILE)")
     t.add_argument("--role", required=True, choices=("admin", "engineer", "vehicle"))
-    t.add_argument("--vehicle")
+    t.add_argument("--vehicle", help="the vehicle a vehicle token is for (a vehicle of the store)")
     t.add_argument("--label")
+    t.add_argument("-o", "--output", metavar="FILE",
+                   help="write the secret alone (one line, mode 0600) to FILE, e.g. the vehicle's --token-file, "
+                        "instead of printing it; refuses to overwrite")
+    t.add_argument("--allow-unknown-vehicle", action="store_true",
+                   help="allow a vehicle token for a vehicle the store does not know yet")
     t = tsub.add_parser("revoke", parents=[common], help="revoke a token")
     t.add_argument("token_id")
     tsub.add_parser("list", parents=[common], help="list tokens")
@@ -442,9 +489,7 @@ def _resolve(args) -> None:
 
 
 def _handled_errors() -> tuple:
-    from calibration.errors import CalibrationError
-    from storage.errors import StoreError
-    return (CalibrationError, StoreError, FileNotFoundError, ValueError, LookupError, OSError)
+    return common.expected_errors()
 
 
 def main(argv=None) -> int:
@@ -455,21 +500,16 @@ def main(argv=None) -> int:
         return vehicle_main(argv[1:], prog="magcal vehicle-sync")
     parser = build_parser()
     args = parser.parse_args(argv)
-    out = Out(getattr(args, "json", False))
+    verbose = bool(getattr(args, "verbose", False)) or common.verbose_from_env()
+    out = Out(getattr(args, "json", False), verbose=verbose)
     try:
         _resolve(args)
         return args.func(args, out)
     except KeyboardInterrupt:
         sys.stderr.write("magcal: interrupted\n")
-        return 130
+        return common.EXIT_INTERRUPTED
     except Exception as e:
-        if os.environ.get("MAGCAL_DEBUG"):
-            raise
-        message = " ".join(str(e).split()) or type(e).__name__
-        if not isinstance(e, _handled_errors()):
-            message = f"{type(e).__name__}: {message} (MAGCAL_DEBUG=1 shows the traceback)"
-        sys.stderr.write(f"magcal: error: {message}\n")
-        return EXIT_ERROR
+        return common.error_exit(e, verbose)
 
 
 if __name__ == "__main__":

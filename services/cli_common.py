@@ -1,0 +1,322 @@
+"""What every ``magcal`` command shares: finding the store and the vehicle, refusing in one line,
+and progress on stderr without Prefect's chatter.
+
+- **The store.** A command that only reads opens the store with :func:`open_existing_store`: no
+  store at the home is a refusal (``no store at PATH (set MAGCAL_HOME or --home)``), and nothing
+  is created. Only a writing command (ingest, watch, demo, serve, worker, token create) creates
+  one, with :func:`open_store_for_writing`, and says so when it does.
+- **The vehicle.** Every ``--vehicle`` of an existing vehicle goes through :func:`known_vehicle`:
+  an unknown id is one answer everywhere, with "did you mean AUV-01?" for a case difference or
+  a near miss (difflib).
+- **Preconditions of the flow commands** (:func:`calibration_preconditions`) are checked with
+  the store alone, before Prefect is imported: a simple mistake answers in a second, in one line.
+- **Refusals and exit codes** (:func:`error_exit`): an expected refusal is one line on stderr,
+  ``magcal: error: …``, no traceback; a real bug (an exception type no layer raises on purpose)
+  also prints its traceback. ``-v`` / ``MAGCAL_LOG_LEVEL=DEBUG`` (or ``MAGCAL_DEBUG=1``) shows
+  every traceback.
+- **Progress** (:func:`quiet_prefect`): magcal's own progress lines from the flows (each step,
+  every back-stepping pass with its step [nT], the gates' outcome) go to stderr as ``magcal: …``
+  with or without a terminal; Prefect's own INFO lines only with ``-v``.
+
+Exit codes of every command:
+
+====  ===========================================================================
+0     done (a calibration: published)
+1     a calibration ran and was rejected by its gates or a refused step
+2     usage error or a refused precondition (no store, unknown vehicle, missing trials,
+      bad file …) — nothing was changed
+130   interrupted (Ctrl-C)
+====  ===========================================================================
+
+May import: storage and pipelines.runs (lazily, never Prefect), the standard library.
+"""
+
+from __future__ import annotations
+
+import difflib
+import logging
+import os
+import sys
+import traceback
+from pathlib import Path
+
+EXIT_OK, EXIT_REJECTED, EXIT_USAGE = 0, 1, 2
+EXIT_INTERRUPTED = 130
+#: The environment variable that turns on verbose output (``DEBUG``, or ``INFO`` for Prefect's lines).
+LOG_LEVEL_ENV = "MAGCAL_LOG_LEVEL"
+CATALOG_FILE = "catalog.duckdb"
+
+
+# --------------------------------------------------------------------------------------------
+# Errors the CLI raises itself
+
+
+class CliError(Exception):
+    """A refusal of the command line; ``code`` is stable (for scripts and tests), the message one
+    line that says what to do."""
+
+    code = "cli_error"
+
+
+class NoStoreError(CliError, LookupError):
+    """The home holds no store and the command only reads."""
+
+    code = "no_store"
+
+
+class UnknownVehicleError(CliError, LookupError):
+    """The store holds no vehicle of that id."""
+
+    code = "unknown_vehicle"
+
+
+class PreconditionError(CliError, ValueError):
+    """A flow command's input is not there or not usable (checked before Prefect starts)."""
+
+    code = "precondition"
+
+
+# --------------------------------------------------------------------------------------------
+# The store
+
+
+def store_exists(home: Path) -> bool:
+    """True when ``home`` holds a store (its catalog file)."""
+    return (Path(home) / CATALOG_FILE).is_file()
+
+
+def open_existing_store(home: Path):
+    """The store at ``home`` for a command that reads; :class:`NoStoreError` when there is none
+    (nothing is created)."""
+    home = Path(home)
+    if not store_exists(home):
+        raise NoStoreError(f"no store at {home} (set MAGCAL_HOME or --home)")
+    from storage.store import Store
+    return Store.open(home)
+
+
+def open_store_for_writing(home: Path, note=None):
+    """The store at ``home``, created when missing (a writing command); ``note(text)`` is told
+    when a new store is created, so a mistyped home does not go unnoticed."""
+    home = Path(home)
+    created = not store_exists(home)
+    from storage.store import Store
+    store = Store.open(home)
+    if created and note is not None:
+        note(f"created a new store at {home}")
+    return store
+
+
+# --------------------------------------------------------------------------------------------
+# Vehicles
+
+
+def suggest_vehicle(vehicle_id: str, known: list[str]) -> str | None:
+    """The known vehicle id ``vehicle_id`` was probably meant to be: the same id in another case,
+    else the closest by difflib (ratio ≥ 0.6, compared case-folded); None when nothing is close."""
+    folded = {k.casefold(): k for k in known}
+    if vehicle_id.casefold() in folded:
+        return folded[vehicle_id.casefold()]
+    close = difflib.get_close_matches(vehicle_id.casefold(), list(folded), n=1, cutoff=0.6)
+    return folded[close[0]] if close else None
+
+
+def unknown_vehicle_error(vehicle_id: str, known: list[str], home) -> UnknownVehicleError:
+    """The one answer to an unknown vehicle id."""
+    guess = suggest_vehicle(vehicle_id, known)
+    hint = f"did you mean {guess}?" if guess else ("known: " + ", ".join(known[:8]) + (" …" if len(known) > 8 else "")
+                                                   if known else "the store holds no vehicle yet")
+    return UnknownVehicleError(f"no vehicle {vehicle_id} in the store at {home} ({hint})")
+
+
+def known_vehicle(store, vehicle_id: str) -> str:
+    """``vehicle_id`` if the store knows it (it has trials or versions), else
+    :class:`UnknownVehicleError`; an id that is not a valid id is refused first."""
+    from storage.paths import check_vehicle_id
+    check_vehicle_id(vehicle_id)
+    known = [v["vehicle_id"] for v in store.list_vehicles()]
+    if vehicle_id not in known:
+        raise unknown_vehicle_error(vehicle_id, known, store.home)
+    return vehicle_id
+
+
+# --------------------------------------------------------------------------------------------
+# Preconditions of the flow commands (no Prefect)
+
+
+def calibration_preconditions(store, vehicle_id: str, calibration: str | None = None,
+                              out_and_back: str | None = None, validation: str | None = None) -> dict[str, str]:
+    """Everything a calibration needs that the store can tell, checked before Prefect starts;
+    returns the trials it will use ``{kind: trial_id}``. In order:
+
+    1. the store exists (the caller opened it with :func:`open_existing_store`);
+    2. the vehicle is known (:func:`known_vehicle`);
+    3. the named trials exist, belong to the vehicle and are of their kind, and the vehicle has
+       a spin test and an out-and-back run for what is not named
+       (:func:`pipelines.runs.resolve_trials`, the flow's own rule);
+    4. the trials' units are consistent — see :func:`check_trial_units`.
+
+    Raises :class:`PreconditionError` (or the store's NotFoundError/InvalidIdentifierError) with
+    the one-line reason.
+    """
+    known_vehicle(store, vehicle_id)
+    from pipelines.runs import resolve_trials
+    from storage.errors import NotFoundError
+    for option, trial_id in (("--calibration-trial", calibration), ("--out-and-back-trial", out_and_back),
+                             ("--validation-trial", validation)):
+        if trial_id is not None:  # a named trial that is not there is told before what is missing
+            try:
+                store.get_trial(trial_id)
+            except NotFoundError as e:
+                raise NotFoundError(f"{option}: {e}") from None
+    try:
+        trials = resolve_trials(store, vehicle_id, calibration, out_and_back, validation)
+    except NotFoundError:
+        raise
+    except ValueError as e:
+        raise PreconditionError(str(e)) from e
+    check_trial_units(store, trials)
+    return trials
+
+
+def check_trial_units(store, trials: dict[str, str]) -> None:
+    """Precondition 4 of :func:`calibration_preconditions`: the trials' magnetometer units agree.
+
+    The place where the store's units-consistency check (issue 15, item 5: a spin in ``counts``
+    and an out-and-back in ``mG`` are refused before any fit, naming both units) is called,
+    raising its own error with a one-line message. Until that check lands in ``storage``, there
+    is nothing to compare here.
+    """
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# Verbosity, progress and Prefect's logging
+
+
+def verbose_from_env() -> bool:
+    """True when ``MAGCAL_LOG_LEVEL`` asks for DEBUG or INFO, or ``MAGCAL_DEBUG`` is set."""
+    level = os.environ.get(LOG_LEVEL_ENV, "").strip().upper()
+    return level in ("DEBUG", "INFO") or bool(os.environ.get("MAGCAL_DEBUG"))
+
+
+def _project_roots() -> tuple[str, ...]:
+    here = Path(__file__).resolve().parents[1]
+    return tuple(str(here / package) + os.sep for package in ("pipelines", "calibration", "storage", "reports"))
+
+
+class _ProgressHandler(logging.Handler):
+    """magcal's own lines logged in flows and tasks (their run loggers), as ``magcal: …`` on stderr."""
+
+    def __init__(self, roots: tuple[str, ...]):
+        super().__init__(logging.INFO)
+        self.roots = roots
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if not record.pathname.startswith(self.roots):
+            return
+        try:
+            sys.stderr.write(f"magcal: {record.getMessage()}\n")
+            sys.stderr.flush()
+        except Exception:  # a closed stderr must not break a flow
+            pass
+
+
+class _QuietFilter(logging.Filter):
+    """On Prefect's console handler without ``-v``: only Prefect's own warnings and errors that are
+    not about a flow or task run (those reach the command as an exception and are told in one
+    line; magcal's own run-logger lines are printed by the progress handler)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno < logging.WARNING:
+            return False
+        return not record.name.startswith(("prefect.flow_runs", "prefect.task_runs", "prefect.events"))
+
+
+_INSTALLED: list = []
+
+
+def quiet_prefect(verbose: bool) -> None:
+    """Call after importing the flows (Prefect has then set up its logging): without ``verbose``
+    Prefect's console shows only its own warnings, and magcal's progress lines from the flows go
+    to stderr; with ``verbose`` Prefect's console shows everything, as Prefect formats it."""
+    if _INSTALLED:
+        return
+    import prefect  # noqa: F401  (its logging configuration is in place once imported)
+    roots = _project_roots()
+    if verbose:
+        _INSTALLED.append(None)
+        return
+    progress = _ProgressHandler(roots)
+    for name in ("prefect.flow_runs", "prefect.task_runs"):
+        logging.getLogger(name).addHandler(progress)
+    quiet = _QuietFilter()
+    for handler in logging.getLogger().handlers:
+        handler.addFilter(quiet)
+    for name in ("uvicorn", "fastapi"):  # the ephemeral server's loggers, if it runs in this process
+        for handler in logging.getLogger(name).handlers:
+            handler.addFilter(quiet)
+    _INSTALLED.append(progress)
+
+
+def prepare_prefect(verbose: bool, note=None) -> None:
+    """Before a flow command imports Prefect: this machine's Prefect defaults, and say what the
+    temporary server costs when no PREFECT_API_URL is set."""
+    from pipelines import _env
+    _env.prefect_defaults()
+    if verbose:
+        os.environ.setdefault("PREFECT_LOGGING_LEVEL", "DEBUG" if os.environ.get(LOG_LEVEL_ENV, "").upper() == "DEBUG"
+                              else "INFO")
+    if not os.environ.get("PREFECT_API_URL") and note is not None:
+        note("starting Prefect's temporary local server (10-16 s; set PREFECT_API_URL to a running "
+             "`prefect server start` to make this ~2 s)")
+
+
+# --------------------------------------------------------------------------------------------
+# One line per refusal
+
+
+def expected_errors() -> tuple:
+    """Exception types every layer raises on purpose with a message for the user."""
+    from calibration.errors import CalibrationError
+    from storage.errors import StoreError
+    return (CliError, CalibrationError, StoreError, FileNotFoundError, FileExistsError, ValueError, LookupError,
+            OSError)
+
+
+def one_line(error: BaseException) -> str:
+    """The error's message on one line (its type name when it has none)."""
+    return " ".join(str(error).split()) or type(error).__name__
+
+
+def error_exit(error: Exception, verbose: bool) -> int:
+    """Tell ``error`` on stderr and return the exit code: one line for an expected refusal; the
+    traceback first for a real bug, or always with ``verbose``."""
+    expected = isinstance(error, expected_errors())
+    if verbose or not expected:
+        traceback.print_exception(error, file=sys.stderr)
+    message = one_line(error)
+    if not expected:
+        message = f"{type(error).__name__}: {message} (a bug: please report it with the traceback above)"
+    sys.stderr.write(f"magcal: error: {message}\n")
+    sys.stderr.flush()
+    return EXIT_USAGE
+
+
+# --------------------------------------------------------------------------------------------
+# Numbers people read
+
+
+def age_text(age_days: float | None) -> str:
+    """An age as people read it: ``5.3 h`` under two days, else ``2.1 d`` (one decimal); '' for None."""
+    if age_days is None:
+        return ""
+    hours = age_days * 24.0
+    return f"{hours:.1f} h" if hours < 48.0 else f"{age_days:.1f} d"
+
+
+__all__ = ["EXIT_OK", "EXIT_REJECTED", "EXIT_USAGE", "EXIT_INTERRUPTED", "CliError", "NoStoreError",
+           "UnknownVehicleError", "PreconditionError", "store_exists", "open_existing_store", "open_store_for_writing",
+           "suggest_vehicle", "known_vehicle", "unknown_vehicle_error", "calibration_preconditions",
+           "check_trial_units", "verbose_from_env", "quiet_prefect", "prepare_prefect", "error_exit", "one_line",
+           "age_text"]

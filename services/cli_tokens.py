@@ -1,0 +1,71 @@
+"""``magcal token create``: a token whose secret reaches only its owner.
+
+With ``--output FILE`` the secret is written alone — one line, mode 0600, a new file (an
+existing one is never overwritten) — and not printed: ``magcal token create --role vehicle
+--vehicle AUV-01 --output token`` makes exactly the file ``magcal vehicle-sync --token-file``
+reads. Without it the secret is printed once on stdout (``--json``: in the object). A vehicle
+token for a vehicle the store does not know needs ``--allow-unknown-vehicle``.
+
+May import: services.cli_common, storage (through the store given), the standard library.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from services import cli_common as common
+
+
+def write_secret_file(path: Path, secret: str) -> None:
+    """Write ``secret`` and a newline to a new file ``path`` with mode 0600 (created so, never
+    widened first); refuse an existing file."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        raise FileExistsError(f"{path} exists already; refusing to overwrite it (remove it or choose another "
+                              "--output)") from None
+    except OSError as e:
+        raise OSError(f"cannot create {path}: {e.strerror}") from None
+    with os.fdopen(fd, "w") as fh:
+        fh.write(secret + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.chmod(path, 0o600)  # a umask cannot have narrowed 0600 further, but be explicit
+
+
+def create_token(args, out, writable_store) -> int:
+    """Create the token asked for (see the module's docstring); exit code."""
+    if args.role == "vehicle" and not args.vehicle:
+        raise common.CliError("a vehicle token needs --vehicle ID")
+    if args.role != "vehicle" and args.vehicle:
+        raise common.CliError(f"only a vehicle token names a vehicle; drop --vehicle for a {args.role} token")
+    output = Path(args.output) if args.output else None
+    if output is not None and output.exists():  # before anything is created
+        raise FileExistsError(f"{output} exists already; refusing to overwrite it (remove it or choose another "
+                              "--output)")
+    if args.role == "vehicle" and not args.allow_unknown_vehicle:
+        store = common.open_existing_store(args.home_path)
+        try:
+            common.known_vehicle(store, args.vehicle)
+        except common.UnknownVehicleError as e:
+            raise common.UnknownVehicleError(f"{e}; a token for a vehicle not in the store yet needs "
+                                             "--allow-unknown-vehicle") from None
+    else:
+        store = writable_store(args, out)
+    token_id, secret = store.create_token(args.role, vehicle_id=args.vehicle, label=args.label)
+    who = f"{args.role}{' ' + args.vehicle if args.vehicle else ''}"
+    if output is not None:
+        try:
+            write_secret_file(output, secret)
+        except OSError:
+            store.revoke_token(token_id)  # a secret nobody holds must not stay valid
+            raise
+        out.result({"token_id": token_id, "role": args.role, "vehicle_id": args.vehicle,
+                    "secret_file": str(output.absolute())},
+                   f"token {token_id} ({who}): secret written to {output} (mode 0600)")
+        return common.EXIT_OK
+    out.result({"token_id": token_id, "secret": secret, "role": args.role, "vehicle_id": args.vehicle},
+               f"token {token_id} ({who})\n{secret}\n"
+               "the secret is shown only now: keep it (or use --output FILE to write it to a file alone)")
+    return common.EXIT_OK
