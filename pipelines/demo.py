@@ -18,6 +18,11 @@ from pathlib import Path
 from calibration.simulate import (axis_aligned_truth, simulate_fleet_vehicle, simulate_mission, simulate_spin_test,
                                   vary_truth, write_trial_csv)
 
+#: What the demo stages on purpose, told before it runs and in its summary.
+STAGED = ("AUV-03's spin test is yaw-only (level, no roll or pitch): its calibration is REJECTED on purpose, "
+          "and it is served nothing",
+          "AUV-02's sensor changes after its calibration: the drift check of its mission is FLAGGED on purpose")
+
 
 def _write(inbox: Path, vehicle_id: str, kind: str, trial, name: str) -> Path:
     folder = inbox / vehicle_id / kind
@@ -98,6 +103,8 @@ def run_demo(home, *, progress=None, rate_hz: float = 10.0) -> dict:
     home = Path(home)
     store = Store.open(home)
     inbox = home / "inbox"
+    for line in STAGED:
+        progress(f"staged on purpose: {line}")
     progress(f"simulating 3 vehicles' calibration logs into {inbox}")
     sim = simulate_inbox(inbox, rate_hz=rate_hz)
     watcher = InboxWatcher(inbox, str(store.home), interval_s=0.0, echo=progress)
@@ -144,6 +151,7 @@ def summarise(store, inbox: Path, handled: list[dict], reports: list[str]) -> di
 
 def summary_text(s: dict) -> str:
     lines = [f"Demo store: {s['home']}", f"Inbox: {s['inbox']} (processed/ and failed/ folders beside each log)", "",
+             "Staged on purpose (the demo's point, not a fault):"] + [f"  - {line}" for line in STAGED] + ["",
              "Versions:"]
     for vid, v in s["vehicles"].items():
         listed = ", ".join(f"v{x['version']} {x['status']}" for x in v["versions"]) or "none"

@@ -229,6 +229,9 @@ def backstep_task(home: str, run_id: str, trial_id: str, bias: tuple, scale: tup
         store.record_backstep_passes(run_id, record["result"]["passes"])
         store.record_run_step(run_id, "backstep", dict(inputs, n_samples=run.n_samples), record, _elapsed(clock))
         result = step.result
+        for p in result.passes:  # one line per pass: the return-leg step it left [nT]
+            get_run_logger().info("backstep: pass %d: step %.1f nT%s", p.index, p.step_nT,
+                                  " (starting coefficients)" if p.index == 0 else "")
         get_run_logger().info("backstep: %d pass(es), final step %.1f nT, %s", len(result.passes) - 1,
                               result.final_step_nT, "converged" if result.converged else "NOT converged")
     return BackstepSummary(step.reference, step.result)

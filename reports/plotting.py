@@ -227,7 +227,11 @@ LEGEND_MARGIN_IN = 2.9
 
 
 def legend_outside(ax, **kw):
-    """A legend to the right of the axes, off the data (use with ``right=LEGEND_MARGIN_IN``)."""
+    """A legend to the right of the axes, off the data (use with ``right=LEGEND_MARGIN_IN``);
+    none when nothing drawn has a label (e.g. a vehicle whose only version was refused), which
+    matplotlib would otherwise answer with a "No artists with labels" warning."""
+    if not ax.get_legend_handles_labels()[0]:
+        return None
     kw.setdefault("fontsize", 8)
     kw.setdefault("markerscale", 5)
     return ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, frameon=False, **kw)

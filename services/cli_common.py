@@ -242,7 +242,7 @@ def quiet_prefect(verbose: bool) -> None:
     to stderr; with ``verbose`` Prefect's console shows everything, as Prefect formats it."""
     if _INSTALLED:
         return
-    import prefect  # noqa: F401  (its logging configuration is in place once imported)
+    from prefect import flow  # noqa: F401  (Prefect sets up its logging when its main module loads)
     roots = _project_roots()
     if verbose:
         _INSTALLED.append(None)

@@ -60,6 +60,34 @@ class VerificationError(Exception):
     """A document (fetched or cached) is not one this vehicle may use; the message says why."""
 
 
+class TokenFileError(ValueError):
+    """A token file that does not hold exactly one token; the message never holds the secret."""
+
+
+#: A token is one word of printable ASCII: no space, no control character (a newline in it
+#: would end the Authorization header, and urllib's refusal would quote the secret).
+_TOKEN_PATTERN = re.compile(r"[\x21-\x7e]+")
+
+
+def read_token_file(path) -> str:
+    """The token in ``path``: its first line, stripped. A file with more than one non-empty line
+    (e.g. the three lines ``magcal token create`` prints, redirected) is refused with
+    :class:`TokenFileError`; make the file with ``magcal token create … --output FILE``."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise TokenFileError(f"token file {path} is not UTF-8 text; it must hold the token alone on one line") from None
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    if not lines:
+        raise TokenFileError(f"token file {path} is empty; it must hold the vehicle's token on one line")
+    if len(lines) > 1:
+        raise TokenFileError(f"token file {path} holds {len(lines)} non-empty lines; it must hold the token alone "
+                             "on one line (make it with `magcal token create --role vehicle --vehicle ID --output "
+                             "FILE`)")
+    return lines[0]
+
+
 # ---- canonical bytes and signature (same rules as services/signing.py) ---------------------
 
 def canonical_bytes(doc: dict) -> bytes:
@@ -314,6 +342,9 @@ class VehicleClient:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s!r}")
         if not isinstance(token, str) or not token.strip():
             raise ValueError("token must be the vehicle's non-empty API token")
+        if not _TOKEN_PATTERN.fullmatch(token.strip()):  # never quote it: it is a secret
+            raise ValueError("token holds spaces, line breaks or other characters a token does not have; give "
+                             "the token alone (one line in --token-file)")
         parsed = urllib.parse.urlsplit(base_url)
         if parsed.scheme not in ("http", "https") or not parsed.netloc:
             raise ValueError(f"base_url must be an http(s) URL, got {base_url!r}")
@@ -392,7 +423,7 @@ class VehicleClient:
         try:
             status, body, etag = self._fetch(cached.etag if cached else None)
         except _FetchError as e:
-            return fallback(str(e), e.http_status)
+            return fallback(self._redacted(str(e)), e.http_status)
         if status == 304:
             if cached is None:  # we send If-None-Match only with a usable cache
                 return fallback("304 Not Modified without a cached document", 304)
@@ -415,6 +446,12 @@ class VehicleClient:
             return SyncResult("updated", coeffs.version, f"verified, but the cache write failed: {e}", doc,
                               status, have)
         return SyncResult("updated", coeffs.version, None, doc, status, have)
+
+    def _redacted(self, text: str) -> str:
+        """``text`` without the token or any Authorization value (belt and braces: reasons are
+        logged and printed)."""
+        text = text.replace(self._token, "<token>")
+        return re.sub(r"(?i)(bearer)\s+\S+", r"\1 <token>", text)
 
     @staticmethod
     def _try(fn) -> None:
@@ -515,9 +552,11 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
         p.error(f"--timeout must be > 0, got {a.timeout}")
     if a.token_file is not None:
         try:
-            token = a.token_file.read_text().strip()
+            token = read_token_file(a.token_file)
+        except TokenFileError as e:
+            p.error(str(e))
         except OSError as e:
-            p.error(f"cannot read --token-file: {e}")
+            p.error(f"cannot read --token-file {a.token_file}: {e.strerror}")
     else:
         token = a.token or os.environ.get("MAGCAL_VEHICLE_TOKEN", "")
     if not token:
@@ -568,7 +607,7 @@ def _cached_result(client: VehicleClient) -> tuple:
 
 
 __all__ = ["ALG", "MAX_DOCUMENT_BYTES", "CachedDocument", "DocumentCache", "SyncResult", "VehicleClient",
-           "VerificationError", "atomic_write", "canonical_bytes", "key_id", "load_public_keys", "main",
+           "VerificationError", "TokenFileError", "read_token_file", "atomic_write", "canonical_bytes", "key_id", "load_public_keys", "main",
            "parse_document", "verify_document"]
 
 if __name__ == "__main__":
