@@ -284,6 +284,15 @@ def expected_errors() -> tuple:
             OSError)
 
 
+def is_expected(error: BaseException) -> bool:
+    """True for a refusal raised on purpose; False for a bug (a KeyError or IndexError is a
+    LookupError, but no layer raises one to tell the user something)."""
+    from storage.errors import StoreError
+    if isinstance(error, (KeyError, IndexError)) and not isinstance(error, (CliError, StoreError)):
+        return False
+    return isinstance(error, expected_errors())
+
+
 def one_line(error: BaseException) -> str:
     """The error's message on one line (its type name when it has none)."""
     return " ".join(str(error).split()) or type(error).__name__
@@ -292,7 +301,7 @@ def one_line(error: BaseException) -> str:
 def error_exit(error: Exception, verbose: bool) -> int:
     """Tell ``error`` on stderr and return the exit code: one line for an expected refusal; the
     traceback first for a real bug, or always with ``verbose``."""
-    expected = isinstance(error, expected_errors())
+    expected = is_expected(error)
     if verbose or not expected:
         traceback.print_exception(error, file=sys.stderr)
     message = one_line(error)
