@@ -82,7 +82,8 @@ def test_stack_calibrates_an_uploaded_vehicle_end_to_end(tmp_path, simulated_log
                 time.sleep(1)
 
             engineer = _magcal_json(env, "token", "create", "--role", "engineer", "--label", "stack-test")
-            vehicle = _magcal_json(env, "token", "create", "--role", "vehicle", "--vehicle", VEHICLE)
+            vehicle = _magcal_json(env, "token", "create", "--role", "vehicle", "--vehicle", VEHICLE,
+                                   "--allow-unknown-vehicle")
             eng = {"Authorization": f"Bearer {engineer['secret']}"}
             veh = {"Authorization": f"Bearer {vehicle['secret']}"}
 

@@ -4,11 +4,13 @@ import json
 
 from cryptography.hazmat.primitives import serialization
 
+from storage.store import Store
 from tests.services.test_cli import magcal, one_line_error
 
 
 def test_keys_public_prints_the_servers_public_key(tmp_path):
     home = tmp_path / "store"
+    Store.open(home)  # `keys public` reads a store's key; it invents no store
     first = magcal("keys", "public", "--json", home=home, check=0)
     again = magcal("keys", "public", "--json", home=home, check=0)
     a, b = json.loads(first.stdout), json.loads(again.stdout)
@@ -28,6 +30,7 @@ def test_keys_create_refuses_to_overwrite(tmp_path):
 
 def test_vehicle_sync_without_a_server_says_why(tmp_path):
     home = tmp_path / "store"
+    Store.open(home)
     pem = tmp_path / "public.pem"
     pem.write_text(json.loads(magcal("keys", "public", "--json", home=home, check=0).stdout)["public_key_pem"])
     proc = magcal("vehicle-sync", "--url", "http://127.0.0.1:9", "--vehicle", "AUV-01", "--token", "mc_x",
