@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from services import cli_common as common
+from services import cli_common
 from services.cli_common import EXIT_OK, EXIT_REJECTED, EXIT_USAGE
 
 EXIT_ERROR = EXIT_USAGE
@@ -68,12 +68,12 @@ class Out:
 
 def _store(args):
     """The existing store of a command that reads (no store: a one-line refusal, nothing created)."""
-    return common.open_existing_store(args.home_path)
+    return cli_common.open_existing_store(args.home_path)
 
 
 def _writable_store(args, out: Out):
     """The store of a command that writes, created (and said so) when missing."""
-    return common.open_store_for_writing(args.home_path, note=out.note)
+    return cli_common.open_store_for_writing(args.home_path, note=out.note)
 
 
 def _table(rows: list[dict], columns: list[str], *, cut: bool = True) -> str:
@@ -102,12 +102,12 @@ def _short(value) -> str:
 
 def _prepare_prefect(out: Out) -> None:
     """Before a flow command imports Prefect: this machine's defaults, tell the cost."""
-    common.prepare_prefect(out.verbose, note=out.progress)
+    cli_common.prepare_prefect(out.verbose, note=out.progress)
 
 
 def _flows_imported(out: Out) -> None:
     """After a flow command imported its flows: Prefect's lines hidden unless -v, ours shown."""
-    common.quiet_prefect(out.verbose)
+    cli_common.quiet_prefect(out.verbose)
 
 
 # --------------------------------------------------------------------------------------------
@@ -122,9 +122,12 @@ def cmd_ingest(args, out: Out) -> int:
         raise FileNotFoundError(f"no such file: {path}")
     check_vehicle_id(args.vehicle)
     store = _writable_store(args, out)
+    new_vehicle = cli_common.vehicle_to_write(store, args.vehicle)
     out.status(f"ingesting {path} as {args.kind} of {args.vehicle}")
     record = ingest_path(store, path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
                          compass=args.compass, source_name=path.name).to_dict()
+    if new_vehicle:
+        out.note(new_vehicle)
     result = {"trial": record}
     if args.process:
         _processing_preconditions(store, record)
@@ -150,13 +153,13 @@ def _processing_preconditions(store, record: dict) -> None:
         trials = store.latest_trial_set(record["vehicle_id"])
     except NotFoundError:  # not complete yet: processing will say it waits
         return
-    common.check_trial_units(store, trials)
+    cli_common.check_trial_units(store, trials)
 
 
 def cmd_calibrate(args, out: Out) -> int:
     from services.cli_text import calibration_summary_text
     store = _store(args)
-    common.calibration_preconditions(store, args.vehicle, args.calibration_trial, args.out_and_back_trial,
+    cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial, args.out_and_back_trial,
                                      args.validation_trial)
     _prepare_prefect(out)
     from pipelines.flows import calibrate_vehicle
@@ -175,7 +178,7 @@ def cmd_calibrate(args, out: Out) -> int:
 
 def _document(store, vehicle_id: str, version: int | None) -> dict:
     from storage.errors import NotFoundError
-    common.known_vehicle(store, vehicle_id)
+    cli_common.known_vehicle(store, vehicle_id)
     if version is not None:
         return store.get_version(vehicle_id, version)
     doc = store.latest_published(vehicle_id)
@@ -193,7 +196,7 @@ def cmd_coefficients(args, out: Out) -> int:
 
 def cmd_history(args, out: Out) -> int:
     store = _store(args)
-    common.known_vehicle(store, args.vehicle)
+    cli_common.known_vehicle(store, args.vehicle)
     events = store.history(args.vehicle, since=args.since, until=args.until)
     versions = store.list_versions(args.vehicle)
     if args.json:
@@ -299,7 +302,7 @@ def report_html(store, args) -> str:
         return fleet_report_html(store.fleet_summary())
     if args.vehicle:
         from reports.history import history_report_html
-        common.known_vehicle(store, args.vehicle)
+        cli_common.known_vehicle(store, args.vehicle)
         drift, _ = store.list_drift_checks(args.vehicle, limit=1000)
         return history_report_html(args.vehicle, store.list_versions(args.vehicle), drift,
                                    store.audit_log(args.vehicle))
@@ -322,7 +325,7 @@ def cmd_report(args, out: Out) -> int:
     from reports import write_report
     store = _store(args)
     if args.vehicle and not args.fleet:
-        common.known_vehicle(store, args.vehicle)
+        cli_common.known_vehicle(store, args.vehicle)
     html = report_html(store, args)
     out.status("writing the report")
     path = write_report(html, args.output)
@@ -343,9 +346,9 @@ def cmd_keys(args, out: Out) -> int:
     from pipelines.settings import get_settings
     from services.app import signing_key_path
     path = Path(args.key_file) if args.key_file else signing_key_path(get_settings(), args.home_path)
-    if not path.exists() and not common.store_exists(args.home_path):
+    if not path.exists() and not cli_common.store_exists(args.home_path):
         # A mistyped home would otherwise get a new key no server signs with.
-        raise common.NoStoreError(f"no store at {args.home_path} (set MAGCAL_HOME or --home), and no signing key "
+        raise cli_common.NoStoreError(f"no store at {args.home_path} (set MAGCAL_HOME or --home), and no signing key "
                                   f"at {path}")
     key = load_or_create_key(path)
     pem = public_key_pem(key)
@@ -489,7 +492,7 @@ def _resolve(args) -> None:
 
 
 def _handled_errors() -> tuple:
-    return common.expected_errors()
+    return cli_common.expected_errors()
 
 
 def main(argv=None) -> int:
@@ -500,16 +503,16 @@ def main(argv=None) -> int:
         return vehicle_main(argv[1:], prog="magcal vehicle-sync")
     parser = build_parser()
     args = parser.parse_args(argv)
-    verbose = bool(getattr(args, "verbose", False)) or common.verbose_from_env()
+    verbose = bool(getattr(args, "verbose", False)) or cli_common.verbose_from_env()
     out = Out(getattr(args, "json", False), verbose=verbose)
     try:
         _resolve(args)
         return args.func(args, out)
     except KeyboardInterrupt:
         sys.stderr.write("magcal: interrupted\n")
-        return common.EXIT_INTERRUPTED
+        return cli_common.EXIT_INTERRUPTED
     except Exception as e:
-        return common.error_exit(e, verbose)
+        return cli_common.error_exit(e, verbose)
 
 
 if __name__ == "__main__":

@@ -140,6 +140,26 @@ def known_vehicle(store, vehicle_id: str) -> str:
     return vehicle_id
 
 
+def vehicle_to_write(store, vehicle_id: str) -> str | None:
+    """Check ``vehicle_id`` for a command that may add a vehicle (ingest); return None for a
+    known id, else the note to tell once the write succeeded ("new vehicle …"). A new id that
+    differs from a known one only in case is refused: nobody means to run AUV-01 and auv-01
+    side by side."""
+    from storage.paths import check_vehicle_id
+    check_vehicle_id(vehicle_id)
+    known = [v["vehicle_id"] for v in store.list_vehicles()]
+    if vehicle_id in known:
+        return None
+    same = [k for k in known if k.casefold() == vehicle_id.casefold()]
+    if same:
+        raise UnknownVehicleError(f"no vehicle {vehicle_id} in the store at {store.home} (did you mean {same[0]}?); "
+                                  "vehicle ids differ in case only by mistake: use the known id")
+    if not known:
+        return f"new vehicle {vehicle_id}"
+    return (f"new vehicle {vehicle_id} (the store knew {len(known)}: {', '.join(known[:8])}"
+            f"{' …' if len(known) > 8 else ''})")
+
+
 # --------------------------------------------------------------------------------------------
 # Preconditions of the flow commands (no Prefect)
 
@@ -326,6 +346,6 @@ def age_text(age_days: float | None) -> str:
 
 __all__ = ["EXIT_OK", "EXIT_REJECTED", "EXIT_USAGE", "EXIT_INTERRUPTED", "CliError", "NoStoreError",
            "UnknownVehicleError", "PreconditionError", "store_exists", "open_existing_store", "open_store_for_writing",
-           "suggest_vehicle", "known_vehicle", "unknown_vehicle_error", "calibration_preconditions",
+           "suggest_vehicle", "known_vehicle", "vehicle_to_write", "unknown_vehicle_error", "calibration_preconditions",
            "check_trial_units", "verbose_from_env", "quiet_prefect", "prepare_prefect", "error_exit", "one_line",
            "age_text"]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
 import subprocess
 import sys
@@ -293,3 +294,16 @@ def test_config_descriptions_are_not_cut():
     assert "..." not in text
     for _, _, description in settings_table():
         assert description in text
+
+
+def test_ingest_refuses_a_case_variant_of_a_known_vehicle_and_names_a_new_one(tmp_path, day_one):
+    line = one_line_error(run("ingest", day_one["files"]["validation"], "--vehicle", "auv-01", "--kind", "mission",
+                              home=day_one["home"]))
+    assert "no vehicle auv-01 in the store" in line and "did you mean AUV-01?" in line
+    from calibration.simulate import simulate_fleet_vehicle, write_trial_csv
+    write_trial_csv(tmp_path / "other.csv", simulate_fleet_vehicle("AUV-09", seed=21).validation.trial)
+    proc = run("ingest", tmp_path / "other.csv", "--vehicle", "AUV-09", "--kind", "mission", home=day_one["home"])
+    assert proc.returncode == 0, proc.stderr
+    assert re.search(r"^magcal: new vehicle AUV-09 \(the store knew \d: AUV-01, AUV-02", proc.stderr, re.M), proc.stderr
+    again = run("ingest", tmp_path / "other.csv", "--vehicle", "AUV-09", "--kind", "mission", home=day_one["home"])
+    assert again.returncode == 0 and "new vehicle" not in again.stderr
