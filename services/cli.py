@@ -260,6 +260,7 @@ def cmd_watch(args, out: Out) -> int:
 
 def cmd_serve(args, out: Out) -> int:
     from services.server import serve
+    _writable_store(args, out)
     serve(args.home_path, args.host, args.port, args.workers)
     return EXIT_OK
 
