@@ -32,7 +32,7 @@ from pathlib import Path
 
 import duckdb
 
-from storage.errors import ConflictError, StoreError
+from storage.errors import CatalogDamagedError, ConflictError, StoreError
 
 CATALOG_FILE = "catalog.duckdb"
 LOCK_FILE = "catalog.lock"
@@ -83,6 +83,8 @@ class Catalog:
             try:
                 return duckdb.connect(str(self.path), read_only=read_only, config=CONFIG)
             except duckdb.IOException as e:
+                if is_damage(e):  # waiting does not mend a file: say what is wrong at once
+                    raise damaged_catalog_error(self.path, e) from e
                 last = e
                 time.sleep(delay)
                 delay = min(delay * 2, 1.0)
@@ -144,8 +146,28 @@ def _driver_errors(path: Path):
     except duckdb.ConstraintException as e:
         raise ConflictError(f"the catalog refused the change: {str(e).splitlines()[0]}") from e
     except duckdb.Error as e:
+        if is_damage(e):
+            raise damaged_catalog_error(path, e) from e
         raise StoreError(f"catalog {path}: {type(e).__name__}: {str(e).splitlines()[0]} — if the file is "
-                         "damaged, restore it from a backup; trial data in trials/ is untouched") from e
+                         "damaged, run `magcal store repair`; trial data in trials/ is untouched") from e
+
+
+#: Phrases of DuckDB errors that mean the file itself is unreadable, not that someone holds it.
+_DAMAGE_PHRASES = ("not a valid DuckDB database file", "Could not read enough bytes", "checksum",
+                   "Corrupt", "corrupt", "INTERNAL Error", "database file size")
+
+
+def is_damage(error: BaseException) -> bool:
+    """True when a DuckDB error says the catalog file is damaged (0 bytes, bad header, truncated)."""
+    text = str(error)
+    return "Could not set lock" not in text and any(p in text for p in _DAMAGE_PHRASES)
+
+
+def damaged_catalog_error(path: Path, error: BaseException) -> CatalogDamagedError:
+    first = str(error).splitlines()[0] if str(error) else type(error).__name__
+    return CatalogDamagedError(
+        f"catalog {path} is damaged ({first}): run `magcal store repair --home {path.parent}` to move it aside "
+        "and rebuild it from the trial files, version records and published documents (nothing is deleted)")
 
 
 def schema_version(con) -> int:

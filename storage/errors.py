@@ -59,3 +59,19 @@ class InvalidIdentifierError(StoreError, ValueError):
 
 class InvalidDocumentError(StoreError, ValueError):
     """A coefficient document lacks a field a vehicle needs, or holds an impossible value."""
+
+
+class CatalogMissingError(StoreError):
+    """The catalog file is gone but the store still holds trials, published documents or tokens.
+
+    Opening would start an empty catalog beside data it does not describe; the store refuses
+    instead and names the fix (``magcal store repair``). Nothing is deleted.
+    """
+
+    code = "catalog_missing"
+
+
+class CatalogDamagedError(StoreError):
+    """The catalog file exists but is not a readable DuckDB database (empty, bad header, truncated)."""
+
+    code = "catalog_damaged"

@@ -45,7 +45,8 @@ import pyarrow.parquet as pq
 from calibration.trial import TRIAL_KINDS, TrialData
 from storage import _faults
 from storage.catalog import Catalog, load_sql, migrate, transaction
-from storage.errors import ConflictError, InvalidDocumentError, NotFoundError, StoreError
+from storage.errors import (CatalogMissingError, ConflictError, InvalidDocumentError, NotFoundError,
+                            StoreError)
 from storage.ingest import DATA_FILE, StagedTrial, remove_tree, stage_file, stage_table
 from storage.paths import (check_run_id, check_trial_id, check_vehicle_id, inside, resolve_home,
                            safe_source_name)
@@ -60,6 +61,10 @@ TOKEN_PREFIX = "mc_"
 #: Age after which a staging folder of another host counts as abandoned [s].
 STALE_STAGING_S = 6 * 3600
 _HOST = re.sub(r"[^A-Za-z0-9.-]", "_", socket.gethostname())[:64] or "host"
+#: A trial folder carries ``.pending-<pid>@<host>`` from its rename into trials/ until its row is committed.
+PENDING_PREFIX = ".pending-"
+#: Names the store gives its own temporaries: ``<word>-<pid>[-<random>]@<host>`` (a leading dot allowed).
+_WRITER_NAME = re.compile(r"^\.?[a-z]+-(?P<pid>\d+)(?:-[0-9a-f]+)?@(?P<host>[A-Za-z0-9._-]+)$")
 
 
 # --------------------------------------------------------------------------------------------
@@ -168,6 +173,25 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def temp_name(word: str) -> str:
+    """A name for a temporary in ``<home>/tmp`` that says who writes it: ``<word>-<pid>-<random>@<host>``,
+    so :meth:`Store.open` can tell a live writer's file from a dead one's (see :func:`left_by_dead_writer`)."""
+    return f"{word}-{os.getpid()}-{secrets.token_hex(6)}@{_HOST}"
+
+
+def left_by_dead_writer(path: Path) -> bool:
+    """True when ``path`` is one of the store's own temporaries (named by :func:`temp_name` or the
+    pending marker) whose writer is gone: a dead process of this host, or — another host's
+    processes cannot be checked, nor can a name without a host — older than STALE_STAGING_S."""
+    m = _WRITER_NAME.match(path.name)
+    if m is not None and m["host"] == _HOST:
+        return not _pid_alive(int(m["pid"]))
+    try:
+        return time.time() - path.lstat().st_mtime > STALE_STAGING_S
+    except FileNotFoundError:
+        return False
+
+
 def hash_secret(secret: str) -> str:
     """The SHA-256 (hex) under which a token secret is stored and looked up."""
     return hashlib.sha256(secret.encode("utf-8")).hexdigest()
@@ -269,50 +293,91 @@ class Store:
                 raise StoreError(f"cannot create the store folder {root / sub}: {e.strerror}; "
                                  "choose another --home or MAGCAL_HOME") from e
         store = cls(root)
+        with store._catalog.shared_lock():
+            store._refuse_missing_catalog()
         with store._catalog.exclusive() as con:
             migrate(con)
+            store._refuse_empty_catalog(con)
             store._recover(con)
         return store
+
+    def data_files(self) -> dict[str, int]:
+        """What the store holds outside the catalog: trial folders, published documents, version
+        records and active tokens in the snapshot (counts)."""
+        # A folder still carrying an ingest's pending marker is not data yet (see _recover).
+        trials = sum(1 for d in (self.home / "trials").glob("vehicle=*/trial=*")
+                     if not any(d.glob(PENDING_PREFIX + "*")))
+        published = sum(1 for _ in (self.home / "published").glob("*.json"))
+        versions = sum(1 for _ in (self.home / "versions").glob("*/v*.json"))
+        try:
+            tokens = len(json.loads(self.token_snapshot_path.read_bytes()).get("tokens") or {})
+        except (FileNotFoundError, ValueError, AttributeError):
+            tokens = 0
+        return {"trial folders": trials, "published documents": published, "version records": versions,
+                "active tokens": tokens}
+
+    def _data_description(self) -> str | None:
+        found = {k: n for k, n in self.data_files().items() if n}
+        return ", ".join(f"{n} {k}" for k, n in found.items()) or None
+
+    def _refuse_missing_catalog(self) -> None:
+        # Opening would create an empty catalog beside data it does not describe, and the
+        # recovery would then take that data for leftovers. Refuse, name the situation and the fix.
+        if self.catalog_path.exists():
+            return
+        held = self._data_description()
+        if held:
+            raise CatalogMissingError(
+                f"the store at {self.home} holds {held} but its catalog {self.catalog_path.name} is missing: run "
+                f"`magcal store repair --home {self.home}` to rebuild it from those files (or put the catalog "
+                "file back); nothing was changed")
+
+    def _refuse_empty_catalog(self, con) -> None:
+        counts = con.execute("SELECT (SELECT count(*) FROM trials) + (SELECT count(*) FROM coefficient_versions) "
+                             "+ (SELECT count(*) FROM tokens)").fetchone()[0]
+        if counts:
+            return
+        held = self._data_description()
+        if held:
+            raise CatalogMissingError(
+                f"the catalog {self.catalog_path} is empty but the store holds {held}: run `magcal store repair "
+                f"--home {self.home}` to rebuild it from those files; nothing was changed")
 
     @property
     def catalog_path(self) -> Path:
         return self._catalog.path
 
     def _recover(self, con) -> None:
-        # Staging folders of processes that died mid-ingest.
-        # A process id means something only on its own host (or container): staging folders of
-        # other hosts are left for STALE_STAGING_S, longer than any ingest takes.
+        # Only what the store itself left is removed, and only once its writer is gone: staging
+        # folders and uploads in tmp/ (named by temp_name) and trial folders still carrying the
+        # pending marker of a dead ingest. A file is never removed because the catalog lacks a
+        # row for it: that is a disagreement for `magcal store check` / `repair` to report and mend.
         for entry in (self.home / "tmp").iterdir():
-            name, _, host = entry.name.partition("@")
-            parts = name.split("-")
-            pid = int(parts[1]) if len(parts) > 2 and parts[1].isdigit() else None
-            if host == _HOST and pid is not None:
-                stale = not _pid_alive(pid)
-            else:
-                stale = time.time() - entry.stat().st_mtime > STALE_STAGING_S
-            if stale:
+            if left_by_dead_writer(entry):
                 remove_tree(entry) if entry.is_dir() else entry.unlink(missing_ok=True)
-        # Trial folders without a catalog row: renamed in, then the process died before COMMIT.
         known = {row[0] for row in con.execute("SELECT data_path FROM trials").fetchall()}
-        for vehicle_dir in (self.home / "trials").glob("vehicle=*"):
-            for trial_dir in vehicle_dir.glob("trial=*"):
-                if trial_dir.relative_to(self.home).as_posix() not in known:
-                    remove_tree(trial_dir)
+        for trial_dir in (self.home / "trials").glob(f"vehicle=*/trial=*"):
+            markers = list(trial_dir.glob(PENDING_PREFIX + "*"))
+            if not markers:
+                continue
+            if trial_dir.relative_to(self.home).as_posix() in known:  # committed; killed before the tidy-up
+                for marker in markers:
+                    marker.unlink(missing_ok=True)
+            elif all(left_by_dead_writer(m) for m in markers):  # renamed in, killed before COMMIT
+                remove_tree(trial_dir)
         for folder in ("published", "auth"):
             for stray in (self.home / folder).glob(".tmp-*"):
                 stray.unlink(missing_ok=True)
-        # Published documents and token snapshot behind the catalog.
+        # Published documents and token snapshot behind the catalog (a published file the catalog
+        # does not know is kept: `magcal store check` reports it).
         published = {row[0] for row in con.execute(
             "SELECT vehicle_id FROM coefficient_versions WHERE status = 'published'").fetchall()}
         for vehicle_id in published:
             self._materialise_published(con, vehicle_id, only_if_stale=True)
-        for path in (self.home / "published").glob("*.json"):
-            if path.stem not in published:
-                path.unlink(missing_ok=True)
         self._write_token_snapshot(con, only_if_stale=True)
 
     def _staging_dir(self) -> Path:
-        path = self.home / "tmp" / f"ingest-{os.getpid()}-{secrets.token_hex(6)}@{_HOST}"
+        path = self.home / "tmp" / temp_name("ingest")
         path.mkdir(parents=True)
         return path
 
@@ -402,8 +467,10 @@ class Store:
                         f"{record.kind!r}, not {kind!r}")
                 return record
             final.parent.mkdir(parents=True, exist_ok=True)
-            if final.exists():  # left by a process killed between rename and commit
+            if final.exists():  # the same bytes, left by a process killed between rename and commit
                 remove_tree(final)
+            marker_name = f"{PENDING_PREFIX}{os.getpid()}@{_HOST}"
+            (staged.staging_dir / marker_name).touch()
             os.rename(staged.staging_dir, final)
             _fsync_dir(final.parent)
             now = _now()
@@ -419,6 +486,7 @@ class Store:
             except BaseException:
                 remove_tree(final)
                 raise
+            (final / marker_name).unlink(missing_ok=True)
             return self._get_trial(con, trial_id, created=True)
 
     # ---- trials ----------------------------------------------------------------------------

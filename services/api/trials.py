@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import logging
-import os
-import secrets
 import shutil
 from pathlib import Path
 from typing import Annotated
@@ -19,6 +17,7 @@ from services.deps import Engineer, Limit, Offset, Since, Store, TrialId, Until,
 from services.errors import Problem
 from services.schemas import VEHICLE_ID_PATTERN, Page, TrialKind, TrialPublic
 from storage import safe_source_name
+from storage.store import temp_name
 
 log = logging.getLogger("magcal.api")
 router = APIRouter(tags=["trials"])
@@ -66,11 +65,11 @@ async def _limited(request: Request, limit: int):
 
 
 def _upload_path(home: Path) -> Path:
-    # tmp/<word>-<pid>-<random>: the store's recovery keeps it while this process lives and
+    # tmp/upload-<pid>-<random>@<host>: the store's recovery keeps it while this process lives and
     # removes it after a crash (see Store._recover).
     folder = home / "tmp"
     folder.mkdir(parents=True, exist_ok=True)
-    return folder / f"upload-{os.getpid()}-{secrets.token_hex(8)}"
+    return folder / temp_name("upload")
 
 
 def _ingest(store, path: Path, *, vehicle_id: str, kind: str, units: str | None, source_name: str):
