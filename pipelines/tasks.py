@@ -189,6 +189,8 @@ def start_run_task(home: str, vehicle_id: str, trials: dict, key: str, parameter
         return {"previous": found}
     if run_id is None:
         run_id = store.create_run(vehicle_id, inputs={"trials": trials}, parameters=parameters)
+    else:  # created by the API for this process: ours now, and its lease renewed while we live
+        store.claim_run(run_id)
     get_run_logger().info("calibration run %s for %s", run_id, vehicle_id)
     return {"run_id": run_id}
 

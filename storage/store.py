@@ -43,7 +43,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from calibration.trial import TRIAL_KINDS, TrialData
-from storage import _faults
+from storage import _faults, leases
 from storage.catalog import Catalog, load_sql, migrate, transaction
 from storage.errors import (CatalogMissingError, ConflictError, InvalidDocumentError, NotFoundError,
                             StoreError)
@@ -260,6 +260,30 @@ _TRIAL_COLUMNS_SQL = ("trial_id, vehicle_id, kind, start_time, end_time, n_rows,
                       "content_sha256, source_name, ingested_at, data_path, columns_present, metadata")
 
 
+def _lease_expiry(now: _dt.datetime) -> _dt.datetime:
+    return now + _dt.timedelta(seconds=leases.run_lease_s())
+
+
+def _abandoned_runs(con) -> list[dict]:
+    """Running runs whose process is gone, each ``{"run_id", "error"}`` with the reason in words."""
+    rows = con.execute("SELECT run_id, owner_host, owner_pid, lease_expires_at, created_at FROM calibration_runs "
+                       "WHERE status = 'running'").fetchall()
+    now = _now()
+    found = []
+    for run_id, host, pid, expires, created in rows:
+        if host == _HOST and pid is not None and pid != os.getpid() and not _pid_alive(pid):
+            why = f"its process {pid} on {host} is gone"
+        elif expires is not None and expires < now:
+            why = f"its lease ran out at {_iso(expires)} (process {pid} on {host} stopped renewing it)"
+        elif expires is None and (now - created).total_seconds() > leases.LEGACY_RUN_STALE_S:
+            why = f"it has no lease (started by an older magcal) and was still running after " \
+                  f"{leases.LEGACY_RUN_STALE_S / 3600:g} h"
+        else:
+            continue
+        found.append({"run_id": run_id, "error": f"abandoned: {why}; start the calibration again"})
+    return found
+
+
 def _micros_to_dt(micros: int) -> _dt.datetime:
     return _dt.datetime(1970, 1, 1) + _dt.timedelta(microseconds=int(micros))
 
@@ -375,6 +399,8 @@ class Store:
         for vehicle_id in published:
             self._materialise_published(con, vehicle_id, only_if_stale=True)
         self._write_token_snapshot(con, only_if_stale=True)
+        with transaction(con):
+            self._mark_abandoned(con)
 
     def _staging_dir(self) -> Path:
         path = self.home / "tmp" / temp_name("ingest")
@@ -584,15 +610,67 @@ class Store:
     # ---- calibration runs ------------------------------------------------------------------
 
     def create_run(self, vehicle_id: str, inputs: dict, parameters: dict) -> str:
-        """Record a calibration run as 'running'; return its id."""
+        """Record a calibration run as 'running', owned by this process (see :mod:`storage.leases`:
+        its lease is renewed until the run finishes); return its id."""
         check_vehicle_id(vehicle_id)
         run_id = "run_" + uuid.uuid4().hex[:16]
+        now = _now()
         with self._catalog.exclusive() as con, transaction(con):
             self._ensure_vehicle(con, vehicle_id)
-            con.execute("INSERT INTO calibration_runs (run_id, vehicle_id, status, inputs, parameters, created_at) "
-                        "VALUES (?, ?, 'running', ?, ?, ?)",
-                        [run_id, vehicle_id, _dumps(inputs or {}), _dumps(parameters or {}), _now()])
+            con.execute("INSERT INTO calibration_runs (run_id, vehicle_id, status, inputs, parameters, created_at, "
+                        "owner_host, owner_pid, lease_expires_at) VALUES (?, ?, 'running', ?, ?, ?, ?, ?, ?)",
+                        [run_id, vehicle_id, _dumps(inputs or {}), _dumps(parameters or {}), now, _HOST,
+                         os.getpid(), _lease_expiry(now)])
+        leases.HEARTBEAT.hold(self, run_id)
         return run_id
+
+    def claim_run(self, run_id: str) -> None:
+        """Take over a running run created by another process (the API hands runs to workers):
+        this process now owns it and renews its lease. ConflictError if it is no longer running."""
+        check_run_id(run_id)
+        with self._catalog.exclusive() as con, transaction(con):
+            status = self._check_run_exists(con, run_id)
+            if status != "running":
+                raise ConflictError(f"run {run_id} is {status}, not running: it cannot be taken over")
+            self._own_run(con, run_id)
+        leases.HEARTBEAT.hold(self, run_id)
+
+    @staticmethod
+    def _own_run(con, run_id: str) -> bool:
+        """Make this process the owner of a running run and renew its lease; False if not running."""
+        return con.execute("UPDATE calibration_runs SET owner_host = ?, owner_pid = ?, lease_expires_at = ? "
+                           "WHERE run_id = ? AND status = 'running' RETURNING run_id",
+                           [_HOST, os.getpid(), _lease_expiry(_now()), run_id]).fetchone() is not None
+
+    def renew_run_leases(self, run_ids: list[str]) -> list[str]:
+        """Renew the leases of those of ``run_ids`` this process still owns and that still run;
+        return them (the heartbeat thread calls this)."""
+        if not run_ids:
+            return []
+        with self._catalog.exclusive() as con, transaction(con):
+            rows = con.execute("UPDATE calibration_runs SET lease_expires_at = ? WHERE status = 'running' "
+                               "AND owner_host = ? AND owner_pid = ? AND list_contains(?, run_id) RETURNING run_id",
+                               [_lease_expiry(_now()), _HOST, os.getpid(), list(run_ids)]).fetchall()
+        return [r[0] for r in rows]
+
+    def mark_abandoned_runs(self) -> list[dict]:
+        """Mark 'failed' every running run whose process is gone (a dead process of this host, or a
+        lease that ran out); return them as ``{"run_id", "error"}``. Cheap when there are none."""
+        with self._catalog.shared() as con:
+            if not _abandoned_runs(con):
+                return []
+        with self._catalog.exclusive() as con, transaction(con):
+            return self._mark_abandoned(con)
+
+    @staticmethod
+    def _mark_abandoned(con) -> list[dict]:
+        found = _abandoned_runs(con)
+        now = _now()
+        for run in found:
+            con.execute("UPDATE calibration_runs SET status = 'failed', error = ?, finished_at = ?, "
+                        "metrics = coalesce(metrics, '{}') WHERE run_id = ? AND status = 'running'",
+                        [run["error"], now, run["run_id"]])
+        return found
 
     def _check_run_exists(self, con, run_id: str) -> str:
         row = con.execute("SELECT status FROM calibration_runs WHERE run_id = ?", [run_id]).fetchone()
@@ -601,23 +679,30 @@ class Store:
         return row[0]
 
     def record_run_step(self, run_id: str, step: str, inputs: dict, outputs: dict, duration_s: float) -> None:
-        """Append one step (its inputs, outputs and duration [s]) to a run."""
+        """Append one step (its inputs, outputs and duration [s]) to a run; the process that
+        records into a running run owns it (and renews its lease) from then on."""
         check_run_id(run_id)
         with self._catalog.exclusive() as con, transaction(con):
             self._check_run_exists(con, run_id)
+            owned = self._own_run(con, run_id)
             con.execute("INSERT INTO run_steps SELECT ?, coalesce(max(seq), 0) + 1, ?, ?, ?, ?, ? "
                         "FROM run_steps WHERE run_id = ?",
                         [run_id, str(step), _dumps(inputs or {}), _dumps(outputs or {}), float(duration_s), _now(),
                          run_id])
+        if owned:
+            leases.HEARTBEAT.hold(self, run_id)
 
     def record_backstep_passes(self, run_id: str, passes: list[dict]) -> None:
         """Store every back-stepping pass of a run (replacing any recorded before), in order."""
         check_run_id(run_id)
         with self._catalog.exclusive() as con, transaction(con):
             self._check_run_exists(con, run_id)
+            owned = self._own_run(con, run_id)
             con.execute("DELETE FROM backstep_passes WHERE run_id = ?", [run_id])
             for i, p in enumerate(passes, start=1):
                 con.execute("INSERT INTO backstep_passes VALUES (?, ?, ?)", [run_id, i, _dumps(p)])
+        if owned:
+            leases.HEARTBEAT.hold(self, run_id)
 
     def finish_run(self, run_id: str, status: str, metrics: dict, gates: list[dict], error: str | None = None,
                    version: int | None = None) -> None:
@@ -638,6 +723,7 @@ class Store:
                 gate = _plain(gate)
                 con.execute("INSERT INTO gate_results VALUES (?, ?, ?, ?, ?)",
                             [run_id, i, str(gate.get("name", f"gate {i}")), gate.get("passed"), _dumps(gate)])
+        leases.HEARTBEAT.release(run_id)
 
     def get_run(self, run_id: str) -> dict:
         """A run with its steps, back-stepping passes and gate results."""
@@ -668,9 +754,11 @@ class Store:
 
     def list_runs(self, vehicle_id: str | None = None, since=None, until=None, status: str | None = None,
                   limit: int = 50, offset: int = 0) -> tuple[list[dict], int]:
-        """Runs, newest first; returns (page, total)."""
+        """Runs, newest first; returns (page, total). Runs whose process is gone are marked
+        failed first (:meth:`mark_abandoned_runs`), so 'running' means running."""
         if status is not None and status not in RUN_STATUSES:
             raise StoreError(f"run status must be one of {', '.join(RUN_STATUSES)}, got {status!r}")
+        self.mark_abandoned_runs()
         equal = {"vehicle_id": None if vehicle_id is None else check_vehicle_id(vehicle_id), "status": status}
         rows, total = self._page("calibration_runs", "*", equal, "created_at", since, until,
                                  "created_at DESC, run_id", limit, offset)

@@ -21,15 +21,15 @@ def test_old_store_upgrades_in_place(tmp_path):
         assert con.execute("SELECT count(*) FROM information_schema.tables WHERE table_name = 'tokens'").fetchone()[0] == 0
     store = Store.open(home)
     with catalog.shared() as con:
-        assert schema_version(con) == max(n for n, _, _ in migrations()) == 2
-        assert [r[0] for r in con.execute("SELECT version FROM schema_version ORDER BY version").fetchall()] == [1, 2]
+        assert schema_version(con) == max(n for n, _, _ in migrations()) == len(migrations())
+        assert [r[0] for r in con.execute("SELECT version FROM schema_version ORDER BY version").fetchall()] == list(range(1, len(migrations()) + 1))
     assert store.latest_published("AUV-01")["version"] == 1
     assert store.read_published_document("AUV-01")["version"] == 1  # materialised on open
     token_id, _ = store.create_token("admin")
     assert store.list_tokens()[0]["token_id"] == token_id
     Store.open(home)  # opening again applies nothing and changes nothing
     with catalog.shared() as con:
-        assert con.execute("SELECT count(*) FROM schema_version").fetchone()[0] == 2
+        assert con.execute("SELECT count(*) FROM schema_version").fetchone()[0] == len(migrations())
 
 
 def test_migration_files_are_numbered_without_gaps():
