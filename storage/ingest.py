@@ -18,10 +18,12 @@ import csv
 import difflib
 import hashlib
 import io
+import json
 import os
 import re
 import shutil
 from concurrent.futures import ThreadPoolExecutor
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -48,6 +50,10 @@ PARQUET_MAGIC = b"PAR1"
 #: The canonical schema before the checks (time may still hold nulls, which the checker reports).
 _CONFORMED_SCHEMA = TRIAL_SCHEMA.set(0, TRIAL_SCHEMA.field("time").with_nullable(True))
 DATA_FILE = "part-0.parquet"
+#: Key of the Parquet footer's key-value metadata holding what the catalog knows of the trial
+#: (JSON, see :func:`trial_file_facts`), so a lost catalog can be rebuilt from the files.
+TRIAL_METADATA_KEY = "magcal.trial"
+TRIAL_METADATA_FORMAT = "magcal.trial/1"
 
 
 @dataclass(frozen=True)
@@ -62,6 +68,7 @@ class StagedTrial:
     site_lat_deg: float | None
     site_lon_deg: float | None
     columns_present: tuple[str, ...]
+    file_sha256: str | None = None  # of the staged part-0.parquet, as it will be stored
 
     @property
     def data_file(self) -> Path:
@@ -305,6 +312,12 @@ class _StagingWriter:
             self._pending.result()  # at most one batch in flight: memory stays bounded
         self._pending = self._pool.submit(self._writer.write_batch, batch)
 
+    def add_metadata(self, metadata: dict[str, str]) -> None:
+        """Key-value metadata for the footer (call before :meth:`close`)."""
+        if self._pending is not None:
+            self._pending.result()
+        self._writer.add_key_value_metadata(metadata)
+
     def close(self) -> None:
         try:
             if self._pending is not None:
@@ -330,9 +343,30 @@ def _fsync_file(path: Path) -> None:
         os.close(fd)
 
 
-def stage_batches(batches, label: str, staging_dir: Path, *, content_sha256=None) -> StagedTrial:
+def trial_file_facts(facts: dict, staged: StagedTrial) -> dict:
+    """What a stored trial file carries in its footer (:data:`TRIAL_METADATA_KEY`): the catalog's
+    facts given by the store (vehicle_id, kind, units, source_name, ingested_at, metadata) and
+    those found while staging (trial id, hash, rows, times [µs since the epoch and ISO], site)."""
+    return dict(facts, format=TRIAL_METADATA_FORMAT, trial_id="t_" + staged.content_sha256[:16],
+                content_sha256=staged.content_sha256, n_rows=staged.n_rows, start_us=staged.start_us,
+                end_us=staged.end_us, start_time=_iso(staged.start_us), end_time=_iso(staged.end_us),
+                site_lat_deg=staged.site_lat_deg, site_lon_deg=staged.site_lon_deg,
+                columns_present=list(staged.columns_present))
+
+
+def read_trial_file_facts(path: Path) -> dict | None:
+    """The facts a stored trial file carries (see :func:`trial_file_facts`), or None for a file
+    written before they were recorded. Raises OSError / pyarrow errors for an unreadable file."""
+    metadata = pq.read_metadata(path).metadata or {}
+    raw = metadata.get(TRIAL_METADATA_KEY.encode())
+    return None if raw is None else json.loads(raw)
+
+
+def stage_batches(batches, label: str, staging_dir: Path, *, content_sha256=None,
+                  facts: dict | None = None) -> StagedTrial:
     """Conform, check and write an iterable of batches; ``content_sha256`` may be a callable
-    evaluated after the batches are exhausted (the CSV reader hashes as it reads)."""
+    evaluated after the batches are exhausted (the CSV reader hashes as it reads). ``facts``
+    (the catalog's, from the store) go into the file's footer with those found here."""
     checker = TrialChecker(label)
     writer = _StagingWriter(staging_dir)
     present: tuple[str, ...] = ()
@@ -343,13 +377,17 @@ def stage_batches(batches, label: str, staging_dir: Path, *, content_sha256=None
             writer.write(checker.check(conform_batch(raw, label, checker.n_rows)))
             _faults.hook("ingest_mid_write", staging_dir.parent.parent)
         checker.finish()
+        digest = content_sha256() if callable(content_sha256) else content_sha256
+        lat, lon = checker.site
+        staged = StagedTrial(staging_dir, digest, checker.n_rows, checker.start_us, checker.end_us, lat, lon,
+                             present)
+        if facts is not None:
+            writer.add_metadata({TRIAL_METADATA_KEY: json.dumps(trial_file_facts(facts, staged), sort_keys=True)})
         writer.close()
     except BaseException:
         writer.abort()
         raise
-    digest = content_sha256() if callable(content_sha256) else content_sha256
-    lat, lon = checker.site
-    return StagedTrial(staging_dir, digest, checker.n_rows, checker.start_us, checker.end_us, lat, lon, present)
+    return dataclasses.replace(staged, file_sha256=_sha256_file(writer.path))
 
 
 def _check_only(batches, label: str) -> TrialChecker:
@@ -516,9 +554,10 @@ def _has_text(view: memoryview) -> bool:
     return bool(bytes(view[:4096]).strip()) or (len(view) > 4096 and bool(bytes(view).strip()))
 
 
-def stage_csv(path: Path, label: str, staging_dir: Path) -> StagedTrial:
+def stage_csv(path: Path, label: str, staging_dir: Path, facts: dict | None = None) -> StagedTrial:
     reader = _CsvReader(path, label)
-    return stage_batches(reader.batches(), label, staging_dir, content_sha256=lambda: reader.hasher.hexdigest())
+    return stage_batches(reader.batches(), label, staging_dir, content_sha256=lambda: reader.hasher.hexdigest(),
+                         facts=facts)
 
 
 # --------------------------------------------------------------------------------------------
@@ -557,22 +596,6 @@ def _parquet_batches(pf: pq.ParquetFile, label: str):
                           "copy it again", file=label) from e
 
 
-def _is_canonical(pf: pq.ParquetFile) -> bool:
-    if not pf.schema_arrow.equals(TRIAL_SCHEMA, check_metadata=False):
-        return False
-    meta = pf.metadata
-    return all(meta.row_group(g).column(c).compression == "ZSTD"
-               for g in range(meta.num_row_groups) for c in range(meta.num_columns))
-
-
-def _has_nan(batch: pa.RecordBatch) -> bool:
-    for name in FLOAT_COLUMNS:
-        col = batch.column(batch.schema.get_field_index(name))
-        if int(np.isnan(col.to_numpy(zero_copy_only=False)).sum()) != col.null_count:
-            return True
-    return False
-
-
 def _sha256_file(path: Path, copy_to: Path | None = None) -> str:
     hasher = hashlib.sha256()
     with open(path, "rb") as src:
@@ -591,32 +614,15 @@ def _sha256_file(path: Path, copy_to: Path | None = None) -> str:
     return hasher.hexdigest()
 
 
-def stage_parquet(path: Path, label: str, staging_dir: Path) -> StagedTrial:
+def stage_parquet(path: Path, label: str, staging_dir: Path, facts: dict | None = None) -> StagedTrial:
+    # Even a file already in the stored form is rewritten: the stored file's footer carries the
+    # catalog's facts (a lost catalog is rebuilt from them), which the source cannot have.
     pf = _open_parquet(path, label)
-    if _is_canonical(pf):
-        # Already in the stored form: keep the bytes as they are (and the hash with them), after
-        # checking every row. A file that holds NaN is rewritten, so the store only has nulls.
-        target = staging_dir / DATA_FILE
-        digest = _sha256_file(path, copy_to=target)
-        staged_pf = pq.ParquetFile(target)
-        has_nan = False
-        checker = TrialChecker(label)
-        for raw in _parquet_batches(staged_pf, label):
-            has_nan = has_nan or _has_nan(raw)
-            checker.check(conform_batch(raw, label, checker.n_rows))
-        checker.finish()
-        staged_pf.close()
-        if not has_nan:
-            lat, lon = checker.site
-            return StagedTrial(staging_dir, digest, checker.n_rows, checker.start_us, checker.end_us,
-                               lat, lon, tuple(TRIAL_COLUMNS))
-        target.unlink()
-        return stage_batches(_parquet_batches(pf, label), label, staging_dir, content_sha256=digest)
     digest = _sha256_file(path)
-    return stage_batches(_parquet_batches(pf, label), label, staging_dir, content_sha256=digest)
+    return stage_batches(_parquet_batches(pf, label), label, staging_dir, content_sha256=digest, facts=facts)
 
 
-def stage_file(path: Path, label: str, staging_dir: Path) -> StagedTrial:
+def stage_file(path: Path, label: str, staging_dir: Path, facts: dict | None = None) -> StagedTrial:
     """Stage a CSV or Parquet trial log; the format is told by the first bytes, not the name."""
     try:
         with open(path, "rb") as f:
@@ -627,8 +633,8 @@ def stage_file(path: Path, label: str, staging_dir: Path) -> StagedTrial:
         raise IngestError("is a folder, not a file", file=label) from e
     suffix = path.suffix.lower()
     if magic == PARQUET_MAGIC or suffix in (".parquet", ".pq"):
-        return stage_parquet(path, label, staging_dir)
-    return stage_csv(path, label, staging_dir)
+        return stage_parquet(path, label, staging_dir, facts)
+    return stage_csv(path, label, staging_dir, facts)
 
 
 def table_sha256(table: pa.Table) -> str:
@@ -639,7 +645,8 @@ def table_sha256(table: pa.Table) -> str:
     return hashlib.sha256(sink.getvalue()).hexdigest()
 
 
-def stage_table(table, label: str, staging_dir: Path, content_sha256: str | None) -> StagedTrial:
+def stage_table(table, label: str, staging_dir: Path, content_sha256: str | None,
+                facts: dict | None = None) -> StagedTrial:
     """Stage an in-memory table (or a RecordBatchReader) with any column types."""
     if isinstance(table, pa.RecordBatchReader):
         if content_sha256 is None:
@@ -652,7 +659,7 @@ def stage_table(table, label: str, staging_dir: Path, content_sha256: str | None
             content_sha256 = table_sha256(table)
         batches = table.to_batches(max_chunksize=PARQUET_BATCH_ROWS)
     check_column_names(names, label)
-    return stage_batches(batches, label, staging_dir, content_sha256=content_sha256)
+    return stage_batches(batches, label, staging_dir, content_sha256=content_sha256, facts=facts)
 
 
 def remove_tree(path: Path) -> None:

@@ -260,6 +260,14 @@ _TRIAL_COLUMNS_SQL = ("trial_id, vehicle_id, kind, start_time, end_time, n_rows,
                       "content_sha256, source_name, ingested_at, data_path, columns_present, metadata")
 
 
+def _file_facts(args: dict) -> dict:
+    """The catalog's facts of a trial being ingested, for its file's footer (storage.ingest.trial_file_facts)."""
+    return {"vehicle_id": args["vehicle_id"], "kind": args["kind"], "units": args["units"],
+            "source_name": args["source_name"], "ingested_at": _iso(args["ingested_at"]),
+            "ingested_at_us": int((args["ingested_at"] - _dt.datetime(1970, 1, 1)) / _dt.timedelta(microseconds=1)),
+            "metadata": json.loads(args["metadata_json"])}
+
+
 def _lease_expiry(now: _dt.datetime) -> _dt.datetime:
     return now + _dt.timedelta(seconds=leases.run_lease_s())
 
@@ -431,10 +439,11 @@ class Store:
         path = Path(path)
         label = safe_source_name(source_name) if source_name else str(path)
         args = self._ingest_args(vehicle_id, kind, units, metadata)
+        args["source_name"] = safe_source_name(source_name or path.name)
         staging = self._staging_dir()
         try:
-            staged = stage_file(path, label, staging)
-            return self._commit_trial(staged, source_name=safe_source_name(source_name or path.name), **args)
+            staged = stage_file(path, label, staging, _file_facts(args))
+            return self._commit_trial(staged, **args)
         finally:
             remove_tree(staging)
 
@@ -452,10 +461,11 @@ class Store:
         if content_hash is not None and not (isinstance(content_hash, str) and len(content_hash) >= 16
                                              and all(c in "0123456789abcdef" for c in content_hash)):
             raise StoreError(f"content_hash must be a lower-case hex digest, got {content_hash!r}")
+        args["source_name"] = safe_source_name(label)
         staging = self._staging_dir()
         try:
-            staged = stage_table(table, label, staging, content_hash)
-            return self._commit_trial(staged, source_name=safe_source_name(label), **args)
+            staged = stage_table(table, label, staging, content_hash, _file_facts(args))
+            return self._commit_trial(staged, **args)
         finally:
             remove_tree(staging)
 
@@ -470,10 +480,10 @@ class Store:
         if metadata is not None and not isinstance(metadata, dict):
             raise StoreError(f"metadata must be a dict, got {type(metadata).__name__}")
         return {"vehicle_id": vehicle_id, "kind": kind, "units": units.strip(),
-                "metadata_json": _dumps(metadata or {})}
+                "metadata_json": _dumps(metadata or {}), "ingested_at": _now()}
 
     def _commit_trial(self, staged: StagedTrial, *, vehicle_id: str, kind: str, units: str, source_name: str,
-                      metadata_json: str) -> TrialRecord:
+                      metadata_json: str, ingested_at: _dt.datetime) -> TrialRecord:
         trial_id = "t_" + staged.content_sha256[:16]
         rel = f"trials/vehicle={vehicle_id}/trial={trial_id}"
         final = inside(self.home, "trials", f"vehicle={vehicle_id}", f"trial={trial_id}")
@@ -499,16 +509,17 @@ class Store:
             (staged.staging_dir / marker_name).touch()
             os.rename(staged.staging_dir, final)
             _fsync_dir(final.parent)
-            now = _now()
             try:
                 _faults.hook("ingest_before_commit", self.home)
                 with transaction(con):
                     self._ensure_vehicle(con, vehicle_id)
                     con.execute(
-                        f"INSERT INTO trials ({_TRIAL_COLUMNS_SQL}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                        f"INSERT INTO trials ({_TRIAL_COLUMNS_SQL}, file_sha256) "
+                        "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                         [trial_id, vehicle_id, kind, _micros_to_dt(staged.start_us), _micros_to_dt(staged.end_us),
                          staged.n_rows, staged.site_lat_deg, staged.site_lon_deg, units, staged.content_sha256,
-                         source_name, now, rel, list(staged.columns_present), metadata_json])
+                         source_name, ingested_at, rel, list(staged.columns_present), metadata_json,
+                         staged.file_sha256])
             except BaseException:
                 remove_tree(final)
                 raise

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -61,13 +63,16 @@ def test_parquet_with_nan_and_other_types(store, tmp_path):
     assert stored.column("mag_x").null_count == 1 and stored.num_rows == 100
 
 
-def test_canonical_parquet_is_kept_byte_for_byte(store, tmp_path):
+def test_canonical_parquet_keeps_its_data_and_its_hash(store, tmp_path):
+    # Rewritten, not copied: the stored file's footer carries the catalog's facts (issue 13).
     batch = ingest_module.conform_batch(pa.table(trial_columns(100)), "x", 0)
     table = pa.Table.from_batches([batch]).cast(TRIAL_SCHEMA)
     path = tmp_path / "canonical.parquet"
     pq.write_table(table, path, compression="zstd")
     rec = store.ingest_file(path, vehicle_id="AUV-02", kind="calibration")
-    assert store.trial_path(rec.trial_id).read_bytes() == path.read_bytes()
+    assert store.trial_table(rec.trial_id).equals(table)
+    assert rec.content_sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert ingest_module.read_trial_file_facts(store.trial_path(rec.trial_id))["content_sha256"] == rec.content_sha256
 
 
 def test_same_file_twice_is_one_trial(store, tmp_path):
