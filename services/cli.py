@@ -426,6 +426,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("client_args", nargs=argparse.REMAINDER)  # handled in main()
 
     add("config", cmd_config, "every setting, its value and its environment variable")
+
+    from services.cli_store import add_store_command
+    add_store_command(sub, common)
     return parser
 
 

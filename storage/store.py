@@ -260,11 +260,39 @@ _TRIAL_COLUMNS_SQL = ("trial_id, vehicle_id, kind, start_time, end_time, n_rows,
                       "content_sha256, source_name, ingested_at, data_path, columns_present, metadata")
 
 
+VERSION_RECORD_FORMAT = "magcal.version/1"
+AUDIT_RECORD_FORMAT = "magcal.audit/1"
+
+
+def version_record(row: dict) -> dict:
+    """A coefficient version's record file (see :meth:`Store.version_record_path`) from its catalog row."""
+    return {"format": VERSION_RECORD_FORMAT, "vehicle_id": row["vehicle_id"], "version": int(row["version"]),
+            "document": json.loads(row["document"]), "run_id": row["run_id"], "input_key": row["input_key"],
+            "reasons": _loads(row["reasons"]), "created_at": _iso(row["created_at"]),
+            "created_at_us": _epoch_us(row["created_at"]), "status_when_written": row["status"]}
+
+
+def audit_entry(row: dict) -> dict:
+    return {"acted_at": _iso(row["acted_at"]), "acted_at_us": _epoch_us(row["acted_at"]), "actor": row["actor"],
+            "action": row["action"],
+            "version": row["version"], "previous_version": row["previous_version"], "reason": row["reason"]}
+
+
+def audit_record(vehicle_id: str, rows: list[dict]) -> dict:
+    """A vehicle's audit file (see :meth:`Store.audit_record_path`) from its audit rows, oldest first."""
+    return {"format": AUDIT_RECORD_FORMAT, "vehicle_id": vehicle_id, "entries": [audit_entry(r) for r in rows]}
+
+
+def _epoch_us(value: _dt.datetime) -> int:
+    """A catalog time as integer microseconds since the epoch (exact, unlike the ISO text)."""
+    return int((value - _dt.datetime(1970, 1, 1)) / _dt.timedelta(microseconds=1))
+
+
 def _file_facts(args: dict) -> dict:
     """The catalog's facts of a trial being ingested, for its file's footer (storage.ingest.trial_file_facts)."""
     return {"vehicle_id": args["vehicle_id"], "kind": args["kind"], "units": args["units"],
             "source_name": args["source_name"], "ingested_at": _iso(args["ingested_at"]),
-            "ingested_at_us": int((args["ingested_at"] - _dt.datetime(1970, 1, 1)) / _dt.timedelta(microseconds=1)),
+            "ingested_at_us": _epoch_us(args["ingested_at"]),
             "metadata": json.loads(args["metadata_json"])}
 
 
@@ -407,6 +435,13 @@ class Store:
         for vehicle_id in published:
             self._materialise_published(con, vehicle_id, only_if_stale=True)
         self._write_token_snapshot(con, only_if_stale=True)
+        # Version records and audit files behind the catalog (a crash after the commit, or a
+        # store made before they were written).
+        for vehicle_id, version in con.execute("SELECT vehicle_id, version FROM coefficient_versions").fetchall():
+            if not self.version_record_path(vehicle_id, version).exists():
+                self._write_version_record(con, vehicle_id, version)
+        for (vehicle_id,) in con.execute("SELECT DISTINCT vehicle_id FROM audit_log").fetchall():
+            self._write_audit_record(con, vehicle_id, only_if_stale=True)
         with transaction(con):
             self._mark_abandoned(con)
 
@@ -824,6 +859,9 @@ class Store:
                                 f"new version from run {run_id}" if run_id else "new version")
                 _faults.hook("publish_before_commit", self.home)
             _faults.hook("publish_after_commit", self.home)
+            self._write_version_record(con, vehicle_id, int(version))
+            if status == "published":
+                self._write_audit_record(con, vehicle_id)
             # Also repairs a file a crashed process left behind the catalog.
             self._materialise_published(con, vehicle_id, only_if_stale=status != "published")
         return stored
@@ -872,6 +910,7 @@ class Store:
                 self._audit(con, now, actor.strip(), action, vehicle_id, int(version), previous, reason.strip())
                 _faults.hook("publish_before_commit", self.home)
             _faults.hook("publish_after_commit", self.home)
+            self._write_audit_record(con, vehicle_id)
             self._materialise_published(con, vehicle_id)
             return self._served(self._version_row(con, vehicle_id, version))
 
@@ -953,6 +992,29 @@ class Store:
             path.unlink(missing_ok=True)
             return
         data = json.dumps(self._served(rows[0]), sort_keys=True, indent=1).encode()
+        if only_if_stale and path.exists() and path.read_bytes() == data:
+            return
+        atomic_write_bytes(path, data)
+
+    # ---- version records: what a lost catalog's versions and audit are rebuilt from ---------
+
+    def version_record_path(self, vehicle_id: str, version: int) -> Path:
+        """``versions/<vehicle id>/v<NNNNNN>.json``: a version as created (document, run, inputs), immutable."""
+        return self.home / "versions" / check_vehicle_id(vehicle_id) / f"v{int(version):06d}.json"
+
+    def audit_record_path(self, vehicle_id: str) -> Path:
+        """``versions/<vehicle id>/audit.json``: the vehicle's publish / roll-back audit, oldest first."""
+        return self.home / "versions" / check_vehicle_id(vehicle_id) / "audit.json"
+
+    def _write_version_record(self, con, vehicle_id: str, version: int) -> None:
+        row = self._version_row(con, vehicle_id, version)
+        atomic_write_bytes(self.version_record_path(vehicle_id, version),
+                           json.dumps(version_record(row), sort_keys=True, indent=1).encode())
+
+    def _write_audit_record(self, con, vehicle_id: str, only_if_stale: bool = False) -> None:
+        rows = _rows(con.execute("SELECT * FROM audit_log WHERE vehicle_id = ? ORDER BY id", [vehicle_id]))
+        data = json.dumps(audit_record(vehicle_id, rows), sort_keys=True, indent=1).encode()
+        path = self.audit_record_path(vehicle_id)
         if only_if_stale and path.exists() and path.read_bytes() == data:
             return
         atomic_write_bytes(path, data)

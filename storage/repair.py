@@ -1,0 +1,581 @@
+"""Checking a store's catalog against its files, and rebuilding a lost or damaged catalog from them.
+
+:func:`check_store` reads (never writes) and lists every disagreement: a trial file without a
+row, a row without its file, a file whose SHA-256 or footer facts differ from its row, a published
+document that is not its version as the catalog has it, a version record or audit file behind the
+catalog, a token snapshot that is not the active tokens. :func:`repair_store` builds a new catalog
+from what the old one still holds (when DuckDB can open it) and from the files — the facts in
+each trial file's footer, the version records and audit files under ``versions/``, the published
+documents and the token snapshot — then moves the old catalog aside (never deletes it) and puts
+the new one in its place. It says what it could not recover.
+
+May import: storage, pyarrow, duckdb, the standard library.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import fcntl
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import duckdb
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from storage.catalog import CATALOG_FILE, CONFIG, Catalog, is_damage, migrate, transaction
+from storage.errors import StoreError
+from storage.ingest import DATA_FILE, read_trial_file_facts
+from storage.paths import TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, resolve_home
+from storage.store import (DEFAULT_UNITS, PENDING_PREFIX, Store, _rows, audit_entry, left_by_dead_writer,
+                           temp_name, version_record)
+
+#: Tables copied from a readable old catalog, in an order that respects nothing but readability.
+SALVAGED_TABLES = ("vehicles", "trials", "calibration_runs", "run_steps", "backstep_passes", "gate_results",
+                   "coefficient_versions", "audit_log", "drift_checks", "tokens")
+#: Tables whose ids come from a sequence: copied in id order without the id (the sequence renumbers).
+_SEQUENCED = {"audit_log": "id", "drift_checks": "id"}
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One disagreement between catalog and files. ``code`` is stable (scripts may match it)."""
+
+    code: str
+    path: str     # relative to the store's home
+    detail: str
+
+    def line(self) -> str:
+        return f"{self.code}: {self.path}: {self.detail}"
+
+
+@dataclass
+class CheckReport:
+    home: str
+    findings: list[Finding] = field(default_factory=list)
+    checked: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return not self.findings
+
+    def add(self, code: str, path: str, detail: str) -> None:
+        self.findings.append(Finding(code, path, detail))
+
+    def to_dict(self) -> dict:
+        return {"home": self.home, "ok": self.ok, "checked": self.checked,
+                "findings": [vars(f) for f in self.findings]}
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(8 << 20):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _trial_folders(home: Path) -> list[Path]:
+    """Trial folders that are data (not an ingest still in flight: see storage.store.PENDING_PREFIX)."""
+    out = []
+    for folder in sorted((home / "trials").glob("vehicle=*/trial=*")):
+        markers = list(folder.glob(PENDING_PREFIX + "*"))
+        if markers and not all(left_by_dead_writer(m) for m in markers):
+            continue
+        out.append(folder)
+    return out
+
+
+def _catalog_state(catalog: Catalog) -> tuple[str, str | None]:
+    """('missing' | 'damaged' | 'readable', why) of the catalog file; call under the lock."""
+    if not catalog.path.exists():
+        return "missing", None
+    try:
+        con = duckdb.connect(str(catalog.path), read_only=True, config=CONFIG)
+    except duckdb.Error as e:
+        if is_damage(e) or not isinstance(e, duckdb.IOException):
+            return "damaged", str(e).splitlines()[0]
+        raise StoreError(f"catalog {catalog.path} cannot be opened: {str(e).splitlines()[0]} — another program "
+                         "holds the file open; close it and run the command again") from e
+    try:
+        con.execute("SELECT count(*) FROM trials").fetchone()
+        return "readable", None
+    except duckdb.Error as e:
+        return "damaged", str(e).splitlines()[0]
+    finally:
+        con.close()
+
+
+def _snapshot(con) -> dict:
+    """What the check compares, read from an open catalog connection."""
+    served = lambda r: dict(json.loads(r["document"]), status=r["status"])  # noqa: E731 (Store._served)
+    versions = _rows(con.execute("SELECT * FROM coefficient_versions ORDER BY vehicle_id, version"))
+    return {
+        "trials": _rows(con.execute("SELECT * FROM trials ORDER BY trial_id")),
+        "versions": versions,
+        "served": {r["vehicle_id"]: served(r) for r in versions if r["status"] == "published"},
+        "audit": _rows(con.execute("SELECT * FROM audit_log ORDER BY vehicle_id, id")),
+        "tokens": {r[0]: {"token_id": r[1], "role": r[2], "vehicle_id": r[3]} for r in con.execute(
+            "SELECT secret_sha256, token_id, role, vehicle_id FROM tokens WHERE revoked_at IS NULL").fetchall()},
+    }
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_bytes())
+    except FileNotFoundError:
+        return None
+    except ValueError:
+        return ValueError
+
+
+def check_store(home=None) -> CheckReport:
+    """Compare the catalog of the store at ``home`` with its files; see the module docstring."""
+    home = resolve_home(home)
+    if not home.is_dir():
+        raise StoreError(f"there is no store at {home}: check --home or MAGCAL_HOME")
+    report = CheckReport(str(home))
+    catalog = Catalog(home)
+    folders = _trial_folders(home)  # listed before the catalog is read: a later ingest is not an orphan
+    snap = None
+    with catalog._flock(fcntl.LOCK_SH):
+        state, why = _catalog_state(catalog)
+        if state == "missing":
+            report.add("catalog_missing", CATALOG_FILE, "there is no catalog; run `magcal store repair` to rebuild "
+                       "it from the files")
+        elif state == "damaged":
+            report.add("catalog_damaged", CATALOG_FILE, f"DuckDB cannot read it ({why}); run `magcal store repair`")
+        else:
+            con = duckdb.connect(str(catalog.path), read_only=True, config=CONFIG)
+            try:
+                snap = _snapshot(con)
+            except duckdb.Error as e:  # opens, but its tables cannot be read whole: truncated
+                report.add("catalog_damaged", CATALOG_FILE, f"DuckDB cannot read it ({str(e).splitlines()[0]}); run "
+                           "`magcal store repair`")
+            finally:
+                con.close()
+            published = {p.stem: _read_json(p) for p in (home / "published").glob("*.json")}
+            records = {p.relative_to(home).as_posix(): _read_json(p) for p in (home / "versions").glob("*/*.json")}
+            tokens = _read_json(home / "auth" / "tokens.json")
+    _check_trial_files(home, folders, snap, report)
+    if snap is None:
+        return report
+    for vehicle_id, doc in sorted(snap["served"].items()):
+        rel = f"published/{vehicle_id}.json"
+        found = published.pop(vehicle_id, None)
+        if found is None:
+            report.add("published_missing", rel, f"version {doc['version']} is published but its document file "
+                       "is missing (opening the store rewrites it)")
+        elif found != doc:
+            got = found.get("version") if isinstance(found, dict) else "unreadable"
+            report.add("published_mismatch", rel, f"holds version {got}, not version {doc['version']} as the "
+                       "catalog has it published")
+    for vehicle_id in sorted(published):
+        report.add("published_without_version", f"published/{vehicle_id}.json",
+                   "the catalog has no published version of this vehicle")
+    for row in snap["versions"]:
+        rel = f"versions/{row['vehicle_id']}/v{int(row['version']):06d}.json"
+        found = records.pop(rel, None)
+        want = version_record(row)
+        if found is None:
+            report.add("version_record_missing", rel, "no record of this version (opening the store writes it)")
+        elif not isinstance(found, dict) or {k: v for k, v in found.items() if k != "status_when_written"} != \
+                {k: v for k, v in want.items() if k != "status_when_written"}:
+            report.add("version_record_mismatch", rel, "the record differs from the catalog's version")
+    audits: dict[str, list] = {}
+    for row in snap["audit"]:
+        audits.setdefault(row["vehicle_id"], []).append(audit_entry(row))
+    for vehicle_id, entries in sorted(audits.items()):
+        rel = f"versions/{vehicle_id}/audit.json"
+        found = records.pop(rel, None)
+        if not isinstance(found, dict) or found.get("entries") != entries:
+            report.add("audit_record_mismatch", rel, f"does not hold the catalog's {len(entries)} audit entries")
+    for rel in sorted(records):
+        report.add("version_record_without_row", rel, "the catalog has no such version")
+    if isinstance(tokens, dict) and (tokens.get("tokens") or {}) != snap["tokens"] or tokens is None and snap["tokens"]:
+        report.add("token_snapshot_mismatch", "auth/tokens.json", f"does not hold the catalog's "
+                   f"{len(snap['tokens'])} active tokens (opening the store rewrites it)")
+    report.checked.update({"trial rows": len(snap["trials"]), "versions": len(snap["versions"]),
+                           "audit entries": len(snap["audit"]), "active tokens": len(snap["tokens"])})
+    return report
+
+
+def _check_trial_files(home: Path, folders: list[Path], snap: dict | None, report: CheckReport) -> None:
+    rows = {r["data_path"]: r for r in snap["trials"]} if snap is not None else {}
+    report.checked["trial files"] = len(folders)
+    for folder in folders:
+        rel = folder.relative_to(home).as_posix()
+        path = folder / DATA_FILE
+        row = rows.pop(rel, None)
+        if not path.exists():
+            if row is not None:
+                rows[rel] = row  # reported below as a row without its file
+            else:
+                report.add("trial_file_missing", rel, f"a trial folder without {DATA_FILE} and without a row")
+            continue
+        try:
+            facts = read_trial_file_facts(path)
+        except Exception as e:  # noqa: BLE001 — any reader error means the same: the file is damaged
+            report.add("trial_file_unreadable", f"{rel}/{DATA_FILE}", f"cannot be read as Parquet ({e}); restore it "
+                       "from a backup")
+            continue
+        if snap is None:
+            if facts is None:
+                report.add("trial_file_without_facts", f"{rel}/{DATA_FILE}", "written before trial files carried "
+                           "their catalog facts: repair recovers only what the path and the data tell")
+            continue
+        if row is None:
+            report.add("trial_file_without_row", f"{rel}/{DATA_FILE}", "the catalog has no row for this trial file "
+                       "(`magcal store repair` adds it from the file)")
+            continue
+        if row.get("file_sha256") is not None and _sha256(path) != row["file_sha256"]:
+            report.add("trial_hash_mismatch", f"{rel}/{DATA_FILE}", "its SHA-256 is not the one recorded at ingest: "
+                       "the file changed or is damaged; restore it from a backup")
+        if facts is not None:
+            differ = [k for k in ("trial_id", "vehicle_id", "kind", "content_sha256", "n_rows")
+                      if facts.get(k) != row.get(k)]
+            if differ:
+                report.add("trial_facts_mismatch", f"{rel}/{DATA_FILE}",
+                           f"the file's footer and the catalog row differ in {', '.join(differ)}")
+    for rel, row in sorted(rows.items()):
+        report.add("trial_row_without_file", f"{rel}/{DATA_FILE}", f"trial {row['trial_id']} of {row['vehicle_id']} "
+                   "is catalogued but its file is missing; restore it from a backup")
+
+
+# --------------------------------------------------------------------------------------------
+# Repair
+
+
+@dataclass
+class RepairReport:
+    home: str
+    catalog_was: str                     # 'missing', 'damaged', 'readable'
+    moved_aside: str | None = None       # where the old catalog went
+    restored: dict[str, int] = field(default_factory=dict)
+    could_not: list[str] = field(default_factory=list)
+    repaired: bool = True
+
+    def to_dict(self) -> dict:
+        return dict(vars(self))
+
+    def lines(self) -> list[str]:
+        if not self.repaired:
+            return [f"nothing to repair: the catalog of {self.home} agrees with its files"]
+        out = [f"catalog of {self.home} was {self.catalog_was}; rebuilt"
+               + (f" (the old one is kept at {self.moved_aside})" if self.moved_aside else "")]
+        out += [f"  {n} {what}" for what, n in self.restored.items()]
+        out += [f"could not: {line}" for line in self.could_not]
+        return out
+
+
+def _utc(micros: int) -> _dt.datetime:
+    return _dt.datetime(1970, 1, 1) + _dt.timedelta(microseconds=int(micros))
+
+
+def _parse_time(text: str | None) -> _dt.datetime | None:
+    if not text:
+        return None
+    return _dt.datetime.fromisoformat(text.replace("Z", "+00:00")).astimezone(_dt.timezone.utc).replace(tzinfo=None)
+
+
+def _record_time(record: dict, name: str) -> _dt.datetime | None:
+    """``name`` of a record: exact from ``<name>_us`` when there, else from the ISO text."""
+    if isinstance(record.get(f"{name}_us"), int):
+        return _utc(record[f"{name}_us"])
+    return _parse_time(record.get(name))
+
+
+def _mtime(path: Path) -> _dt.datetime:
+    return _dt.datetime.fromtimestamp(path.stat().st_mtime, _dt.timezone.utc).replace(tzinfo=None)
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def repair_store(home=None) -> RepairReport:
+    """Rebuild the catalog of the store at ``home`` from the files (and whatever the old catalog
+    still holds), move the old one aside and put the new one in place; see the module docstring.
+    Does nothing when the catalog is readable and :func:`check_store` finds no disagreement."""
+    home = resolve_home(home)
+    if not home.is_dir():
+        raise StoreError(f"there is no store at {home}: check --home or MAGCAL_HOME")
+    catalog = Catalog(home)
+    with catalog._flock(fcntl.LOCK_SH):
+        state, _ = _catalog_state(catalog)
+    if state == "readable" and check_store(home).ok:
+        return RepairReport(str(home), state, repaired=False)
+    report = RepairReport(str(home), state)
+    new_path = home / f"{temp_name('catalog-repair')}.duckdb"
+    with catalog._flock(fcntl.LOCK_EX):  # no other process reaches the catalog meanwhile
+        state, why = _catalog_state(catalog)
+        salvaged = _read_old_tables(catalog.path, report) if state == "readable" else {}
+        if state == "readable" and len(salvaged) < len(SALVAGED_TABLES):
+            state = "damaged"
+        report.catalog_was = state
+        only_there = ("calibration runs (steps, back-stepping passes, gates), drift checks, revoked tokens and "
+                      "token labels live only in the catalog")
+        if state == "missing":
+            report.could_not.append(f"{only_there}, which is missing: they are not recovered")
+        elif not salvaged:
+            report.could_not.append(f"{only_there}, which DuckDB cannot read ({why}): they are not recovered")
+        elif state == "damaged":
+            lost = ", ".join(t for t in SALVAGED_TABLES if t not in salvaged)
+            report.could_not.append(f"{only_there}: recovered from its readable tables only; unreadable: {lost}")
+        try:
+            con = duckdb.connect(str(new_path), config=CONFIG)
+            try:
+                migrate(con)
+                with transaction(con):
+                    _salvage(con, salvaged, report)
+                    _restore_trials(con, home, report)
+                    _restore_versions(con, home, report)
+                    _restore_tokens(con, home, report)
+                    _restore_vehicles(con)
+                con.execute("CHECKPOINT")
+            finally:
+                con.close()
+            _fsync(new_path)
+            if state != "missing":
+                stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+                aside = home / f"{CATALOG_FILE}.{state}-{stamp}"
+                os.rename(catalog.path, aside)
+                wal = catalog.path.with_name(CATALOG_FILE + ".wal")
+                if wal.exists():
+                    os.rename(wal, aside.with_name(aside.name + ".wal"))
+                report.moved_aside = aside.name
+            os.rename(new_path, catalog.path)
+            _fsync(home)
+        finally:
+            new_path.unlink(missing_ok=True)
+            new_path.with_name(new_path.name + ".wal").unlink(missing_ok=True)
+    Store.open(home)  # writes the version records, audit files, published documents and snapshot anew
+    return report
+
+
+def _read_old_tables(old_path: Path, report: RepairReport) -> dict:
+    """Every table of the old catalog that can be read whole, as Arrow tables (a truncated file may
+    open and still fail on some tables; each is tried on its own)."""
+    out = {}
+    try:
+        con = duckdb.connect(str(old_path), read_only=True, config=CONFIG)
+    except duckdb.Error:
+        return out
+    try:
+        for table in SALVAGED_TABLES:
+            try:
+                order = f" ORDER BY {_SEQUENCED[table]}" if table in _SEQUENCED else ""
+                out[table] = con.sql(f"SELECT * FROM {table}{order}").to_arrow_table()
+            except duckdb.Error:
+                continue
+    finally:
+        con.close()
+    return out
+
+
+def _salvage(con, salvaged: dict, report: RepairReport) -> None:
+    """Insert the old catalog's rows (by column name: its schema may be older than this one)."""
+    for table, data in salvaged.items():
+        new_cols = [r[0] for r in con.execute(
+            "SELECT column_name FROM information_schema.columns WHERE table_schema = 'main' AND table_name = ? "
+            "ORDER BY ordinal_position", [table]).fetchall()]
+        cols = [c for c in new_cols if c in data.schema.names and c != _SEQUENCED.get(table)]
+        names = ", ".join(f'"{c}"' for c in cols)
+        con.register("old_rows", data)
+        try:
+            con.execute(f"INSERT INTO main.{table} ({names}) SELECT {names} FROM old_rows")
+        finally:
+            con.unregister("old_rows")
+        report.restored[f"{table} rows from the old catalog"] = data.num_rows
+
+
+def _restore_trials(con, home: Path, report: RepairReport) -> None:
+    known = {r[0] for r in con.execute("SELECT data_path FROM trials").fetchall()}
+    added = partial = 0
+    for folder in _trial_folders(home):
+        rel = folder.relative_to(home).as_posix()
+        path = folder / DATA_FILE
+        if rel in known or not path.exists():
+            continue
+        vehicle_id = folder.parent.name.partition("=")[2]
+        trial_id = folder.name.partition("=")[2]
+        if not VEHICLE_ID_PATTERN.fullmatch(vehicle_id) or not TRIAL_ID_PATTERN.fullmatch(trial_id):
+            report.could_not.append(f"{rel}: not a folder name the store writes; left as it is")
+            continue
+        try:
+            facts = read_trial_file_facts(path)
+            file_sha256 = _sha256(path)
+            row = _row_from_facts(facts, rel, file_sha256) if facts else _row_from_data(path, rel, vehicle_id,
+                                                                                     trial_id, file_sha256)
+        except Exception as e:  # noqa: BLE001 — an unreadable file is reported, not catalogued
+            report.could_not.append(f"{rel}/{DATA_FILE}: cannot be read ({e}); not catalogued — restore it from a "
+                                    "backup")
+            continue
+        if row["trial_id"] != trial_id or row["vehicle_id"] != vehicle_id:
+            report.could_not.append(f"{rel}: its footer names trial {row['trial_id']} of {row['vehicle_id']}, not "
+                                    "the folder's; not catalogued (move it back where it belongs)")
+            continue
+        if facts is None:
+            partial += 1
+            report.could_not.append(f"{rel}: written before trial files carried their facts: kind, units, source name, "
+                                    "ingest time and source hash are unknown (recorded as kind 'mission', "
+                                    f"units '{DEFAULT_UNITS}'); correct them if you know them")
+        con.execute("INSERT INTO trials BY NAME SELECT * FROM (SELECT " + ", ".join(f"? AS {k}" for k in row) + ")",
+                    list(row.values()))
+        added += 1
+    report.restored["trials from their files"] = added
+    if partial:
+        report.restored["of them from the path and data only"] = partial
+
+
+def _row_from_facts(facts: dict, rel: str, file_sha256: str) -> dict:
+    return {"trial_id": facts["trial_id"], "vehicle_id": facts["vehicle_id"], "kind": facts["kind"],
+            "start_time": _utc(facts["start_us"]), "end_time": _utc(facts["end_us"]), "n_rows": int(facts["n_rows"]),
+            "site_lat_deg": facts.get("site_lat_deg"), "site_lon_deg": facts.get("site_lon_deg"),
+            "units": facts["units"], "content_sha256": facts["content_sha256"], "source_name": facts["source_name"],
+            "ingested_at": _utc(facts["ingested_at_us"]) if "ingested_at_us" in facts
+            else _parse_time(facts.get("ingested_at")), "data_path": rel,
+            "columns_present": list(facts.get("columns_present") or []),
+            "metadata": json.dumps(facts.get("metadata") or {}, sort_keys=True), "file_sha256": file_sha256}
+
+
+def _row_from_data(path: Path, rel: str, vehicle_id: str, trial_id: str, file_sha256: str) -> dict:
+    table = pq.read_table(path)
+    times = table.column("time").cast("int64")
+    present = [n for n in table.schema.names if table.column(n).null_count < table.num_rows]
+
+    def mean(name):
+        if name not in table.schema.names:
+            return None
+        value = pc.mean(table.column(name)).as_py()
+        return None if value is None else float(value)
+
+    return {"trial_id": trial_id, "vehicle_id": vehicle_id, "kind": "mission",
+            "start_time": _utc(pc.min(times).as_py()), "end_time": _utc(pc.max(times).as_py()),
+            "n_rows": table.num_rows, "site_lat_deg": mean("lat_deg"), "site_lon_deg": mean("lon_deg"),
+            "units": DEFAULT_UNITS, "content_sha256": file_sha256, "source_name": "unknown (restored by repair)",
+            "ingested_at": _mtime(path), "data_path": rel, "columns_present": present,
+            "metadata": json.dumps({"restored_by_repair": {"unknown": ["kind", "units", "source_name", "ingested_at",
+                                                                      "content_sha256"]}}),
+            "file_sha256": file_sha256}
+
+
+def _restore_versions(con, home: Path, report: RepairReport) -> None:
+    """Versions from their records (and a published document without one), audit from the audit
+    files, statuses from the audit replayed and the published documents."""
+    have = {(v, n) for v, n in con.execute("SELECT vehicle_id, version FROM coefficient_versions").fetchall()}
+    audited = {r[0] for r in con.execute("SELECT DISTINCT vehicle_id FROM audit_log").fetchall()}
+    touched: set[str] = set()
+    n_versions = n_audit = 0
+    for vehicle_dir in sorted(p for p in (home / "versions").glob("*") if p.is_dir()):
+        vehicle_id = vehicle_dir.name
+        if not VEHICLE_ID_PATTERN.fullmatch(vehicle_id):
+            continue
+        for path in sorted(vehicle_dir.glob("v*.json")):
+            record = _read_json(path)
+            if not isinstance(record, dict) or record.get("vehicle_id") != vehicle_id:
+                report.could_not.append(f"{path.relative_to(home)}: not a readable version record; skipped")
+                continue
+            key = (vehicle_id, int(record["version"]))
+            if key in have:
+                continue
+            created = _record_time(record, "created_at") or _mtime(path)
+            status = "superseded" if record.get("status_when_written") in ("published", "superseded") else "rejected"
+            con.execute("INSERT INTO coefficient_versions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                        [vehicle_id, key[1], status, json.dumps(record["document"], sort_keys=True),
+                         record.get("run_id"), record.get("input_key"), json.dumps(record.get("reasons") or []),
+                         created, created])
+            have.add(key)
+            touched.add(vehicle_id)
+            n_versions += 1
+        audit = _read_json(vehicle_dir / "audit.json")
+        if vehicle_id not in audited and isinstance(audit, dict):
+            for e in audit.get("entries") or []:
+                con.execute("INSERT INTO audit_log (acted_at, actor, action, vehicle_id, version, previous_version, "
+                            "reason) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                            [_record_time(e, "acted_at"), e["actor"], e["action"], vehicle_id, e["version"],
+                             e.get("previous_version"), e.get("reason")])
+                n_audit += 1
+            touched.add(vehicle_id)
+    # A published document whose version has no record (a store made before records existed).
+    for path in sorted((home / "published").glob("*.json")):
+        doc = _read_json(path)
+        vehicle_id = path.stem
+        if not isinstance(doc, dict) or doc.get("vehicle_id") != vehicle_id or not isinstance(doc.get("version"), int):
+            report.could_not.append(f"published/{path.name}: not a readable published document; skipped")
+            continue
+        if (vehicle_id, doc["version"]) not in have:
+            created = _parse_time(doc.get("created_at")) or _mtime(path)
+            con.execute("INSERT INTO coefficient_versions VALUES (?, ?, 'published', ?, ?, NULL, '[]', ?, ?)",
+                        [vehicle_id, doc["version"], json.dumps(doc, sort_keys=True), doc.get("run_id"), created,
+                         created])
+            have.add((vehicle_id, doc["version"]))
+            touched.add(vehicle_id)
+            n_versions += 1
+            report.could_not.append(f"{vehicle_id} version {doc['version']}: restored from its published document "
+                                    "only (no version record): its input key and reasons are unknown")
+    for vehicle_id in sorted(touched):
+        _settle_statuses(con, home, vehicle_id, report)
+    report.restored["versions from their records and published documents"] = n_versions
+    report.restored["audit entries from the audit files"] = n_audit
+
+
+def _settle_statuses(con, home: Path, vehicle_id: str, report: RepairReport) -> None:
+    """Exactly one published version per vehicle that had one: the published document's version
+    (what vehicles were served), else the last audited one; every other once-published version
+    superseded; status_changed_at from the audit."""
+    audit = con.execute("SELECT version, previous_version, acted_at FROM audit_log WHERE vehicle_id = ? ORDER BY id",
+                        [vehicle_id]).fetchall()
+    doc = _read_json(home / "published" / f"{vehicle_id}.json")
+    current = doc.get("version") if isinstance(doc, dict) else None
+    if current is None and audit:
+        current = audit[-1][0]
+    elif audit and audit[-1][0] != current:
+        report.could_not.append(f"{vehicle_id}: the audit ends on version {audit[-1][0]} but the published document "
+                                f"is version {current}; the published document is kept as the published version")
+    ever = {a[0] for a in audit} | {a[1] for a in audit if a[1] is not None}
+    for version, status, created in con.execute("SELECT version, status, created_at FROM coefficient_versions "
+                                                "WHERE vehicle_id = ?", [vehicle_id]).fetchall():
+        if version == current:
+            new = "published"
+        elif status in ("published", "superseded") or version in ever:
+            new = "superseded"
+        else:
+            new = "rejected"
+        changed = max([a[2] for a in audit if version in (a[0], a[1])], default=created)
+        con.execute("UPDATE coefficient_versions SET status = ?, status_changed_at = ? WHERE vehicle_id = ? "
+                    "AND version = ?", [new, changed, vehicle_id, version])
+
+
+def _restore_tokens(con, home: Path, report: RepairReport) -> None:
+    path = home / "auth" / "tokens.json"
+    snapshot = _read_json(path)
+    if not isinstance(snapshot, dict):
+        return
+    have = {r[0] for r in con.execute("SELECT secret_sha256 FROM tokens").fetchall()}
+    n = 0
+    for digest, t in sorted((snapshot.get("tokens") or {}).items()):
+        if digest in have:
+            continue
+        con.execute("INSERT INTO tokens VALUES (?, ?, ?, ?, ?, NULL, ?)",
+                    [t["token_id"], t["role"], t.get("vehicle_id"), digest, _mtime(path),
+                     "restored by magcal store repair"])
+        n += 1
+    report.restored["active tokens from the token snapshot"] = n
+
+
+def _restore_vehicles(con) -> None:
+    con.execute("INSERT INTO vehicles SELECT vehicle_id, min(first_at) FROM ("
+                "SELECT vehicle_id, ingested_at AS first_at FROM trials UNION ALL "
+                "SELECT vehicle_id, created_at FROM coefficient_versions UNION ALL "
+                "SELECT vehicle_id, created_at FROM calibration_runs) GROUP BY vehicle_id ON CONFLICT DO NOTHING")
+
+
+__all__ = ["Finding", "CheckReport", "RepairReport", "check_store", "repair_store", "SALVAGED_TABLES"]
