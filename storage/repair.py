@@ -26,6 +26,7 @@ import duckdb
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from storage import _faults
 from storage.catalog import CATALOG_FILE, CONFIG, Catalog, is_damage, migrate, transaction
 from storage.errors import StoreError
 from storage.ingest import DATA_FILE, read_trial_file_facts
@@ -313,8 +314,12 @@ def repair_store(home=None) -> RepairReport:
     if state == "readable" and check_store(home).ok:
         return RepairReport(str(home), state, repaired=False)
     report = RepairReport(str(home), state)
-    new_path = home / f"{temp_name('catalog-repair')}.duckdb"
+    (home / "tmp").mkdir(exist_ok=True)
+    new_path = home / "tmp" / temp_name("repair")  # same file system as the catalog: the swap is a rename
     with catalog._flock(fcntl.LOCK_EX):  # no other process reaches the catalog meanwhile
+        for leftover in (home / "tmp").glob("repair-*"):  # of a repair killed before its swap
+            if left_by_dead_writer(leftover.with_name(leftover.name.removesuffix(".wal"))):
+                leftover.unlink(missing_ok=True)
         state, why = _catalog_state(catalog)
         salvaged = _read_old_tables(catalog.path, report) if state == "readable" else {}
         if state == "readable" and len(salvaged) < len(SALVAGED_TABLES):
@@ -343,6 +348,7 @@ def repair_store(home=None) -> RepairReport:
             finally:
                 con.close()
             _fsync(new_path)
+            _faults.hook("repair_before_swap", home)
             if state != "missing":
                 stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
                 aside = home / f"{CATALOG_FILE}.{state}-{stamp}"

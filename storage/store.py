@@ -558,6 +558,7 @@ class Store:
             except BaseException:
                 remove_tree(final)
                 raise
+            _faults.hook("ingest_after_commit", self.home)
             (final / marker_name).unlink(missing_ok=True)
             return self._get_trial(con, trial_id, created=True)
 
