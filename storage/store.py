@@ -6,16 +6,21 @@ One directory (its *home*) holds everything::
     <home>/catalog.lock              the flock file every catalog access takes
     <home>/trials/vehicle=<id>/trial=<trial id>/part-0.parquet   trial data, written once
     <home>/published/<id>.json       the published SPEC §11 document of each vehicle
+    <home>/versions/<id>/v<N>.json   every coefficient version as created; audit.json its audit
     <home>/auth/tokens.json          hashes and roles of the active API tokens
-    <home>/tmp/                      staging of ingests in progress (same file system)
+    <home>/tmp/                      staging of ingests in progress, uploads (same file system)
 
-Crash safety: a trial is parsed, checked and written in ``tmp/`` with no lock held; then, under
-the exclusive catalog lock, its folder is renamed into ``trials/`` and its catalog row committed.
-A trial exists when its row exists; :meth:`Store.open` (under the same lock) removes any folder
-in ``trials/`` without a row and any staging folder of a dead process. A coefficient version is
+Crash safety: a trial is parsed, checked and written in ``tmp/`` with no lock held (its footer
+carries the catalog's facts); then, under the exclusive catalog lock, its folder is renamed into
+``trials/`` with a pending marker and its catalog row committed. A trial exists when its row
+exists. No file is removed because the catalog lacks a row: :meth:`Store.open` removes only the
+store's own leftovers of dead processes (staging folders, uploads, a trial folder still carrying
+a dead ingest's marker) and refuses a missing or empty catalog beside data (``magcal store
+repair`` rebuilds it, see :mod:`storage.repair`). A coefficient version is
 one transaction (number, insert, superseding); the published document file is written after the
-commit, atomically (temporary file, fsync, rename), and rewritten on open if a crash left it
-behind the catalog. The vehicles' hot path reads only that file.
+commit, atomically (temporary file, fsync, rename), with the version's record and the audit file,
+and rewritten on open if a crash left it behind the catalog. The vehicles' hot path reads only
+that file. Runs carry a lease their process renews (:mod:`storage.leases`).
 
 May import: calibration (types and constants), pyarrow, duckdb, numpy, the standard library.
 """
