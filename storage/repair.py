@@ -28,7 +28,7 @@ import pyarrow.parquet as pq
 
 from storage import _faults
 from storage.catalog import CATALOG_FILE, CONFIG, Catalog, is_damage, migrate, transaction
-from storage.errors import StoreError
+from storage.errors import CatalogMissingError, StoreError
 from storage.ingest import DATA_FILE, read_trial_file_facts
 from storage.paths import TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, resolve_home
 from storage.store import (DEFAULT_UNITS, PENDING_PREFIX, Store, _rows, audit_entry, left_by_dead_writer,
@@ -362,7 +362,11 @@ def repair_store(home=None) -> RepairReport:
         finally:
             new_path.unlink(missing_ok=True)
             new_path.with_name(new_path.name + ".wal").unlink(missing_ok=True)
-    Store.open(home)  # writes the version records, audit files, published documents and snapshot anew
+    try:
+        Store.open(home)  # writes the version records, audit files, published documents and snapshot anew
+    except CatalogMissingError:  # nothing could be catalogued from the files that are there
+        report.could_not.append("no trial, version or token could be recovered from the files: the store is "
+                                "not usable; restore it from a backup")
     return report
 
 
