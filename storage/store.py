@@ -278,9 +278,10 @@ def version_record(row: dict) -> dict:
 
 
 def audit_entry(row: dict) -> dict:
+    """One audit row as the audit file holds it (times as ISO text and exact µs since the epoch)."""
     return {"acted_at": _iso(row["acted_at"]), "acted_at_us": _epoch_us(row["acted_at"]), "actor": row["actor"],
-            "action": row["action"],
-            "version": row["version"], "previous_version": row["previous_version"], "reason": row["reason"]}
+            "action": row["action"], "version": row["version"], "previous_version": row["previous_version"],
+            "reason": row["reason"]}
 
 
 def audit_record(vehicle_id: str, rows: list[dict]) -> dict:
