@@ -242,6 +242,8 @@ def _check_trial_files(home: Path, folders: list[Path], snap: dict | None, repor
                 report.add("trial_facts_mismatch", f"{rel}/{DATA_FILE}",
                            f"the file's footer and the catalog row differ in {', '.join(differ)}")
     for rel, row in sorted(rows.items()):
+        if (home / rel / DATA_FILE).exists():  # committed while this check listed the folders: in flight
+            continue
         report.add("trial_row_without_file", f"{rel}/{DATA_FILE}", f"trial {row['trial_id']} of {row['vehicle_id']} "
                    "is catalogued but its file is missing; restore it from a backup")
 

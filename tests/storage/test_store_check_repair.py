@@ -183,3 +183,21 @@ def test_check_and_repair_of_a_folder_that_is_no_store_are_one_line_errors(tmp_p
         out = magcal(subprocess_env, "store", action, "--home", str(tmp_path / "nowhere"))
         assert out.returncode == 2 and out.stderr.strip() == f"magcal: error: there is no store at " \
                                                              f"{tmp_path / 'nowhere'}: check --home or MAGCAL_HOME"
+
+
+def test_check_while_another_process_ingests_reports_nothing(tmp_path, subprocess_env):
+    home = populated(tmp_path)
+    script = (f"import sys; sys.path[:0] = [{str(Path(__file__).parent)!r}]\n"
+              "from storage_helpers import trial_columns, write_csv\nfrom storage import Store\n"
+              f"store = Store.open({str(home)!r})\n"
+              "for i in range(12):\n"
+              f"    p = write_csv(__import__('pathlib').Path({str(tmp_path)!r}) / f'c{{i}}.csv', trial_columns(3000, seed=50 + i))\n"
+              "    store.ingest_file(p, vehicle_id='AUV-05', kind='mission')\n")
+    proc = subprocess.Popen([sys.executable, "-c", script], env=subprocess_env, stderr=subprocess.PIPE, text=True)
+    checks = []
+    while proc.poll() is None:
+        checks.append([f.line() for f in check_store(home).findings])
+    assert proc.wait() == 0, proc.stderr.read()
+    proc.stderr.close()
+    assert len(checks) >= 1 and all(found == [] for found in checks), [c for c in checks if c]
+    assert Store.open(home).list_trials(vehicle_id="AUV-05")[1] == 12 and check_store(home).ok
