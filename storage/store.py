@@ -6,16 +6,21 @@ One directory (its *home*) holds everything::
     <home>/catalog.lock              the flock file every catalog access takes
     <home>/trials/vehicle=<id>/trial=<trial id>/part-0.parquet   trial data, written once
     <home>/published/<id>.json       the published SPEC §11 document of each vehicle
+    <home>/versions/<id>/v<N>.json   every coefficient version as created; audit.json its audit
     <home>/auth/tokens.json          hashes and roles of the active API tokens
-    <home>/tmp/                      staging of ingests in progress (same file system)
+    <home>/tmp/                      staging of ingests in progress, uploads (same file system)
 
-Crash safety: a trial is parsed, checked and written in ``tmp/`` with no lock held; then, under
-the exclusive catalog lock, its folder is renamed into ``trials/`` and its catalog row committed.
-A trial exists when its row exists; :meth:`Store.open` (under the same lock) removes any folder
-in ``trials/`` without a row and any staging folder of a dead process. A coefficient version is
+Crash safety: a trial is parsed, checked and written in ``tmp/`` with no lock held (its footer
+carries the catalog's facts); then, under the exclusive catalog lock, its folder is renamed into
+``trials/`` with a pending marker and its catalog row committed. A trial exists when its row
+exists. No file is removed because the catalog lacks a row: :meth:`Store.open` removes only the
+store's own leftovers of dead processes (staging folders, uploads, a trial folder still carrying
+a dead ingest's marker) and refuses a missing or empty catalog beside data (``magcal store
+repair`` rebuilds it, see :mod:`storage.repair`). A coefficient version is
 one transaction (number, insert, superseding); the published document file is written after the
-commit, atomically (temporary file, fsync, rename), and rewritten on open if a crash left it
-behind the catalog. The vehicles' hot path reads only that file.
+commit, atomically (temporary file, fsync, rename), with the version's record and the audit file,
+and rewritten on open if a crash left it behind the catalog. The vehicles' hot path reads only
+that file. Runs carry a lease their process renews (:mod:`storage.leases`).
 
 May import: calibration (types and constants), pyarrow, duckdb, numpy, the standard library.
 """
@@ -43,9 +48,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from calibration.trial import TRIAL_KINDS, TrialData
-from storage import _faults
+from storage import _faults, leases
 from storage.catalog import Catalog, load_sql, migrate, transaction
-from storage.errors import ConflictError, InvalidDocumentError, NotFoundError, StoreError
+from storage.errors import (CatalogMissingError, ConflictError, InvalidDocumentError, NotFoundError,
+                            StoreError)
 from storage.ingest import DATA_FILE, StagedTrial, remove_tree, stage_file, stage_table
 from storage.paths import (check_run_id, check_trial_id, check_vehicle_id, inside, resolve_home,
                            safe_source_name)
@@ -61,6 +67,10 @@ TOKEN_PREFIX = "mc_"
 #: Age after which a staging folder of another host counts as abandoned [s].
 STALE_STAGING_S = 6 * 3600
 _HOST = re.sub(r"[^A-Za-z0-9.-]", "_", socket.gethostname())[:64] or "host"
+#: A trial folder carries ``.pending-<pid>@<host>`` from its rename into trials/ until its row is committed.
+PENDING_PREFIX = ".pending-"
+#: Names the store gives its own temporaries: ``<word>-<pid>[-<random>]@<host>`` (a leading dot allowed).
+_WRITER_NAME = re.compile(r"^\.?[a-z]+-(?P<pid>\d+)(?:-[0-9a-f]+)?@(?P<host>[A-Za-z0-9._-]+)$")
 
 
 # --------------------------------------------------------------------------------------------
@@ -169,6 +179,25 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
+def temp_name(word: str) -> str:
+    """A name for a temporary in ``<home>/tmp`` that says who writes it: ``<word>-<pid>-<random>@<host>``,
+    so :meth:`Store.open` can tell a live writer's file from a dead one's (see :func:`left_by_dead_writer`)."""
+    return f"{word}-{os.getpid()}-{secrets.token_hex(6)}@{_HOST}"
+
+
+def left_by_dead_writer(path: Path) -> bool:
+    """True when ``path`` is one of the store's own temporaries (named by :func:`temp_name` or the
+    pending marker) whose writer is gone: a dead process of this host, or — another host's
+    processes cannot be checked, nor can a name without a host — older than STALE_STAGING_S."""
+    m = _WRITER_NAME.match(path.name)
+    if m is not None and m["host"] == _HOST:
+        return not _pid_alive(int(m["pid"]))
+    try:
+        return time.time() - path.lstat().st_mtime > STALE_STAGING_S
+    except FileNotFoundError:
+        return False
+
+
 def hash_secret(secret: str) -> str:
     """The SHA-256 (hex) under which a token secret is stored and looked up."""
     return hashlib.sha256(secret.encode("utf-8")).hexdigest()
@@ -237,6 +266,67 @@ _TRIAL_COLUMNS_SQL = ("trial_id, vehicle_id, kind, start_time, end_time, n_rows,
                       "content_sha256, source_name, ingested_at, data_path, columns_present, metadata")
 
 
+VERSION_RECORD_FORMAT = "magcal.version/1"
+AUDIT_RECORD_FORMAT = "magcal.audit/1"
+
+
+def version_record(row: dict) -> dict:
+    """A coefficient version's record file (see :meth:`Store.version_record_path`) from its catalog row."""
+    return {"format": VERSION_RECORD_FORMAT, "vehicle_id": row["vehicle_id"], "version": int(row["version"]),
+            "document": json.loads(row["document"]), "run_id": row["run_id"], "input_key": row["input_key"],
+            "reasons": _loads(row["reasons"]), "created_at": _iso(row["created_at"]),
+            "created_at_us": _epoch_us(row["created_at"]), "status_when_written": row["status"]}
+
+
+def audit_entry(row: dict) -> dict:
+    """One audit row as the audit file holds it (times as ISO text and exact µs since the epoch)."""
+    return {"acted_at": _iso(row["acted_at"]), "acted_at_us": _epoch_us(row["acted_at"]), "actor": row["actor"],
+            "action": row["action"], "version": row["version"], "previous_version": row["previous_version"],
+            "reason": row["reason"]}
+
+
+def audit_record(vehicle_id: str, rows: list[dict]) -> dict:
+    """A vehicle's audit file (see :meth:`Store.audit_record_path`) from its audit rows, oldest first."""
+    return {"format": AUDIT_RECORD_FORMAT, "vehicle_id": vehicle_id, "entries": [audit_entry(r) for r in rows]}
+
+
+def _epoch_us(value: _dt.datetime) -> int:
+    """A catalog time as integer microseconds since the epoch (exact, unlike the ISO text)."""
+    return int((value - _dt.datetime(1970, 1, 1)) / _dt.timedelta(microseconds=1))
+
+
+def _file_facts(args: dict) -> dict:
+    """The catalog's facts of a trial being ingested, for its file's footer (storage.ingest.trial_file_facts)."""
+    return {"vehicle_id": args["vehicle_id"], "kind": args["kind"], "units": args["units"],
+            "source_name": args["source_name"], "ingested_at": _iso(args["ingested_at"]),
+            "ingested_at_us": _epoch_us(args["ingested_at"]),
+            "metadata": json.loads(args["metadata_json"])}
+
+
+def _lease_expiry(now: _dt.datetime) -> _dt.datetime:
+    return now + _dt.timedelta(seconds=leases.run_lease_s())
+
+
+def _abandoned_runs(con) -> list[dict]:
+    """Running runs whose process is gone, each ``{"run_id", "error"}`` with the reason in words."""
+    rows = con.execute("SELECT run_id, owner_host, owner_pid, lease_expires_at, created_at FROM calibration_runs "
+                       "WHERE status = 'running'").fetchall()
+    now = _now()
+    found = []
+    for run_id, host, pid, expires, created in rows:
+        if host == _HOST and pid is not None and pid != os.getpid() and not _pid_alive(pid):
+            why = f"its process {pid} on {host} is gone"
+        elif expires is not None and expires < now:
+            why = f"its lease ran out at {_iso(expires)} (process {pid} on {host} stopped renewing it)"
+        elif expires is None and (now - created).total_seconds() > leases.LEGACY_RUN_STALE_S:
+            why = f"it has no lease (started by an older magcal) and was still running after " \
+                  f"{leases.LEGACY_RUN_STALE_S / 3600:g} h"
+        else:
+            continue
+        found.append({"run_id": run_id, "error": f"abandoned: {why}; start the calibration again"})
+    return found
+
+
 def _micros_to_dt(micros: int) -> _dt.datetime:
     return _dt.datetime(1970, 1, 1) + _dt.timedelta(microseconds=int(micros))
 
@@ -270,50 +360,100 @@ class Store:
                 raise StoreError(f"cannot create the store folder {root / sub}: {e.strerror}; "
                                  "choose another --home or MAGCAL_HOME") from e
         store = cls(root)
+        with store._catalog.shared_lock():
+            store._refuse_missing_catalog()
         with store._catalog.exclusive() as con:
             migrate(con)
+            store._refuse_empty_catalog(con)
             store._recover(con)
         return store
+
+    def data_files(self) -> dict[str, int]:
+        """What the store holds outside the catalog: trial folders, published documents, version
+        records and active tokens in the snapshot (counts)."""
+        # A folder still carrying an ingest's pending marker is not data yet (see _recover).
+        trials = sum(1 for d in (self.home / "trials").glob("vehicle=*/trial=*")
+                     if not any(d.glob(PENDING_PREFIX + "*")))
+        published = sum(1 for _ in (self.home / "published").glob("*.json"))
+        versions = sum(1 for _ in (self.home / "versions").glob("*/v*.json"))
+        try:
+            tokens = len(json.loads(self.token_snapshot_path.read_bytes()).get("tokens") or {})
+        except (FileNotFoundError, ValueError, AttributeError):
+            tokens = 0
+        return {"trial folders": trials, "published documents": published, "version records": versions,
+                "active tokens": tokens}
+
+    def _data_description(self) -> str | None:
+        found = {k: n for k, n in self.data_files().items() if n}
+        return ", ".join(f"{n} {k}" for k, n in found.items()) or None
+
+    def _refuse_missing_catalog(self) -> None:
+        # Opening would create an empty catalog beside data it does not describe, and the
+        # recovery would then take that data for leftovers. Refuse, name the situation and the fix.
+        if self.catalog_path.exists():
+            return
+        held = self._data_description()
+        if held:
+            raise CatalogMissingError(
+                f"the store at {self.home} holds {held} but its catalog {self.catalog_path.name} is missing: run "
+                f"`magcal store repair --home {self.home}` to rebuild it from those files (or put the catalog "
+                "file back); nothing was changed")
+
+    def _refuse_empty_catalog(self, con) -> None:
+        counts = con.execute("SELECT (SELECT count(*) FROM trials) + (SELECT count(*) FROM coefficient_versions) "
+                             "+ (SELECT count(*) FROM tokens)").fetchone()[0]
+        if counts:
+            return
+        held = self._data_description()
+        if held:
+            raise CatalogMissingError(
+                f"the catalog {self.catalog_path} is empty but the store holds {held}: run `magcal store repair "
+                f"--home {self.home}` to rebuild it from those files; nothing was changed")
 
     @property
     def catalog_path(self) -> Path:
         return self._catalog.path
 
     def _recover(self, con) -> None:
-        # Staging folders of processes that died mid-ingest.
-        # A process id means something only on its own host (or container): staging folders of
-        # other hosts are left for STALE_STAGING_S, longer than any ingest takes.
+        # Only what the store itself left is removed, and only once its writer is gone: staging
+        # folders and uploads in tmp/ (named by temp_name) and trial folders still carrying the
+        # pending marker of a dead ingest. A file is never removed because the catalog lacks a
+        # row for it: that is a disagreement for `magcal store check` / `repair` to report and mend.
         for entry in (self.home / "tmp").iterdir():
-            name, _, host = entry.name.partition("@")
-            parts = name.split("-")
-            pid = int(parts[1]) if len(parts) > 2 and parts[1].isdigit() else None
-            if host == _HOST and pid is not None:
-                stale = not _pid_alive(pid)
-            else:
-                stale = time.time() - entry.stat().st_mtime > STALE_STAGING_S
-            if stale:
+            if left_by_dead_writer(entry):
                 remove_tree(entry) if entry.is_dir() else entry.unlink(missing_ok=True)
-        # Trial folders without a catalog row: renamed in, then the process died before COMMIT.
         known = {row[0] for row in con.execute("SELECT data_path FROM trials").fetchall()}
-        for vehicle_dir in (self.home / "trials").glob("vehicle=*"):
-            for trial_dir in vehicle_dir.glob("trial=*"):
-                if trial_dir.relative_to(self.home).as_posix() not in known:
-                    remove_tree(trial_dir)
+        for trial_dir in (self.home / "trials").glob(f"vehicle=*/trial=*"):
+            markers = list(trial_dir.glob(PENDING_PREFIX + "*"))
+            if not markers:
+                continue
+            if trial_dir.relative_to(self.home).as_posix() in known:  # committed; killed before the tidy-up
+                for marker in markers:
+                    marker.unlink(missing_ok=True)
+            elif all(left_by_dead_writer(m) for m in markers):  # renamed in, killed before COMMIT
+                remove_tree(trial_dir)
         for folder in ("published", "auth"):
             for stray in (self.home / folder).glob(".tmp-*"):
                 stray.unlink(missing_ok=True)
-        # Published documents and token snapshot behind the catalog.
+        # Published documents and token snapshot behind the catalog (a published file the catalog
+        # does not know is kept: `magcal store check` reports it).
         published = {row[0] for row in con.execute(
             "SELECT vehicle_id FROM coefficient_versions WHERE status = 'published'").fetchall()}
         for vehicle_id in published:
             self._materialise_published(con, vehicle_id, only_if_stale=True)
-        for path in (self.home / "published").glob("*.json"):
-            if path.stem not in published:
-                path.unlink(missing_ok=True)
         self._write_token_snapshot(con, only_if_stale=True)
+        # Version records and audit files behind the catalog (a crash after the commit, or a
+        # store made before they were written).
+        for vehicle_id, version in con.execute("SELECT vehicle_id, version FROM coefficient_versions").fetchall():
+            if not self.version_record_path(vehicle_id, version).exists():
+                self._write_version_record(con, vehicle_id, version)
+        for (vehicle_id,) in con.execute("SELECT DISTINCT vehicle_id FROM audit_log").fetchall():
+            self._write_audit_record(con, vehicle_id, only_if_stale=True)
+        with transaction(con):
+            self._mark_abandoned(con)
 
     def _staging_dir(self) -> Path:
-        path = self.home / "tmp" / f"ingest-{os.getpid()}-{secrets.token_hex(6)}@{_HOST}"
+        path = self.home / "tmp" / temp_name("ingest")
         path.mkdir(parents=True)
         return path
 
@@ -341,10 +481,11 @@ class Store:
         path = Path(path)
         label = safe_source_name(source_name) if source_name else str(path)
         args = self._ingest_args(vehicle_id, kind, units, metadata)
+        args["source_name"] = safe_source_name(source_name or path.name)
         staging = self._staging_dir()
         try:
-            staged = stage_file(path, label, staging)
-            return self._commit_trial(staged, source_name=safe_source_name(source_name or path.name), **args)
+            staged = stage_file(path, label, staging, _file_facts(args))
+            return self._commit_trial(staged, **args)
         finally:
             remove_tree(staging)
 
@@ -362,10 +503,11 @@ class Store:
         if content_hash is not None and not (isinstance(content_hash, str) and len(content_hash) >= 16
                                              and all(c in "0123456789abcdef" for c in content_hash)):
             raise StoreError(f"content_hash must be a lower-case hex digest, got {content_hash!r}")
+        args["source_name"] = safe_source_name(label)
         staging = self._staging_dir()
         try:
-            staged = stage_table(table, label, staging, content_hash)
-            return self._commit_trial(staged, source_name=safe_source_name(label), **args)
+            staged = stage_table(table, label, staging, content_hash, _file_facts(args))
+            return self._commit_trial(staged, **args)
         finally:
             remove_tree(staging)
 
@@ -380,10 +522,10 @@ class Store:
         if metadata is not None and not isinstance(metadata, dict):
             raise StoreError(f"metadata must be a dict, got {type(metadata).__name__}")
         return {"vehicle_id": vehicle_id, "kind": kind, "units": units.strip(),
-                "metadata_json": _dumps(metadata or {})}
+                "metadata_json": _dumps(metadata or {}), "ingested_at": _now()}
 
     def _commit_trial(self, staged: StagedTrial, *, vehicle_id: str, kind: str, units: str, source_name: str,
-                      metadata_json: str) -> TrialRecord:
+                      metadata_json: str, ingested_at: _dt.datetime) -> TrialRecord:
         trial_id = "t_" + staged.content_sha256[:16]
         rel = f"trials/vehicle={vehicle_id}/trial={trial_id}"
         final = inside(self.home, "trials", f"vehicle={vehicle_id}", f"trial={trial_id}")
@@ -403,23 +545,28 @@ class Store:
                         f"{record.kind!r}, not {kind!r}")
                 return record
             final.parent.mkdir(parents=True, exist_ok=True)
-            if final.exists():  # left by a process killed between rename and commit
+            if final.exists():  # the same bytes, left by a process killed between rename and commit
                 remove_tree(final)
+            marker_name = f"{PENDING_PREFIX}{os.getpid()}@{_HOST}"
+            (staged.staging_dir / marker_name).touch()
             os.rename(staged.staging_dir, final)
             _fsync_dir(final.parent)
-            now = _now()
             try:
                 _faults.hook("ingest_before_commit", self.home)
                 with transaction(con):
                     self._ensure_vehicle(con, vehicle_id)
                     con.execute(
-                        f"INSERT INTO trials ({_TRIAL_COLUMNS_SQL}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                        f"INSERT INTO trials ({_TRIAL_COLUMNS_SQL}, file_sha256) "
+                        "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                         [trial_id, vehicle_id, kind, _micros_to_dt(staged.start_us), _micros_to_dt(staged.end_us),
                          staged.n_rows, staged.site_lat_deg, staged.site_lon_deg, units, staged.content_sha256,
-                         source_name, now, rel, list(staged.columns_present), metadata_json])
+                         source_name, ingested_at, rel, list(staged.columns_present), metadata_json,
+                         staged.file_sha256])
             except BaseException:
                 remove_tree(final)
                 raise
+            _faults.hook("ingest_after_commit", self.home)
+            (final / marker_name).unlink(missing_ok=True)
             return self._get_trial(con, trial_id, created=True)
 
     # ---- trials ----------------------------------------------------------------------------
@@ -519,15 +666,67 @@ class Store:
     # ---- calibration runs ------------------------------------------------------------------
 
     def create_run(self, vehicle_id: str, inputs: dict, parameters: dict) -> str:
-        """Record a calibration run as 'running'; return its id."""
+        """Record a calibration run as 'running', owned by this process (see :mod:`storage.leases`:
+        its lease is renewed until the run finishes); return its id."""
         check_vehicle_id(vehicle_id)
         run_id = "run_" + uuid.uuid4().hex[:16]
+        now = _now()
         with self._catalog.exclusive() as con, transaction(con):
             self._ensure_vehicle(con, vehicle_id)
-            con.execute("INSERT INTO calibration_runs (run_id, vehicle_id, status, inputs, parameters, created_at) "
-                        "VALUES (?, ?, 'running', ?, ?, ?)",
-                        [run_id, vehicle_id, _dumps(inputs or {}), _dumps(parameters or {}), _now()])
+            con.execute("INSERT INTO calibration_runs (run_id, vehicle_id, status, inputs, parameters, created_at, "
+                        "owner_host, owner_pid, lease_expires_at) VALUES (?, ?, 'running', ?, ?, ?, ?, ?, ?)",
+                        [run_id, vehicle_id, _dumps(inputs or {}), _dumps(parameters or {}), now, _HOST,
+                         os.getpid(), _lease_expiry(now)])
+        leases.HEARTBEAT.hold(self, run_id)
         return run_id
+
+    def claim_run(self, run_id: str) -> None:
+        """Take over a running run created by another process (the API hands runs to workers):
+        this process now owns it and renews its lease. ConflictError if it is no longer running."""
+        check_run_id(run_id)
+        with self._catalog.exclusive() as con, transaction(con):
+            status = self._check_run_exists(con, run_id)
+            if status != "running":
+                raise ConflictError(f"run {run_id} is {status}, not running: it cannot be taken over")
+            self._own_run(con, run_id)
+        leases.HEARTBEAT.hold(self, run_id)
+
+    @staticmethod
+    def _own_run(con, run_id: str) -> bool:
+        """Make this process the owner of a running run and renew its lease; False if not running."""
+        return con.execute("UPDATE calibration_runs SET owner_host = ?, owner_pid = ?, lease_expires_at = ? "
+                           "WHERE run_id = ? AND status = 'running' RETURNING run_id",
+                           [_HOST, os.getpid(), _lease_expiry(_now()), run_id]).fetchone() is not None
+
+    def renew_run_leases(self, run_ids: list[str]) -> list[str]:
+        """Renew the leases of those of ``run_ids`` this process still owns and that still run;
+        return them (the heartbeat thread calls this)."""
+        if not run_ids:
+            return []
+        with self._catalog.exclusive() as con, transaction(con):
+            rows = con.execute("UPDATE calibration_runs SET lease_expires_at = ? WHERE status = 'running' "
+                               "AND owner_host = ? AND owner_pid = ? AND list_contains(?, run_id) RETURNING run_id",
+                               [_lease_expiry(_now()), _HOST, os.getpid(), list(run_ids)]).fetchall()
+        return [r[0] for r in rows]
+
+    def mark_abandoned_runs(self) -> list[dict]:
+        """Mark 'failed' every running run whose process is gone (a dead process of this host, or a
+        lease that ran out); return them as ``{"run_id", "error"}``. Cheap when there are none."""
+        with self._catalog.shared() as con:
+            if not _abandoned_runs(con):
+                return []
+        with self._catalog.exclusive() as con, transaction(con):
+            return self._mark_abandoned(con)
+
+    @staticmethod
+    def _mark_abandoned(con) -> list[dict]:
+        found = _abandoned_runs(con)
+        now = _now()
+        for run in found:
+            con.execute("UPDATE calibration_runs SET status = 'failed', error = ?, finished_at = ?, "
+                        "metrics = coalesce(metrics, '{}') WHERE run_id = ? AND status = 'running'",
+                        [run["error"], now, run["run_id"]])
+        return found
 
     def _check_run_exists(self, con, run_id: str) -> str:
         row = con.execute("SELECT status FROM calibration_runs WHERE run_id = ?", [run_id]).fetchone()
@@ -536,23 +735,30 @@ class Store:
         return row[0]
 
     def record_run_step(self, run_id: str, step: str, inputs: dict, outputs: dict, duration_s: float) -> None:
-        """Append one step (its inputs, outputs and duration [s]) to a run."""
+        """Append one step (its inputs, outputs and duration [s]) to a run; the process that
+        records into a running run owns it (and renews its lease) from then on."""
         check_run_id(run_id)
         with self._catalog.exclusive() as con, transaction(con):
             self._check_run_exists(con, run_id)
+            owned = self._own_run(con, run_id)
             con.execute("INSERT INTO run_steps SELECT ?, coalesce(max(seq), 0) + 1, ?, ?, ?, ?, ? "
                         "FROM run_steps WHERE run_id = ?",
                         [run_id, str(step), _dumps(inputs or {}), _dumps(outputs or {}), float(duration_s), _now(),
                          run_id])
+        if owned:
+            leases.HEARTBEAT.hold(self, run_id)
 
     def record_backstep_passes(self, run_id: str, passes: list[dict]) -> None:
         """Store every back-stepping pass of a run (replacing any recorded before), in order."""
         check_run_id(run_id)
         with self._catalog.exclusive() as con, transaction(con):
             self._check_run_exists(con, run_id)
+            owned = self._own_run(con, run_id)
             con.execute("DELETE FROM backstep_passes WHERE run_id = ?", [run_id])
             for i, p in enumerate(passes, start=1):
                 con.execute("INSERT INTO backstep_passes VALUES (?, ?, ?)", [run_id, i, _dumps(p)])
+        if owned:
+            leases.HEARTBEAT.hold(self, run_id)
 
     def finish_run(self, run_id: str, status: str, metrics: dict, gates: list[dict], error: str | None = None,
                    version: int | None = None) -> None:
@@ -574,6 +780,7 @@ class Store:
                 gate = _plain(gate)
                 con.execute("INSERT INTO gate_results VALUES (?, ?, ?, ?, ?)",
                             [run_id, i, str(gate.get("name", f"gate {i}")), gate.get("passed"), _dumps(gate)])
+        leases.HEARTBEAT.release(run_id)
 
     def get_run(self, run_id: str) -> dict:
         """A run with its steps, back-stepping passes and gate results."""
@@ -604,9 +811,11 @@ class Store:
 
     def list_runs(self, vehicle_id: str | None = None, since=None, until=None, status: str | None = None,
                   limit: int = 50, offset: int = 0) -> tuple[list[dict], int]:
-        """Runs, newest first; returns (page, total)."""
+        """Runs, newest first; returns (page, total). Runs whose process is gone are marked
+        failed first (:meth:`mark_abandoned_runs`), so 'running' means running."""
         if status is not None and status not in RUN_STATUSES:
             raise StoreError(f"run status must be one of {', '.join(RUN_STATUSES)}, got {status!r}")
+        self.mark_abandoned_runs()
         equal = {"vehicle_id": None if vehicle_id is None else check_vehicle_id(vehicle_id), "status": status}
         rows, total = self._page("calibration_runs", "*", equal, "created_at", since, until,
                                  "created_at DESC, run_id", limit, offset)
@@ -661,6 +870,9 @@ class Store:
                                 f"new version from run {run_id}" if run_id else "new version")
                 _faults.hook("publish_before_commit", self.home)
             _faults.hook("publish_after_commit", self.home)
+            self._write_version_record(con, vehicle_id, int(version))
+            if status == "published":
+                self._write_audit_record(con, vehicle_id)
             # Also repairs a file a crashed process left behind the catalog.
             self._materialise_published(con, vehicle_id, only_if_stale=status != "published")
         return stored
@@ -709,6 +921,7 @@ class Store:
                 self._audit(con, now, actor.strip(), action, vehicle_id, int(version), previous, reason.strip())
                 _faults.hook("publish_before_commit", self.home)
             _faults.hook("publish_after_commit", self.home)
+            self._write_audit_record(con, vehicle_id)
             self._materialise_published(con, vehicle_id)
             return self._served(self._version_row(con, vehicle_id, version))
 
@@ -790,6 +1003,29 @@ class Store:
             path.unlink(missing_ok=True)
             return
         data = json.dumps(self._served(rows[0]), sort_keys=True, indent=1).encode()
+        if only_if_stale and path.exists() and path.read_bytes() == data:
+            return
+        atomic_write_bytes(path, data)
+
+    # ---- version records: what a lost catalog's versions and audit are rebuilt from ---------
+
+    def version_record_path(self, vehicle_id: str, version: int) -> Path:
+        """``versions/<vehicle id>/v<NNNNNN>.json``: a version as created (document, run, inputs), immutable."""
+        return self.home / "versions" / check_vehicle_id(vehicle_id) / f"v{int(version):06d}.json"
+
+    def audit_record_path(self, vehicle_id: str) -> Path:
+        """``versions/<vehicle id>/audit.json``: the vehicle's publish / roll-back audit, oldest first."""
+        return self.home / "versions" / check_vehicle_id(vehicle_id) / "audit.json"
+
+    def _write_version_record(self, con, vehicle_id: str, version: int) -> None:
+        row = self._version_row(con, vehicle_id, version)
+        atomic_write_bytes(self.version_record_path(vehicle_id, version),
+                           json.dumps(version_record(row), sort_keys=True, indent=1).encode())
+
+    def _write_audit_record(self, con, vehicle_id: str, only_if_stale: bool = False) -> None:
+        rows = _rows(con.execute("SELECT * FROM audit_log WHERE vehicle_id = ? ORDER BY id", [vehicle_id]))
+        data = json.dumps(audit_record(vehicle_id, rows), sort_keys=True, indent=1).encode()
+        path = self.audit_record_path(vehicle_id)
         if only_if_stale and path.exists() and path.read_bytes() == data:
             return
         atomic_write_bytes(path, data)
