@@ -80,9 +80,15 @@ class PreconditionError(CliError, ValueError):
 # The store
 
 
+#: Folders only a store has: a home holding one of them is a store even when its catalog is
+#: missing (``Store.open`` then refuses with ``catalog_missing`` and the repair advice).
+STORE_FOLDERS = ("trials", "published", "versions", "auth")
+
+
 def store_exists(home: Path) -> bool:
-    """True when ``home`` holds a store (its catalog file)."""
-    return (Path(home) / CATALOG_FILE).is_file()
+    """True when ``home`` holds a store: its catalog file, or data folders a store writes."""
+    home = Path(home)
+    return (home / CATALOG_FILE).is_file() or any((home / name).is_dir() for name in STORE_FOLDERS)
 
 
 def open_existing_store(home: Path):
