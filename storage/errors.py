@@ -59,3 +59,24 @@ class InvalidIdentifierError(StoreError, ValueError):
 
 class InvalidDocumentError(StoreError, ValueError):
     """A coefficient document lacks a field a vehicle needs, or holds an impossible value."""
+
+
+class InvalidUnitsError(StoreError, ValueError):
+    """A units value is not one of the accepted spellings (see :mod:`storage.units`)."""
+
+    code = "invalid_units"
+
+
+class UnitsMismatchError(ConflictError):
+    """A calibration's trials are in units that cannot be fitted together (counts with a
+    physical unit, or the counts of two sensors); refused before any fit.
+
+    Attributes: ``units`` — the two units, ``trial_ids`` — the two trials.
+    """
+
+    code = "units_mismatch"
+
+    def __init__(self, message: str, *, units: tuple[str, str], trial_ids: tuple[str, str]):
+        super().__init__(message)
+        self.units = units
+        self.trial_ids = trial_ids

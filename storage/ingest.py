@@ -62,6 +62,8 @@ class StagedTrial:
     site_lat_deg: float | None
     site_lon_deg: float | None
     columns_present: tuple[str, ...]
+    #: Columns beyond the contract, kept in the stored Parquet: (name, Arrow type) in file order.
+    extra_columns: tuple[tuple[str, str], ...] = ()
 
     @property
     def data_file(self) -> Path:
@@ -72,8 +74,38 @@ class StagedTrial:
 # Column names
 
 
+#: Names an extra column cannot keep: the samples view and the hive layout add these.
+RESERVED_NAMES = ("vehicle", "trial", "vehicle_id", "trial_id")
+
+
+def stored_column_names(names) -> list[str]:
+    """The names columns are stored under: contract columns as they are; an extra column as it
+    is, except an empty name (a pandas index, a trailing comma) → ``unnamed_<position>`` and a
+    name the store itself adds (:data:`RESERVED_NAMES`) → ``<name>_src``."""
+    out = []
+    for i, name in enumerate(names):
+        name = name.strip() if isinstance(name, str) else str(name)
+        if not name:
+            name = f"unnamed_{i}"
+        elif name in RESERVED_NAMES:
+            name = f"{name}_src"
+        out.append(name)
+    return out
+
+
+def extra_column_names(names) -> list[str]:
+    """The stored names of the columns that are not in the contract, in file order."""
+    return [n for n in stored_column_names(names) if n not in TRIAL_COLUMNS]
+
+
 def check_column_names(names: list[str], label: str) -> None:
-    """Refuse duplicate, unknown (likely misspelled) and missing columns, naming them."""
+    """Refuse duplicate, miscapitalised and missing contract columns, naming them.
+
+    Columns beyond the contract are accepted (kept in the stored trial), except one that is a
+    contract column's name in other capitals while that column is absent (``mag_Y``): that is
+    a misspelling, not a channel of its own.
+    """
+    header, names = names, stored_column_names(names)
     seen = set()
     for name in names:
         if name in seen:
@@ -84,18 +116,19 @@ def check_column_names(names: list[str], label: str) -> None:
                           file=label, value=names[0][:80])
     if names and not seen & set(TRIAL_COLUMNS):
         raise IngestError("does not look like a trial log: its first line has none of the contract's columns "
-                          f"({', '.join(REQUIRED_COLUMNS)})", file=label, value=",".join(names)[:80])
+                          f"({', '.join(REQUIRED_COLUMNS)})", file=label, value=",".join(header)[:80])
     absent = [c for c in TRIAL_COLUMNS if c not in seen]
-    for name in names:
-        if name not in TRIAL_COLUMNS:
-            close = [c for c in absent if c.lower() == name.strip().lower()]
-            close = close or difflib.get_close_matches(name, absent, n=1, cutoff=0.6)
-            hint = f"did you mean {close[0]!r}?" if close else f"the contract's columns are {', '.join(TRIAL_COLUMNS)}"
-            raise IngestError("is not a column of the trial-log contract (SPEC §10)", file=label,
-                              column=name, hint=hint)
+    extras = [n for n in names if n not in TRIAL_COLUMNS]
+    for name in extras:
+        close = [c for c in absent if c.lower() == name.lower()]
+        if close:
+            raise IngestError("is a contract column's name in other capitals (SPEC §10)", file=label,
+                              column=name, hint=f"did you mean {close[0]!r}?")
     for name in REQUIRED_COLUMNS:
         if name not in seen:
-            hint = "the header has " + (", ".join(repr(n) for n in names) if names else "no columns")
+            close = difflib.get_close_matches(name, extras, n=1, cutoff=0.6)
+            hint = (f"is {close[0]!r} meant to be it?" if close else
+                    "the header has " + (", ".join(repr(n) for n in names) if names else "no columns"))
             raise IngestError("required column is missing", file=label, column=name, hint=hint)
 
 
@@ -162,11 +195,37 @@ def _time_column(arr: pa.Array, label: str, row_offset: int) -> pa.Array:
         return pa.array(np.where(mask, 0, micros).astype(np.int64), type=pa.int64(),
                         mask=mask if mask.any() else None).cast(TIME_TYPE)
     if pa.types.is_string(typ) or pa.types.is_large_string(typ):
-        return _cast_column(arr, "time", TIME_TYPE, label, row_offset)
+        return _text_times(arr, label, row_offset)
     if pa.types.is_null(typ):
         return pa.nulls(len(arr), TIME_TYPE)
     raise IngestError(f"has type {typ}; expected a timestamp or float seconds since the Unix epoch",
                       file=label, column="time")
+
+
+#: ISO-8601 times pyarrow parses natively into timestamp[ns]: up to 9 fractional digits, a zone
+#: of ``Z``, ``±hh``, ``±hh:mm`` or ``±hhmm``, or none; ``T`` or a space between date and time.
+NATIVE_TIME = re.compile(r"\d{4}-\d\d-\d\d[T ]\d\d:\d\d:\d\d(\.\d{1,9})?(?P<zone>Z|[+-]\d\d(:?\d\d)?)?")
+_ZONE_AT_END = r"(Z|[+-]\d\d(:?\d\d)?)$"
+
+
+def _text_times(arr: pa.Array, label: str, row_offset: int) -> pa.Array:
+    """ISO-8601 text as timestamp[us, UTC], in every form tools write: ``T`` or a space, any
+    number of fractional digits (beyond 9 — pyarrow's finest — they are cut), a zone of ``Z``,
+    ``±hh``, ``±hh:mm``, ``±hhmm`` or none (taken as UTC)."""
+    text = pc.utf8_trim_whitespace(arr)
+    text = pc.replace_substring_regex(text, r"(\.\d{9})\d+", r"\1")
+    zoned = pc.match_substring_regex(text, _ZONE_AT_END)
+    text = pc.if_else(zoned, text, pc.binary_join_element_wise(text, "Z", ""))
+    ns = pa.timestamp("ns", tz="UTC")
+    try:
+        times = pc.cast(text, ns)
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as e:
+        index = _first_failure(text, ns)
+        raise IngestError("is not a time", file=label, column="time",
+                          row=None if index is None else row_offset + index + 1,
+                          value=None if index is None else _py(arr[index]),
+                          hint="ISO-8601 such as 2021-06-01T14:00:00.25Z, or seconds since the Unix epoch") from e
+    return pc.cast(times, TIME_TYPE, safe=False)
 
 
 def _bool_column(arr: pa.Array, label: str, row_offset: int) -> pa.Array:
@@ -180,16 +239,22 @@ def _bool_column(arr: pa.Array, label: str, row_offset: int) -> pa.Array:
     return _cast_column(arr, "gps_valid", pa.bool_(), label, row_offset)
 
 
-def conform_batch(batch: pa.RecordBatch | pa.Table, label: str, row_offset: int) -> pa.RecordBatch:
-    """A batch with any column types, converted to :data:`storage.schema.TRIAL_SCHEMA`.
+def conform_batch(batch: pa.RecordBatch | pa.Table, label: str, row_offset: int,
+                  extra_types: dict | None = None) -> pa.RecordBatch:
+    """A batch with any column types, converted to :data:`storage.schema.TRIAL_SCHEMA`, followed
+    by the batch's columns beyond the contract (their stored names: :func:`stored_column_names`).
 
     Absent optional float columns become null; an absent ``gps_valid`` becomes "a GNSS course
     is present". NaN becomes null. Conversion failures name the column and first data row.
+    ``extra_types`` (stored name → Arrow type) casts the extra columns to the types the trial's
+    first batch gave them, so every batch of a trial has one schema.
     """
-    names = batch.schema.names
+    names = stored_column_names(batch.schema.names)
     n = batch.num_rows
+    extras = [(i, name) for i, name in enumerate(names) if name not in TRIAL_COLUMNS]
     if n == 0:
-        return pa.RecordBatch.from_pylist([], schema=_CONFORMED_SCHEMA)
+        fields = [pa.field(name, (extra_types or {}).get(name, batch.schema.field(i).type)) for i, name in extras]
+        return pa.RecordBatch.from_pylist([], schema=pa.schema(list(_CONFORMED_SCHEMA) + fields))
 
     def column(name):
         col = batch.column(names.index(name))
@@ -214,7 +279,25 @@ def conform_batch(batch: pa.RecordBatch | pa.Table, label: str, row_offset: int)
         valid = pc.is_valid(floats["gps_course_deg"][0])
     for name in TRIAL_COLUMNS[1:]:
         arrays.append(valid if name == "gps_valid" else floats[name][0])
-    return pa.RecordBatch.from_arrays(arrays, schema=_CONFORMED_SCHEMA)
+    if not extras:
+        return pa.RecordBatch.from_arrays(arrays, schema=_CONFORMED_SCHEMA)
+    fields = list(_CONFORMED_SCHEMA)
+    for i, name in extras:
+        arr = batch.column(i)
+        arr = arr.combine_chunks() if isinstance(arr, pa.ChunkedArray) else arr
+        typ = (extra_types or {}).get(name, arr.type)
+        if arr.type != typ:
+            try:
+                arr = pc.cast(arr, typ)
+            except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as e:
+                index = _first_failure(arr, typ)
+                raise IngestError(f"is not {typ} as in the first rows of this extra column", file=label, column=name,
+                                  row=None if index is None else row_offset + index + 1,
+                                  value=None if index is None else _py(arr[index]),
+                                  hint="write the column with one type throughout, or leave it out") from e
+        arrays.append(arr)
+        fields.append(pa.field(name, typ))
+    return pa.RecordBatch.from_arrays(arrays, schema=pa.schema(fields))
 
 
 # --------------------------------------------------------------------------------------------
@@ -267,7 +350,9 @@ class TrialChecker:
                 self.start_us = int(t[0])
             self.end_us = int(t[-1])
         self.n_rows += n
-        return pa.RecordBatch.from_arrays(batch.columns, schema=TRIAL_SCHEMA)
+        schema = TRIAL_SCHEMA if batch.num_columns == len(TRIAL_SCHEMA) else pa.schema(
+            list(TRIAL_SCHEMA) + list(batch.schema)[len(TRIAL_SCHEMA):])
+        return pa.RecordBatch.from_arrays(batch.columns, schema=schema)
 
     def finish(self) -> None:
         if self.n_rows == 0:
@@ -293,14 +378,19 @@ class _StagingWriter:
 
     def __init__(self, staging_dir: Path):
         self.path = staging_dir / DATA_FILE
-        # Floats gain nothing from dictionaries; statistics on time let DuckDB skip row groups.
-        self._writer = pq.ParquetWriter(self.path, TRIAL_SCHEMA, compression=COMPRESSION,
-                                        compression_level=COMPRESSION_LEVEL, use_dictionary=False,
-                                        write_statistics=["time"])
+        self._writer = None  # opened with the first batch's schema (the contract + any extra columns)
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="magcal-parquet")
         self._pending = None
 
+    def _open(self, schema: pa.Schema) -> None:
+        # Floats gain nothing from dictionaries; statistics on time let DuckDB skip row groups.
+        self._writer = pq.ParquetWriter(self.path, schema, compression=COMPRESSION,
+                                        compression_level=COMPRESSION_LEVEL, use_dictionary=False,
+                                        write_statistics=["time"])
+
     def write(self, batch: pa.RecordBatch) -> None:
+        if self._writer is None:
+            self._open(batch.schema)
         if self._pending is not None:
             self._pending.result()  # at most one batch in flight: memory stays bounded
         self._pending = self._pool.submit(self._writer.write_batch, batch)
@@ -311,13 +401,16 @@ class _StagingWriter:
                 self._pending.result()
         finally:
             self._pool.shutdown(wait=True)
+            if self._writer is None:
+                self._open(TRIAL_SCHEMA)
             self._writer.close()
         _fsync_file(self.path)
 
     def abort(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
         try:
-            self._writer.close()
+            if self._writer is not None:
+                self._writer.close()
         except Exception:  # the staging folder is removed anyway
             pass
 
@@ -336,11 +429,15 @@ def stage_batches(batches, label: str, staging_dir: Path, *, content_sha256=None
     checker = TrialChecker(label)
     writer = _StagingWriter(staging_dir)
     present: tuple[str, ...] = ()
+    extra_types = None
     try:
         for raw in batches:
             if not present:
                 present = tuple(c for c in TRIAL_COLUMNS if c in raw.schema.names)
-            writer.write(checker.check(conform_batch(raw, label, checker.n_rows)))
+            batch = checker.check(conform_batch(raw, label, checker.n_rows, extra_types))
+            if extra_types is None:
+                extra_types = {f.name: f.type for f in list(batch.schema)[len(TRIAL_SCHEMA):]}
+            writer.write(batch)
             _faults.hook("ingest_mid_write", staging_dir.parent.parent)
         checker.finish()
         writer.close()
@@ -349,7 +446,9 @@ def stage_batches(batches, label: str, staging_dir: Path, *, content_sha256=None
         raise
     digest = content_sha256() if callable(content_sha256) else content_sha256
     lat, lon = checker.site
-    return StagedTrial(staging_dir, digest, checker.n_rows, checker.start_us, checker.end_us, lat, lon, present)
+    extras = tuple((name, str(typ)) for name, typ in (extra_types or {}).items())
+    return StagedTrial(staging_dir, digest, checker.n_rows, checker.start_us, checker.end_us, lat, lon, present,
+                       extras)
 
 
 def _check_only(batches, label: str) -> TrialChecker:
@@ -398,9 +497,11 @@ class _CsvReader:
             raise IngestError("the first line (the header) is empty", file=self.label)
         names = [n.strip() for n in next(csv.reader([text]))]
         check_column_names(names, self.label)
-        return names, (len(head) if nl < 0 else nl + 1)
+        return stored_column_names(names), (len(head) if nl < 0 else nl + 1)
 
     def _time_type(self, first_line: bytes) -> pa.DataType:
+        """Float seconds, or the timestamp type pyarrow parses the first row's ISO form into
+        natively (fast); other text is read as strings and normalised (:func:`_text_times`)."""
         fields = next(csv.reader([first_line.decode("utf-8", "replace").rstrip("\r")]), [])
         value = fields[self.names.index("time")].strip() if len(fields) > self.names.index("time") else ""
         try:
@@ -408,9 +509,44 @@ class _CsvReader:
             return pa.float64()
         except ValueError:
             pass
-        if re.search(r"(Z|[+-]\d\d:?\d\d)$", value):
-            return TIME_TYPE
-        return pa.timestamp("us")  # an ISO time without zone is taken as UTC
+        native = NATIVE_TIME.fullmatch(value)
+        if native is None:
+            return pa.string()
+        # ns: the finest unit pyarrow parses (9 fractional digits); an ISO time without zone is UTC.
+        return pa.timestamp("ns", tz="UTC") if native.group("zone") else pa.timestamp("ns")
+
+    def _extra_types(self, chunk) -> dict:
+        """Types of the columns beyond the contract, inferred from the first chunk and then fixed
+        for the whole file: whole numbers below 2**53 and decimals → float64 (a later row may have
+        a fraction), larger whole numbers → int64, true/false → bool, anything else → text."""
+        extras = [n for n in self.names if n not in TRIAL_COLUMNS]
+        types = {}
+        forced = {}
+        while True:
+            read, convert = self._options(forced)
+            convert.include_columns = [n for n in extras if n not in types]
+            if not convert.include_columns:
+                return types
+            try:
+                sample = pcsv.read_csv(pa.BufferReader(pa.py_buffer(chunk)), read_options=read, convert_options=convert)
+            except pa.ArrowInvalid as e:
+                m = _COLUMN_ERROR.search(str(e))
+                if m is None or self.names[int(m.group(1))] in forced:
+                    raise IngestError(f"cannot be read as CSV: {e}", file=self.label) from e
+                forced[self.names[int(m.group(1))]] = pa.string()  # inference met mixed values: text
+                continue
+            for name in sample.column_names:
+                col, typ = sample.column(name), sample.schema.field(name).type
+                if pa.types.is_integer(typ):
+                    largest = pc.max(pc.abs_checked(col.cast(pa.int64()))).as_py()
+                    types[name] = pa.int64() if largest is not None and largest >= 2**53 else pa.float64()
+                elif pa.types.is_floating(typ) or pa.types.is_decimal(typ):
+                    types[name] = pa.float64()
+                elif pa.types.is_boolean(typ):
+                    types[name] = pa.bool_()
+                else:
+                    types[name] = pa.string()
+            return types
 
     def _options(self, types: dict) -> tuple:
         read = pcsv.ReadOptions(column_names=self.names, use_threads=True, block_size=4 << 20)
@@ -424,6 +560,12 @@ class _CsvReader:
         try:
             return pcsv.read_csv(pa.BufferReader(pa.py_buffer(chunk)), read_options=read, convert_options=convert)
         except pa.ArrowInvalid as e:
+            m = _COLUMN_ERROR.search(str(e))
+            if m and self.names[int(m.group(1))] == "time" and self.types["time"] != pa.string() \
+                    and not pa.types.is_floating(self.types["time"]):
+                # A time in another ISO form than the first row's: read the times as text from now on.
+                self.types["time"] = pa.string()
+                return self._parse(chunk, row_offset)
             self._explain(chunk, row_offset, e)
 
     def _explain(self, chunk: bytes, row_offset: int, error: Exception):
@@ -443,7 +585,8 @@ class _CsvReader:
             if index is None and strings is not None:
                 found = pc.index(strings, m.group(3)).as_py()
                 index = found if found >= 0 else None
-            what = "a number" if name in FLOAT_COLUMNS else "a boolean" if name == "gps_valid" else "a time"
+            what = ("a number" if name in FLOAT_COLUMNS else "a boolean" if name == "gps_valid" else
+                    "a time" if name == "time" else f"{self.types[name]} as in the first rows of this extra column")
             raise IngestError(f"is not {what}", file=self.label, column=name,
                               row=None if index is None else row_offset + index + 1,
                               value=m.group(3)) from error
@@ -472,19 +615,20 @@ class _CsvReader:
         return None, None
 
     def batches(self):
-        with open(self.path, "rb") as f:
-            head = f.read(self.chunk_bytes)
+        with _open_csv_bytes(self.path, self.label) as f:
+            head = _read(f, self.chunk_bytes, self.label)
             self.hasher.update(head)
             self.names, start = self._header(head)
             pending = head[start:]
             first_nl = pending.find(b"\n")
-            self.types = {n: (pa.bool_() if n == "gps_valid" else pa.float64()) for n in self.names}
+            self.types = {n: (pa.bool_() if n == "gps_valid" else pa.float64()) for n in self.names if n in TRIAL_COLUMNS}
             self.types["time"] = self._time_type(pending if first_nl < 0 else pending[:first_nl])
+            typed_extras = False
             rows = 0
             eof = False
             while True:
                 if not eof:
-                    more = f.read(self.chunk_bytes)
+                    more = _read(f, self.chunk_bytes, self.label)
                     self.hasher.update(more)
                     eof = not more
                     buf = pending + more if pending and more else (more or pending)
@@ -504,11 +648,45 @@ class _CsvReader:
                 if _has_text(chunk):
                     if buf.find(b"\x00", 0, len(chunk)) >= 0:
                         self._fail_not_csv(f"binary NUL bytes after data row {rows}")
+                    if not typed_extras:
+                        self.types.update(self._extra_types(chunk))
+                        typed_extras = True
                     table = self._parse(chunk, rows)
                     rows += table.num_rows
                     yield table  # one piece per chunk: its write overlaps the next chunk's parse
                 if eof:
                     break
+
+
+#: First bytes of the compressed CSV files read (also told by the name: .gz, .zst, .zstd).
+COMPRESSION_MAGIC = {b"\x1f\x8b": "gzip", b"\x28\xb5\x2f\xfd": "zstd"}
+COMPRESSION_SUFFIXES = {".gz": "gzip", ".gzip": "gzip", ".zst": "zstd", ".zstd": "zstd"}
+
+
+def csv_compression(path: Path, name: str | None = None) -> str | None:
+    """'gzip', 'zstd' or None for a CSV file: by its first bytes, else by its name's extension."""
+    with open(path, "rb") as f:
+        head = f.read(4)
+    for magic, codec in COMPRESSION_MAGIC.items():
+        if head.startswith(magic):
+            return codec
+    return COMPRESSION_SUFFIXES.get(Path(name or path.name).suffix.lower())
+
+
+def _open_csv_bytes(path: Path, label: str):
+    """A binary stream of the CSV text: the file itself, or its decompression (gzip, zstd)."""
+    codec = csv_compression(path, label)
+    if codec is None:
+        return open(path, "rb")
+    return pa.CompressedInputStream(pa.OSFile(str(path), "rb"), codec)
+
+
+def _read(f, n: int, label: str) -> bytes:
+    try:
+        data = f.read(n)
+    except (OSError, pa.ArrowException) as e:
+        raise IngestError(f"is a damaged compressed file ({e}); copy it again", file=label) from e
+    return data.to_pybytes() if isinstance(data, pa.Buffer) else data
 
 
 def _has_text(view: memoryview) -> bool:

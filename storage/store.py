@@ -50,8 +50,8 @@ from storage.ingest import DATA_FILE, StagedTrial, remove_tree, stage_file, stag
 from storage.paths import (check_run_id, check_trial_id, check_vehicle_id, inside, resolve_home,
                            safe_source_name)
 from storage.schema import TRIAL_SCHEMA
+from storage.units import DEFAULT_UNITS, parse_units, stored_units
 
-DEFAULT_UNITS = "sensor units"
 VERSION_STATUSES = ("published", "rejected", "superseded")
 RUN_STATUSES = ("running", "succeeded", "rejected", "failed")
 FINAL_RUN_STATUSES = ("succeeded", "rejected", "failed")
@@ -226,7 +226,7 @@ class TrialRecord:
         return cls(trial_id=row["trial_id"], vehicle_id=row["vehicle_id"], kind=row["kind"],
                    start_time=_iso(row["start_time"]), end_time=_iso(row["end_time"]),
                    n_rows=int(row["n_rows"]), site_lat_deg=row["site_lat_deg"], site_lon_deg=row["site_lon_deg"],
-                   units=row["units"], content_sha256=row["content_sha256"], source_name=row["source_name"],
+                   units=str(stored_units(row["units"])), content_sha256=row["content_sha256"], source_name=row["source_name"],
                    ingested_at=_iso(row["ingested_at"]), data_path=row["data_path"],
                    columns_present=tuple(row["columns_present"] or ()), metadata=_loads(row["metadata"]) or {},
                    created=created)
@@ -330,7 +330,9 @@ class Store:
         path : the file to read (a server's upload temporary, a CLI argument)
         vehicle_id : the vehicle the log belongs to (see :func:`storage.paths.check_vehicle_id`)
         kind : one of ``calibration.trial.TRIAL_KINDS``
-        units : the sensor units of mag_x/y/z, recorded with the trial [default "sensor units"]
+        units : the units of mag_x/y/z, recorded with the trial: ``counts`` (a sensor's own units,
+            the default), ``counts:<sensor>``, ``nT``, ``uT``/``µT``, ``mG`` or ``G`` (see
+            :mod:`storage.units`); the numbers are stored as logged and converted to nT on load
         source_name : the name the user knows the file by (messages and catalog; never a path)
         metadata : extra JSON-able facts about the trial (for example onboard compass offsets)
 
@@ -373,16 +375,13 @@ class Store:
         check_vehicle_id(vehicle_id)
         if kind not in TRIAL_KINDS:
             raise StoreError(f"trial kind must be one of {', '.join(TRIAL_KINDS)}, got {kind!r}")
-        units = DEFAULT_UNITS if units is None else units
-        if not isinstance(units, str) or not units.strip() or len(units) > 32 or not units.isprintable():
-            raise StoreError(f"units must be a short printable text such as 'mG' or 'counts', got {units!r}")
+        units = str(parse_units(DEFAULT_UNITS if units is None else units))
         if metadata is not None and not isinstance(metadata, dict):
             raise StoreError(f"metadata must be a dict, got {type(metadata).__name__}")
-        return {"vehicle_id": vehicle_id, "kind": kind, "units": units.strip(),
-                "metadata_json": _dumps(metadata or {})}
+        return {"vehicle_id": vehicle_id, "kind": kind, "units": units, "metadata": dict(metadata or {})}
 
     def _commit_trial(self, staged: StagedTrial, *, vehicle_id: str, kind: str, units: str, source_name: str,
-                      metadata_json: str) -> TrialRecord:
+                      metadata: dict) -> TrialRecord:
         trial_id = "t_" + staged.content_sha256[:16]
         rel = f"trials/vehicle={vehicle_id}/trial={trial_id}"
         final = inside(self.home, "trials", f"vehicle={vehicle_id}", f"trial={trial_id}")
@@ -400,7 +399,15 @@ class Store:
                     raise ConflictError(
                         f"{source_name}: the same file is already stored as trial {record.trial_id} of kind "
                         f"{record.kind!r}, not {kind!r}")
+                if record.units != units:
+                    raise ConflictError(
+                        f"{source_name}: the same file is already stored as trial {record.trial_id} in {record.units}, "
+                        f"not {units}; a log's units do not change — check --units")
                 return record
+            if staged.extra_columns:
+                # Listed for people and for later checks of specific channels; kept in the Parquet.
+                metadata = dict(metadata, extra_columns=[{"name": n, "type": t} for n, t in staged.extra_columns])
+            metadata_json = _dumps(metadata)
             final.parent.mkdir(parents=True, exist_ok=True)
             if final.exists():  # left by a process killed between rename and commit
                 remove_tree(final)
@@ -478,9 +485,15 @@ class Store:
                              "restore the trials/ folder from a backup") from e
 
     def load_trial(self, trial_id: str) -> TrialData:
-        """A trial as :class:`calibration.trial.TrialData` (nulls become NaN, or False for gps_valid)."""
+        """A trial as :class:`calibration.trial.TrialData` (nulls become NaN, or False for gps_valid).
+
+        The one road from the store to the numerics: ``mag`` in a physical unit is converted to
+        nT here by its exact factor (``units`` is then ``"nT"``); counts stay as stored.
+        """
         record = self.get_trial(trial_id)
         table = self.trial_table(trial_id)
+        units = stored_units(record.units)
+        factor = units.nT_per_unit
         columns = {}
         for name in TRIAL_SCHEMA.names:
             col = table.column(name)
@@ -488,9 +501,11 @@ class Store:
                 columns[name] = col.cast(pa.int64()).to_numpy() / 1e6
             elif name == "gps_valid":
                 columns[name] = col.fill_null(False).to_numpy()
+            elif name in ("mag_x", "mag_y", "mag_z") and factor is not None and factor != 1.0:
+                columns[name] = col.to_numpy() * factor
             else:
                 columns[name] = col.to_numpy()
-        trial = TrialData.from_columns(columns, units=record.units, kind=record.kind, trial_id=trial_id)
+        trial = TrialData.from_columns(columns, units=units.fitted_units, kind=record.kind, trial_id=trial_id)
         return dataclasses.replace(trial, extra=dict(record.metadata))
 
     def latest_trial_set(self, vehicle_id: str) -> dict[str, str]:
@@ -864,14 +879,17 @@ class Store:
         """Run read-only SQL over the catalog and a view ``samples`` of every catalogued trial's
         rows (the contract's columns plus ``vehicle_id`` and ``trial_id``); returns an Arrow table."""
         with self._catalog.shared() as con:
-            paths = [r[0] for r in con.execute("SELECT data_path FROM trials ORDER BY trial_id").fetchall()]
-            con.execute(self._samples_view_sql(paths))
+            rows = con.execute("SELECT data_path, json_exists(metadata, '$.extra_columns') FROM trials "
+                               "ORDER BY trial_id").fetchall()
+            con.execute(self._samples_view_sql([r[0] for r in rows], extra_columns=any(r[1] for r in rows)))
             try:
                 return con.sql(query, params=params).to_arrow_table()
             except duckdb.Error as e:  # the caller's query, not the store, is at fault
                 raise StoreError(f"query failed: {str(e).splitlines()[0]}") from e
 
-    def _samples_view_sql(self, data_paths: list[str]) -> str:
+    def _samples_view_sql(self, data_paths: list[str], extra_columns: bool = False) -> str:
+        """The ``samples`` view: the contract's columns, then (when any trial has them) every
+        extra column of any trial by name, null in the trials without it."""
         columns = ", ".join(f'"{n}"' for n in TRIAL_SCHEMA.names)
         if not data_paths:
             typed = ", ".join(f"CAST(NULL AS {'TIMESTAMPTZ' if n == 'time' else 'BOOLEAN' if n == 'gps_valid' else 'DOUBLE'}) AS \"{n}\""
@@ -879,8 +897,12 @@ class Store:
             return (f"CREATE OR REPLACE TEMP VIEW samples AS SELECT CAST(NULL AS VARCHAR) AS vehicle_id, "
                     f"CAST(NULL AS VARCHAR) AS trial_id, {typed} WHERE false")
         files = ", ".join("'" + str(self.home / p / DATA_FILE).replace("'", "''") + "'" for p in data_paths)
-        return (f"CREATE OR REPLACE TEMP VIEW samples AS SELECT vehicle AS vehicle_id, trial AS trial_id, {columns} "
-                f"FROM read_parquet([{files}], hive_partitioning = true, "
+        extras, union = "", ""
+        if extra_columns:  # reading every file's schema costs a little: only when there is something to union
+            extras = f", * EXCLUDE (vehicle, trial, {columns})"
+            union = "union_by_name = true, "
+        return (f"CREATE OR REPLACE TEMP VIEW samples AS SELECT vehicle AS vehicle_id, trial AS trial_id, {columns}"
+                f"{extras} FROM read_parquet([{files}], hive_partitioning = true, {union}"
                 "hive_types = {'vehicle': VARCHAR, 'trial': VARCHAR})")
 
     def snapshot_catalog(self, dest: str | os.PathLike) -> Path:

@@ -21,9 +21,10 @@ def test_csv_round_trip(store, tmp_path):
     assert rec.start_time == "2021-06-01T10:00:00.000Z" and rec.end_time == "2021-06-01T10:00:29.900Z"
     assert rec.site_lat_deg == pytest.approx(np.mean(cols["lat_deg"]))
     trial = store.load_trial(rec.trial_id)
-    assert trial.n_samples == 300 and trial.units == "mG" and trial.trial_id == rec.trial_id
+    # Stored as logged (mG), handed to the numerics in nT (1 mG = 100 nT).
+    assert trial.n_samples == 300 and trial.units == "nT" and trial.trial_id == rec.trial_id
     np.testing.assert_allclose(trial.time_s, cols["time"], rtol=0, atol=1e-6)
-    np.testing.assert_allclose(trial.mag[:, 1], cols["mag_y"])
+    np.testing.assert_allclose(trial.mag[:, 1], cols["mag_y"] * 100)
     # gps_valid was absent: derived as "a course is present", like TrialData.from_columns.
     np.testing.assert_array_equal(trial.gps_valid, np.isfinite(cols["gps_course_deg"]))
     assert np.isnan(trial.depth_m).all()
@@ -130,8 +131,8 @@ def test_ingest_table_with_metadata_and_hash(store):
 
 def test_units_default_and_refusal(store, tmp_path):
     path = write_csv(tmp_path / "a.csv", trial_columns(20))
-    assert store.ingest_file(path, vehicle_id="AUV-01", kind="calibration").units == "sensor units"
-    with pytest.raises(Exception, match="units must be"):
+    assert store.ingest_file(path, vehicle_id="AUV-01", kind="calibration").units == "counts"
+    with pytest.raises(Exception, match="units '' are not one of"):
         store.ingest_file(path, vehicle_id="AUV-01", kind="calibration", units="")
     with pytest.raises(Exception, match="trial kind must be one of"):
         store.ingest_file(path, vehicle_id="AUV-01", kind="spin")

@@ -210,8 +210,10 @@ def test_bin_ingests_to_the_contract_columns_units_and_rows(store, tmp_path, spi
     table = store.trial_table(rec.trial_id)
     assert table.schema.equals(TRIAL_SCHEMA)
     trial = store.load_trial(rec.trial_id)
-    # Sensor output recovered: logged - offsets, within the int16 rounding of the log.
-    np.testing.assert_allclose(trial.mag, spin.trial.mag[rows], atol=0.51)
+    # Sensor output recovered: logged - offsets, within the int16 rounding of the log (stored in
+    # mG, handed to the numerics in nT: 1 mG = 100 nT).
+    assert trial.units == "nT"
+    np.testing.assert_allclose(trial.mag / 100, spin.trial.mag[rows], atol=0.51)
     # Time from GPS week/ms, to the µs the writer rounded to.
     np.testing.assert_allclose(trial.time_s, spin.trial.time_s[rows], atol=1e-5)
     # Attitude interpolated from ATT half a sample away: within the motion over 50 ms.
@@ -235,9 +237,9 @@ def test_bin_ingests_to_the_contract_columns_units_and_rows(store, tmp_path, spi
 def test_bin_fitted_bias_matches_the_truth_and_the_onboard_offsets(store, tmp_path, spin):
     rec = ingest_path(store, write_bin(tmp_path / "spin.bin", spin), vehicle_id="ROV-01", kind="calibration")
     trial = store.load_trial(rec.trial_id)
-    fit = sphere_fit(trial.mag, reference_for_trial(trial).total_nT)
-    np.testing.assert_allclose(fit.bias, TRUTH.bias, atol=2.0)
-    np.testing.assert_allclose(fit.bias, rec.metadata["onboard_bias_equivalent_mG"], atol=10.0)
+    fit = sphere_fit(trial.mag, reference_for_trial(trial).total_nT)  # in nT: 100 per mG
+    np.testing.assert_allclose(fit.bias / 100, TRUTH.bias, atol=2.0)
+    np.testing.assert_allclose(fit.bias / 100, rec.metadata["onboard_bias_equivalent_mG"], atol=10.0)
 
 
 def test_compass_option_picks_the_instance_and_undoes_matrix_and_motor(tmp_path, spin):
@@ -384,7 +386,7 @@ def test_tlog_ingests_to_the_contract_columns_units_and_rows(store, tmp_path, sp
     rows = mag_rows(spin)
     assert rec.created and rec.units == "mG" and rec.n_rows == rows.size
     trial = store.load_trial(rec.trial_id)
-    np.testing.assert_allclose(trial.mag, spin.trial.mag[rows], atol=0.51)
+    np.testing.assert_allclose(trial.mag / 100, spin.trial.mag[rows], atol=0.51)  # mG stored, nT loaded
     np.testing.assert_allclose(trial.time_s, spin.trial.time_s[rows], atol=2e-3)  # SYSTEM_TIME is in ms
     assert np.nanmax(np.abs(trial.roll_deg - spin.trial.roll_deg[rows])) < 0.5
     assert trial.gps_valid.mean() > 0.95 and np.isnan(trial.gps_course_deg).all()  # cog 65535 = unknown
