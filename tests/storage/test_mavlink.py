@@ -238,8 +238,8 @@ def test_bin_fitted_bias_matches_the_truth_and_the_onboard_offsets(store, tmp_pa
     rec = ingest_path(store, write_bin(tmp_path / "spin.bin", spin), vehicle_id="ROV-01", kind="calibration")
     trial = store.load_trial(rec.trial_id)
     fit = sphere_fit(trial.mag, reference_for_trial(trial).total_nT)  # in nT: 100 per mG
-    np.testing.assert_allclose(fit.bias / 100, TRUTH.bias, atol=2.0)
-    np.testing.assert_allclose(fit.bias / 100, rec.metadata["onboard_bias_equivalent_mG"], atol=10.0)
+    np.testing.assert_allclose(np.asarray(fit.bias) / 100, TRUTH.bias, atol=2.0)
+    np.testing.assert_allclose(np.asarray(fit.bias) / 100, rec.metadata["onboard_bias_equivalent_mG"], atol=10.0)
 
 
 def test_compass_option_picks_the_instance_and_undoes_matrix_and_motor(tmp_path, spin):
