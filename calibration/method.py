@@ -137,9 +137,15 @@ def quality_section(sphere: SphereStep, backstep: BackstepStep, swing: SwingFit,
 
 
 def coefficient_document(*, vehicle_id: str, coefficients: CoefficientSet, reference: ReferenceField,
-                         quality: dict, trials: dict) -> dict:
-    """Assemble a SPEC §11 document (the store adds version, status and created_at)."""
+                         quality: dict, trials: dict, raw_units: str | None = None) -> dict:
+    """Assemble a SPEC §11 document (the store adds version, status and created_at).
+
+    raw_units : the units of the raw readings the coefficients apply to — the trials' units as
+        fitted (``nT`` for any physical unit, or ``counts``); recorded as ``raw_units`` when given.
+    """
     doc = {"vehicle_id": vehicle_id}
+    if raw_units is not None:
+        doc["raw_units"] = raw_units
     doc.update(coefficients.to_document_fields())
     doc["reference_field"] = reference.to_dict()
     doc["quality"] = quality

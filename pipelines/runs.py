@@ -14,6 +14,7 @@ import json
 
 from calibration.method import CalibrationSettings
 from pipelines.settings import get_settings
+from storage.units import check_trial_units
 
 CALIBRATION_KINDS = ("calibration", "out_and_back", "validation")
 
@@ -21,7 +22,10 @@ CALIBRATION_KINDS = ("calibration", "out_and_back", "validation")
 def resolve_trials(store, vehicle_id: str, calibration: str | None = None, out_and_back: str | None = None,
                    validation: str | None = None) -> dict[str, str]:
     """The trials to use: those given, the rest from the vehicle's latest complete set; each
-    checked to exist, belong to the vehicle and be of its kind."""
+    checked to exist, belong to the vehicle and be of its kind, and all of them checked to be in
+    units one fit can combine (:func:`storage.units.check_trial_units`: no counts with a physical
+    unit, no two sensors' counts) — before any fit, for the CLI, the API and the automatic
+    processing alike."""
     given = {"calibration": calibration, "out_and_back": out_and_back, "validation": validation}
     chosen = {k: v for k, v in given.items() if v is not None}
     if "calibration" not in chosen or "out_and_back" not in chosen:
@@ -30,12 +34,15 @@ def resolve_trials(store, vehicle_id: str, calibration: str | None = None, out_a
             chosen.setdefault(kind, latest[kind])
         if validation is None and "validation" in latest:
             chosen["validation"] = latest["validation"]
+    records = {}
     for kind, trial_id in chosen.items():
         record = store.get_trial(trial_id)
         if record.vehicle_id != vehicle_id:
             raise ValueError(f"trial {trial_id} belongs to vehicle {record.vehicle_id}, not {vehicle_id}")
         if record.kind != kind:
             raise ValueError(f"trial {trial_id} is a {record.kind} trial, not a {kind} trial")
+        records[kind] = record
+    check_trial_units(records)
     return chosen
 
 

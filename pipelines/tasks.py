@@ -357,7 +357,8 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
         if choice is not None:
             quality["model_choice"] = choice.to_dict()
         document = coefficient_document(vehicle_id=vehicle_id, coefficients=coefficients, reference=backstep.reference,
-                                        quality=quality, trials=trials)
+                                        quality=quality, trials=trials,
+                                        raw_units=fitted_units(open_store(home), trials))
         document["run_id"] = run_id
         passed = all(g.passed for g in gates)
         reasons = [f"{g.name}: {g.reason}" for g in gates if not g.passed]
@@ -393,6 +394,13 @@ def store_refusal_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
     get_run_logger().warning("run %s rejected at %s: %s", run_id, step, error)
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": "rejected",
             "reasons": [reason], "document": stored, "reused": False}
+
+
+def fitted_units(store: Store, trials: dict) -> str:
+    """The units the fit worked in — ``nT`` for trials in physical units, else their counts —
+    which the coefficient document records as ``raw_units``."""
+    from storage.units import check_trial_units
+    return check_trial_units({kind: store.get_trial(trial_id) for kind, trial_id in trials.items()})
 
 
 def home_str(home) -> str:

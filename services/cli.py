@@ -352,7 +352,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file")
     p.add_argument("--vehicle", required=True)
     p.add_argument("--kind", required=True, choices=("calibration", "out_and_back", "validation", "mission"))
-    p.add_argument("--units", help="sensor units of mag_x/y/z (e.g. mG, counts)")
+    p.add_argument("--units", metavar="UNITS",
+                   help="units of mag_x/y/z: counts (the sensor's own, the default; counts:SENSOR names the "
+                        "sensor), nT, uT (or µT), mG or G; ArduPilot logs are mG")
     p.add_argument("--compass", type=int, help="compass instance of an ArduPilot log, 0-based (default: the first)")
     p.add_argument("--process", action="store_true",
                    help="then process it as a landed log would be (calibrate / drift check; runs Prefect)")

@@ -22,7 +22,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from storage.errors import (ConflictError, IngestError, InvalidDocumentError, InvalidIdentifierError,
-                            NotFoundError, StoreError)
+                            InvalidUnitsError, NotFoundError, StoreError)
 
 log = logging.getLogger("magcal.api")
 
@@ -127,7 +127,7 @@ async def _store(request: Request, exc: StoreError):
         status = 404
     elif isinstance(exc, ConflictError):
         status = 409
-    elif isinstance(exc, (IngestError, InvalidIdentifierError, InvalidDocumentError)):
+    elif isinstance(exc, (IngestError, InvalidIdentifierError, InvalidDocumentError, InvalidUnitsError)):
         status = 422
     else:
         # Inputs are validated before they reach the store; what is left is the store itself

@@ -25,6 +25,7 @@ from calibration.trial import TRIAL_KINDS
 from storage.errors import IngestError, StoreError
 from storage.mavlink import read_log, sniff
 from storage.paths import check_vehicle_id
+from storage.units import parse_units
 
 #: Units of the magnetometer in every ArduPilot log [mG].
 ARDUPILOT_UNITS = "mG"
@@ -97,7 +98,9 @@ def ingest_path(store, path, *, vehicle_id: str, kind: str, units: str | None = 
     path : the file (a CLI argument or an upload's temporary file)
     vehicle_id : the vehicle the log belongs to
     kind : one of ``calibration.trial.TRIAL_KINDS``
-    units : sensor units of a CSV/Parquet log; for an ArduPilot log only ``None`` or ``"mG"``
+    units : units of mag_x/y/z of a CSV/Parquet log (``counts`` — the default —, ``counts:<sensor>``,
+        ``nT``, ``uT``/``µT``, ``mG``, ``G``; :mod:`storage.units`); for an ArduPilot log only
+        ``None`` or ``"mG"`` (DataFlash and telemetry logs are in mG, and recorded so)
     compass : compass instance of an ArduPilot log, 0-based (``--compass N``; default the first)
     source_name : the name the user knows the file by (an upload's filename); also used for the
         extension when the content does not tell the format
@@ -111,13 +114,14 @@ def ingest_path(store, path, *, vehicle_id: str, kind: str, units: str | None = 
     check_vehicle_id(vehicle_id)
     if kind not in TRIAL_KINDS:
         raise StoreError(f"trial kind must be one of {', '.join(TRIAL_KINDS)}, got {kind!r}")
+    parsed = None if units is None else parse_units(units)  # refused before any reading
     fmt = detect_format(path, source_name)
     if fmt == "table":
         if compass is not None:
             raise IngestError("--compass applies only to ArduPilot .BIN and .tlog logs, not to a CSV or Parquet "
                               "trial log", file=label)
         return store.ingest_file(path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name)
-    if units is not None and units != ARDUPILOT_UNITS:
+    if parsed is not None and str(parsed) != ARDUPILOT_UNITS:
         raise IngestError(f"an ArduPilot log's magnetometer is in {ARDUPILOT_UNITS}, not {units!r}", file=label,
                           hint="leave out --units")
     table, metadata = read_log(path, fmt=fmt, compass=compass, label=label, start_time_s=_epoch_s(start_time))

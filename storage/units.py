@@ -80,10 +80,10 @@ def parse_units(text) -> Units:
         return Units(COUNTS, sensor)
     hint = ""
     close = [u for u in UNITS if u.lower() == name.lower()] or (["counts"] if name.lower() == "sensor units" else [])
-    if close:
-        hint = f" (did you mean {close[0]!r}?)"
-    elif name == COUNTS:
+    if name == COUNTS and colon:
         hint = " (a sensor name after 'counts:' is 1-32 letters, digits, '.', '_' or '-')"
+    elif close:
+        hint = f" (did you mean {close[0]!r}?)"
     raise InvalidUnitsError(f"units {text!r} are not one of {', '.join(UNITS)} (µT is accepted for uT, "
                             f"counts:<sensor> names a sensor){hint}")
 

@@ -8,6 +8,11 @@ Pure Python (``math`` only), one sample at a time, so it runs on any companion c
 - swing-corrected true heading ψ = ψ_mag + A + B sin ψ_mag + C cos ψ_mag + D sin 2ψ_mag
   + E cos 2ψ_mag (eq. 31) [deg, 0-360).
 
+A document says the units its raw readings must be in (``raw_units``: ``nT`` when it was fitted
+on trials in a physical unit, else ``counts``; older documents have none). A vehicle whose
+sensor reports mG, µT or G passes ``raw_units=`` and its readings are converted exactly to the
+document's units first; counts are never converted (their scale is what the fit found).
+
 It reproduces ``calibration.coefficients.CoefficientSet`` (the project's numerics) to ~1e-15;
 ``vehicle/test_vectors.json`` holds the shared expected values. Degrees at the edges, radians
 inside. A document whose ``model`` is not one of :data:`MODELS` raises
@@ -26,6 +31,8 @@ FULL = "full"
 MODELS = (AXIS_ALIGNED, FULL)
 SWING_TERMS = ("A", "B", "C", "D", "E")
 TWO_PI = 2.0 * math.pi
+#: Exact factors to nT [nT per unit] (the same as ``storage.units``; µT is accepted for uT).
+NT_PER_UNIT = {"nT": 1.0, "uT": 1e3, "µT": 1e3, "μT": 1e3, "mG": 1e2, "G": 1e5}
 
 
 class DocumentError(ValueError):
@@ -42,7 +49,8 @@ class Coefficients:
 
     model : "axis-aligned" or "full"; bias : (3,) [sensor units]; scale : (3,) [sensor units nT⁻¹];
     soft_iron : 3×3 W [nT per sensor unit] or None; swing_rad : A..E [rad];
-    vehicle_id, version : from the document (None where absent).
+    vehicle_id, version : from the document (None where absent);
+    raw_units : the units raw readings must be in (``nT``, ``counts``…; None in older documents).
     """
 
     model: str
@@ -52,6 +60,7 @@ class Coefficients:
     swing_rad: tuple
     vehicle_id: str | None = None
     version: int | None = None
+    raw_units: str | None = None
 
 
 @dataclass(frozen=True)
@@ -119,9 +128,13 @@ def coefficients_of(doc) -> Coefficients:
     terms = tuple(_number(swing.get(k, 0.0), f"swing_rad.{k}") for k in SWING_TERMS)
     version = doc.get("version")
     vehicle_id = doc.get("vehicle_id")
+    raw_units = doc.get("raw_units")
+    if raw_units is not None and (not isinstance(raw_units, str) or not raw_units.strip()):
+        raise DocumentError(f"coefficient document field 'raw_units' must be a unit name, got {raw_units!r}")
     return Coefficients(model, bias, scale, soft, terms,
                         vehicle_id if isinstance(vehicle_id, str) else None,
-                        version if isinstance(version, int) and not isinstance(version, bool) else None)
+                        version if isinstance(version, int) and not isinstance(version, bool) else None,
+                        raw_units)
 
 
 def _raw3(raw) -> tuple:
@@ -130,13 +143,37 @@ def _raw3(raw) -> tuple:
     return float(raw[0]), float(raw[1]), float(raw[2])
 
 
-def field_nT(doc, raw) -> tuple:
+def raw_unit_factor(doc, raw_units: str | None) -> float:
+    """The factor that turns readings in ``raw_units`` into the document's ``raw_units`` [-].
+
+    1 when ``raw_units`` is None (the readings are taken to be in the document's units) or the
+    same; the exact ratio of powers of ten between two physical units (1 mG = 100 nT,
+    1 µT = 1000 nT, 1 G = 10⁵ nT). Counts against a physical unit, two different counts, or a
+    physical unit against a document that does not say its units raise :class:`DocumentError`.
+    """
+    c = coefficients_of(doc)
+    if raw_units is None or raw_units == c.raw_units:
+        return 1.0
+    if c.raw_units is None:
+        raise DocumentError(f"the coefficient document does not say its raw units, so readings in {raw_units} "
+                            "cannot be converted; apply it to the readings it was fitted on")
+    if raw_units in NT_PER_UNIT and c.raw_units in NT_PER_UNIT:
+        return NT_PER_UNIT[raw_units] / NT_PER_UNIT[c.raw_units]
+    raise DocumentError(f"readings in {raw_units} cannot be applied to a document fitted on {c.raw_units}: "
+                        "counts are a sensor's own units and convert to nothing")
+
+
+def field_nT(doc, raw, raw_units: str | None = None) -> tuple:
     """Calibrated body-frame field (eq. 18, or ``W·(raw − bias)`` for ``full``) [nT].
 
-    doc : a SPEC §11 document (dict) or :class:`Coefficients`; raw : (3,) [sensor units].
+    doc : a SPEC §11 document (dict) or :class:`Coefficients`; raw : (3,) [the document's
+    ``raw_units``, or ``raw_units``: converted first, see :func:`raw_unit_factor`].
     """
     c = coefficients_of(doc)
     r = _raw3(raw)
+    k = raw_unit_factor(c, raw_units)
+    if k != 1.0:
+        r = (r[0] * k, r[1] * k, r[2] * k)
     d = (r[0] - c.bias[0], r[1] - c.bias[1], r[2] - c.bias[2])
     if c.model == FULL:
         w = c.soft_iron
@@ -159,30 +196,32 @@ def _corrected_rad(psi_mag: float, swing: tuple) -> float:
             + d * math.sin(2 * psi_mag) + e * math.cos(2 * psi_mag)) % TWO_PI  # (eq. 31)
 
 
-def heading_mag_deg(doc, raw, roll_deg: float, pitch_deg: float) -> float:
+def heading_mag_deg(doc, raw, roll_deg: float, pitch_deg: float, raw_units: str | None = None) -> float:
     """Tilt-compensated magnetic heading ψ_mag (eq. 7-8) [deg, 0-360).
 
-    raw : (3,) [sensor units]; roll_deg φ, pitch_deg θ : AHRS attitude [deg].
+    raw : (3,) [sensor units, or ``raw_units``]; roll_deg φ, pitch_deg θ : AHRS attitude [deg].
     """
-    return math.degrees(_heading_mag_rad(field_nT(doc, raw), roll_deg, pitch_deg))
+    return math.degrees(_heading_mag_rad(field_nT(doc, raw, raw_units), roll_deg, pitch_deg))
 
 
-def heading_deg(doc, raw, roll_deg: float, pitch_deg: float) -> float:
+def heading_deg(doc, raw, roll_deg: float, pitch_deg: float, raw_units: str | None = None) -> float:
     """Swing-corrected true heading ψ (eq. 31) [deg, 0-360)."""
     c = coefficients_of(doc)
-    psi_mag = _heading_mag_rad(field_nT(c, raw), roll_deg, pitch_deg)
+    psi_mag = _heading_mag_rad(field_nT(c, raw, raw_units), roll_deg, pitch_deg)
     return math.degrees(_corrected_rad(psi_mag, c.swing_rad)) % 360.0
 
 
-def apply(doc, raw, roll_deg: float, pitch_deg: float) -> Output:
+def apply(doc, raw, roll_deg: float, pitch_deg: float, raw_units: str | None = None) -> Output:
     """Everything for one sample: field [nT], |H| [nT], ψ_mag and ψ [deg]. Parse the document once
-    with :func:`coefficients_of` and pass the result when applying it to many samples."""
+    with :func:`coefficients_of` and pass the result when applying it to many samples;
+    ``raw_units`` names the units of ``raw`` when they are not the document's (mG, µT…)."""
     c = coefficients_of(doc)
-    h = field_nT(c, raw)
+    h = field_nT(c, raw, raw_units)
     psi_mag = _heading_mag_rad(h, roll_deg, pitch_deg)
     return Output(h, math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]), math.degrees(psi_mag),
                   math.degrees(_corrected_rad(psi_mag, c.swing_rad)) % 360.0)
 
 
 __all__ = ["AXIS_ALIGNED", "FULL", "MODELS", "SWING_TERMS", "Coefficients", "DocumentError", "Output",
-           "UnknownModelError", "apply", "coefficients_of", "field_nT", "heading_deg", "heading_mag_deg"]
+           "UnknownModelError", "apply", "coefficients_of", "field_nT", "heading_deg", "heading_mag_deg",
+           "raw_unit_factor", "NT_PER_UNIT"]

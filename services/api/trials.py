@@ -19,6 +19,8 @@ from services.deps import Engineer, Limit, Offset, Since, Store, TrialId, Until,
 from services.errors import Problem
 from services.schemas import VEHICLE_ID_PATTERN, Page, TrialKind, TrialPublic
 from storage import safe_source_name
+from storage.errors import InvalidUnitsError
+from storage.units import UNITS, parse_units
 
 log = logging.getLogger("magcal.api")
 router = APIRouter(tags=["trials"])
@@ -29,8 +31,8 @@ RAW_TYPES = {
     "application/octet-stream": "bin",   # ArduPilot .BIN / .tlog, told by content
 }
 MULTIPART = "multipart/form-data"
-_UNIT_CHARS = " -~\u00b0\u00b5\u03bc"
-UNITS_PATTERN = f"^[{_UNIT_CHARS}]*[!-~\u00b0\u00b5\u03bc][{_UNIT_CHARS}]*$"  # the store's rule: printable, not blank
+UNITS_DESCRIPTION = ("Units of mag_x/y/z: " + ", ".join(UNITS) + " (µT is accepted for uT; counts:SENSOR names the "
+                     "sensor; default counts, the sensor's own units). ArduPilot logs are in mG. Anything else is 422.")
 _BINARY = {"schema": {"type": "string", "format": "binary"}}
 UPLOAD_BODY = {
     "requestBody": {
@@ -102,14 +104,18 @@ def _public(record) -> dict:
              summary="Upload a trial log")
 async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, store: Store,
                        kind: Annotated[TrialKind, Query(description="The trial's kind")],
-                       units: Annotated[str | None, Query(max_length=32, pattern=UNITS_PATTERN,
-                                                          description="Sensor units of mag_x/y/z, e.g. mG")] = None,
+                       units: Annotated[str | None, Query(max_length=40, description=UNITS_DESCRIPTION)] = None,
                        source_name: Annotated[str | None, Query(min_length=1, max_length=255,
                                                                 description="The file's name, for messages")] = None):
     """Stream the log to a temporary file (refused with 413 past MAGCAL_MAX_UPLOAD_MB), check and
     store it (SPEC §10), then start the automatic processing. 201 with the trial; 200 with
     ``created: false`` when the same file is already stored; a refused log is 422 with the
     ingest's message, and nothing is stored."""
+    if units is not None:
+        try:
+            units = str(parse_units(units))  # refused before the body is read
+        except InvalidUnitsError as e:
+            raise Problem(422, str(e), errors=[{"field": "query.units", "message": str(e), "type": e.code}]) from None
     settings = request.app.state.settings
     limit = int(settings.max_upload_mb * 2**20)
     content_type = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
