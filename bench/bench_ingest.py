@@ -8,7 +8,11 @@ figures do not share caches or memory:
 - ``Store.ingest_file`` of the same file into an empty store (read, check, write zstd Parquet,
   catalogue);
 - for Parquet also a file that is not in the stored form (snappy, float seconds), which has to
-  be re-encoded.
+  be re-encoded;
+- CSV as real tools write it (issue 15): ``pyarrow.csv.write_csv`` of a table with nanosecond
+  UTC times and an extra column (``2021-06-01 14:00:00.000000000Z``, ``water_temp_c``), DuckDB's
+  ``COPY … TO`` (``2021-06-01 14:00:00+00``), and the pyarrow file gzip- and zstd-compressed
+  (``.csv.gz``, ``.csv.zst``; the bare read decompresses them too).
 
 Peak memory is the child's peak resident set during the measured call: the high-water mark is
 reset just before the call (``echo 5 > /proc/self/clear_refs``) and read after it (``VmHWM`` in
@@ -16,7 +20,7 @@ reset just before the call (``echo 5 > /proc/self/clear_refs``) and read after i
 part inherited from the parent across fork). It is shown with the resident set just before the
 call (interpreter, pyarrow, duckdb), so the difference is what the call added.
 
-Run ``python bench/bench_ingest.py`` (``--rows 200000`` for a quick run).
+Run ``python bench/bench_ingest.py`` (``--rows 200000`` or ``--quick`` for a quick run).
 """
 
 from __future__ import annotations
@@ -69,6 +73,32 @@ def write_trial(path_csv: Path, path_parquet: Path, path_parquet_other: Path, ro
     pq.write_table(table, path_parquet_other, compression="snappy")
 
 
+def write_real_tool_inputs(path_csv: Path, folder: Path) -> dict[str, Path]:
+    """The same trial as real tools write it: pyarrow's write_csv of a table with ns UTC times and
+    an extra column, DuckDB's COPY of that table, and the pyarrow file as .csv.gz and .csv.zst."""
+    import duckdb
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.csv as pcsv
+
+    table = pcsv.read_csv(path_csv)
+    times_ns = np.rint(table.column("time").to_numpy() * 1e6).astype("int64") * 1000
+    table = table.set_column(0, "time", pa.array(times_ns, pa.timestamp("ns", tz="UTC")))
+    table = table.append_column("water_temp_c", pa.array(np.round(12 + np.arange(table.num_rows) % 500 * 0.01, 2)))
+    paths = {"csv (pyarrow write_csv)": folder / "pyarrow.csv", "csv (duckdb COPY)": folder / "duckdb.csv",
+             "csv.gz": folder / "pyarrow.csv.gz", "csv.zst": folder / "pyarrow.csv.zst"}
+    pcsv.write_csv(table, paths["csv (pyarrow write_csv)"])
+    con = duckdb.connect()
+    con.execute("SET TimeZone = 'UTC'")
+    con.register("src", table)
+    con.execute(f"COPY (SELECT * FROM src) TO '{paths['csv (duckdb COPY)']}' (HEADER, DELIMITER ',')")
+    con.close()
+    for name, codec in (("csv.gz", "gzip"), ("csv.zst", "zstd")):
+        with pa.CompressedOutputStream(str(paths[name]), codec) as out:
+            pcsv.write_csv(table, out)
+    return paths
+
+
 def _status_kb(field: str) -> int:
     for line in open("/proc/self/status"):
         if line.startswith(field + ":"):
@@ -119,6 +149,7 @@ def _measure(mode: str, path: Path, home: Path) -> dict:
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rows", type=int, default=3_600_000, help="samples in the trial [default 3.6 M]")
+    parser.add_argument("--quick", action="store_true", help="a smoke run: 200 000 rows")
     parser.add_argument("--dir", default=None, help="working folder [default: a temporary one]")
     parser.add_argument("--child", nargs=3, metavar=("MODE", "PATH", "HOME"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -126,6 +157,8 @@ def main(argv=None) -> dict:
         result = _child(*args.child)
         print(json.dumps(result))
         return result
+    if args.quick:
+        args.rows = 200_000
 
     sys.path.insert(0, str(REPO))
     with tempfile.TemporaryDirectory(dir=args.dir, prefix="magcal-bench-") as tmp:
@@ -139,6 +172,7 @@ def main(argv=None) -> dict:
                    "parquet_mb": pq_path.stat().st_size / 1e6, "cases": {}}
         cases = [("csv", "read_csv", csv_path), ("parquet", "read_parquet", pq_path),
                  ("parquet (re-encode)", "read_parquet", pq_other)]
+        cases += [(name, "read_csv", path) for name, path in write_real_tool_inputs(csv_path, tmp).items()]
         for i, (name, floor_mode, path) in enumerate(cases):
             floor = _measure(floor_mode, path, tmp / f"unused-{i}")
             ingest = _measure("ingest", path, tmp / f"home-{i}")
@@ -152,10 +186,10 @@ def main(argv=None) -> dict:
                 "floor_added_mb": floor["peak_rss_mb"] - floor["before_rss_mb"],
                 "ingest_added_mb": ingest["peak_rss_mb"] - ingest["before_rss_mb"],
             }
-        print(f"\n{'input':<22}{'pyarrow read':>14}{'ingest':>10}{'ratio':>7}{'cpu ratio':>10}{'ingest rows/s':>15}"
+        print(f"\n{'input':<25}{'pyarrow read':>14}{'ingest':>10}{'ratio':>7}{'cpu ratio':>10}{'ingest rows/s':>15}"
               f"{'read peak MB':>14}{'ingest peak MB':>16}")
         for name, c in figures["cases"].items():
-            print(f"{name:<22}{c['floor_s']:>12.2f} s{c['ingest_s']:>8.2f} s{c['ratio']:>7.2f}{c['cpu_ratio']:>10.2f}"
+            print(f"{name:<25}{c['floor_s']:>12.2f} s{c['ingest_s']:>8.2f} s{c['ratio']:>7.2f}{c['cpu_ratio']:>10.2f}"
                   f"{c['ingest_rows_per_s']:>15,.0f}{c['floor_peak_rss_mb']:>8.0f} (+{c['floor_added_mb']:.0f})"
                   f"{c['ingest_peak_rss_mb']:>9.0f} (+{c['ingest_added_mb']:.0f})")
         print("ratio: wall-clock time of the ingest / of the bare read; cpu ratio: the same for user+sys CPU time")

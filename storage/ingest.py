@@ -515,38 +515,23 @@ class _CsvReader:
         # ns: the finest unit pyarrow parses (9 fractional digits); an ISO time without zone is UTC.
         return pa.timestamp("ns", tz="UTC") if native.group("zone") else pa.timestamp("ns")
 
-    def _extra_types(self, chunk) -> dict:
-        """Types of the columns beyond the contract, inferred from the first chunk and then fixed
-        for the whole file: whole numbers below 2**53 and decimals → float64 (a later row may have
-        a fraction), larger whole numbers → int64, true/false → bool, anything else → text."""
-        extras = [n for n in self.names if n not in TRIAL_COLUMNS]
-        types = {}
-        forced = {}
-        while True:
-            read, convert = self._options(forced)
-            convert.include_columns = [n for n in extras if n not in types]
-            if not convert.include_columns:
-                return types
-            try:
-                sample = pcsv.read_csv(pa.BufferReader(pa.py_buffer(chunk)), read_options=read, convert_options=convert)
-            except pa.ArrowInvalid as e:
-                m = _COLUMN_ERROR.search(str(e))
-                if m is None or self.names[int(m.group(1))] in forced:
-                    raise IngestError(f"cannot be read as CSV: {e}", file=self.label) from e
-                forced[self.names[int(m.group(1))]] = pa.string()  # inference met mixed values: text
-                continue
-            for name in sample.column_names:
-                col, typ = sample.column(name), sample.schema.field(name).type
-                if pa.types.is_integer(typ):
-                    largest = pc.max(pc.abs_checked(col.cast(pa.int64()))).as_py()
-                    types[name] = pa.int64() if largest is not None and largest >= 2**53 else pa.float64()
-                elif pa.types.is_floating(typ) or pa.types.is_decimal(typ):
-                    types[name] = pa.float64()
-                elif pa.types.is_boolean(typ):
-                    types[name] = pa.bool_()
-                else:
-                    types[name] = pa.string()
-            return types
+    @staticmethod
+    def _settled_type(col) -> pa.DataType | None:
+        """The type an extra column keeps for the whole file, from its values in the first chunk:
+        whole numbers below 2**53 and decimals → float64 (a later row may have a fraction), larger
+        whole numbers → int64, true/false → bool, empty → text; None: read it again as text (a
+        time or date inferred by pyarrow, whose text must be kept as written)."""
+        typ = col.type
+        if pa.types.is_integer(typ):
+            largest = pc.max(pc.abs_checked(col.cast(pa.int64()))).as_py()
+            return pa.int64() if largest is not None and largest >= 2**53 else pa.float64()
+        if pa.types.is_floating(typ) or pa.types.is_decimal(typ):
+            return pa.float64()
+        if pa.types.is_boolean(typ) or pa.types.is_string(typ):
+            return typ
+        if pa.types.is_null(typ):
+            return pa.string()
+        return None
 
     def _options(self, types: dict) -> tuple:
         read = pcsv.ReadOptions(column_names=self.names, use_threads=True, block_size=4 << 20)
@@ -556,17 +541,36 @@ class _CsvReader:
         return read, convert
 
     def _parse(self, chunk: bytes, row_offset: int) -> pa.Table:
-        read, convert = self._options(self.types)
-        try:
-            return pcsv.read_csv(pa.BufferReader(pa.py_buffer(chunk)), read_options=read, convert_options=convert)
-        except pa.ArrowInvalid as e:
-            m = _COLUMN_ERROR.search(str(e))
-            if m and self.names[int(m.group(1))] == "time" and self.types["time"] != pa.string() \
-                    and not pa.types.is_floating(self.types["time"]):
-                # A time in another ISO form than the first row's: read the times as text from now on.
-                self.types["time"] = pa.string()
-                return self._parse(chunk, row_offset)
-            self._explain(chunk, row_offset, e)
+        """One chunk as a table. Columns beyond the contract are typed by pyarrow's inference on
+        the first chunk, settled (:meth:`_settled_type`) and fixed for the rest of the file."""
+        while True:
+            read, convert = self._options(self.types)
+            try:
+                table = pcsv.read_csv(pa.BufferReader(pa.py_buffer(chunk)), read_options=read, convert_options=convert)
+            except pa.ArrowInvalid as e:
+                m = _COLUMN_ERROR.search(str(e))
+                name = self.names[int(m.group(1))] if m else None
+                if name == "time" and pa.types.is_timestamp(self.types["time"]):
+                    # A time in another ISO form than the first row's: read the times as text from now on.
+                    self.types["time"] = pa.string()
+                    continue
+                if name is not None and name not in self.types:
+                    self.types[name] = pa.string()  # the first chunk's values of an extra column are mixed
+                    continue
+                self._explain(chunk, row_offset, e)
+            unsettled = [n for n in table.column_names if n not in self.types]
+            if not unsettled:
+                return table
+            retry = False
+            for name in unsettled:
+                typ = self._settled_type(table.column(name))
+                self.types[name] = pa.string() if typ is None else typ
+                retry = retry or typ is None
+                if typ is not None and typ != table.schema.field(name).type:
+                    index = table.schema.get_field_index(name)
+                    table = table.set_column(index, name, pc.cast(table.column(name), typ))
+            if not retry:
+                return table
 
     def _explain(self, chunk: bytes, row_offset: int, error: Exception):
         text = str(error)
@@ -623,7 +627,6 @@ class _CsvReader:
             first_nl = pending.find(b"\n")
             self.types = {n: (pa.bool_() if n == "gps_valid" else pa.float64()) for n in self.names if n in TRIAL_COLUMNS}
             self.types["time"] = self._time_type(pending if first_nl < 0 else pending[:first_nl])
-            typed_extras = False
             rows = 0
             eof = False
             while True:
@@ -648,9 +651,6 @@ class _CsvReader:
                 if _has_text(chunk):
                     if buf.find(b"\x00", 0, len(chunk)) >= 0:
                         self._fail_not_csv(f"binary NUL bytes after data row {rows}")
-                    if not typed_extras:
-                        self.types.update(self._extra_types(chunk))
-                        typed_extras = True
                     table = self._parse(chunk, rows)
                     rows += table.num_rows
                     yield table  # one piece per chunk: its write overlaps the next chunk's parse

@@ -256,3 +256,18 @@ def test_ingest_stays_streamed_with_extra_columns(tmp_path, monkeypatch):
     meta = pq.ParquetFile(store.trial_path(rec.trial_id)).metadata
     assert meta.num_row_groups > 1 and meta.num_rows == 1000
     assert dt.datetime.fromisoformat(rec.end_time.replace("Z", "+00:00")).timestamp() * 1e6 == _expected_us(1000)[-1]
+
+
+def test_text_in_a_numeric_extra_column_of_a_later_chunk_is_refused_in_one_line(tmp_path, monkeypatch):
+    """An extra column keeps the type of its first chunk; a later contradiction names column and row."""
+    n = 400
+    table = _table(n).append_column("water_temp_c", pa.array([str(12 + i * 0.01) for i in range(n - 1)] + ["n/a?"]))
+    path = tmp_path / "late-text.csv"
+    pcsv.write_csv(table, path)
+    monkeypatch.setattr(ingest_module, "CSV_CHUNK_BYTES", 8192)
+    store = Store.open(tmp_path / "home")
+    with pytest.raises(IngestError) as info:
+        store.ingest_file(path, vehicle_id="AUV-01", kind="mission")
+    e = info.value
+    assert e.column == "water_temp_c" and e.row == n and e.value == "n/a?" and "\n" not in str(e)
+    assert "extra column" in str(e) and store.list_trials()[1] == 0
