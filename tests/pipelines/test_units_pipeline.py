@@ -1,0 +1,46 @@
+"""Issue 15 item 5 through Prefect's real runtime: a calibration's trials in units that cannot be
+fitted together are refused by the automatic processing and by calibrate_vehicle before any fit
+(no run recorded); trials in a physical unit are fitted in nT and the document says so."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipelines.flows import calibrate_vehicle
+from pipelines.processing import process_trial
+from storage.errors import UnitsMismatchError
+from storage.store import Store
+
+
+def _ingest(home, files, units: dict) -> dict:
+    store = Store.open(home)
+    return {kind: store.ingest_file(path, vehicle_id="AUV-01", kind=kind, units=units[kind]).trial_id
+            for kind, path in files.items() if kind in units}
+
+
+def test_mixed_units_are_refused_before_any_fit(tmp_path, axis_aligned_set):
+    _, files = axis_aligned_set
+    ids = _ingest(tmp_path / "home", files, {"calibration": "counts", "out_and_back": "mG"})
+    home = str(tmp_path / "home")
+    with pytest.raises(UnitsMismatchError, match="in counts .* in mG"):
+        process_trial(ids["out_and_back"], home=home)  # what an upload or the inbox starts
+    with pytest.raises(UnitsMismatchError):
+        calibrate_vehicle("AUV-01", home=home)
+    assert Store.open(home).list_runs()[1] == 0 and Store.open(home).list_versions("AUV-01") == []
+
+
+def test_documents_say_their_raw_units_and_mG_is_fitted_in_nT(tmp_path, axis_aligned_set):
+    _, files = axis_aligned_set
+    units = {"calibration": "counts", "out_and_back": "counts", "validation": "counts"}
+    _ingest(tmp_path / "counts", files, units)
+    in_counts = calibrate_vehicle("AUV-01", home=str(tmp_path / "counts"))
+    _ingest(tmp_path / "mG", files, {k: "mG" for k in units})
+    in_mG = calibrate_vehicle("AUV-01", home=str(tmp_path / "mG"))
+    assert in_counts["document"]["raw_units"] == "counts" and in_mG["document"]["raw_units"] == "nT"
+    assert in_counts["document"]["model"] == in_mG["document"]["model"]
+    # The same numbers read as mG are 100 nT each: the bias scales by 100, the field in nT does not change.
+    np.testing.assert_allclose(np.asarray(in_mG["document"]["bias"]), 100 * np.asarray(in_counts["document"]["bias"]),
+                               rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(in_mG["document"]["scale"]),
+                               100 * np.asarray(in_counts["document"]["scale"]), rtol=1e-6)
