@@ -37,6 +37,23 @@ def drift_verdict(metrics: dict, settings: MagcalSettings) -> tuple[bool, list[s
     return flagged, reasons
 
 
+def check_document_units(document: dict, record) -> None:
+    """Refuse to apply a document to a trial in other units than it was fitted on (a document
+    fitted in nT on a mission logged in counts, say); documents without ``raw_units`` (made
+    before units were checked) are not checked. Raises :class:`storage.errors.UnitsMismatchError`."""
+    from storage.errors import UnitsMismatchError
+    from storage.units import stored_units
+
+    fitted = document.get("raw_units")
+    units = stored_units(record.units)
+    if fitted is not None and units.fitted_units != fitted:
+        raise UnitsMismatchError(
+            f"version {document.get('version')} of {document.get('vehicle_id')} was fitted on raw readings in "
+            f"{fitted}, but the mission trial {record.trial_id} is in {units}: it cannot be checked with it; "
+            "ingest the mission with the --units of the calibration trials", units=(fitted, str(units)),
+            trial_ids=(str(document.get("trials", {}).get("calibration")), record.trial_id))
+
+
 @task(name="drift_metrics", **TASK_OPTIONS)
 def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
     store = open_store(home)
@@ -44,6 +61,7 @@ def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
     if document is None:
         return {"vehicle_id": vehicle_id, "trial_id": trial_id, "version": None, "skipped": True,
                 "reason": f"vehicle {vehicle_id} has no published coefficients to check"}
+    check_document_units(document, store.get_trial(trial_id))
     with timed_step("drift_check", f"version {document['version']} on mission {trial_id}"):
         coefficients = CoefficientSet.from_document(document)
         metrics = validate(load_trial(home, trial_id), coefficients).to_dict()

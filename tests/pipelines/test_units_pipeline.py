@@ -44,3 +44,17 @@ def test_documents_say_their_raw_units_and_mG_is_fitted_in_nT(tmp_path, axis_ali
                                rtol=1e-6)
     np.testing.assert_allclose(np.asarray(in_mG["document"]["scale"]),
                                100 * np.asarray(in_counts["document"]["scale"]), rtol=1e-6)
+
+
+def test_a_drift_check_refuses_a_mission_in_other_units(tmp_path, axis_aligned_set):
+    from pipelines.drift import drift_check
+
+    _, files = axis_aligned_set
+    home = tmp_path / "home"
+    store = Store.open(home)
+    mission = store.ingest_file(files["validation"], vehicle_id="AUV-01", kind="mission", units="counts")
+    store.add_version("AUV-01", {"model": "axis-aligned", "bias": [-186500.0, 138500.0, -517100.0],
+                                 "scale": [19.9, 9.2, 26.1], "raw_units": "nT", "trials": {}}, status="published")
+    with pytest.raises(UnitsMismatchError, match="fitted on raw readings in nT, but the mission trial .* is in counts"):
+        drift_check("AUV-01", mission.trial_id, home=str(home))
+    assert store.list_drift_checks("AUV-01")[1] == 0
