@@ -6,7 +6,11 @@ in [0, 360)] to every row, keeping the log's own columns. Reads CSV or Parquet (
 writes CSV or Parquet by the output's extension, in batches (a 10-hour 100 Hz log never sits in
 memory whole). No Prefect here: ``magcal apply`` is a quick command.
 
-May import: calibration, pyarrow, numpy, the standard library.
+The log's magnetometer units: by default the readings are taken to be in the document's
+``raw_units``; ``raw_units=`` names others (``mG`` for an ArduPilot log against a document
+fitted in nT), converted exactly first (:func:`raw_unit_factor`).
+
+May import: calibration, storage (units), pyarrow, numpy, the standard library.
 """
 
 from __future__ import annotations
@@ -48,8 +52,33 @@ def _column(batch: pa.RecordBatch, name: str, path: Path) -> np.ndarray:
     return batch.column(idx).cast(pa.float64()).to_numpy(zero_copy_only=False)
 
 
-def added_columns(batch: pa.RecordBatch, coefficients: CoefficientSet, path: Path) -> pa.RecordBatch:
+def raw_unit_factor(document: dict, raw_units: str | None) -> float:
+    """The factor turning readings in ``raw_units`` into the document's ``raw_units`` [-]: 1 for
+    None or the same units, the exact power of ten between physical units; counts against a
+    physical unit (or a document that does not say its units) raise ValueError."""
+    from storage.units import parse_units, stored_units
+
+    if raw_units is None:
+        return 1.0
+    given = parse_units(raw_units)
+    fitted = document.get("raw_units")
+    if fitted is None:
+        if given.physical:
+            raise ValueError(f"the document does not say its raw units, so readings in {given} cannot be converted")
+        return 1.0
+    target = stored_units(fitted)
+    if given.physical and target.physical:
+        return given.nT_per_unit / target.nT_per_unit
+    if str(given) != str(target):
+        raise ValueError(f"readings in {given} cannot be applied to a document fitted on {target}")
+    return 1.0
+
+
+def added_columns(batch: pa.RecordBatch, coefficients: CoefficientSet, path: Path,
+                  raw_factor: float = 1.0) -> pa.RecordBatch:
     raw = np.column_stack([_column(batch, c, path) for c in ("mag_x", "mag_y", "mag_z")])
+    if raw_factor != 1.0:
+        raw = raw * raw_factor
     roll, pitch = _column(batch, "roll_deg", path), _column(batch, "pitch_deg", path)
     field = coefficients.field_nT(raw)
     values = [field[:, 0], field[:, 1], field[:, 2], np.linalg.norm(field, axis=1),
@@ -59,8 +88,10 @@ def added_columns(batch: pa.RecordBatch, coefficients: CoefficientSet, path: Pat
     return pa.RecordBatch.from_arrays(arrays, names=names)
 
 
-def apply_to_file(document: dict, source, dest) -> int:
+def apply_to_file(document: dict, source, dest, raw_units: str | None = None) -> int:
     """Write ``dest`` (.csv or .parquet) = ``source`` plus the six columns; return the rows.
+
+    raw_units : the units of the log's mag_x/y/z when they are not the document's ``raw_units``.
 
     Raises UnknownModelError for a document whose model this code cannot apply, ValueError
     for a log without the needed columns, FileNotFoundError for a missing source.
@@ -74,12 +105,13 @@ def apply_to_file(document: dict, source, dest) -> int:
     if dest.resolve() == source.resolve():
         raise ValueError("the output must be another file than the input")
     coefficients = CoefficientSet.from_document(document)
+    factor = raw_unit_factor(document, raw_units)
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = dest.with_name(f".{dest.name}.part")
     writer, rows = None, 0
     try:
         for batch in _batches(source):
-            out = added_columns(batch, coefficients, source)
+            out = added_columns(batch, coefficients, source, factor)
             if writer is None:
                 if out_kind == ".csv":
                     import pyarrow.csv as pcsv

@@ -113,3 +113,24 @@ def test_a_store_from_before_units_were_checked(store, tmp_path):
     assert resolve_trials(store, "AUV-01", validation=None, calibration=ids["calibration"],
                           out_and_back=ids["out_and_back"]) == {"calibration": ids["calibration"],
                                                                 "out_and_back": ids["out_and_back"]}
+
+
+def test_apply_to_a_log_in_other_physical_units(tmp_path):
+    """``pipelines.apply``: a document fitted in nT applied to a log in mG converts the readings first."""
+    import pyarrow.parquet as pq
+
+    from pipelines.apply import apply_to_file
+
+    doc = {"model": "axis-aligned", "bias": [-186500.0, 138500.0, -90300.0], "scale": [19.9, 9.2, 26.1],
+           "swing_rad": {"A": 0.01}, "raw_units": "nT"}
+    cols = trial_columns(30)
+    in_nT = write_csv(tmp_path / "nT.csv", {**cols, **{k: cols[k] * 100 for k in ("mag_x", "mag_y", "mag_z")}})
+    in_mG = write_csv(tmp_path / "mG.csv", cols)
+    apply_to_file(doc, in_nT, tmp_path / "a.parquet")
+    apply_to_file(doc, in_mG, tmp_path / "b.parquet", raw_units="mG")
+    a, b = pq.read_table(tmp_path / "a.parquet"), pq.read_table(tmp_path / "b.parquet")
+    np.testing.assert_allclose(b.column("heading_deg").to_numpy(), a.column("heading_deg").to_numpy(), atol=1e-9)
+    np.testing.assert_allclose(b.column("field_total_nT").to_numpy(), a.column("field_total_nT").to_numpy(),
+                               rtol=1e-12)
+    with pytest.raises(ValueError, match="readings in counts cannot be applied to a document fitted on nT"):
+        apply_to_file(doc, in_mG, tmp_path / "c.parquet", raw_units="counts")
