@@ -23,6 +23,8 @@ from pathlib import Path
 from calibration.trial import TRIAL_KINDS
 
 SUFFIXES = (".csv", ".parquet", ".bin", ".tlog")
+#: Compressed CSV logs, told by the whole ending (a ``.gz`` alone could be anything).
+COMPRESSED_CSV_ENDINGS = (".csv.gz", ".csv.zst")
 DONE_FOLDERS = ("processed", "failed")
 
 
@@ -111,8 +113,9 @@ class InboxWatcher:
             try:
                 if kind not in TRIAL_KINDS:
                     raise ValueError(f"folder {kind!r} is not a trial kind; use one of {', '.join(TRIAL_KINDS)}")
-                if path.suffix.lower() not in SUFFIXES:
-                    raise ValueError(f"{path.name}: not a trial log ({', '.join(SUFFIXES)} expected)")
+                if path.suffix.lower() not in SUFFIXES and not path.name.lower().endswith(COMPRESSED_CSV_ENDINGS):
+                    raise ValueError(f"{path.name}: not a trial log "
+                                     f"({', '.join(SUFFIXES + COMPRESSED_CSV_ENDINGS)} expected)")
                 record = ingest(str(path), vehicle_id, kind, home=self.home, source_name=path.name)
             except Exception as e:  # the file's fault (or the store's): record it and go on
                 outcome = dict(base, status="failed", error=_one_line(e), error_type=type(e).__name__)

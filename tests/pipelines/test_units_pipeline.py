@@ -58,3 +58,22 @@ def test_a_drift_check_refuses_a_mission_in_other_units(tmp_path, axis_aligned_s
     with pytest.raises(UnitsMismatchError, match="fitted on raw readings in nT, but the mission trial .* is in counts"):
         drift_check("AUV-01", mission.trial_id, home=str(home))
     assert store.list_drift_checks("AUV-01")[1] == 0
+
+
+def test_the_inbox_takes_compressed_csv(tmp_path, axis_aligned_set):
+    import pyarrow as pa
+    import pyarrow.csv as pcsv
+
+    from pipelines.inbox import InboxWatcher
+
+    _, files = axis_aligned_set
+    inbox = tmp_path / "inbox"
+    (inbox / "AUV-01" / "calibration").mkdir(parents=True)
+    dropped = inbox / "AUV-01" / "calibration" / "spin.csv.zst"
+    with pa.CompressedOutputStream(str(dropped), "zstd") as out:
+        pcsv.write_csv(pcsv.read_csv(files["calibration"]), out)
+    watcher = InboxWatcher(inbox, str(tmp_path / "home"))
+    [outcome] = watcher.process_batch([dropped])
+    assert outcome["status"] == "processed", outcome
+    assert outcome["processing"]["action"] == "waiting"  # no out-and-back yet
+    assert Store.open(tmp_path / "home").get_trial(outcome["trial_id"]).n_rows == outcome["n_rows"] > 0
