@@ -40,3 +40,29 @@ def test_counts_are_never_converted():
 def test_a_malformed_raw_units_is_refused():
     with pytest.raises(va.DocumentError, match="raw_units"):
         va.coefficients_of(dict(DOC, raw_units=7))
+
+
+def test_the_c_header_skips_raw_units(tmp_path):
+    """A document with ``raw_units`` parses in C and gives what Python gives for the same readings."""
+    import json
+    import subprocess
+
+    from tests.vehicle.test_c_header import CC, HEADER_DIR, PROGRAM
+    if CC is None:
+        pytest.skip("no C compiler")
+    (tmp_path / "t.c").write_text(PROGRAM)
+    out = subprocess.run([CC, "-std=c99", "-O2", f"-I{HEADER_DIR}", str(tmp_path / "t.c"), "-o", str(tmp_path / "t"),
+                          "-lm"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    doc = dict(DOC, vehicle_id="AUV-01", version=3)
+    text = json.dumps(doc).encode()
+    raw_mG = (-12.0, 250.0, -80.0)
+    factor = va.raw_unit_factor(doc, "mG")  # what the firmware multiplies by: 100
+    sample = " ".join(repr(v * factor) for v in raw_mG) + " 5.0 -3.0\n"
+    (tmp_path / "in.txt").write_bytes(b"D %d\n" % len(text) + text + b"\nS " + sample.encode())
+    lines = subprocess.run([str(tmp_path / "t"), str(tmp_path / "in.txt")], capture_output=True, text=True,
+                           timeout=60).stdout.splitlines()
+    assert factor == 100.0 and lines[0].split() == ["P", "0", "AUV-01", "3"]
+    expected = va.apply(doc, raw_mG, 5.0, -3.0, raw_units="mG")
+    got = [float(v) for v in lines[1].split()[1:]]
+    assert got[3] == pytest.approx(expected.total_nT, rel=1e-12) and got[5] == pytest.approx(expected.heading_deg, abs=1e-9)
