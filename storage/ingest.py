@@ -93,6 +93,21 @@ def stored_column_names(names) -> list[str]:
     return out
 
 
+#: Checks of specific extra columns, in order: (matches(stored name) -> bool, check(array, name,
+#: label, row_offset) -> array). A check may convert the column (its result is stored, and its
+#: type fixed for the file like any extra column's) or raise IngestError naming the data row.
+EXTRA_COLUMN_CHECKS: list = []
+
+
+def register_extra_column_check(matches, check) -> None:
+    """Hook a validation of specific channels (thruster currents, say) into every ingest.
+
+    matches : callable(stored column name) -> bool; check : callable(pa.Array, name, label,
+    row_offset) -> pa.Array, called on every batch of a matching extra column.
+    """
+    EXTRA_COLUMN_CHECKS.append((matches, check))
+
+
 def extra_column_names(names) -> list[str]:
     """The stored names of the columns that are not in the contract, in file order."""
     return [n for n in stored_column_names(names) if n not in TRIAL_COLUMNS]
@@ -285,6 +300,9 @@ def conform_batch(batch: pa.RecordBatch | pa.Table, label: str, row_offset: int,
     for i, name in extras:
         arr = batch.column(i)
         arr = arr.combine_chunks() if isinstance(arr, pa.ChunkedArray) else arr
+        for matches, check in EXTRA_COLUMN_CHECKS:
+            if matches(name):
+                arr = check(arr, name, label, row_offset)
         typ = (extra_types or {}).get(name, arr.type)
         if arr.type != typ:
             try:

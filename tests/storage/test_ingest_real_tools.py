@@ -271,3 +271,30 @@ def test_text_in_a_numeric_extra_column_of_a_later_chunk_is_refused_in_one_line(
     e = info.value
     assert e.column == "water_temp_c" and e.row == n and e.value == "n/a?" and "\n" not in str(e)
     assert "extra column" in str(e) and store.list_trials()[1] == 0
+
+
+def test_a_specific_extra_column_check_hooks_in(store, tmp_path, monkeypatch):
+    """The seam for channel-specific validation (e.g. thruster currents): it sees every batch."""
+    import pyarrow.compute as pc
+
+    def no_negative_current(arr, name, label, row_offset):
+        values = pc.cast(arr, pa.float64())
+        bad = pc.less(values, 0).to_numpy(zero_copy_only=False)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise IngestError("is a negative current", file=label, column=name, row=row_offset + i + 1,
+                              value=values[i].as_py())
+        return values
+
+    monkeypatch.setattr(ingest_module, "EXTRA_COLUMN_CHECKS", [])
+    ingest_module.register_extra_column_check(lambda n: n.startswith("current_") and n.endswith("_a"),
+                                              no_negative_current)
+    table = _table().append_column("current_port_a", pa.array([1.5] * 49 + [-0.5]))
+    path = tmp_path / "currents.csv"
+    pcsv.write_csv(table, path)
+    with pytest.raises(IngestError) as info:
+        store.ingest_file(path, vehicle_id="AUV-01", kind="mission")
+    assert info.value.column == "current_port_a" and info.value.row == 50
+    pcsv.write_csv(_table().append_column("current_port_a", pa.array([1.5] * 50)), path)
+    assert store.ingest_file(path, vehicle_id="AUV-01", kind="mission").metadata["extra_columns"] == [
+        {"name": "current_port_a", "type": "double"}]
