@@ -10,7 +10,11 @@ A document with ``current_comp`` (thruster-current compensation, issue 16) is ap
 log's current columns (``current_a``, ``current_<name>_a``); a log without a channel the
 document names is refused before anything is written, naming the channel.
 
-May import: calibration, pyarrow, numpy, the standard library.
+The log's magnetometer units: by default the readings are taken to be in the document's
+``raw_units``; ``raw_units=`` names others (``mG`` for an ArduPilot log against a document
+fitted in nT), converted exactly first (:func:`raw_unit_factor`).
+
+May import: calibration, storage (units), pyarrow, numpy, the standard library.
 """
 
 from __future__ import annotations
@@ -61,8 +65,33 @@ def check_current_channels(names, coefficients: CoefficientSet, path: Path) -> N
                          f"but the log has no such column; log it, or apply a version without current_comp")
 
 
-def added_columns(batch: pa.RecordBatch, coefficients: CoefficientSet, path: Path) -> pa.RecordBatch:
+def raw_unit_factor(document: dict, raw_units: str | None) -> float:
+    """The factor turning readings in ``raw_units`` into the document's ``raw_units`` [-]: 1 for
+    None or the same units, the exact power of ten between physical units; counts against a
+    physical unit (or a document that does not say its units) raise ValueError."""
+    from storage.units import parse_units, stored_units
+
+    if raw_units is None:
+        return 1.0
+    given = parse_units(raw_units)
+    fitted = document.get("raw_units")
+    if fitted is None:
+        if given.physical:
+            raise ValueError(f"the document does not say its raw units, so readings in {given} cannot be converted")
+        return 1.0
+    target = stored_units(fitted)
+    if given.physical and target.physical:
+        return given.nT_per_unit / target.nT_per_unit
+    if str(given) != str(target):
+        raise ValueError(f"readings in {given} cannot be applied to a document fitted on {target}")
+    return 1.0
+
+
+def added_columns(batch: pa.RecordBatch, coefficients: CoefficientSet, path: Path,
+                  raw_factor: float = 1.0) -> pa.RecordBatch:
     raw = np.column_stack([_column(batch, c, path) for c in ("mag_x", "mag_y", "mag_z")])
+    if raw_factor != 1.0:
+        raw = raw * raw_factor
     roll, pitch = _column(batch, "roll_deg", path), _column(batch, "pitch_deg", path)
     check_current_channels(batch.schema.names, coefficients, path)
     currents = {c: _column(batch, c, path) for c in coefficients.current_channels}
@@ -90,8 +119,10 @@ def _unreadable_reason(driver_text: str) -> str:
     return "it is neither a comma-separated CSV with a header row nor a Parquet file"
 
 
-def apply_to_file(document: dict, source, dest) -> int:
+def apply_to_file(document: dict, source, dest, raw_units: str | None = None) -> int:
     """Write ``dest`` (.csv or .parquet) = ``source`` plus the six columns; return the rows.
+
+    raw_units : the units of the log's mag_x/y/z when they are not the document's ``raw_units``.
 
     Raises UnknownModelError for a document whose model this code cannot apply, ValueError
     for a log without the needed columns, FileNotFoundError for a missing source.
@@ -105,12 +136,13 @@ def apply_to_file(document: dict, source, dest) -> int:
     if dest.resolve() == source.resolve():
         raise ValueError("the output must be another file than the input")
     coefficients = CoefficientSet.from_document(document)
+    factor = raw_unit_factor(document, raw_units)
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = dest.with_name(f".{dest.name}.part")
     writer, rows = None, 0
     try:
         for batch in _batches(source, coefficients.current_channels):
-            out = added_columns(batch, coefficients, source)
+            out = added_columns(batch, coefficients, source, factor)
             if writer is None:
                 if out_kind == ".csv":
                     import pyarrow.csv as pcsv

@@ -46,6 +46,8 @@ from calibration.trial import TRIAL_KINDS
 from pipelines.messages import safe_error_text
 
 SUFFIXES = (".csv", ".parquet", ".bin", ".tlog")
+#: Compressed CSV logs, told by the whole ending (a ``.gz`` alone could be anything).
+COMPRESSED_CSV_ENDINGS = (".csv.gz", ".csv.zst")
 DONE_FOLDERS = ("processed", "failed")
 #: Endings of names that writers use while writing (and names starting with ``.``): never taken.
 WRITING_SUFFIXES = (".part", ".tmp")
@@ -169,7 +171,7 @@ def scan(inbox: Path) -> tuple[list[Found], list[Found]]:
             elif depth < 2 and stat.S_ISDIR(mode):
                 level(folder / name, here, depth + 1)
             elif depth < 2:
-                if stat.S_ISREG(mode) and name.lower().endswith(SUFFIXES):
+                if stat.S_ISREG(mode) and name.lower().endswith(SUFFIXES + COMPRESSED_CSV_ENDINGS):
                     refuse.append(Found(here, _signature(st), _misplaced(here)))
             elif stat.S_ISDIR(mode):
                 refuse.append(Found(here, _signature(st), InboxRefusal(
@@ -531,9 +533,9 @@ class InboxWatcher:
             if kind not in TRIAL_KINDS:
                 raise InboxRefusal("not_a_trial_kind",
                                    f"folder {printable(kind)!r} is not a trial kind; use one of {', '.join(TRIAL_KINDS)}")
-            if not found.parts[-1].lower().endswith(SUFFIXES):
+            if not found.parts[-1].lower().endswith(SUFFIXES + COMPRESSED_CSV_ENDINGS):
                 raise InboxRefusal("not_a_trial_log", f"{printable(found.parts[-1])}: not a trial log "
-                                                      f"({', '.join(SUFFIXES)} expected)")
+                                                      f"({', '.join(SUFFIXES + COMPRESSED_CSV_ENDINGS)} expected)")
             try:
                 fd = self._open_landed(found)
             except FileNotFoundError as e:

@@ -23,7 +23,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
 from storage.errors import (ConflictError, IngestError, InvalidDocumentError, InvalidIdentifierError,
-                            NotFoundError, StoreError)
+                            InvalidUnitsError, NotFoundError, StoreError)
 
 log = logging.getLogger("magcal.api")
 
@@ -128,7 +128,7 @@ async def _store(request: Request, exc: StoreError):
         status = 404
     elif isinstance(exc, ConflictError):
         status = 409
-    elif isinstance(exc, (IngestError, InvalidIdentifierError, InvalidDocumentError)):
+    elif isinstance(exc, (IngestError, InvalidIdentifierError, InvalidDocumentError, InvalidUnitsError)):
         status = 422
     else:
         # Inputs are validated before they reach the store; what is left is the store itself

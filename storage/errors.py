@@ -75,3 +75,24 @@ class CatalogDamagedError(StoreError):
     """The catalog file exists but is not a readable DuckDB database (empty, bad header, truncated)."""
 
     code = "catalog_damaged"
+
+
+class InvalidUnitsError(StoreError, ValueError):
+    """A units value is not one of the accepted spellings (see :mod:`storage.units`)."""
+
+    code = "invalid_units"
+
+
+class UnitsMismatchError(ConflictError):
+    """A calibration's trials are in units that cannot be fitted together (counts with a
+    physical unit, or the counts of two sensors); refused before any fit.
+
+    Attributes: ``units`` — the two units, ``trial_ids`` — the two trials.
+    """
+
+    code = "units_mismatch"
+
+    def __init__(self, message: str, *, units: tuple[str, str], trial_ids: tuple[str, str]):
+        super().__init__(message)
+        self.units = units
+        self.trial_ids = trial_ids
