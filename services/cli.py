@@ -426,6 +426,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("client_args", nargs=argparse.REMAINDER)  # handled in main()
 
     add("config", cmd_config, "every setting, its value and its environment variable")
+    from services import cli_admin, cli_help, cli_up
+    cli_admin.register(add)
+    cli_up.register(add)
+    cli_help.fill_missing_help(parser)
     return parser
 
 
@@ -439,6 +443,9 @@ def _resolve(args) -> None:
         args.host = args.host or s.api_host
         args.port = args.port or s.api_port
         args.workers = args.workers or s.api_workers
+    if getattr(args, "func", None) in (cmd_calibrate, cmd_watch, cmd_demo, cmd_worker) or getattr(args, "process", False):
+        from services.cli_up import adopt_running_service  # a running `magcal up` on this store
+        adopt_running_service(args.home_path, Out(False).progress)
 
 
 def _handled_errors() -> tuple:

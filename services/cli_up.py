@@ -1,0 +1,424 @@
+"""``magcal up``: the whole service on one machine, from one command (issue 15 item 12).
+
+Starts, each in its own process group with its output in ``<home>/up/logs/<name>.log``:
+
+1. ``prefect server start`` on 127.0.0.1 (``--prefect-port``, default a free port), with its own
+   PREFECT_HOME under the store (``<home>/up/prefect``, SQLite);
+2. ``magcal worker``: serves this store's deployments (process_trial on ``trial.ingested``,
+   calibrate_vehicle, drift_check) on that server;
+3. ``magcal serve``: the HTTP API (``--host``/``--port``, default MAGCAL_API_HOST/PORT);
+4. ``magcal watch``: the inbox watcher on ``--inbox`` (default ``<home>/inbox``).
+
+When all four answer, it writes ``<home>/up/service.json`` (its pid, the Prefect API URL, the
+API URL, the inbox, the children's pids and logs) and prints where each is. While that file
+names a live ``up`` whose Prefect server answers, the flow commands on this store
+(``calibrate``, ``ingest --process``, ``watch``, ``demo``, ``worker``) use that server when
+PREFECT_API_URL is unset (:func:`adopt_running_service`): ~2-3 s of Prefect per command
+instead of 10-16 s for a temporary server.
+
+Ctrl-C or SIGTERM stops the children in reverse order (SIGINT to each process group, then
+SIGTERM, then SIGKILL after a grace period), removes ``service.json`` and exits 0. If a child
+dies on its own, the others are stopped and ``up`` exits 1 naming it and its log. On Linux each
+child also gets PR_SET_PDEATHSIG, so even a SIGKILL of ``up`` leaves no orphan behind.
+
+May import: storage, pipelines (settings, automation names), the standard library.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import datetime as _dt
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from services.cli import EXIT_OK
+
+EXIT_CHILD_DIED = 1
+STATE_DIR = "up"
+SERVICE_FILE = "service.json"
+
+#: How long each part may take to answer [s]: a new Prefect SQLite database needs ~8 s on
+#: two cores, the worker's first registration a few more.
+START_TIMEOUT_S = {"prefect": 180.0, "api": 90.0, "worker": 180.0, "watcher": 60.0}
+
+#: Grace periods when stopping [s]: after SIGINT, then after SIGTERM (then SIGKILL).
+STOP_GRACE_S = (20.0, 5.0)
+
+
+class UpError(RuntimeError):
+    """``magcal up`` cannot start or a part of it died (code ``up_failed``)."""
+
+    code = "up_failed"
+
+
+# --------------------------------------------------------------------------------------------
+# The service file, read by the flow commands
+
+
+def state_dir(home) -> Path:
+    return Path(home) / STATE_DIR
+
+
+def service_file(home) -> Path:
+    """``<home>/up/service.json``: where a running ``magcal up`` says what it runs."""
+    return state_dir(home) / SERVICE_FILE
+
+
+def _pid_alive(pid) -> bool:
+    try:
+        os.kill(int(pid), 0)
+    except (ProcessLookupError, ValueError, TypeError):
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
+
+
+def _http_ok(url: str, timeout_s: float = 2.0) -> bool:
+    try:
+        with urllib.request.urlopen(url, timeout=timeout_s) as r:
+            return 200 <= r.status < 300
+    except (OSError, urllib.error.URLError, ValueError):
+        return False
+
+
+def read_running_service(home) -> dict | None:
+    """The service file's contents when its ``up`` process is alive and its Prefect server
+    answers ``/health``; None otherwise (no file, a stale file, a server not answering)."""
+    path = service_file(home)
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(info, dict) or not _pid_alive(info.get("pid")):
+        return None
+    url = info.get("prefect_api_url")
+    if not isinstance(url, str) or not _http_ok(url.rstrip("/") + "/health"):
+        return None
+    return info
+
+
+def adopt_running_service(home, progress=None) -> str | None:
+    """Point PREFECT_API_URL at the Prefect server of a running ``magcal up`` on this store,
+    when PREFECT_API_URL is unset; return the URL used (None: nothing adopted)."""
+    if os.environ.get("PREFECT_API_URL"):
+        return None
+    info = read_running_service(home)
+    if info is None:
+        return None
+    os.environ["PREFECT_API_URL"] = info["prefect_api_url"]
+    if progress is not None:
+        progress(f"using the Prefect server of `magcal up` (pid {info['pid']}) at {info['prefect_api_url']}")
+    return info["prefect_api_url"]
+
+
+# --------------------------------------------------------------------------------------------
+# Children
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def _port_free(host: str, port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _child_setup():  # pragma: no cover - runs in the forked child
+    """In the child before exec: die with ``up`` (Linux), even when ``up`` is SIGKILLed."""
+    if _LIBC is not None:
+        _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+try:
+    _LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
+except OSError:
+    _LIBC = None
+
+
+@dataclass
+class Child:
+    """One part of the service: its command, its log and, once started, its process."""
+
+    name: str
+    command: list[str]
+    env: dict
+    log: Path
+    where: str = ""
+    process: subprocess.Popen | None = field(default=None, repr=False)
+
+    def start(self, cwd: Path) -> None:
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.log, "ab") as out:
+            self.process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=out,
+                                            stderr=subprocess.STDOUT, env=self.env, cwd=str(cwd),
+                                            start_new_session=True, preexec_fn=_child_setup)
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.process is None else self.process.pid
+
+    def exited(self) -> int | None:
+        return None if self.process is None else self.process.poll()
+
+    def tail(self, n_chars: int = 1500) -> str:
+        try:
+            return self.log.read_text(errors="replace")[-n_chars:]
+        except OSError:
+            return ""
+
+    def signal_group(self, sig) -> None:
+        if self.process is None or self.process.poll() is not None:
+            return
+        try:
+            os.killpg(self.process.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def wait(self, timeout_s: float) -> bool:
+        if self.process is None:
+            return True
+        try:
+            self.process.wait(timeout=timeout_s)
+            return True
+        except subprocess.TimeoutExpired:
+            return False
+
+
+def stop_children(children: list[Child]) -> None:
+    """Stop in reverse start order: SIGINT to each group, then SIGTERM, then SIGKILL."""
+    for child in reversed(children):
+        if child.process is None or child.process.poll() is not None:
+            continue
+        child.signal_group(signal.SIGINT)
+        if not child.wait(STOP_GRACE_S[0]):
+            child.signal_group(signal.SIGTERM)
+            if not child.wait(STOP_GRACE_S[1]):
+                child.signal_group(signal.SIGKILL)
+                child.wait(10.0)
+    for child in children:
+        _kill_group_leftovers(child)
+
+
+def _kill_group_leftovers(child: Child) -> None:
+    """Whatever a stopped child left in its process group (a flow-run subprocess, a server's
+    own subprocess): SIGTERM, then SIGKILL."""
+    if child.process is None:
+        return
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(child.process.pid, 0)
+        except (ProcessLookupError, PermissionError):
+            return
+        try:
+            os.killpg(child.process.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            return
+        time.sleep(0.5)
+
+
+def _wait_until(what: str, ready, child: Child, others: list[Child], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for c in others:
+            code = c.exited()
+            if code is not None:
+                raise UpError(f"{c.name} exited with code {code} while starting; its log {c.log} ends:\n{c.tail()}")
+        if ready():
+            return
+        time.sleep(0.5)
+    raise UpError(f"{what} did not answer within {timeout_s:.0f} s; its log {child.log} ends:\n{child.tail()}")
+
+
+def _deployments_registered(prefect_api_url: str, name: str, expected: int = 3) -> bool:
+    body = json.dumps({"deployments": {"name": {"any_": [name]}}}).encode()
+    request = urllib.request.Request(prefect_api_url.rstrip("/") + "/deployments/filter", data=body,
+                                     headers={"Content-Type": "application/json"}, method="POST")
+    try:
+        with urllib.request.urlopen(request, timeout=3) as r:
+            return len(json.loads(r.read())) >= expected
+    except (OSError, urllib.error.URLError, ValueError):
+        return False
+
+
+# --------------------------------------------------------------------------------------------
+# The command
+
+
+class _Stop(Exception):
+    pass
+
+
+def _on_signal(signum, frame):
+    raise _Stop(signal.Signals(signum).name)
+
+
+def _ignore_signals() -> None:
+    """While stopping: a second Ctrl-C must not leave children behind."""
+    for s in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(s, signal.SIG_IGN)
+
+
+def plan_children(home: Path, *, prefect_port: int, host: str, port: int, inbox: Path, prefect_ui: bool,
+                  interval_s: float) -> list[Child]:
+    """The four children's commands and environments (nothing is started)."""
+    from pipelines._env import DEFAULTS
+
+    logs = state_dir(home) / "logs"
+    prefect_api_url = f"http://127.0.0.1:{prefect_port}/api"
+    base = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    for k, v in DEFAULTS.items():
+        base.setdefault(k, v)
+    base.update(MAGCAL_HOME=str(home), PREFECT_HOME=str(state_dir(home) / "prefect"),
+                PYTHONUNBUFFERED="1")
+    server_env = dict(base, PREFECT_SERVER_ANALYTICS_ENABLED="false",
+                      PREFECT_SERVER_UI_ENABLED="true" if prefect_ui else "false")
+    client_env = dict(base, PREFECT_API_URL=prefect_api_url)
+    py = sys.executable
+    magcal = [py, "-m", "services.cli"]
+    ui = f" (UI http://127.0.0.1:{prefect_port})" if prefect_ui else ""
+    return [
+        Child("prefect", [py, "-m", "prefect", "server", "start", "--host", "127.0.0.1", "--port", str(prefect_port),
+                          "--no-background", "--analytics-off"] + ([] if prefect_ui else ["--no-ui"]),
+              server_env, logs / "prefect.log", where=prefect_api_url + ui),
+        Child("worker", magcal + ["worker", "--home", str(home)], client_env, logs / "worker.log",
+              where="serves process_trial (on trial.ingested), calibrate_vehicle, drift_check"),
+        Child("api", magcal + ["serve", "--home", str(home), "--host", host, "--port", str(port)], client_env,
+              logs / "api.log", where=f"http://{host}:{port} (OpenAPI at /docs)"),
+        Child("watcher", magcal + ["watch", str(inbox), "--home", str(home), "--interval", f"{interval_s:g}"],
+              client_env, logs / "watcher.log", where=f"{inbox}/<vehicle_id>/<kind>/<name>"),
+    ]
+
+
+def _write_service_file(home: Path, info: dict) -> None:
+    path = service_file(home)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(info, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def _remove_service_file(home: Path) -> None:
+    path = service_file(home)
+    try:
+        if json.loads(path.read_text()).get("pid") == os.getpid():
+            path.unlink()
+    except (OSError, ValueError):
+        pass
+
+
+def cmd_up(args, out) -> int:
+    from pipelines.automation import deployment_name
+    from pipelines.settings import get_settings
+    from storage.store import Store
+
+    home = Path(args.home_path)
+    Store.open(home)  # `up` is a writing command: it creates the store
+    running = read_running_service(home)
+    if running is not None:
+        raise UpError(f"magcal up is already running for {home} (pid {running['pid']}, Prefect at "
+                      f"{running['prefect_api_url']}); stop it first")
+    settings = get_settings()
+    host = args.host or settings.api_host
+    port = args.port or settings.api_port
+    if not _port_free(host, port):
+        raise UpError(f"port {port} on {host} is in use; choose another with --port")
+    prefect_port = args.prefect_port or free_port()
+    if not _port_free("127.0.0.1", prefect_port):
+        raise UpError(f"port {prefect_port} on 127.0.0.1 is in use; choose another with --prefect-port")
+    inbox = Path(args.inbox).expanduser().absolute() if args.inbox else home / "inbox"
+    inbox.mkdir(parents=True, exist_ok=True)
+    if os.environ.get("PREFECT_API_URL"):
+        out.note(f"PREFECT_API_URL={os.environ['PREFECT_API_URL']} is ignored: `up` runs its own Prefect server")
+    children = plan_children(home, prefect_port=prefect_port, host=host, port=port, inbox=inbox,
+                             prefect_ui=args.prefect_ui, interval_s=args.interval)
+    prefect, worker, api, watcher = children
+    prefect_api_url = f"http://127.0.0.1:{prefect_port}/api"
+    health_host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    started = time.monotonic()
+    try:
+        out.note(f"starting the Prefect server on 127.0.0.1:{prefect_port} (PREFECT_HOME {home / STATE_DIR / 'prefect'})")
+        prefect.start(home)
+        _wait_until("the Prefect server", lambda: _http_ok(prefect_api_url + "/health"), prefect, [prefect],
+                    START_TIMEOUT_S["prefect"])
+        out.note("starting the worker, the API and the inbox watcher")
+        for child in (worker, api, watcher):
+            child.start(home)
+        _wait_until("the API", lambda: _http_ok(f"http://{health_host}:{port}/healthz"), api, children,
+                    START_TIMEOUT_S["api"])
+        name = deployment_name(home)
+        _wait_until("the worker", lambda: _deployments_registered(prefect_api_url, name), worker, children,
+                    START_TIMEOUT_S["worker"])
+        info = {"pid": os.getpid(), "home": str(home), "prefect_api_url": prefect_api_url,
+                "prefect_ui_url": f"http://127.0.0.1:{prefect_port}" if args.prefect_ui else None,
+                "api_url": f"http://{health_host}:{port}", "inbox": str(inbox), "deployment": name,
+                "started_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                "children": {c.name: {"pid": c.pid, "log": str(c.log), "where": c.where} for c in children}}
+        _write_service_file(home, info)
+        lines = [f"magcal up: the service of {home} is running ({time.monotonic() - started:.0f} s to start); "
+                 "Ctrl-C or SIGTERM stops it"]
+        lines += [f"  {c.name:<8} pid {c.pid:<7} {c.where}\n  {'':<8} log {c.log}" for c in children]
+        lines.append(f"  calibrate, ingest --process and watch on this store use {prefect_api_url} while it runs")
+        out.result(info, "\n".join(lines))
+        while True:
+            for child in children:
+                code = child.exited()
+                if code is not None:
+                    raise UpError(f"{child.name} exited with code {code}; stopping the others. Its log {child.log} "
+                                  f"ends:\n{child.tail()}")
+            time.sleep(0.5)
+    except _Stop as stop:
+        _ignore_signals()
+        out.note(f"{stop}: stopping the watcher, the API, the worker and the Prefect server")
+        _remove_service_file(home)
+        stop_children(children)
+        out.note("stopped")
+        return EXIT_OK
+    except UpError as e:
+        _ignore_signals()
+        _remove_service_file(home)
+        stop_children(children)
+        first, _, tail = str(e).partition("\n")
+        out.note(f"error: {first}")
+        if tail.strip():
+            sys.stderr.write(tail.rstrip() + "\n")
+        return EXIT_CHILD_DIED
+    finally:
+        _remove_service_file(home)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def register(add) -> None:
+    """Add ``magcal up`` to the parser; ``add(name, func, help)`` is build_parser's."""
+    p = add("up", cmd_up, "run the whole service on this machine: a Prefect server, the worker, the API and "
+            "the inbox watcher; Ctrl-C or SIGTERM stops them all")
+    p.add_argument("--host", help="address the API listens on (default MAGCAL_API_HOST, 127.0.0.1)")
+    p.add_argument("--port", type=int, help="port of the API (default MAGCAL_API_PORT, 8000)")
+    p.add_argument("--prefect-port", type=int, help="port of the Prefect server on 127.0.0.1 (default: a free one)")
+    p.add_argument("--inbox", help="folder the watcher polls (default <home>/inbox)")
+    p.add_argument("--interval", type=float, default=2.0, help="seconds between the watcher's polls (default 2)")
+    p.add_argument("--no-prefect-ui", dest="prefect_ui", action="store_false",
+                   help="do not serve Prefect's web UI (starts a little faster)")
+
+
+__all__ = ["register", "adopt_running_service", "read_running_service", "service_file", "UpError"]
