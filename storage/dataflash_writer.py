@@ -66,7 +66,7 @@ def _record(structs: dict, name: str, *values) -> bytes:
 
 
 def dataflash_bytes(trial, *, onboard_offsets_mG=(0.0, 0.0, 0.0), boot_s: float = 30.0,
-                    firmware: str = "ArduSub V4.1.2 (magcal simulate)", gps_every: int = 2) -> bytes:
+                    firmware: str = "ArduSub V4.1.2 (magcal simulate)", gps_every: int = 1) -> bytes:
     """The DataFlash log of ``trial`` (a :class:`calibration.trial.TrialData` in mG).
 
     Parameters
@@ -76,7 +76,8 @@ def dataflash_bytes(trial, *, onboard_offsets_mG=(0.0, 0.0, 0.0), boot_s: float 
     onboard_offsets_mG : COMPASS_OFS_X/Y/Z the vehicle had [mG]; logged MAG = raw + offsets
     boot_s : time the vehicle had been up when the trial's first sample was taken [s]
     firmware : the firmware banner logged in MSG
-    gps_every : GPS and depth records every this many samples [-]
+    gps_every : GPS and depth records every this many samples [-]; 1 (the default) keeps the
+        fix edges of the trial exactly (the reader needs a fix on both sides of a sample)
     """
     if trial.units != "mG":
         raise DataFlashError(f"a DataFlash log holds the compass in mG; the trial is in {trial.units!r}")
