@@ -1,0 +1,166 @@
+"""``magcal up`` as a real subprocess: start, wait until healthy, calibrate through it, SIGTERM,
+check that every process it started is gone (issue 15 item 12). And the service file the flow
+commands read: only a live ``up`` with an answering Prefect server is adopted.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+MAGCAL = REPO / ".venv" / "bin" / "magcal"
+
+
+def _command() -> list[str]:
+    return [str(MAGCAL)] if MAGCAL.exists() else [sys.executable, "-m", "services.cli"]
+
+
+def _env(home: Path) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_API")}
+    env["MAGCAL_HOME"] = str(home)
+    return env
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _processes_of(home: Path) -> list[tuple[int, str]]:
+    """Every process whose environment names this store (MAGCAL_HOME=home): `up` and its tree."""
+    marker = f"MAGCAL_HOME={home}".encode()
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            env = (entry / "environ").read_bytes().split(b"\0")
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if marker in env:
+            found.append((int(entry.name), cmd[:200]))
+    return found
+
+
+def _post_json(url: str, body: dict):
+    request = urllib.request.Request(url, data=json.dumps(body).encode(), headers={"Content-Type": "application/json"},
+                                     method="POST")
+    with urllib.request.urlopen(request, timeout=10) as r:
+        return json.loads(r.read())
+
+
+# ---- the service file, without Prefect -----------------------------------------------------
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+@pytest.mark.parametrize("case", ["dead pid", "no server", "garbage"])
+def test_a_stale_service_file_is_not_adopted(tmp_path, monkeypatch, case):
+    from services.cli_up import adopt_running_service, read_running_service, service_file
+
+    path = service_file(tmp_path)
+    path.parent.mkdir(parents=True)
+    url = f"http://127.0.0.1:{free_port()}/api"  # nothing listens there
+    if case == "garbage":
+        path.write_text("{not json")
+    else:
+        pid = _dead_pid() if case == "dead pid" else os.getpid()
+        path.write_text(json.dumps({"pid": pid, "prefect_api_url": url}))
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    assert read_running_service(tmp_path) is None
+    assert adopt_running_service(tmp_path) is None
+    assert "PREFECT_API_URL" not in os.environ
+
+
+def test_a_set_prefect_api_url_wins(tmp_path, monkeypatch):
+    from services.cli_up import adopt_running_service
+
+    monkeypatch.setenv("PREFECT_API_URL", "http://127.0.0.1:1/api")
+    assert adopt_running_service(tmp_path) is None
+    assert os.environ["PREFECT_API_URL"] == "http://127.0.0.1:1/api"
+
+
+# ---- the real thing ------------------------------------------------------------------------
+
+@pytest.fixture
+def store_with_trials(tmp_path, trial_files):
+    from storage import Store
+
+    store = Store.open(tmp_path / "home")
+    for kind in ("calibration", "out_and_back", "validation"):
+        store.ingest_file(trial_files["files"][kind], vehicle_id="AUV-01", kind=kind, source_name=f"{kind}.csv")
+    return store.home
+
+
+@pytest.mark.timeout(900)
+def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_with_trials, tmp_path):
+    home = store_with_trials
+    api_port, prefect_port = free_port(), free_port()
+    log = open(tmp_path / "up.log", "wb")
+    up = subprocess.Popen(_command() + ["up", "--port", str(api_port), "--prefect-port", str(prefect_port),
+                                        "--no-prefect-ui", "--interval", "1"],
+                          env=_env(home), cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    service = home / "up" / "service.json"
+    try:
+        deadline = time.monotonic() + 600
+        while not service.exists():
+            assert up.poll() is None, (tmp_path / "up.log").read_text()[-3000:]
+            assert time.monotonic() < deadline, (tmp_path / "up.log").read_text()[-3000:]
+            time.sleep(1)
+        info = json.loads(service.read_text())
+        assert info["pid"] == up.pid and info["prefect_api_url"] == f"http://127.0.0.1:{prefect_port}/api"
+        assert set(info["children"]) == {"prefect", "worker", "api", "watcher"}
+        children = {name: c["pid"] for name, c in info["children"].items()}
+        with urllib.request.urlopen(f"http://127.0.0.1:{api_port}/healthz", timeout=10) as r:
+            assert r.status == 200
+        # The worker has registered this store's three deployments on up's server.
+        deployments = _post_json(info["prefect_api_url"] + "/deployments/filter",
+                                 {"deployments": {"name": {"any_": [info["deployment"]]}}})
+        assert len(deployments) == 3
+
+        # A flow command with no PREFECT_API_URL uses up's server: its flow run is recorded there.
+        cal = subprocess.run(_command() + ["calibrate", "--vehicle", "AUV-01", "--json"], env=_env(home), cwd=tmp_path,
+                             capture_output=True, text=True, timeout=600)
+        assert cal.returncode == 0, cal.stderr[-3000:]
+        doc = json.loads(cal.stdout)
+        assert doc["vehicle_id"] == "AUV-01" and doc["version"] == 1 and doc["status"] == "published"
+        flows = _post_json(info["prefect_api_url"] + "/flows/filter", {"flows": {"name": {"any_": ["calibrate_vehicle"]}}})
+        assert len(flows) == 1
+        runs = _post_json(info["prefect_api_url"] + "/flow_runs/filter",
+                          {"flows": {"id": {"any_": [flows[0]["id"]]}}})
+        assert [r["state_type"] for r in runs] == ["COMPLETED"]
+        # ... and the API serves the published version at once.
+        with urllib.request.urlopen(f"http://127.0.0.1:{api_port}/readyz", timeout=10) as r:
+            assert r.status == 200
+
+        before = _processes_of(home)
+        assert {pid for pid, _ in before} >= {up.pid, *children.values()}
+        up.send_signal(signal.SIGTERM)
+        assert up.wait(timeout=120) == 0
+    finally:
+        if up.poll() is None:
+            os.killpg(up.pid, signal.SIGKILL)
+            up.wait()
+        log.close()
+    output = (tmp_path / "up.log").read_text()
+    assert "SIGTERM: stopping" in output and output.rstrip().endswith("magcal: stopped"), output[-3000:]
+    assert not service.exists()
+    deadline = time.monotonic() + 10  # the kernel reaps the last ones a moment after up's exit
+    while _processes_of(home) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert _processes_of(home) == []
