@@ -16,7 +16,7 @@ import pathlib
 import sys
 import time
 
-BENCHMARKS = ("calibration", "ingest", "pipeline", "api", "report", "models")
+BENCHMARKS = ("calibration", "ingest", "pipeline", "api", "report", "models", "up")
 
 
 def main(argv=None) -> int:

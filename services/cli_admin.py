@@ -122,6 +122,9 @@ def cmd_trials(args, out) -> int:
     records, total = store.list_trials(vehicle_id, kind=args.kind, since=args.since, until=args.until,
                                        limit=args.limit)
     rows = [r.to_dict() for r in records]
+    if args.ids:
+        out.result(None, "\n".join(r["trial_id"] for r in rows))
+        return EXIT_OK
     if args.json:
         out.result({"data": rows, "count": total})
         return EXIT_OK
@@ -145,6 +148,9 @@ def cmd_runs(args, out) -> int:
     vehicle_id = None if args.vehicle is None else known_vehicle(store, args.vehicle)
     runs, total = store.list_runs(vehicle_id, since=args.since, until=args.until, status=args.status,
                                   limit=args.limit)
+    if args.ids:
+        out.result(None, "\n".join(r["run_id"] for r in runs))
+        return EXIT_OK
     if args.json:
         out.result({"data": runs, "count": total})
         return EXIT_OK
@@ -255,6 +261,8 @@ def register(add) -> None:
     p.add_argument("--until", help="only trials starting at or before this time (ISO-8601 UTC, e.g. 2026-01-31 "
                    "or 2026-01-31T12:00:00Z)")
     p.add_argument("--limit", type=int, default=50)
+    p.add_argument("--ids", action="store_true", help="print only the ids, newest first, one a line (for scripts: "
+                   "magcal report \"$(magcal runs --vehicle AUV-01 --limit 1 --ids)\" -o run.html)")
 
     p = add("runs", cmd_runs, "list the calibration runs, newest first")
     p.add_argument("--vehicle", help="only this vehicle's runs")
@@ -265,6 +273,8 @@ def register(add) -> None:
     p.add_argument("--until", help="only runs started at or before this time (ISO-8601 UTC, e.g. 2026-01-31 or "
                    "2026-01-31T12:00:00Z)")
     p.add_argument("--limit", type=int, default=50)
+    p.add_argument("--ids", action="store_true", help="print only the ids, newest first, one a line (for scripts: "
+                   "magcal report \"$(magcal runs --vehicle AUV-01 --limit 1 --ids)\" -o run.html)")
 
     p = add("simulate", cmd_simulate, "write a sample set of one vehicle's logs (spin test, out-and-back, "
             "validation as CSV and ArduPilot .BIN, mission) to try magcal on")
