@@ -87,14 +87,6 @@ def test_a_stale_service_file_is_not_adopted(tmp_path, monkeypatch, case):
     assert "PREFECT_API_URL" not in os.environ
 
 
-def test_a_set_prefect_api_url_wins(tmp_path, monkeypatch):
-    from services.cli_up import adopt_running_service
-
-    monkeypatch.setenv("PREFECT_API_URL", "http://127.0.0.1:1/api")
-    assert adopt_running_service(tmp_path) is None
-    assert os.environ["PREFECT_API_URL"] == "http://127.0.0.1:1/api"
-
-
 # ---- the real thing ------------------------------------------------------------------------
 
 @pytest.fixture
@@ -144,9 +136,25 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
         runs = _post_json(info["prefect_api_url"] + "/flow_runs/filter",
                           {"flows": {"id": {"any_": [flows[0]["id"]]}}})
         assert [r["state_type"] for r in runs] == ["COMPLETED"]
-        # ... and the API serves the published version at once.
-        with urllib.request.urlopen(f"http://127.0.0.1:{api_port}/readyz", timeout=10) as r:
-            assert r.status == 200
+        # In-process, the same rule: adopted when PREFECT_API_URL is unset, never over a set one.
+        from services.cli_up import adopt_running_service
+        saved = os.environ.pop("PREFECT_API_URL", None)
+        try:
+            os.environ["PREFECT_API_URL"] = "http://127.0.0.1:1/api"
+            assert adopt_running_service(home) is None and os.environ["PREFECT_API_URL"] == "http://127.0.0.1:1/api"
+            del os.environ["PREFECT_API_URL"]
+            assert adopt_running_service(home) == info["prefect_api_url"] == os.environ["PREFECT_API_URL"]
+        finally:
+            os.environ.pop("PREFECT_API_URL", None)
+            if saved is not None:
+                os.environ["PREFECT_API_URL"] = saved
+        # ... and up's API serves the published version at once.
+        from storage import Store
+        _, secret = Store.open(home).create_token("vehicle", vehicle_id="AUV-01")
+        request = urllib.request.Request(f"http://127.0.0.1:{api_port}/v1/vehicles/AUV-01/coefficients/latest",
+                                         headers={"Authorization": f"Bearer {secret}"})
+        with urllib.request.urlopen(request, timeout=10) as r:
+            assert json.loads(r.read())["version"] == 1
 
         before = _processes_of(home)
         assert {pid for pid, _ in before} >= {up.pid, *children.values()}
