@@ -69,13 +69,36 @@ def _dead_pid() -> int:
     return proc.pid
 
 
+@pytest.fixture
+def answering_url():
+    """An HTTP server on loopback answering 200 on /api/health (what a Prefect server answers)."""
+    import http.server
+    import threading
+
+    class Health(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):
+            self.send_response(200 if self.path == "/api/health" else 404)
+            self.end_headers()
+            self.wfile.write(b"true")
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Health)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield f"http://127.0.0.1:{server.server_address[1]}/api"
+    server.shutdown()
+
+
 @pytest.mark.parametrize("case", ["dead pid", "no server", "garbage"])
-def test_a_stale_service_file_is_not_adopted(tmp_path, monkeypatch, case):
+def test_a_stale_service_file_is_not_adopted(tmp_path, monkeypatch, case, answering_url):
+    """A dead ``up`` (its server may still answer), a server gone, a broken file: none adopted."""
     from services.cli_up import adopt_running_service, read_running_service, service_file
 
     path = service_file(tmp_path)
     path.parent.mkdir(parents=True)
-    url = f"http://127.0.0.1:{free_port()}/api"  # nothing listens there
+    url = answering_url if case == "dead pid" else f"http://127.0.0.1:{free_port()}/api"  # nothing listens there
     if case == "garbage":
         path.write_text("{not json")
     else:
