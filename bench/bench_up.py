@@ -74,8 +74,9 @@ def _timed(args: list[str], home: str) -> float:
     return elapsed
 
 
-def _numerics_s(home: str) -> float:
-    """Load the trials and run the numerics the flow runs, in this process [s] (best of two)."""
+def _numerics_s(home: str) -> tuple[float, float]:
+    """Load the trials and run the numerics the flow runs, in this process: (wall, CPU) [s],
+    best of two."""
     from calibration.method import calibrate_both
     from pipelines.runs import calibration_settings
     from pipelines.settings import get_settings
@@ -83,14 +84,14 @@ def _numerics_s(home: str) -> float:
 
     store = Store.open(home)
     chosen = store.latest_trial_set("AUV-01")
-    best = float("inf")
+    best, best_cpu = float("inf"), float("inf")
     for _ in range(2):
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         trials = {k: store.load_trial(v) for k, v in chosen.items()}
         calibrate_both(trials["calibration"], trials["out_and_back"], trials.get("validation"),
                        settings=calibration_settings(None), models=get_settings().models)
-        best = min(best, time.perf_counter() - t)
-    return best
+        best, best_cpu = min(best, time.perf_counter() - t), min(best_cpu, time.process_time() - cpu)
+    return best, best_cpu
 
 
 def main(argv=None) -> dict:
@@ -107,7 +108,8 @@ def main(argv=None) -> dict:
     tolerance = iter(f"{20 + k * 1e-4:.4f}" for k in range(100))
     figures = {"rate_hz": RATE_HZ, "runs_each": n, "cores": os.cpu_count()}
     figures["floor_trials_command_s"] = round(min(_timed(["trials"], home) for _ in range(3)), 2)
-    figures["numerics_in_process_s"] = round(_numerics_s(home), 2)
+    wall, cpu = _numerics_s(home)
+    figures["numerics_in_process_s"], figures["numerics_in_process_cpu_s"] = round(wall, 2), round(cpu, 2)
 
     ephemeral = [_timed(["calibrate", "--vehicle", "AUV-01", "--tolerance-nt", next(tolerance)], home)
                  for _ in range(n)]
@@ -143,7 +145,7 @@ def main(argv=None) -> dict:
         figures[f"{name}_fixed_cost_s"] = round(sorted(runs)[len(runs) // 2] - numerics, 2)
         # The command's own CPU (the ephemeral server is a subprocess of it, counted too).
         figures[f"{name}_calibrate_cpu_s"] = [round(s, 2) for s in cpu]
-        figures[f"{name}_fixed_cpu_s"] = round(sorted(cpu)[len(cpu) // 2] - numerics, 2)
+        figures[f"{name}_fixed_cpu_s"] = round(sorted(cpu)[len(cpu) // 2] - figures["numerics_in_process_cpu_s"], 2)
     figures["load_average_1min"] = round(os.getloadavg()[0], 2)
     print(json.dumps(figures, indent=1))
     return figures

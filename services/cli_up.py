@@ -54,8 +54,9 @@ START_TIMEOUT_S = {"prefect": 180.0, "api": 90.0, "worker": 180.0, "watcher": 60
 STOP_GRACE_S = (20.0, 5.0)
 
 
-class UpError(RuntimeError):
-    """``magcal up`` cannot start or a part of it died (code ``up_failed``)."""
+class UpError(OSError):
+    """``magcal up`` cannot start (a port in use, already running) or a part of it died
+    (code ``up_failed``); an OSError, so the CLI reports it in one line."""
 
     code = "up_failed"
 

@@ -195,3 +195,38 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
     while _processes_of(home) and time.monotonic() < deadline:
         time.sleep(0.5)
     assert _processes_of(home) == []
+
+
+# ---- refusals: one line, nothing started ---------------------------------------------------
+
+def _one_line_error(proc) -> str:
+    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("magcal: error: ") and "Traceback" not in proc.stderr, proc.stderr
+    return lines[0]
+
+
+def test_up_refuses_a_port_in_use(tmp_path):
+    home = tmp_path / "home"
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        proc = subprocess.run(_command() + ["up", "--port", str(port)], env=_env(home), cwd=tmp_path,
+                              capture_output=True, text=True, timeout=120)
+    assert _one_line_error(proc) == f"magcal: error: port {port} on 127.0.0.1 is in use; choose another with --port"
+    assert not (home / "up" / "service.json").exists() and _processes_of(home) == []
+
+
+def test_up_refuses_to_start_twice_on_one_store(tmp_path, answering_url):
+    from services.cli_up import service_file
+
+    home = tmp_path / "home"
+    path = service_file(home)
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps({"pid": os.getpid(), "prefect_api_url": answering_url}))
+    proc = subprocess.run(_command() + ["up", "--port", str(free_port())], env=_env(home), cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert _one_line_error(proc).startswith(f"magcal: error: magcal up is already running for {home} "
+                                            f"(pid {os.getpid()}, Prefect at {answering_url}); stop it first")
+    assert json.loads(path.read_text())["pid"] == os.getpid()  # the running one's file is left alone
