@@ -19,7 +19,8 @@ instead of 10-16 s for a temporary server.
 Ctrl-C or SIGTERM stops the children in reverse order (SIGINT to each process group, then
 SIGTERM, then SIGKILL after a grace period), removes ``service.json`` and exits 0. If a child
 dies on its own, the others are stopped and ``up`` exits 1 naming it and its log. On Linux each
-child also gets PR_SET_PDEATHSIG, so even a SIGKILL of ``up`` leaves no orphan behind.
+child also gets PR_SET_PDEATHSIG (SIGINT; SIGKILL for the worker), so even a SIGKILL of ``up`` leaves
+no orphan behind.
 
 May import: storage, pipelines (settings, automation names), the standard library.
 """
@@ -144,10 +145,13 @@ def _port_free(host: str, port: int) -> bool:
 _PR_SET_PDEATHSIG = 1
 
 
-def _child_setup():  # pragma: no cover - runs in the forked child
-    """In the child before exec: die with ``up`` (Linux), even when ``up`` is SIGKILLed."""
-    if _LIBC is not None:
-        _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+def _death_signal_setter(sig: int):
+    """A preexec_fn: in the child before exec, receive ``sig`` when ``up`` dies (Linux), even
+    when ``up`` is SIGKILLed and could stop nothing itself."""
+    def setup():  # pragma: no cover - runs in the forked child
+        if _LIBC is not None:
+            _LIBC.prctl(_PR_SET_PDEATHSIG, int(sig))
+    return setup
 
 
 try:
@@ -165,6 +169,10 @@ class Child:
     env: dict
     log: Path
     where: str = ""
+    #: Sent by the kernel when ``up`` dies without stopping it. SIGINT stops every part
+    #: cleanly (Ctrl-C) but the worker: with the Prefect server gone at the same instant, its
+    #: graceful shutdown retries the dead server for minutes (seen), so it gets SIGKILL.
+    death_signal: int = signal.SIGINT
     process: subprocess.Popen | None = field(default=None, repr=False)
 
     def start(self, cwd: Path) -> None:
@@ -172,7 +180,8 @@ class Child:
         with open(self.log, "ab") as out:
             self.process = subprocess.Popen(self.command, stdin=subprocess.DEVNULL, stdout=out,
                                             stderr=subprocess.STDOUT, env=self.env, cwd=str(cwd),
-                                            start_new_session=True, preexec_fn=_child_setup)
+                                            start_new_session=True,
+                                            preexec_fn=_death_signal_setter(self.death_signal))
 
     @property
     def pid(self) -> int | None:
@@ -302,7 +311,8 @@ def plan_children(home: Path, *, prefect_port: int, host: str, port: int, inbox:
                           "--no-background", "--analytics-off"] + ([] if prefect_ui else ["--no-ui"]),
               server_env, logs / "prefect.log", where=prefect_api_url + ui),
         Child("worker", magcal + ["worker", "--home", str(home)], client_env, logs / "worker.log",
-              where="serves process_trial (on trial.ingested), calibrate_vehicle, drift_check"),
+              where="serves process_trial (on trial.ingested), calibrate_vehicle, drift_check",
+              death_signal=signal.SIGKILL),
         Child("api", magcal + ["serve", "--home", str(home), "--host", host, "--port", str(port)], client_env,
               logs / "api.log", where=f"http://{host}:{port} (OpenAPI at /docs)"),
         Child("watcher", magcal + ["watch", str(inbox), "--home", str(home), "--interval", f"{interval_s:g}"],

@@ -230,3 +230,30 @@ def test_up_refuses_to_start_twice_on_one_store(tmp_path, answering_url):
     assert _one_line_error(proc).startswith(f"magcal: error: magcal up is already running for {home} "
                                             f"(pid {os.getpid()}, Prefect at {answering_url}); stop it first")
     assert json.loads(path.read_text())["pid"] == os.getpid()  # the running one's file is left alone
+
+
+@pytest.mark.timeout(900)
+def test_a_killed_up_leaves_no_orphans(tmp_path):
+    """SIGKILL gives ``up`` no chance to stop anything: its children stop by themselves
+    (PR_SET_PDEATHSIG), and the stale service file is not adopted."""
+    from services.cli_up import read_running_service
+
+    home = tmp_path / "home"
+    up = subprocess.Popen(_command() + ["up", "--port", str(free_port()), "--no-prefect-ui"], env=_env(home),
+                          cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    service = home / "up" / "service.json"
+    try:
+        deadline = time.monotonic() + 600
+        while not service.exists():
+            assert up.poll() is None and time.monotonic() < deadline
+            time.sleep(1)
+        children = {c["pid"] for c in json.loads(service.read_text())["children"].values()}
+        assert children <= {pid for pid, _ in _processes_of(home)}
+    finally:
+        up.kill()
+        up.wait()
+    deadline = time.monotonic() + 60
+    while _processes_of(home) and time.monotonic() < deadline:
+        time.sleep(1)
+    assert _processes_of(home) == []
+    assert service.exists() and read_running_service(home) is None
