@@ -218,3 +218,14 @@ def test_time_options_give_their_format(command):
     for option in ("--since SINCE", "--until UNTIL"):
         assert option in flat
     assert flat.count("ISO-8601 UTC, e.g. 2026-01-31 or 2026-01-31T12:00:00Z") == 2
+
+
+@pytest.mark.parametrize("argv", [["trials"], ["runs"], ["trials", "--ids"], ["runs", "--json"]])
+def test_listing_commands_do_not_import_prefect(seeded, argv):
+    code = ("import sys; from services.cli import main; rc = main(sys.argv[1:]); "
+            "assert 'prefect' not in sys.modules, 'prefect imported'; raise SystemExit(rc)")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_API")}
+    env["MAGCAL_HOME"] = str(seeded.home)
+    proc = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, env=env, cwd=REPO,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
