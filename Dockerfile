@@ -13,10 +13,12 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 WORKDIR /app
 COPY pyproject.toml constraints.txt README.md ./
 COPY calibration ./calibration
+COPY config ./config
 COPY storage ./storage
 COPY pipelines ./pipelines
 COPY services ./services
 COPY reports ./reports
+COPY vehicle ./vehicle
 RUN pip install -c constraints.txt . \
     && useradd --create-home --uid 10001 magcal \
     && mkdir -p /data && chown magcal /data

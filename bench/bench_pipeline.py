@@ -47,7 +47,7 @@ def main(argv=None) -> dict:
 
     from calibration.method import calibrate_both
     from calibration.simulate import TrialSettings, axis_aligned_truth, simulate_out_and_back, simulate_spin_test
-    from pipelines.settings import get_settings
+    from config.settings import get_settings
     from storage.store import Store
 
     settings = TrialSettings(seed=11, rate_hz=rate_hz, site_anomaly_ned_nT=(150.0, -100.0, 300.0))

@@ -79,7 +79,7 @@ def _numerics_s(home: str) -> tuple[float, float]:
     best of two."""
     from calibration.method import calibrate_both
     from pipelines.runs import calibration_settings
-    from pipelines.settings import get_settings
+    from config.settings import get_settings
     from storage.store import Store
 
     store = Store.open(home)

@@ -127,7 +127,7 @@ def start_calibration(home, vehicle_id: str, trials: dict | None = None, toleran
     detached background process on the ephemeral backend.
     """
     from pipelines.runs import calibration_settings, input_key, resolve_trials, run_parameters
-    from pipelines.settings import get_settings
+    from config.settings import get_settings
     from storage.paths import resolve_home
     from storage.store import Store
 

@@ -18,7 +18,7 @@ from prefect import flow, get_run_logger, task
 from calibration.coefficients import CoefficientSet
 from calibration.validation import validate
 from pipelines.artifacts import artifact_key, drift_markdown
-from pipelines.settings import MagcalSettings, get_settings
+from config.settings import MagcalSettings, get_settings
 from pipelines.tasks import TASK_OPTIONS, home_str, load_trial, open_store, timed_step
 
 

@@ -24,7 +24,7 @@ from calibration.errors import CalibrationError
 from pipelines.artifacts import publish_run_artifacts
 from pipelines.messages import sanitised_ingest_error
 from pipelines.runs import calibration_settings, input_key, run_parameters
-from pipelines.settings import get_settings
+from config.settings import get_settings
 from pipelines.tasks import (TASK_OPTIONS, backstep_task, choose_model_task, coefficients_of, full_fit_task, gates_task,
                              home_str, open_store, resolve_trials_task, start_run_task, sphere_fit_task,
                              store_refusal_task, store_version_task, swing_task, trial_scope, validate_task)

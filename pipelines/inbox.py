@@ -234,7 +234,7 @@ class InboxWatcher:
         self.home = str(home)
         self.interval_s = float(interval_s)
         if settle_s is None:
-            from pipelines.settings import get_settings
+            from config.settings import get_settings
             settle_s = get_settings().inbox_settle_s
         self.settle_s = float(settle_s)
         self._seen: dict[tuple, tuple] = {}      # parts → (signature, first seen [monotonic s])

@@ -4,7 +4,7 @@ The flow (:func:`pipelines.flows.calibrate_vehicle`) and the API's "start a cali
 (:func:`pipelines.automation.start_calibration`) both call these, so a run started from the API
 has the same input key — and so the same idempotency — as one the inbox starts.
 
-May import: calibration, storage, pipelines.settings, the standard library (not Prefect).
+May import: calibration, storage, config.settings, the standard library (not Prefect).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import hashlib
 import json
 
 from calibration.method import CalibrationSettings
-from pipelines.settings import get_settings
+from config.settings import get_settings
 from storage.units import check_trial_units
 
 CALIBRATION_KINDS = ("calibration", "out_and_back", "validation")

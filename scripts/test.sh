@@ -65,6 +65,10 @@ export PREFECT_SERVER_ANALYTICS_ENABLED=false DO_NOT_TRACK=1
 export OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1}
 export PREFECT_HOME=${PREFECT_HOME:-$(mktemp -d)/prefect}
 
+# The layers of the README's layout table (import-linter contracts in pyproject.toml): a broken
+# contract fails the run before the tests.
+.venv/bin/lint-imports
+
 set +e
 .venv/bin/python -m pytest "$@"
 rc=$?

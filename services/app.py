@@ -1,11 +1,11 @@
 """The magcal REST API (issue 5): the FastAPI application.
 
-``create_app()`` builds it from :func:`pipelines.settings.get_settings` (``MAGCAL_HOME`` …); the
+``create_app()`` builds it from :func:`config.settings.get_settings` (``MAGCAL_HOME`` …); the
 store is opened once per process at start-up, the signing key loaded (created on first start),
 and the hot-path caches set up. ``uvicorn --factory services.app:create_app`` serves it;
 ``services.server.serve`` is what ``magcal serve`` calls.
 
-May import: services.*, storage, pipelines.settings, fastapi; pipelines and reports only lazily.
+May import: services.*, storage, config.settings, fastapi; pipelines and reports only lazily.
 """
 
 from __future__ import annotations
@@ -42,10 +42,10 @@ def signing_key_path(settings, home: Path) -> Path:
 
 
 def create_app(settings=None, *, home: Path | str | None = None) -> FastAPI:
-    """The application. ``settings`` default to :func:`pipelines.settings.get_settings`;
+    """The application. ``settings`` default to :func:`config.settings.get_settings`;
     ``home`` overrides ``settings.home``."""
     if settings is None:
-        from pipelines.settings import get_settings
+        from config.settings import get_settings
         settings = get_settings()
     root = Path(home).expanduser().absolute() if home is not None else settings.resolved_home()
 

@@ -293,7 +293,7 @@ def cmd_worker(args, out: Out) -> int:
 
 def cmd_demo(args, out: Out) -> int:
     _prepare_prefect(out)
-    from pipelines.demo import run_demo, summary_text
+    from services.demo import run_demo, summary_text
     _flows_imported(out)
     summary = run_demo(args.home_path, progress=out.progress, rate_hz=args.rate_hz)
     out.result(summary, summary_text(summary))
@@ -363,7 +363,7 @@ def cmd_keys(args, out: Out) -> int:
         key = load_or_create_key(path)
         out.result({"path": str(path), "key_id": key_id(key)}, f"created {path} (key id {key_id(key)})")
         return EXIT_OK
-    from pipelines.settings import get_settings
+    from config.settings import get_settings
     from services.app import signing_key_path
     path = Path(args.key_file) if args.key_file else signing_key_path(get_settings(), args.home_path)
     if not path.exists() and not cli_common.store_exists(args.home_path):
@@ -377,7 +377,7 @@ def cmd_keys(args, out: Out) -> int:
 
 
 def cmd_config(args, out: Out) -> int:
-    from pipelines.settings import get_settings, settings_table
+    from config.settings import get_settings, settings_table
     current = get_settings(fresh=True)
     rows = [{"variable": var, "value": str(getattr(current, var[len("MAGCAL_"):].lower())), "default": default,
              "description": desc} for var, default, desc in settings_table()]
@@ -516,7 +516,7 @@ def _resolve(args) -> None:
     args.home_path = resolve_home(args.home)
     args.home = str(args.home_path)
     if getattr(args, "func", None) is cmd_serve:
-        from pipelines.settings import get_settings
+        from config.settings import get_settings
         s = get_settings()
         args.host = args.host or s.api_host
         args.port = args.port or s.api_port

@@ -338,7 +338,7 @@ def _remove_service_file(home: Path) -> None:
 
 def cmd_up(args, out) -> int:
     from pipelines.automation import deployment_name
-    from pipelines.settings import get_settings
+    from config.settings import get_settings
     from storage.store import Store
 
     home = Path(args.home_path)

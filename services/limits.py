@@ -14,7 +14,7 @@ Two guards, one per layer:
   reading a chunked body). Trial uploads keep their own streamed limit (``MAGCAL_MAX_UPLOAD_MB``)
   and are authenticated by their route before the stream is read.
 
-May import: services.auth, services.errors, pipelines.settings, uvicorn, the standard library.
+May import: services.auth, services.errors, config.settings, uvicorn, the standard library.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ UPLOAD_PATH = re.compile(r"^/v1/vehicles/[^/]+/trials/?$")
 
 def _setting_kb(name: str, default: int) -> int:
     try:
-        from pipelines.settings import get_settings
+        from config.settings import get_settings
         return int(getattr(get_settings(), name))
     except Exception:  # settings unreadable: the guard still holds with its default
         return default

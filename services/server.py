@@ -4,7 +4,7 @@ uvloop + httptools (``uvicorn[standard]``) roughly double the throughput of the 
 access log shows method, path and status only — never headers, so never a token; the app logs
 no request headers either.
 
-May import: services.app, pipelines.settings, uvicorn, the standard library.
+May import: services.app, config.settings, uvicorn, the standard library.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ LOG_CONFIG = {
 def prepare(home: Path) -> Path:
     """Open the store once (migrations, recovery) and create the signing key before any worker
     starts, so workers never race on either. Returns the resolved home."""
-    from pipelines.settings import get_settings
+    from config.settings import get_settings
     from services.app import signing_key_path
     from services.signing import load_or_create_key
     from storage import Store
@@ -53,7 +53,7 @@ def serve(home: Path, host: str, port: int, workers: int, *, access_log: bool = 
     os.environ["MAGCAL_HOME"] = str(Path(home).expanduser().absolute())
     resolved = prepare(Path(os.environ["MAGCAL_HOME"]))
     os.environ["MAGCAL_HOME"] = str(resolved)
-    from pipelines.settings import get_settings
+    from config.settings import get_settings
 
     # httptools has no cap on a request's headers: services.limits' protocol adds one (431).
     max_head = get_settings(fresh=True).max_header_kb * 1024
@@ -67,7 +67,7 @@ def main(argv=None) -> None:
     """``python -m services.server --home H --host 127.0.0.1 --port 8000 --workers 1`` (tests, bench)."""
     import argparse
 
-    from pipelines.settings import get_settings
+    from config.settings import get_settings
 
     s = get_settings()
     p = argparse.ArgumentParser(prog="python -m services.server")

@@ -4,7 +4,7 @@
 atomically; ``vehicle.apply`` applies a document to raw readings (SPEC §11); ``c/magcal_apply.h``
 does the same in dependency-free C99 for firmware. This package runs on a vehicle's companion
 computer and may import only the standard library and ``cryptography`` — never the rest of
-magcal (``make_vectors`` is the one exception: it is run on a workstation).
+magcal (the test vectors are made by ``tests/vehicle/make_vectors.py`` on a workstation).
 """
 
 # ``vehicle.apply`` the module is not shadowed by its function of the same name: import that

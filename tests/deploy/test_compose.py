@@ -91,3 +91,12 @@ def test_every_service_command_exists_in_the_image(config):
         args = [a for a in command[1:] if not a.startswith("-") and not a[0].isdigit() and a != "0.0.0.0"]
         out = subprocess.run([str(exe), *args[:2], "--help"], capture_output=True, text=True, timeout=120)
         assert out.returncode == 0, f"{name}: {' '.join(command)} --help failed: {out.stderr[-400:]}"
+
+
+def test_the_image_copies_every_package():
+    import tomllib
+    include = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]["include"]
+    packages = {pattern.rstrip("*") for pattern in include}
+    dockerfile = (ROOT / "Dockerfile").read_text()
+    missing = [p for p in sorted(packages) if f"COPY {p} ./{p}" not in dockerfile]
+    assert not missing, f"the Dockerfile does not copy {missing}: the image would lack them"

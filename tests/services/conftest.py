@@ -124,7 +124,7 @@ def fresh(tmp_path, template) -> Seed:
 def make_client(seed: Seed, **settings):
     from fastapi.testclient import TestClient
 
-    from pipelines.settings import MagcalSettings
+    from config.settings import MagcalSettings
     from services.app import create_app
 
     app = create_app(MagcalSettings(home=seed.home, **settings))

@@ -289,7 +289,7 @@ def test_history_columns_have_one_meaning(day_one):
 
 
 def test_config_descriptions_are_not_cut():
-    from pipelines.settings import settings_table
+    from config.settings import settings_table
     text = run("config").stdout
     assert "..." not in text
     for _, _, description in settings_table():

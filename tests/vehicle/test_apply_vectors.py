@@ -86,7 +86,7 @@ def test_vector_documents_verify_here_and_with_the_server_rules(vectors):
 
 
 def test_committed_vectors_equal_a_fresh_generation(vectors):
-    from vehicle.make_vectors import generate
+    from make_vectors import generate
     fresh = json.loads(json.dumps(generate()))
 
     def same(a, b, where="$"):
@@ -103,5 +103,5 @@ def test_committed_vectors_equal_a_fresh_generation(vectors):
                 same(x, y, f"{where}[{i}]")
         else:
             assert a == b, where
-    # Stale vectors: run `python -m vehicle.make_vectors` and commit vehicle/test_vectors.json.
+    # Stale vectors: run `python tests/vehicle/make_vectors.py` and commit vehicle/test_vectors.json.
     same(vectors, fresh)

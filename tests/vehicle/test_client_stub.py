@@ -12,8 +12,8 @@ import threading
 import pytest
 
 from vehicle.client import MAX_DOCUMENT_BYTES, VehicleClient, canonical_bytes
-from vehicle.make_vectors import _sign
-from vehicle.make_vectors import test_key as _vector_key
+from make_vectors import _sign
+from make_vectors import test_key as _vector_key
 
 
 class Stub:

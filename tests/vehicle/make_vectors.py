@@ -1,6 +1,6 @@
 """Generate ``vehicle/test_vectors.json``: shared test vectors for every vehicle-side implementation.
 
-``python -m vehicle.make_vectors [--out PATH] [--check]``. Run on a workstation with magcal
+``python tests/vehicle/make_vectors.py [--out PATH] [--check]``. Run on a workstation with magcal
 installed: the expected outputs come from the project's own numerics
 (``calibration.coefficients.CoefficientSet``, ``calibration.frames``), not from the code under
 test. ``vehicle/apply.py`` must reproduce them to 1e-9 relative and ``c/magcal_apply.h`` to
@@ -50,7 +50,7 @@ from calibration.frames import nav_to_body
 from calibration.swing import swing_correction_rad
 
 FORMAT = "magcal-vehicle-test-vectors/1"
-DEFAULT_PATH = Path(__file__).with_name("test_vectors.json")
+DEFAULT_PATH = Path(__file__).resolve().parents[2] / "vehicle" / "test_vectors.json"
 N_SAMPLES = 50
 #: SPEC §11 reference field (north, east, down) [nT]; declination 5.23°.
 FIELD_NED_NT = (27338.0, 2502.0, 40289.0)
@@ -211,7 +211,7 @@ def generate() -> dict:
                                         serialization.PublicFormat.SubjectPublicKeyInfo).decode("ascii")
     return {
         "format": FORMAT,
-        "generated_by": "python -m vehicle.make_vectors (expected values from calibration.coefficients)",
+        "generated_by": "python tests/vehicle/make_vectors.py (expected values from calibration.coefficients)",
         "units": {"raw": "sensor units", "roll_deg": "deg", "pitch_deg": "deg", "field_nT": "nT",
                   "total_nT": "nT", "heading_mag_deg": "deg, [0, 360)", "heading_deg": "deg, [0, 360)"},
         "tolerance": {"python_relative": 1e-9, "c_relative": 1e-6,
@@ -229,7 +229,7 @@ def dumps(vectors: dict) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m vehicle.make_vectors", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python tests/vehicle/make_vectors.py", description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=DEFAULT_PATH)
     a = p.parse_args(argv)
     text = dumps(generate())
