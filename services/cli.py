@@ -121,6 +121,9 @@ def cmd_ingest(args, out: Out) -> int:
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
     check_vehicle_id(args.vehicle)
+    if args.units is not None:  # a mistyped unit is refused before anything is created
+        from storage.units import parse_units
+        parse_units(args.units)
     store = _writable_store(args, out)
     new_vehicle = cli_common.vehicle_to_write(store, args.vehicle)
     out.status(f"ingesting {path} as {args.kind} of {args.vehicle}")

@@ -25,22 +25,8 @@ REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from service_helpers import Seed, copy_seed, make_client  # noqa: E402,F401  (fixtures below use them)
 from storage import Store  # noqa: E402
-
-
-@dataclass
-class Seed:
-    """What a seeded store holds: token secrets by name, ids, the trial files."""
-
-    home: Path
-    tokens: dict[str, str] = field(default_factory=dict)
-    token_ids: dict[str, str] = field(default_factory=dict)
-    trial_ids: dict[str, str] = field(default_factory=dict)
-    run_id: str = ""
-    files: dict[str, Path] = field(default_factory=dict)
-
-    def auth(self, name: str) -> dict:
-        return {"Authorization": f"Bearer {self.tokens[name]}"}
 
 
 @pytest.fixture(scope="session")
@@ -104,11 +90,6 @@ def template(tmp_path_factory, trial_files) -> Seed:
     return seed_store(tmp_path_factory.mktemp("template") / "home", trial_files)
 
 
-def copy_seed(template: Seed, dest: Path) -> Seed:
-    shutil.copytree(template.home, dest)
-    return dataclasses.replace(template, home=Store.open(dest).home)
-
-
 @pytest.fixture(scope="module")
 def seeded(tmp_path_factory, template) -> Seed:
     """A seeded store shared by a module's read-only tests."""
@@ -119,16 +100,6 @@ def seeded(tmp_path_factory, template) -> Seed:
 def fresh(tmp_path, template) -> Seed:
     """A seeded store of one test's own (for tests that change it)."""
     return copy_seed(template, tmp_path / "home")
-
-
-def make_client(seed: Seed, **settings):
-    from fastapi.testclient import TestClient
-
-    from config.settings import MagcalSettings
-    from services.app import create_app
-
-    app = create_app(MagcalSettings(home=seed.home, **settings))
-    return TestClient(app, raise_server_exceptions=False)
 
 
 @pytest.fixture(scope="module")

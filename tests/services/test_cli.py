@@ -17,28 +17,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
-MAGCAL = REPO / ".venv" / "bin" / "magcal"
-
-
-def magcal(*args, home=None, check=None, timeout=120):
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_API")}
-    if home is not None:
-        env["MAGCAL_HOME"] = str(home)
-    command = [str(MAGCAL)] if MAGCAL.exists() else [sys.executable, "-m", "services.cli"]
-    proc = subprocess.run(command + [str(a) for a in args], capture_output=True, text=True, env=env, cwd=REPO,
-                          timeout=timeout)
-    if check is not None:
-        assert proc.returncode == check, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
-    return proc
-
-
-def one_line_error(proc, code=2) -> str:
-    assert proc.returncode == code, (proc.returncode, proc.stdout, proc.stderr)
-    lines = [l for l in proc.stderr.splitlines() if l.strip()]
-    assert len(lines) == 1 and lines[0].startswith("magcal: error: "), proc.stderr
-    assert "Traceback" not in proc.stderr
-    return lines[0]
+from service_helpers import REPO, magcal, one_line_error
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from tests.services.test_cli import magcal
+from service_helpers import magcal
 
 pytestmark = pytest.mark.slow
 

@@ -15,30 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import make_client
-
-REPO = Path(__file__).resolve().parents[2]
-MAGCAL = REPO / ".venv" / "bin" / "magcal"
-
-
-def magcal(*args, home=None, check=None, timeout=180):
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_API")}
-    if home is not None:
-        env["MAGCAL_HOME"] = str(home)
-    command = [str(MAGCAL)] if MAGCAL.exists() else [sys.executable, "-m", "services.cli"]
-    proc = subprocess.run(command + [str(a) for a in args], capture_output=True, text=True, env=env, cwd=REPO,
-                          timeout=timeout)
-    if check is not None:
-        assert proc.returncode == check, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
-    return proc
-
-
-def one_line_error(proc, code=2) -> str:
-    assert proc.returncode == code, (proc.returncode, proc.stdout, proc.stderr)
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("magcal: error: "), proc.stderr
-    assert "Traceback" not in proc.stderr
-    return lines[0]
+from service_helpers import REPO, copy_seed, magcal, make_client, one_line_error
 
 
 def _statuses(store, vehicle_id="AUV-01") -> dict:
@@ -53,7 +30,6 @@ def _audit_story(entries) -> list[tuple]:
 # ---- publish / rollback ---------------------------------------------------------------------
 
 def test_publish_is_audited_exactly_like_the_api(fresh, tmp_path, template):
-    from conftest import copy_seed
     from storage import Store
 
     proc = magcal("publish", "--vehicle", "AUV-01", "--version", "3", "--reason", "reviewed: calm water, gate too tight",

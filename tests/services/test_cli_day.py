@@ -23,7 +23,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.services.test_cli import MAGCAL, REPO
+from service_helpers import MAGCAL, REPO
 
 pytestmark = pytest.mark.slow
 

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from tests.services.test_cli import MAGCAL, REPO
+from service_helpers import MAGCAL, REPO
 
 pytestmark = pytest.mark.slow
 

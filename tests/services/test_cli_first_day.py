@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.services.test_cli import MAGCAL, REPO, one_line_error
+from service_helpers import MAGCAL, REPO, one_line_error
 
 NO_STORE = "(set MAGCAL_HOME or --home)"
 

@@ -5,7 +5,7 @@ import json
 from cryptography.hazmat.primitives import serialization
 
 from storage.store import Store
-from tests.services.test_cli import magcal, one_line_error
+from service_helpers import magcal, one_line_error
 
 
 def test_keys_public_prints_the_servers_public_key(tmp_path):

@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from tests.services.test_cli import magcal, one_line_error
+from service_helpers import magcal, one_line_error
 
 
 @pytest.fixture(scope="module")

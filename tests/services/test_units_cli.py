@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from test_cli import magcal, one_line_error
+from service_helpers import magcal, one_line_error
 
 
 def _log(tmp_path):

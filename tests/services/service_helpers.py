@@ -1,0 +1,71 @@
+"""Helpers shared by the services tests (import them as ``from service_helpers import …``;
+never ``from conftest import``: several test folders have a conftest.py).
+
+A seeded store (:class:`Seed`), copies of it, an in-process API client, and the installed
+``magcal`` command run as a user runs it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from storage import Store
+
+REPO = Path(__file__).resolve().parents[2]
+MAGCAL = REPO / ".venv" / "bin" / "magcal"
+
+
+@dataclass
+class Seed:
+    """What a seeded store holds: token secrets by name, ids, the trial files."""
+
+    home: Path
+    tokens: dict[str, str] = field(default_factory=dict)
+    token_ids: dict[str, str] = field(default_factory=dict)
+    trial_ids: dict[str, str] = field(default_factory=dict)
+    run_id: str = ""
+    files: dict[str, Path] = field(default_factory=dict)
+
+    def auth(self, name: str) -> dict:
+        return {"Authorization": f"Bearer {self.tokens[name]}"}
+
+
+def copy_seed(template: Seed, dest: Path) -> Seed:
+    shutil.copytree(template.home, dest)
+    return dataclasses.replace(template, home=Store.open(dest).home)
+
+
+def make_client(seed: Seed, **settings):
+    from fastapi.testclient import TestClient
+
+    from config.settings import MagcalSettings
+    from services.app import create_app
+
+    app = create_app(MagcalSettings(home=seed.home, **settings))
+    return TestClient(app, raise_server_exceptions=False)
+
+
+def magcal(*args, home=None, check=None, timeout=180):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_API")}
+    if home is not None:
+        env["MAGCAL_HOME"] = str(home)
+    command = [str(MAGCAL)] if MAGCAL.exists() else [sys.executable, "-m", "services.cli"]
+    proc = subprocess.run(command + [str(a) for a in args], capture_output=True, text=True, env=env, cwd=REPO,
+                          timeout=timeout)
+    if check is not None:
+        assert proc.returncode == check, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
+    return proc
+
+
+def one_line_error(proc, code=2) -> str:
+    assert proc.returncode == code, (proc.returncode, proc.stdout, proc.stderr)
+    lines = [l for l in proc.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith("magcal: error: "), proc.stderr
+    assert "Traceback" not in proc.stderr
+    return lines[0]
