@@ -518,14 +518,15 @@ class Store:
         check_vehicle_id(vehicle_id)
         if kind not in TRIAL_KINDS:
             raise StoreError(f"trial kind must be one of {', '.join(TRIAL_KINDS)}, got {kind!r}")
+        units_given = units is not None
         units = str(parse_units(DEFAULT_UNITS if units is None else units))
         if metadata is not None and not isinstance(metadata, dict):
             raise StoreError(f"metadata must be a dict, got {type(metadata).__name__}")
-        return {"vehicle_id": vehicle_id, "kind": kind, "units": units,
+        return {"vehicle_id": vehicle_id, "kind": kind, "units": units, "units_given": units_given,
                 "metadata_json": _dumps(metadata or {}), "ingested_at": _now()}
 
     def _commit_trial(self, staged: StagedTrial, *, vehicle_id: str, kind: str, units: str, source_name: str,
-                      metadata_json: str, ingested_at: _dt.datetime) -> TrialRecord:
+                      metadata_json: str, ingested_at: _dt.datetime, units_given: bool = True) -> TrialRecord:
         trial_id = "t_" + staged.content_sha256[:16]
         rel = f"trials/vehicle={vehicle_id}/trial={trial_id}"
         final = inside(self.home, "trials", f"vehicle={vehicle_id}", f"trial={trial_id}")
@@ -543,7 +544,7 @@ class Store:
                     raise ConflictError(
                         f"{source_name}: the same file is already stored as trial {record.trial_id} of kind "
                         f"{record.kind!r}, not {kind!r}")
-                if record.units != units:
+                if units_given and record.units != units:  # not given: the stored units stand
                     raise ConflictError(
                         f"{source_name}: the same file is already stored as trial {record.trial_id} in {record.units}, "
                         f"not {units}; a log's units do not change — check --units")

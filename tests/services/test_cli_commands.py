@@ -163,7 +163,9 @@ def test_the_bin_reads_back_as_the_csv_survey(sample_set, tmp_path):
     assert md["onboard_offsets_mG"] == pytest.approx(manifest["onboard_offsets_mG"])
     a, b = store.load_trial(rec_bin.trial_id), store.load_trial(rec_csv.trial_id)
     np.testing.assert_allclose(a.time_s, b.time_s, atol=2e-6)
-    np.testing.assert_allclose(a.mag, b.mag, atol=0.51)
+    # load_trial hands the numerics nT: the log's int16 mG is 100 nT, so rounding is within 51 nT.
+    assert a.units == b.units == "nT"
+    np.testing.assert_allclose(a.mag, b.mag, atol=0.51 * 100)
     np.testing.assert_allclose(a.roll_deg, b.roll_deg, atol=0.006)
     np.testing.assert_array_equal(a.gps_valid, b.gps_valid)
     fix = b.gps_valid & np.isfinite(b.gps_course_deg)
