@@ -145,15 +145,19 @@ def cmd_ingest(args, out: Out) -> int:
 
 def _processing_preconditions(store, record: dict) -> None:
     """What ``ingest --process`` can refuse before Prefect starts: a calibration set the new
-    trial completes must pass the calibration's preconditions."""
+    trial completes must pass the calibration's preconditions (its units agree). The trial is
+    stored by then; the refusal says so."""
     if record["kind"] == "mission":
         return
-    from storage.errors import NotFoundError
+    from storage.errors import NotFoundError, UnitsMismatchError
     try:
         trials = store.latest_trial_set(record["vehicle_id"])
     except NotFoundError:  # not complete yet: processing will say it waits
         return
-    cli_common.check_trial_units(store, trials)
+    try:
+        cli_common.check_trial_units(store, trials)
+    except UnitsMismatchError as e:
+        raise cli_common.PreconditionError(f"trial {record['trial_id']} is stored but not processed: {e}") from e
 
 
 def cmd_calibrate(args, out: Out) -> int:

@@ -180,7 +180,8 @@ def calibration_preconditions(store, vehicle_id: str, calibration: str | None = 
     3. the named trials exist, belong to the vehicle and are of their kind, and the vehicle has
        a spin test and an out-and-back run for what is not named
        (:func:`pipelines.runs.resolve_trials`, the flow's own rule);
-    4. the trials' units are consistent — see :func:`check_trial_units`.
+    4. the trials' units are consistent (:func:`check_trial_units`, called by
+       :func:`pipelines.runs.resolve_trials` itself).
 
     Raises :class:`PreconditionError` (or the store's NotFoundError/InvalidIdentifierError) with
     the one-line reason.
@@ -201,19 +202,19 @@ def calibration_preconditions(store, vehicle_id: str, calibration: str | None = 
         raise
     except ValueError as e:
         raise PreconditionError(str(e)) from e
-    check_trial_units(store, trials)
     return trials
 
 
-def check_trial_units(store, trials: dict[str, str]) -> None:
+def check_trial_units(store, trials: dict[str, str]) -> str:
     """Precondition 4 of :func:`calibration_preconditions`: the trials' magnetometer units agree.
 
-    The place where the store's units-consistency check (issue 15, item 5: a spin in ``counts``
-    and an out-and-back in ``mG`` are refused before any fit, naming both units) is called,
-    raising its own error with a one-line message. Until that check lands in ``storage``, there
-    is nothing to compare here.
+    trials : ``{kind: trial_id}``. Looks the trials up in the store and calls the one check,
+    :func:`storage.units.check_trial_units` (the same the flows and the API run): a spin in
+    ``counts`` with an out-and-back in ``mG`` raises its :class:`storage.errors.UnitsMismatchError`
+    (one line, naming both units and trials). Returns the units the fit works in.
     """
-    return None
+    from storage.units import check_trial_units as units_of_the_fit
+    return units_of_the_fit({kind: store.get_trial(trial_id) for kind, trial_id in trials.items()})
 
 
 # --------------------------------------------------------------------------------------------
