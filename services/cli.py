@@ -131,9 +131,10 @@ def cmd_ingest(args, out: Out) -> int:
     result = {"trial": record}
     if args.process:
         _processing_preconditions(store, record)
-        _prepare_prefect(out)
-        from pipelines.processing import process_trial
-        _flows_imported(out)
+        with cli_common.imports_without_gc():
+            _prepare_prefect(out)
+            from pipelines.processing import process_trial
+            _flows_imported(out)
         result["processing"] = process_trial(record["trial_id"], home=args.home)
     text = (f"trial {record['trial_id']} ({record['kind']}, {record['n_rows']} rows, "
             f"{record['start_time']} – {record['end_time']}) " + ("stored" if record["created"] else "was already stored"))
@@ -162,14 +163,17 @@ def _processing_preconditions(store, record: dict) -> None:
 
 def cmd_calibrate(args, out: Out) -> int:
     from services.cli_text import calibration_summary_text
-    store = _store(args)
-    cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial, args.out_and_back_trial,
-                                     args.validation_trial)
-    _prepare_prefect(out)
-    from pipelines.flows import calibrate_vehicle
-    _flows_imported(out)
+    with cli_common.imports_without_gc():
+        store = _store(args)
+        trials = cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial,
+                                                      args.out_and_back_trial, args.validation_trial)
+        _prepare_prefect(out)
+        from pipelines.flows import calibrate_vehicle
+        _flows_imported(out)
     started = time.perf_counter()
-    outcome = calibrate_vehicle(args.vehicle, args.calibration_trial, args.out_and_back_trial, args.validation_trial,
+    # The trials the preconditions checked, by id: the flow calibrates exactly those (a trial
+    # ingested meanwhile does not slip in) without looking the latest set up again.
+    outcome = calibrate_vehicle(args.vehicle, trials["calibration"], trials["out_and_back"], trials.get("validation"),
                                 tolerance_nt=args.tolerance_nt, home=args.home)
     out.progress(f"calibration finished in {time.perf_counter() - started:.1f} s")
     doc = dict(outcome["document"], run_id=outcome.get("run_id"))

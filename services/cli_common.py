@@ -34,10 +34,12 @@ May import: storage and pipelines.runs (lazily, never Prefect), the standard lib
 from __future__ import annotations
 
 import difflib
+import gc
 import logging
 import os
 import sys
 import traceback
+from contextlib import contextmanager
 from pathlib import Path
 
 EXIT_OK, EXIT_REJECTED, EXIT_USAGE = 0, 1, 2
@@ -286,6 +288,25 @@ def quiet_prefect(verbose: bool) -> None:
     _INSTALLED.append(progress)
 
 
+@contextmanager
+def imports_without_gc():
+    """Around a flow command's heavy imports (storage, the numerics, Prefect, the flows): the
+    cyclic garbage collector off, then what the imports made frozen (``gc.freeze``) and the
+    collector on again. Importing Prefect and its pydantic models builds millions of objects
+    and no garbage cycles worth collecting; with the collector on it scans them again and again
+    while importing, during the flow and once more at exit (together ~0.5-0.8 s CPU of a
+    ``magcal calibrate``, measured with ``bench/bench_up.py``). Frozen objects stay alive, as
+    imported modules do anyway."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.freeze()
+            gc.enable()
+
+
 def prepare_prefect(verbose: bool, note=None) -> None:
     """Before a flow command imports Prefect: this machine's Prefect defaults, and say what the
     temporary server costs when no PREFECT_API_URL is set."""
@@ -355,4 +376,4 @@ __all__ = ["EXIT_OK", "EXIT_REJECTED", "EXIT_USAGE", "EXIT_INTERRUPTED", "CliErr
            "UnknownVehicleError", "PreconditionError", "store_exists", "open_existing_store", "open_store_for_writing",
            "suggest_vehicle", "known_vehicle", "vehicle_to_write", "unknown_vehicle_error", "calibration_preconditions",
            "check_trial_units", "verbose_from_env", "quiet_prefect", "prepare_prefect", "error_exit", "one_line",
-           "age_text"]
+           "age_text", "imports_without_gc"]

@@ -626,7 +626,9 @@ class Store:
 
     def trial_table(self, trial_id: str) -> pa.Table:
         """A trial's samples in the canonical schema (:data:`storage.schema.TRIAL_SCHEMA`)."""
-        path = self.trial_path(trial_id)
+        return self._read_trial_table(trial_id, self.trial_path(trial_id))
+
+    def _read_trial_table(self, trial_id: str, path: Path) -> pa.Table:
         try:
             return pq.read_table(path, schema=TRIAL_SCHEMA)
         except (OSError, pa.ArrowException) as e:
@@ -639,8 +641,9 @@ class Store:
         The one road from the store to the numerics: ``mag`` in a physical unit is converted to
         nT here by its exact factor (``units`` is then ``"nT"``); counts stay as stored.
         """
-        record = self.get_trial(trial_id)
-        table = self.trial_table(trial_id)
+        record = self.get_trial(trial_id)  # one catalog read: the record gives the path too
+        path = self.home / record.data_path / DATA_FILE
+        table = self._read_trial_table(trial_id, path)
         units = stored_units(record.units)
         factor = units.nT_per_unit
         columns = {}
@@ -655,7 +658,7 @@ class Store:
             else:
                 columns[name] = col.to_numpy()
         from storage.currents import current_arrays
-        columns.update(current_arrays(self.trial_path(trial_id)))  # current_*_a when stored (issue 16)
+        columns.update(current_arrays(path))  # current_*_a when stored (issue 16)
         trial = TrialData.from_columns(columns, units=units.fitted_units, kind=record.kind, trial_id=trial_id)
         return dataclasses.replace(trial, extra=dict(record.metadata))
 
