@@ -719,11 +719,13 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
     if att_sigma is None:
         hh = float(np.hypot(ref_ned[0], ref_ned[1]))
         att_sigma = float(np.degrees(np.sqrt(max(blocks[3].sigma ** 2 - blocks[2].sigma ** 2, 0.0)) / hh))
-    sig_sector, noise_sector = heading_sigma_by_sector(
-        w, p[_BU], cov[np.ix_(_vehicle_idx(), _vehicle_idx())], ref_ned,
-        field_noise_nT=blocks[2].sigma, attitude_sigma_deg=att_sigma, sector_width_deg=s.sector_width_deg)
-    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     n0 = len(PARAMETERS)
+    heading_idx = _vehicle_idx() + list(range(n0, n0 + 3 * len(channels)))
+    sig_sector, noise_sector = heading_sigma_by_sector(
+        w, p[_BU], cov[np.ix_(heading_idx, heading_idx)], ref_ned,
+        field_noise_nT=blocks[2].sigma, attitude_sigma_deg=att_sigma, sector_width_deg=s.sector_width_deg,
+        current_moments_a=_current_moments_a(out_and_back, channels, nominal, s) if channels else None)
+    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     comp = tuple(CurrentChannel(name, tuple(float(v) for v in p[n0 + 3 * k: n0 + 3 * k + 3]), float(nominal[name]),
                                 tuple(float(v) for v in sd[n0 + 3 * k: n0 + 3 * k + 3]))
                  for k, name in enumerate(channels))
@@ -765,6 +767,17 @@ def _current_channels(spin, run, s: FullFitSettings):
         selection = replace(selection, left_out=selection.left_out + only_spin)
     channels = selection.estimated
     return selection, channels, nominal_currents_a(run, channels, uw)
+
+
+def _current_moments_a(run, channels, nominal: dict, s: FullFitSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (K,) [A] and second moment (K, K) [A²] of the currents minus their nominal values
+    over the run under way: what the predicted heading σ averages the current terms over."""
+    uw = _underway_mask(run, s.underway_min_speed_mps)
+    d = np.column_stack([np.asarray(run.currents[n], dtype=float)[uw] - nominal[n] for n in channels])
+    d = d[np.all(np.isfinite(d), axis=1)]
+    if d.shape[0] == 0:
+        return np.zeros(len(channels)), np.zeros((len(channels), len(channels)))
+    return d.mean(axis=0), d.T @ d / d.shape[0]
 
 
 def _run_reference(track: TrackReference, i: int) -> np.ndarray:
@@ -824,22 +837,30 @@ def _heading_level(w, b, raw):
 
 def heading_sigma_by_sector(w, underway_bias, covariance, reference_ned_nT, *, field_noise_nT: float = 0.0,
                             attitude_sigma_deg: float = 0.0, sector_width_deg: float = 45.0,
-                            axis_aligned: bool = False):
+                            axis_aligned: bool = False, current_moments_a=None):
     """Predicted heading standard deviation by heading sector, level, at each sector's centre.
 
     The heading ψ_mag(p) of the reading the true field would give at heading ψ_c, level, is
     differentiated numerically with respect to the vehicle's parameters p (W and the under-way
     bias, or for ``axis_aligned`` the bias and the scale), and ``σ² = gᵀ Σ g``.
 
+    With thruster-current terms (issue 16) the compensated reading is ``raw − b − Σₖ mₖ ΔIₖ``
+    (ΔIₖ the current minus its nominal value), so ``∂ψ/∂mₖ = ΔIₖ ∂ψ/∂b`` and the gradient is
+    ``g(ΔI) = g₀ + G ΔI``; σ² is its expectation over the currents the vehicle runs at:
+    ``g₀ᵀΣg₀ + 2 g₀ᵀΣGμ + tr(GᵀΣG M)`` with μ and M the mean and second moment of ΔI.
+
     Parameters
     ----------
     w : 3×3 [nT per sensor unit] (for ``axis_aligned``: diag(1/scale))
     underway_bias : 3 [sensor units]
-    covariance : (12, 12) over [W row-major, b] — or (6, 6) over [b, scale] for ``axis_aligned``
+    covariance : (12, 12) over [W row-major, b] — or (6, 6) over [b, scale] for ``axis_aligned``;
+        with K current channels (12 + 3K) over [W, b, m₁ … m_K] [sensor units per A]
     reference_ned_nT : 3 — the field North-East-Down [nT]
     field_noise_nT : per-sample magnetometer noise [nT]; attitude_sigma_deg : AHRS roll/pitch
         noise [deg] — give them for the per-sample noise part
     sector_width_deg : [deg]
+    current_moments_a : None, or (mean (K,) [A], second moment (K, K) [A²]) of ΔI — over the
+        run under way, for the full model's current channels
 
     Returns
     -------
@@ -884,12 +905,33 @@ def heading_sigma_by_sector(w, underway_bias, covariance, reference_ned_nT, *, f
             dp = np.zeros(p0.size)
             dp[i] = step
             g[i] = wrap_pi(f(p0 + dp) - f(p0 - dp)) / (2 * step)
-        var = float(g @ cov @ g)
+        if current_moments_a is None:
+            var = float(g @ cov @ g)
+        else:
+            var = _variance_with_currents(g, cov, current_moments_a)
         # Equal roll and pitch noise: tan²δ (σφ² cos²ψ + σθ² sin²ψ) = tan²δ σ² at any heading.
         noise = np.sqrt((tan_dip * sig_att) ** 2 + (field_noise_nT / hh) ** 2)
         out_cal.append((k * sector_width_deg, float(np.degrees(np.sqrt(max(var, 0.0))))))
         out_noise.append((k * sector_width_deg, float(np.degrees(noise))))
     return tuple(out_cal), tuple(out_noise)
+
+
+def _variance_with_currents(g_vehicle: np.ndarray, covariance: np.ndarray, current_moments_a) -> float:
+    """E[g(ΔI)ᵀ Σ g(ΔI)] [rad²] for ``g(ΔI) = g₀ + G ΔI`` (see :func:`heading_sigma_by_sector`).
+
+    g_vehicle : (12,) gradient over [W, b] [rad per unit]; covariance : (12 + 3K, 12 + 3K)
+    over [W, b, m₁ … m_K]; current_moments_a : (μ (K,) [A], M (K, K) [A²]).
+    """
+    mean_a, second_a2 = (np.asarray(v, dtype=float) for v in current_moments_a)
+    k = mean_a.size
+    cov = np.asarray(covariance, dtype=float)
+    if cov.shape != (12 + 3 * k, 12 + 3 * k):
+        raise ValueError(f"covariance must be {12 + 3 * k}×{12 + 3 * k} for {k} current channel(s), got {cov.shape}")
+    g0 = np.concatenate([g_vehicle, np.zeros(3 * k)])
+    big_g = np.zeros((12 + 3 * k, k))
+    for j in range(k):  # ∂ψ/∂m_j = ΔI_j ∂ψ/∂b: the compensated reading is raw − b − Σ m ΔI
+        big_g[12 + 3 * j: 15 + 3 * j, j] = g_vehicle[9:12]
+    return float(g0 @ cov @ g0 + 2.0 * g0 @ cov @ big_g @ mean_a + np.trace(big_g.T @ cov @ big_g @ second_a2))
 
 
 # --------------------------------------------------------------------------------------------
