@@ -292,9 +292,10 @@ def quiet_prefect(verbose: bool) -> None:
 def imports_without_gc():
     """Around a flow command's heavy imports (storage, the numerics, Prefect, the flows): the
     cyclic garbage collector off, then what the imports made frozen (``gc.freeze``) and the
-    collector on again. Importing Prefect and its pydantic models builds millions of objects
-    and no garbage cycles worth collecting; with the collector on it scans them again and again
-    while importing, during the flow and once more at exit (together ~0.5-0.8 s CPU of a
+    collector on again. Importing them leaves ~160 000 container objects the collector tracks
+    and only a few thousand garbage cycles (~430 collections, ~7 000 objects freed); with the
+    collector on it scans the survivors again and again while importing, during the flow and
+    once more at exit (together ~0.5-0.8 s CPU of a
     ``magcal calibrate``, measured with ``bench/bench_up.py``). Frozen objects stay alive, as
     imported modules do anyway."""
     was_enabled = gc.isenabled()
