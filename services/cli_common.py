@@ -34,10 +34,12 @@ May import: storage and pipelines.runs (lazily, never Prefect), the standard lib
 from __future__ import annotations
 
 import difflib
+import gc
 import logging
 import os
 import sys
 import traceback
+from contextlib import contextmanager
 from pathlib import Path
 
 EXIT_OK, EXIT_REJECTED, EXIT_USAGE = 0, 1, 2
@@ -180,7 +182,8 @@ def calibration_preconditions(store, vehicle_id: str, calibration: str | None = 
     3. the named trials exist, belong to the vehicle and are of their kind, and the vehicle has
        a spin test and an out-and-back run for what is not named
        (:func:`pipelines.runs.resolve_trials`, the flow's own rule);
-    4. the trials' units are consistent — see :func:`check_trial_units`.
+    4. the trials' units are consistent (:func:`check_trial_units`, called by
+       :func:`pipelines.runs.resolve_trials` itself).
 
     Raises :class:`PreconditionError` (or the store's NotFoundError/InvalidIdentifierError) with
     the one-line reason.
@@ -201,19 +204,19 @@ def calibration_preconditions(store, vehicle_id: str, calibration: str | None = 
         raise
     except ValueError as e:
         raise PreconditionError(str(e)) from e
-    check_trial_units(store, trials)
     return trials
 
 
-def check_trial_units(store, trials: dict[str, str]) -> None:
+def check_trial_units(store, trials: dict[str, str]) -> str:
     """Precondition 4 of :func:`calibration_preconditions`: the trials' magnetometer units agree.
 
-    The place where the store's units-consistency check (issue 15, item 5: a spin in ``counts``
-    and an out-and-back in ``mG`` are refused before any fit, naming both units) is called,
-    raising its own error with a one-line message. Until that check lands in ``storage``, there
-    is nothing to compare here.
+    trials : ``{kind: trial_id}``. Looks the trials up in the store and calls the one check,
+    :func:`storage.units.check_trial_units` (the same the flows and the API run): a spin in
+    ``counts`` with an out-and-back in ``mG`` raises its :class:`storage.errors.UnitsMismatchError`
+    (one line, naming both units and trials). Returns the units the fit works in.
     """
-    return None
+    from storage.units import check_trial_units as units_of_the_fit
+    return units_of_the_fit({kind: store.get_trial(trial_id) for kind, trial_id in trials.items()})
 
 
 # --------------------------------------------------------------------------------------------
@@ -285,6 +288,26 @@ def quiet_prefect(verbose: bool) -> None:
     _INSTALLED.append(progress)
 
 
+@contextmanager
+def imports_without_gc():
+    """Around a flow command's heavy imports (storage, the numerics, Prefect, the flows): the
+    cyclic garbage collector off, then what the imports made frozen (``gc.freeze``) and the
+    collector on again. Importing them leaves ~160 000 container objects the collector tracks
+    and only a few thousand garbage cycles (~430 collections, ~7 000 objects freed); with the
+    collector on it scans the survivors again and again while importing, during the flow and
+    once more at exit (together ~0.5-0.8 s CPU of a
+    ``magcal calibrate``, measured with ``bench/bench_up.py``). Frozen objects stay alive, as
+    imported modules do anyway."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.freeze()
+            gc.enable()
+
+
 def prepare_prefect(verbose: bool, note=None) -> None:
     """Before a flow command imports Prefect: this machine's Prefect defaults, and say what the
     temporary server costs when no PREFECT_API_URL is set."""
@@ -354,4 +377,4 @@ __all__ = ["EXIT_OK", "EXIT_REJECTED", "EXIT_USAGE", "EXIT_INTERRUPTED", "CliErr
            "UnknownVehicleError", "PreconditionError", "store_exists", "open_existing_store", "open_store_for_writing",
            "suggest_vehicle", "known_vehicle", "vehicle_to_write", "unknown_vehicle_error", "calibration_preconditions",
            "check_trial_units", "verbose_from_env", "quiet_prefect", "prepare_prefect", "error_exit", "one_line",
-           "age_text"]
+           "age_text", "imports_without_gc"]
