@@ -63,10 +63,25 @@ def quote_identifier(name: str) -> str:
 class Catalog:
     """Access to ``<home>/catalog.duckdb``; see the module docstring for the locking rules."""
 
+    dialect = "duckdb"
+
     def __init__(self, home: Path):
         self.home = home
         self.path = home / CATALOG_FILE
         self.lock_path = home / LOCK_FILE
+
+    def describe(self) -> str:
+        """Where the catalog is, for messages."""
+        return str(self.path)
+
+    def exists(self) -> bool:
+        return self.path.exists()
+
+    @contextmanager
+    def analytics(self, query: str = ""):
+        """A connection for ad-hoc SQL over the catalog (here: the read-only one of :meth:`shared`)."""
+        with self.shared() as con:
+            yield con
 
     @contextmanager
     def _flock(self, mode: int):

@@ -49,7 +49,8 @@ import pyarrow.parquet as pq
 
 from calibration.trial import TRIAL_KINDS, TrialData
 from storage import _faults, leases
-from storage.catalog import Catalog, load_sql, migrate, transaction
+from storage.catalog import load_sql, transaction
+from storage.catalog_backend import migrate_catalog, open_catalog
 from storage.errors import (CatalogMissingError, ConflictError, InvalidDocumentError, NotFoundError,
                             StoreError)
 from storage.ingest import DATA_FILE, StagedTrial, remove_tree, stage_file, stage_table
@@ -341,17 +342,19 @@ class Store:
     Safe to use from several processes and threads at once: it holds no open connection.
     """
 
-    def __init__(self, home: Path):
+    def __init__(self, home: Path, catalog_url: str | None = None):
         self.home = home
-        self._catalog = Catalog(home)
+        self._catalog = open_catalog(home, catalog_url)
 
     # ---- opening, layout, recovery ---------------------------------------------------------
 
     @classmethod
-    def open(cls, home: str | os.PathLike | None = None) -> "Store":
+    def open(cls, home: str | os.PathLike | None = None, catalog_url: str | None = None) -> "Store":
         """Open (creating or upgrading) the store at ``home`` (see :func:`resolve_home`) and tidy
         up after any crashed process: unreferenced trial folders, dead staging folders, published
-        documents and the token snapshot behind the catalog."""
+        documents and the token snapshot behind the catalog. ``catalog_url`` (default
+        ``MAGCAL_CATALOG_URL``) ``postgresql://…`` puts the catalog in PostgreSQL
+        (:mod:`storage.catalog_pg`); unset, it is ``<home>/catalog.duckdb``."""
         root = resolve_home(home)
         for sub in ("", "trials", "published", "auth", "tmp"):
             try:
@@ -359,11 +362,11 @@ class Store:
             except OSError as e:
                 raise StoreError(f"cannot create the store folder {root / sub}: {e.strerror}; "
                                  "choose another --home or MAGCAL_HOME") from e
-        store = cls(root)
+        store = cls(root, catalog_url)
         with store._catalog.shared_lock():
             store._refuse_missing_catalog()
         with store._catalog.exclusive() as con:
-            migrate(con)
+            migrate_catalog(store._catalog, con)
             store._refuse_empty_catalog(con)
             store._recover(con)
         return store
@@ -390,9 +393,14 @@ class Store:
     def _refuse_missing_catalog(self) -> None:
         # Opening would create an empty catalog beside data it does not describe, and the
         # recovery would then take that data for leftovers. Refuse, name the situation and the fix.
-        if self.catalog_path.exists():
+        if self._catalog.exists():
             return
         held = self._data_description()
+        if held and self._catalog.dialect == "postgres":
+            raise CatalogMissingError(
+                f"the store at {self.home} holds {held} but the PostgreSQL catalog {self._catalog.describe()} holds "
+                "no magcal catalog: check MAGCAL_CATALOG_URL (database and schema), or restore the database from "
+                "its backup; nothing was changed")
         if held:
             raise CatalogMissingError(
                 f"the store at {self.home} holds {held} but its catalog {self.catalog_path.name} is missing: run "
@@ -407,12 +415,18 @@ class Store:
         held = self._data_description()
         if held:
             raise CatalogMissingError(
-                f"the catalog {self.catalog_path} is empty but the store holds {held}: run `magcal store repair "
+                f"the catalog {self._catalog.describe()} is empty but the store holds {held}: run `magcal store repair "
                 f"--home {self.home}` to rebuild it from those files; nothing was changed")
 
     @property
-    def catalog_path(self) -> Path:
+    def catalog_path(self) -> Path | None:
+        """The DuckDB catalog file; None when the catalog is in PostgreSQL."""
         return self._catalog.path
+
+    @property
+    def catalog_dialect(self) -> str:
+        """``"duckdb"`` (the file in the home) or ``"postgres"`` (MAGCAL_CATALOG_URL)."""
+        return self._catalog.dialect
 
     def _recover(self, con) -> None:
         # Only what the store itself left is removed, and only once its writer is gone: staging
@@ -665,8 +679,10 @@ class Store:
         check_vehicle_id(vehicle_id)
         with self._catalog.shared() as con:
             rows = con.execute(
-                "SELECT kind, arg_max(trial_id, start_time) FROM trials WHERE vehicle_id = ? "
-                "AND kind IN ('calibration', 'out_and_back', 'validation') GROUP BY kind", [vehicle_id]).fetchall()
+                "SELECT kind, trial_id FROM (SELECT kind, trial_id, row_number() OVER (PARTITION BY kind "
+                "ORDER BY start_time DESC, trial_id DESC) AS rn FROM trials WHERE vehicle_id = ? "
+                "AND kind IN ('calibration', 'out_and_back', 'validation')) AS newest WHERE rn = 1",
+                [vehicle_id]).fetchall()
         found = dict(rows)
         missing = [k for k in ("calibration", "out_and_back") if k not in found]
         if missing:
@@ -1119,7 +1135,7 @@ class Store:
     def sql(self, query: str, params=None) -> pa.Table:
         """Run read-only SQL over the catalog and a view ``samples`` of every catalogued trial's
         rows (the contract's columns plus ``vehicle_id`` and ``trial_id``); returns an Arrow table."""
-        with self._catalog.shared() as con:
+        with self._catalog.analytics(query) as con:
             rows = con.execute("SELECT data_path, json_exists(metadata, '$.extra_columns') FROM trials "
                                "ORDER BY trial_id").fetchall()
             con.execute(self._samples_view_sql([r[0] for r in rows], extra_columns=any(r[1] for r in rows)))
@@ -1150,6 +1166,9 @@ class Store:
         """Copy the catalog to ``dest`` (under the shared lock) for long ad-hoc sessions that must
         not block the store's writers."""
         dest = Path(dest)
+        if self._catalog.dialect == "postgres":
+            raise StoreError(f"the catalog is in PostgreSQL ({self._catalog.describe()}), not a file: query it "
+                             "directly (readers never block its writers) or back it up with pg_dump")
         with self._catalog.shared_lock():
             shutil.copyfile(self.catalog_path, dest)
             wal = self.catalog_path.with_name(self.catalog_path.name + ".wal")

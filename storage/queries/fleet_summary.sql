@@ -9,7 +9,7 @@ last_drift AS (
     FROM (
         SELECT *, row_number() OVER (PARTITION BY vehicle_id ORDER BY checked_at DESC, id DESC) AS rn
         FROM drift_checks
-    )
+    ) AS ranked
     WHERE rn = 1
 ),
 trial_counts AS (

@@ -1,0 +1,318 @@
+"""The catalog in PostgreSQL (``MAGCAL_CATALOG_URL=postgresql://…``), for a fleet on several hosts.
+
+Same seam as :class:`storage.catalog.Catalog` (see :mod:`storage.catalog_backend`): ``exclusive()``
+yields a connection for writers, ``shared()`` one for readers, and :mod:`storage.store` runs the
+same SQL text on both. The differences stay here:
+
+- **Writers** hold a PostgreSQL advisory lock (``pg_advisory_lock``, keyed by the catalog's schema)
+  for as long as ``exclusive()`` lasts — the database's own lock, held by the server for a
+  session, released when the session ends (also when a process or its host dies: the server
+  drops the connection). No file lock, so the hosts sharing the catalog need no ``flock``
+  over a network file system. Each store write is still one database transaction; coefficient
+  versions are numbered inside it and the ``(vehicle_id, version)`` primary key refuses a
+  duplicate even if a writer bypassed the lock: versions stay gap-free across hosts.
+- **Readers** take no lock: a ``REPEATABLE READ READ ONLY`` transaction gives them one consistent
+  snapshot for all their statements (MVCC), so they never wait for writers and never block them.
+- **SQL**: the store's queries use DuckDB's ``?`` and ``$name`` placeholders; :func:`translate`
+  turns them into psycopg's (client-side binding, ``psycopg.ClientCursor``, so a ``? IS NULL``
+  needs no declared type, as in DuckDB). The three DuckDB functions the store uses
+  (``list_contains``, ``json_exists``) exist in the PostgreSQL catalog as SQL functions created
+  by its migrations; JSON columns are ``TEXT`` holding the same JSON text.
+- **Migrations** are ``storage/migrations/postgres/NNN_name.sql``, numbered in the same sequence as
+  DuckDB's (``004`` creates what DuckDB's ``001``–``003`` do), applied by :func:`migrate` under
+  the writers' lock, each in its own transaction, recorded in ``schema_version``.
+- **Analytics** stay in DuckDB: :meth:`PostgresCatalog.analytics` copies the catalog tables a
+  query names into an in-memory DuckDB as Arrow tables (see storage/README.md).
+
+May import: psycopg, duckdb, pyarrow, storage.errors, storage.catalog, the standard library.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+import zlib
+from contextlib import contextmanager
+from datetime import datetime, timezone
+from importlib import resources
+from urllib.parse import urlsplit, urlunsplit
+
+import duckdb
+import pyarrow as pa
+
+from storage.catalog import CONFIG
+from storage.errors import ConflictError, StoreError
+
+#: Catalog tables (copied into DuckDB for :meth:`PostgresCatalog.analytics` when a query names them).
+CATALOG_TABLES = ("vehicles", "trials", "calibration_runs", "run_steps", "backstep_passes", "gate_results",
+                  "coefficient_versions", "audit_log", "drift_checks", "tokens", "schema_version")
+CONNECT_TIMEOUT_S = 10
+CONNECT_RETRIES = 6
+#: Table that counts catalog changes the API serves from files (publications, roll-backs, tokens).
+CHANGES_CHANNEL = "magcal_catalog_changes"
+
+
+class CatalogUnreachableError(StoreError):
+    """The PostgreSQL catalog named by MAGCAL_CATALOG_URL does not answer (or refuses the login)."""
+
+    code = "catalog_unreachable"
+
+
+def is_postgres_url(url: str | None) -> bool:
+    return bool(url) and urlsplit(url).scheme in ("postgresql", "postgres")
+
+
+def redacted_url(url: str) -> str:
+    """The URL without its password, for messages and logs."""
+    parts = urlsplit(url)
+    if parts.password is None:
+        return url
+    netloc = parts.netloc.rsplit("@", 1)
+    user = (parts.username or "") + ":***"
+    return urlunsplit(parts._replace(netloc=f"{user}@{netloc[-1]}"))
+
+
+def pg_migrations() -> list[tuple[int, str, str]]:
+    """(number, name, sql) of every PostgreSQL migration file, in order."""
+    found = []
+    for entry in resources.files("storage").joinpath("migrations", "postgres").iterdir():
+        m = re.fullmatch(r"(\d{3})_(\w+)\.sql", entry.name)
+        if m:
+            found.append((int(m.group(1)), m.group(2), entry.read_text()))
+    return sorted(found)
+
+
+_TOKEN = re.compile(r"""('(?:[^']|'')*')|("(?:[^"]|"")*")|(--[^\n]*)|(\?)|(\$[A-Za-z_]\w*)|(%)""")
+
+
+def translate(sql: str, params) -> tuple[str, object]:
+    """DuckDB's placeholders (``?``, ``$name``) as psycopg's (``%s``, ``%(name)s``); a literal
+    ``%`` doubled. Quoted text and comments are left alone (no placeholder inside them)."""
+    if params is None:
+        return sql, None
+
+    def sub(m: re.Match) -> str:
+        if m.group(1) or m.group(2) or m.group(3):
+            return m.group(0).replace("%", "%%")
+        if m.group(4):
+            return "%s"
+        if m.group(5):
+            return f"%({m.group(5)[1:]})s"
+        return "%%"
+
+    return _TOKEN.sub(sub, sql), params
+
+
+class PgConnection:
+    """The part of a DuckDB connection's interface :mod:`storage.store` uses, over psycopg."""
+
+    dialect = "postgres"
+
+    def __init__(self, raw):
+        self.raw = raw
+
+    def execute(self, sql: str, params=None):
+        if sql.strip().upper() == "ROLLBACK":
+            try:
+                self.raw.execute("ROLLBACK")
+            except Exception:  # a broken connection has nothing left to roll back
+                pass
+            return None
+        query, bound = translate(sql, params)
+        cur = self.raw.cursor()
+        cur.execute(query, bound)
+        return cur
+
+    def close(self) -> None:
+        self.raw.close()
+
+
+def _numeric_as_float(conn) -> None:
+    """PostgreSQL's NUMERIC (what ``avg``/``sum`` of integers give) as float, like DuckDB's DOUBLE."""
+    from psycopg.types.numeric import FloatLoader
+
+    conn.adapters.register_loader("numeric", FloatLoader)
+
+
+class PostgresCatalog:
+    """The catalog in the PostgreSQL database (and schema) named by ``url``; see the module docstring."""
+
+    dialect = "postgres"
+
+    def __init__(self, home, url: str):
+        self.home = home
+        self.url = url
+        self.path = None  # no file in the store
+        self._schema: str | None = None
+
+    # ---- what the store shows of it -------------------------------------------------------
+
+    def describe(self) -> str:
+        return redacted_url(self.url)
+
+    def exists(self) -> bool:
+        """True when the database holds a magcal catalog (a schema_version with a row)."""
+        with self._connect() as con:
+            return schema_version(con) > 0
+
+    # ---- connections ------------------------------------------------------------------------
+
+    def _connect(self) -> PgConnection:
+        import psycopg
+
+        delay, last = 0.1, None
+        for _ in range(CONNECT_RETRIES):
+            try:
+                raw = psycopg.connect(self.url, autocommit=True, connect_timeout=CONNECT_TIMEOUT_S,
+                                      cursor_factory=psycopg.ClientCursor)
+                _numeric_as_float(raw)
+                return _ClosingConnection(raw)
+            except psycopg.OperationalError as e:
+                last = e
+                if "authentication" in str(e) or "does not exist" in str(e):
+                    break  # waiting mends neither a password nor a missing database
+                time.sleep(delay)
+                delay = min(delay * 2, 2.0)
+        first = str(last).strip().splitlines()[0] if str(last).strip() else type(last).__name__
+        raise CatalogUnreachableError(
+            f"the PostgreSQL catalog {self.describe()} cannot be reached ({first}): check MAGCAL_CATALOG_URL "
+            "and that the server runs and accepts this host") from last
+
+    def _lock_key(self, con: PgConnection) -> int:
+        if self._schema is None:
+            self._schema = con.execute("SELECT current_schema()").fetchone()[0] or "public"
+        return zlib.crc32(f"magcal-catalog:{self._schema}".encode()) - 2 ** 31
+
+    @contextmanager
+    def exclusive(self):
+        """A connection holding the writers' advisory lock (commit yourself, see
+        :func:`storage.catalog.transaction`); files written after the commit are still under it."""
+        with self._connect() as con, _driver_errors(self):
+            key = self._lock_key(con)
+            con.execute("SELECT pg_advisory_lock(%s)" % key)
+            try:
+                yield con
+            finally:
+                try:
+                    con.raw.execute("ROLLBACK") if con.raw.info.transaction_status != 0 else None
+                    con.raw.execute("SELECT pg_advisory_unlock(%s)" % key)
+                except Exception:  # the session ends below, which releases the lock anyway
+                    pass
+
+    @contextmanager
+    def shared(self):
+        """A read-only connection on one snapshot (no lock: MVCC)."""
+        with self._connect() as con, _driver_errors(self):
+            con.raw.execute("BEGIN TRANSACTION ISOLATION LEVEL REPEATABLE READ READ ONLY")
+            try:
+                yield con
+            finally:
+                try:
+                    con.raw.execute("ROLLBACK")
+                except Exception:
+                    pass
+
+    @contextmanager
+    def shared_lock(self):
+        """Nothing to hold: readers of a PostgreSQL catalog need no lock."""
+        yield
+
+    @contextmanager
+    def analytics(self, query: str = ""):
+        """An in-memory DuckDB connection holding, as Arrow tables, the catalog tables ``query``
+        names (``trials`` always): DuckDB reads the Parquet trials and joins them."""
+        names = {"trials"} | {t for t in CATALOG_TABLES if re.search(rf"\b{t}\b", query or "", re.I)}
+        with self.shared() as con:
+            tables = {name: table_as_arrow(con, name) for name in sorted(names)}
+        duck = duckdb.connect(config=CONFIG)
+        try:
+            for name, table in tables.items():
+                duck.register(name, table)
+            yield duck
+        finally:
+            duck.close()
+
+
+class _ClosingConnection(PgConnection):
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        try:
+            self.close()
+        except Exception:
+            pass
+        return False
+
+
+#: PostgreSQL type oids → Arrow types (what the catalog's columns use).
+_ARROW_TYPES = {16: pa.bool_(), 20: pa.int64(), 21: pa.int16(), 23: pa.int32(), 25: pa.string(),
+                1043: pa.string(), 701: pa.float64(), 700: pa.float32(), 1114: pa.timestamp("us"),
+                1184: pa.timestamp("us", tz="UTC"), 1700: pa.float64(), 1009: pa.list_(pa.string()),
+                1015: pa.list_(pa.string())}
+
+
+def table_as_arrow(con: PgConnection, table: str) -> pa.Table:
+    """A catalog table read through the driver as an Arrow table with the columns' types."""
+    cur = con.execute(f'SELECT * FROM "{table}"')
+    rows = cur.fetchall()
+    fields = [pa.field(d.name, _ARROW_TYPES.get(d.type_code, pa.string())) for d in cur.description]
+    columns = list(zip(*rows)) if rows else [[] for _ in fields]
+    arrays = []
+    for field, values in zip(fields, columns):
+        if pa.types.is_string(field.type):
+            values = [None if v is None else str(v) for v in values]
+        arrays.append(pa.array(list(values), type=field.type))
+    return pa.Table.from_arrays(arrays, schema=pa.schema(fields))
+
+
+@contextmanager
+def _driver_errors(catalog: PostgresCatalog):
+    import psycopg
+
+    try:
+        yield
+    except StoreError:
+        raise
+    except psycopg.errors.IntegrityError as e:
+        raise ConflictError(f"the catalog refused the change: {str(e).splitlines()[0]}") from e
+    except psycopg.OperationalError as e:
+        raise CatalogUnreachableError(f"the PostgreSQL catalog {catalog.describe()} failed: "
+                                      f"{str(e).strip().splitlines()[0]} — check the server") from e
+    except psycopg.Error as e:
+        raise StoreError(f"catalog {catalog.describe()}: {type(e).__name__}: {str(e).strip().splitlines()[0]}") from e
+
+
+def schema_version(con: PgConnection) -> int:
+    """The newest migration applied to the PostgreSQL catalog (0 for a new database or schema)."""
+    if con.execute("SELECT to_regclass('schema_version')").fetchone()[0] is None:
+        return 0
+    return con.execute("SELECT coalesce(max(version), 0) FROM schema_version").fetchone()[0]
+
+
+def migrate(con: PgConnection, upto: int | None = None) -> list[int]:
+    """Apply the PostgreSQL migrations newer than the catalog's schema version; return them.
+    Call it under :meth:`PostgresCatalog.exclusive` (two first opens at once then take turns)."""
+    from storage.catalog import transaction
+
+    con.execute("CREATE TABLE IF NOT EXISTS schema_version (version INTEGER PRIMARY KEY, name VARCHAR NOT NULL, "
+                "applied_at TIMESTAMP NOT NULL)")
+    current = schema_version(con)
+    newest = max((n for n, _, _ in pg_migrations()), default=0)
+    if current > newest:
+        raise StoreError(f"the catalog has schema version {current}, newer than this magcal knows "
+                         f"({newest}); upgrade magcal")
+    applied = []
+    for number, name, sql in pg_migrations():
+        if number <= current or (upto is not None and number > upto):
+            continue
+        with transaction(con):
+            con.execute(sql)
+            con.execute("INSERT INTO schema_version VALUES (?, ?, ?)",
+                        [number, name, datetime.now(timezone.utc).replace(tzinfo=None)])
+        applied.append(number)
+    return applied
+
+
+__all__ = ["PostgresCatalog", "CatalogUnreachableError", "is_postgres_url", "migrate", "schema_version",
+           "table_as_arrow", "translate", "redacted_url"]
