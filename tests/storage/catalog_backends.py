@@ -1,0 +1,48 @@
+"""The two catalog backends the storage tests run on: the DuckDB file and a real PostgreSQL.
+
+``tests/storage/conftest.py`` runs every catalog-using test of this folder once per backend
+(ids ``[duckdb]`` and ``[postgres]``). For ``postgres`` one throw-away PostgreSQL cluster is
+started for the session (``tests/deploy/processes.py``), each test gets a schema of its own and
+``MAGCAL_CATALOG_URL`` names it, so ``Store.open`` in the test *and* in the subprocesses it starts
+use that catalog. Without PostgreSQL's binaries the postgres variants skip with the reason —
+under ``CI=true`` they fail (tests/real_components.py).
+"""
+
+from __future__ import annotations
+
+import secrets
+
+#: Test modules that never touch a catalog, or test the DuckDB file itself (its layout, repair
+#: of a lost or damaged file, its migrations): they run on the DuckDB backend only.
+DUCKDB_ONLY_MODULES = {
+    "test_paths.py", "test_units.py", "test_mavlink.py",
+    "test_store_check_repair.py", "test_store_crash_repair.py", "test_store_missing_catalog.py",
+    "test_migrations.py",
+}
+#: Single tests, in modules otherwise run on both, that are about the DuckDB file (or open two
+#: stores in one test: a catalog URL is one store's catalog, so they would share it).
+DUCKDB_ONLY_TESTS = {
+    "test_multi_chunk_csv_matches_single_chunk",
+    "test_read_only_duckdb_and_snapshot", "test_a_foreign_reader_holding_the_catalog_gives_a_clear_error",
+}
+BACKENDS = ("duckdb", "postgres")
+
+
+def backends_for(module_name: str) -> tuple[str, ...]:
+    return ("duckdb",) if module_name in DUCKDB_ONLY_MODULES else BACKENDS
+
+
+def plain_url(server_url: str) -> str:
+    """tests/deploy/processes.postgres_server yields an asyncpg URL (for Prefect); the store wants psycopg's."""
+    return server_url.replace("postgresql+asyncpg://", "postgresql://", 1)
+
+
+def new_schema_url(server_url: str) -> str:
+    """A fresh, empty schema on the server and the catalog URL that selects it."""
+    import psycopg
+
+    url = plain_url(server_url)
+    schema = "t_" + secrets.token_hex(6)
+    with psycopg.connect(url, autocommit=True) as con:
+        con.execute(f"CREATE SCHEMA {schema}")
+    return f"{url}?options=-csearch_path%3D{schema}"
