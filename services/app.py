@@ -61,7 +61,11 @@ def create_app(settings=None, *, home: Path | str | None = None) -> FastAPI:
         app.state.documents = PublishedDocumentCache(store.home / "published", key)
         app.state.tokens = TokenSnapshotCache(store.token_snapshot_path)
         log.info("magcal API serving the store at %s", store.home)
+        from storage.catalog_watch import start_catalog_watch  # PostgreSQL catalog: follow other replicas
+        watch = start_catalog_watch(store)
         yield
+        if watch is not None:
+            watch.stop()
 
     app = FastAPI(title="magcal", version=API_VERSION, description=DESCRIPTION, lifespan=lifespan,
                   openapi_url="/openapi.json", docs_url=None, redoc_url=None)

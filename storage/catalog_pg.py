@@ -48,8 +48,6 @@ CATALOG_TABLES = ("vehicles", "trials", "calibration_runs", "run_steps", "backst
                   "coefficient_versions", "audit_log", "drift_checks", "tokens", "schema_version")
 CONNECT_TIMEOUT_S = 10
 CONNECT_RETRIES = 6
-#: Table that counts catalog changes the API serves from files (publications, roll-backs, tokens).
-CHANGES_CHANNEL = "magcal_catalog_changes"
 
 
 class CatalogUnreachableError(StoreError):

@@ -25,10 +25,14 @@ DUCKDB_ONLY_TESTS = {
     "test_multi_chunk_csv_matches_single_chunk",
     "test_read_only_duckdb_and_snapshot", "test_a_foreign_reader_holding_the_catalog_gives_a_clear_error",
 }
+#: Test modules about the PostgreSQL catalog itself.
+POSTGRES_ONLY_MODULES = {"test_postgres_catalog.py", "test_postgres_replicas.py"}
 BACKENDS = ("duckdb", "postgres")
 
 
 def backends_for(module_name: str) -> tuple[str, ...]:
+    if module_name in POSTGRES_ONLY_MODULES:
+        return ("postgres",)
     return ("duckdb",) if module_name in DUCKDB_ONLY_MODULES else BACKENDS
 
 
