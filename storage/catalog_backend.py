@@ -44,6 +44,14 @@ def open_catalog(home: Path, url: str | None = None):
     return PostgresCatalog(home, url)
 
 
+def refuse_postgres_catalog(what: str) -> None:
+    """Refuse a DuckDB-file operation (``what``) while MAGCAL_CATALOG_URL names a PostgreSQL catalog."""
+    if catalog_url_from_env():
+        raise StoreError(f"{what} works on the DuckDB catalog file, but {CATALOG_URL_ENV} names a PostgreSQL "
+                         "catalog: back it up and restore it with pg_dump / pg_restore (unset the variable for a "
+                         "DuckDB store)")
+
+
 def migrate_catalog(catalog, con) -> list[int]:
     """Apply the catalog's pending migrations (DuckDB's or PostgreSQL's numbered files)."""
     if catalog.dialect == "postgres":
@@ -55,4 +63,4 @@ def migrate_catalog(catalog, con) -> list[int]:
     return migrate(con)
 
 
-__all__ = ["CATALOG_URL_ENV", "open_catalog", "migrate_catalog", "catalog_url_from_env"]
+__all__ = ["CATALOG_URL_ENV", "open_catalog", "migrate_catalog", "catalog_url_from_env", "refuse_postgres_catalog"]

@@ -138,6 +138,8 @@ def check_store(home=None) -> CheckReport:
     home = resolve_home(home)
     if not home.is_dir():
         raise StoreError(f"there is no store at {home}: check --home or MAGCAL_HOME")
+    from storage.catalog_backend import refuse_postgres_catalog
+    refuse_postgres_catalog("`magcal store check`")
     report = CheckReport(str(home))
     catalog = Catalog(home)
     folders = _trial_folders(home)  # listed before the catalog is read: a later ingest is not an orphan
@@ -310,6 +312,8 @@ def repair_store(home=None) -> RepairReport:
     home = resolve_home(home)
     if not home.is_dir():
         raise StoreError(f"there is no store at {home}: check --home or MAGCAL_HOME")
+    from storage.catalog_backend import refuse_postgres_catalog
+    refuse_postgres_catalog("`magcal store repair`")
     catalog = Catalog(home)
     with catalog._flock(fcntl.LOCK_SH):
         state, _ = _catalog_state(catalog)
