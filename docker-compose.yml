@@ -1,4 +1,4 @@
-# A fleet deployment: PostgreSQL as Prefect's database, the Prefect server, Prefect workers
+# A fleet deployment: PostgreSQL as Prefect's database and magcal's catalog, the Prefect server, Prefect workers
 # that run the pipelines (scale with `docker compose up --scale worker=N`), the API, and one
 # shared volume for the store. Configuration comes from the environment (see .env.example);
 # no secret is baked into the image.
@@ -7,6 +7,9 @@ name: magcal
 x-magcal-env: &magcal-env
   MAGCAL_HOME: /data
   MAGCAL_SIGNING_KEY_FILE: /run/secrets/magcal_signing_key
+  # The catalog in its own PostgreSQL database (created by scripts/postgres-init); set it empty
+  # for the DuckDB file in the store volume.
+  MAGCAL_CATALOG_URL: ${MAGCAL_CATALOG_URL-postgresql://prefect:${POSTGRES_PASSWORD}@postgres:5432/magcal}
   MAGCAL_TOLERANCE_NT: ${MAGCAL_TOLERANCE_NT:-20}
   PREFECT_API_URL: http://prefect-server:4200/api
   PREFECT_SERVER_ANALYTICS_ENABLED: "false"
@@ -22,6 +25,7 @@ services:
       POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in the environment or .env}
     volumes:
       - prefect-db:/var/lib/postgresql/data
+      - ./scripts/postgres-init:/docker-entrypoint-initdb.d:ro
     healthcheck:
       test: ["CMD-SHELL", "pg_isready -U prefect -d prefect"]
       interval: 5s

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import pathlib
 import time
 
 import httpx
@@ -50,6 +51,19 @@ def _magcal_json(env, *args) -> dict:
     return json.loads(out.stdout)
 
 
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+def magcal_catalog_database(prefect_database_url: str) -> str:
+    """Create the ``magcal`` database beside Prefect's (scripts/postgres-init does so in compose)."""
+    import psycopg
+
+    url = prefect_database_url.replace("postgresql+asyncpg://", "postgresql://", 1)
+    with psycopg.connect(url, autocommit=True) as con:
+        con.execute((ROOT / "scripts" / "postgres-init" / "10-magcal-catalog.sql").read_text())
+    return url.rsplit("/", 1)[0] + "/magcal"
+
+
 def test_stack_calibrates_an_uploaded_vehicle_end_to_end(tmp_path, simulated_logs):
     require_component("PostgreSQL's server (initdb, pg_ctl)", pg_bin("initdb") and pg_bin("pg_ctl"),
                       "apt-get install postgresql (scripts/test.sh does so as root)")
@@ -68,7 +82,8 @@ def test_stack_calibrates_an_uploaded_vehicle_end_to_end(tmp_path, simulated_log
             wait_http(f"{api_url}/health", 150, procs[-1], tmp_path / "prefect.log")
 
             home = tmp_path / "store"
-            env = dict(base_env, MAGCAL_HOME=str(home), PREFECT_API_URL=api_url,
+            catalog_url = magcal_catalog_database(database_url)  # as in docker-compose.yml: its own database
+            env = dict(base_env, MAGCAL_HOME=str(home), PREFECT_API_URL=api_url, MAGCAL_CATALOG_URL=catalog_url,
                        PREFECT_HOME=str(tmp_path / "client-home"), PREFECT_RUNNER_POLL_FREQUENCY="2")
             procs.append(start_logged([venv_script("magcal"), "worker"], tmp_path / "worker.log", env))
             api_port = free_port()
@@ -123,6 +138,7 @@ def test_stack_calibrates_an_uploaded_vehicle_end_to_end(tmp_path, simulated_log
             again = httpx.get(f"{base}/v1/vehicles/{VEHICLE}/coefficients/latest",
                               headers={**veh, "If-None-Match": etag}, timeout=10)
             assert again.status_code == 304 and again.content == b""
+            assert not (home / "catalog.duckdb").exists()  # the catalog is in PostgreSQL
         finally:
             for proc in reversed(procs):
                 stop(proc, __import__("signal").SIGINT)
