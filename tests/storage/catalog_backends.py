@@ -19,11 +19,13 @@ DUCKDB_ONLY_MODULES = {
     "test_store_check_repair.py", "test_store_crash_repair.py", "test_store_missing_catalog.py",
     "test_migrations.py",
 }
-#: Single tests, in modules otherwise run on both, that are about the DuckDB file (or open two
-#: stores in one test: a catalog URL is one store's catalog, so they would share it).
+#: Single tests, in modules otherwise run on both, that are about the DuckDB file — or open two
+#: stores in one test (one catalog URL is one store's catalog, so they would share it) — and why.
 DUCKDB_ONLY_TESTS = {
-    "test_multi_chunk_csv_matches_single_chunk",
-    "test_read_only_duckdb_and_snapshot", "test_a_foreign_reader_holding_the_catalog_gives_a_clear_error",
+    "test_multi_chunk_csv_matches_single_chunk": "opens two stores expecting two catalogs (one URL is one catalog)",
+    "test_read_only_duckdb_and_snapshot": "about the DuckDB catalog file itself (no file with a PostgreSQL catalog)",
+    "test_a_foreign_reader_holding_the_catalog_gives_a_clear_error":
+        "about the DuckDB catalog file itself (no file with a PostgreSQL catalog)",
 }
 #: Test modules about the PostgreSQL catalog itself.
 POSTGRES_ONLY_MODULES = {"test_postgres_catalog.py", "test_postgres_replicas.py"}

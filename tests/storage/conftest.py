@@ -39,7 +39,7 @@ def catalog_backend(request, monkeypatch) -> str:
         from catalog_backends import DUCKDB_ONLY_TESTS, new_schema_url
 
         if request.node.originalname in DUCKDB_ONLY_TESTS:
-            pytest.skip("about the DuckDB catalog file itself (no file with a PostgreSQL catalog)")
+            pytest.skip(DUCKDB_ONLY_TESTS[request.node.originalname])
         monkeypatch.setenv("MAGCAL_CATALOG_URL", new_schema_url(request.getfixturevalue("postgres_server_url")))
     else:
         monkeypatch.delenv("MAGCAL_CATALOG_URL", raising=False)
