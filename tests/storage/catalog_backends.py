@@ -32,10 +32,14 @@ POSTGRES_ONLY_MODULES = {"test_postgres_catalog.py", "test_postgres_replicas.py"
 BACKENDS = ("duckdb", "postgres")
 
 
-def backends_for(module_name: str) -> tuple[str, ...]:
+def backends_for(module_name: str, test_name: str = "") -> tuple[str, ...]:
+    """The backends a test runs on: a test about one backend is not generated for the other
+    (no skip to read as a pass; DUCKDB_ONLY_TESTS says why each is DuckDB's alone)."""
     if module_name in POSTGRES_ONLY_MODULES:
         return ("postgres",)
-    return ("duckdb",) if module_name in DUCKDB_ONLY_MODULES else BACKENDS
+    if module_name in DUCKDB_ONLY_MODULES or test_name in DUCKDB_ONLY_TESTS:
+        return ("duckdb",)
+    return BACKENDS
 
 
 def plain_url(server_url: str) -> str:

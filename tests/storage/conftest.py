@@ -14,8 +14,8 @@ def pytest_generate_tests(metafunc):
     if "catalog_backend" in metafunc.fixturenames:
         from catalog_backends import backends_for
 
-        metafunc.parametrize("catalog_backend", backends_for(metafunc.module.__name__.rsplit(".", 1)[-1] + ".py"),
-                             indirect=True)
+        metafunc.parametrize("catalog_backend", backends_for(metafunc.module.__name__.rsplit(".", 1)[-1] + ".py",
+                                                             metafunc.function.__name__), indirect=True)
 
 
 @pytest.fixture(scope="session")
@@ -36,10 +36,8 @@ def catalog_backend(request, monkeypatch) -> str:
     """``duckdb`` or ``postgres``; for postgres MAGCAL_CATALOG_URL names a fresh schema."""
     backend = getattr(request, "param", "duckdb")
     if backend == "postgres":
-        from catalog_backends import DUCKDB_ONLY_TESTS, new_schema_url
+        from catalog_backends import new_schema_url
 
-        if request.node.originalname in DUCKDB_ONLY_TESTS:
-            pytest.skip(DUCKDB_ONLY_TESTS[request.node.originalname])
         monkeypatch.setenv("MAGCAL_CATALOG_URL", new_schema_url(request.getfixturevalue("postgres_server_url")))
     else:
         monkeypatch.delenv("MAGCAL_CATALOG_URL", raising=False)

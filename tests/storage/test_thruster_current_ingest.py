@@ -146,14 +146,13 @@ def test_tlog_battery_status_becomes_current_a(tmp_path, spin):
 
 
 def test_stored_current_reaches_the_numerics(store, tmp_path):
-    """Ingest → Parquet → load_trial → TrialData.currents. Runs where ingest keeps columns beyond
-    the contract (the extra-columns change of the ingest work); skipped where it drops them."""
+    """Ingest → Parquet → load_trial → TrialData.currents: the current column is kept in the
+    stored trial (a column beyond the contract) and reaches the numerics."""
     cols = _columns()
     cols["current_a"] = np.linspace(0.0, 12.0, 300)
     rec = store.ingest_file(write_csv(tmp_path / "t.csv", cols), vehicle_id="AUV-01", kind="calibration")
     import pyarrow.parquet as pq
-    if "current_a" not in pq.read_schema(store.trial_path(rec.trial_id)).names:
-        pytest.skip("this ingest stores only the contract's columns: current_a is checked, not kept")
+    assert "current_a" in pq.read_schema(store.trial_path(rec.trial_id)).names
     trial = store.load_trial(rec.trial_id)
     np.testing.assert_allclose(trial.currents["current_a"], cols["current_a"])
 
