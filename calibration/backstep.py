@@ -23,6 +23,7 @@ from scipy.optimize import brentq, minimize_scalar
 
 from calibration.errors import CalibrationError, check_positive, check_range
 from calibration.frames import level_field_trig
+from calibration.reasons import Reason, ReasonCode
 
 #: At most this many leg samples are used while iterating; the final leg means use all of
 #: them. Leg means of 2·10⁵ samples differ from those of 3.6·10⁶ by far less than 1 nT.
@@ -125,14 +126,15 @@ class BackstepSettings:
 
 @dataclass(frozen=True)
 class BackstepResult:
-    """Outcome of the back-stepping: the final coefficients and every pass."""
+    """Outcome of the back-stepping: the final coefficients and every pass; ``reasons`` say
+    why it may not be trusted (codes ``backstep_not_converged``, ``backstep_implausible_*``)."""
 
     bias: tuple[float, float, float]
     scale: tuple[float, float, float]
     passes: tuple[BackstepPass, ...]
     converged: bool
     plausible: bool
-    reasons: tuple[str, ...]
+    reasons: tuple[Reason, ...]
     tolerance_nT: float
 
     @property
@@ -142,7 +144,7 @@ class BackstepResult:
     def to_dict(self) -> dict:
         return {
             "bias": list(self.bias), "scale": list(self.scale), "converged": self.converged,
-            "plausible": self.plausible, "reasons": list(self.reasons), "tolerance_nT": self.tolerance_nT,
+            "plausible": self.plausible, "reasons": [r.to_dict() for r in self.reasons], "tolerance_nT": self.tolerance_nT,
             "final_step_nT": self.final_step_nT, "n_passes": len(self.passes) - 1,
             "passes": [p.to_dict() for p in self.passes],
         }
@@ -299,7 +301,7 @@ def backstep_corrections(trial, legs, track_reference, bias, scale, settings: Ba
     b, s = b0.copy(), s0.copy()
     passes = [_make_pass(0, work, b, s, ("spherical fit",))]
     converged = _is_converged(passes[-1], settings)
-    reasons: list[str] = []
+    reasons: list[Reason] = []
     for index in range(1, settings.max_passes + 1):
         if converged:
             break
@@ -327,26 +329,35 @@ def backstep_corrections(trial, legs, track_reference, bias, scale, settings: Ba
         converged = _is_converged(passes[-1], settings)
     if not converged:
         last = passes[-1]
-        reasons.append(f"back-stepping did not converge in {settings.max_passes} passes: the return-leg step is "
-                       f"{last.step_nT:.1f} nT (tolerance {settings.tolerance_nT:g} nT), the total field is off "
-                       f"by {last.total_error_nT:.1f} nT")
+        reasons.append(Reason(
+            ReasonCode.BACKSTEP_NOT_CONVERGED,
+            f"back-stepping did not converge in {settings.max_passes} passes: the return-leg step is "
+            f"{last.step_nT:.1f} nT (tolerance {settings.tolerance_nT:g} nT), the total field is off "
+            f"by {last.total_error_nT:.1f} nT", abs(last.step_nT), settings.tolerance_nT))
     plausible = True
     ratio_z = s[2] / s0[2]
     if not (1.0 / settings.max_scale_change <= ratio_z <= settings.max_scale_change):
         plausible = False
-        reasons.append(f"sz moved from {s0[2]:.5g} to {s[2]:.5g} (×{ratio_z:.2f}), beyond the plausible factor "
-                       f"{settings.max_scale_change:g}: the step was removed by bending the vertical scale")
-    for axis, k in (("sx", 0), ("sy", 1)):
+        reasons.append(Reason(
+            ReasonCode.BACKSTEP_IMPLAUSIBLE_SZ,
+            f"sz moved from {s0[2]:.5g} to {s[2]:.5g} (×{ratio_z:.2f}), beyond the plausible factor "
+            f"{settings.max_scale_change:g}: the step was removed by bending the vertical scale",
+            ratio_z, settings.max_scale_change))
+    for axis, k, code in (("sx", 0, ReasonCode.BACKSTEP_IMPLAUSIBLE_SX), ("sy", 1, ReasonCode.BACKSTEP_IMPLAUSIBLE_SY)):
         ratio = s[k] / s0[k]
         if not (1.0 / settings.max_horizontal_scale_change <= ratio <= settings.max_horizontal_scale_change):
             plausible = False
-            reasons.append(f"{axis} moved by ×{ratio:.3f}, beyond the plausible factor "
-                           f"{settings.max_horizontal_scale_change:g}")
+            reasons.append(Reason(code, f"{axis} moved by ×{ratio:.3f}, beyond the plausible factor "
+                                        f"{settings.max_horizontal_scale_change:g}",
+                                  ratio, settings.max_horizontal_scale_change))
     z_range = s[2] * float(full.ref_total.mean())
     if abs(b[2] - b0[2]) > settings.max_vertical_bias_change * z_range:
         plausible = False
-        reasons.append(f"bz moved from {b0[2]:.1f} to {b[2]:.1f}, more than {settings.max_vertical_bias_change:g} "
-                       f"of the z axis' field range ({z_range:.0f} sensor units): implausible")
+        reasons.append(Reason(
+            ReasonCode.BACKSTEP_IMPLAUSIBLE_BZ,
+            f"bz moved from {b0[2]:.1f} to {b[2]:.1f}, more than {settings.max_vertical_bias_change:g} "
+            f"of the z axis' field range ({z_range:.0f} sensor units): implausible",
+            abs(b[2] - b0[2]) / z_range, settings.max_vertical_bias_change))
     return BackstepResult(bias=tuple(float(v) for v in b), scale=tuple(float(v) for v in s),
                           passes=tuple(passes), converged=converged, plausible=plausible,
                           reasons=tuple(reasons), tolerance_nT=settings.tolerance_nT)

@@ -16,6 +16,7 @@ import numpy as np
 
 from calibration.current import CurrentChannel, compensated_raw, current_comp_from_document
 from calibration.errors import CalibrationError
+from calibration.reasons import ReasonCode
 from calibration.frames import heading_mag_rad
 from calibration.swing import SWING_TERMS, corrected_heading_rad
 
@@ -26,6 +27,8 @@ MODELS = (AXIS_ALIGNED, FULL)
 
 class UnknownModelError(CalibrationError):
     """The coefficient document's ``model`` is not one this code can apply."""
+
+    code = ReasonCode.UNKNOWN_MODEL
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from calibration.errors import CalibrationError, ParameterError, check_positive
+from calibration.reasons import ReasonCode
 
 #: A channel whose current varies by less than this (standard deviation over the fitted
 #: samples, after removing what the channels already accepted explain) is not estimated [A].
@@ -45,6 +46,8 @@ MAX_CURRENT_A = 1000.0
 
 class MissingCurrentError(CalibrationError):
     """The coefficients compensate a current channel that the log does not have."""
+
+    code = ReasonCode.MISSING_CURRENT_CHANNEL
 
 
 @dataclass(frozen=True)

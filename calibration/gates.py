@@ -1,7 +1,9 @@
 """Quality gates: named pass/fail checks with reasons, deciding whether a calibration is served.
 
 A calibration that fails any gate is stored as rejected with the failed gates' reasons and is
-never served to the vehicle (SPEC §8).
+never served to the vehicle (SPEC §8). Each gate has a stable ``code``
+(:class:`calibration.reasons.ReasonCode`); verdicts come from the numbers and the back-stepping's
+codes, never from the messages.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from dataclasses import dataclass, asdict
 import numpy as np
 
 from calibration.errors import check_positive
+from calibration.reasons import Reason, ReasonCode, upgrade_gates
 
 
 @dataclass(frozen=True)
@@ -48,28 +51,63 @@ class GateSettings:
 
 @dataclass(frozen=True)
 class GateResult:
-    """One gate: its name, whether it passed, the measured value and the threshold."""
+    """One gate: its name, whether it passed, the measured value and the limit, its stable
+    ``code`` and a ``message`` for people; ``causes`` are the findings behind a failed
+    back-stepping gate (``backstep_not_converged``, ``backstep_implausible_sz``, …)."""
 
     name: str
     passed: bool
     value: float | None
-    threshold: float | None
-    reason: str
+    limit: float | None
+    message: str
+    code: str = ""
+    causes: tuple[Reason, ...] = ()
+
+    def __post_init__(self):
+        if not self.code:  # every gate but the per-block outlier gates is coded by its name
+            object.__setattr__(self, "code", ReasonCode(self.name).value)
+
+    def as_reason(self) -> Reason:
+        """This outcome as a reason (the message prefixed by the gate's name)."""
+        return Reason(self.code, f"{self.name}: {self.message}", self.value, self.limit)
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        if isinstance(d["value"], float) and not np.isfinite(d["value"]):
-            d["value"] = None
+        d["causes"] = [c.to_dict() for c in self.causes]
+        for key in ("value", "limit"):
+            if isinstance(d[key], float) and not np.isfinite(d[key]):
+                d[key] = None
         return d
 
 
-def _at_most(name, value, threshold, what, unit) -> GateResult:
+def failed_gate_reasons(gates) -> list[Reason]:
+    """Why a calibration is rejected: for each failed gate its causes where it has them (the
+    back-stepping's findings), else the gate's own outcome."""
+    out = []
+    for g in gates:
+        if not g.passed:
+            out += list(g.causes) or [g.as_reason()]
+    return out
+
+
+def failed_gate_records(gates) -> list[dict]:
+    """:func:`failed_gate_reasons` of stored gate records (a document's ``quality.gates``, old
+    ones upgraded), as reason records."""
+    out = []
+    for g in upgrade_gates(gates):
+        if not g["passed"]:
+            out += g["causes"] or [Reason(g["code"], f"{g['name']}: {g['message']}", g["value"],
+                                          g["limit"]).to_dict()]
+    return out
+
+
+def _at_most(name, value, threshold, what, unit, code: str = "") -> GateResult:
     if value is None or not np.isfinite(value):
-        return GateResult(name, False, None, threshold, f"{what} could not be measured")
+        return GateResult(name, False, None, threshold, f"{what} could not be measured", code)
     ok = value <= threshold
     verb = "within" if ok else "exceeds"
     return GateResult(name, bool(ok), float(value), float(threshold),
-                      f"{what} {value:.3g} {unit} {verb} the limit {threshold:g} {unit}")
+                      f"{what} {value:.3g} {unit} {verb} the limit {threshold:g} {unit}", code)
 
 
 def evaluate_gates(*, sphere, backstep, swing, validation, validation_is_separate: bool,
@@ -82,13 +120,17 @@ def evaluate_gates(*, sphere, backstep, swing, validation, validation_is_separat
     g = settings or GateSettings()
     gates = [_at_most("sphere_residual", sphere.residual_rms_nT, g.max_sphere_residual_nT,
                       "spin-test |H| residual after the sphere fit", "nT")]
+    not_converged = tuple(r for r in backstep.reasons if r.code == ReasonCode.BACKSTEP_NOT_CONVERGED)
     gates.append(GateResult(
         "backstep_converged", bool(backstep.converged), float(abs(backstep.final_step_nT)), backstep.tolerance_nT,
         f"return-leg step {backstep.final_step_nT:.1f} nT after {len(backstep.passes) - 1} pass(es)"
-        + ("" if backstep.converged else "; " + "; ".join(r for r in backstep.reasons if "converge" in r))))
-    implausible = [r for r in backstep.reasons if "converge" not in r]
+        + ("" if backstep.converged else "".join("; " + r.message for r in not_converged)),
+        causes=() if backstep.converged else not_converged))
+    implausible = tuple(r for r in backstep.reasons if r.code != ReasonCode.BACKSTEP_NOT_CONVERGED)
     gates.append(GateResult("backstep_plausible", bool(backstep.plausible), None, None,
-                            "coefficient changes are plausible" if backstep.plausible else "; ".join(implausible)))
+                            "coefficient changes are plausible" if backstep.plausible
+                            else "; ".join(r.message for r in implausible),
+                            causes=() if backstep.plausible else implausible))
     gates.append(_at_most("swing_residual", swing.residual_rms_deg, g.max_swing_residual_deg,
                           "heading residual after the swing fit", "deg"))
     return gates + _validation_gates(validation, validation_is_separate, g)
@@ -143,7 +185,8 @@ def evaluate_full_gates(fit, validation, validation_is_separate: bool,
                         f"evaluations (status {fit.status}: {fit.message})")]
     for b in fit.blocks:
         gates.append(_at_most(f"full_outliers_{b.name}", b.outlier_fraction, g.max_full_outlier_fraction,
-                              f"share of {b.name} residuals down-weighted as outliers", ""))
+                              f"share of {b.name} residuals down-weighted as outliers", "",
+                              ReasonCode.FULL_OUTLIERS.value))
     sigmas = [s for _, s in fit.heading_sigma_by_sector_deg]
     worst = max(sigmas) if sigmas else float("nan")
     gates.append(_at_most("full_predicted_heading_sigma", worst, g.max_predicted_heading_sigma_deg,

@@ -14,7 +14,7 @@ from calibration.backstep import BackstepResult, BackstepSettings, backstep_corr
 from calibration.coefficients import AXIS_ALIGNED, CoefficientSet
 from calibration.errors import CalibrationError, check_range
 from calibration.frames import heading_mag_rad
-from calibration.gates import GateResult, GateSettings, evaluate_gates
+from calibration.gates import GateResult, GateSettings, evaluate_gates, failed_gate_reasons
 from calibration.legs import Legs, find_legs_decimated
 from calibration.reference import ReferenceField, TrackReference, reference_along_track, reference_field, reference_for_trial
 from calibration.sphere import MIN_EXCITATION, SphereFit, WindowFit, calibrated_field, sphere_fit, sphere_fit_windows
@@ -99,8 +99,9 @@ class CalibrationResult:
         return all(g.passed for g in self.gates)
 
     @property
-    def failed_reasons(self) -> list[str]:
-        return [f"{g.name}: {g.reason}" for g in self.gates if not g.passed]
+    def failed_reasons(self) -> list:
+        """The reasons (:class:`calibration.reasons.Reason`) the gates reject it for."""
+        return failed_gate_reasons(self.gates)
 
     def to_record(self) -> dict:
         """Every step's outputs as JSON-ready dicts, keyed by the step names the pipeline records."""

@@ -105,6 +105,7 @@ def _check_excitation(excitation: np.ndarray, min_excitation: float) -> None:
             f"< {min_excitation:g}), so its bias and scale are not determined: {_MISSING_MOTION[axis]}",
             axis=axis,
             excitation=float(excitation[worst]),
+            min_excitation=float(min_excitation),
         )
 
 

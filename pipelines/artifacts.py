@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import re
 
+from calibration.reasons import upgrade_gates
 from storage.store import Store
 
 
@@ -37,7 +38,7 @@ def calibration_markdown(outcome: dict) -> str:
              f"Calibration run `{outcome.get('run_id')}`" + (" (inputs calibrated before: version reused)"
                                                             if outcome.get("reused") else ""), ""]
     if outcome.get("reasons"):
-        lines += ["Reasons:", ""] + [f"- {r}" for r in outcome["reasons"]] + [""]
+        lines += ["Reasons:", ""] + [f"- `{r['code']}` {r['message']}" for r in outcome["reasons"]] + [""]
     if doc.get("model"):
         choice = quality.get("model_choice") or {}
         lines += [f"Model **{doc['model']}**" + (f" — {choice['reason']}" if choice.get("reason") else ""), ""]
@@ -55,10 +56,11 @@ def calibration_markdown(outcome: dict) -> str:
         rows.insert(1, ("excitation x/y/z", "/".join(_fmt(v, 3) for v in quality["excitation"].values())))
     if rows:
         lines += ["| quality | value |", "|---|---|"] + [f"| {k} | {_fmt(v)} |" for k, v in rows] + [""]
-    gates = quality.get("gates") or []
+    gates = upgrade_gates(quality.get("gates"))
     if gates:
-        lines += ["| gate | passed | reason |", "|---|---|---|"]
-        lines += [f"| {g.get('name')} | {_fmt(g.get('passed'))} | {_fmt(g.get('reason'))} |" for g in gates]
+        lines += ["| gate | passed | code | reason |", "|---|---|---|---|"]
+        lines += [f"| {g.get('name')} | {_fmt(g.get('passed'))} | {g.get('code')} | {_fmt(g.get('message'))} |"
+                  for g in gates]
     return "\n".join(lines) + "\n"
 
 
@@ -101,5 +103,5 @@ def drift_markdown(check: dict) -> str:
               "horizontal_mean_error_nT", "vertical_mean_error_nT"):
         lines.append(f"| {k} | {_fmt(m.get(k))} |")
     if check.get("reasons"):
-        lines += ["", "Reasons:", ""] + [f"- {r}" for r in check["reasons"]]
+        lines += ["", "Reasons:", ""] + [f"- `{r['code']}` {r['message']}" for r in check["reasons"]]
     return "\n".join(lines) + "\n"

@@ -159,13 +159,13 @@ def summary_text(s: dict) -> str:
     lines += ["", "Rejected:"]
     for r in s["rejected"] or []:
         lines.append(f"  {r['vehicle_id']} v{r['version']} (run {r['run_id']}):")
-        lines += [f"    - {reason}" for reason in r["reasons"] or []]
+        lines += [f"    - {reason['message']}" for reason in r["reasons"] or []]
     if not s["rejected"]:
         lines.append("  none")
     lines += ["", "Drift checks:"]
     for d in s["drift_checks"]:
         lines.append(f"  {d['vehicle_id']} mission {d['trial_id']} with v{d['version']}: "
-                     + ("FLAGGED — " + "; ".join(d["reasons"]) if d["flagged"] else "ok"))
+                     + ("FLAGGED — " + "; ".join(r["message"] for r in d["reasons"]) if d["flagged"] else "ok"))
     lines += ["", "Published documents:"] + [f"  {p}" for p in s["published_documents"]]
     lines += ["", "Reports:"] + ([f"  {p}" for p in s["reports"]] or ["  (the reports package is not installed)"])
     lines += ["", "Next:"] + [f"  {c}" for c in s["next"]]

@@ -16,25 +16,44 @@ from pipelines import _env  # noqa: F401
 from prefect import flow, get_run_logger, task
 
 from calibration.coefficients import CoefficientSet
+from calibration.reasons import Reason, ReasonCode
 from calibration.validation import validate
 from pipelines.artifacts import artifact_key, drift_markdown
 from pipelines.settings import MagcalSettings, get_settings
 from pipelines.tasks import TASK_OPTIONS, home_str, load_trial, open_store, timed_step
 
 
-def drift_verdict(metrics: dict, settings: MagcalSettings) -> tuple[bool, list[str]]:
-    """(flagged, reasons) of a mission's validation metrics against the drift thresholds."""
+#: The drift reasons that flag a check (``drift_no_heading_check`` is a note, not a flag).
+DRIFT_FLAG_CODES = frozenset({ReasonCode.DRIFT_HEADING_RMS, ReasonCode.DRIFT_TOTAL_RMS})
+
+
+def drift_reasons(metrics: dict, settings: MagcalSettings) -> list[Reason]:
+    """The reasons of a mission's validation metrics against the drift thresholds: heading RMS
+    [deg] or |H| RMS [nT] beyond its limit, or the heading not checked (no GPS course)."""
     reasons = []
     rms = metrics.get("heading_rms_deg")
     if rms is None or not math.isfinite(rms):
-        reasons.append("the mission has no straight surface running with GPS course: heading not checked")
+        reasons.append(Reason(ReasonCode.DRIFT_NO_HEADING_CHECK, "the mission has no straight surface running with "
+                              "GPS course: heading not checked", None, settings.drift_max_heading_rms_deg))
     elif rms > settings.drift_max_heading_rms_deg:
-        reasons.append(f"heading RMS against GPS course {rms:.2f} deg exceeds {settings.drift_max_heading_rms_deg:g} deg")
+        reasons.append(Reason(ReasonCode.DRIFT_HEADING_RMS, f"heading RMS against GPS course {rms:.2f} deg exceeds "
+                              f"{settings.drift_max_heading_rms_deg:g} deg", rms, settings.drift_max_heading_rms_deg))
     total = metrics.get("total_rms_error_nT")
     if total is not None and math.isfinite(total) and total > settings.drift_max_total_rms_nt:
-        reasons.append(f"|H| RMS against IGRF {total:.0f} nT exceeds {settings.drift_max_total_rms_nt:g} nT")
-    flagged = any("exceeds" in r for r in reasons)
-    return flagged, reasons
+        reasons.append(Reason(ReasonCode.DRIFT_TOTAL_RMS, f"|H| RMS against IGRF {total:.0f} nT exceeds "
+                              f"{settings.drift_max_total_rms_nt:g} nT", total, settings.drift_max_total_rms_nt))
+    return reasons
+
+
+def drift_flagged(reasons) -> bool:
+    """Whether a drift check's reasons flag it: by their codes only."""
+    return any(r.code in DRIFT_FLAG_CODES for r in reasons)
+
+
+def drift_verdict(metrics: dict, settings: MagcalSettings) -> tuple[bool, list[Reason]]:
+    """(flagged, reasons) of a mission's validation metrics against the drift thresholds."""
+    reasons = drift_reasons(metrics, settings)
+    return drift_flagged(reasons), reasons
 
 
 def check_document_units(document: dict, record) -> None:
@@ -75,9 +94,10 @@ def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
         check_id = store.record_drift_check(vehicle_id, trial_id, document["version"], metrics, flagged, reasons)
     logger = get_run_logger()
     (logger.warning if flagged else logger.info)("drift check %s of %s: %s", check_id, vehicle_id,
-                                                 "; ".join(reasons) if flagged else "within the thresholds")
+                                                 "; ".join(r.message for r in reasons) if flagged
+                                                 else "within the thresholds")
     return {"check_id": check_id, "vehicle_id": vehicle_id, "trial_id": trial_id, "version": document["version"],
-            "metrics": metrics, "flagged": flagged, "reasons": reasons, "skipped": False}
+            "metrics": metrics, "flagged": flagged, "reasons": [r.to_dict() for r in reasons], "skipped": False}
 
 
 @flow(name="drift_check", flow_run_name="drift-{vehicle_id}", persist_result=False)

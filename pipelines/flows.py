@@ -21,6 +21,7 @@ from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
 from prefect import flow, get_run_logger, task
 
 from calibration.errors import CalibrationError
+from calibration.gates import failed_gate_records
 from pipelines.artifacts import publish_run_artifacts
 from pipelines.messages import sanitised_ingest_error
 from pipelines.runs import calibration_settings, input_key, run_parameters
@@ -36,8 +37,7 @@ STEP_ORDER = ("sphere_fit", "backstep", "swing_fit", "validation", "gates", "ful
 
 
 def _reused(found: dict) -> dict:
-    gates = (found.get("quality") or {}).get("gates") or []
-    reasons = [f"{g.get('name')}: {g.get('reason')}" for g in gates if isinstance(g, dict) and not g.get("passed")]
+    reasons = failed_gate_records((found.get("quality") or {}).get("gates"))
     return {"vehicle_id": found["vehicle_id"], "run_id": found.get("run_id"), "version": found["version"],
             "status": found["status"], "reasons": reasons, "document": found, "reused": True}
 
@@ -107,7 +107,7 @@ def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out
             outcome = store_version_task(home, run_id, vehicle_id, trials, key, sphere, back, swing, metrics, gates,
                                          full, choice)
         except CalibrationError as e:
-            outcome = store_refusal_task(home, run_id, vehicle_id, trials, key, step, str(e))
+            outcome = store_refusal_task(home, run_id, vehicle_id, trials, key, step, str(e), e.reason(step))
         except BaseException as e:
             _fail_run(home, run_id, step, e)
             raise

@@ -681,7 +681,7 @@ def _summary(outcome: dict) -> str:
         return f"calibrated: version {c['version']} {c['status']}"
     if action == "drift_checked":
         d = p["drift"]
-        return "drift check " + ("FLAGGED: " + "; ".join(d.get("reasons") or []) if d.get("flagged") else "ok")
+        return "drift check " + ("FLAGGED: " + "; ".join(r["message"] for r in d.get("reasons") or []) if d.get("flagged") else "ok")
     return f"{action}" + (f" ({p['reason']})" if p.get("reason") else "")
 
 

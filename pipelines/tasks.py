@@ -35,7 +35,8 @@ from prefect.context import get_run_context
 from calibration.backstep import BackstepResult
 from calibration.coefficients import AXIS_ALIGNED, CoefficientSet
 from calibration.errors import CalibrationError
-from calibration.gates import GateResult, evaluate_gates
+from calibration.gates import GateResult, evaluate_gates, failed_gate_reasons
+from calibration.reasons import Reason
 from calibration.method import (FULL_MODEL, CalibrationSettings, FullStep, ModelChoice, SphereStep, choose_model,
                                 coefficient_document, full_quality_section, quality_section, run_backstep_step,
                                 run_full_step, run_sphere_step, run_swing_step)
@@ -293,7 +294,7 @@ def gates_task(home: str, run_id: str, sphere: SphereStep, backstep: BackstepSum
     failed = [g for g in gates if not g.passed]
     logger = get_run_logger()
     if failed:
-        logger.warning("gates: %d of %d failed: %s", len(failed), len(gates), "; ".join(f"{g.name}: {g.reason}" for g in failed))
+        logger.warning("gates: %d of %d failed: %s", len(failed), len(gates), "; ".join(f"{g.name}: {g.message}" for g in failed))
     else:
         logger.info("gates: all %d passed", len(gates))
     return gates
@@ -366,7 +367,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                                         raw_units=fitted_units(open_store(home), trials))
         document["run_id"] = run_id
         passed = all(g.passed for g in gates)
-        reasons = [f"{g.name}: {g.reason}" for g in gates if not g.passed]
+        reasons = [r.to_dict() for r in failed_gate_reasons(gates)]
         store = open_store(home)
         store.record_run_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(),
                               _elapsed(clock))
@@ -382,23 +383,24 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
 
 @task(name="store_refusal", **TASK_OPTIONS)
 def store_refusal_task(home: str, run_id: str, vehicle_id: str, trials: dict, input_key: str, step: str,
-                       error: str) -> dict:
+                       error: str, refusal: Reason | None = None) -> dict:
     """A refused step ends the run as rejected: a rejected version without coefficients (so a
     re-run on the same inputs finds it and the history shows why); nothing is published and the
-    vehicle keeps its last published version."""
-    reason = f"{step}: {error}"
+    vehicle keeps its last published version. ``refusal`` is the step's
+    :meth:`CalibrationError.reason` (its code; ``calibration_refused`` when not given)."""
+    reason = refusal or CalibrationError(error).reason(step)
+    gate = GateResult(step, False, reason.value, reason.limit, error, reason.code)
     document = {"vehicle_id": vehicle_id, "model": None, "trials": dict(trials), "run_id": run_id,
                 "quality": {"gates_passed": False, "failed_step": step, "error": error,
-                            "gates": [{"name": step, "passed": False, "value": None, "threshold": None,
-                                       "reason": error}]}}
+                            "gates": [gate.to_dict()]}}
     store = open_store(home)
     stored = store.add_version(vehicle_id, document, status="rejected", run_id=run_id, input_key=input_key,
                                reasons=[reason])
     store.finish_run(run_id, "rejected", metrics={"failed_step": step}, gates=document["quality"]["gates"],
-                     error=reason, version=stored["version"])
+                     error=reason.message, version=stored["version"])
     get_run_logger().warning("run %s rejected at %s: %s", run_id, step, error)
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": "rejected",
-            "reasons": [reason], "document": stored, "reused": False}
+            "reasons": [reason.to_dict()], "document": stored, "reused": False}
 
 
 def fitted_units(store: Store, trials: dict) -> str:

@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from calibration.headline import headline_from_quality
+from calibration.reasons import upgrade_reasons
 from reports import plotting as P
 from reports._html import badge, esc, figure_html, finite, fmt, fmt_time, page, parse_time, table, utc_now
 
@@ -66,7 +67,7 @@ def fleet_rows(summary, *, now=None) -> list[dict]:
             "last_drift_check_at": parse_time(_first(row, "last_drift_check_at", "last_drift_at")),
             "last_drift_heading_rms_deg": drift_rms,
             "last_drift_flagged": bool(row.get("last_drift_flagged")),
-            "last_drift_reasons": reasons if isinstance(reasons, list) else ([reasons] if reasons else []),
+            "last_drift_reasons": [r.to_dict() for r in upgrade_reasons(reasons or None)],
             "worst_heading_rms_deg": max(known) if known else None,
             "headline": headline_from_quality(row.get("quality")),
         })
@@ -162,7 +163,7 @@ def fleet_report_html(summary: list[dict], *, now=None) -> str:
             esc(fmt_time(r["published_at"])), esc(fmt(r["age_days"], 1)),
             esc(_heading_cell(r)), esc(fmt_time(r["last_drift_check_at"])),
             esc(fmt(r["last_drift_heading_rms_deg"], 2)),
-            esc("; ".join(str(x) for x in r["last_drift_reasons"])),
+            esc("; ".join(x["message"] for x in r["last_drift_reasons"])),
         ])
         classes.append("fail" if r["last_drift_flagged"] or r["version"] is None else (
             "warn" if finite(r["worst_heading_rms_deg"]) and r["worst_heading_rms_deg"] > HEADING_RMS_LIMIT_DEG else ""))

@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from calibration.headline import headline_from_quality
+from calibration.reasons import upgrade_gates, upgrade_reasons
 from reports import plotting as P
 from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fmt_time, kv_table, page, parse_time,
                            status_kind, table, utc_now)
@@ -160,7 +161,7 @@ def _gate_thresholds(rows) -> dict:
     for r in reversed(rows):
         gates = r["quality"].get("gates")
         if isinstance(gates, list) and gates:
-            return {g.get("name"): g.get("threshold") for g in gates if isinstance(g, dict)}
+            return {g["name"]: g["limit"] for g in upgrade_gates(g for g in gates if isinstance(g, dict))}
     return {}
 
 
@@ -375,9 +376,10 @@ def _versions_table(rows) -> str:
         d, q = r["document"], r["quality"]
         b, s = d.get("bias") or [None] * 3, d.get("scale") or [None] * 3
         sw = _d(d.get("swing_rad"))
-        gates = q.get("gates") if isinstance(q.get("gates"), list) else []
-        failed = [g.get("name") for g in gates if isinstance(g, dict) and not g.get("passed")]
-        reasons = r["reasons"] if isinstance(r["reasons"], list) else [r["reasons"]]
+        gates = upgrade_gates(g for g in (q.get("gates") if isinstance(q.get("gates"), list) else [])
+                              if isinstance(g, dict))
+        failed = [g["name"] for g in gates if not g["passed"]]
+        reasons = [x.message for x in upgrade_reasons(r["reasons"])]
         out.append([esc(r["version"]), _mark_badge(r), esc(fmt_time(r["created_at"])), f'<span class="mono">{esc(r["run_id"])}</span>',
                     esc(", ".join(fmt(v, 1) for v in b)), esc(", ".join(fmt_sig(v, 5) for v in s)),
                     esc(", ".join(f"{k} {fmt(math.degrees(sw[k]), 2)}" for k in SWING_TERMS if finite(sw.get(k)))),
@@ -409,7 +411,7 @@ def _drift_table(drifts) -> str:
                      esc(fmt(m.get("heading_rms_deg"), 2)), esc(fmt(m.get("heading_max_deg"), 2)),
                      esc(fmt(m.get("total_rms_nT"), 1)),
                      badge("flagged", "bad") if d["flagged"] else badge("ok", "ok"),
-                     esc("; ".join(str(x) for x in (d["reasons"] if isinstance(d["reasons"], list) else [d["reasons"]]))),
+                     esc("; ".join(x.message for x in upgrade_reasons(d["reasons"]))),
                      ])
         classes.append("fail" if d["flagged"] else "")
     return table(["checked", "trial", "version", "heading RMS [deg]", "heading max [deg]", "|H| RMS [nT]", "result",
@@ -463,7 +465,7 @@ def history_report_html(vehicle_id: str, versions: list[dict], drift_checks: lis
     if last_drift is not None and last_drift["flagged"]:
         head += (f'<div class="verdict bad"><h2>Last drift check flagged</h2><p>{esc(fmt_time(last_drift["checked_at"]))}, '
                  f'trial {esc(last_drift["trial_id"])}: '
-                 f'{esc("; ".join(str(x) for x in last_drift["reasons"]) if isinstance(last_drift["reasons"], list) else last_drift["reasons"])}'
+                 f'{esc("; ".join(x.message for x in upgrade_reasons(last_drift["reasons"])))}'
                  "</p></div>")
     summary = kv_table([("vehicle", vehicle_id), ("versions", f"{len(rows)} ({n_rej} rejected)"),
                         ("rollbacks", n_rb), ("drift checks", f"{len(drifts)} ({sum(d['flagged'] for d in drifts)} flagged)"),

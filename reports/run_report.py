@@ -25,6 +25,7 @@ from functools import cached_property
 import numpy as np
 
 from calibration.headline import headline_from_quality
+from calibration.reasons import upgrade_gates, upgrade_reasons
 from reports import plotting as P
 from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fmt_time, kv_table, page, status_kind,
                            table, utc_now)
@@ -142,7 +143,7 @@ class RunView:
             g = self.steps.get("gates")
         if not g:
             g = _d(_d(self.document).get("quality")).get("gates")
-        return [x for x in (g or []) if isinstance(x, dict)]
+        return upgrade_gates(x for x in (g or []) if isinstance(x, dict))
 
     @property
     def passes(self) -> list[dict]:
@@ -195,7 +196,7 @@ class RunView:
     @property
     def headline_gates(self) -> list[dict]:
         """The gates of the published model: the full model's when it was chosen."""
-        full_gates = [g for g in _d(self.full_fit).get("gates") or [] if isinstance(g, dict)]
+        full_gates = upgrade_gates(g for g in _d(self.full_fit).get("gates") or [] if isinstance(g, dict))
         if self.published_model == "full" and full_gates:
             return full_gates
         return self.gates
@@ -1052,7 +1053,7 @@ def _verdict(view: RunView) -> str:
                 f"<p>A step could not be computed from the data, so no coefficients were produced from it. "
                 f"What the data lack and what to do:</p><ul>{items}</ul></div>")
     if failed:
-        items = "".join(f"<li><b>{esc(g.get('name'))}</b>: {esc(g.get('reason'))}</li>" for g in failed)
+        items = "".join(f"<li><b>{esc(g.get('name'))}</b>: {esc(g.get('message'))} {_code(g)}</li>" for g in failed)
         return (f'<div class="verdict bad" id="refusal"><h2>Rejected: {len(failed)} of {len(gates)} gates{of} failed '
                 f"— status {esc(view.status)}</h2><p>This calibration is stored with its reasons and is not "
                 f"served to the vehicle.</p><ul>{items}</ul></div>")
@@ -1210,7 +1211,7 @@ def _backstep_section(view: RunView) -> str:
     ref = _d(_d(view.backstep).get("reference"))
     verdict = (badge("converged", "ok") if res.get("converged") else badge("not converged", "bad")) + " " + (
         badge("plausible", "ok") if res.get("plausible") else badge("implausible", "bad"))
-    reasons = "".join(f"<li>{esc(x)}</li>" for x in res.get("reasons") or [])
+    reasons = "".join(f"<li>{esc(x.message)} {_code(x.to_dict())}</li>" for x in upgrade_reasons(res.get("reasons")))
     return (f"<p>{verdict} after {esc(res.get('n_passes'))} pass(es); final step "
             f"{esc(fmt(res.get('final_step_nT'), 1, 'nT'))} (tolerance {esc(fmt(res.get('tolerance_nT'), 0, 'nT'))}).</p>"
             + (f"<ul>{reasons}</ul>" if reasons else "")
@@ -1292,8 +1293,8 @@ def _models_section(view: RunView) -> str:
     if full.get("error"):
         out.append(f'<p class="note">The full fit was refused: {esc(full["error"])}. The paper\'s model is used '
                    "alone.</p>")
-    gates = {"axis-aligned": [g for g in (view.steps.get("gates") or []) if isinstance(g, dict)],
-             "full": [g for g in full.get("gates") or [] if isinstance(g, dict)]}
+    gates = {"axis-aligned": upgrade_gates(g for g in (view.steps.get("gates") or []) if isinstance(g, dict)),
+             "full": upgrade_gates(g for g in full.get("gates") or [] if isinstance(g, dict))}
     fit = _d(full.get("fit"))
     sectors = {"full": {s.get("sector_start_deg"): s.get("sigma_deg") for s in fit.get("heading_sigma_by_sector_deg") or []
                         if isinstance(s, dict)}}
@@ -1360,9 +1361,14 @@ def _models_section(view: RunView) -> str:
             out.append("<h3>Full model gates</h3>" + table(
                 ["gate", "result", "value", "threshold", "reason"],
                 [[esc(g.get("name")), badge("pass", "ok") if g.get("passed") else badge("FAIL", "bad"),
-                  esc(fmt(g.get("value"), 3)), esc(fmt(g.get("threshold"), 3)), esc(g.get("reason"))]
+                  esc(fmt(g.get("value"), 3)), esc(fmt(g.get("limit"), 3)), esc(g.get("message")) + " " + _code(g)]
                  for g in gates["full"]], numeric=(2, 3)))
     return "".join(out)
+
+
+def _code(reason: dict) -> str:
+    """A reason's (or gate's) stable code, shown beside its message."""
+    return f'<code class="reason-code">{esc(reason.get("code"))}</code>'
 
 
 def _gates_section(view: RunView) -> str:
@@ -1373,7 +1379,7 @@ def _gates_section(view: RunView) -> str:
     for g in gates:
         ok = bool(g.get("passed"))
         rows.append([esc(g.get("name")), badge("pass", "ok") if ok else badge("FAIL", "bad"),
-                     esc(fmt(g.get("value"), 3)), esc(fmt(g.get("threshold"), 3)), esc(g.get("reason"))])
+                     esc(fmt(g.get("value"), 3)), esc(fmt(g.get("limit"), 3)), esc(g.get("message")) + " " + _code(g)])
         classes.append("" if ok else "fail")
     return table(["gate", "result", "value", "threshold", "reason"], rows, numeric=(2, 3), row_classes=classes)
 

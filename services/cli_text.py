@@ -2,11 +2,12 @@
 ``history`` and ``fleet`` tables (one meaning per column, ages in hours or days).
 
 ``--json`` output is not built here: it stays the store's records as they are.
-May import: services.cli_common, the standard library.
+May import: services.cli_common, calibration.reasons (reading old reasons), the standard library.
 """
 
 from __future__ import annotations
 
+from calibration.reasons import upgrade_gates, upgrade_reasons
 from services.cli_common import age_text
 
 #: Most failed gates listed one per line in the summary (the rest are counted).
@@ -25,10 +26,10 @@ def _number(value, unit: str = "", digits: int = 3) -> str:
 
 def _gate_line(gate: dict) -> str:
     name = gate.get("name", "?")
-    value, limit = gate.get("value"), gate.get("threshold")
+    value, limit = gate.get("value"), gate.get("limit")
     if value is None and limit is None:
-        return f"  - {name}: {gate.get('reason', '')}".rstrip()
-    return f"  - {name}: {_number(value)} (limit {_number(limit)}) — {gate.get('reason', '')}".rstrip(" —")
+        return f"  - {name}: {gate.get('message', '')}".rstrip()
+    return f"  - {name}: {_number(value)} (limit {_number(limit)}) — {gate.get('message', '')}".rstrip(" —")
 
 
 def calibration_summary_text(outcome: dict, *, home: str | None = None) -> str:
@@ -57,7 +58,7 @@ def calibration_summary_text(outcome: dict, *, home: str | None = None) -> str:
         lines.append(f"  back-stepping: {quality['backstep_passes']} pass(es), final step "
                      f"{_number(quality.get('backstep_final_step_nT'), 'nT')}"
                      + ("" if quality.get("backstep_converged", True) else " (NOT converged)"))
-    gates = [g for g in quality.get("gates") or [] if isinstance(g, dict)]
+    gates = upgrade_gates(g for g in quality.get("gates") or [] if isinstance(g, dict))
     failed = [g for g in gates if not g.get("passed")]
     if failed:
         lines.append(f"  failed: {len(failed)} of {len(gates)} gate(s)" if len(gates) > len(failed)
@@ -68,7 +69,7 @@ def calibration_summary_text(outcome: dict, *, home: str | None = None) -> str:
     elif gates:
         lines.append(f"  gates: all {len(gates)} passed")
     elif outcome.get("reasons"):
-        lines += [f"  - {r}" for r in outcome["reasons"][:MAX_GATE_LINES]]
+        lines += [f"  - {r.message}" for r in upgrade_reasons(outcome["reasons"][:MAX_GATE_LINES])]
     if run_id:
         where = f" --home {home}" if home else ""
         lines.append(f"  report: magcal report {run_id} -o {run_id}.html{where}")

@@ -4,7 +4,7 @@ Every route declares its ``response_model`` from here, so nothing internal (a da
 token hash) can leak; lists come in one envelope, :class:`Page` ``{data, count}`` where
 ``count`` is the total number of matches (not the length of the page).
 
-May import: pydantic, calibration.trial (constants), the standard library.
+May import: pydantic, calibration.trial and calibration.reasons (constants), the standard library.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints
 
+from calibration.reasons import ReasonCode
 from calibration.trial import TRIAL_KINDS
 
 T = TypeVar("T")
@@ -78,6 +79,33 @@ class ProblemDetails(BaseModel):
     errors: list[FieldError] | None = Field(default=None, description="Validation errors, one per field")
 
 
+# ---- reasons -------------------------------------------------------------------------------
+
+class ReasonPublic(_Out):
+    """Why: a stable ``code`` to filter and decide by, a ``message`` for people (may be
+    reworded), the measured ``value`` and the ``limit`` it was judged against."""
+
+    code: str = Field(description="Stable code: a gate's (validation_heading_rms …), a back-stepping finding "
+                                  "(backstep_implausible_sz …), a refusal (insufficient_excitation …), a drift "
+                                  "flag (drift_heading_rms …), or 'legacy' for reasons stored before codes")
+    message: str
+    value: float | None = None
+    limit: float | None = None
+
+
+class GatePublic(ReasonPublic):
+    """One quality gate's outcome (or the refused step's, named after the step)."""
+
+    name: str
+    passed: bool
+    causes: list[ReasonPublic] = Field(default_factory=list,
+                                       description="The back-stepping's findings behind a failed back-stepping gate")
+
+
+#: The ``reason`` filter of the lists: one stable code.
+ReasonFilter = ReasonCode
+
+
 # ---- coefficients --------------------------------------------------------------------------
 
 class Signature(BaseModel):
@@ -119,7 +147,7 @@ class VersionPublic(_Out):
     created_at: str | None
     status_changed_at: str | None = None
     run_id: str | None = None
-    reasons: list[str] | None = None
+    reasons: list[ReasonPublic] | None = None
 
 
 class PublishRequest(_In):
@@ -212,7 +240,7 @@ class RunStepPublic(_Out):
 class RunDetailPublic(RunPublic):
     steps: list[RunStepPublic] = Field(description="Every step of the run, in order")
     passes: list[dict[str, Any]] = Field(description="Every back-stepping pass, in order")
-    gates: list[dict[str, Any]] = Field(description="Every quality gate with its outcome")
+    gates: list[GatePublic] = Field(description="Every quality gate with its outcome")
 
 
 class CalibrationCreate(_In):
@@ -244,7 +272,7 @@ class FleetEntryPublic(_Out):
     quality: dict[str, Any] | None = None
     last_drift_at: str | None = None
     last_drift_flagged: bool | None = None
-    last_drift_reasons: list[str] | None = None
+    last_drift_reasons: list[ReasonPublic] | None = None
 
 
 class HistoryEventPublic(_Out):
@@ -265,7 +293,7 @@ class DriftCheckPublic(_Out):
     version: int | None = None
     metrics: dict[str, Any] | None = None
     flagged: bool
-    reasons: list[str] | None = None
+    reasons: list[ReasonPublic] | None = None
     checked_at: str | None
 
 

@@ -47,6 +47,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from calibration.reasons import Reason, upgrade_gates, upgrade_reasons
 from calibration.trial import TRIAL_KINDS, TrialData
 from storage import _faults, leases
 from storage.catalog import Catalog, load_sql, migrate, transaction
@@ -138,6 +139,58 @@ def _dumps(value) -> str | None:
 
 def _loads(text):
     return None if text is None else json.loads(text)
+
+
+def _reason_records(reasons) -> list[dict]:
+    """Reasons to store: :class:`calibration.reasons.Reason` objects or their records (a
+    ``code`` and a ``message``); plain text is refused (it has no code a verdict could read)."""
+    out = []
+    for r in reasons or []:
+        if isinstance(r, Reason):
+            out.append(r.to_dict())
+            continue
+        try:
+            out.append(Reason.from_dict(r).to_dict())
+        except ValueError:
+            raise StoreError(f"a reason must be a calibration.reasons.Reason or a record with 'code' and 'message', "
+                             f"got {r!r}") from None
+    return out
+
+
+def _gate_records(gates) -> list[dict]:
+    """Gate outcomes to store: GateResult objects or records with ``name``, ``passed``, ``code``
+    and ``message`` (``value``, ``limit`` and ``causes`` optional); others are refused."""
+    out = []
+    for g in gates or []:
+        g = g.to_dict() if hasattr(g, "to_dict") else g
+        if not isinstance(g, dict) or not {"name", "passed", "code", "message"} <= set(g):
+            raise StoreError(f"a gate outcome needs 'name', 'passed', 'code' and 'message', got {g!r}")
+        reason = Reason.from_dict(g)
+        out.append(dict(_plain(g), **reason.to_dict(), name=str(g["name"]), passed=bool(g["passed"]),
+                        causes=_reason_records(g.get("causes"))))
+    return out
+
+
+def _reasons_read(text) -> list[dict]:
+    """Stored reasons as records, those written before codes upgraded (code ``legacy``)."""
+    return [r.to_dict() for r in upgrade_reasons(_loads(text))]
+
+
+def _has_failed_gate(gates: list[dict], code: str) -> bool:
+    """Whether a run's gates (upgraded) hold a failed gate with this code, or one caused by it."""
+    return any(not g["passed"] and (g["code"] == code or any(c["code"] == code for c in g["causes"]))
+               for g in upgrade_gates(gates))
+
+
+def _history_detail(row: dict):
+    """A history event's detail in words: a version's or drift check's reasons (stored as a
+    JSON list) as their messages joined with '; '."""
+    if row.get("event") in ("version_created", "drift_check") and row.get("detail"):
+        try:
+            return "; ".join(r.message for r in upgrade_reasons(json.loads(row["detail"]))) or None
+        except ValueError:
+            return row["detail"]
+    return row.get("detail")
 
 
 def _rows(cursor) -> list[dict]:
@@ -591,10 +644,14 @@ class Store:
             return self._get_trial(con, trial_id)
 
     def _page(self, table: str, columns: str, equal: dict, time_column: str, since, until, order: str,
-              limit: int, offset: int) -> tuple[list[dict], int]:
+              limit: int, offset: int, among: tuple[str, list] | None = None) -> tuple[list[dict], int]:
         """One page of ``table`` and the total: columns equal to the non-None values of ``equal``,
-        ``time_column`` within [since, until]; values bound, names from this module only."""
+        ``time_column`` within [since, until], ``among`` = (column, values) the column in those
+        values; values bound, names from this module only."""
         where, params = ["1=1"], []
+        if among is not None:
+            where.append(f"list_contains(?, {among[0]})")
+            params.append(list(among[1]))
         for column, value in equal.items():
             if value is not None:
                 where.append(f"{column} = ?")
@@ -778,8 +835,8 @@ class Store:
 
     def finish_run(self, run_id: str, status: str, metrics: dict, gates: list[dict], error: str | None = None,
                    version: int | None = None) -> None:
-        """Close a running run with its outcome, metrics and gate results (each a dict with
-        ``name`` and ``passed``, anything else kept as data)."""
+        """Close a running run with its outcome, metrics and gate results (see
+        :func:`_gate_records`: each with its ``code`` and ``message``)."""
         check_run_id(run_id)
         if status not in FINAL_RUN_STATUSES:
             raise StoreError(f"run status must be one of {', '.join(FINAL_RUN_STATUSES)}, got {status!r}")
@@ -792,8 +849,7 @@ class Store:
                         "WHERE run_id = ?",
                         [status, _dumps(metrics or {}), error, version, _now(), run_id])
             con.execute("DELETE FROM gate_results WHERE run_id = ?", [run_id])
-            for i, gate in enumerate(gates or [], start=1):
-                gate = _plain(gate)
+            for i, gate in enumerate(_gate_records(gates), start=1):
                 con.execute("INSERT INTO gate_results VALUES (?, ?, ?, ?, ?)",
                             [run_id, i, str(gate.get("name", f"gate {i}")), gate.get("passed"), _dumps(gate)])
         leases.HEARTBEAT.release(run_id)
@@ -815,7 +871,7 @@ class Store:
                          "outputs": _loads(s["outputs"]), "duration_s": s["duration_s"],
                          "recorded_at": _iso(s["recorded_at"])} for s in steps]
         run["passes"] = [_loads(p[0]) for p in passes]
-        run["gates"] = [_loads(g[0]) for g in gates]
+        run["gates"] = upgrade_gates([_loads(g[0]) for g in gates])
         return run
 
     @staticmethod
@@ -826,15 +882,24 @@ class Store:
                 "created_at": _iso(row["created_at"]), "finished_at": _iso(row["finished_at"])}
 
     def list_runs(self, vehicle_id: str | None = None, since=None, until=None, status: str | None = None,
-                  limit: int = 50, offset: int = 0) -> tuple[list[dict], int]:
+                  limit: int = 50, offset: int = 0, reason: str | None = None) -> tuple[list[dict], int]:
         """Runs, newest first; returns (page, total). Runs whose process is gone are marked
-        failed first (:meth:`mark_abandoned_runs`), so 'running' means running."""
+        failed first (:meth:`mark_abandoned_runs`), so 'running' means running. ``reason``: only
+        runs with a failed gate of that code or caused by it (``backstep_implausible_sz``…)."""
         if status is not None and status not in RUN_STATUSES:
             raise StoreError(f"run status must be one of {', '.join(RUN_STATUSES)}, got {status!r}")
         self.mark_abandoned_runs()
         equal = {"vehicle_id": None if vehicle_id is None else check_vehicle_id(vehicle_id), "status": status}
+        among = None
+        if reason is not None:
+            with self._catalog.shared() as con:
+                gates: dict[str, list] = {}
+                for run_id, data in con.execute("SELECT run_id, data FROM gate_results WHERE NOT passed "
+                                                "ORDER BY run_id, seq").fetchall():
+                    gates.setdefault(run_id, []).append(_loads(data))
+            among = ("run_id", [r for r, g in gates.items() if _has_failed_gate(g, str(reason))])
         rows, total = self._page("calibration_runs", "*", equal, "created_at", since, until,
-                                 "created_at DESC, run_id", limit, offset)
+                                 "created_at DESC, run_id", limit, offset, among)
         return [self._run_dict(r) for r in rows], int(total)
 
     # ---- coefficient versions --------------------------------------------------------------
@@ -847,7 +912,7 @@ class Store:
         return document
 
     def add_version(self, vehicle_id: str, document: dict, *, status: str, run_id: str | None = None,
-                    input_key: str | None = None, reasons: list[str] | None = None,
+                    input_key: str | None = None, reasons: list | None = None,
                     actor: str = "pipeline") -> dict:
         """Store a new coefficient version (numbered max + 1 for the vehicle) and return it.
 
@@ -880,7 +945,7 @@ class Store:
                                 "WHERE vehicle_id = ? AND status = 'published'", [now, vehicle_id])
                 con.execute("INSERT INTO coefficient_versions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                             [vehicle_id, version, status, json.dumps(stored, sort_keys=True), run_id, input_key,
-                             _dumps(list(reasons or [])), now, now])
+                             _dumps(_reason_records(reasons)), now, now])
                 if status == "published":
                     self._audit(con, now, actor, "publish", vehicle_id, version, previous,
                                 f"new version from run {run_id}" if run_id else "new version")
@@ -976,8 +1041,9 @@ class Store:
                                      "AND input_key = ? ORDER BY version LIMIT 1", [vehicle_id, input_key]))
         return self._served(rows[0]) if rows else None
 
-    def list_versions(self, vehicle_id: str, since=None, until=None) -> list[dict]:
-        """A vehicle's versions, oldest first, created in [since, until]."""
+    def list_versions(self, vehicle_id: str, since=None, until=None, reason: str | None = None) -> list[dict]:
+        """A vehicle's versions, oldest first, created in [since, until]; ``reason``: only those
+        rejected with a reason of that code."""
         check_vehicle_id(vehicle_id)
         with self._catalog.shared() as con:
             rows = _rows(con.execute(
@@ -986,8 +1052,9 @@ class Store:
                 [vehicle_id, *[_as_utc(since, "since")] * 2, *[_as_utc(until, "until")] * 2]))
         return [{"vehicle_id": r["vehicle_id"], "version": r["version"], "status": r["status"],
                  "created_at": _iso(r["created_at"]), "status_changed_at": _iso(r["status_changed_at"]),
-                 "run_id": r["run_id"], "input_key": r["input_key"], "reasons": _loads(r["reasons"]),
-                 "document": self._served(r)} for r in rows]
+                 "run_id": r["run_id"], "input_key": r["input_key"], "reasons": _reasons_read(r["reasons"]),
+                 "document": self._served(r)} for r in rows
+                if reason is None or any(x["code"] == reason for x in _reasons_read(r["reasons"]))]
 
     def audit_log(self, vehicle_id: str | None = None) -> list[dict]:
         """Publish and roll-back actions, oldest first."""
@@ -1049,7 +1116,8 @@ class Store:
     # ---- drift checks ----------------------------------------------------------------------
 
     def record_drift_check(self, vehicle_id: str, trial_id: str, version: int | None, metrics: dict,
-                           flagged: bool, reasons: list[str]) -> int:
+                           flagged: bool, reasons: list) -> int:
+        """Store a drift check; ``reasons`` are Reason objects or records (see :func:`_reason_records`)."""
         check_vehicle_id(vehicle_id)
         check_trial_id(trial_id)
         with self._catalog.exclusive() as con, transaction(con):
@@ -1057,22 +1125,29 @@ class Store:
             return con.execute(
                 "INSERT INTO drift_checks (vehicle_id, trial_id, version, metrics, flagged, reasons, checked_at) "
                 "VALUES (?, ?, ?, ?, ?, ?, ?) RETURNING id",
-                [vehicle_id, trial_id, version, _dumps(metrics or {}), bool(flagged), _dumps(list(reasons or [])),
+                [vehicle_id, trial_id, version, _dumps(metrics or {}), bool(flagged), _dumps(_reason_records(reasons)),
                  _now()]).fetchone()[0]
 
     def list_drift_checks(self, vehicle_id: str | None = None, limit: int = 50,
-                          offset: int = 0) -> tuple[list[dict], int]:
-        """Drift checks, newest first; returns (page, total)."""
+                          offset: int = 0, reason: str | None = None) -> tuple[list[dict], int]:
+        """Drift checks, newest first; returns (page, total). ``reason``: only checks with a
+        reason of that code (``drift_heading_rms``…; ``legacy`` for ones stored before codes)."""
         if vehicle_id is not None:
             check_vehicle_id(vehicle_id)
+        ids = None
         with self._catalog.shared() as con:
-            total = con.execute("SELECT count(*) FROM drift_checks WHERE ? IS NULL OR vehicle_id = ?",
-                                [vehicle_id, vehicle_id]).fetchone()[0]
-            rows = _rows(con.execute("SELECT * FROM drift_checks WHERE ? IS NULL OR vehicle_id = ? "
+            if reason is not None:
+                ids = [i for i, text in con.execute("SELECT id, reasons FROM drift_checks WHERE ? IS NULL OR "
+                                                    "vehicle_id = ?", [vehicle_id, vehicle_id]).fetchall()
+                       if any(x["code"] == reason for x in _reasons_read(text))]
+            among = "? IS NULL OR list_contains(?, id)"
+            total = con.execute(f"SELECT count(*) FROM drift_checks WHERE (? IS NULL OR vehicle_id = ?) AND ({among})",
+                                [vehicle_id, vehicle_id, ids, ids]).fetchone()[0]
+            rows = _rows(con.execute(f"SELECT * FROM drift_checks WHERE (? IS NULL OR vehicle_id = ?) AND ({among}) "
                                      "ORDER BY checked_at DESC, id DESC LIMIT ? OFFSET ?",
-                                     [vehicle_id, vehicle_id, int(limit), int(offset)]))
-        return [dict(r, metrics=_loads(r["metrics"]), reasons=_loads(r["reasons"]), checked_at=_iso(r["checked_at"]))
-                for r in rows], int(total)
+                                     [vehicle_id, vehicle_id, ids, ids, int(limit), int(offset)]))
+        return [dict(r, metrics=_loads(r["metrics"]), reasons=_reasons_read(r["reasons"]),
+                     checked_at=_iso(r["checked_at"])) for r in rows], int(total)
 
     # ---- queries ---------------------------------------------------------------------------
 
@@ -1083,7 +1158,7 @@ class Store:
         params = {"vehicle_id": vehicle_id, "since": _as_utc(since, "since"), "until": _as_utc(until, "until")}
         with self._catalog.shared() as con:
             rows = _rows(con.execute(load_sql("history"), params))
-        return [dict(r, at=_iso(r["at"])) for r in rows]
+        return [dict(r, at=_iso(r["at"]), detail=_history_detail(r)) for r in rows]
 
     def fleet_summary(self) -> list[dict]:
         """Per vehicle: current published version, its age, quality figures, the last drift check
@@ -1110,7 +1185,8 @@ class Store:
                 "quality": quality,
                 "last_drift_at": _iso(r["last_drift_at"]),
                 "last_drift_flagged": r["last_drift_flagged"],
-                "last_drift_reasons": _loads(r["last_drift_reasons"]),
+                "last_drift_reasons": None if r["last_drift_reasons"] is None
+                else _reasons_read(r["last_drift_reasons"]),
                 "last_drift_version": r["last_drift_version"],
                 "last_drift_metrics": _loads(r["last_drift_metrics"]),
             })

@@ -12,14 +12,16 @@ from calibration.headline import headline_from_quality
 from services.api._common import AUTH, problems
 from services.deps import Engineer, Limit, Offset, RunId, Since, Store, Until, VehicleId
 from services.errors import Problem
-from services.schemas import (VEHICLE_ID_PATTERN, CalibrationAccepted, CalibrationCreate, Page, RunDetailPublic,
-                              RunPublic, RunStatus)
+from services.schemas import (VEHICLE_ID_PATTERN, CalibrationAccepted, CalibrationCreate, Page, ReasonFilter,
+                              RunDetailPublic, RunPublic, RunStatus)
 from storage.redact import home_relative
 
 log = logging.getLogger("magcal.api")
 router = APIRouter(tags=["calibrations"])
 
 StatusFilter = Annotated[RunStatus | None, Query(description="Only runs with this status")]
+ReasonQuery = Annotated[ReasonFilter | None, Query(description="Only runs with a failed gate of this code, or "
+                                                               "caused by it (e.g. backstep_implausible_sz)")]
 
 
 def _public(store, run: dict) -> dict:
@@ -32,9 +34,9 @@ def _public(store, run: dict) -> dict:
     return dict(run, headline=None if headline is None else headline.to_dict())
 
 
-def _list(store, vehicle_id, status, since, until, limit, offset) -> dict:
+def _list(store, vehicle_id, status, since, until, limit, offset, reason=None) -> dict:
     runs, total = store.list_runs(vehicle_id=vehicle_id, status=status, since=since, until=until,
-                                  limit=limit, offset=offset)
+                                  limit=limit, offset=offset, reason=None if reason is None else str(reason))
     return {"data": [_public(store, r) for r in runs], "count": total}
 
 
@@ -43,16 +45,17 @@ def _list(store, vehicle_id, status, since, until, limit, offset) -> dict:
 def list_runs(_e: Engineer, store: Store,
               vehicle_id: Annotated[str | None, Query(pattern=VEHICLE_ID_PATTERN)] = None,
               status: StatusFilter = None, since: Since = None, until: Until = None,
-              limit: Limit = 50, offset: Offset = 0):
+              limit: Limit = 50, offset: Offset = 0, reason: ReasonQuery = None):
     """Runs, newest first, created in [since, until]."""
-    return _list(store, vehicle_id, status, since, until, limit, offset)
+    return _list(store, vehicle_id, status, since, until, limit, offset, reason)
 
 
 @router.get("/vehicles/{vehicle_id}/calibrations", response_model=Page[RunPublic],
             responses=problems(*AUTH, 422), summary="List a vehicle's calibration runs")
 def list_vehicle_runs(vehicle_id: VehicleId, _e: Engineer, store: Store, status: StatusFilter = None,
-                      since: Since = None, until: Until = None, limit: Limit = 50, offset: Offset = 0):
-    return _list(store, vehicle_id, status, since, until, limit, offset)
+                      since: Since = None, until: Until = None, limit: Limit = 50, offset: Offset = 0,
+                      reason: ReasonQuery = None):
+    return _list(store, vehicle_id, status, since, until, limit, offset, reason)
 
 
 @router.get("/calibrations/{run_id}", response_model=RunDetailPublic, responses=problems(*AUTH, 404, 422),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Header, Path, Request, Response
+from fastapi import APIRouter, Header, Path, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -12,7 +12,8 @@ from services.api._common import AUTH, actor_of, etag_matches, page, problems
 from services.cache import served_document
 from services.deps import Engineer, Limit, Offset, Since, Store, Until, VehicleId, VehicleReader
 from services.errors import Problem
-from services.schemas import CoefficientDocument, Page, PublishRequest, RollbackRequest, VersionPublic
+from services.schemas import (CoefficientDocument, Page, PublishRequest, ReasonFilter, RollbackRequest,
+                              VersionPublic)
 
 router = APIRouter(tags=["coefficients"])
 # The vehicles' hot path on a router of its own, mounted first: route matching is linear.
@@ -94,9 +95,12 @@ async def coefficient_version(request: Request, vehicle_id: VehicleId,
 @router.get("/vehicles/{vehicle_id}/versions", response_model=Page[VersionPublic],
             responses=problems(*AUTH, 422), summary="A vehicle's coefficient versions")
 def list_versions(vehicle_id: VehicleId, _e: Engineer, store: Store, since: Since = None, until: Until = None,
-                  limit: Limit = 50, offset: Offset = 0):
+                  limit: Limit = 50, offset: Offset = 0,
+                  reason: Annotated[ReasonFilter | None, Query(description="Only versions rejected with a "
+                                                                           "reason of this code")] = None):
     """Every version, oldest first, created in [since, until]."""
-    return page(store.list_versions(vehicle_id, since=since, until=until), limit, offset)
+    return page(store.list_versions(vehicle_id, since=since, until=until,
+                                    reason=None if reason is None else str(reason)), limit, offset)
 
 
 def _signed(request: Request, document: dict) -> Response:

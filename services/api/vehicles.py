@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Annotated
+
+from fastapi import APIRouter, Query
 
 from services.api._common import AUTH, page, problems
 from services.deps import Engineer, Limit, Offset, Since, Store, Until, VehicleId
-from services.schemas import AuditEntryPublic, DriftCheckPublic, HistoryEventPublic, Page, VehiclePublic
+from services.schemas import (AuditEntryPublic, DriftCheckPublic, HistoryEventPublic, Page, ReasonFilter,
+                              VehiclePublic)
 
 router = APIRouter(tags=["vehicles"])
 
@@ -33,6 +36,9 @@ def audit(vehicle_id: VehicleId, _e: Engineer, store: Store, limit: Limit = 500,
 
 @router.get("/vehicles/{vehicle_id}/drift-checks", response_model=Page[DriftCheckPublic],
             responses=problems(*AUTH, 422), summary="A vehicle's drift checks")
-def drift_checks(vehicle_id: VehicleId, _e: Engineer, store: Store, limit: Limit = 50, offset: Offset = 0):
-    checks, total = store.list_drift_checks(vehicle_id, limit=limit, offset=offset)
+def drift_checks(vehicle_id: VehicleId, _e: Engineer, store: Store, limit: Limit = 50, offset: Offset = 0,
+                 reason: Annotated[ReasonFilter | None, Query(description="Only checks with a reason of this code "
+                                                                          "(e.g. drift_heading_rms)")] = None):
+    checks, total = store.list_drift_checks(vehicle_id, limit=limit, offset=offset,
+                                            reason=None if reason is None else str(reason))
     return {"data": checks, "count": total}

@@ -109,9 +109,10 @@ def test_non_convergence_is_reported():
     result = calibrate(sims.calibration.trial, sims.out_and_back.trial, sims.validation.trial,
                        CalibrationSettings(tolerance_nT=1e-6, max_passes=1))
     assert not result.backstep.result.converged
-    assert any("did not converge" in r for r in result.backstep.result.reasons)
+    assert any(r.code == "backstep_not_converged" and "did not converge" in r.message
+               for r in result.backstep.result.reasons)
     assert not result.passed
-    assert any(r.startswith("backstep_converged") for r in result.failed_reasons)
+    assert "backstep_not_converged" in {r.code for r in result.failed_reasons}
 
 
 def test_settings_limits_name_the_parameter():

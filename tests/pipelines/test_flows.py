@@ -150,7 +150,9 @@ def test_yaw_only_spin_is_rejected_and_not_served(calibrated, tmp_path):
     out = process_trial(record["trial_id"], home=home)
     assert out["action"] == "calibrated"
     assert out["calibration"]["status"] == "rejected"
-    assert "z axis" in out["calibration"]["reasons"][0] and out["calibration"]["reasons"][0].startswith("sphere_fit")
+    first = out["calibration"]["reasons"][0]
+    assert first["code"] == "insufficient_excitation" and "z axis" in first["message"]
+    assert first["message"].startswith("sphere_fit")
     store = Store.open(home)
     run = store.get_run(out["calibration"]["run_id"])
     assert run["status"] == "rejected" and "sphere_fit" in run["error"]
@@ -198,7 +200,8 @@ def test_drift_check_flags_changed_sensor(calibrated, tmp_path):
         results[name] = out["drift"]
     assert not results["same"]["flagged"], results["same"]["reasons"]
     assert results["same"]["metrics"]["heading_rms_deg"] < 1.0
-    assert results["changed"]["flagged"] and any("exceeds" in r for r in results["changed"]["reasons"])
+    assert results["changed"]["flagged"] and {r["code"] for r in results["changed"]["reasons"]} & {
+        "drift_heading_rms", "drift_total_rms"}
     checks, total = Store.open(home).list_drift_checks("AUV-01")
     assert total == 2 and {c["flagged"] for c in checks} == {True, False}
     assert all(c["version"] == first["version"] for c in checks)

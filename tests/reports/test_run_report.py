@@ -93,7 +93,7 @@ def test_report_has_every_section_and_valid_figures(steel_run):
     assert "@media print" in html
     # The run's gates, each with its reason, and the rejection at the top.
     for g in run["gates"]:
-        assert g["reason"].replace("'", "&#x27;") in html
+        assert g["message"].replace("'", "&#x27;") in html and f">{g['code']}</code>" in html
     assert html.index("Rejected:") < html.index('id="magnitude"')
     # The back-stepping table has one row per pass (the paper's Tables 3-6), in pass order.
     passes = run["steps"][1]["outputs"]["result"]["passes"]

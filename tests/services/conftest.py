@@ -84,7 +84,7 @@ def seed_store(home: Path, trial_files: dict) -> Seed:
     store.add_version("AUV-01", dict(doc, bias=[b + 1.0 for b in doc["bias"]]), status="published")   # v1
     v2 = store.add_version("AUV-01", doc, status="published", run_id=run_id)                             # v2
     store.add_version("AUV-01", dict(doc, bias=[b - 1.0 for b in doc["bias"]]), status="rejected",
-                      reasons=["heading RMS 2.4 deg > 2.0 deg"])                                         # v3
+                      reasons=[{"code": "validation_heading_rms", "message": "heading RMS 2.4 deg > 2.0 deg"}])  # v3
     store.finish_run(run_id, "succeeded", metrics={"heading_rms_deg": 0.5},
                      gates=[g for g in result.to_record()["gates"]], version=v2["version"])
     store.add_version("AUV-02", dict(doc, vehicle_id="AUV-02"), status="published")

@@ -35,6 +35,7 @@ def test_calibrate_publishes_then_a_poor_spin_is_rejected_with_exit_1(tmp_path):
     bad = magcal("calibrate", "--vehicle", "AUV-C1", "--json", "--home", home, timeout=300)
     assert bad.returncode == 1, (bad.stdout[-2000:], bad.stderr[-2000:])
     rejected = json.loads(bad.stdout)
-    assert rejected["status"] == "rejected" and any("z axis" in r for r in rejected["reasons"])
+    assert rejected["status"] == "rejected" and any(r["code"] == "insufficient_excitation" and "z axis" in r["message"]
+                                                 for r in rejected["reasons"])
     served = json.loads(magcal("coefficients", "--vehicle", "AUV-C1", "--json", "--home", home, check=0).stdout)
     assert served["version"] == 1 and served["status"] == "published"

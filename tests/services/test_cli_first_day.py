@@ -63,7 +63,9 @@ def day_one(tmp_path_factory):
                                                                              ("calibration", "out_and_back")}),
                       status="published", reasons=[])
     store.add_version("AUV-01", dict(result.document(vehicle_id="AUV-01", trials={}), bias=[0.0, 0.0, 0.0]),
-                      status="rejected", reasons=["heading RMS 2.4 deg exceeds 2 deg", "swing residual 3 deg"])
+                      status="rejected",
+                      reasons=[{"code": "validation_heading_rms", "message": "heading RMS 2.4 deg exceeds 2 deg"},
+                               {"code": "swing_residual", "message": "swing residual 3 deg"}])
     return {"home": home, "files": files, "trials": trials, "folder": folder}
 
 

@@ -22,8 +22,8 @@ def filled(store, tmp_path):
     store.ingest_file(write_csv(tmp_path / "b.csv", trial_columns(50, seed=9)), vehicle_id="AUV-02",
                       kind="calibration")
     store.add_version("AUV-01", document(quality={"validation": {"heading_rms_deg": 0.8}}), status="published")
-    store.add_version("AUV-01", document(), status="rejected", reasons=["gate"])
-    store.record_drift_check("AUV-01", ids[("validation", 2)], 1, {"heading_rms_deg": 4.2}, True, ["field step"])
+    store.add_version("AUV-01", document(), status="rejected", reasons=[{"code": "sphere_residual", "message": "gate"}])
+    store.record_drift_check("AUV-01", ids[("validation", 2)], 1, {"heading_rms_deg": 4.2}, True, [{"code": "drift_total_rms", "message": "field step"}])
     return ids
 
 
@@ -40,7 +40,7 @@ def test_fleet_summary(store, filled):
     a = rows["AUV-01"]
     assert a["current_version"] == 1 and a["latest_version"] == 2 and a["n_versions"] == 2 and a["n_trials"] == 4
     assert a["validation_heading_rms_deg"] == 0.8 and 0 <= a["age_days"] < 1
-    assert a["last_drift_flagged"] is True and a["last_drift_reasons"] == ["field step"]
+    assert a["last_drift_flagged"] is True and [r["message"] for r in a["last_drift_reasons"]] == ["field step"]
     assert a["last_drift_version"] == 1 and a["last_drift_metrics"] == {"heading_rms_deg": 4.2}
     b = rows["AUV-02"]
     assert b["current_version"] is None and b["age_days"] is None and b["n_trials"] == 1

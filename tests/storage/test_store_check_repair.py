@@ -37,10 +37,11 @@ def populated(tmp_path: Path) -> Path:
         ids.append(store.ingest_file(write_csv(tmp_path / f"{kind}.csv", trial_columns(400, seed=i)),
                                      vehicle_id="AUV-01", kind=kind, units="mG", metadata={"compass": i}).trial_id)
     run_id = store.create_run("AUV-01", inputs={"trials": ids}, parameters={"tolerance_nT": 20})
-    store.finish_run(run_id, "succeeded", metrics={"heading_rms_deg": 0.3}, gates=[{"name": "g", "passed": True}])
+    store.finish_run(run_id, "succeeded", metrics={"heading_rms_deg": 0.3},
+                     gates=[{"name": "g", "passed": True, "code": "sphere_residual", "message": "ok"}])
     store.add_version("AUV-01", document(), status="published", run_id=run_id, input_key="k1")
     store.add_version("AUV-01", document(bias=(1, 2, 3)), status="published", input_key="k2")
-    store.add_version("AUV-01", document(bias=(4, 5, 6)), status="rejected", reasons=["heading RMS too large"])
+    store.add_version("AUV-01", document(bias=(4, 5, 6)), status="rejected", reasons=[{"code": "validation_heading_rms", "message": "heading RMS too large"}])
     store.rollback("AUV-01", 1, actor="alice", reason="heading error on the mission")
     store.add_version("AUV-02", document(), status="published")
     store.record_drift_check("AUV-01", ids[0], 1, {"heading_rms_deg": 0.4}, False, [])

@@ -13,12 +13,12 @@ from storage import ConflictError, InvalidDocumentError, NotFoundError, StoreErr
 
 def test_versions_are_numbered_per_vehicle(store):
     a1 = store.add_version("A", document(), status="published", run_id="run_" + "0" * 16)
-    a2 = store.add_version("A", document(), status="rejected", reasons=["swing residual too large"])
+    a2 = store.add_version("A", document(), status="rejected", reasons=[{"code": "swing_residual", "message": "swing residual too large"}])
     b1 = store.add_version("B", document(), status="published")
     assert (a1["version"], a2["version"], b1["version"]) == (1, 2, 1)
     assert a1["vehicle_id"] == "A" and a1["status"] == "published" and a1["created_at"].endswith("Z")
     assert store.latest_published("A")["version"] == 1  # a rejected version is not served
-    assert store.list_versions("A")[1]["reasons"] == ["swing residual too large"]
+    assert [r["message"] for r in store.list_versions("A")[1]["reasons"]] == ["swing residual too large"]
 
 
 def test_publishing_supersedes_and_writes_the_file(store):
@@ -33,7 +33,7 @@ def test_publishing_supersedes_and_writes_the_file(store):
 
 def test_publish_reviewed_and_rollback(store):
     store.add_version("A", document(), status="published")
-    store.add_version("A", document(bias=(5, 5, 5)), status="rejected", reasons=["gate"])
+    store.add_version("A", document(bias=(5, 5, 5)), status="rejected", reasons=[{"code": "sphere_residual", "message": "gate"}])
     doc = store.publish_version("A", 2, actor="alice", reason="reviewed: the gate was too strict")
     assert doc["status"] == "published" and store.read_published_document("A")["version"] == 2
     back = store.rollback("A", 1, actor="bob", reason="heading error on the mission")
@@ -92,12 +92,14 @@ def test_runs(store):
     store.record_run_step(run_id, "backstep", {}, {"passes": 3}, 0.5)
     store.record_backstep_passes(run_id, [{"pass": 1, "step_nT": 600.0}, {"pass": 2, "step_nT": 15.0}])
     store.finish_run(run_id, "succeeded", {"heading_rms_deg": np.float32(0.5), "bad": float("nan")},
-                     [{"name": "step", "passed": True, "value": 15.0}], version=1)
+                     [{"name": "step", "passed": True, "value": 15.0, "code": "backstep_converged", "message": "ok"}],
+                     version=1)
     run = store.get_run(run_id)
     assert [s["step"] for s in run["steps"]] == ["sphere_fit", "backstep"]
     assert run["steps"][0]["outputs"] == {"bias": [1.0, 2.0, 3.0]}
     assert [p["step_nT"] for p in run["passes"]] == [600.0, 15.0]
-    assert run["gates"] == [{"name": "step", "passed": True, "value": 15.0}]
+    assert run["gates"] == [{"name": "step", "passed": True, "value": 15.0, "limit": None, "code": "backstep_converged",
+                             "message": "ok", "causes": []}]
     assert run["metrics"] == {"heading_rms_deg": 0.5, "bad": None} and run["version"] == 1
     with pytest.raises(ConflictError, match="already finished"):
         store.finish_run(run_id, "failed", {}, [])
@@ -114,10 +116,10 @@ def test_runs(store):
 
 def test_drift_checks(store):
     first = store.record_drift_check("A", "t_0123456789abcdef", 1, {"field_rms_nT": 120.0}, False, [])
-    second = store.record_drift_check("A", "t_0123456789abcdef", 1, {"field_rms_nT": 900.0}, True, ["drift"])
+    second = store.record_drift_check("A", "t_0123456789abcdef", 1, {"field_rms_nT": 900.0}, True, [{"code": "drift_total_rms", "message": "drift"}])
     assert second > first
     checks, total = store.list_drift_checks("A")
-    assert total == 2 and checks[0]["flagged"] and checks[0]["reasons"] == ["drift"]
+    assert total == 2 and checks[0]["flagged"] and [r["code"] for r in checks[0]["reasons"]] == ["drift_total_rms"]
 
 
 def test_tokens(store):
