@@ -150,9 +150,9 @@ def test_yaw_only_spin_is_rejected_and_not_served(calibrated, tmp_path):
     out = process_trial(record["trial_id"], home=home)
     assert out["action"] == "calibrated"
     assert out["calibration"]["status"] == "rejected"
-    first = out["calibration"]["reasons"][0]
-    assert first["code"] == "insufficient_excitation" and "z axis" in first["message"]
-    assert first["message"].startswith("sphere_fit")
+    why = out["calibration"]["reasons"][0]
+    assert why["code"] == "insufficient_excitation" and "z axis" in why["message"]
+    assert why["message"].startswith("sphere_fit") and why["value"] < why["limit"]
     store = Store.open(home)
     run = store.get_run(out["calibration"]["run_id"])
     assert run["status"] == "rejected" and "sphere_fit" in run["error"]
