@@ -18,11 +18,8 @@ from calibration.current import CurrentChannel, compensated_raw, current_comp_fr
 from calibration.errors import CalibrationError
 from calibration.reasons import ReasonCode
 from calibration.frames import heading_mag_rad
+from calibration.names import AXIS_ALIGNED, FULL, MODELS, ModelName  # noqa: F401  (declared there)
 from calibration.swing import SWING_TERMS, corrected_heading_rad
-
-AXIS_ALIGNED = "axis-aligned"
-FULL = "full"
-MODELS = (AXIS_ALIGNED, FULL)
 
 
 class UnknownModelError(CalibrationError):

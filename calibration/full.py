@@ -78,7 +78,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.optimize import least_squares
 
-from calibration.coefficients import FULL, CoefficientSet
+from calibration.coefficients import AXIS_ALIGNED, FULL, CoefficientSet
 from calibration.current import (MIN_CURRENT_EXCITATION_A, ChannelSelection, CurrentChannel, nominal_currents_a,
                                  select_current_channels)
 from calibration.errors import CalibrationError, ParameterError, check_positive, check_range
@@ -990,4 +990,4 @@ def compare_models(results: dict, *, tie_deg: float = TIE_HEADING_RMS_DEG) -> st
     tied = [k for k, m in results.items() if rms(m) <= best_rms + tie_deg]
     best_nt = min(nt(results[k]) for k in tied)
     tied = [k for k in tied if nt(results[k]) <= best_nt * (1 + 1e-9) + 1e-9]
-    return sorted(tied, key=lambda k: (k != "axis-aligned", k))[0]
+    return sorted(tied, key=lambda k: (k != AXIS_ALIGNED, k))[0]

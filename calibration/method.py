@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calibration.backstep import BackstepResult, BackstepSettings, backstep_corrections
-from calibration.coefficients import AXIS_ALIGNED, CoefficientSet
+from calibration.coefficients import AXIS_ALIGNED, FULL, MODELS, CoefficientSet
 from calibration.errors import CalibrationError, check_range
 from calibration.frames import heading_mag_rad
 from calibration.gates import GateResult, GateSettings, evaluate_gates, failed_gate_reasons
@@ -276,10 +276,8 @@ def _paper_current_comp(spin, out_and_back, sphere: SphereStep, settings: Calibr
 # Both models: the paper's and the ``full`` one (issue 8), and the choice between them
 # --------------------------------------------------------------------------------------------
 
-FULL_MODEL = "full"
-
 #: Values of the ``models`` setting: fit both and publish the better, or one model only.
-MODEL_CHOICES = ("both", AXIS_ALIGNED, "full")
+MODEL_CHOICES = ("both", *MODELS)
 
 
 def check_models(models: str) -> str:
@@ -328,7 +326,7 @@ def full_quality_section(full: FullStep) -> dict:
     v = None if full.validation is None else full.validation.to_dict()
     sigmas = [s for _, s in fit.heading_sigma_by_sector_deg]
     return {
-        "model": "full",
+        "model": FULL,
         "full_fit_converged": bool(fit.converged),
         "full_fit_nfev": int(fit.nfev),
         "bias_at_rest": [float(x) for x in fit.bias],
@@ -401,7 +399,7 @@ class ModelChoice:
     def to_dict(self) -> dict:
         """The ``choose_model`` step's outputs."""
         out = {"chosen": self.chosen, "reason": self.reason, "models": self.models, "full_error": self.full_error}
-        for name in (AXIS_ALIGNED, "full"):
+        for name in (AXIS_ALIGNED, FULL):
             m = self.metrics.get(name)
             if m is None:
                 out[name] = None if name not in self.gates_passed else {"gates_passed": self.gates_passed[name]}
@@ -442,19 +440,19 @@ def choose_model(*, paper_coefficients: CoefficientSet, paper_validation: Valida
     paper_metrics = paper_validation
     if validation_target is not None:
         paper_metrics = validate(validation_reference(validation_target, full.fit), paper_coefficients, track)
-    metrics = {AXIS_ALIGNED: paper_metrics, "full": full.validation}
-    passed = {AXIS_ALIGNED: paper_ok, "full": full.passed}
+    metrics = {AXIS_ALIGNED: paper_metrics, FULL: full.validation}
+    passed = {AXIS_ALIGNED: paper_ok, FULL: full.passed}
     figures = (f"validation heading RMS {_fmt_deg(paper_metrics.heading_rms_deg)} (axis-aligned) against "
                f"{_fmt_deg(full.validation.heading_rms_deg)} (full), GPS course corrected for the "
                f"{np.hypot(full.fit.current_north_mps, full.fit.current_east_mps):.2f} m/s current; |H| RMS "
                f"{paper_metrics.total_rms_error_nT:.1f} against {full.validation.total_rms_error_nT:.1f} nT")
-    if models == "full":
-        return ModelChoice("full", f"models='full': the full model is published; {figures}", metrics, passed,
+    if models == FULL:
+        return ModelChoice(FULL, f"models='full': the full model is published; {figures}", metrics, passed,
                            None, models)
     candidates = [k for k in metrics if passed[k]] or list(metrics)
     chosen = compare_models({k: metrics[k] for k in candidates})
     if len(candidates) == 1:
-        other = AXIS_ALIGNED if chosen == "full" else "full"
+        other = AXIS_ALIGNED if chosen == FULL else FULL
         why = f"{chosen}: the only model whose gates pass ({other} fails them); {figures}"
     else:
         verdict = "every gate passes for both" if paper_ok else "both fail gates"
@@ -477,18 +475,18 @@ class BothResult:
 
     @property
     def coefficients(self) -> CoefficientSet:
-        return self.full.coefficients if self.chosen == "full" else self.paper.coefficients
+        return self.full.coefficients if self.chosen == FULL else self.paper.coefficients
 
     @property
     def gates(self) -> tuple[GateResult, ...]:
-        return self.full.gates if self.chosen == "full" else self.paper.gates
+        return self.full.gates if self.chosen == FULL else self.paper.gates
 
     @property
     def passed(self) -> bool:
         return all(g.passed for g in self.gates)
 
     def quality(self) -> dict:
-        q = self.full.quality() if self.chosen == "full" else self.paper.quality()
+        q = self.full.quality() if self.chosen == FULL else self.paper.quality()
         q["model_choice"] = self.choice.to_dict()
         return q
 

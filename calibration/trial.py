@@ -12,9 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calibration.errors import CalibrationError
-
-#: Trial kinds of SPEC §10.
-TRIAL_KINDS = ("calibration", "out_and_back", "validation", "mission")
+from calibration.names import CALIBRATION_KINDS, TRIAL_KINDS, TrialKind  # noqa: F401  (declared there)
 
 #: Columns every trial log must have (SPEC §10).
 REQUIRED_COLUMNS = ("time", "mag_x", "mag_y", "mag_z", "roll_deg", "pitch_deg", "lat_deg", "lon_deg")

@@ -31,7 +31,6 @@ import time
 from pathlib import Path
 
 EVENT_NAME = "trial.ingested"
-CALIBRATION_KINDS = ("calibration", "out_and_back", "validation")
 FLOW_NAME = "process_trial"
 
 

@@ -22,6 +22,7 @@ from prefect import flow, get_run_logger, task
 
 from calibration.errors import CalibrationError
 from calibration.gates import failed_gate_records
+from calibration.names import AXIS_ALIGNED
 from pipelines.artifacts import publish_run_artifacts
 from pipelines.messages import sanitised_ingest_error
 from pipelines.runs import calibration_settings, input_key, run_parameters
@@ -94,7 +95,7 @@ def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out
             step = "gates"
             gates = gates_task(home, run_id, sphere, back, swing, metrics, "validation" in trials, settings)
             full, full_error = None, None
-            if models != "axis-aligned":
+            if models != AXIS_ALIGNED:
                 step = "full_fit"
                 try:
                     full = full_fit_task(home, run_id, trials["calibration"], trials["out_and_back"], target, settings)

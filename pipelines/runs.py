@@ -16,8 +16,6 @@ from calibration.method import CalibrationSettings
 from pipelines.settings import get_settings
 from storage.units import check_trial_units
 
-CALIBRATION_KINDS = ("calibration", "out_and_back", "validation")
-
 
 def resolve_trials(store, vehicle_id: str, calibration: str | None = None, out_and_back: str | None = None,
                    validation: str | None = None) -> dict[str, str]:

@@ -20,7 +20,7 @@ from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from calibration.gates import GateSettings
-from calibration.method import CalibrationSettings
+from calibration.method import MODEL_CHOICES, CalibrationSettings
 
 
 class MagcalSettings(BaseSettings):
@@ -46,7 +46,7 @@ class MagcalSettings(BaseSettings):
     gps_delay_s: float = Field(default=2.0, ge=0, le=60, description="GPS course delay [s]")
     estimate_gps_delay: bool = Field(default=False, description="Estimate the GPS delay from the data instead")
     min_excitation: float = Field(default=0.15, ge=0, le=2, description="Smallest per-axis excitation of the spin test [-]")
-    models: Literal["both", "axis-aligned", "full"] = Field(default="both", description="Models to fit: both (publish the one that validates better), axis-aligned (the paper's only) or full")
+    models: Literal[MODEL_CHOICES] = Field(default="both", description="Models to fit: both (publish the one that validates better), axis-aligned (the paper's only) or full")  # type: ignore[valid-type]
 
     # The quality gates
     gate_max_sphere_residual_nt: float = Field(default=400.0, gt=0, description="Spin-test |H| residual after the sphere fit [nT]")

@@ -33,11 +33,11 @@ from prefect.cache_policies import NONE
 from prefect.context import get_run_context
 
 from calibration.backstep import BackstepResult
-from calibration.coefficients import AXIS_ALIGNED, CoefficientSet
+from calibration.coefficients import AXIS_ALIGNED, FULL, CoefficientSet
 from calibration.errors import CalibrationError
 from calibration.gates import GateResult, evaluate_gates, failed_gate_reasons
 from calibration.reasons import Reason
-from calibration.method import (FULL_MODEL, CalibrationSettings, FullStep, ModelChoice, SphereStep, choose_model,
+from calibration.method import (CalibrationSettings, FullStep, ModelChoice, SphereStep, choose_model,
                                 coefficient_document, full_quality_section, quality_section, run_backstep_step,
                                 run_full_step, run_sphere_step, run_swing_step)
 from calibration.reference import ReferenceField
@@ -354,7 +354,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
     published if every one of that model's gates passed, else rejected with the failed gates'
     reasons; the run is finished with its outcome."""
     with timed_step("coefficients") as clock:
-        if choice is not None and choice.chosen == FULL_MODEL:
+        if choice is not None and choice.chosen == FULL:
             coefficients, gates = full.coefficients, full.gates
             quality = full_quality_section(full)
         else:

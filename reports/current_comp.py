@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from calibration.names import AXIS_ALIGNED, FULL
 from reports import plotting as P
 from reports._html import esc, fmt, kv_table, table
 
@@ -38,12 +39,12 @@ def current_record(view) -> dict | None:
     paper = _d(view.steps.get("current_comp"))
     if full.get("current_channels") or full.get("current_comp"):
         sel = _d(full.get("current_channels"))
-        return {"model": "full", "channels": list(full.get("current_comp") or []),
+        return {"model": FULL, "channels": list(full.get("current_comp") or []),
                 "estimated": list(sel.get("estimated") or []), "left_out": list(sel.get("left_out") or []),
                 "notes": list(sel.get("notes") or []),
                 "coefficients": _d(view.full_fit).get("coefficients"), "W": full.get("W")}
     if paper:
-        return {"model": "axis-aligned", "channels": list(paper.get("channels") or []),
+        return {"model": AXIS_ALIGNED, "channels": list(paper.get("channels") or []),
                 "estimated": list(paper.get("estimated") or []), "left_out": [],
                 "notes": list(paper.get("notes") or []), "coefficients": _d(view.steps.get("coefficients")),
                 "W": None}

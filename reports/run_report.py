@@ -25,6 +25,7 @@ from functools import cached_property
 import numpy as np
 
 from calibration.headline import headline_from_quality
+from calibration.names import AXIS_ALIGNED, FULL
 from calibration.reasons import upgrade_gates, upgrade_reasons
 from reports import plotting as P
 from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fmt_time, kv_table, page, status_kind,
@@ -44,7 +45,7 @@ FIGURE_NAMES = ("spin_magnitude", "spin_attitude", "out_and_back_magnitude", "co
                 "navigation_components", "heading_time", "heading_error", "field_clouds", "validation")
 #: Figures of a run that also fitted the ``full`` model (a ``full_fit`` step, issue 8).
 MODEL_FIGURE_NAMES = ("model_comparison",)
-MODEL_NAMES = ("axis-aligned", "full")
+MODEL_NAMES = (AXIS_ALIGNED, FULL)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -182,7 +183,7 @@ class RunView:
         if not isinstance(q.get("model_choice"), dict) and self.model_choice:
             q["model_choice"] = self.model_choice
         val = _d(self.validation)
-        if q.get("validation_heading_rms_deg") is None and val and _d(q.get("model_choice")).get("chosen") != "full":
+        if q.get("validation_heading_rms_deg") is None and val and _d(q.get("model_choice")).get("chosen") != FULL:
             q.update(validation_heading_rms_deg=val.get("heading_rms_deg"),
                      validation_heading_max_deg=val.get("heading_max_deg"),
                      validation_total_rms_nT=val.get("total_rms_error_nT"))
@@ -197,7 +198,7 @@ class RunView:
     def headline_gates(self) -> list[dict]:
         """The gates of the published model: the full model's when it was chosen."""
         full_gates = upgrade_gates(g for g in _d(self.full_fit).get("gates") or [] if isinstance(g, dict))
-        if self.published_model == "full" and full_gates:
+        if self.published_model == FULL and full_gates:
             return full_gates
         return self.gates
 
@@ -205,7 +206,7 @@ class RunView:
     def _paper_coefficient_step(self) -> dict:
         """The ``coefficients`` step when it holds the paper's model (not the full model's)."""
         c = _d(self.steps.get("coefficients"))
-        return {} if c.get("model") == "full" else c
+        return {} if c.get("model") == FULL else c
 
     # -- coefficients by stage --------------------------------------------------------------
     @property
@@ -216,7 +217,7 @@ class RunView:
 
     @property
     def final_coefficients(self):
-        doc = self.document if _d(self.document).get("model") != "full" else None
+        doc = self.document if _d(self.document).get("model") != FULL else None
         for src in (self._paper_coefficient_step, _d(self.backstep).get("result"), doc):
             src = _d(src)
             b, s = _vec(src.get("bias")), _vec(src.get("scale"))
@@ -226,7 +227,7 @@ class RunView:
 
     @property
     def swing_terms(self) -> dict | None:
-        doc = self.document if _d(self.document).get("model") != "full" else None
+        doc = self.document if _d(self.document).get("model") != FULL else None
         for src in (self._paper_coefficient_step.get("swing_rad"), _d(self.swing).get("terms"),
                     _d(doc).get("swing_rad")):
             if isinstance(src, dict) and src:
@@ -235,7 +236,7 @@ class RunView:
 
     @property
     def gps_delay_s(self) -> float:
-        doc = self.document if _d(self.document).get("model") != "full" else None
+        doc = self.document if _d(self.document).get("model") != FULL else None
         for v in (self._paper_coefficient_step.get("gps_delay_s"), _d(self.swing).get("gps_delay_s"),
                   _d(doc).get("gps_delay_s")):
             if finite(v):
@@ -853,11 +854,11 @@ def model_coefficients(view: RunView) -> dict:
     out = {}
     final, terms = view.final_coefficients, view.swing_terms
     if final is not None and terms is not None:
-        out["axis-aligned"] = CoefficientSet(tuple(final[0]), tuple(final[1]), dict(terms), "axis-aligned", None,
+        out[AXIS_ALIGNED] = CoefficientSet(tuple(final[0]), tuple(final[1]), dict(terms), AXIS_ALIGNED, None,
                                              view.gps_delay_s)
     coef = _d(_d(view.full_fit).get("coefficients"))
     if coef.get("soft_iron"):
-        out["full"] = CoefficientSet.from_document(coef)
+        out[FULL] = CoefficientSet.from_document(coef)
     return out
 
 
@@ -879,7 +880,7 @@ def model_heading_errors(view: RunView, trial) -> dict:
     return out
 
 
-_MODEL_COLOR = {"axis-aligned": "#e08214", "full": "#2166ac"}
+_MODEL_COLOR = {AXIS_ALIGNED: "#e08214", FULL: "#2166ac"}
 
 
 @P.style
@@ -1076,7 +1077,7 @@ def _cards(view: RunView) -> str:
     head = view.headline
     pub, other = (head.published, head.other) if head is not None else (None, None)
     swing = _d(view.swing).get("residual_rms_deg")
-    if view.published_model == "full" and finite(_d(gates.get("swing_residual")).get("value")):
+    if view.published_model == FULL and finite(_d(gates.get("swing_residual")).get("value")):
         swing = gates["swing_residual"]["value"]  # the swing fit on the full model
     # The paper's steps (sphere fit, back-stepping) belong to the axis-aligned model; the
     # validation figures are the published model's, with the other model's beside them.
@@ -1258,8 +1259,8 @@ def _coefficient_section(view: RunView) -> str:
         rows.append(row)
     coef = _d(view.steps.get("coefficients")) or _d(view.document)
     terms = view.swing_terms
-    model = coef.get("model", "axis-aligned")
-    if model == "full":  # the table is the paper's model; the published full model is in its own section
+    model = coef.get("model", AXIS_ALIGNED)
+    if model == FULL:  # the table is the paper's model; the published full model is in its own section
         model = "axis-aligned (the published model is the full one: see the models section)"
     extra = [("model", model), ("GPS delay", f"{fmt(view.gps_delay_s, 2)} s")]
     if terms:
@@ -1279,7 +1280,7 @@ def _model_validation(view: RunView, name: str) -> dict:
     c = _d(_d(view.model_choice).get(name))
     if c.get("heading_rms_deg") is not None or c.get("total_rms_error_nT") is not None:
         return c
-    return _d(view.validation) if name == "axis-aligned" else _d(_d(view.full_fit).get("validation"))
+    return _d(view.validation) if name == AXIS_ALIGNED else _d(_d(view.full_fit).get("validation"))
 
 
 def _models_section(view: RunView) -> str:
@@ -1293,16 +1294,16 @@ def _models_section(view: RunView) -> str:
     if full.get("error"):
         out.append(f'<p class="note">The full fit was refused: {esc(full["error"])}. The paper\'s model is used '
                    "alone.</p>")
-    gates = {"axis-aligned": upgrade_gates(g for g in (view.steps.get("gates") or []) if isinstance(g, dict)),
-             "full": upgrade_gates(g for g in full.get("gates") or [] if isinstance(g, dict))}
+    gates = {AXIS_ALIGNED: upgrade_gates(g for g in (view.steps.get("gates") or []) if isinstance(g, dict)),
+             FULL: upgrade_gates(g for g in full.get("gates") or [] if isinstance(g, dict))}
     fit = _d(full.get("fit"))
-    sectors = {"full": {s.get("sector_start_deg"): s.get("sigma_deg") for s in fit.get("heading_sigma_by_sector_deg") or []
+    sectors = {FULL: {s.get("sector_start_deg"): s.get("sigma_deg") for s in fit.get("heading_sigma_by_sector_deg") or []
                         if isinstance(s, dict)}}
     # The calibration's own uncertainty, and with the per-sample noise (AHRS, magnetometer) added:
     # the second is what one heading sample should scatter by.
     totals = {s.get("sector_start_deg"): s.get("sigma_deg") for s in fit.get("heading_total_sigma_by_sector_deg") or []
               if isinstance(s, dict)}
-    names = [n for n in MODEL_NAMES if n == "axis-aligned" or fit]
+    names = [n for n in MODEL_NAMES if n == AXIS_ALIGNED or fit]
     heads = ["", *[esc(n) + (" ★ chosen" if n == chosen else "") for n in names]]
     rows = []
 
@@ -1313,10 +1314,10 @@ def _models_section(view: RunView) -> str:
     row("validation heading RMS [deg]", [esc(fmt(vals[n].get("heading_rms_deg"), 2)) for n in names])
     row("validation heading max [deg]", [esc(fmt(vals[n].get("heading_max_deg"), 2)) for n in names])
     row("validation |H| RMS [nT]", [esc(fmt(vals[n].get("total_rms_error_nT"), 1)) for n in names])
-    starts = sorted(sectors["full"]) if fit else []
+    starts = sorted(sectors[FULL]) if fit else []
     for s0 in starts:
         row(f"predicted heading σ {fmt(s0, 0)}°–{fmt((s0 or 0) + 45, 0)}°: calibration / per sample [deg]",
-            ["—" if n == "axis-aligned" else esc(f"{fmt(sectors[n].get(s0), 3)} / {fmt(totals.get(s0), 2)}")
+            ["—" if n == AXIS_ALIGNED else esc(f"{fmt(sectors[n].get(s0), 3)} / {fmt(totals.get(s0), 2)}")
              for n in names])
     row("gates", [(badge("pass", "ok") if gates[n] and all(g.get("passed") for g in gates[n]) else badge("FAIL", "bad"))
                   + " " + esc(", ".join(g.get("name") for g in gates[n] if not g.get("passed"))) for n in names])
@@ -1357,12 +1358,12 @@ def _models_section(view: RunView) -> str:
                              [[esc(b.get("name")), esc(fmt(b.get("n_samples"), 0)), esc(fmt(b.get("sigma"), 3)),
                                esc(fmt(b.get("rms"), 3)), esc(fmt(100 * (b.get("outlier_fraction") or 0.0), 1)) + " %",
                                esc(b.get("unit"))] for b in blocks], numeric=(1, 2, 3, 4)))
-        if gates["full"]:
+        if gates[FULL]:
             out.append("<h3>Full model gates</h3>" + table(
                 ["gate", "result", "value", "threshold", "reason"],
                 [[esc(g.get("name")), badge("pass", "ok") if g.get("passed") else badge("FAIL", "bad"),
                   esc(fmt(g.get("value"), 3)), esc(fmt(g.get("limit"), 3)), esc(g.get("message")) + " " + _code(g)]
-                 for g in gates["full"]], numeric=(2, 3)))
+                 for g in gates[FULL]], numeric=(2, 3)))
     return "".join(out)
 
 

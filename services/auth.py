@@ -19,10 +19,11 @@ import hmac
 from dataclasses import dataclass
 
 from services.cache import TokenSnapshotCache
+from storage.names import TOKEN_ROLES, TokenRole
 from services.errors import Problem, forbidden, unauthorized
 
-ROLES = ("vehicle", "engineer", "admin")
-ENGINEER_ROLES = frozenset({"engineer", "admin"})
+ROLES = TOKEN_ROLES
+ENGINEER_ROLES = frozenset({TokenRole.ENGINEER, TokenRole.ADMIN})
 
 
 @dataclass(frozen=True)

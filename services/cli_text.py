@@ -7,6 +7,7 @@ May import: services.cli_common, calibration.reasons (reading old reasons), the 
 
 from __future__ import annotations
 
+from calibration.names import AXIS_ALIGNED, FULL
 from calibration.reasons import upgrade_gates, upgrade_reasons
 from services.cli_common import age_text
 
@@ -51,7 +52,7 @@ def calibration_summary_text(outcome: dict, *, home: str | None = None) -> str:
     rms = quality.get("validation_heading_rms_deg")
     if rms is not None:
         other = [f"{name} {_number((choice.get(name) or {}).get('heading_rms_deg'), 'deg')}"
-                 for name in ("axis-aligned", "full") if name != model and isinstance(choice.get(name), dict)
+                 for name in (AXIS_ALIGNED, FULL) if name != model and isinstance(choice.get(name), dict)
                  and (choice.get(name) or {}).get("heading_rms_deg") is not None]
         lines.append(f"  validation heading RMS: {_number(rms, 'deg')}" + (f" (other model: {other[0]})" if other else ""))
     if quality.get("backstep_passes") is not None:

@@ -4,7 +4,8 @@ Every route declares its ``response_model`` from here, so nothing internal (a da
 token hash) can leak; lists come in one envelope, :class:`Page` ``{data, count}`` where
 ``count`` is the total number of matches (not the length of the page).
 
-May import: pydantic, calibration.trial and calibration.reasons (constants), the standard library.
+May import: pydantic, calibration.names and calibration.reasons, storage.names and storage.paths (constants),
+the standard library.
 """
 
 from __future__ import annotations
@@ -14,21 +15,24 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints
 
+from calibration.names import CALIBRATION_KINDS, TRIAL_KINDS
 from calibration.reasons import ReasonCode
-from calibration.trial import TRIAL_KINDS
+from storage import paths as _paths
+from storage.names import RUN_STATUSES, TOKEN_ROLES, VERSION_STATUSES
 
 T = TypeVar("T")
 
-VEHICLE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
-TRIAL_ID_PATTERN = r"^t_[0-9a-f]{16}$"
-RUN_ID_PATTERN = r"^run_[0-9a-f]{16}$"
-TOKEN_ID_PATTERN = r"^tok_[0-9a-f]{12}$"
+# The id patterns are storage.paths' (declared once there), anchored for JSON Schema.
+VEHICLE_ID_PATTERN = f"^{_paths.VEHICLE_ID_PATTERN.pattern}$"
+TRIAL_ID_PATTERN = f"^{_paths.TRIAL_ID_PATTERN.pattern}$"
+RUN_ID_PATTERN = f"^{_paths.RUN_ID_PATTERN.pattern}$"
+TOKEN_ID_PATTERN = f"^{_paths.TOKEN_ID_PATTERN.pattern}$"
 
 VehicleIdStr = Annotated[str, StringConstraints(pattern=VEHICLE_ID_PATTERN)]
 TrialKind = Literal[TRIAL_KINDS]  # type: ignore[valid-type]
-RunStatus = Literal["running", "succeeded", "rejected", "failed"]
-VersionStatus = Literal["published", "rejected", "superseded"]
-Role = Literal["vehicle", "engineer", "admin"]
+RunStatus = Literal[RUN_STATUSES]  # type: ignore[valid-type]
+VersionStatus = Literal[VERSION_STATUSES]  # type: ignore[valid-type]
+Role = Literal[TOKEN_ROLES]  # type: ignore[valid-type]
 
 
 def _utc(value: _dt.datetime) -> _dt.datetime:
@@ -244,7 +248,7 @@ class RunDetailPublic(RunPublic):
 
 
 class CalibrationCreate(_In):
-    trials: dict[Literal["calibration", "out_and_back", "validation"],
+    trials: dict[Literal[CALIBRATION_KINDS],  # type: ignore[valid-type]
                  Annotated[str, StringConstraints(pattern=TRIAL_ID_PATTERN)]] | None = Field(
         default=None, description="Trial id per kind; default: the vehicle's newest trial of each kind")
     tolerance_nT: float | None = Field(default=None, gt=0, le=1e6, description="Back-stepping tolerance [nT]")

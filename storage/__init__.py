@@ -11,6 +11,7 @@ May import: calibration (types and constants only), pyarrow, duckdb, numpy, the 
 
 from storage.errors import (ConflictError, IngestError, InvalidDocumentError, InvalidIdentifierError,
                             NotFoundError, StoreError)
+from storage.names import RunStatus, TokenRole, VersionStatus
 from storage.paths import check_vehicle_id, resolve_home, safe_source_name
 from storage.schema import TRIAL_SCHEMA
 from storage.store import Store, TrialRecord, hash_secret
@@ -18,4 +19,5 @@ from storage.store import Store, TrialRecord, hash_secret
 __all__ = [
     "Store", "TrialRecord", "TRIAL_SCHEMA", "resolve_home", "check_vehicle_id", "safe_source_name", "hash_secret",
     "StoreError", "IngestError", "NotFoundError", "ConflictError", "InvalidIdentifierError", "InvalidDocumentError",
+    "RunStatus", "TokenRole", "VersionStatus",
 ]

@@ -54,16 +54,13 @@ from storage.catalog import Catalog, load_sql, migrate, transaction
 from storage.errors import (CatalogMissingError, ConflictError, InvalidDocumentError, NotFoundError,
                             StoreError)
 from storage.ingest import DATA_FILE, StagedTrial, remove_tree, stage_file, stage_table
+from storage.names import FINAL_RUN_STATUSES, RUN_STATUSES, TOKEN_ROLES, VERSION_STATUSES  # noqa: F401  (declared there)
 from storage.paths import (check_run_id, check_trial_id, check_vehicle_id, inside, resolve_home,
                            safe_source_name)
 from storage.redact import home_relative
 from storage.schema import TRIAL_SCHEMA
 from storage.units import DEFAULT_UNITS, parse_units, stored_units
 
-VERSION_STATUSES = ("published", "rejected", "superseded")
-RUN_STATUSES = ("running", "succeeded", "rejected", "failed")
-FINAL_RUN_STATUSES = ("succeeded", "rejected", "failed")
-TOKEN_ROLES = ("admin", "engineer", "vehicle")
 TOKEN_PREFIX = "mc_"
 #: Age after which a staging folder of another host counts as abandoned [s].
 STALE_STAGING_S = 6 * 3600

@@ -1,0 +1,38 @@
+"""Names declared once: the trial kinds (SPEC §10) and the calibration models.
+
+``StrEnum`` members are plain strings too (``TrialKind.MISSION == "mission"``), so they go into
+JSON, SQL parameters and f-strings as their values. Standard library only, so that a read-only
+command or a schema module can import it without numpy.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+
+class TrialKind(StrEnum):
+    """Trial kinds of SPEC §10."""
+
+    CALIBRATION = "calibration"
+    OUT_AND_BACK = "out_and_back"
+    VALIDATION = "validation"
+    MISSION = "mission"
+
+
+#: Trial kinds of SPEC §10, as plain strings (for choices and Literal types).
+TRIAL_KINDS = tuple(k.value for k in TrialKind)
+#: The kinds a calibration uses (missions are drift-checked, not calibrated on).
+CALIBRATION_KINDS = (TrialKind.CALIBRATION.value, TrialKind.OUT_AND_BACK.value, TrialKind.VALIDATION.value)
+
+
+class ModelName(StrEnum):
+    """The calibration models: the paper's axis-aligned one and the joint ``full`` one (issue 8)."""
+
+    AXIS_ALIGNED = "axis-aligned"
+    FULL = "full"
+
+
+AXIS_ALIGNED = ModelName.AXIS_ALIGNED
+FULL = ModelName.FULL
+#: Every model, as plain strings.
+MODELS = tuple(m.value for m in ModelName)
