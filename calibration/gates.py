@@ -65,6 +65,8 @@ class GateResult:
 
     def __post_init__(self):
         if not self.code:  # every gate but the per-block outlier gates is coded by its name
+            if self.name not in set(ReasonCode):
+                raise ValueError(f"gate {self.name!r} needs a code: its name is not a calibration.reasons.ReasonCode")
             object.__setattr__(self, "code", ReasonCode(self.name).value)
 
     def as_reason(self) -> Reason:
