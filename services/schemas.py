@@ -4,7 +4,8 @@ Every route declares its ``response_model`` from here, so nothing internal (a da
 token hash) can leak; lists come in one envelope, :class:`Page` ``{data, count}`` where
 ``count`` is the total number of matches (not the length of the page).
 
-May import: pydantic, calibration.trial (constants), the standard library.
+May import: pydantic, calibration.names and calibration.reasons, storage.names and storage.paths (constants),
+the standard library.
 """
 
 from __future__ import annotations
@@ -14,20 +15,24 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints
 
-from calibration.trial import TRIAL_KINDS
+from calibration.names import CALIBRATION_KINDS, TRIAL_KINDS
+from calibration.reasons import ReasonCode
+from storage import paths as _paths
+from storage.names import RUN_STATUSES, TOKEN_ROLES, VERSION_STATUSES
 
 T = TypeVar("T")
 
-VEHICLE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"
-TRIAL_ID_PATTERN = r"^t_[0-9a-f]{16}$"
-RUN_ID_PATTERN = r"^run_[0-9a-f]{16}$"
-TOKEN_ID_PATTERN = r"^tok_[0-9a-f]{12}$"
+# The id patterns are storage.paths' (declared once there), anchored for JSON Schema.
+VEHICLE_ID_PATTERN = f"^{_paths.VEHICLE_ID_PATTERN.pattern}$"
+TRIAL_ID_PATTERN = f"^{_paths.TRIAL_ID_PATTERN.pattern}$"
+RUN_ID_PATTERN = f"^{_paths.RUN_ID_PATTERN.pattern}$"
+TOKEN_ID_PATTERN = f"^{_paths.TOKEN_ID_PATTERN.pattern}$"
 
 VehicleIdStr = Annotated[str, StringConstraints(pattern=VEHICLE_ID_PATTERN)]
 TrialKind = Literal[TRIAL_KINDS]  # type: ignore[valid-type]
-RunStatus = Literal["running", "succeeded", "rejected", "failed"]
-VersionStatus = Literal["published", "rejected", "superseded"]
-Role = Literal["vehicle", "engineer", "admin"]
+RunStatus = Literal[RUN_STATUSES]  # type: ignore[valid-type]
+VersionStatus = Literal[VERSION_STATUSES]  # type: ignore[valid-type]
+Role = Literal[TOKEN_ROLES]  # type: ignore[valid-type]
 
 
 def _utc(value: _dt.datetime) -> _dt.datetime:
@@ -78,6 +83,33 @@ class ProblemDetails(BaseModel):
     errors: list[FieldError] | None = Field(default=None, description="Validation errors, one per field")
 
 
+# ---- reasons -------------------------------------------------------------------------------
+
+class ReasonPublic(_Out):
+    """Why: a stable ``code`` to filter and decide by, a ``message`` for people (may be
+    reworded), the measured ``value`` and the ``limit`` it was judged against."""
+
+    code: str = Field(description="Stable code: a gate's (validation_heading_rms …), a back-stepping finding "
+                                  "(backstep_implausible_sz …), a refusal (insufficient_excitation …), a drift "
+                                  "flag (drift_heading_rms …), or 'legacy' for reasons stored before codes")
+    message: str
+    value: float | None = None
+    limit: float | None = None
+
+
+class GatePublic(ReasonPublic):
+    """One quality gate's outcome (or the refused step's, named after the step)."""
+
+    name: str
+    passed: bool
+    causes: list[ReasonPublic] = Field(default_factory=list,
+                                       description="The back-stepping's findings behind a failed back-stepping gate")
+
+
+#: The ``reason`` filter of the lists: one stable code.
+ReasonFilter = ReasonCode
+
+
 # ---- coefficients --------------------------------------------------------------------------
 
 class Signature(BaseModel):
@@ -119,7 +151,7 @@ class VersionPublic(_Out):
     created_at: str | None
     status_changed_at: str | None = None
     run_id: str | None = None
-    reasons: list[str] | None = None
+    reasons: list[ReasonPublic] | None = None
 
 
 class PublishRequest(_In):
@@ -212,11 +244,11 @@ class RunStepPublic(_Out):
 class RunDetailPublic(RunPublic):
     steps: list[RunStepPublic] = Field(description="Every step of the run, in order")
     passes: list[dict[str, Any]] = Field(description="Every back-stepping pass, in order")
-    gates: list[dict[str, Any]] = Field(description="Every quality gate with its outcome")
+    gates: list[GatePublic] = Field(description="Every quality gate with its outcome")
 
 
 class CalibrationCreate(_In):
-    trials: dict[Literal["calibration", "out_and_back", "validation"],
+    trials: dict[Literal[CALIBRATION_KINDS],  # type: ignore[valid-type]
                  Annotated[str, StringConstraints(pattern=TRIAL_ID_PATTERN)]] | None = Field(
         default=None, description="Trial id per kind; default: the vehicle's newest trial of each kind")
     tolerance_nT: float | None = Field(default=None, gt=0, le=1e6, description="Back-stepping tolerance [nT]")
@@ -244,7 +276,7 @@ class FleetEntryPublic(_Out):
     quality: dict[str, Any] | None = None
     last_drift_at: str | None = None
     last_drift_flagged: bool | None = None
-    last_drift_reasons: list[str] | None = None
+    last_drift_reasons: list[ReasonPublic] | None = None
 
 
 class HistoryEventPublic(_Out):
@@ -265,7 +297,7 @@ class DriftCheckPublic(_Out):
     version: int | None = None
     metrics: dict[str, Any] | None = None
     flagged: bool
-    reasons: list[str] | None = None
+    reasons: list[ReasonPublic] | None = None
     checked_at: str | None
 
 
