@@ -6,7 +6,7 @@ orchestrator can run and record them one by one; :func:`calibrate` runs them all
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -203,7 +203,8 @@ def run_swing_step(trial, bias, scale, settings: CalibrationSettings | None = No
 
 
 def calibrate(spin, out_and_back, validation_trial=None, settings: CalibrationSettings | None = None) -> CalibrationResult:
-    """The paper's method end to end: sphere fit → back-stepping → swing → validation → gates.
+    """The paper's method end to end: sphere fit → back-stepping → swing → validation → gates
+    (:data:`PAPER_STEPS`, run by :func:`run_steps`).
 
     Parameters
     ----------
@@ -217,26 +218,9 @@ def calibrate(spin, out_and_back, validation_trial=None, settings: CalibrationSe
     ------
     CalibrationError (and its subtypes) when a step cannot be computed from the data.
     """
-    settings = settings or CalibrationSettings()
-    sphere = run_sphere_step(spin, settings)
-    comp, current = (), None
-    if settings.estimate_currents:
-        comp, current = _paper_current_comp(spin, out_and_back, sphere, settings)
-        if comp:
-            from calibration.current import compensated_trial
-            spin, out_and_back = compensated_trial(spin, comp), compensated_trial(out_and_back, comp)
-            sphere = run_sphere_step(spin, settings)
-    back = run_backstep_step(out_and_back, sphere.fit.bias, sphere.fit.scale, settings)
-    bias, scale = back.result.bias, back.result.scale
-    swing = run_swing_step(out_and_back, bias, scale, settings)
-    coefficients = CoefficientSet(bias, scale, swing.terms, AXIS_ALIGNED, None, swing.gps_delay_s, comp)
-    if validation_trial is not None:
-        metrics = validate(validation_trial, coefficients)
-    else:  # the run is compensated already
-        metrics = validate(out_and_back, coefficients.without_current_comp(), back.track)
-    gates = tuple(evaluate_gates(sphere=sphere.fit, backstep=back.result, swing=swing, validation=metrics,
-                                 validation_is_separate=validation_trial is not None, settings=settings.gates))
-    return CalibrationResult(sphere, back, swing, coefficients, metrics, validation_trial is not None, gates, current)
+    method = MethodSettings(settings or CalibrationSettings(), AXIS_ALIGNED)
+    state = run_steps(PAPER_STEPS, MethodState(MethodTrials(spin, out_and_back, validation_trial)), method)
+    return state.paper_result()
 
 
 def _paper_current_comp(spin, out_and_back, sphere: SphereStep, settings: CalibrationSettings):
@@ -499,17 +483,19 @@ class BothResult:
         record["coefficients"] = self.coefficients.to_document_fields()
         return record
 
-    def document(self, *, vehicle_id: str, trials: dict) -> dict:
+    def document(self, *, vehicle_id: str, trials: dict, raw_units: str | None = None) -> dict:
         """The chosen model's SPEC §11 document (without version, status, created_at)."""
         return coefficient_document(vehicle_id=vehicle_id, coefficients=self.coefficients,
-                                    reference=self.paper.backstep.reference, quality=self.quality(), trials=trials)
+                                    reference=self.paper.backstep.reference, quality=self.quality(), trials=trials,
+                                    raw_units=raw_units)
 
 
 def calibrate_both(spin, out_and_back, validation_trial=None, settings: CalibrationSettings | None = None, *,
                    models: str = "both", fit_settings=None) -> BothResult:
-    """Both models end to end, and the one to publish (issue 8).
+    """Both models end to end, and the one to publish (issue 8): every step of
+    :func:`method_steps` run by :func:`run_steps`.
 
-    The paper's method (:func:`calibrate`), then the ``full`` model (:func:`run_full_step`,
+    The paper's method (:data:`PAPER_STEPS`), then the ``full`` model (:func:`full_fit_step`,
     reusing the back-stepping's IGRF track), then :func:`choose_model`. A full fit the data
     cannot support (CalibrationError) leaves the paper's model alone, with the reason recorded.
 
@@ -519,19 +505,272 @@ def calibrate_both(spin, out_and_back, validation_trial=None, settings: Calibrat
 
     Raises CalibrationError when the paper's method cannot be computed from the data.
     """
-    check_models(models)
-    settings = settings or CalibrationSettings()
-    paper = calibrate(spin, out_and_back, validation_trial, settings)
-    full, error = None, None
-    if models != AXIS_ALIGNED:
-        try:
-            full = run_full_step(spin, out_and_back, validation_trial, track=paper.backstep.track,
-                                 fit_settings=fit_settings, settings=settings)
-        except CalibrationError as e:
-            error = f"{type(e).__name__}: {e}"
-    separate = validation_trial is not None
-    choice = choose_model(paper_coefficients=paper.coefficients, paper_validation=paper.validation,
-                          paper_gates=paper.gates, full=full, full_error=error,
-                          validation_target=validation_trial if separate else out_and_back,
-                          track=None if separate else paper.backstep.track, models=models)
-    return BothResult(paper, full, error, choice)
+    method = MethodSettings(settings or CalibrationSettings(), check_models(models), fit_settings)
+    state = run_steps(method_steps(method), MethodState(MethodTrials(spin, out_and_back, validation_trial)), method)
+    return state.both_result()
+
+
+# --------------------------------------------------------------------------------------------
+# The method as one ordered list of named steps (issue 14 item 2)
+#
+# Every step is a plain function ``(MethodState, MethodSettings) -> MethodState``: it reads what
+# the steps before it computed and returns the state with its own result added. ``calibrate``,
+# ``calibrate_both`` and the Prefect flow ``calibrate_vehicle`` all run the same list; the flow
+# runs each step as one task and records what :attr:`Step.inputs` and :attr:`Step.outputs` give.
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MethodTrials:
+    """The trials of one calibration (TrialData each; ``validation`` None without a separate one)."""
+
+    calibration: object
+    out_and_back: object
+    validation: object = None
+
+    @property
+    def validation_is_separate(self) -> bool:
+        return self.validation is not None
+
+    @property
+    def validation_target(self):
+        """The trial the coefficients are validated on: the validation trial, else the run itself."""
+        return self.out_and_back if self.validation is None else self.validation
+
+
+@dataclass(frozen=True)
+class MethodSettings:
+    """What the whole method is told: the numerics' settings, the models to fit
+    (:data:`MODEL_CHOICES`) and the full fit's settings (``FullFitSettings``, None for its defaults)."""
+
+    calibration: CalibrationSettings = field(default_factory=CalibrationSettings)
+    models: str = "both"
+    fit_settings: object = None
+
+    def __post_init__(self):
+        check_models(self.models)
+
+
+@dataclass(frozen=True)
+class MethodState:
+    """What the steps have computed so far; each step returns a copy with its result added.
+
+    trials : the trials as given; fitted : the spin test and the run as fitted — compensated for
+    the thruster currents when ``estimate_currents`` is asked (issue 16), else ``trials``.
+    full_refusal : (exception type name, message) when the data could not support the full fit.
+    """
+
+    trials: MethodTrials
+    fitted: MethodTrials | None = None
+    sphere: SphereStep | None = None
+    current_comp: tuple = ()
+    current: dict | None = None
+    backstep: BackstepStep | None = None
+    swing: SwingFit | None = None
+    coefficients: CoefficientSet | None = None  # the paper's model
+    validation: ValidationMetrics | None = None
+    gates: tuple[GateResult, ...] = ()
+    full: FullStep | None = None
+    full_refusal: tuple[str, str] | None = None
+    choice: ModelChoice | None = None
+
+    @property
+    def full_error(self) -> str | None:
+        """Why the full fit was refused ("Type: message"), None when it was not."""
+        return None if self.full_refusal is None else f"{self.full_refusal[0]}: {self.full_refusal[1]}"
+
+    def paper_result(self) -> CalibrationResult:
+        """The paper's model as :func:`calibrate` returns it (after :data:`PAPER_STEPS`)."""
+        return CalibrationResult(self.sphere, self.backstep, self.swing, self.coefficients, self.validation,
+                                 self.trials.validation_is_separate, self.gates, self.current)
+
+    def both_result(self) -> BothResult:
+        """Both models and the choice, as :func:`calibrate_both` returns them (after every step)."""
+        return BothResult(self.paper_result(), self.full, self.full_error, self.choice)
+
+
+def sphere_step(state: MethodState, settings: MethodSettings) -> MethodState:
+    """Step 1 (SPEC §4): the sphere fit on the spin test; with ``estimate_currents``, the
+    thruster-current compensation estimated on it and the fit repeated on the compensated
+    readings (the later paper steps then run on the compensated trials)."""
+    spin, run = state.trials.calibration, state.trials.out_and_back
+    sphere = run_sphere_step(spin, settings.calibration)
+    comp, current = (), None
+    if settings.calibration.estimate_currents:
+        comp, current = _paper_current_comp(spin, run, sphere, settings.calibration)
+        if comp:
+            from calibration.current import compensated_trial
+            spin, run = compensated_trial(spin, comp), compensated_trial(run, comp)
+            sphere = run_sphere_step(spin, settings.calibration)
+    fitted = MethodTrials(spin, run, state.trials.validation)
+    return replace(state, fitted=fitted, sphere=sphere, current_comp=comp, current=current)
+
+
+def backstep_step(state: MethodState, settings: MethodSettings) -> MethodState:
+    """Step 2 (SPEC §6): the legs and the back-stepping corrections from the sphere fit's b, s."""
+    back = run_backstep_step(state.fitted.out_and_back, state.sphere.fit.bias, state.sphere.fit.scale,
+                             settings.calibration)
+    return replace(state, backstep=back)
+
+
+def swing_step(state: MethodState, settings: MethodSettings) -> MethodState:
+    """Step 3 (SPEC §7): the swinging fit on the run with the back-stepped b, s."""
+    back = state.backstep.result
+    return replace(state, swing=run_swing_step(state.fitted.out_and_back, back.bias, back.scale, settings.calibration))
+
+
+def paper_coefficients(state: MethodState) -> CoefficientSet:
+    """The paper's model from the back-stepping and the swing fit (and the current compensation)."""
+    back, swing = state.backstep.result, state.swing
+    return CoefficientSet(back.bias, back.scale, swing.terms, AXIS_ALIGNED, None, swing.gps_delay_s,
+                          state.current_comp)
+
+
+def validation_step(state: MethodState, settings: MethodSettings) -> MethodState:
+    """Step 4 (SPEC §8): the paper's coefficients on the validation trial, or on the run's own
+    surface segments (already compensated, with the back-stepping's track) when there is none."""
+    coefficients = paper_coefficients(state)
+    if state.trials.validation_is_separate:
+        metrics = validate(state.trials.validation, coefficients)
+    else:
+        metrics = validate(state.fitted.out_and_back, coefficients.without_current_comp(), state.backstep.track)
+    return replace(state, coefficients=coefficients, validation=metrics)
+
+
+def gates_step(state: MethodState, settings: MethodSettings) -> MethodState:
+    """Step 5 (SPEC §8): the paper's model's quality gates."""
+    gates = tuple(evaluate_gates(sphere=state.sphere.fit, backstep=state.backstep.result, swing=state.swing,
+                                 validation=state.validation,
+                                 validation_is_separate=state.trials.validation_is_separate,
+                                 settings=settings.calibration.gates))
+    return replace(state, gates=gates)
+
+
+def full_fit_step(state: MethodState, settings: MethodSettings) -> MethodState:
+    """The ``full`` model (issue 8) on the trials as given, reusing the back-stepping's IGRF
+    track; a fit the data cannot support is recorded as ``full_refusal``, not raised."""
+    t = state.trials
+    try:
+        full = run_full_step(t.calibration, t.out_and_back, t.validation, track=state.backstep.track,
+                             fit_settings=settings.fit_settings, settings=settings.calibration)
+    except CalibrationError as e:
+        return replace(state, full=None, full_refusal=(type(e).__name__, str(e)))
+    return replace(state, full=full, full_refusal=None)
+
+
+def choose_model_step(state: MethodState, settings: MethodSettings) -> MethodState:
+    """The model to publish (:func:`choose_model`), both measured on the same reference."""
+    t = state.trials
+    choice = choose_model(paper_coefficients=state.coefficients, paper_validation=state.validation,
+                          paper_gates=state.gates, full=state.full, full_error=state.full_error,
+                          validation_target=t.validation_target,
+                          track=None if t.validation_is_separate else state.backstep.track, models=settings.models)
+    return replace(state, choice=choice)
+
+
+# What each step records: its inputs (known before it runs, so a refusal records them too) and
+# its outputs, as JSON-ready values under the names the run record has always used.
+
+def _sphere_inputs(state: MethodState, settings: MethodSettings) -> dict:
+    spin = state.trials.calibration
+    return {"trial_id": spin.trial_id, "min_excitation": settings.calibration.min_excitation,
+            "n_samples": spin.n_samples}
+
+
+def _backstep_inputs(state: MethodState, settings: MethodSettings) -> dict:
+    run = state.trials.out_and_back
+    return {"trial_id": run.trial_id, "bias": list(state.sphere.fit.bias), "scale": list(state.sphere.fit.scale),
+            "tolerance_nT": settings.calibration.tolerance_nT, "max_passes": settings.calibration.max_passes,
+            "n_samples": run.n_samples}
+
+
+def _swing_inputs(state: MethodState, settings: MethodSettings) -> dict:
+    back = state.backstep.result
+    return {"trial_id": state.trials.out_and_back.trial_id, "bias": list(back.bias), "scale": list(back.scale),
+            "gps_delay_s": settings.calibration.gps_delay_s,
+            "estimate_gps_delay": settings.calibration.estimate_gps_delay}
+
+
+def _validation_inputs(state: MethodState, settings: MethodSettings) -> dict:
+    return {"trial_id": state.trials.validation_target.trial_id, "separate": state.trials.validation_is_separate,
+            "coefficients": paper_coefficients(state).to_document_fields()}
+
+
+def _gates_inputs(state: MethodState, settings: MethodSettings) -> dict:
+    return {"settings": settings.calibration.to_dict()["gates"]}
+
+
+def _full_inputs(state: MethodState, settings: MethodSettings) -> dict:
+    t = state.trials
+    return {"calibration": t.calibration.trial_id, "out_and_back": t.out_and_back.trial_id,
+            "validation": t.validation_target.trial_id, "separate": t.validation_is_separate}
+
+
+def _choose_inputs(state: MethodState, settings: MethodSettings) -> dict:
+    t = state.trials
+    return {"models": settings.models, "validation": t.validation_target.trial_id,
+            "separate": t.validation_is_separate}
+
+
+def _full_outputs(state: MethodState) -> dict:
+    if state.full is None:
+        return {"error": state.full_refusal[1], "error_type": state.full_refusal[0]}
+    return state.full.to_dict()
+
+
+def _always(settings: MethodSettings) -> bool:
+    return True
+
+
+def _fits_full(settings: MethodSettings) -> bool:
+    return settings.models != AXIS_ALIGNED
+
+
+@dataclass(frozen=True)
+class Step:
+    """One named step of the method.
+
+    run : (MethodState, MethodSettings) → MethodState, raising CalibrationError on a refusal
+    inputs : what the step is given, recorded before it runs → JSON-ready dict
+    outputs : what it computed, recorded after → JSON-ready dict or list
+    applies : whether the step runs under the given settings (the full fit not with
+        ``models="axis-aligned"``)
+    """
+
+    name: str
+    run: object
+    inputs: object
+    outputs: object
+    applies: object = _always
+
+
+#: The paper's method (SPEC §4-8), in order.
+PAPER_STEPS = (
+    Step("sphere_fit", sphere_step, _sphere_inputs, lambda s: s.sphere.to_dict()),
+    Step("backstep", backstep_step, _backstep_inputs, lambda s: s.backstep.to_dict()),
+    Step("swing_fit", swing_step, _swing_inputs, lambda s: s.swing.to_dict()),
+    Step("validation", validation_step, _validation_inputs,
+         lambda s: None if s.validation is None else s.validation.to_dict()),
+    Step("gates", gates_step, _gates_inputs, lambda s: [g.to_dict() for g in s.gates]),
+)
+
+#: Every step of a calibration: the paper's method, the full model and the choice (issue 8).
+STEPS = PAPER_STEPS + (
+    Step("full_fit", full_fit_step, _full_inputs, _full_outputs, _fits_full),
+    Step("choose_model", choose_model_step, _choose_inputs, lambda s: s.choice.to_dict()),
+)
+
+
+def method_steps(settings: MethodSettings) -> tuple[Step, ...]:
+    """The steps of :data:`STEPS` that run under these settings, in order."""
+    return tuple(step for step in STEPS if step.applies(settings))
+
+
+def run_steps(steps, state: MethodState, settings: MethodSettings) -> MethodState:
+    """Run the steps in order, each on the state the one before returned.
+
+    Raises the CalibrationError of the first step the data cannot support.
+    """
+    for step in steps:
+        state = step.run(state, settings)
+    return state

@@ -122,27 +122,24 @@ def start_calibration(home, vehicle_id: str, trials: dict | None = None, toleran
     The trials (default: the vehicle's latest complete set) are checked here, so a bad request
     fails now rather than in the background. When these inputs were calibrated before, that
     run's id is returned and nothing new starts (the flow's idempotency, decided the same way
-    by :func:`pipelines.runs.input_key`). Otherwise a run is created and ``calibrate_vehicle``
+    by :class:`pipelines.runs.RunInputs`). Otherwise a run is created and ``calibrate_vehicle``
     records into it: on the served deployment when a worker serves this home, else in a
     detached background process on the ephemeral backend.
     """
-    from pipelines.runs import calibration_settings, input_key, resolve_trials, run_parameters
-    from pipelines.settings import get_settings
+    from pipelines.runs import RunInputs
     from storage.paths import resolve_home
     from storage.store import Store
 
     home = str(resolve_home(home))
     store = Store.open(home)
     trials = trials or {}
-    chosen = resolve_trials(store, vehicle_id, trials.get("calibration"), trials.get("out_and_back"),
-                            trials.get("validation"))
-    settings = calibration_settings(tolerance_nT)
-    models = get_settings().models
-    key = input_key(chosen, settings, models)
-    found = store.find_version_by_input_key(vehicle_id, key)
+    inputs = RunInputs.resolve(store, vehicle_id, trials.get("calibration"), trials.get("out_and_back"),
+                               trials.get("validation"), tolerance_nT)
+    chosen = inputs.trials
+    found = store.find_version_by_input_key(vehicle_id, inputs.key)
     if found is not None and found.get("run_id"):
         return str(found["run_id"])
-    run_id = store.create_run(vehicle_id, inputs={"trials": chosen}, parameters=run_parameters(settings, models, key))
+    run_id = store.create_run(vehicle_id, inputs={"trials": chosen}, parameters=inputs.parameters())
     parameters = {"vehicle_id": vehicle_id, "calibration_trial": chosen["calibration"],
                   "out_and_back_trial": chosen["out_and_back"], "validation_trial": chosen.get("validation"),
                   "tolerance_nt": tolerance_nT, "home": home, "run_id": run_id}

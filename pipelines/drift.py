@@ -84,11 +84,9 @@ def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
 def drift_check(vehicle_id: str, trial_id: str, home: str | None = None) -> dict:
     """Check the vehicle's published coefficients on a mission trial; store and flag the result."""
     from prefect.artifacts import create_markdown_artifact
-    from pipelines.tasks import trial_scope
 
     home = home_str(home)
-    with trial_scope():
-        check = drift_task(home, vehicle_id, trial_id)
+    check = drift_task(home, vehicle_id, trial_id)
     if not check.get("skipped"):
         create_markdown_artifact(key=artifact_key("drift", vehicle_id), markdown=drift_markdown(check),
                                  description=f"Drift check of {vehicle_id}")

@@ -21,18 +21,18 @@ from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
 from prefect import flow, get_run_logger, task
 
 from calibration.errors import CalibrationError
+from calibration.method import STEPS, method_steps
 from pipelines.artifacts import publish_run_artifacts
 from pipelines.messages import sanitised_ingest_error
-from pipelines.runs import calibration_settings, input_key, run_parameters
-from pipelines.settings import get_settings
-from pipelines.tasks import (TASK_OPTIONS, backstep_task, choose_model_task, coefficients_of, full_fit_task, gates_task,
-                             home_str, open_store, resolve_trials_task, start_run_task, sphere_fit_task,
-                             store_refusal_task, store_version_task, swing_task, trial_scope, validate_task)
+from pipelines.runs import input_key
+from pipelines.tasks import (TASK_OPTIONS, home_str, load_trials_task, open_store, resolve_trials_task, run_step_task,
+                             start_run_task, store_refusal_task, store_version_task)
 from storage.errors import IngestError
 
-#: The steps of a run with both models (MAGCAL_MODELS=both or full); with axis-aligned only,
+#: The steps a run records with both models (MAGCAL_MODELS=both or full): the method's
+#: (:data:`calibration.method.STEPS`), then the version stored; with axis-aligned only,
 #: ``full_fit`` is left out.
-STEP_ORDER = ("sphere_fit", "backstep", "swing_fit", "validation", "gates", "full_fit", "choose_model", "coefficients")
+STEP_ORDER = tuple(step.name for step in STEPS) + ("coefficients",)
 
 
 def _reused(found: dict) -> dict:
@@ -68,49 +68,30 @@ def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out
     logger = get_run_logger()
     home = home_str(home)
     started = time.perf_counter()
-    settings = calibration_settings(tolerance_nt)
-    models = get_settings().models
-    trials = resolve_trials_task(home, vehicle_id, calibration_trial, out_and_back_trial, validation_trial)
-    key = input_key(trials, settings, models)
-    started_run = start_run_task(home, vehicle_id, trials, key, run_parameters(settings, models, key), run_id)
+    inputs = resolve_trials_task(home, vehicle_id, calibration_trial, out_and_back_trial, validation_trial,
+                                 tolerance_nt)
+    trials, key = inputs.trials, inputs.key
+    started_run = start_run_task(home, vehicle_id, trials, key, inputs.parameters(), run_id)
     if "previous" in started_run:
         found = started_run["previous"]
         logger.info("these inputs were calibrated before: version %s (%s); nothing new is stored",
                     found["version"], found["status"])
         return _reused(found)
     run_id = started_run["run_id"]
-    step = "sphere_fit"
-    with trial_scope():
-        try:
-            sphere = sphere_fit_task(home, run_id, trials["calibration"], settings)
-            step = "backstep"
-            back = backstep_task(home, run_id, trials["out_and_back"], sphere.fit.bias, sphere.fit.scale, settings)
-            step = "swing_fit"
-            swing = swing_task(home, run_id, trials["out_and_back"], back.result.bias, back.result.scale, settings)
-            step = "validation"
-            target = trials.get("validation", trials["out_and_back"])
-            paper = coefficients_of(back, swing)
-            metrics = validate_task(home, run_id, target, trials["out_and_back"], paper)
-            step = "gates"
-            gates = gates_task(home, run_id, sphere, back, swing, metrics, "validation" in trials, settings)
-            full, full_error = None, None
-            if models != "axis-aligned":
-                step = "full_fit"
-                try:
-                    full = full_fit_task(home, run_id, trials["calibration"], trials["out_and_back"], target, settings)
-                except CalibrationError as e:  # the paper's model alone, with the reason recorded
-                    full_error = f"{type(e).__name__}: {e}"
-            step = "choose_model"
-            choice = choose_model_task(home, run_id, target, trials["out_and_back"], paper, metrics, gates, full,
-                                       full_error, models)
-            step = "coefficients"
-            outcome = store_version_task(home, run_id, vehicle_id, trials, key, sphere, back, swing, metrics, gates,
-                                         full, choice)
-        except CalibrationError as e:
-            outcome = store_refusal_task(home, run_id, vehicle_id, trials, key, step, str(e))
-        except BaseException as e:
-            _fail_run(home, run_id, step, e)
-            raise
+    step = "load_trials"
+    try:
+        state = load_trials_task(home, trials)
+        settings = inputs.method_settings()
+        for method_step in method_steps(settings):  # each step one recording task, the state its result
+            step = method_step.name
+            state = run_step_task.with_options(name=step)(home, run_id, method_step, state, settings)
+        step = "coefficients"
+        outcome = store_version_task(home, run_id, vehicle_id, trials, key, state)
+    except CalibrationError as e:
+        outcome = store_refusal_task(home, run_id, vehicle_id, trials, key, step, str(e))
+    except BaseException as e:
+        _fail_run(home, run_id, step, e)
+        raise
     publish_run_artifacts(home, outcome)
     logger.info("calibrate_vehicle %s: version %s %s in %.2f s", vehicle_id, outcome["version"], outcome["status"],
                 time.perf_counter() - started)

@@ -13,7 +13,7 @@ from prefect import flow, get_run_logger
 
 from pipelines.drift import drift_check
 from pipelines.flows import calibrate_vehicle
-from pipelines.runs import calibration_settings, input_key, resolve_trials
+from pipelines.runs import RunInputs
 from pipelines.tasks import home_str
 from storage.errors import NotFoundError
 from storage.store import Store
@@ -37,11 +37,12 @@ def process_trial(trial_id: str, home: str | None = None) -> dict:
             return dict(out, action="waiting", reason="no published coefficients to check")
         return dict(out, action="drift_checked", drift=drift_check(record.vehicle_id, trial_id, home=home))
     try:
-        trials = resolve_trials(store, record.vehicle_id)  # refuses trials in units that do not fit together
+        inputs = RunInputs.resolve(store, record.vehicle_id)  # refuses trials in units that do not fit together
     except NotFoundError as e:
         logger.info("%s", e)
         return dict(out, action="waiting", reason=str(e))
-    found = store.find_version_by_input_key(record.vehicle_id, input_key(trials, calibration_settings()))
+    trials = inputs.trials
+    found = store.find_version_by_input_key(record.vehicle_id, inputs.key)
     if found is not None:
         logger.info("%s: its latest trial set was calibrated before (version %s, %s)", record.vehicle_id,
                     found["version"], found["status"])

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import dataclass
 
-from calibration.method import CalibrationSettings
+from calibration.method import CalibrationSettings, MethodSettings
 from pipelines.settings import get_settings
 from storage.units import check_trial_units
 
@@ -62,3 +63,40 @@ def input_key(trials: dict, settings: CalibrationSettings, models: str = "both")
 def run_parameters(settings: CalibrationSettings, models: str, key: str) -> dict:
     """The parameters recorded with a run."""
     return {"settings": settings.to_dict(), "models": models, "input_key": key}
+
+
+@dataclass(frozen=True)
+class RunInputs:
+    """Everything a calibration run is computed from — its trial ids, the numerics' settings and
+    the models fitted — and so the one owner of its input key (issue 14 item 2): the flow, the
+    API's "start a calibration" and the automatic processing all build one with :meth:`resolve`,
+    so a run is recognised as calibrated before whichever way it is asked for.
+
+    trials : trial kind → trial id; models : one of :data:`calibration.method.MODEL_CHOICES`
+    """
+
+    vehicle_id: str
+    trials: dict
+    settings: CalibrationSettings
+    models: str = "both"
+
+    @classmethod
+    def resolve(cls, store, vehicle_id: str, calibration: str | None = None, out_and_back: str | None = None,
+                validation: str | None = None, tolerance_nT: float | None = None) -> "RunInputs":
+        """The trials (:func:`resolve_trials`: those given, the rest the latest complete set), the
+        settings from MAGCAL_* with a per-run tolerance [nT] and MAGCAL_MODELS."""
+        trials = resolve_trials(store, vehicle_id, calibration, out_and_back, validation)
+        return cls(vehicle_id, trials, calibration_settings(tolerance_nT), get_settings().models)
+
+    @property
+    def key(self) -> str:
+        """The input key (:func:`input_key`): equal keys mean the same calibration."""
+        return input_key(self.trials, self.settings, self.models)
+
+    def parameters(self) -> dict:
+        """The parameters recorded with the run."""
+        return run_parameters(self.settings, self.models, self.key)
+
+    def method_settings(self) -> MethodSettings:
+        """What the numerics' steps are told."""
+        return MethodSettings(self.settings, self.models)

@@ -1,20 +1,16 @@
-"""The calibration's tasks: each one logical step, a thin call into calibration.method.
+"""The calibration's tasks: each step of :data:`calibration.method.STEPS` as one recording task.
 
-Tasks take references (the store's home, trial ids, the run id) and small frozen results of the
-step before; the trial data are read from the store inside the task. A trial read once in a
-flow run is kept in memory for the rest of that run (:func:`trial_scope`), so the swing fit and
-the validation do not re-read the 3.6 M-sample out-and-back run the back-stepping read.
-
-Each step records its inputs and outputs in the calibration run (``Store.record_run_step``)
-under the names and values of :meth:`calibration.method.CalibrationResult.to_record`:
-``sphere_fit``, ``backstep``, ``swing_fit``, ``validation``, ``gates``, ``coefficients`` — and,
-with the full model (issue 8), of :meth:`calibration.method.BothResult.to_record`: ``full_fit``
-and ``choose_model``.
+The flow loads the trials once (:func:`load_trials_task`) and hands the method's state from one
+step task to the next as task results: each :func:`run_step_task` runs one
+:class:`calibration.method.Step` on the state the one before returned and records the step's
+inputs and outputs in the calibration run (``Store.record_run_step``) under its name —
+``sphere_fit``, ``backstep``, ``swing_fit``, ``validation``, ``gates``, ``full_fit``,
+``choose_model`` — then :func:`store_version_task` stores the version (``coefficients``).
 A step the data cannot support records ``{"error": ...}`` and raises its CalibrationError.
 
 Prefect settings common to every task: no result persistence and no input hashing
-(``persist_result=False``, ``cache_policy=NONE``: results hold coefficients, not arrays, but
-nothing here needs caching), retries with backoff for transient storage errors only.
+(``persist_result=False``, ``cache_policy=NONE``: the state holds the trials' arrays, which
+must neither be hashed nor written), retries with backoff for transient storage errors only.
 
 May import: calibration, storage, prefect, the standard library.
 """
@@ -22,29 +18,18 @@ May import: calibration, storage, prefect, the standard library.
 from __future__ import annotations
 
 import contextlib
-import threading
 import time
-from dataclasses import dataclass
 
 from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
 
 from prefect import get_run_logger, task
 from prefect.cache_policies import NONE
-from prefect.context import get_run_context
 
-from calibration.backstep import BackstepResult
-from calibration.coefficients import AXIS_ALIGNED, CoefficientSet
 from calibration.errors import CalibrationError
-from calibration.gates import GateResult, evaluate_gates
-from calibration.method import (FULL_MODEL, CalibrationSettings, FullStep, ModelChoice, SphereStep, choose_model,
-                                coefficient_document, full_quality_section, quality_section, run_backstep_step,
-                                run_full_step, run_sphere_step, run_swing_step)
-from calibration.reference import ReferenceField
-from calibration.swing import SwingFit
+from calibration.method import MethodSettings, MethodState, MethodTrials, Step
 from calibration.trial import TrialData
-from calibration.validation import ValidationMetrics, validate
 from pipelines.retry import RETRY_DELAYS_S, retry_condition
-from pipelines.runs import resolve_trials
+from pipelines.runs import RunInputs
 from storage.store import Store
 
 #: Keyword arguments of every task.
@@ -67,58 +52,9 @@ def open_store(home: str) -> Store:
     return store
 
 
-# --------------------------------------------------------------------------------------------
-# Trials read once per flow run
-
-_TRIALS: dict[tuple, object] = {}
-_TRIALS_LOCK = threading.Lock()
-
-
-def _flow_run_key() -> str:
-    """The id of the flow run the caller is in ('-' outside any run)."""
-    try:
-        ctx = get_run_context()
-    except Exception:  # a plain call outside Prefect: nothing is shared
-        return "-"
-    task_run = getattr(ctx, "task_run", None)
-    if task_run is not None:
-        return str(task_run.flow_run_id)
-    flow_run = getattr(ctx, "flow_run", None)
-    return str(flow_run.id) if flow_run is not None else "-"
-
-
 def load_trial(home: str, trial_id: str) -> TrialData:
-    """The trial from the store, read once per flow run (see :func:`trial_scope`)."""
-    key = (_flow_run_key(), str(home), trial_id)
-    with _TRIALS_LOCK:
-        found = _TRIALS.get(key)
-    if found is None:
-        found = open_store(home).load_trial(trial_id)
-        with _TRIALS_LOCK:
-            _TRIALS[key] = found
-    return found
-
-
-def _remember(home: str, name: tuple, value) -> None:
-    with _TRIALS_LOCK:
-        _TRIALS[(_flow_run_key(), str(home)) + name] = value
-
-
-def _recall(home: str, name: tuple):
-    with _TRIALS_LOCK:
-        return _TRIALS.get((_flow_run_key(), str(home)) + name)
-
-
-@contextlib.contextmanager
-def trial_scope():
-    """Within a flow: free the trials the flow run's tasks read when the run ends."""
-    run_key = _flow_run_key()
-    try:
-        yield
-    finally:
-        with _TRIALS_LOCK:
-            for key in [k for k in _TRIALS if k[0] == run_key]:
-                del _TRIALS[key]
+    """The trial from the store."""
+    return open_store(home).load_trial(trial_id)
 
 
 # --------------------------------------------------------------------------------------------
@@ -149,29 +85,17 @@ def record_refusal(home: str, run_id: str, step: str, inputs: dict, error: BaseE
                                      duration_s)
 
 
-def _settings_dict(settings: CalibrationSettings) -> dict:
-    return settings.to_dict()
-
-
-@dataclass(frozen=True)
-class BackstepSummary:
-    """What later steps need of the back-stepping: the mid-run reference and the result."""
-
-    reference: ReferenceField
-    result: BackstepResult
-
-
 # --------------------------------------------------------------------------------------------
 # The tasks
 
 
 @task(name="resolve_trials", **TASK_OPTIONS)
 def resolve_trials_task(home: str, vehicle_id: str, calibration: str | None = None, out_and_back: str | None = None,
-                        validation: str | None = None) -> dict[str, str]:
-    """The trials to use (:func:`pipelines.runs.resolve_trials`)."""
-    chosen = resolve_trials(open_store(home), vehicle_id, calibration, out_and_back, validation)
-    get_run_logger().info("trials: %s", ", ".join(f"{k}={v}" for k, v in chosen.items()))
-    return chosen
+                        validation: str | None = None, tolerance_nT: float | None = None) -> RunInputs:
+    """The run's inputs: its trials (:func:`pipelines.runs.resolve_trials`), settings and models."""
+    inputs = RunInputs.resolve(open_store(home), vehicle_id, calibration, out_and_back, validation, tolerance_nT)
+    get_run_logger().info("trials: %s", ", ".join(f"{k}={v}" for k, v in inputs.trials.items()))
+    return inputs
 
 
 @task(name="start_run", **TASK_OPTIONS)
@@ -195,175 +119,100 @@ def start_run_task(home: str, vehicle_id: str, trials: dict, key: str, parameter
     return {"run_id": run_id}
 
 
-@task(name="sphere_fit", **TASK_OPTIONS)
-def sphere_fit_task(home: str, run_id: str, trial_id: str, settings: CalibrationSettings) -> SphereStep:
-    """Step 1: the spherical fit on the spin test (SPEC §4)."""
-    inputs = {"trial_id": trial_id, "min_excitation": settings.min_excitation}
-    with timed_step("sphere_fit", f"spin test {trial_id}") as clock:
-        spin = load_trial(home, trial_id)
-        try:
-            step = run_sphere_step(spin, settings)
-        except CalibrationError as e:
-            record_refusal(home, run_id, "sphere_fit", inputs, e, _elapsed(clock))
-            raise
-        open_store(home).record_run_step(run_id, "sphere_fit", dict(inputs, n_samples=spin.n_samples),
-                                         step.to_dict(), _elapsed(clock))
-    return step
+@task(name="load_trials", **TASK_OPTIONS)
+def load_trials_task(home: str, trials: dict) -> MethodState:
+    """The run's trials read from the store once: the state the first step starts from."""
+    store = open_store(home)
+    validation = trials.get("validation")
+    return MethodState(MethodTrials(store.load_trial(trials["calibration"]), store.load_trial(trials["out_and_back"]),
+                                    None if validation is None else store.load_trial(validation)))
 
 
-@task(name="backstep", **TASK_OPTIONS)
-def backstep_task(home: str, run_id: str, trial_id: str, bias: tuple, scale: tuple,
-                  settings: CalibrationSettings) -> BackstepSummary:
-    """Step 2: back-stepping on the out-and-back run until the return-leg step is within the
-    tolerance (SPEC §6); every pass is recorded."""
-    inputs = {"trial_id": trial_id, "bias": list(bias), "scale": list(scale), "tolerance_nT": settings.tolerance_nT,
-              "max_passes": settings.max_passes}
-    with timed_step("backstep", f"out-and-back {trial_id}, tolerance {settings.tolerance_nT:g} nT") as clock:
-        run = load_trial(home, trial_id)
+@task(name="step", **TASK_OPTIONS)
+def run_step_task(home: str, run_id: str, step: Step, state: MethodState, settings: MethodSettings) -> MethodState:
+    """One step of the method on the state the step before returned; its inputs and outputs are
+    recorded under its name (a refusal as ``{"error", "error_type"}``) and it logs what it found."""
+    inputs = step.inputs(state, settings)
+    with timed_step(step.name, _STEP_DETAILS.get(step.name, _no_detail)(state, settings)) as clock:
         try:
-            step = run_backstep_step(run, bias, scale, settings)
+            state = step.run(state, settings)
         except CalibrationError as e:
-            record_refusal(home, run_id, "backstep", inputs, e, _elapsed(clock))
+            record_refusal(home, run_id, step.name, inputs, e, _elapsed(clock))
             raise
-        _remember(home, ("track", trial_id), step.track)
+        outputs = step.outputs(state)
         store = open_store(home)
-        record = step.to_dict()
-        store.record_backstep_passes(run_id, record["result"]["passes"])
-        store.record_run_step(run_id, "backstep", dict(inputs, n_samples=run.n_samples), record, _elapsed(clock))
-        result = step.result
-        for p in result.passes:  # one line per pass: the return-leg step it left [nT]
-            get_run_logger().info("backstep: pass %d: step %.1f nT%s", p.index, p.step_nT,
-                                  " (starting coefficients)" if p.index == 0 else "")
-        get_run_logger().info("backstep: %d pass(es), final step %.1f nT, %s", len(result.passes) - 1,
-                              result.final_step_nT, "converged" if result.converged else "NOT converged")
-    return BackstepSummary(step.reference, step.result)
+        if step.name == "backstep":
+            store.record_backstep_passes(run_id, outputs["result"]["passes"])
+        store.record_run_step(run_id, step.name, inputs, outputs, _elapsed(clock))
+    _STEP_LOGS.get(step.name, _no_log)(state)
+    return state
 
 
-@task(name="swing_fit", **TASK_OPTIONS)
-def swing_task(home: str, run_id: str, trial_id: str, bias: tuple, scale: tuple,
-               settings: CalibrationSettings) -> SwingFit:
-    """Step 3: the swinging fit of the heading error against GPS course (SPEC §7)."""
-    inputs = {"trial_id": trial_id, "bias": list(bias), "scale": list(scale), "gps_delay_s": settings.gps_delay_s,
-              "estimate_gps_delay": settings.estimate_gps_delay}
-    with timed_step("swing_fit", f"surface running of {trial_id}") as clock:
-        trial = load_trial(home, trial_id)
-        try:
-            swing = run_swing_step(trial, bias, scale, settings)
-        except CalibrationError as e:
-            record_refusal(home, run_id, "swing_fit", inputs, e, _elapsed(clock))
-            raise
-        open_store(home).record_run_step(run_id, "swing_fit", inputs, swing.to_dict(), _elapsed(clock))
-    return swing
+def _no_detail(state: MethodState, settings: MethodSettings) -> str:
+    return ""
 
 
-def coefficients_of(backstep: BackstepSummary, swing: SwingFit) -> CoefficientSet:
-    return CoefficientSet(backstep.result.bias, backstep.result.scale, swing.terms, AXIS_ALIGNED, None,
-                          swing.gps_delay_s)
+def _no_log(state: MethodState) -> None:
+    pass
 
 
-@task(name="validation", **TASK_OPTIONS)
-def validate_task(home: str, run_id: str, trial_id: str, out_and_back_id: str, coefficients: CoefficientSet
-                  ) -> ValidationMetrics:
-    """Step 4: the final coefficients on the validation trial, or on the out-and-back run's own
-    surface segments when there is none (SPEC §8)."""
-    separate = trial_id != out_and_back_id
-    inputs = {"trial_id": trial_id, "separate": separate, "coefficients": coefficients.to_document_fields()}
-    with timed_step("validation", f"{'validation trial' if separate else 'out-and-back run itself'} {trial_id}") as clock:
-        trial = load_trial(home, trial_id)
-        track = None if separate else _recall(home, ("track", trial_id))
-        try:
-            metrics = validate(trial, coefficients, track)
-        except CalibrationError as e:
-            record_refusal(home, run_id, "validation", inputs, e, _elapsed(clock))
-            raise
-        open_store(home).record_run_step(run_id, "validation", inputs, metrics.to_dict(), _elapsed(clock))
-    return metrics
+_STEP_DETAILS = {
+    "sphere_fit": lambda s, _: f"spin test {s.trials.calibration.trial_id}",
+    "backstep": lambda s, c: f"out-and-back {s.trials.out_and_back.trial_id}, tolerance {c.calibration.tolerance_nT:g} nT",
+    "swing_fit": lambda s, _: f"surface running of {s.trials.out_and_back.trial_id}",
+    "validation": lambda s, _: (f"{'validation trial' if s.trials.validation_is_separate else 'out-and-back run itself'} "
+                                f"{s.trials.validation_target.trial_id}"),
+    "full_fit": lambda s, _: f"spin test {s.trials.calibration.trial_id} and out-and-back {s.trials.out_and_back.trial_id}",
+}
 
 
-@task(name="gates", **TASK_OPTIONS)
-def gates_task(home: str, run_id: str, sphere: SphereStep, backstep: BackstepSummary, swing: SwingFit,
-               validation: ValidationMetrics | None, validation_is_separate: bool,
-               settings: CalibrationSettings) -> tuple[GateResult, ...]:
-    """The quality gates (pass/fail with reasons) deciding whether the version is served."""
-    with timed_step("gates") as clock:
-        gates = tuple(evaluate_gates(sphere=sphere.fit, backstep=backstep.result, swing=swing, validation=validation,
-                                     validation_is_separate=validation_is_separate, settings=settings.gates))
-        open_store(home).record_run_step(run_id, "gates", {"settings": _settings_dict(settings)["gates"]},
-                                         [g.to_dict() for g in gates], _elapsed(clock))
-    failed = [g for g in gates if not g.passed]
-    logger = get_run_logger()
+def _log_backstep(state: MethodState) -> None:
+    result, logger = state.backstep.result, get_run_logger()
+    for p in result.passes:  # one line per pass: the return-leg step it left [nT]
+        logger.info("backstep: pass %d: step %.1f nT%s", p.index, p.step_nT, " (starting coefficients)" if p.index == 0 else "")
+    logger.info("backstep: %d pass(es), final step %.1f nT, %s", len(result.passes) - 1, result.final_step_nT,
+                "converged" if result.converged else "NOT converged")
+
+
+def _log_gates(state: MethodState) -> None:
+    failed, logger = [g for g in state.gates if not g.passed], get_run_logger()
     if failed:
-        logger.warning("gates: %d of %d failed: %s", len(failed), len(gates), "; ".join(f"{g.name}: {g.reason}" for g in failed))
+        logger.warning("gates: %d of %d failed: %s", len(failed), len(state.gates),
+                       "; ".join(f"{g.name}: {g.reason}" for g in failed))
     else:
-        logger.info("gates: all %d passed", len(gates))
-    return gates
+        logger.info("gates: all %d passed", len(state.gates))
 
 
-@task(name="full_fit", **TASK_OPTIONS)
-def full_fit_task(home: str, run_id: str, calibration_id: str, out_and_back_id: str, target_id: str,
-                  settings: CalibrationSettings) -> FullStep:
-    """The ``full`` model (issue 8): the joint fit of W and the biases on the spin test and the
-    out-and-back run, its validation and its gates. The fit decimates the trials itself and
-    reuses the back-stepping's IGRF track; a refusal is recorded and raised."""
-    separate = target_id != out_and_back_id
-    inputs = {"calibration": calibration_id, "out_and_back": out_and_back_id, "validation": target_id,
-              "separate": separate}
-    with timed_step("full_fit", f"spin test {calibration_id} and out-and-back {out_and_back_id}") as clock:
-        spin = load_trial(home, calibration_id)
-        run = load_trial(home, out_and_back_id)
-        validation = load_trial(home, target_id) if separate else None
-        try:
-            step = run_full_step(spin, run, validation, track=_recall(home, ("track", out_and_back_id)),
-                                 settings=settings)
-        except CalibrationError as e:
-            record_refusal(home, run_id, "full_fit", inputs, e, _elapsed(clock))
-            raise
-        open_store(home).record_run_step(run_id, "full_fit", inputs, step.to_dict(), _elapsed(clock))
-        failed = [g.name for g in step.gates if not g.passed]
-        get_run_logger().info("full_fit: %s after %d evaluations, validation heading RMS %.2f deg, gates %s",
-                              "converged" if step.fit.converged else "NOT converged", step.fit.nfev,
-                              step.validation.heading_rms_deg, "all passed" if not failed else "failed: " + ", ".join(failed))
-    return step
+def _log_full_fit(state: MethodState) -> None:
+    step = state.full
+    if step is None:
+        get_run_logger().warning("full_fit: refused: %s", state.full_error)
+        return
+    failed = [g.name for g in step.gates if not g.passed]
+    get_run_logger().info("full_fit: %s after %d evaluations, validation heading RMS %.2f deg, gates %s",
+                          "converged" if step.fit.converged else "NOT converged", step.fit.nfev,
+                          step.validation.heading_rms_deg, "all passed" if not failed else "failed: " + ", ".join(failed))
 
 
-@task(name="choose_model", **TASK_OPTIONS)
-def choose_model_task(home: str, run_id: str, target_id: str, out_and_back_id: str, paper_coefficients: CoefficientSet,
-                      paper_validation: ValidationMetrics | None, paper_gates: tuple[GateResult, ...],
-                      full: FullStep | None, full_error: str | None, models: str) -> ModelChoice:
-    """The model to publish (:func:`calibration.method.choose_model`), recorded with its reason."""
-    separate = target_id != out_and_back_id
-    inputs = {"models": models, "validation": target_id, "separate": separate}
-    with timed_step("choose_model") as clock:
-        target = load_trial(home, target_id) if full is not None else None
-        track = None if separate else _recall(home, ("track", target_id))
-        choice = choose_model(paper_coefficients=paper_coefficients, paper_validation=paper_validation,
-                              paper_gates=paper_gates, full=full, full_error=full_error, validation_target=target,
-                              track=track, models=models)
-        open_store(home).record_run_step(run_id, "choose_model", inputs, choice.to_dict(), _elapsed(clock))
-    get_run_logger().info("choose_model: %s — %s", choice.chosen, choice.reason)
-    return choice
+def _log_choice(state: MethodState) -> None:
+    get_run_logger().info("choose_model: %s — %s", state.choice.chosen, state.choice.reason)
+
+
+_STEP_LOGS = {"backstep": _log_backstep, "gates": _log_gates, "full_fit": _log_full_fit, "choose_model": _log_choice}
 
 
 @task(name="store_version", **TASK_OPTIONS)
 def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, input_key: str,
-                       sphere: SphereStep, backstep: BackstepSummary, swing: SwingFit,
-                       validation: ValidationMetrics | None, gates: tuple[GateResult, ...],
-                       full: FullStep | None = None, choice: ModelChoice | None = None) -> dict:
-    """A new coefficient version of the chosen model (the paper's without a ``choice``):
+                       state: MethodState) -> dict:
+    """A new coefficient version of the chosen model (:class:`calibration.method.BothResult`):
     published if every one of that model's gates passed, else rejected with the failed gates'
     reasons; the run is finished with its outcome."""
     with timed_step("coefficients") as clock:
-        if choice is not None and choice.chosen == FULL_MODEL:
-            coefficients, gates = full.coefficients, full.gates
-            quality = full_quality_section(full)
-        else:
-            coefficients = coefficients_of(backstep, swing)
-            quality = quality_section(sphere, backstep, swing, validation, gates)
-        if choice is not None:
-            quality["model_choice"] = choice.to_dict()
-        document = coefficient_document(vehicle_id=vehicle_id, coefficients=coefficients, reference=backstep.reference,
-                                        quality=quality, trials=trials,
-                                        raw_units=fitted_units(open_store(home), trials))
+        result = state.both_result()
+        coefficients, gates = result.coefficients, result.gates
+        document = result.document(vehicle_id=vehicle_id, trials=trials,
+                                   raw_units=fitted_units(open_store(home), trials))
+        quality = document["quality"]
         document["run_id"] = run_id
         passed = all(g.passed for g in gates)
         reasons = [f"{g.name}: {g.reason}" for g in gates if not g.passed]
@@ -377,7 +226,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
     get_run_logger().info("version %s of %s stored as %s", stored["version"], vehicle_id, stored["status"])
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": stored["status"],
             "reasons": reasons, "document": stored, "reused": False, "model": coefficients.model,
-            "passes": [p.to_dict() for p in backstep.result.passes]}
+            "passes": [p.to_dict() for p in state.backstep.result.passes]}
 
 
 @task(name="store_refusal", **TASK_OPTIONS)
@@ -413,6 +262,5 @@ def home_str(home) -> str:
     return str(resolve_home(home))
 
 
-__all__ = ["TASK_OPTIONS", "load_trial", "trial_scope", "resolve_trials_task", "sphere_fit_task",
-           "backstep_task", "swing_task", "validate_task", "gates_task", "full_fit_task", "choose_model_task", "store_version_task", "store_refusal_task",
-           "BackstepSummary", "coefficients_of", "home_str", "open_store", "start_run_task"]
+__all__ = ["TASK_OPTIONS", "load_trial", "resolve_trials_task", "load_trials_task", "run_step_task",
+           "store_version_task", "store_refusal_task", "home_str", "open_store", "start_run_task"]
