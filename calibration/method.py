@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from calibration import record as R
 from calibration.backstep import BackstepResult, BackstepSettings, backstep_corrections
 from calibration.coefficients import AXIS_ALIGNED, CoefficientSet
 from calibration.errors import CalibrationError, check_range
@@ -93,6 +94,7 @@ class CalibrationResult:
     validation_is_separate: bool
     gates: tuple[GateResult, ...]
     current: dict | None = None  # the current-compensation record (issue 16), None when not asked
+    state: "MethodState | None" = field(default=None, repr=False, compare=False)  # what the steps computed
 
     @property
     def passed(self) -> bool:
@@ -219,7 +221,7 @@ def calibrate(spin, out_and_back, validation_trial=None, settings: CalibrationSe
     CalibrationError (and its subtypes) when a step cannot be computed from the data.
     """
     method = MethodSettings(settings or CalibrationSettings(), AXIS_ALIGNED)
-    state = run_steps(PAPER_STEPS, MethodState(MethodTrials(spin, out_and_back, validation_trial)), method)
+    state = run_steps(PAPER_STEPS, MethodState(MethodTrials(spin, out_and_back, validation_trial), method), method)
     return state.paper_result()
 
 
@@ -453,6 +455,7 @@ class BothResult:
     full: FullStep | None
     full_error: str | None
     choice: ModelChoice
+    state: "MethodState | None" = field(default=None, repr=False, compare=False)  # what the steps computed
 
     @property
     def chosen(self) -> str:
@@ -506,7 +509,8 @@ def calibrate_both(spin, out_and_back, validation_trial=None, settings: Calibrat
     Raises CalibrationError when the paper's method cannot be computed from the data.
     """
     method = MethodSettings(settings or CalibrationSettings(), check_models(models), fit_settings)
-    state = run_steps(method_steps(method), MethodState(MethodTrials(spin, out_and_back, validation_trial)), method)
+    state = run_steps(method_steps(method), MethodState(MethodTrials(spin, out_and_back, validation_trial), method),
+                      method)
     return state.both_result()
 
 
@@ -561,6 +565,7 @@ class MethodState:
     """
 
     trials: MethodTrials
+    settings: MethodSettings = field(default_factory=MethodSettings)
     fitted: MethodTrials | None = None
     sphere: SphereStep | None = None
     current_comp: tuple = ()
@@ -582,11 +587,11 @@ class MethodState:
     def paper_result(self) -> CalibrationResult:
         """The paper's model as :func:`calibrate` returns it (after :data:`PAPER_STEPS`)."""
         return CalibrationResult(self.sphere, self.backstep, self.swing, self.coefficients, self.validation,
-                                 self.trials.validation_is_separate, self.gates, self.current)
+                                 self.trials.validation_is_separate, self.gates, self.current, self)
 
     def both_result(self) -> BothResult:
         """Both models and the choice, as :func:`calibrate_both` returns them (after every step)."""
-        return BothResult(self.paper_result(), self.full, self.full_error, self.choice)
+        return BothResult(self.paper_result(), self.full, self.full_error, self.choice, self)
 
 
 def sphere_step(state: MethodState, settings: MethodSettings) -> MethodState:
@@ -669,53 +674,76 @@ def choose_model_step(state: MethodState, settings: MethodSettings) -> MethodSta
 
 
 # What each step records: its inputs (known before it runs, so a refusal records them too) and
-# its outputs, as JSON-ready values under the names the run record has always used.
+# its outputs, as the typed records of calibration/record.py (read from the results' own
+# ``to_dict``, so a result that no longer fits its record type fails here, where it is made).
 
-def _sphere_inputs(state: MethodState, settings: MethodSettings) -> dict:
+def _sphere_inputs(state: MethodState, settings: MethodSettings) -> R.SphereInputs:
     spin = state.trials.calibration
-    return {"trial_id": spin.trial_id, "min_excitation": settings.calibration.min_excitation,
-            "n_samples": spin.n_samples}
+    return R.SphereInputs(spin.trial_id, float(settings.calibration.min_excitation), int(spin.n_samples))
 
 
-def _backstep_inputs(state: MethodState, settings: MethodSettings) -> dict:
-    run = state.trials.out_and_back
-    return {"trial_id": run.trial_id, "bias": list(state.sphere.fit.bias), "scale": list(state.sphere.fit.scale),
-            "tolerance_nT": settings.calibration.tolerance_nT, "max_passes": settings.calibration.max_passes,
-            "n_samples": run.n_samples}
+def _backstep_inputs(state: MethodState, settings: MethodSettings) -> R.BackstepInputs:
+    run, fit = state.trials.out_and_back, state.sphere.fit
+    return R.BackstepInputs(run.trial_id, tuple(map(float, fit.bias)), tuple(map(float, fit.scale)),
+                            float(settings.calibration.tolerance_nT), int(settings.calibration.max_passes),
+                            int(run.n_samples))
 
 
-def _swing_inputs(state: MethodState, settings: MethodSettings) -> dict:
+def _swing_inputs(state: MethodState, settings: MethodSettings) -> R.SwingInputs:
     back = state.backstep.result
-    return {"trial_id": state.trials.out_and_back.trial_id, "bias": list(back.bias), "scale": list(back.scale),
-            "gps_delay_s": settings.calibration.gps_delay_s,
-            "estimate_gps_delay": settings.calibration.estimate_gps_delay}
+    return R.SwingInputs(state.trials.out_and_back.trial_id, tuple(map(float, back.bias)),
+                         tuple(map(float, back.scale)), float(settings.calibration.gps_delay_s),
+                         bool(settings.calibration.estimate_gps_delay))
 
 
-def _validation_inputs(state: MethodState, settings: MethodSettings) -> dict:
-    return {"trial_id": state.trials.validation_target.trial_id, "separate": state.trials.validation_is_separate,
-            "coefficients": paper_coefficients(state).to_document_fields()}
+def _validation_inputs(state: MethodState, settings: MethodSettings) -> R.ValidationInputs:
+    return R.ValidationInputs(state.trials.validation_target.trial_id, state.trials.validation_is_separate,
+                              R.read_as(R.CoefficientsRecord, paper_coefficients(state).to_document_fields()))
 
 
-def _gates_inputs(state: MethodState, settings: MethodSettings) -> dict:
-    return {"settings": settings.calibration.to_dict()["gates"]}
+def _gates_inputs(state: MethodState, settings: MethodSettings) -> R.GatesInputs:
+    return R.GatesInputs(settings.calibration.gates)
 
 
-def _full_inputs(state: MethodState, settings: MethodSettings) -> dict:
+def _full_inputs(state: MethodState, settings: MethodSettings) -> R.FullInputs:
     t = state.trials
-    return {"calibration": t.calibration.trial_id, "out_and_back": t.out_and_back.trial_id,
-            "validation": t.validation_target.trial_id, "separate": t.validation_is_separate}
+    return R.FullInputs(t.calibration.trial_id, t.out_and_back.trial_id, t.validation_target.trial_id,
+                        t.validation_is_separate)
 
 
-def _choose_inputs(state: MethodState, settings: MethodSettings) -> dict:
+def _choose_inputs(state: MethodState, settings: MethodSettings) -> R.ChoiceInputs:
     t = state.trials
-    return {"models": settings.models, "validation": t.validation_target.trial_id,
-            "separate": t.validation_is_separate}
+    return R.ChoiceInputs(settings.models, t.validation_target.trial_id, t.validation_is_separate)
 
 
-def _full_outputs(state: MethodState) -> dict:
+def _sphere_outputs(state: MethodState) -> R.SphereOutputs:
+    return R.read_as(R.SphereOutputs, state.sphere.to_dict(), "sphere_fit")
+
+
+def _backstep_outputs(state: MethodState) -> R.BackstepOutputs:
+    return R.read_as(R.BackstepOutputs, state.backstep.to_dict(), "backstep")
+
+
+def _swing_outputs(state: MethodState) -> R.SwingRecord:
+    return R.read_as(R.SwingRecord, state.swing.to_dict(), "swing_fit")
+
+
+def _validation_outputs(state: MethodState) -> R.ValidationRecord:
+    return R.read_as(R.ValidationRecord, state.validation.to_dict(), "validation")
+
+
+def _gates_outputs(state: MethodState) -> tuple[GateResult, ...]:
+    return tuple(state.gates)
+
+
+def _full_outputs(state: MethodState) -> R.FullOutputs | R.StepRefusal:
     if state.full is None:
-        return {"error": state.full_refusal[1], "error_type": state.full_refusal[0]}
-    return state.full.to_dict()
+        return R.StepRefusal(state.full_refusal[1], state.full_refusal[0])
+    return R.read_as(R.FullOutputs, state.full.to_dict(), "full_fit")
+
+
+def _choose_outputs(state: MethodState) -> R.ChoiceRecord:
+    return R.read_as(R.ChoiceRecord, state.choice.to_dict(), "choose_model")
 
 
 def _always(settings: MethodSettings) -> bool:
@@ -731,8 +759,9 @@ class Step:
     """One named step of the method.
 
     run : (MethodState, MethodSettings) → MethodState, raising CalibrationError on a refusal
-    inputs : what the step is given, recorded before it runs → JSON-ready dict
-    outputs : what it computed, recorded after → JSON-ready dict or list
+    inputs : what the step is given, recorded before it runs → its calibration.record type
+    outputs : what it computed, recorded after → its calibration.record type
+        (:data:`calibration.record.STEP_TYPES`; :func:`calibration.record.record_json` for JSON)
     applies : whether the step runs under the given settings (the full fit not with
         ``models="axis-aligned"``)
     """
@@ -746,18 +775,17 @@ class Step:
 
 #: The paper's method (SPEC §4-8), in order.
 PAPER_STEPS = (
-    Step("sphere_fit", sphere_step, _sphere_inputs, lambda s: s.sphere.to_dict()),
-    Step("backstep", backstep_step, _backstep_inputs, lambda s: s.backstep.to_dict()),
-    Step("swing_fit", swing_step, _swing_inputs, lambda s: s.swing.to_dict()),
-    Step("validation", validation_step, _validation_inputs,
-         lambda s: None if s.validation is None else s.validation.to_dict()),
-    Step("gates", gates_step, _gates_inputs, lambda s: [g.to_dict() for g in s.gates]),
+    Step("sphere_fit", sphere_step, _sphere_inputs, _sphere_outputs),
+    Step("backstep", backstep_step, _backstep_inputs, _backstep_outputs),
+    Step("swing_fit", swing_step, _swing_inputs, _swing_outputs),
+    Step("validation", validation_step, _validation_inputs, _validation_outputs),
+    Step("gates", gates_step, _gates_inputs, _gates_outputs),
 )
 
 #: Every step of a calibration: the paper's method, the full model and the choice (issue 8).
 STEPS = PAPER_STEPS + (
     Step("full_fit", full_fit_step, _full_inputs, _full_outputs, _fits_full),
-    Step("choose_model", choose_model_step, _choose_inputs, lambda s: s.choice.to_dict()),
+    Step("choose_model", choose_model_step, _choose_inputs, _choose_outputs),
 )
 
 
@@ -774,3 +802,50 @@ def run_steps(steps, state: MethodState, settings: MethodSettings) -> MethodStat
     for step in steps:
         state = step.run(state, settings)
     return state
+
+
+# --------------------------------------------------------------------------------------------
+# The run record of a result (calibration/record.py): what the flow records, step by step
+# --------------------------------------------------------------------------------------------
+
+def recorded_steps(state: MethodState) -> tuple[Step, ...]:
+    """The steps that computed this state, in order."""
+    return tuple(s for s in method_steps(state.settings) if s.name in _COMPUTED and _COMPUTED[s.name](state))
+
+
+_COMPUTED = {"sphere_fit": lambda s: s.sphere is not None, "backstep": lambda s: s.backstep is not None,
+             "swing_fit": lambda s: s.swing is not None, "validation": lambda s: s.validation is not None,
+             "gates": lambda s: s.sphere is not None and s.validation is not None,
+             "full_fit": lambda s: s.full is not None or s.full_refusal is not None,
+             "choose_model": lambda s: s.choice is not None}
+
+
+def settings_record(settings: CalibrationSettings) -> R.SettingsRecord:
+    return R.read_as(R.SettingsRecord, settings.to_dict(), "settings")
+
+
+def run_record(result, *, vehicle_id: str, run_id: str = "local", created_at: str | None = None,
+               input_key: str | None = None, version: int | None = None) -> R.RunRecord:
+    """The run record of a :class:`CalibrationResult` or :class:`BothResult` computed by the
+    steps — the same steps, inputs and outputs the flow records, then the ``coefficients``
+    step — with the status the store would give it (``succeeded`` or ``rejected``)."""
+    state = result.state
+    if state is None:
+        raise R.RecordError("run record: the result was not computed by the method's steps (no state)")
+    settings = state.settings
+    steps = [R.StepRecord(s.name, s.inputs(state, settings), s.outputs(state), seq=i + 1, duration_s=None)
+             for i, s in enumerate(recorded_steps(state))]
+    t = state.trials
+    trials = R.TrialIds(t.calibration.trial_id, t.out_and_back.trial_id,
+                        None if t.validation is None else t.validation.trial_id)
+    coefficients = R.read_as(R.CoefficientsRecord, result.coefficients.to_document_fields(), "coefficients")
+    steps.append(R.StepRecord("coefficients", R.CoefficientsInputs(trials), coefficients, seq=len(steps) + 1))
+    quality = result.quality()
+    passed = all(g.passed for g in result.gates)
+    return R.RunRecord(
+        run_id=run_id, vehicle_id=vehicle_id, status="succeeded" if passed else "rejected",
+        inputs=R.RunInputsRecord(trials),
+        parameters=R.RunParameters(settings_record(settings.calibration), settings.models, input_key),
+        metrics=R.read_as(R.RunMetrics, quality, "metrics"), steps=tuple(steps),
+        passes=tuple(R.read_as(R.PassRecord, p.to_dict(), "passes") for p in state.backstep.result.passes),
+        gates=tuple(result.gates), error=None, version=version, created_at=created_at)

@@ -27,6 +27,7 @@ from prefect.cache_policies import NONE
 
 from calibration.errors import CalibrationError
 from calibration.method import MethodSettings, MethodState, MethodTrials, Step
+from calibration.record import record_json
 from calibration.trial import TrialData
 from pipelines.retry import RETRY_DELAYS_S, retry_condition
 from pipelines.runs import RunInputs
@@ -132,14 +133,14 @@ def load_trials_task(home: str, trials: dict) -> MethodState:
 def run_step_task(home: str, run_id: str, step: Step, state: MethodState, settings: MethodSettings) -> MethodState:
     """One step of the method on the state the step before returned; its inputs and outputs are
     recorded under its name (a refusal as ``{"error", "error_type"}``) and it logs what it found."""
-    inputs = step.inputs(state, settings)
+    inputs = record_json(step.inputs(state, settings))
     with timed_step(step.name, _STEP_DETAILS.get(step.name, _no_detail)(state, settings)) as clock:
         try:
             state = step.run(state, settings)
         except CalibrationError as e:
             record_refusal(home, run_id, step.name, inputs, e, _elapsed(clock))
             raise
-        outputs = step.outputs(state)
+        outputs = record_json(step.outputs(state))
         store = open_store(home)
         if step.name == "backstep":
             store.record_backstep_passes(run_id, outputs["result"]["passes"])

@@ -4,7 +4,7 @@ Every route declares its ``response_model`` from here, so nothing internal (a da
 token hash) can leak; lists come in one envelope, :class:`Page` ``{data, count}`` where
 ``count`` is the total number of matches (not the length of the page).
 
-May import: pydantic, calibration.trial (constants), the standard library.
+May import: pydantic, calibration.trial (constants), services.record_schemas, the standard library.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints
 
 from calibration.trial import TRIAL_KINDS
+from services.record_schemas import run_record_model
 
 T = TypeVar("T")
 
@@ -200,19 +201,9 @@ class RunPublic(_Out):
     finished_at: str | None = None
 
 
-class RunStepPublic(_Out):
-    seq: int
-    step: str
-    inputs: Any = None
-    outputs: Any = None
-    duration_s: float | None = None
-    recorded_at: str | None = None
-
-
-class RunDetailPublic(RunPublic):
-    steps: list[RunStepPublic] = Field(description="Every step of the run, in order")
-    passes: list[dict[str, Any]] = Field(description="Every back-stepping pass, in order")
-    gates: list[dict[str, Any]] = Field(description="Every quality gate with its outcome")
+#: A run in full (:class:`calibration.record.RunRecord`, every field typed, issue 14) with its headline.
+RunDetailPublic = run_record_model({"headline": (RunHeadlinePublic | None, Field(
+    None, description="The published model's validation figures first, the other model's beside them"))})
 
 
 class CalibrationCreate(_In):

@@ -47,6 +47,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from calibration.record import SCHEMA_VERSION as RECORD_SCHEMA_VERSION, RunRecord, read_run_record
 from calibration.trial import TRIAL_KINDS, TrialData
 from storage import _faults, leases
 from storage.catalog import Catalog, load_sql, migrate, transaction
@@ -691,8 +692,8 @@ class Store:
             self._ensure_vehicle(con, vehicle_id)
             con.execute("INSERT INTO calibration_runs (run_id, vehicle_id, status, inputs, parameters, created_at, "
                         "owner_host, owner_pid, lease_expires_at) VALUES (?, ?, 'running', ?, ?, ?, ?, ?, ?)",
-                        [run_id, vehicle_id, _dumps(inputs or {}), _dumps(parameters or {}), now, _HOST,
-                         os.getpid(), _lease_expiry(now)])
+                        [run_id, vehicle_id, _dumps(dict(inputs or {}, schema_version=RECORD_SCHEMA_VERSION)),
+                         _dumps(parameters or {}), now, _HOST, os.getpid(), _lease_expiry(now)])
         leases.HEARTBEAT.hold(self, run_id)
         return run_id
 
@@ -818,10 +819,19 @@ class Store:
         run["gates"] = [_loads(g[0]) for g in gates]
         return run
 
+    def get_run_record(self, run_id: str) -> RunRecord:
+        """A run as the typed :class:`calibration.record.RunRecord`, a record written by an earlier
+        schema version brought forward by its numbered upgrades (RecordError when it cannot be read)."""
+        return read_run_record(self.get_run(run_id))
+
     @staticmethod
     def _run_dict(row: dict) -> dict:
+        inputs = _loads(row["inputs"])
+        # The record's schema version is kept with the run's inputs; runs written before it have none (version 1).
+        version = inputs.pop("schema_version", None) if isinstance(inputs, dict) else None
         return {"run_id": row["run_id"], "vehicle_id": row["vehicle_id"], "status": row["status"],
-                "inputs": _loads(row["inputs"]), "parameters": _loads(row["parameters"]),
+                **({} if version is None else {"schema_version": version}),
+                "inputs": inputs, "parameters": _loads(row["parameters"]),
                 "metrics": _loads(row["metrics"]), "error": row["error"], "version": row["version"],
                 "created_at": _iso(row["created_at"]), "finished_at": _iso(row["finished_at"])}
 

@@ -9,6 +9,7 @@ from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
 
 from calibration.headline import headline_from_quality
+from calibration.record import RecordError, record_json
 from services.api._common import AUTH, problems
 from services.deps import Engineer, Limit, Offset, RunId, Since, Store, Until, VehicleId
 from services.errors import Problem
@@ -58,8 +59,13 @@ def list_vehicle_runs(vehicle_id: VehicleId, _e: Engineer, store: Store, status:
 @router.get("/calibrations/{run_id}", response_model=RunDetailPublic, responses=problems(*AUTH, 404, 422),
             summary="A calibration run in full")
 def get_run(run_id: RunId, _e: Engineer, store: Store):
-    """The run with its steps, every back-stepping pass and every gate."""
-    return _public(store, store.get_run(run_id))
+    """The run with its steps, every back-stepping pass and every gate (the typed run record;
+    a record of an earlier schema version is served upgraded to the current one)."""
+    try:
+        record = store.get_run_record(run_id)
+    except RecordError as e:
+        raise Problem(500, f"calibration run {run_id} has a record this server cannot read: {e}") from None
+    return _public(store, record_json(record))
 
 
 @router.post("/vehicles/{vehicle_id}/calibrations", response_model=CalibrationAccepted, status_code=202,

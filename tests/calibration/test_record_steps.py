@@ -7,6 +7,7 @@ import pytest
 
 from calibration.method import (PAPER_STEPS, STEPS, MethodSettings, MethodState, MethodTrials, calibrate,
                                 calibrate_both, method_steps, run_steps)
+from calibration.record import record_json
 from calibration.simulate import simulate_fleet_vehicle
 
 
@@ -43,7 +44,7 @@ def test_each_step_records_json_ready_inputs_and_outputs(trials):
     for step in STEPS:
         inputs = step.inputs(state, settings)
         state = step.run(state, settings)
-        json.dumps({"inputs": inputs, "outputs": step.outputs(state)}, allow_nan=True)
+        json.dumps({"inputs": record_json(inputs), "outputs": record_json(step.outputs(state))}, allow_nan=False)
     both = calibrate_both(spin, run, validation)
     assert state.choice.chosen == both.chosen and state.choice.reason == both.choice.reason
-    assert step.outputs(state) == both.choice.to_dict()
+    assert record_json(step.outputs(state)) == both.choice.to_dict()

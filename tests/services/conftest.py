@@ -25,6 +25,8 @@ REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from calibration.method import run_record  # noqa: E402
+from calibration.record import record_json  # noqa: E402
 from storage import Store  # noqa: E402
 
 
@@ -76,17 +78,18 @@ def seed_store(home: Path, trial_files: dict) -> Seed:
         seed.trial_ids[kind] = rec.trial_id
     result = trial_files["result"]
     doc = result.document(vehicle_id="AUV-01", trials=dict(seed.trial_ids))
-    run_id = store.create_run("AUV-01", inputs={"trials": dict(seed.trial_ids)}, parameters={"tolerance_nT": 20.0})
-    for step, outputs in result.to_record().items():
-        store.record_run_step(run_id, step, {}, {step: outputs} if isinstance(outputs, list) else outputs or {}, 0.1)
-    passes = result.to_record()["backstep"].get("passes", []) if isinstance(result.to_record()["backstep"], dict) else []
-    store.record_backstep_passes(run_id, passes)
+    record = run_record(result, vehicle_id="AUV-01")  # the steps as the flow records them
+    run_id = store.create_run("AUV-01", inputs={"trials": dict(seed.trial_ids)},
+                              parameters=record_json(record.parameters))
+    for step in record.steps:
+        store.record_run_step(run_id, step.step, record_json(step.inputs), record_json(step.outputs), 0.1)
+    store.record_backstep_passes(run_id, record_json(record.passes))
     store.add_version("AUV-01", dict(doc, bias=[b + 1.0 for b in doc["bias"]]), status="published")   # v1
     v2 = store.add_version("AUV-01", doc, status="published", run_id=run_id)                             # v2
     store.add_version("AUV-01", dict(doc, bias=[b - 1.0 for b in doc["bias"]]), status="rejected",
                       reasons=["heading RMS 2.4 deg > 2.0 deg"])                                         # v3
-    store.finish_run(run_id, "succeeded", metrics={"heading_rms_deg": 0.5},
-                     gates=[g for g in result.to_record()["gates"]], version=v2["version"])
+    store.finish_run(run_id, "succeeded", metrics=record_json(record.metrics), gates=record_json(record.gates),
+                     version=v2["version"])
     store.add_version("AUV-02", dict(doc, vehicle_id="AUV-02"), status="published")
     seed.run_id = run_id
     for name, role, vehicle in (("admin", "admin", None), ("engineer", "engineer", None),

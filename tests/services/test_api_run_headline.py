@@ -18,7 +18,8 @@ def test_run_summary_headline_is_the_published_model(fresh, fresh_client):
     # The metrics as pipelines.tasks.store_version_task records them: the published model's quality.
     quality = {"model": "full", "validation_heading_rms_deg": 0.36, "validation_heading_max_deg": 1.2,
                "validation_total_rms_nT": 15.0, "gates_passed": True, "model_choice": _choice("full")}
-    store.finish_run(run_id, "succeeded", metrics=quality, gates=[{"name": "validation_heading_rms", "passed": True}])
+    store.finish_run(run_id, "succeeded", metrics=quality, gates=[{"name": "validation_heading_rms", "passed": True,
+                                                                   "value": 0.36, "threshold": 2.0, "reason": "within"}])
     for r in (fresh_client.get(f"/v1/calibrations/{run_id}", headers=fresh.auth("engineer")),
               fresh_client.get("/v1/calibrations?status=succeeded", headers=fresh.auth("engineer"))):
         assert r.status_code == 200, r.text
