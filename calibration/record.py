@@ -729,8 +729,13 @@ def upgrade_v1_to_v2(run: dict) -> dict:
     and records made in a process (reports of a local result) had no step inputs.
     """
     run = dict(run)
+    if not isinstance(run.get("steps") or [], list):
+        return dict(run, schema_version=2)  # not a record of any version: the reader says why
     steps = []
     for entry in run.get("steps") or []:
+        if not isinstance(entry, dict):
+            steps.append(entry)
+            continue
         entry = dict(entry)
         outputs = entry.get("outputs")
         if entry.get("step") == "full_fit" and isinstance(outputs, dict) and isinstance(outputs.get("fit"), dict):
@@ -744,7 +749,8 @@ def upgrade_v1_to_v2(run: dict) -> dict:
             entry["outputs"] = dict(outputs, result=result)
         steps.append(entry)
     run["steps"] = steps
-    run["passes"] = [dict(p, notes=p.get("notes", [])) for p in run.get("passes") or []]
+    if isinstance(run.get("passes"), list):
+        run["passes"] = [dict(p, notes=p.get("notes", [])) if isinstance(p, dict) else p for p in run["passes"]]
     run["schema_version"] = 2
     return run
 
@@ -755,6 +761,8 @@ UPGRADES = {1: upgrade_v1_to_v2}
 
 def upgraded(run: dict) -> dict:
     """The run record (parsed JSON) brought to :data:`SCHEMA_VERSION` by the numbered upgrades."""
+    if not isinstance(run, dict):
+        _fail("run", f"is {type(run).__name__}, not an object")
     version = run.get("schema_version", 1)
     if not isinstance(version, int) or not 1 <= version <= SCHEMA_VERSION:
         _fail("schema_version", f"is {version!r}; this code reads versions 1 to {SCHEMA_VERSION}")
@@ -766,10 +774,15 @@ def upgraded(run: dict) -> dict:
 
 def read_run_record(run: dict) -> RunRecord:
     """A run record as the store returns it (parsed JSON, any version) read as :class:`RunRecord`."""
+    if not isinstance(run, dict):
+        _fail("run", f"is {type(run).__name__}, not an object")
     run = upgraded(run)
+    entries = run.get("steps") or []
+    if not isinstance(entries, list) or not all(isinstance(s, dict) for s in entries):
+        _fail("run.steps", "is not a list of step objects")
     steps = tuple(step_record(s.get("step"), s.get("inputs"), s.get("outputs"), seq=s.get("seq"),
                               duration_s=s.get("duration_s"), recorded_at=s.get("recorded_at"))
-                  for s in run.get("steps") or [])
+                  for s in entries)
     envelope = {k: v for k, v in run.items() if k not in ("steps", "headline")}
     record = read_as(RunRecord, dict(envelope, steps=[]), "run")
     return dataclasses.replace(record, steps=steps)

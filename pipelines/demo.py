@@ -68,29 +68,22 @@ def write_reports(home: Path, store) -> list[str]:
     """Run, history and fleet reports under <home>/reports/ (nothing when reports is missing)."""
     try:
         from reports import write_report
-        from reports.run_report import run_report_html
     except ImportError:
         return []
+    from pipelines.report_sources import (fleet_report_html_from_store, history_report_html_from_store,
+                                          run_report_html_from_store)
     paths = []
     runs, _ = store.list_runs(limit=100)
     for run in runs:
         if run["status"] == "running":
             continue
-        from services.cli import run_report_for
-        paths.append(str(write_report(run_report_for(store, run["run_id"]),
+        paths.append(str(write_report(run_report_html_from_store(store, run["run_id"]),
                                       home / "reports" / f"run-{run['vehicle_id']}-{run['run_id']}.html")))
-    try:
-        from reports.fleet import fleet_report_html
-        paths.append(str(write_report(fleet_report_html(store.fleet_summary()), home / "reports" / "fleet.html")))
-        from reports.history import history_report_html
-        for v in store.list_vehicles():
-            vid = v["vehicle_id"]
-            drift, _ = store.list_drift_checks(vid, limit=1000)
-            paths.append(str(write_report(history_report_html(vid, store.list_versions(vid), drift, store.audit_log(vid)),
-                                          home / "reports" / f"history-{vid}.html")))
-    except ImportError:
-        pass
-    _ = run_report_html
+    paths.append(str(write_report(fleet_report_html_from_store(store), home / "reports" / "fleet.html")))
+    for v in store.list_vehicles():
+        vid = v["vehicle_id"]
+        paths.append(str(write_report(history_report_html_from_store(store, vid),
+                                      home / "reports" / f"history-{vid}.html")))
     return paths
 
 

@@ -25,6 +25,10 @@ from functools import cached_property
 import numpy as np
 
 from calibration.headline import headline_from_quality
+from calibration.method import run_record
+from calibration.record import RecordError, RunRecord, read_run_record, record_json, upgraded
+from calibration.sphere import MIN_EXCITATION, calibrated_field
+from calibration.swing import corrected_heading_rad, swing_correction_rad
 from reports import plotting as P
 from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fmt_time, kv_table, page, status_kind,
                            table, utc_now)
@@ -47,33 +51,15 @@ MODEL_NAMES = ("axis-aligned", "full")
 
 
 # ---------------------------------------------------------------------------------------------
-# The run record, read tolerantly
+# The run record, read typed (calibration/record.py)
 # ---------------------------------------------------------------------------------------------
 
-def _unwrap(entry, name):
-    """Step outputs from a step entry: ``{"outputs": x}`` or ``x``; ``{name: [...]}`` unwrapped."""
-    out = entry.get("outputs", entry) if isinstance(entry, dict) and "outputs" in entry else entry
-    if isinstance(out, dict) and len(out) == 1 and name in out:
-        out = out[name]
-    return out
-
-
 def run_steps(run: dict) -> dict:
-    """The run's step outputs by step name, from ``run["steps"]`` as a dict or as a list of
-    ``{"step", "outputs"}`` (a step recorded twice: the last one counts)."""
-    steps = (run or {}).get("steps") or {}
-    out = {}
-    if isinstance(steps, dict):
-        for name, entry in steps.items():
-            out[str(name)] = _unwrap(entry, name)
-    elif isinstance(steps, (list, tuple)):
-        for entry in steps:
-            if not isinstance(entry, dict):
-                continue
-            name = entry.get("step") or entry.get("name")
-            if name:
-                out[str(name)] = _unwrap(entry, name)
-    return out
+    """The run's step outputs (JSON) by step name, read through the typed record (a record of an
+    earlier schema version upgraded first; a step recorded twice: the last one counts).
+
+    Raises calibration.record.RecordError when the record does not fit its schema."""
+    return {s.step: record_json(s.outputs) for s in read_run_record(run).steps}
 
 
 def _d(v) -> dict:
@@ -97,9 +83,12 @@ class RunView:
     unreadable: dict = field(default_factory=dict)   # trial kind → why its data file cannot be read
     steps: dict = field(init=False)
 
+    record: RunRecord = field(init=False)
+
     def __post_init__(self):
-        self.run = dict(self.run or {})
-        self.steps = run_steps(self.run)
+        self.run = upgraded(dict(self.run or {}))
+        self.record = read_run_record(self.run)  # RecordError when it does not fit its schema
+        self.steps = {s.step: record_json(s.outputs) for s in self.record.steps}
 
     # -- identity ---------------------------------------------------------------------------
     @property
@@ -247,15 +236,25 @@ class RunView:
         return r if isinstance(r, dict) and finite(r.get("total_nT")) else None
 
     @property
+    def _settings(self):
+        p = self.record.parameters
+        return None if p is None else p.settings
+
+    @property
     def min_excitation(self) -> float:
-        v = _d(self.run.get("parameters")).get("min_excitation")
-        return float(v) if finite(v) else 0.15
+        """The run's smallest accepted excitation [-] (the sphere step's input, else its settings)."""
+        sphere = self.record.step("sphere_fit")
+        v = None if sphere is None else sphere.inputs.min_excitation
+        if not finite(v) and self._settings is not None:
+            v = self._settings.min_excitation
+        return float(v) if finite(v) else MIN_EXCITATION
 
     @property
     def tolerance_nT(self) -> float:
+        """The back-stepping tolerance [nT] (its result's, else the run's settings)."""
         v = _d(_d(self.backstep).get("result")).get("tolerance_nT")
-        if not finite(v):
-            v = _d(self.run.get("parameters")).get("tolerance_nT")
+        if not finite(v) and self._settings is not None:
+            v = self._settings.tolerance_nT
         return float(v) if finite(v) else 20.0
 
     @property
@@ -303,10 +302,8 @@ def swing_curve_deg(terms: dict, heading_deg) -> np.ndarray:
 
     terms : A..E [rad]; heading_deg : ψ_mag [deg].
     """
-    psi = np.radians(np.asarray(heading_deg, dtype=float))
-    c = [float(terms.get(k) or 0.0) for k in SWING_TERMS]
-    return np.degrees(c[0] + c[1] * np.sin(psi) + c[2] * np.cos(psi) + c[3] * np.sin(2 * psi)
-                      + c[4] * np.cos(2 * psi))  # (eq. 19)
+    terms = {k: float(terms.get(k) or 0.0) for k in SWING_TERMS}
+    return np.degrees(swing_correction_rad(np.radians(np.asarray(heading_deg, dtype=float)), terms))  # (eq. 19)
 
 
 def table2_rows(windows, reference: dict | None) -> tuple[list[str], list[list]]:
@@ -414,7 +411,7 @@ class TrialSeries:
         from calibration.frames import level_field_trig
         out = {}
         for label, (b, s) in self.stages.items():
-            h_b = (self.trial.mag - np.asarray(b)) / np.asarray(s)  # (eq. 18)
+            h_b = calibrated_field(self.trial.mag, b, s)  # (eq. 18)
             total = np.sqrt(np.einsum("ij,ij->i", h_b, h_b))
             lev = level_field_trig(h_b, *self._trig)  # (eq. 23), trigonometry computed once per trial
             del h_b
@@ -472,10 +469,11 @@ class TrialSeries:
         uall = np.flatnonzero(used)
 
         def headings(sel):
-            h_b = (tr.mag[sel] - np.asarray(b)) / np.asarray(s)
-            psi_mag = np.degrees(heading_mag_rad(h_b, np.radians(tr.roll_deg[sel]), np.radians(tr.pitch_deg[sel])))
-            psi = np.mod(psi_mag + (swing_curve_deg(self.terms, psi_mag) if self.terms else 0.0), 360.0)  # (eq. 31)
-            return psi_mag, psi
+            psi_mag_rad = heading_mag_rad(calibrated_field(tr.mag[sel], b, s), np.radians(tr.roll_deg[sel]),
+                                          np.radians(tr.pitch_deg[sel]))  # (eq. 18, 7-8)
+            terms = {k: float(self.terms.get(k) or 0.0) for k in SWING_TERMS} if self.terms else {}
+            psi = np.degrees(corrected_heading_rad(psi_mag_rad, terms))  # (eq. 31)
+            return np.degrees(psi_mag_rad), psi
 
         psi_mag_t, psi_t = headings(idx)
         psi_mag_u, psi_u = headings(uall)
@@ -500,7 +498,7 @@ class TrialSeries:
         if stage is None:
             return raw
         b, s = self.stages[stage]
-        return (raw - np.asarray(b)) / np.asarray(s)
+        return calibrated_field(raw, b, s)  # (eq. 18)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1418,16 +1416,22 @@ def run_report_html(run: dict, trials: dict, *, document: dict | None = None,
     ----------
     run : dict — the calibration-run record as the store returns it: ``run_id``,
         ``vehicle_id``, ``status``, ``created_at``, ``parameters``, ``inputs``, ``steps``
-        (a dict step name → ``{"outputs": ...}`` or a list of ``{"step", "outputs"}``, with
-        the outputs of :meth:`CalibrationResult.to_record`), ``metrics``, ``gates``,
-        ``version``, ``error``. Missing steps are tolerated; ``error`` is shown as the refusal.
+        (a list of ``{"step", "inputs", "outputs"}``), ``metrics``, ``gates``, ``version``,
+        ``error`` — read as :class:`calibration.record.RunRecord` (an earlier schema version
+        through its upgrade); a rejected run may lack later steps; ``error`` is shown as the
+        refusal. A record that does not fit its schema gives a page saying why.
     trials : dict — trial kind ("calibration", "out_and_back", "validation") → TrialData,
         for the time-series figures; a kind left out leaves its figures out.
     document : dict, optional — the SPEC §11 coefficient document of the version this run made.
     unreadable : dict, optional — trial kind → why that trial's stored file cannot be read; the
         verdict names each damaged file.
     """
-    view = RunView(run, document, dict(unreadable or {}))
+    try:
+        view = RunView(run, document, dict(unreadable or {}))
+    except RecordError as e:  # a record this code cannot read: say so, never a half-read report
+        rid = str((run or {}).get("run_id") or "(no run id)")
+        return page(f"Calibration run {rid}", f"<h1>Calibration run {esc(rid)}</h1>"
+                    f'<p class="note">This run record cannot be read: {esc(str(e))}</p>')
     figs = _figure_set(view, trials)
     fig = figure_renderer(figs)
 
@@ -1480,27 +1484,17 @@ def run_report_html(run: dict, trials: dict, *, document: dict | None = None,
 
 def run_record_from_result(result, trials: dict | None = None, *, vehicle_id: str, run_id: str = "local") -> dict:
     """A run record, shaped as the store returns it, from a :class:`CalibrationResult` (or a
-    :class:`calibration.method.BothResult`, whose ``full_fit`` and ``choose_model`` come along)."""
-    trials = trials or {}
-    record = result.to_record()
-    passed = all(g.passed for g in result.gates)
-    inputs = {}
-    for kind in TRIAL_KINDS:
-        t = _trial(trials, kind)
-        if t is not None:
-            inputs[kind] = t.trial_id
-    return {
-        "run_id": run_id, "vehicle_id": vehicle_id, "status": "succeeded" if passed else "rejected",
-        "created_at": utc_now().isoformat(), "parameters": {}, "inputs": inputs,
-        "steps": [{"step": name, "outputs": record[name]} for name in STEP_NAMES + ("full_fit", "choose_model")
-                  if name in record],
-        "metrics": result.quality(), "gates": record["gates"], "version": None, "error": None,
-    }
+    :class:`calibration.method.BothResult`, whose ``full_fit`` and ``choose_model`` come along):
+    :func:`calibration.method.run_record`, the producer the flow records through, as JSON.
+    ``trials`` is accepted for the callers' convenience; the record names the trials the result
+    was computed from."""
+    return record_json(run_record(result, vehicle_id=vehicle_id, run_id=run_id, created_at=utc_now().isoformat()))
 
 
 def run_report_from_result(result, trials: dict, *, vehicle_id: str, run_id: str = "local") -> str:
     """The run report of a :class:`CalibrationResult` computed in this process (tests, demo)."""
     run = run_record_from_result(result, trials, vehicle_id=vehicle_id, run_id=run_id)
-    document = result.document(vehicle_id=vehicle_id, trials=run["inputs"])
+    document = result.document(vehicle_id=vehicle_id,
+                               trials={k: v for k, v in run["inputs"]["trials"].items() if v is not None})
     document["status"] = "not stored"
     return run_report_html(run, trials, document=document)

@@ -316,29 +316,20 @@ def cmd_token(args, out: Out) -> int:
 
 def report_html(store, args) -> str:
     """The HTML of the report asked for (run, vehicle history or fleet)."""
+    from pipelines.report_sources import fleet_report_html_from_store, history_report_html_from_store
     if args.fleet:
-        from reports.fleet import fleet_report_html
-        return fleet_report_html(store.fleet_summary())
+        return fleet_report_html_from_store(store)
     if args.vehicle:
-        from reports.history import history_report_html
         cli_common.known_vehicle(store, args.vehicle)
-        drift, _ = store.list_drift_checks(args.vehicle, limit=1000)
-        return history_report_html(args.vehicle, store.list_versions(args.vehicle), drift,
-                                   store.audit_log(args.vehicle))
+        return history_report_html_from_store(store, args.vehicle)
     if not args.run_id:
         raise ValueError("name a run (magcal report RUN_ID), or give --vehicle ID or --fleet")
     return run_report_for(store, args.run_id)
 
 
 def run_report_for(store, run_id: str) -> str:
-    from reports.run_report import run_report_html
-    from services.report_inputs import load_run_trials
-    run = store.get_run(run_id)
-    trials, unreadable = load_run_trials(store, run)  # a damaged trial file is named in the report
-    document = None
-    if run.get("version") is not None:
-        document = store.get_version(run["vehicle_id"], run["version"])
-    return run_report_html(run, trials, document=document, unreadable=unreadable)
+    from pipelines.report_sources import run_report_html_from_store  # never imports Prefect
+    return run_report_html_from_store(store, run_id)
 
 
 def cmd_report(args, out: Out) -> int:

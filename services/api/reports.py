@@ -15,11 +15,10 @@ from typing import Annotated
 from fastapi import APIRouter, Path
 from fastapi.responses import HTMLResponse, Response
 
+from pipelines.report_sources import history_report_args, load_run_trials, run_report_sources
 from services.api._common import AUTH, problems
 from services.deps import Engineer, RunId, Store, VehicleId
 from services.errors import Problem
-from services.report_inputs import load_run_trials
-from storage.redact import home_relative
 
 log = logging.getLogger("magcal.api")
 router = APIRouter(tags=["reports"])
@@ -37,28 +36,6 @@ def _reports(module: str, name: str):
         log.warning("reports.%s.%s is not available: %s", module, name, e)
         raise Problem(503, "this report is not available on this server (the reports component is not "
                            "installed)") from None
-
-
-def _run_trials(store, run: dict) -> dict:
-    """kind → TrialData of the trials a run used (as recorded in its inputs)."""
-    return load_run_trials(store, run)[0]
-
-
-def _render_run(render, store, run: dict, document) -> str:
-    """The run report, naming any trial whose data file cannot be read."""
-    trials, unreadable = load_run_trials(store, run)
-    if run.get("error"):  # runs recorded before the store made paths home-relative
-        run = dict(run, error=home_relative(run["error"], store.home))
-    return render(run, trials, document=document, unreadable=unreadable)
-
-
-def _run_document(store, run: dict):
-    if run.get("version") is None:
-        return None
-    try:
-        return store.get_version(run["vehicle_id"], run["version"])
-    except Exception:
-        return None
 
 
 _figure_cache: OrderedDict = OrderedDict()
@@ -81,9 +58,9 @@ def _cached(key, finished: bool, make):
 
 
 def _run_figures(store, run_id: str) -> dict[str, bytes]:
-    run = store.get_run(run_id)
-    return _cached(("figures", run_id, run.get("finished_at")), run.get("status") != "running",
-                   lambda: _reports("run_report", "run_figures")(run, _run_trials(store, run)))
+    s = run_report_sources(store, run_id, trials=False)  # the trials are read only to draw
+    return _cached(("figures", run_id, s.run.get("finished_at")), s.finished,
+                   lambda: _reports("run_report", "run_figures")(s.run, load_run_trials(store, s.run)[0]))
 
 
 def _png(figures: dict, name: str, what: str) -> Response:
@@ -96,12 +73,14 @@ def _png(figures: dict, name: str, what: str) -> Response:
 @router.get("/calibrations/{run_id}/report", response_class=HTMLResponse, responses={**_HTML,
             **problems(*AUTH, 404, 422, 503)}, summary="The run report (HTML)")
 def run_report(run_id: RunId, _e: Engineer, store: Store):
-    run = store.get_run(run_id)
-    document = _run_document(store, run)
+    s = run_report_sources(store, run_id, trials=False)  # the trials are read only to draw
     render = _reports("run_report", "run_report_html")
-    html = _cached(("html", run_id, run.get("finished_at"), (document or {}).get("status")),
-                   run.get("status") != "running",
-                   lambda: _render_run(render, store, run, document))
+
+    def make() -> str:
+        trials, unreadable = load_run_trials(store, s.run)  # a damaged trial file is named in the report
+        return render(s.run, trials, document=s.document, unreadable=unreadable)
+
+    html = _cached(("html", run_id, s.run.get("finished_at"), (s.document or {}).get("status")), s.finished, make)
     return HTMLResponse(html)
 
 
@@ -111,22 +90,16 @@ def run_report_figure(run_id: RunId, name: FigureName, _e: Engineer, store: Stor
     return _png(_run_figures(store, run_id), name, f"run {run_id}")
 
 
-def _history_args(store, vehicle_id: str):
-    versions = store.list_versions(vehicle_id)
-    drift, _ = store.list_drift_checks(vehicle_id, limit=10_000)
-    return vehicle_id, versions, drift, store.audit_log(vehicle_id)
-
-
 @router.get("/vehicles/{vehicle_id}/history/report", response_class=HTMLResponse,
             responses={**_HTML, **problems(*AUTH, 422, 503)}, summary="A vehicle's history report (HTML)")
 def history_report(vehicle_id: VehicleId, _e: Engineer, store: Store):
-    return HTMLResponse(_reports("history", "history_report_html")(*_history_args(store, vehicle_id)))
+    return HTMLResponse(_reports("history", "history_report_html")(*history_report_args(store, vehicle_id)))
 
 
 @router.get("/vehicles/{vehicle_id}/history/report/figures/{name}.png", response_class=Response,
             responses={**_PNG, **problems(*AUTH, 404, 422, 503)}, summary="One figure of the history report")
 def history_report_figure(vehicle_id: VehicleId, name: FigureName, _e: Engineer, store: Store):
-    figures = _reports("history", "history_figures")(*_history_args(store, vehicle_id))
+    figures = _reports("history", "history_figures")(*history_report_args(store, vehicle_id))
     return _png(figures, name, f"the history of {vehicle_id}")
 
 

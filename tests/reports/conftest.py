@@ -25,7 +25,7 @@ def steel_run(steel_hull):
 
     result, trials = steel_hull
     run = run_record_from_result(result, trials, vehicle_id="AUV-02", run_id="run_0123456789abcdef")
-    document = result.document(vehicle_id="AUV-02", trials=run["inputs"])
+    document = result.document(vehicle_id="AUV-02", trials=run["inputs"]["trials"])
     document.update(version=7, status="rejected")
     html = run_report_html(run, trials, document=document)
     return run, trials, html
@@ -43,8 +43,8 @@ def refused_run():
     with pytest.raises(InsufficientExcitationError) as info:
         run_sphere_step(spin)
     run = {"run_id": "run_refused", "vehicle_id": "AUV-09", "status": "rejected",
-           "created_at": "2026-12-14T10:00:00Z", "parameters": {"tolerance_nT": 20.0},
-           "inputs": {"calibration": spin.trial_id}, "steps": [], "metrics": {}, "gates": [],
+           "created_at": "2026-12-14T10:00:00Z", "parameters": {"settings": {"tolerance_nT": 20.0}},
+           "inputs": {"trials": {"calibration": spin.trial_id}}, "steps": [], "metrics": {}, "gates": [],
            "error": f"InsufficientExcitationError: {info.value}", "version": None}
     return run, {"calibration": spin}, run_report_html(run, {"calibration": spin}), str(info.value)
 
@@ -58,6 +58,6 @@ def both_run(steel_hull):
     _, trials = steel_hull
     both = calibrate_both(trials["calibration"], trials["out_and_back"], trials["validation"])
     run = run_record_from_result(both, trials, vehicle_id="AUV-02", run_id="run_both")
-    document = both.document(vehicle_id="AUV-02", trials=run["inputs"])
+    document = both.document(vehicle_id="AUV-02", trials=run["inputs"]["trials"])
     document.update(version=8, status="published")
     return both, run, trials, run_report_html(run, trials, document=document)

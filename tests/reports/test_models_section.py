@@ -39,10 +39,12 @@ def test_refused_full_fit_and_runs_without_it(steel_run, both_run):
     _, run, trials, _ = both_run
     _, _, html = steel_run
     assert 'id="models"' not in html and "model_comparison" not in html
+    full_inputs = next(s["inputs"] for s in run["steps"] if s["step"] == "full_fit")
     steps = [dict(s) for s in run["steps"] if s["step"] != "full_fit"]
-    steps.append({"step": "full_fit", "outputs": {"error": "CalibrationError: singular W"}})
+    steps.append({"step": "full_fit", "inputs": full_inputs, "outputs": {"error": "CalibrationError: singular W"}})
     choice = next(s for s in steps if s["step"] == "choose_model")
-    choice["outputs"] = {"chosen": "axis-aligned", "reason": "the full fit was refused (singular W)"}
+    choice["outputs"] = {"chosen": "axis-aligned", "reason": "the full fit was refused (singular W)", "models": "both",
+                         "full_error": "CalibrationError: singular W"}
     refused = R.run_report_html(dict(run, steps=steps), trials)
     assert "The full fit was refused" in refused and "singular W" in refused
     assert "Calibration refused" not in refused

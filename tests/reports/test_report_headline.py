@@ -51,7 +51,7 @@ def test_headline_from_a_document(both_run):
 
 def test_history_and_fleet_pages_lead_with_the_published_model(both_run):
     both, run, _, _ = both_run
-    document = both.document(vehicle_id="AUV-02", trials=run["inputs"])
+    document = both.document(vehicle_id="AUV-02", trials=run["inputs"]["trials"])
     full, paper = both.choice.metrics["full"], both.choice.metrics["axis-aligned"]
     versions = [{"version": 1, "status": "published", "created_at": "2026-12-01T00:00:00Z", "document": document,
                  "run_id": "run_both", "reasons": []}]

@@ -68,15 +68,18 @@ def test_table2_rows_equal_the_windows(steel_hull):
     assert by_name["mean |H| [nT]"][-1] == sphere["reference"]["total_nT"]
 
 
-def test_steps_as_dict_or_list(steel_run):
+def test_steps_are_read_through_the_typed_record(steel_run):
+    """Issue 14: one shape (a list of steps), read typed; the old tolerated shapes are refused."""
+    from calibration.record import RecordError
     run, _, _ = steel_run
-    as_list = R.run_steps(run)
-    as_dict = R.run_steps(dict(run, steps={s["step"]: {"outputs": s["outputs"]} for s in run["steps"]}))
-    bare = R.run_steps(dict(run, steps={s["step"]: s["outputs"] for s in run["steps"]}))
-    assert set(as_list) == set(R.STEP_NAMES) == set(as_dict) == set(bare)
-    assert as_list["backstep"] == as_dict["backstep"] == bare["backstep"]
-    wrapped = R.run_steps({"steps": [{"step": "gates", "outputs": {"gates": [{"name": "g", "passed": True}]}}]})
-    assert wrapped["gates"] == [{"name": "g", "passed": True}]
+    steps = R.run_steps(run)
+    assert set(steps) == set(R.STEP_NAMES)
+    assert steps["backstep"] == next(s["outputs"] for s in run["steps"] if s["step"] == "backstep")
+    with pytest.raises(RecordError):
+        R.run_steps(dict(run, steps={s["step"]: {"outputs": s["outputs"]} for s in run["steps"]}))
+    wrapped = [dict(s, outputs={"gates": s["outputs"]}) if s["step"] == "gates" else s for s in run["steps"]]
+    with pytest.raises(RecordError, match=r"steps\.gates\.outputs"):
+        R.run_steps(dict(run, steps=wrapped))
 
 
 def test_report_has_every_section_and_valid_figures(steel_run):
@@ -134,11 +137,15 @@ def test_refused_run_shows_the_refusal(refused_run):
 def test_partial_and_hostile_records_render_escaped():
     html = R.run_report_html({"run_id": "<script>alert(1)</script>", "vehicle_id": "AUV\"&<b>",
                               "status": "failed", "error": "bad <input> & worse",
-                              "steps": {"sphere_fit": {"outputs": {"error": "<img src=x>"}}}}, {})
+                              "steps": [{"step": "sphere_fit", "inputs": {"trial_id": "t", "min_excitation": 0.15,
+                                                                          "n_samples": 0},
+                                         "outputs": {"error": "<img src=x>"}}]}, {})
     assert "<script>alert(1)</script>" not in html and "&lt;script&gt;" in html
     assert "<img src=x>" not in html and "bad &lt;input&gt; &amp; worse" in html
     assert "<img " not in html  # no trials, no figures
     assert R.run_report_html({}, {}).startswith("<!DOCTYPE html>")
+    unreadable = R.run_report_html({}, {})
+    assert "This run record cannot be read: run record: run: lacks the field" in unreadable and "run_id" in unreadable
 
 
 def test_run_report_from_result(steel_hull):

@@ -1,0 +1,113 @@
+"""The one store-to-report adapter (issue 14 item 4): what each report needs from the store.
+
+``magcal report`` (services/cli.py), the API (services/api/reports.py) and the demo
+(pipelines/demo.py) all build their reports through these functions, so they show the same
+runs, trials, versions, drift checks and audit entries, with the same limits.
+
+A trial whose Parquet file is damaged (truncated, overwritten, a bad footer) must not cost the
+engineer the report, nor be reported as "no coefficients were produced": the report names the
+damaged file (home-relative) and what to do.
+
+Never imports Prefect (``magcal report`` is a read-only command).
+May import: storage, reports, the standard library.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from dataclasses import dataclass, field
+
+from storage.redact import home_relative
+
+log = logging.getLogger("magcal.reports")
+
+_TRIAL_ID = re.compile(r"^t_[0-9a-f]{16}$")
+
+#: The most drift checks a vehicle's history report shows (newest first).
+HISTORY_DRIFT_LIMIT = 10_000
+
+
+def run_trial_ids(run: dict) -> dict[str, str]:
+    """kind → trial id of the trials a run used, as recorded in its inputs (``{"trials": {...}}``)."""
+    mapping = (run.get("inputs") or {}).get("trials") or {}
+    return {kind: tid for kind, tid in mapping.items() if isinstance(tid, str) and _TRIAL_ID.match(tid)}
+
+
+def load_run_trials(store, run: dict) -> tuple[dict, dict[str, str]]:
+    """(kind → TrialData, kind → why that trial cannot be read) for a run's trials.
+
+    The reasons carry the trial id and its data file relative to the store's home."""
+    trials, unreadable = {}, {}
+    for kind, trial_id in run_trial_ids(run).items():
+        try:
+            trials[kind] = store.load_trial(trial_id)
+        except Exception as e:  # a report of what exists beats no report
+            reason = home_relative(str(e), store.home)
+            log.warning("run %s: trial %s cannot be loaded for the report: %s", run.get("run_id"), trial_id, reason)
+            unreadable[kind] = reason
+    return trials, unreadable
+
+
+@dataclass
+class RunReportSources:
+    """A run's record (errors home-relative), its trials, which cannot be read, and its version."""
+
+    run: dict
+    trials: dict = field(default_factory=dict)
+    unreadable: dict = field(default_factory=dict)
+    document: dict | None = None
+
+    @property
+    def finished(self) -> bool:
+        return self.run.get("status") != "running"
+
+
+def run_report_sources(store, run_id: str, *, trials: bool = True) -> RunReportSources:
+    """What the run report of ``run_id`` is drawn from (``trials=False``: the record only)."""
+    run = store.get_run(run_id)
+    if run.get("error"):  # runs recorded before the store made paths home-relative
+        run = dict(run, error=home_relative(run["error"], store.home))
+    document = None
+    if run.get("version") is not None:
+        try:
+            document = store.get_version(run["vehicle_id"], run["version"])
+        except Exception:  # the report of a run whose version is gone still shows the run
+            document = None
+    loaded, unreadable = load_run_trials(store, run) if trials else ({}, {})
+    return RunReportSources(run, loaded, unreadable, document)
+
+
+def run_report_html_from_store(store, run_id: str) -> str:
+    """The run report (HTML) of a stored run."""
+    from reports.run_report import run_report_html  # the reports component may be absent on a server
+    s = run_report_sources(store, run_id)
+    return run_report_html(s.run, s.trials, document=s.document, unreadable=s.unreadable)
+
+
+def run_figures_from_store(store, run_id: str) -> dict[str, bytes]:
+    """The run report's figures (name → PNG) of a stored run."""
+    from reports.run_report import run_figures
+    s = run_report_sources(store, run_id)
+    return run_figures(s.run, s.trials)
+
+
+def history_report_args(store, vehicle_id: str) -> tuple:
+    """(vehicle_id, versions, drift checks, audit entries) for ``reports.history``."""
+    drift, _ = store.list_drift_checks(vehicle_id, limit=HISTORY_DRIFT_LIMIT)
+    return vehicle_id, store.list_versions(vehicle_id), drift, store.audit_log(vehicle_id)
+
+
+def history_report_html_from_store(store, vehicle_id: str) -> str:
+    from reports.history import history_report_html
+    return history_report_html(*history_report_args(store, vehicle_id))
+
+
+def fleet_report_html_from_store(store) -> str:
+    from reports.fleet import fleet_report_html
+    return fleet_report_html(store.fleet_summary())
+
+
+__all__ = ["RunReportSources", "run_report_sources", "run_report_html_from_store", "run_figures_from_store",
+           "history_report_args", "history_report_html_from_store", "fleet_report_html_from_store",
+           "load_run_trials", "run_trial_ids", "HISTORY_DRIFT_LIMIT"]
