@@ -105,16 +105,10 @@ class CalibrationResult:
         return [f"{g.name}: {g.reason}" for g in self.gates if not g.passed]
 
     def to_record(self) -> dict:
-        """Every step's outputs as JSON-ready dicts, keyed by the step names the pipeline records."""
-        return {
-            "sphere_fit": self.sphere.to_dict(),
-            "backstep": self.backstep.to_dict(),
-            "swing_fit": self.swing.to_dict(),
-            "validation": None if self.validation is None else self.validation.to_dict(),
-            "gates": [g.to_dict() for g in self.gates],
-            "coefficients": self.coefficients.to_document_fields(),
-            **({} if self.current is None else {"current_comp": self.current}),
-        }
+        """Every step's outputs as JSON, keyed by step name: those of :func:`run_record` (the
+        record the pipeline stores), and the current-compensation record when asked for."""
+        record = {s.step: R.record_json(s.outputs) for s in run_record(self, vehicle_id="-").steps}
+        return record if self.current is None else dict(record, current_comp=self.current)
 
     def quality(self) -> dict:
         q = quality_section(self.sphere, self.backstep, self.swing, self.validation, self.gates)
@@ -479,12 +473,10 @@ class BothResult:
         return q
 
     def to_record(self) -> dict:
-        """The paper's step outputs plus ``full_fit`` and ``choose_model``."""
-        record = self.paper.to_record()
-        record["full_fit"] = {"error": self.full_error} if self.full is None else self.full.to_dict()
-        record["choose_model"] = self.choice.to_dict()
-        record["coefficients"] = self.coefficients.to_document_fields()
-        return record
+        """The paper's step outputs plus ``full_fit`` and ``choose_model``, and the chosen
+        model's ``coefficients``: those of :func:`run_record`."""
+        record = {s.step: R.record_json(s.outputs) for s in run_record(self, vehicle_id="-").steps}
+        return record if self.paper.current is None else dict(record, current_comp=self.paper.current)
 
     def document(self, *, vehicle_id: str, trials: dict, raw_units: str | None = None) -> dict:
         """The chosen model's SPEC §11 document (without version, status, created_at)."""
@@ -833,8 +825,9 @@ def run_record(result, *, vehicle_id: str, run_id: str = "local", created_at: st
     if state is None:
         raise R.RecordError("run record: the result was not computed by the method's steps (no state)")
     settings = state.settings
+    paper_only = isinstance(result, CalibrationResult)
     steps = [R.StepRecord(s.name, s.inputs(state, settings), s.outputs(state), seq=i + 1, duration_s=None)
-             for i, s in enumerate(recorded_steps(state))]
+             for i, s in enumerate(x for x in recorded_steps(state) if not paper_only or x in PAPER_STEPS)]
     t = state.trials
     trials = R.TrialIds(t.calibration.trial_id, t.out_and_back.trial_id,
                         None if t.validation is None else t.validation.trial_id)

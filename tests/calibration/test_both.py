@@ -106,7 +106,9 @@ def test_full_fit_error_leaves_the_papers_model_alone(monkeypatch):
     assert both.full is None and both.chosen == AXIS_ALIGNED
     assert "do not determine" in both.full_error and "refused" in both.choice.reason
     assert both.coefficients == both.paper.coefficients
-    assert both.to_record()["full_fit"] == {"error": both.full_error}
+    assert both.to_record()["full_fit"] == {"error": "the trials do not determine the model",
+                                            "error_type": "CalibrationError"}
+    assert both.full_error == "CalibrationError: the trials do not determine the model"
     assert both.document(vehicle_id="AUV-01", trials={})["model"] == AXIS_ALIGNED
 
 
