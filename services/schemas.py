@@ -5,7 +5,7 @@ token hash) can leak; lists come in one envelope, :class:`Page` ``{data, count}`
 ``count`` is the total number of matches (not the length of the page).
 
 May import: pydantic, calibration.names and calibration.reasons, storage.names and storage.paths (constants),
-the standard library.
+services.record_schemas, the standard library.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstra
 
 from calibration.names import CALIBRATION_KINDS, TRIAL_KINDS
 from calibration.reasons import ReasonCode
+from services.record_schemas import run_record_model
 from storage import paths as _paths
 from storage.names import RUN_STATUSES, TOKEN_ROLES, VERSION_STATUSES
 
@@ -232,19 +233,9 @@ class RunPublic(_Out):
     finished_at: str | None = None
 
 
-class RunStepPublic(_Out):
-    seq: int
-    step: str
-    inputs: Any = None
-    outputs: Any = None
-    duration_s: float | None = None
-    recorded_at: str | None = None
-
-
-class RunDetailPublic(RunPublic):
-    steps: list[RunStepPublic] = Field(description="Every step of the run, in order")
-    passes: list[dict[str, Any]] = Field(description="Every back-stepping pass, in order")
-    gates: list[GatePublic] = Field(description="Every quality gate with its outcome")
+#: A run in full (:class:`calibration.record.RunRecord`, every field typed, issue 14) with its headline.
+RunDetailPublic = run_record_model({"headline": (RunHeadlinePublic | None, Field(
+    None, description="The published model's validation figures first, the other model's beside them"))})
 
 
 class CalibrationCreate(_In):
