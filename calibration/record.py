@@ -33,6 +33,7 @@ import numpy as np
 
 from calibration.errors import CalibrationError
 from calibration.gates import GateResult, GateSettings
+from calibration.reasons import Reason, upgrade_gates, upgrade_reasons
 
 #: The version of the record this code writes.
 SCHEMA_VERSION = 2
@@ -215,7 +216,7 @@ class BackstepResultRecord:
     scale: tuple[Num, ...]
     converged: bool
     plausible: bool
-    reasons: tuple[str, ...]
+    reasons: tuple[Reason, ...]
     tolerance_nT: Num
     final_step_nT: Num
     n_passes: int
@@ -726,11 +727,15 @@ def upgrade_v1_to_v2(run: dict) -> dict:
     Version 1 left out what version 2 always has: the ``current_comp`` and ``current_channels``
     of a full fit and the ``notes`` of a back-stepping pass written before the thruster-current
     compensation (issue 16); a validation step that could not be measured as ``null`` outputs;
-    and records made in a process (reports of a local result) had no step inputs.
+    and records made in a process (reports of a local result) had no step inputs. Its gates
+    (``threshold``, ``reason``) and back-stepping reasons (plain text) had no codes: they are read
+    through :func:`calibration.reasons.upgrade_gates` / ``upgrade_reasons`` (code ``legacy``).
     """
     run = dict(run)
     if not isinstance(run.get("steps") or [], list):
         return dict(run, schema_version=2)  # not a record of any version: the reader says why
+    # Gates and back-stepping reasons written before reasons had codes (calibration.reasons).
+    run = _with_gates_upgraded(run)
     steps = []
     for entry in run.get("steps") or []:
         if not isinstance(entry, dict):
@@ -746,13 +751,28 @@ def upgrade_v1_to_v2(run: dict) -> dict:
         if entry.get("step") == "backstep" and isinstance(outputs, dict) and isinstance(outputs.get("result"), dict):
             result = dict(outputs["result"])
             result["passes"] = [dict(p, notes=p.get("notes", [])) for p in result.get("passes") or []]
+            if isinstance(result.get("reasons"), list):
+                result["reasons"] = [r.to_dict() for r in upgrade_reasons(result["reasons"])]
             entry["outputs"] = dict(outputs, result=result)
+        if entry.get("step") == "gates" and isinstance(outputs, list):
+            entry["outputs"] = upgrade_gates(outputs)
         steps.append(entry)
     run["steps"] = steps
     if isinstance(run.get("passes"), list):
         run["passes"] = [dict(p, notes=p.get("notes", [])) if isinstance(p, dict) else p for p in run["passes"]]
     run["schema_version"] = 2
     return run
+
+
+def _with_gates_upgraded(value):
+    """``value`` with every list of gate outcomes under a ``gates`` key read through
+    :func:`calibration.reasons.upgrade_gates` (settings' ``gates`` are objects, not lists)."""
+    if isinstance(value, dict):
+        return {k: (upgrade_gates(v) if k == "gates" and isinstance(v, list) and all(isinstance(g, dict) for g in v)
+                    else _with_gates_upgraded(v)) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_with_gates_upgraded(v) for v in value]
+    return value
 
 
 #: ``UPGRADES[n]`` brings a record of version n to version n + 1.

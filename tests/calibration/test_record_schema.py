@@ -51,13 +51,16 @@ def test_the_upgrade_fills_what_older_version_1_records_lack(v1):
     del old["steps"][5]["outputs"]["fit"]["current_comp"], old["steps"][5]["outputs"]["fit"]["current_channels"]
     for p in old["steps"][1]["outputs"]["result"]["passes"] + old["passes"]:
         del p["notes"]
-    with pytest.raises(RecordError, match="lacks the field 'current_comp'"):
-        read_run_record(dict(old, schema_version=2))  # read as version 2 it does not fit...
+    # Read as version 2 it does not fit (its gates have no codes, its fit no current terms)...
+    with pytest.raises(RecordError, match="lacks the field 'current_comp'|has fields its schema does not: reason, threshold"):
+        read_run_record(dict(old, schema_version=2))
     up = upgrade_v1_to_v2(old)  # ...the numbered upgrade brings it forward
     assert up["schema_version"] == 2 and up["passes"][0]["notes"] == []
     record = read_run_record(old)
     assert record.outputs("full_fit").fit.current_comp == () and record.passes[0].notes == ()
-    assert upgraded(dict(v1, schema_version=2)) == dict(v1, schema_version=2)
+    today = upgrade_v1_to_v2(v1)
+    assert upgraded(today) == today  # a version-2 record is read as it is
+    assert all(g["code"] == "legacy" and "limit" in g for g in today["gates"])
 
 
 def test_a_renamed_or_mistyped_field_is_refused_naming_it(v1):
