@@ -304,7 +304,7 @@ def cmd_worker(args, out: Out) -> int:
 
 def cmd_demo(args, out: Out) -> int:
     _prepare_prefect(out)
-    from services.demo import run_demo, summary_text
+    from pipelines.demo import run_demo, summary_text
     _flows_imported(out)
     summary = run_demo(args.home_path, progress=out.progress, rate_hz=args.rate_hz)
     out.result(summary, summary_text(summary))

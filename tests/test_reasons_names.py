@@ -38,7 +38,7 @@ def test_enums_are_the_tuples():
 
 def test_every_layer_uses_the_one_declaration():
     from calibration.method import MODEL_CHOICES
-    from pipelines.settings import MagcalSettings
+    from config.settings import MagcalSettings
     from services import auth, schemas
     from services.cli import build_parser
     from storage import store

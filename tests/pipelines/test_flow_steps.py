@@ -9,7 +9,7 @@ from calibration.method import MethodSettings, calibrate_both, method_steps
 from pipelines.flows import calibrate_vehicle, ingest_trial
 from pipelines.processing import process_trial
 from pipelines.runs import RunInputs
-from pipelines.settings import get_settings
+from config.settings import get_settings
 from storage.store import Store
 
 

@@ -11,7 +11,7 @@ def reworded(text: str) -> str:
 
 def test_rewording_drift_messages_moves_no_drift_flag():
     from pipelines.drift import drift_flagged, drift_verdict
-    from pipelines.settings import MagcalSettings
+    from config.settings import MagcalSettings
 
     settings = MagcalSettings()
     cases = {"heading": {"heading_rms_deg": settings.drift_max_heading_rms_deg * 3, "total_rms_error_nT": 10.0},

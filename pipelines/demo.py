@@ -8,7 +8,7 @@ process_trial → calibrate_vehicle). Then one mission per calibrated vehicle la
 on the same sensor (the drift check passes), AUV-02's after its sensor changed (flagged).
 Reports are written under ``<home>/reports/`` when the reports package is installed.
 
-May import: calibration, storage, pipelines, reports and services.cli (lazily: the demo is a command), the standard library.
+May import: calibration, storage, pipelines, reports, the standard library (never services: its reports come through pipelines.report_sources).
 """
 
 from __future__ import annotations
