@@ -33,6 +33,7 @@ import numpy as np
 
 from calibration.errors import CalibrationError
 from calibration.gates import GateResult, GateSettings
+from calibration.names import AXIS_ALIGNED
 from calibration.reasons import Reason, upgrade_gates, upgrade_reasons
 
 #: The version of the record this code writes.
@@ -448,7 +449,7 @@ class ChoiceRecord:
     reason: str
     models: str
     full_error: str | None
-    axis_aligned: ModelFigures | None = field(default=None, metadata=_json("axis-aligned"))
+    axis_aligned: ModelFigures | None = field(default=None, metadata=_json(AXIS_ALIGNED))
     full: ModelFigures | None = None
 
 

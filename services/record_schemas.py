@@ -19,12 +19,42 @@ from typing import Annotated, Literal, Union
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from calibration import record as R
+from calibration.gates import GateResult
+from calibration.reasons import Reason
 
 _MODELS: dict[type, type[BaseModel]] = {}
 
 
 class _RecordModel(BaseModel):
     model_config = ConfigDict(populate_by_name=True, frozen=True)
+
+
+# The reasons of the record (calibration.reasons.Reason, calibration.gates.GateResult) have
+# hand-written public models with their descriptions; every record type that holds them uses these.
+
+class ReasonPublic(_RecordModel):
+    """Why: a stable ``code`` to filter and decide by, a ``message`` for people (may be
+    reworded), the measured ``value`` and the ``limit`` it was judged against."""
+
+    code: str = Field(description="Stable code: a gate's (validation_heading_rms …), a back-stepping finding "
+                                  "(backstep_implausible_sz …), a refusal (insufficient_excitation …), a drift "
+                                  "flag (drift_heading_rms …), or 'legacy' for reasons stored before codes")
+    message: str
+    value: float | None = None
+    limit: float | None = None
+
+
+class GatePublic(ReasonPublic):
+    """One quality gate's outcome (or the refused step's, named after the step)."""
+
+    name: str
+    passed: bool
+    causes: list[ReasonPublic] = Field(default_factory=list,
+                                       description="The back-stepping's findings behind a failed back-stepping gate")
+
+
+_MODELS[Reason] = ReasonPublic
+_MODELS[GateResult] = GatePublic
 
 
 def model_type(tp):

@@ -17,7 +17,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstra
 
 from calibration.names import CALIBRATION_KINDS, TRIAL_KINDS
 from calibration.reasons import ReasonCode
-from services.record_schemas import run_record_model
+from services.record_schemas import GatePublic, ReasonPublic, run_record_model
 from storage import paths as _paths
 from storage.names import RUN_STATUSES, TOKEN_ROLES, VERSION_STATUSES
 
@@ -86,25 +86,7 @@ class ProblemDetails(BaseModel):
 
 # ---- reasons -------------------------------------------------------------------------------
 
-class ReasonPublic(_Out):
-    """Why: a stable ``code`` to filter and decide by, a ``message`` for people (may be
-    reworded), the measured ``value`` and the ``limit`` it was judged against."""
-
-    code: str = Field(description="Stable code: a gate's (validation_heading_rms …), a back-stepping finding "
-                                  "(backstep_implausible_sz …), a refusal (insufficient_excitation …), a drift "
-                                  "flag (drift_heading_rms …), or 'legacy' for reasons stored before codes")
-    message: str
-    value: float | None = None
-    limit: float | None = None
-
-
-class GatePublic(ReasonPublic):
-    """One quality gate's outcome (or the refused step's, named after the step)."""
-
-    name: str
-    passed: bool
-    causes: list[ReasonPublic] = Field(default_factory=list,
-                                       description="The back-stepping's findings behind a failed back-stepping gate")
+# ReasonPublic and GatePublic are the record's own (services.record_schemas): one schema each.
 
 
 #: The ``reason`` filter of the lists: one stable code.

@@ -48,10 +48,10 @@ def test_the_run_schema_lists_every_field(client):
     seen, bad = _free_form_paths(schemas, "RunDetailPublic")
     assert bad == []
     assert {"SphereFitStepRecord", "BackstepStepRecord", "FullFitStepRecord", "ChooseModelStepRecord",
-            "PassRecord", "GateResult", "FullFitRecord", "RunMetrics"} <= seen
+            "PassRecord", "GatePublic", "ReasonPublic", "FullFitRecord", "RunMetrics"} <= seen
     assert "return" in schemas["PassRecord"]["properties"]
     assert "axis-aligned" in schemas["ChoiceRecord"]["properties"]
-    assert set(schemas["GateResult"]["properties"]) >= {"name", "passed", "value", "threshold", "reason"}
+    assert set(schemas["GatePublic"]["properties"]) >= {"name", "passed", "value", "limit", "code", "message"}
     assert schemas["RunDetailPublic"]["properties"]["steps"]["items"]["discriminator"]["propertyName"] == "step"
 
 
@@ -73,9 +73,12 @@ def test_a_version_1_run_in_the_store_is_served_upgraded(fresh, fresh_client):
     for step in v1["steps"]:
         store.record_run_step(run_id, step["step"], step["inputs"], step["outputs"], step["duration_s"])
     store.record_backstep_passes(run_id, v1["passes"])
-    store.finish_run(run_id, "succeeded", metrics=v1["metrics"], gates=v1["gates"], version=None)
-    with duckdb.connect(str(Path(fresh.home) / "catalog.duckdb")) as con:  # as the old code wrote it
+    store.finish_run(run_id, "succeeded", metrics=v1["metrics"], gates=[], version=None)
+    with duckdb.connect(str(Path(fresh.home) / "catalog.duckdb")) as con:  # as the old code wrote it (no codes)
         con.execute("UPDATE calibration_runs SET inputs = ? WHERE run_id = ?", [json.dumps(v1["inputs"]), run_id])
+        for i, gate in enumerate(v1["gates"], start=1):  # gates with threshold/reason, no code
+            con.execute("INSERT INTO gate_results VALUES (?, ?, ?, ?, ?)",
+                        [run_id, i, gate["name"], gate["passed"], json.dumps(gate)])
     assert "schema_version" not in store.get_run(run_id)
     r = fresh_client.get(f"/v1/calibrations/{run_id}", headers=fresh.auth("engineer"))
     assert r.status_code == 200, r.text
