@@ -63,6 +63,10 @@ class MagcalSettings(BaseSettings):
     drift_max_heading_rms_deg: float = Field(default=3.0, gt=0, description="Mission heading RMS against GPS course that flags drift [deg]")
     drift_max_total_rms_nt: float = Field(default=600.0, gt=0, description="Mission |H| RMS against IGRF that flags drift [nT]")
 
+    # Champion and challenger (issue 17): a new version replaces the published one automatically only if not worse
+    champion_tolerance_deg: float = Field(default=0.05, ge=0, le=10, description="A new version that passed its gates is published automatically only if its heading RMS against GPS course is at most this much worse than the published version's on the same data; else it is kept as a candidate [deg]")
+    champion_tolerance_nt: float = Field(default=20.0, ge=0, le=10000, description="The same for |H| RMS against IGRF, used where no data set has GPS course [nT]")
+
     # The inbox watcher
     inbox_settle_s: float = Field(default=10.0, ge=0, le=3600, description="Inbox files are taken once unchanged (size, mtime) this long [s]")
 

@@ -370,14 +370,37 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
         store = open_store(home)
         store.record_run_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(),
                               _elapsed(clock))
-        stored = store.add_version(vehicle_id, document, status="published" if passed else "rejected",
-                                   run_id=run_id, input_key=input_key, reasons=reasons)
+        status, comparison = "rejected", None
+        if passed:  # issue 17: the champion in service must not be better
+            status, comparison = publication_status(home, vehicle_id, document, coefficients, trials)
+            if comparison is not None:
+                document["quality"]["champion_comparison"] = comparison
+                if status == "candidate":
+                    reasons = [f"champion_challenger: {comparison['summary']}"]
+        stored = store.add_version(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
+                                   reasons=reasons, comparison=comparison)
         store.finish_run(run_id, "succeeded" if passed else "rejected", metrics=quality,
                          gates=[g.to_dict() for g in gates], version=stored["version"])
     get_run_logger().info("version %s of %s stored as %s", stored["version"], vehicle_id, stored["status"])
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": stored["status"],
             "reasons": reasons, "document": stored, "reused": False, "model": coefficients.model,
             "passes": [p.to_dict() for p in backstep.result.passes]}
+
+
+def publication_status(home: str, vehicle_id: str, document: dict, coefficients: CoefficientSet,
+                       trials: dict) -> tuple[str, dict | None]:
+    """'published' or 'candidate' for a version that passed its gates, with the champion /
+    challenger comparison (:func:`pipelines.publication.champion_challenger`)."""
+    from pipelines.publication import champion_challenger
+    from pipelines.settings import get_settings
+    settings = get_settings()
+    status, comparison = champion_challenger(
+        open_store(home), vehicle_id, document, coefficients, trials, lambda t: load_trial(home, t),
+        tolerance_deg=settings.champion_tolerance_deg, tolerance_nT=settings.champion_tolerance_nt)
+    if comparison is not None:
+        (get_run_logger().warning if status == "candidate" else get_run_logger().info)(
+            "champion/challenger: %s", comparison["summary"])
+    return status, comparison
 
 
 @task(name="store_refusal", **TASK_OPTIONS)

@@ -86,6 +86,17 @@ def cmd_publish(args, out) -> int:
     return EXIT_OK
 
 
+def cmd_reject(args, out) -> int:
+    store = _store(args)
+    vehicle_id = known_vehicle(store, args.vehicle)
+    doc = store.reject_version(vehicle_id, args.version, actor=cli_actor(), reason=args.reason)
+    published = _published_version(store, vehicle_id)
+    kept = f"v{published} stays published" if published is not None else "nothing is published"
+    out.result(doc, f"{vehicle_id} version {doc['version']} is now rejected ({kept}) — reject, audited: "
+                    f"{args.reason.strip()}")
+    return EXIT_OK
+
+
 def rollback_target(store, vehicle_id: str) -> int:
     """The version a plain roll-back returns to: the newest superseded version older than the
     published one (the one published before it). LookupError when there is none."""
@@ -240,10 +251,16 @@ def cmd_simulate(args, out) -> int:
 
 def register(add) -> None:
     """Add the commands to ``magcal``'s parser; ``add(name, func, help)`` is build_parser's."""
-    p = add("publish", cmd_publish, "publish a reviewed, rejected version (audited, like the API's publish)")
+    p = add("publish", cmd_publish, "publish a reviewed candidate or rejected version (audited, like the API's publish)")
     p.add_argument("--vehicle", required=True)
-    p.add_argument("--version", type=int, required=True, help="the rejected version to publish after review")
+    p.add_argument("--version", type=int, required=True, help="the candidate or rejected version to publish after review")
     p.add_argument("--reason", required=True, help="why it may be published despite its gates (kept in the audit log)")
+
+    p = add("reject", cmd_reject, "reject a candidate version (audited, like the API's reject); the published "
+            "one stays")
+    p.add_argument("--vehicle", required=True)
+    p.add_argument("--version", type=int, required=True, help="the candidate version to reject")
+    p.add_argument("--reason", required=True, help="why (kept in the audit log)")
 
     p = add("rollback", cmd_rollback, "make the version published before the current one published again "
             "(audited, like the API's rollback)")

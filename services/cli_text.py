@@ -14,7 +14,7 @@ MAX_GATE_LINES = 10
 
 FLEET_COLUMNS = {"vehicle_id": "vehicle", "current_version": "published", "age": "age", "latest_version": "latest",
                  "n_versions": "versions", "n_trials": "trials", "heading_rms_deg": "heading RMS [deg]",
-                 "last_drift": "last drift check"}
+                 "last_drift": "last drift check", "candidates": "candidates"}
 
 
 def _number(value, unit: str = "", digits: int = 3) -> str:
@@ -69,6 +69,13 @@ def calibration_summary_text(outcome: dict, *, home: str | None = None) -> str:
         lines.append(f"  gates: all {len(gates)} passed")
     elif outcome.get("reasons"):
         lines += [f"  - {r}" for r in outcome["reasons"][:MAX_GATE_LINES]]
+    comparison = quality.get("champion_comparison")
+    if isinstance(comparison, dict) and comparison.get("summary"):
+        lines.append(f"  champion/challenger: {comparison['summary']}")
+    if status == "candidate":
+        version = outcome.get("version", doc.get("version"))
+        lines.append(f"  publish it: magcal publish --vehicle {vehicle} --version {version} --reason TEXT; "
+                     f"or reject it: magcal reject --vehicle {vehicle} --version {version} --reason TEXT")
     if run_id:
         where = f" --home {home}" if home else ""
         lines.append(f"  report: magcal report {run_id} -o {run_id}.html{where}")
@@ -106,7 +113,7 @@ def history_rows(events: list[dict]) -> list[dict]:
             row["status"] = None
             row["detail"] = " ".join(x for x in (f"{e.get('status')} trial" if e.get("status") else "",
                                                    f"from {e['detail']}" if e.get("detail") else "") if x)
-        elif event not in ("run", "version_created", "drift_check"):  # audited actions: publish, rollback …
+        elif event not in ("run", "version_created", "drift_check", "comparison"):  # audited actions: publish, rollback …
             previous, reason = e.get("status"), _joined(e.get("detail"))
             row["status"] = None
             row["detail"] = ", ".join(x for x in (previous, f"by {e['actor']}" if e.get("actor") else "", reason) if x)
@@ -127,7 +134,8 @@ def fleet_rows(summary: list[dict]) -> list[dict]:
         row = {"vehicle_id": v.get("vehicle_id"), "current_version": v.get("current_version"),
                "age": age_text(v.get("age_days")), "latest_version": v.get("latest_version"),
                "n_versions": v.get("n_versions"), "n_trials": v.get("n_trials"),
-               "heading_rms_deg": "" if rms is None else f"{rms:.2f}", "last_drift": drift}
+               "heading_rms_deg": "" if rms is None else f"{rms:.2f}", "last_drift": drift,
+               "candidates": ", ".join(f"v{c['version']}" for c in v.get("candidates") or [])}
         rows.append({FLEET_COLUMNS[k]: val for k, val in row.items()})
     return rows
 

@@ -26,7 +26,7 @@ TOKEN_ID_PATTERN = r"^tok_[0-9a-f]{12}$"
 VehicleIdStr = Annotated[str, StringConstraints(pattern=VEHICLE_ID_PATTERN)]
 TrialKind = Literal[TRIAL_KINDS]  # type: ignore[valid-type]
 RunStatus = Literal["running", "succeeded", "rejected", "failed"]
-VersionStatus = Literal["published", "rejected", "superseded"]
+VersionStatus = Literal["published", "rejected", "superseded", "candidate"]
 Role = Literal["vehicle", "engineer", "admin"]
 
 
@@ -125,6 +125,28 @@ class VersionPublic(_Out):
 class PublishRequest(_In):
     reason: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=2000)] = Field(
         description="Why this reviewed version may be published despite its gates (audited)")
+
+
+class RejectRequest(_In):
+    reason: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=2000)] = Field(
+        description="Why this candidate is not to be published (audited)")
+
+
+class CandidatePublic(_Out):
+    vehicle_id: str
+    version: int
+    created_at: str | None = None
+    comparison: dict[str, Any] | None = None
+
+
+class ComparisonPublic(_Out):
+    vehicle_id: str
+    version: int
+    champion_version: int
+    outcome: Literal["published", "candidate"]
+    tolerance_deg: float
+    data: dict[str, Any]
+    compared_at: str
 
 
 class RollbackRequest(_In):
@@ -245,6 +267,7 @@ class FleetEntryPublic(_Out):
     last_drift_at: str | None = None
     last_drift_flagged: bool | None = None
     last_drift_reasons: list[str] | None = None
+    candidates: list[CandidatePublic] = []
 
 
 class HistoryEventPublic(_Out):

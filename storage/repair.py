@@ -499,7 +499,9 @@ def _restore_versions(con, home: Path, report: RepairReport) -> None:
             if key in have:
                 continue
             created = _record_time(record, "created_at") or _mtime(path)
-            status = "superseded" if record.get("status_when_written") in ("published", "superseded") else "rejected"
+            written = record.get("status_when_written")
+            status = ("superseded" if written in ("published", "superseded")
+                      else "candidate" if written == "candidate" else "rejected")
             con.execute("INSERT INTO coefficient_versions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                         [vehicle_id, key[1], status, json.dumps(record["document"], sort_keys=True),
                          record.get("run_id"), record.get("input_key"), json.dumps(record.get("reasons") or []),
@@ -559,6 +561,8 @@ def _settle_statuses(con, home: Path, vehicle_id: str, report: RepairReport) -> 
             new = "published"
         elif status in ("published", "superseded") or version in ever:
             new = "superseded"
+        elif status == "candidate":  # awaiting an engineer's decision (issue 17): still awaiting it
+            new = "candidate"
         else:
             new = "rejected"
         changed = max([a[2] for a in audit if version in (a[0], a[1])], default=created)

@@ -48,7 +48,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from calibration.trial import TRIAL_KINDS, TrialData
-from storage import _faults, leases
+from storage import _faults, candidates, leases
 from storage.catalog import Catalog, load_sql, migrate, transaction
 from storage.errors import (CatalogMissingError, ConflictError, InvalidDocumentError, NotFoundError,
                             StoreError)
@@ -848,18 +848,20 @@ class Store:
 
     def add_version(self, vehicle_id: str, document: dict, *, status: str, run_id: str | None = None,
                     input_key: str | None = None, reasons: list[str] | None = None,
-                    actor: str = "pipeline") -> dict:
+                    actor: str = "pipeline", comparison: dict | None = None) -> dict:
         """Store a new coefficient version (numbered max + 1 for the vehicle) and return it.
 
         ``vehicle_id``, ``version``, ``status`` and ``created_at`` are filled into the document.
         A published version supersedes the previously published one (audited as ``publish``
         by ``actor``). If a version with the same ``input_key`` exists, it is returned and
-        nothing is added (re-runs on identical inputs are idempotent).
+        nothing is added (re-runs on identical inputs are idempotent). A ``candidate`` (issue 17:
+        passed its gates, validated worse than the published one) is stored and not served; the
+        champion/challenger ``comparison`` that decided the status is recorded with it.
         """
         check_vehicle_id(vehicle_id)
-        if status not in ("published", "rejected"):
-            raise StoreError(f"a new version's status must be 'published' or 'rejected', got {status!r}")
-        check_document(document, strict=status == "published")
+        if status not in ("published", "rejected", "candidate"):
+            raise StoreError(f"a new version's status must be 'published', 'candidate' or 'rejected', got {status!r}")
+        check_document(document, strict=status != "rejected")
         plain = _plain(document)
         with self._catalog.exclusive() as con:
             with transaction(con):
@@ -881,6 +883,8 @@ class Store:
                 con.execute("INSERT INTO coefficient_versions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                             [vehicle_id, version, status, json.dumps(stored, sort_keys=True), run_id, input_key,
                              _dumps(list(reasons or [])), now, now])
+                if comparison is not None:
+                    candidates.insert_comparison(con, vehicle_id, int(version), comparison, now)
                 if status == "published":
                     self._audit(con, now, actor, "publish", vehicle_id, version, previous,
                                 f"new version from run {run_id}" if run_id else "new version")
@@ -944,7 +948,36 @@ class Store:
     def publish_version(self, vehicle_id: str, version: int, actor: str, reason: str) -> dict:
         """Publish a reviewed, rejected version; the published one becomes superseded. Audited."""
         return self._make_current(vehicle_id, version, actor, reason, action="publish_reviewed",
-                                  allowed=("rejected",))
+                                  allowed=("rejected", "candidate"))
+
+    def reject_version(self, vehicle_id: str, version: int, actor: str, reason: str) -> dict:
+        """Reject a candidate version (issue 17): it stays stored and is never served; the
+        published one stays. Audited as ``reject``."""
+        check_vehicle_id(vehicle_id)
+        if not isinstance(actor, str) or not actor.strip():
+            raise StoreError(f"reject needs the actor (who does it), got {actor!r}")
+        if not isinstance(reason, str) or not reason.strip():
+            raise StoreError(f"reject needs a reason (why), got {reason!r}")
+        with self._catalog.exclusive() as con:
+            with transaction(con):
+                candidates.check_candidate(self._version_row(con, vehicle_id, version), vehicle_id, version)
+                now = _now()
+                con.execute("UPDATE coefficient_versions SET status = 'rejected', status_changed_at = ? "
+                            "WHERE vehicle_id = ? AND version = ?", [now, vehicle_id, int(version)])
+                self._audit(con, now, actor.strip(), "reject", vehicle_id, int(version),
+                            self._current_version(con, vehicle_id), reason.strip())
+            self._write_audit_record(con, vehicle_id)
+            return self._served(self._version_row(con, vehicle_id, version))
+
+    def list_candidates(self, vehicle_id: str | None = None) -> list[dict]:
+        """Candidate versions awaiting an engineer (issue 17), with the comparison of each."""
+        with self._catalog.shared() as con:
+            return candidates.candidate_rows(con, None if vehicle_id is None else check_vehicle_id(vehicle_id))
+
+    def list_comparisons(self, vehicle_id: str | None = None) -> list[dict]:
+        """Every champion/challenger comparison recorded (issue 17), oldest first."""
+        with self._catalog.shared() as con:
+            return candidates.comparison_rows(con, None if vehicle_id is None else check_vehicle_id(vehicle_id))
 
     def rollback(self, vehicle_id: str, to_version: int, actor: str, reason: str) -> dict:
         """Make an earlier, once-published (now superseded) version the published one again.
@@ -1090,6 +1123,7 @@ class Store:
         (when, flagged, reasons, the version checked and its metrics)."""
         with self._catalog.shared() as con:
             rows = _rows(con.execute(load_sql("fleet_summary")))
+            pending = candidates.candidate_rows(con)
         now = _now()
         out = []
         for r in rows:
@@ -1113,6 +1147,7 @@ class Store:
                 "last_drift_reasons": _loads(r["last_drift_reasons"]),
                 "last_drift_version": r["last_drift_version"],
                 "last_drift_metrics": _loads(r["last_drift_metrics"]),
+                "candidates": [c for c in pending if c["vehicle_id"] == r["vehicle_id"]],
             })
         return out
 

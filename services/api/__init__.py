@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from services.api import calibrations, coefficients, fleet, health, keys, reports, tokens, trials, vehicles
+from services.api import calibrations, candidates, coefficients, fleet, health, keys, reports, tokens, trials, vehicles
 
 api_router = APIRouter(prefix="/v1")
 # Order matters only where paths overlap: coefficients/latest before coefficients/{version}.
-for module in (coefficients, trials, calibrations, vehicles, fleet, reports, tokens, keys):
+for module in (coefficients, candidates, trials, calibrations, vehicles, fleet, reports, tokens, keys):
     api_router.include_router(module.router)
 
 health_router = health.router

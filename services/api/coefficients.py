@@ -85,7 +85,7 @@ async def coefficient_version(request: Request, vehicle_id: VehicleId,
     """One version with its current status, signed. A vehicle token gets published and
     superseded (once-published) versions of its own vehicle only; rejected ones are 404 to it."""
     document = await run_in_threadpool(store.get_version, vehicle_id, version)
-    if not reader.is_engineer and document.get("status") == "rejected":
+    if not reader.is_engineer and document.get("status") in ("rejected", "candidate"):
         raise Problem(404, f"vehicle {vehicle_id} has no coefficient version {version} it may apply")
     served = await run_in_threadpool(served_document, document, request.app.state.signing_key)
     return _answer(served, if_none_match)
@@ -105,10 +105,10 @@ def _signed(request: Request, document: dict) -> Response:
 
 
 @router.post("/vehicles/{vehicle_id}/coefficients/{version}/publish", response_model=CoefficientDocument,
-             responses=problems(400, *AUTH, 404, 409, 422), summary="Publish a reviewed, rejected version")
+             responses=problems(400, *AUTH, 404, 409, 422), summary="Publish a reviewed candidate or rejected version")
 def publish_version(request: Request, vehicle_id: VehicleId, version: Annotated[int, Path(ge=1, le=2_147_483_647)],
                     body: PublishRequest, engineer: Engineer, store: Store) -> Response:
-    """Publish a version that failed its gates, after review; the published one becomes
+    """Publish a candidate or a version that failed its gates, after review; the published one becomes
     superseded. Audited with the token as actor and the reason."""
     document = store.publish_version(vehicle_id, version, actor=actor_of(store, engineer), reason=body.reason)
     return _signed(request, document)

@@ -17,6 +17,9 @@ SELECT * FROM (
     SELECT checked_at, 'drift_check', version, NULL, trial_id, NULL,
            CASE WHEN flagged THEN 'flagged' ELSE 'ok' END, CAST(reasons AS VARCHAR)
     FROM drift_checks WHERE vehicle_id = $vehicle_id
+    UNION ALL
+    SELECT compared_at, 'comparison', version, NULL, NULL, NULL, outcome, json_extract_string(data, '$.summary')
+    FROM version_comparisons WHERE vehicle_id = $vehicle_id
 )
 WHERE ($since IS NULL OR "at" >= $since) AND ($until IS NULL OR "at" <= $until)
 ORDER BY "at", event

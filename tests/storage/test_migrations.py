@@ -21,8 +21,8 @@ def test_old_store_upgrades_in_place(tmp_path):
         assert con.execute("SELECT count(*) FROM information_schema.tables WHERE table_name = 'tokens'").fetchone()[0] == 0
     store = Store.open(home)
     with catalog.shared() as con:
-        assert schema_version(con) == max(n for n, _, _ in migrations()) == len(migrations())
-        assert [r[0] for r in con.execute("SELECT version FROM schema_version ORDER BY version").fetchall()] == list(range(1, len(migrations()) + 1))
+        assert schema_version(con) == max(n for n, _, _ in migrations())
+        assert [r[0] for r in con.execute("SELECT version FROM schema_version ORDER BY version").fetchall()] == [n for n, _, _ in migrations()]
     assert store.latest_published("AUV-01")["version"] == 1
     assert store.read_published_document("AUV-01")["version"] == 1  # materialised on open
     token_id, _ = store.create_token("admin")
@@ -33,5 +33,8 @@ def test_old_store_upgrades_in_place(tmp_path):
 
 
 def test_migration_files_are_numbered_without_gaps():
+    # 001-00N without gaps, then each parallel line of work its own block (issue 17's from 010).
     numbers = [n for n, _, _ in migrations()]
-    assert numbers == list(range(1, len(numbers) + 1))
+    base = [n for n in numbers if n < 10]
+    assert base == list(range(1, len(base) + 1))
+    assert numbers == sorted(set(numbers))

@@ -1,0 +1,186 @@
+"""Champion and challenger: may a new calibration replace the version in service? (issue 17)
+
+Gates are absolute; a calibration that passes them can still be worse than the one the vehicle
+flies with. Before a new version (the *challenger*) is published automatically, it and the
+published version (the *champion*) are evaluated on the same data — the challenger's
+validation trial (its out-and-back run when it has none) and the vehicle's latest mission log —
+against the same reference, as the model choice of a run does (:func:`calibration.method.
+choose_model`): GPS course on straight surface running, on the challenger's own trial corrected
+for the water current the challenger's full fit estimated on that day (as logged when it has
+no full fit), on a mission log as logged (that day's current is unknown); and the IGRF intensity along the
+track. Each version applies its own coefficients, swing terms and GPS delay (the swing terms
+were fitted with that delay).
+
+The challenger is published when on every data set where both have a heading figure its
+heading RMS is at most ``MAGCAL_CHAMPION_TOLERANCE_DEG`` worse than the champion's; where no
+data set has a heading figure (no GPS course), the |H| RMS against IGRF decides with
+``MAGCAL_CHAMPION_TOLERANCE_NT``. Otherwise — or when nothing could be compared — it is stored
+as a ``candidate``, the comparison recorded, and an engineer publishes it
+(`magcal publish --vehicle V --version N --reason TEXT`) or rejects it (`magcal reject …`).
+A vehicle's first version has no champion and follows the gates alone.
+
+May import: calibration, storage, pipelines.settings, the standard library (not Prefect).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from calibration.coefficients import CoefficientSet
+from calibration.errors import CalibrationError
+from calibration.reference import reference_along_track
+from calibration.validation import heading_errors_deg
+
+
+def heading_and_total_rms(trial, coefficients: CoefficientSet, track=None) -> dict:
+    """Heading RMS against GPS course on straight surface running [deg] and |H| RMS against the
+    IGRF intensity along the track [nT] of one coefficient set on one trial; None where the
+    trial cannot show a figure (no surface running with course)."""
+    if coefficients.current_comp:
+        missing = [c for c in coefficients.current_channels if c not in trial.currents]
+        if missing:
+            raise CalibrationError(f"the coefficients compensate the thruster current of {', '.join(missing)}, "
+                                   f"which trial {trial.trial_id} does not log")
+        trial = replace(trial, mag=coefficients.compensated_raw(trial.mag, trial.currents))
+        coefficients = coefficients.without_current_comp()
+    err, _ = heading_errors_deg(trial, coefficients)
+    ref = track or reference_along_track(trial.time_s, trial.lat_deg, trial.lon_deg)
+    total = np.linalg.norm(coefficients.field_nT(trial.mag), axis=1) - ref.total_nT
+    return {"heading_rms_deg": float(np.sqrt(np.mean(err**2))) if err.size else None,
+            "n_heading_samples": int(err.size), "total_rms_nT": float(np.sqrt(np.mean(total**2)))}
+
+
+def _water_current(*documents: dict) -> tuple[float, float, int] | None:
+    """(north, east [m s⁻¹], version) of the water current the first of the documents whose
+    full fit estimated one estimated, or None."""
+    for doc in documents:
+        quality = doc.get("quality") or {}
+        north, east = quality.get("current_north_mps"), quality.get("current_east_mps")
+        if isinstance(north, (int, float)) and isinstance(east, (int, float)):
+            return float(north), float(east), doc.get("version")
+    return None
+
+
+def reference_trial(trial, dataset: dict, current):
+    """The trial with the course both versions are measured against (see the module's notes)."""
+    if dataset["kind"] == "mission" or current is None:
+        return trial
+    from calibration.full import current_corrected_course
+    return current_corrected_course(trial, current[0], current[1])
+
+
+def _units_of(document: dict) -> str | None:
+    return document.get("raw_units")
+
+
+def comparison_datasets(store, vehicle_id: str, trials: dict, units: str | None) -> list[dict]:
+    """The data both versions are evaluated on: the challenger's validation trial (else its
+    out-and-back run) and the vehicle's latest mission log in the same units, if any."""
+    target = trials.get("validation", trials["out_and_back"])
+    sets = [{"trial_id": target, "kind": "validation" if "validation" in trials else "out_and_back"}]
+    missions, _ = store.list_trials(vehicle_id, kind="mission", limit=20)
+    from storage.units import stored_units
+    for record in missions:  # newest first
+        if units is None or stored_units(record.units).fitted_units == units:
+            sets.append({"trial_id": record.trial_id, "kind": "mission"})
+            break
+    return sets
+
+
+def champion_challenger(store, vehicle_id: str, challenger_document: dict, challenger: CoefficientSet, trials: dict,
+                        load_trial, *, tolerance_deg: float, tolerance_nT: float) -> tuple[str, dict | None]:
+    """The status of a new version that passed its gates: ``("published", comparison)`` when it
+    is not worse than the champion beyond the tolerances, ``("candidate", comparison)`` when it
+    is (or nothing could be compared), ``("published", None)`` when the vehicle has no champion.
+
+    Parameters
+    ----------
+    store : the Store
+    vehicle_id : the vehicle
+    challenger_document : the new version's document (for its ``raw_units``)
+    challenger : its coefficients
+    trials : the challenger's trial ids by kind
+    load_trial : ``trial_id -> TrialData`` (the flow run's cached reader)
+    tolerance_deg : how much worse the heading RMS may be [deg]
+    tolerance_nT : how much worse the |H| RMS may be when no heading figure exists [nT]
+    """
+    champion_doc = store.latest_published(vehicle_id)
+    if champion_doc is None:
+        return "published", None
+    current = _water_current(challenger_document)
+    comparison = {"champion_version": int(champion_doc["version"]), "champion_model": champion_doc.get("model"),
+                  "challenger_model": challenger.model, "tolerance_deg": float(tolerance_deg),
+                  "tolerance_nT": float(tolerance_nT),
+                  "reference": "GPS course on straight surface running (each version with its own GPS delay), "
+                               "corrected for the water current on the challenger's own trials; IGRF intensity "
+                               "along the track",
+                  "water_current_mps": None if current is None else {"north": current[0], "east": current[1],
+                                                                     "from_version": current[2]},
+                  "datasets": []}
+    try:
+        champion = CoefficientSet.from_document(champion_doc)
+    except CalibrationError as e:
+        champion = None
+        comparison["champion_error"] = str(e)
+    units_differ = _units_of(champion_doc) not in (None, _units_of(challenger_document))
+    for dataset in comparison_datasets(store, vehicle_id, trials, _units_of(challenger_document)):
+        row = dict(dataset)
+        trial = reference_trial(load_trial(dataset["trial_id"]), dataset, current)
+        row["course_corrected_for_current"] = dataset["kind"] != "mission" and current is not None
+        row["challenger"] = heading_and_total_rms(trial, challenger)
+        if champion is None or units_differ:
+            row["champion"] = None
+            row["note"] = ("the champion was fitted on readings in "
+                           f"{_units_of(champion_doc)}, this trial is in {_units_of(challenger_document)}"
+                           if units_differ else comparison.get("champion_error"))
+        else:
+            try:
+                row["champion"] = heading_and_total_rms(trial, champion)
+            except CalibrationError as e:
+                row["champion"], row["note"] = None, str(e)
+        comparison["datasets"].append(row)
+    outcome, summary = decide(comparison["datasets"], tolerance_deg, tolerance_nT, comparison["champion_version"])
+    comparison.update(outcome=outcome, summary=summary)
+    return outcome, comparison
+
+
+def _finite(value) -> bool:
+    return value is not None and math.isfinite(value)
+
+
+def decide(datasets: list[dict], tolerance_deg: float, tolerance_nT: float, champion_version: int
+           ) -> tuple[str, str]:
+    """('published' | 'candidate', a one-line summary) from the figures of both versions."""
+    both = [d for d in datasets if d.get("champion") is not None]
+    heading = [d for d in both if _finite(d["champion"]["heading_rms_deg"])
+               and _finite(d["challenger"]["heading_rms_deg"])]
+    figures, worse = [], []
+    if heading:
+        for d in heading:
+            ch, new = d["champion"]["heading_rms_deg"], d["challenger"]["heading_rms_deg"]
+            figures.append(f"{d['kind']} {d['trial_id']}: heading RMS {new:.3f} deg vs {ch:.3f} deg")
+            if new > ch + tolerance_deg:
+                worse.append(d)
+        limit = f"{tolerance_deg:g} deg"
+    elif both:
+        for d in both:
+            ch, new = d["champion"]["total_rms_nT"], d["challenger"]["total_rms_nT"]
+            figures.append(f"{d['kind']} {d['trial_id']}: |H| RMS {new:.1f} nT vs {ch:.1f} nT (no GPS course)")
+            if new > ch + tolerance_nT:
+                worse.append(d)
+        limit = f"{tolerance_nT:g} nT"
+    else:
+        notes = "; ".join(d.get("note") or "" for d in datasets if d.get("note"))
+        return "candidate", (f"could not be compared with version {champion_version} in service"
+                             + (f" ({notes})" if notes else "") + ": an engineer decides")
+    text = "; ".join(figures)
+    if worse:
+        return "candidate", (f"worse than version {champion_version} in service beyond {limit} ({text}): "
+                             "kept as a candidate for an engineer to publish or reject")
+    return "published", f"not worse than version {champion_version} beyond {limit} ({text})"
+
+
+__all__ = ["champion_challenger", "decide", "heading_and_total_rms", "comparison_datasets"]
