@@ -69,6 +69,7 @@ def fleet_rows(summary, *, now=None) -> list[dict]:
             "last_drift_reasons": reasons if isinstance(reasons, list) else ([reasons] if reasons else []),
             "worst_heading_rms_deg": max(known) if known else None,
             "headline": headline_from_quality(row.get("quality")),
+            "candidates": [c.get("version") for c in row.get("candidates") or [] if isinstance(c, dict)],
         })
     out.sort(key=worst_first_key)
     return out
@@ -155,6 +156,8 @@ def fleet_report_html(summary: list[dict], *, now=None) -> str:
             state.append(badge("no published version", "bad"))
         if finite(r["worst_heading_rms_deg"]) and r["worst_heading_rms_deg"] > HEADING_RMS_LIMIT_DEG:
             state.append(badge(f"heading RMS > {HEADING_RMS_LIMIT_DEG:g}°", "warn"))
+        if r["candidates"]:  # issue 17: not served until an engineer decides
+            state.append(badge("candidate " + ", ".join(f"v{v}" for v in r["candidates"]) + " awaits review", "warn"))
         if not state:
             state.append(badge("ok", "ok"))
         html_rows.append([

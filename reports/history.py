@@ -47,7 +47,8 @@ DRIFT_FIGURES = (("heading_rms_deg", "heading RMS against GPS course", "deg"),
                  ("total_rms_nT", "|H| RMS against IGRF", "nT"))
 
 _MARKERS = {"published": ("o", P.COLORS["published"]), "superseded": ("o", P.COLORS["superseded"]),
-            "rejected": ("x", P.COLORS["rejected"]), "rolled_back": ("v", P.COLORS["rolled_back"])}
+            "rejected": ("x", P.COLORS["rejected"]), "rolled_back": ("v", P.COLORS["rolled_back"]),
+            "candidate": ("D", P.COLORS["rolled_back"])}
 
 
 def _d(v) -> dict:
@@ -385,7 +386,8 @@ def _versions_table(rows) -> str:
                     esc(fmt(q.get("backstep_final_step_nT"), 1)),
                     esc("; ".join(str(x) for x in reasons if x) or ("failed: " + ", ".join(failed) if failed else "")),
                     ])
-        classes.append({"rejected": "fail", "rolled_back": "warn", "published": "best"}.get(r["mark"], ""))
+        classes.append({"rejected": "fail", "rolled_back": "warn", "published": "best", "candidate": "warn"
+                        }.get(r["mark"], ""))
     return table(["version", "status", "created", "run", "bias x, y, z", "scale x, y, z", "swing [deg]",
                   "val. heading RMS [deg]", "sphere residual [nT]", "final step [nT]", "reasons"], out,
                  numeric=(0, 7, 8, 9), row_classes=classes)
@@ -465,6 +467,11 @@ def history_report_html(vehicle_id: str, versions: list[dict], drift_checks: lis
                  f'trial {esc(last_drift["trial_id"])}: '
                  f'{esc("; ".join(str(x) for x in last_drift["reasons"]) if isinstance(last_drift["reasons"], list) else last_drift["reasons"])}'
                  "</p></div>")
+    pending = [r for r in rows if r["mark"] == "candidate"]
+    if pending:  # issue 17: passed their gates, not served, awaiting an engineer
+        from reports.champion import candidates_html
+        head += (f'<div class="verdict warn" id="candidates"><h2>{len(pending)} candidate version(s) awaiting an '
+                 f"engineer</h2>{candidates_html(pending)}</div>")
     summary = kv_table([("vehicle", vehicle_id), ("versions", f"{len(rows)} ({n_rej} rejected)"),
                         ("rollbacks", n_rb), ("drift checks", f"{len(drifts)} ({sum(d['flagged'] for d in drifts)} flagged)"),
                         ("last drift check", fmt_time(last_drift["checked_at"]) if last_drift else "—")])

@@ -1457,6 +1457,10 @@ def run_report_html(run: dict, trials: dict, *, document: dict | None = None,
     if current is not None:
         sections.insert(3 if view.full_fit is not None or view.model_choice is not None else 2,
                         ("currents", "Thruster-current compensation", current))
+    from reports.champion import comparison_html, comparison_of
+    comparison = comparison_of(view.document)
+    if comparison is not None:  # issue 17: did it replace the version in service?
+        sections.insert(1, ("champion", "Champion and challenger", comparison_html(comparison)))
     params = _d(view.run.get("parameters"))
     metrics = _d(view.run.get("metrics"))
     if params or metrics:
