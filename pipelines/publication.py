@@ -79,8 +79,8 @@ def _units_of(document: dict) -> str | None:
 def comparison_datasets(store, vehicle_id: str, trials: dict, units: str | None) -> list[dict]:
     """The data both versions are evaluated on: the challenger's validation trial (else its
     out-and-back run) and the vehicle's latest mission log in the same units, if any."""
-    target = trials.get("validation", trials["out_and_back"])
-    sets = [{"trial_id": target, "kind": "validation" if "validation" in trials else "out_and_back"}]
+    kind = next(k for k in ("validation", "out_and_back", "calibration") if k in trials)
+    sets = [{"trial_id": trials[kind], "kind": kind}]
     missions, _ = store.list_trials(vehicle_id, kind="mission", limit=20)
     from storage.units import stored_units
     for record in missions:  # newest first
@@ -107,12 +107,15 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
     tolerance_deg : how much worse the heading RMS may be [deg]
     tolerance_nT : how much worse the |H| RMS may be when no heading figure exists [nT]
     """
+    from calibration.levels import document_level, level_rank
     champion_doc = store.latest_published(vehicle_id)
     if champion_doc is None:
         return "published", None
+    levels = document_level(champion_doc), document_level(challenger_document)
     current = _water_current(challenger_document)
     comparison = {"champion_version": int(champion_doc["version"]), "champion_model": champion_doc.get("model"),
-                  "challenger_model": challenger.model, "tolerance_deg": float(tolerance_deg),
+                  "challenger_model": challenger.model, "champion_level": levels[0], "challenger_level": levels[1],
+                  "tolerance_deg": float(tolerance_deg),
                   "tolerance_nT": float(tolerance_nT),
                   "reference": "GPS course on straight surface running (each version with its own GPS delay), "
                                "corrected for the water current on the challenger's own trials; IGRF intensity "
@@ -143,6 +146,10 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
                 row["champion"], row["note"] = None, str(e)
         comparison["datasets"].append(row)
     outcome, summary = decide(comparison["datasets"], tolerance_deg, tolerance_nT, comparison["champion_version"])
+    if level_rank(levels[1]) < level_rank(levels[0]):  # never a lower level over a higher one, unasked
+        outcome, summary = "candidate", (f"level {levels[1]} is below the level {levels[0]} of version "
+                                         f"{comparison['champion_version']} in service ({summary}): kept as a "
+                                         "candidate for an engineer to publish or reject")
     comparison.update(outcome=outcome, summary=summary)
     return outcome, comparison
 

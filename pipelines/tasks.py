@@ -365,6 +365,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                                         quality=quality, trials=trials,
                                         raw_units=fitted_units(open_store(home), trials))
         document["run_id"] = run_id
+        document["level"] = "swing"  # issue 17: the whole method (spin test, back-stepping, swing)
         passed = all(g.passed for g in gates)
         reasons = [f"{g.name}: {g.reason}" for g in gates if not g.passed]
         store = open_store(home)

@@ -146,14 +146,27 @@ def parse_document(body: bytes) -> dict:
     return doc
 
 
-def verify_document(body: bytes, public_keys: dict[str, Ed25519PublicKey], vehicle_id: str) -> tuple[dict, Coefficients]:
+#: Calibration levels, lowest first (issue 17; magcal's calibration.levels): a document without
+#: ``level`` was made by the whole method, ``swing``.
+LEVELS = ("spin", "backstep", "swing")
+
+
+def check_min_level(min_level) -> str | None:
+    """``min_level`` if it is None or one of :data:`LEVELS`, else ValueError."""
+    if min_level is not None and min_level not in LEVELS:
+        raise ValueError(f"min_level must be one of {', '.join(LEVELS)}, got {min_level!r}")
+    return min_level
+
+
+def verify_document(body: bytes, public_keys: dict[str, Ed25519PublicKey], vehicle_id: str, *,
+                    min_level: str | None = None) -> tuple[dict, Coefficients]:
     """The document in ``body`` and its coefficients, if this vehicle may apply it; else
     :class:`VerificationError` with the reason.
 
     Checks, in order: size ≤ :data:`MAX_DOCUMENT_BYTES`; strict JSON object; a ``signature``
     with ``alg`` Ed25519, a ``key_id`` among ``public_keys`` and a valid 64-byte signature over
     :func:`canonical_bytes`; ``vehicle_id`` is ours; ``status`` is ``published``; ``version``
-    an integer ≥ 1; ``model`` known and the coefficients complete and finite
+    an integer ≥ 1; ``level`` known and not below ``min_level`` (the lowest this vehicle accepts); ``model`` known and the coefficients complete and finite
     (:func:`vehicle.apply.coefficients_of`).
     """
     if len(body) > MAX_DOCUMENT_BYTES:
@@ -183,6 +196,12 @@ def verify_document(body: bytes, public_keys: dict[str, Ed25519PublicKey], vehic
     version = doc.get("version")
     if isinstance(version, bool) or not isinstance(version, int) or version < 1:
         raise VerificationError(f"the document's version {version!r} is not an integer ≥ 1")
+    level = doc.get("level", "swing")
+    if level not in LEVELS:
+        raise VerificationError(f"the document's level {level!r} is not one of {', '.join(LEVELS)}")
+    if min_level is not None and LEVELS.index(level) < LEVELS.index(min_level):
+        raise VerificationError(f"the document's level is {level!r}, below the lowest level this vehicle accepts "
+                                f"({min_level!r}); it keeps its cached coefficients")
     try:
         coeffs = coefficients_of(doc)
     except DocumentError as e:
@@ -239,7 +258,9 @@ class DocumentCache:
     renames must not make a stale tag claim a document we do not hold). Every load verifies
     the document again, so a corrupted or edited cache file is not used."""
 
-    def __init__(self, cache_dir, vehicle_id: str, public_keys: dict[str, Ed25519PublicKey]):
+    def __init__(self, cache_dir, vehicle_id: str, public_keys: dict[str, Ed25519PublicKey], *,
+                 min_level: str | None = None):
+        self.min_level = check_min_level(min_level)
         self.dir = Path(cache_dir)
         self.vehicle_id = vehicle_id
         self.public_keys = public_keys
@@ -255,7 +276,7 @@ class DocumentCache:
         except OSError as e:
             return None, f"cached document unreadable: {e}"
         try:
-            doc, coeffs = verify_document(body, self.public_keys, self.vehicle_id)
+            doc, coeffs = verify_document(body, self.public_keys, self.vehicle_id, min_level=self.min_level)
         except VerificationError as e:
             return None, f"cached document {self.document_path} refused: {e}"
         etag = None
@@ -331,11 +352,13 @@ class VehicleClient:
     vehicle_id : ours; token : the vehicle's Bearer token; public_key_pem : the pinned signing
     key(s), PEM text (``magcal keys public``); cache_dir : folder for the cache; timeout_s :
     bound on a whole request, connect to last byte [s]; ca_file : a CA bundle to trust for
-    https instead of the system's; max_bytes : largest body accepted [bytes].
+    https instead of the system's; max_bytes : largest body accepted [bytes]; min_level : the
+    lowest calibration level accepted (``spin`` < ``backstep`` < ``swing``; default any).
     """
 
     def __init__(self, base_url: str, vehicle_id: str, token: str, public_key_pem, cache_dir,
-                 timeout_s: float = 5.0, *, ca_file: str | None = None, max_bytes: int = MAX_DOCUMENT_BYTES):
+                 timeout_s: float = 5.0, *, ca_file: str | None = None, max_bytes: int = MAX_DOCUMENT_BYTES,
+                 min_level: str | None = None):
         if not isinstance(vehicle_id, str) or not VEHICLE_ID_PATTERN.fullmatch(vehicle_id):
             raise ValueError(f"vehicle_id must be 1-64 letters, digits, '.', '_' or '-', got {vehicle_id!r}")
         if not (timeout_s > 0):
@@ -352,7 +375,8 @@ class VehicleClient:
         self.vehicle_id = vehicle_id
         self._token = token.strip()
         self.public_keys = load_public_keys(public_key_pem)
-        self.cache = DocumentCache(cache_dir, vehicle_id, self.public_keys)
+        self.min_level = check_min_level(min_level)
+        self.cache = DocumentCache(cache_dir, vehicle_id, self.public_keys, min_level=self.min_level)
         self.timeout_s = float(timeout_s)
         self.max_bytes = min(int(max_bytes), MAX_DOCUMENT_BYTES)
         self.url = f"{self.base_url}/v1/vehicles/{urllib.parse.quote(vehicle_id)}/coefficients/latest"
@@ -431,7 +455,7 @@ class VehicleClient:
         if status != 200:
             return fallback(f"unexpected HTTP status {status}", status)
         try:
-            doc, coeffs = verify_document(body, self.public_keys, self.vehicle_id)
+            doc, coeffs = verify_document(body, self.public_keys, self.vehicle_id, min_level=self.min_level)
         except VerificationError as e:
             return fallback(f"fetched document refused: {e}", status)
         if cached is not None and body == cached.body:
@@ -535,6 +559,8 @@ def _parser(prog: str | None) -> argparse.ArgumentParser:
     p.add_argument("--interval", type=float, default=0.0, help="poll every N seconds; 0 = once (default)")
     p.add_argument("--timeout", type=float, default=5.0, help="per-request time limit [s] (default 5)")
     p.add_argument("--ca-file", help="CA bundle for https (default: the system's)")
+    p.add_argument("--min-level", choices=LEVELS,
+                   help="the lowest calibration level to accept: spin < backstep < swing (default: any)")
     p.add_argument("--json", action="store_true", help="print the (last) result as one JSON line on stdout")
     p.add_argument("--quiet", action="store_true", help="log warnings and errors only")
     return p
@@ -563,7 +589,8 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
         p.error("give the vehicle token with --token-file (or --token, or $MAGCAL_VEHICLE_TOKEN)")
     try:
         pem = a.public_key.read_bytes()
-        client = VehicleClient(a.url, a.vehicle, token, pem, a.cache, a.timeout, ca_file=a.ca_file)
+        client = VehicleClient(a.url, a.vehicle, token, pem, a.cache, a.timeout, ca_file=a.ca_file,
+                               min_level=a.min_level)
     except (OSError, ValueError) as e:
         p.error(str(e))
     if not logging.getLogger().handlers and not log.handlers:
