@@ -39,6 +39,11 @@ def process_trial(trial_id: str, home: str | None = None) -> dict:
     try:
         trials = resolve_trials(store, record.vehicle_id)  # refuses trials in units that do not fit together
     except NotFoundError as e:
+        if record.kind == "calibration" and store.min_level(record.vehicle_id)["min_level"] == "spin":
+            from pipelines.spin_level import calibrate_spin_level  # issue 17: the vehicle's minimum level
+            result = calibrate_spin_level(record.vehicle_id, trial_id, home=home)
+            return dict(out, action="calibrated", level="spin",
+                        calibration={k: result[k] for k in ("run_id", "version", "status", "reasons", "reused")})
         logger.info("%s", e)
         return dict(out, action="waiting", reason=str(e))
     found = store.find_version_by_input_key(record.vehicle_id, input_key(trials, calibration_settings()))

@@ -158,9 +158,11 @@ def _processing_preconditions(store, record: dict) -> None:
 
 def cmd_calibrate(args, out: Out) -> int:
     from services.cli_text import calibration_summary_text
+    from services import cli_levels
     store = _store(args)
-    cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial, args.out_and_back_trial,
-                                     args.validation_trial)
+    if args.level == "spin":  # issue 17: the spin test alone
+        return cli_levels.calibrate_spin(args, out, store, _prepare_prefect, _flows_imported)
+    cli_levels.full_method_preconditions(store, args)
     _prepare_prefect(out)
     from pipelines.flows import calibrate_vehicle
     _flows_imported(out)
@@ -429,6 +431,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-and-back-trial")
     p.add_argument("--validation-trial")
     p.add_argument("--tolerance-nt", type=float, help="back-stepping tolerance on the return-leg step [nT] (20)")
+    p.add_argument("--level", choices=("spin", "swing"), default="swing",
+                   help="spin: from the spin test alone (sphere fit against the IGRF intensity; for vehicles "
+                        "without GPS); swing: the whole method (default)")
 
     p = add("coefficients", cmd_coefficients, "print a coefficient document (the published one by default)")
     p.add_argument("--vehicle", required=True)
@@ -506,6 +511,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_store_command(sub, common)
     from services import cli_admin, cli_help, cli_up
     cli_admin.register(add)
+    from services import cli_levels
+    cli_levels.register(add)
     cli_up.register(add)
     cli_help.fill_missing_help(parser)
     return parser

@@ -974,6 +974,28 @@ class Store:
         with self._catalog.shared() as con:
             return candidates.candidate_rows(con, None if vehicle_id is None else check_vehicle_id(vehicle_id))
 
+    def set_min_level(self, vehicle_id: str, level: str, actor: str, reason: str) -> dict:
+        """Set the lowest calibration level the automatic processing produces for a known
+        vehicle (issue 17: ``spin`` for a vehicle without GPS); returns the setting."""
+        from storage.levels import read_min_level, write_min_level
+        check_vehicle_id(vehicle_id)
+        for name, value in (("actor", actor), ("reason", reason)):
+            if not isinstance(value, str) or not value.strip():
+                raise StoreError(f"setting a minimum level needs the {name}, got {value!r}")
+        with self._catalog.exclusive() as con:
+            with transaction(con):
+                if con.execute("SELECT count(*) FROM vehicles WHERE vehicle_id = ?", [vehicle_id]).fetchone()[0] == 0:
+                    raise NotFoundError(f"no vehicle {vehicle_id} in the store; ingest one of its trials first")
+                write_min_level(con, vehicle_id, level, actor.strip(), reason.strip(), _now())
+            return read_min_level(con, vehicle_id)
+
+    def min_level(self, vehicle_id: str) -> dict:
+        """The vehicle's minimum level for automatic processing (``swing`` unless set)."""
+        from storage.levels import read_min_level
+        check_vehicle_id(vehicle_id)
+        with self._catalog.shared() as con:
+            return read_min_level(con, vehicle_id)
+
     def list_comparisons(self, vehicle_id: str | None = None) -> list[dict]:
         """Every champion/challenger comparison recorded (issue 17), oldest first."""
         with self._catalog.shared() as con:

@@ -1,0 +1,98 @@
+"""``magcal calibrate --level spin`` and ``magcal min-level`` (issue 17).
+
+- ``calibrate --level spin`` calibrates a vehicle from its spin test alone
+  (:func:`pipelines.spin_level.calibrate_spin_level`);
+- without ``--level``, a vehicle that has a spin test but no out-and-back run is refused in one
+  line that names what is missing and mentions ``--level spin``;
+- ``min-level --vehicle V [--set LEVEL --reason TEXT]`` shows or sets the lowest level the
+  automatic processing produces for the vehicle (``swing``, the whole method, by default).
+
+May import: services.cli_common, storage, pipelines (lazily), the standard library.
+"""
+
+from __future__ import annotations
+
+import time
+
+from services import cli_common
+from services.cli_common import EXIT_OK, EXIT_REJECTED, PreconditionError
+
+#: The levels ``magcal calibrate --level`` runs.
+CALIBRATE_LEVELS = ("spin", "swing")
+
+
+def full_method_preconditions(store, args) -> None:
+    """The full method's preconditions; a vehicle with a spin test but no out-and-back run is
+    refused with the way to calibrate it anyway."""
+    from storage.errors import NotFoundError
+    try:
+        cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial, args.out_and_back_trial,
+                                             args.validation_trial)
+    except NotFoundError as e:
+        if args.out_and_back_trial is None and "no out_and_back" in str(e):
+            spins, _ = store.list_trials(args.vehicle, kind="calibration", limit=1)
+            if spins:
+                raise PreconditionError(
+                    f"vehicle {args.vehicle} has a spin test ({spins[0].trial_id}) but no out_and_back trial, which "
+                    "the back-stepping and the swing fit need (an out-and-back run with GPS course); calibrate from "
+                    f"the spin test alone with `magcal calibrate --vehicle {args.vehicle} --level spin`") from None
+        raise
+
+
+def calibrate_spin(args, out, store, prepare_prefect, flows_imported) -> int:
+    """``magcal calibrate --level spin``: exit 0 when published, 1 otherwise (candidate, rejected)."""
+    from services.cli_text import calibration_summary_text
+    from storage.errors import NotFoundError
+    if args.out_and_back_trial is not None or args.validation_trial is not None:
+        raise PreconditionError("--level spin uses the spin test alone: leave out --out-and-back-trial and "
+                                "--validation-trial")
+    cli_common.known_vehicle(store, args.vehicle)
+    from pipelines.spin_level import latest_spin_test
+    try:
+        latest_spin_test(store, args.vehicle, args.calibration_trial)
+    except ValueError as e:
+        raise PreconditionError(str(e)) from None
+    except NotFoundError:
+        raise
+    prepare_prefect(out)
+    from pipelines.spin_level import calibrate_spin_level
+    flows_imported(out)
+    started = time.perf_counter()
+    outcome = calibrate_spin_level(args.vehicle, args.calibration_trial, home=args.home)
+    out.progress(f"spin-level calibration finished in {time.perf_counter() - started:.1f} s")
+    if args.json:
+        out.result(dict(outcome["document"], run_id=outcome.get("run_id"), reasons=outcome["reasons"],
+                        reused=outcome["reused"]))
+    else:
+        out.result(None, calibration_summary_text(outcome, home=args.home) + "\n  level: spin (spin test only: no "
+                   "out-and-back correction, no swing against GPS course)")
+    return EXIT_OK if outcome["status"] == "published" else EXIT_REJECTED
+
+
+def cmd_min_level(args, out) -> int:
+    from services.cli_admin import _store, cli_actor, known_vehicle
+    store = _store(args)
+    vehicle_id = known_vehicle(store, args.vehicle)
+    if args.set is None:
+        setting = store.min_level(vehicle_id)
+    else:
+        if not args.reason or not args.reason.strip():
+            raise PreconditionError("--set needs --reason TEXT (why this vehicle is calibrated at a lower level)")
+        setting = store.set_min_level(vehicle_id, args.set, actor=cli_actor(), reason=args.reason)
+    by = f" (set by {setting['set_by']} at {setting['set_at']}: {setting['reason']})" if setting["set_by"] else \
+        " (the default: the whole method)"
+    out.result(setting, f"{vehicle_id}: automatic processing calibrates at level {setting['min_level']} or above{by}")
+    return EXIT_OK
+
+
+def register(add) -> None:
+    """Add ``min-level`` to ``magcal``'s parser; ``add(name, func, help)`` is build_parser's."""
+    p = add("min-level", cmd_min_level, "show or set a vehicle's lowest calibration level for automatic processing "
+            "(spin < backstep < swing; default swing, the whole method)")
+    p.add_argument("--vehicle", required=True)
+    p.add_argument("--set", choices=("spin", "backstep", "swing"),
+                   help="the level to set: spin calibrates each new spin test from the spin test alone")
+    p.add_argument("--reason", help="why (kept with the setting; required with --set)")
+
+
+__all__ = ["CALIBRATE_LEVELS", "full_method_preconditions", "calibrate_spin", "cmd_min_level", "register"]
