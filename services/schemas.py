@@ -132,6 +132,21 @@ class RejectRequest(_In):
         description="Why this candidate is not to be published (audited)")
 
 
+class MinLevelRequest(_In):
+    min_level: Literal["spin", "backstep", "swing"] = Field(description="The lowest level the automatic processing "
+                                                                        "produces: spin < backstep < swing")
+    reason: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=2000)] = Field(
+        description="Why (kept with the setting)")
+
+
+class MinLevelPublic(_Out):
+    vehicle_id: str
+    min_level: Literal["spin", "backstep", "swing"]
+    set_by: str | None = None
+    reason: str | None = None
+    set_at: str | None = None
+
+
 class CandidatePublic(_Out):
     vehicle_id: str
     version: int

@@ -1,4 +1,5 @@
-"""Candidates and champion/challenger comparisons (issue 17): list them, reject a candidate.
+"""Candidates and champion/challenger comparisons (issue 17): list them, reject a candidate;
+and a vehicle's minimum calibration level for the automatic processing (read and set).
 
 A candidate is published with the coefficients router's publish (``POST
 /v1/vehicles/{id}/coefficients/{version}/publish``, with a reason); here it can be rejected
@@ -14,7 +15,8 @@ from fastapi import APIRouter, Path, Request, Response
 from services.api._common import AUTH, actor_of, page, problems
 from services.cache import served_document
 from services.deps import Engineer, Limit, Offset, Store, VehicleId
-from services.schemas import CandidatePublic, CoefficientDocument, ComparisonPublic, Page, RejectRequest
+from services.schemas import (CandidatePublic, CoefficientDocument, ComparisonPublic, MinLevelPublic, MinLevelRequest,
+                              Page, RejectRequest)
 
 router = APIRouter(tags=["coefficients"])
 
@@ -42,3 +44,18 @@ def list_candidates(_e: Engineer, store: Store, limit: Limit = 500, offset: Offs
 def list_comparisons(vehicle_id: VehicleId, _e: Engineer, store: Store, limit: Limit = 50, offset: Offset = 0):
     """Every comparison made before an automatic publication, oldest first: both figures per data set."""
     return page(store.list_comparisons(vehicle_id), limit, offset)
+
+
+@router.get("/vehicles/{vehicle_id}/min-level", response_model=MinLevelPublic, responses=problems(*AUTH, 422),
+            summary="A vehicle's minimum calibration level for automatic processing")
+def get_min_level(vehicle_id: VehicleId, _e: Engineer, store: Store):
+    """``swing`` (the whole method) unless an engineer set another."""
+    return store.min_level(vehicle_id)
+
+
+@router.put("/vehicles/{vehicle_id}/min-level", response_model=MinLevelPublic,
+            responses=problems(400, *AUTH, 404, 422), summary="Set a vehicle's minimum calibration level")
+def set_min_level(vehicle_id: VehicleId, body: MinLevelRequest, engineer: Engineer, store: Store):
+    """``spin`` makes the automatic processing calibrate each new spin test of the vehicle from
+    the spin test alone (a vehicle without GPS); ``swing`` waits for the whole method's trials."""
+    return store.set_min_level(vehicle_id, body.min_level, actor=actor_of(store, engineer), reason=body.reason)

@@ -122,3 +122,20 @@ def test_the_run_report_shows_the_comparison(fresh):
     assert 'id="champion"' in html and "does not beat version 2 in service" in html
     figures = stored["quality"]["champion_comparison"]["datasets"][0]
     assert f"{figures['challenger']['heading_rms_deg']:.3f}" in html
+
+
+def test_the_api_reads_and_sets_a_vehicles_minimum_level(fresh):
+    with make_client(fresh) as c:
+        eng = fresh.auth("engineer")
+        assert c.get("/v1/vehicles/AUV-01/min-level", headers=eng).json()["min_level"] == "swing"
+        assert c.put("/v1/vehicles/AUV-01/min-level", json={"min_level": "best", "reason": "x"},
+                     headers=eng).status_code == 422
+        assert c.put("/v1/vehicles/AUV-01/min-level", json={"min_level": "spin"}, headers=eng).status_code == 422
+        assert c.put("/v1/vehicles/AUV-01/min-level", json={"min_level": "spin", "reason": "x"},
+                     headers=fresh.auth("vehicle1")).status_code == 403
+        assert c.put("/v1/vehicles/AUV-09/min-level", json={"min_level": "spin", "reason": "x"},
+                     headers=eng).status_code == 404
+        r = c.put("/v1/vehicles/AUV-01/min-level", json={"min_level": "spin", "reason": "no GPS on this one"},
+                  headers=eng)
+        assert r.status_code == 200 and r.json()["min_level"] == "spin" and r.json()["reason"] == "no GPS on this one"
+    assert Store.open(fresh.home).min_level("AUV-01")["min_level"] == "spin"
