@@ -54,6 +54,19 @@ def check_document_units(document: dict, record) -> None:
             trial_ids=(str(document.get("trials", {}).get("calibration")), record.trial_id))
 
 
+def swapped_sensor_reason(document: dict, record) -> str | None:
+    """Why a mission cannot be checked with (nor calibrated by) the published version: it was
+    logged by another magnetometer than the version was made for (a swapped compass); None if
+    it is the same sensor."""
+    from storage.sensors import document_sensor_id, trial_sensor_id
+    made_for, logged_by = document_sensor_id(document), trial_sensor_id(record)
+    if made_for == logged_by:
+        return None
+    return (f"sensor swapped: mission {record.trial_id} was logged by magnetometer {logged_by}, but version "
+            f"{document.get('version')} was made for {made_for}; its coefficients are not applied — calibrate the "
+            "new sensor (spin test and out-and-back run)")
+
+
 @task(name="drift_metrics", **TASK_OPTIONS)
 def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
     store = open_store(home)
@@ -62,6 +75,13 @@ def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
         return {"vehicle_id": vehicle_id, "trial_id": trial_id, "version": None, "skipped": True,
                 "reason": f"vehicle {vehicle_id} has no published coefficients to check"}
     check_document_units(document, store.get_trial(trial_id))
+    swapped = swapped_sensor_reason(document, store.get_trial(trial_id))
+    if swapped is not None:  # issue 17: never applied with another sensor's coefficients
+        check_id = store.record_drift_check(vehicle_id, trial_id, document["version"], {"sensor_swapped": True},
+                                            True, [swapped])
+        get_run_logger().warning("drift check %s of %s: %s", check_id, vehicle_id, swapped)
+        return {"check_id": check_id, "vehicle_id": vehicle_id, "trial_id": trial_id, "version": document["version"],
+                "metrics": {"sensor_swapped": True}, "flagged": True, "reasons": [swapped], "skipped": False}
     with timed_step("drift_check", f"version {document['version']} on mission {trial_id}"):
         coefficients = CoefficientSet.from_document(document)
         trial = load_trial(home, trial_id)

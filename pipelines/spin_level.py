@@ -25,8 +25,8 @@ from calibration.levels import SpinLevelSettings, spin_level_gates, spin_level_q
 from calibration.method import coefficient_document
 from pipelines.artifacts import publish_run_artifacts
 from pipelines.runs import calibration_settings, input_key, run_parameters
-from pipelines.tasks import (TASK_OPTIONS, fitted_units, home_str, open_store, publication_status, sphere_fit_task,
-                             start_run_task, store_refusal_task, trial_scope)
+from pipelines.tasks import (TASK_OPTIONS, fitted_units, home_str, open_store, publication_status, sensor_of_trials,
+                             sphere_fit_task, start_run_task, store_refusal_task, trial_scope)
 from storage.errors import NotFoundError
 
 #: The models part of a spin-level run's input key (so it never equals a full run's).
@@ -66,6 +66,7 @@ def store_spin_level_task(home: str, run_id: str, vehicle_id: str, trials: dict,
     document = coefficient_document(vehicle_id=vehicle_id, coefficients=coefficients, reference=sphere.reference,
                                     quality=quality, trials=trials, raw_units=fitted_units(store, trials))
     document["level"] = "spin"
+    document["sensor_id"] = sensor_of_trials(store, trials)
     document["run_id"] = run_id
     passed = all(g.passed for g in gates)
     reasons = [f"{g.name}: {g.reason}" for g in gates if not g.passed]

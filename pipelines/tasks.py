@@ -366,6 +366,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                                         raw_units=fitted_units(open_store(home), trials))
         document["run_id"] = run_id
         document["level"] = "swing"  # issue 17: the whole method (spin test, back-stepping, swing)
+        document["sensor_id"] = sensor_of_trials(open_store(home), trials)  # issue 17: one set per magnetometer
         passed = all(g.passed for g in gates)
         reasons = [f"{g.name}: {g.reason}" for g in gates if not g.passed]
         store = open_store(home)
@@ -423,6 +424,12 @@ def store_refusal_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
     get_run_logger().warning("run %s rejected at %s: %s", run_id, step, error)
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": "rejected",
             "reasons": [reason], "document": stored, "reused": False}
+
+
+def sensor_of_trials(store: Store, trials: dict) -> str:
+    """The magnetometer the trials come from (:func:`storage.sensors.sensor_of_trials`)."""
+    from storage.sensors import sensor_of_trials as one_sensor
+    return one_sensor(store, trials)
 
 
 def fitted_units(store: Store, trials: dict) -> str:

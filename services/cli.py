@@ -125,7 +125,7 @@ def cmd_ingest(args, out: Out) -> int:
     new_vehicle = cli_common.vehicle_to_write(store, args.vehicle)
     out.status(f"ingesting {path} as {args.kind} of {args.vehicle}")
     record = ingest_path(store, path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
-                         compass=args.compass, source_name=path.name).to_dict()
+                         compass=args.compass, source_name=path.name, sensor=args.sensor).to_dict()
     if new_vehicle:
         out.note(new_vehicle)
     result = {"trial": record}
@@ -422,6 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="units of mag_x/y/z: counts (the sensor's own, the default; counts:SENSOR names the "
                         "sensor), nT, uT (or µT), mG or G; ArduPilot logs are mG")
     p.add_argument("--compass", type=int, help="compass instance of an ArduPilot log, 0-based (default: the first)")
+    p.add_argument("--sensor", metavar="ID", help="the magnetometer the log comes from (a vehicle with several); "
+                   "default: an ArduPilot log's COMPASS_DEV_ID, else the vehicle's one sensor")
     p.add_argument("--process", action="store_true",
                    help="then process it as a landed log would be (calibrate / drift check; runs Prefect)")
 

@@ -66,7 +66,8 @@ def _record(structs: dict, name: str, *values) -> bytes:
 
 
 def dataflash_bytes(trial, *, onboard_offsets_mG=(0.0, 0.0, 0.0), boot_s: float = 30.0,
-                    firmware: str = "ArduSub V4.1.2 (magcal simulate)", gps_every: int = 1) -> bytes:
+                    firmware: str = "ArduSub V4.1.2 (magcal simulate)", gps_every: int = 1,
+                    params: dict | None = None) -> bytes:
     """The DataFlash log of ``trial`` (a :class:`calibration.trial.TrialData` in mG).
 
     Parameters
@@ -78,6 +79,7 @@ def dataflash_bytes(trial, *, onboard_offsets_mG=(0.0, 0.0, 0.0), boot_s: float 
     firmware : the firmware banner logged in MSG
     gps_every : GPS and depth records every this many samples [-]; 1 (the default) keeps the
         fix edges of the trial exactly (the reader needs a fix on both sides of a sample)
+    params : more PARM records, name → value (for example ``{"COMPASS_DEV_ID": 97539}``)
     """
     if trial.units != "mG":
         raise DataFlashError(f"a DataFlash log holds the compass in mG; the trial is in {trial.units!r}")
@@ -98,6 +100,8 @@ def dataflash_bytes(trial, *, onboard_offsets_mG=(0.0, 0.0, 0.0), boot_s: float 
     out += _record(structs, "MSG", 0, firmware)
     for k, axis in enumerate("XYZ"):
         out += _record(structs, "PARM", 0, f"COMPASS_OFS_{axis}", float(ofs[k]), 0.0)
+    for name, value in (params or {}).items():
+        out += _record(structs, "PARM", 0, str(name), float(value), 0.0)
     course = np.nan_to_num(trial.gps_course_deg % 360.0)
     speed = np.nan_to_num(trial.gps_speed_mps)
     lat, lon = np.nan_to_num(trial.lat_deg), np.nan_to_num(trial.lon_deg)

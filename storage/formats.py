@@ -89,7 +89,7 @@ def _sha256(path: Path) -> str:
 
 
 def ingest_path(store, path, *, vehicle_id: str, kind: str, units: str | None = None, compass: int | None = None,
-                source_name: str | None = None, start_time=None):
+                source_name: str | None = None, start_time=None, sensor: str | None = None):
     """Ingest a trial log of any supported format; returns the store's :class:`TrialRecord`.
 
     Parameters
@@ -106,6 +106,9 @@ def ingest_path(store, path, *, vehicle_id: str, kind: str, units: str | None = 
         extension when the content does not tell the format
     start_time : UTC of the first magnetometer sample, for a DataFlash log without GPS time
         (datetime or Unix seconds); otherwise the file's modification time is taken as the log's end
+    sensor : the magnetometer's id (``--sensor ID``, issue 17), kept as ``metadata.sensor_id``;
+        for an ArduPilot log by default the chosen compass's ``COMPASS_DEV_ID``
+        (:func:`storage.sensors.ardupilot_sensor_id`)
 
     Raises :class:`IngestError` (nothing stored) or :class:`StoreError`.
     """
@@ -115,18 +118,25 @@ def ingest_path(store, path, *, vehicle_id: str, kind: str, units: str | None = 
     if kind not in TRIAL_KINDS:
         raise StoreError(f"trial kind must be one of {', '.join(TRIAL_KINDS)}, got {kind!r}")
     parsed = None if units is None else parse_units(units)  # refused before any reading
+    if sensor is not None:
+        from storage.sensors import check_sensor_id
+        check_sensor_id(sensor)
     fmt = detect_format(path, source_name)
     if fmt == "table":
         if compass is not None:
             raise IngestError("--compass applies only to ArduPilot .BIN and .tlog logs, not to a CSV or Parquet "
                               "trial log", file=label)
-        return store.ingest_file(path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name)
+        return store.ingest_file(path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name,
+                                 metadata=None if sensor is None else {"sensor_id": sensor})
     if parsed is not None and str(parsed) != ARDUPILOT_UNITS:
         raise IngestError(f"an ArduPilot log's magnetometer is in {ARDUPILOT_UNITS}, not {units!r}", file=label,
                           hint="leave out --units")
     table, metadata = read_log(path, fmt=fmt, compass=compass, label=label, start_time_s=_epoch_s(start_time))
     metadata["source_file_sha256"] = content_hash = _sha256(path)
     metadata["source_bytes"] = os.path.getsize(path)
+    from storage.sensors import ardupilot_sensor_id
+    metadata["sensor_id"] = sensor or ardupilot_sensor_id(metadata.get("onboard_compass_params") or {},
+                                                          int(metadata.get("compass_instance") or 0))
     return store.ingest_table(table, vehicle_id=vehicle_id, kind=kind, units=ARDUPILOT_UNITS,
                               source_name=source_name or path.name, content_hash=content_hash, metadata=metadata)
 

@@ -159,14 +159,15 @@ def check_min_level(min_level) -> str | None:
 
 
 def verify_document(body: bytes, public_keys: dict[str, Ed25519PublicKey], vehicle_id: str, *,
-                    min_level: str | None = None) -> tuple[dict, Coefficients]:
+                    min_level: str | None = None, sensor_id: str | None = None) -> tuple[dict, Coefficients]:
     """The document in ``body`` and its coefficients, if this vehicle may apply it; else
     :class:`VerificationError` with the reason.
 
     Checks, in order: size ≤ :data:`MAX_DOCUMENT_BYTES`; strict JSON object; a ``signature``
     with ``alg`` Ed25519, a ``key_id`` among ``public_keys`` and a valid 64-byte signature over
     :func:`canonical_bytes`; ``vehicle_id`` is ours; ``status`` is ``published``; ``version``
-    an integer ≥ 1; ``level`` known and not below ``min_level`` (the lowest this vehicle accepts); ``model`` known and the coefficients complete and finite
+    an integer ≥ 1; ``level`` known and not below ``min_level`` (the lowest this vehicle accepts);
+    ``sensor_id`` ours when one is given (a document without one is for the default sensor); ``model`` known and the coefficients complete and finite
     (:func:`vehicle.apply.coefficients_of`).
     """
     if len(body) > MAX_DOCUMENT_BYTES:
@@ -191,6 +192,9 @@ def verify_document(body: bytes, public_keys: dict[str, Ed25519PublicKey], vehic
             from None
     if doc.get("vehicle_id") != vehicle_id:
         raise VerificationError(f"the document is for vehicle {doc.get('vehicle_id')!r}, not {vehicle_id!r}")
+    if sensor_id is not None and (doc.get("sensor_id") or "default") != sensor_id:
+        raise VerificationError(f"the document is for magnetometer {doc.get('sensor_id') or 'default'!r}, not "
+                                f"{sensor_id!r}")
     if doc.get("status") != "published":
         raise VerificationError(f"the document's status is {doc.get('status')!r}, not 'published'")
     version = doc.get("version")
@@ -259,8 +263,9 @@ class DocumentCache:
     the document again, so a corrupted or edited cache file is not used."""
 
     def __init__(self, cache_dir, vehicle_id: str, public_keys: dict[str, Ed25519PublicKey], *,
-                 min_level: str | None = None):
+                 min_level: str | None = None, sensor_id: str | None = None):
         self.min_level = check_min_level(min_level)
+        self.sensor_id = sensor_id
         self.dir = Path(cache_dir)
         self.vehicle_id = vehicle_id
         self.public_keys = public_keys
@@ -276,7 +281,8 @@ class DocumentCache:
         except OSError as e:
             return None, f"cached document unreadable: {e}"
         try:
-            doc, coeffs = verify_document(body, self.public_keys, self.vehicle_id, min_level=self.min_level)
+            doc, coeffs = verify_document(body, self.public_keys, self.vehicle_id, min_level=self.min_level,
+                                          sensor_id=self.sensor_id)
         except VerificationError as e:
             return None, f"cached document {self.document_path} refused: {e}"
         etag = None
@@ -353,12 +359,13 @@ class VehicleClient:
     key(s), PEM text (``magcal keys public``); cache_dir : folder for the cache; timeout_s :
     bound on a whole request, connect to last byte [s]; ca_file : a CA bundle to trust for
     https instead of the system's; max_bytes : largest body accepted [bytes]; min_level : the
-    lowest calibration level accepted (``spin`` < ``backstep`` < ``swing``; default any).
+    lowest calibration level accepted (``spin`` < ``backstep`` < ``swing``; default any);
+    sensor_id : this magnetometer's id: a document for another sensor is refused (default: not checked).
     """
 
     def __init__(self, base_url: str, vehicle_id: str, token: str, public_key_pem, cache_dir,
                  timeout_s: float = 5.0, *, ca_file: str | None = None, max_bytes: int = MAX_DOCUMENT_BYTES,
-                 min_level: str | None = None):
+                 min_level: str | None = None, sensor_id: str | None = None):
         if not isinstance(vehicle_id, str) or not VEHICLE_ID_PATTERN.fullmatch(vehicle_id):
             raise ValueError(f"vehicle_id must be 1-64 letters, digits, '.', '_' or '-', got {vehicle_id!r}")
         if not (timeout_s > 0):
@@ -376,7 +383,11 @@ class VehicleClient:
         self._token = token.strip()
         self.public_keys = load_public_keys(public_key_pem)
         self.min_level = check_min_level(min_level)
-        self.cache = DocumentCache(cache_dir, vehicle_id, self.public_keys, min_level=self.min_level)
+        if sensor_id is not None and (not isinstance(sensor_id, str) or not VEHICLE_ID_PATTERN.fullmatch(sensor_id)):
+            raise ValueError(f"sensor_id must be 1-64 letters, digits, '.', '_' or '-', got {sensor_id!r}")
+        self.sensor_id = sensor_id
+        self.cache = DocumentCache(cache_dir, vehicle_id, self.public_keys, min_level=self.min_level,
+                                   sensor_id=sensor_id)
         self.timeout_s = float(timeout_s)
         self.max_bytes = min(int(max_bytes), MAX_DOCUMENT_BYTES)
         self.url = f"{self.base_url}/v1/vehicles/{urllib.parse.quote(vehicle_id)}/coefficients/latest"
@@ -455,7 +466,8 @@ class VehicleClient:
         if status != 200:
             return fallback(f"unexpected HTTP status {status}", status)
         try:
-            doc, coeffs = verify_document(body, self.public_keys, self.vehicle_id, min_level=self.min_level)
+            doc, coeffs = verify_document(body, self.public_keys, self.vehicle_id, min_level=self.min_level,
+                                          sensor_id=self.sensor_id)
         except VerificationError as e:
             return fallback(f"fetched document refused: {e}", status)
         if cached is not None and body == cached.body:
@@ -559,6 +571,7 @@ def _parser(prog: str | None) -> argparse.ArgumentParser:
     p.add_argument("--interval", type=float, default=0.0, help="poll every N seconds; 0 = once (default)")
     p.add_argument("--timeout", type=float, default=5.0, help="per-request time limit [s] (default 5)")
     p.add_argument("--ca-file", help="CA bundle for https (default: the system's)")
+    p.add_argument("--sensor", help="this magnetometer's sensor id: a document for another sensor is refused")
     p.add_argument("--min-level", choices=LEVELS,
                    help="the lowest calibration level to accept: spin < backstep < swing (default: any)")
     p.add_argument("--json", action="store_true", help="print the (last) result as one JSON line on stdout")
@@ -590,7 +603,7 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     try:
         pem = a.public_key.read_bytes()
         client = VehicleClient(a.url, a.vehicle, token, pem, a.cache, a.timeout, ca_file=a.ca_file,
-                               min_level=a.min_level)
+                               min_level=a.min_level, sensor_id=a.sensor)
     except (OSError, ValueError) as e:
         p.error(str(e))
     if not logging.getLogger().handlers and not log.handlers:

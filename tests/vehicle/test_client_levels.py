@@ -38,3 +38,14 @@ def test_an_unknown_lowest_level_is_a_clear_error(vectors, tmp_path):
     with pytest.raises(SystemExit):  # argparse refuses it in one line
         main(["--url", "http://127.0.0.1:9", "--vehicle", "AUV-01", "--token", "tok", "--public-key",
               str(tmp_path / "k.pem"), "--cache", str(tmp_path), "--min-level", "best"])
+
+
+def test_a_document_for_another_sensor_is_refused(stub, signed, vectors, tmp_path):  # noqa: F811
+    client = VehicleClient(stub.url, "AUV-01", "tok", vectors["public_key_pem"], tmp_path, timeout_s=2,
+                           sensor_id="mag-a")
+    stub.serve(200, _bytes(signed(sensor_id="mag-a")), ETag='"v7"')
+    assert client.sync().status == "updated"
+    stub.serve(200, _bytes(signed(sensor_id="mag-b", version=8)))
+    _assert_kept(client.sync(), "the document is for magnetometer 'mag-b', not 'mag-a'")
+    stub.serve(200, _bytes(signed(version=9)))  # no sensor_id: the default sensor, not ours
+    _assert_kept(client.sync(), "for magnetometer 'default'")

@@ -1,0 +1,65 @@
+"""Issue 17, one coefficient set per magnetometer: a trial's sensor id — given at ingest, or an
+ArduPilot log's COMPASS_DEV_ID — and the refusal of a calibration mixing two sensors. Real
+DuckDB store, real DataFlash files."""
+
+from __future__ import annotations
+
+import pytest
+
+from storage import Store
+from storage.errors import StoreError
+from storage.formats import ingest_path
+from storage.sensors import (DEFAULT_SENSOR, InvalidSensorIdError, ardupilot_sensor_id, sensor_of_trials,
+                             trial_sensor_id)
+
+
+@pytest.fixture(scope="module")
+def survey(tmp_path_factory):
+    """A simulated validation survey in mG (the `magcal simulate` set's)."""
+    from calibration.simulate import simulate_fleet_vehicle
+    from services.cli_admin import sample_truth
+    truth, make_settings = sample_truth("axis-aligned", "AUV-01")
+    sims = simulate_fleet_vehicle("AUV-01", truth=truth, settings=make_settings(1, 5.0), seed=1, rate_hz=5.0)
+    return sims.validation.trial
+
+
+@pytest.fixture(scope="module")
+def trial_csvs(tmp_path_factory):
+    """AUV-01's simulated spin test, out-and-back and validation as CSV (counts)."""
+    from calibration.simulate import simulate_fleet_vehicle, write_trial_csv
+    folder = tmp_path_factory.mktemp("sensor-csv")
+    files = {}
+    for kind, sim in zip(("calibration", "out_and_back", "validation"), simulate_fleet_vehicle("AUV-01", seed=2)):
+        files[kind] = folder / f"{kind}.csv"
+        write_trial_csv(files[kind], sim.trial)
+    return files
+
+
+def test_ardupilot_sensor_ids_come_from_the_dev_id_of_each_instance():
+    params = {"COMPASS_DEV_ID": 97539, "COMPASS_DEV_ID2": 0, "COMPASS_DEV_ID3": 590114.0}
+    assert [ardupilot_sensor_id(params, i) for i in range(3)] == ["97539", "instance-1", "590114"]
+    assert ardupilot_sensor_id({}, 0) == "instance-0"
+
+
+def test_a_dataflash_log_is_stored_with_its_compass_dev_id(tmp_path, survey):
+    from storage.dataflash_writer import write_dataflash
+    write_dataflash(tmp_path / "a.BIN", survey, params={"COMPASS_DEV_ID": 97539})
+    write_dataflash(tmp_path / "b.BIN", survey, params={"COMPASS_DEV_ID": 0}, boot_s=31.0)
+    store = Store.open(tmp_path / "home")
+    a = ingest_path(store, tmp_path / "a.BIN", vehicle_id="AUV-01", kind="validation")
+    b = ingest_path(store, tmp_path / "b.BIN", vehicle_id="AUV-01", kind="validation")
+    assert trial_sensor_id(store.get_trial(a.trial_id)) == "97539"
+    assert trial_sensor_id(store.get_trial(b.trial_id)) == "instance-0"
+
+
+def test_sensor_given_at_ingest_and_the_default(tmp_path, trial_csvs):
+    store = Store.open(tmp_path / "home")
+    spin = ingest_path(store, trial_csvs["calibration"], vehicle_id="AUV-01", kind="calibration", sensor="mag-b")
+    run = ingest_path(store, trial_csvs["out_and_back"], vehicle_id="AUV-01", kind="out_and_back")
+    assert trial_sensor_id(store.get_trial(spin.trial_id)) == "mag-b"
+    assert trial_sensor_id(store.get_trial(run.trial_id)) == DEFAULT_SENSOR
+    with pytest.raises(StoreError, match="different magnetometers .*calibration mag-b, out_and_back default"):
+        sensor_of_trials(store, {"calibration": spin.trial_id, "out_and_back": run.trial_id})
+    with pytest.raises(InvalidSensorIdError, match="sensor id '../x' is not allowed"):
+        ingest_path(store, trial_csvs["validation"], vehicle_id="AUV-01", kind="validation", sensor="../x")
+    assert store.list_trials("AUV-01", kind="validation")[1] == 0  # refused before anything was stored
