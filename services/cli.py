@@ -124,11 +124,25 @@ def cmd_ingest(args, out: Out) -> int:
     store = _writable_store(args, out)
     new_vehicle = cli_common.vehicle_to_write(store, args.vehicle)
     out.status(f"ingesting {path} as {args.kind} of {args.vehicle}")
-    record = ingest_path(store, path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
-                         compass=args.compass, source_name=path.name, sensor=args.sensor).to_dict()
+    from storage.formats import detect_format
+    others = []
+    if args.compass is None and args.sensor is None and detect_format(path, path.name) != "table":
+        from storage.formats import ingest_every_compass  # issue 17: one trial per compass
+        records = ingest_every_compass(store, path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
+                                       source_name=path.name)
+        record, others = records[0].to_dict(), [r.to_dict() for r in records[1:]]
+    else:
+        record = ingest_path(store, path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
+                             compass=args.compass, source_name=path.name, sensor=args.sensor).to_dict()
     if new_vehicle:
         out.note(new_vehicle)
     result = {"trial": record}
+    if others:
+        result["other_compasses"] = others
+        for other in others:
+            out.note(f"compass {other['metadata'].get('compass_instance')} (sensor {other['metadata'].get('sensor_id')}) "
+                     f"of the same log: trial {other['trial_id']}"
+                     + ("" if other["created"] else " (was already stored)"))
     if args.process:
         _processing_preconditions(store, record)
         _prepare_prefect(out)

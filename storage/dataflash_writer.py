@@ -67,7 +67,7 @@ def _record(structs: dict, name: str, *values) -> bytes:
 
 def dataflash_bytes(trial, *, onboard_offsets_mG=(0.0, 0.0, 0.0), boot_s: float = 30.0,
                     firmware: str = "ArduSub V4.1.2 (magcal simulate)", gps_every: int = 1,
-                    params: dict | None = None) -> bytes:
+                    params: dict | None = None, extra_compasses: dict | None = None) -> bytes:
     """The DataFlash log of ``trial`` (a :class:`calibration.trial.TrialData` in mG).
 
     Parameters
@@ -80,6 +80,8 @@ def dataflash_bytes(trial, *, onboard_offsets_mG=(0.0, 0.0, 0.0), boot_s: float 
     gps_every : GPS and depth records every this many samples [-]; 1 (the default) keeps the
         fix edges of the trial exactly (the reader needs a fix on both sides of a sample)
     params : more PARM records, name → value (for example ``{"COMPASS_DEV_ID": 97539}``)
+    extra_compasses : instance (1 or 2) → (3,) offset added to the trial's field for that
+        compass's MAG records (a second magnetometer with its own hard iron) [mG]
     """
     if trial.units != "mG":
         raise DataFlashError(f"a DataFlash log holds the compass in mG; the trial is in {trial.units!r}")
@@ -111,6 +113,9 @@ def dataflash_bytes(trial, *, onboard_offsets_mG=(0.0, 0.0, 0.0), boot_s: float 
     for i in range(trial.n_samples):
         t = us[i]
         out += _record(structs, "MAG", t, 0, *logged[i], *ofs, 0, 0, 0, 1, 0)
+        for instance, extra in (extra_compasses or {}).items():
+            out += _record(structs, "MAG", t, int(instance), *np.round(logged[i] + np.asarray(extra, dtype=float)),
+                           0, 0, 0, 0, 0, 0, 1, 0)
         out += _record(structs, "ATT", t, 0, trial.roll_deg[i], 0, trial.pitch_deg[i], 0, yaw[i], 0, 0, 0)
         if i % gps_every == 0 or i == trial.n_samples - 1:
             fix = bool(trial.gps_valid[i])

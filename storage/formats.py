@@ -141,4 +141,40 @@ def ingest_path(store, path, *, vehicle_id: str, kind: str, units: str | None = 
                               source_name=source_name or path.name, content_hash=content_hash, metadata=metadata)
 
 
-__all__ = ["ingest_path", "read_log_table", "detect_format", "ARDUPILOT_UNITS"]
+def _compass_hash(file_hash: str, instance: int) -> str:
+    """The content hash of compass ``instance`` (≥ 1) of a log: one trial per compass, each
+    found again when the same log is ingested again."""
+    import hashlib
+    return hashlib.sha256(f"{file_hash}#compass{instance}".encode()).hexdigest()
+
+
+def ingest_every_compass(store, path, *, vehicle_id: str, kind: str, units: str | None = None,
+                         source_name: str | None = None, start_time=None) -> list:
+    """Ingest an ArduPilot log as one trial per compass it holds (issue 17), each with its
+    sensor id from ``COMPASS_DEV_ID`` / ``_DEV_ID2`` / ``_DEV_ID3``; returns their TrialRecords,
+    instance 0 first. A CSV/Parquet log is one trial (:func:`ingest_path`)."""
+    from storage.mavlink import read_log
+    path = Path(path)
+    if detect_format(path, source_name) == "table":
+        return [ingest_path(store, path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name,
+                            start_time=start_time)]
+    first = ingest_path(store, path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name,
+                        start_time=start_time)
+    records = [first]
+    label = source_name or str(path)
+    instances = first.metadata.get("available_instances") or [first.metadata.get("compass_instance", 0)]
+    for instance in instances:
+        if instance == first.metadata.get("compass_instance"):
+            continue
+        table, metadata = read_log(path, compass=int(instance), label=label, start_time_s=_epoch_s(start_time))
+        file_hash = _sha256(path)
+        metadata.update(source_file_sha256=file_hash, source_bytes=os.path.getsize(path))
+        from storage.sensors import ardupilot_sensor_id
+        metadata["sensor_id"] = ardupilot_sensor_id(metadata.get("onboard_compass_params") or {}, int(instance))
+        records.append(store.ingest_table(table, vehicle_id=vehicle_id, kind=kind, units=ARDUPILOT_UNITS,
+                                          source_name=f"{source_name or path.name} (compass {instance})",
+                                          content_hash=_compass_hash(file_hash, int(instance)), metadata=metadata))
+    return records
+
+
+__all__ = ["ingest_path", "ingest_every_compass", "read_log_table", "detect_format", "ARDUPILOT_UNITS"]

@@ -63,3 +63,23 @@ def test_sensor_given_at_ingest_and_the_default(tmp_path, trial_csvs):
     with pytest.raises(InvalidSensorIdError, match="sensor id '../x' is not allowed"):
         ingest_path(store, trial_csvs["validation"], vehicle_id="AUV-01", kind="validation", sensor="../x")
     assert store.list_trials("AUV-01", kind="validation")[1] == 0  # refused before anything was stored
+
+
+def test_an_ardupilot_log_with_two_compasses_gives_one_trial_per_compass(tmp_path, survey):
+    import numpy as np
+
+    from storage.dataflash_writer import write_dataflash
+    from storage.formats import ingest_every_compass
+    write_dataflash(tmp_path / "two.BIN", survey, params={"COMPASS_DEV_ID": 97539, "COMPASS_DEV_ID2": 131874},
+                    extra_compasses={1: (120.0, -80.0, 40.0)})
+    store = Store.open(tmp_path / "home")
+    records = ingest_every_compass(store, tmp_path / "two.BIN", vehicle_id="AUV-01", kind="validation")
+    assert [trial_sensor_id(store.get_trial(r.trial_id)) for r in records] == ["97539", "131874"]
+    assert [r.metadata["compass_instance"] for r in records] == [0, 1]
+    a, b = (store.load_trial(r.trial_id) for r in records)
+    assert a.n_samples == b.n_samples == survey.n_samples
+    # The second compass reads 120, -80, 40 mG more; loaded in nT (1 mG = 100 nT).
+    np.testing.assert_allclose(np.median(b.mag - a.mag, axis=0), [12000.0, -8000.0, 4000.0], atol=100.0)
+    again = ingest_every_compass(store, tmp_path / "two.BIN", vehicle_id="AUV-01", kind="validation")
+    assert [r.trial_id for r in again] == [r.trial_id for r in records]  # idempotent
+    assert store.list_trials("AUV-01")[1] == 2
