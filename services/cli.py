@@ -206,6 +206,8 @@ def _document(store, vehicle_id: str, version: int | None) -> dict:
 
 def cmd_coefficients(args, out: Out) -> int:
     doc = _document(_store(args), args.vehicle, args.version)
+    from services.cli_levels import check_document_sensor
+    check_document_sensor(doc, args.sensor)
     out.result(doc, json.dumps(doc, indent=1))
     return EXIT_OK
 
@@ -237,6 +239,8 @@ def cmd_fleet(args, out: Out) -> int:
 def cmd_apply(args, out: Out) -> int:
     from pipelines.apply import ADDED_COLUMNS, apply_to_file
     doc = _document(_store(args), args.vehicle, args.version)
+    from services.cli_levels import check_document_sensor
+    check_document_sensor(doc, args.sensor)  # issue 17: never another magnetometer's coefficients
     if args.version is not None and doc.get("status") != "published":
         out.note(f"version {doc['version']} is {doc['status']}, not the published one")
     out.status(f"applying version {doc['version']} of {args.vehicle} to {args.file}")
@@ -454,6 +458,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("coefficients", cmd_coefficients, "print a coefficient document (the published one by default)")
     p.add_argument("--vehicle", required=True)
     p.add_argument("--version", type=int)
+    p.add_argument("--sensor", metavar="ID", help="refuse a document made for another magnetometer")
 
     p = add("history", cmd_history, "a vehicle's calibration history")
     p.add_argument("--vehicle", required=True)
@@ -467,6 +472,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", type=int)
     p.add_argument("file")
     p.add_argument("-o", "--output", required=True, help="output .csv or .parquet")
+    p.add_argument("--sensor", metavar="ID", help="the magnetometer that logged FILE: refuse coefficients made "
+                   "for another one")
 
     p = add("watch", cmd_watch, "process logs dropped at DIR/<vehicle_id>/<kind>/<name>")
     p.add_argument("dir", help="the inbox folder (logs go in DIR/<vehicle_id>/<kind>/)")

@@ -69,6 +69,19 @@ def calibrate_spin(args, out, store, prepare_prefect, flows_imported) -> int:
     return EXIT_OK if outcome["status"] == "published" else EXIT_REJECTED
 
 
+def check_document_sensor(document: dict, sensor: str | None) -> None:
+    """Refuse a document made for another magnetometer than ``sensor`` (None: not checked)."""
+    if sensor is None:
+        return
+    from storage.sensors import check_sensor_id, document_sensor_id
+    check_sensor_id(sensor)
+    made_for = document_sensor_id(document)
+    if made_for != sensor:
+        raise PreconditionError(f"version {document.get('version')} of {document.get('vehicle_id')} was made for "
+                                f"magnetometer {made_for}, not {sensor}: its coefficients are not applied to another "
+                                "sensor; calibrate that sensor (ingest its trials with --sensor)")
+
+
 def cmd_min_level(args, out) -> int:
     from services.cli_admin import _store, cli_actor, known_vehicle
     store = _store(args)
@@ -95,4 +108,5 @@ def register(add) -> None:
     p.add_argument("--reason", help="why (kept with the setting; required with --set)")
 
 
-__all__ = ["CALIBRATE_LEVELS", "full_method_preconditions", "calibrate_spin", "cmd_min_level", "register"]
+__all__ = ["CALIBRATE_LEVELS", "full_method_preconditions", "calibrate_spin", "check_document_sensor", "cmd_min_level",
+           "register"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from test_cli_commands import magcal
+from test_cli_commands import magcal, one_line_error
 
 from storage import Store
 from storage.sensors import trial_sensor_id
@@ -29,3 +29,16 @@ def test_ingest_of_a_two_compass_log_and_of_a_csv_with_sensor(tmp_path, trial_fi
     one = magcal("ingest", trial_files["files"]["calibration"], "--vehicle", "AUV-05", "--kind", "calibration",
                  "--sensor", "rm3100-b", "--json", home=home, check=0)
     assert json.loads(one.stdout)["trial"]["metadata"]["sensor_id"] == "rm3100-b"
+
+
+def test_apply_and_coefficients_refuse_another_sensors_document(fresh, tmp_path):
+    # The seeded AUV-01 documents name no sensor: they are the default sensor's.
+    refused = magcal("apply", "--vehicle", "AUV-01", "--sensor", "rm3100-b", fresh.files["validation"], "-o",
+                     tmp_path / "out.csv", home=fresh.home)
+    line = one_line_error(refused)
+    assert "made for magnetometer default, not rm3100-b" in line and not (tmp_path / "out.csv").exists()
+    assert "not rm3100-b" in one_line_error(magcal("coefficients", "--vehicle", "AUV-01", "--sensor", "rm3100-b",
+                                                   home=fresh.home))
+    magcal("apply", "--vehicle", "AUV-01", "--sensor", "default", fresh.files["validation"], "-o",
+           tmp_path / "out.csv", home=fresh.home, check=0)
+    assert (tmp_path / "out.csv").exists()
