@@ -23,11 +23,13 @@ from services.signing import sign_document
 
 @dataclass(frozen=True)
 class ServedDocument:
-    """The exact bytes served for a document, their strong ETag and the version they hold."""
+    """The exact bytes served for a document, their strong ETag, the version they hold and the
+    magnetometer it was made for (issue 17; ``default`` when the document names none)."""
 
     body: bytes
     etag: str
     version: int | None
+    sensor_id: str = "default"
 
 
 def serialise(document: dict) -> bytes:
@@ -41,7 +43,9 @@ def served_document(document: dict, key) -> ServedDocument:
     body = serialise(sign_document(document, key))
     etag = '"' + hashlib.sha256(body).hexdigest()[:32] + '"'
     version = document.get("version")
-    return ServedDocument(body, etag, version if isinstance(version, int) else None)
+    sensor = document.get("sensor_id")
+    return ServedDocument(body, etag, version if isinstance(version, int) else None,
+                          sensor if isinstance(sensor, str) and sensor else "default")
 
 
 def _stat_key(path: Path):

@@ -24,6 +24,10 @@ IF_NONE_MATCH = {"name": "If-None-Match", "in": "header", "required": False,
                  "description": "ETag(s) the vehicle holds: a match answers 304 with no body",
                  "schema": {"type": "string", "maxLength": 4096}}
 _DOC_HEADERS = {"ETag": {"description": "Strong tag of the exact bytes", "schema": {"type": "string"}}}
+SENSOR = {"name": "sensor", "in": "query", "required": False,
+          "description": "The magnetometer asking (issue 17): 404 when the published version was made for another "
+                         "one; a vehicle with one sensor leaves it out",
+          "schema": {"type": "string", "pattern": "^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"}}
 
 
 def _answer(served, if_none_match: str | None) -> Response:
@@ -37,7 +41,7 @@ def _answer(served, if_none_match: str | None) -> Response:
 
 @hot_router.get("/vehicles/{vehicle_id}/coefficients/latest", response_model=CoefficientDocument,
             responses={**_304, **problems(*AUTH, 404, 422)}, summary="The published coefficients (vehicles poll this)",
-            openapi_extra={"parameters": [IF_NONE_MATCH]})
+            openapi_extra={"parameters": [IF_NONE_MATCH, SENSOR]})
 async def latest_coefficients(request: Request, vehicle_id: VehicleId, _reader: VehicleReader) -> Response:
     """The vehicle's published SPEC §11 document, signed, with a strong ETag; ``If-None-Match``
     with that tag (or ``*``) answers 304 with no body. Served from memory: no catalog access."""
@@ -46,6 +50,10 @@ async def latest_coefficients(request: Request, vehicle_id: VehicleId, _reader: 
         raise Problem(404, f"vehicle {vehicle_id} has never had a published coefficient version "
                            "(or has none published now)", type_="/problems/no-published-version",
                       title="No published coefficients")
+    sensor = request.query_params.get("sensor")  # read directly, as If-None-Match: the hot path
+    if sensor is not None and sensor != served.sensor_id:
+        from services.api._sensors import refuse_other_sensor
+        refuse_other_sensor(vehicle_id, sensor, served.sensor_id)
     # If-None-Match is read from the headers directly (documented via openapi_extra): one
     # parameter fewer for FastAPI to solve on every poll.
     return _answer(served, request.headers.get("if-none-match"))

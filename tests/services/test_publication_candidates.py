@@ -139,3 +139,14 @@ def test_the_api_reads_and_sets_a_vehicles_minimum_level(fresh):
                   headers=eng)
         assert r.status_code == 200 and r.json()["min_level"] == "spin" and r.json()["reason"] == "no GPS on this one"
     assert Store.open(fresh.home).min_level("AUV-01")["min_level"] == "spin"
+
+
+def test_latest_with_another_sensor_is_404_and_with_its_own_200(fresh):
+    with make_client(fresh) as c:
+        auth = fresh.auth("vehicle1")
+        base = "/v1/vehicles/AUV-01/coefficients/latest"
+        assert c.get(base, headers=auth).status_code == 200
+        assert c.get(base + "?sensor=default", headers=auth).json()["version"] == 2
+        other = c.get(base + "?sensor=rm3100-b", headers=auth)
+        assert other.status_code == 404 and "made for default" in other.json()["detail"]
+        assert c.get(base + "?sensor=../x", headers=auth).status_code == 422
