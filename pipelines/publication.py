@@ -146,7 +146,13 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
                 row["champion"], row["note"] = None, str(e)
         comparison["datasets"].append(row)
     outcome, summary = decide(comparison["datasets"], tolerance_deg, tolerance_nT, comparison["champion_version"])
-    if level_rank(levels[1]) < level_rank(levels[0]):  # never a lower level over a higher one, unasked
+    sensors = [(d or {}).get("sensor_id") or "default" for d in (champion_doc, challenger_document)]
+    comparison.update(champion_sensor=sensors[0], challenger_sensor=sensors[1])
+    if sensors[0] != sensors[1]:  # one version series per vehicle yet: never swap magnetometers unasked
+        outcome, summary = "candidate", (f"made for magnetometer {sensors[1]}, while version "
+                                         f"{comparison['champion_version']} in service is for {sensors[0]}: kept as a "
+                                         "candidate for an engineer to publish or reject")
+    elif level_rank(levels[1]) < level_rank(levels[0]):  # never a lower level over a higher one, unasked
         outcome, summary = "candidate", (f"level {levels[1]} is below the level {levels[0]} of version "
                                          f"{comparison['champion_version']} in service ({summary}): kept as a "
                                          "candidate for an engineer to publish or reject")

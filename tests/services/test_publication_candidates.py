@@ -150,3 +150,20 @@ def test_latest_with_another_sensor_is_404_and_with_its_own_200(fresh):
         other = c.get(base + "?sensor=rm3100-b", headers=auth)
         assert other.status_code == 404 and "made for default" in other.json()["detail"]
         assert c.get(base + "?sensor=../x", headers=auth).status_code == 422
+
+
+def test_a_version_for_another_magnetometer_never_replaces_the_published_one_automatically(fresh):
+    from calibration.coefficients import CoefficientSet
+    from pipelines.publication import champion_challenger
+    store = Store.open(fresh.home)
+    champion = store.latest_published("AUV-01")
+    same = {k: v for k, v in champion.items() if k not in ("version", "status", "created_at")}
+    coefficients = CoefficientSet.from_document(same)
+    outcome, comparison = champion_challenger(store, "AUV-01", same, coefficients, dict(same["trials"]),
+                                              store.load_trial, tolerance_deg=0.05, tolerance_nT=20.0)
+    assert outcome == "published"  # the same coefficients are not worse than themselves
+    other = dict(same, sensor_id="rm3100-b")
+    outcome, comparison = champion_challenger(store, "AUV-01", other, coefficients, dict(same["trials"]),
+                                              store.load_trial, tolerance_deg=0.05, tolerance_nT=20.0)
+    assert outcome == "candidate" and "made for magnetometer rm3100-b" in comparison["summary"]
+    assert (comparison["champion_sensor"], comparison["challenger_sensor"]) == ("default", "rm3100-b")
