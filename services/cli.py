@@ -445,7 +445,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--process", action="store_true",
                    help="then process it as a landed log would be (calibrate / drift check; runs Prefect)")
 
-    p = add("calibrate", cmd_calibrate, "calibrate a vehicle (Prefect flow); exit 1 when rejected")
+    p = add("calibrate", cmd_calibrate, "calibrate a vehicle (Prefect flow); exit 1 when rejected or kept as a "
+            "candidate (worse than the published version)")
     p.add_argument("--vehicle", required=True)
     p.add_argument("--calibration-trial")
     p.add_argument("--out-and-back-trial")
