@@ -60,8 +60,7 @@ def test_first_version_has_no_champion_and_is_published(c1):
     home, sets, (first, _, _) = c1
     assert first["status"] == "published" and first["version"] == 1 and first["model"] == "full"
     assert "champion_comparison" not in first["document"]["quality"]
-    assert Store.open(home).list_comparisons("c1") == [] or \
-        all(c["version"] != 1 for c in Store.open(home).list_comparisons("c1"))
+    assert all(c["version"] != 1 for c in Store.open(home).list_comparisons("c1"))  # no champion to compare with
 
 
 def test_a_recalibration_as_good_replaces_the_champion(c1):
