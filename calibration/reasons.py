@@ -53,6 +53,13 @@ class ReasonCode(StrEnum):
     DRIFT_HEADING_RMS = "drift_heading_rms"
     DRIFT_TOTAL_RMS = "drift_total_rms"
     DRIFT_NO_HEADING_CHECK = "drift_no_heading_check"
+    # the spin level's gates (calibration/levels.py; its sphere residual gate is SPHERE_RESIDUAL)
+    AXES_DETERMINED = "axes_determined"
+    PREDICTED_HEADING_SIGMA = "predicted_heading_sigma"
+    # publication (issue 17): kept as a candidate by the champion/challenger comparison
+    CHAMPION_CHALLENGER = "champion_challenger"
+    # drift checks of a mission logged by another magnetometer (pipelines/drift.py, issue 17)
+    SENSOR_SWAPPED = "sensor_swapped"
     # a reason recorded before codes existed
     LEGACY = "legacy"
 

@@ -27,7 +27,8 @@ from prefect.cache_policies import NONE
 
 from calibration.errors import CalibrationError
 from calibration.gates import GateResult, failed_gate_reasons
-from calibration.method import MethodSettings, MethodState, MethodTrials, Step
+from calibration.method import (CalibrationSettings, MethodSettings, MethodState, MethodTrials, SphereStep, Step,
+                                run_sphere_step)
 from calibration.reasons import Reason
 from calibration.record import record_json
 from calibration.trial import TrialData
@@ -217,19 +218,44 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                                    raw_units=fitted_units(open_store(home), trials))
         quality = document["quality"]
         document["run_id"] = run_id
+        document["level"] = "swing"  # issue 17: the whole method (spin test, back-stepping, swing)
+        document["sensor_id"] = sensor_of_trials(open_store(home), trials)  # issue 17: one set per magnetometer
         passed = all(g.passed for g in gates)
         reasons = [r.to_dict() for r in failed_gate_reasons(gates)]
         store = open_store(home)
         store.record_run_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(),
                               _elapsed(clock))
-        stored = store.add_version(vehicle_id, document, status="published" if passed else "rejected",
-                                   run_id=run_id, input_key=input_key, reasons=reasons)
-        store.finish_run(run_id, "succeeded" if passed else "rejected", metrics=quality,
+        status, comparison = "rejected", None
+        if passed:  # issue 17: the champion in service must not be better
+            status, comparison = publication_status(home, vehicle_id, document, coefficients, trials)
+            if comparison is not None:
+                document["quality"]["champion_comparison"] = comparison
+                if status == "candidate":
+                    reasons = [champion_challenger_reason(comparison).to_dict()]
+        stored = store.add_version(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
+                                   reasons=reasons, comparison=comparison)
+        store.finish_run(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
                          gates=[g.to_dict() for g in gates], version=stored["version"])
     get_run_logger().info("version %s of %s stored as %s", stored["version"], vehicle_id, stored["status"])
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": stored["status"],
             "reasons": reasons, "document": stored, "reused": False, "model": coefficients.model,
             "passes": [p.to_dict() for p in state.backstep.result.passes]}
+
+
+def publication_status(home: str, vehicle_id: str, document: dict, coefficients: CoefficientSet,
+                       trials: dict) -> tuple[str, dict | None]:
+    """'published' or 'candidate' for a version that passed its gates, with the champion /
+    challenger comparison (:func:`pipelines.publication.champion_challenger`)."""
+    from pipelines.publication import champion_challenger
+    from config.settings import get_settings
+    settings = get_settings()
+    status, comparison = champion_challenger(
+        open_store(home), vehicle_id, document, coefficients, trials, lambda t: load_trial(home, t),
+        tolerance_deg=settings.champion_tolerance_deg, tolerance_nT=settings.champion_tolerance_nt)
+    if comparison is not None:
+        (get_run_logger().warning if status == "candidate" else get_run_logger().info)(
+            "champion/challenger: %s", comparison["summary"])
+    return status, comparison
 
 
 @task(name="store_refusal", **TASK_OPTIONS)
@@ -252,6 +278,43 @@ def store_refusal_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
     get_run_logger().warning("run %s rejected at %s: %s", run_id, step, error)
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": "rejected",
             "reasons": [reason.to_dict()], "document": stored, "reused": False}
+
+
+def run_metrics(quality: dict) -> dict:
+    """A run's metrics: the document's quality without the champion/challenger comparison,
+    which is the version's (its document and the catalog's version_comparisons), not the run's."""
+    return {k: v for k, v in quality.items() if k != "champion_comparison"}
+
+
+def champion_challenger_reason(comparison: dict) -> Reason:
+    """Why a version that passed its gates is kept as a candidate (issue 17)."""
+    from calibration.reasons import ReasonCode
+    return Reason(ReasonCode.CHAMPION_CHALLENGER, f"champion_challenger: {comparison['summary']}",
+                  None, comparison.get("tolerance_deg"))
+
+
+@task(name="sphere_fit", **TASK_OPTIONS)
+def sphere_fit_task(home: str, run_id: str, trial_id: str, settings: CalibrationSettings) -> SphereStep:
+    """The sphere fit alone on a spin test (the ``spin`` level, issue 17), recorded as the
+    method's ``sphere_fit`` step (the same typed inputs and outputs, calibration.record)."""
+    from calibration import record as R
+    spin = load_trial(home, trial_id)
+    inputs = record_json(R.SphereInputs(spin.trial_id, float(settings.min_excitation), int(spin.n_samples)))
+    with timed_step("sphere_fit", f"spin test {trial_id}") as clock:
+        try:
+            step = run_sphere_step(spin, settings)
+        except CalibrationError as e:
+            record_refusal(home, run_id, "sphere_fit", inputs, e, _elapsed(clock))
+            raise
+        outputs = record_json(R.read_as(R.SphereOutputs, step.to_dict(), "sphere_fit"))
+        open_store(home).record_run_step(run_id, "sphere_fit", inputs, outputs, _elapsed(clock))
+    return step
+
+
+def sensor_of_trials(store: Store, trials: dict) -> str:
+    """The magnetometer the trials come from (:func:`storage.sensors.sensor_of_trials`)."""
+    from storage.sensors import sensor_of_trials as one_sensor
+    return one_sensor(store, trials)
 
 
 def fitted_units(store: Store, trials: dict) -> str:

@@ -160,6 +160,43 @@ class PublishRequest(_In):
         description="Why this reviewed version may be published despite its gates (audited)")
 
 
+class RejectRequest(_In):
+    reason: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=2000)] = Field(
+        description="Why this candidate is not to be published (audited)")
+
+
+class MinLevelRequest(_In):
+    min_level: Literal["spin", "backstep", "swing"] = Field(description="The lowest level the automatic processing "
+                                                                        "produces: spin < backstep < swing")
+    reason: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=2000)] = Field(
+        description="Why (kept with the setting)")
+
+
+class MinLevelPublic(_Out):
+    vehicle_id: str
+    min_level: Literal["spin", "backstep", "swing"]
+    set_by: str | None = None
+    reason: str | None = None
+    set_at: str | None = None
+
+
+class CandidatePublic(_Out):
+    vehicle_id: str
+    version: int
+    created_at: str | None = None
+    comparison: dict[str, Any] | None = None
+
+
+class ComparisonPublic(_Out):
+    vehicle_id: str
+    version: int
+    champion_version: int
+    outcome: Literal["published", "candidate"]
+    tolerance_deg: float
+    data: dict[str, Any]
+    compared_at: str
+
+
 class RollbackRequest(_In):
     to_version: int = Field(ge=1, le=2_147_483_647, description="A version that was published before")
     reason: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=2000)] = Field(
@@ -268,6 +305,7 @@ class FleetEntryPublic(_Out):
     last_drift_at: str | None = None
     last_drift_flagged: bool | None = None
     last_drift_reasons: list[ReasonPublic] | None = None
+    candidates: list[CandidatePublic] = []
 
 
 class HistoryEventPublic(_Out):

@@ -19,7 +19,8 @@ same SQL text on both. The differences stay here:
   (``list_contains``, ``json_exists``) exist in the PostgreSQL catalog as SQL functions created
   by its migrations; JSON columns are ``TEXT`` holding the same JSON text.
 - **Migrations** are ``storage/migrations/postgres/NNN_name.sql``, numbered in the same sequence as
-  DuckDB's (``004`` creates what DuckDB's ``001``–``003`` do), applied by :func:`migrate` under
+  DuckDB's (``004`` creates what DuckDB's ``001``–``003`` do, ``005`` is PostgreSQL's alone, a later
+  DuckDB ``NNN`` has a PostgreSQL ``NNN`` doing the same: ``010``, ``011``), applied by :func:`migrate` under
   the writers' lock, each in its own transaction, recorded in ``schema_version``.
 - **Analytics** stay in DuckDB: :meth:`PostgresCatalog.analytics` copies the catalog tables a
   query names into an in-memory DuckDB as Arrow tables (see storage/README.md).
@@ -45,7 +46,8 @@ from storage.errors import ConflictError, StoreError
 
 #: Catalog tables (copied into DuckDB for :meth:`PostgresCatalog.analytics` when a query names them).
 CATALOG_TABLES = ("vehicles", "trials", "calibration_runs", "run_steps", "backstep_passes", "gate_results",
-                  "coefficient_versions", "audit_log", "drift_checks", "tokens", "schema_version")
+                  "coefficient_versions", "audit_log", "drift_checks", "tokens", "schema_version",
+                  "version_comparisons", "vehicle_levels")
 CONNECT_TIMEOUT_S = 10
 CONNECT_RETRIES = 6
 

@@ -25,6 +25,10 @@ IF_NONE_MATCH = {"name": "If-None-Match", "in": "header", "required": False,
                  "description": "ETag(s) the vehicle holds: a match answers 304 with no body",
                  "schema": {"type": "string", "maxLength": 4096}}
 _DOC_HEADERS = {"ETag": {"description": "Strong tag of the exact bytes", "schema": {"type": "string"}}}
+SENSOR = {"name": "sensor", "in": "query", "required": False,
+          "description": "The magnetometer asking (issue 17): 404 when the published version was made for another "
+                         "one; a vehicle with one sensor leaves it out",
+          "schema": {"type": "string", "pattern": "^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"}}
 
 
 def _answer(served, if_none_match: str | None) -> Response:
@@ -38,7 +42,7 @@ def _answer(served, if_none_match: str | None) -> Response:
 
 @hot_router.get("/vehicles/{vehicle_id}/coefficients/latest", response_model=CoefficientDocument,
             responses={**_304, **problems(*AUTH, 404, 422)}, summary="The published coefficients (vehicles poll this)",
-            openapi_extra={"parameters": [IF_NONE_MATCH]})
+            openapi_extra={"parameters": [IF_NONE_MATCH, SENSOR]})
 async def latest_coefficients(request: Request, vehicle_id: VehicleId, _reader: VehicleReader) -> Response:
     """The vehicle's published SPEC §11 document, signed, with a strong ETag; ``If-None-Match``
     with that tag (or ``*``) answers 304 with no body. Served from memory: no catalog access."""
@@ -47,6 +51,10 @@ async def latest_coefficients(request: Request, vehicle_id: VehicleId, _reader: 
         raise Problem(404, f"vehicle {vehicle_id} has never had a published coefficient version "
                            "(or has none published now)", type_="/problems/no-published-version",
                       title="No published coefficients")
+    sensor = request.query_params.get("sensor")  # read directly, as If-None-Match: the hot path
+    if sensor is not None and sensor != served.sensor_id:
+        from services.api._sensors import refuse_other_sensor
+        refuse_other_sensor(vehicle_id, sensor, served.sensor_id)
     # If-None-Match is read from the headers directly (documented via openapi_extra): one
     # parameter fewer for FastAPI to solve on every poll.
     return _answer(served, request.headers.get("if-none-match"))
@@ -86,7 +94,7 @@ async def coefficient_version(request: Request, vehicle_id: VehicleId,
     """One version with its current status, signed. A vehicle token gets published and
     superseded (once-published) versions of its own vehicle only; rejected ones are 404 to it."""
     document = await run_in_threadpool(store.get_version, vehicle_id, version)
-    if not reader.is_engineer and document.get("status") == "rejected":
+    if not reader.is_engineer and document.get("status") in ("rejected", "candidate"):
         raise Problem(404, f"vehicle {vehicle_id} has no coefficient version {version} it may apply")
     served = await run_in_threadpool(served_document, document, request.app.state.signing_key)
     return _answer(served, if_none_match)
@@ -109,10 +117,10 @@ def _signed(request: Request, document: dict) -> Response:
 
 
 @router.post("/vehicles/{vehicle_id}/coefficients/{version}/publish", response_model=CoefficientDocument,
-             responses=problems(400, *AUTH, 404, 409, 422), summary="Publish a reviewed, rejected version")
+             responses=problems(400, *AUTH, 404, 409, 422), summary="Publish a reviewed candidate or rejected version")
 def publish_version(request: Request, vehicle_id: VehicleId, version: Annotated[int, Path(ge=1, le=2_147_483_647)],
                     body: PublishRequest, engineer: Engineer, store: Store) -> Response:
-    """Publish a version that failed its gates, after review; the published one becomes
+    """Publish a candidate or a version that failed its gates, after review; the published one becomes
     superseded. Audited with the token as actor and the reason."""
     document = store.publish_version(vehicle_id, version, actor=actor_of(store, engineer), reason=body.reason)
     return _signed(request, document)

@@ -77,7 +77,7 @@ def test_the_postgresql_schema_has_duckdbs_tables_and_columns_in_order(store, tm
         con.close()
     pg.pop("catalog_changes")  # the replicas' change counter: PostgreSQL only
     assert pg == duck
-    assert len(duck) == 11
+    assert len(duck) == 13  # with issue 17's version_comparisons and vehicle_levels
 
 
 def test_a_catalog_url_of_another_kind_is_refused_in_one_line(tmp_path):
@@ -121,7 +121,7 @@ def test_first_opens_at_once_migrate_the_catalog_once(tmp_path, subprocess_env):
         assert p.returncode == 0 and out.strip() == "ok", err
     with psycopg.connect(_catalog_url(), autocommit=True) as con:
         versions = [r[0] for r in con.execute("SELECT version FROM schema_version ORDER BY version").fetchall()]
-    assert versions == [4, 5]
+    assert versions == [4, 5, 10, 11]
 
 
 def test_store_check_and_repair_refuse_a_postgresql_catalog(store):
