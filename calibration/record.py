@@ -473,7 +473,8 @@ class BlockBrief:
 @dataclass(frozen=True)
 class RunMetrics:
     """The run's quality figures: the published model's document ``quality`` (the paper's or
-    the full model's keys), ``failed_step`` of a refused run, ``reused_version`` of a repeat."""
+    the full model's keys, a spin-level run's), ``failed_step`` of a refused run,
+    ``reused_version`` of a repeat."""
 
     model: str | None = None
     sphere_residual_nT: Num = None
@@ -507,6 +508,14 @@ class RunMetrics:
     model_choice: ChoiceRecord | None = None
     failed_step: str | None = None
     reused_version: int | None = None
+    # issue 17: a spin-level run's own figures (calibration.levels). The champion/challenger
+    # comparison is not a run metric: it is kept with the version (its document's quality and
+    # the catalog's version_comparisons).
+    level: str | None = None
+    axes_determined: dict[str, bool] | None = None
+    predicted_heading_sigma_deg: Num = None
+    not_done: tuple[str, ...] | None = None
+    note: str | None = None
 
 
 @dataclass(frozen=True)
@@ -531,6 +540,7 @@ class RunParameters:
     settings: SettingsRecord | None = None
     models: str | None = None
     input_key: str | None = None
+    level: str | None = None  # issue 17: a spin-level run's ("spin"); the whole method's have none
 
 
 @dataclass(frozen=True)

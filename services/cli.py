@@ -127,11 +127,25 @@ def cmd_ingest(args, out: Out) -> int:
     store = _writable_store(args, out)
     new_vehicle = cli_common.vehicle_to_write(store, args.vehicle)
     out.status(f"ingesting {path} as {args.kind} of {args.vehicle}")
-    record = ingest_path(store, path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
-                         compass=args.compass, source_name=path.name).to_dict()
+    from storage.formats import detect_format
+    others = []
+    if args.compass is None and args.sensor is None and detect_format(path, path.name) != "table":
+        from storage.formats import ingest_every_compass  # issue 17: one trial per compass
+        records = ingest_every_compass(store, path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
+                                       source_name=path.name)
+        record, others = records[0].to_dict(), [r.to_dict() for r in records[1:]]
+    else:
+        record = ingest_path(store, path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
+                             compass=args.compass, source_name=path.name, sensor=args.sensor).to_dict()
     if new_vehicle:
         out.note(new_vehicle)
     result = {"trial": record}
+    if others:
+        result["other_compasses"] = others
+        for other in others:
+            out.note(f"compass {other['metadata'].get('compass_instance')} (sensor {other['metadata'].get('sensor_id')}) "
+                     f"of the same log: trial {other['trial_id']}"
+                     + ("" if other["created"] else " (was already stored)"))
     if args.process:
         _processing_preconditions(store, record)
         with cli_common.imports_without_gc():
@@ -166,10 +180,12 @@ def _processing_preconditions(store, record: dict) -> None:
 
 def cmd_calibrate(args, out: Out) -> int:
     from services.cli_text import calibration_summary_text
+    from services import cli_levels
     with cli_common.imports_without_gc():
         store = _store(args)
-        trials = cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial,
-                                                      args.out_and_back_trial, args.validation_trial)
+        if args.level == "spin":  # issue 17: the spin test alone
+            return cli_levels.calibrate_spin(args, out, store, _prepare_prefect, _flows_imported)
+        trials = cli_levels.full_method_preconditions(store, args)
         _prepare_prefect(out)
         from pipelines.flows import calibrate_vehicle
         _flows_imported(out)
@@ -201,6 +217,8 @@ def _document(store, vehicle_id: str, version: int | None) -> dict:
 
 def cmd_coefficients(args, out: Out) -> int:
     doc = _document(_store(args), args.vehicle, args.version)
+    from services.cli_levels import check_document_sensor
+    check_document_sensor(doc, args.sensor)
     out.result(doc, json.dumps(doc, indent=1))
     return EXIT_OK
 
@@ -232,6 +250,8 @@ def cmd_fleet(args, out: Out) -> int:
 def cmd_apply(args, out: Out) -> int:
     from pipelines.apply import ADDED_COLUMNS, apply_to_file
     doc = _document(_store(args), args.vehicle, args.version)
+    from services.cli_levels import check_document_sensor
+    check_document_sensor(doc, args.sensor)  # issue 17: never another magnetometer's coefficients
     if args.version is not None and doc.get("status") != "published":
         out.note(f"version {doc['version']} is {doc['status']}, not the published one")
     out.status(f"applying version {doc['version']} of {args.vehicle} to {args.file}")
@@ -422,19 +442,26 @@ def build_parser() -> argparse.ArgumentParser:
                    help="units of mag_x/y/z: counts (the sensor's own, the default; counts:SENSOR names the "
                         "sensor), nT, uT (or µT), mG or G; ArduPilot logs are mG")
     p.add_argument("--compass", type=int, help="compass instance of an ArduPilot log, 0-based (default: the first)")
+    p.add_argument("--sensor", metavar="ID", help="the magnetometer the log comes from (a vehicle with several); "
+                   "default: an ArduPilot log's COMPASS_DEV_ID, else the vehicle's one sensor")
     p.add_argument("--process", action="store_true",
                    help="then process it as a landed log would be (calibrate / drift check; runs Prefect)")
 
-    p = add("calibrate", cmd_calibrate, "calibrate a vehicle (Prefect flow); exit 1 when rejected")
+    p = add("calibrate", cmd_calibrate, "calibrate a vehicle (Prefect flow); exit 1 when rejected or kept as a "
+            "candidate (worse than the published version)")
     p.add_argument("--vehicle", required=True)
     p.add_argument("--calibration-trial")
     p.add_argument("--out-and-back-trial")
     p.add_argument("--validation-trial")
     p.add_argument("--tolerance-nt", type=float, help="back-stepping tolerance on the return-leg step [nT] (20)")
+    p.add_argument("--level", choices=("spin", "swing"), default="swing",
+                   help="spin: from the spin test alone (sphere fit against the IGRF intensity; for vehicles "
+                        "without GPS); swing: the whole method (default)")
 
     p = add("coefficients", cmd_coefficients, "print a coefficient document (the published one by default)")
     p.add_argument("--vehicle", required=True)
     p.add_argument("--version", type=int)
+    p.add_argument("--sensor", metavar="ID", help="refuse a document made for another magnetometer")
 
     p = add("history", cmd_history, "a vehicle's calibration history")
     p.add_argument("--vehicle", required=True)
@@ -448,6 +475,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", type=int)
     p.add_argument("file")
     p.add_argument("-o", "--output", required=True, help="output .csv or .parquet")
+    p.add_argument("--sensor", metavar="ID", help="the magnetometer that logged FILE: refuse coefficients made "
+                   "for another one")
 
     p = add("watch", cmd_watch, "process logs dropped at DIR/<vehicle_id>/<kind>/<name>")
     p.add_argument("dir", help="the inbox folder (logs go in DIR/<vehicle_id>/<kind>/)")
@@ -508,6 +537,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_store_command(sub, common)
     from services import cli_admin, cli_help, cli_up
     cli_admin.register(add)
+    from services import cli_levels
+    cli_levels.register(add)
     cli_up.register(add)
     cli_help.fill_missing_help(parser)
     return parser

@@ -10,11 +10,13 @@ from enum import StrEnum
 
 
 class VersionStatus(StrEnum):
-    """A coefficient version's status: served, refused by its gates, or replaced."""
+    """A coefficient version's status: served, refused by its gates, replaced, or (issue 17)
+    passed its gates but not served until an engineer publishes or rejects it."""
 
     PUBLISHED = "published"
     REJECTED = "rejected"
     SUPERSEDED = "superseded"
+    CANDIDATE = "candidate"
 
 
 class RunStatus(StrEnum):

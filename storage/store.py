@@ -50,7 +50,7 @@ import pyarrow.parquet as pq
 from calibration.reasons import Reason, upgrade_gates, upgrade_reasons
 from calibration.record import SCHEMA_VERSION as RECORD_SCHEMA_VERSION, RunRecord, read_run_record
 from calibration.trial import TRIAL_KINDS, TrialData
-from storage import _faults, leases
+from storage import _faults, candidates, leases
 from storage.catalog import load_sql, transaction
 from storage.catalog_backend import migrate_catalog, open_catalog
 from storage.errors import (CatalogMissingError, ConflictError, InvalidDocumentError, NotFoundError,
@@ -183,12 +183,20 @@ def _has_failed_gate(gates: list[dict], code: str) -> bool:
 
 def _history_detail(row: dict):
     """A history event's detail in words: a version's or drift check's reasons (stored as a
-    JSON list) as their messages joined with '; '."""
+    JSON list) as their messages joined with '; '; a comparison's summary (its data is JSON,
+    read here rather than in SQL so the query runs on DuckDB and PostgreSQL alike)."""
     if row.get("event") in ("version_created", "drift_check") and row.get("detail"):
         try:
             return "; ".join(r.message for r in upgrade_reasons(json.loads(row["detail"]))) or None
         except ValueError:
             return row["detail"]
+    if row.get("event") == "comparison" and row.get("detail"):
+        try:
+            data = json.loads(row["detail"])
+        except ValueError:
+            return row["detail"]
+        summary = data.get("summary") if isinstance(data, dict) else None
+        return None if summary is None else str(summary)
     return row.get("detail")
 
 
@@ -940,18 +948,20 @@ class Store:
 
     def add_version(self, vehicle_id: str, document: dict, *, status: str, run_id: str | None = None,
                     input_key: str | None = None, reasons: list | None = None,
-                    actor: str = "pipeline") -> dict:
+                    actor: str = "pipeline", comparison: dict | None = None) -> dict:
         """Store a new coefficient version (numbered max + 1 for the vehicle) and return it.
 
         ``vehicle_id``, ``version``, ``status`` and ``created_at`` are filled into the document.
         A published version supersedes the previously published one (audited as ``publish``
         by ``actor``). If a version with the same ``input_key`` exists, it is returned and
-        nothing is added (re-runs on identical inputs are idempotent).
+        nothing is added (re-runs on identical inputs are idempotent). A ``candidate`` (issue 17:
+        passed its gates, validated worse than the published one) is stored and not served; the
+        champion/challenger ``comparison`` that decided the status is recorded with it.
         """
         check_vehicle_id(vehicle_id)
-        if status not in ("published", "rejected"):
-            raise StoreError(f"a new version's status must be 'published' or 'rejected', got {status!r}")
-        check_document(document, strict=status == "published")
+        if status not in ("published", "rejected", "candidate"):
+            raise StoreError(f"a new version's status must be 'published', 'candidate' or 'rejected', got {status!r}")
+        check_document(document, strict=status != "rejected")
         plain = _plain(document)
         with self._catalog.exclusive() as con:
             with transaction(con):
@@ -973,6 +983,8 @@ class Store:
                 con.execute("INSERT INTO coefficient_versions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                             [vehicle_id, version, status, json.dumps(stored, sort_keys=True), run_id, input_key,
                              _dumps(_reason_records(reasons)), now, now])
+                if comparison is not None:
+                    candidates.insert_comparison(con, vehicle_id, int(version), comparison, now)
                 if status == "published":
                     self._audit(con, now, actor, "publish", vehicle_id, version, previous,
                                 f"new version from run {run_id}" if run_id else "new version")
@@ -1036,7 +1048,58 @@ class Store:
     def publish_version(self, vehicle_id: str, version: int, actor: str, reason: str) -> dict:
         """Publish a reviewed, rejected version; the published one becomes superseded. Audited."""
         return self._make_current(vehicle_id, version, actor, reason, action="publish_reviewed",
-                                  allowed=("rejected",))
+                                  allowed=("rejected", "candidate"))
+
+    def reject_version(self, vehicle_id: str, version: int, actor: str, reason: str) -> dict:
+        """Reject a candidate version (issue 17): it stays stored and is never served; the
+        published one stays. Audited as ``reject``."""
+        check_vehicle_id(vehicle_id)
+        if not isinstance(actor, str) or not actor.strip():
+            raise StoreError(f"reject needs the actor (who does it), got {actor!r}")
+        if not isinstance(reason, str) or not reason.strip():
+            raise StoreError(f"reject needs a reason (why), got {reason!r}")
+        with self._catalog.exclusive() as con:
+            with transaction(con):
+                candidates.check_candidate(self._version_row(con, vehicle_id, version), vehicle_id, version)
+                now = _now()
+                con.execute("UPDATE coefficient_versions SET status = 'rejected', status_changed_at = ? "
+                            "WHERE vehicle_id = ? AND version = ?", [now, vehicle_id, int(version)])
+                self._audit(con, now, actor.strip(), "reject", vehicle_id, int(version),
+                            self._current_version(con, vehicle_id), reason.strip())
+            self._write_audit_record(con, vehicle_id)
+            return self._served(self._version_row(con, vehicle_id, version))
+
+    def list_candidates(self, vehicle_id: str | None = None) -> list[dict]:
+        """Candidate versions awaiting an engineer (issue 17), with the comparison of each."""
+        with self._catalog.shared() as con:
+            return candidates.candidate_rows(con, None if vehicle_id is None else check_vehicle_id(vehicle_id))
+
+    def set_min_level(self, vehicle_id: str, level: str, actor: str, reason: str) -> dict:
+        """Set the lowest calibration level the automatic processing produces for a known
+        vehicle (issue 17: ``spin`` for a vehicle without GPS); returns the setting."""
+        from storage.levels import read_min_level, write_min_level
+        check_vehicle_id(vehicle_id)
+        for name, value in (("actor", actor), ("reason", reason)):
+            if not isinstance(value, str) or not value.strip():
+                raise StoreError(f"setting a minimum level needs the {name}, got {value!r}")
+        with self._catalog.exclusive() as con:
+            with transaction(con):
+                if con.execute("SELECT count(*) FROM vehicles WHERE vehicle_id = ?", [vehicle_id]).fetchone()[0] == 0:
+                    raise NotFoundError(f"no vehicle {vehicle_id} in the store; ingest one of its trials first")
+                write_min_level(con, vehicle_id, level, actor.strip(), reason.strip(), _now())
+            return read_min_level(con, vehicle_id)
+
+    def min_level(self, vehicle_id: str) -> dict:
+        """The vehicle's minimum level for automatic processing (``swing`` unless set)."""
+        from storage.levels import read_min_level
+        check_vehicle_id(vehicle_id)
+        with self._catalog.shared() as con:
+            return read_min_level(con, vehicle_id)
+
+    def list_comparisons(self, vehicle_id: str | None = None) -> list[dict]:
+        """Every champion/challenger comparison recorded (issue 17), oldest first."""
+        with self._catalog.shared() as con:
+            return candidates.comparison_rows(con, None if vehicle_id is None else check_vehicle_id(vehicle_id))
 
     def rollback(self, vehicle_id: str, to_version: int, actor: str, reason: str) -> dict:
         """Make an earlier, once-published (now superseded) version the published one again.
@@ -1180,7 +1243,8 @@ class Store:
 
     def history(self, vehicle_id: str, since=None, until=None) -> list[dict]:
         """A vehicle's calibration history in [since, until] as time-ordered events: trials
-        ingested, runs, versions created, publish / roll-back actions, drift checks."""
+        ingested, runs, versions created, publish / roll-back / reject actions, drift checks,
+        champion/challenger comparisons (their detail: the comparison's summary)."""
         check_vehicle_id(vehicle_id)
         params = {"vehicle_id": vehicle_id, "since": _as_utc(since, "since"), "until": _as_utc(until, "until")}
         with self._catalog.shared() as con:
@@ -1192,6 +1256,7 @@ class Store:
         (when, flagged, reasons, the version checked and its metrics)."""
         with self._catalog.shared() as con:
             rows = _rows(con.execute(load_sql("fleet_summary")))
+            pending = candidates.candidate_rows(con)
         now = _now()
         out = []
         for r in rows:
@@ -1216,6 +1281,7 @@ class Store:
                 else _reasons_read(r["last_drift_reasons"]),
                 "last_drift_version": r["last_drift_version"],
                 "last_drift_metrics": _loads(r["last_drift_metrics"]),
+                "candidates": [c for c in pending if c["vehicle_id"] == r["vehicle_id"]],
             })
         return out
 
