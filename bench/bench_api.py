@@ -104,7 +104,7 @@ def stop(proc) -> None:
 
 
 def seed(home: Path, n: int) -> list[dict]:
-    """N vehicles with a published SPEC §11-shaped document and a vehicle token each."""
+    """N vehicles with a published docs/coefficient-document.md-shaped document and a vehicle token each."""
     sys.path.insert(0, str(REPO))
     from storage import Store
 

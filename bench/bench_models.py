@@ -66,7 +66,7 @@ SAME_REFERENCE, AS_USER_GETS_IT = "same reference", "as a user gets it"
 VIEWS = (SAME_REFERENCE, AS_USER_GETS_IT)
 #: The magyc methods need a gyroscope for these; the trial logs have none.
 MAGYC_NOT_RUN = {"magyc_bfg / magyc_ifg / magyc_ls / magyc_nls": "need the gyroscope angular rate and its time "
-                 "base (SPEC §10 logs carry none); TWOSTEP, sphere and ellipsoid fits need only the magnetometer"}
+                 "base (docs/trial-log.md logs carry none); TWOSTEP, sphere and ellipsoid fits need only the magnetometer"}
 
 
 def _venv_python() -> pathlib.Path:

@@ -13,7 +13,7 @@ magyc's convention: calibrated = inv(soft_iron) · (raw − hard_iron).
 
 TWOSTEP (Alonso & Shuster 2002), the sphere fit and the ellipsoid fit need only magnetometer
 data; magyc's own MAGYC-LS/NLS/BFG/IFG methods also need the gyroscope's angular rate, which
-the trial logs (SPEC §10) do not carry, so they are not run.
+the trial logs (docs/trial-log.md) do not carry, so they are not run.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Magnetometer calibration numerics for vehicles that cannot be rotated freely.
 
-The method of Nourmohammadi & Sabet (2022), restated in ``SPEC.md``: a spherical fit on a
+The method of Nourmohammadi & Sabet (2022), restated in ``docs/method.md``: a spherical fit on a
 limited spin test, back-stepping corrections on an out-and-back run, and a swinging fit of the
 remaining heading error against GPS course.
 

@@ -1,4 +1,4 @@
-"""Step 2 — back-stepping corrections on the out-and-back run (SPEC §6; paper eq. 26-30).
+"""Step 2 — back-stepping corrections on the out-and-back run (docs/method.md §6; paper eq. 26-30).
 
 Apply the current coefficients to the steady parts of both legs, level the field with the
 AHRS roll and pitch, and correct in turn:
@@ -31,7 +31,7 @@ MAX_ITERATION_SAMPLES = 200_000
 
 
 def horizontal_scale_correction(scale, mean_horizontal_nT: float, reference_horizontal_nT: float):
-    """Correction 1: ``sx, sy`` multiplied by ``mean Hh^n / Hh_ref`` (SPEC §6.1, Table 3).
+    """Correction 1: ``sx, sy`` multiplied by ``mean Hh^n / Hh_ref`` (docs/method.md §6.1, Table 3).
 
     scale : (3,) [sensor units nT⁻¹]; returns the new (3,) scale (sz unchanged).
     """
@@ -218,7 +218,7 @@ def _make_pass(index, legs: _LegSamples, bias, scale, notes=()) -> BackstepPass:
 
 
 def _solve_vertical_scale(legs: _LegSamples, bias, scale, max_change: float) -> tuple[float, str | None]:
-    """Correction 2: the sz that makes the step vanish (SPEC §6.2, Table 4)."""
+    """Correction 2: the sz that makes the step vanish (docs/method.md §6.2, Table 4)."""
     sz0 = float(scale[2])
 
     def step_at(sz):
@@ -276,7 +276,7 @@ def prepare_leg_samples(trial, legs, track_reference) -> _LegSamples:
 
 def backstep_corrections(trial, legs, track_reference, bias, scale, settings: BackstepSettings | None = None,
                          *, max_iteration_samples: int = MAX_ITERATION_SAMPLES) -> BackstepResult:
-    """Iterate corrections 1-3 until the return-leg step is within tolerance (SPEC §6).
+    """Iterate corrections 1-3 until the return-leg step is within tolerance (docs/method.md §6).
 
     Parameters
     ----------

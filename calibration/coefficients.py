@@ -1,4 +1,4 @@
-"""The coefficients a vehicle applies, and the SPEC §11 document that carries them.
+"""The coefficients a vehicle applies, and the coefficient document (docs/coefficient-document.md) that carries them.
 
 A vehicle applies them as ``H = (raw − bias) / scale`` per axis (eq. 18) — or, for the
 ``full`` model, ``H = W · (raw − bias)`` — then the tilt-compensated heading ψ_mag (eq. 7-8)
@@ -95,7 +95,7 @@ class CoefficientSet:
                               self.current_comp)
 
     def to_document_fields(self) -> dict:
-        """The coefficient fields of the SPEC §11 document."""
+        """The coefficient fields of the coefficient document (docs/coefficient-document.md)."""
         doc = {
             "model": self.model,
             "bias": [float(v) for v in self.bias],
@@ -111,7 +111,7 @@ class CoefficientSet:
 
     @classmethod
     def from_document(cls, doc: dict) -> "CoefficientSet":
-        """Read the coefficient fields of a SPEC §11 document; refuse an unknown model."""
+        """Read the coefficient fields of a coefficient document (docs/coefficient-document.md); refuse an unknown model."""
         model = doc.get("model", AXIS_ALIGNED)
         if model not in MODELS:
             raise UnknownModelError(f"coefficient document model {model!r} is not one of {', '.join(MODELS)}; "

@@ -2,7 +2,7 @@
 
 Thrusters, their cables and the battery make a field ``Σₖ mₖ·Iₖ`` in the body frame that
 follows the current ``Iₖ`` [A] each channel draws. Seen by the sensor it is a raw offset
-``Σₖ cₖ·(Iₖ − I₀ₖ)`` with ``cₖ = K·mₖ`` [sensor units A⁻¹] (K the sensor matrix of SPEC §3),
+``Σₖ cₖ·(Iₖ − I₀ₖ)`` with ``cₖ = K·mₖ`` [sensor units A⁻¹] (K the sensor matrix of docs/method.md §3),
 so a reading is compensated *before* the calibration is applied::
 
     raw_c = raw − Σₖ cₖ · (Iₖ − I₀ₖ)                                      (comp. 1)
@@ -235,7 +235,7 @@ class SphereCurrentFit:
 
 def sphere_current_fit(raw, currents: dict, total_nT: float, *, bias, scale, channel_names,
                        max_samples: int = 20_000) -> SphereCurrentFit:
-    """The sphere fit of SPEC §4 with the current term: ``|(raw − b − Σ cₖ Iₖ)/s| = H0``.
+    """The sphere fit of docs/method.md §4 with the current term: ``|(raw − b − Σ cₖ Iₖ)/s| = H0``.
 
     Robust (``soft_l1``) non-linear least squares on the spin test, from the plain sphere
     fit's ``bias`` and ``scale``, over b, s and every cₖ, with the covariance of cₖ from the

@@ -1,4 +1,4 @@
-"""Frames, levelling and tilt-compensated heading (SPEC §2, §5, §7; paper eq. 3, 7-8, 23-24).
+"""Frames, levelling and tilt-compensated heading (docs/method.md §2, §5, §7; paper eq. 3, 7-8, 23-24).
 
 Navigation frame n is North-East-Down; body frame b is x forward, y starboard, z down. Angles
 inside this module are radians (``*_rad``); the public edges of the package take degrees.

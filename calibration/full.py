@@ -1,7 +1,7 @@
 """The ``full`` calibration model: ``H = W · (raw − b)`` fitted jointly on every trial (issue 8).
 
-Beyond the paper. The axis-aligned model (SPEC §3) cannot describe soft-iron cross-coupling or
-a mounting misalignment, and its one-knob-at-a-time corrections (SPEC §6) can remove the
+Beyond the paper. The axis-aligned model (docs/method.md §3) cannot describe soft-iron cross-coupling or
+a mounting misalignment, and its one-knob-at-a-time corrections (docs/method.md §6) can remove the
 return-leg step by bending sz and bz away from the truth. Here a general 3×3 ``W`` (scale,
 soft iron and misalignment in one matrix) and the hard-iron bias are fitted in one robust
 non-linear least-squares problem on everything the trials give:
@@ -262,7 +262,7 @@ class FullFit:
         return dict(zip(self.parameter_names, np.sqrt(np.clip(np.diag(self.covariance), 0.0, None)).tolist()))
 
     def coefficients(self) -> CoefficientSet:
-        """The ``full`` coefficients a vehicle applies under way (SPEC §11 with ``soft_iron``).
+        """The ``full`` coefficients a vehicle applies under way (docs/coefficient-document.md with ``soft_iron``).
 
         bias is the under-way bias: a vehicle needs its heading when it navigates, with the
         motors on; ``scale`` is ``diag(W⁻¹)`` so that the document is readable as a whole,
@@ -638,7 +638,7 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
     out_and_back : TrialData — the out-and-back run with its surface swing (under-way bias, the
         IGRF reference, GPS course, delay and current)
     initial : CoefficientSet, optional — where to start (the paper's back-stepping result is a
-        good start); default: the sphere fit of the spin test (SPEC §4)
+        good start); default: the sphere fit of the spin test (docs/method.md §4)
     settings : FullFitSettings
     track : TrackReference, optional — the IGRF along the run, if the caller has it already
     initial_spin_bias : 3 floats, optional — start of the at-rest bias when ``initial`` is the

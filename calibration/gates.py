@@ -1,7 +1,7 @@
 """Quality gates: named pass/fail checks with reasons, deciding whether a calibration is served.
 
 A calibration that fails any gate is stored as rejected with the failed gates' reasons and is
-never served to the vehicle (SPEC §8). Each gate has a stable ``code``
+never served to the vehicle (docs/method.md §8). Each gate has a stable ``code``
 (:class:`calibration.reasons.ReasonCode`); verdicts come from the numbers and the back-stepping's
 codes, never from the messages.
 """

@@ -8,7 +8,7 @@ that was published, never with the paper's model by default. The figures are the
 compared (both models on the same reference); a document without a choice (one model fitted) has
 its own validation figures.
 
-Reads plain dicts: a SPEC §11 document's ``quality`` (or a run's ``metrics``, which hold the same),
+Reads plain dicts: a coefficient document (docs/coefficient-document.md)'s ``quality`` (or a run's ``metrics``, which hold the same),
 with its ``model_choice`` as :meth:`calibration.method.ModelChoice.to_dict` writes it.
 
 May import: calibration.coefficients (the model names), the standard library.

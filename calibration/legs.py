@@ -1,4 +1,4 @@
-"""Finding the outbound and return legs of an out-and-back run (SPEC §6).
+"""Finding the outbound and return legs of an out-and-back run (docs/method.md §6).
 
 The run is a straight submerged leg and its reciprocal, with periodic surfacing. The legs are
 found from the data alone: the two dominant steady submerged headings about 180° apart, each

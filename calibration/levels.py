@@ -1,11 +1,11 @@
 """Calibration levels (issue 17): how much of the method a coefficient version went through.
 
 - ``spin`` — the spin test only: the spherical fit against the IGRF intensity at the site
-  (SPEC §4), with what the motion determined per axis (the excitation) and the predicted
+  (docs/method.md §4), with what the motion determined per axis (the excitation) and the predicted
   heading σ. For tethered ROVs and vehicles without GPS, which can never run out and back
   under GPS course. No back-stepping, no swing terms.
-- ``backstep`` — plus the out-and-back corrections (SPEC §6).
-- ``swing`` — plus the swinging fit against GPS course (SPEC §7): the whole method.
+- ``backstep`` — plus the out-and-back corrections (docs/method.md §6).
+- ``swing`` — plus the swinging fit against GPS course (docs/method.md §7): the whole method.
 
 A document without ``level`` (made before levels existed) went through the whole method:
 ``swing``. Levels are ordered; a vehicle's minimum level for automatic processing and the
@@ -46,7 +46,7 @@ def level_rank(level) -> int:
 
 
 def document_level(document: dict) -> str:
-    """The level of a SPEC §11 document (``swing`` when it has none: made by the full method)."""
+    """The level of a coefficient document (docs/coefficient-document.md) (``swing`` when it has none: made by the full method)."""
     return check_level((document or {}).get("level") or FULL_METHOD_LEVEL)
 
 

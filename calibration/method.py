@@ -1,4 +1,4 @@
-"""The whole paper method, step by step and end to end (SPEC §4-8).
+"""The whole paper method, step by step and end to end (docs/method.md §4-8).
 
 Each step is a plain function taking trials and the previous step's result, so that an
 orchestrator can run and record them one by one; :func:`calibrate` runs them all.
@@ -119,7 +119,7 @@ class CalibrationResult:
         return q
 
     def document(self, *, vehicle_id: str, trials: dict) -> dict:
-        """The SPEC §11 document, without ``version``, ``status`` and ``created_at`` (the store's)."""
+        """The coefficient document (docs/coefficient-document.md), without ``version``, ``status`` and ``created_at`` (the store's)."""
         return coefficient_document(vehicle_id=vehicle_id, coefficients=self.coefficients,
                                     reference=self.backstep.reference, quality=self.quality(), trials=trials)
 
@@ -148,7 +148,7 @@ def quality_section(sphere: SphereStep, backstep: BackstepStep, swing: SwingFit,
 
 def coefficient_document(*, vehicle_id: str, coefficients: CoefficientSet, reference: ReferenceField,
                          quality: dict, trials: dict, raw_units: str | None = None) -> dict:
-    """Assemble a SPEC §11 document (the store adds version, status and created_at).
+    """Assemble a coefficient document (docs/coefficient-document.md) (the store adds version, status and created_at).
 
     raw_units : the units of the raw readings the coefficients apply to — the trials' units as
         fitted (``nT`` for any physical unit, or ``counts``); recorded as ``raw_units`` when given.
@@ -478,7 +478,7 @@ class BothResult:
         return record if self.paper.current is None else dict(record, current_comp=self.paper.current)
 
     def document(self, *, vehicle_id: str, trials: dict, raw_units: str | None = None) -> dict:
-        """The chosen model's SPEC §11 document (without version, status, created_at)."""
+        """The chosen model's docs/coefficient-document.md document (without version, status, created_at)."""
         return coefficient_document(vehicle_id=vehicle_id, coefficients=self.coefficients,
                                     reference=self.paper.backstep.reference, quality=self.quality(), trials=trials,
                                     raw_units=raw_units)
@@ -586,7 +586,7 @@ class MethodState:
 
 
 def sphere_step(state: MethodState, settings: MethodSettings) -> MethodState:
-    """Step 1 (SPEC §4): the sphere fit on the spin test; with ``estimate_currents``, the
+    """Step 1 (docs/method.md §4): the sphere fit on the spin test; with ``estimate_currents``, the
     thruster-current compensation estimated on it and the fit repeated on the compensated
     readings (the later paper steps then run on the compensated trials)."""
     spin, run = state.trials.calibration, state.trials.out_and_back
@@ -603,14 +603,14 @@ def sphere_step(state: MethodState, settings: MethodSettings) -> MethodState:
 
 
 def backstep_step(state: MethodState, settings: MethodSettings) -> MethodState:
-    """Step 2 (SPEC §6): the legs and the back-stepping corrections from the sphere fit's b, s."""
+    """Step 2 (docs/method.md §6): the legs and the back-stepping corrections from the sphere fit's b, s."""
     back = run_backstep_step(state.fitted.out_and_back, state.sphere.fit.bias, state.sphere.fit.scale,
                              settings.calibration)
     return replace(state, backstep=back)
 
 
 def swing_step(state: MethodState, settings: MethodSettings) -> MethodState:
-    """Step 3 (SPEC §7): the swinging fit on the run with the back-stepped b, s."""
+    """Step 3 (docs/method.md §7): the swinging fit on the run with the back-stepped b, s."""
     back = state.backstep.result
     return replace(state, swing=run_swing_step(state.fitted.out_and_back, back.bias, back.scale, settings.calibration))
 
@@ -623,7 +623,7 @@ def paper_coefficients(state: MethodState) -> CoefficientSet:
 
 
 def validation_step(state: MethodState, settings: MethodSettings) -> MethodState:
-    """Step 4 (SPEC §8): the paper's coefficients on the validation trial, or on the run's own
+    """Step 4 (docs/method.md §8): the paper's coefficients on the validation trial, or on the run's own
     surface segments (already compensated, with the back-stepping's track) when there is none."""
     coefficients = paper_coefficients(state)
     if state.trials.validation_is_separate:
@@ -634,7 +634,7 @@ def validation_step(state: MethodState, settings: MethodSettings) -> MethodState
 
 
 def gates_step(state: MethodState, settings: MethodSettings) -> MethodState:
-    """Step 5 (SPEC §8): the paper's model's quality gates."""
+    """Step 5 (docs/method.md §8): the paper's model's quality gates."""
     gates = tuple(evaluate_gates(sphere=state.sphere.fit, backstep=state.backstep.result, swing=state.swing,
                                  validation=state.validation,
                                  validation_is_separate=state.trials.validation_is_separate,
@@ -764,7 +764,7 @@ class Step:
     applies: object = _always
 
 
-#: The paper's method (SPEC §4-8), in order.
+#: The paper's method (docs/method.md §4-8), in order.
 PAPER_STEPS = (
     Step("sphere_fit", sphere_step, _sphere_inputs, _sphere_outputs),
     Step("backstep", backstep_step, _backstep_inputs, _backstep_outputs),

@@ -1,4 +1,4 @@
-"""Names declared once: the trial kinds (SPEC §10) and the calibration models.
+"""Names declared once: the trial kinds (docs/trial-log.md) and the calibration models.
 
 ``StrEnum`` members are plain strings too (``TrialKind.MISSION == "mission"``), so they go into
 JSON, SQL parameters and f-strings as their values. Standard library only, so that a read-only
@@ -11,7 +11,7 @@ from enum import StrEnum
 
 
 class TrialKind(StrEnum):
-    """Trial kinds of SPEC §10."""
+    """Trial kinds of docs/trial-log.md."""
 
     CALIBRATION = "calibration"
     OUT_AND_BACK = "out_and_back"
@@ -19,7 +19,7 @@ class TrialKind(StrEnum):
     MISSION = "mission"
 
 
-#: Trial kinds of SPEC §10, as plain strings (for choices and Literal types).
+#: Trial kinds of docs/trial-log.md, as plain strings (for choices and Literal types).
 TRIAL_KINDS = tuple(k.value for k in TrialKind)
 #: The kinds a calibration uses (missions are drift-checked, not calibrated on).
 CALIBRATION_KINDS = (TrialKind.CALIBRATION.value, TrialKind.OUT_AND_BACK.value, TrialKind.VALIDATION.value)

@@ -78,7 +78,7 @@ class SwingTerms:
 
 @dataclass(frozen=True)
 class ReferenceRecord:
-    """The IGRF field at one place and date (SPEC §11 ``reference_field``) [nT, deg]."""
+    """The IGRF field at one place and date (docs/coefficient-document.md ``reference_field``) [nT, deg]."""
 
     model: str
     lat_deg: Num
@@ -103,7 +103,7 @@ class CurrentCompRecord:
 
 @dataclass(frozen=True)
 class CoefficientsRecord:
-    """The coefficient fields of the SPEC §11 document."""
+    """The coefficient fields of the coefficient document (docs/coefficient-document.md)."""
 
     model: str
     bias: tuple[Num, ...]
@@ -132,7 +132,7 @@ class StepRefusal:
 
 
 # --------------------------------------------------------------------------------------------
-# Step 1: sphere fit (SPEC §4)
+# Step 1: sphere fit (docs/method.md §4)
 # --------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -179,7 +179,7 @@ class SphereOutputs:
 
 
 # --------------------------------------------------------------------------------------------
-# Step 2: back-stepping (SPEC §6)
+# Step 2: back-stepping (docs/method.md §6)
 # --------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -253,7 +253,7 @@ class BackstepOutputs:
 
 
 # --------------------------------------------------------------------------------------------
-# Step 3: swing fit (SPEC §7); step 4: validation (SPEC §8); step 5: gates
+# Step 3: swing fit (docs/method.md §7); step 4: validation (docs/method.md §8); step 5: gates
 # --------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Reference geomagnetic field from IGRF-14 (SPEC §2 eq. 1, §4; via the ``ppigrf`` package).
+"""Reference geomagnetic field from IGRF-14 (docs/method.md §2 eq. 1, §4; via the ``ppigrf`` package).
 
 ``ppigrf.igrf(lon, lat, h_km, date)`` returns East, North and *Up* components [nT], shaped
 (dates, points). The declination is ``atan2(east, north)`` (ppigrf's own helper is wrong when
@@ -28,7 +28,7 @@ EARTH_RADIUS_M = 6_371_000.0
 
 @dataclass(frozen=True)
 class ReferenceField:
-    """The IGRF field at one place and date (SPEC §11 ``reference_field``).
+    """The IGRF field at one place and date (docs/coefficient-document.md ``reference_field``).
 
     Components are North-East-Down [nT]; angles [deg].
     """
@@ -62,7 +62,7 @@ class ReferenceField:
         return np.array([self.north_nT, self.east_nT, self.down_nT])
 
     def to_dict(self) -> dict:
-        """The SPEC §11 ``reference_field`` object."""
+        """The docs/coefficient-document.md ``reference_field`` object."""
         return {
             "model": self.model,
             "lat_deg": round(self.lat_deg, 6),

@@ -1,11 +1,11 @@
 """Simulated trial logs with a known truth, for the demo, the tests and the benchmarks.
 
-The simulator makes the trials of SPEC §10 (a calibration spin test, the out-and-back run of
+The simulator makes the trials of docs/trial-log.md (a calibration spin test, the out-and-back run of
 §6 with its surface swing of §7, a validation survey and a lawnmower mission) from a vehicle
 whose sensor errors are known exactly, so that every step of the calibration can be scored
 against the truth. It imports numpy and the calibration package only (no pyarrow, no pandas).
 
-Measurement model (SPEC §3, generalised)::
+Measurement model (docs/method.md §3, generalised)::
 
     raw = K · (H^b + h_uw · underway(t) + Σₖ mₖ Iₖ(t)) + b + w,     K = diag(s) · R_mis · (I + X)
     H^b = C_n^b(ψ, θ, φ) · (H^n_IGRF(position) + anomaly_n)          (eq. 2-3, 10-11)
@@ -41,7 +41,7 @@ References
 ----------
 Nourmohammadi, H. & Sabet, M. T. (2022). Back-stepping calibration algorithm for three-axial
 magnetometer applied to autonomous underwater vehicles with magnetic deviations. Journal of
-Control 16(3). (The paper's spin test, out-and-back run and final coefficients: SPEC §4-§9.)
+Control 16(3). (The paper's spin test, out-and-back run and final coefficients: docs/method.md §4-§9.)
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ from calibration.frames import nav_to_body
 from calibration.reference import EARTH_RADIUS_M, igrf_ned_nT, reference_along_track
 from calibration.trial import TRIAL_COLUMNS, TrialData, is_current_column
 
-#: The paper's reservoir trial site [deg] (SPEC §9) and the trial date.
+#: The paper's reservoir trial site [deg] (docs/method.md §9) and the trial date.
 SITE_LAT_DEG = 36.57
 SITE_LON_DEG = 49.74
 START_DATE = "2021-06-01"
@@ -131,7 +131,7 @@ class ThrusterChannel:
 
 @dataclass(frozen=True)
 class VehicleTruth:
-    """The true magnetometer errors of one vehicle (SPEC §3 eq. 10-11, generalised).
+    """The true magnetometer errors of one vehicle (docs/method.md §3 eq. 10-11, generalised).
 
     Attributes
     ----------
@@ -326,7 +326,7 @@ SimulationConfig = TrialSettings
 
 
 def axis_aligned_truth(*, vehicle_id: str = "AUV-01") -> VehicleTruth:
-    """The paper's final coefficients as truth (SPEC §6, Table 6): the axis-aligned model holds.
+    """The paper's final coefficients as truth (docs/method.md §6, Table 6): the axis-aligned model holds.
 
     b = (−1865, 1385, −5171) [sensor units], s = (0.19947, 0.09181, 0.26142) [sensor units
     nT⁻¹], no soft iron, misalignment or under-way field, noise 0.5 sensor units (3-5 nT).
@@ -554,7 +554,7 @@ def simulate_spin_test(truth: VehicleTruth, settings: TrialSettings | None = Non
                        yaw_only: bool = False, yaw_revolutions: float = 2.0, initial_heading_deg: float = 30.0,
                        depth_m: float = 0.5, t0_s: float | None = None, thruster_steps_a=None,
                        thruster_step_s: float = 10.0, thruster_headings: int = 4) -> SimulatedTrial:
-    """A calibration spin test at the site, the vehicle at rest, turned by a diver (SPEC §4, §9).
+    """A calibration spin test at the site, the vehicle at rest, turned by a diver (docs/method.md §4, §9).
 
     The phases share ``duration_s`` equally, each turning the axes its label names (tokens
     ``roll``, ``pitch``, ``yaw`` joined by ``_``), like the paper's Table 2; the amplitudes
@@ -878,7 +878,7 @@ def simulate_out_and_back(truth: VehicleTruth, settings: TrialSettings | None = 
                           depth_ramp_s: float = DEPTH_RAMP_S,
                           t0_s: float | None = None, return_speed_mps: float | None = None,
                           swing_speeds_mps=None) -> SimulatedTrial:
-    """The paper's out-and-back run (SPEC §6), with an optional surface swing first (§7).
+    """The paper's out-and-back run (docs/method.md §6), with an optional surface swing first (§7).
 
     Swing: straight surface runs on ``swing_headings`` headings spread evenly over 360°
     (starting at ``heading_deg``), each lasting a random time within ``swing_run_s``, with
@@ -988,7 +988,7 @@ def simulate_validation_survey(truth: VehicleTruth, settings: TrialSettings | No
                                surface_depth_m: float = 0.2, turn_rate_deg_s: float = 3.0,
                                depth_ramp_s: float = DEPTH_RAMP_S, t0_s: float | None = None,
                                speeds_mps=None) -> SimulatedTrial:
-    """A validation trial (SPEC §8): straight runs on many headings and a short out-and-back.
+    """A validation trial (docs/method.md §8): straight runs on many headings and a short out-and-back.
 
     Runs of ``leg_s`` on each heading, at the surface except every ``submerged_every``-th run
     (0: none; a submerged run lasts ``leg_s + 2 depth_ramp_s``), with turns between them;
@@ -1200,7 +1200,7 @@ def simulate_fleet_vehicle(vehicle_id: str = "AUV-01", *, preset: str = "axis_al
 # CSV
 # --------------------------------------------------------------------------------------------
 
-#: printf formats of the SPEC §10 columns: 1 µs in time, 0.001 sensor units, ~1 mm in position.
+#: printf formats of the docs/trial-log.md columns: 1 µs in time, 0.001 sensor units, ~1 mm in position.
 _CSV_FORMATS = {
     "time": "%.6f", "mag_x": "%.3f", "mag_y": "%.3f", "mag_z": "%.3f", "roll_deg": "%.5f", "pitch_deg": "%.5f",
     "lat_deg": "%.8f", "lon_deg": "%.8f", "depth_m": "%.3f", "gps_valid": "%s", "gps_course_deg": "%.4f",
@@ -1209,7 +1209,7 @@ _CSV_FORMATS = {
 
 
 def iter_trial_csv(trial: TrialData, *, chunk_rows: int = 100_000, header: bool = True):
-    """The SPEC §10 CSV of a trial as text blocks of ``chunk_rows`` rows.
+    """The docs/trial-log.md CSV of a trial as text blocks of ``chunk_rows`` rows.
 
     Numbers are formatted by one ``%`` template per block applied through ``map`` (no Python
     loop per row or per field); NaN becomes an empty field, ``gps_valid`` ``true``/``false``.
@@ -1234,7 +1234,7 @@ def iter_trial_csv(trial: TrialData, *, chunk_rows: int = 100_000, header: bool 
 
 
 def write_trial_csv(path, trial: TrialData, *, chunk_rows: int = 100_000) -> int:
-    """Write a trial as a SPEC §10 CSV file, in blocks of ``chunk_rows`` rows; return the rows.
+    """Write a trial as a docs/trial-log.md CSV file, in blocks of ``chunk_rows`` rows; return the rows.
 
     Columns in :data:`calibration.trial.TRIAL_COLUMNS` order, ``time`` as float seconds since
     the Unix epoch with 6 decimals, NaN as empty fields, ``gps_valid`` as ``true``/``false``.

@@ -1,4 +1,4 @@
-"""Step 1 — the spherical fit of the axis-aligned model (SPEC §4; paper eq. 12-17).
+"""Step 1 — the spherical fit of the axis-aligned model (docs/method.md §4; paper eq. 12-17).
 
 The sphere equation ``((Ĥx−bx)/sx)² + ((Ĥy−by)/sy)² + ((Ĥz−bz)/sz)² = H0²`` multiplied by sx²
 is linear in the state ``x = [bx, (sx²/sy²)by, (sx²/sz²)bz, sx²/sy², sx²/sz²,

@@ -1,4 +1,4 @@
-"""Step 3 — the swinging fit of the remaining heading error against GPS course (SPEC §7).
+"""Step 3 — the swinging fit of the remaining heading error against GPS course (docs/method.md §7).
 
 ``δψ = ψ_ref − ψ_mag = A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ`` (eq. 19), fitted by least
 squares over the samples that have a reference heading (eq. 20); the corrected heading is
@@ -240,7 +240,7 @@ def estimate_gps_delay_s(trial, heading_mag_rad, *, max_delay_s: float = 6.0, st
 def swing_fit_trial(trial, heading_mag_rad, *, gps_delay_s: float | None = 2.0, estimate_delay: bool = False,
                     max_condition: float = 30.0, min_speed_mps: float = 0.5,
                     max_turn_rate_deg_s: float = 1.0) -> SwingFit:
-    """Swinging fit on a trial's straight, steady surface running (SPEC §7).
+    """Swinging fit on a trial's straight, steady surface running (docs/method.md §7).
 
     gps_delay_s : the GPS course delay [s] (default 2 s, the paper's); with
     ``estimate_delay=True`` it is estimated from the data (:func:`estimate_gps_delay_s`).

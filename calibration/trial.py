@@ -1,4 +1,4 @@
-"""The trial log as plain arrays: the SPEC §10 contract, seen from the numerics.
+"""The trial log as plain arrays: the docs/trial-log.md contract, seen from the numerics.
 
 Storage reads Parquet and CSV and hands the numerics a :class:`TrialData`; the simulator makes
 one. Column names here are the contract's names, the one glossary used everywhere.
@@ -14,10 +14,10 @@ import numpy as np
 from calibration.errors import CalibrationError
 from calibration.names import CALIBRATION_KINDS, TRIAL_KINDS, TrialKind  # noqa: F401  (declared there)
 
-#: Columns every trial log must have (SPEC §10).
+#: Columns every trial log must have (docs/trial-log.md).
 REQUIRED_COLUMNS = ("time", "mag_x", "mag_y", "mag_z", "roll_deg", "pitch_deg", "lat_deg", "lon_deg")
 
-#: Optional columns (SPEC §10), filled with NaN (or False for ``gps_valid``) when absent.
+#: Optional columns (docs/trial-log.md), filled with NaN (or False for ``gps_valid``) when absent.
 OPTIONAL_COLUMNS = ("depth_m", "gps_valid", "gps_course_deg", "gps_speed_mps", "yaw_deg")
 
 #: Every column of the contract, in order.
@@ -89,7 +89,7 @@ class TrialData:
     @classmethod
     def from_columns(cls, columns: dict, *, units: str = "sensor units", kind: str = "calibration",
                      trial_id: str = "") -> "TrialData":
-        """Build from a mapping of SPEC §10 column name to 1-D array.
+        """Build from a mapping of docs/trial-log.md column name to 1-D array.
 
         Missing optional columns become NaN (``gps_valid`` becomes: a GNSS course is present). ``time`` may be float seconds or ``datetime64``.
         """
@@ -139,7 +139,7 @@ class TrialData:
         )
 
     def to_columns(self) -> dict:
-        """The SPEC §10 columns as a dict of 1-D arrays (``time`` as float seconds), then the
+        """The docs/trial-log.md columns as a dict of 1-D arrays (``time`` as float seconds), then the
         current channels the trial has (issue 16)."""
         return {
             "time": self.time_s,

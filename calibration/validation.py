@@ -1,4 +1,4 @@
-"""Step 4 — validation of final coefficients on a separate trial (SPEC §8).
+"""Step 4 — validation of final coefficients on a separate trial (docs/method.md §8).
 
 Reports |H| against H0, Hh and Hz against the reference, the out-and-back step where the trial
 has legs, and heading against GPS course on straight surface running (RMS, max, by sector).
@@ -61,7 +61,7 @@ def heading_errors_deg(trial, coefficients) -> tuple[np.ndarray, np.ndarray]:
 
 
 def validate(trial, coefficients, track_reference=None) -> ValidationMetrics:
-    """Apply final coefficients to a separate trial and measure what they get right (SPEC §8).
+    """Apply final coefficients to a separate trial and measure what they get right (docs/method.md §8).
 
     Parameters
     ----------

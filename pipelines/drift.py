@@ -77,9 +77,9 @@ def swapped_sensor_reason(document: dict, record) -> Reason | None:
     """Why a mission cannot be checked with (nor calibrated by) the published version: it was
     logged by another magnetometer than the version was made for (a swapped compass); None if
     it is the same sensor."""
-    from storage.sensors import document_sensor_id, trial_sensor_id
+    from storage.sensors import document_sensor_id, same_sensor, trial_sensor_id
     made_for, logged_by = document_sensor_id(document), trial_sensor_id(record)
-    if made_for == logged_by:
+    if same_sensor(made_for, logged_by):  # an unnamed sensor is the vehicle's one
         return None
     return Reason(ReasonCode.SENSOR_SWAPPED,
                   f"sensor swapped: mission {record.trial_id} was logged by magnetometer {logged_by}, but version "

@@ -137,7 +137,7 @@ def ingest_path(home, path, *, vehicle_id: str, kind: str, units: str | None = N
 @flow(name="ingest_trial", flow_run_name="ingest-{vehicle_id}-{kind}", persist_result=False)
 def ingest_trial(path: str, vehicle_id: str, kind: str, units: str | None = None, compass: int | None = None,
                  home: str | None = None, source_name: str | None = None) -> dict:
-    """Ingest one trial log into the store (SPEC §10 checks; nothing half-stored on refusal).
+    """Ingest one trial log into the store (docs/trial-log.md checks; nothing half-stored on refusal).
 
     Returns the trial record as a dict (``created`` False when the same file was stored before).
     """

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from calibration.method import CalibrationSettings, MethodSettings
 from config.settings import get_settings
+from storage.sensors import sensor_of_records
 from storage.units import check_trial_units
 
 
@@ -23,7 +24,7 @@ def resolve_trials(store, vehicle_id: str, calibration: str | None = None, out_a
     """The trials to use: those given, the rest from the vehicle's latest complete set; each
     checked to exist, belong to the vehicle and be of its kind, and all of them checked to be in
     units one fit can combine (:func:`storage.units.check_trial_units`: no counts with a physical
-    unit, no two sensors' counts) — before any fit, for the CLI, the API and the automatic
+    unit, no two sensors' counts) and to come from one magnetometer — before any fit, for the CLI, the API and the automatic
     processing alike."""
     given = {"calibration": calibration, "out_and_back": out_and_back, "validation": validation}
     chosen = {k: v for k, v in given.items() if v is not None}
@@ -42,6 +43,7 @@ def resolve_trials(store, vehicle_id: str, calibration: str | None = None, out_a
             raise ValueError(f"trial {trial_id} is a {record.kind} trial, not a {kind} trial")
         records[kind] = record
     check_trial_units(records)
+    sensor_of_records(records)  # one magnetometer (issue 17)
     return chosen
 
 

@@ -8,7 +8,7 @@ rolled back, and whether the drift checks on later missions are creeping towards
 Inputs are the store's rows as plain dicts (missing keys tolerated):
 
 - versions : ``{"version", "status", "created_at", "document", "reasons", "run_id"}`` — the
-  document is the SPEC §11 dict (``bias``, ``scale``, ``swing_rad``, ``quality``);
+  document is the docs/coefficient-document.md dict (``bias``, ``scale``, ``swing_rad``, ``quality``);
 - drift checks : ``{"checked_at", "trial_id", "version", "metrics": {"heading_rms_deg",
   "total_rms_nT", ...}, "flagged", "reasons"}``;
 - audit : ``{"at" | "acted_at", "action" ('publish' | 'rollback' …), "actor", "reason",

@@ -40,7 +40,7 @@ TRIAL_KINDS = ("calibration", "out_and_back", "validation")
 SWING_TERMS = ("A", "B", "C", "D", "E")
 AXES = ("x", "y", "z")
 
-#: The paper's spin-test attitude envelope (SPEC §4, §9) [deg]: drawn for comparison.
+#: The paper's spin-test attitude envelope (docs/method.md §4, §9) [deg]: drawn for comparison.
 PAPER_ROLL_DEG = 55.0
 PAPER_PITCH_DEG = 10.0
 
@@ -1429,7 +1429,7 @@ def run_report_html(run: dict, trials: dict, *, document: dict | None = None,
         refusal. A record that does not fit its schema gives a page saying why.
     trials : dict — trial kind ("calibration", "out_and_back", "validation") → TrialData,
         for the time-series figures; a kind left out leaves its figures out.
-    document : dict, optional — the SPEC §11 coefficient document of the version this run made.
+    document : dict, optional — the docs/coefficient-document.md coefficient document of the version this run made.
     unreadable : dict, optional — trial kind → why that trial's stored file cannot be read; the
         verdict names each damaged file.
     """

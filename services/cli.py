@@ -156,7 +156,8 @@ def cmd_ingest(args, out: Out) -> int:
     text = (f"trial {record['trial_id']} ({record['kind']}, {record['n_rows']} rows, "
             f"{record['start_time']} – {record['end_time']}) " + ("stored" if record["created"] else "was already stored"))
     if "processing" in result:
-        text += f"\nprocessing: {json.dumps(result['processing'], default=str)}"
+        from services.cli_text import processing_summary_text
+        text += "\n" + processing_summary_text(result["processing"])
     out.result(result, text)
     return EXIT_OK
 

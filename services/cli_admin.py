@@ -30,10 +30,10 @@ SCENARIOS = {"axis-aligned": "axis_aligned", "steel-hull": "steel_hull"}
 
 #: Files of a sample set: name → (trial kind, what it is).
 SAMPLE_FILES = {
-    "spin.csv": ("calibration", "spin test on the spot (SPEC §4): sphere fit"),
-    "run.csv": ("out_and_back", "out-and-back run with its surface swing (SPEC §6-7): back-stepping, swing fit"),
+    "spin.csv": ("calibration", "spin test on the spot (docs/method.md §4): sphere fit"),
+    "run.csv": ("out_and_back", "out-and-back run with its surface swing (docs/method.md §6-7): back-stepping, swing fit"),
     "survey.BIN": ("validation", "validation survey as an ArduPilot DataFlash log (same data as survey.csv)"),
-    "survey.csv": ("validation", "validation survey (SPEC §8), as CSV"),
+    "survey.csv": ("validation", "validation survey (docs/method.md §8), as CSV"),
     "mission.csv": ("mission", "a lawnmower mission a day later: drift check, apply"),
 }
 

@@ -41,7 +41,7 @@ BY_DEST = {
 
 #: Help by (command, destination), where one command means something more specific.
 BY_COMMAND = {
-    ("ingest", "file"): "the trial log: CSV or Parquet in the SPEC §10 contract, or an ArduPilot .BIN/.tlog",
+    ("ingest", "file"): "the trial log: CSV or Parquet in the docs/trial-log.md contract, or an ArduPilot .BIN/.tlog",
     ("apply", "file"): "the log to calibrate (.csv or .parquet with mag_x/y/z, roll_deg, pitch_deg)",
     ("token", "vehicle"): "the vehicle a vehicle token may read (required with --role vehicle)",
     ("create", "vehicle"): "the vehicle a vehicle token may read (required with --role vehicle)",

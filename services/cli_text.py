@@ -142,4 +142,25 @@ def fleet_rows(summary: list[dict]) -> list[dict]:
     return rows
 
 
-__all__ = ["calibration_summary_text", "history_rows", "fleet_rows", "FLEET_COLUMNS"]
+__all__ = ["calibration_summary_text", "processing_summary_text", "history_rows", "fleet_rows", "FLEET_COLUMNS"]
+
+
+def processing_summary_text(processing: dict) -> str:
+    """One line for what ``ingest --process`` did (``--json`` prints the whole outcome)."""
+    action = processing.get("action")
+    if action == "drift_checked":
+        drift = processing.get("drift") or {}
+        if drift.get("skipped"):
+            return f"processing: drift check skipped: {drift.get('reason', '')}"
+        verdict = "FLAGGED" if drift.get("flagged") else "within the thresholds"
+        rms = (drift.get("metrics") or {}).get("heading_rms_deg")
+        figure = f", heading RMS {rms:.2f} deg" if isinstance(rms, (int, float)) else ""
+        return f"processing: drift check {drift.get('check_id')} of version {drift.get('version')}: {verdict}{figure}"
+    if action == "calibrated":
+        c = processing.get("calibration") or {}
+        return f"processing: calibrated, version {c.get('version')} {c.get('status')} (run {c.get('run_id')})"
+    if action == "already_calibrated":
+        return (f"processing: this trial set was calibrated before (version {processing.get('version')}, "
+                f"{processing.get('status')})")
+    return f"processing: {action}" + (f": {processing['reason']}" if processing.get("reason") else "")
+

@@ -102,7 +102,7 @@ class Signature(BaseModel):
 
 
 class CoefficientDocument(BaseModel):
-    """The SPEC §11 document a vehicle applies, signed (see services/signing.py). Richer models
+    """The coefficient document (docs/coefficient-document.md) a vehicle applies, signed (see services/signing.py). Richer models
     may add fields (e.g. ``soft_iron`` for ``model: full``)."""
 
     model_config = ConfigDict(extra="allow")

@@ -1,8 +1,8 @@
 """Storage of trial logs, the calibration catalog and coefficient versions (issue 3).
 
-Trial logs (SPEC §10) are checked and stored as zstd Parquet, partitioned by vehicle and trial;
+Trial logs (docs/trial-log.md) are checked and stored as zstd Parquet, partitioned by vehicle and trial;
 everything else lives in one DuckDB catalog file; the published coefficient document of each
-vehicle (SPEC §11) is also kept as a plain JSON file for the vehicles' hot path. Start with
+vehicle (docs/coefficient-document.md) is also kept as a plain JSON file for the vehicles' hot path. Start with
 :meth:`Store.open`. See ``storage/README.md`` for the layout, the concurrency and crash-safety
 design and how to query a store with DuckDB.
 

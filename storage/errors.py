@@ -12,7 +12,7 @@ class StoreError(Exception):
 
 
 class IngestError(StoreError, ValueError):
-    """A trial log breaks the SPEC §10 contract and was refused; nothing was stored.
+    """A trial log breaks the docs/trial-log.md contract and was refused; nothing was stored.
 
     Attributes
     ----------

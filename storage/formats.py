@@ -58,7 +58,7 @@ def detect_format(path, name: str | None = None) -> str:
 
 def read_log_table(path, *, compass: int | None = None, source_name: str | None = None,
                    start_time=None) -> tuple[pa.Table, dict]:
-    """A DataFlash or telemetry log as a SPEC §10 table (canonical schema) and its metadata.
+    """A DataFlash or telemetry log as a docs/trial-log.md table (canonical schema) and its metadata.
 
     compass : instance, 0-based (default the first); start_time : UTC of the first magnetometer
     sample for a log without GPS time (datetime or Unix seconds). Raises :class:`IngestError`.

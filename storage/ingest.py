@@ -1,4 +1,4 @@
-"""Reading, checking and staging trial logs (SPEC §10) — streamed, vectorised, nothing left on refusal.
+"""Reading, checking and staging trial logs (docs/trial-log.md) — streamed, vectorised, nothing left on refusal.
 
 A file is read in chunks (CSV: byte ranges cut at line ends, each parsed by pyarrow's
 multi-threaded reader; Parquet: record batches), every chunk is converted to the canonical
@@ -146,7 +146,7 @@ def check_column_names(names: list[str], label: str) -> None:
     for name in extras:
         close = [c for c in absent if c.lower() == name.lower()]
         if close:
-            raise IngestError("is a contract column's name in other capitals (SPEC §10)", file=label,
+            raise IngestError("is a contract column's name in other capitals (docs/trial-log.md)", file=label,
                               column=name, hint=f"did you mean {close[0]!r}?")
     for name in REQUIRED_COLUMNS:
         if name not in seen:

@@ -2,7 +2,7 @@
 
 Reads a log with pymavlink (``DFReader_binary`` indexes a DataFlash file and parses its FMT /
 FMTU / MULT / UNIT messages, whose records are then unpacked with numpy in one go per type;
-pymavlink's ``MAVLink.decode`` decodes and CRC-checks the telemetry packets the trial needs) and maps it to the SPEC §10 columns on the magnetometer's time base. The result is
+pymavlink's ``MAVLink.decode`` decodes and CRC-checks the telemetry packets the trial needs) and maps it to the docs/trial-log.md columns on the magnetometer's time base. The result is
 a :class:`pyarrow.Table` plus a JSON-able metadata dict that says exactly what the columns mean,
 what the log lacks and what the vehicle's own compass calibration was; ``storage.formats`` hands
 both to :meth:`storage.Store.ingest_table`. ``docs/ardupilot-logs.md`` is the user-facing version.
@@ -24,7 +24,7 @@ negative of the hard-iron bias. The importer inverts (A)::
     raw = (M⁻¹ · (logged − mot)) / s − ofs                                   (B)
 
 so the stored ``mag_*`` is the compass output in the body frame before any onboard correction,
-which is what SPEC §3 calls the raw reading Ĥ, and the sphere fit's bias should come out near
+which is what docs/method.md §3 calls the raw reading Ĥ, and the sphere fit's bias should come out near
 ``−ofs`` when the onboard calibration was good (kept as ``onboard_bias_equivalent_mG``). Where
 (B) cannot be evaluated (telemetry without offsets), the logged field is stored and
 ``metadata["mag_meaning"]`` says so.
@@ -688,7 +688,7 @@ def recover_raw(streams: Streams, params: dict, instance: int, warnings: list) -
 
 def build_table(streams: Streams, label: str, *, start_time_s: float | None = None,
                 file_mtime_s: float | None = None) -> tuple[pa.Table, dict]:
-    """The SPEC §10 table on the magnetometer's time base, and the trial metadata."""
+    """The docs/trial-log.md table on the magnetometer's time base, and the trial metadata."""
     warnings = list(streams.warnings)
     t = streams.mag_t
     keep = np.isfinite(t)
@@ -867,7 +867,7 @@ def sniff(path: Path) -> str | None:
 
 def read_log(path, *, fmt: str | None = None, compass: int | None = None, label: str | None = None,
              start_time_s: float | None = None) -> tuple[pa.Table, dict]:
-    """Read a DataFlash or telemetry log as a SPEC §10 table and its metadata.
+    """Read a DataFlash or telemetry log as a docs/trial-log.md table and its metadata.
 
     path : the log; fmt : 'dataflash' or 'tlog' (default: told by content); compass : instance
     (0-based; default the first the log has); label : the name used in messages; start_time_s :

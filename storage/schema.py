@@ -1,4 +1,4 @@
-"""The canonical schema of a stored trial log (SPEC §10), the one place it is defined.
+"""The canonical schema of a stored trial log (docs/trial-log.md), the one place it is defined.
 
 Column names come from :mod:`calibration.trial`. ``time`` is stored as ``timestamp[us, UTC]``
 whatever the input had (float seconds since the epoch or ISO-8601 text); every float column

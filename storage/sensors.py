@@ -60,15 +60,36 @@ def document_sensor_id(document: dict) -> str:
     return found if isinstance(found, str) and found else DEFAULT_SENSOR
 
 
+class MixedSensorsError(StoreError):
+    """A calibration's trials come from two different named magnetometers (code ``mixed_sensors``)."""
+
+    code = "mixed_sensors"
+
+
+def sensor_of_records(records: dict) -> str:
+    """The one sensor of a calibration's trials (``{kind: TrialRecord}``).
+
+    A trial without a sensor id (a CSV ingested without ``--sensor``) is the vehicle's default
+    sensor and joins whichever one sensor the other trials name (an ArduPilot log's compass);
+    trials naming two different sensors are refused with :class:`MixedSensorsError`."""
+    sensors = {kind: trial_sensor_id(record) for kind, record in records.items()}
+    named = {s for s in sensors.values() if s != DEFAULT_SENSOR}
+    if len(named) > 1:
+        raise MixedSensorsError("the trials come from different magnetometers ("
+                                + ", ".join(f"{k} {s}" for k, s in sensors.items())
+                                + "): a calibration is for one sensor; name trials of one sensor")
+    return next(iter(named)) if named else DEFAULT_SENSOR
+
+
 def sensor_of_trials(store, trials: dict) -> str:
-    """The one sensor of a calibration's trials; refuses trials of different sensors."""
-    sensors = {kind: trial_sensor_id(store.get_trial(trial_id)) for kind, trial_id in trials.items()}
-    if len(set(sensors.values())) > 1:
-        raise StoreError("the trials come from different magnetometers ("
-                         + ", ".join(f"{k} {s}" for k, s in sensors.items())
-                         + "): a calibration is for one sensor; name trials of one sensor")
-    return next(iter(sensors.values()))
+    """:func:`sensor_of_records` of trials given by id (``{kind: trial_id}``)."""
+    return sensor_of_records({kind: store.get_trial(trial_id) for kind, trial_id in trials.items()})
 
 
-__all__ = ["DEFAULT_SENSOR", "InvalidSensorIdError", "check_sensor_id", "ardupilot_sensor_id", "trial_sensor_id",
-           "document_sensor_id", "sensor_of_trials"]
+def same_sensor(a: str, b: str) -> bool:
+    """Two sensor ids name the same magnetometer, or one of them is the unnamed default."""
+    return a == b or DEFAULT_SENSOR in (a, b)
+
+
+__all__ = ["DEFAULT_SENSOR", "InvalidSensorIdError", "MixedSensorsError", "check_sensor_id", "ardupilot_sensor_id",
+           "trial_sensor_id", "document_sensor_id", "sensor_of_records", "sensor_of_trials", "same_sensor"]

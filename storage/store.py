@@ -5,7 +5,7 @@ One directory (its *home*) holds everything::
     <home>/catalog.duckdb            the catalog (see storage.catalog for the locking rules)
     <home>/catalog.lock              the flock file every catalog access takes
     <home>/trials/vehicle=<id>/trial=<trial id>/part-0.parquet   trial data, written once
-    <home>/published/<id>.json       the published SPEC §11 document of each vehicle
+    <home>/published/<id>.json       the published coefficient document (docs/coefficient-document.md) of each vehicle
     <home>/versions/<id>/v<N>.json   every coefficient version as created; audit.json its audit
     <home>/auth/tokens.json          hashes and roles of the active API tokens
     <home>/tmp/                      staging of ingests in progress, uploads (same file system)
@@ -264,7 +264,7 @@ def hash_secret(secret: str) -> str:
 
 
 def check_document(document: dict, *, strict: bool) -> None:
-    """Refuse a coefficient document a vehicle could not apply (SPEC §11).
+    """Refuse a coefficient document a vehicle could not apply (docs/coefficient-document.md).
 
     ``strict`` (for published versions) requires ``bias`` and ``scale`` as three finite numbers
     each, every scale > 0.
@@ -537,7 +537,7 @@ class Store:
 
     def ingest_file(self, path: str | os.PathLike, *, vehicle_id: str, kind: str, units: str | None = None,
                     source_name: str | None = None, metadata: dict | None = None) -> TrialRecord:
-        """Check and store a CSV or Parquet trial log (SPEC §10); the format is told by content.
+        """Check and store a CSV or Parquet trial log (docs/trial-log.md); the format is told by content.
 
         Parameters
         ----------
@@ -567,7 +567,7 @@ class Store:
     def ingest_table(self, table: pa.Table | pa.RecordBatchReader, *, vehicle_id: str, kind: str,
                      units: str | None = None, source_name: str | None = None, content_hash: str | None = None,
                      metadata: dict | None = None) -> TrialRecord:
-        """Check and store a trial given as an Arrow table with SPEC §10 column names.
+        """Check and store a trial given as an Arrow table with docs/trial-log.md column names.
 
         The entry point for importers of other formats (a MAVLink log converted to a table):
         ``content_hash`` should be the SHA-256 (hex) of the original file, so importing it again
@@ -1161,7 +1161,7 @@ class Store:
         return self.home / "published" / f"{check_vehicle_id(vehicle_id)}.json"
 
     def read_published_document(self, vehicle_id: str) -> dict | None:
-        """The vehicle's published SPEC §11 document from its file (no catalog access), or None."""
+        """The vehicle's published coefficient document (docs/coefficient-document.md) from its file (no catalog access), or None."""
         try:
             return json.loads(self.published_document_path(vehicle_id).read_bytes())
         except FileNotFoundError:

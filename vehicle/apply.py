@@ -1,4 +1,4 @@
-"""Applying a coefficient document to raw magnetometer readings on the vehicle (SPEC §11).
+"""Applying a coefficient document to raw magnetometer readings on the vehicle (docs/coefficient-document.md).
 
 Pure Python (``math`` only), one sample at a time, so it runs on any companion computer:
 
@@ -53,7 +53,7 @@ class MissingCurrentError(ValueError):
 
 @dataclass(frozen=True)
 class Coefficients:
-    """The numbers a vehicle needs from a SPEC §11 document, checked.
+    """The numbers a vehicle needs from a coefficient document (docs/coefficient-document.md), checked.
 
     model : "axis-aligned" or "full"; bias : (3,) [sensor units]; scale : (3,) [sensor units nT⁻¹];
     soft_iron : 3×3 W [nT per sensor unit] or None; swing_rad : A..E [rad];
@@ -103,7 +103,7 @@ def _vector3(doc: dict, name: str) -> tuple:
 
 
 def coefficients_of(doc) -> Coefficients:
-    """The checked :class:`Coefficients` of a SPEC §11 document (a dict; a Coefficients is returned as is).
+    """The checked :class:`Coefficients` of a coefficient document (docs/coefficient-document.md) (a dict; a Coefficients is returned as is).
 
     Rules (the same in ``c/magcal_apply.h``): ``model`` absent means ``axis-aligned`` (documents
     older than the ``full`` model); any other unknown value is refused. ``bias`` and ``scale``
@@ -228,7 +228,7 @@ def raw_unit_factor(doc, raw_units: str | None) -> float:
 def field_nT(doc, raw, currents=None, *, raw_units: str | None = None) -> tuple:
     """Calibrated body-frame field (eq. 18, or ``W·(raw − bias)`` for ``full``) [nT].
 
-    doc : a SPEC §11 document (dict) or :class:`Coefficients`; raw : (3,) [the document's
+    doc : a coefficient document (docs/coefficient-document.md) (dict) or :class:`Coefficients`; raw : (3,) [the document's
     ``raw_units``, or ``raw_units``: converted first, see :func:`raw_unit_factor`];
     currents : channel name → live current [A], needed when the document has ``current_comp``
     (compensated after the unit conversion: ``raw_per_A`` is in the document's raw units).

@@ -48,7 +48,7 @@ log = logging.getLogger("magcal.vehicle")
 
 ALG = "Ed25519"
 SIGNATURE_FIELD = "signature"
-#: Largest response body accepted [bytes]; a SPEC §11 document is a few kB.
+#: Largest response body accepted [bytes]; a coefficient document (docs/coefficient-document.md) is a few kB.
 MAX_DOCUMENT_BYTES = 256 * 1024
 USER_AGENT = "magcal-vehicle/1"
 #: As storage/paths.py: also what makes the id safe as a cache file name.

@@ -44,7 +44,7 @@ def _answer(served, if_none_match: str | None) -> Response:
             responses={**_304, **problems(*AUTH, 404, 422)}, summary="The published coefficients (vehicles poll this)",
             openapi_extra={"parameters": [IF_NONE_MATCH, SENSOR]})
 async def latest_coefficients(request: Request, vehicle_id: VehicleId, _reader: VehicleReader) -> Response:
-    """The vehicle's published SPEC §11 document, signed, with a strong ETag; ``If-None-Match``
+    """The vehicle's published coefficient document (docs/coefficient-document.md), signed, with a strong ETag; ``If-None-Match``
     with that tag (or ``*``) answers 304 with no body. Served from memory: no catalog access."""
     served = request.app.state.documents.get(vehicle_id)
     if served is None:

@@ -107,7 +107,7 @@ async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, st
                        source_name: Annotated[str | None, Query(min_length=1, max_length=255,
                                                                 description="The file's name, for messages")] = None):
     """Stream the log to a temporary file (refused with 413 past MAGCAL_MAX_UPLOAD_MB), check and
-    store it (SPEC §10), then start the automatic processing. 201 with the trial; 200 with
+    store it (docs/trial-log.md), then start the automatic processing. 201 with the trial; 200 with
     ``created: false`` when the same file is already stored; a refused log is 422 with the
     ingest's message, and nothing is stored."""
     if units is not None:

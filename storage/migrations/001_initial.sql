@@ -68,7 +68,7 @@ CREATE TABLE coefficient_versions (
     vehicle_id         VARCHAR NOT NULL,
     version            INTEGER NOT NULL CHECK (version >= 1),
     status             VARCHAR NOT NULL CHECK (status IN ('published', 'rejected', 'superseded')),
-    document           JSON NOT NULL,      -- immutable: the SPEC §11 document as created
+    document           JSON NOT NULL,      -- immutable: the coefficient document (docs/coefficient-document.md) as created
     run_id             VARCHAR,
     input_key          VARCHAR,
     reasons            JSON,

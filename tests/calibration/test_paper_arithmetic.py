@@ -1,4 +1,4 @@
-"""The paper's own numbers (SPEC §4-7): corrections reproduce Tables 3 and 5 / eq. 30."""
+"""The paper's own numbers (docs/method.md §4-7): corrections reproduce Tables 3 and 5 / eq. 30."""
 
 import numpy as np
 import pytest
@@ -29,7 +29,7 @@ def test_correction_3_refuses_impossible_reference():
 
 def test_reference_matches_spec_document_site():
     ref = reference_field(36.61, 49.79, "2021-06-01")
-    # SPEC §11 example values (IGRF-14 at the run's mid-point).
+    # docs/coefficient-document.md example values (IGRF-14 at the run's mid-point).
     assert ref.north_nT == pytest.approx(27338, abs=1)
     assert ref.east_nT == pytest.approx(2502, abs=2)
     assert ref.down_nT == pytest.approx(40289, abs=1)

@@ -159,7 +159,7 @@ def test_spin_field_includes_site_anomaly(spin):
 
 
 def test_paper_site_reference_values(fleet):
-    # SPEC §4 eq. 25: Hh 27473, Hz 40247, H0 48730 nT at the spin site in 2021.
+    # docs/method.md §4 eq. 25: Hh 27473, Hz 40247, H0 48730 nT at the spin site in 2021.
     ref = fleet.calibration.reference_ned_nT[0]
     assert np.hypot(ref[0], ref[1]) == pytest.approx(27473, abs=5)
     assert ref[2] == pytest.approx(40247, abs=5)
@@ -329,7 +329,7 @@ def test_out_and_back_field_steps_between_legs_with_wrong_z_scale(oab_current):
     sim = oab_current
     tr = sim.trial
     # With a z scale 20 % off, the level horizontal field leaks into z with opposite signs on
-    # reciprocal legs: the reason the out-and-back run measures sz (SPEC §6).
+    # reciprocal legs: the reason the out-and-back run measures sz (docs/method.md §6).
     k = sim.truth.sensor_matrix().copy()
     k[2] *= 1.2
     est = (tr.mag - np.asarray(sim.truth.bias)) @ np.linalg.inv(k).T

@@ -22,7 +22,7 @@ def test_calibrate_publishes_then_a_poor_spin_is_rejected_with_exit_1(tmp_path):
         magcal("ingest", path, "--vehicle", "AUV-C1", "--kind", kind, "--home", home, check=0)
     good = magcal("calibrate", "--vehicle", "AUV-C1", "--json", "--home", home, check=0, timeout=300)
     published = json.loads(good.stdout)
-    # The SPEC §11 document with the run's id.
+    # The coefficient document (docs/coefficient-document.md) with the run's id.
     assert published["run_id"] and published["status"] == "published" and published["version"] == 1
     assert published["vehicle_id"] == "AUV-C1" and len(published["bias"]) == 3
 

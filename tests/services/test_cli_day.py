@@ -134,7 +134,7 @@ def test_the_day_ran_as_expected(day):
         {n: p.stderr[-1500:] for n, p in day.runs.items() if p.returncode}
     assert day.good_header.status_code == 200 and day.bad_header.status_code == 401
     processing = day.runs["ingest_process"].stdout
-    assert "processing:" in processing and '"action": "calibrated"' in processing
+    assert "processing: calibrated, version 1 published" in processing
 
 
 def test_no_secret_and_no_authorization_value_in_any_output(day):

@@ -30,10 +30,13 @@ def test_imports_run_without_the_collector_and_are_frozen_after(collector_restor
 
 def test_a_collector_turned_off_by_the_caller_stays_off(collector_restored):
     gc.disable()
+    made = [[i] for i in range(1000)]  # young objects a freeze would move to the permanent generation
     frozen_before = gc.get_freeze_count()
     with imports_without_gc():
         pass
-    assert not gc.isenabled() and gc.get_freeze_count() == frozen_before
+    # Nothing frozen (frozen objects may die meanwhile, so the count can only fall).
+    assert not gc.isenabled() and gc.get_freeze_count() <= frozen_before
+    del made
 
 
 def test_the_collector_comes_back_when_an_import_fails(collector_restored):

@@ -21,7 +21,7 @@ from storage import Store  # noqa: E402
 
 
 def trial_columns(n: int = 200, *, seed: int = 0, t0: float = 1_622_541_600.0) -> dict:
-    """SPEC §10 columns of a small synthetic trial (time as float epoch seconds)."""
+    """docs/trial-log.md columns of a small synthetic trial (time as float epoch seconds)."""
     rng = np.random.default_rng(seed)
     course = np.where(np.arange(n) % 3 == 0, np.nan, rng.uniform(0, 360, n))
     return {

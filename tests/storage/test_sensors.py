@@ -7,10 +7,9 @@ from __future__ import annotations
 import pytest
 
 from storage import Store
-from storage.errors import StoreError
 from storage.formats import ingest_path
-from storage.sensors import (DEFAULT_SENSOR, InvalidSensorIdError, ardupilot_sensor_id, sensor_of_trials,
-                             trial_sensor_id)
+from storage.sensors import (DEFAULT_SENSOR, InvalidSensorIdError, MixedSensorsError, ardupilot_sensor_id,
+                             sensor_of_trials, trial_sensor_id)
 
 
 @pytest.fixture(scope="module")
@@ -58,11 +57,19 @@ def test_sensor_given_at_ingest_and_the_default(tmp_path, trial_csvs):
     run = ingest_path(store, trial_csvs["out_and_back"], vehicle_id="AUV-01", kind="out_and_back")
     assert trial_sensor_id(store.get_trial(spin.trial_id)) == "mag-b"
     assert trial_sensor_id(store.get_trial(run.trial_id)) == DEFAULT_SENSOR
-    with pytest.raises(StoreError, match="different magnetometers .*calibration mag-b, out_and_back default"):
-        sensor_of_trials(store, {"calibration": spin.trial_id, "out_and_back": run.trial_id})
+    # A trial without a sensor id is the vehicle's unnamed sensor: it joins the one sensor named.
+    assert sensor_of_trials(store, {"calibration": spin.trial_id, "out_and_back": run.trial_id}) == "mag-b"
+    other = ingest_path(store, trial_csvs["validation"], vehicle_id="AUV-01", kind="validation", sensor="mag-c")
+    with pytest.raises(MixedSensorsError, match="different magnetometers .*calibration mag-b, out_and_back default, "
+                                                "validation mag-c"):
+        sensor_of_trials(store, {"calibration": spin.trial_id, "out_and_back": run.trial_id,
+                                 "validation": other.trial_id})
+    with pytest.raises(MixedSensorsError):  # refused where a calibration's trials are chosen, before any fit
+        from pipelines.runs import resolve_trials
+        resolve_trials(store, "AUV-01", spin.trial_id, run.trial_id, other.trial_id)
     with pytest.raises(InvalidSensorIdError, match="sensor id '../x' is not allowed"):
-        ingest_path(store, trial_csvs["validation"], vehicle_id="AUV-01", kind="validation", sensor="../x")
-    assert store.list_trials("AUV-01", kind="validation")[1] == 0  # refused before anything was stored
+        ingest_path(store, trial_csvs["calibration"], vehicle_id="AUV-02", kind="calibration", sensor="../x")
+    assert store.list_trials("AUV-02")[1] == 0  # refused before anything was stored
 
 
 def test_an_ardupilot_log_with_two_compasses_gives_one_trial_per_compass(tmp_path, survey):

@@ -52,7 +52,7 @@ from calibration.swing import swing_correction_rad
 FORMAT = "magcal-vehicle-test-vectors/1"
 DEFAULT_PATH = Path(__file__).resolve().parents[2] / "vehicle" / "test_vectors.json"
 N_SAMPLES = 50
-#: SPEC §11 reference field (north, east, down) [nT]; declination 5.23°.
+#: docs/coefficient-document.md reference field (north, east, down) [nT]; declination 5.23°.
 FIELD_NED_NT = (27338.0, 2502.0, 40289.0)
 TEST_KEY_SEED = hashlib.sha256(b"magcal vehicle test vectors: NOT A REAL KEY").digest()
 

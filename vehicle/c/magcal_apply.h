@@ -1,5 +1,5 @@
 /*
- * magcal_apply.h — apply a magcal coefficient document on the vehicle (SPEC §11), C99.
+ * magcal_apply.h — apply a magcal coefficient document on the vehicle (docs/coefficient-document.md), C99.
  *
  * Single header, no dependency beyond <math.h>, <string.h> and <stdlib.h> (strtod):
  *
