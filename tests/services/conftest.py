@@ -24,6 +24,9 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
+# Other folders' tests import this module (tests.services.conftest): its helpers must resolve then too.
+if str(Path(__file__).parent) not in sys.path:
+    sys.path.insert(0, str(Path(__file__).parent))
 
 from service_helpers import Seed, copy_seed, make_client  # noqa: E402,F401  (fixtures below use them)
 from storage import Store  # noqa: E402
