@@ -33,7 +33,6 @@ from calibration.coefficients import CoefficientSet
 from calibration.errors import CalibrationError
 from calibration.reference import reference_along_track
 from calibration.validation import heading_errors_deg
-from storage.sensors import same_sensor
 
 
 def heading_and_total_rms(trial, coefficients: CoefficientSet, track=None) -> dict:
@@ -149,7 +148,7 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
     outcome, summary = decide(comparison["datasets"], tolerance_deg, tolerance_nT, comparison["champion_version"])
     sensors = [(d or {}).get("sensor_id") or "default" for d in (champion_doc, challenger_document)]
     comparison.update(champion_sensor=sensors[0], challenger_sensor=sensors[1])
-    if not same_sensor(*sensors):  # one version series per vehicle yet: never swap magnetometers unasked
+    if sensors[0] != sensors[1]:  # one version series per vehicle yet: never swap magnetometers unasked
         outcome, summary = "candidate", (f"made for magnetometer {sensors[1]}, while version "
                                          f"{comparison['champion_version']} in service is for {sensors[0]}: kept as a "
                                          "candidate for an engineer to publish or reject")
