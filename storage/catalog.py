@@ -196,15 +196,22 @@ def schema_version(con) -> int:
 
 def migrate(con, upto: int | None = None) -> list[int]:
     """Apply the migrations newer than the file's schema version (up to ``upto``); return them."""
+    return apply_migrations(con, migrations(), schema_version, upto)
+
+
+def apply_migrations(con, available, version_of, upto: int | None = None) -> list[int]:
+    """Apply the numbered migrations of ``available`` (``(number, name, sql)``, in order) newer
+    than ``version_of(con)``, each in its own transaction with its ``schema_version`` row; the
+    one runner of both catalog backends. Refuses a catalog newer than this code."""
     con.execute("CREATE TABLE IF NOT EXISTS schema_version (version INTEGER PRIMARY KEY, name VARCHAR NOT NULL, "
                 "applied_at TIMESTAMP NOT NULL)")
-    current = schema_version(con)
-    newest = max((n for n, _, _ in migrations()), default=0)
+    current = version_of(con)
+    newest = max((n for n, _, _ in available), default=0)
     if current > newest:
         raise StoreError(f"the catalog has schema version {current}, newer than this magcal knows "
                          f"({newest}); upgrade magcal")
     applied = []
-    for number, name, sql in migrations():
+    for number, name, sql in available:
         if number <= current or (upto is not None and number > upto):
             continue
         with transaction(con):

@@ -34,7 +34,6 @@ import re
 import time
 import zlib
 from contextlib import contextmanager
-from datetime import datetime, timezone
 from importlib import resources
 from urllib.parse import urlsplit, urlunsplit
 
@@ -293,25 +292,9 @@ def schema_version(con: PgConnection) -> int:
 def migrate(con: PgConnection, upto: int | None = None) -> list[int]:
     """Apply the PostgreSQL migrations newer than the catalog's schema version; return them.
     Call it under :meth:`PostgresCatalog.exclusive` (two first opens at once then take turns)."""
-    from storage.catalog import transaction
+    from storage.catalog import apply_migrations
 
-    con.execute("CREATE TABLE IF NOT EXISTS schema_version (version INTEGER PRIMARY KEY, name VARCHAR NOT NULL, "
-                "applied_at TIMESTAMP NOT NULL)")
-    current = schema_version(con)
-    newest = max((n for n, _, _ in pg_migrations()), default=0)
-    if current > newest:
-        raise StoreError(f"the catalog has schema version {current}, newer than this magcal knows "
-                         f"({newest}); upgrade magcal")
-    applied = []
-    for number, name, sql in pg_migrations():
-        if number <= current or (upto is not None and number > upto):
-            continue
-        with transaction(con):
-            con.execute(sql)
-            con.execute("INSERT INTO schema_version VALUES (?, ?, ?)",
-                        [number, name, datetime.now(timezone.utc).replace(tzinfo=None)])
-        applied.append(number)
-    return applied
+    return apply_migrations(con, pg_migrations(), schema_version, upto)
 
 
 __all__ = ["PostgresCatalog", "CatalogUnreachableError", "is_postgres_url", "migrate", "schema_version",
