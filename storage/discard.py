@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import secrets
 
+from storage.atomic import HOST
 from storage.catalog import transaction
 from storage.errors import ConflictError, NotFoundError
 from storage.ingest import remove_tree
@@ -60,8 +61,7 @@ def discard_new_trial(store, trial_id: str, content_sha256: str) -> None:
         folder = inside(store.home, *row[0].split("/"))
         if folder.exists():
             # Out of trials/ first (a store-known temporary name of this process), then removed.
-            from storage.store import _HOST
-            aside = store.home / "tmp" / f"discard-{os.getpid()}-{secrets.token_hex(6)}@{_HOST}"
+            aside = store.home / "tmp" / f"discard-{os.getpid()}-{secrets.token_hex(6)}@{HOST}"
             os.rename(folder, aside)
             remove_tree(aside)
 

@@ -31,8 +31,9 @@ from storage.catalog import CATALOG_FILE, CONFIG, Catalog, is_damage, migrate, t
 from storage.errors import CatalogMissingError, StoreError
 from storage.ingest import DATA_FILE, read_trial_file_facts
 from storage.paths import TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, resolve_home
-from storage.store import (DEFAULT_UNITS, PENDING_PREFIX, Store, _rows, audit_entry, left_by_dead_writer,
-                           temp_name, version_record)
+from storage.atomic import PENDING_PREFIX, left_by_dead_writer, temp_name
+from storage.rows import fetch_dicts
+from storage.store import DEFAULT_UNITS, Store, audit_entry, version_record
 
 #: Tables copied from a readable old catalog, in an order that respects nothing but readability.
 SALVAGED_TABLES = ("vehicles", "trials", "calibration_runs", "run_steps", "backstep_passes", "gate_results",
@@ -113,12 +114,12 @@ def _catalog_state(catalog: Catalog) -> tuple[str, str | None]:
 def _snapshot(con) -> dict:
     """What the check compares, read from an open catalog connection."""
     served = lambda r: dict(json.loads(r["document"]), status=r["status"])  # noqa: E731 (Store._served)
-    versions = _rows(con.execute("SELECT * FROM coefficient_versions ORDER BY vehicle_id, version"))
+    versions = fetch_dicts(con.execute("SELECT * FROM coefficient_versions ORDER BY vehicle_id, version"))
     return {
-        "trials": _rows(con.execute("SELECT * FROM trials ORDER BY trial_id")),
+        "trials": fetch_dicts(con.execute("SELECT * FROM trials ORDER BY trial_id")),
         "versions": versions,
         "served": {r["vehicle_id"]: served(r) for r in versions if r["status"] == "published"},
-        "audit": _rows(con.execute("SELECT * FROM audit_log ORDER BY vehicle_id, id")),
+        "audit": fetch_dicts(con.execute("SELECT * FROM audit_log ORDER BY vehicle_id, id")),
         "tokens": {r[0]: {"token_id": r[1], "role": r[2], "vehicle_id": r[3]} for r in con.execute(
             "SELECT secret_sha256, token_id, role, vehicle_id FROM tokens WHERE revoked_at IS NULL").fetchall()},
     }

@@ -33,21 +33,17 @@ import hashlib
 import json
 import math
 import os
-import re
 import secrets
 import shutil
-import socket
-import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
 import duckdb
-import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from calibration.reasons import Reason, upgrade_gates, upgrade_reasons
+from calibration.reasons import upgrade_gates
 from calibration.record import SCHEMA_VERSION as RECORD_SCHEMA_VERSION, RunRecord, read_run_record
 from calibration.trial import TRIAL_KINDS, TrialData
 from storage import _faults, candidates, leases
@@ -55,207 +51,24 @@ from storage.catalog import load_sql, transaction
 from storage.catalog_backend import migrate_catalog, open_catalog
 from storage.errors import (CatalogMissingError, ConflictError, InvalidDocumentError, NotFoundError,
                             StoreError)
+from storage.atomic import (HOST, PENDING_PREFIX, atomic_write_bytes, fsync_dir,
+                             left_by_dead_writer, pid_alive, temp_name)
 from storage.ingest import DATA_FILE, StagedTrial, remove_tree, stage_file, stage_table
 from storage.names import FINAL_RUN_STATUSES, RUN_STATUSES, TOKEN_ROLES, VERSION_STATUSES  # noqa: F401  (declared there)
 from storage.paths import (check_run_id, check_trial_id, check_vehicle_id, inside, resolve_home,
                            safe_source_name)
 from storage.redact import home_relative
+from storage.rows import (epoch_us, fetch_dicts, from_epoch_us, gate_records, has_failed_gate, history_detail,
+                          iso_utc, json_ready, json_text, json_value, reason_records, stored_reasons, utc_bound,
+                          utc_now)
 from storage.schema import TRIAL_SCHEMA
 from storage.units import DEFAULT_UNITS, parse_units, stored_units
 
 TOKEN_PREFIX = "mc_"
-#: Age after which a staging folder of another host counts as abandoned [s].
-STALE_STAGING_S = 6 * 3600
-_HOST = re.sub(r"[^A-Za-z0-9.-]", "_", socket.gethostname())[:64] or "host"
-#: A trial folder carries ``.pending-<pid>@<host>`` from its rename into trials/ until its row is committed.
-PENDING_PREFIX = ".pending-"
-#: Names the store gives its own temporaries: ``<word>-<pid>[-<random>]@<host>`` (a leading dot allowed).
-_WRITER_NAME = re.compile(r"^\.?[a-z]+-(?P<pid>\d+)(?:-[0-9a-f]+)?@(?P<host>[A-Za-z0-9._-]+)$")
 
 
 # --------------------------------------------------------------------------------------------
 # Small helpers
-
-
-def _now() -> _dt.datetime:
-    """The current time, UTC, as the naive datetime the catalog stores."""
-    return _dt.datetime.now(_dt.timezone.utc).replace(tzinfo=None)
-
-
-def _iso(value) -> str | None:
-    """A catalog time as ISO-8601 UTC text with a ``Z``."""
-    if value is None:
-        return None
-    if value.tzinfo is not None:
-        value = value.astimezone(_dt.timezone.utc).replace(tzinfo=None)
-    return value.isoformat(timespec="milliseconds") + "Z"
-
-
-def _as_utc(value, name: str) -> _dt.datetime | None:
-    """A time bound from a caller: datetime (naive means UTC), date or ISO text; None stays None."""
-    if value is None:
-        return None
-    if isinstance(value, str):
-        try:
-            value = _dt.datetime.fromisoformat(value.replace("Z", "+00:00"))
-        except ValueError as e:
-            raise StoreError(f"{name} must be an ISO-8601 time such as 2026-01-31T12:00:00Z, got {value!r}") from e
-    elif isinstance(value, _dt.date) and not isinstance(value, _dt.datetime):
-        value = _dt.datetime(value.year, value.month, value.day)
-    if not isinstance(value, _dt.datetime):
-        raise StoreError(f"{name} must be a datetime, date or ISO-8601 text, got {type(value).__name__}")
-    if value.tzinfo is not None:
-        value = value.astimezone(_dt.timezone.utc).replace(tzinfo=None)
-    return value
-
-
-def _plain(value):
-    """JSON-ready copy: numpy scalars and arrays, dataclasses, paths, times; NaN/inf become null."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _plain(value.tolist())
-    if isinstance(value, np.generic):
-        return _plain(value.item())
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return _plain(dataclasses.asdict(value))
-    if isinstance(value, (_dt.datetime, _dt.date)):
-        return _iso(value) if isinstance(value, _dt.datetime) else value.isoformat()
-    if isinstance(value, Path):
-        return str(value)
-    if value is None or isinstance(value, (str, int, bool)):
-        return value
-    raise StoreError(f"value of type {type(value).__name__} cannot be stored as JSON; convert it first")
-
-
-def _dumps(value) -> str | None:
-    return None if value is None else json.dumps(_plain(value), sort_keys=True)
-
-
-def _loads(text):
-    return None if text is None else json.loads(text)
-
-
-def _reason_records(reasons) -> list[dict]:
-    """Reasons to store: :class:`calibration.reasons.Reason` objects or their records (a
-    ``code`` and a ``message``); plain text is refused (it has no code a verdict could read)."""
-    out = []
-    for r in reasons or []:
-        if isinstance(r, Reason):
-            out.append(r.to_dict())
-            continue
-        try:
-            out.append(Reason.from_dict(r).to_dict())
-        except ValueError:
-            raise StoreError(f"a reason must be a calibration.reasons.Reason or a record with 'code' and 'message', "
-                             f"got {r!r}") from None
-    return out
-
-
-def _gate_records(gates) -> list[dict]:
-    """Gate outcomes to store: GateResult objects or records with ``name``, ``passed``, ``code``
-    and ``message`` (``value``, ``limit`` and ``causes`` optional); others are refused."""
-    out = []
-    for g in gates or []:
-        g = g.to_dict() if hasattr(g, "to_dict") else g
-        if not isinstance(g, dict) or not {"name", "passed", "code", "message"} <= set(g):
-            raise StoreError(f"a gate outcome needs 'name', 'passed', 'code' and 'message', got {g!r}")
-        reason = Reason.from_dict(g)
-        out.append(dict(_plain(g), **reason.to_dict(), name=str(g["name"]), passed=bool(g["passed"]),
-                        causes=_reason_records(g.get("causes"))))
-    return out
-
-
-def _reasons_read(text) -> list[dict]:
-    """Stored reasons as records, those written before codes upgraded (code ``legacy``)."""
-    return [r.to_dict() for r in upgrade_reasons(_loads(text))]
-
-
-def _has_failed_gate(gates: list[dict], code: str) -> bool:
-    """Whether a run's gates (upgraded) hold a failed gate with this code, or one caused by it."""
-    return any(not g["passed"] and (g["code"] == code or any(c["code"] == code for c in g["causes"]))
-               for g in upgrade_gates(gates))
-
-
-def _history_detail(row: dict):
-    """A history event's detail in words: a version's or drift check's reasons (stored as a
-    JSON list) as their messages joined with '; '; a comparison's summary (its data is JSON,
-    read here rather than in SQL so the query runs on DuckDB and PostgreSQL alike)."""
-    if row.get("event") in ("version_created", "drift_check") and row.get("detail"):
-        try:
-            return "; ".join(r.message for r in upgrade_reasons(json.loads(row["detail"]))) or None
-        except ValueError:
-            return row["detail"]
-    if row.get("event") == "comparison" and row.get("detail"):
-        try:
-            data = json.loads(row["detail"])
-        except ValueError:
-            return row["detail"]
-        summary = data.get("summary") if isinstance(data, dict) else None
-        return None if summary is None else str(summary)
-    return row.get("detail")
-
-
-def _rows(cursor) -> list[dict]:
-    names = [d[0] for d in cursor.description]
-    return [dict(zip(names, row)) for row in cursor.fetchall()]
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so a reader sees the old file or the new one, never half."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".tmp-{os.getpid()}-{secrets.token_hex(4)}-{path.name}")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def temp_name(word: str) -> str:
-    """A name for a temporary in ``<home>/tmp`` that says who writes it: ``<word>-<pid>-<random>@<host>``,
-    so :meth:`Store.open` can tell a live writer's file from a dead one's (see :func:`left_by_dead_writer`)."""
-    return f"{word}-{os.getpid()}-{secrets.token_hex(6)}@{_HOST}"
-
-
-def left_by_dead_writer(path: Path) -> bool:
-    """True when ``path`` is one of the store's own temporaries (named by :func:`temp_name` or the
-    pending marker) whose writer is gone: a dead process of this host, or — another host's
-    processes cannot be checked, nor can a name without a host — older than STALE_STAGING_S."""
-    m = _WRITER_NAME.match(path.name)
-    if m is not None and m["host"] == _HOST:
-        return not _pid_alive(int(m["pid"]))
-    try:
-        return time.time() - path.lstat().st_mtime > STALE_STAGING_S
-    except FileNotFoundError:
-        return False
 
 
 def hash_secret(secret: str) -> str:
@@ -314,11 +127,11 @@ class TrialRecord:
     @classmethod
     def from_row(cls, row: dict, created: bool = False) -> "TrialRecord":
         return cls(trial_id=row["trial_id"], vehicle_id=row["vehicle_id"], kind=row["kind"],
-                   start_time=_iso(row["start_time"]), end_time=_iso(row["end_time"]),
+                   start_time=iso_utc(row["start_time"]), end_time=iso_utc(row["end_time"]),
                    n_rows=int(row["n_rows"]), site_lat_deg=row["site_lat_deg"], site_lon_deg=row["site_lon_deg"],
                    units=str(stored_units(row["units"])), content_sha256=row["content_sha256"], source_name=row["source_name"],
-                   ingested_at=_iso(row["ingested_at"]), data_path=row["data_path"],
-                   columns_present=tuple(row["columns_present"] or ()), metadata=_loads(row["metadata"]) or {},
+                   ingested_at=iso_utc(row["ingested_at"]), data_path=row["data_path"],
+                   columns_present=tuple(row["columns_present"] or ()), metadata=json_value(row["metadata"]) or {},
                    created=created)
 
 
@@ -334,13 +147,13 @@ def version_record(row: dict) -> dict:
     """A coefficient version's record file (see :meth:`Store.version_record_path`) from its catalog row."""
     return {"format": VERSION_RECORD_FORMAT, "vehicle_id": row["vehicle_id"], "version": int(row["version"]),
             "document": json.loads(row["document"]), "run_id": row["run_id"], "input_key": row["input_key"],
-            "reasons": _loads(row["reasons"]), "created_at": _iso(row["created_at"]),
-            "created_at_us": _epoch_us(row["created_at"]), "status_when_written": row["status"]}
+            "reasons": json_value(row["reasons"]), "created_at": iso_utc(row["created_at"]),
+            "created_at_us": epoch_us(row["created_at"]), "status_when_written": row["status"]}
 
 
 def audit_entry(row: dict) -> dict:
     """One audit row as the audit file holds it (times as ISO text and exact µs since the epoch)."""
-    return {"acted_at": _iso(row["acted_at"]), "acted_at_us": _epoch_us(row["acted_at"]), "actor": row["actor"],
+    return {"acted_at": iso_utc(row["acted_at"]), "acted_at_us": epoch_us(row["acted_at"]), "actor": row["actor"],
             "action": row["action"], "version": row["version"], "previous_version": row["previous_version"],
             "reason": row["reason"]}
 
@@ -350,16 +163,11 @@ def audit_record(vehicle_id: str, rows: list[dict]) -> dict:
     return {"format": AUDIT_RECORD_FORMAT, "vehicle_id": vehicle_id, "entries": [audit_entry(r) for r in rows]}
 
 
-def _epoch_us(value: _dt.datetime) -> int:
-    """A catalog time as integer microseconds since the epoch (exact, unlike the ISO text)."""
-    return int((value - _dt.datetime(1970, 1, 1)) / _dt.timedelta(microseconds=1))
-
-
 def _file_facts(args: dict) -> dict:
     """The catalog's facts of a trial being ingested, for its file's footer (storage.ingest.trial_file_facts)."""
     return {"vehicle_id": args["vehicle_id"], "kind": args["kind"], "units": args["units"],
-            "source_name": args["source_name"], "ingested_at": _iso(args["ingested_at"]),
-            "ingested_at_us": _epoch_us(args["ingested_at"]),
+            "source_name": args["source_name"], "ingested_at": iso_utc(args["ingested_at"]),
+            "ingested_at_us": epoch_us(args["ingested_at"]),
             "metadata": json.loads(args["metadata_json"])}
 
 
@@ -371,13 +179,13 @@ def _abandoned_runs(con) -> list[dict]:
     """Running runs whose process is gone, each ``{"run_id", "error"}`` with the reason in words."""
     rows = con.execute("SELECT run_id, owner_host, owner_pid, lease_expires_at, created_at FROM calibration_runs "
                        "WHERE status = 'running'").fetchall()
-    now = _now()
+    now = utc_now()
     found = []
     for run_id, host, pid, expires, created in rows:
-        if host == _HOST and pid is not None and pid != os.getpid() and not _pid_alive(pid):
+        if host == HOST and pid is not None and pid != os.getpid() and not pid_alive(pid):
             why = f"its process {pid} on {host} is gone"
         elif expires is not None and expires < now:
-            why = f"its lease ran out at {_iso(expires)} (process {pid} on {host} stopped renewing it)"
+            why = f"its lease ran out at {iso_utc(expires)} (process {pid} on {host} stopped renewing it)"
         elif expires is None and (now - created).total_seconds() > leases.LEGACY_RUN_STALE_S:
             why = f"it has no lease (started by an older magcal) and was still running after " \
                   f"{leases.LEGACY_RUN_STALE_S / 3600:g} h"
@@ -385,10 +193,6 @@ def _abandoned_runs(con) -> list[dict]:
             continue
         found.append({"run_id": run_id, "error": f"abandoned: {why}; start the calibration again"})
     return found
-
-
-def _micros_to_dt(micros: int) -> _dt.datetime:
-    return _dt.datetime(1970, 1, 1) + _dt.timedelta(microseconds=int(micros))
 
 
 # --------------------------------------------------------------------------------------------
@@ -496,7 +300,7 @@ class Store:
             if left_by_dead_writer(entry):
                 remove_tree(entry) if entry.is_dir() else entry.unlink(missing_ok=True)
         known = {row[0] for row in con.execute("SELECT data_path FROM trials").fetchall()}
-        for trial_dir in (self.home / "trials").glob(f"vehicle=*/trial=*"):
+        for trial_dir in (self.home / "trials").glob("vehicle=*/trial=*"):
             markers = list(trial_dir.glob(PENDING_PREFIX + "*"))
             if not markers:
                 continue
@@ -531,7 +335,7 @@ class Store:
         return path
 
     def _ensure_vehicle(self, con, vehicle_id: str) -> None:
-        con.execute("INSERT INTO vehicles VALUES (?, ?) ON CONFLICT DO NOTHING", [vehicle_id, _now()])
+        con.execute("INSERT INTO vehicles VALUES (?, ?) ON CONFLICT DO NOTHING", [vehicle_id, utc_now()])
 
     # ---- ingest ----------------------------------------------------------------------------
 
@@ -596,7 +400,7 @@ class Store:
         if metadata is not None and not isinstance(metadata, dict):
             raise StoreError(f"metadata must be a dict, got {type(metadata).__name__}")
         return {"vehicle_id": vehicle_id, "kind": kind, "units": units, "units_given": units_given,
-                "metadata_json": _dumps(metadata or {}), "ingested_at": _now()}
+                "metadata_json": json_text(metadata or {}), "ingested_at": utc_now()}
 
     def _commit_trial(self, staged: StagedTrial, *, vehicle_id: str, kind: str, units: str, source_name: str,
                       metadata_json: str, ingested_at: _dt.datetime, units_given: bool = True) -> TrialRecord:
@@ -606,7 +410,7 @@ class Store:
         with self._catalog.exclusive() as con:
             row = con.execute(f"SELECT {_TRIAL_COLUMNS_SQL} FROM trials WHERE content_sha256 = ? OR trial_id = ?",
                               [staged.content_sha256, trial_id])
-            existing = _rows(row)
+            existing = fetch_dicts(row)
             if existing:
                 record = TrialRecord.from_row(existing[0])
                 if record.vehicle_id != vehicle_id:
@@ -624,15 +428,15 @@ class Store:
                 return record
             if staged.extra_columns:
                 # Listed for people and for later checks of specific channels; kept in the Parquet.
-                metadata_json = _dumps(dict(_loads(metadata_json),
+                metadata_json = json_text(dict(json_value(metadata_json),
                                             extra_columns=[{"name": n, "type": t} for n, t in staged.extra_columns]))
             final.parent.mkdir(parents=True, exist_ok=True)
             if final.exists():  # the same bytes, left by a process killed between rename and commit
                 remove_tree(final)
-            marker_name = f"{PENDING_PREFIX}{os.getpid()}@{_HOST}"
+            marker_name = f"{PENDING_PREFIX}{os.getpid()}@{HOST}"
             (staged.staging_dir / marker_name).touch()
             os.rename(staged.staging_dir, final)
-            _fsync_dir(final.parent)
+            fsync_dir(final.parent)
             try:
                 _faults.hook("ingest_before_commit", self.home)
                 with transaction(con):
@@ -640,7 +444,7 @@ class Store:
                     con.execute(
                         f"INSERT INTO trials ({_TRIAL_COLUMNS_SQL}, file_sha256) "
                         "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                        [trial_id, vehicle_id, kind, _micros_to_dt(staged.start_us), _micros_to_dt(staged.end_us),
+                        [trial_id, vehicle_id, kind, from_epoch_us(staged.start_us), from_epoch_us(staged.end_us),
                          staged.n_rows, staged.site_lat_deg, staged.site_lon_deg, units, staged.content_sha256,
                          source_name, ingested_at, rel, list(staged.columns_present), metadata_json,
                          staged.file_sha256])
@@ -654,7 +458,7 @@ class Store:
     # ---- trials ----------------------------------------------------------------------------
 
     def _get_trial(self, con, trial_id: str, created: bool = False) -> TrialRecord:
-        rows = _rows(con.execute(f"SELECT {_TRIAL_COLUMNS_SQL} FROM trials WHERE trial_id = ?", [trial_id]))
+        rows = fetch_dicts(con.execute(f"SELECT {_TRIAL_COLUMNS_SQL} FROM trials WHERE trial_id = ?", [trial_id]))
         if not rows:
             raise NotFoundError(f"no trial {trial_id} in the store at {self.home}")
         return TrialRecord.from_row(rows[0], created=created)
@@ -679,14 +483,14 @@ class Store:
                 params.append(value)
         if since is not None:
             where.append(f"{time_column} >= ?")
-            params.append(_as_utc(since, "since"))
+            params.append(utc_bound(since, "since"))
         if until is not None:
             where.append(f"{time_column} <= ?")
-            params.append(_as_utc(until, "until"))
+            params.append(utc_bound(until, "until"))
         clause = " AND ".join(where)
         with self._catalog.shared() as con:
             total = con.execute(f"SELECT count(*) FROM {table} WHERE {clause}", params).fetchone()[0]
-            rows = _rows(con.execute(f"SELECT {columns} FROM {table} WHERE {clause} ORDER BY {order} LIMIT ? OFFSET ?",
+            rows = fetch_dicts(con.execute(f"SELECT {columns} FROM {table} WHERE {clause} ORDER BY {order} LIMIT ? OFFSET ?",
                                      params + [int(limit), int(offset)]))
         return rows, int(total)
 
@@ -759,8 +563,8 @@ class Store:
 
     def list_vehicles(self) -> list[dict]:
         with self._catalog.shared() as con:
-            rows = _rows(con.execute("SELECT vehicle_id, created_at FROM vehicles ORDER BY vehicle_id"))
-        return [{"vehicle_id": r["vehicle_id"], "created_at": _iso(r["created_at"])} for r in rows]
+            rows = fetch_dicts(con.execute("SELECT vehicle_id, created_at FROM vehicles ORDER BY vehicle_id"))
+        return [{"vehicle_id": r["vehicle_id"], "created_at": iso_utc(r["created_at"])} for r in rows]
 
     # ---- calibration runs ------------------------------------------------------------------
 
@@ -769,13 +573,13 @@ class Store:
         its lease is renewed until the run finishes); return its id."""
         check_vehicle_id(vehicle_id)
         run_id = "run_" + uuid.uuid4().hex[:16]
-        now = _now()
+        now = utc_now()
         with self._catalog.exclusive() as con, transaction(con):
             self._ensure_vehicle(con, vehicle_id)
             con.execute("INSERT INTO calibration_runs (run_id, vehicle_id, status, inputs, parameters, created_at, "
                         "owner_host, owner_pid, lease_expires_at) VALUES (?, ?, 'running', ?, ?, ?, ?, ?, ?)",
-                        [run_id, vehicle_id, _dumps(dict(inputs or {}, schema_version=RECORD_SCHEMA_VERSION)),
-                         _dumps(parameters or {}), now, _HOST, os.getpid(), _lease_expiry(now)])
+                        [run_id, vehicle_id, json_text(dict(inputs or {}, schema_version=RECORD_SCHEMA_VERSION)),
+                         json_text(parameters or {}), now, HOST, os.getpid(), _lease_expiry(now)])
         leases.HEARTBEAT.hold(self, run_id)
         return run_id
 
@@ -795,7 +599,7 @@ class Store:
         """Make this process the owner of a running run and renew its lease; False if not running."""
         return con.execute("UPDATE calibration_runs SET owner_host = ?, owner_pid = ?, lease_expires_at = ? "
                            "WHERE run_id = ? AND status = 'running' RETURNING run_id",
-                           [_HOST, os.getpid(), _lease_expiry(_now()), run_id]).fetchone() is not None
+                           [HOST, os.getpid(), _lease_expiry(utc_now()), run_id]).fetchone() is not None
 
     def renew_run_leases(self, run_ids: list[str]) -> list[str]:
         """Renew the leases of those of ``run_ids`` this process still owns and that still run;
@@ -805,7 +609,7 @@ class Store:
         with self._catalog.exclusive() as con, transaction(con):
             rows = con.execute("UPDATE calibration_runs SET lease_expires_at = ? WHERE status = 'running' "
                                "AND owner_host = ? AND owner_pid = ? AND list_contains(?, run_id) RETURNING run_id",
-                               [_lease_expiry(_now()), _HOST, os.getpid(), list(run_ids)]).fetchall()
+                               [_lease_expiry(utc_now()), HOST, os.getpid(), list(run_ids)]).fetchall()
         return [r[0] for r in rows]
 
     def mark_abandoned_runs(self) -> list[dict]:
@@ -820,7 +624,7 @@ class Store:
     @staticmethod
     def _mark_abandoned(con) -> list[dict]:
         found = _abandoned_runs(con)
-        now = _now()
+        now = utc_now()
         for run in found:
             con.execute("UPDATE calibration_runs SET status = 'failed', error = ?, finished_at = ?, "
                         "metrics = coalesce(metrics, '{}') WHERE run_id = ? AND status = 'running'",
@@ -842,7 +646,7 @@ class Store:
             owned = self._own_run(con, run_id)
             con.execute("INSERT INTO run_steps SELECT ?, coalesce(max(seq), 0) + 1, ?, ?, ?, ?, ? "
                         "FROM run_steps WHERE run_id = ?",
-                        [run_id, str(step), _dumps(inputs or {}), _dumps(outputs or {}), float(duration_s), _now(),
+                        [run_id, str(step), json_text(inputs or {}), json_text(outputs or {}), float(duration_s), utc_now(),
                          run_id])
         if owned:
             leases.HEARTBEAT.hold(self, run_id)
@@ -855,14 +659,14 @@ class Store:
             owned = self._own_run(con, run_id)
             con.execute("DELETE FROM backstep_passes WHERE run_id = ?", [run_id])
             for i, p in enumerate(passes, start=1):
-                con.execute("INSERT INTO backstep_passes VALUES (?, ?, ?)", [run_id, i, _dumps(p)])
+                con.execute("INSERT INTO backstep_passes VALUES (?, ?, ?)", [run_id, i, json_text(p)])
         if owned:
             leases.HEARTBEAT.hold(self, run_id)
 
     def finish_run(self, run_id: str, status: str, metrics: dict, gates: list[dict], error: str | None = None,
                    version: int | None = None) -> None:
         """Close a running run with its outcome, metrics and gate results (see
-        :func:`_gate_records`: each with its ``code`` and ``message``)."""
+        :func:`gate_records`: each with its ``code`` and ``message``)."""
         check_run_id(run_id)
         if status not in FINAL_RUN_STATUSES:
             raise StoreError(f"run status must be one of {', '.join(FINAL_RUN_STATUSES)}, got {status!r}")
@@ -873,31 +677,31 @@ class Store:
                 raise ConflictError(f"run {run_id} is already finished ({current})")
             con.execute("UPDATE calibration_runs SET status = ?, metrics = ?, error = ?, version = ?, finished_at = ? "
                         "WHERE run_id = ?",
-                        [status, _dumps(metrics or {}), error, version, _now(), run_id])
+                        [status, json_text(metrics or {}), error, version, utc_now(), run_id])
             con.execute("DELETE FROM gate_results WHERE run_id = ?", [run_id])
-            for i, gate in enumerate(_gate_records(gates), start=1):
+            for i, gate in enumerate(gate_records(gates), start=1):
                 con.execute("INSERT INTO gate_results VALUES (?, ?, ?, ?, ?)",
-                            [run_id, i, str(gate.get("name", f"gate {i}")), gate.get("passed"), _dumps(gate)])
+                            [run_id, i, str(gate.get("name", f"gate {i}")), gate.get("passed"), json_text(gate)])
         leases.HEARTBEAT.release(run_id)
 
     def get_run(self, run_id: str) -> dict:
         """A run with its steps, back-stepping passes and gate results."""
         check_run_id(run_id)
         with self._catalog.shared() as con:
-            rows = _rows(con.execute("SELECT * FROM calibration_runs WHERE run_id = ?", [run_id]))
+            rows = fetch_dicts(con.execute("SELECT * FROM calibration_runs WHERE run_id = ?", [run_id]))
             if not rows:
                 raise NotFoundError(f"no calibration run {run_id}")
-            steps = _rows(con.execute("SELECT seq, step, inputs, outputs, duration_s, recorded_at FROM run_steps "
+            steps = fetch_dicts(con.execute("SELECT seq, step, inputs, outputs, duration_s, recorded_at FROM run_steps "
                                       "WHERE run_id = ? ORDER BY seq", [run_id]))
             passes = con.execute("SELECT data FROM backstep_passes WHERE run_id = ? ORDER BY pass_index",
                                  [run_id]).fetchall()
             gates = con.execute("SELECT data FROM gate_results WHERE run_id = ? ORDER BY seq", [run_id]).fetchall()
         run = self._run_dict(rows[0])
-        run["steps"] = [{"seq": s["seq"], "step": s["step"], "inputs": _loads(s["inputs"]),
-                         "outputs": _loads(s["outputs"]), "duration_s": s["duration_s"],
-                         "recorded_at": _iso(s["recorded_at"])} for s in steps]
-        run["passes"] = [_loads(p[0]) for p in passes]
-        run["gates"] = upgrade_gates([_loads(g[0]) for g in gates])
+        run["steps"] = [{"seq": s["seq"], "step": s["step"], "inputs": json_value(s["inputs"]),
+                         "outputs": json_value(s["outputs"]), "duration_s": s["duration_s"],
+                         "recorded_at": iso_utc(s["recorded_at"])} for s in steps]
+        run["passes"] = [json_value(p[0]) for p in passes]
+        run["gates"] = upgrade_gates([json_value(g[0]) for g in gates])
         return run
 
     def get_run_record(self, run_id: str) -> RunRecord:
@@ -907,14 +711,14 @@ class Store:
 
     @staticmethod
     def _run_dict(row: dict) -> dict:
-        inputs = _loads(row["inputs"])
+        inputs = json_value(row["inputs"])
         # The record's schema version is kept with the run's inputs; runs written before it have none (version 1).
         version = inputs.pop("schema_version", None) if isinstance(inputs, dict) else None
         return {"run_id": row["run_id"], "vehicle_id": row["vehicle_id"], "status": row["status"],
                 **({} if version is None else {"schema_version": version}),
-                "inputs": inputs, "parameters": _loads(row["parameters"]),
-                "metrics": _loads(row["metrics"]), "error": row["error"], "version": row["version"],
-                "created_at": _iso(row["created_at"]), "finished_at": _iso(row["finished_at"])}
+                "inputs": inputs, "parameters": json_value(row["parameters"]),
+                "metrics": json_value(row["metrics"]), "error": row["error"], "version": row["version"],
+                "created_at": iso_utc(row["created_at"]), "finished_at": iso_utc(row["finished_at"])}
 
     def list_runs(self, vehicle_id: str | None = None, since=None, until=None, status: str | None = None,
                   limit: int = 50, offset: int = 0, reason: str | None = None) -> tuple[list[dict], int]:
@@ -931,8 +735,8 @@ class Store:
                 gates: dict[str, list] = {}
                 for run_id, data in con.execute("SELECT run_id, data FROM gate_results WHERE NOT passed "
                                                 "ORDER BY run_id, seq").fetchall():
-                    gates.setdefault(run_id, []).append(_loads(data))
-            among = ("run_id", [r for r, g in gates.items() if _has_failed_gate(g, str(reason))])
+                    gates.setdefault(run_id, []).append(json_value(data))
+            among = ("run_id", [r for r, g in gates.items() if has_failed_gate(g, str(reason))])
         rows, total = self._page("calibration_runs", "*", equal, "created_at", since, until,
                                  "created_at DESC, run_id", limit, offset, among)
         return [self._run_dict(r) for r in rows], int(total)
@@ -962,19 +766,19 @@ class Store:
         if status not in ("published", "rejected", "candidate"):
             raise StoreError(f"a new version's status must be 'published', 'candidate' or 'rejected', got {status!r}")
         check_document(document, strict=status != "rejected")
-        plain = _plain(document)
+        plain = json_ready(document)
         with self._catalog.exclusive() as con:
             with transaction(con):
                 if input_key is not None:
-                    rows = _rows(con.execute("SELECT document, status FROM coefficient_versions "
+                    rows = fetch_dicts(con.execute("SELECT document, status FROM coefficient_versions "
                                              "WHERE vehicle_id = ? AND input_key = ?", [vehicle_id, input_key]))
                     if rows:
                         return self._served(rows[0])
                 self._ensure_vehicle(con, vehicle_id)
                 version = con.execute("SELECT coalesce(max(version), 0) + 1 FROM coefficient_versions "
                                       "WHERE vehicle_id = ?", [vehicle_id]).fetchone()[0]
-                now = _now()
-                stored = dict(plain, vehicle_id=vehicle_id, version=int(version), status=status, created_at=_iso(now))
+                now = utc_now()
+                stored = dict(plain, vehicle_id=vehicle_id, version=int(version), status=status, created_at=iso_utc(now))
                 previous = None
                 if status == "published":
                     previous = self._current_version(con, vehicle_id)
@@ -982,7 +786,7 @@ class Store:
                                 "WHERE vehicle_id = ? AND status = 'published'", [now, vehicle_id])
                 con.execute("INSERT INTO coefficient_versions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                             [vehicle_id, version, status, json.dumps(stored, sort_keys=True), run_id, input_key,
-                             _dumps(_reason_records(reasons)), now, now])
+                             json_text(reason_records(reasons)), now, now])
                 if comparison is not None:
                     candidates.insert_comparison(con, vehicle_id, int(version), comparison, now)
                 if status == "published":
@@ -1009,7 +813,7 @@ class Store:
                     "VALUES (?, ?, ?, ?, ?, ?, ?)", [at, actor, action, vehicle_id, version, previous, reason])
 
     def _version_row(self, con, vehicle_id: str, version: int) -> dict:
-        rows = _rows(con.execute("SELECT * FROM coefficient_versions WHERE vehicle_id = ? AND version = ?",
+        rows = fetch_dicts(con.execute("SELECT * FROM coefficient_versions WHERE vehicle_id = ? AND version = ?",
                                  [vehicle_id, int(version)]))
         if not rows:
             raise NotFoundError(f"vehicle {vehicle_id} has no coefficient version {version}")
@@ -1033,7 +837,7 @@ class Store:
                     raise ConflictError(f"version {version} of vehicle {vehicle_id} is {row['status']}; {hint}")
                 check_document(json.loads(row["document"]), strict=True)
                 previous = self._current_version(con, vehicle_id)
-                now = _now()
+                now = utc_now()
                 con.execute("UPDATE coefficient_versions SET status = 'superseded', status_changed_at = ? "
                             "WHERE vehicle_id = ? AND status = 'published'", [now, vehicle_id])
                 con.execute("UPDATE coefficient_versions SET status = 'published', status_changed_at = ? "
@@ -1061,7 +865,7 @@ class Store:
         with self._catalog.exclusive() as con:
             with transaction(con):
                 candidates.check_candidate(self._version_row(con, vehicle_id, version), vehicle_id, version)
-                now = _now()
+                now = utc_now()
                 con.execute("UPDATE coefficient_versions SET status = 'rejected', status_changed_at = ? "
                             "WHERE vehicle_id = ? AND version = ?", [now, vehicle_id, int(version)])
                 self._audit(con, now, actor.strip(), "reject", vehicle_id, int(version),
@@ -1086,7 +890,7 @@ class Store:
             with transaction(con):
                 if con.execute("SELECT count(*) FROM vehicles WHERE vehicle_id = ?", [vehicle_id]).fetchone()[0] == 0:
                     raise NotFoundError(f"no vehicle {vehicle_id} in the store; ingest one of its trials first")
-                write_min_level(con, vehicle_id, level, actor.strip(), reason.strip(), _now())
+                write_min_level(con, vehicle_id, level, actor.strip(), reason.strip(), utc_now())
             return read_min_level(con, vehicle_id)
 
     def min_level(self, vehicle_id: str) -> dict:
@@ -1114,7 +918,7 @@ class Store:
         """The published document of a vehicle from the catalog, or None."""
         check_vehicle_id(vehicle_id)
         with self._catalog.shared() as con:
-            rows = _rows(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
+            rows = fetch_dicts(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
                                      "AND status = 'published'", [vehicle_id]))
         return self._served(rows[0]) if rows else None
 
@@ -1127,7 +931,7 @@ class Store:
         """The version made from these inputs before, if any (see :meth:`add_version`)."""
         check_vehicle_id(vehicle_id)
         with self._catalog.shared() as con:
-            rows = _rows(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
+            rows = fetch_dicts(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
                                      "AND input_key = ? ORDER BY version LIMIT 1", [vehicle_id, input_key]))
         return self._served(rows[0]) if rows else None
 
@@ -1136,24 +940,24 @@ class Store:
         rejected with a reason of that code."""
         check_vehicle_id(vehicle_id)
         with self._catalog.shared() as con:
-            rows = _rows(con.execute(
+            rows = fetch_dicts(con.execute(
                 "SELECT * FROM coefficient_versions WHERE vehicle_id = ? AND (? IS NULL OR created_at >= ?) "
                 "AND (? IS NULL OR created_at <= ?) ORDER BY version",
-                [vehicle_id, *[_as_utc(since, "since")] * 2, *[_as_utc(until, "until")] * 2]))
+                [vehicle_id, *[utc_bound(since, "since")] * 2, *[utc_bound(until, "until")] * 2]))
         return [{"vehicle_id": r["vehicle_id"], "version": r["version"], "status": r["status"],
-                 "created_at": _iso(r["created_at"]), "status_changed_at": _iso(r["status_changed_at"]),
-                 "run_id": r["run_id"], "input_key": r["input_key"], "reasons": _reasons_read(r["reasons"]),
+                 "created_at": iso_utc(r["created_at"]), "status_changed_at": iso_utc(r["status_changed_at"]),
+                 "run_id": r["run_id"], "input_key": r["input_key"], "reasons": stored_reasons(r["reasons"]),
                  "document": self._served(r)} for r in rows
-                if reason is None or any(x["code"] == reason for x in _reasons_read(r["reasons"]))]
+                if reason is None or any(x["code"] == reason for x in stored_reasons(r["reasons"]))]
 
     def audit_log(self, vehicle_id: str | None = None) -> list[dict]:
         """Publish and roll-back actions, oldest first."""
         if vehicle_id is not None:
             check_vehicle_id(vehicle_id)
         with self._catalog.shared() as con:
-            rows = _rows(con.execute("SELECT * FROM audit_log WHERE ? IS NULL OR vehicle_id = ? ORDER BY id",
+            rows = fetch_dicts(con.execute("SELECT * FROM audit_log WHERE ? IS NULL OR vehicle_id = ? ORDER BY id",
                                      [vehicle_id, vehicle_id]))
-        return [dict(r, acted_at=_iso(r["acted_at"])) for r in rows]
+        return [dict(r, acted_at=iso_utc(r["acted_at"])) for r in rows]
 
     # ---- the published document (the vehicles' hot path) -----------------------------------
 
@@ -1170,7 +974,7 @@ class Store:
     def _materialise_published(self, con, vehicle_id: str, only_if_stale: bool = False) -> None:
         """Write (or remove) ``published/<id>.json`` from the catalog; call under the exclusive lock."""
         path = self.published_document_path(vehicle_id)
-        rows = _rows(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
+        rows = fetch_dicts(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
                                  "AND status = 'published'", [vehicle_id]))
         if not rows:
             path.unlink(missing_ok=True)
@@ -1196,7 +1000,7 @@ class Store:
                            json.dumps(version_record(row), sort_keys=True, indent=1).encode())
 
     def _write_audit_record(self, con, vehicle_id: str, only_if_stale: bool = False) -> None:
-        rows = _rows(con.execute("SELECT * FROM audit_log WHERE vehicle_id = ? ORDER BY id", [vehicle_id]))
+        rows = fetch_dicts(con.execute("SELECT * FROM audit_log WHERE vehicle_id = ? ORDER BY id", [vehicle_id]))
         data = json.dumps(audit_record(vehicle_id, rows), sort_keys=True, indent=1).encode()
         path = self.audit_record_path(vehicle_id)
         if only_if_stale and path.exists() and path.read_bytes() == data:
@@ -1207,7 +1011,7 @@ class Store:
 
     def record_drift_check(self, vehicle_id: str, trial_id: str, version: int | None, metrics: dict,
                            flagged: bool, reasons: list) -> int:
-        """Store a drift check; ``reasons`` are Reason objects or records (see :func:`_reason_records`)."""
+        """Store a drift check; ``reasons`` are Reason objects or records (see :func:`reason_records`)."""
         check_vehicle_id(vehicle_id)
         check_trial_id(trial_id)
         with self._catalog.exclusive() as con, transaction(con):
@@ -1215,8 +1019,8 @@ class Store:
             return con.execute(
                 "INSERT INTO drift_checks (vehicle_id, trial_id, version, metrics, flagged, reasons, checked_at) "
                 "VALUES (?, ?, ?, ?, ?, ?, ?) RETURNING id",
-                [vehicle_id, trial_id, version, _dumps(metrics or {}), bool(flagged), _dumps(_reason_records(reasons)),
-                 _now()]).fetchone()[0]
+                [vehicle_id, trial_id, version, json_text(metrics or {}), bool(flagged), json_text(reason_records(reasons)),
+                 utc_now()]).fetchone()[0]
 
     def list_drift_checks(self, vehicle_id: str | None = None, limit: int = 50,
                           offset: int = 0, reason: str | None = None) -> tuple[list[dict], int]:
@@ -1229,15 +1033,15 @@ class Store:
             if reason is not None:
                 ids = [i for i, text in con.execute("SELECT id, reasons FROM drift_checks WHERE ? IS NULL OR "
                                                     "vehicle_id = ?", [vehicle_id, vehicle_id]).fetchall()
-                       if any(x["code"] == reason for x in _reasons_read(text))]
+                       if any(x["code"] == reason for x in stored_reasons(text))]
             among = "? IS NULL OR list_contains(?, id)"
             total = con.execute(f"SELECT count(*) FROM drift_checks WHERE (? IS NULL OR vehicle_id = ?) AND ({among})",
                                 [vehicle_id, vehicle_id, ids, ids]).fetchone()[0]
-            rows = _rows(con.execute(f"SELECT * FROM drift_checks WHERE (? IS NULL OR vehicle_id = ?) AND ({among}) "
+            rows = fetch_dicts(con.execute(f"SELECT * FROM drift_checks WHERE (? IS NULL OR vehicle_id = ?) AND ({among}) "
                                      "ORDER BY checked_at DESC, id DESC LIMIT ? OFFSET ?",
                                      [vehicle_id, vehicle_id, ids, ids, int(limit), int(offset)]))
-        return [dict(r, metrics=_loads(r["metrics"]), reasons=_reasons_read(r["reasons"]),
-                     checked_at=_iso(r["checked_at"])) for r in rows], int(total)
+        return [dict(r, metrics=json_value(r["metrics"]), reasons=stored_reasons(r["reasons"]),
+                     checked_at=iso_utc(r["checked_at"])) for r in rows], int(total)
 
     # ---- queries ---------------------------------------------------------------------------
 
@@ -1246,41 +1050,41 @@ class Store:
         ingested, runs, versions created, publish / roll-back / reject actions, drift checks,
         champion/challenger comparisons (their detail: the comparison's summary)."""
         check_vehicle_id(vehicle_id)
-        params = {"vehicle_id": vehicle_id, "since": _as_utc(since, "since"), "until": _as_utc(until, "until")}
+        params = {"vehicle_id": vehicle_id, "since": utc_bound(since, "since"), "until": utc_bound(until, "until")}
         with self._catalog.shared() as con:
-            rows = _rows(con.execute(load_sql("history"), params))
-        return [dict(r, at=_iso(r["at"]), detail=_history_detail(r)) for r in rows]
+            rows = fetch_dicts(con.execute(load_sql("history"), params))
+        return [dict(r, at=iso_utc(r["at"]), detail=history_detail(r)) for r in rows]
 
     def fleet_summary(self) -> list[dict]:
         """Per vehicle: current published version, its age, quality figures, the last drift check
         (when, flagged, reasons, the version checked and its metrics)."""
         with self._catalog.shared() as con:
-            rows = _rows(con.execute(load_sql("fleet_summary")))
+            rows = fetch_dicts(con.execute(load_sql("fleet_summary")))
             pending = candidates.candidate_rows(con)
-        now = _now()
+        now = utc_now()
         out = []
         for r in rows:
-            document = _loads(r.pop("current_document"))
+            document = json_value(r.pop("current_document"))
             quality = (document or {}).get("quality") or {}
             created = r["current_created_at"]
             out.append({
                 "vehicle_id": r["vehicle_id"],
                 "current_version": r["current_version"],
-                "current_created_at": _iso(created),
-                "current_since": _iso(r["current_since"]),
+                "current_created_at": iso_utc(created),
+                "current_since": iso_utc(r["current_since"]),
                 "age_days": None if created is None else (now - created).total_seconds() / 86400.0,
                 "latest_version": r["latest_version"],
                 "n_versions": r["n_versions"],
                 "n_trials": r["n_trials"],
-                "last_trial_end": _iso(r["last_trial_end"]),
+                "last_trial_end": iso_utc(r["last_trial_end"]),
                 "validation_heading_rms_deg": _find_quality(quality, "heading_rms_deg"),
                 "quality": quality,
-                "last_drift_at": _iso(r["last_drift_at"]),
+                "last_drift_at": iso_utc(r["last_drift_at"]),
                 "last_drift_flagged": r["last_drift_flagged"],
                 "last_drift_reasons": None if r["last_drift_reasons"] is None
-                else _reasons_read(r["last_drift_reasons"]),
+                else stored_reasons(r["last_drift_reasons"]),
                 "last_drift_version": r["last_drift_version"],
-                "last_drift_metrics": _loads(r["last_drift_metrics"]),
+                "last_drift_metrics": json_value(r["last_drift_metrics"]),
                 "candidates": [c for c in pending if c["vehicle_id"] == r["vehicle_id"]],
             })
         return out
@@ -1345,7 +1149,7 @@ class Store:
         with self._catalog.exclusive() as con:
             with transaction(con):
                 con.execute("INSERT INTO tokens VALUES (?, ?, ?, ?, ?, NULL, ?)",
-                            [token_id, role, vehicle_id, hash_secret(secret), _now(), label])
+                            [token_id, role, vehicle_id, hash_secret(secret), utc_now(), label])
             self._write_token_snapshot(con)
         return token_id, secret
 
@@ -1356,15 +1160,15 @@ class Store:
                 if row is None:
                     raise NotFoundError(f"no token {token_id!r}")
                 if row[0] is None:
-                    con.execute("UPDATE tokens SET revoked_at = ? WHERE token_id = ?", [_now(), token_id])
+                    con.execute("UPDATE tokens SET revoked_at = ? WHERE token_id = ?", [utc_now(), token_id])
             self._write_token_snapshot(con)
 
     def list_tokens(self) -> list[dict]:
         """Every token (no secrets, no hashes), newest first."""
         with self._catalog.shared() as con:
-            rows = _rows(con.execute("SELECT token_id, role, vehicle_id, label, created_at, revoked_at FROM tokens "
+            rows = fetch_dicts(con.execute("SELECT token_id, role, vehicle_id, label, created_at, revoked_at FROM tokens "
                                      "ORDER BY created_at DESC, token_id"))
-        return [dict(r, created_at=_iso(r["created_at"]), revoked_at=_iso(r["revoked_at"]),
+        return [dict(r, created_at=iso_utc(r["created_at"]), revoked_at=iso_utc(r["revoked_at"]),
                      active=r["revoked_at"] is None) for r in rows]
 
     @property

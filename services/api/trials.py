@@ -17,7 +17,7 @@ from services.deps import Engineer, Limit, Offset, Since, Store, TrialId, Until,
 from services.errors import Problem
 from services.schemas import VEHICLE_ID_PATTERN, Page, TrialKind, TrialPublic
 from storage import safe_source_name
-from storage.store import temp_name
+from storage.atomic import temp_name
 from storage.errors import InvalidUnitsError
 from storage.units import UNITS, parse_units
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from storage_helpers import document, trial_columns, write_csv
 from storage import Store
 from storage.repair import check_store
-from storage.store import PENDING_PREFIX
+from storage.atomic import PENDING_PREFIX
 
 WORKER = str(Path(__file__).with_name("_worker.py"))
 

@@ -13,7 +13,7 @@ import pytest
 from storage_helpers import document, trial_columns, write_csv
 from storage import Store
 from storage.errors import CatalogMissingError
-from storage.store import PENDING_PREFIX
+from storage.atomic import PENDING_PREFIX
 
 
 def _files(home: Path) -> dict[str, bytes]:
@@ -96,7 +96,7 @@ def test_only_a_pending_folder_of_a_dead_ingest_is_removed(tmp_path):
     home = _populated(tmp_path)
     dead = home / "trials" / "vehicle=AUV-01" / "trial=t_00000000000000bb"
     live = home / "trials" / "vehicle=AUV-01" / "trial=t_00000000000000cc"
-    host = __import__("storage.store", fromlist=["_HOST"])._HOST
+    host = __import__("storage.atomic", fromlist=["HOST"]).HOST
     proc = subprocess.Popen([sys.executable, "-c", "pass"])
     proc.wait()
     for folder, pid in ((dead, proc.pid), (live, __import__("os").getpid())):

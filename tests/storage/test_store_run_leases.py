@@ -14,7 +14,7 @@ import pytest
 
 from storage import Store
 from storage.catalog import transaction
-from storage.store import _HOST, temp_name
+from storage.atomic import HOST as _HOST, temp_name
 
 RUN_WORKER = str(Path(__file__).with_name("_run_worker.py"))
 
