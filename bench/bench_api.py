@@ -122,7 +122,7 @@ def seed(home: Path, n: int) -> list[dict]:
                            "swing_residual_deg": 0.6, "validation_heading_rms_deg": 0.9, "gates_passed": True},
                "trials": {"calibration": "t_0123456789abcdef", "out_and_back": "t_fedcba9876543210"}}
         store.add_version(vid, doc, status="published")
-        _, secret = store.create_token("vehicle", vehicle_id=vid)
+        _, secret = store.tokens.create("vehicle", vehicle_id=vid)
         vehicles.append({"vehicle_id": vid, "token": secret})
     return vehicles
 

@@ -39,7 +39,7 @@ for i in range(n_publish):
     t = time.perf_counter(); store.add_version(f'B-{worker}', document(bias=(i, 0, 0)), status='published')
     pub.append(time.perf_counter() - t)
 for p in paths:
-    t = time.perf_counter(); store.ingest_file(p, vehicle_id=f'B-{worker}', kind='calibration')
+    t = time.perf_counter(); store.trials.ingest_file(p, vehicle_id=f'B-{worker}', kind='calibration')
     ing.append(time.perf_counter() - t)
 print(json.dumps({'publish_s': pub, 'ingest_s': ing}))
 """

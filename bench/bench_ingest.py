@@ -5,7 +5,7 @@ and as Parquet in a temporary folder, then measures, each in a fresh subprocess 
 figures do not share caches or memory:
 
 - the floor: ``pyarrow.csv.read_csv`` / ``pyarrow.parquet.read_table`` of the whole file;
-- ``Store.ingest_file`` of the same file into an empty store (read, check, write zstd Parquet,
+- ``Store.trials.ingest_file`` of the same file into an empty store (read, check, write zstd Parquet,
   catalogue);
 - for Parquet also a file that is not in the stored form (snappy, float seconds), which has to
   be re-encoded;
@@ -126,7 +126,7 @@ def _child(mode: str, path: str, home: str) -> dict:
     elif mode == "read_parquet":
         rows = pq.read_table(path).num_rows
     else:
-        rows = store.ingest_file(path, vehicle_id="BENCH-01", kind="calibration", units="counts").n_rows
+        rows = store.trials.ingest_file(path, vehicle_id="BENCH-01", kind="calibration", units="counts").n_rows
     seconds = time.perf_counter() - t0
     cpu = _cpu_s() - cpu0
     peak = _status_kb("VmHWM")

@@ -1,10 +1,10 @@
 """Benchmark: the orchestration overhead of calibrate_vehicle against the same numerics called directly.
 
 A 1-hour 100 Hz spin test and a 10-hour 100 Hz out-and-back run (3.6 M samples), ingested into
-a temporary store as Parquet (``Store.ingest_table``). Timed in the same process, each twice,
+a temporary store as Parquet (``Store.trials.ingest_table``). Timed in the same process, each twice,
 the best of the two reported:
 
-- direct: ``Store.load_trial`` of both trials + ``calibration.method.calibrate_both`` with the
+- direct: ``Store.trials.load`` of both trials + ``calibration.method.calibrate_both`` with the
   same MAGCAL_MODELS as the flow (the paper's method, the full model, the choice; the
   validation on the out-and-back run itself, as in the flow without a validation trial) — the
   very numerics the flow's tasks run;
@@ -59,8 +59,8 @@ def main(argv=None) -> dict:
     home = tempfile.mkdtemp(prefix="magcal-bench-")
     store = Store.open(home)
     t = time.perf_counter()
-    cal_id = store.ingest_table(_table(spin.trial), vehicle_id="AUV-B", kind="calibration").trial_id
-    oab_id = store.ingest_table(_table(run.trial), vehicle_id="AUV-B", kind="out_and_back").trial_id
+    cal_id = store.trials.ingest_table(_table(spin.trial), vehicle_id="AUV-B", kind="calibration").trial_id
+    oab_id = store.trials.ingest_table(_table(run.trial), vehicle_id="AUV-B", kind="out_and_back").trial_id
     ingest_s = time.perf_counter() - t
     del spin, run
 
@@ -69,7 +69,7 @@ def main(argv=None) -> dict:
     direct = []
     for _ in range(repeats):
         t = time.perf_counter()
-        result = calibrate_both(store.load_trial(cal_id), store.load_trial(oab_id), None, calibration_settings,
+        result = calibrate_both(store.trials.load(cal_id), store.trials.load(oab_id), None, calibration_settings,
                                 models=models)
         direct.append(time.perf_counter() - t)
     direct_s = min(direct)
@@ -93,7 +93,7 @@ def main(argv=None) -> dict:
     flow_s = min(flow_times)
     ratio = flow_s / direct_s
     figures = {
-        "out_and_back_samples": int(store.get_trial(oab_id).n_rows), "spin_samples": int(store.get_trial(cal_id).n_rows),
+        "out_and_back_samples": int(store.trials.get(oab_id).n_rows), "spin_samples": int(store.trials.get(cal_id).n_rows),
         "simulate_s": round(simulate_s, 2), "ingest_s": round(ingest_s, 2),
         "prefect_backend": os.environ.get("PREFECT_API_URL") or "ephemeral",
         "prefect_startup_s_excluded": round(startup_s, 2),

@@ -83,11 +83,11 @@ def _numerics_s(home: str) -> tuple[float, float]:
     from storage.store import Store
 
     store = Store.open(home)
-    chosen = store.latest_trial_set("AUV-01")
+    chosen = store.trials.latest_set("AUV-01")
     best, best_cpu = float("inf"), float("inf")
     for _ in range(2):
         t, cpu = time.perf_counter(), time.process_time()
-        trials = {k: store.load_trial(v) for k, v in chosen.items()}
+        trials = {k: store.trials.load(v) for k, v in chosen.items()}
         calibrate_both(trials["calibration"], trials["out_and_back"], trials.get("validation"),
                        settings=calibration_settings(None), models=get_settings().models)
         best, best_cpu = min(best, time.perf_counter() - t), min(best_cpu, time.process_time() - cpu)

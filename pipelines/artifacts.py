@@ -88,7 +88,7 @@ def publish_run_artifacts(home: str, outcome: dict) -> None:
         return
     passes = outcome.get("passes")
     if passes is None:
-        passes = Store.open(home).get_run(run_id).get("passes") or []
+        passes = Store.open(home).runs.get(run_id).get("passes") or []
     if passes:
         create_table_artifact(key=artifact_key("backstep", vehicle_id), table=passes_table(passes),
                               description=f"Back-stepping passes of run {run_id}")

@@ -139,7 +139,7 @@ def start_calibration(home, vehicle_id: str, trials: dict | None = None, toleran
     found = store.find_version_by_input_key(vehicle_id, inputs.key)
     if found is not None and found.get("run_id"):
         return str(found["run_id"])
-    run_id = store.create_run(vehicle_id, inputs={"trials": chosen}, parameters=inputs.parameters())
+    run_id = store.runs.create(vehicle_id, inputs={"trials": chosen}, parameters=inputs.parameters())
     parameters = {"vehicle_id": vehicle_id, "calibration_trial": chosen["calibration"],
                   "out_and_back_trial": chosen["out_and_back"], "validation_trial": chosen.get("validation"),
                   "tolerance_nt": tolerance_nT, "home": home, "run_id": run_id}

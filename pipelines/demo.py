@@ -73,7 +73,7 @@ def write_reports(home: Path, store) -> list[str]:
     from pipelines.report_sources import (fleet_report_html_from_store, history_report_html_from_store,
                                           run_report_html_from_store)
     paths = []
-    runs, _ = store.list_runs(limit=100)
+    runs, _ = store.runs.list(limit=100)
     for run in runs:
         if run["status"] == "running":
             continue
@@ -127,7 +127,7 @@ def summarise(store, inbox: Path, handled: list[dict], reports: list[str]) -> di
                                        "reasons": x["reasons"]} for x in versions]}
         rejected += [{"vehicle_id": vid, "version": x["version"], "run_id": x["run_id"], "reasons": x["reasons"]}
                      for x in versions if x["status"] == "rejected"]
-    drift, _ = store.list_drift_checks(limit=100)
+    drift, _ = store.drift.list(limit=100)
     return {"home": str(store.home), "inbox": str(inbox),
             "files": [{k: r.get(k) for k in ("source", "status", "trial_id", "error")} for r in handled],
             "vehicles": vehicles, "rejected": rejected,

@@ -2,7 +2,7 @@
 
 Heading against GPS course on straight surface running and |H| against IGRF along the track
 (:func:`calibration.validation.validate`), flagged against the MAGCAL_DRIFT_* thresholds and
-stored with ``Store.record_drift_check``.
+stored with ``Store.drift.record``.
 
 May import: calibration, storage, pipelines, prefect, the standard library.
 """
@@ -94,10 +94,10 @@ def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
     if document is None:
         return {"vehicle_id": vehicle_id, "trial_id": trial_id, "version": None, "skipped": True,
                 "reason": f"vehicle {vehicle_id} has no published coefficients to check"}
-    check_document_units(document, store.get_trial(trial_id))
-    swapped = swapped_sensor_reason(document, store.get_trial(trial_id))
+    check_document_units(document, store.trials.get(trial_id))
+    swapped = swapped_sensor_reason(document, store.trials.get(trial_id))
     if swapped is not None:  # issue 17: never applied with another sensor's coefficients
-        check_id = store.record_drift_check(vehicle_id, trial_id, document["version"], {"sensor_swapped": True},
+        check_id = store.drift.record(vehicle_id, trial_id, document["version"], {"sensor_swapped": True},
                                             True, [swapped])
         get_run_logger().warning("drift check %s of %s: %s", check_id, vehicle_id, swapped.message)
         return {"check_id": check_id, "vehicle_id": vehicle_id, "trial_id": trial_id, "version": document["version"],
@@ -112,7 +112,7 @@ def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
                               f"{', '.join(missing)}, which mission {trial_id} does not log"}
         metrics = validate(trial, coefficients).to_dict()
         flagged, reasons = drift_verdict(metrics, get_settings())
-        check_id = store.record_drift_check(vehicle_id, trial_id, document["version"], metrics, flagged, reasons)
+        check_id = store.drift.record(vehicle_id, trial_id, document["version"], metrics, flagged, reasons)
     logger = get_run_logger()
     (logger.warning if flagged else logger.info)("drift check %s of %s: %s", check_id, vehicle_id,
                                                  "; ".join(r.message for r in reasons) if flagged

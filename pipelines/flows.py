@@ -101,7 +101,7 @@ def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out
 def _fail_run(home: str, run_id: str, step: str, error: BaseException) -> None:
     """An unexpected error (not the data's fault): the run is 'failed', nothing is stored."""
     try:
-        open_store(home).finish_run(run_id, "failed", metrics={"failed_step": step}, gates=[],
+        open_store(home).runs.finish(run_id, "failed", metrics={"failed_step": step}, gates=[],
                                     error=f"{step}: {type(error).__name__}: {error}")
     except Exception:  # the original error matters more than the bookkeeping
         pass

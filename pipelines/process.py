@@ -41,8 +41,8 @@ def _fail_prepared_run(home: str, run_id: str | None, error: Exception) -> None:
         return
     from storage.store import Store
     store = Store.open(home)
-    if store.get_run(run_id).get("status") == "running":
-        store.finish_run(run_id, "failed", metrics={}, gates=[], error=f"{type(error).__name__}: {error}")
+    if store.runs.get(run_id).get("status") == "running":
+        store.runs.finish(run_id, "failed", metrics={}, gates=[], error=f"{type(error).__name__}: {error}")
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ def process_trial(trial_id: str, home: str | None = None) -> dict:
     logger = get_run_logger()
     home = home_str(home)
     store = Store.open(home)
-    record = store.get_trial(trial_id)
+    record = store.trials.get(trial_id)
     out = {"trial_id": trial_id, "vehicle_id": record.vehicle_id, "kind": record.kind}
     if record.kind == "mission":
         if store.latest_published(record.vehicle_id) is None:

@@ -81,7 +81,7 @@ def comparison_datasets(store, vehicle_id: str, trials: dict, units: str | None)
     out-and-back run) and the vehicle's latest mission log in the same units, if any."""
     kind = next(k for k in ("validation", "out_and_back", "calibration") if k in trials)
     sets = [{"trial_id": trials[kind], "kind": kind}]
-    missions, _ = store.list_trials(vehicle_id, kind="mission", limit=20)
+    missions, _ = store.trials.list(vehicle_id, kind="mission", limit=20)
     from storage.units import stored_units
     for record in missions:  # newest first
         if units is None or stored_units(record.units).fitted_units == units:

@@ -41,7 +41,7 @@ def load_run_trials(store, run: dict) -> tuple[dict, dict[str, str]]:
     trials, unreadable = {}, {}
     for kind, trial_id in run_trial_ids(run).items():
         try:
-            trials[kind] = store.load_trial(trial_id)
+            trials[kind] = store.trials.load(trial_id)
         except Exception as e:  # a report of what exists beats no report
             reason = home_relative(str(e), store.home)
             log.warning("run %s: trial %s cannot be loaded for the report: %s", run.get("run_id"), trial_id, reason)
@@ -65,7 +65,7 @@ class RunReportSources:
 
 def run_report_sources(store, run_id: str, *, trials: bool = True) -> RunReportSources:
     """What the run report of ``run_id`` is drawn from (``trials=False``: the record only)."""
-    run = store.get_run(run_id)
+    run = store.runs.get(run_id)
     if run.get("error"):  # runs recorded before the store made paths home-relative
         run = dict(run, error=home_relative(run["error"], store.home))
     document = None
@@ -94,7 +94,7 @@ def run_figures_from_store(store, run_id: str) -> dict[str, bytes]:
 
 def history_report_args(store, vehicle_id: str) -> tuple:
     """(vehicle_id, versions, drift checks, audit entries) for ``reports.history``."""
-    drift, _ = store.list_drift_checks(vehicle_id, limit=HISTORY_DRIFT_LIMIT)
+    drift, _ = store.drift.list(vehicle_id, limit=HISTORY_DRIFT_LIMIT)
     return vehicle_id, store.list_versions(vehicle_id), drift, store.audit_log(vehicle_id)
 
 

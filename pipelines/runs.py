@@ -29,14 +29,14 @@ def resolve_trials(store, vehicle_id: str, calibration: str | None = None, out_a
     given = {"calibration": calibration, "out_and_back": out_and_back, "validation": validation}
     chosen = {k: v for k, v in given.items() if v is not None}
     if "calibration" not in chosen or "out_and_back" not in chosen:
-        latest = store.latest_trial_set(vehicle_id)
+        latest = store.trials.latest_set(vehicle_id)
         for kind in ("calibration", "out_and_back"):
             chosen.setdefault(kind, latest[kind])
         if validation is None and "validation" in latest:
             chosen["validation"] = latest["validation"]
     records = {}
     for kind, trial_id in chosen.items():
-        record = store.get_trial(trial_id)
+        record = store.trials.get(trial_id)
         if record.vehicle_id != vehicle_id:
             raise ValueError(f"trial {trial_id} belongs to vehicle {record.vehicle_id}, not {vehicle_id}")
         if record.kind != kind:

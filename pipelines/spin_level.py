@@ -40,13 +40,13 @@ def latest_spin_test(store, vehicle_id: str, calibration_trial: str | None = Non
     """``{"calibration": trial_id}``: the one given (checked to be the vehicle's spin test),
     else the vehicle's newest calibration trial. NotFoundError when it has none."""
     if calibration_trial is not None:
-        record = store.get_trial(calibration_trial)
+        record = store.trials.get(calibration_trial)
         if record.vehicle_id != vehicle_id:
             raise ValueError(f"trial {calibration_trial} belongs to vehicle {record.vehicle_id}, not {vehicle_id}")
         if record.kind != "calibration":
             raise ValueError(f"trial {calibration_trial} is a {record.kind} trial, not a calibration trial")
         return {"calibration": calibration_trial}
-    found, _ = store.list_trials(vehicle_id, kind="calibration", limit=1)
+    found, _ = store.trials.list(vehicle_id, kind="calibration", limit=1)
     if not found:
         raise NotFoundError(f"vehicle {vehicle_id} has no calibration trial (spin test); ingest one before calibrating")
     return {"calibration": found[0].trial_id}
@@ -62,7 +62,7 @@ def store_spin_level_task(home: str, run_id: str, vehicle_id: str, trials: dict,
                                       max_predicted_heading_sigma_deg=settings.gates.max_predicted_heading_sigma_deg)
     gates = spin_level_gates(sphere.fit, sphere.reference, gate_settings)
     store = open_store(home)
-    store.record_run_step(run_id, "gates", record_json(GatesInputs(settings.gates)), [g.to_dict() for g in gates], 0.0)
+    store.runs.record_step(run_id, "gates", record_json(GatesInputs(settings.gates)), [g.to_dict() for g in gates], 0.0)
     coefficients = CoefficientSet(tuple(sphere.fit.bias), tuple(sphere.fit.scale), model=AXIS_ALIGNED,
                                   gps_delay_s=settings.gps_delay_s)
     quality = spin_level_quality(sphere.fit, sphere.reference, gates, settings.min_excitation)
@@ -80,10 +80,10 @@ def store_spin_level_task(home: str, run_id: str, vehicle_id: str, trials: dict,
             document["quality"]["champion_comparison"] = comparison
             if status == "candidate":
                 reasons = [champion_challenger_reason(comparison).to_dict()]
-    store.record_run_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(), 0.0)
+    store.runs.record_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(), 0.0)
     stored = store.add_version(vehicle_id, document, status=status, run_id=run_id, input_key=key, reasons=reasons,
                                comparison=comparison)
-    store.finish_run(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
+    store.runs.finish(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
                      gates=[g.to_dict() for g in gates], version=stored["version"])
     get_run_logger().info("spin-level version %s of %s stored as %s", stored["version"], vehicle_id, stored["status"])
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": stored["status"],

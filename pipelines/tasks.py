@@ -3,7 +3,7 @@
 The flow loads the trials once (:func:`load_trials_task`) and hands the method's state from one
 step task to the next as task results: each :func:`run_step_task` runs one
 :class:`calibration.method.Step` on the state the one before returned and records the step's
-inputs and outputs in the calibration run (``Store.record_run_step``) under its name —
+inputs and outputs in the calibration run (``Store.runs.record_step``) under its name —
 ``sphere_fit``, ``backstep``, ``swing_fit``, ``validation``, ``gates``, ``full_fit``,
 ``choose_model`` — then :func:`store_version_task` stores the version (``coefficients``).
 A step the data cannot support records ``{"error": ...}`` and raises its CalibrationError.
@@ -58,7 +58,7 @@ def open_store(home: str) -> Store:
 
 def load_trial(home: str, trial_id: str) -> TrialData:
     """The trial from the store."""
-    return open_store(home).load_trial(trial_id)
+    return open_store(home).trials.load(trial_id)
 
 
 # --------------------------------------------------------------------------------------------
@@ -85,7 +85,7 @@ def _elapsed(clock) -> float:
 
 
 def record_refusal(home: str, run_id: str, step: str, inputs: dict, error: BaseException, duration_s: float) -> None:
-    open_store(home).record_run_step(run_id, step, inputs, {"error": str(error), "error_type": type(error).__name__},
+    open_store(home).runs.record_step(run_id, step, inputs, {"error": str(error), "error_type": type(error).__name__},
                                      duration_s)
 
 
@@ -112,13 +112,13 @@ def start_run_task(home: str, vehicle_id: str, trials: dict, key: str, parameter
     found = store.find_version_by_input_key(vehicle_id, key)
     if found is not None:
         if run_id is not None:  # a run created for a request that turned out to be a repeat
-            store.finish_run(run_id, "succeeded", metrics={"reused_version": found["version"]}, gates=[],
+            store.runs.finish(run_id, "succeeded", metrics={"reused_version": found["version"]}, gates=[],
                              version=found["version"])
         return {"previous": found}
     if run_id is None:
-        run_id = store.create_run(vehicle_id, inputs={"trials": trials}, parameters=parameters)
+        run_id = store.runs.create(vehicle_id, inputs={"trials": trials}, parameters=parameters)
     else:  # created by the API for this process: ours now, and its lease renewed while we live
-        store.claim_run(run_id)
+        store.runs.claim(run_id)
     get_run_logger().info("calibration run %s for %s", run_id, vehicle_id)
     return {"run_id": run_id}
 
@@ -128,8 +128,8 @@ def load_trials_task(home: str, trials: dict) -> MethodState:
     """The run's trials read from the store once: the state the first step starts from."""
     store = open_store(home)
     validation = trials.get("validation")
-    return MethodState(MethodTrials(store.load_trial(trials["calibration"]), store.load_trial(trials["out_and_back"]),
-                                    None if validation is None else store.load_trial(validation)))
+    return MethodState(MethodTrials(store.trials.load(trials["calibration"]), store.trials.load(trials["out_and_back"]),
+                                    None if validation is None else store.trials.load(validation)))
 
 
 @task(name="step", **TASK_OPTIONS)
@@ -146,8 +146,8 @@ def run_step_task(home: str, run_id: str, step: Step, state: MethodState, settin
         outputs = record_json(step.outputs(state))
         store = open_store(home)
         if step.name == "backstep":
-            store.record_backstep_passes(run_id, outputs["result"]["passes"])
-        store.record_run_step(run_id, step.name, inputs, outputs, _elapsed(clock))
+            store.runs.record_backstep_passes(run_id, outputs["result"]["passes"])
+        store.runs.record_step(run_id, step.name, inputs, outputs, _elapsed(clock))
     _STEP_LOGS.get(step.name, _no_log)(state)
     return state
 
@@ -223,7 +223,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
         passed = all(g.passed for g in gates)
         reasons = [r.to_dict() for r in failed_gate_reasons(gates)]
         store = open_store(home)
-        store.record_run_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(),
+        store.runs.record_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(),
                               _elapsed(clock))
         status, comparison = "rejected", None
         if passed:  # issue 17: the champion in service must not be better
@@ -234,7 +234,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                     reasons = [champion_challenger_reason(comparison).to_dict()]
         stored = store.add_version(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
                                    reasons=reasons, comparison=comparison)
-        store.finish_run(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
+        store.runs.finish(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
                          gates=[g.to_dict() for g in gates], version=stored["version"])
     get_run_logger().info("version %s of %s stored as %s", stored["version"], vehicle_id, stored["status"])
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": stored["status"],
@@ -273,7 +273,7 @@ def store_refusal_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
     store = open_store(home)
     stored = store.add_version(vehicle_id, document, status="rejected", run_id=run_id, input_key=input_key,
                                reasons=[reason])
-    store.finish_run(run_id, "rejected", metrics={"failed_step": step}, gates=document["quality"]["gates"],
+    store.runs.finish(run_id, "rejected", metrics={"failed_step": step}, gates=document["quality"]["gates"],
                      error=reason.message, version=stored["version"])
     get_run_logger().warning("run %s rejected at %s: %s", run_id, step, error)
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": "rejected",
@@ -307,7 +307,7 @@ def sphere_fit_task(home: str, run_id: str, trial_id: str, settings: Calibration
             record_refusal(home, run_id, "sphere_fit", inputs, e, _elapsed(clock))
             raise
         outputs = record_json(R.read_as(R.SphereOutputs, step.to_dict(), "sphere_fit"))
-        open_store(home).record_run_step(run_id, "sphere_fit", inputs, outputs, _elapsed(clock))
+        open_store(home).runs.record_step(run_id, "sphere_fit", inputs, outputs, _elapsed(clock))
     return step
 
 
@@ -321,7 +321,7 @@ def fitted_units(store: Store, trials: dict) -> str:
     """The units the fit worked in — ``nT`` for trials in physical units, else their counts —
     which the coefficient document records as ``raw_units``."""
     from storage.units import check_trial_units
-    return check_trial_units({kind: store.get_trial(trial_id) for kind, trial_id in trials.items()})
+    return check_trial_units({kind: store.trials.get(trial_id) for kind, trial_id in trials.items()})
 
 
 def home_str(home) -> str:

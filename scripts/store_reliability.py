@@ -41,13 +41,13 @@ def populated(root: Path, seed: int) -> Path:
     home = root / "home"
     store = Store.open(home)
     for i, kind in enumerate(("calibration", "out_and_back", "validation")):
-        store.ingest_file(write_csv(root / f"{kind}.csv", trial_columns(600, seed=100 * seed + i)),
+        store.trials.ingest_file(write_csv(root / f"{kind}.csv", trial_columns(600, seed=100 * seed + i)),
                           vehicle_id="AUV-01", kind=kind, units="mG")
     store.add_version("AUV-01", document(), status="published")
     store.add_version("AUV-01", document(bias=(1, 2, 3)), status="published")
     store.add_version("AUV-01", document(bias=(4, 5, 6)), status="rejected")
     store.rollback("AUV-01", 1, "ops", "campaign")
-    store.create_token("engineer")
+    store.tokens.create("engineer")
     return home
 
 
@@ -102,7 +102,7 @@ def case_damaged(root: Path, seed: int, how: str) -> bool:
     path.write_bytes(bytes(data))
     try:
         store = Store.open(home)
-        store.list_trials(), store.list_versions("AUV-01"), store.audit_log(), store.list_tokens()
+        store.trials.list(), store.list_versions("AUV-01"), store.audit_log(), store.tokens.list()
         advised = True  # the damage hit no block in use: nothing to advise, the store works
     except CatalogDamagedError as e:
         advised = "magcal store repair" in str(e) and "another program" not in str(e)
@@ -133,7 +133,7 @@ def kill_at_hook(home: Path, hook: str, cmd: list[str]) -> bool:
 def case_hook(root: Path, seed: int, hook: str) -> bool:
     home = populated(root, seed)
     path = write_csv(root / "new.csv", trial_columns(5000, seed=999 + seed))
-    n_trials = Store.open(home).list_trials()[1]
+    n_trials = Store.open(home).trials.list()[1]
     if hook.startswith("ingest"):
         cmd = [sys.executable, WORKER, "ingest", str(home), str(path), "AUV-01"]
     elif hook == "repair_before_swap":
@@ -146,7 +146,7 @@ def case_hook(root: Path, seed: int, hook: str) -> bool:
     if hook == "repair_before_swap":
         repair_store(home)
     store = Store.open(home)
-    trials = store.list_trials()[1]
+    trials = store.trials.list()[1]
     expected = {"ingest_mid_write": n_trials, "ingest_before_commit": n_trials, "ingest_after_commit": n_trials + 1}
     ok = trials == expected.get(hook, n_trials)
     published = store.latest_published("AUV-01")["version"]
@@ -165,8 +165,8 @@ def case_random_kill(root: Path, seed: int) -> bool:
         os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     store = Store.open(home)
-    n = store.list_trials(vehicle_id="AUV-02")[1]
-    whole = n == 0 or store.load_trial(store.list_trials(vehicle_id="AUV-02")[0][0].trial_id).n_samples == 60_000
+    n = store.trials.list(vehicle_id="AUV-02")[1]
+    whole = n == 0 or store.trials.load(store.trials.list(vehicle_id="AUV-02")[0][0].trial_id).n_samples == 60_000
     return whole and check_store(home).ok and list((home / "tmp").iterdir()) == []
 
 
@@ -175,14 +175,14 @@ def case_killed_run(root: Path, seed: int) -> bool:
     proc = subprocess.Popen([sys.executable, RUN_WORKER, str(home), "create", "AUV-01"], env=ENV,
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     run_id = proc.stdout.readline().strip()
-    running_before = Store.open(home).list_runs(status="running")[1]
+    running_before = Store.open(home).runs.list(status="running")[1]
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     proc.stdout.close()
     store = Store.open(home)
-    run = store.get_run(run_id)
+    run = store.runs.get(run_id)
     return (running_before == 1 and run["status"] == "failed" and run["error"].startswith("abandoned")
-            and store.list_runs(status="running")[1] == 0)
+            and store.runs.list(status="running")[1] == 0)
 
 
 def main(argv=None) -> int:

@@ -59,7 +59,7 @@ def create_app(settings=None, *, home: Path | str | None = None) -> FastAPI:
         app.state.home = store.home
         app.state.signing_key = key
         app.state.documents = PublishedDocumentCache(store.home / "published", key)
-        app.state.tokens = TokenSnapshotCache(store.token_snapshot_path)
+        app.state.tokens = TokenSnapshotCache(store.tokens.snapshot_path)
         log.info("magcal API serving the store at %s", store.home)
         from storage.catalog_watch import start_catalog_watch  # PostgreSQL catalog: follow other replicas
         watch = start_catalog_watch(store)

@@ -170,7 +170,7 @@ def _processing_preconditions(store, record: dict) -> None:
         return
     from storage.errors import NotFoundError, UnitsMismatchError
     try:
-        trials = store.latest_trial_set(record["vehicle_id"])
+        trials = store.trials.latest_set(record["vehicle_id"])
     except NotFoundError:  # not complete yet: processing will say it waits
         return
     try:
@@ -338,10 +338,10 @@ def cmd_token(args, out: Out) -> int:
         return create_token(args, out, _writable_store)
     store = _store(args)
     if args.token_command == "revoke":
-        store.revoke_token(args.token_id)
+        store.tokens.revoke(args.token_id)
         out.result({"token_id": args.token_id, "revoked": True}, f"token {args.token_id} revoked")
     else:
-        tokens = store.list_tokens()
+        tokens = store.tokens.list()
         out.result(tokens, _table(tokens, ["token_id", "role", "vehicle_id", "label", "created_at", "active"]))
     return EXIT_OK
 

@@ -130,7 +130,7 @@ def _footer(shown: int, total: int) -> str:
 def cmd_trials(args, out) -> int:
     store = _store(args)
     vehicle_id = None if args.vehicle is None else known_vehicle(store, args.vehicle)
-    records, total = store.list_trials(vehicle_id, kind=args.kind, since=args.since, until=args.until,
+    records, total = store.trials.list(vehicle_id, kind=args.kind, since=args.since, until=args.until,
                                        limit=args.limit)
     rows = [r.to_dict() for r in records]
     if args.ids:
@@ -157,7 +157,7 @@ def _run_row(run: dict) -> dict:
 def cmd_runs(args, out) -> int:
     store = _store(args)
     vehicle_id = None if args.vehicle is None else known_vehicle(store, args.vehicle)
-    runs, total = store.list_runs(vehicle_id, since=args.since, until=args.until, status=args.status,
+    runs, total = store.runs.list(vehicle_id, since=args.since, until=args.until, status=args.status,
                                   limit=args.limit)
     if args.ids:
         out.result(None, "\n".join(r["run_id"] for r in runs))

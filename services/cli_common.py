@@ -195,7 +195,7 @@ def calibration_preconditions(store, vehicle_id: str, calibration: str | None = 
                              ("--validation-trial", validation)):
         if trial_id is not None:  # a named trial that is not there is told before what is missing
             try:
-                store.get_trial(trial_id)
+                store.trials.get(trial_id)
             except NotFoundError as e:
                 raise NotFoundError(f"{option}: {e}") from None
     try:
@@ -216,7 +216,7 @@ def check_trial_units(store, trials: dict[str, str]) -> str:
     (one line, naming both units and trials). Returns the units the fit works in.
     """
     from storage.units import check_trial_units as units_of_the_fit
-    return units_of_the_fit({kind: store.get_trial(trial_id) for kind, trial_id in trials.items()})
+    return units_of_the_fit({kind: store.trials.get(trial_id) for kind, trial_id in trials.items()})
 
 
 # --------------------------------------------------------------------------------------------

@@ -30,7 +30,7 @@ def full_method_preconditions(store, args) -> dict[str, str]:
                                                     args.out_and_back_trial, args.validation_trial)
     except NotFoundError as e:
         if args.out_and_back_trial is None and "no out_and_back" in str(e):
-            spins, _ = store.list_trials(args.vehicle, kind="calibration", limit=1)
+            spins, _ = store.trials.list(args.vehicle, kind="calibration", limit=1)
             if spins:
                 raise PreconditionError(
                     f"vehicle {args.vehicle} has a spin test ({spins[0].trial_id}) but no out_and_back trial, which "

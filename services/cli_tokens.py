@@ -53,13 +53,13 @@ def create_token(args, out, writable_store) -> int:
                                              "--allow-unknown-vehicle") from None
     else:
         store = writable_store(args, out)
-    token_id, secret = store.create_token(args.role, vehicle_id=args.vehicle, label=args.label)
+    token_id, secret = store.tokens.create(args.role, vehicle_id=args.vehicle, label=args.label)
     who = f"{args.role}{' ' + args.vehicle if args.vehicle else ''}"
     if output is not None:
         try:
             write_secret_file(output, secret)
         except OSError:
-            store.revoke_token(token_id)  # a secret nobody holds must not stay valid
+            store.tokens.revoke(token_id)  # a secret nobody holds must not stay valid
             raise
         out.result({"token_id": token_id, "role": args.role, "vehicle_id": args.vehicle,
                     "secret_file": str(output.absolute())},

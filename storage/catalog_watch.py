@@ -49,7 +49,7 @@ def refresh_served_files(store) -> int:
             "SELECT vehicle_id FROM coefficient_versions WHERE status = 'published' ORDER BY vehicle_id").fetchall()]
         for vehicle_id in vehicles:
             store._materialise_published(con, vehicle_id, only_if_stale=True)
-        store._write_token_snapshot(con, only_if_stale=True)
+        store.tokens.write_snapshot(con, only_if_stale=True)
     return len(vehicles)
 
 

@@ -84,7 +84,7 @@ def check_current_columns(batch, label: str, row_offset: int) -> tuple[str, ...]
 
 def current_arrays(source) -> dict:
     """The current channels of a stored trial as float arrays, nulls as NaN [A]
-    (:meth:`storage.Store.load_trial` hands them to :class:`calibration.trial.TrialData`).
+    (:meth:`storage.repositories.trials.TrialRepository.load` hands them to :class:`calibration.trial.TrialData`).
 
     source : a pyarrow Table, or the path of a trial's Parquet file (only the current columns
     are read; the store's canonical reads leave columns beyond the contract out)

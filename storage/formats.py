@@ -1,8 +1,8 @@
 """One entry point for every trial-log format: CSV, Parquet, ArduPilot DataFlash, MAVLink telemetry.
 
 The CLI (``magcal ingest FILE --compass N``) and the upload endpoint call :func:`ingest_path`;
-CSV and Parquet go to :meth:`storage.Store.ingest_file` unchanged, ArduPilot logs are read by
-:mod:`storage.mavlink` and stored with :meth:`storage.Store.ingest_table`, the trial id coming
+CSV and Parquet go to :meth:`storage.repositories.trials.TrialRepository.ingest_file` unchanged, ArduPilot logs are read by
+:mod:`storage.mavlink` and stored with :meth:`storage.repositories.trials.TrialRepository.ingest_table`, the trial id coming
 from the SHA-256 of the original file so the same log ingested twice is one trial.
 
 The format is told by the first bytes (DataFlash starts with ``A3 95``; a telemetry log has a
@@ -126,7 +126,7 @@ def ingest_path(store, path, *, vehicle_id: str, kind: str, units: str | None = 
         if compass is not None:
             raise IngestError("--compass applies only to ArduPilot .BIN and .tlog logs, not to a CSV or Parquet "
                               "trial log", file=label)
-        return store.ingest_file(path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name,
+        return store.trials.ingest_file(path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name,
                                  metadata=None if sensor is None else {"sensor_id": sensor})
     if parsed is not None and str(parsed) != ARDUPILOT_UNITS:
         raise IngestError(f"an ArduPilot log's magnetometer is in {ARDUPILOT_UNITS}, not {units!r}", file=label,
@@ -137,7 +137,7 @@ def ingest_path(store, path, *, vehicle_id: str, kind: str, units: str | None = 
     from storage.sensors import ardupilot_sensor_id
     metadata["sensor_id"] = sensor or ardupilot_sensor_id(metadata.get("onboard_compass_params") or {},
                                                           int(metadata.get("compass_instance") or 0))
-    return store.ingest_table(table, vehicle_id=vehicle_id, kind=kind, units=ARDUPILOT_UNITS,
+    return store.trials.ingest_table(table, vehicle_id=vehicle_id, kind=kind, units=ARDUPILOT_UNITS,
                               source_name=source_name or path.name, content_hash=content_hash, metadata=metadata)
 
 
@@ -171,7 +171,7 @@ def ingest_every_compass(store, path, *, vehicle_id: str, kind: str, units: str 
         metadata.update(source_file_sha256=file_hash, source_bytes=os.path.getsize(path))
         from storage.sensors import ardupilot_sensor_id
         metadata["sensor_id"] = ardupilot_sensor_id(metadata.get("onboard_compass_params") or {}, int(instance))
-        records.append(store.ingest_table(table, vehicle_id=vehicle_id, kind=kind, units=ARDUPILOT_UNITS,
+        records.append(store.trials.ingest_table(table, vehicle_id=vehicle_id, kind=kind, units=ARDUPILOT_UNITS,
                                           source_name=f"{source_name or path.name} (compass {instance})",
                                           content_hash=_compass_hash(file_hash, int(instance)), metadata=metadata))
     return records

@@ -1,6 +1,6 @@
 """Leases of calibration runs: a run is 'running' only while a live process renews it.
 
-The process that creates or claims a run (``Store.create_run``, ``Store.claim_run``, any step it
+The process that creates or claims a run (``Store.runs.create``, ``Store.runs.claim``, any step it
 records) owns it: the run row carries the owner's host, pid and a lease expiry, and one daemon
 thread per process renews the leases of the runs it holds every :func:`renew_every_s` seconds
 until they finish. Any process that opens the store or lists runs marks a running run
@@ -41,18 +41,19 @@ def renew_every_s() -> float:
 
 
 class Heartbeat:
-    """The runs this process holds, per store, renewed by one daemon thread."""
+    """The runs this process holds, per store's run repository, renewed by one daemon thread."""
 
     def __init__(self):
         self._lock = threading.Lock()
-        self._held: dict[str, tuple[object, float]] = {}  # run_id -> (store, last write [monotonic s])
+        self._held: dict[str, tuple[object, float]] = {}  # run_id -> (run repository, last write [monotonic s])
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
 
-    def hold(self, store, run_id: str) -> None:
-        """Renew ``run_id`` of ``store`` from now on (called on every write of the run)."""
+    def hold(self, runs, run_id: str) -> None:
+        """Renew ``run_id`` of ``runs`` (a store's :class:`storage.repositories.runs.RunRepository`)
+        from now on (called on every write of the run)."""
         with self._lock:
-            self._held[run_id] = (store, time.monotonic())
+            self._held[run_id] = (runs, time.monotonic())
             if self._thread is None or not self._thread.is_alive():
                 self._thread = threading.Thread(target=self._loop, name="magcal-run-lease", daemon=True)
                 self._thread.start()
@@ -75,14 +76,14 @@ class Heartbeat:
                 for run_id in silent:
                     del self._held[run_id]
                 by_store: dict[int, tuple[object, list[str]]] = {}
-                for run_id, (store, _) in self._held.items():
-                    by_store.setdefault(id(store), (store, []))[1].append(run_id)
+                for run_id, (runs, _) in self._held.items():
+                    by_store.setdefault(id(runs), (runs, []))[1].append(run_id)
                 if not self._held:
                     self._thread = None
                     return
-            for store, run_ids in by_store.values():
+            for runs, run_ids in by_store.values():
                 try:
-                    kept = set(store.renew_run_leases(run_ids))
+                    kept = set(runs.renew_leases(run_ids))
                 except Exception:  # a busy or unreachable catalog: try again at the next beat
                     continue
                 with self._lock:

@@ -5,7 +5,7 @@ FMTU / MULT / UNIT messages, whose records are then unpacked with numpy in one g
 pymavlink's ``MAVLink.decode`` decodes and CRC-checks the telemetry packets the trial needs) and maps it to the docs/trial-log.md columns on the magnetometer's time base. The result is
 a :class:`pyarrow.Table` plus a JSON-able metadata dict that says exactly what the columns mean,
 what the log lacks and what the vehicle's own compass calibration was; ``storage.formats`` hands
-both to :meth:`storage.Store.ingest_table`. ``docs/ardupilot-logs.md`` is the user-facing version.
+both to :meth:`storage.repositories.trials.TrialRepository.ingest_table`. ``docs/ardupilot-logs.md`` is the user-facing version.
 
 What ``mag_x/y/z`` hold [mG]
 ----------------------------

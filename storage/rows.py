@@ -156,3 +156,29 @@ def epoch_us(value: _dt.datetime) -> int:
 
 def from_epoch_us(micros: int) -> _dt.datetime:
     return _dt.datetime(1970, 1, 1) + _dt.timedelta(microseconds=int(micros))
+
+
+def fetch_page(con, table: str, columns: str, equal: dict, time_column: str, since, until, order: str,
+               limit: int, offset: int, among: tuple[str, list] | None = None) -> tuple[list[dict], int]:
+    """One page of ``table`` and the total: columns equal to the non-None values of ``equal``,
+    ``time_column`` within [since, until], ``among`` = (column, values) the column in those
+    values; values bound, table and column names from the calling repository only."""
+    where, params = ["1=1"], []
+    if among is not None:
+        where.append(f"list_contains(?, {among[0]})")
+        params.append(list(among[1]))
+    for column, value in equal.items():
+        if value is not None:
+            where.append(f"{column} = ?")
+            params.append(value)
+    if since is not None:
+        where.append(f"{time_column} >= ?")
+        params.append(utc_bound(since, "since"))
+    if until is not None:
+        where.append(f"{time_column} <= ?")
+        params.append(utc_bound(until, "until"))
+    clause = " AND ".join(where)
+    total = con.execute(f"SELECT count(*) FROM {table} WHERE {clause}", params).fetchone()[0]
+    rows = fetch_dicts(con.execute(f"SELECT {columns} FROM {table} WHERE {clause} ORDER BY {order} LIMIT ? OFFSET ?",
+                                   params + [int(limit), int(offset)]))
+    return rows, int(total)

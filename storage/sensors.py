@@ -83,7 +83,7 @@ def sensor_of_records(records: dict) -> str:
 
 def sensor_of_trials(store, trials: dict) -> str:
     """:func:`sensor_of_records` of trials given by id (``{kind: trial_id}``)."""
-    return sensor_of_records({kind: store.get_trial(trial_id) for kind, trial_id in trials.items()})
+    return sensor_of_records({kind: store.trials.get(trial_id) for kind, trial_id in trials.items()})
 
 
 def same_sensor(a: str, b: str) -> bool:

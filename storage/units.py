@@ -2,7 +2,7 @@
 that a calibration's trials can be fitted together.
 
 A trial records the unit its ``mag_x/y/z`` numbers are in; the stored numbers are the logged
-ones, never rescaled. :meth:`storage.Store.load_trial` — the one road from the store to the
+ones, never rescaled. :meth:`storage.repositories.trials.TrialRepository.load` — the one road from the store to the
 numerics — multiplies physical units by their exact factor to nT; ``counts`` (a sensor's own
 units, of unknown scale) go through unchanged. A fit can therefore combine trials in any
 physical units, but never counts with a physical unit, nor the counts of two sensors:

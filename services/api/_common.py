@@ -44,7 +44,7 @@ def actor_of(store, principal: Principal) -> str:
     """The audit log's actor: the token's label and id (never its secret)."""
     label = None
     try:
-        for t in store.list_tokens():
+        for t in store.tokens.list():
             if t["token_id"] == principal.token_id:
                 label = t.get("label")
                 break

@@ -36,7 +36,7 @@ def _public(store, run: dict) -> dict:
 
 
 def _list(store, vehicle_id, status, since, until, limit, offset, reason=None) -> dict:
-    runs, total = store.list_runs(vehicle_id=vehicle_id, status=status, since=since, until=until,
+    runs, total = store.runs.list(vehicle_id=vehicle_id, status=status, since=since, until=until,
                                   limit=limit, offset=offset, reason=None if reason is None else str(reason))
     return {"data": [_public(store, r) for r in runs], "count": total}
 
@@ -65,7 +65,7 @@ def get_run(run_id: RunId, _e: Engineer, store: Store):
     """The run with its steps, every back-stepping pass and every gate (the typed run record;
     a record of an earlier schema version is served upgraded to the current one)."""
     try:
-        record = store.get_run_record(run_id)
+        record = store.runs.get_record(run_id)
     except RecordError as e:
         raise Problem(500, f"calibration run {run_id} has a record this server cannot read: {e}") from None
     return _public(store, record_json(record))
@@ -85,10 +85,10 @@ async def start_calibration(request: Request, vehicle_id: VehicleId, _e: Enginee
         raise Problem(503, "starting calibrations is not available on this server (the pipelines "
                            "component is not installed)") from None
     if body.trials is None:
-        await run_in_threadpool(store.latest_trial_set, vehicle_id)  # 404 naming the missing kind
+        await run_in_threadpool(store.trials.latest_set, vehicle_id)  # 404 naming the missing kind
     else:
         for kind, trial_id in body.trials.items():
-            record = await run_in_threadpool(store.get_trial, trial_id)
+            record = await run_in_threadpool(store.trials.get, trial_id)
             if record.vehicle_id != vehicle_id or record.kind != kind:
                 raise Problem(422, f"trial {trial_id} is a {record.kind} trial of vehicle {record.vehicle_id}, "
                                    f"not a {kind} trial of {vehicle_id}",

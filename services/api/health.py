@@ -25,7 +25,7 @@ async def readyz(request: Request):
     store = request.app.state.store
     checks = {}
     try:
-        await run_in_threadpool(store.list_runs, limit=1)
+        await run_in_threadpool(store.runs.list, limit=1)
         checks["catalog"] = "ok"
         for name, path in (("published", store.home / "published"), ("auth", store.home / "auth")):
             if not path.is_dir():

@@ -19,14 +19,14 @@ def create_token(body: TokenCreate, _a: Admin, store: Store):
         raise Problem(422, "a vehicle token needs a vehicle_id, and only a vehicle token may have one",
                       errors=[{"field": "body.vehicle_id", "message": "required for, and only for, role 'vehicle'",
                                "type": "value_error"}])
-    token_id, secret = store.create_token(body.role, vehicle_id=body.vehicle_id, label=body.label)
+    token_id, secret = store.tokens.create(body.role, vehicle_id=body.vehicle_id, label=body.label)
     return {"token_id": token_id, "role": body.role, "vehicle_id": body.vehicle_id, "label": body.label,
             "secret": secret}
 
 
 @router.get("/tokens", response_model=Page[TokenPublic], responses=problems(*AUTH, 422), summary="List tokens")
 def list_tokens(_a: Admin, store: Store, limit: Limit = 50, offset: Offset = 0):
-    tokens = store.list_tokens()
+    tokens = store.tokens.list()
     return {"data": tokens[offset:offset + limit], "count": len(tokens)}
 
 
@@ -34,5 +34,5 @@ def list_tokens(_a: Admin, store: Store, limit: Limit = 50, offset: Offset = 0):
                summary="Revoke a token")
 def revoke_token(token_id: TokenId, _a: Admin, store: Store):
     """Takes effect at once on every worker (they watch the token snapshot). Idempotent."""
-    store.revoke_token(token_id)
+    store.tokens.revoke(token_id)
     return Response(status_code=204)

@@ -167,7 +167,7 @@ async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, st
 
 
 def _list(store, vehicle_id, kind, since, until, limit, offset) -> dict:
-    records, total = store.list_trials(vehicle_id=vehicle_id, kind=kind, since=since, until=until,
+    records, total = store.trials.list(vehicle_id=vehicle_id, kind=kind, since=since, until=until,
                                        limit=limit, offset=offset)
     return {"data": [_public(r) for r in records], "count": total}
 
@@ -194,4 +194,4 @@ def list_vehicle_trials(vehicle_id: VehicleId, _e: Engineer, store: Store, kind:
 @router.get("/trials/{trial_id}", response_model=TrialPublic, responses=problems(*AUTH, 404, 422),
             summary="A trial")
 def get_trial(trial_id: TrialId, _e: Engineer, store: Store):
-    return _public(store.get_trial(trial_id))
+    return _public(store.trials.get(trial_id))

@@ -39,6 +39,6 @@ def audit(vehicle_id: VehicleId, _e: Engineer, store: Store, limit: Limit = 500,
 def drift_checks(vehicle_id: VehicleId, _e: Engineer, store: Store, limit: Limit = 50, offset: Offset = 0,
                  reason: Annotated[ReasonFilter | None, Query(description="Only checks with a reason of this code "
                                                                           "(e.g. drift_heading_rms)")] = None):
-    checks, total = store.list_drift_checks(vehicle_id, limit=limit, offset=offset,
+    checks, total = store.drift.list(vehicle_id, limit=limit, offset=offset,
                                             reason=None if reason is None else str(reason))
     return {"data": checks, "count": total}

@@ -45,6 +45,6 @@ def test_the_init_script_makes_the_catalogs_database(tmp_path):
         catalog_url = magcal_catalog_database(url)
         assert catalog_url.endswith("/magcal")
         store = Store.open(tmp_path / "home", catalog_url=catalog_url)
-        store.create_token("engineer")
-        assert store.catalog_dialect == "postgres" and len(store.list_tokens()) == 1
+        store.tokens.create("engineer")
+        assert store.catalog_dialect == "postgres" and len(store.tokens.list()) == 1
         assert not (tmp_path / "home" / "catalog.duckdb").exists()

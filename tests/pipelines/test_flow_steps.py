@@ -30,7 +30,7 @@ def test_axis_aligned_only_run_is_found_as_already_calibrated(tmp_path, axis_ali
     outcome = calibrate_vehicle("AUV-31", home=home)
     assert outcome["model"] == "axis-aligned" and not outcome["reused"]
     store = Store.open(home)
-    run = store.get_run(outcome["run_id"])
+    run = store.runs.get(outcome["run_id"])
     assert run["parameters"]["models"] == "axis-aligned"
     assert [s["step"] for s in run["steps"]] == [s.name for s in method_steps(MethodSettings(models="axis-aligned"))
                                                  ] + ["coefficients"]
@@ -48,13 +48,13 @@ def test_the_flow_publishes_what_calibrate_both_computes(tmp_path, axis_aligned_
     ids = {kind: ingest_trial(str(path), "AUV-32", kind, home=home)["trial_id"] for kind, path in files.items()}
     outcome = calibrate_vehicle("AUV-32", home=home)
     store = Store.open(home)
-    both = calibrate_both(*(store.load_trial(ids[k]) for k in ("calibration", "out_and_back", "validation")),
+    both = calibrate_both(*(store.trials.load(ids[k]) for k in ("calibration", "out_and_back", "validation")),
                           get_settings().calibration_settings(), models=get_settings().models)
     document = outcome["document"]
     assert document["model"] == both.chosen
     expected = both.coefficients.to_document_fields()
     np.testing.assert_array_equal(np.array(document["bias"], float), np.array(expected["bias"], float))
-    run = store.get_run(outcome["run_id"])
+    run = store.runs.get(outcome["run_id"])
     steps = {s["step"]: s["outputs"] for s in run["steps"]}
     assert steps["choose_model"]["chosen"] == both.choice.chosen and steps["choose_model"]["reason"] == both.choice.reason
     assert steps["backstep"]["result"]["final_step_nT"] == pytest.approx(both.paper.backstep.result.final_step_nT,

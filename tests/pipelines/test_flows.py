@@ -38,7 +38,7 @@ def test_simulated_logs_in_published_version_out(calibrated, heading_rms_against
 
 def test_run_records_every_step_and_every_pass(calibrated):
     home, _, trials, outcome = calibrated
-    run = Store.open(home).get_run(outcome["run_id"])
+    run = Store.open(home).runs.get(outcome["run_id"])
     assert run["status"] == "succeeded" and run["version"] == 1
     assert [s["step"] for s in run["steps"]] == list(STEP_ORDER)
     steps = {s["step"]: s for s in run["steps"]}
@@ -61,7 +61,7 @@ def test_run_records_every_step_and_every_pass(calibrated):
 def test_run_records_both_models_and_publishes_the_chosen_one(calibrated):
     home, _, trials, outcome = calibrated
     store = Store.open(home)
-    run = store.get_run(outcome["run_id"])
+    run = store.runs.get(outcome["run_id"])
     steps = {s["step"]: s for s in run["steps"]}
     full = steps["full_fit"]["outputs"]
     assert len(full["fit"]["W"]) == 3 and full["fit"]["converged"]
@@ -106,7 +106,7 @@ def test_a_refused_full_fit_publishes_the_papers_model(tmp_path, axis_aligned_se
         ingest_trial(str(files[kind]), "AUV-21", kind, home=home)
     outcome = calibrate_vehicle("AUV-21", home=home)
     assert outcome["status"] == "published" and outcome["model"] == "axis-aligned"
-    run = Store.open(home).get_run(outcome["run_id"])
+    run = Store.open(home).runs.get(outcome["run_id"])
     steps = {s["step"]: s["outputs"] for s in run["steps"]}
     assert [s["step"] for s in run["steps"]] == list(STEP_ORDER)
     assert "singular W" in steps["full_fit"]["error"]
@@ -120,7 +120,7 @@ def test_rerun_on_same_inputs_adds_no_version(calibrated):
     assert again["reused"] and again["version"] == first["version"] and again["run_id"] == first["run_id"]
     store = Store.open(home)
     assert len(store.list_versions("AUV-01")) == 1
-    assert store.list_runs("AUV-01")[1] == 1
+    assert store.runs.list("AUV-01")[1] == 1
     # The automatic path agrees: the set was calibrated, nothing to do.
     out = process_trial(first["document"]["trials"]["calibration"], home=home)
     assert out["action"] == "already_calibrated" and out["version"] == 1
@@ -154,7 +154,7 @@ def test_yaw_only_spin_is_rejected_and_not_served(calibrated, tmp_path):
     assert why["code"] == "insufficient_excitation" and "z axis" in why["message"]
     assert why["message"].startswith("sphere_fit") and why["value"] < why["limit"]
     store = Store.open(home)
-    run = store.get_run(out["calibration"]["run_id"])
+    run = store.runs.get(out["calibration"]["run_id"])
     assert run["status"] == "rejected" and "sphere_fit" in run["error"]
     assert [s["step"] for s in run["steps"]] == ["sphere_fit"] and "error" in run["steps"][0]["outputs"]
     # The vehicle keeps its last published version, in the catalog and in the served file.
@@ -174,7 +174,7 @@ def test_vehicle_with_only_a_rejected_run_is_served_nothing(tmp_path, axis_align
                               t0_s=float(sims.calibration.trial.time_s[0]))
     write_trial_csv(tmp_path / "spin.csv", spin.trial)
     ingest_trial(str(tmp_path / "spin.csv"), "AUV-09", "calibration", home=home)
-    waiting = process_trial(Store.open(home).list_trials("AUV-09")[0][0].trial_id, home=home)
+    waiting = process_trial(Store.open(home).trials.list("AUV-09")[0][0].trial_id, home=home)
     assert waiting["action"] == "waiting" and "out_and_back" in waiting["reason"]
     ingest_trial(str(files["out_and_back"]), "AUV-09", "out_and_back", home=home)
     outcome = calibrate_vehicle("AUV-09", home=home)
@@ -202,7 +202,7 @@ def test_drift_check_flags_changed_sensor(calibrated, tmp_path):
     assert results["same"]["metrics"]["heading_rms_deg"] < 1.0
     assert results["changed"]["flagged"] and {r["code"] for r in results["changed"]["reasons"]} & {
         "drift_heading_rms", "drift_total_rms"}
-    checks, total = Store.open(home).list_drift_checks("AUV-01")
+    checks, total = Store.open(home).drift.list("AUV-01")
     assert total == 2 and {c["flagged"] for c in checks} == {True, False}
     assert all(c["version"] == first["version"] for c in checks)
 
@@ -213,7 +213,7 @@ def test_ingest_trial_refuses_bad_file_without_retrying(tmp_path):
     bad.write_text("time,mag_x,mag_y,mag_z,roll_deg,pitch_deg,lat_deg,lon_deg\n1.0,abc,2,3,0,0,36.5,49.7\n")
     with pytest.raises(IngestError, match="mag_x"):
         ingest_trial(str(bad), "AUV-05", "calibration", home=str(tmp_path / "home"))
-    assert Store.open(tmp_path / "home").list_trials()[1] == 0
+    assert Store.open(tmp_path / "home").trials.list()[1] == 0
 
 
 def test_unknown_vehicle_is_a_clear_error(tmp_path):

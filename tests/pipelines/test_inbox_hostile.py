@@ -75,7 +75,7 @@ def _poll_until(watcher: InboxWatcher, done, deadline_s: float = 240.0) -> list[
 
 
 def _trials(home: Path, vehicle_id: str):
-    return Store.open(home).list_trials(vehicle_id)[0]
+    return Store.open(home).trials.list(vehicle_id)[0]
 
 
 def test_a_slowly_written_file_is_taken_whole(tmp_path, axis_aligned_set):

@@ -134,15 +134,15 @@ def test_the_latest_mission_log_is_compared_too(c1, tmp_path):
                                lane_length_m=600.0, dive_s=200.0, surface_s=60.0, t0_s=t0)
     write_trial_csv(tmp_path / "mission.csv", mission.trial)
     store = Store.open(copy)
-    mission_id = store.ingest_file(tmp_path / "mission.csv", vehicle_id="c1", kind="mission").trial_id
+    mission_id = store.trials.ingest_file(tmp_path / "mission.csv", vehicle_id="c1", kind="mission").trial_id
     document = third["document"]
     outcome, comparison = champion_challenger(store, "c1", document, CoefficientSet.from_document(document),
-                                              sets[2], store.load_trial, tolerance_deg=0.05, tolerance_nT=20.0)
+                                              sets[2], store.trials.load, tolerance_deg=0.05, tolerance_nT=20.0)
     assert [d["kind"] for d in comparison["datasets"]] == ["validation", "mission"]
     assert comparison["datasets"][1]["trial_id"] == mission_id
     assert comparison["datasets"][1]["champion"]["heading_rms_deg"] is not None
     assert outcome == "candidate"
     # A generous tolerance lets the same challenger through.
     outcome, _ = champion_challenger(store, "c1", document, CoefficientSet.from_document(document), sets[2],
-                                     store.load_trial, tolerance_deg=5.0, tolerance_nT=20.0)
+                                     store.trials.load, tolerance_deg=5.0, tolerance_nT=20.0)
     assert outcome == "published"

@@ -36,5 +36,5 @@ def test_the_document_names_its_sensor_and_a_swapped_compass_is_flagged(tmp_path
     assert reason["code"] == "sensor_swapped"
     assert "sensor swapped" in reason["message"] and "rm3100-b" in reason["message"]
     assert "hmc5883-a" in reason["message"]
-    checks, total = Store.open(home).list_drift_checks("AUV-31")
+    checks, total = Store.open(home).drift.list("AUV-31")
     assert total == 2 and sorted(c["flagged"] for c in checks) == [False, True]

@@ -23,8 +23,8 @@ def test_drift_check_of_a_compensated_version_on_a_mission_without_the_current(t
                            lane_length_m=400.0, dive_s=100.0, surface_s=40.0)
     path = tmp_path / "mission.csv"
     write_trial_csv(path, replace(sim.trial, currents={}))  # the mission log has no current column
-    trial = store.ingest_file(path, vehicle_id="AUV-03", kind="mission")
+    trial = store.trials.ingest_file(path, vehicle_id="AUV-03", kind="mission")
     out = drift_check("AUV-03", trial.trial_id, home=str(home))
     assert out["skipped"] and out["version"] == version
     assert "current_a" in out["reason"] and "does not log" in out["reason"]
-    assert Store.open(home).list_drift_checks("AUV-03")[1] == 0
+    assert Store.open(home).drift.list("AUV-03")[1] == 0

@@ -15,7 +15,7 @@ from storage.store import Store
 
 def _ingest(home, files, units: dict) -> dict:
     store = Store.open(home)
-    return {kind: store.ingest_file(path, vehicle_id="AUV-01", kind=kind, units=units[kind]).trial_id
+    return {kind: store.trials.ingest_file(path, vehicle_id="AUV-01", kind=kind, units=units[kind]).trial_id
             for kind, path in files.items() if kind in units}
 
 
@@ -27,7 +27,7 @@ def test_mixed_units_are_refused_before_any_fit(tmp_path, axis_aligned_set):
         process_trial(ids["out_and_back"], home=home)  # what an upload or the inbox starts
     with pytest.raises(UnitsMismatchError):
         calibrate_vehicle("AUV-01", home=home)
-    assert Store.open(home).list_runs()[1] == 0 and Store.open(home).list_versions("AUV-01") == []
+    assert Store.open(home).runs.list()[1] == 0 and Store.open(home).list_versions("AUV-01") == []
 
 
 def test_documents_say_their_raw_units_and_mG_is_fitted_in_nT(tmp_path, axis_aligned_set):
@@ -52,12 +52,12 @@ def test_a_drift_check_refuses_a_mission_in_other_units(tmp_path, axis_aligned_s
     _, files = axis_aligned_set
     home = tmp_path / "home"
     store = Store.open(home)
-    mission = store.ingest_file(files["validation"], vehicle_id="AUV-01", kind="mission", units="counts")
+    mission = store.trials.ingest_file(files["validation"], vehicle_id="AUV-01", kind="mission", units="counts")
     store.add_version("AUV-01", {"model": "axis-aligned", "bias": [-186500.0, 138500.0, -517100.0],
                                  "scale": [19.9, 9.2, 26.1], "raw_units": "nT", "trials": {}}, status="published")
     with pytest.raises(UnitsMismatchError, match="fitted on raw readings in nT, but the mission trial .* is in counts"):
         drift_check("AUV-01", mission.trial_id, home=str(home))
-    assert store.list_drift_checks("AUV-01")[1] == 0
+    assert store.drift.list("AUV-01")[1] == 0
 
 
 def test_the_inbox_takes_compressed_csv(tmp_path, axis_aligned_set):
@@ -76,4 +76,4 @@ def test_the_inbox_takes_compressed_csv(tmp_path, axis_aligned_set):
     [outcome] = watcher.process_batch([dropped])
     assert outcome["status"] == "processed", outcome
     assert outcome["processing"]["action"] == "waiting"  # no out-and-back yet
-    assert Store.open(tmp_path / "home").get_trial(outcome["trial_id"]).n_rows == outcome["n_rows"] > 0
+    assert Store.open(tmp_path / "home").trials.get(outcome["trial_id"]).n_rows == outcome["n_rows"] > 0

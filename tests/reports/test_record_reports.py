@@ -49,8 +49,8 @@ def test_pipelines_reports_never_import_services(tmp_path):
 
     from storage.store import Store
     store = Store.open(tmp_path)
-    run_id = store.create_run("AUV-05", inputs={"trials": {}}, parameters={})
-    store.finish_run(run_id, "failed", metrics={"failed_step": "sphere_fit"}, gates=[], error="sphere_fit: crashed")
+    run_id = store.runs.create("AUV-05", inputs={"trials": {}}, parameters={})
+    store.runs.finish(run_id, "failed", metrics={"failed_step": "sphere_fit"}, gates=[], error="sphere_fit: crashed")
     code = ("import sys; from storage.store import Store; from pipelines.demo import write_reports; "
             f"s = Store.open({str(tmp_path)!r}); print(len(write_reports(s.home, s))); "
             "print(sorted(m for m in sys.modules if m == 'services' or m.startswith('services.')))")

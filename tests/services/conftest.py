@@ -63,30 +63,30 @@ def seed_store(home: Path, trial_files: dict) -> Seed:
     store = Store.open(home)
     seed = Seed(home=store.home, files=dict(trial_files["files"]))
     for kind in ("calibration", "out_and_back", "validation"):
-        rec = store.ingest_file(seed.files[kind], vehicle_id="AUV-01", kind=kind, source_name=f"{kind}.csv")
+        rec = store.trials.ingest_file(seed.files[kind], vehicle_id="AUV-01", kind=kind, source_name=f"{kind}.csv")
         seed.trial_ids[kind] = rec.trial_id
     result = trial_files["result"]
     doc = result.document(vehicle_id="AUV-01", trials=dict(seed.trial_ids))
     record = run_record(result, vehicle_id="AUV-01")  # the steps as the flow records them
-    run_id = store.create_run("AUV-01", inputs={"trials": dict(seed.trial_ids)},
+    run_id = store.runs.create("AUV-01", inputs={"trials": dict(seed.trial_ids)},
                               parameters=record_json(record.parameters))
     for step in record.steps:
-        store.record_run_step(run_id, step.step, record_json(step.inputs), record_json(step.outputs), 0.1)
-    store.record_backstep_passes(run_id, record_json(record.passes))
+        store.runs.record_step(run_id, step.step, record_json(step.inputs), record_json(step.outputs), 0.1)
+    store.runs.record_backstep_passes(run_id, record_json(record.passes))
     store.add_version("AUV-01", dict(doc, bias=[b + 1.0 for b in doc["bias"]]), status="published")   # v1
     v2 = store.add_version("AUV-01", doc, status="published", run_id=run_id)                             # v2
     store.add_version("AUV-01", dict(doc, bias=[b - 1.0 for b in doc["bias"]]), status="rejected",
                       reasons=[{"code": "validation_heading_rms", "message": "heading RMS 2.4 deg > 2.0 deg"}])  # v3
-    store.finish_run(run_id, "succeeded", metrics=record_json(record.metrics), gates=record_json(record.gates),
+    store.runs.finish(run_id, "succeeded", metrics=record_json(record.metrics), gates=record_json(record.gates),
                      version=v2["version"])
     store.add_version("AUV-02", dict(doc, vehicle_id="AUV-02"), status="published")
     seed.run_id = run_id
     for name, role, vehicle in (("admin", "admin", None), ("engineer", "engineer", None),
                                 ("vehicle1", "vehicle", "AUV-01"), ("vehicle2", "vehicle", "AUV-02"),
                                 ("vehicle3", "vehicle", "AUV-03"), ("revoked", "engineer", None)):
-        token_id, secret = store.create_token(role, vehicle_id=vehicle, label=f"test {name}")
+        token_id, secret = store.tokens.create(role, vehicle_id=vehicle, label=f"test {name}")
         seed.tokens[name], seed.token_ids[name] = secret, token_id
-    store.revoke_token(seed.token_ids["revoked"])
+    store.tokens.revoke(seed.token_ids["revoked"])
     return seed
 
 

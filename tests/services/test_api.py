@@ -300,7 +300,7 @@ def test_readiness_fails_when_the_store_is_gone(seeded):
     from tests.services.conftest import make_client
 
     with make_client(seeded) as c:
-        c.app.state.store.list_runs = lambda **k: (_ for _ in ()).throw(OSError("gone"))
+        c.app.state.store.runs.list = lambda **k: (_ for _ in ()).throw(OSError("gone"))
         r = c.get("/readyz")
     assert r.status_code == 503 and r.headers["content-type"] == "application/problem+json"
 

@@ -39,8 +39,8 @@ def runs(fresh):
         "heading": [_gate("validation_heading_rms", False, "validation_heading_rms", "eee", 2.5, 2.0)],
         "legacy": [],
     }.items():
-        made[name] = store.create_run("AUV-01", inputs={"trials": dict(fresh.trial_ids)}, parameters={})
-        store.finish_run(made[name], "rejected", metrics={}, gates=gates)
+        made[name] = store.runs.create("AUV-01", inputs={"trials": dict(fresh.trial_ids)}, parameters={})
+        store.runs.finish(made[name], "rejected", metrics={}, gates=gates)
     old = {"name": "validation_heading_rms", "passed": False, "value": 2.5, "threshold": 2.0,
            "reason": "validation heading RMS 2.5 deg exceeds the limit 2 deg"}
     with store._catalog.exclusive() as con:
@@ -75,9 +75,9 @@ def test_run_gates_are_typed_and_old_ones_read_as_legacy(fresh, fresh_client, ru
 def test_drift_checks_and_versions_filter_by_code_and_read_old_text(fresh, fresh_client):
     store = Store.open(fresh.home)
     trial = fresh.trial_ids["validation"]
-    flagged = store.record_drift_check("AUV-01", trial, 2, {"heading_rms_deg": 4.0}, True,
+    flagged = store.drift.record("AUV-01", trial, 2, {"heading_rms_deg": 4.0}, True,
                                        [Reason("drift_heading_rms", "xxx", 4.0, 2.0)])
-    store.record_drift_check("AUV-01", trial, 2, {"heading_rms_deg": 0.2}, False, [])
+    store.drift.record("AUV-01", trial, 2, {"heading_rms_deg": 0.2}, False, [])
     with store._catalog.exclusive() as con:
         old = con.execute("INSERT INTO drift_checks (vehicle_id, trial_id, version, metrics, flagged, reasons, "
                           "checked_at) VALUES ('AUV-01', ?, 2, '{}', true, ?, now()) RETURNING id",
@@ -102,10 +102,10 @@ def test_drift_checks_and_versions_filter_by_code_and_read_old_text(fresh, fresh
 def test_the_store_refuses_reasons_without_a_code(fresh):
     store = Store.open(fresh.home)
     with pytest.raises(StoreError, match="a reason must be a calibration.reasons.Reason"):
-        store.record_drift_check("AUV-01", fresh.trial_ids["validation"], 2, {}, True, ["heading drifted"])
-    run_id = store.create_run("AUV-01", inputs={}, parameters={})
+        store.drift.record("AUV-01", fresh.trial_ids["validation"], 2, {}, True, ["heading drifted"])
+    run_id = store.runs.create("AUV-01", inputs={}, parameters={})
     with pytest.raises(StoreError, match="a gate outcome needs 'name', 'passed', 'code' and 'message'"):
-        store.finish_run(run_id, "rejected", metrics={}, gates=[{"name": "g", "passed": False}])
+        store.runs.finish(run_id, "rejected", metrics={}, gates=[{"name": "g", "passed": False}])
 
 
 def test_openapi_types_every_reason(fresh_client):

@@ -18,35 +18,35 @@ def _corrupt_calibration_trial(seed) -> tuple[Store, str, str]:
     """Overwrite the stored spin-test file; a run that used it fails as the flow records it."""
     store = Store.open(seed.home)
     trial_id = seed.trial_ids["calibration"]
-    path = store.trial_path(trial_id)
+    path = store.trials.path(trial_id)
     path.write_bytes(b"PAR1" + b"\0" * 500)
     try:
-        store.load_trial(trial_id)
+        store.trials.load(trial_id)
     except Exception as e:  # the store's own message, with its absolute path
         message = str(e)
     else:
         pytest.fail("a corrupt trial file loaded")
     assert str(seed.home) in message
-    run_id = store.create_run("AUV-01", inputs={"trials": dict(seed.trial_ids)}, parameters={})
+    run_id = store.runs.create("AUV-01", inputs={"trials": dict(seed.trial_ids)}, parameters={})
     # What pipelines.flows._fail_run records for an error in a step.
-    store.finish_run(run_id, "failed", metrics={"failed_step": "sphere_fit"}, gates=[],
+    store.runs.finish(run_id, "failed", metrics={"failed_step": "sphere_fit"}, gates=[],
                      error=f"sphere_fit: StoreError: {message}")
     return store, run_id, str(path.relative_to(seed.home))
 
 
 def test_a_runs_error_carries_no_absolute_path(fresh, fresh_client):
     store, run_id, relative = _corrupt_calibration_trial(fresh)
-    stored = store.get_run(run_id)["error"]
+    stored = store.runs.get(run_id)["error"]
     assert str(fresh.home) not in stored and relative in stored
     for r in (fresh_client.get(f"/v1/calibrations/{run_id}", headers=fresh.auth("engineer")),
               fresh_client.get("/v1/calibrations?status=failed", headers=fresh.auth("engineer"))):
         assert r.status_code == 200
         assert str(fresh.home) not in r.text and relative in r.text
     # A path outside the store is cut to its file name.
-    other = store.create_run("AUV-01", inputs={}, parameters={})
-    store.finish_run(other, "failed", metrics={}, gates=[],
+    other = store.runs.create("AUV-01", inputs={}, parameters={})
+    store.runs.finish(other, "failed", metrics={}, gates=[],
                      error="FileNotFoundError: [Errno 2] No such file or directory: '/srv/inbox/AUV-01/spin.csv'")
-    assert store.get_run(other)["error"] == "FileNotFoundError: [Errno 2] No such file or directory: 'spin.csv'"
+    assert store.runs.get(other)["error"] == "FileNotFoundError: [Errno 2] No such file or directory: 'spin.csv'"
 
 
 def test_a_damaged_trial_file_is_named_by_the_run_report(fresh, fresh_client, tmp_path):
@@ -141,5 +141,5 @@ def test_a_client_hanging_up_mid_upload_is_one_log_line(server):
     lines = [line for line in new.splitlines() if "closed the connection" in line]
     assert len(lines) == 1 and "POST /v1/vehicles/AUV-01/trials" in lines[0]
     # Nothing was stored and the upload's temporary file is gone.
-    assert Store.open(seed.home).list_trials(vehicle_id="AUV-01")[1] == 3
+    assert Store.open(seed.home).trials.list(vehicle_id="AUV-01")[1] == 3
     assert not list((seed.home / "tmp").glob("upload-*"))

@@ -39,7 +39,7 @@ def cli_store(tmp_path_factory):
         proc = magcal("ingest", path, "--vehicle", "AUV-01", "--kind", kind, "--json", "--home", home, check=0)
         ingested[kind] = json.loads(proc.stdout)["trial"]
     store = Store.open(home)
-    result = calibrate(*(store.load_trial(ingested[k]["trial_id"]) for k in ("calibration", "out_and_back", "validation")))
+    result = calibrate(*(store.trials.load(ingested[k]["trial_id"]) for k in ("calibration", "out_and_back", "validation")))
     trials = {k: v["trial_id"] for k, v in ingested.items()}
     store.add_version("AUV-01", result.document(vehicle_id="AUV-01", trials=trials), status="published")
     return {"home": home, "files": files, "trials": ingested, "sims": sims, "folder": folder}

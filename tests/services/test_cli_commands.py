@@ -161,7 +161,7 @@ def test_the_bin_reads_back_as_the_csv_survey(sample_set, tmp_path):
     md = rec_bin.metadata
     assert md["time_source"] == "gps_week_ms" and md["field_check"]["status"] == "plausible"
     assert md["onboard_offsets_mG"] == pytest.approx(manifest["onboard_offsets_mG"])
-    a, b = store.load_trial(rec_bin.trial_id), store.load_trial(rec_csv.trial_id)
+    a, b = store.trials.load(rec_bin.trial_id), store.trials.load(rec_csv.trial_id)
     np.testing.assert_allclose(a.time_s, b.time_s, atol=2e-6)
     # load_trial hands the numerics nT: the log's int16 mG is 100 nT, so rounding is within 51 nT.
     assert a.units == b.units == "nT"

@@ -58,7 +58,7 @@ def day_one(tmp_path_factory):
     assert proc.returncode == 0, proc.stderr
     trials["mission"] = json.loads(proc.stdout)["trial"]["trial_id"]
     store = Store.open(home)
-    result = calibrate(store.load_trial(trials["calibration"]), store.load_trial(trials["out_and_back"]))
+    result = calibrate(store.trials.load(trials["calibration"]), store.trials.load(trials["out_and_back"]))
     store.add_version("AUV-01", result.document(vehicle_id="AUV-01", trials={k: trials[k] for k in
                                                                              ("calibration", "out_and_back")}),
                       status="published", reasons=[])
@@ -223,7 +223,7 @@ def test_token_create_output_writes_the_secret_alone(tmp_path, day_one):
     assert data == secret + "\n" and secret.startswith("mc_") and "\n" not in secret
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
     assert secret not in proc.stdout and secret not in proc.stderr
-    snapshot = Store.open(day_one["home"]).read_token_snapshot()["tokens"]
+    snapshot = Store.open(day_one["home"]).tokens.read_snapshot()["tokens"]
     assert snapshot[hash_secret(secret)]["vehicle_id"] == "AUV-01"
     # --json says where, not what
     proc = run("token", "create", "--role", "engineer", "--output", tmp_path / "eng", "--json", home=day_one["home"])
@@ -236,7 +236,7 @@ def test_token_create_output_writes_the_secret_alone(tmp_path, day_one):
 
 def test_vehicle_sync_refuses_a_token_file_of_several_lines(tmp_path, day_one):
     from storage.store import Store
-    token_id, secret = Store.open(day_one["home"]).create_token("vehicle", vehicle_id="AUV-01")
+    token_id, secret = Store.open(day_one["home"]).tokens.create("vehicle", vehicle_id="AUV-01")
     pem = tmp_path / "public.pem"
     pem.write_text(json.loads(run("keys", "public", "--json", home=day_one["home"]).stdout)["public_key_pem"])
     bad = tmp_path / "token"

@@ -17,7 +17,7 @@ from storage import Store
 def spin_only(tmp_path, trial_files):
     home = tmp_path / "home"
     store = Store.open(home)
-    record = store.ingest_file(trial_files["files"]["calibration"], vehicle_id="ROV-9", kind="calibration")
+    record = store.trials.ingest_file(trial_files["files"]["calibration"], vehicle_id="ROV-9", kind="calibration")
     return home, record.trial_id
 
 

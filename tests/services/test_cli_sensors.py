@@ -24,7 +24,7 @@ def test_ingest_of_a_two_compass_log_and_of_a_csv_with_sensor(tmp_path, trial_fi
     proc = magcal("ingest", tmp_path / "two.BIN", "--vehicle", "AUV-05", "--kind", "validation", home=home, check=0)
     assert "compass 1 (sensor 131874) of the same log" in proc.stderr + proc.stdout
     store = Store.open(home)
-    trials, total = store.list_trials("AUV-05")
+    trials, total = store.trials.list("AUV-05")
     assert total == 2 and sorted(trial_sensor_id(t) for t in trials) == ["131874", "97539"]
     one = magcal("ingest", trial_files["files"]["calibration"], "--vehicle", "AUV-05", "--kind", "calibration",
                  "--sensor", "rm3100-b", "--json", home=home, check=0)

@@ -118,7 +118,7 @@ def store_with_trials(tmp_path, trial_files):
 
     store = Store.open(tmp_path / "home")
     for kind in ("calibration", "out_and_back", "validation"):
-        store.ingest_file(trial_files["files"][kind], vehicle_id="AUV-01", kind=kind, source_name=f"{kind}.csv")
+        store.trials.ingest_file(trial_files["files"][kind], vehicle_id="AUV-01", kind=kind, source_name=f"{kind}.csv")
     return store.home
 
 
@@ -173,7 +173,7 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
                 os.environ["PREFECT_API_URL"] = saved
         # ... and up's API serves the published version at once.
         from storage import Store
-        _, secret = Store.open(home).create_token("vehicle", vehicle_id="AUV-01")
+        _, secret = Store.open(home).tokens.create("vehicle", vehicle_id="AUV-01")
         request = urllib.request.Request(f"http://127.0.0.1:{api_port}/v1/vehicles/AUV-01/coefficients/latest",
                                          headers={"Authorization": f"Bearer {secret}"})
         with urllib.request.urlopen(request, timeout=10) as r:

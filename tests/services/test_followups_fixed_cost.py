@@ -1,5 +1,5 @@
 """Issue 15 item 12 follow-up: the fixed cost of ``magcal calibrate`` — the heavy imports run
-with the cyclic collector off and what they made is frozen afterwards, and ``Store.load_trial``
+with the cyclic collector off and what they made is frozen afterwards, and ``Store.trials.load``
 reads a trial's catalog record once."""
 
 from __future__ import annotations
@@ -55,10 +55,10 @@ def test_load_trial_opens_the_catalog_once(tmp_path, monkeypatch):
     sim = simulate_fleet_vehicle("AUV-01", seed=2, rate_hz=1.0).calibration
     write_trial_csv(tmp_path / "spin.csv", sim.trial)
     store = Store.open(tmp_path / "home")
-    trial_id = store.ingest_file(tmp_path / "spin.csv", vehicle_id="AUV-01", kind="calibration", units="mG").trial_id
+    trial_id = store.trials.ingest_file(tmp_path / "spin.csv", vehicle_id="AUV-01", kind="calibration", units="mG").trial_id
     opened = []
     connect = Catalog._connect
     monkeypatch.setattr(Catalog, "_connect", lambda self, read_only: opened.append(read_only) or connect(self, read_only))
-    trial = store.load_trial(trial_id)
+    trial = store.trials.load(trial_id)
     assert opened == [True]
     np.testing.assert_allclose(trial.mag, sim.trial.mag * 100.0, atol=0.06)  # mG → nT (the CSV kept 0.001 mG)

@@ -25,7 +25,7 @@ def mixed_units(tmp_path_factory):
         files[kind] = folder / f"{kind}.csv"
         write_trial_csv(files[kind], sim.trial)
     home = folder / "home"
-    spin = Store.open(home).ingest_file(files["calibration"], vehicle_id="AUV-01", kind="calibration",
+    spin = Store.open(home).trials.ingest_file(files["calibration"], vehicle_id="AUV-01", kind="calibration",
                                         units="counts")
     return {"home": home, "files": files, "spin": spin.trial_id}
 
@@ -47,14 +47,14 @@ def test_ingest_process_refuses_mixed_units_before_prefect(mixed_units):
     assert "is in mG" in line and "is stored but not processed" in line
     from storage.store import Store
     store = Store.open(mixed_units["home"])
-    assert store.latest_trial_set("AUV-01")["out_and_back"]  # the trial was stored …
-    assert store.list_runs("AUV-01")[1] == 0  # … and no calibration was started
+    assert store.trials.latest_set("AUV-01")["out_and_back"]  # the trial was stored …
+    assert store.runs.list("AUV-01")[1] == 0  # … and no calibration was started
 
 
 def test_calibrate_refuses_mixed_units_before_prefect(mixed_units):
     from storage.store import Store
     store = Store.open(mixed_units["home"])
-    store.ingest_file(mixed_units["files"]["out_and_back"], vehicle_id="AUV-01", kind="out_and_back", units="mG")
+    store.trials.ingest_file(mixed_units["files"]["out_and_back"], vehicle_id="AUV-01", kind="out_and_back", units="mG")
     proc = _main_in_fresh_interpreter(["calibrate", "--vehicle", "AUV-01", "--home", str(mixed_units["home"])])
     line = _one_line(proc)
     assert f"{mixed_units['spin']} is in counts" in line and "is in mG" in line

@@ -185,7 +185,7 @@ def test_sigterm_in_the_middle_of_an_ingest_leaves_the_file_for_the_next_start(t
         assert target.exists() and not (target.parent / "processed").exists()
         assert not (target.parent / "failed").exists()
         from storage.store import Store
-        assert Store.open(home).list_trials("AUV-33")[1] == 0
+        assert Store.open(home).trials.list("AUV-33")[1] == 0
     finally:
         if proc.poll() is None:
             proc.kill()

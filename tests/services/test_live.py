@@ -124,7 +124,7 @@ def test_revocation_takes_effect_at_the_next_request(server):
     other = http.post("/v1/tokens", json={"role": "engineer"}, headers=admin).json()
     auth = {"Authorization": f"Bearer {other['secret']}"}
     assert http.get("/v1/fleet", headers=auth).status_code == 200
-    Store.open(seed.home).revoke_token(other["token_id"])
+    Store.open(seed.home).tokens.revoke(other["token_id"])
     assert http.get("/v1/fleet", headers=auth).status_code == 401
 
 
@@ -162,7 +162,7 @@ def _eng(seed):
 
 
 def _n_trials(seed):
-    return Store.open(seed.home).list_trials(limit=1)[1]
+    return Store.open(seed.home).trials.list(limit=1)[1]
 
 
 def test_upload_csv_raw_body_then_duplicate(server, tmp_path):
@@ -260,7 +260,7 @@ def test_too_large_upload_is_413_and_nothing_stored(tmp_path, template):
                           files={"file": ("big.csv", data, "text/csv")}, headers=_eng(seed))
             assert r.status_code == 413
             assert http.get("/healthz").status_code == 200
-        assert Store.open(seed.home).list_trials(vehicle_id="AUV-13")[1] == 0
+        assert Store.open(seed.home).trials.list(vehicle_id="AUV-13")[1] == 0
     finally:
         srv.stop()
     log = (seed.home / "server.log").read_text()

@@ -27,7 +27,7 @@ def add_worse_candidate(home) -> dict:
     document = {k: v for k, v in champion.items() if k not in ("version", "status", "created_at", "vehicle_id")}
     document["bias"] = [champion["bias"][0] + 400.0, *champion["bias"][1:]]
     outcome, comparison = champion_challenger(store, "AUV-01", document, CoefficientSet.from_document(document),
-                                              dict(document["trials"]), store.load_trial, tolerance_deg=0.05,
+                                              dict(document["trials"]), store.trials.load, tolerance_deg=0.05,
                                               tolerance_nT=20.0)
     assert outcome == "candidate", comparison["summary"]
     document["quality"] = dict(document.get("quality") or {}, champion_comparison=comparison)
@@ -161,10 +161,10 @@ def test_a_version_for_another_magnetometer_never_replaces_the_published_one_aut
     same = {k: v for k, v in champion.items() if k not in ("version", "status", "created_at")}
     coefficients = CoefficientSet.from_document(same)
     outcome, comparison = champion_challenger(store, "AUV-01", same, coefficients, dict(same["trials"]),
-                                              store.load_trial, tolerance_deg=0.05, tolerance_nT=20.0)
+                                              store.trials.load, tolerance_deg=0.05, tolerance_nT=20.0)
     assert outcome == "published"  # the same coefficients are not worse than themselves
     other = dict(same, sensor_id="rm3100-b")
     outcome, comparison = champion_challenger(store, "AUV-01", other, coefficients, dict(same["trials"]),
-                                              store.load_trial, tolerance_deg=0.05, tolerance_nT=20.0)
+                                              store.trials.load, tolerance_deg=0.05, tolerance_nT=20.0)
     assert outcome == "candidate" and "made for magnetometer rm3100-b" in comparison["summary"]
     assert (comparison["champion_sensor"], comparison["challenger_sensor"]) == ("default", "rm3100-b")

@@ -69,17 +69,17 @@ def test_a_version_1_run_in_the_store_is_served_upgraded(fresh, fresh_client):
     """A run written before the record was typed (no schema_version), read from a real catalog."""
     v1 = json.loads(FIXTURE.read_text())
     store = Store.open(fresh.home)
-    run_id = store.create_run("AUV-01", inputs=v1["inputs"], parameters=v1["parameters"])
+    run_id = store.runs.create("AUV-01", inputs=v1["inputs"], parameters=v1["parameters"])
     for step in v1["steps"]:
-        store.record_run_step(run_id, step["step"], step["inputs"], step["outputs"], step["duration_s"])
-    store.record_backstep_passes(run_id, v1["passes"])
-    store.finish_run(run_id, "succeeded", metrics=v1["metrics"], gates=[], version=None)
+        store.runs.record_step(run_id, step["step"], step["inputs"], step["outputs"], step["duration_s"])
+    store.runs.record_backstep_passes(run_id, v1["passes"])
+    store.runs.finish(run_id, "succeeded", metrics=v1["metrics"], gates=[], version=None)
     with duckdb.connect(str(Path(fresh.home) / "catalog.duckdb")) as con:  # as the old code wrote it (no codes)
         con.execute("UPDATE calibration_runs SET inputs = ? WHERE run_id = ?", [json.dumps(v1["inputs"]), run_id])
         for i, gate in enumerate(v1["gates"], start=1):  # gates with threshold/reason, no code
             con.execute("INSERT INTO gate_results VALUES (?, ?, ?, ?, ?)",
                         [run_id, i, gate["name"], gate["passed"], json.dumps(gate)])
-    assert "schema_version" not in store.get_run(run_id)
+    assert "schema_version" not in store.runs.get(run_id)
     r = fresh_client.get(f"/v1/calibrations/{run_id}", headers=fresh.auth("engineer"))
     assert r.status_code == 200, r.text
     run = r.json()

@@ -35,14 +35,14 @@ def test_units_are_read_as_the_store_spells_them(fresh_client, fresh):
 
 def test_calibration_of_mixed_units_is_refused_before_any_run(fresh_client, fresh):
     store = Store.open(fresh.home)
-    run = store.ingest_file(fresh.files["parquet"], vehicle_id="AUV-01", kind="out_and_back", units="mG")
-    runs_before = store.list_runs()[1]
+    run = store.trials.ingest_file(fresh.files["parquet"], vehicle_id="AUV-01", kind="out_and_back", units="mG")
+    runs_before = store.runs.list()[1]
     trials = {"calibration": fresh.trial_ids["calibration"], "out_and_back": run.trial_id}
     r = fresh_client.post("/v1/vehicles/AUV-01/calibrations", json={"trials": trials}, headers=fresh.auth("engineer"))
     assert r.status_code == 409, r.text
     detail = r.json()["detail"]
     assert f"{fresh.trial_ids['calibration']} is in counts" in detail and f"{run.trial_id} is in mG" in detail
-    assert store.list_runs()[1] == runs_before
+    assert store.runs.list()[1] == runs_before
 
 
 def test_the_units_parameter_is_documented(client):

@@ -21,7 +21,7 @@ def test_unknown_units_are_refused_in_one_line(tmp_path):
                                  "--units", "furlongs", "--home", home))
     assert "units 'furlongs' are not one of counts, nT, uT, mG, G" in line
     from storage import Store
-    assert Store.open(home).list_trials()[1] == 0
+    assert Store.open(home).trials.list()[1] == 0
 
 
 def test_micro_tesla_is_stored_as_uT(tmp_path):

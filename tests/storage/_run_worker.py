@@ -20,10 +20,10 @@ def main(argv: list[str]) -> None:
     home, action, arg = argv
     store = Store.open(home)
     if action == "create":
-        run_id = store.create_run(arg, inputs={"trials": {}}, parameters={})
+        run_id = store.runs.create(arg, inputs={"trials": {}}, parameters={})
     elif action == "claim":
         run_id = arg
-        store.claim_run(run_id)
+        store.runs.claim(run_id)
     elif action == "upload":  # named exactly as the API server names an upload being received
         from services.api.trials import _upload_path
         _upload_path(Path(home)).write_bytes(b"time,mag_x\n")

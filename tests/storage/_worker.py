@@ -21,7 +21,7 @@ def load(home: str, worker: int, n_ingest: int, n_publish: int, shared_csv: str,
     out = {"trials": [], "versions": [], "shared_created": None}
     for i in range(n_ingest):
         path = write_csv(Path(home).parent / f"w{worker}-{i}.csv", trial_columns(300, seed=1000 * worker + i))
-        out["trials"].append(store.ingest_file(path, vehicle_id=f"V-{worker}", kind="calibration").trial_id)
+        out["trials"].append(store.trials.ingest_file(path, vehicle_id=f"V-{worker}", kind="calibration").trial_id)
         doc = store.add_version("FLEET-1", document(bias=(worker, i, 0)), status="published",
                                 input_key=f"w{worker}-{i}")
         out["versions"].append(doc["version"])
@@ -29,7 +29,7 @@ def load(home: str, worker: int, n_ingest: int, n_publish: int, shared_csv: str,
         store.sql("SELECT count(*) FROM samples")
     for i in range(n_publish):
         store.add_version(f"V-{worker}", document(), status="published" if i % 2 == 0 else "rejected")
-    out["shared_created"] = store.ingest_file(shared_csv, vehicle_id="SHARED", kind="mission").created
+    out["shared_created"] = store.trials.ingest_file(shared_csv, vehicle_id="SHARED", kind="mission").created
     return out
 
 
@@ -40,7 +40,7 @@ def main(argv: list[str]) -> None:
         result = load(home, int(worker), int(n_ingest), int(n_publish), shared_csv, go)
     elif action == "ingest":
         path, vehicle_id = rest
-        result = Store.open(home).ingest_file(path, vehicle_id=vehicle_id, kind="calibration").to_dict()
+        result = Store.open(home).trials.ingest_file(path, vehicle_id=vehicle_id, kind="calibration").to_dict()
     elif action == "publish":
         (vehicle_id,) = rest
         result = Store.open(home).add_version(vehicle_id, document(bias=(9, 9, 9)), status="published")

@@ -49,7 +49,7 @@ def write_lines(path: Path, lines: list[str]) -> Path:
 
 def assert_nothing_stored(store: Store) -> None:
     """No trial in the catalog, no trial folder, no staging leftovers."""
-    assert store.list_trials()[1] == 0
+    assert store.trials.list()[1] == 0
     assert list((store.home / "trials").rglob("*.parquet")) == []
     assert list((store.home / "tmp").iterdir()) == []
 

@@ -41,7 +41,7 @@ def test_processes_ingest_and_publish_at_once(tmp_path, subprocess_env):
     for w in range(n_workers):
         own = [v["version"] for v in store.list_versions(f"V-{w}")]
         assert own == list(range(1, n_publish + 1))
-    trials, total = store.list_trials(limit=1000)
+    trials, total = store.trials.list(limit=1000)
     assert total == n_workers * n_ingest + 1
     assert {t for r in results for t in r["trials"]} <= {t.trial_id for t in trials}
     assert sum(r["shared_created"] for r in results) == 1  # the same file from 4 processes: one trial

@@ -51,14 +51,14 @@ def test_kill_during_ingest(tmp_path, subprocess_env, hook):
     run_and_kill(home, hook, ["ingest", str(path), "AUV-01"], subprocess_env)
     if hook == "ingest_before_commit":  # the folder was renamed in, the row never committed
         assert list((home / "trials").rglob("*.parquet"))
-    assert store.list_trials()[1] == 0  # never visible, even before any clean-up
+    assert store.trials.list()[1] == 0  # never visible, even before any clean-up
     assert store.sql("SELECT count(*) AS n FROM samples").column("n")[0].as_py() == 0
     # The next process opens the store, tidies up and works normally.
     record = run(home, ["ingest", str(path), "AUV-01"], subprocess_env)
     assert record["created"] is True
     assert list((home / "tmp").iterdir()) == []
     assert len(list((home / "trials").rglob("*.parquet"))) == 1
-    assert Store.open(home).load_trial(record["trial_id"]).n_samples == 2000
+    assert Store.open(home).trials.load(record["trial_id"]).n_samples == 2000
 
 
 def test_kill_inside_publish_transaction(tmp_path, subprocess_env):

@@ -17,13 +17,13 @@ from storage.errors import InvalidUnitsError, StoreError
 
 def test_csv_round_trip(store, tmp_path):
     cols = trial_columns(300)
-    rec = store.ingest_file(write_csv(tmp_path / "spin.csv", cols), vehicle_id="AUV-01", kind="calibration",
+    rec = store.trials.ingest_file(write_csv(tmp_path / "spin.csv", cols), vehicle_id="AUV-01", kind="calibration",
                             units="mG")
     assert rec.created and rec.n_rows == 300 and rec.units == "mG" and rec.kind == "calibration"
     assert rec.trial_id.startswith("t_") and rec.trial_id[2:] == rec.content_sha256[:16]
     assert rec.start_time == "2021-06-01T10:00:00.000Z" and rec.end_time == "2021-06-01T10:00:29.900Z"
     assert rec.site_lat_deg == pytest.approx(np.mean(cols["lat_deg"]))
-    trial = store.load_trial(rec.trial_id)
+    trial = store.trials.load(rec.trial_id)
     # Stored as logged (mG), handed to the numerics in nT (1 mG = 100 nT).
     assert trial.n_samples == 300 and trial.units == "nT" and trial.trial_id == rec.trial_id
     np.testing.assert_allclose(trial.time_s, cols["time"], rtol=0, atol=1e-6)
@@ -36,21 +36,21 @@ def test_csv_round_trip(store, tmp_path):
 def test_empty_fields_and_nan_are_both_missing(store, tmp_path):
     header = "time,mag_x,mag_y,mag_z,roll_deg,pitch_deg,lat_deg,lon_deg,gps_valid"
     lines = [header, "1622541600,1,2,3,0,0,36.5,49.7,true", "1622541601,NaN,2,3,0,0,,,", "1622541602,,2,3,0,0,nan,49.7,0"]
-    rec = store.ingest_file(write_lines(tmp_path / "gaps.csv", lines), vehicle_id="AUV-01", kind="mission")
-    table = store.trial_table(rec.trial_id)
+    rec = store.trials.ingest_file(write_lines(tmp_path / "gaps.csv", lines), vehicle_id="AUV-01", kind="mission")
+    table = store.trials.table(rec.trial_id)
     assert table.schema.equals(TRIAL_SCHEMA)
     assert table.column("mag_x").to_pylist() == [1.0, None, None]
     assert table.column("lat_deg").null_count == 2
     assert table.column("gps_valid").to_pylist() == [True, None, False]
-    assert store.load_trial(rec.trial_id).gps_valid.tolist() == [True, False, False]
+    assert store.trials.load(rec.trial_id).gps_valid.tolist() == [True, False, False]
 
 
 def test_iso_times(store, tmp_path):
     header = "time,mag_x,mag_y,mag_z,roll_deg,pitch_deg,lat_deg,lon_deg"
     lines = [header] + [f"2021-06-01T10:00:0{i}.250Z,1,2,3,0,0,36.5,49.7" for i in range(5)]
-    rec = store.ingest_file(write_lines(tmp_path / "iso.csv", lines), vehicle_id="AUV-01", kind="validation")
+    rec = store.trials.ingest_file(write_lines(tmp_path / "iso.csv", lines), vehicle_id="AUV-01", kind="validation")
     assert rec.start_time == "2021-06-01T10:00:00.250Z"
-    assert store.load_trial(rec.trial_id).time_s[0] == pytest.approx(1622541600.25)
+    assert store.trials.load(rec.trial_id).time_s[0] == pytest.approx(1622541600.25)
 
 
 def test_parquet_with_nan_and_other_types(store, tmp_path):
@@ -60,8 +60,8 @@ def test_parquet_with_nan_and_other_types(store, tmp_path):
     table = table.set_column(1, "mag_x", table.column("mag_x").cast(pa.float32()))
     path = tmp_path / "log.parquet"
     pq.write_table(table, path, compression="snappy")
-    rec = store.ingest_file(path, vehicle_id="AUV-02", kind="out_and_back")
-    stored = store.trial_table(rec.trial_id)
+    rec = store.trials.ingest_file(path, vehicle_id="AUV-02", kind="out_and_back")
+    stored = store.trials.table(rec.trial_id)
     assert stored.column("mag_x").null_count == 1 and stored.num_rows == 100
 
 
@@ -71,35 +71,35 @@ def test_canonical_parquet_keeps_its_data_and_its_hash(store, tmp_path):
     table = pa.Table.from_batches([batch]).cast(TRIAL_SCHEMA)
     path = tmp_path / "canonical.parquet"
     pq.write_table(table, path, compression="zstd")
-    rec = store.ingest_file(path, vehicle_id="AUV-02", kind="calibration")
-    assert store.trial_table(rec.trial_id).equals(table)
+    rec = store.trials.ingest_file(path, vehicle_id="AUV-02", kind="calibration")
+    assert store.trials.table(rec.trial_id).equals(table)
     assert rec.content_sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
-    assert ingest_module.read_trial_file_facts(store.trial_path(rec.trial_id))["content_sha256"] == rec.content_sha256
+    assert ingest_module.read_trial_file_facts(store.trials.path(rec.trial_id))["content_sha256"] == rec.content_sha256
 
 
 def test_same_file_twice_is_one_trial(store, tmp_path):
     path = write_csv(tmp_path / "a.csv", trial_columns(50))
-    first = store.ingest_file(path, vehicle_id="AUV-01", kind="calibration")
+    first = store.trials.ingest_file(path, vehicle_id="AUV-01", kind="calibration")
     copy = tmp_path / "renamed.csv"
     copy.write_bytes(path.read_bytes())
-    again = store.ingest_file(copy, vehicle_id="AUV-01", kind="calibration")
+    again = store.trials.ingest_file(copy, vehicle_id="AUV-01", kind="calibration")
     assert first.created and not again.created and again.trial_id == first.trial_id
-    assert store.list_trials()[1] == 1
+    assert store.trials.list()[1] == 1
     assert len(list((store.home / "trials").rglob("*.parquet"))) == 1
     assert list((store.home / "tmp").iterdir()) == []
 
 
 def test_same_file_for_another_vehicle_is_refused(store, tmp_path):
     path = write_csv(tmp_path / "a.csv", trial_columns(50))
-    store.ingest_file(path, vehicle_id="AUV-01", kind="calibration")
+    store.trials.ingest_file(path, vehicle_id="AUV-01", kind="calibration")
     with pytest.raises(ConflictError, match="already stored as trial t_.* of vehicle AUV-01"):
-        store.ingest_file(path, vehicle_id="AUV-02", kind="calibration")
+        store.trials.ingest_file(path, vehicle_id="AUV-02", kind="calibration")
     with pytest.raises(ConflictError, match="of kind 'calibration', not 'mission'"):
-        store.ingest_file(path, vehicle_id="AUV-01", kind="mission")
+        store.trials.ingest_file(path, vehicle_id="AUV-01", kind="mission")
 
 
 def test_layout_is_partitioned_by_vehicle_and_trial(store, tmp_path):
-    rec = store.ingest_file(write_csv(tmp_path / "a.csv", trial_columns(50)), vehicle_id="AUV-01",
+    rec = store.trials.ingest_file(write_csv(tmp_path / "a.csv", trial_columns(50)), vehicle_id="AUV-01",
                             kind="calibration")
     path = store.home / "trials" / "vehicle=AUV-01" / f"trial={rec.trial_id}" / "part-0.parquet"
     assert path.is_file() and rec.data_path == f"trials/vehicle=AUV-01/trial={rec.trial_id}"
@@ -112,37 +112,37 @@ def test_layout_is_partitioned_by_vehicle_and_trial(store, tmp_path):
 def test_multi_chunk_csv_matches_single_chunk(tmp_path, monkeypatch):
     cols = trial_columns(2000)
     path = write_csv(tmp_path / "long.csv", cols)
-    one = Store.open(tmp_path / "one").ingest_file(path, vehicle_id="V1", kind="mission")
+    one = Store.open(tmp_path / "one").trials.ingest_file(path, vehicle_id="V1", kind="mission")
     monkeypatch.setattr(ingest_module, "CSV_CHUNK_BYTES", 4096)
     many_store = Store.open(tmp_path / "many")
-    many = many_store.ingest_file(path, vehicle_id="V1", kind="mission")
+    many = many_store.trials.ingest_file(path, vehicle_id="V1", kind="mission")
     assert one.content_sha256 == many.content_sha256 and many.n_rows == 2000
-    assert len(pq.ParquetFile(many_store.trial_path(many.trial_id)).metadata.to_dict()["row_groups"]) > 1
-    assert Store.open(tmp_path / "one").trial_table(one.trial_id).equals(many_store.trial_table(many.trial_id))
+    assert len(pq.ParquetFile(many_store.trials.path(many.trial_id)).metadata.to_dict()["row_groups"]) > 1
+    assert Store.open(tmp_path / "one").trials.table(one.trial_id).equals(many_store.trials.table(many.trial_id))
 
 
 def test_ingest_table_with_metadata_and_hash(store):
     cols = trial_columns(40)
     table = pa.table(cols)
-    rec = store.ingest_table(table, vehicle_id="AUV-03", kind="mission", source_name="../../flight 7.BIN",
+    rec = store.trials.ingest_table(table, vehicle_id="AUV-03", kind="mission", source_name="../../flight 7.BIN",
                              content_hash="ab" * 32, metadata={"compass_offsets": [1, 2, 3], "gain": np.float64(1.5)})
     assert rec.trial_id == "t_" + "ab" * 8 and rec.source_name == "flight 7.BIN"
     assert rec.metadata == {"compass_offsets": [1, 2, 3], "gain": 1.5}
-    assert store.load_trial(rec.trial_id).extra == rec.metadata
-    again = store.ingest_table(table, vehicle_id="AUV-03", kind="mission", content_hash="ab" * 32)
+    assert store.trials.load(rec.trial_id).extra == rec.metadata
+    again = store.trials.ingest_table(table, vehicle_id="AUV-03", kind="mission", content_hash="ab" * 32)
     assert not again.created
-    no_hash = store.ingest_table(table.slice(0, 30), vehicle_id="AUV-03", kind="mission")
+    no_hash = store.trials.ingest_table(table.slice(0, 30), vehicle_id="AUV-03", kind="mission")
     assert no_hash.created and no_hash.n_rows == 30
 
 
 def test_units_default_and_refusal(store, tmp_path):
     path = write_csv(tmp_path / "a.csv", trial_columns(20))
-    assert store.ingest_file(path, vehicle_id="AUV-01", kind="calibration").units == "counts"
+    assert store.trials.ingest_file(path, vehicle_id="AUV-01", kind="calibration").units == "counts"
     with pytest.raises(InvalidUnitsError, match="units .. are not one of"):
-        store.ingest_file(path, vehicle_id="AUV-01", kind="calibration", units="")
+        store.trials.ingest_file(path, vehicle_id="AUV-01", kind="calibration", units="")
     with pytest.raises(StoreError, match="trial kind must be one of"):
-        store.ingest_file(path, vehicle_id="AUV-01", kind="spin")
-    assert store.list_trials()[1] == 1  # only the first, accepted ingest was stored
+        store.trials.ingest_file(path, vehicle_id="AUV-01", kind="spin")
+    assert store.trials.list()[1] == 1  # only the first, accepted ingest was stored
 
 
 from hypothesis import HealthCheck, given, settings
@@ -165,7 +165,7 @@ def test_csv_round_trip_property(tmp_path_factory, n, data):
     for name, limit in (("roll_deg", 90.0), ("pitch_deg", 90.0), ("lat_deg", 90.0), ("lon_deg", 180.0)):
         cols[name] = data.draw(arrays(np.float64, n, elements=st.floats(-limit, limit)))
     path = write_csv(tmp_path_factory.mktemp("in") / "p.csv", cols)
-    trial = store.load_trial(store.ingest_file(path, vehicle_id="P", kind="mission").trial_id)
+    trial = store.trials.load(store.trials.ingest_file(path, vehicle_id="P", kind="mission").trial_id)
     np.testing.assert_array_equal(trial.mag[:, 0], cols["mag_x"])  # NaN stays missing (NaN)
     np.testing.assert_array_equal(trial.depth_m, cols["depth_m"])
     np.testing.assert_allclose(trial.time_s, cols["time"], rtol=0, atol=1e-6)

@@ -19,7 +19,7 @@ def rows(n=5, t0=1_622_541_600.0):
 
 def refuse(store, path, **kw) -> IngestError:
     with pytest.raises(IngestError) as info:
-        store.ingest_file(path, vehicle_id="AUV-01", kind="calibration", **kw)
+        store.trials.ingest_file(path, vehicle_id="AUV-01", kind="calibration", **kw)
     assert_nothing_stored(store)
     assert str(path.name) in str(info.value)
     return info.value
@@ -189,12 +189,12 @@ def test_refusal_of_a_table(store):
     cols = trial_columns(20)
     cols["time"] = cols["time"][::-1].copy()
     with pytest.raises(IngestError) as info:
-        store.ingest_table(pa.table(cols), vehicle_id="AUV-01", kind="mission", source_name="flight.BIN")
+        store.trials.ingest_table(pa.table(cols), vehicle_id="AUV-01", kind="mission", source_name="flight.BIN")
     assert "flight.BIN" in str(info.value) and info.value.row == 2
     assert_nothing_stored(store)
 
 
 def test_missing_file(store, tmp_path):
     with pytest.raises(IngestError, match="does not exist"):
-        store.ingest_file(tmp_path / "nope.csv", vehicle_id="AUV-01", kind="calibration")
+        store.trials.ingest_file(tmp_path / "nope.csv", vehicle_id="AUV-01", kind="calibration")
     assert_nothing_stored(store)

@@ -207,9 +207,9 @@ def test_bin_ingests_to_the_contract_columns_units_and_rows(store, tmp_path, spi
     rec = ingest_path(store, path, vehicle_id="ROV-01", kind="calibration")
     rows = mag_rows(spin)
     assert rec.created and rec.units == "mG" and rec.n_rows == rows.size
-    table = store.trial_table(rec.trial_id)
+    table = store.trials.table(rec.trial_id)
     assert table.schema.equals(TRIAL_SCHEMA)
-    trial = store.load_trial(rec.trial_id)
+    trial = store.trials.load(rec.trial_id)
     # Sensor output recovered: logged - offsets, within the int16 rounding of the log (stored in
     # mG, handed to the numerics in nT: 1 mG = 100 nT).
     assert trial.units == "nT"
@@ -236,7 +236,7 @@ def test_bin_ingests_to_the_contract_columns_units_and_rows(store, tmp_path, spi
 
 def test_bin_fitted_bias_matches_the_truth_and_the_onboard_offsets(store, tmp_path, spin):
     rec = ingest_path(store, write_bin(tmp_path / "spin.bin", spin), vehicle_id="ROV-01", kind="calibration")
-    trial = store.load_trial(rec.trial_id)
+    trial = store.trials.load(rec.trial_id)
     fit = sphere_fit(trial.mag, reference_for_trial(trial).total_nT)  # in nT: 100 per mG
     np.testing.assert_allclose(np.asarray(fit.bias) / 100, TRUTH.bias, atol=2.0)
     np.testing.assert_allclose(np.asarray(fit.bias) / 100, rec.metadata["onboard_bias_equivalent_mG"], atol=10.0)
@@ -276,7 +276,7 @@ def test_no_gps_is_reported_not_guessed(store, tmp_path, spin):
     path = write_bin(tmp_path / "nogps.BIN", spin, gps=False, two_compasses=False)
     start = spin.trial.time_s[mag_rows(spin)[0]]
     rec = ingest_path(store, path, vehicle_id="ROV-01", kind="out_and_back", start_time=start)
-    trial = store.load_trial(rec.trial_id)
+    trial = store.trials.load(rec.trial_id)
     assert not trial.gps_valid.any() and np.isnan(trial.lat_deg).all()
     assert "gps" in rec.metadata["missing"] and rec.metadata["time_source"] == "caller_start_time"
     assert {w["code"] for w in rec.metadata["warnings"]} >= {"no_gps"}
@@ -310,7 +310,7 @@ def test_narrow_yaw_log_is_refused_by_the_sphere_fit(store, tmp_path):
                       vehicle_id="ROV-01", kind="calibration")
     assert "yaw_range_narrow" in {w["code"] for w in rec.metadata["warnings"]}
     assert rec.metadata["yaw_span_deg"] < 90
-    trial = store.load_trial(rec.trial_id)
+    trial = store.trials.load(rec.trial_id)
     with pytest.raises(InsufficientExcitationError):
         sphere_fit(trial.mag, reference_for_trial(trial).total_nT)
 
@@ -385,7 +385,7 @@ def test_tlog_ingests_to_the_contract_columns_units_and_rows(store, tmp_path, sp
     rec = ingest_path(store, path, vehicle_id="ROV-01", kind="calibration")
     rows = mag_rows(spin)
     assert rec.created and rec.units == "mG" and rec.n_rows == rows.size
-    trial = store.load_trial(rec.trial_id)
+    trial = store.trials.load(rec.trial_id)
     np.testing.assert_allclose(trial.mag / 100, spin.trial.mag[rows], atol=0.51)  # mG stored, nT loaded
     np.testing.assert_allclose(trial.time_s, spin.trial.time_s[rows], atol=2e-3)  # SYSTEM_TIME is in ms
     assert np.nanmax(np.abs(trial.roll_deg - spin.trial.roll_deg[rows])) < 0.5

@@ -25,8 +25,8 @@ def test_old_store_upgrades_in_place(tmp_path):
         assert [r[0] for r in con.execute("SELECT version FROM schema_version ORDER BY version").fetchall()] == [n for n, _, _ in migrations()]
     assert store.latest_published("AUV-01")["version"] == 1
     assert store.read_published_document("AUV-01")["version"] == 1  # materialised on open
-    token_id, _ = store.create_token("admin")
-    assert store.list_tokens()[0]["token_id"] == token_id
+    token_id, _ = store.tokens.create("admin")
+    assert store.tokens.list()[0]["token_id"] == token_id
     Store.open(home)  # opening again applies nothing and changes nothing
     with catalog.shared() as con:
         assert con.execute("SELECT count(*) FROM schema_version").fetchone()[0] == len(migrations())

@@ -29,7 +29,7 @@ def test_good_vehicle_ids(vehicle_id):
 def test_store_api_refuses_bad_ids_before_touching_files(store, tmp_path, vehicle_id):
     path = write_csv(tmp_path / "a.csv", trial_columns(10))
     with pytest.raises(InvalidIdentifierError):
-        store.ingest_file(path, vehicle_id=vehicle_id, kind="calibration")
+        store.trials.ingest_file(path, vehicle_id=vehicle_id, kind="calibration")
     with pytest.raises(InvalidIdentifierError):
         store.published_document_path(vehicle_id)
     with pytest.raises(InvalidIdentifierError):
@@ -48,7 +48,7 @@ def test_source_names_are_reduced_to_safe_labels(name, expected):
 
 def test_trial_ids_are_checked(store):
     with pytest.raises(InvalidIdentifierError):
-        store.get_trial("../t_0000")
+        store.trials.get("../t_0000")
 
 
 def test_resolve_home(monkeypatch, tmp_path):

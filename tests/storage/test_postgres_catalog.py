@@ -26,9 +26,9 @@ def _catalog_url() -> str:
 
 
 def test_with_a_catalog_url_no_duckdb_file_is_created(store, tmp_path, monkeypatch):
-    store.ingest_file(write_csv(tmp_path / "a.csv", trial_columns(200, seed=3)), vehicle_id="V-1", kind="calibration")
+    store.trials.ingest_file(write_csv(tmp_path / "a.csv", trial_columns(200, seed=3)), vehicle_id="V-1", kind="calibration")
     store.add_version("V-1", document(), status="published")
-    store.create_token("engineer")
+    store.tokens.create("engineer")
     assert store.sql("SELECT count(*) AS n FROM samples").column("n")[0].as_py() == 200
     assert store.catalog_dialect == "postgres" and store.catalog_path is None
     assert sorted(p.name for p in store.home.iterdir()) == ["auth", "published", "tmp", "trials", "versions"]
@@ -101,7 +101,7 @@ def test_an_unreachable_catalog_is_one_line_from_the_cli(tmp_path, subprocess_en
 
 
 def test_a_home_with_data_and_an_empty_postgresql_catalog_is_refused(store, tmp_path, monkeypatch):
-    store.ingest_file(write_csv(tmp_path / "a.csv", trial_columns(100, seed=4)), vehicle_id="V-3", kind="mission")
+    store.trials.ingest_file(write_csv(tmp_path / "a.csv", trial_columns(100, seed=4)), vehicle_id="V-3", kind="mission")
     from catalog_backends import new_schema_url
 
     url = _catalog_url()
@@ -109,7 +109,7 @@ def test_a_home_with_data_and_an_empty_postgresql_catalog_is_refused(store, tmp_
     with pytest.raises(CatalogMissingError, match="holds no magcal catalog") as e:
         Store.open(store.home, catalog_url=new_schema_url(server))
     assert "\n" not in str(e.value)
-    assert Store.open(store.home).list_trials()[1] == 1  # the right URL still opens it
+    assert Store.open(store.home).trials.list()[1] == 1  # the right URL still opens it
 
 
 def test_first_opens_at_once_migrate_the_catalog_once(tmp_path, subprocess_env):

@@ -43,8 +43,8 @@ def test_a_rollback_through_one_replica_is_served_by_the_other(tmp_path, catalog
     store = Store.open(home_a)
     store.add_version("AUV-7", document(bias=(1, 0, 0)), status="published")
     store.add_version("AUV-7", document(bias=(2, 0, 0)), status="published")
-    _, engineer = store.create_token("engineer", label="replica test")
-    vehicle_id, vehicle = store.create_token("vehicle", "AUV-7")
+    _, engineer = store.tokens.create("engineer", label="replica test")
+    vehicle_id, vehicle = store.tokens.create("vehicle", "AUV-7")
     key = tmp_path / "signing.pem"
     env = dict(os.environ, MAGCAL_SIGNING_KEY_FILE=str(key), MAGCAL_CATALOG_POLL_S="1")
     env.pop("MAGCAL_TEST_HOOK", None)
@@ -71,7 +71,7 @@ def test_a_rollback_through_one_replica_is_served_by_the_other(tmp_path, catalog
             Store.open(tmp_path / "host-c").add_version("AUV-7", document(bias=(3, 0, 0)), status="published")
             publish_s = _until(lambda: _served_version(client, b, vehicle) == 3)
             assert _served_version(client, a, vehicle) == 3 or _until(lambda: _served_version(client, a, vehicle) == 3)
-            store.revoke_token(vehicle_id)
+            store.tokens.revoke(vehicle_id)
             revoke_s = _until(lambda: _served_version(client, b, vehicle) == 401)
         print(f"\nserved by the other replica after: rollback {rollback_s * 1000:.0f} ms, "
               f"publish {publish_s * 1000:.0f} ms, token revocation {revoke_s * 1000:.0f} ms")

@@ -18,21 +18,21 @@ def filled(store, tmp_path):
     ids = {}
     for i, kind in enumerate(["calibration", "out_and_back", "validation", "calibration"]):
         path = write_csv(tmp_path / f"{kind}{i}.csv", trial_columns(100, seed=i, t0=1_622_541_600.0 + 3600 * i))
-        ids[(kind, i)] = store.ingest_file(path, vehicle_id="AUV-01", kind=kind).trial_id
-    store.ingest_file(write_csv(tmp_path / "b.csv", trial_columns(50, seed=9)), vehicle_id="AUV-02",
+        ids[(kind, i)] = store.trials.ingest_file(path, vehicle_id="AUV-01", kind=kind).trial_id
+    store.trials.ingest_file(write_csv(tmp_path / "b.csv", trial_columns(50, seed=9)), vehicle_id="AUV-02",
                       kind="calibration")
     store.add_version("AUV-01", document(quality={"validation": {"heading_rms_deg": 0.8}}), status="published")
     store.add_version("AUV-01", document(), status="rejected", reasons=[{"code": "sphere_residual", "message": "gate"}])
-    store.record_drift_check("AUV-01", ids[("validation", 2)], 1, {"heading_rms_deg": 4.2}, True, [{"code": "drift_total_rms", "message": "field step"}])
+    store.drift.record("AUV-01", ids[("validation", 2)], 1, {"heading_rms_deg": 4.2}, True, [{"code": "drift_total_rms", "message": "field step"}])
     return ids
 
 
 def test_latest_trial_set(store, filled):
-    assert store.latest_trial_set("AUV-01") == {"calibration": filled[("calibration", 3)],
+    assert store.trials.latest_set("AUV-01") == {"calibration": filled[("calibration", 3)],
                                                "out_and_back": filled[("out_and_back", 1)],
                                                "validation": filled[("validation", 2)]}
     with pytest.raises(NotFoundError, match="no out_and_back trial"):
-        store.latest_trial_set("AUV-02")
+        store.trials.latest_set("AUV-02")
 
 
 def test_fleet_summary(store, filled):

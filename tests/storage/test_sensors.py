@@ -47,16 +47,16 @@ def test_a_dataflash_log_is_stored_with_its_compass_dev_id(tmp_path, survey):
     store = Store.open(tmp_path / "home")
     a = ingest_path(store, tmp_path / "a.BIN", vehicle_id="AUV-01", kind="validation")
     b = ingest_path(store, tmp_path / "b.BIN", vehicle_id="AUV-01", kind="validation")
-    assert trial_sensor_id(store.get_trial(a.trial_id)) == "97539"
-    assert trial_sensor_id(store.get_trial(b.trial_id)) == "instance-0"
+    assert trial_sensor_id(store.trials.get(a.trial_id)) == "97539"
+    assert trial_sensor_id(store.trials.get(b.trial_id)) == "instance-0"
 
 
 def test_sensor_given_at_ingest_and_the_default(tmp_path, trial_csvs):
     store = Store.open(tmp_path / "home")
     spin = ingest_path(store, trial_csvs["calibration"], vehicle_id="AUV-01", kind="calibration", sensor="mag-b")
     run = ingest_path(store, trial_csvs["out_and_back"], vehicle_id="AUV-01", kind="out_and_back")
-    assert trial_sensor_id(store.get_trial(spin.trial_id)) == "mag-b"
-    assert trial_sensor_id(store.get_trial(run.trial_id)) == DEFAULT_SENSOR
+    assert trial_sensor_id(store.trials.get(spin.trial_id)) == "mag-b"
+    assert trial_sensor_id(store.trials.get(run.trial_id)) == DEFAULT_SENSOR
     # A trial without a sensor id is the vehicle's unnamed sensor: it joins the one sensor named.
     assert sensor_of_trials(store, {"calibration": spin.trial_id, "out_and_back": run.trial_id}) == "mag-b"
     other = ingest_path(store, trial_csvs["validation"], vehicle_id="AUV-01", kind="validation", sensor="mag-c")
@@ -69,7 +69,7 @@ def test_sensor_given_at_ingest_and_the_default(tmp_path, trial_csvs):
         resolve_trials(store, "AUV-01", spin.trial_id, run.trial_id, other.trial_id)
     with pytest.raises(InvalidSensorIdError, match="sensor id '../x' is not allowed"):
         ingest_path(store, trial_csvs["calibration"], vehicle_id="AUV-02", kind="calibration", sensor="../x")
-    assert store.list_trials("AUV-02")[1] == 0  # refused before anything was stored
+    assert store.trials.list("AUV-02")[1] == 0  # refused before anything was stored
 
 
 def test_an_ardupilot_log_with_two_compasses_gives_one_trial_per_compass(tmp_path, survey):
@@ -81,12 +81,12 @@ def test_an_ardupilot_log_with_two_compasses_gives_one_trial_per_compass(tmp_pat
                     extra_compasses={1: (120.0, -80.0, 40.0)})
     store = Store.open(tmp_path / "home")
     records = ingest_every_compass(store, tmp_path / "two.BIN", vehicle_id="AUV-01", kind="validation")
-    assert [trial_sensor_id(store.get_trial(r.trial_id)) for r in records] == ["97539", "131874"]
+    assert [trial_sensor_id(store.trials.get(r.trial_id)) for r in records] == ["97539", "131874"]
     assert [r.metadata["compass_instance"] for r in records] == [0, 1]
-    a, b = (store.load_trial(r.trial_id) for r in records)
+    a, b = (store.trials.load(r.trial_id) for r in records)
     assert a.n_samples == b.n_samples == survey.n_samples
     # The second compass reads 120, -80, 40 mG more; loaded in nT (1 mG = 100 nT).
     np.testing.assert_allclose(np.median(b.mag - a.mag, axis=0), [12000.0, -8000.0, 4000.0], atol=100.0)
     again = ingest_every_compass(store, tmp_path / "two.BIN", vehicle_id="AUV-01", kind="validation")
     assert [r.trial_id for r in again] == [r.trial_id for r in records]  # idempotent
-    assert store.list_trials("AUV-01")[1] == 2
+    assert store.trials.list("AUV-01")[1] == 2

@@ -34,20 +34,20 @@ def populated(tmp_path: Path) -> Path:
     store = Store.open(home)
     ids = []
     for i, kind in enumerate(("calibration", "out_and_back")):
-        ids.append(store.ingest_file(write_csv(tmp_path / f"{kind}.csv", trial_columns(400, seed=i)),
+        ids.append(store.trials.ingest_file(write_csv(tmp_path / f"{kind}.csv", trial_columns(400, seed=i)),
                                      vehicle_id="AUV-01", kind=kind, units="mG", metadata={"compass": i}).trial_id)
-    run_id = store.create_run("AUV-01", inputs={"trials": ids}, parameters={"tolerance_nT": 20})
-    store.finish_run(run_id, "succeeded", metrics={"heading_rms_deg": 0.3},
+    run_id = store.runs.create("AUV-01", inputs={"trials": ids}, parameters={"tolerance_nT": 20})
+    store.runs.finish(run_id, "succeeded", metrics={"heading_rms_deg": 0.3},
                      gates=[{"name": "g", "passed": True, "code": "sphere_residual", "message": "ok"}])
     store.add_version("AUV-01", document(), status="published", run_id=run_id, input_key="k1")
     store.add_version("AUV-01", document(bias=(1, 2, 3)), status="published", input_key="k2")
     store.add_version("AUV-01", document(bias=(4, 5, 6)), status="rejected", reasons=[{"code": "validation_heading_rms", "message": "heading RMS too large"}])
     store.rollback("AUV-01", 1, actor="alice", reason="heading error on the mission")
     store.add_version("AUV-02", document(), status="published")
-    store.record_drift_check("AUV-01", ids[0], 1, {"heading_rms_deg": 0.4}, False, [])
-    store.create_token("engineer", label="ops")
-    revoked, _ = store.create_token("admin")
-    store.revoke_token(revoked)
+    store.drift.record("AUV-01", ids[0], 1, {"heading_rms_deg": 0.4}, False, [])
+    store.tokens.create("engineer", label="ops")
+    revoked, _ = store.tokens.create("admin")
+    store.tokens.revoke(revoked)
     return home
 
 
@@ -78,7 +78,7 @@ def test_check_agrees_on_a_healthy_store(tmp_path, subprocess_env):
 def test_check_names_every_disagreement_and_exits_1(tmp_path, subprocess_env):
     home = populated(tmp_path)
     store = Store.open(home)
-    trials = {t.kind: t for t in store.list_trials()[0]}
+    trials = {t.kind: t for t in store.trials.list()[0]}
     gone = home / trials["calibration"].data_path / "part-0.parquet"
     orphan = home / "trials" / "vehicle=AUV-09" / "trial=t_00000000000000aa"
     orphan.mkdir(parents=True)
@@ -119,7 +119,7 @@ def test_repair_rebuilds_a_lost_catalog_as_it_was(tmp_path, subprocess_env):
     assert [v["status"] for v in store.list_versions("AUV-01")] == ["published", "superseded", "rejected"]
     assert store.rollback("AUV-01", 2, actor="bob", reason="after the repair")["status"] == "published"
     assert store.add_version("AUV-01", document(), status="rejected")["version"] == 4  # numbering goes on
-    assert store.load_trial(store.list_trials(kind="calibration")[0][0].trial_id).n_samples == 400
+    assert store.trials.load(store.trials.list(kind="calibration")[0][0].trial_id).n_samples == 400
 
 
 @pytest.mark.parametrize("damage", ["empty", "bad header", "truncated"])
@@ -159,10 +159,10 @@ def test_repair_adopts_older_trial_files_from_their_path_and_data(tmp_path):
     assert report.catalog_was == "readable" and report.moved_aside.startswith("catalog.duckdb.readable-")
     assert any("t_0123456789abcdef" in line and "kind, units" in line for line in report.could_not)
     store = Store.open(home)
-    trial = store.get_trial("t_0123456789abcdef")
+    trial = store.trials.get("t_0123456789abcdef")
     assert (trial.vehicle_id, trial.kind, trial.n_rows) == ("AUV-07", "mission", 250)
     assert trial.start_time.startswith("2021-06-01T10:00:00") and abs(trial.site_lat_deg - 36.57) < 0.01
-    assert store.list_runs()[1] == 1 and store.list_drift_checks()[1] == 1  # salvaged from the readable catalog
+    assert store.runs.list()[1] == 1 and store.drift.list()[1] == 1  # salvaged from the readable catalog
     assert check_store(home).ok
 
 
@@ -175,7 +175,7 @@ def test_repair_puts_back_a_row_the_catalog_lost_and_keeps_everything_else(tmp_p
     assert [f.code for f in check_store(home).findings] == ["trial_file_without_row"]
     assert repair_store(home).restored["trials from their files"] == 1
     assert catalog_content(home) == before
-    assert store.list_runs()[1] == 1 and store.audit_log("AUV-01")[-1]["actor"] == "alice"
+    assert store.runs.list()[1] == 1 and store.audit_log("AUV-01")[-1]["actor"] == "alice"
     assert repair_store(home).repaired is False  # nothing left to repair: nothing is moved
 
 
@@ -193,7 +193,7 @@ def test_check_while_another_process_ingests_reports_nothing(tmp_path, subproces
               f"store = Store.open({str(home)!r})\n"
               "for i in range(12):\n"
               f"    p = write_csv(__import__('pathlib').Path({str(tmp_path)!r}) / f'c{{i}}.csv', trial_columns(3000, seed=50 + i))\n"
-              "    store.ingest_file(p, vehicle_id='AUV-05', kind='mission')\n")
+              "    store.trials.ingest_file(p, vehicle_id='AUV-05', kind='mission')\n")
     proc = subprocess.Popen([sys.executable, "-c", script], env=subprocess_env, stderr=subprocess.PIPE, text=True)
     checks = []
     while proc.poll() is None:
@@ -201,4 +201,4 @@ def test_check_while_another_process_ingests_reports_nothing(tmp_path, subproces
     assert proc.wait() == 0, proc.stderr.read()
     proc.stderr.close()
     assert len(checks) >= 1 and all(found == [] for found in checks), [c for c in checks if c]
-    assert Store.open(home).list_trials(vehicle_id="AUV-05")[1] == 12 and check_store(home).ok
+    assert Store.open(home).trials.list(vehicle_id="AUV-05")[1] == 12 and check_store(home).ok

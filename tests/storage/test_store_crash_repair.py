@@ -45,8 +45,8 @@ def test_kill_after_the_ingest_commit_keeps_the_trial(tmp_path, subprocess_env):
             subprocess_env)
     assert list((home / "trials").rglob(PENDING_PREFIX + "*"))  # committed, marker not yet removed
     store = Store.open(home)
-    assert store.list_trials()[1] == 1 and list((home / "trials").rglob(PENDING_PREFIX + "*")) == []
-    assert store.load_trial(store.list_trials()[0][0].trial_id).n_samples == 800
+    assert store.trials.list()[1] == 1 and list((home / "trials").rglob(PENDING_PREFIX + "*")) == []
+    assert store.trials.load(store.trials.list()[0][0].trial_id).n_samples == 800
     assert check_store(home).ok
 
 
@@ -66,7 +66,7 @@ def test_kill_after_the_publish_commit_writes_the_records_at_the_next_open(tmp_p
 def test_kill_inside_repair_before_the_swap_loses_nothing_and_repair_runs_again(tmp_path, subprocess_env):
     home = tmp_path / "home"
     store = Store.open(home)
-    store.ingest_file(write_csv(tmp_path / "spin.csv", trial_columns(300)), vehicle_id="AUV-01", kind="calibration")
+    store.trials.ingest_file(write_csv(tmp_path / "spin.csv", trial_columns(300)), vehicle_id="AUV-01", kind="calibration")
     store.add_version("AUV-01", document(), status="published")
     damaged = b"not a database" * 100
     (home / "catalog.duckdb").write_bytes(damaged)
@@ -80,5 +80,5 @@ def test_kill_inside_repair_before_the_swap_loses_nothing_and_repair_runs_again(
     aside = [p for p in home.iterdir() if p.name.startswith("catalog.duckdb.damaged-")]
     assert len(aside) == 1 and aside[0].read_bytes() == damaged
     store = Store.open(home)
-    assert store.list_trials()[1] == 1 and store.latest_published("AUV-01")["version"] == 1
+    assert store.trials.list()[1] == 1 and store.latest_published("AUV-01")["version"] == 1
     assert check_store(home).ok

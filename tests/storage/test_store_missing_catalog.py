@@ -26,10 +26,10 @@ def _populated(tmp_path: Path) -> Path:
     home = tmp_path / "home"
     store = Store.open(home)
     for i, kind in enumerate(("calibration", "out_and_back")):
-        store.ingest_file(write_csv(tmp_path / f"{kind}.csv", trial_columns(500, seed=i)), vehicle_id="AUV-01",
+        store.trials.ingest_file(write_csv(tmp_path / f"{kind}.csv", trial_columns(500, seed=i)), vehicle_id="AUV-01",
                           kind=kind, units="mG")
     store.add_version("AUV-01", document(), status="published")
-    store.create_token("engineer", label="ops")
+    store.tokens.create("engineer", label="ops")
     return home
 
 
@@ -73,7 +73,7 @@ def test_an_empty_catalog_beside_data_is_refused_too(tmp_path):
 
 
 def test_a_new_store_and_a_store_without_data_still_open(tmp_path):
-    assert Store.open(tmp_path / "new").list_trials()[1] == 0
+    assert Store.open(tmp_path / "new").trials.list()[1] == 0
     home = tmp_path / "tokens-only-snapshot"
     Store.open(home)
     (home / "catalog.duckdb").unlink()  # the empty token snapshot of a new store is no data
@@ -83,13 +83,13 @@ def test_a_new_store_and_a_store_without_data_still_open(tmp_path):
 def test_a_trial_folder_without_a_row_is_kept_not_swept(tmp_path):
     home = _populated(tmp_path)
     store = Store.open(home)
-    trial = store.list_trials()[0][0]
+    trial = store.trials.list()[0][0]
     stray = home / "trials" / "vehicle=AUV-01" / "trial=t_00000000000000aa"
     stray.mkdir()
     (stray / "part-0.parquet").write_bytes((home / trial.data_path / "part-0.parquet").read_bytes())
     Store.open(home)
     assert (stray / "part-0.parquet").exists()
-    assert store.list_trials()[1] == 2  # not catalogued either: `magcal store check` reports it
+    assert store.trials.list()[1] == 2  # not catalogued either: `magcal store check` reports it
 
 
 def test_only_a_pending_folder_of_a_dead_ingest_is_removed(tmp_path):

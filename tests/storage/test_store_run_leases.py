@@ -56,13 +56,13 @@ def test_a_killed_calibrate_leaves_a_failed_run_not_a_running_one(tmp_path, subp
     store = Store.open(home)
     worker = Worker(home, "create", "AUV-01", subprocess_env)
     assert _lease(store, worker.run_id)["owner_pid"] == worker.proc.pid
-    assert store.list_runs(status="running")[1] == 1  # its process lives: it is running
+    assert store.runs.list(status="running")[1] == 1  # its process lives: it is running
     worker.kill()
-    assert store.get_run(worker.run_id)["status"] == "running"  # nobody has looked yet
-    run = Store.open(home).get_run(worker.run_id)  # any process opening the store
+    assert store.runs.get(worker.run_id)["status"] == "running"  # nobody has looked yet
+    run = Store.open(home).runs.get(worker.run_id)  # any process opening the store
     assert run["status"] == "failed" and run["finished_at"] is not None
     assert run["error"].startswith(f"abandoned: its process {worker.proc.pid} on {_HOST} is gone")
-    assert store.list_runs(status="running")[1] == 0 and store.list_runs(status="failed")[1] == 1
+    assert store.runs.list(status="running")[1] == 0 and store.runs.list(status="failed")[1] == 1
 
 
 def test_listing_runs_alone_marks_the_abandoned_ones(tmp_path, subprocess_env):
@@ -71,9 +71,9 @@ def test_listing_runs_alone_marks_the_abandoned_ones(tmp_path, subprocess_env):
     killed, alive = Worker(home, "create", "AUV-01", subprocess_env), Worker(home, "create", "AUV-02", subprocess_env)
     try:
         killed.kill()
-        runs, total = store.list_runs(status="running")
+        runs, total = store.runs.list(status="running")
         assert total == 1 and [r["run_id"] for r in runs] == [alive.run_id]
-        assert store.get_run(killed.run_id)["status"] == "failed"
+        assert store.runs.get(killed.run_id)["status"] == "failed"
     finally:
         alive.kill()
 
@@ -88,14 +88,14 @@ def test_a_live_owner_renews_its_lease_and_an_expired_lease_fails_the_run(tmp_pa
     # Past the first expiry the run still runs: the owner renewed it.
     _wait_for(lambda: dt.datetime.now(dt.timezone.utc).replace(tzinfo=None) > first + dt.timedelta(seconds=0.5),
               "the first lease ran out")
-    assert store.list_runs(status="running")[1] == 1
+    assert store.runs.list(status="running")[1] == 1
     worker.kill()
     # As if the owner were on another host: its pid cannot be checked, only the lease.
     with store._catalog.exclusive() as con, transaction(con):
         con.execute("UPDATE calibration_runs SET owner_host = 'another-host' WHERE run_id = ?", [worker.run_id])
     os.environ["MAGCAL_RUN_LEASE_S"] = "1.0"
     try:
-        run = _wait_for(lambda: (r := store.list_runs()[0][0])["status"] != "running" and r, "the lease expired")
+        run = _wait_for(lambda: (r := store.runs.list()[0][0])["status"] != "running" and r, "the lease expired")
     finally:
         del os.environ["MAGCAL_RUN_LEASE_S"]
     assert run["status"] == "failed"
@@ -105,14 +105,14 @@ def test_a_live_owner_renews_its_lease_and_an_expired_lease_fails_the_run(tmp_pa
 def test_a_run_handed_to_a_worker_is_the_worker_s_and_fails_when_it_dies(tmp_path, subprocess_env):
     home = tmp_path / "home"
     store = Store.open(home)
-    run_id = store.create_run("AUV-01", inputs={}, parameters={})  # the API creates it ...
+    run_id = store.runs.create("AUV-01", inputs={}, parameters={})  # the API creates it ...
     worker = Worker(home, "claim", run_id, subprocess_env)  # ... a worker takes it over
     assert _lease(store, run_id)["owner_pid"] == worker.proc.pid
-    assert store.renew_run_leases([run_id]) == []  # this process no longer renews it
+    assert store.runs.renew_leases([run_id]) == []  # this process no longer renews it
     worker.kill()
-    assert Store.open(home).get_run(run_id)["status"] == "failed"  # although its creator lives
+    assert Store.open(home).runs.get(run_id)["status"] == "failed"  # although its creator lives
     with pytest.raises(Exception, match="is failed, not running"):
-        store.claim_run(run_id)
+        store.runs.claim(run_id)
 
 
 def test_upload_temporaries_of_a_killed_server_go_at_the_next_start(tmp_path, subprocess_env):

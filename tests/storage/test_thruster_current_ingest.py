@@ -35,7 +35,7 @@ def test_current_channels_are_accepted(store, tmp_path, name):
     cols = _columns()
     cols[name] = np.linspace(0.0, 30.0, 300)
     cols[name][0] = -0.3  # a current sensor's offset at rest: tolerated
-    rec = store.ingest_file(write_csv(tmp_path / "t.csv", cols), vehicle_id="AUV-01", kind="calibration")
+    rec = store.trials.ingest_file(write_csv(tmp_path / "t.csv", cols), vehicle_id="AUV-01", kind="calibration")
     assert rec.created and rec.n_rows == 300
 
 
@@ -50,7 +50,7 @@ def test_bad_current_is_refused_with_row_and_value(store, tmp_path, value, row_v
     cols["current_stbd_a"][123] = value
     path = write_csv(tmp_path / "bad.csv", cols)
     with pytest.raises(IngestError) as info:
-        store.ingest_file(path, vehicle_id="AUV-01", kind="calibration")
+        store.trials.ingest_file(path, vehicle_id="AUV-01", kind="calibration")
     msg = str(info.value)
     assert msg.startswith(f"{path}: column 'current_stbd_a', data row 124, value {row_value}: {problem}")
     assert "\n" not in msg
@@ -62,7 +62,7 @@ def test_missing_current_where_there_is_no_magnetometer_sample_is_allowed(store,
     cols["mag_x"][10] = cols["mag_y"][10] = cols["mag_z"][10] = np.nan
     cols["current_a"] = np.full(300, 3.0)
     cols["current_a"][10] = np.nan
-    assert store.ingest_file(write_csv(tmp_path / "t.csv", cols), vehicle_id="AUV-01", kind="calibration").created
+    assert store.trials.ingest_file(write_csv(tmp_path / "t.csv", cols), vehicle_id="AUV-01", kind="calibration").created
 
 
 def test_text_in_a_current_column_is_refused(store, tmp_path):
@@ -77,7 +77,7 @@ def test_text_in_a_current_column_is_refused(store, tmp_path):
     bad = tmp_path / "text.csv"
     bad.write_text("\n".join(text) + "\n")
     with pytest.raises(IngestError, match=r"column 'current_a', data row 6, value 'lots': is not a number"):
-        store.ingest_file(bad, vehicle_id="AUV-01", kind="calibration")
+        store.trials.ingest_file(bad, vehicle_id="AUV-01", kind="calibration")
 
 
 def _append_bat(path, sim, *, name="BAT", every=4, stop_at=None):
@@ -150,10 +150,10 @@ def test_stored_current_reaches_the_numerics(store, tmp_path):
     stored trial (a column beyond the contract) and reaches the numerics."""
     cols = _columns()
     cols["current_a"] = np.linspace(0.0, 12.0, 300)
-    rec = store.ingest_file(write_csv(tmp_path / "t.csv", cols), vehicle_id="AUV-01", kind="calibration")
+    rec = store.trials.ingest_file(write_csv(tmp_path / "t.csv", cols), vehicle_id="AUV-01", kind="calibration")
     import pyarrow.parquet as pq
-    assert "current_a" in pq.read_schema(store.trial_path(rec.trial_id)).names
-    trial = store.load_trial(rec.trial_id)
+    assert "current_a" in pq.read_schema(store.trials.path(rec.trial_id)).names
+    trial = store.trials.load(rec.trial_id)
     np.testing.assert_allclose(trial.currents["current_a"], cols["current_a"])
 
 

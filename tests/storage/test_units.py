@@ -35,11 +35,11 @@ def test_anything_else_is_refused_in_one_line(text, hint):
                                            ("counts", 1.0)])
 def test_stored_as_logged_and_loaded_in_nT(store, tmp_path, units, factor):
     cols = trial_columns(40)
-    rec = store.ingest_file(write_csv(tmp_path / "t.csv", cols), vehicle_id="AUV-01", kind="calibration", units=units)
+    rec = store.trials.ingest_file(write_csv(tmp_path / "t.csv", cols), vehicle_id="AUV-01", kind="calibration", units=units)
     assert rec.units == str(parse_units(units))
-    stored = store.trial_table(rec.trial_id)
+    stored = store.trials.table(rec.trial_id)
     np.testing.assert_array_equal(stored.column("mag_x").to_numpy(), cols["mag_x"])  # the logged numbers
-    trial = store.load_trial(rec.trial_id)
+    trial = store.trials.load(rec.trial_id)
     assert trial.units == ("counts" if units == "counts" else "nT")
     for axis, name in enumerate(("mag_x", "mag_y", "mag_z")):
         np.testing.assert_array_equal(trial.mag[:, axis], cols[name] * factor)  # the exact factor, once
@@ -47,24 +47,24 @@ def test_stored_as_logged_and_loaded_in_nT(store, tmp_path, units, factor):
 
 def test_unknown_units_are_refused_before_reading(store, tmp_path):
     with pytest.raises(InvalidUnitsError, match="'sensor units' are not one of"):
-        store.ingest_file(tmp_path / "does-not-exist.csv", vehicle_id="AUV-01", kind="calibration",
+        store.trials.ingest_file(tmp_path / "does-not-exist.csv", vehicle_id="AUV-01", kind="calibration",
                           units="sensor units")
-    assert store.list_trials()[1] == 0
+    assert store.trials.list()[1] == 0
 
 
 def test_the_same_file_in_other_units_is_a_conflict(store, tmp_path):
     path = write_csv(tmp_path / "t.csv", trial_columns(20))
-    first = store.ingest_file(path, vehicle_id="AUV-01", kind="calibration", units="mG")
-    assert store.ingest_file(path, vehicle_id="AUV-01", kind="calibration", units="mG").trial_id == first.trial_id
+    first = store.trials.ingest_file(path, vehicle_id="AUV-01", kind="calibration", units="mG")
+    assert store.trials.ingest_file(path, vehicle_id="AUV-01", kind="calibration", units="mG").trial_id == first.trial_id
     with pytest.raises(ConflictError, match="in mG, not counts"):
-        store.ingest_file(path, vehicle_id="AUV-01", kind="calibration", units="counts")
+        store.trials.ingest_file(path, vehicle_id="AUV-01", kind="calibration", units="counts")
 
 
 def _set(store, tmp_path, units: dict):
     ids = {}
     for i, (kind, u) in enumerate(units.items()):
         path = write_csv(tmp_path / f"{kind}.csv", trial_columns(20, seed=i, t0=1_622_541_600.0 + 100 * i))
-        ids[kind] = store.ingest_file(path, vehicle_id="AUV-01", kind=kind, units=u).trial_id
+        ids[kind] = store.trials.ingest_file(path, vehicle_id="AUV-01", kind=kind, units=u).trial_id
     return ids
 
 
@@ -78,13 +78,13 @@ def test_counts_with_a_physical_unit_are_refused_naming_both(store, tmp_path):
     assert "in counts" in str(e) and "in mG" in str(e) and "\n" not in str(e)
     with pytest.raises(UnitsMismatchError):
         resolve_trials(store, "AUV-01", ids["calibration"], ids["out_and_back"])  # named trials too
-    assert store.list_runs()[1] == 0  # nothing started
+    assert store.runs.list()[1] == 0  # nothing started
 
 
 def test_physical_units_mix_and_the_fit_is_in_nT(store, tmp_path):
     ids = _set(store, tmp_path, {"calibration": "mG", "out_and_back": "µT", "validation": "nT"})
     assert resolve_trials(store, "AUV-01") == ids
-    assert check_trial_units({k: store.get_trial(v) for k, v in ids.items()}) == "nT"
+    assert check_trial_units({k: store.trials.get(v) for k, v in ids.items()}) == "nT"
 
 
 def test_counts_of_two_sensors_are_refused(store, tmp_path):
@@ -106,8 +106,8 @@ def test_a_store_from_before_units_were_checked(store, tmp_path):
     con.execute("UPDATE trials SET units = 'sensor units' WHERE trial_id = ?", [ids["calibration"]])
     con.execute("UPDATE trials SET units = 'LSB' WHERE trial_id = ?", [ids["out_and_back"]])
     con.close()
-    assert store.get_trial(ids["calibration"]).units == "counts"
-    assert store.load_trial(ids["out_and_back"]).units == "counts"
+    assert store.trials.get(ids["calibration"]).units == "counts"
+    assert store.trials.load(ids["out_and_back"]).units == "counts"
     with pytest.raises(UnitsMismatchError, match="in counts .* in mG"):
         resolve_trials(store, "AUV-01")
     assert resolve_trials(store, "AUV-01", validation=None, calibration=ids["calibration"],

@@ -86,15 +86,15 @@ def test_input_key_makes_reruns_idempotent(store):
 
 
 def test_runs(store):
-    run_id = store.create_run("A", {"trials": ["t_0123456789abcdef"]}, {"tolerance_nT": 20.0})
-    assert store.get_run(run_id)["status"] == "running"
-    store.record_run_step(run_id, "sphere_fit", {"n": 100}, {"bias": np.array([1.0, 2.0, 3.0])}, 0.25)
-    store.record_run_step(run_id, "backstep", {}, {"passes": 3}, 0.5)
-    store.record_backstep_passes(run_id, [{"pass": 1, "step_nT": 600.0}, {"pass": 2, "step_nT": 15.0}])
-    store.finish_run(run_id, "succeeded", {"heading_rms_deg": np.float32(0.5), "bad": float("nan")},
+    run_id = store.runs.create("A", {"trials": ["t_0123456789abcdef"]}, {"tolerance_nT": 20.0})
+    assert store.runs.get(run_id)["status"] == "running"
+    store.runs.record_step(run_id, "sphere_fit", {"n": 100}, {"bias": np.array([1.0, 2.0, 3.0])}, 0.25)
+    store.runs.record_step(run_id, "backstep", {}, {"passes": 3}, 0.5)
+    store.runs.record_backstep_passes(run_id, [{"pass": 1, "step_nT": 600.0}, {"pass": 2, "step_nT": 15.0}])
+    store.runs.finish(run_id, "succeeded", {"heading_rms_deg": np.float32(0.5), "bad": float("nan")},
                      [{"name": "step", "passed": True, "value": 15.0, "code": "backstep_converged", "message": "ok"}],
                      version=1)
-    run = store.get_run(run_id)
+    run = store.runs.get(run_id)
     assert [s["step"] for s in run["steps"]] == ["sphere_fit", "backstep"]
     assert run["steps"][0]["outputs"] == {"bias": [1.0, 2.0, 3.0]}
     assert [p["step_nT"] for p in run["passes"]] == [600.0, 15.0]
@@ -102,51 +102,51 @@ def test_runs(store):
                              "message": "ok", "causes": []}]
     assert run["metrics"] == {"heading_rms_deg": 0.5, "bad": None} and run["version"] == 1
     with pytest.raises(ConflictError, match="already finished"):
-        store.finish_run(run_id, "failed", {}, [])
-    other = store.create_run("B", {}, {})
-    store.finish_run(other, "failed", {}, [], error="no out-and-back legs")
-    runs, total = store.list_runs(status="failed")
+        store.runs.finish(run_id, "failed", {}, [])
+    other = store.runs.create("B", {}, {})
+    store.runs.finish(other, "failed", {}, [], error="no out-and-back legs")
+    runs, total = store.runs.list(status="failed")
     assert total == 1 and runs[0]["error"] == "no out-and-back legs"
-    assert store.list_runs(vehicle_id="A")[1] == 1
-    assert store.list_runs(since="2100-01-01")[1] == 0
-    assert store.list_runs(limit=1, offset=1)[0][0]["run_id"] in (run_id, other)
+    assert store.runs.list(vehicle_id="A")[1] == 1
+    assert store.runs.list(since="2100-01-01")[1] == 0
+    assert store.runs.list(limit=1, offset=1)[0][0]["run_id"] in (run_id, other)
     with pytest.raises(NotFoundError):
-        store.get_run("run_" + "f" * 16)
+        store.runs.get("run_" + "f" * 16)
 
 
 def test_drift_checks(store):
-    first = store.record_drift_check("A", "t_0123456789abcdef", 1, {"field_rms_nT": 120.0}, False, [])
-    second = store.record_drift_check("A", "t_0123456789abcdef", 1, {"field_rms_nT": 900.0}, True, [{"code": "drift_total_rms", "message": "drift"}])
+    first = store.drift.record("A", "t_0123456789abcdef", 1, {"field_rms_nT": 120.0}, False, [])
+    second = store.drift.record("A", "t_0123456789abcdef", 1, {"field_rms_nT": 900.0}, True, [{"code": "drift_total_rms", "message": "drift"}])
     assert second > first
-    checks, total = store.list_drift_checks("A")
+    checks, total = store.drift.list("A")
     assert total == 2 and checks[0]["flagged"] and [r["code"] for r in checks[0]["reasons"]] == ["drift_total_rms"]
 
 
 def test_tokens(store):
-    token_id, secret = store.create_token("vehicle", "AUV-01", label="sub 1")
-    admin_id, admin_secret = store.create_token("admin")
+    token_id, secret = store.tokens.create("vehicle", "AUV-01", label="sub 1")
+    admin_id, admin_secret = store.tokens.create("admin")
     assert secret.startswith("mc_") and len(secret) > 40
-    snapshot = store.read_token_snapshot()["tokens"]
+    snapshot = store.tokens.read_snapshot()["tokens"]
     assert snapshot[hash_secret(secret)] == {"token_id": token_id, "role": "vehicle", "vehicle_id": "AUV-01"}
-    assert secret not in store.token_snapshot_path.read_text()
-    store.revoke_token(token_id)
-    assert hash_secret(secret) not in store.read_token_snapshot()["tokens"]
-    assert hash_secret(admin_secret) in store.read_token_snapshot()["tokens"]
-    tokens = {t["token_id"]: t for t in store.list_tokens()}
+    assert secret not in store.tokens.snapshot_path.read_text()
+    store.tokens.revoke(token_id)
+    assert hash_secret(secret) not in store.tokens.read_snapshot()["tokens"]
+    assert hash_secret(admin_secret) in store.tokens.read_snapshot()["tokens"]
+    tokens = {t["token_id"]: t for t in store.tokens.list()}
     assert not tokens[token_id]["active"] and tokens[admin_id]["active"] and tokens[token_id]["label"] == "sub 1"
     with pytest.raises(StoreError, match="needs a vehicle_id"):
-        store.create_token("vehicle")
+        store.tokens.create("vehicle")
     with pytest.raises(StoreError, match="role must be one of"):
-        store.create_token("root")
+        store.tokens.create("root")
     with pytest.raises(NotFoundError):
-        store.revoke_token("tok_000000000000")
+        store.tokens.revoke("tok_000000000000")
 
 
 def test_published_file_is_rematerialised_on_open(store):
     store.add_version("A", document(), status="published")
     store.published_document_path("A").unlink()
-    store.token_snapshot_path.unlink()
+    store.tokens.snapshot_path.unlink()
     from storage import Store
     reopened = Store.open(store.home)
     assert reopened.read_published_document("A")["version"] == 1
-    assert reopened.read_token_snapshot() == {"tokens": {}}
+    assert reopened.tokens.read_snapshot() == {"tokens": {}}

@@ -24,8 +24,8 @@ def fleet(server, vectors):
     store = Store.open(server.home)
     v1 = store.add_version("AUV-01", _coefficients(vectors, 0), status="published", input_key="k1")
     store.add_version("AUV-02", _coefficients(vectors, 2), status="published", input_key="k2")
-    _, secret_a = store.create_token(role="vehicle", vehicle_id="AUV-01")
-    _, secret_b = store.create_token(role="vehicle", vehicle_id="AUV-02")
+    _, secret_a = store.tokens.create(role="vehicle", vehicle_id="AUV-01")
+    _, secret_b = store.tokens.create(role="vehicle", vehicle_id="AUV-02")
     with urllib.request.urlopen(server.url + "/v1/keys/signing", timeout=5) as r:
         pem = json.loads(r.read())["public_key_pem"]
     return {"store": store, "v1": v1, "a": secret_a, "b": secret_b, "pem": pem}

@@ -1,0 +1,311 @@
+"""Trials: ingest of trial logs into Parquet, their catalog rows, and reading them back.
+
+Owns the ``trials`` table and ``<home>/trials/vehicle=<id>/trial=<trial id>/part-0.parquet``
+(see storage/README.md, "Crash safety": staged in ``tmp/`` with no lock held, renamed in with a
+pending marker and committed under the exclusive lock; a trial exists when its row exists).
+The trial-log contract is docs/trial-log.md.
+
+May import: calibration (trial types and kinds), storage's helper modules, pyarrow, the standard library.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from calibration.trial import TRIAL_KINDS, TrialData
+from storage import _faults
+from storage.atomic import HOST, PENDING_PREFIX, fsync_dir, left_by_dead_writer, temp_name
+from storage.catalog import transaction
+from storage.currents import current_arrays
+from storage.errors import ConflictError, NotFoundError, StoreError
+from storage.ingest import DATA_FILE, StagedTrial, remove_tree, stage_file, stage_table
+from storage.paths import check_trial_id, check_vehicle_id, inside, safe_source_name
+from storage.rows import epoch_us, fetch_dicts, fetch_page, from_epoch_us, iso_utc, json_text, json_value, utc_now
+from storage.schema import TRIAL_SCHEMA
+from storage.units import DEFAULT_UNITS, parse_units, stored_units
+from storage.vehicles import ensure_vehicle
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    """A catalogued trial. ``created`` is False when an ingest found the same file already stored."""
+
+    trial_id: str
+    vehicle_id: str
+    kind: str
+    start_time: str
+    end_time: str
+    n_rows: int
+    site_lat_deg: float | None
+    site_lon_deg: float | None
+    units: str
+    content_sha256: str
+    source_name: str
+    ingested_at: str
+    data_path: str
+    columns_present: tuple[str, ...]
+    metadata: dict
+    created: bool = False
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_row(cls, row: dict, created: bool = False) -> "TrialRecord":
+        return cls(trial_id=row["trial_id"], vehicle_id=row["vehicle_id"], kind=row["kind"],
+                   start_time=iso_utc(row["start_time"]), end_time=iso_utc(row["end_time"]),
+                   n_rows=int(row["n_rows"]), site_lat_deg=row["site_lat_deg"], site_lon_deg=row["site_lon_deg"],
+                   units=str(stored_units(row["units"])), content_sha256=row["content_sha256"], source_name=row["source_name"],
+                   ingested_at=iso_utc(row["ingested_at"]), data_path=row["data_path"],
+                   columns_present=tuple(row["columns_present"] or ()), metadata=json_value(row["metadata"]) or {},
+                   created=created)
+
+
+TRIAL_COLUMNS_SQL = ("trial_id, vehicle_id, kind, start_time, end_time, n_rows, site_lat_deg, site_lon_deg, units, "
+                     "content_sha256, source_name, ingested_at, data_path, columns_present, metadata")
+
+
+def file_facts(args: dict) -> dict:
+    """The catalog's facts of a trial being ingested, for its file's footer (storage.ingest.trial_file_facts)."""
+    return {"vehicle_id": args["vehicle_id"], "kind": args["kind"], "units": args["units"],
+            "source_name": args["source_name"], "ingested_at": iso_utc(args["ingested_at"]),
+            "ingested_at_us": epoch_us(args["ingested_at"]),
+            "metadata": json.loads(args["metadata_json"])}
+
+
+def ingest_args(vehicle_id, kind, units, metadata) -> dict:
+    """The checked catalog facts of an ingest (vehicle, kind, units, metadata, time); StoreError if one is wrong."""
+    check_vehicle_id(vehicle_id)
+    if kind not in TRIAL_KINDS:
+        raise StoreError(f"trial kind must be one of {', '.join(TRIAL_KINDS)}, got {kind!r}")
+    units_given = units is not None
+    units = str(parse_units(DEFAULT_UNITS if units is None else units))
+    if metadata is not None and not isinstance(metadata, dict):
+        raise StoreError(f"metadata must be a dict, got {type(metadata).__name__}")
+    return {"vehicle_id": vehicle_id, "kind": kind, "units": units, "units_given": units_given,
+            "metadata_json": json_text(metadata or {}), "ingested_at": utc_now()}
+
+
+class TrialRepository:
+    """The trials of the store at ``home`` (built by :class:`storage.store.Store` as ``store.trials``)."""
+
+    def __init__(self, home: Path, catalog):
+        self.home = home
+        self._catalog = catalog
+
+    # ---- ingest ----------------------------------------------------------------------------
+
+    def ingest_file(self, path: str | os.PathLike, *, vehicle_id: str, kind: str, units: str | None = None,
+                    source_name: str | None = None, metadata: dict | None = None) -> TrialRecord:
+        """Check and store a CSV or Parquet trial log (docs/trial-log.md); the format is told by content.
+
+        Parameters
+        ----------
+        path : the file to read (a server's upload temporary, a CLI argument)
+        vehicle_id : the vehicle the log belongs to (see :func:`storage.paths.check_vehicle_id`)
+        kind : one of ``calibration.trial.TRIAL_KINDS``
+        units : the units of mag_x/y/z, recorded with the trial: ``counts`` (a sensor's own units,
+            the default), ``counts:<sensor>``, ``nT``, ``uT``/``µT``, ``mG`` or ``G`` (see
+            :mod:`storage.units`); the numbers are stored as logged and converted to nT on load
+        source_name : the name the user knows the file by (messages and catalog; never a path)
+        metadata : extra JSON-able facts about the trial (for example onboard compass offsets)
+
+        Returns the :class:`TrialRecord`; ``created`` is False when the same bytes were already
+        stored for this vehicle and kind (nothing new is stored). Raises :class:`IngestError`.
+        """
+        path = Path(path)
+        label = safe_source_name(source_name) if source_name else str(path)
+        args = ingest_args(vehicle_id, kind, units, metadata)
+        args["source_name"] = safe_source_name(source_name or path.name)
+        staging = self._staging_dir()
+        try:
+            staged = stage_file(path, label, staging, file_facts(args))
+            return self._commit(staged, **args)
+        finally:
+            remove_tree(staging)
+
+    def ingest_table(self, table: pa.Table | pa.RecordBatchReader, *, vehicle_id: str, kind: str,
+                     units: str | None = None, source_name: str | None = None, content_hash: str | None = None,
+                     metadata: dict | None = None) -> TrialRecord:
+        """Check and store a trial given as an Arrow table with docs/trial-log.md column names.
+
+        The entry point for importers of other formats (a MAVLink log converted to a table):
+        ``content_hash`` should be the SHA-256 (hex) of the original file, so importing it again
+        is recognised; without it the table's Arrow IPC bytes are hashed.
+        """
+        args = ingest_args(vehicle_id, kind, units, metadata)
+        label = source_name or "(table)"
+        if content_hash is not None and not (isinstance(content_hash, str) and len(content_hash) >= 16
+                                             and all(c in "0123456789abcdef" for c in content_hash)):
+            raise StoreError(f"content_hash must be a lower-case hex digest, got {content_hash!r}")
+        args["source_name"] = safe_source_name(label)
+        staging = self._staging_dir()
+        try:
+            staged = stage_table(table, label, staging, content_hash, file_facts(args))
+            return self._commit(staged, **args)
+        finally:
+            remove_tree(staging)
+
+    def _staging_dir(self) -> Path:
+        path = self.home / "tmp" / temp_name("ingest")
+        path.mkdir(parents=True)
+        return path
+
+    def _commit(self, staged: StagedTrial, *, vehicle_id: str, kind: str, units: str, source_name: str,
+                metadata_json: str, ingested_at: _dt.datetime, units_given: bool = True) -> TrialRecord:
+        trial_id = "t_" + staged.content_sha256[:16]
+        rel = f"trials/vehicle={vehicle_id}/trial={trial_id}"
+        final = inside(self.home, "trials", f"vehicle={vehicle_id}", f"trial={trial_id}")
+        with self._catalog.exclusive() as con:
+            row = con.execute(f"SELECT {TRIAL_COLUMNS_SQL} FROM trials WHERE content_sha256 = ? OR trial_id = ?",
+                              [staged.content_sha256, trial_id])
+            existing = fetch_dicts(row)
+            if existing:
+                record = TrialRecord.from_row(existing[0])
+                if record.vehicle_id != vehicle_id:
+                    raise ConflictError(
+                        f"{source_name}: the same file is already stored as trial {record.trial_id} of vehicle "
+                        f"{record.vehicle_id}; a log belongs to one vehicle — check the vehicle id")
+                if record.kind != kind:
+                    raise ConflictError(
+                        f"{source_name}: the same file is already stored as trial {record.trial_id} of kind "
+                        f"{record.kind!r}, not {kind!r}")
+                if units_given and record.units != units:  # not given: the stored units stand
+                    raise ConflictError(
+                        f"{source_name}: the same file is already stored as trial {record.trial_id} in {record.units}, "
+                        f"not {units}; a log's units do not change — check --units")
+                return record
+            if staged.extra_columns:
+                # Listed for people and for later checks of specific channels; kept in the Parquet.
+                metadata_json = json_text(dict(json_value(metadata_json),
+                                            extra_columns=[{"name": n, "type": t} for n, t in staged.extra_columns]))
+            final.parent.mkdir(parents=True, exist_ok=True)
+            if final.exists():  # the same bytes, left by a process killed between rename and commit
+                remove_tree(final)
+            marker_name = f"{PENDING_PREFIX}{os.getpid()}@{HOST}"
+            (staged.staging_dir / marker_name).touch()
+            os.rename(staged.staging_dir, final)
+            fsync_dir(final.parent)
+            try:
+                _faults.hook("ingest_before_commit", self.home)
+                with transaction(con):
+                    ensure_vehicle(con, vehicle_id)
+                    con.execute(
+                        f"INSERT INTO trials ({TRIAL_COLUMNS_SQL}, file_sha256) "
+                        "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                        [trial_id, vehicle_id, kind, from_epoch_us(staged.start_us), from_epoch_us(staged.end_us),
+                         staged.n_rows, staged.site_lat_deg, staged.site_lon_deg, units, staged.content_sha256,
+                         source_name, ingested_at, rel, list(staged.columns_present), metadata_json,
+                         staged.file_sha256])
+            except BaseException:
+                remove_tree(final)
+                raise
+            _faults.hook("ingest_after_commit", self.home)
+            (final / marker_name).unlink(missing_ok=True)
+            return self._get(con, trial_id, created=True)
+
+    def recover_folders(self, con) -> None:
+        """Tidy the trial folders a dead ingest left (call under the exclusive lock, on open): a
+        folder still carrying the pending marker of a dead process and no row is removed; a
+        marker beside a committed row (killed after the commit) is removed alone."""
+        known = {row[0] for row in con.execute("SELECT data_path FROM trials").fetchall()}
+        for trial_dir in (self.home / "trials").glob("vehicle=*/trial=*"):
+            markers = list(trial_dir.glob(PENDING_PREFIX + "*"))
+            if not markers:
+                continue
+            if trial_dir.relative_to(self.home).as_posix() in known:  # committed; killed before the tidy-up
+                for marker in markers:
+                    marker.unlink(missing_ok=True)
+            elif all(left_by_dead_writer(m) for m in markers):  # renamed in, killed before COMMIT
+                remove_tree(trial_dir)
+
+    # ---- reading ---------------------------------------------------------------------------
+
+    def _get(self, con, trial_id: str, created: bool = False) -> TrialRecord:
+        rows = fetch_dicts(con.execute(f"SELECT {TRIAL_COLUMNS_SQL} FROM trials WHERE trial_id = ?", [trial_id]))
+        if not rows:
+            raise NotFoundError(f"no trial {trial_id} in the store at {self.home}")
+        return TrialRecord.from_row(rows[0], created=created)
+
+    def get(self, trial_id: str) -> TrialRecord:
+        check_trial_id(trial_id)
+        with self._catalog.shared() as con:
+            return self._get(con, trial_id)
+
+    def list(self, vehicle_id: str | None = None, kind: str | None = None, since=None, until=None,
+             limit: int = 50, offset: int = 0) -> tuple[list[TrialRecord], int]:
+        """Trials, newest first, filtered by vehicle, kind and start time; returns (page, total)."""
+        equal = {"vehicle_id": None if vehicle_id is None else check_vehicle_id(vehicle_id), "kind": kind}
+        with self._catalog.shared() as con:
+            rows, total = fetch_page(con, "trials", TRIAL_COLUMNS_SQL, equal, "start_time", since, until,
+                                     "start_time DESC, trial_id", limit, offset)
+        return [TrialRecord.from_row(r) for r in rows], int(total)
+
+    def path(self, trial_id: str) -> Path:
+        """The Parquet file of a catalogued trial."""
+        return self.home / self.get(trial_id).data_path / DATA_FILE
+
+    def table(self, trial_id: str) -> pa.Table:
+        """A trial's samples in the canonical schema (:data:`storage.schema.TRIAL_SCHEMA`)."""
+        return self._read_table(trial_id, self.path(trial_id))
+
+    def _read_table(self, trial_id: str, path: Path) -> pa.Table:
+        try:
+            return pq.read_table(path, schema=TRIAL_SCHEMA)
+        except (OSError, pa.ArrowException) as e:
+            raise StoreError(f"trial {trial_id}: its data file {path} cannot be read ({e}); "
+                             "restore the trials/ folder from a backup") from e
+
+    def load(self, trial_id: str) -> TrialData:
+        """A trial as :class:`calibration.trial.TrialData` (nulls become NaN, or False for gps_valid).
+
+        The one road from the store to the numerics: ``mag`` in a physical unit is converted to
+        nT here by its exact factor (``units`` is then ``"nT"``); counts stay as stored.
+        """
+        record = self.get(trial_id)  # one catalog read: the record gives the path too
+        path = self.home / record.data_path / DATA_FILE
+        table = self._read_table(trial_id, path)
+        units = stored_units(record.units)
+        factor = units.nT_per_unit
+        columns = {}
+        for name in TRIAL_SCHEMA.names:
+            col = table.column(name)
+            if name == "time":
+                columns[name] = col.cast(pa.int64()).to_numpy() / 1e6
+            elif name == "gps_valid":
+                columns[name] = col.fill_null(False).to_numpy()
+            elif name in ("mag_x", "mag_y", "mag_z") and factor is not None and factor != 1.0:
+                columns[name] = col.to_numpy() * factor
+            else:
+                columns[name] = col.to_numpy()
+        columns.update(current_arrays(path))  # current_*_a when stored (issue 16)
+        trial = TrialData.from_columns(columns, units=units.fitted_units, kind=record.kind, trial_id=trial_id)
+        return dataclasses.replace(trial, extra=dict(record.metadata))
+
+    def latest_set(self, vehicle_id: str) -> dict[str, str]:
+        """The newest trial of each kind for a vehicle: calibration and out_and_back, and
+        validation when there is one. Raises NotFoundError when calibration or out_and_back is missing."""
+        check_vehicle_id(vehicle_id)
+        with self._catalog.shared() as con:
+            rows = con.execute(
+                "SELECT kind, trial_id FROM (SELECT kind, trial_id, row_number() OVER (PARTITION BY kind "
+                "ORDER BY start_time DESC, trial_id DESC) AS rn FROM trials WHERE vehicle_id = ? "
+                "AND kind IN ('calibration', 'out_and_back', 'validation')) AS newest WHERE rn = 1",
+                [vehicle_id]).fetchall()
+        found = dict(rows)
+        missing = [k for k in ("calibration", "out_and_back") if k not in found]
+        if missing:
+            raise NotFoundError(f"vehicle {vehicle_id} has no {' and no '.join(missing)} trial; "
+                                "ingest one before calibrating")
+        return found
+
+
+__all__ = ["TrialRepository", "TrialRecord", "TRIAL_COLUMNS_SQL"]
