@@ -15,17 +15,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calibration.current import CurrentChannel, compensated_raw, current_comp_from_document
+from calibration.document import UnknownModelError, check_coefficient_document  # noqa: F401  (UnknownModelError declared there)
 from calibration.errors import CalibrationError
-from calibration.reasons import ReasonCode
 from calibration.frames import heading_mag_rad
 from calibration.names import AXIS_ALIGNED, FULL, MODELS, ModelName  # noqa: F401  (declared there)
 from calibration.swing import SWING_TERMS, corrected_heading_rad
-
-
-class UnknownModelError(CalibrationError):
-    """The coefficient document's ``model`` is not one this code can apply."""
-
-    code = ReasonCode.UNKNOWN_MODEL
 
 
 @dataclass(frozen=True)
@@ -111,20 +105,15 @@ class CoefficientSet:
 
     @classmethod
     def from_document(cls, doc: dict) -> "CoefficientSet":
-        """Read the coefficient fields of a coefficient document (docs/coefficient-document.md); refuse an unknown model."""
+        """Read the coefficient fields of a coefficient document (docs/coefficient-document.md),
+        checked by :func:`calibration.document.check_coefficient_document` (CoefficientDocumentError,
+        or UnknownModelError for an unknown model)."""
+        check_coefficient_document(doc, strict=True)
         model = doc.get("model", AXIS_ALIGNED)
-        if model not in MODELS:
-            raise UnknownModelError(f"coefficient document model {model!r} is not one of {', '.join(MODELS)}; "
-                                    "refusing to apply it")
-        try:
-            bias = tuple(float(v) for v in doc["bias"])
-            scale = tuple(float(v) for v in doc["scale"])
-            swing = {k: float(doc.get("swing_rad", {}).get(k, 0.0)) for k in SWING_TERMS}
-            soft = doc.get("soft_iron")
-            soft = tuple(tuple(float(v) for v in row) for row in soft) if soft is not None else None
-            comp = current_comp_from_document(doc.get("current_comp"))
-        except (KeyError, TypeError, ValueError) as e:
-            raise CalibrationError(f"coefficient document is malformed: {e}") from e
-        if len(bias) != 3 or len(scale) != 3:
-            raise CalibrationError("coefficient document needs three bias and three scale values")
+        bias = tuple(float(v) for v in doc["bias"])
+        scale = tuple(float(v) for v in doc["scale"])
+        swing = {k: float(doc.get("swing_rad", {}).get(k, 0.0)) for k in SWING_TERMS}
+        soft = doc.get("soft_iron")
+        soft = tuple(tuple(float(v) for v in row) for row in soft) if soft is not None else None
+        comp = current_comp_from_document(doc.get("current_comp"))
         return cls(bias, scale, swing, model, soft, float(doc.get("gps_delay_s", 2.0)), comp)

@@ -36,3 +36,5 @@ AXIS_ALIGNED = ModelName.AXIS_ALIGNED
 FULL = ModelName.FULL
 #: Every model, as plain strings.
 MODELS = tuple(m.value for m in ModelName)
+#: The heading correction terms A..E of the swing fit (docs/method.md, eq. 31), as ``swing_rad`` keys.
+SWING_TERMS = ("A", "B", "C", "D", "E")

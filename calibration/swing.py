@@ -19,8 +19,8 @@ import numpy as np
 from calibration.errors import SwingReferenceError, check_range
 from calibration.frames import TWO_PI, wrap_2pi, wrap_pi
 from calibration.legs import turn_rate_deg_s
+from calibration.names import SWING_TERMS  # noqa: F401  (declared there)
 
-SWING_TERMS = ("A", "B", "C", "D", "E")
 #: Term groups, added in this order while the reference headings determine them.
 _TERM_GROUPS = (("A",), ("A", "B", "C"), ("A", "B", "C", "D", "E"))
 

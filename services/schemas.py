@@ -4,7 +4,7 @@ Every route declares its ``response_model`` from here, so nothing internal (a da
 token hash) can leak; lists come in one envelope, :class:`Page` ``{data, count}`` where
 ``count`` is the total number of matches (not the length of the page).
 
-May import: pydantic, calibration.names and calibration.reasons, storage.names and storage.paths (constants),
+May import: pydantic, calibration.names, calibration.reasons and calibration.document (the document's rules), storage.names and storage.paths (constants),
 services.record_schemas, the standard library.
 """
 
@@ -13,8 +13,9 @@ from __future__ import annotations
 import datetime as _dt
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
+from calibration.document import check_coefficient_document
 from calibration.names import CALIBRATION_KINDS, TRIAL_KINDS
 from calibration.reasons import ReasonCode
 from services.record_schemas import GatePublic, ReasonPublic, run_record_model
@@ -119,6 +120,15 @@ class CoefficientDocument(BaseModel):
     quality: dict[str, Any] | None = None
     trials: dict[str, Any] | None = None
     signature: Signature
+
+    @model_validator(mode="before")
+    @classmethod
+    def _vehicle_can_apply(cls, data):
+        # The typed fields above are for the OpenAPI schema; the document's rules are the one
+        # validator's (calibration.document), strict unless rejected, as the store applies them.
+        if isinstance(data, dict):
+            check_coefficient_document(data, strict=data.get("status") != "rejected")
+        return data
 
 
 class SigningKeyPublic(BaseModel):

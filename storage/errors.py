@@ -58,7 +58,19 @@ class InvalidIdentifierError(StoreError, ValueError):
 
 
 class InvalidDocumentError(StoreError, ValueError):
-    """A coefficient document lacks a field a vehicle needs, or holds an impossible value."""
+    """A coefficient document lacks a field a vehicle needs, or holds an impossible value.
+
+    ``code`` and ``field`` are those of :class:`calibration.document.CoefficientDocumentError`
+    (``document_field_invalid`` and ``bias``, …).
+    """
+
+    code = "document_field_invalid"
+
+    def __init__(self, message: str, *, code: str | None = None, field: str | None = None):
+        super().__init__(message)
+        if code is not None:
+            self.code = str(code)
+        self.field = field
 
 
 class CatalogMissingError(StoreError):

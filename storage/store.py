@@ -28,7 +28,6 @@ May import: calibration (types and constants), pyarrow, duckdb, numpy, the stand
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 from pathlib import Path
@@ -36,6 +35,7 @@ from pathlib import Path
 import duckdb
 import pyarrow as pa
 
+from calibration.document import CoefficientDocumentError, check_coefficient_document
 from storage import _faults, candidates
 from storage.atomic import PENDING_PREFIX, atomic_write_bytes, left_by_dead_writer
 from storage.catalog import load_sql, transaction
@@ -58,27 +58,13 @@ from storage.vehicles import ensure_vehicle, vehicle_rows
 
 
 def check_document(document: dict, *, strict: bool) -> None:
-    """Refuse a coefficient document a vehicle could not apply (docs/coefficient-document.md).
-
-    ``strict`` (for published versions) requires ``bias`` and ``scale`` as three finite numbers
-    each, every scale > 0.
-    """
-    if not isinstance(document, dict):
-        raise InvalidDocumentError(f"a coefficient document must be a dict, got {type(document).__name__}")
-    if not strict:
-        return
-    for name in ("bias", "scale"):
-        values = document.get(name)
-        if (not isinstance(values, (list, tuple)) or len(values) != 3
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                           for v in values)):
-            raise InvalidDocumentError(f"document field {name!r} must be 3 finite numbers, got {values!r}")
-    if not all(v > 0 for v in document["scale"]):
-        raise InvalidDocumentError(f"document field 'scale' must be > 0 on every axis, got {document['scale']!r}")
-
-
-# --------------------------------------------------------------------------------------------
-# Records
+    """Refuse a coefficient document a vehicle could not apply: the one validator,
+    :func:`calibration.document.check_coefficient_document` (``strict`` for a version that may be
+    served), its refusal raised as the store's :class:`InvalidDocumentError` (same code and field)."""
+    try:
+        check_coefficient_document(document, strict=strict)
+    except CoefficientDocumentError as e:
+        raise InvalidDocumentError(str(e), code=e.code, field=e.field) from e
 
 
 VERSION_RECORD_FORMAT = "magcal.version/1"
