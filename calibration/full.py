@@ -79,11 +79,13 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from calibration.coefficients import AXIS_ALIGNED, FULL, CoefficientSet
-from calibration.current import (MIN_CURRENT_EXCITATION_A, ChannelSelection, CurrentChannel, nominal_currents_a,
-                                 select_current_channels)
+from calibration.current import (MIN_CURRENT_EXCITATION_A, ChannelSelection, CurrentChannel, compensated_trial,
+                                 nominal_currents_a, select_current_channels)
 from calibration.errors import CalibrationError, ParameterError, check_positive, check_range
 from calibration.frames import TWO_PI, level_field, wrap_pi
+from calibration.legs import contiguous_runs
 from calibration.reference import TrackReference, reference_along_track, reference_for_trial
+from calibration.sphere import sphere_fit
 from calibration.swing import SwingFit, surface_running_mask, swing_fit_trial
 from calibration.validation import ValidationMetrics
 
@@ -399,7 +401,6 @@ def _heading_mask(trial, s: FullFitSettings) -> np.ndarray:
     # Trim the ends of every run by the transient allowance plus the largest delay, so that
     # course at t + τ is always inside the run.
     trim = s.heading_trim_s + s.max_gps_delay_s
-    from calibration.legs import contiguous_runs
     out = np.zeros_like(ok)
     for start, stop in contiguous_runs(ok):
         lo, hi = np.searchsorted(t, [t[start] + s.heading_trim_s, t[stop - 1] - trim])
@@ -615,7 +616,6 @@ def _initial(spin, initial: CoefficientSet | None) -> tuple[np.ndarray, np.ndarr
              else np.diag(1.0 / np.asarray(initial.scale, dtype=float)))
         b = np.asarray(initial.bias, dtype=float)
         return w, b.copy(), b.copy()
-    from calibration.sphere import sphere_fit
 
     ref = reference_for_trial(spin)
     fit = sphere_fit(spin.mag, ref.total_nT)
@@ -729,7 +729,6 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
     comp = tuple(CurrentChannel(name, tuple(float(v) for v in p[n0 + 3 * k: n0 + 3 * k + 3]), float(nominal[name]),
                                 tuple(float(v) for v in sd[n0 + 3 * k: n0 + 3 * k + 3]))
                  for k, name in enumerate(channels))
-    from calibration.current import compensated_trial
     swing = _swing_after(compensated_trial(out_and_back, comp), track, w, p[_BU], float(p[_TAU]), float(p[_CN]),
                          float(p[_CE]), blocks[2].sigma, blocks[3].sigma, np.radians(blocks[4].sigma), s)
     return FullFit(

@@ -6,16 +6,19 @@ orchestrator can run and record them one by one; :func:`calibrate` runs them all
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
 from calibration import record as R
 from calibration.backstep import BackstepResult, BackstepSettings, backstep_corrections
 from calibration.coefficients import AXIS_ALIGNED, FULL, MODELS, CoefficientSet
-from calibration.errors import CalibrationError, check_range
+from calibration.current import (compensated_trial, nominal_currents_a, select_current_channels, sphere_current_fit,
+                                 with_nominal)
+from calibration.errors import CalibrationError, ParameterError, check_range
 from calibration.frames import heading_mag_rad
-from calibration.gates import GateResult, GateSettings, evaluate_gates, failed_gate_reasons
+from calibration.full import _underway_mask, compare_models, current_corrected_course, full_fit
+from calibration.gates import GateResult, GateSettings, evaluate_full_gates, evaluate_gates, failed_gate_reasons
 from calibration.legs import Legs, find_legs_decimated
 from calibration.reference import ReferenceField, TrackReference, reference_along_track, reference_field, reference_for_trial
 from calibration.sphere import MIN_EXCITATION, SphereFit, WindowFit, calibrated_field, sphere_fit, sphere_fit_windows
@@ -56,7 +59,6 @@ class CalibrationSettings:
         return BackstepSettings(tolerance_nT=self.tolerance_nT, max_passes=self.max_passes)
 
     def to_dict(self) -> dict:
-        from dataclasses import asdict
         return asdict(self)
 
 
@@ -227,7 +229,6 @@ def _paper_current_comp(spin, out_and_back, sphere: SphereStep, settings: Calibr
     headings), so a channel the spin test does not log, or whose current does not vary there,
     is left out with a note.
     """
-    from calibration.current import nominal_currents_a, select_current_channels, sphere_current_fit, with_nominal
     present = [n for n in out_and_back.currents if n in spin.currents]
     notes = [f"current channel {n} not estimated by the axis-aligned model: the spin test does not log it "
              "(its option estimates the compensation from the spin test's thruster steps)"
@@ -241,7 +242,6 @@ def _paper_current_comp(spin, out_and_back, sphere: SphereStep, settings: Calibr
         return (), record
     fit = sphere_current_fit(spin.mag, spin.currents, sphere.reference.total_nT, bias=sphere.fit.bias,
                              scale=sphere.fit.scale, channel_names=selection.estimated)
-    from calibration.full import _underway_mask
     try:
         uw = _underway_mask(out_and_back, 0.5)
     except CalibrationError:
@@ -262,7 +262,6 @@ MODEL_CHOICES = ("both", *MODELS)
 
 def check_models(models: str) -> str:
     if models not in MODEL_CHOICES:
-        from calibration.errors import ParameterError
         raise ParameterError(f"models must be one of {', '.join(MODEL_CHOICES)}, got {models!r}")
     return models
 
@@ -337,7 +336,6 @@ def validation_reference(trial, fit):
     corrected for the water current it estimated (the heading, not the course over ground)."""
     if fit is None:
         return trial
-    from calibration.full import current_corrected_course
     return current_corrected_course(trial, fit.current_north_mps, fit.current_east_mps)
 
 
@@ -349,8 +347,6 @@ def run_full_step(spin, out_and_back, validation_trial=None, *, track=None, fit_
 
     Raises CalibrationError when the trials cannot support the fit.
     """
-    from calibration.full import full_fit
-    from calibration.gates import evaluate_full_gates
     settings = settings or CalibrationSettings()
     fit = full_fit(spin, out_and_back, settings=fit_settings, track=track)
     coefficients = fit.coefficients()
@@ -409,7 +405,6 @@ def choose_model(*, paper_coefficients: CoefficientSet, paper_validation: Valida
     Without a full fit (refused, or ``models="axis-aligned"``) the paper's model is chosen; with
     ``models="full"`` the full model is chosen whenever its fit succeeded.
     """
-    from calibration.full import compare_models
     check_models(models)
     paper_ok = all(g.passed for g in paper_gates)
     if full is None:
@@ -595,7 +590,6 @@ def sphere_step(state: MethodState, settings: MethodSettings) -> MethodState:
     if settings.calibration.estimate_currents:
         comp, current = _paper_current_comp(spin, run, sphere, settings.calibration)
         if comp:
-            from calibration.current import compensated_trial
             spin, run = compensated_trial(spin, comp), compensated_trial(run, comp)
             sphere = run_sphere_step(spin, settings.calibration)
     fitted = MethodTrials(spin, run, state.trials.validation)

@@ -154,7 +154,7 @@ def igrf_ned_nT(lat_deg, lon_deg, date, height_m=0.0) -> tuple[np.ndarray, np.nd
     height_m : float or array of shape (n,) — height above the ellipsoid [m]; negative is
         below sea level (depth).
     """
-    import ppigrf  # imported here: it reads its coefficient file at import time
+    import ppigrf  # ~0.8 s (it reads its coefficient file at import): only a fit needs the IGRF, no read-only command
 
     when = _as_datetime(date)
     lat = np.atleast_1d(np.asarray(lat_deg, dtype=float))

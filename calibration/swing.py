@@ -18,7 +18,7 @@ import numpy as np
 
 from calibration.errors import SwingReferenceError, check_range
 from calibration.frames import TWO_PI, wrap_2pi, wrap_pi
-from calibration.legs import turn_rate_deg_s
+from calibration.legs import contiguous_runs, smoothed_heading_rad, turn_rate_deg_s
 
 SWING_TERMS = ("A", "B", "C", "D", "E")
 #: Term groups, added in this order while the reference headings determine them.
@@ -63,7 +63,6 @@ def surface_running_mask(trial, *, min_speed_mps: float = 0.5, max_turn_rate_deg
     ``max_course_outlier_deg`` [deg] from the smoothed course are dropped alone, and holes up
     to ``max_hole_s`` [s] inside a run do not split it for the trimming.
     """
-    from calibration.legs import contiguous_runs, smoothed_heading_rad
 
     t = trial.time_s
     ok = trial.gps_valid & np.isfinite(trial.gps_course_deg) & np.isfinite(trial.gps_speed_mps)
