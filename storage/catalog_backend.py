@@ -20,6 +20,9 @@ import os
 from pathlib import Path
 
 from storage.catalog import Catalog
+from storage.catalog import migrate as migrate_duckdb
+from storage.catalog_pg import PostgresCatalog, is_postgres_url
+from storage.catalog_pg import migrate as migrate_postgres
 from storage.errors import StoreError
 
 #: The environment variable naming a PostgreSQL catalog; unset (or empty) = the DuckDB file.
@@ -36,8 +39,6 @@ def open_catalog(home: Path, url: str | None = None):
     url = url if url is not None else catalog_url_from_env()
     if not url:
         return Catalog(home)
-    from storage.catalog_pg import PostgresCatalog, is_postgres_url
-
     if not is_postgres_url(url):
         raise StoreError(f"{CATALOG_URL_ENV} must be a postgresql://user@host:port/database URL (or unset for the "
                          f"DuckDB file in the store), got a {url.split(':', 1)[0]!r} URL")
@@ -55,12 +56,8 @@ def refuse_postgres_catalog(what: str) -> None:
 def migrate_catalog(catalog, con) -> list[int]:
     """Apply the catalog's pending migrations (DuckDB's or PostgreSQL's numbered files)."""
     if catalog.dialect == "postgres":
-        from storage.catalog_pg import migrate
-
-        return migrate(con)
-    from storage.catalog import migrate
-
-    return migrate(con)
+        return migrate_postgres(con)
+    return migrate_duckdb(con)
 
 
 __all__ = ["CATALOG_URL_ENV", "open_catalog", "migrate_catalog", "catalog_url_from_env", "refuse_postgres_catalog"]

@@ -40,7 +40,7 @@ from urllib.parse import urlsplit, urlunsplit
 import duckdb
 import pyarrow as pa
 
-from storage.catalog import CONFIG
+from storage.catalog import CONFIG, apply_migrations
 from storage.errors import ConflictError, StoreError
 
 #: Catalog tables (copied into DuckDB for :meth:`PostgresCatalog.analytics` when a query names them).
@@ -128,6 +128,7 @@ class PgConnection:
 
 def _numeric_as_float(conn) -> None:
     """PostgreSQL's NUMERIC (what ``avg``/``sum`` of integers give) as float, like DuckDB's DOUBLE."""
+    # psycopg loads in ~0.5 s: only a PostgreSQL catalog needs it, not a DuckDB store's commands
     from psycopg.types.numeric import FloatLoader
 
     conn.adapters.register_loader("numeric", FloatLoader)
@@ -157,7 +158,7 @@ class PostgresCatalog:
     # ---- connections ------------------------------------------------------------------------
 
     def _connect(self) -> PgConnection:
-        import psycopg
+        import psycopg  # psycopg loads in ~0.5 s: only a PostgreSQL catalog needs it, not a DuckDB store's commands
 
         delay, last = 0.1, None
         for _ in range(CONNECT_RETRIES):
@@ -267,7 +268,7 @@ def table_as_arrow(con: PgConnection, table: str) -> pa.Table:
 
 @contextmanager
 def _driver_errors(catalog: PostgresCatalog):
-    import psycopg
+    import psycopg  # psycopg loads in ~0.5 s: only a PostgreSQL catalog needs it, not a DuckDB store's commands
 
     try:
         yield
@@ -292,7 +293,6 @@ def schema_version(con: PgConnection) -> int:
 def migrate(con: PgConnection, upto: int | None = None) -> list[int]:
     """Apply the PostgreSQL migrations newer than the catalog's schema version; return them.
     Call it under :meth:`PostgresCatalog.exclusive` (two first opens at once then take turns)."""
-    from storage.catalog import apply_migrations
 
     return apply_migrations(con, pg_migrations(), schema_version, upto)
 

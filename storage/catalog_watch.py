@@ -74,7 +74,7 @@ class CatalogChangeWatcher:
             self._thread.join(timeout_s)
 
     def _run(self) -> None:
-        import psycopg
+        import psycopg  # psycopg loads in ~0.5 s: only a PostgreSQL catalog needs it, not a DuckDB store's commands
 
         seen = None
         while not self._stop.is_set():

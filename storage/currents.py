@@ -21,6 +21,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+import pyarrow.parquet as pq
 from calibration.current import MAX_CURRENT_A
 from calibration.trial import current_columns
 from storage.errors import IngestError
@@ -90,7 +91,6 @@ def current_arrays(source) -> dict:
     are read; the store's canonical reads leave columns beyond the contract out)
     """
     if not isinstance(source, (pa.Table, pa.RecordBatch)):
-        import pyarrow.parquet as pq
         names = current_columns(pq.read_schema(source).names)
         if not names:
             return {}

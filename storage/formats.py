@@ -25,6 +25,7 @@ from calibration.trial import TRIAL_KINDS
 from storage.errors import IngestError, StoreError
 from storage.mavlink import read_log, sniff
 from storage.paths import check_vehicle_id
+from storage.sensors import ardupilot_sensor_id, check_sensor_id
 from storage.units import parse_units
 
 #: Units of the magnetometer in every ArduPilot log [mG].
@@ -119,7 +120,6 @@ def ingest_path(store, path, *, vehicle_id: str, kind: str, units: str | None = 
         raise StoreError(f"trial kind must be one of {', '.join(TRIAL_KINDS)}, got {kind!r}")
     parsed = None if units is None else parse_units(units)  # refused before any reading
     if sensor is not None:
-        from storage.sensors import check_sensor_id
         check_sensor_id(sensor)
     fmt = detect_format(path, source_name)
     if fmt == "table":
@@ -134,7 +134,6 @@ def ingest_path(store, path, *, vehicle_id: str, kind: str, units: str | None = 
     table, metadata = read_log(path, fmt=fmt, compass=compass, label=label, start_time_s=_epoch_s(start_time))
     metadata["source_file_sha256"] = content_hash = _sha256(path)
     metadata["source_bytes"] = os.path.getsize(path)
-    from storage.sensors import ardupilot_sensor_id
     metadata["sensor_id"] = sensor or ardupilot_sensor_id(metadata.get("onboard_compass_params") or {},
                                                           int(metadata.get("compass_instance") or 0))
     return store.ingest_table(table, vehicle_id=vehicle_id, kind=kind, units=ARDUPILOT_UNITS,
@@ -144,7 +143,6 @@ def ingest_path(store, path, *, vehicle_id: str, kind: str, units: str | None = 
 def _compass_hash(file_hash: str, instance: int) -> str:
     """The content hash of compass ``instance`` (≥ 1) of a log: one trial per compass, each
     found again when the same log is ingested again."""
-    import hashlib
     return hashlib.sha256(f"{file_hash}#compass{instance}".encode()).hexdigest()
 
 
@@ -153,7 +151,6 @@ def ingest_every_compass(store, path, *, vehicle_id: str, kind: str, units: str 
     """Ingest an ArduPilot log as one trial per compass it holds (issue 17), each with its
     sensor id from ``COMPASS_DEV_ID`` / ``_DEV_ID2`` / ``_DEV_ID3``; returns their TrialRecords,
     instance 0 first. A CSV/Parquet log is one trial (:func:`ingest_path`)."""
-    from storage.mavlink import read_log
     path = Path(path)
     if detect_format(path, source_name) == "table":
         return [ingest_path(store, path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name,
@@ -169,7 +166,6 @@ def ingest_every_compass(store, path, *, vehicle_id: str, kind: str, units: str 
         table, metadata = read_log(path, compass=int(instance), label=label, start_time_s=_epoch_s(start_time))
         file_hash = _sha256(path)
         metadata.update(source_file_sha256=file_hash, source_bytes=os.path.getsize(path))
-        from storage.sensors import ardupilot_sensor_id
         metadata["sensor_id"] = ardupilot_sensor_id(metadata.get("onboard_compass_params") or {}, int(instance))
         records.append(store.ingest_table(table, vehicle_id=vehicle_id, kind=kind, units=ARDUPILOT_UNITS,
                                           source_name=f"{source_name or path.name} (compass {instance})",

@@ -68,6 +68,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
+from calibration.reference import reference_field
 from storage.errors import IngestError
 from storage.schema import TIME_TYPE, TRIAL_SCHEMA
 
@@ -172,7 +173,7 @@ class _DataFlash:
     """Vectorised access to one DataFlash log indexed by pymavlink's ``DFReader_binary``."""
 
     def __init__(self, path: Path, label: str):
-        from pymavlink import DFReader
+        from pymavlink import DFReader  # pymavlink loads in ~0.6 s: only an ArduPilot log needs it
 
         self.label = label
         # pymavlink prints "bad header" and similar to stdout/stderr; we report corruption ourselves.
@@ -434,6 +435,7 @@ def _tlog_messages(path: Path, label: str, wanted: set[str]) -> dict[str, list]:
     byte that is not a MAVLink start byte where a packet must begin, a failed CRC or a file that
     ends inside a packet refuses the log with the byte offset.
     """
+    # pymavlink loads in ~0.6 s: only an ArduPilot log needs it
     from pymavlink.dialects.v20 import ardupilotmega as dialect
 
     mav = dialect.MAVLink(None)
@@ -831,7 +833,6 @@ def _field_check(mag, logged, lat, lon, time_us, warnings) -> dict:
     if not ok.any():
         out["status"] = "not checked: no position in the log"
         return out
-    from calibration.reference import reference_field
 
     try:
         ref = reference_field(float(np.median(lat[ok])), float(np.median(lon[ok])), float(np.median(time_us)) / 1e6)

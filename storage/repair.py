@@ -28,6 +28,7 @@ import pyarrow.parquet as pq
 
 from storage import _faults
 from storage.catalog import CATALOG_FILE, CONFIG, Catalog, is_damage, migrate, transaction
+from storage.catalog_backend import refuse_postgres_catalog
 from storage.errors import CatalogMissingError, StoreError
 from storage.ingest import DATA_FILE, read_trial_file_facts
 from storage.paths import TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, resolve_home
@@ -139,7 +140,6 @@ def check_store(home=None) -> CheckReport:
     home = resolve_home(home)
     if not home.is_dir():
         raise StoreError(f"there is no store at {home}: check --home or MAGCAL_HOME")
-    from storage.catalog_backend import refuse_postgres_catalog
     refuse_postgres_catalog("`magcal store check`")
     report = CheckReport(str(home))
     catalog = Catalog(home)
@@ -313,7 +313,6 @@ def repair_store(home=None) -> RepairReport:
     home = resolve_home(home)
     if not home.is_dir():
         raise StoreError(f"there is no store at {home}: check --home or MAGCAL_HOME")
-    from storage.catalog_backend import refuse_postgres_catalog
     refuse_postgres_catalog("`magcal store repair`")
     catalog = Catalog(home)
     with catalog._flock(fcntl.LOCK_SH):
