@@ -23,6 +23,7 @@ numpy and the standard library, and never the storage layer.
 
 from __future__ import annotations
 
+import importlib
 import matplotlib
 
 # Before anything imports pyplot: reports are rendered off-screen, in servers and CI.
@@ -63,7 +64,6 @@ def __getattr__(name):
             "history_report_html": "history", "history_figures": "history",
             "fleet_report_html": "fleet", "fleet_figures": "fleet"}
     if name in lazy:
-        import importlib
         return getattr(importlib.import_module(f"reports.{lazy[name]}"), name)
     raise AttributeError(f"module 'reports' has no attribute {name!r}")
 

@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from calibration.coefficients import CoefficientSet
 from calibration.names import AXIS_ALIGNED, FULL
+from calibration.reference import reference_along_track
 from reports import plotting as P
 from reports._html import esc, fmt, kv_table, table
 
@@ -69,8 +71,6 @@ def residuals_against_current(trial, document_fields: dict, *, max_samples: int 
     trial : TrialData with the channels; document_fields : the coefficient fields with
     ``current_comp``. Samples with a finite field and every current, stride-decimated.
     """
-    from calibration.coefficients import CoefficientSet
-    from calibration.reference import reference_along_track
 
     cs = CoefficientSet.from_document(document_fields)
     names = cs.current_channels

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 
+import matplotlib.dates as mdates
 import numpy as np
 
 from calibration.headline import headline_from_quality
@@ -29,6 +30,7 @@ from calibration.reasons import upgrade_gates, upgrade_reasons
 from reports import plotting as P
 from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fmt_time, kv_table, page, parse_time,
                            status_kind, table, utc_now)
+from reports.champion import candidates_html
 
 SWING_TERMS = ("A", "B", "C", "D", "E")
 AXES = ("x", "y", "z")
@@ -201,7 +203,6 @@ SINGLE_TIME_HALF_SPAN_DAYS = 1.0
 def _date_axis(ax):
     """Date ticks; called after plotting. Points that all share one time (one version) get a
     ±1 day axis instead of matplotlib's default of several years around them."""
-    import matplotlib.dates as mdates
     x0, x1 = ax.dataLim.intervalx
     if np.isfinite(x0) and np.isfinite(x1) and x1 - x0 < 1e-6:
         ax.set_xlim(x0 - SINGLE_TIME_HALF_SPAN_DAYS, x1 + SINGLE_TIME_HALF_SPAN_DAYS)
@@ -471,7 +472,6 @@ def history_report_html(vehicle_id: str, versions: list[dict], drift_checks: lis
                  "</p></div>")
     pending = [r for r in rows if r["mark"] == "candidate"]
     if pending:  # issue 17: passed their gates, not served, awaiting an engineer
-        from reports.champion import candidates_html
         head += (f'<div class="verdict warn" id="candidates"><h2>{len(pending)} candidate version(s) awaiting an '
                  f"engineer</h2>{candidates_html(pending)}</div>")
     summary = kv_table([("vehicle", vehicle_id), ("versions", f"{len(rows)} ({n_rej} rejected)"),

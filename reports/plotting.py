@@ -17,6 +17,7 @@ not accumulate them.
 
 from __future__ import annotations
 
+import functools
 import io
 import math
 
@@ -26,6 +27,9 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 #: At most this many points per plotted line (min/max: 2 per bucket, plus both ends).
 MAX_LINE_POINTS = 5000
@@ -147,8 +151,6 @@ def new_figure(nrows: int = 1, ncols: int = 1, *, width_in: float = 11.0, height
     constrained layout: the layout pass costs as much as the drawing itself.
     Call it, and draw, inside :func:`style` (the rc settings are read when artists are made).
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
 
     fig = Figure(figsize=(width_in, height_in), dpi=DPI)
     FigureCanvasAgg(fig)
@@ -163,7 +165,6 @@ def new_figure(nrows: int = 1, ncols: int = 1, *, width_in: float = 11.0, height
 
 def style(fn):
     """Run a drawing function under the reports' rc settings (without touching the global ones)."""
-    import functools
 
     @functools.wraps(fn)
     def wrapped(*a, **kw):
@@ -188,7 +189,6 @@ def figure_png(fig) -> bytes:
 def _limit_ticks(fig, nbins: int = 6) -> None:
     """At most ``nbins`` intervals on every plain numeric axis: ticks are the costliest artists
     to draw, and a printed figure reads better with fewer of them."""
-    from matplotlib.ticker import MaxNLocator
     for ax in fig.axes:
         for axis in (ax.xaxis, ax.yaxis):
             loc = axis.get_major_locator()
@@ -239,6 +239,5 @@ def legend_outside(ax, **kw):
 
 def fewer_ticks(ax, n: int = 5) -> None:
     """At most ``n`` major ticks per axis (point clouds with wide tick labels)."""
-    from matplotlib.ticker import MaxNLocator
     ax.xaxis.set_major_locator(MaxNLocator(n))
     ax.yaxis.set_major_locator(MaxNLocator(n))

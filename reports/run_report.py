@@ -22,18 +22,27 @@ import math
 from dataclasses import dataclass, field
 from functools import cached_property
 
+import matplotlib.patches as mpatches
 import numpy as np
 
+from matplotlib.patches import Rectangle
+from calibration.coefficients import CoefficientSet
+from calibration.frames import heading_mag_rad, level_field_trig
+from calibration.full import current_corrected_course
 from calibration.headline import headline_from_quality
 from calibration.names import AXIS_ALIGNED, FULL
 from calibration.reasons import upgrade_gates, upgrade_reasons
 from calibration.method import run_record
 from calibration.record import RecordError, RunRecord, read_run_record, record_json, upgraded
+from calibration.reference import reference_along_track
 from calibration.sphere import MIN_EXCITATION, calibrated_field
-from calibration.swing import corrected_heading_rad, swing_correction_rad
+from calibration.swing import corrected_heading_rad, reference_heading_rad, surface_running_mask, swing_correction_rad
+from calibration.validation import heading_errors_deg
 from reports import plotting as P
 from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fmt_time, kv_table, page, status_kind,
                            table, utc_now)
+from reports.champion import comparison_html, comparison_of
+from reports.current_comp import add_current_figure, current_section
 
 STEP_NAMES = ("sphere_fit", "backstep", "swing_fit", "validation", "gates", "coefficients")
 TRIAL_KINDS = ("calibration", "out_and_back", "validation")
@@ -384,7 +393,6 @@ class TrialSeries:
             r = self.reference_nT
             return (np.full(n, float(r["total_nT"])), np.full(n, float(r["horizontal_nT"])),
                     np.full(n, float(r["down_nT"])))
-        from calibration.reference import reference_along_track
         tr = reference_along_track(self.trial.time_s, self.trial.lat_deg, self.trial.lon_deg)
         return tr.total_nT, tr.horizontal_nT, tr.down_nT
 
@@ -410,7 +418,6 @@ class TrialSeries:
     @cached_property
     def calibrated(self) -> dict:
         """Per stage: decimated |H|, Hh^n, Hz^n over time, and the full-rate |H| for the step."""
-        from calibration.frames import level_field_trig
         out = {}
         for label, (b, s) in self.stages.items():
             h_b = calibrated_field(self.trial.mag, b, s)  # (eq. 18)
@@ -456,8 +463,6 @@ class TrialSeries:
         Headings are computed only on those samples; the GPS reference and the surface-running
         mask (which need the whole series) at full rate.
         """
-        from calibration.frames import heading_mag_rad
-        from calibration.swing import reference_heading_rad, surface_running_mask
         final = self.stages.get("final")
         if final is None:
             return {}
@@ -565,7 +570,6 @@ def fig_spin_magnitude(view: RunView, ts: TrialSeries) -> bytes:
 
 @P.style
 def fig_spin_attitude(view: RunView, ts: TrialSeries) -> bytes:
-    from matplotlib.patches import Rectangle
     tr = ts.trial
     fig, axes = P.new_figure(1, 2, height_in=3.6, width_ratios=[3, 1], right=0.3, wgap=2.6)
     ax, axp = axes[0]
@@ -774,7 +778,6 @@ def fig_heading_error(view: RunView, ts: TrialSeries, val: TrialSeries | None) -
 
 @P.style
 def fig_field_clouds(view: RunView, spin: TrialSeries | None, oab: TrialSeries | None) -> bytes:
-    import matplotlib.patches as mpatches
     stage = "final" if any("final" in t.stages for t in (spin, oab) if t is not None) else (
         "sphere fit" if any("sphere fit" in t.stages for t in (spin, oab) if t is not None) else None)
     rows = 2 if stage else 1
@@ -848,7 +851,6 @@ def fig_validation(view: RunView, ts: TrialSeries) -> bytes:
 
 def model_coefficients(view: RunView) -> dict:
     """Model name → CoefficientSet of both models, from the run's steps (what exists)."""
-    from calibration.coefficients import CoefficientSet
     out = {}
     final, terms = view.final_coefficients, view.swing_terms
     if final is not None and terms is not None:
@@ -865,8 +867,6 @@ def model_heading_errors(view: RunView, trial) -> dict:
     straight surface running; the course corrected for the full fit's current when the run's
     validation of the models was (so both models are drawn against the reference they were
     chosen on)."""
-    from calibration.full import current_corrected_course
-    from calibration.validation import heading_errors_deg
     full = _d(view.full_fit)
     fit = _d(full.get("fit"))
     if full.get("validation_course_corrected_for_current") and finite(fit.get("current_north_mps")):
@@ -1004,7 +1004,6 @@ def _figure_set(view: RunView, trials) -> list[tuple[str, str, bytes | None, str
                if full.get("validation_course_corrected_for_current") else "")
             + ". A heading-dependent pattern left in one model is what it cannot describe.",
             fig_model_comparison, view, model_trial)
-    from reports.current_comp import add_current_figure
     add_current_figure(add, view, trials)  # issue 16: only when the run compensated a current
     if val is not None and has_final:
         add("validation", "Validation trial: |H| and heading against the references",
@@ -1463,12 +1462,10 @@ def run_report_html(run: dict, trials: dict, *, document: dict | None = None,
     if view.full_fit is not None or view.model_choice is not None:
         sections.insert(2, ("models", "Models side by side: axis-aligned (paper) and full",
                             _models_section(view) + fig("model_comparison")))
-    from reports.current_comp import current_section
     current = current_section(view, fig)
     if current is not None:
         sections.insert(3 if view.full_fit is not None or view.model_choice is not None else 2,
                         ("currents", "Thruster-current compensation", current))
-    from reports.champion import comparison_html, comparison_of
     comparison = comparison_of(view.document)
     if comparison is not None:  # issue 17: did it replace the version in service?
         sections.insert(1, ("champion", "Champion and challenger", comparison_html(comparison)))
