@@ -25,7 +25,12 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
+import pyarrow.csv as pcsv
+import pyarrow.csv as pcsv
+import pyarrow.parquet as pq
+import pyarrow.parquet as pq
 from calibration.coefficients import CoefficientSet
+from storage.units import parse_units, stored_units
 
 ADDED_COLUMNS = ("field_x_nT", "field_y_nT", "field_z_nT", "field_total_nT", "heading_mag_deg", "heading_deg")
 NEEDED = ("mag_x", "mag_y", "mag_z", "roll_deg", "pitch_deg")
@@ -39,10 +44,8 @@ def _is_parquet(path: Path) -> bool:
 
 def _batches(path: Path, current_names=()):
     if _is_parquet(path):
-        import pyarrow.parquet as pq
         yield from pq.ParquetFile(path).iter_batches(batch_size=BATCH_ROWS)
         return
-    import pyarrow.csv as pcsv
     reader = pcsv.open_csv(path, read_options=pcsv.ReadOptions(block_size=1 << 24),
                            convert_options=pcsv.ConvertOptions(
                                column_types={c: pa.float64() for c in NEEDED + tuple(current_names)},
@@ -69,7 +72,6 @@ def raw_unit_factor(document: dict, raw_units: str | None) -> float:
     """The factor turning readings in ``raw_units`` into the document's ``raw_units`` [-]: 1 for
     None or the same units, the exact power of ten between physical units; counts against a
     physical unit (or a document that does not say its units) raise ValueError."""
-    from storage.units import parse_units, stored_units
 
     if raw_units is None:
         return 1.0
@@ -145,10 +147,8 @@ def apply_to_file(document: dict, source, dest, raw_units: str | None = None) ->
             out = added_columns(batch, coefficients, source, factor)
             if writer is None:
                 if out_kind == ".csv":
-                    import pyarrow.csv as pcsv
                     writer = pcsv.CSVWriter(str(tmp), out.schema)
                 else:
-                    import pyarrow.parquet as pq
                     writer = pq.ParquetWriter(str(tmp), out.schema, compression="zstd")
             writer.write_batch(out) if out_kind == ".csv" else writer.write_batch(out)
             rows += out.num_rows

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import re
 
+from prefect.artifacts import create_markdown_artifact, create_table_artifact
 from calibration.reasons import upgrade_gates
 from storage.store import Store
 
@@ -78,7 +79,6 @@ def passes_table(passes: list[dict]) -> list[dict]:
 
 def publish_run_artifacts(home: str, outcome: dict) -> None:
     """Create the run's artifacts (inside a flow run)."""
-    from prefect.artifacts import create_markdown_artifact, create_table_artifact
 
     vehicle_id = outcome["vehicle_id"]
     create_markdown_artifact(key=artifact_key("calibration", vehicle_id), markdown=calibration_markdown(outcome),

@@ -29,6 +29,10 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from config.settings import get_settings
+from pipelines.runs import RunInputs
+from storage.paths import resolve_home
+from storage.store import Store
 
 EVENT_NAME = "trial.ingested"
 FLOW_NAME = "process_trial"
@@ -36,7 +40,6 @@ FLOW_NAME = "process_trial"
 
 def deployment_name(home) -> str:
     """The deployment of ``process_trial`` for one store: one worker serves one home."""
-    from storage.paths import resolve_home
     return "magcal-" + hashlib.sha256(str(resolve_home(home)).encode()).hexdigest()[:10]
 
 
@@ -44,7 +47,7 @@ def __getattr__(name):
     # ``pipelines.automation.process_trial`` is imported on first use, so importing this
     # module (the API does, for on_trial_ingested) does not import Prefect.
     if name == "process_trial":
-        from pipelines.processing import process_trial
+        from pipelines.processing import process_trial  # Prefect (~2 s): only when asked for
         return process_trial
     raise AttributeError(name)
 
@@ -54,6 +57,7 @@ def _deployment_served(home, flow_name: str = FLOW_NAME) -> bool:
     if not os.environ.get("PREFECT_API_URL"):
         return False
     try:
+        # Prefect loads in ~2 s: the API and the quick commands import this module without it
         from pipelines import _env  # noqa: F401
         from prefect.client.orchestration import get_client
         with get_client(sync_client=True) as client:
@@ -64,15 +68,16 @@ def _deployment_served(home, flow_name: str = FLOW_NAME) -> bool:
 
 
 def emit_ingested(home, trial_id: str) -> None:
+    # Prefect loads in ~2 s: the API and the quick commands import this module without it
     from pipelines import _env  # noqa: F401
     from prefect.events import emit_event
-    from storage.paths import resolve_home
 
     home = str(resolve_home(home))
     emit_event(event=EVENT_NAME, resource={"prefect.resource.id": f"magcal.trial.{trial_id}",
                                            "magcal.home": deployment_name(home)},
                payload={"home": home, "trial_id": trial_id})
     try:  # a short-lived caller (the CLI) must not exit before the event is sent
+        # Prefect loads in ~2 s: the API and the quick commands import this module without it
         from prefect.events.worker import EventsWorker
         EventsWorker.drain_all(timeout=5)
     except Exception:
@@ -82,7 +87,6 @@ def emit_ingested(home, trial_id: str) -> None:
 def start_background_process(home, trial_id: str | None = None, *, calibrate: dict | None = None) -> subprocess.Popen:
     """``python -m pipelines.process`` detached, its output in ``<home>/logs/``: process a trial,
     or (``calibrate``: the flow's parameters as a dict) run ``calibrate_vehicle``."""
-    from storage.paths import resolve_home
     home = resolve_home(home)
     logs = home / "logs"
     logs.mkdir(parents=True, exist_ok=True)
@@ -90,6 +94,7 @@ def start_background_process(home, trial_id: str | None = None, *, calibrate: di
     log = open(logs / f"process-{what}-{int(time.time())}.log", "ab")
     args = ["--trial", trial_id] if calibrate is None else ["--calibrate", json.dumps(calibrate)]
     env = dict(os.environ)
+    # importing _env sets Prefect's environment defaults in this process: only where Prefect starts
     from pipelines._env import DEFAULTS
     for k, v in DEFAULTS.items():
         env.setdefault(k, v)
@@ -125,10 +130,6 @@ def start_calibration(home, vehicle_id: str, trials: dict | None = None, toleran
     records into it: on the served deployment when a worker serves this home, else in a
     detached background process on the ephemeral backend.
     """
-    from pipelines.runs import RunInputs
-    from config.settings import get_settings
-    from storage.paths import resolve_home
-    from storage.store import Store
 
     home = str(resolve_home(home))
     store = Store.open(home)
@@ -144,6 +145,7 @@ def start_calibration(home, vehicle_id: str, trials: dict | None = None, toleran
                   "out_and_back_trial": chosen["out_and_back"], "validation_trial": chosen.get("validation"),
                   "tolerance_nt": tolerance_nT, "home": home, "run_id": run_id}
     if _deployment_served(home, "calibrate_vehicle"):
+        # Prefect loads in ~2 s: the API and the quick commands import this module without it
         from prefect.deployments import run_deployment
         run_deployment(f"calibrate_vehicle/{deployment_name(home)}", parameters=parameters, timeout=0)
     else:

@@ -15,8 +15,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from calibration.simulate import (axis_aligned_truth, simulate_fleet_vehicle, simulate_mission, simulate_spin_test,
-                                  vary_truth, write_trial_csv)
+from calibration.simulate import (TrialSettings, axis_aligned_truth, simulate_fleet_vehicle, simulate_mission,
+                                  simulate_spin_test, vary_truth, write_trial_csv)
+from pipelines.inbox import InboxWatcher, candidates
+from pipelines.report_sources import (fleet_report_html_from_store, history_report_html_from_store,
+                                      run_report_html_from_store)
+from storage.store import Store
 
 #: What the demo stages on purpose, told before it runs and in its summary.
 STAGED = ("AUV-03's spin test is yaw-only (level, no roll or pitch): its calibration is REJECTED on purpose, "
@@ -44,7 +48,6 @@ def simulate_inbox(inbox: Path, *, rate_hz: float = 10.0) -> dict:
         sims = simulate_fleet_vehicle(vehicle_id, truth=truth, seed=seed, rate_hz=rate_hz)
         spin = sims.calibration
         if vehicle_id == "AUV-03":
-            from calibration.simulate import TrialSettings
             spin = simulate_spin_test(truth, TrialSettings(seed=seed, rate_hz=rate_hz), yaw_only=True,
                                       t0_s=float(sims.calibration.trial.time_s[0]))
         _write(inbox, vehicle_id, "calibration", spin.trial, f"{vehicle_id}-spin")
@@ -56,7 +59,6 @@ def simulate_inbox(inbox: Path, *, rate_hz: float = 10.0) -> dict:
 
 def simulate_missions(inbox: Path, truths: dict, ends: dict, *, rate_hz: float = 10.0) -> None:
     """AUV-01 on its own sensor; AUV-02 after a sensor change (its coefficients are now wrong)."""
-    from calibration.simulate import TrialSettings
     plan = {"AUV-01": truths["AUV-01"], "AUV-02": vary_truth(truths["AUV-02"], 99, bias_sd=600.0, scale_rel_sd=0.08)}
     for seed, (vehicle_id, truth) in enumerate(plan.items(), start=21):
         mission = simulate_mission(truth, TrialSettings(seed=seed, rate_hz=rate_hz), n_lanes=4, lane_length_m=900.0,
@@ -67,11 +69,10 @@ def simulate_missions(inbox: Path, truths: dict, ends: dict, *, rate_hz: float =
 def write_reports(home: Path, store) -> list[str]:
     """Run, history and fleet reports under <home>/reports/ (nothing when reports is missing)."""
     try:
+        # reports (matplotlib) is optional here: without it the demo still runs, reporting nothing
         from reports import write_report
     except ImportError:
         return []
-    from pipelines.report_sources import (fleet_report_html_from_store, history_report_html_from_store,
-                                          run_report_html_from_store)
     paths = []
     runs, _ = store.list_runs(limit=100)
     for run in runs:
@@ -89,8 +90,6 @@ def write_reports(home: Path, store) -> list[str]:
 
 def run_demo(home, *, progress=None, rate_hz: float = 10.0) -> dict:
     """Simulate, process through the flows, report; return the summary."""
-    from pipelines.inbox import InboxWatcher
-    from storage.store import Store
 
     progress = progress or (lambda message: None)
     home = Path(home)
@@ -112,7 +111,6 @@ def run_demo(home, *, progress=None, rate_hz: float = 10.0) -> dict:
 
 
 def _landed(inbox: Path):
-    from pipelines.inbox import candidates
     return candidates(inbox)
 
 

@@ -15,19 +15,22 @@ One worker serves one home. Serving polls for runs every PREFECT_RUNNER_POLL_FRE
 
 from __future__ import annotations
 
+import argparse
 import os
 
+from prefect import serve
+from prefect.events import DeploymentEventTrigger
 from pipelines import _env  # noqa: F401
 
 from pipelines.automation import EVENT_NAME, deployment_name
+from pipelines.drift import drift_check
+from pipelines.flows import calibrate_vehicle
+from pipelines.processing import process_trial
+from storage.paths import resolve_home
 
 
 def deployments(home: str):
-    from prefect.events import DeploymentEventTrigger
 
-    from pipelines.drift import drift_check
-    from pipelines.flows import calibrate_vehicle
-    from pipelines.processing import process_trial
 
     name = deployment_name(home)
     trigger = DeploymentEventTrigger(
@@ -49,14 +52,11 @@ def serve_deployments(home: str, *, limit: int | None = None) -> None:
         raise ValueError("magcal worker needs a Prefect server: start one with `prefect server start` and set "
                          "PREFECT_API_URL=http://127.0.0.1:4200/api")
     os.environ.setdefault("PREFECT_RUNNER_POLL_FREQUENCY", "2")
-    from prefect import serve
     serve(*deployments(home), limit=limit, print_starting_message=True)
 
 
 def main(argv=None) -> int:
-    import argparse
 
-    from storage.paths import resolve_home
     parser = argparse.ArgumentParser(prog="python -m pipelines.deploy")
     parser.add_argument("--home")
     args = parser.parse_args(argv)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+from prefect.artifacts import create_markdown_artifact
 from pipelines import _env  # noqa: F401
 
 from prefect import flow, get_run_logger, task
@@ -21,6 +22,9 @@ from calibration.validation import validate
 from pipelines.artifacts import artifact_key, drift_markdown
 from config.settings import MagcalSettings, get_settings
 from pipelines.tasks import TASK_OPTIONS, home_str, load_trial, open_store, timed_step
+from storage.errors import UnitsMismatchError
+from storage.sensors import document_sensor_id, same_sensor, trial_sensor_id
+from storage.units import stored_units
 
 
 #: The drift reasons that flag a check (``drift_no_heading_check`` is a note, not a flag).
@@ -60,8 +64,6 @@ def check_document_units(document: dict, record) -> None:
     """Refuse to apply a document to a trial in other units than it was fitted on (a document
     fitted in nT on a mission logged in counts, say); documents without ``raw_units`` (made
     before units were checked) are not checked. Raises :class:`storage.errors.UnitsMismatchError`."""
-    from storage.errors import UnitsMismatchError
-    from storage.units import stored_units
 
     fitted = document.get("raw_units")
     units = stored_units(record.units)
@@ -77,7 +79,6 @@ def swapped_sensor_reason(document: dict, record) -> Reason | None:
     """Why a mission cannot be checked with (nor calibrated by) the published version: it was
     logged by another magnetometer than the version was made for (a swapped compass); None if
     it is the same sensor."""
-    from storage.sensors import document_sensor_id, same_sensor, trial_sensor_id
     made_for, logged_by = document_sensor_id(document), trial_sensor_id(record)
     if same_sensor(made_for, logged_by):  # an unnamed sensor is the vehicle's one
         return None
@@ -124,7 +125,6 @@ def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
 @flow(name="drift_check", flow_run_name="drift-{vehicle_id}", persist_result=False)
 def drift_check(vehicle_id: str, trial_id: str, home: str | None = None) -> dict:
     """Check the vehicle's published coefficients on a mission trial; store and flag the result."""
-    from prefect.artifacts import create_markdown_artifact
 
     home = home_str(home)
     check = drift_task(home, vehicle_id, trial_id)

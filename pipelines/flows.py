@@ -29,6 +29,7 @@ from pipelines.runs import input_key
 from pipelines.tasks import (TASK_OPTIONS, home_str, load_trials_task, open_store, resolve_trials_task, run_step_task,
                              start_run_task, store_refusal_task, store_version_task)
 from storage.errors import IngestError
+from storage.formats import ingest_path as ingest_any
 
 #: The steps a run records with both models (MAGCAL_MODELS=both or full): the method's
 #: (:data:`calibration.method.STEPS`), then the version stored; with axis-aligned only,
@@ -127,7 +128,6 @@ def ingest_path(home, path, *, vehicle_id: str, kind: str, units: str | None = N
                 source_name: str | None = None) -> dict:
     """The storage ingest (no Prefect): CSV, Parquet and ArduPilot logs through
     ``storage.formats.ingest_path``. Returns the TrialRecord as a dict."""
-    from storage.formats import ingest_path as ingest_any
 
     record = ingest_any(open_store(home), path, vehicle_id=vehicle_id, kind=kind, units=units, compass=compass,
                         source_name=source_name)

@@ -43,7 +43,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from calibration.trial import TRIAL_KINDS
+from config.settings import get_settings
+from pipelines.inbox_flow import inbox_ingest
 from pipelines.messages import safe_error_text
+from pipelines.processing import process_trial
+from storage.discard import discard_new_trial
+from storage.errors import StoreError
+from storage.store import Store
 
 SUFFIXES = (".csv", ".parquet", ".bin", ".tlog")
 #: Compressed CSV logs, told by the whole ending (a ``.gz`` alone could be anything).
@@ -234,7 +240,6 @@ class InboxWatcher:
         self.home = str(home)
         self.interval_s = float(interval_s)
         if settle_s is None:
-            from config.settings import get_settings
             settle_s = get_settings().inbox_settle_s
         self.settle_s = float(settle_s)
         self._seen: dict[tuple, tuple] = {}      # parts → (signature, first seen [monotonic s])
@@ -257,8 +262,6 @@ class InboxWatcher:
 
     def _flows(self):
         if self._ingest is None or self._process is None:
-            from pipelines.inbox_flow import inbox_ingest
-            from pipelines.processing import process_trial
             self._ingest = self._ingest or inbox_ingest
             self._process = self._process or process_trial
         return self._ingest, self._process
@@ -460,9 +463,6 @@ class InboxWatcher:
         """Take back a trial just stored from a file that changed; says what was done."""
         if not record.get("created"):
             return f"its content was stored before as trial {record['trial_id']}, which is kept"
-        from storage.discard import discard_new_trial
-        from storage.errors import StoreError
-        from storage.store import Store
         try:
             discard_new_trial(Store.open(self.home), record["trial_id"], record["content_sha256"])
         except StoreError as e:

@@ -13,6 +13,7 @@ May import: storage (error types), the standard library.
 from __future__ import annotations
 
 import re
+from storage.errors import IngestError, StoreError
 
 #: Longest excerpt of a file's content in a message [characters].
 EXCERPT_CHARS = 24
@@ -58,7 +59,6 @@ def safe_error_text(error: BaseException) -> str:
     dropped; the store's own errors and OS errors (paths) are kept; in any other error (a
     driver's, which may quote what it read) every quoted part is an excerpt.
     """
-    from storage.errors import IngestError, StoreError
 
     if isinstance(error, IngestError):
         full = str(error)
@@ -86,7 +86,6 @@ def safe_error_text(error: BaseException) -> str:
 def sanitised_ingest_error(error):
     """A copy of an :class:`storage.errors.IngestError` whose message and ``value`` /
     ``column`` are excerpts (:func:`safe_error_text`): what may be logged and stored."""
-    from storage.errors import IngestError
 
     value = error.value if error.value is None or isinstance(error.value, (int, float)) else content_excerpt(error.value)
     copy = IngestError(error.problem, file=error.file,

@@ -9,6 +9,11 @@ import argparse
 import json
 import sys
 
+from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
+from pipelines.flows import calibrate_vehicle
+from pipelines.processing import process_trial
+from storage.store import Store
+
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pipelines.process")
@@ -17,13 +22,10 @@ def main(argv=None) -> int:
     what.add_argument("--trial")
     what.add_argument("--calibrate", help="calibrate_vehicle's parameters as JSON")
     args = parser.parse_args(argv)
-    from pipelines import _env  # noqa: F401
     try:
         if args.calibrate is not None:
-            from pipelines.flows import calibrate_vehicle
             out = calibrate_vehicle(**dict(json.loads(args.calibrate), home=args.home))
         else:
-            from pipelines.automation import process_trial
             out = process_trial(args.trial, home=args.home)
     except Exception as e:
         what = "calibrate_vehicle" if args.calibrate is not None else "process_trial"
@@ -39,7 +41,6 @@ def _fail_prepared_run(home: str, run_id: str | None, error: Exception) -> None:
     """A run created by start_calibration whose flow never got going is marked failed, not left running."""
     if not run_id:
         return
-    from storage.store import Store
     store = Store.open(home)
     if store.get_run(run_id).get("status") == "running":
         store.finish_run(run_id, "failed", metrics={}, gates=[], error=f"{type(error).__name__}: {error}")

@@ -31,8 +31,11 @@ import numpy as np
 
 from calibration.coefficients import CoefficientSet
 from calibration.errors import CalibrationError
+from calibration.full import current_corrected_course
+from calibration.levels import document_level, level_rank
 from calibration.reference import reference_along_track
 from calibration.validation import heading_errors_deg
+from storage.units import stored_units
 
 
 def heading_and_total_rms(trial, coefficients: CoefficientSet, track=None) -> dict:
@@ -68,7 +71,6 @@ def reference_trial(trial, dataset: dict, current):
     """The trial with the course both versions are measured against (see the module's notes)."""
     if dataset["kind"] == "mission" or current is None:
         return trial
-    from calibration.full import current_corrected_course
     return current_corrected_course(trial, current[0], current[1])
 
 
@@ -82,7 +84,6 @@ def comparison_datasets(store, vehicle_id: str, trials: dict, units: str | None)
     kind = next(k for k in ("validation", "out_and_back", "calibration") if k in trials)
     sets = [{"trial_id": trials[kind], "kind": kind}]
     missions, _ = store.list_trials(vehicle_id, kind="mission", limit=20)
-    from storage.units import stored_units
     for record in missions:  # newest first
         if units is None or stored_units(record.units).fitted_units == units:
             sets.append({"trial_id": record.trial_id, "kind": "mission"})
@@ -107,7 +108,6 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
     tolerance_deg : how much worse the heading RMS may be [deg]
     tolerance_nT : how much worse the |H| RMS may be when no heading figure exists [nT]
     """
-    from calibration.levels import document_level, level_rank
     champion_doc = store.latest_published(vehicle_id)
     if champion_doc is None:
         return "published", None

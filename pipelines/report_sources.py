@@ -80,6 +80,7 @@ def run_report_sources(store, run_id: str, *, trials: bool = True) -> RunReportS
 
 def run_report_html_from_store(store, run_id: str) -> str:
     """The run report (HTML) of a stored run."""
+    # matplotlib loads in ~2 s: the API's start imports this module, only a report draws
     from reports.run_report import run_report_html  # the reports component may be absent on a server
     s = run_report_sources(store, run_id)
     return run_report_html(s.run, s.trials, document=s.document, unreadable=s.unreadable)
@@ -87,6 +88,7 @@ def run_report_html_from_store(store, run_id: str) -> str:
 
 def run_figures_from_store(store, run_id: str) -> dict[str, bytes]:
     """The run report's figures (name → PNG) of a stored run."""
+    # matplotlib loads in ~2 s: the API's start imports this module, only a report draws
     from reports.run_report import run_figures
     s = run_report_sources(store, run_id)
     return run_figures(s.run, s.trials)
@@ -99,11 +101,13 @@ def history_report_args(store, vehicle_id: str) -> tuple:
 
 
 def history_report_html_from_store(store, vehicle_id: str) -> str:
+    # matplotlib loads in ~2 s: the API's start imports this module, only a report draws
     from reports.history import history_report_html
     return history_report_html(*history_report_args(store, vehicle_id))
 
 
 def fleet_report_html_from_store(store) -> str:
+    # matplotlib loads in ~2 s: the API's start imports this module, only a report draws
     from reports.fleet import fleet_report_html
     return fleet_report_html(store.fleet_summary())
 

@@ -7,6 +7,8 @@ would fail again. May import: storage.errors, the standard library (duckdb lazil
 
 from __future__ import annotations
 
+import duckdb
+from calibration.errors import CalibrationError
 from storage.errors import (ConflictError, IngestError, InvalidDocumentError, InvalidIdentifierError,
                             NotFoundError, StoreError)
 
@@ -30,7 +32,6 @@ def is_transient(exc: BaseException | None) -> bool:
     OS-level I/O error, or such an OS error itself. Never for CalibrationError or IngestError."""
     if exc is None:
         return False
-    from calibration.errors import CalibrationError
     if isinstance(exc, (CalibrationError, ValueError, _PERMANENT_STORE_ERRORS, _PERMANENT_OS_ERRORS)):
         return False
     if isinstance(exc, OSError):
@@ -38,7 +39,6 @@ def is_transient(exc: BaseException | None) -> bool:
     if not isinstance(exc, StoreError):
         return False
     try:
-        import duckdb
         io_types = (duckdb.IOException, OSError)
     except ImportError:  # pragma: no cover
         io_types = (OSError,)

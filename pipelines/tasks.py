@@ -20,6 +20,8 @@ from __future__ import annotations
 import contextlib
 import time
 
+from calibration import record as R
+from config.settings import get_settings
 from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
 
 from prefect import get_run_logger, task
@@ -29,12 +31,16 @@ from calibration.errors import CalibrationError
 from calibration.gates import GateResult, failed_gate_reasons
 from calibration.method import (CalibrationSettings, MethodSettings, MethodState, MethodTrials, SphereStep, Step,
                                 run_sphere_step)
-from calibration.reasons import Reason
+from calibration.reasons import Reason, ReasonCode
 from calibration.record import record_json
 from calibration.trial import TrialData
+from pipelines.publication import champion_challenger
 from pipelines.retry import RETRY_DELAYS_S, retry_condition
 from pipelines.runs import RunInputs
+from storage.paths import resolve_home
+from storage.sensors import sensor_of_trials as one_sensor
 from storage.store import Store
+from storage.units import check_trial_units
 
 #: Keyword arguments of every task.
 TASK_OPTIONS = dict(retries=len(RETRY_DELAYS_S), retry_delay_seconds=RETRY_DELAYS_S, retry_condition_fn=retry_condition,
@@ -246,8 +252,6 @@ def publication_status(home: str, vehicle_id: str, document: dict, coefficients:
                        trials: dict) -> tuple[str, dict | None]:
     """'published' or 'candidate' for a version that passed its gates, with the champion /
     challenger comparison (:func:`pipelines.publication.champion_challenger`)."""
-    from pipelines.publication import champion_challenger
-    from config.settings import get_settings
     settings = get_settings()
     status, comparison = champion_challenger(
         open_store(home), vehicle_id, document, coefficients, trials, lambda t: load_trial(home, t),
@@ -288,7 +292,6 @@ def run_metrics(quality: dict) -> dict:
 
 def champion_challenger_reason(comparison: dict) -> Reason:
     """Why a version that passed its gates is kept as a candidate (issue 17)."""
-    from calibration.reasons import ReasonCode
     return Reason(ReasonCode.CHAMPION_CHALLENGER, f"champion_challenger: {comparison['summary']}",
                   None, comparison.get("tolerance_deg"))
 
@@ -297,7 +300,6 @@ def champion_challenger_reason(comparison: dict) -> Reason:
 def sphere_fit_task(home: str, run_id: str, trial_id: str, settings: CalibrationSettings) -> SphereStep:
     """The sphere fit alone on a spin test (the ``spin`` level, issue 17), recorded as the
     method's ``sphere_fit`` step (the same typed inputs and outputs, calibration.record)."""
-    from calibration import record as R
     spin = load_trial(home, trial_id)
     inputs = record_json(R.SphereInputs(spin.trial_id, float(settings.min_excitation), int(spin.n_samples)))
     with timed_step("sphere_fit", f"spin test {trial_id}") as clock:
@@ -313,19 +315,16 @@ def sphere_fit_task(home: str, run_id: str, trial_id: str, settings: Calibration
 
 def sensor_of_trials(store: Store, trials: dict) -> str:
     """The magnetometer the trials come from (:func:`storage.sensors.sensor_of_trials`)."""
-    from storage.sensors import sensor_of_trials as one_sensor
     return one_sensor(store, trials)
 
 
 def fitted_units(store: Store, trials: dict) -> str:
     """The units the fit worked in — ``nT`` for trials in physical units, else their counts —
     which the coefficient document records as ``raw_units``."""
-    from storage.units import check_trial_units
     return check_trial_units({kind: store.get_trial(trial_id) for kind, trial_id in trials.items()})
 
 
 def home_str(home) -> str:
-    from storage.paths import resolve_home
     return str(resolve_home(home))
 
 

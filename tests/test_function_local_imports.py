@@ -1,5 +1,6 @@
 """Function-local imports only where they keep a heavy package out of a read-only command
-(issue 14, item 8), and each says why: a comment on the line above or on the import's own line.
+(issue 14, item 8), and each says why: a comment on the import's own line, or on the line above
+it (or above the run of import lines it belongs to).
 
 An import inside a ``def`` hides the real import graph from import-linter and from the reader,
 so every one left must be a decision with its reason written beside it (``# Prefect loads in
@@ -68,8 +69,10 @@ def uncommented_local_imports(path: Path) -> list[str]:
     missing = []
     for node in function_local_imports(ast.parse(source, str(path))):
         own = [comments.get(n, "") for n in range(node.lineno, node.end_lineno + 1)]
-        above = lines[node.lineno - 2].strip() if node.lineno >= 2 else ""
-        reason_above = above.startswith("#") and comments.get(node.lineno - 1, "")
+        first = node.lineno - 1  # one comment may head a run of imports: look above the run
+        while first >= 1 and lines[first - 1].strip().startswith(("import ", "from ")):
+            first -= 1
+        reason_above = first >= 1 and lines[first - 1].strip().startswith("#") and comments.get(first, "")
         if not any(own) and not reason_above:
             missing.append(f"{path.relative_to(REPO)}:{node.lineno}: {ast.unparse(node)}")
     return missing
@@ -96,13 +99,14 @@ def test_the_rule_sees_an_uncommented_import(tmp_path):
     source = ("import os\n\n\ndef f():\n    from json import dumps\n    return dumps\n\n\n"
               "def g():\n    # pyarrow loads in ~0.4 s: only the export needs it\n    import csv\n\n\n"
               "def h():\n    import re  # noqa: F401\n\n\n"
-              "def k():\n    import string  # stdlib, but shadowed below\n")
+              "def k():\n    import string  # stdlib, but shadowed below\n\n\n"
+              "def m():\n    # prefect loads in ~2 s\n    import os.path\n    import shutil\n    x = 1\n    import glob\n")
     module.write_text(source, encoding="utf-8")
     try:
         missing = uncommented_local_imports(module)
     finally:
         module.unlink()
-    assert [m.split(": ", 1)[1] for m in missing] == ["from json import dumps", "import re"]
+    assert [m.split(": ", 1)[1] for m in missing] == ["from json import dumps", "import re", "import glob"]
 
 
 def test_type_checking_imports_are_not_counted():
