@@ -16,12 +16,15 @@ from pathlib import Path
 
 from fastapi import FastAPI
 
+from config.settings import get_settings
 from services.api import api_router, health_router, hot_router
 from services.cache import PublishedDocumentCache, TokenSnapshotCache
 from services.docs import install_offline_docs
 from services.errors import PROBLEM_JSON, install_error_handlers
 from services.limits import RequestBodyGuard
 from services.signing import load_or_create_key
+from storage import Store
+from storage.catalog_watch import start_catalog_watch
 
 log = logging.getLogger("magcal.api")
 
@@ -45,14 +48,12 @@ def create_app(settings=None, *, home: Path | str | None = None) -> FastAPI:
     """The application. ``settings`` default to :func:`config.settings.get_settings`;
     ``home`` overrides ``settings.home``."""
     if settings is None:
-        from config.settings import get_settings
         settings = get_settings()
     root = Path(home).expanduser().absolute() if home is not None else settings.resolved_home()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        from storage import Store  # opening upgrades and tidies the store: once per process
-        store = Store.open(root)
+        store = Store.open(root)  # opening upgrades and tidies the store: once per process
         key = load_or_create_key(signing_key_path(settings, store.home))
         app.state.settings = settings
         app.state.store = store
@@ -61,8 +62,7 @@ def create_app(settings=None, *, home: Path | str | None = None) -> FastAPI:
         app.state.documents = PublishedDocumentCache(store.home / "published", key)
         app.state.tokens = TokenSnapshotCache(store.token_snapshot_path)
         log.info("magcal API serving the store at %s", store.home)
-        from storage.catalog_watch import start_catalog_watch  # PostgreSQL catalog: follow other replicas
-        watch = start_catalog_watch(store)
+        watch = start_catalog_watch(store)  # PostgreSQL catalog: follow other replicas
         yield
         if watch is not None:
             watch.stop()

@@ -7,6 +7,7 @@ May import: services.cli_common, calibration.reasons (reading old reasons), the 
 
 from __future__ import annotations
 
+import json
 from calibration.names import AXIS_ALIGNED, FULL
 from calibration.reasons import upgrade_gates, upgrade_reasons
 from services.cli_common import age_text
@@ -93,7 +94,6 @@ def _joined(value) -> str:
         return "; ".join(str(v) for v in value)
     text = str(value)
     if text.startswith("[") and text.endswith("]"):  # a JSON list as the catalog stores it
-        import json
         try:
             items = json.loads(text)
         except ValueError:

@@ -41,7 +41,7 @@ import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from services.cli import EXIT_OK
+from services.cli_common import EXIT_OK
 
 EXIT_CHILD_DIED = 1
 STATE_DIR = "up"

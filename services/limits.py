@@ -25,6 +25,7 @@ import re
 
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
+from config.settings import get_settings
 from services.auth import authenticate
 from services.errors import PROBLEM_JSON, SLUGS, TITLES, TYPE_BASE, Problem
 
@@ -38,7 +39,6 @@ UPLOAD_PATH = re.compile(r"^/v1/vehicles/[^/]+/trials/?$")
 
 def _setting_kb(name: str, default: int) -> int:
     try:
-        from config.settings import get_settings
         return int(getattr(get_settings(), name))
     except Exception:  # settings unreadable: the guard still holds with its default
         return default

@@ -9,8 +9,14 @@ May import: services.app, config.settings, uvicorn, the standard library.
 
 from __future__ import annotations
 
+import argparse
 import os
 from pathlib import Path
+import uvicorn
+from config.settings import get_settings
+from services.app import signing_key_path
+from services.signing import load_or_create_key
+from storage import Store
 
 LOG_CONFIG = {
     "version": 1,
@@ -36,10 +42,6 @@ LOG_CONFIG = {
 def prepare(home: Path) -> Path:
     """Open the store once (migrations, recovery) and create the signing key before any worker
     starts, so workers never race on either. Returns the resolved home."""
-    from config.settings import get_settings
-    from services.app import signing_key_path
-    from services.signing import load_or_create_key
-    from storage import Store
 
     store = Store.open(home)
     load_or_create_key(signing_key_path(get_settings(fresh=True), store.home))
@@ -48,12 +50,10 @@ def prepare(home: Path) -> Path:
 
 def serve(home: Path, host: str, port: int, workers: int, *, access_log: bool = True) -> None:
     """Serve the API on ``host:port`` with ``workers`` uvicorn processes until interrupted."""
-    import uvicorn
 
     os.environ["MAGCAL_HOME"] = str(Path(home).expanduser().absolute())
     resolved = prepare(Path(os.environ["MAGCAL_HOME"]))
     os.environ["MAGCAL_HOME"] = str(resolved)
-    from config.settings import get_settings
 
     # httptools has no cap on a request's headers: services.limits' protocol adds one (431).
     max_head = get_settings(fresh=True).max_header_kb * 1024
@@ -65,9 +65,7 @@ def serve(home: Path, host: str, port: int, workers: int, *, access_log: bool = 
 
 def main(argv=None) -> None:
     """``python -m services.server --home H --host 127.0.0.1 --port 8000 --workers 1`` (tests, bench)."""
-    import argparse
 
-    from config.settings import get_settings
 
     s = get_settings()
     p = argparse.ArgumentParser(prog="python -m services.server")

@@ -9,6 +9,7 @@ from fastapi.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from services.api._common import AUTH, actor_of, etag_matches, page, problems
+from services.api._sensors import refuse_other_sensor
 from services.cache import served_document
 from services.deps import Engineer, Limit, Offset, Since, Store, Until, VehicleId, VehicleReader
 from services.errors import Problem
@@ -53,7 +54,6 @@ async def latest_coefficients(request: Request, vehicle_id: VehicleId, _reader: 
                       title="No published coefficients")
     sensor = request.query_params.get("sensor")  # read directly, as If-None-Match: the hot path
     if sensor is not None and sensor != served.sensor_id:
-        from services.api._sensors import refuse_other_sensor
         refuse_other_sensor(vehicle_id, sensor, served.sensor_id)
     # If-None-Match is read from the headers directly (documented via openapi_extra): one
     # parameter fewer for FastAPI to solve on every poll.

@@ -19,6 +19,7 @@ from services.schemas import VEHICLE_ID_PATTERN, Page, TrialKind, TrialPublic
 from storage import safe_source_name
 from storage.atomic import temp_name
 from storage.errors import InvalidUnitsError
+from storage.formats import ingest_path
 from storage.units import UNITS, parse_units
 
 log = logging.getLogger("magcal.api")
@@ -75,7 +76,6 @@ def _upload_path(home: Path) -> Path:
 
 
 def _ingest(store, path: Path, *, vehicle_id: str, kind: str, units: str | None, source_name: str):
-    from storage.formats import ingest_path
 
     return ingest_path(store, path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name)
 
