@@ -20,12 +20,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
 
-from services import cli_common
+from services import cli_common, cli_help, cli_levels, cli_up
 from services.cli_common import EXIT_OK, EXIT_REJECTED, EXIT_USAGE
+from services.cli_levels import check_document_sensor
+from services.cli_store import add_store_command
+from services.cli_tokens import create_token
 
 EXIT_ERROR = EXIT_USAGE
 
@@ -115,6 +119,7 @@ def _flows_imported(out: Out) -> None:
 
 
 def cmd_ingest(args, out: Out) -> int:
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.formats import ingest_path
     from storage.paths import check_vehicle_id
     path = Path(args.file)
@@ -122,11 +127,13 @@ def cmd_ingest(args, out: Out) -> int:
         raise FileNotFoundError(f"no such file: {path}")
     check_vehicle_id(args.vehicle)
     if args.units is not None:  # a mistyped unit is refused before anything is created
+        # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
         from storage.units import parse_units
         parse_units(args.units)
     store = _writable_store(args, out)
     new_vehicle = cli_common.vehicle_to_write(store, args.vehicle)
     out.status(f"ingesting {path} as {args.kind} of {args.vehicle}")
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.formats import detect_format
     others = []
     if args.compass is None and args.sensor is None and detect_format(path, path.name) != "table":
@@ -150,12 +157,14 @@ def cmd_ingest(args, out: Out) -> int:
         _processing_preconditions(store, record)
         with cli_common.imports_without_gc():
             _prepare_prefect(out)
+            # Prefect loads in ~2 s: only the flow commands import it
             from pipelines.processing import process_trial
             _flows_imported(out)
         result["processing"] = process_trial(record["trial_id"], home=args.home)
     text = (f"trial {record['trial_id']} ({record['kind']}, {record['n_rows']} rows, "
             f"{record['start_time']} – {record['end_time']}) " + ("stored" if record["created"] else "was already stored"))
     if "processing" in result:
+        # cli_text imports calibration (numpy, ~0.3 s): not for --help
         from services.cli_text import processing_summary_text
         text += "\n" + processing_summary_text(result["processing"])
     out.result(result, text)
@@ -168,6 +177,7 @@ def _processing_preconditions(store, record: dict) -> None:
     stored by then; the refusal says so."""
     if record["kind"] == "mission":
         return
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.errors import NotFoundError, UnitsMismatchError
     try:
         trials = store.latest_trial_set(record["vehicle_id"])
@@ -180,14 +190,15 @@ def _processing_preconditions(store, record: dict) -> None:
 
 
 def cmd_calibrate(args, out: Out) -> int:
+    # cli_text imports calibration (numpy, ~0.3 s): not for --help
     from services.cli_text import calibration_summary_text
-    from services import cli_levels
     with cli_common.imports_without_gc():
         store = _store(args)
         if args.level == "spin":  # issue 17: the spin test alone
             return cli_levels.calibrate_spin(args, out, store, _prepare_prefect, _flows_imported)
         trials = cli_levels.full_method_preconditions(store, args)
         _prepare_prefect(out)
+        # Prefect loads in ~2 s: only the flow commands import it
         from pipelines.flows import calibrate_vehicle
         _flows_imported(out)
     started = time.perf_counter()
@@ -205,6 +216,7 @@ def cmd_calibrate(args, out: Out) -> int:
 
 
 def _document(store, vehicle_id: str, version: int | None) -> dict:
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.errors import NotFoundError
     cli_common.known_vehicle(store, vehicle_id)
     if version is not None:
@@ -218,7 +230,6 @@ def _document(store, vehicle_id: str, version: int | None) -> dict:
 
 def cmd_coefficients(args, out: Out) -> int:
     doc = _document(_store(args), args.vehicle, args.version)
-    from services.cli_levels import check_document_sensor
     check_document_sensor(doc, args.sensor)
     out.result(doc, json.dumps(doc, indent=1))
     return EXIT_OK
@@ -234,6 +245,7 @@ def cmd_history(args, out: Out) -> int:
                     "versions": [{k: v[k] for k in ("version", "status", "created_at", "run_id", "reasons")}
                                  for v in versions]})
         return EXIT_OK
+    # cli_text imports calibration (numpy, ~0.3 s): not for --help
     from services.cli_text import history_rows
     text = [f"History of {args.vehicle}:", _table(history_rows(events), ["at", "event", "version", "status", "run_id",
                                                                         "trial_id", "detail"], cut=False)]
@@ -242,6 +254,7 @@ def cmd_history(args, out: Out) -> int:
 
 
 def cmd_fleet(args, out: Out) -> int:
+    # cli_text imports calibration (numpy, ~0.3 s): not for --help
     from services.cli_text import FLEET_COLUMNS, fleet_rows
     summary = _store(args).fleet_summary()
     out.result(summary, _table(fleet_rows(summary), list(FLEET_COLUMNS.values()), cut=False))
@@ -249,9 +262,9 @@ def cmd_fleet(args, out: Out) -> int:
 
 
 def cmd_apply(args, out: Out) -> int:
+    # storage and the numerics (~1.5 s): not for --help, config or vehicle-sync
     from pipelines.apply import ADDED_COLUMNS, apply_to_file
     doc = _document(_store(args), args.vehicle, args.version)
-    from services.cli_levels import check_document_sensor
     check_document_sensor(doc, args.sensor)  # issue 17: never another magnetometer's coefficients
     if args.version is not None and doc.get("status") != "published":
         out.note(f"version {doc['version']} is {doc['status']}, not the published one")
@@ -264,13 +277,13 @@ def cmd_apply(args, out: Out) -> int:
 
 
 def cmd_watch(args, out: Out) -> int:
-    import signal
     inbox = Path(args.dir)
     if not inbox.is_dir():
         raise FileNotFoundError(f"inbox folder {inbox} does not exist")
     _writable_store(args, out)
     _prepare_prefect(out)
     from pipelines.flows import ingest_trial  # noqa: F401  (Prefect set up before its logging is quietened)
+    # Prefect loads in ~2 s: only the flow commands import it
     from pipelines.inbox import InboxWatcher, summary_counts
     _flows_imported(out)
     watcher = InboxWatcher(inbox, args.home_path, interval_s=args.interval, settle_s=args.settle,
@@ -309,6 +322,7 @@ def cmd_watch(args, out: Out) -> int:
 
 
 def cmd_serve(args, out: Out) -> int:
+    # the API (FastAPI, uvicorn, storage, ~2 s): only serve needs it
     from services.server import serve
     _writable_store(args, out)
     serve(args.home_path, args.host, args.port, args.workers)
@@ -318,6 +332,7 @@ def cmd_serve(args, out: Out) -> int:
 def cmd_worker(args, out: Out) -> int:
     _writable_store(args, out)
     _prepare_prefect(out)
+    # Prefect loads in ~2 s: only the flow commands import it
     from pipelines.deploy import serve_deployments
     serve_deployments(str(args.home_path))
     return EXIT_OK
@@ -325,6 +340,7 @@ def cmd_worker(args, out: Out) -> int:
 
 def cmd_demo(args, out: Out) -> int:
     _prepare_prefect(out)
+    # Prefect loads in ~2 s: only the flow commands import it
     from pipelines.demo import run_demo, summary_text
     _flows_imported(out)
     summary = run_demo(args.home_path, progress=out.progress, rate_hz=args.rate_hz)
@@ -334,7 +350,6 @@ def cmd_demo(args, out: Out) -> int:
 
 def cmd_token(args, out: Out) -> int:
     if args.token_command == "create":
-        from services.cli_tokens import create_token
         return create_token(args, out, _writable_store)
     store = _store(args)
     if args.token_command == "revoke":
@@ -348,6 +363,7 @@ def cmd_token(args, out: Out) -> int:
 
 def report_html(store, args) -> str:
     """The HTML of the report asked for (run, vehicle history or fleet)."""
+    # storage and the numerics (~1.5 s): not for --help, config or vehicle-sync
     from pipelines.report_sources import fleet_report_html_from_store, history_report_html_from_store
     if args.fleet:
         return fleet_report_html_from_store(store)
@@ -365,6 +381,7 @@ def run_report_for(store, run_id: str) -> str:
 
 
 def cmd_report(args, out: Out) -> int:
+    # matplotlib loads in ~2 s: only `report` draws
     from reports import write_report
     store = _store(args)
     if args.vehicle and not args.fleet:
@@ -378,6 +395,7 @@ def cmd_report(args, out: Out) -> int:
 
 def cmd_keys(args, out: Out) -> int:
     """Print the public half of the signing key, or create a key file for a deployment."""
+    # cryptography (~0.1 s): only the commands that sign or verify
     from services.signing import key_id, load_or_create_key, public_key_pem
     if args.keys_command == "create":
         path = Path(args.path)
@@ -386,7 +404,9 @@ def cmd_keys(args, out: Out) -> int:
         key = load_or_create_key(path)
         out.result({"path": str(path), "key_id": key_id(key)}, f"created {path} (key id {key_id(key)})")
         return EXIT_OK
+    # config.settings loads the numerics' defaults (scipy.optimize, ~1 s): not for --help or vehicle-sync
     from config.settings import get_settings
+    # the API (FastAPI, storage, ~2 s): only serve and keys need it
     from services.app import signing_key_path
     path = Path(args.key_file) if args.key_file else signing_key_path(get_settings(), args.home_path)
     if not path.exists() and not cli_common.store_exists(args.home_path):
@@ -400,6 +420,7 @@ def cmd_keys(args, out: Out) -> int:
 
 
 def cmd_config(args, out: Out) -> int:
+    # config.settings loads the numerics' defaults (scipy.optimize, ~1 s): not for --help or vehicle-sync
     from config.settings import get_settings, settings_table
     current = get_settings(fresh=True)
     rows = [{"variable": var, "value": str(getattr(current, var[len("MAGCAL_"):].lower())), "default": default,
@@ -534,11 +555,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add("config", cmd_config, "every setting, its value and its environment variable")
 
-    from services.cli_store import add_store_command
     add_store_command(sub, common)
-    from services import cli_admin, cli_help, cli_up
+    from services import cli_admin  # a cycle: cli_admin imports services.cli (its _store, _table)
     cli_admin.register(add)
-    from services import cli_levels
     cli_levels.register(add)
     cli_up.register(add)
     cli_help.fill_missing_help(parser)
@@ -546,10 +565,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _resolve(args) -> None:
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.paths import resolve_home
     args.home_path = resolve_home(args.home)
     args.home = str(args.home_path)
     if getattr(args, "func", None) is cmd_serve:
+        # config.settings loads the numerics' defaults (scipy.optimize, ~1 s): not for --help or vehicle-sync
         from config.settings import get_settings
         s = get_settings()
         args.host = args.host or s.api_host

@@ -52,6 +52,7 @@ def cli_actor() -> str:
 
 def known_vehicle(store, vehicle_id: str) -> str:
     """``vehicle_id`` if the store knows it, else NotFoundError naming the store and a near miss."""
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.errors import NotFoundError
     from storage.paths import check_vehicle_id
     check_vehicle_id(vehicle_id)
@@ -179,8 +180,10 @@ def sample_truth(scenario: str, vehicle_id: str):
     """The scenario's vehicle, its sensor in mG (mean sensitivity :data:`MG_PER_NT`), and its
     trial settings. The scenario's scale anisotropy, bias (in proportion), soft iron,
     misalignment and under-way field are kept."""
+    # numpy (~0.3 s): only simulate needs it, not --help
     import numpy as np
 
+    # the numerics (numpy, scipy.optimize, ~1 s): not for --help, config or vehicle-sync
     from calibration.simulate import _PRESETS
     make_truth, make_settings = _PRESETS[SCENARIOS[scenario]]
     truth = make_truth()
@@ -194,9 +197,12 @@ def sample_truth(scenario: str, vehicle_id: str):
 def write_sample_set(folder: Path, scenario: str, *, vehicle_id: str = "AUV-01", seed: int = 1,
                      rate_hz: float = 10.0) -> dict:
     """Write :data:`SAMPLE_FILES` and ``truth.json`` into ``folder``; return the manifest."""
+    # numpy (~0.3 s): only simulate needs it, not --help
     import numpy as np
 
+    # the numerics (numpy, scipy.optimize, ~1 s): not for --help, config or vehicle-sync
     from calibration.simulate import simulate_fleet_vehicle, simulate_mission, write_trial_csv
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.dataflash_writer import write_dataflash
 
     if scenario not in SCENARIOS:

@@ -99,6 +99,7 @@ def open_existing_store(home: Path):
     home = Path(home)
     if not store_exists(home):
         raise NoStoreError(f"no store at {home} (set MAGCAL_HOME or --home)")
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.store import Store
     return Store.open(home)
 
@@ -108,6 +109,7 @@ def open_store_for_writing(home: Path, note=None):
     when a new store is created, so a mistyped home does not go unnoticed."""
     home = Path(home)
     created = not store_exists(home)
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.store import Store
     store = Store.open(home)
     if created and note is not None:
@@ -140,6 +142,7 @@ def unknown_vehicle_error(vehicle_id: str, known: list[str], home) -> UnknownVeh
 def known_vehicle(store, vehicle_id: str) -> str:
     """``vehicle_id`` if the store knows it (it has trials or versions), else
     :class:`UnknownVehicleError`; an id that is not a valid id is refused first."""
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.paths import check_vehicle_id
     check_vehicle_id(vehicle_id)
     known = [v["vehicle_id"] for v in store.list_vehicles()]
@@ -153,6 +156,7 @@ def vehicle_to_write(store, vehicle_id: str) -> str | None:
     known id, else the note to tell once the write succeeded ("new vehicle …"). A new id that
     differs from a known one only in case is refused: nobody means to run AUV-01 and auv-01
     side by side."""
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.paths import check_vehicle_id
     check_vehicle_id(vehicle_id)
     known = [v["vehicle_id"] for v in store.list_vehicles()]
@@ -189,7 +193,9 @@ def calibration_preconditions(store, vehicle_id: str, calibration: str | None = 
     the one-line reason.
     """
     known_vehicle(store, vehicle_id)
+    # storage and the numerics (~1.5 s): not for --help, config or vehicle-sync
     from pipelines.runs import resolve_trials
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.errors import NotFoundError
     for option, trial_id in (("--calibration-trial", calibration), ("--out-and-back-trial", out_and_back),
                              ("--validation-trial", validation)):
@@ -215,6 +221,7 @@ def check_trial_units(store, trials: dict[str, str]) -> str:
     ``counts`` with an out-and-back in ``mG`` raises its :class:`storage.errors.UnitsMismatchError`
     (one line, naming both units and trials). Returns the units the fit works in.
     """
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.units import check_trial_units as units_of_the_fit
     return units_of_the_fit({kind: store.get_trial(trial_id) for kind, trial_id in trials.items()})
 
@@ -311,6 +318,7 @@ def imports_without_gc():
 def prepare_prefect(verbose: bool, note=None) -> None:
     """Before a flow command imports Prefect: this machine's Prefect defaults, and say what the
     temporary server costs when no PREFECT_API_URL is set."""
+    # importing _env sets Prefect's environment defaults: only where Prefect starts
     from pipelines import _env
     _env.prefect_defaults()
     if verbose:
@@ -327,7 +335,9 @@ def prepare_prefect(verbose: bool, note=None) -> None:
 
 def expected_errors() -> tuple:
     """Exception types every layer raises on purpose with a message for the user."""
+    # the numerics (numpy, scipy.optimize, ~1 s): not for --help, config or vehicle-sync
     from calibration.errors import CalibrationError
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.errors import StoreError
     return (CliError, CalibrationError, StoreError, FileNotFoundError, FileExistsError, ValueError, LookupError,
             OSError)
@@ -336,6 +346,7 @@ def expected_errors() -> tuple:
 def is_expected(error: BaseException) -> bool:
     """True for a refusal raised on purpose; False for a bug (a KeyError or IndexError is a
     LookupError, but no layer raises one to tell the user something)."""
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.errors import StoreError
     if isinstance(error, (KeyError, IndexError)) and not isinstance(error, (CliError, StoreError)):
         return False

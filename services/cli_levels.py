@@ -24,6 +24,7 @@ CALIBRATE_LEVELS = ("spin", "swing")
 def full_method_preconditions(store, args) -> dict[str, str]:
     """The full method's preconditions (the trials they checked, by kind); a vehicle with a spin
     test but no out-and-back run is refused with the way to calibrate it anyway."""
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.errors import NotFoundError
     try:
         return cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial,
@@ -41,12 +42,15 @@ def full_method_preconditions(store, args) -> dict[str, str]:
 
 def calibrate_spin(args, out, store, prepare_prefect, flows_imported) -> int:
     """``magcal calibrate --level spin``: exit 0 when published, 1 otherwise (candidate, rejected)."""
+    # cli_text imports calibration (numpy, ~0.3 s): not for --help
     from services.cli_text import calibration_summary_text
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.errors import NotFoundError
     if args.out_and_back_trial is not None or args.validation_trial is not None:
         raise PreconditionError("--level spin uses the spin test alone: leave out --out-and-back-trial and "
                                 "--validation-trial")
     cli_common.known_vehicle(store, args.vehicle)
+    # Prefect loads in ~2 s: only the flow commands import it
     from pipelines.spin_level import latest_spin_test
     try:
         latest_spin_test(store, args.vehicle, args.calibration_trial)
@@ -55,6 +59,7 @@ def calibrate_spin(args, out, store, prepare_prefect, flows_imported) -> int:
     except NotFoundError:
         raise
     prepare_prefect(out)
+    # Prefect loads in ~2 s: only the flow commands import it
     from pipelines.spin_level import calibrate_spin_level
     flows_imported(out)
     started = time.perf_counter()
@@ -73,6 +78,7 @@ def check_document_sensor(document: dict, sensor: str | None) -> None:
     """Refuse a document made for another magnetometer than ``sensor`` (None: not checked)."""
     if sensor is None:
         return
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.sensors import check_sensor_id, document_sensor_id
     check_sensor_id(sensor)
     made_for = document_sensor_id(document)
@@ -83,6 +89,7 @@ def check_document_sensor(document: dict, sensor: str | None) -> None:
 
 
 def cmd_min_level(args, out) -> int:
+    # a cycle: cli_admin imports services.cli's _store and _table (see README-proposed-imports.md)
     from services.cli_admin import _store, cli_actor, known_vehicle
     store = _store(args)
     vehicle_id = known_vehicle(store, args.vehicle)

@@ -16,6 +16,7 @@ EXIT_OK, EXIT_DISAGREES = 0, 1
 
 
 def cmd_store(args, out) -> int:
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.repair import check_store, repair_store
 
     if args.store_command == "check":

@@ -291,6 +291,7 @@ def _ignore_signals() -> None:
 def plan_children(home: Path, *, prefect_port: int, host: str, port: int, inbox: Path, prefect_ui: bool,
                   interval_s: float) -> list[Child]:
     """The four children's commands and environments (nothing is started)."""
+    # importing _env sets Prefect's environment defaults: only where Prefect starts
     from pipelines._env import DEFAULTS
 
     logs = state_dir(home) / "logs"
@@ -337,8 +338,11 @@ def _remove_service_file(home: Path) -> None:
 
 
 def cmd_up(args, out) -> int:
+    # storage and the numerics (~1.5 s): not for --help, config or vehicle-sync
     from pipelines.automation import deployment_name
+    # config.settings loads the numerics' defaults (scipy.optimize, ~1 s): not for --help or vehicle-sync
     from config.settings import get_settings
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.store import Store
 
     home = Path(args.home_path)

@@ -79,6 +79,7 @@ async def start_calibration(request: Request, vehicle_id: VehicleId, _e: Enginee
     answers at once with the run to follow at GET /v1/calibrations/{run_id}."""
     body = body or CalibrationCreate()
     try:
+        # pipelines is optional for the API (see services/app.py): without it a start answers 503
         from pipelines.automation import start_calibration as start
     except ImportError as e:
         log.warning("start calibration: pipelines.automation.start_calibration is not available (%s)", e)

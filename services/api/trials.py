@@ -82,6 +82,7 @@ def _ingest(store, path: Path, *, vehicle_id: str, kind: str, units: str | None,
 
 def _trigger(home: Path, trial_id: str) -> None:
     try:
+        # pipelines is optional for the API (see services/app.py): without it a trial is stored, not processed
         from pipelines.automation import on_trial_ingested
     except ImportError:
         log.warning("pipelines.automation is not installed: trial %s stored, no automatic processing", trial_id)
