@@ -14,6 +14,7 @@ from prefect import flow, get_run_logger
 from pipelines.drift import drift_check
 from pipelines.flows import calibrate_vehicle
 from pipelines.runs import RunInputs
+from pipelines.spin_level import calibrate_spin_level
 from pipelines.tasks import home_str
 from storage.errors import NotFoundError
 from storage.store import Store
@@ -40,8 +41,7 @@ def process_trial(trial_id: str, home: str | None = None) -> dict:
         inputs = RunInputs.resolve(store, record.vehicle_id)  # refuses trials in units that do not fit together
     except NotFoundError as e:
         if record.kind == "calibration" and store.min_level(record.vehicle_id)["min_level"] == "spin":
-            from pipelines.spin_level import calibrate_spin_level  # issue 17: the vehicle's minimum level
-            result = calibrate_spin_level(record.vehicle_id, trial_id, home=home)
+            result = calibrate_spin_level(record.vehicle_id, trial_id, home=home)  # issue 17: the minimum level
             return dict(out, action="calibrated", level="spin",
                         calibration={k: result[k] for k in ("run_id", "version", "status", "reasons", "reused")})
         logger.info("%s", e)
