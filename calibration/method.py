@@ -10,6 +10,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
+from calibration import full as full_model
 from calibration import record as R
 from calibration.backstep import BackstepResult, BackstepSettings, backstep_corrections
 from calibration.coefficients import AXIS_ALIGNED, FULL, MODELS, CoefficientSet
@@ -17,7 +18,7 @@ from calibration.current import (compensated_trial, nominal_currents_a, select_c
                                  with_nominal)
 from calibration.errors import CalibrationError, ParameterError, check_range
 from calibration.frames import heading_mag_rad
-from calibration.full import _underway_mask, compare_models, current_corrected_course, full_fit
+from calibration.full import _underway_mask, compare_models, current_corrected_course
 from calibration.gates import GateResult, GateSettings, evaluate_full_gates, evaluate_gates, failed_gate_reasons
 from calibration.legs import Legs, find_legs_decimated
 from calibration.reference import ReferenceField, TrackReference, reference_along_track, reference_field, reference_for_trial
@@ -348,7 +349,7 @@ def run_full_step(spin, out_and_back, validation_trial=None, *, track=None, fit_
     Raises CalibrationError when the trials cannot support the fit.
     """
     settings = settings or CalibrationSettings()
-    fit = full_fit(spin, out_and_back, settings=fit_settings, track=track)
+    fit = full_model.full_fit(spin, out_and_back, settings=fit_settings, track=track)
     coefficients = fit.coefficients()
     separate = validation_trial is not None
     target = validation_reference(validation_trial if separate else out_and_back, fit)
