@@ -20,6 +20,8 @@ from __future__ import annotations
 import contextlib
 import time
 
+from calibration import record as R
+from config.settings import get_settings
 from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
 
 from prefect import get_run_logger, task
@@ -29,12 +31,16 @@ from calibration.errors import CalibrationError
 from calibration.gates import GateResult, failed_gate_reasons
 from calibration.method import (CalibrationSettings, MethodSettings, MethodState, MethodTrials, SphereStep, Step,
                                 run_sphere_step)
-from calibration.reasons import Reason
+from calibration.reasons import Reason, ReasonCode
 from calibration.record import record_json
 from calibration.trial import TrialData
+from pipelines.publication import champion_challenger
 from pipelines.retry import RETRY_DELAYS_S, retry_condition
 from pipelines.runs import RunInputs
+from storage.paths import resolve_home
+from storage.sensors import sensor_of_trials as one_sensor
 from storage.store import Store
+from storage.units import check_trial_units
 
 #: Keyword arguments of every task.
 TASK_OPTIONS = dict(retries=len(RETRY_DELAYS_S), retry_delay_seconds=RETRY_DELAYS_S, retry_condition_fn=retry_condition,
@@ -109,7 +115,7 @@ def start_run_task(home: str, vehicle_id: str, trials: dict, key: str, parameter
     into (``{"run_id": ...}``): the one given, or a new one. Re-running on the same inputs adds
     nothing."""
     store = open_store(home)
-    found = store.find_version_by_input_key(vehicle_id, key)
+    found = store.versions.find_by_input_key(vehicle_id, key)
     if found is not None:
         if run_id is not None:  # a run created for a request that turned out to be a repeat
             store.runs.finish(run_id, "succeeded", metrics={"reused_version": found["version"]}, gates=[],
@@ -232,7 +238,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                 document["quality"]["champion_comparison"] = comparison
                 if status == "candidate":
                     reasons = [champion_challenger_reason(comparison).to_dict()]
-        stored = store.add_version(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
+        stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
                                    reasons=reasons, comparison=comparison)
         store.runs.finish(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
                          gates=[g.to_dict() for g in gates], version=stored["version"])
@@ -246,8 +252,6 @@ def publication_status(home: str, vehicle_id: str, document: dict, coefficients:
                        trials: dict) -> tuple[str, dict | None]:
     """'published' or 'candidate' for a version that passed its gates, with the champion /
     challenger comparison (:func:`pipelines.publication.champion_challenger`)."""
-    from pipelines.publication import champion_challenger
-    from config.settings import get_settings
     settings = get_settings()
     status, comparison = champion_challenger(
         open_store(home), vehicle_id, document, coefficients, trials, lambda t: load_trial(home, t),
@@ -271,7 +275,7 @@ def store_refusal_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                 "quality": {"gates_passed": False, "failed_step": step, "error": error,
                             "gates": [gate.to_dict()]}}
     store = open_store(home)
-    stored = store.add_version(vehicle_id, document, status="rejected", run_id=run_id, input_key=input_key,
+    stored = store.versions.add(vehicle_id, document, status="rejected", run_id=run_id, input_key=input_key,
                                reasons=[reason])
     store.runs.finish(run_id, "rejected", metrics={"failed_step": step}, gates=document["quality"]["gates"],
                      error=reason.message, version=stored["version"])
@@ -288,7 +292,6 @@ def run_metrics(quality: dict) -> dict:
 
 def champion_challenger_reason(comparison: dict) -> Reason:
     """Why a version that passed its gates is kept as a candidate (issue 17)."""
-    from calibration.reasons import ReasonCode
     return Reason(ReasonCode.CHAMPION_CHALLENGER, f"champion_challenger: {comparison['summary']}",
                   None, comparison.get("tolerance_deg"))
 
@@ -297,7 +300,6 @@ def champion_challenger_reason(comparison: dict) -> Reason:
 def sphere_fit_task(home: str, run_id: str, trial_id: str, settings: CalibrationSettings) -> SphereStep:
     """The sphere fit alone on a spin test (the ``spin`` level, issue 17), recorded as the
     method's ``sphere_fit`` step (the same typed inputs and outputs, calibration.record)."""
-    from calibration import record as R
     spin = load_trial(home, trial_id)
     inputs = record_json(R.SphereInputs(spin.trial_id, float(settings.min_excitation), int(spin.n_samples)))
     with timed_step("sphere_fit", f"spin test {trial_id}") as clock:
@@ -313,19 +315,16 @@ def sphere_fit_task(home: str, run_id: str, trial_id: str, settings: Calibration
 
 def sensor_of_trials(store: Store, trials: dict) -> str:
     """The magnetometer the trials come from (:func:`storage.sensors.sensor_of_trials`)."""
-    from storage.sensors import sensor_of_trials as one_sensor
     return one_sensor(store, trials)
 
 
 def fitted_units(store: Store, trials: dict) -> str:
     """The units the fit worked in — ``nT`` for trials in physical units, else their counts —
     which the coefficient document records as ``raw_units``."""
-    from storage.units import check_trial_units
     return check_trial_units({kind: store.trials.get(trial_id) for kind, trial_id in trials.items()})
 
 
 def home_str(home) -> str:
-    from storage.paths import resolve_home
     return str(resolve_home(home))
 
 
