@@ -62,6 +62,7 @@ from storage.rows import (epoch_us, fetch_dicts, from_epoch_us, gate_records, ha
                           iso_utc, json_ready, json_text, json_value, reason_records, stored_reasons, utc_bound,
                           utc_now)
 from storage.schema import TRIAL_SCHEMA
+from storage.trial_files import TrialFiles, samples_source
 from storage.units import DEFAULT_UNITS, parse_units, stored_units
 
 TOKEN_PREFIX = "mc_"
@@ -208,6 +209,7 @@ class Store:
     def __init__(self, home: Path, catalog_url: str | None = None):
         self.home = home
         self._catalog = open_catalog(home, catalog_url)
+        self.trial_files = TrialFiles(home)  # MAGCAL_TRIALS_URL, default <home>/trials (storage.trial_files)
 
     # ---- opening, layout, recovery ---------------------------------------------------------
 
@@ -238,8 +240,7 @@ class Store:
         """What the store holds outside the catalog: trial folders, published documents, version
         records and active tokens in the snapshot (counts)."""
         # A folder still carrying an ingest's pending marker is not data yet (see _recover).
-        trials = sum(1 for d in (self.home / "trials").glob("vehicle=*/trial=*")
-                     if not any(d.glob(PENDING_PREFIX + "*")))
+        trials = self.trial_files.count()
         published = sum(1 for _ in (self.home / "published").glob("*.json"))
         versions = sum(1 for _ in (self.home / "versions").glob("*/v*.json"))
         try:
@@ -300,15 +301,7 @@ class Store:
             if left_by_dead_writer(entry):
                 remove_tree(entry) if entry.is_dir() else entry.unlink(missing_ok=True)
         known = {row[0] for row in con.execute("SELECT data_path FROM trials").fetchall()}
-        for trial_dir in (self.home / "trials").glob("vehicle=*/trial=*"):
-            markers = list(trial_dir.glob(PENDING_PREFIX + "*"))
-            if not markers:
-                continue
-            if trial_dir.relative_to(self.home).as_posix() in known:  # committed; killed before the tidy-up
-                for marker in markers:
-                    marker.unlink(missing_ok=True)
-            elif all(left_by_dead_writer(m) for m in markers):  # renamed in, killed before COMMIT
-                remove_tree(trial_dir)
+        self.trial_files.remove_dead_pending(known)
         for folder in ("published", "auth"):
             for stray in (self.home / folder).glob(".tmp-*"):
                 stray.unlink(missing_ok=True)
@@ -405,8 +398,6 @@ class Store:
     def _commit_trial(self, staged: StagedTrial, *, vehicle_id: str, kind: str, units: str, source_name: str,
                       metadata_json: str, ingested_at: _dt.datetime, units_given: bool = True) -> TrialRecord:
         trial_id = "t_" + staged.content_sha256[:16]
-        rel = f"trials/vehicle={vehicle_id}/trial={trial_id}"
-        final = inside(self.home, "trials", f"vehicle={vehicle_id}", f"trial={trial_id}")
         with self._catalog.exclusive() as con:
             row = con.execute(f"SELECT {_TRIAL_COLUMNS_SQL} FROM trials WHERE content_sha256 = ? OR trial_id = ?",
                               [staged.content_sha256, trial_id])
@@ -430,13 +421,8 @@ class Store:
                 # Listed for people and for later checks of specific channels; kept in the Parquet.
                 metadata_json = json_text(dict(json_value(metadata_json),
                                             extra_columns=[{"name": n, "type": t} for n, t in staged.extra_columns]))
-            final.parent.mkdir(parents=True, exist_ok=True)
-            if final.exists():  # the same bytes, left by a process killed between rename and commit
-                remove_tree(final)
-            marker_name = f"{PENDING_PREFIX}{os.getpid()}@{HOST}"
-            (staged.staging_dir / marker_name).touch()
-            os.rename(staged.staging_dir, final)
-            fsync_dir(final.parent)
+            placed = self.trial_files.place(staged.staging_dir, vehicle_id, trial_id)
+            rel = placed.data_path
             try:
                 _faults.hook("ingest_before_commit", self.home)
                 with transaction(con):
@@ -449,10 +435,10 @@ class Store:
                          source_name, ingested_at, rel, list(staged.columns_present), metadata_json,
                          staged.file_sha256])
             except BaseException:
-                remove_tree(final)
+                placed.discard()
                 raise
             _faults.hook("ingest_after_commit", self.home)
-            (final / marker_name).unlink(missing_ok=True)
+            placed.settle()
             return self._get_trial(con, trial_id, created=True)
 
     # ---- trials ----------------------------------------------------------------------------
@@ -503,18 +489,19 @@ class Store:
         return [TrialRecord.from_row(r) for r in rows], int(total)
 
     def trial_path(self, trial_id: str) -> Path:
-        """The Parquet file of a catalogued trial."""
-        return self.home / self.get_trial(trial_id).data_path / DATA_FILE
+        """The Parquet file of a catalogued trial (a local path; a URL's location on an object store)."""
+        data_path = self.get_trial(trial_id).data_path
+        return self.trial_files.local_path(data_path) or Path(self.trial_files.location(data_path))
 
     def trial_table(self, trial_id: str) -> pa.Table:
         """A trial's samples in the canonical schema (:data:`storage.schema.TRIAL_SCHEMA`)."""
-        return self._read_trial_table(trial_id, self.trial_path(trial_id))
+        return self._read_trial_table(trial_id, self.get_trial(trial_id).data_path)
 
-    def _read_trial_table(self, trial_id: str, path: Path) -> pa.Table:
+    def _read_trial_table(self, trial_id: str, data_path: str) -> pa.Table:
         try:
-            return pq.read_table(path, schema=TRIAL_SCHEMA)
+            return self.trial_files.read_table(data_path, schema=TRIAL_SCHEMA)
         except (OSError, pa.ArrowException) as e:
-            raise StoreError(f"trial {trial_id}: its data file {path} cannot be read ({e}); "
+            raise StoreError(f"trial {trial_id}: its data file {self.trial_files.location(data_path)} cannot be read ({e}); "
                              "restore the trials/ folder from a backup") from e
 
     def load_trial(self, trial_id: str) -> TrialData:
@@ -524,8 +511,7 @@ class Store:
         nT here by its exact factor (``units`` is then ``"nT"``); counts stay as stored.
         """
         record = self.get_trial(trial_id)  # one catalog read: the record gives the path too
-        path = self.home / record.data_path / DATA_FILE
-        table = self._read_trial_table(trial_id, path)
+        table = self._read_trial_table(trial_id, record.data_path)
         units = stored_units(record.units)
         factor = units.nT_per_unit
         columns = {}
@@ -540,7 +526,8 @@ class Store:
             else:
                 columns[name] = col.to_numpy()
         from storage.currents import current_arrays
-        columns.update(current_arrays(path))  # current_*_a when stored (issue 16)
+        with self.trial_files.open_input(record.data_path) as data_file:
+            columns.update(current_arrays(data_file))  # current_*_a when stored (issue 16)
         trial = TrialData.from_columns(columns, units=units.fitted_units, kind=record.kind, trial_id=trial_id)
         return dataclasses.replace(trial, extra=dict(record.metadata))
 
@@ -1095,13 +1082,13 @@ class Store:
         with self._catalog.analytics(query) as con:
             rows = con.execute("SELECT data_path, json_exists(metadata, '$.extra_columns') FROM trials "
                                "ORDER BY trial_id").fetchall()
-            con.execute(self._samples_view_sql([r[0] for r in rows], extra_columns=any(r[1] for r in rows)))
+            con.execute(self._samples_view_sql([r[0] for r in rows], extra_columns=any(r[1] for r in rows), con=con))
             try:
                 return con.sql(query, params=params).to_arrow_table()
             except duckdb.Error as e:  # the caller's query, not the store, is at fault
                 raise StoreError(f"query failed: {str(e).splitlines()[0]}") from e
 
-    def _samples_view_sql(self, data_paths: list[str], extra_columns: bool = False) -> str:
+    def _samples_view_sql(self, data_paths: list[str], extra_columns: bool = False, con=None) -> str:
         """The ``samples`` view: the contract's columns, then (when any trial has them) every
         extra column of any trial by name, null in the trials without it."""
         columns = ", ".join(f'"{n}"' for n in TRIAL_SCHEMA.names)
@@ -1110,14 +1097,13 @@ class Store:
                               for n in TRIAL_SCHEMA.names)
             return (f"CREATE OR REPLACE TEMP VIEW samples AS SELECT CAST(NULL AS VARCHAR) AS vehicle_id, "
                     f"CAST(NULL AS VARCHAR) AS trial_id, {typed} WHERE false")
-        files = ", ".join("'" + str(self.home / p / DATA_FILE).replace("'", "''") + "'" for p in data_paths)
+        files = samples_source(self.trial_files, data_paths, con)  # storage.trial_files
         extras, union = "", ""
         if extra_columns:  # reading every file's schema costs a little: only when there is something to union
             extras = f", * EXCLUDE (vehicle, trial, {columns})"
             union = "union_by_name = true, "
         return (f"CREATE OR REPLACE TEMP VIEW samples AS SELECT vehicle AS vehicle_id, trial AS trial_id, {columns}"
-                f"{extras} FROM read_parquet([{files}], hive_partitioning = true, {union}"
-                "hive_types = {'vehicle': VARCHAR, 'trial': VARCHAR})")
+                f"{extras} FROM {files.format(union=union)}")
 
     def snapshot_catalog(self, dest: str | os.PathLike) -> Path:
         """Copy the catalog to ``dest`` (under the shared lock) for long ad-hoc sessions that must
