@@ -30,6 +30,8 @@ class MagcalSettings(BaseSettings):
 
     # The store
     home: Path = Field(default=Path("magcal-data"), description="Store root: Parquet trials, DuckDB catalog, documents")
+    trials_url: str | None = Field(default=None, description="Where trial Parquet files live: a path, file:///…, or s3://bucket/prefix?region=… (pyarrow.fs); default <home>/trials (storage.trial_files)")
+    catalog_pool_size: int = Field(default=4, ge=0, le=64, description="PostgreSQL catalog: sessions each process keeps open in its pool; 0 = a new session per call (storage.catalog_pool)")
 
     # The API
     api_host: str = Field(default="127.0.0.1", description="Address `magcal serve` listens on")

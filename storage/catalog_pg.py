@@ -143,6 +143,7 @@ class PostgresCatalog:
         self.url = url
         self.path = None  # no file in the store
         self._schema: str | None = None
+        self._reached = False  # a first session succeeded: later ones come from the pool
 
     # ---- what the store shows of it -------------------------------------------------------
 
@@ -157,6 +158,16 @@ class PostgresCatalog:
     # ---- connections ------------------------------------------------------------------------
 
     def _connect(self) -> PgConnection:
+        from storage.catalog_pool import pool_size_from_env
+
+        size = pool_size_from_env()
+        if size > 0 and self._reached:
+            return self._pooled(size)
+        return self._connect_once()
+
+    def _connect_once(self) -> PgConnection:
+        """A new session, retried with back-off while the server is starting (the first of each
+        process, so that an unreachable catalog is one clear error, and every one without a pool)."""
         import psycopg
 
         delay, last = 0.1, None
@@ -165,6 +176,7 @@ class PostgresCatalog:
                 raw = psycopg.connect(self.url, autocommit=True, connect_timeout=CONNECT_TIMEOUT_S,
                                       cursor_factory=psycopg.ClientCursor)
                 _numeric_as_float(raw)
+                self._reached = True
                 return _ClosingConnection(raw)
             except psycopg.OperationalError as e:
                 last = e
@@ -176,6 +188,21 @@ class PostgresCatalog:
         raise CatalogUnreachableError(
             f"the PostgreSQL catalog {self.describe()} cannot be reached ({first}): check MAGCAL_CATALOG_URL "
             "and that the server runs and accepts this host") from last
+
+    def _pooled(self, size: int) -> PgConnection:
+        """A session from the process' bounded pool (storage.catalog_pool), handed back on exit."""
+        import psycopg_pool
+
+        from storage.catalog_pool import catalog_pool
+
+        try:
+            pool = catalog_pool(self.url, size, _numeric_as_float, CONNECT_TIMEOUT_S)
+            return _PooledConnection(pool, pool.getconn())
+        except psycopg_pool.PoolTimeout as e:
+            raise CatalogUnreachableError(
+                f"the PostgreSQL catalog {self.describe()} gave no connection within {CONNECT_TIMEOUT_S} s (pool of "
+                f"{size}, MAGCAL_CATALOG_POOL_SIZE): check MAGCAL_CATALOG_URL and that the server runs and accepts "
+                "this host") from e
 
     def _lock_key(self, con: PgConnection) -> int:
         if self._schema is None:
@@ -195,8 +222,8 @@ class PostgresCatalog:
                 try:
                     con.raw.execute("ROLLBACK") if con.raw.info.transaction_status != 0 else None
                     con.raw.execute("SELECT pg_advisory_unlock(%s)" % key)
-                except Exception:  # the session ends below, which releases the lock anyway
-                    pass
+                except Exception:  # closing the session releases the lock (a pool then replaces it)
+                    con.raw.close()
 
     @contextmanager
     def shared(self):
@@ -242,6 +269,17 @@ class _ClosingConnection(PgConnection):
         except Exception:
             pass
         return False
+
+
+class _PooledConnection(_ClosingConnection):
+    def __init__(self, pool, raw):
+        super().__init__(raw)
+        self._pool = pool
+
+    def close(self) -> None:
+        from storage.catalog_pool import return_connection
+
+        return_connection(self._pool, self.raw)
 
 
 #: PostgreSQL type oids → Arrow types (what the catalog's columns use).

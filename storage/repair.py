@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import fcntl
-import hashlib
 import json
 import os
 from dataclasses import dataclass, field
@@ -24,16 +23,17 @@ from pathlib import Path
 
 import duckdb
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from storage import _faults
 from storage.catalog import CATALOG_FILE, CONFIG, Catalog, is_damage, migrate, transaction
+from storage.catalog_backend import migrate_catalog, open_catalog
 from storage.errors import CatalogMissingError, StoreError
 from storage.ingest import DATA_FILE, read_trial_file_facts
 from storage.paths import TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, resolve_home
-from storage.atomic import PENDING_PREFIX, left_by_dead_writer, temp_name
+from storage.atomic import left_by_dead_writer, temp_name
 from storage.rows import fetch_dicts
 from storage.store import DEFAULT_UNITS, Store, audit_entry, version_record
+from storage.trial_files import TrialFiles
 
 #: Tables copied from a readable old catalog, in an order that respects nothing but readability.
 SALVAGED_TABLES = ("vehicles", "trials", "calibration_runs", "run_steps", "backstep_passes", "gate_results",
@@ -72,23 +72,9 @@ class CheckReport:
                 "findings": [vars(f) for f in self.findings]}
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(8 << 20):
-            h.update(block)
-    return h.hexdigest()
-
-
-def _trial_folders(home: Path) -> list[Path]:
-    """Trial folders that are data (not an ingest still in flight: see storage.store.PENDING_PREFIX)."""
-    out = []
-    for folder in sorted((home / "trials").glob("vehicle=*/trial=*")):
-        markers = list(folder.glob(PENDING_PREFIX + "*"))
-        if markers and not all(left_by_dead_writer(m) for m in markers):
-            continue
-        out.append(folder)
-    return out
+def _file_rel(files: TrialFiles, data_path: str) -> str:
+    """A trial file as findings name it: ``trials/<key>`` (relative to the home for the default root)."""
+    return "trials/" + files.key(data_path)
 
 
 def _catalog_state(catalog: Catalog) -> tuple[str, str | None]:
@@ -139,12 +125,44 @@ def check_store(home=None) -> CheckReport:
     home = resolve_home(home)
     if not home.is_dir():
         raise StoreError(f"there is no store at {home}: check --home or MAGCAL_HOME")
-    from storage.catalog_backend import refuse_postgres_catalog
-    refuse_postgres_catalog("`magcal store check`")
     report = CheckReport(str(home))
-    catalog = Catalog(home)
-    folders = _trial_folders(home)  # listed before the catalog is read: a later ingest is not an orphan
+    files = TrialFiles(home)
+    folders = files.list_data_paths()  # listed before the catalog is read: a later ingest is not an orphan
     snap = None
+    catalog = open_catalog(home)
+    if catalog.dialect == "postgres":
+        snap, published, records, tokens = _postgres_snapshot(catalog, home, report)
+    else:
+        snap, published, records, tokens = _duckdb_snapshot(Catalog(home), home, report)
+    _check_trial_files(files, folders, snap, report)
+    if snap is None:
+        return report
+    _check_documents(snap, published, records, tokens, report)
+    return report
+
+
+def _read_files(home: Path) -> tuple[dict, dict, object]:
+    """The published documents, version records (and audit files) and token snapshot of ``home``."""
+    published = {p.stem: _read_json(p) for p in (home / "published").glob("*.json")}
+    records = {p.relative_to(home).as_posix(): _read_json(p) for p in (home / "versions").glob("*/*.json")}
+    return published, records, _read_json(home / "auth" / "tokens.json")
+
+
+def _postgres_snapshot(catalog, home: Path, report: CheckReport):
+    """What a PostgreSQL catalog holds (one REPEATABLE READ snapshot) and the files beside it."""
+    if not catalog.exists():
+        report.add("catalog_missing", catalog.describe(), "the database holds no magcal catalog; run `magcal store "
+                   "repair` to rebuild its rows from the files (or check MAGCAL_CATALOG_URL)")
+        return None, {}, {}, None
+    with catalog.shared() as con:
+        snap = _snapshot(con)
+        published, records, tokens = _read_files(home)
+    return snap, published, records, tokens
+
+
+def _duckdb_snapshot(catalog: Catalog, home: Path, report: CheckReport):
+    """What the DuckDB catalog file holds (under its shared lock) and the files beside it."""
+    snap = published = records = tokens = None
     with catalog._flock(fcntl.LOCK_SH):
         state, why = _catalog_state(catalog)
         if state == "missing":
@@ -161,12 +179,12 @@ def check_store(home=None) -> CheckReport:
                            "`magcal store repair`")
             finally:
                 con.close()
-            published = {p.stem: _read_json(p) for p in (home / "published").glob("*.json")}
-            records = {p.relative_to(home).as_posix(): _read_json(p) for p in (home / "versions").glob("*/*.json")}
-            tokens = _read_json(home / "auth" / "tokens.json")
-    _check_trial_files(home, folders, snap, report)
-    if snap is None:
-        return report
+            published, records, tokens = _read_files(home)
+    return snap, published, records, tokens
+
+
+def _check_documents(snap: dict, published: dict, records: dict, tokens, report: CheckReport) -> None:
+    """Published documents, version records, audit files and token snapshot against the catalog."""
     for vehicle_id, doc in sorted(snap["served"].items()):
         rel = f"published/{vehicle_id}.json"
         found = published.pop(vehicle_id, None)
@@ -204,50 +222,50 @@ def check_store(home=None) -> CheckReport:
                    f"{len(snap['tokens'])} active tokens (opening the store rewrites it)")
     report.checked.update({"trial rows": len(snap["trials"]), "versions": len(snap["versions"]),
                            "audit entries": len(snap["audit"]), "active tokens": len(snap["tokens"])})
-    return report
 
 
-def _check_trial_files(home: Path, folders: list[Path], snap: dict | None, report: CheckReport) -> None:
+def _check_trial_files(files: TrialFiles, data_paths: list[str], snap: dict | None, report: CheckReport) -> None:
     rows = {r["data_path"]: r for r in snap["trials"]} if snap is not None else {}
-    report.checked["trial files"] = len(folders)
-    for folder in folders:
-        rel = folder.relative_to(home).as_posix()
-        path = folder / DATA_FILE
+    report.checked["trial files"] = len(data_paths)
+    for data_path in data_paths:
+        rel = data_path
+        file_rel = _file_rel(files, data_path)
         row = rows.pop(rel, None)
-        if not path.exists():
+        if not files.exists(data_path):
             if row is not None:
                 rows[rel] = row  # reported below as a row without its file
             else:
                 report.add("trial_file_missing", rel, f"a trial folder without {DATA_FILE} and without a row")
             continue
         try:
-            facts = read_trial_file_facts(path)
+            with files.open_input(data_path) as f:
+                facts = read_trial_file_facts(f)
         except Exception as e:  # noqa: BLE001 — any reader error means the same: the file is damaged
-            report.add("trial_file_unreadable", f"{rel}/{DATA_FILE}", f"cannot be read as Parquet ({e}); restore it "
+            report.add("trial_file_unreadable", file_rel, f"cannot be read as Parquet ({e}); restore it "
                        "from a backup")
             continue
         if snap is None:
             if facts is None:
-                report.add("trial_file_without_facts", f"{rel}/{DATA_FILE}", "written before trial files carried "
+                report.add("trial_file_without_facts", file_rel, "written before trial files carried "
                            "their catalog facts: repair recovers only what the path and the data tell")
             continue
         if row is None:
-            report.add("trial_file_without_row", f"{rel}/{DATA_FILE}", "the catalog has no row for this trial file "
+            report.add("trial_file_without_row", file_rel, "the catalog has no row for this trial file "
                        "(`magcal store repair` adds it from the file)")
             continue
-        if row.get("file_sha256") is not None and _sha256(path) != row["file_sha256"]:
-            report.add("trial_hash_mismatch", f"{rel}/{DATA_FILE}", "its SHA-256 is not the one recorded at ingest: "
+        if row.get("file_sha256") is not None and files.sha256(data_path) != row["file_sha256"]:
+            report.add("trial_hash_mismatch", file_rel, "its SHA-256 is not the one recorded at ingest: "
                        "the file changed or is damaged; restore it from a backup")
         if facts is not None:
             differ = [k for k in ("trial_id", "vehicle_id", "kind", "content_sha256", "n_rows")
                       if facts.get(k) != row.get(k)]
             if differ:
-                report.add("trial_facts_mismatch", f"{rel}/{DATA_FILE}",
+                report.add("trial_facts_mismatch", file_rel,
                            f"the file's footer and the catalog row differ in {', '.join(differ)}")
     for rel, row in sorted(rows.items()):
-        if (home / rel / DATA_FILE).exists():  # committed while this check listed the folders: in flight
+        if files.exists(rel):  # committed while this check listed the folders: in flight
             continue
-        report.add("trial_row_without_file", f"{rel}/{DATA_FILE}", f"trial {row['trial_id']} of {row['vehicle_id']} "
+        report.add("trial_row_without_file", _file_rel(files, rel), f"trial {row['trial_id']} of {row['vehicle_id']} "
                    "is catalogued but its file is missing; restore it from a backup")
 
 
@@ -298,6 +316,15 @@ def _mtime(path: Path) -> _dt.datetime:
     return _dt.datetime.fromtimestamp(path.stat().st_mtime, _dt.timezone.utc).replace(tzinfo=None)
 
 
+def _file_mtime(files: TrialFiles, data_path: str) -> _dt.datetime:
+    mtime = files.fs.get_file_info(files.key(data_path)).mtime  # aware UTC, or None on some object stores
+    return utc_naive(mtime) if mtime is not None else _dt.datetime.now(_dt.timezone.utc).replace(tzinfo=None)
+
+
+def utc_naive(moment: _dt.datetime) -> _dt.datetime:
+    return moment.astimezone(_dt.timezone.utc).replace(tzinfo=None) if moment.tzinfo else moment
+
+
 def _fsync(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -313,8 +340,8 @@ def repair_store(home=None) -> RepairReport:
     home = resolve_home(home)
     if not home.is_dir():
         raise StoreError(f"there is no store at {home}: check --home or MAGCAL_HOME")
-    from storage.catalog_backend import refuse_postgres_catalog
-    refuse_postgres_catalog("`magcal store repair`")
+    if open_catalog(home).dialect == "postgres":
+        return _repair_postgres(home, open_catalog(home))
     catalog = Catalog(home)
     with catalog._flock(fcntl.LOCK_SH):
         state, _ = _catalog_state(catalog)
@@ -377,6 +404,32 @@ def repair_store(home=None) -> RepairReport:
     return report
 
 
+def _repair_postgres(home: Path, catalog) -> RepairReport:
+    """Add to a PostgreSQL catalog the rows its files hold and it lacks — trials from their
+    footers, versions and audit from their records, active tokens from the snapshot — in one
+    transaction under the writers' lock (all or nothing; no row is deleted, the database is never
+    dropped or replaced). A damaged database is its DBA's to restore (pg_dump / point-in-time
+    recovery): repair mends the catalog's agreement with the files, not PostgreSQL itself."""
+    exists = catalog.exists()
+    if exists and check_store(home).ok:
+        return RepairReport(str(home), "readable", repaired=False)
+    report = RepairReport(str(home), "readable" if exists else "missing")
+    if not exists:
+        report.could_not.append("calibration runs (steps, back-stepping passes, gates), drift checks, revoked tokens "
+                                "and token labels live only in the catalog, which holds none: they are not recovered "
+                                "(restore the database from its backup if it had them)")
+    with catalog.exclusive() as con:
+        migrate_catalog(catalog, con)
+        with transaction(con):
+            _restore_trials(con, home, report)
+            _restore_versions(con, home, report)
+            _restore_tokens(con, home, report)
+            _restore_vehicles(con)
+            _faults.hook("repair_before_swap", home)
+    Store.open(home)  # writes the version records, audit files, published documents and snapshot anew
+    return report
+
+
 def _read_old_tables(old_path: Path, report: RepairReport) -> dict:
     """Every table of the old catalog that can be read whole, as Arrow tables (a truncated file may
     open and still fail on some tables; each is tried on its own)."""
@@ -414,25 +467,33 @@ def _salvage(con, salvaged: dict, report: RepairReport) -> None:
 
 
 def _restore_trials(con, home: Path, report: RepairReport) -> None:
+    files = TrialFiles(home)
     known = {r[0] for r in con.execute("SELECT data_path FROM trials").fetchall()}
+    known_ids = {r[0] for r in con.execute("SELECT trial_id FROM trials").fetchall()}
     added = partial = 0
-    for folder in _trial_folders(home):
-        rel = folder.relative_to(home).as_posix()
-        path = folder / DATA_FILE
-        if rel in known or not path.exists():
+    for data_path in files.list_data_paths():
+        rel = data_path
+        file_rel = _file_rel(files, data_path)
+        if rel in known or not files.exists(data_path):
             continue
-        vehicle_id = folder.parent.name.partition("=")[2]
-        trial_id = folder.name.partition("=")[2]
+        folder = files.folder_key(data_path)
+        vehicle_id = folder.split("/")[0].partition("=")[2]
+        trial_id = folder.split("/")[-1].partition("=")[2]
         if not VEHICLE_ID_PATTERN.fullmatch(vehicle_id) or not TRIAL_ID_PATTERN.fullmatch(trial_id):
             report.could_not.append(f"{rel}: not a folder name the store writes; left as it is")
             continue
+        if trial_id in known_ids:  # an object store's second copy (a writer killed before its commit)
+            report.could_not.append(f"{file_rel}: trial {trial_id} is already catalogued with another file; "
+                                    "this copy is not catalogued (you may delete it)")
+            continue
         try:
-            facts = read_trial_file_facts(path)
-            file_sha256 = _sha256(path)
-            row = _row_from_facts(facts, rel, file_sha256) if facts else _row_from_data(path, rel, vehicle_id,
+            with files.open_input(data_path) as f:
+                facts = read_trial_file_facts(f)
+            file_sha256 = files.sha256(data_path)
+            row = _row_from_facts(facts, rel, file_sha256) if facts else _row_from_data(files, data_path, vehicle_id,
                                                                                      trial_id, file_sha256)
         except Exception as e:  # noqa: BLE001 — an unreadable file is reported, not catalogued
-            report.could_not.append(f"{rel}/{DATA_FILE}: cannot be read ({e}); not catalogued — restore it from a "
+            report.could_not.append(f"{file_rel}: cannot be read ({e}); not catalogued — restore it from a "
                                     "backup")
             continue
         if row["trial_id"] != trial_id or row["vehicle_id"] != vehicle_id:
@@ -444,8 +505,9 @@ def _restore_trials(con, home: Path, report: RepairReport) -> None:
             report.could_not.append(f"{rel}: written before trial files carried their facts: kind, units, source name, "
                                     "ingest time and source hash are unknown (recorded as kind 'mission', "
                                     f"units '{DEFAULT_UNITS}'); correct them if you know them")
-        con.execute("INSERT INTO trials BY NAME SELECT * FROM (SELECT " + ", ".join(f"? AS {k}" for k in row) + ")",
+        con.execute(f"INSERT INTO trials ({', '.join(row)}) VALUES ({', '.join('?' for _ in row)})",
                     list(row.values()))
+        known_ids.add(trial_id)
         added += 1
     report.restored["trials from their files"] = added
     if partial:
@@ -463,8 +525,9 @@ def _row_from_facts(facts: dict, rel: str, file_sha256: str) -> dict:
             "metadata": json.dumps(facts.get("metadata") or {}, sort_keys=True), "file_sha256": file_sha256}
 
 
-def _row_from_data(path: Path, rel: str, vehicle_id: str, trial_id: str, file_sha256: str) -> dict:
-    table = pq.read_table(path)
+def _row_from_data(files: TrialFiles, data_path: str, vehicle_id: str, trial_id: str, file_sha256: str) -> dict:
+    rel = data_path
+    table = files.read_table(data_path)
     times = table.column("time").cast("int64")
     present = [n for n in table.schema.names if table.column(n).null_count < table.num_rows]
 
@@ -478,7 +541,7 @@ def _row_from_data(path: Path, rel: str, vehicle_id: str, trial_id: str, file_sh
             "start_time": _utc(pc.min(times).as_py()), "end_time": _utc(pc.max(times).as_py()),
             "n_rows": table.num_rows, "site_lat_deg": mean("lat_deg"), "site_lon_deg": mean("lon_deg"),
             "units": DEFAULT_UNITS, "content_sha256": file_sha256, "source_name": "unknown (restored by repair)",
-            "ingested_at": _mtime(path), "data_path": rel, "columns_present": present,
+            "ingested_at": _file_mtime(files, data_path), "data_path": rel, "columns_present": present,
             "metadata": json.dumps({"restored_by_repair": {"unknown": ["kind", "units", "source_name", "ingested_at",
                                                                       "content_sha256"]}}),
             "file_sha256": file_sha256}
@@ -596,7 +659,7 @@ def _restore_vehicles(con) -> None:
     con.execute("INSERT INTO vehicles SELECT vehicle_id, min(first_at) FROM ("
                 "SELECT vehicle_id, ingested_at AS first_at FROM trials UNION ALL "
                 "SELECT vehicle_id, created_at FROM coefficient_versions UNION ALL "
-                "SELECT vehicle_id, created_at FROM calibration_runs) GROUP BY vehicle_id ON CONFLICT DO NOTHING")
+                "SELECT vehicle_id, created_at FROM calibration_runs) AS found GROUP BY vehicle_id ON CONFLICT DO NOTHING")
 
 
 __all__ = ["Finding", "CheckReport", "RepairReport", "check_store", "repair_store", "SALVAGED_TABLES"]

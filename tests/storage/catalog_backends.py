@@ -28,7 +28,7 @@ DUCKDB_ONLY_TESTS = {
         "about the DuckDB catalog file itself (no file with a PostgreSQL catalog)",
 }
 #: Test modules about the PostgreSQL catalog itself.
-POSTGRES_ONLY_MODULES = {"test_postgres_catalog.py", "test_postgres_replicas.py"}
+POSTGRES_ONLY_MODULES = {"test_postgres_catalog.py", "test_postgres_replicas.py", "test_postgres_check_repair.py"}
 BACKENDS = ("duckdb", "postgres")
 
 

@@ -122,13 +122,3 @@ def test_first_opens_at_once_migrate_the_catalog_once(tmp_path, subprocess_env):
     with psycopg.connect(_catalog_url(), autocommit=True) as con:
         versions = [r[0] for r in con.execute("SELECT version FROM schema_version ORDER BY version").fetchall()]
     assert versions == [4, 5, 10, 11]
-
-
-def test_store_check_and_repair_refuse_a_postgresql_catalog(store):
-    from storage.repair import check_store, repair_store
-
-    for run, name in ((check_store, "check"), (repair_store, "repair")):
-        with pytest.raises(StoreError, match=f"`magcal store {name}` works on the DuckDB catalog file") as e:
-            run(store.home)
-        assert "\n" not in str(e.value)
-    assert not (store.home / "catalog.duckdb").exists() and not any((store.home / "tmp").iterdir())
