@@ -1,5 +1,6 @@
 """Catalog backends: publish and ingest throughput and latency with 1 and 4 writer processes on
-the DuckDB file and on PostgreSQL (a throw-away cluster started here), and ``Store.sql`` latency.
+the DuckDB file and on PostgreSQL (a throw-away cluster started here) with and without the
+session pool (MAGCAL_CATALOG_POOL_SIZE), and ``Store.sql`` latency.
 
     python -m bench catalog            # 40 publishes + 10 ingests per writer
     python -m bench catalog --quick    # 10 + 3
@@ -101,18 +102,21 @@ def main(argv=None) -> dict:
     env.pop("MAGCAL_CATALOG_URL", None)
     with postgres_server(base / "pg") as server:
         url = server.replace("postgresql+asyncpg://", "postgresql://", 1)
-        for backend, backend_env in (("duckdb", env), ("postgres", dict(env, MAGCAL_CATALOG_URL=url))):
+        # postgres: the bounded session pool (storage.catalog_pool, default 4); postgres-nopool: a session per call.
+        for backend, backend_env in (("duckdb", env), ("postgres", dict(env, MAGCAL_CATALOG_URL=url)),
+                                     ("postgres-nopool", dict(env, MAGCAL_CATALOG_URL=url, MAGCAL_CATALOG_POOL_SIZE="0"))):
+            base_env = backend_env
             rows = []
             for writers in (1, 4):
                 home = base / f"{backend}-{writers}" / "home"
                 home.parent.mkdir(parents=True)
-                if backend == "postgres":  # a fresh schema per run
+                if backend.startswith("postgres"):  # a fresh schema per run
                     import psycopg
 
-                    schema = f"bench_{writers}"
+                    schema = f"bench_{backend.replace('-', '_')}_{writers}"
                     with psycopg.connect(url, autocommit=True) as con:
                         con.execute(f"CREATE SCHEMA {schema}")
-                    backend_env = dict(env, MAGCAL_CATALOG_URL=f"{url}?options=-csearch_path%3D{schema}")
+                    backend_env = dict(base_env, MAGCAL_CATALOG_URL=f"{url}?options=-csearch_path%3D{schema}")
                 row = _run(home, backend_env, writers, n_publish, n_ingest)
                 if writers == 4:
                     row.update(_sql_latency(home, backend_env.get("MAGCAL_CATALOG_URL")))
