@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import re
@@ -53,8 +54,11 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _env(home: Path) -> dict:
+def _env(home: Path, catalog_url: str | None = None) -> dict:
     env = dict(os.environ, MAGCAL_HOME=str(home))
+    env.pop("MAGCAL_CATALOG_URL", None)
+    if catalog_url is not None:
+        env["MAGCAL_CATALOG_URL"] = catalog_url
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     return env
 
@@ -73,11 +77,12 @@ def _wait(url: str, proc, timeout: float = 60.0) -> None:
     raise RuntimeError(f"{url} did not answer within {timeout} s")
 
 
-def start_real(home: Path, workers: int):
+def start_real(home: Path, workers: int, catalog_url: str | None = None):
     port = _free_port()
     proc = subprocess.Popen([sys.executable, "-m", "services.server", "--home", str(home), "--host", "127.0.0.1",
                              "--port", str(port), "--workers", str(workers), "--no-access-log"],
-                            cwd=REPO, env=_env(home), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            cwd=REPO, env=_env(home, catalog_url), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
     _wait(f"http://127.0.0.1:{port}/healthz", proc)
     return proc, port
 
@@ -103,12 +108,12 @@ def stop(proc) -> None:
             proc.wait()
 
 
-def seed(home: Path, n: int) -> list[dict]:
+def seed(home: Path, n: int, catalog_url: str | None = None) -> list[dict]:
     """N vehicles with a published docs/coefficient-document.md-shaped document and a vehicle token each."""
     sys.path.insert(0, str(REPO))
     from storage import Store
 
-    store = Store.open(home)
+    store = Store.open(home, catalog_url=catalog_url)
     vehicles = []
     for i in range(n):
         vid = f"AUV-{i:03d}"
@@ -229,30 +234,14 @@ def measure(port, vehicles, *, etags, duration, connections, tmp, poll_ms=None) 
     return asyncio.run(_httpx_load(port, vehicles, etags, duration, connections, max_requests=50_000))
 
 
-def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--vehicles", type=int, default=200)
-    p.add_argument("--duration", type=float, default=10.0, help="seconds per case (≤ 30)")
-    p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    p.add_argument("--poll-ms", type=float, default=250.0,
-                   help="paced cases: each vehicle polls every this many ms after its answer [default 250]")
-    p.add_argument("--quick", action="store_true", help="small smoke run")
-    args = p.parse_args(argv)
-    if args.quick:
-        args.vehicles, args.duration, args.workers = 20, 2.0, [1]
-    duration = min(args.duration, 30.0)
-    result = {"vehicles": args.vehicles, "connections": args.vehicles, "duration_s": duration,
-              "load_generator": "wrk" if shutil.which("wrk") else "httpx", "cpus": os.cpu_count(), "cases": {}}
-    with tempfile.TemporaryDirectory(prefix="magcal-bench-api-") as tmp:
-        tmp = Path(tmp)
-        home = tmp / "home"
-        t0 = time.perf_counter()
-        vehicles = seed(home, args.vehicles)
-        result["seed_s"] = time.perf_counter() - t0
-        print(f"seeded {args.vehicles} vehicles in {result['seed_s']:.1f} s", flush=True)
-        for workers in args.workers:
-            case = {}
-            pace = dict(duration=duration, connections=args.vehicles, tmp=tmp, poll_ms=args.poll_ms)
+def _run_cases(home: Path, vehicles: list[dict], args, duration: float, tmp: Path, catalog_url: str | None,
+               with_bare: bool) -> dict:
+    """Every case for each worker count on one store (one catalog backend)."""
+    cases = {}
+    for workers in args.workers:
+        case = {}
+        pace = dict(duration=duration, connections=args.vehicles, tmp=tmp, poll_ms=args.poll_ms)
+        if with_bare:
             proc, port = start_bare(home, workers)
             try:
                 case["bare"] = measure(port, vehicles, etags=False, duration=duration, connections=args.vehicles,
@@ -260,31 +249,82 @@ def main(argv=None) -> dict:
                 case["bare_paced"] = measure(port, vehicles, etags=False, **pace)
             finally:
                 stop(proc)
-            proc, port = start_real(home, workers)
-            try:
-                fetch_etags(port, vehicles)
-                case["latest_200"] = measure(port, vehicles, etags=False, duration=duration,
-                                             connections=args.vehicles, tmp=tmp)
-                case["latest_304"] = measure(port, vehicles, etags=True, duration=duration,
-                                             connections=args.vehicles, tmp=tmp)
-                case["latest_200_paced"] = measure(port, vehicles, etags=False, **pace)
-                case["latest_304_paced"] = measure(port, vehicles, etags=True, **pace)
-            finally:
-                stop(proc)
+        proc, port = start_real(home, workers, catalog_url)
+        try:
+            fetch_etags(port, vehicles)
+            case["latest_200"] = measure(port, vehicles, etags=False, duration=duration,
+                                         connections=args.vehicles, tmp=tmp)
+            case["latest_304"] = measure(port, vehicles, etags=True, duration=duration,
+                                         connections=args.vehicles, tmp=tmp)
+            case["latest_200_paced"] = measure(port, vehicles, etags=False, **pace)
+            case["latest_304_paced"] = measure(port, vehicles, etags=True, **pace)
+        finally:
+            stop(proc)
+        case["document_bytes"] = vehicles[0]["bytes"]
+        cases[f"{workers}_worker" + ("s" if workers > 1 else "")] = case
+    return cases
+
+
+def _print_cases(backend: str, cases: dict) -> None:
+    for label, case in cases.items():
+        for name in ("bare", "latest_200", "latest_304", "bare_paced", "latest_200_paced", "latest_304_paced"):
+            c = case.get(name)
+            if not c or "rps" not in c:
+                continue
+            print(f"{backend:8s} {label} {name:16s} {c['rps']:8.0f} req/s  p50 {c['p50_ms']:6.2f} ms  "
+                  f"p99 {c['p99_ms']:6.2f} ms  ({c['requests']} requests, non-2xx/3xx {c.get('non_2xx_3xx', 0)})",
+                  flush=True)
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--vehicles", type=int, default=200)
+    p.add_argument("--duration", type=float, default=10.0, help="seconds per case (≤ 30)")
+    p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--poll-ms", type=float, default=250.0,
+                   help="paced cases: each vehicle polls every this many ms after its answer [default 250]")
+    p.add_argument("--backends", nargs="+", choices=["duckdb", "postgres"], default=["duckdb", "postgres"],
+                   help="catalog backends to serve from (postgres: a throw-away cluster started here) "
+                        "[default both]")
+    p.add_argument("--quick", action="store_true", help="small smoke run")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.vehicles, args.duration, args.workers = 20, 1.0, [1]
+    duration = min(args.duration, 30.0)
+    result = {"vehicles": args.vehicles, "connections": args.vehicles, "duration_s": duration,
+              "load_generator": "wrk" if shutil.which("wrk") else "httpx", "cpus": os.cpu_count(), "cases": {},
+              "backends": {}}
+    with tempfile.TemporaryDirectory(prefix="magcal-bench-api-") as tmp, contextlib.ExitStack() as stack:
+        tmp = Path(tmp)
+        for backend in args.backends:
+            catalog_url = None
+            if backend == "postgres":
+                sys.path.insert(0, str(REPO))
+                from tests.deploy.processes import postgres_server
+
+                server = stack.enter_context(postgres_server(tmp / "pg"))
+                catalog_url = server.replace("postgresql+asyncpg://", "postgresql://", 1)
+            home = tmp / f"home-{backend}"
+            t0 = time.perf_counter()
+            vehicles = seed(home, args.vehicles, catalog_url)
+            print(f"{backend}: seeded {args.vehicles} vehicles in {time.perf_counter() - t0:.1f} s", flush=True)
+            cases = _run_cases(home, vehicles, args, duration, tmp, catalog_url, with_bare=backend == args.backends[0])
+            _print_cases(backend, cases)
+            result["backends"][backend] = cases
+        # The floor (a bare FastAPI constant) ran once, beside the first backend's cases.
+        first = result["backends"][args.backends[0]]
+        result["cases"] = first
+        for label, case in first.items():
             bare = case["bare"]["rps"]
             case["floor_over_200"] = bare / case["latest_200"]["rps"]
             case["floor_over_304"] = bare / case["latest_304"]["rps"]
-            case["document_bytes"] = vehicles[0]["bytes"]
-            result["cases"][f"{workers}_worker" + ("s" if workers > 1 else "")] = case
-            for name in ("bare", "latest_200", "latest_304", "bare_paced", "latest_200_paced", "latest_304_paced"):
-                c = case[name]
-                if "rps" not in c:
-                    continue
-                print(f"{workers} worker(s) {name:16s} {c['rps']:8.0f} req/s  p50 {c['p50_ms']:6.2f} ms  "
-                      f"p99 {c['p99_ms']:6.2f} ms  ({c['requests']} requests, non-2xx/3xx {c.get('non_2xx_3xx', 0)})",
-                      flush=True)
-            print(f"{workers} worker(s) floor/200 = {case['floor_over_200']:.2f}x, floor/304 = "
-                  f"{case['floor_over_304']:.2f}x", flush=True)
+            print(f"{label} floor/200 = {case['floor_over_200']:.2f}x, floor/304 = {case['floor_over_304']:.2f}x "
+                  f"({args.backends[0]})", flush=True)
+            for backend in args.backends[1:]:
+                other = result["backends"][backend][label]
+                ratio = other["latest_200"]["rps"] / case["latest_200"]["rps"]
+                case[f"{backend}_over_{args.backends[0]}_200"] = ratio
+                print(f"{label} 200 path req/s {backend} / {args.backends[0]} = {ratio:.2f}", flush=True)
     return result
 
 

@@ -3,7 +3,7 @@ the DuckDB file and on PostgreSQL (a throw-away cluster started here) with and w
 session pool (MAGCAL_CATALOG_POOL_SIZE), and ``Store.sql`` latency.
 
     python -m bench catalog            # 40 publishes + 10 ingests per writer
-    python -m bench catalog --quick    # 10 + 3
+    python -m bench catalog --quick    # 4 + 2, without the no-pool variant
 
 Each writer is its own process with its own vehicle (publishes) and its own small trials
 (300 rows, ingests), all on one store home and one catalog; latency is per call, throughput
@@ -33,6 +33,7 @@ import pathlib
 paths = [write_csv(pathlib.Path(home).parent / f'b{worker}-{i}.csv', trial_columns(300, seed=10_000 * worker + i))
          for i in range(n_ingest)]
 store = Store.open(home)
+pathlib.Path(go + f'-ready-{worker}').write_text('ready')
 while not pathlib.Path(go).exists():
     time.sleep(0.002)
 pub, ing = [], []
@@ -58,7 +59,11 @@ def _run(home: Path, env: dict, writers: int, n_publish: int, n_ingest: int) -> 
     procs = [subprocess.Popen([sys.executable, "-c", _WRITER, str(REPO), str(home), str(w), str(n_publish),
                                str(n_ingest), str(go)], env=env, stdout=subprocess.PIPE, text=True)
              for w in range(writers)]
-    time.sleep(3.0 + writers)  # let them import and open
+    deadline = time.monotonic() + 120  # let them import, write their trials and open the store
+    while not all(Path(f"{go}-ready-{w}").exists() for w in range(writers)):
+        if time.monotonic() > deadline or any(p.poll() not in (None, 0) for p in procs):
+            raise RuntimeError("a writer did not get ready")
+        time.sleep(0.02)
     t0 = time.perf_counter()
     go.write_text("go")
     results = [json.loads(p.communicate(timeout=600)[0].strip().splitlines()[-1]) for p in procs]
@@ -92,7 +97,7 @@ def _sql_latency(home: Path, url: str | None) -> dict:
 def main(argv=None) -> dict:
     argv = list(sys.argv[1:] if argv is None else argv)
     quick = "--quick" in argv
-    n_publish, n_ingest = (10, 3) if quick else (40, 10)
+    n_publish, n_ingest = (4, 2) if quick else (40, 10)
     sys.path.insert(0, str(REPO))
     from tests.deploy.processes import postgres_server
 
@@ -103,8 +108,9 @@ def main(argv=None) -> dict:
     with postgres_server(base / "pg") as server:
         url = server.replace("postgresql+asyncpg://", "postgresql://", 1)
         # postgres: the bounded session pool (storage.catalog_pool, default 4); postgres-nopool: a session per call.
-        for backend, backend_env in (("duckdb", env), ("postgres", dict(env, MAGCAL_CATALOG_URL=url)),
-                                     ("postgres-nopool", dict(env, MAGCAL_CATALOG_URL=url, MAGCAL_CATALOG_POOL_SIZE="0"))):
+        backends = [("duckdb", env), ("postgres", dict(env, MAGCAL_CATALOG_URL=url)),
+                    ("postgres-nopool", dict(env, MAGCAL_CATALOG_URL=url, MAGCAL_CATALOG_POOL_SIZE="0"))]
+        for backend, backend_env in backends[:2] if quick else backends:  # --quick: a smoke run of each backend
             base_env = backend_env
             rows = []
             for writers in (1, 4):
