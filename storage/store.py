@@ -37,11 +37,11 @@ import pyarrow as pa
 
 from calibration.document import CoefficientDocumentError, check_coefficient_document
 from storage import _faults, candidates
-from storage.atomic import PENDING_PREFIX, atomic_write_bytes, left_by_dead_writer
+from storage.atomic import atomic_write_bytes, left_by_dead_writer
 from storage.catalog import load_sql, transaction
 from storage.catalog_backend import migrate_catalog, open_catalog
 from storage.errors import CatalogMissingError, ConflictError, InvalidDocumentError, NotFoundError, StoreError
-from storage.ingest import DATA_FILE, remove_tree
+from storage.ingest import remove_tree
 from storage.paths import check_vehicle_id, resolve_home
 from storage.repositories.drift import DriftRepository
 from storage.repositories.runs import RunRepository, mark_abandoned_in
@@ -50,6 +50,7 @@ from storage.repositories.trials import TrialRecord, TrialRepository  # noqa: F4
 from storage.rows import (epoch_us, fetch_dicts, history_detail, iso_utc, json_ready, json_text, json_value,
                           reason_records, stored_reasons, utc_bound, utc_now)
 from storage.schema import TRIAL_SCHEMA
+from storage.trial_files import TrialFiles, samples_source
 from storage.units import DEFAULT_UNITS  # noqa: F401  (storage.repair imports it from here)
 from storage.vehicles import ensure_vehicle, vehicle_rows
 
@@ -104,7 +105,7 @@ class Store:
     def __init__(self, home: Path, catalog_url: str | None = None):
         self.home = home
         self._catalog = open_catalog(home, catalog_url)
-        self.trials = TrialRepository(home, self._catalog)
+        self.trials = TrialRepository(home, self._catalog, TrialFiles(home))
         self.runs = RunRepository(home, self._catalog)
         self.drift = DriftRepository(home, self._catalog)
         self.tokens = TokenRepository(home, self._catalog)
@@ -138,8 +139,7 @@ class Store:
         """What the store holds outside the catalog: trial folders, published documents, version
         records and active tokens in the snapshot (counts)."""
         # A folder still carrying an ingest's pending marker is not data yet (see _recover).
-        trials = sum(1 for d in (self.home / "trials").glob("vehicle=*/trial=*")
-                     if not any(d.glob(PENDING_PREFIX + "*")))
+        trials = self.trials.files.count()
         published = sum(1 for _ in (self.home / "published").glob("*.json"))
         versions = sum(1 for _ in (self.home / "versions").glob("*/v*.json"))
         try:
@@ -213,7 +213,7 @@ class Store:
         # Version records and audit files behind the catalog (a crash after the commit, or a
         # store made before they were written).
         for vehicle_id, version in con.execute("SELECT vehicle_id, version FROM coefficient_versions").fetchall():
-            if not self.version_record_path(vehicle_id, version).exists():
+            if not self.versions.record_path(vehicle_id, version).exists():
                 self._write_version_record(con, vehicle_id, version)
         for (vehicle_id,) in con.execute("SELECT DISTINCT vehicle_id FROM audit_log").fetchall():
             self._write_audit_record(con, vehicle_id, only_if_stale=True)
@@ -455,13 +455,13 @@ class Store:
     def read_published_document(self, vehicle_id: str) -> dict | None:
         """The vehicle's published coefficient document (docs/coefficient-document.md) from its file (no catalog access), or None."""
         try:
-            return json.loads(self.published_document_path(vehicle_id).read_bytes())
+            return json.loads(self.versions.published_path(vehicle_id).read_bytes())
         except FileNotFoundError:
             return None
 
     def _materialise_published(self, con, vehicle_id: str, only_if_stale: bool = False) -> None:
         """Write (or remove) ``published/<id>.json`` from the catalog; call under the exclusive lock."""
-        path = self.published_document_path(vehicle_id)
+        path = self.versions.published_path(vehicle_id)
         rows = fetch_dicts(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
                                  "AND status = 'published'", [vehicle_id]))
         if not rows:
@@ -484,13 +484,13 @@ class Store:
 
     def _write_version_record(self, con, vehicle_id: str, version: int) -> None:
         row = self._version_row(con, vehicle_id, version)
-        atomic_write_bytes(self.version_record_path(vehicle_id, version),
+        atomic_write_bytes(self.versions.record_path(vehicle_id, version),
                            json.dumps(version_record(row), sort_keys=True, indent=1).encode())
 
     def _write_audit_record(self, con, vehicle_id: str, only_if_stale: bool = False) -> None:
         rows = fetch_dicts(con.execute("SELECT * FROM audit_log WHERE vehicle_id = ? ORDER BY id", [vehicle_id]))
         data = json.dumps(audit_record(vehicle_id, rows), sort_keys=True, indent=1).encode()
-        path = self.audit_record_path(vehicle_id)
+        path = self.versions.audit_record_path(vehicle_id)
         if only_if_stale and path.exists() and path.read_bytes() == data:
             return
         atomic_write_bytes(path, data)
@@ -547,13 +547,13 @@ class Store:
         with self._catalog.analytics(query) as con:
             rows = con.execute("SELECT data_path, json_exists(metadata, '$.extra_columns') FROM trials "
                                "ORDER BY trial_id").fetchall()
-            con.execute(self._samples_view_sql([r[0] for r in rows], extra_columns=any(r[1] for r in rows)))
+            con.execute(self._samples_view_sql([r[0] for r in rows], extra_columns=any(r[1] for r in rows), con=con))
             try:
                 return con.sql(query, params=params).to_arrow_table()
             except duckdb.Error as e:  # the caller's query, not the store, is at fault
                 raise StoreError(f"query failed: {str(e).splitlines()[0]}") from e
 
-    def _samples_view_sql(self, data_paths: list[str], extra_columns: bool = False) -> str:
+    def _samples_view_sql(self, data_paths: list[str], extra_columns: bool = False, con=None) -> str:
         """The ``samples`` view: the contract's columns, then (when any trial has them) every
         extra column of any trial by name, null in the trials without it."""
         columns = ", ".join(f'"{n}"' for n in TRIAL_SCHEMA.names)
@@ -562,14 +562,13 @@ class Store:
                               for n in TRIAL_SCHEMA.names)
             return (f"CREATE OR REPLACE TEMP VIEW samples AS SELECT CAST(NULL AS VARCHAR) AS vehicle_id, "
                     f"CAST(NULL AS VARCHAR) AS trial_id, {typed} WHERE false")
-        files = ", ".join("'" + str(self.home / p / DATA_FILE).replace("'", "''") + "'" for p in data_paths)
+        files = samples_source(self.trials.files, data_paths, con)  # storage.trial_files
         extras, union = "", ""
         if extra_columns:  # reading every file's schema costs a little: only when there is something to union
             extras = f", * EXCLUDE (vehicle, trial, {columns})"
             union = "union_by_name = true, "
         return (f"CREATE OR REPLACE TEMP VIEW samples AS SELECT vehicle AS vehicle_id, trial AS trial_id, {columns}"
-                f"{extras} FROM read_parquet([{files}], hive_partitioning = true, {union}"
-                "hive_types = {'vehicle': VARCHAR, 'trial': VARCHAR})")
+                f"{extras} FROM {files.format(union=union)}")
 
     def snapshot_catalog(self, dest: str | os.PathLike) -> Path:
         """Copy the catalog to ``dest`` (under the shared lock) for long ad-hoc sessions that must

@@ -18,16 +18,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from calibration.trial import TRIAL_KINDS, TrialData
 from storage import _faults
-from storage.atomic import HOST, PENDING_PREFIX, fsync_dir, left_by_dead_writer, temp_name
+from storage.atomic import temp_name
 from storage.catalog import transaction
 from storage.currents import current_arrays
 from storage.errors import ConflictError, NotFoundError, StoreError
-from storage.ingest import DATA_FILE, StagedTrial, remove_tree, stage_file, stage_table
-from storage.paths import check_trial_id, check_vehicle_id, inside, safe_source_name
+from storage.trial_files import TrialFiles
+from storage.ingest import StagedTrial, remove_tree, stage_file, stage_table
+from storage.paths import check_trial_id, check_vehicle_id, safe_source_name
 from storage.rows import epoch_us, fetch_dicts, fetch_page, from_epoch_us, iso_utc, json_text, json_value, utc_now
 from storage.schema import TRIAL_SCHEMA
 from storage.units import DEFAULT_UNITS, parse_units, stored_units
@@ -97,9 +97,11 @@ def ingest_args(vehicle_id, kind, units, metadata) -> dict:
 class TrialRepository:
     """The trials of the store at ``home`` (built by :class:`storage.store.Store` as ``store.trials``)."""
 
-    def __init__(self, home: Path, catalog):
+    def __init__(self, home: Path, catalog, files: TrialFiles):
         self.home = home
         self._catalog = catalog
+        #: Where the trial files live (MAGCAL_TRIALS_URL, default <home>/trials; storage.trial_files).
+        self.files = files
 
     # ---- ingest ----------------------------------------------------------------------------
 
@@ -162,8 +164,6 @@ class TrialRepository:
     def _commit(self, staged: StagedTrial, *, vehicle_id: str, kind: str, units: str, source_name: str,
                 metadata_json: str, ingested_at: _dt.datetime, units_given: bool = True) -> TrialRecord:
         trial_id = "t_" + staged.content_sha256[:16]
-        rel = f"trials/vehicle={vehicle_id}/trial={trial_id}"
-        final = inside(self.home, "trials", f"vehicle={vehicle_id}", f"trial={trial_id}")
         with self._catalog.exclusive() as con:
             row = con.execute(f"SELECT {TRIAL_COLUMNS_SQL} FROM trials WHERE content_sha256 = ? OR trial_id = ?",
                               [staged.content_sha256, trial_id])
@@ -187,13 +187,8 @@ class TrialRepository:
                 # Listed for people and for later checks of specific channels; kept in the Parquet.
                 metadata_json = json_text(dict(json_value(metadata_json),
                                             extra_columns=[{"name": n, "type": t} for n, t in staged.extra_columns]))
-            final.parent.mkdir(parents=True, exist_ok=True)
-            if final.exists():  # the same bytes, left by a process killed between rename and commit
-                remove_tree(final)
-            marker_name = f"{PENDING_PREFIX}{os.getpid()}@{HOST}"
-            (staged.staging_dir / marker_name).touch()
-            os.rename(staged.staging_dir, final)
-            fsync_dir(final.parent)
+            placed = self.files.place(staged.staging_dir, vehicle_id, trial_id)
+            rel = placed.data_path
             try:
                 _faults.hook("ingest_before_commit", self.home)
                 with transaction(con):
@@ -206,10 +201,10 @@ class TrialRepository:
                          source_name, ingested_at, rel, list(staged.columns_present), metadata_json,
                          staged.file_sha256])
             except BaseException:
-                remove_tree(final)
+                placed.discard()
                 raise
             _faults.hook("ingest_after_commit", self.home)
-            (final / marker_name).unlink(missing_ok=True)
+            placed.settle()
             return self._get(con, trial_id, created=True)
 
     def recover_folders(self, con) -> None:
@@ -217,15 +212,7 @@ class TrialRepository:
         folder still carrying the pending marker of a dead process and no row is removed; a
         marker beside a committed row (killed after the commit) is removed alone."""
         known = {row[0] for row in con.execute("SELECT data_path FROM trials").fetchall()}
-        for trial_dir in (self.home / "trials").glob("vehicle=*/trial=*"):
-            markers = list(trial_dir.glob(PENDING_PREFIX + "*"))
-            if not markers:
-                continue
-            if trial_dir.relative_to(self.home).as_posix() in known:  # committed; killed before the tidy-up
-                for marker in markers:
-                    marker.unlink(missing_ok=True)
-            elif all(left_by_dead_writer(m) for m in markers):  # renamed in, killed before COMMIT
-                remove_tree(trial_dir)
+        self.files.remove_dead_pending(known)
 
     # ---- reading ---------------------------------------------------------------------------
 
@@ -250,19 +237,20 @@ class TrialRepository:
         return [TrialRecord.from_row(r) for r in rows], int(total)
 
     def path(self, trial_id: str) -> Path:
-        """The Parquet file of a catalogued trial."""
-        return self.home / self.get(trial_id).data_path / DATA_FILE
+        """The Parquet file of a catalogued trial (a local path; a URL's location on an object store)."""
+        data_path = self.get(trial_id).data_path
+        return self.files.local_path(data_path) or Path(self.files.location(data_path))
 
     def table(self, trial_id: str) -> pa.Table:
         """A trial's samples in the canonical schema (:data:`storage.schema.TRIAL_SCHEMA`)."""
-        return self._read_table(trial_id, self.path(trial_id))
+        return self._read_table(trial_id, self.get(trial_id).data_path)
 
-    def _read_table(self, trial_id: str, path: Path) -> pa.Table:
+    def _read_table(self, trial_id: str, data_path: str) -> pa.Table:
         try:
-            return pq.read_table(path, schema=TRIAL_SCHEMA)
+            return self.files.read_table(data_path, schema=TRIAL_SCHEMA)
         except (OSError, pa.ArrowException) as e:
-            raise StoreError(f"trial {trial_id}: its data file {path} cannot be read ({e}); "
-                             "restore the trials/ folder from a backup") from e
+            raise StoreError(f"trial {trial_id}: its data file {self.files.location(data_path)} cannot be read "
+                             f"({e}); restore the trials/ folder from a backup") from e
 
     def load(self, trial_id: str) -> TrialData:
         """A trial as :class:`calibration.trial.TrialData` (nulls become NaN, or False for gps_valid).
@@ -271,8 +259,7 @@ class TrialRepository:
         nT here by its exact factor (``units`` is then ``"nT"``); counts stay as stored.
         """
         record = self.get(trial_id)  # one catalog read: the record gives the path too
-        path = self.home / record.data_path / DATA_FILE
-        table = self._read_table(trial_id, path)
+        table = self._read_table(trial_id, record.data_path)
         units = stored_units(record.units)
         factor = units.nT_per_unit
         columns = {}
@@ -286,7 +273,8 @@ class TrialRepository:
                 columns[name] = col.to_numpy() * factor
             else:
                 columns[name] = col.to_numpy()
-        columns.update(current_arrays(path))  # current_*_a when stored (issue 16)
+        with self.files.open_input(record.data_path) as data_file:
+            columns.update(current_arrays(data_file))  # current_*_a when stored (issue 16)
         trial = TrialData.from_columns(columns, units=units.fitted_units, kind=record.kind, trial_id=trial_id)
         return dataclasses.replace(trial, extra=dict(record.metadata))
 

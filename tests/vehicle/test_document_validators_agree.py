@@ -114,9 +114,9 @@ def test_the_store_and_the_api_schema_refuse_through_the_one_validator(tmp_path)
     store = Store.open(tmp_path / "home")
     bad = _variant(FULL, soft_iron=[[1, 0, 0], [0, 1, 0]])  # the old store check let this through
     with pytest.raises(InvalidDocumentError) as info:
-        store.add_version("AUV-01", bad, status="published")
+        store.versions.add("AUV-01", bad, status="published")
     assert (info.value.code, info.value.field) == ("document_field_invalid", "soft_iron")
-    assert store.latest_published("AUV-01") is None
+    assert store.versions.latest_published("AUV-01") is None
     with pytest.raises(ValidationError, match="soft_iron"):
         CoefficientDocument.model_validate(bad)
     served = CoefficientDocument.model_validate(FULL)
