@@ -120,6 +120,29 @@ def evaluate_gates(*, sphere, backstep, swing, validation, validation_is_separat
     ``ValidationMetrics`` or None).
     """
     g = settings or GateSettings()
+    gates = _sphere_and_backstep_gates(sphere, backstep, g)
+    gates.append(_at_most("swing_residual", swing.residual_rms_deg, g.max_swing_residual_deg,
+                          "heading residual after the swing fit", "deg"))
+    return gates + _validation_gates(validation, validation_is_separate, g)
+
+
+def evaluate_backstep_level_gates(*, sphere, backstep, validation, validation_is_separate: bool,
+                                  settings: GateSettings | None = None) -> list[GateResult]:
+    """The gates of a ``backstep``-level calibration (issue 17; docs/method.md §6, §8): those of
+    :func:`evaluate_gates` that apply without the swing — the sphere residual, the back-stepping's
+    convergence (the field-magnitude step at the turn within the tolerance) and plausibility, and
+    the validation gates, the heading against GPS course only where the validation target has
+    straight surface running with GPS course (a run without a course is validated on |H| alone,
+    which the document's quality says). A separate validation trial is optional at this level
+    ("on the validation trial when one exists"): ``require_validation_trial`` is the whole
+    method's."""
+    from dataclasses import replace
+    g = replace(settings or GateSettings(), require_validation_trial=False)
+    return (_sphere_and_backstep_gates(sphere, backstep, g)
+            + _validation_gates(validation, validation_is_separate, g, heading_required=False))
+
+
+def _sphere_and_backstep_gates(sphere, backstep, g: GateSettings) -> list[GateResult]:
     gates = [_at_most("sphere_residual", sphere.residual_rms_nT, g.max_sphere_residual_nT,
                       "spin-test |H| residual after the sphere fit", "nT")]
     not_converged = tuple(r for r in backstep.reasons if r.code == ReasonCode.BACKSTEP_NOT_CONVERGED)
@@ -133,13 +156,13 @@ def evaluate_gates(*, sphere, backstep, swing, validation, validation_is_separat
                             "coefficient changes are plausible" if backstep.plausible
                             else "; ".join(r.message for r in implausible),
                             causes=() if backstep.plausible else implausible))
-    gates.append(_at_most("swing_residual", swing.residual_rms_deg, g.max_swing_residual_deg,
-                          "heading residual after the swing fit", "deg"))
-    return gates + _validation_gates(validation, validation_is_separate, g)
+    return gates
 
 
-def _validation_gates(validation, validation_is_separate: bool, g: GateSettings) -> list[GateResult]:
-    """The gates on the validation trial, common to every model."""
+def _validation_gates(validation, validation_is_separate: bool, g: GateSettings,
+                      heading_required: bool = True) -> list[GateResult]:
+    """The gates on the validation trial, common to every model; ``heading_required`` False
+    (the backstep level) leaves the heading gates out where there is no GPS course to measure."""
     gates = []
     if validation is None:
         gates.append(GateResult("validation_trial", not g.require_validation_trial, None, None,
@@ -155,7 +178,7 @@ def _validation_gates(validation, validation_is_separate: bool, g: GateSettings)
                               "validation heading RMS against GPS course", "deg"))
         gates.append(_at_most("validation_heading_max", validation.heading_max_deg, g.max_heading_error_deg,
                               "validation largest heading error against GPS course", "deg"))
-    else:
+    elif heading_required:
         gates.append(GateResult("validation_heading_rms", False, None, g.max_heading_rms_deg,
                                 "the validation trial has no straight surface running with GPS course"))
     gates.append(_at_most("validation_total_rms", validation.total_rms_error_nT, g.max_total_rms_nT,

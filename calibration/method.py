@@ -15,7 +15,8 @@ from calibration.backstep import BackstepResult, BackstepSettings, backstep_corr
 from calibration.coefficients import AXIS_ALIGNED, FULL, MODELS, CoefficientSet
 from calibration.errors import CalibrationError, check_range
 from calibration.frames import heading_mag_rad
-from calibration.gates import GateResult, GateSettings, evaluate_gates, failed_gate_reasons
+from calibration.gates import (GateResult, GateSettings, evaluate_backstep_level_gates, evaluate_gates,
+                              failed_gate_reasons)
 from calibration.legs import Legs, find_legs_decimated
 from calibration.reference import ReferenceField, TrackReference, reference_along_track, reference_field, reference_for_trial
 from calibration.sphere import MIN_EXCITATION, SphereFit, WindowFit, calibrated_field, sphere_fit, sphere_fit_windows
@@ -778,6 +779,101 @@ STEPS = PAPER_STEPS + (
     Step("full_fit", full_fit_step, _full_inputs, _full_outputs, _fits_full),
     Step("choose_model", choose_model_step, _choose_inputs, _choose_outputs),
 )
+
+
+# --------------------------------------------------------------------------------------------
+# The ``backstep`` level (issue 17): the method up to the back-stepping convergence, no swing
+# --------------------------------------------------------------------------------------------
+
+def backstep_level_coefficients(state: MethodState, settings: MethodSettings) -> CoefficientSet:
+    """The back-stepped b, s without swing terms (all zero), and the current compensation."""
+    back = state.backstep.result
+    return CoefficientSet(back.bias, back.scale, model=AXIS_ALIGNED, gps_delay_s=settings.calibration.gps_delay_s,
+                          current_comp=state.current_comp)
+
+
+def backstep_level_validation_step(state: MethodState, settings: MethodSettings) -> MethodState:
+    """Validation of the back-stepped coefficients (docs/method.md §8): on the validation trial,
+    else on the run's own segments (with the back-stepping's track); the heading against GPS
+    course wherever the target has it."""
+    coefficients = backstep_level_coefficients(state, settings)
+    if state.trials.validation_is_separate:
+        metrics = validate(state.trials.validation, coefficients)
+    else:
+        metrics = validate(state.fitted.out_and_back, coefficients.without_current_comp(), state.backstep.track)
+    return replace(state, coefficients=coefficients, validation=metrics)
+
+
+def backstep_level_gates_step(state: MethodState, settings: MethodSettings) -> MethodState:
+    """The backstep level's gates (:func:`calibration.gates.evaluate_backstep_level_gates`)."""
+    gates = tuple(evaluate_backstep_level_gates(sphere=state.sphere.fit, backstep=state.backstep.result,
+                                                validation=state.validation,
+                                                validation_is_separate=state.trials.validation_is_separate,
+                                                settings=settings.calibration.gates))
+    return replace(state, gates=gates)
+
+
+def _backstep_level_validation_inputs(state: MethodState, settings: MethodSettings) -> R.ValidationInputs:
+    return R.ValidationInputs(state.trials.validation_target.trial_id, state.trials.validation_is_separate,
+                              R.read_as(R.CoefficientsRecord,
+                                        backstep_level_coefficients(state, settings).to_document_fields()))
+
+
+#: The ``backstep`` level's steps: the sphere fit and the back-stepping of :data:`PAPER_STEPS`,
+#: then the validation and the gates of the back-stepped coefficients (no ``swing_fit``).
+BACKSTEP_LEVEL_STEPS = (
+    PAPER_STEPS[0],
+    PAPER_STEPS[1],
+    Step("validation", backstep_level_validation_step, _backstep_level_validation_inputs, _validation_outputs),
+    Step("gates", backstep_level_gates_step, _gates_inputs, _gates_outputs),
+)
+
+
+def backstep_level_quality(state: MethodState) -> dict:
+    """The document's ``quality`` of a backstep-level calibration (after :data:`BACKSTEP_LEVEL_STEPS`)."""
+    bs, v = state.backstep.result, state.validation
+    heading = v is not None and bool(v.n_heading_samples)
+    vd = None if v is None else v.to_dict()
+    return {
+        "level": "backstep",
+        "sphere_residual_nT": state.sphere.fit.residual_rms_nT,
+        "excitation": dict(zip("xyz", state.sphere.fit.excitation)),
+        "backstep_passes": len(bs.passes) - 1,
+        "backstep_final_step_nT": bs.final_step_nT,
+        "backstep_converged": bs.converged,
+        "backstep_plausible": bs.plausible,
+        "heading_validated": heading,
+        "validation_heading_rms_deg": vd["heading_rms_deg"] if heading else None,
+        "validation_heading_max_deg": vd["heading_max_deg"] if heading else None,
+        "validation_total_rms_nT": None if v is None else v.total_rms_error_nT,
+        "not_done": ["swing_fit"],
+        "note": "spin test and out-and-back corrections: no swing against GPS course (swing terms zero); "
+                + (f"heading checked against GPS course on trial {v.trial_id}" if heading
+                   else "heading not checked: no straight surface running with GPS course on the validation target"),
+        "gates_passed": all(g.passed for g in state.gates),
+        "gates": [g.to_dict() for g in state.gates],
+    }
+
+
+def backstep_level_document(state: MethodState, *, vehicle_id: str, trials: dict,
+                            raw_units: str | None = None) -> dict:
+    """The backstep level's docs/coefficient-document.md document, ``level: "backstep"``
+    (without version, status and created_at: the store's)."""
+    doc = coefficient_document(vehicle_id=vehicle_id, coefficients=state.coefficients,
+                               reference=state.backstep.reference, quality=backstep_level_quality(state),
+                               trials=trials, raw_units=raw_units)
+    doc["level"] = "backstep"
+    return doc
+
+
+def calibrate_backstep_level(spin, out_and_back, validation_trial=None,
+                             settings: CalibrationSettings | None = None) -> MethodState:
+    """The ``backstep`` level end to end (:data:`BACKSTEP_LEVEL_STEPS`): sphere fit →
+    back-stepping → validation → gates. Returns the state (``coefficients``, ``gates``,
+    ``validation``, ``backstep``…). Raises CalibrationError when a step cannot be computed."""
+    method = MethodSettings(settings or CalibrationSettings(), AXIS_ALIGNED)
+    return run_steps(BACKSTEP_LEVEL_STEPS, MethodState(MethodTrials(spin, out_and_back, validation_trial), method),
+                     method)
 
 
 def method_steps(settings: MethodSettings) -> tuple[Step, ...]:

@@ -512,6 +512,7 @@ class RunMetrics:
     # comparison is not a run metric: it is kept with the version (its document's quality and
     # the catalog's version_comparisons).
     level: str | None = None
+    heading_validated: bool | None = None  # the backstep level: was the heading checked against GPS course
     axes_determined: dict[str, bool] | None = None
     predicted_heading_sigma_deg: Num = None
     not_done: tuple[str, ...] | None = None
@@ -540,7 +541,7 @@ class RunParameters:
     settings: SettingsRecord | None = None
     models: str | None = None
     input_key: str | None = None
-    level: str | None = None  # issue 17: a spin-level run's ("spin"); the whole method's have none
+    level: str | None = None  # issue 17: a spin- or backstep-level run's; the whole method's have none (swing)
 
 
 @dataclass(frozen=True)
@@ -595,6 +596,13 @@ class RunRecord:
     version: int | None = None
     created_at: str | None = None
     finished_at: str | None = None
+
+    @property
+    def level(self) -> str:
+        """The run's calibration level (issue 17; calibration.levels): its parameters' (spin- and
+        backstep-level runs record it), else its metrics', else ``swing`` (the whole method)."""
+        return ((self.parameters.level if self.parameters is not None else None)
+                or (self.metrics.level if self.metrics is not None else None) or "swing")
 
     def step(self, name: str) -> StepRecord | None:
         """The step of that name (the last one when recorded twice), None when the run has none."""

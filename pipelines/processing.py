@@ -47,6 +47,9 @@ def process_trial(trial_id: str, home: str | None = None) -> dict:
         logger.info("%s", e)
         return dict(out, action="waiting", reason=str(e))
     trials = inputs.trials
+    level = _level_below_swing(store, record.vehicle_id, trials)
+    if level is not None:  # issue 17: the swing cannot be done, and the vehicle's minimum level allows less
+        return dict(out, **_calibrate_backstep_level(store, record.vehicle_id, trials, home))
     found = store.find_version_by_input_key(record.vehicle_id, inputs.key)
     if found is not None:
         logger.info("%s: its latest trial set was calibrated before (version %s, %s)", record.vehicle_id,
@@ -55,4 +58,34 @@ def process_trial(trial_id: str, home: str | None = None) -> dict:
     result = calibrate_vehicle(record.vehicle_id, trials["calibration"], trials["out_and_back"],
                                trials.get("validation"), home=home)
     return dict(out, action="calibrated",
+                calibration={k: result[k] for k in ("run_id", "version", "status", "reasons", "reused")})
+
+
+def _level_below_swing(store, vehicle_id: str, trials: dict) -> str | None:
+    """``backstep`` when the trials lack what the whole method needs
+    (:func:`pipelines.level_choice.swing_missing`) and the vehicle's minimum level is at most
+    backstep; else None (the whole method runs, as by default, and its gates decide)."""
+    from calibration.levels import level_rank
+    from pipelines.level_choice import swing_missing
+    if level_rank(store.min_level(vehicle_id)["min_level"]) > level_rank("backstep"):
+        return None
+    missing = swing_missing(store, vehicle_id, trials)
+    if missing is None:
+        return None
+    get_run_logger().info("%s cannot be calibrated by the whole method (%s); its minimum level allows backstep",
+                          vehicle_id, missing)
+    return "backstep"
+
+
+def _calibrate_backstep_level(store, vehicle_id: str, trials: dict, home: str) -> dict:
+    """A backstep-level calibration of the trials, unless they were calibrated so before."""
+    from pipelines.backstep_level import backstep_level_inputs, calibrate_backstep_level
+    _, key = backstep_level_inputs(store, vehicle_id, trials["calibration"], trials["out_and_back"],
+                                   trials.get("validation"))
+    found = store.find_version_by_input_key(vehicle_id, key)
+    if found is not None:
+        return dict(action="already_calibrated", level="backstep", version=found["version"], status=found["status"])
+    result = calibrate_backstep_level(vehicle_id, trials["calibration"], trials["out_and_back"],
+                                      trials.get("validation"), home=home)
+    return dict(action="calibrated", level="backstep",
                 calibration={k: result[k] for k in ("run_id", "version", "status", "reasons", "reused")})

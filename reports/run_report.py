@@ -238,6 +238,12 @@ class RunView:
         return r if isinstance(r, dict) and finite(r.get("total_nT")) else None
 
     @property
+    def level(self) -> str:
+        """The run's calibration level (issue 17): its document's, else its parameters' (a
+        refused run), else ``swing`` (the whole method, and every run made before levels)."""
+        return _d(self.document).get("level") or self.record.level
+
+    @property
     def _settings(self):
         p = self.record.parameters
         return None if p is None else p.settings
@@ -1114,7 +1120,8 @@ def _header(view: RunView, trials) -> str:
     version = r.get("version") if r.get("version") is not None else doc.get("version")
     pairs = [("run", view.run_id), ("vehicle", view.vehicle_id), ("status", view.status),
              ("created", fmt_time(r.get("created_at"))), ("finished", fmt_time(r.get("finished_at"))),
-             ("coefficient version", "—" if version is None else f"{version} ({doc.get('status', '') or '—'})")]
+             ("coefficient version", "—" if version is None else f"{version} ({doc.get('status', '') or '—'})"),
+             ("level", _level_text(view.level))]
     inputs = _d(_d(r.get("inputs")).get("trials")) or _d(r.get("inputs")) or _d(doc.get("trials"))
     for kind in TRIAL_KINDS:
         t = _trial(trials, kind)
@@ -1125,6 +1132,16 @@ def _header(view: RunView, trials) -> str:
                 extra = " — its data file is damaged (see above)"
             pairs.append((f"{kind} trial", f"{tid or '(unnamed)'}{extra}"))
     return kv_table(pairs)
+
+
+#: What each calibration level went through (issue 17; calibration.levels), for the run's header.
+LEVEL_TEXT = {"spin": "spin — the spin test only: no out-and-back correction, no swing against GPS course",
+              "backstep": "backstep — spin test and out-and-back corrections: no swing against GPS course",
+              "swing": "swing — the whole method (spin test, out-and-back corrections, swing against GPS course)"}
+
+
+def _level_text(level: str) -> str:
+    return LEVEL_TEXT.get(level, level)
 
 
 def _sphere_section(view: RunView, trials) -> str:

@@ -186,6 +186,8 @@ def cmd_calibrate(args, out: Out) -> int:
         store = _store(args)
         if args.level == "spin":  # issue 17: the spin test alone
             return cli_levels.calibrate_spin(args, out, store, _prepare_prefect, _flows_imported)
+        if args.level == "backstep":  # issue 17: without the swinging fit
+            return cli_levels.calibrate_backstep(args, out, store, _prepare_prefect, _flows_imported)
         trials = cli_levels.full_method_preconditions(store, args)
         _prepare_prefect(out)
         from pipelines.flows import calibrate_vehicle
@@ -455,9 +457,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-and-back-trial")
     p.add_argument("--validation-trial")
     p.add_argument("--tolerance-nt", type=float, help="back-stepping tolerance on the return-leg step [nT] (20)")
-    p.add_argument("--level", choices=("spin", "swing"), default="swing",
+    p.add_argument("--level", choices=("spin", "backstep", "swing"), default="swing",
                    help="spin: from the spin test alone (sphere fit against the IGRF intensity; for vehicles "
-                        "without GPS); swing: the whole method (default)")
+                        "without GPS); backstep: plus the out-and-back corrections, no swing against GPS course; "
+                        "swing: the whole method (default)")
 
     p = add("coefficients", cmd_coefficients, "print a coefficient document (the published one by default)")
     p.add_argument("--vehicle", required=True)

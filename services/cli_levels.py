@@ -1,9 +1,13 @@
-"""``magcal calibrate --level spin`` and ``magcal min-level`` (issue 17).
+"""``magcal calibrate --level spin|backstep`` and ``magcal min-level`` (issue 17).
 
 - ``calibrate --level spin`` calibrates a vehicle from its spin test alone
   (:func:`pipelines.spin_level.calibrate_spin_level`);
+- ``calibrate --level backstep`` from its spin test and out-and-back run without the swinging
+  fit (:func:`pipelines.backstep_level.calibrate_backstep_level`);
 - without ``--level``, a vehicle that has a spin test but no out-and-back run is refused in one
-  line that names what is missing and mentions ``--level spin``;
+  line that names what is missing and mentions ``--level spin``, and one whose trials lack what
+  the swing needs (:func:`pipelines.level_choice.swing_missing`) in one line that mentions
+  ``--level backstep``;
 - ``min-level --vehicle V [--set LEVEL --reason TEXT]`` shows or sets the lowest level the
   automatic processing produces for the vehicle (``swing``, the whole method, by default).
 
@@ -18,7 +22,7 @@ from services import cli_common
 from services.cli_common import EXIT_OK, EXIT_REJECTED, PreconditionError
 
 #: The levels ``magcal calibrate --level`` runs.
-CALIBRATE_LEVELS = ("spin", "swing")
+CALIBRATE_LEVELS = ("spin", "backstep", "swing")
 
 
 def full_method_preconditions(store, args) -> dict[str, str]:
@@ -26,8 +30,8 @@ def full_method_preconditions(store, args) -> dict[str, str]:
     test but no out-and-back run is refused with the way to calibrate it anyway."""
     from storage.errors import NotFoundError
     try:
-        return cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial,
-                                                    args.out_and_back_trial, args.validation_trial)
+        trials = cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial,
+                                                      args.out_and_back_trial, args.validation_trial)
     except NotFoundError as e:
         if args.out_and_back_trial is None and "no out_and_back" in str(e):
             spins, _ = store.list_trials(args.vehicle, kind="calibration", limit=1)
@@ -37,6 +41,36 @@ def full_method_preconditions(store, args) -> dict[str, str]:
                     "the back-stepping and the swing fit need (an out-and-back run with GPS course); calibrate from "
                     f"the spin test alone with `magcal calibrate --vehicle {args.vehicle} --level spin`") from None
         raise
+    from pipelines.level_choice import backstep_hint, swing_missing
+    missing = swing_missing(store, args.vehicle, trials)
+    if missing is not None:
+        raise PreconditionError(f"vehicle {args.vehicle} cannot be calibrated by the whole method: {missing}; "
+                                f"calibrate without the swinging fit with {backstep_hint(args.vehicle)}")
+    return trials
+
+
+def calibrate_backstep(args, out, store, prepare_prefect, flows_imported) -> int:
+    """``magcal calibrate --level backstep``: exit 0 when published, 1 otherwise (candidate, rejected)."""
+    from services.cli_text import calibration_summary_text
+    trials = cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial,
+                                                  args.out_and_back_trial, args.validation_trial)
+    prepare_prefect(out)
+    from pipelines.backstep_level import calibrate_backstep_level
+    flows_imported(out)
+    started = time.perf_counter()
+    outcome = calibrate_backstep_level(args.vehicle, trials["calibration"], trials["out_and_back"],
+                                       trials.get("validation"), tolerance_nt=args.tolerance_nt, home=args.home)
+    out.progress(f"backstep-level calibration finished in {time.perf_counter() - started:.1f} s")
+    if args.json:
+        out.result(dict(outcome["document"], run_id=outcome.get("run_id"), reasons=outcome["reasons"],
+                        reused=outcome["reused"]))
+    else:
+        quality = (outcome["document"] or {}).get("quality") or {}
+        checked = "heading checked against GPS course" if quality.get("heading_validated") else \
+            "heading not checked against GPS course"
+        out.result(None, calibration_summary_text(outcome, home=args.home) + "\n  level: backstep (spin test and "
+                   f"out-and-back corrections, no swing against GPS course; {checked})")
+    return EXIT_OK if outcome["status"] == "published" else EXIT_REJECTED
 
 
 def calibrate_spin(args, out, store, prepare_prefect, flows_imported) -> int:
@@ -104,9 +138,10 @@ def register(add) -> None:
             "(spin < backstep < swing; default swing, the whole method)")
     p.add_argument("--vehicle", required=True)
     p.add_argument("--set", choices=("spin", "backstep", "swing"),
-                   help="the level to set: spin calibrates each new spin test from the spin test alone")
+                   help="the level to set: spin calibrates each new spin test from the spin test alone; backstep "
+                        "calibrates a trial set without GPS course on its out-and-back run without the swing")
     p.add_argument("--reason", help="why (kept with the setting; required with --set)")
 
 
-__all__ = ["CALIBRATE_LEVELS", "full_method_preconditions", "calibrate_spin", "check_document_sensor", "cmd_min_level",
+__all__ = ["CALIBRATE_LEVELS", "full_method_preconditions", "calibrate_spin", "calibrate_backstep", "check_document_sensor", "cmd_min_level",
            "register"]
