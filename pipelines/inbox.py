@@ -470,7 +470,9 @@ class InboxWatcher:
         return f"trial {record['trial_id']} was taken back"
 
     def _deferred(self, found: Found, why: str, record: dict | None, results: list[dict]) -> None:
-        undone = "" if record is None else "; " + self._discard(record)
+        # every trial the file made: an ArduPilot log's other compasses too (issue 17)
+        undone = "" if record is None else "".join("; " + self._discard(r)
+                                                   for r in [record, *record.get("other_compasses", [])])
         self._seen.pop(found.parts, None)
         outcome = self._outcome_base(found.parts, status="deferred", reason=why + undone,
                                      retry=f"taken again once it has not changed for {self.settle_s:g} s")
@@ -568,6 +570,12 @@ class InboxWatcher:
             return None
         outcome = dict(base, status="processed", trial_id=record["trial_id"], new_trial=bool(record["created"]),
                        n_rows=record["n_rows"])
+        if record.get("other_compasses"):  # issue 17: one trial per compass of an ArduPilot log
+            outcome["sensor_id"] = (record.get("metadata") or {}).get("sensor_id")
+            outcome["other_compasses"] = [
+                {"trial_id": r["trial_id"], "sensor_id": (r.get("metadata") or {}).get("sensor_id"),
+                 "compass_instance": (r.get("metadata") or {}).get("compass_instance"), "new_trial": bool(r["created"])}
+                for r in record["other_compasses"]]
         return found, fd, outcome, record
 
     def _fail(self, found: Found, base: dict, error: Exception, results: list[dict]) -> None:
@@ -601,7 +609,9 @@ class InboxWatcher:
             return
         else:
             outcome = self._move_aside(found.parts, "processed", outcome, results)
-        self.echo(f"processed  {outcome['source']} → {outcome['trial_id']}: {_summary(outcome)}")
+        others = "".join(f" (+ compass {o['compass_instance']}, sensor {o['sensor_id']} → {o['trial_id']})"
+                         for o in outcome.get("other_compasses") or [])
+        self.echo(f"processed  {outcome['source']} → {outcome['trial_id']}{others}: {_summary(outcome)}")
         results.append(outcome)
 
     # ---- polling ------------------------------------------------------------------------

@@ -15,9 +15,8 @@ from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
 
 from prefect import flow, get_run_logger, task
 
-from pipelines.flows import ingest_path
 from pipelines.messages import safe_error_text
-from pipelines.tasks import TASK_OPTIONS, home_str
+from pipelines.tasks import TASK_OPTIONS, home_str, open_store
 from storage.errors import ConflictError, IngestError, InvalidIdentifierError
 
 #: Errors that are the file's (or its folder's) fault: refusals, never retried.
@@ -26,13 +25,23 @@ REFUSALS = (IngestError, ConflictError, InvalidIdentifierError)
 
 @task(name="ingest", **TASK_OPTIONS)
 def ingest_or_refuse_task(home: str, path: str, vehicle_id: str, kind: str, source_name: str | None = None) -> dict:
-    """The trial record as a dict, or ``{refused: message, error_type}`` for a refused file."""
+    """The trial record as a dict, or ``{refused: message, error_type}`` for a refused file.
+
+    An ArduPilot log makes one trial per compass (issue 17,
+    :func:`storage.formats.ingest_every_compass`, as ``magcal ingest`` and the upload do): the
+    first compass's record, with ``other_compasses`` (their records) when the log holds more."""
+    from storage.formats import ingest_every_compass
     try:
-        return ingest_path(home, path, vehicle_id=vehicle_id, kind=kind, source_name=source_name)
+        records = ingest_every_compass(open_store(home), path, vehicle_id=vehicle_id, kind=kind,
+                                       source_name=source_name)
     except REFUSALS as e:
         message = safe_error_text(e)
         get_run_logger().info("refused: %s", message)
         return {"refused": message, "error_type": type(e).__name__}
+    first = records[0].to_dict()
+    if len(records) > 1:
+        first["other_compasses"] = [r.to_dict() for r in records[1:]]
+    return first
 
 
 @flow(name="inbox_ingest", flow_run_name="inbox-ingest-{vehicle_id}-{kind}", persist_result=False)

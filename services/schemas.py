@@ -219,6 +219,18 @@ class TrialPublic(_Out):
     columns_present: list[str]
     metadata: dict[str, Any]
     created: bool = Field(default=False, description="False when the same file was already stored (nothing new)")
+    sensor_id: str | None = Field(default=None, description="The magnetometer the trial was logged by (issue 17): "
+                                  "--sensor / ?sensor= at ingest, an ArduPilot log's COMPASS_DEV_ID of its compass, "
+                                  "else 'default'")
+
+
+class TrialUploadPublic(TrialPublic):
+    """An upload's answer: the first trial it made (the whole file, or an ArduPilot log's first
+    compass) and every trial it made, one per compass of an ArduPilot log (issue 17)."""
+
+    trials: list[TrialPublic] = Field(default_factory=list, description="Every trial of the upload, one per compass "
+                                      "of an ArduPilot log (instance 0 first; a CSV or Parquet log is one), each with "
+                                      "its sensor_id and created")
 
 
 # ---- calibration runs ----------------------------------------------------------------------

@@ -15,7 +15,7 @@ from starlette.formparsers import MultiPartException, MultiPartParser
 from services.api._common import AUTH, problems
 from services.deps import Engineer, Limit, Offset, Since, Store, TrialId, Until, VehicleId
 from services.errors import Problem
-from services.schemas import VEHICLE_ID_PATTERN, Page, TrialKind, TrialPublic
+from services.schemas import VEHICLE_ID_PATTERN, Page, TrialKind, TrialPublic, TrialUploadPublic
 from storage import safe_source_name
 from storage.atomic import temp_name
 from storage.errors import InvalidUnitsError
@@ -74,10 +74,12 @@ def _upload_path(home: Path) -> Path:
     return folder / temp_name("upload")
 
 
-def _ingest(store, path: Path, *, vehicle_id: str, kind: str, units: str | None, source_name: str):
-    from storage.formats import ingest_path
+def _ingest(store, path: Path, *, vehicle_id: str, kind: str, units: str | None, source_name: str) -> list:
+    """The upload's trials: one per compass of an ArduPilot log (issue 17; the CLI's ingest does
+    the same), else the one trial of a CSV or Parquet log."""
+    from storage.formats import ingest_every_compass
 
-    return ingest_path(store, path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name)
+    return ingest_every_compass(store, path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name)
 
 
 def _trigger(home: Path, trial_id: str) -> None:
@@ -93,12 +95,14 @@ def _trigger(home: Path, trial_id: str) -> None:
 
 
 def _public(record) -> dict:
-    return {k: v for k, v in record.to_dict().items() if k != "data_path"}
+    from storage.sensors import trial_sensor_id
+    return dict({k: v for k, v in record.to_dict().items() if k != "data_path"}, sensor_id=trial_sensor_id(record))
 
 
-@router.post("/vehicles/{vehicle_id}/trials", response_model=TrialPublic, status_code=201,
+@router.post("/vehicles/{vehicle_id}/trials", response_model=TrialUploadPublic, status_code=201,
              openapi_extra=UPLOAD_BODY,
-             responses={200: {"model": TrialPublic, "description": "The same file was already stored (created=false)"},
+             responses={200: {"model": TrialUploadPublic,
+                              "description": "The same file was already stored (created=false)"},
                         **problems(400, *AUTH, 409, 413, 415, 422)},
              summary="Upload a trial log")
 async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, store: Store,
@@ -109,7 +113,10 @@ async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, st
     """Stream the log to a temporary file (refused with 413 past MAGCAL_MAX_UPLOAD_MB), check and
     store it (docs/trial-log.md), then start the automatic processing. 201 with the trial; 200 with
     ``created: false`` when the same file is already stored; a refused log is 422 with the
-    ingest's message, and nothing is stored."""
+    ingest's message, and nothing is stored. An ArduPilot log makes one trial per compass
+    (issue 17): the answer is the first compass's trial with ``trials`` listing every one, each
+    with its ``sensor_id``; the automatic processing starts for the first compass's trial (as
+    ``magcal ingest --process``), until versions are per sensor."""
     if units is not None:
         try:
             units = str(parse_units(units))  # refused before the body is read
@@ -155,14 +162,17 @@ async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, st
         except _TooLarge:
             raise _too_large(limit) from None
         label = safe_source_name(name) if name else f"upload.{RAW_TYPES.get(content_type, 'bin')}"
-        record = await run_in_threadpool(_ingest, store, path, vehicle_id=vehicle_id, kind=kind, units=units,
-                                         source_name=label)
+        records = await run_in_threadpool(_ingest, store, path, vehicle_id=vehicle_id, kind=kind, units=units,
+                                          source_name=label)
     finally:
         path.unlink(missing_ok=True)
+    record = records[0]
     if record.created:
         await run_in_threadpool(_trigger, store.home, record.trial_id)
-    body = TrialPublic.model_validate(_public(record)).model_dump(mode="json")
-    return JSONResponse(body, status_code=201 if record.created else 200,
+    created = any(r.created for r in records)
+    body = TrialUploadPublic.model_validate(dict(_public(record), trials=[_public(r) for r in records])).model_dump(
+        mode="json")
+    return JSONResponse(body, status_code=201 if created else 200,
                         headers={"Location": f"/v1/trials/{record.trial_id}"})
 
 
