@@ -54,3 +54,16 @@ def test_min_level_accepts_backstep(spin_and_run):
                  home=home, check=0).stdout
     assert "level backstep or above" in out
     assert Store.open(home).min_level("AUV-B5")["min_level"] == "backstep"
+
+
+def test_level_backstep_calibrates_without_the_swing(spin_and_run):
+    import json
+    home, run_id = spin_and_run
+    proc = magcal("calibrate", "--vehicle", "AUV-B5", "--level", "backstep", "--json", home=home, check=0,
+                  timeout=400)
+    doc = json.loads(proc.stdout)
+    assert doc["level"] == "backstep" and doc["status"] == "published" and doc["trials"]["out_and_back"] == run_id
+    assert doc["quality"]["heading_validated"] is False and doc["swing_rad"] == {k: 0.0 for k in "ABCDE"}
+    assert Store.open(home).read_published_document("AUV-B5")["level"] == "backstep"
+    text = magcal("calibrate", "--vehicle", "AUV-B5", "--level", "backstep", home=home, check=0, timeout=400).stdout
+    assert "level: backstep" in text and "heading not checked against GPS course" in text
