@@ -8,7 +8,7 @@ codes, never from the messages.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, asdict
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -136,7 +136,6 @@ def evaluate_backstep_level_gates(*, sphere, backstep, validation, validation_is
     which the document's quality says). A separate validation trial is optional at this level
     ("on the validation trial when one exists"): ``require_validation_trial`` is the whole
     method's."""
-    from dataclasses import replace
     g = replace(settings or GateSettings(), require_validation_trial=False)
     return (_sphere_and_backstep_gates(sphere, backstep, g)
             + _validation_gates(validation, validation_is_separate, g, heading_required=False))

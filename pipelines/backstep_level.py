@@ -25,6 +25,7 @@ from calibration.errors import CalibrationError
 from calibration.gates import failed_gate_reasons
 from calibration.method import BACKSTEP_LEVEL_STEPS, MethodSettings, MethodState, backstep_level_document
 from pipelines.artifacts import publish_run_artifacts
+from pipelines.flows import _fail_run
 from pipelines.runs import RunInputs, input_key, run_parameters
 from pipelines.tasks import (TASK_OPTIONS, champion_challenger_reason, fitted_units, home_str, load_trials_task,
                              open_store, publication_status, run_metrics, run_step_task, sensor_of_trials,
@@ -113,7 +114,6 @@ def calibrate_backstep_level(vehicle_id: str, calibration_trial: str | None = No
         outcome = store_refusal_task(home, run_id, vehicle_id, trials, key, step, str(e), e.reason(step))
         outcome["level"] = BACKSTEP_LEVEL
     except BaseException as e:
-        from pipelines.flows import _fail_run
         _fail_run(home, run_id, step, e)
         raise
     publish_run_artifacts(home, outcome)

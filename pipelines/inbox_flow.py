@@ -18,6 +18,7 @@ from prefect import flow, get_run_logger, task
 from pipelines.messages import safe_error_text
 from pipelines.tasks import TASK_OPTIONS, home_str, open_store
 from storage.errors import ConflictError, IngestError, InvalidIdentifierError
+from storage.formats import ingest_every_compass
 
 #: Errors that are the file's (or its folder's) fault: refusals, never retried.
 REFUSALS = (IngestError, ConflictError, InvalidIdentifierError)
@@ -30,7 +31,6 @@ def ingest_or_refuse_task(home: str, path: str, vehicle_id: str, kind: str, sour
     An ArduPilot log makes one trial per compass (issue 17,
     :func:`storage.formats.ingest_every_compass`, as ``magcal ingest`` and the upload do): the
     first compass's record, with ``other_compasses`` (their records) when the log holds more."""
-    from storage.formats import ingest_every_compass
     try:
         records = ingest_every_compass(open_store(home), path, vehicle_id=vehicle_id, kind=kind,
                                        source_name=source_name)

@@ -11,8 +11,11 @@ from pipelines import _env  # noqa: F401
 
 from prefect import flow, get_run_logger
 
+from calibration.levels import level_rank
+from pipelines.backstep_level import backstep_level_inputs, calibrate_backstep_level
 from pipelines.drift import drift_check
 from pipelines.flows import calibrate_vehicle
+from pipelines.level_choice import swing_missing
 from pipelines.runs import RunInputs
 from pipelines.spin_level import calibrate_spin_level
 from pipelines.tasks import home_str
@@ -65,8 +68,6 @@ def _level_below_swing(store, vehicle_id: str, trials: dict) -> str | None:
     """``backstep`` when the trials lack what the whole method needs
     (:func:`pipelines.level_choice.swing_missing`) and the vehicle's minimum level is at most
     backstep; else None (the whole method runs, as by default, and its gates decide)."""
-    from calibration.levels import level_rank
-    from pipelines.level_choice import swing_missing
     if level_rank(store.versions.min_level(vehicle_id)["min_level"]) > level_rank("backstep"):
         return None
     missing = swing_missing(store, vehicle_id, trials)
@@ -79,7 +80,6 @@ def _level_below_swing(store, vehicle_id: str, trials: dict) -> str | None:
 
 def _calibrate_backstep_level(store, vehicle_id: str, trials: dict, home: str) -> dict:
     """A backstep-level calibration of the trials, unless they were calibrated so before."""
-    from pipelines.backstep_level import backstep_level_inputs, calibrate_backstep_level
     _, key = backstep_level_inputs(store, vehicle_id, trials["calibration"], trials["out_and_back"],
                                    trials.get("validation"))
     found = store.versions.find_by_input_key(vehicle_id, key)

@@ -20,6 +20,7 @@ import time
 
 from services import cli_common
 from services.cli_common import EXIT_OK, EXIT_REJECTED, PreconditionError
+from services.cli_text import calibration_summary_text
 
 #: The levels ``magcal calibrate --level`` runs.
 CALIBRATE_LEVELS = ("spin", "backstep", "swing")
@@ -42,6 +43,7 @@ def full_method_preconditions(store, args) -> dict[str, str]:
                     "the back-stepping and the swing fit need (an out-and-back run with GPS course); calibrate from "
                     f"the spin test alone with `magcal calibrate --vehicle {args.vehicle} --level spin`") from None
         raise
+    # pipelines/__init__ sets Prefect's environment: only calibrate imports it, after its preconditions.
     from pipelines.level_choice import backstep_hint, swing_missing
     missing = swing_missing(store, args.vehicle, trials)
     if missing is not None:
@@ -52,11 +54,10 @@ def full_method_preconditions(store, args) -> dict[str, str]:
 
 def calibrate_backstep(args, out, store, prepare_prefect, flows_imported) -> int:
     """``magcal calibrate --level backstep``: exit 0 when published, 1 otherwise (candidate, rejected)."""
-    from services.cli_text import calibration_summary_text
     trials = cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial,
                                                   args.out_and_back_trial, args.validation_trial)
     prepare_prefect(out)
-    from pipelines.backstep_level import calibrate_backstep_level
+    from pipelines.backstep_level import calibrate_backstep_level  # Prefect: after prepare_prefect
     flows_imported(out)
     started = time.perf_counter()
     outcome = calibrate_backstep_level(args.vehicle, trials["calibration"], trials["out_and_back"],

@@ -42,6 +42,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import urlsplit
 
+import pyarrow as pa
+import pyarrow.dataset as ds
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
@@ -271,9 +273,6 @@ class TrialFiles:
     def dataset(self, data_paths: list[str]):
         """The files as one pyarrow dataset with hive partitions ``vehicle`` and ``trial`` (for
         DuckDB to scan on a file system it cannot reach itself)."""
-        import pyarrow as pa
-        import pyarrow.dataset as ds
-
         keys = [self.key(p) for p in data_paths]
         # Every file's schema, unified: a column one trial has (extra_columns) is null in the others.
         schema = pa.unify_schemas([pq.read_schema(k, filesystem=self.fs) for k in keys])

@@ -20,6 +20,7 @@ from storage import safe_source_name
 from storage.atomic import temp_name
 from storage.errors import InvalidUnitsError
 from storage.formats import ingest_every_compass
+from storage.sensors import trial_sensor_id
 from storage.units import UNITS, parse_units
 
 log = logging.getLogger("magcal.api")
@@ -96,7 +97,6 @@ def _trigger(home: Path, trial_id: str) -> None:
 
 
 def _public(record) -> dict:
-    from storage.sensors import trial_sensor_id
     return dict({k: v for k, v in record.to_dict().items() if k != "data_path"}, sensor_id=trial_sensor_id(record))
 
 
