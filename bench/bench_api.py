@@ -121,7 +121,7 @@ def seed(home: Path, n: int) -> list[dict]:
                "quality": {"sphere_residual_nT": 52.1, "backstep_passes": 3, "backstep_final_step_nT": 4.2,
                            "swing_residual_deg": 0.6, "validation_heading_rms_deg": 0.9, "gates_passed": True},
                "trials": {"calibration": "t_0123456789abcdef", "out_and_back": "t_fedcba9876543210"}}
-        store.add_version(vid, doc, status="published")
+        store.versions.add(vid, doc, status="published")
         _, secret = store.create_token("vehicle", vehicle_id=vid)
         vehicles.append({"vehicle_id": vid, "token": secret})
     return vehicles

@@ -36,7 +36,7 @@ while not pathlib.Path(go).exists():
     time.sleep(0.002)
 pub, ing = [], []
 for i in range(n_publish):
-    t = time.perf_counter(); store.add_version(f'B-{worker}', document(bias=(i, 0, 0)), status='published')
+    t = time.perf_counter(); store.versions.add(f'B-{worker}', document(bias=(i, 0, 0)), status='published')
     pub.append(time.perf_counter() - t)
 for p in paths:
     t = time.perf_counter(); store.ingest_file(p, vehicle_id=f'B-{worker}', kind='calibration')

@@ -136,7 +136,7 @@ def start_calibration(home, vehicle_id: str, trials: dict | None = None, toleran
     inputs = RunInputs.resolve(store, vehicle_id, trials.get("calibration"), trials.get("out_and_back"),
                                trials.get("validation"), tolerance_nT)
     chosen = inputs.trials
-    found = store.find_version_by_input_key(vehicle_id, inputs.key)
+    found = store.versions.find_by_input_key(vehicle_id, inputs.key)
     if found is not None and found.get("run_id"):
         return str(found["run_id"])
     run_id = store.create_run(vehicle_id, inputs={"trials": chosen}, parameters=inputs.parameters())

@@ -120,8 +120,8 @@ def summarise(store, inbox: Path, handled: list[dict], reports: list[str]) -> di
     vehicles, rejected = {}, []
     for v in store.list_vehicles():
         vid = v["vehicle_id"]
-        versions = store.list_versions(vid)
-        current = store.latest_published(vid)
+        versions = store.versions.list(vid)
+        current = store.versions.latest_published(vid)
         vehicles[vid] = {"published_version": None if current is None else current["version"],
                          "versions": [{"version": x["version"], "status": x["status"], "run_id": x["run_id"],
                                        "reasons": x["reasons"]} for x in versions]}

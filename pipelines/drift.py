@@ -90,7 +90,7 @@ def swapped_sensor_reason(document: dict, record) -> Reason | None:
 @task(name="drift_metrics", **TASK_OPTIONS)
 def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
     store = open_store(home)
-    document = store.latest_published(vehicle_id)
+    document = store.versions.latest_published(vehicle_id)
     if document is None:
         return {"vehicle_id": vehicle_id, "trial_id": trial_id, "version": None, "skipped": True,
                 "reason": f"vehicle {vehicle_id} has no published coefficients to check"}

@@ -32,14 +32,14 @@ def process_trial(trial_id: str, home: str | None = None) -> dict:
     record = store.get_trial(trial_id)
     out = {"trial_id": trial_id, "vehicle_id": record.vehicle_id, "kind": record.kind}
     if record.kind == "mission":
-        if store.latest_published(record.vehicle_id) is None:
+        if store.versions.latest_published(record.vehicle_id) is None:
             logger.info("mission %s: %s has no published coefficients yet; no drift check", trial_id, record.vehicle_id)
             return dict(out, action="waiting", reason="no published coefficients to check")
         return dict(out, action="drift_checked", drift=drift_check(record.vehicle_id, trial_id, home=home))
     try:
         inputs = RunInputs.resolve(store, record.vehicle_id)  # refuses trials in units that do not fit together
     except NotFoundError as e:
-        if record.kind == "calibration" and store.min_level(record.vehicle_id)["min_level"] == "spin":
+        if record.kind == "calibration" and store.versions.min_level(record.vehicle_id)["min_level"] == "spin":
             from pipelines.spin_level import calibrate_spin_level  # issue 17: the vehicle's minimum level
             result = calibrate_spin_level(record.vehicle_id, trial_id, home=home)
             return dict(out, action="calibrated", level="spin",
@@ -47,7 +47,7 @@ def process_trial(trial_id: str, home: str | None = None) -> dict:
         logger.info("%s", e)
         return dict(out, action="waiting", reason=str(e))
     trials = inputs.trials
-    found = store.find_version_by_input_key(record.vehicle_id, inputs.key)
+    found = store.versions.find_by_input_key(record.vehicle_id, inputs.key)
     if found is not None:
         logger.info("%s: its latest trial set was calibrated before (version %s, %s)", record.vehicle_id,
                     found["version"], found["status"])

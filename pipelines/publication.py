@@ -108,7 +108,7 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
     tolerance_nT : how much worse the |H| RMS may be when no heading figure exists [nT]
     """
     from calibration.levels import document_level, level_rank
-    champion_doc = store.latest_published(vehicle_id)
+    champion_doc = store.versions.latest_published(vehicle_id)
     if champion_doc is None:
         return "published", None
     levels = document_level(champion_doc), document_level(challenger_document)

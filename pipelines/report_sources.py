@@ -71,7 +71,7 @@ def run_report_sources(store, run_id: str, *, trials: bool = True) -> RunReportS
     document = None
     if run.get("version") is not None:
         try:
-            document = store.get_version(run["vehicle_id"], run["version"])
+            document = store.versions.get(run["vehicle_id"], run["version"])
         except Exception:  # the report of a run whose version is gone still shows the run
             document = None
     loaded, unreadable = load_run_trials(store, run) if trials else ({}, {})
@@ -95,7 +95,7 @@ def run_figures_from_store(store, run_id: str) -> dict[str, bytes]:
 def history_report_args(store, vehicle_id: str) -> tuple:
     """(vehicle_id, versions, drift checks, audit entries) for ``reports.history``."""
     drift, _ = store.list_drift_checks(vehicle_id, limit=HISTORY_DRIFT_LIMIT)
-    return vehicle_id, store.list_versions(vehicle_id), drift, store.audit_log(vehicle_id)
+    return vehicle_id, store.versions.list(vehicle_id), drift, store.versions.audit_log(vehicle_id)
 
 
 def history_report_html_from_store(store, vehicle_id: str) -> str:

@@ -81,7 +81,7 @@ def store_spin_level_task(home: str, run_id: str, vehicle_id: str, trials: dict,
             if status == "candidate":
                 reasons = [champion_challenger_reason(comparison).to_dict()]
     store.record_run_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(), 0.0)
-    stored = store.add_version(vehicle_id, document, status=status, run_id=run_id, input_key=key, reasons=reasons,
+    stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=key, reasons=reasons,
                                comparison=comparison)
     store.finish_run(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
                      gates=[g.to_dict() for g in gates], version=stored["version"])

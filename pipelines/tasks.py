@@ -109,7 +109,7 @@ def start_run_task(home: str, vehicle_id: str, trials: dict, key: str, parameter
     into (``{"run_id": ...}``): the one given, or a new one. Re-running on the same inputs adds
     nothing."""
     store = open_store(home)
-    found = store.find_version_by_input_key(vehicle_id, key)
+    found = store.versions.find_by_input_key(vehicle_id, key)
     if found is not None:
         if run_id is not None:  # a run created for a request that turned out to be a repeat
             store.finish_run(run_id, "succeeded", metrics={"reused_version": found["version"]}, gates=[],
@@ -232,7 +232,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                 document["quality"]["champion_comparison"] = comparison
                 if status == "candidate":
                     reasons = [champion_challenger_reason(comparison).to_dict()]
-        stored = store.add_version(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
+        stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
                                    reasons=reasons, comparison=comparison)
         store.finish_run(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
                          gates=[g.to_dict() for g in gates], version=stored["version"])
@@ -271,7 +271,7 @@ def store_refusal_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                 "quality": {"gates_passed": False, "failed_step": step, "error": error,
                             "gates": [gate.to_dict()]}}
     store = open_store(home)
-    stored = store.add_version(vehicle_id, document, status="rejected", run_id=run_id, input_key=input_key,
+    stored = store.versions.add(vehicle_id, document, status="rejected", run_id=run_id, input_key=input_key,
                                reasons=[reason])
     store.finish_run(run_id, "rejected", metrics={"failed_step": step}, gates=document["quality"]["gates"],
                      error=reason.message, version=stored["version"])

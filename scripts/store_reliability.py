@@ -43,10 +43,10 @@ def populated(root: Path, seed: int) -> Path:
     for i, kind in enumerate(("calibration", "out_and_back", "validation")):
         store.ingest_file(write_csv(root / f"{kind}.csv", trial_columns(600, seed=100 * seed + i)),
                           vehicle_id="AUV-01", kind=kind, units="mG")
-    store.add_version("AUV-01", document(), status="published")
-    store.add_version("AUV-01", document(bias=(1, 2, 3)), status="published")
-    store.add_version("AUV-01", document(bias=(4, 5, 6)), status="rejected")
-    store.rollback("AUV-01", 1, "ops", "campaign")
+    store.versions.add("AUV-01", document(), status="published")
+    store.versions.add("AUV-01", document(bias=(1, 2, 3)), status="published")
+    store.versions.add("AUV-01", document(bias=(4, 5, 6)), status="rejected")
+    store.versions.rollback("AUV-01", 1, "ops", "campaign")
     store.create_token("engineer")
     return home
 
@@ -102,7 +102,7 @@ def case_damaged(root: Path, seed: int, how: str) -> bool:
     path.write_bytes(bytes(data))
     try:
         store = Store.open(home)
-        store.list_trials(), store.list_versions("AUV-01"), store.audit_log(), store.list_tokens()
+        store.list_trials(), store.versions.list("AUV-01"), store.versions.audit_log(), store.list_tokens()
         advised = True  # the damage hit no block in use: nothing to advise, the store works
     except CatalogDamagedError as e:
         advised = "magcal store repair" in str(e) and "another program" not in str(e)
@@ -149,8 +149,8 @@ def case_hook(root: Path, seed: int, hook: str) -> bool:
     trials = store.list_trials()[1]
     expected = {"ingest_mid_write": n_trials, "ingest_before_commit": n_trials, "ingest_after_commit": n_trials + 1}
     ok = trials == expected.get(hook, n_trials)
-    published = store.latest_published("AUV-01")["version"]
-    ok = ok and store.read_published_document("AUV-01")["version"] == published
+    published = store.versions.latest_published("AUV-01")["version"]
+    ok = ok and store.versions.read_published("AUV-01")["version"] == published
     return ok and check_store(home).ok
 
 

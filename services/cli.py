@@ -208,8 +208,8 @@ def _document(store, vehicle_id: str, version: int | None) -> dict:
     from storage.errors import NotFoundError
     cli_common.known_vehicle(store, vehicle_id)
     if version is not None:
-        return store.get_version(vehicle_id, version)
-    doc = store.latest_published(vehicle_id)
+        return store.versions.get(vehicle_id, version)
+    doc = store.versions.latest_published(vehicle_id)
     if doc is None:
         raise NotFoundError(f"vehicle {vehicle_id} has no published coefficients (see `magcal history --vehicle "
                             f"{vehicle_id}`)")
@@ -228,7 +228,7 @@ def cmd_history(args, out: Out) -> int:
     store = _store(args)
     cli_common.known_vehicle(store, args.vehicle)
     events = store.history(args.vehicle, since=args.since, until=args.until)
-    versions = store.list_versions(args.vehicle)
+    versions = store.versions.list(args.vehicle)
     if args.json:
         out.result({"vehicle_id": args.vehicle, "events": events,
                     "versions": [{k: v[k] for k in ("version", "status", "created_at", "run_id", "reasons")}

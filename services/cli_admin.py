@@ -2,7 +2,7 @@
 remaining commands (issue 15 item 9).
 
 - ``publish`` / ``rollback`` call the same store methods as the API's publish and roll-back
-  routes (:meth:`storage.Store.publish_version`, :meth:`storage.Store.rollback`), so they are
+  routes (:meth:`storage.repositories.versions.VersionRepository.publish`, :meth:`~storage.repositories.versions.VersionRepository.rollback`), so they are
   audited the same way: one transaction, the actor (here ``<user>@<host> (cli)``) and the reason
   in the audit log, the published document file rewritten (a running API serves it at once).
 - ``trials`` / ``runs`` list the catalog, newest first, as a table or ``--json``.
@@ -73,7 +73,7 @@ def _status_line(doc: dict, action: str, previous: int | None, reason: str) -> s
 
 
 def _published_version(store, vehicle_id: str) -> int | None:
-    doc = store.latest_published(vehicle_id)
+    doc = store.versions.latest_published(vehicle_id)
     return None if doc is None else int(doc["version"])
 
 
@@ -81,7 +81,7 @@ def cmd_publish(args, out) -> int:
     store = _store(args)
     vehicle_id = known_vehicle(store, args.vehicle)
     previous = _published_version(store, vehicle_id)
-    doc = store.publish_version(vehicle_id, args.version, actor=cli_actor(), reason=args.reason)
+    doc = store.versions.publish(vehicle_id, args.version, actor=cli_actor(), reason=args.reason)
     out.result(doc, _status_line(doc, "publish_reviewed", previous, args.reason.strip()))
     return EXIT_OK
 
@@ -89,7 +89,7 @@ def cmd_publish(args, out) -> int:
 def cmd_reject(args, out) -> int:
     store = _store(args)
     vehicle_id = known_vehicle(store, args.vehicle)
-    doc = store.reject_version(vehicle_id, args.version, actor=cli_actor(), reason=args.reason)
+    doc = store.versions.reject(vehicle_id, args.version, actor=cli_actor(), reason=args.reason)
     published = _published_version(store, vehicle_id)
     kept = f"v{published} stays published" if published is not None else "nothing is published"
     out.result(doc, f"{vehicle_id} version {doc['version']} is now rejected ({kept}) — reject, audited: "
@@ -101,7 +101,7 @@ def rollback_target(store, vehicle_id: str) -> int:
     """The version a plain roll-back returns to: the newest superseded version older than the
     published one (the one published before it). LookupError when there is none."""
     current = _published_version(store, vehicle_id)
-    superseded = [v["version"] for v in store.list_versions(vehicle_id)
+    superseded = [v["version"] for v in store.versions.list(vehicle_id)
                   if v["status"] == "superseded" and (current is None or v["version"] < current)]
     if not superseded:
         raise LookupError(f"vehicle {vehicle_id} has no earlier published version to roll back to"
@@ -114,7 +114,7 @@ def cmd_rollback(args, out) -> int:
     vehicle_id = known_vehicle(store, args.vehicle)
     previous = _published_version(store, vehicle_id)
     target = args.to_version if args.to_version is not None else rollback_target(store, vehicle_id)
-    doc = store.rollback(vehicle_id, target, actor=cli_actor(), reason=args.reason)
+    doc = store.versions.rollback(vehicle_id, target, actor=cli_actor(), reason=args.reason)
     out.result(doc, _status_line(doc, "rollback", previous, args.reason.strip()))
     return EXIT_OK
 

@@ -87,11 +87,11 @@ def cmd_min_level(args, out) -> int:
     store = _store(args)
     vehicle_id = known_vehicle(store, args.vehicle)
     if args.set is None:
-        setting = store.min_level(vehicle_id)
+        setting = store.versions.min_level(vehicle_id)
     else:
         if not args.reason or not args.reason.strip():
             raise PreconditionError("--set needs --reason TEXT (why this vehicle is calibrated at a lower level)")
-        setting = store.set_min_level(vehicle_id, args.set, actor=cli_actor(), reason=args.reason)
+        setting = store.versions.set_min_level(vehicle_id, args.set, actor=cli_actor(), reason=args.reason)
     by = f" (set by {setting['set_by']} at {setting['set_at']}: {setting['reason']})" if setting["set_by"] else \
         " (the default: the whole method)"
     out.result(setting, f"{vehicle_id}: automatic processing calibrates at level {setting['min_level']} or above{by}")

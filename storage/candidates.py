@@ -3,7 +3,7 @@
 A version that passed its gates but validated worse than the version in service (the champion)
 beyond the tolerance is stored with status ``candidate``: never served, shown in the history,
 the fleet summary, the reports and the API, until an engineer publishes it
-(:meth:`storage.store.Store.publish_version`, audited ``publish_reviewed``) or rejects it
+(:meth:`storage.repositories.versions.VersionRepository.publish`, audited ``publish_reviewed``) or rejects it
 (:func:`reject_candidate`, audited ``reject``), each with a reason. Every automatic publication
 decision that had a champion is recorded in ``version_comparisons`` (migration 010) with both
 figures and the data used, whatever the outcome.

@@ -48,7 +48,7 @@ def refresh_served_files(store) -> int:
         vehicles = [r[0] for r in con.execute(
             "SELECT vehicle_id FROM coefficient_versions WHERE status = 'published' ORDER BY vehicle_id").fetchall()]
         for vehicle_id in vehicles:
-            store._materialise_published(con, vehicle_id, only_if_stale=True)
+            store.versions.materialise_published(con, vehicle_id, only_if_stale=True)
         store._write_token_snapshot(con, only_if_stale=True)
     return len(vehicles)
 

@@ -33,7 +33,8 @@ from storage.ingest import DATA_FILE, read_trial_file_facts
 from storage.paths import TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, resolve_home
 from storage.atomic import PENDING_PREFIX, left_by_dead_writer, temp_name
 from storage.rows import fetch_dicts
-from storage.store import DEFAULT_UNITS, Store, audit_entry, version_record
+from storage.repositories.versions import audit_entry, version_record
+from storage.store import DEFAULT_UNITS, Store
 
 #: Tables copied from a readable old catalog, in an order that respects nothing but readability.
 SALVAGED_TABLES = ("vehicles", "trials", "calibration_runs", "run_steps", "backstep_passes", "gate_results",

@@ -27,7 +27,7 @@ def reject_version(request: Request, vehicle_id: VehicleId, version: Annotated[i
                    body: RejectRequest, engineer: Engineer, store: Store) -> Response:
     """Reject a candidate (a version that passed its gates but validated worse than the one in
     service); the published version stays. Audited as ``reject`` with the token and the reason."""
-    document = store.reject_version(vehicle_id, version, actor=actor_of(store, engineer), reason=body.reason)
+    document = store.versions.reject(vehicle_id, version, actor=actor_of(store, engineer), reason=body.reason)
     served = served_document(document, request.app.state.signing_key)
     return Response(served.body, media_type="application/json", headers={"ETag": served.etag})
 
@@ -36,21 +36,21 @@ def reject_version(request: Request, vehicle_id: VehicleId, version: Annotated[i
             summary="Candidate versions awaiting an engineer, fleet-wide")
 def list_candidates(_e: Engineer, store: Store, limit: Limit = 500, offset: Offset = 0):
     """Every candidate version of every vehicle with the comparison that made it one."""
-    return page(store.list_candidates(), limit, offset)
+    return page(store.versions.candidates(), limit, offset)
 
 
 @router.get("/vehicles/{vehicle_id}/comparisons", response_model=Page[ComparisonPublic],
             responses=problems(*AUTH, 422), summary="A vehicle's champion/challenger comparisons")
 def list_comparisons(vehicle_id: VehicleId, _e: Engineer, store: Store, limit: Limit = 50, offset: Offset = 0):
     """Every comparison made before an automatic publication, oldest first: both figures per data set."""
-    return page(store.list_comparisons(vehicle_id), limit, offset)
+    return page(store.versions.comparisons(vehicle_id), limit, offset)
 
 
 @router.get("/vehicles/{vehicle_id}/min-level", response_model=MinLevelPublic, responses=problems(*AUTH, 422),
             summary="A vehicle's minimum calibration level for automatic processing")
 def get_min_level(vehicle_id: VehicleId, _e: Engineer, store: Store):
     """``swing`` (the whole method) unless an engineer set another."""
-    return store.min_level(vehicle_id)
+    return store.versions.min_level(vehicle_id)
 
 
 @router.put("/vehicles/{vehicle_id}/min-level", response_model=MinLevelPublic,
@@ -58,4 +58,4 @@ def get_min_level(vehicle_id: VehicleId, _e: Engineer, store: Store):
 def set_min_level(vehicle_id: VehicleId, body: MinLevelRequest, engineer: Engineer, store: Store):
     """``spin`` makes the automatic processing calibrate each new spin test of the vehicle from
     the spin test alone (a vehicle without GPS); ``swing`` waits for the whole method's trials."""
-    return store.set_min_level(vehicle_id, body.min_level, actor=actor_of(store, engineer), reason=body.reason)
+    return store.versions.set_min_level(vehicle_id, body.min_level, actor=actor_of(store, engineer), reason=body.reason)

@@ -93,7 +93,7 @@ async def coefficient_version(request: Request, vehicle_id: VehicleId,
                               if_none_match: Annotated[str | None, Header(max_length=4096)] = None) -> Response:
     """One version with its current status, signed. A vehicle token gets published and
     superseded (once-published) versions of its own vehicle only; rejected ones are 404 to it."""
-    document = await run_in_threadpool(store.get_version, vehicle_id, version)
+    document = await run_in_threadpool(store.versions.get, vehicle_id, version)
     if not reader.is_engineer and document.get("status") in ("rejected", "candidate"):
         raise Problem(404, f"vehicle {vehicle_id} has no coefficient version {version} it may apply")
     served = await run_in_threadpool(served_document, document, request.app.state.signing_key)
@@ -107,7 +107,7 @@ def list_versions(vehicle_id: VehicleId, _e: Engineer, store: Store, since: Sinc
                   reason: Annotated[ReasonFilter | None, Query(description="Only versions rejected with a "
                                                                            "reason of this code")] = None):
     """Every version, oldest first, created in [since, until]."""
-    return page(store.list_versions(vehicle_id, since=since, until=until,
+    return page(store.versions.list(vehicle_id, since=since, until=until,
                                     reason=None if reason is None else str(reason)), limit, offset)
 
 
@@ -122,7 +122,7 @@ def publish_version(request: Request, vehicle_id: VehicleId, version: Annotated[
                     body: PublishRequest, engineer: Engineer, store: Store) -> Response:
     """Publish a candidate or a version that failed its gates, after review; the published one becomes
     superseded. Audited with the token as actor and the reason."""
-    document = store.publish_version(vehicle_id, version, actor=actor_of(store, engineer), reason=body.reason)
+    document = store.versions.publish(vehicle_id, version, actor=actor_of(store, engineer), reason=body.reason)
     return _signed(request, document)
 
 
@@ -131,5 +131,5 @@ def publish_version(request: Request, vehicle_id: VehicleId, version: Annotated[
 def rollback(request: Request, vehicle_id: VehicleId, body: RollbackRequest, engineer: Engineer,
              store: Store) -> Response:
     """Make a superseded (once-published) version the published one again. Audited."""
-    document = store.rollback(vehicle_id, body.to_version, actor=actor_of(store, engineer), reason=body.reason)
+    document = store.versions.rollback(vehicle_id, body.to_version, actor=actor_of(store, engineer), reason=body.reason)
     return _signed(request, document)

@@ -31,7 +31,7 @@ def history(vehicle_id: VehicleId, _e: Engineer, store: Store, since: Since = No
 @router.get("/vehicles/{vehicle_id}/audit", response_model=Page[AuditEntryPublic],
             responses=problems(*AUTH, 422), summary="A vehicle's publish and roll-back actions")
 def audit(vehicle_id: VehicleId, _e: Engineer, store: Store, limit: Limit = 500, offset: Offset = 0):
-    return page(store.audit_log(vehicle_id), limit, offset)
+    return page(store.versions.audit_log(vehicle_id), limit, offset)
 
 
 @router.get("/vehicles/{vehicle_id}/drift-checks", response_model=Page[DriftCheckPublic],

@@ -38,7 +38,7 @@ def test_axis_aligned_only_run_is_found_as_already_calibrated(tmp_path, axis_ali
     out = process_trial(trials["out_and_back"], home=home)
     assert out["action"] == "already_calibrated" and out["version"] == outcome["version"]
     assert RunInputs.resolve(store, "AUV-31").key == run["parameters"]["input_key"]
-    assert len(store.list_versions("AUV-31")) == 1
+    assert len(store.versions.list("AUV-31")) == 1
 
 
 def test_the_flow_publishes_what_calibrate_both_computes(tmp_path, axis_aligned_set):

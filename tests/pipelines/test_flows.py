@@ -29,7 +29,7 @@ def test_simulated_logs_in_published_version_out(calibrated, heading_rms_against
     assert outcome["status"] == "published", outcome["reasons"]
     assert outcome["version"] == 1 and not outcome["reused"]
     store = Store.open(home)
-    served = store.read_published_document("AUV-01")
+    served = store.versions.read_published("AUV-01")
     assert served["version"] == 1 and served["status"] == "published"
     assert served["trials"] == {k: t["trial_id"] for k, t in trials.items()}
     # The swing-corrected heading against the simulator's true heading on the separate validation trial.
@@ -75,7 +75,7 @@ def test_run_records_both_models_and_publishes_the_chosen_one(calibrated):
     # the full model and 0.51° for the paper's, far apart beyond the 0.01° tie — so "full".
     assert choice["full"]["heading_rms_deg"] < choice["axis-aligned"]["heading_rms_deg"] - 0.1
     assert choice["chosen"] == "full" and "full validates better" in choice["reason"]
-    served = store.read_published_document("AUV-01")
+    served = store.versions.read_published("AUV-01")
     assert served["model"] == choice["chosen"] == outcome["model"]
     assert served["quality"]["model_choice"]["chosen"] == choice["chosen"]
     if choice["chosen"] == "full":
@@ -111,7 +111,7 @@ def test_a_refused_full_fit_publishes_the_papers_model(tmp_path, axis_aligned_se
     assert [s["step"] for s in run["steps"]] == list(STEP_ORDER)
     assert "singular W" in steps["full_fit"]["error"]
     assert steps["choose_model"]["chosen"] == "axis-aligned" and "refused" in steps["choose_model"]["reason"]
-    assert Store.open(home).read_published_document("AUV-21")["model"] == "axis-aligned"
+    assert Store.open(home).versions.read_published("AUV-21")["model"] == "axis-aligned"
 
 
 def test_rerun_on_same_inputs_adds_no_version(calibrated):
@@ -119,7 +119,7 @@ def test_rerun_on_same_inputs_adds_no_version(calibrated):
     again = calibrate_vehicle("AUV-01", home=home)
     assert again["reused"] and again["version"] == first["version"] and again["run_id"] == first["run_id"]
     store = Store.open(home)
-    assert len(store.list_versions("AUV-01")) == 1
+    assert len(store.versions.list("AUV-01")) == 1
     assert store.list_runs("AUV-01")[1] == 1
     # The automatic path agrees: the set was calibrated, nothing to do.
     out = process_trial(first["document"]["trials"]["calibration"], home=home)
@@ -158,9 +158,9 @@ def test_yaw_only_spin_is_rejected_and_not_served(calibrated, tmp_path):
     assert run["status"] == "rejected" and "sphere_fit" in run["error"]
     assert [s["step"] for s in run["steps"]] == ["sphere_fit"] and "error" in run["steps"][0]["outputs"]
     # The vehicle keeps its last published version, in the catalog and in the served file.
-    assert store.latest_published("AUV-01")["version"] == first["version"]
-    assert store.read_published_document("AUV-01")["version"] == first["version"]
-    rejected = store.get_version("AUV-01", out["calibration"]["version"])
+    assert store.versions.latest_published("AUV-01")["version"] == first["version"]
+    assert store.versions.read_published("AUV-01")["version"] == first["version"]
+    rejected = store.versions.get("AUV-01", out["calibration"]["version"])
     assert rejected["status"] == "rejected" and "bias" not in rejected
     # It stays rejected: the same inputs again give the same rejected version.
     again = calibrate_vehicle("AUV-01", calibration_trial=record["trial_id"], home=home)
@@ -179,8 +179,8 @@ def test_vehicle_with_only_a_rejected_run_is_served_nothing(tmp_path, axis_align
     ingest_trial(str(files["out_and_back"]), "AUV-09", "out_and_back", home=home)
     outcome = calibrate_vehicle("AUV-09", home=home)
     assert outcome["status"] == "rejected"
-    assert Store.open(home).latest_published("AUV-09") is None
-    assert Store.open(home).read_published_document("AUV-09") is None
+    assert Store.open(home).versions.latest_published("AUV-09") is None
+    assert Store.open(home).versions.read_published("AUV-09") is None
 
 
 def test_drift_check_flags_changed_sensor(calibrated, tmp_path):
@@ -248,7 +248,7 @@ def test_on_trial_ingested_without_a_server_processes_in_the_background(tmp_path
         text = logs[-1].read_text() if logs else ""
         return text if '"action"' in text else None
 
-    while Store.open(tmp_path).latest_published("AUV-13") is None or finished_log() is None:
+    while Store.open(tmp_path).versions.latest_published("AUV-13") is None or finished_log() is None:
         logs = sorted((tmp_path / "logs").glob("process-*.log"))
         assert time.monotonic() < deadline, logs and logs[-1].read_text()[-3000:]
         time.sleep(1)

@@ -37,7 +37,7 @@ def test_watcher_processes_dropped_files_and_survives_a_bad_one(tmp_path, axis_a
     actions = sorted(r["processing"]["action"] for r in results if r["status"] == "processed")
     assert actions == ["already_calibrated", "already_calibrated", "calibrated"]
     store = Store.open(home)
-    assert store.latest_published("AUV-04")["version"] == 1
+    assert store.versions.latest_published("AUV-04")["version"] == 1
     assert (inbox / "AUV-04" / "calibration" / "still-copying.csv.part").exists()
 
     # It keeps going: a file dropped later is processed by the next poll; each file only once.

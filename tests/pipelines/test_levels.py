@@ -48,7 +48,7 @@ def rov(tmp_path_factory):
 def test_a_spin_test_alone_gives_a_spin_level_version(rov):
     home, sims, spin_id, first, _, _ = rov
     assert first["status"] == "published" and first["version"] == 1, first["reasons"]
-    doc = Store.open(home).get_version("ROV-1", 1)
+    doc = Store.open(home).versions.get("ROV-1", 1)
     assert doc["level"] == "spin" and doc["trials"] == {"calibration": spin_id}
     assert doc["swing_rad"] == {k: 0.0 for k in "ABCDE"} and doc["model"] == "axis-aligned"
     q = doc["quality"]
@@ -66,7 +66,7 @@ def test_the_whole_method_is_level_swing_and_replaces_a_spin_level_version(rov):
     assert full["document"]["level"] == "swing"
     comparison = full["document"]["quality"]["champion_comparison"]
     assert (comparison["champion_level"], comparison["challenger_level"]) == ("spin", "swing")
-    assert Store.open(home).read_published_document("ROV-1")["version"] == 2
+    assert Store.open(home).versions.read_published("ROV-1")["version"] == 2
 
 
 def test_a_spin_level_version_never_replaces_a_swing_level_one_automatically(rov):
@@ -74,7 +74,7 @@ def test_a_spin_level_version_never_replaces_a_swing_level_one_automatically(rov
     assert again["version"] == 3 and again["status"] == "candidate", again["reasons"]
     assert again["reasons"][0]["code"] == "champion_challenger"  # structured reasons (code, message)
     assert "level spin is below the level swing of version 2" in again["reasons"][0]["message"]
-    assert Store.open(home).read_published_document("ROV-1")["version"] == 2
+    assert Store.open(home).versions.read_published("ROV-1")["version"] == 2
 
 
 def test_the_automatic_processing_follows_the_vehicles_minimum_level(tmp_path, axis_aligned_set):
@@ -84,10 +84,10 @@ def test_the_automatic_processing_follows_the_vehicles_minimum_level(tmp_path, a
     waiting = process_trial(record["trial_id"], home=home)
     assert waiting["action"] == "waiting" and "no out_and_back" in waiting["reason"]
     store = Store.open(home)
-    assert store.min_level("ROV-2")["min_level"] == "swing"
-    setting = store.set_min_level("ROV-2", "spin", actor="eng", reason="tethered ROV, no GPS")
+    assert store.versions.min_level("ROV-2")["min_level"] == "swing"
+    setting = store.versions.set_min_level("ROV-2", "spin", actor="eng", reason="tethered ROV, no GPS")
     assert (setting["min_level"], setting["set_by"], setting["reason"]) == ("spin", "eng", "tethered ROV, no GPS")
     done = process_trial(record["trial_id"], home=home)
     assert done["action"] == "calibrated" and done["level"] == "spin"
     assert done["calibration"]["status"] == "published"
-    assert Store.open(home).read_published_document("ROV-2")["level"] == "spin"
+    assert Store.open(home).versions.read_published("ROV-2")["level"] == "spin"

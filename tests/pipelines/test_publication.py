@@ -60,7 +60,7 @@ def test_first_version_has_no_champion_and_is_published(c1):
     home, sets, (first, _, _) = c1
     assert first["status"] == "published" and first["version"] == 1 and first["model"] == "full"
     assert "champion_comparison" not in first["document"]["quality"]
-    assert all(c["version"] != 1 for c in Store.open(home).list_comparisons("c1"))  # no champion to compare with
+    assert all(c["version"] != 1 for c in Store.open(home).versions.comparisons("c1"))  # no champion to compare with
 
 
 def test_a_recalibration_as_good_replaces_the_champion(c1):
@@ -78,9 +78,9 @@ def test_c1_axis_aligned_after_full_is_a_candidate_not_published(c1):
     assert third["version"] == 3 and third["status"] == "candidate", third["reasons"]
     assert third["model"] == "axis-aligned"
     store = Store.open(home)
-    served = store.read_published_document("c1")
+    served = store.versions.read_published("c1")
     assert served["version"] == 2 and served["model"] == "full"  # the champion stays in service
-    assert store.latest_published("c1")["version"] == 2
+    assert store.versions.latest_published("c1")["version"] == 2
     comparison = third["document"]["quality"]["champion_comparison"]
     assert comparison["champion_version"] == 2 and comparison["outcome"] == "candidate"
     assert comparison["champion_model"] == "full" and comparison["challenger_model"] == "axis-aligned"
@@ -92,7 +92,7 @@ def test_c1_axis_aligned_after_full_is_a_candidate_not_published(c1):
     assert third["reasons"][0]["code"] == "champion_challenger"  # structured reasons (code, message)
     assert "worse than version 2" in third["reasons"][0]["message"]
     # Recorded in the catalog, the history and the fleet summary.
-    recorded = {c["version"]: c for c in store.list_comparisons("c1")}
+    recorded = {c["version"]: c for c in store.versions.comparisons("c1")}
     assert recorded[3]["outcome"] == "candidate" and recorded[3]["champion_version"] == 2
     assert recorded[2]["outcome"] == "published"
     events = [e for e in store.history("c1") if e["event"] == "comparison"]
@@ -110,14 +110,14 @@ def test_a_candidate_is_published_or_rejected_by_hand_with_a_reason(c1, tmp_path
     shutil.copytree(home, copy)  # the module's store stays as the other tests expect it
     store = Store.open(copy)
     with pytest.raises(ConflictError, match="not a candidate"):
-        store.reject_version("c1", 2, actor="eng", reason="no")
-    rejected = store.reject_version("c1", 3, actor="eng", reason="the full model is better")
-    assert rejected["status"] == "rejected" and store.read_published_document("c1")["version"] == 2
-    assert store.audit_log("c1")[-1]["action"] == "reject"
-    published = store.publish_version("c1", 3, actor="eng", reason="reviewed: the new compass mount")
-    assert published["status"] == "published" and store.read_published_document("c1")["version"] == 3
-    assert store.get_version("c1", 2)["status"] == "superseded"
-    last = store.audit_log("c1")[-1]
+        store.versions.reject("c1", 2, actor="eng", reason="no")
+    rejected = store.versions.reject("c1", 3, actor="eng", reason="the full model is better")
+    assert rejected["status"] == "rejected" and store.versions.read_published("c1")["version"] == 2
+    assert store.versions.audit_log("c1")[-1]["action"] == "reject"
+    published = store.versions.publish("c1", 3, actor="eng", reason="reviewed: the new compass mount")
+    assert published["status"] == "published" and store.versions.read_published("c1")["version"] == 3
+    assert store.versions.get("c1", 2)["status"] == "superseded"
+    last = store.versions.audit_log("c1")[-1]
     assert (last["action"], last["version"], last["previous_version"]) == ("publish_reviewed", 3, 2)
 
 

@@ -19,7 +19,7 @@ def test_the_document_names_its_sensor_and_a_swapped_compass_is_flagged(tmp_path
         ingest_path(store, path, vehicle_id="AUV-31", kind=kind, sensor="hmc5883-a")
     outcome = calibrate_vehicle("AUV-31", home=home)
     assert outcome["status"] == "published", outcome["reasons"]
-    assert Store.open(home).read_published_document("AUV-31")["sensor_id"] == "hmc5883-a"
+    assert Store.open(home).versions.read_published("AUV-31")["sensor_id"] == "hmc5883-a"
     t0 = float(sims.validation.trial.time_s[-1]) + 2 * 86400
     results = {}
     for name, sensor, seed in (("same", "hmc5883-a", 31), ("swapped", "rm3100-b", 32)):

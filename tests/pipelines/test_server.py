@@ -123,7 +123,7 @@ def test_served_deployment_processes_an_ingested_trial(prefect_server, axis_alig
         assert json.loads(upload.stdout.strip().splitlines()[-1]) == ["event"]
         from storage.store import Store
         deadline = time.monotonic() + 120
-        while Store.open(home).latest_published("AUV-12") is None:
+        while Store.open(home).versions.latest_published("AUV-12") is None:
             assert worker.poll() is None, (tmp_path / "worker.log").read_text()[-3000:]
             assert time.monotonic() < deadline, (tmp_path / "worker.log").read_text()[-3000:]
             time.sleep(1)

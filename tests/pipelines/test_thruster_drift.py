@@ -18,7 +18,7 @@ def test_drift_check_of_a_compensated_version_on_a_mission_without_the_current(t
            "swing_rad": {"A": 0.0, "B": 0.0, "C": 0.0, "D": 0.0, "E": 0.0}, "gps_delay_s": 2.0,
            "current_comp": {"current_a": {"raw_per_A": [10.97, -3.67, 31.37], "nominal_a": 5.3}},
            "quality": {}, "trials": {}}
-    version = store.add_version("AUV-03", doc, status="published")["version"]
+    version = store.versions.add("AUV-03", doc, status="published")["version"]
     sim = simulate_mission(thruster_truth(vehicle_id="AUV-03"), TrialSettings(seed=3, rate_hz=2.0), n_lanes=2,
                            lane_length_m=400.0, dive_s=100.0, surface_s=40.0)
     path = tmp_path / "mission.csv"

@@ -27,7 +27,7 @@ def test_mixed_units_are_refused_before_any_fit(tmp_path, axis_aligned_set):
         process_trial(ids["out_and_back"], home=home)  # what an upload or the inbox starts
     with pytest.raises(UnitsMismatchError):
         calibrate_vehicle("AUV-01", home=home)
-    assert Store.open(home).list_runs()[1] == 0 and Store.open(home).list_versions("AUV-01") == []
+    assert Store.open(home).list_runs()[1] == 0 and Store.open(home).versions.list("AUV-01") == []
 
 
 def test_documents_say_their_raw_units_and_mG_is_fitted_in_nT(tmp_path, axis_aligned_set):
@@ -53,7 +53,7 @@ def test_a_drift_check_refuses_a_mission_in_other_units(tmp_path, axis_aligned_s
     home = tmp_path / "home"
     store = Store.open(home)
     mission = store.ingest_file(files["validation"], vehicle_id="AUV-01", kind="mission", units="counts")
-    store.add_version("AUV-01", {"model": "axis-aligned", "bias": [-186500.0, 138500.0, -517100.0],
+    store.versions.add("AUV-01", {"model": "axis-aligned", "bias": [-186500.0, 138500.0, -517100.0],
                                  "scale": [19.9, 9.2, 26.1], "raw_units": "nT", "trials": {}}, status="published")
     with pytest.raises(UnitsMismatchError, match="fitted on raw readings in nT, but the mission trial .* is in counts"):
         drift_check("AUV-01", mission.trial_id, home=str(home))

@@ -73,13 +73,13 @@ def seed_store(home: Path, trial_files: dict) -> Seed:
     for step in record.steps:
         store.record_run_step(run_id, step.step, record_json(step.inputs), record_json(step.outputs), 0.1)
     store.record_backstep_passes(run_id, record_json(record.passes))
-    store.add_version("AUV-01", dict(doc, bias=[b + 1.0 for b in doc["bias"]]), status="published")   # v1
-    v2 = store.add_version("AUV-01", doc, status="published", run_id=run_id)                             # v2
-    store.add_version("AUV-01", dict(doc, bias=[b - 1.0 for b in doc["bias"]]), status="rejected",
+    store.versions.add("AUV-01", dict(doc, bias=[b + 1.0 for b in doc["bias"]]), status="published")   # v1
+    v2 = store.versions.add("AUV-01", doc, status="published", run_id=run_id)                             # v2
+    store.versions.add("AUV-01", dict(doc, bias=[b - 1.0 for b in doc["bias"]]), status="rejected",
                       reasons=[{"code": "validation_heading_rms", "message": "heading RMS 2.4 deg > 2.0 deg"}])  # v3
     store.finish_run(run_id, "succeeded", metrics=record_json(record.metrics), gates=record_json(record.gates),
                      version=v2["version"])
-    store.add_version("AUV-02", dict(doc, vehicle_id="AUV-02"), status="published")
+    store.versions.add("AUV-02", dict(doc, vehicle_id="AUV-02"), status="published")
     seed.run_id = run_id
     for name, role, vehicle in (("admin", "admin", None), ("engineer", "engineer", None),
                                 ("vehicle1", "vehicle", "AUV-01"), ("vehicle2", "vehicle", "AUV-02"),

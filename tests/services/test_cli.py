@@ -41,7 +41,7 @@ def cli_store(tmp_path_factory):
     store = Store.open(home)
     result = calibrate(*(store.load_trial(ingested[k]["trial_id"]) for k in ("calibration", "out_and_back", "validation")))
     trials = {k: v["trial_id"] for k, v in ingested.items()}
-    store.add_version("AUV-01", result.document(vehicle_id="AUV-01", trials=trials), status="published")
+    store.versions.add("AUV-01", result.document(vehicle_id="AUV-01", trials=trials), status="published")
     return {"home": home, "files": files, "trials": ingested, "sims": sims, "folder": folder}
 
 
@@ -127,10 +127,10 @@ def test_apply_refuses_an_unknown_model(cli_store, tmp_path):
     from storage.store import Store
     home = tmp_path / "home"
     store = Store.open(home)
-    doc = dict(Store.open(cli_store["home"]).latest_published("AUV-01"), model="tensor-42")
+    doc = dict(Store.open(cli_store["home"]).versions.latest_published("AUV-01"), model="tensor-42")
     for k in ("version", "status", "created_at", "vehicle_id"):
         doc.pop(k)
-    store.add_version("AUV-07", doc, status="published")
+    store.versions.add("AUV-07", doc, status="published")
     line = one_line_error(magcal("apply", "--vehicle", "AUV-07", cli_store["files"]["validation"], "-o",
                                  tmp_path / "x.csv", home=home))
     assert "tensor-42" in line and "refus" in line

@@ -19,7 +19,7 @@ from service_helpers import REPO, copy_seed, magcal, make_client, one_line_error
 
 
 def _statuses(store, vehicle_id="AUV-01") -> dict:
-    return {v["version"]: v["status"] for v in store.list_versions(vehicle_id)}
+    return {v["version"]: v["status"] for v in store.versions.list(vehicle_id)}
 
 
 def _audit_story(entries) -> list[tuple]:
@@ -39,7 +39,7 @@ def test_publish_is_audited_exactly_like_the_api(fresh, tmp_path, template):
     store = Store.open(fresh.home)
     assert _statuses(store) == {1: "superseded", 2: "superseded", 3: "published"}
     assert json.loads((fresh.home / "published" / "AUV-01.json").read_text())["version"] == 3
-    cli_entry = store.audit_log("AUV-01")[-1]
+    cli_entry = store.versions.audit_log("AUV-01")[-1]
     assert cli_entry["actor"].endswith("(cli)") and "@" in cli_entry["actor"]
 
     other = copy_seed(template, tmp_path / "api-home")
@@ -49,7 +49,7 @@ def test_publish_is_audited_exactly_like_the_api(fresh, tmp_path, template):
         assert r.status_code == 200, r.text
     api_store = Store.open(other.home)
     assert _statuses(api_store) == _statuses(store)
-    assert _audit_story(api_store.audit_log("AUV-01")) == _audit_story(store.audit_log("AUV-01"))
+    assert _audit_story(api_store.versions.audit_log("AUV-01")) == _audit_story(store.versions.audit_log("AUV-01"))
     assert _audit_story([cli_entry]) == [("publish_reviewed", "AUV-01", 3, 2, "reviewed: calm water, gate too tight")]
 
 
@@ -61,7 +61,7 @@ def test_rollback_returns_to_the_version_published_before(fresh):
     assert "AUV-01 version 1 is now published (was v2)" in proc.stdout
     store = Store.open(fresh.home)
     assert _statuses(store) == {1: "published", 2: "superseded", 3: "rejected"}
-    last = store.audit_log("AUV-01")[-1]
+    last = store.versions.audit_log("AUV-01")[-1]
     assert _audit_story([last]) == [("rollback", "AUV-01", 1, 2, "v2 heads 3 deg off on the mission")]
     assert json.loads((fresh.home / "published" / "AUV-01.json").read_text())["version"] == 1
     # Nothing older than v1 was ever published: a second roll-back is refused in one line.
@@ -70,7 +70,7 @@ def test_rollback_returns_to_the_version_published_before(fresh):
     # --to-version goes forward again, audited the same way.
     magcal("rollback", "--vehicle", "AUV-01", "--to-version", "2", "--reason", "back to v2", home=fresh.home, check=0)
     assert _statuses(store) == {1: "superseded", 2: "published", 3: "rejected"}
-    assert _audit_story(store.audit_log("AUV-01")[-1:]) == [("rollback", "AUV-01", 2, 1, "back to v2")]
+    assert _audit_story(store.versions.audit_log("AUV-01")[-1:]) == [("rollback", "AUV-01", 2, 1, "back to v2")]
 
 
 @pytest.mark.parametrize("args, message", [
@@ -83,10 +83,10 @@ def test_rollback_returns_to_the_version_published_before(fresh):
 def test_refusals_are_one_line_and_change_nothing(fresh, args, message):
     from storage import Store
 
-    before = Store.open(fresh.home).audit_log("AUV-01")
+    before = Store.open(fresh.home).versions.audit_log("AUV-01")
     error = one_line_error(magcal(*args, home=fresh.home))
     assert message in error
-    assert Store.open(fresh.home).audit_log("AUV-01") == before
+    assert Store.open(fresh.home).versions.audit_log("AUV-01") == before
 
 
 def test_unknown_vehicle_suggests_the_known_one(seeded):

@@ -59,10 +59,10 @@ def day_one(tmp_path_factory):
     trials["mission"] = json.loads(proc.stdout)["trial"]["trial_id"]
     store = Store.open(home)
     result = calibrate(store.load_trial(trials["calibration"]), store.load_trial(trials["out_and_back"]))
-    store.add_version("AUV-01", result.document(vehicle_id="AUV-01", trials={k: trials[k] for k in
+    store.versions.add("AUV-01", result.document(vehicle_id="AUV-01", trials={k: trials[k] for k in
                                                                              ("calibration", "out_and_back")}),
                       status="published", reasons=[])
-    store.add_version("AUV-01", dict(result.document(vehicle_id="AUV-01", trials={}), bias=[0.0, 0.0, 0.0]),
+    store.versions.add("AUV-01", dict(result.document(vehicle_id="AUV-01", trials={}), bias=[0.0, 0.0, 0.0]),
                       status="rejected",
                       reasons=[{"code": "validation_heading_rms", "message": "heading RMS 2.4 deg exceeds 2 deg"},
                                {"code": "swing_residual", "message": "swing residual 3 deg"}])

@@ -26,7 +26,7 @@ def test_a_spin_only_vehicle_is_refused_in_one_line_naming_level_spin(spin_only)
     line = one_line_error(magcal("calibrate", "--vehicle", "ROV-9", home=home))
     assert "no out_and_back trial" in line and spin_id in line
     assert "magcal calibrate --vehicle ROV-9 --level spin" in line
-    assert Store.open(home).list_versions("ROV-9") == []
+    assert Store.open(home).versions.list("ROV-9") == []
 
 
 def test_level_spin_calibrates_from_the_spin_test_alone(spin_only):
@@ -34,7 +34,7 @@ def test_level_spin_calibrates_from_the_spin_test_alone(spin_only):
     proc = magcal("calibrate", "--vehicle", "ROV-9", "--level", "spin", "--json", home=home, check=0, timeout=400)
     doc = json.loads(proc.stdout)
     assert doc["level"] == "spin" and doc["status"] == "published" and doc["trials"] == {"calibration": spin_id}
-    served = Store.open(home).read_published_document("ROV-9")
+    served = Store.open(home).versions.read_published("ROV-9")
     assert served["level"] == "spin" and served["quality"]["predicted_heading_sigma_deg"] > 0
     refused = magcal("calibrate", "--vehicle", "ROV-9", "--level", "spin", "--out-and-back-trial", "t_0", home=home)
     assert "--level spin uses the spin test alone" in one_line_error(refused)
@@ -48,5 +48,5 @@ def test_min_level_shows_and_sets_the_vehicles_minimum(spin_only):
     out = magcal("min-level", "--vehicle", "ROV-9", "--set", "spin", "--reason", "tethered, no GPS", "--json",
                  home=home, check=0)
     assert json.loads(out.stdout)["min_level"] == "spin"
-    assert Store.open(home).min_level("ROV-9")["reason"] == "tethered, no GPS"
+    assert Store.open(home).versions.min_level("ROV-9")["reason"] == "tethered, no GPS"
     assert "no vehicle ROV-8" in one_line_error(magcal("min-level", "--vehicle", "ROV-8", home=home))

@@ -32,9 +32,9 @@ def thruster_store(tmp_path_factory):
     doc.pop("vehicle_id")
     home = folder / "home"
     store = Store.open(home)
-    store.add_version("AUV-03", doc, status="published")
+    store.versions.add("AUV-03", doc, status="published")
     plain = {k: v for k, v in doc.items() if k != "current_comp"}
-    store.add_version("AUV-04", plain, status="published")
+    store.versions.add("AUV-04", plain, status="published")
     with_current = folder / "validation.csv"
     write_trial_csv(with_current, sims.validation.trial)
     without = folder / "validation-no-current.csv"

@@ -134,9 +134,9 @@ def test_etag_304_and_new_document_after_rollback_over_http(server):
     latest = "/v1/vehicles/AUV-02/coefficients/latest"
     # AUV-02 gets a second published version (the pipeline's way: the store, another process).
     store = Store.open(seed.home)
-    v1 = store.get_version("AUV-02", 1)
+    v1 = store.versions.get("AUV-02", 1)
     document = {k: val for k, val in v1.items() if k not in ("version", "status", "created_at", "signature")}
-    v2 = store.add_version("AUV-02", dict(document, bias=[b + 2.0 for b in document["bias"]]), status="published")
+    v2 = store.versions.add("AUV-02", dict(document, bias=[b + 2.0 for b in document["bias"]]), status="published")
     assert v2["version"] == 2
     first = http.get(latest, headers=v)
     assert first.status_code == 200 and first.json()["version"] == 2

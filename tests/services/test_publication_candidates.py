@@ -23,7 +23,7 @@ def add_worse_candidate(home) -> dict:
     from calibration.coefficients import CoefficientSet
     from pipelines.publication import champion_challenger
     store = Store.open(home)
-    champion = store.latest_published("AUV-01")
+    champion = store.versions.latest_published("AUV-01")
     document = {k: v for k, v in champion.items() if k not in ("version", "status", "created_at", "vehicle_id")}
     document["bias"] = [champion["bias"][0] + 400.0, *champion["bias"][1:]]
     outcome, comparison = champion_challenger(store, "AUV-01", document, CoefficientSet.from_document(document),
@@ -31,7 +31,7 @@ def add_worse_candidate(home) -> dict:
                                               tolerance_nT=20.0)
     assert outcome == "candidate", comparison["summary"]
     document["quality"] = dict(document.get("quality") or {}, champion_comparison=comparison)
-    return store.add_version("AUV-01", document, status=outcome, comparison=comparison,
+    return store.versions.add("AUV-01", document, status=outcome, comparison=comparison,
                              reasons=[{"code": "champion_challenger",  # structured reasons (code, message)
                                        "message": f"champion_challenger: {comparison['summary']}"}])
 
@@ -84,7 +84,7 @@ def test_the_api_reject_keeps_the_published_version(fresh):
         rejected = c.post("/v1/vehicles/AUV-01/coefficients/4/reject", json={"reason": "worse than v2"}, headers=eng)
         assert rejected.status_code == 200 and rejected.json()["status"] == "rejected"
         assert c.get("/v1/vehicles/AUV-01/coefficients/latest", headers=fresh.auth("vehicle1")).json()["version"] == 2
-        last = Store.open(fresh.home).audit_log("AUV-01")[-1]
+        last = Store.open(fresh.home).versions.audit_log("AUV-01")[-1]
         assert (last["action"], last["version"], last["previous_version"], last["reason"]) == ("reject", 4, 2,
                                                                                              "worse than v2")
 
@@ -100,10 +100,10 @@ def test_cli_fleet_history_reject_and_publish_of_a_candidate(fresh, tmp_path):
     out = magcal("reject", "--vehicle", "AUV-01", "--version", "4", "--reason", "worse", "--json", home=fresh.home,
                  check=0)
     assert json.loads(out.stdout)["status"] == "rejected"
-    assert Store.open(fresh.home).read_published_document("AUV-01")["version"] == 2
+    assert Store.open(fresh.home).versions.read_published("AUV-01")["version"] == 2
     # A rejected candidate can still be published after review (publish_reviewed).
     magcal("publish", "--vehicle", "AUV-01", "--version", "4", "--reason", "reviewed", home=fresh.home, check=0)
-    assert Store.open(fresh.home).read_published_document("AUV-01")["version"] == 4
+    assert Store.open(fresh.home).versions.read_published("AUV-01")["version"] == 4
 
 
 def test_reports_show_the_candidate_and_its_comparison(fresh, tmp_path):
@@ -139,7 +139,7 @@ def test_the_api_reads_and_sets_a_vehicles_minimum_level(fresh):
         r = c.put("/v1/vehicles/AUV-01/min-level", json={"min_level": "spin", "reason": "no GPS on this one"},
                   headers=eng)
         assert r.status_code == 200 and r.json()["min_level"] == "spin" and r.json()["reason"] == "no GPS on this one"
-    assert Store.open(fresh.home).min_level("AUV-01")["min_level"] == "spin"
+    assert Store.open(fresh.home).versions.min_level("AUV-01")["min_level"] == "spin"
 
 
 def test_latest_with_another_sensor_is_404_and_with_its_own_200(fresh):
@@ -157,7 +157,7 @@ def test_a_version_for_another_magnetometer_never_replaces_the_published_one_aut
     from calibration.coefficients import CoefficientSet
     from pipelines.publication import champion_challenger
     store = Store.open(fresh.home)
-    champion = store.latest_published("AUV-01")
+    champion = store.versions.latest_published("AUV-01")
     same = {k: v for k, v in champion.items() if k not in ("version", "status", "created_at")}
     coefficients = CoefficientSet.from_document(same)
     outcome, comparison = champion_challenger(store, "AUV-01", same, coefficients, dict(same["trials"]),

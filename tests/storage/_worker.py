@@ -22,13 +22,13 @@ def load(home: str, worker: int, n_ingest: int, n_publish: int, shared_csv: str,
     for i in range(n_ingest):
         path = write_csv(Path(home).parent / f"w{worker}-{i}.csv", trial_columns(300, seed=1000 * worker + i))
         out["trials"].append(store.ingest_file(path, vehicle_id=f"V-{worker}", kind="calibration").trial_id)
-        doc = store.add_version("FLEET-1", document(bias=(worker, i, 0)), status="published",
+        doc = store.versions.add("FLEET-1", document(bias=(worker, i, 0)), status="published",
                                 input_key=f"w{worker}-{i}")
         out["versions"].append(doc["version"])
-        store.latest_published("FLEET-1")
+        store.versions.latest_published("FLEET-1")
         store.sql("SELECT count(*) FROM samples")
     for i in range(n_publish):
-        store.add_version(f"V-{worker}", document(), status="published" if i % 2 == 0 else "rejected")
+        store.versions.add(f"V-{worker}", document(), status="published" if i % 2 == 0 else "rejected")
     out["shared_created"] = store.ingest_file(shared_csv, vehicle_id="SHARED", kind="mission").created
     return out
 
@@ -43,10 +43,10 @@ def main(argv: list[str]) -> None:
         result = Store.open(home).ingest_file(path, vehicle_id=vehicle_id, kind="calibration").to_dict()
     elif action == "publish":
         (vehicle_id,) = rest
-        result = Store.open(home).add_version(vehicle_id, document(bias=(9, 9, 9)), status="published")
+        result = Store.open(home).versions.add(vehicle_id, document(bias=(9, 9, 9)), status="published")
     elif action == "rollback":
         vehicle_id, version = rest
-        result = Store.open(home).rollback(vehicle_id, int(version), "crash-test", "testing a kill")
+        result = Store.open(home).versions.rollback(vehicle_id, int(version), "crash-test", "testing a kill")
     else:
         raise SystemExit(f"unknown action {action}")
     print(json.dumps(result))

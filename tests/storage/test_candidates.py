@@ -18,31 +18,31 @@ def _comparison(outcome: str) -> dict:
 
 
 def test_a_candidate_is_stored_listed_in_the_history_and_rejected(store):
-    store.add_version("V-1", document(), status="published")
-    candidate = store.add_version("V-1", document(bias=(1, 2, 3)), status="candidate",
+    store.versions.add("V-1", document(), status="published")
+    candidate = store.versions.add("V-1", document(bias=(1, 2, 3)), status="candidate",
                                   comparison=_comparison("candidate"),
                                   reasons=[{"code": "champion_challenger", "message": "worse than version 1"}])
     assert candidate["version"] == 2 and candidate["status"] == "candidate"
-    assert store.latest_published("V-1")["version"] == 1
-    [listed] = store.list_candidates("V-1")
+    assert store.versions.latest_published("V-1")["version"] == 1
+    [listed] = store.versions.candidates("V-1")
     assert listed["version"] == 2 and listed["comparison"]["outcome"] == "candidate"
-    [compared] = store.list_comparisons("V-1")
+    [compared] = store.versions.comparisons("V-1")
     assert compared["champion_version"] == 1 and compared["data"]["datasets"][0]["trial_id"] == "t_0"
     events = [e for e in store.history("V-1") if e["event"] == "comparison"]
     assert len(events) == 1 and events[0]["status"] == "candidate" and events[0]["version"] == 2
     assert events[0]["detail"] == "worse than version 1 in service beyond 0.05 deg: candidate"
     [row] = [r for r in store.fleet_summary() if r["vehicle_id"] == "V-1"]
     assert [c["version"] for c in row["candidates"]] == [2]
-    rejected = store.reject_version("V-1", 2, actor="eng", reason="not better")
-    assert rejected["status"] == "rejected" and store.list_candidates("V-1") == []
+    rejected = store.versions.reject("V-1", 2, actor="eng", reason="not better")
+    assert rejected["status"] == "rejected" and store.versions.candidates("V-1") == []
     with pytest.raises(ConflictError, match="not a candidate"):
-        store.reject_version("V-1", 1, actor="eng", reason="no")
+        store.versions.reject("V-1", 1, actor="eng", reason="no")
 
 
 def test_the_minimum_level_is_set_and_replaced(store):
-    store.add_version("V-2", document(), status="published")
-    assert store.min_level("V-2")["min_level"] == "swing"
-    store.set_min_level("V-2", "spin", actor="eng", reason="no GPS")
-    again = store.set_min_level("V-2", "backstep", actor="eng2", reason="GPS fitted")
+    store.versions.add("V-2", document(), status="published")
+    assert store.versions.min_level("V-2")["min_level"] == "swing"
+    store.versions.set_min_level("V-2", "spin", actor="eng", reason="no GPS")
+    again = store.versions.set_min_level("V-2", "backstep", actor="eng2", reason="GPS fitted")
     assert again["min_level"] == "backstep" and again["set_by"] == "eng2"
-    assert store.min_level("V-2")["reason"] == "GPS fitted"
+    assert store.versions.min_level("V-2")["reason"] == "GPS fitted"

@@ -32,14 +32,14 @@ def test_processes_ingest_and_publish_at_once(tmp_path, subprocess_env):
         results.append(json.loads(out.strip().splitlines()[-1]))
 
     store = Store.open(home)
-    fleet = store.list_versions("FLEET-1")
+    fleet = store.versions.list("FLEET-1")
     numbers = [v["version"] for v in fleet]
     assert numbers == list(range(1, n_workers * n_ingest + 1))  # no gap, no duplicate
     assert sorted(n for r in results for n in r["versions"]) == numbers
     assert [v["status"] for v in fleet].count("published") == 1
-    assert store.read_published_document("FLEET-1")["version"] == store.latest_published("FLEET-1")["version"]
+    assert store.versions.read_published("FLEET-1")["version"] == store.versions.latest_published("FLEET-1")["version"]
     for w in range(n_workers):
-        own = [v["version"] for v in store.list_versions(f"V-{w}")]
+        own = [v["version"] for v in store.versions.list(f"V-{w}")]
         assert own == list(range(1, n_publish + 1))
     trials, total = store.list_trials(limit=1000)
     assert total == n_workers * n_ingest + 1
@@ -56,12 +56,12 @@ def test_threads_of_one_process_share_a_store(store):
     from storage_helpers import document
 
     def work(i):
-        doc = store.add_version("T-1", document(bias=(i, 0, 0)), status="published")
-        store.latest_published("T-1")
+        doc = store.versions.add("T-1", document(bias=(i, 0, 0)), status="published")
+        store.versions.latest_published("T-1")
         store.fleet_summary()
         return doc["version"]
 
     with ThreadPoolExecutor(max_workers=6) as pool:
         numbers = sorted(pool.map(work, range(24)))
     assert numbers == list(range(1, 25))
-    assert store.read_published_document("T-1")["version"] == store.latest_published("T-1")["version"]
+    assert store.versions.read_published("T-1")["version"] == store.versions.latest_published("T-1")["version"]

@@ -64,30 +64,30 @@ def test_kill_during_ingest(tmp_path, subprocess_env, hook):
 def test_kill_inside_publish_transaction(tmp_path, subprocess_env):
     home = tmp_path / "home"
     store = Store.open(home)
-    store.add_version("AUV-01", document(), status="published")
+    store.versions.add("AUV-01", document(), status="published")
     run_and_kill(home, "publish_before_commit", ["publish", "AUV-01"], subprocess_env)
-    assert [v["version"] for v in store.list_versions("AUV-01")] == [1]
-    assert store.read_published_document("AUV-01")["version"] == 1
+    assert [v["version"] for v in store.versions.list("AUV-01")] == [1]
+    assert store.versions.read_published("AUV-01")["version"] == 1
     doc = run(home, ["publish", "AUV-01"], subprocess_env)
     assert doc["version"] == 2  # no gap left by the killed publish
-    assert Store.open(home).read_published_document("AUV-01")["version"] == 2
+    assert Store.open(home).versions.read_published("AUV-01")["version"] == 2
 
 
 def test_kill_between_commit_and_document_file(tmp_path, subprocess_env):
     home = tmp_path / "home"
     store = Store.open(home)
-    store.add_version("AUV-01", document(), status="published")
+    store.versions.add("AUV-01", document(), status="published")
     run_and_kill(home, "publish_after_commit", ["publish", "AUV-01"], subprocess_env)
-    assert store.latest_published("AUV-01")["version"] == 2
-    assert store.read_published_document("AUV-01")["version"] == 1  # behind the catalog until recovery
-    assert Store.open(home).read_published_document("AUV-01")["version"] == 2
+    assert store.versions.latest_published("AUV-01")["version"] == 2
+    assert store.versions.read_published("AUV-01")["version"] == 1  # behind the catalog until recovery
+    assert Store.open(home).versions.read_published("AUV-01")["version"] == 2
 
 
 def test_kill_during_rollback(tmp_path, subprocess_env):
     home = tmp_path / "home"
     store = Store.open(home)
-    store.add_version("AUV-01", document(), status="published")
-    store.add_version("AUV-01", document(), status="published")
+    store.versions.add("AUV-01", document(), status="published")
+    store.versions.add("AUV-01", document(), status="published")
     run_and_kill(home, "publish_before_commit", ["rollback", "AUV-01", "1"], subprocess_env)
-    assert store.latest_published("AUV-01")["version"] == 2 and store.audit_log("AUV-01")[-1]["action"] == "publish"
+    assert store.versions.latest_published("AUV-01")["version"] == 2 and store.versions.audit_log("AUV-01")[-1]["action"] == "publish"
     assert run(home, ["rollback", "AUV-01", "1"], subprocess_env)["status"] == "published"

@@ -23,8 +23,8 @@ def test_old_store_upgrades_in_place(tmp_path):
     with catalog.shared() as con:
         assert schema_version(con) == max(n for n, _, _ in migrations())
         assert [r[0] for r in con.execute("SELECT version FROM schema_version ORDER BY version").fetchall()] == [n for n, _, _ in migrations()]
-    assert store.latest_published("AUV-01")["version"] == 1
-    assert store.read_published_document("AUV-01")["version"] == 1  # materialised on open
+    assert store.versions.latest_published("AUV-01")["version"] == 1
+    assert store.versions.read_published("AUV-01")["version"] == 1  # materialised on open
     token_id, _ = store.create_token("admin")
     assert store.list_tokens()[0]["token_id"] == token_id
     Store.open(home)  # opening again applies nothing and changes nothing

@@ -31,9 +31,9 @@ def test_store_api_refuses_bad_ids_before_touching_files(store, tmp_path, vehicl
     with pytest.raises(InvalidIdentifierError):
         store.ingest_file(path, vehicle_id=vehicle_id, kind="calibration")
     with pytest.raises(InvalidIdentifierError):
-        store.published_document_path(vehicle_id)
+        store.versions.published_path(vehicle_id)
     with pytest.raises(InvalidIdentifierError):
-        store.add_version(vehicle_id, {"bias": [0, 0, 0], "scale": [1, 1, 1]}, status="published")
+        store.versions.add(vehicle_id, {"bias": [0, 0, 0], "scale": [1, 1, 1]}, status="published")
     assert sorted(p.name for p in store.home.iterdir()) == ["auth", "catalog.duckdb", "catalog.lock", "published",
                                                             "tmp", "trials"]
 

@@ -27,7 +27,7 @@ def _catalog_url() -> str:
 
 def test_with_a_catalog_url_no_duckdb_file_is_created(store, tmp_path, monkeypatch):
     store.ingest_file(write_csv(tmp_path / "a.csv", trial_columns(200, seed=3)), vehicle_id="V-1", kind="calibration")
-    store.add_version("V-1", document(), status="published")
+    store.versions.add("V-1", document(), status="published")
     store.create_token("engineer")
     assert store.sql("SELECT count(*) AS n FROM samples").column("n")[0].as_py() == 200
     assert store.catalog_dialect == "postgres" and store.catalog_path is None
@@ -36,12 +36,12 @@ def test_with_a_catalog_url_no_duckdb_file_is_created(store, tmp_path, monkeypat
     monkeypatch.delenv("MAGCAL_CATALOG_URL")
     plain = Store.open(tmp_path / "duck")
     assert plain.catalog_dialect == "duckdb" and (tmp_path / "duck" / "catalog.duckdb").is_file()
-    assert plain.list_versions("V-1") == []
+    assert plain.versions.list("V-1") == []
 
 
 def test_the_database_refuses_a_duplicate_version_and_a_second_published_one(store):
-    store.add_version("V-2", document(), status="published")
-    store.add_version("V-2", document(bias=(1, 2, 3)), status="rejected")
+    store.versions.add("V-2", document(), status="published")
+    store.versions.add("V-2", document(bias=(1, 2, 3)), status="rejected")
     with psycopg.connect(_catalog_url(), autocommit=True) as con:
         row = con.execute("SELECT document, created_at FROM coefficient_versions WHERE version = 1").fetchone()
         with pytest.raises(psycopg.errors.UniqueViolation):  # a writer that bypassed the store's lock
@@ -49,7 +49,7 @@ def test_the_database_refuses_a_duplicate_version_and_a_second_published_one(sto
                         [row[0], row[1], row[1]])
         with pytest.raises(psycopg.errors.UniqueViolation):
             con.execute("UPDATE coefficient_versions SET status = 'published' WHERE vehicle_id = 'V-2' AND version = 2")
-    assert [(v["version"], v["status"]) for v in store.list_versions("V-2")] == [(1, "published"), (2, "rejected")]
+    assert [(v["version"], v["status"]) for v in store.versions.list("V-2")] == [(1, "published"), (2, "rejected")]
     # The store's own mapping of the database's refusal: a ConflictError, not a driver error.
     with pytest.raises(ConflictError, match="refused the change"), store._catalog.exclusive() as con:
         con.execute("INSERT INTO vehicles VALUES (?, ?)", ["V-2", "2026-01-01 00:00:00"])

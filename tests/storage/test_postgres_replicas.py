@@ -41,8 +41,8 @@ def test_a_rollback_through_one_replica_is_served_by_the_other(tmp_path, catalog
     assert catalog_backend == "postgres"
     home_a, home_b = tmp_path / "host-a", tmp_path / "host-b"
     store = Store.open(home_a)
-    store.add_version("AUV-7", document(bias=(1, 0, 0)), status="published")
-    store.add_version("AUV-7", document(bias=(2, 0, 0)), status="published")
+    store.versions.add("AUV-7", document(bias=(1, 0, 0)), status="published")
+    store.versions.add("AUV-7", document(bias=(2, 0, 0)), status="published")
     _, engineer = store.create_token("engineer", label="replica test")
     vehicle_id, vehicle = store.create_token("vehicle", "AUV-7")
     key = tmp_path / "signing.pem"
@@ -68,7 +68,7 @@ def test_a_rollback_through_one_replica_is_served_by_the_other(tmp_path, catalog
             assert _served_version(client, a, vehicle) == 1  # A wrote its own file in the request
             rollback_s = _until(lambda: _served_version(client, b, vehicle) == 1)
             # A third writer (a worker on another host) publishes version 3.
-            Store.open(tmp_path / "host-c").add_version("AUV-7", document(bias=(3, 0, 0)), status="published")
+            Store.open(tmp_path / "host-c").versions.add("AUV-7", document(bias=(3, 0, 0)), status="published")
             publish_s = _until(lambda: _served_version(client, b, vehicle) == 3)
             assert _served_version(client, a, vehicle) == 3 or _until(lambda: _served_version(client, a, vehicle) == 3)
             store.revoke_token(vehicle_id)

@@ -21,8 +21,8 @@ def filled(store, tmp_path):
         ids[(kind, i)] = store.ingest_file(path, vehicle_id="AUV-01", kind=kind).trial_id
     store.ingest_file(write_csv(tmp_path / "b.csv", trial_columns(50, seed=9)), vehicle_id="AUV-02",
                       kind="calibration")
-    store.add_version("AUV-01", document(quality={"validation": {"heading_rms_deg": 0.8}}), status="published")
-    store.add_version("AUV-01", document(), status="rejected", reasons=[{"code": "sphere_residual", "message": "gate"}])
+    store.versions.add("AUV-01", document(quality={"validation": {"heading_rms_deg": 0.8}}), status="published")
+    store.versions.add("AUV-01", document(), status="rejected", reasons=[{"code": "sphere_residual", "message": "gate"}])
     store.record_drift_check("AUV-01", ids[("validation", 2)], 1, {"heading_rms_deg": 4.2}, True, [{"code": "drift_total_rms", "message": "field step"}])
     return ids
 
@@ -101,7 +101,7 @@ def test_a_foreign_reader_holding_the_catalog_gives_a_clear_error(store, monkeyp
     try:
         assert holder.stdout.readline().strip() == "open"
         with pytest.raises(StoreError, match="holds the file open"):
-            store.add_version("AUV-09", document(), status="published")
+            store.versions.add("AUV-09", document(), status="published")
     finally:
         holder.kill()
         holder.wait()

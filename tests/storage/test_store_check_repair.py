@@ -39,11 +39,11 @@ def populated(tmp_path: Path) -> Path:
     run_id = store.create_run("AUV-01", inputs={"trials": ids}, parameters={"tolerance_nT": 20})
     store.finish_run(run_id, "succeeded", metrics={"heading_rms_deg": 0.3},
                      gates=[{"name": "g", "passed": True, "code": "sphere_residual", "message": "ok"}])
-    store.add_version("AUV-01", document(), status="published", run_id=run_id, input_key="k1")
-    store.add_version("AUV-01", document(bias=(1, 2, 3)), status="published", input_key="k2")
-    store.add_version("AUV-01", document(bias=(4, 5, 6)), status="rejected", reasons=[{"code": "validation_heading_rms", "message": "heading RMS too large"}])
-    store.rollback("AUV-01", 1, actor="alice", reason="heading error on the mission")
-    store.add_version("AUV-02", document(), status="published")
+    store.versions.add("AUV-01", document(), status="published", run_id=run_id, input_key="k1")
+    store.versions.add("AUV-01", document(bias=(1, 2, 3)), status="published", input_key="k2")
+    store.versions.add("AUV-01", document(bias=(4, 5, 6)), status="rejected", reasons=[{"code": "validation_heading_rms", "message": "heading RMS too large"}])
+    store.versions.rollback("AUV-01", 1, actor="alice", reason="heading error on the mission")
+    store.versions.add("AUV-02", document(), status="published")
     store.record_drift_check("AUV-01", ids[0], 1, {"heading_rms_deg": 0.4}, False, [])
     store.create_token("engineer", label="ops")
     revoked, _ = store.create_token("admin")
@@ -103,7 +103,7 @@ def test_check_names_every_disagreement_and_exits_1(tmp_path, subprocess_env):
 def test_repair_rebuilds_a_lost_catalog_as_it_was(tmp_path, subprocess_env):
     home = populated(tmp_path)
     before = catalog_content(home)
-    served = Store.open(home).read_published_document("AUV-01")
+    served = Store.open(home).versions.read_published("AUV-01")
     (home / "catalog.duckdb").unlink()
 
     out = magcal(subprocess_env, "store", "repair", "--home", str(home))
@@ -115,10 +115,10 @@ def test_repair_rebuilds_a_lost_catalog_as_it_was(tmp_path, subprocess_env):
         assert after[table] == before[table], table
     assert magcal(subprocess_env, "store", "check", "--home", str(home)).returncode == 0
     store = Store.open(home)
-    assert store.read_published_document("AUV-01") == served
-    assert [v["status"] for v in store.list_versions("AUV-01")] == ["published", "superseded", "rejected"]
-    assert store.rollback("AUV-01", 2, actor="bob", reason="after the repair")["status"] == "published"
-    assert store.add_version("AUV-01", document(), status="rejected")["version"] == 4  # numbering goes on
+    assert store.versions.read_published("AUV-01") == served
+    assert [v["status"] for v in store.versions.list("AUV-01")] == ["published", "superseded", "rejected"]
+    assert store.versions.rollback("AUV-01", 2, actor="bob", reason="after the repair")["status"] == "published"
+    assert store.versions.add("AUV-01", document(), status="rejected")["version"] == 4  # numbering goes on
     assert store.load_trial(store.list_trials(kind="calibration")[0][0].trial_id).n_samples == 400
 
 
@@ -175,7 +175,7 @@ def test_repair_puts_back_a_row_the_catalog_lost_and_keeps_everything_else(tmp_p
     assert [f.code for f in check_store(home).findings] == ["trial_file_without_row"]
     assert repair_store(home).restored["trials from their files"] == 1
     assert catalog_content(home) == before
-    assert store.list_runs()[1] == 1 and store.audit_log("AUV-01")[-1]["actor"] == "alice"
+    assert store.list_runs()[1] == 1 and store.versions.audit_log("AUV-01")[-1]["actor"] == "alice"
     assert repair_store(home).repaired is False  # nothing left to repair: nothing is moved
 
 

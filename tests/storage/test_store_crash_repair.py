@@ -53,7 +53,7 @@ def test_kill_after_the_ingest_commit_keeps_the_trial(tmp_path, subprocess_env):
 def test_kill_after_the_publish_commit_writes_the_records_at_the_next_open(tmp_path, subprocess_env):
     home = tmp_path / "home"
     store = Store.open(home)
-    store.add_version("AUV-01", document(), status="published")
+    store.versions.add("AUV-01", document(), status="published")
     kill_at(home, "publish_after_commit", [sys.executable, WORKER, "publish", str(home), "AUV-01"], subprocess_env)
     assert not (home / "versions" / "AUV-01" / "v000002.json").exists()
     assert {f.code for f in check_store(home).findings} == {"version_record_missing", "audit_record_mismatch",
@@ -67,7 +67,7 @@ def test_kill_inside_repair_before_the_swap_loses_nothing_and_repair_runs_again(
     home = tmp_path / "home"
     store = Store.open(home)
     store.ingest_file(write_csv(tmp_path / "spin.csv", trial_columns(300)), vehicle_id="AUV-01", kind="calibration")
-    store.add_version("AUV-01", document(), status="published")
+    store.versions.add("AUV-01", document(), status="published")
     damaged = b"not a database" * 100
     (home / "catalog.duckdb").write_bytes(damaged)
     repair = [sys.executable, "-m", "services.cli", "store", "repair", "--home", str(home)]
@@ -80,5 +80,5 @@ def test_kill_inside_repair_before_the_swap_loses_nothing_and_repair_runs_again(
     aside = [p for p in home.iterdir() if p.name.startswith("catalog.duckdb.damaged-")]
     assert len(aside) == 1 and aside[0].read_bytes() == damaged
     store = Store.open(home)
-    assert store.list_trials()[1] == 1 and store.latest_published("AUV-01")["version"] == 1
+    assert store.list_trials()[1] == 1 and store.versions.latest_published("AUV-01")["version"] == 1
     assert check_store(home).ok

@@ -28,7 +28,7 @@ def _populated(tmp_path: Path) -> Path:
     for i, kind in enumerate(("calibration", "out_and_back")):
         store.ingest_file(write_csv(tmp_path / f"{kind}.csv", trial_columns(500, seed=i)), vehicle_id="AUV-01",
                           kind=kind, units="mG")
-    store.add_version("AUV-01", document(), status="published")
+    store.versions.add("AUV-01", document(), status="published")
     store.create_token("engineer", label="ops")
     return home
 

@@ -12,77 +12,77 @@ from storage import ConflictError, InvalidDocumentError, NotFoundError, StoreErr
 
 
 def test_versions_are_numbered_per_vehicle(store):
-    a1 = store.add_version("A", document(), status="published", run_id="run_" + "0" * 16)
-    a2 = store.add_version("A", document(), status="rejected", reasons=[{"code": "swing_residual", "message": "swing residual too large"}])
-    b1 = store.add_version("B", document(), status="published")
+    a1 = store.versions.add("A", document(), status="published", run_id="run_" + "0" * 16)
+    a2 = store.versions.add("A", document(), status="rejected", reasons=[{"code": "swing_residual", "message": "swing residual too large"}])
+    b1 = store.versions.add("B", document(), status="published")
     assert (a1["version"], a2["version"], b1["version"]) == (1, 2, 1)
     assert a1["vehicle_id"] == "A" and a1["status"] == "published" and a1["created_at"].endswith("Z")
-    assert store.latest_published("A")["version"] == 1  # a rejected version is not served
-    assert [r["message"] for r in store.list_versions("A")[1]["reasons"]] == ["swing residual too large"]
+    assert store.versions.latest_published("A")["version"] == 1  # a rejected version is not served
+    assert [r["message"] for r in store.versions.list("A")[1]["reasons"]] == ["swing residual too large"]
 
 
 def test_publishing_supersedes_and_writes_the_file(store):
-    store.add_version("A", document(), status="published")
-    store.add_version("A", document(bias=(1, 2, 3)), status="published")
-    assert [v["status"] for v in store.list_versions("A")] == ["superseded", "published"]
-    served = store.read_published_document("A")
+    store.versions.add("A", document(), status="published")
+    store.versions.add("A", document(bias=(1, 2, 3)), status="published")
+    assert [v["status"] for v in store.versions.list("A")] == ["superseded", "published"]
+    served = store.versions.read_published("A")
     assert served["version"] == 2 and served["bias"] == [1, 2, 3] and served["status"] == "published"
-    assert json.loads(store.published_document_path("A").read_text()) == served
-    assert store.get_version("A", 1)["status"] == "superseded"  # the current status is served
+    assert json.loads(store.versions.published_path("A").read_text()) == served
+    assert store.versions.get("A", 1)["status"] == "superseded"  # the current status is served
 
 
 def test_publish_reviewed_and_rollback(store):
-    store.add_version("A", document(), status="published")
-    store.add_version("A", document(bias=(5, 5, 5)), status="rejected", reasons=[{"code": "sphere_residual", "message": "gate"}])
-    doc = store.publish_version("A", 2, actor="alice", reason="reviewed: the gate was too strict")
-    assert doc["status"] == "published" and store.read_published_document("A")["version"] == 2
-    back = store.rollback("A", 1, actor="bob", reason="heading error on the mission")
+    store.versions.add("A", document(), status="published")
+    store.versions.add("A", document(bias=(5, 5, 5)), status="rejected", reasons=[{"code": "sphere_residual", "message": "gate"}])
+    doc = store.versions.publish("A", 2, actor="alice", reason="reviewed: the gate was too strict")
+    assert doc["status"] == "published" and store.versions.read_published("A")["version"] == 2
+    back = store.versions.rollback("A", 1, actor="bob", reason="heading error on the mission")
     assert back["version"] == 1 and back["status"] == "published"
-    assert [v["status"] for v in store.list_versions("A")] == ["published", "superseded"]
-    assert store.read_published_document("A")["version"] == 1
-    log = store.audit_log("A")
+    assert [v["status"] for v in store.versions.list("A")] == ["published", "superseded"]
+    assert store.versions.read_published("A")["version"] == 1
+    log = store.versions.audit_log("A")
     assert [(e["action"], e["actor"], e["version"], e["previous_version"]) for e in log] == [
         ("publish", "pipeline", 1, None), ("publish_reviewed", "alice", 2, 1), ("rollback", "bob", 1, 2)]
     assert log[-1]["reason"] == "heading error on the mission" and log[-1]["acted_at"].endswith("Z")
     # The stored documents are immutable: version 2 still has its own bias.
-    assert store.get_version("A", 2)["bias"] == [5, 5, 5]
+    assert store.versions.get("A", 2)["bias"] == [5, 5, 5]
 
 
 def test_publish_and_rollback_refusals(store):
-    store.add_version("A", document(), status="published")
-    store.add_version("A", document(), status="rejected")
+    store.versions.add("A", document(), status="published")
+    store.versions.add("A", document(), status="rejected")
     with pytest.raises(ConflictError, match="already the published one"):
-        store.rollback("A", 1, "bob", "why")
+        store.versions.rollback("A", 1, "bob", "why")
     with pytest.raises(ConflictError, match="use publish_version"):
-        store.rollback("A", 2, "bob", "why")
+        store.versions.rollback("A", 2, "bob", "why")
     with pytest.raises(NotFoundError, match="no coefficient version 9"):
-        store.publish_version("A", 9, "bob", "why")
+        store.versions.publish("A", 9, "bob", "why")
     with pytest.raises(StoreError, match="needs a reason"):
-        store.publish_version("A", 2, "bob", " ")
+        store.versions.publish("A", 2, "bob", " ")
     with pytest.raises(StoreError, match="needs the actor"):
-        store.publish_version("A", 2, "", "why")
-    store.publish_version("A", 2, "bob", "ok")
+        store.versions.publish("A", 2, "", "why")
+    store.versions.publish("A", 2, "bob", "ok")
     with pytest.raises(ConflictError, match="use rollback"):
-        store.publish_version("A", 1, "bob", "why")
+        store.versions.publish("A", 1, "bob", "why")
 
 
 def test_invalid_documents(store):
     with pytest.raises(InvalidDocumentError, match="'scale' must be > 0"):
-        store.add_version("A", document(scale=(1, 0, 1)), status="published")
+        store.versions.add("A", document(scale=(1, 0, 1)), status="published")
     with pytest.raises(InvalidDocumentError, match="'bias' must be 3 finite numbers"):
-        store.add_version("A", document(bias=(1, float("nan"), 1)), status="published")
-    bad = store.add_version("A", {"error": "no fit"}, status="rejected")
+        store.versions.add("A", document(bias=(1, float("nan"), 1)), status="published")
+    bad = store.versions.add("A", {"error": "no fit"}, status="rejected")
     with pytest.raises(InvalidDocumentError):
-        store.publish_version("A", bad["version"], "bob", "try")
-    assert store.read_published_document("A") is None and store.latest_published("A") is None
+        store.versions.publish("A", bad["version"], "bob", "try")
+    assert store.versions.read_published("A") is None and store.versions.latest_published("A") is None
 
 
 def test_input_key_makes_reruns_idempotent(store):
-    first = store.add_version("A", document(), status="published", input_key="k1")
-    again = store.add_version("A", document(bias=(0, 0, 0)), status="published", input_key="k1")
-    assert again == first and len(store.list_versions("A")) == 1
-    assert store.find_version_by_input_key("A", "k1")["version"] == 1
-    assert store.find_version_by_input_key("A", "k2") is None
+    first = store.versions.add("A", document(), status="published", input_key="k1")
+    again = store.versions.add("A", document(bias=(0, 0, 0)), status="published", input_key="k1")
+    assert again == first and len(store.versions.list("A")) == 1
+    assert store.versions.find_by_input_key("A", "k1")["version"] == 1
+    assert store.versions.find_by_input_key("A", "k2") is None
 
 
 def test_runs(store):
@@ -143,10 +143,10 @@ def test_tokens(store):
 
 
 def test_published_file_is_rematerialised_on_open(store):
-    store.add_version("A", document(), status="published")
-    store.published_document_path("A").unlink()
+    store.versions.add("A", document(), status="published")
+    store.versions.published_path("A").unlink()
     store.token_snapshot_path.unlink()
     from storage import Store
     reopened = Store.open(store.home)
-    assert reopened.read_published_document("A")["version"] == 1
+    assert reopened.versions.read_published("A")["version"] == 1
     assert reopened.read_token_snapshot() == {"tokens": {}}

@@ -22,8 +22,8 @@ def _coefficients(vectors, case: int, **changes) -> dict:
 def fleet(server, vectors):
     from storage import Store
     store = Store.open(server.home)
-    v1 = store.add_version("AUV-01", _coefficients(vectors, 0), status="published", input_key="k1")
-    store.add_version("AUV-02", _coefficients(vectors, 2), status="published", input_key="k2")
+    v1 = store.versions.add("AUV-01", _coefficients(vectors, 0), status="published", input_key="k1")
+    store.versions.add("AUV-02", _coefficients(vectors, 2), status="published", input_key="k2")
     _, secret_a = store.create_token(role="vehicle", vehicle_id="AUV-01")
     _, secret_b = store.create_token(role="vehicle", vehicle_id="AUV-02")
     with urllib.request.urlopen(server.url + "/v1/keys/signing", timeout=5) as r:
@@ -43,14 +43,14 @@ def test_fetch_304_publish_rollback_and_outage(server, fleet, vectors, tmp_path)
     second = client.sync()
     assert (second.status, second.version, second.http_status) == ("not_modified", 1, 304)
 
-    store.add_version("AUV-01", _coefficients(vectors, 0, bias=[-1800.0, 1400.0, -5100.0]), status="published",
+    store.versions.add("AUV-01", _coefficients(vectors, 0, bias=[-1800.0, 1400.0, -5100.0]), status="published",
                       input_key="k1b")
     third = client.sync()
     assert (third.status, third.version, third.previous_version) == ("updated", 2, 1)
     assert third.document["bias"] == [-1800.0, 1400.0, -5100.0]
     assert client.sync().status == "not_modified"
 
-    store.rollback("AUV-01", 1, actor="test", reason="v2 steers badly")
+    store.versions.rollback("AUV-01", 1, actor="test", reason="v2 steers badly")
     back = client.sync()
     assert (back.status, back.version, back.previous_version) == ("updated", 1, 2)  # an older number, legitimately
     assert back.document["bias"] == vectors["cases"][0]["document"]["bias"]
