@@ -58,6 +58,8 @@ class ReasonCode(StrEnum):
     PREDICTED_HEADING_SIGMA = "predicted_heading_sigma"
     # publication (issue 17): kept as a candidate by the champion/challenger comparison
     CHAMPION_CHALLENGER = "champion_challenger"
+    # publication (issue 17): the version in service changed between the comparison and the store
+    CHAMPION_CHANGED = "champion_changed"
     # drift checks of a mission logged by another magnetometer (pipelines/drift.py, issue 17)
     SENSOR_SWAPPED = "sensor_swapped"
     # a reason recorded before codes existed

@@ -121,7 +121,7 @@ def summarise(store, inbox: Path, handled: list[dict], reports: list[str]) -> di
     for v in store.list_vehicles():
         vid = v["vehicle_id"]
         versions = store.versions.list(vid)
-        current = store.versions.latest_published(vid)
+        current = store.versions.latest_published(vid)  # the demo's vehicles have one sensor each
         vehicles[vid] = {"published_version": None if current is None else current["version"],
                          "versions": [{"version": x["version"], "status": x["status"], "run_id": x["run_id"],
                                        "reasons": x["reasons"]} for x in versions]}

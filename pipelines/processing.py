@@ -32,7 +32,8 @@ def process_trial(trial_id: str, home: str | None = None) -> dict:
     record = store.get_trial(trial_id)
     out = {"trial_id": trial_id, "vehicle_id": record.vehicle_id, "kind": record.kind}
     if record.kind == "mission":
-        if store.versions.latest_published(record.vehicle_id) is None:
+        from storage.sensors import trial_sensor_id
+        if store.versions.published_for_log(record.vehicle_id, trial_sensor_id(record)) is None:
             logger.info("mission %s: %s has no published coefficients yet; no drift check", trial_id, record.vehicle_id)
             return dict(out, action="waiting", reason="no published coefficients to check")
         return dict(out, action="drift_checked", drift=drift_check(record.vehicle_id, trial_id, home=home))

@@ -17,7 +17,10 @@ data set has a heading figure (no GPS course), the |H| RMS against IGRF decides 
 ``MAGCAL_CHAMPION_TOLERANCE_NT``. Otherwise — or when nothing could be compared — it is stored
 as a ``candidate``, the comparison recorded, and an engineer publishes it
 (`magcal publish --vehicle V --version N --reason TEXT`) or rejects it (`magcal reject …`).
-A vehicle's first version has no champion and follows the gates alone.
+A vehicle's first version has no champion and follows the gates alone. The champion is the
+published version of the challenger's magnetometer (:func:`champion_of`): the first version of a
+sensor has none, except that a named sensor's first version is compared with the unnamed
+sensor's and kept as a candidate.
 
 May import: calibration, storage, config.settings, the standard library (not Prefect).
 """
@@ -108,7 +111,7 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
     tolerance_nT : how much worse the |H| RMS may be when no heading figure exists [nT]
     """
     from calibration.levels import document_level, level_rank
-    champion_doc = store.versions.latest_published(vehicle_id)
+    champion_doc, unnamed_champion = champion_of(store, vehicle_id, challenger_document)
     if champion_doc is None:
         return "published", None
     levels = document_level(champion_doc), document_level(challenger_document)
@@ -148,7 +151,7 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
     outcome, summary = decide(comparison["datasets"], tolerance_deg, tolerance_nT, comparison["champion_version"])
     sensors = [(d or {}).get("sensor_id") or "default" for d in (champion_doc, challenger_document)]
     comparison.update(champion_sensor=sensors[0], challenger_sensor=sensors[1])
-    if sensors[0] != sensors[1]:  # one version series per vehicle yet: never swap magnetometers unasked
+    if unnamed_champion:  # the unnamed sensor's coefficients may be this magnetometer's: never swap unasked
         outcome, summary = "candidate", (f"made for magnetometer {sensors[1]}, while version "
                                          f"{comparison['champion_version']} in service is for {sensors[0]}: kept as a "
                                          "candidate for an engineer to publish or reject")
@@ -158,6 +161,26 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
                                          "candidate for an engineer to publish or reject")
     comparison.update(outcome=outcome, summary=summary)
     return outcome, comparison
+
+
+def champion_of(store, vehicle_id: str, challenger_document: dict) -> tuple[dict | None, bool]:
+    """(the champion's document or None, whether it is the unnamed sensor's standing in for a
+    named one) of a challenger: the published version of the challenger's sensor (one
+    coefficient set per magnetometer, docs/coefficient-document.md "Several magnetometers").
+
+    The first version of a named sensor on a vehicle whose unnamed (``default``) sensor has a
+    published version is compared with that one and never published automatically (the unnamed
+    sensor may be this very magnetometer, logged before it was named: an engineer decides). The
+    first version of a named sensor on a vehicle whose published versions are all for other
+    named sensors has no champion (a second compass gets its own series)."""
+    from storage.sensors import DEFAULT_SENSOR, document_sensor_id
+    sensor = document_sensor_id(challenger_document)
+    published = store.versions.published_sensors(vehicle_id)
+    if sensor in published:
+        return store.versions.latest_published(vehicle_id, sensor), False
+    if sensor != DEFAULT_SENSOR and DEFAULT_SENSOR in published:
+        return store.versions.latest_published(vehicle_id, DEFAULT_SENSOR), True
+    return None, False
 
 
 def _finite(value) -> bool:
@@ -196,4 +219,4 @@ def decide(datasets: list[dict], tolerance_deg: float, tolerance_nT: float, cham
     return "published", f"not worse than version {champion_version} beyond {limit} ({text})"
 
 
-__all__ = ["champion_challenger", "decide", "heading_and_total_rms", "comparison_datasets"]
+__all__ = ["champion_challenger", "champion_of", "decide", "heading_and_total_rms", "comparison_datasets"]

@@ -27,7 +27,7 @@ from pipelines.artifacts import publish_run_artifacts
 from pipelines.runs import calibration_settings, input_key, run_parameters
 from calibration.gates import failed_gate_reasons
 from calibration.record import GatesInputs, record_json
-from pipelines.tasks import (TASK_OPTIONS, champion_challenger_reason, fitted_units, home_str, open_store,
+from pipelines.tasks import (TASK_OPTIONS, champion_challenger_reason, compared_with, fitted_units, home_str, open_store,
                              publication_status, run_metrics, sensor_of_trials, sphere_fit_task, start_run_task,
                              store_refusal_task)
 from storage.errors import NotFoundError
@@ -69,7 +69,7 @@ def store_spin_level_task(home: str, run_id: str, vehicle_id: str, trials: dict,
     document = coefficient_document(vehicle_id=vehicle_id, coefficients=coefficients, reference=sphere.reference,
                                     quality=quality, trials=trials, raw_units=fitted_units(store, trials))
     document["level"] = "spin"
-    document["sensor_id"] = sensor_of_trials(store, trials)
+    document["sensor_id"] = sensor_of_trials(store, trials, vehicle_id)
     document["run_id"] = run_id
     passed = all(g.passed for g in gates)
     reasons = [r.to_dict() for r in failed_gate_reasons(gates)]
@@ -82,7 +82,7 @@ def store_spin_level_task(home: str, run_id: str, vehicle_id: str, trials: dict,
                 reasons = [champion_challenger_reason(comparison).to_dict()]
     store.record_run_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(), 0.0)
     stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=key, reasons=reasons,
-                               comparison=comparison)
+                                comparison=comparison, **compared_with(status, comparison))
     store.finish_run(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
                      gates=[g.to_dict() for g in gates], version=stored["version"])
     get_run_logger().info("spin-level version %s of %s stored as %s", stored["version"], vehicle_id, stored["status"])

@@ -34,6 +34,7 @@ from calibration.record import record_json
 from calibration.trial import TrialData
 from pipelines.retry import RETRY_DELAYS_S, retry_condition
 from pipelines.runs import RunInputs
+from storage.errors import StoreError
 from storage.store import Store
 
 #: Keyword arguments of every task.
@@ -219,7 +220,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
         quality = document["quality"]
         document["run_id"] = run_id
         document["level"] = "swing"  # issue 17: the whole method (spin test, back-stepping, swing)
-        document["sensor_id"] = sensor_of_trials(open_store(home), trials)  # issue 17: one set per magnetometer
+        document["sensor_id"] = sensor_of_trials(open_store(home), trials, vehicle_id)  # issue 17: one set per magnetometer
         passed = all(g.passed for g in gates)
         reasons = [r.to_dict() for r in failed_gate_reasons(gates)]
         store = open_store(home)
@@ -233,7 +234,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                 if status == "candidate":
                     reasons = [champion_challenger_reason(comparison).to_dict()]
         stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
-                                   reasons=reasons, comparison=comparison)
+                                    reasons=reasons, comparison=comparison, **compared_with(status, comparison))
         store.finish_run(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
                          gates=[g.to_dict() for g in gates], version=stored["version"])
     get_run_logger().info("version %s of %s stored as %s", stored["version"], vehicle_id, stored["status"])
@@ -271,13 +272,27 @@ def store_refusal_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
                 "quality": {"gates_passed": False, "failed_step": step, "error": error,
                             "gates": [gate.to_dict()]}}
     store = open_store(home)
+    try:  # the refused version belongs to its trials' magnetometer (issue 17), when they name one
+        document["sensor_id"] = sensor_of_trials(store, trials, vehicle_id)
+    except StoreError:  # mixed sensors (the refusal itself), a trial gone: the unnamed sensor
+        pass
     stored = store.versions.add(vehicle_id, document, status="rejected", run_id=run_id, input_key=input_key,
-                               reasons=[reason])
+                                reasons=[reason])
     store.finish_run(run_id, "rejected", metrics={"failed_step": step}, gates=document["quality"]["gates"],
                      error=reason.message, version=stored["version"])
     get_run_logger().warning("run %s rejected at %s: %s", run_id, step, error)
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": "rejected",
             "reasons": [reason.to_dict()], "document": stored, "reused": False}
+
+
+def compared_with(status: str, comparison: dict | None) -> dict:
+    """The ``champion_version`` argument of ``store.versions.add`` for a version that passed its
+    gates: the champion the comparison was made against (None: there was none), so a version
+    published meanwhile turns this one into a candidate (``champion_changed``) instead of being
+    replaced on a stale comparison. Nothing for a rejected version."""
+    if status == "rejected":
+        return {}
+    return {"champion_version": None if comparison is None else int(comparison["champion_version"])}
 
 
 def run_metrics(quality: dict) -> dict:
@@ -311,10 +326,15 @@ def sphere_fit_task(home: str, run_id: str, trial_id: str, settings: Calibration
     return step
 
 
-def sensor_of_trials(store: Store, trials: dict) -> str:
-    """The magnetometer the trials come from (:func:`storage.sensors.sensor_of_trials`)."""
-    from storage.sensors import sensor_of_trials as one_sensor
-    return one_sensor(store, trials)
+def sensor_of_trials(store: Store, trials: dict, vehicle_id: str | None = None) -> str:
+    """The magnetometer the trials come from (:func:`storage.sensors.sensor_of_trials`); with
+    ``vehicle_id``, an unnamed trial set of a vehicle whose published versions are all for one
+    named magnetometer is that one's (:func:`storage.sensors.vehicle_sensor`)."""
+    from storage.sensors import sensor_of_trials as one_sensor, vehicle_sensor
+    sensor = one_sensor(store, trials)
+    if vehicle_id is None:
+        return sensor
+    return vehicle_sensor(sensor, store.versions.published_sensors(vehicle_id))
 
 
 def fitted_units(store: Store, trials: dict) -> str:

@@ -60,6 +60,7 @@ def fleet_rows(summary, *, now=None) -> list[dict]:
         reasons = row.get("last_drift_reasons")
         out.append({
             "vehicle_id": str(row.get("vehicle_id") or "(unknown)"),
+            "sensor_id": str(row.get("sensor_id") or "default"),
             "version": _first(row, "version", "current_version"),
             "published_at": published,
             "age_days": float(age) if finite(age) else None,
@@ -162,7 +163,8 @@ def fleet_report_html(summary: list[dict], *, now=None) -> str:
         if not state:
             state.append(badge("ok", "ok"))
         html_rows.append([
-            esc(r["vehicle_id"]), esc("—" if r["version"] is None else r["version"]), " ".join(state),
+            esc(r["vehicle_id"] if r["sensor_id"] == "default" else f"{r['vehicle_id']} · {r['sensor_id']}"),
+            esc("—" if r["version"] is None else r["version"]), " ".join(state),
             esc(fmt_time(r["published_at"])), esc(fmt(r["age_days"], 1)),
             esc(_heading_cell(r)), esc(fmt_time(r["last_drift_check_at"])),
             esc(fmt(r["last_drift_heading_rms_deg"], 2)),

@@ -7,7 +7,7 @@ rolled back, and whether the drift checks on later missions are creeping towards
 
 Inputs are the store's rows as plain dicts (missing keys tolerated):
 
-- versions : ``{"version", "status", "created_at", "document", "reasons", "run_id"}`` — the
+- versions : ``{"version", "sensor_id", "status", "created_at", "document", "reasons", "run_id"}`` — the
   document is the docs/coefficient-document.md dict (``bias``, ``scale``, ``swing_rad``, ``quality``);
 - drift checks : ``{"checked_at", "trial_id", "version", "metrics": {"heading_rms_deg",
   "total_rms_nT", ...}, "flagged", "reasons"}``;
@@ -97,6 +97,7 @@ def version_rows(versions, audit=None) -> list[dict]:
             "version": version, "status": status, "mark": mark, "restored": str(version) in restored,
             "created_at": parse_time(v.get("created_at") or doc.get("created_at")),
             "run_id": v.get("run_id"), "reasons": v.get("reasons") or [], "document": doc,
+            "sensor_id": v.get("sensor_id") or doc.get("sensor_id") or "default",
             "quality": _d(doc.get("quality")), "_order": k,
         })
     out.sort(key=lambda r: (r["version"] if isinstance(r["version"], (int, float)) else math.inf, r["_order"]))
@@ -381,7 +382,7 @@ def _versions_table(rows) -> str:
                               if isinstance(g, dict))
         failed = [g["name"] for g in gates if not g["passed"]]
         reasons = [x.message for x in upgrade_reasons(r["reasons"])]
-        out.append([esc(r["version"]), _mark_badge(r), esc(fmt_time(r["created_at"])), f'<span class="mono">{esc(r["run_id"])}</span>',
+        out.append([esc(r["version"]), esc(r["sensor_id"]), _mark_badge(r), esc(fmt_time(r["created_at"])), f'<span class="mono">{esc(r["run_id"])}</span>',
                     esc(", ".join(fmt(v, 1) for v in b)), esc(", ".join(fmt_sig(v, 5) for v in s)),
                     esc(", ".join(f"{k} {fmt(math.degrees(sw[k]), 2)}" for k in SWING_TERMS if finite(sw.get(k)))),
                     esc(_heading_cell(q)), esc(fmt(q.get("sphere_residual_nT"), 1)),
@@ -390,9 +391,9 @@ def _versions_table(rows) -> str:
                     ])
         classes.append({"rejected": "fail", "rolled_back": "warn", "published": "best", "candidate": "warn"
                         }.get(r["mark"], ""))
-    return table(["version", "status", "created", "run", "bias x, y, z", "scale x, y, z", "swing [deg]",
+    return table(["version", "sensor", "status", "created", "run", "bias x, y, z", "scale x, y, z", "swing [deg]",
                   "val. heading RMS [deg]", "sphere residual [nT]", "final step [nT]", "reasons"], out,
-                 numeric=(0, 7, 8, 9), row_classes=classes)
+                 numeric=(0, 8, 9, 10), row_classes=classes)
 
 
 def _heading_cell(quality: dict) -> str:

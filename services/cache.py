@@ -6,7 +6,7 @@ atomically (temporary file + ``os.replace``), so a new file always has a new ino
 practice, a new mtime; the inode number is part of the key too, which covers a replace
 within the file system's timestamp granularity.
 
-May import: services.signing, the standard library.
+May import: services.signing, storage.sensors (the published files' layout), the standard library.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from services.signing import sign_document
+from storage.sensors import published_file, published_files
 
 
 @dataclass(frozen=True)
@@ -53,28 +54,50 @@ def _stat_key(path: Path):
     return (st.st_mtime_ns, st.st_size, st.st_ino)
 
 
-class PublishedDocumentCache:
-    """``published/<vehicle>.json`` → signed bytes + ETag, rebuilt when the file changes.
+class SensorRequired(Exception):
+    """The vehicle has published documents for several magnetometers and none was named."""
 
-    ``get`` does one ``os.stat``; signing and hashing happen once per published file version.
-    Thread-safe enough for the threadpool: entries are replaced whole, never mutated.
+    def __init__(self, sensors):
+        super().__init__(", ".join(sorted(sensors)))
+        self.sensors = sorted(sensors)
+
+
+class PublishedDocumentCache:
+    """The published document files (``published/<vehicle>.json`` for the unnamed sensor,
+    ``published/<vehicle>/<sensor>.json``, :func:`storage.sensors.published_file`) → signed
+    bytes + ETag, keyed by (vehicle, sensor), rebuilt when the file changes.
+
+    ``get`` with a sensor does one ``os.stat``; without, it also lists the vehicle's sensor
+    folder (one failed ``scandir`` for a vehicle with the unnamed sensor only). Signing and
+    hashing happen once per published file version. Thread-safe enough for the threadpool:
+    entries are replaced whole, never mutated.
     """
 
     def __init__(self, published_dir: Path, key, max_entries: int = 100_000):
         self._dir = Path(published_dir)
         self._key = key
         self._max = max_entries
-        self._entries: dict[str, tuple[tuple, ServedDocument]] = {}
+        self._entries: dict[tuple[str, str], tuple[tuple, ServedDocument]] = {}
 
-    def get(self, vehicle_id: str) -> ServedDocument | None:
-        """The served document of a vehicle whose id is already checked, or None if it has none."""
-        path = self._dir / f"{vehicle_id}.json"
+    def get(self, vehicle_id: str, sensor_id: str | None = None) -> ServedDocument | None:
+        """The served document of a vehicle (id already checked) for ``sensor_id`` (checked), or
+        None if it has none. Without ``sensor_id``: the vehicle's one published document;
+        :class:`SensorRequired` when several sensors have one."""
+        if sensor_id is None:
+            found = published_files(self._dir, vehicle_id)
+            if len(found) > 1:
+                raise SensorRequired(found)
+            if not found:
+                return None
+            sensor_id = next(iter(found))
+        path = published_file(self._dir, vehicle_id, sensor_id)
+        cache_key = (vehicle_id, sensor_id)
         try:
             key = _stat_key(path)
         except FileNotFoundError:
-            self._entries.pop(vehicle_id, None)
+            self._entries.pop(cache_key, None)
             return None
-        hit = self._entries.get(vehicle_id)
+        hit = self._entries.get(cache_key)
         if hit is not None and hit[0] == key:
             return hit[1]
         try:
@@ -86,7 +109,7 @@ class PublishedDocumentCache:
         entry = served_document(json.loads(data), self._key)
         if len(self._entries) >= self._max:
             self._entries.clear()
-        self._entries[vehicle_id] = (key, entry)
+        self._entries[cache_key] = (key, entry)
         return entry
 
 
@@ -117,4 +140,4 @@ class TokenSnapshotCache:
         return self._tokens
 
 
-__all__ = ["ServedDocument", "serialise", "served_document", "PublishedDocumentCache", "TokenSnapshotCache"]
+__all__ = ["SensorRequired", "ServedDocument", "serialise", "served_document", "PublishedDocumentCache", "TokenSnapshotCache"]

@@ -204,12 +204,21 @@ def cmd_calibrate(args, out: Out) -> int:
     return EXIT_OK if outcome["status"] == "published" else EXIT_REJECTED
 
 
-def _document(store, vehicle_id: str, version: int | None) -> dict:
+def _document(store, vehicle_id: str, version: int | None, sensor: str | None = None) -> dict:
+    """The version asked for, else the published one of ``sensor`` (else of the vehicle's one
+    published sensor). A sensor without one gets another sensor's, which the caller's
+    check_document_sensor refuses, naming the sensor it was made for."""
     from storage.errors import NotFoundError
     cli_common.known_vehicle(store, vehicle_id)
     if version is not None:
         return store.versions.get(vehicle_id, version)
-    doc = store.versions.latest_published(vehicle_id)
+    if sensor is not None:
+        from storage.sensors import check_sensor_id
+        check_sensor_id(sensor)
+    doc = store.versions.latest_published(vehicle_id, sensor)
+    if doc is None and sensor is not None:
+        others = store.versions.published_sensors(vehicle_id)
+        doc = store.versions.latest_published(vehicle_id, others[0]) if others else None
     if doc is None:
         raise NotFoundError(f"vehicle {vehicle_id} has no published coefficients (see `magcal history --vehicle "
                             f"{vehicle_id}`)")
@@ -217,7 +226,7 @@ def _document(store, vehicle_id: str, version: int | None) -> dict:
 
 
 def cmd_coefficients(args, out: Out) -> int:
-    doc = _document(_store(args), args.vehicle, args.version)
+    doc = _document(_store(args), args.vehicle, args.version, args.sensor)
     from services.cli_levels import check_document_sensor
     check_document_sensor(doc, args.sensor)
     out.result(doc, json.dumps(doc, indent=1))
@@ -227,16 +236,17 @@ def cmd_coefficients(args, out: Out) -> int:
 def cmd_history(args, out: Out) -> int:
     store = _store(args)
     cli_common.known_vehicle(store, args.vehicle)
-    events = store.history(args.vehicle, since=args.since, until=args.until)
-    versions = store.versions.list(args.vehicle)
+    events = store.history(args.vehicle, since=args.since, until=args.until, sensor_id=args.sensor)
+    versions = store.versions.list(args.vehicle, sensor_id=args.sensor)
     if args.json:
         out.result({"vehicle_id": args.vehicle, "events": events,
-                    "versions": [{k: v[k] for k in ("version", "status", "created_at", "run_id", "reasons")}
-                                 for v in versions]})
+                    "versions": [{k: v[k] for k in ("version", "sensor_id", "status", "created_at", "run_id",
+                                                    "reasons")} for v in versions]})
         return EXIT_OK
     from services.cli_text import history_rows
-    text = [f"History of {args.vehicle}:", _table(history_rows(events), ["at", "event", "version", "status", "run_id",
-                                                                        "trial_id", "detail"], cut=False)]
+    of = args.vehicle if args.sensor is None else f"{args.vehicle}, magnetometer {args.sensor}"
+    text = [f"History of {of}:", _table(history_rows(events), ["at", "event", "version", "sensor", "status", "run_id",
+                                                                "trial_id", "detail"], cut=False)]
     out.result(None, "\n".join(text))
     return EXIT_OK
 
@@ -250,7 +260,7 @@ def cmd_fleet(args, out: Out) -> int:
 
 def cmd_apply(args, out: Out) -> int:
     from pipelines.apply import ADDED_COLUMNS, apply_to_file
-    doc = _document(_store(args), args.vehicle, args.version)
+    doc = _document(_store(args), args.vehicle, args.version, args.sensor)
     from services.cli_levels import check_document_sensor
     check_document_sensor(doc, args.sensor)  # issue 17: never another magnetometer's coefficients
     if args.version is not None and doc.get("status") != "published":
@@ -455,6 +465,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out-and-back-trial")
     p.add_argument("--validation-trial")
     p.add_argument("--tolerance-nt", type=float, help="back-stepping tolerance on the return-leg step [nT] (20)")
+    p.add_argument("--sensor", metavar="ID", help="calibrate this magnetometer: the newest trials it logged (and "
+                   "unnamed ones where it logged none of a kind); default: the latest set whatever its sensor")
     p.add_argument("--level", choices=("spin", "swing"), default="swing",
                    help="spin: from the spin test alone (sphere fit against the IGRF intensity; for vehicles "
                         "without GPS); swing: the whole method (default)")
@@ -462,14 +474,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("coefficients", cmd_coefficients, "print a coefficient document (the published one by default)")
     p.add_argument("--vehicle", required=True)
     p.add_argument("--version", type=int)
-    p.add_argument("--sensor", metavar="ID", help="refuse a document made for another magnetometer")
+    p.add_argument("--sensor", metavar="ID", help="this magnetometer's published document (a vehicle with "
+                   "several); refuse a document made for another magnetometer")
 
     p = add("history", cmd_history, "a vehicle's calibration history")
     p.add_argument("--vehicle", required=True)
     p.add_argument("--since")
     p.add_argument("--until")
+    p.add_argument("--sensor", metavar="ID", help="only this magnetometer's versions (trials, runs and drift "
+                   "checks are shown whatever their sensor)")
 
-    add("fleet", cmd_fleet, "every vehicle's current version, age, quality and last drift check")
+    add("fleet", cmd_fleet, "every vehicle's (and magnetometer's) current version, age, quality and last drift check")
 
     p = add("apply", cmd_apply, "write a log with calibrated field and heading columns")
     p.add_argument("--vehicle", required=True)

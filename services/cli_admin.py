@@ -72,15 +72,21 @@ def _status_line(doc: dict, action: str, previous: int | None, reason: str) -> s
     return f"{doc['vehicle_id']} version {doc['version']} is now published{was} — {action}, audited: {reason}"
 
 
-def _published_version(store, vehicle_id: str) -> int | None:
-    doc = store.versions.latest_published(vehicle_id)
+def _published_version(store, vehicle_id: str, sensor_id: str | None = None) -> int | None:
+    """The published version of the vehicle's sensor (of its one published sensor when None)."""
+    doc = store.versions.latest_published(vehicle_id, sensor_id)
     return None if doc is None else int(doc["version"])
+
+
+def _sensor_of_version(store, vehicle_id: str, version: int) -> str:
+    from storage.sensors import document_sensor_id
+    return document_sensor_id(store.versions.get(vehicle_id, version))
 
 
 def cmd_publish(args, out) -> int:
     store = _store(args)
     vehicle_id = known_vehicle(store, args.vehicle)
-    previous = _published_version(store, vehicle_id)
+    previous = _published_version(store, vehicle_id, _sensor_of_version(store, vehicle_id, args.version))
     doc = store.versions.publish(vehicle_id, args.version, actor=cli_actor(), reason=args.reason)
     out.result(doc, _status_line(doc, "publish_reviewed", previous, args.reason.strip()))
     return EXIT_OK
@@ -90,18 +96,21 @@ def cmd_reject(args, out) -> int:
     store = _store(args)
     vehicle_id = known_vehicle(store, args.vehicle)
     doc = store.versions.reject(vehicle_id, args.version, actor=cli_actor(), reason=args.reason)
-    published = _published_version(store, vehicle_id)
+    published = _published_version(store, vehicle_id, _sensor_of_version(store, vehicle_id, args.version))
     kept = f"v{published} stays published" if published is not None else "nothing is published"
     out.result(doc, f"{vehicle_id} version {doc['version']} is now rejected ({kept}) — reject, audited: "
                     f"{args.reason.strip()}")
     return EXIT_OK
 
 
-def rollback_target(store, vehicle_id: str) -> int:
-    """The version a plain roll-back returns to: the newest superseded version older than the
-    published one (the one published before it). LookupError when there is none."""
-    current = _published_version(store, vehicle_id)
-    superseded = [v["version"] for v in store.versions.list(vehicle_id)
+def rollback_target(store, vehicle_id: str, sensor_id: str | None = None) -> int:
+    """The version a plain roll-back returns to: the newest superseded version of the sensor
+    (the vehicle's one published sensor when None) older than its published one (the one
+    published before it). LookupError when there is none."""
+    current = _published_version(store, vehicle_id, sensor_id)
+    if sensor_id is None and current is not None:
+        sensor_id = _sensor_of_version(store, vehicle_id, current)
+    superseded = [v["version"] for v in store.versions.list(vehicle_id, sensor_id=sensor_id)
                   if v["status"] == "superseded" and (current is None or v["version"] < current)]
     if not superseded:
         raise LookupError(f"vehicle {vehicle_id} has no earlier published version to roll back to"
@@ -112,8 +121,9 @@ def rollback_target(store, vehicle_id: str) -> int:
 def cmd_rollback(args, out) -> int:
     store = _store(args)
     vehicle_id = known_vehicle(store, args.vehicle)
-    previous = _published_version(store, vehicle_id)
-    target = args.to_version if args.to_version is not None else rollback_target(store, vehicle_id)
+    sensor = args.sensor if args.to_version is None else _sensor_of_version(store, vehicle_id, args.to_version)
+    previous = _published_version(store, vehicle_id, sensor)
+    target = args.to_version if args.to_version is not None else rollback_target(store, vehicle_id, sensor)
     doc = store.versions.rollback(vehicle_id, target, actor=cli_actor(), reason=args.reason)
     out.result(doc, _status_line(doc, "rollback", previous, args.reason.strip()))
     return EXIT_OK
@@ -268,6 +278,8 @@ def register(add) -> None:
     p.add_argument("--reason", required=True, help="why (kept in the audit log)")
     p.add_argument("--to-version", type=int, help="roll back to this superseded version instead "
                    "(default: the newest one older than the published version)")
+    p.add_argument("--sensor", metavar="ID", help="the magnetometer whose published version is rolled back (a "
+                   "vehicle with several; --to-version names it already)")
 
     p = add("trials", cmd_trials, "list the stored trials, newest first")
     p.add_argument("--vehicle", help="only this vehicle's trials")

@@ -25,6 +25,7 @@ def full_method_preconditions(store, args) -> dict[str, str]:
     """The full method's preconditions (the trials they checked, by kind); a vehicle with a spin
     test but no out-and-back run is refused with the way to calibrate it anyway."""
     from storage.errors import NotFoundError
+    pick_sensor_trials(store, args)
     try:
         return cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial,
                                                     args.out_and_back_trial, args.validation_trial)
@@ -39,6 +40,23 @@ def full_method_preconditions(store, args) -> dict[str, str]:
         raise
 
 
+def pick_sensor_trials(store, args, kinds=("calibration", "out_and_back", "validation")) -> None:
+    """``calibrate --sensor ID``: the trials not named on the command line become that
+    magnetometer's newest (:func:`storage.sensors.latest_trials_of_sensor`)."""
+    if getattr(args, "sensor", None) is None:
+        return
+    from storage.sensors import latest_trials_of_sensor
+    cli_common.known_vehicle(store, args.vehicle)
+    found = latest_trials_of_sensor(store, args.vehicle, args.sensor, kinds)
+    for kind, attribute in (("calibration", "calibration_trial"), ("out_and_back", "out_and_back_trial"),
+                            ("validation", "validation_trial")):
+        if kind in kinds and getattr(args, attribute) is None and kind in found:
+            setattr(args, attribute, found[kind])
+    if "calibration" not in found:
+        raise PreconditionError(f"vehicle {args.vehicle} has no spin test (calibration trial) logged by magnetometer "
+                                f"{args.sensor} (nor an unnamed one): ingest one with --sensor {args.sensor}")
+
+
 def calibrate_spin(args, out, store, prepare_prefect, flows_imported) -> int:
     """``magcal calibrate --level spin``: exit 0 when published, 1 otherwise (candidate, rejected)."""
     from services.cli_text import calibration_summary_text
@@ -47,6 +65,7 @@ def calibrate_spin(args, out, store, prepare_prefect, flows_imported) -> int:
         raise PreconditionError("--level spin uses the spin test alone: leave out --out-and-back-trial and "
                                 "--validation-trial")
     cli_common.known_vehicle(store, args.vehicle)
+    pick_sensor_trials(store, args, kinds=("calibration",))
     from pipelines.spin_level import latest_spin_test
     try:
         latest_spin_test(store, args.vehicle, args.calibration_trial)
@@ -108,5 +127,5 @@ def register(add) -> None:
     p.add_argument("--reason", help="why (kept with the setting; required with --set)")
 
 
-__all__ = ["CALIBRATE_LEVELS", "full_method_preconditions", "calibrate_spin", "check_document_sensor", "cmd_min_level",
+__all__ = ["pick_sensor_trials", "CALIBRATE_LEVELS", "full_method_preconditions", "calibrate_spin", "check_document_sensor", "cmd_min_level",
            "register"]

@@ -14,7 +14,7 @@ from services.cli_common import age_text
 #: Most failed gates listed one per line in the summary (the rest are counted).
 MAX_GATE_LINES = 10
 
-FLEET_COLUMNS = {"vehicle_id": "vehicle", "current_version": "published", "age": "age", "latest_version": "latest",
+FLEET_COLUMNS = {"vehicle_id": "vehicle", "sensor_id": "sensor", "current_version": "published", "age": "age", "latest_version": "latest",
                  "n_versions": "versions", "n_trials": "trials", "heading_rms_deg": "heading RMS [deg]",
                  "last_drift": "last drift check", "candidates": "candidates"}
 
@@ -104,12 +104,12 @@ def _joined(value) -> str:
 
 
 def history_rows(events: list[dict]) -> list[dict]:
-    """The ``history`` table: ``status`` only ever a run's, version's or drift check's status
+    """The ``history`` table (``sensor``: the magnetometer of a version's events): ``status`` only ever a run's, version's or drift check's status
     (never a trial kind), ``detail`` the rest in words (a trial's kind and file, an action's
     'from version N' and reason, reasons joined with '; ', never ``[]``)."""
     rows = []
     for e in events:
-        row = dict(e)
+        row = dict(e, sensor=e.get("sensor_id"))
         event = e.get("event")
         if event == "trial_ingested":
             row["status"] = None
@@ -133,7 +133,8 @@ def fleet_rows(summary: list[dict]) -> list[dict]:
         if v.get("last_drift_at"):
             drift = ("FLAGGED " if v.get("last_drift_flagged") else "ok ") + str(v["last_drift_at"])[:16].replace("T", " ")
         rms = v.get("validation_heading_rms_deg")
-        row = {"vehicle_id": v.get("vehicle_id"), "current_version": v.get("current_version"),
+        row = {"vehicle_id": v.get("vehicle_id"), "sensor_id": v.get("sensor_id") or "default",
+               "current_version": v.get("current_version"),
                "age": age_text(v.get("age_days")), "latest_version": v.get("latest_version"),
                "n_versions": v.get("n_versions"), "n_trials": v.get("n_trials"),
                "heading_rms_deg": "" if rms is None else f"{rms:.2f}", "last_drift": drift,

@@ -23,19 +23,22 @@ from storage.errors import ConflictError, StoreError
 COMPARISON_OUTCOMES = ("published", "candidate")
 
 
-def insert_comparison(con, vehicle_id: str, version: int, comparison: dict, at) -> None:
+def insert_comparison(con, vehicle_id: str, version: int, comparison: dict, at, sensor_id: str = "default") -> None:
     """Record the comparison that decided a new version's status (inside its transaction)."""
     outcome = comparison.get("outcome")
     if outcome not in COMPARISON_OUTCOMES:
         raise StoreError(f"a comparison's outcome must be one of {', '.join(COMPARISON_OUTCOMES)}, got {outcome!r}")
-    con.execute("INSERT INTO version_comparisons VALUES (?, ?, ?, ?, ?, ?, ?)",
+    con.execute("INSERT INTO version_comparisons (vehicle_id, version, champion_version, outcome, tolerance_deg, data, "
+                "compared_at, sensor_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
                 [vehicle_id, int(version), int(comparison["champion_version"]), outcome,
-                 float(comparison["tolerance_deg"]), json.dumps(comparison, sort_keys=True, default=str), at])
+                 float(comparison["tolerance_deg"]), json.dumps(comparison, sort_keys=True, default=str), at,
+                 sensor_id])
 
 
 def comparison_rows(con, vehicle_id: str | None = None) -> list[dict]:
     """The comparisons recorded, oldest first (one vehicle's, or every vehicle's)."""
-    cursor = con.execute("SELECT vehicle_id, version, champion_version, outcome, tolerance_deg, data, compared_at "
+    cursor = con.execute("SELECT vehicle_id, version, sensor_id, champion_version, outcome, tolerance_deg, data, "
+                         "compared_at "
                          "FROM version_comparisons WHERE ? IS NULL OR vehicle_id = ? ORDER BY compared_at, version",
                          [vehicle_id, vehicle_id])
     names = [d[0] for d in cursor.description]
@@ -50,14 +53,14 @@ def comparison_rows(con, vehicle_id: str | None = None) -> list[dict]:
 
 def candidate_rows(con, vehicle_id: str | None = None) -> list[dict]:
     """The candidate versions awaiting an engineer, per vehicle oldest first, with the comparison
-    that made each a candidate: ``{vehicle_id, version, created_at, comparison}``."""
+    that made each a candidate: ``{vehicle_id, version, sensor_id, created_at, comparison}``."""
     cursor = con.execute(
-        "SELECT v.vehicle_id, v.version, v.created_at, c.data FROM coefficient_versions v "
+        "SELECT v.vehicle_id, v.version, v.sensor_id, v.created_at, c.data FROM coefficient_versions v "
         "LEFT JOIN version_comparisons c USING (vehicle_id, version) "
         "WHERE v.status = 'candidate' AND (? IS NULL OR v.vehicle_id = ?) ORDER BY v.vehicle_id, v.version",
         [vehicle_id, vehicle_id])
-    return [{"vehicle_id": v, "version": n, "created_at": at.isoformat() + "Z",
-             "comparison": None if data is None else json.loads(data)} for v, n, at, data in cursor.fetchall()]
+    return [{"vehicle_id": v, "version": n, "sensor_id": sensor, "created_at": at.isoformat() + "Z",
+             "comparison": None if data is None else json.loads(data)} for v, n, sensor, at, data in cursor.fetchall()]
 
 
 def check_candidate(row: dict, vehicle_id: str, version: int) -> None:

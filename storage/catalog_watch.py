@@ -43,14 +43,11 @@ def catalog_poll_s() -> float:
 def refresh_served_files(store) -> int:
     """Rewrite the published documents and the token snapshot of ``store``'s home that differ
     from its catalog (under the writers' lock, so never behind a writer's own files); return
-    the number of vehicles with a published version."""
+    the number of (vehicle, sensor) with a published version."""
     with store._catalog.exclusive() as con:
-        vehicles = [r[0] for r in con.execute(
-            "SELECT vehicle_id FROM coefficient_versions WHERE status = 'published' ORDER BY vehicle_id").fetchall()]
-        for vehicle_id in vehicles:
-            store.versions.materialise_published(con, vehicle_id, only_if_stale=True)
+        published = store.versions.materialise_every_published(con)
         store._write_token_snapshot(con, only_if_stale=True)
-    return len(vehicles)
+    return published
 
 
 class CatalogChangeWatcher:

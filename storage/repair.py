@@ -33,9 +33,12 @@ from storage.ingest import DATA_FILE, read_trial_file_facts
 from storage.paths import TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, resolve_home
 from storage.atomic import PENDING_PREFIX, left_by_dead_writer, temp_name
 from storage.rows import fetch_dicts
+from storage.sensors import DEFAULT_SENSOR, document_sensor_id
 from storage.repositories.versions import audit_entry, version_record
 from storage.store import DEFAULT_UNITS, Store
 
+_VERSION_COLUMNS = ("vehicle_id, version, status, document, run_id, input_key, reasons, created_at, status_changed_at, "
+                    "sensor_id")
 #: Tables copied from a readable old catalog, in an order that respects nothing but readability.
 SALVAGED_TABLES = ("vehicles", "trials", "calibration_runs", "run_steps", "backstep_passes", "gate_results",
                    "coefficient_versions", "audit_log", "drift_checks", "tokens")
@@ -119,11 +122,25 @@ def _snapshot(con) -> dict:
     return {
         "trials": fetch_dicts(con.execute("SELECT * FROM trials ORDER BY trial_id")),
         "versions": versions,
-        "served": {r["vehicle_id"]: served(r) for r in versions if r["status"] == "published"},
+        "served": {(r["vehicle_id"], r["sensor_id"]): served(r) for r in versions if r["status"] == "published"},
         "audit": fetch_dicts(con.execute("SELECT * FROM audit_log ORDER BY vehicle_id, id")),
         "tokens": {r[0]: {"token_id": r[1], "role": r[2], "vehicle_id": r[3]} for r in con.execute(
             "SELECT secret_sha256, token_id, role, vehicle_id FROM tokens WHERE revoked_at IS NULL").fetchall()},
     }
+
+
+def _published_files(home: Path) -> dict[tuple[str, str], Path]:
+    """``{(vehicle, sensor): path}`` of every published document file: ``published/<id>.json``
+    (the unnamed sensor) and ``published/<id>/<sensor>.json``."""
+    found = {(p.stem, DEFAULT_SENSOR): p for p in (home / "published").glob("*.json")}
+    for p in (home / "published").glob("*/*.json"):
+        if not p.name.startswith(".") and p.stem != DEFAULT_SENSOR:
+            found[(p.parent.name, p.stem)] = p
+    return found
+
+
+def _published_rel(vehicle_id: str, sensor_id: str) -> str:
+    return f"published/{vehicle_id}.json" if sensor_id == DEFAULT_SENSOR else f"published/{vehicle_id}/{sensor_id}.json"
 
 
 def _read_json(path: Path):
@@ -162,15 +179,15 @@ def check_store(home=None) -> CheckReport:
                            "`magcal store repair`")
             finally:
                 con.close()
-            published = {p.stem: _read_json(p) for p in (home / "published").glob("*.json")}
+            published = {key: _read_json(p) for key, p in _published_files(home).items()}
             records = {p.relative_to(home).as_posix(): _read_json(p) for p in (home / "versions").glob("*/*.json")}
             tokens = _read_json(home / "auth" / "tokens.json")
     _check_trial_files(home, folders, snap, report)
     if snap is None:
         return report
-    for vehicle_id, doc in sorted(snap["served"].items()):
-        rel = f"published/{vehicle_id}.json"
-        found = published.pop(vehicle_id, None)
+    for (vehicle_id, sensor_id), doc in sorted(snap["served"].items()):
+        rel = _published_rel(vehicle_id, sensor_id)
+        found = published.pop((vehicle_id, sensor_id), None)
         if found is None:
             report.add("published_missing", rel, f"version {doc['version']} is published but its document file "
                        "is missing (opening the store rewrites it)")
@@ -178,9 +195,10 @@ def check_store(home=None) -> CheckReport:
             got = found.get("version") if isinstance(found, dict) else "unreadable"
             report.add("published_mismatch", rel, f"holds version {got}, not version {doc['version']} as the "
                        "catalog has it published")
-    for vehicle_id in sorted(published):
-        report.add("published_without_version", f"published/{vehicle_id}.json",
-                   "the catalog has no published version of this vehicle")
+    for vehicle_id, sensor_id in sorted(published):
+        report.add("published_without_version", _published_rel(vehicle_id, sensor_id),
+                   "the catalog has no published version of this vehicle" + ("" if sensor_id == DEFAULT_SENSOR
+                                                                            else f" and sensor {sensor_id}"))
     for row in snap["versions"]:
         rel = f"versions/{row['vehicle_id']}/v{int(row['version']):06d}.json"
         found = records.pop(rel, None)
@@ -412,6 +430,12 @@ def _salvage(con, salvaged: dict, report: RepairReport) -> None:
         finally:
             con.unregister("old_rows")
         report.restored[f"{table} rows from the old catalog"] = data.num_rows
+    if "coefficient_versions" in salvaged and "sensor_id" not in salvaged["coefficient_versions"].schema.names:
+        # An old catalog from before migration 012: each version's sensor is its document's.
+        con.execute("UPDATE coefficient_versions SET sensor_id = coalesce(nullif(json_extract_string(document, "
+                    "'$.sensor_id'), ''), 'default')")
+        con.execute("UPDATE audit_log SET sensor_id = v.sensor_id FROM coefficient_versions v "
+                    "WHERE v.vehicle_id = audit_log.vehicle_id AND v.version = audit_log.version")
 
 
 def _restore_trials(con, home: Path, report: RepairReport) -> None:
@@ -508,10 +532,10 @@ def _restore_versions(con, home: Path, report: RepairReport) -> None:
             written = record.get("status_when_written")
             status = ("superseded" if written in ("published", "superseded")
                       else "candidate" if written == "candidate" else "rejected")
-            con.execute("INSERT INTO coefficient_versions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            con.execute(f"INSERT INTO coefficient_versions ({_VERSION_COLUMNS}) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                         [vehicle_id, key[1], status, json.dumps(record["document"], sort_keys=True),
                          record.get("run_id"), record.get("input_key"), json.dumps(record.get("reasons") or []),
-                         created, created])
+                         created, created, document_sensor_id(record["document"])])
             have.add(key)
             touched.add(vehicle_id)
             n_versions += 1
@@ -519,23 +543,27 @@ def _restore_versions(con, home: Path, report: RepairReport) -> None:
         if vehicle_id not in audited and isinstance(audit, dict):
             for e in audit.get("entries") or []:
                 con.execute("INSERT INTO audit_log (acted_at, actor, action, vehicle_id, version, previous_version, "
-                            "reason) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                            "reason, sensor_id) VALUES (?, ?, ?, ?, ?, ?, ?, coalesce((SELECT sensor_id FROM "
+                            "coefficient_versions WHERE vehicle_id = ? AND version = ?), ?))",
                             [_record_time(e, "acted_at"), e["actor"], e["action"], vehicle_id, e["version"],
-                             e.get("previous_version"), e.get("reason")])
+                             e.get("previous_version"), e.get("reason"), vehicle_id, e["version"],
+                             e.get("sensor_id") or DEFAULT_SENSOR])
                 n_audit += 1
             touched.add(vehicle_id)
     # A published document whose version has no record (a store made before records existed).
-    for path in sorted((home / "published").glob("*.json")):
+    for (vehicle_id, sensor_id), path in sorted(_published_files(home).items()):
         doc = _read_json(path)
-        vehicle_id = path.stem
-        if not isinstance(doc, dict) or doc.get("vehicle_id") != vehicle_id or not isinstance(doc.get("version"), int):
-            report.could_not.append(f"published/{path.name}: not a readable published document; skipped")
+        rel = path.relative_to(home).as_posix()
+        if not isinstance(doc, dict) or doc.get("vehicle_id") != vehicle_id or not isinstance(doc.get("version"), int) \
+                or document_sensor_id(doc) != sensor_id:
+            report.could_not.append(f"{rel}: not a readable published document; skipped")
             continue
         if (vehicle_id, doc["version"]) not in have:
             created = _parse_time(doc.get("created_at")) or _mtime(path)
-            con.execute("INSERT INTO coefficient_versions VALUES (?, ?, 'published', ?, ?, NULL, '[]', ?, ?)",
+            con.execute(f"INSERT INTO coefficient_versions ({_VERSION_COLUMNS}) "
+                        "VALUES (?, ?, 'published', ?, ?, NULL, '[]', ?, ?, ?)",
                         [vehicle_id, doc["version"], json.dumps(doc, sort_keys=True), doc.get("run_id"), created,
-                         created])
+                         created, sensor_id])
             have.add((vehicle_id, doc["version"]))
             touched.add(vehicle_id)
             n_versions += 1
@@ -548,21 +576,30 @@ def _restore_versions(con, home: Path, report: RepairReport) -> None:
 
 
 def _settle_statuses(con, home: Path, vehicle_id: str, report: RepairReport) -> None:
-    """Exactly one published version per vehicle that had one: the published document's version
-    (what vehicles were served), else the last audited one; every other once-published version
-    superseded; status_changed_at from the audit."""
-    audit = con.execute("SELECT version, previous_version, acted_at FROM audit_log WHERE vehicle_id = ? ORDER BY id",
-                        [vehicle_id]).fetchall()
-    doc = _read_json(home / "published" / f"{vehicle_id}.json")
+    """Per sensor of the vehicle, exactly one published version for a sensor that had one: its
+    published document's version (what vehicles were served), else the last audited one; every
+    other once-published version superseded; status_changed_at from the audit."""
+    sensors = [r[0] for r in con.execute("SELECT DISTINCT sensor_id FROM coefficient_versions WHERE vehicle_id = ? "
+                                         "ORDER BY sensor_id", [vehicle_id]).fetchall()]
+    for sensor_id in sensors:
+        _settle_sensor_statuses(con, home, vehicle_id, sensor_id, report)
+
+
+def _settle_sensor_statuses(con, home: Path, vehicle_id: str, sensor_id: str, report: RepairReport) -> None:
+    audit = con.execute("SELECT version, previous_version, acted_at FROM audit_log WHERE vehicle_id = ? "
+                        "AND sensor_id = ? ORDER BY id", [vehicle_id, sensor_id]).fetchall()
+    doc = _read_json(home / _published_rel(vehicle_id, sensor_id))
     current = doc.get("version") if isinstance(doc, dict) else None
+    who = vehicle_id if sensor_id == DEFAULT_SENSOR else f"{vehicle_id} sensor {sensor_id}"
     if current is None and audit:
         current = audit[-1][0]
     elif audit and audit[-1][0] != current:
-        report.could_not.append(f"{vehicle_id}: the audit ends on version {audit[-1][0]} but the published document "
+        report.could_not.append(f"{who}: the audit ends on version {audit[-1][0]} but the published document "
                                 f"is version {current}; the published document is kept as the published version")
     ever = {a[0] for a in audit} | {a[1] for a in audit if a[1] is not None}
     for version, status, created in con.execute("SELECT version, status, created_at FROM coefficient_versions "
-                                                "WHERE vehicle_id = ?", [vehicle_id]).fetchall():
+                                                "WHERE vehicle_id = ? AND sensor_id = ?",
+                                                [vehicle_id, sensor_id]).fetchall():
         if version == current:
             new = "published"
         elif status in ("published", "superseded") or version in ever:

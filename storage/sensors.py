@@ -6,14 +6,16 @@ its metadata (``sensor_id``): given at ingest (``--sensor ID``), or for an ArduP
 chosen compass's ``COMPASS_DEV_ID`` / ``_DEV_ID2`` / ``_DEV_ID3`` (``instance-N`` when the log
 has no id for it). A trial without one belongs to the vehicle's default sensor.
 
-May import: storage.errors, the standard library.
+May import: storage.errors, storage.paths, the standard library.
 """
 
 from __future__ import annotations
 
+import os
 import re
+from pathlib import Path
 
-from storage.errors import StoreError
+from storage.errors import ConflictError, StoreError
 
 #: The sensor of a trial ingested without a sensor id (a vehicle with one magnetometer).
 DEFAULT_SENSOR = "default"
@@ -86,10 +88,77 @@ def sensor_of_trials(store, trials: dict) -> str:
     return sensor_of_records({kind: store.get_trial(trial_id) for kind, trial_id in trials.items()})
 
 
+def latest_trials_of_sensor(store, vehicle_id: str, sensor_id: str, kinds=("calibration", "out_and_back",
+                                                                          "validation")) -> dict[str, str]:
+    """``{kind: trial_id}``: per kind, the newest trial the magnetometer ``sensor_id`` logged,
+    else the newest unnamed one (a CSV of the vehicle's one sensor); kinds with neither are left
+    out (``magcal calibrate --sensor ID``)."""
+    check_sensor_id(sensor_id)
+    chosen = {}
+    for kind in kinds:
+        records, _ = store.list_trials(vehicle_id, kind=kind, limit=10_000)  # newest first
+        mine = [r for r in records if trial_sensor_id(r) == sensor_id]
+        unnamed = [r for r in records if trial_sensor_id(r) == DEFAULT_SENSOR]
+        if mine or unnamed:
+            chosen[kind] = (mine or unnamed)[0].trial_id
+    return chosen
+
+
 def same_sensor(a: str, b: str) -> bool:
     """Two sensor ids name the same magnetometer, or one of them is the unnamed default."""
     return a == b or DEFAULT_SENSOR in (a, b)
 
 
-__all__ = ["DEFAULT_SENSOR", "InvalidSensorIdError", "MixedSensorsError", "check_sensor_id", "ardupilot_sensor_id",
+class SensorRequiredError(ConflictError):
+    """A vehicle with published versions for several magnetometers was asked for "its" document
+    without saying which sensor (code ``sensor_required``)."""
+
+    code = "sensor_required"
+
+    def __init__(self, vehicle_id: str, sensors):
+        self.vehicle_id, self.sensors = vehicle_id, sorted(sensors)
+        super().__init__(f"vehicle {vehicle_id} has published coefficients for several magnetometers "
+                         f"({', '.join(self.sensors)}): name one with the sensor parameter "
+                         f"(?sensor=ID, --sensor ID)")
+
+
+def published_file(published_dir: Path, vehicle_id: str, sensor_id: str) -> Path:
+    """Where a vehicle's (checked id) published document for a sensor is: ``<id>.json`` for the
+    unnamed sensor (the layout of stores made before sensors, kept), ``<id>/<sensor>.json`` for a
+    named one."""
+    if sensor_id == DEFAULT_SENSOR:
+        return published_dir / f"{vehicle_id}.json"
+    return published_dir / vehicle_id / f"{sensor_id}.json"
+
+
+def published_files(published_dir: Path, vehicle_id: str) -> dict[str, Path]:
+    """``{sensor_id: path}`` of a vehicle's published document files (see
+    :meth:`storage.repositories.versions.VersionRepository.published_path`): ``<id>.json`` for
+    the unnamed sensor, ``<id>/<sensor>.json`` for each named one (temporaries skipped)."""
+    found = {}
+    legacy = published_dir / f"{vehicle_id}.json"
+    if legacy.exists():
+        found[DEFAULT_SENSOR] = legacy
+    try:
+        with os.scandir(published_dir / vehicle_id) as entries:
+            for entry in entries:
+                stem, dot, ext = entry.name.rpartition(".")
+                if dot and ext == "json" and SENSOR_ID_PATTERN.fullmatch(stem) and stem != DEFAULT_SENSOR:
+                    found[stem] = Path(entry.path)
+    except (FileNotFoundError, NotADirectoryError):
+        pass
+    return found
+
+
+def vehicle_sensor(trial_sensor: str, published_sensors) -> str:
+    """The sensor a calibration is for: the trials' one sensor (:func:`sensor_of_records`); an
+    unnamed trial set (``default``) of a vehicle whose published versions are all for one named
+    magnetometer is that magnetometer's (the vehicle's one sensor, named by its other logs)."""
+    named = {s for s in published_sensors if s != DEFAULT_SENSOR}
+    if trial_sensor == DEFAULT_SENSOR and DEFAULT_SENSOR not in set(published_sensors) and len(named) == 1:
+        return next(iter(named))
+    return trial_sensor
+
+
+__all__ = ["latest_trials_of_sensor", "SensorRequiredError", "published_file", "published_files", "vehicle_sensor", "DEFAULT_SENSOR", "InvalidSensorIdError", "MixedSensorsError", "check_sensor_id", "ardupilot_sensor_id",
            "trial_sensor_id", "document_sensor_id", "sensor_of_records", "sensor_of_trials", "same_sensor"]

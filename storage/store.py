@@ -5,8 +5,9 @@ One directory (its *home*) holds everything::
     <home>/catalog.duckdb            the catalog (see storage.catalog for the locking rules)
     <home>/catalog.lock              the flock file every catalog access takes
     <home>/trials/vehicle=<id>/trial=<trial id>/part-0.parquet   trial data, written once
-    <home>/published/<id>.json       the published coefficient document (docs/coefficient-document.md) of each vehicle
+    <home>/published/<id>[/<sensor>].json  the published coefficient document of each vehicle and sensor
     <home>/versions/<id>/v<N>.json   every coefficient version as created; audit.json its audit
+                                     (both owned by storage.repositories.versions: ``store.versions``)
     <home>/auth/tokens.json          hashes and roles of the active API tokens
     <home>/tmp/                      staging of ingests in progress, uploads (same file system)
 
@@ -61,6 +62,7 @@ from storage.rows import (epoch_us, fetch_dicts, from_epoch_us, gate_records, ha
                           iso_utc, json_ready, json_text, json_value, reason_records, stored_reasons, utc_bound,
                           utc_now)
 from storage.schema import TRIAL_SCHEMA
+from storage.sensors import check_sensor_id
 from storage.units import DEFAULT_UNITS, parse_units, stored_units
 
 TOKEN_PREFIX = "mc_"
@@ -196,7 +198,8 @@ class Store:
         # A folder still carrying an ingest's pending marker is not data yet (see _recover).
         trials = sum(1 for d in (self.home / "trials").glob("vehicle=*/trial=*")
                      if not any(d.glob(PENDING_PREFIX + "*")))
-        published = sum(1 for _ in (self.home / "published").glob("*.json"))
+        published = sum(1 for _ in (self.home / "published").glob("*.json")) + \
+            sum(1 for _ in (self.home / "published").glob("*/*.json"))
         versions = sum(1 for _ in (self.home / "versions").glob("*/v*.json"))
         try:
             tokens = len(json.loads(self.token_snapshot_path.read_bytes()).get("tokens") or {})
@@ -265,8 +268,8 @@ class Store:
                     marker.unlink(missing_ok=True)
             elif all(left_by_dead_writer(m) for m in markers):  # renamed in, killed before COMMIT
                 remove_tree(trial_dir)
-        for folder in ("published", "auth"):
-            for stray in (self.home / folder).glob(".tmp-*"):
+        for folder in ("published", "published/*", "auth"):
+            for stray in self.home.glob(f"{folder}/.tmp-*"):
                 stray.unlink(missing_ok=True)
         # Published documents, version records and audit files behind the catalog (a crash after
         # the commit, or a store made before they were written), and the token snapshot.
@@ -725,19 +728,26 @@ class Store:
 
     # ---- queries ---------------------------------------------------------------------------
 
-    def history(self, vehicle_id: str, since=None, until=None) -> list[dict]:
+    def history(self, vehicle_id: str, since=None, until=None, sensor_id: str | None = None) -> list[dict]:
         """A vehicle's calibration history in [since, until] as time-ordered events: trials
         ingested, runs, versions created, publish / roll-back / reject actions, drift checks,
-        champion/challenger comparisons (their detail: the comparison's summary)."""
+        champion/challenger comparisons (their detail: the comparison's summary). A version's
+        events carry its ``sensor_id``; ``sensor_id`` given: only that sensor's version events
+        (and the events that belong to no sensor: trials, runs, drift checks)."""
         check_vehicle_id(vehicle_id)
+        if sensor_id is not None:
+            check_sensor_id(sensor_id)
         params = {"vehicle_id": vehicle_id, "since": utc_bound(since, "since"), "until": utc_bound(until, "until")}
         with self._catalog.shared() as con:
             rows = fetch_dicts(con.execute(load_sql("history"), params))
-        return [dict(r, at=iso_utc(r["at"]), detail=history_detail(r)) for r in rows]
+        return [dict(r, at=iso_utc(r["at"]), detail=history_detail(r)) for r in rows
+                if sensor_id is None or r["sensor_id"] in (None, sensor_id)]
 
     def fleet_summary(self) -> list[dict]:
-        """Per vehicle: current published version, its age, quality figures, the last drift check
-        (when, flagged, reasons, the version checked and its metrics)."""
+        """Per vehicle and sensor (issue 17): the sensor's current published version, its age,
+        quality figures, its candidates; the vehicle's last drift check (when, flagged, reasons,
+        the version checked and its metrics). A vehicle without versions has one row, sensor
+        ``default``."""
         with self._catalog.shared() as con:
             rows = fetch_dicts(con.execute(load_sql("fleet_summary")))
             pending = candidates.candidate_rows(con)
@@ -749,6 +759,7 @@ class Store:
             created = r["current_created_at"]
             out.append({
                 "vehicle_id": r["vehicle_id"],
+                "sensor_id": r["sensor_id"],
                 "current_version": r["current_version"],
                 "current_created_at": iso_utc(created),
                 "current_since": iso_utc(r["current_since"]),
@@ -765,7 +776,8 @@ class Store:
                 else stored_reasons(r["last_drift_reasons"]),
                 "last_drift_version": r["last_drift_version"],
                 "last_drift_metrics": json_value(r["last_drift_metrics"]),
-                "candidates": [c for c in pending if c["vehicle_id"] == r["vehicle_id"]],
+                "candidates": [c for c in pending if c["vehicle_id"] == r["vehicle_id"]
+                               and c["sensor_id"] == r["sensor_id"]],
             })
         return out
 

@@ -391,6 +391,8 @@ class VehicleClient:
         self.timeout_s = float(timeout_s)
         self.max_bytes = min(int(max_bytes), MAX_DOCUMENT_BYTES)
         self.url = f"{self.base_url}/v1/vehicles/{urllib.parse.quote(vehicle_id)}/coefficients/latest"
+        if sensor_id is not None:  # a vehicle with several magnetometers asks for this one's document
+            self.url += "?" + urllib.parse.urlencode({"sensor": sensor_id})
         handlers = [_NoRedirect()]
         if ca_file is not None:
             handlers.append(urllib.request.HTTPSHandler(context=ssl.create_default_context(cafile=ca_file)))

@@ -9,7 +9,7 @@ from fastapi.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from services.api._common import AUTH, actor_of, etag_matches, page, problems
-from services.cache import served_document
+from services.cache import SensorRequired, served_document
 from services.deps import Engineer, Limit, Offset, Since, Store, Until, VehicleId, VehicleReader
 from services.errors import Problem
 from services.schemas import (CoefficientDocument, Page, PublishRequest, ReasonFilter, RollbackRequest,
@@ -26,8 +26,9 @@ IF_NONE_MATCH = {"name": "If-None-Match", "in": "header", "required": False,
                  "schema": {"type": "string", "maxLength": 4096}}
 _DOC_HEADERS = {"ETag": {"description": "Strong tag of the exact bytes", "schema": {"type": "string"}}}
 SENSOR = {"name": "sensor", "in": "query", "required": False,
-          "description": "The magnetometer asking (issue 17): 404 when the published version was made for another "
-                         "one; a vehicle with one sensor leaves it out",
+          "description": "The magnetometer asking (issue 17): that sensor's published document, 404 when it has "
+                         "none; without it, a vehicle with one published sensor gets that one's and a vehicle with "
+                         "several gets 409 naming them",
           "schema": {"type": "string", "pattern": "^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"}}
 
 
@@ -41,20 +42,27 @@ def _answer(served, if_none_match: str | None) -> Response:
 
 
 @hot_router.get("/vehicles/{vehicle_id}/coefficients/latest", response_model=CoefficientDocument,
-            responses={**_304, **problems(*AUTH, 404, 422)}, summary="The published coefficients (vehicles poll this)",
+            responses={**_304, **problems(*AUTH, 404, 409, 422)}, summary="The published coefficients (vehicles poll this)",
             openapi_extra={"parameters": [IF_NONE_MATCH, SENSOR]})
 async def latest_coefficients(request: Request, vehicle_id: VehicleId, _reader: VehicleReader) -> Response:
     """The vehicle's published coefficient document (docs/coefficient-document.md), signed, with a strong ETag; ``If-None-Match``
     with that tag (or ``*``) answers 304 with no body. Served from memory: no catalog access."""
-    served = request.app.state.documents.get(vehicle_id)
+    sensor = request.query_params.get("sensor")  # read directly, as If-None-Match: the hot path
+    if sensor is not None:
+        from services.api._sensors import check_sensor_parameter
+        check_sensor_parameter(sensor)
+    try:
+        served = request.app.state.documents.get(vehicle_id, sensor)
+    except SensorRequired as e:
+        from services.api._sensors import refuse_several_sensors
+        refuse_several_sensors(vehicle_id, e.sensors)
+    if served is None and sensor is not None:
+        from services.api._sensors import refuse_other_sensor
+        refuse_other_sensor(vehicle_id, sensor, request.app.state.documents)
     if served is None:
         raise Problem(404, f"vehicle {vehicle_id} has never had a published coefficient version "
                            "(or has none published now)", type_="/problems/no-published-version",
                       title="No published coefficients")
-    sensor = request.query_params.get("sensor")  # read directly, as If-None-Match: the hot path
-    if sensor is not None and sensor != served.sensor_id:
-        from services.api._sensors import refuse_other_sensor
-        refuse_other_sensor(vehicle_id, sensor, served.sensor_id)
     # If-None-Match is read from the headers directly (documented via openapi_extra): one
     # parameter fewer for FastAPI to solve on every poll.
     return _answer(served, request.headers.get("if-none-match"))
@@ -63,9 +71,9 @@ async def latest_coefficients(request: Request, vehicle_id: VehicleId, _reader: 
 @hot_router.head("/vehicles/{vehicle_id}/coefficients/latest", response_class=Response,
                  responses={200: {"description": "As GET, without the body: ETag and X-Coefficient-Version",
                                   "headers": _DOC_HEADERS},
-                            **_304, **problems(*AUTH, 404, 422)},
+                            **_304, **problems(*AUTH, 404, 409, 422)},
                  summary="Check the published coefficients' ETag (no body)",
-                 openapi_extra={"parameters": [IF_NONE_MATCH]})
+                 openapi_extra={"parameters": [IF_NONE_MATCH, SENSOR]})
 async def latest_coefficients_head(request: Request, vehicle_id: VehicleId, _reader: VehicleReader) -> Response:
     """What GET answers, headers only: a vehicle checks its ETag cheaply (200 or 304)."""
     response = await latest_coefficients(request, vehicle_id, _reader)
@@ -105,10 +113,12 @@ async def coefficient_version(request: Request, vehicle_id: VehicleId,
 def list_versions(vehicle_id: VehicleId, _e: Engineer, store: Store, since: Since = None, until: Until = None,
                   limit: Limit = 50, offset: Offset = 0,
                   reason: Annotated[ReasonFilter | None, Query(description="Only versions rejected with a "
-                                                                           "reason of this code")] = None):
+                                                                           "reason of this code")] = None,
+                  sensor: Annotated[str | None, Query(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$",
+                                                      description="Only this magnetometer's versions")] = None):
     """Every version, oldest first, created in [since, until]."""
     return page(store.versions.list(vehicle_id, since=since, until=until,
-                                    reason=None if reason is None else str(reason)), limit, offset)
+                                    reason=None if reason is None else str(reason), sensor_id=sensor), limit, offset)
 
 
 def _signed(request: Request, document: dict) -> Response:
@@ -130,6 +140,7 @@ def publish_version(request: Request, vehicle_id: VehicleId, version: Annotated[
              responses=problems(400, *AUTH, 404, 409, 422), summary="Roll back to an earlier published version")
 def rollback(request: Request, vehicle_id: VehicleId, body: RollbackRequest, engineer: Engineer,
              store: Store) -> Response:
-    """Make a superseded (once-published) version the published one again. Audited."""
+    """Make a superseded (once-published) version the published one of its magnetometer again
+    (the version number says which sensor). Audited."""
     document = store.versions.rollback(vehicle_id, body.to_version, actor=actor_of(store, engineer), reason=body.reason)
     return _signed(request, document)

@@ -4,8 +4,15 @@ levels, publish / roll-back / reject, the published document files and the versi
 
 Files it owns::
 
-    <home>/published/<id>.json       the published coefficient document (docs/coefficient-document.md) of each vehicle
-    <home>/versions/<id>/v<N>.json   every coefficient version as created; audit.json its audit
+    <home>/published/<id>.json           the published document (docs/coefficient-document.md) of a vehicle's
+                                         unnamed sensor (``default``): the layout of stores made before sensors
+    <home>/published/<id>/<sensor>.json  the published document of each named magnetometer (issue 17)
+    <home>/versions/<id>/v<N>.json       every coefficient version as created; audit.json its audit
+
+A version belongs to (vehicle, sensor): its sensor is its document's ``sensor_id`` (``default``
+when it names none); numbers are one gap-free series per vehicle, and at most one version per
+(vehicle, sensor) is published. Publishing, rolling back, rejecting and the champion of a
+challenger all act within the version's sensor.
 
 A coefficient version is one transaction (number, insert, superseding); the published document
 file is written after the commit, atomically (temporary file, fsync, rename), with the version's
@@ -21,6 +28,7 @@ import json
 import math
 from pathlib import Path
 
+from calibration.reasons import Reason, ReasonCode
 from storage import _faults, candidates
 from storage.atomic import atomic_write_bytes
 from storage.catalog import transaction
@@ -28,7 +36,15 @@ from storage.errors import ConflictError, InvalidDocumentError, NotFoundError, S
 from storage.paths import check_vehicle_id
 from storage.rows import (epoch_us, fetch_dicts, iso_utc, json_ready, json_text, json_value, reason_records,
                           stored_reasons, utc_bound, utc_now)
+from storage.sensors import (DEFAULT_SENSOR, SensorRequiredError, check_sensor_id, document_sensor_id,
+                             published_file, published_files)
 from storage.vehicles import ensure_vehicle
+
+#: ``champion_version`` of :meth:`VersionRepository.add` when no comparison decided the status.
+NOT_COMPARED = "not compared"
+#: The reason code of a version stored as a candidate because the version in service changed
+#: between the champion/challenger comparison and the store (docs/coefficient-document.md).
+CHAMPION_CHANGED = ReasonCode.CHAMPION_CHANGED.value
 
 
 def check_document(document: dict, *, strict: bool) -> None:
@@ -67,7 +83,7 @@ def audit_entry(row: dict) -> dict:
     """One audit row as the audit file holds it (times as ISO text and exact µs since the epoch)."""
     return {"acted_at": iso_utc(row["acted_at"]), "acted_at_us": epoch_us(row["acted_at"]), "actor": row["actor"],
             "action": row["action"], "version": row["version"], "previous_version": row["previous_version"],
-            "reason": row["reason"]}
+            "reason": row["reason"], "sensor_id": row.get("sensor_id") or DEFAULT_SENSOR}
 
 
 def audit_record(vehicle_id: str, rows: list[dict]) -> dict:
@@ -82,7 +98,6 @@ class VersionRepository:
         self.home = home
         self._catalog = catalog
 
-
     @staticmethod
     def _served(row) -> dict:
         """The stored (immutable) document with the version's current status."""
@@ -91,70 +106,84 @@ class VersionRepository:
         return document
 
     def add(self, vehicle_id: str, document: dict, *, status: str, run_id: str | None = None,
-                    input_key: str | None = None, reasons: list | None = None,
-                    actor: str = "pipeline", comparison: dict | None = None) -> dict:
+            input_key: str | None = None, reasons: list | None = None, actor: str = "pipeline",
+            comparison: dict | None = None, champion_version: int | None | str = NOT_COMPARED) -> dict:
         """Store a new coefficient version (numbered max + 1 for the vehicle) and return it.
 
-        ``vehicle_id``, ``version``, ``status`` and ``created_at`` are filled into the document.
-        A published version supersedes the previously published one (audited as ``publish``
-        by ``actor``). If a version with the same ``input_key`` exists, it is returned and
-        nothing is added (re-runs on identical inputs are idempotent). A ``candidate`` (issue 17:
-        passed its gates, validated worse than the published one) is stored and not served; the
+        ``vehicle_id``, ``version``, ``status`` and ``created_at`` are filled into the document;
+        its ``sensor_id`` (``default`` when absent) names the magnetometer it is for. A published
+        version supersedes the published one of the same sensor (audited as ``publish`` by
+        ``actor``). If a version with the same ``input_key`` exists, it is returned and nothing is
+        added (re-runs on identical inputs are idempotent). A ``candidate`` (issue 17: passed its
+        gates, validated worse than the published one) is stored and not served; the
         champion/challenger ``comparison`` that decided the status is recorded with it.
+
+        ``champion_version``: the published version of the sensor the comparison was made
+        against (None: there was none). If, inside this transaction, the sensor's published
+        version is another one (someone published or rolled back meanwhile), a ``published``
+        version is stored as ``candidate`` with the reason ``champion_changed``: never published
+        on a stale comparison.
         """
         check_vehicle_id(vehicle_id)
         if status not in ("published", "rejected", "candidate"):
             raise StoreError(f"a new version's status must be 'published', 'candidate' or 'rejected', got {status!r}")
         check_document(document, strict=status != "rejected")
+        sensor_id = check_sensor_id(document_sensor_id(document))
         plain = json_ready(document)
+        reasons = reason_records(reasons)
         with self._catalog.exclusive() as con:
             with transaction(con):
                 if input_key is not None:
                     rows = fetch_dicts(con.execute("SELECT document, status FROM coefficient_versions "
-                                             "WHERE vehicle_id = ? AND input_key = ?", [vehicle_id, input_key]))
+                                                   "WHERE vehicle_id = ? AND input_key = ?", [vehicle_id, input_key]))
                     if rows:
                         return self._served(rows[0])
                 ensure_vehicle(con, vehicle_id)
                 version = con.execute("SELECT coalesce(max(version), 0) + 1 FROM coefficient_versions "
                                       "WHERE vehicle_id = ?", [vehicle_id]).fetchone()[0]
                 now = utc_now()
+                previous = self._current_version(con, vehicle_id, sensor_id)
+                if status == "published" and champion_version != NOT_COMPARED and previous != champion_version:
+                    status, comparison, reason = _champion_changed(sensor_id, champion_version, previous, comparison)
+                    reasons = reasons + [reason]
                 stored = dict(plain, vehicle_id=vehicle_id, version=int(version), status=status, created_at=iso_utc(now))
-                previous = None
                 if status == "published":
-                    previous = self._current_version(con, vehicle_id)
                     con.execute("UPDATE coefficient_versions SET status = 'superseded', status_changed_at = ? "
-                                "WHERE vehicle_id = ? AND status = 'published'", [now, vehicle_id])
-                con.execute("INSERT INTO coefficient_versions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                                "WHERE vehicle_id = ? AND sensor_id = ? AND status = 'published'",
+                                [now, vehicle_id, sensor_id])
+                con.execute("INSERT INTO coefficient_versions (vehicle_id, version, status, document, run_id, input_key, "
+                            "reasons, created_at, status_changed_at, sensor_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                             [vehicle_id, version, status, json.dumps(stored, sort_keys=True), run_id, input_key,
-                             json_text(reason_records(reasons)), now, now])
+                             json_text(reasons), now, now, sensor_id])
                 if comparison is not None:
-                    candidates.insert_comparison(con, vehicle_id, int(version), comparison, now)
+                    candidates.insert_comparison(con, vehicle_id, int(version), comparison, now, sensor_id)
                 if status == "published":
                     self._audit(con, now, actor, "publish", vehicle_id, version, previous,
-                                f"new version from run {run_id}" if run_id else "new version")
+                                f"new version from run {run_id}" if run_id else "new version", sensor_id)
                 _faults.hook("publish_before_commit", self.home)
             _faults.hook("publish_after_commit", self.home)
             self.write_version_record(con, vehicle_id, int(version))
             if status == "published":
                 self.write_audit_record(con, vehicle_id)
             # Also repairs a file a crashed process left behind the catalog.
-            self.materialise_published(con, vehicle_id, only_if_stale=status != "published")
+            self.materialise_published(con, vehicle_id, sensor_id, only_if_stale=status != "published")
         return stored
 
     @staticmethod
-    def _current_version(con, vehicle_id: str) -> int | None:
-        row = con.execute("SELECT version FROM coefficient_versions WHERE vehicle_id = ? AND status = 'published'",
-                          [vehicle_id]).fetchone()
+    def _current_version(con, vehicle_id: str, sensor_id: str) -> int | None:
+        row = con.execute("SELECT version FROM coefficient_versions WHERE vehicle_id = ? AND sensor_id = ? "
+                          "AND status = 'published'", [vehicle_id, sensor_id]).fetchone()
         return None if row is None else row[0]
 
     @staticmethod
-    def _audit(con, at, actor, action, vehicle_id, version, previous, reason) -> None:
-        con.execute("INSERT INTO audit_log (acted_at, actor, action, vehicle_id, version, previous_version, reason) "
-                    "VALUES (?, ?, ?, ?, ?, ?, ?)", [at, actor, action, vehicle_id, version, previous, reason])
+    def _audit(con, at, actor, action, vehicle_id, version, previous, reason, sensor_id) -> None:
+        con.execute("INSERT INTO audit_log (acted_at, actor, action, vehicle_id, version, previous_version, reason, "
+                    "sensor_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                    [at, actor, action, vehicle_id, version, previous, reason, sensor_id])
 
     def _version_row(self, con, vehicle_id: str, version: int) -> dict:
         rows = fetch_dicts(con.execute("SELECT * FROM coefficient_versions WHERE vehicle_id = ? AND version = ?",
-                                 [vehicle_id, int(version)]))
+                                       [vehicle_id, int(version)]))
         if not rows:
             raise NotFoundError(f"vehicle {vehicle_id} has no coefficient version {version}")
         return rows[0]
@@ -169,28 +198,33 @@ class VersionRepository:
         with self._catalog.exclusive() as con:
             with transaction(con):
                 row = self._version_row(con, vehicle_id, version)
+                sensor_id = row["sensor_id"]
                 if row["status"] == "published":
-                    raise ConflictError(f"version {version} of vehicle {vehicle_id} is already the published one")
+                    raise ConflictError(f"version {version} of vehicle {vehicle_id} is already the published one"
+                                        + _for_sensor(sensor_id))
                 if row["status"] not in allowed:
                     hint = ("use rollback to return to a version that was published before" if row["status"] ==
                             "superseded" else "use publish for a reviewed rejected version")
                     raise ConflictError(f"version {version} of vehicle {vehicle_id} is {row['status']}; {hint}")
                 check_document(json.loads(row["document"]), strict=True)
-                previous = self._current_version(con, vehicle_id)
+                previous = self._current_version(con, vehicle_id, sensor_id)
                 now = utc_now()
                 con.execute("UPDATE coefficient_versions SET status = 'superseded', status_changed_at = ? "
-                            "WHERE vehicle_id = ? AND status = 'published'", [now, vehicle_id])
+                            "WHERE vehicle_id = ? AND sensor_id = ? AND status = 'published'",
+                            [now, vehicle_id, sensor_id])
                 con.execute("UPDATE coefficient_versions SET status = 'published', status_changed_at = ? "
                             "WHERE vehicle_id = ? AND version = ?", [now, vehicle_id, int(version)])
-                self._audit(con, now, actor.strip(), action, vehicle_id, int(version), previous, reason.strip())
+                self._audit(con, now, actor.strip(), action, vehicle_id, int(version), previous, reason.strip(),
+                            sensor_id)
                 _faults.hook("publish_before_commit", self.home)
             _faults.hook("publish_after_commit", self.home)
             self.write_audit_record(con, vehicle_id)
-            self.materialise_published(con, vehicle_id)
+            self.materialise_published(con, vehicle_id, sensor_id)
             return self._served(self._version_row(con, vehicle_id, version))
 
     def publish(self, vehicle_id: str, version: int, actor: str, reason: str) -> dict:
-        """Publish a reviewed, rejected version; the published one becomes superseded. Audited."""
+        """Publish a reviewed candidate or rejected version; the published one of its sensor
+        becomes superseded. Audited."""
         return self._make_current(vehicle_id, version, actor, reason, action="publish_reviewed",
                                   allowed=("rejected", "candidate"))
 
@@ -204,12 +238,13 @@ class VersionRepository:
             raise StoreError(f"reject needs a reason (why), got {reason!r}")
         with self._catalog.exclusive() as con:
             with transaction(con):
-                candidates.check_candidate(self._version_row(con, vehicle_id, version), vehicle_id, version)
+                row = self._version_row(con, vehicle_id, version)
+                candidates.check_candidate(row, vehicle_id, version)
                 now = utc_now()
                 con.execute("UPDATE coefficient_versions SET status = 'rejected', status_changed_at = ? "
                             "WHERE vehicle_id = ? AND version = ?", [now, vehicle_id, int(version)])
                 self._audit(con, now, actor.strip(), "reject", vehicle_id, int(version),
-                            self._current_version(con, vehicle_id), reason.strip())
+                            self._current_version(con, vehicle_id, row["sensor_id"]), reason.strip(), row["sensor_id"])
             self.write_audit_record(con, vehicle_id)
             return self._served(self._version_row(con, vehicle_id, version))
 
@@ -246,21 +281,49 @@ class VersionRepository:
             return candidates.comparison_rows(con, None if vehicle_id is None else check_vehicle_id(vehicle_id))
 
     def rollback(self, vehicle_id: str, to_version: int, actor: str, reason: str) -> dict:
-        """Make an earlier, once-published (now superseded) version the published one again.
+        """Make an earlier, once-published (now superseded) version the published one of its
+        sensor again.
 
-        The version that was published becomes ``superseded``; documents do not change, only
-        their status. Audited as ``rollback`` with the version rolled back from.
+        The version that was published for that sensor becomes ``superseded``; documents do not
+        change, only their status. Audited as ``rollback`` with the version rolled back from.
         """
         return self._make_current(vehicle_id, to_version, actor, reason, action="rollback",
                                   allowed=("superseded",))
 
-    def latest_published(self, vehicle_id: str) -> dict | None:
-        """The published document of a vehicle from the catalog, or None."""
+    def published_sensors(self, vehicle_id: str) -> list[str]:
+        """The sensors of the vehicle that have a published version, from the catalog, sorted."""
         check_vehicle_id(vehicle_id)
         with self._catalog.shared() as con:
-            rows = fetch_dicts(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
-                                     "AND status = 'published'", [vehicle_id]))
+            return [r[0] for r in con.execute("SELECT sensor_id FROM coefficient_versions WHERE vehicle_id = ? AND "
+                                              "status = 'published' ORDER BY sensor_id", [vehicle_id]).fetchall()]
+
+    def latest_published(self, vehicle_id: str, sensor_id: str | None = None) -> dict | None:
+        """The published document of a vehicle's sensor from the catalog, or None. Without
+        ``sensor_id``: the vehicle's one published document; :class:`SensorRequiredError` when
+        several sensors have one."""
+        check_vehicle_id(vehicle_id)
+        if sensor_id is not None:
+            check_sensor_id(sensor_id)
+        with self._catalog.shared() as con:
+            rows = fetch_dicts(con.execute("SELECT document, status, sensor_id FROM coefficient_versions WHERE "
+                                           "vehicle_id = ? AND status = 'published' AND (? IS NULL OR sensor_id = ?) "
+                                           "ORDER BY sensor_id", [vehicle_id, sensor_id, sensor_id]))
+        if len(rows) > 1:
+            raise SensorRequiredError(vehicle_id, [r["sensor_id"] for r in rows])
         return self._served(rows[0]) if rows else None
+
+    def published_for_log(self, vehicle_id: str, sensor_id: str) -> dict | None:
+        """The published document a log of magnetometer ``sensor_id`` is checked against (drift
+        checks): that sensor's; else the vehicle's one published document (a named log of
+        another sensor: the check flags the swap), or the first of several for a named sensor
+        none of them is for; None when the vehicle has none, or when an unnamed log cannot tell
+        which of several sensors it comes from."""
+        sensors = self.published_sensors(vehicle_id)
+        if sensor_id in sensors:
+            return self.latest_published(vehicle_id, sensor_id)
+        if len(sensors) == 1 or (sensors and sensor_id != DEFAULT_SENSOR):
+            return self.latest_published(vehicle_id, sensors[0])
+        return None
 
     def get(self, vehicle_id: str, version: int) -> dict:
         check_vehicle_id(vehicle_id)
@@ -272,57 +335,105 @@ class VersionRepository:
         check_vehicle_id(vehicle_id)
         with self._catalog.shared() as con:
             rows = fetch_dicts(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
-                                     "AND input_key = ? ORDER BY version LIMIT 1", [vehicle_id, input_key]))
+                                           "AND input_key = ? ORDER BY version LIMIT 1", [vehicle_id, input_key]))
         return self._served(rows[0]) if rows else None
 
-    def list(self, vehicle_id: str, since=None, until=None, reason: str | None = None) -> list[dict]:
+    def list(self, vehicle_id: str, since=None, until=None, reason: str | None = None,
+             sensor_id: str | None = None) -> list[dict]:
         """A vehicle's versions, oldest first, created in [since, until]; ``reason``: only those
-        rejected with a reason of that code."""
+        rejected with a reason of that code; ``sensor_id``: only that sensor's."""
         check_vehicle_id(vehicle_id)
+        if sensor_id is not None:
+            check_sensor_id(sensor_id)
         with self._catalog.shared() as con:
             rows = fetch_dicts(con.execute(
                 "SELECT * FROM coefficient_versions WHERE vehicle_id = ? AND (? IS NULL OR created_at >= ?) "
-                "AND (? IS NULL OR created_at <= ?) ORDER BY version",
-                [vehicle_id, *[utc_bound(since, "since")] * 2, *[utc_bound(until, "until")] * 2]))
-        return [{"vehicle_id": r["vehicle_id"], "version": r["version"], "status": r["status"],
-                 "created_at": iso_utc(r["created_at"]), "status_changed_at": iso_utc(r["status_changed_at"]),
-                 "run_id": r["run_id"], "input_key": r["input_key"], "reasons": stored_reasons(r["reasons"]),
+                "AND (? IS NULL OR created_at <= ?) AND (? IS NULL OR sensor_id = ?) ORDER BY version",
+                [vehicle_id, *[utc_bound(since, "since")] * 2, *[utc_bound(until, "until")] * 2, sensor_id, sensor_id]))
+        return [{"vehicle_id": r["vehicle_id"], "version": r["version"], "sensor_id": r["sensor_id"],
+                 "status": r["status"], "created_at": iso_utc(r["created_at"]),
+                 "status_changed_at": iso_utc(r["status_changed_at"]), "run_id": r["run_id"],
+                 "input_key": r["input_key"], "reasons": stored_reasons(r["reasons"]),
                  "document": self._served(r)} for r in rows
                 if reason is None or any(x["code"] == reason for x in stored_reasons(r["reasons"]))]
 
     def audit_log(self, vehicle_id: str | None = None) -> list[dict]:
-        """Publish and roll-back actions, oldest first."""
+        """Publish, roll-back and reject actions, oldest first (each with its version's sensor)."""
         if vehicle_id is not None:
             check_vehicle_id(vehicle_id)
         with self._catalog.shared() as con:
             rows = fetch_dicts(con.execute("SELECT * FROM audit_log WHERE ? IS NULL OR vehicle_id = ? ORDER BY id",
-                                     [vehicle_id, vehicle_id]))
+                                           [vehicle_id, vehicle_id]))
         return [dict(r, acted_at=iso_utc(r["acted_at"])) for r in rows]
 
-    # ---- the published document (the vehicles' hot path) -----------------------------------
+    # ---- the published documents (the vehicles' hot path) ----------------------------------
 
-    def published_path(self, vehicle_id: str) -> Path:
-        return self.home / "published" / f"{check_vehicle_id(vehicle_id)}.json"
+    def published_path(self, vehicle_id: str, sensor_id: str = DEFAULT_SENSOR) -> Path:
+        """``published/<id>.json`` for the unnamed sensor (the layout before sensors), else
+        ``published/<id>/<sensor>.json``."""
+        return published_file(self.home / "published", check_vehicle_id(vehicle_id), check_sensor_id(sensor_id))
 
-    def read_published(self, vehicle_id: str) -> dict | None:
-        """The vehicle's published coefficient document (docs/coefficient-document.md) from its file (no catalog access), or None."""
+    def read_published(self, vehicle_id: str, sensor_id: str | None = None) -> dict | None:
+        """A published coefficient document (docs/coefficient-document.md) from its file (no
+        catalog access), or None. Without ``sensor_id``: the vehicle's one published document
+        (:func:`storage.sensors.published_files` says which); :class:`SensorRequiredError` when
+        several sensors have one."""
+        if sensor_id is None:
+            found = published_files(self.home / "published", check_vehicle_id(vehicle_id))
+            if len(found) > 1:
+                raise SensorRequiredError(vehicle_id, sorted(found))
+            if not found:
+                return None
+            sensor_id = next(iter(found))
         try:
-            return json.loads(self.published_path(vehicle_id).read_bytes())
+            return json.loads(self.published_path(vehicle_id, sensor_id).read_bytes())
         except FileNotFoundError:
             return None
 
-    def materialise_published(self, con, vehicle_id: str, only_if_stale: bool = False) -> None:
-        """Write (or remove) ``published/<id>.json`` from the catalog; call under the exclusive lock."""
-        path = self.published_path(vehicle_id)
+    def materialise_published(self, con, vehicle_id: str, sensor_id: str = DEFAULT_SENSOR,
+                              only_if_stale: bool = False) -> None:
+        """Write (or remove) a sensor's published document file from the catalog; call under the
+        exclusive lock."""
+        path = self.published_path(vehicle_id, sensor_id)
         rows = fetch_dicts(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
-                                 "AND status = 'published'", [vehicle_id]))
+                                       "AND sensor_id = ? AND status = 'published'", [vehicle_id, sensor_id]))
         if not rows:
             path.unlink(missing_ok=True)
             return
         data = json.dumps(self._served(rows[0]), sort_keys=True, indent=1).encode()
         if only_if_stale and path.exists() and path.read_bytes() == data:
             return
+        path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(path, data)
+
+    def materialise_every_published(self, con) -> int:
+        """Rewrite every published document file that differs from the catalog (recovery, the
+        replicas of a PostgreSQL catalog); return the number of (vehicle, sensor) published."""
+        published = con.execute("SELECT vehicle_id, sensor_id FROM coefficient_versions WHERE status = 'published' "
+                                "ORDER BY vehicle_id, sensor_id").fetchall()
+        for vehicle_id, sensor_id in published:
+            self.materialise_published(con, vehicle_id, sensor_id, only_if_stale=True)
+        return len(published)
+
+    def _retire_old_layout_files(self, con) -> None:
+        """A store made before sensors kept a named magnetometer's published document at
+        ``published/<id>.json``; it is at ``published/<id>/<sensor>.json`` now (written just
+        before), so the old file is removed when the vehicle's unnamed sensor has no published
+        version (else it would be served as the unnamed sensor's)."""
+        named = con.execute("SELECT vehicle_id, sensor_id, version FROM coefficient_versions WHERE status = 'published' "
+                            "AND sensor_id <> 'default'").fetchall()
+        unnamed = {r[0] for r in con.execute("SELECT vehicle_id FROM coefficient_versions WHERE status = 'published' "
+                                             "AND sensor_id = 'default'").fetchall()}
+        for vehicle_id, sensor_id, version in named:
+            old = self.published_path(vehicle_id)
+            if vehicle_id in unnamed or not old.exists():
+                continue
+            try:
+                held = json.loads(old.read_bytes())
+            except ValueError:
+                continue
+            if isinstance(held, dict) and document_sensor_id(held) == sensor_id:
+                old.unlink(missing_ok=True)
 
     # ---- version records: what a lost catalog's versions and audit are rebuilt from ---------
 
@@ -353,10 +464,8 @@ class VersionRepository:
         """Rewrite the published documents, version records and audit files a crash (or an older
         magcal) left behind the catalog; call under the exclusive lock. A published file the
         catalog does not know is kept (`magcal store check` reports it)."""
-        published = {row[0] for row in con.execute(
-            "SELECT vehicle_id FROM coefficient_versions WHERE status = 'published'").fetchall()}
-        for vehicle_id in published:
-            self.materialise_published(con, vehicle_id, only_if_stale=True)
+        self.materialise_every_published(con)
+        self._retire_old_layout_files(con)
         for vehicle_id, version in con.execute("SELECT vehicle_id, version FROM coefficient_versions").fetchall():
             if not self.record_path(vehicle_id, version).exists():
                 self.write_version_record(con, vehicle_id, version)
@@ -364,5 +473,23 @@ class VersionRepository:
             self.write_audit_record(con, vehicle_id, only_if_stale=True)
 
 
+def _for_sensor(sensor_id: str) -> str:
+    return "" if sensor_id == DEFAULT_SENSOR else f" of magnetometer {sensor_id}"
+
+
+def _champion_changed(sensor_id: str, compared_with, in_service, comparison: dict | None
+                      ) -> tuple[str, dict | None, dict]:
+    """('candidate', the comparison marked stale, the reason) for a version whose comparison was
+    made against another version than the one in service now (see :meth:`VersionRepository.add`)."""
+    was = "no version" if compared_with is None else f"version {compared_with}"
+    now = "none is" if in_service is None else f"version {in_service} is"
+    message = (f"champion_changed: compared with {was} in service{_for_sensor(sensor_id)}, but {now} in service now "
+               "(published or rolled back meanwhile): kept as a candidate for an engineer to publish or reject")
+    if comparison is not None:
+        comparison = dict(comparison, outcome="candidate", summary=message,
+                          champion_changed={"compared_with": compared_with, "in_service": in_service})
+    return "candidate", comparison, Reason(ReasonCode.CHAMPION_CHANGED, message, None, None).to_dict()
+
+
 __all__ = ["VersionRepository", "check_document", "version_record", "audit_entry", "audit_record",
-           "VERSION_RECORD_FORMAT", "AUDIT_RECORD_FORMAT"]
+           "VERSION_RECORD_FORMAT", "AUDIT_RECORD_FORMAT", "NOT_COMPARED", "CHAMPION_CHANGED"]

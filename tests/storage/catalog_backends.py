@@ -17,7 +17,7 @@ import secrets
 DUCKDB_ONLY_MODULES = {
     "test_paths.py", "test_units.py", "test_mavlink.py",
     "test_store_check_repair.py", "test_store_crash_repair.py", "test_store_missing_catalog.py",
-    "test_migrations.py",
+    "test_migrations.py", "test_sensor_migration.py",
 }
 #: Single tests, in modules otherwise run on both, that are about the DuckDB file — or open two
 #: stores in one test (one catalog URL is one store's catalog, so they would share it) — and why.
