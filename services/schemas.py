@@ -130,6 +130,8 @@ class SigningKeyPublic(BaseModel):
 class VersionPublic(_Out):
     vehicle_id: str
     version: int
+    sensor_id: str = Field("default", description="The magnetometer the version is for ('default': the vehicle's "
+                                                "unnamed sensor)")
     status: VersionStatus
     created_at: str | None
     status_changed_at: str | None = None
@@ -165,6 +167,8 @@ class MinLevelPublic(_Out):
 class CandidatePublic(_Out):
     vehicle_id: str
     version: int
+    sensor_id: str = Field("default", description="The magnetometer the version is for ('default': the vehicle's "
+                                                "unnamed sensor)")
     created_at: str | None = None
     comparison: dict[str, Any] | None = None
 
@@ -172,6 +176,8 @@ class CandidatePublic(_Out):
 class ComparisonPublic(_Out):
     vehicle_id: str
     version: int
+    sensor_id: str = Field("default", description="The magnetometer the version is for ('default': the vehicle's "
+                                                "unnamed sensor)")
     champion_version: int
     outcome: Literal["published", "candidate"]
     tolerance_deg: float
@@ -192,6 +198,8 @@ class AuditEntryPublic(_Out):
     action: str
     vehicle_id: str
     version: int
+    sensor_id: str = Field("default", description="The magnetometer the version is for ('default': the vehicle's "
+                                                "unnamed sensor)")
     previous_version: int | None = None
     reason: str | None = None
 
@@ -274,6 +282,8 @@ class CalibrationAccepted(BaseModel):
 
 class FleetEntryPublic(_Out):
     vehicle_id: str
+    sensor_id: str = Field("default", description="The magnetometer the version is for ('default': the vehicle's "
+                                                "unnamed sensor)")
     current_version: int | None = None
     current_created_at: str | None = None
     current_since: str | None = None

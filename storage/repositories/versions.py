@@ -204,7 +204,7 @@ class VersionRepository:
                                         + _for_sensor(sensor_id))
                 if row["status"] not in allowed:
                     hint = ("use rollback to return to a version that was published before" if row["status"] ==
-                            "superseded" else "use publish for a reviewed rejected version")
+                            "superseded" else "use publish_version for a reviewed rejected version")
                     raise ConflictError(f"version {version} of vehicle {vehicle_id} is {row['status']}; {hint}")
                 check_document(json.loads(row["document"]), strict=True)
                 previous = self._current_version(con, vehicle_id, sensor_id)
