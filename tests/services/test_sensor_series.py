@@ -48,7 +48,8 @@ def test_the_api_serves_each_sensor_and_refuses_to_guess(fresh):
         assert c.get(LATEST + "?sensor=rm3100-b", headers=auth).json()["version"] == 4  # the cache follows the file
         assert c.get(LATEST + "?sensor=default", headers=auth).json()["version"] == 2   # the other sensor stays
         listed = c.get("/v1/vehicles/AUV-01/versions?sensor=rm3100-b", headers=eng).json()
-        assert [(v["version"], v["status"]) for v in listed["items"]] == [(4, "published"), (5, "superseded")]
+        assert [(v["version"], v["status"]) for v in listed["data"]] == [(4, "published"), (5, "superseded")]
+        assert {v["sensor_id"] for v in listed["data"]} == {"rm3100-b"} and listed["count"] == 2
 
 
 def test_the_cli_names_the_sensor_in_coefficients_rollback_history_and_fleet(fresh):
