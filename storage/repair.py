@@ -554,6 +554,8 @@ def _restore_versions(con, home: Path, report: RepairReport) -> None:
     for (vehicle_id, sensor_id), path in sorted(_published_files(home).items()):
         doc = _read_json(path)
         rel = path.relative_to(home).as_posix()
+        if sensor_id == DEFAULT_SENSOR and isinstance(doc, dict):  # the layout before sensors: any sensor's
+            sensor_id = document_sensor_id(doc)
         if not isinstance(doc, dict) or doc.get("vehicle_id") != vehicle_id or not isinstance(doc.get("version"), int) \
                 or document_sensor_id(doc) != sensor_id:
             report.could_not.append(f"{rel}: not a readable published document; skipped")
@@ -589,6 +591,11 @@ def _settle_sensor_statuses(con, home: Path, vehicle_id: str, sensor_id: str, re
     audit = con.execute("SELECT version, previous_version, acted_at FROM audit_log WHERE vehicle_id = ? "
                         "AND sensor_id = ? ORDER BY id", [vehicle_id, sensor_id]).fetchall()
     doc = _read_json(home / _published_rel(vehicle_id, sensor_id))
+    if doc is None and sensor_id != DEFAULT_SENSOR:  # a store made before sensors kept it at <vehicle>.json
+        old = _read_json(home / _published_rel(vehicle_id, DEFAULT_SENSOR))
+        doc = old if isinstance(old, dict) and document_sensor_id(old) == sensor_id else None
+    if isinstance(doc, dict) and document_sensor_id(doc) != sensor_id:  # another sensor's, in the old layout
+        doc = None
     current = doc.get("version") if isinstance(doc, dict) else None
     who = vehicle_id if sensor_id == DEFAULT_SENSOR else f"{vehicle_id} sensor {sensor_id}"
     if current is None and audit:

@@ -75,3 +75,22 @@ def test_a_served_file_written_the_old_way_without_opening_the_store(tmp_path):
     assert served.version == 4 and served.sensor_id == "default"
     assert cache.get("AUV-07", "default").body == served.body
     assert cache.get("AUV-07", "rm3100-b") is None
+
+
+def test_repair_rebuilds_one_published_version_per_sensor(tmp_path):
+    from storage.repair import check_store, repair_store
+    from storage_helpers import document
+    home = tmp_path / "home"
+    store = Store.open(home)
+    store.versions.add("AUV-03", document(), status="published")                                   # v1 unnamed
+    store.versions.add("AUV-03", document(bias=(1, 1, 1), sensor_id="97539"), status="published")  # v2
+    store.versions.add("AUV-03", document(bias=(2, 2, 2), sensor_id="97539"), status="published")  # v3
+    store.versions.rollback("AUV-03", 2, actor="eng", reason="compass 97539 back to v2")
+    assert check_store(home).ok
+    (home / "catalog.duckdb").unlink()
+    repair_store(home)
+    repaired = Store.open(home)
+    assert [(v["version"], v["sensor_id"], v["status"]) for v in repaired.versions.list("AUV-03")] == [
+        (1, "default", "published"), (2, "97539", "published"), (3, "97539", "superseded")]
+    assert [a["sensor_id"] for a in repaired.versions.audit_log("AUV-03")] == ["default", "97539", "97539", "97539"]
+    assert check_store(home).ok
