@@ -26,8 +26,6 @@ import numpy as np
 import pyarrow as pa
 
 import pyarrow.csv as pcsv
-import pyarrow.csv as pcsv
-import pyarrow.parquet as pq
 import pyarrow.parquet as pq
 from calibration.coefficients import CoefficientSet
 from storage.units import parse_units, stored_units

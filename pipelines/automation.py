@@ -29,7 +29,6 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from config.settings import get_settings
 from pipelines.runs import RunInputs
 from storage.paths import resolve_home
 from storage.store import Store

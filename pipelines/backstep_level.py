@@ -66,7 +66,7 @@ def store_backstep_level_task(home: str, run_id: str, vehicle_id: str, trials: d
             document["quality"]["champion_comparison"] = comparison
             if status == "candidate":
                 reasons = [champion_challenger_reason(comparison).to_dict()]
-    stored = store.add_version(vehicle_id, document, status=status, run_id=run_id, input_key=key, reasons=reasons,
+    stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=key, reasons=reasons,
                                comparison=comparison)
     store.runs.finish(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
                      gates=[g.to_dict() for g in gates], version=stored["version"])

@@ -18,7 +18,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstra
 from calibration.document import check_coefficient_document
 from calibration.names import CALIBRATION_KINDS, TRIAL_KINDS
 from calibration.reasons import ReasonCode
-from services.record_schemas import GatePublic, ReasonPublic, run_record_model
+from services.record_schemas import ReasonPublic, run_record_model
 from storage import paths as _paths
 from storage.names import RUN_STATUSES, TOKEN_ROLES, VERSION_STATUSES
 
@@ -140,6 +140,8 @@ class SigningKeyPublic(BaseModel):
 class VersionPublic(_Out):
     vehicle_id: str
     version: int
+    sensor_id: str = Field("default", description="The magnetometer the version is for ('default': the vehicle's "
+                                                "unnamed sensor)")
     status: VersionStatus
     created_at: str | None
     status_changed_at: str | None = None
@@ -175,6 +177,8 @@ class MinLevelPublic(_Out):
 class CandidatePublic(_Out):
     vehicle_id: str
     version: int
+    sensor_id: str = Field("default", description="The magnetometer the version is for ('default': the vehicle's "
+                                                "unnamed sensor)")
     created_at: str | None = None
     comparison: dict[str, Any] | None = None
 
@@ -182,6 +186,8 @@ class CandidatePublic(_Out):
 class ComparisonPublic(_Out):
     vehicle_id: str
     version: int
+    sensor_id: str = Field("default", description="The magnetometer the version is for ('default': the vehicle's "
+                                                "unnamed sensor)")
     champion_version: int
     outcome: Literal["published", "candidate"]
     tolerance_deg: float
@@ -202,6 +208,8 @@ class AuditEntryPublic(_Out):
     action: str
     vehicle_id: str
     version: int
+    sensor_id: str = Field("default", description="The magnetometer the version is for ('default': the vehicle's "
+                                                "unnamed sensor)")
     previous_version: int | None = None
     reason: str | None = None
 
@@ -296,6 +304,8 @@ class CalibrationAccepted(BaseModel):
 
 class FleetEntryPublic(_Out):
     vehicle_id: str
+    sensor_id: str = Field("default", description="The magnetometer the version is for ('default': the vehicle's "
+                                                "unnamed sensor)")
     current_version: int | None = None
     current_created_at: str | None = None
     current_since: str | None = None

@@ -43,11 +43,11 @@ def test_min_level_backstep_makes_the_automatic_processing_calibrate_without_the
     run = ingest_trial(str(files["out_and_back"]), "AUV-B2", "out_and_back", home=home)
     store = Store.open(home)
     assert "gps_course_deg" not in store.trials.get(run["trial_id"]).columns_present
-    store.set_min_level("AUV-B2", "backstep", actor="eng", reason="no GNSS course on this vehicle's runs")
+    store.versions.set_min_level("AUV-B2", "backstep", actor="eng", reason="no GNSS course on this vehicle's runs")
     done = process_trial(run["trial_id"], home=home)
     assert done["action"] == "calibrated" and done["level"] == "backstep", done
     assert done["calibration"]["status"] == "published", done["calibration"]["reasons"]
-    doc = Store.open(home).read_published_document("AUV-B2")
+    doc = Store.open(home).versions.read_published("AUV-B2")
     q = doc["quality"]
     assert doc["level"] == "backstep" and doc["swing_rad"] == {k: 0.0 for k in "ABCDE"}
     assert q["heading_validated"] is False and q["validation_heading_rms_deg"] is None
@@ -76,7 +76,7 @@ def test_the_default_minimum_level_does_not_calibrate_at_level_backstep(tmp_path
     done = process_trial(run["trial_id"], home=home)
     assert done["action"] == "calibrated" and "level" not in done
     assert done["calibration"]["status"] == "rejected"
-    versions = Store.open(home).list_versions("AUV-B3")
+    versions = Store.open(home).versions.list("AUV-B3")
     assert [v.get("level") for v in versions] != ["backstep"]
 
 

@@ -33,7 +33,7 @@ def test_a_run_without_gps_course_is_refused_in_one_line_naming_level_backstep(s
     line = one_line_error(magcal("calibrate", "--vehicle", "AUV-B5", home=home))
     assert f"out_and_back trial {run_id} has no GPS course (gps_course_deg)" in line
     assert "magcal calibrate --vehicle AUV-B5 --level backstep" in line
-    assert Store.open(home).list_versions("AUV-B5") == []
+    assert Store.open(home).versions.list("AUV-B5") == []
 
 
 def test_no_validation_trial_when_one_is_required_is_refused_naming_level_backstep(spin_and_run, monkeypatch):
@@ -45,7 +45,7 @@ def test_no_validation_trial_when_one_is_required_is_refused_naming_level_backst
     # Without the setting the whole method calibrates such a vehicle as before: no refusal here
     # (checked without running it: --level nonsense is refused by argparse, backstep is a choice).
     assert "invalid choice" in magcal("calibrate", "--vehicle", "AUV-B6", "--level", "nonsense", home=home).stderr
-    assert Store.open(home).list_versions("AUV-B6") == []
+    assert Store.open(home).versions.list("AUV-B6") == []
 
 
 def test_min_level_accepts_backstep(spin_and_run):
@@ -53,7 +53,7 @@ def test_min_level_accepts_backstep(spin_and_run):
     out = magcal("min-level", "--vehicle", "AUV-B5", "--set", "backstep", "--reason", "dead reckoning only",
                  home=home, check=0).stdout
     assert "level backstep or above" in out
-    assert Store.open(home).min_level("AUV-B5")["min_level"] == "backstep"
+    assert Store.open(home).versions.min_level("AUV-B5")["min_level"] == "backstep"
 
 
 def test_level_backstep_calibrates_without_the_swing(spin_and_run):
@@ -64,6 +64,6 @@ def test_level_backstep_calibrates_without_the_swing(spin_and_run):
     doc = json.loads(proc.stdout)
     assert doc["level"] == "backstep" and doc["status"] == "published" and doc["trials"]["out_and_back"] == run_id
     assert doc["quality"]["heading_validated"] is False and doc["swing_rad"] == {k: 0.0 for k in "ABCDE"}
-    assert Store.open(home).read_published_document("AUV-B5")["level"] == "backstep"
+    assert Store.open(home).versions.read_published("AUV-B5")["level"] == "backstep"
     text = magcal("calibrate", "--vehicle", "AUV-B5", "--level", "backstep", home=home, check=0, timeout=400).stdout
     assert "level: backstep" in text and "heading not checked against GPS course" in text
