@@ -42,7 +42,8 @@ class CoefficientSet:
 
     def __post_init__(self):
         if self.model not in MODELS:
-            raise UnknownModelError(f"model {self.model!r} is not one of {', '.join(MODELS)}")
+            raise UnknownModelError(f"model {self.model!r} is not one of {', '.join(MODELS)}; refusing to apply it",
+                                    field="model")
         if self.model == FULL and self.soft_iron is None:
             raise CalibrationError("the full model needs a 3×3 soft_iron matrix")
 

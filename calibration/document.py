@@ -48,7 +48,7 @@ class CoefficientDocumentError(CalibrationError, ValueError):
 
     code = DocumentProblem.FIELD_INVALID
 
-    def __init__(self, message: str, *, field: str | None, code: str | None = None):
+    def __init__(self, message: str, *, field: str | None = None, code: str | None = None):
         super().__init__(message)
         self.field = field
         if code is not None:

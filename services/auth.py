@@ -1,6 +1,7 @@
 """Bearer-token authentication and the three roles.
 
-Roles: ``vehicle`` (reads its own vehicle's coefficients and nothing else), ``engineer``
+Roles: ``vehicle`` (reads its own vehicle's coefficients and nothing else — or, for a token
+limited to one magnetometer, that sensor's coefficients asked with ``?sensor=ID``), ``engineer``
 (every engineering endpoint), ``admin`` (everything an engineer may, plus creating, listing
 and revoking tokens).
 
@@ -28,11 +29,13 @@ ENGINEER_ROLES = frozenset({TokenRole.ENGINEER, TokenRole.ADMIN})
 
 @dataclass(frozen=True)
 class Principal:
-    """Who is calling: the token's id, role and (for a vehicle token) its vehicle."""
+    """Who is calling: the token's id, role and (for a vehicle token) its vehicle, and the one
+    magnetometer it is limited to (``sensor_id``; None: the whole vehicle)."""
 
     token_id: str
     role: str
     vehicle_id: str | None = None
+    sensor_id: str | None = None
 
     @property
     def is_engineer(self) -> bool:
@@ -52,7 +55,8 @@ def authenticate(secret: str | None, snapshot: TokenSnapshotCache) -> Principal:
     # The dict lookup is on a hash of the secret; compare the stored hash in constant time anyway.
     if entry is None or not hmac.compare_digest(entry["sha256"], digest):
         raise unauthorized("the bearer token is not valid (unknown or revoked)", invalid=True)
-    return Principal(token_id=entry["token_id"], role=entry["role"], vehicle_id=entry.get("vehicle_id"))
+    return Principal(token_id=entry["token_id"], role=entry["role"], vehicle_id=entry.get("vehicle_id"),
+                     sensor_id=entry.get("sensor_id"))
 
 
 def require_engineer(principal: Principal) -> Principal:
@@ -67,9 +71,18 @@ def require_admin(principal: Principal) -> Principal:
     return principal
 
 
-def require_vehicle_reader(principal: Principal, vehicle_id: str) -> Principal:
+def require_vehicle_reader(principal: Principal, vehicle_id: str, sensor: str | None = None) -> Principal:
+    """The principal if it may read ``vehicle_id``'s coefficients as asked (``sensor``: the
+    request's ``?sensor=``); a 403 :class:`Problem` with a one-line reason otherwise."""
     if not principal.can_read_vehicle(vehicle_id):
         raise forbidden("this token may read only its own vehicle's coefficients")
+    if principal.sensor_id is not None and not principal.is_engineer:
+        if sensor is None:
+            raise forbidden(f"this token is limited to magnetometer {principal.sensor_id}: ask with "
+                            f"?sensor={principal.sensor_id}")
+        if sensor != principal.sensor_id:
+            raise forbidden(f"this token may read only magnetometer {principal.sensor_id}'s coefficients, "
+                            "not another sensor's")
     return principal
 
 

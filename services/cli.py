@@ -342,7 +342,8 @@ def cmd_token(args, out: Out) -> int:
         out.result({"token_id": args.token_id, "revoked": True}, f"token {args.token_id} revoked")
     else:
         tokens = store.tokens.list()
-        out.result(tokens, _table(tokens, ["token_id", "role", "vehicle_id", "label", "created_at", "active"]))
+        out.result(tokens, _table(tokens, ["token_id", "role", "vehicle_id", "sensor_id", "label", "created_at",
+                                           "active"]))
     return EXIT_OK
 
 
@@ -511,6 +512,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "instead of printing it; refuses to overwrite")
     t.add_argument("--allow-unknown-vehicle", action="store_true",
                    help="allow a vehicle token for a vehicle the store does not know yet")
+    t.add_argument("--sensor", metavar="ID",
+                   help="limit a vehicle token to this magnetometer of its vehicle: it may fetch only "
+                        "/coefficients?sensor=ID (default: the whole vehicle)")
     t = tsub.add_parser("revoke", parents=[common], help="revoke a token")
     t.add_argument("token_id")
     tsub.add_parser("list", parents=[common], help="list tokens")

@@ -4,7 +4,9 @@ With ``--output FILE`` the secret is written alone — one line, mode 0600, a ne
 existing one is never overwritten) — and not printed: ``magcal token create --role vehicle
 --vehicle AUV-01 --output token`` makes exactly the file ``magcal vehicle-sync --token-file``
 reads. Without it the secret is printed once on stdout (``--json``: in the object). A vehicle
-token for a vehicle the store does not know needs ``--allow-unknown-vehicle``.
+token for a vehicle the store does not know needs ``--allow-unknown-vehicle``. ``--sensor ID``
+limits a vehicle token to one magnetometer of its vehicle (issue 17): the API then answers it only
+``/coefficients…?sensor=ID`` (403 otherwise).
 
 May import: services.cli_common, storage (through the store given), the standard library.
 """
@@ -40,6 +42,9 @@ def create_token(args, out, writable_store) -> int:
         raise common.CliError("a vehicle token needs --vehicle ID")
     if args.role != "vehicle" and args.vehicle:
         raise common.CliError(f"only a vehicle token names a vehicle; drop --vehicle for a {args.role} token")
+    sensor = getattr(args, "sensor", None)
+    if sensor is not None and args.role != "vehicle":
+        raise common.CliError(f"only a vehicle token may be limited to a sensor; drop --sensor for a {args.role} token")
     output = Path(args.output) if args.output else None
     if output is not None and output.exists():  # before anything is created
         raise FileExistsError(f"{output} exists already; refusing to overwrite it (remove it or choose another "
@@ -53,19 +58,20 @@ def create_token(args, out, writable_store) -> int:
                                              "--allow-unknown-vehicle") from None
     else:
         store = writable_store(args, out)
-    token_id, secret = store.tokens.create(args.role, vehicle_id=args.vehicle, label=args.label)
-    who = f"{args.role}{' ' + args.vehicle if args.vehicle else ''}"
+    token_id, secret = store.tokens.create(args.role, vehicle_id=args.vehicle, label=args.label, sensor_id=sensor)
+    who = f"{args.role}{' ' + args.vehicle if args.vehicle else ''}{', sensor ' + sensor if sensor else ''}"
     if output is not None:
         try:
             write_secret_file(output, secret)
         except OSError:
             store.tokens.revoke(token_id)  # a secret nobody holds must not stay valid
             raise
-        out.result({"token_id": token_id, "role": args.role, "vehicle_id": args.vehicle,
+        out.result({"token_id": token_id, "role": args.role, "vehicle_id": args.vehicle, "sensor_id": sensor,
                     "secret_file": str(output.absolute())},
                    f"token {token_id} ({who}): secret written to {output} (mode 0600)")
         return common.EXIT_OK
-    out.result({"token_id": token_id, "secret": secret, "role": args.role, "vehicle_id": args.vehicle},
+    out.result({"token_id": token_id, "secret": secret, "role": args.role, "vehicle_id": args.vehicle,
+                "sensor_id": sensor},
                f"token {token_id} ({who})\n{secret}\n"
                "the secret is shown only now: keep it (or use --output FILE to write it to a file alone)")
     return common.EXIT_OK

@@ -5,7 +5,8 @@
 - ``CurrentPrincipal`` — any valid bearer token (401 otherwise).
 - ``Engineer`` / ``Admin`` — a token of that role (403 for the others; admin ⊇ engineer).
 - ``VehicleReader`` — may read the coefficients of the ``{vehicle_id}`` in the path: that
-  vehicle's own token, or an engineer/admin (403 otherwise). The ownership check lives here,
+  vehicle's own token (one limited to a magnetometer only with ``?sensor=`` that sensor), or an
+  engineer/admin (403 otherwise). The ownership check lives here,
   not in the handlers.
 - ``VehicleId`` and friends — validated path parameters.
 
@@ -72,8 +73,10 @@ TokenId = Annotated[str, Path(pattern=TOKEN_ID_PATTERN, description="Token id")]
 
 
 async def get_vehicle_reader(request: Request) -> Principal:
-    # The raw path value is only compared with the token's vehicle; the route validates it.
-    return auth.require_vehicle_reader(_principal(request), request.path_params.get("vehicle_id"))
+    # The raw path value is only compared with the token's vehicle; the route validates it. A
+    # token limited to one magnetometer (issue 17) is compared with the raw ``?sensor=`` too.
+    return auth.require_vehicle_reader(_principal(request), request.path_params.get("vehicle_id"),
+                                       request.query_params.get("sensor"))
 
 
 Store = Annotated[_Store, Depends(get_store)]

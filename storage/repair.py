@@ -33,6 +33,7 @@ from storage.ingest import DATA_FILE, read_trial_file_facts
 from storage.paths import TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, resolve_home
 from storage.atomic import PENDING_PREFIX, left_by_dead_writer, temp_name
 from storage.rows import fetch_dicts
+from storage.repositories.tokens import active_token_rows, snapshot_of_rows
 from storage.store import DEFAULT_UNITS, Store, audit_entry, version_record
 
 #: Tables copied from a readable old catalog, in an order that respects nothing but readability.
@@ -120,8 +121,7 @@ def _snapshot(con) -> dict:
         "versions": versions,
         "served": {r["vehicle_id"]: served(r) for r in versions if r["status"] == "published"},
         "audit": fetch_dicts(con.execute("SELECT * FROM audit_log ORDER BY vehicle_id, id")),
-        "tokens": {r[0]: {"token_id": r[1], "role": r[2], "vehicle_id": r[3]} for r in con.execute(
-            "SELECT secret_sha256, token_id, role, vehicle_id FROM tokens WHERE revoked_at IS NULL").fetchall()},
+        "tokens": snapshot_of_rows(active_token_rows(con))["tokens"],
     }
 
 
@@ -585,9 +585,10 @@ def _restore_tokens(con, home: Path, report: RepairReport) -> None:
     for digest, t in sorted((snapshot.get("tokens") or {}).items()):
         if digest in have:
             continue
-        con.execute("INSERT INTO tokens VALUES (?, ?, ?, ?, ?, NULL, ?)",
+        con.execute("INSERT INTO tokens (token_id, role, vehicle_id, secret_sha256, created_at, revoked_at, label, "
+                    "sensor_id) VALUES (?, ?, ?, ?, ?, NULL, ?, ?)",
                     [t["token_id"], t["role"], t.get("vehicle_id"), digest, _mtime(path),
-                     "restored by magcal store repair"])
+                     "restored by magcal store repair", t.get("sensor_id")])
         n += 1
     report.restored["active tokens from the token snapshot"] = n
 

@@ -14,6 +14,7 @@ from services.deps import Engineer, Limit, Offset, Since, Store, Until, VehicleI
 from services.errors import Problem
 from services.schemas import (CoefficientDocument, Page, PublishRequest, ReasonFilter, RollbackRequest,
                               VersionPublic)
+from storage.sensors import document_sensor_id
 
 router = APIRouter(tags=["coefficients"])
 # The vehicles' hot path on a router of its own, mounted first: route matching is linear.
@@ -96,6 +97,9 @@ async def coefficient_version(request: Request, vehicle_id: VehicleId,
     document = await run_in_threadpool(store.get_version, vehicle_id, version)
     if not reader.is_engineer and document.get("status") in ("rejected", "candidate"):
         raise Problem(404, f"vehicle {vehicle_id} has no coefficient version {version} it may apply")
+    if reader.sensor_id is not None and document_sensor_id(document) != reader.sensor_id:  # issue 17
+        raise Problem(404, f"vehicle {vehicle_id} has no coefficient version {version} for magnetometer "
+                           f"{reader.sensor_id}")
     served = await run_in_threadpool(served_document, document, request.app.state.signing_key)
     return _answer(served, if_none_match)
 

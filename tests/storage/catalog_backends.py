@@ -26,6 +26,7 @@ DUCKDB_ONLY_TESTS = {
     "test_read_only_duckdb_and_snapshot": "about the DuckDB catalog file itself (no file with a PostgreSQL catalog)",
     "test_a_foreign_reader_holding_the_catalog_gives_a_clear_error":
         "about the DuckDB catalog file itself (no file with a PostgreSQL catalog)",
+    "test_a_rebuilt_catalog_keeps_the_token_sensor": "`magcal store repair` rebuilds the DuckDB catalog file",
 }
 #: Test modules about the PostgreSQL catalog itself.
 POSTGRES_ONLY_MODULES = {"test_postgres_catalog.py", "test_postgres_replicas.py"}
