@@ -25,7 +25,7 @@ from functools import cached_property
 import numpy as np
 
 from calibration.headline import headline_from_quality
-from calibration.names import AXIS_ALIGNED, FULL
+from calibration.names import AXIS_ALIGNED, CALIBRATION_KINDS, FULL, SWING_TERMS
 from calibration.reasons import upgrade_gates, upgrade_reasons
 from calibration.method import run_record
 from calibration.record import RecordError, RunRecord, read_run_record, record_json, upgraded
@@ -35,9 +35,6 @@ from reports import plotting as P
 from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fmt_time, kv_table, page, status_kind,
                            table, utc_now)
 
-STEP_NAMES = ("sphere_fit", "backstep", "swing_fit", "validation", "gates", "coefficients")
-TRIAL_KINDS = ("calibration", "out_and_back", "validation")
-SWING_TERMS = ("A", "B", "C", "D", "E")
 AXES = ("x", "y", "z")
 
 #: The paper's spin-test attitude envelope (docs/method.md §4, §9) [deg]: drawn for comparison.
@@ -921,7 +918,7 @@ def _trial(trials, kind):
 def _figure_set(view: RunView, trials) -> list[tuple[str, str, bytes | None, str]]:
     """(name, title, PNG or None, caption HTML) for every figure the data allow, in page order."""
     stages = {"sphere fit": view.sphere_coefficients, "final": view.final_coefficients}
-    spin_t, oab_t, val_t = (_trial(trials, k) for k in TRIAL_KINDS)
+    spin_t, oab_t, val_t = (_trial(trials, k) for k in CALIBRATION_KINDS)
     terms, delay = view.swing_terms, view.gps_delay_s
     spin = oab = val = None
     if spin_t is not None:
@@ -1116,7 +1113,7 @@ def _header(view: RunView, trials) -> str:
              ("created", fmt_time(r.get("created_at"))), ("finished", fmt_time(r.get("finished_at"))),
              ("coefficient version", "—" if version is None else f"{version} ({doc.get('status', '') or '—'})")]
     inputs = _d(_d(r.get("inputs")).get("trials")) or _d(r.get("inputs")) or _d(doc.get("trials"))
-    for kind in TRIAL_KINDS:
+    for kind in CALIBRATION_KINDS:
         t = _trial(trials, kind)
         tid = inputs.get(kind) or (t.trial_id if t is not None else None)
         if tid or t is not None:
