@@ -121,7 +121,7 @@ def test_first_opens_at_once_migrate_the_catalog_once(tmp_path, subprocess_env):
         assert p.returncode == 0 and out.strip() == "ok", err
     with psycopg.connect(_catalog_url(), autocommit=True) as con:
         versions = [r[0] for r in con.execute("SELECT version FROM schema_version ORDER BY version").fetchall()]
-    assert versions == [4, 5, 10, 11]
+    assert versions == [4, 5, 10, 11, 13]
 
 
 def test_store_check_and_repair_refuse_a_postgresql_catalog(store):
