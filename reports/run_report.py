@@ -27,7 +27,7 @@ import numpy as np
 from calibration.headline import headline_from_quality
 from calibration.names import AXIS_ALIGNED, CALIBRATION_KINDS, FULL, SWING_TERMS
 from calibration.reasons import upgrade_gates, upgrade_reasons
-from calibration.method import run_record
+from calibration.method import PAPER_STEPS, run_record
 from calibration.record import RecordError, RunRecord, read_run_record, record_json, upgraded
 from calibration.sphere import MIN_EXCITATION, calibrated_field
 from calibration.swing import corrected_heading_rad, swing_correction_rad
@@ -35,6 +35,9 @@ from reports import plotting as P
 from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fmt_time, kv_table, page, status_kind,
                            table, utc_now)
 
+#: The steps a run of the paper's method records (calibration.method.PAPER_STEPS, then the stored
+#: coefficients: calibration.record.STEP_TYPES names every step a record may hold).
+STEP_NAMES = tuple(step.name for step in PAPER_STEPS) + ("coefficients",)
 AXES = ("x", "y", "z")
 
 #: The paper's spin-test attitude envelope (docs/method.md §4, §9) [deg]: drawn for comparison.
