@@ -130,7 +130,15 @@ def test_apply_refuses_an_unknown_model(cli_store, tmp_path):
     doc = dict(Store.open(cli_store["home"]).latest_published("AUV-01"), model="tensor-42")
     for k in ("version", "status", "created_at", "vehicle_id"):
         doc.pop(k)
-    store.add_version("AUV-07", doc, status="published")
+    # The store refuses such a document itself now (calibration.document, issue 14 item 6) …
+    from storage import InvalidDocumentError
+    with pytest.raises(InvalidDocumentError, match="tensor-42"):
+        store.add_version("AUV-07", doc, status="published")
+    # … so apply is shown one that got into the catalog anyway (written by other means).
+    store.add_version("AUV-07", dict(doc, model="axis-aligned"), status="published")
+    with store._catalog.exclusive() as con:
+        con.execute("UPDATE coefficient_versions SET document = ? WHERE vehicle_id = 'AUV-07'",
+                    [json.dumps(dict(doc, vehicle_id="AUV-07", version=1, status="published"), sort_keys=True)])
     line = one_line_error(magcal("apply", "--vehicle", "AUV-07", cli_store["files"]["validation"], "-o",
                                  tmp_path / "x.csv", home=home))
     assert "tensor-42" in line and "refus" in line

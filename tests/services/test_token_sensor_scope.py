@@ -56,7 +56,7 @@ def test_the_store_and_its_snapshot_carry_the_sensor(scoped):
 def test_a_sensor_token_reads_only_its_sensor(scoped):
     _, tokens, http = scoped
     ok = _get(http, tokens, "default", LATEST, sensor="default")
-    assert ok.status_code == 200 and ok.json()["vehicle_id"] == "AUV-01" and ok.json()["version"] == 2
+    assert ok.status_code == 200 and ok.json() == _get(http, tokens, "whole", LATEST).json()  # the same document
     for params in ({}, {"sensor": "rm3100-b"}):
         refused = _get(http, tokens, "default", LATEST, **params)
         assert refused.status_code == 403, params
