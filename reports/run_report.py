@@ -30,9 +30,9 @@ from calibration.coefficients import CoefficientSet
 from calibration.frames import heading_mag_rad, level_field_trig
 from calibration.full import current_corrected_course
 from calibration.headline import headline_from_quality
-from calibration.names import AXIS_ALIGNED, FULL
+from calibration.names import AXIS_ALIGNED, CALIBRATION_KINDS, FULL, SWING_TERMS
 from calibration.reasons import upgrade_gates, upgrade_reasons
-from calibration.method import run_record
+from calibration.method import PAPER_STEPS, run_record
 from calibration.record import RecordError, RunRecord, read_run_record, record_json, upgraded
 from calibration.reference import reference_along_track
 from calibration.sphere import MIN_EXCITATION, calibrated_field
@@ -44,9 +44,9 @@ from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fm
 from reports.champion import comparison_html, comparison_of
 from reports.current_comp import add_current_figure, current_section
 
-STEP_NAMES = ("sphere_fit", "backstep", "swing_fit", "validation", "gates", "coefficients")
-TRIAL_KINDS = ("calibration", "out_and_back", "validation")
-SWING_TERMS = ("A", "B", "C", "D", "E")
+#: The steps a run of the paper's method records (calibration.method.PAPER_STEPS, then the stored
+#: coefficients: calibration.record.STEP_TYPES names every step a record may hold).
+STEP_NAMES = tuple(step.name for step in PAPER_STEPS) + ("coefficients",)
 AXES = ("x", "y", "z")
 
 #: The paper's spin-test attitude envelope (docs/method.md §4, §9) [deg]: drawn for comparison.
@@ -927,7 +927,7 @@ def _trial(trials, kind):
 def _figure_set(view: RunView, trials) -> list[tuple[str, str, bytes | None, str]]:
     """(name, title, PNG or None, caption HTML) for every figure the data allow, in page order."""
     stages = {"sphere fit": view.sphere_coefficients, "final": view.final_coefficients}
-    spin_t, oab_t, val_t = (_trial(trials, k) for k in TRIAL_KINDS)
+    spin_t, oab_t, val_t = (_trial(trials, k) for k in CALIBRATION_KINDS)
     terms, delay = view.swing_terms, view.gps_delay_s
     spin = oab = val = None
     if spin_t is not None:
@@ -1122,7 +1122,7 @@ def _header(view: RunView, trials) -> str:
              ("coefficient version", "—" if version is None else f"{version} ({doc.get('status', '') or '—'})"),
              ("level", _level_text(view.level))]
     inputs = _d(_d(r.get("inputs")).get("trials")) or _d(r.get("inputs")) or _d(doc.get("trials"))
-    for kind in TRIAL_KINDS:
+    for kind in CALIBRATION_KINDS:
         t = _trial(trials, kind)
         tid = inputs.get(kind) or (t.trial_id if t is not None else None)
         if tid or t is not None:

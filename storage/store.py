@@ -54,7 +54,7 @@ from storage.schema import TRIAL_SCHEMA
 from storage.sensors import check_sensor_id
 from storage.trial_files import TrialFiles, samples_source
 from storage.units import DEFAULT_UNITS  # noqa: F401  (storage.repair imports it from here)
-from storage.vehicles import ensure_vehicle, vehicle_rows
+from storage.vehicles import vehicle_rows
 
 # --------------------------------------------------------------------------------------------
 # Small helpers
@@ -181,10 +181,6 @@ class Store:
         self.tokens.write_snapshot(con, only_if_stale=True)
         with transaction(con):
             mark_abandoned_in(con)
-
-    def _ensure_vehicle(self, con, vehicle_id: str) -> None:
-        # Kept for the coefficient-versions section until it moves to its repository (issue 14 item 6).
-        ensure_vehicle(con, vehicle_id)
 
     def list_vehicles(self) -> list[dict]:
         """Every vehicle the store knows (``{"vehicle_id", "created_at"}``), by id."""
