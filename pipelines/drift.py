@@ -91,7 +91,6 @@ def swapped_sensor_reason(document: dict, record) -> Reason | None:
 @task(name="drift_metrics", **TASK_OPTIONS)
 def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
     store = open_store(home)
-    from storage.sensors import trial_sensor_id
     document = store.versions.published_for_log(vehicle_id, trial_sensor_id(store.trials.get(trial_id)))
     if document is None:
         return {"vehicle_id": vehicle_id, "trial_id": trial_id, "version": None, "skipped": True,

@@ -20,6 +20,7 @@ from pipelines.runs import RunInputs
 from pipelines.spin_level import calibrate_spin_level
 from pipelines.tasks import home_str
 from storage.errors import NotFoundError
+from storage.sensors import trial_sensor_id
 from storage.store import Store
 
 
@@ -36,7 +37,6 @@ def process_trial(trial_id: str, home: str | None = None) -> dict:
     record = store.trials.get(trial_id)
     out = {"trial_id": trial_id, "vehicle_id": record.vehicle_id, "kind": record.kind}
     if record.kind == "mission":
-        from storage.sensors import trial_sensor_id
         if store.versions.published_for_log(record.vehicle_id, trial_sensor_id(record)) is None:
             logger.info("mission %s: %s has no published coefficients yet; no drift check", trial_id, record.vehicle_id)
             return dict(out, action="waiting", reason="no published coefficients to check")

@@ -38,6 +38,7 @@ from calibration.full import current_corrected_course
 from calibration.levels import document_level, level_rank
 from calibration.reference import reference_along_track
 from calibration.validation import heading_errors_deg
+from storage.sensors import DEFAULT_SENSOR, document_sensor_id
 from storage.units import stored_units
 
 
@@ -173,7 +174,6 @@ def champion_of(store, vehicle_id: str, challenger_document: dict) -> tuple[dict
     sensor may be this very magnetometer, logged before it was named: an engineer decides). The
     first version of a named sensor on a vehicle whose published versions are all for other
     named sensors has no champion (a second compass gets its own series)."""
-    from storage.sensors import DEFAULT_SENSOR, document_sensor_id
     sensor = document_sensor_id(challenger_document)
     published = store.versions.published_sensors(vehicle_id)
     if sensor in published:

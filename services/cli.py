@@ -227,7 +227,7 @@ def _document(store, vehicle_id: str, version: int | None, sensor: str | None = 
     if version is not None:
         return store.versions.get(vehicle_id, version)
     if sensor is not None:
-        from storage.sensors import check_sensor_id
+        from storage.sensors import check_sensor_id  # storage loads in ~1.5 s: not for --help or config
         check_sensor_id(sensor)
     doc = store.versions.latest_published(vehicle_id, sensor)
     if doc is None and sensor is not None:

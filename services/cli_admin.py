@@ -80,7 +80,7 @@ def _published_version(store, vehicle_id: str, sensor_id: str | None = None) -> 
 
 
 def _sensor_of_version(store, vehicle_id: str, version: int) -> str:
-    from storage.sensors import document_sensor_id
+    from storage.sensors import document_sensor_id  # storage loads in ~1.5 s: not for --help or config
     return document_sensor_id(store.versions.get(vehicle_id, version))
 
 

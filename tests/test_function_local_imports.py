@@ -6,9 +6,6 @@ An import inside a ``def`` hides the real import graph from import-linter and fr
 so every one left must be a decision with its reason written beside it (``# Prefect loads in
 ~2 s: only the flow commands import it``). ``# noqa`` alone is not a reason. Imports under
 ``if TYPE_CHECKING:`` are for type checkers only and are not counted.
-
-storage/store.py and storage/repositories/ are left out while they are being split (issue 14,
-item 6); the merge puts them back under the rule.
 """
 
 from __future__ import annotations
@@ -21,7 +18,6 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("calibration", "config", "storage", "pipelines", "services", "reports", "vehicle")
-NOT_YET = ("storage/store.py", "storage/repositories/")
 _NOQA = re.compile(r"noqa(:\s*[A-Z]+[0-9]+(,\s*[A-Z]+[0-9]+)*)?", re.IGNORECASE)
 
 
@@ -79,13 +75,7 @@ def uncommented_local_imports(path: Path) -> list[str]:
 
 
 def project_files() -> list[Path]:
-    files = []
-    for package in PACKAGES:
-        for path in sorted((REPO / package).rglob("*.py")):
-            relative = path.relative_to(REPO).as_posix()
-            if not relative.startswith(NOT_YET):
-                files.append(path)
-    return files
+    return [path for package in PACKAGES for path in sorted((REPO / package).rglob("*.py"))]
 
 
 def test_every_function_local_import_says_why():

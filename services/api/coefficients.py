@@ -9,7 +9,7 @@ from fastapi.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from services.api._common import AUTH, actor_of, etag_matches, page, problems
-from services.api._sensors import refuse_other_sensor
+from services.api._sensors import check_sensor_parameter, refuse_other_sensor, refuse_several_sensors
 from services.cache import SensorRequired, served_document
 from services.deps import Engineer, Limit, Offset, Since, Store, Until, VehicleId, VehicleReader
 from services.errors import Problem
@@ -51,12 +51,10 @@ async def latest_coefficients(request: Request, vehicle_id: VehicleId, _reader: 
     with that tag (or ``*``) answers 304 with no body. Served from memory: no catalog access."""
     sensor = request.query_params.get("sensor")  # read directly, as If-None-Match: the hot path
     if sensor is not None:
-        from services.api._sensors import check_sensor_parameter
         check_sensor_parameter(sensor)
     try:
         served = request.app.state.documents.get(vehicle_id, sensor)
     except SensorRequired as e:
-        from services.api._sensors import refuse_several_sensors
         refuse_several_sensors(vehicle_id, e.sensors)
     if served is None and sensor is not None:
         refuse_other_sensor(vehicle_id, sensor, request.app.state.documents)

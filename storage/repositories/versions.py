@@ -33,6 +33,7 @@ from storage import _faults, candidates
 from storage.atomic import atomic_write_bytes
 from storage.catalog import transaction
 from storage.errors import ConflictError, InvalidDocumentError, NotFoundError, StoreError
+from storage.levels import read_min_level, write_min_level
 from storage.paths import check_vehicle_id
 from storage.rows import (epoch_us, fetch_dicts, iso_utc, json_ready, json_text, json_value, reason_records,
                           stored_reasons, utc_bound, utc_now)
@@ -246,7 +247,6 @@ class VersionRepository:
     def set_min_level(self, vehicle_id: str, level: str, actor: str, reason: str) -> dict:
         """Set the lowest calibration level the automatic processing produces for a known
         vehicle (issue 17: ``spin`` for a vehicle without GPS); returns the setting."""
-        from storage.levels import read_min_level, write_min_level
         check_vehicle_id(vehicle_id)
         for name, value in (("actor", actor), ("reason", reason)):
             if not isinstance(value, str) or not value.strip():
@@ -260,7 +260,6 @@ class VersionRepository:
 
     def min_level(self, vehicle_id: str) -> dict:
         """The vehicle's minimum level for automatic processing (``swing`` unless set)."""
-        from storage.levels import read_min_level
         check_vehicle_id(vehicle_id)
         with self._catalog.shared() as con:
             return read_min_level(con, vehicle_id)
