@@ -41,10 +41,9 @@ def test_every_layer_uses_the_one_declaration():
     from config.settings import MagcalSettings
     from services import auth, schemas
     from services.cli import build_parser
-    from storage import store
+    from storage.repositories import runs, tokens
 
-    assert (store.VERSION_STATUSES, store.RUN_STATUSES, store.TOKEN_ROLES) == (VERSION_STATUSES, RUN_STATUSES,
-                                                                               TOKEN_ROLES)
+    assert (runs.RUN_STATUSES, tokens.TOKEN_ROLES) == (RUN_STATUSES, TOKEN_ROLES)
     assert auth.ROLES == TOKEN_ROLES
     assert typing.get_args(schemas.RunStatus) == RUN_STATUSES
     assert typing.get_args(schemas.VersionStatus) == VERSION_STATUSES

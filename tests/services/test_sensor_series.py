@@ -87,7 +87,7 @@ def test_a_real_comparison_goes_stale_when_an_engineer_rolls_back_before_it_is_s
     champion = store.versions.latest_published("AUV-01")
     same = {k: v for k, v in champion.items() if k not in ("version", "status", "created_at")}
     outcome, comparison = champion_challenger(store, "AUV-01", same, CoefficientSet.from_document(same),
-                                              dict(same["trials"]), store.load_trial, tolerance_deg=0.05,
+                                              dict(same["trials"]), store.trials.load, tolerance_deg=0.05,
                                               tolerance_nT=20.0)
     assert (outcome, comparison["champion_version"]) == ("published", 2)
     store.versions.rollback("AUV-01", 1, actor="eng", reason="v2 heads off on the mission")
