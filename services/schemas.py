@@ -16,9 +16,10 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
 from calibration.document import check_coefficient_document
+from calibration import record as R
 from calibration.names import CALIBRATION_KINDS, TRIAL_KINDS
 from calibration.reasons import ReasonCode
-from services.record_schemas import ReasonPublic, run_record_model
+from services.record_schemas import ReasonPublic, record_model, run_record_model
 from storage import paths as _paths
 from storage.names import RUN_STATUSES, TOKEN_ROLES, VERSION_STATUSES
 
@@ -271,9 +272,9 @@ class RunPublic(_Out):
     run_id: str
     vehicle_id: str
     status: RunStatus
-    inputs: dict[str, Any] | None = None
-    parameters: dict[str, Any] | None = None
-    metrics: dict[str, Any] | None = None
+    inputs: record_model(R.RunInputsRecord) | None = None  # type: ignore[valid-type]
+    parameters: record_model(R.RunParameters) | None = None  # type: ignore[valid-type]
+    metrics: record_model(R.RunMetrics) | None = None  # type: ignore[valid-type]
     headline: RunHeadlinePublic | None = Field(None, description="The published model's validation figures "
                                                                  "first, the other model's beside them")
     error: str | None = None

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
 
 from calibration.headline import headline_from_quality
-from calibration.record import RecordError, record_json
+from calibration.record import RecordError, read_run_record, record_json
 from services.api._common import AUTH, problems
 from services.deps import Engineer, Limit, Offset, RunId, Since, Store, Until, VehicleId
 from services.errors import Problem
@@ -38,7 +38,18 @@ def _public(store, run: dict) -> dict:
 def _list(store, vehicle_id, status, since, until, limit, offset, reason=None) -> dict:
     runs, total = store.runs.list(vehicle_id=vehicle_id, status=status, since=since, until=until,
                                   limit=limit, offset=offset, reason=None if reason is None else str(reason))
-    return {"data": [_public(store, r) for r in runs], "count": total}
+    return {"data": [_public(store, _typed_summary(r)) for r in runs], "count": total}
+
+
+def _typed_summary(run: dict) -> dict:
+    """A listed run with its inputs, parameters and metrics read as the typed record reads them
+    (:func:`calibration.record.read_run_record`: a run of an earlier schema version upgraded by its
+    numbered upgrades, never by fallbacks); a run this server cannot read is a 500 naming it."""
+    try:
+        typed = record_json(read_run_record(run))
+    except RecordError as e:
+        raise Problem(500, f"calibration run {run.get('run_id')} has a record this server cannot read: {e}") from None
+    return dict(run, **{k: typed.get(k) for k in ("inputs", "parameters", "metrics")})
 
 
 @router.get("/calibrations", response_model=Page[RunPublic], responses=problems(*AUTH, 422),
