@@ -13,7 +13,7 @@ The catalog's ``trials.data_path`` names a file relative to the store as it alwa
 ``trials/vehicle=…/trial=…/part-<unique>.parquet`` (the file itself); :meth:`TrialFiles.key`
 is the one rule turning it into a key under the root.
 
-Crash safety (docs/operations.md "Trial files by URL"):
+Crash safety (README.md, "Scaling": trial files):
 
 - **Local folder** (a path or ``file://``): as before — the trial is staged in ``<home>/tmp``,
   its folder renamed into the root carrying a ``.pending-<pid>@<host>`` marker, then the
@@ -112,7 +112,7 @@ class TrialFiles:
                 base, path = pafs.FileSystem.from_uri(self.url)
             except Exception as e:  # noqa: BLE001 — pyarrow raises ArrowInvalid / OSError by scheme
                 raise TrialFilesError(f"{TRIALS_URL_ENV}={self._redacted()} cannot be opened ({e}); see "
-                                      "docs/operations.md for the URLs and S3 settings it takes") from e
+                                      "README.md (Scaling) for the URLs and S3 settings it takes") from e
             self.local_root = None if not isinstance(base, pafs.LocalFileSystem) else Path(path)
             self.fs = pafs.SubTreeFileSystem(path, base)
         self.object_store = (self.local_root is None) if object_store is None else object_store
