@@ -22,7 +22,7 @@ import pathlib
 import sys
 import time
 
-BENCHMARKS = ("calibration", "ingest", "pipeline", "api", "report", "models", "up")
+BENCHMARKS = ("calibration", "ingest", "pipeline", "api", "report", "models", "up", "catalog")
 
 
 def split_arguments(argv: list[str]) -> tuple[list[str], list[list[str]]]:
