@@ -22,14 +22,13 @@ from prefect import flow, get_run_logger, task
 
 from calibration.coefficients import AXIS_ALIGNED
 from calibration.errors import CalibrationError
-from calibration.gates import failed_gate_reasons
 from calibration.method import BACKSTEP_LEVEL_STEPS, MethodSettings, MethodState, backstep_level_document
 from pipelines.artifacts import publish_run_artifacts
 from pipelines.flows import _fail_run
 from pipelines.runs import RunInputs, input_key, run_parameters
-from pipelines.tasks import (TASK_OPTIONS, champion_challenger_reason, fitted_units, home_str, load_trials_task,
-                             open_store, publication_status, run_metrics, run_step_task, sensor_of_trials,
-                             start_run_task, store_refusal_task)
+from pipelines.tasks import (TASK_OPTIONS, fitted_units, home_str, load_trials_task,
+                             open_store, run_step_task, sensor_of_trials,
+                             start_run_task, store_new_version, store_refusal_task)
 
 #: The level this flow produces.
 BACKSTEP_LEVEL = "backstep"
@@ -53,23 +52,10 @@ def store_backstep_level_task(home: str, run_id: str, vehicle_id: str, trials: d
     store = open_store(home)
     document = backstep_level_document(state, vehicle_id=vehicle_id, trials=trials,
                                        raw_units=fitted_units(store, trials))
-    document["sensor_id"] = sensor_of_trials(store, trials)
+    document["sensor_id"] = sensor_of_trials(store, trials, vehicle_id)
     document["run_id"] = run_id
-    coefficients, gates, quality = state.coefficients, state.gates, document["quality"]
-    passed = all(g.passed for g in gates)
-    reasons = [r.to_dict() for r in failed_gate_reasons(gates)]
-    store.runs.record_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(), 0.0)
-    status, comparison = "rejected", None
-    if passed:
-        status, comparison = publication_status(home, vehicle_id, document, coefficients, trials)
-        if comparison is not None:
-            document["quality"]["champion_comparison"] = comparison
-            if status == "candidate":
-                reasons = [champion_challenger_reason(comparison).to_dict()]
-    stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=key, reasons=reasons,
-                               comparison=comparison)
-    store.runs.finish(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
-                     gates=[g.to_dict() for g in gates], version=stored["version"])
+    stored, reasons = store_new_version(home, run_id, vehicle_id, document, state.coefficients, state.gates, trials,
+                                        key, 0.0)
     get_run_logger().info("backstep-level version %s of %s stored as %s", stored["version"], vehicle_id,
                           stored["status"])
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": stored["status"],

@@ -25,11 +25,10 @@ from calibration.levels import SpinLevelSettings, spin_level_gates, spin_level_q
 from calibration.method import coefficient_document
 from pipelines.artifacts import publish_run_artifacts
 from pipelines.runs import calibration_settings, input_key, run_parameters
-from calibration.gates import failed_gate_reasons
 from calibration.record import GatesInputs, record_json
-from pipelines.tasks import (TASK_OPTIONS, champion_challenger_reason, compared_with, fitted_units, home_str, open_store,
-                             publication_status, run_metrics, sensor_of_trials, sphere_fit_task, start_run_task,
-                             store_refusal_task)
+from pipelines.tasks import (TASK_OPTIONS, fitted_units, home_str, open_store,
+                             sensor_of_trials, sphere_fit_task, start_run_task,
+                             store_new_version, store_refusal_task)
 from storage.errors import NotFoundError
 
 #: The models part of a spin-level run's input key (so it never equals a full run's).
@@ -71,20 +70,7 @@ def store_spin_level_task(home: str, run_id: str, vehicle_id: str, trials: dict,
     document["level"] = "spin"
     document["sensor_id"] = sensor_of_trials(store, trials, vehicle_id)
     document["run_id"] = run_id
-    passed = all(g.passed for g in gates)
-    reasons = [r.to_dict() for r in failed_gate_reasons(gates)]
-    status, comparison = "rejected", None
-    if passed:
-        status, comparison = publication_status(home, vehicle_id, document, coefficients, trials)
-        if comparison is not None:
-            document["quality"]["champion_comparison"] = comparison
-            if status == "candidate":
-                reasons = [champion_challenger_reason(comparison).to_dict()]
-    store.runs.record_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(), 0.0)
-    stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=key, reasons=reasons,
-                                comparison=comparison, **compared_with(status, comparison))
-    store.runs.finish(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
-                     gates=[g.to_dict() for g in gates], version=stored["version"])
+    stored, reasons = store_new_version(home, run_id, vehicle_id, document, coefficients, gates, trials, key, 0.0)
     get_run_logger().info("spin-level version %s of %s stored as %s", stored["version"], vehicle_id, stored["status"])
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": stored["status"],
             "reasons": reasons, "document": stored, "reused": False, "model": AXIS_ALIGNED, "level": "spin"}

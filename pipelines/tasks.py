@@ -224,30 +224,42 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
         coefficients, gates = result.coefficients, result.gates
         document = result.document(vehicle_id=vehicle_id, trials=trials,
                                    raw_units=fitted_units(open_store(home), trials))
-        quality = document["quality"]
         document["run_id"] = run_id
         document["level"] = "swing"  # issue 17: the whole method (spin test, back-stepping, swing)
         document["sensor_id"] = sensor_of_trials(open_store(home), trials, vehicle_id)  # issue 17: one set per magnetometer
-        passed = all(g.passed for g in gates)
-        reasons = [r.to_dict() for r in failed_gate_reasons(gates)]
-        store = open_store(home)
-        store.runs.record_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(),
-                              _elapsed(clock))
-        status, comparison = "rejected", None
-        if passed:  # issue 17: the champion in service must not be better
-            status, comparison = publication_status(home, vehicle_id, document, coefficients, trials)
-            if comparison is not None:
-                document["quality"]["champion_comparison"] = comparison
-                if status == "candidate":
-                    reasons = [champion_challenger_reason(comparison).to_dict()]
-        stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
-                                    reasons=reasons, comparison=comparison, **compared_with(status, comparison))
-        store.runs.finish(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(quality),
-                         gates=[g.to_dict() for g in gates], version=stored["version"])
+        stored, reasons = store_new_version(home, run_id, vehicle_id, document, coefficients, gates, trials,
+                                            input_key, _elapsed(clock))
     get_run_logger().info("version %s of %s stored as %s", stored["version"], vehicle_id, stored["status"])
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": stored["status"],
             "reasons": reasons, "document": stored, "reused": False, "model": coefficients.model,
             "passes": [p.to_dict() for p in state.backstep.result.passes]}
+
+
+def store_new_version(home: str, run_id: str, vehicle_id: str, document: dict, coefficients: CoefficientSet,
+                      gates, trials: dict, input_key: str, duration_s: float) -> tuple[dict, list[dict]]:
+    """Record the ``coefficients`` step, decide the new version's status and store it, then
+    finish the run — the one publication decision of every level (swing, backstep, spin).
+
+    Rejected when a gate failed (the failed gates' reasons); else the champion/challenger
+    comparison decides 'published' or 'candidate' (issue 17), and the store re-checks inside
+    its transaction that the champion compared with is still the one in service
+    (:func:`compared_with`). Returns the stored version and its reasons."""
+    passed = all(g.passed for g in gates)
+    reasons = [r.to_dict() for r in failed_gate_reasons(gates)]
+    store = open_store(home)
+    store.runs.record_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(), duration_s)
+    status, comparison = "rejected", None
+    if passed:  # issue 17: the champion in service must not be better
+        status, comparison = publication_status(home, vehicle_id, document, coefficients, trials)
+        if comparison is not None:
+            document["quality"]["champion_comparison"] = comparison
+            if status == "candidate":
+                reasons = [champion_challenger_reason(comparison).to_dict()]
+    stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
+                                reasons=reasons, comparison=comparison, **compared_with(status, comparison))
+    store.runs.finish(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(document["quality"]),
+                      gates=[g.to_dict() for g in gates], version=stored["version"])
+    return stored, reasons
 
 
 def publication_status(home: str, vehicle_id: str, document: dict, coefficients: CoefficientSet,
