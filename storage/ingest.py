@@ -34,6 +34,7 @@ import pyarrow.csv as pcsv
 import pyarrow.parquet as pq
 
 from storage import _faults
+from storage.atomic import fsync_path
 from calibration.trial import is_current_column
 from storage.currents import check_current_columns
 from storage.errors import IngestError
@@ -437,7 +438,7 @@ class _StagingWriter:
             if self._writer is None:
                 self._open(TRIAL_SCHEMA)
             self._writer.close()
-        _fsync_file(self.path)
+        fsync_path(self.path)
 
     def abort(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
@@ -446,14 +447,6 @@ class _StagingWriter:
                 self._writer.close()
         except Exception:  # the staging folder is removed anyway
             pass
-
-
-def _fsync_file(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def trial_file_facts(facts: dict, staged: StagedTrial) -> dict:

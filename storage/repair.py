@@ -30,7 +30,7 @@ from storage.catalog_backend import migrate_catalog, open_catalog
 from storage.errors import CatalogMissingError, StoreError
 from storage.ingest import DATA_FILE, read_trial_file_facts
 from storage.paths import TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, resolve_home
-from storage.atomic import left_by_dead_writer, temp_name
+from storage.atomic import fsync_path, left_by_dead_writer, temp_name
 from storage.rows import fetch_dicts
 from storage.repositories.tokens import active_token_rows, snapshot_of_rows
 from storage.repositories.versions import audit_entry, version_record
@@ -344,14 +344,6 @@ def utc_naive(moment: _dt.datetime) -> _dt.datetime:
     return moment.astimezone(_dt.timezone.utc).replace(tzinfo=None) if moment.tzinfo else moment
 
 
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def repair_store(home=None) -> RepairReport:
     """Rebuild the catalog of the store at ``home`` from the files (and whatever the old catalog
     still holds), move the old one aside and put the new one in place; see the module docstring.
@@ -400,7 +392,7 @@ def repair_store(home=None) -> RepairReport:
                 con.execute("CHECKPOINT")
             finally:
                 con.close()
-            _fsync(new_path)
+            fsync_path(new_path)
             _faults.hook("repair_before_swap", home)
             if state != "missing":
                 stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
@@ -411,7 +403,7 @@ def repair_store(home=None) -> RepairReport:
                     os.rename(wal, aside.with_name(aside.name + ".wal"))
                 report.moved_aside = aside.name
             os.rename(new_path, catalog.path)
-            _fsync(home)
+            fsync_path(home)
         finally:
             new_path.unlink(missing_ok=True)
             new_path.with_name(new_path.name + ".wal").unlink(missing_ok=True)

@@ -47,7 +47,7 @@ import pyarrow.dataset as ds
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
-from storage.atomic import PENDING_PREFIX, HOST, fsync_dir, left_by_dead_writer, temp_name
+from storage.atomic import PENDING_PREFIX, HOST, fsync_path, left_by_dead_writer, temp_name
 from storage.errors import StoreError
 from storage.ingest import DATA_FILE  # the one file of a trial folder on a local root
 
@@ -225,7 +225,7 @@ class TrialFiles:
             near = final.parent / ("." + temp_name("placing"))
             shutil.copytree(staging_dir, near)
             os.rename(near, final)
-        fsync_dir(final.parent)
+        fsync_path(final.parent)
         return PlacedTrial(self, DATA_PATH_PREFIX + folder, marker)
 
     def delete(self, data_path: str) -> None:

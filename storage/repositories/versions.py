@@ -82,6 +82,14 @@ def audit_record(vehicle_id: str, rows: list[dict]) -> dict:
     return {"format": AUDIT_RECORD_FORMAT, "vehicle_id": vehicle_id, "entries": [audit_entry(r) for r in rows]}
 
 
+def _check_actor_and_reason(action: str, actor, reason) -> None:
+    """Refuse a publish, roll-back or reject without who does it and why (both are audited)."""
+    if not isinstance(actor, str) or not actor.strip():
+        raise StoreError(f"{action} needs the actor (who does it), got {actor!r}")
+    if not isinstance(reason, str) or not reason.strip():
+        raise StoreError(f"{action} needs a reason (why), got {reason!r}")
+
+
 class VersionRepository:
     """The coefficient versions of a store at ``home`` in its ``catalog`` (holds no connection)."""
 
@@ -182,10 +190,7 @@ class VersionRepository:
     def _make_current(self, vehicle_id: str, version: int, actor: str, reason: str, *, action: str,
                       allowed: tuple[str, ...]) -> dict:
         check_vehicle_id(vehicle_id)
-        if not isinstance(actor, str) or not actor.strip():
-            raise StoreError(f"{action} needs the actor (who does it), got {actor!r}")
-        if not isinstance(reason, str) or not reason.strip():
-            raise StoreError(f"{action} needs a reason (why), got {reason!r}")
+        _check_actor_and_reason(action, actor, reason)
         with self._catalog.exclusive() as con:
             with transaction(con):
                 row = self._version_row(con, vehicle_id, version)
@@ -223,10 +228,7 @@ class VersionRepository:
         """Reject a candidate version (issue 17): it stays stored and is never served; the
         published one stays. Audited as ``reject``."""
         check_vehicle_id(vehicle_id)
-        if not isinstance(actor, str) or not actor.strip():
-            raise StoreError(f"reject needs the actor (who does it), got {actor!r}")
-        if not isinstance(reason, str) or not reason.strip():
-            raise StoreError(f"reject needs a reason (why), got {reason!r}")
+        _check_actor_and_reason("reject", actor, reason)
         with self._catalog.exclusive() as con:
             with transaction(con):
                 row = self._version_row(con, vehicle_id, version)
