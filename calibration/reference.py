@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import datetime as _dt
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -24,6 +25,8 @@ LAST_YEAR = 2030  # IGRF-14 coefficients end at 2030; ppigrf then holds the fiel
 #: gradient is a few nT per km, so 500 m keeps the interpolation error far below 1 nT.
 TRACK_SPACING_M = 500.0
 EARTH_RADIUS_M = 6_371_000.0
+#: Point sets whose IGRF field is kept in memory (a 2000-point track is 48 kB).
+IGRF_CACHE_SIZE = 64
 
 
 @dataclass(frozen=True)
@@ -154,13 +157,23 @@ def igrf_ned_nT(lat_deg, lon_deg, date, height_m=0.0) -> tuple[np.ndarray, np.nd
     height_m : float or array of shape (n,) — height above the ellipsoid [m]; negative is
         below sea level (depth).
     """
+    when = _as_datetime(date)
+    lat = np.ascontiguousarray(np.atleast_1d(np.asarray(lat_deg, dtype=float)))
+    lon = np.ascontiguousarray(np.atleast_1d(np.asarray(lon_deg, dtype=float)))
+    _check_position(lat, lon)
+    h_km = np.ascontiguousarray(np.broadcast_to(np.asarray(height_m, dtype=float) / 1000.0, lat.shape))
+    fields = _igrf_ned_nT_at(lat.tobytes(), lon.tobytes(), h_km.tobytes(), when)
+    return tuple(component.copy() for component in fields)  # the cached arrays stay unchanged
+
+
+@lru_cache(maxsize=IGRF_CACHE_SIZE)
+def _igrf_ned_nT_at(lat_bytes: bytes, lon_bytes: bytes, h_km_bytes: bytes, when: _dt.datetime):
+    """:func:`igrf_ned_nT` on points given as float64 bytes: ppigrf reads and interpolates its
+    coefficient file on every call (~50 ms), and one calibration asks for the same trial's field
+    from several steps (back-stepping, swing, validation, the full model, champion/challenger)."""
     import ppigrf  # ~0.8 s (it reads its coefficient file at import): only a fit needs the IGRF, no read-only command
 
-    when = _as_datetime(date)
-    lat = np.atleast_1d(np.asarray(lat_deg, dtype=float))
-    lon = np.atleast_1d(np.asarray(lon_deg, dtype=float))
-    _check_position(lat, lon)
-    h_km = np.broadcast_to(np.asarray(height_m, dtype=float) / 1000.0, lat.shape)
+    lat, lon, h_km = (np.frombuffer(b, dtype=float) for b in (lat_bytes, lon_bytes, h_km_bytes))
     east, north, up = ppigrf.igrf(lon, lat, h_km, when)  # note the order: lon, lat; E, N, Up
     east = np.asarray(east, dtype=float).reshape(-1)
     north = np.asarray(north, dtype=float).reshape(-1)

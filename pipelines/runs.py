@@ -34,14 +34,13 @@ def resolve_trials(store, vehicle_id: str, calibration: str | None = None, out_a
             chosen.setdefault(kind, latest[kind])
         if validation is None and "validation" in latest:
             chosen["validation"] = latest["validation"]
-    records = {}
-    for kind, trial_id in chosen.items():
-        record = store.trials.get(trial_id)
+    records = store.trials.records(chosen)
+    for kind, record in records.items():
+        trial_id = record.trial_id
         if record.vehicle_id != vehicle_id:
             raise ValueError(f"trial {trial_id} belongs to vehicle {record.vehicle_id}, not {vehicle_id}")
         if record.kind != kind:
             raise ValueError(f"trial {trial_id} is a {record.kind} trial, not a {kind} trial")
-        records[kind] = record
     check_trial_units(records)
     sensor_of_records(records)  # one magnetometer (issue 17)
     return chosen

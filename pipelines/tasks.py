@@ -134,10 +134,8 @@ def start_run_task(home: str, vehicle_id: str, trials: dict, key: str, parameter
 @task(name="load_trials", **TASK_OPTIONS)
 def load_trials_task(home: str, trials: dict) -> MethodState:
     """The run's trials read from the store once: the state the first step starts from."""
-    store = open_store(home)
-    validation = trials.get("validation")
-    return MethodState(MethodTrials(store.trials.load(trials["calibration"]), store.trials.load(trials["out_and_back"]),
-                                    None if validation is None else store.trials.load(validation)))
+    loaded = open_store(home).trials.load_set(trials)
+    return MethodState(MethodTrials(loaded["calibration"], loaded["out_and_back"], loaded.get("validation")))
 
 
 @task(name="step", **TASK_OPTIONS)
@@ -354,7 +352,7 @@ def sensor_of_trials(store: Store, trials: dict, vehicle_id: str | None = None) 
 def fitted_units(store: Store, trials: dict) -> str:
     """The units the fit worked in — ``nT`` for trials in physical units, else their counts —
     which the coefficient document records as ``raw_units``."""
-    return check_trial_units({kind: store.trials.get(trial_id) for kind, trial_id in trials.items()})
+    return check_trial_units(store.trials.records(trials))
 
 
 def home_str(home) -> str:

@@ -9,12 +9,26 @@ design and how to query a store with DuckDB.
 May import: calibration (types and constants only), pyarrow, duckdb, numpy, the standard library.
 """
 
+import importlib
+
 from storage.errors import (ConflictError, IngestError, InvalidDocumentError, InvalidIdentifierError,
                             NotFoundError, StoreError)
 from storage.names import RunStatus, TokenRole, VersionStatus
 from storage.paths import check_vehicle_id, resolve_home, safe_source_name
-from storage.schema import TRIAL_SCHEMA
-from storage.store import Store, TrialRecord, hash_secret
+
+#: Names loaded on first use: the store loads DuckDB, pyarrow and the numerics (~1.2 s), which a
+#: command that only resolves its home (a flow command handed to `magcal up`, issue 15) must
+#: not pay. ``from storage import Store`` works as before.
+_LOADED_ON_USE = {"Store": "storage.store", "TrialRecord": "storage.store", "hash_secret": "storage.store",
+                  "TRIAL_SCHEMA": "storage.schema"}
+
+
+def __getattr__(name: str):
+    module = _LOADED_ON_USE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'storage' has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)
+
 
 __all__ = [
     "Store", "TrialRecord", "TRIAL_SCHEMA", "resolve_home", "check_vehicle_id", "safe_source_name", "hash_secret",

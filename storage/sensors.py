@@ -85,7 +85,7 @@ def sensor_of_records(records: dict) -> str:
 
 def sensor_of_trials(store, trials: dict) -> str:
     """:func:`sensor_of_records` of trials given by id (``{kind: trial_id}``)."""
-    return sensor_of_records({kind: store.trials.get(trial_id) for kind, trial_id in trials.items()})
+    return sensor_of_records(store.trials.records(trials))
 
 
 def latest_trials_of_sensor(store, vehicle_id: str, sensor_id: str, kinds=("calibration", "out_and_back",

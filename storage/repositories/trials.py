@@ -227,6 +227,14 @@ class TrialRepository:
         with self._catalog.shared() as con:
             return self._get(con, trial_id)
 
+    def records(self, trials: dict[str, str]) -> dict[str, TrialRecord]:
+        """``{kind: record}`` of trials given as ``{kind: trial_id}``, in one catalog read (a
+        calibration's set is looked at by several checks)."""
+        for trial_id in trials.values():
+            check_trial_id(trial_id)
+        with self._catalog.shared() as con:
+            return {kind: self._get(con, trial_id) for kind, trial_id in trials.items()}
+
     def list(self, vehicle_id: str | None = None, kind: str | None = None, since=None, until=None,
              limit: int = 50, offset: int = 0) -> tuple[list[TrialRecord], int]:
         """Trials, newest first, filtered by vehicle, kind and start time; returns (page, total)."""
@@ -258,7 +266,14 @@ class TrialRepository:
         The one road from the store to the numerics: ``mag`` in a physical unit is converted to
         nT here by its exact factor (``units`` is then ``"nT"``); counts stay as stored.
         """
-        record = self.get(trial_id)  # one catalog read: the record gives the path too
+        return self._load(self.get(trial_id))  # one catalog read: the record gives the path too
+
+    def load_set(self, trials: dict[str, str]) -> dict[str, TrialData]:
+        """``{kind: trial}`` of trials given as ``{kind: trial_id}`` (:meth:`load`), with one catalog read."""
+        return {kind: self._load(record) for kind, record in self.records(trials).items()}
+
+    def _load(self, record: TrialRecord) -> TrialData:
+        trial_id = record.trial_id
         table = self._read_table(trial_id, record.data_path)
         units = stored_units(record.units)
         factor = units.nT_per_unit
