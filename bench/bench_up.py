@@ -6,13 +6,15 @@ validation survey; ~13 k samples) is ingested into a temporary store. Then, each
 
 - **ephemeral**: no ``up``: Prefect starts its temporary server inside the command;
 - **up**: ``magcal up`` is running on the store (its start-up is timed apart, not counted);
-  the command finds its Prefect server through ``<home>/up/service.json``.
+  the command hands itself to up's command server (services/up_commands.py), which runs it in
+  a fork of a process that has Prefect, the numerics and the store imported, on up's Prefect
+  server.
 
 Each run uses a new ``--tolerance-nt`` (20, 20.0001, …): new input keys, so every run really
 calibrates, with identical numerics. The numerics themselves (load the trials, the paper's
 method and the full model, as the flow runs them) are timed in this process; the *fixed cost*
-is the command's wall time minus them; its CPU time (user + system, with its subprocesses) is
-reported beside it, since on a shared machine the wall time is mostly waiting for a core.
+is the command's wall time minus them; its CPU time (user + system, with its subprocesses,
+and with `up` the command server's fork that ran it, from that server's log) is reported beside it, since on a shared machine the wall time is mostly waiting for a core.
 ``magcal trials`` (Python start-up and imports, no
 Prefect) is timed as the floor of any command.
 
@@ -63,15 +65,37 @@ def _children_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
+HANDED_OVER = "running in the command server of `magcal up` (pid "
+#: Whether each finished command was run by up's command server.
+HANDED: list[bool] = []
+
+
 def _timed(args: list[str], home: str) -> float:
     cpu = _children_cpu_s()
     t = time.perf_counter()
     proc = subprocess.run(_command() + args, env=_env(home), capture_output=True, text=True, timeout=900)
     elapsed = time.perf_counter() - t
-    CPU_S.append(_children_cpu_s() - cpu)
+    CPU_S.append(_children_cpu_s() - cpu + _command_server_cpu_s(home, proc.stderr))
+    HANDED.append(HANDED_OVER in proc.stderr)
     if proc.returncode not in (0, 1):  # 1: a rejected calibration is still a calibration
         raise RuntimeError(f"magcal {' '.join(args)} exited {proc.returncode}: {proc.stderr[-1500:]}")
     return elapsed
+
+
+def _command_server_cpu_s(home: str, stderr: str) -> float:
+    """The CPU time of the fork of `up`'s command server that ran the command (it is not a
+    child of this process): from the server's log, where it writes each command's at its end."""
+    if HANDED_OVER not in stderr:
+        return 0.0
+    pid = stderr.split(HANDED_OVER)[1].split(")")[0]
+    log = Path(home) / "up" / "logs" / "commands.log"
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        for line in log.read_text().splitlines():
+            if f"pid {pid} ended: " in line:
+                return float(line.rsplit(", ", 1)[1].split()[0])
+        time.sleep(0.2)
+    raise RuntimeError(f"the command server's log {log} does not say when pid {pid} ended")
 
 
 def _numerics_s(home: str) -> tuple[float, float]:
@@ -85,7 +109,9 @@ def _numerics_s(home: str) -> tuple[float, float]:
     store = Store.open(home)
     chosen = store.trials.latest_set("AUV-01")
     best, best_cpu = float("inf"), float("inf")
+    from calibration.reference import _igrf_ned_nT_at  # the IGRF cache, emptied: each run computes its fields once
     for _ in range(2):
+        _igrf_ned_nT_at.cache_clear()
         t, cpu = time.perf_counter(), time.process_time()
         trials = {k: store.trials.load(v) for k, v in chosen.items()}
         calibrate_both(trials["calibration"], trials["out_and_back"], trials.get("validation"),
@@ -130,6 +156,9 @@ def main(argv=None) -> dict:
         with_up = [_timed(["calibrate", "--vehicle", "AUV-01", "--tolerance-nt", next(tolerance)], home)
                    for _ in range(n)]
         up_cpu = CPU_S[-n:]
+        if not all(HANDED[-n:]):
+            raise RuntimeError("with magcal up running, calibrate did not run in its command server")
+        figures["up_runs_in_command_server"] = n
         print(f"   with up:   {', '.join(f'{s:.1f}' for s in with_up)} s")
     finally:
         up.send_signal(signal.SIGTERM)

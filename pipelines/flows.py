@@ -19,6 +19,7 @@ import time
 from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
 
 from prefect import flow, get_run_logger, task
+from prefect.utilities.annotations import quote
 
 from calibration.errors import CalibrationError
 from calibration.gates import failed_gate_records
@@ -83,11 +84,13 @@ def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out
     try:
         state = load_trials_task(home, trials)
         settings = inputs.method_settings()
+        # quote(): Prefect hands the value over as it is instead of walking it for futures (the
+        # state holds the trials and every step's result: walking it took ~50 ms a task).
         for method_step in method_steps(settings):  # each step one recording task, the state its result
             step = method_step.name
-            state = run_step_task.with_options(name=step)(home, run_id, method_step, state, settings)
+            state = run_step_task.with_options(name=step)(home, run_id, quote(method_step), quote(state), quote(settings))
         step = "coefficients"
-        outcome = store_version_task(home, run_id, vehicle_id, trials, key, state)
+        outcome = store_version_task(home, run_id, vehicle_id, trials, key, quote(state))
     except CalibrationError as e:
         outcome = store_refusal_task(home, run_id, vehicle_id, trials, key, step, str(e), e.reason(step))
     except BaseException as e:

@@ -117,16 +117,17 @@ def start_run_task(home: str, vehicle_id: str, trials: dict, key: str, parameter
     into (``{"run_id": ...}``): the one given, or a new one. Re-running on the same inputs adds
     nothing."""
     store = open_store(home)
-    found = store.versions.find_by_input_key(vehicle_id, key)
-    if found is not None:
-        if run_id is not None:  # a run created for a request that turned out to be a repeat
-            store.runs.finish(run_id, "succeeded", metrics={"reused_version": found["version"]}, gates=[],
-                             version=found["version"])
-        return {"previous": found}
-    if run_id is None:
-        run_id = store.runs.create(vehicle_id, inputs={"trials": trials}, parameters=parameters)
-    else:  # created by the API for this process: ours now, and its lease renewed while we live
-        store.runs.claim(run_id)
+    with store.session():  # one catalog connection for the look-up and the new run
+        found = store.versions.find_by_input_key(vehicle_id, key)
+        if found is not None:
+            if run_id is not None:  # a run created for a request that turned out to be a repeat
+                store.runs.finish(run_id, "succeeded", metrics={"reused_version": found["version"]}, gates=[],
+                                 version=found["version"])
+            return {"previous": found}
+        if run_id is None:
+            run_id = store.runs.create(vehicle_id, inputs={"trials": trials}, parameters=parameters)
+        else:  # created by the API for this process: ours now, and its lease renewed while we live
+            store.runs.claim(run_id)
     get_run_logger().info("calibration run %s for %s", run_id, vehicle_id)
     return {"run_id": run_id}
 
@@ -151,9 +152,10 @@ def run_step_task(home: str, run_id: str, step: Step, state: MethodState, settin
             raise
         outputs = record_json(step.outputs(state))
         store = open_store(home)
-        if step.name == "backstep":
-            store.runs.record_backstep_passes(run_id, outputs["result"]["passes"])
-        store.runs.record_step(run_id, step.name, inputs, outputs, _elapsed(clock))
+        with store.session():  # the passes and the step: one catalog connection
+            if step.name == "backstep":
+                store.runs.record_backstep_passes(run_id, outputs["result"]["passes"])
+            store.runs.record_step(run_id, step.name, inputs, outputs, _elapsed(clock))
     _STEP_LOGS.get(step.name, _no_log)(state)
     return state
 
@@ -217,7 +219,8 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
     """A new coefficient version of the chosen model (:class:`calibration.method.BothResult`):
     published if every one of that model's gates passed, else rejected with the failed gates'
     reasons; the run is finished with its outcome."""
-    with timed_step("coefficients") as clock:
+    # One catalog connection for the dozen reads and writes of the publication decision.
+    with timed_step("coefficients") as clock, open_store(home).session():
         result = state.both_result()
         coefficients, gates = result.coefficients, result.gates
         document = result.document(vehicle_id=vehicle_id, trials=trials,

@@ -198,7 +198,8 @@ def cmd_calibrate(args, out: Out) -> int:
             return cli_levels.calibrate_spin(args, out, store, _prepare_prefect, _flows_imported)
         if args.level == "backstep":  # issue 17: without the swinging fit
             return cli_levels.calibrate_backstep(args, out, store, _prepare_prefect, _flows_imported)
-        trials = cli_levels.full_method_preconditions(store, args)
+        with store.session():  # the preconditions' half-dozen catalog reads on one connection
+            trials = cli_levels.full_method_preconditions(store, args)
         _prepare_prefect(out)
         # Prefect loads in ~2 s: only the flow commands import it
         from pipelines.flows import calibrate_vehicle

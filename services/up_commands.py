@@ -303,14 +303,18 @@ def _serve_one(listener: socket.socket, conn: socket.socket, running: set[int]) 
 
 
 def _reap_children(running: set[int]) -> None:
+    """Collect the commands that ended, logging each one's exit code and CPU time (``bench up``
+    reads the CPU time: the caller's own is only its hand-over)."""
     while True:
         try:
-            pid, _status = os.waitpid(-1, os.WNOHANG)
+            pid, status, usage = os.wait4(-1, os.WNOHANG)
         except ChildProcessError:
             return
         if pid == 0:
             return
         running.discard(pid)
+        print(f"magcal commands: pid {pid} ended: exit {os.waitstatus_to_exitcode(status)}, "
+              f"{usage.ru_utime + usage.ru_stime:.3f} s CPU", file=sys.stderr, flush=True)
 
 
 class _Stop(Exception):

@@ -23,6 +23,7 @@ from __future__ import annotations
 import fcntl
 import os
 import re
+import threading
 import time
 from contextlib import contextmanager
 from datetime import datetime, timezone
@@ -122,7 +123,34 @@ class Catalog:
             yield con
 
     @contextmanager
+    def session(self):
+        """One read-write connection, under the exclusive lock, for every access this thread
+        makes to this catalog file until the block ends, through any Catalog object of the file
+        (nested sessions are the outer one's). A task that reads and writes the catalog a dozen
+        times then pays one connection (~25 ms, and a checkpoint on close) instead of a dozen.
+        Other processes and threads wait for the lock as for any writer: keep the block to one
+        short piece of work (one task of a flow), never around a wait for something else."""
+        key = self._session_key()
+        if key in _SESSIONS:
+            yield
+            return
+        with self._locked_connection(fcntl.LOCK_EX, read_only=False) as con:
+            _SESSIONS[key] = con
+            try:
+                yield
+            finally:
+                del _SESSIONS[key]
+
+    def _session_key(self) -> tuple[str, int]:
+        return str(self.path), threading.get_ident()
+
+    @contextmanager
     def _locked_connection(self, lock: int, *, read_only: bool):
+        in_session = _SESSIONS.get(self._session_key())
+        if in_session is not None:  # the session's connection, already under the exclusive lock
+            with _driver_errors(self.path):
+                yield in_session
+            return
         with self._flock(lock):
             con = self._connect(read_only=read_only)
             try:
@@ -133,9 +161,18 @@ class Catalog:
 
     @contextmanager
     def shared_lock(self):
-        """The shared lock alone (to copy the file, for example)."""
+        """The shared lock alone (to copy the file, for example); in a session, its exclusive one."""
+        if self._session_key() in _SESSIONS:
+            yield
+            return
         with self._flock(fcntl.LOCK_SH):
             yield
+
+
+#: The open sessions (:meth:`Catalog.session`): (catalog file, thread) → the read-write
+#: connection every access of that thread to that file uses meanwhile. Keyed by file, not by
+#: Catalog object: a second object's own lock would wait for this one's for ever.
+_SESSIONS: dict[tuple[str, int], duckdb.DuckDBPyConnection] = {}
 
 
 @contextmanager

@@ -242,6 +242,12 @@ class PostgresCatalog:
         yield
 
     @contextmanager
+    def session(self):
+        """Nothing to hold (:meth:`storage.catalog.Catalog.session` saves DuckDB's connection
+        cost): a PostgreSQL session comes from the pool at each access."""
+        yield
+
+    @contextmanager
     def analytics(self, query: str = ""):
         """An in-memory DuckDB connection holding, as Arrow tables, the catalog tables ``query``
         names (``trials`` always): DuckDB reads the Parquet trials and joins them."""

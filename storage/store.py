@@ -106,6 +106,12 @@ class Store:
             store._recover(con)
         return store
 
+    def session(self):
+        """A block of work that reaches the catalog many times over one connection
+        (:meth:`storage.catalog.Catalog.session`: it holds the writers' lock throughout, so keep
+        it short): ``with store.session(): ...``."""
+        return self._catalog.session()
+
     def data_files(self) -> dict[str, int]:
         """What the store holds outside the catalog: trial folders, published documents, version
         records and active tokens in the snapshot (counts)."""

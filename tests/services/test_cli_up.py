@@ -139,7 +139,7 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
             time.sleep(1)
         info = json.loads(service.read_text())
         assert info["pid"] == up.pid and info["prefect_api_url"] == f"http://127.0.0.1:{prefect_port}/api"
-        assert set(info["children"]) == {"prefect", "worker", "api", "watcher"}
+        assert set(info["children"]) == {"prefect", "worker", "api", "watcher", "commands"}
         children = {name: c["pid"] for name, c in info["children"].items()}
         with urllib.request.urlopen(f"http://127.0.0.1:{api_port}/healthz", timeout=10) as r:
             assert r.status == 200
@@ -152,6 +152,10 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
         cal = subprocess.run(_command() + ["calibrate", "--vehicle", "AUV-01", "--json"], env=_env(home), cwd=tmp_path,
                              capture_output=True, text=True, timeout=600)
         assert cal.returncode == 0, cal.stderr[-3000:]
+        # ... handed to up's command server, which ran it in a fork of itself.
+        assert "magcal: running in the command server of `magcal up` (pid " in cal.stderr, cal.stderr[-3000:]
+        child_pid = int(cal.stderr.split("running in the command server of `magcal up` (pid ")[1].split(")")[0])
+        assert f"pid {child_pid} runs magcal calibrate" in Path(info["children"]["commands"]["log"]).read_text()
         doc = json.loads(cal.stdout)
         assert doc["vehicle_id"] == "AUV-01" and doc["version"] == 1 and doc["status"] == "published"
         flows = _post_json(info["prefect_api_url"] + "/flows/filter", {"flows": {"name": {"any_": ["calibrate_vehicle"]}}})

@@ -90,6 +90,10 @@ def test_a_handed_over_command_prints_and_exits_as_in_its_own_process(served_sto
     child_pid = int(handed.stderr.split("(pid ")[1].split(")")[0])
     assert child_pid != served_store["server"].pid
     assert f"pid {child_pid} runs magcal trials" in served_store["log"].read_text()
+    deadline = time.monotonic() + 10  # reaped within a second of its end
+    while f"pid {child_pid} ended: exit 0, " not in served_store["log"].read_text():
+        assert time.monotonic() < deadline, served_store["log"].read_text()[-2000:]
+        time.sleep(0.2)
 
 
 def test_a_refusal_keeps_its_one_line_and_exit_code(served_store, tmp_path):

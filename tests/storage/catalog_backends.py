@@ -27,6 +27,8 @@ DUCKDB_ONLY_TESTS = {
     "test_a_foreign_reader_holding_the_catalog_gives_a_clear_error":
         "about the DuckDB catalog file itself (no file with a PostgreSQL catalog)",
     "test_a_rebuilt_catalog_keeps_the_token_sensor": "`magcal store repair` rebuilds the DuckDB catalog file",
+    "test_a_duckdb_session_is_one_connection": "about the DuckDB file's connections (PostgreSQL's come from a pool)",
+    "test_another_process_waits_for_a_duckdb_session": "about the DuckDB file's lock (PostgreSQL needs none to read)",
 }
 #: Test modules about the PostgreSQL catalog itself.
 POSTGRES_ONLY_MODULES = {"test_postgres_catalog.py", "test_postgres_replicas.py", "test_postgres_check_repair.py"}
