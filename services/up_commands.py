@@ -33,6 +33,7 @@ the standard library alone.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import select
@@ -330,6 +331,10 @@ def serve_commands(home) -> int:
     SIGINT/SIGTERM."""
     path = socket_path(Path(home).expanduser().absolute())
     _preload()
+    # What the imports built is kept out of the collector's scans (the prefork pattern of the
+    # gc module's documentation): the forked commands neither rescan it nor copy its pages.
+    gc.collect()
+    gc.freeze()
     if threading.active_count() != 1:
         raise CommandServerError(f"{threading.active_count()} threads after the imports: forking is not safe")
     path.parent.mkdir(parents=True, exist_ok=True)
