@@ -196,8 +196,21 @@ def _preload() -> None:
     import pipelines.processing  # noqa: F401
     import pipelines.spin_level  # noqa: F401
     import services.cli  # noqa: F401
+    import services.cli_admin  # noqa: F401  (the parser's admin commands)
     import services.cli_text  # noqa: F401
     import storage.formats  # noqa: F401
+    # What Prefect itself imports at a flow's first call (~0.8 s: its engines, FastAPI's encoder
+    # for the parameters, graphviz, anyio's loop, the IDNA codec of httpx's first request):
+    import anyio._backends._asyncio  # noqa: F401
+    import encodings.idna  # noqa: F401
+    import fastapi.encoders  # noqa: F401
+    import prefect.concurrency.context  # noqa: F401
+    import prefect.concurrency.v1.context  # noqa: F401
+    import prefect.engine  # noqa: F401
+    import prefect.flow_engine  # noqa: F401
+    import prefect.task_engine  # noqa: F401
+    import prefect.telemetry.run_telemetry  # noqa: F401
+    import prefect.utilities.visualization  # noqa: F401
 
 
 def _peer_uid(conn: socket.socket) -> int:
