@@ -57,7 +57,9 @@ fi
 PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-.venv/bin/python -m pip install -q -c constraints.txt -e '.[test]' --config-settings editable_mode=compat
+# --no-compile: byte-compiling every installed module (Prefect's thousands) costs about a minute of
+# CPU; Python compiles and caches the modules the tests import when they first load.
+.venv/bin/python -m pip install -q --no-compile -c constraints.txt -e '.[test]' --config-settings editable_mode=compat
 
 export PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS=${PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS:-90}
 export PREFECT_SERVER_ANALYTICS_ENABLED=false DO_NOT_TRACK=1
@@ -69,8 +71,16 @@ export PREFECT_HOME=${PREFECT_HOME:-$(mktemp -d)/prefect}
 # contract fails the run before the tests.
 .venv/bin/lint-imports
 
+# The whole suite (no arguments) runs on two pytest-xdist workers, each test file whole on one
+# worker (its module fixtures start once, its tests keep their order): most tests wait on the
+# real servers and subprocesses they start, so two workers fill two cores. MAGCAL_TEST_WORKERS=0
+# runs it in one process; with arguments (one file, -k …) pytest runs as asked, in one process.
+workers=()
+if [ $# = 0 ] && [ "${MAGCAL_TEST_WORKERS:-2}" != 0 ]; then
+    workers=(-n "${MAGCAL_TEST_WORKERS:-2}" --dist loadfile)
+fi
 set +e
-.venv/bin/python -m pytest "$@"
+.venv/bin/python -m pytest "${workers[@]}" "$@"
 rc=$?
 set -e
 if [ $rc = 5 ]; then

@@ -1,7 +1,18 @@
-"""Shared test settings: Prefect's environment is set before anything imports it."""
+"""Shared test settings: Prefect's environment is set before anything imports it.
+
+scripts/test.sh runs the whole suite on two pytest-xdist workers (``-n 2 --dist loadfile``; see
+README "Tests"): each worker then gets a PREFECT_HOME of its own (``<PREFECT_HOME>/gw0``, ``gw1``),
+so the temporary Prefect servers that two workers' flow commands start at the same time never
+share one SQLite database.
+"""
 
 import os
 
 os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 os.environ.setdefault("DO_NOT_TRACK", "1")
+
+_XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")  # "gw0", "gw1", … under pytest-xdist; unset otherwise
+if _XDIST_WORKER:
+    _prefect_home = os.environ.get("PREFECT_HOME") or os.path.join(os.path.expanduser("~"), ".prefect")
+    os.environ["PREFECT_HOME"] = os.path.join(_prefect_home, _XDIST_WORKER)
