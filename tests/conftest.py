@@ -16,3 +16,6 @@ _XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")  # "gw0", "gw1", … under
 if _XDIST_WORKER:
     _prefect_home = os.environ.get("PREFECT_HOME") or os.path.join(os.path.expanduser("~"), ".prefect")
     os.environ["PREFECT_HOME"] = os.path.join(_prefect_home, _XDIST_WORKER)
+    # Made now: a temporary server started before anything else made it (the API's background
+    # calibration, tests/services/test_api.py) cannot open its database in a missing folder.
+    os.makedirs(os.environ["PREFECT_HOME"], exist_ok=True)

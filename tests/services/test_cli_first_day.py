@@ -69,6 +69,16 @@ def day_one(tmp_path_factory):
     return {"home": home, "files": files, "trials": trials, "folder": folder}
 
 
+# The first test of the module, right after day_one stored its version: "0.0 h" is an age under
+# 3 minutes, which the module's later tests (dozens of commands) would outlast on a loaded machine.
+def test_fleet_table(day_one):
+    text = run("fleet", home=day_one["home"]).stdout
+    header, *rows = text.splitlines()
+    assert "age" in header and "age_days" not in header and "e-0" not in text
+    auv01 = next(r for r in rows if r.startswith("AUV-01"))
+    assert " 0.0 h " in auv01
+
+
 # ---- item 4: no invented stores ----------------------------------------------------------------
 
 READ_COMMANDS = [
@@ -263,14 +273,6 @@ def test_fleet_shows_ages_in_hours_or_days():
     from services.cli_common import age_text
     assert age_text(6.511e-05) == "0.0 h" and age_text(0.25) == "6.0 h" and age_text(1.99) == "47.8 h"
     assert age_text(2.0) == "2.0 d" and age_text(12.34) == "12.3 d" and age_text(None) == ""
-
-
-def test_fleet_table(day_one):
-    text = run("fleet", home=day_one["home"]).stdout
-    header, *rows = text.splitlines()
-    assert "age" in header and "age_days" not in header and "e-0" not in text
-    auv01 = next(r for r in rows if r.startswith("AUV-01"))
-    assert " 0.0 h " in auv01
 
 
 def test_history_columns_have_one_meaning(day_one):
