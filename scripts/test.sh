@@ -88,7 +88,7 @@ if [ $rc = 5 ]; then
     exit 1
 fi
 # The whole suite (no arguments) also runs every benchmark at its smoke size: a benchmark that
-# no longer runs fails CI here, not at the next measurement (about a minute on two cores).
+# no longer runs fails CI here, not at the next measurement (about 3.5 minutes on two cores).
 if [ $# = 0 ]; then
     set +e
     .venv/bin/python -m bench --quick
