@@ -71,13 +71,14 @@ export PREFECT_HOME=${PREFECT_HOME:-$(mktemp -d)/prefect}
 # contract fails the run before the tests.
 .venv/bin/lint-imports
 
-# The whole suite (no arguments) runs on two pytest-xdist workers, each test file whole on one
-# worker (its module fixtures start once, its tests keep their order): most tests wait on the
-# real servers and subprocesses they start, so two workers fill two cores. MAGCAL_TEST_WORKERS=0
-# runs it in one process; with arguments (one file, -k …) pytest runs as asked, in one process.
+# MAGCAL_TEST_WORKERS=N runs the whole suite (no arguments) on N pytest-xdist workers, each test
+# file whole on one worker (its module fixtures start once, its tests keep their order). The
+# default is one process: measured beside other sessions on two cores, two workers were not
+# faster (tests/reports: 183 s on two workers, 117 s in one process). With arguments (one file,
+# -k …) pytest runs as asked, in one process.
 workers=()
-if [ $# = 0 ] && [ "${MAGCAL_TEST_WORKERS:-2}" != 0 ]; then
-    workers=(-n "${MAGCAL_TEST_WORKERS:-2}" --dist loadfile)
+if [ $# = 0 ] && [ "${MAGCAL_TEST_WORKERS:-0}" != 0 ]; then
+    workers=(-n "$MAGCAL_TEST_WORKERS" --dist loadfile)
 fi
 set +e
 .venv/bin/python -m pytest "${workers[@]}" "$@"

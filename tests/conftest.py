@@ -1,7 +1,7 @@
 """Shared test settings: Prefect's environment is set before anything imports it.
 
-scripts/test.sh runs the whole suite on two pytest-xdist workers (``-n 2 --dist loadfile``; see
-README "Tests"): each worker then gets a PREFECT_HOME of its own (``<PREFECT_HOME>/gw0``, ``gw1``),
+``MAGCAL_TEST_WORKERS=2 bash scripts/test.sh`` runs the whole suite on two pytest-xdist workers
+(``-n 2 --dist loadfile``): each worker then gets a PREFECT_HOME of its own (``<PREFECT_HOME>/gw0``, ``gw1``),
 so the temporary Prefect servers that two workers' flow commands start at the same time never
 share one SQLite database.
 """
