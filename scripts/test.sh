@@ -57,7 +57,9 @@ fi
 PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-.venv/bin/python -m pip install -q -c constraints.txt -e '.[test]' --config-settings editable_mode=compat
+# --no-compile: byte-compiling every installed module (Prefect's thousands) costs about a minute of
+# CPU; Python compiles and caches the modules the tests import when they first load.
+.venv/bin/python -m pip install -q --no-compile -c constraints.txt -e '.[test]' --config-settings editable_mode=compat
 
 export PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS=${PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS:-90}
 export PREFECT_SERVER_ANALYTICS_ENABLED=false DO_NOT_TRACK=1
@@ -69,8 +71,17 @@ export PREFECT_HOME=${PREFECT_HOME:-$(mktemp -d)/prefect}
 # contract fails the run before the tests.
 .venv/bin/lint-imports
 
+# MAGCAL_TEST_WORKERS=N runs the whole suite (no arguments) on N pytest-xdist workers, each test
+# file whole on one worker (its module fixtures start once, its tests keep their order). The
+# default is one process: measured beside other sessions on two cores, two workers were not
+# faster (tests/reports: 183 s on two workers, 117 s in one process). With arguments (one file,
+# -k …) pytest runs as asked, in one process.
+workers=()
+if [ $# = 0 ] && [ "${MAGCAL_TEST_WORKERS:-0}" != 0 ]; then
+    workers=(-n "$MAGCAL_TEST_WORKERS" --dist loadfile)
+fi
 set +e
-.venv/bin/python -m pytest "$@"
+.venv/bin/python -m pytest "${workers[@]}" "$@"
 rc=$?
 set -e
 if [ $rc = 5 ]; then
@@ -78,7 +89,7 @@ if [ $rc = 5 ]; then
     exit 1
 fi
 # The whole suite (no arguments) also runs every benchmark at its smoke size: a benchmark that
-# no longer runs fails CI here, not at the next measurement (about a minute on two cores).
+# no longer runs fails CI here, not at the next measurement (about 3.5 minutes on two cores).
 if [ $# = 0 ]; then
     set +e
     .venv/bin/python -m bench --quick
