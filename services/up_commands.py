@@ -23,7 +23,9 @@ not ``up``'s, was asked for).
 
 Protocol (one connection per command): the caller sends a 4-byte big-endian length and a JSON
 object ``{"argv": [...], "cwd": "...", "env": {...}}`` with its fds 0, 1, 2 attached; the server
-answers ``pid N`` (the child running it) and, at the end, ``exit C``. ``{"ping": true}`` without
+forks and the child answers ``pid N``; the caller, now relaying signals to N, answers ``go``
+(until then the child has started nothing, so a caller that gives up waiting can run the
+command itself without running it twice); at the end the child sends ``exit C``. ``{"ping": true}`` without
 fds is answered ``ok`` (``magcal up`` waits for that before it says the service runs). A
 connection from another user (SO_PEERCRED) is closed unanswered.
 
@@ -49,6 +51,9 @@ SOCKET_NAME = "commands.sock"
 #: The caller's wait for the server's first answer [s]; a server that does not answer in
 #: this time is treated as absent and the command runs in its own process.
 CONNECT_TIMEOUT_S = 5.0
+
+#: The child's wait for the caller's go after it said its pid [s] (the caller answers at once).
+GO_TIMEOUT_S = 30.0
 
 #: The largest request accepted (arguments and environment) [bytes].
 MAX_REQUEST_BYTES = 1 << 20
@@ -151,6 +156,10 @@ def run_in_up(home, argv: list[str]) -> int | None:
         sock.settimeout(None)  # the command takes as long as it takes
         previous = {s: signal.signal(s, lambda signum, frame: _relay(child_pid, signum)) for s in RELAYED_SIGNALS}
         try:
+            try:
+                sock.sendall(b"go\n")
+            except OSError:  # the child is gone before it started: nothing ran
+                return None
             last = None
             while True:
                 line = _read_line(stream)
@@ -246,11 +255,26 @@ def _child_environment(caller_env: dict) -> dict:
     return env
 
 
-def _run_command(conn: socket.socket, request: dict, fds: list[int]) -> int:
-    """In the forked child: become the caller's command and run it."""
+def _run_command(conn: socket.socket, request: dict, fds: list[int]) -> int | None:
+    """In the forked child: become the caller's command and run it; None when it did not start
+    (the caller's folder is gone, or the caller did not say go: it runs the command itself)."""
     for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGCHLD):
         signal.signal(s, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        os.chdir(request["cwd"])
+    except OSError:
+        return None
+    # The caller says go once it relays signals and has said where the command runs; a caller
+    # that gave up waiting for the pid (and so runs the command itself) never does.
+    conn.sendall(f"pid {os.getpid()}\n".encode())
+    conn.settimeout(GO_TIMEOUT_S)
+    try:
+        if conn.recv(3) != b"go\n":
+            return None
+    except OSError:
+        return None
+    conn.settimeout(None)
     sys.stdout.flush()
     sys.stderr.flush()
     for target, fd in zip((0, 1, 2), fds):
@@ -258,13 +282,11 @@ def _run_command(conn: socket.socket, request: dict, fds: list[int]) -> int:
         os.close(fd)
     sys.stdout.reconfigure(line_buffering=sys.stdout.isatty())
     sys.stderr.reconfigure(line_buffering=True)
-    os.chdir(request["cwd"])
     env = _child_environment(request["env"])
     os.environ.clear()
     os.environ.update(env)
     from config.settings import get_settings  # loaded by _preload; re-read from the caller's environment
     get_settings(fresh=True)
-    conn.sendall(f"pid {os.getpid()}\n".encode())
     import services.cli  # loaded by _preload
     try:
         code = services.cli.main(request["argv"])
@@ -302,7 +324,10 @@ def _serve_one(listener: socket.socket, conn: socket.socket, running: set[int]) 
         try:
             listener.close()
             code = _run_command(conn, request, fds)
-            conn.sendall(f"exit {code}\n".encode())
+            if code is None:  # not started: the caller runs it
+                code = 0
+            else:
+                conn.sendall(f"exit {code}\n".encode())
         except BaseException as e:  # pragma: no cover - a bug in the hand-over itself
             try:
                 os.write(2, f"magcal: error: the command server could not run the command: {e}\n".encode())

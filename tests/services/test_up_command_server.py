@@ -211,3 +211,30 @@ def _run_as_nobody(call) -> int:
             os._exit(code)
     _, status = os.waitpid(pid, 0)
     return os.waitstatus_to_exitcode(status)
+
+
+def test_a_caller_that_gives_up_before_go_runs_nothing_twice(served_store, tmp_path, trial_files):
+    """A caller that stops waiting (no ``go``) runs the command itself: the child must then not
+    run it too. Here the caller hangs up after the pid: the ingest never happens."""
+    import socket
+
+    from services.up_commands import _send_request, socket_path
+    from storage.store import Store
+
+    home = served_store["home"]
+    (tmp_path / "late.csv").write_bytes(Path(trial_files["files"]["validation"]).read_bytes())
+    null = [os.open(os.devnull, os.O_RDWR) for _ in range(3)]
+    try:
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
+            sock.connect(str(socket_path(home)))
+            _send_request(sock, {"argv": ["ingest", "late.csv", "--vehicle", "AUV-07", "--kind", "validation"],
+                                 "cwd": str(tmp_path), "env": _env(home)}, null)
+            pid = int(sock.makefile("rb").readline().split()[1])
+    finally:
+        for fd in null:
+            os.close(fd)
+    deadline = time.monotonic() + 10
+    while f"pid {pid} ended: exit 0, " not in served_store["log"].read_text():
+        assert time.monotonic() < deadline, served_store["log"].read_text()[-2000:]
+        time.sleep(0.2)
+    assert Store.open(home).trials.list("AUV-07") == ([], 0)
