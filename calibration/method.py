@@ -22,7 +22,8 @@ from calibration.full import _underway_mask, compare_models, current_corrected_c
 from calibration.gates import (GateResult, GateSettings, evaluate_backstep_level_gates, evaluate_full_gates,
                                evaluate_gates, failed_gate_reasons)
 from calibration.legs import Legs, find_legs_decimated
-from calibration.reference import ReferenceField, TrackReference, reference_along_track, reference_field, reference_for_trial
+from calibration.reference import (ReferenceField, TrackReference, filled_positions_deg, reference_along_track,
+                                   reference_field, reference_for_trial)
 from calibration.sphere import MIN_EXCITATION, SphereFit, WindowFit, calibrated_field, sphere_fit, sphere_fit_windows
 from calibration.swing import SwingFit, swing_fit_trial
 from calibration.validation import ValidationMetrics, validate
@@ -185,9 +186,9 @@ def run_backstep_step(out_and_back, bias, scale, settings: CalibrationSettings |
     result = backstep_corrections(out_and_back, legs, track, bias, scale, settings.backstep_settings())
     sel = legs.outbound | legs.return_
     mid = np.flatnonzero(sel)[sel.sum() // 2]
-    lat, lon = out_and_back.lat_deg[sel], out_and_back.lon_deg[sel]
-    ok = np.isfinite(lat) & np.isfinite(lon)
-    ref = reference_field(float(np.mean(lat[ok])), float(np.mean(lon[ok])), float(out_and_back.time_s[mid]))
+    # The legs' mean position, dives included (no fix under water: filled between the fixes).
+    lat, lon = filled_positions_deg(out_and_back.time_s, out_and_back.lat_deg, out_and_back.lon_deg)
+    ref = reference_field(float(np.mean(lat[sel])), float(np.mean(lon[sel])), float(out_and_back.time_s[mid]))
     return BackstepStep(ref, legs, result, track)
 
 

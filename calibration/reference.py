@@ -211,6 +211,27 @@ def distance_along_track_m(lat_deg: np.ndarray, lon_deg: np.ndarray) -> np.ndarr
     return np.concatenate([[0.0], np.cumsum(np.hypot(dlat, dlon) * EARTH_RADIUS_M)])
 
 
+def filled_positions_deg(time_s, lat_deg, lon_deg) -> tuple[np.ndarray, np.ndarray]:
+    """Latitude and longitude at every sample, the gaps (NaN) filled by interpolation in time
+    between the fixes either side, and held at the first/last fix beyond them [deg]. A vehicle
+    has a GPS fix only at the surface: the dives of an out-and-back run are such gaps.
+
+    Parameters
+    ----------
+    time_s : (n,) [s]; lat_deg, lon_deg : (n,) with NaN gaps [deg]
+    """
+    t = np.asarray(time_s, dtype=float)
+    lat = np.asarray(lat_deg, dtype=float)
+    lon = np.asarray(lon_deg, dtype=float)
+    ok = np.isfinite(lat) & np.isfinite(lon)
+    if not ok.any():
+        raise CalibrationError("the track has no position (lat_deg/lon_deg all missing): "
+                               "the reference field cannot be evaluated")
+    if ok.all():
+        return lat, lon
+    return np.interp(t, t[ok], lat[ok]), np.interp(t, t[ok], lon[ok])
+
+
 def reference_along_track(time_s, lat_deg, lon_deg, *, spacing_m: float = TRACK_SPACING_M,
                           max_points: int = 2000) -> TrackReference:
     """The IGRF field at every sample of a track, evaluated on a decimated track [nT].
@@ -224,15 +245,7 @@ def reference_along_track(time_s, lat_deg, lon_deg, *, spacing_m: float = TRACK_
     time_s : (n,) [s]; lat_deg, lon_deg : (n,) with NaN gaps [deg]
     """
     t = np.asarray(time_s, dtype=float)
-    lat = np.asarray(lat_deg, dtype=float)
-    lon = np.asarray(lon_deg, dtype=float)
-    ok = np.isfinite(lat) & np.isfinite(lon)
-    if not ok.any():
-        raise CalibrationError("the track has no position (lat_deg/lon_deg all missing): "
-                               "the reference field cannot be evaluated")
-    if not ok.all():
-        lat = np.interp(t, t[ok], lat[ok])
-        lon = np.interp(t, t[ok], lon[ok])
+    lat, lon = filled_positions_deg(t, lat_deg, lon_deg)
     dist = distance_along_track_m(lat, lon)
     n_points = int(min(max_points, max(2, np.ceil(dist[-1] / spacing_m) + 1)))
     at = np.linspace(0.0, dist[-1], n_points) if dist[-1] > 0 else np.array([0.0])
