@@ -7,7 +7,8 @@
   with these settings, ``calibrate_vehicle`` on it;
 - a mission: when the vehicle has published coefficients, ``drift_check`` on it.
 
-``on_trial_ingested(home, trial_id)`` is what an uploader (the API, the CLI) calls; it returns
+``on_trial_ingested(home, trial_id)`` is what an uploader (the API, the CLI) calls
+(``on_trials_ingested`` for the trials of one log: an ArduPilot log's compasses); it returns
 at once and processing happens elsewhere:
 
 - PREFECT_API_URL set and the deployment of this home served (``magcal worker``,
@@ -83,15 +84,19 @@ def emit_ingested(home, trial_id: str) -> None:
         pass
 
 
-def start_background_process(home, trial_id: str | None = None, *, calibrate: dict | None = None) -> subprocess.Popen:
-    """``python -m pipelines.process`` detached, its output in ``<home>/logs/``: process a trial,
-    or (``calibrate``: the flow's parameters as a dict) run ``calibrate_vehicle``."""
+def start_background_process(home, trial_id: str | list[str] | None = None, *,
+                             calibrate: dict | None = None) -> subprocess.Popen:
+    """``python -m pipelines.process`` detached, its output in ``<home>/logs/``: process a trial
+    (or, a list, the trials of one log, in order), or (``calibrate``: the flow's parameters as a
+    dict) run a calibration flow."""
     home = resolve_home(home)
     logs = home / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    what = trial_id if calibrate is None else f"calibrate-{calibrate['vehicle_id']}"
+    trial_ids = [trial_id] if isinstance(trial_id, str) else list(trial_id or [])
+    what = trial_ids[0] if calibrate is None else f"calibrate-{calibrate['vehicle_id']}"
     log = open(logs / f"process-{what}-{int(time.time())}.log", "ab")
-    args = ["--trial", trial_id] if calibrate is None else ["--calibrate", json.dumps(calibrate)]
+    args = [a for t in trial_ids for a in ("--trial", t)] if calibrate is None else ["--calibrate",
+                                                                                    json.dumps(calibrate)]
     env = dict(os.environ)
     # importing _env sets Prefect's environment defaults in this process: only where Prefect starts
     from pipelines._env import DEFAULTS
@@ -112,10 +117,22 @@ def on_trial_ingested(home: Path, trial_id: str) -> str:
 
     Returns how: ``"event"`` (a served deployment will pick it up) or ``"subprocess"``.
     """
+    return on_trials_ingested(home, [trial_id])
+
+
+def on_trials_ingested(home: Path, trial_ids: list[str]) -> str:
+    """Start the automatic processing of the trials one log made (an ArduPilot log: one per
+    compass, issue 17) and return at once: one ``trial.ingested`` event per trial for a served
+    deployment, else one background process that processes them in order, a failure of one not
+    stopping the others (:func:`pipelines.processing.process_each_compass`).
+
+    Returns how: ``"event"`` or ``"subprocess"``.
+    """
     if _deployment_served(home):
-        emit_ingested(home, trial_id)
+        for trial_id in trial_ids:
+            emit_ingested(home, trial_id)
         return "event"
-    start_background_process(home, trial_id)
+    start_background_process(home, list(trial_ids))
     return "subprocess"
 
 
@@ -152,5 +169,5 @@ def start_calibration(home, vehicle_id: str, trials: dict | None = None, toleran
     return run_id
 
 
-__all__ = ["on_trial_ingested", "start_calibration", "process_trial", "deployment_name", "EVENT_NAME", "emit_ingested",
+__all__ = ["on_trial_ingested", "on_trials_ingested", "start_calibration", "process_trial", "deployment_name", "EVENT_NAME", "emit_ingested",
            "start_background_process"]

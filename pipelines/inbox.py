@@ -10,7 +10,9 @@ it), the file stays where it is and is taken again once it has settled.
 
 **What happens to it.** Each landed file is ingested (the ``inbox_ingest`` flow), then
 ``process_trial`` runs for the new trials — after the whole batch is ingested, so a spin test,
-out-and-back and validation dropped together make one calibration — and the file is moved to
+out-and-back and validation dropped together make one calibration; for an ArduPilot log with
+several compasses, for each compass's trial, each on its own sensor's set, a failure of one
+not stopping the others (:func:`pipelines.processing.process_each_compass`) — and the file is moved to
 ``processed/`` or ``failed/`` beside it with ``<name>.result.json`` holding the outcome or the
 error (a name too long for the result file's is shortened, the result saying the full name).
 
@@ -46,7 +48,7 @@ from calibration.trial import TRIAL_KINDS
 from config.settings import get_settings
 from pipelines.inbox_flow import inbox_ingest
 from pipelines.messages import safe_error_text
-from pipelines.processing import process_trial
+from pipelines.processing import process_each_compass, process_trial
 from storage.discard import discard_new_trial
 from storage.errors import StoreError
 from storage.store import Store
@@ -590,10 +592,11 @@ class InboxWatcher:
         results.append(outcome)
 
     def _process_one(self, found: Found, fd: int, outcome: dict, record: dict, process, results: list[dict]) -> None:
-        try:
-            outcome["processing"] = process(outcome["trial_id"], home=self.home)
-        except Exception as e:  # the trial is stored; its processing failed and says why
-            outcome["processing_error"] = safe_error_text(e)
+        # the trial is stored; a processing that failed says why (per compass of an ArduPilot log, issue 17)
+        others = outcome.get("other_compasses") or []
+        done = process_each_compass([outcome["trial_id"], *(o["trial_id"] for o in others)], self.home, process)
+        for entry, result in zip([outcome, *others], done):
+            entry.update({k: v for k, v in result.items() if k in ("processing", "processing_error")})
         if _signature(os.fstat(fd)) != found.signature:
             self._deferred(found, "it changed while it was being processed (still being written?)", record, results)
             return
@@ -609,8 +612,8 @@ class InboxWatcher:
             return
         else:
             outcome = self._move_aside(found.parts, "processed", outcome, results)
-        others = "".join(f" (+ compass {o['compass_instance']}, sensor {o['sensor_id']} → {o['trial_id']})"
-                         for o in outcome.get("other_compasses") or [])
+        others = "".join(f" (+ compass {o['compass_instance']}, sensor {o['sensor_id']} → {o['trial_id']}: "
+                         f"{_summary(o)})" for o in outcome.get("other_compasses") or [])
         self.echo(f"processed  {outcome['source']} → {outcome['trial_id']}{others}: {_summary(outcome)}")
         results.append(outcome)
 
@@ -695,10 +698,15 @@ def _summary(outcome: dict) -> str:
     return f"{action}" + (f" ({p['reason']})" if p.get("reason") else "")
 
 
+def _processing_failed(outcome: dict) -> bool:
+    """The file's trial, or one of its other compasses' trials, was stored but not processed."""
+    return "processing_error" in outcome or any("processing_error" in o for o in outcome.get("other_compasses") or [])
+
+
 def summary_counts(results: list[dict]) -> dict:
-    """How many files were processed, failed (refused, or stored but their processing failed)
-    and deferred (still being written)."""
-    failed = sum(r["status"] == "failed" or "processing_error" in r for r in results)
+    """How many files were processed, failed (refused, or stored but their processing failed —
+    any compass's, for an ArduPilot log) and deferred (still being written)."""
+    failed = sum(r["status"] == "failed" or _processing_failed(r) for r in results)
     deferred = sum(r["status"] == "deferred" for r in results)
     return {"handled": len(results) - deferred, "processed": len(results) - deferred - failed, "failed": failed,
             "deferred": deferred}

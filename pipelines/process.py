@@ -1,7 +1,9 @@
-"""``python -m pipelines.process --home H --trial T``: run process_trial once (the background
-path of :func:`pipelines.automation.on_trial_ingested`); ``--calibrate JSON``: run
-calibrate_vehicle with those parameters (the background path of
-:func:`pipelines.automation.start_calibration`). Exit 0 on success, 2 on error."""
+"""``python -m pipelines.process --home H --trial T [--trial T2 …]``: run process_trial for each
+trial, in order (the background path of :func:`pipelines.automation.on_trial_ingested`; several
+trials are one log's compasses, each processed even when another fails, one JSON line printed
+per trial); ``--calibrate JSON``: run calibrate_vehicle with those parameters (the background
+path of :func:`pipelines.automation.start_calibration`). Exit 0 on success, 2 on error (any
+trial's)."""
 
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ import sys
 
 from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
 from pipelines.flows import calibrate_vehicle
-from pipelines.processing import process_trial
+from pipelines.processing import process_each_compass
 from storage.store import Store
 
 
@@ -19,19 +21,23 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pipelines.process")
     parser.add_argument("--home", required=True)
     what = parser.add_mutually_exclusive_group(required=True)
-    what.add_argument("--trial")
+    what.add_argument("--trial", action="append", help="a trial to process (repeat for the trials of one log)")
     what.add_argument("--calibrate", help="calibrate_vehicle's parameters as JSON")
     args = parser.parse_args(argv)
+    if args.trial is not None:
+        failed = False
+        for outcome in process_each_compass(args.trial, home=args.home):
+            if "processing_error" in outcome:
+                failed = True
+                print(f"process_trial failed: {outcome['error_type']}: {outcome['processing_error']}", file=sys.stderr)
+            else:
+                print(json.dumps(outcome["processing"], default=str))
+        return 2 if failed else 0
     try:
-        if args.calibrate is not None:
-            out = calibrate_vehicle(**dict(json.loads(args.calibrate), home=args.home))
-        else:
-            out = process_trial(args.trial, home=args.home)
+        out = calibrate_vehicle(**dict(json.loads(args.calibrate), home=args.home))
     except Exception as e:
-        what = "calibrate_vehicle" if args.calibrate is not None else "process_trial"
-        print(f"{what} failed: {type(e).__name__}: {e}", file=sys.stderr)
-        if args.calibrate is not None:
-            _fail_prepared_run(args.home, json.loads(args.calibrate).get("run_id"), e)
+        print(f"calibrate_vehicle failed: {type(e).__name__}: {e}", file=sys.stderr)
+        _fail_prepared_run(args.home, json.loads(args.calibrate).get("run_id"), e)
         return 2
     print(json.dumps(out, default=str))
     return 0

@@ -1,7 +1,8 @@
 """The ``process_trial`` flow (see :mod:`pipelines.automation` for when it runs).
 
 A module of its own, at top level, so a served deployment can load it by its entrypoint
-``pipelines.processing:process_trial``.
+``pipelines.processing:process_trial``. :func:`process_each_compass` processes the trials one
+log made (one per compass of an ArduPilot log, issue 17), each on its own sensor's set.
 May import: calibration, storage, pipelines, prefect, the standard library.
 """
 
@@ -16,11 +17,12 @@ from pipelines.backstep_level import backstep_level_inputs, calibrate_backstep_l
 from pipelines.drift import drift_check
 from pipelines.flows import calibrate_vehicle
 from pipelines.level_choice import swing_missing
+from pipelines.messages import safe_error_text
 from pipelines.runs import RunInputs
 from pipelines.spin_level import calibrate_spin_level
 from pipelines.tasks import home_str
 from storage.errors import NotFoundError
-from storage.sensors import trial_sensor_id
+from storage.sensors import latest_set_of_trial, trial_sensor_id
 from storage.store import Store
 
 
@@ -28,21 +30,28 @@ from storage.store import Store
 def process_trial(trial_id: str, home: str | None = None) -> dict:
     """What a newly ingested trial calls for: a calibration, a drift check, or nothing yet.
 
-    Returns ``{trial_id, vehicle_id, kind, action, ...}`` with action ``calibrated``,
+    A trial of a named magnetometer calls for a calibration of that sensor's latest complete
+    set (:func:`storage.sensors.latest_set_of_trial`), an unnamed one for the vehicle's.
+
+    Returns ``{trial_id, vehicle_id, kind, sensor_id, action, ...}`` with action ``calibrated``,
     ``drift_checked``, ``already_calibrated`` or ``waiting`` (with the reason).
     """
     logger = get_run_logger()
     home = home_str(home)
     store = Store.open(home)
     record = store.trials.get(trial_id)
-    out = {"trial_id": trial_id, "vehicle_id": record.vehicle_id, "kind": record.kind}
+    out = {"trial_id": trial_id, "vehicle_id": record.vehicle_id, "kind": record.kind,
+           "sensor_id": trial_sensor_id(record)}
     if record.kind == "mission":
         if store.versions.published_for_log(record.vehicle_id, trial_sensor_id(record)) is None:
             logger.info("mission %s: %s has no published coefficients yet; no drift check", trial_id, record.vehicle_id)
             return dict(out, action="waiting", reason="no published coefficients to check")
         return dict(out, action="drift_checked", drift=drift_check(record.vehicle_id, trial_id, home=home))
     try:
-        inputs = RunInputs.resolve(store, record.vehicle_id)  # refuses trials in units that do not fit together
+        latest = latest_set_of_trial(store, record)  # this trial's sensor's set (issue 17)
+        # refuses trials in units that do not fit together
+        inputs = RunInputs.resolve(store, record.vehicle_id, latest["calibration"], latest["out_and_back"],
+                                   latest.get("validation"))
     except NotFoundError as e:
         if record.kind == "calibration" and store.versions.min_level(record.vehicle_id)["min_level"] == "spin":
             result = calibrate_spin_level(record.vehicle_id, trial_id, home=home)  # issue 17: the minimum level
@@ -63,6 +72,26 @@ def process_trial(trial_id: str, home: str | None = None) -> dict:
                                trials.get("validation"), home=home)
     return dict(out, action="calibrated",
                 calibration={k: result[k] for k in ("run_id", "version", "status", "reasons", "reused")})
+
+
+def process_each_compass(trial_ids, home: str | None = None, process=None) -> list[dict]:
+    """Process every trial one log made, in order: ``process`` (default :func:`process_trial`)
+    of each. An ArduPilot log with several compasses is one trial per compass (issue 17), and
+    each calibrates its own sensor's set; a failure of one does not stop the others.
+
+    Returns one entry per trial: ``{trial_id, processing: outcome}``, or ``{trial_id,
+    processing_error: text, error_type}`` for a trial whose processing raised (the text quotes a
+    file only as short excerpts, :func:`pipelines.messages.safe_error_text`).
+    """
+    process = process or process_trial
+    outcomes = []
+    for trial_id in trial_ids:
+        try:
+            outcomes.append({"trial_id": trial_id, "processing": process(trial_id, home=home)})
+        except Exception as e:  # this compass's failure is its outcome; the next one is processed
+            outcomes.append({"trial_id": trial_id, "processing_error": safe_error_text(e),
+                             "error_type": type(e).__name__})
+    return outcomes
 
 
 def _level_below_swing(store, vehicle_id: str, trials: dict) -> str | None:

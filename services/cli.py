@@ -153,22 +153,40 @@ def cmd_ingest(args, out: Out) -> int:
             out.note(f"compass {other['metadata'].get('compass_instance')} (sensor {other['metadata'].get('sensor_id')}) "
                      f"of the same log: trial {other['trial_id']}"
                      + ("" if other["created"] else " (was already stored)"))
+    failed = False
     if args.process:
-        _processing_preconditions(store, record)
+        if not others:  # several compasses: each one's refusal is its own outcome, the others go on
+            _processing_preconditions(store, record)
         with cli_common.imports_without_gc():
             _prepare_prefect(out)
             # Prefect loads in ~2 s: only the flow commands import it
-            from pipelines.processing import process_trial
+            from pipelines.processing import process_each_compass, process_trial
             _flows_imported(out)
-        result["processing"] = process_trial(record["trial_id"], home=args.home)
+        if not others:
+            result["processing"] = process_trial(record["trial_id"], home=args.home)
+        else:  # issue 17: every compass's trial, each on its own sensor's set; one failing stops no other
+            done = process_each_compass([record["trial_id"], *(o["trial_id"] for o in others)], home=args.home)
+            for entry, outcome in zip([result, *result["other_compasses"]], done):
+                entry.update({k: v for k, v in outcome.items() if k in ("processing", "processing_error")})
+            failed = any("processing_error" in outcome for outcome in done)
     text = (f"trial {record['trial_id']} ({record['kind']}, {record['n_rows']} rows, "
             f"{record['start_time']} – {record['end_time']}) " + ("stored" if record["created"] else "was already stored"))
-    if "processing" in result:
-        # cli_text imports calibration (numpy, ~0.3 s): not for --help
-        from services.cli_text import processing_summary_text
-        text += "\n" + processing_summary_text(result["processing"])
+    if args.process:
+        text += "\n" + _processing_line(result)
+        for other in result.get("other_compasses") or []:
+            text += (f"\ncompass {other['metadata'].get('compass_instance')} (sensor "
+                     f"{other['metadata'].get('sensor_id')}, trial {other['trial_id']}): " + _processing_line(other))
     out.result(result, text)
-    return EXIT_OK
+    return EXIT_REJECTED if failed else EXIT_OK
+
+
+def _processing_line(entry: dict) -> str:
+    """What the processing of one trial did, or why it failed (a compass of a several-compass log)."""
+    # cli_text imports calibration (numpy, ~0.3 s): not for --help
+    from services.cli_text import processing_summary_text
+    if "processing_error" in entry:
+        return f"processing failed: {entry['processing_error']}"
+    return processing_summary_text(entry["processing"])
 
 
 def _processing_preconditions(store, record: dict) -> None:
@@ -179,8 +197,10 @@ def _processing_preconditions(store, record: dict) -> None:
         return
     # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.errors import NotFoundError, UnitsMismatchError
-    try:
-        trials = store.trials.latest_set(record["vehicle_id"])
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
+    from storage.sensors import latest_set_of_trial
+    try:  # the set processing calibrates: this trial's sensor's (issue 17)
+        trials = latest_set_of_trial(store, store.trials.get(record["trial_id"]))
     except NotFoundError:  # not complete yet: processing will say it waits
         return
     try:

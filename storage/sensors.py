@@ -15,7 +15,7 @@ import os
 import re
 from pathlib import Path
 
-from storage.errors import ConflictError, StoreError
+from storage.errors import ConflictError, NotFoundError, StoreError
 
 #: The sensor of a trial ingested without a sensor id (a vehicle with one magnetometer).
 DEFAULT_SENSOR = "default"
@@ -104,6 +104,25 @@ def latest_trials_of_sensor(store, vehicle_id: str, sensor_id: str, kinds=("cali
     return chosen
 
 
+def latest_set_of_trial(store, record) -> dict[str, str]:
+    """``{kind: trial_id}``: the trial set the automatic processing calibrates once ``record`` (a
+    TrialRecord) has landed. A trial of a named magnetometer (one compass of an ArduPilot log)
+    completes that sensor's set: its newest trial of each kind (:func:`latest_trials_of_sensor`,
+    what ``magcal calibrate --sensor ID`` takes), so every compass of a log is calibrated on its
+    own trials. An unnamed trial completes the vehicle's latest set
+    (:meth:`storage.repositories.trials.TrialRepository.latest_set`), as before sensors.
+    NotFoundError naming what is missing when the set has no spin test or no out-and-back run."""
+    sensor = trial_sensor_id(record)
+    if sensor == DEFAULT_SENSOR:
+        return store.trials.latest_set(record.vehicle_id)
+    found = latest_trials_of_sensor(store, record.vehicle_id, sensor)
+    missing = [kind for kind in ("calibration", "out_and_back") if kind not in found]
+    if missing:
+        raise NotFoundError(f"vehicle {record.vehicle_id} has no {' and no '.join(missing)} trial logged by "
+                            f"magnetometer {sensor} (nor an unnamed one); ingest one before calibrating")
+    return found
+
+
 def same_sensor(a: str, b: str) -> bool:
     """Two sensor ids name the same magnetometer, or one of them is the unnamed default."""
     return a == b or DEFAULT_SENSOR in (a, b)
@@ -160,5 +179,5 @@ def vehicle_sensor(trial_sensor: str, published_sensors) -> str:
     return trial_sensor
 
 
-__all__ = ["latest_trials_of_sensor", "SensorRequiredError", "published_file", "published_files", "vehicle_sensor", "DEFAULT_SENSOR", "InvalidSensorIdError", "MixedSensorsError", "check_sensor_id", "ardupilot_sensor_id",
+__all__ = ["latest_trials_of_sensor", "latest_set_of_trial", "SensorRequiredError", "published_file", "published_files", "vehicle_sensor", "DEFAULT_SENSOR", "InvalidSensorIdError", "MixedSensorsError", "check_sensor_id", "ardupilot_sensor_id",
            "trial_sensor_id", "document_sensor_id", "sensor_of_records", "sensor_of_trials", "same_sensor"]

@@ -83,17 +83,19 @@ def _ingest(store, path: Path, *, vehicle_id: str, kind: str, units: str | None,
     return ingest_every_compass(store, path, vehicle_id=vehicle_id, kind=kind, units=units, source_name=source_name)
 
 
-def _trigger(home: Path, trial_id: str) -> None:
+def _trigger(home: Path, trial_ids: list[str]) -> None:
+    """Start the automatic processing of the upload's new trials (every compass's, issue 17)."""
+    named = ", ".join(trial_ids)
     try:
         # pipelines is optional for the API (see services/app.py): without it a trial is stored, not processed
-        from pipelines.automation import on_trial_ingested
+        from pipelines.automation import on_trials_ingested
     except ImportError:
-        log.warning("pipelines.automation is not installed: trial %s stored, no automatic processing", trial_id)
+        log.warning("pipelines.automation is not installed: trial(s) %s stored, no automatic processing", named)
         return
     try:
-        on_trial_ingested(home, trial_id)
+        on_trials_ingested(home, trial_ids)
     except Exception:  # the trial is stored; a failed trigger must not turn the upload into an error
-        log.exception("automatic processing of trial %s could not be started", trial_id)
+        log.exception("automatic processing of trial(s) %s could not be started", named)
 
 
 def _public(record) -> dict:
@@ -116,8 +118,8 @@ async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, st
     ``created: false`` when the same file is already stored; a refused log is 422 with the
     ingest's message, and nothing is stored. An ArduPilot log makes one trial per compass
     (issue 17): the answer is the first compass's trial with ``trials`` listing every one, each
-    with its ``sensor_id``; the automatic processing starts for the first compass's trial (as
-    ``magcal ingest --process``), until versions are per sensor."""
+    with its ``sensor_id``; the automatic processing starts for every new one, each calibrating
+    its own sensor's latest complete set (as ``magcal ingest --process``)."""
     if units is not None:
         try:
             units = str(parse_units(units))  # refused before the body is read
@@ -168,8 +170,9 @@ async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, st
     finally:
         path.unlink(missing_ok=True)
     record = records[0]
-    if record.created:
-        await run_in_threadpool(_trigger, store.home, record.trial_id)
+    new_trials = [r.trial_id for r in records if r.created]
+    if new_trials:
+        await run_in_threadpool(_trigger, store.home, new_trials)
     created = any(r.created for r in records)
     body = TrialUploadPublic.model_validate(dict(_public(record), trials=[_public(r) for r in records])).model_dump(
         mode="json")

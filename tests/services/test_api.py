@@ -161,7 +161,7 @@ def test_tokens_create_list_revoke(fresh_client, fresh):
 def test_upload_triggers_automatic_processing(fresh_client, fresh, monkeypatch):
     calls = []
     fake = types.ModuleType("pipelines.automation")
-    fake.on_trial_ingested = lambda home, trial_id: calls.append((home, trial_id))
+    fake.on_trials_ingested = lambda home, trial_ids: calls.extend((home, t) for t in trial_ids)
     monkeypatch.setitem(sys.modules, "pipelines.automation", fake)
     data = fresh.files["parquet"].read_bytes()
     r = fresh_client.post("/v1/vehicles/AUV-01/trials", params={"kind": "calibration"}, content=data,

@@ -32,7 +32,7 @@ def triggered(monkeypatch):
     """The trials the upload starts the automatic processing for (not started here)."""
     calls = []
     fake = types.ModuleType("pipelines.automation")
-    fake.on_trial_ingested = lambda home, trial_id: calls.append(trial_id)
+    fake.on_trials_ingested = lambda home, trial_ids: calls.extend(trial_ids)
     monkeypatch.setitem(sys.modules, "pipelines.automation", fake)
     return calls
 
@@ -51,12 +51,12 @@ def test_an_uploaded_two_compass_log_answers_with_one_trial_per_compass(fresh_cl
     for t in body["trials"]:  # each is a trial of the store, with its sensor id
         got = fresh_client.get(f"/v1/trials/{t['trial_id']}", headers=fresh.auth("engineer")).json()
         assert got["sensor_id"] == t["sensor_id"] and got["kind"] == "validation"
-    assert triggered == [body["trial_id"]]  # processed: the first compass's (as magcal ingest --process)
+    assert triggered == [t["trial_id"] for t in body["trials"]]  # every compass's trial is processed
     again = fresh_client.post("/v1/vehicles/AUV-01/trials", params={"kind": "validation"},
                               content=two_compass_log.read_bytes(), headers=headers)
     assert again.status_code == 200 and [t["created"] for t in again.json()["trials"]] == [False, False]
     assert [t["trial_id"] for t in again.json()["trials"]] == [t["trial_id"] for t in body["trials"]]
-    assert len(triggered) == 1
+    assert len(triggered) == 2
 
 
 def test_a_csv_upload_is_one_trial_of_the_default_sensor(fresh_client, fresh, triggered):
