@@ -21,8 +21,7 @@ from dataclasses import dataclass
 
 from calibration.errors import CalibrationError
 from calibration.gates import GateResult
-
-LEVELS = ("spin", "backstep", "swing")
+from calibration.names import LEVELS
 #: The level of the full method, and of every document made before levels existed.
 FULL_METHOD_LEVEL = "swing"
 

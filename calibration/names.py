@@ -1,4 +1,4 @@
-"""Names declared once: the trial kinds (docs/trial-log.md) and the calibration models.
+"""Names declared once: the trial kinds (docs/trial-log.md), the calibration models and levels.
 
 ``StrEnum`` members are plain strings too (``TrialKind.MISSION == "mission"``), so they go into
 JSON, SQL parameters and f-strings as their values. Standard library only, so that a read-only
@@ -38,3 +38,7 @@ FULL = ModelName.FULL
 MODELS = tuple(m.value for m in ModelName)
 #: The heading correction terms A..E of the swing fit (docs/method.md, eq. 31), as ``swing_rad`` keys.
 SWING_TERMS = ("A", "B", "C", "D", "E")
+#: The calibration levels, in order (issue 17; :mod:`calibration.levels`): the spin test only, plus
+#: the out-and-back corrections, plus the swinging fit (the whole method). ``magcal calibrate
+#: --level``, ``magcal min-level --set``, the API's calibrate and min-level all take these.
+LEVELS = ("spin", "backstep", "swing")

@@ -30,12 +30,14 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from pipelines.runs import RunInputs
+from pipelines.runs import level_run_inputs
 from storage.paths import resolve_home
 from storage.store import Store
 
 EVENT_NAME = "trial.ingested"
 FLOW_NAME = "process_trial"
+#: The flow that calibrates at each level (issue 17), by its Prefect name.
+LEVEL_FLOWS = {"spin": "calibrate_spin_level", "backstep": "calibrate_backstep_level", "swing": "calibrate_vehicle"}
 
 
 def deployment_name(home) -> str:
@@ -136,38 +138,39 @@ def on_trials_ingested(home: Path, trial_ids: list[str]) -> str:
     return "subprocess"
 
 
-def start_calibration(home, vehicle_id: str, trials: dict | None = None, tolerance_nT: float | None = None) -> str:
+def start_calibration(home, vehicle_id: str, trials: dict | None = None, tolerance_nT: float | None = None,
+                      level: str = "swing") -> str:
     """Start calibrating a vehicle and return at once with the id of the run to follow.
 
-    The trials (default: the vehicle's latest complete set) are checked here, so a bad request
-    fails now rather than in the background. When these inputs were calibrated before, that
-    run's id is returned and nothing new starts (the flow's idempotency, decided the same way
-    by :class:`pipelines.runs.RunInputs`). Otherwise a run is created and ``calibrate_vehicle``
-    records into it: on the served deployment when a worker serves this home, else in a
-    detached background process on the ephemeral backend.
+    The trials (default: the vehicle's latest complete set; at level ``spin`` its newest spin
+    test) are checked here, so a bad request fails now rather than in the background. When
+    these inputs were calibrated before at this level, that run's id is returned and nothing new
+    starts (the flows' idempotency, decided the same way by
+    :func:`pipelines.runs.level_run_inputs`). Otherwise a run is created and the level's flow
+    (:data:`LEVEL_FLOWS`) records into it: on the served deployment when a worker serves this
+    home, else in a detached background process on the ephemeral backend.
     """
 
     home = str(resolve_home(home))
     store = Store.open(home)
-    trials = trials or {}
-    inputs = RunInputs.resolve(store, vehicle_id, trials.get("calibration"), trials.get("out_and_back"),
-                               trials.get("validation"), tolerance_nT)
-    chosen = inputs.trials
-    found = store.versions.find_by_input_key(vehicle_id, inputs.key)
+    chosen, key, run_parameters = level_run_inputs(store, vehicle_id, level, trials, tolerance_nT)
+    found = store.versions.find_by_input_key(vehicle_id, key)
     if found is not None and found.get("run_id"):
         return str(found["run_id"])
-    run_id = store.runs.create(vehicle_id, inputs={"trials": chosen}, parameters=inputs.parameters())
-    parameters = {"vehicle_id": vehicle_id, "calibration_trial": chosen["calibration"],
-                  "out_and_back_trial": chosen["out_and_back"], "validation_trial": chosen.get("validation"),
-                  "tolerance_nt": tolerance_nT, "home": home, "run_id": run_id}
-    if _deployment_served(home, "calibrate_vehicle"):
+    run_id = store.runs.create(vehicle_id, inputs={"trials": chosen}, parameters=run_parameters)
+    parameters = {"vehicle_id": vehicle_id, "calibration_trial": chosen["calibration"], "home": home, "run_id": run_id}
+    if level != "spin":  # the spin level takes the spin test alone
+        parameters.update(out_and_back_trial=chosen["out_and_back"], validation_trial=chosen.get("validation"),
+                          tolerance_nt=tolerance_nT)
+    flow_name = LEVEL_FLOWS[level]
+    if _deployment_served(home, flow_name):
         # Prefect loads in ~2 s: the API and the quick commands import this module without it
         from prefect.deployments import run_deployment
-        run_deployment(f"calibrate_vehicle/{deployment_name(home)}", parameters=parameters, timeout=0)
+        run_deployment(f"{flow_name}/{deployment_name(home)}", parameters=parameters, timeout=0)
     else:
-        start_background_process(home, calibrate=parameters)
+        start_background_process(home, calibrate=dict(parameters, level=level))
     return run_id
 
 
-__all__ = ["on_trial_ingested", "on_trials_ingested", "start_calibration", "process_trial", "deployment_name", "EVENT_NAME", "emit_ingested",
+__all__ = ["on_trial_ingested", "on_trials_ingested", "start_calibration", "LEVEL_FLOWS", "process_trial", "deployment_name", "EVENT_NAME", "emit_ingested",
            "start_background_process"]

@@ -25,15 +25,13 @@ from calibration.errors import CalibrationError
 from calibration.method import BACKSTEP_LEVEL_STEPS, MethodSettings, MethodState, backstep_level_document
 from pipelines.artifacts import publish_run_artifacts
 from pipelines.flows import _fail_run
-from pipelines.runs import RunInputs, input_key, run_parameters
+from pipelines.runs import BACKSTEP_LEVEL_MODELS, RunInputs, input_key, run_parameters
 from pipelines.tasks import (TASK_OPTIONS, fitted_units, home_str, load_trials_task,
                              open_store, run_step_task, sensor_of_trials,
                              start_run_task, store_new_version, store_refusal_task)
 
 #: The level this flow produces.
 BACKSTEP_LEVEL = "backstep"
-#: The models part of a backstep-level run's input key (so it never equals a swing-level run's).
-BACKSTEP_LEVEL_MODELS = "backstep-level"
 
 
 def backstep_level_inputs(store, vehicle_id: str, calibration: str | None = None, out_and_back: str | None = None,

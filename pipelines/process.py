@@ -1,7 +1,8 @@
 """``python -m pipelines.process --home H --trial T [--trial T2 …]``: run process_trial for each
 trial, in order (the background path of :func:`pipelines.automation.on_trial_ingested`; several
 trials are one log's compasses, each processed even when another fails, one JSON line printed
-per trial); ``--calibrate JSON``: run calibrate_vehicle with those parameters (the background
+per trial); ``--calibrate JSON``: run the calibration flow of the parameters' ``level`` (spin,
+backstep or swing, the default: calibrate_vehicle) with the other parameters (the background
 path of :func:`pipelines.automation.start_calibration`). Exit 0 on success, 2 on error (any
 trial's)."""
 
@@ -12,9 +13,14 @@ import json
 import sys
 
 from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
+from pipelines.backstep_level import calibrate_backstep_level
 from pipelines.flows import calibrate_vehicle
 from pipelines.processing import process_each_compass
+from pipelines.spin_level import calibrate_spin_level
 from storage.store import Store
+
+#: The flow of each level (the names of :data:`pipelines.automation.LEVEL_FLOWS`).
+FLOWS = {"spin": calibrate_spin_level, "backstep": calibrate_backstep_level, "swing": calibrate_vehicle}
 
 
 def main(argv=None) -> int:
@@ -22,7 +28,7 @@ def main(argv=None) -> int:
     parser.add_argument("--home", required=True)
     what = parser.add_mutually_exclusive_group(required=True)
     what.add_argument("--trial", action="append", help="a trial to process (repeat for the trials of one log)")
-    what.add_argument("--calibrate", help="calibrate_vehicle's parameters as JSON")
+    what.add_argument("--calibrate", help="the calibration flow's parameters as JSON, with its level")
     args = parser.parse_args(argv)
     if args.trial is not None:
         failed = False
@@ -33,10 +39,12 @@ def main(argv=None) -> int:
             else:
                 print(json.dumps(outcome["processing"], default=str))
         return 2 if failed else 0
+    parameters = dict(json.loads(args.calibrate), home=args.home)
+    calibrate = FLOWS[parameters.pop("level", "swing")]
     try:
-        out = calibrate_vehicle(**dict(json.loads(args.calibrate), home=args.home))
+        out = calibrate(**parameters)
     except Exception as e:
-        print(f"calibrate_vehicle failed: {type(e).__name__}: {e}", file=sys.stderr)
+        print(f"{calibrate.name} failed: {type(e).__name__}: {e}", file=sys.stderr)
         _fail_prepared_run(args.home, json.loads(args.calibrate).get("run_id"), e)
         return 2
     print(json.dumps(out, default=str))

@@ -15,8 +15,14 @@ from dataclasses import dataclass
 
 from calibration.method import CalibrationSettings, MethodSettings
 from config.settings import get_settings
+from storage.errors import NotFoundError
 from storage.sensors import sensor_of_records
 from storage.units import check_trial_units
+
+#: The models part of a spin-level run's input key (so it never equals a full run's).
+SPIN_LEVEL_MODELS = "spin-level"
+#: The models part of a backstep-level run's input key (so it never equals a swing-level run's).
+BACKSTEP_LEVEL_MODELS = "backstep-level"
 
 
 def resolve_trials(store, vehicle_id: str, calibration: str | None = None, out_and_back: str | None = None,
@@ -45,6 +51,42 @@ def resolve_trials(store, vehicle_id: str, calibration: str | None = None, out_a
     check_trial_units(records)
     sensor_of_records(records)  # one magnetometer (issue 17)
     return chosen
+
+
+def latest_spin_test(store, vehicle_id: str, calibration_trial: str | None = None) -> dict[str, str]:
+    """``{"calibration": trial_id}``: the one given (checked to be the vehicle's spin test),
+    else the vehicle's newest calibration trial. NotFoundError when it has none."""
+    if calibration_trial is not None:
+        record = store.trials.get(calibration_trial)
+        if record.vehicle_id != vehicle_id:
+            raise ValueError(f"trial {calibration_trial} belongs to vehicle {record.vehicle_id}, not {vehicle_id}")
+        if record.kind != "calibration":
+            raise ValueError(f"trial {calibration_trial} is a {record.kind} trial, not a calibration trial")
+        return {"calibration": calibration_trial}
+    found, _ = store.trials.list(vehicle_id, kind="calibration", limit=1)
+    if not found:
+        raise NotFoundError(f"vehicle {vehicle_id} has no calibration trial (spin test); ingest one before calibrating")
+    return {"calibration": found[0].trial_id}
+
+
+def level_run_inputs(store, vehicle_id: str, level: str, trials: dict | None = None,
+                     tolerance_nT: float | None = None) -> tuple[dict, str, dict]:
+    """``(trials, input key, run parameters)`` of a calibration at ``level`` (spin, backstep or
+    swing: :data:`calibration.names.LEVELS`), computed as its flow computes them, so the API's
+    "start a calibration" recognises a repeat at every level. ``trials``: kind → trial id (the
+    rest the latest set; at level spin the spin test alone)."""
+    trials = trials or {}
+    if level == "spin":
+        chosen = latest_spin_test(store, vehicle_id, trials.get("calibration"))
+        settings = calibration_settings()
+        key = input_key(chosen, settings, SPIN_LEVEL_MODELS)
+        return chosen, key, dict(run_parameters(settings, SPIN_LEVEL_MODELS, key), level="spin")
+    inputs = RunInputs.resolve(store, vehicle_id, trials.get("calibration"), trials.get("out_and_back"),
+                               trials.get("validation"), tolerance_nT)
+    if level == "backstep":
+        key = input_key(inputs.trials, inputs.settings, BACKSTEP_LEVEL_MODELS)
+        return inputs.trials, key, dict(run_parameters(inputs.settings, BACKSTEP_LEVEL_MODELS, key), level="backstep")
+    return inputs.trials, inputs.key, inputs.parameters()
 
 
 def calibration_settings(tolerance_nt: float | None = None) -> CalibrationSettings:

@@ -24,31 +24,11 @@ from calibration.errors import CalibrationError
 from calibration.levels import SpinLevelSettings, spin_level_gates, spin_level_quality
 from calibration.method import coefficient_document
 from pipelines.artifacts import publish_run_artifacts
-from pipelines.runs import calibration_settings, input_key, run_parameters
+from pipelines.runs import SPIN_LEVEL_MODELS, calibration_settings, input_key, latest_spin_test, run_parameters
 from calibration.record import GatesInputs, record_json
 from pipelines.tasks import (TASK_OPTIONS, fitted_units, home_str, open_store,
                              sensor_of_trials, sphere_fit_task, start_run_task,
                              store_new_version, store_refusal_task)
-from storage.errors import NotFoundError
-
-#: The models part of a spin-level run's input key (so it never equals a full run's).
-SPIN_LEVEL_MODELS = "spin-level"
-
-
-def latest_spin_test(store, vehicle_id: str, calibration_trial: str | None = None) -> dict[str, str]:
-    """``{"calibration": trial_id}``: the one given (checked to be the vehicle's spin test),
-    else the vehicle's newest calibration trial. NotFoundError when it has none."""
-    if calibration_trial is not None:
-        record = store.trials.get(calibration_trial)
-        if record.vehicle_id != vehicle_id:
-            raise ValueError(f"trial {calibration_trial} belongs to vehicle {record.vehicle_id}, not {vehicle_id}")
-        if record.kind != "calibration":
-            raise ValueError(f"trial {calibration_trial} is a {record.kind} trial, not a calibration trial")
-        return {"calibration": calibration_trial}
-    found, _ = store.trials.list(vehicle_id, kind="calibration", limit=1)
-    if not found:
-        raise NotFoundError(f"vehicle {vehicle_id} has no calibration trial (spin test); ingest one before calibrating")
-    return {"calibration": found[0].trial_id}
 
 
 @task(name="store_spin_level_version", **TASK_OPTIONS)

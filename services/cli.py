@@ -511,7 +511,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tolerance-nt", type=float, help="back-stepping tolerance on the return-leg step [nT] (20)")
     p.add_argument("--sensor", metavar="ID", help="calibrate this magnetometer: the newest trials it logged (and "
                    "unnamed ones where it logged none of a kind); default: the latest set whatever its sensor")
-    p.add_argument("--level", choices=("spin", "backstep", "swing"), default="swing",
+    p.add_argument("--level", choices=cli_levels.CALIBRATE_LEVELS, default="swing",
                    help="spin: from the spin test alone (sphere fit against the IGRF intensity; for vehicles "
                         "without GPS); backstep: plus the out-and-back corrections, no swing against GPS course; "
                         "swing: the whole method (default)")

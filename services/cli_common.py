@@ -8,7 +8,7 @@ and progress on stderr without Prefect's chatter.
 - **The vehicle.** Every ``--vehicle`` of an existing vehicle goes through :func:`known_vehicle`:
   an unknown id is one answer everywhere, with "did you mean AUV-01?" for a case difference or
   a near miss (difflib).
-- **Preconditions of the flow commands** (:func:`calibration_preconditions`) are checked with
+- **Preconditions of the flow commands** (:func:`services.cli_levels.level_preconditions`) are checked with
   the store alone, before Prefect is imported: a simple mistake answers in a second, in one line.
 - **Refusals and exit codes** (:func:`error_exit`): an expected refusal is one line on stderr,
   ``magcal: error: …``, no traceback; a real bug (an exception type no layer raises on purpose)
@@ -176,45 +176,23 @@ def vehicle_to_write(store, vehicle_id: str) -> str | None:
 # Preconditions of the flow commands (no Prefect)
 
 
-def calibration_preconditions(store, vehicle_id: str, calibration: str | None = None,
-                              out_and_back: str | None = None, validation: str | None = None) -> dict[str, str]:
-    """Everything a calibration needs that the store can tell, checked before Prefect starts;
-    returns the trials it will use ``{kind: trial_id}``. In order:
-
-    1. the store exists (the caller opened it with :func:`open_existing_store`);
-    2. the vehicle is known (:func:`known_vehicle`);
-    3. the named trials exist, belong to the vehicle and are of their kind, and the vehicle has
-       a spin test and an out-and-back run for what is not named
-       (:func:`pipelines.runs.resolve_trials`, the flow's own rule);
-    4. the trials' units are consistent (:func:`check_trial_units`, called by
-       :func:`pipelines.runs.resolve_trials` itself).
-
-    Raises :class:`PreconditionError` (or the store's NotFoundError/InvalidIdentifierError) with
-    the one-line reason.
-    """
-    known_vehicle(store, vehicle_id)
-    # storage and the numerics (~1.5 s): not for --help, config or vehicle-sync
-    from pipelines.runs import resolve_trials
+def named_trials_exist(store, calibration: str | None = None, out_and_back: str | None = None,
+                       validation: str | None = None) -> None:
+    """A trial named on the command line that is not in the store is told with its option
+    (``--calibration-trial: no trial …``), before what is missing."""
     # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.errors import NotFoundError
     for option, trial_id in (("--calibration-trial", calibration), ("--out-and-back-trial", out_and_back),
                              ("--validation-trial", validation)):
-        if trial_id is not None:  # a named trial that is not there is told before what is missing
+        if trial_id is not None:
             try:
                 store.trials.get(trial_id)
             except NotFoundError as e:
                 raise NotFoundError(f"{option}: {e}") from None
-    try:
-        trials = resolve_trials(store, vehicle_id, calibration, out_and_back, validation)
-    except NotFoundError:
-        raise
-    except ValueError as e:
-        raise PreconditionError(str(e)) from e
-    return trials
 
 
 def check_trial_units(store, trials: dict[str, str]) -> str:
-    """Precondition 4 of :func:`calibration_preconditions`: the trials' magnetometer units agree.
+    """A precondition of ``ingest --process``: the trials' magnetometer units agree.
 
     trials : ``{kind: trial_id}``. Looks the trials up in the store and calls the one check,
     :func:`storage.units.check_trial_units` (the same the flows and the API run): a spin in
@@ -386,6 +364,7 @@ def age_text(age_days: float | None) -> str:
 
 __all__ = ["EXIT_OK", "EXIT_REJECTED", "EXIT_USAGE", "EXIT_INTERRUPTED", "CliError", "NoStoreError",
            "UnknownVehicleError", "PreconditionError", "store_exists", "open_existing_store", "open_store_for_writing",
-           "suggest_vehicle", "known_vehicle", "vehicle_to_write", "unknown_vehicle_error", "calibration_preconditions",
+           "suggest_vehicle", "known_vehicle", "vehicle_to_write", "unknown_vehicle_error",
+           "named_trials_exist",
            "check_trial_units", "verbose_from_env", "quiet_prefect", "prepare_prefect", "error_exit", "one_line",
            "age_text", "imports_without_gc"]

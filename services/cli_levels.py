@@ -18,45 +18,39 @@ from __future__ import annotations
 
 import time
 
+from calibration.names import LEVELS
 from services import cli_common
 from services.cli_common import EXIT_OK, EXIT_REJECTED, PreconditionError
 from services.cli_text import calibration_summary_text
 
-#: The levels ``magcal calibrate --level`` runs.
-CALIBRATE_LEVELS = ("spin", "backstep", "swing")
+#: The levels ``magcal calibrate --level`` runs (and ``min-level --set`` sets): calibration.names'.
+CALIBRATE_LEVELS = LEVELS
+
+
+def level_preconditions(store, args, level: str) -> dict[str, str]:
+    """The trials ``magcal calibrate --level LEVEL [--sensor ID]`` calibrates, every refusal told
+    before Prefect starts: the vehicle is known, the trials named exist (told by their option),
+    then the level's and the sensor's checks, which the API's calibrate makes too
+    (:func:`services.calibration_request.checked_calibration_trials`)."""
+    # storage and pipelines.runs (~1.5 s: DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
+    from services.calibration_request import checked_calibration_trials
+    cli_common.known_vehicle(store, args.vehicle)
+    cli_common.named_trials_exist(store, args.calibration_trial, args.out_and_back_trial, args.validation_trial)
+    named = {"calibration": args.calibration_trial, "out_and_back": args.out_and_back_trial,
+             "validation": args.validation_trial}
+    return checked_calibration_trials(store, args.vehicle, level, getattr(args, "sensor", None), named)
 
 
 def full_method_preconditions(store, args) -> dict[str, str]:
-    """The full method's preconditions (the trials they checked, by kind); a vehicle with a spin
-    test but no out-and-back run is refused with the way to calibrate it anyway."""
-    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
-    from storage.errors import NotFoundError
-    pick_sensor_trials(store, args)
-    try:
-        trials = cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial,
-                                                      args.out_and_back_trial, args.validation_trial)
-    except NotFoundError as e:
-        if args.out_and_back_trial is None and "no out_and_back" in str(e):
-            spins, _ = store.trials.list(args.vehicle, kind="calibration", limit=1)
-            if spins:
-                raise PreconditionError(
-                    f"vehicle {args.vehicle} has a spin test ({spins[0].trial_id}) but no out_and_back trial, which "
-                    "the back-stepping and the swing fit need (an out-and-back run with GPS course); calibrate from "
-                    f"the spin test alone with `magcal calibrate --vehicle {args.vehicle} --level spin`") from None
-        raise
-    # pipelines/__init__ sets Prefect's environment: only calibrate imports it, after its preconditions.
-    from pipelines.level_choice import backstep_hint, swing_missing
-    missing = swing_missing(store, args.vehicle, trials)
-    if missing is not None:
-        raise PreconditionError(f"vehicle {args.vehicle} cannot be calibrated by the whole method: {missing}; "
-                                f"calibrate without the swinging fit with {backstep_hint(args.vehicle)}")
-    return trials
+    """The whole method's preconditions (the trials they checked, by kind): a vehicle with a spin
+    test but no out-and-back run, or trials without what the swing needs, is refused with the way
+    to calibrate it anyway (:func:`level_preconditions` at level swing)."""
+    return level_preconditions(store, args, "swing")
 
 
 def calibrate_backstep(args, out, store, prepare_prefect, flows_imported) -> int:
     """``magcal calibrate --level backstep``: exit 0 when published, 1 otherwise (candidate, rejected)."""
-    trials = cli_common.calibration_preconditions(store, args.vehicle, args.calibration_trial,
-                                                  args.out_and_back_trial, args.validation_trial)
+    trials = level_preconditions(store, args, "backstep")
     prepare_prefect(out)
     from pipelines.backstep_level import calibrate_backstep_level  # Prefect: after prepare_prefect
     flows_imported(out)
@@ -76,48 +70,17 @@ def calibrate_backstep(args, out, store, prepare_prefect, flows_imported) -> int
     return EXIT_OK if outcome["status"] == "published" else EXIT_REJECTED
 
 
-def pick_sensor_trials(store, args, kinds=("calibration", "out_and_back", "validation")) -> None:
-    """``calibrate --sensor ID``: the trials not named on the command line become that
-    magnetometer's newest (:func:`storage.sensors.latest_trials_of_sensor`)."""
-    if getattr(args, "sensor", None) is None:
-        return
-    from storage.sensors import latest_trials_of_sensor  # storage loads in ~1.5 s: not for --help or config
-    cli_common.known_vehicle(store, args.vehicle)
-    found = latest_trials_of_sensor(store, args.vehicle, args.sensor, kinds)
-    for kind, attribute in (("calibration", "calibration_trial"), ("out_and_back", "out_and_back_trial"),
-                            ("validation", "validation_trial")):
-        if kind in kinds and getattr(args, attribute) is None and kind in found:
-            setattr(args, attribute, found[kind])
-    if "calibration" not in found:
-        raise PreconditionError(f"vehicle {args.vehicle} has no spin test (calibration trial) logged by magnetometer "
-                                f"{args.sensor} (nor an unnamed one): ingest one with --sensor {args.sensor}")
-
-
 def calibrate_spin(args, out, store, prepare_prefect, flows_imported) -> int:
     """``magcal calibrate --level spin``: exit 0 when published, 1 otherwise (candidate, rejected)."""
     # cli_text imports calibration (numpy, ~0.3 s): not for --help
     from services.cli_text import calibration_summary_text
-    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
-    from storage.errors import NotFoundError
-    if args.out_and_back_trial is not None or args.validation_trial is not None:
-        raise PreconditionError("--level spin uses the spin test alone: leave out --out-and-back-trial and "
-                                "--validation-trial")
-    cli_common.known_vehicle(store, args.vehicle)
-    pick_sensor_trials(store, args, kinds=("calibration",))
-    # Prefect loads in ~2 s: only the flow commands import it
-    from pipelines.spin_level import latest_spin_test
-    try:
-        latest_spin_test(store, args.vehicle, args.calibration_trial)
-    except ValueError as e:
-        raise PreconditionError(str(e)) from None
-    except NotFoundError:
-        raise
+    trials = level_preconditions(store, args, "spin")
     prepare_prefect(out)
     # Prefect loads in ~2 s: only the flow commands import it
     from pipelines.spin_level import calibrate_spin_level
     flows_imported(out)
     started = time.perf_counter()
-    outcome = calibrate_spin_level(args.vehicle, args.calibration_trial, home=args.home)
+    outcome = calibrate_spin_level(args.vehicle, trials["calibration"], home=args.home)
     out.progress(f"spin-level calibration finished in {time.perf_counter() - started:.1f} s")
     if args.json:
         out.result(dict(outcome["document"], run_id=outcome.get("run_id"), reasons=outcome["reasons"],
@@ -164,12 +127,12 @@ def register(add) -> None:
     p = add("min-level", cmd_min_level, "show or set a vehicle's lowest calibration level for automatic processing "
             "(spin < backstep < swing; default swing, the whole method)")
     p.add_argument("--vehicle", required=True)
-    p.add_argument("--set", choices=("spin", "backstep", "swing"),
+    p.add_argument("--set", choices=LEVELS,
                    help="the level to set: spin calibrates each new spin test from the spin test alone; backstep "
                         "calibrates a trial set without GPS course on its out-and-back run without the swing")
     p.add_argument("--reason", help="why (kept with the setting; required with --set)")
 
 
-__all__ = ["pick_sensor_trials", "CALIBRATE_LEVELS", "full_method_preconditions", "calibrate_spin", "calibrate_backstep",
+__all__ = ["level_preconditions", "CALIBRATE_LEVELS", "full_method_preconditions", "calibrate_spin", "calibrate_backstep",
            "check_document_sensor", "cmd_min_level",
            "register"]

@@ -4,7 +4,7 @@ Every route declares its ``response_model`` from here, so nothing internal (a da
 token hash) can leak; lists come in one envelope, :class:`Page` ``{data, count}`` where
 ``count`` is the total number of matches (not the length of the page).
 
-May import: pydantic, calibration.names, calibration.reasons and calibration.document (the document's rules), storage.names and storage.paths (constants),
+May import: pydantic, calibration.names, calibration.reasons and calibration.document (the document's rules), storage.names, storage.paths and storage.sensors (constants),
 services.record_schemas, the standard library.
 """
 
@@ -17,11 +17,12 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstra
 
 from calibration.document import check_coefficient_document
 from calibration import record as R
-from calibration.names import CALIBRATION_KINDS, TRIAL_KINDS
+from calibration.names import CALIBRATION_KINDS, LEVELS, TRIAL_KINDS
 from calibration.reasons import ReasonCode
 from services.record_schemas import ReasonPublic, record_model, run_record_model
 from storage import paths as _paths
 from storage.names import RUN_STATUSES, TOKEN_ROLES, VERSION_STATUSES
+from storage.sensors import SENSOR_ID_PATTERN as _SENSOR_ID_PATTERN
 
 T = TypeVar("T")
 
@@ -36,6 +37,9 @@ TrialKind = Literal[TRIAL_KINDS]  # type: ignore[valid-type]
 RunStatus = Literal[RUN_STATUSES]  # type: ignore[valid-type]
 VersionStatus = Literal[VERSION_STATUSES]  # type: ignore[valid-type]
 Role = Literal[TOKEN_ROLES]  # type: ignore[valid-type]
+#: A calibration level (issue 17): spin < backstep < swing.
+Level = Literal[LEVELS]  # type: ignore[valid-type]
+SENSOR_ID_PATTERN = f"^{_SENSOR_ID_PATTERN.pattern}$"
 
 
 def _utc(value: _dt.datetime) -> _dt.datetime:
@@ -161,7 +165,7 @@ class RejectRequest(_In):
 
 
 class MinLevelRequest(_In):
-    min_level: Literal["spin", "backstep", "swing"] = Field(description="The lowest level the automatic processing "
+    min_level: Level = Field(description="The lowest level the automatic processing "
                                                                         "produces: spin < backstep < swing")
     reason: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=2000)] = Field(
         description="Why (kept with the setting)")
@@ -169,7 +173,7 @@ class MinLevelRequest(_In):
 
 class MinLevelPublic(_Out):
     vehicle_id: str
-    min_level: Literal["spin", "backstep", "swing"]
+    min_level: Level
     set_by: str | None = None
     reason: str | None = None
     set_at: str | None = None
@@ -293,12 +297,21 @@ class CalibrationCreate(_In):
                  Annotated[str, StringConstraints(pattern=TRIAL_ID_PATTERN)]] | None = Field(
         default=None, description="Trial id per kind; default: the vehicle's newest trial of each kind")
     tolerance_nT: float | None = Field(default=None, gt=0, le=1e6, description="Back-stepping tolerance [nT]")
+    sensor: Annotated[str, StringConstraints(pattern=SENSOR_ID_PATTERN)] | None = Field(
+        default=None, description="Calibrate this magnetometer: the trials not named are its newest (an unnamed "
+                                  "trial where it logged none of a kind), as `magcal calibrate --sensor ID`; "
+                                  "default: the latest set whatever its sensor")
+    level: Level = Field(default="swing", description="spin: from the spin test alone (no out-and-back or "
+                                                      "validation trial); backstep: plus the out-and-back "
+                                                      "corrections, no swing against GPS course; swing: the "
+                                                      "whole method (default), as `magcal calibrate --level`")
 
 
 class CalibrationAccepted(BaseModel):
     vehicle_id: str
     run_id: str = Field(description="The calibration run (or the orchestrator's run) started")
     status: Literal["accepted"] = "accepted"
+    level: Level = Field(default="swing", description="The level the run calibrates at")
 
 
 # ---- fleet, history, drift -----------------------------------------------------------------

@@ -11,6 +11,8 @@ from fastapi.concurrency import run_in_threadpool
 from calibration.headline import headline_from_quality
 from calibration.record import RecordError, read_run_record, record_json
 from services.api._common import AUTH, problems
+from services.calibration_request import CalibrationRequestError, checked_calibration_trials
+from storage.sensors import MixedSensorsError
 from services.deps import Engineer, Limit, Offset, RunId, Since, Store, Until, VehicleId
 from services.errors import Problem
 from services.schemas import (VEHICLE_ID_PATTERN, CalibrationAccepted, CalibrationCreate, Page, ReasonFilter,
@@ -86,8 +88,10 @@ def get_run(run_id: RunId, _e: Engineer, store: Store):
              responses=problems(400, *AUTH, 404, 409, 422, 503), summary="Start a calibration")
 async def start_calibration(request: Request, vehicle_id: VehicleId, _e: Engineer, store: Store,
                             body: CalibrationCreate | None = None):
-    """Start calibrating the vehicle on the given trials (default: its newest of each kind);
-    answers at once with the run to follow at GET /v1/calibrations/{run_id}."""
+    """Start calibrating the vehicle on the given trials (default: its newest of each kind; of the
+    magnetometer ``sensor`` when given) at ``level`` (spin, backstep or swing, the default), as
+    ``magcal calibrate --sensor S --level L`` does, with the same refusals (docs/api.md, "Start a
+    calibration"); answers at once with the run to follow at GET /v1/calibrations/{run_id}."""
     body = body or CalibrationCreate()
     try:
         # pipelines is optional for the API (see services/app.py): without it a start answers 503
@@ -96,15 +100,24 @@ async def start_calibration(request: Request, vehicle_id: VehicleId, _e: Enginee
         log.warning("start calibration: pipelines.automation.start_calibration is not available (%s)", e)
         raise Problem(503, "starting calibrations is not available on this server (the pipelines "
                            "component is not installed)") from None
-    if body.trials is None:
-        await run_in_threadpool(store.trials.latest_set, vehicle_id)  # 404 naming the missing kind
-    else:
-        for kind, trial_id in body.trials.items():
-            record = await run_in_threadpool(store.trials.get, trial_id)
-            if record.vehicle_id != vehicle_id or record.kind != kind:
-                raise Problem(422, f"trial {trial_id} is a {record.kind} trial of vehicle {record.vehicle_id}, "
-                                   f"not a {kind} trial of {vehicle_id}",
-                              errors=[{"field": f"body.trials.{kind}", "message": "trial does not match",
-                                       "type": "value_error"}])
-    run_id = await run_in_threadpool(start, store.home, vehicle_id, body.trials, body.tolerance_nT)
-    return {"vehicle_id": vehicle_id, "run_id": str(run_id), "status": "accepted"}
+    for kind, trial_id in (body.trials or {}).items():
+        record = await run_in_threadpool(store.trials.get, trial_id)
+        if record.vehicle_id != vehicle_id or record.kind != kind:
+            raise Problem(422, f"trial {trial_id} is a {record.kind} trial of vehicle {record.vehicle_id}, "
+                               f"not a {kind} trial of {vehicle_id}",
+                          errors=[{"field": f"body.trials.{kind}", "message": "trial does not match",
+                                   "type": "value_error"}])
+    trials = await run_in_threadpool(_checked_trials, store, vehicle_id, body)
+    run_id = await run_in_threadpool(start, store.home, vehicle_id, trials, body.tolerance_nT, body.level)
+    return {"vehicle_id": vehicle_id, "run_id": str(run_id), "status": "accepted", "level": body.level}
+
+
+def _checked_trials(store, vehicle_id: str, body: CalibrationCreate) -> dict:
+    """The trials the calibration uses (:func:`services.calibration_request.checked_calibration_trials`,
+    the CLI's checks): a refusal is its status with its stable code (``type`` /problems/<code>)."""
+    try:
+        return checked_calibration_trials(store, vehicle_id, body.level, body.sensor, body.trials)
+    except CalibrationRequestError as e:
+        raise Problem(e.status, str(e), type_=f"/problems/{e.code.replace('_', '-')}", code=e.code) from None
+    except MixedSensorsError as e:  # trials of two magnetometers: the request's, not the store's, fault
+        raise Problem(409, str(e), type_="/problems/mixed-sensors", code=e.code) from None

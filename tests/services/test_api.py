@@ -176,11 +176,13 @@ def test_upload_triggers_automatic_processing(fresh_client, fresh, monkeypatch):
 def test_start_calibration(fresh_client, fresh, monkeypatch):
     calls = []
     fake = types.ModuleType("pipelines.automation")
-    fake.start_calibration = lambda home, vehicle_id, trials, tol: calls.append((vehicle_id, trials, tol)) or "run_x"
+    fake.start_calibration = lambda home, vehicle_id, trials, tol, level: calls.append(
+        (vehicle_id, sorted(trials), tol, level)) or "run_x"
     monkeypatch.setitem(sys.modules, "pipelines.automation", fake)
     eng = fresh.auth("engineer")
     r = fresh_client.post("/v1/vehicles/AUV-01/calibrations", json={"tolerance_nT": 15}, headers=eng)
-    assert r.status_code == 202 and r.json()["run_id"] == "run_x" and calls == [("AUV-01", None, 15.0)]
+    assert r.status_code == 202 and r.json()["run_id"] == "run_x"
+    assert calls == [("AUV-01", ["calibration", "out_and_back", "validation"], 15.0, "swing")]  # the trials checked
     r = fresh_client.post("/v1/vehicles/AUV-02/calibrations", headers=eng)
     assert r.status_code == 404 and "no calibration" in r.json()["detail"]
     wrong = {"calibration": fresh.trial_ids["validation"]}

@@ -1,0 +1,119 @@
+"""What a calibration asks for — a level, a magnetometer, trials — checked before a flow starts,
+for ``magcal calibrate --level L --sensor S`` and ``POST /v1/vehicles/{id}/calibrations``
+``{"level": L, "sensor": S}`` alike (issue 17; docs/api.md "Start a calibration").
+
+One place for these refusals: each is a :class:`CalibrationRequestError` with a stable ``code``
+and the HTTP ``status`` the API answers with; the CLI prints the same line and exits 2.
+
+- :class:`SensorSpinTestMissingError` (``sensor_spin_test_missing``, 404): the magnetometer
+  named logged no spin test (nor is there an unnamed one);
+- :class:`SpinTestOnlyError` (``spin_test_only``, 409): the vehicle has a spin test but no
+  out-and-back run — calibrate at level spin;
+- :class:`SwingNotPossibleError` (``swing_not_possible``, 409): the trials lack what the swing
+  needs (:func:`pipelines.level_choice.swing_missing`) — calibrate at level backstep;
+- :class:`SpinLevelTrialsError` (``spin_level_trials``, 422): out-and-back or validation
+  trials named at level spin.
+
+A vehicle, trial or set the store does not have stays the store's NotFoundError (404, exit 2).
+
+May import: storage, pipelines' Prefect-free modules (runs, level_choice), the standard library.
+"""
+
+from __future__ import annotations
+
+from pipelines.level_choice import backstep_hint, swing_missing
+from pipelines.runs import latest_spin_test, resolve_trials
+from storage.errors import NotFoundError
+from storage.sensors import latest_trials_of_sensor
+
+
+class CalibrationRequestError(ValueError):
+    """A calibration asked for that the vehicle's trials cannot give; ``code`` is stable,
+    ``status`` the API's answer."""
+
+    code = "calibration_request"
+    status = 422
+
+
+class SensorSpinTestMissingError(CalibrationRequestError, LookupError):
+    """The magnetometer named logged no spin test, and the vehicle has no unnamed one."""
+
+    code = "sensor_spin_test_missing"
+    status = 404
+
+
+class SpinTestOnlyError(CalibrationRequestError):
+    """A spin test but no out-and-back run: only level spin can calibrate the vehicle."""
+
+    code = "spin_test_only"
+    status = 409
+
+
+class SwingNotPossibleError(CalibrationRequestError):
+    """The trials lack what the swinging fit needs: level backstep can calibrate them."""
+
+    code = "swing_not_possible"
+    status = 409
+
+
+class SpinLevelTrialsError(CalibrationRequestError):
+    """Out-and-back or validation trials named for a spin-level calibration."""
+
+    code = "spin_level_trials"
+    status = 422
+
+
+def sensor_trials(store, vehicle_id: str, sensor: str, trials: dict, kinds) -> dict[str, str]:
+    """``trials`` (kind → trial id) with the kinds not named filled with the magnetometer
+    ``sensor``'s newest (:func:`storage.sensors.latest_trials_of_sensor`: an unnamed trial where
+    it logged none of a kind); :class:`SensorSpinTestMissingError` when it has no spin test."""
+    found = latest_trials_of_sensor(store, vehicle_id, sensor, kinds)
+    chosen = dict(trials)
+    for kind in kinds:
+        if chosen.get(kind) is None and kind in found:
+            chosen[kind] = found[kind]
+    if "calibration" not in found:
+        raise SensorSpinTestMissingError(f"vehicle {vehicle_id} has no spin test (calibration trial) logged by "
+                                         f"magnetometer {sensor} (nor an unnamed one): ingest one with --sensor "
+                                         f"{sensor}")
+    return chosen
+
+
+def checked_calibration_trials(store, vehicle_id: str, level: str = "swing", sensor: str | None = None,
+                               trials: dict | None = None) -> dict[str, str]:
+    """The trials (kind → id) a calibration of ``vehicle_id`` at ``level`` (spin, backstep or
+    swing) uses: those named, the rest the newest of ``sensor`` (when given), else the latest
+    set (at level spin the newest spin test alone) — every refusal of the module's docstring
+    raised first, before any flow starts."""
+    trials = {kind: trial_id for kind, trial_id in (trials or {}).items() if trial_id is not None}
+    if level == "spin":
+        if "out_and_back" in trials or "validation" in trials:
+            raise SpinLevelTrialsError("--level spin uses the spin test alone: leave out --out-and-back-trial and "
+                                       "--validation-trial")
+        if sensor is not None:
+            trials = sensor_trials(store, vehicle_id, sensor, trials, ("calibration",))
+        return latest_spin_test(store, vehicle_id, trials.get("calibration"))
+    if sensor is not None:
+        trials = sensor_trials(store, vehicle_id, sensor, trials, ("calibration", "out_and_back", "validation"))
+    try:
+        chosen = resolve_trials(store, vehicle_id, trials.get("calibration"), trials.get("out_and_back"),
+                                trials.get("validation"))
+    except NotFoundError as e:
+        if level == "swing" and "out_and_back" not in trials and "no out_and_back" in str(e):
+            spins, _ = store.trials.list(vehicle_id, kind="calibration", limit=1)
+            if spins:
+                raise SpinTestOnlyError(
+                    f"vehicle {vehicle_id} has a spin test ({spins[0].trial_id}) but no out_and_back trial, which "
+                    "the back-stepping and the swing fit need (an out-and-back run with GPS course); calibrate from "
+                    f"the spin test alone with `magcal calibrate --vehicle {vehicle_id} --level spin`") from None
+        raise
+    if level == "swing":
+        missing = swing_missing(store, vehicle_id, chosen)
+        if missing is not None:
+            raise SwingNotPossibleError(f"vehicle {vehicle_id} cannot be calibrated by the whole method: {missing}; "
+                                        f"calibrate without the swinging fit with {backstep_hint(vehicle_id)}")
+    return chosen
+
+
+__all__ = ["CalibrationRequestError", "SensorSpinTestMissingError", "SpinTestOnlyError", "SwingNotPossibleError",
+           "SpinLevelTrialsError", "sensor_trials", "checked_calibration_trials"]
