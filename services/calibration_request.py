@@ -79,6 +79,14 @@ def sensor_trials(store, vehicle_id: str, sensor: str, trials: dict, kinds) -> d
     return chosen
 
 
+def refuse_trials_beside_the_spin_test(level: str, trials: dict) -> None:
+    """:class:`SpinLevelTrialsError` when ``trials`` (kind → id or None) name an out-and-back or
+    validation trial for a calibration at level spin (the first check: nothing is looked up)."""
+    if level == "spin" and (trials.get("out_and_back") is not None or trials.get("validation") is not None):
+        raise SpinLevelTrialsError("--level spin uses the spin test alone: leave out --out-and-back-trial and "
+                                   "--validation-trial")
+
+
 def checked_calibration_trials(store, vehicle_id: str, level: str = "swing", sensor: str | None = None,
                                trials: dict | None = None) -> dict[str, str]:
     """The trials (kind → id) a calibration of ``vehicle_id`` at ``level`` (spin, backstep or
@@ -86,10 +94,8 @@ def checked_calibration_trials(store, vehicle_id: str, level: str = "swing", sen
     set (at level spin the newest spin test alone) — every refusal of the module's docstring
     raised first, before any flow starts."""
     trials = {kind: trial_id for kind, trial_id in (trials or {}).items() if trial_id is not None}
+    refuse_trials_beside_the_spin_test(level, trials)
     if level == "spin":
-        if "out_and_back" in trials or "validation" in trials:
-            raise SpinLevelTrialsError("--level spin uses the spin test alone: leave out --out-and-back-trial and "
-                                       "--validation-trial")
         if sensor is not None:
             trials = sensor_trials(store, vehicle_id, sensor, trials, ("calibration",))
         return latest_spin_test(store, vehicle_id, trials.get("calibration"))
@@ -116,4 +122,4 @@ def checked_calibration_trials(store, vehicle_id: str, level: str = "swing", sen
 
 
 __all__ = ["CalibrationRequestError", "SensorSpinTestMissingError", "SpinTestOnlyError", "SwingNotPossibleError",
-           "SpinLevelTrialsError", "sensor_trials", "checked_calibration_trials"]
+           "SpinLevelTrialsError", "sensor_trials", "refuse_trials_beside_the_spin_test", "checked_calibration_trials"]

@@ -33,11 +33,12 @@ def level_preconditions(store, args, level: str) -> dict[str, str]:
     then the level's and the sensor's checks, which the API's calibrate makes too
     (:func:`services.calibration_request.checked_calibration_trials`)."""
     # storage and pipelines.runs (~1.5 s: DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
-    from services.calibration_request import checked_calibration_trials
-    cli_common.known_vehicle(store, args.vehicle)
-    cli_common.named_trials_exist(store, args.calibration_trial, args.out_and_back_trial, args.validation_trial)
+    from services.calibration_request import checked_calibration_trials, refuse_trials_beside_the_spin_test
     named = {"calibration": args.calibration_trial, "out_and_back": args.out_and_back_trial,
              "validation": args.validation_trial}
+    refuse_trials_beside_the_spin_test(level, named)
+    cli_common.known_vehicle(store, args.vehicle)
+    cli_common.named_trials_exist(store, args.calibration_trial, args.out_and_back_trial, args.validation_trial)
     return checked_calibration_trials(store, args.vehicle, level, getattr(args, "sensor", None), named)
 
 

@@ -165,8 +165,8 @@ class RejectRequest(_In):
 
 
 class MinLevelRequest(_In):
-    min_level: Level = Field(description="The lowest level the automatic processing "
-                                                                        "produces: spin < backstep < swing")
+    min_level: Level = Field(description="The lowest level the automatic processing produces: spin < backstep < "
+                                         "swing")
     reason: Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=2000)] = Field(
         description="Why (kept with the setting)")
 

@@ -101,6 +101,8 @@ async def start_calibration(request: Request, vehicle_id: VehicleId, _e: Enginee
         raise Problem(503, "starting calibrations is not available on this server (the pipelines "
                            "component is not installed)") from None
     for kind, trial_id in (body.trials or {}).items():
+        if body.level == "spin" and kind != "calibration":
+            continue  # refused below: the spin level uses the spin test alone
         record = await run_in_threadpool(store.trials.get, trial_id)
         if record.vehicle_id != vehicle_id or record.kind != kind:
             raise Problem(422, f"trial {trial_id} is a {record.kind} trial of vehicle {record.vehicle_id}, "
