@@ -143,10 +143,11 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
         children = {name: c["pid"] for name, c in info["children"].items()}
         with urllib.request.urlopen(f"http://127.0.0.1:{api_port}/healthz", timeout=10) as r:
             assert r.status == 200
-        # The worker has registered this store's three deployments on up's server.
+        # The worker has registered this store's deployments on up's server: process_trial, drift_check
+        # and a calibration flow per level (the API's calibrate at spin, backstep and swing).
         deployments = _post_json(info["prefect_api_url"] + "/deployments/filter",
                                  {"deployments": {"name": {"any_": [info["deployment"]]}}})
-        assert len(deployments) == 3
+        assert len(deployments) == 5
 
         # A flow command with no PREFECT_API_URL uses up's server: its flow run is recorded there.
         cal = subprocess.run(_command() + ["calibrate", "--vehicle", "AUV-01", "--json"], env=_env(home), cwd=tmp_path,
