@@ -38,6 +38,8 @@ EVENT_NAME = "trial.ingested"
 FLOW_NAME = "process_trial"
 #: The flow that calibrates at each level (issue 17), by its Prefect name.
 LEVEL_FLOWS = {"spin": "calibrate_spin_level", "backstep": "calibrate_backstep_level", "swing": "calibrate_vehicle"}
+#: Every flow a worker serves for a home (pipelines.deploy.deployments), by its Prefect name.
+SERVED_FLOWS = (FLOW_NAME, *LEVEL_FLOWS.values(), "drift_check")
 
 
 def deployment_name(home) -> str:

@@ -34,8 +34,9 @@ from storage.paths import resolve_home
 
 
 def deployments(home: str):
-
-
+    """This home's deployments, one per flow of :data:`pipelines.automation.SERVED_FLOWS`:
+    process_trial (run on each ``trial.ingested`` of the home), the calibration of each level and
+    the drift check."""
     name = deployment_name(home)
     trigger = DeploymentEventTrigger(
         expect={EVENT_NAME}, match={"magcal.home": name},

@@ -263,7 +263,7 @@ def _wait_until(what: str, ready, child: Child, others: list[Child], timeout_s: 
     raise UpError(f"{what} did not answer within {timeout_s:.0f} s; its log {child.log} ends:\n{child.tail()}")
 
 
-def _deployments_registered(prefect_api_url: str, name: str, expected: int = 3) -> bool:
+def _deployments_registered(prefect_api_url: str, name: str, expected: int) -> bool:
     body = json.dumps({"deployments": {"name": {"any_": [name]}}}).encode()
     request = urllib.request.Request(prefect_api_url.rstrip("/") + "/deployments/filter", data=body,
                                      headers={"Content-Type": "application/json"}, method="POST")
@@ -316,7 +316,7 @@ def plan_children(home: Path, *, prefect_port: int, host: str, port: int, inbox:
                           "--no-background", "--analytics-off"] + ([] if prefect_ui else ["--no-ui"]),
               server_env, logs / "prefect.log", where=prefect_api_url + ui),
         Child("worker", magcal + ["worker", "--home", str(home)], client_env, logs / "worker.log",
-              where="serves process_trial (on trial.ingested), calibrate_vehicle, drift_check",
+              where="serves process_trial (on trial.ingested), the calibration of each level, drift_check",
               death_signal=signal.SIGKILL),
         Child("api", magcal + ["serve", "--home", str(home), "--host", host, "--port", str(port)], client_env,
               logs / "api.log", where=f"http://{host}:{port} (OpenAPI at /docs)"),
@@ -345,7 +345,7 @@ def _remove_service_file(home: Path) -> None:
 
 def cmd_up(args, out) -> int:
     # storage and the numerics (~1.5 s): not for --help, config or vehicle-sync
-    from pipelines.automation import deployment_name
+    from pipelines.automation import SERVED_FLOWS, deployment_name
     # config.settings loads the numerics' defaults (scipy.optimize, ~1 s): not for --help or vehicle-sync
     from config.settings import get_settings
     # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
@@ -389,8 +389,8 @@ def cmd_up(args, out) -> int:
         _wait_until("the command server", lambda: up_commands.ping(home), commands, children,
                     START_TIMEOUT_S["commands"])
         name = deployment_name(home)
-        _wait_until("the worker", lambda: _deployments_registered(prefect_api_url, name), worker, children,
-                    START_TIMEOUT_S["worker"])
+        _wait_until("the worker", lambda: _deployments_registered(prefect_api_url, name, len(SERVED_FLOWS)), worker,
+                    children, START_TIMEOUT_S["worker"])
         info = {"pid": os.getpid(), "home": str(home), "prefect_api_url": prefect_api_url,
                 "prefect_ui_url": f"http://127.0.0.1:{prefect_port}" if args.prefect_ui else None,
                 "api_url": f"http://{health_host}:{port}", "inbox": str(inbox), "deployment": name,
