@@ -57,9 +57,10 @@ fi
 PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-# --no-compile: byte-compiling every installed module (Prefect's thousands) costs about a minute of
-# CPU; Python compiles and caches the modules the tests import when they first load.
-.venv/bin/python -m pip install -q --no-compile -c constraints.txt -e '.[test]' --config-settings editable_mode=compat
+# pip byte-compiles what it installs: where PYTHONDONTWRITEBYTECODE is set (it is on this kind of
+# machine), Python never writes a .pyc itself, and every magcal subprocess of the tests would
+# compile Prefect, pandas and FastAPI from source again (`magcal trials` 3.9 s instead of 1.7 s).
+.venv/bin/python -m pip install -q -c constraints.txt -e '.[test]' --config-settings editable_mode=compat
 
 export PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS=${PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS:-90}
 export PREFECT_SERVER_ANALYTICS_ENABLED=false DO_NOT_TRACK=1
