@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -58,7 +59,6 @@ def test_a_second_store_of_the_home_inside_a_session_does_not_wait(store, tmp_pa
             with second.session():  # nested: the outer session's
                 result["listed"] = len(second.trials.list("AUV-01")[0])
 
-    import threading
     worker = threading.Thread(target=inside, daemon=True)  # a deadlocked one must not hold pytest
     worker.start()
     worker.join(timeout=60)
@@ -72,8 +72,14 @@ def test_a_duckdb_session_is_one_connection(store, tmp_path, monkeypatch):
     record = _ingest(store, tmp_path, 3)
     opened = []
     real_connect = catalog.Catalog._connect
-    monkeypatch.setattr(catalog.Catalog, "_connect", lambda self, read_only: opened.append(read_only)
-                        or real_connect(self, read_only))
+    here = threading.get_ident()  # a session is this thread's: the run's lease renewer has its own connections
+
+    def counted_connect(self, read_only):
+        if threading.get_ident() == here:
+            opened.append(read_only)
+        return real_connect(self, read_only)
+
+    monkeypatch.setattr(catalog.Catalog, "_connect", counted_connect)
     with store.session():
         for _ in range(5):
             store.trials.get(record.trial_id)
