@@ -65,30 +65,39 @@ def _children_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-HANDED_OVER = "running in the command server of `magcal up` (pid "
 #: Whether each finished command was run by up's command server.
 HANDED: list[bool] = []
 
 
 def _timed(args: list[str], home: str) -> float:
+    log = Path(home) / "up" / "logs" / "commands.log"
+    log_before = len(log.read_text()) if log.exists() else 0
     cpu = _children_cpu_s()
     t = time.perf_counter()
     proc = subprocess.run(_command() + args, env=_env(home), capture_output=True, text=True, timeout=900)
     elapsed = time.perf_counter() - t
-    CPU_S.append(_children_cpu_s() - cpu + _command_server_cpu_s(home, proc.stderr))
-    HANDED.append(HANDED_OVER in proc.stderr)
+    pid = _handed_over_pid(log, log_before)
+    CPU_S.append(_children_cpu_s() - cpu + (0.0 if pid is None else _command_server_cpu_s(log, pid)))
+    HANDED.append(pid is not None)
     if proc.returncode not in (0, 1):  # 1: a rejected calibration is still a calibration
         raise RuntimeError(f"magcal {' '.join(args)} exited {proc.returncode}: {proc.stderr[-1500:]}")
     return elapsed
 
 
-def _command_server_cpu_s(home: str, stderr: str) -> float:
+def _handed_over_pid(log: Path, log_before: int) -> str | None:
+    """The pid of the fork of up's command server that ran the command just timed (its log says
+    ``pid N runs magcal ...`` when it starts one); None when the command ran in its own process."""
+    if not log.exists():
+        return None
+    for line in log.read_text()[log_before:].splitlines():
+        if " runs magcal " in line:
+            return line.split("pid ")[1].split()[0]
+    return None
+
+
+def _command_server_cpu_s(log: Path, pid: str) -> float:
     """The CPU time of the fork of `up`'s command server that ran the command (it is not a
     child of this process): from the server's log, where it writes each command's at its end."""
-    if HANDED_OVER not in stderr:
-        return 0.0
-    pid = stderr.split(HANDED_OVER)[1].split(")")[0]
-    log = Path(home) / "up" / "logs" / "commands.log"
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline:
         for line in log.read_text().splitlines():

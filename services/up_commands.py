@@ -150,9 +150,10 @@ def run_in_up(home, argv: list[str]) -> int | None:
         if first is None or not first.startswith("pid "):
             return None  # refused (another user?) or gone: nothing ran
         child_pid = int(first.split()[1])
-        sys.stderr.write(f"magcal: running in the command server of `magcal up` (pid {child_pid}); "
-                         "-v runs it in this process\n")
-        sys.stderr.flush()
+        if sys.stderr.isatty():  # for a person watching; a script keeps its one line per refusal
+            sys.stderr.write(f"magcal: running in the command server of `magcal up` (pid {child_pid}); "
+                             "-v runs it in this process\n")
+            sys.stderr.flush()
         sock.settimeout(None)  # the command takes as long as it takes
         previous = {s: signal.signal(s, lambda signum, frame: _relay(child_pid, signum)) for s in RELAYED_SIGNALS}
         try:

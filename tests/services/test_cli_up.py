@@ -153,10 +153,10 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
         cal = subprocess.run(_command() + ["calibrate", "--vehicle", "AUV-01", "--json"], env=_env(home), cwd=tmp_path,
                              capture_output=True, text=True, timeout=600)
         assert cal.returncode == 0, cal.stderr[-3000:]
-        # ... handed to up's command server, which ran it in a fork of itself.
-        assert "magcal: running in the command server of `magcal up` (pid " in cal.stderr, cal.stderr[-3000:]
-        child_pid = int(cal.stderr.split("running in the command server of `magcal up` (pid ")[1].split(")")[0])
-        assert f"pid {child_pid} runs magcal calibrate" in Path(info["children"]["commands"]["log"]).read_text()
+        # ... handed to up's command server, which ran it in a fork of itself (the caller says so on
+        # a terminal only: a script's stderr is the command's own).
+        assert "runs magcal calibrate" in Path(info["children"]["commands"]["log"]).read_text()
+        assert "command server" not in cal.stderr
         doc = json.loads(cal.stdout)
         assert doc["vehicle_id"] == "AUV-01" and doc["version"] == 1 and doc["status"] == "published"
         flows = _post_json(info["prefect_api_url"] + "/flows/filter", {"flows": {"name": {"any_": ["calibrate_vehicle"]}}})

@@ -81,15 +81,16 @@ def test_a_handed_over_command_prints_and_exits_as_in_its_own_process(served_sto
     home = served_store["home"]
     direct = subprocess.run(_magcal() + ["trials", "--vehicle", "AUV-01", "--json"], cwd=tmp_path, env=_env(home),
                             capture_output=True, text=True, timeout=300)
+    log_before = served_store["log"].read_text()
     handed = _caller(home, "trials", "--vehicle", "AUV-01", "--json", cwd=tmp_path)
     assert direct.returncode == handed.returncode == 0, handed.stderr
-    assert json.loads(handed.stdout) == json.loads(direct.stdout)
+    assert json.loads(handed.stdout) == json.loads(direct.stdout) and handed.stderr == direct.stderr
     assert len(json.loads(handed.stdout)["data"]) == 2
-    # The server ran it: its log names the child, and the caller said where it ran.
-    assert "running in the command server of `magcal up` (pid " in handed.stderr
-    child_pid = int(handed.stderr.split("(pid ")[1].split(")")[0])
+    # The server ran it: its log names the child (the caller says so on a terminal only).
+    [started] = [line for line in served_store["log"].read_text()[len(log_before):].splitlines()
+                 if "runs magcal trials" in line]
+    child_pid = int(started.split("pid ")[1].split()[0])
     assert child_pid != served_store["server"].pid
-    assert f"pid {child_pid} runs magcal trials" in served_store["log"].read_text()
     deadline = time.monotonic() + 10  # reaped within a second of its end
     while f"pid {child_pid} ended: exit 0, " not in served_store["log"].read_text():
         assert time.monotonic() < deadline, served_store["log"].read_text()[-2000:]
@@ -100,7 +101,7 @@ def test_a_refusal_keeps_its_one_line_and_exit_code(served_store, tmp_path):
     home = served_store["home"]
     handed = _caller(home, "history", "--vehicle", "auv-01", cwd=tmp_path)
     assert handed.returncode == 2, handed.stderr
-    lines = [line for line in handed.stderr.splitlines() if not line.startswith("magcal: running in")]
+    lines = handed.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("magcal: error: ") and "did you mean AUV-01?" in lines[0]
     assert "Traceback" not in handed.stderr
 
