@@ -219,7 +219,7 @@ def store_version_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
     """A new coefficient version of the chosen model (:class:`calibration.method.BothResult`):
     published if every one of that model's gates passed, else rejected with the failed gates'
     reasons; the run is finished with its outcome."""
-    # One catalog connection for the dozen reads and writes of the publication decision.
+    # The document's units and sensor read on the same connection as the decision (nested: one session).
     with timed_step("coefficients") as clock, open_store(home).session():
         result = state.both_result()
         coefficients, gates = result.coefficients, result.gates
@@ -248,18 +248,20 @@ def store_new_version(home: str, run_id: str, vehicle_id: str, document: dict, c
     passed = all(g.passed for g in gates)
     reasons = [r.to_dict() for r in failed_gate_reasons(gates)]
     store = open_store(home)
-    store.runs.record_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(), duration_s)
-    status, comparison = "rejected", None
-    if passed:  # issue 17: the champion in service must not be better
-        status, comparison = publication_status(home, vehicle_id, document, coefficients, trials)
-        if comparison is not None:
-            document["quality"]["champion_comparison"] = comparison
-            if status == "candidate":
-                reasons = [champion_challenger_reason(comparison).to_dict()]
-    stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
-                                reasons=reasons, comparison=comparison, **compared_with(status, comparison))
-    store.runs.finish(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(document["quality"]),
-                      gates=[g.to_dict() for g in gates], version=stored["version"])
+    with store.session():  # one catalog connection for the decision's reads and writes, at every level
+        store.runs.record_step(run_id, "coefficients", {"trials": trials}, coefficients.to_document_fields(),
+                               duration_s)
+        status, comparison = "rejected", None
+        if passed:  # issue 17: the champion in service must not be better
+            status, comparison = publication_status(home, vehicle_id, document, coefficients, trials)
+            if comparison is not None:
+                document["quality"]["champion_comparison"] = comparison
+                if status == "candidate":
+                    reasons = [champion_challenger_reason(comparison).to_dict()]
+        stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
+                                    reasons=reasons, comparison=comparison, **compared_with(status, comparison))
+        store.runs.finish(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(document["quality"]),
+                          gates=[g.to_dict() for g in gates], version=stored["version"])
     return stored, reasons
 
 
