@@ -1,4 +1,4 @@
-.PHONY: install test demo bench lock
+.PHONY: install test demo bench lock mutation
 
 install:
 	python3 -m venv .venv && .venv/bin/pip install -c constraints.txt -e .
@@ -11,6 +11,11 @@ demo: install
 
 bench:
 	.venv/bin/python -m bench
+
+# Mutation testing of the gates, the publication decision, signing and units (scripts/mutation.py;
+# cosmic-ray from the test extra; about an hour on two cores, not run in CI).
+mutation:
+	.venv/bin/python scripts/mutation.py
 
 # Refresh the constraints file from the current environment.
 lock:

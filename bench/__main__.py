@@ -22,7 +22,7 @@ import pathlib
 import sys
 import time
 
-BENCHMARKS = ("calibration", "ingest", "pipeline", "api", "report", "models", "up", "catalog")
+BENCHMARKS = ("calibration", "marginal", "ingest", "pipeline", "api", "report", "models", "up", "catalog", "analytics")
 
 
 def split_arguments(argv: list[str]) -> tuple[list[str], list[list[str]]]:

@@ -11,9 +11,16 @@ for the 304 path (each request sends its vehicle's current ETag) — time-bounde
 *saturated* (every connection sends its next request at once: the throughput, with latency set
 by the queue, ~N / rate) and *paced* (each vehicle polls again --poll-ms after its answer, as
 vehicles in the field do: the latency a vehicle sees at a load below capacity); if
-wrk is missing, an asyncio httpx client (bounded in count and time) stands in. Reported: req/s,
-p50 and p99 latency, and the ratios to the floor. Access logs are off in both servers (same
-flags); both share the 2 cores with the load generator.
+wrk is missing, asyncio httpx clients in several processes (``--client-processes``, bounded
+in count and time) stand in — one Python client process tops out near a hundred requests a
+second, below what the server answers. Reported: req/s, p50 and p99 latency, and the ratios to
+the floor. Access logs are off in both servers (same flags); both share the 2 cores with the
+load generator.
+
+The PostgreSQL-vs-DuckDB ratio is claimed only when the load generator was not the bottleneck:
+when the bare floor, measured by the same generator, answered at least ``NOT_THE_BOTTLENECK``
+times the faster backend's rate (the generator could send more than either backend took).
+Otherwise the ratio is printed as not claimed, with the figures that say why.
 """
 
 from __future__ import annotations
@@ -33,6 +40,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+#: The floor must answer this many times the faster backend's rate for the backends' ratio to
+#: be a property of the servers, not of the load generator.
+NOT_THE_BOTTLENECK = 1.15
 
 
 def bare_app():
@@ -199,7 +209,33 @@ def run_wrk(port: int, vehicles: list[dict], *, etags: bool, duration: float, co
             "tool": "wrk"}
 
 
-async def _httpx_load(port, vehicles, etags, duration, connections, max_requests) -> dict:
+def _httpx_share(port, vehicles, etags, duration, connections, max_requests) -> dict:
+    """One client process's share of the load (run in a worker process): its raw figures."""
+    return asyncio.run(_httpx_load(port, vehicles, etags, duration, connections, max_requests, raw=True))
+
+
+def httpx_processes_load(port, vehicles, etags, duration, connections, processes, max_requests=50_000) -> dict:
+    """The httpx load from ``processes`` client processes, each with its share of the connections
+    and vehicles; the same figures as wrk's."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    processes = max(1, min(processes, connections))
+    with ProcessPoolExecutor(processes) as pool:
+        shares = [pool.submit(_httpx_share, port, vehicles[k::processes], etags, duration,
+                              len(range(k, connections, processes)), max_requests // processes)
+                  for k in range(processes)]
+        parts = [f.result() for f in shares]
+    latencies = sorted(x for part in parts for x in part["latencies"])
+    statuses: dict = {}
+    for part in parts:
+        for code, count in part["statuses"].items():
+            statuses[code] = statuses.get(code, 0) + count
+    q = lambda p: latencies[min(len(latencies) - 1, int(p * len(latencies)))] * 1000  # noqa: E731
+    return {"rps": len(latencies) / max(part["elapsed_s"] for part in parts), "p50_ms": q(0.50), "p99_ms": q(0.99),
+            "requests": len(latencies), "statuses": statuses, "tool": f"httpx in {processes} processes"}
+
+
+async def _httpx_load(port, vehicles, etags, duration, connections, max_requests, raw=False) -> dict:
     import httpx
     latencies, statuses = [], {}
     deadline = time.monotonic() + duration
@@ -219,10 +255,16 @@ async def _httpx_load(port, vehicles, etags, duration, connections, max_requests
         t0 = time.perf_counter()
         await asyncio.gather(*(worker(i) for i in range(connections)))
         elapsed = time.perf_counter() - t0
+    if raw:
+        return {"latencies": latencies, "statuses": statuses, "elapsed_s": elapsed}
     latencies.sort()
     q = lambda p: latencies[min(len(latencies) - 1, int(p * len(latencies)))] * 1000  # noqa: E731
     return {"rps": len(latencies) / elapsed, "p50_ms": q(0.50), "p99_ms": q(0.99), "requests": len(latencies),
             "statuses": statuses, "tool": "httpx"}
+
+
+#: Client processes of the httpx load when wrk is missing (--client-processes).
+CLIENT_PROCESSES = [4]
 
 
 def measure(port, vehicles, *, etags, duration, connections, tmp, poll_ms=None) -> dict:
@@ -231,7 +273,20 @@ def measure(port, vehicles, *, etags, duration, connections, tmp, poll_ms=None) 
                        poll_ms=poll_ms)
     if poll_ms is not None:
         return {"skipped": "paced polling needs wrk"}
-    return asyncio.run(_httpx_load(port, vehicles, etags, duration, connections, max_requests=50_000))
+    return httpx_processes_load(port, vehicles, etags, duration, connections, CLIENT_PROCESSES[0])
+
+
+def backend_ratio(floor_rps: float, rps: dict) -> tuple[float | None, str]:
+    """(other backend's 200-path rate over the first's, or None when not claimed; why) for ``rps``
+    = {backend: req/s} in the order run, with ``floor_rps`` the bare floor by the same generator."""
+    first, *others = rps
+    fastest = max(rps.values())
+    if floor_rps < NOT_THE_BOTTLENECK * fastest:
+        return None, (f"not claimed: the bare floor answered {floor_rps:.0f} req/s, under {NOT_THE_BOTTLENECK:g}x the "
+                      f"faster backend's {fastest:.0f} req/s — the load generator, not the catalog, set the rate")
+    ratio = rps[others[0]] / rps[first]
+    return ratio, (f"{others[0]} / {first} = {ratio:.2f} (floor {floor_rps:.0f} req/s, "
+                   f"{floor_rps / fastest:.2f}x the faster)")
 
 
 def _run_cases(home: Path, vehicles: list[dict], args, duration: float, tmp: Path, catalog_url: str | None,
@@ -286,13 +341,17 @@ def main(argv=None) -> dict:
     p.add_argument("--backends", nargs="+", choices=["duckdb", "postgres"], default=["duckdb", "postgres"],
                    help="catalog backends to serve from (postgres: a throw-away cluster started here) "
                         "[default both]")
+    p.add_argument("--client-processes", type=int, default=CLIENT_PROCESSES[0],
+                   help="httpx client processes when wrk is missing [default 4]")
     p.add_argument("--quick", action="store_true", help="small smoke run")
     args = p.parse_args(argv)
+    CLIENT_PROCESSES[0] = args.client_processes
     if args.quick:
         args.vehicles, args.duration, args.workers = 20, 1.0, [1]
     duration = min(args.duration, 30.0)
     result = {"vehicles": args.vehicles, "connections": args.vehicles, "duration_s": duration,
-              "load_generator": "wrk" if shutil.which("wrk") else "httpx", "cpus": os.cpu_count(), "cases": {},
+              "load_generator": "wrk" if shutil.which("wrk") else f"httpx in {args.client_processes} processes",
+              "cpus": os.cpu_count(), "cases": {},
               "backends": {}}
     with tempfile.TemporaryDirectory(prefix="magcal-bench-api-") as tmp, contextlib.ExitStack() as stack:
         tmp = Path(tmp)
@@ -321,10 +380,10 @@ def main(argv=None) -> dict:
             print(f"{label} floor/200 = {case['floor_over_200']:.2f}x, floor/304 = {case['floor_over_304']:.2f}x "
                   f"({args.backends[0]})", flush=True)
             for backend in args.backends[1:]:
-                other = result["backends"][backend][label]
-                ratio = other["latest_200"]["rps"] / case["latest_200"]["rps"]
+                rps = {b: result["backends"][b][label]["latest_200"]["rps"] for b in (args.backends[0], backend)}
+                ratio, why = backend_ratio(bare, rps)
                 case[f"{backend}_over_{args.backends[0]}_200"] = ratio
-                print(f"{label} 200 path req/s {backend} / {args.backends[0]} = {ratio:.2f}", flush=True)
+                print(f"{label} 200 path req/s {why}", flush=True)
     return result
 
 

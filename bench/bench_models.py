@@ -7,9 +7,12 @@ under-way field, AHRS bias, a 0.08 m/s current, a pier anomaly). Rows:
 
 - paper: calibration.method.calibrate (sphere fit → back-stepping → swing);
 - full: calibration.full.full_fit, then its swing (current-corrected course, estimated delay);
-- magyc TWOSTEP / sphere / ellipsoid: MBARI/CoMPAS ``magyc`` on the spin test, each followed
-  by the paper's swing step (calibration.swing.swing_fit_trial on the out-and-back's GPS
-  course, delay 2 s — what calibration.method does after its own fit).
+- magyc TWOSTEP / sphere / ellipsoid: MBARI/CoMPAS ``magyc`` fitted on the same two trials as
+  the paper's and the full model's fits — the spin test's and the out-and-back run's readings
+  together (these three methods take any set of magnetometer readings; the steel hull's
+  under-way bias is only in the run) — each followed by the paper's swing step
+  (calibration.swing.swing_fit_trial on the out-and-back's GPS course, delay 2 s — what
+  calibration.method does after its own fit). Every row thus sees the spin test and the run.
 
 Two views of the same fits, because the swing step's reference decides the current case:
 
@@ -98,17 +101,29 @@ def ensure_magyc(*, install: bool = True) -> tuple[pathlib.Path | None, str]:
     return py, "ok"
 
 
-def _scaled_spin(spin_trial, ref_total_nT: float):
-    """The spin readings scaled by one scalar to ~1 G, and that scalar [G per sensor unit]."""
-    raw = spin_trial.mag
+#: Printed above the tables: which trials each row's calibration saw.
+TRIALS_HEADER = ("every row is fitted on the same trials: paper and full on the spin test and the out-and-back "
+                 "run, magyc TWOSTEP / sphere / ellipsoid on the readings of both together, each then swung on "
+                 "the out-and-back run; scored on the separate validation trial against the true heading")
+
+
+def magyc_readings(spin_trial, out_and_back) -> np.ndarray:
+    """What magyc's fits are given: the spin test's and the out-and-back run's raw readings [sensor units]."""
+    return np.vstack([spin_trial.mag, out_and_back.mag])
+
+
+def _scaled_spin(raw, ref_total_nT: float):
+    """The readings (n, 3) scaled by one scalar to ~1 G, and that scalar [G per sensor unit]."""
+    raw = np.asarray(raw, dtype=float)
     radius = float(np.median(np.linalg.norm(raw - raw.mean(axis=0), axis=1)))
     k = (ref_total_nT / 1e5) / radius
     return raw * k, k
 
 
-def run_magyc(py, spin_trial, reference, noise_nT: float) -> dict:
-    """Run the runner in magyc's venv; return its JSON (per-method results or errors)."""
-    scaled, k = _scaled_spin(spin_trial, reference.total_nT)
+def run_magyc(py, readings, reference, noise_nT: float) -> dict:
+    """Run the runner in magyc's venv on ``readings`` (n, 3) [sensor units]; return its JSON
+    (per-method results or errors)."""
+    scaled, k = _scaled_spin(readings, reference.total_nT)
     with tempfile.TemporaryDirectory(dir=OUT) as tmp:
         src, dst = pathlib.Path(tmp) / "spin.npz", pathlib.Path(tmp) / "out.json"
         np.savez(src, mag=scaled, reference_G=reference.ned_nT / 1e5, noise_G=np.float64(noise_nT / 1e5))
@@ -121,7 +136,7 @@ def run_magyc(py, spin_trial, reference, noise_nT: float) -> dict:
     return out
 
 
-def magyc_coefficients(result: dict, k: float, spin_trial, ref_total_nT: float, *, method: str):
+def magyc_coefficients(result: dict, k: float, readings, ref_total_nT: float, *, method: str):
     """(W, b) in the project's convention ``H = W (raw − b)`` [nT per sensor unit, sensor units].
 
     magyc documents calibrated = inv(S) (k·raw − h) in the scaled units, and so it is for
@@ -130,13 +145,13 @@ def magyc_coefficients(result: dict, k: float, spin_trial, ref_total_nT: float, 
     axis-aligned spin test comes out 22 % out of round, applied directly 0.007 %. So the
     ellipsoid's S is applied directly, which is the reading that favours magyc. The sphere and
     ellipsoid fits normalise the radius, not to the field, so every W is scaled to make the
-    median |H| of the spin test equal the IGRF at the site (the only reference they have).
+    median |H| of the fitted readings equal the IGRF at the site (the only reference they have).
     """
     h = np.asarray(result["hard_iron"], dtype=float)
     s = np.eye(3) if result["soft_iron"] is None else np.asarray(result["soft_iron"], dtype=float)
     w = (s if method == "ellipsoid" else np.linalg.inv(s)) * k
     b = h / k
-    cal = (spin_trial.mag - b) @ w.T
+    cal = (np.asarray(readings, dtype=float) - b) @ w.T
     w = w * (ref_total_nT / float(np.median(np.linalg.norm(cal, axis=1))))
     return w, b
 
@@ -204,13 +219,14 @@ def run_case(case: str, *, seed: int, magyc_py, magyc_reason: str) -> dict:
             same[name] = user[name] = {"error": magyc_reason}
         return {SAME_REFERENCE: same, AS_USER_GETS_IT: user}
     noise_nT = next(b.sigma for b in fit.blocks if b.name == "spin_total")
-    res = run_magyc(magyc_py, spin, ref, noise_nT)
+    readings = magyc_readings(spin, oab)
+    res = run_magyc(magyc_py, readings, ref, noise_nT)
     for name, key in zip(ROWS[2:], ("twostep", "sphere", "ellipsoid")):
         r = res.get(key, {"error": "not run"})
         if "error" in r:
             same[name] = user[name] = {"error": r["error"]}
             continue
-        w, b = magyc_coefficients(r, res["scale_G_per_unit"], spin, ref.total_nT, method=key)
+        w, b = magyc_coefficients(r, res["scale_G_per_unit"], readings, ref.total_nT, method=key)
         co = CoefficientSet(tuple(b), tuple(np.diag(np.linalg.inv(w))), model=FULL,
                             soft_iron=tuple(map(tuple, w)))
         for rows, course in ((user, oab), (same, corrected)):
@@ -274,6 +290,7 @@ def main(argv=None) -> dict:
         py, reason = None, "skipped (--no-magyc)"
     else:
         py, reason = ensure_magyc(install="--quick" not in argv)
+    print(TRIALS_HEADER)
     results = {case: run_case(case, seed=seed, magyc_py=py, magyc_reason=reason) for case in CASES}
     verdicts = {}
     for view in VIEWS:

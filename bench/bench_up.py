@@ -13,8 +13,19 @@ validation survey; ~13 k samples) is ingested into a temporary store. Then, each
 Each run uses a new ``--tolerance-nt`` (20, 20.0001, …): new input keys, so every run really
 calibrates, with identical numerics. The numerics themselves (load the trials, the paper's
 method and the full model, as the flow runs them) are timed in this process; the *fixed cost*
-is the command's wall time minus them; its CPU time (user + system, with its subprocesses,
-and with `up` the command server's fork that ran it, from that server's log) is reported beside it, since on a shared machine the wall time is mostly waiting for a core.
+is the command's wall time minus them; its CPU time is reported beside it, since on a shared
+machine the wall time is mostly waiting for a core. The CPU column counts every process the
+command needs, read from /proc and getrusage (user + system):
+
+- **ephemeral**: the command and every process it started and waited for — Prefect's
+  temporary server among them (getrusage of the children); a process of its tree still
+  running after it exited would be added from /proc and counted in ``*_left_running``;
+- **up**: the command that hands itself over, plus what *all* of up's processes — its
+  Prefect server, its worker, its command server and the fork that ran the command — spent
+  while it ran: the CPU of up's process tree (/proc/<pid>/stat, each live process's own time
+  plus that of the children it reaped) after the command minus before. up's idle rate (its
+  tree's CPU per second with nothing to do, measured apart) is reported beside it, so the
+  share that is up's background work is visible.
 ``magcal trials`` (Python start-up and imports, no
 Prefect) is timed as the floor of any command.
 
@@ -65,6 +76,61 @@ def _children_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
+_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
+
+
+def _proc_stat() -> dict[int, tuple[int, float]]:
+    """pid → (parent pid, CPU [s]: user + system of the process and of the children it reaped),
+    for every process /proc shows (those that end while it is read are left out)."""
+    out = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        # After the command name: state, ppid, …; utime, stime, cutime, cstime are fields 14-17 of proc(5).
+        out[int(entry)] = (int(fields[1]), sum(int(v) for v in fields[11:15]) / _TICKS_PER_S)
+    return out
+
+
+def tree_cpu_s(root_pid: int) -> float:
+    """CPU [s] of a process and all its live descendants, each with the children it reaped:
+    every CPU-second the tree spent is counted once (by the process, or by the parent that
+    reaped it)."""
+    stat = _proc_stat()
+    children: dict[int, list[int]] = {}
+    for pid, (ppid, _) in stat.items():
+        children.setdefault(ppid, []).append(pid)
+    total, todo = 0.0, [root_pid]
+    while todo:
+        pid = todo.pop()
+        if pid in stat:
+            total += stat[pid][1]
+            todo += children.get(pid, [])
+    return total
+
+
+def _descendants(root_pid: int) -> set[int]:
+    stat = _proc_stat()
+    found, todo = set(), [root_pid]
+    while todo:
+        pid = todo.pop()
+        kids = [p for p, (ppid, _) in stat.items() if ppid == pid and p not in found]
+        found.update(kids)
+        todo += kids
+    return found
+
+
+#: The `magcal up` process while it runs (its tree's CPU is counted for each command), and
+#: the CPU its tree spends per second with nothing to do [s/s].
+UP_PID: list[int] = []
+#: Processes of an ephemeral command's tree still running after the command exited.
+LEFT_RUNNING: list[int] = []
+
+
 #: Whether each finished command was run by up's command server.
 HANDED: list[bool] = []
 
@@ -73,14 +139,30 @@ def _timed(args: list[str], home: str) -> float:
     log = Path(home) / "up" / "logs" / "commands.log"
     log_before = len(log.read_text()) if log.exists() else 0
     cpu = _children_cpu_s()
+    up_before = tree_cpu_s(UP_PID[0]) if UP_PID else 0.0
     t = time.perf_counter()
-    proc = subprocess.run(_command() + args, env=_env(home), capture_output=True, text=True, timeout=900)
-    elapsed = time.perf_counter() - t
+    with tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(_command() + args, env=_env(home), stdout=subprocess.DEVNULL, stderr=err, text=True)
+        tree: set[int] = set()
+        while proc.poll() is None:  # the command's processes, to find any it left running
+            tree |= _descendants(proc.pid)
+            if time.perf_counter() - t > 900:
+                proc.kill()
+            time.sleep(0.2)
+        elapsed = time.perf_counter() - t
+        err.seek(0)
+        stderr = err.read()
     pid = _handed_over_pid(log, log_before)
-    CPU_S.append(_children_cpu_s() - cpu + (0.0 if pid is None else _command_server_cpu_s(log, pid)))
+    if pid is not None:
+        _wait_for_end(log, pid)  # reaped by the command server: its CPU is in the server's own figures
+    stat = _proc_stat()
+    left = [p for p in tree if p in stat]
+    LEFT_RUNNING.append(len(left))
+    own = _children_cpu_s() - cpu + sum(stat[p][1] for p in left)
+    CPU_S.append(own + ((tree_cpu_s(UP_PID[0]) - up_before) if UP_PID else 0.0))
     HANDED.append(pid is not None)
     if proc.returncode not in (0, 1):  # 1: a rejected calibration is still a calibration
-        raise RuntimeError(f"magcal {' '.join(args)} exited {proc.returncode}: {proc.stderr[-1500:]}")
+        raise RuntimeError(f"magcal {' '.join(args)} exited {proc.returncode}: {stderr[-1500:]}")
     return elapsed
 
 
@@ -95,9 +177,9 @@ def _handed_over_pid(log: Path, log_before: int) -> str | None:
     return None
 
 
-def _command_server_cpu_s(log: Path, pid: str) -> float:
-    """The CPU time of the fork of `up`'s command server that ran the command (it is not a
-    child of this process): from the server's log, where it writes each command's at its end."""
+def _wait_for_end(log: Path, pid: str) -> float:
+    """Wait until `up`'s command server logs that the fork ``pid`` ended (it has reaped it);
+    returns the fork's own CPU time as the log gives it [s]."""
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline:
         for line in log.read_text().splitlines():
@@ -105,6 +187,13 @@ def _command_server_cpu_s(log: Path, pid: str) -> float:
                 return float(line.rsplit(", ", 1)[1].split()[0])
         time.sleep(0.2)
     raise RuntimeError(f"the command server's log {log} does not say when pid {pid} ended")
+
+
+def _idle_rate_cpu_s_per_s(root_pid: int, seconds: float = 10.0) -> float:
+    """CPU per second of a process tree left alone [s/s]."""
+    before, t = tree_cpu_s(root_pid), time.perf_counter()
+    time.sleep(seconds)
+    return (tree_cpu_s(root_pid) - before) / (time.perf_counter() - t)
 
 
 def _numerics_s(home: str) -> tuple[float, float]:
@@ -162,6 +251,8 @@ def main(argv=None) -> dict:
                 raise RuntimeError(f"magcal up did not start: {(Path(work) / 'up.log').read_text()[-1500:]}")
             time.sleep(0.5)
         figures["up_start_s"] = round(time.perf_counter() - t, 1)
+        UP_PID.append(up.pid)
+        figures["up_idle_cpu_s_per_s"] = round(_idle_rate_cpu_s_per_s(up.pid), 3)
         with_up = [_timed(["calibrate", "--vehicle", "AUV-01", "--tolerance-nt", next(tolerance)], home)
                    for _ in range(n)]
         up_cpu = CPU_S[-n:]
@@ -170,6 +261,7 @@ def main(argv=None) -> dict:
         figures["up_runs_in_command_server"] = n
         print(f"   with up:   {', '.join(f'{s:.1f}' for s in with_up)} s")
     finally:
+        UP_PID.clear()
         up.send_signal(signal.SIGTERM)
         try:
             up.wait(timeout=120)
@@ -181,9 +273,10 @@ def main(argv=None) -> dict:
         figures[f"{name}_calibrate_s"] = [round(s, 2) for s in runs]
         figures[f"{name}_calibrate_median_s"] = round(sorted(runs)[len(runs) // 2], 2)
         figures[f"{name}_fixed_cost_s"] = round(sorted(runs)[len(runs) // 2] - numerics, 2)
-        # The command's own CPU (the ephemeral server is a subprocess of it, counted too).
+        # Every process the command needs (module docstring): with up, up's whole tree meanwhile.
         figures[f"{name}_calibrate_cpu_s"] = [round(s, 2) for s in cpu]
         figures[f"{name}_fixed_cpu_s"] = round(sorted(cpu)[len(cpu) // 2] - figures["numerics_in_process_cpu_s"], 2)
+    figures["processes_left_running_by_a_command"] = max(LEFT_RUNNING)
     figures["load_average_1min"] = round(os.getloadavg()[0], 2)
     print(json.dumps(figures, indent=1))
     return figures

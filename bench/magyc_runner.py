@@ -5,8 +5,8 @@ only, never the project's package:
 
     <magyc-venv>/bin/python bench/magyc_runner.py in.npz out.json
 
-``in.npz`` holds ``mag`` (n, 3) — the spin test's raw readings pre-scaled by one scalar to
-about a gauss — ``reference_G`` (3,) — the IGRF at the site, North-East-Down [G] — and
+``in.npz`` holds ``mag`` (n, 3) — the readings to fit (the spin test's and the out-and-back
+run's), pre-scaled by one scalar to about a gauss — ``reference_G`` (3,) — the IGRF at the site, North-East-Down [G] — and
 ``noise_G`` — the measurement noise [G]. ``out.json`` maps each method to
 ``{"hard_iron": [3], "soft_iron": [[3]×3] | null, "seconds": float}`` or ``{"error": "..."}``.
 magyc's convention: calibrated = inv(soft_iron) · (raw − hard_iron).

@@ -17,6 +17,13 @@ are finite numbers (absent terms are 0); ``raw_units``, when present, is a unit 
 ``{"raw_per_A": [3 finite numbers], "nominal_a": finite number (absent: 0)}``. Not strict (a
 rejected version, never served): only "a JSON object".
 
+Plausibility (issue 25, code ``document_implausible``: coefficients no sensor can have, refused
+even when signed): the condition number of the scale (max/min) and of ``soft_iron`` (2-norm,
+σ_max/σ_min) at most :data:`MAX_CONDITION`; the bias's length at most :data:`MAX_BIAS_FIELDS`
+times the document's reference field in sensor units (``reference_field.total_nT`` × max scale,
+or ÷ σ_min(W) for ``full``; :data:`STRONGEST_FIELD_NT` when the document has no reference
+field); every swing term within ±π.
+
 May import: calibration.errors, calibration.names, calibration.reasons, the standard library.
 """
 
@@ -39,6 +46,16 @@ class DocumentProblem(StrEnum):
     NOT_AN_OBJECT = "document_not_object"
     FIELD_MISSING = "document_field_missing"
     FIELD_INVALID = "document_field_invalid"
+    IMPLAUSIBLE = "document_implausible"
+
+
+#: Largest condition number of the scale or soft-iron matrix a sensor can have [-].
+MAX_CONDITION = 100.0
+#: Largest bias, in reference fields (in sensor units) [-].
+MAX_BIAS_FIELDS = 100.0
+#: The reference field when a document has none: above the strongest geomagnetic field (~67,000
+#: nT near the south magnetic pole) [nT].
+STRONGEST_FIELD_NT = 70_000.0
 
 
 class CoefficientDocumentError(CalibrationError, ValueError):
@@ -165,7 +182,79 @@ def check_coefficient_document(document, *, strict: bool) -> None:
         raise CoefficientDocumentError(f"coefficient document field 'raw_units' must be a unit name, got {raw_units!r}",
                                        field="raw_units")
     _check_current_comp(document.get("current_comp"))
+    _check_plausible(document, model)
+
+
+def symmetric_eigenvalues_3x3(a) -> tuple[float, float, float]:
+    """The eigenvalues, largest first, of a symmetric 3×3 matrix ``a`` (rows of numbers).
+
+    Notes: the trigonometric closed form of the cubic's roots (O. K. Smith, "Eigenvalues of a
+    symmetric 3 × 3 matrix", Comm. ACM 4(4), 1961): with q = tr(a)/3, p = √(‖a − qI‖²_F / 6) and
+    B = (a − qI)/p, the eigenvalues are q + 2p cos(φ + 2πk/3), φ = acos(det(B)/2)/3. Pure Python
+    on purpose: ``vehicle/apply.py`` holds the same lines (the two validators must agree).
+    """
+    p1 = a[0][1] ** 2 + a[0][2] ** 2 + a[1][2] ** 2
+    q = (a[0][0] + a[1][1] + a[2][2]) / 3.0
+    p2 = (a[0][0] - q) ** 2 + (a[1][1] - q) ** 2 + (a[2][2] - q) ** 2 + 2.0 * p1
+    if p2 == 0.0:
+        return q, q, q
+    p = math.sqrt(p2 / 6.0)
+    b = [[(a[i][j] - (q if i == j else 0.0)) / p for j in range(3)] for i in range(3)]
+    det_b = (b[0][0] * (b[1][1] * b[2][2] - b[1][2] * b[2][1]) - b[0][1] * (b[1][0] * b[2][2] - b[1][2] * b[2][0])
+             + b[0][2] * (b[1][0] * b[2][1] - b[1][1] * b[2][0]))
+    phi = math.acos(max(-1.0, min(1.0, det_b / 2.0))) / 3.0  # the clip: rounding can put |det/2| past 1
+    largest = q + 2.0 * p * math.cos(phi)
+    smallest = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    return largest, 3.0 * q - largest - smallest, smallest
+
+
+def singular_value_range_3x3(m) -> tuple[float, float]:
+    """(σ_max, σ_min) of a 3×3 matrix ``m``: square roots of the extreme eigenvalues of mᵀm."""
+    size = max(abs(v) for row in m for v in row)
+    if size == 0.0:
+        return 0.0, 0.0
+    m = [[v / size for v in row] for row in m]  # scaled to 1: m of 1e308 must not overflow mᵀm
+    mtm = [[sum(m[k][i] * m[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+    largest, _, smallest = symmetric_eigenvalues_3x3(mtm)
+    return size * math.sqrt(max(largest, 0.0)), size * math.sqrt(max(smallest, 0.0))
+
+
+def _implausible(message: str, field: str) -> CoefficientDocumentError:
+    return CoefficientDocumentError(message, field=field, code=DocumentProblem.IMPLAUSIBLE)
+
+
+def _check_plausible(document: dict, model: str) -> None:
+    """Refuse coefficients no sensor can have (this module's docstring, "Plausibility")."""
+    scale = [float(v) for v in document["scale"]]
+    if max(scale) > MAX_CONDITION * min(scale):
+        raise _implausible(f"coefficient document field 'scale' has condition number {max(scale) / min(scale):.4g}, "
+                           f"over {MAX_CONDITION:g}: no sensor has such axes", "scale")
+    field_units = max(scale)  # sensor units per nT of the most sensitive axis
+    soft = document.get("soft_iron")
+    if soft is not None:
+        largest, smallest = singular_value_range_3x3([[float(v) for v in row] for row in soft])
+        if not smallest > 0.0 or largest > MAX_CONDITION * smallest:
+            cond = "infinite (singular)" if not smallest > 0.0 else f"{largest / smallest:.4g}"
+            raise _implausible(f"coefficient document field 'soft_iron' has condition number {cond}, over "
+                               f"{MAX_CONDITION:g}: no sensor has such a matrix", "soft_iron")
+        if model == FULL:
+            field_units = 1.0 / smallest  # ‖W⁻¹‖₂: sensor units per nT at most
+    reference = document.get("reference_field")
+    total = reference.get("total_nT") if isinstance(reference, dict) else None
+    total_nT = float(total) if _finite_number(total) and total > 0 else STRONGEST_FIELD_NT
+    limit = MAX_BIAS_FIELDS * total_nT * field_units
+    length = math.hypot(*(float(v) for v in document["bias"]))  # hypot: a bias of 1e308 must not overflow
+    if length > limit:
+        raise _implausible(f"coefficient document field 'bias' has length {length:.4g} sensor units, over "
+                           f"{MAX_BIAS_FIELDS:g} times the reference field ({limit:.4g} sensor units)", "bias")
+    swing = document.get("swing_rad", {})
+    for term in SWING_TERMS:
+        if term in swing and abs(swing[term]) > math.pi:
+            raise _implausible(f"coefficient document field swing_rad.{term} is {swing[term]!r} rad, beyond ±π",
+                               f"swing_rad.{term}")
 
 
 __all__ = ["check_coefficient_document", "CoefficientDocumentError", "UnknownModelError", "DocumentProblem",
-           "MAX_CURRENTS"]
+           "MAX_CURRENTS",
+           "MAX_CONDITION", "MAX_BIAS_FIELDS", "STRONGEST_FIELD_NT", "symmetric_eigenvalues_3x3",
+           "singular_value_range_3x3"]

@@ -62,7 +62,7 @@ class InsufficientExcitationError(CalibrationError):
 
 
 class LegDetectionError(CalibrationError):
-    """No outbound and return legs (two reciprocal, steady, submerged headings) were found."""
+    """No outbound and return legs (two reciprocal, steady headings in one depth regime) were found."""
 
     code = ReasonCode.LEGS_NOT_FOUND
 

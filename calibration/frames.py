@@ -107,7 +107,15 @@ def heading_mag_rad(field_b, roll_rad, pitch_rad) -> np.ndarray:
     field_b : array of shape (n, 3) — calibrated body-frame field [nT]
     roll_rad, pitch_rad : array of shape (n,) [rad]
     """
-    lev = level_field(field_b, roll_rad, pitch_rad)
+    return heading_of_level_field_rad(level_field(field_b, roll_rad, pitch_rad))
+
+
+def heading_of_level_field_rad(level_nT) -> np.ndarray:
+    """Magnetic heading ψ_mag in [0, 2π) of a field already levelled (eq. 8): ``atan2(−M2, M1)``.
+
+    level_nT : array of shape (n, 3) — :func:`level_field`'s output [any unit]
+    """
+    lev = np.asarray(level_nT)
     return np.mod(np.arctan2(-lev[..., 1], lev[..., 0]), TWO_PI)  # (eq. 8)
 
 

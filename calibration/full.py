@@ -73,6 +73,7 @@ frame", IEEE TAES 47(2) — why the spin test alone leaves W ill-conditioned at 
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -253,6 +254,7 @@ class FullFit:
     current_comp: tuple = ()
     current_selection: ChannelSelection | None = None
     parameter_names: tuple = PARAMETERS
+    course_through_water: "CourseThroughWater | None" = field(default=None, repr=False, compare=False)
 
     @property
     def W_matrix(self) -> np.ndarray:
@@ -430,7 +432,27 @@ def _currents_matrix(trial, idx, channels, nominal: dict) -> np.ndarray:
     return out
 
 
-def _prepare(spin, run, track: TrackReference, masks, limit: int, channels=(), nominal=None) -> _Data:
+@dataclass(frozen=True, eq=False)
+class _GpsVelocity:
+    """The run's GPS velocity over ground on its valid samples (for interpolation at t + τ)."""
+
+    t: np.ndarray
+    north_mps: np.ndarray
+    east_mps: np.ndarray
+    valid: np.ndarray  # 1.0 where the course is valid, on the run's time base
+
+    @classmethod
+    def of(cls, run) -> "_GpsVelocity":
+        valid = run.gps_valid & np.isfinite(run.gps_course_deg) & np.isfinite(run.gps_speed_mps)
+        cog = np.radians(run.gps_course_deg[valid])
+        sog = run.gps_speed_mps[valid]
+        return cls(run.time_s[valid], sog * np.cos(cog), sog * np.sin(cog), valid.astype(float))
+
+
+def _prepare(spin, run, track: TrackReference, masks, limit: int, channels=(), nominal=None,
+             gps: _GpsVelocity | None = None) -> _Data:
+    """The blocks' samples, decimated to ``limit`` each; ``gps`` the run's velocity when the
+    caller has it (both stages of the fit share one: a few passes over every sample)."""
     spin_ok, uw_ok, hd_ok = masks
     i_s = _stride(spin_ok, limit)
     if i_s.size < 50:
@@ -444,9 +466,7 @@ def _prepare(spin, run, track: TrackReference, masks, limit: int, channels=(), n
         raise CalibrationError(
             f"the out-and-back run has only {i_h.size} samples of steady surface running with a GPS course; "
             "the full fit needs at least 50 to fix the heading (surface on several headings)")
-    valid = run.gps_valid & np.isfinite(run.gps_course_deg) & np.isfinite(run.gps_speed_mps)
-    cog = np.radians(run.gps_course_deg[valid])
-    sog = run.gps_speed_mps[valid]
+    gps = gps or _GpsVelocity.of(run)
     return _Data(
         spin_raw=spin.mag[i_s], spin_att=_Attitude.from_deg(spin.roll_deg[i_s], spin.pitch_deg[i_s]),
         spin_t=spin.time_s[i_s],
@@ -454,8 +474,7 @@ def _prepare(spin, run, track: TrackReference, masks, limit: int, channels=(), n
         uw_total=track.total_nT[i_u], uw_down=track.down_nT[i_u],
         hd_raw=run.mag[i_h], hd_att=_Attitude.from_deg(run.roll_deg[i_h], run.pitch_deg[i_h]), hd_t=run.time_s[i_h],
         hd_decl=track.declination_rad[i_h],
-        gps_t=run.time_s[valid], gps_vn=sog * np.cos(cog), gps_ve=sog * np.sin(cog),
-        gps_valid_t=valid.astype(float), run_t=run.time_s,
+        gps_t=gps.t, gps_vn=gps.north_mps, gps_ve=gps.east_mps, gps_valid_t=gps.valid, run_t=run.time_s,
         spin_cur=_currents_matrix(spin, i_s, channels, nominal or {}),
         uw_cur=_currents_matrix(run, i_u, channels, nominal or {}),
         hd_cur=_currents_matrix(run, i_h, channels, nominal or {}),
@@ -667,10 +686,11 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
         track = reference_along_track(out_and_back.time_s, out_and_back.lat_deg, out_and_back.lon_deg)
     selection, channels, nominal = _current_channels(spin, out_and_back, s)
     masks = _block_masks(spin, out_and_back, s, channels)
-    data = _prepare(spin, out_and_back, track, masks, int(s.max_samples_per_block), channels, nominal)
+    gps = _GpsVelocity.of(out_and_back)
+    data = _prepare(spin, out_and_back, track, masks, int(s.max_samples_per_block), channels, nominal, gps)
     # The first stage only has to get near the solution and the block sigmas: a quarter of the data.
     coarse = _prepare(spin, out_and_back, track, masks, max(int(s.max_samples_per_block) // 4, 500), channels,
-                      nominal)
+                      nominal, gps)
     w0, bs0, bu0 = _initial(spin, initial)
     if initial_spin_bias is not None:
         bs0 = np.asarray(initial_spin_bias, dtype=float)
@@ -729,8 +749,9 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
     comp = tuple(CurrentChannel(name, tuple(float(v) for v in p[n0 + 3 * k: n0 + 3 * k + 3]), float(nominal[name]),
                                 tuple(float(v) for v in sd[n0 + 3 * k: n0 + 3 * k + 3]))
                  for k, name in enumerate(channels))
-    swing = _swing_after(compensated_trial(out_and_back, comp), track, w, p[_BU], float(p[_TAU]), float(p[_CN]),
-                         float(p[_CE]), blocks[2].sigma, blocks[3].sigma, np.radians(blocks[4].sigma), s)
+    corrected = current_corrected_course(compensated_trial(out_and_back, comp), float(p[_CN]), float(p[_CE]))
+    swing = _swing_after(corrected, track, w, p[_BU], float(p[_TAU]), blocks[2].sigma, blocks[3].sigma,
+                         np.radians(blocks[4].sigma), s)
     return FullFit(
         W=tuple(tuple(float(v) for v in row) for row in w), bias=tuple(float(v) for v in p[_BS]),
         underway_bias=tuple(float(v) for v in p[_BU]), gps_delay_s=float(p[_TAU]),
@@ -740,7 +761,8 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
         converged=bool(result.status > 0), status=int(result.status), message=str(result.message),
         nfev=int(result.nfev), cost=float(result.cost), reference_ned_nT=tuple(float(v) for v in ref_ned),
         attitude_sigma_deg=float(att_sigma), parameters=tuple(float(v) for v in p), current_comp=comp,
-        current_selection=selection, parameter_names=names)
+        current_selection=selection, parameter_names=names,
+        course_through_water=CourseThroughWater(weakref.ref(out_and_back), corrected.gps_course_deg))
 
 
 def _current_channels(spin, run, s: FullFitSettings):
@@ -937,6 +959,20 @@ def _variance_with_currents(g_vehicle: np.ndarray, covariance: np.ndarray, curre
 # Swing after the full model
 # --------------------------------------------------------------------------------------------
 
+@dataclass(frozen=True, eq=False)
+class CourseThroughWater:
+    """The out-and-back run's GPS course corrected for the current the fit estimated, kept by
+    :class:`FullFit` so that validating on that very run does not correct it again (a pass over
+    every sample). ``run`` is a weak reference to the run given to :func:`full_fit`."""
+
+    run: weakref.ref
+    course_deg: np.ndarray
+
+    def trial_for(self, trial):
+        """``trial`` with the corrected course when it is that run, else None."""
+        return replace(trial, gps_course_deg=self.course_deg) if self.run() is trial else None
+
+
 def current_corrected_course(trial, current_north_mps: float, current_east_mps: float):
     """The trial with its GPS course replaced by the direction of the velocity through the water.
 
@@ -952,9 +988,10 @@ def current_corrected_course(trial, current_north_mps: float, current_east_mps: 
     return replace(trial, gps_course_deg=course)
 
 
-def _swing_after(trial, track, w, b, delay, cn, ce, sigma_total, sigma_vertical, sigma_heading,
+def _swing_after(corrected, track, w, b, delay, sigma_total, sigma_vertical, sigma_heading,
                  s: FullFitSettings) -> SwingFit:
-    """The swing fit (eq. 19-20) with the full coefficients, against the current-corrected course.
+    """The swing fit (eq. 19-20) with the full coefficients on the run ``corrected`` for the
+    current (:func:`current_corrected_course`), against its course through the water.
 
     What the full model flags is kept out of it: samples whose calibrated |H| or vertical is
     off the IGRF by more than ``outlier_sigma`` block sigmas are magnetic transients (their
@@ -962,13 +999,17 @@ def _swing_after(trial, track, w, b, delay, cn, ce, sigma_total, sigma_vertical,
     ``t − τ``) by more than ``outlier_sigma`` heading sigmas are dropped from the trial — left
     in, a single bad fix breaks the swing module's straight-running runs and its 5 s trims.
     """
-    corrected = current_corrected_course(trial, cn, ce)
+    trial = corrected
     t = trial.time_s
     course = np.radians(corrected.gps_course_deg)
     has = np.flatnonzero(corrected.gps_valid & np.isfinite(course))
     # The heading is needed where there is a course, and at t − τ of every course sample.
     back = np.searchsorted(t, t[has] - delay)
-    need = np.unique(np.concatenate([has, np.clip(back - 1, 0, t.size - 1), np.clip(back, 0, t.size - 1)]))
+    needed = np.zeros(t.size, dtype=bool)  # a mask, not np.unique: the same sorted indices in one pass
+    needed[has] = True
+    needed[np.clip(back - 1, 0, t.size - 1)] = True
+    needed[np.clip(back, 0, t.size - 1)] = True
+    need = np.flatnonzero(needed)
     ok = np.all(np.isfinite(trial.mag[need]), axis=1) & np.isfinite(trial.roll_deg[need]) & np.isfinite(
         trial.pitch_deg[need])
     need = need[ok]
@@ -987,7 +1028,8 @@ def _swing_after(trial, track, w, b, delay, cn, ce, sigma_total, sigma_vertical,
     bad = np.zeros(t.size, dtype=bool)
     bad[has] = np.abs(wrap_pi(course[has] - pred)) > s.outlier_sigma * sigma_heading
     keep = ~bad
-    return swing_fit_trial(corrected.select(keep), psi[keep], gps_delay_s=min(delay, 60.0), estimate_delay=False,
+    # The swing fit reads the GPS track only: not a copy of every column of millions of samples.
+    return swing_fit_trial(corrected.select_gps_track(keep), psi[keep], gps_delay_s=min(delay, 60.0), estimate_delay=False,
                            max_condition=s.swing_max_condition)
 
 

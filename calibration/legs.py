@@ -1,8 +1,18 @@
 """Finding the outbound and return legs of an out-and-back run (docs/method.md §6).
 
-The run is a straight submerged leg and its reciprocal, with periodic surfacing. The legs are
-found from the data alone: the two dominant steady submerged headings about 180° apart, each
-cut into its steady parts with the transients after a turn, a dive or a surfacing trimmed off.
+The run is a straight leg and its reciprocal, submerged with periodic surfacing (the paper's
+AUV) or at the surface throughout (a surface vessel, or an AUV that runs its legs at the
+surface: GPS all along). The legs are found from the data alone: the two dominant steady
+headings about 180° apart, each cut into its steady parts with the transients after a turn, a
+dive or a surfacing trimmed off.
+
+A leg's steady parts share one depth regime, submerged or at the surface: trim, waves and
+the pitch that puts the horizontal field into the z axis differ between the two, so mixing
+them in different proportions on the two legs would show as a step that is not the sensor's.
+The regime whose shorter leg is the longer is taken (submerged for a vehicle that dives for
+its legs, the surface for one that never dives).
+
+May import: numpy, calibration.
 """
 
 from __future__ import annotations
@@ -17,6 +27,9 @@ from calibration.frames import wrap_pi
 #: Depth below which the vehicle counts as submerged when depth is logged [m].
 SUBMERGED_DEPTH_M = 1.0
 
+#: The depth regimes a leg can be run in, in the order they are tried.
+DEPTH_REGIMES = ("submerged", "surface")
+
 
 @dataclass(frozen=True, eq=False)
 class Legs:
@@ -25,6 +38,7 @@ class Legs:
     outbound_heading_deg / return_heading_deg : the legs' mean headings [deg], in the
     frame of the heading used to find them (magnetic or AHRS).
     segments : tuple of (leg, t_start_s, t_end_s) for every steady run kept.
+    depth_regime : where the legs were run, ``"submerged"`` or ``"surface"`` (:data:`DEPTH_REGIMES`).
     """
 
     outbound: np.ndarray
@@ -32,6 +46,7 @@ class Legs:
     outbound_heading_deg: float
     return_heading_deg: float
     segments: tuple
+    depth_regime: str = "submerged"
 
     def expand_to(self, time_s) -> "Legs":
         """The same legs as masks over another time base (for example the full-rate samples)."""
@@ -42,7 +57,7 @@ class Legs:
             hi = np.searchsorted(t, t1, side="right")
             masks[leg][lo:hi] = True
         return Legs(masks["outbound"], masks["return"], self.outbound_heading_deg, self.return_heading_deg,
-                    self.segments)
+                    self.segments, self.depth_regime)
 
     def to_dict(self) -> dict:
         return {
@@ -55,12 +70,18 @@ class Legs:
 
 
 def submerged_mask(trial, *, min_depth_m: float = SUBMERGED_DEPTH_M) -> np.ndarray:
-    """Samples taken under water: depth > ``min_depth_m`` where logged, else no GNSS fix."""
+    """Samples taken under water: no GNSS fix, and depth > ``min_depth_m`` where depth is logged.
+
+    A fix means the antenna is out of the water whatever the depth column says (a surface
+    vessel's "depth" may be the noise of its GPS altitude). Without depth the missing fix
+    decides; a trial with neither depth nor a fix anywhere is taken as submerged throughout.
+    """
+    no_fix = ~np.asarray(trial.gps_valid, dtype=bool)
     depth = trial.depth_m
     if np.isfinite(depth).any():
-        return np.nan_to_num(depth, nan=-np.inf) > min_depth_m
+        return no_fix & (np.nan_to_num(depth, nan=-np.inf) > min_depth_m)
     if trial.gps_valid.any():
-        return ~trial.gps_valid
+        return no_fix
     return np.ones(trial.n_samples, dtype=bool)
 
 
@@ -94,39 +115,21 @@ def contiguous_runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
 
 
-def find_legs(trial, heading_rad, *, leg_tolerance_deg: float = 15.0, max_turn_rate_deg_s: float = 0.5,
-              trim_s: float = 20.0, min_run_s: float = 30.0, min_leg_s: float = 60.0,
-              reciprocal_tolerance_deg: float = 30.0, min_depth_m: float = SUBMERGED_DEPTH_M) -> Legs:
-    """Find the outbound and return legs of an out-and-back run, and their steady parts.
+def depth_regime_masks(trial, *, min_depth_m: float = SUBMERGED_DEPTH_M) -> dict:
+    """Each of :data:`DEPTH_REGIMES` → its samples: :func:`submerged_mask` and the rest."""
+    submerged = submerged_mask(trial, min_depth_m=min_depth_m)
+    return {"submerged": submerged, "surface": ~submerged}
 
-    Parameters
-    ----------
-    trial : TrialData — the out-and-back run
-    heading_rad : (n,) — a heading per sample [rad]: the AHRS yaw or the magnetic heading
-        with the current coefficients (only its steadiness and its two directions matter)
-    leg_tolerance_deg : samples within this of a leg's heading belong to it [deg]
-    max_turn_rate_deg_s : steady running turns slower than this [deg s⁻¹]
-    trim_s : cut from both ends of each steady run (dive and turn transients) [s]
-    min_run_s, min_leg_s : shortest steady run kept, shortest leg accepted [s]
-    reciprocal_tolerance_deg : the legs' headings must differ by 180° ± this [deg]
 
-    Raises
-    ------
-    LegDetectionError — no two reciprocal steady submerged headings with enough data.
-    """
-    check_positive("leg_tolerance_deg", leg_tolerance_deg)
-    t = trial.time_s
-    heading = np.asarray(heading_rad, dtype=float)
-    rate = turn_rate_deg_s(t, heading)
-    smooth = smoothed_heading_rad(t, heading)
+def _regime_text(regime: str) -> str:
+    return "submerged running" if regime == "submerged" else "running at the surface"
+
+
+def _legs_in_regime(trial, t, smooth, candidates, regime: str, *, leg_tolerance_deg, trim_s, min_run_s,
+                    min_leg_s, reciprocal_tolerance_deg) -> Legs:
+    """The legs on the steady samples ``candidates`` of one depth regime (see :func:`find_legs`)."""
     dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
-    candidates = submerged_mask(trial, min_depth_m=min_depth_m) & (np.abs(rate) < max_turn_rate_deg_s)
-    candidates &= np.isfinite(smooth)
-    if candidates.sum() * dt < 2 * min_leg_s:
-        raise LegDetectionError(
-            f"trial {trial.trial_id or '(unnamed)'} has only {candidates.sum() * dt:.0f} s of steady submerged "
-            f"running; an out-and-back run needs two straight legs of at least {min_leg_s:g} s each")
-
+    what = _regime_text(regime)
     bins = np.arange(0.0, 361.0, 5.0)
     deg = np.mod(np.degrees(smooth[candidates]), 360.0)
     counts, _ = np.histogram(deg, bins=bins)
@@ -139,7 +142,7 @@ def find_legs(trial, heading_rad, *, leg_tolerance_deg: float = 15.0, max_turn_r
     opposite = np.abs(wrap_pi(np.radians(centres - centres[first] - 180.0))) <= np.radians(reciprocal_tolerance_deg)
     if not opposite.any() or counts_s[opposite].max() == 0:
         raise LegDetectionError(
-            f"trial {trial.trial_id or '(unnamed)'} has steady submerged running near {centres[first]:.0f}° "
+            f"trial {trial.trial_id or '(unnamed)'} has steady {what} near {centres[first]:.0f}° "
             "but none on the reciprocal heading: an out-and-back run needs a return leg")
     second = int(np.flatnonzero(opposite)[np.argmax(counts_s[opposite])])
 
@@ -163,12 +166,68 @@ def find_legs(trial, heading_rad, *, leg_tolerance_deg: float = 15.0, max_turn_r
     for (mask, _), h in zip(masks, headings):
         if mask.sum() * dt < min_leg_s:
             raise LegDetectionError(
-                f"the leg at heading {h:.0f}° has only {mask.sum() * dt:.0f} s of steady submerged running "
+                f"the leg at heading {h:.0f}° has only {mask.sum() * dt:.0f} s of steady {what} "
                 f"after trimming {trim_s:g} s transients; at least {min_leg_s:g} s are needed")
     order = np.argsort([np.median(t[m]) for m, _ in masks])
     (out_mask, out_seg), (ret_mask, ret_seg) = masks[order[0]], masks[order[1]]
     segs = tuple([("outbound", a, b) for a, b in out_seg] + [("return", a, b) for a, b in ret_seg])
-    return Legs(out_mask, ret_mask, headings[order[0]], headings[order[1]], segs)
+    return Legs(out_mask, ret_mask, headings[order[0]], headings[order[1]], segs, regime)
+
+
+def find_legs(trial, heading_rad, *, leg_tolerance_deg: float = 15.0, max_turn_rate_deg_s: float = 0.5,
+              trim_s: float = 20.0, min_run_s: float = 30.0, min_leg_s: float = 60.0,
+              reciprocal_tolerance_deg: float = 30.0, min_depth_m: float = SUBMERGED_DEPTH_M) -> Legs:
+    """Find the outbound and return legs of an out-and-back run, and their steady parts.
+
+    The legs are looked for in each depth regime (:func:`depth_regime_masks`: submerged, at
+    the surface) on its own; a change of regime (a dive, a surfacing) ends a steady run like a
+    turn, and is trimmed like one. Of the regimes that hold both legs, the one whose shorter
+    leg is the longer is returned (a tie goes to the submerged legs).
+
+    Parameters
+    ----------
+    trial : TrialData — the out-and-back run
+    heading_rad : (n,) — a heading per sample [rad]: the AHRS yaw or the magnetic heading
+        with the current coefficients (only its steadiness and its two directions matter)
+    leg_tolerance_deg : samples within this of a leg's heading belong to it [deg]
+    max_turn_rate_deg_s : steady running turns slower than this [deg s⁻¹]
+    trim_s : cut from both ends of each steady run (dive, surfacing and turn transients) [s]
+    min_run_s, min_leg_s : shortest steady run kept, shortest leg accepted [s]
+    reciprocal_tolerance_deg : the legs' headings must differ by 180° ± this [deg]
+    min_depth_m : deeper than this a sample is submerged, where depth is logged [m]
+
+    Raises
+    ------
+    LegDetectionError — in neither regime two reciprocal steady headings with enough data.
+    """
+    check_positive("leg_tolerance_deg", leg_tolerance_deg)
+    t = trial.time_s
+    heading = np.asarray(heading_rad, dtype=float)
+    rate = turn_rate_deg_s(t, heading)
+    smooth = smoothed_heading_rad(t, heading)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    steady = (np.abs(rate) < max_turn_rate_deg_s) & np.isfinite(smooth)
+    candidates = {regime: mask & steady for regime, mask in depth_regime_masks(trial, min_depth_m=min_depth_m).items()}
+    found, refusals = [], []
+    for regime in DEPTH_REGIMES:
+        if candidates[regime].sum() * dt < 2 * min_leg_s:
+            continue
+        try:
+            found.append(_legs_in_regime(trial, t, smooth, candidates[regime], regime,
+                                         leg_tolerance_deg=leg_tolerance_deg, trim_s=trim_s, min_run_s=min_run_s,
+                                         min_leg_s=min_leg_s, reciprocal_tolerance_deg=reciprocal_tolerance_deg))
+        except LegDetectionError as e:
+            refusals.append((candidates[regime].sum(), e))
+    if found:
+        # max() keeps the first of equals: the submerged legs on a tie.
+        return max(found, key=lambda legs: min(legs.outbound.sum(), legs.return_.sum()))
+    if refusals:
+        raise max(refusals, key=lambda r: r[0])[1]
+    seconds = {regime: candidates[regime].sum() * dt for regime in DEPTH_REGIMES}
+    raise LegDetectionError(
+        f"trial {trial.trial_id or '(unnamed)'} has only {seconds['submerged']:.0f} s of steady submerged running "
+        f"and {seconds['surface']:.0f} s at the surface; an out-and-back run needs two straight legs of at least "
+        f"{min_leg_s:g} s each in one of them")
 
 
 #: Legs are found on samples at most this often [Hz]: steadiness is judged over tens of

@@ -25,7 +25,7 @@ from calibration.legs import Legs, find_legs_decimated
 from calibration.reference import (ReferenceField, TrackReference, filled_positions_deg, reference_along_track,
                                    reference_field, reference_for_trial)
 from calibration.sphere import MIN_EXCITATION, SphereFit, WindowFit, calibrated_field, sphere_fit, sphere_fit_windows
-from calibration.swing import SwingFit, swing_fit_trial
+from calibration.swing import HeadingReference, SwingFit, heading_reference, swing_fit_trial
 from calibration.validation import ValidationMetrics, validate
 
 
@@ -180,14 +180,16 @@ def run_sphere_step(spin, settings: CalibrationSettings | None = None) -> Sphere
 def run_backstep_step(out_and_back, bias, scale, settings: CalibrationSettings | None = None) -> BackstepStep:
     """Step 2: find the legs and iterate the back-stepping corrections."""
     settings = settings or CalibrationSettings()
-    track = reference_along_track(out_and_back.time_s, out_and_back.lat_deg, out_and_back.lon_deg)
+    track = reference_along_track(out_and_back.time_s, out_and_back.lat_deg, out_and_back.lon_deg,
+                                  site_deg=out_and_back.site_deg)
     legs = find_legs_decimated(out_and_back, lambda t: heading_mag_rad(
         calibrated_field(t.mag, bias, scale), np.radians(t.roll_deg), np.radians(t.pitch_deg)))
     result = backstep_corrections(out_and_back, legs, track, bias, scale, settings.backstep_settings())
     sel = legs.outbound | legs.return_
     mid = np.flatnonzero(sel)[sel.sum() // 2]
     # The legs' mean position, dives included (no fix under water: filled between the fixes).
-    lat, lon = filled_positions_deg(out_and_back.time_s, out_and_back.lat_deg, out_and_back.lon_deg)
+    lat, lon = filled_positions_deg(out_and_back.time_s, out_and_back.lat_deg, out_and_back.lon_deg,
+                                    out_and_back.site_deg)
     ref = reference_field(float(np.mean(lat[sel])), float(np.mean(lon[sel])), float(out_and_back.time_s[mid]))
     return BackstepStep(ref, legs, result, track)
 
@@ -285,6 +287,10 @@ class FullStep:
     validation_is_separate: bool
     gates: tuple[GateResult, ...]
     current_corrected: bool = True
+    # The trial it was validated on (its course corrected for the current) and that trial's
+    # heading reference: choose_model validates the paper's model on the same ones.
+    validation_target: object = field(default=None, repr=False, compare=False)
+    heading_ref: HeadingReference | None = field(default=None, repr=False, compare=False)
 
     @property
     def passed(self) -> bool:
@@ -339,7 +345,9 @@ def validation_reference(trial, fit):
     corrected for the water current it estimated (the heading, not the course over ground)."""
     if fit is None:
         return trial
-    return current_corrected_course(trial, fit.current_north_mps, fit.current_east_mps)
+    known = fit.course_through_water.trial_for(trial) if fit.course_through_water is not None else None
+    return known if known is not None else current_corrected_course(trial, fit.current_north_mps,
+                                                                     fit.current_east_mps)
 
 
 def run_full_step(spin, out_and_back, validation_trial=None, *, track=None, fit_settings=None,
@@ -355,9 +363,10 @@ def run_full_step(spin, out_and_back, validation_trial=None, *, track=None, fit_
     coefficients = fit.coefficients()
     separate = validation_trial is not None
     target = validation_reference(validation_trial if separate else out_and_back, fit)
-    metrics = validate(target, coefficients, None if separate else track)
+    heading_ref = heading_reference(target, coefficients.gps_delay_s)
+    metrics = validate(target, coefficients, None if separate else track, heading_ref)
     gates = tuple(evaluate_full_gates(fit, metrics, separate, settings.gates))
-    return FullStep(fit, coefficients, metrics, separate, gates, True)
+    return FullStep(fit, coefficients, metrics, separate, gates, True, target, heading_ref)
 
 
 @dataclass(frozen=True)
@@ -417,7 +426,12 @@ def choose_model(*, paper_coefficients: CoefficientSet, paper_validation: Valida
         return ModelChoice(AXIS_ALIGNED, why, metrics, {AXIS_ALIGNED: paper_ok}, full_error, models)
     paper_metrics = paper_validation
     if validation_target is not None:
-        paper_metrics = validate(validation_reference(validation_target, full.fit), paper_coefficients, track)
+        # The full step's corrected trial and heading reference, when it kept them (the same
+        # trial: recomputing them is a pass over every sample for nothing).
+        target = full.validation_target
+        if target is None:
+            target = validation_reference(validation_target, full.fit)
+        paper_metrics = validate(target, paper_coefficients, track, full.heading_ref)
     metrics = {AXIS_ALIGNED: paper_metrics, FULL: full.validation}
     passed = {AXIS_ALIGNED: paper_ok, FULL: full.passed}
     figures = (f"validation heading RMS {_fmt_deg(paper_metrics.heading_rms_deg)} (axis-aligned) against "
@@ -626,7 +640,9 @@ def validation_step(state: MethodState, settings: MethodSettings) -> MethodState
     if state.trials.validation_is_separate:
         metrics = validate(state.trials.validation, coefficients)
     else:
-        metrics = validate(state.fitted.out_and_back, coefficients.without_current_comp(), state.backstep.track)
+        # The swing fit's heading reference: the same trial (the paper's model has its delay).
+        metrics = validate(state.fitted.out_and_back, coefficients.without_current_comp(), state.backstep.track,
+                           state.swing.heading_ref)
     return replace(state, coefficients=coefficients, validation=metrics)
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import datetime as _dt
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -89,23 +89,33 @@ class ReferenceField:
 
 @dataclass(frozen=True, eq=False)
 class TrackReference:
-    """The reference field along a track, one row per sample [nT]."""
+    """The reference field along a track, one row per sample [nT].
+
+    The derived arrays (horizontal, total, declination) are computed once, on first use: the
+    back-stepping, the full fit and every validation read them for each of millions of samples.
+    Their arrays are read-only, since the same ones are handed to every caller.
+    """
 
     north_nT: np.ndarray
     east_nT: np.ndarray
     down_nT: np.ndarray
 
-    @property
+    @cached_property
     def horizontal_nT(self) -> np.ndarray:
-        return np.hypot(self.north_nT, self.east_nT)
+        return _read_only(np.hypot(self.north_nT, self.east_nT))
 
-    @property
+    @cached_property
     def total_nT(self) -> np.ndarray:
-        return np.sqrt(self.north_nT**2 + self.east_nT**2 + self.down_nT**2)
+        return _read_only(np.sqrt(self.north_nT**2 + self.east_nT**2 + self.down_nT**2))
 
-    @property
+    @cached_property
     def declination_rad(self) -> np.ndarray:
-        return np.arctan2(self.east_nT, self.north_nT)
+        return _read_only(np.arctan2(self.east_nT, self.north_nT))
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 def _as_datetime(date) -> _dt.datetime:
@@ -197,7 +207,7 @@ def reference_field(lat_deg: float, lon_deg: float, date, height_m: float = 0.0)
 
 
 def reference_for_trial(trial) -> ReferenceField:
-    """The field at a trial's mean position, on the date of its mid-point."""
+    """The field at a trial's mean position (its site when it has none), on the date of its mid-point."""
     lat, lon = trial.mean_position_deg()
     mid_s = float(trial.time_s[0] + 0.5 * trial.duration_s)
     return reference_field(lat, lon, mid_s)
@@ -211,19 +221,25 @@ def distance_along_track_m(lat_deg: np.ndarray, lon_deg: np.ndarray) -> np.ndarr
     return np.concatenate([[0.0], np.cumsum(np.hypot(dlat, dlon) * EARTH_RADIUS_M)])
 
 
-def filled_positions_deg(time_s, lat_deg, lon_deg) -> tuple[np.ndarray, np.ndarray]:
+def filled_positions_deg(time_s, lat_deg, lon_deg, site_deg=None) -> tuple[np.ndarray, np.ndarray]:
     """Latitude and longitude at every sample, the gaps (NaN) filled by interpolation in time
     between the fixes either side, and held at the first/last fix beyond them [deg]. A vehicle
     has a GPS fix only at the surface: the dives of an out-and-back run are such gaps.
 
+    A track without any position is the trial's site at every sample, when one is given (a log
+    without GPS ingested with ``--site``, issue 24).
+
     Parameters
     ----------
     time_s : (n,) [s]; lat_deg, lon_deg : (n,) with NaN gaps [deg]
+    site_deg : (lat, lon) or None — the trial's site (:attr:`calibration.trial.TrialData.site_deg`) [deg]
     """
     t = np.asarray(time_s, dtype=float)
     lat = np.asarray(lat_deg, dtype=float)
     lon = np.asarray(lon_deg, dtype=float)
     ok = np.isfinite(lat) & np.isfinite(lon)
+    if not ok.any() and site_deg is not None:
+        return np.full(t.shape, float(site_deg[0])), np.full(t.shape, float(site_deg[1]))
     if not ok.any():
         raise CalibrationError("the track has no position (lat_deg/lon_deg all missing): "
                                "the reference field cannot be evaluated")
@@ -233,7 +249,7 @@ def filled_positions_deg(time_s, lat_deg, lon_deg) -> tuple[np.ndarray, np.ndarr
 
 
 def reference_along_track(time_s, lat_deg, lon_deg, *, spacing_m: float = TRACK_SPACING_M,
-                          max_points: int = 2000) -> TrackReference:
+                          max_points: int = 2000, site_deg=None) -> TrackReference:
     """The IGRF field at every sample of a track, evaluated on a decimated track [nT].
 
     Positions are filled across gaps (NaN) by interpolation in time; the field is evaluated at
@@ -243,9 +259,10 @@ def reference_along_track(time_s, lat_deg, lon_deg, *, spacing_m: float = TRACK_
     Parameters
     ----------
     time_s : (n,) [s]; lat_deg, lon_deg : (n,) with NaN gaps [deg]
+    site_deg : (lat, lon) or None — stands for a track without any position [deg]
     """
     t = np.asarray(time_s, dtype=float)
-    lat, lon = filled_positions_deg(t, lat_deg, lon_deg)
+    lat, lon = filled_positions_deg(t, lat_deg, lon_deg, site_deg)
     dist = distance_along_track_m(lat, lon)
     n_points = int(min(max_points, max(2, np.ceil(dist[-1] / spacing_m) + 1)))
     at = np.linspace(0.0, dist[-1], n_points) if dist[-1] > 0 else np.array([0.0])

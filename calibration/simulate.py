@@ -393,6 +393,16 @@ def thruster_truth(*, vehicle_id: str = "AUV-03") -> VehicleTruth:
 THRUSTER_STEPS_A = (0.0, 5.0, 10.0, 15.0, 20.0, 10.0, 0.0)
 
 
+def surface_vessel_truth(*, vehicle_id: str = "USV-01") -> VehicleTruth:
+    """A surface vessel (USV, boat) with the paper's sensor errors (issue 24 item 7).
+
+    :func:`axis_aligned_truth` with the compass mounted 1.5° off the hull's axis (a rotation
+    about z: the axis-aligned model still holds, the swing term A takes it up). Its runs never
+    dive (:data:`PRESET_RUN_OPTIONS` ``"surface"``): GPS throughout.
+    """
+    return replace(axis_aligned_truth(vehicle_id=vehicle_id), misalignment_deg=(0.0, 0.0, 1.5))
+
+
 # --------------------------------------------------------------------------------------------
 # Result
 # --------------------------------------------------------------------------------------------
@@ -987,7 +997,7 @@ def simulate_validation_survey(truth: VehicleTruth, settings: TrialSettings | No
                                surface_pitch_trim_deg: float = 2.0, dive_depth_m: float = 8.0,
                                surface_depth_m: float = 0.2, turn_rate_deg_s: float = 3.0,
                                depth_ramp_s: float = DEPTH_RAMP_S, t0_s: float | None = None,
-                               speeds_mps=None) -> SimulatedTrial:
+                               speeds_mps=None, pair_depth: str = "submerged") -> SimulatedTrial:
     """A validation trial (docs/method.md §8): straight runs on many headings and a short out-and-back.
 
     Runs of ``leg_s`` on each heading, at the surface except every ``submerged_every``-th run
@@ -1008,6 +1018,8 @@ def simulate_validation_survey(truth: VehicleTruth, settings: TrialSettings | No
     turn_rate_deg_s, depth_ramp_s, t0_s : as :func:`simulate_out_and_back` [Hz, deg, m, s]
     speeds_mps : speeds of the successive heading runs and then of the pair's two legs,
         cycled [m s⁻¹]; default all ``speed_mps`` (a survey at several speeds, issue 16)
+    pair_depth : ``"submerged"`` (default) or ``"surface"``: where the pair is run (a surface
+        vessel's, issue 24)
 
     Returns
     -------
@@ -1026,6 +1038,8 @@ def simulate_validation_survey(truth: VehicleTruth, settings: TrialSettings | No
     headings = [float(h) for h in headings_deg]
     if not headings:
         raise ParameterError("headings_deg must hold at least one heading, got []")
+    if pair_depth not in ("submerged", "surface"):
+        raise ParameterError(f"pair_depth must be 'submerged' or 'surface', got {pair_depth!r}")
     rng = _rng(settings, 3)
     plan = _Plan(headings[0], speed_mps, turn_rate_deg_s)
     runs = []
@@ -1043,11 +1057,11 @@ def simulate_validation_survey(truth: VehicleTruth, settings: TrialSettings | No
         if speeds is not None:
             plan.speed = speeds[len(headings) % len(speeds)]
         plan.turn_to(pair_heading_deg, "surface")
-        legs.append(("outbound", *plan.run("outbound", pair_leg_s, "submerged"), pair_heading_deg % 360.0))
+        legs.append(("outbound", *plan.run("outbound", pair_leg_s, pair_depth), pair_heading_deg % 360.0))
         if speeds is not None:
             plan.speed = speeds[(len(headings) + 1) % len(speeds)]
-        plan.turn_to(pair_heading_deg + 180.0, "submerged", direction=1.0)
-        legs.append(("return", *plan.run("return", pair_leg_s, "submerged"), (pair_heading_deg + 180.0) % 360.0))
+        plan.turn_to(pair_heading_deg + 180.0, pair_depth, direction=1.0)
+        legs.append(("return", *plan.run("return", pair_leg_s, pair_depth), (pair_heading_deg + 180.0) % 360.0))
     plan.run("recovery", 60.0, "surface")
     t0 = _t0(settings, t0_s)
     extra = {"runs": [(lab, *_window(t0, a, b), h) for lab, a, b, h in runs],
@@ -1147,7 +1161,19 @@ class VehicleTrials(NamedTuple):
 
 _PRESETS = {"axis_aligned": (axis_aligned_truth, lambda seed, rate: TrialSettings(seed=seed, rate_hz=rate)),
             "steel_hull": (steel_hull_truth, lambda seed, rate: steel_hull_environment(seed=seed, rate_hz=rate)),
-            "thruster": (thruster_truth, lambda seed, rate: TrialSettings(seed=seed, rate_hz=rate))}
+            "thruster": (thruster_truth, lambda seed, rate: TrialSettings(seed=seed, rate_hz=rate)),
+            "surface": (surface_vessel_truth, lambda seed, rate: TrialSettings(seed=seed, rate_hz=rate))}
+
+#: What a preset changes in its vehicle's runs: preset → run (``spin``, ``oab``, ``val``,
+#: ``mission``) → keyword arguments of its simulate_* function. ``surface`` never dives: the
+#: out-and-back and the mission at the surface throughout, the survey's pair too (issue 24).
+PRESET_RUN_OPTIONS = {
+    "thruster": {"spin": {"thruster_steps_a": THRUSTER_STEPS_A},
+                 "oab": {"swing_speeds_mps": (1.0, 1.5, 2.0), "return_speed_mps": 1.2},
+                 "val": {"speeds_mps": (0.6, 1.8, 3.0)}},
+    "surface": {"oab": {"dive_s": 0.0}, "val": {"submerged_every": 0, "pair_depth": "surface"},
+                "mission": {"dive_s": 0.0}},
+}
 
 
 def simulate_fleet_vehicle(vehicle_id: str = "AUV-01", *, preset: str = "axis_aligned",
@@ -1164,11 +1190,13 @@ def simulate_fleet_vehicle(vehicle_id: str = "AUV-01", *, preset: str = "axis_al
     ----------
     vehicle_id : written into the truth and the trials
     preset : ``"axis_aligned"`` (:func:`axis_aligned_truth`, default settings),
-        ``"steel_hull"`` (:func:`steel_hull_truth`, :func:`steel_hull_environment`) or
+        ``"steel_hull"`` (:func:`steel_hull_truth`, :func:`steel_hull_environment`),
         ``"thruster"`` (:func:`thruster_truth`, default settings; issue 16): the spin test ends
         with the :data:`THRUSTER_STEPS_A` thruster phase, the out-and-back's swing runs alternate
         1.0/1.5/2.0 m s⁻¹ and its return leg runs at 1.2 m s⁻¹, the validation survey cycles
-        0.6/1.8/3.0 m s⁻¹
+        0.6/1.8/3.0 m s⁻¹; or ``"surface"`` (:func:`surface_vessel_truth`, default settings; issue 24): a surface
+        vessel, GPS throughout: the out-and-back never dives, the validation survey's runs
+        and pair are all at the surface (:data:`PRESET_RUN_OPTIONS`)
     truth, settings : override the preset's
     seed : seed of every random draw (overrides ``settings.seed``); None is not reproducible
     rate_hz : sample rate [Hz] (overrides ``settings.rate_hz``)
@@ -1181,18 +1209,15 @@ def simulate_fleet_vehicle(vehicle_id: str = "AUV-01", *, preset: str = "axis_al
     truth = replace(truth, vehicle_id=vehicle_id)
     settings = make_settings(seed, rate_hz) if settings is None else replace(settings, seed=seed, rate_hz=rate_hz)
     t0 = settings.start_epoch_s + 7 * 3600.0 if t0_s is None else float(t0_s)
-    speeds = {}
-    if preset == "thruster":
-        speeds = {"spin": {"thruster_steps_a": THRUSTER_STEPS_A},
-                  "oab": {"swing_speeds_mps": (1.0, 1.5, 2.0), "return_speed_mps": 1.2},
-                  "val": {"speeds_mps": (0.6, 1.8, 3.0)}}
-    spin = simulate_spin_test(truth, settings, duration_s=600.0, t0_s=t0, **speeds.get("spin", {}))
+    options = PRESET_RUN_OPTIONS.get(preset, {})
+    spin = simulate_spin_test(truth, settings, **{"duration_s": 600.0, "t0_s": t0, **options.get("spin", {})})
     t1 = float(spin.trial.time_s[-1]) + 3600.0
-    oab = simulate_out_and_back(truth, settings, leg_length_m=3000.0, speed_mps=2.0, dive_s=400.0, surface_s=40.0,
-                                swing_headings=8, swing_run_s=(60.0, 90.0), t0_s=t1, **speeds.get("oab", {}))
+    oab = simulate_out_and_back(truth, settings, **{
+        "leg_length_m": 3000.0, "speed_mps": 2.0, "dive_s": 400.0, "surface_s": 40.0, "swing_headings": 8,
+        "swing_run_s": (60.0, 90.0), "t0_s": t1, **options.get("oab", {})})
     t2 = float(oab.trial.time_s[-1]) + 3600.0
-    val = simulate_validation_survey(truth, settings, n_headings=12, leg_s=60.0, pair_leg_s=300.0, t0_s=t2,
-                                     **speeds.get("val", {}))
+    val = simulate_validation_survey(truth, settings, **{"n_headings": 12, "leg_s": 60.0, "pair_leg_s": 300.0,
+                                                         "t0_s": t2, **options.get("val", {})})
     return VehicleTrials(spin, oab, val)
 
 

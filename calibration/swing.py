@@ -4,15 +4,17 @@
 squares over the samples that have a reference heading (eq. 20); the corrected heading is
 ``ψ = ψ_mag + A + B sin ψ_mag + C cos ψ_mag + D sin 2ψ_mag + E cos 2ψ_mag`` (eq. 31).
 
-The reference is GPS course over ground on straight, steady surface running only, advanced by
-the GPS delay (course lags the motion). Only the terms the reference headings determine are
-fitted: headings on one course fix A alone; two reciprocal courses cannot separate B from C
-nor D, E from A. Angles are radians inside, as in the coefficient document's ``swing_rad``.
+The reference is GPS course over ground on straight, steady running with a fix (at the
+surface: every such sample, the legs of a vehicle that runs them at the surface included),
+advanced by the GPS delay (course lags the motion). Only the terms the reference headings
+determine are fitted: headings on one course fix A alone; two reciprocal courses cannot
+separate B from C nor D, E from A. Angles are radians inside, as in the coefficient document's ``swing_rad``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import weakref
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -52,13 +54,15 @@ STRAIGHT_TURN_RATE_DEG_S = 1.0
 
 
 def surface_running_mask(trial, *, min_speed_mps: float = 0.5, max_turn_rate_deg_s: float = 1.0,
-                         max_depth_m: float = 1.0, trim_s: float = 5.0, max_hole_s: float = 2.0,
+                         trim_s: float = 5.0, max_hole_s: float = 2.0,
                          max_course_outlier_deg: float = 10.0) -> np.ndarray:
     """Samples of straight, steady surface running with a valid GPS course.
 
-    GPS fix valid, course and speed present, speed ≥ ``min_speed_mps`` [m s⁻¹], depth (where
-    logged) below ``max_depth_m`` [m], course turning slower than ``max_turn_rate_deg_s``
-    [deg s⁻¹]; ``trim_s`` [s] is cut from both ends of every such run (surfacing transients).
+    GPS fix valid, course and speed present, speed ≥ ``min_speed_mps`` [m s⁻¹], course turning
+    slower than ``max_turn_rate_deg_s`` [deg s⁻¹]; ``trim_s`` [s] is cut from both ends of
+    every such run (surfacing transients). The fix is what says the vehicle is at the surface:
+    the depth column is not consulted, so every sample with such a course counts — a surface
+    vessel's legs as much as an AUV's surfacings (issue 24; its "depth" may be GPS altitude noise).
     A single bad fix does not end a run: samples whose course is more than
     ``max_course_outlier_deg`` [deg] from the smoothed course are dropped alone, and holes up
     to ``max_hole_s`` [s] inside a run do not split it for the trimming.
@@ -67,8 +71,6 @@ def surface_running_mask(trial, *, min_speed_mps: float = 0.5, max_turn_rate_deg
     t = trial.time_s
     ok = trial.gps_valid & np.isfinite(trial.gps_course_deg) & np.isfinite(trial.gps_speed_mps)
     ok &= np.nan_to_num(trial.gps_speed_mps, nan=0.0) >= min_speed_mps
-    if np.isfinite(trial.depth_m).any():
-        ok &= ~(np.nan_to_num(trial.depth_m, nan=0.0) > max_depth_m)
     if ok.sum() < 3:
         return ok
     idx = np.flatnonzero(ok)
@@ -113,6 +115,48 @@ def reference_heading_rad(trial, gps_delay_s: float) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class HeadingReference:
+    """Where a trial has a reference heading, and what it is, for one GPS delay.
+
+    trial : a weak reference to the TrialData it was computed from (reused for that very object
+        only; weak, so that a fit's result does not keep a trial's copy of millions of samples alive)
+    surface_running : (n,) bool — straight, steady surface running (:func:`surface_running_mask`)
+    reference_rad : (n,) float — the GPS course advanced by the delay (:func:`reference_heading_rad`) [rad]
+    gps_delay_s : that delay [s]; screening : the surface-running settings it was made with
+
+    It depends on the trial's GPS columns only, not on the coefficients: the swing fit and the
+    validation of every model on the same trial share one instead of each making its own (a
+    few passes over millions of samples each).
+    """
+
+    trial: weakref.ref = field(repr=False)
+    surface_running: np.ndarray = field(repr=False)
+    reference_rad: np.ndarray = field(repr=False)
+    gps_delay_s: float
+    screening: tuple
+
+    @property
+    def mask(self) -> np.ndarray:
+        """The samples with a reference heading: surface running where the advanced course exists."""
+        return self.surface_running & np.isfinite(self.reference_rad)
+
+
+def heading_reference(trial, gps_delay_s: float, *, given: HeadingReference | None = None,
+                      min_speed_mps: float = 0.5, max_turn_rate_deg_s: float = 1.0) -> HeadingReference:
+    """The :class:`HeadingReference` of a trial for a GPS delay [s]; ``given`` is reused when it
+    is this trial's with the same screening (its surface running kept when only the delay differs)."""
+    screening = (float(min_speed_mps), float(max_turn_rate_deg_s))
+    delay = float(gps_delay_s)
+    if given is not None and given.trial() is trial and given.screening == screening:
+        if given.gps_delay_s == delay:
+            return given
+        return HeadingReference(given.trial, given.surface_running, reference_heading_rad(trial, delay), delay,
+                                screening)
+    running = surface_running_mask(trial, min_speed_mps=min_speed_mps, max_turn_rate_deg_s=max_turn_rate_deg_s)
+    return HeadingReference(weakref.ref(trial), running, reference_heading_rad(trial, delay), delay, screening)
+
+
 @dataclass(frozen=True)
 class SwingFit:
     """Result of the swinging fit (eq. 19-20).
@@ -133,6 +177,9 @@ class SwingFit:
     gps_delay_s: float
     delay_estimated: bool
     condition_number: float
+    # The trial's heading reference the fit was made on (swing_fit_trial), for the validation
+    # on the same trial; not part of the result.
+    heading_ref: HeadingReference | None = field(default=None, repr=False, compare=False)
 
     def to_dict(self) -> dict:
         return {
@@ -249,6 +296,7 @@ def swing_fit_trial(trial, heading_mag_rad, *, gps_delay_s: float | None = 2.0, 
         gps_delay_s = estimate_gps_delay_s(trial, heading_mag_rad, min_speed_mps=min_speed_mps)
         estimated = True
     delay = check_range("gps_delay_s", 2.0 if gps_delay_s is None else gps_delay_s, 0.0, 60.0)
-    ref = reference_heading_rad(trial, delay)
-    ref[~surface_running_mask(trial, min_speed_mps=min_speed_mps, max_turn_rate_deg_s=max_turn_rate_deg_s)] = np.nan
-    return swing_fit(heading_mag_rad, ref, max_condition=max_condition, gps_delay_s=delay, delay_estimated=estimated)
+    href = heading_reference(trial, delay, min_speed_mps=min_speed_mps, max_turn_rate_deg_s=max_turn_rate_deg_s)
+    ref = np.where(href.surface_running, href.reference_rad, np.nan)
+    fit = swing_fit(heading_mag_rad, ref, max_condition=max_condition, gps_delay_s=delay, delay_estimated=estimated)
+    return replace(fit, heading_ref=href)

@@ -59,6 +59,9 @@ class TrialData:
     trial_id : str — the store's identifier, or a free label
     currents : dict — current channel name (``current_a``, ``current_<name>_a``) → (n,) float,
         NaN where not logged [A] (issue 16); empty when the log has none
+    site_deg : (lat, lon) or None — where the trial was recorded, standing in for the position
+        where ``lat_deg``/``lon_deg`` are all missing (a log without GPS ingested with ``--site``,
+        issue 24) [deg]
     """
 
     time_s: np.ndarray
@@ -77,6 +80,7 @@ class TrialData:
     trial_id: str = ""
     extra: dict = field(default_factory=dict)
     currents: dict = field(default_factory=dict)
+    site_deg: tuple[float, float] | None = None
 
     @property
     def n_samples(self) -> int:
@@ -168,14 +172,34 @@ class TrialData:
             gps_course_deg=self.gps_course_deg[pick], gps_speed_mps=self.gps_speed_mps[pick],
             yaw_deg=self.yaw_deg[pick], units=self.units, kind=self.kind, trial_id=self.trial_id,
             extra=dict(self.extra), currents={k: v[pick] for k, v in self.currents.items()},
+            site_deg=self.site_deg,
+        )
+
+    def select_gps_track(self, mask_or_index) -> "TrialData":
+        """:meth:`select` of the GPS track only — time, fix, course and speed, what the swing fit
+        reads (calibration/swing.py); every other column stands as a read-only NaN view of the
+        right shape, which costs no memory. For a fit on millions of samples that must not copy
+        the magnetometer, attitude and position columns it never reads."""
+        pick = mask_or_index if isinstance(mask_or_index, slice) else np.asarray(mask_or_index)
+        time_s = self.time_s[pick]
+        n = time_s.shape[0]
+        nan = np.broadcast_to(np.float64(np.nan), (n,))
+        return TrialData(
+            time_s=time_s, mag=np.broadcast_to(np.float64(np.nan), (n, 3)), roll_deg=nan, pitch_deg=nan,
+            lat_deg=nan, lon_deg=nan, depth_m=nan, gps_valid=self.gps_valid[pick],
+            gps_course_deg=self.gps_course_deg[pick], gps_speed_mps=self.gps_speed_mps[pick], yaw_deg=nan,
+            units=self.units, kind=self.kind, trial_id=self.trial_id, extra=dict(self.extra), site_deg=self.site_deg,
         )
 
     def mean_position_deg(self) -> tuple[float, float]:
-        """Mean latitude and longitude over the samples that have a position [deg]."""
+        """Mean latitude and longitude over the samples that have a position, else the trial's
+        site (``site_deg``) [deg]."""
         ok = np.isfinite(self.lat_deg) & np.isfinite(self.lon_deg)
+        if not ok.any() and self.site_deg is not None:
+            return float(self.site_deg[0]), float(self.site_deg[1])
         if not ok.any():
             raise CalibrationError(
                 f"trial {self.trial_id or '(unnamed)'} has no position (lat_deg/lon_deg all missing): "
-                "the reference field cannot be evaluated"
+                "the reference field cannot be evaluated; ingest it with --site LAT,LON"
             )
         return float(np.mean(self.lat_deg[ok])), float(np.mean(self.lon_deg[ok]))

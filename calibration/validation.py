@@ -11,10 +11,10 @@ from dataclasses import dataclass, asdict, replace
 import numpy as np
 
 from calibration.errors import CalibrationError
-from calibration.frames import heading_mag_rad, level_field, wrap_pi
+from calibration.frames import heading_mag_rad, heading_of_level_field_rad, level_field, wrap_pi
 from calibration.legs import find_legs_decimated
 from calibration.reference import reference_along_track
-from calibration.swing import corrected_heading_rad, reference_heading_rad, surface_running_mask
+from calibration.swing import HeadingReference, corrected_heading_rad, heading_reference
 
 SECTOR_WIDTH_DEG = 45.0
 
@@ -44,23 +44,33 @@ class ValidationMetrics:
         return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()}
 
 
-def heading_errors_deg(trial, coefficients) -> tuple[np.ndarray, np.ndarray]:
+def heading_errors_deg(trial, coefficients, heading_ref: HeadingReference | None = None,
+                       level_nT=None) -> tuple[np.ndarray, np.ndarray]:
     """Corrected heading minus reference heading on straight surface running [deg].
+
+    heading_ref : the trial's :class:`HeadingReference`, if the caller has it (computed
+        otherwise, or when it is another trial's or for another GPS delay)
+    level_nT : (n, 3) the calibrated field of every sample already levelled (eq. 23), if the
+        caller has it [nT]
 
     Returns (errors, corrected headings) over the samples that have a reference.
     """
-    if coefficients.current_comp:
-        trial = replace(trial, mag=coefficients.compensated_raw(trial.mag, trial.currents))
-        coefficients = coefficients.without_current_comp()
-    ref = reference_heading_rad(trial, coefficients.gps_delay_s)
-    mask = surface_running_mask(trial) & np.isfinite(ref)
-    psi_mag = heading_mag_rad(coefficients.field_nT(trial.mag[mask]), np.radians(trial.roll_deg[mask]),
-                              np.radians(trial.pitch_deg[mask]))
+    ref = heading_reference(trial, coefficients.gps_delay_s, given=heading_ref)
+    mask = ref.mask
+    if level_nT is not None:
+        psi_mag = heading_of_level_field_rad(level_nT[mask])
+    else:
+        if coefficients.current_comp:
+            trial = replace(trial, mag=coefficients.compensated_raw(trial.mag, trial.currents))
+            coefficients = coefficients.without_current_comp()
+        psi_mag = heading_mag_rad(coefficients.field_nT(trial.mag[mask]), np.radians(trial.roll_deg[mask]),
+                                  np.radians(trial.pitch_deg[mask]))
     psi = corrected_heading_rad(psi_mag, coefficients.swing_rad)
-    return np.degrees(wrap_pi(psi - ref[mask])), np.degrees(psi)
+    return np.degrees(wrap_pi(psi - ref.reference_rad[mask])), np.degrees(psi)
 
 
-def validate(trial, coefficients, track_reference=None) -> ValidationMetrics:
+def validate(trial, coefficients, track_reference=None, heading_ref: HeadingReference | None = None
+             ) -> ValidationMetrics:
     """Apply final coefficients to a separate trial and measure what they get right (docs/method.md §8).
 
     Parameters
@@ -68,13 +78,17 @@ def validate(trial, coefficients, track_reference=None) -> ValidationMetrics:
     trial : TrialData
     coefficients : CoefficientSet
     track_reference : TrackReference, optional — computed from the trial's track when absent
+    heading_ref : HeadingReference, optional — the trial's, when the caller has it (the swing
+        fit's, or another model's validation on the same trial); computed when absent, or
+        when it is another trial's or for another GPS delay
     """
     if trial.n_samples == 0:
         raise CalibrationError("the validation trial has no samples")
+    heading_ref = heading_reference(trial, coefficients.gps_delay_s, given=heading_ref)  # before the compensation
     if coefficients.current_comp:  # compensate once (issue 16): the readings, then plain coefficients
         trial = replace(trial, mag=coefficients.compensated_raw(trial.mag, trial.currents))
         coefficients = coefficients.without_current_comp()
-    ref = track_reference or reference_along_track(trial.time_s, trial.lat_deg, trial.lon_deg)
+    ref = track_reference or reference_along_track(trial.time_s, trial.lat_deg, trial.lon_deg, site_deg=trial.site_deg)
     h_b = coefficients.field_nT(trial.mag)
     roll, pitch = np.radians(trial.roll_deg), np.radians(trial.pitch_deg)
     lev = level_field(h_b, roll, pitch)
@@ -87,7 +101,7 @@ def validate(trial, coefficients, track_reference=None) -> ValidationMetrics:
         step = float(d_total[legs.return_].mean() - d_total[legs.outbound].mean())
     except CalibrationError:
         pass
-    err, psi = heading_errors_deg(trial, coefficients)
+    err, psi = heading_errors_deg(trial, coefficients, heading_ref, level_nT=lev)
     sectors = []
     if err.size:
         which = np.floor(np.mod(psi, 360.0) / SECTOR_WIDTH_DEG).astype(int)

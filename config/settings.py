@@ -40,7 +40,10 @@ class MagcalSettings(BaseSettings):
     max_upload_mb: float = Field(default=1024.0, gt=0, description="Largest trial-log upload accepted [MiB]")
     max_header_kb: int = Field(default=64, ge=1, le=1024, description="Largest request line + headers accepted; past it 431 [KiB]")
     max_json_kb: int = Field(default=64, ge=1, le=65536, description="Largest JSON request body accepted; past it 413 [KiB]")
+    head_timeout_s: float = Field(default=5.0, gt=0, le=300, description="A request's line and headers must arrive within this of the connection opening (or of the request's first byte on a kept-alive connection); past it 408 and closed (services.limits) [s]")
+    max_waiting_connections: int = Field(default=1000, ge=1, le=100000, description="Connections a server process keeps waiting for a request head (unfinished or idle); past it the one waiting longest is closed (services.limits)")
     signing_key_file: Path | None = Field(default=None, description="Ed25519 private key (PEM) that signs published documents; default <home>/keys/signing.pem")
+    freshness_ttl_h: float = Field(default=24.0, gt=0, le=8760, description="A signed freshness statement on every coefficients answer (304 included) is valid this long; a vehicle without a newer one says it is not fresh [h]")
 
     # The calibration
     tolerance_nt: float = Field(default=20.0, gt=0, description="Back-stepping stops when the return-leg step is within this [nT]")

@@ -12,9 +12,14 @@ document names is refused before anything is written, naming the channel.
 
 The log's magnetometer units: by default the readings are taken to be in the document's
 ``raw_units``; ``raw_units=`` names others (``mG`` for an ArduPilot log against a document
-fitted in nT), converted exactly first (:func:`raw_unit_factor`).
+fitted in nT), converted exactly first (:func:`raw_unit_factor`). ``magcal apply`` passes the
+units the vehicle's trials of that sensor were stored in (:func:`stored_log_units`) unless
+``--units`` says otherwise (issue 24: a log in mG applied as nT gave headings 90° off).
 
-May import: calibration, storage (units), pyarrow, numpy, the standard library.
+An ArduPilot log (.BIN / .tlog, told by content as ingest does) is read by ingest's own reader
+(:func:`storage.formats.read_log_table`, ``compass=`` the instance) and is in mG.
+
+May import: calibration, storage (units, formats, errors), pyarrow, numpy, the standard library.
 """
 
 from __future__ import annotations
@@ -28,6 +33,8 @@ import pyarrow as pa
 import pyarrow.csv as pcsv
 import pyarrow.parquet as pq
 from calibration.coefficients import CoefficientSet
+from storage.errors import IngestError
+from storage.formats import ARDUPILOT_UNITS, detect_format, read_log_table
 from storage.units import parse_units, stored_units
 
 ADDED_COLUMNS = ("field_x_nT", "field_y_nT", "field_z_nT", "field_total_nT", "heading_mag_deg", "heading_deg")
@@ -38,6 +45,42 @@ BATCH_ROWS = 262_144
 def _is_parquet(path: Path) -> bool:
     with open(path, "rb") as f:
         return f.read(4) == b"PAR1"
+
+
+def stored_log_units(store, document: dict) -> str | None:
+    """The units a log of the document's vehicle and sensor is taken to be in: those of the
+    trials the document was fitted on (its calibration trial first), else of the vehicle's
+    newest trial of that sensor; None when the store holds none."""
+    trial_ids = [t for _, t in sorted((document.get("trials") or {}).items(), key=lambda kv: kv[0] != "calibration")
+                 if t]
+    for trial_id in trial_ids:
+        try:
+            return store.trials.get(trial_id).units
+        except LookupError:  # a trial removed since: look further
+            continue
+    sensor = document.get("sensor_id")
+    records, _ = store.trials.list(vehicle_id=document.get("vehicle_id"), limit=1000)
+    for record in records:
+        if sensor is None or record.metadata.get("sensor_id") in (sensor, None):
+            return record.units
+    return None
+
+
+def log_units(store, document: dict, source, given: str | None) -> str | None:
+    """The units to read ``source``'s readings in: ``given`` (``--units``) when given; an
+    ArduPilot log's own (None: mG, :func:`apply_to_file` knows); else :func:`stored_log_units`."""
+    if given is not None or detect_format(Path(source)) != "table":
+        return given
+    return stored_log_units(store, document)
+
+
+def _log_batches(path: Path, compass: int | None, raw_units: str | None):
+    """The batches of an ArduPilot log (ingest's reader) and its units [mG]."""
+    if raw_units is not None and str(parse_units(raw_units)) != ARDUPILOT_UNITS:
+        raise IngestError(f"an ArduPilot log's magnetometer is in {ARDUPILOT_UNITS}, not {raw_units!r}", file=str(path),
+                          hint="leave out --units")
+    table, _ = read_log_table(path, compass=compass, source_name=path.name)
+    return table.to_batches(max_chunksize=BATCH_ROWS), ARDUPILOT_UNITS
 
 
 def _batches(path: Path, current_names=()):
@@ -119,10 +162,13 @@ def _unreadable_reason(driver_text: str) -> str:
     return "it is neither a comma-separated CSV with a header row nor a Parquet file"
 
 
-def apply_to_file(document: dict, source, dest, raw_units: str | None = None) -> int:
+def apply_to_file(document: dict, source, dest, raw_units: str | None = None, compass: int | None = None) -> int:
     """Write ``dest`` (.csv or .parquet) = ``source`` plus the six columns; return the rows.
 
-    raw_units : the units of the log's mag_x/y/z when they are not the document's ``raw_units``.
+    source : a CSV or Parquet trial log, or an ArduPilot .BIN / .tlog (read as ingest reads it)
+    raw_units : the units of the log's mag_x/y/z when they are not the document's ``raw_units``
+        (an ArduPilot log is in mG: None or ``mG``)
+    compass : the compass instance of an ArduPilot log, 0-based (default the first)
 
     Raises UnknownModelError for a document whose model this code cannot apply, ValueError
     for a log without the needed columns, FileNotFoundError for a missing source.
@@ -136,12 +182,19 @@ def apply_to_file(document: dict, source, dest, raw_units: str | None = None) ->
     if dest.resolve() == source.resolve():
         raise ValueError("the output must be another file than the input")
     coefficients = CoefficientSet.from_document(document)
+    if detect_format(source) != "table":
+        batches, raw_units = _log_batches(source, compass, raw_units)
+    elif compass is not None:
+        raise ValueError(f"{source}: --compass applies only to ArduPilot .BIN and .tlog logs, not to a CSV or "
+                         "Parquet trial log")
+    else:
+        batches = None
     factor = raw_unit_factor(document, raw_units)
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = dest.with_name(f".{dest.name}.part")
     writer, rows = None, 0
     try:
-        for batch in _batches(source, coefficients.current_channels):
+        for batch in batches if batches is not None else _batches(source, coefficients.current_channels):
             out = added_columns(batch, coefficients, source, factor)
             if writer is None:
                 if out_kind == ".csv":

@@ -16,6 +16,12 @@ not stopping the others (:func:`pipelines.processing.process_each_compass`) — 
 ``processed/`` or ``failed/`` beside it with ``<name>.result.json`` holding the outcome or the
 error (a name too long for the result file's is shortened, the result saying the full name).
 
+**A whole mission log** dropped at ``DIR/<vehicle_id>/auto/<name>`` (issue 24) is cut into the
+trials it holds (spin test, out-and-back run, survey legs: :mod:`storage.segmented`), each window
+ingested as a trial of its kind and all of them processed, in time order: the automatic
+processing after each mission, from the raw log. Its result lists the windows (``segments``) and
+every trial (``more_trials`` beyond the first).
+
 **What is refused** (moved into ``failed/`` beside it, with a result, and logged): a symbolic
 link anywhere in the inbox — a vehicle folder, a kind folder or a file — as the link itself,
 never followed; a folder or a special file where a log is expected (``dir.csv``); a log at the
@@ -46,7 +52,7 @@ from pathlib import Path
 
 from calibration.trial import TRIAL_KINDS
 from config.settings import get_settings
-from pipelines.inbox_flow import inbox_ingest
+from pipelines.inbox_flow import AUTO_FOLDER, inbox_ingest
 from pipelines.messages import safe_error_text
 from pipelines.processing import process_each_compass, process_trial
 from storage.discard import discard_new_trial
@@ -60,6 +66,8 @@ DONE_FOLDERS = ("processed", "failed")
 #: Endings of names that writers use while writing (and names starting with ``.``): never taken.
 WRITING_SUFFIXES = (".part", ".tmp")
 RESULT_SUFFIX = ".result.json"
+#: The mode of a result file: the watcher's user only.
+RESULT_MODE = 0o600
 #: Longest file name in a folder [bytes] (Linux's NAME_MAX).
 NAME_MAX_BYTES = 255
 
@@ -144,6 +152,12 @@ def _link_refusal(parts: tuple[str, ...], what: str) -> InboxRefusal:
                                    "followed: copy the file or folder itself into the inbox")
 
 
+def _unreadable(parts: tuple[str, ...], error: OSError) -> InboxRefusal:
+    return InboxRefusal("unreadable", f"{printable('/'.join(parts))}: the watcher cannot list this folder "
+                                      f"({error.strerror}); it is skipped until it changes: give the watcher's user "
+                                      "read and search permission on it")
+
+
 def _misplaced(parts: tuple[str, ...]) -> InboxRefusal:
     return InboxRefusal("misplaced", f"{printable('/'.join(parts))}: a log must be dropped at "
                                      "<vehicle_id>/<kind>/<name> inside the inbox, not here")
@@ -164,7 +178,18 @@ def scan(inbox: Path) -> tuple[list[Found], list[Found]]:
     take, refuse = [], []
 
     def level(folder: Path, parts: tuple[str, ...], depth: int) -> None:
-        for name, st in _scandir(folder):
+        try:
+            entries = _scandir(folder)
+        except OSError as e:
+            if not parts:  # the inbox itself: every poll says so (the watcher's run loop)
+                raise InboxError(f"inbox folder {folder} cannot be listed: {e.strerror}") from e
+            try:
+                signature = _signature(os.lstat(folder))
+            except FileNotFoundError:
+                return
+            refuse.append(Found(parts, signature, _unreadable(parts, e)))
+            return
+        for name, st in entries:
             here = parts + (name,)
             if _is_writing_name(name) or (depth == 2 and name.endswith(RESULT_SUFFIX)):
                 continue
@@ -366,7 +391,9 @@ class InboxWatcher:
         if sidecar != target + RESULT_SUFFIX:
             outcome["result_file"] = sidecar
         tmp = f".{sidecar}.tmp"
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o644, dir_fd=dst_fd)
+        # 0600 like the rest of the store (issue 25 item 6): a result may say more than its file's name.
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, RESULT_MODE, dir_fd=dst_fd)
+        os.fchmod(fd, RESULT_MODE)  # a temporary left by an earlier crash keeps its mode through O_TRUNC
         with os.fdopen(fd, "w") as f:
             f.write(json.dumps(outcome, indent=1, default=str))
         os.replace(tmp, sidecar, src_dir_fd=dst_fd, dst_dir_fd=dst_fd)
@@ -409,6 +436,12 @@ class InboxWatcher:
         refusal = found.refusal
         if refusal.code == "in_the_way":  # moved into the folder that takes its name
             os.close(self._done_folder(found.parts[:-1], found.parts[-1], results))
+            return
+        if refusal.code == "unreadable":  # left where it is (a whole vehicle's folder, perhaps): said once
+            outcome = self._outcome_base(found.parts, status="failed", error=str(refusal), error_code=refusal.code,
+                                         error_type=type(refusal).__name__, moved_to=None)
+            self.echo(f"skipped    {outcome['error']}")  # the message starts with the folder's name
+            results.append(outcome)
             return
         outcome = self._outcome_base(found.parts, status="failed", error=str(refusal), error_code=refusal.code,
                                      error_type=type(refusal).__name__)
@@ -473,8 +506,8 @@ class InboxWatcher:
 
     def _deferred(self, found: Found, why: str, record: dict | None, results: list[dict]) -> None:
         # every trial the file made: an ArduPilot log's other compasses too (issue 17)
-        undone = "" if record is None else "".join("; " + self._discard(r)
-                                                   for r in [record, *record.get("other_compasses", [])])
+        undone = "" if record is None else "".join("; " + self._discard(r) for r in [
+            record, *record.get("other_compasses", []), *record.get("more_trials", [])])
         self._seen.pop(found.parts, None)
         outcome = self._outcome_base(found.parts, status="deferred", reason=why + undone,
                                      retry=f"taken again once it has not changed for {self.settle_s:g} s")
@@ -534,9 +567,10 @@ class InboxWatcher:
         vehicle_id, kind = found.parts[0], found.parts[1]
         base = self._outcome_base(found.parts)
         try:
-            if kind not in TRIAL_KINDS:
+            if kind not in TRIAL_KINDS and kind != AUTO_FOLDER:
                 raise InboxRefusal("not_a_trial_kind",
-                                   f"folder {printable(kind)!r} is not a trial kind; use one of {', '.join(TRIAL_KINDS)}")
+                                   f"folder {printable(kind)!r} is not a trial kind; use one of {', '.join(TRIAL_KINDS)} "
+                                   f"(or {AUTO_FOLDER}/ for a whole log to be cut into its trials)")
             if not found.parts[-1].lower().endswith(SUFFIXES + COMPRESSED_CSV_ENDINGS):
                 raise InboxRefusal("not_a_trial_log", f"{printable(found.parts[-1])}: not a trial log "
                                                       f"({', '.join(SUFFIXES + COMPRESSED_CSV_ENDINGS)} expected)")
@@ -578,6 +612,10 @@ class InboxWatcher:
                 {"trial_id": r["trial_id"], "sensor_id": (r.get("metadata") or {}).get("sensor_id"),
                  "compass_instance": (r.get("metadata") or {}).get("compass_instance"), "new_trial": bool(r["created"])}
                 for r in record["other_compasses"]]
+        if record.get("segments"):  # issue 24: a whole log in auto/, cut into its trials
+            outcome["segments"] = record["segments"]
+            outcome["more_trials"] = [{"trial_id": r["trial_id"], "kind": r["kind"], "new_trial": bool(r["created"])}
+                                      for r in record["more_trials"]]
         return found, fd, outcome, record
 
     def _fail(self, found: Found, base: dict, error: Exception, results: list[dict]) -> None:
@@ -593,7 +631,8 @@ class InboxWatcher:
 
     def _process_one(self, found: Found, fd: int, outcome: dict, record: dict, process, results: list[dict]) -> None:
         # the trial is stored; a processing that failed says why (per compass of an ArduPilot log, issue 17)
-        others = outcome.get("other_compasses") or []
+        # an auto/ log's other windows too (issue 24): processed after the first, in time order
+        others = (outcome.get("other_compasses") or []) + (outcome.get("more_trials") or [])
         done = process_each_compass([outcome["trial_id"], *(o["trial_id"] for o in others)], self.home, process)
         for entry, result in zip([outcome, *others], done):
             entry.update({k: v for k, v in result.items() if k in ("processing", "processing_error")})
@@ -614,6 +653,7 @@ class InboxWatcher:
             outcome = self._move_aside(found.parts, "processed", outcome, results)
         others = "".join(f" (+ compass {o['compass_instance']}, sensor {o['sensor_id']} → {o['trial_id']}: "
                          f"{_summary(o)})" for o in outcome.get("other_compasses") or [])
+        others += "".join(f" (+ {o['kind']} → {o['trial_id']}: {_summary(o)})" for o in outcome.get("more_trials") or [])
         self.echo(f"processed  {outcome['source']} → {outcome['trial_id']}{others}: {_summary(outcome)}")
         results.append(outcome)
 
@@ -700,7 +740,8 @@ def _summary(outcome: dict) -> str:
 
 def _processing_failed(outcome: dict) -> bool:
     """The file's trial, or one of its other compasses' trials, was stored but not processed."""
-    return "processing_error" in outcome or any("processing_error" in o for o in outcome.get("other_compasses") or [])
+    return "processing_error" in outcome or any("processing_error" in o for o in
+                                                (outcome.get("other_compasses") or []) + (outcome.get("more_trials") or []))
 
 
 def summary_counts(results: list[dict]) -> dict:

@@ -37,15 +37,20 @@ from calibration.errors import CalibrationError
 from calibration.full import current_corrected_course
 from calibration.levels import document_level, level_rank
 from calibration.reference import reference_along_track
+from calibration.swing import heading_reference
 from calibration.validation import heading_errors_deg
 from storage.sensors import DEFAULT_SENSOR, document_sensor_id
 from storage.units import stored_units
 
 
-def heading_and_total_rms(trial, coefficients: CoefficientSet, track=None) -> dict:
+def heading_and_total_rms(trial, coefficients: CoefficientSet, track=None, heading_ref=None) -> dict:
     """Heading RMS against GPS course on straight surface running [deg] and |H| RMS against the
     IGRF intensity along the track [nT] of one coefficient set on one trial; None where the
-    trial cannot show a figure (no surface running with course)."""
+    trial cannot show a figure (no surface running with course).
+
+    track, heading_ref : the trial's TrackReference and HeadingReference (calibration.swing),
+    when the caller compares several coefficient sets on it (computed when absent)."""
+    heading_ref = heading_reference(trial, coefficients.gps_delay_s, given=heading_ref)  # before the compensation
     if coefficients.current_comp:
         missing = [c for c in coefficients.current_channels if c not in trial.currents]
         if missing:
@@ -53,7 +58,7 @@ def heading_and_total_rms(trial, coefficients: CoefficientSet, track=None) -> di
                                    f"which trial {trial.trial_id} does not log")
         trial = replace(trial, mag=coefficients.compensated_raw(trial.mag, trial.currents))
         coefficients = coefficients.without_current_comp()
-    err, _ = heading_errors_deg(trial, coefficients)
+    err, _ = heading_errors_deg(trial, coefficients, heading_ref)
     ref = track or reference_along_track(trial.time_s, trial.lat_deg, trial.lon_deg)
     total = np.linalg.norm(coefficients.field_nT(trial.mag), axis=1) - ref.total_nT
     return {"heading_rms_deg": float(np.sqrt(np.mean(err**2))) if err.size else None,
@@ -137,7 +142,10 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
         row = dict(dataset)
         trial = reference_trial(load_trial(dataset["trial_id"]), dataset, current)
         row["course_corrected_for_current"] = dataset["kind"] != "mission" and current is not None
-        row["challenger"] = heading_and_total_rms(trial, challenger)
+        # Both versions on the same trial: its track and surface running once, not per version.
+        track = reference_along_track(trial.time_s, trial.lat_deg, trial.lon_deg)
+        heading_ref = heading_reference(trial, challenger.gps_delay_s)
+        row["challenger"] = heading_and_total_rms(trial, challenger, track, heading_ref)
         if champion is None or units_differ:
             row["champion"] = None
             row["note"] = ("the champion was fitted on readings in "
@@ -145,7 +153,7 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
                            if units_differ else comparison.get("champion_error"))
         else:
             try:
-                row["champion"] = heading_and_total_rms(trial, champion)
+                row["champion"] = heading_and_total_rms(trial, champion, track, heading_ref)
             except CalibrationError as e:
                 row["champion"], row["note"] = None, str(e)
         comparison["datasets"].append(row)

@@ -40,6 +40,7 @@ from pipelines.retry import RETRY_DELAYS_S, retry_condition
 from pipelines.runs import RunInputs
 from storage.errors import StoreError
 from storage.paths import resolve_home
+from storage.repositories.runs import RunOutcome
 from storage.sensors import sensor_of_trials as one_sensor, vehicle_sensor
 from storage.store import Store
 from storage.units import check_trial_units
@@ -258,10 +259,12 @@ def store_new_version(home: str, run_id: str, vehicle_id: str, document: dict, c
                 document["quality"]["champion_comparison"] = comparison
                 if status == "candidate":
                     reasons = [champion_challenger_reason(comparison).to_dict()]
+        # The run's outcome is committed with its version (issue 25 item 5): a crash leaves both or neither.
+        outcome = RunOutcome(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(document["quality"]),
+                             gates=[g.to_dict() for g in gates])
         stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
-                                    reasons=reasons, comparison=comparison, **compared_with(status, comparison))
-        store.runs.finish(run_id, "succeeded" if passed else "rejected", metrics=run_metrics(document["quality"]),
-                          gates=[g.to_dict() for g in gates], version=stored["version"])
+                                    reasons=reasons, comparison=comparison, finishes=outcome,
+                                    **compared_with(status, comparison))
     return stored, reasons
 
 
@@ -296,10 +299,10 @@ def store_refusal_task(home: str, run_id: str, vehicle_id: str, trials: dict, in
         document["sensor_id"] = sensor_of_trials(store, trials, vehicle_id)
     except StoreError:  # mixed sensors (the refusal itself), a trial gone: the unnamed sensor
         pass
+    outcome = RunOutcome(run_id, "rejected", metrics={"failed_step": step}, gates=document["quality"]["gates"],
+                         error=reason.message)
     stored = store.versions.add(vehicle_id, document, status="rejected", run_id=run_id, input_key=input_key,
-                                reasons=[reason])
-    store.runs.finish(run_id, "rejected", metrics={"failed_step": step}, gates=document["quality"]["gates"],
-                     error=reason.message, version=stored["version"])
+                                reasons=[reason], finishes=outcome)
     get_run_logger().warning("run %s rejected at %s: %s", run_id, step, error)
     return {"vehicle_id": vehicle_id, "run_id": run_id, "version": stored["version"], "status": "rejected",
             "reasons": [reason.to_dict()], "document": stored, "reused": False}

@@ -22,7 +22,7 @@ h2 { font-size: 17px; margin: 28px 0 8px; padding-bottom: 4px; border-bottom: 2p
 h3 { font-size: 14.5px; margin: 16px 0 6px; }
 p.sub, .muted { color: var(--muted); }
 p.sub { margin: 0 0 10px; }
-table { border-collapse: collapse; margin: 6px 0 12px; font-size: 12.5px; }
+table { border-collapse: collapse; margin: 6px 0 12px; font-size: 12.5px; max-width: 100%; }
 th, td { border: 1px solid var(--line); padding: 3px 8px; text-align: left; vertical-align: top; }
 th { background: var(--bg); font-weight: 600; }
 td.num, th.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
@@ -48,6 +48,15 @@ figure img { max-width: 100%; height: auto; border: 1px solid #eceef1; display: 
 figcaption { font-size: 12.5px; color: #333; margin-top: 4px; max-width: 1100px; }
 .kv td:first-child { color: var(--muted); white-space: nowrap; }
 code, .mono { font-family: "DejaVu Sans Mono", Menlo, Consolas, monospace; font-size: 12px; }
+/* Long identifiers and JSON wrap rather than widen the page past the window (issue 27: no
+   horizontal scroll at 1400 px; tests/reports/test_browser.py measures it). */
+pre { white-space: pre-wrap; overflow-wrap: anywhere; }
+.nowrap, table.t2 th, table.t2 td { white-space: nowrap; }
+td { overflow-wrap: anywhere; }
+td .wrap { white-space: normal; }
+table.t2 tr.group td { background: var(--bg); color: var(--muted); font-size: 11.5px; }
+.side { display: flex; flex-wrap: wrap; gap: 8px 28px; align-items: flex-start; }
+.side > div { max-width: 100%; }
 nav.toc { font-size: 12.5px; margin: 6px 0 4px; }
 nav.toc a { margin-right: 12px; color: #2166ac; text-decoration: none; }
 footer { margin-top: 30px; font-size: 11.5px; color: var(--muted); border-top: 1px solid var(--line); padding-top: 6px; }
@@ -64,8 +73,11 @@ footer { margin-top: 30px; font-size: 11.5px; color: var(--muted); border-top: 1
 }
 """
 
-#: Marks <body> once every image has decoded: data-images-ok="yes" (or "no") and the counts.
-#: Read back by the browser test through ``chromium --dump-dom``; it fetches nothing.
+#: Marks <body> once every image has decoded: data-images-ok="yes" (or "no") and the counts;
+#: and the page's width: data-scroll-width and data-client-width [CSS px] (equal when there is no
+#: horizontal scroll), data-overflow the elements whose right edge passes the window's
+#: (``table@versions``: tag and section id). Read back by the browser tests through
+#: ``chromium --dump-dom``; it fetches nothing.
 IMAGE_CHECK_SCRIPT = """
 <script>
 (function () {
@@ -79,6 +91,16 @@ IMAGE_CHECK_SCRIPT = """
     b.setAttribute('data-images-loaded', String(ok));
     b.setAttribute('data-images-broken', bad.join('|'));
     b.setAttribute('data-images-ok', bad.length === 0 ? 'yes' : 'no');
+    var de = document.documentElement, wide = [], els = document.body.querySelectorAll('*');
+    for (var j = 0; j < els.length; j++) {
+      var sec = els[j].closest('section'), where = els[j].tagName.toLowerCase() + '@' + (sec ? sec.id : 'body');
+      var past = els[j].getBoundingClientRect().right > de.clientWidth + 0.5;
+      var spills = els[j].scrollWidth > els[j].clientWidth + 1 && getComputedStyle(els[j]).overflowX === 'visible';
+      if ((past || spills) && wide.indexOf(where) < 0) { wide.push(where); }
+    }
+    b.setAttribute('data-scroll-width', String(de.scrollWidth));
+    b.setAttribute('data-client-width', String(de.clientWidth));
+    b.setAttribute('data-overflow', wide.join('|'));
   }
   if (document.readyState === 'complete') { check(); } else { window.addEventListener('load', check); }
 })();

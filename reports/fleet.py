@@ -15,7 +15,8 @@ Rows are the store's fleet summary as plain dicts: ``vehicle_id``, ``version`` (
 ``current_version``), ``published_at`` (or ``current_since`` / ``current_created_at``),
 ``age_days`` (computed from ``published_at`` and ``now`` when absent),
 ``validation_heading_rms_deg``, ``last_drift_check_at`` (or ``last_drift_at``),
-``last_drift_heading_rms_deg``, ``last_drift_flagged``, ``last_drift_reasons``.
+``last_drift_heading_rms_deg``, ``last_drift_flagged``, ``last_drift_reasons``; ``fresh`` and
+``fresh_until`` (issue 25: a vehicle without an unexpired freshness statement is marked "not fresh").
 """
 
 from __future__ import annotations
@@ -72,6 +73,9 @@ def fleet_rows(summary, *, now=None) -> list[dict]:
             "worst_heading_rms_deg": max(known) if known else None,
             "headline": headline_from_quality(row.get("quality")),
             "candidates": [c.get("version") for c in row.get("candidates") or [] if isinstance(c, dict)],
+            # issue 25: False when the vehicle holds no unexpired freshness statement (None: unknown)
+            "fresh": row.get("fresh") if isinstance(row.get("fresh"), bool) else None,
+            "fresh_until": parse_time(row.get("fresh_until")),
         })
     out.sort(key=worst_first_key)
     return out
@@ -160,6 +164,9 @@ def fleet_report_html(summary: list[dict], *, now=None) -> str:
             state.append(badge(f"heading RMS > {HEADING_RMS_LIMIT_DEG:g}°", "warn"))
         if r["candidates"]:  # issue 17: not served until an engineer decides
             state.append(badge("candidate " + ", ".join(f"v{v}" for v in r["candidates"]) + " awaits review", "warn"))
+        if r["fresh"] is False:  # issue 25: not hearing from the server (no link, or frozen in the path)
+            state.append(badge("not fresh (never polled)" if r["fresh_until"] is None
+                               else f"not fresh (expired {fmt_time(r['fresh_until'])})", "warn"))
         if not state:
             state.append(badge("ok", "ok"))
         html_rows.append([

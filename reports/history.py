@@ -14,8 +14,13 @@ Inputs are the store's rows as plain dicts (missing keys tolerated):
 - audit : ``{"at" | "acted_at", "action" ('publish' | 'rollback' …), "actor", "reason",
   "version", "from_version" | "previous_version"}``.
 
-A version is marked *rolled back* when its status says so or an audit ``rollback`` moved the
-vehicle away from it (its ``from_version``).
+A version row shows the status it was created with (``created_status``, from
+:meth:`storage.repositories.versions.VersionRepository.list`) and, separately, its current one
+as one badge from its latest audited event: *rolled back* when a ``rollback`` moved the vehicle
+away from it (its ``from_version``) and nothing since, *restored by rollback* when a rollback
+made it the published one. The quality figures plot what each version's published model
+measured: a full-model version has no sphere fit or back-stepping of its own, and its panels
+say "not measured for the full model" rather than draw an empty axis.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import matplotlib.dates as mdates
 import numpy as np
 
 from calibration.headline import headline_from_quality
+from calibration.names import AXIS_ALIGNED, FULL
 from calibration.reasons import upgrade_gates, upgrade_reasons
 from reports import plotting as P
 from reports._html import (badge, esc, figure_renderer, finite, fmt, fmt_sig, fmt_time, kv_table, page, parse_time,
@@ -73,33 +79,62 @@ def _from_version(row):
     return None
 
 
+def _status_name(value) -> str | None:
+    return None if not value else str(value).lower().replace(" ", "_").replace("-", "_")
+
+
+def last_events(audit) -> dict[str, str]:
+    """version (as text) → the latest audited event that changed its status: ``restored`` (a
+    rollback made it the published one), ``published`` (a publish did), ``rolled_back`` (a
+    rollback moved the vehicle away from it), ``superseded`` (a publish did), ``rejected``."""
+    last = {}
+    for a in audit_rows(audit):  # oldest first
+        action = str(a["action"] or "").lower()
+        back = "rollback" in action
+        if a["version"] is not None:
+            last[str(a["version"])] = "rejected" if action == "reject" else ("restored" if back else "published")
+        if a["from_version"] is not None and action != "reject":  # a reject leaves the published one alone
+            last[str(a["from_version"])] = "rolled_back" if back else "superseded"
+    return last
+
+
+def now_label(status: str, last_event: str | None) -> str:
+    """A version's one current-state label (issue 27: one badge, from its latest event): its
+    status, said as ``restored by rollback`` / ``rolled back`` when a rollback made it so."""
+    if status == "published":
+        return "restored by rollback" if last_event == "restored" else "published"
+    if status in ("rolled_back", "rolledback"):
+        return "rolled back"
+    if status == "superseded":
+        return "rolled back" if last_event == "rolled_back" else "superseded"
+    if status in _MARKERS:
+        return status
+    return "superseded" if status not in ("rejected", "failed") else "rejected"
+
+
 def version_rows(versions, audit=None) -> list[dict]:
-    """Versions normalised and sorted by version number, each with ``mark``: 'published',
-    'superseded', 'rejected' or 'rolled_back' (also 'restored' flag for a rollback target)."""
-    rolled_from, restored = set(), set()
-    for a in audit or []:
-        if isinstance(a, dict) and "rollback" in str(a.get("action", "")).lower():
-            if _from_version(a) is not None:
-                rolled_from.add(str(_from_version(a)))
-            if a.get("version") is not None:
-                restored.add(str(a.get("version")))
+    """Versions normalised and sorted by version number, each with ``status`` (its current one),
+    ``created_status`` (the one it was created with; None when the row does not say), ``now``
+    (:func:`now_label`), ``mark`` ('published', 'superseded', 'rejected', 'rolled_back' or
+    'candidate': the figures' marker), ``restored`` (published again by a rollback) and
+    ``model`` (the model it publishes)."""
+    last = last_events(audit)
     out = []
     for k, v in enumerate(versions or []):
         if not isinstance(v, dict):
             continue
         doc = _d(v.get("document"))
-        status = str(v.get("status") or doc.get("status") or "unknown").lower().replace(" ", "_").replace("-", "_")
+        status = _status_name(v.get("status") or doc.get("status")) or "unknown"
         version = v.get("version", doc.get("version"))
-        mark = status
-        if status in ("rolled_back", "rolledback") or (str(version) in rolled_from and status != "published"):
-            mark = "rolled_back"
-        elif status not in _MARKERS:
-            mark = "superseded" if status not in ("rejected", "failed") else "rejected"
+        now = now_label(status, last.get(str(version)))
         out.append({
-            "version": version, "status": status, "mark": mark, "restored": str(version) in restored,
+            "version": version, "status": status, "created_status": _status_name(v.get("created_status")),
+            "now": now, "mark": {"restored by rollback": "published", "rolled back": "rolled_back"}.get(now, now),
+            "restored": now == "restored by rollback",
             "created_at": parse_time(v.get("created_at") or doc.get("created_at")),
             "run_id": v.get("run_id"), "reasons": v.get("reasons") or [], "document": doc,
             "sensor_id": v.get("sensor_id") or doc.get("sensor_id") or "default",
+            "model": doc.get("model") or _d(doc.get("quality")).get("model") or AXIS_ALIGNED,
             "quality": _d(doc.get("quality")), "_order": k,
         })
     out.sort(key=lambda r: (r["version"] if isinstance(r["version"], (int, float)) else math.inf, r["_order"]))
@@ -201,11 +236,24 @@ def _rollback_lines(ax, audits):
 SINGLE_TIME_HALF_SPAN_DAYS = 1.0
 
 
-def _date_axis(ax):
-    """Date ticks; called after plotting. Points that all share one time (one version) get a
-    ±1 day axis instead of matplotlib's default of several years around them."""
-    x0, x1 = ax.dataLim.intervalx
-    if np.isfinite(x0) and np.isfinite(x1) and x1 - x0 < 1e-6:
+def time_span(rows, audits=()) -> tuple | None:
+    """(first, last) of the versions' creation times and the audited actions' times, naive
+    UTC: the one time axis of every per-version panel, so that an empty panel still shows the
+    versions' dates (never matplotlib's 1970 default). None when nothing has a time."""
+    times = [r["created_at"] for r in rows if r["created_at"] is not None]
+    times += [a["at"] for a in audits if a["at"] is not None]
+    return (min(times).replace(tzinfo=None), max(times).replace(tzinfo=None)) if times else None
+
+
+def _date_axis(ax, span=None):
+    """Date ticks; called after plotting. ``span``: the (first, last) times the axis covers
+    (default: the plotted data's). One time (one version) gets a ±1 day axis instead of
+    matplotlib's default of several years around it."""
+    x0, x1 = (mdates.date2num(span[0]), mdates.date2num(span[1])) if span is not None else ax.dataLim.intervalx
+    if span is not None and x1 - x0 >= 1e-6:
+        pad = 0.03 * (x1 - x0)
+        ax.set_xlim(x0 - pad, x1 + pad)
+    elif np.isfinite(x0) and np.isfinite(x1) and x1 - x0 < 1e-6:
         ax.set_xlim(x0 - SINGLE_TIME_HALF_SPAN_DAYS, x1 + SINGLE_TIME_HALF_SPAN_DAYS)
     loc = mdates.AutoDateLocator(minticks=3, maxticks=6)
     ax.xaxis.set_major_locator(loc)
@@ -234,7 +282,7 @@ def fig_coefficients(vehicle_id, rows, audits) -> bytes:
             _rollback_lines(ax, audits)
             ax.set_ylabel(f"{label}{ax_name} [{unit}]")
             ax.set_title(f"{vehicle_id}: {label}{ax_name} per version")
-            _date_axis(ax)
+            _date_axis(ax, time_span(rows, audits))
     _legend_dedup(fig, axes.flat)
     return P.figure_png(fig)
 
@@ -259,14 +307,34 @@ def fig_swing(vehicle_id, rows, audits) -> bytes:
     ax.axhline(0, color="#333", lw=0.6)
     ax.set_ylabel("swing term [deg]")
     ax.set_title(f"{vehicle_id}: swing terms A..E per version (heading correction, eq. 31)")
-    _date_axis(ax)
+    _date_axis(ax, time_span(rows, audits))
     P.legend_outside(ax, markerscale=1)
     return P.figure_png(fig)
+
+
+NOT_MEASURED_FULL = "not measured for the full model"
+
+
+def unmeasured_note(rows, key: str) -> str | None:
+    """What a quality panel says about the versions without a value of ``key``: None when every
+    timed version has one; "not measured for the full model" when those without are full-model
+    versions (all of them: the panel is empty), naming them when others have values."""
+    timed = [r for r in rows if r["created_at"] is not None]
+    missing = [r for r in timed if _num(r["quality"].get(key)) is None]
+    if not missing:
+        return None
+    full = [r for r in missing if r["model"] == FULL]
+    if len(full) == len(timed):
+        return NOT_MEASURED_FULL
+    if full:
+        return f"v{', v'.join(str(r['version']) for r in full)}: {NOT_MEASURED_FULL}"
+    return "not recorded by any version" if len(missing) == len(timed) else None
 
 
 @P.style
 def fig_quality(vehicle_id, rows, audits) -> bytes:
     thresholds = _gate_thresholds(rows)
+    span = time_span(rows, audits)
     fig, axes = P.new_figure(2, 3, height_in=5.8, top=0.75, wgap=1.0)
     for ax, (key, label, unit, gate) in zip(axes.flat, QUALITY_FIGURES):
         times, vals, marks = quality_series(rows, key)
@@ -276,12 +344,19 @@ def fig_quality(vehicle_id, rows, audits) -> bytes:
         _scatter_marks(ax, times, vals, marks)
         _rollback_lines(ax, audits)
         thr = thresholds.get(gate) if gate else None
-        if finite(thr):
+        if finite(thr) and np.isfinite(vals).any():
             ax.axhline(float(thr), color=P.COLORS["fail"], ls=":", lw=1.2, label="gate limit")
+        note = unmeasured_note(rows, key)
+        if note is not None:
+            empty = not np.isfinite(vals).any()
+            ax.text(0.5, 0.5 if empty else 0.04, note, transform=ax.transAxes, ha="center",
+                    va="center" if empty else "bottom", fontsize=9 if empty else 7.5, color="#555", wrap=True)
+            if empty:
+                ax.set_yticks([])
         ax.set_ylabel(f"{label} [{unit}]")
         ax.set_title(f"{label} per version")
         ax.set_ylim(bottom=0)
-        _date_axis(ax)
+        _date_axis(ax, span)
     _legend_dedup(fig, axes.flat)
     return P.figure_png(fig)
 
@@ -363,12 +438,44 @@ def history_figures(vehicle_id: str, versions: list[dict], drift_checks: list[di
     return {name: png for name, _, png, _ in _figure_set(vehicle_id, versions, drift_checks, audit)[3]}
 
 
-def _mark_badge(r) -> str:
-    label = {"rolled_back": "rolled back"}.get(r["mark"], r["mark"])
-    html = badge(label, status_kind(r["mark"]) if r["mark"] != "superseded" else "")
-    if r["restored"]:
-        html += " " + badge("restored by rollback", "warn")
-    return html
+def _status_badge(status) -> str:
+    if status is None:
+        return '<span class="muted">—</span>'
+    label = str(status).replace("_", " ")
+    return badge(label, status_kind(status) if status != "superseded" else "")
+
+
+def _now_badge(r) -> str:
+    """The version's one current-state badge (:func:`now_label`)."""
+    kind = {"restored by rollback": "warn", "superseded": ""}.get(r["now"], status_kind(r["mark"]))
+    return badge(r["now"], kind)
+
+
+def _coefficients_cell(r) -> str:
+    """b and s (axis-aligned) or b and W (full) of a version, a line each [sensor units; sensor
+    units/nT; nT/sensor unit]."""
+    d = r["document"]
+    b = d.get("bias") or [None] * 3
+    lines = [f"b {', '.join(fmt(v, 1) for v in b)}"]
+    if r["model"] == FULL and isinstance(d.get("soft_iron"), list):
+        lines.append("W diag " + ", ".join(fmt_sig(row[i], 5) if isinstance(row, list) and len(row) > i else "—"
+                                           for i, row in enumerate(d["soft_iron"][:3])))
+    else:
+        lines.append(f"s {', '.join(fmt_sig(v, 5) for v in (d.get('scale') or [None] * 3))}")
+    return "<br>".join(f'<span class="nowrap">{esc(x)}</span>' for x in lines)
+
+
+def _swing_cell(sw: dict) -> str:
+    terms = [f"{k} {fmt(math.degrees(sw[k]), 2)}" for k in SWING_TERMS if finite(sw.get(k))]
+    return " ".join(f'<span class="nowrap">{esc(t)}</span>' for t in terms)
+
+
+def _paper_figure_cell(r, key: str) -> str:
+    """A figure only the axis-aligned model's steps measure (sphere residual, final step)."""
+    v = _num(r["quality"].get(key))
+    if v is None and r["model"] == FULL:
+        return '<span class="muted wrap">not measured (full)</span>'
+    return esc(fmt(v, 1))
 
 
 def _versions_table(rows) -> str:
@@ -376,25 +483,28 @@ def _versions_table(rows) -> str:
         return '<p class="note">No coefficient versions.</p>'
     out, classes = [], []
     for r in reversed(rows):  # newest first
-        d, q = r["document"], r["quality"]
-        b, s = d.get("bias") or [None] * 3, d.get("scale") or [None] * 3
-        sw = _d(d.get("swing_rad"))
+        q = r["quality"]
         gates = upgrade_gates(g for g in (q.get("gates") if isinstance(q.get("gates"), list) else [])
                               if isinstance(g, dict))
         failed = [g["name"] for g in gates if not g["passed"]]
         reasons = [x.message for x in upgrade_reasons(r["reasons"])]
-        out.append([esc(r["version"]), esc(r["sensor_id"]), _mark_badge(r), esc(fmt_time(r["created_at"])), f'<span class="mono">{esc(r["run_id"])}</span>',
-                    esc(", ".join(fmt(v, 1) for v in b)), esc(", ".join(fmt_sig(v, 5) for v in s)),
-                    esc(", ".join(f"{k} {fmt(math.degrees(sw[k]), 2)}" for k in SWING_TERMS if finite(sw.get(k)))),
-                    esc(_heading_cell(q)), esc(fmt(q.get("sphere_residual_nT"), 1)),
-                    esc(fmt(q.get("backstep_final_step_nT"), 1)),
+        created = fmt_time(r["created_at"]).split(" ", 1)
+        out.append([esc(r["version"]), f'{esc(r["sensor_id"])}<br><span class="muted">{esc(r["model"])}</span>',
+                    f'<span class="nowrap">{"<br>".join(esc(x) for x in created)}</span>',
+                    _status_badge(r["created_status"]), _now_badge(r),
+                    f'<span class="mono nowrap">{esc(r["run_id"])}</span>',
+                    _coefficients_cell(r), _swing_cell(_d(r["document"].get("swing_rad"))), esc(_heading_cell(q)),
+                    _paper_figure_cell(r, "sphere_residual_nT"), _paper_figure_cell(r, "backstep_final_step_nT"),
                     esc("; ".join(str(x) for x in reasons if x) or ("failed: " + ", ".join(failed) if failed else "")),
                     ])
         classes.append({"rejected": "fail", "rolled_back": "warn", "published": "best", "candidate": "warn"
                         }.get(r["mark"], ""))
-    return table(["version", "sensor", "status", "created", "run", "bias x, y, z", "scale x, y, z", "swing [deg]",
-                  "val. heading RMS [deg]", "sphere residual [nT]", "final step [nT]", "reasons"], out,
-                 numeric=(0, 8, 9, 10), row_classes=classes)
+    return (table(["version", "sensor<br>model", "created", "created as", "now", "run", "coefficients",
+                   "swing [deg]", "val. heading RMS [deg]", "sphere residual<br>[nT]", "final step<br>[nT]", "reasons"],
+                  out, numeric=(0, 9, 10), row_classes=classes)
+            + '<p class="note">"created as": the status the version was created with; "now": its current one, '
+            "from its latest publish or rollback. Coefficients: b the bias [sensor units], s the axis-aligned scale "
+            "[sensor units/nT] or, for the full model, the diagonal of W [nT/sensor unit].</p>")
 
 
 def _heading_cell(quality: dict) -> str:

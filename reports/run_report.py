@@ -1179,33 +1179,56 @@ def _sphere_section(view: RunView, trials) -> str:
     return "".join(out)
 
 
+#: Table 2's rows that are the paper's (coefficients and levelled-field means); the rest are
+#: this implementation's diagnostics, shown below them under their own heading.
+TABLE2_PAPER_ROWS = 9
+
+
+def _table2_cell(name: str, v) -> str:
+    if "[sensor units/nT]" in name:
+        return esc(fmt_sig(v, 5))
+    if name.startswith("excitation"):
+        return esc(fmt(v, 3))
+    if name == "samples":
+        return esc(fmt(v, 0))
+    return esc(fmt(v, 1))
+
+
 def _table2_section(view: RunView) -> str:
+    """The paper's Table 2: a column per spin-test phase ("state 1 … 4" over its rotations), the
+    paper's nine rows first, then the diagnostics. Labels and numbers never wrap, and a refused
+    window's message is a numbered note under the table, so no cell grows wide (issue 27)."""
     windows = _d(view.sphere).get("windows")
     if not windows:
         return '<p class="note">No sub-window fits were recorded.</p>'
     labels, rows = table2_rows(windows, _d(view.sphere).get("reference"))
     scores = [w.get("score_nT") if finite(w.get("score_nT")) else np.inf for w in windows]
     best = int(np.argmin(scores)) if scores and np.isfinite(min(scores)) else None
-    heads = ["quantity"] + [esc(lab.replace("_", " + ")) + (" ★" if k == best else "")
-                            + (" (used)" if lab == "whole" else "") for k, lab in enumerate(labels)] + ["reference"]
-    html_rows = []
-    for row in rows:
+    heads = ["quantity"] + [f"state {k + 1}" + (" ★" if k == best else "") + "<br>"
+                            + esc(lab.replace("_", " + ")) + (" (used)" if lab == "whole" else "")
+                            for k, lab in enumerate(labels)] + ["reference<br>(IGRF)"]
+    refusals = {row[0]: row for row in rows}["refusal"][1:-1]
+    notes = [(k, str(v)) for k, v in enumerate(refusals) if v]
+    html_rows, classes = [], []
+    for r, row in enumerate(rows):
         name, vals, ref = row[0], row[1:-1], row[-1]
-        cells = [esc(name)]
-        for v in vals + [ref]:
-            if name.startswith("s") and "[sensor units/nT]" in name:
-                cells.append(esc(fmt_sig(v, 5)))
-            elif name.startswith("excitation"):
-                cells.append(esc(fmt(v, 3)))
-            elif name == "refusal":
-                cells.append(f'<span class="muted">{esc(v)}</span>' if v else "")
-            elif name == "samples":
-                cells.append(esc(fmt(v, 0)))
-            else:
-                cells.append(esc(fmt(v, 1)))
+        if name == "refusal":
+            if not notes:
+                continue
+            cells = ["refusal"] + [f'<span class="muted">refused ({k + 1})</span>' if v else "" for k, v in
+                                   enumerate(vals)] + [""]
+        else:
+            cells = [esc(name)] + [_table2_cell(name, v) for v in vals + [ref]]
+        if r == TABLE2_PAPER_ROWS:
+            html_rows.append(["diagnostics of each fit (not in the paper)"] + [""] * (len(heads) - 1))
+            classes.append("group")
         html_rows.append(cells)
-    return (table(heads, html_rows, numeric=tuple(range(1, len(heads)))) +
-            '<p class="note">Each column is a sphere fit on one phase of the spin test (paper Table 2); its '
+        classes.append("")
+    note_items = "".join(f"<li>({k + 1}) state {k + 1}, {esc(labels[k].replace('_', ' + '))}: {esc(msg)}</li>"
+                         for k, msg in notes)
+    return (table(heads, html_rows, numeric=tuple(range(1, len(heads))), row_classes=classes, cls="t2")
+            + (f'<ol class="note" style="list-style: none">{note_items}</ol>' if notes else "")
+            + '<p class="note">Each column is a sphere fit on one phase of the spin test (paper Table 2); its '
             "coefficients are applied to the whole spin test and the levelled-field means compared with the "
             "reference. ★ marks the best score; the calibration uses the whole test.</p>")
 
@@ -1260,33 +1283,93 @@ def _swing_section(view: RunView) -> str:
     ]))
 
 
-def _coefficient_section(view: RunView) -> str:
-    final = view.final_coefficients
-    sphere = view.sphere_coefficients
-    if final is None and sphere is None:
-        return '<p class="note">No coefficients were produced.</p>'
+@dataclass(frozen=True)
+class FullCoefficients:
+    """The full model's coefficients as a vehicle applies them: H = W (raw − b) [nT]."""
+
+    bias: list          # b: the under-way hard-iron bias [sensor units]
+    soft_iron: list     # W: 3 rows of 3 [nT per sensor unit]
+    swing_rad: dict     # A..E after the full model [rad]
+    gps_delay_s: float | None
+
+
+def full_coefficients(view: RunView) -> FullCoefficients | None:
+    """The full model's coefficients: the document's when it is the full model (what the vehicle
+    is sent), else the run's ``full_fit`` step's; None when there is no full model."""
+    doc = _d(view.document)
+    if doc.get("model") == FULL and _vec(doc.get("bias")) and doc.get("soft_iron"):
+        return FullCoefficients(_vec(doc["bias"]), doc["soft_iron"], _d(doc.get("swing_rad")), doc.get("gps_delay_s"))
+    full = _d(view.full_fit)
+    fit = _d(full.get("fit"))
+    if not (_vec(fit.get("bias_underway")) and fit.get("W")):
+        return None
+    return FullCoefficients(_vec(fit["bias_underway"]), fit["W"], _d(_d(full.get("coefficients")).get("swing_rad")),
+                            fit.get("gps_delay_s"))
+
+
+def _model_label(view: RunView, name: str) -> str:
+    """``full model — published`` (or ``— chosen, not published (rejected)``, ``— not published``)."""
+    shown = {FULL: "Full model: H = W (raw − b)", AXIS_ALIGNED: "Axis-aligned model (paper): H = (raw − b) / s"}[name]
+    chosen = (view.published_model or AXIS_ALIGNED) == name
+    status = _d(view.document).get("status") or view.status
+    if not chosen:
+        return f"{shown} — not published"
+    if status == "published":
+        return f"{shown} — published"
+    return f"{shown} — chosen, not published ({status})"
+
+
+def _full_coefficients_html(view: RunView, full: FullCoefficients) -> str:
+    rows = [[esc(ax), esc(fmt(full.bias[i], 1)), *[esc(fmt_sig(v, 6)) for v in (full.soft_iron[i] or [])]]
+            for i, ax in enumerate(AXES)]
+    return (f'<div data-model="{esc(FULL)}"><h3>{esc(_model_label(view, FULL))}</h3>'
+            + table(["axis", "b under way<br>[sensor units]", "W x<br>[nT/sensor unit]", "W y<br>[nT/sensor unit]",
+                           "W z<br>[nT/sensor unit]"], rows,
+                    numeric=(1, 2, 3, 4)) + "</div>")
+
+
+def _paper_coefficients_html(view: RunView) -> str:
+    final, sphere = view.final_coefficients, view.sphere_coefficients
     rows = []
     for i, ax in enumerate(AXES):
         row = [esc(ax)]
         for c in (sphere, final):
             row += [esc(fmt(c[0][i], 1)), esc(fmt_sig(c[1][i], 5))] if c else ["—", "—"]
         rows.append(row)
-    coef = _d(view.steps.get("coefficients")) or _d(view.document)
-    terms = view.swing_terms
-    model = coef.get("model", AXIS_ALIGNED)
-    if model == FULL:  # the table is the paper's model; the published full model is in its own section
-        model = "axis-aligned (the published model is the full one: see the models section)"
-    extra = [("model", model), ("GPS delay", f"{fmt(view.gps_delay_s, 2)} s")]
-    if terms:
-        extra.append(("swing A..E [rad]", ", ".join(f"{k} = {fmt(terms[k], 5)}" for k in SWING_TERMS)))
+    return (f'<div data-model="{esc(AXIS_ALIGNED)}"><h3>{esc(_model_label(view, AXIS_ALIGNED))}</h3>'
+            + table(["axis", "sphere fit b<br>[sensor units]", "sphere fit s<br>[sensor units/nT]", "final b<br>[sensor units]",
+                     "final s<br>[sensor units/nT]"], rows, numeric=(1, 2, 3, 4)) + "</div>")
+
+
+def _coefficient_section(view: RunView) -> str:
+    """The published model's coefficients first, the other model's beside them, each labelled;
+    then both models' swing terms and GPS delay (issue 27: the full model, when published, is
+    what this section shows first)."""
+    full = full_coefficients(view)
+    paper = view.final_coefficients is not None or view.sphere_coefficients is not None
+    if full is None and not paper:
+        return '<p class="note">No coefficients were produced.</p>'
+    blocks = {FULL: _full_coefficients_html(view, full) if full else "",
+              AXIS_ALIGNED: _paper_coefficients_html(view) if paper else ""}
+    first = FULL if (view.published_model == FULL and full) else AXIS_ALIGNED
+    order = [first] + [n for n in (AXIS_ALIGNED, FULL) if n != first]
+    models = [n for n in order if blocks[n]]
+    swing = {FULL: full.swing_rad if full else None, AXIS_ALIGNED: view.swing_terms}
+    delay = {FULL: full.gps_delay_s if full else None, AXIS_ALIGNED: view.gps_delay_s if paper else None}
+    heads = ["term"] + [esc(n) + (" (published)" if "— published" in _model_label(view, n) else "") for n in models]
+    rows = [[esc(f"swing {k} [rad]")] + [esc(fmt(_d(swing[n]).get(k), 5)) if swing[n] else "—" for n in models]
+            for k in SWING_TERMS]
+    rows.append(["GPS delay [s]"] + [esc(fmt(delay[n], 2)) for n in models])
+    extra = []
     doc_ref = _d(_d(view.document).get("reference_field"))
     if doc_ref:
         extra.append(("reference field in the document", f"{doc_ref.get('model', '')} H0 {fmt(doc_ref.get('total_nT'), 0)} nT, "
                       f"declination {fmt(doc_ref.get('declination_deg'), 2)}°"))
-    return (table(["axis", "sphere-fit bias [sensor units]", "sphere-fit scale [sensor units/nT]", "final bias [sensor units]",
-                   "final scale [sensor units/nT]"], rows, numeric=(1, 2, 3, 4)) + kv_table(extra)
-            + '<p class="note">A vehicle applies H = (raw − bias) / scale per axis, the tilt-compensated heading '
-            "ψ_mag, then ψ = ψ_mag + A + B sin ψ_mag + C cos ψ_mag + D sin 2ψ_mag + E cos 2ψ_mag.</p>")
+    return (f'<div class="side">{"".join(blocks[n] for n in models)}</div>'
+            + table(heads, rows, numeric=tuple(range(1, len(heads)))) + (kv_table(extra) if extra else "")
+            + '<p class="note">A vehicle applies its model: H = (raw − b) / s per axis (axis-aligned) or '
+            "H = W (raw − b) (full), the tilt-compensated heading ψ_mag, then ψ = ψ_mag + A + B sin ψ_mag + "
+            "C cos ψ_mag + D sin 2ψ_mag + E cos 2ψ_mag.</p>")
 
 
 def _model_validation(view: RunView, name: str) -> dict:

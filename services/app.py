@@ -12,18 +12,21 @@ from __future__ import annotations
 
 import logging
 from contextlib import asynccontextmanager
+from datetime import datetime, timezone
 from pathlib import Path
 
 from fastapi import FastAPI
 
 from config.settings import get_settings
 from services.api import api_router, health_router, hot_router
+from services.api.hot_path import LatestCoefficientsFastPath
 from services.cache import PublishedDocumentCache, TokenSnapshotCache
 from services.docs import install_offline_docs
 from services.errors import PROBLEM_JSON, install_error_handlers
 from services.limits import RequestBodyGuard
-from services.signing import load_or_create_key
+from services.keyring import load_signing_keys, signing_key_path  # noqa: F401  (signing_key_path re-exported)
 from storage import Store
+from storage.freshness import record_fresh
 from storage.catalog_watch import start_catalog_watch
 
 log = logging.getLogger("magcal.api")
@@ -40,8 +43,14 @@ problem (`application/problem+json`).
 """
 
 
-def signing_key_path(settings, home: Path) -> Path:
-    return Path(settings.signing_key_file).expanduser() if settings.signing_key_file else home / "keys" / "signing.pem"
+def _record_fresh(home: Path, vehicle_id: str, sensor_id: str, sequence, expires_at: str) -> None:
+    """Record the freshness statement just signed for the fleet (issue 25); a record that cannot
+    be written never fails the vehicle's poll."""
+    try:
+        record_fresh(home, vehicle_id, sensor_id, sequence, datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                     expires_at)
+    except (OSError, ValueError) as e:
+        log.warning("cannot record the freshness of %s sensor %s: %s", vehicle_id, sensor_id, e)
 
 
 def create_app(settings=None, *, home: Path | str | None = None) -> FastAPI:
@@ -54,12 +63,17 @@ def create_app(settings=None, *, home: Path | str | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         store = Store.open(root)  # opening upgrades and tidies the store: once per process
-        key = load_or_create_key(signing_key_path(settings, store.home))
+        # The keys the catalog has in service, or a one-line refusal: a lost key is never replaced.
+        keys = load_signing_keys(store, settings)
         app.state.settings = settings
         app.state.store = store
         app.state.home = store.home
-        app.state.signing_key = key
-        app.state.documents = PublishedDocumentCache(store.home / "published", key)
+        app.state.signing_key = keys
+        app.state.documents = PublishedDocumentCache(
+            store.home / "published", keys, catalog_document=store.versions.latest_published,
+            freshness_ttl_s=settings.freshness_ttl_h * 3600.0,
+            on_fresh=lambda vehicle, sensor, seq, expires: _record_fresh(store.home, vehicle, sensor, seq, expires))
+        app.state.documents.prime(store.versions.every_published())  # then the polls read no catalog
         app.state.tokens = TokenSnapshotCache(store.tokens.snapshot_path)
         log.info("magcal API serving the store at %s", store.home)
         watch = start_catalog_watch(store)  # PostgreSQL catalog: follow other replicas
@@ -72,6 +86,8 @@ def create_app(settings=None, *, home: Path | str | None = None) -> FastAPI:
     install_offline_docs(app)  # /docs and /redoc with their assets from this server, not a CDN
     install_error_handlers(app)
     app.add_middleware(RequestBodyGuard, public_paths=PUBLIC_PATHS, max_json_kb=settings.max_json_kb)
+    # Outermost: the vehicles' successful polls answered before routing (services/api/hot_path.py).
+    app.add_middleware(LatestCoefficientsFastPath, state=app.state)
     app.include_router(hot_router)
     app.include_router(health_router)
     app.include_router(api_router)

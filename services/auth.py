@@ -45,6 +45,14 @@ class Principal:
         return self.is_engineer or (self.role == "vehicle" and self.vehicle_id == vehicle_id)
 
 
+def bearer_secret(authorization: str | None) -> str | None:
+    """The secret of an ``Authorization: Bearer <secret>`` header value (None for another scheme or none)."""
+    if not authorization:
+        return None
+    scheme, _, value = authorization.partition(" ")
+    return value.strip() if scheme.lower() == "bearer" else None
+
+
 def authenticate(secret: str | None, snapshot: TokenSnapshotCache) -> Principal:
     """The principal a bearer secret stands for; a 401 :class:`Problem` if none or unknown."""
     if not secret:
@@ -86,5 +94,5 @@ def require_vehicle_reader(principal: Principal, vehicle_id: str, sensor: str | 
     return principal
 
 
-__all__ = ["ROLES", "Principal", "Problem", "authenticate", "require_engineer", "require_admin",
+__all__ = ["ROLES", "Principal", "Problem", "authenticate", "bearer_secret", "require_engineer", "require_admin",
            "require_vehicle_reader"]

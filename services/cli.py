@@ -25,10 +25,11 @@ import sys
 import time
 from pathlib import Path
 
-from services import cli_common, cli_help, cli_levels, cli_up, up_commands
+from services import cli_common, cli_help, cli_levels, cli_segments, cli_up, up_commands
 from services.cli_common import EXIT_OK, EXIT_REJECTED, EXIT_USAGE
 from services.cli_levels import check_document_sensor
 from services.cli_store import add_store_command
+from services.cli_vehicle import add_vehicle_command
 from services.cli_tokens import create_token
 
 EXIT_ERROR = EXIT_USAGE
@@ -105,8 +106,13 @@ def _short(value) -> str:
 
 
 def _prepare_prefect(out: Out) -> None:
-    """Before a flow command imports Prefect: this machine's defaults, tell the cost."""
+    """Before a flow command imports Prefect: this machine's defaults, tell the cost; Prefect's
+    temporary server, if it is to start, ends with this process even when killed (issue 25)."""
     cli_common.prepare_prefect(out.verbose, note=out.progress)
+    if not os.environ.get("PREFECT_API_URL"):
+        # Prefect's server module loads only for a flow command that starts the temporary server
+        from pipelines.server_guard import guard_temporary_server
+        guard_temporary_server()
 
 
 def _flows_imported(out: Out) -> None:
@@ -130,8 +136,13 @@ def cmd_ingest(args, out: Out) -> int:
         # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
         from storage.units import parse_units
         parse_units(args.units)
+    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
+    from storage.log_options import log_options
+    options = log_options(args.site, args.start, args.since, args.until)  # issue 24
+    if args.segments or args.kind is None:
+        return cli_segments.ingest_segments(args, out, options, lambda: _writable_store(args, out))
     store = _writable_store(args, out)
-    new_vehicle = cli_common.vehicle_to_write(store, args.vehicle)
+    new_vehicle = cli_common.vehicle_to_write(store, args.vehicle, new_vehicle=args.new_vehicle)
     out.status(f"ingesting {path} as {args.kind} of {args.vehicle}")
     # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.formats import detect_format
@@ -139,13 +150,18 @@ def cmd_ingest(args, out: Out) -> int:
     if args.compass is None and args.sensor is None and detect_format(path, path.name) != "table":
         from storage.formats import ingest_every_compass  # issue 17: one trial per compass
         records = ingest_every_compass(store, path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
-                                       source_name=path.name)
+                                       source_name=path.name, options=options)
         record, others = records[0].to_dict(), [r.to_dict() for r in records[1:]]
     else:
         record = ingest_path(store, path, vehicle_id=args.vehicle, kind=args.kind, units=args.units,
-                             compass=args.compass, source_name=path.name, sensor=args.sensor).to_dict()
+                             compass=args.compass, source_name=path.name, sensor=args.sensor,
+                             options=options).to_dict()
     if new_vehicle:
         out.note(new_vehicle)
+    from storage.log_checks import noted_warnings  # storage is loaded by now
+    for entry in (record, *others):
+        for message in noted_warnings(entry["metadata"]) if entry["created"] else ():
+            out.note(f"{entry['source_name']}: {message}")
     result = {"trial": record}
     if others:
         result["other_compasses"] = others
@@ -296,13 +312,16 @@ def cmd_fleet(args, out: Out) -> int:
 
 def cmd_apply(args, out: Out) -> int:
     # storage and the numerics (~1.5 s): not for --help, config or vehicle-sync
-    from pipelines.apply import ADDED_COLUMNS, apply_to_file
-    doc = _document(_store(args), args.vehicle, args.version, args.sensor)
+    from pipelines.apply import ADDED_COLUMNS, apply_to_file, log_units
+    store = _store(args)
+    doc = _document(store, args.vehicle, args.version, args.sensor)
     check_document_sensor(doc, args.sensor)  # issue 17: never another magnetometer's coefficients
     if args.version is not None and doc.get("status") != "published":
         out.note(f"version {doc['version']} is {doc['status']}, not the published one")
-    out.status(f"applying version {doc['version']} of {args.vehicle} to {args.file}")
-    rows = apply_to_file(doc, args.file, args.output)
+    units = log_units(store, doc, args.file, args.units)  # issue 24: a log is in its trials' units, not nT
+    out.status(f"applying version {doc['version']} of {args.vehicle} to {args.file}"
+               + ("" if units is None else f" (readings in {units})"))
+    rows = apply_to_file(doc, args.file, args.output, raw_units=units, compass=args.compass)
     out.result({"output": str(Path(args.output).absolute()), "rows": rows, "version": doc["version"],
                 "columns_added": list(ADDED_COLUMNS)},
                f"wrote {args.output}: {rows} rows with {', '.join(ADDED_COLUMNS)} (version {doc['version']})")
@@ -428,29 +447,10 @@ def cmd_report(args, out: Out) -> int:
 
 
 def cmd_keys(args, out: Out) -> int:
-    """Print the public half of the signing key, or create a key file for a deployment."""
-    # cryptography (~0.1 s): only the commands that sign or verify
-    from services.signing import key_id, load_or_create_key, public_key_pem
-    if args.keys_command == "create":
-        path = Path(args.path)
-        if path.exists():
-            raise FileExistsError(f"{path} exists already; refusing to overwrite a signing key")
-        key = load_or_create_key(path)
-        out.result({"path": str(path), "key_id": key_id(key)}, f"created {path} (key id {key_id(key)})")
-        return EXIT_OK
-    # config.settings loads the numerics' defaults (scipy.optimize, ~1 s): not for --help or vehicle-sync
-    from config.settings import get_settings
-    # the API (FastAPI, storage, ~2 s): only serve and keys need it
-    from services.app import signing_key_path
-    path = Path(args.key_file) if args.key_file else signing_key_path(get_settings(), args.home_path)
-    if not path.exists() and not cli_common.store_exists(args.home_path):
-        # A mistyped home would otherwise get a new key no server signs with.
-        raise cli_common.NoStoreError(f"no store at {args.home_path} (set MAGCAL_HOME or --home), and no signing key "
-                                  f"at {path}")
-    key = load_or_create_key(path)
-    pem = public_key_pem(key)
-    out.result({"key_id": key_id(key), "public_key_pem": pem}, pem.rstrip("\n"))
-    return EXIT_OK
+    """Print the public keys in service, rotate the key, or create a key file (services/cli_keys.py)."""
+    # cryptography and config.settings (~1 s): only the commands that sign or verify
+    from services.cli_keys import keys_command
+    return keys_command(args, out, _writable_store)
 
 
 def cmd_config(args, out: Out) -> int:
@@ -493,7 +493,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("ingest", cmd_ingest, "check and store a trial log (CSV, Parquet, ArduPilot .BIN/.tlog)")
     p.add_argument("file")
     p.add_argument("--vehicle", required=True)
-    p.add_argument("--kind", required=True, choices=("calibration", "out_and_back", "validation", "mission"))
+    p.add_argument("--new-vehicle", action="store_true",
+                   help="the vehicle is new although its id is one edit from a known one (AUV-022 beside AUV-02)")
+    p.add_argument("--kind", choices=("calibration", "out_and_back", "validation", "mission"),
+                   help="what the log (or its window) holds; required unless --segments")
     p.add_argument("--units", metavar="UNITS",
                    help="units of mag_x/y/z: counts (the sensor's own, the default; counts:SENSOR names the "
                         "sensor), nT, uT (or µT), mG or G; ArduPilot logs are mG")
@@ -502,6 +505,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "default: an ArduPilot log's COMPASS_DEV_ID, else the vehicle's one sensor")
     p.add_argument("--process", action="store_true",
                    help="then process it as a landed log would be (calibrate / drift check; runs Prefect)")
+    cli_segments.add_log_options(p)
 
     p = add("calibrate", cmd_calibrate, "calibrate a vehicle (Prefect flow); exit 1 when rejected or kept as a "
             "candidate (worse than the published version)")
@@ -539,6 +543,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output .csv or .parquet")
     p.add_argument("--sensor", metavar="ID", help="the magnetometer that logged FILE: refuse coefficients made "
                    "for another one")
+    p.add_argument("--units", metavar="UNITS", help="units of FILE's mag_x/y/z (counts, nT, uT, mG, G), converted to "
+                   "the document's; default: the units the vehicle's trials of that sensor were stored in (an "
+                   "ArduPilot log is mG)")
+    p.add_argument("--compass", type=int, help="compass instance of an ArduPilot .BIN/.tlog FILE, 0-based "
+                   "(default: the first)")
 
     p = add("watch", cmd_watch, "process logs dropped at DIR/<vehicle_id>/<kind>/<name>")
     p.add_argument("dir", help="the inbox folder (logs go in DIR/<vehicle_id>/<kind>/)")
@@ -585,10 +594,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fleet", action="store_true")
     p.add_argument("-o", "--output", required=True)
 
-    p = add("keys", cmd_keys, "the Ed25519 key that signs published coefficient documents")
+    p = add("keys", cmd_keys, "the Ed25519 keys that sign published coefficient documents")
     ksub = p.add_subparsers(dest="keys_command", required=True, metavar="ACTION")
-    k = ksub.add_parser("public", parents=[common], help="print the public key (PEM) to give to vehicles")
-    k.add_argument("--key-file", help="private key file (default: MAGCAL_SIGNING_KEY_FILE or <home>/keys/signing.pem)")
+    k = ksub.add_parser("public", parents=[common], help="print every public key in service (PEM) to give to vehicles")
+    k.add_argument("--key-file", help="print this private key file's public key instead (never creates it)")
+    k = ksub.add_parser("rotate", parents=[common], help="make a new signing key; the current one signs beside it "
+                        "for --overlap-hours (default 168)")
+    k.add_argument("--overlap-hours", type=float, default=168.0, help="how long both keys sign [h]")
     k = ksub.add_parser("create", parents=[common], help="create a new private key file (0600) for a deployment")
     k.add_argument("path")
 
@@ -599,9 +611,13 @@ def build_parser() -> argparse.ArgumentParser:
     add("config", cmd_config, "every setting, its value and its environment variable")
 
     add_store_command(sub, common)
+    add_vehicle_command(sub, common)
     from services import cli_admin  # a cycle: cli_admin imports services.cli (its _store, _table)
     cli_admin.register(add)
+    from services import cli_sql  # a cycle: cli_sql prints with services.cli's _table
+    cli_sql.register(add)
     cli_levels.register(add)
+    cli_segments.register(add)
     cli_up.register(add)
     cli_help.fill_missing_help(parser)
     return parser

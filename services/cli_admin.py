@@ -26,7 +26,7 @@ from pathlib import Path
 from services.cli import EXIT_OK, _store, _table
 
 #: Scenario name → ``calibration.simulate`` preset.
-SCENARIOS = {"axis-aligned": "axis_aligned", "steel-hull": "steel_hull"}
+SCENARIOS = {"axis-aligned": "axis_aligned", "steel-hull": "steel_hull", "surface": "surface"}
 
 #: Files of a sample set: name → (trial kind, what it is).
 SAMPLE_FILES = {
@@ -126,7 +126,9 @@ def cmd_rollback(args, out) -> int:
     previous = _published_version(store, vehicle_id, sensor)
     target = args.to_version if args.to_version is not None else rollback_target(store, vehicle_id, sensor)
     doc = store.versions.rollback(vehicle_id, target, actor=cli_actor(), reason=args.reason)
-    out.result(doc, _status_line(doc, "rollback", previous, args.reason.strip()))
+    # what the store audited: a move forward, past the published version, is a publish (issue 27)
+    action = store.versions.audit_log(vehicle_id)[-1]["action"]
+    out.result(doc, _status_line(doc, action, previous, args.reason.strip()))
     return EXIT_OK
 
 
@@ -204,6 +206,25 @@ def sample_truth(scenario: str, vehicle_id: str):
     return truth, make_settings
 
 
+def simulate_sample_set(scenario: str, *, vehicle_id: str = "AUV-01", seed: int = 1, rate_hz: float = 10.0):
+    """The simulated trials of a sample set: (truth, VehicleTrials, mission SimulatedTrial)."""
+    # the numerics (numpy, scipy.optimize, ~1 s): not for --help, config or vehicle-sync
+    from calibration.simulate import PRESET_RUN_OPTIONS, simulate_fleet_vehicle, simulate_mission
+
+    if scenario not in SCENARIOS:
+        raise ValueError(f"scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
+    truth, make_settings = sample_truth(scenario, vehicle_id)
+    settings = make_settings(seed, rate_hz)
+    preset = SCENARIOS[scenario]
+    sims = simulate_fleet_vehicle(vehicle_id, preset=preset, truth=truth, settings=settings, seed=seed,
+                                  rate_hz=rate_hz)
+    mission = simulate_mission(truth, replace(settings, seed=seed + 100), **{
+        "n_lanes": 4, "lane_length_m": 900.0, "dive_s": 300.0, "surface_s": 60.0,
+        "t0_s": float(sims.validation.trial.time_s[-1]) + 86400.0,
+        **PRESET_RUN_OPTIONS.get(preset, {}).get("mission", {})})
+    return truth, sims, mission
+
+
 def write_sample_set(folder: Path, scenario: str, *, vehicle_id: str = "AUV-01", seed: int = 1,
                      rate_hz: float = 10.0) -> dict:
     """Write :data:`SAMPLE_FILES` and ``truth.json`` into ``folder``; return the manifest."""
@@ -211,18 +232,11 @@ def write_sample_set(folder: Path, scenario: str, *, vehicle_id: str = "AUV-01",
     import numpy as np
 
     # the numerics (numpy, scipy.optimize, ~1 s): not for --help, config or vehicle-sync
-    from calibration.simulate import simulate_fleet_vehicle, simulate_mission, write_trial_csv
+    from calibration.simulate import write_trial_csv
     # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.dataflash_writer import write_dataflash
 
-    if scenario not in SCENARIOS:
-        raise ValueError(f"scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
-    truth, make_settings = sample_truth(scenario, vehicle_id)
-    settings = make_settings(seed, rate_hz)
-    sims = simulate_fleet_vehicle(vehicle_id, truth=truth, settings=settings, seed=seed, rate_hz=rate_hz)
-    mission = simulate_mission(truth, replace(settings, seed=seed + 100), n_lanes=4, lane_length_m=900.0,
-                               dive_s=300.0, surface_s=60.0,
-                               t0_s=float(sims.validation.trial.time_s[-1]) + 86400.0)
+    truth, sims, mission = simulate_sample_set(scenario, vehicle_id=vehicle_id, seed=seed, rate_hz=rate_hz)
     folder.mkdir(parents=True, exist_ok=True)
     trials = {"spin.csv": sims.calibration.trial, "run.csv": sims.out_and_back.trial,
               "survey.csv": sims.validation.trial, "mission.csv": mission.trial}
@@ -245,8 +259,18 @@ def write_sample_set(folder: Path, scenario: str, *, vehicle_id: str = "AUV-01",
                   "noise_mG": list(truth.noise_sensor_units)},
         "onboard_offsets_mG": onboard.tolist(),
     }
+    # The true headings, to check what `magcal apply` writes against (issue 24: the README's day).
+    for name, sim in truth_heading_files(sims, mission).items():
+        np.savetxt(folder / name, np.column_stack([sim.trial.time_s, sim.true_heading_deg]), fmt="%.6f",
+                   delimiter=",", header="time,true_heading_deg", comments="")
+    manifest["true_headings"] = list(truth_heading_files(sims, mission))
     (folder / "truth.json").write_text(json.dumps(manifest, indent=1) + "\n")
     return manifest
+
+
+def truth_heading_files(sims, mission) -> dict:
+    """The simulated trials whose true heading [deg] a sample set carries, by file name."""
+    return {"mission-truth.csv": mission, "survey-truth.csv": sims.validation}
 
 
 def cmd_simulate(args, out) -> int:
@@ -315,7 +339,8 @@ def register(add) -> None:
             "validation as CSV and ArduPilot .BIN, mission) to try magcal on")
     p.add_argument("--scenario", default="axis-aligned", choices=tuple(SCENARIOS),
                    help="axis-aligned: the paper's sensor errors, still water; steel-hull: soft iron, "
-                   "misalignment, an under-way field, AHRS bias and a current (default axis-aligned)")
+                   "misalignment, an under-way field, AHRS bias and a current; surface: a surface vessel with "
+                   "GPS throughout, never diving (default axis-aligned)")
     p.add_argument("-o", "--output", required=True, help="folder to write the files into (created)")
     p.add_argument("--vehicle", default="AUV-01", help="vehicle id written into the logs (default AUV-01)")
     p.add_argument("--seed", type=int, default=1, help="seed of every random draw: the same seed, the same files "
@@ -323,4 +348,4 @@ def register(add) -> None:
     p.add_argument("--rate-hz", type=float, default=10.0, help="sample rate of the logs [Hz] (default 10)")
 
 
-__all__ = ["register", "write_sample_set", "rollback_target", "cli_actor", "known_vehicle", "SCENARIOS"]
+__all__ = ["register", "write_sample_set", "simulate_sample_set", "rollback_target", "cli_actor", "known_vehicle", "SCENARIOS"]

@@ -151,13 +151,15 @@ def known_vehicle(store, vehicle_id: str) -> str:
     return vehicle_id
 
 
-def vehicle_to_write(store, vehicle_id: str) -> str | None:
+def vehicle_to_write(store, vehicle_id: str, *, new_vehicle: bool = False) -> str | None:
     """Check ``vehicle_id`` for a command that may add a vehicle (ingest); return None for a
     known id, else the note to tell once the write succeeded ("new vehicle …"). A new id that
     differs from a known one only in case is refused: nobody means to run AUV-01 and auv-01
-    side by side."""
+    side by side; one within one edit of a known one (AUV-022 beside AUV-02) is refused unless
+    ``new_vehicle`` (``--new-vehicle``: :func:`storage.vehicles.check_new_vehicle_id`)."""
     # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.paths import check_vehicle_id
+    from storage.vehicles import check_new_vehicle_id
     check_vehicle_id(vehicle_id)
     known = [v["vehicle_id"] for v in store.list_vehicles()]
     if vehicle_id in known:
@@ -166,6 +168,7 @@ def vehicle_to_write(store, vehicle_id: str) -> str | None:
     if same:
         raise UnknownVehicleError(f"no vehicle {vehicle_id} in the store at {store.home} (did you mean {same[0]}?); "
                                   "vehicle ids differ in case only by mistake: use the known id")
+    check_new_vehicle_id(vehicle_id, known, new_vehicle=new_vehicle, how="--new-vehicle")
     if not known:
         return f"new vehicle {vehicle_id}"
     return (f"new vehicle {vehicle_id} (the store knew {len(known)}: {', '.join(known[:8])}"
@@ -342,7 +345,9 @@ def error_exit(error: Exception, verbose: bool) -> int:
     expected = is_expected(error)
     if verbose or not expected:
         traceback.print_exception(error, file=sys.stderr)
-    message = one_line(error)
+    # the storage package (its redact module alone is cheap) stays out of --help: only a refusal loads it
+    from storage.redact import redact_urls
+    message = redact_urls(one_line(error))  # a URL's password never reaches a terminal (issue 25 item 6)
     if not expected:
         message = f"{type(error).__name__}: {message} (a bug: please report it with the traceback above)"
     sys.stderr.write(f"magcal: error: {message}\n")

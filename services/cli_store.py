@@ -7,7 +7,7 @@ token snapshot (plus whatever a readable old catalog still holds), moves the old
 and prints what it restored and what it could not. Neither opens the store the usual way
 (which refuses a missing catalog); see :mod:`storage.repair`.
 
-May import: storage, the standard library.
+May import: storage, services.keyring and config.settings (lazily), the standard library.
 """
 
 from __future__ import annotations
@@ -21,6 +21,12 @@ def cmd_store(args, out) -> int:
 
     if args.store_command == "check":
         report = check_store(args.home_path)
+        if report.signing_keys is not None:
+            # cryptography and config.settings: the key files are read only when the catalog was
+            from config.settings import get_settings
+            from services.keyring import check_keys
+            for code, path, detail in check_keys(report.home, report.signing_keys, get_settings()):
+                report.add(code, path, detail)
         checked = ", ".join(f"{n} {what}" for what, n in report.checked.items())
         text = [f.line() for f in report.findings]
         text.append(f"store {report.home}: " + ("catalog and files agree" if report.ok else

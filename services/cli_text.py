@@ -17,7 +17,7 @@ MAX_GATE_LINES = 10
 
 FLEET_COLUMNS = {"vehicle_id": "vehicle", "sensor_id": "sensor", "current_version": "published", "age": "age", "latest_version": "latest",
                  "n_versions": "versions", "n_trials": "trials", "heading_rms_deg": "heading RMS [deg]",
-                 "last_drift": "last drift check", "candidates": "candidates"}
+                 "last_drift": "last drift check", "candidates": "candidates", "fresh": "fresh"}
 
 
 def _number(value, unit: str = "", digits: int = 3) -> str:
@@ -138,7 +138,8 @@ def fleet_rows(summary: list[dict]) -> list[dict]:
                "age": age_text(v.get("age_days")), "latest_version": v.get("latest_version"),
                "n_versions": v.get("n_versions"), "n_trials": v.get("n_trials"),
                "heading_rms_deg": "" if rms is None else f"{rms:.2f}", "last_drift": drift,
-               "candidates": ", ".join(f"v{c['version']}" for c in v.get("candidates") or [])}
+               "candidates": ", ".join(f"v{c['version']}" for c in v.get("candidates") or []),
+               "fresh": {True: "yes", False: "NOT FRESH", None: ""}[v.get("fresh")]}
         rows.append({FLEET_COLUMNS[k]: val for k, val in row.items()})
     return rows
 

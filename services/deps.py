@@ -38,14 +38,8 @@ async def get_documents(request: Request) -> PublishedDocumentCache:
 
 
 def _principal(request: Request) -> Principal:
-    header = request.headers.get("authorization")
-    secret = None
-    if header:
-        scheme, _, value = header.partition(" ")
-        if scheme.lower() == "bearer":
-            secret = value.strip()
     snapshot: TokenSnapshotCache = request.app.state.tokens
-    return auth.authenticate(secret, snapshot)
+    return auth.authenticate(auth.bearer_secret(request.headers.get("authorization")), snapshot)
 
 
 # Dependencies take only the request (no sub-dependencies): FastAPI's dependency solving is the

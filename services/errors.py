@@ -136,7 +136,8 @@ async def _store(request: Request, exc: StoreError):
         log.error("store error on %s %s: %s", request.method, request.url.path, exc)
         return problem_response(request, 503, "the store cannot answer right now; try again later",
                                 headers={"Retry-After": "5"})
-    return problem_response(request, status, scrub(str(exc), request))
+    extra = {"code": exc.code} if isinstance(exc, IngestError) else {}  # issue 24: a refusal's stable code
+    return problem_response(request, status, scrub(str(exc), request), **extra)
 
 
 async def _client_gone(request: Request, exc: ClientDisconnect):

@@ -14,6 +14,18 @@ Two guards, one per layer:
   reading a chunked body). Trial uploads keep their own streamed limit (``MAGCAL_MAX_UPLOAD_MB``)
   and are authenticated by their route before the stream is read.
 
+The same protocol bounds how long, and how many, connections may wait for a request head
+(issue 25 item 4). uvicorn has no head timeout: ``--timeout-keep-alive`` runs only between
+requests, so a connection that sent half a head (or nothing) stayed open forever, and 20,100 of
+them took the process to its file-descriptor limit. As nginx's ``client_header_timeout`` does,
+a head must be complete within ``MAGCAL_HEAD_TIMEOUT_S`` of the connection opening (on a
+kept-alive connection: of the next request's first byte; the idle time before it stays
+uvicorn's keep-alive timeout): past it the connection gets a 408 and is closed. And a process
+keeps at most ``MAGCAL_MAX_WAITING_CONNECTIONS`` connections waiting for a head (unfinished or
+idle): a new one past the bound closes the one that has waited longest, so a flood of
+unfinished heads never holds the descriptors a vehicle's request needs — its head arrives in
+milliseconds and is served before the flood reaches it.
+
 May import: services.auth, services.errors, config.settings, uvicorn, the standard library.
 """
 
@@ -37,11 +49,57 @@ DEFAULT_MAX_JSON_KB = 64
 UPLOAD_PATH = re.compile(r"^/v1/vehicles/[^/]+/trials/?$")
 
 
+DEFAULT_HEAD_TIMEOUT_S = 5.0
+DEFAULT_MAX_WAITING_CONNECTIONS = 1000
+
+
 def _setting_kb(name: str, default: int) -> int:
     try:
         return int(getattr(get_settings(), name))
     except Exception:  # settings unreadable: the guard still holds with its default
         return default
+
+
+def _setting(name: str, default: float) -> float:
+    try:
+        return float(getattr(get_settings(), name))
+    except Exception:  # settings unreadable: the guard still holds with its default
+        return default
+
+
+class WaitingConnections:
+    """The connections of one server process waiting for a request head, oldest first.
+
+    A dict keeps insertion order: the first key is the connection that has waited longest. One
+    instance per process (:data:`WAITING`): a uvicorn worker is a process with one event loop,
+    and every callback touching it runs on that loop."""
+
+    def __init__(self) -> None:
+        self._waiting: dict[object, None] = {}
+        self.evicted = 0
+
+    def __len__(self) -> int:
+        return len(self._waiting)
+
+    def enter(self, connection, bound: int) -> None:
+        """``connection`` waits for a head now; past ``bound`` the longest waiting is closed."""
+        self._waiting.pop(connection, None)
+        self._waiting[connection] = None
+        while len(self._waiting) > bound:
+            oldest = next(iter(self._waiting))
+            self._waiting.pop(oldest)
+            self.evicted += 1
+            if self.evicted == 1 or self.evicted % 1000 == 0:  # a flood: a line per thousand, not per connection
+                log.warning("%d connections waiting for a request head (MAGCAL_MAX_WAITING_CONNECTIONS): "
+                            "closed the one waiting longest (%d so far)", bound, self.evicted)
+            oldest.close_waiting()
+
+    def leave(self, connection) -> None:
+        self._waiting.pop(connection, None)
+
+
+#: This process' connections waiting for a head.
+WAITING = WaitingConnections()
 
 
 def problem_bytes(status: int, detail: str, instance: str | None = None, *, slug: str | None = None,
@@ -61,17 +119,68 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.max_head_bytes = _setting_kb("max_header_kb", DEFAULT_MAX_HEADER_KB) * 1024
+        self.head_timeout_s = _setting("head_timeout_s", DEFAULT_HEAD_TIMEOUT_S)
+        self.max_waiting = int(_setting("max_waiting_connections", DEFAULT_MAX_WAITING_CONNECTIONS))
         self._in_head = True
         self._head_bytes = 0
+        self._head_deadline = None
+
+    def connection_made(self, transport) -> None:
+        super().connection_made(transport)
+        self._arm_head_deadline()
+        WAITING.enter(self, self.max_waiting)
+
+    def connection_lost(self, exc) -> None:
+        self._disarm_head_deadline()
+        WAITING.leave(self)
+        super().connection_lost(exc)
 
     def on_message_begin(self) -> None:
         super().on_message_begin()
         self._in_head = True
         self._head_bytes = 0
+        if self._head_deadline is None:  # a kept-alive connection's next request: its first byte
+            self._arm_head_deadline()
 
     def on_headers_complete(self) -> None:
         self._in_head = False
+        self._disarm_head_deadline()
+        WAITING.leave(self)
         super().on_headers_complete()
+
+    def on_response_complete(self) -> None:
+        super().on_response_complete()
+        idle = self.cycle is None or self.cycle.response_complete  # not serving a pipelined request
+        if idle and not self.transport.is_closing():  # idle until the next request: it may be closed for a newer one
+            WAITING.enter(self, self.max_waiting)
+
+    def _arm_head_deadline(self) -> None:
+        self._head_deadline = self.loop.call_later(self.head_timeout_s, self._head_timed_out)
+
+    def _disarm_head_deadline(self) -> None:
+        if self._head_deadline is not None:
+            self._head_deadline.cancel()
+            self._head_deadline = None
+
+    def _head_timed_out(self) -> None:
+        """The head did not arrive in time: 408 and closed (nginx's ``client_header_timeout``)."""
+        self._head_deadline = None
+        WAITING.leave(self)
+        if self.transport.is_closing():
+            return
+        body = problem_bytes(408, f"the request's line and headers did not arrive within {self.head_timeout_s:g} s "
+                                  "(MAGCAL_HEAD_TIMEOUT_S)", slug="request-timeout", title="Request timeout")
+        self.transport.write(b"HTTP/1.1 408 Request Timeout\r\n"
+                             b"content-type: " + PROBLEM_JSON.encode() + b"\r\n"
+                             b"content-length: " + str(len(body)).encode() + b"\r\n"
+                             b"connection: close\r\n\r\n" + body)
+        self.transport.close()
+
+    def close_waiting(self) -> None:
+        """Closed to make room for a newer connection (:class:`WaitingConnections`): no answer."""
+        self._disarm_head_deadline()
+        if not self.transport.is_closing():
+            self.transport.close()
 
     def on_message_complete(self) -> None:
         super().on_message_complete()
@@ -218,5 +327,5 @@ async def _send_problem(send, status: int, detail: str, path: str, *, headers: d
     await send({"type": "http.response.body", "body": body, "more_body": False})
 
 
-__all__ = ["BoundedHttpToolsProtocol", "RequestBodyGuard", "DEFAULT_MAX_HEADER_KB", "DEFAULT_MAX_JSON_KB",
-           "problem_bytes"]
+__all__ = ["BoundedHttpToolsProtocol", "RequestBodyGuard", "WaitingConnections", "WAITING", "DEFAULT_MAX_HEADER_KB",
+           "DEFAULT_MAX_JSON_KB", "DEFAULT_HEAD_TIMEOUT_S", "DEFAULT_MAX_WAITING_CONNECTIONS", "problem_bytes"]

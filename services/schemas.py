@@ -101,10 +101,21 @@ ReasonFilter = ReasonCode
 
 # ---- coefficients --------------------------------------------------------------------------
 
-class Signature(BaseModel):
+class OneSignature(BaseModel):
     alg: Literal["Ed25519"]
     key_id: str = Field(description="First 16 hex digits of SHA-256 of the raw 32-byte public key")
     value: str = Field(description="Base64 of the 64-byte Ed25519 signature over the canonical bytes")
+
+
+class Signature(OneSignature):
+    also: list[OneSignature] | None = Field(None, description="During a key rotation's overlap: the newer key's "
+                                                              "signature over the same bytes (issue 25)")
+
+
+class Publication(BaseModel):
+    sequence: int = Field(ge=1, description="This publication's number in the vehicle's monotonic publication "
+                                            "sequence: a vehicle refuses a lower one than it accepted (issue 25)")
+    published_at: str = Field(description="When it was published (a roll-back is a new publication)")
 
 
 class CoefficientDocument(BaseModel):
@@ -124,6 +135,7 @@ class CoefficientDocument(BaseModel):
     reference_field: dict[str, Any] | None = None
     quality: dict[str, Any] | None = None
     trials: dict[str, Any] | None = None
+    publication: Publication | None = None
     signature: Signature
 
     @model_validator(mode="before")
@@ -136,10 +148,17 @@ class CoefficientDocument(BaseModel):
         return data
 
 
-class SigningKeyPublic(BaseModel):
+class PublicKeyPublic(BaseModel):
     alg: Literal["Ed25519"]
     key_id: str
     public_key_pem: str
+
+
+class SigningKeyPublic(PublicKeyPublic):
+    """The primary key (it makes ``signature``) and, in ``keys``, every key in service (a rotation's
+    overlap: the newer one signs in ``signature.also``); pin them out of band (`magcal keys public`)."""
+
+    keys: list[PublicKeyPublic] = []
 
 
 class VersionPublic(_Out):
@@ -148,6 +167,8 @@ class VersionPublic(_Out):
     sensor_id: str = Field("default", description="The magnetometer the version is for ('default': the vehicle's "
                                                 "unnamed sensor)")
     status: VersionStatus
+    created_status: VersionStatus | None = Field(None, description="The status the version was created with "
+                                                 "(status is its current one)")
     created_at: str | None
     status_changed_at: str | None = None
     run_id: str | None = None
@@ -334,6 +355,11 @@ class FleetEntryPublic(_Out):
     last_drift_flagged: bool | None = None
     last_drift_reasons: list[ReasonPublic] | None = None
     candidates: list[CandidatePublic] = []
+    publication_seq: int | None = Field(None, description="The publication sequence in service (issue 25)")
+    fresh_until: str | None = Field(None, description="When the last freshness statement the vehicle fetched "
+                                                      "expires (None: never polled)")
+    fresh: bool | None = Field(None, description="False: the vehicle holds no unexpired statement for the "
+                                                 "publication in service (it is not hearing from the server)")
 
 
 class HistoryEventPublic(_Out):

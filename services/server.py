@@ -4,7 +4,7 @@ uvloop + httptools (``uvicorn[standard]``) roughly double the throughput of the 
 access log shows method, path and status only — never headers, so never a token; the app logs
 no request headers either.
 
-May import: services.app, config.settings, uvicorn, the standard library.
+May import: services.app, services.keyring, storage, config.settings, uvicorn, the standard library.
 """
 
 from __future__ import annotations
@@ -14,8 +14,7 @@ import os
 from pathlib import Path
 import uvicorn
 from config.settings import get_settings
-from services.app import signing_key_path
-from services.signing import load_or_create_key
+from services.keyring import load_signing_keys
 from storage import Store
 
 LOG_CONFIG = {
@@ -40,11 +39,12 @@ LOG_CONFIG = {
 
 
 def prepare(home: Path) -> Path:
-    """Open the store once (migrations, recovery) and create the signing key before any worker
-    starts, so workers never race on either. Returns the resolved home."""
+    """Open the store once (migrations, recovery) and load the signing keys (created only for a
+    store that never signed: services.keyring) before any worker starts, so workers never race on
+    either. Returns the resolved home."""
 
     store = Store.open(home)
-    load_or_create_key(signing_key_path(get_settings(fresh=True), store.home))
+    load_signing_keys(store, get_settings(fresh=True))  # a lost or another home's key: one line, no start
     return store.home
 
 

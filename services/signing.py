@@ -14,6 +14,19 @@ out. The signature travels in the document itself, as a top-level field::
                   "key_id": "<first 16 hex digits of SHA-256 of the 32-byte raw public key>",
                   "value": "<standard base64 (RFC 4648 §4, with padding) of the 64-byte signature>"}
 
+During a key rotation's overlap (``magcal keys rotate``) the ``signature`` object also carries
+the newer key's signature over the same bytes, ``"also": [{"alg", "key_id", "value"}, ...]``: it
+lies inside ``signature``, so the canonical bytes and every existing verifier are unchanged (an
+older client checks ``value`` alone); a newer client accepts the document when any one of the
+signatures is by a key it has pinned.
+
+Freshness statements (issue 25, against a server or a man in the middle that freezes a vehicle on
+an old document by answering 304): every answer of the coefficients endpoint, 304 included,
+carries the header ``Magcal-Freshness``: standard base64 of the canonical JSON of
+``{"format": "magcal.freshness/1", "vehicle_id", "sensor_id", "sequence", "version",
+"issued_at", "expires_at", "signature": {...}}``, signed by the same rules. ``sequence`` is the
+publication sequence in service for that (vehicle, sensor) (docs/coefficient-document.md).
+
 A vehicle verifies by removing ``signature``, serialising the rest as above and checking the
 value with the public key it was given (``magcal keys public``, or GET /v1/keys/signing — but
 pin the key out of band: a key fetched over the same channel proves nothing).
@@ -28,10 +41,12 @@ May import: cryptography and the standard library.
 from __future__ import annotations
 
 import base64
+import datetime as _dt
 import hashlib
 import json
 import os
 import secrets
+from dataclasses import dataclass
 from pathlib import Path
 
 from cryptography.exceptions import InvalidSignature
@@ -40,6 +55,23 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey,
 
 ALG = "Ed25519"
 SIGNATURE_FIELD = "signature"
+#: The further signatures of a rotation's overlap, inside the ``signature`` object.
+ALSO_FIELD = "also"
+FRESHNESS_FORMAT = "magcal.freshness/1"
+FRESHNESS_HEADER = "Magcal-Freshness"
+
+
+@dataclass(frozen=True)
+class SigningKeys:
+    """The private keys that sign: ``primary`` makes ``signature``; ``also`` (a rotation's
+    overlap) the further signatures in ``signature.also`` (services.keyring says which)."""
+
+    primary: Ed25519PrivateKey
+    also: tuple = ()
+
+    @property
+    def in_service(self) -> tuple:
+        return (self.primary, *self.also)
 
 
 def canonical_bytes(doc: dict) -> bytes:
@@ -114,11 +146,41 @@ def signature_of(doc: dict, key: Ed25519PrivateKey) -> dict:
     return {"alg": ALG, "key_id": key_id(key), "value": base64.b64encode(value).decode("ascii")}
 
 
-def sign_document(doc: dict, key: Ed25519PrivateKey) -> dict:
-    """A copy of ``doc`` with its ``signature`` field (replacing any it had)."""
+def _as_keys(keys) -> SigningKeys:
+    return keys if isinstance(keys, SigningKeys) else SigningKeys(keys)
+
+
+def sign_document(doc: dict, keys) -> dict:
+    """A copy of ``doc`` with its ``signature`` field (replacing any it had), by ``keys`` (a
+    private key, or :class:`SigningKeys`: the primary's, with ``also`` the others')."""
+    keys = _as_keys(keys)
     signed = {k: v for k, v in doc.items() if k != SIGNATURE_FIELD}
-    signed[SIGNATURE_FIELD] = signature_of(signed, key)
+    signature = signature_of(signed, keys.primary)
+    if keys.also:
+        signature[ALSO_FIELD] = [signature_of(signed, key) for key in keys.also]
+    signed[SIGNATURE_FIELD] = signature
     return signed
+
+
+def _utc_text(at: _dt.datetime) -> str:
+    return at.astimezone(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def freshness_statement(vehicle_id: str, sensor_id: str, sequence: int | None, version: int | None, keys, *,
+                        ttl_s: float, now: _dt.datetime | None = None) -> dict:
+    """The signed statement that (vehicle, sensor)'s publication ``sequence`` (``version``) is the
+    one in service, valid ``ttl_s`` [s] from ``now`` (module docstring)."""
+    now = _dt.datetime.now(_dt.timezone.utc) if now is None else now
+    body = {"format": FRESHNESS_FORMAT, "vehicle_id": vehicle_id, "sensor_id": sensor_id, "sequence": sequence,
+            "version": version, "issued_at": _utc_text(now),
+            "expires_at": _utc_text(now + _dt.timedelta(seconds=float(ttl_s)))}
+    return sign_document(body, keys)
+
+
+def freshness_header(statement: dict) -> str:
+    """The ``Magcal-Freshness`` header value of a signed statement: base64 of its compact JSON."""
+    return base64.b64encode(json.dumps(statement, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
+                                       allow_nan=False).encode("utf-8")).decode("ascii")
 
 
 def verify_document(doc: dict, public_key) -> bool:
@@ -128,6 +190,14 @@ def verify_document(doc: dict, public_key) -> bool:
         public_key = load_public_key_pem(public_key)
     public_key = _public(public_key)
     sig = doc.get(SIGNATURE_FIELD) if isinstance(doc, dict) else None
+    if not isinstance(sig, dict):
+        return False
+    also = sig.get(ALSO_FIELD) if isinstance(sig.get(ALSO_FIELD), list) else []
+    return any(_valid(one, doc, public_key) for one in [sig, *also])
+
+
+def _valid(sig, doc: dict, public_key: Ed25519PublicKey) -> bool:
+    """One signature object (``alg``, ``key_id``, ``value``) checked against ``public_key``."""
     if not isinstance(sig, dict) or sig.get("alg") != ALG or not isinstance(sig.get("value"), str):
         return False
     if sig.get("key_id") not in (None, key_id(public_key)):
@@ -140,5 +210,6 @@ def verify_document(doc: dict, public_key) -> bool:
     return True
 
 
-__all__ = ["ALG", "canonical_bytes", "key_id", "public_key_pem", "load_public_key_pem", "load_or_create_key",
+__all__ = ["ALG", "ALSO_FIELD", "FRESHNESS_FORMAT", "FRESHNESS_HEADER", "SigningKeys", "freshness_statement",
+           "freshness_header", "canonical_bytes", "key_id", "public_key_pem", "load_public_key_pem", "load_or_create_key",
            "sign_document", "signature_of", "verify_document"]

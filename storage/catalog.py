@@ -13,6 +13,11 @@ retried on ``duckdb.IOException`` for a few seconds in case a program that does 
 lock (a DuckDB CLI left open on the file) holds it, and then fails with a hint.
 A connection costs ~25 ms to open; the lock serialises writers, which are short.
 
+Commits are followed in one place: :func:`transaction` notes a commit on its connection and,
+when a read-write connection closes (still under the exclusive lock, after a session's last
+access too), ``Catalog.after_commit`` runs once — the store publishes its analytics copy there
+(storage/analytics.py, issue 29); a token's or a lease's commit (``analytics=False``) is not noted.
+
 Schema migrations are numbered SQL files in ``storage/migrations``; :func:`migrate` applies the
 ones a file has not seen, each in its own transaction, and records them in ``schema_version``.
 Larger queries are SQL files in ``storage/queries`` loaded by :func:`load_sql`.
@@ -33,7 +38,7 @@ from pathlib import Path
 
 import duckdb
 
-from storage.errors import CatalogDamagedError, ConflictError, StoreError
+from storage.errors import CatalogDamagedError, CatalogNewerError, ConflictError, StoreError
 
 CATALOG_FILE = "catalog.duckdb"
 LOCK_FILE = "catalog.lock"
@@ -70,6 +75,10 @@ class Catalog:
         self.home = home
         self.path = home / CATALOG_FILE
         self.lock_path = home / LOCK_FILE
+        #: Called with the read-write connection, still under the exclusive lock, when it closes
+        #: after a commit that changed what readers see (:func:`transaction`): the store publishes
+        #: its analytics copy there (storage.analytics). None: nothing to do.
+        self.after_commit = None
 
     def describe(self) -> str:
         """Where the catalog is, for messages."""
@@ -98,15 +107,19 @@ class Catalog:
         for attempt in range(CONNECT_RETRIES):
             try:
                 return duckdb.connect(str(self.path), read_only=read_only, config=CONFIG)
-            except duckdb.IOException as e:
-                if is_damage(e):  # waiting does not mend a file: say what is wrong at once
+            except duckdb.Error as e:
+                # Waiting does not mend a file: say what is wrong at once. Only a lock held by
+                # another process is an IOException worth retrying; a corrupt page is a plain
+                # duckdb.Error (issue 25 item 7), and no other error comes from opening a file.
+                if is_damage(e) or not isinstance(e, duckdb.IOException):
                     raise damaged_catalog_error(self.path, e) from e
                 last = e
                 time.sleep(delay)
                 delay = min(delay * 2, 1.0)
         raise StoreError(
             f"catalog {self.path} cannot be opened: {str(last).splitlines()[0]} — another program (a DuckDB "
-            "CLI or notebook?) holds the file open; close it, or query a copy made with Store.snapshot_catalog()"
+            "CLI or notebook?) holds the file open; close it, and query the analytics copy instead (`magcal sql`, "
+            "analytics.duckdb beside the catalog: it never blocks the store)"
         ) from last
 
     @contextmanager
@@ -157,7 +170,12 @@ class Catalog:
                 with _driver_errors(self.path):
                     yield con
             finally:
-                con.close()
+                try:
+                    if id(con) in _CHANGED and self.after_commit is not None:
+                        self.after_commit(con)  # the one place commits are followed (issue 29)
+                finally:
+                    _CHANGED.discard(id(con))
+                    con.close()
 
     @contextmanager
     def shared_lock(self):
@@ -175,8 +193,21 @@ class Catalog:
 _SESSIONS: dict[tuple[str, int], duckdb.DuckDBPyConnection] = {}
 
 
+#: The open DuckDB connections (by id) that committed a change readers must see since they opened.
+_CHANGED: set[int] = set()
+
+
+def note_change(con) -> None:
+    """Record that ``con`` committed a change the analytics copy must show (see :func:`transaction`)."""
+    if isinstance(con, duckdb.DuckDBPyConnection):
+        _CHANGED.add(id(con))
+
+
 @contextmanager
-def transaction(con: duckdb.DuckDBPyConnection):
+def transaction(con: duckdb.DuckDBPyConnection, *, analytics: bool = True):
+    """One transaction on ``con``: committed when the block ends, rolled back when it raises.
+    ``analytics=False`` for a commit the analytics copy does not show (a token, a run's lease):
+    it publishes no new copy."""
     con.execute("BEGIN TRANSACTION")
     try:
         yield con
@@ -187,6 +218,8 @@ def transaction(con: duckdb.DuckDBPyConnection):
             pass
         raise
     con.execute("COMMIT")
+    if analytics:
+        note_change(con)
 
 
 @contextmanager
@@ -236,6 +269,15 @@ def migrate(con, upto: int | None = None) -> list[int]:
     return apply_migrations(con, migrations(), schema_version, upto)
 
 
+def refuse_newer_schema(current: int, available) -> None:
+    """CatalogNewerError when schema version ``current`` is past every migration of ``available``
+    (``(number, name, sql)``): a newer magcal wrote the catalog."""
+    newest = max((n for n, _, _ in available), default=0)
+    if current > newest:
+        raise CatalogNewerError(f"the catalog has schema version {current}, newer than this magcal knows "
+                                f"({newest}); upgrade magcal")
+
+
 def apply_migrations(con, available, version_of, upto: int | None = None) -> list[int]:
     """Apply the numbered migrations of ``available`` (``(number, name, sql)``, in order) newer
     than ``version_of(con)``, each in its own transaction with its ``schema_version`` row; the
@@ -243,10 +285,7 @@ def apply_migrations(con, available, version_of, upto: int | None = None) -> lis
     con.execute("CREATE TABLE IF NOT EXISTS schema_version (version INTEGER PRIMARY KEY, name VARCHAR NOT NULL, "
                 "applied_at TIMESTAMP NOT NULL)")
     current = version_of(con)
-    newest = max((n for n, _, _ in available), default=0)
-    if current > newest:
-        raise StoreError(f"the catalog has schema version {current}, newer than this magcal knows "
-                         f"({newest}); upgrade magcal")
+    refuse_newer_schema(current, available)
     applied = []
     for number, name, sql in available:
         if number <= current or (upto is not None and number > upto):

@@ -35,7 +35,7 @@ import time
 import zlib
 from contextlib import contextmanager
 from importlib import resources
-from urllib.parse import urlsplit, urlunsplit
+from urllib.parse import urlsplit
 
 import duckdb
 import pyarrow as pa
@@ -43,6 +43,7 @@ import pyarrow as pa
 from storage.catalog import CONFIG, apply_migrations
 from storage.errors import ConflictError, StoreError
 from storage.catalog_pool import catalog_pool, pool_size_from_env, return_connection
+from storage.redact import redact_driver_text, redacted_url
 
 #: Catalog tables (copied into DuckDB for :meth:`PostgresCatalog.analytics` when a query names them).
 CATALOG_TABLES = ("vehicles", "trials", "calibration_runs", "run_steps", "backstep_passes", "gate_results",
@@ -60,16 +61,6 @@ class CatalogUnreachableError(StoreError):
 
 def is_postgres_url(url: str | None) -> bool:
     return bool(url) and urlsplit(url).scheme in ("postgresql", "postgres")
-
-
-def redacted_url(url: str) -> str:
-    """The URL without its password, for messages and logs."""
-    parts = urlsplit(url)
-    if parts.password is None:
-        return url
-    netloc = parts.netloc.rsplit("@", 1)
-    user = (parts.username or "") + ":***"
-    return urlunsplit(parts._replace(netloc=f"{user}@{netloc[-1]}"))
 
 
 def pg_migrations() -> list[tuple[int, str, str]]:
@@ -184,7 +175,8 @@ class PostgresCatalog:
                     break  # waiting mends neither a password nor a missing database
                 time.sleep(delay)
                 delay = min(delay * 2, 2.0)
-        first = str(last).strip().splitlines()[0] if str(last).strip() else type(last).__name__
+        first = redact_driver_text(str(last).strip().splitlines()[0], self.url) if str(last).strip() \
+            else type(last).__name__
         raise CatalogUnreachableError(
             f"the PostgreSQL catalog {self.describe()} cannot be reached ({first}): check MAGCAL_CATALOG_URL "
             "and that the server runs and accepts this host") from last
@@ -315,12 +307,18 @@ def _driver_errors(catalog: PostgresCatalog):
     except StoreError:
         raise
     except psycopg.errors.IntegrityError as e:
-        raise ConflictError(f"the catalog refused the change: {str(e).splitlines()[0]}") from e
+        raise ConflictError(f"the catalog refused the change: {_first_line(e, catalog)}") from e
     except psycopg.OperationalError as e:
         raise CatalogUnreachableError(f"the PostgreSQL catalog {catalog.describe()} failed: "
-                                      f"{str(e).strip().splitlines()[0]} — check the server") from e
+                                      f"{_first_line(e, catalog)} — check the server") from e
     except psycopg.Error as e:
-        raise StoreError(f"catalog {catalog.describe()}: {type(e).__name__}: {str(e).strip().splitlines()[0]}") from e
+        raise StoreError(f"catalog {catalog.describe()}: {type(e).__name__}: {_first_line(e, catalog)}") from e
+
+
+def _first_line(error: Exception, catalog: PostgresCatalog) -> str:
+    """The driver's first line of ``error``, without any piece of the catalog URL's password."""
+    lines = str(error).strip().splitlines()
+    return redact_driver_text(lines[0] if lines else type(error).__name__, catalog.url)
 
 
 def schema_version(con: PgConnection) -> int:

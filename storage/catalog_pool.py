@@ -9,13 +9,17 @@ opening more, so a fleet of workers and API replicas stays within ``max_connecti
 ``MAGCAL_CATALOG_POOL_SIZE=0`` opens a session per call (the behaviour before the pool).
 
 One pool per process and URL (the last MAX_POOLS URLs used): a forked child never reuses its
-parent's sessions.
+parent's sessions. The pools are closed at the process' exit (``atexit``), before the
+interpreter tears its modules down: left to ``ConnectionPool.__del__`` then, the pool's
+scheduler printed "Exception ignored in ConnectionPool.__del__" and a traceback at the end of
+every ``calibrate`` on PostgreSQL (issue 25 item 7).
 
 May import: psycopg, psycopg_pool, the standard library.
 """
 
 from __future__ import annotations
 
+import atexit
 import os
 import threading
 
@@ -24,6 +28,8 @@ POOL_SIZE_ENV = "MAGCAL_CATALOG_POOL_SIZE"
 DEFAULT_POOL_SIZE = 4
 #: Pools a process keeps at most (one per catalog URL; a process normally has one): the oldest closes.
 MAX_POOLS = 4
+#: How long closing a pool waits for its sessions to be handed back [s].
+CLOSE_TIMEOUT_S = 5.0
 
 _pools: dict[tuple[int, str], object] = {}
 _lock = threading.Lock()
@@ -50,6 +56,8 @@ def catalog_pool(url: str, size: int, configure, timeout_s: float):
                                           "connect_timeout": int(timeout_s)},
                                   configure=configure, check=ConnectionPool.check_connection,
                                   name=f"magcal-catalog-{os.getpid()}")
+            if not _pools:  # the first of this process: closed at its exit (once registered, per process)
+                _register_close_at_exit()
         _pools[key] = pool  # most recently used last
         for old in [k for k in _pools if k != key][:max(0, len(_pools) - MAX_POOLS)]:
             _pools.pop(old).close(timeout=1.0)
@@ -67,10 +75,21 @@ def return_connection(pool, raw) -> None:
 
 
 def close_pools() -> None:
-    """Close every pool of this process (tests, benchmarks)."""
+    """Close every pool of this process (at its exit; tests, benchmarks)."""
     with _lock:
         for key in [k for k in _pools if k[0] == os.getpid()]:
-            _pools.pop(key).close()
+            _pools.pop(key).close(timeout=CLOSE_TIMEOUT_S)
+
+
+_registered_in: set[int] = set()
+
+
+def _register_close_at_exit() -> None:
+    """:func:`close_pools` at this process' exit, registered once per process (a forked child
+    inherits its parent's registration list but none of its pools)."""
+    if os.getpid() not in _registered_in:
+        _registered_in.add(os.getpid())
+        atexit.register(close_pools)
 
 
 __all__ = ["POOL_SIZE_ENV", "DEFAULT_POOL_SIZE", "pool_size_from_env", "catalog_pool", "return_connection",

@@ -67,7 +67,7 @@ def _record(structs: dict, name: str, *values) -> bytes:
 
 def dataflash_bytes(trial, *, onboard_offsets_mG=(0.0, 0.0, 0.0), boot_s: float = 30.0,
                     firmware: str = "ArduSub V4.1.2 (magcal simulate)", gps_every: int = 1,
-                    params: dict | None = None, extra_compasses: dict | None = None) -> bytes:
+                    params: dict | None = None, extra_compasses: dict | None = None, gps: bool = True) -> bytes:
     """The DataFlash log of ``trial`` (a :class:`calibration.trial.TrialData` in mG).
 
     Parameters
@@ -82,6 +82,8 @@ def dataflash_bytes(trial, *, onboard_offsets_mG=(0.0, 0.0, 0.0), boot_s: float 
     params : more PARM records, name → value (for example ``{"COMPASS_DEV_ID": 97539}``)
     extra_compasses : instance (1 or 2) → (3,) offset added to the trial's field for that
         compass's MAG records (a second magnetometer with its own hard iron) [mG]
+    gps : write GPS records (False: a log without GPS — a tethered ROV's — whose clock only
+        counts from boot; its position and course are left out whatever the trial holds)
     """
     if trial.units != "mG":
         raise DataFlashError(f"a DataFlash log holds the compass in mG; the trial is in {trial.units!r}")
@@ -118,12 +120,13 @@ def dataflash_bytes(trial, *, onboard_offsets_mG=(0.0, 0.0, 0.0), boot_s: float 
                            0, 0, 0, 0, 0, 0, 1, 0)
         out += _record(structs, "ATT", t, 0, trial.roll_deg[i], 0, trial.pitch_deg[i], 0, yaw[i], 0, 0, 0)
         if i % gps_every == 0 or i == trial.n_samples - 1:
-            fix = bool(trial.gps_valid[i])
-            gps_s = float(trial.time_s[i]) + GPS_MINUS_UTC_S - GPS_EPOCH_S
-            week, sec = divmod(gps_s, 604_800.0)
-            out += _record(structs, "GPS", t, 0, 3 if fix else 1, round(sec * 1000), week, 12 if fix else 0,
-                           0.8 if fix else 99.0, lat[i] if fix else 0.0, lon[i] if fix else 0.0, 0.0,
-                           speed[i] if fix else 0.0, course[i] if fix else 0.0, 0.0, 0.0, 0)
+            if gps:
+                fix = bool(trial.gps_valid[i])
+                gps_s = float(trial.time_s[i]) + GPS_MINUS_UTC_S - GPS_EPOCH_S
+                week, sec = divmod(gps_s, 604_800.0)
+                out += _record(structs, "GPS", t, 0, 3 if fix else 1, round(sec * 1000), week, 12 if fix else 0,
+                               0.8 if fix else 99.0, lat[i] if fix else 0.0, lon[i] if fix else 0.0, 0.0,
+                               speed[i] if fix else 0.0, course[i] if fix else 0.0, 0.0, 0.0, 0)
             out += _record(structs, "CTUN", t, 0, 0, 0, 0, 0, -depth[i], 0, 0, 0, 0)
     return bytes(out)
 

@@ -22,10 +22,16 @@ class IngestError(StoreError, ValueError):
         the CSV header, or the first row of a Parquet file)
     value : object or None — the offending value as read
     problem : str — what is wrong, in words
+    code : str — a stable name of the refusal, for scripts and tests (``ingest_refused`` unless
+        a more specific one applies: ``log_truncated``, ``field_units_implausible``…)
     """
 
+    code = "ingest_refused"
+
     def __init__(self, problem: str, *, file: str, column: str | None = None,
-                 row: int | None = None, value=None, hint: str | None = None):
+                 row: int | None = None, value=None, hint: str | None = None, code: str | None = None):
+        if code is not None:
+            self.code = str(code)
         self.file = file
         self.column = column
         self.row = row
@@ -87,6 +93,14 @@ class CatalogDamagedError(StoreError):
     """The catalog file exists but is not a readable DuckDB database (empty, bad header, truncated)."""
 
     code = "catalog_damaged"
+
+
+class CatalogNewerError(StoreError):
+    """The catalog was written by a newer magcal (its schema version is past this code's
+    migrations): every command refuses it, ``store check`` and ``store repair`` too, rather than
+    read or rebuild what it does not know."""
+
+    code = "catalog_newer"
 
 
 class InvalidUnitsError(StoreError, ValueError):

@@ -9,7 +9,8 @@ are read. The result is a :class:`StagedTrial` in a private staging folder; the 
 into the dataset and catalogues it (:mod:`storage.store`). On any refusal the staging folder is
 removed and :class:`storage.errors.IngestError` names the file, column, data row and value.
 
-May import: calibration (constants), pyarrow, numpy, the standard library.
+May import: calibration (constants), storage (errors, units, log_checks, its helpers), pyarrow, numpy,
+the standard library.
 """
 
 from __future__ import annotations
@@ -38,9 +39,12 @@ from storage.atomic import fsync_path
 from calibration.trial import is_current_column
 from storage.currents import check_current_columns
 from storage.errors import IngestError
+from storage.log_options import BOOT_CLOCK_BEFORE_S, NO_OPTIONS, LogOptions, iso_us, trial_site, windowed_hash
+from storage.log_checks import Site, field_units_check, sensor_health
+from storage.units import parse_units
 from storage.schema import (COMPRESSION, COMPRESSION_LEVEL, FALSE_VALUES, FLOAT_COLUMNS, NULL_VALUES,
                             RANGE_LIMITS, REQUIRED_COLUMNS, TIME_TYPE, TRIAL_COLUMNS, TRIAL_SCHEMA,
-                            TRUE_VALUES)
+                            TRUE_VALUES, WRAPPED_COLUMNS)
 
 #: Bytes of CSV parsed at a time; memory stays a small multiple of this [bytes].
 CSV_CHUNK_BYTES = 16 << 20
@@ -74,6 +78,13 @@ class StagedTrial:
     file_sha256: str | None = None  # of the staged part-0.parquet, as it will be stored
     #: Columns beyond the contract, kept in the stored Parquet: (name, Arrow type) in file order.
     extra_columns: tuple[tuple[str, str], ...] = ()
+    #: What the whole-log checks (storage.log_checks) found: warnings for the trial's metadata,
+    #: and its ``field_check`` (median |H| against the IGRF); see :func:`with_check_results`.
+    check_warnings: tuple = ()
+    field_check: dict | None = None
+    #: The units check's refusal, raised by the store after it has looked for the same file
+    #: already stored (a stored log given again in other units is that conflict, not this).
+    field_refusal: IngestError | None = None
 
     @property
     def data_file(self) -> Path:
@@ -123,25 +134,47 @@ def extra_column_names(names) -> list[str]:
     return [n for n in stored_column_names(names) if n not in TRIAL_COLUMNS]
 
 
-def check_column_names(names: list[str], label: str) -> None:
+#: Required columns a log may leave out when the caller gives its site (``--site``, issue 24).
+POSITION_COLUMNS = ("lat_deg", "lon_deg")
+
+
+def csv_fields(line: str, label: str, where: str) -> list[str]:
+    """The fields of one CSV ``line`` (Python's csv module), an IngestError naming ``where`` (the
+    line) when the module refuses it — a field past its limit of 131,072 characters (issue 25
+    item 7) — never quoting the line."""
+    try:
+        return next(csv.reader([line]), [])
+    except csv.Error as e:
+        detail = "a field is longer than 131,072 characters" if "field limit" in str(e) else "it is not valid CSV"
+        raise IngestError(f"{where}: {detail}; a trial log's fields are numbers, times and short names",
+                          file=label) from e
+
+
+def check_column_names(names: list[str], label: str, *, site_given: bool = False) -> None:
     """Refuse duplicate, miscapitalised and missing contract columns, naming them.
 
     Columns beyond the contract are accepted (kept in the stored trial), except one that is a
     contract column's name in other capitals while that column is absent (``mag_Y``): that is
-    a misspelling, not a channel of its own.
+    a misspelling, not a channel of its own. With ``site_given`` (``--site``) a log without
+    ``lat_deg``/``lon_deg`` is accepted: the given site stands for its position.
     """
-    header, names = names, stored_column_names(names)
+    names = stored_column_names(names)
+    one_field = names[0] if len(names) == 1 else ""
+    other_separator = ";" in one_field or "\t" in one_field
+    candidates = set(one_field.replace("\t", ";").split(";")) if other_separator else set(names)
+    # A first line without any contract column is no trial log — a token file, a .env — and may
+    # be a secret: the refusal names the file and the line, never a character of it (issue 25 item 6).
+    if names and not candidates & set(TRIAL_COLUMNS):
+        raise IngestError("line 1: does not look like a trial log: its first line has none of the contract's "
+                          f"columns ({', '.join(REQUIRED_COLUMNS)})", file=label)
+    if other_separator:
+        raise IngestError("the header looks separated by ';' or tabs; a trial log is comma-separated",
+                          file=label, value=one_field[:80])
     seen = set()
     for name in names:
         if name in seen:
             raise IngestError("the column appears twice in the header", file=label, column=name)
         seen.add(name)
-    if len(names) == 1 and (";" in names[0] or "\t" in names[0]):
-        raise IngestError("the header looks separated by ';' or tabs; a trial log is comma-separated",
-                          file=label, value=names[0][:80])
-    if names and not seen & set(TRIAL_COLUMNS):
-        raise IngestError("does not look like a trial log: its first line has none of the contract's columns "
-                          f"({', '.join(REQUIRED_COLUMNS)})", file=label, value=",".join(header)[:80])
     absent = [c for c in TRIAL_COLUMNS if c not in seen]
     extras = [n for n in names if n not in TRIAL_COLUMNS]
     for name in extras:
@@ -150,7 +183,12 @@ def check_column_names(names: list[str], label: str) -> None:
             raise IngestError("is a contract column's name in other capitals (docs/trial-log.md)", file=label,
                               column=name, hint=f"did you mean {close[0]!r}?")
     for name in REQUIRED_COLUMNS:
+        if name not in seen and site_given and name in POSITION_COLUMNS:
+            continue
         if name not in seen:
+            if name in POSITION_COLUMNS and not difflib.get_close_matches(name, extras, n=1, cutoff=0.6):
+                raise IngestError("required column is missing", file=label, column=name,
+                                  hint="a log without positions needs --site LAT,LON, where it was recorded")
             close = difflib.get_close_matches(name, extras, n=1, cutoff=0.6)
             hint = (f"is {close[0]!r} meant to be it?" if close else
                     "the header has " + (", ".join(repr(n) for n in names) if names else "no columns"))
@@ -295,6 +333,9 @@ def conform_batch(batch: pa.RecordBatch | pa.Table, label: str, row_offset: int,
             values = arr.to_numpy(zero_copy_only=False)
             if arr.null_count != int(np.isnan(values).sum()):  # NaN present, not only nulls
                 arr = pa.array(values, type=pa.float64(), from_pandas=True)
+            if name in WRAPPED_COLUMNS and np.any((values < 0) | (values >= WRAPPED_COLUMNS[name])):
+                values = np.mod(values, WRAPPED_COLUMNS[name])  # a heading of -90 or 450 is 270 or 90
+                arr = pa.array(values, type=pa.float64(), from_pandas=True)
             floats[name] = (arr, values)
         else:
             floats[name] = (pa.nulls(n, pa.float64()), None)
@@ -335,13 +376,17 @@ def conform_batch(batch: pa.RecordBatch | pa.Table, label: str, row_offset: int,
 class TrialChecker:
     """Checks canonical batches in order and accumulates the trial's summary figures."""
 
-    def __init__(self, label: str):
+    def __init__(self, label: str, *, keep_mag: bool = True):
         self.label = label
         self.n_rows = 0
         self.start_us: int | None = None
         self.end_us: int | None = None
         self._lat_sum = self._lon_sum = 0.0
         self._pos_count = 0
+        # (n, 3) per batch, for the whole-log checks; not kept by the checker of a whole log cut
+        # to a window, whose window's checker is the one the checks read
+        self._keep_mag = keep_mag
+        self._mag: list[np.ndarray] = []
 
     def check(self, batch: pa.RecordBatch) -> pa.RecordBatch:
         """Check one canonical batch; return it with ``time`` marked non-nullable."""
@@ -373,6 +418,9 @@ class TrialChecker:
         self._lat_sum += float(lat[ok].sum())
         self._lon_sum += float(lon[ok].sum())
         self._pos_count += int(ok.sum())
+        if self._keep_mag:
+            self._mag.append(np.column_stack([batch.column(TRIAL_SCHEMA.get_field_index(c)).to_numpy(
+                zero_copy_only=False) for c in ("mag_x", "mag_y", "mag_z")]))
         if n:
             if self.start_us is None:
                 self.start_us = int(t[0])
@@ -391,6 +439,11 @@ class TrialChecker:
         if self._pos_count == 0:
             return None, None
         return self._lat_sum / self._pos_count, self._lon_sum / self._pos_count
+
+    @property
+    def mag(self) -> np.ndarray:
+        """mag_x/y/z of every row so far, shape (n_rows, 3) [sensor units]."""
+        return np.concatenate(self._mag) if self._mag else np.empty((0, 3))
 
 
 def _iso(micros) -> str:
@@ -468,33 +521,148 @@ def read_trial_file_facts(path: Path) -> dict | None:
     return None if raw is None else json.loads(raw)
 
 
+def clock_shift_us(first_us: int, options: LogOptions, label: str) -> int:
+    """What to add to a log's times [µs]: ``--start`` minus the first sample for a clock that
+    counts from boot (refused without ``--start``), 0 for a UTC clock (``--start`` refused)."""
+    if first_us < BOOT_CLOCK_BEFORE_S * 1e6:
+        if options.start_us is None:
+            raise IngestError(f"time counts from boot (first sample at {first_us / 1e6:g} s), not UTC", file=label,
+                              column="time", hint="give --start ISO-8601, the UTC time of the log's first sample")
+        return int(options.start_us - first_us)
+    if options.start_us is not None:
+        raise IngestError(f"--start is for a log whose clock counts from boot; this log's times are UTC already "
+                          f"(first sample {iso_us(first_us)})", file=label, hint="leave out --start")
+    return 0
+
+
+def _shifted(batch: pa.RecordBatch, shift_us: int) -> pa.RecordBatch:
+    if not shift_us:
+        return batch
+    micros = pc.add(batch.column(0).cast(pa.int64()), pa.scalar(shift_us, pa.int64()))
+    return batch.set_column(0, batch.schema.field(0), micros.cast(batch.schema.field(0).type))
+
+
+def _in_window(batch: pa.RecordBatch, window_us: tuple[int | None, int | None]) -> pa.RecordBatch:
+    lo, hi = window_us
+    t = batch.column(0).cast(pa.int64()).to_numpy(zero_copy_only=False)
+    keep = np.ones(t.shape, dtype=bool)
+    if lo is not None:
+        keep &= t >= lo
+    if hi is not None:
+        keep &= t <= hi
+    return batch if keep.all() else batch.filter(pa.array(keep))
+
+
+def with_check_results(metadata: dict, check_warnings, field_check: dict | None) -> dict:
+    """The trial's metadata with what the whole-log checks found (a :class:`StagedTrial`'s
+    ``check_warnings`` and ``field_check``): the warnings appended to ``warnings``."""
+    out = dict(metadata)
+    if check_warnings:
+        out["warnings"] = list(metadata.get("warnings") or []) + list(check_warnings)
+    if field_check is not None:
+        out["field_check"] = field_check
+    return out
+
+
+def _whole_log_checks(checker: TrialChecker, label: str, facts: dict | None, site: Site | None):
+    """Sensor health and units against the earth's field (storage.log_checks) on the whole log
+    (the trial's rows), at the trial's ``site`` (:func:`storage.log_options.trial_site`: the log's
+    own position, else the one given with ``--site``; None skips the units check): (rows to drop,
+    warnings, field_check, the units check's refusal or None); raises the health checks' IngestError."""
+    mag = checker.mag
+    health = sensor_health(mag, label=label)
+    kept = mag[~health.drop]
+    kept = kept[np.all(np.isfinite(kept), axis=1)]
+    median_field = float(np.median(np.linalg.norm(kept, axis=1))) if kept.size else float("nan")
+    field_check, warnings, refusal = None, health.warnings, None
+    if facts is not None and facts.get("units") is not None:
+        when_s = (checker.start_us + checker.end_us) / 2e6
+        try:
+            field_check, skipped = field_units_check(median_field, parse_units(facts["units"]), site, when_s,
+                                                     label=label)
+        except IngestError as e:
+            field_check, skipped, refusal = {"median_field": median_field, "status": "implausible"}, (), e
+        warnings = warnings + skipped
+    return health.drop, warnings, field_check, refusal
+
+
+def _kept_rows(path: Path, keep: np.ndarray):
+    """The batches of a staged file with only the rows where ``keep`` is True."""
+    offset = 0
+    for batch in pq.ParquetFile(path).iter_batches(batch_size=PARQUET_BATCH_ROWS):
+        yield batch.filter(pa.array(keep[offset:offset + batch.num_rows]))
+        offset += batch.num_rows
+
+
 def stage_batches(batches, label: str, staging_dir: Path, *, content_sha256=None,
-                  facts: dict | None = None) -> StagedTrial:
+                  facts: dict | None = None, options: LogOptions | None = None, whole_log_checks: bool = True,
+                  columns_present: tuple[str, ...] = ()) -> StagedTrial:
     """Conform, check and write an iterable of batches; ``content_sha256`` may be a callable
     evaluated after the batches are exhausted (the CSV reader hashes as it reads). ``facts``
-    (the catalog's, from the store) go into the file's footer with those found here."""
-    checker = TrialChecker(label)
+    (the catalog's, from the store) go into the file's footer with those found here.
+    ``options`` (:mod:`storage.log_options`): the whole log is checked, then moved onto UTC
+    (``--start``) and cut to the window (``--since``/``--until``); the site is the log's own
+    or the given one (:func:`storage.log_options.trial_site`).
+
+    After the rows, the trial's samples are checked whole (:func:`_whole_log_checks`: sensor
+    health, units against the earth's field at the site); samples a stuck or saturated axis
+    spoils are then dropped by staging the kept rows again.
+    """
+    options = NO_OPTIONS if options is None else options
+    checker = TrialChecker(label, keep_mag=not options.windowed)
+    kept = TrialChecker(label) if options.windowed else checker  # the rows of the trial
     writer = _StagingWriter(staging_dir)
-    present: tuple[str, ...] = ()
+    present: tuple[str, ...] = columns_present
     extra_types = None
+    shift_us = None
+    window_us = (None, None)
     try:
         for raw in batches:
             if not present:
                 present = tuple(c for c in TRIAL_COLUMNS if c in raw.schema.names)
             check_current_columns(raw, label, checker.n_rows)  # current channels: issue 16
-            batch = checker.check(conform_batch(raw, label, checker.n_rows, extra_types))
+            batch = conform_batch(raw, label, checker.n_rows, extra_types)
+            if shift_us is None and batch.num_rows and batch.column(0).is_valid()[0].as_py():
+                first_us = int(batch.column(0).cast(pa.int64())[0].as_py())
+                shift_us = clock_shift_us(first_us, options, label)
+                window_us = options.window_us(first_us + shift_us)
+            batch = checker.check(_shifted(batch, shift_us or 0))
+            if options.windowed:
+                batch = kept.check(_in_window(batch, window_us))
             if extra_types is None:
                 extra_types = {f.name: f.type for f in list(batch.schema)[len(TRIAL_SCHEMA):]}
             writer.write(batch)
             _faults.hook("ingest_mid_write", staging_dir.parent.parent)
         checker.finish()
+        if kept.n_rows == 0:
+            raise IngestError(f"the window {options.describe_window()} holds no samples: the log runs from "
+                              f"{iso_us(checker.start_us)} to {iso_us(checker.end_us)}", file=label)
         digest = content_sha256() if callable(content_sha256) else content_sha256
-        lat, lon = checker.site
+        digest = windowed_hash(digest, options, window_us)
+        site = trial_site(*kept.site, options.site, label)
+        drop, check_warnings, field_check, refusal = (_whole_log_checks(kept, label, facts, site) if whole_log_checks
+                                                      else (None, (), None, None))
+        if drop is not None and drop.any():
+            writer.close()
+            unfiltered = staging_dir / f"unfiltered-{DATA_FILE}"
+            os.replace(writer.path, unfiltered)
+            # The rows are on UTC and in their window already: only the site goes on.
+            staged = stage_batches(_kept_rows(unfiltered, ~drop), label, staging_dir, content_sha256=digest,
+                                   facts=None if facts is None else dict(facts, metadata=with_check_results(
+                                       facts.get("metadata") or {}, check_warnings, field_check)),
+                                   options=LogOptions(site=options.site), whole_log_checks=False,
+                                   columns_present=present)
+            unfiltered.unlink()
+            return dataclasses.replace(staged, check_warnings=check_warnings, field_check=field_check,
+                                       field_refusal=refusal)
+        lat, lon = (None, None) if site is None else (site.lat_deg, site.lon_deg)
         extras = tuple((name, str(typ)) for name, typ in (extra_types or {}).items())
-        staged = StagedTrial(staging_dir, digest, checker.n_rows, checker.start_us, checker.end_us, lat, lon,
-                             present, extra_columns=extras)
+        staged = StagedTrial(staging_dir, digest, kept.n_rows, kept.start_us, kept.end_us, lat, lon,
+                             present, extra_columns=extras, check_warnings=check_warnings, field_check=field_check,
+                             field_refusal=refusal)
         if facts is not None:
-            writer.add_metadata({TRIAL_METADATA_KEY: json.dumps(trial_file_facts(facts, staged), sort_keys=True)})
+            footer = dict(facts, metadata=with_check_results(facts.get("metadata") or {}, check_warnings, field_check))
+            writer.add_metadata({TRIAL_METADATA_KEY: json.dumps(trial_file_facts(footer, staged), sort_keys=True)})
         writer.close()
     except BaseException:
         writer.abort()
@@ -521,8 +689,9 @@ _FIELDS_ERROR = re.compile(r"Expected (\d+) columns, got (\d+)")
 class _CsvReader:
     """Yields record batches of a CSV file, chunk by chunk, hashing every byte read."""
 
-    def __init__(self, path: Path, label: str, chunk_bytes: int | None = None):
+    def __init__(self, path: Path, label: str, chunk_bytes: int | None = None, *, site_given: bool = False):
         self.path = path
+        self.site_given = site_given
         self.label = label
         self.chunk_bytes = CSV_CHUNK_BYTES if chunk_bytes is None else chunk_bytes
         self.hasher = hashlib.sha256()
@@ -546,14 +715,14 @@ class _CsvReader:
             self._fail_not_csv("its first line is not UTF-8 text")
         if not text.strip():
             raise IngestError("the first line (the header) is empty", file=self.label)
-        names = [n.strip() for n in next(csv.reader([text]))]
-        check_column_names(names, self.label)
+        names = [n.strip() for n in csv_fields(text, self.label, "line 1 (the header)")]
+        check_column_names(names, self.label, site_given=self.site_given)
         return stored_column_names(names), (len(head) if nl < 0 else nl + 1)
 
     def _time_type(self, first_line: bytes) -> pa.DataType:
         """Float seconds, or the timestamp type pyarrow parses the first row's ISO form into
         natively (fast); other text is read as strings and normalised (:func:`_text_times`)."""
-        fields = next(csv.reader([first_line.decode("utf-8", "replace").rstrip("\r")]), [])
+        fields = csv_fields(first_line.decode("utf-8", "replace").rstrip("\r"), self.label, "data row 1")
         value = fields[self.names.index("time")].strip() if len(fields) > self.names.index("time") else ""
         try:
             float(value)
@@ -647,7 +816,7 @@ class _CsvReader:
                               value=m.group(3)) from error
         m = _FIELDS_ERROR.search(text)
         if m:
-            row, line = self._find_ragged_row(chunk, len(self.names))
+            row, line = self._find_ragged_row(chunk, len(self.names), row_offset)
             raise IngestError(f"has {m.group(2)} fields, the header has {m.group(1)} (a truncated or "
                               "damaged line?)", file=self.label,
                               row=None if row is None else row_offset + row,
@@ -656,8 +825,7 @@ class _CsvReader:
             self._fail_not_csv("it is not UTF-8 text")
         raise IngestError(f"cannot be read as CSV: {text}", file=self.label) from error
 
-    @staticmethod
-    def _find_ragged_row(chunk: bytes, n_fields: int):
+    def _find_ragged_row(self, chunk: bytes, n_fields: int, row_offset: int = 0):
         """First non-empty line (1-based among non-empty lines) whose field count differs."""
         row = 0
         for raw in io.TextIOWrapper(io.BytesIO(bytes(chunk)), encoding="utf-8", errors="replace", newline=""):
@@ -665,7 +833,7 @@ class _CsvReader:
             if not line:
                 continue
             row += 1
-            if len(next(csv.reader([line]))) != n_fields:
+            if len(csv_fields(line, self.label, f"data row {row_offset + row}")) != n_fields:
                 return row, line
         return None, None
 
@@ -745,17 +913,18 @@ def _has_text(view: memoryview) -> bool:
     return bool(bytes(view[:4096]).strip()) or (len(view) > 4096 and bool(bytes(view).strip()))
 
 
-def stage_csv(path: Path, label: str, staging_dir: Path, facts: dict | None = None) -> StagedTrial:
-    reader = _CsvReader(path, label)
+def stage_csv(path: Path, label: str, staging_dir: Path, facts: dict | None = None,
+              options: LogOptions | None = None) -> StagedTrial:
+    reader = _CsvReader(path, label, site_given=options is not None and options.site is not None)
     return stage_batches(reader.batches(), label, staging_dir, content_sha256=lambda: reader.hasher.hexdigest(),
-                         facts=facts)
+                         facts=facts, options=options)
 
 
 # --------------------------------------------------------------------------------------------
 # Parquet
 
 
-def _open_parquet(path: Path, label: str) -> pq.ParquetFile:
+def _open_parquet(path: Path, label: str, site_given: bool = False) -> pq.ParquetFile:
     size = path.stat().st_size
     if size == 0:
         raise IngestError("the file is empty", file=label)
@@ -772,7 +941,7 @@ def _open_parquet(path: Path, label: str) -> pq.ParquetFile:
         pf = pq.ParquetFile(path)
     except (pa.ArrowException, OSError) as e:
         raise IngestError(f"is a corrupt Parquet file ({e}); copy it again", file=label) from e
-    check_column_names(pf.schema_arrow.names, label)
+    check_column_names(pf.schema_arrow.names, label, site_given=site_given)
     return pf
 
 
@@ -805,15 +974,18 @@ def _sha256_file(path: Path, copy_to: Path | None = None) -> str:
     return hasher.hexdigest()
 
 
-def stage_parquet(path: Path, label: str, staging_dir: Path, facts: dict | None = None) -> StagedTrial:
+def stage_parquet(path: Path, label: str, staging_dir: Path, facts: dict | None = None,
+                  options: LogOptions | None = None) -> StagedTrial:
     # Even a file already in the stored form is rewritten: the stored file's footer carries the
     # catalog's facts (a lost catalog is rebuilt from them), which the source cannot have.
-    pf = _open_parquet(path, label)
+    pf = _open_parquet(path, label, site_given=options is not None and options.site is not None)
     digest = _sha256_file(path)
-    return stage_batches(_parquet_batches(pf, label), label, staging_dir, content_sha256=digest, facts=facts)
+    return stage_batches(_parquet_batches(pf, label), label, staging_dir, content_sha256=digest, facts=facts,
+                         options=options)
 
 
-def stage_file(path: Path, label: str, staging_dir: Path, facts: dict | None = None) -> StagedTrial:
+def stage_file(path: Path, label: str, staging_dir: Path, facts: dict | None = None,
+               options: LogOptions | None = None) -> StagedTrial:
     """Stage a CSV or Parquet trial log; the format is told by the first bytes, not the name."""
     try:
         with open(path, "rb") as f:
@@ -824,8 +996,8 @@ def stage_file(path: Path, label: str, staging_dir: Path, facts: dict | None = N
         raise IngestError("is a folder, not a file", file=label) from e
     suffix = path.suffix.lower()
     if magic == PARQUET_MAGIC or suffix in (".parquet", ".pq"):
-        return stage_parquet(path, label, staging_dir, facts)
-    return stage_csv(path, label, staging_dir, facts)
+        return stage_parquet(path, label, staging_dir, facts, options)
+    return stage_csv(path, label, staging_dir, facts, options)
 
 
 def table_sha256(table: pa.Table) -> str:
@@ -837,7 +1009,7 @@ def table_sha256(table: pa.Table) -> str:
 
 
 def stage_table(table, label: str, staging_dir: Path, content_sha256: str | None,
-                facts: dict | None = None) -> StagedTrial:
+                facts: dict | None = None, options: LogOptions | None = None) -> StagedTrial:
     """Stage an in-memory table (or a RecordBatchReader) with any column types."""
     if isinstance(table, pa.RecordBatchReader):
         if content_sha256 is None:
@@ -849,8 +1021,8 @@ def stage_table(table, label: str, staging_dir: Path, content_sha256: str | None
         if content_sha256 is None:
             content_sha256 = table_sha256(table)
         batches = table.to_batches(max_chunksize=PARQUET_BATCH_ROWS)
-    check_column_names(names, label)
-    return stage_batches(batches, label, staging_dir, content_sha256=content_sha256, facts=facts)
+    check_column_names(names, label, site_given=options is not None and options.site is not None)
+    return stage_batches(batches, label, staging_dir, content_sha256=content_sha256, facts=facts, options=options)
 
 
 def remove_tree(path: Path) -> None:

@@ -54,6 +54,16 @@ Time alignment
   channel with holes (storage/currents.py). Telemetry messages carry no boot time, so their
   ground-station receive time (moved to the boot clock) is used, as for GPS_RAW_INT.
 
+How a log ends (issue 24)
+-------------------------
+A vehicle powered off stops its logger mid-message, most often at a 4096-byte block boundary.
+A DataFlash log whose last message is cut short (or that ends within a message's 3 header bytes)
+loses that message with the warning ``log_tail_dropped`` (``info["tail_dropped_bytes"]``); so
+does a telemetry log ending inside its last record. Only a log cut inside its header (nothing
+but FMT/FMTU/UNIT/MULT before the cut, or no whole record) is refused as truncated. Bytes inside
+the file that no message accounts for stay a corruption. The units and sensor-health checks
+of the whole log are :mod:`storage.log_checks`' (ingest runs them on every format).
+
 May import: calibration (types and constants), pymavlink, pyarrow, numpy, the standard library.
 """
 
@@ -68,7 +78,6 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from calibration.reference import reference_field
 from storage.errors import IngestError
 from storage.schema import TIME_TYPE, TRIAL_SCHEMA
 
@@ -81,10 +90,6 @@ GPS_FIX_3D = 3
 #: A yaw span below this is reported as too narrow for a spin test [deg].
 MIN_YAW_SPAN_DEG = 270.0
 
-#: Plausible range of the median |field| relative to the IGRF total intensity [-]; wide because
-#: soft iron and an uncorrected hull are unknown before the calibration.
-FIELD_RATIO_RANGE = (0.5, 2.0)
-
 #: ArduPilot's accepted COMPASS_SCALE range (AP_Compass: COMPASS_MAX_SCALE_FACTOR 1.5).
 SCALE_FACTOR_RANGE = (1.0 / 1.5, 1.5)
 
@@ -95,6 +100,10 @@ _LEAP_SECONDS = ((1_483_228_800, 18), (1_435_708_800, 17), (1_341_100_800, 16), 
                  (1_136_073_600, 14), (915_148_800, 13), (0, 13))
 
 DATAFLASH_MAGIC = b"\xa3\x95"
+#: Bytes of a DataFlash message's header (A3 95 and the type).
+DATAFLASH_HEADER_BYTES = 3
+#: DataFlash messages that define the others (a log made of nothing else holds no data).
+DEFINITION_MESSAGES = ("FMT", "FMTU", "UNIT", "MULT")
 TLOG_MAGICS = (0xFD, 0xFE)
 
 #: Telemetry messages holding a compass, by compass instance (ArduPilot's GCS_MAVLink sends
@@ -188,8 +197,13 @@ class _DataFlash:
         self._check_integrity()
 
     def _check_integrity(self) -> None:
-        """Refuse a log with bytes no message accounts for (corruption) or a last message cut short."""
+        """Refuse a log with bytes no message accounts for (corruption) or cut inside its header;
+        drop a last message the logger cut short (how a log ends when the vehicle is powered off).
+
+        Sets ``tail_dropped_bytes`` (0 when the log ends with a whole message).
+        """
         reader, n_bytes = self.reader, len(self.data)
+        self.tail_dropped_bytes = 0
         starts, ends = [], []
         for mtype, offsets in enumerate(reader.offsets):
             if not offsets:
@@ -201,18 +215,34 @@ class _DataFlash:
             o = np.asarray(offsets, dtype=np.int64)
             starts.append(o)
             ends.append(o + fmt.len)
-        if not starts:
-            raise IngestError("holds no DataFlash messages", file=self.label)
+        if not starts:  # it starts with the DataFlash header bytes (sniffed) but holds no whole message
+            raise IngestError(f"is truncated inside its header: it ends at byte {n_bytes}, before its first whole "
+                              "message", file=self.label, code="log_truncated",
+                              hint="the log was not copied completely; copy the .BIN file from the vehicle again")
         starts = np.concatenate(starts)
         ends = np.concatenate(ends)
         order = np.argsort(starts, kind="stable")
         starts, ends = starts[order], ends[order]
-        if ends[-1] > n_bytes:
-            name = reader.id_to_name.get(int(self.data[starts[-1] + 2]), "?")
-            raise IngestError(
-                f"is truncated: its last message ({name} at byte {starts[-1]}) is cut short after "
-                f"{n_bytes - starts[-1]} of {ends[-1] - starts[-1]} bytes", file=self.label,
-                hint="the log was not copied completely; copy the .BIN file from the vehicle again")
+        cut_at = None
+        if ends[-1] > n_bytes:  # pymavlink indexes a last message whose body the file does not hold
+            cut_at = int(starts[-1])
+            mtype = int(self.data[cut_at + 2])
+            reader.offsets[mtype].pop()  # offsets are in file order: the cut message is the last
+            reader.counts[mtype] -= 1
+            starts, ends = starts[:-1], ends[:-1]
+        elif 0 < n_bytes - ends[-1] <= DATAFLASH_HEADER_BYTES and DATAFLASH_MAGIC.startswith(
+                bytes(self.data[int(ends[-1]):int(ends[-1]) + 2])):
+            cut_at = int(ends[-1])  # cut within a message's 3 header bytes: pymavlink does not index it
+        if cut_at is not None:
+            names = [reader.id_to_name.get(int(self.data[s + 2]), "?") for s in starts]
+            if not set(names) - set(DEFINITION_MESSAGES):
+                raise IngestError(
+                    f"is truncated inside its header: it ends at byte {n_bytes}, within the message "
+                    f"definitions ({'/'.join(DEFINITION_MESSAGES)}), before any logged data", file=self.label,
+                    code="log_truncated",
+                    hint="the log was not copied completely; copy the .BIN file from the vehicle again")
+            self.tail_dropped_bytes = n_bytes - cut_at
+            n_bytes = cut_at
         gaps = np.flatnonzero(starts[1:] != ends[:-1])
         covered_to = int(ends[-1])
         pieces = [(int(ends[i]), int(starts[i + 1])) for i in gaps]
@@ -325,7 +355,10 @@ def read_dataflash(path: Path, label: str, *, compass: int | None = None) -> Str
     dfl = _DataFlash(path, label)
     names = dfl.names()
     warnings: list = []
-    info: dict = {"message_types": sorted(names)}
+    info: dict = {"message_types": sorted(names), "tail_dropped_bytes": dfl.tail_dropped_bytes}
+    if dfl.tail_dropped_bytes:
+        _warn(warnings, "log_tail_dropped", f"the log ends inside its last message (the logger stopped mid-write): "
+              f"its {dfl.tail_dropped_bytes} byte(s) were dropped")
     t_mag, logged, ofs, mot, chosen, available = _mag_dataflash(dfl, compass, info)
     info["compass_instance"], info["available_instances"] = chosen, available
     params, changed = dfl.params()
@@ -427,13 +460,15 @@ _TLOG_TYPES = {"RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3", "ATTITUDE"
                "GLOBAL_POSITION_INT", "SYSTEM_TIME", "SENSOR_OFFSETS", "PARAM_VALUE", "HEARTBEAT", "STATUSTEXT"}
 
 
-def _tlog_messages(path: Path, label: str, wanted: set[str]) -> dict[str, list]:
-    """Messages of the ``wanted`` types, each with ``_timestamp`` = the ground station's receive time [s].
+def _tlog_messages(path: Path, label: str, wanted: set[str]) -> tuple[dict[str, list], int]:
+    """Messages of the ``wanted`` types, each with ``_timestamp`` = the ground station's receive
+    time [s], and the bytes of a last record the file ends inside (dropped; 0 when none).
 
     The framing ([8-byte big-endian µs][MAVLink 1 or 2 packet]…) is walked here so that only the
     wanted messages are decoded, by pymavlink's own ``MAVLink.decode`` (which checks the CRC); a
-    byte that is not a MAVLink start byte where a packet must begin, a failed CRC or a file that
-    ends inside a packet refuses the log with the byte offset.
+    byte that is not a MAVLink start byte where a packet must begin or a failed CRC refuses the
+    log with the byte offset. A file that ends inside its last record (the ground station stopped
+    mid-write) loses that record; one that ends inside its first is refused as truncated.
     """
     # pymavlink loads in ~0.6 s: only an ArduPilot log needs it
     from pymavlink.dialects.v20 import ardupilotmega as dialect
@@ -445,8 +480,8 @@ def _tlog_messages(path: Path, label: str, wanted: set[str]) -> dict[str, list]:
     rows: dict[str, list] = {name: [] for name in wanted}
     hint = "save the .tlog from the ground station again"
     while pos < n:
-        if pos + 10 > n:
-            raise IngestError(f"is truncated: it ends inside the record at byte {pos}", file=label, hint=hint)
+        if pos + 11 > n:  # not even the length fields of a packet: a cut record
+            break
         magic = data[pos + 8]
         length = data[pos + 9]
         if magic == 0xFD:
@@ -460,8 +495,7 @@ def _tlog_messages(path: Path, label: str, wanted: set[str]) -> dict[str, list]:
                               f"0x{magic:02X}", file=label, hint=hint)
         end = pos + 8 + size
         if end > n:
-            raise IngestError(f"is truncated: the MAVLink packet at byte {pos + 8} needs {size} bytes, the file has "
-                              f"{n - pos - 8}", file=label, hint=hint)
+            break
         if msgid in ids:
             try:
                 m = mav.decode(bytearray(data[pos + 8:end]))
@@ -471,14 +505,20 @@ def _tlog_messages(path: Path, label: str, wanted: set[str]) -> dict[str, list]:
             m._timestamp = int.from_bytes(data[pos:pos + 8], "big") / 1e6
             rows[m.get_type()].append(m)
         pos = end
-    return rows
+    if pos < n and pos == 0:
+        raise IngestError(f"is truncated: it ends inside its first record, after {n} bytes", file=label,
+                          code="log_truncated", hint=hint)
+    return rows, n - pos
 
 
 def read_tlog(path: Path, label: str, *, compass: int | None = None) -> Streams:
     """Extract the streams of a MAVLink telemetry log ([8-byte big-endian µs UTC][packet]…)."""
-    rows = _tlog_messages(path, label, _TLOG_TYPES)
+    rows, tail_dropped = _tlog_messages(path, label, _TLOG_TYPES)
     warnings: list = []
-    info: dict = {"message_types": sorted(t for t, r in rows.items() if r)}
+    info: dict = {"message_types": sorted(t for t, r in rows.items() if r), "tail_dropped_bytes": tail_dropped}
+    if tail_dropped:
+        _warn(warnings, "log_tail_dropped", f"the log ends inside its last record (the ground station stopped "
+              f"mid-write): its {tail_dropped} byte(s) were dropped")
 
     available = sorted(i for i, types in TLOG_MAG_MESSAGES.items() if any(rows[t] for t in types))
     if not available:
@@ -778,7 +818,6 @@ def build_table(streams: Streams, label: str, *, start_time_s: float | None = No
     finite = np.isfinite(roll) & np.isfinite(pitch)
     roll_range = float(np.ptp(roll[finite])) if finite.any() else 0.0
     pitch_range = float(np.ptp(pitch[finite])) if finite.any() else 0.0
-    field_check = _field_check(mag, streams.mag_logged, lat, lon, time_us, warnings)
 
     table = pa.table({
         "time": pa.array(time_us, type=pa.int64()).cast(TIME_TYPE),
@@ -817,38 +856,12 @@ def build_table(streams: Streams, label: str, *, start_time_s: float | None = No
         "yaw_span_deg": yaw_span,
         "roll_range_deg": roll_range,
         "pitch_range_deg": pitch_range,
-        "field_check": field_check,
+        "median_logged_mG": float(np.median(np.linalg.norm(streams.mag_logged, axis=1))),
         "missing": missing,
         "warnings": warnings,
         **{k: v for k, v in streams.info.items() if k not in ("compass_instance", "available_instances")},
     }
     return table, metadata
-
-
-def _field_check(mag, logged, lat, lon, time_us, warnings) -> dict:
-    """Median |field| (onboard-corrected and raw) against the IGRF total at the log's position."""
-    ok = np.isfinite(lat) & np.isfinite(lon)
-    out = {"median_logged_nT": float(np.median(np.linalg.norm(logged, axis=1)) * 100.0),
-           "median_raw_nT": float(np.median(np.linalg.norm(mag, axis=1)) * 100.0)}
-    if not ok.any():
-        out["status"] = "not checked: no position in the log"
-        return out
-
-    try:
-        ref = reference_field(float(np.median(lat[ok])), float(np.median(lon[ok])), float(np.median(time_us)) / 1e6)
-    except Exception as e:  # a date outside the IGRF's span, for example
-        out["status"] = f"not checked: {e}"
-        return out
-    ratio = out["median_logged_nT"] / ref.total_nT
-    out.update(igrf_total_nT=ref.total_nT, ratio=ratio, status="plausible")
-    low, high = FIELD_RATIO_RANGE
-    if not (low <= ratio <= high):
-        out["status"] = "implausible"
-        _warn(warnings, "field_magnitude_implausible",
-              f"the logged field's median magnitude {out['median_logged_nT']:.0f} nT is {ratio:.2f} x the IGRF "
-              f"total {ref.total_nT:.0f} nT at the log's position (plausible: x{low:g}-x{high:g}); check the "
-              "compass (wrong instance, failed sensor, strong hull field)")
-    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -906,4 +919,4 @@ def read_log(path, *, fmt: str | None = None, compass: int | None = None, label:
 
 
 __all__ = ["read_log", "read_dataflash", "read_tlog", "build_table", "interpolate", "yaw_span_deg", "sniff",
-           "recover_raw", "MAX_GAP_S", "GPS_FIX_3D", "MIN_YAW_SPAN_DEG", "FIELD_RATIO_RANGE", "Streams"]
+           "recover_raw", "MAX_GAP_S", "GPS_FIX_3D", "MIN_YAW_SPAN_DEG", "Streams"]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import fcntl
+import hashlib
 import json
 import os
 from dataclasses import dataclass, field
@@ -25,15 +26,19 @@ import duckdb
 import pyarrow.compute as pc
 
 from storage import _faults
-from storage.catalog import CATALOG_FILE, CONFIG, Catalog, is_damage, migrate, transaction
+from storage.analytics import analytics_path
+from storage.catalog import (CATALOG_FILE, CONFIG, Catalog, is_damage, migrate, migrations, refuse_newer_schema,
+                             schema_version, transaction)
+from storage.catalog_pg import pg_migrations, schema_version as pg_schema_version
 from storage.catalog_backend import migrate_catalog, open_catalog
 from storage.errors import CatalogMissingError, StoreError
 from storage.ingest import DATA_FILE, read_trial_file_facts
 from storage.paths import TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, resolve_home
-from storage.atomic import fsync_path, left_by_dead_writer, temp_name
-from storage.rows import fetch_dicts
+from storage.atomic import atomic_write_bytes, fsync_path, left_by_dead_writer, temp_name
+from storage.rows import fetch_dicts, utc_now
 from storage.repositories.tokens import active_token_rows, snapshot_of_rows
-from storage.repositories.versions import audit_entry, version_record
+from storage.repositories.signing_keys import keys_in_service
+from storage.repositories.versions import audit_entry, served_document, version_record
 from storage.sensors import DEFAULT_SENSOR, document_sensor_id
 from storage.store import DEFAULT_UNITS, Store
 from storage.trial_files import TrialFiles
@@ -64,6 +69,8 @@ class CheckReport:
     home: str
     findings: list[Finding] = field(default_factory=list)
     checked: dict[str, int] = field(default_factory=dict)
+    #: the catalog's signing keys in service (issue 25); None when the catalog could not be read
+    signing_keys: list[dict] | None = None
 
     @property
     def ok(self) -> bool:
@@ -104,14 +111,15 @@ def _catalog_state(catalog: Catalog) -> tuple[str, str | None]:
 
 def _snapshot(con) -> dict:
     """What the check compares, read from an open catalog connection."""
-    served = lambda r: dict(json.loads(r["document"]), status=r["status"])  # noqa: E731 (Store._served)
     versions = fetch_dicts(con.execute("SELECT * FROM coefficient_versions ORDER BY vehicle_id, version"))
     return {
         "trials": fetch_dicts(con.execute("SELECT * FROM trials ORDER BY trial_id")),
         "versions": versions,
-        "served": {(r["vehicle_id"], r["sensor_id"]): served(r) for r in versions if r["status"] == "published"},
+        "served": {(r["vehicle_id"], r["sensor_id"]): served_document(r) for r in versions if r["status"] == "published"},
         "audit": fetch_dicts(con.execute("SELECT * FROM audit_log ORDER BY vehicle_id, id")),
         "tokens": snapshot_of_rows(active_token_rows(con))["tokens"],
+        "signing_keys": keys_in_service(fetch_dicts(con.execute("SELECT * FROM signing_keys ORDER BY added_at, "
+                                                                "key_id")), utc_now()),  # issue 25
     }
 
 
@@ -156,6 +164,8 @@ def check_store(home=None) -> CheckReport:
     if snap is None:
         return report
     _check_documents(snap, published, records, tokens, report)
+    # The caller (services.cli_store) checks these against the home's key files (cryptography).
+    report.signing_keys = snap["signing_keys"]
     return report
 
 
@@ -173,6 +183,7 @@ def _postgres_snapshot(catalog, home: Path, report: CheckReport):
                    "repair` to rebuild its rows from the files (or check MAGCAL_CATALOG_URL)")
         return None, {}, {}, None
     with catalog.shared() as con:
+        refuse_newer_schema(pg_schema_version(con), pg_migrations())  # as every other command does
         snap = _snapshot(con)
         published, records, tokens = _read_files(home)
     return snap, published, records, tokens
@@ -191,6 +202,7 @@ def _duckdb_snapshot(catalog: Catalog, home: Path, report: CheckReport):
         else:
             con = duckdb.connect(str(catalog.path), read_only=True, config=CONFIG)
             try:
+                refuse_newer_schema(schema_version(con), migrations())  # as every other command does
                 snap = _snapshot(con)
             except duckdb.Error as e:  # opens, but its tables cannot be read whole: truncated
                 report.add("catalog_damaged", CATALOG_FILE, f"DuckDB cannot read it ({str(e).splitlines()[0]}); run "
@@ -292,6 +304,17 @@ def _check_trial_files(files: TrialFiles, data_paths: list[str], snap: dict | No
 # Repair
 
 
+#: Beside the catalog: the disagreements the last repair could not mend (issue 25 item 7). A
+#: repair that finds exactly these again rebuilds nothing and parks no other copy of the catalog:
+#: one parked copy per damage, not one per run.
+UNMENDED_FILE = CATALOG_FILE + ".unmended.json"
+
+
+def findings_fingerprint(report: CheckReport) -> str:
+    """One damage's identity: the SHA-256 of its disagreements' lines, sorted."""
+    return hashlib.sha256("\n".join(sorted(f.line() for f in report.findings)).encode()).hexdigest()
+
+
 @dataclass
 class RepairReport:
     home: str
@@ -300,17 +323,23 @@ class RepairReport:
     restored: dict[str, int] = field(default_factory=dict)
     could_not: list[str] = field(default_factory=list)
     repaired: bool = True
+    unmended: list[str] = field(default_factory=list)  # disagreements left after the repair (check's lines)
 
     def to_dict(self) -> dict:
         return dict(vars(self))
 
     def lines(self) -> list[str]:
+        if not self.repaired and self.unmended:
+            return [f"nothing repaired: the catalog of {self.home} disagrees with its files exactly as after the "
+                    "last repair, which could not mend it (rebuilding again would not; the catalog it replaced is "
+                    f"kept at {self.moved_aside or '-'}):"] + [f"  {line}" for line in self.unmended]
         if not self.repaired:
             return [f"nothing to repair: the catalog of {self.home} agrees with its files"]
         out = [f"catalog of {self.home} was {self.catalog_was}; rebuilt"
                + (f" (the old one is kept at {self.moved_aside})" if self.moved_aside else "")]
         out += [f"  {n} {what}" for what, n in self.restored.items()]
         out += [f"could not: {line}" for line in self.could_not]
+        out += [f"still disagrees: {line}" for line in self.unmended]
         return out
 
 
@@ -356,8 +385,14 @@ def repair_store(home=None) -> RepairReport:
     catalog = Catalog(home)
     with catalog._flock(fcntl.LOCK_SH):
         state, _ = _catalog_state(catalog)
-    if state == "readable" and check_store(home).ok:
-        return RepairReport(str(home), state, repaired=False)
+    if state == "readable":
+        check = check_store(home)
+        if check.ok:
+            return RepairReport(str(home), state, repaired=False)
+        last = _read_json(home / UNMENDED_FILE)
+        if isinstance(last, dict) and last.get("fingerprint") == findings_fingerprint(check):
+            return RepairReport(str(home), state, moved_aside=last.get("moved_aside"), repaired=False,
+                                unmended=[f.line() for f in check.findings])
     report = RepairReport(str(home), state)
     (home / "tmp").mkdir(exist_ok=True)
     new_path = home / "tmp" / temp_name("repair")  # same file system as the catalog: the swap is a rename
@@ -383,7 +418,7 @@ def repair_store(home=None) -> RepairReport:
             con = duckdb.connect(str(new_path), config=CONFIG)
             try:
                 migrate(con)
-                with transaction(con):
+                with transaction(con, analytics=False):  # the copy is published by Store.open below
                     _salvage(con, salvaged, report)
                     _restore_trials(con, home, report)
                     _restore_versions(con, home, report)
@@ -404,6 +439,7 @@ def repair_store(home=None) -> RepairReport:
                 report.moved_aside = aside.name
             os.rename(new_path, catalog.path)
             fsync_path(home)
+            analytics_path(home).unlink(missing_ok=True)  # the old catalog's copy: Store.open below publishes anew
         finally:
             new_path.unlink(missing_ok=True)
             new_path.with_name(new_path.name + ".wal").unlink(missing_ok=True)
@@ -412,7 +448,20 @@ def repair_store(home=None) -> RepairReport:
     except CatalogMissingError:  # nothing could be catalogued from the files that are there
         report.could_not.append("no trial, version or token could be recovered from the files: the store is "
                                 "not usable; restore it from a backup")
+        return report
+    _note_unmended(home, check_store(home), report)
     return report
+
+
+def _note_unmended(home: Path, after: CheckReport, report: RepairReport) -> None:
+    """Record what the repair left disagreeing (:data:`UNMENDED_FILE`), or that it left nothing."""
+    path = home / UNMENDED_FILE
+    if after.ok:
+        path.unlink(missing_ok=True)
+        return
+    report.unmended = [f.line() for f in after.findings]
+    atomic_write_bytes(path, json.dumps({"fingerprint": findings_fingerprint(after), "moved_aside": report.moved_aside,
+                                         "disagreements": report.unmended}, indent=1).encode())
 
 
 def _repair_postgres(home: Path, catalog) -> RepairReport:
@@ -598,11 +647,11 @@ def _restore_versions(con, home: Path, report: RepairReport) -> None:
         if vehicle_id not in audited and isinstance(audit, dict):
             for e in audit.get("entries") or []:
                 con.execute("INSERT INTO audit_log (acted_at, actor, action, vehicle_id, version, previous_version, "
-                            "reason, sensor_id) VALUES (?, ?, ?, ?, ?, ?, ?, coalesce((SELECT sensor_id FROM "
-                            "coefficient_versions WHERE vehicle_id = ? AND version = ?), ?))",
+                            "reason, sensor_id, publication_seq) VALUES (?, ?, ?, ?, ?, ?, ?, coalesce((SELECT "
+                            "sensor_id FROM coefficient_versions WHERE vehicle_id = ? AND version = ?), ?), ?)",
                             [_record_time(e, "acted_at"), e["actor"], e["action"], vehicle_id, e["version"],
                              e.get("previous_version"), e.get("reason"), vehicle_id, e["version"],
-                             e.get("sensor_id") or DEFAULT_SENSOR])
+                             e.get("sensor_id") or DEFAULT_SENSOR, e.get("publication_seq")])
                 n_audit += 1
             touched.add(vehicle_id)
     # A published document whose version has no record (a store made before records existed).
@@ -673,6 +722,33 @@ def _settle_sensor_statuses(con, home: Path, vehicle_id: str, sensor_id: str, re
         changed = max([a[2] for a in audit if version in (a[0], a[1])], default=created)
         con.execute("UPDATE coefficient_versions SET status = ?, status_changed_at = ? WHERE vehicle_id = ? "
                     "AND version = ?", [new, changed, vehicle_id, version])
+        last = con.execute("SELECT publication_seq, acted_at FROM audit_log WHERE vehicle_id = ? AND version = ? "
+                           "AND publication_seq IS NOT NULL ORDER BY publication_seq DESC LIMIT 1",
+                           [vehicle_id, version]).fetchone()
+        if last is not None:  # its latest publication, as the audit recorded it (issue 25)
+            con.execute("UPDATE coefficient_versions SET publication_seq = ?, published_at = ? WHERE vehicle_id = ? "
+                        "AND version = ?", [last[0], last[1], vehicle_id, version])
+        if new == "published":
+            _restore_publication(con, vehicle_id, version, doc if current == (doc or {}).get("version") else None,
+                                 changed)
+
+
+def _restore_publication(con, vehicle_id: str, version: int, doc: dict | None, changed) -> None:
+    """The restored published version's publication (issue 25): never a lower sequence than the
+    vehicles were served (its document's) or than the audit recorded, so vehicles take the next."""
+    publication = (doc or {}).get("publication") if isinstance((doc or {}).get("publication"), dict) else {}
+    served = publication.get("sequence") if isinstance(publication.get("sequence"), int) else 0
+    audited, events = con.execute("SELECT coalesce(max(publication_seq), 0), count(*) FROM audit_log "
+                                  "WHERE vehicle_id = ?", [vehicle_id]).fetchone()
+    seq = max(served, int(audited), int(events), 1)
+    have = con.execute("SELECT publication_seq FROM coefficient_versions WHERE vehicle_id = ? AND version = ?",
+                       [vehicle_id, version]).fetchone()[0]
+    if have == seq:  # set from the audit just before, with its exact time
+        return
+    # The audit's time is exact (µs); the document's is rounded to ms: it serves only without audit.
+    at = changed if events else (_parse_time(publication.get("published_at")) or changed)
+    con.execute("UPDATE coefficient_versions SET publication_seq = ?, published_at = ? WHERE vehicle_id = ? "
+                "AND version = ?", [seq, at, vehicle_id, version])
 
 
 def _restore_tokens(con, home: Path, report: RepairReport) -> None:

@@ -31,6 +31,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from contextlib import contextmanager
 from pathlib import Path
 
 import duckdb
@@ -38,13 +39,18 @@ import pyarrow as pa
 
 from storage import candidates
 from storage.atomic import atomic_write_bytes, left_by_dead_writer
-from storage.catalog import load_sql, transaction
+from storage.analytics import (RAW_SCHEMA, SECRET_TABLES, STAGING_WORD, add_views, analytics_path, memory_copy,
+                               open_copy, publish_or_warn, unit_factor_rows)
+from storage.catalog_pg import CATALOG_TABLES, table_as_arrow
+from storage.catalog import load_sql, note_change, transaction
 from storage.catalog_backend import migrate_catalog, open_catalog
 from storage.errors import CatalogMissingError, StoreError
 from storage.ingest import remove_tree
 from storage.paths import check_vehicle_id, resolve_home
 from storage.repositories.drift import DriftRepository
 from storage.repositories.versions import VersionRepository, check_document  # noqa: F401  (re-exported)
+from storage.repositories.signing_keys import SigningKeyRepository
+from storage.freshness import fleet_freshness
 from storage.repositories.runs import RunRepository, mark_abandoned_in
 from storage.repositories.tokens import TokenRepository, hash_secret  # noqa: F401  (storage.hash_secret)
 from storage.repositories.trials import TrialRecord, TrialRepository  # noqa: F401  (storage.TrialRecord)
@@ -80,6 +86,9 @@ class Store:
         self.drift = DriftRepository(home, self._catalog)
         self.tokens = TokenRepository(home, self._catalog)
         self.versions = VersionRepository(home, self._catalog)
+        self.signing_keys = SigningKeyRepository(home, self._catalog)  # issue 25
+        if self._catalog.dialect == "duckdb":  # PostgreSQL's readers never block its writers: no copy
+            self._catalog.after_commit = self._publish_analytics
 
     # ---- opening, layout, recovery ---------------------------------------------------------
 
@@ -174,9 +183,11 @@ class Store:
         # folders and uploads in tmp/ (named by temp_name) and trial folders still carrying the
         # pending marker of a dead ingest. A file is never removed because the catalog lacks a
         # row for it: that is a disagreement for `magcal store check` / `repair` to report and mend.
+        republish = not analytics_path(self.home).exists()
         for entry in (self.home / "tmp").iterdir():
             if left_by_dead_writer(entry):
                 remove_tree(entry) if entry.is_dir() else entry.unlink(missing_ok=True)
+                republish = republish or entry.name.startswith(STAGING_WORD + "-")  # a publication cut short
         self.trials.recover_folders(con)
         for folder in ("published", "published/*", "auth"):
             for stray in self.home.glob(f"{folder}/.tmp-*"):
@@ -185,8 +196,10 @@ class Store:
         # the commit, or a store made before they were written), and the token snapshot.
         self.versions.recover_files(con)
         self.tokens.write_snapshot(con, only_if_stale=True)
-        with transaction(con):
-            mark_abandoned_in(con)
+        with transaction(con, analytics=False):
+            abandoned = mark_abandoned_in(con)
+        if abandoned or republish:
+            note_change(con)  # the analytics copy follows (none yet, or its last publication was cut short)
 
     def list_vehicles(self) -> list[dict]:
         """Every vehicle the store knows (``{"vehicle_id", "created_at"}``), by id."""
@@ -246,6 +259,7 @@ class Store:
                 "last_drift_metrics": json_value(r["last_drift_metrics"]),
                 "candidates": [c for c in pending if c["vehicle_id"] == r["vehicle_id"]
                                and c["sensor_id"] == r["sensor_id"]],
+                **fleet_freshness(self.home, r, now),  # issue 25
             })
         return out
 
@@ -261,21 +275,68 @@ class Store:
             except duckdb.Error as e:  # the caller's query, not the store, is at fault
                 raise StoreError(f"query failed: {str(e).splitlines()[0]}") from e
 
-    def _samples_view_sql(self, data_paths: list[str], extra_columns: bool = False, con=None) -> str:
-        """The ``samples`` view: the contract's columns, then (when any trial has them) every
-        extra column of any trial by name, null in the trials without it."""
+    def _publish_analytics(self, con) -> None:
+        """Publish the analytics copy from the catalog connection ``con`` (Catalog.after_commit)."""
+        rows = con.execute("SELECT data_path, json_exists(metadata, '$.extra_columns') FROM trials "
+                           "ORDER BY trial_id").fetchall()
+        # A view in a file can name only files DuckDB reads itself (no pyarrow dataset of an object store).
+        paths = [r[0] for r in rows] if self.trials.files.duckdb_sources([]) is not None else []
+        view = self._samples_view_sql(paths, extra_columns=any(r[1] for r in rows), con=con,
+                                      view=f"VIEW {RAW_SCHEMA}.samples")
+        publish_or_warn(con, self.home, view)
+
+    def publish_analytics(self) -> Path | None:
+        """Publish the analytics copy now (as after a commit; ``magcal sql`` when there is none yet)."""
+        if self._catalog.dialect != "duckdb":
+            return None
+        with self._catalog.exclusive() as con:
+            note_change(con)  # the copy is published as after any commit: when the connection closes
+        return self.analytics_path
+
+    @contextmanager
+    def analytics(self):
+        """A DuckDB connection on the analytics views and tables (storage.analytics,
+        docs/queries.md): the copy's file read-only (published first when missing), or, with a
+        PostgreSQL catalog, the same in memory from its tables read through the driver now."""
+        if self._catalog.dialect == "duckdb":
+            if not self.analytics_path.exists():
+                self.publish_analytics()
+            con = open_copy(self.analytics_path)
+        else:
+            with self._catalog.shared() as pg:  # one snapshot of every table (REPEATABLE READ)
+                tables = {t: table_as_arrow(pg, t) for t in CATALOG_TABLES if t not in SECRET_TABLES}
+            con = memory_copy(tables)
+            rows = con.execute(f"SELECT data_path, json_exists(metadata, '$.extra_columns') FROM {RAW_SCHEMA}.trials "
+                               "ORDER BY trial_id").fetchall()
+            view = self._samples_view_sql([r[0] for r in rows], extra_columns=any(r[1] for r in rows), con=con,
+                                          view=f"VIEW {RAW_SCHEMA}.samples")
+            add_views(con, unit_factor_rows(con, f"{RAW_SCHEMA}.trials"), view)
+        try:
+            yield con
+        finally:
+            con.close()
+
+    @property
+    def analytics_path(self) -> Path | None:
+        """The analytics copy engineers query (storage.analytics); None when the catalog is in PostgreSQL."""
+        return analytics_path(self.home) if self._catalog.dialect == "duckdb" else None
+
+    def _samples_view_sql(self, data_paths: list[str], extra_columns: bool = False, con=None,
+                          view: str = "TEMP VIEW samples") -> str:
+        """The ``samples`` view (``view``: what to create): the contract's columns, then (when any
+        trial has them) every extra column of any trial by name, null in the trials without it."""
         columns = ", ".join(f'"{n}"' for n in TRIAL_SCHEMA.names)
         if not data_paths:
             typed = ", ".join(f"CAST(NULL AS {'TIMESTAMPTZ' if n == 'time' else 'BOOLEAN' if n == 'gps_valid' else 'DOUBLE'}) AS \"{n}\""
                               for n in TRIAL_SCHEMA.names)
-            return (f"CREATE OR REPLACE TEMP VIEW samples AS SELECT CAST(NULL AS VARCHAR) AS vehicle_id, "
+            return (f"CREATE OR REPLACE {view} AS SELECT CAST(NULL AS VARCHAR) AS vehicle_id, "
                     f"CAST(NULL AS VARCHAR) AS trial_id, {typed} WHERE false")
         files = samples_source(self.trials.files, data_paths, con)  # storage.trial_files
         extras, union = "", ""
         if extra_columns:  # reading every file's schema costs a little: only when there is something to union
             extras = f", * EXCLUDE (vehicle, trial, {columns})"
             union = "union_by_name = true, "
-        return (f"CREATE OR REPLACE TEMP VIEW samples AS SELECT vehicle AS vehicle_id, trial AS trial_id, {columns}"
+        return (f"CREATE OR REPLACE {view} AS SELECT vehicle AS vehicle_id, trial AS trial_id, {columns}"
                 f"{extras} FROM {files.format(union=union)}")
 
     def snapshot_catalog(self, dest: str | os.PathLike) -> Path:

@@ -39,6 +39,14 @@ TWO_PI = 2.0 * math.pi
 NT_PER_UNIT = {"nT": 1.0, "uT": 1e3, "µT": 1e3, "μT": 1e3, "mG": 1e2, "G": 1e5}
 
 
+#: Plausibility limits (calibration/document.py's, issue 25): coefficients no sensor can have are
+#: refused even when signed. Largest condition number of scale / soft iron [-]; largest bias in
+#: reference fields [-]; the reference field when a document has none [nT].
+MAX_CONDITION = 100.0
+MAX_BIAS_FIELDS = 100.0
+STRONGEST_FIELD_NT = 70_000.0
+
+
 class DocumentError(ValueError):
     """A coefficient document is missing a field the vehicle needs, or holds an invalid value."""
 
@@ -109,7 +117,9 @@ def coefficients_of(doc) -> Coefficients:
     older than the ``full`` model); any other unknown value is refused. ``bias`` and ``scale``
     are required, 3 finite numbers each, every scale > 0. ``soft_iron`` is required for
     ``full`` and, wherever present, must be 3 rows of 3 finite numbers. ``swing_rad`` terms
-    that are absent are 0 (the swing fit leaves undetermined terms at 0).
+    that are absent are 0 (the swing fit leaves undetermined terms at 0). Plausibility
+    (:func:`check_plausible`): condition numbers of scale and soft iron ≤ 100, bias ≤ 100
+    reference fields in sensor units, swing terms within ±π.
     """
     if isinstance(doc, Coefficients):
         return doc
@@ -141,10 +151,69 @@ def coefficients_of(doc) -> Coefficients:
     raw_units = doc.get("raw_units")
     if raw_units is not None and (not isinstance(raw_units, str) or not raw_units.strip()):
         raise DocumentError(f"coefficient document field 'raw_units' must be a unit name, got {raw_units!r}")
+    check_plausible(model, bias, scale, soft, terms, doc.get("reference_field"))
     return Coefficients(model, bias, scale, soft, terms,
                         vehicle_id if isinstance(vehicle_id, str) else None,
                         version if isinstance(version, int) and not isinstance(version, bool) else None,
                         _current_comp(doc.get("current_comp")), raw_units)
+
+
+def symmetric_eigenvalues_3x3(a) -> tuple:
+    """Eigenvalues, largest first, of a symmetric 3×3 matrix: Smith's trigonometric closed form
+    (Comm. ACM 4(4), 1961), the same lines as calibration/document.py's."""
+    p1 = a[0][1] ** 2 + a[0][2] ** 2 + a[1][2] ** 2
+    q = (a[0][0] + a[1][1] + a[2][2]) / 3.0
+    p2 = (a[0][0] - q) ** 2 + (a[1][1] - q) ** 2 + (a[2][2] - q) ** 2 + 2.0 * p1
+    if p2 == 0.0:
+        return q, q, q
+    p = math.sqrt(p2 / 6.0)
+    b = [[(a[i][j] - (q if i == j else 0.0)) / p for j in range(3)] for i in range(3)]
+    det_b = (b[0][0] * (b[1][1] * b[2][2] - b[1][2] * b[2][1]) - b[0][1] * (b[1][0] * b[2][2] - b[1][2] * b[2][0])
+             + b[0][2] * (b[1][0] * b[2][1] - b[1][1] * b[2][0]))
+    phi = math.acos(max(-1.0, min(1.0, det_b / 2.0))) / 3.0  # the clip: rounding can put |det/2| past 1
+    largest = q + 2.0 * p * math.cos(phi)
+    smallest = q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+    return largest, 3.0 * q - largest - smallest, smallest
+
+
+def singular_value_range_3x3(m) -> tuple:
+    """(σ_max, σ_min) of a 3×3 matrix: square roots of the extreme eigenvalues of mᵀm."""
+    size = max(abs(v) for row in m for v in row)
+    if size == 0.0:
+        return 0.0, 0.0
+    m = [[v / size for v in row] for row in m]  # scaled to 1: m of 1e308 must not overflow mᵀm
+    mtm = [[sum(m[k][i] * m[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+    largest, _, smallest = symmetric_eigenvalues_3x3(mtm)
+    return size * math.sqrt(max(largest, 0.0)), size * math.sqrt(max(smallest, 0.0))
+
+
+def check_plausible(model: str, bias: tuple, scale: tuple, soft, swing: tuple, reference_field) -> None:
+    """Refuse coefficients no sensor can have (issue 25): condition number of the scale (max/min)
+    or of ``soft_iron`` (σ_max/σ_min) over :data:`MAX_CONDITION`; a bias longer than
+    :data:`MAX_BIAS_FIELDS` reference fields in sensor units (total_nT × max scale, or ÷ σ_min(W)
+    for ``full``); a swing term beyond ±π [rad]."""
+    if max(scale) > MAX_CONDITION * min(scale):
+        raise DocumentError(f"coefficient document field 'scale' has condition number {max(scale) / min(scale):.4g}, "
+                            f"over {MAX_CONDITION:g}: no sensor has such axes")
+    field_units = max(scale)
+    if soft is not None:
+        largest, smallest = singular_value_range_3x3(soft)
+        if not smallest > 0.0 or largest > MAX_CONDITION * smallest:
+            cond = "infinite (singular)" if not smallest > 0.0 else f"{largest / smallest:.4g}"
+            raise DocumentError(f"coefficient document field 'soft_iron' has condition number {cond}, over "
+                                f"{MAX_CONDITION:g}: no sensor has such a matrix")
+        if model == FULL:
+            field_units = 1.0 / smallest
+    total = reference_field.get("total_nT") if isinstance(reference_field, dict) else None
+    finite = isinstance(total, (int, float)) and not isinstance(total, bool) and math.isfinite(total) and total > 0
+    limit = MAX_BIAS_FIELDS * (float(total) if finite else STRONGEST_FIELD_NT) * field_units
+    length = math.hypot(*bias)  # hypot: a bias of 1e308 must not overflow
+    if length > limit:
+        raise DocumentError(f"coefficient document field 'bias' has length {length:.4g} sensor units, over "
+                            f"{MAX_BIAS_FIELDS:g} times the reference field ({limit:.4g} sensor units)")
+    for name, term in zip(SWING_TERMS, swing):
+        if abs(term) > math.pi:
+            raise DocumentError(f"coefficient document field swing_rad.{name} is {term!r} rad, beyond ±π")
 
 
 #: At most this many current channels in a document (the C header's MAGCAL_MAX_CURRENTS).

@@ -7,6 +7,17 @@ atomic rename, and on *any* failure (no link, timeout, HTTP error, oversized or 
 body, bad signature, another vehicle's document, unknown model) the verified cached document
 stays in use and :class:`SyncResult` says why.
 
+Anti-rollback and freshness (issue 25, as TUF and Uptane do it): a served document carries its
+publication sequence (``publication.sequence``, one more at every publish or roll-back); the
+client keeps the highest it accepted (``<vehicle>.state.json`` beside the cache) and refuses a
+lower one — a replayed old document — with status ``rollback_refused`` (exit 3, the cached
+document kept). Every answer, 304 included, carries a signed freshness statement
+(``Magcal-Freshness``); once a vehicle holds sequenced documents, a poll that brings no valid,
+unexpired statement for its sequence after the last one expired gives status ``stale`` (exit 4):
+it keeps steering with the cached document, but says the server has not confirmed it is current
+(a server or a man in the middle answering 304 forever cannot freeze it silently). ``timeout_s``
+bounds the whole exchange (a server dripping one byte a second included).
+
 Runnable on a companion computer: ``python -m vehicle.client --url … --vehicle … --token-file …
 --public-key key.pem --cache DIR [--interval N]`` (``magcal vehicle-sync`` calls :func:`main`).
 
@@ -20,14 +31,19 @@ from __future__ import annotations
 import argparse
 import base64
 import dataclasses
+import datetime as _dt
+import functools
 import hashlib
+import http.client
 import json
 import logging
+import math
 import os
 import random
 import re
 import secrets
 import signal
+import socket
 import ssl
 import sys
 import threading
@@ -53,7 +69,12 @@ MAX_DOCUMENT_BYTES = 256 * 1024
 USER_AGENT = "magcal-vehicle/1"
 #: As storage/paths.py: also what makes the id safe as a cache file name.
 VEHICLE_ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
-STATUSES = ("updated", "not_modified", "cached", "no_document")
+STATUSES = ("updated", "not_modified", "cached", "no_document", "rollback_refused", "stale")
+ALSO_FIELD = "also"
+FRESHNESS_FORMAT = "magcal.freshness/1"
+FRESHNESS_HEADER = "Magcal-Freshness"
+#: Largest freshness header accepted [bytes] (a statement is ~400).
+MAX_FRESHNESS_BYTES = 8192
 
 
 class VerificationError(Exception):
@@ -126,6 +147,14 @@ def _no_constants(name: str):
     raise ValueError(f"JSON constant {name} is not allowed in a coefficient document")
 
 
+def _finite_float(text: str) -> float:
+    # json reads 1e999 as inf without complaint: a non-finite number anywhere refuses the document.
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"number {text} is not finite: not allowed in a coefficient document")
+    return value
+
+
 def _no_duplicates(pairs):
     out = {}
     for k, v in pairs:
@@ -136,9 +165,11 @@ def _no_duplicates(pairs):
 
 
 def parse_document(body: bytes) -> dict:
-    """Strict JSON parse of a document's bytes: UTF-8, one object, no duplicate keys, no NaN."""
+    """Strict JSON parse of a document's bytes: UTF-8, one object, no duplicate keys, no NaN or
+    non-finite number anywhere (``1e999``)."""
     try:
-        doc = json.loads(body.decode("utf-8"), parse_constant=_no_constants, object_pairs_hook=_no_duplicates)
+        doc = json.loads(body.decode("utf-8"), parse_constant=_no_constants, object_pairs_hook=_no_duplicates,
+                         parse_float=_finite_float)
     except (UnicodeDecodeError, ValueError, RecursionError) as e:
         raise VerificationError(f"the document is not valid JSON: {e}") from None
     if not isinstance(doc, dict):
@@ -158,6 +189,95 @@ def check_min_level(min_level) -> str | None:
     return min_level
 
 
+def check_signature(doc: dict, public_keys: dict[str, Ed25519PublicKey]) -> None:
+    """:class:`VerificationError` unless ``doc``'s ``signature`` — or one of ``signature.also``, a
+    key rotation's further signatures over the same canonical bytes — is a valid Ed25519 signature
+    by one of the pinned ``public_keys``."""
+    sig = doc.get(SIGNATURE_FIELD)
+    if not isinstance(sig, dict):
+        raise VerificationError("the document is not signed (no 'signature' object)")
+    also = sig.get(ALSO_FIELD) if isinstance(sig.get(ALSO_FIELD), list) else []
+    candidates = [s for s in [sig, *also] if isinstance(s, dict)]
+    if not any(s.get("alg") == ALG for s in candidates):
+        raise VerificationError(f"signature algorithm {sig.get('alg')!r} is not {ALG}")
+    pinned = [s for s in candidates if s.get("alg") == ALG and s.get("key_id") in public_keys]
+    if not pinned:
+        ids = ", ".join(repr(s.get("key_id")) for s in candidates)
+        raise VerificationError(f"signature key_id {ids} is not a provisioned key ({', '.join(sorted(public_keys))})")
+    signed = canonical_bytes(doc)
+    for one in pinned:
+        try:
+            value = base64.b64decode(one.get("value"), validate=True)
+            if len(value) != 64:
+                raise ValueError("not 64 bytes")
+            public_keys[one["key_id"]].verify(value, signed)
+            return
+        except (InvalidSignature, ValueError, TypeError):
+            continue
+    raise VerificationError("bad signature: the document was altered or not signed by the provisioned key")
+
+
+def publication_sequence(doc: dict) -> int | None:
+    """The document's publication sequence (``publication.sequence``), or None for a document
+    from a server before issue 25; :class:`VerificationError` for a malformed one."""
+    publication = doc.get("publication")
+    if publication is None:
+        return None
+    seq = publication.get("sequence") if isinstance(publication, dict) else None
+    if isinstance(seq, bool) or not isinstance(seq, int) or seq < 1:
+        raise VerificationError(f"the document's publication sequence {seq!r} is not an integer ≥ 1")
+    return seq
+
+
+def _utc(text) -> _dt.datetime | None:
+    if not isinstance(text, str):
+        return None
+    try:
+        at = _dt.datetime.strptime(text, "%Y-%m-%dT%H:%M:%SZ")
+    except ValueError:
+        return None
+    return at.replace(tzinfo=_dt.timezone.utc)
+
+
+@dataclass(frozen=True)
+class Freshness:
+    """A verified freshness statement: the publication ``sequence`` in service for our (vehicle,
+    sensor), and when the statement ``expires_at`` [UTC]."""
+
+    sequence: int | None
+    expires_at: _dt.datetime
+
+
+def verify_freshness(header: str | None, public_keys: dict[str, Ed25519PublicKey], vehicle_id: str,
+                     sensor_id: str) -> Freshness:
+    """The statement in a ``Magcal-Freshness`` header value (base64 of signed canonical JSON,
+    services/signing.py), if signed by a pinned key for our vehicle and sensor; else
+    :class:`VerificationError`."""
+    if not header:
+        raise VerificationError("the answer carries no freshness statement")
+    if len(header) > MAX_FRESHNESS_BYTES:
+        raise VerificationError(f"the freshness statement is over {MAX_FRESHNESS_BYTES} bytes")
+    try:
+        body = base64.b64decode(header.strip(), validate=True)
+    except ValueError:
+        raise VerificationError("the freshness statement is not base64") from None
+    statement = parse_document(body)
+    check_signature(statement, public_keys)
+    if statement.get("format") != FRESHNESS_FORMAT:
+        raise VerificationError(f"the freshness statement's format {statement.get('format')!r} is not "
+                                f"{FRESHNESS_FORMAT}")
+    if statement.get("vehicle_id") != vehicle_id or statement.get("sensor_id") != sensor_id:
+        raise VerificationError(f"the freshness statement is for {statement.get('vehicle_id')!r} sensor "
+                                f"{statement.get('sensor_id')!r}, not {vehicle_id!r} sensor {sensor_id!r}")
+    expires = _utc(statement.get("expires_at"))
+    if expires is None:
+        raise VerificationError(f"the freshness statement's expires_at {statement.get('expires_at')!r} is not a time")
+    seq = statement.get("sequence")
+    if seq is not None and (isinstance(seq, bool) or not isinstance(seq, int)):
+        raise VerificationError(f"the freshness statement's sequence {seq!r} is not an integer")
+    return Freshness(seq, expires)
+
+
 def verify_document(body: bytes, public_keys: dict[str, Ed25519PublicKey], vehicle_id: str, *,
                     min_level: str | None = None, sensor_id: str | None = None) -> tuple[dict, Coefficients]:
     """The document in ``body`` and its coefficients, if this vehicle may apply it; else
@@ -167,29 +287,14 @@ def verify_document(body: bytes, public_keys: dict[str, Ed25519PublicKey], vehic
     with ``alg`` Ed25519, a ``key_id`` among ``public_keys`` and a valid 64-byte signature over
     :func:`canonical_bytes`; ``vehicle_id`` is ours; ``status`` is ``published``; ``version``
     an integer ≥ 1; ``level`` known and not below ``min_level`` (the lowest this vehicle accepts);
-    ``sensor_id`` ours when one is given (a document without one is for the default sensor); ``model`` known and the coefficients complete and finite
-    (:func:`vehicle.apply.coefficients_of`).
+    ``sensor_id`` ours when one is given (a document without one is for the default sensor);
+    ``publication.sequence``, when present, an integer ≥ 1; ``model`` known and the coefficients
+    complete, finite and plausible (:func:`vehicle.apply.coefficients_of`).
     """
     if len(body) > MAX_DOCUMENT_BYTES:
         raise VerificationError(f"the document is {len(body)} bytes, over the {MAX_DOCUMENT_BYTES}-byte limit")
     doc = parse_document(body)
-    sig = doc.get(SIGNATURE_FIELD)
-    if not isinstance(sig, dict):
-        raise VerificationError("the document is not signed (no 'signature' object)")
-    if sig.get("alg") != ALG:
-        raise VerificationError(f"signature algorithm {sig.get('alg')!r} is not {ALG}")
-    key = public_keys.get(sig.get("key_id"))
-    if key is None:
-        raise VerificationError(f"signature key_id {sig.get('key_id')!r} is not a provisioned key "
-                                f"({', '.join(sorted(public_keys))})")
-    try:
-        value = base64.b64decode(sig.get("value"), validate=True)
-        if len(value) != 64:
-            raise ValueError("not 64 bytes")
-        key.verify(value, canonical_bytes(doc))
-    except (InvalidSignature, ValueError, TypeError):
-        raise VerificationError("bad signature: the document was altered or not signed by the provisioned key") \
-            from None
+    check_signature(doc, public_keys)
     if doc.get("vehicle_id") != vehicle_id:
         raise VerificationError(f"the document is for vehicle {doc.get('vehicle_id')!r}, not {vehicle_id!r}")
     if sensor_id is not None and (doc.get("sensor_id") or "default") != sensor_id:
@@ -206,6 +311,7 @@ def verify_document(body: bytes, public_keys: dict[str, Ed25519PublicKey], vehic
     if min_level is not None and LEVELS.index(level) < LEVELS.index(min_level):
         raise VerificationError(f"the document's level is {level!r}, below the lowest level this vehicle accepts "
                                 f"({min_level!r}); it keeps its cached coefficients")
+    publication_sequence(doc)
     try:
         coeffs = coefficients_of(doc)
     except DocumentError as e:
@@ -271,6 +377,25 @@ class DocumentCache:
         self.public_keys = public_keys
         self.document_path = self.dir / f"{vehicle_id}.json"
         self.meta_path = self.dir / f"{vehicle_id}.meta.json"
+        self.state_path = self.dir / f"{vehicle_id}.state.json"
+
+    def load_state(self) -> tuple[int | None, _dt.datetime | None]:
+        """(the highest publication sequence accepted, when the last freshness statement
+        expires) — (None, None) for a vehicle that has none yet."""
+        try:
+            state = json.loads(self.state_path.read_bytes())
+        except (OSError, ValueError):
+            return None, None
+        if not isinstance(state, dict):
+            return None, None
+        seq = state.get("highest_sequence")
+        return (seq if isinstance(seq, int) and not isinstance(seq, bool) else None), _utc(state.get("fresh_until"))
+
+    def store_state(self, highest_sequence: int | None, fresh_until: _dt.datetime | None) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True, mode=0o700)
+        state = {"highest_sequence": highest_sequence,
+                 "fresh_until": None if fresh_until is None else fresh_until.strftime("%Y-%m-%dT%H:%M:%SZ")}
+        atomic_write(self.state_path, json.dumps(state, sort_keys=True).encode())
 
     def load(self) -> tuple[CachedDocument | None, str | None]:
         """(the verified cached document, None) or (None, why there is none usable)."""
@@ -315,7 +440,11 @@ class SyncResult:
     status : "updated" (a new verified document is cached and in use), "not_modified" (the
     cached one is current: 304, or the same bytes again), "cached" (the poll failed; the
     verified cached document stays in use — ``reason`` says why), "no_document" (the poll
-    failed and there is no usable cached document: do not steer by magnetometer heading).
+    failed and there is no usable cached document: do not steer by magnetometer heading),
+    "rollback_refused" (a validly signed document with a lower publication sequence than one
+    accepted — a replay — was refused; the cached document stays in use), "stale" (the document
+    in use is verified but no unexpired freshness statement confirms it is current: steer with
+    it, and report it). fresh_until : when the last freshness statement expires (None: none).
     version : of the document in use (None without one); document : the document in use;
     reason : why the poll did not give a current document (None when it did);
     http_status : the HTTP status seen (None without an answer); previous_version : the
@@ -328,6 +457,7 @@ class SyncResult:
     document: dict | None = dataclasses.field(default=None, repr=False, compare=False)
     http_status: int | None = None
     previous_version: int | None = None
+    fresh_until: str | None = None
 
     @property
     def usable(self) -> bool:
@@ -346,9 +476,90 @@ class _NoRedirect(urllib.request.HTTPRedirectHandler):
 
 
 class _FetchError(Exception):
-    def __init__(self, reason: str, http_status: int | None = None):
+    def __init__(self, reason: str, http_status: int | None = None, freshness: str | None = None):
         super().__init__(reason)
         self.http_status = http_status
+        self.freshness = freshness
+
+
+class _Deadline:
+    """One deadline for a whole exchange: when it passes, the connection's socket is shut down,
+    which ends any blocking connect, send or read at once (a per-read socket timeout alone lets a
+    server dripping one byte a second hold the client for as long as it likes)."""
+
+    def __init__(self, seconds: float):
+        self.at = time.monotonic() + seconds
+        self.expired = False
+        self._sockets: list = []
+        self._lock = threading.Lock()
+        self._timer = threading.Timer(seconds, self._expire)
+        self._timer.daemon = True
+        self._timer.start()
+
+    def remaining(self) -> float:
+        return max(0.001, self.at - time.monotonic())
+
+    def watch(self, sock) -> None:
+        with self._lock:
+            self._sockets.append(sock)
+            if not self.expired:
+                return
+        self._shut(sock)
+
+    def _expire(self) -> None:
+        with self._lock:
+            self.expired = True
+            sockets = list(self._sockets)
+        for sock in sockets:
+            self._shut(sock)
+
+    @staticmethod
+    def _shut(sock) -> None:
+        try:
+            sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+
+    def cancel(self) -> None:
+        self._timer.cancel()
+
+
+class _DeadlineConnection:
+    """An http.client connection (mixed in before it) whose socket the exchange's deadline watches."""
+
+    def __init__(self, *args, deadline: _Deadline, **kwargs):
+        kwargs["timeout"] = deadline.remaining()
+        super().__init__(*args, **kwargs)
+        self._deadline = deadline
+
+    def connect(self):
+        super().connect()
+        self._deadline.watch(self.sock)
+
+
+class _DeadlineHTTPConnection(_DeadlineConnection, http.client.HTTPConnection):
+    pass
+
+
+class _DeadlineHTTPSConnection(_DeadlineConnection, http.client.HTTPSConnection):
+    pass
+
+
+class _DeadlineHTTPHandler(urllib.request.HTTPHandler):
+    """http with the exchange's :class:`_Deadline` (set on the handler before each request)."""
+
+    deadline: _Deadline | None = None
+
+    def http_open(self, req):
+        return self.do_open(functools.partial(_DeadlineHTTPConnection, deadline=self.deadline), req)
+
+
+class _DeadlineHTTPSHandler(urllib.request.HTTPSHandler):
+    deadline: _Deadline | None = None
+
+    def https_open(self, req):
+        return self.do_open(functools.partial(_DeadlineHTTPSConnection, deadline=self.deadline), req,
+                            context=self._context)
 
 
 class VehicleClient:
@@ -393,10 +604,10 @@ class VehicleClient:
         self.url = f"{self.base_url}/v1/vehicles/{urllib.parse.quote(vehicle_id)}/coefficients/latest"
         if sensor_id is not None:  # a vehicle with several magnetometers asks for this one's document
             self.url += "?" + urllib.parse.urlencode({"sensor": sensor_id})
-        handlers = [_NoRedirect()]
-        if ca_file is not None:
-            handlers.append(urllib.request.HTTPSHandler(context=ssl.create_default_context(cafile=ca_file)))
-        self._opener = urllib.request.build_opener(*handlers)
+        self._http = _DeadlineHTTPHandler()
+        self._https = _DeadlineHTTPSHandler(context=ssl.create_default_context(cafile=ca_file)
+                                            if ca_file is not None else None)
+        self._opener = urllib.request.build_opener(_NoRedirect(), self._http, self._https)
 
     def __repr__(self) -> str:  # never the token
         return f"VehicleClient({self.base_url!r}, {self.vehicle_id!r}, cache_dir={str(self.cache.dir)!r})"
@@ -406,15 +617,28 @@ class VehicleClient:
         cached, _ = self.cache.load()
         return cached.document if cached else None
 
-    def _fetch(self, etag: str | None) -> tuple[int, bytes, str | None]:
+    def _fetch(self, etag: str | None) -> tuple[int, bytes, str | None, str | None]:
+        """(HTTP status, body, ETag, freshness header) within one deadline of ``timeout_s``."""
+        deadline = _Deadline(self.timeout_s)
+        self._http.deadline = self._https.deadline = deadline
+        try:
+            return self._exchange(etag, deadline)
+        except _FetchError as e:
+            if deadline.expired:
+                raise _FetchError(f"timed out after {self.timeout_s:g} s (the whole exchange)", e.http_status) from None
+            raise
+        finally:
+            deadline.cancel()
+
+    def _exchange(self, etag: str | None, watchdog: _Deadline) -> tuple[int, bytes, str | None, str | None]:
         headers = {"Authorization": f"Bearer {self._token}", "Accept": "application/json",
                    "User-Agent": USER_AGENT}
         if etag:
             headers["If-None-Match"] = etag
         request = urllib.request.Request(self.url, headers=headers, method="GET")
-        deadline = time.monotonic() + self.timeout_s
+        deadline = watchdog.at
         try:
-            with self._opener.open(request, timeout=self.timeout_s) as resp:
+            with self._opener.open(request, timeout=watchdog.remaining()) as resp:
                 length = resp.headers.get("Content-Length")
                 if length is not None and length.isdigit() and int(length) > self.max_bytes:
                     raise _FetchError(f"response of {length} bytes is over the {self.max_bytes}-byte limit",
@@ -433,10 +657,11 @@ class VehicleClient:
                 body = b"".join(chunks)
                 if length is not None and length.isdigit() and int(length) != len(body):
                     raise _FetchError(f"truncated response: {len(body)} of {length} bytes", resp.status)
-                return resp.status, body, resp.headers.get("ETag")
+                return resp.status, body, resp.headers.get("ETag"), resp.headers.get(FRESHNESS_HEADER)
         except urllib.error.HTTPError as e:
             if e.code == 304:
-                return 304, b"", e.headers.get("ETag") if e.headers else None
+                return (304, b"", e.headers.get("ETag") if e.headers else None,
+                        e.headers.get(FRESHNESS_HEADER) if e.headers else None)
             raise _FetchError(_http_reason(e), e.code) from None
         except _FetchError:
             raise
@@ -450,32 +675,54 @@ class VehicleClient:
     def sync(self) -> SyncResult:
         """Poll once; never raises for a network or document problem (see :class:`SyncResult`)."""
         cached, cache_problem = self.cache.load()
-        have = cached.coefficients.version if cached else None
-
-        def fallback(reason: str, http_status: int | None = None) -> SyncResult:
-            if cached is None:
-                return SyncResult("no_document", None, f"{reason}; {cache_problem}", None, http_status)
-            return SyncResult("cached", have, f"{reason}; using cached version {have}", cached.document, http_status)
-
+        highest, fresh_until = self.cache.load_state()
+        if cached is not None:
+            seq = publication_sequence(cached.document)
+            highest = seq if highest is None or (seq is not None and seq > highest) else highest
+        freshness = None
         try:
-            status, body, etag = self._fetch(cached.etag if cached else None)
+            status, body, etag, freshness = self._fetch(cached.etag if cached else None)
+            result = self._take(cached, cache_problem, highest, status, body, etag)
         except _FetchError as e:
-            return fallback(self._redacted(str(e)), e.http_status)
+            result = self._fallback(cached, cache_problem, self._redacted(str(e)), e.http_status)
+        return self._settle(result, highest, fresh_until, freshness)
+
+    def _fallback(self, cached, cache_problem, reason: str, http_status: int | None = None) -> SyncResult:
+        if cached is None:
+            return SyncResult("no_document", None, f"{reason}; {cache_problem}", None, http_status)
+        have = cached.coefficients.version
+        return SyncResult("cached", have, f"{reason}; using cached version {have}", cached.document, http_status)
+
+    def _take(self, cached, cache_problem, highest: int | None, status: int, body: bytes,
+              etag: str | None) -> SyncResult:
+        """The result of an answer: a verified newer document taken, the cache kept otherwise."""
+        have = cached.coefficients.version if cached else None
         if status == 304:
             if cached is None:  # we send If-None-Match only with a usable cache
-                return fallback("304 Not Modified without a cached document", 304)
+                return self._fallback(cached, cache_problem, "304 Not Modified without a cached document", 304)
             return SyncResult("not_modified", have, None, cached.document, 304)
         if status != 200:
-            return fallback(f"unexpected HTTP status {status}", status)
+            return self._fallback(cached, cache_problem, f"unexpected HTTP status {status}", status)
         try:
             doc, coeffs = verify_document(body, self.public_keys, self.vehicle_id, min_level=self.min_level,
                                           sensor_id=self.sensor_id)
         except VerificationError as e:
-            return fallback(f"fetched document refused: {e}", status)
+            return self._fallback(cached, cache_problem, f"fetched document refused: {e}", status)
         if cached is not None and body == cached.body:
             if etag != cached.etag:
                 self._try(lambda: self.cache.store_etag(body, etag))
             return SyncResult("not_modified", have, None, cached.document, status)
+        refused = self._replay(doc, cached, highest)
+        if refused is not None:
+            log.warning("%s: %s", self.vehicle_id, refused)
+            if cached is None:
+                return SyncResult("rollback_refused", None, f"{refused}; {cache_problem}", None, status)
+            return SyncResult("rollback_refused", have, f"{refused}; using cached version {have}", cached.document,
+                              status)
+        if cached is not None and canonical_bytes(doc) == canonical_bytes(cached.document):
+            # The same document signed again (a key rotation adds signature.also): keep the new bytes.
+            self._try(lambda: self.cache.store(body, etag))
+            return SyncResult("not_modified", have, None, doc, status)
         try:
             self.cache.store(body, etag)
         except OSError as e:
@@ -484,6 +731,55 @@ class VehicleClient:
             return SyncResult("updated", coeffs.version, f"verified, but the cache write failed: {e}", doc,
                               status, have)
         return SyncResult("updated", coeffs.version, None, doc, status, have)
+
+    @staticmethod
+    def _replay(doc: dict, cached, highest: int | None) -> str | None:
+        """Why a verified document must be refused as a replay, or None: its publication sequence
+        is lower than the highest accepted (or equal, for another document), or it has none after
+        sequenced ones were accepted."""
+        if highest is None:
+            return None
+        seq = publication_sequence(doc)
+        if seq is None:
+            return (f"replayed document refused: version {doc.get('version')} carries no publication sequence, "
+                    f"but this vehicle accepted publication sequence {highest}")
+        if seq < highest:
+            return (f"replayed or rolled-back document refused: its publication sequence {seq} (version "
+                    f"{doc.get('version')}) is lower than {highest}, the highest this vehicle accepted")
+        if seq == highest and (cached is None or canonical_bytes(doc) != canonical_bytes(cached.document)):
+            return (f"document refused: publication sequence {seq} is the one this vehicle accepted, but the "
+                    "document differs from it")
+        return None
+
+    def _settle(self, result: SyncResult, highest: int | None, fresh_until: _dt.datetime | None,
+                freshness: str | None) -> SyncResult:
+        """Record the highest sequence and the freshness, and say ``stale`` when the document in
+        use is no longer confirmed current by an unexpired statement."""
+        seq = publication_sequence(result.document) if result.document is not None else None
+        if seq is not None and (highest is None or seq > highest):
+            highest = seq
+        if result.document is not None and freshness is not None:
+            try:
+                statement = verify_freshness(freshness, self.public_keys, self.vehicle_id,
+                                             result.document.get("sensor_id") or "default")
+            except VerificationError as e:
+                log.warning("%s: freshness statement refused: %s", self.vehicle_id, e)
+            else:
+                if statement.sequence == seq and (fresh_until is None or statement.expires_at > fresh_until):
+                    fresh_until = statement.expires_at
+        if highest is not None or fresh_until is not None:
+            self._try(lambda: self.cache.store_state(highest, fresh_until))
+        until = None if fresh_until is None else fresh_until.strftime("%Y-%m-%dT%H:%M:%SZ")
+        result = dataclasses.replace(result, fresh_until=until)
+        enforced = seq is not None or fresh_until is not None
+        now = _dt.datetime.now(_dt.timezone.utc)
+        if result.status in ("updated", "not_modified", "cached") and enforced and (
+                fresh_until is None or now >= fresh_until):
+            since = "no freshness statement received" if until is None else f"its freshness expired at {until}"
+            why = f"{result.reason}; " if result.reason else ""
+            return dataclasses.replace(result, status="stale", reason=(
+                f"{why}version {result.version} is in use but not confirmed current: {since} (steering with it)"))
+        return result
 
     def _redacted(self, text: str) -> str:
         """``text`` without the token or any Authorization value (belt and braces: reasons are
@@ -531,6 +827,10 @@ def log_result(vehicle_id: str, result: SyncResult) -> None:
         log.info("%s: version %s is current (HTTP %s)", vehicle_id, result.version, result.http_status)
     elif result.status == "cached":
         log.warning("%s: using cached version %s: %s", vehicle_id, result.version, result.reason)
+    elif result.status == "stale":
+        log.warning("%s: NOT FRESH: %s", vehicle_id, result.reason)
+    elif result.status == "rollback_refused":
+        log.error("%s: REFUSED: %s", vehicle_id, result.reason)
     else:
         log.error("%s: NO usable coefficient document: %s", vehicle_id, result.reason)
 
@@ -557,6 +857,10 @@ def _http_reason(e: urllib.error.HTTPError) -> str:
 # ---- command line --------------------------------------------------------------------------
 
 EXIT_CURRENT, EXIT_CACHED, EXIT_NO_DOCUMENT = 0, 1, 3
+#: A replayed (lower-sequence) document was refused: 3 as well (the cached document, if any, stays).
+EXIT_ROLLBACK_REFUSED = 3
+#: The document in use is verified but not confirmed current (its freshness expired).
+EXIT_STALE = 4
 
 
 def _parser(prog: str | None) -> argparse.ArgumentParser:
@@ -571,7 +875,8 @@ def _parser(prog: str | None) -> argparse.ArgumentParser:
                    help="PEM file of the pinned signing key(s) (`magcal keys public`)")
     p.add_argument("--cache", type=Path, required=True, help="cache folder")
     p.add_argument("--interval", type=float, default=0.0, help="poll every N seconds; 0 = once (default)")
-    p.add_argument("--timeout", type=float, default=5.0, help="per-request time limit [s] (default 5)")
+    p.add_argument("--timeout", type=float, default=5.0,
+                   help="deadline for the whole exchange, connect to last byte [s] (default 5)")
     p.add_argument("--ca-file", help="CA bundle for https (default: the system's)")
     p.add_argument("--sensor", help="this magnetometer's sensor id: a document for another sensor is refused")
     p.add_argument("--min-level", choices=LEVELS,
@@ -583,8 +888,10 @@ def _parser(prog: str | None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None, prog: str | None = None) -> int:
     """``magcal vehicle-sync``. Exit status (of the last poll): 0 the document is current,
-    1 the poll failed and the verified cached document is in use, 3 no usable document,
-    2 usage error. In loop mode Ctrl-C or SIGTERM stops cleanly."""
+    1 the poll failed and the verified cached document is in use, 3 no usable document — or a
+    replayed document (lower publication sequence) refused, the cached one kept —, 4 the
+    document in use is not fresh (no unexpired freshness statement: steering with it), 2 usage
+    error. In loop mode Ctrl-C or SIGTERM stops cleanly."""
     p = _parser(prog)
     a = p.parse_args(argv)
     if a.interval < 0:
@@ -635,10 +942,10 @@ def main(argv: list[str] | None = None, prog: str | None = None) -> int:
             result = SyncResult(*_cached_result(client))
     if a.json:
         print(json.dumps({"status": result.status, "version": result.version, "reason": result.reason,
-                          "http_status": result.http_status, "previous_version": result.previous_version}))
-    if result.status in ("updated", "not_modified"):
-        return EXIT_CURRENT
-    return EXIT_CACHED if result.status == "cached" else EXIT_NO_DOCUMENT
+                          "http_status": result.http_status, "previous_version": result.previous_version,
+                          "fresh_until": result.fresh_until}))
+    return {"updated": EXIT_CURRENT, "not_modified": EXIT_CURRENT, "cached": EXIT_CACHED, "stale": EXIT_STALE,
+            "rollback_refused": EXIT_ROLLBACK_REFUSED}.get(result.status, EXIT_NO_DOCUMENT)
 
 
 def _cached_result(client: VehicleClient) -> tuple:
@@ -648,7 +955,8 @@ def _cached_result(client: VehicleClient) -> tuple:
     return ("cached", cached.coefficients.version, "stopped", cached.document)
 
 
-__all__ = ["ALG", "MAX_DOCUMENT_BYTES", "CachedDocument", "DocumentCache", "SyncResult", "VehicleClient",
+__all__ = ["ALG", "MAX_DOCUMENT_BYTES", "EXIT_CURRENT", "EXIT_CACHED", "EXIT_NO_DOCUMENT", "EXIT_ROLLBACK_REFUSED",
+           "EXIT_STALE", "Freshness", "check_signature", "publication_sequence", "verify_freshness", "CachedDocument", "DocumentCache", "SyncResult", "VehicleClient",
            "VerificationError", "TokenFileError", "read_token_file", "atomic_write", "canonical_bytes", "key_id", "load_public_keys", "main",
            "parse_document", "verify_document"]
 

@@ -9,6 +9,7 @@ _DESCRIPTIONS = {
     400: "Malformed request", 401: "No, unknown or revoked bearer token", 403: "The token's role may not do this",
     404: "No such resource", 409: "Conflicts with the store's state", 413: "Upload larger than the limit",
     415: "Unsupported upload content type", 422: "Invalid request (the fields are named) or refused upload",
+    500: "Internal error, or the published file is not the catalog's (code published_mismatch: not served)",
     503: "Store or a component unavailable",
 }
 

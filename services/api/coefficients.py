@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from typing import Annotated
 
 from fastapi import APIRouter, Header, Path, Query, Request, Response
@@ -10,12 +11,15 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from services.api._common import AUTH, actor_of, etag_matches, page, problems
 from services.api._sensors import check_sensor_parameter, refuse_other_sensor, refuse_several_sensors
-from services.cache import SensorRequired, served_document
+from services.cache import PublishedMismatch, SensorRequired, served_document
 from services.deps import Engineer, Limit, Offset, Since, Store, Until, VehicleId, VehicleReader
 from services.errors import Problem
 from services.schemas import (CoefficientDocument, Page, PublishRequest, ReasonFilter, RollbackRequest,
                               VersionPublic)
+from services.signing import FRESHNESS_HEADER
 from storage.sensors import document_sensor_id
+
+log = logging.getLogger("magcal.api")
 
 router = APIRouter(tags=["coefficients"])
 # The vehicles' hot path on a router of its own, mounted first: route matching is linear.
@@ -34,55 +38,73 @@ SENSOR = {"name": "sensor", "in": "query", "required": False,
           "schema": {"type": "string", "pattern": "^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"}}
 
 
-def _answer(served, if_none_match: str | None) -> Response:
+def _answer(served, if_none_match: str | None, freshness: str | None = None) -> Response:
     headers = {"ETag": served.etag, "Cache-Control": CACHE_CONTROL}
     if served.version is not None:
         headers["X-Coefficient-Version"] = str(served.version)
+    if freshness is not None:  # issue 25: on 304 too, so a vehicle can tell a frozen server
+        headers[FRESHNESS_HEADER] = freshness
     if etag_matches(if_none_match, served.etag):
         return Response(status_code=304, headers=headers)
     return Response(served.body, media_type="application/json", headers=headers)
 
 
-@hot_router.get("/vehicles/{vehicle_id}/coefficients/latest", response_model=CoefficientDocument,
-            responses={**_304, **problems(*AUTH, 404, 409, 422)}, summary="The published coefficients (vehicles poll this)",
-            openapi_extra={"parameters": [IF_NONE_MATCH, SENSOR]})
-async def latest_coefficients(request: Request, vehicle_id: VehicleId, _reader: VehicleReader) -> Response:
-    """The vehicle's published coefficient document (docs/coefficient-document.md), signed, with a strong ETag; ``If-None-Match``
-    with that tag (or ``*``) answers 304 with no body. Served from memory: no catalog access."""
-    sensor = request.query_params.get("sensor")  # read directly, as If-None-Match: the hot path
+def headers_only(response: Response) -> Response:
+    """HEAD's answer from GET's: the same status and headers — the length of the body GET would
+    send (RFC 9110 §9.3.2) — and no body."""
+    if response.status_code != 200:
+        return response
+    length = response.headers["content-length"]
+    return Response(status_code=200, headers={**{k: v for k, v in response.headers.items()
+                                                 if k.lower() != "content-length"}, "content-length": length})
+
+
+def published_answer(documents, vehicle_id: str, sensor: str | None, if_none_match: str | None) -> Response:
+    """The latest-coefficients answer of a reader already authorised for ``vehicle_id`` (200
+    with the signed bytes, or 304), or the :class:`Problem` that refuses it. One place for the
+    route below and for :class:`services.api.hot_path.LatestCoefficientsFastPath`."""
     if sensor is not None:
         check_sensor_parameter(sensor)
     try:
-        served = request.app.state.documents.get(vehicle_id, sensor)
+        served = documents.get(vehicle_id, sensor)
     except SensorRequired as e:
         refuse_several_sensors(vehicle_id, e.sensors)
+    except PublishedMismatch as e:  # issue 25: a file edited on disk is never signed
+        log.error("%s", e)
+        raise Problem(500, str(e), type_="/problems/published-mismatch", title="Published document not the catalog's",
+                      code=e.code) from None
     if served is None and sensor is not None:
-        refuse_other_sensor(vehicle_id, sensor, request.app.state.documents)
+        refuse_other_sensor(vehicle_id, sensor, documents)
     if served is None:
         raise Problem(404, f"vehicle {vehicle_id} has never had a published coefficient version "
                            "(or has none published now)", type_="/problems/no-published-version",
                       title="No published coefficients")
-    # If-None-Match is read from the headers directly (documented via openapi_extra): one
-    # parameter fewer for FastAPI to solve on every poll.
-    return _answer(served, request.headers.get("if-none-match"))
+    return _answer(served, if_none_match, documents.freshness(served))
+
+
+@hot_router.get("/vehicles/{vehicle_id}/coefficients/latest", response_model=CoefficientDocument,
+            responses={**_304, **problems(*AUTH, 404, 409, 422, 500)}, summary="The published coefficients (vehicles poll this)",
+            openapi_extra={"parameters": [IF_NONE_MATCH, SENSOR]})
+async def latest_coefficients(request: Request, vehicle_id: VehicleId, _reader: VehicleReader) -> Response:
+    """The vehicle's published coefficient document (docs/coefficient-document.md), signed, with a strong ETag; ``If-None-Match``
+    with that tag (or ``*``) answers 304 with no body. Served from memory: no catalog access."""
+    # ?sensor= and If-None-Match are read directly (documented via openapi_extra): parameters
+    # fewer for FastAPI to solve on every poll. The polls themselves are answered before FastAPI's
+    # routing by services.api.hot_path, with this same published_answer; this route answers what
+    # that one leaves to it (every refusal) and describes the endpoint in the OpenAPI document.
+    return published_answer(request.app.state.documents, vehicle_id, request.query_params.get("sensor"),
+                            request.headers.get("if-none-match"))
 
 
 @hot_router.head("/vehicles/{vehicle_id}/coefficients/latest", response_class=Response,
                  responses={200: {"description": "As GET, without the body: ETag and X-Coefficient-Version",
                                   "headers": _DOC_HEADERS},
-                            **_304, **problems(*AUTH, 404, 409, 422)},
+                            **_304, **problems(*AUTH, 404, 409, 422, 500)},
                  summary="Check the published coefficients' ETag (no body)",
                  openapi_extra={"parameters": [IF_NONE_MATCH, SENSOR]})
 async def latest_coefficients_head(request: Request, vehicle_id: VehicleId, _reader: VehicleReader) -> Response:
     """What GET answers, headers only: a vehicle checks its ETag cheaply (200 or 304)."""
-    response = await latest_coefficients(request, vehicle_id, _reader)
-    if response.status_code == 200:
-        # The length of the body GET would send (RFC 9110 §9.3.2), with no body.
-        length = response.headers["content-length"]
-        response = Response(status_code=200, headers={**{k: v for k, v in response.headers.items()
-                                                          if k.lower() != "content-length"},
-                                                       "content-length": length})
-    return response
+    return headers_only(await latest_coefficients(request, vehicle_id, _reader))
 
 
 @router.api_route("/vehicles/{vehicle_id}/coefficients/rollback", methods=["GET", "HEAD", "PUT", "PATCH", "DELETE"],

@@ -14,5 +14,6 @@ router = APIRouter(tags=["keys"])
 async def signing_key(request: Request):
     """No token needed: a public key is public. Vehicles should still pin the key they are
     provisioned with (`magcal keys public`) rather than trust one fetched over the network."""
-    key = request.app.state.signing_key
-    return {"alg": ALG, "key_id": key_id(key), "public_key_pem": public_key_pem(key)}
+    keys = request.app.state.signing_key
+    every = [{"alg": ALG, "key_id": key_id(k), "public_key_pem": public_key_pem(k)} for k in keys.in_service]
+    return {**every[0], "keys": every}

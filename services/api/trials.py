@@ -22,6 +22,7 @@ from storage.errors import InvalidUnitsError
 from storage.formats import ingest_every_compass
 from storage.sensors import trial_sensor_id
 from storage.units import UNITS, parse_units
+from storage.vehicles import check_new_vehicle_id
 
 log = logging.getLogger("magcal.api")
 router = APIRouter(tags=["trials"])
@@ -112,14 +113,20 @@ async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, st
                        kind: Annotated[TrialKind, Query(description="The trial's kind")],
                        units: Annotated[str | None, Query(max_length=40, description=UNITS_DESCRIPTION)] = None,
                        source_name: Annotated[str | None, Query(min_length=1, max_length=255,
-                                                                description="The file's name, for messages")] = None):
+                                                                description="The file's name, for messages")] = None,
+                       new_vehicle: Annotated[bool, Query(description="The vehicle is new although its id is one "
+                                                          "edit from a known one (AUV-022 beside AUV-02); "
+                                                          "without it such an id is refused (409)")] = False):
     """Stream the log to a temporary file (refused with 413 past MAGCAL_MAX_UPLOAD_MB), check and
     store it (docs/trial-log.md), then start the automatic processing. 201 with the trial; 200 with
     ``created: false`` when the same file is already stored; a refused log is 422 with the
     ingest's message, and nothing is stored. An ArduPilot log makes one trial per compass
     (issue 17): the answer is the first compass's trial with ``trials`` listing every one, each
     with its ``sensor_id``; the automatic processing starts for every new one, each calibrating
-    its own sensor's latest complete set (as ``magcal ingest --process``)."""
+    its own sensor's latest complete set (as ``magcal ingest --process``). A new vehicle id one edit
+    from a known one is refused (409, code ``vehicle_id_near_known``) unless ``new_vehicle=true``."""
+    known = [v["vehicle_id"] for v in await run_in_threadpool(store.list_vehicles)]
+    check_new_vehicle_id(vehicle_id, known, new_vehicle=new_vehicle, how="new_vehicle=true")  # before the body
     if units is not None:
         try:
             units = str(parse_units(units))  # refused before the body is read

@@ -5,7 +5,7 @@ WITH sensors AS (
     SELECT DISTINCT vehicle_id, sensor_id FROM coefficient_versions
 ),
 current_version AS (
-    SELECT vehicle_id, sensor_id, version, document, created_at, status_changed_at
+    SELECT vehicle_id, sensor_id, version, document, created_at, status_changed_at, publication_seq
     FROM coefficient_versions
     WHERE status = 'published'
 ),
@@ -32,6 +32,7 @@ SELECT
     c.created_at         AS current_created_at,
     c.status_changed_at  AS current_since,
     c.document           AS current_document,
+    c.publication_seq    AS current_publication_seq,
     vc.latest_version,
     coalesce(vc.n_versions, 0) AS n_versions,
     coalesce(tc.n_trials, 0)   AS n_trials,

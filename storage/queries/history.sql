@@ -8,7 +8,9 @@ SELECT * FROM (
     SELECT created_at, 'run', version, run_id, NULL, NULL, status, error, NULL
     FROM calibration_runs WHERE vehicle_id = $vehicle_id
     UNION ALL
-    SELECT created_at, 'version_created', version, run_id, NULL, NULL, status, CAST(reasons AS VARCHAR), sensor_id
+    -- The status the version was created with: its immutable document's (the row's is the current one).
+    SELECT created_at, 'version_created', version, run_id, NULL, NULL,
+           coalesce(CAST(document AS JSON) ->> 'status', status), CAST(reasons AS VARCHAR), sensor_id
     FROM coefficient_versions WHERE vehicle_id = $vehicle_id
     UNION ALL
     SELECT acted_at, action, version, NULL, NULL, actor,

@@ -13,11 +13,12 @@ from __future__ import annotations
 import datetime as _dt
 import os
 import uuid
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from calibration.reasons import upgrade_gates
 from calibration.record import SCHEMA_VERSION as RECORD_SCHEMA_VERSION, RunRecord, read_run_record
-from storage import leases
+from storage import _faults, leases
 from storage.atomic import HOST, pid_alive
 from storage.catalog import transaction
 from storage.errors import ConflictError, NotFoundError, StoreError
@@ -55,15 +56,71 @@ def abandoned_runs(con) -> list[dict]:
 
 
 def mark_abandoned_in(con) -> list[dict]:
-    """Mark 'failed' the abandoned runs (:func:`abandoned_runs`) on ``con``, inside the caller's
-    transaction under the exclusive lock; return them."""
+    """End the abandoned runs (:func:`abandoned_runs`) on ``con``, inside the caller's
+    transaction under the exclusive lock; return them.
+
+    A run whose version the catalog holds (issue 25 item 5: its process died after storing it,
+    before the run's row said so — a catalog written by a magcal before the two were one
+    transaction) is completed from the catalog: 'succeeded' (or 'rejected' when the version
+    was), its version linked, its gates the version's — never 'failed', which would tell the
+    engineer to calibrate again what is already published. Any other is marked 'failed'."""
     found = abandoned_runs(con)
     now = utc_now()
     for run in found:
-        con.execute("UPDATE calibration_runs SET status = 'failed', error = ?, finished_at = ?, "
-                    "metrics = coalesce(metrics, '{}') WHERE run_id = ? AND status = 'running'",
-                    [run["error"], now, run["run_id"]])
+        stored = con.execute("SELECT version, status, document FROM coefficient_versions WHERE run_id = ? "
+                             "ORDER BY version DESC LIMIT 1", [run["run_id"]]).fetchone()
+        if stored is None:
+            con.execute("UPDATE calibration_runs SET status = 'failed', error = ?, finished_at = ?, "
+                        "metrics = coalesce(metrics, '{}') WHERE run_id = ? AND status = 'running'",
+                        [run["error"], now, run["run_id"]])
+            continue
+        version, version_status, document = stored
+        quality = (json_value(document) or {}).get("quality") or {}
+        outcome = RunOutcome(run["run_id"], "rejected" if version_status == "rejected" else "succeeded",
+                             metrics={"completed_from_catalog": True}, gates=_gate_list(quality.get("gates")))
+        finish_in(con, outcome, version=int(version), home=None, at=now)
+        run.update(error=None, completed=outcome.status, version=int(version))
     return found
+
+
+def _gate_list(gates) -> list[dict]:
+    """The gate records of a stored document that :func:`storage.rows.gate_records` takes."""
+    wanted = {"name", "passed", "code", "message"}
+    return [g for g in (gates if isinstance(gates, list) else []) if isinstance(g, dict) and wanted <= set(g)]
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """How a calibration run ends: what :meth:`RunRepository.finish` records, or what
+    :meth:`storage.repositories.versions.VersionRepository.add` records in the version's own
+    transaction (``finishes=``), so a run and its version never contradict each other."""
+
+    run_id: str
+    status: str
+    metrics: dict = field(default_factory=dict)
+    gates: list = field(default_factory=list)
+    error: str | None = None
+
+    def __post_init__(self) -> None:
+        check_run_id(self.run_id)
+        if self.status not in FINAL_RUN_STATUSES:
+            raise StoreError(f"run status must be one of {', '.join(FINAL_RUN_STATUSES)}, got {self.status!r}")
+
+
+def finish_in(con, outcome: RunOutcome, *, version: int | None, home: Path | None, at=None) -> None:
+    """Close the running run of ``outcome`` on ``con``, inside the caller's transaction (see
+    :meth:`RunRepository.finish`). ConflictError if it is no longer running."""
+    current = _run_status(con, outcome.run_id)
+    if current != "running":
+        raise ConflictError(f"run {outcome.run_id} is already finished ({current})")
+    error = home_relative(outcome.error, home)  # never the server's absolute paths (issue 13 item 8)
+    con.execute("UPDATE calibration_runs SET status = ?, metrics = ?, error = ?, version = ?, finished_at = ? "
+                "WHERE run_id = ?",
+                [outcome.status, json_text(outcome.metrics or {}), error, version, at or utc_now(), outcome.run_id])
+    con.execute("DELETE FROM gate_results WHERE run_id = ?", [outcome.run_id])
+    for i, gate in enumerate(gate_records(outcome.gates), start=1):
+        con.execute("INSERT INTO gate_results VALUES (?, ?, ?, ?, ?)",
+                    [outcome.run_id, i, str(gate.get("name", f"gate {i}")), gate.get("passed"), json_text(gate)])
 
 
 def run_dict(row: dict) -> dict:
@@ -133,15 +190,16 @@ class RunRepository:
         return them (the heartbeat thread calls this)."""
         if not run_ids:
             return []
-        with self._catalog.exclusive() as con, transaction(con):
+        with self._catalog.exclusive() as con, transaction(con, analytics=False):  # a lease is liveness, not history
             rows = con.execute("UPDATE calibration_runs SET lease_expires_at = ? WHERE status = 'running' "
                                "AND owner_host = ? AND owner_pid = ? AND list_contains(?, run_id) RETURNING run_id",
                                [lease_expiry(utc_now()), HOST, os.getpid(), list(run_ids)]).fetchall()
         return [r[0] for r in rows]
 
     def mark_abandoned(self) -> list[dict]:
-        """Mark 'failed' every running run whose process is gone (a dead process of this host, or a
-        lease that ran out); return them as ``{"run_id", "error"}``. Cheap when there are none."""
+        """End every running run whose process is gone (a dead process of this host, or a lease
+        that ran out): 'failed', or completed from its stored version (:func:`mark_abandoned_in`);
+        return them as ``{"run_id", "error"}``. Cheap when there are none."""
         with self._catalog.shared() as con:
             if not abandoned_runs(con):
                 return []
@@ -159,6 +217,7 @@ class RunRepository:
                         "FROM run_steps WHERE run_id = ?",
                         [run_id, str(step), json_text(inputs or {}), json_text(outputs or {}), float(duration_s), utc_now(),
                          run_id])
+        _faults.hook("run_step_after_commit", self.home)
         if owned:
             leases.HEARTBEAT.hold(self, run_id)
 
@@ -178,21 +237,9 @@ class RunRepository:
                version: int | None = None) -> None:
         """Close a running run with its outcome, metrics and gate results (see
         :func:`storage.rows.gate_records`: each with its ``code`` and ``message``)."""
-        check_run_id(run_id)
-        if status not in FINAL_RUN_STATUSES:
-            raise StoreError(f"run status must be one of {', '.join(FINAL_RUN_STATUSES)}, got {status!r}")
-        error = home_relative(error, self.home)  # never the server's absolute paths (issue 13 item 8)
+        outcome = RunOutcome(run_id, status, metrics=metrics or {}, gates=list(gates or []), error=error)
         with self._catalog.exclusive() as con, transaction(con):
-            current = _run_status(con, run_id)
-            if current != "running":
-                raise ConflictError(f"run {run_id} is already finished ({current})")
-            con.execute("UPDATE calibration_runs SET status = ?, metrics = ?, error = ?, version = ?, finished_at = ? "
-                        "WHERE run_id = ?",
-                        [status, json_text(metrics or {}), error, version, utc_now(), run_id])
-            con.execute("DELETE FROM gate_results WHERE run_id = ?", [run_id])
-            for i, gate in enumerate(gate_records(gates), start=1):
-                con.execute("INSERT INTO gate_results VALUES (?, ?, ?, ?, ?)",
-                            [run_id, i, str(gate.get("name", f"gate {i}")), gate.get("passed"), json_text(gate)])
+            finish_in(con, outcome, version=version, home=self.home)
         leases.HEARTBEAT.release(run_id)
 
     def get(self, run_id: str) -> dict:
@@ -242,4 +289,5 @@ class RunRepository:
         return [run_dict(r) for r in rows], int(total)
 
 
-__all__ = ["RunRepository", "abandoned_runs", "mark_abandoned_in", "run_dict", "lease_expiry"]
+__all__ = ["RunRepository", "RunOutcome", "abandoned_runs", "finish_in", "mark_abandoned_in", "run_dict",
+           "lease_expiry"]

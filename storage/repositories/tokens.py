@@ -76,7 +76,7 @@ class TokenRepository:
         token_id = "tok_" + secrets.token_hex(6)
         secret = TOKEN_PREFIX + secrets.token_urlsafe(32)
         with self._catalog.exclusive() as con:
-            with transaction(con):
+            with transaction(con, analytics=False):  # the analytics copy holds no token
                 con.execute("INSERT INTO tokens (token_id, role, vehicle_id, secret_sha256, created_at, revoked_at, "
                             "label, sensor_id) VALUES (?, ?, ?, ?, ?, NULL, ?, ?)",
                             [token_id, role, vehicle_id, hash_secret(secret), utc_now(), label, sensor_id])
@@ -85,7 +85,7 @@ class TokenRepository:
 
     def revoke(self, token_id: str) -> None:
         with self._catalog.exclusive() as con:
-            with transaction(con):
+            with transaction(con, analytics=False):  # the analytics copy holds no token
                 row = con.execute("SELECT revoked_at FROM tokens WHERE token_id = ?", [token_id]).fetchone()
                 if row is None:
                     raise NotFoundError(f"no token {token_id!r}")

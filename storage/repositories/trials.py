@@ -26,10 +26,12 @@ from storage.catalog import transaction
 from storage.currents import current_arrays
 from storage.errors import ConflictError, NotFoundError, StoreError
 from storage.trial_files import TrialFiles
-from storage.ingest import StagedTrial, remove_tree, stage_file, stage_table
+from storage.ingest import StagedTrial, remove_tree, stage_file, stage_table, with_check_results
+from storage.log_checks import check_counts_scale
+from storage.log_options import LogOptions, given_facts
 from storage.paths import check_trial_id, check_vehicle_id, safe_source_name
 from storage.rows import epoch_us, fetch_dicts, fetch_page, from_epoch_us, iso_utc, json_text, json_value, utc_now
-from storage.schema import TRIAL_SCHEMA
+from storage.schema import TRIAL_SCHEMA, trial_arrays
 from storage.units import DEFAULT_UNITS, parse_units, stored_units
 from storage.vehicles import ensure_vehicle
 
@@ -106,7 +108,8 @@ class TrialRepository:
     # ---- ingest ----------------------------------------------------------------------------
 
     def ingest_file(self, path: str | os.PathLike, *, vehicle_id: str, kind: str, units: str | None = None,
-                    source_name: str | None = None, metadata: dict | None = None) -> TrialRecord:
+                    source_name: str | None = None, metadata: dict | None = None,
+                    options: LogOptions | None = None) -> TrialRecord:
         """Check and store a CSV or Parquet trial log (docs/trial-log.md); the format is told by content.
 
         Parameters
@@ -119,31 +122,33 @@ class TrialRepository:
             :mod:`storage.units`); the numbers are stored as logged and converted to nT on load
         source_name : the name the user knows the file by (messages and catalog; never a path)
         metadata : extra JSON-able facts about the trial (for example onboard compass offsets)
+        options : what the caller tells about the log (:class:`storage.log_options.LogOptions`: site,
+            start of a boot clock, window), kept in ``metadata["given"]``
 
         Returns the :class:`TrialRecord`; ``created`` is False when the same bytes were already
         stored for this vehicle and kind (nothing new is stored). Raises :class:`IngestError`.
         """
         path = Path(path)
         label = safe_source_name(source_name) if source_name else str(path)
-        args = ingest_args(vehicle_id, kind, units, metadata)
+        args = ingest_args(vehicle_id, kind, units, given_facts(metadata, options))
         args["source_name"] = safe_source_name(source_name or path.name)
         staging = self._staging_dir()
         try:
-            staged = stage_file(path, label, staging, file_facts(args))
+            staged = stage_file(path, label, staging, file_facts(args), options)
             return self._commit(staged, **args)
         finally:
             remove_tree(staging)
 
     def ingest_table(self, table: pa.Table | pa.RecordBatchReader, *, vehicle_id: str, kind: str,
                      units: str | None = None, source_name: str | None = None, content_hash: str | None = None,
-                     metadata: dict | None = None) -> TrialRecord:
+                     metadata: dict | None = None, options: LogOptions | None = None) -> TrialRecord:
         """Check and store a trial given as an Arrow table with docs/trial-log.md column names.
 
         The entry point for importers of other formats (a MAVLink log converted to a table):
         ``content_hash`` should be the SHA-256 (hex) of the original file, so importing it again
         is recognised; without it the table's Arrow IPC bytes are hashed.
         """
-        args = ingest_args(vehicle_id, kind, units, metadata)
+        args = ingest_args(vehicle_id, kind, units, given_facts(metadata, options))
         label = source_name or "(table)"
         if content_hash is not None and not (isinstance(content_hash, str) and len(content_hash) >= 16
                                              and all(c in "0123456789abcdef" for c in content_hash)):
@@ -151,7 +156,7 @@ class TrialRepository:
         args["source_name"] = safe_source_name(label)
         staging = self._staging_dir()
         try:
-            staged = stage_table(table, label, staging, content_hash, file_facts(args))
+            staged = stage_table(table, label, staging, content_hash, file_facts(args), options)
             return self._commit(staged, **args)
         finally:
             remove_tree(staging)
@@ -183,6 +188,7 @@ class TrialRepository:
                         f"{source_name}: the same file is already stored as trial {record.trial_id} in {record.units}, "
                         f"not {units}; a log's units do not change — check --units")
                 return record
+            metadata_json = self._checked_metadata(con, staged, vehicle_id, units, source_name, metadata_json)
             if staged.extra_columns:
                 # Listed for people and for later checks of specific channels; kept in the Parquet.
                 metadata_json = json_text(dict(json_value(metadata_json),
@@ -206,6 +212,23 @@ class TrialRepository:
             _faults.hook("ingest_after_commit", self.home)
             placed.settle()
             return self._get(con, trial_id, created=True)
+
+    @staticmethod
+    def _checked_metadata(con, staged: StagedTrial, vehicle_id: str, units: str, source_name: str,
+                          metadata_json: str) -> str:
+        """The metadata with the whole-log checks' results; a trial in counts whose scale is not
+        that of the vehicle's other trials of the sensor is refused (storage.log_checks)."""
+        if staged.field_refusal is not None:
+            raise staged.field_refusal
+        metadata = with_check_results(json_value(metadata_json) or {}, staged.check_warnings, staged.field_check)
+        if staged.field_check is not None and not stored_units(units).physical:
+            sensor = metadata.get("sensor_id")
+            rows = con.execute("SELECT trial_id, metadata FROM trials WHERE vehicle_id = ? AND units = ?",
+                               [vehicle_id, units]).fetchall()
+            others = [(trial_id, (json_value(md) or {}).get("field_check", {}).get("median_field"))
+                      for trial_id, md in rows if (json_value(md) or {}).get("sensor_id") == sensor]
+            check_counts_scale(staged.field_check["median_field"], units, others, label=source_name)
+        return json_text(metadata)
 
     def recover_folders(self, con) -> None:
         """Tidy the trial folders a dead ingest left (call under the exclusive lock, on open): a
@@ -276,22 +299,14 @@ class TrialRepository:
         trial_id = record.trial_id
         table = self._read_table(trial_id, record.data_path)
         units = stored_units(record.units)
-        factor = units.nT_per_unit
-        columns = {}
-        for name in TRIAL_SCHEMA.names:
-            col = table.column(name)
-            if name == "time":
-                columns[name] = col.cast(pa.int64()).to_numpy() / 1e6
-            elif name == "gps_valid":
-                columns[name] = col.fill_null(False).to_numpy()
-            elif name in ("mag_x", "mag_y", "mag_z") and factor is not None and factor != 1.0:
-                columns[name] = col.to_numpy() * factor
-            else:
-                columns[name] = col.to_numpy()
+        columns = trial_arrays(table, units.nT_per_unit)
         with self.files.open_input(record.data_path) as data_file:
             columns.update(current_arrays(data_file))  # current_*_a when stored (issue 16)
         trial = TrialData.from_columns(columns, units=units.fitted_units, kind=record.kind, trial_id=trial_id)
-        return dataclasses.replace(trial, extra=dict(record.metadata))
+        # The catalog's site: the log's mean position, or the site given for a log without one (issue 24).
+        site = None if record.site_lat_deg is None or record.site_lon_deg is None else \
+            (float(record.site_lat_deg), float(record.site_lon_deg))
+        return dataclasses.replace(trial, extra=dict(record.metadata), site_deg=site)
 
     def latest_set(self, vehicle_id: str) -> dict[str, str]:
         """The newest trial of each kind for a vehicle: calibration and out_and_back, and

@@ -14,7 +14,14 @@ when it names none); numbers are one gap-free series per vehicle, and at most on
 (vehicle, sensor) is published. Publishing, rolling back, rejecting and the champion of a
 challenger all act within the version's sensor.
 
-A coefficient version is one transaction (number, insert, superseding); the published document
+Every publication event of a (vehicle, sensor) — an automatic publication, a reviewed publish, a
+roll-back — takes the next number of the vehicle's one monotonic publication sequence
+(:func:`next_publication_seq`, migration 014) in its transaction; the published document carries
+it with the time (``publication: {sequence, published_at}``, :func:`served_document`) and vehicles
+refuse a lower sequence than one they accepted (docs/coefficient-document.md, "Anti-rollback").
+
+A coefficient version is one transaction (number, insert, superseding, and the outcome of the
+run that made it: ``finishes=``); the published document
 file is written after the commit, atomically (temporary file, fsync, rename), with the version's
 record and the audit file, and rewritten on open (:meth:`VersionRepository.recover_files`) if a
 crash left it behind the catalog. The vehicles' hot path reads only that file.
@@ -29,12 +36,13 @@ from pathlib import Path
 
 from calibration.reasons import Reason, ReasonCode
 from calibration.document import CoefficientDocumentError, check_coefficient_document
-from storage import _faults, candidates
+from storage import _faults, candidates, leases
 from storage.atomic import atomic_write_bytes
 from storage.catalog import transaction
 from storage.errors import ConflictError, InvalidDocumentError, NotFoundError, StoreError
 from storage.levels import read_min_level, write_min_level
 from storage.paths import check_vehicle_id
+from storage.repositories.runs import RunOutcome, finish_in
 from storage.rows import (epoch_us, fetch_dicts, iso_utc, json_ready, json_text, json_value, reason_records,
                           stored_reasons, utc_bound, utc_now)
 from storage.sensors import (DEFAULT_SENSOR, SensorRequiredError, check_sensor_id, document_sensor_id,
@@ -72,14 +80,45 @@ def version_record(row: dict) -> dict:
 
 def audit_entry(row: dict) -> dict:
     """One audit row as the audit file holds it (times as ISO text and exact µs since the epoch)."""
-    return {"acted_at": iso_utc(row["acted_at"]), "acted_at_us": epoch_us(row["acted_at"]), "actor": row["actor"],
-            "action": row["action"], "version": row["version"], "previous_version": row["previous_version"],
-            "reason": row["reason"], "sensor_id": row.get("sensor_id") or DEFAULT_SENSOR}
+    entry = {"acted_at": iso_utc(row["acted_at"]), "acted_at_us": epoch_us(row["acted_at"]), "actor": row["actor"],
+             "action": row["action"], "version": row["version"], "previous_version": row["previous_version"],
+             "reason": row["reason"], "sensor_id": row.get("sensor_id") or DEFAULT_SENSOR}
+    if row.get("publication_seq") is not None:  # issue 25: absent from the entries made before it
+        entry["publication_seq"] = int(row["publication_seq"])
+    return entry
+
+
+def served_document(row) -> dict:
+    """The document of a catalog row as served: the stored (immutable) document with the version's
+    current status, and, while it is published, its publication (``sequence``, ``published_at``:
+    migration 014) — the one place this is built (the published files, the API, store check)."""
+    document = json.loads(row["document"])
+    document["status"] = row["status"]
+    seq = row.get("publication_seq")
+    if row["status"] == "published" and seq is not None:
+        document["publication"] = {"sequence": int(seq), "published_at": iso_utc(row["published_at"])}
+    return document
+
+
+def next_publication_seq(con, vehicle_id: str) -> int:
+    """The vehicle's next publication sequence number: one more than any of its versions had
+    (a version's ``publication_seq`` is its latest publication's, so the maximum is the last
+    event's); call inside the publication's transaction under the exclusive lock."""
+    return int(con.execute("SELECT coalesce(max(publication_seq), 0) + 1 FROM coefficient_versions "
+                           "WHERE vehicle_id = ?", [vehicle_id]).fetchone()[0])
 
 
 def audit_record(vehicle_id: str, rows: list[dict]) -> dict:
     """A vehicle's audit file (see :meth:`VersionRepository.audit_record_path`) from its audit rows, oldest first."""
     return {"format": AUDIT_RECORD_FORMAT, "vehicle_id": vehicle_id, "entries": [audit_entry(r) for r in rows]}
+
+
+def move_action(to_version: int, published_version: int | None) -> str:
+    """How making a superseded version published again is audited: ``rollback`` when it goes
+    back (to a version older than the one published, or none is), ``publish`` when it moves
+    forward to a newer one (issue 27: ``rollback --to-version`` past the published version is
+    no roll-back)."""
+    return "publish" if published_version is not None and int(to_version) > int(published_version) else "rollback"
 
 
 def _check_actor_and_reason(action: str, actor, reason) -> None:
@@ -88,6 +127,12 @@ def _check_actor_and_reason(action: str, actor, reason) -> None:
         raise StoreError(f"{action} needs the actor (who does it), got {actor!r}")
     if not isinstance(reason, str) or not reason.strip():
         raise StoreError(f"{action} needs a reason (why), got {reason!r}")
+
+
+def _created_status(row: dict) -> str:
+    """The status a version was created with: its stored document's (immutable; the row's
+    ``status`` is the current one)."""
+    return json.loads(row["document"]).get("status") or row["status"]
 
 
 class VersionRepository:
@@ -99,14 +144,12 @@ class VersionRepository:
 
     @staticmethod
     def _served(row) -> dict:
-        """The stored (immutable) document with the version's current status."""
-        document = json.loads(row["document"])
-        document["status"] = row["status"]
-        return document
+        return served_document(row)
 
     def add(self, vehicle_id: str, document: dict, *, status: str, run_id: str | None = None,
             input_key: str | None = None, reasons: list | None = None, actor: str = "pipeline",
-            comparison: dict | None = None, champion_version: int | None | str = NOT_COMPARED) -> dict:
+            comparison: dict | None = None, champion_version: int | None | str = NOT_COMPARED,
+            finishes: RunOutcome | None = None) -> dict:
         """Store a new coefficient version (numbered max + 1 for the vehicle) and return it.
 
         ``vehicle_id``, ``version``, ``status`` and ``created_at`` are filled into the document;
@@ -122,6 +165,11 @@ class VersionRepository:
         version is another one (someone published or rolled back meanwhile), a ``published``
         version is stored as ``candidate`` with the reason ``champion_changed``: never published
         on a stale comparison.
+
+        ``finishes``: the outcome of the run that made this version, recorded in the same
+        transaction (issue 25 item 5) with the version linked — the found one when the
+        ``input_key`` was stored before — so no crash leaves a stored version and its run
+        'running' (later 'failed'), nor a finished run without its version.
         """
         check_vehicle_id(vehicle_id)
         if status not in ("published", "rejected", "candidate"):
@@ -133,10 +181,14 @@ class VersionRepository:
         with self._catalog.exclusive() as con:
             with transaction(con):
                 if input_key is not None:
-                    rows = fetch_dicts(con.execute("SELECT document, status FROM coefficient_versions "
-                                                   "WHERE vehicle_id = ? AND input_key = ?", [vehicle_id, input_key]))
+                    rows = fetch_dicts(con.execute("SELECT document, status, publication_seq, published_at "
+                                                   "FROM coefficient_versions WHERE vehicle_id = ? AND input_key = ?", [vehicle_id, input_key]))
                     if rows:
-                        return self._served(rows[0])
+                        found = self._served(rows[0])
+                        if finishes is not None:
+                            finish_in(con, finishes, version=int(found["version"]), home=self.home)
+                            leases.HEARTBEAT.release(finishes.run_id)  # should the commit fail, the run is found abandoned
+                        return found
                 ensure_vehicle(con, vehicle_id)
                 version = con.execute("SELECT coalesce(max(version), 0) + 1 FROM coefficient_versions "
                                       "WHERE vehicle_id = ?", [vehicle_id]).fetchone()[0]
@@ -146,21 +198,29 @@ class VersionRepository:
                     status, comparison, reason = _champion_changed(sensor_id, champion_version, previous, comparison)
                     reasons = reasons + [reason]
                 stored = dict(plain, vehicle_id=vehicle_id, version=int(version), status=status, created_at=iso_utc(now))
+                seq = None
                 if status == "published":
+                    seq = next_publication_seq(con, vehicle_id)
                     con.execute("UPDATE coefficient_versions SET status = 'superseded', status_changed_at = ? "
                                 "WHERE vehicle_id = ? AND sensor_id = ? AND status = 'published'",
                                 [now, vehicle_id, sensor_id])
                 con.execute("INSERT INTO coefficient_versions (vehicle_id, version, status, document, run_id, input_key, "
-                            "reasons, created_at, status_changed_at, sensor_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                            "reasons, created_at, status_changed_at, sensor_id, publication_seq, published_at) "
+                            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                             [vehicle_id, version, status, json.dumps(stored, sort_keys=True), run_id, input_key,
-                             json_text(reasons), now, now, sensor_id])
+                             json_text(reasons), now, now, sensor_id, seq, now if seq is not None else None])
                 if comparison is not None:
                     candidates.insert_comparison(con, vehicle_id, int(version), comparison, now, sensor_id)
                 if status == "published":
                     self._audit(con, now, actor, "publish", vehicle_id, version, previous,
-                                f"new version from run {run_id}" if run_id else "new version", sensor_id)
+                                f"new version from run {run_id}" if run_id else "new version", sensor_id, seq)
+                    stored["publication"] = {"sequence": seq, "published_at": iso_utc(now)}
+                if finishes is not None:
+                    finish_in(con, finishes, version=int(version), home=self.home, at=now)
                 _faults.hook("publish_before_commit", self.home)
             _faults.hook("publish_after_commit", self.home)
+            if finishes is not None:
+                leases.HEARTBEAT.release(finishes.run_id)
             self.write_version_record(con, vehicle_id, int(version))
             if status == "published":
                 self.write_audit_record(con, vehicle_id)
@@ -175,10 +235,10 @@ class VersionRepository:
         return None if row is None else row[0]
 
     @staticmethod
-    def _audit(con, at, actor, action, vehicle_id, version, previous, reason, sensor_id) -> None:
+    def _audit(con, at, actor, action, vehicle_id, version, previous, reason, sensor_id, publication_seq=None) -> None:
         con.execute("INSERT INTO audit_log (acted_at, actor, action, vehicle_id, version, previous_version, reason, "
-                    "sensor_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                    [at, actor, action, vehicle_id, version, previous, reason, sensor_id])
+                    "sensor_id, publication_seq) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    [at, actor, action, vehicle_id, version, previous, reason, sensor_id, publication_seq])
 
     def _version_row(self, con, vehicle_id: str, version: int) -> dict:
         rows = fetch_dicts(con.execute("SELECT * FROM coefficient_versions WHERE vehicle_id = ? AND version = ?",
@@ -204,14 +264,18 @@ class VersionRepository:
                     raise ConflictError(f"version {version} of vehicle {vehicle_id} is {row['status']}; {hint}")
                 check_document(json.loads(row["document"]), strict=True)
                 previous = self._current_version(con, vehicle_id, sensor_id)
+                if action == "rollback":
+                    action = move_action(version, previous)
                 now = utc_now()
+                seq = next_publication_seq(con, vehicle_id)  # a roll-back too: a new publication, taken
                 con.execute("UPDATE coefficient_versions SET status = 'superseded', status_changed_at = ? "
                             "WHERE vehicle_id = ? AND sensor_id = ? AND status = 'published'",
                             [now, vehicle_id, sensor_id])
-                con.execute("UPDATE coefficient_versions SET status = 'published', status_changed_at = ? "
-                            "WHERE vehicle_id = ? AND version = ?", [now, vehicle_id, int(version)])
+                con.execute("UPDATE coefficient_versions SET status = 'published', status_changed_at = ?, "
+                            "publication_seq = ?, published_at = ? WHERE vehicle_id = ? AND version = ?",
+                            [now, seq, now, vehicle_id, int(version)])
                 self._audit(con, now, actor.strip(), action, vehicle_id, int(version), previous, reason.strip(),
-                            sensor_id)
+                            sensor_id, seq)
                 _faults.hook("publish_before_commit", self.home)
             _faults.hook("publish_after_commit", self.home)
             self.write_audit_record(con, vehicle_id)
@@ -276,7 +340,8 @@ class VersionRepository:
         sensor again.
 
         The version that was published for that sensor becomes ``superseded``; documents do not
-        change, only their status. Audited as ``rollback`` with the version rolled back from.
+        change, only their status. Audited as ``rollback`` with the version rolled back from;
+        as ``publish`` when ``to_version`` is newer than the published one (:func:`move_action`).
         """
         return self._make_current(vehicle_id, to_version, actor, reason, action="rollback",
                                   allowed=("superseded",))
@@ -296,12 +361,22 @@ class VersionRepository:
         if sensor_id is not None:
             check_sensor_id(sensor_id)
         with self._catalog.shared() as con:
-            rows = fetch_dicts(con.execute("SELECT document, status, sensor_id FROM coefficient_versions WHERE "
+            rows = fetch_dicts(con.execute("SELECT document, status, sensor_id, publication_seq, published_at "
+                                           "FROM coefficient_versions WHERE "
                                            "vehicle_id = ? AND status = 'published' AND (? IS NULL OR sensor_id = ?) "
                                            "ORDER BY sensor_id", [vehicle_id, sensor_id, sensor_id]))
         if len(rows) > 1:
             raise SensorRequiredError(vehicle_id, [r["sensor_id"] for r in rows])
         return self._served(rows[0]) if rows else None
+
+    def every_published(self) -> list[tuple[str, str, dict]]:
+        """(vehicle, sensor, published document) of every (vehicle, sensor) with one, from the
+        catalog in one query (the API's hot-path cache is primed with them at start)."""
+        with self._catalog.shared() as con:
+            rows = fetch_dicts(con.execute("SELECT vehicle_id, sensor_id, document, status, publication_seq, "
+                                           "published_at FROM coefficient_versions WHERE status = 'published' "
+                                           "ORDER BY vehicle_id, sensor_id"))
+        return [(r["vehicle_id"], r["sensor_id"], self._served(r)) for r in rows]
 
     def published_for_log(self, vehicle_id: str, sensor_id: str) -> dict | None:
         """The published document a log of magnetometer ``sensor_id`` is checked against (drift
@@ -325,14 +400,16 @@ class VersionRepository:
         """The version made from these inputs before, if any (see :meth:`add`)."""
         check_vehicle_id(vehicle_id)
         with self._catalog.shared() as con:
-            rows = fetch_dicts(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
-                                           "AND input_key = ? ORDER BY version LIMIT 1", [vehicle_id, input_key]))
+            rows = fetch_dicts(con.execute("SELECT document, status, publication_seq, published_at FROM "
+                                           "coefficient_versions WHERE vehicle_id = ? AND input_key = ? "
+                                           "ORDER BY version LIMIT 1", [vehicle_id, input_key]))
         return self._served(rows[0]) if rows else None
 
     def list(self, vehicle_id: str, since=None, until=None, reason: str | None = None,
              sensor_id: str | None = None) -> list[dict]:
         """A vehicle's versions, oldest first, created in [since, until]; ``reason``: only those
-        rejected with a reason of that code; ``sensor_id``: only that sensor's."""
+        rejected with a reason of that code; ``sensor_id``: only that sensor's. Each has its
+        current ``status`` and the ``created_status`` it was created with."""
         check_vehicle_id(vehicle_id)
         if sensor_id is not None:
             check_sensor_id(sensor_id)
@@ -342,7 +419,7 @@ class VersionRepository:
                 "AND (? IS NULL OR created_at <= ?) AND (? IS NULL OR sensor_id = ?) ORDER BY version",
                 [vehicle_id, *[utc_bound(since, "since")] * 2, *[utc_bound(until, "until")] * 2, sensor_id, sensor_id]))
         return [{"vehicle_id": r["vehicle_id"], "version": r["version"], "sensor_id": r["sensor_id"],
-                 "status": r["status"], "created_at": iso_utc(r["created_at"]),
+                 "status": r["status"], "created_status": _created_status(r), "created_at": iso_utc(r["created_at"]),
                  "status_changed_at": iso_utc(r["status_changed_at"]), "run_id": r["run_id"],
                  "input_key": r["input_key"], "reasons": stored_reasons(r["reasons"]),
                  "document": self._served(r)} for r in rows
@@ -386,8 +463,9 @@ class VersionRepository:
         """Write (or remove) a sensor's published document file from the catalog; call under the
         exclusive lock."""
         path = self.published_path(vehicle_id, sensor_id)
-        rows = fetch_dicts(con.execute("SELECT document, status FROM coefficient_versions WHERE vehicle_id = ? "
-                                       "AND sensor_id = ? AND status = 'published'", [vehicle_id, sensor_id]))
+        rows = fetch_dicts(con.execute("SELECT document, status, publication_seq, published_at FROM coefficient_versions "
+                                       "WHERE vehicle_id = ? AND sensor_id = ? AND status = 'published'",
+                                       [vehicle_id, sensor_id]))
         if not rows:
             path.unlink(missing_ok=True)
             return
@@ -483,4 +561,4 @@ def _champion_changed(sensor_id: str, compared_with, in_service, comparison: dic
 
 
 __all__ = ["VersionRepository", "check_document", "version_record", "audit_entry", "audit_record",
-           "VERSION_RECORD_FORMAT", "AUDIT_RECORD_FORMAT", "NOT_COMPARED", "CHAMPION_CHANGED"]
+           "VERSION_RECORD_FORMAT", "AUDIT_RECORD_FORMAT", "served_document", "next_publication_seq", "NOT_COMPARED", "CHAMPION_CHANGED"]

@@ -16,8 +16,8 @@ from calibration import coefficients as coefficients_module
 from calibration.coefficients import FULL, CoefficientSet, UnknownModelError
 from calibration.errors import ParameterError
 from calibration.full import (
-    PARAMETERS, FullFitSettings, _Attitude, _Data, _Problem, compare_models, current_corrected_course, full_fit,
-    heading_sigma_by_sector,
+    PARAMETERS, FullFitSettings, _Attitude, _Data, _heading_level, _Problem, compare_models, current_corrected_course,
+    full_fit, heading_sigma_by_sector,
 )
 from calibration.method import calibrate
 from calibration.simulate import simulate_fleet_vehicle
@@ -153,27 +153,75 @@ def test_document_carries_the_full_model_and_an_axis_aligned_consumer_refuses(st
         CoefficientSet.from_document(doc)
 
 
-def test_covariance_is_psd_and_predicted_heading_sigma_matches_the_errors(steel):
+#: Monte-Carlo repeats of the steel-hull fit (seeds 0…15) for the predicted sigma. Measured
+#: spread: one repeat's actual/predicted total sigma per sector lies in 0.93–1.14 (10 seeds × 8
+#: sectors); the repeats' spread of the calibration part over its prediction, 0.95–1.30 per
+#: sector and 1.15 pooled over the sectors (16 repeats: a standard deviation from 16 draws is
+#: itself uncertain by ~18 %, by ~8 % pooled over 8 sectors). Both checks hold within 1.5×; a
+#: doubled sigma is at 0.5–0.6×.
+SIGMA_REPEATS = 16
+SIGMA_FACTOR = 1.5
+#: The site's field, North-East-Down [nT] (the simulator's fleet site, as in the helper test below).
+SITE_NED_NT = (27338.0, 2502.0, 40289.0)
+
+
+@pytest.fixture(scope="module")
+def steel_repeats(steel):
+    v0, _, fit0 = steel
+    repeats = [(v0, fit0)]
+    for seed in range(1, SIGMA_REPEATS):
+        v = simulate_fleet_vehicle("AUV-02", preset="steel_hull", seed=seed)
+        repeats.append((v, full_fit(v.calibration.trial, v.out_and_back.trial)))
+    return repeats
+
+
+def test_covariance_is_psd_and_predicted_heading_sigma_matches_the_errors(steel, steel_repeats):
     v, _, fit = steel
     cov = fit.covariance
     assert cov.shape == (len(PARAMETERS), len(PARAMETERS))
     np.testing.assert_allclose(cov, cov.T)
     assert np.linalg.eigvalsh(cov).min() >= -1e-9 * np.abs(cov).max()
     assert all(sd > 0 for sd in fit.parameter_sd.values())
-    e, true_psi = true_heading_errors_deg(v.validation, fit.coefficients())
-    calib = dict(fit.heading_sigma_by_sector_deg)
-    noise = dict(fit.heading_noise_by_sector_deg)
-    assert len(calib) == 8
-    for start in calib:
-        # Sector by the true heading of the under-way validation samples.
+    errors, headings, predicted = [], [], []
+    for v_i, fit_i in steel_repeats:
+        e, true_psi = true_heading_errors_deg(v_i.validation, fit_i.coefficients())
+        errors.append(e)
+        headings.append(true_psi)
+        calib, noise = dict(fit_i.heading_sigma_by_sector_deg), dict(fit_i.heading_noise_by_sector_deg)
+        assert len(calib) == 8
+        predicted.append({start: np.hypot(calib[start], noise[start]) for start in calib})
+    e, true_psi = np.concatenate(errors), np.concatenate(headings)
+    for start in predicted[0]:
+        # Sector by the true heading of the under-way validation samples of every repeat.
         pick = (true_psi >= start) & (true_psi < start + 45.0)
-        if pick.sum() < 200:
-            continue
-        predicted = np.hypot(calib[start], noise[start])
+        assert pick.sum() > 5000, start
+        expected = float(np.mean([p[start] for p in predicted]))
         actual = rms(e[pick])
-        assert actual / 3.0 <= predicted <= actual * 3.0, (start, predicted, actual)
+        assert actual / SIGMA_FACTOR <= expected <= actual * SIGMA_FACTOR, (start, expected, actual)
     d = fit.to_dict()
     assert len(d["heading_total_sigma_by_sector_deg"]) == 8 and d["model"] == FULL
+
+
+def test_predicted_calibration_sigma_matches_the_spread_of_the_repeated_fits(steel_repeats):
+    # The calibration part (gᵀ Σ g, the parameters' uncertainty alone) is tiny beside the noise
+    # part, so the total above cannot see it: it is checked against the spread, over the
+    # repeats, of the heading each fitted (W, b) gives for one level reading per sector centre
+    # — the reading the repeats' mean (W, b) gives for the site's field at that heading.
+    fits = [f for _, f in steel_repeats]
+    w_mean = np.mean([f.W_matrix for f in fits], axis=0)
+    b_mean = np.mean([f.underway_bias for f in fits], axis=0)
+    ref = np.asarray(SITE_NED_NT)
+    hh = float(np.hypot(ref[0], ref[1]))
+    spread, predicted = [], []
+    for k, (start, _) in enumerate(fits[0].heading_sigma_by_sector_deg):
+        psi_mag = np.radians(start + 22.5) - np.arctan2(ref[1], ref[0])
+        h_body = np.array([np.cos(psi_mag) * hh, -np.sin(psi_mag) * hh, ref[2]])  # level (eq. 2-3)
+        raw = np.linalg.inv(w_mean) @ h_body + b_mean
+        psi = np.degrees([_heading_level(f.W_matrix, np.asarray(f.underway_bias), raw) for f in fits])
+        spread.append(np.std(psi, ddof=1))
+        predicted.append(np.mean([f.heading_sigma_by_sector_deg[k][1] for f in fits]))
+    ratio = rms(spread) / rms(predicted)
+    assert 1 / SIGMA_FACTOR <= ratio <= SIGMA_FACTOR, (ratio, spread, predicted)
 
 
 def test_heading_sigma_by_sector_axis_aligned_helper():

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from calibration.errors import LegDetectionError
-from calibration.legs import contiguous_runs, find_legs
-from calibration.simulate import TrialSettings, axis_aligned_truth, simulate_out_and_back, simulate_spin_test
+from calibration.legs import contiguous_runs, find_legs, turn_rate_deg_s
+from calibration.simulate import (TrialSettings, axis_aligned_truth, simulate_out_and_back, simulate_spin_test,
+                                  surface_vessel_truth)
 
 
 @pytest.fixture(scope="module")
@@ -25,17 +26,49 @@ def test_finds_reciprocal_legs_in_order(run):
         assert np.all(run.trial.depth_m[mask] > 1.0)
         assert np.all(np.abs(np.angle(np.exp(1j * (heading[mask] - np.median(heading[mask]))))) < np.radians(15))
     assert not (legs.outbound & legs.return_).any()
+    assert legs.depth_regime == "submerged"
 
 
-def test_transients_are_trimmed(run):
-    legs = find_legs(run.trial, np.radians(run.true_heading_deg), trim_s=20.0)
-    t = run.trial.time_s
-    submerged = run.trial.depth_m > 1.0
-    for start, stop in contiguous_runs(legs.outbound):
-        # 20 s before each steady part the vehicle was still submerged and on the leg, or diving.
-        assert t[start] - t[0] >= 20.0
+def _window_all(mask, t, t0, t1) -> tuple[bool, int]:
+    """Whether ``mask`` holds on every sample in [t0, t1), and how many there are."""
+    inside = (t >= t0) & (t < t1)
+    return bool(mask[inside].all()), int(inside.sum())
+
+
+def test_transients_are_trimmed():
+    # A run that starts at the trial's start (no swing first): it dives at once, surfaces every
+    # 400 s and turns once. Before and after every steady part kept, trim_s of running that was
+    # submerged, steady and on the leg's heading was cut (the dive, surfacing and turn
+    # transients lie beyond it); without the trimming a kept part starts where that ends.
+    run = simulate_out_and_back(axis_aligned_truth(), TrialSettings(seed=7), leg_length_m=3000, dive_s=400,
+                                surface_s=40, heading_deg=62.0, swing=False)
+    trim_s, t = 20.0, run.trial.time_s
+    heading = np.radians(run.true_heading_deg)
+    legs = find_legs(run.trial, heading, trim_s=trim_s)
+    submerged_steady = (run.trial.depth_m > 1.0) & (np.abs(turn_rate_deg_s(t, heading)) < 0.5)
+    assert t[np.argmax(submerged_steady)] - t[0] < 60.0  # the first dive is in the first minute
+    for mask, leg_deg in ((legs.outbound, legs.outbound_heading_deg), (legs.return_, legs.return_heading_deg)):
+        on_leg = submerged_steady & (np.abs(((run.true_heading_deg - leg_deg) + 180.0) % 360.0 - 180.0) < 15.0)
+        parts = contiguous_runs(mask)
+        assert len(parts) >= 3
+        for start, stop in parts:
+            for t0, t1 in ((t[start] - trim_s, t[start]), (t[stop - 1] + 0.05, t[stop - 1] + trim_s)):
+                held, n = _window_all(on_leg, t, t0, t1)
+                assert held and n >= 199, (t[start] - t[0], t0 - t[0], n)
     assert all(seg[2] - seg[1] >= 30.0 for seg in legs.segments)
-    assert submerged[legs.outbound].all()
+
+
+def test_surface_legs_are_trimmed_from_the_trial_start():
+    # A surface vessel's run steady on its heading from the first sample: the first part kept
+    # starts trim_s after it.
+    run = simulate_out_and_back(surface_vessel_truth(), TrialSettings(seed=7), leg_length_m=3000, dive_s=0.0,
+                                heading_deg=62.0, swing=False)
+    t = run.trial.time_s
+    legs = find_legs(run.trial, np.radians(run.true_heading_deg), trim_s=20.0)
+    assert legs.depth_regime == "surface"
+    first = contiguous_runs(legs.outbound)[0][0]
+    assert t[first] - t[0] == pytest.approx(20.0, abs=0.2)
+    assert legs.outbound.sum() * 0.1 == pytest.approx(1500.0 - 2 * 20.0, abs=5.0)  # the 1500 s leg, trimmed
 
 
 def test_a_spin_test_has_no_legs():

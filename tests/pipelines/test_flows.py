@@ -223,7 +223,20 @@ def test_unknown_vehicle_is_a_clear_error(tmp_path):
 
 
 def test_outcome_is_json_ready(calibrated):
-    json.dumps(calibrated[3])
+    home, _, trials, outcome = calibrated
+    # JSON types only: a tuple or a numpy array would not come back equal (or not at all).
+    assert json.loads(json.dumps(outcome)) == outcome
+    assert {"vehicle_id", "run_id", "version", "status", "reasons", "document", "reused", "model"} <= set(outcome)
+    assert outcome["model"] == outcome["document"]["model"]
+    assert (outcome["vehicle_id"], outcome["version"], outcome["status"], outcome["reasons"], outcome["reused"]) == (
+        "AUV-01", 1, "published", [], False)
+    store = Store.open(home)
+    assert store.runs.get(outcome["run_id"])["version"] == 1
+    # The document is the stored version 1, byte for byte but its current status (a later test may supersede it).
+    stored = store.versions.get("AUV-01", 1)
+    assert {k: v for k, v in outcome["document"].items() if k != "status"} == {
+        k: v for k, v in stored.items() if k != "status"}
+    assert outcome["document"]["trials"] == {k: t["trial_id"] for k, t in trials.items()}
 
 
 @pytest.mark.slow

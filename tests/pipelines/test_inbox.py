@@ -46,10 +46,14 @@ def test_watcher_processes_dropped_files_and_survives_a_bad_one(tmp_path, axis_a
     mission = simulate_mission(axis_aligned_truth(vehicle_id="AUV-04"), TrialSettings(seed=41), n_lanes=2,
                                lane_length_m=600.0, dive_s=200.0, surface_s=60.0, t0_s=1.7e9)
     write_trial_csv(mission_dir / "survey.csv", mission.trial)
+    first_sight = time.monotonic()
     assert watcher.poll() == []  # first sight: not yet known to be complete
     assert watcher.poll() == []  # unchanged, but not yet for settle_s (0.2 s, from run_once)
-    time.sleep(0.25)
-    later = watcher.poll()
+    deadline = first_sight + 30
+    while not (later := watcher.poll()):  # taken once it has been unchanged for settle_s, not before
+        assert time.monotonic() < deadline, "the settled file was never taken"
+        time.sleep(0.05)
+    assert time.monotonic() - first_sight >= 0.2
     assert [r["file"] for r in later] == ["survey.csv"] and later[0]["processing"]["action"] == "drift_checked"
     assert watcher.poll() == []
 

@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
+import stat
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -162,14 +165,78 @@ def test_symlinks_are_refused_and_never_followed(tmp_path, axis_aligned_set, cap
     assert sorted(p.name for p in outside.iterdir()) == [".env", "spin.csv"]
     assert env.read_text().startswith("POSTGRES_PASSWORD=")
     assert _trials(home, "AUV-13") == [] and _trials(home, "AUV-14") == []
-    # The regular file inside the inbox: a short, sanitised excerpt only.
+    # The regular file inside the inbox is no trial log: its name and line, none of its words (issue 25 item 6).
     env_result = by_source["AUV-13/mission/env.csv"]
-    assert env_result["status"] == "failed" and "'POSTGRES_PASSWORD=…'" in env_result["error"]
+    assert env_result["status"] == "failed" and "env.csv: line 1: does not look like a trial log" in env_result["error"]
+    assert "POSTGRES" not in env_result["error"]
     logged = caplog.text + "".join(capfd.readouterr())
     written = [p.read_text() for p in inbox.rglob("*.result.json")] + lines + [logged]
     assert len(written) >= 11 and "env.csv" in logged  # Prefect logged the refused ingest
     for text in written:
         assert SECRET not in text and "root:x:0:0" not in text and "/bin/bash" not in text, text
+
+
+TOKEN = "mgc_Zq8LrT5vXw2yB9nK4pD7sF1hJ6mC3aE0gUoIiQxx"  # 46 characters, as the attack's token file
+
+
+def test_a_token_file_dropped_as_csv_leaks_none_of_its_characters(tmp_path, caplog, capfd):
+    """Issue 25 item 6: ``token.csv`` put 23 of its 46 characters into the watcher's log and a
+    world-readable ``failed/token.csv.result.json``."""
+    inbox, home = tmp_path / "inbox", tmp_path / "home"
+    (inbox / "AUV-16" / "calibration").mkdir(parents=True)
+    (inbox / "AUV-16" / "calibration" / "token.csv").write_text(TOKEN + "\n")
+    lines = []
+    results = InboxWatcher(inbox, str(home), interval_s=0.05, echo=lines.append).run_once(settle_s=0.1)
+
+    assert [r["status"] for r in results] == ["failed"]
+    assert results[0]["error"].startswith("token.csv: line 1: does not look like a trial log")
+    sidecar = inbox / "AUV-16" / "calibration" / "failed" / "token.csv.result.json"
+    assert stat.S_IMODE(sidecar.stat().st_mode) == 0o600
+    written = [sidecar.read_text(), *lines, caplog.text, "".join(capfd.readouterr())]
+    assert any("token.csv" in text for text in written[1:])
+    for text in written:  # not even four characters of it in a row
+        assert not any(TOKEN[i:i + 4] in text for i in range(len(TOKEN) - 3)), text
+
+
+#: Polls an inbox as the user ``nobody`` (root, as the tests run, may list any folder):
+#: python -c UNPRIVILEGED_POLLS inbox home
+UNPRIVILEGED_POLLS = r"""
+import json, os, sys
+from pipelines.inbox import InboxWatcher
+os.setgid(65534)
+os.setuid(65534)
+lines = []
+InboxWatcher(sys.argv[1], sys.argv[2], interval_s=0.01, settle_s=0, echo=lines.append).run(max_polls=3)
+print(json.dumps(lines))
+"""
+
+
+def test_an_unreadable_inbox_folder_is_reported_once_and_skipped():
+    base = Path(tempfile.mkdtemp(prefix="hardening-inbox-", dir="/tmp"))  # pytest's tmp_path is root's only (0700)
+    try:
+        base.chmod(0o755)
+        inbox = base / "inbox"
+        (inbox / "AUV-17" / "calibration").mkdir(parents=True)
+        (inbox / "AUV-18").mkdir()
+        (inbox / "AUV-18" / "loose.csv").write_text("time\n")  # refused on sight: moved to AUV-18/failed/
+        for folder in (base, inbox, inbox / "AUV-18"):
+            folder.chmod(0o777)
+        (inbox / "AUV-17").chmod(0o000)
+        out = subprocess.run([sys.executable, "-c", UNPRIVILEGED_POLLS, str(inbox), str(base / "home")],
+                             capture_output=True, text=True, timeout=120,
+                             env=dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2])))
+        assert out.returncode == 0, out.stderr[-2000:]
+        lines = json.loads(out.stdout.strip().splitlines()[-1])
+        unreadable = [line for line in lines if "AUV-17" in line]
+        assert len(unreadable) == 1, lines  # once, not at every poll
+        assert unreadable[0].startswith("skipped    AUV-17: the watcher cannot list this folder (Permission denied)")
+        assert not any("poll failed" in line for line in lines), lines
+        # The rest of the inbox is still watched: the misplaced log beside it was handled.
+        assert any(line.startswith("failed     AUV-18/loose.csv") for line in lines), lines
+        assert (inbox / "AUV-18" / "failed" / "loose.csv").exists()
+    finally:
+        (inbox / "AUV-17").chmod(0o755)
+        shutil.rmtree(base)
 
 
 def test_odd_entries_each_get_a_result_and_nothing_jams(tmp_path, axis_aligned_set):

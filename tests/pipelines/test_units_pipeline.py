@@ -11,6 +11,7 @@ from pipelines.flows import calibrate_vehicle
 from pipelines.processing import process_trial
 from storage.errors import UnitsMismatchError
 from storage.store import Store
+from tests.units_scaled_logs import factor_to, write_in_units
 
 
 def _ingest(home, files, units: dict) -> dict:
@@ -20,7 +21,8 @@ def _ingest(home, files, units: dict) -> dict:
 
 
 def test_mixed_units_are_refused_before_any_fit(tmp_path, axis_aligned_set):
-    _, files = axis_aligned_set
+    sims, files = axis_aligned_set
+    files = dict(files, out_and_back=write_in_units(tmp_path / "run-mG.csv", sims[1].trial, "mG"))  # issue 24
     ids = _ingest(tmp_path / "home", files, {"calibration": "counts", "out_and_back": "mG"})
     home = str(tmp_path / "home")
     with pytest.raises(UnitsMismatchError, match="in counts .* in mG"):
@@ -35,15 +37,19 @@ def test_documents_say_their_raw_units_and_mG_is_fitted_in_nT(tmp_path, axis_ali
     units = {"calibration": "counts", "out_and_back": "counts", "validation": "counts"}
     _ingest(tmp_path / "counts", files, units)
     in_counts = calibrate_vehicle("AUV-01", home=str(tmp_path / "counts"))
-    _ingest(tmp_path / "mG", files, {k: "mG" for k in units})
+    sims, _ = axis_aligned_set
+    k = factor_to(sims[0].trial, "mG")  # one sensor: one factor (issue 24 checks |H| at ingest)
+    in_mG = {kind: write_in_units(tmp_path / f"{kind}-mG.csv", sim.trial, "mG", k)
+             for kind, sim in zip(("calibration", "out_and_back", "validation"), sims)}
+    _ingest(tmp_path / "mG", in_mG, {k: "mG" for k in units})
     in_mG = calibrate_vehicle("AUV-01", home=str(tmp_path / "mG"))
     assert in_counts["document"]["raw_units"] == "counts" and in_mG["document"]["raw_units"] == "nT"
     assert in_counts["document"]["model"] == in_mG["document"]["model"]
-    # The same numbers read as mG are 100 nT each: the bias scales by 100, the field in nT does not change.
-    np.testing.assert_allclose(np.asarray(in_mG["document"]["bias"]), 100 * np.asarray(in_counts["document"]["bias"]),
-                               rtol=1e-6)
+    # The numbers times k read as mG are 100 k nT each: the bias and scale scale by 100 k.
+    np.testing.assert_allclose(np.asarray(in_mG["document"]["bias"]),
+                               100 * k * np.asarray(in_counts["document"]["bias"]), rtol=1e-5)
     np.testing.assert_allclose(np.asarray(in_mG["document"]["scale"]),
-                               100 * np.asarray(in_counts["document"]["scale"]), rtol=1e-6)
+                               100 * k * np.asarray(in_counts["document"]["scale"]), rtol=1e-5)
 
 
 def test_a_drift_check_refuses_a_mission_in_other_units(tmp_path, axis_aligned_set):

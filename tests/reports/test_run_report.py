@@ -163,3 +163,27 @@ def test_write_report_is_atomic(tmp_path):
     write_report("<html>two</html>", path)
     assert path.read_text() == "<html>two</html>"
     assert [p.name for p in path.parent.iterdir()] == ["r.html"]
+
+
+def test_table2_is_the_papers_shape_and_a_refusal_is_a_note(steel_hull):
+    """Issue 27: states 1-4 as columns, the paper's nine rows first, labels that never wrap, and a
+    refused window's message under the table (a long message in a cell pushed a column off-screen)."""
+    import copy
+    import re
+    import types
+
+    result, _ = steel_hull
+    sphere = copy.deepcopy(result.to_record()["sphere_fit"])
+    message = "the roll-only phase does not excite the z axis: excitation 0.02 below the minimum 0.1 " * 3
+    sphere["windows"][0] = dict(sphere["windows"][0], fit=None, error=message)
+    html = R._table2_section(types.SimpleNamespace(sphere=sphere))
+    table = html[:html.index("</table>")]
+    heads = [re.sub(r"<[^>]+>", " ", h).split() for h in re.findall(r"<th[^>]*>(.*?)</th>", table)]
+    assert [h[:2] for h in heads[1:-1]] == [["state", str(k + 1)] for k in range(len(sphere["windows"]))]
+    assert 'class="t2"' in table and message not in table and "refused (1)" in table
+    assert html.count(message.strip()) == 1 and html.index(message.strip()) > html.index("</table>")
+    names = [re.sub(r"<[^>]+>", "", r) for r in re.findall(r"<tr[^>]*><td[^>]*>(.*?)</td>", table)]
+    assert names[:R.TABLE2_PAPER_ROWS] == ["bx [sensor units]", "by [sensor units]", "bz [sensor units]",
+                                           "sx [sensor units/nT]", "sy [sensor units/nT]", "sz [sensor units/nT]",
+                                           "mean Hz^n [nT]", "mean Hh^n [nT]", "mean |H| [nT]"]
+    assert names[R.TABLE2_PAPER_ROWS].startswith("diagnostics")

@@ -69,3 +69,21 @@ def one_line_error(proc, code=2) -> str:
     assert len(lines) == 1 and lines[0].startswith("magcal: error: "), proc.stderr
     assert "Traceback" not in proc.stderr
     return lines[0]
+
+
+def process_cmdline(pid: int) -> str:
+    """A process' command line from /proc ("" once it is gone)."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def process_alive(pid: int) -> bool:
+    """Whether a process runs (a zombie, ended but not yet reaped, does not), from /proc."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+

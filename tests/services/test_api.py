@@ -129,6 +129,7 @@ def test_fleet_vehicles_versions_history_drift(client, seeded):
     assert client.get("/v1/vehicles", headers=eng).json()["count"] == 2
     versions = client.get("/v1/vehicles/AUV-01/versions", headers=eng).json()
     assert [(v["version"], v["status"]) for v in versions["data"]] == [(1, "superseded"), (2, "published"), (3, "rejected")]
+    assert [v["created_status"] for v in versions["data"]] == ["published", "published", "rejected"]
     events = client.get("/v1/vehicles/AUV-01/history", headers=eng).json()["data"]
     assert {"trial_ingested", "run", "version_created"} <= {e["event"] for e in events}
     assert client.get("/v1/vehicles/AUV-01/drift-checks", headers=eng).json() == {"data": [], "count": 0}
@@ -171,6 +172,26 @@ def test_upload_triggers_automatic_processing(fresh_client, fresh, monkeypatch):
     r2 = fresh_client.post("/v1/vehicles/AUV-01/trials", params={"kind": "calibration"}, content=data,
                            headers={**fresh.auth("engineer"), "Content-Type": "application/vnd.apache.parquet"})
     assert r2.status_code == 200 and r2.json()["created"] is False and len(calls) == 1
+
+
+def test_upload_to_an_id_one_edit_from_a_known_vehicle_needs_new_vehicle(fresh_client, fresh, monkeypatch):
+    from storage import Store
+
+    fake = types.ModuleType("pipelines.automation")
+    fake.on_trials_ingested = lambda home, trial_ids: None
+    monkeypatch.setitem(sys.modules, "pipelines.automation", fake)
+    data = fresh.files["parquet"].read_bytes()
+    headers = {**fresh.auth("engineer"), "Content-Type": "application/vnd.apache.parquet"}
+    before = [v["vehicle_id"] for v in Store.open(fresh.home).list_vehicles()]
+    assert "AUV-02" in before and "AUV-022" not in before
+    r = fresh_client.post("/v1/vehicles/AUV-022/trials", params={"kind": "mission"}, content=data, headers=headers)
+    assert r.status_code == 409, r.text
+    assert "one edit from the known AUV-02" in r.json()["detail"] and "new_vehicle=true" in r.json()["detail"]
+    assert [v["vehicle_id"] for v in Store.open(fresh.home).list_vehicles()] == before
+    r = fresh_client.post("/v1/vehicles/AUV-022/trials", params={"kind": "mission", "new_vehicle": "true"},
+                          content=data, headers=headers)
+    assert r.status_code == 201, r.text
+    assert "AUV-022" in [v["vehicle_id"] for v in Store.open(fresh.home).list_vehicles()]
 
 
 def test_start_calibration(fresh_client, fresh, monkeypatch):

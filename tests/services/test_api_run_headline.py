@@ -29,9 +29,15 @@ def test_run_summary_headline_is_the_published_model(fresh, fresh_client):
         h = run["headline"]
         assert h["model"] == "full" and h["heading_rms_deg"] == 0.36 and h["total_rms_nT"] == 15.0
         assert h["other"]["model"] == "axis-aligned" and h["other"]["heading_rms_deg"] == 0.51
-    # The seeded run fitted one model: its own figures, nothing beside.
+    # The seeded run fitted the paper's model alone (calibration.method.calibrate, no model
+    # choice): the headline is its own recorded figures, axis-aligned, with nothing beside.
     r = fresh_client.get(f"/v1/calibrations/{fresh.run_id}", headers=fresh.auth("engineer"))
-    assert r.json()["headline"] is None or r.json()["headline"]["other"] is None
+    seeded = store.runs.get(fresh.run_id)["metrics"]
+    assert seeded["model"] is None and seeded["model_choice"] is None
+    h = r.json()["headline"]
+    assert (h["model"], h["other"]) == ("axis-aligned", None)
+    assert h["heading_rms_deg"] == seeded["validation_heading_rms_deg"] and 0 < h["heading_rms_deg"] < 2.0
+    assert h["total_rms_nT"] == seeded["validation_total_rms_nT"] and h["total_rms_nT"] > 0
     # The schema documents it.
     schema = fresh_client.get("/openapi.json").json()["components"]["schemas"]
     assert "headline" in schema["RunPublic"]["properties"] and "RunHeadlinePublic" in schema

@@ -118,25 +118,43 @@ def test_head_on_latest_answers_like_get_without_a_body(server):
     assert head.startswith(b"HTTP/1.1 200") and body == b""
 
 
+def _wait_for(what: str, condition, timeout_s: float = 30.0):
+    """Poll ``condition`` until it gives something true, or fail naming ``what`` after the deadline."""
+    deadline = time.monotonic() + timeout_s
+    while not (found := condition()):
+        assert time.monotonic() < deadline, f"timed out after {timeout_s:g} s waiting for {what}"
+        time.sleep(0.05)
+    return found
+
+
 def test_a_client_hanging_up_mid_upload_is_one_log_line(server):
     seed, srv = server
     log_path = seed.home / "server.log"
     before = log_path.read_text(errors="replace")
+
+    def new_log() -> str:
+        return log_path.read_text(errors="replace")[len(before):]
+
+    def upload_started() -> bool:
+        for p in (seed.home / "tmp").glob("upload-*"):
+            try:
+                if p.stat().st_size > 0:
+                    return True
+            except FileNotFoundError:  # removed between the listing and the stat
+                pass
+        return False
+
     with socket.create_connection(("127.0.0.1", srv.port), timeout=10) as s:
         s.sendall(f"POST /v1/vehicles/AUV-01/trials?kind=calibration HTTP/1.1\r\nHost: x\r\n"
                   f"Authorization: Bearer {seed.tokens['engineer']}\r\nContent-Type: text/csv\r\n"
                   f"Content-Length: {10 * 2**20}\r\n\r\n".encode())
         s.sendall(b"time,mag_x\n" + b"1,2\n" * 100_000)
-        time.sleep(0.5)
-    deadline = time.monotonic() + 30
-    while True:
-        new = log_path.read_text(errors="replace")[len(before):]
-        if "closed the connection" in new:
-            break
-        assert time.monotonic() < deadline, f"no disconnect line in the server log: {new[-2000:]}"
-        time.sleep(0.2)
-    time.sleep(0.5)
-    new = log_path.read_text(errors="replace")[len(before):]
+        # Hang up only once the server is mid-upload: its temporary file has some of the bytes.
+        _wait_for("the upload's temporary file", upload_started)
+    _wait_for("the disconnect line in the server log", lambda: "closed the connection" in new_log())
+    # A request after it is logged once the hung-up one is wholly handled: nothing of it can follow.
+    assert httpx.get(srv.url + "/healthz", timeout=10).status_code == 200
+    new = _wait_for("the access line of the request after it", lambda: "/healthz" in new_log() and new_log())
     assert "Traceback" not in new and "unhandled error" not in new and "Exception in ASGI" not in new, new
     lines = [line for line in new.splitlines() if "closed the connection" in line]
     assert len(lines) == 1 and "POST /v1/vehicles/AUV-01/trials" in lines[0]

@@ -67,10 +67,36 @@ def test_rollback_returns_to_the_version_published_before(fresh):
     # Nothing older than v1 was ever published: a second roll-back is refused in one line.
     error = one_line_error(magcal("rollback", "--vehicle", "AUV-01", "--reason", "again", home=fresh.home))
     assert "no earlier published version to roll back to (v1 is published)" in error
-    # --to-version goes forward again, audited the same way.
-    magcal("rollback", "--vehicle", "AUV-01", "--to-version", "2", "--reason", "back to v2", home=fresh.home, check=0)
+    # --to-version past the published version moves forward: a publish, not a roll-back (issue 27).
+    proc = magcal("rollback", "--vehicle", "AUV-01", "--to-version", "2", "--reason", "back to v2", home=fresh.home,
+                  check=0)
+    assert "AUV-01 version 2 is now published (was v1) — publish, audited: back to v2" in proc.stdout
     assert _statuses(store) == {1: "superseded", 2: "published", 3: "rejected"}
-    assert _audit_story(store.versions.audit_log("AUV-01")[-1:]) == [("rollback", "AUV-01", 2, 1, "back to v2")]
+    assert _audit_story(store.versions.audit_log("AUV-01")[-1:]) == [("publish", "AUV-01", 2, 1, "back to v2")]
+
+
+def test_vehicle_remove_is_audited_and_refused_while_the_vehicle_is_in_service(fresh, tmp_path):
+    """Issue 27: ``magcal vehicle remove`` takes away a vehicle made by mistake, in one audited
+    line; a vehicle with published coefficients is refused in one line and keeps everything."""
+    from calibration.simulate import simulate_fleet_vehicle, write_trial_csv
+    from storage import Store
+
+    before = Store.open(fresh.home).versions.list("AUV-02")
+    error = one_line_error(magcal("vehicle", "remove", "AUV-02", "--reason", "x", home=fresh.home))
+    assert "vehicle AUV-02 has published coefficients (v1): a vehicle in service is not removed" in error
+    assert Store.open(fresh.home).versions.list("AUV-02") == before
+    assert "no vehicle AUV-99 in the store" in one_line_error(
+        magcal("vehicle", "remove", "AUV-99", "--reason", "x", home=fresh.home))
+
+    write_trial_csv(tmp_path / "mission.csv", simulate_fleet_vehicle("AUV-022", seed=9).validation.trial)
+    magcal("ingest", tmp_path / "mission.csv", "--vehicle", "AUV-022", "--new-vehicle", "--kind", "mission",
+           home=fresh.home, check=0)
+    proc = magcal("vehicle", "remove", "AUV-022", "--reason", "typo of AUV-02", home=fresh.home, check=0)
+    assert proc.stdout.startswith("vehicle AUV-022 removed: 1 trial(s), 0 run(s)"), proc.stdout
+    store = Store.open(fresh.home)
+    assert "AUV-022" not in [v["vehicle_id"] for v in store.list_vehicles()]
+    entry = store.versions.audit_log("AUV-022")[-1]
+    assert entry["action"] == "remove_vehicle" and entry["actor"].endswith("(cli)") and entry["reason"] == "typo of AUV-02"
 
 
 @pytest.mark.parametrize("args, message", [

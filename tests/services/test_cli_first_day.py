@@ -311,3 +311,26 @@ def test_ingest_refuses_a_case_variant_of_a_known_vehicle_and_names_a_new_one(tm
     assert re.search(r"^magcal: new vehicle AUV-09 \(the store knew \d: AUV-01, AUV-02", proc.stderr, re.M), proc.stderr
     again = run("ingest", tmp_path / "other.csv", "--vehicle", "AUV-09", "--kind", "mission", home=day_one["home"])
     assert again.returncode == 0 and "new vehicle" not in again.stderr
+
+
+def test_ingest_of_an_id_one_edit_from_a_known_vehicle_asks_for_new_vehicle(tmp_path, day_one):
+    """Issue 27: AUV-022 beside AUV-02 is refused in one line, nothing stored; --new-vehicle creates it."""
+    import shutil
+
+    from storage import Store
+
+    from calibration.simulate import simulate_fleet_vehicle, write_trial_csv
+
+    home = shutil.copytree(day_one["home"], tmp_path / "home")  # the module's store stays as it is
+    write_trial_csv(tmp_path / "mission.csv", simulate_fleet_vehicle("AUV-022", seed=22).validation.trial)
+    before = Store.open(home).list_vehicles()
+    proc = run("ingest", tmp_path / "mission.csv", "--vehicle", "AUV-022", "--kind", "mission", home=home)
+    line = one_line_error(proc)
+    assert "no vehicle AUV-022 in the store, and it is one edit from the known AUV-02" in line
+    assert "--new-vehicle" in line
+    assert Store.open(home).list_vehicles() == before
+    proc = run("ingest", tmp_path / "mission.csv", "--vehicle", "AUV-022", "--new-vehicle", "--kind", "mission",
+               home=home)
+    assert proc.returncode == 0, proc.stderr
+    assert re.search(r"^magcal: new vehicle AUV-022 ", proc.stderr, re.M), proc.stderr
+    assert "AUV-022" in [v["vehicle_id"] for v in Store.open(home).list_vehicles()]

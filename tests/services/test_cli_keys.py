@@ -37,4 +37,9 @@ def test_vehicle_sync_without_a_server_says_why(tmp_path):
                   "--public-key", pem, "--cache", tmp_path / "cache", "--timeout", "2", home=home)
     assert proc.returncode == 3  # no usable document: no link and nothing cached
     assert "Traceback" not in proc.stderr
-    assert proc.stdout.strip() or proc.stderr.strip()
+    # One line, saying both reasons: the server cannot be reached, and there is no cached document.
+    [line] = [x for x in (proc.stdout + proc.stderr).splitlines() if x.strip()]
+    assert "AUV-01: NO usable coefficient document" in line, line
+    assert "cannot reach the server (http://127.0.0.1:9): connection failed" in line and "Connection refused" in line
+    assert line.endswith("; no cached document"), line
+    assert not (tmp_path / "cache").exists() or not list((tmp_path / "cache").iterdir())

@@ -4,6 +4,7 @@ reads a trial's catalog record once."""
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 
 import numpy as np
@@ -52,7 +53,9 @@ def test_load_trial_opens_the_catalog_once(tmp_path, monkeypatch):
     from storage.catalog import Catalog
     from storage.store import Store
 
+    from tests.units_scaled_logs import in_units
     sim = simulate_fleet_vehicle("AUV-01", seed=2, rate_hz=1.0).calibration
+    sim = dataclasses.replace(sim, trial=in_units(sim.trial, "mG"))  # issue 24: plausible as mG
     write_trial_csv(tmp_path / "spin.csv", sim.trial)
     store = Store.open(tmp_path / "home")
     trial_id = store.trials.ingest_file(tmp_path / "spin.csv", vehicle_id="AUV-01", kind="calibration", units="mG").trial_id

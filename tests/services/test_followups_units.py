@@ -21,9 +21,11 @@ def mixed_units(tmp_path_factory):
     folder = tmp_path_factory.mktemp("mixed-units")
     sims = simulate_fleet_vehicle("AUV-01", seed=4)
     files = {}
+    from tests.units_scaled_logs import in_units
     for kind, sim in zip(("calibration", "out_and_back"), sims):
         files[kind] = folder / f"{kind}.csv"
-        write_trial_csv(files[kind], sim.trial)
+        # the run in mG must look like mG (issue 24 checks |H| against the IGRF at ingest)
+        write_trial_csv(files[kind], in_units(sim.trial, "mG") if kind == "out_and_back" else sim.trial)
     home = folder / "home"
     spin = Store.open(home).trials.ingest_file(files["calibration"], vehicle_id="AUV-01", kind="calibration",
                                         units="counts")

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from service_helpers import process_alive, process_cmdline
 
 REPO = Path(__file__).resolve().parents[2]
 MAGCAL = REPO / ".venv" / "bin" / "magcal"
@@ -63,21 +64,6 @@ def _descendants(pid: int) -> list[int]:
     return found
 
 
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
-def _cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return ""
-
-
 def _drop(inbox: Path, vehicle: str, kind: str, name: str, data: bytes) -> Path:
     folder = inbox / vehicle / kind
     folder.mkdir(parents=True, exist_ok=True)
@@ -99,13 +85,13 @@ def test_sigterm_stops_the_watcher_and_the_prefect_server_it_started(tmp_path, t
             assert proc.poll() is None and time.monotonic() < deadline, (tmp_path / "watch.err").read_text()
             time.sleep(0.25)
         children = _descendants(proc.pid)
-        assert any("uvicorn" in _cmdline(pid) for pid in children), [_cmdline(p) for p in children]
+        assert any("uvicorn" in process_cmdline(pid) for pid in children), [process_cmdline(p) for p in children]
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(timeout=90)
         deadline = time.monotonic() + 15  # the server's own shutdown, then its reaping
-        while any(_alive(pid) for pid in children) and time.monotonic() < deadline:
+        while any(process_alive(pid) for pid in children) and time.monotonic() < deadline:
             time.sleep(0.2)
-        survivors = [(pid, _cmdline(pid)) for pid in children if _alive(pid)]
+        survivors = [(pid, process_cmdline(pid)) for pid in children if process_alive(pid)]
         assert survivors == []
         err = (tmp_path / "watch.err").read_text()
         assert code == 0, err
@@ -176,9 +162,9 @@ def test_sigterm_in_the_middle_of_an_ingest_leaves_the_file_for_the_next_start(t
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(timeout=90)
         deadline = time.monotonic() + 15
-        while any(_alive(pid) for pid in children) and time.monotonic() < deadline:
+        while any(process_alive(pid) for pid in children) and time.monotonic() < deadline:
             time.sleep(0.2)
-        survivors = [(pid, _cmdline(pid)) for pid in children if _alive(pid)]
+        survivors = [(pid, process_cmdline(pid)) for pid in children if process_alive(pid)]
         assert survivors == []
         err = (tmp_path / "watch.err").read_text()
         assert code == 0 and "stopped" in err and "Traceback" not in err, err

@@ -167,9 +167,9 @@ def _n_trials(seed):
 
 def test_upload_csv_raw_body_then_duplicate(server, tmp_path):
     seed, _, http = server
-    from calibration.simulate import simulate_fleet_vehicle, write_trial_csv
-    path = tmp_path / "val.csv"
-    write_trial_csv(path, simulate_fleet_vehicle("AUV-09", seed=3).validation.trial)
+    from calibration.simulate import simulate_fleet_vehicle
+    from tests.units_scaled_logs import write_in_units  # a log in nT reads the earth's field (issue 24)
+    path = write_in_units(tmp_path / "val.csv", simulate_fleet_vehicle("AUV-09", seed=3).validation.trial, "nT")
     r = http.post("/v1/vehicles/AUV-09/trials", params={"kind": "validation", "units": "nT"},
                   content=path.read_bytes(), headers={**_eng(seed), "Content-Type": "text/csv"})
     assert r.status_code == 201, r.text

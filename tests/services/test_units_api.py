@@ -33,9 +33,19 @@ def test_units_are_read_as_the_store_spells_them(fresh_client, fresh):
     assert r.status_code == 200 and r.json()["created"] is False and r.json()["units"] == "counts"
 
 
-def test_calibration_of_mixed_units_is_refused_before_any_run(fresh_client, fresh):
+def test_calibration_of_mixed_units_is_refused_before_any_run(fresh_client, fresh, tmp_path):
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
     store = Store.open(fresh.home)
-    run = store.trials.ingest_file(fresh.files["parquet"], vehicle_id="AUV-01", kind="out_and_back", units="mG")
+    table = pq.read_table(fresh.files["parquet"])  # a run in counts, scaled to look like mG (issue 24's check)
+    k = 480.0 / np.median(np.linalg.norm(np.column_stack([table[c].to_numpy() for c in ("mag_x", "mag_y", "mag_z")]),
+                                         axis=1))
+    for c in ("mag_x", "mag_y", "mag_z"):
+        table = table.set_column(table.schema.get_field_index(c), c, pa.array(table[c].to_numpy() * k))
+    pq.write_table(table, tmp_path / "run-mG.parquet")
+    run = store.trials.ingest_file(tmp_path / "run-mG.parquet", vehicle_id="AUV-01", kind="out_and_back", units="mG")
     runs_before = store.runs.list()[1]
     trials = {"calibration": fresh.trial_ids["calibration"], "out_and_back": run.trial_id}
     r = fresh_client.post("/v1/vehicles/AUV-01/calibrations", json={"trials": trials}, headers=fresh.auth("engineer"))
@@ -50,3 +60,16 @@ def test_the_units_parameter_is_documented(client):
     params = spec["paths"]["/v1/vehicles/{vehicle_id}/trials"]["post"]["parameters"]
     units = next(p for p in params if p["name"] == "units")
     assert "counts, nT, uT, mG, G" in units["description"]
+
+
+def test_an_upload_whose_field_does_not_fit_its_units_is_422_with_its_code(fresh_client, fresh):
+    """Issue 24: a run logged in counts (|raw| ~6,700) uploaded as nT is 70 x too weak for the earth."""
+    eng = {**fresh.auth("engineer"), **CSV}
+    before = fresh_client.get("/v1/trials", headers=eng).json()["count"]
+    r = fresh_client.post("/v1/vehicles/AUV-01/trials", params={"kind": "out_and_back", "units": "nT"},
+                          content=fresh.files["parquet"].read_bytes(), headers=eng)
+    assert r.status_code == 422, r.text
+    body = r.json()
+    assert body["code"] == "field_units_implausible" and "where IGRF gives" in body["detail"]
+    assert "\n" not in body["detail"]
+    assert fresh_client.get("/v1/trials", headers=eng).json()["count"] == before

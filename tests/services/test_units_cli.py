@@ -25,7 +25,10 @@ def test_unknown_units_are_refused_in_one_line(tmp_path):
 
 
 def test_micro_tesla_is_stored_as_uT(tmp_path):
-    proc = magcal("ingest", _log(tmp_path), "--vehicle", "AUV-01", "--kind", "calibration", "--units", "µT",
+    from calibration.simulate import simulate_fleet_vehicle
+    from tests.units_scaled_logs import write_in_units
+    path = write_in_units(tmp_path / "spin-uT.csv", simulate_fleet_vehicle("AUV-01", seed=3).calibration.trial, "uT")
+    proc = magcal("ingest", path, "--vehicle", "AUV-01", "--kind", "calibration", "--units", "µT",
                   "--json", "--home", tmp_path / "home", check=0)
     assert json.loads(proc.stdout)["trial"]["units"] == "uT"
 

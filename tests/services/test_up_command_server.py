@@ -150,20 +150,25 @@ def test_ctrl_c_reaches_the_command(served_store, tmp_path):
     home = served_store["home"]
     inbox = tmp_path / "inbox"
     inbox.mkdir()
-    caller = subprocess.Popen([sys.executable, "-c", CALLER, str(home), "watch", str(inbox), "--interval", "1"],
-                              cwd=tmp_path, env=_env(home), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # A file at the inbox's top is refused on sight (no ingest, no Prefect): its "failed" line
+    # on the caller's stderr says the watcher has made its first poll and waits in its loop.
+    (inbox / "stray.csv").write_text("time,mag_x\n")
+    err_path = tmp_path / "caller.stderr"
+    with open(err_path, "w") as err:
+        caller = subprocess.Popen([sys.executable, "-c", CALLER, str(home), "watch", str(inbox), "--interval", "1"],
+                                  cwd=tmp_path, env=_env(home), stdout=subprocess.PIPE, stderr=err, text=True)
     try:
         deadline = time.monotonic() + 120
-        log = served_store["log"]
-        while "runs magcal watch" not in log.read_text():
-            assert caller.poll() is None and time.monotonic() < deadline
-            time.sleep(0.3)
-        time.sleep(3)  # the child is inside its loop
+        while "failed     stray.csv:" not in err_path.read_text():
+            assert caller.poll() is None, err_path.read_text()
+            assert time.monotonic() < deadline, f"the watcher never polled: {err_path.read_text()}"
+            time.sleep(0.2)
         caller.send_signal(signal.SIGINT)
-        _, stderr = caller.communicate(timeout=60)
+        caller.communicate(timeout=60)
     finally:
         if caller.poll() is None:
             caller.kill()
+    stderr = err_path.read_text()
     # What `magcal watch` does on Ctrl-C in its own process: stop after the file in hand, exit 0.
     assert caller.returncode == 0, stderr
     assert stderr.rstrip().endswith("magcal: stopped") and "Traceback" not in stderr

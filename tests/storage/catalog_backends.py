@@ -15,9 +15,10 @@ import secrets
 #: Test modules that never touch a catalog, or test the DuckDB file itself (its layout, repair
 #: of a lost or damaged file, its migrations): they run on the DuckDB backend only.
 DUCKDB_ONLY_MODULES = {
-    "test_paths.py", "test_units.py", "test_mavlink.py",
+    "test_paths.py", "test_units.py", "test_mavlink.py", "test_atomic_durability.py",
     "test_store_check_repair.py", "test_store_crash_repair.py", "test_store_missing_catalog.py",
-    "test_migrations.py", "test_sensor_migration.py",
+    "test_migrations.py", "test_sensor_migration.py", "test_redact.py",
+    "test_analytics_copy.py",  # the analytics copy of the DuckDB file (PostgreSQL's readers need none)
 }
 #: Single tests, in modules otherwise run on both, that are about the DuckDB file — or open two
 #: stores in one test (one catalog URL is one store's catalog, so they would share it) — and why.
@@ -31,7 +32,8 @@ DUCKDB_ONLY_TESTS = {
     "test_another_process_waits_for_a_duckdb_session": "about the DuckDB file's lock (PostgreSQL needs none to read)",
 }
 #: Test modules about the PostgreSQL catalog itself.
-POSTGRES_ONLY_MODULES = {"test_postgres_catalog.py", "test_postgres_replicas.py", "test_postgres_check_repair.py"}
+POSTGRES_ONLY_MODULES = {"test_postgres_catalog.py", "test_postgres_replicas.py", "test_postgres_check_repair.py",
+                         "test_signing_keys_postgres.py"}
 BACKENDS = ("duckdb", "postgres")
 
 

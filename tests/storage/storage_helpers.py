@@ -26,9 +26,10 @@ def trial_columns(n: int = 200, *, seed: int = 0, t0: float = 1_622_541_600.0) -
     course = np.where(np.arange(n) % 3 == 0, np.nan, rng.uniform(0, 360, n))
     return {
         "time": t0 + np.arange(n) * 0.1,
-        "mag_x": rng.normal(-1865, 100, n),
-        "mag_y": rng.normal(1385, 100, n),
-        "mag_z": rng.normal(-903, 100, n),
+        # |H| ≈ 490 (mG: the earth's field at the site is ~475 mG, issue 24's units check)
+        "mag_x": rng.normal(-373, 20, n),
+        "mag_y": rng.normal(277, 20, n),
+        "mag_z": rng.normal(-181, 20, n),
         "roll_deg": rng.uniform(-55, 55, n),
         "pitch_deg": rng.uniform(-10, 10, n),
         "lat_deg": 36.57 + rng.normal(0, 1e-3, n),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import uuid
 
 import numpy as np
 import pyarrow as pa
@@ -127,7 +128,8 @@ def test_ingest_table_with_metadata_and_hash(store):
     rec = store.trials.ingest_table(table, vehicle_id="AUV-03", kind="mission", source_name="../../flight 7.BIN",
                              content_hash="ab" * 32, metadata={"compass_offsets": [1, 2, 3], "gain": np.float64(1.5)})
     assert rec.trial_id == "t_" + "ab" * 8 and rec.source_name == "flight 7.BIN"
-    assert rec.metadata == {"compass_offsets": [1, 2, 3], "gain": 1.5}
+    assert {k: rec.metadata[k] for k in ("compass_offsets", "gain")} == {"compass_offsets": [1, 2, 3], "gain": 1.5}
+    assert rec.metadata["field_check"]["status"].startswith("not checked: counts")  # issue 24: units checks
     assert store.trials.load(rec.trial_id).extra == rec.metadata
     again = store.trials.ingest_table(table, vehicle_id="AUV-03", kind="mission", content_hash="ab" * 32)
     assert not again.created
@@ -162,10 +164,16 @@ def test_csv_round_trip_property(tmp_path_factory, n, data):
     cols = {"time": 1_600_000_000.0 + np.round(np.cumsum(steps), 3)}
     for name in ("mag_x", "mag_y", "mag_z", "depth_m"):
         cols[name] = data.draw(arrays(np.float64, n, elements=maybe_missing))
+    for k, name in enumerate(("mag_x", "mag_y", "mag_z")):  # a working sensor (issue 24's health checks)
+        cols[name] = cols[name] + np.arange(n) * (k + 1)
+        cols[name][k % n] = 1.0 + k
     for name, limit in (("roll_deg", 90.0), ("pitch_deg", 90.0), ("lat_deg", 90.0), ("lon_deg", 180.0)):
         cols[name] = data.draw(arrays(np.float64, n, elements=st.floats(-limit, limit)))
     path = write_csv(tmp_path_factory.mktemp("in") / "p.csv", cols)
-    trial = store.trials.load(store.trials.ingest_file(path, vehicle_id="P", kind="mission").trial_id)
+    # A vehicle of its own per example: on the PostgreSQL catalog the examples share one catalog,
+    # and one vehicle's trials in counts must share one scale (issue 24's counts check).
+    vehicle = "P-" + uuid.uuid4().hex[:12]
+    trial = store.trials.load(store.trials.ingest_file(path, vehicle_id=vehicle, kind="mission").trial_id)
     np.testing.assert_array_equal(trial.mag[:, 0], cols["mag_x"])  # NaN stays missing (NaN)
     np.testing.assert_array_equal(trial.depth_m, cols["depth_m"])
     np.testing.assert_allclose(trial.time_s, cols["time"], rtol=0, atol=1e-6)

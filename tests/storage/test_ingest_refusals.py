@@ -6,6 +6,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from pipelines.messages import safe_error_text
 from storage_helpers import assert_nothing_stored, trial_columns, write_lines
 from storage import IngestError
 from storage import ingest as ingest_module
@@ -86,15 +87,26 @@ def test_time_in_milliseconds(store, tmp_path):
     assert (e.column, e.row) == ("time", 1) and "epoch" in str(e)
 
 
-@pytest.mark.parametrize("column,value", [("roll_deg", "95.5"), ("pitch_deg", "-90.01")])
-def test_attitude_out_of_range(store, tmp_path, column, value):
+@pytest.mark.parametrize("column,value,limits", [("roll_deg", "180.5", "[-180, 180]"),
+                                                 ("pitch_deg", "-90.01", "[-90, 90]")])
+def test_attitude_out_of_range(store, tmp_path, column, value, limits):
     lines = rows(5)
     fields = lines[3].split(",")
     fields[HEADER.split(",").index(column)] = value
     lines[3] = ",".join(fields)
     e = refuse(store, write_lines(tmp_path / "tilt.csv", [HEADER] + lines))
     assert (e.column, e.row, e.value) == (column, 4, float(value))
-    assert "outside [-90, 90] degrees" in str(e)
+    assert f"outside {limits} degrees" in str(e)
+
+
+def test_roll_beyond_90_and_any_yaw_are_attitudes(store, tmp_path):
+    """Issue 24 item 4: Euler roll spans ±180° (a tumbled vehicle); yaw is wrapped into [0, 360)."""
+    lines = [f"{1_622_541_600.0 + i},1,2,3,{roll},5,36.5,49.7,{yaw}"
+             for i, (roll, yaw) in enumerate([(152.6, -90.0), (-179.5, 450.0), (90.5, 359.0), (0.0, 720.5)])]
+    path = write_lines(tmp_path / "tumbled.csv", [HEADER + ",yaw_deg"] + lines)
+    trial = store.trials.load(store.trials.ingest_file(path, vehicle_id="AUV-01", kind="calibration").trial_id)
+    assert trial.roll_deg.tolist() == [152.6, -179.5, 90.5, 0.0]
+    assert trial.yaw_deg.tolist() == [270.0, 90.0, 359.0, 0.5]
 
 
 @pytest.mark.parametrize("column,value", [("lat_deg", "91"), ("lon_deg", "-180.5")])
@@ -133,7 +145,22 @@ def test_not_csv_binary(store, tmp_path):
 def test_not_csv_text(store, tmp_path):
     path = write_lines(tmp_path / "notes.csv", ["Dear team,", "the trial went well."])
     e = refuse(store, path)
-    assert "does not look like a trial log" in str(e) and e.value == "Dear team,"
+    # Not a trial log: the file's name and line, none of its words (issue 25 item 6).
+    assert "notes.csv: line 1: does not look like a trial log" in str(e)
+    assert e.value is None and "Dear" not in str(e)
+
+
+TOKEN = "mgc_Zq8LrT5vXw2yB9nK4pD7sF1hJ6mC3aE0gUoIiQxx"  # 46 characters, as the attack's token file
+
+
+@pytest.mark.parametrize("lines", [[TOKEN], [f"token: {TOKEN}"], [f"TOKEN={TOKEN}"], [f"user;{TOKEN}"],
+                                   ["user,password", f"admin,{TOKEN}"]])
+def test_a_file_that_is_no_trial_log_gives_none_of_its_characters(store, tmp_path, lines):
+    path = write_lines(tmp_path / "token.csv", lines)
+    e = refuse(store, path)
+    for text in (str(e), safe_error_text(e)):
+        assert "token.csv: line 1: does not look like a trial log" in text
+        assert not any(TOKEN[i:i + 4] in text for i in range(len(TOKEN) - 3)), text
 
 
 def test_semicolon_separated(store, tmp_path):
@@ -178,11 +205,11 @@ def test_parquet_text_in_number_column(store, tmp_path):
 
 def test_parquet_attitude_out_of_range(store, tmp_path):
     cols = trial_columns(50)
-    cols["roll_deg"][33] = 120.0
-    path = tmp_path / "roll.parquet"
+    cols["pitch_deg"][33] = 120.0
+    path = tmp_path / "pitch.parquet"
     pq.write_table(pa.table(cols), path)
     e = refuse(store, path)
-    assert (e.column, e.row, e.value) == ("roll_deg", 34, 120.0)
+    assert (e.column, e.row, e.value) == ("pitch_deg", 34, 120.0)
 
 
 def test_refusal_of_a_table(store):
@@ -198,3 +225,41 @@ def test_missing_file(store, tmp_path):
     with pytest.raises(IngestError, match="does not exist"):
         store.trials.ingest_file(tmp_path / "nope.csv", vehicle_id="AUV-01", kind="calibration")
     assert_nothing_stored(store)
+
+
+@pytest.mark.parametrize("where", ["header", "data row"])
+def test_a_field_over_the_csv_modules_limit_is_a_one_line_refusal(store, tmp_path, where):
+    """Issue 25 item 7: a field over 131,072 characters raised the csv module's own error (a traceback)."""
+    long_field = "x" * 140_000
+    header = HEADER + ("," + long_field if where == "header" else ",note")
+    lines = [header] + [r + ",ok" for r in rows()]
+    if where == "data row":
+        lines[3] = lines[3].rsplit(",", 1)[0] + "," + long_field + ",one field too many"
+    path = write_lines(tmp_path / "long.csv", lines)
+    e = refuse(store, path)
+    assert isinstance(e, IngestError)
+    expected = "line 1 (the header)" if where == "header" else "data row 3"
+    assert f"long.csv: {expected}: a field is longer than 131,072 characters" in str(e)
+    assert "xxxx" not in str(e)
+
+
+def test_time_backwards_exactly_at_a_chunk_boundary(store, tmp_path):
+    # The reader's own chunking (storage.ingest.CSV_CHUNK_BYTES, 16 MiB, cut at the line end
+    # before it) decides where a chunk ends: the file is made of rows of one width, the first
+    # chunk's row count read from the reader, and the backward step put on the next chunk's
+    # first row, where only the time carried over from the previous chunk can catch it.
+    n = 2 * ingest_module.CSV_CHUNK_BYTES // len(rows(1)[0]) + 1000
+    lines = rows(n)
+    path = write_lines(tmp_path / "boundary.csv", [HEADER] + lines)
+    batches = ingest_module._CsvReader(path, path.name).batches()
+    first_chunk_rows = next(batches).num_rows
+    second_chunk_first_time = next(batches).column(0)[0].as_py()
+    batches.close()
+    assert 0 < first_chunk_rows < n - 1000
+    assert second_chunk_first_time == float(lines[first_chunk_rows].split(",")[0])
+    t_before = lines[first_chunk_rows - 1].split(",")[0]
+    lines[first_chunk_rows] = lines[first_chunk_rows].replace(lines[first_chunk_rows].split(",")[0],
+                                                              f"{float(t_before) - 1.0}", 1)
+    assert len(set(map(len, lines))) == 1  # the step did not move the boundary
+    e = refuse(store, write_lines(path, [HEADER] + lines))
+    assert (e.column, e.row) == ("time", first_chunk_rows + 1) and "not strictly increasing" in str(e)

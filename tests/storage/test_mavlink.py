@@ -315,12 +315,12 @@ def test_narrow_yaw_log_is_refused_by_the_sphere_fit(store, tmp_path):
         sphere_fit(trial.mag, reference_for_trial(trial).total_nT)
 
 
-def test_implausible_field_is_reported(tmp_path, spin):
+def test_implausible_field_is_refused(store, tmp_path, spin):
     weak = simulate_spin_test(VehicleTruth(scale=(0.001, 0.001, 0.001), units="mG"),
                               TrialSettings(rate_hz=20.0, seed=0), duration_s=60.0)
-    _, md = read_log_table(write_bin(tmp_path / "weak.BIN", weak, two_compasses=False))
-    assert md["field_check"]["status"] == "implausible"
-    assert "field_magnitude_implausible" in {w["code"] for w in md["warnings"]}
+    path = write_bin(tmp_path / "weak.BIN", weak, two_compasses=False)
+    e = refuse(store, path, r"\|H\| 4\d mG where IGRF gives 4\d,\d{3} nT here: are these uT\?")
+    assert e.code == "field_units_implausible"
 
 
 # ---- refusals: nothing stored ---------------------------------------------------------------
@@ -333,10 +333,10 @@ def refuse(store, path, match, **kw):
     return info.value
 
 
-def test_truncated_bin_is_refused(store, tmp_path, spin):
+def test_bin_cut_inside_its_header_is_refused(store, tmp_path, spin):
     path = write_bin(tmp_path / "cut.BIN", spin, two_compasses=False)
-    path.write_bytes(path.read_bytes()[:-7])
-    refuse(store, path, r"is truncated: its last message \(\w+ at byte \d+\) is cut short")
+    path.write_bytes(path.read_bytes()[:150])  # inside the second FMT message
+    assert refuse(store, path, r"is truncated inside its header").code == "log_truncated"
 
 
 def test_corrupt_bin_is_refused(store, tmp_path, spin):
@@ -413,7 +413,7 @@ def test_tlog_without_offsets_stores_the_logged_field_and_says_so(tmp_path, spin
 def test_truncated_and_corrupt_tlogs_are_refused(store, tmp_path, spin):
     path = write_tlog(tmp_path / "cut.tlog", spin)
     data = path.read_bytes()
-    path.write_bytes(data[:-5])
+    path.write_bytes(data[:20])  # inside its first packet (a cut last packet is dropped: test_log_endings.py)
     refuse(store, path, r"is truncated")
     bad = tmp_path / "bad.tlog"
     flipped = bytearray(data)

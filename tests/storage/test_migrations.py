@@ -38,3 +38,25 @@ def test_migration_files_are_numbered_without_gaps():
     base = [n for n in numbers if n < 10]
     assert base == list(range(1, len(base) + 1))
     assert numbers == sorted(set(numbers))
+
+
+def test_migration_014_numbers_the_versions_published_before_it(tmp_path):
+    """Issue 25: a store upgraded to 014 gives its published versions a publication sequence (its
+    vehicle's publication events so far), so the next publication is higher, never 1 again."""
+    home = tmp_path / "home"
+    store = Store.open(home)
+    store.versions.add("AUV-01", {"bias": [0, 0, 0], "scale": [1, 1, 1]}, status="published")
+    store.versions.add("AUV-01", {"bias": [1, 0, 0], "scale": [1, 1, 1]}, status="published")
+    store.versions.rollback("AUV-01", 1, actor="t", reason="r")
+    catalog = Catalog(home)
+    with catalog.exclusive() as con:  # back to what schema 13 held
+        con.execute("UPDATE coefficient_versions SET publication_seq = NULL, published_at = NULL")
+        con.execute("UPDATE audit_log SET publication_seq = NULL")
+        sql = next(text for n, _, text in migrations() if n == 14)
+        for statement in sql.split(";"):
+            if statement.strip().upper().startswith("UPDATE"):
+                con.execute(statement)
+    served = Store.open(home).versions.latest_published("AUV-01")
+    assert served["version"] == 1 and served["publication"]["sequence"] == 3  # three publication events
+    after = store.versions.add("AUV-01", {"bias": [2, 0, 0], "scale": [1, 1, 1]}, status="published")
+    assert after["publication"]["sequence"] == 4

@@ -34,8 +34,10 @@ def test_store_api_refuses_bad_ids_before_touching_files(store, tmp_path, vehicl
         store.versions.published_path(vehicle_id)
     with pytest.raises(InvalidIdentifierError):
         store.versions.add(vehicle_id, {"bias": [0, 0, 0], "scale": [1, 1, 1]}, status="published")
-    assert sorted(p.name for p in store.home.iterdir()) == ["auth", "catalog.duckdb", "catalog.lock", "published",
-                                                            "tmp", "trials"]
+    # (the DuckDB file's analytics copy for readers, issue 29, is the store's own, made at its start)
+    analytics = ["analytics.duckdb"] if store._catalog.dialect == "duckdb" else []
+    assert sorted(p.name for p in store.home.iterdir()) == sorted(
+        analytics + ["auth", "catalog.duckdb", "catalog.lock", "published", "tmp", "trials"])
 
 
 @pytest.mark.parametrize("name,expected", [

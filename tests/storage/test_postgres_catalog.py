@@ -77,7 +77,7 @@ def test_the_postgresql_schema_has_duckdbs_tables_and_columns_in_order(store, tm
         con.close()
     pg.pop("catalog_changes")  # the replicas' change counter: PostgreSQL only
     assert pg == duck
-    assert len(duck) == 13  # with issue 17's version_comparisons and vehicle_levels
+    assert len(duck) == 14  # with issue 17's version_comparisons and vehicle_levels, issue 25's signing_keys
 
 
 def test_a_catalog_url_of_another_kind_is_refused_in_one_line(tmp_path):
@@ -121,4 +121,28 @@ def test_first_opens_at_once_migrate_the_catalog_once(tmp_path, subprocess_env):
         assert p.returncode == 0 and out.strip() == "ok", err
     with psycopg.connect(_catalog_url(), autocommit=True) as con:
         versions = [r[0] for r in con.execute("SELECT version FROM schema_version ORDER BY version").fetchall()]
-    assert versions == [4, 5, 10, 11, 12, 13]
+    assert versions == [4, 5, 10, 11, 12, 13, 14]
+
+
+
+@pytest.mark.slow
+def test_calibrate_on_postgresql_ends_without_a_pool_traceback(tmp_path, subprocess_env):
+    """Issue 25 item 7: on PostgreSQL ``calibrate`` ended with "Exception ignored in
+    ConnectionPool.__del__" and a traceback: the pool was left to the interpreter's shutdown.
+    A real ``magcal calibrate`` through Prefect's temporary server, its pool of 2 sessions."""
+    from calibration.simulate import simulate_fleet_vehicle, write_trial_csv
+
+    env = dict(subprocess_env, MAGCAL_CATALOG_POOL_SIZE="2", PREFECT_HOME=str(tmp_path / "prefect"))
+    env.pop("PREFECT_API_URL", None)
+    home = tmp_path / "home"
+    for kind, sim in zip(("calibration", "out_and_back"), simulate_fleet_vehicle("AUV-P1", seed=8)):
+        write_trial_csv(tmp_path / f"{kind}.csv", sim.trial)
+        done = subprocess.run([sys.executable, "-m", "services.cli", "ingest", str(tmp_path / f"{kind}.csv"),
+                               "--vehicle", "AUV-P1", "--kind", kind, "--home", str(home)], env=env,
+                              capture_output=True, text=True, timeout=180)
+        assert done.returncode == 0, done.stderr
+    done = subprocess.run([sys.executable, "-m", "services.cli", "calibrate", "--vehicle", "AUV-P1", "--home",
+                           str(home)], env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "version 1 of AUV-P1 stored as published" in done.stderr
+    assert "Exception ignored" not in done.stderr and "ConnectionPool" not in done.stderr, done.stderr[-3000:]

@@ -18,6 +18,7 @@ from storage import Store
 from storage import ingest as ingest_module
 from storage.catalog import transaction
 from storage.errors import CatalogDamagedError
+from storage.catalog import migrations
 from storage.repair import check_store, repair_store
 from storage.schema import TRIAL_SCHEMA
 
@@ -122,13 +123,15 @@ def test_repair_rebuilds_a_lost_catalog_as_it_was(tmp_path, subprocess_env):
     assert store.trials.load(store.trials.list(kind="calibration")[0][0].trial_id).n_samples == 400
 
 
-@pytest.mark.parametrize("damage", ["empty", "bad header", "truncated"])
+@pytest.mark.parametrize("damage", ["empty", "bad header", "truncated", "corrupt page"])
 def test_a_damaged_catalog_gets_repair_advice_and_is_moved_aside(tmp_path, subprocess_env, damage):
     home = populated(tmp_path)
     before = catalog_content(home)
     path = home / "catalog.duckdb"
     data = path.read_bytes()
-    path.write_bytes({"empty": b"", "bad header": b"\0" * 4096 + data[4096:], "truncated": data[:len(data) // 3]}[damage])
+    path.write_bytes({"empty": b"", "bad header": b"\0" * 4096 + data[4096:], "truncated": data[:len(data) // 3],
+                      # a block whose checksum no longer matches: DuckDB raises a plain duckdb.Error (issue 25 item 7)
+                      "corrupt page": data[:16384] + b"\x5a" * 4096 + data[20480:]}[damage])
     damaged = path.read_bytes()
     with pytest.raises(CatalogDamagedError, match="is damaged") as e:
         Store.open(home)
@@ -202,3 +205,44 @@ def test_check_while_another_process_ingests_reports_nothing(tmp_path, subproces
     proc.stderr.close()
     assert len(checks) >= 1 and all(found == [] for found in checks), [c for c in checks if c]
     assert Store.open(home).trials.list(vehicle_id="AUV-05")[1] == 12 and check_store(home).ok
+
+
+def test_check_and_repair_refuse_a_catalog_of_a_newer_schema_as_every_command_does(tmp_path, subprocess_env):
+    """Issue 25 item 7: ``store check`` said "agree" on a catalog written by a newer magcal."""
+    home = populated(tmp_path)
+    con = duckdb.connect(str(home / "catalog.duckdb"))
+    con.execute("INSERT INTO schema_version VALUES (999, 'from_the_future', now())")
+    con.close()
+    before = (home / "catalog.duckdb").read_bytes()
+    for args in (["fleet"], ["store", "check"], ["store", "repair"]):
+        out = magcal(subprocess_env, *args, "--home", str(home))
+        assert out.returncode == 2, (args, out.stdout, out.stderr)
+        assert out.stderr.strip().splitlines() == [
+            "magcal: error: the catalog has schema version 999, newer than this magcal knows "
+            f"({max(n for n, _, _ in migrations())}); upgrade magcal"], args
+    assert (home / "catalog.duckdb").read_bytes() == before
+    assert not [p for p in home.iterdir() if ".readable-" in p.name or ".damaged-" in p.name]
+
+
+def test_repair_parks_one_copy_per_damage_not_one_per_run(tmp_path, subprocess_env):
+    """Issue 25 item 7: a damage repair cannot mend (a trial file destroyed) parked another full
+    copy of the catalog at every run."""
+    home = populated(tmp_path)
+    victim = sorted((home / "trials").rglob("*.parquet"))[0]
+    victim.write_bytes(b"junk\n")
+    parked = lambda: sorted(p.name for p in home.iterdir() if p.name.startswith("catalog.duckdb.readable-"))
+
+    first = repair_store(home)
+    assert first.repaired and len(parked()) == 1
+    assert [line.split(":")[0] for line in first.unmended] == ["trial_file_unreadable"]
+    for _ in range(2):
+        again = repair_store(home)
+        assert not again.repaired and again.unmended == first.unmended
+        assert again.moved_aside == first.moved_aside == parked()[0]
+    assert len(parked()) == 1
+    out = magcal(subprocess_env, "store", "repair", "--home", str(home))
+    assert out.returncode == 0 and "exactly as after the last repair" in out.stdout
+    assert len(parked()) == 1
+    # Another damage is repaired (and parked) again.
+    (home / "published" / "AUV-02.json").unlink()
+    assert repair_store(home).repaired and len(parked()) == 2

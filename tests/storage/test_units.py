@@ -3,6 +3,8 @@ numerics, and a calibration's trials in units that do not fit together are refus
 
 from __future__ import annotations
 
+import dataclasses
+
 import duckdb
 import numpy as np
 import pytest
@@ -10,7 +12,17 @@ import pytest
 from storage_helpers import trial_columns, write_csv
 from pipelines.runs import resolve_trials
 from storage.errors import ConflictError, InvalidUnitsError, UnitsMismatchError
-from storage.units import check_trial_units, parse_units
+from storage.units import NT_PER_UNIT, Units, check_trial_units, parse_units
+
+
+def in_units(cols: dict, units: str) -> dict:
+    """trial_columns (a field of ~490 mG) with mag_* in ``units``: ingest checks a physical unit
+    against the earth's field (issue 24); counts stay as they are."""
+    unit = parse_units(units)
+    if not unit.physical:
+        return cols
+    k = NT_PER_UNIT["mG"] / unit.nT_per_unit
+    return {**cols, **{c: cols[c] * k for c in ("mag_x", "mag_y", "mag_z")}}
 
 
 @pytest.mark.parametrize("text, parsed", [("counts", "counts"), ("nT", "nT"), ("uT", "uT"), ("µT", "uT"),
@@ -34,7 +46,7 @@ def test_anything_else_is_refused_in_one_line(text, hint):
 @pytest.mark.parametrize("units, factor", [("nT", 1.0), ("uT", 1e3), ("µT", 1e3), ("mG", 100.0), ("G", 1e5),
                                            ("counts", 1.0)])
 def test_stored_as_logged_and_loaded_in_nT(store, tmp_path, units, factor):
-    cols = trial_columns(40)
+    cols = in_units(trial_columns(40), units)
     rec = store.trials.ingest_file(write_csv(tmp_path / "t.csv", cols), vehicle_id="AUV-01", kind="calibration", units=units)
     assert rec.units == str(parse_units(units))
     stored = store.trials.table(rec.trial_id)
@@ -63,7 +75,7 @@ def test_the_same_file_in_other_units_is_a_conflict(store, tmp_path):
 def _set(store, tmp_path, units: dict):
     ids = {}
     for i, (kind, u) in enumerate(units.items()):
-        path = write_csv(tmp_path / f"{kind}.csv", trial_columns(20, seed=i, t0=1_622_541_600.0 + 100 * i))
+        path = write_csv(tmp_path / f"{kind}.csv", in_units(trial_columns(20, seed=i, t0=1_622_541_600.0 + 100 * i), u))
         ids[kind] = store.trials.ingest_file(path, vehicle_id="AUV-01", kind=kind, units=u).trial_id
     return ids
 
@@ -134,3 +146,61 @@ def test_apply_to_a_log_in_other_physical_units(tmp_path):
                                rtol=1e-12)
     with pytest.raises(ValueError, match="readings in counts cannot be applied to a document fitted on nT"):
         apply_to_file(doc, in_mG, tmp_path / "c.parquet", raw_units="counts")
+
+
+def test_units_text_is_read_without_its_surrounding_spaces():
+    # A new string object, equal to "counts" but not the same one: compared by value.
+    assert parse_units(" counts ") == parse_units("counts") and parse_units(" counts ").sensor is None
+    assert parse_units(" counts:mag1 ").sensor == "mag1"
+
+
+def test_a_refused_units_text_gets_the_hint_for_its_mistake():
+    with pytest.raises(InvalidUnitsError) as info:
+        parse_units("counts:no spaces allowed")
+    assert str(info.value).endswith("(a sensor name after 'counts:' is 1-32 letters, digits, '.', '_' or '-')")
+    with pytest.raises(InvalidUnitsError) as info:
+        parse_units("NT")
+    assert str(info.value).endswith("(did you mean 'nT'?)") and "sensor name" not in str(info.value)
+    with pytest.raises(InvalidUnitsError) as info:
+        parse_units("furlongs:x")
+    assert "sensor name" not in str(info.value) and "did you mean" not in str(info.value)
+
+
+def test_units_compare_by_value_not_identity():
+    counts = "".join(["coun", "ts"])  # equal to storage.units.COUNTS, another object
+    assert not Units(counts).physical and Units("".join(["m", "G"])).physical
+    trials = {"calibration": _Record("trl_1", "counts:mag1"), "out_and_back": _Record("trl_2", "counts:" + "mag1")}
+    assert check_trial_units(trials) == "counts:mag1"
+
+
+def test_sensor_units_text_suggests_counts():
+    with pytest.raises(InvalidUnitsError) as info:
+        parse_units("Sensor Units")
+    assert str(info.value).endswith("(did you mean 'counts'?)")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Record:
+    trial_id: str
+    units: str
+
+
+def test_mismatched_units_are_refused_in_either_order():
+    for first, second in (("nT", "counts"), ("counts", "nT"), ("counts:b", "counts:a"), ("counts:a", "counts:b")):
+        with pytest.raises(UnitsMismatchError):
+            check_trial_units({"calibration": _Record("trl_1", first), "out_and_back": _Record("trl_2", second)})
+
+
+def test_only_counts_names_a_sensor_and_only_sensor_units_suggests_counts():
+    for text in ("a:mag1", "G:mag1"):  # a name that sorts before "counts" is not counts
+        with pytest.raises(InvalidUnitsError) as info:
+            parse_units(text)
+        assert "sensor name" not in str(info.value), text
+    with pytest.raises(InvalidUnitsError) as info:
+        parse_units("zzz")  # sorts after "sensor units": no suggestion
+    assert "did you mean" not in str(info.value)
+
+
+def test_a_units_value_is_frozen():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        parse_units("nT").name = "mG"

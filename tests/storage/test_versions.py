@@ -48,6 +48,23 @@ def test_publish_reviewed_and_rollback(store):
     assert store.versions.get("A", 2)["bias"] == [5, 5, 5]
 
 
+def test_a_move_forward_is_a_publish_and_the_created_status_stays(store):
+    """Issue 27: ``rollback`` to a version newer than the published one is audited as a
+    publish; the versions list and the history keep the status each version was created with."""
+    for _ in range(3):
+        store.versions.add("A", document(), status="published")
+    store.versions.add("A", document(), status="rejected")
+    store.versions.rollback("A", 1, actor="bob", reason="v3 heads off")
+    store.versions.rollback("A", 2, actor="bob", reason="v2 was fine after all")
+    assert [(e["action"], e["version"], e["previous_version"]) for e in store.versions.audit_log("A")[-2:]] == [
+        ("rollback", 1, 3), ("publish", 2, 1)]
+    listed = store.versions.list("A")
+    assert [(v["created_status"], v["status"]) for v in listed] == [
+        ("published", "superseded"), ("published", "published"), ("published", "superseded"), ("rejected", "rejected")]
+    created = {e["version"]: e["status"] for e in store.history("A") if e["event"] == "version_created"}
+    assert created == {1: "published", 2: "published", 3: "published", 4: "rejected"}
+
+
 def test_publish_and_rollback_refusals(store):
     store.versions.add("A", document(), status="published")
     store.versions.add("A", document(), status="rejected")

@@ -1,10 +1,23 @@
 """Generate ``vehicle/test_vectors.json``: shared test vectors for every vehicle-side implementation.
 
 ``python tests/vehicle/make_vectors.py [--out PATH] [--check]``. Run on a workstation with magcal
-installed: the expected outputs come from the project's own numerics
-(``calibration.coefficients.CoefficientSet``, ``calibration.frames``), not from the code under
-test. ``vehicle/apply.py`` must reproduce them to 1e-9 relative and ``c/magcal_apply.h`` to
-1e-6 (headings compared modulo 360°).
+installed. Each sample is built from a known field: the reference field (``FIELD_NED_NT``,
+scaled by a small deterministic wobble) turned into the body frame at a chosen magnetic
+heading, roll and pitch (``calibration.frames.nav_to_body``, eq. 2), then passed through the
+*inverse* of the document's model (``raw = scale·H + bias`` or ``W⁻¹·H + bias``, plus each
+thruster's field). The expected outputs are that truth, not any implementation's forward
+computation (issue 27): ``field_nT`` is the body field the reading was built from,
+``total_nT`` its norm, ``heading_mag_deg`` the magnetic heading it was built at, and
+``heading_deg`` that heading plus the document's swing correction (eq. 19, 31) written out
+here. So ``calibration.coefficients.CoefficientSet``, ``vehicle/apply.py`` and
+``c/magcal_apply.h`` are each checked against what the reading means, not against each other.
+
+Tolerances (``tolerance`` in the file): Python 1e-9 relative (field) and 1e-9° (headings),
+C 1e-6. The truth and a correct implementation differ only by float64 rounding of the
+inversion and of the trigonometry: the raw values (≤ ~6·10⁴ sensor units, W's condition
+number < 2) carry ~10⁻¹¹ absolute rounding, i.e. ~10⁻¹⁵ relative in the field and ~10⁻¹³° in
+heading — 10⁴ below the Python tolerance, while a wrong factor, sign or term is ≥ 10⁻⁶. The
+C tolerance allows the header's single-pass parsing of decimal text (``strtod``) and libm.
 
 The file holds:
 
@@ -141,6 +154,14 @@ def _raw_of(cs: CoefficientSet, field_b: np.ndarray) -> np.ndarray:
     return field_b * np.asarray(cs.scale) + np.asarray(cs.bias)
 
 
+def _swing_rad(terms: dict, heading_mag_rad: float) -> float:
+    """The document's heading correction A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ (eq. 19) [rad]."""
+    t = {k: float(terms.get(k, 0.0)) for k in "ABCDE"}
+    psi = heading_mag_rad
+    return (t["A"] + t["B"] * math.sin(psi) + t["C"] * math.cos(psi)
+            + t["D"] * math.sin(2 * psi) + t["E"] * math.cos(2 * psi))  # (eq. 19)
+
+
 def _samples(cs: CoefficientSet) -> list[dict]:
     decl = math.degrees(math.atan2(FIELD_NED_NT[1], FIELD_NED_NT[0]))
     samples = []
@@ -154,13 +175,13 @@ def _samples(cs: CoefficientSet) -> list[dict]:
         for c in cs.current_comp:  # the thrusters' field, as the sensor sees it
             raw = raw + np.asarray(c.raw_per_A) * (cur[c.name] - c.nominal_a)
         raw = [float(v) for v in raw]
-        field = cs.field_nT(np.asarray(raw), cur)
+        heading_mag = target % 360.0  # the magnetic heading the field was turned to
         sample = {
             "raw": raw, "roll_deg": float(roll), "pitch_deg": float(pitch),
-            "field_nT": [float(v) for v in field], "total_nT": float(np.linalg.norm(field)),
-            "heading_mag_deg": float(cs.heading_mag_deg(np.asarray([raw]), np.array([roll]), np.array([pitch]),
-                                                        cur)[0]),
-            "heading_deg": float(cs.heading_deg(np.asarray([raw]), np.array([roll]), np.array([pitch]), cur)[0]),
+            "field_nT": [float(v) for v in h_b], "total_nT": float(np.linalg.norm(FIELD_NED_NT) * wobble),
+            "heading_mag_deg": float(heading_mag),
+            "heading_deg": float((heading_mag + math.degrees(_swing_rad(cs.swing_rad, math.radians(heading_mag))))
+                                 % 360.0),
         }
         if cur is not None:
             sample["currents"] = {k2: float(v) for k2, v in cur.items()}
@@ -193,6 +214,14 @@ def _refusals(base: dict) -> list[tuple[str, dict, str]]:
         ("current-comp-text", variant(current_comp={"current_a": {"raw_per_A": [1.0, "2", 3.0]}}), "invalid"),
         ("current-comp-no-vector", variant(current_comp={"current_a": {"nominal_a": 3.0}}), "invalid"),
         ("current-comp-list", variant(current_comp=[[1.0, 2.0, 3.0]]), "invalid"),
+        # issue 25: coefficients no sensor can have, refused even when signed
+        ("scale-condition-over-100", variant(scale=[0.001, 0.09181, 0.26142]), "invalid"),
+        ("soft-iron-singular", variant(soft_iron=[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]), "invalid"),
+        ("soft-iron-condition-over-100", variant(model="full", soft_iron=[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0],
+                                                                          [0.0, 0.0, 0.005]]), "invalid"),
+        ("bias-1e308", variant(bias=[1e308, 0.0, 0.0]), "invalid"),
+        ("bias-over-100-reference-fields", variant(bias=[101 * 48752 * 0.26142, 0.0, 0.0]), "invalid"),
+        ("swing-beyond-pi", variant(swing_rad={"A": -3.2}), "invalid"),
     ]
 
 
@@ -211,11 +240,13 @@ def generate() -> dict:
                                         serialization.PublicFormat.SubjectPublicKeyInfo).decode("ascii")
     return {
         "format": FORMAT,
-        "generated_by": "python tests/vehicle/make_vectors.py (expected values from calibration.coefficients)",
+        "generated_by": "python tests/vehicle/make_vectors.py (expected values: the field each reading was built from)",
         "units": {"raw": "sensor units", "roll_deg": "deg", "pitch_deg": "deg", "field_nT": "nT",
                   "total_nT": "nT", "heading_mag_deg": "deg, [0, 360)", "heading_deg": "deg, [0, 360)"},
         "tolerance": {"python_relative": 1e-9, "c_relative": 1e-6,
-                      "headings": "compare modulo 360 with an absolute tolerance in deg"},
+                      "headings": "compare modulo 360 with an absolute tolerance in deg",
+                      "why": "the expected values are the truth the readings were built from; a correct "
+                             "implementation differs from it by float64 rounding only (~1e-15 relative)"},
         "public_key_pem": pem,
         "public_key_note": "TEST key from a fixed seed, for these vectors only: never provision it",
         "cases": cases,

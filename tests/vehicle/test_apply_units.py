@@ -3,9 +3,13 @@ another physical unit are converted exactly first, counts are never converted.""
 
 from __future__ import annotations
 
+import json
+import subprocess
+
 import pytest
 
 import vehicle.apply as va
+from tests.vehicle.test_c_header import HEADER_DIR, PROGRAM, require_cc
 
 DOC = {"model": "axis-aligned", "bias": [-18650.0, 13850.0, -51710.0], "scale": [0.99, 1.02, 1.01],
        "swing_rad": {"A": 0.01}, "raw_units": "nT"}
@@ -44,14 +48,9 @@ def test_a_malformed_raw_units_is_refused():
 
 def test_the_c_header_skips_raw_units(tmp_path):
     """A document with ``raw_units`` parses in C and gives what Python gives for the same readings."""
-    import json
-    import subprocess
-
-    from tests.vehicle.test_c_header import CC, HEADER_DIR, PROGRAM
-    if CC is None:
-        pytest.skip("no C compiler")
+    cc = require_cc()
     (tmp_path / "t.c").write_text(PROGRAM)
-    out = subprocess.run([CC, "-std=c99", "-O2", f"-I{HEADER_DIR}", str(tmp_path / "t.c"), "-o", str(tmp_path / "t"),
+    out = subprocess.run([cc, "-std=c99", "-O2", f"-I{HEADER_DIR}", str(tmp_path / "t.c"), "-o", str(tmp_path / "t"),
                           "-lm"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     doc = dict(DOC, vehicle_id="AUV-01", version=3)

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
+
+from calibration.coefficients import CoefficientSet
 
 from vehicle import apply as va
 from vehicle.client import load_public_keys, verify_document
@@ -56,6 +59,21 @@ def test_python_apply_matches_project_numerics_batch(vectors):
         want = cs.heading_deg(raw, roll, pitch)
         got = [va.heading_deg(case["document"], r, a, b) for r, a, b in zip(raw, roll, pitch)]
         assert max(_heading_diff(g, w) for g, w in zip(got, want)) < 1e-9
+
+
+def test_project_numerics_reproduce_the_truth_the_vectors_were_built_from(vectors):
+    # The expected values are the field each reading was built from (make_vectors.py), not any
+    # implementation's output: calibration's CoefficientSet is checked against them too.
+    for case in vectors["cases"] + vectors["current_cases"]:
+        cs = CoefficientSet.from_document(case["document"])
+        for s in case["samples"]:
+            cur = s.get("currents")
+            field = cs.field_nT(np.asarray(s["raw"]), cur)
+            np.testing.assert_allclose(field, s["field_nT"], rtol=0, atol=1e-9 * s["total_nT"], err_msg=case["name"])
+            assert float(np.linalg.norm(field)) == pytest.approx(s["total_nT"], rel=1e-9)
+            args = (np.asarray([s["raw"]]), np.array([s["roll_deg"]]), np.array([s["pitch_deg"]]), cur)
+            assert _heading_diff(float(cs.heading_mag_deg(*args)[0]), s["heading_mag_deg"]) < 1e-9, case["name"]
+            assert _heading_diff(float(cs.heading_deg(*args)[0]), s["heading_deg"]) < 1e-9, case["name"]
 
 
 def test_refusals(vectors):

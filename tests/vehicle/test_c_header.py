@@ -20,6 +20,11 @@ from tests.vehicle.conftest import ROOT
 HEADER_DIR = ROOT / "vehicle" / "c"
 CC = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
 
+
+def require_cc() -> str:
+    """The C compiler, or a skip that says what to install (a failure under CI=true)."""
+    return require_component("a C compiler (cc, gcc or clang)", CC, "apt-get install gcc (scripts/test.sh does so as root)")
+
 PROGRAM = r"""
 #define MAGCAL_APPLY_IMPLEMENTATION
 #define MAGCAL_APPLY_STATIC
@@ -76,7 +81,7 @@ def _texts(doc: dict) -> list[bytes]:
 
 @pytest.fixture(scope="module")
 def program(tmp_path_factory):
-    require_component("a C compiler (cc, gcc or clang)", CC, "apt-get install gcc (scripts/test.sh does so as root)")
+    require_cc()
     d = tmp_path_factory.mktemp("c")
     (d / "t.c").write_text(PROGRAM)
     exe = d / "t"

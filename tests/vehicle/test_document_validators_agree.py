@@ -51,6 +51,20 @@ VARIANTS = [
     ("model-null", _variant(BASE, model=None)),
     ("no-model", _variant(BASE, model=...)),
     ("not-an-object", [1, 2, 3]),
+    # issue 25: coefficients no sensor can have, refused even when signed
+    ("scale-condition-101", _variant(BASE, scale=[1.0, 1.0, 101.0])),
+    ("scale-condition-99", _variant(BASE, scale=[1.0, 1.0, 99.0])),
+    ("soft-iron-singular", _variant(FULL, soft_iron=[[1, 0, 0], [0, 1, 0], [1, 0, 0]])),
+    ("soft-iron-condition-200", _variant(FULL, soft_iron=[[1, 0, 0], [0, 1, 0], [0, 0, 0.005]])),
+    ("soft-iron-huge", _variant(FULL, soft_iron=[[1e308, 0, 0], [0, 1, 0], [0, 0, 1]])),
+    ("bias-1e308", _variant(BASE, bias=[1e308, 0.0, 0.0])),
+    ("bias-101-fields", _variant(BASE, bias=[101 * 48752 * max(BASE["scale"]), 0.0, 0.0],
+                                 reference_field={"total_nT": 48752})),
+    ("bias-99-fields", _variant(BASE, bias=[99 * 48752 * max(BASE["scale"]), 0.0, 0.0],
+                                reference_field={"total_nT": 48752})),
+    ("full-bias-beyond-w", _variant(FULL, bias=[101 * 48752 / 0.5, 0.0, 0.0],
+                                    soft_iron=[[0.5, 0, 0], [0, 0.5, 0], [0, 0, 0.5]])),
+    ("swing-beyond-pi", _variant(BASE, swing_rad={"A": 3.2})),
 ]
 CASES = ([(f"vector:{i}", d) for i, d in enumerate(GOOD)]
          + [(f"refusal:{r['name']}", r["document"]) for r in VECTORS["refusals"]] + VARIANTS)
@@ -83,7 +97,7 @@ def test_both_validators_give_the_same_verdict(name, document):
 
 def test_the_cases_cover_acceptance_and_every_kind_of_refusal():
     verdicts = [_service_verdict(d) for _, d in CASES]
-    assert verdicts.count("accepted") == len(GOOD) + 6  # the vectors and six variants a vehicle accepts
+    assert verdicts.count("accepted") == len(GOOD) + 8  # the vectors and eight variants a vehicle accepts
     assert "unknown model" in verdicts and verdicts.count("refused") >= len(VECTORS["refusals"]) + 10
 
 
@@ -100,6 +114,10 @@ def test_a_refusal_names_its_code_and_field():
     with pytest.raises(UnknownModelError) as info:
         check_coefficient_document(_variant(BASE, model="ellipsoid"), strict=True)
     assert (info.value.code, info.value.field) == ("unknown_model", "model")
+    with pytest.raises(CoefficientDocumentError) as info:
+        check_coefficient_document(_variant(FULL, soft_iron=[[1, 0, 0], [0, 1, 0], [0, 0, 0.001]]), strict=True)
+    assert (info.value.code, info.value.field) == (DocumentProblem.IMPLAUSIBLE, "soft_iron")
+    assert "1000" in str(info.value)  # the condition number, σ_max/σ_min = 1/0.001
     check_coefficient_document({"error": "no fit"}, strict=False)  # a rejected version need only be an object
     with pytest.raises(CoefficientDocumentError) as info:
         check_coefficient_document("no fit", strict=False)

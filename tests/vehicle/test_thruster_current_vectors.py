@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tests.vehicle.conftest import ROOT
-from tests.vehicle.test_c_header import CC, HEADER_DIR, _texts
+from tests.vehicle.test_c_header import HEADER_DIR, _texts, require_cc
 from vehicle import apply as va
 from vehicle.client import load_public_keys, verify_document
 
@@ -137,11 +137,10 @@ def test_current_refusals_in_the_shared_list(vectors):
 
 @pytest.fixture(scope="module")
 def program(tmp_path_factory):
-    if CC is None:
-        pytest.skip("no C compiler (cc) on this machine: C header not tested")
+    cc = require_cc()
     d = tmp_path_factory.mktemp("cc")
     (d / "t.c").write_text(PROGRAM)
-    out = subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-I{HEADER_DIR}",
+    out = subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-I{HEADER_DIR}",
                           str(d / "t.c"), "-o", str(d / "t"), "-lm"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     return d / "t"
@@ -209,10 +208,9 @@ def test_c_header_refuses_malformed_current_comp(program, tmp_path):
 
 
 def test_example_program_takes_currents_and_refuses_without(tmp_path, vectors):
-    if CC is None:
-        pytest.skip("no C compiler (cc) on this machine: C header not tested")
+    cc = require_cc()
     exe = tmp_path / "example"
-    out = subprocess.run([CC, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-I{HEADER_DIR}",
+    out = subprocess.run([cc, "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", f"-I{HEADER_DIR}",
                           str(HEADER_DIR / "example.c"), "-o", str(exe), "-lm"], capture_output=True, text=True,
                          timeout=60)
     assert out.returncode == 0, out.stderr

@@ -36,7 +36,11 @@
  * vehicle_id and version. Rules (as vehicle/apply.py): no "model" means "axis-aligned", any
  * other unknown model is MAGCAL_ERR_MODEL; bias and scale are required, finite, every scale
  * > 0; soft_iron is required for "full" and checked wherever present; absent swing terms are
- * 0; a duplicate key is an error. Keys are compared byte for byte (magcal never escapes ASCII
+ * 0; a duplicate key is an error. Plausibility (issue 25, as vehicle/apply.py's check_plausible,
+ * MAGCAL_ERR_INVALID): the scale's condition number (max/min) and soft_iron's (sigma_max/sigma_min)
+ * at most 100; |bias| at most 100 reference fields in sensor units (reference_field.total_nT, or
+ * 70000 nT without one, times the largest scale, or over sigma_min(W) for "full"); every swing
+ * term within +-pi. Keys are compared byte for byte (magcal never escapes ASCII
  * letters in keys). Numbers go through strtod: run it in the "C" locale (decimal point '.').
  *
  * It does NOT verify the Ed25519 signature: give it documents from the companion computer's
@@ -348,6 +352,100 @@ static int magcal_swing_(magcal_scan_ *s, double terms[5])
     }
 }
 
+/* "reference_field": {..., "total_nT": number, ...}: its total_nT when a finite number > 0, else 0
+ * (anything else is as absent: the plausibility check then uses 70000 nT). */
+static int magcal_reference_(magcal_scan_ *s, double *total_nT)
+{
+    int rc, c;
+    const char *key;
+    size_t n;
+    double x;
+    *total_nT = 0.0;
+    if (magcal_peek_(s) != '{') return magcal_skip_(s);
+    s->p++;
+    if (magcal_peek_(s) == '}') { s->p++; return MAGCAL_OK; }
+    for (;;) {
+        if ((rc = magcal_string_(s, &key, &n)) != MAGCAL_OK) return rc;
+        if ((rc = magcal_expect_(s, ':')) != MAGCAL_OK) return rc;
+        c = magcal_peek_(s);
+        if (magcal_key_is_(key, n, "total_nT") && (c == '-' || (c >= '0' && c <= '9'))) {
+            if ((rc = magcal_number_(s, &x)) != MAGCAL_OK) return rc;
+            *total_nT = isfinite(x) && x > 0.0 ? x : 0.0;
+        } else if ((rc = magcal_skip_(s)) != MAGCAL_OK) {
+            return rc;
+        }
+        c = magcal_peek_(s);
+        s->p++;
+        if (c == '}') return MAGCAL_OK;
+        if (c != ',') return MAGCAL_ERR_SYNTAX;
+    }
+}
+
+/* (sigma_max, sigma_min) of a 3x3 matrix: square roots of the extreme eigenvalues of M^T M by
+ * Smith's trigonometric closed form (Comm. ACM 4(4), 1961), the matrix scaled to 1 first so a
+ * 1e308 entry cannot overflow (the same lines as vehicle/apply.py's). */
+static void magcal_singular_range_(const double m[3][3], double *largest, double *smallest)
+{
+    double size = 0.0, a[3][3], b[3][3], w[3][3], p1, q, p2, p, det_b, r, phi, l1, l3;
+    int i, j, k;
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++)
+            if (fabs(m[i][j]) > size) size = fabs(m[i][j]);
+    *largest = *smallest = 0.0;
+    if (size == 0.0) return;
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++) w[i][j] = m[i][j] / size;
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++) {
+            a[i][j] = 0.0;
+            for (k = 0; k < 3; k++) a[i][j] += w[k][i] * w[k][j];
+        }
+    p1 = a[0][1] * a[0][1] + a[0][2] * a[0][2] + a[1][2] * a[1][2];
+    q = (a[0][0] + a[1][1] + a[2][2]) / 3.0;
+    p2 = (a[0][0] - q) * (a[0][0] - q) + (a[1][1] - q) * (a[1][1] - q) + (a[2][2] - q) * (a[2][2] - q) + 2.0 * p1;
+    if (p2 == 0.0) {
+        l1 = l3 = q;
+    } else {
+        p = sqrt(p2 / 6.0);
+        for (i = 0; i < 3; i++)
+            for (j = 0; j < 3; j++) b[i][j] = (a[i][j] - (i == j ? q : 0.0)) / p;
+        det_b = b[0][0] * (b[1][1] * b[2][2] - b[1][2] * b[2][1]) - b[0][1] * (b[1][0] * b[2][2] - b[1][2] * b[2][0])
+                + b[0][2] * (b[1][0] * b[2][1] - b[1][1] * b[2][0]);
+        r = det_b / 2.0;
+        if (r < -1.0) r = -1.0; /* rounding can put |det/2| past 1 */
+        if (r > 1.0) r = 1.0;
+        phi = acos(r) / 3.0;
+        l1 = q + 2.0 * p * cos(phi);
+        l3 = q + 2.0 * p * cos(phi + 2.0 * MAGCAL_PI_ / 3.0);
+    }
+    *largest = size * sqrt(l1 > 0.0 ? l1 : 0.0);
+    *smallest = size * sqrt(l3 > 0.0 ? l3 : 0.0);
+}
+
+/* Coefficients no sensor can have (issue 25): MAGCAL_ERR_INVALID, else MAGCAL_OK. */
+static int magcal_plausible_(const magcal_coeffs *c, double total_nT)
+{
+    double smax = c->scale[0], smin = c->scale[0], field_units, largest, smallest, limit, length;
+    int i;
+    for (i = 1; i < 3; i++) {
+        if (c->scale[i] > smax) smax = c->scale[i];
+        if (c->scale[i] < smin) smin = c->scale[i];
+    }
+    if (smax > 100.0 * smin) return MAGCAL_ERR_INVALID;
+    field_units = smax;
+    if (c->has_soft_iron) {
+        magcal_singular_range_(c->soft_iron, &largest, &smallest);
+        if (!(smallest > 0.0) || largest > 100.0 * smallest) return MAGCAL_ERR_INVALID;
+        if (c->model == MAGCAL_MODEL_FULL) field_units = 1.0 / smallest;
+    }
+    limit = 100.0 * (total_nT > 0.0 ? total_nT : 70000.0) * field_units;
+    length = hypot(hypot(c->bias[0], c->bias[1]), c->bias[2]);
+    if (length > limit) return MAGCAL_ERR_INVALID;
+    for (i = 0; i < 5; i++)
+        if (fabs(c->swing_rad[i]) > MAGCAL_PI_) return MAGCAL_ERR_INVALID;
+    return MAGCAL_OK;
+}
+
 /* "current_comp": {"<name>": {"raw_per_A": [3 numbers], "nominal_a": number}, ...}; null is as absent. */
 static int magcal_currents_(magcal_scan_ *s, magcal_coeffs *c)
 {
@@ -409,7 +507,8 @@ static int magcal_currents_(magcal_scan_ *s, magcal_coeffs *c)
 MAGCAL_DEF int magcal_parse(const char *json, size_t len, magcal_coeffs *out)
 {
     enum { F_MODEL = 1, F_BIAS = 2, F_SCALE = 4, F_SOFT = 8, F_SWING = 16, F_ID = 32, F_VERSION = 64,
-           F_CURRENTS = 128 };
+           F_CURRENTS = 128, F_REFERENCE = 256 };
+    double total_nT = 0.0;
     magcal_scan_ s;
     magcal_coeffs c;
     unsigned seen = 0, bit;
@@ -435,7 +534,8 @@ MAGCAL_DEF int magcal_parse(const char *json, size_t len, magcal_coeffs *out)
                 : magcal_key_is_(key, n, "scale") ? F_SCALE : magcal_key_is_(key, n, "soft_iron") ? F_SOFT
                 : magcal_key_is_(key, n, "swing_rad") ? F_SWING : magcal_key_is_(key, n, "vehicle_id") ? F_ID
                 : magcal_key_is_(key, n, "version") ? F_VERSION
-                : magcal_key_is_(key, n, "current_comp") ? F_CURRENTS : 0u;
+                : magcal_key_is_(key, n, "current_comp") ? F_CURRENTS
+                : magcal_key_is_(key, n, "reference_field") ? F_REFERENCE : 0u;
             if (bit & seen) return MAGCAL_ERR_DUPLICATE;
             seen |= bit;
             switch (bit) {
@@ -458,6 +558,7 @@ MAGCAL_DEF int magcal_parse(const char *json, size_t len, magcal_coeffs *out)
                 break;
             case F_SWING: rc = magcal_swing_(&s, c.swing_rad); break;
             case F_CURRENTS: rc = magcal_currents_(&s, &c); break;
+            case F_REFERENCE: rc = magcal_reference_(&s, &total_nT); break;
             case F_ID:
                 if (magcal_peek_(&s) != '"') return MAGCAL_ERR_INVALID;
                 if ((rc = magcal_string_(&s, &str, &slen)) != MAGCAL_OK) return rc;
@@ -486,6 +587,7 @@ MAGCAL_DEF int magcal_parse(const char *json, size_t len, magcal_coeffs *out)
     for (i = 0; i < 3; i++)
         if (!(c.scale[i] > 0.0)) return MAGCAL_ERR_INVALID;
     c.has_soft_iron = (seen & F_SOFT) != 0;
+    if ((rc = magcal_plausible_(&c, total_nT)) != MAGCAL_OK) return rc;
     (void)j;
     *out = c;
     return MAGCAL_OK;
