@@ -44,6 +44,7 @@ def _quality(seed: int) -> dict:
 
 def build_fleet(home: Path, n_vehicles: int, work: Path) -> None:
     """A store at ``home`` holding ``n_vehicles`` vehicles' history, written through the store's API."""
+    from calibration.record import StepRecord
     from storage import Store
     from storage_helpers import document, trial_columns, write_csv
 
@@ -58,8 +59,9 @@ def build_fleet(home: Path, n_vehicles: int, work: Path) -> None:
                 csv.unlink()
                 run_id = store.runs.create(vehicle, inputs={"trials": {"calibration": trial.trial_id}}, parameters={})
                 for step in ("load", "spin", "backstep", "coefficients"):
-                    store.runs.record_step(run_id, step, inputs={"trial": trial.trial_id},
-                                           outputs={"residual_rms_nT": 40.0 + i % 7}, duration_s=0.1)
+                    store.runs.record_step(run_id, StepRecord(step, inputs={"trial": trial.trial_id},
+                                                              outputs={"residual_rms_nT": 40.0 + i % 7},
+                                                              duration_s=0.1))
                 quality = _quality(i)
                 store.runs.finish(run_id, "succeeded", metrics=quality["validation"], gates=quality["gates"])
                 store.versions.add(vehicle, document(bias=(i, 0, 0), quality=quality), status="published")

@@ -1,4 +1,4 @@
-"""Benchmark: the orchestration overhead of calibrate_vehicle against the same numerics called directly.
+"""Benchmark: the orchestration overhead of the calibration flow against the same numerics called directly.
 
 A 1-hour 100 Hz spin test and a 10-hour 100 Hz out-and-back run (3.6 M samples), ingested into
 a temporary store as Parquet (``Store.trials.ingest_table``). Timed in the same process, each twice,
@@ -8,7 +8,7 @@ the best of the two reported:
   same MAGCAL_MODELS as the flow (the paper's method, the full model, the choice; the
   validation on the out-and-back run itself, as in the flow without a validation trial) — the
   very numerics the flow's tasks run;
-- flow: ``pipelines.flows.calibrate_vehicle`` through Prefect (each task reads its trial from
+- flow: ``pipelines.flows.calibrate`` through Prefect (each task reads its trial from
   the store once per run, records its step, the version is stored, the artifacts made).
 
 Prefect's backend is started before the timing (the ephemeral server, 10-16 s, excluded and
@@ -84,11 +84,11 @@ def main(argv=None) -> dict:
     warm_up()  # starts the ephemeral backend (or connects to PREFECT_API_URL's server)
     startup_s = time.perf_counter() - t
 
-    from pipelines.flows import calibrate_vehicle
+    from pipelines.flows import calibrate
     flow_times, outcome = [], None
     for tolerance in (20.0, 20.0001)[:repeats]:
         t = time.perf_counter()
-        outcome = calibrate_vehicle("AUV-B", cal_id, oab_id, None, tolerance_nt=tolerance, home=home)
+        outcome = calibrate("swing", "AUV-B", cal_id, oab_id, None, tolerance_nt=tolerance, home=home)
         flow_times.append(time.perf_counter() - t)
     flow_s = min(flow_times)
     ratio = flow_s / direct_s
@@ -105,7 +105,7 @@ def main(argv=None) -> dict:
     }
     print(f"{figures['out_and_back_samples']} + {figures['spin_samples']} samples, models={models}: direct "
           f"(load + calibrate_both) "
-          f"{direct_s:.2f} s, calibrate_vehicle through Prefect {flow_s:.2f} s → ratio {ratio:.3f} "
+          f"{direct_s:.2f} s, calibrate through Prefect {flow_s:.2f} s → ratio {ratio:.3f} "
           f"(overhead {100 * (ratio - 1):.1f} %, target < 20 %); Prefect start-up {startup_s:.1f} s excluded")
     import shutil
     shutil.rmtree(home, ignore_errors=True)

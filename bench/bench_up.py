@@ -200,7 +200,7 @@ def _numerics_s(home: str) -> tuple[float, float]:
     """Load the trials and run the numerics the flow runs, in this process: (wall, CPU) [s],
     best of two."""
     from calibration.method import calibrate_both
-    from pipelines.runs import calibration_settings
+    from fleet.run_inputs import calibration_settings
     from config.settings import get_settings
     from storage.store import Store
 

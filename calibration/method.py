@@ -22,6 +22,7 @@ from calibration.full import _underway_mask, compare_models, current_corrected_c
 from calibration.gates import (GateResult, GateSettings, evaluate_backstep_level_gates, evaluate_full_gates,
                                evaluate_gates, failed_gate_reasons)
 from calibration.legs import Legs, find_legs_decimated
+from calibration.names import LevelName
 from calibration.reference import (ReferenceField, TrackReference, filled_positions_deg, reference_along_track,
                                    reference_field, reference_for_trial)
 from calibration.sphere import MIN_EXCITATION, SphereFit, WindowFit, calibrated_field, sphere_fit, sphere_fit_windows
@@ -152,8 +153,10 @@ def quality_section(sphere: SphereStep, backstep: BackstepStep, swing: SwingFit,
 
 
 def coefficient_document(*, vehicle_id: str, coefficients: CoefficientSet, reference: ReferenceField,
-                         quality: dict, trials: dict, raw_units: str | None = None) -> dict:
-    """Assemble a coefficient document (docs/coefficient-document.md) (the store adds version, status and created_at).
+                         quality: dict, trials: dict, raw_units: str | None = None, level: str | None = None,
+                         sensor_id: str | None = None, run_id: str | None = None) -> dict:
+    """Assemble a coefficient document (docs/coefficient-document.md), whole: the store adds only
+    version, status and created_at.
 
     raw_units : the units of the raw readings the coefficients apply to — the trials' units as
         fitted (``nT`` for any physical unit, or ``counts``); recorded as ``raw_units`` when given.
@@ -165,6 +168,9 @@ def coefficient_document(*, vehicle_id: str, coefficients: CoefficientSet, refer
     doc["reference_field"] = reference.to_dict()
     doc["quality"] = quality
     doc["trials"] = dict(trials)
+    for name, value in (("run_id", run_id), ("level", level), ("sensor_id", sensor_id)):
+        if value is not None:  # the run that made it, its level (calibration.levels), its magnetometer
+            doc[name] = str(value)
     return doc
 
 
@@ -847,7 +853,7 @@ def backstep_level_quality(state: MethodState) -> dict:
     heading = v is not None and bool(v.n_heading_samples)
     vd = None if v is None else v.to_dict()
     return {
-        "level": "backstep",
+        "level": LevelName.BACKSTEP.value,
         "sphere_residual_nT": state.sphere.fit.residual_rms_nT,
         "excitation": dict(zip("xyz", state.sphere.fit.excitation)),
         "backstep_passes": len(bs.passes) - 1,
@@ -871,11 +877,9 @@ def backstep_level_document(state: MethodState, *, vehicle_id: str, trials: dict
                             raw_units: str | None = None) -> dict:
     """The backstep level's docs/coefficient-document.md document, ``level: "backstep"``
     (without version, status and created_at: the store's)."""
-    doc = coefficient_document(vehicle_id=vehicle_id, coefficients=state.coefficients,
-                               reference=state.backstep.reference, quality=backstep_level_quality(state),
-                               trials=trials, raw_units=raw_units)
-    doc["level"] = "backstep"
-    return doc
+    return coefficient_document(vehicle_id=vehicle_id, coefficients=state.coefficients,
+                                reference=state.backstep.reference, quality=backstep_level_quality(state),
+                                trials=trials, raw_units=raw_units, level=LevelName.BACKSTEP)
 
 
 def calibrate_backstep_level(spin, out_and_back, validation_trial=None,

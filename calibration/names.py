@@ -38,7 +38,17 @@ FULL = ModelName.FULL
 MODELS = tuple(m.value for m in ModelName)
 #: The heading correction terms A..E of the swing fit (docs/method.md, eq. 31), as ``swing_rad`` keys.
 SWING_TERMS = ("A", "B", "C", "D", "E")
-#: The calibration levels, in order (issue 17; :mod:`calibration.levels`): the spin test only, plus
-#: the out-and-back corrections, plus the swinging fit (the whole method). ``magcal calibrate
-#: --level``, ``magcal min-level --set``, the API's calibrate and min-level all take these.
-LEVELS = ("spin", "backstep", "swing")
+
+
+class LevelName(StrEnum):
+    """The calibration levels, in order (issue 17; :mod:`calibration.levels` says what each runs):
+    the spin test only, plus the out-and-back corrections, plus the swinging fit (the whole method)."""
+
+    SPIN = "spin"
+    BACKSTEP = "backstep"
+    SWING = "swing"
+
+
+#: The calibration levels, in order, as plain strings: ``magcal calibrate --level``, ``magcal
+#: min-level --set``, the API's calibrate and min-level all take these.
+LEVELS = tuple(level.value for level in LevelName)

@@ -13,7 +13,6 @@ import re
 
 from prefect.artifacts import create_markdown_artifact, create_table_artifact
 from calibration.reasons import upgrade_gates
-from storage.store import Store
 
 
 def artifact_key(prefix: str, vehicle_id: str) -> str:
@@ -77,18 +76,16 @@ def passes_table(passes: list[dict]) -> list[dict]:
     return rows
 
 
-def publish_run_artifacts(home: str, outcome: dict) -> None:
-    """Create the run's artifacts (inside a flow run)."""
-
+def publish_run_artifacts(outcome: dict) -> None:
+    """Create a calibration's artifacts (inside a flow run): ``outcome`` is
+    :meth:`fleet.calibration_run.CalibrationOutcome.to_dict`'s."""
     vehicle_id = outcome["vehicle_id"]
     create_markdown_artifact(key=artifact_key("calibration", vehicle_id), markdown=calibration_markdown(outcome),
                              description=f"Calibration of {vehicle_id}: coefficients and quality")
     run_id = outcome.get("run_id")
     if not run_id or outcome.get("reused"):
         return
-    passes = outcome.get("passes")
-    if passes is None:
-        passes = Store.open(home).runs.get(run_id).get("passes") or []
+    passes = outcome.get("passes") or []
     if passes:
         create_table_artifact(key=artifact_key("backstep", vehicle_id), table=passes_table(passes),
                               description=f"Back-stepping passes of run {run_id}")

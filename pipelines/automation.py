@@ -4,7 +4,7 @@
 
 - a calibration, out_and_back or validation trial: when the vehicle now has a complete set
   (spin test and out-and-back, a validation trial if it has one) that was never calibrated
-  with these settings, ``calibrate_vehicle`` on it;
+  with these settings, ``calibrate`` on it;
 - a mission: when the vehicle has published coefficients, ``drift_check`` on it.
 
 ``on_trial_ingested(home, trial_id)`` is what an uploader (the API, the CLI) calls
@@ -30,16 +30,16 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from pipelines.runs import level_run_inputs
+from fleet.run_inputs import RunInputs
 from storage.paths import resolve_home
 from storage.store import Store
 
 EVENT_NAME = "trial.ingested"
 FLOW_NAME = "process_trial"
-#: The flow that calibrates at each level (issue 17), by its Prefect name.
-LEVEL_FLOWS = {"spin": "calibrate_spin_level", "backstep": "calibrate_backstep_level", "swing": "calibrate_vehicle"}
+#: The one calibration flow (pipelines.flows.calibrate, every level), by its Prefect name.
+CALIBRATE_FLOW = "calibrate"
 #: Every flow a worker serves for a home (pipelines.deploy.deployments), by its Prefect name.
-SERVED_FLOWS = (FLOW_NAME, *LEVEL_FLOWS.values(), "drift_check")
+SERVED_FLOWS = (FLOW_NAME, CALIBRATE_FLOW, "drift_check")
 
 
 def deployment_name(home) -> str:
@@ -148,31 +148,30 @@ def start_calibration(home, vehicle_id: str, trials: dict | None = None, toleran
     test) are checked here, so a bad request fails now rather than in the background. When
     these inputs were calibrated before at this level, that run's id is returned and nothing new
     starts (the flows' idempotency, decided the same way by
-    :func:`pipelines.runs.level_run_inputs`). Otherwise a run is created and the level's flow
-    (:data:`LEVEL_FLOWS`) records into it: on the served deployment when a worker serves this
+    :class:`fleet.run_inputs.RunInputs`). Otherwise a run is created and the calibration flow
+    (:data:`CALIBRATE_FLOW`, at ``level``) records into it: on the served deployment when a worker serves this
     home, else in a detached background process on the ephemeral backend.
     """
 
     home = str(resolve_home(home))
     store = Store.open(home)
-    chosen, key, run_parameters = level_run_inputs(store, vehicle_id, level, trials, tolerance_nT)
-    found = store.versions.find_by_input_key(vehicle_id, key)
+    inputs = RunInputs.resolve(store, vehicle_id, level, trials, tolerance_nT)
+    found = store.versions.find_by_input_key(vehicle_id, inputs.key)
     if found is not None and found.get("run_id"):
         return str(found["run_id"])
-    run_id = store.runs.create(vehicle_id, inputs={"trials": chosen}, parameters=run_parameters)
-    parameters = {"vehicle_id": vehicle_id, "calibration_trial": chosen["calibration"], "home": home, "run_id": run_id}
-    if level != "spin":  # the spin level takes the spin test alone
-        parameters.update(out_and_back_trial=chosen["out_and_back"], validation_trial=chosen.get("validation"),
-                          tolerance_nt=tolerance_nT)
-    flow_name = LEVEL_FLOWS[level]
-    if _deployment_served(home, flow_name):
+    run_id = store.runs.create(vehicle_id, inputs={"trials": inputs.trials}, parameters=inputs.parameters())
+    t = inputs.trials
+    parameters = {"level": inputs.level.name.value, "vehicle_id": vehicle_id, "calibration_trial": t["calibration"],
+                  "out_and_back_trial": t.get("out_and_back"), "validation_trial": t.get("validation"),
+                  "tolerance_nt": tolerance_nT, "home": home, "run_id": run_id}
+    if _deployment_served(home, CALIBRATE_FLOW):
         # Prefect loads in ~2 s: the API and the quick commands import this module without it
         from prefect.deployments import run_deployment
-        run_deployment(f"{flow_name}/{deployment_name(home)}", parameters=parameters, timeout=0)
+        run_deployment(f"{CALIBRATE_FLOW}/{deployment_name(home)}", parameters=parameters, timeout=0)
     else:
-        start_background_process(home, calibrate=dict(parameters, level=level))
+        start_background_process(home, calibrate=parameters)
     return run_id
 
 
-__all__ = ["on_trial_ingested", "on_trials_ingested", "start_calibration", "LEVEL_FLOWS", "process_trial", "deployment_name", "EVENT_NAME", "emit_ingested",
+__all__ = ["on_trial_ingested", "on_trials_ingested", "start_calibration", "CALIBRATE_FLOW", "process_trial", "deployment_name", "EVENT_NAME", "emit_ingested",
            "start_background_process"]

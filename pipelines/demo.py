@@ -8,7 +8,7 @@ process_trial → calibrate_vehicle). Then one mission per calibrated vehicle la
 on the same sensor (the drift check passes), AUV-02's after its sensor changed (flagged).
 Reports are written under ``<home>/reports/`` when the reports package is installed.
 
-May import: calibration, storage, pipelines, reports, the standard library (never services: its reports come through pipelines.report_sources).
+May import: calibration, storage, pipelines, reports, the standard library (never services: its reports come through fleet.report_sources).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 from calibration.simulate import (TrialSettings, axis_aligned_truth, simulate_fleet_vehicle, simulate_mission,
                                   simulate_spin_test, vary_truth, write_trial_csv)
 from pipelines.inbox import InboxWatcher, candidates
-from pipelines.report_sources import (fleet_report_html_from_store, history_report_html_from_store,
+from fleet.report_sources import (fleet_report_html_from_store, history_report_html_from_store,
                                       run_report_html_from_store)
 from storage.store import Store
 

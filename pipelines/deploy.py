@@ -6,8 +6,7 @@ registers and serves, in this process:
 - ``process_trial/magcal-<home hash>``: triggered by the ``trial.ingested`` events of this
   store (DeploymentEventTrigger on the event name and the ``magcal.home`` resource label, the
   event payload's home and trial_id as parameters) — what :func:`pipelines.automation.on_trial_ingested` emits;
-- ``calibrate_vehicle/magcal-<home hash>``, ``calibrate_spin_level/…``,
-  ``calibrate_backstep_level/…`` (the API's calibrate at each level) and
+- ``calibrate/magcal-<home hash>`` (the API's calibrate, every level) and
   ``drift_check/magcal-<home hash>``: on demand
   (``prefect deployment run`` or ``run_deployment``), with this home as default.
 
@@ -25,11 +24,9 @@ from prefect.events import DeploymentEventTrigger
 from pipelines import _env  # noqa: F401
 
 from pipelines.automation import EVENT_NAME, deployment_name
-from pipelines.backstep_level import calibrate_backstep_level
 from pipelines.drift import drift_check
-from pipelines.flows import calibrate_vehicle
+from pipelines.flows import calibrate
 from pipelines.processing import process_trial
-from pipelines.spin_level import calibrate_spin_level
 from storage.paths import resolve_home
 
 
@@ -44,12 +41,8 @@ def deployments(home: str):
     return [
         process_trial.to_deployment(name=name, parameters={"home": home}, triggers=[trigger],
                                     description=f"Process each trial ingested into {home}"),
-        calibrate_vehicle.to_deployment(name=name, parameters={"home": home},
-                                        description=f"Calibrate a vehicle of {home}"),
-        calibrate_spin_level.to_deployment(name=name, parameters={"home": home},
-                                           description=f"Calibrate a vehicle of {home} from its spin test alone"),
-        calibrate_backstep_level.to_deployment(name=name, parameters={"home": home},
-                                               description=f"Calibrate a vehicle of {home} without the swing"),
+        calibrate.to_deployment(name=name, parameters={"home": home},
+                                description=f"Calibrate a vehicle of {home} at a level (spin, backstep, swing)"),
         drift_check.to_deployment(name=name, parameters={"home": home},
                                   description=f"Drift-check a mission of {home}"),
     ]

@@ -21,7 +21,7 @@ from calibration.reasons import Reason, ReasonCode
 from calibration.validation import validate
 from pipelines.artifacts import artifact_key, drift_markdown
 from config.settings import MagcalSettings, get_settings
-from pipelines.tasks import TASK_OPTIONS, home_str, load_trial, open_store, timed_step
+from pipelines.tasks import TASK_OPTIONS, home_str, open_store, timed_step
 from storage.errors import UnitsMismatchError
 from storage.sensors import document_sensor_id, same_sensor, trial_sensor_id
 from storage.units import stored_units
@@ -105,7 +105,7 @@ def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
                 "metrics": {"sensor_swapped": True}, "flagged": True, "reasons": [swapped.to_dict()], "skipped": False}
     with timed_step("drift_check", f"version {document['version']} on mission {trial_id}"):
         coefficients = CoefficientSet.from_document(document)
-        trial = load_trial(home, trial_id)
+        trial = store.trials.load(trial_id)
         missing = [c for c in coefficients.current_channels if c not in trial.currents]
         if missing:  # issue 16: the compensation needs the mission's currents
             return {"vehicle_id": vehicle_id, "trial_id": trial_id, "version": document["version"], "skipped": True,

@@ -1,15 +1,20 @@
-"""The flows: calibrate a vehicle end to end, ingest a trial log.
+"""The calibration flow, and the ingest flow.
 
-``calibrate_vehicle`` orchestrates the tasks of :mod:`pipelines.tasks` — sphere fit → back-
-stepping → swing fit → validation → gates → a new coefficient version — and records the run in
-the store; ``ingest_trial`` wraps the storage ingest. Flow parameters are references (vehicle
-and trial ids, the store's home), never arrays.
+``calibrate(level, vehicle_id, …)`` is the one calibration flow, at every level
+(:data:`calibration.levels.LEVEL_TABLE`: spin, backstep, swing) and for every caller — the CLI,
+the API's "start a calibration" on the served deployment, the automatic processing after each
+log, ``magcal up``'s worker. It opens the store once and runs the run service
+(:class:`fleet.calibration_run.CalibrationRun`) with each of its stages as a task
+(:func:`pipelines.tasks.as_task`); nothing of the method is here. ``ingest_trial`` wraps the
+storage ingest. Flow parameters are references (vehicle and trial ids, the store's home), never
+arrays.
 
-Re-running on the same inputs (trial ids and settings: the *input key*) returns the version made
-before and adds nothing. A refused step (the spin test too poor, no legs found…) ends the run
-as rejected with the reason; a vehicle keeps getting its last published version either way.
+Re-running on the same inputs (trial ids and settings at one level: the *input key*) returns the
+version made before and adds nothing. A refused step (the spin test too poor, no legs found…)
+ends the run as rejected with the reason; a vehicle keeps getting its last published version
+either way.
 
-May import: calibration, storage, pipelines, prefect, the standard library.
+May import: calibration, storage, fleet, pipelines, prefect, the standard library.
 """
 
 from __future__ import annotations
@@ -19,96 +24,45 @@ import time
 from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
 
 from prefect import flow, get_run_logger, task
-from prefect.utilities.annotations import quote
 
-from calibration.errors import CalibrationError
-from calibration.gates import failed_gate_records
-from calibration.method import STEPS, method_steps
+from calibration.names import LevelName
+from fleet.calibration_run import CalibrationRequest, CalibrationRun
 from pipelines.artifacts import publish_run_artifacts
 from pipelines.messages import sanitised_ingest_error
-from pipelines.runs import input_key
-from pipelines.tasks import (TASK_OPTIONS, home_str, load_trials_task, open_store, resolve_trials_task, run_step_task,
-                             start_run_task, store_refusal_task, store_version_task)
+from pipelines.tasks import TASK_OPTIONS, as_task, home_str, open_store
 from storage.errors import IngestError
 from storage.formats import ingest_path as ingest_any
 
-#: The steps a run records with both models (MAGCAL_MODELS=both or full): the method's
-#: (:data:`calibration.method.STEPS`), then the version stored; with axis-aligned only,
-#: ``full_fit`` is left out.
-STEP_ORDER = tuple(step.name for step in STEPS) + ("coefficients",)
 
-
-def _reused(found: dict) -> dict:
-    reasons = failed_gate_records((found.get("quality") or {}).get("gates"))
-    return {"vehicle_id": found["vehicle_id"], "run_id": found.get("run_id"), "version": found["version"],
-            "status": found["status"], "reasons": reasons, "document": found, "reused": True}
-
-
-@flow(name="calibrate_vehicle", flow_run_name="calibrate-{vehicle_id}", persist_result=False, log_prints=False)
-def calibrate_vehicle(vehicle_id: str, calibration_trial: str | None = None, out_and_back_trial: str | None = None,
-                      validation_trial: str | None = None, tolerance_nt: float | None = None,
-                      home: str | None = None, run_id: str | None = None) -> dict:
-    """Calibrate one vehicle: sphere fit → back-stepping → swing fit → validation → gates, then
-    the full model (issue 8; MAGCAL_MODELS) and the choice between them → a new coefficient
-    version of the chosen model (published if every one of its gates passes, else rejected with
-    its reasons). A full fit the data cannot support leaves the paper's model alone.
+@flow(name="calibrate", flow_run_name="calibrate-{level}-{vehicle_id}", persist_result=False, log_prints=False)
+def calibrate(level: str, vehicle_id: str, calibration_trial: str | None = None, out_and_back_trial: str | None = None,
+              validation_trial: str | None = None, tolerance_nt: float | None = None, home: str | None = None,
+              run_id: str | None = None) -> dict:
+    """Calibrate one vehicle at ``level`` (spin, backstep or swing: what each runs is
+    :data:`calibration.levels.LEVEL_TABLE`'s) and store a new coefficient version — published if
+    every one of its gates passes and the champion in service is not better, a candidate if it
+    is, else rejected with its reasons.
 
     Parameters
     ----------
+    level : the calibration level
     vehicle_id : the vehicle
     calibration_trial, out_and_back_trial, validation_trial : trial ids; by default the
-        vehicle's latest complete set (a validation trial only if it has one)
+        vehicle's latest complete set (at level spin its newest spin test alone)
     tolerance_nt : back-stepping tolerance on the return-leg step [nT]; default MAGCAL_TOLERANCE_NT
     home : the store's folder; default MAGCAL_HOME
     run_id : a run already created for this calibration (by the API's "start a calibration",
         so that it can answer with the run's id at once); by default a new run
 
-    Returns ``{vehicle_id, run_id, version, status, reasons, document, reused}``: ``status`` is
-    the version's ('published' or 'rejected'), ``reused`` True when the same inputs had been
-    calibrated before and that version is returned.
+    Returns :meth:`fleet.calibration_run.CalibrationOutcome.to_dict`: ``{vehicle_id, run_id,
+    version, status, level, reasons, document, reused, model, passes}``, ``reused`` True when the
+    same inputs had been calibrated before and that version is returned.
     """
-    logger = get_run_logger()
-    home = home_str(home)
-    started = time.perf_counter()
-    inputs = resolve_trials_task(home, vehicle_id, calibration_trial, out_and_back_trial, validation_trial,
-                                 tolerance_nt)
-    trials, key = inputs.trials, inputs.key
-    started_run = start_run_task(home, vehicle_id, trials, key, inputs.parameters(), run_id)
-    if "previous" in started_run:
-        found = started_run["previous"]
-        logger.info("these inputs were calibrated before: version %s (%s); nothing new is stored",
-                    found["version"], found["status"])
-        return _reused(found)
-    run_id = started_run["run_id"]
-    step = "load_trials"
-    try:
-        state = load_trials_task(home, trials)
-        settings = inputs.method_settings()
-        # quote(): Prefect hands the value over as it is instead of walking it for futures (the
-        # state holds the trials and every step's result: walking it took ~50 ms a task).
-        for method_step in method_steps(settings):  # each step one recording task, the state its result
-            step = method_step.name
-            state = run_step_task.with_options(name=step)(home, run_id, quote(method_step), quote(state), quote(settings))
-        step = "coefficients"
-        outcome = store_version_task(home, run_id, vehicle_id, trials, key, quote(state))
-    except CalibrationError as e:
-        outcome = store_refusal_task(home, run_id, vehicle_id, trials, key, step, str(e), e.reason(step))
-    except BaseException as e:
-        _fail_run(home, run_id, step, e)
-        raise
-    publish_run_artifacts(home, outcome)
-    logger.info("calibrate_vehicle %s: version %s %s in %.2f s", vehicle_id, outcome["version"], outcome["status"],
-                time.perf_counter() - started)
+    request = CalibrationRequest(vehicle_id, LevelName(level), calibration_trial, out_and_back_trial,
+                                 validation_trial, tolerance_nt, run_id)
+    outcome = CalibrationRun(open_store(home), get_run_logger()).run(request, stage=as_task).to_dict()
+    publish_run_artifacts(outcome)
     return outcome
-
-
-def _fail_run(home: str, run_id: str, step: str, error: BaseException) -> None:
-    """An unexpected error (not the data's fault): the run is 'failed', nothing is stored."""
-    try:
-        open_store(home).runs.finish(run_id, "failed", metrics={"failed_step": step}, gates=[],
-                                    error=f"{step}: {type(error).__name__}: {error}")
-    except Exception:  # the original error matters more than the bookkeeping
-        pass
 
 
 @task(name="ingest", **TASK_OPTIONS)
@@ -147,4 +101,4 @@ def ingest_trial(path: str, vehicle_id: str, kind: str, units: str | None = None
     return ingest_task(home_str(home), str(path), vehicle_id, kind, units, compass, source_name)
 
 
-__all__ = ["calibrate_vehicle", "ingest_trial", "input_key", "ingest_path", "STEP_ORDER"]
+__all__ = ["calibrate", "ingest_trial", "ingest_path"]

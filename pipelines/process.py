@@ -13,14 +13,10 @@ import json
 import sys
 
 from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
-from pipelines.backstep_level import calibrate_backstep_level
-from pipelines.flows import calibrate_vehicle
+from pipelines.flows import calibrate
 from pipelines.processing import process_each_compass
-from pipelines.spin_level import calibrate_spin_level
 from storage.store import Store
 
-#: The flow of each level (the names of :data:`pipelines.automation.LEVEL_FLOWS`).
-FLOWS = {"spin": calibrate_spin_level, "backstep": calibrate_backstep_level, "swing": calibrate_vehicle}
 
 
 def main(argv=None) -> int:
@@ -40,7 +36,6 @@ def main(argv=None) -> int:
                 print(json.dumps(outcome["processing"], default=str))
         return 2 if failed else 0
     parameters = dict(json.loads(args.calibrate), home=args.home)
-    calibrate = FLOWS[parameters.pop("level", "swing")]
     try:
         out = calibrate(**parameters)
     except Exception as e:

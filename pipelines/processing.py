@@ -13,13 +13,12 @@ from pipelines import _env  # noqa: F401
 from prefect import flow, get_run_logger
 
 from calibration.levels import level_rank
-from pipelines.backstep_level import backstep_level_inputs, calibrate_backstep_level
+from calibration.names import LevelName, TrialKind
+from fleet.level_choice import swing_missing
+from fleet.run_inputs import RunInputs
 from pipelines.drift import drift_check
-from pipelines.flows import calibrate_vehicle
-from pipelines.level_choice import swing_missing
+from pipelines.flows import calibrate
 from pipelines.messages import safe_error_text
-from pipelines.runs import RunInputs
-from pipelines.spin_level import calibrate_spin_level
 from pipelines.tasks import home_str
 from storage.errors import NotFoundError
 from storage.sensors import latest_set_of_trial, trial_sensor_id
@@ -50,28 +49,36 @@ def process_trial(trial_id: str, home: str | None = None) -> dict:
     try:
         latest = latest_set_of_trial(store, record)  # this trial's sensor's set (issue 17)
         # refuses trials in units that do not fit together
-        inputs = RunInputs.resolve(store, record.vehicle_id, latest["calibration"], latest["out_and_back"],
-                                   latest.get("validation"))
+        inputs = RunInputs.resolve(store, record.vehicle_id, LevelName.SWING, latest)
     except NotFoundError as e:
-        if record.kind == "calibration" and store.versions.min_level(record.vehicle_id)["min_level"] == "spin":
-            result = calibrate_spin_level(record.vehicle_id, trial_id, home=home)  # issue 17: the minimum level
-            return dict(out, action="calibrated", level="spin",
-                        calibration={k: result[k] for k in ("run_id", "version", "status", "reasons", "reused")})
+        if record.kind == TrialKind.CALIBRATION and _min_level(store, record.vehicle_id) == LevelName.SPIN:
+            inputs = RunInputs.resolve(store, record.vehicle_id, LevelName.SPIN, {TrialKind.CALIBRATION: trial_id})
+            return dict(out, **_calibrated(inputs, home))  # issue 17: the minimum level
         logger.info("%s", e)
         return dict(out, action="waiting", reason=str(e))
-    trials = inputs.trials
-    level = _level_below_swing(store, record.vehicle_id, trials)
+    level = _level_below_swing(store, record.vehicle_id, inputs.trials)
     if level is not None:  # issue 17: the swing cannot be done, and the vehicle's minimum level allows less
-        return dict(out, **_calibrate_backstep_level(store, record.vehicle_id, trials, home))
+        inputs = RunInputs.resolve(store, record.vehicle_id, level, inputs.trials)
     found = store.versions.find_by_input_key(record.vehicle_id, inputs.key)
     if found is not None:
         logger.info("%s: its latest trial set was calibrated before (version %s, %s)", record.vehicle_id,
                     found["version"], found["status"])
-        return dict(out, action="already_calibrated", version=found["version"], status=found["status"])
-    result = calibrate_vehicle(record.vehicle_id, trials["calibration"], trials["out_and_back"],
-                               trials.get("validation"), home=home)
-    return dict(out, action="calibrated",
+        return dict(out, action="already_calibrated", level=inputs.level.name.value, version=found["version"],
+                    status=found["status"])
+    return dict(out, **_calibrated(inputs, home))
+
+
+def _calibrated(inputs: RunInputs, home: str) -> dict:
+    """Calibrate the trials of ``inputs`` at their level (the one calibration flow)."""
+    t = inputs.trials
+    result = calibrate(inputs.level.name.value, inputs.vehicle_id, t.get(TrialKind.CALIBRATION),
+                       t.get(TrialKind.OUT_AND_BACK), t.get(TrialKind.VALIDATION), home=home)
+    return dict(action="calibrated", level=inputs.level.name.value,
                 calibration={k: result[k] for k in ("run_id", "version", "status", "reasons", "reused")})
+
+
+def _min_level(store, vehicle_id: str) -> LevelName:
+    return LevelName(store.versions.min_level(vehicle_id)["min_level"])
 
 
 def process_each_compass(trial_ids, home: str | None = None, process=None) -> list[dict]:
@@ -94,28 +101,15 @@ def process_each_compass(trial_ids, home: str | None = None, process=None) -> li
     return outcomes
 
 
-def _level_below_swing(store, vehicle_id: str, trials: dict) -> str | None:
+def _level_below_swing(store, vehicle_id: str, trials: dict) -> LevelName | None:
     """``backstep`` when the trials lack what the whole method needs
-    (:func:`pipelines.level_choice.swing_missing`) and the vehicle's minimum level is at most
+    (:func:`fleet.level_choice.swing_missing`) and the vehicle's minimum level is at most
     backstep; else None (the whole method runs, as by default, and its gates decide)."""
-    if level_rank(store.versions.min_level(vehicle_id)["min_level"]) > level_rank("backstep"):
+    if level_rank(_min_level(store, vehicle_id)) > level_rank(LevelName.BACKSTEP):
         return None
     missing = swing_missing(store, vehicle_id, trials)
     if missing is None:
         return None
     get_run_logger().info("%s cannot be calibrated by the whole method (%s); its minimum level allows backstep",
                           vehicle_id, missing)
-    return "backstep"
-
-
-def _calibrate_backstep_level(store, vehicle_id: str, trials: dict, home: str) -> dict:
-    """A backstep-level calibration of the trials, unless they were calibrated so before."""
-    _, key = backstep_level_inputs(store, vehicle_id, trials["calibration"], trials["out_and_back"],
-                                   trials.get("validation"))
-    found = store.versions.find_by_input_key(vehicle_id, key)
-    if found is not None:
-        return dict(action="already_calibrated", level="backstep", version=found["version"], status=found["status"])
-    result = calibrate_backstep_level(vehicle_id, trials["calibration"], trials["out_and_back"],
-                                      trials.get("validation"), home=home)
-    return dict(action="calibrated", level="backstep",
-                calibration={k: result[k] for k in ("run_id", "version", "status", "reasons", "reused")})
+    return LevelName.BACKSTEP

@@ -2,7 +2,7 @@
 version replaced the one in service, and the candidates awaiting an engineer.
 
 The comparison is the ``quality.champion_comparison`` section of a version's document
-(:mod:`pipelines.publication`): both versions' heading RMS [deg] and |H| RMS [nT] on each data
+(:mod:`fleet.publication`): both versions' heading RMS [deg] and |H| RMS [nT] on each data
 set, the tolerance and the outcome.
 
 May import: reports._html, the standard library.

@@ -226,31 +226,28 @@ def _processing_preconditions(store, record: dict) -> None:
 
 
 def cmd_calibrate(args, out: Out) -> int:
+    """``magcal calibrate --vehicle V [--level L]``: exit 0 when published, 1 otherwise (candidate, rejected)."""
     # cli_text imports calibration (numpy, ~0.3 s): not for --help
     from services.cli_text import calibration_summary_text
     with cli_common.imports_without_gc():
         store = _store(args)
-        if args.level == "spin":  # issue 17: the spin test alone
-            return cli_levels.calibrate_spin(args, out, store, _prepare_prefect, _flows_imported)
-        if args.level == "backstep":  # issue 17: without the swinging fit
-            return cli_levels.calibrate_backstep(args, out, store, _prepare_prefect, _flows_imported)
         with store.session():  # the preconditions' half-dozen catalog reads on one connection
-            trials = cli_levels.full_method_preconditions(store, args)
+            trials = cli_levels.level_preconditions(store, args, args.level)
         _prepare_prefect(out)
         # Prefect loads in ~2 s: only the flow commands import it
-        from pipelines.flows import calibrate_vehicle
+        from pipelines.flows import calibrate
         _flows_imported(out)
     started = time.perf_counter()
     # The trials the preconditions checked, by id: the flow calibrates exactly those (a trial
     # ingested meanwhile does not slip in) without looking the latest set up again.
-    outcome = calibrate_vehicle(args.vehicle, trials["calibration"], trials["out_and_back"], trials.get("validation"),
-                                tolerance_nt=args.tolerance_nt, home=args.home)
-    out.progress(f"calibration finished in {time.perf_counter() - started:.1f} s")
-    doc = dict(outcome["document"], run_id=outcome.get("run_id"))
+    outcome = calibrate(args.level, args.vehicle, trials["calibration"], trials.get("out_and_back"),
+                        trials.get("validation"), tolerance_nt=args.tolerance_nt, home=args.home)
+    out.progress(f"{cli_levels.calibration_name(args.level)} finished in {time.perf_counter() - started:.1f} s")
     if args.json:
-        out.result(dict(doc, reasons=outcome["reasons"], reused=outcome["reused"]))
+        out.result(dict(outcome["document"], run_id=outcome.get("run_id"), reasons=outcome["reasons"],
+                        reused=outcome["reused"]))
     else:
-        out.result(None, calibration_summary_text(outcome, home=args.home))
+        out.result(None, calibration_summary_text(outcome, home=args.home) + cli_levels.level_line(outcome))
     return EXIT_OK if outcome["status"] == "published" else EXIT_REJECTED
 
 
@@ -312,7 +309,7 @@ def cmd_fleet(args, out: Out) -> int:
 
 def cmd_apply(args, out: Out) -> int:
     # storage and the numerics (~1.5 s): not for --help, config or vehicle-sync
-    from pipelines.apply import ADDED_COLUMNS, apply_to_file, log_units
+    from fleet.apply import ADDED_COLUMNS, apply_to_file, log_units
     store = _store(args)
     doc = _document(store, args.vehicle, args.version, args.sensor)
     check_document_sensor(doc, args.sensor)  # issue 17: never another magnetometer's coefficients
@@ -417,7 +414,7 @@ def cmd_token(args, out: Out) -> int:
 def report_html(store, args) -> str:
     """The HTML of the report asked for (run, vehicle history or fleet)."""
     # storage and the numerics (~1.5 s): not for --help, config or vehicle-sync
-    from pipelines.report_sources import fleet_report_html_from_store, history_report_html_from_store
+    from fleet.report_sources import fleet_report_html_from_store, history_report_html_from_store
     if args.fleet:
         return fleet_report_html_from_store(store)
     if args.vehicle:
@@ -429,7 +426,7 @@ def report_html(store, args) -> str:
 
 
 def run_report_for(store, run_id: str) -> str:
-    from pipelines.report_sources import run_report_html_from_store  # never imports Prefect
+    from fleet.report_sources import run_report_html_from_store  # never imports Prefect
     return run_report_html_from_store(store, run_id)
 
 

@@ -28,7 +28,7 @@ Exit codes of every command:
 130   interrupted (Ctrl-C)
 ====  ===========================================================================
 
-May import: storage and pipelines.runs (lazily, never Prefect), the standard library.
+May import: storage and fleet.run_inputs (lazily, never Prefect), the standard library.
 """
 
 from __future__ import annotations

@@ -1,12 +1,11 @@
 """``magcal calibrate --level spin|backstep`` and ``magcal min-level`` (issue 17).
 
-- ``calibrate --level spin`` calibrates a vehicle from its spin test alone
-  (:func:`pipelines.spin_level.calibrate_spin_level`);
-- ``calibrate --level backstep`` from its spin test and out-and-back run without the swinging
-  fit (:func:`pipelines.backstep_level.calibrate_backstep_level`);
+- ``calibrate --level spin`` calibrates a vehicle from its spin test alone, ``--level backstep``
+  from its spin test and out-and-back run without the swinging fit (the one calibration flow,
+  :func:`pipelines.flows.calibrate`, at that level: :data:`calibration.levels.LEVEL_TABLE`);
 - without ``--level``, a vehicle that has a spin test but no out-and-back run is refused in one
   line that names what is missing and mentions ``--level spin``, and one whose trials lack what
-  the swing needs (:func:`pipelines.level_choice.swing_missing`) in one line that mentions
+  the swing needs (:func:`fleet.level_choice.swing_missing`) in one line that mentions
   ``--level backstep``;
 - ``min-level --vehicle V [--set LEVEL --reason TEXT]`` shows or sets the lowest level the
   automatic processing produces for the vehicle (``swing``, the whole method, by default).
@@ -16,12 +15,9 @@ May import: services.cli_common, storage, pipelines (lazily), the standard libra
 
 from __future__ import annotations
 
-import time
-
-from calibration.names import LEVELS
+from calibration.names import LEVELS, LevelName
 from services import cli_common
-from services.cli_common import EXIT_OK, EXIT_REJECTED, PreconditionError
-from services.cli_text import calibration_summary_text
+from services.cli_common import EXIT_OK, PreconditionError
 
 #: The levels ``magcal calibrate --level`` runs (and ``min-level --set`` sets): calibration.names'.
 CALIBRATE_LEVELS = LEVELS
@@ -31,9 +27,9 @@ def level_preconditions(store, args, level: str) -> dict[str, str]:
     """The trials ``magcal calibrate --level LEVEL [--sensor ID]`` calibrates, every refusal told
     before Prefect starts: the vehicle is known, the trials named exist (told by their option),
     then the level's and the sensor's checks, which the API's calibrate makes too
-    (:func:`services.calibration_request.checked_calibration_trials`)."""
-    # storage and pipelines.runs (~1.5 s: DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
-    from services.calibration_request import checked_calibration_trials, refuse_trials_beside_the_spin_test
+    (:func:`fleet.calibration_request.checked_calibration_trials`)."""
+    # storage and fleet.run_inputs (~1.5 s: DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
+    from fleet.calibration_request import checked_calibration_trials, refuse_trials_beside_the_spin_test
     named = {"calibration": args.calibration_trial, "out_and_back": args.out_and_back_trial,
              "validation": args.validation_trial}
     refuse_trials_beside_the_spin_test(level, named)
@@ -42,54 +38,23 @@ def level_preconditions(store, args, level: str) -> dict[str, str]:
     return checked_calibration_trials(store, args.vehicle, level, getattr(args, "sensor", None), named)
 
 
-def full_method_preconditions(store, args) -> dict[str, str]:
-    """The whole method's preconditions (the trials they checked, by kind): a vehicle with a spin
-    test but no out-and-back run, or trials without what the swing needs, is refused with the way
-    to calibrate it anyway (:func:`level_preconditions` at level swing)."""
-    return level_preconditions(store, args, "swing")
+def calibration_name(level: str) -> str:
+    """How the progress line names a calibration at ``level``: the whole method's plainly."""
+    return "calibration" if level == LevelName.SWING else f"{level}-level calibration"
 
 
-def calibrate_backstep(args, out, store, prepare_prefect, flows_imported) -> int:
-    """``magcal calibrate --level backstep``: exit 0 when published, 1 otherwise (candidate, rejected)."""
-    trials = level_preconditions(store, args, "backstep")
-    prepare_prefect(out)
-    from pipelines.backstep_level import calibrate_backstep_level  # Prefect: after prepare_prefect
-    flows_imported(out)
-    started = time.perf_counter()
-    outcome = calibrate_backstep_level(args.vehicle, trials["calibration"], trials["out_and_back"],
-                                       trials.get("validation"), tolerance_nt=args.tolerance_nt, home=args.home)
-    out.progress(f"backstep-level calibration finished in {time.perf_counter() - started:.1f} s")
-    if args.json:
-        out.result(dict(outcome["document"], run_id=outcome.get("run_id"), reasons=outcome["reasons"],
-                        reused=outcome["reused"]))
-    else:
-        quality = (outcome["document"] or {}).get("quality") or {}
-        checked = "heading checked against GPS course" if quality.get("heading_validated") else \
-            "heading not checked against GPS course"
-        out.result(None, calibration_summary_text(outcome, home=args.home) + "\n  level: backstep (spin test and "
-                   f"out-and-back corrections, no swing against GPS course; {checked})")
-    return EXIT_OK if outcome["status"] == "published" else EXIT_REJECTED
-
-
-def calibrate_spin(args, out, store, prepare_prefect, flows_imported) -> int:
-    """``magcal calibrate --level spin``: exit 0 when published, 1 otherwise (candidate, rejected)."""
-    # cli_text imports calibration (numpy, ~0.3 s): not for --help
-    from services.cli_text import calibration_summary_text
-    trials = level_preconditions(store, args, "spin")
-    prepare_prefect(out)
-    # Prefect loads in ~2 s: only the flow commands import it
-    from pipelines.spin_level import calibrate_spin_level
-    flows_imported(out)
-    started = time.perf_counter()
-    outcome = calibrate_spin_level(args.vehicle, trials["calibration"], home=args.home)
-    out.progress(f"spin-level calibration finished in {time.perf_counter() - started:.1f} s")
-    if args.json:
-        out.result(dict(outcome["document"], run_id=outcome.get("run_id"), reasons=outcome["reasons"],
-                        reused=outcome["reused"]))
-    else:
-        out.result(None, calibration_summary_text(outcome, home=args.home) + "\n  level: spin (spin test only: no "
-                   "out-and-back correction, no swing against GPS course)")
-    return EXIT_OK if outcome["status"] == "published" else EXIT_REJECTED
+def level_line(outcome: dict) -> str:
+    """The summary's line saying what a version below the whole method went through ("" for swing)."""
+    level = outcome.get("level") or LevelName.SWING
+    if level == LevelName.SWING:
+        return ""
+    from calibration.levels import level_of  # loaded by the flow already; the parser must not need it
+    line = f"\n  level: {level} ({level_of(level).went_through}"
+    if level == LevelName.BACKSTEP:
+        quality = (outcome.get("document") or {}).get("quality") or {}
+        line += "; heading checked against GPS course" if quality.get("heading_validated") else \
+            "; heading not checked against GPS course"
+    return line + ")"
 
 
 def check_document_sensor(document: dict, sensor: str | None) -> None:
@@ -134,6 +99,5 @@ def register(add) -> None:
     p.add_argument("--reason", help="why (kept with the setting; required with --set)")
 
 
-__all__ = ["level_preconditions", "CALIBRATE_LEVELS", "full_method_preconditions", "calibrate_spin", "calibrate_backstep",
-           "check_document_sensor", "cmd_min_level",
+__all__ = ["level_preconditions", "CALIBRATE_LEVELS", "calibration_name", "level_line", "check_document_sensor", "cmd_min_level",
            "register"]

@@ -8,7 +8,7 @@ the fleet summary, the reports and the API, until an engineer publishes it
 decision that had a champion is recorded in ``version_comparisons`` (migration 010) with both
 figures and the data used, whatever the outcome.
 
-The decision itself is made in :mod:`pipelines.publication`; this module only stores and reads.
+The decision itself is made in :mod:`fleet.publication`; this module only stores and reads.
 
 May import: storage, the standard library.
 """

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from pipelines.publication import decide
+from fleet.publication import decide
 
 
 def _row(kind, trial_id, champion, challenger, note=None) -> dict:

@@ -11,7 +11,8 @@ from fastapi.concurrency import run_in_threadpool
 from calibration.headline import headline_from_quality
 from calibration.record import RecordError, read_run_record, record_json
 from services.api._common import AUTH, problems
-from services.calibration_request import CalibrationRequestError, checked_calibration_trials
+from fleet.calibration_request import checked_calibration_trials
+from fleet.errors import CalibrationRequestError
 from storage.sensors import MixedSensorsError
 from services.deps import Engineer, Limit, Offset, RunId, Since, Store, Until, VehicleId
 from services.errors import Problem
@@ -115,7 +116,7 @@ async def start_calibration(request: Request, vehicle_id: VehicleId, _e: Enginee
 
 
 def _checked_trials(store, vehicle_id: str, body: CalibrationCreate) -> dict:
-    """The trials the calibration uses (:func:`services.calibration_request.checked_calibration_trials`,
+    """The trials the calibration uses (:func:`fleet.calibration_request.checked_calibration_trials`,
     the CLI's checks): a refusal is its status with its stable code (``type`` /problems/<code>)."""
     try:
         return checked_calibration_trials(store, vehicle_id, body.level, body.sensor, body.trials)

@@ -15,7 +15,7 @@ from typing import Annotated
 from fastapi import APIRouter, Path
 from fastapi.responses import HTMLResponse, Response
 
-from pipelines.report_sources import history_report_args, load_run_trials, run_report_sources
+from fleet.report_sources import history_report_args, load_run_trials, run_report_sources
 from services.api._common import AUTH, problems
 from services.deps import Engineer, RunId, Store, VehicleId
 from services.errors import Problem

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from calibration.reasons import upgrade_gates
-from calibration.record import SCHEMA_VERSION as RECORD_SCHEMA_VERSION, RunRecord, read_run_record
+from calibration.record import (SCHEMA_VERSION as RECORD_SCHEMA_VERSION, RunRecord, StepRecord,
+                                read_run_record, record_json)
 from storage import _faults, leases
 from storage.atomic import HOST, pid_alive
 from storage.catalog import transaction
@@ -123,6 +124,21 @@ def finish_in(con, outcome: RunOutcome, *, version: int | None, home: Path | Non
                     [outcome.run_id, i, str(gate.get("name", f"gate {i}")), gate.get("passed"), json_text(gate)])
 
 
+def backstep_passes(step: str, outputs) -> list | None:
+    """The passes a ``backstep`` step's outputs (as JSON) hold, which the run keeps beside its
+    steps (``backstep_passes``); None for any other step or a refusal."""
+    result = outputs.get("result") if step == "backstep" and isinstance(outputs, dict) else None
+    passes = result.get("passes") if isinstance(result, dict) else None
+    return passes if isinstance(passes, list) else None
+
+
+def _replace_passes(con, run_id: str, passes: list[dict]) -> None:
+    """Every back-stepping pass of a run (replacing any recorded before), in order."""
+    con.execute("DELETE FROM backstep_passes WHERE run_id = ?", [run_id])
+    for i, p in enumerate(passes, start=1):
+        con.execute("INSERT INTO backstep_passes VALUES (?, ?, ?)", [run_id, i, json_text(p)])
+
+
 def run_dict(row: dict) -> dict:
     """A ``calibration_runs`` row as the run's dict (the record's schema version lifted to the top)."""
     inputs = json_value(row["inputs"])
@@ -206,30 +222,27 @@ class RunRepository:
         with self._catalog.exclusive() as con, transaction(con):
             return mark_abandoned_in(con)
 
-    def record_step(self, run_id: str, step: str, inputs: dict, outputs: dict, duration_s: float) -> None:
-        """Append one step (its inputs, outputs and duration [s]) to a run; the process that
-        records into a running run owns it (and renews its lease) from then on."""
+    def record_step(self, run_id: str, record: StepRecord) -> None:
+        """Append one step — its typed inputs and outputs (a refusal: :class:`calibration.record.StepRefusal`) and
+        duration [s] (:class:`calibration.record.StepRecord`; its ``seq`` is the store's) — to a
+        run; a ``backstep`` step's passes are stored with it, in the same transaction. The process
+        that records into a running run owns it (and renews its lease) from then on."""
         check_run_id(run_id)
+        if not isinstance(record, StepRecord):
+            raise StoreError(f"run {run_id}: a step is recorded as a calibration.record.StepRecord, "
+                             f"not {type(record).__name__}")
+        inputs, outputs = record_json(record.inputs), record_json(record.outputs)
+        passes = backstep_passes(record.step, outputs)
         with self._catalog.exclusive() as con, transaction(con):
             _run_status(con, run_id)
             owned = _own_run(con, run_id)
+            if passes is not None:
+                _replace_passes(con, run_id, passes)
             con.execute("INSERT INTO run_steps SELECT ?, coalesce(max(seq), 0) + 1, ?, ?, ?, ?, ? "
                         "FROM run_steps WHERE run_id = ?",
-                        [run_id, str(step), json_text(inputs or {}), json_text(outputs or {}), float(duration_s), utc_now(),
-                         run_id])
+                        [run_id, record.step, json_text(inputs or {}), json_text(outputs or {}),
+                         float(record.duration_s or 0.0), utc_now(), run_id])
         _faults.hook("run_step_after_commit", self.home)
-        if owned:
-            leases.HEARTBEAT.hold(self, run_id)
-
-    def record_backstep_passes(self, run_id: str, passes: list[dict]) -> None:
-        """Store every back-stepping pass of a run (replacing any recorded before), in order."""
-        check_run_id(run_id)
-        with self._catalog.exclusive() as con, transaction(con):
-            _run_status(con, run_id)
-            owned = _own_run(con, run_id)
-            con.execute("DELETE FROM backstep_passes WHERE run_id = ?", [run_id])
-            for i, p in enumerate(passes, start=1):
-                con.execute("INSERT INTO backstep_passes VALUES (?, ?, ?)", [run_id, i, json_text(p)])
         if owned:
             leases.HEARTBEAT.hold(self, run_id)
 

@@ -11,7 +11,7 @@ import pytest
 
 from calibration.record import read_run_record
 from calibration.simulate import TrialSettings, simulate_fleet_vehicle, write_trial_csv
-from pipelines.backstep_level import calibrate_backstep_level
+from pipelines.flows import calibrate
 from pipelines.flows import ingest_trial
 from pipelines.processing import process_trial
 from reports.run_report import run_report_html
@@ -74,7 +74,7 @@ def test_the_default_minimum_level_does_not_calibrate_at_level_backstep(tmp_path
     ingest_trial(str(files["calibration"]), "AUV-B3", "calibration", home=home)
     run = ingest_trial(str(files["out_and_back"]), "AUV-B3", "out_and_back", home=home)
     done = process_trial(run["trial_id"], home=home)
-    assert done["action"] == "calibrated" and "level" not in done
+    assert done["action"] == "calibrated" and done["level"] == "swing"  # the whole method, not a lower level
     assert done["calibration"]["status"] == "rejected"
     versions = Store.open(home).versions.list("AUV-B3")
     assert [v.get("level") for v in versions] != ["backstep"]
@@ -85,7 +85,7 @@ def test_a_validation_trial_with_gps_course_is_gated_at_level_backstep(tmp_path,
     home = str(tmp_path)
     for kind in ("calibration", "out_and_back", "validation"):
         ingest_trial(str(files[kind]), "AUV-B4", kind, home=home)
-    outcome = calibrate_backstep_level("AUV-B4", home=home)
+    outcome = calibrate("backstep", "AUV-B4", home=home)
     q = outcome["document"]["quality"]
     assert q["heading_validated"] is True and q["validation_heading_rms_deg"] > 2.0  # no swing: A etc. left
     # Honestly recorded: the heading gate fails (5.2 deg here against the 2 deg limit), so it is rejected.

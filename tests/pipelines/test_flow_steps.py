@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from calibration.method import MethodSettings, calibrate_both, method_steps
-from pipelines.flows import calibrate_vehicle, ingest_trial
+from pipelines.flows import calibrate, ingest_trial
 from pipelines.processing import process_trial
-from pipelines.runs import RunInputs
+from fleet.run_inputs import RunInputs
 from config.settings import get_settings
 from storage.store import Store
 
@@ -27,7 +27,7 @@ def test_axis_aligned_only_run_is_found_as_already_calibrated(tmp_path, axis_ali
     home = str(tmp_path)
     trials = {kind: ingest_trial(str(files[kind]), "AUV-31", kind, home=home)["trial_id"]
               for kind in ("calibration", "out_and_back")}
-    outcome = calibrate_vehicle("AUV-31", home=home)
+    outcome = calibrate("swing", "AUV-31", home=home)
     assert outcome["model"] == "axis-aligned" and not outcome["reused"]
     store = Store.open(home)
     run = store.runs.get(outcome["run_id"])
@@ -46,7 +46,7 @@ def test_the_flow_publishes_what_calibrate_both_computes(tmp_path, axis_aligned_
     _, files = axis_aligned_set
     home = str(tmp_path)
     ids = {kind: ingest_trial(str(path), "AUV-32", kind, home=home)["trial_id"] for kind, path in files.items()}
-    outcome = calibrate_vehicle("AUV-32", home=home)
+    outcome = calibrate("swing", "AUV-32", home=home)
     store = Store.open(home)
     both = calibrate_both(*(store.trials.load(ids[k]) for k in ("calibration", "out_and_back", "validation")),
                           get_settings().calibration_settings(), models=get_settings().models)

@@ -1,4 +1,4 @@
-"""calibrate_vehicle, ingest_trial, process_trial and drift_check through Prefect's real runtime."""
+"""calibrate, ingest_trial, process_trial and drift_check through Prefect's real runtime."""
 
 from __future__ import annotations
 
@@ -8,9 +8,13 @@ import pytest
 
 from calibration.simulate import (TrialSettings, axis_aligned_truth, simulate_mission, simulate_spin_test,
                                   vary_truth, write_trial_csv)
-from pipelines.flows import STEP_ORDER, calibrate_vehicle, ingest_trial
+from calibration.method import STEPS
+from pipelines.flows import calibrate, ingest_trial
 from pipelines.processing import process_trial
 from storage.store import Store
+
+#: The steps a run of the whole method records (both models), then the version stored.
+STEP_ORDER = tuple(step.name for step in STEPS) + ("coefficients",)
 
 
 
@@ -20,7 +24,7 @@ def calibrated(tmp_path_factory, axis_aligned_set):
     sims, files = axis_aligned_set
     home = str(tmp_path_factory.mktemp("home-e2e"))
     trials = {kind: ingest_trial(str(path), "AUV-01", kind, home=home) for kind, path in files.items()}
-    outcome = calibrate_vehicle("AUV-01", home=home)
+    outcome = calibrate("swing", "AUV-01", home=home)
     return home, sims, trials, outcome
 
 
@@ -86,7 +90,7 @@ def test_run_records_both_models_and_publishes_the_chosen_one(calibrated):
 
 def test_input_key_includes_the_models():
     from calibration.method import CalibrationSettings
-    from pipelines.flows import input_key
+    from fleet.run_inputs import input_key
     trials = {"calibration": "a", "out_and_back": "b"}
     keys = {input_key(trials, CalibrationSettings(), m) for m in ("both", "axis-aligned", "full")}
     assert len(keys) == 3
@@ -104,7 +108,7 @@ def test_a_refused_full_fit_publishes_the_papers_model(tmp_path, axis_aligned_se
     home = str(tmp_path)
     for kind in ("calibration", "out_and_back"):
         ingest_trial(str(files[kind]), "AUV-21", kind, home=home)
-    outcome = calibrate_vehicle("AUV-21", home=home)
+    outcome = calibrate("swing", "AUV-21", home=home)
     assert outcome["status"] == "published" and outcome["model"] == "axis-aligned"
     run = Store.open(home).runs.get(outcome["run_id"])
     steps = {s["step"]: s["outputs"] for s in run["steps"]}
@@ -116,7 +120,7 @@ def test_a_refused_full_fit_publishes_the_papers_model(tmp_path, axis_aligned_se
 
 def test_rerun_on_same_inputs_adds_no_version(calibrated):
     home, _, _, first = calibrated
-    again = calibrate_vehicle("AUV-01", home=home)
+    again = calibrate("swing", "AUV-01", home=home)
     assert again["reused"] and again["version"] == first["version"] and again["run_id"] == first["run_id"]
     store = Store.open(home)
     assert len(store.versions.list("AUV-01")) == 1
@@ -163,7 +167,7 @@ def test_yaw_only_spin_is_rejected_and_not_served(calibrated, tmp_path):
     rejected = store.versions.get("AUV-01", out["calibration"]["version"])
     assert rejected["status"] == "rejected" and "bias" not in rejected
     # It stays rejected: the same inputs again give the same rejected version.
-    again = calibrate_vehicle("AUV-01", calibration_trial=record["trial_id"], home=home)
+    again = calibrate("swing", "AUV-01", calibration_trial=record["trial_id"], home=home)
     assert again["reused"] and again["status"] == "rejected" and again["version"] == rejected["version"]
 
 
@@ -177,7 +181,7 @@ def test_vehicle_with_only_a_rejected_run_is_served_nothing(tmp_path, axis_align
     waiting = process_trial(Store.open(home).trials.list("AUV-09")[0][0].trial_id, home=home)
     assert waiting["action"] == "waiting" and "out_and_back" in waiting["reason"]
     ingest_trial(str(files["out_and_back"]), "AUV-09", "out_and_back", home=home)
-    outcome = calibrate_vehicle("AUV-09", home=home)
+    outcome = calibrate("swing", "AUV-09", home=home)
     assert outcome["status"] == "rejected"
     assert Store.open(home).versions.latest_published("AUV-09") is None
     assert Store.open(home).versions.read_published("AUV-09") is None
@@ -219,7 +223,7 @@ def test_ingest_trial_refuses_bad_file_without_retrying(tmp_path):
 def test_unknown_vehicle_is_a_clear_error(tmp_path):
     from storage.errors import NotFoundError
     with pytest.raises(NotFoundError, match="no calibration"):
-        calibrate_vehicle("AUV-77", home=str(tmp_path))
+        calibrate("swing", "AUV-77", home=str(tmp_path))
 
 
 def test_outcome_is_json_ready(calibrated):

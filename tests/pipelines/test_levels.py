@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 
 from calibration.simulate import TrialSettings, simulate_fleet_vehicle, write_trial_csv
-from pipelines.flows import calibrate_vehicle, ingest_trial
+from pipelines.flows import calibrate, ingest_trial
 from pipelines.processing import process_trial
-from pipelines.spin_level import calibrate_spin_level
 from storage.store import Store
 
 DAY_S = 86400.0
@@ -34,14 +33,14 @@ def rov(tmp_path_factory):
     home = str(tmp_path_factory.mktemp("rov-home"))
     sims, files = _files(folder, "ROV-1", 5, 0)
     spin_id = ingest_trial(str(files["calibration"]), "ROV-1", "calibration", home=home)["trial_id"]
-    first = calibrate_spin_level("ROV-1", home=home)
+    first = calibrate("spin", "ROV-1", home=home)
     _, files2 = _files(folder, "ROV-1", 6, 3)
     for kind in ("calibration", "out_and_back", "validation"):
         ingest_trial(str(files2[kind]), "ROV-1", kind, home=home)
-    full = calibrate_vehicle("ROV-1", home=home)
+    full = calibrate("swing", "ROV-1", home=home)
     _, files3 = _files(folder, "ROV-1", 7, 6)
     ingest_trial(str(files3["calibration"]), "ROV-1", "calibration", home=home)
-    again = calibrate_spin_level("ROV-1", home=home)
+    again = calibrate("spin", "ROV-1", home=home)
     return home, sims, spin_id, first, full, again
 
 

@@ -8,7 +8,7 @@ import pytest
 
 from calibration.simulate import (TrialSettings, axis_aligned_truth, simulate_fleet_vehicle, simulate_mission,
                                   write_trial_csv)
-from pipelines.flows import calibrate_vehicle, ingest_trial
+from pipelines.flows import calibrate, ingest_trial
 from config.settings import get_settings
 from storage.errors import ConflictError
 from storage.store import Store
@@ -33,7 +33,7 @@ def _calibrate(home, vehicle_id: str, models: str, monkeypatch) -> dict:
     monkeypatch.setenv("MAGCAL_MODELS", models)
     get_settings(fresh=True)
     try:
-        return calibrate_vehicle(vehicle_id, home=home)
+        return calibrate("swing", vehicle_id, home=home)
     finally:
         monkeypatch.delenv("MAGCAL_MODELS")
         get_settings(fresh=True)
@@ -124,7 +124,7 @@ def test_a_candidate_is_published_or_rejected_by_hand_with_a_reason(c1, tmp_path
 def test_the_latest_mission_log_is_compared_too(c1, tmp_path):
     """With a mission log the comparison uses it as a second data set, same reference."""
     import shutil
-    from pipelines.publication import champion_challenger
+    from fleet.publication import champion_challenger
     from calibration.coefficients import CoefficientSet
     home, sets, (_, _, third) = c1
     copy = tmp_path / "home"

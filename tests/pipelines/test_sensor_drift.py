@@ -5,7 +5,7 @@ the old coefficients. Real Prefect runs, real store."""
 from __future__ import annotations
 
 from calibration.simulate import TrialSettings, axis_aligned_truth, simulate_mission, write_trial_csv
-from pipelines.flows import calibrate_vehicle
+from pipelines.flows import calibrate
 from pipelines.processing import process_trial
 from storage.formats import ingest_path
 from storage.store import Store
@@ -17,7 +17,7 @@ def test_the_document_names_its_sensor_and_a_swapped_compass_is_flagged(tmp_path
     store = Store.open(home)
     for kind, path in files.items():
         ingest_path(store, path, vehicle_id="AUV-31", kind=kind, sensor="hmc5883-a")
-    outcome = calibrate_vehicle("AUV-31", home=home)
+    outcome = calibrate("swing", "AUV-31", home=home)
     assert outcome["status"] == "published", outcome["reasons"]
     assert Store.open(home).versions.read_published("AUV-31")["sensor_id"] == "hmc5883-a"
     t0 = float(sims.validation.trial.time_s[-1]) + 2 * 86400

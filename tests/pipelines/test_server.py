@@ -91,7 +91,7 @@ def test_calibrate_runs_against_the_server(prefect_server, axis_aligned_set, tmp
     assert proc.returncode == 0, proc.stderr[-3000:]
     doc = json.loads(proc.stdout)
     assert doc["status"] == "published" and doc["version"] == 1 and doc["run_id"].startswith("run_")
-    runs = [r for r in _flow_runs(prefect_server["url"], "calibrate_vehicle") if r["name"] == "calibrate-AUV-11"]
+    runs = [r for r in _flow_runs(prefect_server["url"], "calibrate") if r["name"] == "calibrate-swing-AUV-11"]
     # The run is on that server, not on a temporary one the command started for itself.
     assert len(runs) == 1 and runs[0]["state_type"] == "COMPLETED"
 

@@ -1,5 +1,5 @@
 """Issue 15 item 5 through Prefect's real runtime: a calibration's trials in units that cannot be
-fitted together are refused by the automatic processing and by calibrate_vehicle before any fit
+fitted together are refused by the automatic processing and by the calibration flow before any fit
 (no run recorded); trials in a physical unit are fitted in nT and the document says so."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipelines.flows import calibrate_vehicle
+from pipelines.flows import calibrate
 from pipelines.processing import process_trial
 from storage.errors import UnitsMismatchError
 from storage.store import Store
@@ -28,7 +28,7 @@ def test_mixed_units_are_refused_before_any_fit(tmp_path, axis_aligned_set):
     with pytest.raises(UnitsMismatchError, match="in counts .* in mG"):
         process_trial(ids["out_and_back"], home=home)  # what an upload or the inbox starts
     with pytest.raises(UnitsMismatchError):
-        calibrate_vehicle("AUV-01", home=home)
+        calibrate("swing", "AUV-01", home=home)
     assert Store.open(home).runs.list()[1] == 0 and Store.open(home).versions.list("AUV-01") == []
 
 
@@ -36,13 +36,13 @@ def test_documents_say_their_raw_units_and_mG_is_fitted_in_nT(tmp_path, axis_ali
     _, files = axis_aligned_set
     units = {"calibration": "counts", "out_and_back": "counts", "validation": "counts"}
     _ingest(tmp_path / "counts", files, units)
-    in_counts = calibrate_vehicle("AUV-01", home=str(tmp_path / "counts"))
+    in_counts = calibrate("swing", "AUV-01", home=str(tmp_path / "counts"))
     sims, _ = axis_aligned_set
     k = factor_to(sims[0].trial, "mG")  # one sensor: one factor (issue 24 checks |H| at ingest)
     in_mG = {kind: write_in_units(tmp_path / f"{kind}-mG.csv", sim.trial, "mG", k)
              for kind, sim in zip(("calibration", "out_and_back", "validation"), sims)}
     _ingest(tmp_path / "mG", in_mG, {k: "mG" for k in units})
-    in_mG = calibrate_vehicle("AUV-01", home=str(tmp_path / "mG"))
+    in_mG = calibrate("swing", "AUV-01", home=str(tmp_path / "mG"))
     assert in_counts["document"]["raw_units"] == "counts" and in_mG["document"]["raw_units"] == "nT"
     assert in_counts["document"]["model"] == in_mG["document"]["model"]
     # The numbers times k read as mG are 100 k nT each: the bias and scale scale by 100 k.

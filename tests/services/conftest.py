@@ -70,9 +70,8 @@ def seed_store(home: Path, trial_files: dict) -> Seed:
     record = run_record(result, vehicle_id="AUV-01")  # the steps as the flow records them
     run_id = store.runs.create("AUV-01", inputs={"trials": dict(seed.trial_ids)},
                               parameters=record_json(record.parameters))
-    for step in record.steps:
-        store.runs.record_step(run_id, step.step, record_json(step.inputs), record_json(step.outputs), 0.1)
-    store.runs.record_backstep_passes(run_id, record_json(record.passes))
+    for step in record.steps:  # the backstep step's passes are recorded with it
+        store.runs.record_step(run_id, dataclasses.replace(step, duration_s=0.1))
     store.versions.add("AUV-01", dict(doc, bias=[b + 1.0 for b in doc["bias"]]), status="published")   # v1
     v2 = store.versions.add("AUV-01", doc, status="published", run_id=run_id)                             # v2
     store.versions.add("AUV-01", dict(doc, bias=[b - 1.0 for b in doc["bias"]]), status="rejected",

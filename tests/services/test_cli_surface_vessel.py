@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from calibration.coefficients import CoefficientSet
-from pipelines.apply import raw_unit_factor
+from fleet.apply import raw_unit_factor
 from service_helpers import magcal
 from services.cli_admin import simulate_sample_set
 from storage.dataflash_writer import write_dataflash

@@ -147,7 +147,7 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
         # and a calibration flow per level (the API's calibrate at spin, backstep and swing).
         deployments = _post_json(info["prefect_api_url"] + "/deployments/filter",
                                  {"deployments": {"name": {"any_": [info["deployment"]]}}})
-        assert len(deployments) == 5
+        assert len(deployments) == 3  # process_trial, calibrate (every level), drift_check
 
         # A flow command with no PREFECT_API_URL uses up's server: its flow run is recorded there.
         cal = subprocess.run(_command() + ["calibrate", "--vehicle", "AUV-01", "--json"], env=_env(home), cwd=tmp_path,
@@ -159,7 +159,7 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
         assert "command server" not in cal.stderr
         doc = json.loads(cal.stdout)
         assert doc["vehicle_id"] == "AUV-01" and doc["version"] == 1 and doc["status"] == "published"
-        flows = _post_json(info["prefect_api_url"] + "/flows/filter", {"flows": {"name": {"any_": ["calibrate_vehicle"]}}})
+        flows = _post_json(info["prefect_api_url"] + "/flows/filter", {"flows": {"name": {"any_": ["calibrate"]}}})
         assert len(flows) == 1
         runs = _post_json(info["prefect_api_url"] + "/flow_runs/filter",
                           {"flows": {"id": {"any_": [flows[0]["id"]]}}})

@@ -21,7 +21,7 @@ from storage import Store
 def add_worse_candidate(home) -> dict:
     """v4 of AUV-01: v2's coefficients with 400 nT more x bias, compared with v2 on the validation trial."""
     from calibration.coefficients import CoefficientSet
-    from pipelines.publication import champion_challenger
+    from fleet.publication import champion_challenger
     store = Store.open(home)
     champion = store.versions.latest_published("AUV-01")
     document = {k: v for k, v in champion.items() if k not in ("version", "status", "created_at", "vehicle_id")}
@@ -155,7 +155,7 @@ def test_latest_with_another_sensor_is_404_and_with_its_own_200(fresh):
 
 def test_a_version_for_another_magnetometer_never_replaces_the_published_one_automatically(fresh):
     from calibration.coefficients import CoefficientSet
-    from pipelines.publication import champion_challenger
+    from fleet.publication import champion_challenger
     store = Store.open(fresh.home)
     champion = store.versions.latest_published("AUV-01")
     same = {k: v for k, v in champion.items() if k not in ("version", "status", "created_at")}

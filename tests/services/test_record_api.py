@@ -70,12 +70,15 @@ def test_a_version_1_run_in_the_store_is_served_upgraded(fresh, fresh_client):
     v1 = json.loads(FIXTURE.read_text())
     store = Store.open(fresh.home)
     run_id = store.runs.create("AUV-01", inputs=v1["inputs"], parameters=v1["parameters"])
-    for step in v1["steps"]:
-        store.runs.record_step(run_id, step["step"], step["inputs"], step["outputs"], step["duration_s"])
-    store.runs.record_backstep_passes(run_id, v1["passes"])
     store.runs.finish(run_id, "succeeded", metrics=v1["metrics"], gates=[], version=None)
     with duckdb.connect(str(Path(fresh.home) / "catalog.duckdb")) as con:  # as the old code wrote it (no codes)
         con.execute("UPDATE calibration_runs SET inputs = ? WHERE run_id = ?", [json.dumps(v1["inputs"]), run_id])
+        for seq, step in enumerate(v1["steps"], start=1):  # untyped steps, as they were recorded then
+            con.execute("INSERT INTO run_steps VALUES (?, ?, ?, ?, ?, ?, now())",
+                        [run_id, seq, step["step"], json.dumps(step["inputs"]), json.dumps(step["outputs"]),
+                         step["duration_s"]])
+        for seq, p in enumerate(v1["passes"], start=1):
+            con.execute("INSERT INTO backstep_passes VALUES (?, ?, ?)", [run_id, seq, json.dumps(p)])
         for i, gate in enumerate(v1["gates"], start=1):  # gates with threshold/reason, no code
             con.execute("INSERT INTO gate_results VALUES (?, ?, ?, ?, ?)",
                         [run_id, i, gate["name"], gate["passed"], json.dumps(gate)])

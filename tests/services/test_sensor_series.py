@@ -78,10 +78,10 @@ def test_the_cli_names_the_sensor_in_coefficients_rollback_history_and_fleet(fre
 
 
 def test_a_real_comparison_goes_stale_when_an_engineer_rolls_back_before_it_is_stored(fresh):
-    # pipelines.publication compares with the version in service (v2); before the store adds the
+    # fleet.publication compares with the version in service (v2); before the store adds the
     # challenger, an engineer rolls back to v1: the challenger must not replace v1 on that comparison.
     from calibration.coefficients import CoefficientSet
-    from pipelines.publication import champion_challenger
+    from fleet.publication import champion_challenger
     from pipelines.tasks import compared_with
     store = Store.open(fresh.home)
     champion = store.versions.latest_published("AUV-01")

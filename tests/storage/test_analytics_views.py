@@ -13,6 +13,8 @@ import subprocess
 import sys
 
 import duckdb
+
+from calibration.record import StepRecord
 import numpy as np
 import pytest
 
@@ -32,7 +34,7 @@ def _fleet(store, tmp_path):
                                       vehicle_id="AUV-02", kind="calibration")
     run_id = store.runs.create("AUV-01", inputs={"trials": {"calibration": spin.trial_id}}, parameters={})
     for step, seconds in (("load", 0.25), ("spin", 1.5), ("coefficients", 0.5)):
-        store.runs.record_step(run_id, step, inputs={}, outputs={}, duration_s=seconds)
+        store.runs.record_step(run_id, StepRecord(step, inputs={}, outputs={}, duration_s=seconds))
     gates = [{"name": "heading_rms", "passed": True, "code": "ok", "message": "1.2 deg <= 2 deg"},
              {"name": "coverage", "passed": False, "code": "coverage", "message": "210 deg < 300 deg"}]
     store.runs.finish(run_id, "succeeded", metrics={}, gates=gates)

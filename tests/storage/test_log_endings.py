@@ -20,7 +20,7 @@ import pytest
 
 from storage_helpers import REPO, assert_nothing_stored
 from test_mavlink import simulate as simulate_20hz, write_tlog
-from pipelines.apply import apply_to_file
+from fleet.apply import apply_to_file
 from calibration.simulate import TrialSettings, VehicleTruth, simulate_spin_test
 from storage import IngestError
 from storage.dataflash_writer import write_dataflash

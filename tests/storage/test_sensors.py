@@ -65,7 +65,7 @@ def test_sensor_given_at_ingest_and_the_default(tmp_path, trial_csvs):
         sensor_of_trials(store, {"calibration": spin.trial_id, "out_and_back": run.trial_id,
                                  "validation": other.trial_id})
     with pytest.raises(MixedSensorsError):  # refused where a calibration's trials are chosen, before any fit
-        from pipelines.runs import resolve_trials
+        from fleet.run_inputs import resolve_trials
         resolve_trials(store, "AUV-01", spin.trial_id, run.trial_id, other.trial_id)
     with pytest.raises(InvalidSensorIdError, match="sensor id '../x' is not allowed"):
         ingest_path(store, trial_csvs["calibration"], vehicle_id="AUV-02", kind="calibration", sensor="../x")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from storage_helpers import trial_columns, write_csv
-from pipelines.runs import resolve_trials
+from fleet.run_inputs import resolve_trials
 from storage.errors import ConflictError, InvalidUnitsError, UnitsMismatchError
 from storage.units import NT_PER_UNIT, Units, check_trial_units, parse_units
 
@@ -128,10 +128,10 @@ def test_a_store_from_before_units_were_checked(store, tmp_path):
 
 
 def test_apply_to_a_log_in_other_physical_units(tmp_path):
-    """``pipelines.apply``: a document fitted in nT applied to a log in mG converts the readings first."""
+    """``fleet.apply``: a document fitted in nT applied to a log in mG converts the readings first."""
     import pyarrow.parquet as pq
 
-    from pipelines.apply import apply_to_file
+    from fleet.apply import apply_to_file
 
     doc = {"model": "axis-aligned", "bias": [-186500.0, 138500.0, -90300.0], "scale": [19.9, 9.2, 26.1],
            "swing_rad": {"A": 0.01}, "raw_units": "nT"}

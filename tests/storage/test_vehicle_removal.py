@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import pytest
 
+from calibration.record import StepRecord
+
 from storage_helpers import Store, document, trial_columns, write_csv
 from storage import ConflictError, NotFoundError, StoreError
 from storage.repair import check_store
@@ -17,7 +19,7 @@ def _vehicle_with_everything(store, tmp_path, vehicle_id: str, *, published: boo
                                     vehicle_id=vehicle_id, kind=kind).trial_id
            for i, kind in enumerate(("calibration", "out_and_back"))]
     run_id = store.runs.create(vehicle_id, inputs={"trials": ids}, parameters={"tolerance_nT": 20})
-    store.runs.record_step(run_id, "sphere_fit", {}, {"fit": {}}, 0.1)
+    store.runs.record_step(run_id, StepRecord("sphere_fit", {}, {"fit": {}}, duration_s=0.1))
     store.runs.finish(run_id, "rejected", metrics={}, gates=[{"name": "g", "passed": False, "code": "sphere_residual",
                                                               "message": "too large"}])
     store.versions.add(vehicle_id, document(), status="rejected", run_id=run_id,

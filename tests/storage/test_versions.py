@@ -7,6 +7,8 @@ import json
 import numpy as np
 import pytest
 
+from calibration.record import StepRecord
+
 from storage_helpers import document
 from storage import ConflictError, InvalidDocumentError, NotFoundError, StoreError, hash_secret
 
@@ -105,15 +107,17 @@ def test_input_key_makes_reruns_idempotent(store):
 def test_runs(store):
     run_id = store.runs.create("A", {"trials": ["t_0123456789abcdef"]}, {"tolerance_nT": 20.0})
     assert store.runs.get(run_id)["status"] == "running"
-    store.runs.record_step(run_id, "sphere_fit", {"n": 100}, {"bias": np.array([1.0, 2.0, 3.0])}, 0.25)
-    store.runs.record_step(run_id, "backstep", {}, {"passes": 3}, 0.5)
-    store.runs.record_backstep_passes(run_id, [{"pass": 1, "step_nT": 600.0}, {"pass": 2, "step_nT": 15.0}])
+    store.runs.record_step(run_id, StepRecord("sphere_fit", {"n": 100}, {"bias": np.array([1.0, 2.0, 3.0])},
+                                              duration_s=0.25))
+    # a backstep step's passes are kept beside the steps, recorded with it
+    store.runs.record_step(run_id, StepRecord("backstep", {}, {"result": {"passes": [
+        {"pass": 1, "step_nT": 600.0}, {"pass": 2, "step_nT": 15.0}]}}, duration_s=0.5))
     store.runs.finish(run_id, "succeeded", {"heading_rms_deg": np.float32(0.5), "bad": float("nan")},
                      [{"name": "step", "passed": True, "value": 15.0, "code": "backstep_converged", "message": "ok"}],
                      version=1)
     run = store.runs.get(run_id)
     assert [s["step"] for s in run["steps"]] == ["sphere_fit", "backstep"]
-    assert run["steps"][0]["outputs"] == {"bias": [1.0, 2.0, 3.0]}
+    assert run["steps"][0]["outputs"] == {"bias": [1.0, 2.0, 3.0]} and run["steps"][0]["duration_s"] == 0.25
     assert [p["step_nT"] for p in run["passes"]] == [600.0, 15.0]
     assert run["gates"] == [{"name": "step", "passed": True, "value": 15.0, "limit": None, "code": "backstep_converged",
                              "message": "ok", "causes": []}]

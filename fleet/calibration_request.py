@@ -2,65 +2,31 @@
 for ``magcal calibrate --level L --sensor S`` and ``POST /v1/vehicles/{id}/calibrations``
 ``{"level": L, "sensor": S}`` alike (issue 17; docs/api.md "Start a calibration").
 
-One place for these refusals: each is a :class:`CalibrationRequestError` with a stable ``code``
-and the HTTP ``status`` the API answers with; the CLI prints the same line and exits 2.
+One place for these refusals: each is a :class:`fleet.errors.CalibrationRequestError` with a
+stable ``code`` and the HTTP ``status`` the API answers with; the CLI prints the same line and
+exits 2.
 
 - :class:`SensorSpinTestMissingError` (``sensor_spin_test_missing``, 404): the magnetometer
   named logged no spin test (nor is there an unnamed one);
 - :class:`SpinTestOnlyError` (``spin_test_only``, 409): the vehicle has a spin test but no
   out-and-back run — calibrate at level spin;
 - :class:`SwingNotPossibleError` (``swing_not_possible``, 409): the trials lack what the swing
-  needs (:func:`pipelines.level_choice.swing_missing`) — calibrate at level backstep;
+  needs (:func:`fleet.level_choice.swing_missing`) — calibrate at level backstep;
 - :class:`SpinLevelTrialsError` (``spin_level_trials``, 422): out-and-back or validation
   trials named at level spin.
 
 A vehicle, trial or set the store does not have stays the store's NotFoundError (404, exit 2).
 
-May import: storage, pipelines' Prefect-free modules (runs, level_choice), the standard library.
+May import: calibration, storage, fleet, the standard library.
 """
 
 from __future__ import annotations
 
-from pipelines.level_choice import backstep_hint, swing_missing
-from pipelines.runs import latest_spin_test, resolve_trials
+from fleet.errors import SensorSpinTestMissingError, SpinLevelTrialsError, SpinTestOnlyError, SwingNotPossibleError
+from fleet.level_choice import backstep_hint, swing_missing
+from fleet.run_inputs import latest_spin_test, resolve_trials
 from storage.errors import NotFoundError
 from storage.sensors import latest_trials_of_sensor
-
-
-class CalibrationRequestError(ValueError):
-    """A calibration asked for that the vehicle's trials cannot give; ``code`` is stable,
-    ``status`` the API's answer."""
-
-    code = "calibration_request"
-    status = 422
-
-
-class SensorSpinTestMissingError(CalibrationRequestError, LookupError):
-    """The magnetometer named logged no spin test, and the vehicle has no unnamed one."""
-
-    code = "sensor_spin_test_missing"
-    status = 404
-
-
-class SpinTestOnlyError(CalibrationRequestError):
-    """A spin test but no out-and-back run: only level spin can calibrate the vehicle."""
-
-    code = "spin_test_only"
-    status = 409
-
-
-class SwingNotPossibleError(CalibrationRequestError):
-    """The trials lack what the swinging fit needs: level backstep can calibrate them."""
-
-    code = "swing_not_possible"
-    status = 409
-
-
-class SpinLevelTrialsError(CalibrationRequestError):
-    """Out-and-back or validation trials named for a spin-level calibration."""
-
-    code = "spin_level_trials"
-    status = 422
 
 
 def sensor_trials(store, vehicle_id: str, sensor: str, trials: dict, kinds) -> dict[str, str]:
@@ -121,5 +87,4 @@ def checked_calibration_trials(store, vehicle_id: str, level: str = "swing", sen
     return chosen
 
 
-__all__ = ["CalibrationRequestError", "SensorSpinTestMissingError", "SpinTestOnlyError", "SwingNotPossibleError",
-           "SpinLevelTrialsError", "sensor_trials", "refuse_trials_beside_the_spin_test", "checked_calibration_trials"]
+__all__ = ["sensor_trials", "refuse_trials_beside_the_spin_test", "checked_calibration_trials"]

@@ -1,8 +1,10 @@
-"""What a calibration run is, decided without Prefect: its trials, settings and input key.
+"""What a calibration run is computed from, decided without Prefect: its level, trials,
+settings and input key (:class:`RunInputs`).
 
-The flow (:func:`pipelines.flows.calibrate_vehicle`) and the API's "start a calibration"
-(:func:`pipelines.automation.start_calibration`) both call these, so a run started from the API
-has the same input key — and so the same idempotency — as one the inbox starts.
+The run service (:class:`fleet.calibration_run.CalibrationRun`) resolves every calibration's
+inputs here, whoever asks for it — the CLI, the API's "start a calibration" (which answers with
+the run id before the run starts), the automatic processing — so equal inputs at one level have
+one input key, and so one idempotency, everywhere.
 
 May import: calibration, storage, config.settings, the standard library (not Prefect).
 """
@@ -13,17 +15,14 @@ import hashlib
 import json
 from dataclasses import dataclass
 
+from calibration.levels import Level, level_of
 from calibration.method import CalibrationSettings, MethodSettings
+from calibration.names import LevelName, TrialKind
 from config.settings import get_settings
+from fleet.errors import TrialMismatchError
 from storage.errors import NotFoundError
 from storage.sensors import sensor_of_records
 from storage.units import check_trial_units
-
-#: The models part of a spin-level run's input key (so it never equals a full run's).
-SPIN_LEVEL_MODELS = "spin-level"
-#: The models part of a backstep-level run's input key (so it never equals a swing-level run's).
-BACKSTEP_LEVEL_MODELS = "backstep-level"
-
 
 def resolve_trials(store, vehicle_id: str, calibration: str | None = None, out_and_back: str | None = None,
                    validation: str | None = None) -> dict[str, str]:
@@ -44,9 +43,9 @@ def resolve_trials(store, vehicle_id: str, calibration: str | None = None, out_a
     for kind, record in records.items():
         trial_id = record.trial_id
         if record.vehicle_id != vehicle_id:
-            raise ValueError(f"trial {trial_id} belongs to vehicle {record.vehicle_id}, not {vehicle_id}")
+            raise TrialMismatchError(f"trial {trial_id} belongs to vehicle {record.vehicle_id}, not {vehicle_id}")
         if record.kind != kind:
-            raise ValueError(f"trial {trial_id} is a {record.kind} trial, not a {kind} trial")
+            raise TrialMismatchError(f"trial {trial_id} is a {record.kind} trial, not a {kind} trial")
     check_trial_units(records)
     sensor_of_records(records)  # one magnetometer (issue 17)
     return chosen
@@ -58,34 +57,14 @@ def latest_spin_test(store, vehicle_id: str, calibration_trial: str | None = Non
     if calibration_trial is not None:
         record = store.trials.get(calibration_trial)
         if record.vehicle_id != vehicle_id:
-            raise ValueError(f"trial {calibration_trial} belongs to vehicle {record.vehicle_id}, not {vehicle_id}")
+            raise TrialMismatchError(f"trial {calibration_trial} belongs to vehicle {record.vehicle_id}, not {vehicle_id}")
         if record.kind != "calibration":
-            raise ValueError(f"trial {calibration_trial} is a {record.kind} trial, not a calibration trial")
+            raise TrialMismatchError(f"trial {calibration_trial} is a {record.kind} trial, not a calibration trial")
         return {"calibration": calibration_trial}
     found, _ = store.trials.list(vehicle_id, kind="calibration", limit=1)
     if not found:
         raise NotFoundError(f"vehicle {vehicle_id} has no calibration trial (spin test); ingest one before calibrating")
     return {"calibration": found[0].trial_id}
-
-
-def level_run_inputs(store, vehicle_id: str, level: str, trials: dict | None = None,
-                     tolerance_nT: float | None = None) -> tuple[dict, str, dict]:
-    """``(trials, input key, run parameters)`` of a calibration at ``level`` (spin, backstep or
-    swing: :data:`calibration.names.LEVELS`), computed as its flow computes them, so the API's
-    "start a calibration" recognises a repeat at every level. ``trials``: kind → trial id (the
-    rest the latest set; at level spin the spin test alone)."""
-    trials = trials or {}
-    if level == "spin":
-        chosen = latest_spin_test(store, vehicle_id, trials.get("calibration"))
-        settings = calibration_settings()
-        key = input_key(chosen, settings, SPIN_LEVEL_MODELS)
-        return chosen, key, dict(run_parameters(settings, SPIN_LEVEL_MODELS, key), level="spin")
-    inputs = RunInputs.resolve(store, vehicle_id, trials.get("calibration"), trials.get("out_and_back"),
-                               trials.get("validation"), tolerance_nT)
-    if level == "backstep":
-        key = input_key(inputs.trials, inputs.settings, BACKSTEP_LEVEL_MODELS)
-        return inputs.trials, key, dict(run_parameters(inputs.settings, BACKSTEP_LEVEL_MODELS, key), level="backstep")
-    return inputs.trials, inputs.key, inputs.parameters()
 
 
 def calibration_settings(tolerance_nt: float | None = None) -> CalibrationSettings:
@@ -108,36 +87,51 @@ def run_parameters(settings: CalibrationSettings, models: str, key: str) -> dict
 
 @dataclass(frozen=True)
 class RunInputs:
-    """Everything a calibration run is computed from — its trial ids, the numerics' settings and
-    the models fitted — and so the one owner of its input key (issue 14 item 2): the flow, the
-    API's "start a calibration" and the automatic processing all build one with :meth:`resolve`,
-    so a run is recognised as calibrated before whichever way it is asked for.
+    """Everything a calibration run is computed from — its level, trial ids, the numerics'
+    settings and the models asked for — and so the one owner of its input key (issue 14 item 2).
 
-    trials : trial kind → trial id; models : one of :data:`calibration.method.MODEL_CHOICES`
+    level : its :class:`calibration.levels.Level`; trials : trial kind → trial id;
+    models : MAGCAL_MODELS (:data:`calibration.method.MODEL_CHOICES`; a level that fits its own
+    models — spin, backstep — ignores it)
     """
 
     vehicle_id: str
+    level: Level
     trials: dict
     settings: CalibrationSettings
     models: str = "both"
 
     @classmethod
-    def resolve(cls, store, vehicle_id: str, calibration: str | None = None, out_and_back: str | None = None,
-                validation: str | None = None, tolerance_nT: float | None = None) -> "RunInputs":
-        """The trials (:func:`resolve_trials`: those given, the rest the latest complete set), the
-        settings from MAGCAL_* with a per-run tolerance [nT] and MAGCAL_MODELS."""
-        trials = resolve_trials(store, vehicle_id, calibration, out_and_back, validation)
-        return cls(vehicle_id, trials, calibration_settings(tolerance_nT), get_settings().models)
+    def resolve(cls, store, vehicle_id: str, level=LevelName.SWING, trials: dict | None = None,
+                tolerance_nT: float | None = None) -> "RunInputs":
+        """The trials at ``level`` — those given (kind → trial id or None), the rest the latest
+        complete set (:func:`resolve_trials`; at a level without an out-and-back run, the newest
+        spin test alone, :func:`latest_spin_test`) — and the settings from MAGCAL_* with a per-run
+        back-stepping tolerance [nT] where the level has one."""
+        level, trials = level_of(level), dict(trials or {})
+        if level.needs_out_and_back:
+            chosen = resolve_trials(store, vehicle_id, trials.get(TrialKind.CALIBRATION),
+                                    trials.get(TrialKind.OUT_AND_BACK), trials.get(TrialKind.VALIDATION))
+            settings = calibration_settings(tolerance_nT)
+        else:
+            chosen = latest_spin_test(store, vehicle_id, trials.get(TrialKind.CALIBRATION))
+            settings = calibration_settings()
+        return cls(vehicle_id, level, chosen, settings, get_settings().models)
+
+    @property
+    def key_tag(self) -> str:
+        """The models part of the input key: the level's tag (:attr:`calibration.levels.Level.key_tag`)."""
+        return self.level.key_tag(self.models)
 
     @property
     def key(self) -> str:
         """The input key (:func:`input_key`): equal keys mean the same calibration."""
-        return input_key(self.trials, self.settings, self.models)
+        return input_key(self.trials, self.settings, self.key_tag)
 
     def parameters(self) -> dict:
-        """The parameters recorded with the run."""
-        return run_parameters(self.settings, self.models, self.key)
+        """The parameters recorded with the run (its level among them)."""
+        return dict(run_parameters(self.settings, self.key_tag, self.key), level=self.level.name.value)
 
     def method_settings(self) -> MethodSettings:
-        """What the numerics' steps are told."""
-        return MethodSettings(self.settings, self.models)
+        """What the level's steps are told."""
+        return self.level.method_settings(self.settings, self.models)

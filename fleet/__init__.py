@@ -1,0 +1,17 @@
+"""The application's services: what the fleet's calibration service does, without an orchestrator.
+
+- :mod:`fleet.calibration_run` — one calibration at any level, for every caller (the run service);
+- :mod:`fleet.run_inputs` — what a run is computed from: its level, trials, settings, input key;
+- :mod:`fleet.calibration_request` — the refusals told before a calibration starts;
+- :mod:`fleet.level_choice` — which level a vehicle's trials allow;
+- :mod:`fleet.publication` — champion and challenger: may a new version replace the one in service;
+- :mod:`fleet.apply` — a coefficient document applied to a log;
+- :mod:`fleet.report_sources` — the reports' inputs read from the store;
+- :mod:`fleet.errors` — the coded refusals of these services.
+
+Prefect (pipelines/) wraps these services' stages as tasks; the CLI and the API (services/) call
+them through the flows or, where no flow is needed, directly. A notebook or a test can call
+them with a store and nothing else.
+
+May import: calibration, storage, reports, config, the standard library (no Prefect, FastAPI or argparse).
+"""
