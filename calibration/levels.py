@@ -250,16 +250,16 @@ LEVEL_TABLE: dict[LevelName, Level] = {
     LevelName.SPIN: Level(
         LevelName.SPIN, lambda settings: SPIN_LEVEL_STEPS, (TrialKind.CALIBRATION,), lambda models: "spin-level",
         AXIS_ALIGNED, False, _spin_result,
-        "spin test only: no out-and-back correction, no swing against GPS course"),
+        "the spin test only: no out-and-back correction, no swing against GPS course"),
     LevelName.BACKSTEP: Level(
         LevelName.BACKSTEP, lambda settings: M.BACKSTEP_LEVEL_STEPS,
         (TrialKind.CALIBRATION, TrialKind.OUT_AND_BACK, TrialKind.VALIDATION), lambda models: "backstep-level",
         AXIS_ALIGNED, True, _backstep_result,
-        "spin test and out-and-back corrections, no swing against GPS course"),
+        "spin test and out-and-back corrections: no swing against GPS course"),
     LevelName.SWING: Level(
         LevelName.SWING, M.method_steps, (TrialKind.CALIBRATION, TrialKind.OUT_AND_BACK, TrialKind.VALIDATION),
         lambda models: models, None, True, _swing_result,
-        "the whole method: spin test, out-and-back corrections, swing against GPS course"),
+        "the whole method (spin test, out-and-back corrections, swing against GPS course)"),
 }
 
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from calibration.errors import CalibrationError
 from calibration.gates import GateResult, GateSettings
-from calibration.names import AXIS_ALIGNED
+from calibration.names import AXIS_ALIGNED, LevelName
 from calibration.reasons import Reason, upgrade_gates, upgrade_reasons
 
 #: The version of the record this code writes.
@@ -602,7 +602,7 @@ class RunRecord:
         """The run's calibration level (issue 17; calibration.levels): its parameters' (spin- and
         backstep-level runs record it), else its metrics', else ``swing`` (the whole method)."""
         return ((self.parameters.level if self.parameters is not None else None)
-                or (self.metrics.level if self.metrics is not None else None) or "swing")
+                or (self.metrics.level if self.metrics is not None else None) or LevelName.SWING.value)
 
     def step(self, name: str) -> StepRecord | None:
         """The step of that name (the last one when recorded twice), None when the run has none."""

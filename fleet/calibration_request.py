@@ -22,6 +22,7 @@ May import: calibration, storage, fleet, the standard library.
 
 from __future__ import annotations
 
+from calibration.names import LevelName
 from fleet.errors import SensorSpinTestMissingError, SpinLevelTrialsError, SpinTestOnlyError, SwingNotPossibleError
 from fleet.level_choice import backstep_hint, swing_missing
 from fleet.run_inputs import latest_spin_test, resolve_trials
@@ -48,12 +49,12 @@ def sensor_trials(store, vehicle_id: str, sensor: str, trials: dict, kinds) -> d
 def refuse_trials_beside_the_spin_test(level: str, trials: dict) -> None:
     """:class:`SpinLevelTrialsError` when ``trials`` (kind → id or None) name an out-and-back or
     validation trial for a calibration at level spin (the first check: nothing is looked up)."""
-    if level == "spin" and (trials.get("out_and_back") is not None or trials.get("validation") is not None):
+    if level == LevelName.SPIN and (trials.get("out_and_back") is not None or trials.get("validation") is not None):
         raise SpinLevelTrialsError("--level spin uses the spin test alone: leave out --out-and-back-trial and "
                                    "--validation-trial")
 
 
-def checked_calibration_trials(store, vehicle_id: str, level: str = "swing", sensor: str | None = None,
+def checked_calibration_trials(store, vehicle_id: str, level: str = LevelName.SWING, sensor: str | None = None,
                                trials: dict | None = None) -> dict[str, str]:
     """The trials (kind → id) a calibration of ``vehicle_id`` at ``level`` (spin, backstep or
     swing) uses: those named, the rest the newest of ``sensor`` (when given), else the latest
@@ -61,7 +62,7 @@ def checked_calibration_trials(store, vehicle_id: str, level: str = "swing", sen
     raised first, before any flow starts."""
     trials = {kind: trial_id for kind, trial_id in (trials or {}).items() if trial_id is not None}
     refuse_trials_beside_the_spin_test(level, trials)
-    if level == "spin":
+    if level == LevelName.SPIN:
         if sensor is not None:
             trials = sensor_trials(store, vehicle_id, sensor, trials, ("calibration",))
         return latest_spin_test(store, vehicle_id, trials.get("calibration"))
@@ -71,7 +72,7 @@ def checked_calibration_trials(store, vehicle_id: str, level: str = "swing", sen
         chosen = resolve_trials(store, vehicle_id, trials.get("calibration"), trials.get("out_and_back"),
                                 trials.get("validation"))
     except NotFoundError as e:
-        if level == "swing" and "out_and_back" not in trials and "no out_and_back" in str(e):
+        if level == LevelName.SWING and "out_and_back" not in trials and "no out_and_back" in str(e):
             spins, _ = store.trials.list(vehicle_id, kind="calibration", limit=1)
             if spins:
                 raise SpinTestOnlyError(
@@ -79,7 +80,7 @@ def checked_calibration_trials(store, vehicle_id: str, level: str = "swing", sen
                     "the back-stepping and the swing fit need (an out-and-back run with GPS course); calibrate from "
                     f"the spin test alone with `magcal calibrate --vehicle {vehicle_id} --level spin`") from None
         raise
-    if level == "swing":
+    if level == LevelName.SWING:
         missing = swing_missing(store, vehicle_id, chosen)
         if missing is not None:
             raise SwingNotPossibleError(f"vehicle {vehicle_id} cannot be calibrated by the whole method: {missing}; "

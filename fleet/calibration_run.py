@@ -212,37 +212,49 @@ class CalibrationRun:
 
     def store_version(self, inputs: RunInputs, run_id: str, state: MethodState) -> CalibrationOutcome:
         """A new version of the level's result (:meth:`calibration.levels.Level.document`, built
-        whole): rejected when one of its gates failed; else the champion/challenger rule decides
-        published or candidate (issue 17), and the store re-checks inside its transaction that
-        the champion compared with is still the one in service. The run's ``coefficients`` step
-        and outcome are committed with the version: a crash leaves both or neither."""
-        level, vehicle_id, trials, store = inputs.level, inputs.vehicle_id, inputs.trials, self.store
-        with self._timed(COEFFICIENTS_STEP) as clock, store.session():  # the decision's reads and writes: one connection
+        whole), decided and stored by :meth:`decide_and_store`."""
+        level, vehicle_id, trials = inputs.level, inputs.vehicle_id, inputs.trials
+        with self._timed(COEFFICIENTS_STEP) as clock, self.store.session():  # one connection for the whole decision
             made = level.result(state)
             document = level.document(state, vehicle_id=vehicle_id, trials=trials,
-                                      raw_units=check_trial_units(store.trials.records(trials)),
+                                      raw_units=check_trial_units(self.store.trials.records(trials)),
                                       sensor_id=self.sensor_of(trials, vehicle_id), run_id=run_id)
-            reasons = [r.to_dict() for r in failed_gate_reasons(made.gates)]
-            store.runs.record_step(run_id, R.StepRecord(
-                COEFFICIENTS_STEP, R.CoefficientsInputs(R.read_as(R.TrialIds, trials, "trials")),
-                R.read_as(R.CoefficientsRecord, made.coefficients.to_document_fields(), COEFFICIENTS_STEP),
-                duration_s=clock.elapsed_s))
-            status, comparison = "rejected", None
-            if made.passed:  # issue 17: the champion in service must not be better
-                status, comparison = self._publication_status(vehicle_id, document, made.coefficients, trials)
-                if comparison is not None:
-                    document["quality"]["champion_comparison"] = comparison
-                    if status == "candidate":
-                        reasons = [champion_challenger_reason(comparison).to_dict()]
-            finished = RunOutcome(run_id, "succeeded" if made.passed else "rejected",
-                                  metrics=run_metrics(document["quality"]), gates=[g.to_dict() for g in made.gates])
-            stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=inputs.key,
-                                        reasons=reasons, comparison=comparison, finishes=finished,
-                                        **compared_with(status, comparison))
+            stored, reasons = self.decide_and_store(run_id, vehicle_id, document, made.coefficients, made.gates,
+                                                    trials, inputs.key, clock.elapsed_s)
         self.log.info("version %s of %s (level %s) stored as %s", stored["version"], vehicle_id, level.name,
                       stored["status"])
         passes = () if state.backstep is None else tuple(p.to_dict() for p in state.backstep.result.passes)
         return CalibrationOutcome.of_stored(stored, level.name, reasons=reasons, passes=passes)
+
+    def decide_and_store(self, run_id: str, vehicle_id: str, document: dict, coefficients, gates, trials: dict,
+                         input_key: str, duration_s: float) -> tuple[dict, list[dict]]:
+        """The one publication decision of every level: record the run's ``coefficients`` step,
+        then rejected when one of the ``gates`` failed; else the champion/challenger rule decides
+        published or candidate (issue 17), and the store re-checks inside its transaction that
+        the champion compared with is still the one in service (:func:`compared_with`). The run's
+        outcome is committed with the version: a crash leaves both or neither. Returns the
+        stored version and its reasons."""
+        store = self.store
+        with store.session():  # the decision's reads and writes on one catalog connection
+            reasons = [r.to_dict() for r in failed_gate_reasons(gates)]
+            store.runs.record_step(run_id, R.StepRecord(
+                COEFFICIENTS_STEP, R.CoefficientsInputs(R.read_as(R.TrialIds, dict(trials), "trials")),
+                R.read_as(R.CoefficientsRecord, coefficients.to_document_fields(), COEFFICIENTS_STEP),
+                duration_s=duration_s))
+            passed = all(g.passed for g in gates)
+            status, comparison = "rejected", None
+            if passed:  # issue 17: the champion in service must not be better
+                status, comparison = self._publication_status(vehicle_id, document, coefficients, trials)
+                if comparison is not None:
+                    document["quality"]["champion_comparison"] = comparison
+                    if status == "candidate":
+                        reasons = [champion_challenger_reason(comparison).to_dict()]
+            finished = RunOutcome(run_id, "succeeded" if passed else "rejected",
+                                  metrics=run_metrics(document["quality"]), gates=[g.to_dict() for g in gates])
+            stored = store.versions.add(vehicle_id, document, status=status, run_id=run_id, input_key=input_key,
+                                        reasons=reasons, comparison=comparison, finishes=finished,
+                                        **compared_with(status, comparison))
+        return stored, reasons
 
     def store_refusal(self, inputs: RunInputs, run_id: str, step: str, error: CalibrationError) -> CalibrationOutcome:
         """A refused step ends the run as rejected: a rejected version without coefficients (so a

@@ -1,7 +1,7 @@
 """Which level a vehicle's trials allow (issue 17), decided from the catalog without Prefect.
 
 The CLI's refusal of ``magcal calibrate`` without ``--level`` and the automatic processing's
-choice under a vehicle's minimum level (:mod:`pipelines.processing`) ask the same question:
+choice under a vehicle's minimum level (:mod:`fleet.trial_processing`) ask the same question:
 what does the whole method (level ``swing``) need that the trials do not have?
 
 - a spin test and an out-and-back run, else at most level ``spin``

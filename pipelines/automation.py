@@ -30,6 +30,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from calibration.names import LevelName
 from fleet.run_inputs import RunInputs
 from storage.paths import resolve_home
 from storage.store import Store
@@ -51,7 +52,7 @@ def __getattr__(name):
     # ``pipelines.automation.process_trial`` is imported on first use, so importing this
     # module (the API does, for on_trial_ingested) does not import Prefect.
     if name == "process_trial":
-        from pipelines.processing import process_trial  # Prefect (~2 s): only when asked for
+        from pipelines.flows import process_trial  # Prefect (~2 s): only when asked for
         return process_trial
     raise AttributeError(name)
 
@@ -128,7 +129,7 @@ def on_trials_ingested(home: Path, trial_ids: list[str]) -> str:
     """Start the automatic processing of the trials one log made (an ArduPilot log: one per
     compass, issue 17) and return at once: one ``trial.ingested`` event per trial for a served
     deployment, else one background process that processes them in order, a failure of one not
-    stopping the others (:func:`pipelines.processing.process_each_compass`).
+    stopping the others (:func:`pipelines.flows.process_each_compass`).
 
     Returns how: ``"event"`` or ``"subprocess"``.
     """
@@ -141,7 +142,7 @@ def on_trials_ingested(home: Path, trial_ids: list[str]) -> str:
 
 
 def start_calibration(home, vehicle_id: str, trials: dict | None = None, tolerance_nT: float | None = None,
-                      level: str = "swing") -> str:
+                      level: str = LevelName.SWING) -> str:
     """Start calibrating a vehicle and return at once with the id of the run to follow.
 
     The trials (default: the vehicle's latest complete set; at level ``spin`` its newest spin

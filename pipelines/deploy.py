@@ -24,9 +24,7 @@ from prefect.events import DeploymentEventTrigger
 from pipelines import _env  # noqa: F401
 
 from pipelines.automation import EVENT_NAME, deployment_name
-from pipelines.drift import drift_check
-from pipelines.flows import calibrate
-from pipelines.processing import process_trial
+from pipelines.flows import calibrate, drift_check, process_trial
 from storage.paths import resolve_home
 
 

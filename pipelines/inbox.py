@@ -12,7 +12,7 @@ it), the file stays where it is and is taken again once it has settled.
 ``process_trial`` runs for the new trials — after the whole batch is ingested, so a spin test,
 out-and-back and validation dropped together make one calibration; for an ArduPilot log with
 several compasses, for each compass's trial, each on its own sensor's set, a failure of one
-not stopping the others (:func:`pipelines.processing.process_each_compass`) — and the file is moved to
+not stopping the others (:func:`pipelines.flows.process_each_compass`) — and the file is moved to
 ``processed/`` or ``failed/`` beside it with ``<name>.result.json`` holding the outcome or the
 error (a name too long for the result file's is shortened, the result saying the full name).
 
@@ -29,7 +29,7 @@ inbox root or in a vehicle folder instead of ``<vehicle_id>/<kind>/``; a file of
 anything named ``processed`` or ``failed`` that is not the watcher's folder (it would be in its
 way). Every file is opened without following links, read through that descriptor, and moved
 relative to folders opened the same way, so nothing outside the inbox is ever read or moved.
-Errors quote a file's content only as a short, sanitised excerpt (:mod:`pipelines.messages`).
+Errors quote a file's content only as a short, sanitised excerpt (:mod:`fleet.messages`).
 
 A bad file never stops the watcher: a file removed mid-ingest, a name too long, a folder that
 cannot be written are logged and left behind. ``stop()`` (the CLI's SIGTERM) ends it after the
@@ -52,9 +52,9 @@ from pathlib import Path
 
 from calibration.trial import TRIAL_KINDS
 from config.settings import get_settings
-from pipelines.inbox_flow import AUTO_FOLDER, inbox_ingest
-from pipelines.messages import safe_error_text
-from pipelines.processing import process_each_compass, process_trial
+from fleet.inbox_ingest import AUTO_FOLDER
+from fleet.messages import safe_error_text
+from pipelines.flows import inbox_ingest, process_each_compass, process_trial
 from storage.discard import discard_new_trial
 from storage.errors import StoreError
 from storage.store import Store

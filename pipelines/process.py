@@ -14,7 +14,7 @@ import sys
 
 from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
 from pipelines.flows import calibrate
-from pipelines.processing import process_each_compass
+from pipelines.flows import process_each_compass
 from storage.store import Store
 
 

@@ -30,7 +30,8 @@ from calibration.coefficients import CoefficientSet
 from calibration.frames import heading_mag_rad, level_field_trig
 from calibration.full import current_corrected_course
 from calibration.headline import headline_from_quality
-from calibration.names import AXIS_ALIGNED, CALIBRATION_KINDS, FULL, SWING_TERMS
+from calibration.levels import level_of
+from calibration.names import AXIS_ALIGNED, CALIBRATION_KINDS, FULL, LEVELS, SWING_TERMS
 from calibration.reasons import upgrade_gates, upgrade_reasons
 from calibration.method import PAPER_STEPS, run_record
 from calibration.record import RecordError, RunRecord, read_run_record, record_json, upgraded
@@ -1133,14 +1134,11 @@ def _header(view: RunView, trials) -> str:
     return kv_table(pairs)
 
 
-#: What each calibration level went through (issue 17; calibration.levels), for the run's header.
-LEVEL_TEXT = {"spin": "spin — the spin test only: no out-and-back correction, no swing against GPS course",
-              "backstep": "backstep — spin test and out-and-back corrections: no swing against GPS course",
-              "swing": "swing — the whole method (spin test, out-and-back corrections, swing against GPS course)"}
-
-
 def _level_text(level: str) -> str:
-    return LEVEL_TEXT.get(level, level)
+    """What a calibration level went through (issue 17: calibration.levels), for the run's header."""
+    if level not in LEVELS:
+        return level
+    return f"{level} — {level_of(level).went_through}"
 
 
 def _sphere_section(view: RunView, trials) -> str:

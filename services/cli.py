@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from services import cli_common, cli_help, cli_levels, cli_segments, cli_up, up_commands
+from calibration.names import LevelName
 from services.cli_common import EXIT_OK, EXIT_REJECTED, EXIT_USAGE
 from services.cli_levels import check_document_sensor
 from services.cli_store import add_store_command
@@ -176,7 +177,7 @@ def cmd_ingest(args, out: Out) -> int:
         with cli_common.imports_without_gc():
             _prepare_prefect(out)
             # Prefect loads in ~2 s: only the flow commands import it
-            from pipelines.processing import process_each_compass, process_trial
+            from pipelines.flows import process_each_compass, process_trial
             _flows_imported(out)
         if not others:
             result["processing"] = process_trial(record["trial_id"], home=args.home)
@@ -513,7 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tolerance-nt", type=float, help="back-stepping tolerance on the return-leg step [nT] (20)")
     p.add_argument("--sensor", metavar="ID", help="calibrate this magnetometer: the newest trials it logged (and "
                    "unnamed ones where it logged none of a kind); default: the latest set whatever its sensor")
-    p.add_argument("--level", choices=cli_levels.CALIBRATE_LEVELS, default="swing",
+    p.add_argument("--level", choices=cli_levels.CALIBRATE_LEVELS, default=LevelName.SWING.value,
                    help="spin: from the spin test alone (sphere fit against the IGRF intensity; for vehicles "
                         "without GPS); backstep: plus the out-and-back corrections, no swing against GPS course; "
                         "swing: the whole method (default)")

@@ -219,7 +219,7 @@ def verbose_from_env() -> bool:
 
 def _project_roots() -> tuple[str, ...]:
     here = Path(__file__).resolve().parents[1]
-    return tuple(str(here / package) + os.sep for package in ("pipelines", "calibration", "storage", "reports"))
+    return tuple(str(here / package) + os.sep for package in ("fleet", "pipelines", "calibration", "storage", "reports"))
 
 
 class _ProgressHandler(logging.Handler):

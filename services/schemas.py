@@ -17,7 +17,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstra
 
 from calibration.document import check_coefficient_document
 from calibration import record as R
-from calibration.names import CALIBRATION_KINDS, LEVELS, TRIAL_KINDS
+from calibration.names import CALIBRATION_KINDS, LEVELS, TRIAL_KINDS, LevelName
 from calibration.reasons import ReasonCode
 from services.record_schemas import ReasonPublic, record_model, run_record_model
 from storage import paths as _paths
@@ -322,7 +322,7 @@ class CalibrationCreate(_In):
         default=None, description="Calibrate this magnetometer: the trials not named are its newest (an unnamed "
                                   "trial where it logged none of a kind), as `magcal calibrate --sensor ID`; "
                                   "default: the latest set whatever its sensor")
-    level: Level = Field(default="swing", description="spin: from the spin test alone (no out-and-back or "
+    level: Level = Field(default=LevelName.SWING.value, description="spin: from the spin test alone (no out-and-back or "
                                                       "validation trial); backstep: plus the out-and-back "
                                                       "corrections, no swing against GPS course; swing: the "
                                                       "whole method (default), as `magcal calibrate --level`")
@@ -332,7 +332,7 @@ class CalibrationAccepted(BaseModel):
     vehicle_id: str
     run_id: str = Field(description="The calibration run (or the orchestrator's run) started")
     status: Literal["accepted"] = "accepted"
-    level: Level = Field(default="swing", description="The level the run calibrates at")
+    level: Level = Field(default=LevelName.SWING.value, description="The level the run calibrates at")
 
 
 # ---- fleet, history, drift -----------------------------------------------------------------

@@ -203,7 +203,7 @@ def _preload() -> None:
     import pipelines.backstep_level  # noqa: F401
     import pipelines.flows  # noqa: F401  (Prefect, the numerics, the store)
     import pipelines.inbox  # noqa: F401
-    import pipelines.processing  # noqa: F401
+    import pipelines.flows  # noqa: F401
     import pipelines.spin_level  # noqa: F401
     import services.cli  # noqa: F401
     import services.cli_admin  # noqa: F401  (the parser's admin commands)

@@ -9,6 +9,7 @@ from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
 
 from calibration.headline import headline_from_quality
+from calibration.names import LevelName
 from calibration.record import RecordError, read_run_record, record_json
 from services.api._common import AUTH, problems
 from fleet.calibration_request import checked_calibration_trials
@@ -102,7 +103,7 @@ async def start_calibration(request: Request, vehicle_id: VehicleId, _e: Enginee
         raise Problem(503, "starting calibrations is not available on this server (the pipelines "
                            "component is not installed)") from None
     for kind, trial_id in (body.trials or {}).items():
-        if body.level == "spin" and kind != "calibration":
+        if body.level == LevelName.SPIN and kind != "calibration":
             continue  # refused below: the spin level uses the spin test alone
         record = await run_in_threadpool(store.trials.get, trial_id)
         if record.vehicle_id != vehicle_id or record.kind != kind:

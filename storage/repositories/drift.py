@@ -1,4 +1,4 @@
-"""Drift checks: the published coefficients checked on a mission (pipelines.drift), as stored.
+"""Drift checks: the published coefficients checked on a mission (fleet.drift_check), as stored.
 
 Owns the ``drift_checks`` table. Each check keeps its metrics, its flag and its reasons as
 ``{code, message, value, limit}`` records (calibration/reasons.py); the ``reason=CODE`` filter

@@ -13,7 +13,7 @@ from calibration.record import read_run_record
 from calibration.simulate import TrialSettings, simulate_fleet_vehicle, write_trial_csv
 from pipelines.flows import calibrate
 from pipelines.flows import ingest_trial
-from pipelines.processing import process_trial
+from pipelines.flows import process_trial
 from reports.run_report import run_report_html
 from storage.store import Store
 

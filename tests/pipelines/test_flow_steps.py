@@ -7,7 +7,7 @@ import pytest
 
 from calibration.method import MethodSettings, calibrate_both, method_steps
 from pipelines.flows import calibrate, ingest_trial
-from pipelines.processing import process_trial
+from pipelines.flows import process_trial
 from fleet.run_inputs import RunInputs
 from config.settings import get_settings
 from storage.store import Store

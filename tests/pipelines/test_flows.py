@@ -10,7 +10,7 @@ from calibration.simulate import (TrialSettings, axis_aligned_truth, simulate_mi
                                   vary_truth, write_trial_csv)
 from calibration.method import STEPS
 from pipelines.flows import calibrate, ingest_trial
-from pipelines.processing import process_trial
+from pipelines.flows import process_trial
 from storage.store import Store
 
 #: The steps a run of the whole method records (both models), then the version stored.

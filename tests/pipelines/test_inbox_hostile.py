@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from pipelines.inbox import InboxWatcher, result_name
-from pipelines.messages import content_excerpt, safe_error_text
+from fleet.messages import content_excerpt, safe_error_text
 from storage.errors import IngestError
 from storage.store import Store
 

@@ -9,7 +9,7 @@ import pytest
 
 from calibration.simulate import TrialSettings, simulate_fleet_vehicle, write_trial_csv
 from pipelines.flows import calibrate, ingest_trial
-from pipelines.processing import process_trial
+from pipelines.flows import process_trial
 from storage.store import Store
 
 DAY_S = 86400.0

@@ -10,7 +10,7 @@ def reworded(text: str) -> str:
 
 
 def test_rewording_drift_messages_moves_no_drift_flag():
-    from pipelines.drift import drift_flagged, drift_verdict
+    from fleet.drift_check import drift_flagged, drift_verdict
     from config.settings import MagcalSettings
 
     settings = MagcalSettings()

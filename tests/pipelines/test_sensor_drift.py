@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from calibration.simulate import TrialSettings, axis_aligned_truth, simulate_mission, write_trial_csv
 from pipelines.flows import calibrate
-from pipelines.processing import process_trial
+from pipelines.flows import process_trial
 from storage.formats import ingest_path
 from storage.store import Store
 

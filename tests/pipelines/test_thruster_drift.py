@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from calibration.simulate import TrialSettings, simulate_mission, thruster_truth, write_trial_csv
-from pipelines.drift import drift_check
+from pipelines.flows import drift_check
 from storage.store import Store
 
 

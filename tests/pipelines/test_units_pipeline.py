@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pipelines.flows import calibrate
-from pipelines.processing import process_trial
+from pipelines.flows import process_trial
 from storage.errors import UnitsMismatchError
 from storage.store import Store
 from tests.units_scaled_logs import factor_to, write_in_units
@@ -53,7 +53,7 @@ def test_documents_say_their_raw_units_and_mG_is_fitted_in_nT(tmp_path, axis_ali
 
 
 def test_a_drift_check_refuses_a_mission_in_other_units(tmp_path, axis_aligned_set):
-    from pipelines.drift import drift_check
+    from pipelines.flows import drift_check
 
     _, files = axis_aligned_set
     home = tmp_path / "home"

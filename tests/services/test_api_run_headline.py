@@ -15,7 +15,7 @@ def _choice(chosen: str) -> dict:
 def test_run_summary_headline_is_the_published_model(fresh, fresh_client):
     store = Store.open(fresh.home)
     run_id = store.runs.create("AUV-01", inputs={"trials": dict(fresh.trial_ids)}, parameters={})
-    # The metrics as pipelines.tasks.store_version_task records them: the published model's quality.
+    # The metrics as fleet.calibration_run.CalibrationRun.decide_and_store records them: the published model's quality.
     quality = {"model": "full", "validation_heading_rms_deg": 0.36, "validation_heading_max_deg": 1.2,
                "validation_total_rms_nT": 15.0, "gates_passed": True, "model_choice": _choice("full")}
     store.runs.finish(run_id, "succeeded", metrics=quality, gates=[{"name": "validation_heading_rms", "passed": True,

@@ -82,7 +82,7 @@ def test_a_real_comparison_goes_stale_when_an_engineer_rolls_back_before_it_is_s
     # challenger, an engineer rolls back to v1: the challenger must not replace v1 on that comparison.
     from calibration.coefficients import CoefficientSet
     from fleet.publication import champion_challenger
-    from pipelines.tasks import compared_with
+    from fleet.calibration_run import compared_with
     store = Store.open(fresh.home)
     champion = store.versions.latest_published("AUV-01")
     same = {k: v for k, v in champion.items() if k not in ("version", "status", "created_at")}

@@ -47,17 +47,17 @@ def main(argv: list[str]) -> None:
     elif action == "store_new_version":  # the publication decision of every level, as the flow's task runs it
         vehicle_id, input_key = rest
         from calibration.coefficients import CoefficientSet
-        from pipelines.tasks import store_new_version
+        from fleet.calibration_run import CalibrationRun
         store = Store.open(home)
-        found = store.versions.find_by_input_key(vehicle_id, input_key)  # as start_run_task looks first
+        found = store.versions.find_by_input_key(vehicle_id, input_key)  # as CalibrationRun.start looks first
         if found is not None:
             print(json.dumps({"reused": True, "version": found["version"], "status": found["status"]}))
             return
         run_id = store.runs.create(vehicle_id, inputs={"trials": {}}, parameters={})
         print(json.dumps({"run_id": run_id}), flush=True)
         doc = document(quality={"gates_passed": True})
-        stored, _ = store_new_version(home, run_id, vehicle_id, doc, CoefficientSet.from_document(doc), [], {},
-                                      input_key, 0.1)
+        stored, _ = CalibrationRun(store).decide_and_store(run_id, vehicle_id, doc, CoefficientSet.from_document(doc),
+                                                           [], {}, input_key, 0.1)
         result = {"reused": False, "run_id": run_id, "version": stored["version"], "status": stored["status"]}
     elif action == "rollback":
         vehicle_id, version = rest

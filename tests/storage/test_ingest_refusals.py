@@ -6,7 +6,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from pipelines.messages import safe_error_text
+from fleet.messages import safe_error_text
 from storage_helpers import assert_nothing_stored, trial_columns, write_lines
 from storage import IngestError
 from storage import ingest as ingest_module

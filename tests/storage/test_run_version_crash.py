@@ -1,7 +1,7 @@
 """Issue 25 item 5: a run and its version never contradict each other, whenever the process dies.
 
 A worker runs the publication decision exactly as the flow's task does
-(:func:`pipelines.tasks.store_new_version`) and is SIGKILLed at each step boundary (the crash
+(:meth:`fleet.calibration_run.CalibrationRun.decide_and_store`) and is SIGKILLed at each step boundary (the crash
 hooks of storage/_faults.py). The next process to open the store finds either no version and a
 failed run (calibrate again), or the version and its run succeeded with that version linked —
 and a repeated calibration on the same inputs finds that version instead of making another.

@@ -1,31 +1,29 @@
-"""Drift check: the vehicle's current published coefficients on a mission's surface segments.
+"""Drift check: a vehicle's published coefficients on a mission's surface segments, as a service.
 
-Heading against GPS course on straight surface running and |H| against IGRF along the track
-(:func:`calibration.validation.validate`), flagged against the MAGCAL_DRIFT_* thresholds and
-stored with ``Store.drift.record``.
+:meth:`DriftCheck.check` applies the version in service for the mission's magnetometer: the
+heading against GPS course on straight surface running and |H| against IGRF along the track
+(:func:`calibration.validation.validate`), flagged against the MAGCAL_DRIFT_* thresholds
+(:func:`drift_reasons`) and stored with ``Store.drift.record``. A mission logged by another
+magnetometer than the version was made for is flagged as a swapped sensor, never checked with
+another sensor's coefficients. No Prefect: the flow ``drift_check`` (:mod:`pipelines.flows`)
+runs it as one task.
 
-May import: calibration, storage, pipelines, prefect, the standard library.
+May import: calibration, storage, config.settings, the standard library.
 """
 
 from __future__ import annotations
 
+import logging
 import math
-
-from prefect.artifacts import create_markdown_artifact
-from pipelines import _env  # noqa: F401
-
-from prefect import flow, get_run_logger, task
 
 from calibration.coefficients import CoefficientSet
 from calibration.reasons import Reason, ReasonCode
 from calibration.validation import validate
-from pipelines.artifacts import artifact_key, drift_markdown
 from config.settings import MagcalSettings, get_settings
-from pipelines.tasks import TASK_OPTIONS, home_str, open_store, timed_step
 from storage.errors import UnitsMismatchError
 from storage.sensors import document_sensor_id, same_sensor, trial_sensor_id
+from storage.store import Store
 from storage.units import stored_units
-
 
 #: The drift reasons that flag a check (``drift_no_heading_check`` is a note, not a flag).
 DRIFT_FLAG_CODES = frozenset({ReasonCode.DRIFT_HEADING_RMS, ReasonCode.DRIFT_TOTAL_RMS})
@@ -88,22 +86,33 @@ def swapped_sensor_reason(document: dict, record) -> Reason | None:
                   "the new sensor (spin test and out-and-back run)")
 
 
-@task(name="drift_metrics", **TASK_OPTIONS)
-def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
-    store = open_store(home)
-    document = store.versions.published_for_log(vehicle_id, trial_sensor_id(store.trials.get(trial_id)))
-    if document is None:
-        return {"vehicle_id": vehicle_id, "trial_id": trial_id, "version": None, "skipped": True,
-                "reason": f"vehicle {vehicle_id} has no published coefficients to check"}
-    check_document_units(document, store.trials.get(trial_id))
-    swapped = swapped_sensor_reason(document, store.trials.get(trial_id))
-    if swapped is not None:  # issue 17: never applied with another sensor's coefficients
-        check_id = store.drift.record(vehicle_id, trial_id, document["version"], {"sensor_swapped": True},
-                                            True, [swapped])
-        get_run_logger().warning("drift check %s of %s: %s", check_id, vehicle_id, swapped.message)
-        return {"check_id": check_id, "vehicle_id": vehicle_id, "trial_id": trial_id, "version": document["version"],
-                "metrics": {"sensor_swapped": True}, "flagged": True, "reasons": [swapped.to_dict()], "skipped": False}
-    with timed_step("drift_check", f"version {document['version']} on mission {trial_id}"):
+class DriftCheck:
+    """The drift check over one open store; ``log`` takes its progress lines (the flow's run
+    logger; by default the ``magcal.drift`` logger)."""
+
+    def __init__(self, store: Store, log: logging.Logger | logging.LoggerAdapter | None = None):
+        self.store = store
+        self.log = log or logging.getLogger("magcal.drift")
+
+    def check(self, vehicle_id: str, trial_id: str) -> dict:
+        """Check the vehicle's published coefficients on mission ``trial_id``; the check is stored
+        and returned (``skipped`` with the reason when there is nothing to check it with)."""
+        store = self.store
+        record = store.trials.get(trial_id)
+        document = store.versions.published_for_log(vehicle_id, trial_sensor_id(record))
+        if document is None:
+            return {"vehicle_id": vehicle_id, "trial_id": trial_id, "version": None, "skipped": True,
+                    "reason": f"vehicle {vehicle_id} has no published coefficients to check"}
+        check_document_units(document, record)
+        swapped = swapped_sensor_reason(document, record)
+        if swapped is not None:  # issue 17: never applied with another sensor's coefficients
+            check_id = store.drift.record(vehicle_id, trial_id, document["version"], {"sensor_swapped": True},
+                                          True, [swapped])
+            self.log.warning("drift check %s of %s: %s", check_id, vehicle_id, swapped.message)
+            return {"check_id": check_id, "vehicle_id": vehicle_id, "trial_id": trial_id,
+                    "version": document["version"], "metrics": {"sensor_swapped": True}, "flagged": True,
+                    "reasons": [swapped.to_dict()], "skipped": False}
+        self.log.info("drift_check: started (version %s on mission %s)", document["version"], trial_id)
         coefficients = CoefficientSet.from_document(document)
         trial = store.trials.load(trial_id)
         missing = [c for c in coefficients.current_channels if c not in trial.currents]
@@ -114,21 +123,12 @@ def drift_task(home: str, vehicle_id: str, trial_id: str) -> dict:
         metrics = validate(trial, coefficients).to_dict()
         flagged, reasons = drift_verdict(metrics, get_settings())
         check_id = store.drift.record(vehicle_id, trial_id, document["version"], metrics, flagged, reasons)
-    logger = get_run_logger()
-    (logger.warning if flagged else logger.info)("drift check %s of %s: %s", check_id, vehicle_id,
-                                                 "; ".join(r.message for r in reasons) if flagged
-                                                 else "within the thresholds")
-    return {"check_id": check_id, "vehicle_id": vehicle_id, "trial_id": trial_id, "version": document["version"],
-            "metrics": metrics, "flagged": flagged, "reasons": [r.to_dict() for r in reasons], "skipped": False}
+        (self.log.warning if flagged else self.log.info)("drift check %s of %s: %s", check_id, vehicle_id,
+                                                         "; ".join(r.message for r in reasons) if flagged
+                                                         else "within the thresholds")
+        return {"check_id": check_id, "vehicle_id": vehicle_id, "trial_id": trial_id, "version": document["version"],
+                "metrics": metrics, "flagged": flagged, "reasons": [r.to_dict() for r in reasons], "skipped": False}
 
 
-@flow(name="drift_check", flow_run_name="drift-{vehicle_id}", persist_result=False)
-def drift_check(vehicle_id: str, trial_id: str, home: str | None = None) -> dict:
-    """Check the vehicle's published coefficients on a mission trial; store and flag the result."""
-
-    home = home_str(home)
-    check = drift_task(home, vehicle_id, trial_id)
-    if not check.get("skipped"):
-        create_markdown_artifact(key=artifact_key("drift", vehicle_id), markdown=drift_markdown(check),
-                                 description=f"Drift check of {vehicle_id}")
-    return check
+__all__ = ["DriftCheck", "DRIFT_FLAG_CODES", "drift_reasons", "drift_flagged", "drift_verdict", "check_document_units",
+           "swapped_sensor_reason"]

@@ -1,30 +1,30 @@
-"""The inbox's ingest flow: ``ingest_trial``'s work, with a refused file as an outcome.
+"""The inbox's ingest: a trial log stored, or a refused file as an outcome (not an exception).
 
 A file that breaks the trial-log contract (or belongs to another vehicle, or sits in a folder
 whose name is no vehicle id) is the file's fault: the watcher records it in ``failed/`` and
 goes on. Returned rather than raised, it makes no failed flow run and no traceback in
 Prefect's log — only the watcher's one line. The refusal's text quotes the file's content
-as short excerpts only (:func:`pipelines.messages.safe_error_text`).
+as short excerpts only (:func:`fleet.messages.safe_error_text`).
 
 A whole log in ``<vehicle>/auto/`` (:data:`AUTO_FOLDER`, issue 24) is cut into its trials:
 the windows :func:`storage.segmented.ingest_segments` proposes (spin test, out-and-back run,
 survey legs), each ingested as a trial of its kind — the automatic processing after a mission,
 no person cutting the log. A log in which no window is found is refused.
 
-May import: storage, pipelines, prefect, the standard library.
+The flow ``inbox_ingest`` (:mod:`pipelines.flows`) runs :func:`ingest_or_refuse` as one task.
+
+May import: storage, fleet, the standard library.
 """
 
 from __future__ import annotations
 
-from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
+import logging
 
-from prefect import flow, get_run_logger, task
-
-from pipelines.messages import safe_error_text
-from pipelines.tasks import TASK_OPTIONS, home_str, open_store
+from fleet.messages import safe_error_text
 from storage.errors import ConflictError, IngestError, InvalidIdentifierError
 from storage.formats import ingest_every_compass
 from storage.segmented import ingest_segments
+from storage.store import Store
 
 #: The inbox folder (in place of a kind) whose whole logs are segmented into their trials.
 AUTO_FOLDER = "auto"
@@ -33,8 +33,8 @@ AUTO_FOLDER = "auto"
 REFUSALS = (IngestError, ConflictError, InvalidIdentifierError)
 
 
-@task(name="ingest", **TASK_OPTIONS)
-def ingest_or_refuse_task(home: str, path: str, vehicle_id: str, kind: str, source_name: str | None = None) -> dict:
+def ingest_or_refuse(store: Store, path: str, vehicle_id: str, kind: str, source_name: str | None = None,
+                     log: logging.Logger | logging.LoggerAdapter | None = None) -> dict:
     """The trial record as a dict, or ``{refused: message, error_type}`` for a refused file.
 
     An ArduPilot log makes one trial per compass (issue 17,
@@ -42,12 +42,12 @@ def ingest_or_refuse_task(home: str, path: str, vehicle_id: str, kind: str, sour
     first compass's record, with ``other_compasses`` (their records) when the log holds more."""
     try:
         if kind == AUTO_FOLDER:
-            return _ingest_whole_log(open_store(home), path, vehicle_id, source_name)
-        records = ingest_every_compass(open_store(home), path, vehicle_id=vehicle_id, kind=kind,
+            return _ingest_whole_log(store, path, vehicle_id, source_name)
+        records = ingest_every_compass(store, path, vehicle_id=vehicle_id, kind=kind,
                                        source_name=source_name)
     except REFUSALS as e:
         message = safe_error_text(e)
-        get_run_logger().info("refused: %s", message)
+        (log or logging.getLogger("magcal.inbox")).info("refused: %s", message)
         return {"refused": message, "error_type": type(e).__name__}
     first = records[0].to_dict()
     if len(records) > 1:
@@ -71,10 +71,4 @@ def _ingest_whole_log(store, path: str, vehicle_id: str, source_name: str | None
     return first
 
 
-@flow(name="inbox_ingest", flow_run_name="inbox-ingest-{vehicle_id}-{kind}", persist_result=False)
-def inbox_ingest(path: str, vehicle_id: str, kind: str, home: str | None = None, source_name: str | None = None) -> dict:
-    """Ingest one file landed in the inbox; a refusal is returned (see the module's docstring)."""
-    return ingest_or_refuse_task(home_str(home), str(path), vehicle_id, kind, source_name)
-
-
-__all__ = ["inbox_ingest", "REFUSALS"]
+__all__ = ["ingest_or_refuse", "AUTO_FOLDER", "REFUSALS"]
