@@ -45,7 +45,7 @@ def _quality(seed: int) -> dict:
 def build_fleet(home: Path, n_vehicles: int, work: Path) -> None:
     """A store at ``home`` holding ``n_vehicles`` vehicles' history, written through the store's API."""
     from calibration.record import StepRecord
-    from storage import Store
+    from storage.store import Store
     from storage_helpers import document, trial_columns, write_csv
 
     store = Store.open(home)
@@ -95,7 +95,7 @@ def _commit_ms(store, trial_id: str, with_copy: bool) -> list[float]:
 
 
 def measure(n_vehicles: int, base: Path) -> dict:
-    from storage import Store
+    from storage.store import Store
 
     home = base / f"fleet-{n_vehicles}" / "home"
     home.parent.mkdir(parents=True)

@@ -121,7 +121,7 @@ def stop(proc) -> None:
 def seed(home: Path, n: int, catalog_url: str | None = None) -> list[dict]:
     """N vehicles with a published docs/coefficient-document.md-shaped document and a vehicle token each."""
     sys.path.insert(0, str(REPO))
-    from storage import Store
+    from storage.store import Store
 
     store = Store.open(home, catalog_url=catalog_url)
     vehicles = []

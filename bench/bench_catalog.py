@@ -27,7 +27,7 @@ _WRITER = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[1]); sys.path.insert(0, sys.argv[1] + '/tests/storage')
 from storage_helpers import document, trial_columns, write_csv
-from storage import Store
+from storage.store import Store
 home, worker, n_publish, n_ingest, go = sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), sys.argv[6]
 import pathlib
 paths = [write_csv(pathlib.Path(home).parent / f'b{worker}-{i}.csv', trial_columns(300, seed=10_000 * worker + i))
@@ -52,7 +52,7 @@ def _p95(values: list[float]) -> float:
 
 
 def _run(home: Path, env: dict, writers: int, n_publish: int, n_ingest: int) -> dict:
-    from storage import Store
+    from storage.store import Store
 
     Store.open(home, catalog_url=env.get("MAGCAL_CATALOG_URL"))
     go = home.parent / f"go-{writers}"
@@ -77,7 +77,7 @@ def _run(home: Path, env: dict, writers: int, n_publish: int, n_ingest: int) -> 
 
 
 def _sql_latency(home: Path, url: str | None) -> dict:
-    from storage import Store
+    from storage.store import Store
 
     store = Store.open(home, catalog_url=url)
     out = {}

@@ -113,7 +113,7 @@ def _child(mode: str, path: str, home: str) -> dict:
     import pyarrow.csv as pcsv
     import pyarrow.parquet as pq
 
-    from storage import Store
+    from storage.store import Store
 
     store = Store.open(home) if mode.startswith("ingest") else None
     before = _status_kb("VmRSS")

@@ -11,6 +11,8 @@ returns them (dicts and lists), and :class:`calibration.TrialData` for the time 
 package imports ``calibration``, matplotlib (Agg backend, set here before pyplot is imported),
 numpy and the standard library, and never the storage layer.
 
+Each lives in its module (importing ``reports`` alone does not load pyplot):
+
     run_report_html(run, trials, document=None) -> str        reports.run_report
     run_figures(run, trials) -> {name: PNG bytes}              reports.run_report
     run_report_from_result(result, trials, vehicle_id=...)     reports.run_report
@@ -23,7 +25,6 @@ numpy and the standard library, and never the storage layer.
 
 from __future__ import annotations
 
-import importlib
 import matplotlib
 
 # Before anything imports pyplot: reports are rendered off-screen, in servers and CI.
@@ -58,15 +59,4 @@ def write_report(html: str, path) -> Path:
     return path
 
 
-def __getattr__(name):
-    # Lazy re-exports: ``reports.run_report_html`` without importing pyplot at ``import reports``.
-    lazy = {"run_report_html": "run_report", "run_figures": "run_report", "run_report_from_result": "run_report",
-            "history_report_html": "history", "history_figures": "history",
-            "fleet_report_html": "fleet", "fleet_figures": "fleet"}
-    if name in lazy:
-        return getattr(importlib.import_module(f"reports.{lazy[name]}"), name)
-    raise AttributeError(f"module 'reports' has no attribute {name!r}")
-
-
-__all__ = ["write_report", "run_report_html", "run_figures", "run_report_from_result", "history_report_html",
-           "history_figures", "fleet_report_html", "fleet_figures"]
+__all__ = ["write_report"]

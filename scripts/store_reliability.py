@@ -27,7 +27,7 @@ sys.path[:0] = [str(REPO), str(REPO / "tests" / "storage")]
 import duckdb  # noqa: E402
 
 from storage_helpers import document, trial_columns, write_csv  # noqa: E402
-from storage import Store  # noqa: E402
+from storage.store import Store  # noqa: E402
 from storage.errors import CatalogDamagedError, CatalogMissingError  # noqa: E402
 from storage.repair import check_store, repair_store  # noqa: E402
 

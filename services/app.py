@@ -25,7 +25,7 @@ from services.docs import install_offline_docs
 from services.errors import PROBLEM_JSON, install_error_handlers
 from services.limits import RequestBodyGuard
 from services.keyring import load_signing_keys, signing_key_path  # noqa: F401  (signing_key_path re-exported)
-from storage import Store
+from storage.store import Store
 from storage.freshness import record_fresh
 from storage.catalog_watch import start_catalog_watch
 

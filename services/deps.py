@@ -25,7 +25,7 @@ from services import auth
 from services.auth import Principal
 from services.cache import PublishedDocumentCache, TokenSnapshotCache
 from services.schemas import RUN_ID_PATTERN, TOKEN_ID_PATTERN, TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, UtcDatetime
-from storage import Store as _Store
+from storage.store import Store as _Store
 
 
 

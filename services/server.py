@@ -15,7 +15,7 @@ from pathlib import Path
 import uvicorn
 from config.settings import get_settings
 from services.keyring import load_signing_keys
-from storage import Store
+from storage.store import Store
 
 LOG_CONFIG = {
     "version": 1,

@@ -4,34 +4,20 @@ Trial logs (docs/trial-log.md) are checked and stored as zstd Parquet, partition
 everything else lives in one DuckDB catalog file; the published coefficient document of each
 vehicle (docs/coefficient-document.md) is also kept as a plain JSON file for the vehicles' hot path. Start with
 :meth:`Store.open`. See ``storage/README.md`` for the layout, the concurrency and crash-safety
-design and how to query a store with DuckDB.
+design and how to query a store with DuckDB. The package itself holds only the light names (the
+errors, the record names, the path rules): ``from storage.store import Store`` loads DuckDB,
+pyarrow and the numerics, where a command needs them.
 
 May import: calibration (types and constants only), pyarrow, duckdb, numpy, the standard library.
 """
-
-import importlib
 
 from storage.errors import (ConflictError, IngestError, InvalidDocumentError, InvalidIdentifierError,
                             NotFoundError, StoreError)
 from storage.names import RunStatus, TokenRole, VersionStatus
 from storage.paths import check_vehicle_id, resolve_home, safe_source_name
 
-#: Names loaded on first use: the store loads DuckDB, pyarrow and the numerics (~1.2 s), which a
-#: command that only resolves its home (a flow command handed to `magcal up`, issue 15) must
-#: not pay. ``from storage import Store`` works as before.
-_LOADED_ON_USE = {"Store": "storage.store", "TrialRecord": "storage.store", "hash_secret": "storage.store",
-                  "TRIAL_SCHEMA": "storage.schema"}
-
-
-def __getattr__(name: str):
-    module = _LOADED_ON_USE.get(name)
-    if module is None:
-        raise AttributeError(f"module 'storage' has no attribute {name!r}")
-    return getattr(importlib.import_module(module), name)
-
-
 __all__ = [
-    "Store", "TrialRecord", "TRIAL_SCHEMA", "resolve_home", "check_vehicle_id", "safe_source_name", "hash_secret",
+    "resolve_home", "check_vehicle_id", "safe_source_name",
     "StoreError", "IngestError", "NotFoundError", "ConflictError", "InvalidIdentifierError", "InvalidDocumentError",
     "RunStatus", "TokenRole", "VersionStatus",
 ]

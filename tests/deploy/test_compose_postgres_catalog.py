@@ -39,7 +39,7 @@ def test_worker_and_api_use_the_postgresql_catalog_by_default(tmp_path):
 def test_the_init_script_makes_the_catalogs_database(tmp_path):
     require_component("PostgreSQL's server (initdb, postgres)", pg_bin("initdb") and pg_bin("postgres"),
                       "apt-get install postgresql (scripts/test.sh does so as root)")
-    from storage import Store
+    from storage.store import Store
 
     with postgres_server(tmp_path / "pg") as url:
         catalog_url = magcal_catalog_database(url)

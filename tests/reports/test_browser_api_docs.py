@@ -15,7 +15,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from storage import Store
+from storage.store import Store
 
 REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:

@@ -31,7 +31,7 @@ if str(Path(__file__).parent) not in sys.path:
 from service_helpers import Seed, copy_seed, make_client  # noqa: E402,F401  (fixtures below use them)
 from calibration.method import run_record  # noqa: E402
 from calibration.record import record_json  # noqa: E402
-from storage import Store  # noqa: E402
+from storage.store import Store  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -15,7 +15,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from storage import Store
+from storage.store import Store
 
 REPO = Path(__file__).resolve().parents[2]
 MAGCAL = REPO / ".venv" / "bin" / "magcal"

@@ -10,7 +10,7 @@ import types
 import pytest
 
 from services.signing import load_public_key_pem, verify_document
-from storage import Store
+from storage.store import Store
 
 LATEST = "/v1/vehicles/AUV-01/coefficients/latest"
 
@@ -175,7 +175,7 @@ def test_upload_triggers_automatic_processing(fresh_client, fresh, monkeypatch):
 
 
 def test_upload_to_an_id_one_edit_from_a_known_vehicle_needs_new_vehicle(fresh_client, fresh, monkeypatch):
-    from storage import Store
+    from storage.store import Store
 
     fake = types.ModuleType("pipelines.automation")
     fake.on_trials_ingested = lambda home, trial_ids: None

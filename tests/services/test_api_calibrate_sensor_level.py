@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from service_helpers import Seed, make_client
 
-from storage import Store
+from storage.store import Store
 from storage.dataflash_writer import write_dataflash
 from storage.formats import ingest_every_compass
 

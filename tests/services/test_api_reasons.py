@@ -12,7 +12,7 @@ import json
 import pytest
 
 from calibration.reasons import Reason
-from storage import Store
+from storage.store import Store
 from storage.errors import StoreError
 
 

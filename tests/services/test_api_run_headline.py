@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from storage import Store
+from storage.store import Store
 
 
 def _choice(chosen: str) -> dict:

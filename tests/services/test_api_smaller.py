@@ -10,7 +10,7 @@ import time
 import httpx
 import pytest
 
-from storage import Store
+from storage.store import Store
 from tests.services.conftest import LiveServer, copy_seed
 
 

@@ -30,7 +30,7 @@ def _audit_story(entries) -> list[tuple]:
 # ---- publish / rollback ---------------------------------------------------------------------
 
 def test_publish_is_audited_exactly_like_the_api(fresh, tmp_path, template):
-    from storage import Store
+    from storage.store import Store
 
     proc = magcal("publish", "--vehicle", "AUV-01", "--version", "3", "--reason", "reviewed: calm water, gate too tight",
                   "--json", home=fresh.home, check=0)
@@ -54,7 +54,7 @@ def test_publish_is_audited_exactly_like_the_api(fresh, tmp_path, template):
 
 
 def test_rollback_returns_to_the_version_published_before(fresh):
-    from storage import Store
+    from storage.store import Store
 
     proc = magcal("rollback", "--vehicle", "AUV-01", "--reason", "v2 heads 3 deg off on the mission", home=fresh.home,
                   check=0)
@@ -79,7 +79,7 @@ def test_vehicle_remove_is_audited_and_refused_while_the_vehicle_is_in_service(f
     """Issue 27: ``magcal vehicle remove`` takes away a vehicle made by mistake, in one audited
     line; a vehicle with published coefficients is refused in one line and keeps everything."""
     from calibration.simulate import simulate_fleet_vehicle, write_trial_csv
-    from storage import Store
+    from storage.store import Store
 
     before = Store.open(fresh.home).versions.list("AUV-02")
     error = one_line_error(magcal("vehicle", "remove", "AUV-02", "--reason", "x", home=fresh.home))
@@ -107,7 +107,7 @@ def test_vehicle_remove_is_audited_and_refused_while_the_vehicle_is_in_service(f
     (["rollback", "--vehicle", "auv-01", "--reason", "x"], "no vehicle auv-01 in the store at"),
 ])
 def test_refusals_are_one_line_and_change_nothing(fresh, args, message):
-    from storage import Store
+    from storage.store import Store
 
     before = Store.open(fresh.home).versions.audit_log("AUV-01")
     error = one_line_error(magcal(*args, home=fresh.home))
@@ -176,7 +176,7 @@ def test_simulate_writes_a_complete_sample_set(sample_set):
 
 def test_the_bin_reads_back_as_the_csv_survey(sample_set, tmp_path):
     """The .BIN's samples are the CSV's, to the log's int16 mG, with the onboard offsets undone."""
-    from storage import Store
+    from storage.store import Store
     from storage.formats import ingest_path
 
     folder, manifest = sample_set

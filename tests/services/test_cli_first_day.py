@@ -317,7 +317,7 @@ def test_ingest_of_an_id_one_edit_from_a_known_vehicle_asks_for_new_vehicle(tmp_
     """Issue 27: AUV-022 beside AUV-02 is refused in one line, nothing stored; --new-vehicle creates it."""
     import shutil
 
-    from storage import Store
+    from storage.store import Store
 
     from calibration.simulate import simulate_fleet_vehicle, write_trial_csv
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from service_helpers import magcal
 
-from storage import Store
+from storage.store import Store
 from storage.dataflash_writer import write_dataflash
 
 VEHICLE = "ROV-44"

@@ -10,7 +10,7 @@ import pytest
 
 from test_cli_commands import magcal, one_line_error
 
-from storage import Store
+from storage.store import Store
 
 
 @pytest.fixture

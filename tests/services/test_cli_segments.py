@@ -21,7 +21,7 @@ from calibration.mission import simulate_whole_mission
 from calibration.reference import reference_field
 from calibration.simulate import TrialSettings, axis_aligned_truth, simulate_spin_test, write_trial_csv
 from services.cli_admin import sample_truth
-from storage import Store
+from storage.store import Store
 from storage.dataflash_writer import write_dataflash
 
 SITE = (-33.85, 151.2)  # Sydney harbour: far from the simulator's default site

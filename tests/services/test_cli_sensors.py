@@ -7,7 +7,7 @@ import json
 
 from test_cli_commands import magcal, one_line_error
 
-from storage import Store
+from storage.store import Store
 from storage.sensors import trial_sensor_id
 
 

@@ -114,7 +114,7 @@ def test_a_stale_service_file_is_not_adopted(tmp_path, monkeypatch, case, answer
 
 @pytest.fixture
 def store_with_trials(tmp_path, trial_files):
-    from storage import Store
+    from storage.store import Store
 
     store = Store.open(tmp_path / "home")
     for kind in ("calibration", "out_and_back", "validation"):
@@ -177,7 +177,7 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
             if saved is not None:
                 os.environ["PREFECT_API_URL"] = saved
         # ... and up's API serves the published version at once.
-        from storage import Store
+        from storage.store import Store
         _, secret = Store.open(home).tokens.create("vehicle", vehicle_id="AUV-01")
         request = urllib.request.Request(f"http://127.0.0.1:{api_port}/v1/vehicles/AUV-01/coefficients/latest",
                                          headers={"Authorization": f"Bearer {secret}"})

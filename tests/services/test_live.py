@@ -5,7 +5,7 @@ from __future__ import annotations
 import httpx
 import pytest
 
-from storage import Store
+from storage.store import Store
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ import pytest
 from conftest import make_client
 from test_cli_commands import magcal, one_line_error
 
-from storage import Store
+from storage.store import Store
 
 
 def add_worse_candidate(home) -> dict:

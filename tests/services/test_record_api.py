@@ -7,7 +7,7 @@ from pathlib import Path
 
 import duckdb
 
-from storage import Store
+from storage.store import Store
 
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "run_record_v1.json"
 FREE_FORM = ({}, {"type": "object"}, {"additionalProperties": True, "type": "object"})

@@ -8,7 +8,7 @@ import json
 
 from service_helpers import magcal, make_client, one_line_error
 
-from storage import Store
+from storage.store import Store
 
 LATEST = "/v1/vehicles/AUV-01/coefficients/latest"
 

@@ -11,7 +11,7 @@ import httpx
 import pytest
 
 from service_helpers import magcal, one_line_error
-from storage import Store
+from storage.store import Store
 
 LATEST = "/v1/vehicles/AUV-01/coefficients/latest"
 

@@ -4,7 +4,7 @@ cannot be fitted together is refused (409) before any run starts."""
 
 from __future__ import annotations
 
-from storage import Store
+from storage.store import Store
 
 CSV = {"Content-Type": "text/csv"}
 

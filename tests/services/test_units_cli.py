@@ -20,7 +20,7 @@ def test_unknown_units_are_refused_in_one_line(tmp_path):
     line = one_line_error(magcal("ingest", _log(tmp_path), "--vehicle", "AUV-01", "--kind", "calibration",
                                  "--units", "furlongs", "--home", home))
     assert "units 'furlongs' are not one of counts, nT, uT, mG, G" in line
-    from storage import Store
+    from storage.store import Store
     assert Store.open(home).trials.list()[1] == 0
 
 

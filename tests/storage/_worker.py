@@ -11,7 +11,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from storage_helpers import document, trial_columns, write_csv  # noqa: E402
-from storage import Store  # noqa: E402
+from storage.store import Store  # noqa: E402
 
 
 def load(home: str, worker: int, n_ingest: int, n_publish: int, shared_csv: str, go: str) -> dict:

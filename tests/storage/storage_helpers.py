@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[2]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from storage import Store  # noqa: E402
+from storage.store import Store  # noqa: E402
 
 
 def trial_columns(n: int = 200, *, seed: int = 0, t0: float = 1_622_541_600.0) -> dict:

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from storage_helpers import trial_columns, write_csv
-from storage import Store
+from storage.store import Store
 
 WORKER = str(Path(__file__).with_name("_worker.py"))
 

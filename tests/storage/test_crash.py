@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from storage_helpers import document, trial_columns, write_csv
-from storage import Store
+from storage.store import Store
 
 WORKER = str(Path(__file__).with_name("_worker.py"))
 

@@ -11,7 +11,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from storage_helpers import trial_columns, write_csv, write_lines
-from storage import TRIAL_SCHEMA, ConflictError, Store
+from storage import ConflictError
+from storage.schema import TRIAL_SCHEMA
+from storage.store import Store
 from storage import ingest as ingest_module
 from storage.errors import InvalidUnitsError, StoreError
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 
-from storage import Store
+from storage.store import Store
 from storage.catalog import Catalog, migrate, migrations, schema_version
 
 

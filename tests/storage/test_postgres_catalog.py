@@ -16,7 +16,7 @@ import psycopg
 import pytest
 
 from storage_helpers import document, trial_columns, write_csv
-from storage import Store
+from storage.store import Store
 from storage.catalog_pg import CatalogUnreachableError
 from storage.errors import CatalogMissingError, ConflictError, StoreError
 
@@ -113,7 +113,7 @@ def test_a_home_with_data_and_an_empty_postgresql_catalog_is_refused(store, tmp_
 
 
 def test_first_opens_at_once_migrate_the_catalog_once(tmp_path, subprocess_env):
-    code = "import sys; from storage import Store; Store.open(sys.argv[1]); print('ok')"
+    code = "import sys; from storage.store import Store; Store.open(sys.argv[1]); print('ok')"
     procs = [subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "home")], env=subprocess_env,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(4)]
     for p in procs:

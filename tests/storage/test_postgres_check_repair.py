@@ -11,7 +11,7 @@ import os
 import psycopg
 
 from storage_helpers import document, trial_columns, write_csv
-from storage import Store
+from storage.store import Store
 from storage.repair import check_store, repair_store
 
 

@@ -16,7 +16,7 @@ import httpx
 import pytest
 
 from storage_helpers import document
-from storage import Store
+from storage.store import Store
 from tests.deploy.processes import free_port, start_logged, stop, venv_script, wait_http
 
 pytestmark = pytest.mark.timeout(300)

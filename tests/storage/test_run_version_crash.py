@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from storage_helpers import document
-from storage import Store
+from storage.store import Store
 
 WORKER = str(Path(__file__).with_name("_worker.py"))
 RUN_WORKER = str(Path(__file__).with_name("_run_worker.py"))

@@ -7,7 +7,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 
-from storage import Store
+from storage.store import Store
 from storage.catalog import Catalog, migrate
 
 

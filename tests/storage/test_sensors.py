@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from storage import Store
+from storage.store import Store
 from storage.formats import ingest_path
 from storage.sensors import (DEFAULT_SENSOR, InvalidSensorIdError, MixedSensorsError, ardupilot_sensor_id,
                              sensor_of_trials, trial_sensor_id)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from storage import Store
+from storage.store import Store
 
 REPO = Path(__file__).resolve().parents[2]
 MAGCAL = REPO / ".venv" / "bin" / "magcal"

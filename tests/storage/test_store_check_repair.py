@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from storage_helpers import document, trial_columns, write_csv
-from storage import Store
+from storage.store import Store
 from storage import ingest as ingest_module
 from storage.catalog import transaction
 from storage.errors import CatalogDamagedError
@@ -192,7 +192,7 @@ def test_check_and_repair_of_a_folder_that_is_no_store_are_one_line_errors(tmp_p
 def test_check_while_another_process_ingests_reports_nothing(tmp_path, subprocess_env):
     home = populated(tmp_path)
     script = (f"import sys; sys.path[:0] = [{str(Path(__file__).parent)!r}]\n"
-              "from storage_helpers import trial_columns, write_csv\nfrom storage import Store\n"
+              "from storage_helpers import trial_columns, write_csv\nfrom storage.store import Store\n"
               f"store = Store.open({str(home)!r})\n"
               "for i in range(12):\n"
               f"    p = write_csv(__import__('pathlib').Path({str(tmp_path)!r}) / f'c{{i}}.csv', trial_columns(3000, seed=50 + i))\n"

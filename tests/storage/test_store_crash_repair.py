@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from storage_helpers import document, trial_columns, write_csv
-from storage import Store
+from storage.store import Store
 from storage.repair import check_store
 from storage.atomic import PENDING_PREFIX
 

@@ -11,7 +11,7 @@ import duckdb
 import pytest
 
 from storage_helpers import document, trial_columns, write_csv
-from storage import Store
+from storage.store import Store
 from storage.errors import CatalogMissingError
 from storage.atomic import PENDING_PREFIX
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from storage import Store
+from storage.store import Store
 from storage.catalog import transaction
 from storage.atomic import HOST as _HOST, temp_name
 

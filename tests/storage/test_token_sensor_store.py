@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import pytest
 
-from storage import Store, StoreError, hash_secret
+from storage import StoreError
+
+from storage.store import Store, hash_secret
 from storage.catalog import migrations
 
 

@@ -8,7 +8,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from storage_helpers import trial_columns, write_csv
-from storage import Store
+from storage.store import Store
 from storage.repair import check_store
 from storage.trial_files import TrialFiles
 

@@ -10,7 +10,8 @@ import pytest
 from calibration.record import StepRecord
 
 from storage_helpers import document
-from storage import ConflictError, InvalidDocumentError, NotFoundError, StoreError, hash_secret
+from storage import ConflictError, InvalidDocumentError, NotFoundError, StoreError
+from storage.store import hash_secret
 
 
 def test_versions_are_numbered_per_vehicle(store):
@@ -167,7 +168,7 @@ def test_published_file_is_rematerialised_on_open(store):
     store.versions.add("A", document(), status="published")
     store.versions.published_path("A").unlink()
     store.tokens.snapshot_path.unlink()
-    from storage import Store
+    from storage.store import Store
     reopened = Store.open(store.home)
     assert reopened.versions.read_published("A")["version"] == 1
     assert reopened.tokens.read_snapshot() == {"tokens": {}}

@@ -20,7 +20,7 @@ def _coefficients(vectors, case: int, **changes) -> dict:
 
 @pytest.fixture(scope="module")
 def fleet(server, vectors):
-    from storage import Store
+    from storage.store import Store
     store = Store.open(server.home)
     v1 = store.versions.add("AUV-01", _coefficients(vectors, 0), status="published", input_key="k1")
     store.versions.add("AUV-02", _coefficients(vectors, 2), status="published", input_key="k2")

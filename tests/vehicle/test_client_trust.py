@@ -88,7 +88,7 @@ class _Replayer:
 
 @pytest.fixture(scope="module")
 def fleet(fast_server, vectors):
-    from storage import Store
+    from storage.store import Store
     store = Store.open(fast_server.home)
     store.versions.add("AUV-01", _coefficients(vectors, 0), status="published", input_key="k1")
     _, secret = store.tokens.create(role="vehicle", vehicle_id="AUV-01")
@@ -235,7 +235,7 @@ def test_a_published_file_behind_the_catalog_serves_the_catalogs_document(tmp_pa
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
     from services.cache import PublishedDocumentCache, PublishedMismatch
-    from storage import Store
+    from storage.store import Store
     store = Store.open(tmp_path / "home")
     base = {"model": "axis-aligned", "bias": [1.0, 2.0, 3.0], "scale": [1.0, 1.0, 1.0]}
     store.versions.add("AUV-01", dict(base), status="published")

@@ -128,7 +128,8 @@ def test_the_store_and_the_api_schema_refuse_through_the_one_validator(tmp_path)
     from pydantic import ValidationError
 
     from services.schemas import CoefficientDocument
-    from storage import InvalidDocumentError, Store
+    from storage import InvalidDocumentError
+    from storage.store import Store
     store = Store.open(tmp_path / "home")
     bad = _variant(FULL, soft_iron=[[1, 0, 0], [0, 1, 0]])  # the old store check let this through
     with pytest.raises(InvalidDocumentError) as info:
