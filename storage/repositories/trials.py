@@ -14,6 +14,7 @@ import dataclasses
 import datetime as _dt
 import json
 import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,7 +23,7 @@ import pyarrow as pa
 from calibration.trial import TRIAL_KINDS, TrialData
 from storage import _faults
 from storage.atomic import temp_name
-from storage.catalog import transaction
+from storage.catalog import note_change, transaction
 from storage.currents import current_arrays
 from storage.errors import ConflictError, NotFoundError, StoreError
 from storage.trial_files import TrialFiles
@@ -71,6 +72,26 @@ class TrialRecord:
                    created=created)
 
 
+@dataclass(frozen=True)
+class TrialSource:
+    """One trial of a bulk ingest (:meth:`TrialRepository.ingest_many`): a log file (``path``) or
+    an Arrow table (``table``), exactly one, with the facts :meth:`TrialRepository.ingest_file` and
+    :meth:`TrialRepository.ingest_table` take (``content_hash``: a table's only)."""
+
+    vehicle_id: str
+    kind: str
+    path: str | os.PathLike | None = None
+    table: pa.Table | pa.RecordBatchReader | None = None
+    units: str | None = None
+    source_name: str | None = None
+    content_hash: str | None = None
+    metadata: dict | None = None
+    options: LogOptions | None = None
+
+
+#: Trials :meth:`TrialRepository.ingest_many` stages at once.
+STAGING_THREADS = 4
+
 TRIAL_COLUMNS_SQL = ("trial_id, vehicle_id, kind, start_time, end_time, n_rows, site_lat_deg, site_lon_deg, units, "
                      "content_sha256, source_name, ingested_at, data_path, columns_present, metadata")
 
@@ -94,6 +115,11 @@ def ingest_args(vehicle_id, kind, units, metadata) -> dict:
         raise StoreError(f"metadata must be a dict, got {type(metadata).__name__}")
     return {"vehicle_id": vehicle_id, "kind": kind, "units": units, "units_given": units_given,
             "metadata_json": json_text(metadata or {}), "ingested_at": utc_now()}
+
+
+def _counts_scale(trial_id: str, metadata: dict) -> tuple[str, str | None, float | None]:
+    """(trial id, sensor, median |raw|) of a trial in counts, from its metadata (the units check's result)."""
+    return trial_id, metadata.get("sensor_id"), (metadata.get("field_check") or {}).get("median_field")
 
 
 class TrialRepository:
@@ -128,16 +154,8 @@ class TrialRepository:
         Returns the :class:`TrialRecord`; ``created`` is False when the same bytes were already
         stored for this vehicle and kind (nothing new is stored). Raises :class:`IngestError`.
         """
-        path = Path(path)
-        label = safe_source_name(source_name) if source_name else str(path)
-        args = ingest_args(vehicle_id, kind, units, given_facts(metadata, options))
-        args["source_name"] = safe_source_name(source_name or path.name)
-        staging = self._staging_dir()
-        try:
-            staged = stage_file(path, label, staging, file_facts(args), options)
-            return self._commit(staged, **args)
-        finally:
-            remove_tree(staging)
+        return self.ingest_many([TrialSource(vehicle_id, kind, path=path, units=units, source_name=source_name,
+                                             metadata=metadata, options=options)])[0]
 
     def ingest_table(self, table: pa.Table | pa.RecordBatchReader, *, vehicle_id: str, kind: str,
                      units: str | None = None, source_name: str | None = None, content_hash: str | None = None,
@@ -148,85 +166,178 @@ class TrialRepository:
         ``content_hash`` should be the SHA-256 (hex) of the original file, so importing it again
         is recognised; without it the table's Arrow IPC bytes are hashed.
         """
-        args = ingest_args(vehicle_id, kind, units, given_facts(metadata, options))
-        label = source_name or "(table)"
+        return self.ingest_many([TrialSource(vehicle_id, kind, table=table, units=units, source_name=source_name,
+                                             content_hash=content_hash, metadata=metadata, options=options)])[0]
+
+    def ingest_many(self, sources) -> list[TrialRecord]:
+        """Check and store many trials (:class:`TrialSource`: each a log file or an Arrow table, with
+        what :meth:`ingest_file` / :meth:`ingest_table` take) in one catalog transaction: the
+        import of a fleet's archive, where one transaction per trial would cost a catalog
+        connection and a commit each.
+
+        Every trial is checked and staged first, with no lock held; then, under the writers' lock,
+        every file is placed and every row inserted in one transaction, checked as one
+        :meth:`ingest_file` checks it (the same bytes already stored — by an earlier ingest or
+        earlier in ``sources`` — give that trial, ``created`` False; another vehicle, kind or
+        units for the same bytes, or a scale in counts unlike the vehicle's other trials, are
+        refused). All or nothing: any refusal raises it (naming its file) and leaves the store as
+        it was — no row, no trial file, no staging folder. Returns the records in the order of
+        ``sources``. Keep a call to what fits in one staging folder per trial under ``tmp/`` (a
+        few thousand small trials); the writers' lock is held while the rows go in.
+        """
+        sources = list(sources)
+        if not sources:
+            return []
+        checked = [self._checked_args(source) for source in sources]  # a wrong fact refuses before any staging
+        staging_dirs = [self._staging_dir() for _ in sources]
+        try:
+            # Staging is mostly waiting for the disk (each file is fsynced): a few at once. The
+            # first refusal in the order of ``sources`` is the one raised.
+            with ThreadPoolExecutor(max_workers=min(STAGING_THREADS, len(sources)),
+                                    thread_name_prefix="magcal-staging") as pool:
+                futures = [pool.submit(self._stage, source, args, staging)
+                           for source, args, staging in zip(sources, checked, staging_dirs)]
+                staged = [(future.result(), args) for future, args in zip(futures, checked)]
+            return self._commit_many(staged)
+        finally:
+            for staging in staging_dirs:  # a placed trial's folder has moved: nothing left to remove
+                remove_tree(staging)
+
+    @staticmethod
+    def _checked_args(source: "TrialSource") -> dict:
+        """The checked catalog facts of one source (StoreError when one is wrong)."""
+        if (source.path is None) == (source.table is None):
+            raise StoreError("a trial to ingest is a file (path) or a table, exactly one of them")
+        args = ingest_args(source.vehicle_id, source.kind, source.units, given_facts(source.metadata, source.options))
+        if source.path is not None:
+            args["source_name"] = safe_source_name(source.source_name or Path(source.path).name)
+            return args
+        content_hash = source.content_hash
         if content_hash is not None and not (isinstance(content_hash, str) and len(content_hash) >= 16
                                              and all(c in "0123456789abcdef" for c in content_hash)):
             raise StoreError(f"content_hash must be a lower-case hex digest, got {content_hash!r}")
-        args["source_name"] = safe_source_name(label)
-        staging = self._staging_dir()
-        try:
-            staged = stage_table(table, label, staging, content_hash, file_facts(args), options)
-            return self._commit(staged, **args)
-        finally:
-            remove_tree(staging)
+        args["source_name"] = safe_source_name(source.source_name or "(table)")
+        return args
+
+    @staticmethod
+    def _stage(source: "TrialSource", args: dict, staging: Path) -> StagedTrial:
+        """Check and write one source's Parquet file in ``staging`` (no lock held)."""
+        if source.path is not None:
+            label = safe_source_name(source.source_name) if source.source_name else str(source.path)
+            return stage_file(Path(source.path), label, staging, file_facts(args), source.options)
+        return stage_table(source.table, source.source_name or "(table)", staging, source.content_hash,
+                           file_facts(args), source.options)
 
     def _staging_dir(self) -> Path:
         path = self.home / "tmp" / temp_name("ingest")
         path.mkdir(parents=True)
         return path
 
-    def _commit(self, staged: StagedTrial, *, vehicle_id: str, kind: str, units: str, source_name: str,
-                metadata_json: str, ingested_at: _dt.datetime, units_given: bool = True) -> TrialRecord:
-        trial_id = "t_" + staged.content_sha256[:16]
+    def _commit_many(self, staged: list[tuple[StagedTrial, dict]]) -> list[TrialRecord]:
+        """Place the staged trials and insert their rows in one transaction under the writers'
+        lock; on any refusal or error, roll back and take the placed files out again."""
+        placed, outcome, vehicles, scales = [], [], set(), {}
         with self._catalog.exclusive() as con:
-            row = con.execute(f"SELECT {TRIAL_COLUMNS_SQL} FROM trials WHERE content_sha256 = ? OR trial_id = ?",
-                              [staged.content_sha256, trial_id])
-            existing = fetch_dicts(row)
-            if existing:
-                record = TrialRecord.from_row(existing[0])
-                if record.vehicle_id != vehicle_id:
-                    raise ConflictError(
-                        f"{source_name}: the same file is already stored as trial {record.trial_id} of vehicle "
-                        f"{record.vehicle_id}; a log belongs to one vehicle — check the vehicle id")
-                if record.kind != kind:
-                    raise ConflictError(
-                        f"{source_name}: the same file is already stored as trial {record.trial_id} of kind "
-                        f"{record.kind!r}, not {kind!r}")
-                if units_given and record.units != units:  # not given: the stored units stand
-                    raise ConflictError(
-                        f"{source_name}: the same file is already stored as trial {record.trial_id} in {record.units}, "
-                        f"not {units}; a log's units do not change — check --units")
-                return record
-            metadata_json = self._checked_metadata(con, staged, vehicle_id, units, source_name, metadata_json)
-            if staged.extra_columns:
-                # Listed for people and for later checks of specific channels; kept in the Parquet.
-                metadata_json = json_text(dict(json_value(metadata_json),
-                                            extra_columns=[{"name": n, "type": t} for n, t in staged.extra_columns]))
-            placed = self.files.place(staged.staging_dir, vehicle_id, trial_id)
-            rel = placed.data_path
             try:
-                _faults.hook("ingest_before_commit", self.home)
-                with transaction(con):
-                    ensure_vehicle(con, vehicle_id)
-                    con.execute(
-                        f"INSERT INTO trials ({TRIAL_COLUMNS_SQL}, file_sha256) "
-                        "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                        [trial_id, vehicle_id, kind, from_epoch_us(staged.start_us), from_epoch_us(staged.end_us),
-                         staged.n_rows, staged.site_lat_deg, staged.site_lon_deg, units, staged.content_sha256,
-                         source_name, ingested_at, rel, list(staged.columns_present), metadata_json,
-                         staged.file_sha256])
+                # Not noted for the analytics copy unless a row goes in (a file given again changes nothing).
+                with transaction(con, analytics=False):
+                    known = self._stored_with_same_bytes(con, [one for one, _ in staged])
+                    for one, args in staged:
+                        outcome.append(self._insert_staged(con, one, known, placed, vehicles, scales, **args))
+                    if placed:
+                        _faults.hook("ingest_before_commit", self.home)
             except BaseException:
-                placed.discard()
+                for trial in placed:
+                    trial.discard()
                 raise
-            _faults.hook("ingest_after_commit", self.home)
-            placed.settle()
-            return self._get(con, trial_id, created=True)
+            if placed:
+                note_change(con)
+                _faults.hook("ingest_after_commit", self.home)
+            for trial in placed:
+                trial.settle()
+            rows = fetch_dicts(con.execute(f"SELECT {TRIAL_COLUMNS_SQL} FROM trials WHERE list_contains(?, trial_id)",
+                                           [sorted({trial_id for trial_id, _ in outcome})]))
+        by_id = {r["trial_id"]: r for r in rows}
+        return [TrialRecord.from_row(by_id[trial_id], created=created) for trial_id, created in outcome]
+
+    @staticmethod
+    def _stored_with_same_bytes(con, staged: list[StagedTrial]) -> dict[str, dict]:
+        """The stored trials any of ``staged`` would repeat (same content hash, or its trial id),
+        by content hash and by trial id: ``{"trial_id", "vehicle_id", "kind", "units"}`` each."""
+        hashes = sorted({one.content_sha256 for one in staged})
+        ids = sorted({"t_" + h[:16] for h in hashes})
+        rows = fetch_dicts(con.execute("SELECT trial_id, vehicle_id, kind, units, content_sha256 FROM trials "
+                                       "WHERE list_contains(?, content_sha256) OR list_contains(?, trial_id)",
+                                       [hashes, ids]))
+        known = {}
+        for r in rows:
+            facts = {"trial_id": r["trial_id"], "vehicle_id": r["vehicle_id"], "kind": r["kind"],
+                     "units": str(stored_units(r["units"]))}
+            known[r["content_sha256"]] = known[r["trial_id"]] = facts
+        return known
+
+    def _insert_staged(self, con, staged: StagedTrial, known: dict, placed: list, vehicles: set, scales: dict, *,
+                       vehicle_id: str, kind: str, units: str, source_name: str, metadata_json: str,
+                       ingested_at: _dt.datetime, units_given: bool = True) -> tuple[str, bool]:
+        """(trial id, created) of one staged trial inside the caller's transaction: the trial
+        already stored with the same bytes (``known``: :meth:`_stored_with_same_bytes`, and the
+        trials inserted before it in this transaction; refused if for another vehicle, kind or
+        units), or its file placed (appended to ``placed``) and its row inserted."""
+        trial_id = "t_" + staged.content_sha256[:16]
+        stored = known.get(staged.content_sha256) or known.get(trial_id)
+        if stored is not None:
+            if stored["vehicle_id"] != vehicle_id:
+                raise ConflictError(
+                    f"{source_name}: the same file is already stored as trial {stored['trial_id']} of vehicle "
+                    f"{stored['vehicle_id']}; a log belongs to one vehicle — check the vehicle id")
+            if stored["kind"] != kind:
+                raise ConflictError(
+                    f"{source_name}: the same file is already stored as trial {stored['trial_id']} of kind "
+                    f"{stored['kind']!r}, not {kind!r}")
+            if units_given and stored["units"] != units:  # not given: the stored units stand
+                raise ConflictError(
+                    f"{source_name}: the same file is already stored as trial {stored['trial_id']} in "
+                    f"{stored['units']}, not {units}; a log's units do not change — check --units")
+            return stored["trial_id"], False
+        metadata_json = self._checked_metadata(con, staged, vehicle_id, units, source_name, metadata_json, scales)
+        if staged.extra_columns:
+            # Listed for people and for later checks of specific channels; kept in the Parquet.
+            metadata_json = json_text(dict(json_value(metadata_json),
+                                        extra_columns=[{"name": n, "type": t} for n, t in staged.extra_columns]))
+        placed.append(self.files.place(staged.staging_dir, vehicle_id, trial_id))
+        if vehicle_id not in vehicles:
+            ensure_vehicle(con, vehicle_id)
+            vehicles.add(vehicle_id)
+        con.execute(
+            f"INSERT INTO trials ({TRIAL_COLUMNS_SQL}, file_sha256) "
+            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            [trial_id, vehicle_id, kind, from_epoch_us(staged.start_us), from_epoch_us(staged.end_us),
+             staged.n_rows, staged.site_lat_deg, staged.site_lon_deg, units, staged.content_sha256,
+             source_name, ingested_at, placed[-1].data_path, list(staged.columns_present), metadata_json,
+             staged.file_sha256])
+        known[staged.content_sha256] = known[trial_id] = {"trial_id": trial_id, "vehicle_id": vehicle_id,
+                                                          "kind": kind, "units": units}
+        if (vehicle_id, units) in scales:
+            scales[vehicle_id, units].append(_counts_scale(trial_id, json_value(metadata_json) or {}))
+        return trial_id, True
 
     @staticmethod
     def _checked_metadata(con, staged: StagedTrial, vehicle_id: str, units: str, source_name: str,
-                          metadata_json: str) -> str:
+                          metadata_json: str, scales: dict) -> str:
         """The metadata with the whole-log checks' results; a trial in counts whose scale is not
-        that of the vehicle's other trials of the sensor is refused (storage.log_checks)."""
+        that of the vehicle's other trials of the sensor is refused (storage.log_checks).
+        ``scales``: the transaction's ``{(vehicle, units): [(trial_id, sensor, median |raw|)]}``,
+        read from the catalog once per (vehicle, units) and added to as trials go in."""
         if staged.field_refusal is not None:
             raise staged.field_refusal
         metadata = with_check_results(json_value(metadata_json) or {}, staged.check_warnings, staged.field_check)
         if staged.field_check is not None and not stored_units(units).physical:
             sensor = metadata.get("sensor_id")
-            rows = con.execute("SELECT trial_id, metadata FROM trials WHERE vehicle_id = ? AND units = ?",
-                               [vehicle_id, units]).fetchall()
-            others = [(trial_id, (json_value(md) or {}).get("field_check", {}).get("median_field"))
-                      for trial_id, md in rows if (json_value(md) or {}).get("sensor_id") == sensor]
+            if (vehicle_id, units) not in scales:
+                rows = con.execute("SELECT trial_id, metadata FROM trials WHERE vehicle_id = ? AND units = ?",
+                                   [vehicle_id, units]).fetchall()
+                scales[vehicle_id, units] = [_counts_scale(trial_id, json_value(md) or {}) for trial_id, md in rows]
+            others = [(trial_id, median) for trial_id, of, median in scales[vehicle_id, units] if of == sensor]
             check_counts_scale(staged.field_check["median_field"], units, others, label=source_name)
         return json_text(metadata)
 
@@ -326,4 +437,4 @@ class TrialRepository:
         return found
 
 
-__all__ = ["TrialRepository", "TrialRecord", "TRIAL_COLUMNS_SQL"]
+__all__ = ["TrialRepository", "TrialRecord", "TrialSource", "TRIAL_COLUMNS_SQL"]

@@ -32,6 +32,8 @@ May import: storage (not storage.store), calibration (types and constants), the 
 from __future__ import annotations
 
 import json
+import os
+from dataclasses import dataclass
 from pathlib import Path
 
 from calibration.reasons import Reason, ReasonCode
@@ -171,62 +173,118 @@ class VersionRepository:
         ``input_key`` was stored before — so no crash leaves a stored version and its run
         'running' (later 'failed'), nor a finished run without its version.
         """
-        check_vehicle_id(vehicle_id)
-        if status not in ("published", "rejected", "candidate"):
-            raise StoreError(f"a new version's status must be 'published', 'candidate' or 'rejected', got {status!r}")
-        check_document(document, strict=status != "rejected")
-        sensor_id = check_sensor_id(document_sensor_id(document))
-        plain = json_ready(document)
-        reasons = reason_records(reasons)
+        entry = NewVersion(vehicle_id, document, status, run_id=run_id, input_key=input_key, reasons=reasons,
+                           actor=actor, comparison=comparison, champion_version=champion_version)
+        return self._store_versions([entry], finishes)[0]
+
+    def add_many(self, versions) -> list[dict]:
+        """Store many new coefficient versions (:class:`NewVersion`: each what :meth:`add` takes)
+        in one catalog transaction, in order, and return them: the import of a fleet's archive
+        of versions, where a transaction per version would cost a catalog connection and a
+        commit each. Every version is numbered, superseded, audited and compared exactly as
+        :meth:`add` does it, one after the other (a later version of a vehicle sees the earlier
+        ones of the same call; an ``input_key`` given twice gives the first's version).
+
+        All or nothing: every document is checked before the catalog is touched, and any
+        refusal raises it and leaves the store as it was (no row, no audit entry, no file).
+        After the commit each new version's record is written, and each (vehicle, sensor)'s
+        audit file and published document once.
+        """
+        return self._store_versions(list(versions), None)
+
+    def _store_versions(self, entries: list["NewVersion"], finishes: RunOutcome | None) -> list[dict]:
+        """:meth:`add` and :meth:`add_many`: ``finishes`` only with one entry (a run makes one version)."""
+        checked = [_checked_version(entry) for entry in entries]  # refusals before the catalog is touched
+        if not checked:
+            return []
+        out, created, vehicles = [], [], set()
         with self._catalog.exclusive() as con:
             with transaction(con):
-                if input_key is not None:
-                    rows = fetch_dicts(con.execute("SELECT document, status, publication_seq, published_at "
-                                                   "FROM coefficient_versions WHERE vehicle_id = ? AND input_key = ?", [vehicle_id, input_key]))
-                    if rows:
-                        found = self._served(rows[0])
+                for entry, (plain, sensor_id, reasons) in zip(entries, checked):
+                    found = self._found_by_input_key(con, entry.vehicle_id, entry.input_key)
+                    if found is not None:
                         if finishes is not None:
                             finish_in(con, finishes, version=int(found["version"]), home=self.home)
                             leases.HEARTBEAT.release(finishes.run_id)  # should the commit fail, the run is found abandoned
-                        return found
-                ensure_vehicle(con, vehicle_id)
-                version = con.execute("SELECT coalesce(max(version), 0) + 1 FROM coefficient_versions "
-                                      "WHERE vehicle_id = ?", [vehicle_id]).fetchone()[0]
-                now = utc_now()
-                previous = self._current_version(con, vehicle_id, sensor_id)
-                if status == "published" and champion_version != NOT_COMPARED and previous != champion_version:
-                    status, comparison, reason = _champion_changed(sensor_id, champion_version, previous, comparison)
-                    reasons = reasons + [reason]
-                stored = dict(plain, vehicle_id=vehicle_id, version=int(version), status=status, created_at=iso_utc(now))
-                seq = None
-                if status == "published":
-                    seq = next_publication_seq(con, vehicle_id)
-                    con.execute("UPDATE coefficient_versions SET status = 'superseded', status_changed_at = ? "
-                                "WHERE vehicle_id = ? AND sensor_id = ? AND status = 'published'",
-                                [now, vehicle_id, sensor_id])
-                con.execute("INSERT INTO coefficient_versions (vehicle_id, version, status, document, run_id, input_key, "
-                            "reasons, created_at, status_changed_at, sensor_id, publication_seq, published_at) "
-                            "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                            [vehicle_id, version, status, json.dumps(stored, sort_keys=True), run_id, input_key,
-                             json_text(reasons), now, now, sensor_id, seq, now if seq is not None else None])
-                if comparison is not None:
-                    candidates.insert_comparison(con, vehicle_id, int(version), comparison, now, sensor_id)
-                if status == "published":
-                    self._audit(con, now, actor, "publish", vehicle_id, version, previous,
-                                f"new version from run {run_id}" if run_id else "new version", sensor_id, seq)
-                    stored["publication"] = {"sequence": seq, "published_at": iso_utc(now)}
-                if finishes is not None:
-                    finish_in(con, finishes, version=int(version), home=self.home, at=now)
-                _faults.hook("publish_before_commit", self.home)
+                        out.append(found)
+                        continue
+                    now = utc_now()
+                    if entry.vehicle_id not in vehicles:
+                        ensure_vehicle(con, entry.vehicle_id)
+                        vehicles.add(entry.vehicle_id)
+                    stored = self._insert_version(con, entry, plain, sensor_id, reasons, now)
+                    if finishes is not None:
+                        finish_in(con, finishes, version=int(stored["version"]), home=self.home, at=now)
+                    out.append(stored)
+                    created.append((entry.vehicle_id, int(stored["version"]), stored["status"], sensor_id))
+                if created:
+                    _faults.hook("publish_before_commit", self.home)
+            if not created:
+                return out
             _faults.hook("publish_after_commit", self.home)
             if finishes is not None:
                 leases.HEARTBEAT.release(finishes.run_id)
-            self.write_version_record(con, vehicle_id, int(version))
-            if status == "published":
-                self.write_audit_record(con, vehicle_id)
-            # Also repairs a file a crashed process left behind the catalog.
-            self.materialise_published(con, vehicle_id, sensor_id, only_if_stale=status != "published")
+            self._write_files_of(con, created)
+        return out
+
+    def _found_by_input_key(self, con, vehicle_id: str, input_key: str | None) -> dict | None:
+        """The version of ``vehicle_id`` made from ``input_key`` before (in this transaction too), or None."""
+        if input_key is None:
+            return None
+        rows = fetch_dicts(con.execute("SELECT document, status, publication_seq, published_at "
+                                       "FROM coefficient_versions WHERE vehicle_id = ? AND input_key = ?",
+                                       [vehicle_id, input_key]))
+        return self._served(rows[0]) if rows else None
+
+    def _insert_version(self, con, entry: "NewVersion", plain: dict, sensor_id: str, reasons: list, now) -> dict:
+        """Number, supersede, insert, compare and audit one new version of a vehicle whose row
+        is there (:func:`storage.vehicles.ensure_vehicle`) inside the caller's transaction; the
+        stored document (with its publication while published)."""
+        vehicle_id, status, comparison = entry.vehicle_id, entry.status, entry.comparison
+        version = con.execute("SELECT coalesce(max(version), 0) + 1 FROM coefficient_versions "
+                              "WHERE vehicle_id = ?", [vehicle_id]).fetchone()[0]
+        previous = self._current_version(con, vehicle_id, sensor_id)
+        if status == "published" and entry.champion_version != NOT_COMPARED and previous != entry.champion_version:
+            status, comparison, reason = _champion_changed(sensor_id, entry.champion_version, previous, comparison)
+            reasons = reasons + [reason]
+        stored = dict(plain, vehicle_id=vehicle_id, version=int(version), status=status, created_at=iso_utc(now))
+        seq = None
+        if status == "published":
+            seq = next_publication_seq(con, vehicle_id)
+            con.execute("UPDATE coefficient_versions SET status = 'superseded', status_changed_at = ? "
+                        "WHERE vehicle_id = ? AND sensor_id = ? AND status = 'published'",
+                        [now, vehicle_id, sensor_id])
+        con.execute("INSERT INTO coefficient_versions (vehicle_id, version, status, document, run_id, input_key, "
+                    "reasons, created_at, status_changed_at, sensor_id, publication_seq, published_at) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    [vehicle_id, version, status, json.dumps(stored, sort_keys=True), entry.run_id, entry.input_key,
+                     json_text(reasons), now, now, sensor_id, seq, now if seq is not None else None])
+        if comparison is not None:
+            candidates.insert_comparison(con, vehicle_id, int(version), comparison, now, sensor_id)
+        if status == "published":
+            self._audit(con, now, entry.actor, "publish", vehicle_id, version, previous,
+                        f"new version from run {entry.run_id}" if entry.run_id else "new version", sensor_id, seq)
+            stored["publication"] = {"sequence": seq, "published_at": iso_utc(now)}
         return stored
+
+    def _write_files_of(self, con, created: list[tuple[str, int, str, str]]) -> None:
+        """After the commit of new versions ``(vehicle, version, status, sensor)``: each one's
+        record, and once per vehicle its audit file, once per (vehicle, sensor) its published
+        document (also repairing a file a crashed process left behind the catalog)."""
+        published: dict[tuple[str, str], bool] = {}
+        numbers: dict[str, list[int]] = {}
+        for vehicle_id, version, status, sensor_id in created:
+            numbers.setdefault(vehicle_id, []).append(version)
+            key = (vehicle_id, sensor_id)
+            published[key] = published.get(key, False) or status == "published"
+        for vehicle_id, versions in numbers.items():  # one read of the new rows per vehicle
+            for row in fetch_dicts(con.execute("SELECT * FROM coefficient_versions WHERE vehicle_id = ? AND "
+                                               "list_contains(?, version) ORDER BY version", [vehicle_id, versions])):
+                self._write_record(row)
+        for vehicle_id in dict.fromkeys(v for (v, _), p in published.items() if p):
+            self.write_audit_record(con, vehicle_id)
+        for (vehicle_id, sensor_id), any_published in published.items():
+            self.materialise_published(con, vehicle_id, sensor_id, only_if_stale=not any_published)
 
     @staticmethod
     def _current_version(con, vehicle_id: str, sensor_id: str) -> int | None:
@@ -469,20 +527,28 @@ class VersionRepository:
         if not rows:
             path.unlink(missing_ok=True)
             return
-        data = json.dumps(self._served(rows[0]), sort_keys=True, indent=1).encode()
-        if only_if_stale and path.exists() and path.read_bytes() == data:
+        self._write_published(path, self._served(rows[0]), only_if_stale)
+
+    @staticmethod
+    def _write_published(path: Path, served: dict, only_if_stale: bool) -> None:
+        """Write a published document file (atomically); ``only_if_stale``: not when the file
+        already holds that document (as `magcal store check` compares them: parsed)."""
+        if only_if_stale and _read_json(path) == served:
             return
         path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(path, data)
+        atomic_write_bytes(path, json.dumps(served, sort_keys=True, indent=1).encode())
 
     def materialise_every_published(self, con) -> int:
         """Rewrite every published document file that differs from the catalog (recovery, the
-        replicas of a PostgreSQL catalog); return the number of (vehicle, sensor) published."""
-        published = con.execute("SELECT vehicle_id, sensor_id FROM coefficient_versions WHERE status = 'published' "
-                                "ORDER BY vehicle_id, sensor_id").fetchall()
-        for vehicle_id, sensor_id in published:
-            self.materialise_published(con, vehicle_id, sensor_id, only_if_stale=True)
-        return len(published)
+        replicas of a PostgreSQL catalog), reading the published rows in one query; return the
+        number of (vehicle, sensor) published."""
+        rows = fetch_dicts(con.execute("SELECT vehicle_id, sensor_id, document, status, publication_seq, published_at "
+                                       "FROM coefficient_versions WHERE status = 'published' "
+                                       "ORDER BY vehicle_id, sensor_id"))
+        for row in rows:
+            self._write_published(self.published_path(row["vehicle_id"], row["sensor_id"]), self._served(row),
+                                  only_if_stale=True)
+        return len(rows)
 
     def _retire_old_layout_files(self, con) -> None:
         """A store made before sensors kept a named magnetometer's published document at
@@ -515,8 +581,11 @@ class VersionRepository:
         return self.home / "versions" / check_vehicle_id(vehicle_id) / "audit.json"
 
     def write_version_record(self, con, vehicle_id: str, version: int) -> None:
-        row = self._version_row(con, vehicle_id, version)
-        atomic_write_bytes(self.record_path(vehicle_id, version),
+        self._write_record(self._version_row(con, vehicle_id, version))
+
+    def _write_record(self, row: dict) -> None:
+        """The version record file of a ``coefficient_versions`` row."""
+        atomic_write_bytes(self.record_path(row["vehicle_id"], row["version"]),
                            json.dumps(version_record(row), sort_keys=True, indent=1).encode())
 
     def write_audit_record(self, con, vehicle_id: str, only_if_stale: bool = False) -> None:
@@ -535,11 +604,72 @@ class VersionRepository:
         catalog does not know is kept (`magcal store check` reports it)."""
         self.materialise_every_published(con)
         self._retire_old_layout_files(con)
+        self._recover_version_records(con)
+        self._recover_audit_records(con)
+
+    def _recover_version_records(self, con) -> None:
+        """Write the version records missing from ``versions/<id>/`` (one listing per vehicle)."""
+        held: dict[str, set[str]] = {}
         for vehicle_id, version in con.execute("SELECT vehicle_id, version FROM coefficient_versions").fetchall():
-            if not self.record_path(vehicle_id, version).exists():
+            if vehicle_id not in held:
+                try:
+                    held[vehicle_id] = set(os.listdir(self.home / "versions" / check_vehicle_id(vehicle_id)))
+                except FileNotFoundError:
+                    held[vehicle_id] = set()
+            if self.record_path(vehicle_id, version).name not in held[vehicle_id]:
                 self.write_version_record(con, vehicle_id, version)
-        for (vehicle_id,) in con.execute("SELECT DISTINCT vehicle_id FROM audit_log").fetchall():
-            self.write_audit_record(con, vehicle_id, only_if_stale=True)
+
+    def _recover_audit_records(self, con) -> None:
+        """Rewrite each audit file behind the catalog. The audit log only grows (rows are
+        inserted, never changed), and a crash leaves a file behind it — fewer entries — so a
+        file holding the catalog's number of entries for its vehicle, the newest equal to the
+        catalog's, is whole (one query, a window function over every vehicle; `magcal store
+        check` compares every entry)."""
+        newest = fetch_dicts(con.execute(
+            "SELECT * FROM (SELECT *, row_number() OVER (PARTITION BY vehicle_id ORDER BY id DESC) AS newest_first, "
+            "count(*) OVER (PARTITION BY vehicle_id) AS n_entries FROM audit_log) AS ranked WHERE newest_first = 1"))
+        for row in newest:
+            held = _read_json(self.audit_record_path(row["vehicle_id"]))
+            entries = held.get("entries") if isinstance(held, dict) and held.get("format") == AUDIT_RECORD_FORMAT \
+                and held.get("vehicle_id") == row["vehicle_id"] else None
+            if isinstance(entries, list) and len(entries) == row["n_entries"] and entries[-1] == audit_entry(row):
+                continue
+            self.write_audit_record(con, row["vehicle_id"])
+
+
+@dataclass(frozen=True)
+class NewVersion:
+    """One new coefficient version of :meth:`VersionRepository.add_many`: what
+    :meth:`VersionRepository.add` takes (a run's outcome, ``finishes``, is :meth:`add`'s alone)."""
+
+    vehicle_id: str
+    document: dict
+    status: str
+    run_id: str | None = None
+    input_key: str | None = None
+    reasons: list | None = None
+    actor: str = "pipeline"
+    comparison: dict | None = None
+    champion_version: int | None | str = NOT_COMPARED
+
+
+def _checked_version(entry: NewVersion) -> tuple[dict, str, list]:
+    """(the document as plain JSON, its sensor, the reasons as records) of a new version; the
+    refusal of a wrong vehicle id, status, document or sensor id."""
+    check_vehicle_id(entry.vehicle_id)
+    if entry.status not in ("published", "rejected", "candidate"):
+        raise StoreError(f"a new version's status must be 'published', 'candidate' or 'rejected', got {entry.status!r}")
+    check_document(entry.document, strict=entry.status != "rejected")
+    sensor_id = check_sensor_id(document_sensor_id(entry.document))
+    return json_ready(entry.document), sensor_id, reason_records(entry.reasons)
+
+
+def _read_json(path: Path):
+    """A JSON file's value; None when it is missing or unreadable."""
+    try:
+        return json.loads(path.read_bytes())
+    except (OSError, ValueError):
+        return None
 
 
 def _for_sensor(sensor_id: str) -> str:
@@ -560,5 +690,5 @@ def _champion_changed(sensor_id: str, compared_with, in_service, comparison: dic
     return "candidate", comparison, Reason(ReasonCode.CHAMPION_CHANGED, message, None, None).to_dict()
 
 
-__all__ = ["VersionRepository", "check_document", "version_record", "audit_entry", "audit_record",
+__all__ = ["VersionRepository", "NewVersion", "check_document", "version_record", "audit_entry", "audit_record",
            "VERSION_RECORD_FORMAT", "AUDIT_RECORD_FORMAT", "served_document", "next_publication_seq", "NOT_COMPARED", "CHAMPION_CHANGED"]
