@@ -18,7 +18,8 @@ Crash safety (README.md, "Scaling": trial files):
 - **Local folder** (a path or ``file://``): as before — the trial is staged in ``<home>/tmp``,
   its folder renamed into the root carrying a ``.pending-<pid>@<host>`` marker, then the
   catalog row committed, then the marker removed. A folder whose marker's writer is dead and
-  which has no row is removed when a store opens (:meth:`TrialFiles.remove_dead_pending`). When
+  which has no row is removed when a store opens (:meth:`TrialFiles.remove_dead_pending`, which
+  reads only the vehicle folders changed since an open found them settled: ``SETTLED_FILE``). When
   the root is on another file system than the home, the folder is first copied beside its
   final place under a temporary name, then renamed (the rename stays atomic).
 - **Object store** (no atomic rename): the file is written once under a unique name, and the
@@ -35,9 +36,11 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import json
 import os
 import secrets
 import shutil
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import urlsplit
@@ -47,12 +50,18 @@ import pyarrow.dataset as ds
 import pyarrow.fs as pafs
 import pyarrow.parquet as pq
 
-from storage.atomic import PENDING_PREFIX, HOST, fsync_path, left_by_dead_writer, temp_name
+from storage.atomic import PENDING_PREFIX, HOST, atomic_write_bytes, fsync_path, left_by_dead_writer, temp_name
 from storage.errors import StoreError
 from storage.ingest import DATA_FILE  # the one file of a trial folder on a local root
 
 #: The environment variable naming where trial files live (see config.settings ``trials_url``).
 TRIALS_URL_ENV = "MAGCAL_TRIALS_URL"
+#: In a local root, beside the vehicle folders: each vehicle folder an open found settled (no
+#: pending trial folder), by name, with its (inode, modification time in ns) then
+#: (:meth:`TrialFiles.remove_dead_pending`).
+SETTLED_FILE = ".settled-vehicle-folders.json"
+#: A vehicle folder changed less than this long ago is not recorded as settled [ns].
+SETTLED_AFTER_NS = 2_000_000_000
 #: ``data_path`` values start with this (they were relative to the home before roots had URLs).
 DATA_PATH_PREFIX = "trials/"
 
@@ -241,25 +250,66 @@ class TrialFiles:
         except FileNotFoundError:
             pass
 
-    def remove_dead_pending(self, committed: set[str]) -> None:
-        """Tidy a local root after crashed ingests (called when a store opens): a folder whose
-        row is committed loses its marker; one without a row whose writers are all dead is removed.
-        Copies left by an interrupted cross-file-system placement go too. Object stores: nothing
-        (an object without a row is reported by check, never removed automatically)."""
+    def remove_dead_pending(self, is_committed) -> None:
+        """Tidy a local root after crashed ingests (called when a store opens, under the writers'
+        lock): a folder whose row is committed (``is_committed(data_path)``) loses its marker;
+        one without a row whose writers are all dead is removed. Copies left by an interrupted
+        cross-file-system placement go too. Object stores: nothing (an object without a row is
+        reported by check, never removed automatically).
+
+        Only the vehicle folders changed since an open found them settled are read: a trial
+        folder (and a placement's copy) enters its vehicle folder by a rename or a mkdir, which
+        changes that folder's modification time, and every placement happens under the writers'
+        lock this runs under. :data:`SETTLED_FILE` keeps each settled vehicle folder's (inode,
+        modification time); a vehicle folder holding a live writer's marker is not settled and
+        is read again at the next open. A store of 100,000 trials then opens in one listing of
+        the root, not 100,000."""
         if self.local_root is None or self.object_store:
             return
-        for near in self.local_root.glob("vehicle=*/.placing-*"):
+        state_path = self.local_root / SETTLED_FILE
+        try:
+            before = json.loads(state_path.read_bytes())
+            before = before if isinstance(before, dict) else {}
+        except (OSError, ValueError):
+            before = {}
+        settled = {}
+        with os.scandir(self.local_root) as entries:
+            vehicles = [e for e in entries if e.name.startswith("vehicle=") and e.is_dir(follow_symlinks=False)]
+        for vehicle in vehicles:
+            seen = _identity(vehicle.path)
+            if seen is not None and before.get(vehicle.name) == seen:
+                settled[vehicle.name] = seen
+                continue
+            if self._tidy_vehicle_folder(Path(vehicle.path), is_committed):
+                seen = _identity(vehicle.path)  # a removed folder changed it
+                # Changed within the last seconds: read again next time (a file system's clock
+                # ticks coarsely: a later rename could keep the same time).
+                if seen is not None and time.time_ns() - seen[1] > SETTLED_AFTER_NS:
+                    settled[vehicle.name] = seen
+        if settled != before:
+            atomic_write_bytes(state_path, json.dumps(settled, sort_keys=True).encode())
+
+    def _tidy_vehicle_folder(self, vehicle_dir: Path, is_committed) -> bool:
+        """:meth:`remove_dead_pending` for one vehicle folder; True when no live writer's marker
+        is left in it (the folder is settled)."""
+        settled = True
+        for near in vehicle_dir.glob(".placing-*"):
             if left_by_dead_writer(near):
                 shutil.rmtree(near, ignore_errors=True)
-        for trial_dir in self.local_root.glob("vehicle=*/trial=*"):
+            else:
+                settled = False
+        for trial_dir in vehicle_dir.glob("trial=*"):
             markers = list(trial_dir.glob(PENDING_PREFIX + "*"))
             if not markers:
                 continue
-            if DATA_PATH_PREFIX + trial_dir.relative_to(self.local_root).as_posix() in committed:
+            if is_committed(DATA_PATH_PREFIX + trial_dir.relative_to(self.local_root).as_posix()):
                 for marker in markers:
                     marker.unlink(missing_ok=True)
             elif all(left_by_dead_writer(m) for m in markers):  # renamed in, killed before COMMIT
                 shutil.rmtree(trial_dir, ignore_errors=True)
+            else:
+                settled = False
+        return settled
 
     # ---- DuckDB -------------------------------------------------------------------------
 
@@ -283,6 +333,15 @@ class TrialFiles:
 
 
 __all__ = ["TrialFiles", "PlacedTrial", "TrialFilesError", "TRIALS_URL_ENV", "DATA_FILE", "trials_url_from_env"]
+
+
+def _identity(path: str) -> list[int] | None:
+    """[inode, modification time in ns] of a folder (what changes when an entry is added or removed)."""
+    try:
+        st = os.stat(path, follow_symlinks=False)
+    except FileNotFoundError:
+        return None
+    return [st.st_ino, st.st_mtime_ns]
 
 
 #: The name the pyarrow dataset of a non-local root is registered under in an analytics connection.

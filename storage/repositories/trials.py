@@ -344,9 +344,12 @@ class TrialRepository:
     def recover_folders(self, con) -> None:
         """Tidy the trial folders a dead ingest left (call under the exclusive lock, on open): a
         folder still carrying the pending marker of a dead process and no row is removed; a
-        marker beside a committed row (killed after the commit) is removed alone."""
-        known = {row[0] for row in con.execute("SELECT data_path FROM trials").fetchall()}
-        self.files.remove_dead_pending(known)
+        marker beside a committed row (killed after the commit) is removed alone. The catalog is
+        asked only about the folders that carry a marker."""
+        def is_committed(data_path: str) -> bool:
+            return con.execute("SELECT count(*) FROM trials WHERE data_path = ?", [data_path]).fetchone()[0] > 0
+
+        self.files.remove_dead_pending(is_committed)
 
     # ---- reading ---------------------------------------------------------------------------
 
