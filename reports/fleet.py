@@ -33,6 +33,9 @@ from reports._html import badge, esc, figure_html, finite, fmt, fmt_time, page, 
 #: The validation heading-RMS gate (calibration.gates.GateSettings.max_heading_rms_deg) [deg]:
 #: drawn on the figure and used to highlight rows.
 HEADING_RMS_LIMIT_DEG = 2.0
+#: The figure draws the worst this many vehicles (the table lists every one): a bar per vehicle
+#: of a fleet of a thousand is unreadable in a page, and drawing it takes minutes (issue 28).
+FIGURE_VEHICLES = 40
 
 
 def _first(row, *keys):
@@ -140,9 +143,10 @@ def fig_fleet(rows) -> bytes:
 
 
 def fleet_figures(summary: list[dict], *, now=None) -> dict[str, bytes]:
-    """The fleet page's figure as PNG bytes: {"fleet": ...} (nothing for an empty fleet)."""
+    """The fleet page's figure as PNG bytes: {"fleet": ...} (nothing for an empty fleet): the
+    worst :data:`FIGURE_VEHICLES` vehicles."""
     rows = fleet_rows(summary, now=now)
-    return {"fleet": fig_fleet(rows)} if rows else {}
+    return {"fleet": fig_fleet(rows[:FIGURE_VEHICLES])} if rows else {}
 
 
 def fleet_report_html(summary: list[dict], *, now=None) -> str:
@@ -187,8 +191,10 @@ def fleet_report_html(summary: list[dict], *, now=None) -> str:
                "version, then the largest heading RMS (validation or last drift check, whichever is larger), then "
                "the oldest version.</p></div>")
     figs = fleet_figures(summary, now=now_dt)
-    fig_html = (figure_html("fleet", figs["fleet"], "Solid bars: the validation heading RMS of the version in "
-                            "service; hatched: the last drift check's. The dotted line is the heading gate.",
+    shown = (f"The {FIGURE_VEHICLES} worst of the {len(rows)} rows of the table, worst at the top. "
+             if len(rows) > FIGURE_VEHICLES else "")
+    fig_html = (figure_html("fleet", figs["fleet"], shown + "Solid bars: the validation heading RMS of the version "
+                            "in service; hatched: the last drift check's. The dotted line is the heading gate.",
                             "Fleet heading quality and coefficient age") if figs else "")
     body = (f"<h1>Fleet calibration status</h1><p class=\"sub\">As of {esc(fmt_time(now_dt))}.</p>{verdict}"
             + (table(["vehicle", "version", "state", "published", "age [days]", "validation heading RMS [deg]",

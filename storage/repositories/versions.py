@@ -69,6 +69,8 @@ def check_document(document: dict, *, strict: bool) -> None:
 
 
 VERSION_RECORD_FORMAT = "magcal.version/1"
+#: A vehicle's audit file in its folder of version records.
+AUDIT_FILE = "audit.json"
 AUDIT_RECORD_FORMAT = "magcal.audit/1"
 
 
@@ -78,6 +80,11 @@ def version_record(row: dict) -> dict:
             "document": json.loads(row["document"]), "run_id": row["run_id"], "input_key": row["input_key"],
             "reasons": json_value(row["reasons"]), "created_at": iso_utc(row["created_at"]),
             "created_at_us": epoch_us(row["created_at"]), "status_when_written": row["status"]}
+
+
+def record_name(version: int) -> str:
+    """A version record's file name in its vehicle's folder: ``v<NNNNNN>.json``."""
+    return f"v{int(version):06d}.json"
 
 
 def audit_entry(row: dict) -> dict:
@@ -574,11 +581,11 @@ class VersionRepository:
 
     def record_path(self, vehicle_id: str, version: int) -> Path:
         """``versions/<vehicle id>/v<NNNNNN>.json``: a version as created (document, run, inputs), immutable."""
-        return self.home / "versions" / check_vehicle_id(vehicle_id) / f"v{int(version):06d}.json"
+        return self.home / "versions" / check_vehicle_id(vehicle_id) / record_name(version)
 
     def audit_record_path(self, vehicle_id: str) -> Path:
         """``versions/<vehicle id>/audit.json``: the vehicle's publish / roll-back audit, oldest first."""
-        return self.home / "versions" / check_vehicle_id(vehicle_id) / "audit.json"
+        return self.home / "versions" / check_vehicle_id(vehicle_id) / AUDIT_FILE
 
     def write_version_record(self, con, vehicle_id: str, version: int) -> None:
         self._write_record(self._version_row(con, vehicle_id, version))
@@ -610,13 +617,14 @@ class VersionRepository:
     def _recover_version_records(self, con) -> None:
         """Write the version records missing from ``versions/<id>/`` (one listing per vehicle)."""
         held: dict[str, set[str]] = {}
+        folder = os.path.join(self.home, "versions")
         for vehicle_id, version in con.execute("SELECT vehicle_id, version FROM coefficient_versions").fetchall():
             if vehicle_id not in held:
                 try:
-                    held[vehicle_id] = set(os.listdir(self.home / "versions" / check_vehicle_id(vehicle_id)))
+                    held[vehicle_id] = set(os.listdir(os.path.join(folder, check_vehicle_id(vehicle_id))))
                 except FileNotFoundError:
                     held[vehicle_id] = set()
-            if self.record_path(vehicle_id, version).name not in held[vehicle_id]:
+            if record_name(version) not in held[vehicle_id]:
                 self.write_version_record(con, vehicle_id, version)
 
     def _recover_audit_records(self, con) -> None:
@@ -628,8 +636,9 @@ class VersionRepository:
         newest = fetch_dicts(con.execute(
             "SELECT * FROM (SELECT *, row_number() OVER (PARTITION BY vehicle_id ORDER BY id DESC) AS newest_first, "
             "count(*) OVER (PARTITION BY vehicle_id) AS n_entries FROM audit_log) AS ranked WHERE newest_first = 1"))
+        folder = os.path.join(self.home, "versions")
         for row in newest:
-            held = _read_json(self.audit_record_path(row["vehicle_id"]))
+            held = _read_json(os.path.join(folder, check_vehicle_id(row["vehicle_id"]), AUDIT_FILE))
             entries = held.get("entries") if isinstance(held, dict) and held.get("format") == AUDIT_RECORD_FORMAT \
                 and held.get("vehicle_id") == row["vehicle_id"] else None
             if isinstance(entries, list) and len(entries) == row["n_entries"] and entries[-1] == audit_entry(row):
@@ -664,10 +673,11 @@ def _checked_version(entry: NewVersion) -> tuple[dict, str, list]:
     return json_ready(entry.document), sensor_id, reason_records(entry.reasons)
 
 
-def _read_json(path: Path):
+def _read_json(path) -> object:
     """A JSON file's value; None when it is missing or unreadable."""
     try:
-        return json.loads(path.read_bytes())
+        with open(path, "rb") as f:
+            return json.loads(f.read())
     except (OSError, ValueError):
         return None
 
