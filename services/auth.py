@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 from services.cache import TokenSnapshotCache
 from storage.names import TOKEN_ROLES, TokenRole
-from services.errors import Problem, forbidden, unauthorized
+from services.errors import Problem, ProblemCode, forbidden, unauthorized
 
 ROLES = TOKEN_ROLES
 ENGINEER_ROLES = frozenset({TokenRole.ENGINEER, TokenRole.ADMIN})
@@ -69,13 +69,15 @@ def authenticate(secret: str | None, snapshot: TokenSnapshotCache) -> Principal:
 
 def require_engineer(principal: Principal) -> Principal:
     if not principal.is_engineer:
-        raise forbidden(f"a {principal.role} token may not use this endpoint; it needs an engineer token")
+        raise forbidden(f"a {principal.role} token may not use this endpoint; it needs an engineer token",
+                        ProblemCode.ROLE_FORBIDDEN, principal.role)
     return principal
 
 
 def require_admin(principal: Principal) -> Principal:
     if principal.role != "admin":
-        raise forbidden(f"a {principal.role} token may not manage tokens; it needs an admin token")
+        raise forbidden(f"a {principal.role} token may not manage tokens; it needs an admin token",
+                        ProblemCode.ROLE_FORBIDDEN, principal.role)
     return principal
 
 
@@ -83,14 +85,15 @@ def require_vehicle_reader(principal: Principal, vehicle_id: str, sensor: str | 
     """The principal if it may read ``vehicle_id``'s coefficients as asked (``sensor``: the
     request's ``?sensor=``); a 403 :class:`Problem` with a one-line reason otherwise."""
     if not principal.can_read_vehicle(vehicle_id):
-        raise forbidden("this token may read only its own vehicle's coefficients")
+        raise forbidden("this token may read only its own vehicle's coefficients", ProblemCode.VEHICLE_FORBIDDEN,
+                        vehicle_id)
     if principal.sensor_id is not None and not principal.is_engineer:
         if sensor is None:
             raise forbidden(f"this token is limited to magnetometer {principal.sensor_id}: ask with "
-                            f"?sensor={principal.sensor_id}")
+                            f"?sensor={principal.sensor_id}", ProblemCode.SENSOR_QUERY_REQUIRED)
         if sensor != principal.sensor_id:
             raise forbidden(f"this token may read only magnetometer {principal.sensor_id}'s coefficients, "
-                            "not another sensor's")
+                            "not another sensor's", ProblemCode.SENSOR_FORBIDDEN, sensor)
     return principal
 
 

@@ -11,12 +11,11 @@ remaining commands (issue 15 item 9).
   validation survey also as an ArduPilot DataFlash log, and ``truth.json`` (the true sensor
   errors). The README's user's day runs on it as written.
 
-May import: storage, calibration, services.cli (its output helpers), the standard library.
+May import: storage, calibration, services.cli (its output helpers), services.cli_common, the standard library.
 """
 
 from __future__ import annotations
 
-import difflib
 import getpass
 import json
 import socket
@@ -24,6 +23,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from services.cli import EXIT_OK, _store, _table
+from services.cli_common import known_vehicle  # the one check (storage.vehicles.known_vehicle)
 
 #: Scenario name → ``calibration.simulate`` preset.
 SCENARIOS = {"axis-aligned": "axis_aligned", "steel-hull": "steel_hull", "surface": "surface"}
@@ -48,20 +48,6 @@ def cli_actor() -> str:
     except (KeyError, OSError):  # no passwd entry and no LOGNAME/USER (containers)
         user = "unknown"
     return f"{user}@{socket.gethostname()} (cli)"
-
-
-def known_vehicle(store, vehicle_id: str) -> str:
-    """``vehicle_id`` if the store knows it, else NotFoundError naming the store and a near miss."""
-    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
-    from storage.errors import NotFoundError
-    from storage.paths import check_vehicle_id
-    check_vehicle_id(vehicle_id)
-    known = [v["vehicle_id"] for v in store.list_vehicles()]
-    if vehicle_id in known:
-        return vehicle_id
-    near = [k for k in known if k.lower() == vehicle_id.lower()] or difflib.get_close_matches(vehicle_id, known, 1)
-    hint = f" (did you mean {near[0]}?)" if near else ""
-    raise NotFoundError(f"no vehicle {vehicle_id} in the store at {store.home}{hint}")
 
 
 # --------------------------------------------------------------------------------------------

@@ -5,14 +5,16 @@ and progress on stderr without Prefect's chatter.
   store at the home is a refusal (``no store at PATH (set MAGCAL_HOME or --home)``), and nothing
   is created. Only a writing command (ingest, watch, demo, serve, worker, token create) creates
   one, with :func:`open_store_for_writing`, and says so when it does.
-- **The vehicle.** Every ``--vehicle`` of an existing vehicle goes through :func:`known_vehicle`:
-  an unknown id is one answer everywhere, with "did you mean AUV-01?" for a case difference or
-  a near miss (difflib).
+- **The vehicle.** Every ``--vehicle`` of an existing vehicle goes through :func:`known_vehicle`
+  (:func:`storage.vehicles.known_vehicle`, the one check the API makes too): an unknown id is
+  one answer everywhere, :class:`storage.errors.UnknownVehicleError` (code ``unknown_vehicle``)
+  with "did you mean AUV-01?" for a case difference or a near miss (difflib).
 - **Preconditions of the flow commands** (:func:`services.cli_levels.level_preconditions`) are checked with
   the store alone, before Prefect is imported: a simple mistake answers in a second, in one line.
 - **Refusals and exit codes** (:func:`error_exit`): an expected refusal is one line on stderr,
   ``magcal: error: …``, no traceback; a real bug (an exception type no layer raises on purpose)
-  also prints its traceback. ``-v`` / ``MAGCAL_LOG_LEVEL=DEBUG`` (or ``MAGCAL_DEBUG=1``) shows
+  also prints its traceback. A refusal is an exception of a type :func:`expected_errors` names,
+  or any of the project's exception types with a stable ``code`` (:func:`is_expected`). ``-v`` / ``MAGCAL_LOG_LEVEL=DEBUG`` (or ``MAGCAL_DEBUG=1``) shows
   every traceback.
 - **Progress** (:func:`quiet_prefect`): magcal's own progress lines from the flows (each step,
   every back-stepping pass with its step [nT], the gates' outcome) go to stderr as ``magcal: …``
@@ -33,7 +35,6 @@ May import: storage and pipelines.runs (lazily, never Prefect), the standard lib
 
 from __future__ import annotations
 
-import difflib
 import gc
 import logging
 import os
@@ -64,12 +65,6 @@ class NoStoreError(CliError, LookupError):
     """The home holds no store and the command only reads."""
 
     code = "no_store"
-
-
-class UnknownVehicleError(CliError, LookupError):
-    """The store holds no vehicle of that id."""
-
-    code = "unknown_vehicle"
 
 
 class PreconditionError(CliError, ValueError):
@@ -121,34 +116,12 @@ def open_store_for_writing(home: Path, note=None):
 # Vehicles
 
 
-def suggest_vehicle(vehicle_id: str, known: list[str]) -> str | None:
-    """The known vehicle id ``vehicle_id`` was probably meant to be: the same id in another case,
-    else the closest by difflib (ratio ≥ 0.6, compared case-folded); None when nothing is close."""
-    folded = {k.casefold(): k for k in known}
-    if vehicle_id.casefold() in folded:
-        return folded[vehicle_id.casefold()]
-    close = difflib.get_close_matches(vehicle_id.casefold(), list(folded), n=1, cutoff=0.6)
-    return folded[close[0]] if close else None
-
-
-def unknown_vehicle_error(vehicle_id: str, known: list[str], home) -> UnknownVehicleError:
-    """The one answer to an unknown vehicle id."""
-    guess = suggest_vehicle(vehicle_id, known)
-    hint = f"did you mean {guess}?" if guess else ("known: " + ", ".join(known[:8]) + (" …" if len(known) > 8 else "")
-                                                   if known else "the store holds no vehicle yet")
-    return UnknownVehicleError(f"no vehicle {vehicle_id} in the store at {home} ({hint})")
-
-
 def known_vehicle(store, vehicle_id: str) -> str:
-    """``vehicle_id`` if the store knows it (it has trials or versions), else
-    :class:`UnknownVehicleError`; an id that is not a valid id is refused first."""
+    """:func:`storage.vehicles.known_vehicle` (the one check: ``vehicle_id`` or
+    :class:`storage.errors.UnknownVehicleError`), for the commands that name it from here."""
     # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
-    from storage.paths import check_vehicle_id
-    check_vehicle_id(vehicle_id)
-    known = [v["vehicle_id"] for v in store.list_vehicles()]
-    if vehicle_id not in known:
-        raise unknown_vehicle_error(vehicle_id, known, store.home)
-    return vehicle_id
+    from storage import vehicles
+    return vehicles.known_vehicle(store, vehicle_id)
 
 
 def vehicle_to_write(store, vehicle_id: str, *, new_vehicle: bool = False) -> str | None:
@@ -158,6 +131,7 @@ def vehicle_to_write(store, vehicle_id: str, *, new_vehicle: bool = False) -> st
     side by side; one within one edit of a known one (AUV-022 beside AUV-02) is refused unless
     ``new_vehicle`` (``--new-vehicle``: :func:`storage.vehicles.check_new_vehicle_id`)."""
     # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
+    from storage.errors import UnknownVehicleError
     from storage.paths import check_vehicle_id
     from storage.vehicles import check_new_vehicle_id
     check_vehicle_id(vehicle_id)
@@ -167,7 +141,8 @@ def vehicle_to_write(store, vehicle_id: str, *, new_vehicle: bool = False) -> st
     same = [k for k in known if k.casefold() == vehicle_id.casefold()]
     if same:
         raise UnknownVehicleError(f"no vehicle {vehicle_id} in the store at {store.home} (did you mean {same[0]}?); "
-                                  "vehicle ids differ in case only by mistake: use the known id")
+                                  "vehicle ids differ in case only by mistake: use the known id",
+                                  vehicle_id=vehicle_id, suggestion=same[0])
     check_new_vehicle_id(vehicle_id, known, new_vehicle=new_vehicle, how="--new-vehicle")
     if not known:
         return f"new vehicle {vehicle_id}"
@@ -324,12 +299,23 @@ def expected_errors() -> tuple:
             OSError)
 
 
+#: The project's packages: an exception type of one of them with a stable ``code`` is a refusal.
+PROJECT_PACKAGES = ("calibration", "config", "storage", "pipelines", "services", "reports", "vehicle")
+
+
+def is_coded_refusal(error: BaseException) -> bool:
+    """True for an exception of one of the project's own types that carries a stable ``code``
+    (a text: ``unknown_vehicle``, ``log_empty``…) — raised on purpose, whatever its base class."""
+    return (type(error).__module__.split(".")[0] in PROJECT_PACKAGES
+            and isinstance(getattr(error, "code", None), str))
+
+
 def is_expected(error: BaseException) -> bool:
     """True for a refusal raised on purpose; False for a bug (a KeyError or IndexError is a
     LookupError, but no layer raises one to tell the user something)."""
-    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
-    from storage.errors import StoreError
-    if isinstance(error, (KeyError, IndexError)) and not isinstance(error, (CliError, StoreError)):
+    if is_coded_refusal(error):
+        return True
+    if isinstance(error, (KeyError, IndexError)):
         return False
     return isinstance(error, expected_errors())
 
@@ -368,8 +354,7 @@ def age_text(age_days: float | None) -> str:
 
 
 __all__ = ["EXIT_OK", "EXIT_REJECTED", "EXIT_USAGE", "EXIT_INTERRUPTED", "CliError", "NoStoreError",
-           "UnknownVehicleError", "PreconditionError", "store_exists", "open_existing_store", "open_store_for_writing",
-           "suggest_vehicle", "known_vehicle", "vehicle_to_write", "unknown_vehicle_error",
-           "named_trials_exist",
+           "PreconditionError", "store_exists", "open_existing_store", "open_store_for_writing",
+           "known_vehicle", "vehicle_to_write", "is_coded_refusal", "named_trials_exist",
            "check_trial_units", "verbose_from_env", "quiet_prefect", "prepare_prefect", "error_exit", "one_line",
            "age_text", "imports_without_gc"]

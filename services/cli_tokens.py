@@ -51,11 +51,13 @@ def create_token(args, out, writable_store) -> int:
                               "--output)")
     if args.role == "vehicle" and not args.allow_unknown_vehicle:
         store = common.open_existing_store(args.home_path)
+        # storage stays out of --help (see cli_common); the open store has loaded it already
+        from storage.errors import UnknownVehicleError
         try:
             common.known_vehicle(store, args.vehicle)
-        except common.UnknownVehicleError as e:
-            raise common.UnknownVehicleError(f"{e}; a token for a vehicle not in the store yet needs "
-                                             "--allow-unknown-vehicle") from None
+        except UnknownVehicleError as e:
+            raise UnknownVehicleError(f"{e}; a token for a vehicle not in the store yet needs --allow-unknown-vehicle",
+                                      vehicle_id=e.value, suggestion=e.suggestion) from None
     else:
         store = writable_store(args, out)
     token_id, secret = store.tokens.create(args.role, vehicle_id=args.vehicle, label=args.label, sensor_id=sensor)

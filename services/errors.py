@@ -2,11 +2,18 @@
 
 Every error answer has ``type`` (a URI naming the kind of problem, relative to the API),
 ``title`` (the same for every occurrence of that type), ``status``, ``detail`` (this
-occurrence, in words a user can act on) and ``instance`` (the request path). Validation
-errors add ``errors``: one ``{"field", "message", "type"}`` per problem, ``field`` being the
-location joined with dots (``query.limit``, ``body.reason``). 401 answers carry
-``WWW-Authenticate: Bearer``. A 500 logs the traceback server-side and answers a generic
-problem; no answer carries a stack trace or a path of the server's file system.
+occurrence, in words a user can act on), ``instance`` (the request path), and the refusal's
+reason as the store's and the numerics' reasons have it: ``code`` (stable, for scripts and
+tests: ``unknown_vehicle``, ``token_invalid``, ``body_too_large``…), ``value`` (the value
+refused) and ``limit`` (the limit it broke), each null where the refusal has none. A store
+refusal's code is its exception type's (:mod:`storage.errors`); the API's own are
+:class:`ProblemCode`; an answer no more specific refusal names has its status's
+(``not_found``, ``method_not_allowed``). Validation errors add ``errors``: one ``{"field",
+"message", "type"}`` per problem, ``field`` being the location joined with dots
+(``query.limit``, ``body.reason``); with one problem, ``value`` and ``limit`` are its input and
+bound (``limit=0`` → ``value`` 0, ``limit`` 1). 401 answers carry ``WWW-Authenticate: Bearer``.
+A 500 logs the traceback server-side and answers a generic problem; no answer carries a stack
+trace or a path of the server's file system.
 
 May import: storage.errors, fastapi/starlette, the standard library.
 """
@@ -14,7 +21,10 @@ May import: storage.errors, fastapi/starlette, the standard library.
 from __future__ import annotations
 
 import logging
+import math
+import numbers
 import re
+from enum import StrEnum
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -22,8 +32,7 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
-from storage.errors import (ConflictError, IngestError, InvalidDocumentError, InvalidIdentifierError,
-                            InvalidUnitsError, NotFoundError, StoreError)
+from storage.errors import ConflictError, NotFoundError, StoreError
 
 log = logging.getLogger("magcal.api")
 
@@ -44,14 +53,57 @@ SLUGS = {
 }
 
 
-class Problem(Exception):
-    """Raise from a handler or a dependency to answer a problem-details error."""
+class ProblemCode(StrEnum):
+    """The API's own problem codes (a refusal of the store or of a calibration request keeps its
+    exception type's ``code``: ``unknown_vehicle``, ``ingest_refused``, ``spin_test_only``…)."""
 
-    def __init__(self, status: int, detail: str, *, type_: str | None = None, title: str | None = None,
-                 headers: dict | None = None, **extra):
+    # authentication and roles (services/auth.py)
+    TOKEN_MISSING = "token_missing"
+    TOKEN_INVALID = "token_invalid"
+    ROLE_FORBIDDEN = "role_forbidden"
+    VEHICLE_FORBIDDEN = "vehicle_forbidden"
+    SENSOR_QUERY_REQUIRED = "sensor_query_required"
+    SENSOR_FORBIDDEN = "sensor_forbidden"
+    # the request itself
+    INVALID_REQUEST = "invalid_request"
+    BODY_TOO_LARGE = "body_too_large"
+    UPLOAD_TOO_LARGE = "upload_too_large"
+    HEADERS_TOO_LARGE = "headers_too_large"
+    REQUEST_TIMEOUT = "request_timeout"
+    UNSUPPORTED_MEDIA_TYPE = "unsupported_media_type"
+    MALFORMED_MULTIPART = "malformed_multipart"
+    CLIENT_DISCONNECTED = "client_disconnected"
+    TRIAL_MISMATCH = "trial_mismatch"
+    TOKEN_VEHICLE_MISMATCH = "token_vehicle_mismatch"
+    # what the store holds
+    NO_PUBLISHED_VERSION = "no_published_version"
+    VERSION_NOT_SERVED = "version_not_served"
+    FIGURE_NOT_FOUND = "figure_not_found"
+    # the server
+    STORE_UNAVAILABLE = "store_unavailable"
+    COMPONENT_UNAVAILABLE = "component_unavailable"
+    INTERNAL_ERROR = "internal_error"
+
+
+def status_code_name(status: int) -> str:
+    """The code of an answer no more specific refusal names: its status's (404 → ``not_found``)."""
+    return SLUGS.get(status, str(status)).replace("-", "_")
+
+
+class Problem(Exception):
+    """Raise from a handler or a dependency to answer a problem-details error.
+
+    ``code`` is the refusal's stable code (default: the status's, :func:`status_code_name`);
+    ``value`` and ``limit`` the value refused and the limit it broke, where there are some."""
+
+    def __init__(self, status: int, detail: str, *, code: str | None = None, value=None, limit=None,
+                 type_: str | None = None, title: str | None = None, headers: dict | None = None, **extra):
         super().__init__(detail)
         self.status = status
         self.detail = detail
+        self.code = str(code) if code is not None else status_code_name(status)
+        self.value = value
+        self.limit = limit
         self.type = type_
         self.title = title
         self.headers = headers
@@ -60,23 +112,58 @@ class Problem(Exception):
 
 def unauthorized(detail: str, *, invalid: bool = False) -> Problem:
     challenge = 'Bearer realm="magcal"' + (', error="invalid_token"' if invalid else "")
-    return Problem(401, detail, headers={"WWW-Authenticate": challenge})
+    return Problem(401, detail, code=ProblemCode.TOKEN_INVALID if invalid else ProblemCode.TOKEN_MISSING,
+                   headers={"WWW-Authenticate": challenge})
 
 
-def forbidden(detail: str) -> Problem:
-    return Problem(403, detail)
+def forbidden(detail: str, code: ProblemCode, value=None) -> Problem:
+    return Problem(403, detail, code=code, value=value)
 
 
-def problem_response(request: Request | None, status: int, detail: str, *, type_: str | None = None,
-                     title: str | None = None, headers: dict | None = None, **extra) -> JSONResponse:
+#: Longest text ``value`` a problem echoes [characters] (a refused 60 KiB string is not sent back whole).
+MAX_VALUE_CHARS = 200
+
+
+def _json_value(value, request: Request | None = None):
+    """A ``value`` or ``limit`` as a problem carries it: a finite number, a (scrubbed, bounded)
+    text, a boolean, or None (anything else, NaN and infinities included)."""
+    if value is None or isinstance(value, bool):
+        return value
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, numbers.Real):
+        value = float(value)
+        return value if math.isfinite(value) else None
+    if isinstance(value, str):
+        text = scrub(value, request)
+        return text if len(text) <= MAX_VALUE_CHARS else text[:MAX_VALUE_CHARS] + "…"
+    return None
+
+
+def problem_body(status: int, detail: str, instance: str | None = None, *, code: str | None = None, value=None,
+                 limit=None, type_: str | None = None, title: str | None = None, request: Request | None = None,
+                 **extra) -> dict:
+    """The problem document (a dict): the one place its members are put together, for the
+    application's handlers and the answers written below it (:mod:`services.limits`)."""
     body = {
         "type": type_ or TYPE_BASE + SLUGS.get(status, str(status)),
         "title": title or TITLES.get(status, "Error"),
         "status": status,
         "detail": detail,
-        "instance": request.url.path if request is not None else None,
+        "instance": instance,
+        "code": str(code) if code is not None else status_code_name(status),
+        "value": _json_value(value, request),
+        "limit": _json_value(limit, request),
     }
     body.update(extra)
+    return body
+
+
+def problem_response(request: Request | None, status: int, detail: str, *, code: str | None = None, value=None,
+                     limit=None, type_: str | None = None, title: str | None = None, headers: dict | None = None,
+                     **extra) -> JSONResponse:
+    body = problem_body(status, detail, request.url.path if request is not None else None, code=code, value=value,
+                        limit=limit, type_=type_, title=title, request=request, **extra)
     return JSONResponse(body, status_code=status, headers=headers, media_type=PROBLEM_JSON)
 
 
@@ -96,8 +183,8 @@ def _field(loc) -> str:
 
 
 async def _problem(request: Request, exc: Problem):
-    return problem_response(request, exc.status, exc.detail, type_=exc.type, title=exc.title,
-                            headers=exc.headers, **exc.extra)
+    return problem_response(request, exc.status, exc.detail, code=exc.code, value=exc.value, limit=exc.limit,
+                            type_=exc.type, title=exc.title, headers=exc.headers, **exc.extra)
 
 
 async def _http(request: Request, exc: StarletteHTTPException):
@@ -112,6 +199,34 @@ async def _http(request: Request, exc: StarletteHTTPException):
     return problem_response(request, exc.status_code, detail, headers=headers or None)
 
 
+#: The bounds of pydantic's errors (its ``ctx``): the ``limit`` of a one-field refusal.
+_NUMBER_BOUNDS = ("ge", "gt", "le", "lt")
+_LENGTH_BOUNDS = ("min_length", "max_length")
+
+
+def _number_or_text(text: str):
+    """``text`` as the number it spells (a query parameter arrives as text), else as it is."""
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            continue
+    return text
+
+
+def _refused_value(error: dict) -> tuple:
+    """(value, limit) of one validation error: its input when that is a plain value, and its
+    bound when it has one (a numeric bound's input given as the number it spells)."""
+    ctx = error.get("ctx") or {}
+    value = error.get("input")
+    if isinstance(value, (dict, list, tuple)):
+        value = None
+    number = next((ctx[k] for k in _NUMBER_BOUNDS if isinstance(ctx.get(k), numbers.Real)), None)
+    if number is not None:
+        return (_number_or_text(value) if isinstance(value, str) else value), number
+    return value, next((ctx[k] for k in _LENGTH_BOUNDS if isinstance(ctx.get(k), numbers.Real)), None)
+
+
 async def _validation(request: Request, exc: RequestValidationError):
     errors = []
     for e in exc.errors():
@@ -119,8 +234,9 @@ async def _validation(request: Request, exc: RequestValidationError):
         errors.append({"field": _field(loc), "message": e.get("msg", "invalid"), "type": e.get("type", "")})
     fields = ", ".join(dict.fromkeys(x["field"] for x in errors)) or "the request"
     detail = f"invalid request: {fields}" + (f" — {errors[0]['message']}" if len(errors) == 1 else "")
-    return problem_response(request, 422, detail, type_=TYPE_BASE + "validation", title="Invalid request",
-                            errors=errors)
+    value, limit = _refused_value(exc.errors()[0]) if len(errors) == 1 else (None, None)
+    return problem_response(request, 422, detail, code=ProblemCode.INVALID_REQUEST, value=value, limit=limit,
+                            type_=TYPE_BASE + "validation", title="Invalid request", errors=errors)
 
 
 async def _store(request: Request, exc: StoreError):
@@ -128,28 +244,30 @@ async def _store(request: Request, exc: StoreError):
         status = 404
     elif isinstance(exc, ConflictError):
         status = 409
-    elif isinstance(exc, (IngestError, InvalidIdentifierError, InvalidDocumentError, InvalidUnitsError)):
+    elif isinstance(exc, ValueError):  # a log, an id, a document or units the request brought
         status = 422
     else:
         # Inputs are validated before they reach the store; what is left is the store itself
         # (catalog locked by another program, disk full...): the operator's problem, retry later.
         log.error("store error on %s %s: %s", request.method, request.url.path, exc)
         return problem_response(request, 503, "the store cannot answer right now; try again later",
-                                headers={"Retry-After": "5"})
-    extra = {"code": exc.code} if isinstance(exc, IngestError) else {}  # issue 24: a refusal's stable code
-    return problem_response(request, status, scrub(str(exc), request), **extra)
+                                code=ProblemCode.STORE_UNAVAILABLE, headers={"Retry-After": "5"})
+    return problem_response(request, status, scrub(str(exc), request), code=exc.code, value=exc.value,
+                            limit=exc.limit)
 
 
 async def _client_gone(request: Request, exc: ClientDisconnect):
     # The client hung up mid-request (a vehicle losing its link mid-upload): routine, one line.
     log.warning("client closed the connection during %s %s before the request was complete; nothing was stored",
                 request.method, request.url.path)
-    return problem_response(request, 400, "the client closed the connection before the request was complete")
+    return problem_response(request, 400, "the client closed the connection before the request was complete",
+                            code=ProblemCode.CLIENT_DISCONNECTED)
 
 
 async def _unhandled(request: Request, exc: Exception):
     log.exception("unhandled error on %s %s", request.method, request.url.path)
-    return problem_response(request, 500, "an internal error occurred; it has been logged")
+    return problem_response(request, 500, "an internal error occurred; it has been logged",
+                            code=ProblemCode.INTERNAL_ERROR)
 
 
 def install_error_handlers(app: FastAPI) -> None:
@@ -161,5 +279,5 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(Exception, _unhandled)
 
 
-__all__ = ["Problem", "PROBLEM_JSON", "problem_response", "unauthorized", "forbidden", "scrub",
-           "install_error_handlers"]
+__all__ = ["Problem", "ProblemCode", "PROBLEM_JSON", "problem_body", "problem_response", "status_code_name",
+           "unauthorized", "forbidden", "scrub", "install_error_handlers"]

@@ -39,7 +39,7 @@ from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
 from config.settings import get_settings
 from services.auth import authenticate
-from services.errors import PROBLEM_JSON, SLUGS, TITLES, TYPE_BASE, Problem
+from services.errors import PROBLEM_JSON, TYPE_BASE, Problem, ProblemCode, problem_body
 
 log = logging.getLogger("magcal.api")
 
@@ -102,11 +102,12 @@ class WaitingConnections:
 WAITING = WaitingConnections()
 
 
-def problem_bytes(status: int, detail: str, instance: str | None = None, *, slug: str | None = None,
-                  title: str | None = None) -> bytes:
-    """An RFC 9457 problem document as bytes (for answers written below the application)."""
-    body = {"type": TYPE_BASE + (slug or SLUGS.get(status, str(status))),
-            "title": title or TITLES.get(status, "Error"), "status": status, "detail": detail, "instance": instance}
+def problem_bytes(status: int, detail: str, instance: str | None = None, *, code: str | None = None, value=None,
+                  limit=None, slug: str | None = None, title: str | None = None) -> bytes:
+    """An RFC 9457 problem document as bytes (for answers written below the application): the
+    members of :func:`services.errors.problem_body`, ``code``, ``value`` and ``limit`` included."""
+    body = problem_body(status, detail, instance, code=code, value=value, limit=limit,
+                        type_=TYPE_BASE + slug if slug else None, title=title)
     return json.dumps(body, separators=(",", ":")).encode()
 
 
@@ -169,7 +170,8 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
         if self.transport.is_closing():
             return
         body = problem_bytes(408, f"the request's line and headers did not arrive within {self.head_timeout_s:g} s "
-                                  "(MAGCAL_HEAD_TIMEOUT_S)", slug="request-timeout", title="Request timeout")
+                                  "(MAGCAL_HEAD_TIMEOUT_S)", code=ProblemCode.REQUEST_TIMEOUT,
+                             limit=self.head_timeout_s, slug="request-timeout", title="Request timeout")
         self.transport.write(b"HTTP/1.1 408 Request Timeout\r\n"
                              b"content-type: " + PROBLEM_JSON.encode() + b"\r\n"
                              b"content-length: " + str(len(body)).encode() + b"\r\n"
@@ -207,6 +209,7 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
         log.warning("refused a request whose headers exceed %d KiB from %s (431)", kb,
                     self.client[0] if self.client else "?")
         body = problem_bytes(431, f"the request's headers exceed the limit of {kb} KiB (MAGCAL_MAX_HEADER_KB)",
+                             code=ProblemCode.HEADERS_TOO_LARGE, limit=self.max_head_bytes,
                              slug="header-fields-too-large", title="Request header fields too large")
         head = (b"HTTP/1.1 431 Request Header Fields Too Large\r\n"
                 b"content-type: " + PROBLEM_JSON.encode() + b"\r\n"
@@ -238,7 +241,7 @@ class RequestBodyGuard:
             try:
                 self._authenticate(scope)
             except Problem as p:
-                await _send_problem(send, p.status, p.detail, path, headers=p.headers)
+                await _send_problem(send, p, path)
                 return
         if scope["method"] == "POST" and UPLOAD_PATH.match(path):
             await self.app(scope, receive, send)
@@ -246,7 +249,7 @@ class RequestBodyGuard:
         limit = self._limit_bytes()
         length = _content_length(scope)
         if length is not None and length > limit:
-            await self._too_large(send, path, limit)
+            await self._too_large(send, path, limit, length)
             return
         chunks, total = [], 0
         while True:
@@ -277,10 +280,12 @@ class RequestBodyGuard:
         kb = self.max_json_kb if self.max_json_kb is not None else _setting_kb("max_json_kb", DEFAULT_MAX_JSON_KB)
         return int(kb * 1024)
 
-    async def _too_large(self, send, path: str, limit: int) -> None:
-        await _send_problem(send, 413, f"the request body is larger than the limit of {limit // 1024} KiB "
-                                       "(MAGCAL_MAX_JSON_KB); trial logs go to POST /v1/vehicles/{id}/trials",
-                            path)
+    async def _too_large(self, send, path: str, limit: int, length: int | None = None) -> None:
+        """413 ``body_too_large``: ``limit`` [bytes], ``length`` the Content-Length [bytes] (None
+        for a chunked body, refused once more than ``limit`` arrived)."""
+        await _send_problem(send, Problem(413, f"the request body is larger than the limit of {limit // 1024} KiB "
+                                               "(MAGCAL_MAX_JSON_KB); trial logs go to POST /v1/vehicles/{id}/trials",
+                                          code=ProblemCode.BODY_TOO_LARGE, value=length, limit=limit), path)
 
     @staticmethod
     def _authenticate(scope) -> None:
@@ -317,13 +322,14 @@ def _carries_body(scope) -> bool:
     return False
 
 
-async def _send_problem(send, status: int, detail: str, path: str, *, headers: dict | None = None) -> None:
-    """Answer a problem and close the connection: the unread body is not worth reading."""
-    body = problem_bytes(status, detail, path)
+async def _send_problem(send, problem: Problem, path: str) -> None:
+    """Answer ``problem`` and close the connection: the unread body is not worth reading."""
+    body = problem_bytes(problem.status, problem.detail, path, code=problem.code, value=problem.value,
+                         limit=problem.limit)
     raw = [(b"content-type", PROBLEM_JSON.encode()), (b"content-length", str(len(body)).encode()),
            (b"connection", b"close")]
-    raw += [(k.lower().encode(), v.encode()) for k, v in (headers or {}).items()]
-    await send({"type": "http.response.start", "status": status, "headers": raw})
+    raw += [(k.lower().encode(), v.encode()) for k, v in (problem.headers or {}).items()]
+    await send({"type": "http.response.start", "status": problem.status, "headers": raw})
     await send({"type": "http.response.body", "body": body, "more_body": False})
 
 

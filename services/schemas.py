@@ -4,7 +4,7 @@ Every route declares its ``response_model`` from here, so nothing internal (a da
 token hash) can leak; lists come in one envelope, :class:`Page` ``{data, count}`` where
 ``count`` is the total number of matches (not the length of the page).
 
-May import: pydantic, calibration.names, calibration.reasons and calibration.document (the document's rules), storage.names, storage.paths and storage.sensors (constants),
+May import: pydantic (and pydantic_core), calibration.names, calibration.reasons and calibration.document (the document's rules), storage.names, storage.paths and storage.sensors (constants),
 services.record_schemas, the standard library.
 """
 
@@ -14,6 +14,7 @@ import datetime as _dt
 from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints, model_validator
+from pydantic_core import PydanticCustomError
 
 from calibration.document import check_coefficient_document
 from calibration import record as R
@@ -49,7 +50,8 @@ def _utc(value: _dt.datetime) -> _dt.datetime:
     try:
         return value.astimezone(_dt.timezone.utc)
     except OverflowError as e:
-        raise ValueError("time is out of range once converted to UTC") from e
+        # pydantic's own coded error: the 422 names it as errors[].type ``time_out_of_range``
+        raise PydanticCustomError("time_out_of_range", "time is out of range once converted to UTC") from e
 
 
 UtcDatetime = Annotated[_dt.datetime, AfterValidator(_utc)]
@@ -79,7 +81,7 @@ class FieldError(BaseModel):
 
 
 class ProblemDetails(BaseModel):
-    """RFC 9457 problem details (``application/problem+json``)."""
+    """RFC 9457 problem details (``application/problem+json``), with the refusal's reason."""
 
     model_config = ConfigDict(extra="allow")
     type: str
@@ -87,6 +89,9 @@ class ProblemDetails(BaseModel):
     status: int
     detail: str
     instance: str | None = None
+    code: str = Field(description="The refusal's stable code (unknown_vehicle, token_invalid, body_too_large …)")
+    value: float | str | bool | None = Field(default=None, description="The value refused, where there is one")
+    limit: float | None = Field(default=None, description="The limit it broke, where there is one (unit: docs/api.md)")
     errors: list[FieldError] | None = Field(default=None, description="Validation errors, one per field")
 
 

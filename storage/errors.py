@@ -2,6 +2,12 @@
 
 Driver errors (DuckDB, pyarrow, the file system) are re-raised as these with a hint; callers
 (API, CLI, flows) catch :class:`StoreError` or one of its subclasses and show ``str(e)``.
+
+Every type has a stable ``code`` (for scripts, tests and the API's problem ``code``) and, where
+the refusal has them, the ``value`` refused and the ``limit`` it broke (None otherwise), as
+:class:`calibration.errors.CalibrationError` has.
+
+May import: the standard library.
 """
 
 from __future__ import annotations
@@ -9,6 +15,11 @@ from __future__ import annotations
 
 class StoreError(Exception):
     """Something in the store went wrong; the message says what and what to do about it."""
+
+    code = "store_error"
+    #: The value refused and the limit it broke, where the refusal has them.
+    value = None
+    limit = None
 
 
 class IngestError(StoreError, ValueError):
@@ -54,13 +65,32 @@ class IngestError(StoreError, ValueError):
 class NotFoundError(StoreError, LookupError):
     """The vehicle, trial, run, version or token asked for does not exist."""
 
+    code = "not_found"
+
+
+class UnknownVehicleError(NotFoundError):
+    """The store holds no vehicle of that id (:func:`storage.vehicles.known_vehicle`, the one
+    check). ``value`` is the id asked for, ``suggestion`` the known id it was probably meant
+    to be (None when none is close)."""
+
+    code = "unknown_vehicle"
+
+    def __init__(self, message: str, *, vehicle_id: str, suggestion: str | None = None):
+        super().__init__(message)
+        self.value = vehicle_id
+        self.suggestion = suggestion
+
 
 class ConflictError(StoreError):
     """The request contradicts what the store holds (for example publishing a published version)."""
 
+    code = "conflict"
+
 
 class InvalidIdentifierError(StoreError, ValueError):
     """A vehicle id, trial id or file name is not acceptable (it could escape the store's folder)."""
+
+    code = "invalid_identifier"
 
 
 class InvalidDocumentError(StoreError, ValueError):

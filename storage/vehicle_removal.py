@@ -24,10 +24,11 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 from storage.catalog import transaction
-from storage.errors import ConflictError, NotFoundError, StoreError
+from storage.errors import ConflictError, StoreError
 from storage.paths import check_vehicle_id
 from storage.rows import utc_now
 from storage.sensors import DEFAULT_SENSOR
+from storage.vehicles import unknown_vehicle_error, vehicle_rows
 
 #: The audit action of a removal, and the version its entry carries (none: versions start at 1).
 REMOVE_ACTION = "remove_vehicle"
@@ -87,7 +88,7 @@ def _refusal(con, vehicle_id: str) -> str | None:
 def remove_vehicle(store, vehicle_id: str, *, actor: str, reason: str) -> VehicleRemoval:
     """Remove ``vehicle_id`` and everything stored of it (see the module docstring).
 
-    Raises NotFoundError for an unknown vehicle, ConflictError while it is in service (a
+    Raises UnknownVehicleError (a NotFoundError) for an unknown vehicle, ConflictError while it is in service (a
     published version, a running calibration, an active token), StoreError without an actor
     or a reason; nothing changes then.
     """
@@ -97,7 +98,7 @@ def remove_vehicle(store, vehicle_id: str, *, actor: str, reason: str) -> Vehicl
             raise StoreError(f"removing a vehicle needs the {name}, got {value!r}")
     with store._catalog.exclusive() as con:
         if _count(con, "vehicles", vehicle_id) == 0:
-            raise NotFoundError(f"no vehicle {vehicle_id} in the store at {store.home}")
+            raise unknown_vehicle_error(vehicle_id, [v["vehicle_id"] for v in vehicle_rows(con)], store.home)
         refusal = _refusal(con, vehicle_id)
         if refusal is not None:
             raise ConflictError(refusal)

@@ -14,10 +14,11 @@ from services.api._common import AUTH, problems
 from services.calibration_request import CalibrationRequestError, checked_calibration_trials
 from storage.sensors import MixedSensorsError
 from services.deps import Engineer, Limit, Offset, RunId, Since, Store, Until, VehicleId
-from services.errors import Problem
+from services.errors import Problem, ProblemCode
 from services.schemas import (VEHICLE_ID_PATTERN, CalibrationAccepted, CalibrationCreate, Page, ReasonFilter,
                               RunDetailPublic, RunPublic, RunStatus)
 from storage.redact import home_relative
+from storage.vehicles import known_vehicle
 
 log = logging.getLogger("magcal.api")
 router = APIRouter(tags=["calibrations"])
@@ -50,7 +51,8 @@ def _typed_summary(run: dict) -> dict:
     try:
         typed = record_json(read_run_record(run))
     except RecordError as e:
-        raise Problem(500, f"calibration run {run.get('run_id')} has a record this server cannot read: {e}") from None
+        raise Problem(500, f"calibration run {run.get('run_id')} has a record this server cannot read: {e}",
+                      code=e.code) from None
     return dict(run, **{k: typed.get(k) for k in ("inputs", "parameters", "metrics")})
 
 
@@ -80,7 +82,8 @@ def get_run(run_id: RunId, _e: Engineer, store: Store):
     try:
         record = store.runs.get_record(run_id)
     except RecordError as e:
-        raise Problem(500, f"calibration run {run_id} has a record this server cannot read: {e}") from None
+        raise Problem(500, f"calibration run {run_id} has a record this server cannot read: {e}",
+                      code=e.code) from None
     return _public(store, record_json(record))
 
 
@@ -99,14 +102,15 @@ async def start_calibration(request: Request, vehicle_id: VehicleId, _e: Enginee
     except ImportError as e:
         log.warning("start calibration: pipelines.automation.start_calibration is not available (%s)", e)
         raise Problem(503, "starting calibrations is not available on this server (the pipelines "
-                           "component is not installed)") from None
+                           "component is not installed)", code=ProblemCode.COMPONENT_UNAVAILABLE) from None
+    await run_in_threadpool(known_vehicle, store, vehicle_id)  # 404 unknown_vehicle, as the CLI's calibrate
     for kind, trial_id in (body.trials or {}).items():
         if body.level == "spin" and kind != "calibration":
             continue  # refused below: the spin level uses the spin test alone
         record = await run_in_threadpool(store.trials.get, trial_id)
         if record.vehicle_id != vehicle_id or record.kind != kind:
             raise Problem(422, f"trial {trial_id} is a {record.kind} trial of vehicle {record.vehicle_id}, "
-                               f"not a {kind} trial of {vehicle_id}",
+                               f"not a {kind} trial of {vehicle_id}", code=ProblemCode.TRIAL_MISMATCH, value=trial_id,
                           errors=[{"field": f"body.trials.{kind}", "message": "trial does not match",
                                    "type": "value_error"}])
     trials = await run_in_threadpool(_checked_trials, store, vehicle_id, body)

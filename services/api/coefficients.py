@@ -13,7 +13,7 @@ from services.api._common import AUTH, actor_of, etag_matches, page, problems
 from services.api._sensors import check_sensor_parameter, refuse_other_sensor, refuse_several_sensors
 from services.cache import PublishedMismatch, SensorRequired, served_document
 from services.deps import Engineer, Limit, Offset, Since, Store, Until, VehicleId, VehicleReader
-from services.errors import Problem
+from services.errors import Problem, ProblemCode
 from services.schemas import (CoefficientDocument, Page, PublishRequest, ReasonFilter, RollbackRequest,
                               VersionPublic)
 from services.signing import FRESHNESS_HEADER
@@ -77,8 +77,8 @@ def published_answer(documents, vehicle_id: str, sensor: str | None, if_none_mat
         refuse_other_sensor(vehicle_id, sensor, documents)
     if served is None:
         raise Problem(404, f"vehicle {vehicle_id} has never had a published coefficient version "
-                           "(or has none published now)", type_="/problems/no-published-version",
-                      title="No published coefficients")
+                           "(or has none published now)", code=ProblemCode.NO_PUBLISHED_VERSION,
+                      type_="/problems/no-published-version", title="No published coefficients")
     return _answer(served, if_none_match, documents.freshness(served))
 
 
@@ -124,10 +124,11 @@ async def coefficient_version(request: Request, vehicle_id: VehicleId,
     superseded (once-published) versions of its own vehicle only; rejected ones are 404 to it."""
     document = await run_in_threadpool(store.versions.get, vehicle_id, version)
     if not reader.is_engineer and document.get("status") in ("rejected", "candidate"):
-        raise Problem(404, f"vehicle {vehicle_id} has no coefficient version {version} it may apply")
+        raise Problem(404, f"vehicle {vehicle_id} has no coefficient version {version} it may apply",
+                      code=ProblemCode.VERSION_NOT_SERVED, value=version)
     if reader.sensor_id is not None and document_sensor_id(document) != reader.sensor_id:  # issue 17
         raise Problem(404, f"vehicle {vehicle_id} has no coefficient version {version} for magnetometer "
-                           f"{reader.sensor_id}")
+                           f"{reader.sensor_id}", code=ProblemCode.VERSION_NOT_SERVED, value=version)
     served = await run_in_threadpool(served_document, document, request.app.state.signing_key)
     return _answer(served, if_none_match)
 

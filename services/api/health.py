@@ -8,7 +8,7 @@ from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 
 from services.api._common import problems
-from services.errors import Problem
+from services.errors import Problem, ProblemCode
 from services.schemas import Health, Ready
 
 log = logging.getLogger("magcal.api")
@@ -33,6 +33,7 @@ async def readyz(request: Request):
             checks[name] = "ok"
     except Exception as e:
         log.error("readiness check failed: %s", e)
-        raise Problem(503, "the store is not reachable", headers={"Retry-After": "5"}) from None
+        raise Problem(503, "the store is not reachable", code=ProblemCode.STORE_UNAVAILABLE,
+                      headers={"Retry-After": "5"}) from None
     checks["signing_key"] = "ok"
     return {"status": "ready", "checks": checks}

@@ -18,7 +18,7 @@ from fastapi.responses import HTMLResponse, Response
 from pipelines.report_sources import history_report_args, load_run_trials, run_report_sources
 from services.api._common import AUTH, problems
 from services.deps import Engineer, RunId, Store, VehicleId
-from services.errors import Problem
+from services.errors import Problem, ProblemCode
 
 log = logging.getLogger("magcal.api")
 router = APIRouter(tags=["reports"])
@@ -35,7 +35,7 @@ def _reports(module: str, name: str):
     except (ImportError, AttributeError) as e:
         log.warning("reports.%s.%s is not available: %s", module, name, e)
         raise Problem(503, "this report is not available on this server (the reports component is not "
-                           "installed)") from None
+                           "installed)", code=ProblemCode.COMPONENT_UNAVAILABLE) from None
 
 
 _figure_cache: OrderedDict = OrderedDict()
@@ -66,7 +66,8 @@ def _run_figures(store, run_id: str) -> dict[str, bytes]:
 def _png(figures: dict, name: str, what: str) -> Response:
     if name not in figures:
         names = ", ".join(sorted(figures)) or "none"
-        raise Problem(404, f"{what} has no figure {name!r} (it has: {names})")
+        raise Problem(404, f"{what} has no figure {name!r} (it has: {names})", code=ProblemCode.FIGURE_NOT_FOUND,
+                      value=name)
     return Response(figures[name], media_type="image/png", headers={"Cache-Control": "private, max-age=60"})
 
 

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Response
 
 from services.api._common import AUTH, problems
 from services.deps import Admin, Limit, Offset, Store, TokenId
-from services.errors import Problem
+from services.errors import Problem, ProblemCode
 from services.schemas import Page, TokenCreate, TokenCreated, TokenPublic
 
 router = APIRouter(tags=["tokens"])
@@ -17,7 +17,7 @@ router = APIRouter(tags=["tokens"])
 def create_token(body: TokenCreate, _a: Admin, store: Store):
     if (body.role == "vehicle") != (body.vehicle_id is not None):
         raise Problem(422, "a vehicle token needs a vehicle_id, and only a vehicle token may have one",
-                      errors=[{"field": "body.vehicle_id", "message": "required for, and only for, role 'vehicle'",
+                      code=ProblemCode.TOKEN_VEHICLE_MISMATCH, errors=[{"field": "body.vehicle_id", "message": "required for, and only for, role 'vehicle'",
                                "type": "value_error"}])
     token_id, secret = store.tokens.create(body.role, vehicle_id=body.vehicle_id, label=body.label)
     return {"token_id": token_id, "role": body.role, "vehicle_id": body.vehicle_id, "label": body.label,

@@ -14,7 +14,7 @@ from starlette.formparsers import MultiPartException, MultiPartParser
 
 from services.api._common import AUTH, problems
 from services.deps import Engineer, Limit, Offset, Since, Store, TrialId, Until, VehicleId
-from services.errors import Problem
+from services.errors import Problem, ProblemCode
 from services.schemas import VEHICLE_ID_PATTERN, Page, TrialKind, TrialPublic, TrialUploadPublic
 from storage import safe_source_name
 from storage.atomic import temp_name
@@ -56,8 +56,11 @@ class _TooLarge(Exception):
     pass
 
 
-def _too_large(limit: int) -> Problem:
-    return Problem(413, f"the upload is larger than the limit of {limit / 2**20:g} MiB (MAGCAL_MAX_UPLOAD_MB)")
+def _too_large(limit: int, length: int | None = None) -> Problem:
+    """413 ``upload_too_large``: ``limit`` [bytes], ``length`` the Content-Length [bytes] when
+    the request gave one (a streamed body is refused once more than ``limit`` arrived)."""
+    return Problem(413, f"the upload is larger than the limit of {limit / 2**20:g} MiB (MAGCAL_MAX_UPLOAD_MB)",
+                   code=ProblemCode.UPLOAD_TOO_LARGE, value=length, limit=limit)
 
 
 async def _limited(request: Request, limit: int):
@@ -131,17 +134,20 @@ async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, st
         try:
             units = str(parse_units(units))  # refused before the body is read
         except InvalidUnitsError as e:
-            raise Problem(422, str(e), errors=[{"field": "query.units", "message": str(e), "type": e.code}]) from None
+            raise Problem(422, str(e), code=e.code, value=units,
+                          errors=[{"field": "query.units", "message": str(e), "type": e.code}]) from None
     settings = request.app.state.settings
     limit = int(settings.max_upload_mb * 2**20)
     content_type = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
     if content_type not in RAW_TYPES and content_type != MULTIPART:
         raise Problem(415, f"upload content type {content_type or '(none)'!r} is not accepted; send text/csv, "
                            "application/vnd.apache.parquet, application/octet-stream (ArduPilot logs) "
-                           "or multipart/form-data with the file in the field 'file'")
+                           "or multipart/form-data with the file in the field 'file'",
+                      code=ProblemCode.UNSUPPORTED_MEDIA_TYPE, value=content_type or None)
     length = request.headers.get("content-length")
-    if length is not None and length.isdigit() and int(length) > limit + (64 * 1024 if content_type == MULTIPART else 0):
-        raise _too_large(limit)
+    length = int(length) if length is not None and length.isdigit() else None
+    if length is not None and length > limit + (64 * 1024 if content_type == MULTIPART else 0):
+        raise _too_large(limit, length)
     path = _upload_path(store.home)
     name = source_name
     try:
@@ -152,12 +158,13 @@ async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, st
                 try:
                     form = await parser.parse()
                 except MultiPartException as e:
-                    raise Problem(400, f"malformed multipart form: {e.message}") from e
+                    raise Problem(400, f"malformed multipart form: {e.message}",
+                                  code=ProblemCode.MALFORMED_MULTIPART) from e
                 try:
                     upload = form.get("file")
                     if upload is None or isinstance(upload, str):
                         raise Problem(422, "the multipart form needs the trial log as a file in the field 'file'",
-                                      errors=[{"field": "body.file", "message": "Field required", "type": "missing"}])
+                                      code=ProblemCode.INVALID_REQUEST, errors=[{"field": "body.file", "message": "Field required", "type": "missing"}])
                     name = name or upload.filename
                     with open(path, "wb") as out:
                         await run_in_threadpool(shutil.copyfileobj, upload.file, out, 1 << 20)
@@ -170,7 +177,7 @@ async def upload_trial(request: Request, vehicle_id: VehicleId, _e: Engineer, st
                     async for chunk in _limited(request, limit):
                         out.write(chunk)
         except _TooLarge:
-            raise _too_large(limit) from None
+            raise _too_large(limit, length) from None
         label = safe_source_name(name) if name else f"upload.{RAW_TYPES.get(content_type, 'bin')}"
         records = await run_in_threadpool(_ingest, store, path, vehicle_id=vehicle_id, kind=kind, units=units,
                                           source_name=label)

@@ -47,7 +47,7 @@ from storage.rows import (epoch_us, fetch_dicts, iso_utc, json_ready, json_text,
                           stored_reasons, utc_bound, utc_now)
 from storage.sensors import (DEFAULT_SENSOR, SensorRequiredError, check_sensor_id, document_sensor_id,
                              published_file, published_files)
-from storage.vehicles import ensure_vehicle
+from storage.vehicles import ensure_vehicle, unknown_vehicle_error, vehicle_rows
 
 #: ``champion_version`` of :meth:`VersionRepository.add` when no comparison decided the status.
 NOT_COMPARED = "not compared"
@@ -320,7 +320,7 @@ class VersionRepository:
         with self._catalog.exclusive() as con:
             with transaction(con):
                 if con.execute("SELECT count(*) FROM vehicles WHERE vehicle_id = ?", [vehicle_id]).fetchone()[0] == 0:
-                    raise NotFoundError(f"no vehicle {vehicle_id} in the store; ingest one of its trials first")
+                    raise unknown_vehicle_error(vehicle_id, [v["vehicle_id"] for v in vehicle_rows(con)], self.home)
                 write_min_level(con, vehicle_id, level, actor.strip(), reason.strip(), utc_now())
             return read_min_level(con, vehicle_id)
 
