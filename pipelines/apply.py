@@ -19,6 +19,14 @@ units the vehicle's trials of that sensor were stored in (:func:`stored_log_unit
 An ArduPilot log (.BIN / .tlog, told by content as ingest does) is read by ingest's own reader
 (:func:`storage.formats.read_log_table`, ``compass=`` the instance) and is in mG.
 
+Every refusal is one line with a stable ``code``, before anything is written: a log that cannot
+be applied is an :class:`storage.errors.IngestError` (``log_column_missing``, ``log_empty``,
+``log_unreadable``), a missing current channel the numerics'
+:class:`calibration.current.MissingCurrentError` (``missing_current_channel``), units that do
+not convert :class:`storage.errors.UnitsNotConvertibleError` (``units_not_convertible``), and
+what was asked of the command :class:`ApplyOutputError` (``apply_output_invalid``) or
+:class:`CompassNotApplicableError` (``compass_not_applicable``).
+
 May import: calibration, storage (units, formats, errors), pyarrow, numpy, the standard library.
 """
 
@@ -33,13 +41,37 @@ import pyarrow as pa
 import pyarrow.csv as pcsv
 import pyarrow.parquet as pq
 from calibration.coefficients import CoefficientSet
-from storage.errors import IngestError
+from calibration.current import MissingCurrentError
+from storage.errors import IngestError, UnitsNotConvertibleError
 from storage.formats import ARDUPILOT_UNITS, detect_format, read_log_table
 from storage.units import parse_units, stored_units
 
 ADDED_COLUMNS = ("field_x_nT", "field_y_nT", "field_z_nT", "field_total_nT", "heading_mag_deg", "heading_deg")
 NEEDED = ("mag_x", "mag_y", "mag_z", "roll_deg", "pitch_deg")
 BATCH_ROWS = 262_144
+
+
+class ApplyOutputError(ValueError):
+    """The output is not a .csv or .parquet file, or is the input itself (``value``: the output)."""
+
+    code = "apply_output_invalid"
+    limit = None
+
+    def __init__(self, message: str, *, output: str):
+        super().__init__(message)
+        self.value = output
+
+
+class CompassNotApplicableError(ValueError):
+    """``compass=`` (``--compass``) given for a CSV or Parquet log, which holds one magnetometer
+    (``value``: the compass asked for)."""
+
+    code = "compass_not_applicable"
+    limit = None
+
+    def __init__(self, message: str, *, compass: int):
+        super().__init__(message)
+        self.value = compass
 
 
 def _is_parquet(path: Path) -> bool:
@@ -97,7 +129,8 @@ def _batches(path: Path, current_names=()):
 def _column(batch: pa.RecordBatch, name: str, path: Path) -> np.ndarray:
     idx = batch.schema.get_field_index(name)
     if idx < 0:
-        raise ValueError(f"{path}: column {name!r} is missing (needed: {', '.join(NEEDED)})")
+        raise IngestError(f"column {name!r} is missing (needed: {', '.join(NEEDED)})", file=str(path),
+                          code="log_column_missing")
     return batch.column(idx).cast(pa.float64()).to_numpy(zero_copy_only=False)
 
 
@@ -105,14 +138,14 @@ def check_current_channels(names, coefficients: CoefficientSet, path: Path) -> N
     """Refuse a log that lacks a current channel the coefficients compensate (issue 16)."""
     missing = [c for c in coefficients.current_channels if c not in names]
     if missing:
-        raise ValueError(f"{path}: the coefficients compensate the thruster current of {', '.join(missing)} "
-                         f"but the log has no such column; log it, or apply a version without current_comp")
+        raise MissingCurrentError(f"{path}: the coefficients compensate the thruster current of {', '.join(missing)} "
+                                  f"but the log has no such column; log it, or apply a version without current_comp")
 
 
 def raw_unit_factor(document: dict, raw_units: str | None) -> float:
     """The factor turning readings in ``raw_units`` into the document's ``raw_units`` [-]: 1 for
     None or the same units, the exact power of ten between physical units; counts against a
-    physical unit (or a document that does not say its units) raise ValueError."""
+    physical unit (or a document that does not say its units) raise UnitsNotConvertibleError."""
 
     if raw_units is None:
         return 1.0
@@ -120,13 +153,15 @@ def raw_unit_factor(document: dict, raw_units: str | None) -> float:
     fitted = document.get("raw_units")
     if fitted is None:
         if given.physical:
-            raise ValueError(f"the document does not say its raw units, so readings in {given} cannot be converted")
+            raise UnitsNotConvertibleError(f"the document does not say its raw units, so readings in {given} cannot "
+                                           "be converted", given=str(given), fitted=None)
         return 1.0
     target = stored_units(fitted)
     if given.physical and target.physical:
         return given.nT_per_unit / target.nT_per_unit
     if str(given) != str(target):
-        raise ValueError(f"readings in {given} cannot be applied to a document fitted on {target}")
+        raise UnitsNotConvertibleError(f"readings in {given} cannot be applied to a document fitted on {target}",
+                                       given=str(given), fitted=str(target))
     return 1.0
 
 
@@ -170,23 +205,24 @@ def apply_to_file(document: dict, source, dest, raw_units: str | None = None, co
         (an ArduPilot log is in mG: None or ``mG``)
     compass : the compass instance of an ArduPilot log, 0-based (default the first)
 
-    Raises UnknownModelError for a document whose model this code cannot apply, ValueError
-    for a log without the needed columns, FileNotFoundError for a missing source.
+    Raises UnknownModelError for a document whose model this code cannot apply, the coded
+    refusals of the module's docstring (IngestError for a log without the needed columns …),
+    FileNotFoundError for a missing source.
     """
     source, dest = Path(source), Path(dest)
     if not source.is_file():
         raise FileNotFoundError(f"no such file: {source}")
     out_kind = dest.suffix.lower()
     if out_kind not in (".csv", ".parquet"):
-        raise ValueError(f"output {dest} must end in .csv or .parquet")
+        raise ApplyOutputError(f"output {dest} must end in .csv or .parquet", output=str(dest))
     if dest.resolve() == source.resolve():
-        raise ValueError("the output must be another file than the input")
+        raise ApplyOutputError("the output must be another file than the input", output=str(dest))
     coefficients = CoefficientSet.from_document(document)
     if detect_format(source) != "table":
         batches, raw_units = _log_batches(source, compass, raw_units)
     elif compass is not None:
-        raise ValueError(f"{source}: --compass applies only to ArduPilot .BIN and .tlog logs, not to a CSV or "
-                         "Parquet trial log")
+        raise CompassNotApplicableError(f"{source}: --compass applies only to ArduPilot .BIN and .tlog logs, not to "
+                                        "a CSV or Parquet trial log", compass=compass)
     else:
         batches = None
     factor = raw_unit_factor(document, raw_units)
@@ -204,12 +240,13 @@ def apply_to_file(document: dict, source, dest, raw_units: str | None = None, co
             writer.write_batch(out) if out_kind == ".csv" else writer.write_batch(out)
             rows += out.num_rows
         if writer is None:
-            raise ValueError(f"{source}: the log has no rows")
+            raise IngestError("the log has no rows", file=str(source), code="log_empty")
         writer.close()
         writer = None
         tmp.replace(dest)
     except pa.ArrowInvalid as e:  # pyarrow's message quotes the line it read (a .env's password): not shown
-        raise ValueError(f"{source}: cannot be read as a trial log: {_unreadable_reason(str(e))}") from None
+        raise IngestError(f"cannot be read as a trial log: {_unreadable_reason(str(e))}", file=str(source),
+                          code="log_unreadable") from None
     finally:
         if writer is not None:
             writer.close()

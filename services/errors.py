@@ -73,7 +73,6 @@ class ProblemCode(StrEnum):
     UNSUPPORTED_MEDIA_TYPE = "unsupported_media_type"
     MALFORMED_MULTIPART = "malformed_multipart"
     CLIENT_DISCONNECTED = "client_disconnected"
-    TRIAL_MISMATCH = "trial_mismatch"
     TOKEN_VEHICLE_MISMATCH = "token_vehicle_mismatch"
     # what the store holds
     NO_PUBLISHED_VERSION = "no_published_version"

@@ -53,6 +53,18 @@ from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
+
+class KeyFormatError(ValueError):
+    """A key file or PEM text that is not an Ed25519 key this service can sign or verify with
+    (code ``key_format_invalid``; ``value``: the key file, where there is one)."""
+
+    code = "key_format_invalid"
+    limit = None
+
+    def __init__(self, message: str, *, path: str | None = None):
+        super().__init__(message)
+        self.value = path
+
 ALG = "Ed25519"
 SIGNATURE_FIELD = "signature"
 #: The further signatures of a rotation's overlap, inside the ``signature`` object.
@@ -100,7 +112,7 @@ def public_key_pem(key) -> str:
 def load_public_key_pem(pem: str | bytes) -> Ed25519PublicKey:
     key = serialization.load_pem_public_key(pem.encode() if isinstance(pem, str) else pem)
     if not isinstance(key, Ed25519PublicKey):
-        raise ValueError("the public key is not an Ed25519 key")
+        raise KeyFormatError("the public key is not an Ed25519 key")
     return key
 
 
@@ -134,9 +146,9 @@ def load_or_create_key(path: str | os.PathLike) -> Ed25519PrivateKey:
     try:
         key = serialization.load_pem_private_key(data, password=None)
     except (ValueError, TypeError) as e:
-        raise ValueError(f"{path} is not an unencrypted PEM private key ({e})") from e
+        raise KeyFormatError(f"{path} is not an unencrypted PEM private key ({e})", path=str(path)) from e
     if not isinstance(key, Ed25519PrivateKey):
-        raise ValueError(f"{path} holds a {type(key).__name__}, not an Ed25519 private key")
+        raise KeyFormatError(f"{path} holds a {type(key).__name__}, not an Ed25519 private key", path=str(path))
     return key
 
 
@@ -211,5 +223,5 @@ def _valid(sig, doc: dict, public_key: Ed25519PublicKey) -> bool:
 
 
 __all__ = ["ALG", "ALSO_FIELD", "FRESHNESS_FORMAT", "FRESHNESS_HEADER", "SigningKeys", "freshness_statement",
-           "freshness_header", "canonical_bytes", "key_id", "public_key_pem", "load_public_key_pem", "load_or_create_key",
+           "freshness_header", "KeyFormatError", "canonical_bytes", "key_id", "public_key_pem", "load_public_key_pem", "load_or_create_key",
            "sign_document", "signature_of", "verify_document"]

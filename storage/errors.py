@@ -93,6 +93,17 @@ class InvalidIdentifierError(StoreError, ValueError):
     code = "invalid_identifier"
 
 
+class TrialMismatchError(StoreError, ValueError):
+    """A trial named for a calibration is another vehicle's, or of another kind than the role it
+    was named for (``value``: the trial id)."""
+
+    code = "trial_mismatch"
+
+    def __init__(self, message: str, *, trial_id: str):
+        super().__init__(message)
+        self.value = trial_id
+
+
 class InvalidDocumentError(StoreError, ValueError):
     """A coefficient document lacks a field a vehicle needs, or holds an impossible value.
 
@@ -137,6 +148,21 @@ class InvalidUnitsError(StoreError, ValueError):
     """A units value is not one of the accepted spellings (see :mod:`storage.units`)."""
 
     code = "invalid_units"
+
+
+class UnitsNotConvertibleError(StoreError, ValueError):
+    """Readings in one units cannot be turned into a document's (counts against a physical unit,
+    two different counts, or a physical unit against a document that does not say its units).
+
+    Attributes: ``value`` — the readings' units, ``units`` — (the readings', the document's; None
+    when it says none)."""
+
+    code = "units_not_convertible"
+
+    def __init__(self, message: str, *, given: str, fitted: str | None):
+        super().__init__(message)
+        self.value = given
+        self.units = (given, fitted)
 
 
 class UnitsMismatchError(ConflictError):

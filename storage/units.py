@@ -13,7 +13,7 @@ several), ``nT``, ``uT`` (also ``µT``/``μT``), ``mG``, ``G``. Stores made befo
 checked hold free text: ``sensor units`` (the old default) and any other text that is not a
 physical unit read as ``counts``.
 
-May import: the standard library only.
+May import: storage.errors, the standard library.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from storage.errors import InvalidUnitsError, UnitsMismatchError
+from storage.errors import InvalidUnitsError, NotFoundError, UnitsMismatchError
 
 COUNTS = "counts"
 #: Exact factors from each physical unit to nT [nT per unit].
@@ -117,7 +117,7 @@ def check_trial_units(trials) -> str:
     """
     items = list(trials.items()) if isinstance(trials, dict) else [(getattr(t, "kind", "trial"), t) for t in trials]
     if not items:
-        raise ValueError("check_trial_units needs at least one trial")
+        raise NotFoundError("no trial to check the units of: a calibration needs at least one trial")
     first_role, first = items[0]
     first_units = stored_units(first.units)
     for role, record in items[1:]:

@@ -20,7 +20,9 @@ document's units first; counts are never converted (their scale is what the fit 
 It reproduces ``calibration.coefficients.CoefficientSet`` (the project's numerics) to ~1e-15;
 ``vehicle/test_vectors.json`` holds the shared expected values. Degrees at the edges, radians
 inside. A document whose ``model`` is not one of :data:`MODELS` raises
-:class:`UnknownModelError`; a missing or malformed field raises :class:`DocumentError`.
+:class:`UnknownModelError`; a missing or malformed field raises :class:`DocumentError`; readings
+that cannot be applied raise :class:`ReadingError` (:class:`MissingCurrentError` for a current
+channel the document names). Each has a stable ``code``, as magcal's own errors do.
 
 May import: the standard library only.
 """
@@ -50,13 +52,25 @@ STRONGEST_FIELD_NT = 70_000.0
 class DocumentError(ValueError):
     """A coefficient document is missing a field the vehicle needs, or holds an invalid value."""
 
+    code = "document_invalid"
+
 
 class UnknownModelError(DocumentError):
     """The document's ``model`` is not one this code can apply: refuse it, never guess."""
 
+    code = "unknown_model"
 
-class MissingCurrentError(ValueError):
+
+class ReadingError(ValueError):
+    """Readings given to :func:`apply` that it cannot use (``raw`` not 3 values…)."""
+
+    code = "reading_invalid"
+
+
+class MissingCurrentError(ReadingError):
     """The document compensates a current channel the caller did not give a value for."""
+
+    code = "missing_current_channel"
 
 
 @dataclass(frozen=True)
@@ -270,7 +284,7 @@ def compensated_raw(doc, raw, currents=None) -> tuple:
 
 def _raw3(raw) -> tuple:
     if len(raw) != 3:
-        raise ValueError(f"raw must be 3 values (x, y, z) [sensor units], got {len(raw)}")
+        raise ReadingError(f"raw must be 3 values (x, y, z) [sensor units], got {len(raw)}")
     return float(raw[0]), float(raw[1]), float(raw[2])
 
 
@@ -359,5 +373,5 @@ def apply(doc, raw, roll_deg: float, pitch_deg: float, currents=None, *, raw_uni
 
 
 __all__ = ["AXIS_ALIGNED", "FULL", "MODELS", "SWING_TERMS", "MAX_CURRENTS", "NT_PER_UNIT", "Coefficients",
-           "DocumentError", "MissingCurrentError", "Output", "UnknownModelError", "apply", "coefficients_of",
+           "DocumentError", "MissingCurrentError", "Output", "ReadingError", "UnknownModelError", "apply", "coefficients_of",
            "compensated_raw", "field_nT", "heading_deg", "heading_mag_deg", "raw_unit_factor"]

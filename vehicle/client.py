@@ -80,9 +80,26 @@ MAX_FRESHNESS_BYTES = 8192
 class VerificationError(Exception):
     """A document (fetched or cached) is not one this vehicle may use; the message says why."""
 
+    code = "document_refused"
+
 
 class TokenFileError(ValueError):
     """A token file that does not hold exactly one token; the message never holds the secret."""
+
+    code = "token_file_invalid"
+
+
+class ClientSettingError(ValueError):
+    """A setting of the client (:class:`VehicleClient`'s arguments, the pinned public keys, the
+    lowest level accepted) it cannot work with; the message names it, the rule and the value
+    (never a token's). ``value`` and ``limit``: the value refused and the bound it broke, where
+    there are some."""
+
+    code = "client_setting_invalid"
+
+    def __init__(self, message: str, *, value=None, limit=None):
+        super().__init__(message)
+        self.value, self.limit = value, limit
 
 
 #: A token is one word of printable ASCII: no space, no control character (a newline in it
@@ -136,22 +153,25 @@ def load_public_keys(pem) -> dict[str, Ed25519PublicKey]:
     for block in _PEM_BLOCK.findall(data):
         key = serialization.load_pem_public_key(block)
         if not isinstance(key, Ed25519PublicKey):
-            raise ValueError("a public key in the PEM text is not an Ed25519 key")
+            raise ClientSettingError("a public key in the PEM text is not an Ed25519 key")
         keys[key_id(key)] = key
     if not keys:
-        raise ValueError("no PEM 'PUBLIC KEY' block found (expected the output of `magcal keys public`)")
+        raise ClientSettingError("no PEM 'PUBLIC KEY' block found (expected the output of `magcal keys public`)")
     return keys
 
 
+_NOT_JSON = "the document is not valid JSON: "
+
+
 def _no_constants(name: str):
-    raise ValueError(f"JSON constant {name} is not allowed in a coefficient document")
+    raise VerificationError(f"{_NOT_JSON}JSON constant {name} is not allowed in a coefficient document")
 
 
 def _finite_float(text: str) -> float:
     # json reads 1e999 as inf without complaint: a non-finite number anywhere refuses the document.
     value = float(text)
     if not math.isfinite(value):
-        raise ValueError(f"number {text} is not finite: not allowed in a coefficient document")
+        raise VerificationError(f"{_NOT_JSON}number {text} is not finite: not allowed in a coefficient document")
     return value
 
 
@@ -159,7 +179,7 @@ def _no_duplicates(pairs):
     out = {}
     for k, v in pairs:
         if k in out:
-            raise ValueError(f"duplicate JSON key {k!r}")
+            raise VerificationError(f"{_NOT_JSON}duplicate JSON key {k!r}")
         out[k] = v
     return out
 
@@ -171,7 +191,7 @@ def parse_document(body: bytes) -> dict:
         doc = json.loads(body.decode("utf-8"), parse_constant=_no_constants, object_pairs_hook=_no_duplicates,
                          parse_float=_finite_float)
     except (UnicodeDecodeError, ValueError, RecursionError) as e:
-        raise VerificationError(f"the document is not valid JSON: {e}") from None
+        raise VerificationError(f"{_NOT_JSON}{e}") from None
     if not isinstance(doc, dict):
         raise VerificationError(f"the document is not a JSON object but a {type(doc).__name__}")
     return doc
@@ -183,9 +203,9 @@ LEVELS = ("spin", "backstep", "swing")
 
 
 def check_min_level(min_level) -> str | None:
-    """``min_level`` if it is None or one of :data:`LEVELS`, else ValueError."""
+    """``min_level`` if it is None or one of :data:`LEVELS`, else :class:`ClientSettingError`."""
     if min_level is not None and min_level not in LEVELS:
-        raise ValueError(f"min_level must be one of {', '.join(LEVELS)}, got {min_level!r}")
+        raise ClientSettingError(f"min_level must be one of {', '.join(LEVELS)}, got {min_level!r}", value=min_level)
     return min_level
 
 
@@ -208,8 +228,8 @@ def check_signature(doc: dict, public_keys: dict[str, Ed25519PublicKey]) -> None
     for one in pinned:
         try:
             value = base64.b64decode(one.get("value"), validate=True)
-            if len(value) != 64:
-                raise ValueError("not 64 bytes")
+            if len(value) != 64:  # not an Ed25519 signature: try the next one
+                continue
             public_keys[one["key_id"]].verify(value, signed)
             return
         except (InvalidSignature, ValueError, TypeError):
@@ -578,24 +598,26 @@ class VehicleClient:
                  timeout_s: float = 5.0, *, ca_file: str | None = None, max_bytes: int = MAX_DOCUMENT_BYTES,
                  min_level: str | None = None, sensor_id: str | None = None):
         if not isinstance(vehicle_id, str) or not VEHICLE_ID_PATTERN.fullmatch(vehicle_id):
-            raise ValueError(f"vehicle_id must be 1-64 letters, digits, '.', '_' or '-', got {vehicle_id!r}")
+            raise ClientSettingError(f"vehicle_id must be 1-64 letters, digits, '.', '_' or '-', got {vehicle_id!r}",
+                                     value=vehicle_id)
         if not (timeout_s > 0):
-            raise ValueError(f"timeout_s must be > 0, got {timeout_s!r}")
+            raise ClientSettingError(f"timeout_s must be > 0, got {timeout_s!r}", value=timeout_s, limit=0)
         if not isinstance(token, str) or not token.strip():
-            raise ValueError("token must be the vehicle's non-empty API token")
+            raise ClientSettingError("token must be the vehicle's non-empty API token")
         if not _TOKEN_PATTERN.fullmatch(token.strip()):  # never quote it: it is a secret
-            raise ValueError("token holds spaces, line breaks or other characters a token does not have; give "
-                             "the token alone (one line in --token-file)")
+            raise ClientSettingError("token holds spaces, line breaks or other characters a token does not have; "
+                                     "give the token alone (one line in --token-file)")
         parsed = urllib.parse.urlsplit(base_url)
         if parsed.scheme not in ("http", "https") or not parsed.netloc:
-            raise ValueError(f"base_url must be an http(s) URL, got {base_url!r}")
+            raise ClientSettingError(f"base_url must be an http(s) URL, got {base_url!r}", value=base_url)
         self.base_url = base_url.rstrip("/")
         self.vehicle_id = vehicle_id
         self._token = token.strip()
         self.public_keys = load_public_keys(public_key_pem)
         self.min_level = check_min_level(min_level)
         if sensor_id is not None and (not isinstance(sensor_id, str) or not VEHICLE_ID_PATTERN.fullmatch(sensor_id)):
-            raise ValueError(f"sensor_id must be 1-64 letters, digits, '.', '_' or '-', got {sensor_id!r}")
+            raise ClientSettingError(f"sensor_id must be 1-64 letters, digits, '.', '_' or '-', got {sensor_id!r}",
+                                     value=sensor_id)
         self.sensor_id = sensor_id
         self.cache = DocumentCache(cache_dir, vehicle_id, self.public_keys, min_level=self.min_level,
                                    sensor_id=sensor_id)
@@ -957,7 +979,7 @@ def _cached_result(client: VehicleClient) -> tuple:
 
 __all__ = ["ALG", "MAX_DOCUMENT_BYTES", "EXIT_CURRENT", "EXIT_CACHED", "EXIT_NO_DOCUMENT", "EXIT_ROLLBACK_REFUSED",
            "EXIT_STALE", "Freshness", "check_signature", "publication_sequence", "verify_freshness", "CachedDocument", "DocumentCache", "SyncResult", "VehicleClient",
-           "VerificationError", "TokenFileError", "read_token_file", "atomic_write", "canonical_bytes", "key_id", "load_public_keys", "main",
+           "VerificationError", "TokenFileError", "ClientSettingError", "read_token_file", "atomic_write", "canonical_bytes", "key_id", "load_public_keys", "main",
            "parse_document", "verify_document"]
 
 if __name__ == "__main__":

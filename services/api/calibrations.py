@@ -18,6 +18,7 @@ from services.errors import Problem, ProblemCode
 from services.schemas import (VEHICLE_ID_PATTERN, CalibrationAccepted, CalibrationCreate, Page, ReasonFilter,
                               RunDetailPublic, RunPublic, RunStatus)
 from storage.redact import home_relative
+from storage.errors import TrialMismatchError
 from storage.vehicles import known_vehicle
 
 log = logging.getLogger("magcal.api")
@@ -110,7 +111,7 @@ async def start_calibration(request: Request, vehicle_id: VehicleId, _e: Enginee
         record = await run_in_threadpool(store.trials.get, trial_id)
         if record.vehicle_id != vehicle_id or record.kind != kind:
             raise Problem(422, f"trial {trial_id} is a {record.kind} trial of vehicle {record.vehicle_id}, "
-                               f"not a {kind} trial of {vehicle_id}", code=ProblemCode.TRIAL_MISMATCH, value=trial_id,
+                               f"not a {kind} trial of {vehicle_id}", code=TrialMismatchError.code, value=trial_id,
                           errors=[{"field": f"body.trials.{kind}", "message": "trial does not match",
                                    "type": "value_error"}])
     trials = await run_in_threadpool(_checked_trials, store, vehicle_id, body)
