@@ -211,13 +211,7 @@ def test_a_real_bug_shows_its_traceback_and_an_expected_refusal_does_not(capsys)
     assert "Traceback" in err and "KeyError" in err and err.rstrip().splitlines()[-1].startswith("magcal: error: KeyError")
 
 
-def test_suggestions():
-    from services.cli_common import suggest_vehicle
-    known = ["AUV-01", "AUV-02", "glider-7"]
-    assert suggest_vehicle("auv-02", known) == "AUV-02"
-    assert suggest_vehicle("AUV-2", known) == "AUV-02"
-    assert suggest_vehicle("glidr-7", known) == "glider-7"
-    assert suggest_vehicle("ZZ-9000", known) is None
+# test_suggestions moved to tests/storage/test_vehicle_ids.py with suggest_vehicle (issue 26 item 6).
 
 
 # ---- item 3: token files -----------------------------------------------------------------------
