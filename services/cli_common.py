@@ -14,8 +14,8 @@ and progress on stderr without Prefect's chatter.
 - **Refusals and exit codes** (:func:`error_exit`): an expected refusal is one line on stderr,
   ``magcal: error: …``, no traceback; a real bug (an exception type no layer raises on purpose)
   also prints its traceback. A refusal is an exception of a type :func:`expected_errors` names,
-  or any of the project's exception types with a stable ``code`` (:func:`is_expected`). ``-v`` / ``MAGCAL_LOG_LEVEL=DEBUG`` (or ``MAGCAL_DEBUG=1``) shows
-  every traceback.
+  or any of the project's exception types with a stable ``code`` (:func:`is_expected`). ``-v`` /
+  ``MAGCAL_LOG_LEVEL=DEBUG`` (or ``MAGCAL_DEBUG=1``) shows every traceback.
 - **Progress** (:func:`quiet_prefect`): magcal's own progress lines from the flows (each step,
   every back-stepping pass with its step [nT], the gates' outcome) go to stderr as ``magcal: …``
   with or without a terminal; Prefect's own INFO lines only with ``-v``.
