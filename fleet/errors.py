@@ -40,10 +40,15 @@ class SwingNotPossibleError(CalibrationRequestError):
 
 
 class TrialMismatchError(CalibrationRequestError):
-    """A trial named for a calibration that belongs to another vehicle or is of another kind."""
+    """A trial named for a calibration that belongs to another vehicle or is of another kind
+    (``value``: the trial id)."""
 
     code = "trial_mismatch"
     status = 422
+
+    def __init__(self, message: str, *, trial_id: str | None = None):
+        super().__init__(message)
+        self.value = trial_id
 
 
 class SpinLevelTrialsError(CalibrationRequestError):

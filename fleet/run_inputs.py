@@ -43,9 +43,11 @@ def resolve_trials(store, vehicle_id: str, calibration: str | None = None, out_a
     for kind, record in records.items():
         trial_id = record.trial_id
         if record.vehicle_id != vehicle_id:
-            raise TrialMismatchError(f"trial {trial_id} belongs to vehicle {record.vehicle_id}, not {vehicle_id}")
+            raise TrialMismatchError(f"trial {trial_id} belongs to vehicle {record.vehicle_id}, not {vehicle_id}",
+                                     trial_id=trial_id)
         if record.kind != kind:
-            raise TrialMismatchError(f"trial {trial_id} is a {record.kind} trial, not a {kind} trial")
+            raise TrialMismatchError(f"trial {trial_id} is a {record.kind} trial, not a {kind} trial",
+                                     trial_id=trial_id)
     check_trial_units(records)
     sensor_of_records(records)  # one magnetometer (issue 17)
     return chosen
@@ -57,9 +59,11 @@ def latest_spin_test(store, vehicle_id: str, calibration_trial: str | None = Non
     if calibration_trial is not None:
         record = store.trials.get(calibration_trial)
         if record.vehicle_id != vehicle_id:
-            raise TrialMismatchError(f"trial {calibration_trial} belongs to vehicle {record.vehicle_id}, not {vehicle_id}")
+            raise TrialMismatchError(f"trial {calibration_trial} belongs to vehicle {record.vehicle_id}, not {vehicle_id}",
+                                     trial_id=calibration_trial)
         if record.kind != "calibration":
-            raise TrialMismatchError(f"trial {calibration_trial} is a {record.kind} trial, not a calibration trial")
+            raise TrialMismatchError(f"trial {calibration_trial} is a {record.kind} trial, not a calibration trial",
+                                     trial_id=calibration_trial)
         return {"calibration": calibration_trial}
     found, _ = store.trials.list(vehicle_id, kind="calibration", limit=1)
     if not found:

@@ -93,17 +93,6 @@ class InvalidIdentifierError(StoreError, ValueError):
     code = "invalid_identifier"
 
 
-class TrialMismatchError(StoreError, ValueError):
-    """A trial named for a calibration is another vehicle's, or of another kind than the role it
-    was named for (``value``: the trial id)."""
-
-    code = "trial_mismatch"
-
-    def __init__(self, message: str, *, trial_id: str):
-        super().__init__(message)
-        self.value = trial_id
-
-
 class InvalidDocumentError(StoreError, ValueError):
     """A coefficient document lacks a field a vehicle needs, or holds an impossible value.
 

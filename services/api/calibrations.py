@@ -20,7 +20,7 @@ from services.errors import Problem, ProblemCode
 from services.schemas import (VEHICLE_ID_PATTERN, CalibrationAccepted, CalibrationCreate, Page, ReasonFilter,
                               RunDetailPublic, RunPublic, RunStatus)
 from storage.redact import home_relative
-from storage.errors import TrialMismatchError
+from fleet.errors import TrialMismatchError
 from storage.vehicles import known_vehicle
 
 log = logging.getLogger("magcal.api")

@@ -15,7 +15,7 @@ from service_helpers import magcal, one_line_error
 from services import cli_common
 
 REPO = Path(__file__).resolve().parents[2]
-PRODUCT = ("calibration", "config", "storage", "pipelines", "services", "reports", "vehicle")
+PRODUCT = ("calibration", "config", "storage", "fleet", "pipelines", "services", "reports", "vehicle")
 
 
 def coded_exception_types() -> list[tuple[str, str]]:
@@ -54,7 +54,7 @@ def test_a_bug_is_still_a_bug():
 
 
 @pytest.mark.parametrize("make", [
-    lambda: __import__("pipelines.apply", fromlist=["x"]).ApplyOutputError("output out.txt must end in .csv or "
+    lambda: __import__("fleet.apply", fromlist=["x"]).ApplyOutputError("output out.txt must end in .csv or "
                                                                            ".parquet", output="out.txt"),
     lambda: __import__("storage.errors", fromlist=["x"]).UnknownVehicleError("no vehicle AUV-1 in the store at /s "
                                                                              "(did you mean AUV-01?)",
