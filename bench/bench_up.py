@@ -1,33 +1,30 @@
-"""Benchmark: the fixed cost of ``magcal calibrate`` with and without ``magcal up`` running.
+"""Benchmark: the fixed cost of one calibration, submitted to ``magcal up``'s worker or run in its
+own process.
 
 A small trial set (``magcal simulate`` at 2 Hz: a 600 s spin test, an out-and-back, a
-validation survey; ~13 k samples) is ingested into a temporary store. Then, each as a real
-``magcal calibrate --vehicle AUV-01`` subprocess with PREFECT_API_URL unset, as a user runs it:
+validation survey; ~13 k samples) is ingested into a temporary store. Then, each run a new
+process as a user starts it (PREFECT_API_URL unset), with a new ``--tolerance-nt`` (20,
+20.0001, …: new input keys, so every run really calibrates, with identical numerics):
 
-- **ephemeral**: no ``up``: Prefect starts its temporary server inside the command;
-- **up**: ``magcal up`` is running on the store (its start-up is timed apart, not counted);
-  the command hands itself to up's command server (services/up_commands.py), which runs it in
-  a fork of a process that has Prefect, the numerics and the store imported, on up's Prefect
-  server.
+- **ephemeral**: ``magcal calibrate`` with no ``up``: Prefect starts its temporary server
+  inside the command;
+- **own process**: ``magcal calibrate`` with ``magcal up`` running: the flow runs in the
+  command's process, on up's Prefect server (up's start-up is timed apart, not counted);
+- **submitted**: a caller that does what ``magcal calibrate`` does when it submits
+  (:data:`SUBMIT`: check the request, create the run, :func:`pipelines.submission.run_submitted`,
+  which hands the flow to up's worker and follows the run in the store until it ends).
 
-Each run uses a new ``--tolerance-nt`` (20, 20.0001, …): new input keys, so every run really
-calibrates, with identical numerics. The numerics themselves (load the trials, the paper's
-method and the full model, as the flow runs them) are timed in this process; the *fixed cost*
-is the command's wall time minus them; its CPU time is reported beside it, since on a shared
-machine the wall time is mostly waiting for a core. The CPU column counts every process the
-command needs, read from /proc and getrusage (user + system):
-
-- **ephemeral**: the command and every process it started and waited for — Prefect's
-  temporary server among them (getrusage of the children); a process of its tree still
-  running after it exited would be added from /proc and counted in ``*_left_running``;
-- **up**: the command that hands itself over, plus what *all* of up's processes — its
-  Prefect server, its worker, its command server and the fork that ran the command — spent
-  while it ran: the CPU of up's process tree (/proc/<pid>/stat, each live process's own time
-  plus that of the children it reaped) after the command minus before. up's idle rate (its
-  tree's CPU per second with nothing to do, measured apart) is reported beside it, so the
-  share that is up's background work is visible.
-``magcal trials`` (Python start-up and imports, no
-Prefect) is timed as the floor of any command.
+The *fixed cost* of a run is its caller's wall time minus the calibration's own compute, as the
+run recorded it: the sum of its steps' durations (sphere fit … coefficients), read from the store.
+Its CPU time is reported beside it, since on a shared machine the wall time is mostly waiting for
+a core. The CPU column counts every process a run needs (/proc and getrusage, user + system):
+the caller and every process it started and waited for (Prefect's temporary server among them,
+for ephemeral); with ``up``, the CPU *all* of up's processes — its Prefect server, its worker and
+the processes the worker starts, the API, the watcher — spent meanwhile (up's process tree after
+the run minus before). up's idle rate (its tree's CPU per second with nothing to do, measured
+apart) is reported beside it. For a submitted run the wall time is also split: the caller's
+start (imports, the request's checks, the new run) → submitted → the first step recorded → the
+last step → the caller's end.
 
     python -m bench up
     python -m bench.bench_up --quick     # one run of each
@@ -35,6 +32,7 @@ Prefect) is timed as the floor of any command.
 
 from __future__ import annotations
 
+import datetime as _dt
 import json
 import os
 import resource
@@ -47,6 +45,25 @@ import time
 from pathlib import Path
 
 RATE_HZ = 2.0
+
+#: The submitted caller: what ``magcal calibrate`` does when it submits; prints its timings as JSON.
+SUBMIT = """
+import json, sys, time
+t0 = time.time()
+from services.cli_up import adopt_running_service
+from pipelines.automation import create_calibration_run, prepare_calibration
+from pipelines.submission import run_submitted
+t_imported = time.time()
+home, tolerance = sys.argv[1], float(sys.argv[2])
+adopt_running_service(home)  # up's Prefect server, as the CLI's flow commands find it
+prepared = prepare_calibration(home, "AUV-01", None, tolerance, "swing")
+run_id = create_calibration_run(prepared)
+t_ready = time.time()
+lines = []
+outcome = run_submitted(home, prepared.flow_name, prepared.flow_parameters(run_id), lines.append)
+print(json.dumps({"run_id": run_id, "status": outcome.run.status, "started": t0, "imported": t_imported,
+                  "ready": t_ready, "ended": time.time(), "lines": lines}))
+"""
 
 
 def _command() -> list[str]:
@@ -64,11 +81,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-#: CPU seconds (user + system) of each finished command, in the order run: on a shared
-#: machine the wall time is mostly waiting for a core, the CPU time is not.
-CPU_S: list[float] = []
 
 
 def _children_cpu_s() -> float:
@@ -124,71 +136,6 @@ def _descendants(root_pid: int) -> set[int]:
     return found
 
 
-#: The `magcal up` process while it runs (its tree's CPU is counted for each command), and
-#: the CPU its tree spends per second with nothing to do [s/s].
-UP_PID: list[int] = []
-#: Processes of an ephemeral command's tree still running after the command exited.
-LEFT_RUNNING: list[int] = []
-
-
-#: Whether each finished command was run by up's command server.
-HANDED: list[bool] = []
-
-
-def _timed(args: list[str], home: str) -> float:
-    log = Path(home) / "up" / "logs" / "commands.log"
-    log_before = len(log.read_text()) if log.exists() else 0
-    cpu = _children_cpu_s()
-    up_before = tree_cpu_s(UP_PID[0]) if UP_PID else 0.0
-    t = time.perf_counter()
-    with tempfile.TemporaryFile("w+") as err:
-        proc = subprocess.Popen(_command() + args, env=_env(home), stdout=subprocess.DEVNULL, stderr=err, text=True)
-        tree: set[int] = set()
-        while proc.poll() is None:  # the command's processes, to find any it left running
-            tree |= _descendants(proc.pid)
-            if time.perf_counter() - t > 900:
-                proc.kill()
-            time.sleep(0.2)
-        elapsed = time.perf_counter() - t
-        err.seek(0)
-        stderr = err.read()
-    pid = _handed_over_pid(log, log_before)
-    if pid is not None:
-        _wait_for_end(log, pid)  # reaped by the command server: its CPU is in the server's own figures
-    stat = _proc_stat()
-    left = [p for p in tree if p in stat]
-    LEFT_RUNNING.append(len(left))
-    own = _children_cpu_s() - cpu + sum(stat[p][1] for p in left)
-    CPU_S.append(own + ((tree_cpu_s(UP_PID[0]) - up_before) if UP_PID else 0.0))
-    HANDED.append(pid is not None)
-    if proc.returncode not in (0, 1):  # 1: a rejected calibration is still a calibration
-        raise RuntimeError(f"magcal {' '.join(args)} exited {proc.returncode}: {stderr[-1500:]}")
-    return elapsed
-
-
-def _handed_over_pid(log: Path, log_before: int) -> str | None:
-    """The pid of the fork of up's command server that ran the command just timed (its log says
-    ``pid N runs magcal ...`` when it starts one); None when the command ran in its own process."""
-    if not log.exists():
-        return None
-    for line in log.read_text()[log_before:].splitlines():
-        if " runs magcal " in line:
-            return line.split("pid ")[1].split()[0]
-    return None
-
-
-def _wait_for_end(log: Path, pid: str) -> float:
-    """Wait until `up`'s command server logs that the fork ``pid`` ended (it has reaped it);
-    returns the fork's own CPU time as the log gives it [s]."""
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline:
-        for line in log.read_text().splitlines():
-            if f"pid {pid} ended: " in line:
-                return float(line.rsplit(", ", 1)[1].split()[0])
-        time.sleep(0.2)
-    raise RuntimeError(f"the command server's log {log} does not say when pid {pid} ended")
-
-
 def _idle_rate_cpu_s_per_s(root_pid: int, seconds: float = 10.0) -> float:
     """CPU per second of a process tree left alone [s/s]."""
     before, t = tree_cpu_s(root_pid), time.perf_counter()
@@ -196,26 +143,99 @@ def _idle_rate_cpu_s_per_s(root_pid: int, seconds: float = 10.0) -> float:
     return (tree_cpu_s(root_pid) - before) / (time.perf_counter() - t)
 
 
-def _numerics_s(home: str) -> tuple[float, float]:
-    """Load the trials and run the numerics the flow runs, in this process: (wall, CPU) [s],
-    best of two."""
-    from calibration.method import calibrate_both
-    from pipelines.runs import calibration_settings
-    from config.settings import get_settings
+def _timed(args: list[str], home: str, up_pid: int | None, ok=(0, 1)) -> dict:
+    """Run one caller to its end: its wall time, the CPU of every process it needed, its stdout
+    and the processes of its tree still running after it."""
+    cpu = _children_cpu_s()
+    up_before = tree_cpu_s(up_pid) if up_pid else 0.0
+    t = time.perf_counter()
+    with tempfile.TemporaryFile("w+") as err, tempfile.TemporaryFile("w+") as out:
+        proc = subprocess.Popen(args, env=_env(home), stdout=out, stderr=err, text=True)
+        tree: set[int] = set()
+        while proc.poll() is None:  # the caller's processes, to find any it left running
+            tree |= _descendants(proc.pid)
+            if time.perf_counter() - t > 900:
+                proc.kill()
+            time.sleep(0.2)
+        wall = time.perf_counter() - t
+        err.seek(0)
+        out.seek(0)
+        stderr, stdout = err.read(), out.read()
+    stat = _proc_stat()
+    left = [p for p in tree if p in stat]
+    own = _children_cpu_s() - cpu + sum(stat[p][1] for p in left)
+    if proc.returncode not in ok:  # 1 from `magcal calibrate`: a rejected calibration is still a calibration
+        raise RuntimeError(f"{' '.join(args[-4:])} exited {proc.returncode}: {stderr[-1500:]}")
+    return {"wall_s": wall, "cpu_s": own + ((tree_cpu_s(up_pid) - up_before) if up_pid else 0.0),
+            "stdout": stdout, "left_running": len(left)}
+
+
+def _run_steps(home: str, run_id: str) -> list[dict]:
     from storage.store import Store
 
-    store = Store.open(home)
-    chosen = store.trials.latest_set("AUV-01")
-    best, best_cpu = float("inf"), float("inf")
-    from calibration.reference import _igrf_ned_nT_at  # the IGRF cache, emptied: each run computes its fields once
-    for _ in range(2):
-        _igrf_ned_nT_at.cache_clear()
-        t, cpu = time.perf_counter(), time.process_time()
-        trials = {k: store.trials.load(v) for k, v in chosen.items()}
-        calibrate_both(trials["calibration"], trials["out_and_back"], trials.get("validation"),
-                       settings=calibration_settings(None), models=get_settings().models)
-        best, best_cpu = min(best, time.perf_counter() - t), min(best_cpu, time.process_time() - cpu)
-    return best, best_cpu
+    return Store.open(home).runs.get(run_id)["steps"]
+
+
+def _steps_s(steps: list[dict]) -> float:
+    """The calibration's own compute as its run recorded it [s]: the sum of its steps' durations."""
+    return sum(float(s["duration_s"] or 0.0) for s in steps)
+
+
+def _at(iso: str) -> float:
+    return _dt.datetime.fromisoformat(iso.replace("Z", "+00:00")).timestamp()
+
+
+def calibrate_in_process(home: str, tolerance: str, up_pid: int | None) -> dict:
+    """``magcal calibrate`` in its own process (on up's Prefect server when up runs)."""
+    run = _timed(_command() + ["calibrate", "--vehicle", "AUV-01", "--tolerance-nt", tolerance, "--json"], home, up_pid)
+    steps = _run_steps(home, json.loads(run["stdout"])["run_id"])
+    return dict(run, steps_s=_steps_s(steps), fixed_s=run["wall_s"] - _steps_s(steps))
+
+
+def calibrate_submitted(home: str, tolerance: str, up_pid: int) -> dict:
+    """The submitted caller (:data:`SUBMIT`) with up running, and where its wall time went."""
+    run = _timed([sys.executable, "-c", SUBMIT, home, tolerance], home, up_pid, ok=(0,))
+    said = json.loads(run["stdout"].strip().splitlines()[-1])
+    if said["status"] not in ("succeeded", "rejected"):
+        raise RuntimeError(f"the submitted run ended {said['status']}: {said['lines'][-3:]}")
+    steps = _run_steps(home, said["run_id"])
+    first = _at(steps[0]["recorded_at"]) - float(steps[0]["duration_s"] or 0.0)
+    last = _at(steps[-1]["recorded_at"])
+    split = {"caller_start_s": said["ready"] - said["started"], "imports_s": said["imported"] - said["started"],
+             "submitted_to_first_step_s": first - said["ready"], "steps_span_s": last - first,
+             "last_step_to_caller_end_s": said["ended"] - last}
+    return dict(run, steps_s=_steps_s(steps), fixed_s=run["wall_s"] - _steps_s(steps), split=split,
+                lines=len(said["lines"]))
+
+
+def _start_up(home: str, work: str) -> tuple[subprocess.Popen, float, object]:
+    log = open(Path(work) / "up.log", "wb")
+    t = time.perf_counter()
+    up = subprocess.Popen(_command() + ["up", "--port", str(_free_port()), "--no-prefect-ui"], env=_env(home),
+                          stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    service = Path(home) / "up" / "service.json"
+    while not service.exists():
+        if up.poll() is not None or time.perf_counter() - t > 600:
+            raise RuntimeError(f"magcal up did not start: {(Path(work) / 'up.log').read_text()[-1500:]}")
+        time.sleep(0.5)
+    return up, time.perf_counter() - t, log
+
+
+def _stop_up(up: subprocess.Popen, log) -> None:
+    up.send_signal(signal.SIGTERM)
+    try:
+        up.wait(timeout=120)
+    except subprocess.TimeoutExpired:
+        os.killpg(up.pid, signal.SIGKILL)
+    log.close()
+
+
+def _walls(done: list[dict]) -> str:
+    return ", ".join(f"{r['wall_s']:.1f}" for r in done)
+
+
+def _median(values: list[float]) -> float:
+    return sorted(values)[len(values) // 2]
 
 
 def main(argv=None) -> dict:
@@ -230,53 +250,33 @@ def main(argv=None) -> dict:
         subprocess.run(_command() + ["ingest", str(Path(sample) / name), "--vehicle", "AUV-01", "--kind", kind,
                                      "--units", "mG"], env=_env(home), check=True, capture_output=True, timeout=600)
     tolerance = iter(f"{20 + k * 1e-4:.4f}" for k in range(100))
-    figures = {"rate_hz": RATE_HZ, "runs_each": n, "cores": os.cpu_count()}
-    figures["floor_trials_command_s"] = round(min(_timed(["trials"], home) for _ in range(3)), 2)
-    wall, cpu = _numerics_s(home)
-    figures["numerics_in_process_s"], figures["numerics_in_process_cpu_s"] = round(wall, 2), round(cpu, 2)
-
-    ephemeral = [_timed(["calibrate", "--vehicle", "AUV-01", "--tolerance-nt", next(tolerance)], home)
-                 for _ in range(n)]
-    ephemeral_cpu = CPU_S[-n:]
-    print(f"   ephemeral: {', '.join(f'{s:.1f}' for s in ephemeral)} s")
-
-    log = open(Path(work) / "up.log", "wb")
-    t = time.perf_counter()
-    up = subprocess.Popen(_command() + ["up", "--port", str(_free_port()), "--no-prefect-ui"], env=_env(home),
-                          stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    service = Path(home) / "up" / "service.json"
+    figures: dict = {"rate_hz": RATE_HZ, "runs_each": n, "cores": os.cpu_count()}
+    figures["floor_trials_command_s"] = round(min(_timed(_command() + ["trials"], home, None)["wall_s"]
+                                                  for _ in range(3)), 2)
+    runs = {"ephemeral": [calibrate_in_process(home, next(tolerance), None) for _ in range(n)]}
+    print(f"   ephemeral:    {_walls(runs['ephemeral'])} s")
+    up, up_start_s, log = _start_up(home, work)
     try:
-        while not service.exists():
-            if up.poll() is not None or time.perf_counter() - t > 600:
-                raise RuntimeError(f"magcal up did not start: {(Path(work) / 'up.log').read_text()[-1500:]}")
-            time.sleep(0.5)
-        figures["up_start_s"] = round(time.perf_counter() - t, 1)
-        UP_PID.append(up.pid)
+        figures["up_start_s"] = round(up_start_s, 1)
         figures["up_idle_cpu_s_per_s"] = round(_idle_rate_cpu_s_per_s(up.pid), 3)
-        with_up = [_timed(["calibrate", "--vehicle", "AUV-01", "--tolerance-nt", next(tolerance)], home)
-                   for _ in range(n)]
-        up_cpu = CPU_S[-n:]
-        if not all(HANDED[-n:]):
-            raise RuntimeError("with magcal up running, calibrate did not run in its command server")
-        figures["up_runs_in_command_server"] = n
-        print(f"   with up:   {', '.join(f'{s:.1f}' for s in with_up)} s")
+        # The first submitted run after up starts is timed too: nothing of the worker is warm before it.
+        runs["submitted"] = [calibrate_submitted(home, next(tolerance), up.pid) for _ in range(n)]
+        print(f"   submitted:    {_walls(runs['submitted'])} s")
+        runs["own_process"] = [calibrate_in_process(home, next(tolerance), up.pid) for _ in range(n)]
+        print(f"   own process:  {_walls(runs['own_process'])} s")
     finally:
-        UP_PID.clear()
-        up.send_signal(signal.SIGTERM)
-        try:
-            up.wait(timeout=120)
-        except subprocess.TimeoutExpired:
-            os.killpg(up.pid, signal.SIGKILL)
-        log.close()
-    numerics = figures["numerics_in_process_s"]
-    for name, runs, cpu in (("ephemeral", ephemeral, ephemeral_cpu), ("up", with_up, up_cpu)):
-        figures[f"{name}_calibrate_s"] = [round(s, 2) for s in runs]
-        figures[f"{name}_calibrate_median_s"] = round(sorted(runs)[len(runs) // 2], 2)
-        figures[f"{name}_fixed_cost_s"] = round(sorted(runs)[len(runs) // 2] - numerics, 2)
-        # Every process the command needs (module docstring): with up, up's whole tree meanwhile.
-        figures[f"{name}_calibrate_cpu_s"] = [round(s, 2) for s in cpu]
-        figures[f"{name}_fixed_cpu_s"] = round(sorted(cpu)[len(cpu) // 2] - figures["numerics_in_process_cpu_s"], 2)
-    figures["processes_left_running_by_a_command"] = max(LEFT_RUNNING)
+        _stop_up(up, log)
+    for name, done in runs.items():
+        figures[f"{name}_wall_s"] = [round(r["wall_s"], 2) for r in done]
+        figures[f"{name}_steps_s"] = [round(r["steps_s"], 2) for r in done]
+        figures[f"{name}_fixed_cost_s"] = round(_median([r["fixed_s"] for r in done]), 2)
+        # Every process the run needs (module docstring): with up, up's whole tree meanwhile.
+        figures[f"{name}_cpu_s"] = [round(r["cpu_s"], 2) for r in done]
+        figures[f"{name}_fixed_cpu_s"] = round(_median([r["cpu_s"] - r["steps_s"] for r in done]), 2)
+    for part in runs["submitted"][0]["split"]:
+        figures[f"submitted_{part}"] = round(_median([r["split"][part] for r in runs["submitted"]]), 2)
+    figures["submitted_progress_lines"] = runs["submitted"][0]["lines"]
+    figures["processes_left_running_by_a_caller"] = max(r["left_running"] for done in runs.values() for r in done)
     figures["load_average_1min"] = round(os.getloadavg()[0], 2)
     print(json.dumps(figures, indent=1))
     return figures

@@ -1,4 +1,5 @@
-"""Automatic processing after each log lands: ingest → calibrate or drift-check, no person.
+"""Automatic processing after each log lands, and the API's "start a calibration": both handed
+to the worker that serves this store, never run elsewhere.
 
 ``process_trial(home, trial_id)`` decides what a newly ingested trial calls for:
 
@@ -7,29 +8,27 @@
   with these settings, ``calibrate_vehicle`` on it;
 - a mission: when the vehicle has published coefficients, ``drift_check`` on it.
 
-``on_trial_ingested(home, trial_id)`` is what an uploader (the API, the CLI) calls
-(``on_trials_ingested`` for the trials of one log: an ArduPilot log's compasses); it returns
-at once and processing happens elsewhere:
+``on_trial_ingested(home, trial_id)`` is what an uploader (the API) calls (``on_trials_ingested``
+for the trials of one log: an ArduPilot log's compasses); it returns at once: with
+PREFECT_API_URL set and this home's deployment served (``magcal worker``, in ``magcal up`` and
+the compose stack: :mod:`pipelines.deploy`), a Prefect event ``trial.ingested`` per trial
+(payload {home, trial_id}); the deployment's DeploymentEventTrigger starts ``process_trial`` on
+the worker, ~3 s later. ``start_calibration`` checks the request, creates the run and submits the
+level's flow to that worker (:func:`pipelines.submission.submit`). Without a worker serving
+this home both refuse (:class:`pipelines.submission.WorkerUnavailableError`, code ``worker_unavailable``;
+the reasons are in :mod:`pipelines.submission`'s docstring): nothing is started and, for a
+calibration, no run is created.
 
-- PREFECT_API_URL set and the deployment of this home served (``magcal worker``,
-  :mod:`pipelines.deploy`): a Prefect event ``trial.ingested`` (payload {home, trial_id}); the
-  deployment's DeploymentEventTrigger starts ``process_trial`` on the worker, ~3 s later;
-- otherwise: a detached subprocess ``python -m pipelines.process --home H --trial T`` runs
-  ``process_trial`` on Prefect's ephemeral backend (10-16 s of Prefect start-up, then the
-  flow), logging to ``<home>/logs/``.
-
-May import: calibration, storage, pipelines, prefect (lazily in on_trial_ingested), stdlib.
+May import: calibration, storage, pipelines (submission, processing: lazily, they load
+Prefect), prefect (lazily in emit_ingested), the standard library.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
-import os
-import subprocess
-import sys
-import time
+from dataclasses import dataclass
 from pathlib import Path
+
 from pipelines.runs import level_run_inputs
 from storage.paths import resolve_home
 from storage.store import Store
@@ -47,6 +46,13 @@ def deployment_name(home) -> str:
     return "magcal-" + hashlib.sha256(str(resolve_home(home)).encode()).hexdigest()[:10]
 
 
+def submitted_task_name(home) -> str:
+    """The name of the background task this home's worker runs submitted flows in
+    (:func:`pipelines.submission.submitted_flow_task`): Prefect hands a task run to the workers
+    subscribed to its task's key, made of this name, so each store has its own."""
+    return "submitted_flow_" + deployment_name(home).removeprefix("magcal-")
+
+
 def __getattr__(name):
     # ``pipelines.automation.process_trial`` is imported on first use, so importing this
     # module (the API does, for on_trial_ingested) does not import Prefect.
@@ -54,21 +60,6 @@ def __getattr__(name):
         from pipelines.processing import process_trial  # Prefect (~2 s): only when asked for
         return process_trial
     raise AttributeError(name)
-
-
-def _deployment_served(home, flow_name: str = FLOW_NAME) -> bool:
-    """True when PREFECT_API_URL is set and this home's deployment of ``flow_name`` exists there."""
-    if not os.environ.get("PREFECT_API_URL"):
-        return False
-    try:
-        # Prefect loads in ~2 s: the API and the quick commands import this module without it
-        from pipelines import _env  # noqa: F401
-        from prefect.client.orchestration import get_client
-        with get_client(sync_client=True) as client:
-            client.read_deployment_by_name(f"{flow_name}/{deployment_name(home)}")
-        return True
-    except Exception:  # no server, no deployment: fall back to the local subprocess
-        return False
 
 
 def emit_ingested(home, trial_id: str) -> None:
@@ -88,91 +79,101 @@ def emit_ingested(home, trial_id: str) -> None:
         pass
 
 
-def start_background_process(home, trial_id: str | list[str] | None = None, *,
-                             calibrate: dict | None = None) -> subprocess.Popen:
-    """``python -m pipelines.process`` detached, its output in ``<home>/logs/``: process a trial
-    (or, a list, the trials of one log, in order), or (``calibrate``: the flow's parameters as a
-    dict) run a calibration flow."""
-    home = resolve_home(home)
-    logs = home / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
-    trial_ids = [trial_id] if isinstance(trial_id, str) else list(trial_id or [])
-    what = trial_ids[0] if calibrate is None else f"calibrate-{calibrate['vehicle_id']}"
-    log = open(logs / f"process-{what}-{int(time.time())}.log", "ab")
-    args = [a for t in trial_ids for a in ("--trial", t)] if calibrate is None else ["--calibrate",
-                                                                                    json.dumps(calibrate)]
-    env = dict(os.environ)
-    # importing _env sets Prefect's environment defaults in this process: only where Prefect starts
-    from pipelines._env import DEFAULTS
-    for k, v in DEFAULTS.items():
-        env.setdefault(k, v)
-    root = str(Path(__file__).resolve().parent.parent)
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    try:
-        return subprocess.Popen([sys.executable, "-m", "pipelines.process", "--home", str(home), *args],
-                                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                start_new_session=True, cwd=str(home))
-    finally:
-        log.close()
-
-
 def on_trial_ingested(home: Path, trial_id: str) -> str:
-    """Start the automatic processing of a newly ingested trial and return at once.
-
-    Returns how: ``"event"`` (a served deployment will pick it up) or ``"subprocess"``.
-    """
+    """Start the automatic processing of a newly ingested trial and return at once: ``"event"``
+    (the served deployment picks it up). WorkerUnavailableError when no worker serves this home."""
     return on_trials_ingested(home, [trial_id])
 
 
 def on_trials_ingested(home: Path, trial_ids: list[str]) -> str:
     """Start the automatic processing of the trials one log made (an ArduPilot log: one per
-    compass, issue 17) and return at once: one ``trial.ingested`` event per trial for a served
-    deployment, else one background process that processes them in order, a failure of one not
-    stopping the others (:func:`pipelines.processing.process_each_compass`).
+    compass, issue 17) and return at once: one ``trial.ingested`` event per trial for the served
+    deployment, which processes each on its own (a failure of one not stopping the others).
 
-    Returns how: ``"event"`` or ``"subprocess"``.
+    Returns ``"event"``. WorkerUnavailableError (code ``worker_unavailable``) when no worker
+    serves this home: nothing is started (the trials stay stored; ``magcal ingest --process`` or
+    the inbox processes a log in the calling process).
     """
-    if _deployment_served(home):
-        for trial_id in trial_ids:
-            emit_ingested(home, trial_id)
-        return "event"
-    start_background_process(home, list(trial_ids))
-    return "subprocess"
+    # Prefect loads in ~2 s: the API imports this module at its first upload, `magcal up` for its names
+    from pipelines.submission import require_worker
+    require_worker(home, what=f"trial(s) {', '.join(trial_ids)} stored but not processed", deployment=FLOW_NAME)
+    for trial_id in trial_ids:
+        emit_ingested(home, trial_id)
+    return "event"
 
 
-def start_calibration(home, vehicle_id: str, trials: dict | None = None, tolerance_nT: float | None = None,
-                      level: str = "swing") -> str:
-    """Start calibrating a vehicle and return at once with the id of the run to follow.
+@dataclass(frozen=True)
+class PreparedCalibration:
+    """A checked calibration request (:func:`prepare_calibration`): the level's flow, the trials
+    and the parameters its run records; ``reused_run_id`` when these inputs were calibrated
+    before (that run, finished: nothing is to be run)."""
+
+    home: str
+    vehicle_id: str
+    level: str
+    flow_name: str
+    trials: dict
+    run_parameters: dict
+    tolerance_nT: float | None = None
+    reused_run_id: str | None = None
+
+    def flow_parameters(self, run_id: str) -> dict:
+        """The level's flow's parameters, recording into ``run_id`` (:func:`create_calibration_run`)."""
+        parameters = {"vehicle_id": self.vehicle_id, "calibration_trial": self.trials["calibration"],
+                      "home": self.home, "run_id": run_id}
+        if self.level != "spin":  # the spin level takes the spin test alone
+            parameters.update(out_and_back_trial=self.trials["out_and_back"],
+                              validation_trial=self.trials.get("validation"), tolerance_nt=self.tolerance_nT)
+        return parameters
+
+
+def prepare_calibration(home, vehicle_id: str, trials: dict | None = None, tolerance_nT: float | None = None,
+                        level: str = "swing") -> PreparedCalibration:
+    """Check a calibration request before anything runs (nothing is written).
 
     The trials (default: the vehicle's latest complete set; at level ``spin`` its newest spin
-    test) are checked here, so a bad request fails now rather than in the background. When
-    these inputs were calibrated before at this level, that run's id is returned and nothing new
-    starts (the flows' idempotency, decided the same way by
-    :func:`pipelines.runs.level_run_inputs`). Otherwise a run is created and the level's flow
-    (:data:`LEVEL_FLOWS`) records into it: on the served deployment when a worker serves this
-    home, else in a detached background process on the ephemeral backend.
+    test) are checked here, so a bad request fails now rather than in the worker. When these
+    inputs were calibrated before at this level, ``reused_run_id`` names that run (the flows'
+    idempotency, decided the same way by :func:`pipelines.runs.level_run_inputs`).
     """
-
     home = str(resolve_home(home))
     store = Store.open(home)
     chosen, key, run_parameters = level_run_inputs(store, vehicle_id, level, trials, tolerance_nT)
     found = store.versions.find_by_input_key(vehicle_id, key)
-    if found is not None and found.get("run_id"):
-        return str(found["run_id"])
-    run_id = store.runs.create(vehicle_id, inputs={"trials": chosen}, parameters=run_parameters)
-    parameters = {"vehicle_id": vehicle_id, "calibration_trial": chosen["calibration"], "home": home, "run_id": run_id}
-    if level != "spin":  # the spin level takes the spin test alone
-        parameters.update(out_and_back_trial=chosen["out_and_back"], validation_trial=chosen.get("validation"),
-                          tolerance_nt=tolerance_nT)
-    flow_name = LEVEL_FLOWS[level]
-    if _deployment_served(home, flow_name):
-        # Prefect loads in ~2 s: the API and the quick commands import this module without it
-        from prefect.deployments import run_deployment
-        run_deployment(f"{flow_name}/{deployment_name(home)}", parameters=parameters, timeout=0)
-    else:
-        start_background_process(home, calibrate=dict(parameters, level=level))
+    reused = str(found["run_id"]) if found is not None and found.get("run_id") else None
+    return PreparedCalibration(home, vehicle_id, level, LEVEL_FLOWS[level], chosen, run_parameters, tolerance_nT,
+                               reused)
+
+
+def create_calibration_run(prepared: PreparedCalibration) -> str:
+    """Create the run a prepared calibration records into; this process owns it (and renews its
+    lease) until the flow claims it. Returns its id."""
+    return Store.open(prepared.home).runs.create(prepared.vehicle_id, inputs={"trials": prepared.trials},
+                                                 parameters=prepared.run_parameters)
+
+
+def start_calibration(home, vehicle_id: str, trials: dict | None = None, tolerance_nT: float | None = None,
+                      level: str = "swing") -> str:
+    """Start calibrating a vehicle on the worker that serves this home and return at once with
+    the id of the run to follow (the API's "start a calibration").
+
+    A repeat of inputs calibrated before returns that run's id and starts nothing
+    (:func:`prepare_calibration`). Otherwise a run is created and the level's flow submitted
+    (:func:`pipelines.submission.submit`) to record into it. WorkerUnavailableError (code
+    ``worker_unavailable``) when no worker serves this home: no run is created.
+    """
+    prepared = prepare_calibration(home, vehicle_id, trials, tolerance_nT, level)
+    if prepared.reused_run_id is not None:
+        return prepared.reused_run_id
+    # Prefect loads in ~2 s: the API imports this module at its first calibration, `magcal up` for its names
+    from pipelines.submission import require_worker, submit
+    require_worker(prepared.home, what=f"calibration of {vehicle_id} not started")
+    run_id = create_calibration_run(prepared)
+    submit(prepared.home, prepared.flow_name, prepared.flow_parameters(run_id))
     return run_id
 
 
-__all__ = ["on_trial_ingested", "on_trials_ingested", "start_calibration", "LEVEL_FLOWS", "process_trial", "deployment_name", "EVENT_NAME", "emit_ingested",
-           "start_background_process"]
+__all__ = ["on_trial_ingested", "on_trials_ingested", "prepare_calibration", "PreparedCalibration",
+           "create_calibration_run", "submitted_task_name",
+           "start_calibration", "LEVEL_FLOWS", "SERVED_FLOWS", "process_trial", "deployment_name", "EVENT_NAME",
+           "emit_ingested"]

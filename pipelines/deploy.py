@@ -1,7 +1,7 @@
-"""Serve the automatic processing against a Prefect server (``magcal worker``).
+"""Serve this store's flows against a Prefect server (``magcal worker``).
 
 With PREFECT_API_URL pointing at a running ``prefect server start``, :func:`serve_deployments`
-registers and serves, in this process:
+registers and serves, in this one process:
 
 - ``process_trial/magcal-<home hash>``: triggered by the ``trial.ingested`` events of this
   store (DeploymentEventTrigger on the event name and the ``magcal.home`` resource label, the
@@ -9,20 +9,29 @@ registers and serves, in this process:
 - ``calibrate_vehicle/magcal-<home hash>``, ``calibrate_spin_level/…``,
   ``calibrate_backstep_level/…`` (the API's calibrate at each level) and
   ``drift_check/magcal-<home hash>``: on demand
-  (``prefect deployment run`` or ``run_deployment``), with this home as default.
+  (``prefect deployment run``, Prefect's UI), with this home as default;
+- the background task submitted flows run in (:func:`pipelines.submission.submitted_flow_task`,
+  Prefect's task worker): a flow submitted by the API or the CLI runs in a thread of this
+  process, warm — the deployments' runs each start a new Python process, which imports Prefect,
+  the numerics and the store again (seconds).
 
-One worker serves one home. Serving polls for runs every PREFECT_RUNNER_POLL_FREQUENCY seconds
-(set to 2 here unless set). May import: pipelines, prefect, the standard library.
+One worker serves one home. Serving polls for deployments' runs every
+PREFECT_RUNNER_POLL_FREQUENCY seconds (set to 2 here unless set); background tasks arrive over
+the task worker's websocket at once. May import: pipelines, prefect, the standard library.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import os
 
-from prefect import serve
+from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
+
+from prefect import aserve
 from prefect.events import DeploymentEventTrigger
-from pipelines import _env  # noqa: F401
+from prefect.settings import temporary_settings
+from prefect.task_worker import aserve as serve_tasks
 
 from pipelines.automation import EVENT_NAME, deployment_name
 from pipelines.backstep_level import calibrate_backstep_level
@@ -30,7 +39,13 @@ from pipelines.drift import drift_check
 from pipelines.flows import calibrate_vehicle
 from pipelines.processing import process_trial
 from pipelines.spin_level import calibrate_spin_level
+from pipelines.submission import TASK_WORKER_LIMIT, submitted_flow_task, task_settings
 from storage.paths import resolve_home
+
+#: Every flow of :data:`pipelines.automation.SERVED_FLOWS`, by its Prefect name: deployed, and
+#: run by name when submitted.
+FLOWS = {f.name: f for f in (process_trial, calibrate_vehicle, calibrate_spin_level, calibrate_backstep_level,
+                             drift_check)}
 
 
 def deployments(home: str):
@@ -56,12 +71,23 @@ def deployments(home: str):
 
 
 def serve_deployments(home: str, *, limit: int | None = None) -> None:
-    """Register this home's deployments on the server and run their flow runs (blocks)."""
+    """Register this home's deployments on the server, run their flow runs and the flows
+    submitted to this home's background task, until Ctrl-C or SIGTERM (blocks)."""
     if not os.environ.get("PREFECT_API_URL"):
         raise ValueError("magcal worker needs a Prefect server: start one with `prefect server start` and set "
                          "PREFECT_API_URL=http://127.0.0.1:4200/api")
     os.environ.setdefault("PREFECT_RUNNER_POLL_FREQUENCY", "2")
-    serve(*deployments(home), limit=limit, print_starting_message=True)
+    served = deployments(home)  # built outside the loop: inside one, to_deployment is a coroutine
+    try:
+        with temporary_settings(task_settings(home)):
+            asyncio.run(_serve(served, submitted_flow_task(home), limit))
+    except KeyboardInterrupt:  # Ctrl-C, or `magcal up` stopping: both servers stopped with the loop
+        pass
+
+
+async def _serve(served: list, background_task, limit: int | None) -> None:
+    await asyncio.gather(aserve(*served, limit=limit, print_starting_message=True),
+                         serve_tasks(background_task, limit=TASK_WORKER_LIMIT))
 
 
 def main(argv=None) -> int:

@@ -7,17 +7,13 @@ Starts, each in its own process group with its output in ``<home>/up/logs/<name>
 2. ``magcal worker``: serves this store's deployments (process_trial on ``trial.ingested``,
    calibrate_vehicle, drift_check) on that server;
 3. ``magcal serve``: the HTTP API (``--host``/``--port``, default MAGCAL_API_HOST/PORT);
-4. ``magcal watch``: the inbox watcher on ``--inbox`` (default ``<home>/inbox``);
-5. the command server (:mod:`services.up_commands`): a process that has imported Prefect, the
-   numerics and the store once, and runs each flow command of this store in a fork of itself.
+4. ``magcal watch``: the inbox watcher on ``--inbox`` (default ``<home>/inbox``).
 
-When all five answer, it writes ``<home>/up/service.json`` (its pid, the Prefect API URL, the
+When all four answer, it writes ``<home>/up/service.json`` (its pid, the Prefect API URL, the
 API URL, the inbox, the children's pids and logs) and prints where each is. While it runs, the
-flow commands on this store (``calibrate``, ``ingest --process``, ``watch``) hand themselves to
-the command server (``<home>/up/commands.sock``) when PREFECT_API_URL is unset and ``-v`` is not
-given: they start warm, on ``up``'s Prefect server, without importing anything heavy. Run
-in their own process (``-v``, ``demo``, ``worker``), they still use that server when
-PREFECT_API_URL is unset (:func:`adopt_running_service`) instead of a temporary one (10-16 s).
+flow commands on this store use ``up``'s Prefect server when PREFECT_API_URL is unset
+(:func:`adopt_running_service`) instead of a temporary one (10-16 s), and a calibration can be
+submitted to its worker (:mod:`pipelines.submission`: the caller follows the run in the store).
 
 Ctrl-C or SIGTERM stops the children in reverse order (SIGINT to each process group, then
 SIGTERM, then SIGKILL after a grace period), removes ``service.json`` and exits 0. If a child
@@ -44,7 +40,6 @@ import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from services import up_commands
 from services.cli_common import EXIT_OK
 
 EXIT_CHILD_DIED = 1
@@ -53,7 +48,7 @@ SERVICE_FILE = "service.json"
 
 #: How long each part may take to answer [s]: a new Prefect SQLite database needs ~8 s on
 #: two cores, the worker's first registration a few more.
-START_TIMEOUT_S = {"prefect": 180.0, "api": 90.0, "worker": 180.0, "watcher": 60.0, "commands": 90.0}
+START_TIMEOUT_S = {"prefect": 180.0, "api": 90.0, "worker": 180.0, "watcher": 60.0}
 
 #: Grace periods when stopping [s]: after SIGINT, then after SIGTERM (then SIGKILL).
 STOP_GRACE_S = (20.0, 5.0)
@@ -263,14 +258,23 @@ def _wait_until(what: str, ready, child: Child, others: list[Child], timeout_s: 
     raise UpError(f"{what} did not answer within {timeout_s:.0f} s; its log {child.log} ends:\n{child.tail()}")
 
 
-def _deployments_registered(prefect_api_url: str, name: str, expected: int) -> bool:
-    body = json.dumps({"deployments": {"name": {"any_": [name]}}}).encode()
-    request = urllib.request.Request(prefect_api_url.rstrip("/") + "/deployments/filter", data=body,
+def _post_json(prefect_api_url: str, path: str, body: dict):
+    request = urllib.request.Request(prefect_api_url.rstrip("/") + path, data=json.dumps(body).encode(),
                                      headers={"Content-Type": "application/json"}, method="POST")
+    with urllib.request.urlopen(request, timeout=3) as r:
+        return json.loads(r.read())
+
+
+def _worker_serves(prefect_api_url: str, name: str, expected: int) -> bool:
+    """True when the worker serves: ``expected`` deployments of this name READY (registered and
+    polled for runs: what an event needs) and its task worker subscribed (what a submitted flow
+    needs: pipelines.submission; up's Prefect server is this store's alone, so any task worker
+    there is this store's)."""
     try:
-        with urllib.request.urlopen(request, timeout=3) as r:
-            return len(json.loads(r.read())) >= expected
-    except (OSError, urllib.error.URLError, ValueError):
+        deployments = _post_json(prefect_api_url, "/deployments/filter", {"deployments": {"name": {"any_": [name]}}})
+        task_workers = _post_json(prefect_api_url, "/task_workers/filter", {})
+        return sum(d.get("status") == "READY" for d in deployments) >= expected and len(task_workers) >= 1
+    except (OSError, urllib.error.URLError, ValueError, AttributeError):
         return False
 
 
@@ -294,7 +298,7 @@ def _ignore_signals() -> None:
 
 def plan_children(home: Path, *, prefect_port: int, host: str, port: int, inbox: Path, prefect_ui: bool,
                   interval_s: float) -> list[Child]:
-    """The five children's commands and environments (nothing is started)."""
+    """The four children's commands and environments (nothing is started)."""
     # importing _env sets Prefect's environment defaults: only where Prefect starts
     from pipelines._env import DEFAULTS
 
@@ -316,14 +320,13 @@ def plan_children(home: Path, *, prefect_port: int, host: str, port: int, inbox:
                           "--no-background", "--analytics-off"] + ([] if prefect_ui else ["--no-ui"]),
               server_env, logs / "prefect.log", where=prefect_api_url + ui),
         Child("worker", magcal + ["worker", "--home", str(home)], client_env, logs / "worker.log",
-              where="serves process_trial (on trial.ingested), the calibration of each level, drift_check",
+              where="serves process_trial (on trial.ingested), the calibration of each level, drift_check, and "
+                    "the flows submitted to it",
               death_signal=signal.SIGKILL),
         Child("api", magcal + ["serve", "--home", str(home), "--host", host, "--port", str(port)], client_env,
               logs / "api.log", where=f"http://{host}:{port} (OpenAPI at /docs)"),
         Child("watcher", magcal + ["watch", str(inbox), "--home", str(home), "--interval", f"{interval_s:g}"],
               client_env, logs / "watcher.log", where=f"{inbox}/<vehicle_id>/<kind>/<name>"),
-        Child("commands", [py, "-m", "services.up_commands", "--home", str(home)], client_env, logs / "commands.log",
-              where=f"runs calibrate, ingest --process and watch of this store warm ({up_commands.socket_path(home)})"),
     ]
 
 
@@ -371,7 +374,7 @@ def cmd_up(args, out) -> int:
         out.note(f"PREFECT_API_URL={os.environ['PREFECT_API_URL']} is ignored: `up` runs its own Prefect server")
     children = plan_children(home, prefect_port=prefect_port, host=host, port=port, inbox=inbox,
                              prefect_ui=args.prefect_ui, interval_s=args.interval)
-    prefect, worker, api, watcher, commands = children
+    prefect, worker, api, watcher = children
     prefect_api_url = f"http://127.0.0.1:{prefect_port}/api"
     health_host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
     previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
@@ -381,15 +384,13 @@ def cmd_up(args, out) -> int:
         prefect.start(home)
         _wait_until("the Prefect server", lambda: _http_ok(prefect_api_url + "/health"), prefect, [prefect],
                     START_TIMEOUT_S["prefect"])
-        out.note("starting the worker, the API, the inbox watcher and the command server")
-        for child in (worker, api, watcher, commands):
+        out.note("starting the worker, the API and the inbox watcher")
+        for child in (worker, api, watcher):
             child.start(home)
         _wait_until("the API", lambda: _http_ok(f"http://{health_host}:{port}/healthz"), api, children,
                     START_TIMEOUT_S["api"])
-        _wait_until("the command server", lambda: up_commands.ping(home), commands, children,
-                    START_TIMEOUT_S["commands"])
         name = deployment_name(home)
-        _wait_until("the worker", lambda: _deployments_registered(prefect_api_url, name, len(SERVED_FLOWS)), worker,
+        _wait_until("the worker", lambda: _worker_serves(prefect_api_url, name, len(SERVED_FLOWS)), worker,
                     children, START_TIMEOUT_S["worker"])
         info = {"pid": os.getpid(), "home": str(home), "prefect_api_url": prefect_api_url,
                 "prefect_ui_url": f"http://127.0.0.1:{prefect_port}" if args.prefect_ui else None,
@@ -400,8 +401,8 @@ def cmd_up(args, out) -> int:
         lines = [f"magcal up: the service of {home} is running ({time.monotonic() - started:.0f} s to start); "
                  "Ctrl-C or SIGTERM stops it"]
         lines += [f"  {c.name:<8} pid {c.pid:<7} {c.where}\n  {'':<8} log {c.log}" for c in children]
-        lines.append(f"  calibrate, ingest --process and watch on this store run in the command server, on {prefect_api_url}, "
-                     "while it runs")
+        lines.append(f"  the flow commands on this store use {prefect_api_url} while it runs; a calibration submitted "
+                     "to the worker is followed in the store")
         out.result(info, "\n".join(lines))
         while True:
             for child in children:
@@ -412,7 +413,7 @@ def cmd_up(args, out) -> int:
             time.sleep(0.5)
     except _Stop as stop:
         _ignore_signals()
-        out.note(f"{stop}: stopping the command server, the watcher, the API, the worker and the Prefect server")
+        out.note(f"{stop}: stopping the watcher, the API, the worker and the Prefect server")
         _remove_service_file(home)
         stop_children(children)
         out.note("stopped")

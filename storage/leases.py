@@ -91,13 +91,5 @@ class Heartbeat:
                         if run_id not in kept:  # finished, or taken over by another process
                             self._held.pop(run_id, None)
 
-    def _after_fork(self) -> None:
-        # A forked child holds nothing: its parent's runs are the parent's.
-        self._lock = threading.Lock()
-        self._held = {}
-        self._wake = threading.Event()
-        self._thread = None
-
 
 HEARTBEAT = Heartbeat()
-os.register_at_fork(after_in_child=HEARTBEAT._after_fork)
