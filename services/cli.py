@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from services import cli_common, cli_help, cli_levels, cli_segments, cli_up, up_commands
+from services import cli_common, cli_help, cli_levels, cli_segments, cli_up
 from services.cli_common import EXIT_OK, EXIT_REJECTED, EXIT_USAGE
 from services.cli_levels import check_document_sensor
 from services.cli_store import add_store_command
@@ -646,14 +646,6 @@ def _uses_prefect(args) -> bool:
                                                                                                      False)
 
 
-def _handed_to_up(args) -> bool:
-    """The flow commands a running `magcal up` runs warm in its command server (services/up_commands.py);
-    not with -v (Prefect's logging is set up when it is imported: verbose needs its own process) and not
-    when PREFECT_API_URL names another server."""
-    return (_uses_prefect(args) and getattr(args, "func", None) not in (cmd_demo, cmd_worker)
-            and not os.environ.get("PREFECT_API_URL"))
-
-
 def _handled_errors() -> tuple:
     return cli_common.expected_errors()
 
@@ -668,12 +660,6 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     verbose = bool(getattr(args, "verbose", False)) or cli_common.verbose_from_env()
     out = Out(getattr(args, "json", False), verbose=verbose)
-    if not verbose and _handed_to_up(args):
-        # storage.paths alone (no store, no Prefect): the command server has them loaded
-        from storage.paths import resolve_home
-        code = up_commands.run_in_up(resolve_home(args.home), argv)
-        if code is not None:
-            return code
     try:
         _resolve(args)
         return args.func(args, out)
