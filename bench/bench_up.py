@@ -50,12 +50,12 @@ RATE_HZ = 2.0
 SUBMIT = """
 import json, sys, time
 t0 = time.time()
+home, tolerance = sys.argv[1], float(sys.argv[2])
 from services.cli_up import adopt_running_service
+adopt_running_service(home)  # up's Prefect server, found as the CLI's flow commands find it: before Prefect loads
 from pipelines.automation import create_calibration_run, prepare_calibration
 from pipelines.submission import run_submitted
 t_imported = time.time()
-home, tolerance = sys.argv[1], float(sys.argv[2])
-adopt_running_service(home)  # up's Prefect server, as the CLI's flow commands find it
 prepared = prepare_calibration(home, "AUV-01", None, tolerance, "swing")
 run_id = create_calibration_run(prepared)
 t_ready = time.time()

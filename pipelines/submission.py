@@ -62,7 +62,6 @@ May import: storage, pipelines (automation's names), prefect, the standard libra
 
 from __future__ import annotations
 
-import os
 import time
 import uuid
 from collections.abc import Callable, Iterator
@@ -75,7 +74,7 @@ from prefect import Task, task
 from prefect.client.orchestration import get_client
 from prefect.client.schemas.objects import DeploymentStatus, StateType
 from prefect.settings import (PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW, PREFECT_RESULTS_LOCAL_STORAGE_PATH,
-                              temporary_settings)
+                              get_current_settings, temporary_settings)
 from prefect.states import Cancelled
 
 from calibration.record import RunRecord, StepRecord
@@ -188,6 +187,12 @@ def submitted_flow_task(home) -> Task:
 # Submitting
 
 
+def prefect_api_url() -> str | None:
+    """The Prefect server this process talks to (PREFECT_API_URL, as Prefect's settings read
+    it); None: none set, Prefect would start a temporary one, where no worker serves anything."""
+    return get_current_settings().api.url or None
+
+
 def _full_name(home, flow_name: str) -> str:
     return f"{flow_name}/{deployment_name(home)}"
 
@@ -196,8 +201,8 @@ def deployment_served(home, flow_name: str) -> bool:
     """True when PREFECT_API_URL is set and a worker serves this home's deployment of
     ``flow_name`` there (Prefect marks a deployment READY while a runner polls it for runs):
     what a ``trial.ingested`` event needs to start ``process_trial``."""
-    if not os.environ.get("PREFECT_API_URL"):
-        return False  # no server: Prefect would start a temporary one, where nothing is deployed
+    if prefect_api_url() is None:
+        return False
     try:
         with get_client(sync_client=True) as client:
             deployment = client.read_deployment_by_name(_full_name(home, flow_name))
@@ -209,7 +214,7 @@ def deployment_served(home, flow_name: str) -> bool:
 def worker_serves(home) -> bool:
     """True when PREFECT_API_URL is set and a worker of this home is subscribed there to its
     background task (:func:`submitted_flow_task`): what :func:`submit` hands a flow to."""
-    if not os.environ.get("PREFECT_API_URL"):
+    if prefect_api_url() is None:
         return False
     try:
         with get_client(sync_client=True) as client:
@@ -226,7 +231,7 @@ def _task_workers(client, home) -> int:
 
 
 def _no_worker(home, what: str = "") -> str:
-    where = os.environ.get("PREFECT_API_URL")
+    where = prefect_api_url()
     if not where:
         why = (f"no worker serves {resolve_home(home)}: PREFECT_API_URL is unset; start `magcal up` on this store, "
                "or `magcal worker` with PREFECT_API_URL set")
@@ -342,7 +347,7 @@ def _check_quiet_run(store, client, home, run: RunRecord, submission_id: str, n_
     except Exception as e:
         since = now if unreachable_since is None else unreachable_since
         if n_steps == 0 and now - since >= UNREACHABLE_S:
-            error = (f"the Prefect server at {os.environ.get('PREFECT_API_URL')} stopped answering ({type(e).__name__}) "
+            error = (f"the Prefect server at {prefect_api_url()} stopped answering ({type(e).__name__}) "
                      f"before a worker started the flow (task run {submission_id})")
             _fail_unfinished(store, run.run_id, error)
             raise WorkerUnavailableError(f"run {run.run_id} failed: {error}") from None
@@ -378,7 +383,9 @@ def run_submitted(home, flow_name: str, parameters: dict, progress: Callable[[st
     lines through ``progress`` (:func:`follow`) and return what the run stored.
 
     ``parameters`` name the store's run the flow records into (``run_id``: created by the
-    caller, e.g. :func:`pipelines.automation.create_calibration_run`). Raises
+    caller, e.g. :func:`pipelines.automation.create_calibration_run`). The Prefect server is the
+    one of this process's settings: set PREFECT_API_URL before Prefect is imported (the CLI does,
+    from a running ``magcal up``: ``services.cli_up.adopt_running_service``). Raises
     WorkerUnavailableError (nothing started), SubmittedRunFailedError when the run failed
     (its error), FlowRunEndedError, FollowTimeoutError — each a SubmissionError with its code.
     """

@@ -14,7 +14,7 @@ from services.api._common import AUTH, problems
 from services.calibration_request import CalibrationRequestError, checked_calibration_trials
 from storage.sensors import MixedSensorsError
 from services.deps import Engineer, Limit, Offset, RunId, Since, Store, Until, VehicleId
-from services.errors import Problem
+from services.errors import Problem, scrub
 from services.schemas import (VEHICLE_ID_PATTERN, CalibrationAccepted, CalibrationCreate, Page, ReasonFilter,
                               RunDetailPublic, RunPublic, RunStatus)
 from storage.redact import home_relative
@@ -91,7 +91,10 @@ async def start_calibration(request: Request, vehicle_id: VehicleId, _e: Enginee
     """Start calibrating the vehicle on the given trials (default: its newest of each kind; of the
     magnetometer ``sensor`` when given) at ``level`` (spin, backstep or swing, the default), as
     ``magcal calibrate --sensor S --level L`` does, with the same refusals (docs/api.md, "Start a
-    calibration"); answers at once with the run to follow at GET /v1/calibrations/{run_id}."""
+    calibration"); answers at once with the run to follow at GET /v1/calibrations/{run_id}. The
+    run is submitted to the worker that serves the store; with none, 503 (code
+    ``worker_unavailable``) and no run is created (pipelines.submission says why it is not run
+    in this process instead)."""
     body = body or CalibrationCreate()
     try:
         # pipelines is optional for the API (see services/app.py): without it a start answers 503
@@ -110,7 +113,11 @@ async def start_calibration(request: Request, vehicle_id: VehicleId, _e: Enginee
                           errors=[{"field": f"body.trials.{kind}", "message": "trial does not match",
                                    "type": "value_error"}])
     trials = await run_in_threadpool(_checked_trials, store, vehicle_id, body)
-    run_id = await run_in_threadpool(start, store.home, vehicle_id, trials, body.tolerance_nT, body.level)
+    try:
+        run_id = await run_in_threadpool(start, store.home, vehicle_id, trials, body.tolerance_nT, body.level)
+    except ConnectionError as e:  # no worker serves the store (pipelines.submission.WorkerUnavailableError): nothing started
+        code = getattr(e, "code", "worker_unavailable")
+        raise Problem(503, scrub(str(e), request), type_=f"/problems/{code.replace('_', '-')}", code=code) from None
     return {"vehicle_id": vehicle_id, "run_id": str(run_id), "status": "accepted", "level": body.level}
 
 

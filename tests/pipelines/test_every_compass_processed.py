@@ -5,9 +5,10 @@ others (real inbox watcher, Prefect's runtime, a real DuckDB store).
 A spin test logged by two compasses (COMPASS_DEV_ID 97539 and 131874; the second with 120/-80/40
 mG more hard iron) lands in the inbox of a vehicle without GPS: each compass's trial is
 processed and waits, naming its own sensor. With the vehicle's minimum level set to spin, the
-background path of an upload (``python -m pipelines.process --trial …``) calibrates each
-compass from its own spin test — two versions, one per sensor, whose biases differ by that hard
-iron — even though the trial before them fails.
+processing of one log's trials (:func:`pipelines.processing.process_each_compass`, what
+``magcal ingest --process`` and the inbox run in their own process) calibrates each compass from
+its own spin test — two versions, one per sensor, whose biases differ by that hard iron — even
+though the trial before them fails.
 """
 
 from __future__ import annotations
@@ -50,19 +51,14 @@ def landed(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def calibrated(landed, tmp_path_factory):
-    """min-level spin, then the background path of an upload over a missing trial and both compasses."""
-    import contextlib
-    import io
-
-    from pipelines.process import main
+    """min-level spin, then one log's processing over a missing trial and both compasses."""
+    from pipelines.processing import process_each_compass
     home, inbox, results, lines = landed
     [spin] = results
     trials = [spin["trial_id"], spin["other_compasses"][0]["trial_id"]]
     Store.open(home).versions.set_min_level(VEHICLE, "spin", actor="test", reason="tethered ROV, no GPS")
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(["--home", str(home), "--trial", MISSING_TRIAL, "--trial", trials[0], "--trial", trials[1]])
-    return code, [json.loads(l) for l in out.getvalue().splitlines() if l.startswith("{")], err.getvalue(), trials
+    done = process_each_compass([MISSING_TRIAL, *trials], home=str(home))
+    return done[0], [d["processing"] for d in done[1:]], trials
 
 
 def test_each_compass_of_a_landed_log_is_processed_and_reported(landed):
@@ -83,7 +79,7 @@ def test_each_compass_of_a_landed_log_is_processed_and_reported(landed):
 
 def test_each_compass_is_calibrated_from_its_own_spin_test(landed, calibrated):
     home = landed[0]
-    code, outcomes, err, trials = calibrated
+    failed, outcomes, trials = calibrated
     assert [o["trial_id"] for o in outcomes] == trials
     store = Store.open(home)
     documents = {}
@@ -100,7 +96,9 @@ def test_each_compass_is_calibrated_from_its_own_spin_test(landed, calibrated):
 
 
 def test_a_trial_that_fails_does_not_stop_the_next(calibrated):
-    code, outcomes, err, trials = calibrated
-    assert code == 2  # the missing trial's processing failed, and says so on one line
-    assert f"process_trial failed: NotFoundError" in err and MISSING_TRIAL in err
-    assert len(outcomes) == 2  # both compasses were processed after it
+    failed, outcomes, trials = calibrated
+    # The missing trial's processing failed, and says so in its outcome (its type and one line).
+    assert failed["trial_id"] == MISSING_TRIAL and "processing" not in failed
+    assert failed["error_type"] == "NotFoundError" and MISSING_TRIAL in failed["processing_error"]
+    assert "\n" not in failed["processing_error"]
+    assert [o["action"] for o in outcomes] == ["calibrated", "calibrated"]  # both compasses, after it

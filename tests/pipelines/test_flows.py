@@ -239,30 +239,20 @@ def test_outcome_is_json_ready(calibrated):
     assert outcome["document"]["trials"] == {k: t["trial_id"] for k, t in trials.items()}
 
 
-@pytest.mark.slow
-def test_on_trial_ingested_without_a_server_processes_in_the_background(tmp_path, axis_aligned_set, monkeypatch):
-    import time
+def test_on_trial_ingested_without_a_worker_is_refused_and_the_trial_kept(tmp_path, axis_aligned_set):
+    """No worker serves the store: the processing is not started anywhere (not in this process,
+    not in a detached one: pipelines/submission.py says why), and says so with its code."""
+    from prefect.settings import PREFECT_API_URL, temporary_settings
 
     from pipelines.automation import on_trial_ingested
     from pipelines.flows import ingest_path
+    from pipelines.submission import WorkerUnavailableError
 
-    monkeypatch.delenv("PREFECT_API_URL", raising=False)
     _, files = axis_aligned_set
     ids = [ingest_path(tmp_path, files[k], vehicle_id="AUV-13", kind=k)["trial_id"] for k in ("calibration", "out_and_back")]
-    assert on_trial_ingested(tmp_path, ids[-1]) == "subprocess"
-    # The processing is a detached process' own, its output in its log (how fast the call
-    # returns is bench's business, not a test's).
-    assert list((tmp_path / "logs").glob(f"process-{ids[-1]}-*.log"))
-    deadline = time.monotonic() + 150
-
-    def finished_log() -> str | None:
-        # The process prints its outcome as its last line, after the version is stored.
-        logs = sorted((tmp_path / "logs").glob("process-*.log"))
-        text = logs[-1].read_text() if logs else ""
-        return text if '"action"' in text else None
-
-    while Store.open(tmp_path).versions.latest_published("AUV-13") is None or finished_log() is None:
-        logs = sorted((tmp_path / "logs").glob("process-*.log"))
-        assert time.monotonic() < deadline, logs and logs[-1].read_text()[-3000:]
-        time.sleep(1)
-    assert '"action": "calibrated"' in finished_log()
+    with temporary_settings(restore_defaults={PREFECT_API_URL}), pytest.raises(WorkerUnavailableError) as raised:
+        on_trial_ingested(tmp_path, ids[-1])
+    assert raised.value.code == "worker_unavailable" and f"trial(s) {ids[-1]} stored but not processed" in str(raised.value)
+    store = Store.open(tmp_path)
+    assert store.trials.get(ids[-1]).kind == "out_and_back" and store.versions.list("AUV-13") == []
+    assert store.runs.list(vehicle_id="AUV-13") == ([], 0) and not (tmp_path / "logs").exists()

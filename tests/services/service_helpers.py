@@ -1,12 +1,13 @@
 """Helpers shared by the services tests (import them as ``from service_helpers import …``;
 never ``from conftest import``: several test folders have a conftest.py).
 
-A seeded store (:class:`Seed`), copies of it, an in-process API client, and the installed
-``magcal`` command run as a user runs it.
+A seeded store (:class:`Seed`), copies of it, an in-process API client, the installed
+``magcal`` command run as a user runs it, and a real ``magcal up`` (:func:`up_running`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import shutil
@@ -87,3 +88,44 @@ def process_alive(pid: int) -> bool:
         return False
     return state != "Z"
 
+
+
+def free_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def up_running(home: Path, log: Path, *, extra_env: dict | None = None, start_timeout_s: float = 600):
+    """``magcal up`` on ``home`` as a real subprocess (its Prefect server, the worker, the API,
+    the inbox watcher) for the block: yields ``(process, service info, API base URL)``; SIGTERM
+    at the end (SIGKILL to its group if it does not stop)."""
+    import json
+    import signal
+    import time
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_API")}
+    env.update(MAGCAL_HOME=str(home), **(extra_env or {}))
+    command = [str(MAGCAL)] if MAGCAL.exists() else [sys.executable, "-m", "services.cli"]
+    api_port = free_port()
+    with open(log, "wb") as out:
+        up = subprocess.Popen(command + ["up", "--port", str(api_port), "--no-prefect-ui", "--interval", "1"],
+                              env=env, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        service = Path(home) / "up" / "service.json"
+        try:
+            deadline = time.monotonic() + start_timeout_s
+            while not service.exists():
+                assert up.poll() is None, log.read_text()[-3000:]
+                assert time.monotonic() < deadline, log.read_text()[-3000:]
+                time.sleep(1)
+            yield up, json.loads(service.read_text()), f"http://127.0.0.1:{api_port}"
+        finally:
+            if up.poll() is None:
+                up.send_signal(signal.SIGTERM)
+                try:
+                    up.wait(timeout=120)
+                except subprocess.TimeoutExpired:
+                    os.killpg(up.pid, signal.SIGKILL)
+                    up.wait()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 import types
 
 import pytest
@@ -211,33 +210,28 @@ def test_start_calibration(fresh_client, fresh, monkeypatch):
     assert r.status_code == 422 and r.json()["errors"][0]["field"] == "body.trials.calibration"
 
 
-def test_start_calibration_runs_the_real_pipeline(fresh_client, fresh):
-    """No Prefect server here: the run is created at once and calibrate_vehicle records into it
-    from a background process on the ephemeral backend."""
+def test_start_calibration_without_a_worker_is_503_and_starts_nothing(fresh_client, fresh):
+    """No worker serves the store (no Prefect server here): the request is refused with its code
+    and creates no run — the calibration is not run in the API's process instead (the reasons:
+    pipelines/submission.py). On a running ``magcal up`` the same request is 202 and the worker
+    calibrates: tests/services/test_up_submitted.py."""
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    from storage import Store
+
     eng = fresh.auth("engineer")
-    r = fresh_client.post("/v1/vehicles/AUV-01/calibrations", json={}, headers=eng)
-    assert r.status_code == 202
-    run_id = r.json()["run_id"]
-    detail = fresh_client.get(f"/v1/calibrations/{run_id}", headers=eng)
-    assert detail.status_code == 200 and detail.json()["vehicle_id"] == "AUV-01"
-    deadline = time.monotonic() + 180
-    while detail.json()["status"] == "running":
-        assert time.monotonic() < deadline, "the background calibration did not finish in 180 s"
-        time.sleep(2)
-        detail = fresh_client.get(f"/v1/calibrations/{run_id}", headers=eng)
-    # The fixture's trials are the ones its published v2 was calibrated from: they pass every
-    # gate, so the run succeeds and publishes the next version (after v1-v3).
-    run = detail.json()
-    assert run["status"] == "succeeded", run
-    assert run["version"] == 4 and run["gates"] and all(g["passed"] for g in run["gates"])
-    steps = run["steps"]
-    names = set(steps) if isinstance(steps, dict) else {s["step"] for s in steps}
-    assert {"sphere_fit", "backstep", "swing_fit", "validation", "gates"} <= names
-    served = fresh_client.get(LATEST, headers=fresh.auth("vehicle1"))
-    assert served.status_code == 200 and served.json()["version"] == 4 and served.json()["status"] == "published"
-    # The same request again: these inputs were calibrated, so the same run comes back.
-    again = fresh_client.post("/v1/vehicles/AUV-01/calibrations", json={}, headers=eng)
-    assert again.status_code == 202 and again.json()["run_id"] == run_id
+    runs_before = Store.open(fresh.home).runs.list(vehicle_id="AUV-01")
+    with temporary_settings(restore_defaults={PREFECT_API_URL}):
+        r = fresh_client.post("/v1/vehicles/AUV-01/calibrations", json={"tolerance_nT": 19.5}, headers=eng)
+    assert r.status_code == 503 and r.headers["content-type"] == "application/problem+json", r.text
+    body = r.json()
+    assert body["code"] == "worker_unavailable" and body["type"] == "/problems/worker-unavailable"
+    assert body["detail"] == ("calibration of AUV-01 not started: no worker serves <store>: PREFECT_API_URL is unset; "
+                              "start `magcal up` on this store, or `magcal worker` with PREFECT_API_URL set")
+    assert Store.open(fresh.home).runs.list(vehicle_id="AUV-01") == runs_before
+    # A bad request is still its own refusal first, worker or not.
+    r = fresh_client.post("/v1/vehicles/AUV-02/calibrations", headers=eng)
+    assert r.status_code == 404 and "no calibration" in r.json()["detail"]
 
 
 # ---- reports -----------------------------------------------------------------------------------

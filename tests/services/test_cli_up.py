@@ -139,24 +139,24 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
             time.sleep(1)
         info = json.loads(service.read_text())
         assert info["pid"] == up.pid and info["prefect_api_url"] == f"http://127.0.0.1:{prefect_port}/api"
-        assert set(info["children"]) == {"prefect", "worker", "api", "watcher", "commands"}
+        assert set(info["children"]) == {"prefect", "worker", "api", "watcher"}
         children = {name: c["pid"] for name, c in info["children"].items()}
         with urllib.request.urlopen(f"http://127.0.0.1:{api_port}/healthz", timeout=10) as r:
             assert r.status == 200
-        # The worker has registered this store's deployments on up's server: process_trial, drift_check
-        # and a calibration flow per level (the API's calibrate at spin, backstep and swing).
+        # The worker serves this store's deployments on up's server (process_trial, drift_check and a
+        # calibration flow per level), each polled for runs, and the store's background task that
+        # submitted flows run in (pipelines/submission.py).
         deployments = _post_json(info["prefect_api_url"] + "/deployments/filter",
                                  {"deployments": {"name": {"any_": [info["deployment"]]}}})
-        assert len(deployments) == 5
+        assert [d["status"] for d in deployments] == ["READY"] * 5
+        from pipelines.automation import submitted_task_name
+        [task_worker] = _post_json(info["prefect_api_url"] + "/task_workers/filter", {})
+        assert [key.rsplit("-", 1)[0] for key in task_worker["task_keys"]] == [submitted_task_name(home)]
 
         # A flow command with no PREFECT_API_URL uses up's server: its flow run is recorded there.
         cal = subprocess.run(_command() + ["calibrate", "--vehicle", "AUV-01", "--json"], env=_env(home), cwd=tmp_path,
                              capture_output=True, text=True, timeout=600)
         assert cal.returncode == 0, cal.stderr[-3000:]
-        # ... handed to up's command server, which ran it in a fork of itself (the caller says so on
-        # a terminal only: a script's stderr is the command's own).
-        assert "runs magcal calibrate" in Path(info["children"]["commands"]["log"]).read_text()
-        assert "command server" not in cal.stderr
         doc = json.loads(cal.stdout)
         assert doc["vehicle_id"] == "AUV-01" and doc["version"] == 1 and doc["status"] == "published"
         flows = _post_json(info["prefect_api_url"] + "/flows/filter", {"flows": {"name": {"any_": ["calibrate_vehicle"]}}})
