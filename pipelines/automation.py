@@ -1,4 +1,5 @@
-"""Automatic processing after each log lands: ingest → calibrate or drift-check, no person.
+"""Automatic processing after each log lands, and the API's "start a calibration": both handed
+to the worker that serves this store, never run elsewhere.
 
 ``process_trial(home, trial_id)`` decides what a newly ingested trial calls for:
 
@@ -7,29 +8,27 @@
   with these settings, ``calibrate`` on it;
 - a mission: when the vehicle has published coefficients, ``drift_check`` on it.
 
-``on_trial_ingested(home, trial_id)`` is what an uploader (the API, the CLI) calls
-(``on_trials_ingested`` for the trials of one log: an ArduPilot log's compasses); it returns
-at once and processing happens elsewhere:
+``on_trial_ingested(home, trial_id)`` is what an uploader (the API) calls (``on_trials_ingested``
+for the trials of one log: an ArduPilot log's compasses); it returns at once: with
+PREFECT_API_URL set and this home's deployment served (``magcal worker``, in ``magcal up`` and
+the compose stack: :mod:`pipelines.deploy`), a Prefect event ``trial.ingested`` per trial
+(payload {home, trial_id}); the deployment's DeploymentEventTrigger starts ``process_trial`` on
+the worker, ~3 s later. ``start_calibration`` checks the request, creates the run and submits the
+level's flow to that worker (:func:`pipelines.submission.submit`). Without a worker serving
+this home both refuse (:class:`pipelines.submission.WorkerUnavailableError`, code ``worker_unavailable``;
+the reasons are in :mod:`pipelines.submission`'s docstring): nothing is started and, for a
+calibration, no run is created.
 
-- PREFECT_API_URL set and the deployment of this home served (``magcal worker``,
-  :mod:`pipelines.deploy`): a Prefect event ``trial.ingested`` (payload {home, trial_id}); the
-  deployment's DeploymentEventTrigger starts ``process_trial`` on the worker, ~3 s later;
-- otherwise: a detached subprocess ``python -m pipelines.process --home H --trial T`` runs
-  ``process_trial`` on Prefect's ephemeral backend (10-16 s of Prefect start-up, then the
-  flow), logging to ``<home>/logs/``.
-
-May import: calibration, storage, pipelines, prefect (lazily in on_trial_ingested), stdlib.
+May import: calibration, fleet, storage, pipelines (submission: lazily, it loads
+Prefect), prefect (lazily in emit_ingested), the standard library.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
-import os
-import subprocess
-import sys
-import time
+from dataclasses import dataclass
 from pathlib import Path
+
 from calibration.names import LevelName
 from fleet.run_inputs import RunInputs
 from storage.paths import resolve_home
@@ -48,28 +47,11 @@ def deployment_name(home) -> str:
     return "magcal-" + hashlib.sha256(str(resolve_home(home)).encode()).hexdigest()[:10]
 
 
-def __getattr__(name):
-    # ``pipelines.automation.process_trial`` is imported on first use, so importing this
-    # module (the API does, for on_trial_ingested) does not import Prefect.
-    if name == "process_trial":
-        from pipelines.flows import process_trial  # Prefect (~2 s): only when asked for
-        return process_trial
-    raise AttributeError(name)
-
-
-def _deployment_served(home, flow_name: str = FLOW_NAME) -> bool:
-    """True when PREFECT_API_URL is set and this home's deployment of ``flow_name`` exists there."""
-    if not os.environ.get("PREFECT_API_URL"):
-        return False
-    try:
-        # Prefect loads in ~2 s: the API and the quick commands import this module without it
-        from pipelines import _env  # noqa: F401
-        from prefect.client.orchestration import get_client
-        with get_client(sync_client=True) as client:
-            client.read_deployment_by_name(f"{flow_name}/{deployment_name(home)}")
-        return True
-    except Exception:  # no server, no deployment: fall back to the local subprocess
-        return False
+def submitted_task_name(home) -> str:
+    """The name of the background task this home's worker runs submitted flows in
+    (:func:`pipelines.submission.submitted_flow_task`): Prefect hands a task run to the workers
+    subscribed to its task's key, made of this name, so each store has its own."""
+    return "submitted_flow_" + deployment_name(home).removeprefix("magcal-")
 
 
 def emit_ingested(home, trial_id: str) -> None:
@@ -89,90 +71,102 @@ def emit_ingested(home, trial_id: str) -> None:
         pass
 
 
-def start_background_process(home, trial_id: str | list[str] | None = None, *,
-                             calibrate: dict | None = None) -> subprocess.Popen:
-    """``python -m pipelines.process`` detached, its output in ``<home>/logs/``: process a trial
-    (or, a list, the trials of one log, in order), or (``calibrate``: the flow's parameters as a
-    dict) run a calibration flow."""
-    home = resolve_home(home)
-    logs = home / "logs"
-    logs.mkdir(parents=True, exist_ok=True)
-    trial_ids = [trial_id] if isinstance(trial_id, str) else list(trial_id or [])
-    what = trial_ids[0] if calibrate is None else f"calibrate-{calibrate['vehicle_id']}"
-    log = open(logs / f"process-{what}-{int(time.time())}.log", "ab")
-    args = [a for t in trial_ids for a in ("--trial", t)] if calibrate is None else ["--calibrate",
-                                                                                    json.dumps(calibrate)]
-    env = dict(os.environ)
-    # importing _env sets Prefect's environment defaults in this process: only where Prefect starts
-    from pipelines._env import DEFAULTS
-    for k, v in DEFAULTS.items():
-        env.setdefault(k, v)
-    root = str(Path(__file__).resolve().parent.parent)
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    try:
-        return subprocess.Popen([sys.executable, "-m", "pipelines.process", "--home", str(home), *args],
-                                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                start_new_session=True, cwd=str(home))
-    finally:
-        log.close()
-
-
 def on_trial_ingested(home: Path, trial_id: str) -> str:
-    """Start the automatic processing of a newly ingested trial and return at once.
-
-    Returns how: ``"event"`` (a served deployment will pick it up) or ``"subprocess"``.
-    """
+    """Start the automatic processing of a newly ingested trial and return at once: ``"event"``
+    (the served deployment picks it up). WorkerUnavailableError when no worker serves this home."""
     return on_trials_ingested(home, [trial_id])
 
 
 def on_trials_ingested(home: Path, trial_ids: list[str]) -> str:
     """Start the automatic processing of the trials one log made (an ArduPilot log: one per
-    compass, issue 17) and return at once: one ``trial.ingested`` event per trial for a served
-    deployment, else one background process that processes them in order, a failure of one not
-    stopping the others (:func:`pipelines.flows.process_each_compass`).
+    compass, issue 17) and return at once: one ``trial.ingested`` event per trial for the served
+    deployment, which processes each on its own (a failure of one not stopping the others).
 
-    Returns how: ``"event"`` or ``"subprocess"``.
+    Returns ``"event"``. WorkerUnavailableError (code ``worker_unavailable``) when no worker
+    serves this home: nothing is started (the trials stay stored; ``magcal ingest --process`` or
+    the inbox processes a log in the calling process).
     """
-    if _deployment_served(home):
-        for trial_id in trial_ids:
-            emit_ingested(home, trial_id)
-        return "event"
-    start_background_process(home, list(trial_ids))
-    return "subprocess"
+    # Prefect loads in ~2 s: the API imports this module at its first upload, `magcal up` for its names
+    from pipelines.submission import require_worker
+    require_worker(home, what=f"trial(s) {', '.join(trial_ids)} stored but not processed", deployment=FLOW_NAME)
+    for trial_id in trial_ids:
+        emit_ingested(home, trial_id)
+    return "event"
 
 
-def start_calibration(home, vehicle_id: str, trials: dict | None = None, tolerance_nT: float | None = None,
-                      level: str = LevelName.SWING) -> str:
-    """Start calibrating a vehicle and return at once with the id of the run to follow.
+@dataclass(frozen=True)
+class PreparedCalibration:
+    """A checked calibration request (:func:`prepare_calibration`): the run's inputs (level,
+    trials, settings) and ``reused_run_id`` when these inputs were calibrated before (that run,
+    finished: nothing is to be run)."""
+
+    home: str
+    inputs: RunInputs
+    tolerance_nT: float | None = None
+    reused_run_id: str | None = None
+    flow_name: str = CALIBRATE_FLOW
+
+    @property
+    def vehicle_id(self) -> str:
+        return self.inputs.vehicle_id
+
+    def flow_parameters(self, run_id: str) -> dict:
+        """:func:`pipelines.flows.calibrate`'s parameters, recording into ``run_id``
+        (:func:`create_calibration_run`)."""
+        t = self.inputs.trials
+        return {"level": self.inputs.level.name.value, "vehicle_id": self.vehicle_id,
+                "calibration_trial": t["calibration"], "out_and_back_trial": t.get("out_and_back"),
+                "validation_trial": t.get("validation"), "tolerance_nt": self.tolerance_nT, "home": self.home,
+                "run_id": run_id}
+
+
+def prepare_calibration(home, vehicle_id: str, trials: dict | None = None, tolerance_nT: float | None = None,
+                        level: str = LevelName.SWING) -> PreparedCalibration:
+    """Check a calibration request before anything runs (nothing is written).
 
     The trials (default: the vehicle's latest complete set; at level ``spin`` its newest spin
-    test) are checked here, so a bad request fails now rather than in the background. When
-    these inputs were calibrated before at this level, that run's id is returned and nothing new
-    starts (the flows' idempotency, decided the same way by
-    :class:`fleet.run_inputs.RunInputs`). Otherwise a run is created and the calibration flow
-    (:data:`CALIBRATE_FLOW`, at ``level``) records into it: on the served deployment when a worker serves this
-    home, else in a detached background process on the ephemeral backend.
+    test) are checked here, so a bad request fails now rather than in the worker. When these
+    inputs were calibrated before at this level, ``reused_run_id`` names that run (the flows'
+    idempotency, decided the same way by :class:`fleet.run_inputs.RunInputs`).
     """
-
     home = str(resolve_home(home))
     store = Store.open(home)
     inputs = RunInputs.resolve(store, vehicle_id, level, trials, tolerance_nT)
     found = store.versions.find_by_input_key(vehicle_id, inputs.key)
-    if found is not None and found.get("run_id"):
-        return str(found["run_id"])
-    run_id = store.runs.create(vehicle_id, inputs={"trials": inputs.trials}, parameters=inputs.parameters())
-    t = inputs.trials
-    parameters = {"level": inputs.level.name.value, "vehicle_id": vehicle_id, "calibration_trial": t["calibration"],
-                  "out_and_back_trial": t.get("out_and_back"), "validation_trial": t.get("validation"),
-                  "tolerance_nt": tolerance_nT, "home": home, "run_id": run_id}
-    if _deployment_served(home, CALIBRATE_FLOW):
-        # Prefect loads in ~2 s: the API and the quick commands import this module without it
-        from prefect.deployments import run_deployment
-        run_deployment(f"{CALIBRATE_FLOW}/{deployment_name(home)}", parameters=parameters, timeout=0)
-    else:
-        start_background_process(home, calibrate=parameters)
+    reused = str(found["run_id"]) if found is not None and found.get("run_id") else None
+    return PreparedCalibration(home, inputs, tolerance_nT, reused)
+
+
+def create_calibration_run(prepared: PreparedCalibration) -> str:
+    """Create the run a prepared calibration records into; this process owns it (and renews its
+    lease) until the flow claims it. Returns its id."""
+    inputs = prepared.inputs
+    return Store.open(prepared.home).runs.create(inputs.vehicle_id, inputs={"trials": inputs.trials},
+                                                 parameters=inputs.parameters())
+
+
+def start_calibration(home, vehicle_id: str, trials: dict | None = None, tolerance_nT: float | None = None,
+                      level: str = LevelName.SWING) -> str:
+    """Start calibrating a vehicle on the worker that serves this home and return at once with
+    the id of the run to follow (the API's "start a calibration").
+
+    A repeat of inputs calibrated before returns that run's id and starts nothing
+    (:func:`prepare_calibration`). Otherwise a run is created and the level's flow submitted
+    (:func:`pipelines.submission.submit`) to record into it. WorkerUnavailableError (code
+    ``worker_unavailable``) when no worker serves this home: no run is created.
+    """
+    prepared = prepare_calibration(home, vehicle_id, trials, tolerance_nT, level)
+    if prepared.reused_run_id is not None:
+        return prepared.reused_run_id
+    # Prefect loads in ~2 s: the API imports this module at its first calibration, `magcal up` for its names
+    from pipelines.submission import require_worker, submit
+    require_worker(prepared.home, what=f"calibration of {vehicle_id} not started")
+    run_id = create_calibration_run(prepared)
+    submit(prepared.home, prepared.flow_name, prepared.flow_parameters(run_id))
     return run_id
 
 
-__all__ = ["on_trial_ingested", "on_trials_ingested", "start_calibration", "CALIBRATE_FLOW", "process_trial", "deployment_name", "EVENT_NAME", "emit_ingested",
-           "start_background_process"]
+__all__ = ["on_trial_ingested", "on_trials_ingested", "prepare_calibration", "PreparedCalibration",
+           "create_calibration_run", "submitted_task_name",
+           "start_calibration", "CALIBRATE_FLOW", "SERVED_FLOWS", "deployment_name", "EVENT_NAME",
+           "emit_ingested"]

@@ -4,7 +4,7 @@ Three vehicles from :mod:`calibration.simulate` — AUV-01 (the paper's axis-ali
 AUV-02 (a fleet sibling with other bias and scale), AUV-03 (a level, yaw-only spin test that
 leaves the z axis unexcited: its calibration is refused) — write their logs into an inbox under
 the home, and the inbox watcher ingests and processes them through Prefect (ingest_trial →
-process_trial → calibrate_vehicle). Then one mission per calibrated vehicle lands: AUV-01's
+process_trial → calibrate). Then one mission per calibrated vehicle lands: AUV-01's
 on the same sensor (the drift check passes), AUV-02's after its sensor changed (flagged).
 Reports are written under ``<home>/reports/`` when the reports package is installed.
 
@@ -100,7 +100,7 @@ def run_demo(home, *, progress=None, rate_hz: float = 10.0) -> dict:
     progress(f"simulating 3 vehicles' calibration logs into {inbox}")
     sim = simulate_inbox(inbox, rate_hz=rate_hz)
     watcher = InboxWatcher(inbox, str(store.home), interval_s=0.0, echo=progress)
-    progress("processing the inbox through Prefect (ingest_trial → process_trial → calibrate_vehicle)")
+    progress("processing the inbox through Prefect (ingest_trial → process_trial → calibrate)")
     handled = watcher.process_batch([p for p in _landed(inbox)])
     progress("simulating missions (AUV-02's sensor has changed since its calibration)")
     simulate_missions(inbox, sim["truths"], sim["ends"], rate_hz=rate_hz)
