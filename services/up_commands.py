@@ -206,8 +206,8 @@ def _preload() -> None:
     import pipelines.processing  # noqa: F401
     import pipelines.spin_level  # noqa: F401
     import services.cli  # noqa: F401
-    import services.cli_admin  # noqa: F401  (the parser's admin commands)
-    import services.cli_text  # noqa: F401
+    import services.cli.admin  # noqa: F401  (the parser's admin commands)
+    import services.cli.text  # noqa: F401
     import storage.formats  # noqa: F401
     # What Prefect itself imports at a flow's first call (~0.8 s: its engines, FastAPI's encoder
     # for the parameters, graphviz, anyio's loop, the IDNA codec of httpx's first request):

@@ -164,7 +164,7 @@ def check_store(home=None) -> CheckReport:
     if snap is None:
         return report
     _check_documents(snap, published, records, tokens, report)
-    # The caller (services.cli_store) checks these against the home's key files (cryptography).
+    # The caller (services.cli.store) checks these against the home's key files (cryptography).
     report.signing_keys = snap["signing_keys"]
     return report
 

@@ -210,7 +210,7 @@ def test_simulate_refuses_an_unknown_scenario(tmp_path):
 
 def test_every_option_of_every_command_has_help_text():
     from services.cli import build_parser
-    from services.cli_help import options_without_help
+    from services.cli.help import options_without_help
 
     assert options_without_help(build_parser()) == []
 

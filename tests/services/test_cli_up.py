@@ -94,7 +94,7 @@ def answering_url():
 @pytest.mark.parametrize("case", ["dead pid", "no server", "garbage"])
 def test_a_stale_service_file_is_not_adopted(tmp_path, monkeypatch, case, answering_url):
     """A dead ``up`` (its server may still answer), a server gone, a broken file: none adopted."""
-    from services.cli_up import adopt_running_service, read_running_service, service_file
+    from services.cli.up import adopt_running_service, read_running_service, service_file
 
     path = service_file(tmp_path)
     path.parent.mkdir(parents=True)
@@ -165,7 +165,7 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
                           {"flows": {"id": {"any_": [flows[0]["id"]]}}})
         assert [r["state_type"] for r in runs] == ["COMPLETED"]
         # In-process, the same rule: adopted when PREFECT_API_URL is unset, never over a set one.
-        from services.cli_up import adopt_running_service
+        from services.cli.up import adopt_running_service
         saved = os.environ.pop("PREFECT_API_URL", None)
         try:
             os.environ["PREFECT_API_URL"] = "http://127.0.0.1:1/api"
@@ -224,7 +224,7 @@ def test_up_refuses_a_port_in_use(tmp_path):
 
 
 def test_up_refuses_to_start_twice_on_one_store(tmp_path, answering_url):
-    from services.cli_up import service_file
+    from services.cli.up import service_file
 
     home = tmp_path / "home"
     path = service_file(home)
@@ -241,7 +241,7 @@ def test_up_refuses_to_start_twice_on_one_store(tmp_path, answering_url):
 def test_a_killed_up_leaves_no_orphans(tmp_path):
     """SIGKILL gives ``up`` no chance to stop anything: its children stop by themselves
     (PR_SET_PDEATHSIG), and the stale service file is not adopted."""
-    from services.cli_up import read_running_service
+    from services.cli.up import read_running_service
 
     home = tmp_path / "home"
     up = subprocess.Popen(_command() + ["up", "--port", str(free_port()), "--no-prefect-ui"], env=_env(home),

@@ -10,7 +10,7 @@ import gc
 import numpy as np
 import pytest
 
-from services.cli_common import imports_without_gc
+from services.cli.common import imports_without_gc
 
 
 @pytest.fixture

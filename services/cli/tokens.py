@@ -8,7 +8,7 @@ token for a vehicle the store does not know needs ``--allow-unknown-vehicle``. `
 limits a vehicle token to one magnetometer of its vehicle (issue 17): the API then answers it only
 ``/coefficients…?sensor=ID`` (403 otherwise).
 
-May import: services.cli_common, storage (through the store given), the standard library.
+May import: services.cli.common, storage (through the store given), the standard library.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from services import cli_common as common
+from services.cli import common
 
 
 def write_secret_file(path: Path, secret: str) -> None:

@@ -3,19 +3,19 @@
 Refused in one line while the vehicle is in service (a published version, a running
 calibration, an active token); see :mod:`storage.vehicle_removal` for what goes and what stays.
 
-May import: services.cli_common, services.cli_admin (its actor), storage (lazily), the standard library.
+May import: services.cli.common, services.cli.admin (its actor), storage (lazily), the standard library.
 """
 
 from __future__ import annotations
 
-from services import cli_common
+from services.cli import common as cli_common
 
 
 def cmd_vehicle(args, out) -> int:
     # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
     from storage.vehicle_removal import remove_vehicle
     # a cycle at import time: cli_admin imports services.cli, which registers this command
-    from services.cli_admin import cli_actor
+    from services.cli.admin import cli_actor
 
     store = cli_common.open_existing_store(args.home_path)
     vehicle_id = cli_common.known_vehicle(store, args.vehicle_id)

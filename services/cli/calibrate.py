@@ -11,7 +11,7 @@
 - ``min-level --vehicle V [--set LEVEL --reason TEXT]`` shows or sets the lowest level the
   automatic processing produces for the vehicle (``swing``, the whole method, by default).
 
-May import: services.cli_common, storage, pipelines (lazily), the standard library.
+May import: services.cli.common, storage, pipelines (lazily), the standard library.
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ from __future__ import annotations
 import time
 
 from calibration.names import LEVELS
-from services import cli_common
-from services.cli_common import EXIT_OK, EXIT_REJECTED, PreconditionError
-from services.cli_text import calibration_summary_text
+from services.cli import common as cli_common
+from services.cli.common import EXIT_OK, EXIT_REJECTED, PreconditionError
+from services.cli.text import calibration_summary_text
 
 #: The levels ``magcal calibrate --level`` runs (and ``min-level --set`` sets): calibration.names'.
 CALIBRATE_LEVELS = LEVELS
@@ -74,7 +74,7 @@ def calibrate_backstep(args, out, store, prepare_prefect, flows_imported) -> int
 def calibrate_spin(args, out, store, prepare_prefect, flows_imported) -> int:
     """``magcal calibrate --level spin``: exit 0 when published, 1 otherwise (candidate, rejected)."""
     # cli_text imports calibration (numpy, ~0.3 s): not for --help
-    from services.cli_text import calibration_summary_text
+    from services.cli.text import calibration_summary_text
     trials = level_preconditions(store, args, "spin")
     prepare_prefect(out)
     # Prefect loads in ~2 s: only the flow commands import it
@@ -108,7 +108,7 @@ def check_document_sensor(document: dict, sensor: str | None) -> None:
 
 def cmd_min_level(args, out) -> int:
     # a cycle: cli_admin imports services.cli's _store and _table (see README-proposed-imports.md)
-    from services.cli_admin import _store, cli_actor, known_vehicle
+    from services.cli.admin import _store, cli_actor, known_vehicle
     store = _store(args)
     vehicle_id = known_vehicle(store, args.vehicle)
     if args.set is None:

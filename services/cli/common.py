@@ -8,7 +8,7 @@ and progress on stderr without Prefect's chatter.
 - **The vehicle.** Every ``--vehicle`` of an existing vehicle goes through :func:`known_vehicle`:
   an unknown id is one answer everywhere, with "did you mean AUV-01?" for a case difference or
   a near miss (difflib).
-- **Preconditions of the flow commands** (:func:`services.cli_levels.level_preconditions`) are checked with
+- **Preconditions of the flow commands** (:func:`services.cli.calibrate.level_preconditions`) are checked with
   the store alone, before Prefect is imported: a simple mistake answers in a second, in one line.
 - **Refusals and exit codes** (:func:`error_exit`): an expected refusal is one line on stderr,
   ``magcal: error: …``, no traceback; a real bug (an exception type no layer raises on purpose)

@@ -3,7 +3,7 @@
 Every command takes ``--home DIR`` (default ``$MAGCAL_HOME``, else ``./magcal-data``),
 ``--json`` (machine output on stdout) and ``-v`` (Prefect's own log lines and every traceback).
 Errors are one line on stderr — ``magcal: error: …`` — and exit 2; a rejected calibration exits 1
-(see :mod:`services.cli_common` for the exit codes, the store and vehicle rules and the
+(see :mod:`services.cli.common` for the exit codes, the store and vehicle rules and the
 progress lines). Commands that only read refuse a home without a store and create nothing.
 
 The quick commands (coefficients, history, fleet, apply, report, token, config, ingest) call the
@@ -25,12 +25,17 @@ import sys
 import time
 from pathlib import Path
 
-from services import cli_common, cli_help, cli_levels, cli_segments, cli_up, up_commands
-from services.cli_common import EXIT_OK, EXIT_REJECTED, EXIT_USAGE
-from services.cli_levels import check_document_sensor
-from services.cli_store import add_store_command
-from services.cli_vehicle import add_vehicle_command
-from services.cli_tokens import create_token
+from services import up_commands
+from services.cli import calibrate as cli_levels
+from services.cli import common as cli_common
+from services.cli import help as cli_help
+from services.cli import segments as cli_segments
+from services.cli import up as cli_up
+from services.cli.common import EXIT_OK, EXIT_REJECTED, EXIT_USAGE
+from services.cli.calibrate import check_document_sensor
+from services.cli.store import add_store_command
+from services.cli.vehicle import add_vehicle_command
+from services.cli.tokens import create_token
 
 EXIT_ERROR = EXIT_USAGE
 
@@ -199,7 +204,7 @@ def cmd_ingest(args, out: Out) -> int:
 def _processing_line(entry: dict) -> str:
     """What the processing of one trial did, or why it failed (a compass of a several-compass log)."""
     # cli_text imports calibration (numpy, ~0.3 s): not for --help
-    from services.cli_text import processing_summary_text
+    from services.cli.text import processing_summary_text
     if "processing_error" in entry:
         return f"processing failed: {entry['processing_error']}"
     return processing_summary_text(entry["processing"])
@@ -227,7 +232,7 @@ def _processing_preconditions(store, record: dict) -> None:
 
 def cmd_calibrate(args, out: Out) -> int:
     # cli_text imports calibration (numpy, ~0.3 s): not for --help
-    from services.cli_text import calibration_summary_text
+    from services.cli.text import calibration_summary_text
     with cli_common.imports_without_gc():
         store = _store(args)
         if args.level == "spin":  # issue 17: the spin test alone
@@ -294,7 +299,7 @@ def cmd_history(args, out: Out) -> int:
                                                     "reasons")} for v in versions]})
         return EXIT_OK
     # cli_text imports calibration (numpy, ~0.3 s): not for --help
-    from services.cli_text import history_rows
+    from services.cli.text import history_rows
     of = args.vehicle if args.sensor is None else f"{args.vehicle}, magnetometer {args.sensor}"
     text = [f"History of {of}:", _table(history_rows(events), ["at", "event", "version", "sensor", "status", "run_id",
                                                                 "trial_id", "detail"], cut=False)]
@@ -304,7 +309,7 @@ def cmd_history(args, out: Out) -> int:
 
 def cmd_fleet(args, out: Out) -> int:
     # cli_text imports calibration (numpy, ~0.3 s): not for --help
-    from services.cli_text import FLEET_COLUMNS, fleet_rows
+    from services.cli.text import FLEET_COLUMNS, fleet_rows
     summary = _store(args).fleet_summary()
     out.result(summary, _table(fleet_rows(summary), list(FLEET_COLUMNS.values()), cut=False))
     return EXIT_OK
@@ -449,7 +454,7 @@ def cmd_report(args, out: Out) -> int:
 def cmd_keys(args, out: Out) -> int:
     """Print the public keys in service, rotate the key, or create a key file (services/cli_keys.py)."""
     # cryptography and config.settings (~1 s): only the commands that sign or verify
-    from services.cli_keys import keys_command
+    from services.cli.keys import keys_command
     return keys_command(args, out, _writable_store)
 
 
@@ -612,9 +617,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_store_command(sub, common)
     add_vehicle_command(sub, common)
-    from services import cli_admin  # a cycle: cli_admin imports services.cli (its _store, _table)
+    from services.cli import admin as cli_admin  # a cycle: cli_admin imports services.cli (its _store, _table)
     cli_admin.register(add)
-    from services import cli_sql  # a cycle: cli_sql prints with services.cli's _table
+    from services.cli import sql as cli_sql  # a cycle: cli_sql prints with services.cli's _table
     cli_sql.register(add)
     cli_levels.register(add)
     cli_segments.register(add)
@@ -636,7 +641,7 @@ def _resolve(args) -> None:
         args.port = args.port or s.api_port
         args.workers = args.workers or s.api_workers
     if _uses_prefect(args):
-        from services.cli_up import adopt_running_service  # a running `magcal up` on this store
+        from services.cli.up import adopt_running_service  # a running `magcal up` on this store
         adopt_running_service(args.home_path, Out(False).progress)
 
 

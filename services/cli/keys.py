@@ -8,7 +8,7 @@ a key for a store that has signed (services.keyring refuses a lost one in one li
 vehicles with the new public key in that time. ``create PATH`` writes a new private key file for a
 deployment (refuses an existing file).
 
-May import: services.keyring, services.signing, services.cli_common, config.settings, storage
+May import: services.keyring, services.signing, services.cli.common, config.settings, storage
 (through the store given), the standard library. (services.cli imports it only for ``keys``.)
 """
 
@@ -17,7 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from config.settings import get_settings
-from services import cli_common as common
+from services.cli import common
 from services import keyring
 from services.signing import key_id, load_or_create_key, load_public_key_pem, public_key_pem
 

@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services import up_commands
-from services.cli_common import EXIT_OK
+from services.cli.common import EXIT_OK
 
 EXIT_CHILD_DIED = 1
 STATE_DIR = "up"

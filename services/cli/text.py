@@ -2,7 +2,7 @@
 ``history`` and ``fleet`` tables (one meaning per column, ages in hours or days).
 
 ``--json`` output is not built here: it stays the store's records as they are.
-May import: services.cli_common, calibration.reasons (reading old reasons), the standard library.
+May import: services.cli.common, calibration.reasons (reading old reasons), the standard library.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from calibration.names import AXIS_ALIGNED, FULL
 from calibration.reasons import upgrade_gates, upgrade_reasons
-from services.cli_common import age_text
+from services.cli.common import age_text
 
 #: Most failed gates listed one per line in the summary (the rest are counted).
 MAX_GATE_LINES = 10

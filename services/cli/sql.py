@@ -12,7 +12,7 @@ from the catalog read through the driver (its readers never block its writers); 
 file for ``--path`` or the shell, and they say so. The views are documented in docs/queries.md.
 A query DuckDB refuses is one line naming DuckDB's complaint (code ``bad_query``).
 
-May import: storage, services.cli (its output helpers), services.cli_common, the standard library.
+May import: storage, services.cli (its output helpers), services.cli.common, the standard library.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import shutil
 import sys
 
 from services.cli import EXIT_OK, _table
-from services.cli_common import CliError, open_existing_store
+from services.cli.common import CliError, open_existing_store
 
 #: The DuckDB CLI's program name, looked up on PATH for the interactive shell.
 DUCKDB_CLI = "duckdb"

@@ -6,7 +6,7 @@ options that tell what a log does not say itself (``--site``, ``--start``, ``--s
 and stores nothing. ``ingest --vehicle V --segments`` ingests each proposed window as its own
 trial of its kind (:func:`storage.segmented.ingest_segments`).
 
-May import: services.cli_common, storage (lazily), the standard library.
+May import: services.cli.common, storage (lazily), the standard library.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from __future__ import annotations
 import datetime as _dt
 from pathlib import Path
 
-from services import cli_common
-from services.cli_common import EXIT_OK, PreconditionError
+from services.cli import common as cli_common
+from services.cli.common import EXIT_OK, PreconditionError
 
 
 def add_log_options(p) -> None:
