@@ -69,7 +69,7 @@ def test_no_model_name_literal_outside_its_declaration():
             if path.name == "names.py":
                 continue
             for tok in tokenize.generate_tokens(io.StringIO(path.read_text()).readline):
-                scenario = path.relative_to(REPO).as_posix() == "services/cli/admin.py" and tok.string == '"axis-aligned"'  # a simulation scenario
+                scenario = path.relative_to(REPO).as_posix() == "services/cli/parser.py" and tok.string == '"axis-aligned"'  # a simulation scenario
                 if tok.type == tokenize.STRING and tok.string in ('"full"', "'full'", '"axis-aligned"') and not scenario:
                     found.append(f"{path.relative_to(REPO)}:{tok.start[0]}")
     assert found == []

@@ -1,12 +1,14 @@
-"""``magcal segments FILE`` and ``magcal ingest FILE --segments`` (issue 24, item 6), and the
-options that tell what a log does not say itself (``--site``, ``--start``, ``--since``, ``--until``).
+"""``magcal segments FILE`` and ``magcal ingest FILE --segments`` (issue 24, item 6).
 
 ``segments`` proposes the trial windows of a whole log (spin test, out-and-back run, survey legs:
 :func:`calibration.segments.find_segments`) as a table, or JSON with ``--json``; it needs no store
 and stores nothing. ``ingest --vehicle V --segments`` ingests each proposed window as its own
 trial of its kind (:func:`storage.segmented.ingest_segments`).
 
-May import: services.cli.common, storage (lazily), the standard library.
+The options that tell what a log does not say itself (``--site``, ``--start``, ``--since``,
+``--until``) are declared in :func:`services.cli.parser.add_log_options`.
+
+May import: calibration.segments, storage, services.cli (common, exits), the standard library.
 """
 
 from __future__ import annotations
@@ -14,32 +16,12 @@ from __future__ import annotations
 import datetime as _dt
 from pathlib import Path
 
+from calibration.segments import find_segments
 from services.cli import common as cli_common
-from services.cli.common import EXIT_OK, PreconditionError
-
-
-def add_log_options(p) -> None:
-    """``ingest``'s options for a log without position or UTC clock, its windows and segments."""
-    p.add_argument("--site", metavar="LAT,LON",
-                   help="where a log without GPS was recorded, decimal degrees; refused when the log's own positions "
-                        "are more than 50 km from it")
-    p.add_argument("--start", metavar="ISO-8601",
-                   help="UTC time of the first sample of a log whose clock counts from boot (no GPS time)")
-    p.add_argument("--since", metavar="T", help="ingest only the window from T: an ISO-8601 UTC time, or +SECONDS "
-                   "after the log's first sample; each window is its own trial")
-    p.add_argument("--until", metavar="T", help="ingest only the window up to T (as --since)")
-    p.add_argument("--segments", action="store_true",
-                   help="ingest each window `magcal segments FILE` proposes as its own trial of its kind")
-
-
-def register(add) -> None:
-    """Add ``segments`` to ``magcal``'s parser; ``add(name, func, help)`` is build_parser's."""
-    p = add("segments", cmd_segments, "propose the trial windows of a whole log: spin test, out-and-back run, "
-            "survey legs (stores nothing)")
-    p.add_argument("file")
-    p.add_argument("--compass", type=int, help="compass instance of an ArduPilot log, 0-based (default: the first)")
-    p.add_argument("--site", metavar="LAT,LON", help="where a log without GPS was recorded (as ingest --site)")
-    p.add_argument("--start", metavar="ISO-8601", help="UTC time of the first sample of a boot-clock log")
+from services.cli.exits import EXIT_OK, PreconditionError
+from storage.log_options import log_options
+from storage.segmented import ingest_segments as store_segments
+from storage.segmented import read_whole_log
 
 
 def _iso(seconds: float) -> str:
@@ -70,10 +52,6 @@ def _table_text(rows: list[dict], legs, source: str) -> str:
 
 
 def cmd_segments(args, out) -> int:
-    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
-    from storage.log_options import log_options
-    from storage.segmented import read_whole_log
-    from calibration.segments import find_segments
     path = Path(args.file)
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {path}")
@@ -90,9 +68,9 @@ def cmd_segments(args, out) -> int:
     return EXIT_OK
 
 
-def ingest_segments(args, out, options, open_store) -> int:
-    """``magcal ingest FILE --vehicle V --segments``: every proposed window, each its own trial.
-    ``open_store()`` gives the store, once the options are known to be right."""
+def ingest_segments(args, out, options) -> int:
+    """``magcal ingest FILE --vehicle V --segments``: every proposed window, each its own trial
+    (the store is opened once the options are known to be right)."""
     if not args.segments:
         raise PreconditionError("--kind is required (calibration, out_and_back, validation or mission), or "
                                 "--segments to ingest the windows `magcal segments` proposes")
@@ -103,10 +81,8 @@ def ingest_segments(args, out, options, open_store) -> int:
     if args.process:
         raise PreconditionError("--segments with --process is not supported: drop the log in the inbox's "
                                 "<vehicle>/auto/ folder to segment, ingest and process it")
-    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
-    from storage.segmented import ingest_segments as store_segments
     path = Path(args.file)
-    store = open_store()
+    store = cli_common.writable_store(args, out)
     new_vehicle = cli_common.vehicle_to_write(store, args.vehicle, new_vehicle=args.new_vehicle)
     out.status(f"segmenting {path} and ingesting its windows as trials of {args.vehicle}")
     segmentation, done = store_segments(store, path, vehicle_id=args.vehicle, units=args.units, compass=args.compass,
@@ -125,4 +101,4 @@ def ingest_segments(args, out, options, open_store) -> int:
     return EXIT_OK
 
 
-__all__ = ["add_log_options", "register", "cmd_segments", "ingest_segments", "segment_rows"]
+__all__ = ["cmd_segments", "ingest_segments", "segment_rows"]

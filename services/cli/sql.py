@@ -12,7 +12,7 @@ from the catalog read through the driver (its readers never block its writers); 
 file for ``--path`` or the shell, and they say so. The views are documented in docs/queries.md.
 A query DuckDB refuses is one line naming DuckDB's complaint (code ``bad_query``).
 
-May import: storage, services.cli (its output helpers), services.cli.common, the standard library.
+May import: duckdb, storage (through the store), services.cli (common, exits, output), the standard library.
 """
 
 from __future__ import annotations
@@ -25,8 +25,11 @@ import os
 import shutil
 import sys
 
-from services.cli import EXIT_OK, _table
-from services.cli.common import CliError, open_existing_store
+import duckdb
+
+from services.cli.common import open_existing_store
+from services.cli.exits import EXIT_OK, CliError
+from services.cli.output import table as text_table
 
 #: The DuckDB CLI's program name, looked up on PATH for the interactive shell.
 DUCKDB_CLI = "duckdb"
@@ -52,9 +55,6 @@ class NoAnalyticsFileError(CliError, LookupError):
 
 def run_query(store, query: str):
     """``query`` on ``store``'s analytics views (:meth:`storage.store.Store.analytics`): an Arrow table."""
-    # duckdb with the store (~1.5 s): loaded only when a command reaches the store
-    import duckdb
-
     with store.analytics() as con:
         try:
             return con.sql(query).to_arrow_table() if query.strip() else None
@@ -119,18 +119,8 @@ def cmd_sql(args, out) -> int:
         out.result(rows, csv_text(table))
     else:
         shown = [{k: cell_text(v) for k, v in row.items()} for row in rows]
-        out.result(rows, _table(shown, table.column_names, cut=False))
+        out.result(rows, text_table(shown, table.column_names, cut=False))
     return EXIT_OK
 
 
-def register(add) -> None:
-    """Add ``sql`` to ``magcal``'s parser; ``add(name, func, help)`` is build_parser's."""
-    p = add("sql", cmd_sql, "query the calibration history (the analytics copy, never the live catalog): a SQL "
-            "query, an interactive DuckDB shell, or the copy's path for notebooks (docs/queries.md)")
-    p.add_argument("query", nargs="?", help="one SQL statement on the views (versions, published, runs, run_steps, "
-                   "trials, drift_checks, samples) and the tables in schema raw; none: an interactive shell")
-    p.add_argument("--csv", action="store_true", help="CSV with a header line on stdout")
-    p.add_argument("--path", action="store_true", help="print the analytics copy's path (open it read-only)")
-
-
-__all__ = ["cmd_sql", "register", "run_query", "csv_text", "BadQueryError", "NoShellError", "NoAnalyticsFileError"]
+__all__ = ["cmd_sql", "run_query", "csv_text", "BadQueryError", "NoShellError", "NoAnalyticsFileError"]

@@ -2,15 +2,15 @@
 ``history`` and ``fleet`` tables (one meaning per column, ages in hours or days).
 
 ``--json`` output is not built here: it stays the store's records as they are.
-May import: services.cli.common, calibration.reasons (reading old reasons), the standard library.
+May import: calibration (names, reasons: reading old reasons), the standard library.
 """
 
 from __future__ import annotations
 
 import json
+
 from calibration.names import AXIS_ALIGNED, FULL
 from calibration.reasons import upgrade_gates, upgrade_reasons
-from services.cli.common import age_text
 
 #: Most failed gates listed one per line in the summary (the rest are counted).
 MAX_GATE_LINES = 10
@@ -18,6 +18,14 @@ MAX_GATE_LINES = 10
 FLEET_COLUMNS = {"vehicle_id": "vehicle", "sensor_id": "sensor", "current_version": "published", "age": "age", "latest_version": "latest",
                  "n_versions": "versions", "n_trials": "trials", "heading_rms_deg": "heading RMS [deg]",
                  "last_drift": "last drift check", "candidates": "candidates", "fresh": "fresh"}
+
+
+def age_text(age_days: float | None) -> str:
+    """An age as people read it: ``5.3 h`` under two days, else ``2.1 d`` (one decimal); '' for None."""
+    if age_days is None:
+        return ""
+    hours = age_days * 24.0
+    return f"{hours:.1f} h" if hours < 48.0 else f"{age_days:.1f} d"
 
 
 def _number(value, unit: str = "", digits: int = 3) -> str:
@@ -144,9 +152,6 @@ def fleet_rows(summary: list[dict]) -> list[dict]:
     return rows
 
 
-__all__ = ["calibration_summary_text", "processing_summary_text", "history_rows", "fleet_rows", "FLEET_COLUMNS"]
-
-
 def processing_summary_text(processing: dict) -> str:
     """One line for what ``ingest --process`` did (``--json`` prints the whole outcome)."""
     action = processing.get("action")
@@ -166,3 +171,6 @@ def processing_summary_text(processing: dict) -> str:
                 f"{processing.get('status')})")
     return f"processing: {action}" + (f": {processing['reason']}" if processing.get("reason") else "")
 
+
+__all__ = ["age_text", "calibration_summary_text", "processing_summary_text", "history_rows", "fleet_rows",
+           "FLEET_COLUMNS"]

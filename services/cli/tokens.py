@@ -1,4 +1,5 @@
-"""``magcal token create``: a token whose secret reaches only its owner.
+"""``magcal token create | revoke | list``: API tokens; ``create`` makes one whose secret reaches
+only its owner.
 
 With ``--output FILE`` the secret is written alone — one line, mode 0600, a new file (an
 existing one is never overwritten) — and not printed: ``magcal token create --role vehicle
@@ -8,7 +9,7 @@ token for a vehicle the store does not know needs ``--allow-unknown-vehicle``. `
 limits a vehicle token to one magnetometer of its vehicle (issue 17): the API then answers it only
 ``/coefficients…?sensor=ID`` (403 otherwise).
 
-May import: services.cli.common, storage (through the store given), the standard library.
+May import: services.cli (common, exits, output), storage (through the store), the standard library.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import os
 from pathlib import Path
 
 from services.cli import common
+from services.cli.exits import EXIT_OK, CliError, UnknownVehicleError
+from services.cli.output import table
 
 
 def write_secret_file(path: Path, secret: str) -> None:
@@ -36,15 +39,15 @@ def write_secret_file(path: Path, secret: str) -> None:
     os.chmod(path, 0o600)  # a umask cannot have narrowed 0600 further, but be explicit
 
 
-def create_token(args, out, writable_store) -> int:
+def create_token(args, out) -> int:
     """Create the token asked for (see the module's docstring); exit code."""
     if args.role == "vehicle" and not args.vehicle:
-        raise common.CliError("a vehicle token needs --vehicle ID")
+        raise CliError("a vehicle token needs --vehicle ID")
     if args.role != "vehicle" and args.vehicle:
-        raise common.CliError(f"only a vehicle token names a vehicle; drop --vehicle for a {args.role} token")
+        raise CliError(f"only a vehicle token names a vehicle; drop --vehicle for a {args.role} token")
     sensor = getattr(args, "sensor", None)
     if sensor is not None and args.role != "vehicle":
-        raise common.CliError(f"only a vehicle token may be limited to a sensor; drop --sensor for a {args.role} token")
+        raise CliError(f"only a vehicle token may be limited to a sensor; drop --sensor for a {args.role} token")
     output = Path(args.output) if args.output else None
     if output is not None and output.exists():  # before anything is created
         raise FileExistsError(f"{output} exists already; refusing to overwrite it (remove it or choose another "
@@ -53,11 +56,11 @@ def create_token(args, out, writable_store) -> int:
         store = common.open_existing_store(args.home_path)
         try:
             common.known_vehicle(store, args.vehicle)
-        except common.UnknownVehicleError as e:
-            raise common.UnknownVehicleError(f"{e}; a token for a vehicle not in the store yet needs "
-                                             "--allow-unknown-vehicle") from None
+        except UnknownVehicleError as e:
+            raise UnknownVehicleError(f"{e}; a token for a vehicle not in the store yet needs "
+                                      "--allow-unknown-vehicle") from None
     else:
-        store = writable_store(args, out)
+        store = common.writable_store(args, out)
     token_id, secret = store.tokens.create(args.role, vehicle_id=args.vehicle, label=args.label, sensor_id=sensor)
     who = f"{args.role}{' ' + args.vehicle if args.vehicle else ''}{', sensor ' + sensor if sensor else ''}"
     if output is not None:
@@ -69,9 +72,27 @@ def create_token(args, out, writable_store) -> int:
         out.result({"token_id": token_id, "role": args.role, "vehicle_id": args.vehicle, "sensor_id": sensor,
                     "secret_file": str(output.absolute())},
                    f"token {token_id} ({who}): secret written to {output} (mode 0600)")
-        return common.EXIT_OK
+        return EXIT_OK
     out.result({"token_id": token_id, "secret": secret, "role": args.role, "vehicle_id": args.vehicle,
                 "sensor_id": sensor},
                f"token {token_id} ({who})\n{secret}\n"
                "the secret is shown only now: keep it (or use --output FILE to write it to a file alone)")
-    return common.EXIT_OK
+    return EXIT_OK
+
+
+def cmd_token(args, out) -> int:
+    """``magcal token create | revoke ID | list``."""
+    if args.token_command == "create":
+        return create_token(args, out)
+    store = common.existing_store(args)
+    if args.token_command == "revoke":
+        store.tokens.revoke(args.token_id)
+        out.result({"token_id": args.token_id, "revoked": True}, f"token {args.token_id} revoked")
+    else:
+        tokens = store.tokens.list()
+        out.result(tokens, table(tokens, ["token_id", "role", "vehicle_id", "sensor_id", "label", "created_at",
+                                          "active"]))
+    return EXIT_OK
+
+
+__all__ = ["cmd_token", "create_token", "write_secret_file"]

@@ -11,13 +11,12 @@ Starts, each in its own process group with its output in ``<home>/up/logs/<name>
 5. the command server (:mod:`services.up_commands`): a process that has imported Prefect, the
    numerics and the store once, and runs each flow command of this store in a fork of itself.
 
-When all five answer, it writes ``<home>/up/service.json`` (its pid, the Prefect API URL, the
-API URL, the inbox, the children's pids and logs) and prints where each is. While it runs, the
-flow commands on this store (``calibrate``, ``ingest --process``, ``watch``) hand themselves to
-the command server (``<home>/up/commands.sock``) when PREFECT_API_URL is unset and ``-v`` is not
-given: they start warm, on ``up``'s Prefect server, without importing anything heavy. Run
-in their own process (``-v``, ``demo``, ``worker``), they still use that server when
-PREFECT_API_URL is unset (:func:`adopt_running_service`) instead of a temporary one (10-16 s).
+When all five answer, it writes ``<home>/up/service.json`` (:mod:`services.cli.service_file`: its
+pid, the Prefect API URL, the API URL, the inbox, the children's pids and logs) and prints where
+each is. While it runs, every flow command on this store (``calibrate``, ``ingest --process``,
+``watch``, ``demo``, ``worker``) runs in its own process on ``up``'s Prefect server when
+PREFECT_API_URL is unset (:func:`services.cli.service_file.adopt_running_service`) instead of a
+temporary one (10-16 s).
 
 Ctrl-C or SIGTERM stops the children in reverse order (SIGINT to each process group, then
 SIGTERM, then SIGKILL after a grace period), removes ``service.json`` and exits 0. If a child
@@ -25,7 +24,8 @@ dies on its own, the others are stopped and ``up`` exits 1 naming it and its log
 child also gets PR_SET_PDEATHSIG (SIGINT; SIGKILL for the worker), so even a SIGKILL of ``up`` leaves
 no orphan behind.
 
-May import: storage, pipelines (settings, automation names), the standard library.
+May import: storage, pipelines (automation names, Prefect's environment defaults), config.settings,
+services.up_commands, services.cli.service_file, the standard library.
 """
 
 from __future__ import annotations
@@ -44,12 +44,15 @@ import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from config.settings import get_settings
+from pipelines._env import DEFAULTS
+from pipelines.automation import SERVED_FLOWS, deployment_name
 from services import up_commands
-from services.cli.common import EXIT_OK
+from services.cli.exits import EXIT_OK
+from services.cli.service_file import STATE_DIR, http_ok, read_running_service, service_file, state_dir
+from storage.store import Store
 
 EXIT_CHILD_DIED = 1
-STATE_DIR = "up"
-SERVICE_FILE = "service.json"
 
 #: How long each part may take to answer [s]: a new Prefect SQLite database needs ~8 s on
 #: two cores, the worker's first registration a few more.
@@ -64,67 +67,6 @@ class UpError(OSError):
     (code ``up_failed``); an OSError, so the CLI reports it in one line."""
 
     code = "up_failed"
-
-
-# --------------------------------------------------------------------------------------------
-# The service file, read by the flow commands
-
-
-def state_dir(home) -> Path:
-    return Path(home) / STATE_DIR
-
-
-def service_file(home) -> Path:
-    """``<home>/up/service.json``: where a running ``magcal up`` says what it runs."""
-    return state_dir(home) / SERVICE_FILE
-
-
-def _pid_alive(pid) -> bool:
-    try:
-        os.kill(int(pid), 0)
-    except (ProcessLookupError, ValueError, TypeError):
-        return False
-    except PermissionError:  # alive, another user's
-        return True
-    return True
-
-
-def _http_ok(url: str, timeout_s: float = 2.0) -> bool:
-    try:
-        with urllib.request.urlopen(url, timeout=timeout_s) as r:
-            return 200 <= r.status < 300
-    except (OSError, urllib.error.URLError, ValueError):
-        return False
-
-
-def read_running_service(home) -> dict | None:
-    """The service file's contents when its ``up`` process is alive and its Prefect server
-    answers ``/health``; None otherwise (no file, a stale file, a server not answering)."""
-    path = service_file(home)
-    try:
-        info = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(info, dict) or not _pid_alive(info.get("pid")):
-        return None
-    url = info.get("prefect_api_url")
-    if not isinstance(url, str) or not _http_ok(url.rstrip("/") + "/health"):
-        return None
-    return info
-
-
-def adopt_running_service(home, progress=None) -> str | None:
-    """Point PREFECT_API_URL at the Prefect server of a running ``magcal up`` on this store,
-    when PREFECT_API_URL is unset; return the URL used (None: nothing adopted)."""
-    if os.environ.get("PREFECT_API_URL"):
-        return None
-    info = read_running_service(home)
-    if info is None:
-        return None
-    os.environ["PREFECT_API_URL"] = info["prefect_api_url"]
-    if progress is not None:
-        progress(f"using the Prefect server of `magcal up` (pid {info['pid']}) at {info['prefect_api_url']}")
-    return info["prefect_api_url"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -295,9 +237,6 @@ def _ignore_signals() -> None:
 def plan_children(home: Path, *, prefect_port: int, host: str, port: int, inbox: Path, prefect_ui: bool,
                   interval_s: float) -> list[Child]:
     """The five children's commands and environments (nothing is started)."""
-    # importing _env sets Prefect's environment defaults: only where Prefect starts
-    from pipelines._env import DEFAULTS
-
     logs = state_dir(home) / "logs"
     prefect_api_url = f"http://127.0.0.1:{prefect_port}/api"
     base = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
@@ -344,13 +283,6 @@ def _remove_service_file(home: Path) -> None:
 
 
 def cmd_up(args, out) -> int:
-    # storage and the numerics (~1.5 s): not for --help, config or vehicle-sync
-    from pipelines.automation import SERVED_FLOWS, deployment_name
-    # config.settings loads the numerics' defaults (scipy.optimize, ~1 s): not for --help or vehicle-sync
-    from config.settings import get_settings
-    # storage loads in ~1.5 s (DuckDB, pyarrow, scipy): not for --help, config, vehicle-sync
-    from storage.store import Store
-
     home = Path(args.home_path)
     Store.open(home)  # `up` is a writing command: it creates the store
     running = read_running_service(home)
@@ -379,12 +311,12 @@ def cmd_up(args, out) -> int:
     try:
         out.note(f"starting the Prefect server on 127.0.0.1:{prefect_port} (PREFECT_HOME {home / STATE_DIR / 'prefect'})")
         prefect.start(home)
-        _wait_until("the Prefect server", lambda: _http_ok(prefect_api_url + "/health"), prefect, [prefect],
+        _wait_until("the Prefect server", lambda: http_ok(prefect_api_url + "/health"), prefect, [prefect],
                     START_TIMEOUT_S["prefect"])
         out.note("starting the worker, the API, the inbox watcher and the command server")
         for child in (worker, api, watcher, commands):
             child.start(home)
-        _wait_until("the API", lambda: _http_ok(f"http://{health_host}:{port}/healthz"), api, children,
+        _wait_until("the API", lambda: http_ok(f"http://{health_host}:{port}/healthz"), api, children,
                     START_TIMEOUT_S["api"])
         _wait_until("the command server", lambda: up_commands.ping(home), commands, children,
                     START_TIMEOUT_S["commands"])
@@ -400,7 +332,7 @@ def cmd_up(args, out) -> int:
         lines = [f"magcal up: the service of {home} is running ({time.monotonic() - started:.0f} s to start); "
                  "Ctrl-C or SIGTERM stops it"]
         lines += [f"  {c.name:<8} pid {c.pid:<7} {c.where}\n  {'':<8} log {c.log}" for c in children]
-        lines.append(f"  calibrate, ingest --process and watch on this store run in the command server, on {prefect_api_url}, "
+        lines.append(f"  the flow commands on this store (calibrate, ingest --process, watch, demo) run on {prefect_api_url} "
                      "while it runs")
         out.result(info, "\n".join(lines))
         while True:
@@ -432,17 +364,4 @@ def cmd_up(args, out) -> int:
             signal.signal(s, handler)
 
 
-def register(add) -> None:
-    """Add ``magcal up`` to the parser; ``add(name, func, help)`` is build_parser's."""
-    p = add("up", cmd_up, "run the whole service on this machine: a Prefect server, the worker, the API and "
-            "the inbox watcher; Ctrl-C or SIGTERM stops them all")
-    p.add_argument("--host", help="address the API listens on (default MAGCAL_API_HOST, 127.0.0.1)")
-    p.add_argument("--port", type=int, help="port of the API (default MAGCAL_API_PORT, 8000)")
-    p.add_argument("--prefect-port", type=int, help="port of the Prefect server on 127.0.0.1 (default: a free one)")
-    p.add_argument("--inbox", help="folder the watcher polls (default <home>/inbox)")
-    p.add_argument("--interval", type=float, default=2.0, help="seconds between the watcher's polls (default 2)")
-    p.add_argument("--no-prefect-ui", dest="prefect_ui", action="store_false",
-                   help="do not serve Prefect's web UI (starts a little faster)")
-
-
-__all__ = ["register", "adopt_running_service", "read_running_service", "service_file", "UpError"]
+__all__ = ["cmd_up", "plan_children", "UpError"]

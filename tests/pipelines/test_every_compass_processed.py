@@ -33,7 +33,7 @@ MISSING_TRIAL = "t_00000000000000ff"
 def landed(tmp_path_factory):
     """The two-compass spin test dropped into the inbox and processed once: (home, inbox, results, lines)."""
     from calibration.simulate import simulate_fleet_vehicle
-    from services.cli.admin import sample_truth
+    from services.cli.simulate import sample_truth
     root = tmp_path_factory.mktemp("compasses")
     inbox, home = root / "inbox", root / "home"
     truth, make_settings = sample_truth("axis-aligned", VEHICLE)

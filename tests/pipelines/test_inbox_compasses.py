@@ -18,7 +18,7 @@ from storage.store import Store
 @pytest.fixture(scope="module")
 def survey_mG():
     from calibration.simulate import simulate_fleet_vehicle
-    from services.cli.admin import sample_truth
+    from services.cli.simulate import sample_truth
     truth, make_settings = sample_truth("axis-aligned", "AUV-41")
     return simulate_fleet_vehicle("AUV-41", truth=truth, settings=make_settings(1, 5.0), seed=1,
                                   rate_hz=5.0).validation.trial

@@ -31,7 +31,7 @@ CALIBRATE = f"/v1/vehicles/{VEHICLE}/calibrations"
 def rov(tmp_path_factory):
     """(client, engineer headers, {sensor: spin trial id}, truth) on a store holding the two-compass spin test."""
     from calibration.simulate import simulate_fleet_vehicle
-    from services.cli.admin import sample_truth
+    from services.cli.simulate import sample_truth
     root = tmp_path_factory.mktemp("rov")
     truth, make_settings = sample_truth("axis-aligned", VEHICLE)
     spin = simulate_fleet_vehicle(VEHICLE, truth=truth, settings=make_settings(5, 5.0), seed=5,

@@ -60,7 +60,7 @@ def test_a_damaged_trial_file_is_named_by_the_run_report(fresh, fresh_client, tm
     assert "no coefficients were produced" not in verdict
     assert str(fresh.home) not in r.text
     # magcal report renders the same page instead of failing on the damaged file.
-    from services.cli import run_report_for
+    from services.cli.report import run_report_for
     html = run_report_for(store, run_id)
     assert "Damaged trial file" in html and relative in html
     assert "its data file is damaged" in html

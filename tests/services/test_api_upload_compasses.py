@@ -17,7 +17,7 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 @pytest.fixture(scope="module")
 def two_compass_log(tmp_path_factory):
     from calibration.simulate import simulate_fleet_vehicle
-    from services.cli.admin import sample_truth
+    from services.cli.simulate import sample_truth
     truth, make_settings = sample_truth("axis-aligned", "AUV-01")
     survey = simulate_fleet_vehicle("AUV-01", truth=truth, settings=make_settings(2, 5.0), seed=2,
                                     rate_hz=5.0).validation.trial

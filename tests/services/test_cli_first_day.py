@@ -198,7 +198,7 @@ def test_verbose_shows_the_traceback_of_a_refusal(day_one):
 
 
 def test_a_real_bug_shows_its_traceback_and_an_expected_refusal_does_not(capsys):
-    from services.cli.common import EXIT_USAGE, NoStoreError, error_exit
+    from services.cli.exits import EXIT_USAGE, NoStoreError, error_exit
 
     assert error_exit(NoStoreError("no store at /x (set MAGCAL_HOME or --home)"), verbose=False) == EXIT_USAGE
     err = capsys.readouterr().err
@@ -270,7 +270,7 @@ def test_vehicle_sync_refuses_a_token_file_of_several_lines(tmp_path, day_one):
 # ---- item 10: tables people read ---------------------------------------------------------------
 
 def test_fleet_shows_ages_in_hours_or_days():
-    from services.cli.common import age_text
+    from services.cli.text import age_text
     assert age_text(6.511e-05) == "0.0 h" and age_text(0.25) == "6.0 h" and age_text(1.99) == "47.8 h"
     assert age_text(2.0) == "2.0 d" and age_text(12.34) == "12.3 d" and age_text(None) == ""
 

@@ -21,7 +21,7 @@ EXTRA_HARD_IRON_MG = (120.0, -80.0, 40.0)
 
 def test_ingest_process_calibrates_each_compass_of_the_log(tmp_path):
     from calibration.simulate import simulate_fleet_vehicle
-    from services.cli.admin import sample_truth
+    from services.cli.simulate import sample_truth
     truth, make_settings = sample_truth("axis-aligned", VEHICLE)
     spin = simulate_fleet_vehicle(VEHICLE, truth=truth, settings=make_settings(6, 5.0), seed=6,
                                   rate_hz=5.0).calibration.trial

@@ -20,7 +20,7 @@ from service_helpers import magcal, one_line_error
 from calibration.mission import simulate_whole_mission
 from calibration.reference import reference_field
 from calibration.simulate import TrialSettings, axis_aligned_truth, simulate_spin_test, write_trial_csv
-from services.cli.admin import sample_truth
+from services.cli.simulate import sample_truth
 from storage import Store
 from storage.dataflash_writer import write_dataflash
 

@@ -13,7 +13,7 @@ from storage.sensors import trial_sensor_id
 
 def test_ingest_of_a_two_compass_log_and_of_a_csv_with_sensor(tmp_path, trial_files):
     from calibration.simulate import simulate_fleet_vehicle
-    from services.cli.admin import sample_truth
+    from services.cli.simulate import sample_truth
     from storage.dataflash_writer import write_dataflash
     truth, make_settings = sample_truth("axis-aligned", "AUV-05")
     survey = simulate_fleet_vehicle("AUV-05", truth=truth, settings=make_settings(3, 5.0), seed=3,

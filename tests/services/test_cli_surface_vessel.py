@@ -14,7 +14,7 @@ import pytest
 from calibration.coefficients import CoefficientSet
 from pipelines.apply import raw_unit_factor
 from service_helpers import magcal
-from services.cli.admin import simulate_sample_set
+from services.cli.simulate import simulate_sample_set
 from storage.dataflash_writer import write_dataflash
 
 pytestmark = pytest.mark.slow

@@ -94,7 +94,7 @@ def answering_url():
 @pytest.mark.parametrize("case", ["dead pid", "no server", "garbage"])
 def test_a_stale_service_file_is_not_adopted(tmp_path, monkeypatch, case, answering_url):
     """A dead ``up`` (its server may still answer), a server gone, a broken file: none adopted."""
-    from services.cli.up import adopt_running_service, read_running_service, service_file
+    from services.cli.service_file import adopt_running_service, read_running_service, service_file
 
     path = service_file(tmp_path)
     path.parent.mkdir(parents=True)
@@ -153,10 +153,10 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
         cal = subprocess.run(_command() + ["calibrate", "--vehicle", "AUV-01", "--json"], env=_env(home), cwd=tmp_path,
                              capture_output=True, text=True, timeout=600)
         assert cal.returncode == 0, cal.stderr[-3000:]
-        # ... handed to up's command server, which ran it in a fork of itself (the caller says so on
-        # a terminal only: a script's stderr is the command's own).
-        assert "runs magcal calibrate" in Path(info["children"]["commands"]["log"]).read_text()
-        assert "command server" not in cal.stderr
+        # ... in its own process (no command is handed to up's command server any more), saying
+        # whose Prefect server it used.
+        assert "runs magcal calibrate" not in Path(info["children"]["commands"]["log"]).read_text()
+        assert f"using the Prefect server of `magcal up` (pid {up.pid}) at {info['prefect_api_url']}" in cal.stderr
         doc = json.loads(cal.stdout)
         assert doc["vehicle_id"] == "AUV-01" and doc["version"] == 1 and doc["status"] == "published"
         flows = _post_json(info["prefect_api_url"] + "/flows/filter", {"flows": {"name": {"any_": ["calibrate_vehicle"]}}})
@@ -165,7 +165,7 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
                           {"flows": {"id": {"any_": [flows[0]["id"]]}}})
         assert [r["state_type"] for r in runs] == ["COMPLETED"]
         # In-process, the same rule: adopted when PREFECT_API_URL is unset, never over a set one.
-        from services.cli.up import adopt_running_service
+        from services.cli.service_file import adopt_running_service
         saved = os.environ.pop("PREFECT_API_URL", None)
         try:
             os.environ["PREFECT_API_URL"] = "http://127.0.0.1:1/api"
@@ -224,7 +224,7 @@ def test_up_refuses_a_port_in_use(tmp_path):
 
 
 def test_up_refuses_to_start_twice_on_one_store(tmp_path, answering_url):
-    from services.cli.up import service_file
+    from services.cli.service_file import service_file
 
     home = tmp_path / "home"
     path = service_file(home)
@@ -241,7 +241,7 @@ def test_up_refuses_to_start_twice_on_one_store(tmp_path, answering_url):
 def test_a_killed_up_leaves_no_orphans(tmp_path):
     """SIGKILL gives ``up`` no chance to stop anything: its children stop by themselves
     (PR_SET_PDEATHSIG), and the stale service file is not adopted."""
-    from services.cli.up import read_running_service
+    from services.cli.service_file import read_running_service
 
     home = tmp_path / "home"
     up = subprocess.Popen(_command() + ["up", "--port", str(free_port()), "--no-prefect-ui"], env=_env(home),

@@ -10,7 +10,7 @@ import gc
 import numpy as np
 import pytest
 
-from services.cli.common import imports_without_gc
+from services.cli.lazy import imports_without_gc
 
 
 @pytest.fixture

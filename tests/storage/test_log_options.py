@@ -108,7 +108,7 @@ def test_bad_window_bounds_are_refused():
 
 def test_a_dataflash_log_without_gps_with_boot_time_takes_site_and_start(store, tmp_path):
     from calibration.simulate import simulate_spin_test
-    from services.cli.admin import sample_truth
+    from services.cli.simulate import sample_truth
     from storage.dataflash_writer import write_dataflash
     truth, make_settings = sample_truth("axis-aligned", "ROV-2")
     spin = simulate_spin_test(truth, make_settings(3, 5.0), duration_s=120.0).trial

@@ -16,7 +16,7 @@ from storage.sensors import (DEFAULT_SENSOR, InvalidSensorIdError, MixedSensorsE
 def survey(tmp_path_factory):
     """A simulated validation survey in mG (the `magcal simulate` set's)."""
     from calibration.simulate import simulate_fleet_vehicle
-    from services.cli.admin import sample_truth
+    from services.cli.simulate import sample_truth
     truth, make_settings = sample_truth("axis-aligned", "AUV-01")
     sims = simulate_fleet_vehicle("AUV-01", truth=truth, settings=make_settings(1, 5.0), seed=1, rate_hz=5.0)
     return sims.validation.trial
