@@ -12,7 +12,7 @@ import tokenize
 import typing
 from pathlib import Path
 
-from calibration.names import CALIBRATION_KINDS, MODELS, TRIAL_KINDS, ModelName, TrialKind
+from calibration.names import CALIBRATION_KINDS, LEVELS, MODELS, TRIAL_KINDS, ModelName, TrialKind
 from storage import paths
 from storage.names import RUN_STATUSES, TOKEN_ROLES, VERSION_STATUSES, RunStatus, TokenRole, VersionStatus
 
@@ -57,6 +57,8 @@ def test_every_layer_uses_the_one_declaration():
     assert tuple(_choices(parser, "trials")["--kind"]) == TRIAL_KINDS
     assert tuple(_choices(parser, "runs")["--status"]) == RUN_STATUSES
     assert set(_choices(parser, "token", "create")["--role"]) == set(TOKEN_ROLES)
+    assert tuple(_choices(parser, "calibrate")["--level"]) == LEVELS
+    assert tuple(_choices(parser, "min-level")["--set"]) == LEVELS
 
 
 def test_no_model_name_literal_outside_its_declaration():

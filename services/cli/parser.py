@@ -1,20 +1,24 @@
 """``magcal``'s command line: every command, its options and their help, and nothing else.
 
-Building the parser imports nothing heavy (no store, no Prefect, no matplotlib), so that
-``magcal --help`` and every command's ``--help`` answer at once: each command's function is named
-as a string, ``args.function == "services.cli.MODULE:FUNCTION"``, and imported only when the command
-runs (:func:`services.cli.lazy.load`). Options declared without ``help=`` get the shared wording
-of :mod:`services.cli.help`.
+Building the parser imports nothing heavy (no numpy, no store, no Prefect, no matplotlib), so
+that ``magcal --help`` and every command's ``--help`` answer at once: the choices are literals
+(``tests/test_reasons_names.py`` holds them to the declarations in calibration.names and
+storage.names), and each command's function is named as a string,
+``args.function == "services.cli.MODULE:FUNCTION"``, imported only when the command runs
+(:func:`services.cli.lazy.load`). Options declared without ``help=`` get the shared wording of
+:mod:`services.cli.help`.
 
-May import: calibration.names, services.cli.help, the standard library.
+May import: services.cli.help, the standard library.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from calibration.names import LEVELS
 from services.cli.help import fill_missing_help
+
+#: ``magcal calibrate --level`` and ``min-level --set``: calibration.names.LEVELS, lowest first.
+LEVELS = ("spin", "backstep", "swing")
 
 #: ``magcal simulate --scenario`` → the :mod:`calibration.simulate` preset it writes.
 SCENARIOS = {"axis-aligned": "axis_aligned", "steel-hull": "steel_hull", "surface": "surface"}
@@ -304,4 +308,4 @@ def add_log_options(p) -> None:
                    help="ingest each window `magcal segments FILE` proposes as its own trial of its kind")
 
 
-__all__ = ["build_parser", "add_log_options", "SCENARIOS"]
+__all__ = ["build_parser", "add_log_options", "LEVELS", "SCENARIOS"]
