@@ -21,9 +21,9 @@ from pathlib import Path
 
 from storage.catalog import Catalog
 from storage.catalog import migrate as migrate_duckdb
-from storage.catalog_pg import PostgresCatalog, is_postgres_url
-from storage.catalog_pg import migrate as migrate_postgres
 from storage.errors import StoreError
+from storage.pg_schema import is_postgres_url
+from storage.pg_schema import migrate as migrate_postgres
 
 #: The environment variable naming a PostgreSQL catalog; unset (or empty) = the DuckDB file.
 CATALOG_URL_ENV = "MAGCAL_CATALOG_URL"
@@ -42,6 +42,8 @@ def open_catalog(home: Path, url: str | None = None):
     if not is_postgres_url(url):
         raise StoreError(f"{CATALOG_URL_ENV} must be a postgresql://user@host:port/database URL (or unset for the "
                          f"DuckDB file in the store), got a {url.split(':', 1)[0]!r} URL")
+    # The one import of the PostgreSQL driver (psycopg and its pool, ~0.35 s): a DuckDB store never loads it
+    from storage.catalog_pg import PostgresCatalog
     return PostgresCatalog(home, url)
 
 

@@ -20,12 +20,18 @@ same SQL text on both. The differences stay here:
   by its migrations; JSON columns are ``TEXT`` holding the same JSON text.
 - **Migrations** are ``storage/migrations/postgres/NNN_name.sql``, numbered in the same sequence as
   DuckDB's (``004`` creates what DuckDB's ``001``–``003`` do, ``005`` is PostgreSQL's alone, a later
-  DuckDB ``NNN`` has a PostgreSQL ``NNN`` doing the same: ``010``, ``011``), applied by :func:`migrate` under
-  the writers' lock, each in its own transaction, recorded in ``schema_version``.
+  DuckDB ``NNN`` has a PostgreSQL ``NNN`` doing the same: ``010``, ``011``), applied by
+  :func:`storage.pg_schema.migrate` under the writers' lock, each in its own transaction, recorded
+  in ``schema_version``.
 - **Analytics** stay in DuckDB: :meth:`PostgresCatalog.analytics` copies the catalog tables a
   query names into an in-memory DuckDB as Arrow tables (see storage/README.md).
 
-May import: psycopg, duckdb, pyarrow, storage.errors, storage.catalog, the standard library.
+This module is the one that imports the driver (psycopg, ~0.35 s): :func:`storage.catalog_backend.open_catalog`
+imports it only for a PostgreSQL URL, so a DuckDB store's commands never load psycopg. What needs no
+driver (the tables, the URL test, the migrations) is in :mod:`storage.pg_schema`.
+
+May import: psycopg, psycopg_pool, duckdb, storage.errors, storage.catalog, storage.catalog_pool,
+storage.pg_schema, storage.redact, the standard library.
 """
 
 from __future__ import annotations
@@ -34,21 +40,18 @@ import re
 import time
 import zlib
 from contextlib import contextmanager
-from importlib import resources
-from urllib.parse import urlsplit
 
 import duckdb
-import pyarrow as pa
+import psycopg
+import psycopg_pool
+from psycopg.types.numeric import FloatLoader
 
-from storage.catalog import CONFIG, apply_migrations
-from storage.errors import ConflictError, StoreError
+from storage.catalog import CONFIG
 from storage.catalog_pool import catalog_pool, pool_size_from_env, return_connection
+from storage.errors import ConflictError, StoreError
+from storage.pg_schema import CATALOG_TABLES, schema_version, table_as_arrow
 from storage.redact import redact_driver_text, redacted_url
 
-#: Catalog tables (copied into DuckDB for :meth:`PostgresCatalog.analytics` when a query names them).
-CATALOG_TABLES = ("vehicles", "trials", "calibration_runs", "run_steps", "backstep_passes", "gate_results",
-                  "coefficient_versions", "audit_log", "drift_checks", "tokens", "schema_version",
-                  "version_comparisons", "vehicle_levels")
 CONNECT_TIMEOUT_S = 10
 CONNECT_RETRIES = 6
 
@@ -57,20 +60,6 @@ class CatalogUnreachableError(StoreError):
     """The PostgreSQL catalog named by MAGCAL_CATALOG_URL does not answer (or refuses the login)."""
 
     code = "catalog_unreachable"
-
-
-def is_postgres_url(url: str | None) -> bool:
-    return bool(url) and urlsplit(url).scheme in ("postgresql", "postgres")
-
-
-def pg_migrations() -> list[tuple[int, str, str]]:
-    """(number, name, sql) of every PostgreSQL migration file, in order."""
-    found = []
-    for entry in resources.files("storage").joinpath("migrations", "postgres").iterdir():
-        m = re.fullmatch(r"(\d{3})_(\w+)\.sql", entry.name)
-        if m:
-            found.append((int(m.group(1)), m.group(2), entry.read_text()))
-    return sorted(found)
 
 
 _TOKEN = re.compile(r"""('(?:[^']|'')*')|("(?:[^"]|"")*")|(--[^\n]*)|(\?)|(\$[A-Za-z_]\w*)|(%)""")
@@ -120,9 +109,6 @@ class PgConnection:
 
 def _numeric_as_float(conn) -> None:
     """PostgreSQL's NUMERIC (what ``avg``/``sum`` of integers give) as float, like DuckDB's DOUBLE."""
-    # psycopg loads in ~0.5 s: only a PostgreSQL catalog needs it, not a DuckDB store's commands
-    from psycopg.types.numeric import FloatLoader
-
     conn.adapters.register_loader("numeric", FloatLoader)
 
 
@@ -159,8 +145,6 @@ class PostgresCatalog:
     def _connect_once(self) -> PgConnection:
         """A new session, retried with back-off while the server is starting (the first of each
         process, so that an unreachable catalog is one clear error, and every one without a pool)."""
-        import psycopg  # psycopg loads in ~0.5 s: only a PostgreSQL catalog needs it, not a DuckDB store's commands
-
         delay, last = 0.1, None
         for _ in range(CONNECT_RETRIES):
             try:
@@ -183,8 +167,6 @@ class PostgresCatalog:
 
     def _pooled(self, size: int) -> PgConnection:
         """A session from the process' bounded pool (storage.catalog_pool), handed back on exit."""
-        import psycopg_pool  # with psycopg (~0.5 s): only a PostgreSQL catalog needs it
-
         try:
             pool = catalog_pool(self.url, size, _numeric_as_float, CONNECT_TIMEOUT_S)
             return _PooledConnection(pool, pool.getconn())
@@ -255,6 +237,15 @@ class PostgresCatalog:
             duck.close()
 
 
+    @contextmanager
+    def listen(self, channel: str):
+        """A session of its own (never pooled) that LISTENs on ``channel``: psycopg's connection,
+        for ``execute`` and ``notifies`` (:class:`storage.catalog_watch.CatalogChangeWatcher`)."""
+        with psycopg.connect(self.url, autocommit=True, connect_timeout=CONNECT_TIMEOUT_S) as conn:
+            conn.execute(f"LISTEN {channel}")
+            yield conn
+
+
 class _ClosingConnection(PgConnection):
     def __enter__(self):
         return self
@@ -277,31 +268,8 @@ class _PooledConnection(_ClosingConnection):
         return_connection(self._pool, self.raw)
 
 
-#: PostgreSQL type oids → Arrow types (what the catalog's columns use).
-_ARROW_TYPES = {16: pa.bool_(), 20: pa.int64(), 21: pa.int16(), 23: pa.int32(), 25: pa.string(),
-                1043: pa.string(), 701: pa.float64(), 700: pa.float32(), 1114: pa.timestamp("us"),
-                1184: pa.timestamp("us", tz="UTC"), 1700: pa.float64(), 1009: pa.list_(pa.string()),
-                1015: pa.list_(pa.string())}
-
-
-def table_as_arrow(con: PgConnection, table: str) -> pa.Table:
-    """A catalog table read through the driver as an Arrow table with the columns' types."""
-    cur = con.execute(f'SELECT * FROM "{table}"')
-    rows = cur.fetchall()
-    fields = [pa.field(d.name, _ARROW_TYPES.get(d.type_code, pa.string())) for d in cur.description]
-    columns = list(zip(*rows)) if rows else [[] for _ in fields]
-    arrays = []
-    for field, values in zip(fields, columns):
-        if pa.types.is_string(field.type):
-            values = [None if v is None else str(v) for v in values]
-        arrays.append(pa.array(list(values), type=field.type))
-    return pa.Table.from_arrays(arrays, schema=pa.schema(fields))
-
-
 @contextmanager
 def _driver_errors(catalog: PostgresCatalog):
-    import psycopg  # psycopg loads in ~0.5 s: only a PostgreSQL catalog needs it, not a DuckDB store's commands
-
     try:
         yield
     except StoreError:
@@ -321,19 +289,4 @@ def _first_line(error: Exception, catalog: PostgresCatalog) -> str:
     return redact_driver_text(lines[0] if lines else type(error).__name__, catalog.url)
 
 
-def schema_version(con: PgConnection) -> int:
-    """The newest migration applied to the PostgreSQL catalog (0 for a new database or schema)."""
-    if con.execute("SELECT to_regclass('schema_version')").fetchone()[0] is None:
-        return 0
-    return con.execute("SELECT coalesce(max(version), 0) FROM schema_version").fetchone()[0]
-
-
-def migrate(con: PgConnection, upto: int | None = None) -> list[int]:
-    """Apply the PostgreSQL migrations newer than the catalog's schema version; return them.
-    Call it under :meth:`PostgresCatalog.exclusive` (two first opens at once then take turns)."""
-
-    return apply_migrations(con, pg_migrations(), schema_version, upto)
-
-
-__all__ = ["PostgresCatalog", "CatalogUnreachableError", "is_postgres_url", "migrate", "schema_version",
-           "table_as_arrow", "translate", "redacted_url"]
+__all__ = ["PostgresCatalog", "CatalogUnreachableError", "PgConnection", "translate"]

@@ -14,6 +14,8 @@ interpreter tears its modules down: left to ``ConnectionPool.__del__`` then, the
 scheduler printed "Exception ignored in ConnectionPool.__del__" and a traceback at the end of
 every ``calibrate`` on PostgreSQL (issue 25 item 7).
 
+Imported by :mod:`storage.catalog_pg` alone, so only a PostgreSQL catalog loads the driver.
+
 May import: psycopg, psycopg_pool, the standard library.
 """
 
@@ -22,6 +24,9 @@ from __future__ import annotations
 import atexit
 import os
 import threading
+
+import psycopg
+from psycopg_pool import ConnectionPool
 
 #: The environment variable bounding the pool (see config.settings ``catalog_pool_size``).
 POOL_SIZE_ENV = "MAGCAL_CATALOG_POOL_SIZE"
@@ -47,10 +52,6 @@ def catalog_pool(url: str, size: int, configure, timeout_s: float):
     with _lock:
         pool = _pools.pop(key, None)
         if pool is None:
-            # psycopg and its pool load in ~0.5 s: only a PostgreSQL catalog needs them.
-            import psycopg
-            from psycopg_pool import ConnectionPool
-
             pool = ConnectionPool(url, min_size=1, max_size=size, timeout=timeout_s, open=True,
                                   kwargs={"autocommit": True, "cursor_factory": psycopg.ClientCursor,
                                           "connect_timeout": int(timeout_s)},

@@ -15,7 +15,10 @@ notification round trip plus one refresh (milliseconds; measured in
 tests/storage/test_postgres_replicas.py), and at worst ``MAGCAL_CATALOG_POLL_S`` plus one refresh
 when a notification is lost (a dropped connection is re-opened and the counter re-read).
 
-May import: storage, psycopg, the standard library.
+The listening session is the catalog's own (:meth:`storage.catalog_pg.PostgresCatalog.listen`): this
+module, imported by the API at its start, never imports the driver.
+
+May import: storage, the standard library.
 """
 
 from __future__ import annotations
@@ -71,13 +74,10 @@ class CatalogChangeWatcher:
             self._thread.join(timeout_s)
 
     def _run(self) -> None:
-        import psycopg  # psycopg loads in ~0.5 s: only a PostgreSQL catalog needs it, not a DuckDB store's commands
-
         seen = None
         while not self._stop.is_set():
             try:
-                with psycopg.connect(self.store._catalog.url, autocommit=True, connect_timeout=10) as conn:
-                    conn.execute(f"LISTEN {CHANNEL}")
+                with self.store._catalog.listen(CHANNEL) as conn:
                     while not self._stop.is_set():
                         counter = conn.execute("SELECT n FROM catalog_changes WHERE id = 1").fetchone()[0]
                         if counter != seen:

@@ -29,7 +29,7 @@ from storage import _faults
 from storage.analytics import analytics_path
 from storage.catalog import (CATALOG_FILE, CONFIG, Catalog, is_damage, migrate, migrations, refuse_newer_schema,
                              schema_version, transaction)
-from storage.catalog_pg import pg_migrations, schema_version as pg_schema_version
+from storage.pg_schema import pg_migrations, schema_version as pg_schema_version
 from storage.catalog_backend import migrate_catalog, open_catalog
 from storage.errors import CatalogMissingError, StoreError
 from storage.ingest import DATA_FILE, read_trial_file_facts

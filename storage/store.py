@@ -41,7 +41,7 @@ from storage import candidates
 from storage.atomic import atomic_write_bytes, left_by_dead_writer
 from storage.analytics import (RAW_SCHEMA, SECRET_TABLES, STAGING_WORD, add_views, analytics_path, memory_copy,
                                open_copy, publish_or_warn, unit_factor_rows)
-from storage.catalog_pg import CATALOG_TABLES, table_as_arrow
+from storage.pg_schema import CATALOG_TABLES, table_as_arrow
 from storage.catalog import load_sql, note_change, transaction
 from storage.catalog_backend import migrate_catalog, open_catalog
 from storage.errors import CatalogMissingError, StoreError
