@@ -6,9 +6,9 @@ leaves the z axis unexcited: its calibration is refused) — write their logs in
 the home, and the inbox watcher ingests and processes them through Prefect (ingest_trial →
 process_trial → calibrate_vehicle). Then one mission per calibrated vehicle lands: AUV-01's
 on the same sensor (the drift check passes), AUV-02's after its sensor changed (flagged).
-Reports are written under ``<home>/reports/`` when the reports package is installed.
+Reports are written under ``<home>/reports/``.
 
-May import: calibration, storage, pipelines, reports, the standard library (never services: its reports come through pipelines.report_sources).
+May import: calibration, storage, pipelines, reports, the standard library (never services: its reports come through pipelines.report_pages).
 """
 
 from __future__ import annotations
@@ -18,8 +18,9 @@ from pathlib import Path
 from calibration.simulate import (TrialSettings, axis_aligned_truth, simulate_fleet_vehicle, simulate_mission,
                                   simulate_spin_test, vary_truth, write_trial_csv)
 from pipelines.inbox import InboxWatcher, candidates
-from pipelines.report_sources import (fleet_report_html_from_store, history_report_html_from_store,
-                                      run_report_html_from_store)
+from pipelines.report_pages import (fleet_report_html_from_store, history_report_html_from_store,
+                                    run_report_html_from_store)
+from reports import write_report
 from storage.store import Store
 
 #: What the demo stages on purpose, told before it runs and in its summary.
@@ -67,12 +68,7 @@ def simulate_missions(inbox: Path, truths: dict, ends: dict, *, rate_hz: float =
 
 
 def write_reports(home: Path, store) -> list[str]:
-    """Run, history and fleet reports under <home>/reports/ (nothing when reports is missing)."""
-    try:
-        # reports (matplotlib) is optional here: without it the demo still runs, reporting nothing
-        from reports import write_report
-    except ImportError:
-        return []
+    """Run, history and fleet reports under <home>/reports/; the paths written."""
     paths = []
     runs, _ = store.runs.list(limit=100)
     for run in runs:

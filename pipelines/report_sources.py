@@ -1,15 +1,15 @@
 """The one store-to-report adapter (issue 14 item 4): what each report needs from the store.
 
-``magcal report`` (services/cli.py), the API (services/api/reports.py) and the demo
-(pipelines/demo.py) all build their reports through these functions, so they show the same
-runs, trials, versions, drift checks and audit entries, with the same limits.
+``magcal report`` and the demo (through :mod:`pipelines.report_pages`, which draws them) and the
+API (services/api/reports.py) all build their reports through these functions, so they show the
+same runs, trials, versions, drift checks and audit entries, with the same limits.
 
 A trial whose Parquet file is damaged (truncated, overwritten, a bad footer) must not cost the
 engineer the report, nor be reported as "no coefficients were produced": the report names the
 damaged file (home-relative) and what to do.
 
 Never imports Prefect (``magcal report`` is a read-only command).
-May import: storage, reports, the standard library.
+May import: storage, the standard library (never reports: the API imports this module at its start).
 """
 
 from __future__ import annotations
@@ -78,40 +78,11 @@ def run_report_sources(store, run_id: str, *, trials: bool = True) -> RunReportS
     return RunReportSources(run, loaded, unreadable, document)
 
 
-def run_report_html_from_store(store, run_id: str) -> str:
-    """The run report (HTML) of a stored run."""
-    # matplotlib loads in ~2 s: the API's start imports this module, only a report draws
-    from reports.run_report import run_report_html  # the reports component may be absent on a server
-    s = run_report_sources(store, run_id)
-    return run_report_html(s.run, s.trials, document=s.document, unreadable=s.unreadable)
-
-
-def run_figures_from_store(store, run_id: str) -> dict[str, bytes]:
-    """The run report's figures (name → PNG) of a stored run."""
-    # matplotlib loads in ~2 s: the API's start imports this module, only a report draws
-    from reports.run_report import run_figures
-    s = run_report_sources(store, run_id)
-    return run_figures(s.run, s.trials)
-
-
 def history_report_args(store, vehicle_id: str) -> tuple:
     """(vehicle_id, versions, drift checks, audit entries) for ``reports.history``."""
     drift, _ = store.drift.list(vehicle_id, limit=HISTORY_DRIFT_LIMIT)
     return vehicle_id, store.versions.list(vehicle_id), drift, store.versions.audit_log(vehicle_id)
 
 
-def history_report_html_from_store(store, vehicle_id: str) -> str:
-    # matplotlib loads in ~2 s: the API's start imports this module, only a report draws
-    from reports.history import history_report_html
-    return history_report_html(*history_report_args(store, vehicle_id))
-
-
-def fleet_report_html_from_store(store) -> str:
-    # matplotlib loads in ~2 s: the API's start imports this module, only a report draws
-    from reports.fleet import fleet_report_html
-    return fleet_report_html(store.fleet_summary())
-
-
-__all__ = ["RunReportSources", "run_report_sources", "run_report_html_from_store", "run_figures_from_store",
-           "history_report_args", "history_report_html_from_store", "fleet_report_html_from_store",
-           "load_run_trials", "run_trial_ids", "HISTORY_DRIFT_LIMIT"]
+__all__ = ["RunReportSources", "run_report_sources", "history_report_args", "load_run_trials", "run_trial_ids",
+           "HISTORY_DRIFT_LIMIT"]

@@ -182,7 +182,8 @@ class _DataFlash:
     """Vectorised access to one DataFlash log indexed by pymavlink's ``DFReader_binary``."""
 
     def __init__(self, path: Path, label: str):
-        from pymavlink import DFReader  # pymavlink loads in ~0.6 s: only an ArduPilot log needs it
+        # pymavlink's DataFlash reader and mavutil (~0.4 s), for a .BIN alone: a CSV or Parquet ingest never loads them
+        from pymavlink import DFReader
 
         self.label = label
         # pymavlink prints "bad header" and similar to stdout/stderr; we report corruption ourselves.
@@ -470,7 +471,7 @@ def _tlog_messages(path: Path, label: str, wanted: set[str]) -> tuple[dict[str, 
     log with the byte offset. A file that ends inside its last record (the ground station stopped
     mid-write) loses that record; one that ends inside its first is refused as truncated.
     """
-    # pymavlink loads in ~0.6 s: only an ArduPilot log needs it
+    # pymavlink's generated MAVLink 2 dialect (~0.2 s), for a telemetry .tlog alone: a .BIN needs only DFReader
     from pymavlink.dialects.v20 import ardupilotmega as dialect
 
     mav = dialect.MAVLink(None)

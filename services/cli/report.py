@@ -1,16 +1,16 @@
 """``magcal report RUN_ID | --vehicle V | --fleet -o FILE``: one self-contained HTML page of a
 calibration run, a vehicle's history or the fleet, built through the one store-to-report adapter
-(:mod:`pipelines.report_sources`) the API and the demo use too.
+(:mod:`pipelines.report_sources`) the API and the demo use too, drawn by :mod:`pipelines.report_pages`.
 
-May import: pipelines.report_sources, reports, services.cli (common, exits), the standard library.
+May import: pipelines.report_pages, reports, services.cli (common, exits), the standard library.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from pipelines.report_sources import (fleet_report_html_from_store, history_report_html_from_store,
-                                      run_report_html_from_store)
+from pipelines.report_pages import (fleet_report_html_from_store, history_report_html_from_store,
+                                    run_report_html_from_store)
 from reports import write_report
 from services.cli import common as cli_common
 from services.cli.exits import EXIT_OK

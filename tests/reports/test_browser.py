@@ -119,7 +119,7 @@ def test_run_report_fits_1400_px_and_its_coefficients_are_the_published_full_mod
 
 def test_history_report_from_a_store_fits_1400_px_with_one_badge_a_version(steel_hull, tmp_path):
     from calibration.method import calibrate_both
-    from pipelines.report_sources import history_report_html_from_store
+    from pipelines.report_pages import history_report_html_from_store
     from storage import Store
 
     result, trials = steel_hull

@@ -43,7 +43,7 @@ def test_the_report_reads_the_runs_own_settings(steel_run):
 
 
 def test_pipelines_reports_never_import_services(tmp_path):
-    """The demo writes its reports through pipelines.report_sources, not through the CLI."""
+    """The demo writes its reports through pipelines.report_pages, not through the CLI."""
     import subprocess
     import sys
 
