@@ -13,8 +13,8 @@ uses, this machine's defaults, and progress on stderr without Prefect's chatter.
   every back-stepping pass with its step [nT], the gates' outcome) go to stderr as ``magcal: …``
   with or without a terminal; Prefect's own INFO lines only with ``-v``.
 
-May import: pipelines._env (the standard library only), services.cli.lazy, services.cli.service_file,
-the standard library; Prefect and the flows through :func:`services.cli.lazy.load` only.
+May import: pipelines._env (the standard library only), services.cli (exits, lazy, service_file), the
+standard library; Prefect and the flows through :func:`services.cli.lazy.load` only.
 """
 
 from __future__ import annotations

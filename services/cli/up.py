@@ -25,7 +25,7 @@ child also gets PR_SET_PDEATHSIG (SIGINT; SIGKILL for the worker), so even a SIG
 no orphan behind.
 
 May import: storage, pipelines (automation names, Prefect's environment defaults), config.settings,
-services.up_commands, services.cli.service_file, the standard library.
+services.up_commands, services.cli (exits, service_file), the standard library.
 """
 
 from __future__ import annotations
