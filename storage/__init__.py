@@ -17,8 +17,8 @@ from storage.names import RunStatus, TokenRole, VersionStatus
 from storage.paths import check_vehicle_id, resolve_home, safe_source_name
 
 #: Names loaded on first use: the store loads DuckDB, pyarrow and the numerics (~1.2 s), which a
-#: command that only resolves its home (a flow command handed to `magcal up`, issue 15) must
-#: not pay. ``from storage import Store`` works as before.
+#: command that only resolves its home and tells its refusals (``magcal config``: services/cli/dispatch.py
+#: and exits.py import storage.paths, storage.errors) must not pay. ``from storage import Store`` works as before.
 _LOADED_ON_USE = {"Store": "storage.store", "TrialRecord": "storage.store", "hash_secret": "storage.store",
                   "TRIAL_SCHEMA": "storage.schema"}
 
