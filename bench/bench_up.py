@@ -51,7 +51,7 @@ SUBMIT = """
 import json, sys, time
 t0 = time.time()
 home, tolerance = sys.argv[1], float(sys.argv[2])
-from services.cli_up import adopt_running_service
+from services.cli.service_file import adopt_running_service
 adopt_running_service(home)  # up's Prefect server, found as the CLI's flow commands find it: before Prefect loads
 from pipelines.automation import create_calibration_run, prepare_calibration
 from pipelines.submission import run_submitted

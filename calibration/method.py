@@ -528,7 +528,7 @@ def calibrate_both(spin, out_and_back, validation_trial=None, settings: Calibrat
 #
 # Every step is a plain function ``(MethodState, MethodSettings) -> MethodState``: it reads what
 # the steps before it computed and returns the state with its own result added. ``calibrate``,
-# ``calibrate_both`` and the Prefect flow ``calibrate_vehicle`` all run the same list; the flow
+# ``calibrate_both`` and the Prefect flow ``calibrate`` (at level swing) all run the same list; the flow
 # runs each step as one task and records what :attr:`Step.inputs` and :attr:`Step.outputs` give.
 # --------------------------------------------------------------------------------------------
 

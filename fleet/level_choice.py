@@ -5,14 +5,14 @@ choice under a vehicle's minimum level (:mod:`fleet.trial_processing`) ask the s
 what does the whole method (level ``swing``) need that the trials do not have?
 
 - a spin test and an out-and-back run, else at most level ``spin``
-  (:meth:`storage.Store.latest_trial_set` says what is missing);
+  (:meth:`storage.store.Store.latest_trial_set` says what is missing);
 - GPS course on the out-and-back run (its ``gps_course_deg`` column), which the swing fit is
   fitted against;
 - a separate validation trial when ``MAGCAL_GATE_REQUIRE_VALIDATION_TRIAL`` is set, since the
   whole method's gates would reject the version without one.
 
 Without the last two the back-stepping still runs: level ``backstep``
-(:mod:`pipelines.backstep_level`), whose validation trial is optional.
+(:data:`calibration.levels.LEVEL_TABLE`), whose validation trial is optional.
 
 May import: calibration, storage, config.settings, the standard library (not Prefect).
 """

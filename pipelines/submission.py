@@ -385,7 +385,7 @@ def run_submitted(home, flow_name: str, parameters: dict, progress: Callable[[st
     ``parameters`` name the store's run the flow records into (``run_id``: created by the
     caller, e.g. :func:`pipelines.automation.create_calibration_run`). The Prefect server is the
     one of this process's settings: set PREFECT_API_URL before Prefect is imported (the CLI does,
-    from a running ``magcal up``: ``services.cli_up.adopt_running_service``). Raises
+    from a running ``magcal up``: ``services.cli.service_file.adopt_running_service``). Raises
     WorkerUnavailableError (nothing started), SubmittedRunFailedError when the run failed
     (its error), FlowRunEndedError, FollowTimeoutError — each a SubmissionError with its code.
     """

@@ -12,7 +12,7 @@ import tokenize
 import typing
 from pathlib import Path
 
-from calibration.names import CALIBRATION_KINDS, MODELS, TRIAL_KINDS, ModelName, TrialKind
+from calibration.names import CALIBRATION_KINDS, LEVELS, MODELS, TRIAL_KINDS, ModelName, TrialKind
 from storage import paths
 from storage.names import RUN_STATUSES, TOKEN_ROLES, VERSION_STATUSES, RunStatus, TokenRole, VersionStatus
 
@@ -57,6 +57,8 @@ def test_every_layer_uses_the_one_declaration():
     assert tuple(_choices(parser, "trials")["--kind"]) == TRIAL_KINDS
     assert tuple(_choices(parser, "runs")["--status"]) == RUN_STATUSES
     assert set(_choices(parser, "token", "create")["--role"]) == set(TOKEN_ROLES)
+    assert tuple(_choices(parser, "calibrate")["--level"]) == LEVELS
+    assert tuple(_choices(parser, "min-level")["--set"]) == LEVELS
 
 
 def test_no_model_name_literal_outside_its_declaration():
@@ -69,7 +71,7 @@ def test_no_model_name_literal_outside_its_declaration():
             if path.name == "names.py":
                 continue
             for tok in tokenize.generate_tokens(io.StringIO(path.read_text()).readline):
-                scenario = path.name == "cli_admin.py" and tok.string == '"axis-aligned"'  # a simulation scenario
+                scenario = path.relative_to(REPO).as_posix() == "services/cli/parser.py" and tok.string == '"axis-aligned"'  # a simulation scenario
                 if tok.type == tokenize.STRING and tok.string in ('"full"', "'full'", '"axis-aligned"') and not scenario:
                     found.append(f"{path.relative_to(REPO)}:{tok.start[0]}")
     assert found == []

@@ -5,7 +5,7 @@ others (real inbox watcher, Prefect's runtime, a real DuckDB store).
 A spin test logged by two compasses (COMPASS_DEV_ID 97539 and 131874; the second with 120/-80/40
 mG more hard iron) lands in the inbox of a vehicle without GPS: each compass's trial is
 processed and waits, naming its own sensor. With the vehicle's minimum level set to spin, the
-processing of one log's trials (:func:`pipelines.processing.process_each_compass`, what
+processing of one log's trials (:func:`pipelines.flows.process_each_compass`, what
 ``magcal ingest --process`` and the inbox run in their own process) calibrates each compass from
 its own spin test — two versions, one per sensor, whose biases differ by that hard iron — even
 though the trial before them fails.
@@ -34,7 +34,7 @@ MISSING_TRIAL = "t_00000000000000ff"
 def landed(tmp_path_factory):
     """The two-compass spin test dropped into the inbox and processed once: (home, inbox, results, lines)."""
     from calibration.simulate import simulate_fleet_vehicle
-    from services.cli_admin import sample_truth
+    from services.cli.simulate import sample_truth
     root = tmp_path_factory.mktemp("compasses")
     inbox, home = root / "inbox", root / "home"
     truth, make_settings = sample_truth("axis-aligned", VEHICLE)
@@ -52,7 +52,7 @@ def landed(tmp_path_factory):
 @pytest.fixture(scope="module")
 def calibrated(landed, tmp_path_factory):
     """min-level spin, then one log's processing over a missing trial and both compasses."""
-    from pipelines.processing import process_each_compass
+    from pipelines.flows import process_each_compass
     home, inbox, results, lines = landed
     [spin] = results
     trials = [spin["trial_id"], spin["other_compasses"][0]["trial_id"]]

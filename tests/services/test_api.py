@@ -217,7 +217,7 @@ def test_start_calibration_without_a_worker_is_503_and_starts_nothing(fresh_clie
     calibrates: tests/services/test_up_submitted.py."""
     from prefect.settings import PREFECT_API_URL, temporary_settings
 
-    from storage import Store
+    from storage.store import Store
 
     eng = fresh.auth("engineer")
     runs_before = Store.open(fresh.home).runs.list(vehicle_id="AUV-01")

@@ -94,7 +94,7 @@ def answering_url():
 @pytest.mark.parametrize("case", ["dead pid", "no server", "garbage"])
 def test_a_stale_service_file_is_not_adopted(tmp_path, monkeypatch, case, answering_url):
     """A dead ``up`` (its server may still answer), a server gone, a broken file: none adopted."""
-    from services.cli_up import adopt_running_service, read_running_service, service_file
+    from services.cli.service_file import adopt_running_service, read_running_service, service_file
 
     path = service_file(tmp_path)
     path.parent.mkdir(parents=True)
@@ -143,20 +143,23 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
         children = {name: c["pid"] for name, c in info["children"].items()}
         with urllib.request.urlopen(f"http://127.0.0.1:{api_port}/healthz", timeout=10) as r:
             assert r.status == 200
-        # The worker serves this store's deployments on up's server (process_trial, drift_check and a
-        # calibration flow per level), each polled for runs, and the store's background task that
+        # The worker serves this store's deployments on up's server (process_trial, calibrate at
+        # every level, drift_check), each polled for runs, and the store's background task that
         # submitted flows run in (pipelines/submission.py).
         deployments = _post_json(info["prefect_api_url"] + "/deployments/filter",
                                  {"deployments": {"name": {"any_": [info["deployment"]]}}})
-        assert [d["status"] for d in deployments] == ["READY"] * 5
+        assert [d["status"] for d in deployments] == ["READY"] * 3
         from pipelines.automation import submitted_task_name
         [task_worker] = _post_json(info["prefect_api_url"] + "/task_workers/filter", {})
         assert [key.rsplit("-", 1)[0] for key in task_worker["task_keys"]] == [submitted_task_name(home)]
 
-        # A flow command with no PREFECT_API_URL uses up's server: its flow run is recorded there.
+        # `magcal calibrate` with no PREFECT_API_URL is submitted to up's worker and followed in the
+        # store: one line per step as the run records it; its flow run is recorded on up's server.
         cal = subprocess.run(_command() + ["calibrate", "--vehicle", "AUV-01", "--json"], env=_env(home), cwd=tmp_path,
                              capture_output=True, text=True, timeout=600)
         assert cal.returncode == 0, cal.stderr[-3000:]
+        assert f"magcal: submitted calibrate to the worker of {home}" in cal.stderr, cal.stderr[-3000:]
+        assert "magcal: starting Prefect's temporary local server" not in cal.stderr
         doc = json.loads(cal.stdout)
         assert doc["vehicle_id"] == "AUV-01" and doc["version"] == 1 and doc["status"] == "published"
         flows = _post_json(info["prefect_api_url"] + "/flows/filter", {"flows": {"name": {"any_": ["calibrate"]}}})
@@ -165,7 +168,7 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
                           {"flows": {"id": {"any_": [flows[0]["id"]]}}})
         assert [r["state_type"] for r in runs] == ["COMPLETED"]
         # In-process, the same rule: adopted when PREFECT_API_URL is unset, never over a set one.
-        from services.cli_up import adopt_running_service
+        from services.cli.service_file import adopt_running_service
         saved = os.environ.pop("PREFECT_API_URL", None)
         try:
             os.environ["PREFECT_API_URL"] = "http://127.0.0.1:1/api"
@@ -224,7 +227,7 @@ def test_up_refuses_a_port_in_use(tmp_path):
 
 
 def test_up_refuses_to_start_twice_on_one_store(tmp_path, answering_url):
-    from services.cli_up import service_file
+    from services.cli.service_file import service_file
 
     home = tmp_path / "home"
     path = service_file(home)
@@ -241,7 +244,7 @@ def test_up_refuses_to_start_twice_on_one_store(tmp_path, answering_url):
 def test_a_killed_up_leaves_no_orphans(tmp_path):
     """SIGKILL gives ``up`` no chance to stop anything: its children stop by themselves
     (PR_SET_PDEATHSIG), and the stale service file is not adopted."""
-    from services.cli_up import read_running_service
+    from services.cli.service_file import read_running_service
 
     home = tmp_path / "home"
     up = subprocess.Popen(_command() + ["up", "--port", str(free_port()), "--no-prefect-ui"], env=_env(home),

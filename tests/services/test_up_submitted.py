@@ -15,7 +15,7 @@ import uuid
 import pytest
 
 from service_helpers import up_running
-from storage import Store
+from storage.store import Store
 
 pytestmark = pytest.mark.timeout(900)
 

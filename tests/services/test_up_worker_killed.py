@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from service_helpers import REPO, up_running
-from storage import Store
+from storage.store import Store
 
 pytestmark = pytest.mark.timeout(900)
 

@@ -1,0 +1,126 @@
+"""``magcal calibrate [--level spin|backstep|swing]``: the preconditions, told before Prefect
+starts, then the one calibration flow (:func:`pipelines.flows.calibrate`) at that level.
+
+- ``--level swing`` (the default) runs the whole method; ``--level spin`` calibrates a vehicle
+  from its spin test alone, ``--level backstep`` from its spin test and out-and-back run without
+  the swinging fit (:data:`calibration.levels.LEVEL_TABLE`);
+- without ``--level``, a vehicle that has a spin test but no out-and-back run is refused in one
+  line that names what is missing and mentions ``--level spin``, and one whose trials lack what
+  the swing needs (:func:`fleet.level_choice.swing_missing`) in one line that mentions
+  ``--level backstep``.
+
+The flow runs one of two ways (docs/running.md, "Two ways to run a flow"): **submitted** to the
+worker of a running ``magcal up`` on this store (:mod:`pipelines.submission`: the worker has
+imported everything once; this command follows the run in the store and prints each step's
+line), or, with no worker serving the store, **in this process**. ``-v`` always runs it here
+(Prefect's own lines are this process's). Prefect and the flows are imported only once the
+preconditions passed (:func:`services.cli.prefect_setup.load_flows`): a refusal answers in a
+second, in one line.
+
+May import: services.cli (common, exits, text, prefect_setup, service_file), pipelines.automation
+(no Prefect), fleet, calibration, storage, the standard library; Prefect and the flows through :func:`services.cli.prefect_setup.load_flows`.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+from calibration.levels import level_of
+from calibration.names import LevelName
+from fleet.calibration_request import checked_calibration_trials, refuse_trials_beside_the_spin_test
+from pipelines.automation import create_calibration_run, prepare_calibration
+from services.cli import common as cli_common
+from services.cli.exits import EXIT_OK, EXIT_REJECTED
+from services.cli.prefect_setup import load_flows
+from services.cli.service_file import read_running_service
+from services.cli.text import calibration_summary_text
+
+
+def cmd_calibrate(args, out) -> int:
+    """``magcal calibrate --vehicle V [--level L]``: exit 0 when published, 1 otherwise (candidate,
+    rejected)."""
+    store = cli_common.existing_store(args)
+    with store.session():  # the preconditions' half-dozen catalog reads on one connection
+        trials = level_preconditions(store, args, args.level)
+    started = time.perf_counter()
+    if not out.verbose and served_by_up(args.home_path):
+        outcome = _submitted(args, out, trials)
+    else:
+        calibrate = load_flows("pipelines.flows", out, args.home_path).calibrate
+        # The trials the preconditions checked, by id: the flow calibrates exactly those (a trial
+        # ingested meanwhile does not slip in) without looking the latest set up again.
+        outcome = calibrate(args.level, args.vehicle, trials["calibration"], trials.get("out_and_back"),
+                            trials.get("validation"), tolerance_nt=args.tolerance_nt, home=args.home)
+    out.progress(f"{calibration_name(args.level)} finished in {time.perf_counter() - started:.1f} s")
+    if args.json:
+        out.result(dict(outcome["document"], run_id=outcome.get("run_id"), reasons=outcome["reasons"],
+                        reused=outcome["reused"]))
+    else:
+        out.result(None, calibration_summary_text(outcome, home=args.home) + level_line(outcome))
+    return EXIT_OK if outcome["status"] == "published" else EXIT_REJECTED
+
+
+def _submitted(args, out, trials: dict) -> dict:
+    """The calibration submitted to the worker of the running ``magcal up``, followed in the store
+    (:func:`pipelines.submission.run_submitted`); its outcome as the flow returns it."""
+    prepared = prepare_calibration(args.home_path, args.vehicle, trials, args.tolerance_nt, args.level)
+    if prepared.reused_run_id is not None:
+        inputs = prepared.inputs
+        document = cli_common.existing_store(args).versions.find_by_input_key(inputs.vehicle_id, inputs.key)
+        return outcome_of_stored(document, args.level, reused=True)
+    submission = load_flows("pipelines.submission", out, args.home_path)
+    run_id = create_calibration_run(prepared)
+    done = submission.run_submitted(args.home_path, prepared.flow_name, prepared.flow_parameters(run_id),
+                                    out.progress)
+    return outcome_of_stored(done.version, args.level, run_id=run_id)
+
+
+def served_by_up(home) -> bool:
+    """True when a running ``magcal up`` serves this store and this process talks to its Prefect
+    server (PREFECT_API_URL unset, or up's): its worker takes the calibration."""
+    service = read_running_service(home)
+    return service is not None and os.environ.get("PREFECT_API_URL", "") in ("", service["prefect_api_url"])
+
+
+def outcome_of_stored(document: dict, level: str, *, reused: bool = False, run_id: str | None = None) -> dict:
+    """The outcome of a stored version, as :meth:`fleet.calibration_run.CalibrationOutcome.to_dict`
+    gives it (a submitted run's, told here after the worker stored it)."""
+    return {"vehicle_id": document["vehicle_id"], "run_id": document.get("run_id") or run_id,
+            "version": int(document["version"]), "status": document["status"], "level": level,
+            "reasons": list(document.get("reasons") or []), "document": document, "reused": reused,
+            "model": document.get("model")}
+
+
+def level_preconditions(store, args, level: str) -> dict[str, str]:
+    """The trials ``magcal calibrate --level LEVEL [--sensor ID]`` calibrates, every refusal told
+    before Prefect starts: the vehicle is known, the trials named exist (told by their option),
+    then the level's and the sensor's checks, which the API's calibrate makes too
+    (:func:`fleet.calibration_request.checked_calibration_trials`)."""
+    named = {"calibration": args.calibration_trial, "out_and_back": args.out_and_back_trial,
+             "validation": args.validation_trial}
+    refuse_trials_beside_the_spin_test(level, named)
+    cli_common.known_vehicle(store, args.vehicle)
+    cli_common.named_trials_exist(store, args.calibration_trial, args.out_and_back_trial, args.validation_trial)
+    return checked_calibration_trials(store, args.vehicle, level, getattr(args, "sensor", None), named)
+
+
+def calibration_name(level: str) -> str:
+    """How the progress line names a calibration at ``level``: the whole method's plainly."""
+    return "calibration" if level == LevelName.SWING else f"{level}-level calibration"
+
+
+def level_line(outcome: dict) -> str:
+    """The summary's line saying what a version below the whole method went through ("" for swing)."""
+    level = outcome.get("level") or LevelName.SWING
+    if level == LevelName.SWING:
+        return ""
+    line = f"\n  level: {level} ({level_of(level).went_through}"
+    if level == LevelName.BACKSTEP:
+        quality = (outcome.get("document") or {}).get("quality") or {}
+        line += "; heading checked against GPS course" if quality.get("heading_validated") else \
+            "; heading not checked against GPS course"
+    return line + ")"
+
+
+__all__ = ["cmd_calibrate", "level_preconditions", "served_by_up", "outcome_of_stored", "calibration_name", "level_line"]
