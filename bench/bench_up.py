@@ -55,8 +55,9 @@ from services.cli.service_file import adopt_running_service
 adopt_running_service(home)  # up's Prefect server, found as the CLI's flow commands find it: before Prefect loads
 from pipelines.automation import create_calibration_run, prepare_calibration
 from pipelines.submission import run_submitted
+from storage.store import Store
 t_imported = time.time()
-prepared = prepare_calibration(home, "AUV-01", None, tolerance, "swing")
+prepared = prepare_calibration(Store.open(home), "AUV-01", None, tolerance, "swing")
 run_id = create_calibration_run(prepared)
 t_ready = time.time()
 lines = []

@@ -28,6 +28,7 @@ from fleet.level_choice import backstep_hint, swing_missing
 from fleet.run_inputs import latest_spin_test, resolve_trials
 from storage.errors import NotFoundError
 from storage.sensors import latest_trials_of_sensor
+from storage.vehicles import known_vehicle
 
 
 def sensor_trials(store, vehicle_id: str, sensor: str, trials: dict, kinds) -> dict[str, str]:
@@ -54,14 +55,30 @@ def refuse_trials_beside_the_spin_test(level: str, trials: dict) -> None:
                                    "--validation-trial")
 
 
+def named_trials_exist(store, trials: dict, named_by: dict[str, str]) -> None:
+    """A trial named (kind → id) that the store does not hold is told by what named it
+    (``named_by[kind]``: ``--calibration-trial: no trial …``), before anything else is looked up."""
+    for kind, trial_id in trials.items():
+        try:
+            store.trials.get(trial_id)
+        except NotFoundError as e:
+            raise NotFoundError(f"{named_by.get(kind, kind)}: {e}") from None
+
+
 def checked_calibration_trials(store, vehicle_id: str, level: str = LevelName.SWING, sensor: str | None = None,
-                               trials: dict | None = None) -> dict[str, str]:
+                               trials: dict | None = None, named_by: dict[str, str] | None = None
+                               ) -> dict[str, str]:
     """The trials (kind → id) a calibration of ``vehicle_id`` at ``level`` (spin, backstep or
     swing) uses: those named, the rest the newest of ``sensor`` (when given), else the latest
     set (at level spin the newest spin test alone) — every refusal of the module's docstring
-    raised first, before any flow starts."""
+    raised first, before any flow starts. With ``named_by`` (kind → how the caller named the
+    trial: the CLI's options), the vehicle is checked first (:func:`storage.vehicles.known_vehicle`)
+    and a named trial the store lacks is told by that name."""
     trials = {kind: trial_id for kind, trial_id in (trials or {}).items() if trial_id is not None}
     refuse_trials_beside_the_spin_test(level, trials)
+    if named_by is not None:
+        known_vehicle(store, vehicle_id)
+        named_trials_exist(store, trials, named_by)
     if level == LevelName.SPIN:
         if sensor is not None:
             trials = sensor_trials(store, vehicle_id, sensor, trials, ("calibration",))
@@ -88,4 +105,4 @@ def checked_calibration_trials(store, vehicle_id: str, level: str = LevelName.SW
     return chosen
 
 
-__all__ = ["sensor_trials", "refuse_trials_beside_the_spin_test", "checked_calibration_trials"]
+__all__ = ["sensor_trials", "refuse_trials_beside_the_spin_test", "named_trials_exist", "checked_calibration_trials"]

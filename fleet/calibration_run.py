@@ -102,6 +102,13 @@ class CalibrationOutcome:
                 "reused": self.reused, "model": self.model, "passes": list(self.passes)}
 
     @classmethod
+    def of_version(cls, document: dict, level: LevelName, *, reused: bool = False) -> "CalibrationOutcome":
+        """The outcome of a version read back from the store (made before, or by a submitted run):
+        its reasons are its failed gates' (a refusal is a failed gate too)."""
+        reasons = failed_gate_records((document.get("quality") or {}).get("gates"))
+        return cls.of_stored(document, level, reasons=reasons, reused=reused)
+
+    @classmethod
     def of_stored(cls, document: dict, level: LevelName, *, reasons=(), reused: bool = False,
                   passes=()) -> "CalibrationOutcome":
         """The outcome of a stored version (``document`` as the store returns it)."""
@@ -178,8 +185,7 @@ class CalibrationRun:
                                       version=found["version"])
                 self.log.info("these inputs were calibrated before: version %s (%s); nothing new is stored",
                               found["version"], found["status"])
-                reasons = failed_gate_records((found.get("quality") or {}).get("gates"))
-                return CalibrationOutcome.of_stored(found, inputs.level.name, reasons=reasons, reused=True)
+                return CalibrationOutcome.of_version(found, inputs.level.name, reused=True)
             if run_id is None:
                 run_id = store.runs.create(vehicle_id, inputs={"trials": inputs.trials}, parameters=inputs.parameters())
             else:

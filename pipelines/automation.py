@@ -26,7 +26,7 @@ Prefect), prefect (lazily in emit_ingested), the standard library.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from calibration.names import LevelName
@@ -96,19 +96,27 @@ def on_trials_ingested(home: Path, trial_ids: list[str]) -> str:
 
 @dataclass(frozen=True)
 class PreparedCalibration:
-    """A checked calibration request (:func:`prepare_calibration`): the run's inputs (level,
-    trials, settings) and ``reused_run_id`` when these inputs were calibrated before (that run,
-    finished: nothing is to be run)."""
+    """A checked calibration request (:func:`prepare_calibration`): the open store, the run's
+    inputs (level, trials, settings) and, when these inputs were calibrated before, the version
+    they made (``reused``: that run finished; nothing is to be run)."""
 
-    home: str
+    store: Store = field(compare=False, repr=False)
     inputs: RunInputs
     tolerance_nT: float | None = None
-    reused_run_id: str | None = None
+    reused: dict | None = None
     flow_name: str = CALIBRATE_FLOW
+
+    @property
+    def home(self) -> str:
+        return str(self.store.home)
 
     @property
     def vehicle_id(self) -> str:
         return self.inputs.vehicle_id
+
+    @property
+    def reused_run_id(self) -> str | None:
+        return str(self.reused["run_id"]) if self.reused is not None else None
 
     def flow_parameters(self, run_id: str) -> dict:
         """:func:`pipelines.flows.calibrate`'s parameters, recording into ``run_id``
@@ -120,29 +128,27 @@ class PreparedCalibration:
                 "run_id": run_id}
 
 
-def prepare_calibration(home, vehicle_id: str, trials: dict | None = None, tolerance_nT: float | None = None,
+def prepare_calibration(store: Store, vehicle_id: str, trials: dict | None = None, tolerance_nT: float | None = None,
                         level: str = LevelName.SWING) -> PreparedCalibration:
-    """Check a calibration request before anything runs (nothing is written).
+    """Check a calibration request on an open store before anything runs (nothing is written).
 
     The trials (default: the vehicle's latest complete set; at level ``spin`` its newest spin
     test) are checked here, so a bad request fails now rather than in the worker. When these
-    inputs were calibrated before at this level, ``reused_run_id`` names that run (the flows'
+    inputs were calibrated before at this level, ``reused`` is the version they made (the flows'
     idempotency, decided the same way by :class:`fleet.run_inputs.RunInputs`).
     """
-    home = str(resolve_home(home))
-    store = Store.open(home)
     inputs = RunInputs.resolve(store, vehicle_id, level, trials, tolerance_nT)
     found = store.versions.find_by_input_key(vehicle_id, inputs.key)
-    reused = str(found["run_id"]) if found is not None and found.get("run_id") else None
-    return PreparedCalibration(home, inputs, tolerance_nT, reused)
+    reused = found if found is not None and found.get("run_id") else None
+    return PreparedCalibration(store, inputs, tolerance_nT, reused)
 
 
 def create_calibration_run(prepared: PreparedCalibration) -> str:
     """Create the run a prepared calibration records into; this process owns it (and renews its
     lease) until the flow claims it. Returns its id."""
     inputs = prepared.inputs
-    return Store.open(prepared.home).runs.create(inputs.vehicle_id, inputs={"trials": inputs.trials},
-                                                 parameters=inputs.parameters())
+    return prepared.store.runs.create(inputs.vehicle_id, inputs={"trials": inputs.trials},
+                                      parameters=inputs.parameters())
 
 
 def start_calibration(home, vehicle_id: str, trials: dict | None = None, tolerance_nT: float | None = None,
@@ -155,7 +161,7 @@ def start_calibration(home, vehicle_id: str, trials: dict | None = None, toleran
     (:func:`pipelines.submission.submit`) to record into it. WorkerUnavailableError (code
     ``worker_unavailable``) when no worker serves this home: no run is created.
     """
-    prepared = prepare_calibration(home, vehicle_id, trials, tolerance_nT, level)
+    prepared = prepare_calibration(Store.open(resolve_home(home)), vehicle_id, trials, tolerance_nT, level)
     if prepared.reused_run_id is not None:
         return prepared.reused_run_id
     # Prefect loads in ~2 s: the API imports this module at its first calibration, `magcal up` for its names

@@ -57,7 +57,7 @@ process instead was rejected, for a production service:
 The CLI, a person waiting at a terminal, is the one caller that runs a flow in its own process
 when no worker serves the store (``magcal calibrate`` without ``magcal up``).
 
-May import: storage, pipelines (automation's names), prefect, the standard library.
+May import: calibration, storage, fleet, pipelines (automation), prefect, the standard library.
 """
 
 from __future__ import annotations
@@ -78,7 +78,9 @@ from prefect.settings import (PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW, PREFECT_
 from prefect.states import Cancelled
 
 from calibration.record import RunRecord, StepRecord
-from pipelines.automation import SERVED_FLOWS, deployment_name, submitted_task_name
+from fleet.calibration_run import CalibrationOutcome
+from pipelines.automation import (SERVED_FLOWS, create_calibration_run, deployment_name, prepare_calibration,
+                                  submitted_task_name)
 from storage.errors import ConflictError, NotFoundError
 from storage.names import FINAL_RUN_STATUSES
 from storage.paths import resolve_home
@@ -405,7 +407,21 @@ def run_submitted(home, flow_name: str, parameters: dict, progress: Callable[[st
     return SubmittedOutcome(run, version, submission_id)
 
 
-__all__ = ["submit", "follow", "run_submitted", "deployment_served", "worker_serves", "require_worker",
+def calibrate_and_follow(store, vehicle_id: str, trials: dict | None, tolerance_nT: float | None, level: str,
+                         progress: Callable[[str], None]) -> dict:
+    """``magcal calibrate`` submitted: check the request on the open store, reuse the version of
+    inputs calibrated before or create the run and :func:`run_submitted` the one calibration flow
+    into it; the outcome as the flow returns it (:meth:`fleet.calibration_run.CalibrationOutcome.to_dict`)."""
+    prepared = prepare_calibration(store, vehicle_id, trials, tolerance_nT, level)
+    level = prepared.inputs.level.name
+    if prepared.reused is not None:
+        return CalibrationOutcome.of_version(prepared.reused, level, reused=True).to_dict()
+    run_id = create_calibration_run(prepared)
+    done = run_submitted(prepared.home, prepared.flow_name, prepared.flow_parameters(run_id), progress)
+    return CalibrationOutcome.of_version(done.version, level).to_dict()
+
+
+__all__ = ["submit", "follow", "run_submitted", "calibrate_and_follow", "deployment_served", "worker_serves", "require_worker",
            "submitted_flow_task", "task_settings", "step_line", "outcome_line", "TASK_STORAGE_DIR", "TASK_WORKER_LIMIT",
            "SubmittedOutcome", "SubmissionError", "WorkerUnavailableError", "SubmittedRunFailedError",
            "FlowRunEndedError", "FollowTimeoutError", "POLL_S", "QUIET_S", "UNREACHABLE_S"]

@@ -3,7 +3,7 @@ numbered migrations and a table read as Arrow.
 
 :mod:`storage.store`, :mod:`storage.catalog_backend` and :mod:`storage.repair` use these with every
 store; the driver itself (psycopg) is :mod:`storage.catalog_pg`'s, imported only for a PostgreSQL
-catalog. The functions that take a connection take :class:`storage.catalog_pg.PgConnection`\ s
+catalog. The functions that take a connection take :class:`storage.catalog_pg.PgConnection` objects
 (``execute`` returning a cursor), which only a PostgreSQL catalog hands out.
 
 May import: pyarrow, storage.catalog, the standard library.

@@ -17,8 +17,8 @@ line), or, with no worker serving the store, **in this process**. ``-v`` always 
 preconditions passed (:func:`services.cli.prefect_setup.load_flows`): a refusal answers in a
 second, in one line.
 
-May import: services.cli (common, exits, text, prefect_setup, service_file), pipelines.automation
-(no Prefect), fleet, calibration, storage, the standard library; Prefect and the flows through :func:`services.cli.prefect_setup.load_flows`.
+May import: services.cli (common, exits, text, prefect_setup, service_file), fleet, calibration,
+the standard library; Prefect and the flows through :func:`services.cli.prefect_setup.load_flows`.
 """
 
 from __future__ import annotations
@@ -28,13 +28,17 @@ import time
 
 from calibration.levels import level_of
 from calibration.names import LevelName
-from fleet.calibration_request import checked_calibration_trials, refuse_trials_beside_the_spin_test
-from pipelines.automation import create_calibration_run, prepare_calibration
+from fleet.calibration_request import checked_calibration_trials
 from services.cli import common as cli_common
 from services.cli.exits import EXIT_OK, EXIT_REJECTED
 from services.cli.prefect_setup import load_flows
 from services.cli.service_file import read_running_service
 from services.cli.text import calibration_summary_text
+
+
+#: How the command line names each trial it was given (a trial the store lacks is told so).
+TRIAL_OPTIONS = {"calibration": "--calibration-trial", "out_and_back": "--out-and-back-trial",
+                 "validation": "--validation-trial"}
 
 
 def cmd_calibrate(args, out) -> int:
@@ -45,13 +49,15 @@ def cmd_calibrate(args, out) -> int:
         trials = level_preconditions(store, args, args.level)
     started = time.perf_counter()
     if not out.verbose and served_by_up(args.home_path):
-        outcome = _submitted(args, out, trials)
+        submission = load_flows("pipelines.submission", out, args.home_path)
+        outcome = submission.calibrate_and_follow(store, args.vehicle, trials, args.tolerance_nt, args.level,
+                                                  out.progress)
     else:
-        calibrate = load_flows("pipelines.flows", out, args.home_path).calibrate
+        flows = load_flows("pipelines.flows", out, args.home_path)
         # The trials the preconditions checked, by id: the flow calibrates exactly those (a trial
         # ingested meanwhile does not slip in) without looking the latest set up again.
-        outcome = calibrate(args.level, args.vehicle, trials["calibration"], trials.get("out_and_back"),
-                            trials.get("validation"), tolerance_nt=args.tolerance_nt, home=args.home)
+        outcome = flows.calibrate(args.level, args.vehicle, trials["calibration"], trials.get("out_and_back"),
+                                  trials.get("validation"), tolerance_nt=args.tolerance_nt, home=args.home)
     out.progress(f"{calibration_name(args.level)} finished in {time.perf_counter() - started:.1f} s")
     if args.json:
         out.result(dict(outcome["document"], run_id=outcome.get("run_id"), reasons=outcome["reasons"],
@@ -61,35 +67,11 @@ def cmd_calibrate(args, out) -> int:
     return EXIT_OK if outcome["status"] == "published" else EXIT_REJECTED
 
 
-def _submitted(args, out, trials: dict) -> dict:
-    """The calibration submitted to the worker of the running ``magcal up``, followed in the store
-    (:func:`pipelines.submission.run_submitted`); its outcome as the flow returns it."""
-    prepared = prepare_calibration(args.home_path, args.vehicle, trials, args.tolerance_nt, args.level)
-    if prepared.reused_run_id is not None:
-        inputs = prepared.inputs
-        document = cli_common.existing_store(args).versions.find_by_input_key(inputs.vehicle_id, inputs.key)
-        return outcome_of_stored(document, args.level, reused=True)
-    submission = load_flows("pipelines.submission", out, args.home_path)
-    run_id = create_calibration_run(prepared)
-    done = submission.run_submitted(args.home_path, prepared.flow_name, prepared.flow_parameters(run_id),
-                                    out.progress)
-    return outcome_of_stored(done.version, args.level, run_id=run_id)
-
-
 def served_by_up(home) -> bool:
     """True when a running ``magcal up`` serves this store and this process talks to its Prefect
     server (PREFECT_API_URL unset, or up's): its worker takes the calibration."""
     service = read_running_service(home)
     return service is not None and os.environ.get("PREFECT_API_URL", "") in ("", service["prefect_api_url"])
-
-
-def outcome_of_stored(document: dict, level: str, *, reused: bool = False, run_id: str | None = None) -> dict:
-    """The outcome of a stored version, as :meth:`fleet.calibration_run.CalibrationOutcome.to_dict`
-    gives it (a submitted run's, told here after the worker stored it)."""
-    return {"vehicle_id": document["vehicle_id"], "run_id": document.get("run_id") or run_id,
-            "version": int(document["version"]), "status": document["status"], "level": level,
-            "reasons": list(document.get("reasons") or []), "document": document, "reused": reused,
-            "model": document.get("model")}
 
 
 def level_preconditions(store, args, level: str) -> dict[str, str]:
@@ -99,10 +81,8 @@ def level_preconditions(store, args, level: str) -> dict[str, str]:
     (:func:`fleet.calibration_request.checked_calibration_trials`)."""
     named = {"calibration": args.calibration_trial, "out_and_back": args.out_and_back_trial,
              "validation": args.validation_trial}
-    refuse_trials_beside_the_spin_test(level, named)
-    cli_common.known_vehicle(store, args.vehicle)
-    cli_common.named_trials_exist(store, args.calibration_trial, args.out_and_back_trial, args.validation_trial)
-    return checked_calibration_trials(store, args.vehicle, level, getattr(args, "sensor", None), named)
+    return checked_calibration_trials(store, args.vehicle, level, getattr(args, "sensor", None), named,
+                                      named_by=TRIAL_OPTIONS)
 
 
 def calibration_name(level: str) -> str:
@@ -123,4 +103,4 @@ def level_line(outcome: dict) -> str:
     return line + ")"
 
 
-__all__ = ["cmd_calibrate", "level_preconditions", "served_by_up", "outcome_of_stored", "calibration_name", "level_line"]
+__all__ = ["cmd_calibrate", "level_preconditions", "served_by_up", "TRIAL_OPTIONS", "calibration_name", "level_line"]

@@ -22,7 +22,7 @@ import socket
 from pathlib import Path
 
 from services.cli.exits import NoStoreError
-from storage.errors import NotFoundError, UnknownVehicleError
+from storage.errors import UnknownVehicleError
 from storage.paths import check_vehicle_id
 from storage.store import Store
 from storage.units import check_trial_units as units_of_the_fit
@@ -117,19 +117,6 @@ def vehicle_to_write(store, vehicle_id: str, *, new_vehicle: bool = False) -> st
 # Preconditions of the flow commands (no Prefect)
 
 
-def named_trials_exist(store, calibration: str | None = None, out_and_back: str | None = None,
-                       validation: str | None = None) -> None:
-    """A trial named on the command line that is not in the store is told with its option
-    (``--calibration-trial: no trial …``), before what is missing."""
-    for option, trial_id in (("--calibration-trial", calibration), ("--out-and-back-trial", out_and_back),
-                             ("--validation-trial", validation)):
-        if trial_id is not None:
-            try:
-                store.trials.get(trial_id)
-            except NotFoundError as e:
-                raise NotFoundError(f"{option}: {e}") from None
-
-
 def check_trial_units(store, trials: dict[str, str]) -> str:
     """A precondition of ``ingest --process``: the trials' magnetometer units agree.
 
@@ -143,4 +130,4 @@ def check_trial_units(store, trials: dict[str, str]) -> str:
 
 __all__ = ["store_exists", "open_existing_store", "open_store_for_writing", "existing_store", "writable_store",
            "cli_actor", "known_vehicle", "vehicle_to_write",
-           "named_trials_exist", "check_trial_units"]
+           "check_trial_units"]

@@ -4,7 +4,7 @@
   ``magcal: error: …``, no traceback; a real bug (an exception type no layer raises on purpose)
   also prints its traceback. ``-v`` / ``MAGCAL_LOG_LEVEL=DEBUG`` (or ``MAGCAL_DEBUG=1``) shows
   every traceback.
-- **The CLI's own refusals** are :class:`CliError`\\ s with a stable ``code``.
+- **The CLI's own refusals** are :class:`CliError` exceptions with a stable ``code``.
 
 Exit codes of every command:
 

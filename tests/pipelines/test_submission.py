@@ -61,7 +61,7 @@ def test_run_submitted_without_a_worker_fails_the_run_it_was_given(store_with_a_
     from pipelines.submission import WorkerUnavailableError, run_submitted
 
     store, _ = store_with_a_set
-    prepared = prepare_calibration(store.home, "AUV-13")
+    prepared = prepare_calibration(store, "AUV-13")
     run_id = create_calibration_run(prepared)
     lines = []
     with pytest.raises(WorkerUnavailableError, match="^calibrate not submitted: no worker serves "):

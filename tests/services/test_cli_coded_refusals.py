@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 from service_helpers import magcal, one_line_error
 
-from services import cli_common
+from services.cli import exits as cli_common
 
 REPO = Path(__file__).resolve().parents[2]
-PRODUCT = ("calibration", "config", "storage", "fleet", "pipelines", "services", "reports", "vehicle")
+PRODUCT = cli_common.PROJECT_PACKAGES
 
 
 def coded_exception_types() -> list[tuple[str, str]]:

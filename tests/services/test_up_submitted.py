@@ -44,7 +44,7 @@ def on_up(served):
 def _prepared_run(home, tolerance_nT: float):
     from pipelines.automation import create_calibration_run, prepare_calibration
 
-    prepared = prepare_calibration(home, "AUV-01", None, tolerance_nT, "swing")
+    prepared = prepare_calibration(Store.open(home), "AUV-01", None, tolerance_nT, "swing")
     assert prepared.reused_run_id is None  # a new tolerance: new inputs, a real calibration
     return prepared, create_calibration_run(prepared)
 

@@ -30,8 +30,9 @@ CALLER = """
 import sys
 from pipelines.automation import create_calibration_run, prepare_calibration
 from pipelines.submission import SubmissionError, run_submitted
+from storage.store import Store
 home = sys.argv[1]
-prepared = prepare_calibration(home, "AUV-01", None, 20.0, "swing")
+prepared = prepare_calibration(Store.open(home), "AUV-01", None, 20.0, "swing")
 run_id = create_calibration_run(prepared)
 print("run", run_id, flush=True)
 try:
