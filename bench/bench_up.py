@@ -8,11 +8,12 @@ process as a user starts it (PREFECT_API_URL unset), with a new ``--tolerance-nt
 
 - **ephemeral**: ``magcal calibrate`` with no ``up``: Prefect starts its temporary server
   inside the command;
-- **own process**: ``magcal calibrate`` with ``magcal up`` running: the flow runs in the
-  command's process, on up's Prefect server (up's start-up is timed apart, not counted);
-- **submitted**: a caller that does what ``magcal calibrate`` does when it submits
-  (:data:`SUBMIT`: check the request, create the run, :func:`pipelines.submission.run_submitted`,
-  which hands the flow to up's worker and follows the run in the store until it ends).
+- **submitted**: ``magcal calibrate`` with ``magcal up`` running, as a user runs it: the command
+  checks the request, creates the run and hands the flow to up's worker
+  (:func:`pipelines.submission.calibrate_and_follow`), then follows the run in the store until
+  it ends (up's start-up is timed apart, not counted);
+- **own process**: ``magcal -v calibrate`` with ``magcal up`` running: ``-v`` keeps the flow in
+  the command's process, on up's Prefect server.
 
 The *fixed cost* of a run is its caller's wall time minus the calibration's own compute, as the
 run recorded it: the sum of its steps' durations (sphere fit … coefficients), read from the store.
@@ -23,8 +24,8 @@ for ephemeral); with ``up``, the CPU *all* of up's processes — its Prefect ser
 the processes the worker starts, the API, the watcher — spent meanwhile (up's process tree after
 the run minus before). up's idle rate (its tree's CPU per second with nothing to do, measured
 apart) is reported beside it. For a submitted run the wall time is also split: the caller's
-start (imports, the request's checks, the new run) → submitted → the first step recorded → the
-last step → the caller's end.
+start (imports, the request's checks, the new run, the submission) → the first step's start in
+the worker → the last step → the caller's end.
 
     python -m bench up
     python -m bench.bench_up --quick     # one run of each
@@ -45,27 +46,6 @@ import time
 from pathlib import Path
 
 RATE_HZ = 2.0
-
-#: The submitted caller: what ``magcal calibrate`` does when it submits; prints its timings as JSON.
-SUBMIT = """
-import json, sys, time
-t0 = time.time()
-home, tolerance = sys.argv[1], float(sys.argv[2])
-from services.cli.service_file import adopt_running_service
-adopt_running_service(home)  # up's Prefect server, found as the CLI's flow commands find it: before Prefect loads
-from pipelines.automation import create_calibration_run, prepare_calibration
-from pipelines.submission import run_submitted
-from storage.store import Store
-t_imported = time.time()
-prepared = prepare_calibration(Store.open(home), "AUV-01", None, tolerance, "swing")
-run_id = create_calibration_run(prepared)
-t_ready = time.time()
-lines = []
-outcome = run_submitted(home, prepared.flow_name, prepared.flow_parameters(run_id), lines.append)
-print(json.dumps({"run_id": run_id, "status": outcome.run.status, "started": t0, "imported": t_imported,
-                  "ready": t_ready, "ended": time.time(), "lines": lines}))
-"""
-
 
 def _command() -> list[str]:
     script = Path(sys.executable).parent / "magcal"
@@ -149,6 +129,7 @@ def _timed(args: list[str], home: str, up_pid: int | None, ok=(0, 1)) -> dict:
     and the processes of its tree still running after it."""
     cpu = _children_cpu_s()
     up_before = tree_cpu_s(up_pid) if up_pid else 0.0
+    started_at = time.time()
     t = time.perf_counter()
     with tempfile.TemporaryFile("w+") as err, tempfile.TemporaryFile("w+") as out:
         proc = subprocess.Popen(args, env=_env(home), stdout=out, stderr=err, text=True)
@@ -168,7 +149,8 @@ def _timed(args: list[str], home: str, up_pid: int | None, ok=(0, 1)) -> dict:
     if proc.returncode not in ok:  # 1 from `magcal calibrate`: a rejected calibration is still a calibration
         raise RuntimeError(f"{' '.join(args[-4:])} exited {proc.returncode}: {stderr[-1500:]}")
     return {"wall_s": wall, "cpu_s": own + ((tree_cpu_s(up_pid) - up_before) if up_pid else 0.0),
-            "stdout": stdout, "left_running": len(left)}
+            "stdout": stdout, "stderr": stderr, "left_running": len(left), "started_at": started_at,
+            "ended_at": started_at + wall}
 
 
 def _run_steps(home: str, run_id: str) -> list[dict]:
@@ -187,26 +169,34 @@ def _at(iso: str) -> float:
 
 
 def calibrate_in_process(home: str, tolerance: str, up_pid: int | None) -> dict:
-    """``magcal calibrate`` in its own process (on up's Prefect server when up runs)."""
-    run = _timed(_command() + ["calibrate", "--vehicle", "AUV-01", "--tolerance-nt", tolerance, "--json"], home, up_pid)
+    """``magcal calibrate`` running the flow in its own process: with no ``up`` (Prefect's
+    temporary server inside the command), or with ``up`` and ``-v`` (on up's Prefect server:
+    ``-v`` keeps a command in its own process, docs/running.md)."""
+    verbose = ["-v"] if up_pid else []
+    run = _timed(_command() + verbose + ["calibrate", "--vehicle", "AUV-01", "--tolerance-nt", tolerance, "--json"],
+                 home, up_pid)
+    if up_pid and "submitted calibrate to the worker" in run["stderr"]:
+        raise RuntimeError("magcal -v calibrate was submitted: the own-process case did not run in its process")
     steps = _run_steps(home, json.loads(run["stdout"])["run_id"])
     return dict(run, steps_s=_steps_s(steps), fixed_s=run["wall_s"] - _steps_s(steps))
 
 
 def calibrate_submitted(home: str, tolerance: str, up_pid: int) -> dict:
-    """The submitted caller (:data:`SUBMIT`) with up running, and where its wall time went."""
-    run = _timed([sys.executable, "-c", SUBMIT, home, tolerance], home, up_pid, ok=(0,))
-    said = json.loads(run["stdout"].strip().splitlines()[-1])
-    if said["status"] not in ("succeeded", "rejected"):
-        raise RuntimeError(f"the submitted run ended {said['status']}: {said['lines'][-3:]}")
-    steps = _run_steps(home, said["run_id"])
+    """``magcal calibrate`` with up running: submitted to up's worker and followed in the store;
+    and where its wall time went (the caller's start to the first step, the steps, the last step
+    to the caller's end)."""
+    run = _timed(_command() + ["calibrate", "--vehicle", "AUV-01", "--tolerance-nt", tolerance, "--json"],
+                 home, up_pid)
+    if "submitted calibrate to the worker" not in run["stderr"]:
+        raise RuntimeError(f"magcal calibrate with up running was not submitted: {run['stderr'][-1500:]}")
+    steps = _run_steps(home, json.loads(run["stdout"])["run_id"])
     first = _at(steps[0]["recorded_at"]) - float(steps[0]["duration_s"] or 0.0)
     last = _at(steps[-1]["recorded_at"])
-    split = {"caller_start_s": said["ready"] - said["started"], "imports_s": said["imported"] - said["started"],
-             "submitted_to_first_step_s": first - said["ready"], "steps_span_s": last - first,
-             "last_step_to_caller_end_s": said["ended"] - last}
+    split = {"caller_start_to_first_step_s": first - run["started_at"], "steps_span_s": last - first,
+             "last_step_to_caller_end_s": run["ended_at"] - last}
+    lines = [line for line in run["stderr"].splitlines() if line.startswith("magcal: ")]
     return dict(run, steps_s=_steps_s(steps), fixed_s=run["wall_s"] - _steps_s(steps), split=split,
-                lines=len(said["lines"]))
+                lines=len(lines))
 
 
 def _start_up(home: str, work: str) -> tuple[subprocess.Popen, float, object]:
@@ -277,7 +267,8 @@ def main(argv=None) -> dict:
     for part in runs["submitted"][0]["split"]:
         figures[f"submitted_{part}"] = round(_median([r["split"][part] for r in runs["submitted"]]), 2)
     figures["submitted_progress_lines"] = runs["submitted"][0]["lines"]
-    figures["processes_left_running_by_a_caller"] = max(r["left_running"] for done in runs.values() for r in done)
+    for name, done in runs.items():  # a caller's processes still running after it exited (none expected)
+        figures[f"{name}_processes_left_running"] = max(r["left_running"] for r in done)
     figures["load_average_1min"] = round(os.getloadavg()[0], 2)
     print(json.dumps(figures, indent=1))
     return figures
