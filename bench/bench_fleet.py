@@ -20,7 +20,7 @@ nothing has read yet:
   ``store check``.
 - **library** — the store call behind each command on an open :class:`storage.Store` (no open,
   no formatting): ``fleet_summary()``, ``history(V)``, ``trials.list(V)``, ``list_vehicles()``,
-  the fleet report's HTML (``fleet.report_sources.fleet_report_html_from_store``) and
+  the fleet report's HTML (``fleet.report_pages.fleet_report_html_from_store``) and
   ``storage.repair.check_store``; and ``Store.open`` itself.
 - **api** — ``GET /v1/vehicles`` and ``GET /v1/vehicles/{V}/history`` (default pages) with an
   engineer token, from one keep-alive httpx client over loopback to the real app under uvicorn
@@ -168,7 +168,7 @@ def measure_cli(home: Path, vehicle: str, report: Path, repeats: int) -> dict:
 
 
 def measure_library(home: Path, vehicle: str, repeats: int) -> dict:
-    from fleet.report_sources import fleet_report_html_from_store
+    from fleet.report_pages import fleet_report_html_from_store
     from storage.store import Store
     from storage.repair import check_store
 
