@@ -15,6 +15,7 @@ COPY pyproject.toml constraints.txt README.md ./
 COPY calibration ./calibration
 COPY config ./config
 COPY storage ./storage
+COPY fleet ./fleet
 COPY pipelines ./pipelines
 COPY services ./services
 COPY reports ./reports
