@@ -1,22 +1,27 @@
 """The run report's thruster-current part (issue 16): which channels were estimated, mₖ with σ,
 and the field residual against current before and after the compensation.
 
-The record is read from the run's steps: the ``full_fit`` step's ``fit.current_comp`` and
-``fit.current_channels`` (the full model), or the paper step's ``current_comp`` (the
-axis-aligned option). The figure applies the run's compensated coefficients to a trial twice —
-as published, and with the compensation left out (the bias then holds the field at the nominal
-current) — and plots ``|H| − |H_IGRF|`` against each channel's current: a slope before that is
-flat after is the thrusters' field removed.
+The record is read from the run's typed ``full_fit`` step (:class:`calibration.record.FullOutputs`):
+its fit's ``current_comp`` (cₖ with σ) and ``current_channels`` (which channels were estimated,
+which left out and why), and its coefficients. The axis-aligned model's compensation (the
+``estimate_currents`` option) records no step of its own in the run record (its cₖ are in the
+``coefficients`` step, without σ), so it has no section here. The figure applies the run's
+compensated coefficients to a trial twice — as published, and with the compensation left out
+(the bias then holds the field at the nominal current) — and plots ``|H| − |H_IGRF|`` against
+each channel's current: a slope before that is flat after is the thrusters' field removed.
 
 May import: calibration, numpy, reports.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from calibration.coefficients import CoefficientSet
-from calibration.names import AXIS_ALIGNED, FULL
+from calibration.names import FULL
+from calibration.record import CoefficientsRecord, CurrentChannelRecord, LeftOutChannel, record_json
 from calibration.reference import reference_along_track
 from reports import plotting as P
 from reports._html import esc, fmt, kv_table, table
@@ -28,51 +33,63 @@ FIGURE_NAME = "current_residual"
 MAX_SAMPLES = 20_000
 
 
-def _d(v) -> dict:
-    return v if isinstance(v, dict) else {}
+@dataclass(frozen=True)
+class CurrentRecord:
+    """What a run recorded about its current channels: the model that compensated them, each
+    estimated channel's cₖ [sensor units A⁻¹] with σ, the channels estimated and left out (with
+    the reason), the notes, and the model's coefficients (W [nT per sensor unit] for ``full``)."""
+
+    model: str
+    channels: tuple[CurrentChannelRecord, ...]
+    estimated: tuple[str, ...]
+    left_out: tuple[LeftOutChannel, ...]
+    notes: tuple[str, ...]
+    coefficients: CoefficientsRecord
+    W: tuple[tuple[float | None, ...], ...]
 
 
-def current_record(view) -> dict | None:
-    """What the run recorded about current channels: model, channels, notes, coefficients.
+def current_record(view) -> CurrentRecord | None:
+    """What the run's full fit recorded about current channels (``view``: a
+    :class:`reports.run_report.RunView`).
 
-    Returns None when the run had no current channel at all.
+    Returns None when the run had no current channel at all (or no full fit).
     """
-    full = _d(_d(view.full_fit).get("fit"))
-    paper = _d(view.steps.get("current_comp"))
-    if full.get("current_channels") or full.get("current_comp"):
-        sel = _d(full.get("current_channels"))
-        return {"model": FULL, "channels": list(full.get("current_comp") or []),
-                "estimated": list(sel.get("estimated") or []), "left_out": list(sel.get("left_out") or []),
-                "notes": list(sel.get("notes") or []),
-                "coefficients": _d(view.full_fit).get("coefficients"), "W": full.get("W")}
-    if paper:
-        return {"model": AXIS_ALIGNED, "channels": list(paper.get("channels") or []),
-                "estimated": list(paper.get("estimated") or []), "left_out": [],
-                "notes": list(paper.get("notes") or []), "coefficients": _d(view.steps.get("coefficients")),
-                "W": None}
-    return None
+    full = view.full_fit
+    if full is None:
+        return None
+    fit, selection = full.fit, full.fit.current_channels
+    if selection is None and not fit.current_comp:
+        return None
+    return CurrentRecord(model=FULL, channels=fit.current_comp,
+                         estimated=() if selection is None else selection.estimated,
+                         left_out=() if selection is None else selection.left_out,
+                         notes=() if selection is None else selection.notes,
+                         coefficients=full.coefficients, W=fit.W)
 
 
-def body_field_per_A(channel: dict, coefficients: dict | None, W=None) -> tuple[list, list]:
+def body_field_per_A(channel: CurrentChannelRecord, coefficients: CoefficientsRecord | None,
+                     W=None) -> tuple[list, list]:
     """mₖ [nT A⁻¹] from cₖ [sensor units A⁻¹]: ``W cₖ`` (full) or ``cₖ / s`` (axis-aligned), and its σ
     from σ(cₖ) alone (the calibration's own uncertainty is far smaller) [nT A⁻¹]."""
-    c = np.asarray(channel.get("raw_per_A") or [np.nan] * 3, dtype=float)
-    sd = np.asarray(channel.get("sd_raw_per_A") or [np.nan] * 3, dtype=float)
+    c = np.asarray(channel.raw_per_A or [np.nan] * 3, dtype=float)
+    sd = np.asarray(channel.sd_raw_per_A or [np.nan] * 3, dtype=float)
     if W is not None:
         w = np.asarray(W, dtype=float)
         return (w @ c).tolist(), np.sqrt((w ** 2) @ (sd ** 2)).tolist()
-    s = np.asarray(_d(coefficients).get("scale") or [np.nan] * 3, dtype=float)
+    scale = coefficients.scale if coefficients is not None and coefficients.scale else (np.nan,) * 3
+    s = np.asarray(scale, dtype=float)
     return (c / s).tolist(), (sd / s).tolist()
 
 
-def residuals_against_current(trial, document_fields: dict, *, max_samples: int = MAX_SAMPLES) -> dict:
+def residuals_against_current(trial, coefficients: CoefficientsRecord, *, max_samples: int = MAX_SAMPLES) -> dict:
     """|H| − |H_IGRF| [nT] with and without the compensation, and each channel's current [A].
 
-    trial : TrialData with the channels; document_fields : the coefficient fields with
-    ``current_comp``. Samples with a finite field and every current, stride-decimated.
+    trial : TrialData with the channels; coefficients : the coefficients with ``current_comp``
+    (read as the coefficient document's fields). Samples with a finite field and every current,
+    stride-decimated.
     """
 
-    cs = CoefficientSet.from_document(document_fields)
+    cs = CoefficientSet.from_document(record_json(coefficients))
     names = cs.current_channels
     ok = np.all(np.isfinite(trial.mag), axis=1) & np.isfinite(trial.lat_deg) & np.isfinite(trial.lon_deg)
     for n in names:
@@ -112,24 +129,24 @@ def fig_current_residual(series: dict, trial_label: str) -> bytes:
 def add_current_figure(add, view, trials: dict) -> None:
     """Add the residual figure through the run report's ``add`` (validation trial, else the run)."""
     rec = current_record(view)
-    if rec is None or not rec["channels"] or not rec["coefficients"]:
+    if rec is None or not rec.channels:
         return
     trial, label = None, ""
     for kind, text in (("validation", "validation trial"), ("out_and_back", "out-and-back run")):
         t = (trials or {}).get(kind)
         t = getattr(t, "trial", t) if t is not None and not hasattr(t, "mag") else t
         if t is not None and getattr(t, "n_samples", 0) > 1 and all(
-                c["name"] in t.currents for c in rec["channels"]):
+                c.name in t.currents for c in rec.channels):
             trial, label = t, text
             break
     if trial is None:
         return
 
     def draw():
-        return fig_current_residual(residuals_against_current(trial, rec["coefficients"]), label)
+        return fig_current_residual(residuals_against_current(trial, rec.coefficients), label)
 
     add(FIGURE_NAME, "Field residual against thruster current, before and after compensation",
-        f"|H| − |H_IGRF| on the {label} against each current channel, with the {esc(rec['model'])} model's "
+        f"|H| − |H_IGRF| on the {label} against each current channel, with the {esc(rec.model)} model's "
         "coefficients as published (blue) and with the current compensation left out (orange; the bias then "
         "holds the field at the nominal current). A slope in orange that is flat in blue is the thrusters' field, "
         "removed.", draw)
@@ -140,26 +157,25 @@ def current_section(view, fig) -> str | None:
     rec = current_record(view)
     if rec is None:
         return None
-    out = [kv_table([("model", rec["model"]),
-                     ("channels estimated", ", ".join(rec["estimated"]) or "none"),
+    out = [kv_table([("model", rec.model),
+                     ("channels estimated", ", ".join(rec.estimated) or "none"),
                      ("equation", "raw_c = raw − Σₖ cₖ (Iₖ − I₀ₖ), then the model (docs/thruster-compensation.md)")])]
     rows = []
-    for c in rec["channels"]:
-        m, m_sd = body_field_per_A(c, rec["coefficients"], rec["W"])
-        raw, sd = c.get("raw_per_A") or [], c.get("sd_raw_per_A") or [float("nan")] * 3
-        rows.append([esc(c.get("name")), esc(fmt(c.get("nominal_a"), 2)),
+    for c in rec.channels:
+        m, m_sd = body_field_per_A(c, rec.coefficients, rec.W)
+        raw, sd = c.raw_per_A, c.sd_raw_per_A or (float("nan"),) * 3
+        rows.append([esc(c.name), esc(fmt(c.nominal_a, 2)),
                      esc(", ".join(f"{fmt(a, 3)} ± {fmt(b, 3)}" for a, b in zip(raw, sd))),
                      esc(", ".join(f"{fmt(a, 1)} ± {fmt(b, 2)}" for a, b in zip(m, m_sd)))])
     if rows:
         out.append(table(["channel", "nominal I₀ [A]", "cₖ x, y, z [sensor units/A] ± σ",
                           "mₖ x, y, z [nT/A] ± σ (body frame)"], rows))
-    notes = rec["notes"] or [f"current channel {d.get('name')} not estimated: {d.get('reason')}"
-                             for d in rec["left_out"] if isinstance(d, dict)]
+    notes = rec.notes or [f"current channel {d.name} not estimated: {d.reason}" for d in rec.left_out]
     if notes:
         out.append("<h3>Channels left out</h3><ul>" + "".join(f"<li>{esc(n)}</li>" for n in notes) + "</ul>")
     out.append(fig(FIGURE_NAME))
     return "".join(out)
 
 
-__all__ = ["FIGURE_NAME", "current_record", "body_field_per_A", "residuals_against_current",
+__all__ = ["FIGURE_NAME", "CurrentRecord", "current_record", "body_field_per_A", "residuals_against_current",
            "fig_current_residual", "add_current_figure", "current_section"]

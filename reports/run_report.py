@@ -9,17 +9,23 @@ against GPS course (Fig. 13) and the heading error against heading with the fitt
 the raw and calibrated point clouds, the spin test's sub-window table (Table 2), the
 coefficients, every gate, and the validation metrics.
 
-Inputs are plain data: ``run`` is the calibration-run record as the store returns it (its
-``steps`` hold exactly :meth:`calibration.method.CalibrationResult.to_record`'s values) and
-``trials`` maps trial kind to :class:`calibration.TrialData`. A rejected run may lack later
-steps; the report draws what exists and puts the refusal at the top.
+Inputs: ``run`` is the calibration-run record — as the store returns it (parsed JSON of any
+schema version, read by :func:`calibration.record.read_run_record`) or already a
+:class:`calibration.record.RunRecord` — and the report reads it typed: every step's outputs are
+the record's dataclasses (:class:`~calibration.record.SphereOutputs`,
+:class:`~calibration.record.BackstepOutputs`, …), the values
+:func:`calibration.method.run_record` records. ``document`` is the coefficient document (the
+signed JSON document, a dict) and ``trials`` maps trial kind to :class:`calibration.TrialData`.
+A rejected run may lack later steps, and a refused step has
+:class:`~calibration.record.StepRefusal` outputs; the report draws what exists and puts the
+refusal at the top.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from functools import cached_property
 
 import matplotlib.patches as mpatches
@@ -29,12 +35,15 @@ from matplotlib.patches import Rectangle
 from calibration.coefficients import CoefficientSet
 from calibration.frames import heading_mag_rad, level_field_trig
 from calibration.full import current_corrected_course
+from calibration.gates import GateResult
 from calibration.headline import headline_from_quality
 from calibration.levels import level_of
 from calibration.names import AXIS_ALIGNED, CALIBRATION_KINDS, FULL, LEVELS, SWING_TERMS
-from calibration.reasons import upgrade_gates, upgrade_reasons
+from calibration.reasons import Reason, upgrade_gates, upgrade_reasons
 from calibration.method import PAPER_STEPS, run_record
-from calibration.record import RecordError, RunRecord, read_run_record, record_json, upgraded
+from calibration.record import (BackstepOutputs, BackstepResultRecord, ChoiceRecord, CoefficientsRecord, FullOutputs,
+                                PassRecord, RecordError, ReferenceRecord, RunRecord, SphereOutputs, StepRefusal,
+                                SwingRecord, SwingTerms, ValidationRecord, WindowRecord, read_run_record, record_json)
 from calibration.reference import reference_along_track
 from calibration.sphere import MIN_EXCITATION, calibrated_field
 from calibration.swing import corrected_heading_rad, reference_heading_rad, surface_running_mask, swing_correction_rad
@@ -67,14 +76,17 @@ MODEL_NAMES = (AXIS_ALIGNED, FULL)
 # ---------------------------------------------------------------------------------------------
 
 def run_steps(run: dict) -> dict:
-    """The run's step outputs (JSON) by step name, read through the typed record (a record of an
-    earlier schema version upgraded first; a step recorded twice: the last one counts).
+    """The run's typed step outputs by step name (:data:`calibration.record.STEP_TYPES`; a
+    refused step's are :class:`~calibration.record.StepRefusal`), read through the typed record
+    (a record of an earlier schema version upgraded first; a step recorded twice: the last one
+    counts).
 
     Raises calibration.record.RecordError when the record does not fit its schema."""
-    return {s.step: record_json(s.outputs) for s in read_run_record(run).steps}
+    return {s.step: s.outputs for s in read_run_record(run).steps}
 
 
 def _d(v) -> dict:
+    """``v`` when it is a dict, else {} (for the coefficient document, which is a dict)."""
     return v if isinstance(v, dict) else {}
 
 
@@ -86,166 +98,249 @@ def _vec(v, n=3):
     return arr if len(arr) == n and all(math.isfinite(x) for x in arr) else None
 
 
+def _at(values, i: int):
+    """``values[i]``, None when the sequence is shorter (one value per axis, where recorded)."""
+    return values[i] if len(values) > i else None
+
+
+def swing_terms_rad(terms: SwingTerms) -> dict:
+    """The swing terms A..E [rad] by name, as recorded (None where the record holds no number)."""
+    return {"A": terms.A, "B": terms.B, "C": terms.C, "D": terms.D, "E": terms.E}
+
+
+def document_gates(document: dict | None) -> tuple[GateResult, ...]:
+    """The gates of a coefficient document's ``quality`` as gate results (gates written before
+    reasons had codes upgraded: calibration.reasons.upgrade_gates)."""
+    stored = _d(_d(document).get("quality")).get("gates") or []
+    return tuple(GateResult(g["name"], bool(g["passed"]), g.get("value"), g.get("limit"), g["message"], g["code"],
+                            tuple(upgrade_reasons(g.get("causes"))))
+                 for g in upgrade_gates(x for x in stored if isinstance(x, dict)))
+
+
+@dataclass(frozen=True)
+class ValidationFigures:
+    """One model's validation figures as the models section shows them [deg, nT]."""
+
+    heading_rms_deg: float | None = None
+    heading_max_deg: float | None = None
+    total_rms_error_nT: float | None = None
+
+
 @dataclass
 class RunView:
-    """What the report needs from a run record, resolved once."""
+    """What the report needs from a run, resolved once: the typed run record and its steps'
+    typed outputs (None where a step is missing or was refused).
 
-    run: dict
+    run : the run record as the store returns it (read by
+    :func:`calibration.record.read_run_record`, which raises RecordError when it does not fit
+    its schema) or a :class:`calibration.record.RunRecord`; document : the coefficient document
+    of the version the run made (a dict); unreadable : trial kind → why its data file cannot be
+    read.
+    """
+
+    run: InitVar[dict | RunRecord | None]
     document: dict | None = None
     unreadable: dict = field(default_factory=dict)   # trial kind → why its data file cannot be read
-    steps: dict = field(init=False)
-
     record: RunRecord = field(init=False)
 
-    def __post_init__(self):
-        self.run = upgraded(dict(self.run or {}))
-        self.record = read_run_record(self.run)  # RecordError when it does not fit its schema
-        self.steps = {s.step: record_json(s.outputs) for s in self.record.steps}
+    def __post_init__(self, run):
+        self.record = run if isinstance(run, RunRecord) else read_run_record(dict(run or {}))
 
     # -- identity ---------------------------------------------------------------------------
     @property
     def run_id(self) -> str:
-        return str(self.run.get("run_id") or "(no run id)")
+        return self.record.run_id or "(no run id)"
 
     @property
     def vehicle_id(self) -> str:
-        return str(self.run.get("vehicle_id") or _d(self.document).get("vehicle_id") or "(unknown vehicle)")
+        return self.record.vehicle_id or str(_d(self.document).get("vehicle_id") or "(unknown vehicle)")
 
     @property
     def status(self) -> str:
-        return str(self.run.get("status") or "unknown")
+        return self.record.status or "unknown"
 
     # -- steps ------------------------------------------------------------------------------
     @property
-    def sphere(self) -> dict | None:
-        s = self.steps.get("sphere_fit")
-        return s if isinstance(s, dict) and s.get("fit") else None
+    def sphere(self) -> SphereOutputs | None:
+        """The sphere fit's outputs (step 1)."""
+        return self.record.outputs("sphere_fit")
 
     @property
-    def backstep(self) -> dict | None:
-        s = self.steps.get("backstep")
-        return s if isinstance(s, dict) and s.get("result") else None
+    def spin_windows(self) -> tuple[WindowRecord, ...]:
+        """The sphere fit's sub-window fits (paper Table 2); none without a sphere fit."""
+        return () if self.sphere is None else self.sphere.windows
 
     @property
-    def swing(self) -> dict | None:
-        s = self.steps.get("swing_fit")
-        return s if isinstance(s, dict) and s.get("terms") is not None else None
+    def backstep(self) -> BackstepOutputs | None:
+        """The back-stepping's outputs (step 2)."""
+        return self.record.outputs("backstep")
 
     @property
-    def validation(self) -> dict | None:
-        s = self.steps.get("validation")
-        return s if isinstance(s, dict) and s else None
+    def swing(self) -> SwingRecord | None:
+        """The swinging fit (step 3)."""
+        return self.record.outputs("swing_fit")
 
     @property
-    def gates(self) -> list[dict]:
-        g = self.run.get("gates")
-        if not g:
-            g = self.steps.get("gates")
-        if not g:
-            g = _d(_d(self.document).get("quality")).get("gates")
-        return upgrade_gates(x for x in (g or []) if isinstance(x, dict))
+    def validation(self) -> ValidationRecord | None:
+        """The paper's model's validation figures (step 4)."""
+        return self.record.outputs("validation")
 
     @property
-    def passes(self) -> list[dict]:
-        p = _d(_d(self.backstep).get("result")).get("passes") or self.run.get("passes") or []
-        return [x for x in p if isinstance(x, dict)]
+    def paper_gates(self) -> tuple[GateResult, ...]:
+        """The gates step's outcomes (the paper's model), none when it is missing or refused."""
+        return self.record.outputs("gates") or ()
+
+    @property
+    def gates(self) -> tuple[GateResult, ...]:
+        """The run's gates, else its gates step's, else the document's ``quality.gates``."""
+        return self.record.gates or self.paper_gates or document_gates(self.document)
+
+    @property
+    def passes(self) -> tuple[PassRecord, ...]:
+        """The back-stepping passes: its step's, else the run's (pass 0: the sphere fit)."""
+        if self.backstep is not None and self.backstep.result.passes:
+            return self.backstep.result.passes
+        return self.record.passes
 
     @property
     def errors(self) -> list[str]:
-        """The refusal messages: the run's ``error`` and any step's top-level ``error``."""
-        out = []
-        if self.run.get("error"):
-            out.append(str(self.run["error"]))
-        for name, s in self.steps.items():
+        """The refusal messages: the run's ``error`` and any refused step's (a step recorded
+        twice: its last record)."""
+        out = [self.record.error] if self.record.error else []
+        for name in dict.fromkeys(s.step for s in self.record.steps):
             if name == "full_fit":  # a refused full fit leaves the paper's model; it does not refuse the run
                 continue
-            if isinstance(s, dict) and s.get("error") and str(s["error"]) not in out:
-                out.append(f"{name}: {s['error']}")
+            step = self.record.step(name)
+            if step.refused and step.outputs.error and step.outputs.error not in out:
+                out.append(f"{name}: {step.outputs.error}")
         return out
 
     @property
-    def full_fit(self) -> dict | None:
-        """The ``full_fit`` step's outputs (``{"fit", "validation", "gates", ...}`` or ``{"error"}``)."""
-        s = self.steps.get("full_fit")
-        return s if isinstance(s, dict) and (s.get("fit") or s.get("error")) else None
+    def full_fit(self) -> FullOutputs | None:
+        """The ``full_fit`` step's outputs (the fit, its coefficients, validation and gates)."""
+        return self.record.outputs("full_fit")
 
     @property
-    def model_choice(self) -> dict | None:
-        s = self.steps.get("choose_model")
-        return s if isinstance(s, dict) and s.get("chosen") else None
+    def full_fit_refusal(self) -> StepRefusal | None:
+        """Why the full fit was refused, None when it was not."""
+        step = self.record.step("full_fit")
+        return step.outputs if step is not None and step.refused else None
+
+    @property
+    def model_choice(self) -> ChoiceRecord | None:
+        choice = self.record.outputs("choose_model")
+        return choice if choice is not None and choice.chosen else None
+
+    @property
+    def compares_models(self) -> bool:
+        """Whether the run fitted (or tried to fit) the full model or chose between models."""
+        return self.full_fit is not None or self.full_fit_refusal is not None or self.model_choice is not None
 
     @property
     def headline(self):
         """The published (chosen) model's validation figures, the other model's beside them
-        (:class:`calibration.headline.Headline`), or None before any validation."""
-        q = dict(_d(_d(self.document).get("quality")) or _d(self.run.get("metrics")))
-        if not isinstance(q.get("model_choice"), dict) and self.model_choice:
-            q["model_choice"] = self.model_choice
-        val = _d(self.validation)
-        if q.get("validation_heading_rms_deg") is None and val and _d(q.get("model_choice")).get("chosen") != FULL:
-            q.update(validation_heading_rms_deg=val.get("heading_rms_deg"),
-                     validation_heading_max_deg=val.get("heading_max_deg"),
-                     validation_total_rms_nT=val.get("total_rms_error_nT"))
+        (:class:`calibration.headline.Headline`), or None before any validation.
+
+        calibration.headline reads the document's ``quality`` shape; without a document, the
+        run's metrics, which hold the same keys, in their JSON form."""
+        quality = _d(_d(self.document).get("quality"))
+        metrics = self.record.metrics
+        q = dict(quality) if quality else ({} if metrics is None else record_json(metrics))
+        if not isinstance(q.get("model_choice"), dict) and self.model_choice is not None:
+            q["model_choice"] = record_json(self.model_choice)
+        val = self.validation
+        chosen = _d(q.get("model_choice")).get("chosen")
+        if q.get("validation_heading_rms_deg") is None and val is not None and chosen != FULL:
+            q.update(validation_heading_rms_deg=val.heading_rms_deg,
+                     validation_heading_max_deg=val.heading_max_deg,
+                     validation_total_rms_nT=val.total_rms_error_nT)
         return headline_from_quality(q)
 
     @property
     def published_model(self) -> str | None:
         """The model this run published (or would have): the choice's, else the document's."""
-        return _d(self.model_choice).get("chosen") or _d(self.document).get("model")
+        if self.model_choice is not None:
+            return self.model_choice.chosen
+        return _d(self.document).get("model")
 
     @property
-    def headline_gates(self) -> list[dict]:
+    def headline_gates(self) -> tuple[GateResult, ...]:
         """The gates of the published model: the full model's when it was chosen."""
-        full_gates = upgrade_gates(g for g in _d(self.full_fit).get("gates") or [] if isinstance(g, dict))
-        if self.published_model == FULL and full_gates:
-            return full_gates
+        if self.published_model == FULL and self.full_fit is not None and self.full_fit.gates:
+            return self.full_fit.gates
         return self.gates
 
     @property
-    def _paper_coefficient_step(self) -> dict:
+    def _paper_coefficient_step(self) -> CoefficientsRecord | None:
         """The ``coefficients`` step when it holds the paper's model (not the full model's)."""
-        c = _d(self.steps.get("coefficients"))
-        return {} if c.get("model") == FULL else c
+        c = self.record.outputs("coefficients")
+        return None if c is None or c.model == FULL else c
+
+    @property
+    def _paper_document(self) -> dict:
+        """The coefficient document when it holds the paper's model (not the full model's), else {}."""
+        doc = _d(self.document)
+        return {} if doc.get("model") == FULL else doc
 
     # -- coefficients by stage --------------------------------------------------------------
     @property
     def sphere_coefficients(self):
-        fit = _d(_d(self.sphere).get("fit"))
-        b, s = _vec(fit.get("bias")), _vec(fit.get("scale"))
+        """(b, s) of the sphere fit, None without one (or with a non-positive scale)."""
+        if self.sphere is None:
+            return None
+        b, s = _vec(self.sphere.fit.bias), _vec(self.sphere.fit.scale)
         return (b, s) if b and s and min(s) > 0 else None
 
     @property
     def final_coefficients(self):
-        doc = self.document if _d(self.document).get("model") != FULL else None
-        for src in (self._paper_coefficient_step, _d(self.backstep).get("result"), doc):
-            src = _d(src)
-            b, s = _vec(src.get("bias")), _vec(src.get("scale"))
+        """(b, s) of the paper's model: the coefficients step's, else the back-stepping's, else
+        the document's (when it is the paper's model); None when none has a positive scale."""
+        sources = []
+        paper = self._paper_coefficient_step
+        if paper is not None:
+            sources.append((paper.bias, paper.scale))
+        if self.backstep is not None:
+            sources.append((self.backstep.result.bias, self.backstep.result.scale))
+        doc = self._paper_document
+        sources.append((doc.get("bias"), doc.get("scale")))
+        for bias, scale in sources:
+            b, s = _vec(bias), _vec(scale)
             if b and s and min(s) > 0:
                 return b, s
         return None
 
     @property
     def swing_terms(self) -> dict | None:
-        doc = self.document if _d(self.document).get("model") != FULL else None
-        for src in (self._paper_coefficient_step.get("swing_rad"), _d(self.swing).get("terms"),
-                    _d(doc).get("swing_rad")):
-            if isinstance(src, dict) and src:
-                return {k: float(src.get(k) or 0.0) for k in SWING_TERMS}
-        return None
+        """The paper's model's swing terms A..E [rad] (a term not recorded as a number: 0): the
+        coefficients step's, else the swing fit's, else the document's."""
+        paper = self._paper_coefficient_step
+        if paper is not None:
+            terms = swing_terms_rad(paper.swing_rad)
+        elif self.swing is not None:
+            terms = swing_terms_rad(self.swing.terms)
+        else:
+            terms = self._paper_document.get("swing_rad")
+            if not isinstance(terms, dict) or not terms:
+                return None
+        return {k: float(terms.get(k) or 0.0) for k in SWING_TERMS}
 
     @property
     def gps_delay_s(self) -> float:
-        doc = self.document if _d(self.document).get("model") != FULL else None
-        for v in (self._paper_coefficient_step.get("gps_delay_s"), _d(self.swing).get("gps_delay_s"),
-                  _d(doc).get("gps_delay_s")):
+        """The paper's model's GPS delay [s]: the coefficients step's, else the swing fit's, else
+        the document's, else 2 s."""
+        paper = self._paper_coefficient_step
+        for v in (None if paper is None else paper.gps_delay_s, None if self.swing is None else self.swing.gps_delay_s,
+                  self._paper_document.get("gps_delay_s")):
             if finite(v):
                 return float(v)
         return 2.0
 
     @property
-    def spin_reference(self) -> dict | None:
-        r = _d(self.sphere).get("reference")
-        return r if isinstance(r, dict) and finite(r.get("total_nT")) else None
+    def spin_reference(self) -> ReferenceRecord | None:
+        """The IGRF field at the spin site, None without a sphere fit or a finite intensity."""
+        if self.sphere is None or not finite(self.sphere.reference.total_nT):
+            return None
+        return self.sphere.reference
 
     @property
     def level(self) -> str:
@@ -270,96 +365,103 @@ class RunView:
     @property
     def tolerance_nT(self) -> float:
         """The back-stepping tolerance [nT] (its result's, else the run's settings)."""
-        v = _d(_d(self.backstep).get("result")).get("tolerance_nT")
+        v = None if self.backstep is None else self.backstep.result.tolerance_nT
         if not finite(v) and self._settings is not None:
             v = self._settings.tolerance_nT
         return float(v) if finite(v) else 20.0
 
     @property
     def segments(self) -> list:
-        return list(_d(_d(self.backstep).get("legs")).get("segments") or [])
+        """The legs' steady parts: (leg, t_start [s], t_end [s]); none without the back-stepping."""
+        return [] if self.backstep is None else list(self.backstep.legs.segments)
+
+    @property
+    def trial_ids(self) -> dict:
+        """Trial kind → the trial's id: the run's inputs, else the document's ``trials``."""
+        if self.record.inputs is None:
+            return _d(_d(self.document).get("trials"))
+        t = self.record.inputs.trials
+        return {"calibration": t.calibration, "out_and_back": t.out_and_back, "validation": t.validation}
 
 
 # ---------------------------------------------------------------------------------------------
 # Figure data (pure functions; the unit tests check these)
 # ---------------------------------------------------------------------------------------------
 
-def convergence_series(backstep: dict | None) -> dict:
+def _number_or_nan(v) -> float:
+    return float(v) if finite(v) else np.nan
+
+
+def convergence_series(result: BackstepResultRecord | None) -> dict:
     """The back-stepping convergence: per pass (0 = the sphere fit) the return-leg step and
     the leg-mean errors against the reference [nT], and sz, bz [sensor units (nT⁻¹)].
 
-    backstep : the ``backstep`` step outputs (``{"result": {"passes": [...]}}``) or the
-    result itself.
+    result : the ``backstep`` step's result (:class:`calibration.record.BackstepResultRecord`),
+    None when there is none (empty series, the default tolerance).
     """
-    res = _d(backstep).get("result", backstep)
-    passes = [p for p in (_d(res).get("passes") or []) if isinstance(p, dict)]
-
-    def col(key, i=None):
-        vals = []
-        for p in passes:
-            v = p.get(key)
-            if i is not None:
-                v = v[i] if isinstance(v, (list, tuple)) and len(v) > i else None
-            vals.append(float(v) if finite(v) else np.nan)
-        return np.array(vals, dtype=float)
-
+    passes = () if result is None else result.passes
+    tolerance = None if result is None else result.tolerance_nT
     return {
-        "index": np.array([int(p.get("index", k)) for k, p in enumerate(passes)], dtype=int),
-        "step_nT": col("step_nT"),
-        "horizontal_error_nT": col("horizontal_error_nT"),
-        "vertical_error_nT": col("vertical_error_nT"),
-        "total_error_nT": col("total_error_nT"),
-        "sz": col("scale", 2),
-        "bz": col("bias", 2),
-        "tolerance_nT": float(_d(res).get("tolerance_nT")) if finite(_d(res).get("tolerance_nT")) else 20.0,
+        "index": np.array([p.index for p in passes], dtype=int),
+        "step_nT": np.array([_number_or_nan(p.step_nT) for p in passes], dtype=float),
+        "horizontal_error_nT": np.array([_number_or_nan(p.horizontal_error_nT) for p in passes], dtype=float),
+        "vertical_error_nT": np.array([_number_or_nan(p.vertical_error_nT) for p in passes], dtype=float),
+        "total_error_nT": np.array([_number_or_nan(p.total_error_nT) for p in passes], dtype=float),
+        "sz": np.array([_number_or_nan(_at(p.scale, 2)) for p in passes], dtype=float),
+        "bz": np.array([_number_or_nan(_at(p.bias, 2)) for p in passes], dtype=float),
+        "tolerance_nT": float(tolerance) if finite(tolerance) else 20.0,
     }
 
 
 def swing_curve_deg(terms: dict, heading_deg) -> np.ndarray:
     """The fitted heading error ``A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ`` (eq. 19) [deg].
 
-    terms : A..E [rad]; heading_deg : ψ_mag [deg].
+    terms : A..E [rad] by name (a term left out: 0); heading_deg : ψ_mag [deg].
     """
     terms = {k: float(terms.get(k) or 0.0) for k in SWING_TERMS}
     return np.degrees(swing_correction_rad(np.radians(np.asarray(heading_deg, dtype=float)), terms))  # (eq. 19)
 
 
-def table2_rows(windows, reference: dict | None) -> tuple[list[str], list[list]]:
+def table2_rows(windows: tuple[WindowRecord, ...], reference: ReferenceRecord | None) -> tuple[list[str], list[list]]:
     """The paper's Table 2: one column per spin-test sub-window, one row per quantity.
 
-    windows : the sphere step's ``windows`` (WindowFit dicts); reference : its ``reference``.
+    windows : the sphere step's ``windows``; reference : its ``reference``.
     Returns (column labels, rows), each row ``[quantity, value per window…, reference]`` with
-    plain values (floats, str, None).
+    plain values (floats, str, None); a refused window (no fit) has None for the fit's values.
     """
-    windows = [w for w in (windows or []) if isinstance(w, dict)]
-    ref = _d(reference)
-    labels = [str(w.get("label", "?")) for w in windows]
+    windows = list(windows or ())
+    labels = [w.label for w in windows]
 
-    def fitv(w, key, i):
-        v = _d(w.get("fit")).get(key)
-        if isinstance(v, dict):
-            v = v.get(AXES[i])
-        elif isinstance(v, (list, tuple)):
-            v = v[i] if len(v) > i else None
-        return v
+    def bias(w, i):
+        return None if w.fit is None else _at(w.fit.bias, i)
+
+    def scale(w, i):
+        return None if w.fit is None else _at(w.fit.scale, i)
+
+    def excitation(w, i):
+        return None if w.fit is None else (w.fit.excitation.x, w.fit.excitation.y, w.fit.excitation.z)[i]
+
+    def duration(w):
+        return w.t_end_s - w.t_start_s if finite(w.t_end_s) and finite(w.t_start_s) else None
 
     rows = []
     for i, ax in enumerate(AXES):
-        rows.append([f"b{ax} [sensor units]", *[fitv(w, "bias", i) for w in windows], None])
+        rows.append([f"b{ax} [sensor units]", *[bias(w, i) for w in windows], None])
     for i, ax in enumerate(AXES):
-        rows.append([f"s{ax} [sensor units/nT]", *[fitv(w, "scale", i) for w in windows], None])
-    rows.append(["mean Hz^n [nT]", *[w.get("mean_vertical_nT") for w in windows], ref.get("down_nT")])
-    rows.append(["mean Hh^n [nT]", *[w.get("mean_horizontal_nT") for w in windows], ref.get("horizontal_nT")])
-    rows.append(["mean |H| [nT]", *[w.get("mean_total_nT") for w in windows], ref.get("total_nT")])
-    rows.append(["score: RMS vs reference [nT]", *[w.get("score_nT") for w in windows], None])
-    rows.append(["|H| residual of the fit [nT]", *[_d(w.get("fit")).get("residual_rms_nT") for w in windows], None])
+        rows.append([f"s{ax} [sensor units/nT]", *[scale(w, i) for w in windows], None])
+    ref_down, ref_horizontal, ref_total = ((None, None, None) if reference is None else
+                                           (reference.down_nT, reference.horizontal_nT, reference.total_nT))
+    rows.append(["mean Hz^n [nT]", *[w.mean_vertical_nT for w in windows], ref_down])
+    rows.append(["mean Hh^n [nT]", *[w.mean_horizontal_nT for w in windows], ref_horizontal])
+    rows.append(["mean |H| [nT]", *[w.mean_total_nT for w in windows], ref_total])
+    rows.append(["score: RMS vs reference [nT]", *[w.score_nT for w in windows], None])
+    rows.append(["|H| residual of the fit [nT]", *[None if w.fit is None else w.fit.residual_rms_nT for w in windows],
+                 None])
     for i, ax in enumerate(AXES):
-        rows.append([f"excitation {ax} [-]", *[fitv(w, "excitation", i) for w in windows], None])
-    rows.append(["samples", *[w.get("n_samples") for w in windows], None])
-    rows.append(["duration [s]", *[(w.get("t_end_s") - w.get("t_start_s"))
-                                   if finite(w.get("t_end_s")) and finite(w.get("t_start_s")) else None
-                                   for w in windows], None])
-    rows.append(["refusal", *[w.get("error") for w in windows], None])
+        rows.append([f"excitation {ax} [-]", *[excitation(w, i) for w in windows], None])
+    rows.append(["samples", *[w.n_samples for w in windows], None])
+    rows.append(["duration [s]", *[duration(w) for w in windows], None])
+    rows.append(["refusal", *[w.error for w in windows], None])
     return labels, rows
 
 
@@ -380,11 +482,12 @@ def _wrap180(a):
 class TrialSeries:
     """Per-trial quantities computed once at full rate and kept only as what is plotted.
 
-    stages : {label: (bias, scale)} — e.g. "sphere fit" and "final".
+    stages : {label: (bias, scale)} — e.g. "sphere fit" and "final"; reference_nT : a constant
+    reference field (the spin site's IGRF) or None (the reference along the track).
     """
 
     def __init__(self, trial, stages: dict, *, terms: dict | None = None, gps_delay_s: float = 2.0,
-                 reference_nT: dict | None = None):
+                 reference_nT: ReferenceRecord | None = None):
         self.trial = trial
         self.stages = {k: v for k, v in stages.items() if v is not None}
         self.terms = terms
@@ -398,8 +501,7 @@ class TrialSeries:
         n = self.trial.n_samples
         if self.reference_nT is not None:
             r = self.reference_nT
-            return (np.full(n, float(r["total_nT"])), np.full(n, float(r["horizontal_nT"])),
-                    np.full(n, float(r["down_nT"])))
+            return (np.full(n, float(r.total_nT)), np.full(n, float(r.horizontal_nT)), np.full(n, float(r.down_nT)))
         tr = reference_along_track(self.trial.time_s, self.trial.lat_deg, self.trial.lon_deg)
         return tr.total_nT, tr.horizontal_nT, tr.down_nT
 
@@ -533,16 +635,16 @@ def _title_time(ts: TrialSeries) -> str:
     return fmt_time(ts.t0)
 
 
-def _shade_phases(ax, windows, ts: TrialSeries):
+def _shade_phases(ax, windows: tuple[WindowRecord, ...], ts: TrialSeries):
     scale = P.time_scale(ts.unit)
-    for k, w in enumerate(windows or []):
-        if not isinstance(w, dict) or w.get("label") == "whole":
+    for k, w in enumerate(windows):
+        if w.label == "whole":
             continue
-        a, b = w.get("t_start_s"), w.get("t_end_s")
+        a, b = w.t_start_s, w.t_end_s
         if not (finite(a) and finite(b)):
             continue
         ax.axvspan((a - ts.t0) / scale, (b - ts.t0) / scale, color="#eef2f7" if k % 2 else "#f7f3ea", lw=0, zorder=0)
-        ax.text(((a + b) / 2 - ts.t0) / scale, 0.98, str(w.get("label", "")).replace("_", "+"), ha="center",
+        ax.text(((a + b) / 2 - ts.t0) / scale, 0.98, w.label.replace("_", "+"), ha="center",
                 va="top", fontsize=7.5, color="#555", transform=ax.get_xaxis_transform())
 
 
@@ -558,7 +660,7 @@ def fig_spin_magnitude(view: RunView, ts: TrialSeries) -> bytes:
     ax0.plot(x, y, color=P.COLORS["raw"], lw=0.7, label="raw |Ĥ| (uncalibrated)")
     ax0.set_ylabel(f"raw |Ĥ| [{_units(ts.trial)}]")
     ax0.set_title(f"Spin test: field magnitude before calibration (raw sensor output) — {_title_time(ts)}")
-    _shade_phases(ax0, _d(view.sphere).get("windows"), ts)
+    _shade_phases(ax0, view.spin_windows, ts)
     P.legend_outside(ax0)
     if ax1 is None:
         ax0.set_xlabel(f"time since start of spin test [{ts.unit}]")
@@ -567,7 +669,7 @@ def fig_spin_magnitude(view: RunView, ts: TrialSeries) -> bytes:
         ax1.plot(*c["total"], label=f"|H|, {_STAGE_SHORT[label]}", **_STAGE_STYLE[label])
     ref = ts.reference_lines()["total"]
     ax1.plot(*ref, color=P.COLORS["reference"], ls="--", lw=1.2, label="reference H0 (IGRF)")
-    _shade_phases(ax1, _d(view.sphere).get("windows"), ts)
+    _shade_phases(ax1, view.spin_windows, ts)
     ax1.set_ylabel("|H| [nT]")
     ax1.set_xlabel(f"time since start of spin test [{ts.unit}]")
     ax1.set_title("Spin test: calibrated |H| against the reference intensity H0")
@@ -598,7 +700,7 @@ def fig_spin_attitude(view: RunView, ts: TrialSeries) -> bytes:
     ax.set_xlabel(f"time since start of spin test [{ts.unit}]")
     ax.set_title("Spin test attitude (dotted: the paper's ±55° roll, ±10° pitch)")
     ax.legend(loc="upper left", bbox_to_anchor=(1.12, 1.0), frameon=False, fontsize=8)
-    _shade_phases(ax, _d(view.sphere).get("windows"), ts)
+    _shade_phases(ax, view.spin_windows, ts)
     axp.plot(tr.roll_deg[idx], tr.pitch_deg[idx], ".", ms=1.5, color="#444")
     axp.add_patch(Rectangle(
         (-PAPER_ROLL_DEG, -PAPER_PITCH_DEG), 2 * PAPER_ROLL_DEG, 2 * PAPER_PITCH_DEG, fill=False, ls=":",
@@ -647,7 +749,7 @@ def fig_out_and_back_magnitude(view: RunView, ts: TrialSeries) -> bytes:
 
 @P.style
 def fig_convergence(view: RunView) -> bytes:
-    c = convergence_series(view.backstep)
+    c = convergence_series(None if view.backstep is None else view.backstep.result)
     fig, axes = P.new_figure(1, 3, height_in=3.6, right=0.85, wgap=0.85)
     ax0, ax1, ax2 = axes[0]
     i, tol = c["index"], c["tolerance_nT"]
@@ -749,10 +851,11 @@ def fig_heading_error(view: RunView, ts: TrialSeries, val: TrialSeries | None) -
     ax0, ax1 = axes[0, 0], axes[0, 1]
     grid = np.linspace(0, 360, 361)
     ax0.plot(h["psi_mag_used"], h["err_before"], ".", ms=1.5, color="#999", label="δψ = ψ_GPS − ψ_mag")
-    fitted = _d(view.swing).get("fitted_terms") or list(SWING_TERMS)
+    swing = view.swing
+    fitted = (swing.fitted_terms if swing is not None else ()) or SWING_TERMS
     ax0.plot(grid, swing_curve_deg(terms, grid), color=P.COLORS["fail"], lw=1.8,
              label=f"fitted curve, eq. 19 ({', '.join(fitted)})")
-    a_alone = _d(view.swing).get("a_alone_rad")
+    a_alone = None if swing is None else swing.a_alone_rad
     if finite(a_alone):
         ax0.axhline(math.degrees(a_alone), color="#555", ls=":", label=f"A fitted alone {math.degrees(a_alone):.2f}°")
     ax0.set_xlim(0, 360)
@@ -790,7 +893,7 @@ def fig_field_clouds(view: RunView, spin: TrialSeries | None, oab: TrialSeries |
     rows = 2 if stage else 1
     fig, axes = P.new_figure(rows, 3, height_in=3.9 * rows + 0.3, left=0.95, wgap=1.0, hgap=0.75, top=0.75)
     planes = ((0, 1), (0, 2), (1, 2))
-    h0 = float(_d(view.spin_reference).get("total_nT") or np.nan)
+    h0 = np.nan if view.spin_reference is None else float(view.spin_reference.total_nT)
     coeff = view.final_coefficients or view.sphere_coefficients
     for j, (a, b) in enumerate(planes):
         for r in range(rows):
@@ -863,9 +966,9 @@ def model_coefficients(view: RunView) -> dict:
     if final is not None and terms is not None:
         out[AXIS_ALIGNED] = CoefficientSet(tuple(final[0]), tuple(final[1]), dict(terms), AXIS_ALIGNED, None,
                                              view.gps_delay_s)
-    coef = _d(_d(view.full_fit).get("coefficients"))
-    if coef.get("soft_iron"):
-        out[FULL] = CoefficientSet.from_document(coef)
+    full = view.full_fit
+    if full is not None and full.coefficients.soft_iron:
+        out[FULL] = CoefficientSet.from_document(record_json(full.coefficients))  # the document's coefficient fields
     return out
 
 
@@ -874,10 +977,9 @@ def model_heading_errors(view: RunView, trial) -> dict:
     straight surface running; the course corrected for the full fit's current when the run's
     validation of the models was (so both models are drawn against the reference they were
     chosen on)."""
-    full = _d(view.full_fit)
-    fit = _d(full.get("fit"))
-    if full.get("validation_course_corrected_for_current") and finite(fit.get("current_north_mps")):
-        trial = current_corrected_course(trial, float(fit["current_north_mps"]), float(fit.get("current_east_mps") or 0.0))
+    full = view.full_fit
+    if full is not None and full.validation_course_corrected_for_current and finite(full.fit.current_north_mps):
+        trial = current_corrected_course(trial, float(full.fit.current_north_mps), float(full.fit.current_east_mps or 0.0))
     out = {}
     for name, c in model_coefficients(view).items():
         err, psi = heading_errors_deg(trial, c)
@@ -894,7 +996,7 @@ def fig_model_comparison(view: RunView, trial) -> bytes:
     fig, axes = P.new_figure(1, 1, height_in=4.2, right=P.LEGEND_MARGIN_IN)
     ax = axes[0, 0]
     ax.axhline(0, color="#333", lw=0.6)
-    chosen = _d(view.model_choice).get("chosen")
+    chosen = None if view.model_choice is None else view.model_choice.chosen
     for name, (psi, err) in series.items():
         if not err.size:
             continue
@@ -1000,15 +1102,15 @@ def _figure_set(view: RunView, trials) -> list[tuple[str, str, bytes | None, str
             "central section) and calibrated (bottom, nT, with the sphere |H| = H0). The spin test (orange) covers "
             "only a band of the sphere — the limited excitation the back-stepping compensates.",
             fig_field_clouds, view, spin, oab)
-    full = _d(view.full_fit)
-    model_trial = val_t if full.get("validation_is_separate") else oab_t
-    if full.get("fit") and model_trial is not None:
+    full = view.full_fit
+    model_trial = None if full is None else (val_t if full.validation_is_separate else oab_t)
+    if model_trial is not None:
         add("model_comparison", "Both models: heading error against heading",
             "The heading error of the paper's axis-aligned model (orange) and the full model (blue) on "
-            + ("the validation trial" if full.get("validation_is_separate") else "the out-and-back run")
+            + ("the validation trial" if full.validation_is_separate else "the out-and-back run")
             + "'s straight surface running, against GPS course"
             + (" corrected for the water current the full fit estimated (the reference the models were chosen on)"
-               if full.get("validation_course_corrected_for_current") else "")
+               if full.validation_course_corrected_for_current else "")
             + ". A heading-dependent pattern left in one model is what it cannot describe.",
             fig_model_comparison, view, model_trial)
     add_current_figure(add, view, trials)  # issue 16: only when the run compensated a current
@@ -1019,7 +1121,7 @@ def _figure_set(view: RunView, trials) -> list[tuple[str, str, bytes | None, str
     return out
 
 
-def run_figures(run: dict, trials: dict) -> dict[str, bytes]:
+def run_figures(run: dict | RunRecord, trials: dict) -> dict[str, bytes]:
     """Every figure of the run report as PNG bytes, by name (see :data:`FIGURE_NAMES`).
 
     run : the calibration-run record (as :func:`run_report_html`); trials : kind → TrialData.
@@ -1035,7 +1137,7 @@ def run_figures(run: dict, trials: dict) -> dict[str, bytes]:
 def _verdict(view: RunView) -> str:
     errors = view.errors
     gates = view.headline_gates  # the published model's, not the paper's by default
-    failed = [g for g in gates if not g.get("passed")]
+    failed = [g for g in gates if not g.passed]
     of = f" of the {esc(view.published_model)} model" if view.model_choice else ""
     if view.unreadable:
         # Not the data's content: a stored file is damaged. Name it first, then the run's own error.
@@ -1058,12 +1160,12 @@ def _verdict(view: RunView) -> str:
                 f"<p>A step could not be computed from the data, so no coefficients were produced from it. "
                 f"What the data lack and what to do:</p><ul>{items}</ul></div>")
     if failed:
-        items = "".join(f"<li><b>{esc(g.get('name'))}</b>: {esc(g.get('message'))} {_code(g)}</li>" for g in failed)
+        items = "".join(f"<li><b>{esc(g.name)}</b>: {esc(g.message)} {_code(g)}</li>" for g in failed)
         return (f'<div class="verdict bad" id="refusal"><h2>Rejected: {len(failed)} of {len(gates)} gates{of} failed '
                 f"— status {esc(view.status)}</h2><p>This calibration is stored with its reasons and is not "
                 f"served to the vehicle.</p><ul>{items}</ul></div>")
     if gates:
-        version = view.run.get("version") or _d(view.document).get("version")
+        version = view.record.version or _d(view.document).get("version")
         v = f" — version {esc(version)}" if version is not None else ""
         model = f" Published model: {esc(view.published_model)}." if view.model_choice else ""
         return (f'<div class="verdict ok"><h2>Accepted: all {len(gates)} gates{of} passed{v}</h2>'
@@ -1074,26 +1176,30 @@ def _verdict(view: RunView) -> str:
 
 
 def _cards(view: RunView) -> str:
-    gates = {g.get("name"): g for g in view.headline_gates}
-    fit = _d(_d(view.sphere).get("fit"))
-    res = _d(_d(view.backstep).get("result"))
-    val = _d(view.validation)
+    gates = {g.name: g for g in view.headline_gates}
+    sphere, backstep, val = view.sphere, view.backstep, view.validation
+    res = None if backstep is None else backstep.result
     head = view.headline
     pub, other = (head.published, head.other) if head is not None else (None, None)
-    swing = _d(view.swing).get("residual_rms_deg")
-    if view.published_model == FULL and finite(_d(gates.get("swing_residual")).get("value")):
-        swing = gates["swing_residual"]["value"]  # the swing fit on the full model
+    swing = None if view.swing is None else view.swing.residual_rms_deg
+    if view.published_model == FULL and "swing_residual" in gates and finite(gates["swing_residual"].value):
+        swing = gates["swing_residual"].value  # the swing fit on the full model
+    if pub is not None:
+        heading_rms, total_rms = pub.heading_rms_deg, pub.total_rms_nT
+    else:
+        heading_rms = None if val is None else val.heading_rms_deg
+        total_rms = None if val is None else val.total_rms_error_nT
     # The paper's steps (sphere fit, back-stepping) belong to the axis-aligned model; the
     # validation figures are the published model's, with the other model's beside them.
     items = [
-        ("sphere fit |H| residual", fit.get("residual_rms_nT"), "nT", 1, "sphere_residual", None),
-        ("back-stepping passes", res.get("n_passes"), "", 0, None, None),
-        ("final return-leg step", res.get("final_step_nT"), "nT", 1, "backstep_converged", None),
+        ("sphere fit |H| residual", None if sphere is None else sphere.fit.residual_rms_nT, "nT", 1, "sphere_residual",
+         None),
+        ("back-stepping passes", None if res is None else res.n_passes, "", 0, None, None),
+        ("final return-leg step", None if res is None else res.final_step_nT, "nT", 1, "backstep_converged", None),
         ("swing residual", swing, "°", 2, "swing_residual", None),
-        ("validation heading RMS", pub.heading_rms_deg if pub else val.get("heading_rms_deg"), "°", 2,
-         "validation_heading_rms", other and (other.model, other.heading_rms_deg)),
-        ("validation |H| RMS", pub.total_rms_nT if pub else val.get("total_rms_error_nT"), "nT", 1,
-         "validation_total_rms", other and (other.model, other.total_rms_nT)),
+        ("validation heading RMS", heading_rms, "°", 2, "validation_heading_rms",
+         other and (other.model, other.heading_rms_deg)),
+        ("validation |H| RMS", total_rms, "nT", 1, "validation_total_rms", other and (other.model, other.total_rms_nT)),
     ]
     out = ['<div class="cards">']
     if other is not None:
@@ -1104,7 +1210,7 @@ def _cards(view: RunView) -> str:
             continue
         kind = ""
         if gate in gates:
-            kind = "ok" if gates[gate].get("passed") else "bad"
+            kind = "ok" if gates[gate].passed else "bad"
         label = f"{k} — {pub.model}" if beside and pub else k
         extra = (f'<div class="k other">{esc(beside[0])}: {esc(fmt(beside[1], digits, unit))}</div>'
                  if beside else "")
@@ -1115,17 +1221,17 @@ def _cards(view: RunView) -> str:
 
 
 def _header(view: RunView, trials) -> str:
-    r = view.run
+    r = view.record
     doc = _d(view.document)
-    version = r.get("version") if r.get("version") is not None else doc.get("version")
+    version = r.version if r.version is not None else doc.get("version")
     pairs = [("run", view.run_id), ("vehicle", view.vehicle_id), ("status", view.status),
-             ("created", fmt_time(r.get("created_at"))), ("finished", fmt_time(r.get("finished_at"))),
+             ("created", fmt_time(r.created_at)), ("finished", fmt_time(r.finished_at)),
              ("coefficient version", "—" if version is None else f"{version} ({doc.get('status', '') or '—'})"),
              ("level", _level_text(view.level))]
-    inputs = _d(_d(r.get("inputs")).get("trials")) or _d(r.get("inputs")) or _d(doc.get("trials"))
+    trial_ids = view.trial_ids
     for kind in CALIBRATION_KINDS:
         t = _trial(trials, kind)
-        tid = inputs.get(kind) or (t.trial_id if t is not None else None)
+        tid = trial_ids.get(kind) or (t.trial_id if t is not None else None)
         if tid or t is not None:
             extra = f" — {t.n_samples:,} samples, {t.duration_s / 60:.1f} min" if t is not None else " — not loaded"
             if t is None and kind in view.unreadable:
@@ -1143,28 +1249,27 @@ def _level_text(level: str) -> str:
 
 def _sphere_section(view: RunView, trials) -> str:
     out = []
-    fit = _d(_d(view.sphere).get("fit"))
+    sphere = view.sphere
     spin_t = _trial(trials, "calibration")
     rows = []
-    if fit:
-        exc = _d(fit.get("excitation"))
+    if sphere is not None:
+        fit, ref = sphere.fit, sphere.reference
+        excitation = (fit.excitation.x, fit.excitation.y, fit.excitation.z)
         for i, ax in enumerate(AXES):
-            e = exc.get(ax)
+            e = excitation[i]
             ok = finite(e) and e >= view.min_excitation
-            rows.append([esc(ax), esc(fmt((fit.get("bias") or [None] * 3)[i], 1)),
-                         esc(fmt_sig((fit.get("scale") or [None] * 3)[i], 5)),
+            rows.append([esc(ax), esc(fmt(_at(fit.bias, i), 1)), esc(fmt_sig(_at(fit.scale, i), 5)),
                          esc(fmt(e, 3)) + ("" if ok else " " + badge("below minimum", "bad"))])
         out.append(table(["axis", "bias b [sensor units]", "scale s [sensor units/nT]",
                           f"excitation [-] (min {view.min_excitation:g})"], rows, numeric=(1, 2, 3)))
-        ref = _d(_d(view.sphere).get("reference"))
         out.append(kv_table([
-            ("|H| residual after the fit", fmt(fit.get("residual_rms_nT"), 1, "nT")),
-            ("condition number (column-scaled regressor)", fmt(fit.get("condition_number"), 1)),
-            ("samples", fmt(fit.get("n_samples"), 0)),
+            ("|H| residual after the fit", fmt(fit.residual_rms_nT, 1, "nT")),
+            ("condition number (column-scaled regressor)", fmt(fit.condition_number, 1)),
+            ("samples", fmt(fit.n_samples, 0)),
             ("reference at the spin site (IGRF)",
-             f"H0 {fmt(ref.get('total_nT'), 0)} nT, Hh {fmt(ref.get('horizontal_nT'), 0)} nT, "
-             f"Hz {fmt(ref.get('down_nT'), 0)} nT, declination {fmt(ref.get('declination_deg'), 2)}°, "
-             f"at {fmt(ref.get('lat_deg'), 4)}° N {fmt(ref.get('lon_deg'), 4)}° E on {ref.get('date', '—')}"),
+             f"H0 {fmt(ref.total_nT, 0)} nT, Hh {fmt(ref.horizontal_nT, 0)} nT, "
+             f"Hz {fmt(ref.down_nT, 0)} nT, declination {fmt(ref.declination_deg, 2)}°, "
+             f"at {fmt(ref.lat_deg, 4)}° N {fmt(ref.lon_deg, 4)}° E on {ref.date}"),
         ]))
     if spin_t is not None:
         r0, r1 = attitude_span_deg(spin_t.roll_deg)
@@ -1172,7 +1277,7 @@ def _sphere_section(view: RunView, trials) -> str:
         out.append('<p class="note">Spin test attitude (2nd-98th percentile): roll '
                    f"{esc(fmt(r0))}° … {esc(fmt(r1))}°, pitch {esc(fmt(p0))}° … {esc(fmt(p1))}° "
                    f"(the paper's spin: roll ±{PAPER_ROLL_DEG:g}°, pitch ±{PAPER_PITCH_DEG:g}°).</p>")
-    if not fit:
+    if sphere is None:
         out.append('<p class="note">No sphere fit was recorded for this run.</p>')
     return "".join(out)
 
@@ -1196,11 +1301,12 @@ def _table2_section(view: RunView) -> str:
     """The paper's Table 2: a column per spin-test phase ("state 1 … 4" over its rotations), the
     paper's nine rows first, then the diagnostics. Labels and numbers never wrap, and a refused
     window's message is a numbered note under the table, so no cell grows wide (issue 27)."""
-    windows = _d(view.sphere).get("windows")
-    if not windows:
+    sphere = view.sphere
+    if sphere is None or not sphere.windows:
         return '<p class="note">No sub-window fits were recorded.</p>'
-    labels, rows = table2_rows(windows, _d(view.sphere).get("reference"))
-    scores = [w.get("score_nT") if finite(w.get("score_nT")) else np.inf for w in windows]
+    windows = sphere.windows
+    labels, rows = table2_rows(windows, sphere.reference)
+    scores = [w.score_nT if finite(w.score_nT) else np.inf for w in windows]
     best = int(np.argmin(scores)) if scores and np.isfinite(min(scores)) else None
     heads = ["quantity"] + [f"state {k + 1}" + (" ★" if k == best else "") + "<br>"
                             + esc(lab.replace("_", " + ")) + (" (used)" if lab == "whole" else "")
@@ -1232,52 +1338,50 @@ def _table2_section(view: RunView) -> str:
 
 
 def _backstep_section(view: RunView) -> str:
-    res = _d(_d(view.backstep).get("result"))
-    if not res:
+    if view.backstep is None:
         return '<p class="note">The back-stepping did not run for this run.</p>'
+    res, legs, ref = view.backstep.result, view.backstep.legs, view.backstep.reference
     rows = []
     for p in view.passes:
-        o, r = _d(p.get("outbound")), _d(p.get("return") or p.get("return_"))
-        s, b = p.get("scale") or [None] * 3, p.get("bias") or [None] * 3
-        rows.append([esc(p.get("index")), *[esc(fmt_sig(v, 5)) for v in s], esc(fmt(b[2], 1)),
-                     esc(fmt(o.get("horizontal_nT"), 0)), esc(fmt(o.get("vertical_nT"), 0)), esc(fmt(o.get("total_nT"), 0)),
-                     esc(fmt(r.get("horizontal_nT"), 0)), esc(fmt(r.get("vertical_nT"), 0)), esc(fmt(r.get("total_nT"), 0)),
-                     esc(fmt(p.get("step_nT"), 1)), esc("; ".join(p.get("notes") or []))])
-    legs = _d(_d(view.backstep).get("legs"))
-    ref = _d(_d(view.backstep).get("reference"))
-    verdict = (badge("converged", "ok") if res.get("converged") else badge("not converged", "bad")) + " " + (
-        badge("plausible", "ok") if res.get("plausible") else badge("implausible", "bad"))
-    reasons = "".join(f"<li>{esc(x.message)} {_code(x.to_dict())}</li>" for x in upgrade_reasons(res.get("reasons")))
-    return (f"<p>{verdict} after {esc(res.get('n_passes'))} pass(es); final step "
-            f"{esc(fmt(res.get('final_step_nT'), 1, 'nT'))} (tolerance {esc(fmt(res.get('tolerance_nT'), 0, 'nT'))}).</p>"
+        o, r = p.outbound, p.return_
+        scale = p.scale or (None,) * 3
+        rows.append([esc(p.index), *[esc(fmt_sig(v, 5)) for v in scale], esc(fmt(_at(p.bias, 2), 1)),
+                     esc(fmt(o.horizontal_nT, 0)), esc(fmt(o.vertical_nT, 0)), esc(fmt(o.total_nT, 0)),
+                     esc(fmt(r.horizontal_nT, 0)), esc(fmt(r.vertical_nT, 0)), esc(fmt(r.total_nT, 0)),
+                     esc(fmt(p.step_nT, 1)), esc("; ".join(p.notes))])
+    verdict = (badge("converged", "ok") if res.converged else badge("not converged", "bad")) + " " + (
+        badge("plausible", "ok") if res.plausible else badge("implausible", "bad"))
+    reasons = "".join(f"<li>{esc(x.message)} {_code(x)}</li>" for x in res.reasons)
+    return (f"<p>{verdict} after {esc(res.n_passes)} pass(es); final step "
+            f"{esc(fmt(res.final_step_nT, 1, 'nT'))} (tolerance {esc(fmt(res.tolerance_nT, 0, 'nT'))}).</p>"
             + (f"<ul>{reasons}</ul>" if reasons else "")
             + table(["pass", "sx", "sy", "sz", "bz", "out Hh", "out Hz", "out |H|", "ret Hh", "ret Hz", "ret |H|",
                      "step [nT]", "corrections"], rows, numeric=tuple(range(0, 12)))
             + '<p class="note">Leg means over the legs\' steady parts [nT]; the step is (return |H| − H0) − '
             "(outbound |H| − H0). "
-            f"Legs: outbound {esc(fmt(legs.get('outbound_heading_deg'), 1))}° ({esc(fmt(legs.get('outbound_samples'), 0))} "
-            f"samples), return {esc(fmt(legs.get('return_heading_deg'), 1))}° ({esc(fmt(legs.get('return_samples'), 0))} "
-            f"samples). Reference at the run's mid-point: H0 {esc(fmt(ref.get('total_nT'), 0))} nT, Hh "
-            f"{esc(fmt(ref.get('horizontal_nT'), 0))} nT, Hz {esc(fmt(ref.get('down_nT'), 0))} nT.</p>")
+            f"Legs: outbound {esc(fmt(legs.outbound_heading_deg, 1))}° ({esc(fmt(legs.outbound_samples, 0))} "
+            f"samples), return {esc(fmt(legs.return_heading_deg, 1))}° ({esc(fmt(legs.return_samples, 0))} "
+            f"samples). Reference at the run's mid-point: H0 {esc(fmt(ref.total_nT, 0))} nT, Hh "
+            f"{esc(fmt(ref.horizontal_nT, 0))} nT, Hz {esc(fmt(ref.down_nT, 0))} nT.</p>")
 
 
 def _swing_section(view: RunView) -> str:
-    sw = _d(view.swing)
-    if not sw:
+    sw = view.swing
+    if sw is None:
         return '<p class="note">The swinging fit did not run for this run.</p>'
     terms = view.swing_terms or {}
-    fitted = set(sw.get("fitted_terms") or SWING_TERMS)
+    fitted = set(sw.fitted_terms or SWING_TERMS)
     rows = [[esc(k), esc(fmt(terms.get(k), 5)), esc(fmt(math.degrees(terms.get(k) or 0.0), 3)),
              badge("fitted", "ok") if k in fitted else badge("not determined", "warn")] for k in SWING_TERMS]
-    a_alone = sw.get("a_alone_rad")
+    a_alone = sw.a_alone_rad
     return (table(["term", "value [rad]", "value [deg]", ""], rows, numeric=(1, 2)) + kv_table([
-        ("residual after the fit", fmt(sw.get("residual_rms_deg"), 2, "deg")),
+        ("residual after the fit", fmt(sw.residual_rms_deg, 2, "deg")),
         ("A fitted alone (cross-check)", f"{fmt(a_alone, 5)} rad ({fmt(math.degrees(a_alone), 2) if finite(a_alone) else '—'}°)"),
-        ("samples (straight surface running)", fmt(sw.get("n_samples"), 0)),
-        ("30° heading sectors with reference data", fmt(sw.get("heading_sectors"), 0)),
-        ("GPS delay", f"{fmt(sw.get('gps_delay_s'), 2)} s" + (" (estimated)" if sw.get("delay_estimated") else "")),
-        ("condition number", fmt(sw.get("condition_number"), 2)),
-        ("undetermined terms", ", ".join(sw.get("undetermined_terms") or []) or "none"),
+        ("samples (straight surface running)", fmt(sw.n_samples, 0)),
+        ("30° heading sectors with reference data", fmt(sw.heading_sectors, 0)),
+        ("GPS delay", f"{fmt(sw.gps_delay_s, 2)} s" + (" (estimated)" if sw.delay_estimated else "")),
+        ("condition number", fmt(sw.condition_number, 2)),
+        ("undetermined terms", ", ".join(sw.undetermined_terms) or "none"),
     ]))
 
 
@@ -1297,12 +1401,11 @@ def full_coefficients(view: RunView) -> FullCoefficients | None:
     doc = _d(view.document)
     if doc.get("model") == FULL and _vec(doc.get("bias")) and doc.get("soft_iron"):
         return FullCoefficients(_vec(doc["bias"]), doc["soft_iron"], _d(doc.get("swing_rad")), doc.get("gps_delay_s"))
-    full = _d(view.full_fit)
-    fit = _d(full.get("fit"))
-    if not (_vec(fit.get("bias_underway")) and fit.get("W")):
+    full = view.full_fit
+    if full is None or not (_vec(full.fit.bias_underway) and full.fit.W):
         return None
-    return FullCoefficients(_vec(fit["bias_underway"]), fit["W"], _d(_d(full.get("coefficients")).get("swing_rad")),
-                            fit.get("gps_delay_s"))
+    return FullCoefficients(_vec(full.fit.bias_underway), full.fit.W, swing_terms_rad(full.coefficients.swing_rad),
+                            full.fit.gps_delay_s)
 
 
 def _model_label(view: RunView, name: str) -> str:
@@ -1370,35 +1473,39 @@ def _coefficient_section(view: RunView) -> str:
             "C cos ψ_mag + D sin 2ψ_mag + E cos 2ψ_mag.</p>")
 
 
-def _model_validation(view: RunView, name: str) -> dict:
-    """A model's validation figures as the choice compared them, else its own step's."""
-    c = _d(_d(view.model_choice).get(name))
-    if c.get("heading_rms_deg") is not None or c.get("total_rms_error_nT") is not None:
-        return c
-    return _d(view.validation) if name == AXIS_ALIGNED else _d(_d(view.full_fit).get("validation"))
+def _model_validation(view: RunView, name: str) -> ValidationFigures:
+    """A model's validation figures as the choice compared them, else its own step's (none
+    recorded: all None)."""
+    choice = view.model_choice
+    compared = None if choice is None else (choice.axis_aligned if name == AXIS_ALIGNED else choice.full)
+    if compared is not None and (compared.heading_rms_deg is not None or compared.total_rms_error_nT is not None):
+        return ValidationFigures(compared.heading_rms_deg, compared.heading_max_deg, compared.total_rms_error_nT)
+    if name == AXIS_ALIGNED:
+        own = view.validation
+    else:
+        own = None if view.full_fit is None else view.full_fit.validation
+    if own is None:
+        return ValidationFigures()
+    return ValidationFigures(own.heading_rms_deg, own.heading_max_deg, own.total_rms_error_nT)
 
 
 def _models_section(view: RunView) -> str:
     """Both models side by side (runs with a ``full_fit`` step)."""
-    full = _d(view.full_fit)
-    choice = _d(view.model_choice)
-    chosen = choice.get("chosen")
+    full, refusal, choice = view.full_fit, view.full_fit_refusal, view.model_choice
+    fit = None if full is None else full.fit
+    chosen = None if choice is None else choice.chosen
     out = []
-    if choice:
-        out.append(f"<p>Published model: {badge(chosen, 'ok')} — {esc(choice.get('reason'))}</p>")
-    if full.get("error"):
-        out.append(f'<p class="note">The full fit was refused: {esc(full["error"])}. The paper\'s model is used '
+    if choice is not None:
+        out.append(f"<p>Published model: {badge(chosen, 'ok')} — {esc(choice.reason)}</p>")
+    if refusal is not None and refusal.error:
+        out.append(f'<p class="note">The full fit was refused: {esc(refusal.error)}. The paper\'s model is used '
                    "alone.</p>")
-    gates = {AXIS_ALIGNED: upgrade_gates(g for g in (view.steps.get("gates") or []) if isinstance(g, dict)),
-             FULL: upgrade_gates(g for g in full.get("gates") or [] if isinstance(g, dict))}
-    fit = _d(full.get("fit"))
-    sectors = {FULL: {s.get("sector_start_deg"): s.get("sigma_deg") for s in fit.get("heading_sigma_by_sector_deg") or []
-                        if isinstance(s, dict)}}
+    gates = {AXIS_ALIGNED: view.paper_gates, FULL: () if full is None else full.gates}
     # The calibration's own uncertainty, and with the per-sample noise (AHRS, magnetometer) added:
     # the second is what one heading sample should scatter by.
-    totals = {s.get("sector_start_deg"): s.get("sigma_deg") for s in fit.get("heading_total_sigma_by_sector_deg") or []
-              if isinstance(s, dict)}
-    names = [n for n in MODEL_NAMES if n == AXIS_ALIGNED or fit]
+    sigma = {} if fit is None else {s.sector_start_deg: s.sigma_deg for s in fit.heading_sigma_by_sector_deg}
+    totals = {} if fit is None else {s.sector_start_deg: s.sigma_deg for s in fit.heading_total_sigma_by_sector_deg}
+    names = [n for n in MODEL_NAMES if n == AXIS_ALIGNED or fit is not None]
     heads = ["", *[esc(n) + (" ★ chosen" if n == chosen else "") for n in names]]
     rows = []
 
@@ -1406,65 +1513,58 @@ def _models_section(view: RunView) -> str:
         rows.append([esc(label), *values])
 
     vals = {n: _model_validation(view, n) for n in names}
-    row("validation heading RMS [deg]", [esc(fmt(vals[n].get("heading_rms_deg"), 2)) for n in names])
-    row("validation heading max [deg]", [esc(fmt(vals[n].get("heading_max_deg"), 2)) for n in names])
-    row("validation |H| RMS [nT]", [esc(fmt(vals[n].get("total_rms_error_nT"), 1)) for n in names])
-    starts = sorted(sectors[FULL]) if fit else []
-    for s0 in starts:
+    row("validation heading RMS [deg]", [esc(fmt(vals[n].heading_rms_deg, 2)) for n in names])
+    row("validation heading max [deg]", [esc(fmt(vals[n].heading_max_deg, 2)) for n in names])
+    row("validation |H| RMS [nT]", [esc(fmt(vals[n].total_rms_error_nT, 1)) for n in names])
+    for s0 in sorted(sigma):
         row(f"predicted heading σ {fmt(s0, 0)}°–{fmt((s0 or 0) + 45, 0)}°: calibration / per sample [deg]",
-            ["—" if n == AXIS_ALIGNED else esc(f"{fmt(sectors[n].get(s0), 3)} / {fmt(totals.get(s0), 2)}")
-             for n in names])
-    row("gates", [(badge("pass", "ok") if gates[n] and all(g.get("passed") for g in gates[n]) else badge("FAIL", "bad"))
-                  + " " + esc(", ".join(g.get("name") for g in gates[n] if not g.get("passed"))) for n in names])
+            ["—" if n == AXIS_ALIGNED else esc(f"{fmt(sigma[s0], 3)} / {fmt(totals.get(s0), 2)}") for n in names])
+    row("gates", [(badge("pass", "ok") if gates[n] and all(g.passed for g in gates[n]) else badge("FAIL", "bad"))
+                  + " " + esc(", ".join(g.name for g in gates[n] if not g.passed)) for n in names])
     out.append(table(heads, rows, numeric=tuple(range(1, len(heads)))))
-    if choice:
+    if choice is not None:
         out.append('<p class="note">Both models validated on the same reference'
-                   + (": GPS course corrected for the current the full fit estimated" if full.get(
-                       "validation_course_corrected_for_current") else "")
+                   + (": GPS course corrected for the current the full fit estimated"
+                      if full is not None and full.validation_course_corrected_for_current else "")
                    + ". The rule: a model whose gates pass beats one whose gates fail, then the lower heading RMS, "
                    "then the lower |H| RMS, ties to the axis-aligned model.</p>")
-    if fit:
-        w = fit.get("W") or []
+    if fit is not None:
         out.append("<h3>Full model coefficients: H = W (raw − b)</h3>")
         out.append(table(["W [nT / sensor unit]", "x", "y", "z"],
-                         [[esc(a), *[esc(fmt_sig(v, 6)) for v in (r or [])]] for a, r in zip(AXES, w)],
+                         [[esc(a), *[esc(fmt_sig(v, 6)) for v in r]] for a, r in zip(AXES, fit.W)],
                          numeric=(1, 2, 3)))
-        br, bu = _vec(fit.get("bias_at_rest")) or [None] * 3, _vec(fit.get("bias_underway")) or [None] * 3
+        br, bu = _vec(fit.bias_at_rest) or [None] * 3, _vec(fit.bias_underway) or [None] * 3
         out.append(table(["axis", "bias at rest (spin test) [sensor units]", "bias under way (published) [sensor units]"],
                          [[esc(a), esc(fmt(br[i], 1)), esc(fmt(bu[i], 1))] for i, a in enumerate(AXES)],
                          numeric=(1, 2)))
-        sd = _d(fit.get("parameter_sd"))
-        cn, ce = fit.get("current_north_mps"), fit.get("current_east_mps")
+        cn, ce = fit.current_north_mps, fit.current_east_mps
         speed = math.hypot(cn, ce) if finite(cn) and finite(ce) else None
         toward = math.degrees(math.atan2(ce, cn)) % 360 if speed else None
-        terms = _d(_d(full.get("coefficients")).get("swing_rad"))
+        terms = swing_terms_rad(full.coefficients.swing_rad)
         out.append(kv_table([
-            ("GPS delay", f"{fmt(fit.get('gps_delay_s'), 2)} ± {fmt(sd.get('gps_delay_s'), 2)} s"),
+            ("GPS delay", f"{fmt(fit.gps_delay_s, 2)} ± {fmt(fit.parameter_sd.get('gps_delay_s'), 2)} s"),
             ("water current", f"{fmt(speed, 3)} m/s towards {fmt(toward, 0)}° (north {fmt(cn, 3)}, east {fmt(ce, 3)} m/s)"),
-            ("spin site field |H| / down", f"{fmt(fit.get('site_total_nT'), 0)} / {fmt(fit.get('site_vertical_nT'), 0)} nT"),
-            ("swing A..E after the full model [rad]", ", ".join(f"{k} = {fmt(terms.get(k), 5)}" for k in SWING_TERMS)
-             if terms else "—"),
-            ("least squares", f"{'converged' if fit.get('converged') else 'NOT converged'}, {fmt(fit.get('nfev'), 0)} "
-                              f"evaluations"),
+            ("spin site field |H| / down", f"{fmt(fit.site_total_nT, 0)} / {fmt(fit.site_vertical_nT, 0)} nT"),
+            ("swing A..E after the full model [rad]", ", ".join(f"{k} = {fmt(v, 5)}" for k, v in terms.items())),
+            ("least squares", f"{'converged' if fit.converged else 'NOT converged'}, {fmt(fit.nfev, 0)} evaluations"),
         ]))
-        blocks = [b for b in fit.get("blocks") or [] if isinstance(b, dict)]
-        if blocks:
+        if fit.blocks:
             out.append(table(["block", "samples", "sigma", "RMS", "outliers", "unit"],
-                             [[esc(b.get("name")), esc(fmt(b.get("n_samples"), 0)), esc(fmt(b.get("sigma"), 3)),
-                               esc(fmt(b.get("rms"), 3)), esc(fmt(100 * (b.get("outlier_fraction") or 0.0), 1)) + " %",
-                               esc(b.get("unit"))] for b in blocks], numeric=(1, 2, 3, 4)))
+                             [[esc(b.name), esc(fmt(b.n_samples, 0)), esc(fmt(b.sigma, 3)), esc(fmt(b.rms, 3)),
+                               esc(fmt(100 * (b.outlier_fraction or 0.0), 1)) + " %", esc(b.unit)] for b in fit.blocks],
+                             numeric=(1, 2, 3, 4)))
         if gates[FULL]:
             out.append("<h3>Full model gates</h3>" + table(
                 ["gate", "result", "value", "threshold", "reason"],
-                [[esc(g.get("name")), badge("pass", "ok") if g.get("passed") else badge("FAIL", "bad"),
-                  esc(fmt(g.get("value"), 3)), esc(fmt(g.get("limit"), 3)), esc(g.get("message")) + " " + _code(g)]
+                [[esc(g.name), badge("pass", "ok") if g.passed else badge("FAIL", "bad"),
+                  esc(fmt(g.value, 3)), esc(fmt(g.limit, 3)), esc(g.message) + " " + _code(g)]
                  for g in gates[FULL]], numeric=(2, 3)))
     return "".join(out)
 
 
-def _code(reason: dict) -> str:
+def _code(reason: Reason | GateResult) -> str:
     """A reason's (or gate's) stable code, shown beside its message."""
-    return f'<code class="reason-code">{esc(reason.get("code"))}</code>'
+    return f'<code class="reason-code">{esc(reason.code)}</code>'
 
 
 def _gates_section(view: RunView) -> str:
@@ -1473,35 +1573,49 @@ def _gates_section(view: RunView) -> str:
         return '<p class="note">No gates were evaluated' + (" — the run was refused before them." if view.errors else ".") + "</p>"
     rows, classes = [], []
     for g in gates:
-        ok = bool(g.get("passed"))
-        rows.append([esc(g.get("name")), badge("pass", "ok") if ok else badge("FAIL", "bad"),
-                     esc(fmt(g.get("value"), 3)), esc(fmt(g.get("limit"), 3)), esc(g.get("message")) + " " + _code(g)])
+        ok = bool(g.passed)
+        rows.append([esc(g.name), badge("pass", "ok") if ok else badge("FAIL", "bad"),
+                     esc(fmt(g.value, 3)), esc(fmt(g.limit, 3)), esc(g.message) + " " + _code(g)])
         classes.append("" if ok else "fail")
     return table(["gate", "result", "value", "threshold", "reason"], rows, numeric=(2, 3), row_classes=classes)
 
 
 def _validation_section(view: RunView) -> str:
-    v = _d(view.validation)
-    if not v:
+    v = view.validation
+    if v is None:
         return '<p class="note">No validation was recorded.</p>'
-    pairs = [("trial", v.get("trial_id") or "(the calibration run itself)"), ("samples", fmt(v.get("n_samples"), 0)),
-             ("|H| − H0 mean / RMS", f"{fmt(v.get('total_mean_error_nT'), 1)} / {fmt(v.get('total_rms_error_nT'), 1)} nT"),
-             ("Hh − Hh_ref mean", fmt(v.get("horizontal_mean_error_nT"), 1, "nT")),
-             ("Hz − Hz_ref mean", fmt(v.get("vertical_mean_error_nT"), 1, "nT")),
-             ("out-and-back step", fmt(v.get("step_nT"), 1, "nT")),
+    pairs = [("trial", v.trial_id or "(the calibration run itself)"), ("samples", fmt(v.n_samples, 0)),
+             ("|H| − H0 mean / RMS", f"{fmt(v.total_mean_error_nT, 1)} / {fmt(v.total_rms_error_nT, 1)} nT"),
+             ("Hh − Hh_ref mean", fmt(v.horizontal_mean_error_nT, 1, "nT")),
+             ("Hz − Hz_ref mean", fmt(v.vertical_mean_error_nT, 1, "nT")),
+             ("out-and-back step", fmt(v.step_nT, 1, "nT")),
              ("heading − GPS course RMS / max / mean",
-              f"{fmt(v.get('heading_rms_deg'), 2)} / {fmt(v.get('heading_max_deg'), 2)} / {fmt(v.get('heading_mean_deg'), 2)} deg"),
-             ("heading samples", fmt(v.get("n_heading_samples"), 0))]
+              f"{fmt(v.heading_rms_deg, 2)} / {fmt(v.heading_max_deg, 2)} / {fmt(v.heading_mean_deg, 2)} deg"),
+             ("heading samples", fmt(v.n_heading_samples, 0))]
     out = kv_table(pairs)
-    sectors = [s for s in v.get("heading_by_sector") or [] if isinstance(s, dict)]
-    if sectors:
+    if v.heading_by_sector:
         width = 45.0
-        rows = [[esc(f"{fmt(s.get('sector_start_deg'), 0)}°–{fmt((s.get('sector_start_deg') or 0) + width, 0)}°"),
-                 esc(fmt(s.get("rms_deg"), 2)), esc(fmt(s.get("max_deg"), 2)), esc(fmt(s.get("n_samples"), 0))]
-                for s in sectors]
+        rows = [[esc(f"{fmt(s.sector_start_deg, 0)}°–{fmt((s.sector_start_deg or 0) + width, 0)}°"),
+                 esc(fmt(s.rms_deg, 2)), esc(fmt(s.max_deg, 2)), esc(fmt(s.n_samples, 0))]
+                for s in v.heading_by_sector]
         out += "<h3>Heading error by sector</h3>" + table(["heading sector", "RMS [deg]", "max [deg]", "samples"], rows,
                                                           numeric=(1, 2, 3))
     return out
+
+
+def _without_nulls(value):
+    """A JSON value with every null member of its objects left out (at any depth)."""
+    if isinstance(value, dict):
+        return {k: _without_nulls(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_without_nulls(v) for v in value]
+    return value
+
+
+def _recorded_json(value) -> dict:
+    """What a run recorded of its parameters or metrics, as JSON: the record's fields that hold a
+    value (a field the run left unset is null in the typed record, and left out here)."""
+    return {} if value is None else _without_nulls(record_json(value))
 
 
 def _json_block(d) -> str:
@@ -1512,18 +1626,19 @@ def _json_block(d) -> str:
     return f'<pre class="mono">{esc(text)}</pre>'
 
 
-def run_report_html(run: dict, trials: dict, *, document: dict | None = None,
+def run_report_html(run: dict | RunRecord, trials: dict, *, document: dict | None = None,
                     unreadable: dict | None = None) -> str:
     """The run report as one self-contained HTML page.
 
     Parameters
     ----------
-    run : dict — the calibration-run record as the store returns it: ``run_id``,
+    run : dict or RunRecord — the calibration-run record as the store returns it: ``run_id``,
         ``vehicle_id``, ``status``, ``created_at``, ``parameters``, ``inputs``, ``steps``
         (a list of ``{"step", "inputs", "outputs"}``), ``metrics``, ``gates``, ``version``,
         ``error`` — read as :class:`calibration.record.RunRecord` (an earlier schema version
-        through its upgrade); a rejected run may lack later steps; ``error`` is shown as the
-        refusal. A record that does not fit its schema gives a page saying why.
+        through its upgrade), or that record itself; a rejected run may lack later steps;
+        ``error`` is shown as the refusal. A record that does not fit its schema gives a page
+        saying why.
     trials : dict — trial kind ("calibration", "out_and_back", "validation") → TrialData,
         for the time-series figures; a kind left out leaves its figures out.
     document : dict, optional — the docs/coefficient-document.md coefficient document of the version this run made.
@@ -1557,18 +1672,18 @@ def run_report_html(run: dict, trials: dict, *, document: dict | None = None,
         ("gates", "Quality gates", _gates_section(view)),
         ("validation", "Validation", fig("validation") + _validation_section(view)),
     ]
-    if view.full_fit is not None or view.model_choice is not None:
+    if view.compares_models:
         sections.insert(2, ("models", "Models side by side: axis-aligned (paper) and full",
                             _models_section(view) + fig("model_comparison")))
     current = current_section(view, fig)
     if current is not None:
-        sections.insert(3 if view.full_fit is not None or view.model_choice is not None else 2,
+        sections.insert(3 if view.compares_models else 2,
                         ("currents", "Thruster-current compensation", current))
     comparison = comparison_of(view.document)
     if comparison is not None:  # issue 17: did it replace the version in service?
         sections.insert(1, ("champion", "Champion and challenger", comparison_html(comparison)))
-    params = _d(view.run.get("parameters"))
-    metrics = _d(view.run.get("metrics"))
+    params = _recorded_json(view.record.parameters)
+    metrics = _recorded_json(view.record.metrics)
     if params or metrics:
         sections.append(("parameters", "Run parameters and metrics",
                          ("<h3>Parameters</h3>" + _json_block(params) if params else "")
@@ -1578,7 +1693,7 @@ def run_report_html(run: dict, trials: dict, *, document: dict | None = None,
     body = [f"<h1>Calibration run {esc(view.run_id)} — vehicle {esc(view.vehicle_id)} "
             f"{badge(view.status, status_kind(view.status))}</h1>",
             f'<p class="sub">Magnetometer calibration by sphere fit, back-stepping and swinging fit '
-            f"(Nourmohammadi &amp; Sabet 2022). Created {esc(fmt_time(view.run.get('created_at')))}.</p>",
+            f"(Nourmohammadi &amp; Sabet 2022). Created {esc(fmt_time(view.record.created_at))}.</p>",
             f'<nav class="toc">{toc}</nav>']
     for key, title, content in sections:
         body.append(f'<section id="{esc(key)}">' + (f"<h2>{esc(title)}</h2>" if title else "") + content + "</section>")

@@ -28,10 +28,15 @@ def png_images(html):
     return out
 
 
+def _typed_outputs(result, step: str):
+    """A step's typed outputs as the run record holds them (calibration.record)."""
+    from calibration.method import run_record
+    return run_record(result, vehicle_id="-").outputs(step)
+
+
 def test_convergence_series_equals_the_passes(steel_hull):
     result, _ = steel_hull
-    outputs = result.to_record()["backstep"]
-    series = R.convergence_series(outputs)
+    series = R.convergence_series(_typed_outputs(result, "backstep").result)
     passes = result.backstep.result.passes
     assert len(passes) > 1, "the steel-hull preset should need back-stepping passes"
     np.testing.assert_array_equal(series["index"], [p.index for p in passes])
@@ -39,6 +44,8 @@ def test_convergence_series_equals_the_passes(steel_hull):
     np.testing.assert_allclose(series["sz"], [p.scale[2] for p in passes])
     np.testing.assert_allclose(series["bz"], [p.bias[2] for p in passes])
     assert series["tolerance_nT"] == result.backstep.result.tolerance_nT
+    empty = R.convergence_series(None)  # no back-stepping: no passes, the default tolerance
+    assert empty["index"].size == 0 and empty["tolerance_nT"] == 20.0
 
 
 def test_swing_curve_is_eq19():
@@ -53,8 +60,8 @@ def test_swing_curve_is_eq19():
 
 def test_table2_rows_equal_the_windows(steel_hull):
     result, _ = steel_hull
-    sphere = result.to_record()["sphere_fit"]
-    labels, rows = R.table2_rows(sphere["windows"], sphere["reference"])
+    sphere = _typed_outputs(result, "sphere_fit")
+    labels, rows = R.table2_rows(sphere.windows, sphere.reference)
     assert labels == [w.label for w in result.sphere.windows] and labels[-1] == "whole"
     by_name = {r[0]: r[1:] for r in rows}
     for k, w in enumerate(result.sphere.windows):
@@ -65,16 +72,21 @@ def test_table2_rows_equal_the_windows(steel_hull):
         assert by_name["score: RMS vs reference [nT]"][k] == w.score_nT
         assert by_name["mean Hz^n [nT]"][k] == w.mean_vertical_nT or np.isnan(w.mean_vertical_nT)
         assert by_name["refusal"][k] == w.error
-    assert by_name["mean |H| [nT]"][-1] == sphere["reference"]["total_nT"]
+    assert by_name["mean |H| [nT]"][-1] == sphere.reference.total_nT
 
 
 def test_steps_are_read_through_the_typed_record(steel_run):
     """Issue 14: one shape (a list of steps), read typed; the old tolerated shapes are refused."""
-    from calibration.record import RecordError
+    from calibration.record import BackstepOutputs, RecordError, RunRecord, record_json
     run, _, _ = steel_run
     steps = R.run_steps(run)
     assert set(steps) == set(R.STEP_NAMES)
-    assert steps["backstep"] == next(s["outputs"] for s in run["steps"] if s["step"] == "backstep")
+    assert isinstance(steps["backstep"], BackstepOutputs)
+    assert record_json(steps["backstep"]) == next(s["outputs"] for s in run["steps"] if s["step"] == "backstep")
+    # The report holds the typed record, whether it is given the stored JSON or the record.
+    view = R.RunView(run)
+    assert isinstance(view.record, RunRecord) and view.backstep == steps["backstep"]
+    assert R.RunView(view.record).record == view.record
     with pytest.raises(RecordError):
         R.run_steps(dict(run, steps={s["step"]: {"outputs": s["outputs"]} for s in run["steps"]}))
     wrapped = [dict(s, outputs={"gates": s["outputs"]}) if s["step"] == "gates" else s for s in run["steps"]]
@@ -168,18 +180,19 @@ def test_write_report_is_atomic(tmp_path):
 def test_table2_is_the_papers_shape_and_a_refusal_is_a_note(steel_hull):
     """Issue 27: states 1-4 as columns, the paper's nine rows first, labels that never wrap, and a
     refused window's message under the table (a long message in a cell pushed a column off-screen)."""
-    import copy
+    import dataclasses
     import re
     import types
 
     result, _ = steel_hull
-    sphere = copy.deepcopy(result.to_record()["sphere_fit"])
+    sphere = _typed_outputs(result, "sphere_fit")
     message = "the roll-only phase does not excite the z axis: excitation 0.02 below the minimum 0.1 " * 3
-    sphere["windows"][0] = dict(sphere["windows"][0], fit=None, error=message)
+    refused = dataclasses.replace(sphere.windows[0], fit=None, error=message)
+    sphere = dataclasses.replace(sphere, windows=(refused, *sphere.windows[1:]))
     html = R._table2_section(types.SimpleNamespace(sphere=sphere))
     table = html[:html.index("</table>")]
     heads = [re.sub(r"<[^>]+>", " ", h).split() for h in re.findall(r"<th[^>]*>(.*?)</th>", table)]
-    assert [h[:2] for h in heads[1:-1]] == [["state", str(k + 1)] for k in range(len(sphere["windows"]))]
+    assert [h[:2] for h in heads[1:-1]] == [["state", str(k + 1)] for k in range(len(sphere.windows))]
     assert 'class="t2"' in table and message not in table and "refused (1)" in table
     assert html.count(message.strip()) == 1 and html.index(message.strip()) > html.index("</table>")
     names = [re.sub(r"<[^>]+>", "", r) for r in re.findall(r"<tr[^>]*><td[^>]*>(.*?)</td>", table)]

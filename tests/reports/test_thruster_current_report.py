@@ -41,8 +41,8 @@ def test_figure_shows_the_residual_slope_removed(thruster_run):
     record, trials, _ = thruster_run
     view = R.RunView(record)
     rec = C.current_record(view)
-    assert rec["model"] == "full" and rec["estimated"] == ["current_a"]
-    series = C.residuals_against_current(trials["validation"], rec["coefficients"])
+    assert rec.model == "full" and rec.estimated == ("current_a",)
+    series = C.residuals_against_current(trials["validation"], rec.coefficients)
     i = series["currents"]["current_a"]
     before = np.polyfit(i, series["before"], 1)[0]
     after = np.polyfit(i, series["after"], 1)[0]
