@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 from pipelines import _env
-from services.cli.exits import LOG_LEVEL_ENV
+from services.cli.exits import LOG_LEVEL_ENV, PROJECT_PACKAGES
 from services.cli.lazy import load
 from services.cli.service_file import adopt_running_service
 
@@ -57,7 +57,7 @@ def load_flows(module: str, out, home):
 
 def _project_roots() -> tuple[str, ...]:
     here = Path(__file__).resolve().parents[2]
-    return tuple(str(here / package) + os.sep for package in ("pipelines", "calibration", "storage", "reports"))
+    return tuple(str(here / package) + os.sep for package in PROJECT_PACKAGES)
 
 
 class _ProgressHandler(logging.Handler):
