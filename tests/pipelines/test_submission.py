@@ -97,5 +97,5 @@ def test_each_store_has_its_own_background_task(tmp_path):
     # The task worker serves a copy with its own options: the key must survive it.
     assert one.with_options(persist_result=True).task_key == one.task_key
     with pytest.raises(ValueError, match="flow_name must be one of "):
-        submit(tmp_path / "one", "calibrate", {})
+        submit(tmp_path / "one", "calibrate_vehicle", {})  # the retired name of the swing level's flow
     assert "calibrate" in SERVED_FLOWS

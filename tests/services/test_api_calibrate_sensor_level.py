@@ -3,9 +3,9 @@ backstep, swing), so an engineer does over HTTP what `magcal calibrate --sensor 
 does, with the CLI's refusals (one line, a 4xx with a stable code) before anything starts.
 
 A tethered ROV whose ArduPilot spin test logged two compasses (COMPASS_DEV_ID 97539 and 131874,
-the second with 120/-80/40 mG more hard iron), in a real DuckDB store; the app in process; the
-calibration itself in the background process on Prefect's ephemeral backend, as in production
-without a worker.
+the second with 120/-80/40 mG more hard iron), in a real DuckDB store; the refusals from the app
+in process (nothing starts, so no worker is needed); the calibration itself through a real
+``magcal up`` on the store: its API (uvicorn) submits it to its worker, as in production.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 import pytest
-from service_helpers import Seed, make_client
+from service_helpers import Seed, make_client, up_running
 
 from storage.store import Store
 from storage.dataflash_writer import write_dataflash
@@ -74,30 +74,35 @@ def test_the_cli_refusals_answer_over_http_before_anything_starts(rov):
     assert runs["count"] == 0  # nothing was started
 
 
-def test_a_spin_level_calibration_of_one_sensor_over_http(rov):
-    client, eng, spins, truth = rov
-    r = client.post(CALIBRATE, json={"level": "spin", "sensor": "131874"}, headers=eng)
-    assert r.status_code == 202 and r.json()["level"] == "spin", r.text
-    run_id = r.json()["run_id"]
-    deadline = time.monotonic() + 240
-    run = client.get(f"/v1/calibrations/{run_id}", headers=eng).json()
-    while run["status"] == "running":
-        assert time.monotonic() < deadline, "the background spin-level calibration did not finish in 240 s"
-        time.sleep(2)
-        run = client.get(f"/v1/calibrations/{run_id}", headers=eng).json()
-    assert run["status"] == "succeeded", run
-    used = {kind: trial for kind, trial in run["inputs"]["trials"].items() if trial is not None}
-    assert used == {"calibration": spins["131874"]}  # that compass's spin test alone
-    assert run["parameters"]["level"] == "spin"
-    served = client.get(f"/v1/vehicles/{VEHICLE}/versions", params={"sensor": "131874"}, headers=eng).json()
-    [listed] = served["data"]
-    assert listed["sensor_id"] == "131874" and listed["status"] == "published" and listed["run_id"] == run_id
-    version = Store.open(client.app.state.home).versions.get(VEHICLE, listed["version"])
-    assert version["sensor_id"] == "131874" and version["level"] == "spin"
-    assert client.get(f"/v1/vehicles/{VEHICLE}/versions", params={"sensor": "97539"},
-                      headers=eng).json()["count"] == 0  # the other compass was not calibrated
+@pytest.mark.timeout(900)
+def test_a_spin_level_calibration_of_one_sensor_over_http(rov, tmp_path):
+    import httpx
+
+    app_client, eng, spins, truth = rov
+    home = app_client.app.state.home
+    with up_running(home, tmp_path / "up.log") as (_, _, api_url), \
+            httpx.Client(base_url=api_url, headers=eng, timeout=30) as client:
+        r = client.post(CALIBRATE, json={"level": "spin", "sensor": "131874"})
+        assert r.status_code == 202 and r.json()["level"] == "spin", r.text
+        run_id = r.json()["run_id"]
+        deadline = time.monotonic() + 240
+        run = client.get(f"/v1/calibrations/{run_id}").json()
+        while run["status"] == "running":
+            assert time.monotonic() < deadline, "the spin-level calibration on up's worker did not finish in 240 s"
+            time.sleep(1)
+            run = client.get(f"/v1/calibrations/{run_id}").json()
+        assert run["status"] == "succeeded", run
+        used = {kind: trial for kind, trial in run["inputs"]["trials"].items() if trial is not None}
+        assert used == {"calibration": spins["131874"]}  # that compass's spin test alone
+        assert run["parameters"]["level"] == "spin"
+        served = client.get(f"/v1/vehicles/{VEHICLE}/versions", params={"sensor": "131874"}).json()
+        [listed] = served["data"]
+        assert listed["sensor_id"] == "131874" and listed["status"] == "published" and listed["run_id"] == run_id
+        version = Store.open(home).versions.get(VEHICLE, listed["version"])
+        assert version["sensor_id"] == "131874" and version["level"] == "spin"
+        assert client.get(f"/v1/vehicles/{VEHICLE}/versions", params={"sensor": "97539"}).json()["count"] == 0
+        again = client.post(CALIBRATE, json={"level": "spin", "sensor": "131874"})
+        assert again.status_code == 202 and again.json()["run_id"] == run_id  # the same inputs: the same run
     # Its bias holds the second compass's extra hard iron (the truth's bias + 120/-80/40 mG, in nT).
     expected_nT = np.multiply(np.add(truth.bias, EXTRA_HARD_IRON_MG), 100.0)
     np.testing.assert_allclose(version["bias"], expected_nT, atol=300.0)
-    again = client.post(CALIBRATE, json={"level": "spin", "sensor": "131874"}, headers=eng)
-    assert again.status_code == 202 and again.json()["run_id"] == run_id  # the same inputs: the same run
