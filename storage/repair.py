@@ -1,6 +1,7 @@
 """Checking a store's catalog against its files, and rebuilding a lost or damaged catalog from them.
 
-:func:`check_store` reads (never writes) and lists every disagreement: a trial file without a
+:func:`check_store` reads (it writes only its memory of the files it found in agreement, so
+that the next check reads only what changed: :mod:`storage.check_cache`) and lists every disagreement: a trial file without a
 row, a row without its file, a file whose SHA-256 or footer facts differ from its row, a published
 document that is not its version as the catalog has it, a version record or audit file behind the
 catalog, a token snapshot that is not the active tokens. :func:`repair_store` builds a new catalog
@@ -31,6 +32,7 @@ from storage.catalog import (CATALOG_FILE, CONFIG, Catalog, is_damage, migrate, 
                              schema_version, transaction)
 from storage.pg_schema import pg_migrations, schema_version as pg_schema_version
 from storage.catalog_backend import migrate_catalog, open_catalog
+from storage.check_cache import Verified, load_verified, save_verified
 from storage.errors import CatalogMissingError, StoreError
 from storage.ingest import DATA_FILE, read_trial_file_facts
 from storage.paths import TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, resolve_home
@@ -38,7 +40,7 @@ from storage.atomic import atomic_write_bytes, fsync_path, left_by_dead_writer, 
 from storage.rows import fetch_dicts, utc_now
 from storage.repositories.tokens import active_token_rows, snapshot_of_rows
 from storage.repositories.signing_keys import keys_in_service
-from storage.repositories.versions import audit_entry, served_document, version_record
+from storage.repositories.versions import AUDIT_FILE, audit_entry, served_document, version_record
 from storage.sensors import DEFAULT_SENSOR, document_sensor_id
 from storage.store import DEFAULT_UNITS, Store
 from storage.trial_files import TrialFiles
@@ -113,7 +115,8 @@ def _snapshot(con) -> dict:
     """What the check compares, read from an open catalog connection."""
     versions = fetch_dicts(con.execute("SELECT * FROM coefficient_versions ORDER BY vehicle_id, version"))
     return {
-        "trials": fetch_dicts(con.execute("SELECT * FROM trials ORDER BY trial_id")),
+        "trials": fetch_dicts(con.execute("SELECT data_path, trial_id, vehicle_id, kind, content_sha256, n_rows, "
+                                          "file_sha256 FROM trials ORDER BY trial_id")),
         "versions": versions,
         "served": {(r["vehicle_id"], r["sensor_id"]): served_document(r) for r in versions if r["status"] == "published"},
         "audit": fetch_dicts(con.execute("SELECT * FROM audit_log ORDER BY vehicle_id, id")),
@@ -146,37 +149,71 @@ def _read_json(path: Path):
         return ValueError
 
 
-def check_store(home=None) -> CheckReport:
-    """Compare the catalog of the store at ``home`` with its files; see the module docstring."""
+def check_store(home=None, *, full: bool = False) -> CheckReport:
+    """Compare the catalog of the store at ``home`` with its files; see the module docstring.
+
+    A file found in agreement by an earlier check and unchanged since (its size, its
+    modification time and, for a trial file, its catalog row's SHA-256) is not read again
+    (:mod:`storage.check_cache`); ``full`` reads every file."""
     home = resolve_home(home)
     if not home.is_dir():
         raise StoreError(f"there is no store at {home}: check --home or MAGCAL_HOME")
     report = CheckReport(str(home))
     files = TrialFiles(home)
-    folders = files.list_data_paths()  # listed before the catalog is read: a later ingest is not an orphan
+    listed = files.list_data_files()  # listed before the catalog is read: a later ingest is not an orphan
+    before = Verified() if full else load_verified(home)
+    verified = Verified()
     snap = None
     catalog = open_catalog(home)
     if catalog.dialect == "postgres":
-        snap, published, records, tokens = _postgres_snapshot(catalog, home, report)
+        snap, published, records, tokens = _postgres_snapshot(catalog, home, report, before, verified)
     else:
-        snap, published, records, tokens = _duckdb_snapshot(Catalog(home), home, report)
-    _check_trial_files(files, folders, snap, report)
+        snap, published, records, tokens = _duckdb_snapshot(Catalog(home), home, report, before, verified)
+    _check_trial_files(files, listed, snap, report, before, verified)
     if snap is None:
         return report
-    _check_documents(snap, published, records, tokens, report)
+    _check_documents(snap, published, records, tokens, report, verified)
+    save_verified(home, verified)
     # The caller (services.cli.store) checks these against the home's key files (cryptography).
     report.signing_keys = snap["signing_keys"]
     return report
 
 
-def _read_files(home: Path) -> tuple[dict, dict, object]:
-    """The published documents, version records (and audit files) and token snapshot of ``home``."""
+#: A version record or audit file not read again: it agreed with the catalog, unchanged since.
+UNCHANGED = object()
+
+
+def _read_files(home: Path, before: Verified, verified: Verified, report: CheckReport) -> tuple[dict, dict, object]:
+    """The published documents, version records (and audit files) and token snapshot of ``home``;
+    a record unchanged since a check found it in agreement is :data:`UNCHANGED`, not read."""
     published = {key: _read_json(p) for key, p in _published_files(home).items()}
-    records = {p.relative_to(home).as_posix(): _read_json(p) for p in (home / "versions").glob("*/*.json")}
+    records: dict = {}
+    read = 0
+    try:
+        vehicles = [e for e in os.scandir(home / "versions") if e.is_dir()]
+    except FileNotFoundError:
+        vehicles = []
+    for vehicle in vehicles:
+        for entry in os.scandir(vehicle.path):
+            if not entry.name.endswith(".json") or entry.name.startswith("."):
+                continue
+            rel = f"versions/{vehicle.name}/{entry.name}"
+            if entry.name == AUDIT_FILE:  # rewritten on every publish and roll-back: always read
+                records[rel] = _read_json(Path(entry.path))
+                read += 1
+                continue
+            st = entry.stat()  # a version record: written once
+            if before.record_unchanged(rel, st.st_size, st.st_mtime_ns):
+                records[rel] = UNCHANGED
+            else:
+                records[rel] = _read_json(Path(entry.path))
+                read += 1
+            verified.records[rel] = [st.st_size, st.st_mtime_ns]  # dropped by the comparison if it disagrees
+    report.checked["files read"] = report.checked.get("files read", 0) + read
     return published, records, _read_json(home / "auth" / "tokens.json")
 
 
-def _postgres_snapshot(catalog, home: Path, report: CheckReport):
+def _postgres_snapshot(catalog, home: Path, report: CheckReport, before: Verified, verified: Verified):
     """What a PostgreSQL catalog holds (one REPEATABLE READ snapshot) and the files beside it."""
     if not catalog.exists():
         report.add("catalog_missing", catalog.describe(), "the database holds no magcal catalog; run `magcal store "
@@ -185,11 +222,11 @@ def _postgres_snapshot(catalog, home: Path, report: CheckReport):
     with catalog.shared() as con:
         refuse_newer_schema(pg_schema_version(con), pg_migrations())  # as every other command does
         snap = _snapshot(con)
-        published, records, tokens = _read_files(home)
+        published, records, tokens = _read_files(home, before, verified, report)
     return snap, published, records, tokens
 
 
-def _duckdb_snapshot(catalog: Catalog, home: Path, report: CheckReport):
+def _duckdb_snapshot(catalog: Catalog, home: Path, report: CheckReport, before: Verified, verified: Verified):
     """What the DuckDB catalog file holds (under its shared lock) and the files beside it."""
     snap = published = records = tokens = None
     with catalog._flock(fcntl.LOCK_SH):
@@ -209,11 +246,12 @@ def _duckdb_snapshot(catalog: Catalog, home: Path, report: CheckReport):
                            "`magcal store repair`")
             finally:
                 con.close()
-            published, records, tokens = _read_files(home)
+            published, records, tokens = _read_files(home, before, verified, report)
     return snap, published, records, tokens
 
 
-def _check_documents(snap: dict, published: dict, records: dict, tokens, report: CheckReport) -> None:
+def _check_documents(snap: dict, published: dict, records: dict, tokens, report: CheckReport,
+                     verified: Verified) -> None:
     """Published documents, version records, audit files and token snapshot against the catalog."""
     for (vehicle_id, sensor_id), doc in sorted(snap["served"].items()):
         rel = _published_rel(vehicle_id, sensor_id)
@@ -232,12 +270,15 @@ def _check_documents(snap: dict, published: dict, records: dict, tokens, report:
     for row in snap["versions"]:
         rel = f"versions/{row['vehicle_id']}/v{int(row['version']):06d}.json"
         found = records.pop(rel, None)
+        if found is UNCHANGED:
+            continue
         want = version_record(row)
         if found is None:
             report.add("version_record_missing", rel, "no record of this version (opening the store writes it)")
         elif not isinstance(found, dict) or {k: v for k, v in found.items() if k != "status_when_written"} != \
                 {k: v for k, v in want.items() if k != "status_when_written"}:
             report.add("version_record_mismatch", rel, "the record differs from the catalog's version")
+            verified.records.pop(rel, None)
     audits: dict[str, list] = {}
     for row in snap["audit"]:
         audits.setdefault(row["vehicle_id"], []).append(audit_entry(row))
@@ -248,6 +289,7 @@ def _check_documents(snap: dict, published: dict, records: dict, tokens, report:
             report.add("audit_record_mismatch", rel, f"does not hold the catalog's {len(entries)} audit entries")
     for rel in sorted(records):
         report.add("version_record_without_row", rel, "the catalog has no such version")
+        verified.records.pop(rel, None)
     if isinstance(tokens, dict) and (tokens.get("tokens") or {}) != snap["tokens"] or tokens is None and snap["tokens"]:
         report.add("token_snapshot_mismatch", "auth/tokens.json", f"does not hold the catalog's "
                    f"{len(snap['tokens'])} active tokens (opening the store rewrites it)")
@@ -255,19 +297,30 @@ def _check_documents(snap: dict, published: dict, records: dict, tokens, report:
                            "audit entries": len(snap["audit"]), "active tokens": len(snap["tokens"])})
 
 
-def _check_trial_files(files: TrialFiles, data_paths: list[str], snap: dict | None, report: CheckReport) -> None:
+def _check_trial_files(files: TrialFiles, listed: dict, snap: dict | None, report: CheckReport,
+                       before: Verified, verified: Verified) -> None:
+    """Every trial file listed (data path → (size, mtime_ns), None: its folder has no file)
+    against its catalog row: there, readable, its SHA-256 and footer facts the row's. A file
+    :class:`storage.check_cache.Verified` saw in agreement, unchanged since, is not read."""
     rows = {r["data_path"]: r for r in snap["trials"]} if snap is not None else {}
-    report.checked["trial files"] = len(data_paths)
-    for data_path in data_paths:
+    report.checked["trial files"] = len(listed)
+    read = 0
+    for data_path in sorted(listed):
         rel = data_path
         file_rel = _file_rel(files, data_path)
         row = rows.pop(rel, None)
-        if not files.exists(data_path):
+        stat = listed[data_path]
+        if stat is None:
             if row is not None:
                 rows[rel] = row  # reported below as a row without its file
             else:
                 report.add("trial_file_missing", rel, f"a trial folder without {DATA_FILE} and without a row")
             continue
+        size, mtime_ns = stat
+        if row is not None and before.trial_unchanged(data_path, size, mtime_ns, row.get("file_sha256")):
+            verified.trials[data_path] = [size, mtime_ns, row["file_sha256"]]
+            continue
+        read += 1
         try:
             with files.open_input(data_path) as f:
                 facts = read_trial_file_facts(f)
@@ -284,20 +337,26 @@ def _check_trial_files(files: TrialFiles, data_paths: list[str], snap: dict | No
             report.add("trial_file_without_row", file_rel, "the catalog has no row for this trial file "
                        "(`magcal store repair` adds it from the file)")
             continue
+        agrees = True
         if row.get("file_sha256") is not None and files.sha256(data_path) != row["file_sha256"]:
             report.add("trial_hash_mismatch", file_rel, "its SHA-256 is not the one recorded at ingest: "
                        "the file changed or is damaged; restore it from a backup")
+            agrees = False
         if facts is not None:
             differ = [k for k in ("trial_id", "vehicle_id", "kind", "content_sha256", "n_rows")
                       if facts.get(k) != row.get(k)]
             if differ:
                 report.add("trial_facts_mismatch", file_rel,
                            f"the file's footer and the catalog row differ in {', '.join(differ)}")
+                agrees = False
+        if agrees and row.get("file_sha256") is not None:
+            verified.trials[data_path] = [size, mtime_ns, row["file_sha256"]]
     for rel, row in sorted(rows.items()):
         if files.exists(rel):  # committed while this check listed the folders: in flight
             continue
         report.add("trial_row_without_file", _file_rel(files, rel), f"trial {row['trial_id']} of {row['vehicle_id']} "
                    "is catalogued but its file is missing; restore it from a backup")
+    report.checked["files read"] = report.checked.get("files read", 0) + read
 
 
 # --------------------------------------------------------------------------------------------
@@ -386,7 +445,7 @@ def repair_store(home=None) -> RepairReport:
     with catalog._flock(fcntl.LOCK_SH):
         state, _ = _catalog_state(catalog)
     if state == "readable":
-        check = check_store(home)
+        check = check_store(home, full=True)
         if check.ok:
             return RepairReport(str(home), state, repaired=False)
         last = _read_json(home / UNMENDED_FILE)
@@ -449,7 +508,7 @@ def repair_store(home=None) -> RepairReport:
         report.could_not.append("no trial, version or token could be recovered from the files: the store is "
                                 "not usable; restore it from a backup")
         return report
-    _note_unmended(home, check_store(home), report)
+    _note_unmended(home, check_store(home, full=True), report)
     return report
 
 
@@ -471,7 +530,7 @@ def _repair_postgres(home: Path, catalog) -> RepairReport:
     dropped or replaced). A damaged database is its DBA's to restore (pg_dump / point-in-time
     recovery): repair mends the catalog's agreement with the files, not PostgreSQL itself."""
     exists = catalog.exists()
-    if exists and check_store(home).ok:
+    if exists and check_store(home, full=True).ok:
         return RepairReport(str(home), "readable", repaired=False)
     report = RepairReport(str(home), "readable" if exists else "missing")
     if not exists:

@@ -179,22 +179,45 @@ class TrialFiles:
         """Every trial file that is data, as catalog ``data_path`` values, sorted: on a local root
         the folders ``trials/vehicle=*/trial=*`` not carrying a live ingest's pending marker
         (without a file too: check reports it); on an object store every ``*.parquet`` object."""
+        return sorted(self.list_data_files())
+
+    def list_data_files(self) -> dict[str, tuple[int, int] | None]:
+        """:meth:`list_data_paths` with each file's (size [bytes], modification time [ns]) —
+        None for a local trial folder without its data file — from one listing (one scandir per
+        folder, no path objects: a fleet's store holds 100,000 of them)."""
         if self.local_root is not None and not self.object_store:
-            out = []
-            for folder in sorted(self.local_root.glob("vehicle=*/trial=*")):
-                markers = list(folder.glob(PENDING_PREFIX + "*"))
-                if markers and not all(left_by_dead_writer(m) for m in markers):
-                    continue
-                out.append(DATA_PATH_PREFIX + folder.relative_to(self.local_root).as_posix())
-            return out
+            return self._list_local_files()
         selector = pafs.FileSelector("", recursive=True, allow_not_found=True)
-        found = []
+        found = {}
         for info in self.fs.get_file_info(selector):
             parts = info.path.split("/")
             if (info.type == pafs.FileType.File and len(parts) == 3 and parts[0].startswith("vehicle=")
                     and parts[1].startswith("trial=") and parts[2].endswith(".parquet")):
-                found.append(DATA_PATH_PREFIX + info.path)
-        return sorted(found)
+                mtime_ns = info.mtime_ns if info.mtime_ns is not None else 0
+                found[DATA_PATH_PREFIX + info.path] = (int(info.size or 0), int(mtime_ns))
+        return found
+
+    def _list_local_files(self) -> dict[str, tuple[int, int] | None]:
+        found: dict[str, tuple[int, int] | None] = {}
+        try:
+            vehicles = [e for e in os.scandir(self.local_root) if e.name.startswith("vehicle=") and e.is_dir()]
+        except FileNotFoundError:
+            return found
+        for vehicle in vehicles:
+            for trial in os.scandir(vehicle.path):
+                if not (trial.name.startswith("trial=") and trial.is_dir()):
+                    continue
+                data, markers = None, []
+                for entry in os.scandir(trial.path):
+                    if entry.name == DATA_FILE:
+                        st = entry.stat()
+                        data = (st.st_size, st.st_mtime_ns)
+                    elif entry.name.startswith(PENDING_PREFIX):
+                        markers.append(Path(entry.path))
+                if markers and not all(left_by_dead_writer(m) for m in markers):
+                    continue  # a live ingest's folder: not data yet
+                found[f"{DATA_PATH_PREFIX}{vehicle.name}/{trial.name}"] = data
+        return found
 
     def count(self) -> int:
         """The trial files that are data for sure: on a local root, folders carrying no pending

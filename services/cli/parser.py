@@ -178,7 +178,10 @@ def build_parser() -> argparse.ArgumentParser:
                        description="check the catalog against the files, or rebuild a lost or damaged catalog")
     p.set_defaults(function="services.cli.store:cmd_store")
     ssub = p.add_subparsers(dest="store_command", required=True, metavar="ACTION")
-    ssub.add_parser("check", parents=[common], help="print what disagrees between catalog and files; exit 1 if any")
+    check = ssub.add_parser("check", parents=[common], help="print what disagrees between catalog and files; exit 1 "
+                            "if any")
+    check.add_argument("--full", action="store_true", help="read every file again, also those an earlier check found "
+                       "in agreement and unchanged since (bit rot changes neither size nor time: run it now and then)")
     ssub.add_parser("repair", parents=[common], help="rebuild a lost or damaged catalog from the files (the old one "
                     "is moved aside, never deleted)")
 

@@ -1,7 +1,8 @@
 """``magcal store check`` and ``magcal store repair``: catalog against files, and a rebuilt catalog.
 
 ``check`` prints every disagreement between the catalog and the files (one line each: code,
-path, what) and exits 1 when there is any, 0 when they agree. ``repair`` rebuilds a lost or
+path, what) and exits 1 when there is any, 0 when they agree; a file an earlier check found in
+agreement and unchanged since is not read again unless ``--full`` (:mod:`storage.check_cache`). ``repair`` rebuilds a lost or
 damaged catalog from the trial files, version records, audit files, published documents and the
 token snapshot (plus whatever a readable old catalog still holds), moves the old catalog aside,
 and prints what it restored and what it could not. Neither opens the store the usual way
@@ -21,7 +22,7 @@ EXIT_OK, EXIT_DISAGREES = 0, 1
 
 def cmd_store(args, out) -> int:
     if args.store_command == "check":
-        report = check_store(args.home_path)
+        report = check_store(args.home_path, full=args.full)
         if report.signing_keys is not None:
             # the key files are checked only when the catalog could be read
             for code, path, detail in check_keys(report.home, report.signing_keys, get_settings()):
