@@ -21,7 +21,9 @@ nothing has read yet:
 - **library** — the store call behind each command on an open :class:`storage.Store` (no open,
   no formatting): ``fleet_summary()``, ``history(V)``, ``trials.list(V)``, ``list_vehicles()``,
   the fleet report's HTML (``fleet.report_pages.fleet_report_html_from_store``) and
-  ``storage.repair.check_store``; and ``Store.open`` itself.
+  ``storage.repair.check_store`` (after a first check, which is not timed: a check reads only what
+  changed since one found it in agreement) and, timed once, ``check_store(full=True)``, which reads
+  every file; and ``Store.open`` itself.
 - **api** — ``GET /v1/vehicles`` and ``GET /v1/vehicles/{V}/history`` (default pages) with an
   engineer token, from one keep-alive httpx client over loopback to the real app under uvicorn
   (``services.server``, one worker, as bench/bench_api.py starts it), a new server process per
@@ -181,6 +183,9 @@ def measure_library(home: Path, vehicle: str, repeats: int) -> dict:
     for name, call in calls.items():
         call()
         out[name] = timed_ms(call, repeats)
+    # A check after the first reads only what changed (storage.check_cache); --full reads every file:
+    # once (it is the check's whole cost, seconds to minutes at 1,000 vehicles).
+    out["check_store(full=True), once"] = timed_ms(lambda: check_store(home, full=True), 1)
     return out
 
 

@@ -6,7 +6,7 @@ The scope is the code whose silent bugs matter most, each with its covering test
 over calibration/, storage/ and vehicle/ takes hours on two cores):
 
 - the quality gates (calibration/gates.py),
-- the publication decision, champion against challenger (pipelines/publication.py's ``decide``),
+- the publication decision, champion against challenger (fleet/publication.py's ``decide``),
 - the vehicle's signature and document verification (vehicle/client.py, ``canonical_bytes`` to
   ``verify_document``),
 - the raw units (storage/units.py).
@@ -74,7 +74,7 @@ class Target:
 TARGETS = (
     Target("gates", "calibration/gates.py", (),
            ("tests/calibration/test_gates.py", "tests/calibration/test_reasons.py")),
-    Target("publication", "pipelines/publication.py", ("_finite", "decide"),
+    Target("publication", "fleet/publication.py", ("_finite", "decide"),
            ("tests/test_publication_decide.py",)),
     Target("signing", "vehicle/client.py",
            ("canonical_bytes", "key_id", "load_public_keys", "_no_constants", "_no_duplicates", "parse_document",

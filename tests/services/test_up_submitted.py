@@ -84,7 +84,7 @@ def test_a_submitted_calibration_streams_its_steps_and_ends_with_the_stored_vers
         flow_runs = client.read_flow_runs(flow_filter=FlowFilter(name=FlowFilterName(any_=["calibrate"])))
     assert submitted.state.type == StateType.COMPLETED and submitted.name == "calibrate"
     assert [(f.name, f.state.type) for f in flow_runs if f.parameters.get("run_id") == run_id] == [
-        ("calibrate-AUV-01", StateType.COMPLETED)]
+        ("calibrate-swing-AUV-01", StateType.COMPLETED)]
 
 
 def _api(method: str, url: str, secret: str, body: dict | None = None) -> tuple[int, dict]:

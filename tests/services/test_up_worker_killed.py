@@ -3,7 +3,8 @@ ends with a clear error, not a wait without end, and the run is failed in the st
 
 The worker stops inside the run's first step, right after it is recorded (the test hook
 ``run_step_after_commit`` of storage/_faults.py: it writes the worker's pid and sleeps), so the
-kill lands mid-run every time. The caller is a process of its own, as a user's is.
+kill lands mid-run every time. The caller is ``magcal calibrate`` in a process of its own, as a
+user runs it while ``up`` runs: submitted to up's worker and following the run in the store.
 """
 
 from __future__ import annotations
@@ -17,31 +18,12 @@ from pathlib import Path
 
 import pytest
 
-from service_helpers import REPO, up_running
+from service_helpers import MAGCAL, REPO, up_running
 from storage.store import Store
 
 pytestmark = pytest.mark.timeout(900)
 
 HOOK = "run_step_after_commit"
-
-#: The caller: submit a calibration and follow it, each line on stdout; a SubmissionError on
-#: stderr as ``error <code>: <message>``, exit 2.
-CALLER = """
-import sys
-from pipelines.automation import create_calibration_run, prepare_calibration
-from pipelines.submission import SubmissionError, run_submitted
-from storage.store import Store
-home = sys.argv[1]
-prepared = prepare_calibration(Store.open(home), "AUV-01", None, 20.0, "swing")
-run_id = create_calibration_run(prepared)
-print("run", run_id, flush=True)
-try:
-    run_submitted(home, prepared.flow_name, prepared.flow_parameters(run_id), lambda line: print(line, flush=True))
-except SubmissionError as e:
-    print(f"error {e.code}: {e}", file=sys.stderr, flush=True)
-    raise SystemExit(2)
-"""
-
 
 def test_a_worker_killed_mid_run_ends_the_follower_with_a_clear_error(tmp_path, trial_files):
     store = Store.open(tmp_path / "home")
@@ -53,17 +35,17 @@ def test_a_worker_killed_mid_run_ends_the_follower_with_a_clear_error(tmp_path, 
     with up_running(home, up_log, extra_env={"MAGCAL_TEST_HOOK": HOOK, "MAGCAL_TEST_HOOK_SLEEP": "600"}) as (
             up, info, _):
         env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_API", "MAGCAL_TEST_HOOK"))}
-        env.update(MAGCAL_HOME=str(home), PREFECT_API_URL=info["prefect_api_url"])
+        env.update(MAGCAL_HOME=str(home))  # no PREFECT_API_URL: the command finds up as a user's does
+        command = [str(MAGCAL)] if MAGCAL.exists() else [sys.executable, "-m", "services.cli"]
         with open(tmp_path / "caller.out", "w") as out, open(tmp_path / "caller.err", "w") as err:
-            caller = subprocess.Popen([sys.executable, "-c", CALLER, str(home)], cwd=REPO, env=env, stdout=out,
-                                      stderr=err, text=True)
+            caller = subprocess.Popen(command + ["calibrate", "--vehicle", "AUV-01", "--tolerance-nt", "20"], cwd=REPO,
+                                      env=env, stdout=out, stderr=err, text=True)
         try:
             deadline = time.monotonic() + 600
-            while not marker.exists():
+            while not (marker.exists() and marker.read_text().strip().isdigit()):  # the pid, once written
                 assert caller.poll() is None, (tmp_path / "caller.err").read_text()
                 assert time.monotonic() < deadline, up_log.read_text()[-3000:]
                 time.sleep(0.5)
-            time.sleep(0.2)  # the pid is written a moment after the file appears
             pid = int(marker.read_text())
             # The flow runs in the worker's own process (warm: a thread of it), not in a new one.
             assert pid == info["children"]["worker"]["pid"]
@@ -76,13 +58,14 @@ def test_a_worker_killed_mid_run_ends_the_follower_with_a_clear_error(tmp_path, 
         # up noticed: it stopped the other parts and exits 1, naming the worker.
         assert up.wait(timeout=180) == 1
     out, err = (tmp_path / "caller.out").read_text(), (tmp_path / "caller.err").read_text()
-    run_id = out.split()[1]
-    assert caller.returncode == 2, (out, err)
+    assert caller.returncode == 2 and out == "", (out, err)
     lines = err.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in err, err
-    assert lines[0].startswith(f"error run_failed: run {run_id} failed: abandoned: its process {pid} "), lines[0]
-    assert "start the calibration again" in lines[0]
-    assert "sphere_fit: " in out  # the step recorded before the kill was streamed
+    assert "Traceback" not in err and all(line.startswith("magcal: ") for line in lines), err
+    [submitted] = [line for line in lines if line.startswith(f"magcal: submitted calibrate to the worker of {home} ")]
+    run_id = submitted.rsplit("following run ", 1)[1]
+    assert any(line.startswith("magcal: sphere_fit: ") for line in lines), err  # the step recorded before the kill
+    assert lines[-1].startswith(f"magcal: error: run {run_id} failed: abandoned: its process {pid} "), lines[-1]
+    assert "start the calibration again" in lines[-1]
     run = Store.open(home).runs.get(run_id)
     assert run["status"] == "failed" and [s["step"] for s in run["steps"]] == ["sphere_fit"], run
     assert "worker exited with code -9" in up_log.read_text()
