@@ -191,6 +191,10 @@ class TrialRepository:
         checked = [self._checked_args(source) for source in sources]  # a wrong fact refuses before any staging
         staging_dirs = [self._staging_dir() for _ in sources]
         try:
+            if len(sources) == 1:  # one trial (ingest_file, ingest_table): staged in the calling thread,
+                # where a signal (SIGTERM to a watcher, Ctrl-C) interrupts it instead of waiting for a pool
+                staged = [(self._stage(sources[0], checked[0], staging_dirs[0]), checked[0])]
+                return self._commit_many(staged)
             # Staging is mostly waiting for the disk (each file is fsynced): a few at once. The
             # first refusal in the order of ``sources`` is the one raised.
             with ThreadPoolExecutor(max_workers=min(STAGING_THREADS, len(sources)),
