@@ -144,5 +144,5 @@ def test_calibrate_on_postgresql_ends_without_a_pool_traceback(tmp_path, subproc
     done = subprocess.run([sys.executable, "-m", "services.cli", "calibrate", "--vehicle", "AUV-P1", "--home",
                            str(home)], env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "version 1 of AUV-P1 stored as published" in done.stderr
+    assert "version 1 of AUV-P1 (level swing) stored as published" in done.stderr
     assert "Exception ignored" not in done.stderr and "ConnectionPool" not in done.stderr, done.stderr[-3000:]
