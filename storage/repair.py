@@ -173,7 +173,8 @@ def check_store(home=None, *, full: bool = False) -> CheckReport:
     if snap is None:
         return report
     _check_documents(snap, published, records, tokens, report, verified)
-    save_verified(home, verified)
+    if verified != before:  # a check that changed nothing writes nothing
+        save_verified(home, verified)
     # The caller (services.cli.store) checks these against the home's key files (cryptography).
     report.signing_keys = snap["signing_keys"]
     return report
@@ -307,7 +308,6 @@ def _check_trial_files(files: TrialFiles, listed: dict, snap: dict | None, repor
     read = 0
     for data_path in sorted(listed):
         rel = data_path
-        file_rel = _file_rel(files, data_path)
         row = rows.pop(rel, None)
         stat = listed[data_path]
         if stat is None:
@@ -321,6 +321,7 @@ def _check_trial_files(files: TrialFiles, listed: dict, snap: dict | None, repor
             verified.trials[data_path] = [size, mtime_ns, row["file_sha256"]]
             continue
         read += 1
+        file_rel = _file_rel(files, data_path)
         try:
             with files.open_input(data_path) as f:
                 facts = read_trial_file_facts(f)
