@@ -88,7 +88,7 @@ from storage.store import Store
 
 #: Seconds between two reads of the run in the store while following it [s]: each is one
 #: shared catalog read (~30 ms), taken between the worker's writes.
-POLL_S = 0.5
+POLL_S = 0.25
 #: Seconds without a new step before Prefect is asked how the flow run stands, and between
 #: two such questions while the store stays quiet [s].
 QUIET_S = 5.0
