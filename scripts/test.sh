@@ -30,11 +30,17 @@ apt_retry() {
 }
 
 need=$(missing_components)
-if [ -n "$need" ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
-    echo "installing Debian packages: $need"
+# wrk, the load generator of `bench api` (its figures are wrk's; without it a slower Python
+# generator stands in and the bench says so): installed with the others, never required.
+command -v wrk >/dev/null 2>&1 || optional=wrk
+if [ -n "$need${optional:-}" ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "installing Debian packages: $need ${optional:-}"
     # shellcheck disable=SC2086  # $need is a list of package names
     if apt_retry apt-get update -qq \
         && apt_retry env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $need >/dev/null; then
+        # shellcheck disable=SC2086
+        [ -z "${optional:-}" ] || env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $optional >/dev/null \
+            || echo "scripts/test.sh: $optional not installed (optional: bench api falls back to its Python generator)" >&2
         :
     else
         echo "scripts/test.sh: could not install the Debian packages: $need" >&2
