@@ -22,7 +22,8 @@ import pathlib
 import sys
 import time
 
-BENCHMARKS = ("calibration", "marginal", "ingest", "pipeline", "api", "report", "models", "up", "catalog", "analytics")
+BENCHMARKS = ("calibration", "marginal", "ingest", "pipeline", "api", "report", "models", "up", "catalog", "analytics",
+              "fleet")
 
 
 def split_arguments(argv: list[str]) -> tuple[list[str], list[list[str]]]:
