@@ -10,7 +10,7 @@ process as a user starts it (PREFECT_API_URL unset), with a new ``--tolerance-nt
   inside the command;
 - **submitted**: ``magcal calibrate`` with ``magcal up`` running, as a user runs it: the command
   checks the request, creates the run and hands the flow to up's worker
-  (:func:`pipelines.submission.calibrate_and_follow`), then follows the run in the store until
+  (:func:`pipelines.automation.calibrate_and_follow`), then follows the run in the store until
   it ends (up's start-up is timed apart, not counted);
 - **own process**: ``magcal -v calibrate`` with ``magcal up`` running: ``-v`` keeps the flow in
   the command's process, on up's Prefect server.

@@ -14,58 +14,44 @@ PREFECT_API_URL set and this home's deployment served (``magcal worker``, in ``m
 the compose stack: :mod:`pipelines.deploy`), a Prefect event ``trial.ingested`` per trial
 (payload {home, trial_id}); the deployment's DeploymentEventTrigger starts ``process_trial`` on
 the worker, ~3 s later. ``start_calibration`` checks the request, creates the run and submits the
-level's flow to that worker (:func:`pipelines.submission.submit`). Without a worker serving
+level's flow to that worker (:func:`pipelines.submission.submit`) and returns; ``calibrate_and_follow``
+(``magcal calibrate`` while ``magcal up`` runs) does the same and follows the run to its end.
+Without a worker serving
 this home both refuse (:class:`pipelines.submission.WorkerUnavailableError`, code ``worker_unavailable``;
 the reasons are in :mod:`pipelines.submission`'s docstring): nothing is started and, for a
 calibration, no run is created.
 
-May import: calibration, fleet, storage, pipelines (submission: lazily, it loads
-Prefect), prefect (lazily in emit_ingested), the standard library.
+It imports Prefect: the API imports it at its first upload or calibration, never at its start.
+
+May import: calibration, fleet, storage, pipelines (names, submission), prefect, the standard library.
 """
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pipelines import _env  # noqa: F401  (Prefect's environment before prefect)
+
+from prefect.events import emit_event
+from prefect.events.worker import EventsWorker
+
 from calibration.names import LevelName
+from fleet.calibration_run import CalibrationOutcome
 from fleet.run_inputs import RunInputs
+from pipelines.names import CALIBRATE_FLOW, EVENT_NAME, FLOW_NAME, SERVED_FLOWS, deployment_name, submitted_task_name
+from pipelines.submission import require_worker, run_submitted, submit
 from storage.paths import resolve_home
 from storage.store import Store
 
-EVENT_NAME = "trial.ingested"
-FLOW_NAME = "process_trial"
-#: The one calibration flow (pipelines.flows.calibrate, every level), by its Prefect name.
-CALIBRATE_FLOW = "calibrate"
-#: Every flow a worker serves for a home (pipelines.deploy.deployments), by its Prefect name.
-SERVED_FLOWS = (FLOW_NAME, CALIBRATE_FLOW, "drift_check")
-
-
-def deployment_name(home) -> str:
-    """The deployment of ``process_trial`` for one store: one worker serves one home."""
-    return "magcal-" + hashlib.sha256(str(resolve_home(home)).encode()).hexdigest()[:10]
-
-
-def submitted_task_name(home) -> str:
-    """The name of the background task this home's worker runs submitted flows in
-    (:func:`pipelines.submission.submitted_flow_task`): Prefect hands a task run to the workers
-    subscribed to its task's key, made of this name, so each store has its own."""
-    return "submitted_flow_" + deployment_name(home).removeprefix("magcal-")
-
 
 def emit_ingested(home, trial_id: str) -> None:
-    # Prefect loads in ~2 s: the API and the quick commands import this module without it
-    from pipelines import _env  # noqa: F401
-    from prefect.events import emit_event
-
+    """Emit this store's ``trial.ingested`` event for one trial (the deployment's trigger)."""
     home = str(resolve_home(home))
     emit_event(event=EVENT_NAME, resource={"prefect.resource.id": f"magcal.trial.{trial_id}",
                                            "magcal.home": deployment_name(home)},
                payload={"home": home, "trial_id": trial_id})
     try:  # a short-lived caller (the CLI) must not exit before the event is sent
-        # Prefect loads in ~2 s: the API and the quick commands import this module without it
-        from prefect.events.worker import EventsWorker
         EventsWorker.drain_all(timeout=5)
     except Exception:
         pass
@@ -86,8 +72,6 @@ def on_trials_ingested(home: Path, trial_ids: list[str]) -> str:
     serves this home: nothing is started (the trials stay stored; ``magcal ingest --process`` or
     the inbox processes a log in the calling process).
     """
-    # Prefect loads in ~2 s: the API imports this module at its first upload, `magcal up` for its names
-    from pipelines.submission import require_worker
     require_worker(home, what=f"trial(s) {', '.join(trial_ids)} stored but not processed", deployment=FLOW_NAME)
     for trial_id in trial_ids:
         emit_ingested(home, trial_id)
@@ -164,15 +148,28 @@ def start_calibration(home, vehicle_id: str, trials: dict | None = None, toleran
     prepared = prepare_calibration(Store.open(resolve_home(home)), vehicle_id, trials, tolerance_nT, level)
     if prepared.reused_run_id is not None:
         return prepared.reused_run_id
-    # Prefect loads in ~2 s: the API imports this module at its first calibration, `magcal up` for its names
-    from pipelines.submission import require_worker, submit
     require_worker(prepared.home, what=f"calibration of {vehicle_id} not started")
     run_id = create_calibration_run(prepared)
     submit(prepared.home, prepared.flow_name, prepared.flow_parameters(run_id))
     return run_id
 
 
-__all__ = ["on_trial_ingested", "on_trials_ingested", "prepare_calibration", "PreparedCalibration",
+def calibrate_and_follow(store, vehicle_id: str, trials: dict | None, tolerance_nT: float | None, level: str,
+                         progress) -> dict:
+    """``magcal calibrate`` submitted: check the request on the open store, reuse the version of
+    inputs calibrated before or create the run and :func:`pipelines.submission.run_submitted` the
+    one calibration flow into it, its progress lines through ``progress``; the outcome as the flow
+    returns it (:meth:`fleet.calibration_run.CalibrationOutcome.to_dict`)."""
+    prepared = prepare_calibration(store, vehicle_id, trials, tolerance_nT, level)
+    level = prepared.inputs.level.name
+    if prepared.reused is not None:
+        return CalibrationOutcome.of_version(prepared.reused, level, reused=True).to_dict()
+    run_id = create_calibration_run(prepared)
+    done = run_submitted(prepared.home, prepared.flow_name, prepared.flow_parameters(run_id), progress)
+    return CalibrationOutcome.of_version(done.version, level).to_dict()
+
+
+__all__ = ["calibrate_and_follow", "on_trial_ingested", "on_trials_ingested", "prepare_calibration", "PreparedCalibration",
            "create_calibration_run", "submitted_task_name",
            "start_calibration", "CALIBRATE_FLOW", "SERVED_FLOWS", "deployment_name", "EVENT_NAME",
            "emit_ingested"]

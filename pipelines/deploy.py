@@ -32,18 +32,13 @@ from prefect.events import DeploymentEventTrigger
 from prefect.settings import temporary_settings
 from prefect.task_worker import aserve as serve_tasks
 
-from pipelines.automation import EVENT_NAME, deployment_name
-from pipelines.flows import calibrate, drift_check, process_trial
+from pipelines.flows import SERVED, calibrate, drift_check, process_trial
+from pipelines.names import EVENT_NAME, deployment_name
 from pipelines.submission import TASK_WORKER_LIMIT, submitted_flow_task, task_settings
 from storage.paths import resolve_home
 
-#: Every flow of :data:`pipelines.automation.SERVED_FLOWS`, by its Prefect name: deployed, and
-#: run by name when submitted.
-FLOWS = {f.name: f for f in (process_trial, calibrate, drift_check)}
-
-
 def deployments(home: str):
-    """This home's deployments, one per flow of :data:`pipelines.automation.SERVED_FLOWS`:
+    """This home's deployments, one per flow of :data:`pipelines.names.SERVED_FLOWS`:
     process_trial (run on each ``trial.ingested`` of the home), the calibration of each level and
     the drift check."""
     name = deployment_name(home)

@@ -176,5 +176,9 @@ def inbox_ingest(path: str, vehicle_id: str, kind: str, home: str | None = None,
     return as_task("ingest", ingest_or_refuse)(store, str(path), vehicle_id, kind, source_name, get_run_logger())
 
 
+#: The flows a worker serves (:data:`pipelines.names.SERVED_FLOWS`), by their Prefect name: deployed,
+#: and run by name when submitted (pipelines.submission).
+SERVED = {f.name: f for f in (process_trial, calibrate, drift_check)}
+
 __all__ = ["calibrate", "process_trial", "process_each_compass", "drift_check", "ingest_trial", "inbox_ingest",
-           "ingest_path"]
+           "ingest_path", "SERVED"]

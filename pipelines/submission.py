@@ -57,7 +57,7 @@ process instead was rejected, for a production service:
 The CLI, a person waiting at a terminal, is the one caller that runs a flow in its own process
 when no worker serves the store (``magcal calibrate`` without ``magcal up``).
 
-May import: calibration, storage, fleet, pipelines (automation), prefect, the standard library.
+May import: calibration, storage, pipelines (names; the flows in the worker), prefect, the standard library.
 """
 
 from __future__ import annotations
@@ -78,9 +78,7 @@ from prefect.settings import (PREFECT_LOGGING_TO_API_WHEN_MISSING_FLOW, PREFECT_
 from prefect.states import Cancelled
 
 from calibration.record import RunRecord, StepRecord
-from fleet.calibration_run import CalibrationOutcome
-from pipelines.automation import (SERVED_FLOWS, create_calibration_run, deployment_name, prepare_calibration,
-                                  submitted_task_name)
+from pipelines.names import SERVED_FLOWS, deployment_name, submitted_task_name
 from storage.errors import ConflictError, NotFoundError
 from storage.names import FINAL_RUN_STATUSES
 from storage.paths import resolve_home
@@ -167,8 +165,8 @@ def _run_flow(flow_name: str, parameters: dict) -> dict | None:
     """Run the flow ``flow_name`` here, in the worker's process (warm: it imported every flow
     once); return what identifies its outcome (a background task's result is kept)."""
     # the flows (the numerics and the store, ~2 s): imported by the worker, never by a caller
-    from pipelines.deploy import FLOWS
-    outcome = FLOWS[flow_name](**parameters)
+    from pipelines.flows import SERVED
+    outcome = SERVED[flow_name](**parameters)
     return {k: outcome.get(k) for k in ("run_id", "version", "status")} if isinstance(outcome, dict) else None
 
 
@@ -177,7 +175,7 @@ def submitted_flow_task(home) -> Task:
     submits to (``Task.delay``): one per home, so that a worker takes only its own store's flows.
     Prefect hands a task run to the workers subscribed to its task's key, which it makes of the
     function's name (and code): the function is named for the store
-    (:func:`pipelines.automation.submitted_task_name`)."""
+    (:func:`pipelines.names.submitted_task_name`)."""
     def run_flow(flow_name: str, parameters: dict) -> dict | None:
         return _run_flow(flow_name, parameters)
 
@@ -253,7 +251,7 @@ def require_worker(home, *, what: str, deployment: str | None = None) -> None:
 
 
 def submit(home, flow_name: str, parameters: dict) -> str:
-    """Hand the flow ``flow_name`` (one of :data:`pipelines.automation.SERVED_FLOWS`) with
+    """Hand the flow ``flow_name`` (one of :data:`pipelines.names.SERVED_FLOWS`) with
     ``parameters`` to the worker that serves this home and return at once the id of the
     background task run it runs in (Prefect's ``Task.delay``; the worker calls the flow in its
     own warm process). WorkerUnavailableError when no worker serves the home.
@@ -407,21 +405,7 @@ def run_submitted(home, flow_name: str, parameters: dict, progress: Callable[[st
     return SubmittedOutcome(run, version, submission_id)
 
 
-def calibrate_and_follow(store, vehicle_id: str, trials: dict | None, tolerance_nT: float | None, level: str,
-                         progress: Callable[[str], None]) -> dict:
-    """``magcal calibrate`` submitted: check the request on the open store, reuse the version of
-    inputs calibrated before or create the run and :func:`run_submitted` the one calibration flow
-    into it; the outcome as the flow returns it (:meth:`fleet.calibration_run.CalibrationOutcome.to_dict`)."""
-    prepared = prepare_calibration(store, vehicle_id, trials, tolerance_nT, level)
-    level = prepared.inputs.level.name
-    if prepared.reused is not None:
-        return CalibrationOutcome.of_version(prepared.reused, level, reused=True).to_dict()
-    run_id = create_calibration_run(prepared)
-    done = run_submitted(prepared.home, prepared.flow_name, prepared.flow_parameters(run_id), progress)
-    return CalibrationOutcome.of_version(done.version, level).to_dict()
-
-
-__all__ = ["submit", "follow", "run_submitted", "calibrate_and_follow", "deployment_served", "worker_serves", "require_worker",
+__all__ = ["submit", "follow", "run_submitted", "deployment_served", "worker_serves", "require_worker",
            "submitted_flow_task", "task_settings", "step_line", "outcome_line", "TASK_STORAGE_DIR", "TASK_WORKER_LIMIT",
            "SubmittedOutcome", "SubmissionError", "WorkerUnavailableError", "SubmittedRunFailedError",
            "FlowRunEndedError", "FollowTimeoutError", "POLL_S", "QUIET_S", "UNREACHABLE_S"]

@@ -10,7 +10,8 @@ starts, then the one calibration flow (:func:`pipelines.flows.calibrate`) at tha
   ``--level backstep``.
 
 The flow runs one of two ways (docs/running.md, "Two ways to run a flow"): **submitted** to the
-worker of a running ``magcal up`` on this store (:mod:`pipelines.submission`: the worker has
+worker of a running ``magcal up`` on this store (:func:`pipelines.automation.calibrate_and_follow`,
+:mod:`pipelines.submission`: the worker has
 imported everything once; this command follows the run in the store and prints each step's
 line), or, with no worker serving the store, **in this process**. ``-v`` always runs it here
 (Prefect's own lines are this process's). Prefect and the flows are imported only once the
@@ -49,8 +50,8 @@ def cmd_calibrate(args, out) -> int:
         trials = level_preconditions(store, args, args.level)
     started = time.perf_counter()
     if not out.verbose and served_by_up(args.home_path):
-        submission = load_flows("pipelines.submission", out, args.home_path)
-        outcome = submission.calibrate_and_follow(store, args.vehicle, trials, args.tolerance_nt, args.level,
+        automation = load_flows("pipelines.automation", out, args.home_path)
+        outcome = automation.calibrate_and_follow(store, args.vehicle, trials, args.tolerance_nt, args.level,
                                                   out.progress)
     else:
         flows = load_flows("pipelines.flows", out, args.home_path)

@@ -45,7 +45,7 @@ from pathlib import Path
 
 from config.settings import get_settings
 from pipelines._env import DEFAULTS
-from pipelines.automation import SERVED_FLOWS, deployment_name
+from pipelines.names import SERVED_FLOWS, deployment_name
 from services.cli.exits import EXIT_OK
 from services.cli.service_file import STATE_DIR, http_ok, read_running_service, service_file, state_dir
 from storage.store import Store

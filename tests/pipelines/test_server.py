@@ -104,7 +104,7 @@ def test_served_deployment_processes_an_ingested_trial(prefect_server, axis_alig
     worker = subprocess.Popen([str(MAGCAL), "worker", "--home", str(home)], env=env, stdout=worker_log,
                               stderr=subprocess.STDOUT, start_new_session=True, cwd=REPO)
     try:
-        from pipelines.automation import deployment_name
+        from pipelines.names import deployment_name
         name = f"process_trial/{deployment_name(home)}"
         deadline = time.monotonic() + 90
         while httpx.get(f"{prefect_server['url']}/deployments/name/{name}", timeout=5).status_code != 200:

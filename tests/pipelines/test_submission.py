@@ -88,7 +88,7 @@ def test_an_upload_without_a_worker_is_stored_not_processed_and_says_so(store_wi
 def test_each_store_has_its_own_background_task(tmp_path):
     """Prefect hands a background task run to the workers subscribed to its task's key: a
     worker serving one store must never take another store's flow."""
-    from pipelines.automation import SERVED_FLOWS
+    from pipelines.names import SERVED_FLOWS
     from pipelines.submission import submit, submitted_flow_task
 
     one, two = submitted_flow_task(tmp_path / "one"), submitted_flow_task(tmp_path / "two")

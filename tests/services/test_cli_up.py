@@ -149,7 +149,7 @@ def test_up_runs_the_service_calibrates_through_it_and_stops_everything(store_wi
         deployments = _post_json(info["prefect_api_url"] + "/deployments/filter",
                                  {"deployments": {"name": {"any_": [info["deployment"]]}}})
         assert [d["status"] for d in deployments] == ["READY"] * 3
-        from pipelines.automation import submitted_task_name
+        from pipelines.names import submitted_task_name
         [task_worker] = _post_json(info["prefect_api_url"] + "/task_workers/filter", {})
         assert [key.rsplit("-", 1)[0] for key in task_worker["task_keys"]] == [submitted_task_name(home)]
 
