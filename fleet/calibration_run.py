@@ -226,20 +226,22 @@ class CalibrationRun:
                                       raw_units=check_trial_units(self.store.trials.records(trials)),
                                       sensor_id=self.sensor_of(trials, vehicle_id), run_id=run_id)
             stored, reasons = self.decide_and_store(run_id, vehicle_id, document, made.coefficients, made.gates,
-                                                    trials, inputs.key, clock.elapsed_s)
+                                                    trials, inputs.key, clock.elapsed_s, loaded=state.trials)
         self.log.info("version %s of %s (level %s) stored as %s", stored["version"], vehicle_id, level.name,
                       stored["status"])
         passes = () if state.backstep is None else tuple(p.to_dict() for p in state.backstep.result.passes)
         return CalibrationOutcome.of_stored(stored, level.name, reasons=reasons, passes=passes)
 
     def decide_and_store(self, run_id: str, vehicle_id: str, document: dict, coefficients, gates, trials: dict,
-                         input_key: str, duration_s: float) -> tuple[dict, list[dict]]:
+                         input_key: str, duration_s: float, loaded: MethodTrials | None = None
+                         ) -> tuple[dict, list[dict]]:
         """The one publication decision of every level: record the run's ``coefficients`` step,
         then rejected when one of the ``gates`` failed; else the champion/challenger rule decides
         published or candidate (issue 17), and the store re-checks inside its transaction that
         the champion compared with is still the one in service (:func:`compared_with`). The run's
-        outcome is committed with the version: a crash leaves both or neither. Returns the
-        stored version and its reasons."""
+        outcome is committed with the version: a crash leaves both or neither. ``loaded``: the
+        run's trials as it read them (the comparison reads no trial twice). Returns the stored
+        version and its reasons."""
         store = self.store
         with store.session():  # the decision's reads and writes on one catalog connection
             reasons = [r.to_dict() for r in failed_gate_reasons(gates)]
@@ -250,7 +252,7 @@ class CalibrationRun:
             passed = all(g.passed for g in gates)
             status, comparison = "rejected", None
             if passed:  # issue 17: the champion in service must not be better
-                status, comparison = self._publication_status(vehicle_id, document, coefficients, trials)
+                status, comparison = self._publication_status(vehicle_id, document, coefficients, trials, loaded)
                 if comparison is not None:
                     document["quality"]["champion_comparison"] = comparison
                     if status == "candidate":
@@ -304,12 +306,20 @@ class CalibrationRun:
         is that one's (:func:`storage.sensors.vehicle_sensor`)."""
         return vehicle_sensor(one_sensor(self.store, trials), self.store.versions.published_sensors(vehicle_id))
 
-    def _publication_status(self, vehicle_id: str, document: dict, coefficients, trials: dict) -> tuple[str, dict | None]:
+    def _publication_status(self, vehicle_id: str, document: dict, coefficients, trials: dict,
+                            loaded: MethodTrials | None = None) -> tuple[str, dict | None]:
         """'published' or 'candidate' for a version that passed its gates, with the champion /
-        challenger comparison (:func:`fleet.publication.champion_challenger`)."""
+        challenger comparison (:func:`fleet.publication.champion_challenger`), on the trials the
+        run read (``loaded``) where it has them."""
         settings = get_settings()
+        held = {t.trial_id: t for t in (loaded.calibration, loaded.out_and_back, loaded.validation)
+                if t is not None} if loaded is not None else {}
+
+        def load_trial(trial_id: str):
+            return held[trial_id] if trial_id in held else self.store.trials.load(trial_id)
+
         status, comparison = champion_challenger(
-            self.store, vehicle_id, document, coefficients, trials, self.store.trials.load,
+            self.store, vehicle_id, document, coefficients, trials, load_trial,
             tolerance_deg=settings.champion_tolerance_deg, tolerance_nT=settings.champion_tolerance_nt)
         if comparison is not None:
             (self.log.warning if status == "candidate" else self.log.info)("champion/challenger: %s",
