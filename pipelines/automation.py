@@ -88,7 +88,9 @@ class PreparedCalibration:
     inputs: RunInputs
     tolerance_nT: float | None = None
     reused: dict | None = None
-    flow_name: str = CALIBRATE_FLOW
+
+    #: The flow a prepared calibration runs: the one calibration flow, at the inputs' level.
+    flow_name = CALIBRATE_FLOW
 
     @property
     def home(self) -> str:

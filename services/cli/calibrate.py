@@ -33,7 +33,7 @@ from fleet.calibration_request import checked_calibration_trials
 from services.cli import common as cli_common
 from services.cli.exits import EXIT_OK, EXIT_REJECTED
 from services.cli.prefect_setup import load_flows
-from services.cli.service_file import read_running_service
+from services.cli.service_file import adopt_running_service, read_running_service
 from services.cli.text import calibration_summary_text
 
 
@@ -49,7 +49,7 @@ def cmd_calibrate(args, out) -> int:
     with store.session():  # the preconditions' half-dozen catalog reads on one connection
         trials = level_preconditions(store, args, args.level)
     started = time.perf_counter()
-    if not out.verbose and served_by_up(args.home_path):
+    if not out.verbose and served_by_up(args.home_path, out.progress):
         automation = load_flows("pipelines.automation", out, args.home_path)
         outcome = automation.calibrate_and_follow(store, args.vehicle, trials, args.tolerance_nt, args.level,
                                                   out.progress)
@@ -68,11 +68,14 @@ def cmd_calibrate(args, out) -> int:
     return EXIT_OK if outcome["status"] == "published" else EXIT_REJECTED
 
 
-def served_by_up(home) -> bool:
+def served_by_up(home, progress) -> bool:
     """True when a running ``magcal up`` serves this store and this process talks to its Prefect
-    server (PREFECT_API_URL unset, or up's): its worker takes the calibration."""
+    server: PREFECT_API_URL unset (then up's is adopted here, once: the flows' set-up finds it
+    set), or already up's. Its worker takes the calibration."""
+    if not os.environ.get("PREFECT_API_URL"):
+        return adopt_running_service(home, progress) is not None
     service = read_running_service(home)
-    return service is not None and os.environ.get("PREFECT_API_URL", "") in ("", service["prefect_api_url"])
+    return service is not None and os.environ["PREFECT_API_URL"] == service["prefect_api_url"]
 
 
 def level_preconditions(store, args, level: str) -> dict[str, str]:

@@ -194,14 +194,14 @@ class TrialRepository:
             if len(sources) == 1:  # one trial (ingest_file, ingest_table): staged in the calling thread,
                 # where a signal (SIGTERM to a watcher, Ctrl-C) interrupts it instead of waiting for a pool
                 staged = [(self._stage(sources[0], checked[0], staging_dirs[0]), checked[0])]
-                return self._commit_many(staged)
-            # Staging is mostly waiting for the disk (each file is fsynced): a few at once. The
-            # first refusal in the order of ``sources`` is the one raised.
-            with ThreadPoolExecutor(max_workers=min(STAGING_THREADS, len(sources)),
-                                    thread_name_prefix="magcal-staging") as pool:
-                futures = [pool.submit(self._stage, source, args, staging)
-                           for source, args, staging in zip(sources, checked, staging_dirs)]
-                staged = [(future.result(), args) for future, args in zip(futures, checked)]
+            else:
+                # Staging is mostly waiting for the disk (each file is fsynced): a few at once. The
+                # first refusal in the order of ``sources`` is the one raised.
+                with ThreadPoolExecutor(max_workers=min(STAGING_THREADS, len(sources)),
+                                        thread_name_prefix="magcal-staging") as pool:
+                    futures = [pool.submit(self._stage, source, args, staging)
+                               for source, args, staging in zip(sources, checked, staging_dirs)]
+                    staged = [(future.result(), args) for future, args in zip(futures, checked)]
             return self._commit_many(staged)
         finally:
             for staging in staging_dirs:  # a placed trial's folder has moved: nothing left to remove
