@@ -1,8 +1,8 @@
 """Checking a store's catalog against its files, and rebuilding a lost or damaged catalog from them.
 
 :func:`check_store` reads (it writes only its memory of the files it found in agreement, so
-that the next check reads only what changed: :mod:`storage.check_cache`) and lists every disagreement: a trial file without a
-row, a row without its file, a file whose SHA-256 or footer facts differ from its row, a published
+that the next check reads only what changed: :mod:`storage.check_cache`) and lists every
+disagreement: a trial file without a row, a row without its file, a file whose SHA-256 or footer facts differ from its row, a published
 document that is not its version as the catalog has it, a version record or audit file behind the
 catalog, a token snapshot that is not the active tokens. :func:`repair_store` builds a new catalog
 from what the old one still holds (when DuckDB can open it) and from the files — the facts in
@@ -32,7 +32,7 @@ from storage.catalog import (CATALOG_FILE, CONFIG, Catalog, is_damage, migrate, 
                              schema_version, transaction)
 from storage.pg_schema import pg_migrations, schema_version as pg_schema_version
 from storage.catalog_backend import migrate_catalog, open_catalog
-from storage.check_cache import Verified, load_verified, save_verified
+from storage.check_cache import Verified, folder_stamp, load_verified, save_verified, stamp
 from storage.errors import CatalogMissingError, StoreError
 from storage.ingest import DATA_FILE, read_trial_file_facts
 from storage.paths import TRIAL_ID_PATTERN, VEHICLE_ID_PATTERN, resolve_home
@@ -40,7 +40,7 @@ from storage.atomic import atomic_write_bytes, fsync_path, left_by_dead_writer, 
 from storage.rows import fetch_dicts, utc_now
 from storage.repositories.tokens import active_token_rows, snapshot_of_rows
 from storage.repositories.signing_keys import keys_in_service
-from storage.repositories.versions import AUDIT_FILE, audit_entry, served_document, version_record
+from storage.repositories.versions import AUDIT_FILE, audit_entry, record_name, served_document, version_record
 from storage.sensors import DEFAULT_SENSOR, document_sensor_id
 from storage.store import DEFAULT_UNITS, Store
 from storage.trial_files import TrialFiles
@@ -111,19 +111,114 @@ def _catalog_state(catalog: Catalog) -> tuple[str, str | None]:
         con.close()
 
 
-def _snapshot(con) -> dict:
-    """What the check compares, read from an open catalog connection."""
-    versions = fetch_dicts(con.execute("SELECT * FROM coefficient_versions ORDER BY vehicle_id, version"))
+#: Per vehicle, how many audit rows the catalog holds and a fingerprint of them, computed by the
+#: database (the same SQL on DuckDB and PostgreSQL; each backend's text of a time is its own, and
+#: a fingerprint is only ever compared with one the same catalog gave).
+AUDIT_FINGERPRINT_SQL = (
+    "SELECT vehicle_id, count(*), md5(string_agg(concat_ws('|', CAST(id AS VARCHAR), CAST(acted_at AS VARCHAR), "
+    "actor, action, CAST(version AS VARCHAR), coalesce(CAST(previous_version AS VARCHAR), '-'), "
+    "coalesce(reason, '-'), coalesce(sensor_id, '-'), coalesce(CAST(publication_seq AS VARCHAR), '-')), "
+    "',' ORDER BY id)) FROM audit_log GROUP BY vehicle_id")
+#: Per vehicle folder of the trial files (``vehicle=<id>``, the second part of a data path), how
+#: many trial rows the catalog holds and a fingerprint of their paths and hashes: DuckDB sums a
+#: hash of each row (100,000 rows in ~25 ms, where an MD5 of the ordered rows takes ~110 ms);
+#: PostgreSQL, which has no such hash in SQL, takes the MD5.
+TRIAL_FINGERPRINT_SQL = {
+    "duckdb": "SELECT split_part(data_path, '/', 2), count(*), CAST(sum(hash(data_path, coalesce(file_sha256, "
+              "'-'))) AS VARCHAR) FROM trials GROUP BY 1",
+    "postgres": "SELECT split_part(data_path, '/', 2), count(*), md5(string_agg(data_path || '|' || "
+                "coalesce(file_sha256, '-'), ',' ORDER BY data_path)) FROM trials GROUP BY 1",
+}
+_TRIAL_ROWS = ("SELECT * FROM (SELECT split_part(data_path, '/', 2) AS folder, data_path, trial_id, vehicle_id, kind, "
+               "content_sha256, n_rows, file_sha256 FROM trials) AS t")
+#: Up to this many keys a check fetches rows by ``IN (…)`` lists of ``_IN_BATCH``; beyond, one scan.
+_FEW_KEYS = 5000
+_IN_BATCH = 500
+
+
+def _rows_with(con, select: str, column: str, values, order: str) -> list[dict]:
+    """The rows of ``select`` whose ``column`` is one of ``values`` (few: looked up in batches;
+    many: one scan of the table, filtered here)."""
+    values = sorted(values)
+    if not values:
+        return []
+    if len(values) > _FEW_KEYS:
+        wanted = set(values)
+        return [r for r in fetch_dicts(con.execute(f"{select} ORDER BY {order}")) if r[column] in wanted]
+    rows: list[dict] = []
+    for i in range(0, len(values), _IN_BATCH):
+        batch = values[i:i + _IN_BATCH]
+        rows += fetch_dicts(con.execute(f"{select} WHERE {column} IN ({', '.join('?' * len(batch))}) "
+                                        f"ORDER BY {order}", batch))
+    return rows
+
+
+#: Per published version, a fingerprint of what its served document is made of (the stored
+#: document, status, publication), computed by the database.
+PUBLISHED_FINGERPRINT_SQL = (
+    "SELECT vehicle_id, sensor_id, version, md5(concat_ws('|', CAST(document AS VARCHAR), status, "
+    "coalesce(CAST(publication_seq AS VARCHAR), '-'), coalesce(CAST(published_at AS VARCHAR), '-'))) "
+    "FROM coefficient_versions WHERE status = 'published'")
+
+
+def _snapshot(con, dialect: str) -> dict:
+    """What the check compares, read from an open catalog connection (``dialect`` 'duckdb' or
+    'postgres'), without the rows themselves: each trial folder's fingerprint, every version's
+    key, each published version's and each vehicle's audit fingerprint, the active tokens and
+    signing keys. The rows behind the files that must be compared are fetched by
+    :func:`_fetch_rows`, once the files tell which changed."""
     return {
-        "trials": fetch_dicts(con.execute("SELECT data_path, trial_id, vehicle_id, kind, content_sha256, n_rows, "
-                                          "file_sha256 FROM trials ORDER BY trial_id")),
-        "versions": versions,
-        "served": {(r["vehicle_id"], r["sensor_id"]): served_document(r) for r in versions if r["status"] == "published"},
-        "audit": fetch_dicts(con.execute("SELECT * FROM audit_log ORDER BY vehicle_id, id")),
+        "trial_fingerprints": {f: (int(n), fp) for f, n, fp in
+                               con.execute(TRIAL_FINGERPRINT_SQL[dialect]).fetchall()},
+        "trials": [],  # the rows of the vehicle folders not settled: _fetch_rows
+        "folders_settled": {},  # vehicle folder → its stamp, of the folders not compared file by file
+        "version_keys": con.execute("SELECT vehicle_id, version FROM coefficient_versions "
+                                    "ORDER BY vehicle_id, version").fetchall(),
+        "versions": {},  # (vehicle, version) → row, of the records read: _fetch_rows
+        "published": {(v, sensor): (int(n), fp) for v, sensor, n, fp in con.execute(PUBLISHED_FINGERPRINT_SQL).fetchall()},
+        "served": {},  # (vehicle, sensor) → served document, of the published files read: _fetch_rows
+        "audit_fingerprints": {v: (int(n), fp) for v, n, fp in con.execute(AUDIT_FINGERPRINT_SQL).fetchall()},
+        "audit": {},  # vehicle → its audit entries, of the audit files read: _fetch_rows
         "tokens": snapshot_of_rows(active_token_rows(con))["tokens"],
         "signing_keys": keys_in_service(fetch_dicts(con.execute("SELECT * FROM signing_keys ORDER BY added_at, "
                                                                 "key_id")), utc_now()),  # issue 25
     }
+
+
+def _fetch_rows(con, snap: dict, listed: dict[str, dict], before: Verified, published: dict,
+               records: dict) -> None:
+    """Into ``snap``, the catalog rows of the files to compare: the trial rows of every vehicle
+    folder not settled (its listing or its rows' fingerprint not what a check found in
+    agreement), the version rows of the records read, the audit entries of the audit files
+    read, the served documents of the published files read (the others are :data:`UNCHANGED`)."""
+    fingerprints = snap["trial_fingerprints"]
+    for folder, files in listed.items():
+        if folder in fingerprints and folder in before.folders:
+            seen = folder_stamp(files, fingerprints[folder][1])
+            if before.folders[folder] == seen:
+                snap["folders_settled"][folder] = seen
+    unsettled = (listed.keys() | fingerprints.keys()) - snap["folders_settled"].keys()
+    snap["trials"] = _rows_with(con, _TRIAL_ROWS, "folder", unsettled, "trial_id")
+    versions = {(v, int(n)) for v, n in snap["version_keys"] if records.get(_record_rel(v, n)) is not UNCHANGED}
+    shown = {key for key in snap["published"] if published.get(key) is not UNCHANGED}
+    wanted = {v for v, _ in versions} | {v for v, _ in shown}
+    for row in _rows_with(con, "SELECT * FROM coefficient_versions", "vehicle_id", wanted, "vehicle_id, version"):
+        key = (row["vehicle_id"], int(row["version"]))
+        if key in versions:
+            snap["versions"][key] = row
+        if row["status"] == "published" and (row["vehicle_id"], row["sensor_id"]) in shown:
+            snap["served"][(row["vehicle_id"], row["sensor_id"])] = served_document(row)
+    audited = [v for v in snap["audit_fingerprints"] if records.get(_audit_rel(v)) is not UNCHANGED]
+    for row in _rows_with(con, "SELECT * FROM audit_log", "vehicle_id", audited, "vehicle_id, id"):
+        snap["audit"].setdefault(row["vehicle_id"], []).append(audit_entry(row))
+
+
+def _record_rel(vehicle_id: str, version) -> str:
+    return f"versions/{vehicle_id}/{record_name(version)}"
+
+
+def _audit_rel(vehicle_id: str) -> str:
+    return f"versions/{vehicle_id}/{AUDIT_FILE}"
 
 
 def _published_files(home: Path) -> dict[tuple[str, str], Path]:
@@ -153,28 +248,27 @@ def check_store(home=None, *, full: bool = False) -> CheckReport:
     """Compare the catalog of the store at ``home`` with its files; see the module docstring.
 
     A file found in agreement by an earlier check and unchanged since (its size, its
-    modification time and, for a trial file, its catalog row's SHA-256) is not read again
-    (:mod:`storage.check_cache`); ``full`` reads every file."""
+    modification time and what of the catalog it agreed with) is not read again, nor the
+    catalog rows it would be compared with (:mod:`storage.check_cache`); ``full`` reads every
+    file."""
     home = resolve_home(home)
     if not home.is_dir():
         raise StoreError(f"there is no store at {home}: check --home or MAGCAL_HOME")
     report = CheckReport(str(home))
     files = TrialFiles(home)
-    listed = files.list_data_files()  # listed before the catalog is read: a later ingest is not an orphan
+    listed = files.list_vehicle_folders()  # before the catalog is read: a later ingest is not an orphan
     before = Verified() if full else load_verified(home)
     verified = Verified()
-    snap = None
     catalog = open_catalog(home)
     if catalog.dialect == "postgres":
-        snap, published, records, tokens = _postgres_snapshot(catalog, home, report, before, verified)
+        snap, published, records, tokens = _postgres_snapshot(catalog, home, report, listed, before, verified)
     else:
-        snap, published, records, tokens = _duckdb_snapshot(Catalog(home), home, report, before, verified)
-    _check_trial_files(files, listed, snap, report, before, verified)
+        snap, published, records, tokens = _duckdb_snapshot(catalog, home, report, listed, before, verified)
+    _check_trial_files(files, catalog, listed, snap, report, before, verified)
     if snap is None:
         return report
     _check_documents(snap, published, records, tokens, report, verified)
-    if verified != before:  # a check that changed nothing writes nothing
-        save_verified(home, verified)
+    save_verified(home, verified, before)  # what changed since: a check that changed nothing writes nothing
     # The caller (services.cli.store) checks these against the home's key files (cryptography).
     report.signing_keys = snap["signing_keys"]
     return report
@@ -184,12 +278,25 @@ def check_store(home=None, *, full: bool = False) -> CheckReport:
 UNCHANGED = object()
 
 
-def _read_files(home: Path, before: Verified, verified: Verified, report: CheckReport) -> tuple[dict, dict, object]:
+def _read_files(home: Path, snap: dict, before: Verified, verified: Verified,
+                report: CheckReport) -> tuple[dict, dict, object]:
     """The published documents, version records (and audit files) and token snapshot of ``home``;
-    a record unchanged since a check found it in agreement is :data:`UNCHANGED`, not read."""
-    published = {key: _read_json(p) for key, p in _published_files(home).items()}
-    records: dict = {}
+    a file unchanged since a check found it in agreement is :data:`UNCHANGED`, not read (an
+    audit file's and a published document's stamp carry the catalog's fingerprint in ``snap``)."""
+    published: dict = {}
     read = 0
+    for key, path in _published_files(home).items():
+        st = path.stat()
+        fingerprint = snap["published"].get(key)
+        seen = stamp(st.st_size, st.st_mtime_ns, fingerprint[1] if fingerprint else "none")
+        rel = _published_rel(*key)
+        if before.records.get(rel) == seen:
+            published[key] = UNCHANGED
+        else:
+            published[key] = _read_json(path)
+            read += 1
+        verified.records[rel] = seen  # dropped by the comparison if it disagrees
+    records: dict = {}
     try:
         vehicles = [e for e in os.scandir(home / "versions") if e.is_dir()]
     except FileNotFoundError:
@@ -199,22 +306,24 @@ def _read_files(home: Path, before: Verified, verified: Verified, report: CheckR
             if not entry.name.endswith(".json") or entry.name.startswith("."):
                 continue
             rel = f"versions/{vehicle.name}/{entry.name}"
-            if entry.name == AUDIT_FILE:  # rewritten on every publish and roll-back: always read
-                records[rel] = _read_json(Path(entry.path))
-                read += 1
-                continue
-            st = entry.stat()  # a version record: written once
-            if before.record_unchanged(rel, st.st_size, st.st_mtime_ns):
+            st = entry.stat()
+            if entry.name == AUDIT_FILE:  # rewritten at every publication: stamped with the rows it holds
+                fingerprint = snap["audit_fingerprints"].get(vehicle.name)
+                seen = stamp(st.st_size, st.st_mtime_ns, fingerprint[1] if fingerprint else "none")
+            else:  # a version record: written once
+                seen = stamp(st.st_size, st.st_mtime_ns)
+            if before.records.get(rel) == seen:
                 records[rel] = UNCHANGED
             else:
                 records[rel] = _read_json(Path(entry.path))
                 read += 1
-            verified.records[rel] = [st.st_size, st.st_mtime_ns]  # dropped by the comparison if it disagrees
+            verified.records[rel] = seen  # dropped by the comparison if it disagrees
     report.checked["files read"] = report.checked.get("files read", 0) + read
     return published, records, _read_json(home / "auth" / "tokens.json")
 
 
-def _postgres_snapshot(catalog, home: Path, report: CheckReport, before: Verified, verified: Verified):
+def _postgres_snapshot(catalog, home: Path, report: CheckReport, listed: dict, before: Verified,
+                       verified: Verified):
     """What a PostgreSQL catalog holds (one REPEATABLE READ snapshot) and the files beside it."""
     if not catalog.exists():
         report.add("catalog_missing", catalog.describe(), "the database holds no magcal catalog; run `magcal store "
@@ -222,12 +331,14 @@ def _postgres_snapshot(catalog, home: Path, report: CheckReport, before: Verifie
         return None, {}, {}, None
     with catalog.shared() as con:
         refuse_newer_schema(pg_schema_version(con), pg_migrations())  # as every other command does
-        snap = _snapshot(con)
-        published, records, tokens = _read_files(home, before, verified, report)
+        snap = _snapshot(con, "postgres")
+        published, records, tokens = _read_files(home, snap, before, verified, report)
+        _fetch_rows(con, snap, listed, before, published, records)
     return snap, published, records, tokens
 
 
-def _duckdb_snapshot(catalog: Catalog, home: Path, report: CheckReport, before: Verified, verified: Verified):
+def _duckdb_snapshot(catalog: Catalog, home: Path, report: CheckReport, listed: dict, before: Verified,
+                     verified: Verified):
     """What the DuckDB catalog file holds (under its shared lock) and the files beside it."""
     snap = published = records = tokens = None
     with catalog._flock(fcntl.LOCK_SH):
@@ -241,84 +352,125 @@ def _duckdb_snapshot(catalog: Catalog, home: Path, report: CheckReport, before: 
             con = duckdb.connect(str(catalog.path), read_only=True, config=CONFIG)
             try:
                 refuse_newer_schema(schema_version(con), migrations())  # as every other command does
-                snap = _snapshot(con)
+                snap = _snapshot(con, "duckdb")
+                published, records, tokens = _read_files(home, snap, before, verified, report)
+                _fetch_rows(con, snap, listed, before, published, records)
             except duckdb.Error as e:  # opens, but its tables cannot be read whole: truncated
                 report.add("catalog_damaged", CATALOG_FILE, f"DuckDB cannot read it ({str(e).splitlines()[0]}); run "
                            "`magcal store repair`")
+                snap = None
             finally:
                 con.close()
-            published, records, tokens = _read_files(home, before, verified, report)
     return snap, published, records, tokens
 
 
 def _check_documents(snap: dict, published: dict, records: dict, tokens, report: CheckReport,
                      verified: Verified) -> None:
     """Published documents, version records, audit files and token snapshot against the catalog."""
-    for (vehicle_id, sensor_id), doc in sorted(snap["served"].items()):
+    for (vehicle_id, sensor_id), (version, _) in sorted(snap["published"].items()):
         rel = _published_rel(vehicle_id, sensor_id)
         found = published.pop((vehicle_id, sensor_id), None)
+        if found is UNCHANGED:
+            continue
         if found is None:
-            report.add("published_missing", rel, f"version {doc['version']} is published but its document file "
+            report.add("published_missing", rel, f"version {version} is published but its document file "
                        "is missing (opening the store rewrites it)")
-        elif found != doc:
+        elif found != snap["served"][(vehicle_id, sensor_id)]:
             got = found.get("version") if isinstance(found, dict) else "unreadable"
-            report.add("published_mismatch", rel, f"holds version {got}, not version {doc['version']} as the "
+            report.add("published_mismatch", rel, f"holds version {got}, not version {version} as the "
                        "catalog has it published")
+            verified.records.pop(rel, None)
     for vehicle_id, sensor_id in sorted(published):
         report.add("published_without_version", _published_rel(vehicle_id, sensor_id),
                    "the catalog has no published version of this vehicle" + ("" if sensor_id == DEFAULT_SENSOR
                                                                             else f" and sensor {sensor_id}"))
-    for row in snap["versions"]:
-        rel = f"versions/{row['vehicle_id']}/v{int(row['version']):06d}.json"
+        verified.records.pop(_published_rel(vehicle_id, sensor_id), None)
+    for vehicle_id, version in snap["version_keys"]:
+        rel = _record_rel(vehicle_id, version)
         found = records.pop(rel, None)
         if found is UNCHANGED:
             continue
-        want = version_record(row)
+        want = version_record(snap["versions"][(vehicle_id, int(version))])
         if found is None:
             report.add("version_record_missing", rel, "no record of this version (opening the store writes it)")
         elif not isinstance(found, dict) or {k: v for k, v in found.items() if k != "status_when_written"} != \
                 {k: v for k, v in want.items() if k != "status_when_written"}:
             report.add("version_record_mismatch", rel, "the record differs from the catalog's version")
             verified.records.pop(rel, None)
-    audits: dict[str, list] = {}
-    for row in snap["audit"]:
-        audits.setdefault(row["vehicle_id"], []).append(audit_entry(row))
-    for vehicle_id, entries in sorted(audits.items()):
-        rel = f"versions/{vehicle_id}/audit.json"
+    for vehicle_id, (n_entries, _) in sorted(snap["audit_fingerprints"].items()):
+        rel = _audit_rel(vehicle_id)
         found = records.pop(rel, None)
-        if not isinstance(found, dict) or found.get("entries") != entries:
-            report.add("audit_record_mismatch", rel, f"does not hold the catalog's {len(entries)} audit entries")
+        if found is UNCHANGED:
+            continue
+        if not isinstance(found, dict) or found.get("entries") != snap["audit"].get(vehicle_id):
+            report.add("audit_record_mismatch", rel, f"does not hold the catalog's {n_entries} audit entries")
+            verified.records.pop(rel, None)
     for rel in sorted(records):
         report.add("version_record_without_row", rel, "the catalog has no such version")
         verified.records.pop(rel, None)
     if isinstance(tokens, dict) and (tokens.get("tokens") or {}) != snap["tokens"] or tokens is None and snap["tokens"]:
         report.add("token_snapshot_mismatch", "auth/tokens.json", f"does not hold the catalog's "
                    f"{len(snap['tokens'])} active tokens (opening the store rewrites it)")
-    report.checked.update({"trial rows": len(snap["trials"]), "versions": len(snap["versions"]),
-                           "audit entries": len(snap["audit"]), "active tokens": len(snap["tokens"])})
+    report.checked.update({"trial rows": sum(n for n, _ in snap["trial_fingerprints"].values()), "versions": len(snap["version_keys"]),
+                           "audit entries": sum(n for n, _ in snap["audit_fingerprints"].values()),
+                           "active tokens": len(snap["tokens"])})
 
 
-def _check_trial_files(files: TrialFiles, listed: dict, snap: dict | None, report: CheckReport,
-                       before: Verified, verified: Verified) -> None:
-    """Every trial file listed (data path → (size, mtime_ns), None: its folder has no file)
-    against its catalog row: there, readable, its SHA-256 and footer facts the row's. A file
-    :class:`storage.check_cache.Verified` saw in agreement, unchanged since, is not read."""
-    rows = {r["data_path"]: r for r in snap["trials"]} if snap is not None else {}
-    report.checked["trial files"] = len(listed)
+def _catalogued_since(catalog, data_path: str) -> bool:
+    """True when the catalog has a row for ``data_path`` now (committed after the snapshot)."""
+    with catalog.shared() as con:
+        return con.execute("SELECT count(*) FROM trials WHERE data_path = ?", [data_path]).fetchone()[0] > 0
+
+
+def _check_trial_files(files: TrialFiles, catalog, listed: dict[str, dict], snap: dict | None,
+                       report: CheckReport, before: Verified, verified: Verified) -> None:
+    """Every trial file listed (by vehicle folder: data path → (size, mtime_ns), None: its
+    folder has no file) against its catalog row: there, readable, its SHA-256 and footer facts
+    the row's. A settled folder is not compared file by file; in the others, a file whose stamp
+    is the one a check found in agreement is not read."""
+    settled = snap["folders_settled"] if snap is not None else {}
+    rows_by_folder: dict[str, dict] = {}
+    for row in snap["trials"] if snap is not None else []:
+        rows_by_folder.setdefault(row["folder"], {})[row["data_path"]] = row
+    report.checked["trial files"] = sum(len(f) for f in listed.values())
+    verified.folders.update(settled)  # their trial stamps stay as they are
     read = 0
+    for folder in sorted((listed.keys() | rows_by_folder.keys()) - settled.keys()):
+        in_folder = listed.get(folder, {})
+        findings_before = len(report.findings)
+        agreed, read_here, whole = _check_trial_folder(files, catalog, in_folder, rows_by_folder.get(folder, {}),
+                                                       snap, report, before.trial_stamps(folder))
+        read += read_here
+        verified.trials[folder] = agreed
+        fingerprint = snap["trial_fingerprints"].get(folder) if snap is not None else None
+        if whole and fingerprint is not None and len(report.findings) == findings_before:
+            verified.folders[folder] = folder_stamp(in_folder, fingerprint[1])
+    report.checked["files read"] = report.checked.get("files read", 0) + read
+
+
+def _check_trial_folder(files: TrialFiles, catalog, listed: dict, rows: dict, snap: dict | None,
+                        report: CheckReport, remembered: dict[str, str]) -> tuple[dict[str, str], int, bool]:
+    """One vehicle folder's trial files against its rows: (the stamps of the files found in
+    agreement, how many files were read, whether every file was compared — False when a live
+    ingest's folder was left for later)."""
+    agreed: dict[str, str] = {}
+    read, whole = 0, True
+    rows = dict(rows)
     for data_path in sorted(listed):
-        rel = data_path
-        row = rows.pop(rel, None)
+        row = rows.pop(data_path, None)
         stat = listed[data_path]
+        if row is None and files.in_flight(data_path):
+            whole = False
+            continue  # a live ingest's folder: not data yet
         if stat is None:
             if row is not None:
-                rows[rel] = row  # reported below as a row without its file
+                rows[data_path] = row  # reported below as a row without its file
             else:
-                report.add("trial_file_missing", rel, f"a trial folder without {DATA_FILE} and without a row")
+                report.add("trial_file_missing", data_path, f"a trial folder without {DATA_FILE} and without a row")
             continue
-        size, mtime_ns = stat
-        if row is not None and before.trial_unchanged(data_path, size, mtime_ns, row.get("file_sha256")):
-            verified.trials[data_path] = [size, mtime_ns, row["file_sha256"]]
+        seen = stamp(stat[0], stat[1], row["file_sha256"]) if row is not None and row["file_sha256"] else None
+        if seen is not None and remembered.get(data_path) == seen:
+            agreed[data_path] = seen
             continue
         read += 1
         file_rel = _file_rel(files, data_path)
@@ -335,8 +487,11 @@ def _check_trial_files(files: TrialFiles, listed: dict, snap: dict | None, repor
                            "their catalog facts: repair recovers only what the path and the data tell")
             continue
         if row is None:
-            report.add("trial_file_without_row", file_rel, "the catalog has no row for this trial file "
-                       "(`magcal store repair` adds it from the file)")
+            if _catalogued_since(catalog, data_path):  # committed while this check read
+                whole = False
+            else:
+                report.add("trial_file_without_row", file_rel, "the catalog has no row for this trial "
+                           "file (`magcal store repair` adds it from the file)")
             continue
         agrees = True
         if row.get("file_sha256") is not None and files.sha256(data_path) != row["file_sha256"]:
@@ -350,14 +505,15 @@ def _check_trial_files(files: TrialFiles, listed: dict, snap: dict | None, repor
                 report.add("trial_facts_mismatch", file_rel,
                            f"the file's footer and the catalog row differ in {', '.join(differ)}")
                 agrees = False
-        if agrees and row.get("file_sha256") is not None:
-            verified.trials[data_path] = [size, mtime_ns, row["file_sha256"]]
-    for rel, row in sorted(rows.items()):
-        if files.exists(rel):  # committed while this check listed the folders: in flight
+        if agrees and seen is not None:
+            agreed[data_path] = seen
+    for data_path, row in sorted(rows.items()):
+        if files.exists(data_path):  # committed while this check listed the folders: in flight
+            whole = False
             continue
-        report.add("trial_row_without_file", _file_rel(files, rel), f"trial {row['trial_id']} of {row['vehicle_id']} "
-                   "is catalogued but its file is missing; restore it from a backup")
-    report.checked["files read"] = report.checked.get("files read", 0) + read
+        report.add("trial_row_without_file", _file_rel(files, data_path), f"trial {row['trial_id']} of "
+                   f"{row['vehicle_id']} is catalogued but its file is missing; restore it from a backup")
+    return agreed, read, whole
 
 
 # --------------------------------------------------------------------------------------------

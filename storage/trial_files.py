@@ -179,45 +179,63 @@ class TrialFiles:
         """Every trial file that is data, as catalog ``data_path`` values, sorted: on a local root
         the folders ``trials/vehicle=*/trial=*`` not carrying a live ingest's pending marker
         (without a file too: check reports it); on an object store every ``*.parquet`` object."""
-        return sorted(self.list_data_files())
+        return sorted(p for p in self.list_data_files() if not self.in_flight(p))
 
     def list_data_files(self) -> dict[str, tuple[int, int] | None]:
-        """:meth:`list_data_paths` with each file's (size [bytes], modification time [ns]) —
-        None for a local trial folder without its data file — from one listing (one scandir per
-        folder, no path objects: a fleet's store holds 100,000 of them)."""
+        """Every trial folder (local root) or ``*.parquet`` object, as catalog ``data_path``
+        values, with its file's (size [bytes], modification time [ns]) — None for a local trial
+        folder without its data file (:meth:`list_vehicle_folders`, flattened)."""
+        return {path: st for files in self.list_vehicle_folders().values() for path, st in files.items()}
+
+    def list_vehicle_folders(self) -> dict[str, dict[str, tuple[int, int] | None]]:
+        """:meth:`list_data_files` by vehicle folder (``vehicle=<id>`` → data path → stat). One
+        stat per trial, no path objects (a fleet's store holds 100,000 of them); a folder a live
+        ingest is still committing is listed too (ask :meth:`in_flight` of one the catalog does
+        not know)."""
         if self.local_root is not None and not self.object_store:
-            return self._list_local_files()
+            return self._list_local_folders()
         selector = pafs.FileSelector("", recursive=True, allow_not_found=True)
-        found = {}
+        found: dict[str, dict] = {}
         for info in self.fs.get_file_info(selector):
             parts = info.path.split("/")
             if (info.type == pafs.FileType.File and len(parts) == 3 and parts[0].startswith("vehicle=")
                     and parts[1].startswith("trial=") and parts[2].endswith(".parquet")):
                 mtime_ns = info.mtime_ns if info.mtime_ns is not None else 0
-                found[DATA_PATH_PREFIX + info.path] = (int(info.size or 0), int(mtime_ns))
+                found.setdefault(parts[0], {})[DATA_PATH_PREFIX + info.path] = (int(info.size or 0), int(mtime_ns))
         return found
 
-    def _list_local_files(self) -> dict[str, tuple[int, int] | None]:
-        found: dict[str, tuple[int, int] | None] = {}
+    def _list_local_folders(self) -> dict[str, dict[str, tuple[int, int] | None]]:
+        found: dict[str, dict] = {}
         try:
             vehicles = [e for e in os.scandir(self.local_root) if e.name.startswith("vehicle=") and e.is_dir()]
         except FileNotFoundError:
             return found
+        stat = os.stat
         for vehicle in vehicles:
+            prefix = f"{DATA_PATH_PREFIX}{vehicle.name}/"
+            files = found[vehicle.name] = {}
             for trial in os.scandir(vehicle.path):
                 if not (trial.name.startswith("trial=") and trial.is_dir()):
                     continue
-                data, markers = None, []
-                for entry in os.scandir(trial.path):
-                    if entry.name == DATA_FILE:
-                        st = entry.stat()
-                        data = (st.st_size, st.st_mtime_ns)
-                    elif entry.name.startswith(PENDING_PREFIX):
-                        markers.append(Path(entry.path))
-                if markers and not all(left_by_dead_writer(m) for m in markers):
-                    continue  # a live ingest's folder: not data yet
-                found[f"{DATA_PATH_PREFIX}{vehicle.name}/{trial.name}"] = data
+                try:
+                    st = stat(f"{trial.path}/{DATA_FILE}")
+                    files[prefix + trial.name] = (st.st_size, st.st_mtime_ns)
+                except FileNotFoundError:
+                    files[prefix + trial.name] = None
         return found
+
+    def in_flight(self, data_path: str) -> bool:
+        """True when a live ingest is still committing this local trial folder (it carries the
+        pending marker of a writer that is alive): not data yet. A dead writer's folder is data
+        without a row (the next open removes it); an object store has no markers."""
+        if self.local_root is None or self.object_store:
+            return False
+        try:
+            markers = [Path(e.path) for e in os.scandir(self.local_root / self.folder_key(data_path))
+                       if e.name.startswith(PENDING_PREFIX)]
+        except (FileNotFoundError, NotADirectoryError):
+            return False
+        return bool(markers) and not all(left_by_dead_writer(m) for m in markers)
 
     def count(self) -> int:
         """The trial files that are data for sure: on a local root, folders carrying no pending
