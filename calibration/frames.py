@@ -8,6 +8,8 @@ the case n = 1 (or plain scalars and a (3,) vector).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 TWO_PI = 2.0 * np.pi
@@ -78,13 +80,60 @@ def level_field_trig(field_b, cos_roll, sin_roll, cos_pitch, sin_pitch) -> np.nd
     h = np.asarray(field_b, dtype=float)
     cph, sph, cth, sth = cos_roll, sin_roll, cos_pitch, sin_pitch
     hx, hy, hz = h[..., 0], h[..., 1], h[..., 2]
-    y_r = cph * hy - sph * hz  # C3ᵀ, second row
-    z_r = sph * hy + cph * hz  # C3ᵀ, third row
     out = np.empty(np.broadcast(hx, cth).shape + (3,))
-    out[..., 0] = cth * hx + sth * z_r  # C2ᵀ, first row (eq. 7, M1)
-    out[..., 1] = y_r  # (eq. 8, M2)
-    out[..., 2] = -sth * hx + cth * z_r
+    x_l, y_l, z_l = out[..., 0], out[..., 1], out[..., 2]  # views: each row written in place
+    np.multiply(cph, hy, out=y_l)
+    y_l -= sph * hz  # C3ᵀ, second row (eq. 8, M2)
+    z_r = sph * hy
+    z_r += cph * hz  # C3ᵀ, third row
+    np.multiply(cth, hx, out=x_l)
+    x_l += sth * z_r  # C2ᵀ, first row (eq. 7, M1)
+    np.multiply(cth, z_r, out=z_l)
+    z_l -= sth * hx  # C2ᵀ, third row
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class AttitudeTrig:
+    """The cosines and sines of roll φ and pitch θ at every sample of a trial: the entries of
+    C3(φ) and C2(θ) that the levelling ``H^l = C2ᵀ(θ) C3ᵀ(φ) H^b`` (eq. 23) multiplies by.
+
+    Computed once per trial (:meth:`of_deg`) and handed to every levelling of its samples —
+    the validation of each model, the comparison with the champion — which would otherwise each
+    take four transcendental functions of millions of angles. Arrays of shape (n,) [-].
+    """
+
+    cos_roll: np.ndarray
+    sin_roll: np.ndarray
+    cos_pitch: np.ndarray
+    sin_pitch: np.ndarray
+
+    @classmethod
+    def of_deg(cls, roll_deg, pitch_deg) -> "AttitudeTrig":
+        """From roll and pitch [deg] (a trial's ``roll_deg``, ``pitch_deg``)."""
+        phi, theta = np.radians(roll_deg), np.radians(pitch_deg)
+        return cls(np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta))
+
+    def select(self, pick) -> "AttitudeTrig":
+        """The trigonometry of the samples a boolean mask or an index array picks."""
+        return AttitudeTrig(self.cos_roll[pick], self.sin_roll[pick], self.cos_pitch[pick], self.sin_pitch[pick])
+
+    def level_field(self, field_b) -> np.ndarray:
+        """:func:`level_field` of a body-frame field (n, 3) at these attitudes (eq. 23) [unit of ``field_b``]."""
+        return level_field_trig(field_b, self.cos_roll, self.sin_roll, self.cos_pitch, self.sin_pitch)
+
+
+def field_intensity(field) -> np.ndarray:
+    """Intensity ``|H| = sqrt(Hx² + Hy² + Hz²)`` of fields of shape (n, 3) (the H0 of eq. 1) [unit of ``field``].
+
+    The squares summed column by column, in the order ``np.linalg.norm(field, axis=1)`` sums
+    them (the same values), in one array of shape (n,) instead of a strided reduction.
+    """
+    h = np.asarray(field, dtype=float)
+    total = h[:, 0] * h[:, 0]
+    total += h[:, 1] * h[:, 1]
+    total += h[:, 2] * h[:, 2]
+    return np.sqrt(total, out=total)
 
 
 def horizontal_vertical(field_b, roll_rad, pitch_rad) -> tuple[np.ndarray, np.ndarray]:
