@@ -979,12 +979,13 @@ def current_corrected_course(trial, current_north_mps: float, current_east_mps: 
     ``v_tw = v_og − c`` with ``v_og = sog·[cos cog, sin cog]``: without sideslip this is the
     heading, so the swing fit sees no false current-induced deviation. Speed is kept.
     """
-    cog = np.radians(trial.gps_course_deg)
-    sog = trial.gps_speed_mps
+    has = np.isfinite(trial.gps_course_deg) & np.isfinite(trial.gps_speed_mps)  # a course to correct
+    cog = np.radians(trial.gps_course_deg[has])
+    sog = trial.gps_speed_mps[has]
     vn = sog * np.cos(cog) - current_north_mps
     ve = sog * np.sin(cog) - current_east_mps
-    course = np.where(np.isfinite(cog) & np.isfinite(sog), np.degrees(np.mod(np.arctan2(ve, vn), TWO_PI)),
-                      trial.gps_course_deg)
+    course = np.array(trial.gps_course_deg, dtype=float)
+    course[has] = np.degrees(np.mod(np.arctan2(ve, vn), TWO_PI))
     return replace(trial, gps_course_deg=course)
 
 

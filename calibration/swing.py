@@ -107,11 +107,11 @@ def reference_heading_rad(trial, gps_delay_s: float) -> np.ndarray:
     out = np.full(t.size, np.nan)
     if valid.sum() < 2:
         return out
-    tv = t[valid]
-    ref = _circular_interp(t + gps_delay_s, tv, np.radians(trial.gps_course_deg[valid]))
-    # Only where t + delay falls inside a run of valid course samples (no interpolation across gaps).
-    gap_ok = np.interp(t + gps_delay_s, t, valid.astype(float)) > 0.999
-    out[gap_ok] = ref[gap_ok]
+    advanced_s = t + gps_delay_s
+    # Only where t + delay falls inside a run of valid course samples (no interpolation across
+    # gaps), and only there interpolated: the dives of a run are most of its samples.
+    gap_ok = np.interp(advanced_s, t, valid.astype(float)) > 0.999
+    out[gap_ok] = _circular_interp(advanced_s[gap_ok], t[valid], np.radians(trial.gps_course_deg[valid]))
     return out
 
 
