@@ -22,7 +22,7 @@ import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
 from calibration.errors import CalibrationError, check_positive, check_range
-from calibration.frames import level_field_trig
+from calibration.frames import AttitudeTrig, level_field_trig
 from calibration.reasons import Reason, ReasonCode
 
 #: At most this many leg samples are used while iterating; the final leg means use all of
@@ -263,19 +263,24 @@ def _solve_vertical_bias(legs: _LegSamples, bias, scale) -> float:
     return float(b[2])
 
 
-def prepare_leg_samples(trial, legs, track_reference) -> _LegSamples:
-    """Gather the legs' samples and their reference once (used by :func:`backstep_corrections`)."""
+def prepare_leg_samples(trial, legs, track_reference, attitude: AttitudeTrig | None = None) -> _LegSamples:
+    """Gather the legs' samples and their reference once (used by :func:`backstep_corrections`).
+
+    attitude : the trial's AttitudeTrig (eq. 23), when the caller has it (computed for the legs otherwise).
+    """
     sel = legs.outbound | legs.return_
-    roll, pitch = np.radians(trial.roll_deg[sel]), np.radians(trial.pitch_deg[sel])
+    att = attitude.select(sel) if attitude is not None else AttitudeTrig.of_deg(trial.roll_deg[sel],
+                                                                                 trial.pitch_deg[sel])
     return _LegSamples(
         raw=np.ascontiguousarray(trial.mag[sel]), is_return=legs.return_[sel],
-        cos_roll=np.cos(roll), sin_roll=np.sin(roll), cos_pitch=np.cos(pitch), sin_pitch=np.sin(pitch),
+        cos_roll=att.cos_roll, sin_roll=att.sin_roll, cos_pitch=att.cos_pitch, sin_pitch=att.sin_pitch,
         ref_h=track_reference.horizontal_nT[sel], ref_z=track_reference.down_nT[sel],
         ref_total=track_reference.total_nT[sel])
 
 
 def backstep_corrections(trial, legs, track_reference, bias, scale, settings: BackstepSettings | None = None,
-                         *, max_iteration_samples: int = MAX_ITERATION_SAMPLES) -> BackstepResult:
+                         *, max_iteration_samples: int = MAX_ITERATION_SAMPLES,
+                         attitude: AttitudeTrig | None = None) -> BackstepResult:
     """Iterate corrections 1-3 until the return-leg step is within tolerance (docs/method.md §6).
 
     Parameters
@@ -285,6 +290,7 @@ def backstep_corrections(trial, legs, track_reference, bias, scale, settings: Ba
     track_reference : TrackReference — the IGRF field at every sample of the trial [nT]
     bias : (3,) [sensor units]; scale : (3,) [sensor units nT⁻¹] — the spherical fit's
     settings : BackstepSettings
+    attitude : AttitudeTrig of the trial (calibration.frames), when the caller has it
 
     Returns
     -------
@@ -295,7 +301,7 @@ def backstep_corrections(trial, legs, track_reference, bias, scale, settings: Ba
     if any(not np.isfinite(v) for v in (*bias, *scale)) or min(scale) <= 0:
         raise CalibrationError(f"back-stepping needs finite coefficients with positive scales, got "
                                f"bias={list(bias)}, scale={list(scale)}")
-    full = prepare_leg_samples(trial, legs, track_reference)
+    full = prepare_leg_samples(trial, legs, track_reference, attitude)
     work = full.thin(max_iteration_samples)
     b0, s0 = np.array(bias, dtype=float), np.array(scale, dtype=float)
     b, s = b0.copy(), s0.copy()

@@ -7,6 +7,7 @@ orchestrator can run and record them one by one; :func:`calibrate` runs them all
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -17,7 +18,7 @@ from calibration.coefficients import AXIS_ALIGNED, FULL, MODELS, CoefficientSet
 from calibration.current import (compensated_trial, nominal_currents_a, select_current_channels, sphere_current_fit,
                                  with_nominal)
 from calibration.errors import CalibrationError, ParameterError, check_range
-from calibration.frames import heading_mag_rad
+from calibration.frames import AttitudeTrig, heading_mag_rad
 from calibration.full import _underway_mask, compare_models, current_corrected_course
 from calibration.gates import (GateResult, GateSettings, evaluate_backstep_level_gates, evaluate_full_gates,
                                evaluate_gates, failed_gate_reasons)
@@ -27,7 +28,7 @@ from calibration.reference import (ReferenceField, TrackReference, filled_positi
                                    reference_field, reference_for_trial)
 from calibration.sphere import MIN_EXCITATION, SphereFit, WindowFit, calibrated_field, sphere_fit, sphere_fit_windows
 from calibration.swing import HeadingReference, SwingFit, heading_reference, swing_fit_trial
-from calibration.validation import ValidationMetrics, validate
+from calibration.validation import LevelledField, ValidationMetrics, levelled_field, validate
 
 
 @dataclass(frozen=True)
@@ -183,14 +184,20 @@ def run_sphere_step(spin, settings: CalibrationSettings | None = None) -> Sphere
     return SphereStep(ref, fit, windows)
 
 
-def run_backstep_step(out_and_back, bias, scale, settings: CalibrationSettings | None = None) -> BackstepStep:
-    """Step 2: find the legs and iterate the back-stepping corrections."""
+def run_backstep_step(out_and_back, bias, scale, settings: CalibrationSettings | None = None, *,
+                      track: TrackReference | None = None, attitude: AttitudeTrig | None = None) -> BackstepStep:
+    """Step 2: find the legs and iterate the back-stepping corrections.
+
+    track, attitude : the IGRF along the run (:func:`calibration.reference.reference_along_track`)
+    and its roll and pitch trigonometry (:class:`calibration.frames.AttitudeTrig`), when the
+    caller has them (computed otherwise)."""
     settings = settings or CalibrationSettings()
-    track = reference_along_track(out_and_back.time_s, out_and_back.lat_deg, out_and_back.lon_deg,
-                                  site_deg=out_and_back.site_deg)
+    track = track or reference_along_track(out_and_back.time_s, out_and_back.lat_deg, out_and_back.lon_deg,
+                                           site_deg=out_and_back.site_deg)
     legs = find_legs_decimated(out_and_back, lambda t: heading_mag_rad(
         calibrated_field(t.mag, bias, scale), np.radians(t.roll_deg), np.radians(t.pitch_deg)))
-    result = backstep_corrections(out_and_back, legs, track, bias, scale, settings.backstep_settings())
+    result = backstep_corrections(out_and_back, legs, track, bias, scale, settings.backstep_settings(),
+                                  attitude=attitude)
     sel = legs.outbound | legs.return_
     mid = np.flatnonzero(sel)[sel.sum() // 2]
     # The legs' mean position, dives included (no fix under water: filled between the fixes).
@@ -357,10 +364,13 @@ def validation_reference(trial, fit):
 
 
 def run_full_step(spin, out_and_back, validation_trial=None, *, track=None, fit_settings=None,
-                  settings: CalibrationSettings | None = None) -> FullStep:
+                  settings: CalibrationSettings | None = None, validation_track: TrackReference | None = None,
+                  attitude: AttitudeTrig | None = None) -> FullStep:
     """The ``full`` model: fit (calibration/full.py), validation and its gates.
 
     track : TrackReference of the out-and-back run (the back-stepping's, to reuse it)
+    validation_track, attitude : TrackReference and AttitudeTrig of the separate validation trial
+        (the attitude: of the run without one), to reuse them
 
     Raises CalibrationError when the trials cannot support the fit.
     """
@@ -370,7 +380,7 @@ def run_full_step(spin, out_and_back, validation_trial=None, *, track=None, fit_
     separate = validation_trial is not None
     target = validation_reference(validation_trial if separate else out_and_back, fit)
     heading_ref = heading_reference(target, coefficients.gps_delay_s)
-    metrics = validate(target, coefficients, None if separate else track, heading_ref)
+    metrics = validate(target, coefficients, validation_track if separate else track, heading_ref, attitude=attitude)
     gates = tuple(evaluate_full_gates(fit, metrics, separate, settings.gates))
     return FullStep(fit, coefficients, metrics, separate, gates, True, target, heading_ref)
 
@@ -412,7 +422,7 @@ def _fmt_deg(v) -> str:
 
 def choose_model(*, paper_coefficients: CoefficientSet, paper_validation: ValidationMetrics | None,
                  paper_gates, full: FullStep | None, full_error: str | None = None, validation_target=None,
-                 track=None, models: str = "both") -> ModelChoice:
+                 track=None, models: str = "both", paper_field: LevelledField | None = None) -> ModelChoice:
     """Choose the model to publish.
 
     Rule: a model whose gates all pass beats one whose gates fail; between models alike in
@@ -422,6 +432,10 @@ def choose_model(*, paper_coefficients: CoefficientSet, paper_validation: Valida
     ``track`` when there is none) with its GPS course corrected for the full fit's current.
     Without a full fit (refused, or ``models="axis-aligned"``) the paper's model is chosen; with
     ``models="full"`` the full model is chosen whenever its fit succeeded.
+
+    paper_field : the paper's model's :class:`calibration.validation.LevelledField` on the
+    validation target's readings (its validation step's), when the caller has it: only the
+    course it is measured against differs here.
     """
     check_models(models)
     paper_ok = all(g.passed for g in paper_gates)
@@ -437,7 +451,7 @@ def choose_model(*, paper_coefficients: CoefficientSet, paper_validation: Valida
         target = full.validation_target
         if target is None:
             target = validation_reference(validation_target, full.fit)
-        paper_metrics = validate(target, paper_coefficients, track, full.heading_ref)
+        paper_metrics = validate(target, paper_coefficients, track, full.heading_ref, field=paper_field)
     metrics = {AXIS_ALIGNED: paper_metrics, FULL: full.validation}
     passed = {AXIS_ALIGNED: paper_ok, FULL: full.passed}
     figures = (f"validation heading RMS {_fmt_deg(paper_metrics.heading_rms_deg)} (axis-aligned) against "
@@ -550,6 +564,36 @@ class MethodTrials:
         """The trial the coefficients are validated on: the validation trial, else the run itself."""
         return self.out_and_back if self.validation is None else self.validation
 
+    @cached_property
+    def out_and_back_track(self) -> TrackReference:
+        """The IGRF field along the out-and-back run (eq. 1; :func:`calibration.reference.reference_along_track`),
+        computed on first use: the back-stepping, the full fit and the validations on the run share it."""
+        run = self.out_and_back
+        return reference_along_track(run.time_s, run.lat_deg, run.lon_deg, site_deg=run.site_deg)
+
+    @cached_property
+    def validation_track(self) -> TrackReference:
+        """The IGRF field along :attr:`validation_target` (the run's own without a validation trial),
+        computed on first use and shared by every validation on it and the champion comparison."""
+        if self.validation is None:
+            return self.out_and_back_track
+        v = self.validation
+        return reference_along_track(v.time_s, v.lat_deg, v.lon_deg, site_deg=v.site_deg)
+
+    @cached_property
+    def out_and_back_attitude(self) -> AttitudeTrig:
+        """The roll and pitch trigonometry of the out-and-back run (eq. 23), computed on first use:
+        the back-stepping and the validations on the run share it."""
+        return AttitudeTrig.of_deg(self.out_and_back.roll_deg, self.out_and_back.pitch_deg)
+
+    @cached_property
+    def validation_attitude(self) -> AttitudeTrig:
+        """The roll and pitch trigonometry of :attr:`validation_target` (eq. 23), computed on first
+        use and shared by every validation on it (both models', the comparison with the champion)."""
+        if self.validation is None:
+            return self.out_and_back_attitude
+        return AttitudeTrig.of_deg(self.validation.roll_deg, self.validation.pitch_deg)
+
 
 @dataclass(frozen=True)
 class MethodSettings:
@@ -571,6 +615,9 @@ class MethodState:
     trials : the trials as given; fitted : the spin test and the run as fitted — compensated for
     the thruster currents when ``estimate_currents`` is asked (issue 16), else ``trials``.
     full_refusal : (exception type name, message) when the data could not support the full fit.
+    validation_field : the paper's model's LevelledField on the validation target, from its
+    validation step, for :func:`choose_model` (which measures it again against the course
+    through the water); dropped once the choice is made.
     """
 
     trials: MethodTrials
@@ -587,6 +634,7 @@ class MethodState:
     full: FullStep | None = None
     full_refusal: tuple[str, str] | None = None
     choice: ModelChoice | None = None
+    validation_field: LevelledField | None = field(default=None, repr=False, compare=False)
 
     @property
     def full_error(self) -> str | None:
@@ -621,8 +669,10 @@ def sphere_step(state: MethodState, settings: MethodSettings) -> MethodState:
 
 def backstep_step(state: MethodState, settings: MethodSettings) -> MethodState:
     """Step 2 (docs/method.md §6): the legs and the back-stepping corrections from the sphere fit's b, s."""
+    # The compensated run (issue 16) has the run's own track: only the readings differ.
     back = run_backstep_step(state.fitted.out_and_back, state.sphere.fit.bias, state.sphere.fit.scale,
-                             settings.calibration)
+                             settings.calibration, track=state.trials.out_and_back_track,
+                             attitude=state.trials.out_and_back_attitude)
     return replace(state, backstep=back)
 
 
@@ -643,13 +693,15 @@ def validation_step(state: MethodState, settings: MethodSettings) -> MethodState
     """Step 4 (docs/method.md §8): the paper's coefficients on the validation trial, or on the run's own
     surface segments (already compensated, with the back-stepping's track) when there is none."""
     coefficients = paper_coefficients(state)
-    if state.trials.validation_is_separate:
-        metrics = validate(state.trials.validation, coefficients)
+    t = state.trials
+    if t.validation_is_separate:
+        target, applied, heading_ref = t.validation, coefficients, None
     else:
         # The swing fit's heading reference: the same trial (the paper's model has its delay).
-        metrics = validate(state.fitted.out_and_back, coefficients.without_current_comp(), state.backstep.track,
-                           state.swing.heading_ref)
-    return replace(state, coefficients=coefficients, validation=metrics)
+        target, applied, heading_ref = state.fitted.out_and_back, coefficients.without_current_comp(), state.swing.heading_ref
+    levelled = levelled_field(target, applied, t.validation_attitude)
+    metrics = validate(target, applied, t.validation_track, heading_ref, field=levelled)
+    return replace(state, coefficients=coefficients, validation=metrics, validation_field=levelled)
 
 
 def gates_step(state: MethodState, settings: MethodSettings) -> MethodState:
@@ -667,7 +719,9 @@ def full_fit_step(state: MethodState, settings: MethodSettings) -> MethodState:
     t = state.trials
     try:
         full = run_full_step(t.calibration, t.out_and_back, t.validation, track=state.backstep.track,
-                             fit_settings=settings.fit_settings, settings=settings.calibration)
+                             fit_settings=settings.fit_settings, settings=settings.calibration,
+                             validation_track=t.validation_track if t.validation_is_separate else None,
+                             attitude=t.validation_attitude)
     except CalibrationError as e:
         return replace(state, full=None, full_refusal=(type(e).__name__, str(e)))
     return replace(state, full=full, full_refusal=None)
@@ -679,8 +733,9 @@ def choose_model_step(state: MethodState, settings: MethodSettings) -> MethodSta
     choice = choose_model(paper_coefficients=state.coefficients, paper_validation=state.validation,
                           paper_gates=state.gates, full=state.full, full_error=state.full_error,
                           validation_target=t.validation_target,
-                          track=None if t.validation_is_separate else state.backstep.track, models=settings.models)
-    return replace(state, choice=choice)
+                          track=t.validation_track, models=settings.models,
+                          paper_field=state.validation_field)
+    return replace(state, choice=choice, validation_field=None)
 
 
 # What each step records: its inputs (known before it runs, so a refusal records them too) and
@@ -815,10 +870,12 @@ def backstep_level_validation_step(state: MethodState, settings: MethodSettings)
     else on the run's own segments (with the back-stepping's track); the heading against GPS
     course wherever the target has it."""
     coefficients = backstep_level_coefficients(state, settings)
-    if state.trials.validation_is_separate:
-        metrics = validate(state.trials.validation, coefficients)
+    t = state.trials
+    if t.validation_is_separate:
+        metrics = validate(t.validation, coefficients, t.validation_track, attitude=t.validation_attitude)
     else:
-        metrics = validate(state.fitted.out_and_back, coefficients.without_current_comp(), state.backstep.track)
+        metrics = validate(state.fitted.out_and_back, coefficients.without_current_comp(), t.validation_track,
+                           attitude=t.validation_attitude)
     return replace(state, coefficients=coefficients, validation=metrics)
 
 

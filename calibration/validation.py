@@ -11,7 +11,7 @@ from dataclasses import dataclass, asdict, replace
 import numpy as np
 
 from calibration.errors import CalibrationError
-from calibration.frames import heading_mag_rad, heading_of_level_field_rad, level_field, wrap_pi
+from calibration.frames import AttitudeTrig, field_intensity, heading_mag_rad, heading_of_level_field_rad, wrap_pi
 from calibration.legs import find_legs_decimated
 from calibration.reference import reference_along_track
 from calibration.swing import HeadingReference, corrected_heading_rad, heading_reference
@@ -44,6 +44,35 @@ class ValidationMetrics:
         return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()}
 
 
+@dataclass(frozen=True, eq=False)
+class LevelledField:
+    """One coefficient set's calibrated field at every sample of one trial [nT].
+
+    level_nT : (n, 3) — ``H^l = C2ᵀ(θ) C3ᵀ(φ) H^b`` (eq. 23) of the calibrated body-frame field
+        ``H^b`` (eq. 18, or ``W·(raw − b)`` for the full model; compensated for the thruster
+        currents first when the coefficients say so): x, y horizontal, z the vertical ``Hz^n``
+    total_nT : (n,) — ``|H^b|``, the intensity compared with ``H0`` (eq. 1)
+
+    It depends on the readings, the attitude and the coefficients only, not on the GPS course:
+    the validation of one model against two references (the raw course and the course through
+    the water) computes it once.
+    """
+
+    level_nT: np.ndarray
+    total_nT: np.ndarray
+
+
+def levelled_field(trial, coefficients, attitude: AttitudeTrig | None = None) -> LevelledField:
+    """The :class:`LevelledField` of ``coefficients`` on every sample of ``trial`` (eq. 18, 23) [nT].
+
+    attitude : the trial's :class:`calibration.frames.AttitudeTrig`, when the caller has it
+    (computed otherwise).
+    """
+    attitude = attitude or AttitudeTrig.of_deg(trial.roll_deg, trial.pitch_deg)
+    body = coefficients.field_nT(trial.mag, trial.currents if coefficients.current_comp else None)
+    return LevelledField(attitude.level_field(body), field_intensity(body))
+
+
 def heading_errors_deg(trial, coefficients, heading_ref: HeadingReference | None = None,
                        level_nT=None) -> tuple[np.ndarray, np.ndarray]:
     """Corrected heading minus reference heading on straight surface running [deg].
@@ -69,8 +98,8 @@ def heading_errors_deg(trial, coefficients, heading_ref: HeadingReference | None
     return np.degrees(wrap_pi(psi - ref.reference_rad[mask])), np.degrees(psi)
 
 
-def validate(trial, coefficients, track_reference=None, heading_ref: HeadingReference | None = None
-             ) -> ValidationMetrics:
+def validate(trial, coefficients, track_reference=None, heading_ref: HeadingReference | None = None, *,
+             attitude: AttitudeTrig | None = None, field: LevelledField | None = None) -> ValidationMetrics:
     """Apply final coefficients to a separate trial and measure what they get right (docs/method.md §8).
 
     Parameters
@@ -81,6 +110,10 @@ def validate(trial, coefficients, track_reference=None, heading_ref: HeadingRefe
     heading_ref : HeadingReference, optional — the trial's, when the caller has it (the swing
         fit's, or another model's validation on the same trial); computed when absent, or
         when it is another trial's or for another GPS delay
+    attitude : AttitudeTrig, optional — the trial's roll and pitch trigonometry, when the caller has it
+    field : LevelledField, optional — these coefficients' field on this trial's samples
+        (:func:`levelled_field`), when the caller has it (another validation of the same model
+        on the same readings against another course); computed when absent
     """
     if trial.n_samples == 0:
         raise CalibrationError("the validation trial has no samples")
@@ -89,11 +122,9 @@ def validate(trial, coefficients, track_reference=None, heading_ref: HeadingRefe
         trial = replace(trial, mag=coefficients.compensated_raw(trial.mag, trial.currents))
         coefficients = coefficients.without_current_comp()
     ref = track_reference or reference_along_track(trial.time_s, trial.lat_deg, trial.lon_deg, site_deg=trial.site_deg)
-    h_b = coefficients.field_nT(trial.mag)
-    roll, pitch = np.radians(trial.roll_deg), np.radians(trial.pitch_deg)
-    lev = level_field(h_b, roll, pitch)
-    total = np.linalg.norm(h_b, axis=1)
-    d_total = total - ref.total_nT
+    field = field or levelled_field(trial, coefficients, attitude)
+    lev = field.level_nT
+    d_total = field.total_nT - ref.total_nT
     step = float("nan")
     try:
         legs = find_legs_decimated(trial, lambda t: heading_mag_rad(
