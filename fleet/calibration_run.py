@@ -36,7 +36,7 @@ from calibration.method import MethodSettings, MethodState, MethodTrials, Step
 from calibration.names import LevelName, TrialKind
 from calibration.reasons import Reason, ReasonCode
 from config.settings import get_settings
-from fleet.publication import champion_challenger
+from fleet.publication import ComparisonTrial, champion_challenger
 from fleet.run_inputs import RunInputs
 from storage.errors import StoreError
 from storage.repositories.runs import RunOutcome
@@ -114,6 +114,26 @@ class CalibrationOutcome:
         """The outcome of a stored version (``document`` as the store returns it)."""
         return cls(document["vehicle_id"], document.get("run_id"), int(document["version"]), document["status"],
                    level, document, tuple(reasons), reused, document.get("model"), tuple(passes))
+
+
+def comparison_trials(state: MethodState) -> tuple[ComparisonTrial, ...]:
+    """The run's validation target as the champion/challenger comparison
+    (:func:`fleet.publication.champion_challenger`) measures it, from what the run computed:
+    with the course as logged (the swing fit's heading reference when the target is the run
+    itself) and, after a full fit, with the course through the water its validation used (and
+    that validation's heading reference); the run's IGRF track and attitude trigonometry.
+    Nothing before the back-stepping (level spin: the comparison derives what it needs)."""
+    if state.backstep is None:
+        return ()
+    t = state.trials
+    track = t.validation_track
+    as_logged = None if t.validation_is_separate or state.swing is None else state.swing.heading_ref
+    prepared = [ComparisonTrial(t.validation_target, None, track, t.validation_attitude, as_logged)]
+    if state.full is not None and state.full.validation_target is not None:
+        fit = state.full.fit
+        prepared.append(ComparisonTrial(state.full.validation_target, (fit.current_north_mps, fit.current_east_mps),
+                                        track, t.validation_attitude, state.full.heading_ref))
+    return tuple(prepared)
 
 
 def direct(name: str, function: Callable) -> Callable:
@@ -226,21 +246,23 @@ class CalibrationRun:
                                       raw_units=check_trial_units(self.store.trials.records(trials)),
                                       sensor_id=self.sensor_of(trials, vehicle_id), run_id=run_id)
             stored, reasons = self.decide_and_store(run_id, vehicle_id, document, made.coefficients, made.gates,
-                                                    trials, inputs.key, clock.elapsed_s, loaded=state.trials)
+                                                    trials, inputs.key, clock.elapsed_s, loaded=state.trials,
+                                                    prepared=comparison_trials(state))
         self.log.info("version %s of %s (level %s) stored as %s", stored["version"], vehicle_id, level.name,
                       stored["status"])
         passes = () if state.backstep is None else tuple(p.to_dict() for p in state.backstep.result.passes)
         return CalibrationOutcome.of_stored(stored, level.name, reasons=reasons, passes=passes)
 
     def decide_and_store(self, run_id: str, vehicle_id: str, document: dict, coefficients, gates, trials: dict,
-                         input_key: str, duration_s: float, loaded: MethodTrials | None = None
-                         ) -> tuple[dict, list[dict]]:
+                         input_key: str, duration_s: float, loaded: MethodTrials | None = None,
+                         prepared: tuple[ComparisonTrial, ...] = ()) -> tuple[dict, list[dict]]:
         """The one publication decision of every level: record the run's ``coefficients`` step,
         then rejected when one of the ``gates`` failed; else the champion/challenger rule decides
         published or candidate (issue 17), and the store re-checks inside its transaction that
         the champion compared with is still the one in service (:func:`compared_with`). The run's
         outcome is committed with the version: a crash leaves both or neither. ``loaded``: the
-        run's trials as it read them (the comparison reads no trial twice). Returns the stored
+        run's trials as it read them (the comparison reads no trial twice); ``prepared``: its
+        validation target as it measured it (:func:`comparison_trials`). Returns the stored
         version and its reasons."""
         store = self.store
         with store.session():  # the decision's reads and writes on one catalog connection
@@ -252,7 +274,8 @@ class CalibrationRun:
             passed = all(g.passed for g in gates)
             status, comparison = "rejected", None
             if passed:  # issue 17: the champion in service must not be better
-                status, comparison = self._publication_status(vehicle_id, document, coefficients, trials, loaded)
+                status, comparison = self._publication_status(vehicle_id, document, coefficients, trials, loaded,
+                                                              prepared)
                 if comparison is not None:
                     document["quality"]["champion_comparison"] = comparison
                     if status == "candidate":
@@ -307,7 +330,8 @@ class CalibrationRun:
         return vehicle_sensor(one_sensor(self.store, trials), self.store.versions.published_sensors(vehicle_id))
 
     def _publication_status(self, vehicle_id: str, document: dict, coefficients, trials: dict,
-                            loaded: MethodTrials | None = None) -> tuple[str, dict | None]:
+                            loaded: MethodTrials | None = None, prepared: tuple[ComparisonTrial, ...] = ()
+                            ) -> tuple[str, dict | None]:
         """'published' or 'candidate' for a version that passed its gates, with the champion /
         challenger comparison (:func:`fleet.publication.champion_challenger`), on the trials the
         run read (``loaded``) where it has them."""
@@ -320,7 +344,8 @@ class CalibrationRun:
 
         status, comparison = champion_challenger(
             self.store, vehicle_id, document, coefficients, trials, load_trial,
-            tolerance_deg=settings.champion_tolerance_deg, tolerance_nT=settings.champion_tolerance_nt)
+            tolerance_deg=settings.champion_tolerance_deg, tolerance_nT=settings.champion_tolerance_nt,
+            prepared=prepared)
         if comparison is not None:
             (self.log.warning if status == "candidate" else self.log.info)("champion/challenger: %s",
                                                                            comparison["summary"])

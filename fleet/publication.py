@@ -28,28 +28,31 @@ May import: calibration, storage, config.settings, the standard library (not Pre
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from calibration.coefficients import CoefficientSet
 from calibration.errors import CalibrationError
+from calibration.frames import AttitudeTrig
 from calibration.full import current_corrected_course
 from calibration.levels import document_level, level_rank
-from calibration.reference import reference_along_track
-from calibration.swing import heading_reference
-from calibration.validation import heading_errors_deg
+from calibration.reference import TrackReference, reference_along_track
+from calibration.swing import HeadingReference, heading_reference
+from calibration.validation import heading_errors_deg, levelled_field
 from storage.sensors import DEFAULT_SENSOR, document_sensor_id
 from storage.units import stored_units
 
 
-def heading_and_total_rms(trial, coefficients: CoefficientSet, track=None, heading_ref=None) -> dict:
+def heading_and_total_rms(trial, coefficients: CoefficientSet, track=None, heading_ref=None,
+                          attitude: AttitudeTrig | None = None) -> dict:
     """Heading RMS against GPS course on straight surface running [deg] and |H| RMS against the
     IGRF intensity along the track [nT] of one coefficient set on one trial; None where the
     trial cannot show a figure (no surface running with course).
 
-    track, heading_ref : the trial's TrackReference and HeadingReference (calibration.swing),
-    when the caller compares several coefficient sets on it (computed when absent)."""
+    track, heading_ref, attitude : the trial's TrackReference, HeadingReference
+    (calibration.swing) and AttitudeTrig (calibration.frames), when the caller compares several
+    coefficient sets on it (computed when absent)."""
     heading_ref = heading_reference(trial, coefficients.gps_delay_s, given=heading_ref)  # before the compensation
     if coefficients.current_comp:
         missing = [c for c in coefficients.current_channels if c not in trial.currents]
@@ -58,9 +61,10 @@ def heading_and_total_rms(trial, coefficients: CoefficientSet, track=None, headi
                                    f"which trial {trial.trial_id} does not log")
         trial = replace(trial, mag=coefficients.compensated_raw(trial.mag, trial.currents))
         coefficients = coefficients.without_current_comp()
-    err, _ = heading_errors_deg(trial, coefficients, heading_ref)
+    field = levelled_field(trial, coefficients, attitude)  # the field once, for the heading and |H|
+    err, _ = heading_errors_deg(trial, coefficients, heading_ref, level_nT=field.level_nT)
     ref = track or reference_along_track(trial.time_s, trial.lat_deg, trial.lon_deg)
-    total = np.linalg.norm(coefficients.field_nT(trial.mag), axis=1) - ref.total_nT
+    total = field.total_nT - ref.total_nT
     return {"heading_rms_deg": float(np.sqrt(np.mean(err**2))) if err.size else None,
             "n_heading_samples": int(err.size), "total_rms_nT": float(np.sqrt(np.mean(total**2)))}
 
@@ -76,11 +80,56 @@ def _water_current(*documents: dict) -> tuple[float, float, int] | None:
     return None
 
 
+def course_current_mps(dataset: dict, current) -> tuple[float, float] | None:
+    """The water current (north, east) [m s⁻¹] a data set's GPS course is corrected for before
+    both versions are measured against it, None for the course as logged (see the module's notes)."""
+    if dataset["kind"] == "mission" or current is None:
+        return None
+    return float(current[0]), float(current[1])
+
+
 def reference_trial(trial, dataset: dict, current):
     """The trial with the course both versions are measured against (see the module's notes)."""
-    if dataset["kind"] == "mission" or current is None:
+    corrected_for = course_current_mps(dataset, current)
+    if corrected_for is None:
         return trial
-    return current_corrected_course(trial, current[0], current[1])
+    return current_corrected_course(trial, *corrected_for)
+
+
+@dataclass(frozen=True, eq=False)
+class ComparisonTrial:
+    """One data set of the comparison as both versions are measured on it: what its samples
+    give, whatever the coefficients, computed once for both.
+
+    trial : the TrialData with the course measured against (:func:`reference_trial`)
+    current_mps : (north, east) [m s⁻¹] that course is corrected for, None for the course as logged
+    track : its IGRF TrackReference (calibration.reference) [nT]
+    attitude : its roll and pitch trigonometry (calibration.frames.AttitudeTrig, eq. 23)
+    heading_ref : its HeadingReference (calibration.swing) for one GPS delay, None until known
+
+    The run service hands over its own validation target as it measured it (the same course,
+    track and attitude), so that the comparison does not derive them again.
+    """
+
+    trial: object
+    current_mps: tuple[float, float] | None
+    track: TrackReference
+    attitude: AttitudeTrig
+    heading_ref: HeadingReference | None = None
+
+    @classmethod
+    def of(cls, trial, dataset: dict, current) -> "ComparisonTrial":
+        """A data set's trial as loaded, with its course as the comparison measures it."""
+        measured = reference_trial(trial, dataset, current)
+        return cls(measured, course_current_mps(dataset, current),
+                   reference_along_track(measured.time_s, measured.lat_deg, measured.lon_deg),
+                   AttitudeTrig.of_deg(measured.roll_deg, measured.pitch_deg))
+
+
+def _prepared_for(prepared, dataset: dict, current) -> ComparisonTrial | None:
+    """The one of ``prepared`` that is this data set's trial with its course corrected for the same current."""
+    wanted = course_current_mps(dataset, current)
+    return next((p for p in prepared if p.trial.trial_id == dataset["trial_id"] and p.current_mps == wanted), None)
 
 
 def _units_of(document: dict) -> str | None:
@@ -101,7 +150,8 @@ def comparison_datasets(store, vehicle_id: str, trials: dict, units: str | None)
 
 
 def champion_challenger(store, vehicle_id: str, challenger_document: dict, challenger: CoefficientSet, trials: dict,
-                        load_trial, *, tolerance_deg: float, tolerance_nT: float) -> tuple[str, dict | None]:
+                        load_trial, *, tolerance_deg: float, tolerance_nT: float,
+                        prepared: tuple[ComparisonTrial, ...] = ()) -> tuple[str, dict | None]:
     """The status of a new version that passed its gates: ``("published", comparison)`` when it
     is not worse than the champion beyond the tolerances, ``("candidate", comparison)`` when it
     is (or nothing could be compared), ``("published", None)`` when the vehicle has no champion.
@@ -116,6 +166,8 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
     load_trial : ``trial_id -> TrialData`` (the flow run's cached reader)
     tolerance_deg : how much worse the heading RMS may be [deg]
     tolerance_nT : how much worse the |H| RMS may be when no heading figure exists [nT]
+    prepared : ComparisonTrial of the challenger's own trials as its run measured them; a data
+        set uses one when it is that trial with its course corrected for the same current
     """
     champion_doc, unnamed_champion = champion_of(store, vehicle_id, challenger_document)
     if champion_doc is None:
@@ -140,12 +192,13 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
     units_differ = _units_of(champion_doc) not in (None, _units_of(challenger_document))
     for dataset in comparison_datasets(store, vehicle_id, trials, _units_of(challenger_document)):
         row = dict(dataset)
-        trial = reference_trial(load_trial(dataset["trial_id"]), dataset, current)
-        row["course_corrected_for_current"] = dataset["kind"] != "mission" and current is not None
-        # Both versions on the same trial: its track and surface running once, not per version.
-        track = reference_along_track(trial.time_s, trial.lat_deg, trial.lon_deg)
-        heading_ref = heading_reference(trial, challenger.gps_delay_s)
-        row["challenger"] = heading_and_total_rms(trial, challenger, track, heading_ref)
+        measured = _prepared_for(prepared, dataset, current) or ComparisonTrial.of(
+            load_trial(dataset["trial_id"]), dataset, current)
+        trial, track, attitude = measured.trial, measured.track, measured.attitude
+        row["course_corrected_for_current"] = measured.current_mps is not None
+        # Both versions on the same trial: its track, attitude and surface running once, not per version.
+        heading_ref = heading_reference(trial, challenger.gps_delay_s, given=measured.heading_ref)
+        row["challenger"] = heading_and_total_rms(trial, challenger, track, heading_ref, attitude)
         if champion is None or units_differ:
             row["champion"] = None
             row["note"] = ("the champion was fitted on readings in "
@@ -153,7 +206,7 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
                            if units_differ else comparison.get("champion_error"))
         else:
             try:
-                row["champion"] = heading_and_total_rms(trial, champion, track, heading_ref)
+                row["champion"] = heading_and_total_rms(trial, champion, track, heading_ref, attitude)
             except CalibrationError as e:
                 row["champion"], row["note"] = None, str(e)
         comparison["datasets"].append(row)
@@ -227,4 +280,5 @@ def decide(datasets: list[dict], tolerance_deg: float, tolerance_nT: float, cham
     return "published", f"not worse than version {champion_version} beyond {limit} ({text})"
 
 
-__all__ = ["champion_challenger", "champion_of", "decide", "heading_and_total_rms", "comparison_datasets"]
+__all__ = ["ComparisonTrial", "champion_challenger", "champion_of", "decide", "heading_and_total_rms",
+           "comparison_datasets"]
