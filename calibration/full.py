@@ -83,7 +83,7 @@ from calibration.coefficients import AXIS_ALIGNED, FULL, CoefficientSet
 from calibration.current import (MIN_CURRENT_EXCITATION_A, ChannelSelection, CurrentChannel, compensated_trial,
                                  nominal_currents_a, select_current_channels)
 from calibration.errors import CalibrationError, ParameterError, check_positive, check_range
-from calibration.frames import TWO_PI, level_field, wrap_pi
+from calibration.frames import TWO_PI, AttitudeTrig, wrap_pi
 from calibration.legs import contiguous_runs
 from calibration.reference import TrackReference, reference_along_track, reference_for_trial
 from calibration.sphere import sphere_fit
@@ -648,7 +648,7 @@ def _initial(spin, initial: CoefficientSet | None) -> tuple[np.ndarray, np.ndarr
 
 def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
              settings: FullFitSettings | None = None, track: TrackReference | None = None,
-             initial_spin_bias=None) -> FullFit:
+             initial_spin_bias=None, attitude: AttitudeTrig | None = None) -> FullFit:
     """Fit the ``full`` model ``H = W (raw − b)`` jointly on the spin test and the out-and-back run.
 
     Parameters
@@ -662,6 +662,8 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
     track : TrackReference, optional — the IGRF along the run, if the caller has it already
     initial_spin_bias : 3 floats, optional — start of the at-rest bias when ``initial`` is the
         under-way result (the paper's sphere-fit bias) [sensor units]
+    attitude : AttitudeTrig, optional — the run's roll and pitch trigonometry (eq. 23), if the
+        caller has it (the swing after the fit levels the run's course samples with it)
 
     Returns
     -------
@@ -751,7 +753,7 @@ def full_fit(spin, out_and_back, *, initial: CoefficientSet | None = None,
                  for k, name in enumerate(channels))
     corrected = current_corrected_course(compensated_trial(out_and_back, comp), float(p[_CN]), float(p[_CE]))
     swing = _swing_after(corrected, track, w, p[_BU], float(p[_TAU]), blocks[2].sigma, blocks[3].sigma,
-                         np.radians(blocks[4].sigma), s)
+                         np.radians(blocks[4].sigma), s, attitude)
     return FullFit(
         W=tuple(tuple(float(v) for v in row) for row in w), bias=tuple(float(v) for v in p[_BS]),
         underway_bias=tuple(float(v) for v in p[_BU]), gps_delay_s=float(p[_TAU]),
@@ -990,7 +992,7 @@ def current_corrected_course(trial, current_north_mps: float, current_east_mps: 
 
 
 def _swing_after(corrected, track, w, b, delay, sigma_total, sigma_vertical, sigma_heading,
-                 s: FullFitSettings) -> SwingFit:
+                 s: FullFitSettings, attitude: AttitudeTrig | None = None) -> SwingFit:
     """The swing fit (eq. 19-20) with the full coefficients on the run ``corrected`` for the
     current (:func:`current_corrected_course`), against its course through the water.
 
@@ -1015,7 +1017,9 @@ def _swing_after(corrected, track, w, b, delay, sigma_total, sigma_vertical, sig
         trial.pitch_deg[need])
     need = need[ok]
     h = (trial.mag[need] - b) @ w.T
-    lev = level_field(h, np.radians(trial.roll_deg[need]), np.radians(trial.pitch_deg[need]))
+    att = attitude.select(need) if attitude is not None else AttitudeTrig.of_deg(trial.roll_deg[need],
+                                                                                  trial.pitch_deg[need])
+    lev = att.level_field(h)  # (eq. 23)
     quiet = ((np.abs(np.linalg.norm(h, axis=1) - track.total_nT[need]) <= s.outlier_sigma * sigma_total)
              & (np.abs(lev[:, 2] - track.down_nT[need]) <= s.outlier_sigma * sigma_vertical))
     psi_mag = np.mod(np.arctan2(-lev[:, 1], lev[:, 0]), TWO_PI)  # (eq. 8)

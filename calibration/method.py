@@ -18,7 +18,7 @@ from calibration.coefficients import AXIS_ALIGNED, FULL, MODELS, CoefficientSet
 from calibration.current import (compensated_trial, nominal_currents_a, select_current_channels, sphere_current_fit,
                                  with_nominal)
 from calibration.errors import CalibrationError, ParameterError, check_range
-from calibration.frames import AttitudeTrig, heading_mag_rad
+from calibration.frames import AttitudeTrig, heading_mag_rad, heading_of_level_field_rad
 from calibration.full import _underway_mask, compare_models, current_corrected_course
 from calibration.gates import (GateResult, GateSettings, evaluate_backstep_level_gates, evaluate_full_gates,
                                evaluate_gates, failed_gate_reasons)
@@ -207,14 +207,19 @@ def run_backstep_step(out_and_back, bias, scale, settings: CalibrationSettings |
     return BackstepStep(ref, legs, result, track)
 
 
-def run_swing_step(trial, bias, scale, settings: CalibrationSettings | None = None) -> SwingFit:
-    """Step 3: the swinging fit on a trial's straight surface running."""
+def run_swing_step(trial, bias, scale, settings: CalibrationSettings | None = None, *,
+                   attitude: AttitudeTrig | None = None) -> SwingFit:
+    """Step 3: the swinging fit on a trial's straight surface running.
+
+    attitude : the trial's roll and pitch trigonometry (:class:`calibration.frames.AttitudeTrig`),
+    when the caller has it (computed for the samples with a course otherwise)."""
     settings = settings or CalibrationSettings()
     # The heading is needed only where there is a GPS course to compare it with.
     has_course = trial.gps_valid & np.isfinite(trial.gps_course_deg)
+    att = attitude.select(has_course) if attitude is not None else AttitudeTrig.of_deg(
+        trial.roll_deg[has_course], trial.pitch_deg[has_course])
     psi = np.full(trial.n_samples, np.nan)
-    psi[has_course] = heading_mag_rad(calibrated_field(trial.mag[has_course], bias, scale),
-                                      np.radians(trial.roll_deg[has_course]), np.radians(trial.pitch_deg[has_course]))
+    psi[has_course] = heading_of_level_field_rad(att.level_field(calibrated_field(trial.mag[has_course], bias, scale)))
     return swing_fit_trial(trial, psi, gps_delay_s=settings.gps_delay_s, estimate_delay=settings.estimate_gps_delay,
                            max_condition=settings.swing_max_condition)
 
@@ -301,9 +306,11 @@ class FullStep:
     gates: tuple[GateResult, ...]
     current_corrected: bool = True
     # The trial it was validated on (its course corrected for the current) and that trial's
-    # heading reference: choose_model validates the paper's model on the same ones.
+    # heading reference: choose_model validates the paper's model on the same ones; and the
+    # full coefficients' levelled field there, for the comparison with the champion.
     validation_target: object = field(default=None, repr=False, compare=False)
     heading_ref: HeadingReference | None = field(default=None, repr=False, compare=False)
+    validation_field: LevelledField | None = field(default=None, repr=False, compare=False)
 
     @property
     def passed(self) -> bool:
@@ -365,24 +372,26 @@ def validation_reference(trial, fit):
 
 def run_full_step(spin, out_and_back, validation_trial=None, *, track=None, fit_settings=None,
                   settings: CalibrationSettings | None = None, validation_track: TrackReference | None = None,
-                  attitude: AttitudeTrig | None = None) -> FullStep:
+                  attitude: AttitudeTrig | None = None, run_attitude: AttitudeTrig | None = None) -> FullStep:
     """The ``full`` model: fit (calibration/full.py), validation and its gates.
 
     track : TrackReference of the out-and-back run (the back-stepping's, to reuse it)
     validation_track, attitude : TrackReference and AttitudeTrig of the separate validation trial
         (the attitude: of the run without one), to reuse them
+    run_attitude : AttitudeTrig of the out-and-back run, to reuse it
 
     Raises CalibrationError when the trials cannot support the fit.
     """
     settings = settings or CalibrationSettings()
-    fit = full_model.full_fit(spin, out_and_back, settings=fit_settings, track=track)
+    fit = full_model.full_fit(spin, out_and_back, settings=fit_settings, track=track, attitude=run_attitude)
     coefficients = fit.coefficients()
     separate = validation_trial is not None
     target = validation_reference(validation_trial if separate else out_and_back, fit)
     heading_ref = heading_reference(target, coefficients.gps_delay_s)
-    metrics = validate(target, coefficients, validation_track if separate else track, heading_ref, attitude=attitude)
+    levelled = levelled_field(target, coefficients, attitude)
+    metrics = validate(target, coefficients, validation_track if separate else track, heading_ref, field=levelled)
     gates = tuple(evaluate_full_gates(fit, metrics, separate, settings.gates))
-    return FullStep(fit, coefficients, metrics, separate, gates, True, target, heading_ref)
+    return FullStep(fit, coefficients, metrics, separate, gates, True, target, heading_ref, levelled)
 
 
 @dataclass(frozen=True)
@@ -617,7 +626,7 @@ class MethodState:
     full_refusal : (exception type name, message) when the data could not support the full fit.
     validation_field : the paper's model's LevelledField on the validation target, from its
     validation step, for :func:`choose_model` (which measures it again against the course
-    through the water); dropped once the choice is made.
+    through the water) and the comparison with the champion.
     """
 
     trials: MethodTrials
@@ -679,7 +688,8 @@ def backstep_step(state: MethodState, settings: MethodSettings) -> MethodState:
 def swing_step(state: MethodState, settings: MethodSettings) -> MethodState:
     """Step 3 (docs/method.md §7): the swinging fit on the run with the back-stepped b, s."""
     back = state.backstep.result
-    return replace(state, swing=run_swing_step(state.fitted.out_and_back, back.bias, back.scale, settings.calibration))
+    return replace(state, swing=run_swing_step(state.fitted.out_and_back, back.bias, back.scale, settings.calibration,
+                                               attitude=state.trials.out_and_back_attitude))
 
 
 def paper_coefficients(state: MethodState) -> CoefficientSet:
@@ -721,7 +731,7 @@ def full_fit_step(state: MethodState, settings: MethodSettings) -> MethodState:
         full = run_full_step(t.calibration, t.out_and_back, t.validation, track=state.backstep.track,
                              fit_settings=settings.fit_settings, settings=settings.calibration,
                              validation_track=t.validation_track if t.validation_is_separate else None,
-                             attitude=t.validation_attitude)
+                             attitude=t.validation_attitude, run_attitude=t.out_and_back_attitude)
     except CalibrationError as e:
         return replace(state, full=None, full_refusal=(type(e).__name__, str(e)))
     return replace(state, full=full, full_refusal=None)
@@ -735,7 +745,7 @@ def choose_model_step(state: MethodState, settings: MethodSettings) -> MethodSta
                           validation_target=t.validation_target,
                           track=t.validation_track, models=settings.models,
                           paper_field=state.validation_field)
-    return replace(state, choice=choice, validation_field=None)
+    return replace(state, choice=choice)
 
 
 # What each step records: its inputs (known before it runs, so a refusal records them too) and
