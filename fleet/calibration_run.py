@@ -121,18 +121,24 @@ def comparison_trials(state: MethodState) -> tuple[ComparisonTrial, ...]:
     (:func:`fleet.publication.champion_challenger`) measures it, from what the run computed:
     with the course as logged (the swing fit's heading reference when the target is the run
     itself) and, after a full fit, with the course through the water its validation used (and
-    that validation's heading reference); the run's IGRF track and attitude trigonometry.
+    that validation's heading reference); the run's IGRF track and attitude trigonometry, and
+    the levelled field of each model its validations computed there.
     Nothing before the back-stepping (level spin: the comparison derives what it needs)."""
     if state.backstep is None:
         return ()
     t = state.trials
     track = t.validation_track
     as_logged = None if t.validation_is_separate or state.swing is None else state.swing.heading_ref
-    prepared = [ComparisonTrial(t.validation_target, None, track, t.validation_attitude, as_logged)]
+    # The models' levelled fields on the target's readings: the same whichever course they are measured against.
+    fields = tuple((c, f) for c, f in ((state.coefficients, state.validation_field),
+                                       (None if state.full is None else state.full.coefficients,
+                                        None if state.full is None else state.full.validation_field))
+                   if c is not None and f is not None)
+    prepared = [ComparisonTrial(t.validation_target, None, track, t.validation_attitude, as_logged, fields)]
     if state.full is not None and state.full.validation_target is not None:
         fit = state.full.fit
         prepared.append(ComparisonTrial(state.full.validation_target, (fit.current_north_mps, fit.current_east_mps),
-                                        track, t.validation_attitude, state.full.heading_ref))
+                                        track, t.validation_attitude, state.full.heading_ref, fields))
     return tuple(prepared)
 
 

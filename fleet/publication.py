@@ -39,20 +39,21 @@ from calibration.full import current_corrected_course
 from calibration.levels import document_level, level_rank
 from calibration.reference import TrackReference, reference_along_track
 from calibration.swing import HeadingReference, heading_reference
-from calibration.validation import heading_errors_deg, levelled_field
+from calibration.validation import LevelledField, heading_errors_deg, levelled_field
 from storage.sensors import DEFAULT_SENSOR, document_sensor_id
 from storage.units import stored_units
 
 
 def heading_and_total_rms(trial, coefficients: CoefficientSet, track=None, heading_ref=None,
-                          attitude: AttitudeTrig | None = None) -> dict:
+                          attitude: AttitudeTrig | None = None, field: LevelledField | None = None) -> dict:
     """Heading RMS against GPS course on straight surface running [deg] and |H| RMS against the
     IGRF intensity along the track [nT] of one coefficient set on one trial; None where the
     trial cannot show a figure (no surface running with course).
 
     track, heading_ref, attitude : the trial's TrackReference, HeadingReference
     (calibration.swing) and AttitudeTrig (calibration.frames), when the caller compares several
-    coefficient sets on it (computed when absent)."""
+    coefficient sets on it (computed when absent); field : these coefficients' LevelledField on
+    the trial's readings (calibration.validation), when the caller has it."""
     heading_ref = heading_reference(trial, coefficients.gps_delay_s, given=heading_ref)  # before the compensation
     if coefficients.current_comp:
         missing = [c for c in coefficients.current_channels if c not in trial.currents]
@@ -61,7 +62,7 @@ def heading_and_total_rms(trial, coefficients: CoefficientSet, track=None, headi
                                    f"which trial {trial.trial_id} does not log")
         trial = replace(trial, mag=coefficients.compensated_raw(trial.mag, trial.currents))
         coefficients = coefficients.without_current_comp()
-    field = levelled_field(trial, coefficients, attitude)  # the field once, for the heading and |H|
+    field = field or levelled_field(trial, coefficients, attitude)  # the field once, for the heading and |H|
     err, _ = heading_errors_deg(trial, coefficients, heading_ref, level_nT=field.level_nT)
     ref = track or reference_along_track(trial.time_s, trial.lat_deg, trial.lon_deg)
     total = field.total_nT - ref.total_nT
@@ -106,9 +107,12 @@ class ComparisonTrial:
     track : its IGRF TrackReference (calibration.reference) [nT]
     attitude : its roll and pitch trigonometry (calibration.frames.AttitudeTrig, eq. 23)
     heading_ref : its HeadingReference (calibration.swing) for one GPS delay, None until known
+    fields : ((CoefficientSet, LevelledField), ...) — coefficient sets whose calibrated field
+        on the trial's readings is known (calibration.validation)
 
     The run service hands over its own validation target as it measured it (the same course,
-    track and attitude), so that the comparison does not derive them again.
+    track and attitude, and the field of each model it validated there), so that the
+    comparison does not derive them again.
     """
 
     trial: object
@@ -116,6 +120,11 @@ class ComparisonTrial:
     track: TrackReference
     attitude: AttitudeTrig
     heading_ref: HeadingReference | None = None
+    fields: tuple = ()
+
+    def field_of(self, coefficients: CoefficientSet) -> LevelledField | None:
+        """The known LevelledField of coefficients equal to ``coefficients``, else None."""
+        return next((f for known, f in self.fields if known == coefficients), None)
 
     @classmethod
     def of(cls, trial, dataset: dict, current) -> "ComparisonTrial":
@@ -198,7 +207,8 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
         row["course_corrected_for_current"] = measured.current_mps is not None
         # Both versions on the same trial: its track, attitude and surface running once, not per version.
         heading_ref = heading_reference(trial, challenger.gps_delay_s, given=measured.heading_ref)
-        row["challenger"] = heading_and_total_rms(trial, challenger, track, heading_ref, attitude)
+        row["challenger"] = heading_and_total_rms(trial, challenger, track, heading_ref, attitude,
+                                                  measured.field_of(challenger))
         if champion is None or units_differ:
             row["champion"] = None
             row["note"] = ("the champion was fitted on readings in "
@@ -206,7 +216,8 @@ def champion_challenger(store, vehicle_id: str, challenger_document: dict, chall
                            if units_differ else comparison.get("champion_error"))
         else:
             try:
-                row["champion"] = heading_and_total_rms(trial, champion, track, heading_ref, attitude)
+                row["champion"] = heading_and_total_rms(trial, champion, track, heading_ref, attitude,
+                                                        measured.field_of(champion))
             except CalibrationError as e:
                 row["champion"], row["note"] = None, str(e)
         comparison["datasets"].append(row)
