@@ -175,7 +175,8 @@ class _LegSamples:
                            self.ref_total[keep])
 
     def leg_means(self, bias, scale) -> tuple[LegMeans, LegMeans]:
-        h_b = (self.raw - np.asarray(bias)) / np.asarray(scale)  # (eq. 18)
+        h_b = self.raw - np.asarray(bias)
+        h_b /= np.asarray(scale)  # (eq. 18), in place
         lev = level_field_trig(h_b, self.cos_roll, self.sin_roll, self.cos_pitch, self.sin_pitch)  # (eq. 23)
         hh = np.hypot(lev[:, 0], lev[:, 1])  # (eq. 24)
         total = np.sqrt(np.einsum("ij,ij->i", h_b, h_b))

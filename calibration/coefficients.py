@@ -74,7 +74,8 @@ class CoefficientSet:
         d = self.compensated_raw(raw, currents) - np.asarray(self.bias, dtype=float)
         if self.model == FULL:
             return d @ np.asarray(self.soft_iron, dtype=float).T
-        return d / np.asarray(self.scale, dtype=float)  # (eq. 18)
+        d /= np.asarray(self.scale, dtype=float)  # (eq. 18), in place: no second array of every sample
+        return d
 
     def heading_mag_deg(self, raw, roll_deg, pitch_deg, currents=None) -> np.ndarray:
         """Tilt-compensated magnetic heading in [0, 360) (eq. 7-8) [deg]."""

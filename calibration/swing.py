@@ -70,7 +70,7 @@ def surface_running_mask(trial, *, min_speed_mps: float = 0.5, max_turn_rate_deg
 
     t = trial.time_s
     ok = trial.gps_valid & np.isfinite(trial.gps_course_deg) & np.isfinite(trial.gps_speed_mps)
-    ok &= np.nan_to_num(trial.gps_speed_mps, nan=0.0) >= min_speed_mps
+    ok &= trial.gps_speed_mps >= min_speed_mps  # NaN compares False: no copy with the NaN filled
     if ok.sum() < 3:
         return ok
     idx = np.flatnonzero(ok)
