@@ -708,7 +708,8 @@ def validation_step(state: MethodState, settings: MethodSettings) -> MethodState
         target, applied, heading_ref = t.validation, coefficients, None
     else:
         # The swing fit's heading reference: the same trial (the paper's model has its delay).
-        target, applied, heading_ref = state.fitted.out_and_back, coefficients.without_current_comp(), state.swing.heading_ref
+        target, applied = state.fitted.out_and_back, coefficients.without_current_comp()
+        heading_ref = state.swing.heading_ref
     levelled = levelled_field(target, applied, t.validation_attitude)
     metrics = validate(target, applied, t.validation_track, heading_ref, field=levelled)
     return replace(state, coefficients=coefficients, validation=metrics, validation_field=levelled)

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from calibration.frames import dcm_nav_to_body, heading_mag_rad, horizontal_vertical, level_field, nav_to_body
+from calibration.frames import (AttitudeTrig, dcm_nav_to_body, field_intensity, heading_mag_rad, horizontal_vertical,
+                               level_field, nav_to_body)
 from calibration.reference import ReferenceDateError, ReferenceField, reference_along_track, reference_field
 
 H_N = np.array([27337.7, 2503.5, 40288.6])  # IGRF at the paper's site [nT]
@@ -117,3 +118,17 @@ def test_track_reference_interpolates_decimated_points():
         ref = reference_field(la, lo, t[0] + 0.5 * (t[-1] - t[0]))
         assert track.total_nT[i] == pytest.approx(ref.total_nT, abs=0.5)
     assert np.isfinite(track.total_nT).all()
+
+
+def test_attitude_trig_levels_and_field_intensity_give_the_same_values():
+    """The trigonometry computed once levels exactly as level_field does (eq. 23), a subset as
+    the subset's own, and |H| is np.linalg.norm's, to the last bit."""
+    rng = np.random.default_rng(3)
+    field = rng.normal(size=(5000, 3)) * 3e4
+    roll_deg, pitch_deg = rng.uniform(-30, 30, 5000), rng.uniform(-20, 20, 5000)
+    attitude = AttitudeTrig.of_deg(roll_deg, pitch_deg)
+    assert np.array_equal(attitude.level_field(field), level_field(field, np.radians(roll_deg), np.radians(pitch_deg)))
+    pick = rng.random(5000) < 0.3
+    assert np.array_equal(attitude.select(pick).level_field(field[pick]),
+                          level_field(field[pick], np.radians(roll_deg[pick]), np.radians(pitch_deg[pick])))
+    assert np.array_equal(field_intensity(field), np.linalg.norm(field, axis=1))

@@ -133,3 +133,34 @@ def test_a_trial_of_another_vehicle_is_a_coded_refusal(fleet_store):
     with pytest.raises(TrialMismatchError, match="belongs to vehicle AUV-71, not AUV-72") as refused:
         CalibrationRun(store).run(CalibrationRequest("AUV-72", LevelName.SPIN, trials["calibration"]))
     assert refused.value.code == "trial_mismatch" and refused.value.status == 422
+
+
+def test_the_champion_comparison_on_the_run_s_own_target_equals_deriving_it_again(fleet_store):
+    """The data set the run service hands the champion/challenger comparison (its validation
+    target with the course through the water, the track, attitude, heading reference and the
+    models' levelled fields) gives every coefficient set the figures the comparison would
+    derive itself from the trial as loaded."""
+    from calibration.method import MethodState, MethodTrials, method_steps, run_steps
+    from calibration.names import TrialKind
+    from calibration.swing import heading_reference
+    from fleet.calibration_run import comparison_trials
+    from fleet.publication import ComparisonTrial, _prepared_for, heading_and_total_rms
+
+    store, _, trials = fleet_store
+    loaded = store.trials.load_set(trials)
+    settings = MethodSettings()
+    run_trials = MethodTrials(loaded[TrialKind.CALIBRATION], loaded[TrialKind.OUT_AND_BACK],
+                              loaded[TrialKind.VALIDATION])
+    state = run_steps(method_steps(settings), MethodState(run_trials, settings), settings)
+    dataset = {"trial_id": trials["validation"], "kind": "validation"}
+    current = (state.full.fit.current_north_mps, state.full.fit.current_east_mps)
+    for corrected_for in (current, None):  # the full model's document names a current; the paper's does not
+        prepared = _prepared_for(comparison_trials(state), dataset, corrected_for)
+        derived = ComparisonTrial.of(loaded[TrialKind.VALIDATION], dataset, corrected_for)
+        assert prepared is not None and prepared.current_mps == derived.current_mps
+        for coefficients in (state.full.coefficients, state.coefficients):
+            assert prepared.field_of(coefficients) is not None  # both models' fields are reused
+            ref = heading_reference(prepared.trial, coefficients.gps_delay_s, given=prepared.heading_ref)
+            reused = heading_and_total_rms(prepared.trial, coefficients, prepared.track, ref, prepared.attitude,
+                                           prepared.field_of(coefficients))
+            assert reused == heading_and_total_rms(derived.trial, coefficients, derived.track)
