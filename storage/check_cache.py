@@ -40,6 +40,7 @@ import hashlib
 import json
 import os
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
 
 from storage.atomic import atomic_write_bytes
@@ -67,8 +68,8 @@ def folder_stamp(files: dict[str, tuple[int, int] | None], catalog_fingerprint: 
     of times: a write sets the time to the present), then the fingerprint of its catalog rows."""
     present = [st for st in files.values() if st is not None]
     paths = hashlib.md5("|".join(sorted(files)).encode(), usedforsecurity=False).hexdigest()
-    return (f"{paths}:{len(present)}:{sum(st[0] for st in present)}:{sum(st[1] for st in present)}:"
-            f"{catalog_fingerprint}")
+    sizes, times = (sum(map(itemgetter(i), present)) for i in (0, 1))
+    return f"{paths}:{len(present)}:{sizes}:{times}:{catalog_fingerprint}"
 
 
 @dataclass

@@ -174,8 +174,8 @@ def _snapshot(con, dialect: str) -> dict:
                                con.execute(TRIAL_FINGERPRINT_SQL[dialect]).fetchall()},
         "trials": [],  # the rows of the vehicle folders not settled: _fetch_rows
         "folders_settled": {},  # vehicle folder → its stamp, of the folders not compared file by file
-        "version_keys": con.execute("SELECT vehicle_id, version FROM coefficient_versions "
-                                    "ORDER BY vehicle_id, version").fetchall(),
+        "version_records": {_record_rel(v, n): (v, int(n)) for v, n in con.execute(
+            "SELECT vehicle_id, version FROM coefficient_versions ORDER BY vehicle_id, version").fetchall()},
         "versions": {},  # (vehicle, version) → row, of the records read: _fetch_rows
         "published": {(v, sensor): (int(n), fp) for v, sensor, n, fp in con.execute(PUBLISHED_FINGERPRINT_SQL).fetchall()},
         "served": {},  # (vehicle, sensor) → served document, of the published files read: _fetch_rows
@@ -201,7 +201,7 @@ def _fetch_rows(con, snap: dict, listed: dict[str, dict], before: Verified, publ
                 snap["folders_settled"][folder] = seen
     unsettled = (listed.keys() | fingerprints.keys()) - snap["folders_settled"].keys()
     snap["trials"] = _rows_with(con, _TRIAL_ROWS, "folder", unsettled, "trial_id")
-    versions = {(v, int(n)) for v, n in snap["version_keys"] if records.get(_record_rel(v, n)) is not UNCHANGED}
+    versions = {key for rel, key in snap["version_records"].items() if records.get(rel) is not UNCHANGED}
     shown = {key for key in snap["published"] if published.get(key) is not UNCHANGED}
     wanted = {v for v, _ in versions} | {v for v, _ in shown}
     for row in _rows_with(con, "SELECT * FROM coefficient_versions", "vehicle_id", wanted, "vehicle_id, version"):
@@ -387,12 +387,11 @@ def _check_documents(snap: dict, published: dict, records: dict, tokens, report:
                    "the catalog has no published version of this vehicle" + ("" if sensor_id == DEFAULT_SENSOR
                                                                             else f" and sensor {sensor_id}"))
         verified.records.pop(_published_rel(vehicle_id, sensor_id), None)
-    for vehicle_id, version in snap["version_keys"]:
-        rel = _record_rel(vehicle_id, version)
+    for rel, (vehicle_id, version) in snap["version_records"].items():
         found = records.pop(rel, None)
         if found is UNCHANGED:
             continue
-        want = version_record(snap["versions"][(vehicle_id, int(version))])
+        want = version_record(snap["versions"][(vehicle_id, version)])
         if found is None:
             report.add("version_record_missing", rel, "no record of this version (opening the store writes it)")
         elif not isinstance(found, dict) or {k: v for k, v in found.items() if k != "status_when_written"} != \
@@ -413,7 +412,7 @@ def _check_documents(snap: dict, published: dict, records: dict, tokens, report:
     if isinstance(tokens, dict) and (tokens.get("tokens") or {}) != snap["tokens"] or tokens is None and snap["tokens"]:
         report.add("token_snapshot_mismatch", "auth/tokens.json", f"does not hold the catalog's "
                    f"{len(snap['tokens'])} active tokens (opening the store rewrites it)")
-    report.checked.update({"trial rows": sum(n for n, _ in snap["trial_fingerprints"].values()), "versions": len(snap["version_keys"]),
+    report.checked.update({"trial rows": sum(n for n, _ in snap["trial_fingerprints"].values()), "versions": len(snap["version_records"]),
                            "audit entries": sum(n for n, _ in snap["audit_fingerprints"].values()),
                            "active tokens": len(snap["tokens"])})
 

@@ -210,18 +210,25 @@ class TrialFiles:
             vehicles = [e for e in os.scandir(self.local_root) if e.name.startswith("vehicle=") and e.is_dir()]
         except FileNotFoundError:
             return found
-        stat = os.stat
+        stat, data_file = os.stat, f"/{DATA_FILE}"
         for vehicle in vehicles:
             prefix = f"{DATA_PATH_PREFIX}{vehicle.name}/"
             files = found[vehicle.name] = {}
-            for trial in os.scandir(vehicle.path):
-                if not (trial.name.startswith("trial=") and trial.is_dir()):
-                    continue
-                try:
-                    st = stat(f"{trial.path}/{DATA_FILE}")
-                    files[prefix + trial.name] = (st.st_size, st.st_mtime_ns)
-                except FileNotFoundError:
-                    files[prefix + trial.name] = None
+            # Each trial's file stat'ed relative to its vehicle folder (two path parts to resolve,
+            # not seven): at 100,000 trials the stat calls are most of a store check.
+            folder = os.open(vehicle.path, os.O_RDONLY | os.O_DIRECTORY)
+            try:
+                with os.scandir(folder) as trials:
+                    for trial in trials:
+                        if not (trial.name.startswith("trial=") and trial.is_dir()):
+                            continue
+                        try:
+                            st = stat(trial.name + data_file, dir_fd=folder)
+                            files[prefix + trial.name] = (st.st_size, st.st_mtime_ns)
+                        except FileNotFoundError:
+                            files[prefix + trial.name] = None
+            finally:
+                os.close(folder)
         return found
 
     def in_flight(self, data_path: str) -> bool:
