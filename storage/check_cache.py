@@ -18,16 +18,18 @@ would be compared with. Trial files are remembered by vehicle folder too: a fold
 listing (every trial's size and time) and whose catalog rows (their paths and hashes, as a
 fingerprint the database computes: :data:`storage.repair.TRIAL_FINGERPRINT_SQL`) are both
 what a check found in agreement is settled as a whole — its files are still stat'ed, but no
-row of it is fetched and no stamp of it compared one by one. Anything else — a new file, a rewritten one, a catalog row whose
-recorded hash changed, an audit row added or edited — is read and verified in full. ``magcal
-store check --full`` ignores what was remembered and reads every file (what bit rot, which
-changes neither size nor time, needs: run it now and then, e.g. weekly).
+row of it is fetched and no stamp of it compared one by one. Anything else — a new file, a
+rewritten one, a catalog row whose recorded hash changed, an audit row added or edited — is
+read and verified in full. ``magcal store check --full`` ignores what was remembered and reads
+every file (what bit rot, which changes neither size nor time, needs: run it now and then,
+e.g. weekly).
 
 The memory is ``<home>/check/verified.json`` (the folders' and records' stamps) and one JSON
-file of trial stamps per vehicle folder, ``<home>/check/trials/vehicle=<id>.json``, each written
-atomically after a check and only when it changed; a check that cannot write them (a read-only home) still checks, and a damaged or foreign file is
-ignored (the next check reads what it covered). It only ever saves reading: a file it lists is still
-listed, stat'ed and compared with its catalog row's stamp on every check.
+file of trial stamps per vehicle folder, ``<home>/check/trials/vehicle=<id>.json``, each
+written atomically after a check and only when it changed; a check that cannot write them (a
+read-only home) still checks, and a damaged or foreign file is ignored (the next check reads
+what it covered). It only ever saves reading: a file it lists is still listed, stat'ed and
+compared with its catalog row's stamp on every check.
 
 Stamps are plain strings (JSON reads them fastest), compared whole.
 

@@ -1,14 +1,15 @@
 """Checking a store's catalog against its files, and rebuilding a lost or damaged catalog from them.
 
-:func:`check_store` reads (it writes only its memory of the files it found in agreement, so
-that the next check reads only what changed: :mod:`storage.check_cache`) and lists every
-disagreement: a trial file without a row, a row without its file, a file whose SHA-256 or footer facts differ from its row, a published
-document that is not its version as the catalog has it, a version record or audit file behind the
-catalog, a token snapshot that is not the active tokens. :func:`repair_store` builds a new catalog
-from what the old one still holds (when DuckDB can open it) and from the files — the facts in
-each trial file's footer, the version records and audit files under ``versions/``, the published
-documents and the token snapshot — then moves the old catalog aside (never deletes it) and puts
-the new one in its place. It says what it could not recover.
+:func:`check_store` reads (it writes only its memory of the files it found in agreement, so that
+the next check reads only what changed: :mod:`storage.check_cache`) and lists every
+disagreement: a trial file without a row, a row without its file, a file whose SHA-256 or footer
+facts differ from its row, a published document that is not its version as the catalog has it, a
+version record or audit file behind the catalog, a token snapshot that is not the active tokens.
+:func:`repair_store` builds a new catalog from what the old one still holds (when DuckDB can
+open it) and from the files — the facts in each trial file's footer, the version records and
+audit files under ``versions/``, the published documents and the token snapshot — then moves the
+old catalog aside (never deletes it) and puts the new one in its place. It says what it could
+not recover.
 
 May import: storage, pyarrow, duckdb, the standard library.
 """
@@ -280,24 +281,27 @@ def check_store(home=None, *, full: bool = False) -> CheckReport:
 UNCHANGED = object()
 
 
+def _read_unless_unchanged(path: str | Path, rel: str, seen: str, before: Verified, verified: Verified):
+    """A JSON file's content, or :data:`UNCHANGED` when ``seen`` is the stamp a check found it
+    in agreement with; ``seen`` is remembered (the comparison drops it if the file disagrees)."""
+    verified.records[rel] = seen
+    return UNCHANGED if before.records.get(rel) == seen else _read_json(Path(path))
+
+
+def _fingerprint_stamp(st: os.stat_result, fingerprint: tuple[int, str] | None) -> str:
+    """The stamp of a file compared with catalog rows: its size and time, the rows' fingerprint."""
+    return stamp(st.st_size, st.st_mtime_ns, fingerprint[1] if fingerprint else "none")
+
+
 def _read_files(home: Path, snap: dict, before: Verified, verified: Verified,
                 report: CheckReport) -> tuple[dict, dict, object]:
     """The published documents, version records (and audit files) and token snapshot of ``home``;
     a file unchanged since a check found it in agreement is :data:`UNCHANGED`, not read (an
     audit file's and a published document's stamp carry the catalog's fingerprint in ``snap``)."""
-    published: dict = {}
-    read = 0
-    for key, path in _published_files(home).items():
-        st = path.stat()
-        fingerprint = snap["published"].get(key)
-        seen = stamp(st.st_size, st.st_mtime_ns, fingerprint[1] if fingerprint else "none")
-        rel = _published_rel(*key)
-        if before.records.get(rel) == seen:
-            published[key] = UNCHANGED
-        else:
-            published[key] = _read_json(path)
-            read += 1
-        verified.records[rel] = seen  # dropped by the comparison if it disagrees
+    published = {key: _read_unless_unchanged(path, _published_rel(*key),
+                                             _fingerprint_stamp(path.stat(), snap["published"].get(key)),
+                                             before, verified)
+                 for key, path in _published_files(home).items()}
     records: dict = {}
     try:
         vehicles = [e for e in os.scandir(home / "versions") if e.is_dir()]
@@ -307,19 +311,14 @@ def _read_files(home: Path, snap: dict, before: Verified, verified: Verified,
         for entry in os.scandir(vehicle.path):
             if not entry.name.endswith(".json") or entry.name.startswith("."):
                 continue
-            rel = f"versions/{vehicle.name}/{entry.name}"
             st = entry.stat()
             if entry.name == AUDIT_FILE:  # rewritten at every publication: stamped with the rows it holds
-                fingerprint = snap["audit_fingerprints"].get(vehicle.name)
-                seen = stamp(st.st_size, st.st_mtime_ns, fingerprint[1] if fingerprint else "none")
+                seen = _fingerprint_stamp(st, snap["audit_fingerprints"].get(vehicle.name))
             else:  # a version record: written once
                 seen = stamp(st.st_size, st.st_mtime_ns)
-            if before.records.get(rel) == seen:
-                records[rel] = UNCHANGED
-            else:
-                records[rel] = _read_json(Path(entry.path))
-                read += 1
-            verified.records[rel] = seen  # dropped by the comparison if it disagrees
+            rel = f"versions/{vehicle.name}/{entry.name}"
+            records[rel] = _read_unless_unchanged(entry.path, rel, seen, before, verified)
+    read = sum(1 for value in (*published.values(), *records.values()) if value is not UNCHANGED)
     report.checked["files read"] = report.checked.get("files read", 0) + read
     return published, records, _read_json(home / "auth" / "tokens.json")
 

@@ -20,6 +20,12 @@ def _codes(report) -> set[str]:
     return {f.code for f in report.findings}
 
 
+def _edit_catalog(home, sql: str) -> None:
+    """Change the catalog behind the files' back (either backend)."""
+    with Store.open(home)._catalog.exclusive() as con, transaction(con):
+        con.execute(sql)
+
+
 def _trial_file(home, vehicle="AUV-01"):
     [folder] = sorted((home / "trials" / f"vehicle={vehicle}").iterdir())[:1]
     return folder / DATA_FILE
@@ -89,9 +95,8 @@ def test_a_change_that_keeps_size_and_time_needs_full(tmp_path):
 def test_a_catalog_row_whose_hash_changed_reads_the_file_again(tmp_path):
     home = populated(tmp_path)
     assert check_store(home).ok
-    with Store.open(home)._catalog.exclusive() as con, transaction(con):  # either backend
-        con.execute("UPDATE trials SET file_sha256 = repeat('0', 64) WHERE trial_id = "
-                    "(SELECT min(trial_id) FROM trials)")
+    _edit_catalog(home, "UPDATE trials SET file_sha256 = repeat('0', 64) WHERE trial_id = "
+                        "(SELECT min(trial_id) FROM trials)")
     assert "trial_hash_mismatch" in _codes(check_store(home))
 
 
@@ -122,9 +127,8 @@ def test_an_audit_row_edited_in_the_catalog_is_told(tmp_path):
     """The file did not change, the catalog's rows did: the fingerprint differs, the file is read."""
     home = populated(tmp_path)
     assert check_store(home).ok
-    with Store.open(home)._catalog.exclusive() as con, transaction(con):  # either backend
-        con.execute("UPDATE audit_log SET actor = 'mallory' WHERE id = (SELECT max(id) FROM audit_log "
-                    "WHERE vehicle_id = 'AUV-01')")
+    _edit_catalog(home, "UPDATE audit_log SET actor = 'mallory' WHERE id = (SELECT max(id) FROM audit_log "
+                        "WHERE vehicle_id = 'AUV-01')")
     report = check_store(home)
     assert _codes(report) == {"audit_record_mismatch"}, report.findings
     assert [f.path for f in report.findings] == ["versions/AUV-01/audit.json"]
@@ -160,9 +164,8 @@ def test_a_published_document_edited_in_the_catalog_is_told(tmp_path):
     """The file did not change; the catalog's published row did (its document): read and told."""
     home = populated(tmp_path)
     assert check_store(home).ok
-    with Store.open(home)._catalog.exclusive() as con, transaction(con):  # either backend
-        con.execute("UPDATE coefficient_versions SET document = replace(document, 'axis-aligned', 'axis-skewed') "
-                    "WHERE vehicle_id = 'AUV-02' AND status = 'published'")
+    _edit_catalog(home, "UPDATE coefficient_versions SET document = replace(document, 'axis-aligned', "
+                        "'axis-skewed') WHERE vehicle_id = 'AUV-02' AND status = 'published'")
     report = check_store(home)
     assert _codes(report) >= {"published_mismatch"}, report.findings
     assert "published/AUV-02.json" in [f.path for f in report.findings]
