@@ -340,8 +340,8 @@ class _Attitude:
 
     @classmethod
     def from_deg(cls, roll_deg, pitch_deg) -> "_Attitude":
-        phi, theta = np.radians(roll_deg), np.radians(pitch_deg)
-        cph, sph, cth, sth = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
+        a = AttitudeTrig.of_deg(roll_deg, pitch_deg)
+        cph, sph, cth, sth = a.cos_roll, a.sin_roll, a.cos_pitch, a.sin_pitch
         # The rows of C2ᵀ(θ)·C3ᵀ(φ), as in frames.level_field_trig (eq. 7-8, 23).
         l1 = np.column_stack([cth, sth * sph, sth * cph])
         l2 = np.column_stack([np.zeros_like(cph), cph, -sph])

@@ -24,7 +24,7 @@ from calibration.gates import (GateResult, GateSettings, evaluate_backstep_level
                                evaluate_gates, failed_gate_reasons)
 from calibration.legs import Legs, find_legs_decimated
 from calibration.names import LevelName
-from calibration.reference import (ReferenceField, TrackReference, filled_positions_deg, reference_along_track,
+from calibration.reference import (ReferenceField, TrackReference, filled_positions_deg, trial_track_reference,
                                    reference_field, reference_for_trial)
 from calibration.sphere import MIN_EXCITATION, SphereFit, WindowFit, calibrated_field, sphere_fit, sphere_fit_windows
 from calibration.swing import HeadingReference, SwingFit, heading_reference, swing_fit_trial
@@ -192,8 +192,7 @@ def run_backstep_step(out_and_back, bias, scale, settings: CalibrationSettings |
     and its roll and pitch trigonometry (:class:`calibration.frames.AttitudeTrig`), when the
     caller has them (computed otherwise)."""
     settings = settings or CalibrationSettings()
-    track = track or reference_along_track(out_and_back.time_s, out_and_back.lat_deg, out_and_back.lon_deg,
-                                           site_deg=out_and_back.site_deg)
+    track = track or trial_track_reference(out_and_back)
     legs = find_legs_decimated(out_and_back, lambda t: heading_mag_rad(
         calibrated_field(t.mag, bias, scale), np.radians(t.roll_deg), np.radians(t.pitch_deg)))
     result = backstep_corrections(out_and_back, legs, track, bias, scale, settings.backstep_settings(),
@@ -577,8 +576,7 @@ class MethodTrials:
     def out_and_back_track(self) -> TrackReference:
         """The IGRF field along the out-and-back run (eq. 1; :func:`calibration.reference.reference_along_track`),
         computed on first use: the back-stepping, the full fit and the validations on the run share it."""
-        run = self.out_and_back
-        return reference_along_track(run.time_s, run.lat_deg, run.lon_deg, site_deg=run.site_deg)
+        return trial_track_reference(self.out_and_back)
 
     @cached_property
     def validation_track(self) -> TrackReference:
@@ -586,8 +584,7 @@ class MethodTrials:
         computed on first use and shared by every validation on it and the champion comparison."""
         if self.validation is None:
             return self.out_and_back_track
-        v = self.validation
-        return reference_along_track(v.time_s, v.lat_deg, v.lon_deg, site_deg=v.site_deg)
+        return trial_track_reference(self.validation)
 
     @cached_property
     def out_and_back_attitude(self) -> AttitudeTrig:

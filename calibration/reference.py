@@ -248,6 +248,12 @@ def filled_positions_deg(time_s, lat_deg, lon_deg, site_deg=None) -> tuple[np.nd
     return np.interp(t, t[ok], lat[ok]), np.interp(t, t[ok], lon[ok])
 
 
+def trial_track_reference(trial) -> TrackReference:
+    """:func:`reference_along_track` of a trial's own track, its site standing for a track
+    without any position (eq. 1) [nT]."""
+    return reference_along_track(trial.time_s, trial.lat_deg, trial.lon_deg, site_deg=trial.site_deg)
+
+
 def reference_along_track(time_s, lat_deg, lon_deg, *, spacing_m: float = TRACK_SPACING_M,
                           max_points: int = 2000, site_deg=None) -> TrackReference:
     """The IGRF field at every sample of a track, evaluated on a decimated track [nT].

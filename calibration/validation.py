@@ -13,7 +13,7 @@ import numpy as np
 from calibration.errors import CalibrationError
 from calibration.frames import AttitudeTrig, field_intensity, heading_mag_rad, heading_of_level_field_rad, wrap_pi
 from calibration.legs import find_legs_decimated
-from calibration.reference import reference_along_track
+from calibration.reference import trial_track_reference
 from calibration.swing import HeadingReference, corrected_heading_rad, heading_reference
 
 SECTOR_WIDTH_DEG = 45.0
@@ -121,7 +121,7 @@ def validate(trial, coefficients, track_reference=None, heading_ref: HeadingRefe
     if coefficients.current_comp:  # compensate once (issue 16): the readings, then plain coefficients
         trial = replace(trial, mag=coefficients.compensated_raw(trial.mag, trial.currents))
         coefficients = coefficients.without_current_comp()
-    ref = track_reference or reference_along_track(trial.time_s, trial.lat_deg, trial.lon_deg, site_deg=trial.site_deg)
+    ref = track_reference or trial_track_reference(trial)
     field = field or levelled_field(trial, coefficients, attitude)
     lev = field.level_nT
     d_total = field.total_nT - ref.total_nT
