@@ -14,12 +14,12 @@ PREFECT_API_URL set and this home's deployment served (``magcal worker``, in ``m
 the compose stack: :mod:`pipelines.deploy`), a Prefect event ``trial.ingested`` per trial
 (payload {home, trial_id}); the deployment's DeploymentEventTrigger starts ``process_trial`` on
 the worker, ~3 s later. ``start_calibration`` checks the request, creates the run and submits the
-level's flow to that worker (:func:`pipelines.submission.submit`) and returns; ``calibrate_and_follow``
-(``magcal calibrate`` while ``magcal up`` runs) does the same and follows the run to its end.
-Without a worker serving
-this home both refuse (:class:`pipelines.submission.WorkerUnavailableError`, code ``worker_unavailable``;
-the reasons are in :mod:`pipelines.submission`'s docstring): nothing is started and, for a
-calibration, no run is created.
+level's flow to that worker (:func:`pipelines.submission.submit`) and returns;
+``calibrate_and_follow`` (``magcal calibrate`` while ``magcal up`` runs) does the same and
+follows the run to its end. Without a worker serving this home both refuse
+(:class:`pipelines.submission.WorkerUnavailableError`, code ``worker_unavailable``; the reasons
+are in :mod:`pipelines.submission`'s docstring): nothing is started and, for a calibration, no
+run is created.
 
 It imports Prefect: the API imports it at its first upload or calibration, never at its start.
 
